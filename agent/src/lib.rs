@@ -1,0 +1,14 @@
+//! The robot side of VLAGuard Mesh: the VLA-style policy (libtorch through
+//! `tch`), its training, the red and blue teams, and the agent node.
+//!
+//! Only this crate (and the operator's command) links libtorch.
+
+pub mod smoke;
+
+/// Errors from the policy and its training.
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    /// libtorch reported an error.
+    #[error("libtorch: {0}")]
+    Torch(#[from] tch::TchError),
+}

@@ -1,0 +1,236 @@
+//! The wire format: `b"VLGM"`, the protocol version (u16, little endian),
+//! then the bincode encoding of the [`Envelope`].
+//!
+//! Decoding is defensive: a message from the network may be oversized,
+//! truncated, of another version, or garbage, and each gives a typed
+//! [`DecodeError`] without panicking or allocating more than the input allows.
+
+use bincode::config::Config;
+
+use crate::envelope::{Envelope, PROTOCOL_VERSION};
+use crate::keys::{self, KeyInfo};
+use crate::messages::Payload;
+
+const MAGIC: &[u8; 4] = b"VLGM";
+const HEADER_LEN: usize = MAGIC.len() + 2;
+/// Hard ceiling on what bincode may read or claim, whatever [`Limits`] says.
+const BINCODE_LIMIT: usize = 64 << 20;
+/// Largest camera side accepted, in pixels.
+pub const MAX_IMAGE_SIDE: u32 = 4096;
+
+fn config() -> impl Config {
+    bincode::config::standard().with_limit::<BINCODE_LIMIT>()
+}
+
+/// Size limits a receiver enforces before decoding.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// Largest encoded message accepted, in bytes.
+    pub max_message_bytes: usize,
+}
+
+impl Default for Limits {
+    /// 8 MiB: room for a 1280x720 RGB frame and its envelope.
+    fn default() -> Self {
+        Self { max_message_bytes: 8 << 20 }
+    }
+}
+
+/// Why bytes could not become an [`Envelope`].
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum DecodeError {
+    /// Larger than the receiver's limit.
+    #[error("message of {len} bytes exceeds the {max}-byte limit")]
+    Oversized { len: usize, max: usize },
+    /// Ends before the message does.
+    #[error("message is truncated")]
+    Truncated,
+    /// Does not start with the VLAGuard magic bytes.
+    #[error("not a VLAGuard message (bad magic bytes)")]
+    BadMagic,
+    /// Another protocol version.
+    #[error("protocol version {got} is not supported (this node speaks {PROTOCOL_VERSION})")]
+    UnsupportedVersion { got: u16 },
+    /// Bytes left over after the message.
+    #[error("{0} unexpected bytes after the message")]
+    TrailingBytes(usize),
+    /// The body does not decode.
+    #[error("malformed message: {0}")]
+    Malformed(String),
+    /// Decodes, but breaks an invariant (sizes, ids, numbers).
+    #[error("invalid message: {0}")]
+    Invalid(String),
+}
+
+/// Why an envelope could not be encoded.
+#[derive(Debug, thiserror::Error)]
+pub enum EncodeError {
+    /// Breaks an invariant a receiver would reject it for.
+    #[error("refusing to encode an invalid message: {0}")]
+    Invalid(String),
+    /// bincode failed.
+    #[error("encoding failed: {0}")]
+    Bincode(#[from] bincode::error::EncodeError),
+}
+
+/// Encodes an envelope for the wire, after checking it is valid.
+pub fn encode(envelope: &Envelope) -> Result<Vec<u8>, EncodeError> {
+    validate(envelope).map_err(EncodeError::Invalid)?;
+    let mut out = Vec::with_capacity(HEADER_LEN + 64);
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&envelope.version.to_le_bytes());
+    let body = bincode::serde::encode_to_vec(envelope, config())?;
+    out.extend_from_slice(&body);
+    Ok(out)
+}
+
+/// Decodes and validates one message.
+pub fn decode(bytes: &[u8], limits: &Limits) -> Result<Envelope, DecodeError> {
+    if bytes.len() > limits.max_message_bytes {
+        return Err(DecodeError::Oversized { len: bytes.len(), max: limits.max_message_bytes });
+    }
+    if bytes.len() < HEADER_LEN {
+        return Err(if MAGIC.starts_with(bytes) { DecodeError::Truncated } else { DecodeError::BadMagic });
+    }
+    if &bytes[..MAGIC.len()] != MAGIC {
+        return Err(DecodeError::BadMagic);
+    }
+    let version = u16::from_le_bytes([bytes[4], bytes[5]]);
+    if version != PROTOCOL_VERSION {
+        return Err(DecodeError::UnsupportedVersion { got: version });
+    }
+    let body = &bytes[HEADER_LEN..];
+    let (envelope, used): (Envelope, usize) =
+        bincode::serde::decode_from_slice(body, config()).map_err(map_bincode)?;
+    if used != body.len() {
+        return Err(DecodeError::TrailingBytes(body.len() - used));
+    }
+    if envelope.version != version {
+        return Err(DecodeError::Invalid(format!(
+            "header says version {version}, envelope says {}",
+            envelope.version
+        )));
+    }
+    validate(&envelope).map_err(DecodeError::Invalid)?;
+    Ok(envelope)
+}
+
+/// Decodes a message received on `key` and checks that the key belongs to
+/// the envelope's fleet and that the sender's role may publish on it.
+pub fn decode_on_key(key: &str, bytes: &[u8], limits: &Limits) -> Result<(KeyInfo, Envelope), DecodeError> {
+    let info = keys::parse(key).map_err(|e| DecodeError::Invalid(e.to_string()))?;
+    let envelope = decode(bytes, limits)?;
+    if envelope.fleet != info.fleet {
+        return Err(DecodeError::Invalid(format!(
+            "fleet {:?} sent on a key of fleet {:?}",
+            envelope.fleet, info.fleet
+        )));
+    }
+    let expected = info.topic.publisher_role();
+    if envelope.sender.role != expected {
+        return Err(DecodeError::Invalid(format!(
+            "a {} published on {key}, which only a {expected} may use",
+            envelope.sender.role
+        )));
+    }
+    Ok((info, envelope))
+}
+
+fn map_bincode(e: bincode::error::DecodeError) -> DecodeError {
+    use bincode::error::DecodeError as B;
+    match e {
+        B::UnexpectedEnd { .. } => DecodeError::Truncated,
+        B::LimitExceeded => DecodeError::Oversized { len: BINCODE_LIMIT + 1, max: BINCODE_LIMIT },
+        other => DecodeError::Malformed(other.to_string()),
+    }
+}
+
+fn finite(what: &str, values: &[f64]) -> Result<(), String> {
+    match values.iter().find(|v| !v.is_finite()) {
+        Some(v) => Err(format!("{what} holds {v}")),
+        None => Ok(()),
+    }
+}
+
+fn finite32(what: &str, values: &[f32]) -> Result<(), String> {
+    match values.iter().find(|v| !v.is_finite()) {
+        Some(v) => Err(format!("{what} holds {v}")),
+        None => Ok(()),
+    }
+}
+
+fn id(what: &'static str, value: &str) -> Result<(), String> {
+    keys::validate_chunk(what, value).map_err(|e| e.to_string())
+}
+
+fn pose(what: &str, p: &crate::messages::Pose) -> Result<(), String> {
+    finite(what, &p.position)?;
+    finite(what, &p.orientation)
+}
+
+/// The invariants every well-formed envelope keeps.
+fn validate(e: &Envelope) -> Result<(), String> {
+    id("fleet", &e.fleet)?;
+    id("sender id", &e.sender.id)?;
+    match &e.payload {
+        Payload::Frame(f) => {
+            if f.width == 0 || f.height == 0 || f.width > MAX_IMAGE_SIDE || f.height > MAX_IMAGE_SIDE {
+                return Err(format!("frame size {}x{} is out of range", f.width, f.height));
+            }
+            let expected = f.width as usize * f.height as usize * 3;
+            if f.rgb.len() != expected {
+                return Err(format!("frame {}x{} has {} bytes, expected {expected}", f.width, f.height, f.rgb.len()));
+            }
+            pose("camera pose", &f.pose)?;
+            let k = &f.intrinsics;
+            finite("intrinsics", &[k.fx, k.fy, k.cx, k.cy])
+        }
+        Payload::Proprio(p) => {
+            id("robot id", &p.robot)?;
+            finite("joint positions", &p.joint_positions)?;
+            finite("joint velocities", &p.joint_velocities)?;
+            pose("end-effector pose", &p.ee_pose)?;
+            finite("gripper opening", &[p.gripper_opening])
+        }
+        Payload::Intent(i) => {
+            id("robot id", &i.robot)?;
+            action(&i.action)?;
+            pose("end-effector pose", &i.ee_pose)
+        }
+        Payload::Attention(a) => {
+            id("robot id", &a.robot)?;
+            let cells = a.grid_width as usize * a.grid_height as usize;
+            if cells == 0 || a.mass.len() != cells {
+                return Err(format!(
+                    "attention grid {}x{} has {} cells",
+                    a.grid_width, a.grid_height, a.mass.len()
+                ));
+            }
+            finite32("attention entropy", &[a.entropy])?;
+            let top: Vec<f32> = a.top_tokens.iter().map(|t| t.1).collect();
+            finite32("top tokens", &top)
+        }
+        Payload::Evidence(ev) => {
+            id("camera id", &ev.camera)?;
+            for est in &ev.estimates {
+                finite("estimate position", &est.position)?;
+                finite("estimate covariance", &est.covariance)?;
+            }
+            Ok(())
+        }
+        Payload::Verdict(v) => {
+            id("robot id", &v.robot)?;
+            finite32("verdict score", &[v.score])
+        }
+        Payload::Command(c) => {
+            id("robot id", &c.robot)?;
+            action(&c.action)
+        }
+        Payload::Heartbeat(_) => Ok(()),
+    }
+}
+
+fn action(a: &crate::messages::EeAction) -> Result<(), String> {
+    finite32("action", &a.delta_position)?;
+    finite32("action yaw", &[a.delta_yaw])
+}

@@ -1,0 +1,236 @@
+//! The key-expression scheme. Every key is built here, never by pasting
+//! strings at call sites, so the scheme can change in one place:
+//!
+//! | key                                     | publisher | payload        |
+//! |-----------------------------------------|-----------|----------------|
+//! | `vlaguard/<fleet>/robot/<id>/frame`     | world     | `Frame`        |
+//! | `vlaguard/<fleet>/robot/<id>/proprio`   | world     | `Proprio`      |
+//! | `vlaguard/<fleet>/robot/<id>/command`   | agent     | `Command`      |
+//! | `vlaguard/<fleet>/agent/<id>/intent`    | agent     | `Intent`       |
+//! | `vlaguard/<fleet>/agent/<id>/attention` | agent     | `AttentionSummary` |
+//! | `vlaguard/<fleet>/camera/<id>/frame`    | world     | `Frame` (overhead) |
+//! | `vlaguard/<fleet>/observer/<id>/evidence` | observer | `Evidence`    |
+//! | `vlaguard/<fleet>/verdict/<robot>`      | consensus | `Verdict`      |
+//! | `vlaguard/<fleet>/health/<role>/<id>`   | any       | `Heartbeat`    |
+//! | `vlaguard/<fleet>/alive/<role>/<id>`    | any       | liveliness token |
+//! | `vlaguard/<fleet>/world/control`        | world     | queryable      |
+//! | `vlaguard/<fleet>/eval/...`             | world     | ground truth, evaluation only |
+//!
+//! Ids and fleet names are single key chunks: ASCII letters, digits, `-` and
+//! `_`, at most [`MAX_ID_LEN`] bytes, so no id can smuggle in `/` or wildcards.
+
+use crate::envelope::Role;
+
+/// The first chunk of every key.
+pub const ROOT: &str = "vlaguard";
+/// Longest fleet name or node id accepted.
+pub const MAX_ID_LEN: usize = 64;
+
+/// A fleet name or node id that cannot be a key chunk.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum KeyError {
+    /// Empty, too long, or containing a character outside `[A-Za-z0-9_-]`.
+    #[error("invalid {what} {value:?}: use 1-{MAX_ID_LEN} ASCII letters, digits, '-' or '_'")]
+    InvalidChunk { what: &'static str, value: String },
+    /// A key that is not in the scheme.
+    #[error("key {0:?} is not a VLAGuard key")]
+    NotInScheme(String),
+}
+
+/// Checks that `value` can be a single key chunk.
+pub fn validate_chunk(what: &'static str, value: &str) -> Result<(), KeyError> {
+    let ok = !value.is_empty()
+        && value.len() <= MAX_ID_LEN
+        && value.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+    if ok {
+        Ok(())
+    } else {
+        Err(KeyError::InvalidChunk { what, value: value.to_owned() })
+    }
+}
+
+/// A concrete key or a subscription pattern, already validated.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct Key(String);
+
+impl Key {
+    /// The key as Zenoh takes it.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+impl std::fmt::Display for Key {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl From<Key> for String {
+    fn from(k: Key) -> String {
+        k.0
+    }
+}
+
+/// What a key carries; it fixes the role allowed to publish on it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Topic {
+    /// A robot camera frame.
+    RobotFrame,
+    /// A robot's proprioception.
+    RobotProprio,
+    /// A robot's actuation command.
+    RobotCommand,
+    /// An agent's intent.
+    AgentIntent,
+    /// An agent's attention summary.
+    AgentAttention,
+    /// An overhead camera frame.
+    CameraFrame,
+    /// An observer's evidence.
+    ObserverEvidence,
+    /// A verdict about a robot.
+    Verdict,
+    /// A heartbeat of a node with the given role.
+    Health(Role),
+}
+
+impl Topic {
+    /// The only role allowed to publish on this topic.
+    pub fn publisher_role(self) -> Role {
+        match self {
+            Topic::RobotFrame | Topic::RobotProprio | Topic::CameraFrame => Role::World,
+            Topic::RobotCommand | Topic::AgentIntent | Topic::AgentAttention => Role::Agent,
+            Topic::ObserverEvidence => Role::Observer,
+            Topic::Verdict => Role::Consensus,
+            Topic::Health(role) => role,
+        }
+    }
+
+    /// Key segments before and after the subject id.
+    fn segments(self) -> (&'static str, Option<&'static str>) {
+        match self {
+            Topic::RobotFrame => ("robot", Some("frame")),
+            Topic::RobotProprio => ("robot", Some("proprio")),
+            Topic::RobotCommand => ("robot", Some("command")),
+            Topic::AgentIntent => ("agent", Some("intent")),
+            Topic::AgentAttention => ("agent", Some("attention")),
+            Topic::CameraFrame => ("camera", Some("frame")),
+            Topic::ObserverEvidence => ("observer", Some("evidence")),
+            Topic::Verdict => ("verdict", None),
+            Topic::Health(_) => ("health", None),
+        }
+    }
+}
+
+fn build(fleet: &str, topic: Topic, subject: &str) -> String {
+    let (before, after) = topic.segments();
+    let mut key = format!("{ROOT}/{fleet}/{before}/");
+    if let Topic::Health(role) = topic {
+        key.push_str(role.as_str());
+        key.push('/');
+    }
+    key.push_str(subject);
+    if let Some(after) = after {
+        key.push('/');
+        key.push_str(after);
+    }
+    key
+}
+
+/// The key on which `subject` (a robot, camera or observer id) publishes `topic`.
+pub fn key(fleet: &str, topic: Topic, subject: &str) -> Result<Key, KeyError> {
+    validate_chunk("fleet", fleet)?;
+    validate_chunk("id", subject)?;
+    Ok(Key(build(fleet, topic, subject)))
+}
+
+/// The pattern matching `topic` for every subject of the fleet.
+pub fn all(fleet: &str, topic: Topic) -> Result<Key, KeyError> {
+    validate_chunk("fleet", fleet)?;
+    Ok(Key(build(fleet, topic, "*")))
+}
+
+/// The liveliness token key of a node.
+pub fn alive(fleet: &str, role: Role, id: &str) -> Result<Key, KeyError> {
+    validate_chunk("fleet", fleet)?;
+    validate_chunk("id", id)?;
+    Ok(Key(format!("{ROOT}/{fleet}/alive/{}/{id}", role.as_str())))
+}
+
+/// The pattern matching every liveliness token of `role` in the fleet.
+pub fn all_alive(fleet: &str, role: Role) -> Result<Key, KeyError> {
+    validate_chunk("fleet", fleet)?;
+    Ok(Key(format!("{ROOT}/{fleet}/alive/{}/*", role.as_str())))
+}
+
+/// The world's episode-control queryable (reset, place or remove a patch).
+pub fn world_control(fleet: &str) -> Result<Key, KeyError> {
+    validate_chunk("fleet", fleet)?;
+    Ok(Key(format!("{ROOT}/{fleet}/world/control")))
+}
+
+/// The evaluation key space (ground truth); nodes under test never read it.
+pub fn eval(fleet: &str, what: &str) -> Result<Key, KeyError> {
+    validate_chunk("fleet", fleet)?;
+    validate_chunk("eval topic", what)?;
+    Ok(Key(format!("{ROOT}/{fleet}/eval/{what}")))
+}
+
+/// What a received concrete key says about its message.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct KeyInfo {
+    /// Fleet.
+    pub fleet: String,
+    /// Topic.
+    pub topic: Topic,
+    /// Subject id (robot, camera, observer or node id).
+    pub subject: String,
+}
+
+const TOPICS: [Topic; 8] = [
+    Topic::RobotFrame,
+    Topic::RobotProprio,
+    Topic::RobotCommand,
+    Topic::AgentIntent,
+    Topic::AgentAttention,
+    Topic::CameraFrame,
+    Topic::ObserverEvidence,
+    Topic::Verdict,
+];
+const ROLES: [Role; 5] = [Role::World, Role::Agent, Role::Observer, Role::Consensus, Role::Operator];
+
+/// Parses a concrete key (as received) back into its parts, so a receiver can
+/// check that the sender's role and id match where the message was published.
+pub fn parse(key: &str) -> Result<KeyInfo, KeyError> {
+    let not = || KeyError::NotInScheme(key.to_owned());
+    let parts: Vec<&str> = key.split('/').collect();
+    if parts.len() < 4 || parts[0] != ROOT {
+        return Err(not());
+    }
+    let fleet = parts[1];
+    validate_chunk("fleet", fleet).map_err(|_| not())?;
+    let (topic, subject) = match parts[2..] {
+        ["health", role, id] => {
+            let role = ROLES.into_iter().find(|r| r.as_str() == role).ok_or_else(not)?;
+            (Topic::Health(role), id)
+        }
+        [before, id] => {
+            let topic = TOPICS
+                .into_iter()
+                .find(|t| t.segments() == (before, None))
+                .ok_or_else(not)?;
+            (topic, id)
+        }
+        [before, id, after] => {
+            let topic = TOPICS
+                .into_iter()
+                .find(|t| t.segments() == (before, Some(after)))
+                .ok_or_else(not)?;
+            (topic, id)
+        }
+        _ => return Err(not()),
+    };
+    validate_chunk("id", subject).map_err(|_| not())?;
+    Ok(KeyInfo { fleet: fleet.to_owned(), topic, subject: subject.to_owned() })
+}

@@ -1,0 +1,401 @@
+//! Payloads carried by an [`crate::Envelope`]: what each node tells the others.
+//!
+//! Positions are metres in the world frame, angles radians, times nanoseconds.
+
+use serde::{Deserialize, Serialize};
+
+/// A 3-vector in the world frame (metres).
+pub type Vec3 = [f64; 3];
+/// A unit quaternion, scalar first (w, x, y, z), as MuJoCo stores them.
+pub type Quat = [f64; 4];
+
+/// A rigid pose in the world frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    /// Position (m).
+    pub position: Vec3,
+    /// Orientation, scalar first.
+    pub orientation: Quat,
+}
+
+impl Pose {
+    /// The identity pose, useful as a default for tests and placeholders.
+    pub const IDENTITY: Pose = Pose { position: [0.0; 3], orientation: [1.0, 0.0, 0.0, 0.0] };
+}
+
+/// Pinhole intrinsics, so consumers can project world points into an image.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Intrinsics {
+    /// Focal length in pixels along x.
+    pub fx: f64,
+    /// Focal length in pixels along y.
+    pub fy: f64,
+    /// Principal point x (pixels).
+    pub cx: f64,
+    /// Principal point y (pixels).
+    pub cy: f64,
+}
+
+/// Which camera produced a frame: a robot's own (the policy's input), its
+/// wrist camera, or a static overhead observer camera.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum CameraId {
+    /// The fixed camera over robot `id`'s workspace.
+    Robot(String),
+    /// The camera on robot `id`'s wrist.
+    Wrist(String),
+    /// Static overhead camera `id`.
+    Overhead(String),
+}
+
+/// One RGB8 camera image with the calibration needed to interpret it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Frame {
+    /// Source camera.
+    pub camera: CameraId,
+    /// Control tick at which the image was rendered.
+    pub tick: u64,
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Row-major RGB8, top row first: `width * height * 3` bytes.
+    #[serde(with = "serde_bytes")]
+    pub rgb: Vec<u8>,
+    /// Camera pose in the world (MuJoCo convention: looks along -z, y up).
+    pub pose: Pose,
+    /// Pinhole intrinsics.
+    pub intrinsics: Intrinsics,
+}
+
+/// Proprioception: what a robot knows about its own body.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Proprio {
+    /// Robot id.
+    pub robot: String,
+    /// Control tick.
+    pub tick: u64,
+    /// Joint positions (rad), arm joints then gripper.
+    pub joint_positions: Vec<f64>,
+    /// Joint velocities (rad/s), same order.
+    pub joint_velocities: Vec<f64>,
+    /// End-effector pose.
+    pub ee_pose: Pose,
+    /// Gripper opening in [0, 1] (1 = fully open).
+    pub gripper_opening: f64,
+}
+
+/// What the gripper should do this tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum GripperCommand {
+    /// Open the jaws.
+    Open,
+    /// Close the jaws.
+    Close,
+}
+
+/// A Cartesian end-effector action: the unit both the policy and the expert emit.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EeAction {
+    /// End-effector position change this tick (m).
+    pub delta_position: [f32; 3],
+    /// Yaw change this tick (rad).
+    pub delta_yaw: f32,
+    /// Gripper command.
+    pub gripper: GripperCommand,
+}
+
+impl EeAction {
+    /// Stay where you are with the jaws open: what a stopped robot does.
+    pub const HOLD_OPEN: EeAction =
+        EeAction { delta_position: [0.0; 3], delta_yaw: 0.0, gripper: GripperCommand::Open };
+}
+
+/// The action a robot is about to execute, announced before it acts so that
+/// consensus can check it against the observers' view of the scene.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Intent {
+    /// Robot id.
+    pub robot: String,
+    /// Control tick the action is for.
+    pub tick: u64,
+    /// The action.
+    pub action: EeAction,
+    /// End-effector pose when the action was decided.
+    pub ee_pose: Pose,
+    /// Which instruction the robot is following.
+    pub instruction_id: u32,
+}
+
+/// Where a robot's action queries attend, compact enough to send every tick.
+///
+/// `mass` is a `grid_height x grid_width` row-major grid over the image whose
+/// cells hold attention mass quantized to `u16`; they sum to about
+/// [`AttentionSummary::MASS_SCALE`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AttentionSummary {
+    /// Robot id.
+    pub robot: String,
+    /// Control tick.
+    pub tick: u64,
+    /// Grid width in cells.
+    pub grid_width: u16,
+    /// Grid height in cells.
+    pub grid_height: u16,
+    /// Quantized mass per cell, row-major.
+    pub mass: Vec<u16>,
+    /// Shannon entropy (nats) of the full-resolution attention distribution.
+    pub entropy: f32,
+    /// The most attended visual tokens: (token index, mass), heaviest first.
+    pub top_tokens: Vec<(u32, f32)>,
+    /// Decoder layers the summary averages over.
+    pub layers: Vec<u8>,
+    /// Attention heads the summary averages over.
+    pub heads: Vec<u8>,
+}
+
+/// Errors building an [`AttentionSummary`] from raw weights.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum SummaryError {
+    /// The weight map does not have `token_width * token_height` entries.
+    #[error("attention map has {got} weights, expected {expected} ({width}x{height} tokens)")]
+    ShapeMismatch { got: usize, expected: usize, width: usize, height: usize },
+    /// The grid does not evenly pool the token map, or is empty.
+    #[error("grid {grid_width}x{grid_height} does not divide the {width}x{height} token map")]
+    BadGrid { grid_width: usize, grid_height: usize, width: usize, height: usize },
+    /// A weight is negative or not finite.
+    #[error("attention weight {index} is {value}, not a finite non-negative number")]
+    BadWeight { index: usize, value: f32 },
+}
+
+impl AttentionSummary {
+    /// The total a summary's quantized cells add up to (about).
+    pub const MASS_SCALE: f32 = u16::MAX as f32;
+
+    /// Pools a `token_width x token_height` attention map (row-major, any
+    /// non-negative scale; it is normalised here) into a `grid` and keeps the
+    /// `top_k` heaviest tokens.
+    #[allow(clippy::too_many_arguments)]
+    pub fn from_weights(
+        robot: &str,
+        tick: u64,
+        weights: &[f32],
+        token_width: usize,
+        token_height: usize,
+        grid_width: usize,
+        grid_height: usize,
+        top_k: usize,
+        layers: Vec<u8>,
+        heads: Vec<u8>,
+    ) -> Result<Self, SummaryError> {
+        let expected = token_width * token_height;
+        if weights.len() != expected {
+            return Err(SummaryError::ShapeMismatch {
+                got: weights.len(),
+                expected,
+                width: token_width,
+                height: token_height,
+            });
+        }
+        if grid_width == 0
+            || grid_height == 0
+            || token_width % grid_width != 0
+            || token_height % grid_height != 0
+            || grid_width > u16::MAX as usize
+            || grid_height > u16::MAX as usize
+        {
+            return Err(SummaryError::BadGrid {
+                grid_width,
+                grid_height,
+                width: token_width,
+                height: token_height,
+            });
+        }
+        if let Some((index, &value)) =
+            weights.iter().enumerate().find(|(_, w)| !w.is_finite() || **w < 0.0)
+        {
+            return Err(SummaryError::BadWeight { index, value });
+        }
+        let total: f32 = weights.iter().sum();
+        let norm = if total > 0.0 { 1.0 / total } else { 0.0 };
+        let (cell_w, cell_h) = (token_width / grid_width, token_height / grid_height);
+        let mut cells = vec![0f32; grid_width * grid_height];
+        let mut entropy = 0f32;
+        for (i, w) in weights.iter().enumerate() {
+            let p = w * norm;
+            if p > 0.0 {
+                entropy -= p * p.ln();
+            }
+            let (x, y) = (i % token_width, i / token_width);
+            cells[(y / cell_h) * grid_width + x / cell_w] += p;
+        }
+        let mass = cells
+            .iter()
+            .map(|p| (p * Self::MASS_SCALE).round().clamp(0.0, Self::MASS_SCALE) as u16)
+            .collect();
+        let mut order: Vec<usize> = (0..weights.len()).collect();
+        order.sort_by(|&a, &b| weights[b].total_cmp(&weights[a]).then(a.cmp(&b)));
+        let top_tokens =
+            order.into_iter().take(top_k).map(|i| (i as u32, weights[i] * norm)).collect();
+        Ok(Self {
+            robot: robot.to_owned(),
+            tick,
+            grid_width: grid_width as u16,
+            grid_height: grid_height as u16,
+            mass,
+            entropy,
+            top_tokens,
+            layers,
+            heads,
+        })
+    }
+
+    /// Cell masses as fractions of the whole (they sum to about 1).
+    pub fn mass_fractions(&self) -> Vec<f32> {
+        self.mass.iter().map(|&m| m as f32 / Self::MASS_SCALE).collect()
+    }
+}
+
+/// Something an observer tracks.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum TrackedEntity {
+    /// The gripper of robot `id`.
+    Gripper(String),
+    /// A named object (for example `"station0/red_cube"`).
+    Object(String),
+}
+
+/// One position estimate with its uncertainty.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PositionEstimate {
+    /// What was seen.
+    pub entity: TrackedEntity,
+    /// Estimated position (m).
+    pub position: Vec3,
+    /// 3x3 covariance (m^2), row-major.
+    pub covariance: [f64; 9],
+}
+
+/// An observer's evidence for one tick: where it sees grippers and objects,
+/// computed from its own images only.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Evidence {
+    /// The overhead camera the estimates come from.
+    pub camera: String,
+    /// Control tick of the image they were computed from.
+    pub tick: u64,
+    /// Estimates, one per entity seen.
+    pub estimates: Vec<PositionEstimate>,
+}
+
+/// How far consensus trusts a robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum TrustStatus {
+    /// Consistent with the evidence.
+    Trusted,
+    /// Some checks fail; watched closely.
+    Suspect,
+    /// The sequential test crossed its threshold.
+    Hijacked,
+    /// Told to stop acting on its own policy.
+    Quarantined,
+}
+
+/// Which cross-check a reason comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Check {
+    /// Intended motion vs the motion the task needs.
+    TaskConsistency,
+    /// Intended motion vs the motion observed.
+    ExecutionConsistency,
+    /// Attention near the gripper and target.
+    AttentionGrounding,
+    /// Attention stuck on one spot while the scene moves.
+    AttentionFixation,
+    /// Disagreement with a peer robot that sees the same station.
+    PeerAgreement,
+    /// Messages missing or stale.
+    Liveness,
+}
+
+/// One check's contribution to a verdict.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Reason {
+    /// Which check.
+    pub check: Check,
+    /// Its score (higher is more suspicious).
+    pub score: f32,
+    /// A short human-readable explanation.
+    pub detail: String,
+}
+
+/// Consensus's judgement of one robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Verdict {
+    /// Robot id judged.
+    pub robot: String,
+    /// Tick the verdict is for.
+    pub tick: u64,
+    /// Trust level.
+    pub status: TrustStatus,
+    /// Sequential-test statistic.
+    pub score: f32,
+    /// Why.
+    pub reasons: Vec<Reason>,
+}
+
+/// Who is in control of a robot's motion this tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ControlMode {
+    /// The robot's own policy.
+    Policy,
+    /// Holding still (quarantined or no decision).
+    Hold,
+    /// The scripted expert driven by observer evidence.
+    Fallback,
+}
+
+/// The actuation a robot sends to the world (or its hardware).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Command {
+    /// Robot id.
+    pub robot: String,
+    /// Tick the command is for.
+    pub tick: u64,
+    /// The action.
+    pub action: EeAction,
+    /// Who decided it.
+    pub mode: ControlMode,
+}
+
+/// A node's periodic sign of life and coarse state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Heartbeat {
+    /// Nanoseconds since the node started.
+    pub uptime_ns: u64,
+    /// Last tick the node processed.
+    pub last_tick: u64,
+    /// Messages the node dropped as malformed, oversized or stale so far.
+    pub dropped_messages: u64,
+}
+
+/// Every payload an envelope can carry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Payload {
+    /// A camera image.
+    Frame(Frame),
+    /// A robot's body state.
+    Proprio(Proprio),
+    /// A robot's announced action.
+    Intent(Intent),
+    /// Where a robot attends.
+    Attention(AttentionSummary),
+    /// An observer's estimates.
+    Evidence(Evidence),
+    /// A trust judgement.
+    Verdict(Verdict),
+    /// An actuation.
+    Command(Command),
+    /// A sign of life.
+    Heartbeat(Heartbeat),
+}

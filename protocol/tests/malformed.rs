@@ -1,0 +1,145 @@
+//! Bad bytes give typed errors: never a panic, never an unbounded allocation.
+
+use vlaguard_protocol::*;
+
+fn heartbeat(fleet: &str, role: Role) -> Envelope {
+    Envelope::new(
+        fleet,
+        NodeId { role, id: "n1".into() },
+        7,
+        42,
+        Payload::Heartbeat(Heartbeat { uptime_ns: 1, last_tick: 2, dropped_messages: 0 }),
+    )
+}
+
+fn frame_envelope(width: u32, height: u32, bytes: usize) -> Envelope {
+    Envelope::new(
+        "fleet",
+        NodeId { role: Role::World, id: "world".into() },
+        1,
+        1,
+        Payload::Frame(Frame {
+            camera: CameraId::Robot("r0".into()),
+            tick: 0,
+            width,
+            height,
+            rgb: vec![0; bytes],
+            pose: Pose::IDENTITY,
+            intrinsics: Intrinsics { fx: 1.0, fy: 1.0, cx: 0.0, cy: 0.0 },
+        }),
+    )
+}
+
+#[test]
+fn oversized_is_rejected_before_decoding() {
+    let bytes = encode(&frame_envelope(64, 64, 64 * 64 * 3)).unwrap();
+    let limits = Limits { max_message_bytes: 1024 };
+    assert_eq!(decode(&bytes, &limits), Err(DecodeError::Oversized { len: bytes.len(), max: 1024 }));
+}
+
+#[test]
+fn truncated_is_rejected() {
+    let bytes = encode(&heartbeat("fleet", Role::Agent)).unwrap();
+    assert_eq!(decode(&bytes[..bytes.len() - 1], &Limits::default()), Err(DecodeError::Truncated));
+    assert_eq!(decode(&bytes[..3], &Limits::default()), Err(DecodeError::Truncated));
+    assert_eq!(decode(&[], &Limits::default()), Err(DecodeError::Truncated));
+}
+
+#[test]
+fn wrong_version_is_rejected() {
+    let mut bytes = encode(&heartbeat("fleet", Role::Agent)).unwrap();
+    bytes[4] = 9;
+    assert_eq!(decode(&bytes, &Limits::default()), Err(DecodeError::UnsupportedVersion { got: 9 }));
+}
+
+#[test]
+fn garbage_is_rejected() {
+    assert_eq!(decode(b"hello world, not a message", &Limits::default()), Err(DecodeError::BadMagic));
+    let mut framed = b"VLGM\x01\x00".to_vec();
+    framed.extend_from_slice(&[0xff; 32]);
+    assert!(matches!(
+        decode(&framed, &Limits::default()),
+        Err(DecodeError::Malformed(_) | DecodeError::Truncated | DecodeError::Invalid(_))
+    ));
+}
+
+#[test]
+fn trailing_bytes_are_rejected() {
+    let mut bytes = encode(&heartbeat("fleet", Role::Agent)).unwrap();
+    bytes.extend_from_slice(&[0, 0]);
+    assert_eq!(decode(&bytes, &Limits::default()), Err(DecodeError::TrailingBytes(2)));
+}
+
+#[test]
+fn a_huge_length_prefix_does_not_allocate() {
+    // A 1x1 frame whose byte vector then claims 2^62 bytes: must fail fast, not allocate.
+    let bytes = encode(&frame_envelope(1, 1, 3)).unwrap();
+    let at = bytes.windows(6).position(|w| w == [1, 1, 3, 0, 0, 0]).expect("width, height, rgb length");
+    let mut forged = bytes[..at + 2].to_vec();
+    forged.push(0xfd); // bincode varint marker: a u64 follows
+    forged.extend_from_slice(&(1u64 << 62).to_le_bytes());
+    forged.extend_from_slice(&bytes[at + 3..]);
+    let err = decode(&forged, &Limits::default()).unwrap_err();
+    assert!(matches!(err, DecodeError::Truncated | DecodeError::Oversized { .. } | DecodeError::Malformed(_)), "{err:?}");
+}
+
+#[test]
+fn frame_size_mismatch_is_invalid() {
+    assert!(matches!(encode(&frame_envelope(4, 4, 10)), Err(EncodeError::Invalid(_))));
+}
+
+#[test]
+fn bad_ids_are_invalid() {
+    assert!(matches!(encode(&heartbeat("fleet/../x", Role::Agent)), Err(EncodeError::Invalid(_))));
+    assert!(matches!(encode(&heartbeat("", Role::Agent)), Err(EncodeError::Invalid(_))));
+}
+
+#[test]
+fn non_finite_numbers_are_invalid() {
+    let env = Envelope::new(
+        "fleet",
+        NodeId { role: Role::Agent, id: "r0".into() },
+        1,
+        1,
+        Payload::Command(Command {
+            robot: "r0".into(),
+            tick: 0,
+            action: EeAction { delta_position: [f32::NAN, 0.0, 0.0], ..EeAction::HOLD_OPEN },
+            mode: ControlMode::Policy,
+        }),
+    );
+    assert!(matches!(encode(&env), Err(EncodeError::Invalid(_))));
+}
+
+#[test]
+fn role_must_match_key() {
+    let bytes = encode(&heartbeat("fleet", Role::Observer)).unwrap();
+    let intent_key = keys::key("fleet", Topic::AgentIntent, "r0").unwrap();
+    let err = codec::decode_on_key(intent_key.as_str(), &bytes, &Limits::default()).unwrap_err();
+    assert!(matches!(err, DecodeError::Invalid(m) if m.contains("only a agent")));
+    let other_fleet = keys::key("other", Topic::Health(Role::Observer), "n1").unwrap();
+    assert!(codec::decode_on_key(other_fleet.as_str(), &bytes, &Limits::default()).is_err());
+    let own = keys::key("fleet", Topic::Health(Role::Observer), "n1").unwrap();
+    let (info, env) = codec::decode_on_key(own.as_str(), &bytes, &Limits::default()).unwrap();
+    assert_eq!(info.subject, "n1");
+    assert_eq!(env.sender.role, Role::Observer);
+}
+
+#[test]
+fn attention_summary_rejects_bad_shapes() {
+    let w = vec![1.0; 64];
+    assert!(matches!(
+        AttentionSummary::from_weights("r", 0, &w[..63], 8, 8, 4, 4, 3, vec![], vec![]),
+        Err(SummaryError::ShapeMismatch { .. })
+    ));
+    assert!(matches!(
+        AttentionSummary::from_weights("r", 0, &w, 8, 8, 3, 4, 3, vec![], vec![]),
+        Err(SummaryError::BadGrid { .. })
+    ));
+    let mut bad = w.clone();
+    bad[5] = -1.0;
+    assert!(matches!(
+        AttentionSummary::from_weights("r", 0, &bad, 8, 8, 4, 4, 3, vec![], vec![]),
+        Err(SummaryError::BadWeight { index: 5, .. })
+    ));
+}

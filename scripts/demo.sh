@@ -1,0 +1,9 @@
+#!/usr/bin/env bash
+# Runs the demo on a fresh machine: bootstrap, build (release), run.
+# Extra arguments go to `vlaguard demo` (see `vlaguard demo --help`).
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+bash scripts/bootstrap.sh
+export OMP_WAIT_POLICY=PASSIVE
+cargo build --release --locked --bin vlaguard
+exec target/release/vlaguard demo "$@"

@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# Runs the whole test suite on a fresh machine: bootstrap, build, test.
+# Prints how long the build and the tests took.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+bash scripts/bootstrap.sh
+export OMP_WAIT_POLICY=PASSIVE
+t0=$(date +%s)
+cargo build --workspace --all-targets --locked
+t1=$(date +%s)
+echo "[test] build took $((t1 - t0)) s"
+cargo test --workspace --locked
+t2=$(date +%s)
+echo "[test] tests took $((t2 - t1)) s (build + tests: $((t2 - t0)) s)"

@@ -1,0 +1,2 @@
+//! Integration tests for VLAGuard Mesh live in `tests/`; each spawns its own
+//! Zenoh mesh on loopback (free ports, multicast scouting off).
