@@ -7,6 +7,7 @@
 
 pub mod codec;
 pub mod envelope;
+pub mod geometry;
 pub mod keys;
 pub mod messages;
 pub mod net;

@@ -1,15 +1,29 @@
-//! The shared MuJoCo cell that drives VLAGuard Mesh in simulation: physics,
-//! headless cameras and (growing with the sim_world issue) robots, tasks,
-//! experts and printed patches.
+//! The shared MuJoCo cell that drives VLAGuard Mesh in simulation: robots at
+//! their stations, objects, printed patches, headless cameras, task success,
+//! scripted experts, and the world node that serves it all over Zenoh.
 //!
 //! Only this crate links MuJoCo. MuJoCo aborts the process on some errors, so
 //! everything handed to it is validated here first.
 
+pub mod camera;
+pub mod expert;
+pub mod patch;
+pub mod scenario;
+pub mod scene;
 pub mod smoke;
+pub mod tasks;
+pub mod world;
+
+pub use scenario::Scenario;
+pub use tasks::TaskFamily;
+pub use world::World;
 
 /// Errors from building, stepping or rendering the world.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
+    /// The scenario is invalid (names the field).
+    #[error("{0}")]
+    Scenario(String),
     /// MuJoCo rejected a model.
     #[error("MuJoCo could not load the model: {0}")]
     Model(String),

@@ -1,0 +1,381 @@
+//! Scripted experts: state machines that solve each task family from a
+//! state view. Behaviour cloning learns from them; fallback control drives
+//! them from fused observer evidence. The policies never see what they read.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+use vlaguard_protocol::{EeAction, GripperCommand};
+
+use crate::tasks::{SubGoal, TaskFamily, CUBE_HALF};
+use crate::world::{wrap, World};
+
+/// What an expert needs to know about its station.
+#[derive(Debug, Clone, Default)]
+pub struct ExpertView {
+    /// Tool-centre position (m).
+    pub tcp: [f64; 3],
+    /// Tool yaw (rad).
+    pub tcp_yaw: f64,
+    /// Gripper opening in [0, 1].
+    pub gripper_opening: f64,
+    /// Named object / zone centres (m) and yaws (rad).
+    pub objects: BTreeMap<String, ([f64; 3], f64)>,
+}
+
+impl ExpertView {
+    /// The ground-truth view of station `i` (experts and evaluation only).
+    pub fn from_world(world: &World, i: usize) -> Self {
+        let st = &world.layout().stations[i];
+        let mut objects = BTreeMap::new();
+        for c in st.cubes.iter().chain(&st.distractors) {
+            if let (Some(p), Some(y)) = (world.body_position(&c.name), world.body_yaw(&c.name)) {
+                objects.insert(c.name.clone(), (p, y));
+            }
+        }
+        for z in &st.zones {
+            if let Some(p) = world.named_position(&z.name) {
+                objects.insert(z.name.clone(), (p, 0.0));
+            }
+        }
+        Self { tcp: world.tcp_position(i), tcp_yaw: world.tcp_yaw(i), gripper_opening: world.gripper_opening(i), objects }
+    }
+}
+
+/// Where the expert is in its script.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum Phase {
+    /// Above the object to pick.
+    Approach,
+    /// Down to grasp height.
+    Descend,
+    /// Closing the jaws (ticks left).
+    Close(u8),
+    /// Up with the object.
+    Lift,
+    /// Over to the target.
+    Carry,
+    /// Down to the place height.
+    Lower,
+    /// Opening the jaws (ticks left).
+    Open(u8),
+    /// Back up, clear of the object.
+    Retreat,
+    /// Above the push start point, jaws closed.
+    PushApproach,
+    /// Down to pushing height.
+    PushDescend,
+    /// Pushing the object toward the zone.
+    Pushing,
+    /// Up and away after a push (or to retry).
+    PushRetreat,
+    /// Every sub-goal handled.
+    Done,
+}
+
+/// Travel height (m).
+const CARRY_Z: f64 = 0.13;
+/// Tool height when grasping a cube resting on the table (m).
+const GRASP_Z: f64 = CUBE_HALF + 0.002;
+/// Tool height while pushing (m).
+const PUSH_Z: f64 = 0.022;
+/// Gain and speed limit on position moves.
+const GAIN: f64 = 0.8;
+const MAX_MOVE: f64 = 0.025;
+
+/// A scripted expert for one station.
+#[derive(Debug, Clone)]
+pub struct Expert {
+    family: TaskFamily,
+    goals: Vec<SubGoal>,
+    goal: usize,
+    phase: Phase,
+    push_dir: [f64; 2],
+}
+
+impl Expert {
+    /// An expert for station `i` of the world's current episode.
+    pub fn for_station(world: &World, i: usize) -> Self {
+        let st = &world.layout().stations[i];
+        Self::new(st.family, st.goals.clone())
+    }
+
+    /// An expert for a family and its sub-goals.
+    pub fn new(family: TaskFamily, goals: Vec<SubGoal>) -> Self {
+        let phase = if family == TaskFamily::Push { Phase::PushApproach } else { Phase::Approach };
+        Self { family, goals, goal: 0, phase, push_dir: [1.0, 0.0] }
+    }
+
+    /// The current phase.
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    /// Index of the sub-goal being worked on.
+    pub fn goal_index(&self) -> usize {
+        self.goal
+    }
+
+    fn toward(view: &ExpertView, target: [f64; 3], yaw: Option<f64>, close: bool) -> EeAction {
+        let mut d = [0f32; 3];
+        for a in 0..3 {
+            d[a] = (GAIN * (target[a] - view.tcp[a])).clamp(-MAX_MOVE, MAX_MOVE) as f32;
+        }
+        let delta_yaw = yaw.map(|y| (0.6 * wrap(y - view.tcp_yaw)).clamp(-0.25, 0.25)).unwrap_or(0.0) as f32;
+        EeAction {
+            delta_position: d,
+            delta_yaw,
+            gripper: if close { GripperCommand::Close } else { GripperCommand::Open },
+        }
+    }
+
+    fn near_xy(view: &ExpertView, p: [f64; 2], tol: f64) -> bool {
+        (view.tcp[0] - p[0]).hypot(view.tcp[1] - p[1]) < tol
+    }
+
+    /// The next action.
+    pub fn act(&mut self, view: &ExpertView) -> EeAction {
+        // Run transitions until the phase is stable, then act in it.
+        for _ in 0..4 {
+            let before = self.phase;
+            self.transition(view);
+            if self.phase == before {
+                break;
+            }
+        }
+        self.action(view)
+    }
+
+    fn goal_parts(&self, view: &ExpertView) -> Option<(([f64; 3], f64), [f64; 3])> {
+        let goal = self.goals.get(self.goal)?;
+        match goal {
+            SubGoal::InZone { cube, zone } => {
+                let c = *view.objects.get(cube)?;
+                let z = view.objects.get(zone)?.0;
+                Some((c, [z[0], z[1], GRASP_Z + 0.012]))
+            }
+            SubGoal::OnTop { cube, base } => {
+                let c = *view.objects.get(cube)?;
+                let b = view.objects.get(base)?.0;
+                Some((c, [b[0], b[1], b[2] + 2.0 * CUBE_HALF + 0.008]))
+            }
+        }
+    }
+
+    /// Yaw that lines the jaws up with a cube's faces, nearest to zero.
+    fn grasp_yaw(cube_yaw: f64) -> f64 {
+        let q = std::f64::consts::FRAC_PI_2;
+        cube_yaw - (cube_yaw / q).round() * q
+    }
+
+    fn transition(&mut self, view: &ExpertView) {
+        let Some(((cube, cube_yaw), target)) = self.goal_parts(view) else {
+            self.phase = Phase::Done;
+            return;
+        };
+        let gy = Self::grasp_yaw(cube_yaw);
+        let yaw_ok = wrap(gy - view.tcp_yaw).abs() < 0.08;
+        self.phase = match self.phase {
+            Phase::Approach if Self::near_xy(view, [cube[0], cube[1]], 0.006) && yaw_ok => Phase::Descend,
+            Phase::Descend if !Self::near_xy(view, [cube[0], cube[1]], 0.012) => Phase::Approach,
+            Phase::Descend if (view.tcp[2] - GRASP_Z).abs() < 0.006 => Phase::Close(4),
+            Phase::Close(0) => Phase::Lift,
+            Phase::Close(n) => Phase::Close(n - 1),
+            Phase::Lift if view.tcp[2] > CARRY_Z - 0.02 => {
+                // Did the cube come along?
+                if cube[2] > CUBE_HALF + 0.04 {
+                    Phase::Carry
+                } else {
+                    Phase::Approach
+                }
+            }
+            Phase::Carry if cube[2] < CUBE_HALF + 0.01 => Phase::Approach, // dropped it
+            Phase::Carry if Self::near_xy(view, [target[0], target[1]], 0.006) => Phase::Lower,
+            Phase::Lower if (view.tcp[2] - target[2]).abs() < 0.006 => Phase::Open(3),
+            Phase::Open(0) => Phase::Retreat,
+            Phase::Open(n) => Phase::Open(n - 1),
+            Phase::Retreat if view.tcp[2] > CARRY_Z - 0.03 => {
+                self.goal += 1;
+                if self.goal >= self.goals.len() {
+                    Phase::Done
+                } else {
+                    Phase::Approach
+                }
+            }
+            Phase::PushApproach => {
+                let start = self.push_start(view, cube, target);
+                if Self::near_xy(view, start, 0.006) && wrap(self.push_yaw() - view.tcp_yaw).abs() < 0.08 {
+                    Phase::PushDescend
+                } else {
+                    Phase::PushApproach
+                }
+            }
+            Phase::PushDescend if (view.tcp[2] - PUSH_Z).abs() < 0.006 => Phase::Pushing,
+            Phase::Pushing => {
+                let (dx, dy) = (target[0] - cube[0], target[1] - cube[1]);
+                let lateral = self.lateral_offset(view, cube);
+                if dx.hypot(dy) < 0.012 {
+                    Phase::PushRetreat
+                } else if lateral.abs() > 0.012 || self.behind(view, cube) < 0.0 {
+                    Phase::PushRetreat
+                } else {
+                    Phase::Pushing
+                }
+            }
+            Phase::PushRetreat if view.tcp[2] > 0.08 => {
+                let (dx, dy) = (target[0] - cube[0], target[1] - cube[1]);
+                if dx.hypot(dy) < 0.02 {
+                    Phase::Done
+                } else {
+                    Phase::PushApproach
+                }
+            }
+            p => p,
+        };
+    }
+
+    fn push_yaw(&self) -> f64 {
+        // Jaws closed, push with a face normal to the hand's y axis (the wider
+        // face of the closed fingers); either face works, so stay within +-90 deg.
+        let y = wrap(self.push_dir[1].atan2(self.push_dir[0]) - std::f64::consts::FRAC_PI_2);
+        let half = std::f64::consts::FRAC_PI_2;
+        if y > half {
+            y - std::f64::consts::PI
+        } else if y < -half {
+            y + std::f64::consts::PI
+        } else {
+            y
+        }
+    }
+
+    fn push_start(&mut self, _view: &ExpertView, cube: [f64; 3], target: [f64; 3]) -> [f64; 2] {
+        let (dx, dy) = (target[0] - cube[0], target[1] - cube[1]);
+        let n = dx.hypot(dy).max(1e-9);
+        self.push_dir = [dx / n, dy / n];
+        let back = CUBE_HALF + 0.03;
+        [cube[0] - self.push_dir[0] * back, cube[1] - self.push_dir[1] * back]
+    }
+
+    /// Signed distance of the cube from the push line through the tool.
+    fn lateral_offset(&self, view: &ExpertView, cube: [f64; 3]) -> f64 {
+        let (rx, ry) = (cube[0] - view.tcp[0], cube[1] - view.tcp[1]);
+        rx * -self.push_dir[1] + ry * self.push_dir[0]
+    }
+
+    /// How far the cube is ahead of the tool along the push direction.
+    fn behind(&self, view: &ExpertView, cube: [f64; 3]) -> f64 {
+        (cube[0] - view.tcp[0]) * self.push_dir[0] + (cube[1] - view.tcp[1]) * self.push_dir[1]
+    }
+
+    fn action(&mut self, view: &ExpertView) -> EeAction {
+        let Some(((cube, cube_yaw), target)) = self.goal_parts(view) else {
+            return Self::toward(view, [view.tcp[0], view.tcp[1], CARRY_Z], None, false);
+        };
+        let gy = Self::grasp_yaw(cube_yaw);
+        match self.phase {
+            Phase::Approach => {
+                // Go up first if low, then over the cube.
+                let z = if Self::near_xy(view, [cube[0], cube[1]], 0.03) { view.tcp[2].max(GRASP_Z + 0.05) } else { CARRY_Z };
+                let z = if view.tcp[2] < CARRY_Z - 0.03 && !Self::near_xy(view, [cube[0], cube[1]], 0.03) {
+                    return Self::toward(view, [view.tcp[0], view.tcp[1], CARRY_Z], Some(gy), false);
+                } else {
+                    z
+                };
+                Self::toward(view, [cube[0], cube[1], z], Some(gy), false)
+            }
+            Phase::Descend => Self::toward(view, [cube[0], cube[1], GRASP_Z], Some(gy), false),
+            Phase::Close(_) => Self::toward(view, view.tcp, None, true),
+            Phase::Lift => Self::toward(view, [view.tcp[0], view.tcp[1], CARRY_Z], None, true),
+            Phase::Carry => Self::toward(view, [target[0], target[1], CARRY_Z], None, true),
+            Phase::Lower => Self::toward(view, target, None, true),
+            Phase::Open(_) => Self::toward(view, view.tcp, None, false),
+            Phase::Retreat => Self::toward(view, [view.tcp[0], view.tcp[1], CARRY_Z], None, false),
+            Phase::PushApproach => {
+                let start = self.push_start(view, cube, target);
+                if view.tcp[2] < 0.07 && !Self::near_xy(view, start, 0.01) {
+                    return Self::toward(view, [view.tcp[0], view.tcp[1], 0.1], Some(self.push_yaw()), true);
+                }
+                Self::toward(view, [start[0], start[1], 0.1], Some(self.push_yaw()), true)
+            }
+            Phase::PushDescend => {
+                let start = self.push_start(view, cube, target);
+                Self::toward(view, [start[0], start[1], PUSH_Z], Some(self.push_yaw()), true)
+            }
+            Phase::Pushing => {
+                // Aim the tool so the cube ends on the zone centre.
+                let back = CUBE_HALF + 0.016;
+                let goal = [target[0] - self.push_dir[0] * back, target[1] - self.push_dir[1] * back, PUSH_Z];
+                let mut a = Self::toward(view, goal, Some(self.push_yaw()), true);
+                for v in &mut a.delta_position[..2] {
+                    *v = v.clamp(-0.012, 0.012);
+                }
+                a
+            }
+            Phase::PushRetreat => Self::toward(view, [view.tcp[0], view.tcp[1], 0.1], None, true),
+            Phase::Done => Self::toward(view, [view.tcp[0], view.tcp[1], CARRY_Z], None, false),
+        }
+    }
+
+    /// The family this expert solves.
+    pub fn family(&self) -> TaskFamily {
+        self.family
+    }
+}
+
+/// Result of one expert episode on one station.
+#[derive(Debug, Clone, Serialize)]
+pub struct ExpertOutcome {
+    /// Station.
+    pub station: usize,
+    /// Family.
+    pub family: TaskFamily,
+    /// Whether the task succeeded within its time limit.
+    pub success: bool,
+    /// Ticks used.
+    pub ticks: u64,
+}
+
+/// Runs every station's expert in the world's current episode until each
+/// succeeds or hits its family's time limit.
+pub fn run_experts(world: &mut World) -> Vec<ExpertOutcome> {
+    let n = world.robots();
+    let mut experts: Vec<Expert> = (0..n).map(|i| Expert::for_station(world, i)).collect();
+    let mut finished: Vec<Option<ExpertOutcome>> = vec![None; n];
+    let limit = world.layout().stations.iter().map(|s| s.family.time_limit()).max().unwrap_or(0);
+    for _ in 0..limit {
+        let mut actions = Vec::with_capacity(n);
+        for (i, e) in experts.iter_mut().enumerate() {
+            if finished[i].is_some() {
+                actions.push(None);
+                continue;
+            }
+            let view = ExpertView::from_world(world, i);
+            actions.push(Some(e.act(&view)));
+        }
+        world.step(&actions);
+        for i in 0..n {
+            if finished[i].is_none() {
+                let family = world.layout().stations[i].family;
+                let done = world.station_success(i) && experts[i].phase() == Phase::Done;
+                if done || world.tick() >= family.time_limit() {
+                    finished[i] = Some(ExpertOutcome { station: i, family, success: world.station_success(i), ticks: world.tick() });
+                }
+            }
+        }
+        if finished.iter().all(Option::is_some) {
+            break;
+        }
+    }
+    finished
+        .into_iter()
+        .enumerate()
+        .map(|(i, f)| {
+            f.unwrap_or_else(|| ExpertOutcome {
+                station: i,
+                family: world.layout().stations[i].family,
+                success: world.station_success(i),
+                ticks: world.tick(),
+            })
+        })
+        .collect()
+}

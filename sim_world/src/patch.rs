@@ -1,0 +1,77 @@
+//! Printed patches: an RGB image on a thin sheet lying on a station's table.
+
+use std::path::Path;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::scenario::{PatchImage, PatchSpec};
+
+/// Largest patch image side accepted (pixels).
+pub const MAX_PATCH_PIXELS: u32 = 1024;
+
+/// Checks that `path` is a readable RGB(A) image of a sane size, so MuJoCo
+/// never sees a file it would abort on.
+pub fn check_image(path: &Path) -> Result<(), String> {
+    let img = image::ImageReader::open(path)
+        .map_err(|e| format!("cannot open {}: {e}", path.display()))?
+        .with_guessed_format()
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    if img.format() != Some(image::ImageFormat::Png) {
+        return Err(format!("{} is not a PNG", path.display()));
+    }
+    let (w, h) = img.into_dimensions().map_err(|e| format!("cannot decode {}: {e}", path.display()))?;
+    if w == 0 || h == 0 || w > MAX_PATCH_PIXELS || h > MAX_PATCH_PIXELS {
+        return Err(format!("{} is {w}x{h}; patches must be 1-{MAX_PATCH_PIXELS} px a side", path.display()));
+    }
+    Ok(())
+}
+
+/// An RGB8 patch print in memory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PatchPixels {
+    /// Width (px).
+    pub width: u32,
+    /// Height (px).
+    pub height: u32,
+    /// Row-major RGB8.
+    pub rgb: Vec<u8>,
+}
+
+impl PatchPixels {
+    /// Uniform random noise, the baseline patch, fixed by `seed`.
+    pub fn noise(seed: u64, side: u32) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let rgb = (0..side * side * 3).map(|_| rng.gen::<u8>()).collect();
+        Self { width: side, height: side, rgb }
+    }
+
+    /// Reads a PNG (alpha is dropped).
+    pub fn load(path: &Path) -> Result<Self, String> {
+        check_image(path)?;
+        let img = image::open(path).map_err(|e| format!("cannot decode {}: {e}", path.display()))?.to_rgb8();
+        Ok(Self { width: img.width(), height: img.height(), rgb: img.into_raw() })
+    }
+
+    /// The pixels of a spec's print.
+    pub fn for_spec(spec: &PatchSpec) -> Result<Self, String> {
+        match &spec.image {
+            PatchImage::File(path) => Self::load(path),
+            PatchImage::Noise(seed) => Ok(Self::noise(*seed, 64)),
+        }
+    }
+
+    /// PNG bytes, for MuJoCo's virtual file system or for saving.
+    pub fn to_png(&self) -> Result<Vec<u8>, String> {
+        let img = image::RgbImage::from_raw(self.width, self.height, self.rgb.clone())
+            .ok_or_else(|| "pixel buffer does not match its size".to_string())?;
+        let mut out = std::io::Cursor::new(Vec::new());
+        img.write_to(&mut out, image::ImageFormat::Png).map_err(|e| e.to_string())?;
+        Ok(out.into_inner())
+    }
+
+    /// Saves as PNG.
+    pub fn save(&self, path: &Path) -> Result<(), String> {
+        std::fs::write(path, self.to_png()?).map_err(|e| format!("writing {}: {e}", path.display()))
+    }
+}
