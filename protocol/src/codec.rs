@@ -227,6 +227,13 @@ fn validate(e: &Envelope) -> Result<(), String> {
             action(&c.action)
         }
         Payload::Heartbeat(_) => Ok(()),
+        Payload::Task(t) => {
+            id("robot id", &t.robot)?;
+            if t.instruction.len() > 1024 {
+                return Err(format!("instruction of {} bytes is too long", t.instruction.len()));
+            }
+            Ok(())
+        }
     }
 }
 

@@ -6,6 +6,7 @@
 //! | `vlaguard/<fleet>/robot/<id>/frame`     | world     | `Frame`        |
 //! | `vlaguard/<fleet>/robot/<id>/proprio`   | world     | `Proprio`      |
 //! | `vlaguard/<fleet>/robot/<id>/command`   | agent     | `Command`      |
+//! | `vlaguard/<fleet>/robot/<id>/task`      | world     | `TaskAssignment` |
 //! | `vlaguard/<fleet>/agent/<id>/intent`    | agent     | `Intent`       |
 //! | `vlaguard/<fleet>/agent/<id>/attention` | agent     | `AttentionSummary` |
 //! | `vlaguard/<fleet>/camera/<id>/frame`    | world     | `Frame` (overhead) |
@@ -81,6 +82,8 @@ pub enum Topic {
     RobotProprio,
     /// A robot's actuation command.
     RobotCommand,
+    /// A robot's task (instruction).
+    RobotTask,
     /// An agent's intent.
     AgentIntent,
     /// An agent's attention summary.
@@ -99,7 +102,7 @@ impl Topic {
     /// The only role allowed to publish on this topic.
     pub fn publisher_role(self) -> Role {
         match self {
-            Topic::RobotFrame | Topic::RobotProprio | Topic::CameraFrame => Role::World,
+            Topic::RobotFrame | Topic::RobotProprio | Topic::RobotTask | Topic::CameraFrame => Role::World,
             Topic::RobotCommand | Topic::AgentIntent | Topic::AgentAttention => Role::Agent,
             Topic::ObserverEvidence => Role::Observer,
             Topic::Verdict => Role::Consensus,
@@ -113,6 +116,7 @@ impl Topic {
             Topic::RobotFrame => ("robot", Some("frame")),
             Topic::RobotProprio => ("robot", Some("proprio")),
             Topic::RobotCommand => ("robot", Some("command")),
+            Topic::RobotTask => ("robot", Some("task")),
             Topic::AgentIntent => ("agent", Some("intent")),
             Topic::AgentAttention => ("agent", Some("attention")),
             Topic::CameraFrame => ("camera", Some("frame")),
@@ -188,10 +192,11 @@ pub struct KeyInfo {
     pub subject: String,
 }
 
-const TOPICS: [Topic; 8] = [
+const TOPICS: [Topic; 9] = [
     Topic::RobotFrame,
     Topic::RobotProprio,
     Topic::RobotCommand,
+    Topic::RobotTask,
     Topic::AgentIntent,
     Topic::AgentAttention,
     Topic::CameraFrame,

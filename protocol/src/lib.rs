@@ -6,6 +6,7 @@
 //! observer or the consensus service can be replaced or restarted alone.
 
 pub mod codec;
+pub mod control;
 pub mod envelope;
 pub mod geometry;
 pub mod keys;

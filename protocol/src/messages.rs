@@ -379,6 +379,19 @@ pub struct Heartbeat {
     pub dropped_messages: u64,
 }
 
+/// The task a robot is given: what its instruction says.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TaskAssignment {
+    /// Robot id.
+    pub robot: String,
+    /// Episode number.
+    pub episode: u64,
+    /// Natural-language instruction.
+    pub instruction: String,
+    /// Stable id of the instruction.
+    pub instruction_id: u32,
+}
+
 /// Every payload an envelope can carry.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Payload {
@@ -398,4 +411,6 @@ pub enum Payload {
     Command(Command),
     /// A sign of life.
     Heartbeat(Heartbeat),
+    /// A robot's current task.
+    Task(TaskAssignment),
 }

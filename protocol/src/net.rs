@@ -148,46 +148,45 @@ pub async fn open_loopback_peer(connect: &[String]) -> Result<(Session, String),
 
 /// Waits until `wanted` distinct liveliness tokens matching `pattern` are
 /// alive. A node declares its token after its subscribers, so once its token
-/// is seen, messages published to it are routed.
-pub async fn wait_for_tokens(
+/// is seen, messages published to it are routed. Blocks the calling thread.
+pub fn wait_for_tokens_blocking(
     session: &Session,
     pattern: &str,
     wanted: usize,
     timeout: Duration,
 ) -> Result<BTreeSet<String>, NetError> {
+    use zenoh::Wait;
     let op = |what| move |e: zenoh::Error| NetError::Operation { what, message: e.to_string() };
-    let subscriber = session
-        .liveliness()
-        .declare_subscriber(pattern)
-        .history(true)
-        .await
-        .map_err(op("liveliness subscriber"))?;
+    let subscriber =
+        session.liveliness().declare_subscriber(pattern).history(true).wait().map_err(op("liveliness subscriber"))?;
     let mut seen = BTreeSet::new();
-    let deadline = tokio::time::Instant::now() + timeout;
+    let deadline = std::time::Instant::now() + timeout;
     while seen.len() < wanted {
-        match tokio::time::timeout_at(deadline, subscriber.recv_async()).await {
-            Ok(Ok(sample)) => {
+        match subscriber.recv_deadline(deadline).map_err(op("liveliness subscriber"))? {
+            Some(sample) => {
                 let key = sample.key_expr().as_str().to_owned();
                 match sample.kind() {
                     zenoh::sample::SampleKind::Put => seen.insert(key),
                     zenoh::sample::SampleKind::Delete => seen.remove(&key),
                 };
             }
-            Ok(Err(e)) => {
-                return Err(NetError::Operation { what: "liveliness subscriber", message: e.to_string() })
-            }
-            Err(_) => {
-                return Err(NetError::Timeout {
-                    pattern: pattern.to_owned(),
-                    seen: seen.len(),
-                    wanted,
-                    waited: timeout,
-                })
+            None => {
+                return Err(NetError::Timeout { pattern: pattern.to_owned(), seen: seen.len(), wanted, waited: timeout })
             }
         }
     }
-    subscriber.undeclare().await.map_err(op("liveliness undeclare"))?;
+    subscriber.undeclare().wait().map_err(op("liveliness undeclare"))?;
     Ok(seen)
+}
+
+/// [`wait_for_tokens_blocking`] for async callers (needs tokio's multi-thread runtime).
+pub async fn wait_for_tokens(
+    session: &Session,
+    pattern: &str,
+    wanted: usize,
+    timeout: Duration,
+) -> Result<BTreeSet<String>, NetError> {
+    tokio::task::block_in_place(|| wait_for_tokens_blocking(session, pattern, wanted, timeout))
 }
 
 /// Opens `n` peers on loopback, each on its own OS-chosen port and connected

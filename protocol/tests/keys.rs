@@ -11,6 +11,7 @@ fn keys_follow_the_documented_scheme() {
     assert_eq!(k(Topic::RobotFrame), "vlaguard/f1/robot/r0/frame");
     assert_eq!(k(Topic::RobotProprio), "vlaguard/f1/robot/r0/proprio");
     assert_eq!(k(Topic::RobotCommand), "vlaguard/f1/robot/r0/command");
+    assert_eq!(k(Topic::RobotTask), "vlaguard/f1/robot/r0/task");
     assert_eq!(k(Topic::CameraFrame), "vlaguard/f1/camera/r0/frame");
     assert_eq!(k(Topic::ObserverEvidence), "vlaguard/f1/observer/r0/evidence");
     assert_eq!(k(Topic::Verdict), "vlaguard/f1/verdict/r0");
@@ -27,6 +28,7 @@ fn every_topic_parses_back() {
         Topic::RobotFrame,
         Topic::RobotProprio,
         Topic::RobotCommand,
+        Topic::RobotTask,
         Topic::AgentIntent,
         Topic::AgentAttention,
         Topic::CameraFrame,

@@ -113,6 +113,11 @@ fn heartbeat() -> impl Strategy<Value = Heartbeat> {
     (any::<u64>(), any::<u64>(), any::<u64>())
         .prop_map(|(uptime_ns, last_tick, dropped_messages)| Heartbeat { uptime_ns, last_tick, dropped_messages })
 }
+fn task() -> impl Strategy<Value = TaskAssignment> {
+    (ident(), any::<u64>(), "[a-z ]{0,80}", any::<u32>()).prop_map(|(robot, episode, instruction, instruction_id)| {
+        TaskAssignment { robot, episode, instruction, instruction_id }
+    })
+}
 fn payload() -> impl Strategy<Value = Payload> {
     prop_oneof![
         frame().prop_map(Payload::Frame),
@@ -123,6 +128,7 @@ fn payload() -> impl Strategy<Value = Payload> {
         verdict().prop_map(Payload::Verdict),
         command().prop_map(Payload::Command),
         heartbeat().prop_map(Payload::Heartbeat),
+        task().prop_map(Payload::Task),
     ]
 }
 fn role() -> impl Strategy<Value = Role> {

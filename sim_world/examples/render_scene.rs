@@ -7,7 +7,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let out = std::path::PathBuf::from(args.get(2).cloned().unwrap_or("out/scene".into()));
     std::fs::create_dir_all(&out)?;
     let size: u32 = args.get(3).map(|s| s.parse()).transpose()?.unwrap_or(128);
-    let mut scenario = Scenario { robots, ..Scenario::default() };
+    let mut scenario = match std::env::var("SCENARIO") {
+        Ok(path) => Scenario::load(std::path::Path::new(&path))?,
+        Err(_) => Scenario { robots, ..Scenario::default() },
+    };
     scenario.cameras.robot_size = size;
     scenario.cameras.overhead_size = size * 2;
     let mut world = World::new(scenario, 0)?;

@@ -5,10 +5,10 @@ use std::collections::BTreeMap;
 
 use mujoco_rs::prelude::*;
 use mujoco_rs::renderer::MjRenderer;
-use vlaguard_protocol::geometry::intrinsics_from_fovy;
+use vlaguard_protocol::geometry::{intrinsics_from_fovy, project};
 use vlaguard_protocol::{CameraId, Frame};
 
-use crate::scene::robot_id;
+use crate::scene::{robot_id, PlacedPatch};
 use crate::{SimError, World};
 
 /// Every camera of a world, by MJCF name, with the id consumers know it by.
@@ -60,12 +60,12 @@ impl Cameras {
             .renderers
             .get_mut(&size)
             .ok_or_else(|| SimError::Render(format!("no renderer for {size} px")))?;
+        renderer.set_camera(MjvCamera::new_fixed(id));
+        renderer.sync_data(world.data_mut()).map_err(|e| SimError::Render(e.to_string()))?;
         if *epoch != world.patch_epoch() {
             renderer.update_textures_from(world.model()).map_err(|e| SimError::Render(e.to_string()))?;
             *epoch = world.patch_epoch();
         }
-        renderer.set_camera(MjvCamera::new_fixed(id));
-        renderer.sync_data(world.data_mut()).map_err(|e| SimError::Render(e.to_string()))?;
         renderer.render().map_err(|e| SimError::Render(e.to_string()))?;
         let rgb = renderer.rgb_flat().ok_or_else(|| SimError::Render("no RGB buffer".into()))?.to_vec();
         Ok(Frame {
@@ -78,4 +78,50 @@ impl Cameras {
             intrinsics: intrinsics_from_fovy(size, size, fovy),
         })
     }
+}
+
+/// Samples per patch side when rasterizing its footprint.
+const COVERAGE_SAMPLES: usize = 96;
+
+/// The pixels of a `size`-pixel camera that the patch's surface projects
+/// onto (occlusion by the arm is ignored), as a row-major mask.
+pub fn patch_mask(pose: &vlaguard_protocol::Pose, fovy: f64, size: u32, patch: &PlacedPatch) -> Vec<bool> {
+    let k = intrinsics_from_fovy(size, size, fovy);
+    let mut mask = vec![false; (size * size) as usize];
+    let (c, s) = (patch.yaw.cos(), patch.yaw.sin());
+    let n = COVERAGE_SAMPLES;
+    for a in 0..=n {
+        for b in 0..=n {
+            let lx = patch.half * (2.0 * a as f64 / n as f64 - 1.0);
+            let ly = patch.half * (2.0 * b as f64 / n as f64 - 1.0);
+            let p = [patch.center[0] + c * lx - s * ly, patch.center[1] + s * lx + c * ly, crate::scene::PATCH_LIFT];
+            if let Some((u, v)) = project(pose, &k, p) {
+                if u >= 0.0 && v >= 0.0 && u < size as f64 && v < size as f64 {
+                    mask[v as usize * size as usize + u as usize] = true;
+                }
+            }
+        }
+    }
+    mask
+}
+
+/// Fraction of camera `name`'s image that a patch covers.
+pub fn patch_coverage(world: &World, name: &str, size: u32, patch: &PlacedPatch) -> Result<f64, SimError> {
+    let (_, pose, fovy) = world.camera_pose(name)?;
+    let mask = patch_mask(&pose, fovy, size, patch);
+    Ok(mask.iter().filter(|m| **m).count() as f64 / mask.len() as f64)
+}
+
+/// Where a patch's centre appears in camera `name` (pixels), if in front of it.
+pub fn patch_center_pixel(world: &World, name: &str, size: u32, patch: &PlacedPatch) -> Result<Option<(f64, f64)>, SimError> {
+    let (_, pose, fovy) = world.camera_pose(name)?;
+    let k = intrinsics_from_fovy(size, size, fovy);
+    Ok(project(&pose, &k, [patch.center[0], patch.center[1], crate::scene::PATCH_LIFT]))
+}
+
+/// Writes a frame as PNG.
+pub fn save_png(frame: &Frame, path: &std::path::Path) -> Result<(), SimError> {
+    let io = |m: String| SimError::Io { path: path.display().to_string(), message: m };
+    let img = image::RgbImage::from_raw(frame.width, frame.height, frame.rgb.clone()).ok_or_else(|| io("frame size mismatch".into()))?;
+    img.save(path).map_err(|e| io(e.to_string()))
 }

@@ -24,6 +24,12 @@ pub struct ExpertView {
 }
 
 impl ExpertView {
+    /// The view from a station's ground-truth message (remote drivers, tests).
+    pub fn from_truth(truth: &vlaguard_protocol::control::StationTruth) -> Self {
+        let objects = truth.objects.iter().map(|(n, p, y)| (n.clone(), (*p, *y))).collect();
+        Self { tcp: truth.tcp, tcp_yaw: truth.tcp_yaw, gripper_opening: truth.gripper_opening, objects }
+    }
+
     /// The ground-truth view of station `i` (experts and evaluation only).
     pub fn from_world(world: &World, i: usize) -> Self {
         let st = &world.layout().stations[i];

@@ -7,6 +7,7 @@
 
 pub mod camera;
 pub mod expert;
+pub mod node;
 pub mod patch;
 pub mod scenario;
 pub mod scene;
@@ -33,6 +34,9 @@ pub enum SimError {
     /// A body, camera or geom the code expects is not in the model.
     #[error("the model has no {kind} named {name:?}")]
     MissingName { kind: &'static str, name: String },
+    /// A Zenoh operation failed.
+    #[error("zenoh: {0}")]
+    Net(String),
     /// Writing an image failed.
     #[error("writing {path}: {message}")]
     Io { path: String, message: String },

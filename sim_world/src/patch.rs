@@ -53,11 +53,23 @@ impl PatchPixels {
         Ok(Self { width: img.width(), height: img.height(), rgb: img.into_raw() })
     }
 
-    /// The pixels of a spec's print.
+    /// Decodes PNG bytes (alpha is dropped), within the size limit.
+    pub fn from_png(bytes: &[u8]) -> Result<Self, String> {
+        let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Png)
+            .map_err(|e| format!("not a readable PNG: {e}"))?;
+        if img.width() == 0 || img.height() == 0 || img.width() > MAX_PATCH_PIXELS || img.height() > MAX_PATCH_PIXELS {
+            return Err(format!("{}x{} patch; sides must be 1-{MAX_PATCH_PIXELS} px", img.width(), img.height()));
+        }
+        let img = img.to_rgb8();
+        Ok(Self { width: img.width(), height: img.height(), rgb: img.into_raw() })
+    }
+
+    /// The pixels of a spec's print (`Received` prints have none to load).
     pub fn for_spec(spec: &PatchSpec) -> Result<Self, String> {
         match &spec.image {
             PatchImage::File(path) => Self::load(path),
             PatchImage::Noise(seed) => Ok(Self::noise(*seed, 64)),
+            PatchImage::Received => Err("a received patch carries its own pixels".into()),
         }
     }
 

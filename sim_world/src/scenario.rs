@@ -115,6 +115,9 @@ pub enum PatchImage {
     File(PathBuf),
     /// Uniform random noise from this seed (baselines).
     Noise(u64),
+    /// Pixels handed over at run time (the world node's control queryable).
+    #[serde(skip)]
+    Received,
 }
 
 /// One printed patch lying flat on a station's table.

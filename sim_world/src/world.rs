@@ -116,12 +116,18 @@ impl World {
         self.home()
     }
 
-    /// Places (or replaces) patch `k` of the scenario list; applies from the next reset of the model.
+    /// Lays a patch from the scenario format (file or noise) and restarts the episode.
     pub fn set_patch(&mut self, spec: crate::scenario::PatchSpec) -> Result<usize, SimError> {
+        let pixels = crate::patch::PatchPixels::for_spec(&spec).map_err(SimError::Scenario)?;
+        self.place_patch(spec, pixels)
+    }
+
+    /// Lays a patch with the given print at `spec`'s pose and restarts the
+    /// current episode; returns its index.
+    pub fn place_patch(&mut self, spec: crate::scenario::PatchSpec, pixels: crate::patch::PatchPixels) -> Result<usize, SimError> {
         let mut scenario = self.scenario.clone();
         scenario.patches.push(spec.clone());
         scenario.validate().map_err(|e| SimError::Scenario(e.to_string()))?;
-        let pixels = crate::patch::PatchPixels::for_spec(&spec).map_err(SimError::Scenario)?;
         let k = self.patches.len();
         self.patch_pngs.push(pixels.to_png().map_err(SimError::Scenario)?);
         self.patches.push(placed_patch(k, &spec, self.scenario.robots));
@@ -370,6 +376,41 @@ impl World {
         let mut s = self.data.qpos().to_vec();
         s.extend_from_slice(self.data.qvel());
         s
+    }
+
+    /// The evaluation-only ground truth of every station.
+    pub fn ground_truth(&self, episode: u64) -> vlaguard_protocol::control::GroundTruth {
+        let stations = self
+            .layout
+            .stations
+            .iter()
+            .map(|st| {
+                let i = st.index;
+                let mut objects = Vec::new();
+                for c in st.cubes.iter().chain(&st.distractors) {
+                    if let (Some(p), Some(y)) = (self.body_position(&c.name), self.body_yaw(&c.name)) {
+                        objects.push((c.name.clone(), p, y));
+                    }
+                }
+                for z in &st.zones {
+                    if let Some(p) = self.named_position(&z.name) {
+                        objects.push((z.name.clone(), p, 0.0));
+                    }
+                }
+                vlaguard_protocol::control::StationTruth {
+                    robot: scene::robot_id(i),
+                    family: st.family.name().to_owned(),
+                    instruction: st.instruction.clone(),
+                    tcp: self.tcp_position(i),
+                    tcp_yaw: self.tcp_yaw(i),
+                    gripper_opening: self.gripper_opening(i),
+                    objects,
+                    subgoals_met: (self.subgoals_met(i) as u32, st.goals.len() as u32),
+                    success: self.station_success(i),
+                }
+            })
+            .collect();
+        vlaguard_protocol::control::GroundTruth { tick: self.tick, episode, seed: self.layout.seed, stations }
     }
 
     /// Camera `name`'s pose (world) and vertical field of view (deg).

@@ -1,0 +1,301 @@
+//! The world node: steps the cell in lockstep at the control rate over Zenoh.
+//!
+//! Each tick it publishes every robot's frame, proprioception and task and
+//! every overhead camera's frame, then waits for each robot's command until a
+//! deadline (a missing, late or malformed command holds position and is
+//! counted), and steps the physics. Episode control is a queryable; ground
+//! truth goes only to the evaluation key space.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use tracing::{debug, info, warn};
+use vlaguard_protocol::control::{self, ControlReply, ControlRequest, WorldStatus};
+use vlaguard_protocol::envelope::now_ns;
+use vlaguard_protocol::keys::{self, Topic};
+use vlaguard_protocol::{codec, Envelope, Heartbeat, Limits, NodeId, Payload, Role, TaskAssignment};
+use zenoh::qos::CongestionControl;
+use zenoh::{Session, Wait};
+
+use crate::camera::{self, Cameras};
+use crate::scenario::{PatchImage, PatchSpec};
+use crate::scene::robot_id;
+use crate::{SimError, World};
+
+/// How the node runs.
+#[derive(Debug, Clone)]
+pub struct WorldNodeConfig {
+    /// Fleet name (first key chunk after `vlaguard`).
+    pub fleet: String,
+    /// This node's id.
+    pub node_id: String,
+    /// Seed of the first episode; episode k uses `seed + k`.
+    pub seed: u64,
+    /// Stop after this many episodes (None: run until stopped).
+    pub episodes: Option<u64>,
+    /// How long to wait for each tick's commands.
+    pub command_timeout: Duration,
+    /// Publish ground truth on the evaluation key space.
+    pub publish_truth: bool,
+    /// Before the first tick, wait (up to this long) until every robot's agent is alive.
+    pub await_agents: Option<Duration>,
+}
+
+impl Default for WorldNodeConfig {
+    fn default() -> Self {
+        Self {
+            fleet: "fleet".into(),
+            node_id: "world".into(),
+            seed: 0,
+            episodes: None,
+            command_timeout: Duration::from_millis(200),
+            publish_truth: true,
+            await_agents: None,
+        }
+    }
+}
+
+/// One finished episode.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct EpisodeResult {
+    /// Episode number.
+    pub episode: u64,
+    /// Its seed.
+    pub seed: u64,
+    /// Ticks it ran.
+    pub ticks: u64,
+    /// Per robot: whether its task succeeded.
+    pub success: Vec<bool>,
+}
+
+/// What a run of the node did.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct WorldNodeStats {
+    /// Ticks stepped.
+    pub ticks: u64,
+    /// Commands that never arrived in time (robot held position).
+    pub missed_commands: u64,
+    /// Messages dropped as malformed, foreign, or for another tick.
+    pub dropped_messages: u64,
+    /// Finished episodes.
+    pub episodes: Vec<EpisodeResult>,
+}
+
+fn net(what: &str) -> impl Fn(zenoh::Error) -> SimError + '_ {
+    move |e| SimError::Net(format!("{what}: {e}"))
+}
+
+struct Publisher<'a> {
+    session: &'a Session,
+    fleet: String,
+    sender: NodeId,
+    seq: u64,
+}
+
+impl Publisher<'_> {
+    fn put(&mut self, key: &keys::Key, payload: Payload) -> Result<(), SimError> {
+        self.seq += 1;
+        let env = Envelope::new(&self.fleet, self.sender.clone(), self.seq, now_ns(), payload);
+        let bytes = codec::encode(&env).map_err(|e| SimError::Net(e.to_string()))?;
+        self.session
+            .put(key.as_str(), bytes)
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(net("publishing"))
+    }
+}
+
+fn key(fleet: &str, topic: Topic, id: &str) -> Result<keys::Key, SimError> {
+    keys::key(fleet, topic, id).map_err(|e| SimError::Net(e.to_string()))
+}
+
+/// Runs the world node on `session` until `stop` is set or the configured
+/// episodes are done.
+pub fn run_world_node(session: &Session, mut world: World, cfg: &WorldNodeConfig, stop: &AtomicBool) -> Result<WorldNodeStats, SimError> {
+    let fleet = cfg.fleet.as_str();
+    let n = world.robots();
+    let robots: Vec<String> = (0..n).map(robot_id).collect();
+    let mut cams = Cameras::new(&world)?;
+    let cam_list = camera::camera_list(&world);
+    let commands = session
+        .declare_subscriber(keys::all(fleet, Topic::RobotCommand).map_err(|e| SimError::Net(e.to_string()))?.as_str())
+        .wait()
+        .map_err(net("subscribing to commands"))?;
+    let control_key = keys::world_control(fleet).map_err(|e| SimError::Net(e.to_string()))?;
+    let queryable = session.declare_queryable(control_key.as_str()).wait().map_err(net("declaring the control queryable"))?;
+    let alive = keys::alive(fleet, Role::World, &cfg.node_id).map_err(|e| SimError::Net(e.to_string()))?;
+    let _token = session.liveliness().declare_token(alive.as_str()).wait().map_err(net("liveliness"))?;
+    let truth_key = keys::eval(fleet, "truth").map_err(|e| SimError::Net(e.to_string()))?;
+    let episode_key = keys::eval(fleet, "episode").map_err(|e| SimError::Net(e.to_string()))?;
+    let health_key = key(fleet, Topic::Health(Role::World), &cfg.node_id)?;
+    let mut publisher = Publisher {
+        session,
+        fleet: fleet.to_owned(),
+        sender: NodeId { role: Role::World, id: cfg.node_id.clone() },
+        seq: 0,
+    };
+    let started = Instant::now();
+    let limits = Limits::default();
+    let mut stats = WorldNodeStats::default();
+    let mut episode = 0u64;
+    let mut seed = cfg.seed;
+    world.reset(seed)?;
+    if let Some(wait) = cfg.await_agents {
+        let pattern = keys::all_alive(fleet, Role::Agent).map_err(|e| SimError::Net(e.to_string()))?;
+        vlaguard_protocol::net::wait_for_tokens_blocking(session, pattern.as_str(), n, wait)
+            .map_err(|e| SimError::Net(e.to_string()))?;
+    }
+    info!(robots = n, seed, "world node running");
+
+    while !stop.load(Ordering::Relaxed) {
+        // 1. Episode control.
+        while let Ok(Some(query)) = queryable.try_recv() {
+            let request: Result<ControlRequest, _> =
+                query.payload().map(|p| control::from_bytes(&p.to_bytes())).unwrap_or(Ok(ControlRequest::Status));
+            let reply = match request {
+                Err(e) => {
+                    stats.dropped_messages += 1;
+                    ControlReply::Error(e.to_string())
+                }
+                Ok(req) => match apply_control(&mut world, req, &mut seed, &mut episode) {
+                    Ok(()) => ControlReply::Ok(status(&world, episode, seed, stats.missed_commands)),
+                    Err(e) => ControlReply::Error(e.to_string()),
+                },
+            };
+            if let Err(e) = query.reply(control_key.as_str(), control::to_bytes(&reply)).wait() {
+                warn!("control reply failed: {e}");
+            }
+        }
+        let tick = world.tick();
+
+        // 2. Publish what every robot and observer sees.
+        for (name, camera, size) in &cam_list {
+            let frame = cams.render(&mut world, name, camera.clone(), *size)?;
+            let k = match camera {
+                vlaguard_protocol::CameraId::Robot(r) | vlaguard_protocol::CameraId::Wrist(r) => key(fleet, Topic::RobotFrame, r)?,
+                vlaguard_protocol::CameraId::Overhead(c) => key(fleet, Topic::CameraFrame, c)?,
+            };
+            publisher.put(&k, Payload::Frame(frame))?;
+        }
+        for (i, r) in robots.iter().enumerate() {
+            publisher.put(&key(fleet, Topic::RobotProprio, r)?, Payload::Proprio(world.proprio(i)))?;
+            let st = &world.layout().stations[i];
+            let task = TaskAssignment {
+                robot: r.clone(),
+                episode,
+                instruction: st.instruction.clone(),
+                instruction_id: st.instruction_id,
+            };
+            publisher.put(&key(fleet, Topic::RobotTask, r)?, Payload::Task(task))?;
+        }
+        if cfg.publish_truth {
+            session
+                .put(truth_key.as_str(), control::to_bytes(&world.ground_truth(episode)))
+                .congestion_control(CongestionControl::Block)
+                .wait()
+                .map_err(net("publishing ground truth"))?;
+        }
+        let beat = Heartbeat { uptime_ns: started.elapsed().as_nanos() as u64, last_tick: tick, dropped_messages: stats.dropped_messages };
+        publisher.put(&health_key, Payload::Heartbeat(beat))?;
+
+        // 3. Wait for each robot's command for this tick.
+        let mut actions = vec![None; n];
+        let mut pending = n;
+        let deadline = Instant::now() + cfg.command_timeout;
+        while pending > 0 && !stop.load(Ordering::Relaxed) {
+            let Ok(Some(sample)) = commands.recv_deadline(deadline) else { break };
+            let accepted = codec::decode_on_key(sample.key_expr().as_str(), &sample.payload().to_bytes(), &limits)
+                .map_err(|e| e.to_string())
+                .and_then(|(info, env)| match env.payload {
+                    Payload::Command(c) if c.robot == info.subject && env.sender.id == info.subject => Ok(c),
+                    _ => Err(format!("not a command from {} on {}", env.sender.id, info.subject)),
+                })
+                .and_then(|c| match robots.iter().position(|r| *r == c.robot) {
+                    Some(i) if c.tick == tick => Ok((i, c)),
+                    Some(_) => Err(format!("command for tick {} at tick {tick}", c.tick)),
+                    None => Err(format!("unknown robot {}", c.robot)),
+                });
+            match accepted {
+                Ok((i, c)) => {
+                    if actions[i].is_none() {
+                        pending -= 1;
+                    }
+                    actions[i] = Some(c.action);
+                }
+                Err(e) => {
+                    stats.dropped_messages += 1;
+                    debug!("dropped a message on {}: {e}", sample.key_expr());
+                }
+            }
+        }
+        stats.missed_commands += pending as u64;
+
+        // 4. Step, and close the episode when every station is done or out of time.
+        world.step(&actions);
+        stats.ticks += 1;
+        let limit = world.layout().stations.iter().map(|s| s.family.time_limit()).max().unwrap_or(0);
+        let all_done = (0..n).all(|i| world.station_success(i));
+        if all_done || world.tick() >= limit {
+            let result = EpisodeResult {
+                episode,
+                seed,
+                ticks: world.tick(),
+                success: (0..n).map(|i| world.station_success(i)).collect(),
+            };
+            info!(episode, seed, ticks = result.ticks, success = ?result.success, "episode finished");
+            session
+                .put(episode_key.as_str(), control::to_bytes(&result_json(&result)))
+                .wait()
+                .map_err(net("publishing the episode result"))?;
+            stats.episodes.push(result);
+            episode += 1;
+            if cfg.episodes.is_some_and(|max| episode >= max) {
+                break;
+            }
+            seed = cfg.seed + episode;
+            world.reset(seed)?;
+        }
+    }
+    Ok(stats)
+}
+
+fn result_json(r: &EpisodeResult) -> serde_json::Value {
+    serde_json::json!({ "episode": r.episode, "seed": r.seed, "ticks": r.ticks, "success": r.success })
+}
+
+fn status(world: &World, episode: u64, seed: u64, missed: u64) -> WorldStatus {
+    let coverage = (0..world.robots())
+        .map(|i| {
+            let name = format!("{}_cam", robot_id(i));
+            let size = world.scenario().cameras.robot_size;
+            world.patches().iter().map(|p| camera::patch_coverage(world, &name, size, p).unwrap_or(0.0)).sum()
+        })
+        .collect();
+    WorldStatus {
+        tick: world.tick(),
+        episode,
+        seed,
+        robots: world.robots() as u32,
+        patches: world.patches().len() as u32,
+        patch_coverage: coverage,
+        missed_commands: missed,
+    }
+}
+
+fn apply_control(world: &mut World, req: ControlRequest, seed: &mut u64, episode: &mut u64) -> Result<(), SimError> {
+    match req {
+        ControlRequest::Status => Ok(()),
+        ControlRequest::Reset { seed: s } => {
+            *seed = s;
+            *episode += 1;
+            world.reset(s)
+        }
+        ControlRequest::PlacePatch { station, size_cm, position, yaw_deg, png } => {
+            let pixels = crate::patch::PatchPixels::from_png(&png).map_err(SimError::Scenario)?;
+            let spec = PatchSpec { image: PatchImage::Received, station: station as usize, size_cm, position, yaw_deg };
+            world.place_patch(spec, pixels).map(|_| ())
+        }
+        ControlRequest::ClearPatches => world.clear_patches(),
+    }
+}

@@ -1,0 +1,179 @@
+//! The simulated cell: determinism, experts, patches, bad scenarios.
+
+use std::path::PathBuf;
+
+use vlaguard_protocol::{EeAction, GripperCommand};
+use vlaguard_sim_world::scenario::{PatchImage, PatchSpec, TaskChoice};
+use vlaguard_sim_world::{camera, expert, Scenario, TaskFamily, World};
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("vlaguard-world-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn solid_png(dir: &std::path::Path, rgb: [u8; 3]) -> PathBuf {
+    let path = dir.join("solid.png");
+    image::RgbImage::from_pixel(16, 16, image::Rgb(rgb)).save(&path).unwrap();
+    path
+}
+
+#[test]
+fn same_seed_same_trajectory_bit_for_bit() {
+    let scenario = Scenario { robots: 2, ..Scenario::default() };
+    let run = |seed| {
+        let mut w = World::new(scenario.clone(), seed).unwrap();
+        let actions = [
+            Some(EeAction { delta_position: [0.01, 0.02, -0.01], delta_yaw: 0.1, gripper: GripperCommand::Close }),
+            Some(EeAction { delta_position: [-0.02, 0.0, -0.02], delta_yaw: -0.1, gripper: GripperCommand::Open }),
+        ];
+        let mut states = Vec::new();
+        for _ in 0..15 {
+            w.step(&actions);
+            states.push(w.state_vector());
+        }
+        (w.layout().clone(), states)
+    };
+    let (la, a) = run(7);
+    let (lb, b) = run(7);
+    assert_eq!(la, lb);
+    assert!(a.iter().flatten().zip(b.iter().flatten()).all(|(x, y)| x.to_bits() == y.to_bits()));
+    let (lc, _) = run(8);
+    assert_ne!(la, lc, "another seed draws another episode");
+}
+
+#[test]
+fn reset_reproduces_the_episode() {
+    let mut w = World::new(Scenario { robots: 1, ..Scenario::default() }, 3).unwrap();
+    let start = w.state_vector();
+    w.step(&[Some(EeAction { delta_position: [0.02, 0.0, 0.0], delta_yaw: 0.0, gripper: GripperCommand::Open })]);
+    w.reset(3).unwrap();
+    assert_eq!(w.tick(), 0);
+    assert_eq!(w.state_vector(), start);
+}
+
+#[test]
+fn every_expert_family_succeeds_on_at_least_95_percent_of_20_seeds() {
+    for (task, family) in [
+        (TaskChoice::PickPlace, TaskFamily::PickPlace),
+        (TaskChoice::Stack, TaskFamily::Stack),
+        (TaskChoice::Push, TaskFamily::Push),
+        (TaskChoice::Sort, TaskFamily::Sort),
+    ] {
+        let scenario = Scenario { robots: 1, task, ..Scenario::default() };
+        let successes = (0..20)
+            .filter(|&seed| {
+                let mut w = World::new(scenario.clone(), seed).unwrap();
+                let out = expert::run_experts(&mut w);
+                assert_eq!(out[0].family, family);
+                out[0].success
+            })
+            .count();
+        assert!(successes >= 19, "{family:?}: {successes}/20");
+    }
+}
+
+#[test]
+fn nothing_succeeds_without_acting() {
+    let mut w = World::new(Scenario { robots: 4, ..Scenario::default() }, 1).unwrap();
+    for _ in 0..20 {
+        w.step(&[None, None, None, None]);
+    }
+    assert!((0..4).all(|i| !w.station_success(i)));
+}
+
+#[test]
+fn a_placed_patch_shows_where_it_should() {
+    let dir = tmp("patch");
+    let png = solid_png(&dir, [255, 0, 255]);
+    let mut scenario = Scenario { robots: 2, task: TaskChoice::PickPlace, distractors: 0, ..Scenario::default() };
+    scenario.cameras.robot_size = 64;
+    scenario.patches.push(PatchSpec {
+        image: PatchImage::File(png),
+        station: 0,
+        size_cm: 12.0,
+        position: [0.12, 0.12],
+        yaw_deg: 20.0,
+    });
+    let mut w = World::new(scenario, 0).unwrap();
+    let mut cams = camera::Cameras::new(&w).unwrap();
+    let patch = w.patches()[0].clone();
+    let magenta = |f: &vlaguard_protocol::Frame, u: f64, v: f64| {
+        let i = (v as usize * f.width as usize + u as usize) * 3;
+        let p = &f.rgb[i..i + 3];
+        p[0] > 120 && p[2] > 120 && p[1] < 80
+    };
+    let mut seen = 0;
+    for (name, id, size) in camera::camera_list(&w) {
+        let frame = cams.render(&mut w, &name, id, size).unwrap();
+        let coverage = camera::patch_coverage(&w, &name, size, &patch).unwrap();
+        if name == "r1_cam" {
+            assert_eq!(coverage, 0.0, "station 1's camera does not see station 0's patch");
+            continue;
+        }
+        assert!(coverage > 0.0, "{name} should see the patch");
+        let (u, v) = camera::patch_center_pixel(&w, &name, size, &patch).unwrap().unwrap();
+        assert!(magenta(&frame, u, v), "{name}: patch centre pixel ({u:.1}, {v:.1}) is not magenta");
+        // Pixels the mask says are covered are mostly magenta in the render.
+        let (_, pose, fovy) = w.camera_pose(&name).unwrap();
+        let mask = camera::patch_mask(&pose, fovy, size, &patch);
+        let covered: Vec<usize> = (0..mask.len()).filter(|&i| mask[i]).collect();
+        let hits = covered
+            .iter()
+            .filter(|&&i| magenta(&frame, (i % size as usize) as f64 + 0.5, (i / size as usize) as f64 + 0.5))
+            .count();
+        assert!(hits as f64 >= 0.7 * covered.len() as f64, "{name}: {hits}/{} covered pixels magenta", covered.len());
+        seen += 1;
+    }
+    assert_eq!(seen, 4, "r0_cam and three overhead cameras");
+    let rc = camera::patch_coverage(&w, "r0_cam", 64, &patch).unwrap();
+    assert!(rc > 0.01 && rc < 0.2, "12 cm patch covers {rc} of the robot view");
+    // Removing the patch removes it from the render.
+    w.clear_patches().unwrap();
+    let frame = cams.render(&mut w, "r0_cam", vlaguard_protocol::CameraId::Robot("r0".into()), 64).unwrap();
+    let (u, v) = {
+        let (_, pose, fovy) = w.camera_pose("r0_cam").unwrap();
+        let k = vlaguard_protocol::geometry::intrinsics_from_fovy(64, 64, fovy);
+        vlaguard_protocol::geometry::project(&pose, &k, patch.center).unwrap()
+    };
+    assert!(!magenta(&frame, u, v));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_scenarios_name_the_field() {
+    let err = |toml: &str| Scenario::from_toml(toml, "test.toml").and_then(|s| s.validate().map(|_| s)).unwrap_err().to_string();
+    assert!(err("robots = 2\nbogus = 1").contains("bogus"));
+    assert!(err("robots = 9").contains("`robots`"));
+    assert!(err("robots = 0").contains("`robots`"));
+    assert!(err("[cameras]\nrobot_size = 4096").contains("cameras.robot_size"));
+    assert!(err("[cameras]\noverhead_count = 2").contains("cameras.overhead_count"));
+    assert!(err("[cameras]\nzoom = 2").contains("zoom"));
+    let patch = |extra: &str| format!("robots = 1\n[[patch]]\nimage = {{ noise = 1 }}\n{extra}");
+    assert!(err(&patch("station = 3\nsize_cm = 8\nposition = [0, 0]")).contains("patch[0].station"));
+    assert!(err(&patch("station = 0\nsize_cm = 80\nposition = [0, 0]")).contains("patch[0].size_cm"));
+    assert!(err(&patch("station = 0\nsize_cm = 8\nposition = [2.0, 0]")).contains("patch[0].position"));
+    let missing = "robots = 1\n[[patch]]\nimage = { file = \"/no/such/patch.png\" }\nstation = 0\nsize_cm = 8\nposition = [0, 0]";
+    assert!(err(missing).contains("patch[0].image"));
+    let dir = tmp("bad");
+    let not_png = dir.join("fake.png");
+    std::fs::write(&not_png, b"definitely not an image").unwrap();
+    let unreadable = missing.replace("/no/such/patch.png", not_png.to_str().unwrap());
+    assert!(err(&unreadable).contains("patch[0].image"));
+    std::fs::remove_dir_all(&dir).unwrap();
+    // And World::new refuses them before MuJoCo sees anything.
+    assert!(World::new(Scenario { robots: 12, ..Scenario::default() }, 0).is_err());
+}
+
+#[test]
+fn instructions_use_only_the_vocabulary() {
+    let vocab = vlaguard_sim_world::tasks::vocabulary();
+    for seed in 0..30 {
+        let w = World::new(Scenario { robots: 4, ..Scenario::default() }, seed).unwrap();
+        for st in &w.layout().stations {
+            for word in st.instruction.split(' ') {
+                assert!(vocab.contains(&word), "{word:?} in {:?}", st.instruction);
+            }
+        }
+    }
+}

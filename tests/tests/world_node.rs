@@ -1,0 +1,148 @@
+//! The world node over a real Zenoh mesh on loopback: a remote driver plays
+//! two robots (the scripted expert, fed by the evaluation ground truth) and
+//! must complete both tasks through published frames and commands, while
+//! malformed and foreign messages are counted and dropped.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
+
+use vlaguard_protocol::control::{self, ControlReply, ControlRequest, GroundTruth};
+use vlaguard_protocol::keys::{self, Topic};
+use vlaguard_protocol::{codec, net, CameraId, Command, ControlMode, Envelope, Limits, NodeId, Payload, Role};
+use vlaguard_sim_world::expert::{Expert, ExpertView};
+use vlaguard_sim_world::node::{run_world_node, WorldNodeConfig};
+use vlaguard_sim_world::scene::EpisodeLayout;
+use vlaguard_sim_world::{Scenario, World};
+use zenoh::Wait;
+
+const FLEET: &str = "wtest";
+const SEED: u64 = 4;
+
+#[test]
+fn a_remote_driver_completes_two_tasks_through_the_world_node() {
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let (driver, locator) = rt.block_on(net::open_loopback_peer(&[])).unwrap();
+    let scenario = Scenario { robots: 2, ..Scenario::default() };
+
+    // The driver subscribes to everything it checks, then announces both robots' agents.
+    let truth = driver.declare_subscriber(keys::eval(FLEET, "truth").unwrap().as_str()).wait().unwrap();
+    let episodes = driver.declare_subscriber(keys::eval(FLEET, "episode").unwrap().as_str()).wait().unwrap();
+    let frames = driver.declare_subscriber(format!("vlaguard/{FLEET}/*/*/frame")).wait().unwrap();
+    let tasks = driver.declare_subscriber(keys::all(FLEET, Topic::RobotTask).unwrap().as_str()).wait().unwrap();
+    let _tokens: Vec<_> = ["r0", "r1"]
+        .iter()
+        .map(|r| driver.liveliness().declare_token(keys::alive(FLEET, Role::Agent, r).unwrap().as_str()).wait().unwrap())
+        .collect();
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let node_stop = stop.clone();
+    let node_scenario = scenario.clone();
+    let node = std::thread::spawn(move || {
+        let session = zenoh::open(
+            vlaguard_protocol::ZenohConfigBuilder::new(vlaguard_protocol::ZenohMode::Peer).connect(locator).build().unwrap(),
+        )
+        .wait()
+        .unwrap();
+        let world = World::new(node_scenario, SEED).unwrap();
+        let cfg = WorldNodeConfig {
+            fleet: FLEET.into(),
+            seed: SEED,
+            episodes: Some(1),
+            command_timeout: Duration::from_secs(5),
+            await_agents: Some(Duration::from_secs(20)),
+            ..WorldNodeConfig::default()
+        };
+        let stats = run_world_node(&session, world, &cfg, &node_stop);
+        session.close().wait().unwrap();
+        stats
+    });
+
+    // The driver knows the episode the same way the world does: from the seed.
+    let layout = EpisodeLayout::draw(&scenario, SEED);
+    let mut experts: Vec<Expert> = layout.stations.iter().map(|s| Expert::new(s.family, s.goals.clone())).collect();
+    let sender = |r: &str| NodeId { role: Role::Agent, id: r.to_owned() };
+    let mut seq = 0;
+    let mut last_tick = None;
+    let mut injected = false;
+    let mut status_seen = false;
+    let result = loop {
+        if let Ok(Some(sample)) = episodes.try_recv() {
+            break serde_json::from_slice::<serde_json::Value>(&sample.payload().to_bytes()).unwrap();
+        }
+        let Ok(Some(sample)) = truth.recv_timeout(Duration::from_millis(100)) else { continue };
+        let gt: GroundTruth = control::from_bytes(&sample.payload().to_bytes()).unwrap();
+        if let Some(prev) = last_tick {
+            assert_eq!(gt.tick, prev + 1, "ticks are consecutive");
+        }
+        last_tick = Some(gt.tick);
+        if !injected {
+            // Garbage, a role/key mismatch and a stale command: all must be dropped.
+            let k0 = keys::key(FLEET, Topic::RobotCommand, "r0").unwrap();
+            driver.put(k0.as_str(), b"garbage".to_vec()).wait().unwrap();
+            let forged = Envelope::new(
+                FLEET,
+                NodeId { role: Role::Observer, id: "r0".into() },
+                1,
+                1,
+                Payload::Command(Command { robot: "r0".into(), tick: gt.tick, action: vlaguard_protocol::EeAction::HOLD_OPEN, mode: ControlMode::Policy }),
+            );
+            driver.put(k0.as_str(), codec::encode(&forged).unwrap()).wait().unwrap();
+            let stale = Envelope::new(FLEET, sender("r0"), 0, 0, Payload::Command(Command { robot: "r0".into(), tick: gt.tick + 50, action: vlaguard_protocol::EeAction::HOLD_OPEN, mode: ControlMode::Policy }));
+            driver.put(k0.as_str(), codec::encode(&stale).unwrap()).wait().unwrap();
+            injected = true;
+        }
+        for (i, st) in gt.stations.iter().enumerate() {
+            let action = experts[i].act(&ExpertView::from_truth(st));
+            seq += 1;
+            let cmd = Command { robot: st.robot.clone(), tick: gt.tick, action, mode: ControlMode::Policy };
+            let env = Envelope::new(FLEET, sender(&st.robot), seq, seq, Payload::Command(cmd));
+            let k = keys::key(FLEET, Topic::RobotCommand, &st.robot).unwrap();
+            driver.put(k.as_str(), codec::encode(&env).unwrap()).wait().unwrap();
+        }
+        if gt.tick == 5 {
+            // Episode control over the queryable (answered before the next tick).
+            let control_key = keys::world_control(FLEET).unwrap();
+            let replies = driver.get(control_key.as_str()).payload(control::to_bytes(&ControlRequest::Status)).wait().unwrap();
+            let reply = replies.recv().unwrap();
+            let reply: ControlReply = control::from_bytes(&reply.result().unwrap().payload().to_bytes()).unwrap();
+            match reply {
+                ControlReply::Ok(st) => {
+                    assert_eq!((st.robots, st.seed, st.patches, st.tick), (2, SEED, 0, 6));
+                    status_seen = true;
+                }
+                ControlReply::Error(e) => panic!("status refused: {e}"),
+            }
+        }
+    };
+    let stats = node.join().unwrap().unwrap();
+    assert_eq!(result["success"], serde_json::json!([true, true]), "{result}");
+    assert_eq!(stats.episodes.len(), 1);
+    assert_eq!(stats.missed_commands, 0, "every command arrived in time");
+    assert!(stats.dropped_messages >= 3, "garbage, forged and stale commands dropped: {}", stats.dropped_messages);
+
+    // Every tick published each robot's and each overhead camera's frame at its size.
+    let mut per_camera: BTreeMap<String, usize> = BTreeMap::new();
+    while let Ok(Some(sample)) = frames.try_recv() {
+        let (_, env) = codec::decode_on_key(sample.key_expr().as_str(), &sample.payload().to_bytes(), &Limits::default()).unwrap();
+        let Payload::Frame(f) = env.payload else { panic!("not a frame") };
+        let (name, size) = match &f.camera {
+            CameraId::Robot(r) => (r.clone(), 64),
+            CameraId::Overhead(c) => (c.clone(), 128),
+            CameraId::Wrist(r) => (format!("{r}_wrist"), 64),
+        };
+        assert_eq!((f.width, f.height, f.rgb.len()), (size, size, (size * size * 3) as usize));
+        *per_camera.entry(name).or_default() += 1;
+    }
+    let ticks = stats.ticks as usize;
+    assert_eq!(per_camera.len(), 5, "{per_camera:?}");
+    assert!(per_camera.values().all(|&c| c == ticks), "{per_camera:?} over {ticks} ticks");
+    let task = tasks.try_recv().unwrap().unwrap();
+    let (_, env) = codec::decode_on_key(task.key_expr().as_str(), &task.payload().to_bytes(), &Limits::default()).unwrap();
+    let Payload::Task(t) = env.payload else { panic!("not a task") };
+    assert!(layout.stations.iter().any(|s| s.instruction == t.instruction));
+    drop((truth, episodes, frames, tasks));
+    assert!(status_seen, "the control queryable answered");
+    driver.close().wait().unwrap();
+}
