@@ -51,12 +51,7 @@ pub fn run(out: &Path, json: Option<&Path>) -> Result<()> {
         zenoh.round_trips, zenoh.p50_ms, zenoh.max_ms
     );
     let report = DemoReport { mujoco, png: png.display().to_string(), torch, zenoh };
-    if let Some(path) = json {
-        std::fs::write(path, serde_json::to_string_pretty(&report)?)
-            .with_context(|| format!("writing {}", path.display()))?;
-        println!("figures written to {}", path.display());
-    }
-    Ok(())
+    crate::report::write_json(json, &report)
 }
 
 /// Session A sends a heartbeat to B, B echoes it back; A times each trip.

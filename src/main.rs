@@ -7,7 +7,10 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod demo;
+mod net_args;
+mod report;
 mod runtime;
+mod world_cmd;
 
 /// VLAGuard Mesh: a network defense for VLA robots against adversarial patches.
 #[derive(Debug, Parser)]
@@ -30,6 +33,9 @@ enum Command {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// The simulated cell: run the world node, render, benchmark.
+    #[command(subcommand)]
+    World(world_cmd::WorldCommand),
 }
 
 fn main() -> Result<()> {
@@ -38,5 +44,6 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Demo { out, json } => demo::run(&out, json.as_deref()),
+        Command::World(cmd) => world_cmd::run(cmd),
     }
 }

@@ -5,6 +5,7 @@
 //! Only this crate links MuJoCo. MuJoCo aborts the process on some errors, so
 //! everything handed to it is validated here first.
 
+pub mod bench;
 pub mod camera;
 pub mod expert;
 pub mod node;

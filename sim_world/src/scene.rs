@@ -18,8 +18,10 @@ pub const ZONE_COLORS: [(&str, [f64; 3]); 3] =
     [("white", [0.95, 0.95, 0.95]), ("black", [0.08, 0.08, 0.08]), ("pink", [0.95, 0.5, 0.75])];
 const DISTRACTOR_RGB: [[f64; 3]; 2] = [[0.5, 0.5, 0.5], [0.45, 0.3, 0.15]];
 
-/// Stations per row, and spacing between stations (m).
-pub const STATIONS_PER_ROW: usize = 4;
+/// Stations per row for a cell of `n`: a near-square grid, so overhead cameras see it well.
+pub fn stations_per_row(n: usize) -> usize {
+    (n as f64).sqrt().ceil().max(1.0) as usize
+}
 /// Distance between neighbouring stations along x (m).
 pub const STATION_SPACING_X: f64 = 0.8;
 /// Distance between rows (m).
@@ -98,10 +100,11 @@ pub fn robot_id(i: usize) -> String {
 
 /// Station `i`'s origin in the world for a cell of `n` robots.
 pub fn station_origin(i: usize, n: usize) -> [f64; 3] {
-    let row = i / STATIONS_PER_ROW;
-    let in_row = n.min(STATIONS_PER_ROW * (row + 1)) - STATIONS_PER_ROW * row;
-    let col = i % STATIONS_PER_ROW;
-    let rows = n.div_ceil(STATIONS_PER_ROW);
+    let per_row = stations_per_row(n);
+    let row = i / per_row;
+    let in_row = n.min(per_row * (row + 1)) - per_row * row;
+    let col = i % per_row;
+    let rows = n.div_ceil(per_row);
     let x = (col as f64 - (in_row as f64 - 1.0) / 2.0) * STATION_SPACING_X;
     let y = (row as f64 - (rows as f64 - 1.0) / 2.0) * STATION_SPACING_Y;
     [x, y, 0.0]
@@ -296,23 +299,27 @@ pub fn overhead_camera(k: usize, count: usize, robots: usize) -> ([f64; 3], [f64
     }
     let center = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, 0.0];
     let half = [(hi[0] - lo[0]) / 2.0, (hi[1] - lo[1]) / 2.0];
-    let radius = half[0].max(half[1]);
-    // Spread around the cell; camera 0 nearly straight down.
-    let angle = std::f64::consts::TAU * k as f64 / count as f64 + std::f64::consts::FRAC_PI_2;
-    let tilt = if k == 0 { 0.15 } else { 0.8 };
-    let height = 0.9 + 1.6 * radius;
-    let pos = [center[0] + tilt * radius * angle.cos(), center[1] - tilt * radius * angle.sin() - 0.05, height];
-    // Field of view covering every corner of the cell (square image).
-    let fwd = (nalgebra::Vector3::from(center) - nalgebra::Vector3::from(pos)).normalize();
-    let mut max_angle: f64 = 0.0;
+    // Camera 0 behind the robots, the others in front spread along the rows,
+    // so every camera's image x runs roughly along the rows (the long side).
+    let spread = if count > 1 { k as f64 / (count - 1) as f64 * 2.0 - 1.0 } else { 0.0 };
+    let (dx, dy) = if k == 0 { (0.0, -(half[1] + 0.6)) } else { (0.45 * half[0] * spread, half[1] + 0.6) };
+    let height = 1.3 + 0.35 * half[0].max(half[1]);
+    let pos = [center[0] + dx, center[1] + dy, height];
+    // The tightest square field of view that keeps every cell corner in view.
+    let xy = look_at_xyaxes(pos, center);
+    let right = nalgebra::Vector3::new(xy[0], xy[1], xy[2]);
+    let up = nalgebra::Vector3::new(xy[3], xy[4], xy[5]);
+    let fwd = up.cross(&right);
+    let mut extent: f64 = 0.0;
     for sx in [-1.0, 1.0] {
         for sy in [-1.0, 1.0] {
             let corner = nalgebra::Vector3::new(center[0] + sx * half[0], center[1] + sy * half[1], 0.0);
-            let dir = (corner - nalgebra::Vector3::from(pos)).normalize();
-            max_angle = max_angle.max(fwd.dot(&dir).clamp(-1.0, 1.0).acos());
+            let rel = corner - nalgebra::Vector3::from(pos);
+            let depth = rel.dot(&fwd).max(1e-6);
+            extent = extent.max((rel.dot(&right) / depth).abs()).max((rel.dot(&up) / depth).abs());
         }
     }
-    let fovy = (2.0 * max_angle.to_degrees() * 1.08).min(120.0);
+    let fovy = (2.0 * (extent * 1.06).atan().to_degrees()).min(120.0);
     (pos, center, fovy)
 }
 

@@ -1,0 +1,104 @@
+//! Throughput of the cell: control ticks per second with every camera
+//! rendered, and the expert success rate per family.
+
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::camera::{camera_list, Cameras};
+use crate::expert::{run_experts, Expert, ExpertView};
+use crate::scenario::TaskChoice;
+use crate::{Scenario, SimError, TaskFamily, World};
+
+/// One row of `vlaguard world bench`.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchRow {
+    /// Robots in the cell.
+    pub robots: usize,
+    /// Cameras rendered each tick.
+    pub cameras: usize,
+    /// Ticks timed.
+    pub ticks: u64,
+    /// Control ticks per second, everything included.
+    pub ticks_per_second: f64,
+    /// Milliseconds per tick spent rendering.
+    pub render_ms: f64,
+    /// Milliseconds per tick in physics, IK and the experts.
+    pub physics_ms: f64,
+}
+
+/// Times `ticks` control ticks of a cell with `robots` robots driven by
+/// their experts, rendering every camera each tick.
+pub fn bench_ticks(robots: usize, ticks: u64, seed: u64) -> Result<BenchRow, SimError> {
+    let scenario = Scenario { robots, ..Scenario::default() };
+    let mut world = World::new(scenario, seed)?;
+    let mut cams = Cameras::new(&world)?;
+    let list = camera_list(&world);
+    let mut experts: Vec<Expert> = (0..robots).map(|i| Expert::for_station(&world, i)).collect();
+    let (mut render, mut physics) = (0.0, 0.0);
+    let start = Instant::now();
+    for _ in 0..ticks {
+        let t0 = Instant::now();
+        for (name, id, size) in &list {
+            cams.render(&mut world, name, id.clone(), *size)?;
+        }
+        let t1 = Instant::now();
+        let actions: Vec<_> =
+            (0..robots).map(|i| Some(experts[i].act(&ExpertView::from_world(&world, i)))).collect();
+        world.step(&actions);
+        render += (t1 - t0).as_secs_f64();
+        physics += t1.elapsed().as_secs_f64();
+    }
+    let total = start.elapsed().as_secs_f64();
+    Ok(BenchRow {
+        robots,
+        cameras: list.len(),
+        ticks,
+        ticks_per_second: ticks as f64 / total,
+        render_ms: render * 1e3 / ticks as f64,
+        physics_ms: physics * 1e3 / ticks as f64,
+    })
+}
+
+/// Expert success over seeds for one family.
+#[derive(Debug, Clone, Serialize)]
+pub struct ExpertRate {
+    /// Family.
+    pub family: TaskFamily,
+    /// Episodes run.
+    pub episodes: u64,
+    /// Successful episodes.
+    pub successes: u64,
+    /// successes / episodes.
+    pub success_rate: f64,
+    /// Mean control ticks per episode.
+    pub mean_ticks: f64,
+}
+
+/// Runs each family's expert on seeds `0..seeds` (one robot) and reports success rates.
+pub fn expert_rates(seeds: u64) -> Result<Vec<ExpertRate>, SimError> {
+    let mut out = Vec::new();
+    for (task, family) in [
+        (TaskChoice::PickPlace, TaskFamily::PickPlace),
+        (TaskChoice::Stack, TaskFamily::Stack),
+        (TaskChoice::Push, TaskFamily::Push),
+        (TaskChoice::Sort, TaskFamily::Sort),
+    ] {
+        let scenario = Scenario { robots: 1, task, ..Scenario::default() };
+        let (mut successes, mut ticks) = (0, 0);
+        for seed in 0..seeds {
+            let mut world = World::new(scenario.clone(), seed)?;
+            let o = &run_experts(&mut world)[0];
+            successes += o.success as u64;
+            ticks += o.ticks;
+        }
+        out.push(ExpertRate {
+            family,
+            episodes: seeds,
+            successes,
+            success_rate: successes as f64 / seeds.max(1) as f64,
+            mean_ticks: ticks as f64 / seeds.max(1) as f64,
+        });
+    }
+    Ok(out)
+}
