@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use vlaguard_protocol::{EeAction, GripperCommand};
 use vlaguard_sim_world::scenario::{PatchImage, PatchSpec, TaskChoice};
-use vlaguard_sim_world::{camera, expert, Scenario, TaskFamily, World};
+use vlaguard_sim_world::{camera, Scenario, TaskFamily, World};
 
 fn tmp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("vlaguard-world-{}-{name}", std::process::id()));
@@ -54,22 +54,12 @@ fn reset_reproduces_the_episode() {
 
 #[test]
 fn every_expert_family_succeeds_on_at_least_95_percent_of_20_seeds() {
-    for (task, family) in [
-        (TaskChoice::PickPlace, TaskFamily::PickPlace),
-        (TaskChoice::Stack, TaskFamily::Stack),
-        (TaskChoice::Push, TaskFamily::Push),
-        (TaskChoice::Sort, TaskFamily::Sort),
-    ] {
-        let scenario = Scenario { robots: 1, task, ..Scenario::default() };
-        let successes = (0..20)
-            .filter(|&seed| {
-                let mut w = World::new(scenario.clone(), seed).unwrap();
-                let out = expert::run_experts(&mut w);
-                assert_eq!(out[0].family, family);
-                out[0].success
-            })
-            .count();
-        assert!(successes >= 19, "{family:?}: {successes}/20");
+    let rates = vlaguard_sim_world::bench::expert_rates(20).unwrap();
+    let families: Vec<TaskFamily> = rates.iter().map(|r| r.family).collect();
+    assert_eq!(families, TaskFamily::ALL);
+    for r in rates {
+        assert_eq!(r.episodes, 20);
+        assert!(r.successes >= 19, "{:?}: {}/20", r.family, r.successes);
     }
 }
 
