@@ -340,7 +340,7 @@ fn color_rgb(name: &str) -> [f64; 3] {
 fn arm_xml(i: usize, base: [f64; 3], wrist_camera: bool) -> String {
     let r = robot_id(i);
     let wrist = if wrist_camera {
-        format!(r#"<camera name="{r}_wrist" pos="0 -0.05 0.02" xyaxes="-1 0 0 0 -1 0.6" fovy="70"/>"#)
+        format!(r#"<camera name="{r}_wrist" pos="0 -0.045 0.03" xyaxes="1 0 0 0 -1 -0.25" fovy="75"/>"#)
     } else {
         String::new()
     };

@@ -167,3 +167,16 @@ fn instructions_use_only_the_vocabulary() {
         }
     }
 }
+
+#[test]
+fn the_wrist_camera_sees_the_table() {
+    let mut scenario = Scenario { robots: 1, ..Scenario::default() };
+    scenario.cameras.wrist = true;
+    let mut w = World::new(scenario, 0).unwrap();
+    let mut cams = camera::Cameras::new(&w).unwrap();
+    let list = camera::camera_list(&w);
+    let (name, id, size) = list.iter().find(|c| c.0 == "r0_wrist").unwrap().clone();
+    let f = cams.render(&mut w, &name, id, size).unwrap();
+    let mean = f.rgb.iter().map(|&v| v as f64).sum::<f64>() / f.rgb.len() as f64;
+    assert!(mean > 60.0, "wrist view is dark (mean {mean}): the camera looks into the hand");
+}
