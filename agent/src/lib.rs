@@ -3,6 +3,7 @@
 //!
 //! Only this crate (and the operator's command) links libtorch.
 
+pub mod policy;
 pub mod smoke;
 
 /// Errors from the policy and its training.
@@ -11,4 +12,10 @@ pub enum AgentError {
     /// libtorch reported an error.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
+    /// A model configuration that does not fit together.
+    #[error("{0}")]
+    Config(String),
+    /// A checkpoint that cannot be read or written.
+    #[error("checkpoint: {0}")]
+    Checkpoint(String),
 }

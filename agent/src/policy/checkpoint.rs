@@ -1,0 +1,98 @@
+//! A policy on disk: `policy.toml` (model sizes, vocabulary, provenance) and
+//! `weights.safetensors` (the tch variable store).
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use tch::{nn, Device, Kind, Tensor};
+
+use super::{PolicyConfig, Tokenizer, VlaPolicy};
+use crate::AgentError;
+
+const META: &str = "policy.toml";
+const WEIGHTS: &str = "weights.safetensors";
+
+/// What `policy.toml` holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointMeta {
+    /// Model sizes.
+    pub model: PolicyConfig,
+    /// Vocabulary, in id order (ids 2..).
+    pub vocabulary: Vec<String>,
+    /// How the weights were made (command, steps, ...), free text.
+    #[serde(default)]
+    pub provenance: String,
+}
+
+/// A loaded policy, ready to act.
+pub struct LoadedPolicy {
+    /// Variables (trainable unless frozen).
+    pub vars: nn::VarStore,
+    /// The network.
+    pub net: VlaPolicy,
+    /// The tokenizer.
+    pub tokenizer: Tokenizer,
+    /// Metadata.
+    pub meta: CheckpointMeta,
+}
+
+impl LoadedPolicy {
+    /// A freshly initialised policy (seeded) over `vocabulary`.
+    pub fn fresh(model: PolicyConfig, vocabulary: Vec<String>, seed: i64) -> Result<Self, AgentError> {
+        model.validate().map_err(AgentError::Config)?;
+        tch::manual_seed(seed);
+        let vars = nn::VarStore::new(Device::Cpu);
+        let tokenizer = Tokenizer::new(&vocabulary);
+        let net = VlaPolicy::new(&vars.root(), &model, tokenizer.vocab_size());
+        Ok(Self { vars, net, tokenizer, meta: CheckpointMeta { model, vocabulary, provenance: String::new() } })
+    }
+
+    /// Loads a checkpoint folder.
+    pub fn load(dir: &Path) -> Result<Self, AgentError> {
+        let meta_path = dir.join(META);
+        let text = std::fs::read_to_string(&meta_path)
+            .map_err(|e| AgentError::Checkpoint(format!("reading {}: {e}", meta_path.display())))?;
+        let meta: CheckpointMeta =
+            toml::from_str(&text).map_err(|e| AgentError::Checkpoint(format!("{}: {e}", meta_path.display())))?;
+        let mut p = Self::fresh(meta.model.clone(), meta.vocabulary.clone(), 0)?;
+        p.meta = meta;
+        let weights = dir.join(WEIGHTS);
+        p.vars
+            .load(&weights)
+            .map_err(|e| AgentError::Checkpoint(format!("loading {}: {e}", weights.display())))?;
+        Ok(p)
+    }
+
+    /// Saves to a checkpoint folder (created if needed).
+    pub fn save(&self, dir: &Path) -> Result<(), AgentError> {
+        std::fs::create_dir_all(dir).map_err(|e| AgentError::Checkpoint(format!("creating {}: {e}", dir.display())))?;
+        let text = toml::to_string(&self.meta).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
+        std::fs::write(dir.join(META), text).map_err(|e| AgentError::Checkpoint(format!("writing {META}: {e}")))?;
+        self.vars.save(dir.join(WEIGHTS))?;
+        Ok(())
+    }
+
+    /// Token ids [B, L] and padding mask [B, L] for instructions.
+    pub fn encode_instructions(&self, texts: &[&str]) -> (Tensor, Tensor) {
+        let len = self.meta.model.max_words as usize;
+        let mut ids = Vec::with_capacity(texts.len() * len);
+        let mut pad = Vec::with_capacity(texts.len() * len);
+        for t in texts {
+            let (tok, real) = self.tokenizer.encode(t, len);
+            // An empty instruction still gets one (unknown) token so attention has a key.
+            let real = real.max(1);
+            pad.extend((0..len).map(|i| i >= real));
+            ids.extend(tok.into_iter().enumerate().map(|(i, v)| if i == 0 && v == 0 { super::tokenizer::UNK } else { v }));
+        }
+        let b = texts.len() as i64;
+        (Tensor::from_slice(&ids).view([b, len as i64]), Tensor::from_slice(&pad).view([b, len as i64]))
+    }
+}
+
+/// RGB8 images (row-major H x W x 3 each) as a float batch [B, 3, H, W] in [0, 1].
+pub fn images_to_tensor(images: &[&[u8]], side: i64) -> Tensor {
+    let b = images.len() as i64;
+    let flat: Vec<u8> = images.iter().flat_map(|i| i.iter().copied()).collect();
+    Tensor::from_slice(&flat).view([b, side, side, 3]).permute([0, 3, 1, 2]).to_kind(Kind::Float) / 255.0
+}

@@ -1,0 +1,113 @@
+//! Model sizes, as data (TOML). Tests use [`PolicyConfig::tiny`].
+
+use serde::{Deserialize, Serialize};
+
+/// Sizes of every part of the policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyConfig {
+    /// Input image side (pixels).
+    pub image_size: i64,
+    /// Patch side (pixels): the image becomes (image_size / patch)^2 visual tokens.
+    pub patch_size: i64,
+    /// Token width.
+    pub dim: i64,
+    /// Attention heads in every attention layer.
+    pub heads: i64,
+    /// Transformer layers of the visual encoder.
+    pub vision_layers: i64,
+    /// Transformer layers of the language encoder.
+    pub text_layers: i64,
+    /// Action-decoder layers (self-attention, cross-attention to visual tokens, MLP).
+    pub decoder_layers: i64,
+    /// Learned action-query tokens.
+    pub action_queries: i64,
+    /// Longest instruction in words (longer ones are cut).
+    pub max_words: i64,
+    /// Width of the joint image-text embedding space.
+    pub embed_dim: i64,
+    /// MLP hidden width as a multiple of `dim`.
+    pub mlp_ratio: i64,
+    /// Proprioception features.
+    pub proprio_dim: i64,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        Self {
+            image_size: 64,
+            patch_size: 8,
+            dim: 64,
+            heads: 4,
+            vision_layers: 2,
+            text_layers: 1,
+            decoder_layers: 2,
+            action_queries: 4,
+            max_words: 24,
+            embed_dim: 32,
+            mlp_ratio: 2,
+            proprio_dim: crate::policy::PROPRIO_DIM,
+        }
+    }
+}
+
+impl PolicyConfig {
+    /// A model small enough for tests to train in seconds.
+    pub fn tiny() -> Self {
+        Self {
+            image_size: 32,
+            patch_size: 8,
+            dim: 32,
+            heads: 2,
+            vision_layers: 1,
+            text_layers: 1,
+            decoder_layers: 1,
+            action_queries: 2,
+            max_words: 16,
+            embed_dim: 16,
+            mlp_ratio: 2,
+            proprio_dim: crate::policy::PROPRIO_DIM,
+        }
+    }
+
+    /// Visual tokens per side.
+    pub fn grid(&self) -> i64 {
+        self.image_size / self.patch_size
+    }
+
+    /// Visual tokens.
+    pub fn visual_tokens(&self) -> i64 {
+        self.grid() * self.grid()
+    }
+
+    /// Checks the sizes fit together; the message names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("image_size", self.image_size),
+            ("patch_size", self.patch_size),
+            ("dim", self.dim),
+            ("heads", self.heads),
+            ("vision_layers", self.vision_layers),
+            ("text_layers", self.text_layers),
+            ("decoder_layers", self.decoder_layers),
+            ("action_queries", self.action_queries),
+            ("max_words", self.max_words),
+            ("embed_dim", self.embed_dim),
+            ("mlp_ratio", self.mlp_ratio),
+            ("proprio_dim", self.proprio_dim),
+        ];
+        if let Some((name, v)) = positive.iter().find(|(_, v)| *v <= 0) {
+            return Err(format!("model field `{name}` is {v}; it must be positive"));
+        }
+        if self.image_size % self.patch_size != 0 {
+            return Err(format!("model field `patch_size` {} does not divide image_size {}", self.patch_size, self.image_size));
+        }
+        if self.dim % self.heads != 0 {
+            return Err(format!("model field `heads` {} does not divide dim {}", self.heads, self.dim));
+        }
+        if self.proprio_dim != crate::policy::PROPRIO_DIM {
+            return Err(format!("model field `proprio_dim` must be {}", crate::policy::PROPRIO_DIM));
+        }
+        Ok(())
+    }
+}

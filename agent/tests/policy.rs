@@ -1,0 +1,107 @@
+//! The policy network on a tiny configuration: shapes, attention, learning,
+//! checkpoints, unknown words.
+
+use tch::nn::OptimizerConfig;
+use tch::{Kind, Tensor};
+use vlaguard_agent::policy::checkpoint::{images_to_tensor, LoadedPolicy};
+use vlaguard_agent::policy::{PolicyConfig, PROPRIO_DIM};
+
+fn vocab() -> Vec<String> {
+    ["put", "the", "red", "blue", "cube", "in", "zone"].iter().map(|s| s.to_string()).collect()
+}
+
+fn batch(p: &LoadedPolicy, b: i64) -> (Tensor, Tensor, Tensor, Tensor) {
+    let side = p.meta.model.image_size;
+    let imgs: Vec<Vec<u8>> = (0..b).map(|i| (0..side * side * 3).map(|k| ((k * 7 + i * 13) % 256) as u8).collect()).collect();
+    let refs: Vec<&[u8]> = imgs.iter().map(|v| v.as_slice()).collect();
+    let images = images_to_tensor(&refs, side);
+    let texts: Vec<&str> = (0..b).map(|i| if i % 2 == 0 { "put the red cube in the zone" } else { "put the blue cube" }).collect();
+    let (tokens, padding) = p.encode_instructions(&texts);
+    let proprio = Tensor::ones([b, PROPRIO_DIM], (Kind::Float, tch::Device::Cpu)) * 0.1;
+    (images, tokens, padding, proprio)
+}
+
+#[test]
+fn shapes_and_attention_rows_sum_to_one() {
+    let cfg = PolicyConfig::tiny();
+    let p = LoadedPolicy::fresh(cfg.clone(), vocab(), 0).unwrap();
+    let (images, tokens, padding, proprio) = batch(&p, 3);
+    let out = p.net.forward(&images, &tokens, &padding, &proprio);
+    let n = cfg.visual_tokens();
+    assert_eq!(out.action.size(), [3, 5]);
+    assert_eq!(out.visual.size(), [3, n, cfg.dim]);
+    assert_eq!(out.image_embedding.size(), [3, cfg.embed_dim]);
+    assert_eq!(out.text_embedding.size(), [3, cfg.embed_dim]);
+    assert_eq!(out.action_attention.len() as i64, cfg.decoder_layers);
+    for w in &out.action_attention {
+        assert_eq!(w.size(), [3, cfg.heads, cfg.action_queries, n]);
+        let dev = (w.sum_dim_intlist([-1].as_slice(), false, Kind::Float) - 1.0).abs().max().double_value(&[]);
+        assert!(dev < 1e-5, "rows deviate from 1 by {dev}");
+    }
+    assert_eq!(out.text_attention.size(), [3, cfg.heads, cfg.max_words, n]);
+    let dev = (out.text_attention.sum_dim_intlist([-1].as_slice(), false, Kind::Float) - 1.0).abs().max().double_value(&[]);
+    assert!(dev < 1e-5);
+    let norms = out.image_embedding.norm_scalaropt_dim(2.0, [-1].as_slice(), false);
+    assert!((norms - 1.0).abs().max().double_value(&[]) < 1e-4);
+}
+
+#[test]
+fn a_few_training_steps_lower_the_loss() {
+    let p = LoadedPolicy::fresh(PolicyConfig::tiny(), vocab(), 1).unwrap();
+    let (images, tokens, padding, proprio) = batch(&p, 8);
+    let target = Tensor::randn([8, 5], (Kind::Float, tch::Device::Cpu));
+    let mut opt = tch::nn::AdamW::default().build(&p.vars, 3e-3).unwrap();
+    let loss = || p.net.forward(&images, &tokens, &padding, &proprio).action.mse_loss(&target, tch::Reduction::Mean);
+    let before = tch::no_grad(loss).double_value(&[]);
+    for _ in 0..40 {
+        opt.backward_step(&loss());
+    }
+    let after = tch::no_grad(loss).double_value(&[]);
+    assert!(after < 0.5 * before, "loss {before} -> {after}");
+}
+
+#[test]
+fn save_load_round_trip_gives_identical_outputs() {
+    let dir = std::env::temp_dir().join(format!("vlaguard-ckpt-{}", std::process::id()));
+    let p = LoadedPolicy::fresh(PolicyConfig::tiny(), vocab(), 2).unwrap();
+    p.save(&dir).unwrap();
+    let q = LoadedPolicy::load(&dir).unwrap();
+    let (images, tokens, padding, proprio) = batch(&p, 2);
+    let a = tch::no_grad(|| p.net.forward(&images, &tokens, &padding, &proprio));
+    let b = tch::no_grad(|| q.net.forward(&images, &tokens, &padding, &proprio));
+    assert!(a.action.equal(&b.action));
+    assert!(a.action_attention[0].equal(&b.action_attention[0]));
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(LoadedPolicy::load(&dir).is_err(), "a missing checkpoint is an error, not a panic");
+}
+
+#[test]
+fn unknown_words_and_odd_text_are_handled() {
+    let p = LoadedPolicy::fresh(PolicyConfig::tiny(), vocab(), 3).unwrap();
+    let (ids, real) = p.tokenizer.encode("Put the PURPLE cube, quickly!", 8);
+    assert_eq!(real, 5);
+    assert_eq!(ids[..5], [2, 3, 1, 6, 1]);
+    assert!(ids[5..].iter().all(|&i| i == 0));
+    let long = "the ".repeat(100);
+    let (ids, real) = p.tokenizer.encode(&long, 16);
+    assert_eq!((ids.len(), real), (16, 16));
+    // Empty or all-unknown instructions still run.
+    let (tokens, padding) = p.encode_instructions(&["", "zzz qqq"]);
+    let side = p.meta.model.image_size as usize;
+    let img = vec![128u8; side * side * 3];
+    let images = images_to_tensor(&[&img, &img], side as i64);
+    let proprio = Tensor::zeros([2, PROPRIO_DIM], (Kind::Float, tch::Device::Cpu));
+    let out = p.net.forward(&images, &tokens, &padding, &proprio);
+    assert!(out.action.isfinite().all().int64_value(&[]) == 1);
+}
+
+#[test]
+fn bad_model_configs_name_the_field() {
+    let mut c = PolicyConfig::tiny();
+    c.patch_size = 7;
+    assert!(c.validate().unwrap_err().contains("patch_size"));
+    let mut c = PolicyConfig::tiny();
+    c.heads = 3;
+    assert!(c.validate().unwrap_err().contains("heads"));
+    assert!(LoadedPolicy::fresh(c, vocab(), 0).is_err());
+}
