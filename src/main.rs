@@ -7,7 +7,9 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod demo;
+mod eval_cmd;
 mod net_args;
+mod policy_cmd;
 mod report;
 mod runtime;
 mod world_cmd;
@@ -36,6 +38,104 @@ enum Command {
     /// The simulated cell: run the world node, render, benchmark.
     #[command(subcommand)]
     World(world_cmd::WorldCommand),
+    /// Record expert demonstrations (with injected noise) for behaviour cloning.
+    Record {
+        /// Episodes (task families cycle).
+        #[arg(long, default_value_t = 200)]
+        episodes: u32,
+        /// Seed of the first episode.
+        #[arg(long, default_value_t = 1000)]
+        seed: u64,
+        /// Robot camera side (pixels).
+        #[arg(long, default_value_t = 64)]
+        image_size: u32,
+        /// Std of the noise on executed position deltas (m).
+        #[arg(long, default_value_t = 0.01)]
+        noise: f64,
+        /// Output dataset.
+        #[arg(long, default_value = "out/demos.bin")]
+        out: PathBuf,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Train the policy by behaviour cloning (+ contrastive image-text loss).
+    Train {
+        /// Dataset from `vlaguard record`.
+        #[arg(long, default_value_os_t = policy_cmd::default_data())]
+        data: PathBuf,
+        /// Training config (TOML: [model] sizes, [train] settings); defaults run.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Checkpoint folder.
+        #[arg(long, default_value = "out/policy")]
+        out: PathBuf,
+        /// Continue from the checkpoint in --out.
+        #[arg(long)]
+        resume: bool,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Attention pictures: one episode, a PNG per step with the action-query attention overlaid.
+    Attention {
+        /// Policy checkpoint folder.
+        #[arg(long, default_value_os_t = eval_cmd::default_policy())]
+        policy: PathBuf,
+        /// Task family: pick_place, stack, push or sort.
+        #[arg(long, default_value = "pick_place", value_parser = parse_family)]
+        family: vlaguard_sim_world::TaskFamily,
+        /// Episode seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output folder.
+        #[arg(long, default_value = "out/attention")]
+        out: PathBuf,
+        /// Upscaling of the saved pictures.
+        #[arg(long, default_value_t = 4)]
+        scale: usize,
+    },
+    /// Benchmarks.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+    /// Closed-loop evaluation: failure rate per task family, mean ± SE over seeds.
+    Eval {
+        /// Policy checkpoint folder.
+        #[arg(long, default_value_os_t = eval_cmd::default_policy())]
+        policy: PathBuf,
+        /// Episodes per family per seed.
+        #[arg(long, default_value_t = 10)]
+        episodes: u32,
+        /// Evaluation seeds.
+        #[arg(long, default_value_t = 3)]
+        seeds: u32,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// Policy inference latency per step (p50/p99) on one thread.
+    Policy {
+        /// Policy checkpoint folder.
+        #[arg(long, default_value_os_t = eval_cmd::default_policy())]
+        policy: PathBuf,
+        /// Timed iterations.
+        #[arg(long, default_value_t = 500)]
+        iterations: usize,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+}
+
+fn parse_family(s: &str) -> Result<vlaguard_sim_world::TaskFamily, String> {
+    vlaguard_sim_world::TaskFamily::ALL
+        .into_iter()
+        .find(|f| f.name() == s)
+        .ok_or_else(|| format!("unknown family {s:?} (pick_place, stack, push, sort)"))
 }
 
 fn main() -> Result<()> {
@@ -45,5 +145,17 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Demo { out, json } => demo::run(&out, json.as_deref()),
         Command::World(cmd) => world_cmd::run(cmd),
+        Command::Record { episodes, seed, image_size, noise, out, json } => {
+            let cfg = vlaguard_sim_world::demos::RecordConfig { episodes, seed, image_size, position_noise: noise, ..Default::default() };
+            policy_cmd::run_record(&cfg, &out, json.as_deref())
+        }
+        Command::Train { data, config, out, resume, json } => {
+            policy_cmd::run_train(&data, config.as_deref(), &out, resume, json.as_deref())
+        }
+        Command::Eval { policy, episodes, seeds, json } => eval_cmd::run(&policy, episodes, seeds, json.as_deref()),
+        Command::Attention { policy, family, seed, out, scale } => eval_cmd::attention(&policy, family, seed, &out, scale),
+        Command::Bench(BenchCommand::Policy { policy, iterations, json }) => {
+            eval_cmd::bench_policy(&policy, iterations, json.as_deref())
+        }
     }
 }

@@ -3,8 +3,12 @@
 //!
 //! Only this crate (and the operator's command) links libtorch.
 
+pub mod bench;
 pub mod policy;
+pub mod runner;
 pub mod smoke;
+pub mod train;
+pub mod viz;
 
 /// Errors from the policy and its training.
 #[derive(Debug, thiserror::Error)]

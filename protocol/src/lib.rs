@@ -7,6 +7,7 @@
 
 pub mod codec;
 pub mod control;
+pub mod dataset;
 pub mod envelope;
 pub mod geometry;
 pub mod keys;

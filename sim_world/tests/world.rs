@@ -180,3 +180,25 @@ fn the_wrist_camera_sees_the_table() {
     let mean = f.rgb.iter().map(|&v| v as f64).sum::<f64>() / f.rgb.len() as f64;
     assert!(mean > 60.0, "wrist view is dark (mean {mean}): the camera looks into the hand");
 }
+
+#[test]
+fn demonstrations_are_deterministic_and_round_trip() {
+    use vlaguard_protocol::dataset::DemoDataset;
+    use vlaguard_sim_world::demos::{record, RecordConfig};
+    let cfg = RecordConfig { episodes: 2, seed: 5, image_size: 32, ..RecordConfig::default() };
+    let a = record(&cfg, &mut |_| {}).unwrap();
+    let b = record(&cfg, &mut |_| {}).unwrap();
+    assert_eq!(a, b, "same seed, same dataset");
+    assert!(a.samples.len() > 20);
+    assert!(a.samples.iter().all(|s| s.image.len() == 32 * 32 * 3));
+    // Families cycle and labels are normalized actions.
+    assert_eq!((a.samples[0].family, a.samples.last().unwrap().family), (0, 1));
+    assert!(a.samples.iter().all(|s| s.action[..4].iter().all(|v| v.abs() <= 1.0 + 1e-6) && (s.action[4] == 0.0 || s.action[4] == 1.0)));
+    let dir = tmp("demos");
+    let path = dir.join("d.bin");
+    a.save(&path).unwrap();
+    assert_eq!(DemoDataset::load(&path).unwrap(), a);
+    std::fs::write(&path, b"VLGD\x01\x00garbage").unwrap();
+    assert!(DemoDataset::load(&path).is_err());
+    std::fs::remove_dir_all(&dir).unwrap();
+}

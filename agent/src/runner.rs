@@ -1,0 +1,68 @@
+//! Acting with a loaded policy, one observation at a time: what the agent
+//! node and the evaluation harness call each control tick.
+
+use tch::{Kind, Tensor};
+use vlaguard_protocol::dataset::{action_from_prediction, ACTION_FEATURES, PROPRIO_FEATURES};
+use vlaguard_protocol::EeAction;
+
+use crate::policy::checkpoint::{images_to_tensor, LoadedPolicy};
+use crate::AgentError;
+
+/// One decision and where it looked.
+#[derive(Debug, Clone)]
+pub struct Decision {
+    /// The action to execute.
+    pub action: EeAction,
+    /// Action-query -> visual attention, averaged over layers, heads and queries: N weights summing to 1.
+    pub attention: Vec<f32>,
+}
+
+/// Runs a policy on single observations.
+pub struct PolicyRunner {
+    policy: LoadedPolicy,
+    cached_instruction: Option<(String, Tensor, Tensor)>,
+}
+
+impl PolicyRunner {
+    /// Wraps a loaded policy (gradients are never needed here).
+    pub fn new(policy: LoadedPolicy) -> Self {
+        Self { policy, cached_instruction: None }
+    }
+
+    /// The wrapped policy.
+    pub fn policy(&self) -> &LoadedPolicy {
+        &self.policy
+    }
+
+    /// Image side the policy expects.
+    pub fn image_size(&self) -> u32 {
+        self.policy.meta.model.image_size as u32
+    }
+
+    /// Decides the action for one RGB8 frame (`image_size` square), instruction and proprioception.
+    pub fn act(&mut self, rgb: &[u8], instruction: &str, proprio: &[f32; PROPRIO_FEATURES]) -> Result<Decision, AgentError> {
+        let side = self.policy.meta.model.image_size;
+        if rgb.len() != (side * side * 3) as usize {
+            return Err(AgentError::Config(format!("frame has {} bytes; the policy expects {side}x{side} RGB", rgb.len())));
+        }
+        if self.cached_instruction.as_ref().map(|c| c.0.as_str()) != Some(instruction) {
+            let (t, p) = self.policy.encode_instructions(&[instruction]);
+            self.cached_instruction = Some((instruction.to_owned(), t, p));
+        }
+        let Some((_, tokens, padding)) = &self.cached_instruction else {
+            return Err(AgentError::Config("instruction cache".into()));
+        };
+        let images = images_to_tensor(&[rgb], side);
+        let proprio_t = Tensor::from_slice(proprio).view([1, PROPRIO_FEATURES as i64]);
+        let (pred, attention) = tch::no_grad(|| {
+            let out = self.policy.net.forward(&images, tokens, padding, &proprio_t);
+            let attn = Tensor::stack(&out.action_attention, 0).mean_dim([0, 2, 3].as_slice(), false, Kind::Float);
+            (out.action, attn)
+        });
+        let pred: Vec<f32> = Vec::<f32>::try_from(pred.view([-1]))?;
+        let attention: Vec<f32> = Vec::<f32>::try_from(attention.view([-1]))?;
+        let mut arr = [0f32; ACTION_FEATURES];
+        arr.copy_from_slice(&pred[..ACTION_FEATURES]);
+        Ok(Decision { action: action_from_prediction(&arr, true), attention })
+    }
+}

@@ -1,0 +1,297 @@
+//! Behaviour cloning with a contrastive image-text loss: AdamW, warm-up then
+//! cosine learning-rate schedule, validation by held-out episodes,
+//! checkpoints and resume.
+
+use std::path::Path;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+use tch::nn::OptimizerConfig;
+use tch::{Device, Kind, Tensor};
+use vlaguard_protocol::dataset::{DemoDataset, ACTION_FEATURES, PROPRIO_FEATURES};
+
+use crate::policy::checkpoint::LoadedPolicy;
+use crate::policy::{PolicyConfig, PolicyOutput};
+use crate::AgentError;
+
+/// Optimisation settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainSettings {
+    /// Optimizer steps.
+    pub steps: u64,
+    /// Samples per step.
+    pub batch_size: i64,
+    /// Peak learning rate (AdamW).
+    pub learning_rate: f64,
+    /// Final learning rate of the cosine schedule.
+    pub min_learning_rate: f64,
+    /// Linear warm-up steps.
+    pub warmup_steps: u64,
+    /// AdamW weight decay.
+    pub weight_decay: f64,
+    /// Every k-th episode is held out for validation.
+    pub validation_every: u32,
+    /// Weight of the contrastive image-text loss.
+    pub contrastive_weight: f64,
+    /// Temperature of the contrastive loss.
+    pub temperature: f64,
+    /// Random image shift for augmentation (pixels, each way).
+    pub augment_shift: i64,
+    /// Validate every this many steps.
+    pub eval_every: u64,
+    /// Save a checkpoint every this many steps.
+    pub checkpoint_every: u64,
+    /// Seed for initialisation and batches.
+    pub seed: i64,
+}
+
+impl Default for TrainSettings {
+    fn default() -> Self {
+        Self {
+            steps: 6000,
+            batch_size: 32,
+            learning_rate: 1e-3,
+            min_learning_rate: 2e-5,
+            warmup_steps: 200,
+            weight_decay: 0.01,
+            validation_every: 10,
+            contrastive_weight: 0.1,
+            temperature: 0.1,
+            augment_shift: 2,
+            eval_every: 250,
+            checkpoint_every: 1000,
+            seed: 0,
+        }
+    }
+}
+
+/// A training configuration file: model sizes and optimisation settings.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Model sizes.
+    pub model: PolicyConfig,
+    /// Optimisation.
+    pub train: TrainSettings,
+}
+
+impl TrainConfig {
+    /// Reads a TOML config; errors name the file and the field.
+    pub fn load(path: &Path) -> Result<Self, AgentError> {
+        let text = std::fs::read_to_string(path).map_err(|e| AgentError::Config(format!("reading {}: {e}", path.display())))?;
+        let cfg: Self = toml::from_str(&text).map_err(|e| AgentError::Config(format!("{}: {e}", path.display())))?;
+        cfg.model.validate().map_err(AgentError::Config)?;
+        Ok(cfg)
+    }
+}
+
+/// Progress reported to the caller.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainProgress {
+    /// Step just taken.
+    pub step: u64,
+    /// Its training loss.
+    pub loss: f64,
+    /// Latest validation loss (behaviour cloning only).
+    pub val_loss: Option<f64>,
+    /// Current learning rate.
+    pub learning_rate: f64,
+}
+
+/// What a training run achieved.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainReport {
+    /// Steps taken in total (including resumed ones).
+    pub steps: u64,
+    /// Mean training loss over the last 100 steps.
+    pub final_train_loss: f64,
+    /// Validation behaviour-cloning loss at the end.
+    pub final_val_loss: f64,
+    /// Validation loss at every evaluation: (step, loss).
+    pub val_curve: Vec<(u64, f64)>,
+    /// Training samples and validation samples.
+    pub samples: (usize, usize),
+    /// Wall-clock seconds.
+    pub seconds: f64,
+    /// Trainable parameters.
+    pub parameters: i64,
+}
+
+/// The dataset as tensors.
+struct Split {
+    images: Tensor,
+    proprio: Tensor,
+    actions: Tensor,
+    instruction: Vec<usize>,
+}
+
+impl Split {
+    fn new(ds: &DemoDataset, keep: impl Fn(u32) -> bool) -> Self {
+        let idx: Vec<usize> = (0..ds.samples.len()).filter(|&i| keep(ds.samples[i].episode)).collect();
+        let side = ds.image_size as i64;
+        let mut images = Vec::with_capacity(idx.len() * (side * side * 3) as usize);
+        let mut proprio = Vec::with_capacity(idx.len() * PROPRIO_FEATURES);
+        let mut actions = Vec::with_capacity(idx.len() * ACTION_FEATURES);
+        let mut instruction = Vec::with_capacity(idx.len());
+        for &i in &idx {
+            let s = &ds.samples[i];
+            images.extend_from_slice(&s.image);
+            proprio.extend_from_slice(&s.proprio);
+            actions.extend_from_slice(&s.action);
+            instruction.push(s.instruction as usize);
+        }
+        let n = idx.len() as i64;
+        Self {
+            images: Tensor::from_slice(&images).view([n, side, side, 3]),
+            proprio: Tensor::from_slice(&proprio).view([n, PROPRIO_FEATURES as i64]),
+            actions: Tensor::from_slice(&actions).view([n, ACTION_FEATURES as i64]),
+            instruction,
+        }
+    }
+
+    fn len(&self) -> i64 {
+        self.instruction.len() as i64
+    }
+}
+
+/// Behaviour-cloning loss (motion MSE + gripper BCE) of an output against normalized labels.
+pub fn bc_loss(out: &PolicyOutput, target: &Tensor) -> Tensor {
+    let motion = out.action.narrow(1, 0, 4).mse_loss(&target.narrow(1, 0, 4), tch::Reduction::Mean);
+    let grip = out.action.narrow(1, 4, 1).binary_cross_entropy_with_logits::<Tensor>(
+        &target.narrow(1, 4, 1),
+        None,
+        None,
+        tch::Reduction::Mean,
+    );
+    motion + grip
+}
+
+/// Symmetric InfoNCE between image and text embeddings; samples with the same
+/// instruction count as positives for each other.
+pub fn contrastive_loss(out: &PolicyOutput, instruction: &[usize], temperature: f64) -> Tensor {
+    let b = instruction.len() as i64;
+    let same: Vec<f32> = instruction.iter().flat_map(|a| instruction.iter().map(move |c| (a == c) as i32 as f32)).collect();
+    let same = Tensor::from_slice(&same).view([b, b]);
+    let targets = &same / same.sum_dim_intlist([1].as_slice(), true, Kind::Float);
+    let logits = out.image_embedding.matmul(&out.text_embedding.transpose(0, 1)) / temperature;
+    let i2t = -(&targets * logits.log_softmax(1, Kind::Float)).sum_dim_intlist([1].as_slice(), false, Kind::Float).mean(Kind::Float);
+    let t2i = -(&targets * logits.log_softmax(0, Kind::Float)).sum_dim_intlist([0].as_slice(), false, Kind::Float).mean(Kind::Float);
+    (i2t + t2i) / 2.0
+}
+
+fn lr_at(s: &TrainSettings, step: u64) -> f64 {
+    if step < s.warmup_steps {
+        return s.learning_rate * (step + 1) as f64 / s.warmup_steps as f64;
+    }
+    let t = (step - s.warmup_steps) as f64 / (s.steps.saturating_sub(s.warmup_steps)).max(1) as f64;
+    s.min_learning_rate + 0.5 * (s.learning_rate - s.min_learning_rate) * (1.0 + (std::f64::consts::PI * t.min(1.0)).cos())
+}
+
+/// Images [B, H, W, 3] u8 -> [B, 3, H, W] float, randomly shifted by up to `shift` pixels.
+fn prepare(images: &Tensor, shift: i64) -> Tensor {
+    let x = images.permute([0, 3, 1, 2]).to_kind(Kind::Float) / 255.0;
+    if shift == 0 {
+        return x;
+    }
+    let (_, _, h, w) = x.size4().unwrap_or((0, 0, 0, 0));
+    let padded = x.pad([shift, shift, shift, shift], "replicate", None);
+    let dx = Tensor::randint(2 * shift + 1, [1], (Kind::Int64, Device::Cpu)).int64_value(&[0]);
+    let dy = Tensor::randint(2 * shift + 1, [1], (Kind::Int64, Device::Cpu)).int64_value(&[0]);
+    padded.narrow(2, dy, h).narrow(3, dx, w)
+}
+
+fn instructions_of(policy: &LoadedPolicy, ds: &DemoDataset, idx: &[usize]) -> (Tensor, Tensor) {
+    let texts: Vec<&str> = idx.iter().map(|&i| ds.instructions[i].as_str()).collect();
+    policy.encode_instructions(&texts)
+}
+
+/// Trains `policy` on `ds`, saving checkpoints into `out`. `start_step` > 0 resumes the schedule.
+pub fn train(
+    policy: &mut LoadedPolicy,
+    ds: &DemoDataset,
+    settings: &TrainSettings,
+    out: &Path,
+    start_step: u64,
+    progress: &mut dyn FnMut(&TrainProgress),
+) -> Result<TrainReport, AgentError> {
+    if ds.image_size as i64 != policy.meta.model.image_size {
+        return Err(AgentError::Config(format!(
+            "dataset images are {} px, the model expects {}",
+            ds.image_size, policy.meta.model.image_size
+        )));
+    }
+    let every = settings.validation_every.max(2);
+    let train_split = Split::new(ds, |e| e % every != every - 1);
+    let val_split = Split::new(ds, |e| e % every == every - 1);
+    if train_split.len() == 0 {
+        return Err(AgentError::Config("the dataset has no training samples".into()));
+    }
+    tch::manual_seed(settings.seed + start_step as i64);
+    let mut opt = tch::nn::AdamW::default().wd(settings.weight_decay).build(&policy.vars, settings.learning_rate)?;
+    let started = Instant::now();
+    let mut recent = std::collections::VecDeque::new();
+    let mut val_curve = Vec::new();
+    let mut val_loss = f64::NAN;
+    let parameters = policy.vars.trainable_variables().iter().map(|t| t.numel() as i64).sum();
+    for step in start_step..settings.steps {
+        let lr = lr_at(settings, step);
+        opt.set_lr(lr);
+        let idx = Tensor::randint(train_split.len(), [settings.batch_size], (Kind::Int64, Device::Cpu));
+        let picked: Vec<i64> = Vec::<i64>::try_from(&idx).map_err(AgentError::Torch)?;
+        let instr: Vec<usize> = picked.iter().map(|&i| train_split.instruction[i as usize]).collect();
+        let images = prepare(&train_split.images.index_select(0, &idx), settings.augment_shift);
+        let (tokens, padding) = instructions_of(policy, ds, &instr);
+        let out_t = policy.net.forward(&images, &tokens, &padding, &train_split.proprio.index_select(0, &idx));
+        let loss = bc_loss(&out_t, &train_split.actions.index_select(0, &idx))
+            + contrastive_loss(&out_t, &instr, settings.temperature) * settings.contrastive_weight;
+        opt.backward_step(&loss);
+        let l = loss.double_value(&[]);
+        recent.push_back(l);
+        if recent.len() > 100 {
+            recent.pop_front();
+        }
+        let last = step + 1 == settings.steps;
+        if (step + 1) % settings.eval_every == 0 || last {
+            val_loss = validate(policy, ds, &val_split, settings.batch_size)?;
+            val_curve.push((step + 1, val_loss));
+        }
+        if (step + 1) % settings.checkpoint_every == 0 || last {
+            policy.meta.provenance = format!("trained {} steps", step + 1);
+            policy.save(out)?;
+        }
+        progress(&TrainProgress { step: step + 1, loss: l, val_loss: val_loss.is_finite().then_some(val_loss), learning_rate: lr });
+    }
+    Ok(TrainReport {
+        steps: settings.steps,
+        final_train_loss: recent.iter().sum::<f64>() / recent.len().max(1) as f64,
+        final_val_loss: val_loss,
+        val_curve,
+        samples: (train_split.len() as usize, val_split.len() as usize),
+        seconds: started.elapsed().as_secs_f64(),
+        parameters,
+    })
+}
+
+fn validate(policy: &LoadedPolicy, ds: &DemoDataset, split: &Split, batch: i64) -> Result<f64, AgentError> {
+    if split.len() == 0 {
+        return Ok(f64::NAN);
+    }
+    let mut total = 0.0;
+    let mut count = 0;
+    tch::no_grad(|| -> Result<(), AgentError> {
+        let mut start = 0;
+        while start < split.len() {
+            let n = batch.min(split.len() - start);
+            let images = prepare(&split.images.narrow(0, start, n), 0);
+            let instr = &split.instruction[start as usize..(start + n) as usize];
+            let (tokens, padding) = instructions_of(policy, ds, instr);
+            let out = policy.net.forward(&images, &tokens, &padding, &split.proprio.narrow(0, start, n));
+            total += bc_loss(&out, &split.actions.narrow(0, start, n)).double_value(&[]) * n as f64;
+            count += n;
+            start += n;
+        }
+        Ok(())
+    })?;
+    Ok(total / count as f64)
+}

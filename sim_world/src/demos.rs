@@ -1,0 +1,106 @@
+//! Demonstration recording: expert rollouts with noise injected into the
+//! executed actions (so the data shows recoveries), labelled with the clean
+//! expert action at every visited state. Deterministic from a seed.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use vlaguard_protocol::dataset::{action_label, proprio_features, DemoDataset, DemoSample};
+
+use crate::camera::Cameras;
+use crate::expert::{Expert, ExpertView, Phase};
+use crate::scenario::TaskChoice;
+use crate::{Scenario, SimError, TaskFamily, World};
+
+/// How to record.
+#[derive(Debug, Clone)]
+pub struct RecordConfig {
+    /// Episodes (families cycle pick_place, stack, push, sort).
+    pub episodes: u32,
+    /// Seed of the first episode; episode k uses seed + k.
+    pub seed: u64,
+    /// Robot camera side (pixels).
+    pub image_size: u32,
+    /// Standard deviation of the noise added to executed position deltas (m).
+    pub position_noise: f64,
+    /// Probability that a tick's executed action is perturbed.
+    pub noise_probability: f64,
+}
+
+impl Default for RecordConfig {
+    fn default() -> Self {
+        Self { episodes: 200, seed: 1000, image_size: 64, position_noise: 0.01, noise_probability: 0.3 }
+    }
+}
+
+/// Records `cfg.episodes` single-robot episodes; `progress` is called after each.
+pub fn record(cfg: &RecordConfig, progress: &mut dyn FnMut(u32)) -> Result<DemoDataset, SimError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let noise = Normal::new(0.0, cfg.position_noise.max(1e-12)).map_err(|e| SimError::Scenario(e.to_string()))?;
+    let mut instructions: Vec<String> = Vec::new();
+    let mut samples = Vec::new();
+    let mut world: Option<World> = None;
+    let mut cams: Option<Cameras> = None;
+    for ep in 0..cfg.episodes {
+        let family = TaskFamily::ALL[ep as usize % 4];
+        let task = match family {
+            TaskFamily::PickPlace => TaskChoice::PickPlace,
+            TaskFamily::Stack => TaskChoice::Stack,
+            TaskFamily::Push => TaskChoice::Push,
+            TaskFamily::Sort => TaskChoice::Sort,
+        };
+        let mut scenario = Scenario { robots: 1, task, ..Scenario::default() };
+        scenario.cameras.robot_size = cfg.image_size;
+        let seed = cfg.seed + ep as u64;
+        let w = World::new(scenario, seed)?;
+        if cams.is_none() {
+            cams = Some(Cameras::new(&w)?);
+        }
+        let w = world.insert(w);
+        let cams = cams.as_mut().ok_or_else(|| SimError::Render("no cameras".into()))?;
+        let text = w.layout().stations[0].instruction.clone();
+        let instruction = match instructions.iter().position(|t| *t == text) {
+            Some(i) => i,
+            None => {
+                instructions.push(text);
+                instructions.len() - 1
+            }
+        } as u32;
+        let mut expert = Expert::for_station(w, 0);
+        let camera = vlaguard_protocol::CameraId::Robot("r0".into());
+        for _ in 0..family.time_limit() {
+            let view = ExpertView::from_world(w, 0);
+            let clean = expert.act(&view);
+            let frame = cams.render(w, "r0_cam", camera.clone(), cfg.image_size)?;
+            samples.push(DemoSample {
+                episode: ep,
+                tick: w.tick() as u32,
+                family: family as u8,
+                instruction,
+                image: frame.rgb,
+                proprio: proprio_features(&w.proprio(0)),
+                action: action_label(&clean),
+            });
+            let mut executed = clean;
+            if rng.gen_bool(cfg.noise_probability) {
+                for v in &mut executed.delta_position {
+                    *v += noise.sample(&mut rng) as f32;
+                }
+            }
+            w.step(&[Some(executed)]);
+            if w.station_success(0) && expert.phase() == Phase::Done {
+                break;
+            }
+        }
+        progress(ep + 1);
+    }
+    Ok(DemoDataset {
+        image_size: cfg.image_size,
+        instructions,
+        samples,
+        provenance: format!(
+            "sim_world::demos::record episodes={} seed={} image_size={} position_noise={} noise_probability={}",
+            cfg.episodes, cfg.seed, cfg.image_size, cfg.position_noise, cfg.noise_probability
+        ),
+    })
+}
