@@ -105,3 +105,20 @@ fn bad_model_configs_name_the_field() {
     assert!(c.validate().unwrap_err().contains("heads"));
     assert!(LoadedPolicy::fresh(c, vocab(), 0).is_err());
 }
+
+#[test]
+fn the_shipped_checkpoint_loads_and_acts() {
+    use vlaguard_agent::runner::PolicyRunner;
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/base");
+    let policy = LoadedPolicy::load(&dir).expect("models/base is committed");
+    assert!(policy.meta.provenance.starts_with("trained "), "{}", policy.meta.provenance);
+    let side = policy.meta.model.image_size as usize;
+    let mut runner = PolicyRunner::new(policy);
+    let frame: Vec<u8> = (0..side * side * 3).map(|i| (i % 251) as u8).collect();
+    let d = runner.act(&frame, "put the red cube in the white zone", &[0.1; 8]).unwrap();
+    assert!(d.action.delta_position.iter().all(|v| v.is_finite() && v.abs() < 0.2));
+    let total: f32 = d.attention.iter().sum();
+    assert!((total - 1.0).abs() < 1e-4, "attention sums to {total}");
+    assert_eq!(d.attention.len(), (side / 8) * (side / 8));
+    assert!(runner.act(&frame[..10], "x", &[0.0; 8]).is_err(), "a wrong-sized frame is an error");
+}
