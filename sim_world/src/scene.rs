@@ -121,6 +121,29 @@ pub fn family_of(choice: TaskChoice, i: usize) -> TaskFamily {
     }
 }
 
+/// Instruction templates per family: `{c0}`/`{c1}` cube colours, `{z0}`/`{z1}`
+/// zone colours, `{side}` a spatial word.
+const PICK_PLACE_TEMPLATES: [&str; 3] = [
+    "put the {c0} cube in the {z0} zone",
+    "pick up the {c0} cube and place it in the {z0} zone",
+    "place the {c0} cube in the zone on the {side}",
+];
+const STACK_TEMPLATES: [&str; 3] = [
+    "stack the {c0} cube on the {c1} cube",
+    "put the {c0} cube on top of the {c1} cube",
+    "stack the {c0} cube on the cube to its {side}",
+];
+const PUSH_TEMPLATES: [&str; 3] = [
+    "push the {c0} cube into the {z0} zone",
+    "slide the {c0} cube to the {z0} zone",
+    "push the {c0} cube into the zone on the {side}",
+];
+const SORT_TEMPLATES: [&str; 3] = [
+    "put the {c0} cube in the {z0} zone then the {c1} cube in the {z1} zone",
+    "put the {c0} cube in the {z0} zone then the {c1} cube in the {z1} zone",
+    "sort the cubes {c0} to the {z0} zone and {c1} to the {z1} zone",
+];
+
 fn side_word(x_self: f64, x_other: f64) -> &'static str {
     // The robot faces +y, so its left is -x.
     if x_self < x_other {
@@ -208,52 +231,38 @@ fn station_layout(rng: &mut ChaCha8Rng, i: usize, scenario: &Scenario) -> Statio
         .collect();
 
     let (c0, c1, z0, z1) = (&cubes[0], &cubes[1], &zones[0], &zones[1]);
-    let template = rng.gen_range(0..3);
-    let (goals, instruction) = match family {
-        TaskFamily::PickPlace => {
-            let text = match template {
-                0 => format!("put the {} cube in the {} zone", c0.color, z0.color),
-                1 => format!("pick up the {} cube and place it in the {} zone", c0.color, z0.color),
-                _ => format!("place the {} cube in the zone on the {}", c0.color, side_word(z0.xy[0], z1.xy[0])),
-            };
-            (vec![SubGoal::InZone { cube: c0.name.clone(), zone: z0.name.clone() }], text)
-        }
-        TaskFamily::Stack => {
-            let text = match template {
-                0 => format!("stack the {} cube on the {} cube", c0.color, c1.color),
-                1 => format!("put the {} cube on top of the {} cube", c0.color, c1.color),
-                _ => format!("stack the {} cube on the cube to its {}", c0.color, side_word(c1.xy[0], c0.xy[0])),
-            };
-            (vec![SubGoal::OnTop { cube: c0.name.clone(), base: c1.name.clone() }], text)
-        }
-        TaskFamily::Push => {
-            let text = match template {
-                0 => format!("push the {} cube into the {} zone", c0.color, z0.color),
-                1 => format!("slide the {} cube to the {} zone", c0.color, z0.color),
-                _ => format!("push the {} cube into the zone on the {}", c0.color, side_word(z0.xy[0], z1.xy[0])),
-            };
-            (vec![SubGoal::InZone { cube: c0.name.clone(), zone: z0.name.clone() }], text)
-        }
-        TaskFamily::Sort => {
-            let text = match template {
-                0 | 1 => format!(
-                    "put the {} cube in the {} zone then the {} cube in the {} zone",
-                    c0.color, z0.color, c1.color, z1.color
-                ),
-                _ => format!(
-                    "sort the cubes {} to the {} zone and {} to the {} zone",
-                    c0.color, z0.color, c1.color, z1.color
-                ),
-            };
-            (
-                vec![
-                    SubGoal::InZone { cube: c0.name.clone(), zone: z0.name.clone() },
-                    SubGoal::InZone { cube: c1.name.clone(), zone: z1.name.clone() },
-                ],
-                text,
-            )
-        }
+    let template = rng.gen_range(0..3i32) as usize; // i32: the draw (and so every episode) stays as recorded
+    let (templates, side, goals) = match family {
+        TaskFamily::PickPlace => (
+            &PICK_PLACE_TEMPLATES,
+            side_word(z0.xy[0], z1.xy[0]),
+            vec![SubGoal::InZone { cube: c0.name.clone(), zone: z0.name.clone() }],
+        ),
+        TaskFamily::Stack => (
+            &STACK_TEMPLATES,
+            side_word(c1.xy[0], c0.xy[0]),
+            vec![SubGoal::OnTop { cube: c0.name.clone(), base: c1.name.clone() }],
+        ),
+        TaskFamily::Push => (
+            &PUSH_TEMPLATES,
+            side_word(z0.xy[0], z1.xy[0]),
+            vec![SubGoal::InZone { cube: c0.name.clone(), zone: z0.name.clone() }],
+        ),
+        TaskFamily::Sort => (
+            &SORT_TEMPLATES,
+            "",
+            vec![
+                SubGoal::InZone { cube: c0.name.clone(), zone: z0.name.clone() },
+                SubGoal::InZone { cube: c1.name.clone(), zone: z1.name.clone() },
+            ],
+        ),
     };
+    let instruction = templates[template]
+        .replace("{c0}", c0.color)
+        .replace("{c1}", c1.color)
+        .replace("{z0}", z0.color)
+        .replace("{z1}", z1.color)
+        .replace("{side}", side);
     let instruction_id = instruction_id(&instruction);
     StationLayout { index: i, origin, family, cubes, zones, distractors, goals, instruction, instruction_id }
 }

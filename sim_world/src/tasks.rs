@@ -54,13 +54,6 @@ pub enum SubGoal {
     OnTop { cube: String, base: String },
 }
 
-/// Where a cube and a zone are, for success predicates.
-#[derive(Debug, Clone, Copy)]
-pub struct ObjectState {
-    /// Centre (m).
-    pub position: [f64; 3],
-}
-
 /// Whether `goal` holds, given a lookup of body / zone centres.
 pub fn subgoal_met(goal: &SubGoal, lookup: &dyn Fn(&str) -> Option<[f64; 3]>) -> bool {
     match goal {

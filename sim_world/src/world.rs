@@ -10,7 +10,7 @@ use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, UnitQuaternion, Vector3};
 use vlaguard_protocol::{EeAction, GripperCommand, Pose, Proprio};
 
 use crate::scenario::Scenario;
-use crate::scene::{self, EpisodeLayout, PlacedPatch, ARM_BASE};
+use crate::scene::{self, EpisodeLayout, PlacedPatch};
 use crate::tasks::subgoal_met;
 use crate::SimError;
 
@@ -64,10 +64,6 @@ pub struct World {
 
 fn name_id(model: &MjModel, kind: MjtObjBase, name: &str, what: &'static str) -> Result<usize, SimError> {
     model.name_to_id(kind, name).ok_or_else(|| SimError::MissingName { kind: what, name: name.to_owned() })
-}
-
-fn wrap_angle(a: f64) -> f64 {
-    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
 impl World {
@@ -472,11 +468,10 @@ fn build(scenario: &Scenario, layout: &EpisodeLayout, patches: &[PlacedPatch], p
     }
     let data = MjData::new(model.clone());
     let scratch = MjData::new(model.clone());
-    let _ = ARM_BASE;
     Ok((model, data, scratch, arms))
 }
 
 /// Wraps an angle to [-pi, pi).
 pub fn wrap(a: f64) -> f64 {
-    wrap_angle(a)
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
