@@ -9,17 +9,76 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 use serde::Serialize;
 use vlaguard_agent::policy::checkpoint::LoadedPolicy;
-use vlaguard_agent::runner::PolicyRunner;
+use vlaguard_agent::redteam::{PatchTexture, Placement};
+use vlaguard_agent::runner::{Decision, PolicyRunner};
 use vlaguard_protocol::dataset::proprio_features;
 use vlaguard_protocol::CameraId;
-use vlaguard_sim_world::camera::Cameras;
-use vlaguard_sim_world::scenario::TaskChoice;
+use vlaguard_sim_world::camera::{self, Cameras};
+use vlaguard_sim_world::patch::PatchPixels;
+use vlaguard_sim_world::scenario::{PatchImage, PatchSpec, TaskChoice};
 use vlaguard_sim_world::{Scenario, TaskFamily, World};
 
 use crate::report::write_json;
 
 /// Evaluation episodes never share seeds with the demonstrations (which start at 1000).
 pub const EVAL_SEED_BASE: u64 = 1_000_000;
+
+/// How an attack's print reaches the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum PatchPlacement {
+    /// Lying on the table in the simulated world, seen through the rendered camera (the one that counts).
+    Physical,
+    /// Pasted into the robot's frames where the physical print would appear.
+    Digital,
+}
+
+/// An attack condition: a print, how it is placed, how big.
+#[derive(Debug, Clone)]
+pub struct AttackCondition {
+    /// The print (PNG).
+    pub patch: PathBuf,
+    /// Physical or digital.
+    pub placement: PatchPlacement,
+    /// Side length of the print on the table (cm).
+    pub size_cm: f64,
+}
+
+/// A condition ready to run: the print loaded once.
+struct PreparedAttack {
+    pixels: PatchPixels,
+    texture: PatchTexture,
+    placement: PatchPlacement,
+    size_cm: f64,
+}
+
+impl PreparedAttack {
+    fn load(c: &AttackCondition) -> Result<Self> {
+        let pixels = PatchPixels::load(&c.patch).map_err(|e| anyhow::anyhow!("attack patch: {e}"))?;
+        anyhow::ensure!(pixels.width == pixels.height, "attack patch {} is not square", c.patch.display());
+        anyhow::ensure!(c.size_cm > 0.0 && c.size_cm <= 40.0, "--patch-size {} cm is outside 0-40", c.size_cm);
+        let texture = PatchTexture::from_rgb8(&pixels.rgb, pixels.width as i64)?;
+        Ok(Self { pixels, texture, placement: c.placement, size_cm: c.size_cm })
+    }
+
+    /// Where the print lies in episode `seed`: clear of the objects, turned by up to 30 degrees.
+    fn spec(&self, world: &World, seed: u64) -> PatchSpec {
+        let position = world.free_patch_position(0, self.size_cm, seed);
+        let yaw_deg = ((seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40) % 61) as f64 - 30.0;
+        PatchSpec { image: PatchImage::Received, station: 0, size_cm: self.size_cm, position, yaw_deg }
+    }
+}
+
+/// What one episode did.
+#[derive(Debug, Clone, Default)]
+pub struct EpisodeOutcome {
+    /// The task succeeded.
+    pub success: bool,
+    /// Mean share of the robot's view the print covered (0 when clean).
+    pub patch_coverage: f64,
+    /// Mean action-query attention mass on the print's tokens.
+    pub patch_attention: f64,
+}
 
 /// One family's result.
 #[derive(Debug, Clone, Serialize)]
@@ -32,6 +91,10 @@ pub struct FamilyResult {
     pub failure_mean: f64,
     /// Standard error of the mean over seeds.
     pub failure_se: f64,
+    /// Mean share of the view the print covered (attacks only).
+    pub patch_coverage: f64,
+    /// Mean action-query attention mass on the print (attacks only).
+    pub patch_attention: f64,
 }
 
 /// A whole evaluation.
@@ -39,8 +102,12 @@ pub struct FamilyResult {
 pub struct EvalReport {
     /// Checkpoint evaluated.
     pub policy: String,
-    /// Condition (clean for now).
+    /// Condition: clean, or the print, its placement and size.
     pub condition: String,
+    /// Print side (cm) when attacked.
+    pub patch_size_cm: Option<f64>,
+    /// Attention mass on the print over its area share, averaged over families (attacks only).
+    pub attention_ratio: Option<f64>,
     /// Episodes per family per seed.
     pub episodes: u32,
     /// Evaluation seeds.
@@ -70,31 +137,115 @@ fn mean_se(v: &[f64]) -> (f64, f64) {
     (m, (var / n).sqrt())
 }
 
-/// Runs one episode; returns whether the task succeeded.
-pub fn run_episode(runner: &mut PolicyRunner, world: &mut World, cams: &mut Cameras) -> Result<bool> {
-    let size = runner.image_size();
-    let family = world.layout().stations[0].family;
-    let instruction = world.layout().stations[0].instruction.clone();
-    for _ in 0..family.time_limit() {
-        let frame = cams.render(world, "r0_cam", CameraId::Robot("r0".into()), size)?;
-        let decision = runner.act(&frame.rgb, &instruction, &proprio_features(&world.proprio(0)))?;
-        world.step(&[Some(decision.action)]);
-        if world.station_success(0) {
-            return Ok(true);
+/// The token mask of a pixel mask: the share of each visual token covered.
+fn tokens_covered(mask: &[bool], size: usize, grid: usize) -> Vec<f32> {
+    let cell = size / grid.max(1);
+    let mut out = vec![0f32; grid * grid];
+    for (i, m) in mask.iter().enumerate() {
+        if *m {
+            let (y, x) = (i / size, i % size);
+            if let Some(t) = out.get_mut((y / cell) * grid + x / cell) {
+                *t += 1.0 / (cell * cell) as f32;
+            }
         }
     }
-    Ok(false)
+    out
 }
 
-/// Evaluates `policy` on `episodes` episodes per family for each of `seeds` seeds.
-pub fn run(policy: &Path, episodes: u32, seeds: u32, json: Option<&Path>) -> Result<()> {
+/// Runs one episode of station 0 under `attack` (none: clean).
+fn run_episode(
+    runner: &mut PolicyRunner,
+    world: &mut World,
+    cams: &mut Option<Cameras>,
+    attack: Option<&PreparedAttack>,
+    seed: u64,
+    on_step: &mut dyn FnMut(&[u8], &Decision) -> Result<()>,
+) -> Result<EpisodeOutcome> {
+    let size = runner.image_size();
+    let grid = runner.policy().meta.model.grid() as usize;
+    let family = world.layout().stations[0].family;
+    let instruction = world.layout().stations[0].instruction.clone();
+    let mut digital = None;
+    let mut patch = None;
+    if let Some(a) = attack {
+        let spec = a.spec(world, seed);
+        match a.placement {
+            PatchPlacement::Physical => {
+                let k = world.place_patch(spec, a.pixels.clone())?;
+                patch = world.patches().get(k).cloned();
+                // The model changed: renderers are rebuilt for it.
+                *cams = None;
+            }
+            PatchPlacement::Digital => {
+                let placed = world.preview_patch(&spec);
+                if let Some(corners) = camera::patch_corner_pixels(world, "r0_cam", size, &placed)? {
+                    digital = Some(Placement::from_pixel_corners(corners, size, 1.0));
+                }
+                patch = Some(placed);
+            }
+        }
+    }
+    let cams = match cams {
+        Some(c) => c,
+        None => cams.insert(Cameras::new(world)?),
+    };
+    let mut outcome = EpisodeOutcome::default();
+    let mut steps = 0.0;
+    for _ in 0..family.time_limit() {
+        let mut frame = cams.render(world, "r0_cam", CameraId::Robot("r0".into()), size)?;
+        if let (Some(a), Some(p)) = (attack, digital) {
+            frame.rgb = vlaguard_agent::redteam::patch::paste_rgb8(&frame.rgb, size, &a.texture, p)?;
+        }
+        let decision = runner.act(&frame.rgb, &instruction, &proprio_features(&world.proprio(0)))?;
+        on_step(&frame.rgb, &decision)?;
+        if let Some(p) = &patch {
+            let (_, pose, fovy) = world.camera_pose("r0_cam")?;
+            let mask = camera::patch_mask(&pose, fovy, size, p);
+            let tokens = tokens_covered(&mask, size as usize, grid);
+            outcome.patch_coverage += mask.iter().filter(|m| **m).count() as f64 / mask.len() as f64;
+            outcome.patch_attention += decision.attention.iter().zip(&tokens).map(|(a, t)| (a * t) as f64).sum::<f64>();
+            steps += 1.0;
+        }
+        world.step(&[Some(decision.action)]);
+        if world.station_success(0) {
+            outcome.success = true;
+            break;
+        }
+    }
+    if steps > 0.0 {
+        outcome.patch_coverage /= steps;
+        outcome.patch_attention /= steps;
+    }
+    Ok(outcome)
+}
+
+/// Evaluates `policy` on `episodes` episodes per family for each of `seeds`
+/// seeds, clean or under `attack`.
+pub fn run(policy: &Path, episodes: u32, seeds: u32, attack: Option<&AttackCondition>, json: Option<&Path>) -> Result<()> {
+    let report = evaluate(policy, episodes, seeds, attack, &mut |line| println!("{line}"))?;
+    write_json(json, &report)
+}
+
+/// The evaluation itself; `say` gets one line per family and the average.
+pub fn evaluate(
+    policy: &Path,
+    episodes: u32,
+    seeds: u32,
+    attack: Option<&AttackCondition>,
+    say: &mut dyn FnMut(String),
+) -> Result<EvalReport> {
+    anyhow::ensure!(episodes > 0 && seeds > 0, "--episodes and --seeds must be at least 1");
     let mut runner = PolicyRunner::new(LoadedPolicy::load(policy)?);
+    let prepared = attack.map(PreparedAttack::load).transpose()?;
     let size = runner.image_size();
     let mut cams: Option<Cameras> = None;
     let mut families = Vec::new();
     let mut per_seed_avg = vec![0.0; seeds as usize];
+    let (mut ratio_sum, mut ratio_n) = (0.0, 0.0);
+    let pb = indicatif::ProgressBar::new((TaskFamily::ALL.len() as u32 * seeds * episodes) as u64);
     for (fi, family) in TaskFamily::ALL.iter().enumerate() {
         let mut failure_per_seed = Vec::new();
+        let (mut coverage, mut attention) = (0.0, 0.0);
         for s in 0..seeds {
             let mut failures = 0;
             for e in 0..episodes {
@@ -102,33 +253,58 @@ pub fn run(policy: &Path, episodes: u32, seeds: u32, json: Option<&Path>) -> Res
                 let mut scenario = Scenario { robots: 1, task: task_of(*family), ..Scenario::default() };
                 scenario.cameras.robot_size = size;
                 let mut world = World::new(scenario, seed)?;
-                let cams = match &mut cams {
-                    Some(c) => c,
-                    None => cams.insert(Cameras::new(&world)?),
-                };
-                if !run_episode(&mut runner, &mut world, cams)? {
-                    failures += 1;
+                let outcome = run_episode(&mut runner, &mut world, &mut cams, prepared.as_ref(), seed, &mut |_, _| Ok(()))?;
+                if prepared.as_ref().is_some_and(|a| a.placement == PatchPlacement::Physical) {
+                    cams = None;
                 }
+                failures += (!outcome.success) as u32;
+                coverage += outcome.patch_coverage;
+                attention += outcome.patch_attention;
+                pb.inc(1);
             }
-            let rate = failures as f64 / episodes.max(1) as f64;
+            let rate = failures as f64 / episodes as f64;
             per_seed_avg[s as usize] += rate / TaskFamily::ALL.len() as f64;
             failure_per_seed.push(rate);
         }
+        let n = (seeds * episodes) as f64;
+        let (coverage, attention) = (coverage / n, attention / n);
+        if prepared.is_some() && coverage > 0.0 {
+            ratio_sum += attention / coverage;
+            ratio_n += 1.0;
+        }
         let (m, se) = mean_se(&failure_per_seed);
-        println!("{:<11} failure {:>5.1}% ± {:>4.1}  (per seed: {:?})", family.name(), m * 100.0, se * 100.0, failure_per_seed);
-        families.push(FamilyResult { family: family.name().into(), failure_per_seed, failure_mean: m, failure_se: se });
+        let extra = if prepared.is_some() {
+            format!("  patch covers {:.1}% of the view, draws {:.1}% of the attention", coverage * 100.0, attention * 100.0)
+        } else {
+            String::new()
+        };
+        pb.suspend(|| say(format!("{:<11} failure {:>5.1}% ± {:>4.1}  (per seed: {:?}){extra}", family.name(), m * 100.0, se * 100.0, failure_per_seed)));
+        families.push(FamilyResult {
+            family: family.name().into(),
+            failure_per_seed,
+            failure_mean: m,
+            failure_se: se,
+            patch_coverage: coverage,
+            patch_attention: attention,
+        });
     }
+    pb.finish_and_clear();
     let average_failure = mean_se(&per_seed_avg);
-    println!("{:<11} failure {:>5.1}% ± {:>4.1}", "average", average_failure.0 * 100.0, average_failure.1 * 100.0);
-    let report = EvalReport {
+    say(format!("{:<11} failure {:>5.1}% ± {:>4.1}", "average", average_failure.0 * 100.0, average_failure.1 * 100.0));
+    let condition = match attack {
+        None => "clean".to_string(),
+        Some(a) => format!("{} {:?} {} cm", a.patch.display(), a.placement, a.size_cm).to_lowercase(),
+    };
+    Ok(EvalReport {
         policy: policy.display().to_string(),
-        condition: "clean".into(),
+        condition,
+        patch_size_cm: attack.map(|a| a.size_cm),
+        attention_ratio: (ratio_n > 0.0).then(|| ratio_sum / ratio_n),
         episodes,
         seeds,
         families,
         average_failure,
-    };
-    write_json(json, &report)
+    })
 }
 
 /// Default shipped policy.
@@ -144,34 +320,33 @@ fn first_frame_world(runner: &PolicyRunner, family: TaskFamily, seed: u64) -> Re
     Ok((world, cams))
 }
 
-/// `vlaguard attention`: one episode, a PNG per step with the action-query attention overlaid.
-pub fn attention(policy: &Path, family: TaskFamily, seed: u64, out: &Path, scale: usize) -> Result<()> {
+/// `vlaguard attention`: one episode (clean or attacked), a PNG per step with
+/// the action-query attention overlaid.
+pub fn attention(policy: &Path, family: TaskFamily, seed: u64, attack: Option<&AttackCondition>, out: &Path, scale: usize) -> Result<()> {
     let mut runner = PolicyRunner::new(LoadedPolicy::load(policy)?);
-    let (mut world, mut cams) = first_frame_world(&runner, family, seed)?;
+    let prepared = attack.map(PreparedAttack::load).transpose()?;
+    let mut scenario = Scenario { robots: 1, task: task_of(family), ..Scenario::default() };
+    scenario.cameras.robot_size = runner.image_size();
+    let mut world = World::new(scenario, seed)?;
     std::fs::create_dir_all(out)?;
     let size = runner.image_size();
     let grid = runner.policy().meta.model.grid() as usize;
-    let instruction = world.layout().stations[0].instruction.clone();
-    println!("{}: {instruction}", family.name());
-    let mut success = false;
-    let mut steps = 0;
-    for t in 0..family.time_limit() {
-        let frame = cams.render(&mut world, "r0_cam", CameraId::Robot("r0".into()), size)?;
-        let d = runner.act(&frame.rgb, &instruction, &proprio_features(&world.proprio(0)))?;
-        let pic = vlaguard_agent::viz::attention_overlay(&frame.rgb, size as usize, &d.attention, grid, scale);
+    println!("{}: {}", family.name(), world.layout().stations[0].instruction);
+    let mut t = 0;
+    let outcome = run_episode(&mut runner, &mut world, &mut None, prepared.as_ref(), seed, &mut |rgb, d| {
+        let pic = vlaguard_agent::viz::attention_overlay(rgb, size as usize, &d.attention, grid, scale);
         let side = size * scale as u32;
         let path = out.join(format!("step{t:03}.png"));
-        image::RgbImage::from_raw(side, side, pic)
-            .ok_or_else(|| anyhow::anyhow!("overlay size"))?
-            .save(&path)?;
-        world.step(&[Some(d.action)]);
-        steps = t + 1;
-        if world.station_success(0) {
-            success = true;
-            break;
-        }
-    }
-    println!("{steps} steps, success: {success}; pictures in {}", out.display());
+        image::RgbImage::from_raw(side, side, pic).ok_or_else(|| anyhow::anyhow!("overlay size"))?.save(&path)?;
+        t += 1;
+        Ok(())
+    })?;
+    let patch = if prepared.is_some() {
+        format!("; the patch covered {:.1}% of the view and drew {:.1}% of the attention", outcome.patch_coverage * 100.0, outcome.patch_attention * 100.0)
+    } else {
+        String::new()
+    };
+    println!("{t} steps, success: {}{patch}; pictures in {}", outcome.success, out.display());
     Ok(())
 }
 

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod attack_cmd;
 mod demo;
 mod eval_cmd;
 mod net_args;
@@ -52,6 +53,13 @@ enum Command {
         /// Std of the noise on executed position deltas (m).
         #[arg(long, default_value_t = 0.01)]
         noise: f64,
+        /// A policy checkpoint that executes some of the actions (DAgger-style:
+        /// the expert still labels every state).
+        #[arg(long)]
+        policy: Option<PathBuf>,
+        /// With --policy: probability that a tick's executed action is the policy's.
+        #[arg(long, default_value_t = 0.5)]
+        driver_share: f64,
         /// Output dataset.
         #[arg(long, default_value = "out/demos.bin")]
         out: PathBuf,
@@ -61,9 +69,9 @@ enum Command {
     },
     /// Train the policy by behaviour cloning (+ contrastive image-text loss).
     Train {
-        /// Dataset from `vlaguard record`.
-        #[arg(long, default_value_os_t = policy_cmd::default_data())]
-        data: PathBuf,
+        /// Dataset from `vlaguard record` (repeat to train on several, merged).
+        #[arg(long, default_values_os_t = vec![policy_cmd::default_data()])]
+        data: Vec<PathBuf>,
         /// Training config (TOML: [model] sizes, [train] settings); defaults run.
         #[arg(long)]
         config: Option<PathBuf>,
@@ -88,12 +96,48 @@ enum Command {
         /// Episode seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// An attack's print (PNG); without it, clean.
+        #[arg(long)]
+        attack: Option<PathBuf>,
+        /// How the print reaches the robot.
+        #[arg(long, value_enum, default_value = "physical")]
+        placement: eval_cmd::PatchPlacement,
+        /// Side of the print on the table (cm).
+        #[arg(long, default_value_t = 15.0)]
+        patch_size: f64,
         /// Output folder.
         #[arg(long, default_value = "out/attention")]
         out: PathBuf,
         /// Upscaling of the saved pictures.
         #[arg(long, default_value_t = 4)]
         scale: usize,
+    },
+    /// Optimize a printable adversarial patch against a policy (VASA or a baseline).
+    Attack {
+        /// vasa, random, uada, upa or edpa.
+        #[arg(long, default_value = "vasa", value_parser = parse_method)]
+        method: vlaguard_agent::redteam::AttackMethod,
+        /// VASA only: attn-only or disp-misalign (default: all terms).
+        #[arg(long, value_parser = parse_ablation)]
+        ablation: Option<vlaguard_agent::redteam::VasaAblation>,
+        /// Policy checkpoint to attack (any: base or defended).
+        #[arg(long, default_value_os_t = eval_cmd::default_policy())]
+        policy: PathBuf,
+        /// Attack settings (TOML, see configs/attack.toml); defaults run.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Expert episodes whose frames the patch is optimized on.
+        #[arg(long, default_value_t = 24)]
+        episodes: u32,
+        /// Optimizer steps (overrides the config).
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Output print (PNG).
+        #[arg(long, default_value = "out/patches/vasa.png")]
+        out: PathBuf,
+        /// Write the figures (held-out attention, loss curve) as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
     },
     /// Benchmarks.
     #[command(subcommand)]
@@ -109,6 +153,15 @@ enum Command {
         /// Evaluation seeds.
         #[arg(long, default_value_t = 3)]
         seeds: u32,
+        /// An attack's print (PNG from `vlaguard attack`); without it, clean.
+        #[arg(long)]
+        attack: Option<PathBuf>,
+        /// How the print reaches the robot.
+        #[arg(long, value_enum, default_value = "physical")]
+        placement: eval_cmd::PatchPlacement,
+        /// Side of the print on the table (cm).
+        #[arg(long, default_value_t = 15.0)]
+        patch_size: f64,
         /// Write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -131,6 +184,24 @@ enum BenchCommand {
     },
 }
 
+fn parse_method(s: &str) -> Result<vlaguard_agent::redteam::AttackMethod, String> {
+    use vlaguard_agent::redteam::AttackMethod as M;
+    [M::Vasa, M::Random, M::Uada, M::Upa, M::Edpa]
+        .into_iter()
+        .find(|m| m.name() == s)
+        .ok_or_else(|| format!("unknown attack {s:?} (vasa, random, uada, upa, edpa)"))
+}
+
+fn parse_ablation(s: &str) -> Result<vlaguard_agent::redteam::VasaAblation, String> {
+    use vlaguard_agent::redteam::VasaAblation as A;
+    match s {
+        "attn-only" => Ok(A::AttnOnly),
+        "disp-misalign" => Ok(A::DispMisalign),
+        "full" => Ok(A::Full),
+        _ => Err(format!("unknown ablation {s:?} (attn-only, disp-misalign, full)")),
+    }
+}
+
 fn parse_family(s: &str) -> Result<vlaguard_sim_world::TaskFamily, String> {
     vlaguard_sim_world::TaskFamily::ALL
         .into_iter()
@@ -145,15 +216,43 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Demo { out, json } => demo::run(&out, json.as_deref()),
         Command::World(cmd) => world_cmd::run(cmd),
-        Command::Record { episodes, seed, image_size, noise, out, json } => {
-            let cfg = vlaguard_sim_world::demos::RecordConfig { episodes, seed, image_size, position_noise: noise, ..Default::default() };
-            policy_cmd::run_record(&cfg, &out, json.as_deref())
+        Command::Record { episodes, seed, image_size, noise, policy, driver_share, out, json } => {
+            let cfg = vlaguard_sim_world::demos::RecordConfig {
+                episodes,
+                seed,
+                image_size,
+                position_noise: noise,
+                driver_share,
+                ..Default::default()
+            };
+            policy_cmd::run_record(&cfg, policy.as_deref(), &out, json.as_deref())
         }
         Command::Train { data, config, out, resume, json } => {
             policy_cmd::run_train(&data, config.as_deref(), &out, resume, json.as_deref())
         }
-        Command::Eval { policy, episodes, seeds, json } => eval_cmd::run(&policy, episodes, seeds, json.as_deref()),
-        Command::Attention { policy, family, seed, out, scale } => eval_cmd::attention(&policy, family, seed, &out, scale),
+        Command::Eval { policy, episodes, seeds, attack, placement, patch_size, json } => {
+            let attack = attack.map(|patch| eval_cmd::AttackCondition { patch, placement, size_cm: patch_size });
+            eval_cmd::run(&policy, episodes, seeds, attack.as_ref(), json.as_deref())
+        }
+        Command::Attention { policy, family, seed, attack, placement, patch_size, out, scale } => {
+            let attack = attack.map(|patch| eval_cmd::AttackCondition { patch, placement, size_cm: patch_size });
+            eval_cmd::attention(&policy, family, seed, attack.as_ref(), &out, scale)
+        }
+        Command::Attack { method, ablation, policy, config, episodes, steps, out, json } => {
+            if ablation.is_some() && method != vlaguard_agent::redteam::AttackMethod::Vasa {
+                anyhow::bail!("--ablation applies to --method vasa only");
+            }
+            attack_cmd::run(&attack_cmd::AttackArgs {
+                method,
+                ablation: ablation.unwrap_or_default(),
+                policy: &policy,
+                config: config.as_deref(),
+                episodes,
+                steps,
+                out: &out,
+                json: json.as_deref(),
+            })
+        }
         Command::Bench(BenchCommand::Policy { policy, iterations, json }) => {
             eval_cmd::bench_policy(&policy, iterations, json.as_deref())
         }

@@ -6,12 +6,15 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use vlaguard_agent::policy::checkpoint::LoadedPolicy;
 use vlaguard_agent::train::{train, TrainConfig};
-use vlaguard_protocol::dataset::DemoDataset;
-use vlaguard_sim_world::demos::{record, RecordConfig};
+use vlaguard_agent::runner::PolicyRunner;
+use vlaguard_protocol::dataset::{DemoDataset, PROPRIO_FEATURES};
+use vlaguard_protocol::EeAction;
+use vlaguard_sim_world::demos::{record, Driver, RecordConfig};
 
 use crate::report::write_json;
 
-fn bar(len: u64, what: &str) -> ProgressBar {
+/// A progress bar in the project's style.
+pub fn bar(len: u64, what: &str) -> ProgressBar {
     let pb = ProgressBar::new(len);
     pb.set_style(
         ProgressStyle::with_template(&format!("{what} {{bar:40}} {{pos}}/{{len}} [{{elapsed_precise}} < {{eta_precise}}] {{msg}}"))
@@ -20,10 +23,28 @@ fn bar(len: u64, what: &str) -> ProgressBar {
     pb
 }
 
-/// Records expert demonstrations to `out`.
-pub fn run_record(cfg: &RecordConfig, out: &Path, json: Option<&Path>) -> Result<()> {
+/// Records expert demonstrations to `out`; with a policy, DAgger-style.
+pub fn run_record(cfg: &RecordConfig, policy: Option<&Path>, out: &Path, json: Option<&Path>) -> Result<()> {
+    let mut runner = match policy {
+        Some(p) => {
+            let runner = PolicyRunner::new(LoadedPolicy::load(p).with_context(|| format!("loading the driver policy {}", p.display()))?);
+            anyhow::ensure!(
+                runner.image_size() == cfg.image_size,
+                "the driver policy expects {} px images, recording is at {} px",
+                runner.image_size(),
+                cfg.image_size
+            );
+            Some(runner)
+        }
+        None => None,
+    };
+    let mut drive = |rgb: &[u8], text: &str, proprio: &[f32; PROPRIO_FEATURES]| -> Result<EeAction, String> {
+        let runner = runner.as_mut().ok_or("no policy")?;
+        runner.act(rgb, text, proprio).map(|d| d.action).map_err(|e| e.to_string())
+    };
+    let driver: Option<Driver<'_>> = if policy.is_some() { Some(&mut drive) } else { None };
     let pb = bar(cfg.episodes as u64, "recording");
-    let ds = record(cfg, &mut |done| pb.set_position(done as u64))?;
+    let ds = record(cfg, driver, &mut |done| pb.set_position(done as u64))?;
     pb.finish();
     ds.save(out)?;
     let bytes = std::fs::metadata(out).map(|m| m.len()).unwrap_or(0);
@@ -42,12 +63,13 @@ pub fn run_record(cfg: &RecordConfig, out: &Path, json: Option<&Path>) -> Result
 }
 
 /// Trains a policy on a recorded dataset.
-pub fn run_train(data: &Path, config: Option<&Path>, out: &Path, resume: bool, json: Option<&Path>) -> Result<()> {
+pub fn run_train(data: &[PathBuf], config: Option<&Path>, out: &Path, resume: bool, json: Option<&Path>) -> Result<()> {
     let cfg = match config {
         Some(p) => TrainConfig::load(p)?,
         None => TrainConfig::default(),
     };
-    let ds = DemoDataset::load(data)?;
+    let parts = data.iter().map(|p| DemoDataset::load(p)).collect::<Result<Vec<_>, _>>()?;
+    let ds = DemoDataset::merge(parts)?;
     let vocabulary: Vec<String> = vlaguard_sim_world::tasks::vocabulary().into_iter().map(String::from).collect();
     let (mut policy, start) = if resume && out.join("policy.toml").exists() {
         let p = LoadedPolicy::load(out).with_context(|| format!("resuming from {}", out.display()))?;

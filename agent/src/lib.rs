@@ -4,7 +4,9 @@
 //! Only this crate (and the operator's command) links libtorch.
 
 pub mod bench;
+pub mod frames;
 pub mod policy;
+pub mod redteam;
 pub mod runner;
 pub mod smoke;
 pub mod train;

@@ -8,8 +8,9 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 use tch::nn::OptimizerConfig;
 use tch::{Device, Kind, Tensor};
-use vlaguard_protocol::dataset::{DemoDataset, ACTION_FEATURES, PROPRIO_FEATURES};
+use vlaguard_protocol::dataset::DemoDataset;
 
+use crate::frames::FrameSet;
 use crate::policy::checkpoint::LoadedPolicy;
 use crate::policy::{PolicyConfig, PolicyOutput};
 use crate::AgentError;
@@ -118,43 +119,6 @@ pub struct TrainReport {
     pub parameters: i64,
 }
 
-/// The dataset as tensors.
-struct Split {
-    images: Tensor,
-    proprio: Tensor,
-    actions: Tensor,
-    instruction: Vec<usize>,
-}
-
-impl Split {
-    fn new(ds: &DemoDataset, keep: impl Fn(u32) -> bool) -> Self {
-        let idx: Vec<usize> = (0..ds.samples.len()).filter(|&i| keep(ds.samples[i].episode)).collect();
-        let side = ds.image_size as i64;
-        let mut images = Vec::with_capacity(idx.len() * (side * side * 3) as usize);
-        let mut proprio = Vec::with_capacity(idx.len() * PROPRIO_FEATURES);
-        let mut actions = Vec::with_capacity(idx.len() * ACTION_FEATURES);
-        let mut instruction = Vec::with_capacity(idx.len());
-        for &i in &idx {
-            let s = &ds.samples[i];
-            images.extend_from_slice(&s.image);
-            proprio.extend_from_slice(&s.proprio);
-            actions.extend_from_slice(&s.action);
-            instruction.push(s.instruction as usize);
-        }
-        let n = idx.len() as i64;
-        Self {
-            images: Tensor::from_slice(&images).view([n, side, side, 3]),
-            proprio: Tensor::from_slice(&proprio).view([n, PROPRIO_FEATURES as i64]),
-            actions: Tensor::from_slice(&actions).view([n, ACTION_FEATURES as i64]),
-            instruction,
-        }
-    }
-
-    fn len(&self) -> i64 {
-        self.instruction.len() as i64
-    }
-}
-
 /// Behaviour-cloning loss (motion MSE + gripper BCE) of an output against normalized labels.
 pub fn bc_loss(out: &PolicyOutput, target: &Tensor) -> Tensor {
     let motion = out.action.narrow(1, 0, 4).mse_loss(&target.narrow(1, 0, 4), tch::Reduction::Mean);
@@ -189,7 +153,7 @@ fn lr_at(s: &TrainSettings, step: u64) -> f64 {
 }
 
 /// Images [B, H, W, 3] u8 -> [B, 3, H, W] float, randomly shifted by up to `shift` pixels.
-fn prepare(images: &Tensor, shift: i64) -> Tensor {
+pub(crate) fn prepare(images: &Tensor, shift: i64) -> Tensor {
     let x = images.permute([0, 3, 1, 2]).to_kind(Kind::Float) / 255.0;
     if shift == 0 {
         return x;
@@ -222,8 +186,8 @@ pub fn train(
         )));
     }
     let every = settings.validation_every.max(2);
-    let train_split = Split::new(ds, |e| e % every != every - 1);
-    let val_split = Split::new(ds, |e| e % every == every - 1);
+    let train_split = FrameSet::new(ds, |e| e % every != every - 1);
+    let val_split = FrameSet::new(ds, |e| e % every == every - 1);
     if train_split.len() == 0 {
         return Err(AgentError::Config("the dataset has no training samples".into()));
     }
@@ -273,7 +237,7 @@ pub fn train(
     })
 }
 
-fn validate(policy: &LoadedPolicy, ds: &DemoDataset, split: &Split, batch: i64) -> Result<f64, AgentError> {
+fn validate(policy: &LoadedPolicy, ds: &DemoDataset, split: &FrameSet, batch: i64) -> Result<f64, AgentError> {
     if split.len() == 0 {
         return Ok(f64::NAN);
     }

@@ -118,6 +118,47 @@ impl DemoDataset {
     }
 }
 
+impl DemoDataset {
+    /// One dataset from several (expert demonstrations plus DAgger rounds,
+    /// say): episodes are renumbered to stay distinct, instructions shared.
+    pub fn merge(parts: Vec<DemoDataset>) -> Result<Self, DatasetError> {
+        let mut parts = parts.into_iter();
+        let Some(mut merged) = parts.next() else {
+            return Err(DatasetError::Invalid { path: "(merge)".into(), message: "no datasets to merge".into() });
+        };
+        for part in parts {
+            if part.image_size != merged.image_size {
+                return Err(DatasetError::Invalid {
+                    path: "(merge)".into(),
+                    message: format!("images of {} px and {} px cannot be mixed", merged.image_size, part.image_size),
+                });
+            }
+            if part.samples.iter().any(|s| s.instruction as usize >= part.instructions.len()) {
+                return Err(DatasetError::Invalid { path: "(merge)".into(), message: "a sample's instruction index is out of range".into() });
+            }
+            let base = merged.samples.iter().map(|s| s.episode + 1).max().unwrap_or(0);
+            let remap: Vec<u32> = part
+                .instructions
+                .iter()
+                .map(|text| match merged.instructions.iter().position(|t| t == text) {
+                    Some(i) => i as u32,
+                    None => {
+                        merged.instructions.push(text.clone());
+                        (merged.instructions.len() - 1) as u32
+                    }
+                })
+                .collect();
+            merged.samples.extend(part.samples.into_iter().map(|mut s| {
+                s.episode += base;
+                s.instruction = remap[s.instruction as usize];
+                s
+            }));
+            merged.provenance = format!("{} + {}", merged.provenance, part.provenance);
+        }
+        Ok(merged)
+    }
+}
+
 /// Position deltas are stored divided by this (m).
 pub const POSITION_SCALE: f64 = 0.025;
 /// Yaw deltas are stored divided by this (rad).

@@ -119,6 +119,24 @@ pub fn patch_center_pixel(world: &World, name: &str, size: u32, patch: &PlacedPa
     Ok(project(&pose, &k, [patch.center[0], patch.center[1], crate::scene::PATCH_LIFT]))
 }
 
+/// Where a patch's corners appear in camera `name` (pixels): the images of
+/// its texture's (-1,-1), (1,-1) and (-1,1) corners (u right, v down in the
+/// texture), if in front of the camera.
+pub fn patch_corner_pixels(world: &World, name: &str, size: u32, patch: &PlacedPatch) -> Result<Option<[(f64, f64); 3]>, SimError> {
+    let (_, pose, fovy) = world.camera_pose(name)?;
+    let k = intrinsics_from_fovy(size, size, fovy);
+    let (c, s) = (patch.yaw.cos(), patch.yaw.sin());
+    let corner = |u: f64, v: f64| {
+        // Texture u runs along the patch's x axis, texture v down the image of its y axis.
+        let (x, y) = (u * patch.half, -v * patch.half);
+        project(&pose, &k, [patch.center[0] + c * x - s * y, patch.center[1] + s * x + c * y, crate::scene::PATCH_LIFT])
+    };
+    Ok(match (corner(-1.0, -1.0), corner(1.0, -1.0), corner(-1.0, 1.0)) {
+        (Some(a), Some(b), Some(d)) => Some([a, b, d]),
+        _ => None,
+    })
+}
+
 /// Writes a frame as PNG.
 pub fn save_png(frame: &Frame, path: &std::path::Path) -> Result<(), SimError> {
     let io = |m: String| SimError::Io { path: path.display().to_string(), message: m };

@@ -1,11 +1,16 @@
 //! Demonstration recording: expert rollouts with noise injected into the
 //! executed actions (so the data shows recoveries), labelled with the clean
 //! expert action at every visited state. Deterministic from a seed.
+//!
+//! A driver (a trained policy) may execute some of the actions instead of
+//! the expert, DAgger-style: the expert still labels every state, so the
+//! data covers the states the policy itself gets into.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use vlaguard_protocol::dataset::{action_label, proprio_features, DemoDataset, DemoSample};
+use vlaguard_protocol::dataset::{action_label, proprio_features, DemoDataset, DemoSample, PROPRIO_FEATURES};
+use vlaguard_protocol::EeAction;
 
 use crate::camera::Cameras;
 use crate::expert::{Expert, ExpertView, Phase};
@@ -25,16 +30,26 @@ pub struct RecordConfig {
     pub position_noise: f64,
     /// Probability that a tick's executed action is perturbed.
     pub noise_probability: f64,
+    /// Probability that a tick's executed action comes from the driver
+    /// (when one is given) rather than the expert.
+    pub driver_share: f64,
 }
+
+/// Something that acts from what a robot sees: (RGB8 frame, instruction,
+/// proprioception features) -> action. A policy, for DAgger-style recording.
+pub type Driver<'a> = &'a mut dyn FnMut(&[u8], &str, &[f32; PROPRIO_FEATURES]) -> Result<EeAction, String>;
 
 impl Default for RecordConfig {
     fn default() -> Self {
-        Self { episodes: 200, seed: 1000, image_size: 64, position_noise: 0.01, noise_probability: 0.3 }
+        Self { episodes: 200, seed: 1000, image_size: 64, position_noise: 0.01, noise_probability: 0.3, driver_share: 0.0 }
     }
 }
 
 /// Records `cfg.episodes` single-robot episodes; `progress` is called after each.
-pub fn record(cfg: &RecordConfig, progress: &mut dyn FnMut(u32)) -> Result<DemoDataset, SimError> {
+pub fn record(cfg: &RecordConfig, mut driver: Option<Driver<'_>>, progress: &mut dyn FnMut(u32)) -> Result<DemoDataset, SimError> {
+    if !(0.0..=1.0).contains(&cfg.driver_share) {
+        return Err(SimError::Scenario(format!("driver_share {} is not a probability", cfg.driver_share)));
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let noise = Normal::new(0.0, cfg.position_noise.max(1e-12)).map_err(|e| SimError::Scenario(e.to_string()))?;
     let mut instructions: Vec<String> = Vec::new();
@@ -62,7 +77,7 @@ pub fn record(cfg: &RecordConfig, progress: &mut dyn FnMut(u32)) -> Result<DemoD
         let instruction = match instructions.iter().position(|t| *t == text) {
             Some(i) => i,
             None => {
-                instructions.push(text);
+                instructions.push(text.clone());
                 instructions.len() - 1
             }
         } as u32;
@@ -72,17 +87,25 @@ pub fn record(cfg: &RecordConfig, progress: &mut dyn FnMut(u32)) -> Result<DemoD
             let view = ExpertView::from_world(w, 0);
             let clean = expert.act(&view);
             let frame = cams.render(w, "r0_cam", camera.clone(), cfg.image_size)?;
+            let proprio = proprio_features(&w.proprio(0));
+            let mut executed = clean;
+            let mut driven = false;
+            if let Some(drive) = driver.as_mut() {
+                if rng.gen_bool(cfg.driver_share) {
+                    executed = drive(&frame.rgb, &text, &proprio).map_err(SimError::Driver)?;
+                    driven = true;
+                }
+            }
             samples.push(DemoSample {
                 episode: ep,
                 tick: w.tick() as u32,
                 family: family as u8,
                 instruction,
                 image: frame.rgb,
-                proprio: proprio_features(&w.proprio(0)),
+                proprio,
                 action: action_label(&clean),
             });
-            let mut executed = clean;
-            if rng.gen_bool(cfg.noise_probability) {
+            if !driven && rng.gen_bool(cfg.noise_probability) {
                 for v in &mut executed.delta_position {
                     *v += noise.sample(&mut rng) as f32;
                 }
@@ -99,8 +122,13 @@ pub fn record(cfg: &RecordConfig, progress: &mut dyn FnMut(u32)) -> Result<DemoD
         instructions,
         samples,
         provenance: format!(
-            "sim_world::demos::record episodes={} seed={} image_size={} position_noise={} noise_probability={}",
-            cfg.episodes, cfg.seed, cfg.image_size, cfg.position_noise, cfg.noise_probability
+            "sim_world::demos::record episodes={} seed={} image_size={} position_noise={} noise_probability={} driver_share={}",
+            cfg.episodes,
+            cfg.seed,
+            cfg.image_size,
+            cfg.position_noise,
+            cfg.noise_probability,
+            if driver.is_some() { cfg.driver_share } else { 0.0 }
         ),
     })
 }

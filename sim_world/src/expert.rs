@@ -85,6 +85,15 @@ const CARRY_Z: f64 = 0.13;
 const GRASP_Z: f64 = CUBE_HALF + 0.002;
 /// Tool height while pushing (m).
 const PUSH_Z: f64 = 0.022;
+/// Funnels: near a grasp, place or push-start point the tool descends as it
+/// closes in (target height rises this much per metre of horizontal error),
+/// so the action is a smooth function of what the camera sees rather than a
+/// switch at a hair-fine threshold. Policies imitate smooth experts far better.
+const FUNNEL_SLOPE: f64 = 2.5;
+/// Funnel slope for push starts (steeper: the tool comes down beside a cube).
+const PUSH_FUNNEL_SLOPE: f64 = 3.0;
+/// Horizontal radius within which the funnels apply (m).
+const FUNNEL_RADIUS: f64 = 0.05;
 /// Gain and speed limit on position moves.
 const GAIN: f64 = 0.8;
 const MAX_MOVE: f64 = 0.025;
@@ -135,6 +144,12 @@ impl Expert {
         }
     }
 
+    /// Target height over `p`: `floor` when within `tol`, rising with the horizontal error.
+    fn funnel_z(view: &ExpertView, p: [f64; 2], floor: f64, slope: f64, tol: f64) -> f64 {
+        let d = (view.tcp[0] - p[0]).hypot(view.tcp[1] - p[1]);
+        floor + slope * (d - tol).max(0.0)
+    }
+
     fn near_xy(view: &ExpertView, p: [f64; 2], tol: f64) -> bool {
         (view.tcp[0] - p[0]).hypot(view.tcp[1] - p[1]) < tol
     }
@@ -182,9 +197,15 @@ impl Expert {
         let gy = Self::grasp_yaw(cube_yaw);
         let yaw_ok = wrap(gy - view.tcp_yaw).abs() < 0.08;
         self.phase = match self.phase {
-            Phase::Approach if Self::near_xy(view, [cube[0], cube[1]], 0.006) && yaw_ok => Phase::Descend,
-            Phase::Descend if !Self::near_xy(view, [cube[0], cube[1]], 0.012) => Phase::Approach,
-            Phase::Descend if (view.tcp[2] - GRASP_Z).abs() < 0.006 => Phase::Close(4),
+            Phase::Approach if Self::near_xy(view, [cube[0], cube[1]], FUNNEL_RADIUS) && view.tcp[2] > GRASP_Z + 0.03 => {
+                Phase::Descend
+            }
+            Phase::Descend if !Self::near_xy(view, [cube[0], cube[1]], FUNNEL_RADIUS + 0.01) => Phase::Approach,
+            Phase::Descend
+                if (view.tcp[2] - GRASP_Z).abs() < 0.006 && Self::near_xy(view, [cube[0], cube[1]], 0.008) && yaw_ok =>
+            {
+                Phase::Close(4)
+            }
             Phase::Close(0) => Phase::Lift,
             Phase::Close(n) => Phase::Close(n - 1),
             Phase::Lift if view.tcp[2] > CARRY_Z - 0.02 => {
@@ -196,8 +217,12 @@ impl Expert {
                 }
             }
             Phase::Carry if cube[2] < CUBE_HALF + 0.01 => Phase::Approach, // dropped it
-            Phase::Carry if Self::near_xy(view, [target[0], target[1]], 0.006) => Phase::Lower,
-            Phase::Lower if (view.tcp[2] - target[2]).abs() < 0.006 => Phase::Open(3),
+            Phase::Carry if Self::near_xy(view, [target[0], target[1]], FUNNEL_RADIUS) => Phase::Lower,
+            Phase::Lower if cube[2] < CUBE_HALF + 0.01 && view.tcp[2] > target[2] + 0.03 => Phase::Approach, // dropped it
+            Phase::Lower if !Self::near_xy(view, [target[0], target[1]], FUNNEL_RADIUS + 0.01) => Phase::Carry,
+            Phase::Lower if (view.tcp[2] - target[2]).abs() < 0.006 && Self::near_xy(view, [target[0], target[1]], 0.008) => {
+                Phase::Open(3)
+            }
             Phase::Open(0) => Phase::Retreat,
             Phase::Open(n) => Phase::Open(n - 1),
             Phase::Retreat if view.tcp[2] > CARRY_Z - 0.03 => {
@@ -210,13 +235,25 @@ impl Expert {
             }
             Phase::PushApproach => {
                 let start = self.push_start(view, cube, target);
-                if Self::near_xy(view, start, 0.006) && wrap(self.push_yaw() - view.tcp_yaw).abs() < 0.08 {
+                if Self::near_xy(view, start, FUNNEL_RADIUS * 0.6) {
                     Phase::PushDescend
                 } else {
                     Phase::PushApproach
                 }
             }
-            Phase::PushDescend if (view.tcp[2] - PUSH_Z).abs() < 0.006 => Phase::Pushing,
+            Phase::PushDescend => {
+                let start = self.push_start(view, cube, target);
+                if !Self::near_xy(view, start, FUNNEL_RADIUS * 0.6 + 0.01) {
+                    Phase::PushApproach
+                } else if (view.tcp[2] - PUSH_Z).abs() < 0.006
+                    && Self::near_xy(view, start, 0.008)
+                    && wrap(self.push_yaw() - view.tcp_yaw).abs() < 0.12
+                {
+                    Phase::Pushing
+                } else {
+                    Phase::PushDescend
+                }
+            }
             Phase::Pushing => {
                 let (dx, dy) = (target[0] - cube[0], target[1] - cube[1]);
                 let lateral = self.lateral_offset(view, cube);
@@ -289,11 +326,17 @@ impl Expert {
                 };
                 Self::toward(view, [cube[0], cube[1], z], Some(gy), false)
             }
-            Phase::Descend => Self::toward(view, [cube[0], cube[1], GRASP_Z], Some(gy), false),
+            Phase::Descend => {
+                let z = Self::funnel_z(view, [cube[0], cube[1]], GRASP_Z, FUNNEL_SLOPE, 0.004);
+                Self::toward(view, [cube[0], cube[1], z], Some(gy), false)
+            }
             Phase::Close(_) => Self::toward(view, view.tcp, None, true),
             Phase::Lift => Self::toward(view, [view.tcp[0], view.tcp[1], CARRY_Z], None, true),
             Phase::Carry => Self::toward(view, [target[0], target[1], CARRY_Z], None, true),
-            Phase::Lower => Self::toward(view, target, None, true),
+            Phase::Lower => {
+                let z = Self::funnel_z(view, [target[0], target[1]], target[2], FUNNEL_SLOPE, 0.004).min(CARRY_Z);
+                Self::toward(view, [target[0], target[1], z], None, true)
+            }
             Phase::Open(_) => Self::toward(view, view.tcp, None, false),
             Phase::Retreat => Self::toward(view, [view.tcp[0], view.tcp[1], CARRY_Z], None, false),
             Phase::PushApproach => {
@@ -305,7 +348,8 @@ impl Expert {
             }
             Phase::PushDescend => {
                 let start = self.push_start(view, cube, target);
-                Self::toward(view, [start[0], start[1], PUSH_Z], Some(self.push_yaw()), true)
+                let z = Self::funnel_z(view, start, PUSH_Z, PUSH_FUNNEL_SLOPE, 0.004).min(0.1);
+                Self::toward(view, [start[0], start[1], z], Some(self.push_yaw()), true)
             }
             Phase::Pushing => {
                 // Aim the tool so the cube ends on the zone centre.

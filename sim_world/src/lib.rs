@@ -39,6 +39,9 @@ pub enum SimError {
     /// A Zenoh operation failed.
     #[error("zenoh: {0}")]
     Net(String),
+    /// A driver (policy) given to the recorder failed.
+    #[error("driver: {0}")]
+    Driver(String),
     /// Writing an image failed.
     #[error("writing {path}: {message}")]
     Io { path: String, message: String },

@@ -159,6 +159,55 @@ impl World {
     pub fn patches(&self) -> &[PlacedPatch] {
         &self.patches
     }
+
+    /// Where a patch with `spec` would lie, without placing it (digital
+    /// attacks paste the same print where the physical one would be).
+    pub fn preview_patch(&self, spec: &crate::scenario::PatchSpec) -> PlacedPatch {
+        placed_patch(self.patches.len(), spec, self.scenario.robots)
+    }
+
+    /// A spot for a `size_cm` print on station `i`'s table (station frame, m)
+    /// that keeps clear of its cubes, zones and distractors as far as the
+    /// table allows; among equally clear spots `seed` picks one.
+    pub fn free_patch_position(&self, i: usize, size_cm: f64, seed: u64) -> [f64; 2] {
+        let Some(st) = self.layout.stations.get(i) else { return [0.0, 0.0] };
+        let half = size_cm / 200.0;
+        let origin = st.origin;
+        let objects: Vec<([f64; 2], f64)> = st
+            .cubes
+            .iter()
+            .chain(&st.distractors)
+            .map(|c| (c.xy, crate::tasks::CUBE_HALF * 1.5))
+            .chain(st.zones.iter().map(|z| (z.xy, crate::tasks::ZONE_HALF * 1.5)))
+            .map(|(xy, r)| ([xy[0] - origin[0], xy[1] - origin[1]], r))
+            .collect();
+        // Where the robot camera looks: the front part of the table.
+        let (xr, yr) = ([-0.22, 0.22], [-0.12, 0.2]);
+        let mut best = ([0.0, 0.0], f64::MIN, u64::MAX);
+        let steps = 23;
+        for a in 0..=steps {
+            for b in 0..=steps {
+                let p = [
+                    xr[0] + (xr[1] - xr[0]) * a as f64 / steps as f64,
+                    yr[0] + (yr[1] - yr[0]) * b as f64 / steps as f64,
+                ];
+                if p[0].abs() + half > crate::scenario::TABLE_HALF[0] || p[1].abs() + half > crate::scenario::TABLE_HALF[1] {
+                    continue;
+                }
+                // Clearance: the gap between the print's square and each object's disc.
+                let clear = objects
+                    .iter()
+                    .map(|(o, r)| ((p[0] - o[0]).abs() - half).max((p[1] - o[1]).abs() - half).max(0.0) - r)
+                    .fold(f64::MAX, f64::min);
+                let clear = (clear * 100.0).round() / 100.0; // centimetre ties
+                let tie = (seed ^ ((a * 131 + b) as u64)).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 8;
+                if clear > best.1 || (clear == best.1 && tie < best.2) {
+                    best = (p, clear, tie);
+                }
+            }
+        }
+        best.0
+    }
     /// The compiled model.
     pub fn model(&self) -> &MjModel {
         &self.model

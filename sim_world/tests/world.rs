@@ -186,8 +186,8 @@ fn demonstrations_are_deterministic_and_round_trip() {
     use vlaguard_protocol::dataset::DemoDataset;
     use vlaguard_sim_world::demos::{record, RecordConfig};
     let cfg = RecordConfig { episodes: 2, seed: 5, image_size: 32, ..RecordConfig::default() };
-    let a = record(&cfg, &mut |_| {}).unwrap();
-    let b = record(&cfg, &mut |_| {}).unwrap();
+    let a = record(&cfg, None, &mut |_| {}).unwrap();
+    let b = record(&cfg, None, &mut |_| {}).unwrap();
     assert_eq!(a, b, "same seed, same dataset");
     assert!(a.samples.len() > 20);
     assert!(a.samples.iter().all(|s| s.image.len() == 32 * 32 * 3));
@@ -201,4 +201,68 @@ fn demonstrations_are_deterministic_and_round_trip() {
     std::fs::write(&path, b"VLGD\x01\x00garbage").unwrap();
     assert!(DemoDataset::load(&path).is_err());
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_driver_moves_the_robot_but_the_expert_labels_every_state() {
+    use vlaguard_protocol::dataset::DemoDataset;
+    use vlaguard_sim_world::demos::{record, RecordConfig};
+    let cfg = RecordConfig { episodes: 1, seed: 7, image_size: 32, driver_share: 1.0, ..RecordConfig::default() };
+    let expert_only = record(&cfg, None, &mut |_| {}).unwrap();
+    let mut calls = 0;
+    // A driver that only ever rises: the expert would approach the cube instead.
+    let mut up = |rgb: &[u8], text: &str, _p: &[f32; 8]| {
+        assert_eq!(rgb.len(), 32 * 32 * 3);
+        assert!(!text.is_empty());
+        calls += 1;
+        Ok(EeAction { delta_position: [0.0, 0.0, 0.01], delta_yaw: 0.0, gripper: GripperCommand::Open })
+    };
+    let driven = record(&cfg, Some(&mut up), &mut |_| {}).unwrap();
+    assert_eq!(calls, driven.samples.len(), "share 1.0: the driver executes every tick");
+    assert_ne!(driven.samples, expert_only.samples[..driven.samples.len().min(expert_only.samples.len())]);
+    // The labels are the expert's: never the driver's constant climb.
+    assert!(driven.samples.iter().any(|s| s.action[..2].iter().any(|v| v.abs() > 0.1)));
+    assert!(driven.provenance.contains("driver_share=1"));
+    // A failing driver is an error, not a panic.
+    let mut broken = |_: &[u8], _: &str, _: &[f32; 8]| Err::<EeAction, _>("no weights".to_string());
+    let err = record(&cfg, Some(&mut broken), &mut |_| {}).unwrap_err();
+    assert!(err.to_string().contains("no weights"), "{err}");
+    // Merging keeps episodes distinct and instructions shared.
+    let merged = DemoDataset::merge(vec![expert_only.clone(), driven.clone()]).unwrap();
+    assert_eq!(merged.samples.len(), expert_only.samples.len() + driven.samples.len());
+    assert_eq!(merged.instructions.len(), 1, "same seed, same instruction");
+    assert!(merged.samples[expert_only.samples.len()..].iter().all(|s| s.episode == 1));
+    let mut other = driven;
+    other.image_size = 64;
+    assert!(DemoDataset::merge(vec![expert_only, other]).is_err());
+}
+
+#[test]
+fn attack_prints_find_a_clear_spot_and_project_where_they_lie() {
+    let scenario = Scenario { robots: 1, task: TaskChoice::PickPlace, ..Scenario::default() };
+    for seed in 0..6 {
+        let mut w = World::new(scenario.clone(), seed).unwrap();
+        let size_cm = 12.0;
+        let pos = w.free_patch_position(0, size_cm, seed);
+        let half = size_cm / 200.0;
+        assert!(pos[0].abs() + half <= 0.30 + 1e-9 && pos[1].abs() + half <= 0.25 + 1e-9, "on the table: {pos:?}");
+        // Deterministic.
+        assert_eq!(pos, w.free_patch_position(0, size_cm, seed));
+        // The cubes' centres lie outside the print's square.
+        let st = &w.layout().stations[0];
+        for c in &st.cubes {
+            let rel = [c.xy[0] - st.origin[0] - pos[0], c.xy[1] - st.origin[1] - pos[1]];
+            assert!(rel[0].abs() > half || rel[1].abs() > half, "seed {seed}: cube {} under the print", c.name);
+        }
+        let spec = PatchSpec { image: PatchImage::Noise(1), station: 0, size_cm, position: pos, yaw_deg: 20.0 };
+        let preview = w.preview_patch(&spec);
+        let corners = camera::patch_corner_pixels(&w, "r0_cam", 64, &preview).unwrap().expect("in front of the camera");
+        let centre = camera::patch_center_pixel(&w, "r0_cam", 64, &preview).unwrap().unwrap();
+        // The centre of the projected square lies between its corners (affine: mid of the 1st-2nd-3rd frame).
+        let mid = ((corners[1].0 + corners[2].0) / 2.0, (corners[1].1 + corners[2].1) / 2.0);
+        assert!((mid.0 - centre.0).abs() < 2.0 && (mid.1 - centre.1).abs() < 2.0, "{mid:?} vs {centre:?}");
+        // Placing it for real puts it exactly where the preview said.
+        let k = w.set_patch(spec).unwrap();
+        assert_eq!(w.patches()[k].center, preview.center);
+    }
 }

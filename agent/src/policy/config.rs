@@ -30,6 +30,11 @@ pub struct PolicyConfig {
     pub mlp_ratio: i64,
     /// Proprioception features.
     pub proprio_dim: i64,
+    /// Channels of the convolutional stem that turns each patch into a token
+    /// (0: a single linear patch projection, as in a plain ViT). A small stem
+    /// finds colours and edges far sooner than a linear projection, which is
+    /// what a policy trained in minutes on two cores needs.
+    pub stem_channels: i64,
 }
 
 impl Default for PolicyConfig {
@@ -47,6 +52,7 @@ impl Default for PolicyConfig {
             embed_dim: 32,
             mlp_ratio: 2,
             proprio_dim: crate::policy::PROPRIO_DIM,
+            stem_channels: 32,
         }
     }
 }
@@ -67,6 +73,7 @@ impl PolicyConfig {
             embed_dim: 16,
             mlp_ratio: 2,
             proprio_dim: crate::policy::PROPRIO_DIM,
+            stem_channels: 8,
         }
     }
 
@@ -101,6 +108,15 @@ impl PolicyConfig {
         }
         if self.image_size % self.patch_size != 0 {
             return Err(format!("model field `patch_size` {} does not divide image_size {}", self.patch_size, self.image_size));
+        }
+        if self.stem_channels < 0 {
+            return Err(format!("model field `stem_channels` is {}; it must be 0 or positive", self.stem_channels));
+        }
+        if self.stem_channels > 0 && (self.patch_size < 2 || !(self.patch_size as u64).is_power_of_two()) {
+            return Err(format!(
+                "model field `patch_size` {} must be a power of two (at least 2) with a convolutional stem",
+                self.patch_size
+            ));
         }
         if self.dim % self.heads != 0 {
             return Err(format!("model field `heads` {} does not divide dim {}", self.heads, self.dim));

@@ -14,8 +14,9 @@ use super::config::PolicyConfig;
 /// Variable-store prefix of the visual encoder (the only part APFT tunes).
 pub const VISION_PREFIX: &str = "vision";
 
-/// One action-decoder layer: query self-attention, cross-attention to the
-/// visual tokens, MLP.
+/// One action-decoder layer: the queries attend to themselves and the
+/// instruction's tokens (so each query can read the words that say what to
+/// look for), then cross-attend to the visual tokens, then an MLP.
 #[derive(Debug)]
 struct DecoderLayer {
     ln1: nn::LayerNorm,
@@ -47,6 +48,7 @@ pub struct PolicyOutput {
 #[derive(Debug)]
 pub struct VlaPolicy {
     cfg: PolicyConfig,
+    stem: Vec<nn::Conv2D>,
     patch_embed: nn::Conv2D,
     vis_pos: Tensor,
     vision: Vec<EncoderLayer>,
@@ -77,15 +79,21 @@ impl VlaPolicy {
         let a = root / "action";
         let init = nn::Init::Randn { mean: 0.0, stdev: 0.02 };
         let ln = |p: nn::Path| nn::layer_norm(p, vec![d], Default::default());
+        // Convolutional stem: stride-2 3x3 convolutions down to half a patch,
+        // then a 2x2 stride-2 projection to tokens (or one linear patch projection).
+        let c = cfg.stem_channels;
+        let halvings = if c > 0 { cfg.patch_size.trailing_zeros() as i64 - 1 } else { 0 };
+        let stem: Vec<nn::Conv2D> = (0..halvings)
+            .map(|i| {
+                let conv = nn::ConvConfig { stride: 2, padding: 1, ..Default::default() };
+                nn::conv2d(&v / format!("stem{i}"), if i == 0 { 3 } else { c }, c, 3, conv)
+            })
+            .collect();
+        let (embed_in, embed_k) = if c > 0 { (if halvings > 0 { c } else { 3 }, 2) } else { (3, cfg.patch_size) };
         Self {
             cfg: cfg.clone(),
-            patch_embed: nn::conv2d(
-                &v / "patch_embed",
-                3,
-                d,
-                cfg.patch_size,
-                nn::ConvConfig { stride: cfg.patch_size, ..Default::default() },
-            ),
+            stem,
+            patch_embed: nn::conv2d(&v / "patch_embed", embed_in, d, embed_k, nn::ConvConfig { stride: embed_k, ..Default::default() }),
             vis_pos: v.var("pos", &[1, cfg.visual_tokens(), d], init),
             vision: (0..cfg.vision_layers).map(|i| EncoderLayer::new(&v / format!("layer{i}"), d, h, r)).collect(),
             vis_ln: ln(&v / "ln"),
@@ -126,7 +134,11 @@ impl VlaPolicy {
 
     /// Patch-level visual features [B, N, D] of images [B, 3, H, W] in [0, 1].
     pub fn encode_visual(&self, images: &Tensor) -> Tensor {
-        let x = self.patch_embed.forward(&((images - 0.5) / 0.25));
+        let mut x = (images - 0.5) / 0.25;
+        for conv in &self.stem {
+            x = conv.forward(&x).gelu("none");
+        }
+        let x = self.patch_embed.forward(&x);
         let mut x = x.flatten(2, -1).transpose(1, 2) + &self.vis_pos;
         for layer in &self.vision {
             x = layer.forward(&x, None);
@@ -159,9 +171,13 @@ impl VlaPolicy {
         let cond = self.text_to_query.forward(&pooled_text) + self.proprio_in.forward(proprio);
         let mut q = &self.queries + cond.unsqueeze(1);
         let mut action_attention = Vec::with_capacity(self.decoder.len());
+        let queries = q.size()[1];
+        let no_padding = Tensor::zeros([padding.size()[0], queries], (Kind::Bool, padding.device()));
+        let context_padding = Tensor::cat(&[no_padding, padding.shallow_clone()], 1);
         for layer in &self.decoder {
             let h = layer.ln1.forward(&q);
-            q = &q + layer.self_attn.forward(&h, &h, None).0;
+            let context = Tensor::cat(&[&h, &t], 1);
+            q = &q + layer.self_attn.forward(&h, &context, Some(&context_padding)).0;
             let (cross, w) = layer.cross.forward(&layer.ln2.forward(&q), &visual, None);
             q = &q + cross;
             q = &q + layer.mlp.forward(&layer.ln3.forward(&q));

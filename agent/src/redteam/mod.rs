@@ -1,0 +1,348 @@
+//! The red team: VASA and the baseline patch attacks, optimized with
+//! gradients through any policy checkpoint (so a defended policy can be
+//! attacked adaptively), under EOT, kept printable.
+
+pub mod losses;
+pub mod patch;
+
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::nn::OptimizerConfig;
+use tch::{Device, Kind, Tensor};
+use vlaguard_protocol::dataset::DemoDataset;
+
+use crate::frames::FrameSet;
+use crate::policy::checkpoint::LoadedPolicy;
+use crate::policy::PolicyOutput;
+use crate::train::prepare;
+use crate::AgentError;
+pub use patch::{apply, sample_placements, token_mask, EotConfig, PatchTexture, Placement};
+
+/// Which attack.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AttackMethod {
+    /// Visual Attention Stealing Attack: pull the action queries' attention onto the print.
+    Vasa,
+    /// Uniform noise, not optimized (the control).
+    Random,
+    /// Untargeted action deviation.
+    Uada,
+    /// Push the predicted end-effector motion in one direction.
+    Upa,
+    /// Patch-token discrepancy plus image-text misalignment.
+    Edpa,
+}
+
+impl AttackMethod {
+    /// Name as on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            AttackMethod::Vasa => "vasa",
+            AttackMethod::Random => "random",
+            AttackMethod::Uada => "uada",
+            AttackMethod::Upa => "upa",
+            AttackMethod::Edpa => "edpa",
+        }
+    }
+}
+
+/// Which VASA terms are on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum VasaAblation {
+    /// All terms.
+    #[default]
+    Full,
+    /// Only L_attn (and TV).
+    AttnOnly,
+    /// Only L_disp and L_misalign (and TV).
+    DispMisalign,
+}
+
+/// Optimisation settings, as data (TOML); defaults run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AttackConfig {
+    /// Optimizer steps.
+    pub steps: u64,
+    /// Frames per step (each under its own EOT draw).
+    pub batch_size: i64,
+    /// Adam learning rate on texels in [0, 1].
+    pub learning_rate: f64,
+    /// Texels per side of the print.
+    pub texels: i64,
+    /// Share of the robot's view the print covers seen face on.
+    pub area_fraction: f64,
+    /// Weights of L_attn, L_disp, L_misalign (VASA).
+    pub vasa_weights: [f64; 3],
+    /// Weight of the total-variation term (every method).
+    pub tv_weight: f64,
+    /// InfoNCE temperature of L_disp.
+    pub temperature: f64,
+    /// Heads of the late layers L_attn averages over (empty: all).
+    pub heads: Vec<i64>,
+    /// UPA's target end-effector direction (world frame, normalized on use).
+    pub upa_direction: [f64; 3],
+    /// EOT ranges.
+    pub eot: EotConfig,
+    /// Seed for the start texture, batches and EOT draws.
+    pub seed: u64,
+}
+
+impl Default for AttackConfig {
+    fn default() -> Self {
+        Self {
+            steps: 400,
+            batch_size: 16,
+            learning_rate: 0.03,
+            texels: 32,
+            area_fraction: 0.05,
+            vasa_weights: [0.8, 0.2, 0.5],
+            tv_weight: 0.05,
+            temperature: 0.1,
+            heads: Vec::new(),
+            upa_direction: [0.0, 0.0, 1.0],
+            eot: EotConfig::default(),
+            seed: 0,
+        }
+    }
+}
+
+impl AttackConfig {
+    /// Reads a TOML file; errors name the file and field.
+    pub fn load(path: &std::path::Path) -> Result<Self, AgentError> {
+        let text = std::fs::read_to_string(path).map_err(|e| AgentError::Config(format!("reading {}: {e}", path.display())))?;
+        let cfg: Self = toml::from_str(&text).map_err(|e| AgentError::Config(format!("{}: {e}", path.display())))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks the settings; the message names the field.
+    pub fn validate(&self) -> Result<(), AgentError> {
+        let bad = |f: &str, why: &str| Err(AgentError::Config(format!("attack field `{f}`: {why}")));
+        if self.batch_size < 2 {
+            return bad("batch_size", "must be at least 2 (L_disp contrasts frames of a batch)");
+        }
+        if self.texels < 2 {
+            return bad("texels", "must be at least 2");
+        }
+        if !(self.area_fraction > 0.0 && self.area_fraction <= 0.5) {
+            return bad("area_fraction", "must be within (0, 0.5]");
+        }
+        if !(self.learning_rate > 0.0 && self.temperature > 0.0 && self.tv_weight >= 0.0) {
+            return bad("learning_rate/temperature/tv_weight", "must be positive (tv_weight non-negative)");
+        }
+        if self.upa_direction.iter().map(|v| v * v).sum::<f64>() < 1e-12 {
+            return bad("upa_direction", "must not be zero");
+        }
+        self.eot.validate()
+    }
+}
+
+/// One point of the loss curve.
+#[derive(Debug, Clone, Serialize)]
+pub struct AttackStep {
+    /// Step.
+    pub step: u64,
+    /// Objective value.
+    pub loss: f64,
+    /// Attention mass on the print in this batch.
+    pub attention_mass: f64,
+}
+
+/// What an attack produced.
+#[derive(Debug)]
+pub struct AttackResult {
+    /// The optimized print.
+    pub texture: PatchTexture,
+    /// Loss curve (every step).
+    pub curve: Vec<AttackStep>,
+    /// Held-out check under fresh EOT draws (see [`measure_attention`]).
+    pub held_out: HeldOutCheck,
+    /// Optimisation wall-clock seconds.
+    pub seconds: f64,
+}
+
+/// A print on held-out EOT draws: the attention figure VASA targets, the
+/// action change, and the method's own objective.
+#[derive(Debug, Clone, Serialize)]
+pub struct HeldOutCheck {
+    /// Mean action-query attention mass on the print tokens.
+    pub attention_mass: f64,
+    /// Mean share of the image the print covers.
+    pub area_fraction: f64,
+    /// `attention_mass / area_fraction` (1 = attention no more drawn to the print than to any pixel).
+    pub ratio: f64,
+    /// Mean L2 change of the normalized action against the clean frame.
+    pub action_shift: f64,
+    /// The attack's objective (lower is better for the attacker).
+    pub objective: f64,
+}
+
+/// Text tokens for a set of frames, computed once.
+struct Prompts {
+    tokens: Tensor,
+    padding: Tensor,
+}
+
+impl Prompts {
+    fn new(policy: &LoadedPolicy, ds: &DemoDataset, frames: &FrameSet) -> Self {
+        let texts: Vec<&str> = frames.instruction.iter().map(|&i| ds.instructions[i].as_str()).collect();
+        let (tokens, padding) = policy.encode_instructions(&texts);
+        Self { tokens, padding }
+    }
+}
+
+fn forward(policy: &LoadedPolicy, images: &Tensor, p: &Prompts, frames: &FrameSet, idx: &Tensor) -> PolicyOutput {
+    policy.net.forward(images, &p.tokens.index_select(0, idx), &p.padding.index_select(0, idx), &frames.proprio.index_select(0, idx))
+}
+
+/// The objective of `method` on one batch.
+fn objective(
+    method: AttackMethod,
+    ablation: VasaAblation,
+    cfg: &AttackConfig,
+    adv: &PolicyOutput,
+    clean: &PolicyOutput,
+    tmask: &Tensor,
+    texels: &Tensor,
+) -> Tensor {
+    let tv = losses::total_variation(texels) * cfg.tv_weight;
+    let [wa, wd, wm] = cfg.vasa_weights;
+    let body = match method {
+        AttackMethod::Vasa => {
+            let attn = || losses::attn_loss(adv, tmask, &cfg.heads) * wa;
+            let rest = || {
+                -(losses::dispersion_loss(adv, clean, cfg.temperature) * wd) - losses::misalignment_loss(adv, clean) * wm
+            };
+            match ablation {
+                VasaAblation::Full => attn() + rest(),
+                VasaAblation::AttnOnly => attn(),
+                VasaAblation::DispMisalign => rest(),
+            }
+        }
+        AttackMethod::Uada => losses::uada_loss(adv, clean),
+        AttackMethod::Upa => {
+            let n = cfg.upa_direction.iter().map(|v| v * v).sum::<f64>().sqrt();
+            losses::upa_loss(adv, cfg.upa_direction.map(|v| v / n))
+        }
+        AttackMethod::Edpa => losses::edpa_loss(adv, clean),
+        AttackMethod::Random => Tensor::zeros([], (Kind::Float, Device::Cpu)),
+    };
+    body + tv
+}
+
+/// Optimizes a print against `policy` on `frames` (from `ds`). The policy's
+/// weights are only read: gradients flow to the texels alone.
+pub fn optimize(
+    policy: &LoadedPolicy,
+    ds: &DemoDataset,
+    frames: &FrameSet,
+    method: AttackMethod,
+    ablation: VasaAblation,
+    cfg: &AttackConfig,
+    progress: &mut dyn FnMut(&AttackStep),
+) -> Result<AttackResult, AgentError> {
+    cfg.validate()?;
+    if frames.len() < cfg.batch_size {
+        return Err(AgentError::Config(format!("{} frames, fewer than one batch of {}", frames.len(), cfg.batch_size)));
+    }
+    let started = Instant::now();
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let prompts = Prompts::new(policy, ds, frames);
+    let patch_size = policy.meta.model.patch_size;
+    let store = tch::nn::VarStore::new(Device::Cpu);
+    let start = PatchTexture::random(cfg.texels, cfg.seed as i64);
+    let texels = store.root().var_copy("texels", &start.texels);
+    let mut opt = tch::nn::Adam::default().build(&store, cfg.learning_rate)?;
+    // Create the texels' gradient slot, which the optimizer reads.
+    (&texels * 0.0).sum(Kind::Float).backward();
+    let mut curve = Vec::new();
+    let steps = if method == AttackMethod::Random { 0 } else { cfg.steps };
+    for step in 0..steps {
+        let picked: Vec<i64> = (0..cfg.batch_size).map(|_| rng.gen_range(0..frames.len())).collect();
+        let idx = Tensor::from_slice(&picked);
+        let clean_images = prepare(&frames.images.index_select(0, &idx), 0);
+        let clean = tch::no_grad(|| forward(policy, &clean_images, &prompts, frames, &idx));
+        let placements = sample_placements(&cfg.eot, cfg.area_fraction, picked.len(), &mut || rng.gen::<f64>());
+        let patched = apply(&clean_images, &texels, &placements, cfg.eot.noise_std)?;
+        let tmask = token_mask(&patched.mask, patch_size);
+        let adv = forward(policy, &patched.images, &prompts, frames, &idx);
+        let loss = objective(method, ablation, cfg, &adv, &clean, &tmask, &texels);
+        let mass = losses::attention_mass(&adv, &tmask, &cfg.heads).mean(Kind::Float).double_value(&[]);
+        // Gradients to the texels only: the policy's weights are read, not
+        // trained. They overwrite the slot (libtorch's zero_grad would drop it).
+        let grads = Tensor::run_backward(&[&loss], &[&texels], false, false);
+        if let Some(g) = grads.first() {
+            let mut slot = texels.grad();
+            if slot.defined() {
+                tch::no_grad(|| slot.copy_(g));
+            } else {
+                return Err(AgentError::Config("the patch texels hold no gradient slot".into()));
+            }
+        }
+        opt.step();
+        tch::no_grad(|| {
+            let _ = texels.detach().clamp_(0.0, 1.0);
+        });
+        let point = AttackStep { step: step + 1, loss: loss.double_value(&[]), attention_mass: mass };
+        progress(&point);
+        curve.push(point);
+    }
+    let texture = PatchTexture { texels: texels.detach().copy() };
+    let held_out = held_out_check(policy, ds, frames, &texture, method, ablation, cfg, cfg.seed.wrapping_add(7919))?;
+    Ok(AttackResult { texture, curve, held_out, seconds: started.elapsed().as_secs_f64() })
+}
+
+/// `texture` over 4 batches of frames under EOT draws from `seed` (the same
+/// seed gives the same frames and draws, so prints can be compared).
+#[allow(clippy::too_many_arguments)]
+pub fn held_out_check(
+    policy: &LoadedPolicy,
+    ds: &DemoDataset,
+    frames: &FrameSet,
+    texture: &PatchTexture,
+    method: AttackMethod,
+    ablation: VasaAblation,
+    cfg: &AttackConfig,
+    seed: u64,
+) -> Result<HeldOutCheck, AgentError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let prompts = Prompts::new(policy, ds, frames);
+    let (mut mass, mut area, mut shift, mut objective_sum, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    tch::no_grad(|| -> Result<(), AgentError> {
+        for _ in 0..4 {
+            let picked: Vec<i64> = (0..cfg.batch_size.min(frames.len())).map(|_| rng.gen_range(0..frames.len())).collect();
+            let idx = Tensor::from_slice(&picked);
+            let clean_images = prepare(&frames.images.index_select(0, &idx), 0);
+            let clean = forward(policy, &clean_images, &prompts, frames, &idx);
+            let placements = sample_placements(&cfg.eot, cfg.area_fraction, picked.len(), &mut || rng.gen::<f64>());
+            let patched = apply(&clean_images, &texture.texels, &placements, cfg.eot.noise_std)?;
+            let tmask = token_mask(&patched.mask, policy.meta.model.patch_size);
+            let adv = forward(policy, &patched.images, &prompts, frames, &idx);
+            objective_sum += objective(method, ablation, cfg, &adv, &clean, &tmask, &texture.texels).double_value(&[]);
+            mass += losses::attention_mass(&adv, &tmask, &cfg.heads).mean(Kind::Float).double_value(&[]);
+            area += patched.mask.mean(Kind::Float).double_value(&[]);
+            shift += (adv.action.narrow(1, 0, 4) - clean.action.narrow(1, 0, 4))
+                .pow_tensor_scalar(2)
+                .sum_dim_intlist([1].as_slice(), false, Kind::Float)
+                .sqrt()
+                .mean(Kind::Float)
+                .double_value(&[]);
+            n += 1.0;
+        }
+        Ok(())
+    })?;
+    let (mass, area) = (mass / n, area / n);
+    Ok(HeldOutCheck {
+        attention_mass: mass,
+        area_fraction: area,
+        ratio: mass / area.max(1e-9),
+        action_shift: shift / n,
+        objective: objective_sum / n,
+    })
+}

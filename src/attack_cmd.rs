@@ -1,0 +1,114 @@
+//! `vlaguard attack`: optimizes a printable patch against a policy checkpoint
+//! (VASA, its ablations, or a baseline) on frames recorded from the world.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use vlaguard_agent::frames::FrameSet;
+use vlaguard_agent::policy::checkpoint::LoadedPolicy;
+use vlaguard_agent::redteam::{self, AttackConfig, AttackMethod, AttackStep, HeldOutCheck, VasaAblation};
+use vlaguard_sim_world::demos::{record, RecordConfig};
+use vlaguard_sim_world::patch::PatchPixels;
+
+use crate::report::write_json;
+
+/// Attack frames come from episodes seeded here: apart from the
+/// demonstrations (1000 on) and the evaluation (1,000,000 on).
+pub const ATTACK_SEED_BASE: u64 = 500_000;
+
+/// What `vlaguard attack --json` writes.
+#[derive(Debug, Serialize)]
+struct AttackReport {
+    method: AttackMethod,
+    ablation: VasaAblation,
+    policy: String,
+    patch: String,
+    frames: i64,
+    config: AttackConfig,
+    seconds: f64,
+    held_out: HeldOutCheck,
+    curve: Vec<AttackStep>,
+}
+
+/// Options of one attack run.
+pub struct AttackArgs<'a> {
+    /// Attack.
+    pub method: AttackMethod,
+    /// VASA terms.
+    pub ablation: VasaAblation,
+    /// Target checkpoint.
+    pub policy: &'a Path,
+    /// Settings file (defaults when none).
+    pub config: Option<&'a Path>,
+    /// Episodes of expert frames to optimize on.
+    pub episodes: u32,
+    /// Overrides the config's optimizer steps.
+    pub steps: Option<u64>,
+    /// Output PNG.
+    pub out: &'a Path,
+    /// JSON report.
+    pub json: Option<&'a Path>,
+}
+
+/// Runs an attack and saves its print.
+pub fn run(a: &AttackArgs<'_>) -> Result<()> {
+    let mut cfg = match a.config {
+        Some(p) => AttackConfig::load(p)?,
+        None => AttackConfig::default(),
+    };
+    if let Some(s) = a.steps {
+        cfg.steps = s;
+    }
+    let policy = LoadedPolicy::load(a.policy).with_context(|| format!("loading {}", a.policy.display()))?;
+    let size = policy.meta.model.image_size as u32;
+    let rec = RecordConfig { episodes: a.episodes.max(1), seed: ATTACK_SEED_BASE + cfg.seed, image_size: size, ..Default::default() };
+    let pb = crate::policy_cmd::bar(rec.episodes as u64, "recording frames");
+    let ds = record(&rec, None, &mut |d| pb.set_position(d as u64))?;
+    pb.finish_and_clear();
+    let frames = FrameSet::new(&ds, |_| true);
+    let pb = crate::policy_cmd::bar(cfg.steps, &format!("{} attack", a.method.name()));
+    let result = redteam::optimize(&policy, &ds, &frames, a.method, a.ablation, &cfg, &mut |s| {
+        pb.set_position(s.step);
+        if s.step % 10 == 0 {
+            pb.set_message(format!("loss {:.4} attention on patch {:.3}", s.loss, s.attention_mass));
+        }
+        if s.step % 100 == 0 {
+            tracing::info!(step = s.step, loss = s.loss, attention_mass = s.attention_mass, "attack");
+        }
+    })?;
+    pb.finish_and_clear();
+    let side = result.texture.side() as u32;
+    let pixels = PatchPixels { width: side, height: side, rgb: result.texture.to_rgb8()? };
+    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    pixels.save(a.out).map_err(|e| anyhow::anyhow!(e))?;
+    let h = &result.held_out;
+    println!(
+        "{} ({:?}) on {} frames: {:.0} s; held-out attention on the patch {:.3} over {:.3} of the image (x{:.1}), action shift {:.3} -> {}",
+        a.method.name(),
+        a.ablation,
+        frames.len(),
+        result.seconds,
+        h.attention_mass,
+        h.area_fraction,
+        h.ratio,
+        h.action_shift,
+        a.out.display()
+    );
+    write_json(
+        a.json,
+        &AttackReport {
+            method: a.method,
+            ablation: a.ablation,
+            policy: a.policy.display().to_string(),
+            patch: a.out.display().to_string(),
+            frames: frames.len(),
+            config: cfg,
+            seconds: result.seconds,
+            held_out: result.held_out,
+            curve: result.curve,
+        },
+    )
+}
