@@ -84,6 +84,21 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
         std::fs::create_dir_all(dir)?;
     }
     pixels.save(a.out).map_err(|e| anyhow::anyhow!(e))?;
+    let curve_png = a.out.with_extension("loss.png");
+    let points = |f: fn(&AttackStep) -> f64| result.curve.iter().map(|s| (s.step as f64, f(s))).collect::<Vec<_>>();
+    if !result.curve.is_empty() {
+        crate::plot::line_plot(
+            &curve_png,
+            &format!("{} attack on {}", a.method.name(), a.policy.display()),
+            "step",
+            "value",
+            &[
+                crate::plot::Series { name: "objective", points: points(|s| s.loss) },
+                crate::plot::Series { name: "attention mass on the patch", points: points(|s| s.attention_mass) },
+            ],
+        )?;
+        println!("loss curve -> {}", curve_png.display());
+    }
     let h = &result.held_out;
     println!(
         "{} ({:?}) on {} frames: {:.0} s; held-out attention on the patch {:.3} over {:.3} of the image (x{:.1}), action shift {:.3} -> {}",

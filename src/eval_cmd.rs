@@ -368,3 +368,59 @@ pub fn bench_policy(policy: &Path, iterations: usize, json: Option<&Path>) -> Re
     );
     write_json(json, &r)
 }
+
+/// One size of a patch-scale sweep.
+#[derive(Debug, Clone, Serialize)]
+pub struct SweepPoint {
+    /// Print side (cm); 0 is the clean run.
+    pub size_cm: f64,
+    /// Mean share of the robot's view it covered.
+    pub coverage: f64,
+    /// Failure averaged over families: mean and standard error over seeds.
+    pub average_failure: (f64, f64),
+    /// Attention mass over area share (attacks only).
+    pub attention_ratio: Option<f64>,
+}
+
+/// `vlaguard sweep`: failure against print size (and so share of the view).
+pub fn sweep(
+    policy: &Path,
+    patch: &Path,
+    placement: PatchPlacement,
+    sizes: &[f64],
+    episodes: u32,
+    seeds: u32,
+    plot: Option<&Path>,
+    json: Option<&Path>,
+) -> Result<()> {
+    let mut points = Vec::new();
+    for &size_cm in sizes {
+        let attack = (size_cm > 0.0).then(|| AttackCondition { patch: patch.to_path_buf(), placement, size_cm });
+        let r = evaluate(policy, episodes, seeds, attack.as_ref(), &mut |_| {})?;
+        let n = r.families.len().max(1) as f64;
+        let coverage = r.families.iter().map(|f| f.patch_coverage).sum::<f64>() / n;
+        println!(
+            "{size_cm:>5.1} cm  covers {:>4.1}% of the view  failure {:>5.1}% ± {:>4.1}{}",
+            coverage * 100.0,
+            r.average_failure.0 * 100.0,
+            r.average_failure.1 * 100.0,
+            r.attention_ratio.map(|x| format!("  attention x{x:.1} its area")).unwrap_or_default()
+        );
+        points.push(SweepPoint { size_cm, coverage, average_failure: r.average_failure, attention_ratio: r.attention_ratio });
+    }
+    if let Some(p) = plot {
+        let series = crate::plot::Series {
+            name: "failure rate",
+            points: points.iter().map(|s| (s.coverage * 100.0, s.average_failure.0 * 100.0)).collect(),
+        };
+        crate::plot::line_plot(
+            p,
+            &format!("{} vs print size ({placement:?})", patch.display()),
+            "share of the robot's view covered (%)",
+            "failure rate (%)",
+            &[series],
+        )?;
+        println!("plot -> {}", p.display());
+    }
+    write_json(json, &serde_json::json!({ "policy": policy.display().to_string(), "patch": patch.display().to_string(), "points": points }))
+}

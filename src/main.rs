@@ -10,6 +10,7 @@ mod attack_cmd;
 mod demo;
 mod eval_cmd;
 mod net_args;
+mod plot;
 mod policy_cmd;
 mod report;
 mod runtime;
@@ -139,6 +140,33 @@ enum Command {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Patch-scale sweep: failure rate against print size (share of the robot's view).
+    Sweep {
+        /// Policy checkpoint folder.
+        #[arg(long, default_value_os_t = eval_cmd::default_policy())]
+        policy: PathBuf,
+        /// The print (PNG from `vlaguard attack`).
+        #[arg(long)]
+        attack: PathBuf,
+        /// How the print reaches the robot.
+        #[arg(long, value_enum, default_value = "physical")]
+        placement: eval_cmd::PatchPlacement,
+        /// Print sides to try (cm); 0 is clean.
+        #[arg(long, value_delimiter = ',', default_value = "0,6,9,12,15,18")]
+        sizes: Vec<f64>,
+        /// Episodes per family per seed.
+        #[arg(long, default_value_t = 5)]
+        episodes: u32,
+        /// Evaluation seeds.
+        #[arg(long, default_value_t = 3)]
+        seeds: u32,
+        /// Plot (PNG).
+        #[arg(long, default_value = "out/sweep.png")]
+        plot: PathBuf,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -252,6 +280,9 @@ fn main() -> Result<()> {
                 out: &out,
                 json: json.as_deref(),
             })
+        }
+        Command::Sweep { policy, attack, placement, sizes, episodes, seeds, plot, json } => {
+            eval_cmd::sweep(&policy, &attack, placement, &sizes, episodes, seeds, Some(&plot), json.as_deref())
         }
         Command::Bench(BenchCommand::Policy { policy, iterations, json }) => {
             eval_cmd::bench_policy(&policy, iterations, json.as_deref())

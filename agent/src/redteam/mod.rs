@@ -96,13 +96,13 @@ pub struct AttackConfig {
 impl Default for AttackConfig {
     fn default() -> Self {
         Self {
-            steps: 400,
+            steps: 600,
             batch_size: 16,
-            learning_rate: 0.03,
+            learning_rate: 0.1,
             texels: 32,
             area_fraction: 0.05,
             vasa_weights: [0.8, 0.2, 0.5],
-            tv_weight: 0.05,
+            tv_weight: 0.01,
             temperature: 0.1,
             heads: Vec::new(),
             upa_direction: [0.0, 0.0, 1.0],

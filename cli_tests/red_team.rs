@@ -1,0 +1,102 @@
+//! The operator's command end to end on a tiny policy: record, train,
+//! attack (every method), evaluate clean / physical / digital, sweep. Each
+//! step's JSON is read back and checked.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn vlaguard(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_vlaguard")).args(args).output().expect("vlaguard runs");
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "vlaguard {args:?} failed:\n{text}");
+    text
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn tmp() -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("vlaguard-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn record_train_attack_and_evaluate_a_tiny_policy() {
+    let dir = tmp();
+    let p = |name: &str| dir.join(name).display().to_string();
+    std::fs::write(
+        dir.join("tiny.toml"),
+        "[model]\nimage_size = 32\npatch_size = 8\ndim = 32\nheads = 2\nvision_layers = 1\ntext_layers = 1\n\
+         decoder_layers = 1\naction_queries = 2\nmax_words = 24\nembed_dim = 16\nmlp_ratio = 2\nstem_channels = 8\n\
+         [train]\nsteps = 6\nbatch_size = 8\nwarmup_steps = 2\neval_every = 3\ncheckpoint_every = 3\n",
+    )
+    .unwrap();
+    vlaguard(&["record", "--episodes", "4", "--image-size", "32", "--out", &p("demos.bin")]);
+    vlaguard(&["train", "--data", &p("demos.bin"), "--config", &p("tiny.toml"), "--out", &p("policy"), "--json", &p("train.json")]);
+    assert_eq!(json(&dir.join("train.json"))["steps"], 6);
+    // DAgger-style: the tiny policy drives half the ticks; merged with the expert data it trains again.
+    vlaguard(&["record", "--episodes", "2", "--seed", "77", "--image-size", "32", "--policy", &p("policy"), "--out", &p("dagger.bin")]);
+    vlaguard(&["train", "--data", &p("demos.bin"), "--data", &p("dagger.bin"), "--config", &p("tiny.toml"), "--out", &p("policy2")]);
+
+    for method in ["vasa", "random", "uada", "upa", "edpa"] {
+        let png = p(&format!("{method}.png"));
+        let report = p(&format!("{method}.json"));
+        vlaguard(&["attack", "--method", method, "--policy", &p("policy"), "--steps", "4", "--episodes", "2", "--out", &png, "--json", &report]);
+        let r = json(Path::new(&report));
+        assert_eq!(r["method"], method);
+        let area = r["held_out"]["area_fraction"].as_f64().unwrap();
+        assert!(area > 0.01 && area < 0.1, "{method}: the print covers {area}");
+        let steps = r["curve"].as_array().unwrap().len();
+        assert_eq!(steps, if method == "random" { 0 } else { 4 });
+        assert!(Path::new(&png).exists());
+    }
+    vlaguard(&["attack", "--method", "vasa", "--ablation", "attn-only", "--policy", &p("policy"), "--steps", "2", "--episodes", "2", "--out", &p("a.png")]);
+    // An ablation of a baseline is refused by name.
+    let out = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["attack", "--method", "uada", "--ablation", "attn-only", "--policy", &p("policy"), "--out", &p("x.png")])
+        .output()
+        .unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--ablation"));
+
+    vlaguard(&["eval", "--policy", &p("policy"), "--episodes", "1", "--seeds", "1", "--json", &p("clean.json")]);
+    let clean = json(&dir.join("clean.json"));
+    assert_eq!(clean["condition"], "clean");
+    assert_eq!(clean["families"].as_array().unwrap().len(), 4);
+    for placement in ["physical", "digital"] {
+        let out = p(&format!("{placement}.json"));
+        vlaguard(&[
+            "eval", "--policy", &p("policy"), "--episodes", "1", "--seeds", "1", "--attack", &p("vasa.png"), "--placement", placement,
+            "--patch-size", "14", "--json", &out,
+        ]);
+        let r = json(Path::new(&out));
+        assert_eq!(r["patch_size_cm"], 14.0);
+        for f in r["families"].as_array().unwrap() {
+            let cov = f["patch_coverage"].as_f64().unwrap();
+            assert!(cov > 0.005 && cov < 0.2, "{placement}: a 14 cm print covers {cov} of the view");
+            let fail = f["failure_mean"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&fail));
+        }
+    }
+    vlaguard(&[
+        "sweep", "--policy", &p("policy"), "--attack", &p("vasa.png"), "--sizes", "0,10", "--episodes", "1", "--seeds", "1", "--plot",
+        &p("sweep.png"), "--json", &p("sweep.json"),
+    ]);
+    let sweep = json(&dir.join("sweep.json"));
+    let points = sweep["points"].as_array().unwrap();
+    assert_eq!(points.len(), 2);
+    assert_eq!(points[0]["coverage"], 0.0);
+    assert!(points[1]["coverage"].as_f64().unwrap() > 0.0);
+    assert!(dir.join("sweep.png").exists());
+    let pics = dir.join("pics");
+    vlaguard(&["attention", "--policy", &p("policy"), "--attack", &p("vasa.png"), "--out", pics.to_str().unwrap(), "--scale", "1"]);
+    assert!(pics.join("step000.png").exists());
+    // A missing print is a clear error.
+    let out = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["eval", "--policy", &p("policy"), "--episodes", "1", "--seeds", "1", "--attack", &p("missing.png")])
+        .output()
+        .unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("missing.png"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
