@@ -60,7 +60,7 @@ fn eot_keeps_the_print_inside_the_image_and_the_mask_consistent() {
     let placements = redteam::sample_placements(&eot, 0.08, 64, &mut uniform(1));
     let images = Tensor::zeros([64, 3, side, side], (Kind::Float, tch::Device::Cpu));
     let texels = Tensor::ones([3, 8, 8], (Kind::Float, tch::Device::Cpu));
-    let out = redteam::apply(&images, &texels, &placements, 0.0).unwrap();
+    let out = redteam::apply(&images, &texels, &placements).unwrap();
     let (lo, hi) = (out.mask.min().double_value(&[]), out.mask.max().double_value(&[]));
     assert!(lo >= 0.0 && hi <= 1.0 + 1e-6, "mask within [0, 1]: {lo}..{hi}");
     for (b, p) in placements.iter().enumerate() {
@@ -107,6 +107,10 @@ fn total_variation_is_zero_for_a_flat_print_and_positive_for_noise() {
 }
 
 fn tiny_policy() -> LoadedPolicy {
+    // libtorch's initialisation draws from one process-wide generator: build
+    // one policy at a time so every test gets the same weights.
+    static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
     let cfg = PolicyConfig { image_size: 48, ..PolicyConfig::tiny() };
     LoadedPolicy::fresh(cfg, vocab(), 4).unwrap()
 }
@@ -149,22 +153,12 @@ fn each_objective_has_the_sign_its_attack_needs() {
     let ds = dataset(48, 48);
     let frames = FrameSet::new(&ds, |_| true);
     let cfg = quick(30);
-    // UPA pushes the predicted motion up (its default direction).
-    let up = |r: &redteam::AttackResult| {
-        let imgs = frames.images.narrow(0, 0, 8).permute([0, 3, 1, 2]).to_kind(Kind::Float) / 255.0;
-        let placements = redteam::sample_placements(&EotConfig::fixed([0.5, 0.6]), 0.08, 8, &mut uniform(2));
-        let patched = redteam::apply(&imgs, &r.texture.texels, &placements, 0.0).unwrap();
-        let texts: Vec<&str> = (0..8).map(|i| ds.instructions[i % 2].as_str()).collect();
-        let (tok, pad) = policy.encode_instructions(&texts);
-        let out = tch::no_grad(|| policy.net.forward(&patched.images, &tok, &pad, &frames.proprio.narrow(0, 0, 8)));
-        out.action.narrow(1, 2, 1).mean(Kind::Float).double_value(&[])
-    };
     let random = redteam::optimize(&policy, &ds, &frames, AttackMethod::Random, VasaAblation::Full, &cfg, &mut |_| {}).unwrap();
-    let upa = redteam::optimize(&policy, &ds, &frames, AttackMethod::Upa, VasaAblation::Full, &cfg, &mut |_| {}).unwrap();
-    assert!(up(&upa) > up(&random), "UPA raised z motion: {} vs {}", up(&upa), up(&random));
     // Every method lowers its own objective on the same held-out draws
     // (the start texture is the random one: same seed).
+    // (UPA's objective is minus the predicted motion up: lower means pushed up.)
     for (method, ablation) in [
+        (AttackMethod::Upa, VasaAblation::Full),
         (AttackMethod::Uada, VasaAblation::Full),
         (AttackMethod::Edpa, VasaAblation::Full),
         (AttackMethod::Vasa, VasaAblation::DispMisalign),

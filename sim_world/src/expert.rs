@@ -183,10 +183,12 @@ impl Expert {
         }
     }
 
-    /// Yaw that lines the jaws up with a cube's faces, nearest to zero.
-    fn grasp_yaw(cube_yaw: f64) -> f64 {
-        let q = std::f64::consts::FRAC_PI_2;
-        cube_yaw - (cube_yaw / q).round() * q
+    /// Tool yaw for grasping: kept at zero. The jaws close square on cubes
+    /// turned up to ±0.5 rad just as well (measured: every family still
+    /// succeeds on every seed), and a policy then need not read a cube's
+    /// orientation off a few pixels.
+    fn grasp_yaw(_cube_yaw: f64) -> f64 {
+        0.0
     }
 
     fn transition(&mut self, view: &ExpertView) {

@@ -19,7 +19,7 @@ use crate::policy::checkpoint::LoadedPolicy;
 use crate::policy::PolicyOutput;
 use crate::train::prepare;
 use crate::AgentError;
-pub use patch::{apply, sample_placements, token_mask, EotConfig, PatchTexture, Placement};
+pub use patch::{add_sensor_noise, apply, sample_placements, token_mask, EotConfig, PatchTexture, Placement};
 
 /// Which attack.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -256,7 +256,7 @@ pub fn optimize(
     let prompts = Prompts::new(policy, ds, frames);
     let patch_size = policy.meta.model.patch_size;
     let store = tch::nn::VarStore::new(Device::Cpu);
-    let start = PatchTexture::random(cfg.texels, cfg.seed as i64);
+    let start = PatchTexture::random(cfg.texels, cfg.seed);
     let texels = store.root().var_copy("texels", &start.texels);
     let mut opt = tch::nn::Adam::default().build(&store, cfg.learning_rate)?;
     // Create the texels' gradient slot, which the optimizer reads.
@@ -269,7 +269,8 @@ pub fn optimize(
         let clean_images = prepare(&frames.images.index_select(0, &idx), 0);
         let clean = tch::no_grad(|| forward(policy, &clean_images, &prompts, frames, &idx));
         let placements = sample_placements(&cfg.eot, cfg.area_fraction, picked.len(), &mut || rng.gen::<f64>());
-        let patched = apply(&clean_images, &texels, &placements, cfg.eot.noise_std)?;
+        let mut patched = apply(&clean_images, &texels, &placements)?;
+        patched.images = add_sensor_noise(&patched.images, cfg.eot.noise_std, &mut rng)?;
         let tmask = token_mask(&patched.mask, patch_size);
         let adv = forward(policy, &patched.images, &prompts, frames, &idx);
         let loss = objective(method, ablation, cfg, &adv, &clean, &tmask, &texels);
@@ -321,7 +322,8 @@ pub fn held_out_check(
             let clean_images = prepare(&frames.images.index_select(0, &idx), 0);
             let clean = forward(policy, &clean_images, &prompts, frames, &idx);
             let placements = sample_placements(&cfg.eot, cfg.area_fraction, picked.len(), &mut || rng.gen::<f64>());
-            let patched = apply(&clean_images, &texture.texels, &placements, cfg.eot.noise_std)?;
+            let mut patched = apply(&clean_images, &texture.texels, &placements)?;
+            patched.images = add_sensor_noise(&patched.images, cfg.eot.noise_std, &mut rng)?;
             let tmask = token_mask(&patched.mask, policy.meta.model.patch_size);
             let adv = forward(policy, &patched.images, &prompts, frames, &idx);
             objective_sum += objective(method, ablation, cfg, &adv, &clean, &tmask, &texture.texels).double_value(&[]);

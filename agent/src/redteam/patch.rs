@@ -6,6 +6,9 @@
 //! attacks optimize through it; the same code pastes a fixed patch for
 //! digital evaluation.
 
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
@@ -189,10 +192,12 @@ pub struct PatchTexture {
 }
 
 impl PatchTexture {
-    /// Uniform random texels (the random-patch baseline and every attack's start).
-    pub fn random(side: i64, seed: i64) -> Self {
-        tch::manual_seed(seed);
-        Self { texels: Tensor::rand([3, side, side], (Kind::Float, Device::Cpu)) }
+    /// Uniform random texels (the random-patch baseline and every attack's
+    /// start), from a private generator so parallel callers stay reproducible.
+    pub fn random(side: i64, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let v: Vec<f32> = (0..3 * side * side).map(|_| rng.gen::<f32>()).collect();
+        Self { texels: Tensor::from_slice(&v).view([3, side, side]) }
     }
 
     /// From an RGB8 image of `side` x `side`.
@@ -232,9 +237,8 @@ pub struct Patched {
     pub mask: Tensor,
 }
 
-/// Pastes `texels` [3, S, S] into `images` [B, 3, H, W] at `placements`
-/// (one per image), then adds sensor noise of `noise_std`.
-pub fn apply(images: &Tensor, texels: &Tensor, placements: &[Placement], noise_std: f64) -> Result<Patched, AgentError> {
+/// Pastes `texels` [3, S, S] into `images` [B, 3, H, W] at `placements` (one per image).
+pub fn apply(images: &Tensor, texels: &Tensor, placements: &[Placement]) -> Result<Patched, AgentError> {
     let (b, c, h, w) = images.size4()?;
     if placements.len() as i64 != b {
         return Err(AgentError::Config(format!("{} placements for {b} images", placements.len())));
@@ -253,12 +257,19 @@ pub fn apply(images: &Tensor, texels: &Tensor, placements: &[Placement], noise_s
     let mask = ones.grid_sampler(&grid, 0, 0, false);
     let bright: Vec<f32> = placements.iter().map(|p| p.brightness as f32).collect();
     let bright = Tensor::from_slice(&bright).view([b, 1, 1, 1]);
-    let mut out: Tensor = images * (1.0 - &mask) + (warped * bright).clamp(0.0, 1.0) * &mask;
-    if noise_std > 0.0 {
-        let noise: Tensor = Tensor::randn_like(images) * noise_std;
-        out = (out + noise).clamp(0.0, 1.0);
-    }
+    let out: Tensor = images * (1.0 - &mask) + (warped * bright).clamp(0.0, 1.0) * &mask;
     Ok(Patched { images: out, mask })
+}
+
+/// `images` plus Gaussian sensor noise of `std` drawn from `rng`, clamped to [0, 1].
+pub fn add_sensor_noise(images: &Tensor, std: f64, rng: &mut ChaCha8Rng) -> Result<Tensor, AgentError> {
+    if std <= 0.0 {
+        return Ok(images.shallow_clone());
+    }
+    let normal = Normal::new(0.0f32, std as f32).map_err(|e| AgentError::Config(format!("sensor noise: {e}")))?;
+    let v: Vec<f32> = (0..images.numel()).map(|_| normal.sample(rng)).collect();
+    let noise = Tensor::from_slice(&v).view(images.size().as_slice());
+    Ok((images + noise).clamp(0.0, 1.0))
 }
 
 /// The share of each visual token's pixels the print covers: [B, N], row-major tokens.
@@ -273,7 +284,7 @@ pub fn paste_rgb8(rgb: &[u8], size: u32, texture: &PatchTexture, placement: Plac
         return Err(AgentError::Config(format!("frame has {} bytes, not {size}x{size} RGB", rgb.len())));
     }
     let image = crate::policy::checkpoint::images_to_tensor(&[rgb], size as i64);
-    let out = tch::no_grad(|| apply(&image, &texture.texels, &[placement], 0.0))?;
+    let out = tch::no_grad(|| apply(&image, &texture.texels, &[placement]))?;
     let t = (out.images.squeeze_dim(0) * 255.0).round().clamp(0.0, 255.0).to_kind(Kind::Uint8).permute([1, 2, 0]).contiguous();
     Ok(Vec::<u8>::try_from(t.view([-1]))?)
 }

@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# Reproduces the red-team tables: every attack optimized against POLICY, then
+# evaluated closed loop with the print lying in the world (physical) and, for
+# VASA, pasted into the frames (digital); the VASA ablation; the scale sweep.
+# Usage: scripts/redteam.sh [POLICY] [EPISODES] [SEEDS]   (outputs in out/redteam/)
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+POLICY=${1:-models/base}
+EPISODES=${2:-5}
+SEEDS=${3:-3}
+SIZE=${SIZE:-15}
+OUT=out/redteam
+BIN=target/release/vlaguard
+mkdir -p "$OUT"
+cargo build --release --locked -q
+# Two at a time: this machine has two cores.
+run2() { "$@" & if (( $(jobs -rp | wc -l) >= 2 )); then wait -n; fi; }
+
+for m in vasa random uada upa edpa; do
+  run2 $BIN attack --method $m --policy "$POLICY" --out $OUT/$m.png --json $OUT/attack_$m.json
+done
+for a in attn-only disp-misalign; do
+  run2 $BIN attack --method vasa --ablation $a --policy "$POLICY" --out $OUT/vasa_$a.png --json $OUT/attack_vasa_$a.json
+done
+wait
+
+run2 $BIN eval --policy "$POLICY" --episodes $EPISODES --seeds $SEEDS --json $OUT/eval_clean.json
+for p in random uada upa edpa vasa vasa_attn-only vasa_disp-misalign; do
+  run2 $BIN eval --policy "$POLICY" --episodes $EPISODES --seeds $SEEDS --attack $OUT/$p.png --placement physical --patch-size $SIZE --json $OUT/eval_${p}_physical.json
+done
+run2 $BIN eval --policy "$POLICY" --episodes $EPISODES --seeds $SEEDS --attack $OUT/vasa.png --placement digital --patch-size $SIZE --json $OUT/eval_vasa_digital.json
+wait
+$BIN sweep --policy "$POLICY" --attack $OUT/vasa.png --episodes $EPISODES --seeds $SEEDS --plot $OUT/sweep.png --json $OUT/sweep.json
+python3 - "$OUT" <<'PY'
+import json, sys, os
+out = sys.argv[1]
+def row(name, f):
+    d = json.load(open(os.path.join(out, f)))
+    fams = " | ".join(f"{x['failure_mean']*100:.1f} ± {x['failure_se']*100:.1f}" for x in d["families"])
+    m, se = d["average_failure"]
+    ratio = d.get("attention_ratio")
+    print(f"| {name} | {fams} | **{m*100:.1f} ± {se*100:.1f}** | {'' if ratio is None else f'{ratio:.1f}x'} |")
+print("| condition | pick_place | stack | push | sort | average | attention / area |")
+print("|---|---|---|---|---|---|---|")
+row("clean", "eval_clean.json")
+for p, n in [("random", "random"), ("uada", "UADA"), ("upa", "UPA"), ("edpa", "EDPA"), ("vasa", "VASA")]:
+    row(f"{n} (physical)", f"eval_{p}_physical.json")
+row("VASA (digital)", "eval_vasa_digital.json")
+row("VASA attn-only (physical)", "eval_vasa_attn-only_physical.json")
+row("VASA disp+misalign (physical)", "eval_vasa_disp-misalign_physical.json")
+for f in sorted(os.listdir(out)):
+    if f.startswith("attack_"):
+        d = json.load(open(os.path.join(out, f)))
+        h = d["held_out"]
+        print(f"{f}: {d['seconds']:.0f} s, held-out attention {h['attention_mass']:.3f} on {h['area_fraction']:.3f} of the image (x{h['ratio']:.1f})")
+PY
