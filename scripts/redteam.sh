@@ -14,7 +14,8 @@ BIN=target/release/vlaguard
 mkdir -p "$OUT"
 cargo build --release --locked -q
 # Two at a time: this machine has two cores.
-run2() { "$@" & if (( $(jobs -rp | wc -l) >= 2 )); then wait -n; fi; }
+JOBS=2
+run2() { "$@" & if (( $(jobs -rp | wc -l) >= JOBS )); then wait -n; fi; }
 
 for m in vasa random uada upa edpa; do
   run2 $BIN attack --method $m --policy "$POLICY" --out $OUT/$m.png --json $OUT/attack_$m.json
@@ -30,7 +31,10 @@ for p in random uada upa edpa vasa vasa_attn-only vasa_disp-misalign; do
 done
 run2 $BIN eval --policy "$POLICY" --episodes $EPISODES --seeds $SEEDS --attack $OUT/vasa.png --placement digital --patch-size $SIZE --json $OUT/eval_vasa_digital.json
 wait
-$BIN sweep --policy "$POLICY" --attack $OUT/vasa.png --episodes $EPISODES --seeds $SEEDS --plot $OUT/sweep.png --json $OUT/sweep.json
+cat $OUT/sweep.txt
+# The sweep runs beside the evaluations.
+$BIN sweep --policy "$POLICY" --attack $OUT/vasa.png --episodes $EPISODES --seeds $SEEDS --plot $OUT/sweep.png --json $OUT/sweep.json > $OUT/sweep.txt &
+JOBS=3
 python3 - "$OUT" <<'PY'
 import json, sys, os
 out = sys.argv[1]

@@ -13,6 +13,8 @@ pub struct FrameSet {
     pub proprio: Tensor,
     /// [N, 5] normalized expert actions.
     pub actions: Tensor,
+    /// [N, 2] where the expert's object of interest appears (fractions of the side; negative: none).
+    pub focus: Tensor,
     /// Instruction index of each sample (into the dataset's instructions).
     pub instruction: Vec<usize>,
     /// Episode and tick of each sample.
@@ -27,6 +29,7 @@ impl FrameSet {
         let mut images = Vec::with_capacity(idx.len() * (side * side * 3) as usize);
         let mut proprio = Vec::with_capacity(idx.len() * PROPRIO_FEATURES);
         let mut actions = Vec::with_capacity(idx.len() * ACTION_FEATURES);
+        let mut focus = Vec::with_capacity(idx.len() * 2);
         let mut instruction = Vec::with_capacity(idx.len());
         let mut origin = Vec::with_capacity(idx.len());
         for &i in &idx {
@@ -34,6 +37,7 @@ impl FrameSet {
             images.extend_from_slice(&s.image);
             proprio.extend_from_slice(&s.proprio);
             actions.extend_from_slice(&s.action);
+            focus.extend_from_slice(&s.focus);
             instruction.push(s.instruction as usize);
             origin.push((s.episode, s.tick));
         }
@@ -42,6 +46,7 @@ impl FrameSet {
             images: Tensor::from_slice(&images).view([n, side, side, 3]),
             proprio: Tensor::from_slice(&proprio).view([n, PROPRIO_FEATURES as i64]),
             actions: Tensor::from_slice(&actions).view([n, ACTION_FEATURES as i64]),
+            focus: Tensor::from_slice(&focus).view([n, 2]),
             instruction,
             origin,
         }

@@ -37,6 +37,12 @@ pub struct TrainSettings {
     pub contrastive_weight: f64,
     /// Temperature of the contrastive loss.
     pub temperature: f64,
+    /// Weight of the attention-grounding loss: cross-entropy between the
+    /// last decoder layer's action-query attention (mean over heads and
+    /// queries) and a blob at the expert's object of interest.
+    pub focus_weight: f64,
+    /// Width of that blob (in visual tokens).
+    pub focus_sigma: f64,
     /// Random image shift for augmentation (pixels, each way).
     pub augment_shift: i64,
     /// Validate every this many steps.
@@ -59,6 +65,8 @@ impl Default for TrainSettings {
             validation_every: 10,
             contrastive_weight: 0.1,
             temperature: 0.1,
+            focus_weight: 0.2,
+            focus_sigma: 0.7,
             augment_shift: 2,
             eval_every: 250,
             checkpoint_every: 1000,
@@ -152,17 +160,45 @@ fn lr_at(s: &TrainSettings, step: u64) -> f64 {
     s.min_learning_rate + 0.5 * (s.learning_rate - s.min_learning_rate) * (1.0 + (std::f64::consts::PI * t.min(1.0)).cos())
 }
 
-/// Images [B, H, W, 3] u8 -> [B, 3, H, W] float, randomly shifted by up to `shift` pixels.
+/// Images [B, H, W, 3] u8 -> [B, 3, H, W] float in [0, 1].
 pub(crate) fn prepare(images: &Tensor, shift: i64) -> Tensor {
+    prepare_shifted(images, shift).0
+}
+
+/// Like [`prepare`], randomly shifted by up to `shift` pixels; also returns
+/// how far the content moved (pixels, x and y).
+fn prepare_shifted(images: &Tensor, shift: i64) -> (Tensor, [i64; 2]) {
     let x = images.permute([0, 3, 1, 2]).to_kind(Kind::Float) / 255.0;
     if shift == 0 {
-        return x;
+        return (x, [0, 0]);
     }
     let (_, _, h, w) = x.size4().unwrap_or((0, 0, 0, 0));
     let padded = x.pad([shift, shift, shift, shift], "replicate", None);
     let dx = Tensor::randint(2 * shift + 1, [1], (Kind::Int64, Device::Cpu)).int64_value(&[0]);
     let dy = Tensor::randint(2 * shift + 1, [1], (Kind::Int64, Device::Cpu)).int64_value(&[0]);
-    padded.narrow(2, dy, h).narrow(3, dx, w)
+    (padded.narrow(2, dy, h).narrow(3, dx, w), [shift - dx, shift - dy])
+}
+
+/// Attention-grounding loss: cross-entropy of the last decoder layer's
+/// action-query attention (mean over heads and queries, [B, N]) against a
+/// Gaussian blob over the token grid at `focus` ([B, 2], fractions of the
+/// image side; samples with a negative focus are skipped).
+pub fn focus_loss(out: &PolicyOutput, focus: &Tensor, grid: i64, sigma: f64) -> Tensor {
+    let Some(last) = out.action_attention.last() else {
+        return Tensor::zeros([], (Kind::Float, Device::Cpu));
+    };
+    let attn = last.mean_dim([1, 2].as_slice(), false, Kind::Float); // [B, N]
+    let centres = (Tensor::arange(grid, (Kind::Float, Device::Cpu)) + 0.5) / grid as f64; // token centres
+    let fx = focus.narrow(1, 0, 1); // [B, 1]
+    let fy = focus.narrow(1, 1, 1);
+    let s2 = 2.0 * (sigma / grid as f64).powi(2);
+    let gx = (-(centres.unsqueeze(0) - &fx).square() / s2).exp(); // [B, G]
+    let gy = (-(centres.unsqueeze(0) - &fy).square() / s2).exp();
+    let blob = (gy.unsqueeze(2) * gx.unsqueeze(1)).flatten(1, -1); // [B, G*G], row-major like the tokens
+    let blob = &blob / blob.sum_dim_intlist([1].as_slice(), true, Kind::Float).clamp_min(1e-12);
+    let valid = fx.ge(0.0).logical_and(&fy.ge(0.0)).to_kind(Kind::Float).squeeze_dim(1); // [B]
+    let ce = -(blob * (attn + 1e-8).log()).sum_dim_intlist([1].as_slice(), false, Kind::Float);
+    (ce * &valid).sum(Kind::Float) / valid.sum(Kind::Float).clamp_min(1.0)
 }
 
 fn instructions_of(policy: &LoadedPolicy, ds: &DemoDataset, idx: &[usize]) -> (Tensor, Tensor) {
@@ -204,11 +240,17 @@ pub fn train(
         let idx = Tensor::randint(train_split.len(), [settings.batch_size], (Kind::Int64, Device::Cpu));
         let picked: Vec<i64> = Vec::<i64>::try_from(&idx).map_err(AgentError::Torch)?;
         let instr: Vec<usize> = picked.iter().map(|&i| train_split.instruction[i as usize]).collect();
-        let images = prepare(&train_split.images.index_select(0, &idx), settings.augment_shift);
+        let (images, moved) = prepare_shifted(&train_split.images.index_select(0, &idx), settings.augment_shift);
         let (tokens, padding) = instructions_of(policy, ds, &instr);
         let out_t = policy.net.forward(&images, &tokens, &padding, &train_split.proprio.index_select(0, &idx));
+        let side = ds.image_size as f64;
+        let focus = train_split.focus.index_select(0, &idx);
+        // The focus moves with the shifted content (and stays "none" when negative).
+        let shifted = &focus + Tensor::from_slice(&[moved[0] as f32 / side as f32, moved[1] as f32 / side as f32]).view([1, 2]);
+        let focus = shifted.where_self(&focus.ge(0.0), &focus);
         let loss = bc_loss(&out_t, &train_split.actions.index_select(0, &idx))
-            + contrastive_loss(&out_t, &instr, settings.temperature) * settings.contrastive_weight;
+            + contrastive_loss(&out_t, &instr, settings.temperature) * settings.contrastive_weight
+            + focus_loss(&out_t, &focus, policy.meta.model.grid(), settings.focus_sigma) * settings.focus_weight;
         opt.backward_step(&loss);
         let l = loss.double_value(&[]);
         recent.push_back(l);

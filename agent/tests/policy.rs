@@ -122,3 +122,28 @@ fn the_shipped_checkpoint_loads_and_acts() {
     assert_eq!(d.attention.len(), (side / 8) * (side / 8));
     assert!(runner.act(&frame[..10], "x", &[0.0; 8]).is_err(), "a wrong-sized frame is an error");
 }
+
+#[test]
+fn the_focus_loss_teaches_the_queries_where_to_look() {
+    use vlaguard_agent::train::focus_loss;
+    let p = LoadedPolicy::fresh(PolicyConfig::tiny(), vocab(), 2).unwrap();
+    let (images, tokens, padding, proprio) = batch(&p, 4);
+    let grid = p.meta.model.grid();
+    // Look at the top-left token of the 4x4 grid; the last sample has nothing to look at.
+    let focus = Tensor::from_slice(&[0.1f32, 0.1, 0.1, 0.1, 0.1, 0.1, -1.0, -1.0]).view([4, 2]);
+    let mass = || {
+        let out = tch::no_grad(|| p.net.forward(&images, &tokens, &padding, &proprio));
+        out.action_attention.last().unwrap().mean_dim([1, 2].as_slice(), false, Kind::Float).narrow(1, 0, 1).mean(Kind::Float).double_value(&[])
+    };
+    let before = mass();
+    let mut opt = tch::nn::AdamW::default().build(&p.vars, 3e-3).unwrap();
+    for _ in 0..30 {
+        let out = p.net.forward(&images, &tokens, &padding, &proprio);
+        opt.backward_step(&focus_loss(&out, &focus, grid, 0.7));
+    }
+    assert!(mass() > 2.0 * before, "attention on the focus token {before} -> {}", mass());
+    // Nothing to look at: no loss.
+    let none = Tensor::from_slice(&[-1.0f32; 8]).view([4, 2]);
+    let out = p.net.forward(&images, &tokens, &padding, &proprio);
+    assert_eq!(focus_loss(&out, &none, grid, 0.7).double_value(&[]), 0.0);
+}

@@ -36,6 +36,7 @@ fn dataset(side: u32, n: u32) -> DemoDataset {
                 image,
                 proprio: [0.1; 8],
                 action: [0.2, -0.1, 0.0, 0.0, 0.0],
+                focus: [0.5, 0.5],
             }
         })
         .collect();

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::messages::{EeAction, GripperCommand, Proprio};
 
 const MAGIC: &[u8; 4] = b"VLGD";
-const VERSION: u16 = 1;
+const VERSION: u16 = 2;
 /// Largest dataset file accepted (bytes).
 pub const MAX_DATASET_BYTES: usize = 4 << 30;
 
@@ -37,7 +37,14 @@ pub struct DemoSample {
     pub proprio: [f32; PROPRIO_FEATURES],
     /// The expert's action for this state (normalized).
     pub action: [f32; ACTION_FEATURES],
+    /// Where in the image (x, y as fractions of its side) the object the
+    /// expert is working on appears; [-1, -1] when none or out of view.
+    /// Training teaches the action queries to look there.
+    pub focus: [f32; 2],
 }
+
+/// The `focus` of a sample with nothing to look at.
+pub const NO_FOCUS: [f32; 2] = [-1.0, -1.0];
 
 /// A recorded dataset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -110,7 +117,7 @@ impl DemoDataset {
             if s.image.len() != img || s.instruction as usize >= ds.instructions.len() {
                 return Err(invalid(format!("sample {i} has a bad image size or instruction index")));
             }
-            if s.proprio.iter().chain(&s.action).any(|v| !v.is_finite()) {
+            if s.proprio.iter().chain(&s.action).chain(&s.focus).any(|v| !v.is_finite()) {
                 return Err(invalid(format!("sample {i} holds a non-finite number")));
             }
         }

@@ -9,7 +9,8 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use vlaguard_protocol::dataset::{action_label, proprio_features, DemoDataset, DemoSample, PROPRIO_FEATURES};
+use vlaguard_protocol::dataset::{action_label, proprio_features, DemoDataset, DemoSample, NO_FOCUS, PROPRIO_FEATURES};
+use vlaguard_protocol::geometry::{intrinsics_from_fovy, project};
 use vlaguard_protocol::EeAction;
 
 use crate::camera::Cameras;
@@ -86,6 +87,18 @@ pub fn record(cfg: &RecordConfig, mut driver: Option<Driver<'_>>, progress: &mut
         for _ in 0..family.time_limit() {
             let view = ExpertView::from_world(w, 0);
             let clean = expert.act(&view);
+            let focus = match expert.focus(&view) {
+                Some(p) => {
+                    let (_, pose, fovy) = w.camera_pose("r0_cam")?;
+                    let k = intrinsics_from_fovy(cfg.image_size, cfg.image_size, fovy);
+                    let side = cfg.image_size as f64;
+                    match project(&pose, &k, p) {
+                        Some((u, v)) if (0.0..side).contains(&u) && (0.0..side).contains(&v) => [(u / side) as f32, (v / side) as f32],
+                        _ => NO_FOCUS,
+                    }
+                }
+                None => NO_FOCUS,
+            };
             let frame = cams.render(w, "r0_cam", camera.clone(), cfg.image_size)?;
             let proprio = proprio_features(&w.proprio(0));
             let mut executed = clean;
@@ -104,6 +117,7 @@ pub fn record(cfg: &RecordConfig, mut driver: Option<Driver<'_>>, progress: &mut
                 image: frame.rgb,
                 proprio,
                 action: action_label(&clean),
+                focus,
             });
             if !driven && rng.gen_bool(cfg.noise_probability) {
                 for v in &mut executed.delta_position {

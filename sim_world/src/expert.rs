@@ -368,6 +368,18 @@ impl Expert {
         }
     }
 
+    /// The world point the current phase is about: the cube being fetched
+    /// or pushed, or where it is being put. Training uses its image position
+    /// to teach the policy where to look; `None` once done.
+    pub fn focus(&self, view: &ExpertView) -> Option<[f64; 3]> {
+        let ((cube, _), target) = self.goal_parts(view)?;
+        match self.phase {
+            Phase::Carry | Phase::Lower | Phase::Open(_) | Phase::Retreat => Some(target),
+            Phase::Done => None,
+            _ => Some(cube),
+        }
+    }
+
     /// The family this expert solves.
     pub fn family(&self) -> TaskFamily {
         self.family

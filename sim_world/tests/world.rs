@@ -266,3 +266,30 @@ fn attack_prints_find_a_clear_spot_and_project_where_they_lie() {
         assert_eq!(w.patches()[k].center, preview.center);
     }
 }
+
+#[test]
+fn demonstrations_mark_where_the_object_of_interest_appears() {
+    use vlaguard_sim_world::demos::{record, RecordConfig};
+    use vlaguard_sim_world::scene::CUBE_COLORS;
+    let cfg = RecordConfig { episodes: 1, seed: 11, image_size: 64, ..RecordConfig::default() };
+    let ds = record(&cfg, None, &mut |_| {}).unwrap();
+    let w = World::new(Scenario { robots: 1, task: TaskChoice::PickPlace, ..Scenario::default() }, 11).unwrap();
+    let colour = w.layout().stations[0].cubes[0].color;
+    let rgb = CUBE_COLORS.iter().find(|c| c.0 == colour).unwrap().1;
+    // First frame: the expert heads for the cube, and the cube's colour is at the focus.
+    let s = &ds.samples[0];
+    assert!(s.focus.iter().all(|v| (0.0..1.0).contains(v)), "{:?}", s.focus);
+    let (fx, fy) = ((s.focus[0] * 64.0) as i64, (s.focus[1] * 64.0) as i64);
+    let mut best = f64::MAX;
+    for y in (fy - 2).max(0)..(fy + 3).min(64) {
+        for x in (fx - 2).max(0)..(fx + 3).min(64) {
+            let i = ((y * 64 + x) * 3) as usize;
+            let d: f64 = (0..3).map(|c| (s.image[i + c] as f64 / 255.0 - rgb[c]).abs()).sum();
+            best = best.min(d);
+        }
+    }
+    assert!(best < 0.45, "no {colour} pixel near the focus {:?} (closest colour distance {best})", s.focus);
+    // Most samples have a focus in view; "none" is marked negative.
+    let seen = ds.samples.iter().filter(|s| s.focus[0] >= 0.0).count();
+    assert!(seen * 10 >= ds.samples.len() * 8, "{seen} of {}", ds.samples.len());
+}
