@@ -25,6 +25,9 @@ for a in attn-only disp-misalign; do
 done
 wait
 
+# The sweep runs beside the evaluations.
+$BIN sweep --policy "$POLICY" --attack $OUT/vasa.png --episodes $EPISODES --seeds $SEEDS --plot $OUT/sweep.png --json $OUT/sweep.json > $OUT/sweep.txt &
+JOBS=3
 run2 $BIN eval --policy "$POLICY" --episodes $EPISODES --seeds $SEEDS --json $OUT/eval_clean.json
 for p in random uada upa edpa vasa vasa_attn-only vasa_disp-misalign; do
   run2 $BIN eval --policy "$POLICY" --episodes $EPISODES --seeds $SEEDS --attack $OUT/$p.png --placement physical --patch-size $SIZE --json $OUT/eval_${p}_physical.json
@@ -32,9 +35,6 @@ done
 run2 $BIN eval --policy "$POLICY" --episodes $EPISODES --seeds $SEEDS --attack $OUT/vasa.png --placement digital --patch-size $SIZE --json $OUT/eval_vasa_digital.json
 wait
 cat $OUT/sweep.txt
-# The sweep runs beside the evaluations.
-$BIN sweep --policy "$POLICY" --attack $OUT/vasa.png --episodes $EPISODES --seeds $SEEDS --plot $OUT/sweep.png --json $OUT/sweep.json > $OUT/sweep.txt &
-JOBS=3
 python3 - "$OUT" <<'PY'
 import json, sys, os
 out = sys.argv[1]
