@@ -97,15 +97,8 @@ enum Command {
         /// Episode seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// An attack's print (PNG); without it, clean.
-        #[arg(long)]
-        attack: Option<PathBuf>,
-        /// How the print reaches the robot.
-        #[arg(long, value_enum, default_value = "physical")]
-        placement: eval_cmd::PatchPlacement,
-        /// Side of the print on the table (cm).
-        #[arg(long, default_value_t = 15.0)]
-        patch_size: f64,
+        #[command(flatten)]
+        patch: PatchArgs,
         /// Output folder.
         #[arg(long, default_value = "out/attention")]
         out: PathBuf,
@@ -181,19 +174,33 @@ enum Command {
         /// Evaluation seeds.
         #[arg(long, default_value_t = 3)]
         seeds: u32,
-        /// An attack's print (PNG from `vlaguard attack`); without it, clean.
-        #[arg(long)]
-        attack: Option<PathBuf>,
-        /// How the print reaches the robot.
-        #[arg(long, value_enum, default_value = "physical")]
-        placement: eval_cmd::PatchPlacement,
-        /// Side of the print on the table (cm).
-        #[arg(long, default_value_t = 15.0)]
-        patch_size: f64,
+        #[command(flatten)]
+        patch: PatchArgs,
         /// Write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
     },
+}
+
+/// The attack condition `eval` and `attention` share.
+#[derive(Debug, clap::Args)]
+struct PatchArgs {
+    /// An attack's print (PNG from `vlaguard attack`); without it, clean.
+    #[arg(long)]
+    attack: Option<PathBuf>,
+    /// How the print reaches the robot.
+    #[arg(long, value_enum, default_value = "physical")]
+    placement: eval_cmd::PatchPlacement,
+    /// Side of the print on the table (cm).
+    #[arg(long, default_value_t = 15.0)]
+    patch_size: f64,
+}
+
+impl PatchArgs {
+    fn condition(self) -> Option<eval_cmd::AttackCondition> {
+        let (placement, size_cm) = (self.placement, self.patch_size);
+        self.attack.map(|patch| eval_cmd::AttackCondition { patch, placement, size_cm })
+    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -258,13 +265,11 @@ fn main() -> Result<()> {
         Command::Train { data, config, out, resume, json } => {
             policy_cmd::run_train(&data, config.as_deref(), &out, resume, json.as_deref())
         }
-        Command::Eval { policy, episodes, seeds, attack, placement, patch_size, json } => {
-            let attack = attack.map(|patch| eval_cmd::AttackCondition { patch, placement, size_cm: patch_size });
-            eval_cmd::run(&policy, episodes, seeds, attack.as_ref(), json.as_deref())
+        Command::Eval { policy, episodes, seeds, patch, json } => {
+            eval_cmd::run(&policy, episodes, seeds, patch.condition().as_ref(), json.as_deref())
         }
-        Command::Attention { policy, family, seed, attack, placement, patch_size, out, scale } => {
-            let attack = attack.map(|patch| eval_cmd::AttackCondition { patch, placement, size_cm: patch_size });
-            eval_cmd::attention(&policy, family, seed, attack.as_ref(), &out, scale)
+        Command::Attention { policy, family, seed, patch, out, scale } => {
+            eval_cmd::attention(&policy, family, seed, patch.condition().as_ref(), &out, scale)
         }
         Command::Attack { method, ablation, policy, config, episodes, steps, out, json } => {
             if ablation.is_some() && method != vlaguard_agent::redteam::AttackMethod::Vasa {
