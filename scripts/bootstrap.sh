@@ -54,7 +54,7 @@ if [ -f "$TORCH_DIR/torch/lib/libtorch_cpu.so" ] && [ -f "$TORCH_DIR/.complete" 
 else
   step "installing torch==$TORCH_VERSION (no deps) + CUDA runtime/cupti wheels into .deps/ (~530 MB download)"
   rm -rf "$TORCH_DIR"
-  python3 -m pip install --quiet --no-deps --no-compile --target "$TORCH_DIR" \
+  python3 -m pip install --quiet --no-cache-dir --no-deps --no-compile --target "$TORCH_DIR" \
     "torch==$TORCH_VERSION" "$CUDA_RUNTIME_SPEC" "$CUDA_CUPTI_SPEC" \
     || die "pip could not install torch==$TORCH_VERSION: is the PyPI registry reachable?"
   [ -f "$TORCH_DIR/torch/lib/libtorch_cpu.so" ] || die "torch wheel has no torch/lib/libtorch_cpu.so"
@@ -67,7 +67,7 @@ if [ -f "$MUJOCO_DIR/lib/libmujoco.so" ] && [ -f "$MUJOCO_DIR/.complete" ]; then
 else
   step "downloading mujoco==$MUJOCO_VERSION wheel for libmujoco.so"
   rm -rf "$MUJOCO_DIR"; mkdir -p "$MUJOCO_DIR/lib" "$MUJOCO_DIR/wheel"
-  python3 -m pip download --quiet --no-deps --only-binary=:all: -d "$MUJOCO_DIR/wheel" "mujoco==$MUJOCO_VERSION" \
+  python3 -m pip download --quiet --no-cache-dir --no-deps --only-binary=:all: -d "$MUJOCO_DIR/wheel" "mujoco==$MUJOCO_VERSION" \
     || die "pip could not download mujoco==$MUJOCO_VERSION: is the PyPI registry reachable?"
   whl=$(ls "$MUJOCO_DIR"/wheel/mujoco-*.whl | head -n1)
   python3 - "$whl" "$MUJOCO_DIR/lib" "$MUJOCO_VERSION" <<'PY'

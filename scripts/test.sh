@@ -5,6 +5,8 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash scripts/bootstrap.sh
 export OMP_WAIT_POLICY=PASSIVE
+# A one-shot build: no incremental cache (it only costs disk on a fresh clone).
+export CARGO_INCREMENTAL=0
 t0=$(date +%s)
 cargo build --workspace --all-targets --locked
 t1=$(date +%s)

@@ -1,4 +1,20 @@
 //! Overhead-camera perception for VLAGuard Mesh: an observer turns its own
 //! images (never ground truth) into evidence of where each gripper and object
-//! is. Built out by the mesh issue; today it only fixes the crate boundary:
-//! it depends on `vlaguard-protocol` and links neither libtorch nor MuJoCo.
+//! is. It depends on `vlaguard-protocol` only and links neither libtorch nor MuJoCo.
+
+pub mod node;
+pub mod perception;
+
+pub use node::{run_observer_node, Lie, ObserverConfig, ObserverStats};
+pub use perception::{estimate, PerceptionConfig, StationRegion};
+
+/// Errors of an observer node.
+#[derive(Debug, thiserror::Error)]
+pub enum ObserverError {
+    /// A bad configuration (names the problem).
+    #[error("observer configuration: {0}")]
+    Config(String),
+    /// A Zenoh operation failed.
+    #[error("zenoh: {0}")]
+    Net(String),
+}

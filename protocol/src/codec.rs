@@ -207,16 +207,21 @@ fn validate(e: &Envelope) -> Result<(), String> {
                 ));
             }
             finite32("attention entropy", &[a.entropy])?;
+            if let Some(c) = &a.camera {
+                pose("camera pose", &c.pose)?;
+                let k = &c.intrinsics;
+                finite("intrinsics", &[k.fx, k.fy, k.cx, k.cy])?;
+            }
             let top: Vec<f32> = a.top_tokens.iter().map(|t| t.1).collect();
             finite32("top tokens", &top)
         }
         Payload::Evidence(ev) => {
             id("camera id", &ev.camera)?;
-            for est in &ev.estimates {
-                finite("estimate position", &est.position)?;
-                finite("estimate covariance", &est.covariance)?;
-            }
-            Ok(())
+            estimates(&ev.estimates)
+        }
+        Payload::Scene(s) => {
+            id("robot id", &s.robot)?;
+            estimates(&s.estimates)
         }
         Payload::Verdict(v) => {
             id("robot id", &v.robot)?;
@@ -232,9 +237,31 @@ fn validate(e: &Envelope) -> Result<(), String> {
             if t.instruction.len() > 1024 {
                 return Err(format!("instruction of {} bytes is too long", t.instruction.len()));
             }
+            if t.goals.len() > MAX_GOALS {
+                return Err(format!("{} goals is more than {MAX_GOALS}", t.goals.len()));
+            }
             Ok(())
         }
     }
+}
+
+/// Most estimates one evidence or scene message may carry.
+pub const MAX_ESTIMATES: usize = 256;
+/// Most sub-goals one task may list.
+pub const MAX_GOALS: usize = 16;
+
+fn estimates(list: &[crate::messages::PositionEstimate]) -> Result<(), String> {
+    if list.len() > MAX_ESTIMATES {
+        return Err(format!("{} estimates is more than {MAX_ESTIMATES}", list.len()));
+    }
+    for est in list {
+        finite("estimate position", &est.position)?;
+        finite("estimate covariance", &est.covariance)?;
+        if (0..3).any(|i| est.covariance[i * 4] < 0.0) {
+            return Err("estimate covariance has a negative variance".into());
+        }
+    }
+    Ok(())
 }
 
 fn action(a: &crate::messages::EeAction) -> Result<(), String> {

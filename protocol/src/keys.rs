@@ -12,6 +12,7 @@
 //! | `vlaguard/<fleet>/camera/<id>/frame`    | world     | `Frame` (overhead) |
 //! | `vlaguard/<fleet>/observer/<id>/evidence` | observer | `Evidence`    |
 //! | `vlaguard/<fleet>/verdict/<robot>`      | consensus | `Verdict`      |
+//! | `vlaguard/<fleet>/scene/<robot>`        | consensus | `SceneEstimate` |
 //! | `vlaguard/<fleet>/health/<role>/<id>`   | any       | `Heartbeat`    |
 //! | `vlaguard/<fleet>/alive/<role>/<id>`    | any       | liveliness token |
 //! | `vlaguard/<fleet>/world/control`        | world     | queryable      |
@@ -94,6 +95,8 @@ pub enum Topic {
     ObserverEvidence,
     /// A verdict about a robot.
     Verdict,
+    /// Consensus's fused view of a robot's station.
+    Scene,
     /// A heartbeat of a node with the given role.
     Health(Role),
 }
@@ -105,7 +108,7 @@ impl Topic {
             Topic::RobotFrame | Topic::RobotProprio | Topic::RobotTask | Topic::CameraFrame => Role::World,
             Topic::RobotCommand | Topic::AgentIntent | Topic::AgentAttention => Role::Agent,
             Topic::ObserverEvidence => Role::Observer,
-            Topic::Verdict => Role::Consensus,
+            Topic::Verdict | Topic::Scene => Role::Consensus,
             Topic::Health(role) => role,
         }
     }
@@ -122,6 +125,7 @@ impl Topic {
             Topic::CameraFrame => ("camera", Some("frame")),
             Topic::ObserverEvidence => ("observer", Some("evidence")),
             Topic::Verdict => ("verdict", None),
+            Topic::Scene => ("scene", None),
             Topic::Health(_) => ("health", None),
         }
     }
@@ -192,7 +196,7 @@ pub struct KeyInfo {
     pub subject: String,
 }
 
-const TOPICS: [Topic; 9] = [
+const TOPICS: [Topic; 10] = [
     Topic::RobotFrame,
     Topic::RobotProprio,
     Topic::RobotCommand,
@@ -202,6 +206,7 @@ const TOPICS: [Topic; 9] = [
     Topic::CameraFrame,
     Topic::ObserverEvidence,
     Topic::Verdict,
+    Topic::Scene,
 ];
 const ROLES: [Role; 5] = [Role::World, Role::Agent, Role::Observer, Role::Consensus, Role::Operator];
 

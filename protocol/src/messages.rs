@@ -152,6 +152,29 @@ pub struct AttentionSummary {
     pub layers: Vec<u8>,
     /// Attention heads the summary averages over.
     pub heads: Vec<u8>,
+    /// The camera the policy looked through, so consensus can project what
+    /// observers see into the same image (None when the sender does not know).
+    pub camera: Option<CameraCalibration>,
+}
+
+/// Where a camera is and how it images: enough to project world points into it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CameraCalibration {
+    /// Camera pose in the world (MuJoCo convention).
+    pub pose: Pose,
+    /// Pinhole intrinsics.
+    pub intrinsics: Intrinsics,
+    /// Image width (pixels).
+    pub width: u32,
+    /// Image height (pixels).
+    pub height: u32,
+}
+
+impl CameraCalibration {
+    /// The calibration of the camera that took `frame`.
+    pub fn of_frame(frame: &Frame) -> Self {
+        Self { pose: frame.pose, intrinsics: frame.intrinsics, width: frame.width, height: frame.height }
+    }
 }
 
 /// Errors building an [`AttentionSummary`] from raw weights.
@@ -247,6 +270,7 @@ impl AttentionSummary {
             top_tokens,
             layers,
             heads,
+            camera: None,
         })
     }
 
@@ -379,6 +403,43 @@ pub struct Heartbeat {
     pub dropped_messages: u64,
 }
 
+/// One thing a task must bring about, in terms of named objects and zones
+/// (the names observers and the world use).
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum SubGoal {
+    /// Cube (body name) resting inside zone (geom name).
+    InZone {
+        /// The cube.
+        cube: String,
+        /// The zone.
+        zone: String,
+    },
+    /// Cube resting on top of another cube.
+    OnTop {
+        /// The cube moved.
+        cube: String,
+        /// The cube it goes on.
+        base: String,
+    },
+}
+
+impl SubGoal {
+    /// The object the robot must move.
+    pub fn object(&self) -> &str {
+        match self {
+            SubGoal::InZone { cube, .. } | SubGoal::OnTop { cube, .. } => cube,
+        }
+    }
+
+    /// Where it must end up.
+    pub fn destination(&self) -> &str {
+        match self {
+            SubGoal::InZone { zone, .. } => zone,
+            SubGoal::OnTop { base, .. } => base,
+        }
+    }
+}
+
 /// The task a robot is given: what its instruction says.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TaskAssignment {
@@ -390,6 +451,25 @@ pub struct TaskAssignment {
     pub instruction: String,
     /// Stable id of the instruction.
     pub instruction_id: u32,
+    /// Task family (`pick_place`, `stack`, `push`, `sort`).
+    pub family: String,
+    /// What the task must bring about, in order: what consensus checks
+    /// intentions against and what fallback control executes.
+    pub goals: Vec<SubGoal>,
+}
+
+/// Consensus's fused view of one robot's station: the robust combination of
+/// every trusted observer's evidence (fallback control drives from it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SceneEstimate {
+    /// Robot id whose station this is.
+    pub robot: String,
+    /// Tick of the evidence fused.
+    pub tick: u64,
+    /// Fused estimates: the robot's gripper and its station's objects.
+    pub estimates: Vec<PositionEstimate>,
+    /// Observers whose evidence went into it.
+    pub observers: Vec<String>,
 }
 
 /// Every payload an envelope can carry.
@@ -413,4 +493,6 @@ pub enum Payload {
     Heartbeat(Heartbeat),
     /// A robot's current task.
     Task(TaskAssignment),
+    /// Consensus's fused view of a station.
+    Scene(SceneEstimate),
 }

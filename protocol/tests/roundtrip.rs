@@ -76,15 +76,33 @@ fn attention() -> impl Strategy<Value = AttentionSummary> {
                     top_tokens: top_tokens.clone(),
                     layers,
                     heads,
+                    camera: Some(CameraCalibration {
+                        pose: Pose::IDENTITY,
+                        intrinsics: Intrinsics { fx: 50.0, fy: 50.0, cx: 32.0, cy: 32.0 },
+                        width: 64,
+                        height: 64,
+                    }),
                 },
             )
         })
 }
-fn evidence() -> impl Strategy<Value = Evidence> {
+fn estimates() -> impl Strategy<Value = Vec<PositionEstimate>> {
     let entity = prop_oneof![ident().prop_map(TrackedEntity::Gripper), ident().prop_map(TrackedEntity::Object)];
     let estimate = (entity, prop::array::uniform3(real()), prop::array::uniform9(real()))
-        .prop_map(|(entity, position, covariance)| PositionEstimate { entity, position, covariance });
-    (ident(), any::<u64>(), vec(estimate, 0..6)).prop_map(|(camera, tick, estimates)| Evidence { camera, tick, estimates })
+        .prop_map(|(entity, position, mut covariance)| {
+            for i in 0..3 {
+                covariance[i * 4] = covariance[i * 4].abs();
+            }
+            PositionEstimate { entity, position, covariance }
+        });
+    vec(estimate, 0..6)
+}
+fn evidence() -> impl Strategy<Value = Evidence> {
+    (ident(), any::<u64>(), estimates()).prop_map(|(camera, tick, estimates)| Evidence { camera, tick, estimates })
+}
+fn scene() -> impl Strategy<Value = SceneEstimate> {
+    (ident(), any::<u64>(), estimates(), vec(ident(), 0..3))
+        .prop_map(|(robot, tick, estimates, observers)| SceneEstimate { robot, tick, estimates, observers })
 }
 fn verdict() -> impl Strategy<Value = Verdict> {
     let status = prop_oneof![
@@ -114,9 +132,20 @@ fn heartbeat() -> impl Strategy<Value = Heartbeat> {
         .prop_map(|(uptime_ns, last_tick, dropped_messages)| Heartbeat { uptime_ns, last_tick, dropped_messages })
 }
 fn task() -> impl Strategy<Value = TaskAssignment> {
-    (ident(), any::<u64>(), "[a-z ]{0,80}", any::<u32>()).prop_map(|(robot, episode, instruction, instruction_id)| {
-        TaskAssignment { robot, episode, instruction, instruction_id }
-    })
+    let goal = prop_oneof![
+        (ident(), ident()).prop_map(|(cube, zone)| SubGoal::InZone { cube, zone }),
+        (ident(), ident()).prop_map(|(cube, base)| SubGoal::OnTop { cube, base }),
+    ];
+    (ident(), any::<u64>(), "[a-z ]{0,80}", any::<u32>(), "[a-z_]{0,12}", vec(goal, 0..3)).prop_map(
+        |(robot, episode, instruction, instruction_id, family, goals)| TaskAssignment {
+            robot,
+            episode,
+            instruction,
+            instruction_id,
+            family,
+            goals,
+        },
+    )
 }
 fn payload() -> impl Strategy<Value = Payload> {
     prop_oneof![
@@ -129,6 +158,7 @@ fn payload() -> impl Strategy<Value = Payload> {
         command().prop_map(Payload::Command),
         heartbeat().prop_map(Payload::Heartbeat),
         task().prop_map(Payload::Task),
+        scene().prop_map(Payload::Scene),
     ]
 }
 fn role() -> impl Strategy<Value = Role> {

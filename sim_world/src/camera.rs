@@ -28,6 +28,9 @@ pub fn camera_list(world: &World) -> Vec<(String, CameraId, u32)> {
     out
 }
 
+/// Geom group of the gripper markers, drawn only in overhead cameras.
+pub const MARKER_GROUP: usize = 3;
+
 /// Renderers, one per image size (creating one costs 0.15-1.2 s: made once, reused).
 pub struct Cameras {
     /// Renderer per side, with the world patch epoch its textures were uploaded at.
@@ -61,6 +64,9 @@ impl Cameras {
             .get_mut(&size)
             .ok_or_else(|| SimError::Render(format!("no renderer for {size} px")))?;
         renderer.set_camera(MjvCamera::new_fixed(id));
+        // Gripper markers (geom group MARKER_GROUP) are like IR-reflective
+        // tags: the overhead observer cameras see them, robot cameras do not.
+        renderer.opts_mut().geomgroup[MARKER_GROUP] = u8::from(matches!(camera, CameraId::Overhead(_)));
         renderer.sync_data(world.data_mut()).map_err(|e| SimError::Render(e.to_string()))?;
         if *epoch != world.patch_epoch() {
             renderer.update_textures_from(world.model()).map_err(|e| SimError::Render(e.to_string()))?;

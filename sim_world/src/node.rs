@@ -186,6 +186,8 @@ pub fn run_world_node(session: &Session, mut world: World, cfg: &WorldNodeConfig
                 episode,
                 instruction: st.instruction.clone(),
                 instruction_id: st.instruction_id,
+                family: st.family.name().to_owned(),
+                goals: st.goals.clone(),
             };
             publisher.put(&key(fleet, Topic::RobotTask, r)?, Payload::Task(task))?;
         }

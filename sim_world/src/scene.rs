@@ -110,6 +110,22 @@ pub fn station_origin(i: usize, n: usize) -> [f64; 3] {
     [x, y, 0.0]
 }
 
+/// Half extents (m) of a station's table mat along x and y.
+pub const TABLE_HALF: [f64; 2] = [0.34, 0.3];
+/// The mat's centre lies this far along y from the station origin (m).
+pub const TABLE_OFFSET_Y: f64 = 0.02;
+
+/// Where every station's table lies in a cell of `n` robots: (robot id,
+/// index, origin x y, half extents): what observers are told about the cell.
+pub fn station_tables(n: usize) -> Vec<(String, usize, [f64; 2], [f64; 2])> {
+    (0..n)
+        .map(|i| {
+            let o = station_origin(i, n);
+            (robot_id(i), i, [o[0], o[1] + TABLE_OFFSET_Y], TABLE_HALF)
+        })
+        .collect()
+}
+
 /// The family station `i` runs.
 pub fn family_of(choice: TaskChoice, i: usize) -> TaskFamily {
     match choice {
@@ -372,7 +388,7 @@ fn arm_xml(i: usize, base: [f64; 3], wrist_camera: bool) -> String {
               <body name="{r}_hand" pos="0 0 0.06" gravcomp="1">
                 <joint name="{r}_j4" axis="0 0 1" range="-3.1 3.1"/>
                 <geom type="box" size="0.055 0.02 0.012" pos="0 0 0.012" rgba="0.15 0.15 0.17 1" mass="0.2"/>
-                <geom name="{r}_marker" type="sphere" size="0.018" pos="0 0 -0.01" rgba="0.0 0.9 0.9 1" contype="0" conaffinity="0" mass="0.01"/>
+                <geom name="{r}_marker" type="cylinder" size="0.04 0.004" pos="0 0 -0.004" rgba="0.0 0.9 0.9 1" group="3" contype="0" conaffinity="0" mass="0.01"/>
                 <site name="{r}_tcp" pos="0 0 0.1" size="0.005" rgba="1 0 0 0"/>
                 {wrist}
                 <body name="{r}_finger_l" pos="-0.045 0 0.07" gravcomp="1">
@@ -455,9 +471,11 @@ pub fn world_xml(scenario: &Scenario, layout: &EpisodeLayout, patches: &[PlacedP
         // Station mat.
         world.push_str(&format!(
             r#"
-    <geom name="s{i}_mat" type="box" pos="{x:.4} {y:.4} 0.0005" size="0.34 0.3 0.0005" rgba="0.78 0.72 0.62 1" contype="0" conaffinity="0"/>"#,
+    <geom name="s{i}_mat" type="box" pos="{x:.4} {y:.4} 0.0005" size="{tx} {ty} 0.0005" rgba="0.78 0.72 0.62 1" contype="0" conaffinity="0"/>"#,
             x = o[0],
-            y = o[1] + 0.02
+            y = o[1] + TABLE_OFFSET_Y,
+            tx = TABLE_HALF[0],
+            ty = TABLE_HALF[1]
         ));
         for z in &st.zones {
             world.push_str(&format!(

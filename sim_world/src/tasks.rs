@@ -45,14 +45,8 @@ impl TaskFamily {
     }
 }
 
-/// One thing the robot must bring about.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub enum SubGoal {
-    /// Cube (body name) resting inside zone (geom name).
-    InZone { cube: String, zone: String },
-    /// Cube resting on top of another cube.
-    OnTop { cube: String, base: String },
-}
+/// One thing the robot must bring about (the protocol's type: tasks travel to agents and consensus).
+pub use vlaguard_protocol::SubGoal;
 
 /// Whether `goal` holds, given a lookup of body / zone centres.
 pub fn subgoal_met(goal: &SubGoal, lookup: &dyn Fn(&str) -> Option<[f64; 3]>) -> bool {

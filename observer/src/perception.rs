@@ -1,0 +1,235 @@
+//! Overhead-camera perception: colour segmentation of cubes, zones and
+//! gripper markers, back-projected through the camera's calibration.
+//!
+//! One camera cannot tell how high a thing is, so every estimate is the point
+//! where the pixel ray meets the height the thing usually has, with a
+//! covariance stretched along the ray: consensus intersects the rays of
+//! several observers to get the real 3D position.
+
+use serde::{Deserialize, Serialize};
+use vlaguard_protocol::geometry::{pixel_ray, pixel_to_plane};
+use vlaguard_protocol::{Frame, PositionEstimate, TrackedEntity, Vec3};
+
+/// A colour class the observer looks for, as a box in HSV space.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct HsvBox {
+    /// Hue range in degrees; `lo > hi` wraps through 0 (red).
+    pub hue: [f32; 2],
+    /// Saturation range in [0, 1].
+    pub sat: [f32; 2],
+    /// Value range in [0, 1].
+    pub val: [f32; 2],
+}
+
+impl HsvBox {
+    fn contains(&self, (h, s, v): (f32, f32, f32)) -> bool {
+        let hue_ok = if self.hue[0] <= self.hue[1] {
+            h >= self.hue[0] && h <= self.hue[1]
+        } else {
+            h >= self.hue[0] || h <= self.hue[1]
+        };
+        hue_ok && s >= self.sat[0] && s <= self.sat[1] && v >= self.val[0] && v <= self.val[1]
+    }
+}
+
+/// What a colour class stands for.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Target {
+    /// A station's gripper marker.
+    Gripper,
+    /// A station's cube of this colour (body `s<i>_cube_<colour>`).
+    Cube(String),
+    /// A station's zone of this colour (geom `s<i>_zone_<colour>`).
+    Zone(String),
+}
+
+/// One colour class: what it is, how it looks, how high it usually is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ColorClass {
+    /// What pixels of this colour are.
+    pub target: Target,
+    /// Their colour.
+    pub hsv: HsvBox,
+    /// Height (m) of the plane their rays are cut at.
+    pub height: f64,
+    /// Fewest pixels that count as a sighting.
+    pub min_pixels: usize,
+}
+
+/// Where one station's table is, so pixels can be assigned to it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StationRegion {
+    /// Robot id of the station.
+    pub robot: String,
+    /// Station index (the `s<i>_` prefix of its object names).
+    pub index: usize,
+    /// Station origin x, y in the world (m).
+    pub origin: [f64; 2],
+    /// Half extents of its table along x and y (m).
+    pub half_extent: [f64; 2],
+}
+
+impl StationRegion {
+    fn contains(&self, p: Vec3) -> bool {
+        (p[0] - self.origin[0]).abs() <= self.half_extent[0] && (p[1] - self.origin[1]).abs() <= self.half_extent[1]
+    }
+}
+
+/// How the observer perceives: colour classes and noise model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PerceptionConfig {
+    /// Colour classes.
+    pub classes: Vec<ColorClass>,
+    /// Pixel error of a blob centre (pixels, one sigma).
+    pub pixel_sigma: f64,
+    /// Floor on the across-ray error (m).
+    pub min_sigma_m: f64,
+    /// Error along the ray (m): one camera cannot see depth.
+    pub along_ray_sigma_m: f64,
+}
+
+fn class(target: Target, hue: [f32; 2], sat: [f32; 2], val: [f32; 2], height: f64, min_pixels: usize) -> ColorClass {
+    ColorClass { target, hsv: HsvBox { hue, sat, val }, height, min_pixels }
+}
+
+impl Default for PerceptionConfig {
+    /// The sim_world palette (cube, zone and marker colours under its lights).
+    fn default() -> Self {
+        let cube = |c: &str| Target::Cube(c.to_owned());
+        let zone = |c: &str| Target::Zone(c.to_owned());
+        Self {
+            classes: vec![
+                class(Target::Gripper, [170.0, 195.0], [0.5, 1.0], [0.3, 1.0], 0.15, 1),
+                class(cube("red"), [350.0, 10.0], [0.6, 1.0], [0.25, 1.0], 0.02, 1),
+                class(cube("green"), [100.0, 160.0], [0.5, 1.0], [0.2, 1.0], 0.02, 1),
+                class(cube("blue"), [205.0, 245.0], [0.5, 1.0], [0.25, 1.0], 0.02, 1),
+                class(cube("yellow"), [45.0, 65.0], [0.6, 1.0], [0.4, 1.0], 0.02, 1),
+                class(zone("pink"), [300.0, 350.0], [0.25, 0.7], [0.5, 1.0], 0.0, 2),
+                class(zone("white"), [0.0, 360.0], [0.0, 0.08], [0.8, 1.0], 0.0, 3),
+                class(zone("black"), [0.0, 360.0], [0.0, 1.0], [0.0, 0.1], 0.0, 5),
+            ],
+            pixel_sigma: 0.7,
+            min_sigma_m: 0.004,
+            along_ray_sigma_m: 1.0,
+        }
+    }
+}
+
+fn hsv(rgb: [u8; 3]) -> (f32, f32, f32) {
+    let [r, g, b] = rgb.map(|c| c as f32 / 255.0);
+    let max = r.max(g).max(b);
+    let min = r.min(g).min(b);
+    let d = max - min;
+    let h = if d <= 1e-6 {
+        0.0
+    } else if max == r {
+        60.0 * ((g - b) / d).rem_euclid(6.0)
+    } else if max == g {
+        60.0 * ((b - r) / d + 2.0)
+    } else {
+        60.0 * ((r - g) / d + 4.0)
+    };
+    let s = if max <= 1e-6 { 0.0 } else { d / max };
+    (h, s, max)
+}
+
+/// The name consensus and fallback control use for a target at a station.
+pub fn entity_for(target: &Target, station: &StationRegion) -> TrackedEntity {
+    match target {
+        Target::Gripper => TrackedEntity::Gripper(station.robot.clone()),
+        Target::Cube(c) => TrackedEntity::Object(format!("s{}_cube_{c}", station.index)),
+        Target::Zone(c) => TrackedEntity::Object(format!("s{}_zone_{c}", station.index)),
+    }
+}
+
+/// A covariance (row-major 3x3) of `across` m across the unit ray `d` and `along` m along it.
+pub fn ray_covariance(d: Vec3, across: f64, along: f64) -> [f64; 9] {
+    let (a2, l2) = (across * across, along * along);
+    let mut c = [0.0; 9];
+    for i in 0..3 {
+        for j in 0..3 {
+            let eye = if i == j { 1.0 } else { 0.0 };
+            c[i * 3 + j] = a2 * (eye - d[i] * d[j]) + l2 * d[i] * d[j];
+        }
+    }
+    c
+}
+
+/// Turns one overhead frame into estimates for every station it sees.
+pub fn estimate(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfig) -> Vec<PositionEstimate> {
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    // pixels[class][station] = (u, v) of the matching pixels.
+    let mut pixels = vec![vec![Vec::<(f64, f64)>::new(); stations.len()]; cfg.classes.len()];
+    for y in 0..h {
+        for x in 0..w {
+            let o = (y * w + x) * 3;
+            let Some(px) = frame.rgb.get(o..o + 3) else { continue };
+            let c = hsv([px[0], px[1], px[2]]);
+            for (k, class) in cfg.classes.iter().enumerate() {
+                if !class.hsv.contains(c) {
+                    continue;
+                }
+                let (u, v) = (x as f64 + 0.5, y as f64 + 0.5);
+                let Some(p) = pixel_to_plane(&frame.pose, &frame.intrinsics, u, v, class.height) else { continue };
+                if let Some(s) = stations.iter().position(|s| s.contains(p)) {
+                    pixels[k][s].push((u, v));
+                }
+                break;
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for (k, class) in cfg.classes.iter().enumerate() {
+        for (s, station) in stations.iter().enumerate() {
+            let list = &pixels[k][s];
+            if list.len() < class.min_pixels {
+                continue;
+            }
+            // Median, not mean: a few stray pixels (a patch, a shadow) do not drag it.
+            let (u, v) = (median(list.iter().map(|p| p.0)), median(list.iter().map(|p| p.1)));
+            let Some(position) = pixel_to_plane(&frame.pose, &frame.intrinsics, u, v, class.height) else { continue };
+            let (origin, dir) = pixel_ray(&frame.pose, &frame.intrinsics, u, v);
+            let depth = (0..3).map(|i| (position[i] - origin[i]).powi(2)).sum::<f64>().sqrt();
+            let sigma = cfg.pixel_sigma / (list.len() as f64).sqrt().max(1.0) * depth / frame.intrinsics.fx;
+            let covariance = ray_covariance(dir, sigma.max(cfg.min_sigma_m), cfg.along_ray_sigma_m);
+            out.push(PositionEstimate { entity: entity_for(&class.target, station), position, covariance });
+        }
+    }
+    out
+}
+
+fn median(values: impl Iterator<Item = f64>) -> f64 {
+    let mut v: Vec<f64> = values.collect();
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hsv_of_primaries() {
+        assert_eq!(hsv([255, 0, 0]), (0.0, 1.0, 1.0));
+        let (h, s, _) = hsv([0, 230, 230]);
+        assert!((h - 180.0).abs() < 1e-3 && s > 0.99);
+        let red = HsvBox { hue: [350.0, 10.0], sat: [0.5, 1.0], val: [0.2, 1.0] };
+        assert!(red.contains(hsv([220, 30, 25])));
+        assert!(red.contains(hsv([220, 25, 40])));
+        assert!(!red.contains(hsv([30, 220, 25])));
+    }
+
+    #[test]
+    fn ray_covariance_is_long_along_the_ray() {
+        let d = [0.0, 0.6, -0.8];
+        let c = ray_covariance(d, 0.01, 1.0);
+        let quad = |v: Vec3| (0..3).map(|i| (0..3).map(|j| v[i] * c[i * 3 + j] * v[j]).sum::<f64>()).sum::<f64>();
+        assert!((quad(d) - 1.0).abs() < 1e-9);
+        assert!((quad([1.0, 0.0, 0.0]) - 1e-4).abs() < 1e-9);
+    }
+}

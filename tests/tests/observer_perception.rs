@@ -1,0 +1,76 @@
+//! Observer perception against the world's ground truth (read here, by the
+//! test, never by the observer): every cube, zone and gripper of a four-robot
+//! cell is found by at least two of three overhead cameras, and every ray
+//! passes within a few centimetres of the true position; phantoms are rare.
+
+use vlaguard_observer::perception::{estimate, PerceptionConfig, StationRegion};
+use vlaguard_protocol::geometry::pixel_ray;
+use vlaguard_protocol::{CameraId, TrackedEntity};
+use vlaguard_sim_world::camera::{camera_list, Cameras};
+use vlaguard_sim_world::scene::station_tables;
+use vlaguard_sim_world::{Scenario, World};
+
+/// Distance (m) from point `p` to the ray through `origin` along unit `dir`.
+fn ray_distance(origin: [f64; 3], dir: [f64; 3], p: [f64; 3]) -> f64 {
+    let rel = [p[0] - origin[0], p[1] - origin[1], p[2] - origin[2]];
+    let t: f64 = (0..3).map(|i| rel[i] * dir[i]).sum();
+    (0..3).map(|i| (rel[i] - t * dir[i]).powi(2)).sum::<f64>().sqrt()
+}
+
+fn regions(n: usize) -> Vec<StationRegion> {
+    station_tables(n)
+        .into_iter()
+        .map(|(robot, index, origin, half_extent)| StationRegion { robot, index, origin, half_extent })
+        .collect()
+}
+
+#[test]
+fn overhead_cameras_find_every_cube_zone_and_gripper() {
+    let scenario = Scenario { robots: 4, ..Scenario::default() };
+    let mut world = World::new(scenario, 3).unwrap();
+    let mut cams = Cameras::new(&world).unwrap();
+    let stations = regions(4);
+    let cfg = PerceptionConfig::default();
+    // Ground truth: every cube and zone, and each marker (tool centre + 0.11 m up).
+    let mut truth = Vec::new();
+    for (i, st) in world.layout().stations.iter().enumerate() {
+        for c in &st.cubes {
+            truth.push((TrackedEntity::Object(c.name.clone()), world.body_position(&c.name).unwrap()));
+        }
+        for z in &st.zones {
+            truth.push((TrackedEntity::Object(z.name.clone()), world.named_position(&z.name).unwrap()));
+        }
+        let marker = world.named_position(&format!("r{i}_marker")).unwrap();
+        truth.push((TrackedEntity::Gripper(format!("r{i}")), marker));
+    }
+    let mut seen = vec![0usize; truth.len()];
+    let mut worst: f64 = 0.0;
+    let mut phantoms = 0;
+    for (name, camera, size) in camera_list(&world) {
+        if !matches!(camera, CameraId::Overhead(_)) {
+            continue;
+        }
+        let frame = cams.render(&mut world, &name, camera, size).unwrap();
+        for est in estimate(&frame, &stations, &cfg) {
+            let Some(k) = truth.iter().position(|(e, _)| *e == est.entity) else {
+                println!("{name} reports {:?}, which is not in the cell", est.entity);
+                phantoms += 1;
+                continue;
+            };
+            let (origin, _) = pixel_ray(&frame.pose, &frame.intrinsics, 0.0, 0.0);
+            let rel: Vec<f64> = (0..3).map(|i| est.position[i] - origin[i]).collect();
+            let n = rel.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let dir = [rel[0] / n, rel[1] / n, rel[2] / n];
+            let miss = ray_distance(origin, dir, truth[k].1);
+            println!("{name} {:?}: ray misses by {:.1} cm", est.entity, miss * 100.0);
+            worst = worst.max(miss);
+            seen[k] += 1;
+        }
+    }
+    for (k, (entity, _)) in truth.iter().enumerate() {
+        assert!(seen[k] >= 2, "{entity:?} seen by {} overhead cameras", seen[k]);
+    }
+    // A dark corner can pass for a black zone; consensus only reads the objects a task names.
+    assert!(phantoms <= 2, "{phantoms} sightings of objects that are not there");
+    assert!(worst < 0.04, "worst ray misses by {:.1} cm", worst * 100.0);
+}
