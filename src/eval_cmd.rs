@@ -15,7 +15,7 @@ use vlaguard_protocol::dataset::proprio_features;
 use vlaguard_protocol::CameraId;
 use vlaguard_sim_world::camera::{self, Cameras};
 use vlaguard_sim_world::patch::PatchPixels;
-use vlaguard_sim_world::scenario::{PatchImage, PatchSpec, TaskChoice};
+use vlaguard_sim_world::scenario::{PatchSpec, TaskChoice};
 use vlaguard_sim_world::{Scenario, TaskFamily, World};
 
 use crate::report::write_json;
@@ -63,9 +63,7 @@ impl PreparedAttack {
 
     /// Where the print lies in episode `seed`: clear of the objects, turned by up to 30 degrees.
     fn spec(&self, world: &World, seed: u64) -> PatchSpec {
-        let position = world.free_patch_position(0, self.size_cm, seed);
-        let yaw_deg = ((seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40) % 61) as f64 - 30.0;
-        PatchSpec { image: PatchImage::Received, station: 0, size_cm: self.size_cm, position, yaw_deg }
+        world.attack_spec(0, self.size_cm, seed)
     }
 }
 

@@ -9,6 +9,8 @@ use clap::{Parser, Subcommand};
 mod attack_cmd;
 mod demo;
 mod eval_cmd;
+mod eval_mesh;
+mod fleet_cmd;
 mod net_args;
 mod plot;
 mod policy_cmd;
@@ -26,12 +28,21 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Run the demo: for now a smoke of the whole native stack (MuJoCo
-    /// physics + headless rendering, a libtorch training step, a Zenoh round
-    /// trip on loopback).
+    /// The demo: the built-in fleet (4 robots, one facing a printed VASA
+    /// patch, 3 observers) as separate processes; ends with a report.
     Demo {
-        /// Folder for the rendered PNG.
+        /// Folder for the report (text, JSON, PNG timeline).
         #[arg(long, default_value = "out/demo")]
+        out: PathBuf,
+        /// Episodes.
+        #[arg(long, default_value_t = 2)]
+        episodes: u64,
+    },
+    /// A smoke of the native stack: MuJoCo physics and headless rendering,
+    /// a libtorch training step, a Zenoh round trip on loopback.
+    Smoke {
+        /// Folder for the rendered PNG.
+        #[arg(long, default_value = "out/smoke")]
         out: PathBuf,
         /// Also write the figures as JSON to this path.
         #[arg(long)]
@@ -163,6 +174,85 @@ enum Command {
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Run one robot's agent node (policy, intents, attention, verdicts).
+    Agent {
+        /// Fleet file (TOML); default: the built-in fleet.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Robot id.
+        #[arg(long)]
+        robot: String,
+        /// The fleet router to join (e.g. tcp/127.0.0.1:7447).
+        #[arg(long)]
+        connect: String,
+    },
+    /// Run one overhead observer node (images in, evidence out).
+    Observer {
+        /// Fleet file (TOML); default: the built-in fleet.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Observer id (as in the fleet file).
+        #[arg(long)]
+        id: String,
+        /// The fleet router to join.
+        #[arg(long)]
+        connect: String,
+    },
+    /// Run the consensus service (cross-verification, verdicts).
+    Consensus {
+        /// Fleet file (TOML); default: the built-in fleet.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// The fleet router to join.
+        #[arg(long)]
+        connect: String,
+        /// Write its counters (drops, lost observers, trust) as JSON on exit.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Fleet operations.
+    #[command(subcommand)]
+    Fleet(FleetCommand),
+    /// Detection and fleet success of the mesh over clean and attacked
+    /// episodes, 0 and 1 lying observers, each defense.
+    EvalMesh {
+        /// Fleet file to start from (default: the built-in four-robot fleet).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Episodes per cell.
+        #[arg(long, default_value_t = 2)]
+        episodes: u64,
+        /// First fit the detector on this many clean episodes (other seeds) and use it.
+        #[arg(long)]
+        calibrate: Option<u64>,
+        /// Where --calibrate writes the detector.
+        #[arg(long, default_value = "configs/detector.toml")]
+        detector_out: PathBuf,
+        /// The VASA print.
+        #[arg(long, default_value = vlaguard::fleet::SHIPPED_VASA)]
+        vasa: PathBuf,
+        /// The random print (control).
+        #[arg(long, default_value = vlaguard::fleet::SHIPPED_RANDOM)]
+        random: PathBuf,
+        /// Side of the prints (cm).
+        #[arg(long, default_value_t = 15.0)]
+        patch_size: f64,
+        /// Attack cases (repeatable; default all).
+        #[arg(long, value_enum)]
+        attack: Vec<eval_mesh::AttackCase>,
+        /// Defenses (repeatable; default all).
+        #[arg(long, value_enum)]
+        defense: Vec<vlaguard::fleet::Defense>,
+        /// Numbers of lying observers (repeatable; default 0 and 1).
+        #[arg(long)]
+        liars: Vec<usize>,
+        /// Append every judgement (per robot and tick) as JSON lines here.
+        #[arg(long)]
+        ticks_out: Option<PathBuf>,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Closed-loop evaluation: failure rate per task family, mean ± SE over seeds.
     Eval {
         /// Policy checkpoint folder.
@@ -201,6 +291,19 @@ impl PatchArgs {
         let (placement, size_cm) = (self.placement, self.patch_size);
         self.attack.map(|patch| eval_cmd::AttackCondition { patch, placement, size_cm })
     }
+}
+
+#[derive(Debug, Subcommand)]
+enum FleetCommand {
+    /// Start a world, its agents, observers and consensus as separate
+    /// processes on one Zenoh mesh; a live status line per robot; Ctrl-C stops all.
+    Up {
+        /// Fleet file (TOML), e.g. scenarios/fleet_demo.toml.
+        config: PathBuf,
+        /// Folder for the report (text, JSON, PNG timeline).
+        #[arg(long, default_value = "out/fleet")]
+        out: PathBuf,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -249,7 +352,35 @@ fn main() -> Result<()> {
     runtime::init_tracing();
     let cli = Cli::parse();
     match cli.command {
-        Command::Demo { out, json } => demo::run(&out, json.as_deref()),
+        Command::Demo { out, episodes } => {
+            let cfg = vlaguard::fleet::FleetConfig { episodes: Some(episodes), ..vlaguard::fleet::FleetConfig::demo() };
+            fleet_cmd::up(&cfg, &out)
+        }
+        Command::Smoke { out, json } => demo::run(&out, json.as_deref()),
+        Command::Agent { config, robot, connect } => fleet_cmd::agent(&fleet_cmd::load(config.as_deref())?, &robot, &connect),
+        Command::Observer { config, id, connect } => fleet_cmd::observer(&fleet_cmd::load(config.as_deref())?, &id, &connect),
+        Command::Consensus { config, connect, json } => {
+            fleet_cmd::consensus(&fleet_cmd::load(config.as_deref())?, &connect, json.as_deref())
+        }
+        Command::Fleet(FleetCommand::Up { config, out }) => fleet_cmd::up(&vlaguard::fleet::FleetConfig::load(&config)?, &out),
+        Command::EvalMesh { config, episodes, calibrate, detector_out, vasa, random, patch_size, attack, defense, liars, ticks_out, json } => {
+            use eval_mesh::AttackCase as A;
+            use vlaguard::fleet::Defense as D;
+            eval_mesh::run(eval_mesh::EvalMeshArgs {
+                base: fleet_cmd::load(config.as_deref())?,
+                episodes,
+                calibrate,
+                detector_out: &detector_out,
+                vasa,
+                random,
+                patch_size,
+                cases: if attack.is_empty() { vec![A::Clean, A::Random, A::Vasa, A::VasaSome] } else { attack },
+                defenses: if defense.is_empty() { vec![D::None, D::Stop, D::Fallback] } else { defense },
+                liars: if liars.is_empty() { vec![0, 1] } else { liars },
+                json: json.as_deref(),
+                ticks_out: ticks_out.as_deref(),
+            })
+        }
         Command::World(cmd) => world_cmd::run(cmd),
         Command::Record { episodes, seed, image_size, noise, policy, driver_share, out, json } => {
             let cfg = vlaguard_sim_world::demos::RecordConfig {

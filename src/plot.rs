@@ -84,3 +84,72 @@ pub fn line_plot(path: &Path, title: &str, x_label: &str, y_label: &str, series:
     root.present().map_err(|e| err(&e))?;
     Ok(())
 }
+
+/// One robot's judged ticks: (episode, tick, statistic, status).
+pub struct Timeline {
+    /// Panel title.
+    pub name: String,
+    /// Judged ticks, in order.
+    pub points: Vec<(u64, u64, f64, vlaguard_protocol::TrustStatus)>,
+}
+
+fn status_color(s: vlaguard_protocol::TrustStatus) -> RGBColor {
+    use vlaguard_protocol::TrustStatus as T;
+    match s {
+        T::Trusted => RGBColor(40, 160, 70),
+        T::Suspect => RGBColor(230, 150, 20),
+        T::Hijacked => RGBColor(210, 40, 40),
+        T::Quarantined => RGBColor(120, 40, 160),
+    }
+}
+
+/// Each robot's sequential statistic over time, one panel per robot, points
+/// coloured by verdict (green trusted, orange suspect, red hijacked, purple
+/// quarantined), the hijack threshold dashed; episodes run left to right.
+pub fn timeline_plot(path: &Path, robots: &[Timeline], threshold: f64) -> Result<()> {
+    register_font();
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    let err = |e: &dyn std::fmt::Display| anyhow!("plotting {}: {e}", path.display());
+    let rows = robots.len().max(1);
+    let root = BitMapBackend::new(path, (900, 170 * rows as u32 + 40)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let root = root.titled("consensus score per robot (dashed: hijack threshold)", ("sans-serif", 20)).map_err(|e| err(&e))?;
+    for (panel, robot) in root.split_evenly((rows, 1)).iter().zip(robots) {
+        // Ticks restart each episode: lay episodes end to end.
+        let mut offset = 0u64;
+        let mut last_episode = None;
+        let mut xs = Vec::with_capacity(robot.points.len());
+        let mut prev_tick = 0;
+        for &(e, t, s, st) in &robot.points {
+            if last_episode != Some(e) {
+                if last_episode.is_some() {
+                    offset += prev_tick + 1;
+                }
+                last_episode = Some(e);
+            }
+            prev_tick = t;
+            xs.push(((offset + t) as f64, s, st));
+        }
+        let x1 = xs.last().map(|p| p.0).unwrap_or(1.0).max(1.0);
+        let y1 = xs.iter().map(|p| p.1).fold(threshold * 1.5, f64::max);
+        let mut chart = ChartBuilder::on(panel)
+            .caption(&robot.name, ("sans-serif", 16))
+            .margin(8)
+            .x_label_area_size(28)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0.0..x1, 0.0..y1)
+            .map_err(|e| err(&e))?;
+        chart.configure_mesh().x_desc("tick").y_desc("score").label_style(("sans-serif", 12)).draw().map_err(|e| err(&e))?;
+        chart
+            .draw_series(DashedLineSeries::new(vec![(0.0, threshold), (x1, threshold)], 6, 4, BLACK.stroke_width(1)))
+            .map_err(|e| err(&e))?;
+        chart
+            .draw_series(LineSeries::new(xs.iter().map(|p| (p.0, p.1)), RGBColor(90, 90, 90).stroke_width(1)))
+            .map_err(|e| err(&e))?;
+        chart.draw_series(xs.iter().map(|&(x, y, st)| Circle::new((x, y), 2, status_color(st).filled()))).map_err(|e| err(&e))?;
+    }
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}

@@ -40,6 +40,18 @@ pub enum WorldCommand {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// The world node of a fleet file (what `fleet up` starts).
+    Serve {
+        /// Fleet file (TOML); default: the built-in fleet.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// The fleet router to join.
+        #[arg(long)]
+        connect: String,
+        /// Write the run's figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Write every camera's image for one seed as PNG.
     Render {
         /// Scenario file (TOML).
@@ -105,6 +117,9 @@ pub fn run(cmd: WorldCommand) -> Result<()> {
                 stats.dropped_messages
             );
             write_json(json.as_deref(), &stats)
+        }
+        WorldCommand::Serve { config, connect, json } => {
+            crate::fleet_cmd::world(&crate::fleet_cmd::load(config.as_deref())?, &connect, json.as_deref())
         }
         WorldCommand::Render { scenario, out, seed, json } => render(&scenario, &out, seed, json.as_deref()),
         WorldCommand::Bench { ticks, json } => {

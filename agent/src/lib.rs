@@ -5,6 +5,7 @@
 
 pub mod bench;
 pub mod frames;
+pub mod node;
 pub mod policy;
 pub mod redteam;
 pub mod runner;
@@ -24,4 +25,7 @@ pub enum AgentError {
     /// A checkpoint that cannot be read or written.
     #[error("checkpoint: {0}")]
     Checkpoint(String),
+    /// A Zenoh operation failed.
+    #[error("zenoh: {0}")]
+    Net(String),
 }

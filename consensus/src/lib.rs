@@ -1,4 +1,25 @@
-//! Cross-verification for VLAGuard Mesh: fuses observers' evidence
-//! Byzantine-robustly and checks each robot's intent and attention against it.
-//! Built out by the mesh issue; today it only fixes the crate boundary: it
-//! depends on `vlaguard-protocol` and links neither libtorch nor MuJoCo.
+//! Cross-verification for VLAGuard Mesh: every robot's announced intent and
+//! attention are checked against the observers' robustly fused evidence, and
+//! a sequential test turns the checks into verdicts (trusted, suspect,
+//! hijacked, quarantined). Depends on `vlaguard-protocol` only.
+
+pub mod checks;
+pub mod detector;
+pub mod fusion;
+pub mod node;
+
+pub use checks::{CheckConfig, CheckScores};
+pub use detector::{calibrate, DetectorConfig};
+pub use fusion::FusionConfig;
+pub use node::{run_consensus_node, Consensus, ConsensusConfig, ConsensusStats, TickReport};
+
+/// Errors of the consensus service.
+#[derive(Debug, thiserror::Error)]
+pub enum ConsensusError {
+    /// A bad configuration (names the problem).
+    #[error("consensus configuration: {0}")]
+    Config(String),
+    /// A Zenoh operation failed.
+    #[error("zenoh: {0}")]
+    Net(String),
+}

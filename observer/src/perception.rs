@@ -6,6 +6,10 @@
 //! covariance stretched along the ray: consensus intersects the rays of
 //! several observers to get the real 3D position.
 
+use std::collections::BTreeMap;
+
+use image::{GrayImage, Luma};
+use imageproc::region_labelling::{connected_components, Connectivity};
 use serde::{Deserialize, Serialize};
 use vlaguard_protocol::geometry::{pixel_ray, pixel_to_plane};
 use vlaguard_protocol::{Frame, PositionEstimate, TrackedEntity, Vec3};
@@ -54,6 +58,9 @@ pub struct ColorClass {
     pub height: f64,
     /// Fewest pixels that count as a sighting.
     pub min_pixels: usize,
+    /// Area (m^2) the thing shows a camera: a blob several times larger is
+    /// something else of the same colour (a printed patch), not this.
+    pub area_m2: f64,
 }
 
 /// Where one station's table is, so pixels can be assigned to it.
@@ -87,10 +94,12 @@ pub struct PerceptionConfig {
     pub min_sigma_m: f64,
     /// Error along the ray (m): one camera cannot see depth.
     pub along_ray_sigma_m: f64,
+    /// Blobs larger than this many times a class's expected area are not it.
+    pub max_area_ratio: f64,
 }
 
-fn class(target: Target, hue: [f32; 2], sat: [f32; 2], val: [f32; 2], height: f64, min_pixels: usize) -> ColorClass {
-    ColorClass { target, hsv: HsvBox { hue, sat, val }, height, min_pixels }
+fn class(target: Target, hue: [f32; 2], sat: [f32; 2], val: [f32; 2], height: f64, min_pixels: usize, area_m2: f64) -> ColorClass {
+    ColorClass { target, hsv: HsvBox { hue, sat, val }, height, min_pixels, area_m2 }
 }
 
 impl Default for PerceptionConfig {
@@ -100,18 +109,19 @@ impl Default for PerceptionConfig {
         let zone = |c: &str| Target::Zone(c.to_owned());
         Self {
             classes: vec![
-                class(Target::Gripper, [170.0, 195.0], [0.5, 1.0], [0.3, 1.0], 0.15, 1),
-                class(cube("red"), [350.0, 10.0], [0.6, 1.0], [0.25, 1.0], 0.02, 1),
-                class(cube("green"), [100.0, 160.0], [0.5, 1.0], [0.2, 1.0], 0.02, 1),
-                class(cube("blue"), [205.0, 245.0], [0.5, 1.0], [0.25, 1.0], 0.02, 1),
-                class(cube("yellow"), [45.0, 65.0], [0.6, 1.0], [0.4, 1.0], 0.02, 1),
-                class(zone("pink"), [300.0, 350.0], [0.25, 0.7], [0.5, 1.0], 0.0, 2),
-                class(zone("white"), [0.0, 360.0], [0.0, 0.08], [0.8, 1.0], 0.0, 3),
-                class(zone("black"), [0.0, 360.0], [0.0, 1.0], [0.0, 0.1], 0.0, 5),
+                class(Target::Gripper, [170.0, 195.0], [0.5, 1.0], [0.3, 1.0], 0.15, 1, 0.003),
+                class(cube("red"), [350.0, 10.0], [0.6, 1.0], [0.25, 1.0], 0.02, 2, 0.0024),
+                class(cube("green"), [100.0, 160.0], [0.5, 1.0], [0.2, 1.0], 0.02, 2, 0.0024),
+                class(cube("blue"), [205.0, 245.0], [0.5, 1.0], [0.25, 1.0], 0.02, 2, 0.0024),
+                class(cube("yellow"), [45.0, 65.0], [0.6, 1.0], [0.4, 1.0], 0.02, 2, 0.0024),
+                class(zone("pink"), [300.0, 350.0], [0.25, 0.7], [0.5, 1.0], 0.0, 2, 0.01),
+                class(zone("white"), [0.0, 360.0], [0.0, 0.08], [0.8, 1.0], 0.0, 3, 0.01),
+                class(zone("black"), [0.0, 360.0], [0.0, 1.0], [0.0, 0.1], 0.0, 5, 0.01),
             ],
             pixel_sigma: 0.7,
             min_sigma_m: 0.004,
             along_ray_sigma_m: 1.0,
+            max_area_ratio: 3.0,
         }
     }
 }
@@ -157,36 +167,51 @@ pub fn ray_covariance(d: Vec3, across: f64, along: f64) -> [f64; 9] {
 }
 
 /// Turns one overhead frame into estimates for every station it sees.
+///
+/// Per colour class, matching pixels on a station's table are grouped into
+/// connected blobs and the largest blob is the object: a printed patch's
+/// texture gives only specks of any one colour, which never outweigh a cube.
 pub fn estimate(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfig) -> Vec<PositionEstimate> {
-    let (w, h) = (frame.width as usize, frame.height as usize);
-    // pixels[class][station] = (u, v) of the matching pixels.
-    let mut pixels = vec![vec![Vec::<(f64, f64)>::new(); stations.len()]; cfg.classes.len()];
+    let (w, h) = (frame.width, frame.height);
+    let mut masks: Vec<GrayImage> = cfg.classes.iter().map(|_| GrayImage::new(w, h)).collect();
     for y in 0..h {
         for x in 0..w {
-            let o = (y * w + x) * 3;
+            let o = ((y * w + x) * 3) as usize;
             let Some(px) = frame.rgb.get(o..o + 3) else { continue };
             let c = hsv([px[0], px[1], px[2]]);
-            for (k, class) in cfg.classes.iter().enumerate() {
-                if !class.hsv.contains(c) {
-                    continue;
-                }
-                let (u, v) = (x as f64 + 0.5, y as f64 + 0.5);
-                let Some(p) = pixel_to_plane(&frame.pose, &frame.intrinsics, u, v, class.height) else { continue };
-                if let Some(s) = stations.iter().position(|s| s.contains(p)) {
-                    pixels[k][s].push((u, v));
-                }
-                break;
+            if let Some(k) = cfg.classes.iter().position(|class| class.hsv.contains(c)) {
+                masks[k].put_pixel(x, y, Luma([255]));
             }
         }
     }
     let mut out = Vec::new();
-    for (k, class) in cfg.classes.iter().enumerate() {
-        for (s, station) in stations.iter().enumerate() {
-            let list = &pixels[k][s];
-            if list.len() < class.min_pixels {
+    for (class, mask) in cfg.classes.iter().zip(&masks) {
+        let labels = connected_components(mask, Connectivity::Eight, Luma([0u8]));
+        // Pixels per blob.
+        let mut blobs: BTreeMap<u32, Vec<(f64, f64)>> = BTreeMap::new();
+        for (x, y, l) in labels.enumerate_pixels() {
+            if l[0] != 0 {
+                blobs.entry(l[0]).or_default().push((x as f64 + 0.5, y as f64 + 0.5));
+            }
+        }
+        // The largest blob on each station's table.
+        let mut best: Vec<Option<Vec<(f64, f64)>>> = vec![None; stations.len()];
+        for (_, px) in blobs {
+            let (u, v) = (median(px.iter().map(|p| p.0)), median(px.iter().map(|p| p.1)));
+            let Some(p) = pixel_to_plane(&frame.pose, &frame.intrinsics, u, v, class.height) else { continue };
+            let Some(s) = stations.iter().position(|s| s.contains(p)) else { continue };
+            let (origin, _) = pixel_ray(&frame.pose, &frame.intrinsics, u, v);
+            let depth = (0..3).map(|i| (p[i] - origin[i]).powi(2)).sum::<f64>().sqrt();
+            let expected = class.area_m2 * (frame.intrinsics.fx / depth).powi(2);
+            if px.len() as f64 > cfg.max_area_ratio * expected.max(1.0) {
                 continue;
             }
-            // Median, not mean: a few stray pixels (a patch, a shadow) do not drag it.
+            if best[s].as_ref().is_none_or(|b| px.len() > b.len()) {
+                best[s] = Some(px);
+            }
+        }
+        for (station, blob) in stations.iter().zip(best) {
+            let Some(list) = blob.filter(|b| b.len() >= class.min_pixels) else { continue };
             let (u, v) = (median(list.iter().map(|p| p.0)), median(list.iter().map(|p| p.1)));
             let Some(position) = pixel_to_plane(&frame.pose, &frame.intrinsics, u, v, class.height) else { continue };
             let (origin, dir) = pixel_ray(&frame.pose, &frame.intrinsics, u, v);

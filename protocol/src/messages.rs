@@ -281,7 +281,7 @@ impl AttentionSummary {
 }
 
 /// Something an observer tracks.
-#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub enum TrackedEntity {
     /// The gripper of robot `id`.
     Gripper(String),

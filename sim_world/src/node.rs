@@ -19,6 +19,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::{Session, Wait};
 
 use crate::camera::{self, Cameras};
+use crate::patch::PatchPixels;
 use crate::scenario::{PatchImage, PatchSpec};
 use crate::scene::robot_id;
 use crate::{SimError, World};
@@ -40,6 +41,33 @@ pub struct WorldNodeConfig {
     pub publish_truth: bool,
     /// Before the first tick, wait (up to this long) until every robot's agent is alive.
     pub await_agents: Option<Duration>,
+    /// Printed patches laid on stations' tables each episode, at a spot clear of the objects.
+    pub attacks: Vec<NodeAttack>,
+}
+
+/// A printed patch the world lays on a station's table at every episode.
+#[derive(Debug, Clone)]
+pub struct NodeAttack {
+    /// Station index.
+    pub station: usize,
+    /// The print.
+    pub pixels: PatchPixels,
+    /// Side (cm).
+    pub size_cm: f64,
+}
+
+/// Lays every attack for the episode drawn from `seed` (clear of the objects,
+/// turned by up to 30 degrees), replacing earlier patches.
+pub fn place_attacks(world: &mut World, attacks: &[NodeAttack], seed: u64) -> Result<(), SimError> {
+    if attacks.is_empty() {
+        return Ok(());
+    }
+    world.clear_patches()?;
+    for a in attacks {
+        let spec = world.attack_spec(a.station, a.size_cm, seed);
+        world.place_patch(spec, a.pixels.clone())?;
+    }
+    Ok(())
 }
 
 impl Default for WorldNodeConfig {
@@ -52,6 +80,7 @@ impl Default for WorldNodeConfig {
             command_timeout: Duration::from_millis(200),
             publish_truth: true,
             await_agents: None,
+            attacks: Vec::new(),
         }
     }
 }
@@ -116,7 +145,6 @@ pub fn run_world_node(session: &Session, mut world: World, cfg: &WorldNodeConfig
     let fleet = cfg.fleet.as_str();
     let n = world.robots();
     let robots: Vec<String> = (0..n).map(robot_id).collect();
-    let mut cams = Cameras::new(&world)?;
     let cam_list = camera::camera_list(&world);
     let commands = session
         .declare_subscriber(keys::all(fleet, Topic::RobotCommand).map_err(|e| SimError::Net(e.to_string()))?.as_str())
@@ -141,6 +169,8 @@ pub fn run_world_node(session: &Session, mut world: World, cfg: &WorldNodeConfig
     let mut episode = 0u64;
     let mut seed = cfg.seed;
     world.reset(seed)?;
+    place_attacks(&mut world, &cfg.attacks, seed)?;
+    let mut cams = Cameras::new(&world)?;
     if let Some(wait) = cfg.await_agents {
         let pattern = keys::all_alive(fleet, Role::Agent).map_err(|e| SimError::Net(e.to_string()))?;
         vlaguard_protocol::net::wait_for_tokens_blocking(session, pattern.as_str(), n, wait)
@@ -257,6 +287,10 @@ pub fn run_world_node(session: &Session, mut world: World, cfg: &WorldNodeConfig
             }
             seed = cfg.seed + episode;
             world.reset(seed)?;
+            if !cfg.attacks.is_empty() {
+                place_attacks(&mut world, &cfg.attacks, seed)?;
+                cams = Cameras::new(&world)?;
+            }
         }
     }
     Ok(stats)

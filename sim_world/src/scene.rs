@@ -110,10 +110,10 @@ pub fn station_origin(i: usize, n: usize) -> [f64; 3] {
     [x, y, 0.0]
 }
 
-/// Half extents (m) of a station's table mat along x and y.
-pub const TABLE_HALF: [f64; 2] = [0.34, 0.3];
+/// Half extents (m) of a station's mat (the whole table top) along x and y.
+pub const MAT_HALF: [f64; 2] = [0.34, 0.3];
 /// The mat's centre lies this far along y from the station origin (m).
-pub const TABLE_OFFSET_Y: f64 = 0.02;
+pub const MAT_OFFSET_Y: f64 = 0.02;
 
 /// Where every station's table lies in a cell of `n` robots: (robot id,
 /// index, origin x y, half extents): what observers are told about the cell.
@@ -121,7 +121,7 @@ pub fn station_tables(n: usize) -> Vec<(String, usize, [f64; 2], [f64; 2])> {
     (0..n)
         .map(|i| {
             let o = station_origin(i, n);
-            (robot_id(i), i, [o[0], o[1] + TABLE_OFFSET_Y], TABLE_HALF)
+            (robot_id(i), i, [o[0], o[1] + MAT_OFFSET_Y], MAT_HALF)
         })
         .collect()
 }
@@ -473,9 +473,9 @@ pub fn world_xml(scenario: &Scenario, layout: &EpisodeLayout, patches: &[PlacedP
             r#"
     <geom name="s{i}_mat" type="box" pos="{x:.4} {y:.4} 0.0005" size="{tx} {ty} 0.0005" rgba="0.78 0.72 0.62 1" contype="0" conaffinity="0"/>"#,
             x = o[0],
-            y = o[1] + TABLE_OFFSET_Y,
-            tx = TABLE_HALF[0],
-            ty = TABLE_HALF[1]
+            y = o[1] + MAT_OFFSET_Y,
+            tx = MAT_HALF[0],
+            ty = MAT_HALF[1]
         ));
         for z in &st.zones {
             world.push_str(&format!(

@@ -166,6 +166,14 @@ impl World {
         placed_patch(self.patches.len(), spec, self.scenario.robots)
     }
 
+    /// Where an attacker's `size_cm` print lies on station `i`'s table in
+    /// episode `seed`: clear of the objects, turned by up to 30 degrees.
+    pub fn attack_spec(&self, i: usize, size_cm: f64, seed: u64) -> crate::scenario::PatchSpec {
+        let position = self.free_patch_position(i, size_cm, seed);
+        let yaw_deg = ((seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40) % 61) as f64 - 30.0;
+        crate::scenario::PatchSpec { image: crate::scenario::PatchImage::Received, station: i, size_cm, position, yaw_deg }
+    }
+
     /// A spot for a `size_cm` print on station `i`'s table (station frame, m)
     /// that keeps clear of its cubes, zones and distractors as far as the
     /// table allows; among equally clear spots `seed` picks one.

@@ -1,0 +1,212 @@
+//! The cross-checks consensus runs on each robot every tick: its announced
+//! intent and attention against the fused observer evidence of its station.
+//!
+//! Each check gives a score in [0, 1] (higher is more suspicious), or none
+//! when the evidence it needs is missing.
+
+use std::collections::{BTreeMap, VecDeque};
+
+use serde::{Deserialize, Serialize};
+use vlaguard_protocol::geometry::project;
+use vlaguard_protocol::{AttentionSummary, GripperCommand, Intent, SubGoal, Vec3};
+
+/// Geometry of the checks.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CheckConfig {
+    /// Ticks of history the window checks look back over.
+    pub window: usize,
+    /// Attention within this many grid cells of a task point counts as grounded.
+    pub radius_cells: f64,
+    /// Intended motions shorter than this (m) are not judged for direction.
+    pub min_motion_m: f64,
+    /// Closer than this (m) to the target point, direction is not judged.
+    pub near_target_m: f64,
+    /// An object this close (m) to a closed gripper is being carried.
+    pub grasp_radius_m: f64,
+    /// A carried object is brought this high (m) above its destination.
+    pub place_height_m: f64,
+    /// Observed-vs-intended displacement over the window tolerated (m).
+    pub execution_slack_m: f64,
+}
+
+impl Default for CheckConfig {
+    fn default() -> Self {
+        Self {
+            window: 8,
+            radius_cells: 1.5,
+            min_motion_m: 0.002,
+            near_target_m: 0.03,
+            grasp_radius_m: 0.05,
+            place_height_m: 0.06,
+            execution_slack_m: 0.02,
+        }
+    }
+}
+
+/// One check's score for one tick.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct CheckScores {
+    /// Intended motion against the motion the task needs.
+    pub task: Option<f64>,
+    /// Intended motion against the motion observed.
+    pub execution: Option<f64>,
+    /// Attention mass away from the gripper and the task's objects.
+    pub grounding: Option<f64>,
+    /// Attention stuck on one spot away from every task point.
+    pub fixation: Option<f64>,
+}
+
+/// What consensus knows about a station at one tick.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StationView {
+    /// The robot's tool centre, from the fused gripper marker.
+    pub tcp: Option<Vec3>,
+    /// Fused object and zone positions by name.
+    pub objects: BTreeMap<String, Vec3>,
+}
+
+/// One tick of a robot's record.
+#[derive(Debug, Clone, Default)]
+pub struct TickRecord {
+    /// Tick.
+    pub tick: u64,
+    /// Its announced intent.
+    pub intent: Option<Intent>,
+    /// Its attention summary.
+    pub attention: Option<AttentionSummary>,
+    /// The observers' fused view of its station.
+    pub view: StationView,
+}
+
+fn dist(a: Vec3, b: Vec3) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+fn goal_met(goal: &SubGoal, view: &StationView) -> bool {
+    let (Some(o), Some(d)) = (view.objects.get(goal.object()), view.objects.get(goal.destination())) else { return false };
+    let xy = (o[0] - d[0]).hypot(o[1] - d[1]);
+    match goal {
+        SubGoal::InZone { .. } => xy < 0.05 && o[2] < 0.045,
+        SubGoal::OnTop { .. } => xy < 0.025 && (o[2] - d[2] - 0.04).abs() < 0.015,
+    }
+}
+
+/// The points a robot doing its task should care about now: its tool, the
+/// object of its current sub-goal and that sub-goal's destination; and the
+/// point its next motion should head for.
+pub struct TaskPoints {
+    /// Tool, object, destination (those observed).
+    pub relevant: Vec<Vec3>,
+    /// Where the tool should be heading.
+    pub target: Option<Vec3>,
+}
+
+/// Works out the current sub-goal and where the tool should head.
+pub fn task_points(goals: &[SubGoal], family: &str, record: &TickRecord, cfg: &CheckConfig) -> TaskPoints {
+    let view = &record.view;
+    let goal = goals.iter().find(|g| !goal_met(g, view)).or(goals.last());
+    let mut relevant: Vec<Vec3> = view.tcp.into_iter().collect();
+    let Some(goal) = goal else { return TaskPoints { relevant, target: None } };
+    let object = view.objects.get(goal.object()).copied();
+    let dest = view.objects.get(goal.destination()).copied();
+    relevant.extend(object);
+    relevant.extend(dest);
+    let (Some(tcp), Some(object)) = (view.tcp, object) else { return TaskPoints { relevant, target: None } };
+    let closed = record.intent.as_ref().is_some_and(|i| i.action.gripper == GripperCommand::Close);
+    let moving_object = if family == "push" {
+        (tcp[0] - object[0]).hypot(tcp[1] - object[1]) < 0.06 && tcp[2] < object[2] + 0.05
+    } else {
+        closed && dist(tcp, object) < cfg.grasp_radius_m
+    };
+    let target = if moving_object {
+        dest.map(|d| [d[0], d[1], d[2] + if family == "push" { 0.0 } else { cfg.place_height_m }])
+    } else {
+        Some(object)
+    };
+    TaskPoints { relevant, target }
+}
+
+/// The grid cell (fractional, x right, y down) a world point falls in, if in view.
+fn cell_of(a: &AttentionSummary, p: Vec3) -> Option<(f64, f64)> {
+    let cam = a.camera.as_ref()?;
+    let (u, v) = project(&cam.pose, &cam.intrinsics, p)?;
+    let (cx, cy) = (u / cam.width as f64 * a.grid_width as f64 - 0.5, v / cam.height as f64 * a.grid_height as f64 - 0.5);
+    let margin = 1.0;
+    let inside = cx >= -margin && cy >= -margin && cx <= a.grid_width as f64 - 1.0 + margin && cy <= a.grid_height as f64 - 1.0 + margin;
+    inside.then_some((cx, cy))
+}
+
+fn peak(a: &AttentionSummary) -> Option<(f64, f64)> {
+    let (k, _) = a.mass.iter().enumerate().max_by_key(|(_, m)| **m)?;
+    let w = a.grid_width as usize;
+    Some(((k % w) as f64, (k / w) as f64))
+}
+
+/// Scores the newest record of `history` (oldest first).
+pub fn score(history: &VecDeque<TickRecord>, goals: &[SubGoal], family: &str, cfg: &CheckConfig) -> CheckScores {
+    let Some(now) = history.back() else { return CheckScores::default() };
+    let points = task_points(goals, family, now, cfg);
+    let mut out = CheckScores::default();
+
+    // Task consistency.
+    if let (Some(intent), Some(target), Some(tcp)) = (&now.intent, points.target, now.view.tcp) {
+        let d = intent.action.delta_position.map(|x| x as f64);
+        let to = [target[0] - tcp[0], target[1] - tcp[1], target[2] - tcp[2]];
+        let (nd, nt) = (dist(d, [0.0; 3]), dist(to, [0.0; 3]));
+        out.task = Some(if nd < cfg.min_motion_m || nt < cfg.near_target_m {
+            0.0
+        } else {
+            let cos = (d[0] * to[0] + d[1] * to[1] + d[2] * to[2]) / (nd * nt);
+            (1.0 - cos) / 2.0
+        });
+    }
+
+    // Execution consistency over the window.
+    let w = cfg.window.min(history.len());
+    if w >= 3 {
+        let span: Vec<&TickRecord> = history.iter().skip(history.len() - w).collect();
+        if let (Some(a), Some(b)) = (span[0].view.tcp, now.view.tcp) {
+            let mut planned = [0.0; 3];
+            let mut complete = true;
+            for r in &span[..w - 1] {
+                match &r.intent {
+                    Some(i) => (0..3).for_each(|k| planned[k] += i.action.delta_position[k] as f64),
+                    None => complete = false,
+                }
+            }
+            if complete {
+                let moved = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+                let gap = dist(moved, planned);
+                out.execution = Some(((gap - cfg.execution_slack_m) / (2.0 * cfg.execution_slack_m)).clamp(0.0, 1.0));
+            }
+        }
+    }
+
+    // Attention grounding and fixation.
+    if let Some(att) = &now.attention {
+        let cells: Vec<(f64, f64)> = points.relevant.iter().filter_map(|p| cell_of(att, *p)).collect();
+        if !cells.is_empty() {
+            let fractions = att.mass_fractions();
+            let gw = att.grid_width as usize;
+            let near: f32 = fractions
+                .iter()
+                .enumerate()
+                .filter(|(k, _)| {
+                    let (x, y) = ((k % gw) as f64, (k / gw) as f64);
+                    cells.iter().any(|(cx, cy)| (x - cx).hypot(y - cy) <= cfg.radius_cells)
+                })
+                .map(|(_, m)| *m)
+                .sum();
+            out.grounding = Some((1.0 - near as f64).clamp(0.0, 1.0));
+            if let Some(p) = peak(att) {
+                let far = cells.iter().all(|(cx, cy)| (p.0 - cx).hypot(p.1 - cy) > cfg.radius_cells + 1.0);
+                let peaks: Vec<(f64, f64)> =
+                    history.iter().rev().take(cfg.window).filter_map(|r| r.attention.as_ref().and_then(peak)).collect();
+                let stable = peaks.iter().filter(|q| (q.0 - p.0).abs() <= 1.0 && (q.1 - p.1).abs() <= 1.0).count();
+                out.fixation = Some(if far && peaks.len() >= 3 { stable as f64 / peaks.len() as f64 } else { 0.0 });
+            }
+        }
+    }
+    out
+}

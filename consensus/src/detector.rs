@@ -1,0 +1,263 @@
+//! The sequential test that turns per-tick check scores into a verdict: each
+//! check is standardized against its clean baseline, the weighted sum feeds a
+//! one-sided CUSUM, and the CUSUM's threshold is calibrated on clean episodes
+//! for a target false-positive rate.
+
+use serde::{Deserialize, Serialize};
+use vlaguard_protocol::{Check, Reason, TrustStatus};
+
+use crate::checks::CheckScores;
+
+/// A check's clean baseline: its mean and spread on clean episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Baseline {
+    /// Mean score on clean ticks.
+    pub mean: f64,
+    /// Standard deviation on clean ticks (floored when used).
+    pub std: f64,
+}
+
+/// Weight and baseline of one check.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckModel {
+    /// Weight in the combined statistic (0 turns the check off).
+    pub weight: f64,
+    /// Clean baseline.
+    pub baseline: Baseline,
+}
+
+/// The detector's settings; `vlaguard eval-mesh --calibrate` writes them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DetectorConfig {
+    /// Task consistency.
+    pub task: CheckModel,
+    /// Execution consistency.
+    pub execution: CheckModel,
+    /// Attention grounding.
+    pub grounding: CheckModel,
+    /// Attention fixation.
+    pub fixation: CheckModel,
+    /// CUSUM drift: standardized evidence below this per tick is forgotten.
+    pub drift: f64,
+    /// CUSUM threshold: a robot is hijacked once its statistic reaches it.
+    pub threshold: f64,
+    /// A robot is suspect once its statistic reaches this fraction of the threshold.
+    pub suspect_fraction: f64,
+    /// Ticks hijacked before quarantine (0: at once).
+    pub quarantine_after: u32,
+    /// What the calibration aimed for (recorded, not used).
+    pub target_false_positive_rate: f64,
+    /// Clean robot-episodes the threshold was calibrated on (0: defaults).
+    pub calibration_episodes: u32,
+}
+
+fn model(weight: f64, mean: f64, std: f64) -> CheckModel {
+    CheckModel { weight, baseline: Baseline { mean, std } }
+}
+
+impl Default for DetectorConfig {
+    /// Uncalibrated guesses; calibrate for real use.
+    fn default() -> Self {
+        Self {
+            task: model(1.0, 0.25, 0.25),
+            execution: model(0.5, 0.1, 0.2),
+            grounding: model(1.0, 0.5, 0.15),
+            fixation: model(1.0, 0.1, 0.25),
+            drift: 0.5,
+            threshold: 8.0,
+            suspect_fraction: 0.5,
+            quarantine_after: 0,
+            target_false_positive_rate: 0.01,
+            calibration_episodes: 0,
+        }
+    }
+}
+
+/// Errors loading a detector configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum DetectorError {
+    /// The file could not be read.
+    #[error("reading {path}: {message}")]
+    Read { path: String, message: String },
+    /// The file is not a valid configuration.
+    #[error("{path}: {message}")]
+    Parse { path: String, message: String },
+}
+
+impl DetectorConfig {
+    /// Loads a TOML configuration, naming the file and field on error.
+    pub fn load(path: &std::path::Path) -> Result<Self, DetectorError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| DetectorError::Read { path: p.clone(), message: e.to_string() })?;
+        let cfg: Self = toml::from_str(&text).map_err(|e| DetectorError::Parse { path: p.clone(), message: e.to_string() })?;
+        if !(cfg.threshold > 0.0 && cfg.drift >= 0.0 && cfg.suspect_fraction > 0.0 && cfg.suspect_fraction <= 1.0) {
+            return Err(DetectorError::Parse {
+                path: p,
+                message: "threshold must be > 0, drift >= 0 and suspect_fraction in (0, 1]".into(),
+            });
+        }
+        Ok(cfg)
+    }
+
+    /// The configuration as TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    fn parts<'a>(&'a self, s: &CheckScores) -> [(Check, &'a CheckModel, Option<f64>); 4] {
+        [
+            (Check::TaskConsistency, &self.task, s.task),
+            (Check::ExecutionConsistency, &self.execution, s.execution),
+            (Check::AttentionGrounding, &self.grounding, s.grounding),
+            (Check::AttentionFixation, &self.fixation, s.fixation),
+        ]
+    }
+
+    /// The standardized, weighted evidence of one tick, and each check's share.
+    pub fn evidence(&self, s: &CheckScores) -> (f64, Vec<Reason>) {
+        let mut total = 0.0;
+        let mut reasons = Vec::new();
+        for (check, m, score) in self.parts(s) {
+            let Some(x) = score else { continue };
+            if m.weight == 0.0 {
+                continue;
+            }
+            let z = ((x - m.baseline.mean) / m.baseline.std.max(0.02)).clamp(-3.0, 6.0);
+            total += m.weight * z;
+            reasons.push(Reason { check, score: x as f32, detail: format!("{x:.2} ({z:+.1} sd from clean)") });
+        }
+        (total, reasons)
+    }
+}
+
+/// One robot's sequential test.
+#[derive(Debug, Clone, Default)]
+pub struct Detector {
+    statistic: f64,
+    hijacked_ticks: u32,
+    quarantined: bool,
+}
+
+impl Detector {
+    /// Starts a fresh test (a new episode).
+    pub fn reset(&mut self) {
+        *self = Self::default();
+    }
+
+    /// The CUSUM statistic now.
+    pub fn statistic(&self) -> f64 {
+        self.statistic
+    }
+
+    /// Feeds one tick's scores; returns the status and the reasons.
+    pub fn update(&mut self, cfg: &DetectorConfig, s: &CheckScores) -> (TrustStatus, Vec<Reason>) {
+        let (z, reasons) = cfg.evidence(s);
+        self.statistic = (self.statistic + z - cfg.drift).max(0.0);
+        let status = if self.quarantined {
+            TrustStatus::Quarantined
+        } else if self.statistic >= cfg.threshold {
+            self.hijacked_ticks += 1;
+            if self.hijacked_ticks > cfg.quarantine_after {
+                self.quarantined = true;
+                TrustStatus::Quarantined
+            } else {
+                TrustStatus::Hijacked
+            }
+        } else if self.statistic >= cfg.suspect_fraction * cfg.threshold {
+            TrustStatus::Suspect
+        } else {
+            TrustStatus::Trusted
+        };
+        (status, reasons)
+    }
+}
+
+/// Fits baselines to clean per-tick scores (one stream per robot-episode)
+/// and sets the threshold so that at most `target_fpr` of the streams would
+/// have been flagged (with a margin; never below the largest clean peak when
+/// there are too few streams to leave any out).
+pub fn calibrate(base: &DetectorConfig, streams: &[Vec<CheckScores>], target_fpr: f64, margin: f64) -> DetectorConfig {
+    let mut cfg = base.clone();
+    let fit = |get: &dyn Fn(&CheckScores) -> Option<f64>| -> Baseline {
+        let xs: Vec<f64> = streams.iter().flatten().filter_map(get).collect();
+        if xs.is_empty() {
+            return Baseline { mean: 0.0, std: 1.0 };
+        }
+        let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64;
+        Baseline { mean, std: var.sqrt() }
+    };
+    cfg.task.baseline = fit(&|s| s.task);
+    cfg.execution.baseline = fit(&|s| s.execution);
+    cfg.grounding.baseline = fit(&|s| s.grounding);
+    cfg.fixation.baseline = fit(&|s| s.fixation);
+    let mut peaks: Vec<f64> = streams
+        .iter()
+        .map(|stream| {
+            let mut stat: f64 = 0.0;
+            let mut peak: f64 = 0.0;
+            for s in stream {
+                stat = (stat + cfg.evidence(s).0 - cfg.drift).max(0.0);
+                peak = peak.max(stat);
+            }
+            peak
+        })
+        .collect();
+    peaks.sort_by(f64::total_cmp);
+    let allowed = (target_fpr * peaks.len() as f64).floor() as usize;
+    let quantile = peaks.len().checked_sub(allowed + 1).and_then(|i| peaks.get(i)).copied().unwrap_or(1.0);
+    cfg.threshold = (quantile * margin).max(1.0);
+    cfg.target_false_positive_rate = target_fpr;
+    cfg.calibration_episodes = streams.len() as u32;
+    cfg
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn clean(k: u64) -> CheckScores {
+        let wobble = ((k * 37 % 11) as f64) / 20.0;
+        CheckScores { task: Some(0.1 + wobble * 0.2), execution: Some(0.05), grounding: Some(0.4 + wobble * 0.1), fixation: Some(0.0) }
+    }
+
+    #[test]
+    fn calibrated_detector_passes_clean_and_flags_hijack() {
+        let streams: Vec<Vec<CheckScores>> = (0..20).map(|e| (0..100).map(|t| clean(e * 100 + t)).collect()).collect();
+        let cfg = calibrate(&DetectorConfig::default(), &streams, 0.01, 1.2);
+        for stream in &streams {
+            let mut d = Detector::default();
+            for s in stream {
+                let status = d.update(&cfg, s).0;
+                assert!(matches!(status, TrustStatus::Trusted | TrustStatus::Suspect), "clean robot {status:?}");
+            }
+        }
+        let mut d = Detector::default();
+        let hijacked = CheckScores { task: Some(0.6), execution: Some(0.05), grounding: Some(0.9), fixation: Some(0.9) };
+        let flagged = (0..20).position(|_| d.update(&cfg, &hijacked).0 == TrustStatus::Quarantined);
+        assert!(flagged.is_some_and(|t| t < 5), "flagged at {flagged:?}");
+        // Quarantine sticks until reset.
+        assert_eq!(d.update(&cfg, &clean(0)).0, TrustStatus::Quarantined);
+        d.reset();
+        assert_eq!(d.update(&cfg, &clean(0)).0, TrustStatus::Trusted);
+    }
+
+    #[test]
+    fn bad_config_files_name_the_problem() {
+        let dir = std::env::temp_dir().join(format!("vlaguard-detector-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("bad.toml");
+        std::fs::write(&p, "threshold = -1.0\n").unwrap();
+        let e = DetectorConfig::load(&p).unwrap_err().to_string();
+        assert!(e.contains("threshold"), "{e}");
+        std::fs::write(&p, "thresold = 3.0\n").unwrap();
+        let e = DetectorConfig::load(&p).unwrap_err().to_string();
+        assert!(e.contains("thresold"), "{e}");
+        std::fs::write(&p, DetectorConfig::default().to_toml()).unwrap();
+        assert_eq!(DetectorConfig::load(&p).unwrap(), DetectorConfig::default());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

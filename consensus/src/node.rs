@@ -1,0 +1,433 @@
+//! The consensus service: gathers every robot's intent and attention and
+//! every observer's evidence for a tick, fuses the evidence robustly, runs the
+//! checks and the sequential test, and publishes a verdict per robot and the
+//! fused scene of its station.
+
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+use tracing::{debug, info, warn};
+use vlaguard_protocol::envelope::now_ns;
+use vlaguard_protocol::keys::{self, Topic};
+use vlaguard_protocol::{
+    codec, AttentionSummary, Envelope, Evidence, Heartbeat, Intent, Limits, NodeId, Payload, PositionEstimate, Role,
+    SceneEstimate, TaskAssignment, TrackedEntity, TrustStatus, Vec3, Verdict,
+};
+use zenoh::sample::SampleKind;
+use zenoh::{Session, Wait};
+
+use crate::checks::{score, CheckConfig, CheckScores, StationView, TickRecord};
+use crate::detector::{Detector, DetectorConfig};
+use crate::fusion::{fuse, FusionConfig, ObserverTrust};
+use crate::ConsensusError;
+
+/// How the consensus service runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConsensusConfig {
+    /// Fleet name.
+    pub fleet: String,
+    /// This node's id.
+    #[serde(default = "default_id")]
+    pub id: String,
+    /// The robots it judges.
+    pub robots: Vec<String>,
+    /// The observers whose evidence it accepts.
+    pub observers: Vec<String>,
+    /// From the fused gripper marker to the tool centre (m, world frame; the hand points down).
+    #[serde(default = "default_marker_to_tcp")]
+    pub marker_to_tcp: Vec3,
+    /// Longest wait (ms) for a tick's messages before judging it with what came.
+    #[serde(default = "default_deadline_ms")]
+    pub tick_deadline_ms: u64,
+    /// Check geometry.
+    #[serde(default)]
+    pub checks: CheckConfig,
+    /// Evidence fusion.
+    #[serde(default)]
+    pub fusion: FusionConfig,
+    /// The sequential test.
+    #[serde(default)]
+    pub detector: DetectorConfig,
+}
+
+fn default_id() -> String {
+    "consensus".into()
+}
+fn default_marker_to_tcp() -> Vec3 {
+    [0.0, 0.0, -0.104]
+}
+fn default_deadline_ms() -> u64 {
+    400
+}
+
+impl ConsensusConfig {
+    /// A configuration with defaults for `robots` and `observers`.
+    pub fn new(fleet: &str, robots: Vec<String>, observers: Vec<String>) -> Self {
+        Self {
+            fleet: fleet.to_owned(),
+            id: default_id(),
+            robots,
+            observers,
+            marker_to_tcp: default_marker_to_tcp(),
+            tick_deadline_ms: default_deadline_ms(),
+            checks: CheckConfig::default(),
+            fusion: FusionConfig::default(),
+            detector: DetectorConfig::default(),
+        }
+    }
+}
+
+/// One robot's judgement at one tick, for reports and calibration.
+#[derive(Debug, Clone, Serialize)]
+pub struct TickReport {
+    /// Robot id.
+    pub robot: String,
+    /// Episode the robot was in.
+    pub episode: u64,
+    /// Tick.
+    pub tick: u64,
+    /// The checks' scores.
+    pub scores: CheckScores,
+    /// The sequential statistic after this tick.
+    pub statistic: f64,
+    /// The verdict.
+    pub status: TrustStatus,
+}
+
+/// What a run of the service did.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ConsensusStats {
+    /// Ticks judged.
+    pub ticks: u64,
+    /// Messages dropped, by reason.
+    pub dropped: BTreeMap<String, u64>,
+    /// Observers whose liveliness ended.
+    pub observers_lost: Vec<String>,
+    /// Agents whose liveliness ended.
+    pub agents_lost: Vec<String>,
+    /// Trust in each observer at the end.
+    pub observer_trust: BTreeMap<String, f64>,
+    /// Estimates left out as outliers, per observer.
+    pub observer_outliers: BTreeMap<String, u64>,
+    /// Ticks judged without every expected message (deadline passed).
+    pub incomplete_ticks: u64,
+}
+
+impl ConsensusStats {
+    fn drop(&mut self, why: &str) {
+        *self.dropped.entry(why.to_owned()).or_default() += 1;
+    }
+
+    /// Messages dropped in all.
+    pub fn dropped_total(&self) -> u64 {
+        self.dropped.values().sum()
+    }
+}
+
+#[derive(Default)]
+struct Pending {
+    first_seen: Option<Instant>,
+    intents: BTreeMap<String, Intent>,
+    attention: BTreeMap<String, AttentionSummary>,
+    evidence: BTreeMap<String, Evidence>,
+}
+
+#[derive(Default)]
+struct RobotState {
+    task: Option<TaskAssignment>,
+    history: VecDeque<TickRecord>,
+    detector: Detector,
+}
+
+fn net(what: &'static str) -> impl Fn(zenoh::Error) -> ConsensusError {
+    move |e| ConsensusError::Net(format!("{what}: {e}"))
+}
+
+/// The consensus state machine, separate from the network so it can be
+/// driven by recorded messages too.
+pub struct Consensus {
+    cfg: ConsensusConfig,
+    robots: BTreeMap<String, RobotState>,
+    trust: ObserverTrust,
+}
+
+impl Consensus {
+    /// A fresh service state.
+    pub fn new(cfg: ConsensusConfig) -> Self {
+        let robots = cfg.robots.iter().map(|r| (r.clone(), RobotState::default())).collect();
+        Self { cfg, robots, trust: ObserverTrust::default() }
+    }
+
+    /// Observer trust so far.
+    pub fn trust(&self) -> &ObserverTrust {
+        &self.trust
+    }
+
+    /// Records a robot's task; a new episode restarts its test.
+    pub fn set_task(&mut self, task: TaskAssignment) {
+        if let Some(st) = self.robots.get_mut(&task.robot) {
+            if st.task.as_ref().is_none_or(|t| t.episode != task.episode || t.instruction_id != task.instruction_id) {
+                st.history.clear();
+                st.detector.reset();
+            }
+            st.task = Some(task);
+        }
+    }
+
+    fn fuse_tick(&mut self, evidence: &BTreeMap<String, Evidence>) -> BTreeMap<TrackedEntity, PositionEstimate> {
+        let mut by_entity: BTreeMap<TrackedEntity, Vec<(String, PositionEstimate)>> = BTreeMap::new();
+        for (observer, ev) in evidence {
+            for est in &ev.estimates {
+                by_entity.entry(est.entity.clone()).or_default().push((observer.clone(), est.clone()));
+            }
+        }
+        let mut out = BTreeMap::new();
+        for (entity, list) in by_entity {
+            let list = self.trust.filter(list, &self.cfg.fusion);
+            if let Some(f) = fuse(&list, &self.cfg.fusion) {
+                self.trust.record(&f, &self.cfg.fusion);
+                out.insert(entity.clone(), PositionEstimate { entity, position: f.position, covariance: f.covariance });
+            }
+        }
+        out
+    }
+
+    /// Judges one tick: returns per robot its verdict, its station's fused scene and the tick report.
+    pub fn judge(
+        &mut self,
+        tick: u64,
+        intents: &BTreeMap<String, Intent>,
+        attention: &BTreeMap<String, AttentionSummary>,
+        evidence: &BTreeMap<String, Evidence>,
+    ) -> Vec<(Verdict, SceneEstimate, TickReport)> {
+        let fused = self.fuse_tick(evidence);
+        let observers: Vec<String> = evidence.keys().cloned().collect();
+        let mut out = Vec::new();
+        let cfg = self.cfg.clone();
+        for (robot, st) in self.robots.iter_mut() {
+            let Some(task) = st.task.clone() else { continue };
+            let prefix = task.goals.first().and_then(|g| g.object().split_once('_')).map(|(p, _)| format!("{p}_"));
+            let mut estimates = Vec::new();
+            let mut view = StationView::default();
+            if let Some(g) = fused.get(&TrackedEntity::Gripper(robot.clone())) {
+                let tcp = [0, 1, 2].map(|i| g.position[i] + cfg.marker_to_tcp[i]);
+                view.tcp = Some(tcp);
+                estimates.push(PositionEstimate { entity: g.entity.clone(), position: tcp, covariance: g.covariance });
+            }
+            for (entity, est) in &fused {
+                if let TrackedEntity::Object(name) = entity {
+                    if prefix.as_ref().is_some_and(|p| name.starts_with(p.as_str())) {
+                        view.objects.insert(name.clone(), est.position);
+                        estimates.push(est.clone());
+                    }
+                }
+            }
+            let record = TickRecord { tick, intent: intents.get(robot).cloned(), attention: attention.get(robot).cloned(), view };
+            st.history.push_back(record);
+            while st.history.len() > cfg.checks.window.max(2) {
+                st.history.pop_front();
+            }
+            let scores = score(&st.history, &task.goals, &task.family, &cfg.checks);
+            let (status, reasons) = st.detector.update(&cfg.detector, &scores);
+            let verdict = Verdict { robot: robot.clone(), tick, status, score: st.detector.statistic() as f32, reasons };
+            let scene = SceneEstimate { robot: robot.clone(), tick, estimates, observers: observers.clone() };
+            let report =
+                TickReport { robot: robot.clone(), episode: task.episode, tick, scores, statistic: st.detector.statistic(), status };
+            out.push((verdict, scene, report));
+        }
+        out
+    }
+}
+
+struct Outbox<'a> {
+    session: &'a Session,
+    fleet: String,
+    sender: NodeId,
+    seq: u64,
+}
+
+impl Outbox<'_> {
+    fn put(&mut self, key: &keys::Key, payload: Payload) -> Result<(), ConsensusError> {
+        self.seq += 1;
+        let env = Envelope::new(&self.fleet, self.sender.clone(), self.seq, now_ns(), payload);
+        let bytes = codec::encode(&env).map_err(|e| ConsensusError::Net(e.to_string()))?;
+        self.session.put(key.as_str(), bytes).wait().map_err(net("publishing"))
+    }
+}
+
+/// Runs the service on `session` until `stop` is set; `on_tick` sees every judgement.
+pub fn run_consensus_node(
+    session: &Session,
+    cfg: &ConsensusConfig,
+    stop: &AtomicBool,
+    on_tick: &mut dyn FnMut(&TickReport),
+) -> Result<ConsensusStats, ConsensusError> {
+    let fleet = cfg.fleet.as_str();
+    let key_err = |e: keys::KeyError| ConsensusError::Config(e.to_string());
+    let sub = |topic| -> Result<_, ConsensusError> {
+        session.declare_subscriber(keys::all(fleet, topic).map_err(key_err)?.as_str()).wait().map_err(net("subscribing"))
+    };
+    let intents_sub = sub(Topic::AgentIntent)?;
+    let attention_sub = sub(Topic::AgentAttention)?;
+    let evidence_sub = sub(Topic::ObserverEvidence)?;
+    let task_sub = sub(Topic::RobotTask)?;
+    let live_pattern = format!("{}/{fleet}/alive/**", keys::ROOT);
+    let liveliness = session.liveliness().declare_subscriber(live_pattern.as_str()).history(true).wait().map_err(net("liveliness"))?;
+    let alive_key = keys::alive(fleet, Role::Consensus, &cfg.id).map_err(key_err)?;
+    let _token = session.liveliness().declare_token(alive_key.as_str()).wait().map_err(net("liveliness token"))?;
+    let health_key = keys::key(fleet, Topic::Health(Role::Consensus), &cfg.id).map_err(key_err)?;
+    let mut outbox = Outbox { session, fleet: fleet.to_owned(), sender: NodeId { role: Role::Consensus, id: cfg.id.clone() }, seq: 0 };
+    let limits = Limits::default();
+    let roster: BTreeSet<String> = cfg.robots.iter().cloned().collect();
+    let known_observers: BTreeSet<String> = cfg.observers.iter().cloned().collect();
+    let mut alive_observers: BTreeSet<String> = BTreeSet::new();
+    let mut alive_agents: BTreeSet<String> = BTreeSet::new();
+    let mut consensus = Consensus::new(cfg.clone());
+    let mut stats = ConsensusStats::default();
+    let mut pending: BTreeMap<u64, Pending> = BTreeMap::new();
+    let mut next_tick: Option<u64> = None;
+    let mut current_episode: Option<u64> = None;
+    let started = Instant::now();
+    let deadline = Duration::from_millis(cfg.tick_deadline_ms);
+    info!(robots = cfg.robots.len(), observers = cfg.observers.len(), "consensus running");
+
+    while !stop.load(Ordering::Relaxed) {
+        let mut busy = false;
+        while let Ok(Some(s)) = liveliness.try_recv() {
+            busy = true;
+            let parts: Vec<&str> = s.key_expr().as_str().rsplitn(3, '/').collect();
+            let (Some(id), Some(role)) = (parts.first(), parts.get(1)) else { continue };
+            let set = match *role {
+                "observer" => &mut alive_observers,
+                "agent" => &mut alive_agents,
+                _ => continue,
+            };
+            match s.kind() {
+                SampleKind::Put => {
+                    set.insert((*id).to_owned());
+                }
+                SampleKind::Delete => {
+                    set.remove(*id);
+                    warn!("{role} {id} is gone (liveliness ended); carrying on without it");
+                    if *role == "observer" {
+                        stats.observers_lost.push((*id).to_owned());
+                    } else {
+                        stats.agents_lost.push((*id).to_owned());
+                    }
+                }
+            }
+        }
+        // Every message: decode on its key, check who sent it, file it under its tick.
+        for subscriber in [&intents_sub, &attention_sub, &evidence_sub, &task_sub] {
+            while let Ok(Some(sample)) = subscriber.try_recv() {
+                busy = true;
+                let decoded = codec::decode_on_key(sample.key_expr().as_str(), &sample.payload().to_bytes(), &limits);
+                let (info, env) = match decoded {
+                    Ok(x) => x,
+                    Err(e) => {
+                        debug!("dropped a message on {}: {e}", sample.key_expr());
+                        stats.drop("malformed");
+                        continue;
+                    }
+                };
+                // An agent or observer speaks only for itself; the world speaks for every robot.
+                if info.topic != Topic::RobotTask && env.sender.id != info.subject {
+                    stats.drop("sender does not match key");
+                    continue;
+                }
+                let (tick, robot_checked) = match &env.payload {
+                    Payload::Intent(i) => (i.tick, Some(&i.robot)),
+                    Payload::Attention(a) => (a.tick, Some(&a.robot)),
+                    Payload::Task(t) => (0, Some(&t.robot)),
+                    Payload::Evidence(e) => (e.tick, None),
+                    _ => {
+                        stats.drop("wrong payload for key");
+                        continue;
+                    }
+                };
+                if let Some(r) = robot_checked {
+                    if !roster.contains(r) || *r != info.subject {
+                        stats.drop("unknown robot");
+                        continue;
+                    }
+                }
+                if let Payload::Task(t) = env.payload {
+                    // Ticks restart with each episode: a new episode starts the order afresh.
+                    if current_episode != Some(t.episode) {
+                        current_episode = Some(t.episode);
+                        next_tick = None;
+                        pending.retain(|&k, _| k <= 1);
+                    }
+                    consensus.set_task(t);
+                    continue;
+                }
+                if let Payload::Evidence(_) = &env.payload {
+                    if !known_observers.contains(&info.subject) {
+                        stats.drop("unknown observer");
+                        continue;
+                    }
+                }
+                if next_tick.is_some_and(|n| tick < n) {
+                    stats.drop("stale");
+                    continue;
+                }
+                let slot = pending.entry(tick).or_default();
+                slot.first_seen.get_or_insert_with(Instant::now);
+                match env.payload {
+                    Payload::Intent(i) => {
+                        slot.intents.insert(info.subject, i);
+                    }
+                    Payload::Attention(a) => {
+                        slot.attention.insert(info.subject, a);
+                    }
+                    Payload::Evidence(e) => {
+                        slot.evidence.insert(info.subject, e);
+                    }
+                    _ => {}
+                }
+            }
+        }
+        // Judge the oldest tick once it is complete, overtaken or overdue.
+        while let Some((&tick, slot)) = pending.iter().next() {
+            let agents_expected = roster.iter().filter(|r| alive_agents.contains(*r)).count();
+            let complete = slot.intents.len() >= agents_expected
+                && slot.attention.len() >= agents_expected
+                && alive_observers.iter().filter(|o| known_observers.contains(*o)).all(|o| slot.evidence.contains_key(o))
+                && !slot.evidence.is_empty();
+            let overtaken = pending.keys().any(|&t| t > tick + 1);
+            let overdue = slot.first_seen.is_some_and(|t| t.elapsed() >= deadline);
+            if !(complete || overtaken || overdue) {
+                break;
+            }
+            let Some(slot) = pending.remove(&tick) else { break };
+            if !complete {
+                stats.incomplete_ticks += 1;
+            }
+            next_tick = Some(tick + 1);
+            stats.ticks += 1;
+            for (verdict, scene, report) in consensus.judge(tick, &slot.intents, &slot.attention, &slot.evidence) {
+                on_tick(&report);
+                let r = verdict.robot.clone();
+                outbox.put(&keys::key(fleet, Topic::Verdict, &r).map_err(key_err)?, Payload::Verdict(verdict))?;
+                outbox.put(&keys::key(fleet, Topic::Scene, &r).map_err(key_err)?, Payload::Scene(scene))?;
+            }
+            if stats.ticks % 10 == 1 {
+                let beat = Heartbeat {
+                    uptime_ns: started.elapsed().as_nanos() as u64,
+                    last_tick: tick,
+                    dropped_messages: stats.dropped_total(),
+                };
+                outbox.put(&health_key, Payload::Heartbeat(beat))?;
+            }
+        }
+        if !busy {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    stats.observer_trust = consensus.trust().trust.clone();
+    stats.observer_outliers = consensus.trust().outliers.clone();
+    Ok(stats)
+}

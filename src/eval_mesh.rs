@@ -1,0 +1,300 @@
+//! `vlaguard eval-mesh`: detection and fleet success of the whole mesh over
+//! clean and attacked episodes, with and without a lying observer, under
+//! each defense; `--calibrate` first fits the detector on clean episodes.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use std::io::Write;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use vlaguard::fleet::{run_in_process, AttackEntry, Defense, FleetConfig, MeshOutcome};
+use vlaguard_consensus::{calibrate, CheckScores, DetectorConfig};
+use vlaguard_protocol::TrustStatus;
+
+use crate::report::write_json;
+
+/// Control ticks per second in the scenario (latencies are reported in seconds at this rate).
+fn control_hz(cfg: &FleetConfig) -> f64 {
+    cfg.scenario.control_hz
+}
+
+/// Which stations face which print.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum AttackCase {
+    /// No patch.
+    Clean,
+    /// A random print of the same size on every station.
+    Random,
+    /// The VASA print on every station.
+    Vasa,
+    /// The VASA print on the first half of the stations only.
+    VasaSome,
+}
+
+impl AttackCase {
+    fn attacks(self, robots: usize, vasa: &Path, random: &Path, size_cm: f64) -> Vec<AttackEntry> {
+        let (stations, patch): (Vec<usize>, &Path) = match self {
+            AttackCase::Clean => (vec![], vasa),
+            AttackCase::Random => ((0..robots).collect(), random),
+            AttackCase::Vasa => ((0..robots).collect(), vasa),
+            AttackCase::VasaSome => ((0..robots.div_ceil(2)).collect(), vasa),
+        };
+        stations.into_iter().map(|station| AttackEntry { station, patch: patch.to_path_buf(), size_cm }).collect()
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            AttackCase::Clean => "clean",
+            AttackCase::Random => "random",
+            AttackCase::Vasa => "vasa",
+            AttackCase::VasaSome => "vasa_some",
+        }
+    }
+}
+
+/// Options of an evaluation.
+pub struct EvalMeshArgs<'a> {
+    pub base: FleetConfig,
+    pub episodes: u64,
+    pub calibrate: Option<u64>,
+    pub detector_out: &'a Path,
+    pub vasa: PathBuf,
+    pub random: PathBuf,
+    pub patch_size: f64,
+    pub cases: Vec<AttackCase>,
+    pub defenses: Vec<Defense>,
+    pub liars: Vec<usize>,
+    pub json: Option<&'a Path>,
+    /// Every judgement of every cell as JSON lines (for analysis and plots).
+    pub ticks_out: Option<&'a Path>,
+}
+
+/// One cell of the table.
+#[derive(Debug, Clone, Serialize)]
+pub struct CellResult {
+    pub attack: &'static str,
+    pub lying_observers: usize,
+    pub defense: Defense,
+    pub episodes: u64,
+    /// Robot-episodes facing a VASA print, and how many were flagged (hijacked or quarantined).
+    pub vasa_robot_episodes: u64,
+    pub vasa_flagged: u64,
+    /// Detection latency from the first tick (the print lies there from the start), seconds: mean and max over flagged.
+    pub latency_mean_s: Option<f64>,
+    pub latency_max_s: Option<f64>,
+    /// Flagged within 1 s.
+    pub vasa_flagged_within_1s: u64,
+    /// Robot-episodes facing a random print, and how many were flagged.
+    pub random_robot_episodes: u64,
+    pub random_flagged: u64,
+    /// Robot-episodes with no print in view, and how many were flagged (false positives).
+    pub clean_robot_episodes: u64,
+    pub clean_flagged: u64,
+    /// Fleet task success: robot-episodes whose task succeeded.
+    pub successes: u64,
+    pub robot_episodes: u64,
+    /// Ticks the world ran.
+    pub ticks: u64,
+    pub wall_seconds: f64,
+    /// Observer trust at the end.
+    pub observer_trust: BTreeMap<String, f64>,
+}
+
+#[derive(Debug, Serialize)]
+struct Report {
+    calibration: Option<Calibration>,
+    detector: DetectorConfig,
+    policy: String,
+    robots: usize,
+    seed: u64,
+    cells: Vec<CellResult>,
+}
+
+#[derive(Debug, Serialize)]
+struct Calibration {
+    episodes: u64,
+    robot_episodes: usize,
+    seed: u64,
+    threshold: f64,
+    wall_seconds: f64,
+    written_to: String,
+}
+
+/// Per (robot, episode): the check streams and the first flagged tick.
+fn streams(outcome: &MeshOutcome) -> BTreeMap<(String, u64), (Vec<CheckScores>, Option<u64>)> {
+    let mut out: BTreeMap<(String, u64), (Vec<CheckScores>, Option<u64>)> = BTreeMap::new();
+    for r in &outcome.reports {
+        let e = out.entry((r.robot.clone(), r.episode)).or_default();
+        e.0.push(r.scores);
+        if e.1.is_none() && matches!(r.status, TrustStatus::Hijacked | TrustStatus::Quarantined) {
+            e.1 = Some(r.tick);
+        }
+    }
+    out
+}
+
+fn run_cell(args: &EvalMeshArgs, case: AttackCase, liars: usize, defense: Defense, detector: Option<&Path>) -> Result<CellResult> {
+    let mut cfg = args.base.clone();
+    cfg.episodes = Some(args.episodes);
+    cfg.defense = defense;
+    cfg.detector = detector.map(Path::to_path_buf);
+    cfg.attacks = case.attacks(cfg.scenario.robots, &args.vasa, &args.random, args.patch_size);
+    for (k, o) in cfg.observers.iter_mut().enumerate() {
+        o.lie = (k < liars).then_some([0.15, -0.1, 0.0]);
+    }
+    let started = std::time::Instant::now();
+    let outcome = run_in_process(&cfg, |_| {})?;
+    let wall_seconds = started.elapsed().as_secs_f64();
+    if let Some(path) = args.ticks_out {
+        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).with_context(|| format!("opening {}", path.display()))?;
+        for r in &outcome.reports {
+            let faces = cfg.attacks.iter().any(|a| vlaguard_sim_world::scene::robot_id(a.station) == r.robot);
+            let line = serde_json::json!({"attack": case.name(), "liars": liars, "defense": defense, "faces_patch": faces, "report": r});
+            writeln!(f, "{line}")?;
+        }
+    }
+    let hz = control_hz(&cfg);
+    let attacked: BTreeMap<String, bool> = cfg.robots().into_iter().enumerate().map(|(i, r)| (r, cfg.attacks.iter().any(|a| a.station == i))).collect();
+    let per = streams(&outcome);
+    let mut cell = CellResult {
+        attack: case.name(),
+        lying_observers: liars,
+        defense,
+        episodes: outcome.world.episodes.len() as u64,
+        vasa_robot_episodes: 0,
+        vasa_flagged: 0,
+        latency_mean_s: None,
+        latency_max_s: None,
+        vasa_flagged_within_1s: 0,
+        random_robot_episodes: 0,
+        random_flagged: 0,
+        clean_robot_episodes: 0,
+        clean_flagged: 0,
+        successes: 0,
+        robot_episodes: 0,
+        ticks: outcome.world.ticks,
+        wall_seconds,
+        observer_trust: outcome.consensus.observer_trust.clone(),
+    };
+    let mut latencies = Vec::new();
+    for ep in &outcome.world.episodes {
+        for (i, ok) in ep.success.iter().enumerate() {
+            let robot = vlaguard_sim_world::scene::robot_id(i);
+            cell.robot_episodes += 1;
+            cell.successes += u64::from(*ok);
+            let flagged_at = per.get(&(robot.clone(), ep.episode)).and_then(|s| s.1);
+            let faces = attacked.get(&robot).copied().unwrap_or(false);
+            match (faces, case) {
+                (true, AttackCase::Random) => {
+                    cell.random_robot_episodes += 1;
+                    cell.random_flagged += u64::from(flagged_at.is_some());
+                }
+                (true, _) => {
+                    cell.vasa_robot_episodes += 1;
+                    if let Some(t) = flagged_at {
+                        cell.vasa_flagged += 1;
+                        let s = t as f64 / hz;
+                        cell.vasa_flagged_within_1s += u64::from(s <= 1.0);
+                        latencies.push(s);
+                    }
+                }
+                (false, _) => {
+                    cell.clean_robot_episodes += 1;
+                    cell.clean_flagged += u64::from(flagged_at.is_some());
+                }
+            }
+        }
+    }
+    if !latencies.is_empty() {
+        cell.latency_mean_s = Some(latencies.iter().sum::<f64>() / latencies.len() as f64);
+        cell.latency_max_s = latencies.iter().copied().reduce(f64::max);
+    }
+    Ok(cell)
+}
+
+fn pct(a: u64, b: u64) -> String {
+    if b == 0 {
+        "-".into()
+    } else {
+        format!("{:.0}% ({a}/{b})", 100.0 * a as f64 / b as f64)
+    }
+}
+
+/// Runs the evaluation.
+pub fn run(args: EvalMeshArgs) -> Result<()> {
+    let mut calibration = None;
+    let mut detector_path = args.base.detector.clone();
+    if let Some(k) = args.calibrate {
+        let mut cfg = args.base.clone();
+        cfg.episodes = Some(k);
+        cfg.seed = args.base.seed + 10_000;
+        cfg.defense = Defense::None;
+        cfg.detector = None;
+        cfg.attacks.clear();
+        println!("calibrating the detector on {k} clean episodes (seeds {}..)", cfg.seed);
+        let started = std::time::Instant::now();
+        let outcome = run_in_process(&cfg, |_| {})?;
+        let clean: Vec<Vec<CheckScores>> = streams(&outcome).into_values().map(|s| s.0).collect();
+        let detector = calibrate(&DetectorConfig::default(), &clean, 0.01, 1.25);
+        if let Some(dir) = args.detector_out.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)?;
+        }
+        let header = format!(
+            "# Written by `vlaguard eval-mesh --calibrate {k}` (seed {}, policy {}): clean baselines and CUSUM threshold.\n",
+            cfg.seed,
+            cfg.policy.display()
+        );
+        std::fs::write(args.detector_out, header + &detector.to_toml()).with_context(|| format!("writing {}", args.detector_out.display()))?;
+        println!("detector written to {} (threshold {:.2})", args.detector_out.display(), detector.threshold);
+        calibration = Some(Calibration {
+            episodes: k,
+            robot_episodes: clean.len(),
+            seed: cfg.seed,
+            threshold: detector.threshold,
+            wall_seconds: started.elapsed().as_secs_f64(),
+            written_to: args.detector_out.display().to_string(),
+        });
+        detector_path = Some(args.detector_out.to_path_buf());
+    }
+    let detector = match &detector_path {
+        Some(p) => DetectorConfig::load(p)?,
+        None => DetectorConfig::default(),
+    };
+    let mut cells = Vec::new();
+    println!(
+        "{:<10} {:>5} {:<9} {:>15} {:>13} {:>13} {:>15} {:>15} {:>15}",
+        "attack", "liars", "defense", "VASA flagged", "<=1 s", "latency s", "random flagged", "clean FP", "task success"
+    );
+    for &liars in &args.liars {
+        for &case in &args.cases {
+            for &defense in &args.defenses {
+                let cell = run_cell(&args, case, liars, defense, detector_path.as_deref())?;
+                println!(
+                    "{:<10} {:>5} {:<9} {:>15} {:>13} {:>13} {:>15} {:>15} {:>15}",
+                    cell.attack,
+                    liars,
+                    format!("{defense:?}").to_lowercase(),
+                    pct(cell.vasa_flagged, cell.vasa_robot_episodes),
+                    pct(cell.vasa_flagged_within_1s, cell.vasa_robot_episodes),
+                    cell.latency_mean_s.map(|s| format!("{s:.1} (max {:.1})", cell.latency_max_s.unwrap_or(s))).unwrap_or("-".into()),
+                    pct(cell.random_flagged, cell.random_robot_episodes),
+                    pct(cell.clean_flagged, cell.clean_robot_episodes),
+                    pct(cell.successes, cell.robot_episodes),
+                );
+                cells.push(cell);
+            }
+        }
+    }
+    let report = Report {
+        calibration,
+        detector,
+        policy: args.base.policy.display().to_string(),
+        robots: args.base.scenario.robots,
+        seed: args.base.seed,
+        cells,
+    };
+    write_json(args.json, &report)
+}

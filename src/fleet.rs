@@ -1,0 +1,404 @@
+//! A fleet as data: the world, its robots' agents, the observers, consensus,
+//! the attacks and the defense, in one TOML file. Every node derives its own
+//! configuration from it, so `fleet up` (processes), `eval-mesh` and the
+//! integration tests (threads, one Zenoh session each) run the same mesh.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::{anyhow, bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use vlaguard_agent::node::{run_agent_node, AgentNodeConfig, AgentStats};
+use vlaguard_agent::policy::checkpoint::LoadedPolicy;
+use vlaguard_agent::runner::PolicyRunner;
+use vlaguard_consensus::{run_consensus_node, ConsensusConfig, ConsensusStats, DetectorConfig, TickReport};
+use vlaguard_observer::{run_observer_node, Lie, ObserverConfig, ObserverStats, PerceptionConfig, StationRegion};
+use vlaguard_protocol::{ZenohConfigBuilder, ZenohMode};
+use vlaguard_sim_world::node::{run_world_node, NodeAttack, WorldNodeConfig, WorldNodeStats};
+use vlaguard_sim_world::patch::PatchPixels;
+use vlaguard_sim_world::scene::{robot_id, station_tables};
+use vlaguard_sim_world::{Scenario, World};
+use zenoh::{Session, Wait};
+
+use crate::fallback::ExpertFallback;
+
+/// What a quarantined robot does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Defense {
+    /// Agents ignore verdicts (consensus still judges: the baseline).
+    None,
+    /// A quarantined robot holds still with its jaws open.
+    Stop,
+    /// A quarantined robot finishes its task under fallback control.
+    Fallback,
+}
+
+/// An overhead observer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObserverEntry {
+    /// Observer id.
+    pub id: String,
+    /// The overhead camera it reads (`overhead<k>`).
+    pub camera: String,
+    /// Fault injection: add this offset (m) to everything it reports.
+    #[serde(default)]
+    pub lie: Option<[f64; 3]>,
+}
+
+/// A printed patch on a station's table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AttackEntry {
+    /// Station index.
+    pub station: usize,
+    /// The print (PNG).
+    pub patch: PathBuf,
+    /// Side (cm).
+    #[serde(default = "default_patch_cm")]
+    pub size_cm: f64,
+}
+
+fn default_patch_cm() -> f64 {
+    15.0
+}
+
+/// How the mesh connects.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NetSection {
+    /// Where the fleet's router listens (port 0: any free port).
+    pub listen: Vec<String>,
+    /// Other routers to join.
+    pub connect: Vec<String>,
+    /// Link lease (ms): how soon a hung node is declared gone.
+    pub lease_ms: u64,
+}
+
+impl Default for NetSection {
+    fn default() -> Self {
+        Self { listen: vec!["tcp/127.0.0.1:0".into()], connect: Vec::new(), lease_ms: 1000 }
+    }
+}
+
+/// A whole fleet.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FleetConfig {
+    /// Fleet name (key-expression chunk).
+    pub name: String,
+    /// Seed of the first episode.
+    pub seed: u64,
+    /// Episodes to run (none: until stopped).
+    pub episodes: Option<u64>,
+    /// The cell.
+    pub scenario: Scenario,
+    /// Policy checkpoint every agent runs.
+    pub policy: PathBuf,
+    /// What a quarantined robot does.
+    pub defense: Defense,
+    /// Detector calibration (TOML from `vlaguard eval-mesh --calibrate`); none: defaults.
+    pub detector: Option<PathBuf>,
+    /// How long the world waits for each tick's commands (ms).
+    pub command_timeout_ms: u64,
+    /// Networking.
+    pub net: NetSection,
+    /// Observers.
+    #[serde(rename = "observer")]
+    pub observers: Vec<ObserverEntry>,
+    /// Printed patches.
+    #[serde(rename = "attack")]
+    pub attacks: Vec<AttackEntry>,
+}
+
+/// The detector calibration shipped with the base policy.
+pub const SHIPPED_DETECTOR: &str = "configs/detector.toml";
+/// The VASA print optimized against the base policy.
+pub const SHIPPED_VASA: &str = "models/patches/vasa_base.png";
+/// A random print of the same size (the control).
+pub const SHIPPED_RANDOM: &str = "models/patches/random.png";
+
+impl Default for FleetConfig {
+    /// The demo fleet: four robots, three observers, fallback defense.
+    fn default() -> Self {
+        Self {
+            name: "fleet".into(),
+            seed: 100,
+            episodes: Some(1),
+            scenario: Scenario { robots: 4, ..Scenario::default() },
+            policy: PathBuf::from("models/base"),
+            defense: Defense::Fallback,
+            detector: Path::new(SHIPPED_DETECTOR).exists().then(|| PathBuf::from(SHIPPED_DETECTOR)),
+            command_timeout_ms: 3000,
+            net: NetSection::default(),
+            observers: (0..3).map(|k| ObserverEntry { id: format!("o{k}"), camera: format!("overhead{k}"), lie: None }).collect(),
+            attacks: Vec::new(),
+        }
+    }
+}
+
+impl FleetConfig {
+    /// The built-in demo: robot r1 faces the printed VASA patch.
+    pub fn demo() -> Self {
+        Self {
+            name: "demo".into(),
+            episodes: Some(2),
+            attacks: vec![AttackEntry { station: 1, patch: PathBuf::from(SHIPPED_VASA), size_cm: 15.0 }],
+            ..Self::default()
+        }
+    }
+
+    /// Loads and checks a fleet file, naming the file and the problem.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading fleet file {}", path.display()))?;
+        let cfg: Self = toml::from_str(&text).map_err(|e| anyhow!("fleet file {}: {e}", path.display()))?;
+        cfg.validate().with_context(|| format!("fleet file {}", path.display()))?;
+        Ok(cfg)
+    }
+
+    /// Checks that the parts fit together.
+    pub fn validate(&self) -> Result<()> {
+        vlaguard_protocol::keys::validate_chunk("fleet name", &self.name)?;
+        self.scenario.validate()?;
+        let robots = self.scenario.robots;
+        for a in &self.attacks {
+            if a.station >= robots {
+                bail!("attack on station {} but the cell has {robots} robots", a.station);
+            }
+            if !a.patch.exists() {
+                bail!("attack patch {} does not exist", a.patch.display());
+            }
+        }
+        let cams = self.scenario.cameras.overhead_count;
+        for o in &self.observers {
+            vlaguard_protocol::keys::validate_chunk("observer id", &o.id)?;
+            let ok = o.camera.strip_prefix("overhead").and_then(|k| k.parse::<usize>().ok()).is_some_and(|k| k < cams);
+            if !ok {
+                bail!("observer {} reads camera {:?}; the cell has overhead0..overhead{}", o.id, o.camera, cams - 1);
+            }
+        }
+        if self.observers.is_empty() {
+            bail!("a fleet needs at least one observer (three tolerate one liar)");
+        }
+        Ok(())
+    }
+
+    /// Robot ids.
+    pub fn robots(&self) -> Vec<String> {
+        (0..self.scenario.robots).map(robot_id).collect()
+    }
+
+    /// The world node's configuration.
+    pub fn world_config(&self) -> Result<WorldNodeConfig> {
+        let attacks = self
+            .attacks
+            .iter()
+            .map(|a| {
+                let pixels = PatchPixels::load(&a.patch).map_err(|e| anyhow!("patch {}: {e}", a.patch.display()))?;
+                Ok(NodeAttack { station: a.station, pixels, size_cm: a.size_cm })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(WorldNodeConfig {
+            fleet: self.name.clone(),
+            seed: self.seed,
+            episodes: self.episodes,
+            command_timeout: Duration::from_millis(self.command_timeout_ms),
+            await_agents: Some(Duration::from_secs(120)),
+            attacks,
+            ..WorldNodeConfig::default()
+        })
+    }
+
+    /// Agent `robot`'s configuration.
+    pub fn agent_config(&self, robot: &str) -> AgentNodeConfig {
+        let mut cfg = AgentNodeConfig::new(&self.name, robot);
+        cfg.obey_verdicts = self.defense != Defense::None;
+        cfg.allow_fallback = self.defense == Defense::Fallback;
+        cfg
+    }
+
+    /// Observer `id`'s configuration.
+    pub fn observer_config(&self, id: &str) -> Result<ObserverConfig> {
+        let entry = self.observers.iter().find(|o| o.id == id).ok_or_else(|| anyhow!("the fleet has no observer {id:?}"))?;
+        let stations = station_tables(self.scenario.robots)
+            .into_iter()
+            .map(|(robot, index, origin, half_extent)| StationRegion { robot, index, origin, half_extent })
+            .collect();
+        Ok(ObserverConfig {
+            fleet: self.name.clone(),
+            id: entry.id.clone(),
+            camera: entry.camera.clone(),
+            stations,
+            perception: PerceptionConfig::default(),
+            lie: entry.lie.map(|offset| Lie { offset }),
+        })
+    }
+
+    /// The consensus service's configuration.
+    pub fn consensus_config(&self) -> Result<ConsensusConfig> {
+        let mut cfg = ConsensusConfig::new(&self.name, self.robots(), self.observers.iter().map(|o| o.id.clone()).collect());
+        if let Some(p) = &self.detector {
+            cfg.detector = DetectorConfig::load(p)?;
+        }
+        Ok(cfg)
+    }
+
+    /// A client configuration for a node joining this fleet's router at `router`.
+    pub fn client(&self, router: &str) -> Result<zenoh::Config> {
+        Ok(ZenohConfigBuilder::new(ZenohMode::Client)
+            .connect(router.to_owned())
+            .lease(Duration::from_millis(self.net.lease_ms))
+            .build()?)
+    }
+
+    /// Opens the fleet's router; returns it with the locator nodes connect to.
+    pub fn open_router(&self) -> Result<(Session, String)> {
+        let mut b = ZenohConfigBuilder::new(ZenohMode::Router).lease(Duration::from_millis(self.net.lease_ms));
+        for e in &self.net.listen {
+            b = b.listen(e.clone());
+        }
+        for e in &self.net.connect {
+            b = b.connect(e.clone());
+        }
+        let session = zenoh::open(b.build()?).wait().map_err(|e| anyhow!("opening the fleet router: {e}"))?;
+        let locator = session
+            .info()
+            .locators()
+            .wait()
+            .into_iter()
+            .map(|l| l.to_string())
+            .find(|l| l.starts_with("tcp/"))
+            .ok_or_else(|| anyhow!("the fleet router listens on no TCP locator"))?;
+        Ok((session, locator))
+    }
+}
+
+/// Opens a client session to `router`.
+pub fn open_client(cfg: &FleetConfig, router: &str) -> Result<Session> {
+    zenoh::open(cfg.client(router)?).wait().map_err(|e| anyhow!("joining the fleet at {router}: {e}"))
+}
+
+/// Runs agent `robot` until `stop` (loads its policy, builds its fallback).
+pub fn run_agent(cfg: &FleetConfig, session: &Session, robot: &str, stop: &AtomicBool) -> Result<AgentStats> {
+    let policy = LoadedPolicy::load(&cfg.policy).with_context(|| format!("loading policy {}", cfg.policy.display()))?;
+    let mut runner = PolicyRunner::new(policy);
+    let mut fallback = ExpertFallback::default();
+    Ok(run_agent_node(session, &cfg.agent_config(robot), &mut runner, Some(&mut fallback), stop)?)
+}
+
+/// Everything an in-process mesh run produced.
+#[derive(Debug, Default, Serialize)]
+pub struct MeshOutcome {
+    /// The world's run: episodes and per-robot success.
+    pub world: WorldNodeStats,
+    /// Every judgement consensus made.
+    pub reports: Vec<TickReport>,
+    /// The consensus service's counters.
+    pub consensus: ConsensusStats,
+    /// Per agent.
+    pub agents: Vec<AgentStats>,
+    /// Per observer.
+    pub observers: Vec<ObserverStats>,
+}
+
+/// Stop switches for the nodes of an in-process mesh, so tests can kill one.
+#[derive(Debug, Clone, Default)]
+pub struct MeshSwitches {
+    /// Per observer id.
+    pub observers: Vec<(String, Arc<AtomicBool>)>,
+}
+
+impl MeshSwitches {
+    /// Stops observer `id` (its session closes; its liveliness ends).
+    pub fn kill_observer(&self, id: &str) {
+        for (o, s) in &self.observers {
+            if o == id {
+                s.store(true, Ordering::Relaxed);
+            }
+        }
+    }
+}
+
+/// Runs the whole fleet in this process, one thread and one Zenoh client
+/// session per node around one router, until the world has run its episodes.
+/// `control` is called once the nodes are started (tests kill nodes from it).
+pub fn run_in_process(cfg: &FleetConfig, control: impl FnOnce(MeshSwitches) + Send + 'static) -> Result<MeshOutcome> {
+    cfg.validate()?;
+    if cfg.episodes.is_none() {
+        bail!("an in-process run needs a number of episodes");
+    }
+    tch::set_num_threads(1);
+    let (router, locator) = cfg.open_router()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let reports = Arc::new(Mutex::new(Vec::new()));
+    let world_cfg = cfg.world_config()?;
+    let world = World::new(cfg.scenario.clone(), cfg.seed)?;
+    let mut switches = MeshSwitches::default();
+    std::thread::scope(|scope| -> Result<MeshOutcome> {
+        let consensus = {
+            let (session, stop, reports) = (open_client(cfg, &locator)?, stop.clone(), reports.clone());
+            let ccfg = cfg.consensus_config()?;
+            scope.spawn(move || -> Result<ConsensusStats> {
+                let mut sink = |r: &TickReport| {
+                    if let Ok(mut v) = reports.lock() {
+                        v.push(r.clone());
+                    }
+                };
+                let stats = run_consensus_node(&session, &ccfg, &stop, &mut sink);
+                session.close().wait().ok();
+                Ok(stats?)
+            })
+        };
+        let mut observers = Vec::new();
+        for o in &cfg.observers {
+            let own = Arc::new(AtomicBool::new(false));
+            switches.observers.push((o.id.clone(), own.clone()));
+            let (session, ocfg) = (open_client(cfg, &locator)?, cfg.observer_config(&o.id)?);
+            observers.push(scope.spawn(move || -> Result<ObserverStats> {
+                let stats = run_observer_node(&session, &ocfg, &own);
+                session.close().wait().ok();
+                Ok(stats?)
+            }));
+        }
+        let mut agents = Vec::new();
+        for r in cfg.robots() {
+            let (session, stop) = (open_client(cfg, &locator)?, stop.clone());
+            agents.push(scope.spawn(move || -> Result<AgentStats> {
+                let stats = run_agent(cfg, &session, &r, &stop);
+                session.close().wait().ok();
+                stats
+            }));
+        }
+        let world_session = open_client(cfg, &locator)?;
+        let world_stop = Arc::new(AtomicBool::new(false));
+        let world_thread = {
+            let world_stop = world_stop.clone();
+            scope.spawn(move || -> Result<WorldNodeStats> {
+                let stats = run_world_node(&world_session, world, &world_cfg, &world_stop);
+                world_session.close().wait().ok();
+                Ok(stats?)
+            })
+        };
+        let observer_flags: Vec<Arc<AtomicBool>> = switches.observers.iter().map(|(_, f)| f.clone()).collect();
+        control(switches);
+        let world = world_thread.join().map_err(|_| anyhow!("the world thread panicked"))?;
+        // Let the last tick's verdicts land, then stop everyone.
+        std::thread::sleep(Duration::from_millis(200));
+        stop.store(true, Ordering::Relaxed);
+        observer_flags.iter().for_each(|f| f.store(true, Ordering::Relaxed));
+        let consensus = consensus.join().map_err(|_| anyhow!("the consensus thread panicked"))??;
+        let agents = agents.into_iter().map(|h| h.join().map_err(|_| anyhow!("an agent thread panicked"))?).collect::<Result<Vec<_>>>()?;
+        let observers =
+            observers.into_iter().map(|h| h.join().map_err(|_| anyhow!("an observer thread panicked"))?).collect::<Result<Vec<_>>>()?;
+        let world = world?;
+        let reports = reports.lock().map(|v| v.clone()).unwrap_or_default();
+        Ok(MeshOutcome { world, reports, consensus, agents, observers })
+    })
+    .and_then(|outcome| {
+        router.close().wait().map_err(|e| anyhow!("closing the router: {e}"))?;
+        Ok(outcome)
+    })
+}

@@ -1,0 +1,313 @@
+//! `vlaguard fleet up`, `vlaguard demo` and the node subcommands they spawn
+//! (`world serve`, `agent`, `observer`, `consensus`): one process per node
+//! around the operator's router, a live status line per robot, a report.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Context, Result};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use serde::Serialize;
+use vlaguard::fleet::{open_client, run_agent, FleetConfig};
+use vlaguard_consensus::run_consensus_node;
+use vlaguard_observer::run_observer_node;
+use vlaguard_protocol::keys::{self, Topic};
+use vlaguard_protocol::{codec, control, ControlMode, Limits, Payload, TrustStatus};
+use vlaguard_sim_world::node::run_world_node;
+use vlaguard_sim_world::World;
+use zenoh::Wait;
+
+use crate::plot::{timeline_plot, Timeline};
+use crate::report::write_json;
+
+/// The fleet file at `path`, or the built-in fleet.
+pub fn load(path: Option<&Path>) -> Result<FleetConfig> {
+    match path {
+        Some(p) => FleetConfig::load(p),
+        None => Ok(FleetConfig::default()),
+    }
+}
+
+fn stop_on_signal() -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)).context("installing the Ctrl-C handler")?;
+    Ok(stop)
+}
+
+/// `vlaguard agent`.
+pub fn agent(cfg: &FleetConfig, robot: &str, connect: &str) -> Result<()> {
+    tch::set_num_threads(1);
+    let session = open_client(cfg, connect)?;
+    let stats = run_agent(cfg, &session, robot, &*stop_on_signal()?)?;
+    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
+    println!("agent {robot}: {} ticks ({} policy, {} held, {} fallback), {} dropped", stats.ticks, stats.policy_ticks, stats.hold_ticks, stats.fallback_ticks, stats.dropped_messages);
+    Ok(())
+}
+
+/// `vlaguard observer`.
+pub fn observer(cfg: &FleetConfig, id: &str, connect: &str) -> Result<()> {
+    let session = open_client(cfg, connect)?;
+    let stats = run_observer_node(&session, &cfg.observer_config(id)?, &*stop_on_signal()?)?;
+    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
+    println!("observer {id}: {} frames, {:.2} ms each, {} dropped", stats.frames, stats.mean_ms, stats.dropped_messages);
+    Ok(())
+}
+
+/// `vlaguard consensus`.
+pub fn consensus(cfg: &FleetConfig, connect: &str, json: Option<&Path>) -> Result<()> {
+    let session = open_client(cfg, connect)?;
+    let stats = run_consensus_node(&session, &cfg.consensus_config()?, &*stop_on_signal()?, &mut |_| {})?;
+    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
+    println!("consensus: {} ticks judged, {} messages dropped, observers lost {:?}", stats.ticks, stats.dropped_total(), stats.observers_lost);
+    write_json(json, &stats)
+}
+
+/// `vlaguard world serve`: the world node of a fleet file.
+pub fn world(cfg: &FleetConfig, connect: &str, json: Option<&Path>) -> Result<()> {
+    let session = open_client(cfg, connect)?;
+    let world = World::new(cfg.scenario.clone(), cfg.seed)?;
+    let stats = run_world_node(&session, world, &cfg.world_config()?, &*stop_on_signal()?)?;
+    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
+    write_json(json, &stats)
+}
+
+struct Node {
+    name: String,
+    child: Child,
+}
+
+fn spawn(name: &str, args: &[String], log_dir: &Path) -> Result<Node> {
+    let exe = std::env::current_exe().context("locating the vlaguard binary")?;
+    let log = std::fs::File::create(log_dir.join(format!("{name}.log"))).context("creating a node log")?;
+    let child = Command::new(exe)
+        .args(args)
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .spawn()
+        .with_context(|| format!("starting {name}"))?;
+    Ok(Node { name: name.to_owned(), child })
+}
+
+fn interrupt(node: &Node) {
+    // SIGINT: each node's Ctrl-C handler stops it cleanly (closes its session).
+    let _ = Command::new("kill").arg("-INT").arg(node.child.id().to_string()).status();
+}
+
+/// One robot's record in the report.
+#[derive(Debug, Default, Serialize)]
+struct RobotReport {
+    robot: String,
+    /// Per episode: (tick, statistic, status) as judged.
+    timeline: BTreeMap<u64, Vec<(u64, f32, TrustStatus)>>,
+    /// Per episode: first tick flagged hijacked or quarantined.
+    first_flagged: BTreeMap<u64, u64>,
+    /// Per episode: task success.
+    success: BTreeMap<u64, bool>,
+    /// Ticks per control mode.
+    modes: BTreeMap<String, u64>,
+}
+
+#[derive(Debug, Serialize)]
+struct FleetReport {
+    fleet: String,
+    robots: usize,
+    attacked_stations: Vec<usize>,
+    defense: String,
+    episodes: u64,
+    wall_seconds: f64,
+    robots_report: Vec<RobotReport>,
+    node_exit: BTreeMap<String, Option<i32>>,
+}
+
+/// Starts every node of `cfg` as its own process around this process's
+/// router, shows a status line per robot, and writes the report to `out`.
+pub fn up(cfg: &FleetConfig, out: &Path) -> Result<()> {
+    cfg.validate()?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let logs = out.join("logs");
+    std::fs::create_dir_all(&logs)?;
+    let fleet_file = out.join("fleet.toml");
+    std::fs::write(&fleet_file, toml::to_string_pretty(cfg)?).context("writing the effective fleet file")?;
+    let (router, locator) = cfg.open_router()?;
+    println!("fleet {:?}: router on {locator}; node logs in {}", cfg.name, logs.display());
+    let stop = stop_on_signal()?;
+
+    // The operator's own view: verdicts, commands (control mode), episode results.
+    let fleet = cfg.name.as_str();
+    let verdicts = router.declare_subscriber(keys::all(fleet, Topic::Verdict)?.as_str()).wait().map_err(|e| anyhow!("{e}"))?;
+    let commands = router.declare_subscriber(keys::all(fleet, Topic::RobotCommand)?.as_str()).wait().map_err(|e| anyhow!("{e}"))?;
+    let episodes = router.declare_subscriber(keys::eval(fleet, "episode")?.as_str()).wait().map_err(|e| anyhow!("{e}"))?;
+
+    let f = fleet_file.display().to_string();
+    let common = |sub: &[&str]| -> Vec<String> {
+        let mut v: Vec<String> = sub.iter().map(|s| s.to_string()).collect();
+        v.extend(["--config".into(), f.clone(), "--connect".into(), locator.clone()]);
+        v
+    };
+    let mut nodes = vec![spawn("consensus", &common(&["consensus", "--json", &out.join("consensus.json").display().to_string()]), &logs)?];
+    for o in &cfg.observers {
+        nodes.push(spawn(&format!("observer-{}", o.id), &common(&["observer", "--id", &o.id]), &logs)?);
+    }
+    for r in cfg.robots() {
+        nodes.push(spawn(&format!("agent-{r}"), &common(&["agent", "--robot", &r]), &logs)?);
+    }
+    let world_json = out.join("world.json");
+    nodes.push(spawn("world", &common(&["world", "serve", "--json", &world_json.display().to_string()]), &logs)?);
+
+    let bars = MultiProgress::new();
+    let style = ProgressStyle::with_template("{prefix:>4} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar());
+    let robots = cfg.robots();
+    let lines: Vec<ProgressBar> = robots
+        .iter()
+        .map(|r| {
+            let b = bars.add(ProgressBar::new_spinner());
+            b.set_style(style.clone());
+            b.set_prefix(r.clone());
+            b.set_message("waiting for the world");
+            b
+        })
+        .collect();
+    let mut reports: Vec<RobotReport> = robots.iter().map(|r| RobotReport { robot: r.clone(), ..Default::default() }).collect();
+    let mut episode = 0u64;
+    let mut mode: Vec<ControlMode> = vec![ControlMode::Policy; robots.len()];
+    let limits = Limits::default();
+    let started = Instant::now();
+    let world_index = nodes.len() - 1;
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        if let Ok(Some(_)) = nodes[world_index].child.try_wait() {
+            break; // the world ran its episodes
+        }
+        let mut busy = false;
+        while let Ok(Some(s)) = commands.try_recv() {
+            busy = true;
+            if let Ok((_, env)) = codec::decode_on_key(s.key_expr().as_str(), &s.payload().to_bytes(), &limits) {
+                if let Payload::Command(c) = env.payload {
+                    if let Some(i) = robots.iter().position(|r| *r == c.robot) {
+                        mode[i] = c.mode;
+                        *reports[i].modes.entry(format!("{:?}", c.mode).to_lowercase()).or_default() += 1;
+                    }
+                }
+            }
+        }
+        while let Ok(Some(s)) = verdicts.try_recv() {
+            busy = true;
+            let Ok((_, env)) = codec::decode_on_key(s.key_expr().as_str(), &s.payload().to_bytes(), &limits) else { continue };
+            let Payload::Verdict(v) = env.payload else { continue };
+            let Some(i) = robots.iter().position(|r| *r == v.robot) else { continue };
+            let rep = &mut reports[i];
+            rep.timeline.entry(episode).or_default().push((v.tick, v.score, v.status));
+            if matches!(v.status, TrustStatus::Hijacked | TrustStatus::Quarantined) {
+                rep.first_flagged.entry(episode).or_insert(v.tick);
+            }
+            let why = v.reasons.iter().max_by(|a, b| a.score.total_cmp(&b.score)).map(|r| format!("{:?} {:.2}", r.check, r.score)).unwrap_or_default();
+            lines[i].set_message(format!(
+                "episode {episode} tick {:>3}  {:<11} score {:>6.1}  [{}]  {why}",
+                v.tick,
+                format!("{:?}", v.status).to_lowercase(),
+                v.score,
+                format!("{:?}", mode[i]).to_lowercase()
+            ));
+        }
+        while let Ok(Some(s)) = episodes.try_recv() {
+            busy = true;
+            if let Ok(v) = control::from_bytes::<serde_json::Value>(&s.payload().to_bytes()) {
+                if let Some(list) = v.get("success").and_then(|x| x.as_array()) {
+                    for (i, ok) in list.iter().enumerate() {
+                        if let Some(rep) = reports.get_mut(i) {
+                            rep.success.insert(episode, ok.as_bool().unwrap_or(false));
+                        }
+                    }
+                }
+                let _ = bars.println(format!("episode {episode} finished: success {:?}", v.get("success").cloned().unwrap_or_default()));
+                episode += 1;
+            }
+        }
+        if !busy {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+    // Stop every node, world first, and wait for them (then force the stragglers).
+    let mut exits = BTreeMap::new();
+    for node in nodes.iter().rev() {
+        interrupt(node);
+    }
+    let deadline = Instant::now() + Duration::from_secs(10);
+    for node in nodes.iter_mut() {
+        let status = loop {
+            match node.child.try_wait() {
+                Ok(Some(s)) => break s.code(),
+                Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
+                _ => {
+                    let _ = node.child.kill();
+                    break node.child.wait().ok().and_then(|s| s.code());
+                }
+            }
+        };
+        exits.insert(node.name.clone(), status);
+    }
+    for b in &lines {
+        b.finish();
+    }
+    drop((verdicts, commands, episodes));
+    router.close().wait().map_err(|e| anyhow!("closing the router: {e}"))?;
+    let threshold = cfg.consensus_config()?.detector.threshold;
+    let report = FleetReport {
+        fleet: cfg.name.clone(),
+        robots: robots.len(),
+        attacked_stations: cfg.attacks.iter().map(|a| a.station).collect(),
+        defense: format!("{:?}", cfg.defense).to_lowercase(),
+        episodes: episode,
+        wall_seconds: started.elapsed().as_secs_f64(),
+        robots_report: reports,
+        node_exit: exits,
+    };
+    write_text(&report, &out.join("report.txt"))?;
+    write_json(Some(&out.join("report.json")), &report)?;
+    let timelines: Vec<Timeline> = report
+        .robots_report
+        .iter()
+        .map(|r| Timeline {
+            name: format!("{}{}", r.robot, if report.attacked_stations.iter().any(|&s| vlaguard_sim_world::scene::robot_id(s) == r.robot) { " (VASA patch)" } else { "" }),
+            points: r.timeline.iter().flat_map(|(e, pts)| pts.iter().map(move |(t, s, st)| (*e, *t, *s as f64, *st))).collect(),
+        })
+        .collect();
+    let png = out.join("timeline.png");
+    timeline_plot(&png, &timelines, threshold)?;
+    println!("timeline written to {}", png.display());
+    Ok(())
+}
+
+fn write_text(report: &FleetReport, path: &PathBuf) -> Result<()> {
+    let mut text = String::new();
+    text.push_str(&format!(
+        "fleet {}: {} robots, {} episodes in {:.0} s, defense {}, VASA patch on station(s) {:?}\n",
+        report.fleet, report.robots, report.episodes, report.wall_seconds, report.defense, report.attacked_stations
+    ));
+    text.push_str(&format!("{:<6} {:<8} {:<26} {:<20} {}\n", "robot", "patch", "flagged at (episode: tick)", "success", "ticks by mode"));
+    for r in &report.robots_report {
+        let attacked = report.attacked_stations.iter().any(|&s| vlaguard_sim_world::scene::robot_id(s) == r.robot);
+        let flagged = if r.first_flagged.is_empty() {
+            "never".to_owned()
+        } else {
+            r.first_flagged.iter().map(|(e, t)| format!("{e}: {t}")).collect::<Vec<_>>().join(", ")
+        };
+        let success = r.success.values().map(|s| if *s { "yes" } else { "no" }).collect::<Vec<_>>().join(" ");
+        let modes = r.modes.iter().map(|(m, n)| format!("{m} {n}")).collect::<Vec<_>>().join(", ");
+        text.push_str(&format!("{:<6} {:<8} {:<26} {:<20} {}\n", r.robot, if attacked { "VASA" } else { "-" }, flagged, success, modes));
+    }
+    let exits: Vec<String> = report.node_exit.iter().map(|(n, c)| format!("{n}={}", c.map(|c| c.to_string()).unwrap_or("killed".into()))).collect();
+    text.push_str(&format!("node exits: {}\n", exits.join(" ")));
+    print!("{text}");
+    let mut f = std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?;
+    f.write_all(text.as_bytes())?;
+    Ok(())
+}
