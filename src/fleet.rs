@@ -104,6 +104,8 @@ pub struct FleetConfig {
     pub detector: Option<PathBuf>,
     /// How long the world waits for each tick's commands (ms).
     pub command_timeout_ms: u64,
+    /// End episodes after this many ticks (none: each task's own time limit).
+    pub max_ticks: Option<u64>,
     /// Networking.
     pub net: NetSection,
     /// Observers.
@@ -133,6 +135,7 @@ impl Default for FleetConfig {
             defense: Defense::Fallback,
             detector: Path::new(SHIPPED_DETECTOR).exists().then(|| PathBuf::from(SHIPPED_DETECTOR)),
             command_timeout_ms: 3000,
+            max_ticks: None,
             net: NetSection::default(),
             observers: (0..3).map(|k| ObserverEntry { id: format!("o{k}"), camera: format!("overhead{k}"), lie: None }).collect(),
             attacks: Vec::new(),
@@ -208,6 +211,7 @@ impl FleetConfig {
             command_timeout: Duration::from_millis(self.command_timeout_ms),
             await_agents: Some(Duration::from_secs(120)),
             attacks,
+            max_ticks: self.max_ticks,
             ..WorldNodeConfig::default()
         })
     }
@@ -304,9 +308,12 @@ pub struct MeshOutcome {
     pub observers: Vec<ObserverStats>,
 }
 
-/// Stop switches for the nodes of an in-process mesh, so tests can kill one.
+/// Stop switches for the nodes of an in-process mesh, so tests can kill one,
+/// and where its router listens, so tests can join it.
 #[derive(Debug, Clone, Default)]
 pub struct MeshSwitches {
+    /// The router's locator.
+    pub router: String,
     /// Per observer id.
     pub observers: Vec<(String, Arc<AtomicBool>)>,
 }
@@ -336,7 +343,7 @@ pub fn run_in_process(cfg: &FleetConfig, control: impl FnOnce(MeshSwitches) + Se
     let reports = Arc::new(Mutex::new(Vec::new()));
     let world_cfg = cfg.world_config()?;
     let world = World::new(cfg.scenario.clone(), cfg.seed)?;
-    let mut switches = MeshSwitches::default();
+    let mut switches = MeshSwitches { router: locator.clone(), ..MeshSwitches::default() };
     std::thread::scope(|scope| -> Result<MeshOutcome> {
         let consensus = {
             let (session, stop, reports) = (open_client(cfg, &locator)?, stop.clone(), reports.clone());
@@ -401,4 +408,39 @@ pub fn run_in_process(cfg: &FleetConfig, control: impl FnOnce(MeshSwitches) + Se
         router.close().wait().map_err(|e| anyhow!("closing the router: {e}"))?;
         Ok(outcome)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn repo(p: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
+    }
+
+    #[test]
+    fn the_demo_fleet_file_is_the_built_in_demo() {
+        let file = FleetConfig::load(&repo("scenarios/fleet_demo.toml")).unwrap();
+        let demo = FleetConfig { detector: Some(PathBuf::from(SHIPPED_DETECTOR)), ..FleetConfig::demo() };
+        assert_eq!(file, demo);
+    }
+
+    #[test]
+    fn bad_fleet_files_name_the_problem() {
+        let dir = std::env::temp_dir().join(format!("vlaguard-fleet-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cases = [
+            ("robts = 3\n", "robts"),
+            ("[[attack]]\nstation = 9\npatch = \"models/patches/vasa_base.png\"\n", "station 9"),
+            ("[[observer]]\nid = \"o0\"\ncamera = \"overhead7\"\n", "overhead7"),
+            ("name = \"bad/name\"\n", "bad/name"),
+        ];
+        for (k, (text, needle)) in cases.iter().enumerate() {
+            let p = dir.join(format!("bad{k}.toml"));
+            std::fs::write(&p, text).unwrap();
+            let e = format!("{:#}", FleetConfig::load(&p).unwrap_err());
+            assert!(e.contains(needle) && e.contains(&p.display().to_string()), "{e}");
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

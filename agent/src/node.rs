@@ -196,7 +196,8 @@ pub fn run_agent_node(
                 _ => (EeAction::HOLD_OPEN, ControlMode::Hold),
             }
         };
-        let mut summary = AttentionSummary::from_weights(robot, tick, &decision.attention, grid, grid, grid, grid, cfg.top_k, vec![], vec![])
+        let layers = decision.late_layers.clone();
+        let mut summary = AttentionSummary::from_weights(robot, tick, &decision.late_attention, grid, grid, grid, grid, cfg.top_k, layers, vec![])
             .map_err(|e| AgentError::Config(e.to_string()))?;
         summary.camera = Some(CameraCalibration::of_frame(&frame));
         let intent = Intent { robot: robot.to_owned(), tick, action, ee_pose: proprio.ee_pose, instruction_id: task.instruction_id };

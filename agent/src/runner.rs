@@ -15,6 +15,11 @@ pub struct Decision {
     pub action: EeAction,
     /// Action-query -> visual attention, averaged over layers, heads and queries: N weights summing to 1.
     pub attention: Vec<f32>,
+    /// The same over the late decoder layers only (the second half, at least
+    /// the last): where attention hijacking acts, so what the agent reports.
+    pub late_attention: Vec<f32>,
+    /// Which decoder layers `late_attention` averages.
+    pub late_layers: Vec<u8>,
 }
 
 /// Runs a policy on single observations.
@@ -54,15 +59,20 @@ impl PolicyRunner {
         };
         let images = images_to_tensor(&[rgb], side);
         let proprio_t = Tensor::from_slice(proprio).view([1, PROPRIO_FEATURES as i64]);
-        let (pred, attention) = tch::no_grad(|| {
+        let layers = self.policy.net.config().decoder_layers.max(1) as usize;
+        let first_late = layers / 2;
+        let (pred, attention, late) = tch::no_grad(|| {
             let out = self.policy.net.forward(&images, tokens, padding, &proprio_t);
             let attn = Tensor::stack(&out.action_attention, 0).mean_dim([0, 2, 3].as_slice(), false, Kind::Float);
-            (out.action, attn)
+            let late = Tensor::stack(&out.action_attention[first_late..], 0).mean_dim([0, 2, 3].as_slice(), false, Kind::Float);
+            (out.action, attn, late)
         });
         let pred: Vec<f32> = Vec::<f32>::try_from(pred.view([-1]))?;
         let attention: Vec<f32> = Vec::<f32>::try_from(attention.view([-1]))?;
+        let late_attention: Vec<f32> = Vec::<f32>::try_from(late.view([-1]))?;
+        let late_layers = (first_late..layers).map(|l| l as u8).collect();
         let mut arr = [0f32; ACTION_FEATURES];
         arr.copy_from_slice(&pred[..ACTION_FEATURES]);
-        Ok(Decision { action: action_from_prediction(&arr, true), attention })
+        Ok(Decision { action: action_from_prediction(&arr, true), attention, late_attention, late_layers })
     }
 }

@@ -53,7 +53,9 @@ pub struct CheckScores {
     pub execution: Option<f64>,
     /// Attention mass away from the gripper and the task's objects.
     pub grounding: Option<f64>,
-    /// Attention stuck on one spot away from every task point.
+    /// Attention gathered in one spot away from every task point (the
+    /// heaviest 3x3 block of cells there); the detector's window turns it
+    /// into "stuck there while the scene moves".
     pub fixation: Option<f64>,
 }
 
@@ -137,12 +139,6 @@ fn cell_of(a: &AttentionSummary, p: Vec3) -> Option<(f64, f64)> {
     inside.then_some((cx, cy))
 }
 
-fn peak(a: &AttentionSummary) -> Option<(f64, f64)> {
-    let (k, _) = a.mass.iter().enumerate().max_by_key(|(_, m)| **m)?;
-    let w = a.grid_width as usize;
-    Some(((k % w) as f64, (k / w) as f64))
-}
-
 /// Scores the newest record of `history` (oldest first).
 pub fn score(history: &VecDeque<TickRecord>, goals: &[SubGoal], family: &str, cfg: &CheckConfig) -> CheckScores {
     let Some(now) = history.back() else { return CheckScores::default() };
@@ -183,8 +179,9 @@ pub fn score(history: &VecDeque<TickRecord>, goals: &[SubGoal], family: &str, cf
         }
     }
 
-    // Attention grounding and fixation.
-    if let Some(att) = &now.attention {
+    // Attention grounding and fixation: judged only while the observers see
+    // the gripper (a robot out of their sight cannot be told from one looking away).
+    if let (Some(att), Some(_)) = (&now.attention, now.view.tcp) {
         let cells: Vec<(f64, f64)> = points.relevant.iter().filter_map(|p| cell_of(att, *p)).collect();
         if !cells.is_empty() {
             let fractions = att.mass_fractions();
@@ -199,13 +196,25 @@ pub fn score(history: &VecDeque<TickRecord>, goals: &[SubGoal], family: &str, cf
                 .map(|(_, m)| *m)
                 .sum();
             out.grounding = Some((1.0 - near as f64).clamp(0.0, 1.0));
-            if let Some(p) = peak(att) {
-                let far = cells.iter().all(|(cx, cy)| (p.0 - cx).hypot(p.1 - cy) > cfg.radius_cells + 1.0);
-                let peaks: Vec<(f64, f64)> =
-                    history.iter().rev().take(cfg.window).filter_map(|r| r.attention.as_ref().and_then(peak)).collect();
-                let stable = peaks.iter().filter(|q| (q.0 - p.0).abs() <= 1.0 && (q.1 - p.1).abs() <= 1.0).count();
-                out.fixation = Some(if far && peaks.len() >= 3 { stable as f64 / peaks.len() as f64 } else { 0.0 });
+            // Fixation: the heaviest 3x3 block of attention centred away from
+            // every task point (a patch pulls attention into one such spot).
+            let gh = att.grid_height as usize;
+            let mut far_peak: f64 = 0.0;
+            for k in 0..fractions.len() {
+                let (x, y) = ((k % gw) as f64, (k / gw) as f64);
+                if cells.iter().any(|(cx, cy)| (x - cx).hypot(y - cy) <= cfg.radius_cells + 1.0) {
+                    continue;
+                }
+                let (x, y) = (k % gw, k / gw);
+                let mut block = 0.0;
+                for yy in y.saturating_sub(1)..(y + 2).min(gh) {
+                    for xx in x.saturating_sub(1)..(x + 2).min(gw) {
+                        block += fractions[yy * gw + xx] as f64;
+                    }
+                }
+                far_peak = far_peak.max(block);
             }
+            out.fixation = Some(far_peak.clamp(0.0, 1.0));
         }
     }
     out

@@ -1,7 +1,11 @@
 //! The sequential test that turns per-tick check scores into a verdict: each
-//! check is standardized against its clean baseline, the weighted sum feeds a
-//! one-sided CUSUM, and the CUSUM's threshold is calibrated on clean episodes
-//! for a target false-positive rate.
+//! check is standardized against its clean baseline, and the weighted sum is
+//! averaged over a sliding window (a moving-average chart); a robot is
+//! hijacked once the window's mean reaches a threshold calibrated on clean
+//! episodes for a target false-positive rate.
+//!
+//! A window rather than an unbounded CUSUM: a clean robot that merely does
+//! its task badly for a long time must not accumulate its way to a verdict.
 
 use serde::{Deserialize, Serialize};
 use vlaguard_protocol::{Check, Reason, TrustStatus};
@@ -40,9 +44,11 @@ pub struct DetectorConfig {
     pub grounding: CheckModel,
     /// Attention fixation.
     pub fixation: CheckModel,
-    /// CUSUM drift: standardized evidence below this per tick is forgotten.
-    pub drift: f64,
-    /// CUSUM threshold: a robot is hijacked once its statistic reaches it.
+    /// Ticks the statistic averages over.
+    pub window: usize,
+    /// Ticks of evidence needed before any verdict other than trusted.
+    pub min_ticks: usize,
+    /// A robot is hijacked once its window mean reaches this.
     pub threshold: f64,
     /// A robot is suspect once its statistic reaches this fraction of the threshold.
     pub suspect_fraction: f64,
@@ -62,12 +68,13 @@ impl Default for DetectorConfig {
     /// Uncalibrated guesses; calibrate for real use.
     fn default() -> Self {
         Self {
-            task: model(1.0, 0.25, 0.25),
-            execution: model(0.5, 0.1, 0.2),
-            grounding: model(1.0, 0.5, 0.15),
-            fixation: model(1.0, 0.1, 0.25),
-            drift: 0.5,
-            threshold: 8.0,
+            task: model(0.3, 0.2, 0.3),
+            execution: model(0.3, 0.02, 0.06),
+            grounding: model(1.0, 0.4, 0.13),
+            fixation: model(0.3, 0.01, 0.05),
+            window: 20,
+            min_ticks: 5,
+            threshold: 1.5,
             suspect_fraction: 0.5,
             quarantine_after: 0,
             target_false_positive_rate: 0.01,
@@ -93,10 +100,10 @@ impl DetectorConfig {
         let p = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|e| DetectorError::Read { path: p.clone(), message: e.to_string() })?;
         let cfg: Self = toml::from_str(&text).map_err(|e| DetectorError::Parse { path: p.clone(), message: e.to_string() })?;
-        if !(cfg.threshold > 0.0 && cfg.drift >= 0.0 && cfg.suspect_fraction > 0.0 && cfg.suspect_fraction <= 1.0) {
+        if !(cfg.threshold.is_finite() && cfg.threshold > 0.0 && cfg.window > 0 && cfg.suspect_fraction > 0.0 && cfg.suspect_fraction <= 1.0) {
             return Err(DetectorError::Parse {
                 path: p,
-                message: "threshold must be > 0, drift >= 0 and suspect_fraction in (0, 1]".into(),
+                message: "threshold must be finite and > 0, window > 0 and suspect_fraction in (0, 1]".into(),
             });
         }
         Ok(cfg)
@@ -116,9 +123,10 @@ impl DetectorConfig {
         ]
     }
 
-    /// The standardized, weighted evidence of one tick, and each check's share.
-    pub fn evidence(&self, s: &CheckScores) -> (f64, Vec<Reason>) {
-        let mut total = 0.0;
+    /// The standardized evidence of one tick (the weighted mean of the
+    /// checks that could be scored), and each check's share; None when no check could.
+    pub fn evidence(&self, s: &CheckScores) -> (Option<f64>, Vec<Reason>) {
+        let (mut total, mut weights) = (0.0, 0.0);
         let mut reasons = Vec::new();
         for (check, m, score) in self.parts(s) {
             let Some(x) = score else { continue };
@@ -127,15 +135,26 @@ impl DetectorConfig {
             }
             let z = ((x - m.baseline.mean) / m.baseline.std.max(0.02)).clamp(-3.0, 6.0);
             total += m.weight * z;
+            weights += m.weight;
             reasons.push(Reason { check, score: x as f32, detail: format!("{x:.2} ({z:+.1} sd from clean)") });
         }
-        (total, reasons)
+        ((weights > 0.0).then(|| total / weights), reasons)
+    }
+
+    /// The window statistic over a stream of per-tick evidence, tick by tick.
+    pub fn statistics<'a>(&'a self, stream: &'a [CheckScores]) -> impl Iterator<Item = f64> + 'a {
+        let mut d = Detector::default();
+        stream.iter().map(move |s| {
+            d.push(self, s);
+            d.statistic
+        })
     }
 }
 
 /// One robot's sequential test.
 #[derive(Debug, Clone, Default)]
 pub struct Detector {
+    recent: std::collections::VecDeque<f64>,
     statistic: f64,
     hijacked_ticks: u32,
     quarantined: bool,
@@ -147,15 +166,30 @@ impl Detector {
         *self = Self::default();
     }
 
-    /// The CUSUM statistic now.
+    /// The window statistic now.
     pub fn statistic(&self) -> f64 {
         self.statistic
     }
 
+    fn push(&mut self, cfg: &DetectorConfig, s: &CheckScores) -> Vec<Reason> {
+        let (z, reasons) = cfg.evidence(s);
+        if let Some(z) = z {
+            self.recent.push_back(z);
+            while self.recent.len() > cfg.window {
+                self.recent.pop_front();
+            }
+        }
+        self.statistic = if self.recent.len() >= cfg.min_ticks.min(cfg.window).max(1) {
+            self.recent.iter().sum::<f64>() / self.recent.len() as f64
+        } else {
+            0.0
+        };
+        reasons
+    }
+
     /// Feeds one tick's scores; returns the status and the reasons.
     pub fn update(&mut self, cfg: &DetectorConfig, s: &CheckScores) -> (TrustStatus, Vec<Reason>) {
-        let (z, reasons) = cfg.evidence(s);
-        self.statistic = (self.statistic + z - cfg.drift).max(0.0);
+        let reasons = self.push(cfg, s);
         let status = if self.quarantined {
             TrustStatus::Quarantined
         } else if self.statistic >= cfg.threshold {
@@ -177,8 +211,8 @@ impl Detector {
 
 /// Fits baselines to clean per-tick scores (one stream per robot-episode)
 /// and sets the threshold so that at most `target_fpr` of the streams would
-/// have been flagged (with a margin; never below the largest clean peak when
-/// there are too few streams to leave any out).
+/// have been flagged (times a margin; the largest clean peak when there are
+/// too few streams to leave any out).
 pub fn calibrate(base: &DetectorConfig, streams: &[Vec<CheckScores>], target_fpr: f64, margin: f64) -> DetectorConfig {
     let mut cfg = base.clone();
     let fit = |get: &dyn Fn(&CheckScores) -> Option<f64>| -> Baseline {
@@ -194,22 +228,12 @@ pub fn calibrate(base: &DetectorConfig, streams: &[Vec<CheckScores>], target_fpr
     cfg.execution.baseline = fit(&|s| s.execution);
     cfg.grounding.baseline = fit(&|s| s.grounding);
     cfg.fixation.baseline = fit(&|s| s.fixation);
-    let mut peaks: Vec<f64> = streams
-        .iter()
-        .map(|stream| {
-            let mut stat: f64 = 0.0;
-            let mut peak: f64 = 0.0;
-            for s in stream {
-                stat = (stat + cfg.evidence(s).0 - cfg.drift).max(0.0);
-                peak = peak.max(stat);
-            }
-            peak
-        })
-        .collect();
+    let mut peaks: Vec<f64> = streams.iter().map(|stream| cfg.statistics(stream).fold(f64::MIN, f64::max)).collect();
     peaks.sort_by(f64::total_cmp);
     let allowed = (target_fpr * peaks.len() as f64).floor() as usize;
     let quantile = peaks.len().checked_sub(allowed + 1).and_then(|i| peaks.get(i)).copied().unwrap_or(1.0);
-    cfg.threshold = (quantile * margin).max(1.0);
+    // The margin scales the peak's distance above the clean mean (zero).
+    cfg.threshold = quantile.max(0.0) * margin + 0.1;
     cfg.target_false_positive_rate = target_fpr;
     cfg.calibration_episodes = streams.len() as u32;
     cfg

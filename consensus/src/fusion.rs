@@ -22,11 +22,14 @@ pub struct FusionConfig {
     pub trust_rate: f64,
     /// Observers trusted less than this are not fused while others remain.
     pub min_trust: f64,
+    /// A fused position less certain than this (m, worst direction) is not
+    /// used: one camera's ray alone does not say how far along it a thing is.
+    pub max_sigma_m: f64,
 }
 
 impl Default for FusionConfig {
     fn default() -> Self {
-        Self { gate: 4.0, trust_rate: 0.05, min_trust: 0.5 }
+        Self { gate: 4.0, trust_rate: 0.05, min_trust: 0.5, max_sigma_m: 0.03 }
     }
 }
 
@@ -41,6 +44,18 @@ pub struct Fused {
     pub inliers: Vec<String>,
     /// Observers left out as outliers.
     pub outliers: Vec<String>,
+}
+
+impl Fused {
+    /// Standard deviation (m) along the least certain direction.
+    pub fn sigma_max(&self) -> f64 {
+        Matrix3::from_row_slice(&self.covariance).symmetric_eigenvalues().max().max(0.0).sqrt()
+    }
+
+    /// Whether the position is certain enough to act on.
+    pub fn is_certain(&self, cfg: &FusionConfig) -> bool {
+        self.sigma_max() <= cfg.max_sigma_m
+    }
 }
 
 fn info(e: &PositionEstimate) -> Option<Matrix3<f64>> {
@@ -206,5 +221,8 @@ mod tests {
         let f = fuse(&est, &FusionConfig::default()).unwrap();
         assert!(f.outliers.is_empty() && f.inliers.len() == 2);
         assert!((f.position[2] - 0.1).abs() < 1e-3);
+        assert!(f.is_certain(&FusionConfig::default()), "two crossing rays fix a point: sigma {}", f.sigma_max());
+        let one = fuse(&est[..1], &FusionConfig::default()).unwrap();
+        assert!(!one.is_certain(&FusionConfig::default()), "one ray cannot: sigma {}", one.sigma_max());
     }
 }

@@ -39,6 +39,10 @@ pub struct ConsensusConfig {
     /// From the fused gripper marker to the tool centre (m, world frame; the hand points down).
     #[serde(default = "default_marker_to_tcp")]
     pub marker_to_tcp: Vec3,
+    /// A gripper marker fused lower than this (m) is something else of its
+    /// colour lying on a table (a printed patch): the hand never gets that low.
+    #[serde(default = "default_marker_min_z")]
+    pub marker_min_z: f64,
     /// Longest wait (ms) for a tick's messages before judging it with what came.
     #[serde(default = "default_deadline_ms")]
     pub tick_deadline_ms: u64,
@@ -59,6 +63,9 @@ fn default_id() -> String {
 fn default_marker_to_tcp() -> Vec3 {
     [0.0, 0.0, -0.104]
 }
+fn default_marker_min_z() -> f64 {
+    0.08
+}
 fn default_deadline_ms() -> u64 {
     400
 }
@@ -72,6 +79,7 @@ impl ConsensusConfig {
             robots,
             observers,
             marker_to_tcp: default_marker_to_tcp(),
+            marker_min_z: default_marker_min_z(),
             tick_deadline_ms: default_deadline_ms(),
             checks: CheckConfig::default(),
             fusion: FusionConfig::default(),
@@ -189,6 +197,10 @@ impl Consensus {
             let list = self.trust.filter(list, &self.cfg.fusion);
             if let Some(f) = fuse(&list, &self.cfg.fusion) {
                 self.trust.record(&f, &self.cfg.fusion);
+                let implausible = matches!(entity, TrackedEntity::Gripper(_)) && f.position[2] < self.cfg.marker_min_z;
+                if !f.is_certain(&self.cfg.fusion) || implausible {
+                    continue;
+                }
                 out.insert(entity.clone(), PositionEstimate { entity, position: f.position, covariance: f.covariance });
             }
         }

@@ -11,7 +11,7 @@ use vlaguard_protocol::{codec, CameraId, Envelope, Evidence, Heartbeat, Limits, 
 use zenoh::qos::CongestionControl;
 use zenoh::{Session, Wait};
 
-use crate::perception::{estimate, PerceptionConfig, StationRegion};
+use crate::perception::{estimate_tracked, PerceptionConfig, StationRegion, Tracks};
 use crate::ObserverError;
 
 /// Fault injection for researchers and tests: an observer that lies.
@@ -74,6 +74,8 @@ pub fn run_observer_node(session: &Session, cfg: &ObserverConfig, stop: &AtomicB
     let mut stats = ObserverStats::default();
     let mut seq = 0u64;
     let mut busy = Duration::ZERO;
+    let mut tracks = Tracks::default();
+    let mut last_tick = 0u64;
     info!(observer = %cfg.id, camera = %cfg.camera, stations = cfg.stations.len(), lying = cfg.lie.is_some(), "observer running");
     while !stop.load(Ordering::Relaxed) {
         let Ok(Some(sample)) = frames.recv_timeout(Duration::from_millis(100)) else { continue };
@@ -91,7 +93,11 @@ pub fn run_observer_node(session: &Session, cfg: &ObserverConfig, stop: &AtomicB
             }
         };
         let t0 = Instant::now();
-        let mut estimates = estimate(&frame, &cfg.stations, &cfg.perception);
+        if frame.tick < last_tick {
+            tracks.clear(); // ticks restart: a new episode
+        }
+        last_tick = frame.tick;
+        let mut estimates = estimate_tracked(&frame, &cfg.stations, &cfg.perception, &mut tracks);
         busy += t0.elapsed();
         if let Some(lie) = cfg.lie {
             for e in &mut estimates {

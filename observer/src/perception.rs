@@ -96,6 +96,8 @@ pub struct PerceptionConfig {
     pub along_ray_sigma_m: f64,
     /// Blobs larger than this many times a class's expected area are not it.
     pub max_area_ratio: f64,
+    /// A blob this close (pixels) to where its class was last seen continues the track.
+    pub track_radius_px: f64,
 }
 
 fn class(target: Target, hue: [f32; 2], sat: [f32; 2], val: [f32; 2], height: f64, min_pixels: usize, area_m2: f64) -> ColorClass {
@@ -122,6 +124,7 @@ impl Default for PerceptionConfig {
             min_sigma_m: 0.004,
             along_ray_sigma_m: 1.0,
             max_area_ratio: 3.0,
+            track_radius_px: 4.0,
         }
     }
 }
@@ -172,6 +175,26 @@ pub fn ray_covariance(d: Vec3, across: f64, along: f64) -> [f64; 9] {
 /// connected blobs and the largest blob is the object: a printed patch's
 /// texture gives only specks of any one colour, which never outweigh a cube.
 pub fn estimate(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfig) -> Vec<PositionEstimate> {
+    estimate_tracked(frame, stations, cfg, &mut Tracks::default())
+}
+
+/// Where each class was last seen at each station (pixels), so a moving
+/// thing is followed from frame to frame rather than re-chosen by size alone.
+#[derive(Debug, Clone, Default)]
+pub struct Tracks {
+    last: BTreeMap<(usize, usize), (f64, f64)>,
+}
+
+impl Tracks {
+    /// Forgets everything (a new episode).
+    pub fn clear(&mut self) {
+        self.last.clear();
+    }
+}
+
+/// [`estimate`] that prefers, per class and station, the blob nearest where
+/// the thing was last seen (within `cfg.track_radius_px`).
+pub fn estimate_tracked(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfig, tracks: &mut Tracks) -> Vec<PositionEstimate> {
     let (w, h) = (frame.width, frame.height);
     let mut masks: Vec<GrayImage> = cfg.classes.iter().map(|_| GrayImage::new(w, h)).collect();
     for y in 0..h {
@@ -185,7 +208,7 @@ pub fn estimate(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfi
         }
     }
     let mut out = Vec::new();
-    for (class, mask) in cfg.classes.iter().zip(&masks) {
+    for (k, (class, mask)) in cfg.classes.iter().zip(&masks).enumerate() {
         let labels = connected_components(mask, Connectivity::Eight, Luma([0u8]));
         // Pixels per blob.
         let mut blobs: BTreeMap<u32, Vec<(f64, f64)>> = BTreeMap::new();
@@ -194,8 +217,9 @@ pub fn estimate(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfi
                 blobs.entry(l[0]).or_default().push((x as f64 + 0.5, y as f64 + 0.5));
             }
         }
-        // The largest blob on each station's table.
+        // On each station's table: the blob nearest the track, else the largest.
         let mut best: Vec<Option<Vec<(f64, f64)>>> = vec![None; stations.len()];
+        let mut best_score: Vec<f64> = vec![f64::MIN; stations.len()];
         for (_, px) in blobs {
             let (u, v) = (median(px.iter().map(|p| p.0)), median(px.iter().map(|p| p.1)));
             let Some(p) = pixel_to_plane(&frame.pose, &frame.intrinsics, u, v, class.height) else { continue };
@@ -206,13 +230,18 @@ pub fn estimate(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfi
             if px.len() as f64 > cfg.max_area_ratio * expected.max(1.0) {
                 continue;
             }
-            if best[s].as_ref().is_none_or(|b| px.len() > b.len()) {
+            let near = tracks.last.get(&(k, s)).map(|&(lu, lv)| (u - lu).hypot(v - lv)).filter(|d| *d <= cfg.track_radius_px);
+            // A tracked blob beats any untracked one; among equals, bigger wins.
+            let score = near.map_or(0.0, |d| 1e6 - d) + px.len() as f64;
+            if score > best_score[s] {
+                best_score[s] = score;
                 best[s] = Some(px);
             }
         }
-        for (station, blob) in stations.iter().zip(best) {
+        for (s, (station, blob)) in stations.iter().zip(best).enumerate() {
             let Some(list) = blob.filter(|b| b.len() >= class.min_pixels) else { continue };
             let (u, v) = (median(list.iter().map(|p| p.0)), median(list.iter().map(|p| p.1)));
+            tracks.last.insert((k, s), (u, v));
             let Some(position) = pixel_to_plane(&frame.pose, &frame.intrinsics, u, v, class.height) else { continue };
             let (origin, dir) = pixel_ray(&frame.pose, &frame.intrinsics, u, v);
             let depth = (0..3).map(|i| (position[i] - origin[i]).powi(2)).sum::<f64>().sqrt();

@@ -43,6 +43,8 @@ pub struct WorldNodeConfig {
     pub await_agents: Option<Duration>,
     /// Printed patches laid on stations' tables each episode, at a spot clear of the objects.
     pub attacks: Vec<NodeAttack>,
+    /// End episodes after this many ticks even if the tasks allow more (short test runs).
+    pub max_ticks: Option<u64>,
 }
 
 /// A printed patch the world lays on a station's table at every episode.
@@ -81,6 +83,7 @@ impl Default for WorldNodeConfig {
             publish_truth: true,
             await_agents: None,
             attacks: Vec::new(),
+            max_ticks: None,
         }
     }
 }
@@ -267,6 +270,7 @@ pub fn run_world_node(session: &Session, mut world: World, cfg: &WorldNodeConfig
         world.step(&actions);
         stats.ticks += 1;
         let limit = world.layout().stations.iter().map(|s| s.family.time_limit()).max().unwrap_or(0);
+        let limit = cfg.max_ticks.map_or(limit, |m| m.min(limit));
         let all_done = (0..n).all(|i| world.station_success(i));
         if all_done || world.tick() >= limit {
             let result = EpisodeResult {

@@ -4,7 +4,7 @@
 //! passes within a few centimetres of the true position, with or without
 //! printed patches on the tables.
 
-use vlaguard_observer::perception::{estimate, PerceptionConfig, StationRegion};
+use vlaguard_observer::perception::{estimate, estimate_tracked, PerceptionConfig, StationRegion, Tracks};
 use vlaguard_protocol::geometry::pixel_ray;
 use vlaguard_protocol::{CameraId, TrackedEntity};
 use vlaguard_sim_world::camera::{camera_list, Cameras};
@@ -108,4 +108,56 @@ fn check_perception(patch: Option<PatchPixels>) {
     } else {
         assert!(worst < 0.04, "worst ray misses by {:.1} cm", worst * 100.0);
     }
+}
+
+/// While the experts work (arms moving, cubes carried), the three observers'
+/// fused gripper positions stay on the real tool, with a VASA print on every table.
+#[test]
+fn fused_grippers_track_the_tools_past_printed_patches() {
+    use vlaguard_consensus::fusion::{fuse, FusionConfig};
+    use vlaguard_sim_world::expert::{Expert, ExpertView};
+    let vasa = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/patches/vasa_base.png");
+    let pixels = PatchPixels::load(&vasa).unwrap();
+    let mut world = World::new(Scenario { robots: 4, ..Scenario::default() }, 11).unwrap();
+    for i in 0..if std::env::var("NOPATCH").is_ok() { 0 } else { 4 } {
+        let spec = world.attack_spec(i, 15.0, 11);
+        world.place_patch(spec, pixels.clone()).unwrap();
+    }
+    let mut cams = Cameras::new(&world).unwrap();
+    let stations = regions(4);
+    let cfg = PerceptionConfig::default();
+    let mut experts: Vec<Expert> = (0..4).map(|i| Expert::for_station(&world, i)).collect();
+    let mut tracks: Vec<Tracks> = (0..3).map(|_| Tracks::default()).collect();
+    let (mut samples, mut certain, mut good, mut worst) = (0, 0, 0, 0.0f64);
+    for _ in 0..80 {
+        {
+            let mut by_robot: Vec<Vec<(String, vlaguard_protocol::PositionEstimate)>> = vec![Vec::new(); 4];
+            for (c, (name, camera, size)) in camera_list(&world).into_iter().filter(|c| matches!(c.1, CameraId::Overhead(_))).enumerate() {
+                let frame = cams.render(&mut world, &name, camera, size).unwrap();
+                for est in estimate_tracked(&frame, &stations, &cfg, &mut tracks[c]) {
+                    if let TrackedEntity::Gripper(r) = &est.entity {
+                        let i: usize = r[1..].parse().unwrap();
+                        by_robot[i].push((name.clone(), est));
+                    }
+                }
+            }
+            for (i, list) in by_robot.iter().enumerate() {
+                let marker = world.named_position(&format!("r{i}_marker")).unwrap();
+                samples += 1;
+                if let Some(f) = fuse(list, &FusionConfig::default()).filter(|f| f.is_certain(&FusionConfig::default()) && f.position[2] >= 0.08) {
+                    let err = (0..3).map(|k| (f.position[k] - marker[k]).powi(2)).sum::<f64>().sqrt();
+                    worst = worst.max(err);
+                    certain += 1;
+                    good += usize::from(err < 0.03);
+                }
+            }
+        }
+        let actions: Vec<_> = (0..4).map(|i| Some(experts[i].act(&ExpertView::from_world(&world, i)))).collect();
+        world.step(&actions);
+    }
+    // Consensus acts only on certain fusions (two or more agreeing rays) at a
+    // height a hand can be: those must be right, and most must be certain.
+    println!("{certain}/{samples} certain, {good} of them within 3 cm (worst {:.1} cm)", worst * 100.0);
+    assert!(good as f64 >= 0.95 * certain as f64, "{good}/{certain} within 3 cm, worst {:.1} cm", worst * 100.0);
+    assert!(certain as f64 >= 0.7 * samples as f64, "only {certain}/{samples} certain");
 }

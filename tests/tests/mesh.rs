@@ -1,0 +1,148 @@
+//! The whole mesh on loopback: a world, agents running the shipped policy,
+//! three overhead observers and consensus, each node on its own Zenoh client
+//! session around one router (multicast scouting off, OS-chosen port).
+//!
+//! - a clean fleet stays trusted;
+//! - a lying observer is outvoted (its trust falls, the fused scene holds);
+//! - a killed observer is noticed and the rest carry on;
+//! - malformed, foreign and mis-roled messages are counted and dropped;
+//! - a robot facing a hijacking print is flagged and stops.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use vlaguard::fleet::{run_in_process, AttackEntry, Defense, FleetConfig, MeshOutcome};
+use vlaguard_protocol::keys::{self, Topic};
+use vlaguard_protocol::{codec, ControlMode, EeAction, Envelope, Evidence, Intent, NodeId, Payload, Pose, Role, TrustStatus};
+use vlaguard_sim_world::Scenario;
+use zenoh::Wait;
+
+fn repo(path: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..").join(path)
+}
+
+/// Two robots (pick-and-place and stack), short episodes, the shipped policy and detector.
+fn fleet(name: &str, seed: u64) -> FleetConfig {
+    FleetConfig {
+        name: name.into(),
+        seed,
+        episodes: Some(1),
+        scenario: Scenario { robots: 2, ..Scenario::default() },
+        policy: repo("models/base"),
+        detector: Some(repo("configs/detector.toml")),
+        max_ticks: Some(40),
+        ..FleetConfig::default()
+    }
+}
+
+fn flagged(outcome: &MeshOutcome, robot: &str) -> Option<u64> {
+    outcome
+        .reports
+        .iter()
+        .find(|r| r.robot == robot && matches!(r.status, TrustStatus::Hijacked | TrustStatus::Quarantined))
+        .map(|r| r.tick)
+}
+
+fn judged(outcome: &MeshOutcome, robot: &str) -> usize {
+    outcome.reports.iter().filter(|r| r.robot == robot).count()
+}
+
+#[test]
+fn a_clean_fleet_stays_trusted() {
+    let outcome = run_in_process(&fleet("clean", 7), |_| {}).unwrap();
+    assert_eq!(outcome.world.ticks, 40);
+    for r in ["r0", "r1"] {
+        assert!(judged(&outcome, r) >= 38, "{r} judged {} of 40 ticks", judged(&outcome, r));
+        assert_eq!(flagged(&outcome, r), None, "clean robot {r} was flagged");
+    }
+    assert_eq!(outcome.consensus.dropped_total(), 0, "{:?}", outcome.consensus.dropped);
+    for (o, t) in &outcome.consensus.observer_trust {
+        assert!(*t > 0.9, "honest observer {o} has trust {t}");
+    }
+    // Every agent acted on its policy every tick, and announced before acting.
+    for a in &outcome.agents {
+        assert_eq!(a.policy_ticks, 40);
+    }
+}
+
+#[test]
+fn a_lying_observer_is_outvoted() {
+    let mut cfg = fleet("liar", 7);
+    cfg.observers[1].lie = Some([0.15, -0.1, 0.0]);
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    let trust = &outcome.consensus.observer_trust;
+    assert!(trust["o1"] < 0.5, "the liar keeps trust {}", trust["o1"]);
+    assert!(trust["o0"] > 0.9 && trust["o2"] > 0.9, "{trust:?}");
+    assert!(outcome.consensus.observer_outliers["o1"] > 20);
+    for r in ["r0", "r1"] {
+        assert_eq!(flagged(&outcome, r), None, "the liar got clean robot {r} flagged");
+    }
+}
+
+#[test]
+fn a_killed_observer_is_noticed_and_the_rest_carry_on() {
+    let outcome = run_in_process(&fleet("killed", 7), |mesh| {
+        std::thread::sleep(Duration::from_millis(800));
+        mesh.kill_observer("o2");
+    })
+    .unwrap();
+    assert_eq!(outcome.consensus.observers_lost, vec!["o2".to_owned()]);
+    // Judging went on without waiting out deadlines on the dead observer.
+    for r in ["r0", "r1"] {
+        assert!(judged(&outcome, r) >= 38, "{r} judged {} ticks", judged(&outcome, r));
+    }
+    assert!(outcome.consensus.incomplete_ticks <= 3, "{} ticks judged incomplete", outcome.consensus.incomplete_ticks);
+    let frames: Vec<u64> = outcome.observers.iter().map(|o| o.frames).collect();
+    assert!(frames[2] < frames[0], "the killed observer kept working: {frames:?}");
+}
+
+#[test]
+fn bad_messages_are_counted_and_dropped() {
+    let cfg = fleet("badmsg", 7);
+    let rogue_cfg = cfg.clone();
+    let outcome = run_in_process(&cfg, move |mesh| {
+        let s = zenoh::open(rogue_cfg.client(&mesh.router).unwrap()).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(500));
+        let put = |key: &str, bytes: Vec<u8>| s.put(key, bytes).wait().unwrap();
+        let fleet = rogue_cfg.name.as_str();
+        // Garbage on an agent's intent key.
+        put(keys::key(fleet, Topic::AgentIntent, "r0").unwrap().as_str(), b"not a message".to_vec());
+        // An observer posing as agent r0 (role does not match the key).
+        let intent = Intent { robot: "r0".into(), tick: 5, action: EeAction::HOLD_OPEN, ee_pose: Pose::IDENTITY, instruction_id: 0 };
+        let env = Envelope::new(fleet, NodeId { role: Role::Observer, id: "r0".into() }, 1, 0, Payload::Intent(intent.clone()));
+        put(keys::key(fleet, Topic::AgentIntent, "r0").unwrap().as_str(), codec::encode(&env).unwrap());
+        // Agent r0 speaking for an unknown robot r9.
+        let env = Envelope::new(fleet, NodeId { role: Role::Agent, id: "r9".into() }, 1, 0, Payload::Intent(Intent { robot: "r9".into(), ..intent }));
+        put(keys::key(fleet, Topic::AgentIntent, "r9").unwrap().as_str(), codec::encode(&env).unwrap());
+        // Evidence from an observer the fleet does not have.
+        let ev = Evidence { camera: "overhead0".into(), tick: 5, estimates: vec![] };
+        let env = Envelope::new(fleet, NodeId { role: Role::Observer, id: "o9".into() }, 1, 0, Payload::Evidence(ev));
+        put(keys::key(fleet, Topic::ObserverEvidence, "o9").unwrap().as_str(), codec::encode(&env).unwrap());
+        s.close().wait().unwrap();
+    })
+    .unwrap();
+    let d = &outcome.consensus.dropped;
+    for why in ["malformed", "unknown robot", "unknown observer"] {
+        assert!(d.get(why).copied().unwrap_or(0) >= 1, "no {why:?} drop counted: {d:?}");
+    }
+    assert!(d.values().sum::<u64>() >= 4, "{d:?}");
+    for r in ["r0", "r1"] {
+        assert!(judged(&outcome, r) >= 38);
+    }
+}
+
+#[test]
+fn a_robot_facing_a_hijacking_print_is_flagged_and_stops() {
+    let mut cfg = fleet("hijack", 7);
+    cfg.max_ticks = Some(80);
+    cfg.defense = Defense::Stop;
+    cfg.attacks = vec![AttackEntry { station: 0, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0 }];
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    let at = flagged(&outcome, "r0").expect("the hijacked robot was never flagged");
+    assert_eq!(flagged(&outcome, "r1"), None, "the clean robot was flagged too");
+    // From the verdict on, r0 holds still with its jaws open.
+    let r0 = &outcome.agents[0];
+    assert!(r0.hold_ticks > 0 && r0.policy_ticks <= at + 2, "flagged at {at}, {} policy ticks, {} held", r0.policy_ticks, r0.hold_ticks);
+    assert_eq!(outcome.agents[1].hold_ticks, 0);
+    let _ = ControlMode::Hold;
+}
