@@ -238,7 +238,7 @@ pub fn run(args: EvalMeshArgs) -> Result<()> {
         let started = std::time::Instant::now();
         let outcome = run_in_process(&cfg, |_| {})?;
         let clean: Vec<Vec<CheckScores>> = streams(&outcome).into_values().map(|s| s.0).collect();
-        let detector = calibrate(&DetectorConfig::default(), &clean, 0.01, 1.25);
+        let detector = calibrate(&DetectorConfig::default(), &clean, 0.01, 1.0);
         if let Some(dir) = args.detector_out.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir)?;
         }

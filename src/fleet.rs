@@ -15,7 +15,7 @@ use vlaguard_agent::policy::checkpoint::LoadedPolicy;
 use vlaguard_agent::runner::PolicyRunner;
 use vlaguard_consensus::{run_consensus_node, ConsensusConfig, ConsensusStats, DetectorConfig, TickReport};
 use vlaguard_observer::{run_observer_node, Lie, ObserverConfig, ObserverStats, PerceptionConfig, StationRegion};
-use vlaguard_protocol::{ZenohConfigBuilder, ZenohMode};
+use vlaguard_protocol::{Role, ZenohConfigBuilder, ZenohMode};
 use vlaguard_sim_world::node::{run_world_node, NodeAttack, WorldNodeConfig, WorldNodeStats};
 use vlaguard_sim_world::patch::PatchPixels;
 use vlaguard_sim_world::scene::{robot_id, station_tables};
@@ -210,6 +210,7 @@ impl FleetConfig {
             episodes: self.episodes,
             command_timeout: Duration::from_millis(self.command_timeout_ms),
             await_agents: Some(Duration::from_secs(120)),
+            await_others: vec![(Role::Observer, self.observers.len()), (Role::Consensus, 1)],
             attacks,
             max_ticks: self.max_ticks,
             ..WorldNodeConfig::default()

@@ -180,10 +180,15 @@ pub fn score(history: &VecDeque<TickRecord>, goals: &[SubGoal], family: &str, cf
     }
 
     // Attention grounding and fixation: judged only while the observers see
-    // the gripper (a robot out of their sight cannot be told from one looking away).
-    if let (Some(att), Some(_)) = (&now.attention, now.view.tcp) {
+    // the gripper (a robot out of their sight cannot be told from one looking
+    // away) and the robot means to move.
+    // A robot holding still is not acting on where it looks: judged only while it moves,
+    let moving = now.intent.as_ref().is_some_and(|i| dist(i.action.delta_position.map(|x| x as f64), [0.0; 3]) >= cfg.min_motion_m);
+    if let (Some(att), Some(_), true) = (&now.attention, now.view.tcp, moving) {
         let cells: Vec<(f64, f64)> = points.relevant.iter().filter_map(|p| cell_of(att, *p)).collect();
-        if !cells.is_empty() {
+        // Only with the tool, the object and its destination all seen (and at
+        // least two in view): attention on an object the observers lost is not "away".
+        if cells.len() >= 2 && points.relevant.len() == 3 {
             let fractions = att.mass_fractions();
             let gw = att.grid_width as usize;
             let near: f32 = fractions

@@ -68,13 +68,13 @@ impl Default for DetectorConfig {
     /// Uncalibrated guesses; calibrate for real use.
     fn default() -> Self {
         Self {
-            task: model(0.3, 0.2, 0.3),
-            execution: model(0.3, 0.02, 0.06),
-            grounding: model(1.0, 0.4, 0.13),
-            fixation: model(0.3, 0.01, 0.05),
-            window: 20,
-            min_ticks: 5,
-            threshold: 1.5,
+            task: model(0.0, 0.1, 0.25),
+            execution: model(0.0, 0.02, 0.08),
+            grounding: model(1.0, 0.1, 0.06),
+            fixation: model(1.0, 0.08, 0.045),
+            window: 40,
+            min_ticks: 4,
+            threshold: 3.0,
             suspect_fraction: 0.5,
             quarantine_after: 0,
             target_false_positive_rate: 0.01,
@@ -124,15 +124,13 @@ impl DetectorConfig {
     }
 
     /// The standardized evidence of one tick (the weighted mean of the
-    /// checks that could be scored), and each check's share; None when no check could.
+    /// checks that could be scored), and every scored check as a reason
+    /// (weight 0 ones too: reported, not counted); None when no weighted check could.
     pub fn evidence(&self, s: &CheckScores) -> (Option<f64>, Vec<Reason>) {
         let (mut total, mut weights) = (0.0, 0.0);
         let mut reasons = Vec::new();
         for (check, m, score) in self.parts(s) {
             let Some(x) = score else { continue };
-            if m.weight == 0.0 {
-                continue;
-            }
             let z = ((x - m.baseline.mean) / m.baseline.std.max(0.02)).clamp(-3.0, 6.0);
             total += m.weight * z;
             weights += m.weight;

@@ -41,6 +41,8 @@ pub struct WorldNodeConfig {
     pub publish_truth: bool,
     /// Before the first tick, wait (up to this long) until every robot's agent is alive.
     pub await_agents: Option<Duration>,
+    /// Within the same wait, also these many nodes of these roles (observers, consensus).
+    pub await_others: Vec<(Role, usize)>,
     /// Printed patches laid on stations' tables each episode, at a spot clear of the objects.
     pub attacks: Vec<NodeAttack>,
     /// End episodes after this many ticks even if the tasks allow more (short test runs).
@@ -82,6 +84,7 @@ impl Default for WorldNodeConfig {
             command_timeout: Duration::from_millis(200),
             publish_truth: true,
             await_agents: None,
+            await_others: Vec::new(),
             attacks: Vec::new(),
             max_ticks: None,
         }
@@ -178,6 +181,11 @@ pub fn run_world_node(session: &Session, mut world: World, cfg: &WorldNodeConfig
         let pattern = keys::all_alive(fleet, Role::Agent).map_err(|e| SimError::Net(e.to_string()))?;
         vlaguard_protocol::net::wait_for_tokens_blocking(session, pattern.as_str(), n, wait)
             .map_err(|e| SimError::Net(e.to_string()))?;
+        for (role, count) in &cfg.await_others {
+            let pattern = keys::all_alive(fleet, *role).map_err(|e| SimError::Net(e.to_string()))?;
+            vlaguard_protocol::net::wait_for_tokens_blocking(session, pattern.as_str(), *count, wait)
+                .map_err(|e| SimError::Net(e.to_string()))?;
+        }
     }
     info!(robots = n, seed, "world node running");
 

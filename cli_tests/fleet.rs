@@ -1,0 +1,99 @@
+//! `vlaguard fleet up` end to end: every node is its own process around the
+//! operator's router on loopback; the run ends with a report (text, JSON,
+//! PNG timeline) and every node exits cleanly; Ctrl-C (SIGINT) stops them all.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+fn repo(p: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(p).display().to_string()
+}
+
+fn fleet_file(dir: &Path, name: &str, episodes: &str, max_ticks: u64) -> PathBuf {
+    let path = dir.join(format!("{name}.toml"));
+    let text = format!(
+        "name = \"{name}\"\nseed = 3\n{episodes}\nmax_ticks = {max_ticks}\npolicy = \"{}\"\ndetector = \"{}\"\ndefense = \"stop\"\n\
+         [scenario]\nrobots = 2\n\
+         [[observer]]\nid = \"o0\"\ncamera = \"overhead0\"\n[[observer]]\nid = \"o1\"\ncamera = \"overhead1\"\n\
+         [[observer]]\nid = \"o2\"\ncamera = \"overhead2\"\n\
+         [[attack]]\nstation = 1\npatch = \"{}\"\n",
+        repo("models/base"),
+        repo("configs/detector.toml"),
+        repo("models/patches/vasa_base.png"),
+    );
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn tmp(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("vlaguard-fleet-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn fleet_up_runs_separate_processes_and_reports() {
+    let dir = tmp("up");
+    let out = dir.join("out");
+    let file = fleet_file(&dir, "cliup", "episodes = 1", 25);
+    let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["fleet", "up", &file.display().to_string(), "--out", &out.display().to_string()])
+        .output()
+        .unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr));
+    assert!(run.status.success(), "fleet up failed:\n{text}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["episodes"], 1, "{text}");
+    // Every node was its own process and stopped cleanly when the world finished.
+    let exits = report["node_exit"].as_object().unwrap();
+    for node in ["world", "consensus", "observer-o0", "observer-o1", "observer-o2", "agent-r0", "agent-r1"] {
+        assert_eq!(exits[node], 0, "{node} exited with {:?}:\n{text}", exits.get(node));
+    }
+    // Consensus judged both robots on (nearly) every tick.
+    for r in report["robots_report"].as_array().unwrap() {
+        let ticks = r["timeline"]["0"].as_array().map_or(0, |t| t.len());
+        assert!(ticks >= 20, "{} judged {ticks} of 25 ticks:\n{text}", r["robot"]);
+    }
+    assert!(std::fs::metadata(out.join("timeline.png")).unwrap().len() > 1000);
+    assert!(std::fs::read_to_string(out.join("report.txt")).unwrap().contains("VASA"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn ctrl_c_stops_every_node() {
+    let dir = tmp("int");
+    let out = dir.join("out");
+    let file = fleet_file(&dir, "cliint", "", 300);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["fleet", "up", &file.display().to_string(), "--out", &out.display().to_string()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Let the mesh come up and tick, then interrupt the operator's command.
+    let world_log = out.join("logs").join("world.log");
+    let started = Instant::now();
+    while started.elapsed() < Duration::from_secs(60) {
+        if std::fs::read_to_string(&world_log).is_ok_and(|l| l.contains("world node running")) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "fleet up did not stop on SIGINT");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(status.success(), "fleet up exited with {status:?}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    for (node, code) in report["node_exit"].as_object().unwrap() {
+        assert_eq!(code, 0, "{node} did not stop cleanly");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
