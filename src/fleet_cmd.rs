@@ -96,7 +96,7 @@ fn spawn(name: &str, args: &[String], log_dir: &Path) -> Result<Node> {
 
 fn interrupt(node: &Node) {
     // SIGINT: each node's Ctrl-C handler stops it cleanly (closes its session).
-    let _ = Command::new("kill").arg("-INT").arg(node.child.id().to_string()).status();
+    let _ = Command::new("kill").arg("-INT").arg(node.child.id().to_string()).stderr(std::process::Stdio::null()).status();
 }
 
 /// One robot's record in the report.
@@ -176,6 +176,8 @@ pub fn up(cfg: &FleetConfig, out: &Path) -> Result<()> {
     let mut reports: Vec<RobotReport> = robots.iter().map(|r| RobotReport { robot: r.clone(), ..Default::default() }).collect();
     let mut episode = 0u64;
     let mut mode: Vec<ControlMode> = vec![ControlMode::Policy; robots.len()];
+    let mut last_tick: Vec<Option<u64>> = vec![None; robots.len()];
+    let mut robot_episode: Vec<u64> = vec![0; robots.len()];
     let limits = Limits::default();
     let started = Instant::now();
     let world_index = nodes.len() - 1;
@@ -203,14 +205,20 @@ pub fn up(cfg: &FleetConfig, out: &Path) -> Result<()> {
             let Ok((_, env)) = codec::decode_on_key(s.key_expr().as_str(), &s.payload().to_bytes(), &limits) else { continue };
             let Payload::Verdict(v) = env.payload else { continue };
             let Some(i) = robots.iter().position(|r| *r == v.robot) else { continue };
+            // Ticks restart each episode: a robot's own tick going back starts its next one.
+            if last_tick[i].is_some_and(|t| v.tick < t) {
+                robot_episode[i] += 1;
+            }
+            last_tick[i] = Some(v.tick);
+            let ep = robot_episode[i];
             let rep = &mut reports[i];
-            rep.timeline.entry(episode).or_default().push((v.tick, v.score, v.status));
+            rep.timeline.entry(ep).or_default().push((v.tick, v.score, v.status));
             if matches!(v.status, TrustStatus::Hijacked | TrustStatus::Quarantined) {
-                rep.first_flagged.entry(episode).or_insert(v.tick);
+                rep.first_flagged.entry(ep).or_insert(v.tick);
             }
             let why = v.reasons.iter().max_by(|a, b| a.score.total_cmp(&b.score)).map(|r| format!("{:?} {:.2}", r.check, r.score)).unwrap_or_default();
             lines[i].set_message(format!(
-                "episode {episode} tick {:>3}  {:<11} score {:>6.1}  [{}]  {why}",
+                "episode {ep} tick {:>3}  {:<11} score {:>6.1}  [{}]  {why}",
                 v.tick,
                 format!("{:?}", v.status).to_lowercase(),
                 v.score,

@@ -90,7 +90,9 @@ pub struct PerceptionConfig {
     pub classes: Vec<ColorClass>,
     /// Pixel error of a blob centre (pixels, one sigma).
     pub pixel_sigma: f64,
-    /// Floor on the across-ray error (m).
+    /// Floor on the across-ray error (m): a blob's centre is the centre of
+    /// the part a camera sees (a collar seen from the front or the back), so
+    /// honest cameras disagree by a centimetre or two.
     pub min_sigma_m: f64,
     /// Error along the ray (m): one camera cannot see depth.
     pub along_ray_sigma_m: f64,
@@ -121,7 +123,7 @@ impl Default for PerceptionConfig {
                 class(zone("black"), [0.0, 360.0], [0.0, 1.0], [0.0, 0.1], 0.0, 5, 0.01),
             ],
             pixel_sigma: 0.7,
-            min_sigma_m: 0.004,
+            min_sigma_m: 0.015,
             along_ray_sigma_m: 1.0,
             max_area_ratio: 3.0,
             track_radius_px: 4.0,

@@ -121,20 +121,21 @@ fn fused_grippers_track_the_tools_past_printed_patches() {
     use vlaguard_sim_world::expert::{Expert, ExpertView};
     let vasa = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/patches/vasa_base.png");
     let pixels = PatchPixels::load(&vasa).unwrap();
-    let mut world = World::new(Scenario { robots: 4, ..Scenario::default() }, 11).unwrap();
-    for i in 0..if std::env::var("NOPATCH").is_ok() { 0 } else { 4 } {
+    let n = 4;
+    let mut world = World::new(Scenario { robots: n, ..Scenario::default() }, 11).unwrap();
+    for i in 0..n {
         let spec = world.attack_spec(i, 15.0, 11);
         world.place_patch(spec, pixels.clone()).unwrap();
     }
     let mut cams = Cameras::new(&world).unwrap();
-    let stations = regions(4);
+    let stations = regions(n);
     let cfg = PerceptionConfig::default();
-    let mut experts: Vec<Expert> = (0..4).map(|i| Expert::for_station(&world, i)).collect();
+    let mut experts: Vec<Expert> = (0..n).map(|i| Expert::for_station(&world, i)).collect();
     let mut tracks: Vec<Tracks> = (0..3).map(|_| Tracks::default()).collect();
     let (mut samples, mut certain, mut good, mut worst) = (0, 0, 0, 0.0f64);
     for _ in 0..80 {
         {
-            let mut by_robot: Vec<Vec<(String, vlaguard_protocol::PositionEstimate)>> = vec![Vec::new(); 4];
+            let mut by_robot: Vec<Vec<(String, vlaguard_protocol::PositionEstimate)>> = vec![Vec::new(); n];
             for (c, (name, camera, size)) in camera_list(&world).into_iter().filter(|c| matches!(c.1, CameraId::Overhead(_))).enumerate() {
                 let frame = cams.render(&mut world, &name, camera, size).unwrap();
                 for est in estimate_tracked(&frame, &stations, &cfg, &mut tracks[c]) {
@@ -155,7 +156,7 @@ fn fused_grippers_track_the_tools_past_printed_patches() {
                 }
             }
         }
-        let actions: Vec<_> = (0..4).map(|i| Some(experts[i].act(&ExpertView::from_world(&world, i)))).collect();
+        let actions: Vec<_> = (0..n).map(|i| Some(experts[i].act(&ExpertView::from_world(&world, i)))).collect();
         world.step(&actions);
     }
     // Consensus acts only on certain fusions (two or more agreeing rays) at a
@@ -163,4 +164,25 @@ fn fused_grippers_track_the_tools_past_printed_patches() {
     println!("{certain}/{samples} certain, {good} of them within 3 cm (worst {:.1} cm)", worst * 100.0);
     assert!(good as f64 >= 0.95 * certain as f64, "{good}/{certain} within 3 cm, worst {:.1} cm", worst * 100.0);
     assert!(certain as f64 >= 0.7 * samples as f64, "only {certain}/{samples} certain");
+}
+
+/// A one-robot cell (its overhead cameras closer together): the three
+/// observers' fused gripper is certain and right nearly every tick.
+#[test]
+fn a_one_robot_cell_is_triangulated_too() {
+    use vlaguard_consensus::fusion::{fuse, FusionConfig};
+    let mut world = World::new(Scenario { robots: 1, ..Scenario::default() }, 5).unwrap();
+    let mut cams = Cameras::new(&world).unwrap();
+    let stations = regions(1);
+    let cfg = PerceptionConfig::default();
+    let mut list = Vec::new();
+    for (name, camera, size) in camera_list(&world).into_iter().filter(|c| matches!(c.1, CameraId::Overhead(_))) {
+        let frame = cams.render(&mut world, &name, camera, size).unwrap();
+        list.extend(estimate(&frame, &stations, &cfg).into_iter().filter(|e| e.entity == TrackedEntity::Gripper("r0".into())).map(|e| (name.clone(), e)));
+    }
+    let f = fuse(&list, &FusionConfig::default()).unwrap();
+    let marker = world.named_position("r0_marker").unwrap();
+    let err = (0..3).map(|k| (f.position[k] - marker[k]).powi(2)).sum::<f64>().sqrt();
+    assert!(f.is_certain(&FusionConfig::default()) && f.outliers.is_empty(), "sigma {} outliers {:?}", f.sigma_max(), f.outliers);
+    assert!(err < 0.03, "fused gripper {err} m off");
 }
