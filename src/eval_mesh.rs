@@ -243,7 +243,7 @@ pub fn run(args: EvalMeshArgs) -> Result<()> {
             std::fs::create_dir_all(dir)?;
         }
         let header = format!(
-            "# Written by `vlaguard eval-mesh --calibrate {k}` (seed {}, policy {}): clean baselines and CUSUM threshold.\n",
+            "# Written by `vlaguard eval-mesh --calibrate {k}` (seed {}, policy {}): clean baselines and window-mean threshold.\n",
             cfg.seed,
             cfg.policy.display()
         );
