@@ -1,5 +1,5 @@
 //! Fallback control: the scripted expert, driven by the observers' fused
-//! scene (from consensus) instead of the robot's own camera.
+//! scene (from consensus) and the robot's own joint state instead of its camera.
 
 use vlaguard_agent::node::Fallback;
 use vlaguard_protocol::{EeAction, Proprio, SceneEstimate, TaskAssignment, TrackedEntity};
@@ -20,7 +20,9 @@ fn yaw_of(q: [f64; 4]) -> f64 {
 impl Fallback for ExpertFallback {
     fn act(&mut self, task: &TaskAssignment, scene: &SceneEstimate, proprio: &Proprio) -> Option<EeAction> {
         let family = TaskFamily::ALL.into_iter().find(|f| f.name() == task.family)?;
-        let tcp = scene.estimates.iter().find(|e| e.entity == TrackedEntity::Gripper(task.robot.clone()))?.position;
+        // The tool from the robot's own encoders (a print fools cameras, not
+        // joints); the objects from the observers (its camera is not trusted).
+        let tcp = proprio.ee_pose.position;
         let objects = scene
             .estimates
             .iter()
