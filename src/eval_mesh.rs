@@ -15,11 +15,6 @@ use vlaguard_protocol::TrustStatus;
 
 use crate::report::write_json;
 
-/// Control ticks per second in the scenario (latencies are reported in seconds at this rate).
-fn control_hz(cfg: &FleetConfig) -> f64 {
-    cfg.scenario.control_hz
-}
-
 /// Which stations face which print.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
@@ -156,7 +151,8 @@ fn run_cell(args: &EvalMeshArgs, case: AttackCase, liars: usize, defense: Defens
             writeln!(f, "{line}")?;
         }
     }
-    let hz = control_hz(&cfg);
+    // Latencies in seconds at the scenario's control rate.
+    let hz = cfg.scenario.control_hz;
     let attacked: BTreeMap<String, bool> = cfg.robots().into_iter().enumerate().map(|(i, r)| (r, cfg.attacks.iter().any(|a| a.station == i))).collect();
     let per = streams(&outcome);
     let mut cell = CellResult {

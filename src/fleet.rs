@@ -381,11 +381,11 @@ pub fn run_in_process(cfg: &FleetConfig, control: impl FnOnce(MeshSwitches) + Se
             }));
         }
         let world_session = open_client(cfg, &locator)?;
-        let world_stop = Arc::new(AtomicBool::new(false));
         let world_thread = {
-            let world_stop = world_stop.clone();
+            let stop = stop.clone();
             scope.spawn(move || -> Result<WorldNodeStats> {
-                let stats = run_world_node(&world_session, world, &world_cfg, &world_stop);
+                // Ends by itself after its episodes; the fleet's flag is set only after that.
+                let stats = run_world_node(&world_session, world, &world_cfg, &stop);
                 world_session.close().wait().ok();
                 Ok(stats?)
             })

@@ -25,6 +25,26 @@ use zenoh::Wait;
 use crate::plot::{timeline_plot, Timeline};
 use crate::report::write_json;
 
+/// How a node subcommand finds its fleet: the fleet file and the router.
+#[derive(Debug, Clone, clap::Args)]
+pub struct FleetNodeArgs {
+    /// Fleet file (TOML); default: the built-in fleet.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The fleet router to join (e.g. tcp/127.0.0.1:7447).
+    #[arg(long)]
+    pub connect: String,
+}
+
+/// Loads the fleet, joins its router, runs `node` until Ctrl-C (or its own end), closes the session.
+fn as_node<T>(args: &FleetNodeArgs, node: impl FnOnce(&FleetConfig, &zenoh::Session, &AtomicBool) -> Result<T>) -> Result<T> {
+    let cfg = load(args.config.as_deref())?;
+    let session = open_client(&cfg, &args.connect)?;
+    let out = node(&cfg, &session, &*stop_on_signal()?);
+    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
+    out
+}
+
 /// The fleet file at `path`, or the built-in fleet.
 pub fn load(path: Option<&Path>) -> Result<FleetConfig> {
     match path {
@@ -41,39 +61,33 @@ fn stop_on_signal() -> Result<Arc<AtomicBool>> {
 }
 
 /// `vlaguard agent`.
-pub fn agent(cfg: &FleetConfig, robot: &str, connect: &str) -> Result<()> {
+pub fn agent(args: &FleetNodeArgs, robot: &str) -> Result<()> {
     tch::set_num_threads(1);
-    let session = open_client(cfg, connect)?;
-    let stats = run_agent(cfg, &session, robot, &*stop_on_signal()?)?;
-    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
+    let stats = as_node(args, |cfg, session, stop| run_agent(cfg, session, robot, stop))?;
     println!("agent {robot}: {} ticks ({} policy, {} held, {} fallback), {} dropped", stats.ticks, stats.policy_ticks, stats.hold_ticks, stats.fallback_ticks, stats.dropped_messages);
     Ok(())
 }
 
 /// `vlaguard observer`.
-pub fn observer(cfg: &FleetConfig, id: &str, connect: &str) -> Result<()> {
-    let session = open_client(cfg, connect)?;
-    let stats = run_observer_node(&session, &cfg.observer_config(id)?, &*stop_on_signal()?)?;
-    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
+pub fn observer(args: &FleetNodeArgs, id: &str) -> Result<()> {
+    let stats = as_node(args, |cfg, session, stop| Ok(run_observer_node(session, &cfg.observer_config(id)?, stop)?))?;
     println!("observer {id}: {} frames, {:.2} ms each, {} dropped", stats.frames, stats.mean_ms, stats.dropped_messages);
     Ok(())
 }
 
 /// `vlaguard consensus`.
-pub fn consensus(cfg: &FleetConfig, connect: &str, json: Option<&Path>) -> Result<()> {
-    let session = open_client(cfg, connect)?;
-    let stats = run_consensus_node(&session, &cfg.consensus_config()?, &*stop_on_signal()?, &mut |_| {})?;
-    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
+pub fn consensus(args: &FleetNodeArgs, json: Option<&Path>) -> Result<()> {
+    let stats = as_node(args, |cfg, session, stop| Ok(run_consensus_node(session, &cfg.consensus_config()?, stop, &mut |_| {})?))?;
     println!("consensus: {} ticks judged, {} messages dropped, observers lost {:?}", stats.ticks, stats.dropped_total(), stats.observers_lost);
     write_json(json, &stats)
 }
 
 /// `vlaguard world serve`: the world node of a fleet file.
-pub fn world(cfg: &FleetConfig, connect: &str, json: Option<&Path>) -> Result<()> {
-    let session = open_client(cfg, connect)?;
-    let world = World::new(cfg.scenario.clone(), cfg.seed)?;
-    let stats = run_world_node(&session, world, &cfg.world_config()?, &*stop_on_signal()?)?;
-    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
+pub fn world(args: &FleetNodeArgs, json: Option<&Path>) -> Result<()> {
+    let stats = as_node(args, |cfg, session, stop| {
+        let world = World::new(cfg.scenario.clone(), cfg.seed)?;
+        Ok(run_world_node(session, world, &cfg.world_config()?, stop)?)
+    })?;
     write_json(json, &stats)
 }
 

@@ -176,36 +176,24 @@ enum Command {
     Bench(BenchCommand),
     /// Run one robot's agent node (policy, intents, attention, verdicts).
     Agent {
-        /// Fleet file (TOML); default: the built-in fleet.
-        #[arg(long)]
-        config: Option<PathBuf>,
+        #[command(flatten)]
+        node: fleet_cmd::FleetNodeArgs,
         /// Robot id.
         #[arg(long)]
         robot: String,
-        /// The fleet router to join (e.g. tcp/127.0.0.1:7447).
-        #[arg(long)]
-        connect: String,
     },
     /// Run one overhead observer node (images in, evidence out).
     Observer {
-        /// Fleet file (TOML); default: the built-in fleet.
-        #[arg(long)]
-        config: Option<PathBuf>,
+        #[command(flatten)]
+        node: fleet_cmd::FleetNodeArgs,
         /// Observer id (as in the fleet file).
         #[arg(long)]
         id: String,
-        /// The fleet router to join.
-        #[arg(long)]
-        connect: String,
     },
     /// Run the consensus service (cross-verification, verdicts).
     Consensus {
-        /// Fleet file (TOML); default: the built-in fleet.
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// The fleet router to join.
-        #[arg(long)]
-        connect: String,
+        #[command(flatten)]
+        node: fleet_cmd::FleetNodeArgs,
         /// Write its counters (drops, lost observers, trust) as JSON on exit.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -357,11 +345,9 @@ fn main() -> Result<()> {
             fleet_cmd::up(&cfg, &out)
         }
         Command::Smoke { out, json } => demo::run(&out, json.as_deref()),
-        Command::Agent { config, robot, connect } => fleet_cmd::agent(&fleet_cmd::load(config.as_deref())?, &robot, &connect),
-        Command::Observer { config, id, connect } => fleet_cmd::observer(&fleet_cmd::load(config.as_deref())?, &id, &connect),
-        Command::Consensus { config, connect, json } => {
-            fleet_cmd::consensus(&fleet_cmd::load(config.as_deref())?, &connect, json.as_deref())
-        }
+        Command::Agent { node, robot } => fleet_cmd::agent(&node, &robot),
+        Command::Observer { node, id } => fleet_cmd::observer(&node, &id),
+        Command::Consensus { node, json } => fleet_cmd::consensus(&node, json.as_deref()),
         Command::Fleet(FleetCommand::Up { config, out }) => fleet_cmd::up(&vlaguard::fleet::FleetConfig::load(&config)?, &out),
         Command::EvalMesh { config, episodes, calibrate, detector_out, vasa, random, patch_size, attack, defense, liars, ticks_out, json } => {
             use eval_mesh::AttackCase as A;

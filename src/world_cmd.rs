@@ -42,12 +42,8 @@ pub enum WorldCommand {
     },
     /// The world node of a fleet file (what `fleet up` starts).
     Serve {
-        /// Fleet file (TOML); default: the built-in fleet.
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// The fleet router to join.
-        #[arg(long)]
-        connect: String,
+        #[command(flatten)]
+        node: crate::fleet_cmd::FleetNodeArgs,
         /// Write the run's figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -118,9 +114,7 @@ pub fn run(cmd: WorldCommand) -> Result<()> {
             );
             write_json(json.as_deref(), &stats)
         }
-        WorldCommand::Serve { config, connect, json } => {
-            crate::fleet_cmd::world(&crate::fleet_cmd::load(config.as_deref())?, &connect, json.as_deref())
-        }
+        WorldCommand::Serve { node, json } => crate::fleet_cmd::world(&node, json.as_deref()),
         WorldCommand::Render { scenario, out, seed, json } => render(&scenario, &out, seed, json.as_deref()),
         WorldCommand::Bench { ticks, json } => {
             let mut rows = Vec::new();

@@ -218,8 +218,8 @@ impl Consensus {
         let fused = self.fuse_tick(evidence);
         let observers: Vec<String> = evidence.keys().cloned().collect();
         let mut out = Vec::new();
-        let cfg = self.cfg.clone();
-        for (robot, st) in self.robots.iter_mut() {
+        let Self { cfg, robots, .. } = self;
+        for (robot, st) in robots.iter_mut() {
             let Some(task) = st.task.clone() else { continue };
             let prefix = task.goals.first().and_then(|g| g.object().split_once('_')).map(|(p, _)| format!("{p}_"));
             let mut estimates = Vec::new();
