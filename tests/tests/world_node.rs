@@ -109,7 +109,10 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
             let reply: ControlReply = control::from_bytes(&reply.result().unwrap().payload().to_bytes()).unwrap();
             match reply {
                 ControlReply::Ok(st) => {
-                    assert_eq!((st.robots, st.seed, st.patches, st.tick), (2, SEED, 0, 6));
+                    assert_eq!((st.robots, st.seed, st.patches), (2, SEED, 0));
+                    // Served at the start of a tick: the next one, or the one after if the
+                    // query lands just after that check (seen once on a loaded machine).
+                    assert!((6..=7).contains(&st.tick), "status at tick {}", st.tick);
                     status_seen = true;
                 }
                 ControlReply::Error(e) => panic!("status refused: {e}"),
