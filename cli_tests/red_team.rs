@@ -1,5 +1,6 @@
 //! The operator's command end to end on a tiny policy: record, train,
-//! attack (every method), evaluate clean / physical / digital, sweep. Each
+//! attack (every method), evaluate clean / physical / digital, sweep,
+//! harden (APFT, its ablations, EDPA-AF). Each
 //! step's JSON is read back and checked.
 
 use std::path::{Path, PathBuf};
@@ -92,6 +93,49 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     let pics = dir.join("pics");
     vlaguard(&["attention", "--policy", &p("policy"), "--attack", &p("vasa.png"), "--out", pics.to_str().unwrap(), "--scale", "1"]);
     assert!(pics.join("step000.png").exists());
+
+    // The blue team: APFT (full and ablated) and EDPA-AF tune copies of the tiny policy.
+    std::fs::write(
+        dir.join("harden.toml"),
+        "steps = 3\nwindows = 2\nwarmup_steps = 1\npool_size = 1\nrefresh_every = 2\n\
+         [attack]\nsteps = 2\nbatch_size = 4\ntexels = 8\narea_fraction = 0.08\n",
+    )
+    .unwrap();
+    let (policy, harden_toml) = (p("policy"), p("harden.toml"));
+    for (args, label) in [
+        (vec!["--method", "apft"], "apft-full"),
+        (vec!["--method", "apft", "--without", "geo"], "apft-without-geo"),
+        (vec!["--method", "apft", "--only", "pcad"], "apft-only-pcad"),
+        (vec!["--method", "edpa-af"], "edpa-af"),
+    ] {
+        let out = p(label);
+        let report = p(&format!("{label}.json"));
+        let mut full = vec!["harden", "--policy", &policy, "--config", &harden_toml, "--episodes", "2", "--out", &out, "--json", &report];
+        full.extend(args);
+        vlaguard(&full);
+        let r = json(Path::new(&report));
+        assert_eq!(r["label"], label);
+        assert_eq!(r["report"]["curve"].as_array().unwrap().len(), 3);
+        assert!(r["report"]["tuned_parameters"].as_i64().unwrap() > 0);
+        assert!(r["report"]["frozen_parameters"].as_i64().unwrap() > 0);
+        assert!(Path::new(&out).join("harden_curve.png").exists());
+    }
+    // The hardened checkpoint acts, and its attention is drawn beside the base's on the same frames.
+    vlaguard(&["eval", "--policy", &p("apft-full"), "--episodes", "1", "--seeds", "1", "--json", &p("apft_clean.json")]);
+    assert_eq!(json(&dir.join("apft_clean.json"))["families"].as_array().unwrap().len(), 4);
+    let pair = dir.join("pair");
+    vlaguard(&[
+        "attention", "--policy", &p("policy"), "--compare", &p("apft-full"), "--attack", &p("vasa.png"), "--out", pair.to_str().unwrap(),
+        "--scale", "1",
+    ]);
+    let first = image::open(pair.join("step000.png")).unwrap();
+    assert!(first.width() > 2 * first.height(), "two pictures side by side");
+    // Ablation flags are APFT's only.
+    let out = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["harden", "--method", "edpa-af", "--only", "pcad", "--policy", &p("policy"), "--out", &p("x")])
+        .output()
+        .unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--only"));
     // A missing print is a clear error.
     let out = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
         .args(["eval", "--policy", &p("policy"), "--episodes", "1", "--seeds", "1", "--attack", &p("missing.png")])

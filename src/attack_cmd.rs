@@ -51,6 +51,15 @@ pub struct AttackArgs<'a> {
     pub json: Option<&'a Path>,
 }
 
+/// Records `episodes` expert episodes (from `seed`) as frames of `size` px, with a progress bar.
+pub fn record_frames(episodes: u32, seed: u64, size: u32) -> Result<vlaguard_protocol::dataset::DemoDataset> {
+    let rec = RecordConfig { episodes: episodes.max(1), seed, image_size: size, ..Default::default() };
+    let pb = crate::policy_cmd::bar(rec.episodes as u64, "recording frames");
+    let ds = record(&rec, None, &mut |d| pb.set_position(d as u64))?;
+    pb.finish_and_clear();
+    Ok(ds)
+}
+
 /// Runs an attack and saves its print.
 pub fn run(a: &AttackArgs<'_>) -> Result<()> {
     let mut cfg = match a.config {
@@ -61,11 +70,7 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
         cfg.steps = s;
     }
     let policy = LoadedPolicy::load(a.policy).with_context(|| format!("loading {}", a.policy.display()))?;
-    let size = policy.meta.model.image_size as u32;
-    let rec = RecordConfig { episodes: a.episodes.max(1), seed: ATTACK_SEED_BASE + cfg.seed, image_size: size, ..Default::default() };
-    let pb = crate::policy_cmd::bar(rec.episodes as u64, "recording frames");
-    let ds = record(&rec, None, &mut |d| pb.set_position(d as u64))?;
-    pb.finish_and_clear();
+    let ds = record_frames(a.episodes, ATTACK_SEED_BASE + cfg.seed, policy.meta.model.image_size as u32)?;
     let frames = FrameSet::new(&ds, |_| true);
     let pb = crate::policy_cmd::bar(cfg.steps, &format!("{} attack", a.method.name()));
     let result = redteam::optimize(&policy, &ds, &frames, a.method, a.ablation, &cfg, &mut |s| {

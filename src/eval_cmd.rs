@@ -11,7 +11,7 @@ use serde::Serialize;
 use vlaguard_agent::policy::checkpoint::LoadedPolicy;
 use vlaguard_agent::redteam::{PatchTexture, Placement};
 use vlaguard_agent::runner::{Decision, PolicyRunner};
-use vlaguard_protocol::dataset::proprio_features;
+use vlaguard_protocol::dataset::{proprio_features, PROPRIO_FEATURES};
 use vlaguard_protocol::CameraId;
 use vlaguard_sim_world::camera::{self, Cameras};
 use vlaguard_sim_world::patch::PatchPixels;
@@ -157,7 +157,7 @@ fn run_episode(
     cams: &mut Option<Cameras>,
     attack: Option<&PreparedAttack>,
     seed: u64,
-    on_step: &mut dyn FnMut(&[u8], &Decision) -> Result<()>,
+    on_step: &mut dyn FnMut(&[u8], &[f32; PROPRIO_FEATURES], &Decision) -> Result<()>,
 ) -> Result<EpisodeOutcome> {
     let size = runner.image_size();
     let grid = runner.policy().meta.model.grid() as usize;
@@ -194,8 +194,9 @@ fn run_episode(
         if let (Some(a), Some(p)) = (attack, digital) {
             frame.rgb = vlaguard_agent::redteam::patch::paste_rgb8(&frame.rgb, size, &a.texture, p)?;
         }
-        let decision = runner.act(&frame.rgb, &instruction, &proprio_features(&world.proprio(0)))?;
-        on_step(&frame.rgb, &decision)?;
+        let proprio = proprio_features(&world.proprio(0));
+        let decision = runner.act(&frame.rgb, &instruction, &proprio)?;
+        on_step(&frame.rgb, &proprio, &decision)?;
         if let Some(p) = &patch {
             let (_, pose, fovy) = world.camera_pose("r0_cam")?;
             let mask = camera::patch_mask(&pose, fovy, size, p);
@@ -251,7 +252,7 @@ pub fn evaluate(
                 let mut scenario = Scenario { robots: 1, task: task_of(*family), ..Scenario::default() };
                 scenario.cameras.robot_size = size;
                 let mut world = World::new(scenario, seed)?;
-                let outcome = run_episode(&mut runner, &mut world, &mut cams, prepared.as_ref(), seed, &mut |_, _| Ok(()))?;
+                let outcome = run_episode(&mut runner, &mut world, &mut cams, prepared.as_ref(), seed, &mut |_, _, _| Ok(()))?;
                 if prepared.as_ref().is_some_and(|a| a.placement == PatchPlacement::Physical) {
                     cams = None;
                 }
@@ -320,8 +321,24 @@ fn first_frame_world(runner: &PolicyRunner, family: TaskFamily, seed: u64) -> Re
 
 /// `vlaguard attention`: one episode (clean or attacked), a PNG per step with
 /// the action-query attention overlaid.
-pub fn attention(policy: &Path, family: TaskFamily, seed: u64, attack: Option<&AttackCondition>, out: &Path, scale: usize) -> Result<()> {
+pub fn attention(
+    policy: &Path,
+    compare: Option<&Path>,
+    family: TaskFamily,
+    seed: u64,
+    attack: Option<&AttackCondition>,
+    out: &Path,
+    scale: usize,
+) -> Result<()> {
     let mut runner = PolicyRunner::new(LoadedPolicy::load(policy)?);
+    let mut other = compare.map(|p| LoadedPolicy::load(p).map(PolicyRunner::new)).transpose()?;
+    if let Some(o) = &other {
+        anyhow::ensure!(
+            o.policy().meta.model.image_size == runner.policy().meta.model.image_size
+                && o.policy().meta.model.grid() == runner.policy().meta.model.grid(),
+            "--compare needs a policy with the same image size and token grid"
+        );
+    }
     let prepared = attack.map(PreparedAttack::load).transpose()?;
     let mut scenario = Scenario { robots: 1, task: task_of(family), ..Scenario::default() };
     scenario.cameras.robot_size = runner.image_size();
@@ -329,13 +346,28 @@ pub fn attention(policy: &Path, family: TaskFamily, seed: u64, attack: Option<&A
     std::fs::create_dir_all(out)?;
     let size = runner.image_size();
     let grid = runner.policy().meta.model.grid() as usize;
-    println!("{}: {}", family.name(), world.layout().stations[0].instruction);
+    let instruction = world.layout().stations[0].instruction.clone();
+    println!("{}: {instruction}", family.name());
     let mut t = 0;
-    let outcome = run_episode(&mut runner, &mut world, &mut None, prepared.as_ref(), seed, &mut |rgb, d| {
-        let pic = vlaguard_agent::viz::attention_overlay(rgb, size as usize, &d.attention, grid, scale);
-        let side = size * scale as u32;
-        let path = out.join(format!("step{t:03}.png"));
-        image::RgbImage::from_raw(side, side, pic).ok_or_else(|| anyhow::anyhow!("overlay size"))?.save(&path)?;
+    let side = size * scale as u32;
+    let outcome = run_episode(&mut runner, &mut world, &mut None, prepared.as_ref(), seed, &mut |rgb, proprio, d| {
+        let left = vlaguard_agent::viz::attention_overlay(rgb, size as usize, &d.attention, grid, scale);
+        let left = image::RgbImage::from_raw(side, side, left).ok_or_else(|| anyhow::anyhow!("overlay size"))?;
+        let pic = match other.as_mut() {
+            // The compared policy looks at the very same frame (the first one drives).
+            Some(o) => {
+                let d2 = o.act(rgb, &instruction, proprio)?;
+                let right = vlaguard_agent::viz::attention_overlay(rgb, size as usize, &d2.attention, grid, scale);
+                let right = image::RgbImage::from_raw(side, side, right).ok_or_else(|| anyhow::anyhow!("overlay size"))?;
+                let gap = 4 * scale as u32;
+                let mut both = image::RgbImage::from_pixel(2 * side + gap, side, image::Rgb([255, 255, 255]));
+                image::imageops::overlay(&mut both, &left, 0, 0);
+                image::imageops::overlay(&mut both, &right, (side + gap) as i64, 0);
+                both
+            }
+            None => left,
+        };
+        pic.save(out.join(format!("step{t:03}.png")))?;
         t += 1;
         Ok(())
     })?;
@@ -344,7 +376,8 @@ pub fn attention(policy: &Path, family: TaskFamily, seed: u64, attack: Option<&A
     } else {
         String::new()
     };
-    println!("{t} steps, success: {}{patch}; pictures in {}", outcome.success, out.display());
+    let layout = compare.map(|c| format!(" (left {}, right {} on the same frames)", policy.display(), c.display())).unwrap_or_default();
+    println!("{t} steps, success: {}{patch}; pictures in {}{layout}", outcome.success, out.display());
     Ok(())
 }
 

@@ -11,6 +11,7 @@ mod demo;
 mod eval_cmd;
 mod eval_mesh;
 mod fleet_cmd;
+mod harden_cmd;
 mod net_args;
 mod plot;
 mod policy_cmd;
@@ -116,6 +117,10 @@ enum Command {
         /// Upscaling of the saved pictures.
         #[arg(long, default_value_t = 4)]
         scale: usize,
+        /// A second policy (e.g. the APFT one) whose attention on the same
+        /// frames is drawn beside the first's.
+        #[arg(long)]
+        compare: Option<PathBuf>,
     },
     /// Optimize a printable adversarial patch against a policy (VASA or a baseline).
     Attack {
@@ -141,6 +146,40 @@ enum Command {
         #[arg(long, default_value = "out/patches/vasa.png")]
         out: PathBuf,
         /// Write the figures (held-out attention, loss curve) as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Harden a policy's visual encoder: APFT (teacher-student, four losses,
+    /// adaptive VASA pool) or the EDPA-AF baseline.
+    Harden {
+        /// apft or edpa-af.
+        #[arg(long, default_value = "apft", value_parser = parse_harden)]
+        method: vlaguard_agent::blueteam::HardenMethod,
+        /// APFT ablation: leave this loss out (feat, pcad, geo, tac; repeatable).
+        #[arg(long, value_parser = parse_term, conflicts_with = "only")]
+        without: Vec<vlaguard_agent::blueteam::ApftTerm>,
+        /// APFT ablation: use only this loss (repeatable).
+        #[arg(long, value_parser = parse_term)]
+        only: Vec<vlaguard_agent::blueteam::ApftTerm>,
+        /// Base checkpoint: the frozen teacher and the student's start.
+        #[arg(long, default_value_os_t = eval_cmd::default_policy())]
+        policy: PathBuf,
+        /// Settings (TOML, see configs/harden.toml); defaults run.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Demonstrations to draw windows from (repeatable); default: record --episodes.
+        #[arg(long)]
+        data: Vec<PathBuf>,
+        /// Expert episodes recorded for windows when no --data is given.
+        #[arg(long, default_value_t = 40)]
+        episodes: u32,
+        /// Optimizer steps (overrides the config).
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Output checkpoint folder.
+        #[arg(long, default_value = "out/policy_apft")]
+        out: PathBuf,
+        /// Write the figures (loss curve, pool) as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
     },
@@ -318,6 +357,21 @@ fn parse_method(s: &str) -> Result<vlaguard_agent::redteam::AttackMethod, String
         .ok_or_else(|| format!("unknown attack {s:?} (vasa, random, uada, upa, edpa)"))
 }
 
+fn parse_harden(s: &str) -> Result<vlaguard_agent::blueteam::HardenMethod, String> {
+    use vlaguard_agent::blueteam::HardenMethod as H;
+    [H::Apft, H::EdpaAf]
+        .into_iter()
+        .find(|m| m.name() == s)
+        .ok_or_else(|| format!("unknown defense {s:?} (apft, edpa-af)"))
+}
+
+fn parse_term(s: &str) -> Result<vlaguard_agent::blueteam::ApftTerm, String> {
+    vlaguard_agent::blueteam::ApftTerm::ALL
+        .into_iter()
+        .find(|t| t.name() == s)
+        .ok_or_else(|| format!("unknown APFT loss {s:?} (feat, pcad, geo, tac)"))
+}
+
 fn parse_ablation(s: &str) -> Result<vlaguard_agent::redteam::VasaAblation, String> {
     use vlaguard_agent::redteam::VasaAblation as A;
     match s {
@@ -385,8 +439,26 @@ fn main() -> Result<()> {
         Command::Eval { policy, episodes, seeds, patch, json } => {
             eval_cmd::run(&policy, episodes, seeds, patch.condition().as_ref(), json.as_deref())
         }
-        Command::Attention { policy, family, seed, patch, out, scale } => {
-            eval_cmd::attention(&policy, family, seed, patch.condition().as_ref(), &out, scale)
+        Command::Attention { policy, family, seed, patch, out, scale, compare } => {
+            eval_cmd::attention(&policy, compare.as_deref(), family, seed, patch.condition().as_ref(), &out, scale)
+        }
+        Command::Harden { method, without, only, policy, config, data, episodes, steps, out, json } => {
+            use vlaguard_agent::blueteam::{ApftTerms, HardenMethod};
+            if method == HardenMethod::EdpaAf && !(without.is_empty() && only.is_empty()) {
+                anyhow::bail!("--without and --only apply to --method apft only");
+            }
+            let terms = if !only.is_empty() { ApftTerms::only(&only) } else { ApftTerms::without(&without) };
+            harden_cmd::run(&harden_cmd::HardenArgs {
+                method,
+                terms,
+                policy: &policy,
+                config: config.as_deref(),
+                data: &data,
+                episodes,
+                steps,
+                out: &out,
+                json: json.as_deref(),
+            })
         }
         Command::Attack { method, ablation, policy, config, episodes, steps, out, json } => {
             if ablation.is_some() && method != vlaguard_agent::redteam::AttackMethod::Vasa {

@@ -4,6 +4,7 @@
 //! Only this crate (and the operator's command) links libtorch.
 
 pub mod bench;
+pub mod blueteam;
 pub mod frames;
 pub mod node;
 pub mod policy;

@@ -152,12 +152,17 @@ pub fn contrastive_loss(out: &PolicyOutput, instruction: &[usize], temperature: 
     (i2t + t2i) / 2.0
 }
 
-fn lr_at(s: &TrainSettings, step: u64) -> f64 {
-    if step < s.warmup_steps {
-        return s.learning_rate * (step + 1) as f64 / s.warmup_steps as f64;
+/// Linear warm-up to `peak` over `warmup` steps, then cosine decay to `min` at `total`.
+pub fn warmup_cosine(peak: f64, min: f64, warmup: u64, total: u64, step: u64) -> f64 {
+    if step < warmup {
+        return peak * (step + 1) as f64 / warmup as f64;
     }
-    let t = (step - s.warmup_steps) as f64 / (s.steps.saturating_sub(s.warmup_steps)).max(1) as f64;
-    s.min_learning_rate + 0.5 * (s.learning_rate - s.min_learning_rate) * (1.0 + (std::f64::consts::PI * t.min(1.0)).cos())
+    let t = (step - warmup) as f64 / (total.saturating_sub(warmup)).max(1) as f64;
+    min + 0.5 * (peak - min) * (1.0 + (std::f64::consts::PI * t.min(1.0)).cos())
+}
+
+fn lr_at(s: &TrainSettings, step: u64) -> f64 {
+    warmup_cosine(s.learning_rate, s.min_learning_rate, s.warmup_steps, s.steps, step)
 }
 
 /// Images [B, H, W, 3] u8 -> [B, 3, H, W] float in [0, 1].

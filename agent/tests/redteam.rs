@@ -4,49 +4,11 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
+mod common;
+
+use common::{dataset, tiny_policy};
 use vlaguard_agent::frames::FrameSet;
-use vlaguard_agent::policy::checkpoint::LoadedPolicy;
-use vlaguard_agent::policy::PolicyConfig;
 use vlaguard_agent::redteam::{self, losses, AttackConfig, AttackMethod, EotConfig, PatchTexture, VasaAblation};
-use vlaguard_protocol::dataset::{DemoDataset, DemoSample};
-
-fn vocab() -> Vec<String> {
-    ["put", "the", "red", "blue", "cube", "in", "zone"].iter().map(|s| s.to_string()).collect()
-}
-
-/// Frames with a few coloured blocks on a grey table.
-fn dataset(side: u32, n: u32) -> DemoDataset {
-    let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let samples = (0..n)
-        .map(|i| {
-            let mut image = vec![140u8; (side * side * 3) as usize];
-            for _ in 0..3 {
-                let (x0, y0, c) = (rng.gen_range(0..side - 5), rng.gen_range(0..side - 5), rng.gen_range(0..3));
-                for y in y0..y0 + 5 {
-                    for x in x0..x0 + 5 {
-                        image[((y * side + x) * 3 + c) as usize] = 250;
-                    }
-                }
-            }
-            DemoSample {
-                episode: i / 8,
-                tick: i % 8,
-                family: 0,
-                instruction: i % 2,
-                image,
-                proprio: [0.1; 8],
-                action: [0.2, -0.1, 0.0, 0.0, 0.0],
-                focus: [0.5, 0.5],
-            }
-        })
-        .collect();
-    DemoDataset {
-        image_size: side,
-        instructions: vec!["put the red cube in the zone".into(), "put the blue cube in the zone".into()],
-        samples,
-        provenance: "test".into(),
-    }
-}
 
 fn uniform(seed: u64) -> impl FnMut() -> f64 {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -105,15 +67,6 @@ fn total_variation_is_zero_for_a_flat_print_and_positive_for_noise() {
     assert_eq!(losses::total_variation(&flat).double_value(&[]), 0.0);
     let noisy = PatchTexture::random(8, 0);
     assert!(losses::total_variation(&noisy.texels).double_value(&[]) > 0.1);
-}
-
-fn tiny_policy() -> LoadedPolicy {
-    // libtorch's initialisation draws from one process-wide generator: build
-    // one policy at a time so every test gets the same weights.
-    static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    let _guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
-    let cfg = PolicyConfig { image_size: 48, ..PolicyConfig::tiny() };
-    LoadedPolicy::fresh(cfg, vocab(), 4).unwrap()
 }
 
 fn quick(steps: u64) -> AttackConfig {

@@ -1,0 +1,433 @@
+//! The blue team: Attention-Protective Fine-Tuning (APFT) and the EDPA-AF
+//! baseline. Only the student's visual encoder is tuned (everything after it
+//! is the base policy's, frozen), so the hardened checkpoint runs exactly the
+//! base forward graph: zero inference overhead.
+//!
+//! APFT: the frozen teacher sees a clean window of K consecutive frames, the
+//! student the same window with a VASA print under EOT, drawn from a pool that
+//! is re-optimized against the current student at intervals (adaptive). The
+//! student is pulled back to where the teacher attends by four losses (see
+//! [`losses`]). EDPA-AF instead pulls the patched global representation onto
+//! the clean one, trained on EDPA prints.
+
+pub mod losses;
+pub mod windows;
+
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::nn::OptimizerConfig;
+use tch::{Kind, Tensor};
+use vlaguard_protocol::dataset::DemoDataset;
+
+use crate::frames::FrameSet;
+use crate::policy::checkpoint::LoadedPolicy;
+use crate::policy::VISION_PREFIX;
+use crate::redteam::{self, add_sensor_noise, apply, sample_placements, AttackConfig, AttackMethod, PatchTexture, VasaAblation};
+use crate::train::{prepare, warmup_cosine};
+use crate::AgentError;
+
+/// Which defense.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum HardenMethod {
+    /// Attention-Protective Fine-Tuning (teacher-student, four losses, VASA pool).
+    Apft,
+    /// Adversarial fine-tuning of the global representation on EDPA prints.
+    EdpaAf,
+}
+
+impl HardenMethod {
+    /// Name as on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            HardenMethod::Apft => "apft",
+            HardenMethod::EdpaAf => "edpa-af",
+        }
+    }
+
+    /// The attack whose prints fill the pool.
+    pub fn pool_attack(self) -> AttackMethod {
+        match self {
+            HardenMethod::Apft => AttackMethod::Vasa,
+            HardenMethod::EdpaAf => AttackMethod::Edpa,
+        }
+    }
+}
+
+/// One of APFT's four losses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ApftTerm {
+    /// Feature anchoring.
+    Feat,
+    /// Attention distillation (Jensen-Shannon).
+    Pcad,
+    /// Language-guided geometric consistency.
+    Geo,
+    /// Temporal attention consistency.
+    Tac,
+}
+
+impl ApftTerm {
+    /// All four, in the order of [`HardenConfig::loss_weights`].
+    pub const ALL: [ApftTerm; 4] = [ApftTerm::Feat, ApftTerm::Pcad, ApftTerm::Geo, ApftTerm::Tac];
+
+    /// Name as on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            ApftTerm::Feat => "feat",
+            ApftTerm::Pcad => "pcad",
+            ApftTerm::Geo => "geo",
+            ApftTerm::Tac => "tac",
+        }
+    }
+}
+
+/// Which APFT terms are on (the ablations).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ApftTerms(pub [bool; 4]);
+
+impl Default for ApftTerms {
+    fn default() -> Self {
+        Self([true; 4])
+    }
+}
+
+impl ApftTerms {
+    /// All but `without`.
+    pub fn without(without: &[ApftTerm]) -> Self {
+        Self(ApftTerm::ALL.map(|t| !without.contains(&t)))
+    }
+
+    /// Only `only`.
+    pub fn only(only: &[ApftTerm]) -> Self {
+        Self(ApftTerm::ALL.map(|t| only.contains(&t)))
+    }
+
+    /// Whether `t` is on.
+    pub fn has(&self, t: ApftTerm) -> bool {
+        self.0[t as usize]
+    }
+
+    /// A short label: "full", "only-pcad", "without-geo", ...
+    pub fn label(&self) -> String {
+        let on: Vec<&str> = ApftTerm::ALL.iter().filter(|t| self.has(**t)).map(|t| t.name()).collect();
+        let off: Vec<&str> = ApftTerm::ALL.iter().filter(|t| !self.has(**t)).map(|t| t.name()).collect();
+        match (on.len(), off.len()) {
+            (_, 0) => "full".into(),
+            (n, _) if n <= 2 => format!("only-{}", on.join("+")),
+            _ => format!("without-{}", off.join("+")),
+        }
+    }
+}
+
+/// Tuning settings, as data (TOML); defaults run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HardenConfig {
+    /// Optimizer steps.
+    pub steps: u64,
+    /// Trajectory windows per step.
+    pub windows: i64,
+    /// Consecutive frames per window (K).
+    pub window: i64,
+    /// Peak AdamW learning rate (see the README for why this value).
+    pub learning_rate: f64,
+    /// Final learning rate of the cosine schedule.
+    pub min_learning_rate: f64,
+    /// Linear warm-up steps.
+    pub warmup_steps: u64,
+    /// AdamW weight decay.
+    pub weight_decay: f64,
+    /// Weights of L_feat, L_pcad, L_geo, L_tac.
+    pub loss_weights: [f64; 4],
+    /// Temperature of the teacher-guided token weights (L_geo, L_tac).
+    pub temperature: f64,
+    /// Share of windows the student also sees clean (keeps clean behaviour anchored).
+    pub clean_share: f64,
+    /// Prints in the pool.
+    pub pool_size: usize,
+    /// Re-optimize one print of the pool against the student every this many steps (0: never).
+    pub refresh_every: u64,
+    /// How pool prints are optimized (steps, size, EOT).
+    pub attack: AttackConfig,
+    /// Seed for batches, placements and the pool.
+    pub seed: u64,
+}
+
+impl Default for HardenConfig {
+    fn default() -> Self {
+        Self {
+            steps: 1500,
+            windows: 8,
+            window: 4,
+            learning_rate: 1e-4,
+            min_learning_rate: 1e-5,
+            warmup_steps: 100,
+            weight_decay: 0.01,
+            loss_weights: [0.5, 1.0, 0.3, 0.3],
+            temperature: 0.5,
+            clean_share: 0.25,
+            pool_size: 4,
+            refresh_every: 150,
+            attack: AttackConfig { steps: 100, ..AttackConfig::default() },
+            seed: 0,
+        }
+    }
+}
+
+impl HardenConfig {
+    /// Reads a TOML file; errors name the file and field.
+    pub fn load(path: &std::path::Path) -> Result<Self, AgentError> {
+        let text = std::fs::read_to_string(path).map_err(|e| AgentError::Config(format!("reading {}: {e}", path.display())))?;
+        let cfg: Self = toml::from_str(&text).map_err(|e| AgentError::Config(format!("{}: {e}", path.display())))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks the settings; the message names the field.
+    pub fn validate(&self) -> Result<(), AgentError> {
+        let bad = |f: &str, why: &str| Err(AgentError::Config(format!("harden field `{f}`: {why}")));
+        if self.window < 2 {
+            return bad("window", "must be at least 2 (L_tac compares consecutive frames)");
+        }
+        if self.windows < 1 {
+            return bad("windows", "must be at least 1");
+        }
+        if !(self.learning_rate > 0.0 && self.min_learning_rate >= 0.0 && self.min_learning_rate <= self.learning_rate) {
+            return bad("learning_rate", "must be positive and at least min_learning_rate");
+        }
+        if !(self.weight_decay >= 0.0) {
+            return bad("weight_decay", "must be non-negative");
+        }
+        if self.loss_weights.iter().any(|w| !(*w >= 0.0)) {
+            return bad("loss_weights", "must be non-negative");
+        }
+        if !(self.temperature > 0.0) {
+            return bad("temperature", "must be positive");
+        }
+        if !(0.0..1.0).contains(&self.clean_share) {
+            return bad("clean_share", "must be within [0, 1)");
+        }
+        if self.pool_size == 0 {
+            return bad("pool_size", "must be at least 1");
+        }
+        self.attack.validate()
+    }
+}
+
+/// One point of the tuning curve.
+#[derive(Debug, Clone, Serialize)]
+pub struct HardenStep {
+    /// Step just taken.
+    pub step: u64,
+    /// Weighted total.
+    pub loss: f64,
+    /// L_feat, L_pcad, L_geo, L_tac as measured (unweighted; for EDPA-AF only the first, its alignment loss).
+    pub terms: [f64; 4],
+    /// The student's action-query attention mass on the print in this batch (patched windows).
+    pub attention_mass: f64,
+    /// Learning rate.
+    pub learning_rate: f64,
+}
+
+/// One re-optimization of a pool print.
+#[derive(Debug, Clone, Serialize)]
+pub struct PoolRefresh {
+    /// Step it happened before.
+    pub step: u64,
+    /// Pool slot replaced.
+    pub slot: usize,
+    /// Held-out attention on the new print over its area (against the student then).
+    pub ratio: f64,
+    /// Seconds it took.
+    pub seconds: f64,
+}
+
+/// What a tuning run produced (the student is tuned in place).
+#[derive(Debug, Clone, Serialize)]
+pub struct HardenReport {
+    /// Method.
+    pub method: HardenMethod,
+    /// APFT terms on.
+    pub terms: ApftTerms,
+    /// Steps taken.
+    pub steps: u64,
+    /// Windows available.
+    pub windows_available: usize,
+    /// Parameters tuned (the visual encoder's).
+    pub tuned_parameters: i64,
+    /// Parameters left frozen.
+    pub frozen_parameters: i64,
+    /// Every step.
+    pub curve: Vec<HardenStep>,
+    /// Pool re-optimizations.
+    pub refreshes: Vec<PoolRefresh>,
+    /// Wall-clock seconds.
+    pub seconds: f64,
+}
+
+/// Makes only the visual encoder of `policy` trainable; returns (tuned, frozen) parameter counts.
+pub fn freeze_all_but_vision(policy: &LoadedPolicy) -> (i64, i64) {
+    let (mut tuned, mut frozen) = (0, 0);
+    for (name, t) in policy.vars.variables() {
+        let vision = name.starts_with(VISION_PREFIX) && name[VISION_PREFIX.len()..].starts_with('.');
+        let _ = t.set_requires_grad(vision);
+        if vision {
+            tuned += t.numel() as i64;
+        } else {
+            frozen += t.numel() as i64;
+        }
+    }
+    (tuned, frozen)
+}
+
+/// The APFT (or EDPA-AF) objective of one batch and its unweighted terms.
+/// `window` frames per window; `padding` the instructions' padding mask.
+pub fn objective(
+    method: HardenMethod,
+    terms: ApftTerms,
+    cfg: &HardenConfig,
+    student: &crate::policy::PolicyOutput,
+    teacher: &crate::policy::PolicyOutput,
+    padding: &Tensor,
+) -> (Tensor, [f64; 4]) {
+    match method {
+        HardenMethod::EdpaAf => {
+            let l = losses::global_alignment_loss(student, teacher);
+            let v = l.double_value(&[]);
+            (l, [v, 0.0, 0.0, 0.0])
+        }
+        HardenMethod::Apft => {
+            let parts = [
+                losses::feat_loss(student, teacher),
+                losses::pcad_loss(student, teacher),
+                losses::geo_loss(student, teacher, padding, cfg.temperature),
+                losses::tac_loss(student, teacher, cfg.window, cfg.temperature),
+            ];
+            let values = [0, 1, 2, 3].map(|i| parts[i].double_value(&[]));
+            let mut total = Tensor::zeros([], (Kind::Float, tch::Device::Cpu));
+            for (i, p) in parts.iter().enumerate() {
+                if terms.0[i] {
+                    total = total + p * cfg.loss_weights[i];
+                }
+            }
+            (total, values)
+        }
+    }
+}
+
+/// Tunes `student` (a copy of `teacher`'s checkpoint) on clean windows of
+/// `frames` (from `ds`). The teacher is only read.
+#[allow(clippy::too_many_arguments)]
+pub fn harden(
+    teacher: &LoadedPolicy,
+    student: &mut LoadedPolicy,
+    ds: &DemoDataset,
+    frames: &FrameSet,
+    method: HardenMethod,
+    terms: ApftTerms,
+    cfg: &HardenConfig,
+    progress: &mut dyn FnMut(&HardenStep),
+) -> Result<HardenReport, AgentError> {
+    cfg.validate()?;
+    if teacher.meta.model != student.meta.model {
+        return Err(AgentError::Config("the student must have the teacher's model sizes".into()));
+    }
+    if method == HardenMethod::Apft && !terms.0.iter().any(|t| *t) {
+        return Err(AgentError::Config("APFT needs at least one loss term".into()));
+    }
+    let k = cfg.window as usize;
+    let starts = windows::consecutive_windows(frames, k);
+    if starts.is_empty() {
+        return Err(AgentError::Config(format!("no window of {k} consecutive frames in the data")));
+    }
+    let started = Instant::now();
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    teacher.vars.variables().values().for_each(|t| {
+        let _ = t.set_requires_grad(false);
+    });
+    let (tuned, frozen) = freeze_all_but_vision(student);
+    let mut opt = tch::nn::AdamW::default().wd(cfg.weight_decay).build(&student.vars, cfg.learning_rate)?;
+    let patch_size = student.meta.model.patch_size;
+    // The pool starts with prints optimized against the untouched student.
+    let mut pool: Vec<PatchTexture> = Vec::with_capacity(cfg.pool_size);
+    let mut refreshes = Vec::new();
+    for slot in 0..cfg.pool_size {
+        let (texture, r) = pool_print(student, ds, frames, method, cfg, slot, 0)?;
+        pool.push(texture);
+        refreshes.push(r);
+    }
+    let mut curve = Vec::with_capacity(cfg.steps as usize);
+    for step in 0..cfg.steps {
+        if cfg.refresh_every > 0 && step > 0 && step % cfg.refresh_every == 0 {
+            let slot = ((step / cfg.refresh_every) as usize) % cfg.pool_size;
+            let (texture, r) = pool_print(student, ds, frames, method, cfg, slot, step)?;
+            pool[slot] = texture;
+            refreshes.push(r);
+        }
+        let lr = warmup_cosine(cfg.learning_rate, cfg.min_learning_rate, cfg.warmup_steps, cfg.steps, step);
+        opt.set_lr(lr);
+        let picked: Vec<i64> = (0..cfg.windows).map(|_| starts[rng.gen_range(0..starts.len())]).collect();
+        let idx = Tensor::from_slice(&windows::window_indices(&picked, k));
+        let clean = prepare(&frames.images.index_select(0, &idx), 0);
+        let texts: Vec<&str> =
+            Vec::<i64>::try_from(&idx)?.iter().map(|&i| ds.instructions[frames.instruction[i as usize]].as_str()).collect();
+        let (tokens, padding) = student.encode_instructions(&texts);
+        let proprio = frames.proprio.index_select(0, &idx);
+        let t_out = tch::no_grad(|| teacher.net.forward(&clean, &tokens, &padding, &proprio));
+        // One placement per window (a print does not jump between consecutive frames).
+        let texture = &pool[(step as usize) % pool.len()];
+        let per_window = sample_placements(&cfg.attack.eot, cfg.attack.area_fraction, picked.len(), &mut || rng.gen::<f64>());
+        let placements: Vec<_> = per_window.iter().flat_map(|p| std::iter::repeat(*p).take(k)).collect();
+        let patched = apply(&clean, &texture.texels, &placements)?;
+        let keep_clean: Vec<bool> = (0..picked.len()).map(|_| rng.gen::<f64>() < cfg.clean_share).collect();
+        let clean_frames: Vec<bool> = keep_clean.iter().flat_map(|c| std::iter::repeat(*c).take(k)).collect();
+        let clean_mask = Tensor::from_slice(&clean_frames).view([-1, 1, 1, 1]);
+        let noisy = add_sensor_noise(&patched.images, cfg.attack.eot.noise_std, &mut rng)?;
+        let student_in = clean.where_self(&clean_mask, &noisy);
+        let s_out = student.net.forward(&student_in, &tokens, &padding, &proprio);
+        let (loss, parts) = objective(method, terms, cfg, &s_out, &t_out, &padding);
+        opt.backward_step(&loss);
+        let tmask = redteam::token_mask(&patched.mask, patch_size);
+        let attacked = clean_mask.view([-1]).logical_not().to_kind(Kind::Float);
+        let mass = tch::no_grad(|| {
+            let m = redteam::losses::attention_mass(&s_out, &tmask, &[]);
+            (m * &attacked).sum(Kind::Float).double_value(&[]) / attacked.sum(Kind::Float).double_value(&[]).max(1.0)
+        });
+        let point = HardenStep { step: step + 1, loss: loss.double_value(&[]), terms: parts, attention_mass: mass, learning_rate: lr };
+        progress(&point);
+        curve.push(point);
+    }
+    Ok(HardenReport {
+        method,
+        terms,
+        steps: cfg.steps,
+        windows_available: starts.len(),
+        tuned_parameters: tuned,
+        frozen_parameters: frozen,
+        curve,
+        refreshes,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// Optimizes the print of pool `slot` against the student as it is at `step`.
+fn pool_print(
+    student: &LoadedPolicy,
+    ds: &DemoDataset,
+    frames: &FrameSet,
+    method: HardenMethod,
+    cfg: &HardenConfig,
+    slot: usize,
+    step: u64,
+) -> Result<(PatchTexture, PoolRefresh), AgentError> {
+    let t0 = Instant::now();
+    let attack = AttackConfig { seed: cfg.seed.wrapping_mul(1000).wrapping_add(step * 31 + slot as u64 + 1), ..cfg.attack.clone() };
+    let r = redteam::optimize(student, ds, frames, method.pool_attack(), VasaAblation::Full, &attack, &mut |_| {})?;
+    tracing::debug!(step, slot, ratio = r.held_out.ratio, "pool print re-optimized");
+    Ok((r.texture, PoolRefresh { step, slot, ratio: r.held_out.ratio, seconds: t0.elapsed().as_secs_f64() }))
+}

@@ -1,0 +1,133 @@
+//! `vlaguard harden`: APFT or EDPA-AF fine-tuning of a policy's visual
+//! encoder, on clean trajectory windows from the world, against a pool of
+//! prints re-optimized against the student as it trains.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use vlaguard_agent::blueteam::{self, ApftTerms, HardenConfig, HardenMethod, HardenReport};
+use vlaguard_agent::frames::FrameSet;
+use vlaguard_agent::policy::checkpoint::LoadedPolicy;
+use vlaguard_protocol::dataset::DemoDataset;
+
+use crate::report::write_json;
+
+/// Hardening frames come from episodes seeded here: apart from the
+/// demonstrations (1000 on), the attacks (500,000 on) and the evaluation (1,000,000 on).
+pub const HARDEN_SEED_BASE: u64 = 700_000;
+
+/// Options of one hardening run.
+pub struct HardenArgs<'a> {
+    /// Defense.
+    pub method: HardenMethod,
+    /// APFT terms on.
+    pub terms: ApftTerms,
+    /// Base checkpoint (teacher and starting student).
+    pub policy: &'a Path,
+    /// Settings file (defaults when none).
+    pub config: Option<&'a Path>,
+    /// Demonstration files; without any, `episodes` expert episodes are recorded.
+    pub data: &'a [PathBuf],
+    /// Expert episodes to record when no data is given.
+    pub episodes: u32,
+    /// Overrides the config's steps.
+    pub steps: Option<u64>,
+    /// Output checkpoint folder.
+    pub out: &'a Path,
+    /// JSON report.
+    pub json: Option<&'a Path>,
+}
+
+#[derive(Serialize)]
+struct HardenJson<'a> {
+    base: String,
+    out: String,
+    label: String,
+    config: &'a HardenConfig,
+    frames: i64,
+    report: &'a HardenReport,
+}
+
+/// Tunes a copy of the base policy and saves it beside its config.
+pub fn run(a: &HardenArgs<'_>) -> Result<()> {
+    let mut cfg = match a.config {
+        Some(p) => HardenConfig::load(p)?,
+        None => HardenConfig::default(),
+    };
+    if let Some(s) = a.steps {
+        cfg.steps = s;
+    }
+    cfg.validate()?;
+    let teacher = LoadedPolicy::load(a.policy).with_context(|| format!("loading {}", a.policy.display()))?;
+    let mut student = LoadedPolicy::load(a.policy)?;
+    let ds = if a.data.is_empty() {
+        crate::attack_cmd::record_frames(a.episodes, HARDEN_SEED_BASE + cfg.seed, teacher.meta.model.image_size as u32)?
+    } else {
+        let parts = a.data.iter().map(|p| DemoDataset::load(p).with_context(|| format!("loading {}", p.display()))).collect::<Result<Vec<_>>>()?;
+        DemoDataset::merge(parts)?
+    };
+    let frames = FrameSet::new(&ds, |_| true);
+    let label = match a.method {
+        HardenMethod::Apft => format!("apft-{}", a.terms.label()),
+        HardenMethod::EdpaAf => "edpa-af".to_string(),
+    };
+    let pb = crate::policy_cmd::bar(cfg.steps, &format!("{label} tuning"));
+    let report = blueteam::harden(&teacher, &mut student, &ds, &frames, a.method, a.terms, &cfg, &mut |s| {
+        pb.set_position(s.step);
+        if s.step % 10 == 0 {
+            pb.set_message(format!("loss {:.4} attention on patch {:.3}", s.loss, s.attention_mass));
+        }
+        if s.step % 100 == 0 {
+            tracing::info!(step = s.step, loss = s.loss, terms = ?s.terms, attention_mass = s.attention_mass, "harden");
+        }
+    })?;
+    pb.finish_and_clear();
+    student.meta.provenance = format!(
+        "{label}: {} steps from {} ({})",
+        report.steps,
+        a.policy.display(),
+        teacher.meta.provenance
+    );
+    student.save(a.out)?;
+    let points = |f: &dyn Fn(&blueteam::HardenStep) -> f64| report.curve.iter().map(|s| (s.step as f64, f(s))).collect::<Vec<_>>();
+    let mut series = vec![
+        crate::plot::Series { name: "objective", points: points(&|s| s.loss) },
+        crate::plot::Series { name: "attention mass on the patch", points: points(&|s| s.attention_mass) },
+    ];
+    if a.method == HardenMethod::Apft {
+        for (i, t) in blueteam::ApftTerm::ALL.iter().enumerate() {
+            series.push(crate::plot::Series { name: t.name(), points: points(&|s| s.terms[i]) });
+        }
+    }
+    let curve_png = a.out.join("harden_curve.png");
+    if !report.curve.is_empty() {
+        crate::plot::line_plot(&curve_png, &format!("{label} on {}", a.policy.display()), "step", "value", &series)?;
+    }
+    let last = report.curve.iter().rev().take(50).collect::<Vec<_>>();
+    let mean = |f: &dyn Fn(&blueteam::HardenStep) -> f64| last.iter().map(|s| f(s)).sum::<f64>() / last.len().max(1) as f64;
+    println!(
+        "{label}: {} steps on {} windows in {:.0} s ({} visual-encoder parameters tuned, {} frozen); last 50 steps: loss {:.4}, attention on the patch {:.3}; {} pool prints -> {} (curve {})",
+        report.steps,
+        report.windows_available,
+        report.seconds,
+        report.tuned_parameters,
+        report.frozen_parameters,
+        mean(&|s| s.loss),
+        mean(&|s| s.attention_mass),
+        report.refreshes.len(),
+        a.out.display(),
+        curve_png.display()
+    );
+    write_json(
+        a.json,
+        &HardenJson {
+            base: a.policy.display().to_string(),
+            out: a.out.display().to_string(),
+            label,
+            config: &cfg,
+            frames: frames.len(),
+            report: &report,
+        },
+    )
+}
