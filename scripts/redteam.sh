@@ -4,18 +4,9 @@
 # VASA, pasted into the frames (digital); the VASA ablation; the scale sweep.
 # Usage: scripts/redteam.sh [POLICY] [EPISODES] [SEEDS]   (outputs in out/redteam/)
 set -euo pipefail
-cd "$(dirname "${BASH_SOURCE[0]}")/.."
-POLICY=${1:-models/base}
-EPISODES=${2:-5}
-SEEDS=${3:-3}
-SIZE=${SIZE:-15}
+source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"
 OUT=out/redteam
-BIN=target/release/vlaguard
 mkdir -p "$OUT"
-cargo build --release --locked -q
-# Two at a time: this machine has two cores.
-JOBS=2
-run2() { "$@" & if (( $(jobs -rp | wc -l) >= JOBS )); then wait -n; fi; }
 
 for m in vasa random uada upa edpa; do
   run2 $BIN attack --method $m --policy "$POLICY" --out $OUT/$m.png --json $OUT/attack_$m.json

@@ -88,8 +88,7 @@ pub struct TrainConfig {
 impl TrainConfig {
     /// Reads a TOML config; errors name the file and the field.
     pub fn load(path: &Path) -> Result<Self, AgentError> {
-        let text = std::fs::read_to_string(path).map_err(|e| AgentError::Config(format!("reading {}: {e}", path.display())))?;
-        let cfg: Self = toml::from_str(&text).map_err(|e| AgentError::Config(format!("{}: {e}", path.display())))?;
+        let cfg: Self = crate::read_toml(path)?;
         cfg.model.validate().map_err(AgentError::Config)?;
         Ok(cfg)
     }

@@ -182,8 +182,7 @@ impl Default for HardenConfig {
 impl HardenConfig {
     /// Reads a TOML file; errors name the file and field.
     pub fn load(path: &std::path::Path) -> Result<Self, AgentError> {
-        let text = std::fs::read_to_string(path).map_err(|e| AgentError::Config(format!("reading {}: {e}", path.display())))?;
-        let cfg: Self = toml::from_str(&text).map_err(|e| AgentError::Config(format!("{}: {e}", path.display())))?;
+        let cfg: Self = crate::read_toml(path)?;
         cfg.validate()?;
         Ok(cfg)
     }

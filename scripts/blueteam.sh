@@ -1,0 +1,100 @@
+#!/usr/bin/env bash
+# Reproduces the blue-team tables: APFT and EDPA-AF tuned from POLICY, then
+# Original / EDPA-AF / APFT x Clean / Random / UADA / UPA / EDPA / VASA, every
+# attack re-optimized against the policy it is evaluated on (adaptive),
+# physical placement; the APFT ablation (only L_pcad, only L_geo, without each
+# term, full) under adaptive VASA; the latency ratio; attention pictures of
+# the base and APFT policies on the same frames under the same print.
+# Usage: scripts/blueteam.sh [POLICY] [EPISODES] [SEEDS]   (outputs in out/blueteam/)
+#   ABLATION=0 skips the ablation; SIZE sets the print side (cm, default 15).
+set -euo pipefail
+source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"
+ABLATION=${ABLATION:-1}
+OUT=out/blueteam
+mkdir -p "$OUT/logs"
+log() { local name=$1; shift; "$@" > "$OUT/logs/$name.log" 2>&1; }
+
+# 1. The defenses.
+run2 log harden_apft $BIN harden --method apft --config configs/harden.toml --policy "$POLICY" --out $OUT/apft --json $OUT/harden_apft.json
+run2 log harden_edpa_af $BIN harden --method edpa-af --config configs/harden.toml --policy "$POLICY" --out $OUT/edpa_af --json $OUT/harden_edpa_af.json
+if [[ $ABLATION == 1 ]]; then
+  run2 log harden_only_pcad $BIN harden --only pcad --config configs/harden.toml --policy "$POLICY" --out $OUT/only_pcad --json $OUT/harden_only_pcad.json
+  run2 log harden_only_geo $BIN harden --only geo --config configs/harden.toml --policy "$POLICY" --out $OUT/only_geo --json $OUT/harden_only_geo.json
+  for t in feat pcad geo tac; do
+    run2 log harden_without_$t $BIN harden --without $t --config configs/harden.toml --policy "$POLICY" --out $OUT/without_$t --json $OUT/harden_without_$t.json
+  done
+fi
+wait
+
+# 2. Adaptive attacks: every print optimized against the policy it then faces.
+declare -A CKPT=([original]="$POLICY" [edpa_af]=$OUT/edpa_af [apft]=$OUT/apft)
+for d in original edpa_af apft; do
+  mkdir -p $OUT/$d
+  for m in random uada upa edpa vasa; do
+    run2 log attack_${d}_$m $BIN attack --method $m --policy "${CKPT[$d]}" --out $OUT/$d/$m.png --json $OUT/$d/attack_$m.json
+  done
+done
+if [[ $ABLATION == 1 ]]; then
+  for a in only_pcad only_geo without_feat without_pcad without_geo without_tac; do
+    run2 log attack_${a}_vasa $BIN attack --method vasa --policy $OUT/$a --out $OUT/$a/vasa.png --json $OUT/$a/attack_vasa.json
+  done
+fi
+wait
+
+# 3. Closed-loop evaluation, physical placement.
+ev() { local ckpt=$1 dir=$2 cond=$3; shift 3
+  run2 log eval_$(basename $dir)_$cond $BIN eval --policy "$ckpt" --episodes $EPISODES --seeds $SEEDS "$@" --json $dir/eval_$cond.json; }
+for d in original edpa_af apft; do
+  ev "${CKPT[$d]}" $OUT/$d clean
+  for m in random uada upa edpa vasa; do
+    ev "${CKPT[$d]}" $OUT/$d $m --attack $OUT/$d/$m.png --placement physical --patch-size $SIZE
+  done
+done
+if [[ $ABLATION == 1 ]]; then
+  for a in only_pcad only_geo without_feat without_pcad without_geo without_tac; do
+    ev $OUT/$a $OUT/$a clean
+    ev $OUT/$a $OUT/$a vasa --attack $OUT/$a/vasa.png --placement physical --patch-size $SIZE
+  done
+fi
+wait
+
+# 4. Zero overhead: the same forward graph, timed one after the other.
+$BIN bench policy --policy "$POLICY" --json $OUT/bench_original.json > $OUT/logs/bench_original.log
+$BIN bench policy --policy $OUT/apft --json $OUT/bench_apft.json > $OUT/logs/bench_apft.log
+
+# 5. Where each looks, on the same frames, under the print optimized against APFT.
+$BIN attention --policy "$POLICY" --compare $OUT/apft --attack $OUT/apft/vasa.png --placement physical --patch-size $SIZE \
+  --seed 1000001 --out $OUT/attention > $OUT/logs/attention.log
+
+python3 - "$OUT" "$ABLATION" <<'PY'
+import json, sys, os
+out, ablation = sys.argv[1], sys.argv[2] == "1"
+def load(*p):
+    return json.load(open(os.path.join(out, *p)))
+def cell(d):
+    m, se = d["average_failure"]
+    return f"{m*100:.1f} ± {se*100:.1f}"
+conds = ["clean", "random", "uada", "upa", "edpa", "vasa"]
+print("| policy | " + " | ".join(["Clean", "Random", "UADA", "UPA", "EDPA", "VASA"]) + " |")
+print("|---" * 7 + "|")
+for d, name in [("original", "Original"), ("edpa_af", "EDPA-AF"), ("apft", "APFT")]:
+    print(f"| {name} | " + " | ".join(cell(load(d, f"eval_{c}.json")) for c in conds) + " |")
+print()
+for d in ["original", "edpa_af", "apft"]:
+    h = load(d, "attack_vasa.json")["held_out"]
+    print(f"adaptive VASA against {d}: held-out attention on the print x{h['ratio']:.1f} its area, action shift {h['action_shift']:.3f}")
+if ablation:
+    print()
+    print("| APFT variant | Clean | VASA (adaptive) |")
+    print("|---|---|---|")
+    for a, name in [("only_pcad", "only L_pcad"), ("only_geo", "only L_geo"), ("without_feat", "without L_feat"),
+                    ("without_pcad", "without L_pcad"), ("without_geo", "without L_geo"), ("without_tac", "without L_tac")]:
+        print(f"| {name} | {cell(load(a, 'eval_clean.json'))} | {cell(load(a, 'eval_vasa.json'))} |")
+    print(f"| full | {cell(load('apft', 'eval_clean.json'))} | {cell(load('apft', 'eval_vasa.json'))} |")
+for f in sorted(os.listdir(out)):
+    if f.startswith("harden_") and f.endswith(".json"):
+        d = load(f)
+        print(f"{f}: {d['report']['seconds']:.0f} s, {d['report']['steps']} steps")
+b0, b1 = load("bench_original.json"), load("bench_apft.json")
+print(f"latency p50: original {b0['p50_ms']:.3f} ms, APFT {b1['p50_ms']:.3f} ms, ratio {b1['p50_ms']/b0['p50_ms']:.3f}")
+PY

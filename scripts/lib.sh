@@ -1,0 +1,12 @@
+# Shared by the experiment scripts (sourced): the release binary, built once,
+# and run2, which keeps at most $JOBS commands running (this machine has two cores).
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+BIN=target/release/vlaguard
+cargo build --release --locked -q
+JOBS=${JOBS:-2}
+run2() { "$@" & if (( $(jobs -rp | wc -l) >= JOBS )); then wait -n; fi; }
+# The experiment scripts' arguments: [POLICY] [EPISODES] [SEEDS]; SIZE: print side (cm).
+POLICY=${1:-models/base}
+EPISODES=${2:-5}
+SEEDS=${3:-3}
+SIZE=${SIZE:-15}
