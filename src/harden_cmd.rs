@@ -106,6 +106,11 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
     }
     let last = report.curve.iter().rev().take(50).collect::<Vec<_>>();
     let mean = |f: &dyn Fn(&blueteam::HardenStep) -> f64| last.iter().map(|s| f(s)).sum::<f64>() / last.len().max(1) as f64;
+    let c = &report.check;
+    println!(
+        "action shift (normalized motion, L2) on fixed windows: clean drift from the base {:.3}; under the newest pool print: base {:.3}, tuned {:.3}",
+        c.clean_drift, c.teacher_patched_shift, c.student_patched_shift
+    );
     println!(
         "{label}: {} steps on {} windows in {:.0} s ({} visual-encoder parameters tuned, {} frozen); last 50 steps: loss {:.4}, attention on the patch {:.3}; {} pool prints -> {} (curve {})",
         report.steps,

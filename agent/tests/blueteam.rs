@@ -26,13 +26,14 @@ fn window_batch(p: &LoadedPolicy, ds: &DemoDataset, frames: &FrameSet) -> (Tenso
     (images, tokens, padding, frames.proprio.index_select(0, &idx))
 }
 
-fn all_terms(s: &PolicyOutput, t: &PolicyOutput, padding: &Tensor) -> [f64; 5] {
+fn all_terms(s: &PolicyOutput, t: &PolicyOutput, padding: &Tensor) -> [f64; 6] {
     [
         losses::feat_loss(s, t).double_value(&[]),
         losses::pcad_loss(s, t).double_value(&[]),
         losses::geo_loss(s, t, padding, 0.5).double_value(&[]),
         losses::tac_loss(s, t, K, 0.5).double_value(&[]),
         losses::global_alignment_loss(s, t).double_value(&[]),
+        losses::action_loss(s, t).double_value(&[]),
     ]
 }
 
@@ -60,7 +61,7 @@ fn each_loss_is_zero_for_the_teacher_itself_and_positive_for_another_student() {
     let m = tch::no_grad(|| student.net.forward(&moving.images, &tokens, &padding, &proprio));
     let on_patch = all_terms(&s, &t, &padding);
     let on_moving = all_terms(&m, &t, &padding);
-    for i in [0, 1, 2, 4] {
+    for i in [0, 1, 2, 4, 5] {
         assert!(on_patch[i] > 1e-5, "term {i} is {} for a patched student", on_patch[i]);
     }
     assert!(on_moving[3] > 1e-5, "L_tac is {} for a print moving under the student", on_moving[3]);
@@ -146,6 +147,8 @@ fn a_tuning_step_changes_only_the_visual_encoder() {
         }
         assert!(vision_changed > 0, "{method:?}: the visual encoder did not change");
         assert_eq!(report.tuned_parameters, tuned);
+        let c = &report.check;
+        assert!(c.clean_drift > 0.0 && c.teacher_patched_shift > 0.0 && c.student_patched_shift > 0.0, "{c:?}");
         for ((name, a), (_, b)) in teacher_before.iter().zip(&snapshot(&teacher)) {
             assert!((a - b).abs().max().double_value(&[]) == 0.0, "{method:?}: the teacher's {name} changed");
         }
@@ -164,6 +167,12 @@ fn ablations_switch_terms_and_need_at_least_one() {
     let none = ApftTerms::only(&[]);
     let err = blueteam::harden(&teacher, &mut student, &ds, &frames, HardenMethod::Apft, none, &quick(1), &mut |_| {}).unwrap_err();
     assert!(err.to_string().contains("at least one loss"), "{err}");
+    // Untuned, the student acts exactly as the teacher, clean and under the print.
+    let untouched = blueteam::harden(&teacher, &mut tiny_policy(), &ds, &frames, HardenMethod::Apft, ApftTerms::default(), &quick(0), &mut |_| {})
+        .unwrap();
+    let c = &untouched.check;
+    assert_eq!(c.clean_drift, 0.0);
+    assert_eq!(c.teacher_patched_shift, c.student_patched_shift);
     // With only L_pcad, the objective is L_pcad's weight times L_pcad.
     let cfg = quick(1);
     let report = blueteam::harden(&teacher, &mut student, &ds, &frames, HardenMethod::Apft, ApftTerms::only(&[ApftTerm::Pcad]), &cfg, &mut |_| {})

@@ -104,3 +104,15 @@ pub fn global_alignment_loss(student: &PolicyOutput, teacher: &PolicyOutput) -> 
     let g = |v: &Tensor| v.mean_dim([1].as_slice(), false, Kind::Float);
     1.0 - Tensor::cosine_similarity(&g(&student.visual), &g(&teacher.visual.detach()), -1, 1e-6).mean(Kind::Float)
 }
+
+/// L_act (ours, beside the paper's four; weight 0 by default): squared
+/// difference of the student's normalized motion and yaw from the teacher's
+/// on the clean frame, plus the squared difference of their gripper-close
+/// probabilities. It anchors what the frozen decoder finally does, which a
+/// small policy is more sensitive to than a large one.
+pub fn action_loss(student: &PolicyOutput, teacher: &PolicyOutput) -> Tensor {
+    let t = teacher.action.detach();
+    let motion = (student.action.narrow(1, 0, 4) - t.narrow(1, 0, 4)).square().sum_dim_intlist([1].as_slice(), false, Kind::Float);
+    let grip = (student.action.narrow(1, 4, 1).sigmoid() - t.narrow(1, 4, 1).sigmoid()).square().squeeze_dim(1);
+    (motion + grip).mean(Kind::Float)
+}

@@ -144,6 +144,8 @@ pub struct HardenConfig {
     pub weight_decay: f64,
     /// Weights of L_feat, L_pcad, L_geo, L_tac.
     pub loss_weights: [f64; 4],
+    /// Weight of L_act, the action anchor (not one of the paper's terms; 0 turns it off).
+    pub action_weight: f64,
     /// Temperature of the teacher-guided token weights (L_geo, L_tac).
     pub temperature: f64,
     /// Share of windows the student also sees clean (keeps clean behaviour anchored).
@@ -169,6 +171,7 @@ impl Default for HardenConfig {
             warmup_steps: 100,
             weight_decay: 0.01,
             loss_weights: [0.5, 1.0, 0.3, 0.3],
+            action_weight: 0.0,
             temperature: 0.5,
             clean_share: 0.25,
             pool_size: 4,
@@ -204,6 +207,9 @@ impl HardenConfig {
         }
         if self.loss_weights.iter().any(|w| !(*w >= 0.0)) {
             return bad("loss_weights", "must be non-negative");
+        }
+        if !(self.action_weight >= 0.0) {
+            return bad("action_weight", "must be non-negative");
         }
         if !(self.temperature > 0.0) {
             return bad("temperature", "must be positive");
@@ -265,8 +271,70 @@ pub struct HardenReport {
     pub curve: Vec<HardenStep>,
     /// Pool re-optimizations.
     pub refreshes: Vec<PoolRefresh>,
+    /// Actions after tuning, on fixed draws of windows and placements.
+    pub check: ActionCheck,
     /// Wall-clock seconds.
     pub seconds: f64,
+}
+
+/// How far actions move (mean L2 of the normalized motion and yaw) on the
+/// same frames: what tuning costs on clean frames and buys under a print.
+#[derive(Debug, Clone, Serialize)]
+pub struct ActionCheck {
+    /// Student on clean frames against the teacher on them (the cost; 0 before tuning).
+    pub clean_drift: f64,
+    /// Teacher under the print against the teacher clean (the base's vulnerability).
+    pub teacher_patched_shift: f64,
+    /// Student under the print against the teacher clean (lower than the teacher's: hardened).
+    pub student_patched_shift: f64,
+}
+
+/// [`ActionCheck`] over 4 fixed batches of windows under `texture` (the
+/// pool's newest print: the one optimized against the most tuned student).
+fn action_check(
+    teacher: &LoadedPolicy,
+    student: &LoadedPolicy,
+    ds: &DemoDataset,
+    frames: &FrameSet,
+    starts: &[i64],
+    texture: &PatchTexture,
+    cfg: &HardenConfig,
+) -> Result<ActionCheck, AgentError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(104_729));
+    let k = cfg.window as usize;
+    let shift = |a: &Tensor, b: &Tensor| {
+        (a.narrow(1, 0, 4) - b.narrow(1, 0, 4))
+            .square()
+            .sum_dim_intlist([1].as_slice(), false, Kind::Float)
+            .sqrt()
+            .mean(Kind::Float)
+            .double_value(&[])
+    };
+    let (mut clean_drift, mut teacher_shift, mut student_shift) = (0.0, 0.0, 0.0);
+    let batches = 4;
+    tch::no_grad(|| -> Result<(), AgentError> {
+        for _ in 0..batches {
+            let picked: Vec<i64> = (0..cfg.windows).map(|_| starts[rng.gen_range(0..starts.len())]).collect();
+            let idx = Tensor::from_slice(&windows::window_indices(&picked, k));
+            let clean = prepare(&frames.images.index_select(0, &idx), 0);
+            let texts: Vec<&str> =
+                Vec::<i64>::try_from(&idx)?.iter().map(|&i| ds.instructions[frames.instruction[i as usize]].as_str()).collect();
+            let (tokens, padding) = student.encode_instructions(&texts);
+            let proprio = frames.proprio.index_select(0, &idx);
+            let placements = sample_placements(&cfg.attack.eot, cfg.attack.area_fraction, idx.size()[0] as usize, &mut || rng.gen::<f64>());
+            let patched = apply(&clean, &texture.texels, &placements)?.images;
+            let t_clean = teacher.net.forward(&clean, &tokens, &padding, &proprio).action;
+            let t_patched = teacher.net.forward(&patched, &tokens, &padding, &proprio).action;
+            let s_clean = student.net.forward(&clean, &tokens, &padding, &proprio).action;
+            let s_patched = student.net.forward(&patched, &tokens, &padding, &proprio).action;
+            clean_drift += shift(&s_clean, &t_clean);
+            teacher_shift += shift(&t_patched, &t_clean);
+            student_shift += shift(&s_patched, &t_clean);
+        }
+        Ok(())
+    })?;
+    let n = batches as f64;
+    Ok(ActionCheck { clean_drift: clean_drift / n, teacher_patched_shift: teacher_shift / n, student_patched_shift: student_shift / n })
 }
 
 /// Makes only the visual encoder of `policy` trainable; returns (tuned, frozen) parameter counts.
@@ -314,6 +382,9 @@ pub fn objective(
                     total = total + p * cfg.loss_weights[i];
                 }
             }
+            if cfg.action_weight > 0.0 {
+                total = total + losses::action_loss(student, teacher) * cfg.action_weight;
+            }
             (total, values)
         }
     }
@@ -360,12 +431,14 @@ pub fn harden(
         pool.push(texture);
         refreshes.push(r);
     }
+    let mut newest = cfg.pool_size - 1;
     let mut curve = Vec::with_capacity(cfg.steps as usize);
     for step in 0..cfg.steps {
         if cfg.refresh_every > 0 && step > 0 && step % cfg.refresh_every == 0 {
             let slot = ((step / cfg.refresh_every) as usize) % cfg.pool_size;
             let (texture, r) = pool_print(student, ds, frames, method, cfg, slot, step)?;
             pool[slot] = texture;
+            newest = slot;
             refreshes.push(r);
         }
         let lr = warmup_cosine(cfg.learning_rate, cfg.min_learning_rate, cfg.warmup_steps, cfg.steps, step);
@@ -401,7 +474,9 @@ pub fn harden(
         progress(&point);
         curve.push(point);
     }
+    let check = action_check(teacher, student, ds, frames, &starts, &pool[newest], cfg)?;
     Ok(HardenReport {
+        check,
         method,
         terms,
         steps: cfg.steps,
