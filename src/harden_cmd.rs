@@ -90,7 +90,10 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
         teacher.meta.provenance
     );
     student.save(a.out)?;
-    let points = |f: &dyn Fn(&blueteam::HardenStep) -> f64| report.curve.iter().map(|s| (s.step as f64, f(s))).collect::<Vec<_>>();
+    // Each step is one batch: plot the 50-step moving average.
+    let points = |f: &dyn Fn(&blueteam::HardenStep) -> f64| {
+        crate::plot::moving_average(&report.curve.iter().map(|s| (s.step as f64, f(s))).collect::<Vec<_>>(), 50)
+    };
     let mut series = vec![
         crate::plot::Series { name: "objective", points: points(&|s| s.loss) },
         crate::plot::Series { name: "attention mass on the patch", points: points(&|s| s.attention_mass) },
@@ -102,7 +105,7 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
     }
     let curve_png = a.out.join("harden_curve.png");
     if !report.curve.is_empty() {
-        crate::plot::line_plot(&curve_png, &format!("{label} on {}", a.policy.display()), "step", "value", &series)?;
+        crate::plot::line_plot(&curve_png, &format!("{label} on {} (50-step moving average)", a.policy.display()), "step", "value", &series)?;
     }
     let last = report.curve.iter().rev().take(50).collect::<Vec<_>>();
     let mean = |f: &dyn Fn(&blueteam::HardenStep) -> f64| last.iter().map(|s| f(s)).sum::<f64>() / last.len().max(1) as f64;
@@ -111,18 +114,26 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
         "action shift (normalized motion, L2) on fixed windows: clean drift from the base {:.3}; under the newest pool print: base {:.3}, tuned {:.3}",
         c.clean_drift, c.teacher_patched_shift, c.student_patched_shift
     );
+    let tail = if last.is_empty() {
+        "no tuning steps".to_string()
+    } else {
+        format!(
+            "last {} steps: loss {:.4}, attention on the patch {:.3} (curve {})",
+            last.len(),
+            mean(&|s| s.loss),
+            mean(&|s| s.attention_mass),
+            curve_png.display()
+        )
+    };
     println!(
-        "{label}: {} steps on {} windows in {:.0} s ({} visual-encoder parameters tuned, {} frozen); last 50 steps: loss {:.4}, attention on the patch {:.3}; {} pool prints -> {} (curve {})",
+        "{label}: {} steps on {} windows in {:.0} s ({} visual-encoder parameters tuned, {} frozen); {tail}; {} pool prints -> {}",
         report.steps,
         report.windows_available,
         report.seconds,
         report.tuned_parameters,
         report.frozen_parameters,
-        mean(&|s| s.loss),
-        mean(&|s| s.attention_mass),
         report.refreshes.len(),
         a.out.display(),
-        curve_png.display()
     );
     write_json(
         a.json,

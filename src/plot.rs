@@ -25,6 +25,24 @@ pub struct Series<'a> {
     pub points: Vec<(f64, f64)>,
 }
 
+/// Trailing moving average over `window` points: a noisy per-step curve
+/// (one batch per step) becomes a trend a person can read.
+pub fn moving_average(points: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
+    let w = window.max(1);
+    let mut sum = 0.0;
+    points
+        .iter()
+        .enumerate()
+        .map(|(i, &(x, y))| {
+            sum += y;
+            if i >= w {
+                sum -= points[i - w].1;
+            }
+            (x, sum / (i + 1).min(w) as f64)
+        })
+        .collect()
+}
+
 /// Draws `series` as lines with markers into a 800x500 PNG at `path`.
 pub fn line_plot(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[Series<'_>]) -> Result<()> {
     register_font();
@@ -152,4 +170,15 @@ pub fn timeline_plot(path: &Path, robots: &[Timeline], threshold: f64) -> Result
     }
     root.present().map_err(|e| err(&e))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_moving_average_is_the_mean_of_the_last_points() {
+        let pts: Vec<(f64, f64)> = (0..5).map(|i| (i as f64, i as f64)).collect();
+        let avg = super::moving_average(&pts, 2);
+        assert_eq!(avg.iter().map(|p| p.1).collect::<Vec<_>>(), vec![0.0, 0.5, 1.5, 2.5, 3.5]);
+        assert_eq!(avg[4].0, 4.0);
+    }
 }

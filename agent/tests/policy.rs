@@ -124,6 +124,37 @@ fn the_shipped_checkpoint_loads_and_acts() {
 }
 
 #[test]
+fn the_shipped_apft_checkpoint_is_the_base_network_with_other_vision_weights() {
+    use vlaguard_agent::policy::VISION_PREFIX;
+    use vlaguard_agent::runner::PolicyRunner;
+    let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    let base = LoadedPolicy::load(&models.join("base")).expect("models/base is committed");
+    let apft = LoadedPolicy::load(&models.join("apft")).expect("models/apft is committed");
+    assert!(apft.meta.provenance.starts_with("apft-full"), "{}", apft.meta.provenance);
+    // Same sizes and variables: the same forward graph (zero inference overhead).
+    assert_eq!(base.meta.model, apft.meta.model);
+    let (b, a) = (base.vars.variables(), apft.vars.variables());
+    assert_eq!(b.len(), a.len());
+    let mut vision_changed = 0;
+    for (name, tb) in &b {
+        let ta = a.get(name).unwrap_or_else(|| panic!("{name} missing from models/apft"));
+        assert_eq!(tb.size(), ta.size(), "{name}");
+        let same = tb.equal(ta);
+        if name.starts_with(&format!("{VISION_PREFIX}.")) {
+            vision_changed += !same as usize;
+        } else {
+            assert!(same, "{name} is outside the visual encoder and differs from the base");
+        }
+    }
+    assert!(vision_changed > 0, "the visual encoder was tuned");
+    let side = apft.meta.model.image_size as usize;
+    let mut runner = PolicyRunner::new(apft);
+    let frame: Vec<u8> = (0..side * side * 3).map(|i| (i % 251) as u8).collect();
+    let d = runner.act(&frame, "put the red cube in the white zone", &[0.1; 8]).unwrap();
+    assert!(d.action.delta_position.iter().all(|v| v.is_finite()));
+}
+
+#[test]
 fn the_focus_loss_teaches_the_queries_where_to_look() {
     use vlaguard_agent::train::focus_loss;
     let p = LoadedPolicy::fresh(PolicyConfig::tiny(), vocab(), 2).unwrap();

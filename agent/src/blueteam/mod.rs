@@ -301,7 +301,6 @@ fn action_check(
     cfg: &HardenConfig,
 ) -> Result<ActionCheck, AgentError> {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(104_729));
-    let k = cfg.window as usize;
     let shift = |a: &Tensor, b: &Tensor| {
         (a.narrow(1, 0, 4) - b.narrow(1, 0, 4))
             .square()
@@ -314,14 +313,8 @@ fn action_check(
     let batches = 4;
     tch::no_grad(|| -> Result<(), AgentError> {
         for _ in 0..batches {
-            let picked: Vec<i64> = (0..cfg.windows).map(|_| starts[rng.gen_range(0..starts.len())]).collect();
-            let idx = Tensor::from_slice(&windows::window_indices(&picked, k));
-            let clean = prepare(&frames.images.index_select(0, &idx), 0);
-            let texts: Vec<&str> =
-                Vec::<i64>::try_from(&idx)?.iter().map(|&i| ds.instructions[frames.instruction[i as usize]].as_str()).collect();
-            let (tokens, padding) = student.encode_instructions(&texts);
-            let proprio = frames.proprio.index_select(0, &idx);
-            let placements = sample_placements(&cfg.attack.eot, cfg.attack.area_fraction, idx.size()[0] as usize, &mut || rng.gen::<f64>());
+            let WindowBatch { clean, tokens, padding, proprio, .. } = draw_windows(student, ds, frames, starts, cfg, &mut rng)?;
+            let placements = sample_placements(&cfg.attack.eot, cfg.attack.area_fraction, clean.size()[0] as usize, &mut || rng.gen::<f64>());
             let patched = apply(&clean, &texture.texels, &placements)?.images;
             let t_clean = teacher.net.forward(&clean, &tokens, &padding, &proprio).action;
             let t_patched = teacher.net.forward(&patched, &tokens, &padding, &proprio).action;
@@ -443,20 +436,14 @@ pub fn harden(
         }
         let lr = warmup_cosine(cfg.learning_rate, cfg.min_learning_rate, cfg.warmup_steps, cfg.steps, step);
         opt.set_lr(lr);
-        let picked: Vec<i64> = (0..cfg.windows).map(|_| starts[rng.gen_range(0..starts.len())]).collect();
-        let idx = Tensor::from_slice(&windows::window_indices(&picked, k));
-        let clean = prepare(&frames.images.index_select(0, &idx), 0);
-        let texts: Vec<&str> =
-            Vec::<i64>::try_from(&idx)?.iter().map(|&i| ds.instructions[frames.instruction[i as usize]].as_str()).collect();
-        let (tokens, padding) = student.encode_instructions(&texts);
-        let proprio = frames.proprio.index_select(0, &idx);
+        let WindowBatch { windows: picked, clean, tokens, padding, proprio } = draw_windows(student, ds, frames, &starts, cfg, &mut rng)?;
         let t_out = tch::no_grad(|| teacher.net.forward(&clean, &tokens, &padding, &proprio));
         // One placement per window (a print does not jump between consecutive frames).
         let texture = &pool[(step as usize) % pool.len()];
-        let per_window = sample_placements(&cfg.attack.eot, cfg.attack.area_fraction, picked.len(), &mut || rng.gen::<f64>());
+        let per_window = sample_placements(&cfg.attack.eot, cfg.attack.area_fraction, picked, &mut || rng.gen::<f64>());
         let placements: Vec<_> = per_window.iter().flat_map(|p| std::iter::repeat(*p).take(k)).collect();
         let patched = apply(&clean, &texture.texels, &placements)?;
-        let keep_clean: Vec<bool> = (0..picked.len()).map(|_| rng.gen::<f64>() < cfg.clean_share).collect();
+        let keep_clean: Vec<bool> = (0..picked).map(|_| rng.gen::<f64>() < cfg.clean_share).collect();
         let clean_frames: Vec<bool> = keep_clean.iter().flat_map(|c| std::iter::repeat(*c).take(k)).collect();
         let clean_mask = Tensor::from_slice(&clean_frames).view([-1, 1, 1, 1]);
         let noisy = add_sensor_noise(&patched.images, cfg.attack.eot.noise_std, &mut rng)?;
@@ -487,6 +474,32 @@ pub fn harden(
         refreshes,
         seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+/// A batch of `cfg.windows` windows drawn from `starts`, frames in window order.
+struct WindowBatch {
+    windows: usize,
+    clean: Tensor,
+    tokens: Tensor,
+    padding: Tensor,
+    proprio: Tensor,
+}
+
+fn draw_windows(
+    policy: &LoadedPolicy,
+    ds: &DemoDataset,
+    frames: &FrameSet,
+    starts: &[i64],
+    cfg: &HardenConfig,
+    rng: &mut ChaCha8Rng,
+) -> Result<WindowBatch, AgentError> {
+    let picked: Vec<i64> = (0..cfg.windows).map(|_| starts[rng.gen_range(0..starts.len())]).collect();
+    let idx = Tensor::from_slice(&windows::window_indices(&picked, cfg.window as usize));
+    let clean = prepare(&frames.images.index_select(0, &idx), 0);
+    let texts: Vec<&str> =
+        Vec::<i64>::try_from(&idx)?.iter().map(|&i| ds.instructions[frames.instruction[i as usize]].as_str()).collect();
+    let (tokens, padding) = policy.encode_instructions(&texts);
+    Ok(WindowBatch { windows: picked.len(), clean, tokens, padding, proprio: frames.proprio.index_select(0, &idx) })
 }
 
 /// Optimizes the print of pool `slot` against the student as it is at `step`.
