@@ -345,8 +345,9 @@ pub fn freeze_all_but_vision(policy: &LoadedPolicy) -> (i64, i64) {
     (tuned, frozen)
 }
 
-/// The APFT (or EDPA-AF) objective of one batch and its unweighted terms.
-/// `window` frames per window; `padding` the instructions' padding mask.
+/// The APFT (or EDPA-AF) objective of one batch (`cfg.window` frames per
+/// window) and its unweighted terms, all four measured even when ablated;
+/// `padding` is the instructions' padding mask.
 pub fn objective(
     method: HardenMethod,
     terms: ApftTerms,
