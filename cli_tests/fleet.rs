@@ -97,3 +97,63 @@ fn ctrl_c_stops_every_node() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Writes an `eval-mesh --ticks-out`-style file: per robot-episode, 100 ticks
+/// of grounding/fixation scores; hijacked ones jump to 0.9 from tick 20.
+fn ticks_file(path: &Path, attack: &str, episodes: u64, hijacked: bool) {
+    let mut text = String::new();
+    for e in 0..episodes {
+        for t in 0..100u64 {
+            let wobble = ((e * 100 + t) * 37 % 11) as f64 / 20.0;
+            let (g, f) = if hijacked && t >= 20 { (0.9, 0.9) } else { (0.1 + 0.05 * wobble, 0.08 + 0.04 * wobble) };
+            text.push_str(&format!(
+                "{{\"attack\":\"{attack}\",\"liars\":0,\"defense\":\"none\",\"faces_patch\":{hijacked},\"report\":{{\"robot\":\"r{e}\",\"episode\":0,\"tick\":{t},\
+                 \"scores\":{{\"task\":null,\"execution\":null,\"grounding\":{g},\"fixation\":{f}}},\"statistic\":0.0,\"status\":\"Trusted\"}}}}\n"
+            ));
+        }
+    }
+    std::fs::write(path, text).unwrap();
+}
+
+#[test]
+fn replay_detector_calibrates_on_clean_episodes_and_flags_a_recorded_hijack() {
+    let dir = tmp("replay");
+    let (cal, eval, json) = (dir.join("cal.jsonl"), dir.join("eval.jsonl"), dir.join("replay.json"));
+    ticks_file(&cal, "clean", 6, false);
+    ticks_file(&eval, "vasa", 2, true);
+    let mut clean_eval = std::fs::read_to_string(&eval).unwrap();
+    ticks_file(&dir.join("clean_eval.jsonl"), "clean", 3, false);
+    clean_eval.push_str(&std::fs::read_to_string(dir.join("clean_eval.jsonl")).unwrap());
+    std::fs::write(&eval, clean_eval).unwrap();
+    let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["replay-detector", "--calibration"])
+        .arg(&cal)
+        .arg("--eval")
+        .arg(&eval)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["calibration_robot_episodes"], 6);
+    let cells = report["cells"].as_array().unwrap();
+    let cell = |attack: &str| cells.iter().find(|c| c["attack"] == attack).unwrap().clone();
+    assert_eq!(cell("vasa")["attacked_robot_episodes"], 2);
+    assert_eq!(cell("vasa")["attacked_flagged"], 2, "both recorded hijacks are flagged: {report}");
+    assert_eq!(cell("clean")["clean_robot_episodes"], 3);
+    assert_eq!(cell("clean")["clean_flagged"], 0, "no clean robot is: {report}");
+
+    // Two runs appended to one file, and a line that is not a tick line, are named.
+    let doubled = dir.join("doubled.jsonl");
+    let once = std::fs::read_to_string(&cal).unwrap();
+    std::fs::write(&doubled, format!("{once}{once}")).unwrap();
+    let bad = dir.join("bad.jsonl");
+    std::fs::write(&bad, format!("{once}{{\"attack\": 3}}\n")).unwrap();
+    for (file, needle) in [(&doubled, "twice"), (&bad, "line 601")] {
+        let run = Command::new(env!("CARGO_BIN_EXE_vlaguard")).args(["replay-detector", "--calibration"]).arg(file).arg("--eval").arg(&eval).output().unwrap();
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(!run.status.success() && err.contains(needle), "{err}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 
 mod attack_cmd;
 mod demo;
+mod detector_replay;
 mod eval_cmd;
 mod eval_mesh;
 mod fleet_cmd;
@@ -280,6 +281,25 @@ enum Command {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Judge a detector variant on recorded episodes: calibrate it on the
+    /// clean robot-episodes of one `eval-mesh --ticks-out` file, replay another.
+    ReplayDetector {
+        /// Ticks file whose clean robot-episodes calibrate the detector.
+        #[arg(long)]
+        calibration: PathBuf,
+        /// Ticks file to replay (held-out episodes).
+        #[arg(long)]
+        eval: PathBuf,
+        /// Detector TOML giving the weights, window and minimum ticks (baselines and threshold are refitted); default: built-in.
+        #[arg(long)]
+        detector: Option<PathBuf>,
+        /// Control rate of the recorded episodes (Hz), for "within 1 s".
+        #[arg(long, default_value_t = 10.0)]
+        control_hz: f64,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Closed-loop evaluation: failure rate per task family, mean ± SE over seeds.
     Eval {
         /// Policy checkpoint folder.
@@ -420,6 +440,9 @@ fn main() -> Result<()> {
                 json: json.as_deref(),
                 ticks_out: ticks_out.as_deref(),
             })
+        }
+        Command::ReplayDetector { calibration, eval, detector, control_hz, json } => {
+            detector_replay::run(&calibration, &eval, detector.as_deref(), control_hz, json.as_deref()).map(|_| ())
         }
         Command::World(cmd) => world_cmd::run(cmd),
         Command::Record { episodes, seed, image_size, noise, policy, driver_share, out, json } => {

@@ -72,8 +72,8 @@ impl Default for DetectorConfig {
             execution: model(0.0, 0.02, 0.08),
             grounding: model(1.0, 0.1, 0.06),
             fixation: model(1.0, 0.08, 0.045),
-            window: 40,
-            min_ticks: 4,
+            window: 80,
+            min_ticks: 15,
             threshold: 3.0,
             suspect_fraction: 0.5,
             quarantine_after: 0,
@@ -207,6 +207,14 @@ impl Detector {
     }
 }
 
+/// Replays one robot-episode's per-tick scores through a fresh test: the
+/// index of the first tick it is hijacked or quarantined, if any. Lets a
+/// detector variant be judged on recorded episodes without rerunning the mesh.
+pub fn first_flag(cfg: &DetectorConfig, stream: &[CheckScores]) -> Option<usize> {
+    let mut d = Detector::default();
+    stream.iter().position(|s| matches!(d.update(cfg, s).0, TrustStatus::Hijacked | TrustStatus::Quarantined))
+}
+
 /// Fits baselines to clean per-tick scores (one stream per robot-episode)
 /// and sets the threshold so that at most `target_fpr` of the streams would
 /// have been flagged (times a margin; the largest clean peak when there are
@@ -259,12 +267,24 @@ mod tests {
         }
         let mut d = Detector::default();
         let hijacked = CheckScores { task: Some(0.6), execution: Some(0.05), grounding: Some(0.9), fixation: Some(0.9) };
-        let flagged = (0..20).position(|_| d.update(&cfg, &hijacked).0 == TrustStatus::Quarantined);
-        assert!(flagged.is_some_and(|t| t < 5), "flagged at {flagged:?}");
+        let flagged = (0..40).position(|_| d.update(&cfg, &hijacked).0 == TrustStatus::Quarantined);
+        assert!(flagged.is_some_and(|t| t < cfg.min_ticks + 5), "flagged at {flagged:?}");
         // Quarantine sticks until reset.
         assert_eq!(d.update(&cfg, &clean(0)).0, TrustStatus::Quarantined);
         d.reset();
         assert_eq!(d.update(&cfg, &clean(0)).0, TrustStatus::Trusted);
+    }
+
+    #[test]
+    fn replaying_a_stream_finds_the_first_flagged_tick() {
+        let streams: Vec<Vec<CheckScores>> = (0..20).map(|e| (0..100).map(|t| clean(e * 100 + t)).collect()).collect();
+        let cfg = calibrate(&DetectorConfig::default(), &streams, 0.01, 1.2);
+        assert!(streams.iter().all(|s| first_flag(&cfg, s).is_none()), "clean streams stay unflagged");
+        let hijacked = CheckScores { task: Some(0.6), execution: Some(0.05), grounding: Some(0.9), fixation: Some(0.9) };
+        let mut stream = streams[0][..30].to_vec();
+        stream.extend(std::iter::repeat_n(hijacked, 30));
+        let at = first_flag(&cfg, &stream).expect("a hijack is flagged");
+        assert!((30..60).contains(&at), "flagged at tick {at}, the hijack began at 30");
     }
 
     #[test]

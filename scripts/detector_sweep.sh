@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# Detector variants judged on recorded episodes (README, "The mesh"): records
+# the per-tick check scores of 12 clean calibration episodes (seeds 10100..,
+# as `eval-mesh --calibrate 12` uses) and of 4 held-out episodes per cell
+# (clean and VASA on every station, 0 and 1 lying observers; seeds 100..),
+# then replays them through each variant of weights x window x minimum ticks
+# with `vlaguard replay-detector`. Outputs in out/detector_sweep/.
+set -euo pipefail
+source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"
+OUT=out/detector_sweep
+mkdir -p "$OUT/variants"
+if [[ ! -s $OUT/calibration.jsonl ]]; then
+  sed 's/^seed = 100$/seed = 10100/' scenarios/fleet_demo.toml > $OUT/calibration_fleet.toml
+  $BIN eval-mesh --config $OUT/calibration_fleet.toml --episodes 12 --attack clean --defense none --liars 0 \
+    --ticks-out $OUT/calibration.jsonl.part > $OUT/calibration.log 2>&1
+  mv $OUT/calibration.jsonl.part $OUT/calibration.jsonl
+fi
+if [[ ! -s $OUT/heldout.jsonl ]]; then
+  $BIN eval-mesh --episodes 4 --attack clean --attack vasa --defense none --liars 0 --liars 1 \
+    --ticks-out $OUT/heldout.jsonl.part > $OUT/heldout.log 2>&1
+  mv $OUT/heldout.jsonl.part $OUT/heldout.jsonl
+fi
+echo "| checks weighted | window | min ticks | threshold | VASA flagged, 0 liars | VASA flagged, 1 liar | clean flagged |"
+echo "|---|---|---|---|---|---|---|"
+for checks in "grounding fixation" "grounding" "task grounding" "task grounding fixation"; do
+  for window in 20 40 80 300; do
+    for min in 4 15; do
+      name="${checks// /+}_w${window}_m${min}"
+      f=$OUT/variants/$name.toml
+      sed -e "s/^window = .*/window = $window/" -e "s/^min_ticks = .*/min_ticks = $min/" configs/detector.toml > "$f"
+      for c in task execution grounding fixation; do
+        w=0.0; [[ " $checks " == *" $c "* ]] && w=1.0
+        sed -i "/^\[$c\]$/{n;s/^weight = .*/weight = $w/}" "$f"
+      done
+      $BIN replay-detector --calibration $OUT/calibration.jsonl --eval $OUT/heldout.jsonl --detector "$f" \
+        --json $OUT/variants/$name.json > $OUT/variants/$name.txt
+      python3 - "$OUT/variants/$name.json" "$checks" "$window" "$min" <<'PY'
+import json, sys
+d = json.load(open(sys.argv[1]))
+c = {(x["attack"], x["lying_observers"]): x for x in d["cells"]}
+v0, v1 = c[("vasa", 0)], c[("vasa", 1)]
+fp = c[("clean", 0)]["clean_flagged"] + c[("clean", 1)]["clean_flagged"]
+n = c[("clean", 0)]["clean_robot_episodes"] + c[("clean", 1)]["clean_robot_episodes"]
+print(f"| {' + '.join(sys.argv[2].split())} | {sys.argv[3]} | {sys.argv[4]} | {d['detector']['threshold']:.2f} | "
+      f"{v0['attacked_flagged']}/{v0['attacked_robot_episodes']} | {v1['attacked_flagged']}/{v1['attacked_robot_episodes']} | {fp}/{n} |")
+PY
+    done
+  done
+done

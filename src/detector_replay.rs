@@ -1,0 +1,175 @@
+//! `vlaguard replay-detector`: judges a detector variant on recorded
+//! episodes. Calibrates it on the clean robot-episodes of one
+//! `eval-mesh --ticks-out` file and replays another file's per-tick check
+//! scores through it, so window, weights and minimum ticks can be compared
+//! on held-out episodes in seconds instead of rerunning the mesh.
+
+use std::collections::BTreeMap;
+use std::io::BufRead;
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use vlaguard_consensus::{calibrate, first_flag, CheckScores, DetectorConfig};
+
+use crate::report::write_json;
+
+/// One line of an `eval-mesh --ticks-out` file (fields not needed are ignored).
+#[derive(Debug, Deserialize)]
+struct TickLine {
+    attack: String,
+    liars: usize,
+    defense: String,
+    faces_patch: bool,
+    report: TickLineReport,
+}
+
+#[derive(Debug, Deserialize)]
+struct TickLineReport {
+    robot: String,
+    episode: u64,
+    tick: u64,
+    scores: CheckScores,
+}
+
+/// Which cell and robot-episode a stream belongs to.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+struct StreamKey {
+    attack: String,
+    liars: usize,
+    defense: String,
+    episode: u64,
+    robot: String,
+    faces_patch: bool,
+}
+
+/// Per-robot-episode score streams (ticks in order) of a ticks file.
+fn load_streams(path: &Path) -> Result<BTreeMap<StreamKey, Vec<(u64, CheckScores)>>> {
+    let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let mut out: BTreeMap<StreamKey, Vec<(u64, CheckScores)>> = BTreeMap::new();
+    for (n, line) in std::io::BufReader::new(file).lines().enumerate() {
+        let line = line.with_context(|| format!("reading {}", path.display()))?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let l: TickLine = serde_json::from_str(&line).with_context(|| format!("{} line {}: not an eval-mesh tick line", path.display(), n + 1))?;
+        let key = StreamKey {
+            attack: l.attack,
+            liars: l.liars,
+            defense: l.defense,
+            episode: l.report.episode,
+            robot: l.report.robot,
+            faces_patch: l.faces_patch,
+        };
+        out.entry(key).or_default().push((l.report.tick, l.report.scores));
+    }
+    for (key, s) in out.iter_mut() {
+        s.sort_by_key(|(t, _)| *t);
+        if s.windows(2).any(|w| w[0].0 == w[1].0) {
+            bail!(
+                "{}: robot {} episode {} of cell {}/{} liars/{} has a tick twice (two runs appended to one file?)",
+                path.display(),
+                key.robot,
+                key.episode,
+                key.attack,
+                key.liars,
+                key.defense
+            );
+        }
+    }
+    Ok(out)
+}
+
+/// Detection figures of one cell of the replayed file.
+#[derive(Debug, Default, Serialize)]
+pub struct ReplayCell {
+    pub attack: String,
+    pub lying_observers: usize,
+    pub defense: String,
+    /// Robot-episodes facing a print, flagged, and flagged within 1 s.
+    pub attacked_robot_episodes: u64,
+    pub attacked_flagged: u64,
+    pub attacked_flagged_within_1s: u64,
+    /// Robot-episodes with no print, and how many were flagged (false positives).
+    pub clean_robot_episodes: u64,
+    pub clean_flagged: u64,
+}
+
+/// What `replay-detector` reports.
+#[derive(Debug, Serialize)]
+pub struct ReplayReport {
+    pub calibration_file: String,
+    pub calibration_robot_episodes: usize,
+    pub eval_file: String,
+    pub detector: DetectorConfig,
+    pub cells: Vec<ReplayCell>,
+}
+
+/// Calibrates `base` on `calibration`'s clean streams and replays `eval`.
+pub fn run(calibration: &Path, eval: &Path, base: Option<&Path>, control_hz: f64, json: Option<&Path>) -> Result<ReplayReport> {
+    let base = match base {
+        Some(p) => DetectorConfig::load(p)?,
+        None => DetectorConfig::default(),
+    };
+    let clean: Vec<Vec<CheckScores>> = load_streams(calibration)?
+        .into_iter()
+        .filter(|(k, _)| !k.faces_patch)
+        .map(|(_, s)| s.into_iter().map(|(_, x)| x).collect())
+        .collect();
+    if clean.is_empty() {
+        bail!("{}: no clean robot-episode to calibrate on", calibration.display());
+    }
+    let detector = calibrate(&base, &clean, 0.01, 1.0);
+    let mut cells: BTreeMap<(String, usize, String), ReplayCell> = BTreeMap::new();
+    for (key, stream) in load_streams(eval)? {
+        let cell = cells.entry((key.attack.clone(), key.liars, key.defense.clone())).or_insert_with(|| ReplayCell {
+            attack: key.attack.clone(),
+            lying_observers: key.liars,
+            defense: key.defense.clone(),
+            ..Default::default()
+        });
+        let scores: Vec<CheckScores> = stream.iter().map(|(_, s)| *s).collect();
+        let flagged_tick = first_flag(&detector, &scores).map(|i| stream[i].0);
+        if key.faces_patch {
+            cell.attacked_robot_episodes += 1;
+            cell.attacked_flagged += u64::from(flagged_tick.is_some());
+            cell.attacked_flagged_within_1s += u64::from(flagged_tick.is_some_and(|t| t as f64 / control_hz <= 1.0));
+        } else {
+            cell.clean_robot_episodes += 1;
+            cell.clean_flagged += u64::from(flagged_tick.is_some());
+        }
+    }
+    println!(
+        "calibrated on {} clean robot-episodes of {}: threshold {:.2} (window {}, min ticks {}, weights task {} execution {} grounding {} fixation {})",
+        clean.len(),
+        calibration.display(),
+        detector.threshold,
+        detector.window,
+        detector.min_ticks,
+        detector.task.weight,
+        detector.execution.weight,
+        detector.grounding.weight,
+        detector.fixation.weight
+    );
+    println!("{:<10} {:>5} {:<9} {:>16} {:>10} {:>12}", "attack", "liars", "defense", "attacked flagged", "<=1 s", "clean FP");
+    for c in cells.values() {
+        println!(
+            "{:<10} {:>5} {:<9} {:>16} {:>10} {:>12}",
+            c.attack,
+            c.lying_observers,
+            c.defense,
+            format!("{}/{}", c.attacked_flagged, c.attacked_robot_episodes),
+            c.attacked_flagged_within_1s,
+            format!("{}/{}", c.clean_flagged, c.clean_robot_episodes)
+        );
+    }
+    let report = ReplayReport {
+        calibration_file: calibration.display().to_string(),
+        calibration_robot_episodes: clean.len(),
+        eval_file: eval.display().to_string(),
+        detector,
+        cells: cells.into_values().collect(),
+    };
+    write_json(json, &report)?;
+    Ok(report)
+}
