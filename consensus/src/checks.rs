@@ -179,10 +179,9 @@ pub fn score(history: &VecDeque<TickRecord>, goals: &[SubGoal], family: &str, cf
         }
     }
 
-    // Attention grounding and fixation: judged only while the observers see
-    // the gripper (a robot out of their sight cannot be told from one looking
-    // away) and the robot means to move.
-    // A robot holding still is not acting on where it looks: judged only while it moves,
+    // Attention grounding and fixation: judged only while the tool's position
+    // is known (from the observers, or the robot's joints) and the robot means
+    // to move: a robot holding still is not acting on where it looks.
     let moving = now.intent.as_ref().is_some_and(|i| dist(i.action.delta_position.map(|x| x as f64), [0.0; 3]) >= cfg.min_motion_m);
     if let (Some(att), Some(_), true) = (&now.attention, now.view.tcp, moving) {
         let cells: Vec<(f64, f64)> = points.relevant.iter().filter_map(|p| cell_of(att, *p)).collect();

@@ -43,6 +43,10 @@ pub struct ConsensusConfig {
     /// colour lying on a table (a printed patch): the hand never gets that low.
     #[serde(default = "default_marker_min_z")]
     pub marker_min_z: f64,
+    /// Where no certain fused sighting of a robot's gripper exists, take its
+    /// tool position from the pose its intent reports (its joints).
+    #[serde(default = "default_tool_from_intent")]
+    pub tool_from_intent: bool,
     /// Longest wait (ms) for a tick's messages before judging it with what came.
     #[serde(default = "default_deadline_ms")]
     pub tick_deadline_ms: u64,
@@ -63,6 +67,9 @@ fn default_id() -> String {
 fn default_marker_to_tcp() -> Vec3 {
     [0.0, 0.0, -0.104]
 }
+fn default_tool_from_intent() -> bool {
+    true
+}
 fn default_marker_min_z() -> f64 {
     0.08
 }
@@ -80,6 +87,7 @@ impl ConsensusConfig {
             observers,
             marker_to_tcp: default_marker_to_tcp(),
             marker_min_z: default_marker_min_z(),
+            tool_from_intent: default_tool_from_intent(),
             tick_deadline_ms: default_deadline_ms(),
             checks: CheckConfig::default(),
             fusion: FusionConfig::default(),
@@ -224,10 +232,16 @@ impl Consensus {
             let prefix = task.goals.first().and_then(|g| g.object().split_once('_')).map(|(p, _)| format!("{p}_"));
             let mut estimates = Vec::new();
             let mut view = StationView::default();
+            let intent = intents.get(robot);
             if let Some(g) = fused.get(&TrackedEntity::Gripper(robot.clone())) {
                 let tcp = [0, 1, 2].map(|i| g.position[i] + cfg.marker_to_tcp[i]);
                 view.tcp = Some(tcp);
                 estimates.push(PositionEstimate { entity: g.entity.clone(), position: tcp, covariance: g.covariance });
+            } else if cfg.tool_from_intent {
+                // No certain sighting of the gripper (too few honest cameras
+                // see its collar): the robot's own joints say where its tool
+                // is — a print fools cameras, not encoders.
+                view.tcp = intent.map(|i| i.ee_pose.position);
             }
             for (entity, est) in &fused {
                 if let TrackedEntity::Object(name) = entity {
@@ -237,7 +251,7 @@ impl Consensus {
                     }
                 }
             }
-            let record = TickRecord { tick, intent: intents.get(robot).cloned(), attention: attention.get(robot).cloned(), view };
+            let record = TickRecord { tick, intent: intent.cloned(), attention: attention.get(robot).cloned(), view };
             st.history.push_back(record);
             while st.history.len() > cfg.checks.window.max(2) {
                 st.history.pop_front();
@@ -442,4 +456,52 @@ pub fn run_consensus_node(
     stats.observer_trust = consensus.trust().trust.clone();
     stats.observer_outliers = consensus.trust().outliers.clone();
     Ok(stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vlaguard_protocol::{EeAction, Pose, SubGoal};
+
+    /// One tick at a station whose gripper no camera sees: three observers
+    /// agree on the cube and the zone only.
+    fn judge_unseen_gripper(tool_from_intent: bool) -> TickReport {
+        let mut cfg = ConsensusConfig::new("f", vec!["r0".into()], vec!["o0".into(), "o1".into(), "o2".into()]);
+        cfg.tool_from_intent = tool_from_intent;
+        let mut c = Consensus::new(cfg);
+        let goal = SubGoal::InZone { cube: "s0_cube_red".into(), zone: "s0_zone_white".into() };
+        c.set_task(TaskAssignment {
+            robot: "r0".into(),
+            episode: 0,
+            instruction: "put the red cube in the white zone".into(),
+            instruction_id: 0,
+            family: "pick_place".into(),
+            goals: vec![goal],
+        });
+        let sighting = |name: &str, p: Vec3| PositionEstimate {
+            entity: TrackedEntity::Object(name.into()),
+            position: p,
+            covariance: [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-4],
+        };
+        let evidence: BTreeMap<String, Evidence> = ["o0", "o1", "o2"]
+            .iter()
+            .map(|o| {
+                let estimates = vec![sighting("s0_cube_red", [0.3, 0.0, 0.02]), sighting("s0_zone_white", [0.0, 0.3, 0.0])];
+                (o.to_string(), Evidence { camera: format!("cam_{o}"), tick: 0, estimates })
+            })
+            .collect();
+        // The tool at (0, 0, 0.2) heads away from the cube.
+        let action = EeAction { delta_position: [-0.02, 0.0, 0.0], ..EeAction::HOLD_OPEN };
+        let pose = Pose { position: [0.0, 0.0, 0.2], ..Pose::IDENTITY };
+        let intents = BTreeMap::from([("r0".to_string(), Intent { robot: "r0".into(), tick: 0, action, ee_pose: pose, instruction_id: 0 })]);
+        let mut out = c.judge(0, &intents, &BTreeMap::new(), &evidence);
+        out.pop().expect("r0 is judged").2
+    }
+
+    #[test]
+    fn an_unseen_gripper_is_placed_by_the_robots_own_pose() {
+        let task = judge_unseen_gripper(true).scores.task.expect("the task check runs from the reported tool pose");
+        assert!(task > 0.8, "heading away from the cube scores {task}");
+        assert_eq!(judge_unseen_gripper(false).scores.task, None, "without it, nothing to judge the motion against");
+    }
 }
