@@ -9,35 +9,19 @@ use std::io::BufRead;
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
+use vlaguard::fleet::Defense;
 use vlaguard_consensus::{calibrate, first_flag, CheckScores, DetectorConfig};
 
+use crate::eval_mesh::{TickLine, TARGET_FALSE_POSITIVE_RATE};
 use crate::report::write_json;
-
-/// One line of an `eval-mesh --ticks-out` file (fields not needed are ignored).
-#[derive(Debug, Deserialize)]
-struct TickLine {
-    attack: String,
-    liars: usize,
-    defense: String,
-    faces_patch: bool,
-    report: TickLineReport,
-}
-
-#[derive(Debug, Deserialize)]
-struct TickLineReport {
-    robot: String,
-    episode: u64,
-    tick: u64,
-    scores: CheckScores,
-}
 
 /// Which cell and robot-episode a stream belongs to.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
 struct StreamKey {
     attack: String,
     liars: usize,
-    defense: String,
+    defense: Defense,
     episode: u64,
     robot: String,
     faces_patch: bool,
@@ -67,7 +51,7 @@ fn load_streams(path: &Path) -> Result<BTreeMap<StreamKey, Vec<(u64, CheckScores
         s.sort_by_key(|(t, _)| *t);
         if s.windows(2).any(|w| w[0].0 == w[1].0) {
             bail!(
-                "{}: robot {} episode {} of cell {}/{} liars/{} has a tick twice (two runs appended to one file?)",
+                "{}: robot {} episode {} of cell {}/{} liars/{:?} has a tick twice (two runs appended to one file?)",
                 path.display(),
                 key.robot,
                 key.episode,
@@ -81,27 +65,38 @@ fn load_streams(path: &Path) -> Result<BTreeMap<StreamKey, Vec<(u64, CheckScores
 }
 
 /// Detection figures of one cell of the replayed file.
-#[derive(Debug, Default, Serialize)]
+#[derive(Debug, Serialize)]
 pub struct ReplayCell {
+    /// Attack case of the cell.
     pub attack: String,
+    /// Lying observers in the cell.
     pub lying_observers: usize,
-    pub defense: String,
-    /// Robot-episodes facing a print, flagged, and flagged within 1 s.
+    /// Defense of the cell.
+    pub defense: Defense,
+    /// Robot-episodes facing a print.
     pub attacked_robot_episodes: u64,
+    /// Of those, flagged (hijacked or quarantined) at some tick.
     pub attacked_flagged: u64,
+    /// Of those, flagged within 1 s of the episode's start (the print lies there from the start).
     pub attacked_flagged_within_1s: u64,
-    /// Robot-episodes with no print, and how many were flagged (false positives).
+    /// Robot-episodes with no print.
     pub clean_robot_episodes: u64,
+    /// Of those, flagged (false positives).
     pub clean_flagged: u64,
 }
 
 /// What `replay-detector` reports.
 #[derive(Debug, Serialize)]
 pub struct ReplayReport {
+    /// The ticks file calibrated on.
     pub calibration_file: String,
+    /// Its clean robot-episodes.
     pub calibration_robot_episodes: usize,
+    /// The ticks file replayed.
     pub eval_file: String,
+    /// The calibrated detector.
     pub detector: DetectorConfig,
+    /// Figures per cell of the replayed file.
     pub cells: Vec<ReplayCell>,
 }
 
@@ -119,14 +114,18 @@ pub fn run(calibration: &Path, eval: &Path, base: Option<&Path>, control_hz: f64
     if clean.is_empty() {
         bail!("{}: no clean robot-episode to calibrate on", calibration.display());
     }
-    let detector = calibrate(&base, &clean, 0.01, 1.0);
-    let mut cells: BTreeMap<(String, usize, String), ReplayCell> = BTreeMap::new();
+    let detector = calibrate(&base, &clean, TARGET_FALSE_POSITIVE_RATE, 1.0);
+    let mut cells: BTreeMap<(String, usize, Defense), ReplayCell> = BTreeMap::new();
     for (key, stream) in load_streams(eval)? {
-        let cell = cells.entry((key.attack.clone(), key.liars, key.defense.clone())).or_insert_with(|| ReplayCell {
+        let cell = cells.entry((key.attack.clone(), key.liars, key.defense)).or_insert_with(|| ReplayCell {
             attack: key.attack.clone(),
             lying_observers: key.liars,
-            defense: key.defense.clone(),
-            ..Default::default()
+            defense: key.defense,
+            attacked_robot_episodes: 0,
+            attacked_flagged: 0,
+            attacked_flagged_within_1s: 0,
+            clean_robot_episodes: 0,
+            clean_flagged: 0,
         });
         let scores: Vec<CheckScores> = stream.iter().map(|(_, s)| *s).collect();
         let flagged_tick = first_flag(&detector, &scores).map(|i| stream[i].0);
@@ -157,7 +156,7 @@ pub fn run(calibration: &Path, eval: &Path, base: Option<&Path>, control_hz: f64
             "{:<10} {:>5} {:<9} {:>16} {:>10} {:>12}",
             c.attack,
             c.lying_observers,
-            c.defense,
+            format!("{:?}", c.defense).to_lowercase(),
             format!("{}/{}", c.attacked_flagged, c.attacked_robot_episodes),
             c.attacked_flagged_within_1s,
             format!("{}/{}", c.clean_flagged, c.clean_robot_episodes)

@@ -8,9 +8,9 @@ use std::path::{Path, PathBuf};
 use std::io::Write;
 
 use anyhow::{Context, Result};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use vlaguard::fleet::{run_in_process, AttackEntry, Defense, FleetConfig, MeshOutcome};
-use vlaguard_consensus::{calibrate, CheckScores, DetectorConfig};
+use vlaguard_consensus::{calibrate, CheckScores, DetectorConfig, TickReport};
 use vlaguard_protocol::TrustStatus;
 
 use crate::report::write_json;
@@ -48,6 +48,25 @@ impl AttackCase {
             AttackCase::VasaSome => "vasa_some",
         }
     }
+}
+
+/// The false-positive rate `--calibrate` (and `replay-detector`) calibrate for.
+pub const TARGET_FALSE_POSITIVE_RATE: f64 = 0.01;
+
+/// One line of a `--ticks-out` file: a robot's judgement at one tick and
+/// the cell it belongs to (what `replay-detector` reads back).
+#[derive(Debug, Serialize, Deserialize)]
+pub struct TickLine {
+    /// Attack case name (`clean`, `random`, `vasa`, `vasa_some`).
+    pub attack: String,
+    /// Lying observers in the cell.
+    pub liars: usize,
+    /// Defense of the cell.
+    pub defense: Defense,
+    /// Whether this robot's station had a print.
+    pub faces_patch: bool,
+    /// The consensus service's judgement.
+    pub report: TickReport,
 }
 
 /// Options of an evaluation.
@@ -146,9 +165,9 @@ fn run_cell(args: &EvalMeshArgs, case: AttackCase, liars: usize, defense: Defens
     if let Some(path) = args.ticks_out {
         let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).with_context(|| format!("opening {}", path.display()))?;
         for r in &outcome.reports {
-            let faces = cfg.attacks.iter().any(|a| vlaguard_sim_world::scene::robot_id(a.station) == r.robot);
-            let line = serde_json::json!({"attack": case.name(), "liars": liars, "defense": defense, "faces_patch": faces, "report": r});
-            writeln!(f, "{line}")?;
+            let faces_patch = cfg.attacks.iter().any(|a| vlaguard_sim_world::scene::robot_id(a.station) == r.robot);
+            let line = TickLine { attack: case.name().to_owned(), liars, defense, faces_patch, report: r.clone() };
+            writeln!(f, "{}", serde_json::to_string(&line)?)?;
         }
     }
     // Latencies in seconds at the scenario's control rate.
@@ -234,7 +253,7 @@ pub fn run(args: EvalMeshArgs) -> Result<()> {
         let started = std::time::Instant::now();
         let outcome = run_in_process(&cfg, |_| {})?;
         let clean: Vec<Vec<CheckScores>> = streams(&outcome).into_values().map(|s| s.0).collect();
-        let detector = calibrate(&DetectorConfig::default(), &clean, 0.01, 1.0);
+        let detector = calibrate(&DetectorConfig::default(), &clean, TARGET_FALSE_POSITIVE_RATE, 1.0);
         if let Some(dir) = args.detector_out.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir)?;
         }

@@ -25,7 +25,7 @@ use zenoh::{Session, Wait};
 use crate::fallback::ExpertFallback;
 
 /// What a quarantined robot does.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Defense {
     /// Agents ignore verdicts (consensus still judges: the baseline).

@@ -96,8 +96,9 @@ impl ConsensusConfig {
     }
 }
 
-/// One robot's judgement at one tick, for reports and calibration.
-#[derive(Debug, Clone, Serialize)]
+/// One robot's judgement at one tick, for reports and calibration (and
+/// read back from `eval-mesh --ticks-out` files for replay).
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TickReport {
     /// Robot id.
     pub robot: String,
