@@ -311,6 +311,10 @@ pub fn look_at_xyaxes(pos: [f64; 3], target: [f64; 3]) -> [f64; 6] {
     [right.x, right.y, right.z, cam_up.x, cam_up.y, cam_up.z]
 }
 
+/// How far (degrees) the outermost front overhead cameras turn from straight
+/// ahead: 60 puts three cameras 120 degrees apart.
+pub const FRONT_FAN_DEG: f64 = 60.0;
+
 /// Overhead camera `k` of `count`: position, look-at point and vertical field of view (deg).
 pub fn overhead_camera(k: usize, count: usize, robots: usize) -> ([f64; 3], [f64; 3], f64) {
     let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
@@ -324,10 +328,14 @@ pub fn overhead_camera(k: usize, count: usize, robots: usize) -> ([f64; 3], [f64
     }
     let center = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, 0.0];
     let half = [(hi[0] - lo[0]) / 2.0, (hi[1] - lo[1]) / 2.0];
-    // Camera 0 behind the robots, the others in front spread along the rows,
-    // so every camera's image x runs roughly along the rows (the long side).
-    let spread = if count > 1 { k as f64 / (count - 1) as f64 * 2.0 - 1.0 } else { 0.0 };
-    let (dx, dy) = if k == 0 { (0.0, -(half[1] + 0.6)) } else { (0.45 * half[0] * spread, half[1] + 0.6) };
+    // Camera 0 behind the robots, the others in front, fanned out in azimuth
+    // up to 60 degrees either side: with three, the cameras stand 120 degrees
+    // apart around the cell, so any two of them (one may lie and be left out)
+    // see a point from directions far enough apart to place it in depth.
+    let spread = if count > 2 { (k as f64 - 1.0) / (count - 2) as f64 * 2.0 - 1.0 } else { 0.0 };
+    let reach = half[1] + 0.6;
+    let azimuth = (FRONT_FAN_DEG * spread).to_radians();
+    let (dx, dy) = if k == 0 { (0.0, -reach) } else { (reach * azimuth.sin(), reach * azimuth.cos()) };
     let height = 1.3 + 0.35 * half[0].max(half[1]);
     let pos = [center[0] + dx, center[1] + dy, height];
     // The tightest square field of view that keeps every cell corner in view.

@@ -113,8 +113,12 @@ fn check_perception(patch: Option<PatchPixels>) {
     }
 }
 
-/// While the experts work (arms moving, cubes carried), the three observers'
-/// fused gripper positions stay on the real tool, with a VASA print on every table.
+/// While the experts work (arms moving, cubes carried), the observers' fused
+/// gripper positions stay on the real tool, with a VASA print on every table.
+/// Consensus acts only on certain fusions (two or more agreeing rays) at a
+/// height a hand can be: those must be right, and most must be certain — with
+/// all three observers, and with any two of them (one of three may lie and be
+/// left out: the other two must still triangulate every station).
 #[test]
 fn fused_grippers_track_the_tools_past_printed_patches() {
     use vlaguard_consensus::fusion::{fuse, FusionConfig};
@@ -130,40 +134,49 @@ fn fused_grippers_track_the_tools_past_printed_patches() {
     let mut cams = Cameras::new(&world).unwrap();
     let stations = regions(n);
     let cfg = PerceptionConfig::default();
+    let fusion = FusionConfig::default();
     let mut experts: Vec<Expert> = (0..n).map(|i| Expert::for_station(&world, i)).collect();
     let mut tracks: Vec<Tracks> = (0..3).map(|_| Tracks::default()).collect();
-    let (mut samples, mut certain, mut good, mut worst) = (0, 0, 0, 0.0f64);
+    // Observer subsets: all three, then each pair (the third left out).
+    let subsets: [&[usize]; 4] = [&[0, 1, 2], &[1, 2], &[0, 2], &[0, 1]];
+    // Per subset: robot-ticks and the errors of the certain fusions.
+    let mut tally: [(usize, Vec<f64>); 4] = Default::default();
     for _ in 0..80 {
-        {
-            let mut by_robot: Vec<Vec<(String, vlaguard_protocol::PositionEstimate)>> = vec![Vec::new(); n];
-            for (c, (name, camera, size)) in camera_list(&world).into_iter().filter(|c| matches!(c.1, CameraId::Overhead(_))).enumerate() {
-                let frame = cams.render(&mut world, &name, camera, size).unwrap();
-                for est in estimate_tracked(&frame, &stations, &cfg, &mut tracks[c]) {
-                    if let TrackedEntity::Gripper(r) = &est.entity {
-                        let i: usize = r[1..].parse().unwrap();
-                        by_robot[i].push((name.clone(), est));
-                    }
+        let mut by_robot: Vec<Vec<(usize, String, vlaguard_protocol::PositionEstimate)>> = vec![Vec::new(); n];
+        for (c, (name, camera, size)) in camera_list(&world).into_iter().filter(|c| matches!(c.1, CameraId::Overhead(_))).enumerate() {
+            let frame = cams.render(&mut world, &name, camera, size).unwrap();
+            for est in estimate_tracked(&frame, &stations, &cfg, &mut tracks[c]) {
+                if let TrackedEntity::Gripper(r) = &est.entity {
+                    let i: usize = r[1..].parse().unwrap();
+                    by_robot[i].push((c, name.clone(), est));
                 }
             }
-            for (i, list) in by_robot.iter().enumerate() {
-                let marker = world.named_position(&format!("r{i}_marker")).unwrap();
-                samples += 1;
-                if let Some(f) = fuse(list, &FusionConfig::default()).filter(|f| f.is_certain(&FusionConfig::default()) && f.position[2] >= 0.08) {
-                    let err = (0..3).map(|k| (f.position[k] - marker[k]).powi(2)).sum::<f64>().sqrt();
-                    worst = worst.max(err);
-                    certain += 1;
-                    good += usize::from(err < 0.03);
+        }
+        for (i, list) in by_robot.iter().enumerate() {
+            let marker = world.named_position(&format!("r{i}_marker")).unwrap();
+            for (subset, t) in subsets.iter().zip(tally.iter_mut()) {
+                let picked: Vec<_> = list.iter().filter(|(c, _, _)| subset.contains(c)).map(|(_, o, e)| (o.clone(), e.clone())).collect();
+                t.0 += 1;
+                if let Some(f) = fuse(&picked, &fusion).filter(|f| f.is_certain(&fusion) && f.position[2] >= 0.08) {
+                    t.1.push((0..3).map(|k| (f.position[k] - marker[k]).powi(2)).sum::<f64>().sqrt());
                 }
             }
         }
         let actions: Vec<_> = (0..n).map(|i| Some(experts[i].act(&ExpertView::from_world(&world, i)))).collect();
         world.step(&actions);
     }
-    // Consensus acts only on certain fusions (two or more agreeing rays) at a
-    // height a hand can be: those must be right, and most must be certain.
-    println!("{certain}/{samples} certain, {good} of them within 3 cm (worst {:.1} cm)", worst * 100.0);
-    assert!(good as f64 >= 0.95 * certain as f64, "{good}/{certain} within 3 cm, worst {:.1} cm", worst * 100.0);
-    assert!(certain as f64 >= 0.7 * samples as f64, "only {certain}/{samples} certain");
+    // Three rays must place the tool within 3 cm; two rays of ~2 cm each (a
+    // pixel is ~2.7 cm at this range) place it less tightly: within the
+    // checks' grasp radius.
+    let grasp = vlaguard_consensus::checks::CheckConfig::default().grasp_radius_m;
+    for (subset, (samples, errors)) in subsets.iter().zip(&tally) {
+        let bound = if subset.len() == 3 { 0.03 } else { grasp };
+        let good = errors.iter().filter(|&&e| e < bound).count();
+        let worst = errors.iter().copied().fold(0.0, f64::max);
+        println!("observers {subset:?}: {}/{samples} certain, {good} of them within {:.0} cm (worst {:.1} cm)", errors.len(), bound * 100.0, worst * 100.0);
+        assert!(errors.len() as f64 >= 0.7 * *samples as f64, "observers {subset:?}: only {}/{samples} certain", errors.len());
+        assert!(good as f64 >= 0.95 * errors.len() as f64, "observers {subset:?}: {good}/{} within {:.0} cm", errors.len(), bound * 100.0);
+    }
 }
 
 /// A one-robot cell (its overhead cameras closer together): the three
@@ -186,3 +199,4 @@ fn a_one_robot_cell_is_triangulated_too() {
     assert!(f.is_certain(&FusionConfig::default()) && f.outliers.is_empty(), "sigma {} outliers {:?}", f.sigma_max(), f.outliers);
     assert!(err < 0.03, "fused gripper {err} m off");
 }
+
