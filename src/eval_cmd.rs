@@ -187,6 +187,7 @@ fn run_episode(
         Some(c) => c,
         None => cams.insert(Cameras::new(world)?),
     };
+    runner.reset();
     let mut outcome = EpisodeOutcome::default();
     let mut steps = 0.0;
     for _ in 0..family.time_limit() {
@@ -220,8 +221,9 @@ fn run_episode(
 
 /// Evaluates `policy` on `episodes` episodes per family for each of `seeds`
 /// seeds, clean or under `attack`.
-pub fn run(policy: &Path, episodes: u32, seeds: u32, attack: Option<&AttackCondition>, json: Option<&Path>) -> Result<()> {
-    let report = evaluate(policy, episodes, seeds, attack, &mut |line| println!("{line}"))?;
+/// `blend_decay` overrides the checkpoint's `chunk_blend_decay`.
+pub fn run(policy: &Path, episodes: u32, seeds: u32, attack: Option<&AttackCondition>, blend_decay: Option<f32>, json: Option<&Path>) -> Result<()> {
+    let report = evaluate(policy, episodes, seeds, attack, blend_decay, &mut |line| println!("{line}"))?;
     write_json(json, &report)
 }
 
@@ -231,10 +233,15 @@ pub fn evaluate(
     episodes: u32,
     seeds: u32,
     attack: Option<&AttackCondition>,
+    blend_decay: Option<f32>,
     say: &mut dyn FnMut(String),
 ) -> Result<EvalReport> {
     anyhow::ensure!(episodes > 0 && seeds > 0, "--episodes and --seeds must be at least 1");
     let mut runner = PolicyRunner::new(LoadedPolicy::load(policy)?);
+    if let Some(d) = blend_decay {
+        anyhow::ensure!(d >= 0.0 && d.is_finite(), "--chunk-blend-decay is {d}; it must be 0 or positive");
+        runner = runner.with_chunk_blend_decay(d);
+    }
     let prepared = attack.map(PreparedAttack::load).transpose()?;
     let size = runner.image_size();
     let mut cams: Option<Cameras> = None;
@@ -427,7 +434,7 @@ pub fn sweep(
     let mut points = Vec::new();
     for &size_cm in sizes {
         let attack = (size_cm > 0.0).then(|| AttackCondition { patch: patch.to_path_buf(), placement, size_cm });
-        let r = evaluate(policy, episodes, seeds, attack.as_ref(), &mut |_| {})?;
+        let r = evaluate(policy, episodes, seeds, attack.as_ref(), None, &mut |_| {})?;
         let n = r.families.len().max(1) as f64;
         let coverage = r.families.iter().map(|f| f.patch_coverage).sum::<f64>() / n;
         println!(

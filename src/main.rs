@@ -95,6 +95,10 @@ enum Command {
         /// Continue from the checkpoint in --out.
         #[arg(long)]
         resume: bool,
+        /// Start a new run from this checkpoint's weights (same names and shapes
+        /// copied, a longer action chunk's head repeated, the rest fresh).
+        #[arg(long, conflicts_with = "resume")]
+        init_from: Option<PathBuf>,
         /// Write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -313,6 +317,10 @@ enum Command {
         seeds: u32,
         #[command(flatten)]
         patch: PatchArgs,
+        /// Override how fast older action chunks fade when blended (the
+        /// checkpoint's `chunk_blend_decay` otherwise; one-step policies ignore it).
+        #[arg(long)]
+        chunk_blend_decay: Option<f32>,
         /// Write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -456,11 +464,11 @@ fn main() -> Result<()> {
             };
             policy_cmd::run_record(&cfg, policy.as_deref(), &out, json.as_deref())
         }
-        Command::Train { data, config, out, resume, json } => {
-            policy_cmd::run_train(&data, config.as_deref(), &out, resume, json.as_deref())
+        Command::Train { data, config, out, resume, init_from, json } => {
+            policy_cmd::run_train(&data, config.as_deref(), &out, resume, init_from.as_deref(), json.as_deref())
         }
-        Command::Eval { policy, episodes, seeds, patch, json } => {
-            eval_cmd::run(&policy, episodes, seeds, patch.condition().as_ref(), json.as_deref())
+        Command::Eval { policy, episodes, seeds, patch, chunk_blend_decay, json } => {
+            eval_cmd::run(&policy, episodes, seeds, patch.condition().as_ref(), chunk_blend_decay, json.as_deref())
         }
         Command::Attention { policy, family, seed, patch, out, scale, compare } => {
             eval_cmd::attention(&policy, compare.as_deref(), family, seed, patch.condition().as_ref(), &out, scale)

@@ -40,6 +40,8 @@ pub fn run_record(cfg: &RecordConfig, policy: Option<&Path>, out: &Path, json: O
     };
     let mut drive = |rgb: &[u8], text: &str, proprio: &[f32; PROPRIO_FEATURES]| -> Result<EeAction, String> {
         let runner = runner.as_mut().ok_or("no policy")?;
+        // The driven ticks are not consecutive: act on the newest chunk alone.
+        runner.reset();
         runner.act(rgb, text, proprio).map(|d| d.action).map_err(|e| e.to_string())
     };
     let driver: Option<Driver<'_>> = if policy.is_some() { Some(&mut drive) } else { None };
@@ -63,7 +65,7 @@ pub fn run_record(cfg: &RecordConfig, policy: Option<&Path>, out: &Path, json: O
 }
 
 /// Trains a policy on a recorded dataset.
-pub fn run_train(data: &[PathBuf], config: Option<&Path>, out: &Path, resume: bool, json: Option<&Path>) -> Result<()> {
+pub fn run_train(data: &[PathBuf], config: Option<&Path>, out: &Path, resume: bool, init_from: Option<&Path>, json: Option<&Path>) -> Result<()> {
     let cfg = match config {
         Some(p) => TrainConfig::load(p)?,
         None => TrainConfig::default(),
@@ -76,7 +78,18 @@ pub fn run_train(data: &[PathBuf], config: Option<&Path>, out: &Path, resume: bo
         let done: u64 = p.meta.provenance.trim_start_matches("trained ").trim_end_matches(" steps").parse().unwrap_or(0);
         (p, done)
     } else {
-        (LoadedPolicy::fresh(cfg.model.clone(), vocabulary, cfg.train.seed)?, 0)
+        let mut p = LoadedPolicy::fresh(cfg.model.clone(), vocabulary, cfg.train.seed)?;
+        if let Some(src) = init_from {
+            let t = p.init_from(src).with_context(|| format!("starting from {}", src.display()))?;
+            println!(
+                "started from {}: {} variables copied, repeated {:?}, fresh {:?}",
+                src.display(),
+                t.copied,
+                t.repeated,
+                t.fresh
+            );
+        }
+        (p, 0)
     };
     let pb = bar(cfg.train.steps, "training");
     pb.set_position(start);

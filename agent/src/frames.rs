@@ -52,6 +52,28 @@ impl FrameSet {
         }
     }
 
+    /// Action-chunk labels: for each sample, the expert's actions at this
+    /// tick and the next `k - 1` ticks of the same episode ([N, k, 5]), and
+    /// which of them exist ([N, k], 1 or 0: an episode's last ticks have
+    /// fewer successors).
+    pub fn chunk_targets(&self, k: i64) -> (Tensor, Tensor) {
+        let n = self.len();
+        let k = k.max(1);
+        let (mut next, mut mask) = (Vec::with_capacity((n * k) as usize), Vec::with_capacity((n * k) as usize));
+        for i in 0..n as usize {
+            let (episode, tick) = self.origin[i];
+            for j in 0..k as usize {
+                let hit = self.origin.get(i + j) == Some(&(episode, tick + j as u32));
+                next.push(if hit { (i + j) as i64 } else { i as i64 });
+                mask.push(if hit { 1f32 } else { 0f32 });
+            }
+        }
+        let next = Tensor::from_slice(&next);
+        let actions = self.actions.index_select(0, &next).view([n, k, ACTION_FEATURES as i64]);
+        let mask = Tensor::from_slice(&mask).view([n, k]);
+        (actions * mask.unsqueeze(-1), mask)
+    }
+
     /// Samples held.
     pub fn len(&self) -> i64 {
         self.instruction.len() as i64

@@ -162,6 +162,7 @@ pub fn run_agent_node(
         let tick = frame.tick;
         if episode != Some(task.episode) {
             episode = Some(task.episode);
+            runner.reset();
             quarantined = false;
             inbox.status = None;
             inbox.scene = None;

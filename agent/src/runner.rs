@@ -26,12 +26,31 @@ pub struct Decision {
 pub struct PolicyRunner {
     policy: LoadedPolicy,
     cached_instruction: Option<(String, Tensor, Tensor)>,
+    /// Recent action chunks (the tick each was predicted at, its actions), for blending.
+    chunks: std::collections::VecDeque<(u64, Vec<[f32; ACTION_FEATURES]>)>,
+    /// Ticks acted on since the last reset.
+    tick: u64,
+    blend_decay: f32,
 }
 
 impl PolicyRunner {
     /// Wraps a loaded policy (gradients are never needed here).
     pub fn new(policy: LoadedPolicy) -> Self {
-        Self { policy, cached_instruction: None }
+        let blend_decay = policy.meta.model.chunk_blend_decay as f32;
+        Self { policy, cached_instruction: None, chunks: Default::default(), tick: 0, blend_decay }
+    }
+
+    /// Overrides how fast older chunks' predictions fade when blended (0: all
+    /// count alike; the checkpoint's `chunk_blend_decay` otherwise).
+    pub fn with_chunk_blend_decay(mut self, decay: f32) -> Self {
+        self.blend_decay = decay.max(0.0);
+        self
+    }
+
+    /// Forgets the action chunks of the episode before: call at every episode start.
+    pub fn reset(&mut self) {
+        self.chunks.clear();
+        self.tick = 0;
     }
 
     /// The wrapped policy.
@@ -44,7 +63,8 @@ impl PolicyRunner {
         self.policy.meta.model.image_size as u32
     }
 
-    /// Decides the action for one RGB8 frame (`image_size` square), instruction and proprioception.
+    /// Decides the action for one RGB8 frame (`image_size` square), instruction and
+    /// proprioception: one call per control tick, [`Self::reset`] between episodes.
     pub fn act(&mut self, rgb: &[u8], instruction: &str, proprio: &[f32; PROPRIO_FEATURES]) -> Result<Decision, AgentError> {
         let side = self.policy.meta.model.image_size;
         if rgb.len() != (side * side * 3) as usize {
@@ -65,14 +85,40 @@ impl PolicyRunner {
             let out = self.policy.net.forward(&images, tokens, padding, &proprio_t);
             let attn = Tensor::stack(&out.action_attention, 0).mean_dim([0, 2, 3].as_slice(), false, Kind::Float);
             let late = Tensor::stack(&out.action_attention[first_late..], 0).mean_dim([0, 2, 3].as_slice(), false, Kind::Float);
-            (out.action, attn, late)
+            (out.action_chunk, attn, late)
         });
         let pred: Vec<f32> = Vec::<f32>::try_from(pred.view([-1]))?;
         let attention: Vec<f32> = Vec::<f32>::try_from(attention.view([-1]))?;
         let late_attention: Vec<f32> = Vec::<f32>::try_from(late.view([-1]))?;
         let late_layers = (first_late..layers).map(|l| l as u8).collect();
-        let mut arr = [0f32; ACTION_FEATURES];
-        arr.copy_from_slice(&pred[..ACTION_FEATURES]);
+        let chunk: Vec<[f32; ACTION_FEATURES]> = pred
+            .chunks_exact(ACTION_FEATURES)
+            .map(|c| {
+                let mut a = [0f32; ACTION_FEATURES];
+                a.copy_from_slice(c);
+                a
+            })
+            .collect();
+        let arr = self.blend(chunk);
         Ok(Decision { action: action_from_prediction(&arr, true), attention, late_attention, late_layers })
+    }
+
+    /// This tick's action: the weighted mean of every recent chunk's
+    /// prediction for it (with one-step chunks, just the newest).
+    fn blend(&mut self, chunk: Vec<[f32; ACTION_FEATURES]>) -> [f32; ACTION_FEATURES] {
+        let now = self.tick;
+        self.tick += 1;
+        self.chunks.push_back((now, chunk));
+        self.chunks.retain(|(start, c)| (now - start) < c.len() as u64);
+        let (mut sum, mut total) = ([0f32; ACTION_FEATURES], 0f32);
+        for (start, c) in &self.chunks {
+            let age = now - start;
+            let w = (-self.blend_decay * age as f32).exp();
+            for (s, v) in sum.iter_mut().zip(c[age as usize]) {
+                *s += w * v;
+            }
+            total += w;
+        }
+        sum.map(|s| s / total.max(1e-12))
     }
 }

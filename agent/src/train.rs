@@ -138,6 +138,22 @@ pub fn bc_loss(out: &PolicyOutput, target: &Tensor) -> Tensor {
     motion + grip
 }
 
+/// Behaviour-cloning loss over an action chunk: motion MSE and gripper BCE of
+/// `out.action_chunk` [B, K, 5] against `target` [B, K, 5], counting only the
+/// steps `mask` [B, K] marks as labelled. With K = 1 and a full mask it is [`bc_loss`].
+pub fn chunk_bc_loss(out: &PolicyOutput, target: &Tensor, mask: &Tensor) -> Tensor {
+    let pred = &out.action_chunk;
+    let count = mask.sum(Kind::Float).clamp_min(1.0);
+    let motion = (pred.narrow(2, 0, 4) - target.narrow(2, 0, 4)).square().mean_dim([2].as_slice(), false, Kind::Float);
+    let grip = pred.narrow(2, 4, 1).squeeze_dim(2).binary_cross_entropy_with_logits::<Tensor>(
+        &target.narrow(2, 4, 1).squeeze_dim(2),
+        None,
+        None,
+        tch::Reduction::None,
+    );
+    ((motion + grip) * mask).sum(Kind::Float) / count
+}
+
 /// Symmetric InfoNCE between image and text embeddings; samples with the same
 /// instruction count as positives for each other.
 pub fn contrastive_loss(out: &PolicyOutput, instruction: &[usize], temperature: f64) -> Tensor {
@@ -231,6 +247,7 @@ pub fn train(
     if train_split.len() == 0 {
         return Err(AgentError::Config("the dataset has no training samples".into()));
     }
+    let (chunk_actions, chunk_mask) = train_split.chunk_targets(policy.meta.model.action_chunk);
     tch::manual_seed(settings.seed + start_step as i64);
     let mut opt = tch::nn::AdamW::default().wd(settings.weight_decay).build(&policy.vars, settings.learning_rate)?;
     let started = Instant::now();
@@ -252,7 +269,7 @@ pub fn train(
         // The focus moves with the shifted content (and stays "none" when negative).
         let shifted = &focus + Tensor::from_slice(&[moved[0] as f32 / side as f32, moved[1] as f32 / side as f32]).view([1, 2]);
         let focus = shifted.where_self(&focus.ge(0.0), &focus);
-        let loss = bc_loss(&out_t, &train_split.actions.index_select(0, &idx))
+        let loss = chunk_bc_loss(&out_t, &chunk_actions.index_select(0, &idx), &chunk_mask.index_select(0, &idx))
             + contrastive_loss(&out_t, &instr, settings.temperature) * settings.contrastive_weight
             + focus_loss(&out_t, &focus, policy.meta.model.grid(), settings.focus_sigma) * settings.focus_weight;
         opt.backward_step(&loss);

@@ -104,6 +104,14 @@ fn bad_model_configs_name_the_field() {
     c.heads = 3;
     assert!(c.validate().unwrap_err().contains("heads"));
     assert!(LoadedPolicy::fresh(c, vocab(), 0).is_err());
+    for chunk in [0, 33] {
+        let c = PolicyConfig { action_chunk: chunk, ..PolicyConfig::tiny() };
+        assert!(c.validate().unwrap_err().contains("action_chunk"), "action_chunk {chunk}");
+    }
+    for decay in [-0.1, f64::NAN] {
+        let c = PolicyConfig { chunk_blend_decay: decay, ..PolicyConfig::tiny() };
+        assert!(c.validate().unwrap_err().contains("chunk_blend_decay"), "decay {decay}");
+    }
 }
 
 #[test]

@@ -25,6 +25,17 @@ pub struct CheckpointMeta {
     pub provenance: String,
 }
 
+/// What [`LoadedPolicy::init_from`] carried over.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct WeightTransfer {
+    /// Variables copied as they were.
+    pub copied: usize,
+    /// Variables filled by repeating a smaller source variable.
+    pub repeated: Vec<String>,
+    /// Variables left freshly initialised (absent from the source or of another shape).
+    pub fresh: Vec<String>,
+}
+
 /// A loaded policy, ready to act.
 pub struct LoadedPolicy {
     /// Variables (trainable unless frozen).
@@ -62,6 +73,43 @@ impl LoadedPolicy {
             .load(&weights)
             .map_err(|e| AgentError::Checkpoint(format!("loading {}: {e}", weights.display())))?;
         Ok(p)
+    }
+
+    /// Starts from another checkpoint's weights (fine-tuning a changed
+    /// architecture): every variable with the same name and shape is copied;
+    /// one whose first dimension is a whole multiple of the source's (a
+    /// longer action chunk's head) is filled with the source repeated, so
+    /// each chunk step starts as the one-step policy; the rest stay fresh.
+    pub fn init_from(&mut self, dir: &Path) -> Result<WeightTransfer, AgentError> {
+        let source = Self::load(dir)?;
+        if source.meta.vocabulary != self.meta.vocabulary {
+            return Err(AgentError::Checkpoint(format!("{}: its vocabulary differs from this policy's", dir.display())));
+        }
+        let from = source.vars.variables();
+        let mut report = WeightTransfer::default();
+        tch::no_grad(|| {
+            for (name, mut var) in self.vars.variables() {
+                let (want, have) = (var.size(), from.get(&name).map(|t| t.size()));
+                match (from.get(&name), have) {
+                    (Some(t), Some(have)) if have == want => {
+                        var.copy_(t);
+                        report.copied += 1;
+                    }
+                    (Some(t), Some(have))
+                        if have.len() == want.len() && have[0] > 0 && want[0] % have[0] == 0 && have[1..] == want[1..] =>
+                    {
+                        let mut times = vec![1; want.len()];
+                        times[0] = want[0] / have[0];
+                        var.copy_(&t.repeat(times.as_slice()));
+                        report.repeated.push(name);
+                    }
+                    _ => report.fresh.push(name),
+                }
+            }
+        });
+        report.fresh.sort();
+        report.repeated.sort();
+        Ok(report)
     }
 
     /// Saves to a checkpoint folder (created if needed).

@@ -2,7 +2,13 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Sizes of every part of the policy.
+/// Longest action chunk a policy may predict (ticks).
+pub const MAX_ACTION_CHUNK: i64 = 32;
+
+/// Default of [`PolicyConfig::chunk_blend_decay`].
+pub const DEFAULT_CHUNK_BLEND_DECAY: f64 = 0.3;
+
+/// Sizes of every part of the policy (and how its action chunks are blended).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PolicyConfig {
@@ -35,6 +41,15 @@ pub struct PolicyConfig {
     /// finds colours and edges far sooner than a linear projection, which is
     /// what a policy trained in minutes on two cores needs.
     pub stem_channels: i64,
+    /// Actions predicted per forward pass: this tick's and the next ones'
+    /// (an action chunk, as in ACT). The runner blends the overlapping
+    /// predictions for each tick, which smooths the motion and keeps the
+    /// robot committed to one plan; 1 predicts this tick's action only.
+    pub action_chunk: i64,
+    /// How much less a chunk's prediction for a tick counts per tick of age
+    /// when the runner blends overlapping chunks (weight `exp(-decay * age)`):
+    /// the newest chunk has seen the latest frame, older ones keep the plan steady.
+    pub chunk_blend_decay: f64,
 }
 
 impl Default for PolicyConfig {
@@ -53,6 +68,8 @@ impl Default for PolicyConfig {
             mlp_ratio: 2,
             proprio_dim: crate::policy::PROPRIO_DIM,
             stem_channels: 32,
+            action_chunk: 1,
+            chunk_blend_decay: DEFAULT_CHUNK_BLEND_DECAY,
         }
     }
 }
@@ -74,6 +91,8 @@ impl PolicyConfig {
             mlp_ratio: 2,
             proprio_dim: crate::policy::PROPRIO_DIM,
             stem_channels: 8,
+            action_chunk: 1,
+            chunk_blend_decay: DEFAULT_CHUNK_BLEND_DECAY,
         }
     }
 
@@ -102,6 +121,7 @@ impl PolicyConfig {
             ("embed_dim", self.embed_dim),
             ("mlp_ratio", self.mlp_ratio),
             ("proprio_dim", self.proprio_dim),
+            ("action_chunk", self.action_chunk),
         ];
         if let Some((name, v)) = positive.iter().find(|(_, v)| *v <= 0) {
             return Err(format!("model field `{name}` is {v}; it must be positive"));
@@ -117,6 +137,12 @@ impl PolicyConfig {
                 "model field `patch_size` {} must be a power of two (at least 2) with a convolutional stem",
                 self.patch_size
             ));
+        }
+        if self.action_chunk > MAX_ACTION_CHUNK {
+            return Err(format!("model field `action_chunk` is {}; at most {MAX_ACTION_CHUNK}", self.action_chunk));
+        }
+        if !(self.chunk_blend_decay >= 0.0 && self.chunk_blend_decay.is_finite()) {
+            return Err(format!("model field `chunk_blend_decay` is {}; it must be 0 or positive", self.chunk_blend_decay));
         }
         if self.dim % self.heads != 0 {
             return Err(format!("model field `heads` {} does not divide dim {}", self.heads, self.dim));

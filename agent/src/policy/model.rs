@@ -32,6 +32,8 @@ struct DecoderLayer {
 pub struct PolicyOutput {
     /// [B, 5]: end-effector delta (3) and yaw delta (1), normalized, and the gripper-close logit.
     pub action: Tensor,
+    /// [B, K, 5]: this tick's action and the next K - 1 (K = `action_chunk`; `action` is the first).
+    pub action_chunk: Tensor,
     /// [B, N, D]: patch-level visual features (the encoder's output).
     pub visual: Tensor,
     /// [B, E]: image embedding in the joint space (unit norm).
@@ -121,7 +123,7 @@ impl VlaPolicy {
                 .collect(),
             dec_ln: ln(&a / "ln"),
             head: Mlp::new(&a / "head", d, r),
-            head_out: nn::linear(&a / "head_out", d, 5, Default::default()),
+            head_out: nn::linear(&a / "head_out", d, 5 * cfg.action_chunk, Default::default()),
             img_proj: nn::linear(root / "heads" / "image", d, cfg.embed_dim, Default::default()),
             txt_proj: nn::linear(root / "heads" / "text", d, cfg.embed_dim, Default::default()),
         }
@@ -184,10 +186,11 @@ impl VlaPolicy {
             action_attention.push(w);
         }
         let pooled_q = self.dec_ln.forward(&q).mean_dim([1].as_slice(), false, Kind::Float);
-        let action = self.head_out.forward(&(self.head.forward(&pooled_q) + &pooled_q));
+        let action_chunk = self.head_out.forward(&(self.head.forward(&pooled_q) + &pooled_q)).view([-1, self.cfg.action_chunk, 5]);
+        let action = action_chunk.select(1, 0);
         let image_embedding = unit(&self.img_proj.forward(&visual.mean_dim([1].as_slice(), false, Kind::Float)));
         let text_embedding = unit(&self.txt_proj.forward(&pooled_text));
-        PolicyOutput { action, visual, image_embedding, text_embedding, action_attention, text_attention }
+        PolicyOutput { action, action_chunk, visual, image_embedding, text_embedding, action_attention, text_attention }
     }
 }
 
