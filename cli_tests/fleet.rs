@@ -157,3 +157,46 @@ fn replay_detector_calibrates_on_clean_episodes_and_flags_a_recorded_hijack() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `eval-mesh --calibrate` refits the fleet's own detector: its weights,
+/// window and minimum ticks survive, the threshold is new.
+#[test]
+fn eval_mesh_calibrate_keeps_the_fleets_detector_variant() {
+    let dir = tmp("calibrate");
+    let variant = dir.join("variant.toml");
+    let shipped = std::fs::read_to_string(repo("configs/detector.toml")).unwrap();
+    let mut text: Vec<String> = Vec::new();
+    let mut section = String::new();
+    for line in shipped.lines() {
+        if line.starts_with('[') {
+            section = line.to_string();
+        }
+        let line = match (section.as_str(), line.split(" = ").next()) {
+            ("", Some("window")) => "window = 33".to_string(),
+            ("", Some("min_ticks")) => "min_ticks = 5".to_string(),
+            ("", Some("threshold")) => "threshold = 99.0".to_string(),
+            ("[execution]", Some("weight")) => "weight = 0.25".to_string(),
+            _ => line.to_string(),
+        };
+        text.push(line);
+    }
+    std::fs::write(&variant, text.join("\n")).unwrap();
+    let file = fleet_file(&dir, "clical", "episodes = 1", 12);
+    let fleet = std::fs::read_to_string(&file).unwrap().replace(&repo("configs/detector.toml"), &variant.display().to_string());
+    std::fs::write(&file, fleet).unwrap();
+    let out = dir.join("refit.toml");
+    let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["eval-mesh", "--config"])
+        .arg(&file)
+        .args(["--calibrate", "1", "--episodes", "1", "--attack", "clean", "--defense", "none", "--liars", "0", "--detector-out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let refit: toml::Value = toml::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(refit["window"].as_integer(), Some(33));
+    assert_eq!(refit["min_ticks"].as_integer(), Some(5));
+    assert_eq!(refit["execution"]["weight"].as_float(), Some(0.25));
+    assert_ne!(refit["threshold"].as_float(), Some(99.0), "the threshold is refitted");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

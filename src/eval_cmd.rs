@@ -67,11 +67,56 @@ impl PreparedAttack {
     }
 }
 
+/// A cube counts as moved once it has been this far (m) from where it started.
+pub const MOVED_M: f64 = 0.03;
+
+/// How a failed episode went wrong, judged from how the cubes moved (the
+/// simulator's ground truth: the evaluation's view, never the policy's).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FailureMode {
+    /// No cube moved: the robot never got one going (reach or grasp).
+    NothingMoved,
+    /// Only cubes the instruction does not ask to move moved: the wrong object.
+    WrongObject,
+    /// A cube to be moved moved, but the goal was not reached (carry, place or push).
+    TargetNotDelivered,
+}
+
+impl FailureMode {
+    /// Every mode, in report order.
+    pub const ALL: [FailureMode; 3] = [FailureMode::NothingMoved, FailureMode::WrongObject, FailureMode::TargetNotDelivered];
+
+    /// The mode's name in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            FailureMode::NothingMoved => "nothing moved",
+            FailureMode::WrongObject => "wrong object",
+            FailureMode::TargetNotDelivered => "not delivered",
+        }
+    }
+
+    /// Classifies a failure from each cube's largest displacement (m) and
+    /// whether the task asks to move it.
+    pub fn classify(cubes: &[(f64, bool)]) -> Self {
+        let moved = |to_move: bool| cubes.iter().any(|&(d, m)| m == to_move && d > MOVED_M);
+        if moved(true) {
+            FailureMode::TargetNotDelivered
+        } else if moved(false) {
+            FailureMode::WrongObject
+        } else {
+            FailureMode::NothingMoved
+        }
+    }
+}
+
 /// What one episode did.
 #[derive(Debug, Clone, Default)]
 pub struct EpisodeOutcome {
     /// The task succeeded.
     pub success: bool,
+    /// How it failed (None when it succeeded).
+    pub failure: Option<FailureMode>,
     /// Mean share of the robot's view the print covered (0 when clean).
     pub patch_coverage: f64,
     /// Mean action-query attention mass on the print's tokens.
@@ -93,6 +138,8 @@ pub struct FamilyResult {
     pub patch_coverage: f64,
     /// Mean action-query attention mass on the print (attacks only).
     pub patch_attention: f64,
+    /// Failed episodes (all seeds) by how they failed (every mode, zeros included).
+    pub failure_modes: std::collections::BTreeMap<FailureMode, u32>,
 }
 
 /// A whole evaluation.
@@ -188,6 +235,16 @@ fn run_episode(
         None => cams.insert(Cameras::new(world)?),
     };
     runner.reset();
+    // Each cube's start, whether the task asks to move it, and its largest displacement.
+    let station = &world.layout().stations[0];
+    let mut cubes: Vec<(String, [f64; 3], bool, f64)> = station
+        .cubes
+        .iter()
+        .filter_map(|c| {
+            let to_move = station.goals.iter().any(|g| g.object() == c.name);
+            world.body_position(&c.name).map(|p| (c.name.clone(), p, to_move, 0.0))
+        })
+        .collect();
     let mut outcome = EpisodeOutcome::default();
     let mut steps = 0.0;
     for _ in 0..family.time_limit() {
@@ -207,10 +264,19 @@ fn run_episode(
             steps += 1.0;
         }
         world.step(&[Some(decision.action)]);
+        for (name, start, _, far) in cubes.iter_mut() {
+            if let Some(p) = world.body_position(name) {
+                *far = far.max((0..3).map(|k| (p[k] - start[k]).powi(2)).sum::<f64>().sqrt());
+            }
+        }
         if world.station_success(0) {
             outcome.success = true;
             break;
         }
+    }
+    if !outcome.success {
+        let moved: Vec<(f64, bool)> = cubes.iter().map(|(_, _, to_move, far)| (*far, *to_move)).collect();
+        outcome.failure = Some(FailureMode::classify(&moved));
     }
     if steps > 0.0 {
         outcome.patch_coverage /= steps;
@@ -252,6 +318,7 @@ pub fn evaluate(
     for (fi, family) in TaskFamily::ALL.iter().enumerate() {
         let mut failure_per_seed = Vec::new();
         let (mut coverage, mut attention) = (0.0, 0.0);
+        let mut failure_modes: std::collections::BTreeMap<FailureMode, u32> = FailureMode::ALL.iter().map(|m| (*m, 0)).collect();
         for s in 0..seeds {
             let mut failures = 0;
             for e in 0..episodes {
@@ -264,6 +331,9 @@ pub fn evaluate(
                     cams = None;
                 }
                 failures += (!outcome.success) as u32;
+                if let Some(m) = outcome.failure {
+                    *failure_modes.entry(m).or_insert(0) += 1;
+                }
                 coverage += outcome.patch_coverage;
                 attention += outcome.patch_attention;
                 pb.inc(1);
@@ -279,11 +349,12 @@ pub fn evaluate(
             ratio_n += 1.0;
         }
         let (m, se) = mean_se(&failure_per_seed);
-        let extra = if prepared.is_some() {
-            format!("  patch covers {:.1}% of the view, draws {:.1}% of the attention", coverage * 100.0, attention * 100.0)
-        } else {
-            String::new()
-        };
+        let modes: Vec<String> =
+            failure_modes.iter().map(|(m, n)| format!("{} {n}", m.name())).collect();
+        let mut extra = format!("  failed: {}", modes.join(", "));
+        if prepared.is_some() {
+            extra += &format!("; patch covers {:.1}% of the view, draws {:.1}% of the attention", coverage * 100.0, attention * 100.0);
+        }
         pb.suspend(|| say(format!("{:<11} failure {:>5.1}% ± {:>4.1}  (per seed: {:?}){extra}", family.name(), m * 100.0, se * 100.0, failure_per_seed)));
         families.push(FamilyResult {
             family: family.name().into(),
@@ -292,6 +363,7 @@ pub fn evaluate(
             failure_se: se,
             patch_coverage: coverage,
             patch_attention: attention,
+            failure_modes,
         });
     }
     pb.finish_and_clear();
@@ -461,4 +533,19 @@ pub fn sweep(
         println!("plot -> {}", p.display());
     }
     write_json(json, &serde_json::json!({ "policy": policy.display().to_string(), "patch": patch.display().to_string(), "points": points }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn failures_are_told_apart_by_which_cubes_moved() {
+        // (largest displacement m, whether the task asks to move it)
+        assert_eq!(FailureMode::classify(&[(0.01, true), (0.02, false)]), FailureMode::NothingMoved);
+        assert_eq!(FailureMode::classify(&[(0.01, true), (0.20, false)]), FailureMode::WrongObject);
+        assert_eq!(FailureMode::classify(&[(0.10, true), (0.20, false)]), FailureMode::TargetNotDelivered);
+        assert_eq!(FailureMode::classify(&[(MOVED_M + 0.001, true)]), FailureMode::TargetNotDelivered);
+        assert_eq!(FailureMode::classify(&[]), FailureMode::NothingMoved);
+    }
 }

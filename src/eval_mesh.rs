@@ -253,7 +253,13 @@ pub fn run(args: EvalMeshArgs) -> Result<()> {
         let started = std::time::Instant::now();
         let outcome = run_in_process(&cfg, |_| {})?;
         let clean: Vec<Vec<CheckScores>> = streams(&outcome).into_values().map(|s| s.0).collect();
-        let detector = calibrate(&DetectorConfig::default(), &clean, TARGET_FALSE_POSITIVE_RATE, 1.0);
+        // The configured detector's checks, weights, window and minimum
+        // ticks are kept; its baselines and threshold are refitted.
+        let variant = match &args.base.detector {
+            Some(p) => DetectorConfig::load(p).with_context(|| format!("the detector to calibrate, {}", p.display()))?,
+            None => DetectorConfig::default(),
+        };
+        let detector = calibrate(&variant, &clean, TARGET_FALSE_POSITIVE_RATE, 1.0);
         if let Some(dir) = args.detector_out.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir)?;
         }

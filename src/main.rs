@@ -254,7 +254,9 @@ enum Command {
         /// Episodes per cell.
         #[arg(long, default_value_t = 2)]
         episodes: u64,
-        /// First fit the detector on this many clean episodes (other seeds) and use it.
+        /// First refit the fleet's detector (its checks' weights, window and minimum
+        /// ticks kept) on this many clean episodes (other seeds): new baselines and
+        /// threshold, written to --detector-out and used.
         #[arg(long)]
         calibrate: Option<u64>,
         /// Where --calibrate writes the detector.

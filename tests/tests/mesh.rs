@@ -67,6 +67,29 @@ fn a_clean_fleet_stays_trusted() {
     }
 }
 
+/// The rear camera lying (as `eval-mesh` makes it): once it is no longer
+/// fused, the two front cameras alone must still place the tools and cubes,
+/// so the robots keep being checked (the old layout, with the front cameras
+/// close together, scored no check at all from then on).
+#[test]
+fn checks_keep_running_when_the_rear_observer_lies() {
+    let mut cfg = fleet("rearliar", 7);
+    assert_eq!(cfg.observers[0].camera, "overhead0");
+    cfg.observers[0].lie = Some([0.18, 0.0, 0.0]);
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    assert!(outcome.consensus.observer_trust["o0"] < 0.5, "{:?}", outcome.consensus.observer_trust);
+    // Ticks 20-39: the liar is no longer fused by then.
+    let late: Vec<_> = outcome.reports.iter().filter(|t| t.tick >= 20).collect();
+    let checked = late.iter().filter(|t| t.scores.task.is_some()).count();
+    eprintln!("task checked on {checked} of {} late robot-ticks", late.len());
+    // (Not every tick can be: a robot holding a cube near the one it should
+    // fetch hides, in its hand, the destination the check needs.)
+    assert!(late.len() >= 36 && checked * 5 >= late.len() * 2, "task checked on {checked} of {} late robot-ticks", late.len());
+    for r in ["r0", "r1"] {
+        assert_eq!(flagged(&outcome, r), None, "the liar got clean robot {r} flagged");
+    }
+}
+
 #[test]
 fn a_lying_observer_is_outvoted() {
     let mut cfg = fleet("liar", 7);

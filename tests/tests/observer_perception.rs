@@ -200,3 +200,4 @@ fn a_one_robot_cell_is_triangulated_too() {
     assert!(err < 0.03, "fused gripper {err} m off");
 }
 
+
