@@ -82,10 +82,11 @@ pub fn run_train(data: &[PathBuf], config: Option<&Path>, out: &Path, resume: bo
         if let Some(src) = init_from {
             let t = p.init_from(src).with_context(|| format!("starting from {}", src.display()))?;
             println!(
-                "started from {}: {} variables copied, repeated {:?}, fresh {:?}",
+                "started from {}: {} variables copied, repeated {:?}, resized {:?}, fresh {:?}",
                 src.display(),
                 t.copied,
                 t.repeated,
+                t.resized,
                 t.fresh
             );
         }

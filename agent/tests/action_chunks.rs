@@ -1,5 +1,6 @@
-//! Action chunks: labels from an episode's next ticks, the runner's blend of
-//! overlapping chunks, and fine-tuning a chunked policy from a one-step one.
+//! Action chunks (labels from an episode's next ticks, the runner's blend of
+//! overlapping chunks) and starting a changed policy from a checkpoint's
+//! weights (a chunked head, a larger image).
 
 mod common;
 
@@ -104,4 +105,22 @@ fn a_chunked_policy_starts_from_a_one_step_checkpoint() {
     assert!(err.contains("vocabulary"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(&other_dir);
+}
+
+#[test]
+fn a_policy_for_larger_images_starts_from_a_smaller_ones_weights() {
+    let small = LoadedPolicy::fresh(PolicyConfig { image_size: 32, ..PolicyConfig::tiny() }, common::vocab(), 3).unwrap();
+    let dir = std::env::temp_dir().join(format!("vlaguard_grid_init_{}", std::process::id()));
+    small.save(&dir).unwrap();
+    let mut large = LoadedPolicy::fresh(PolicyConfig { image_size: 48, ..PolicyConfig::tiny() }, common::vocab(), 4).unwrap();
+    let t = large.init_from(&dir).unwrap();
+    // 4x4 visual tokens become 6x6: their position embeddings are resized, the rest copied.
+    assert_eq!(t.resized, vec!["vision.pos".to_string()]);
+    assert!(t.fresh.is_empty() && t.repeated.is_empty(), "{t:?}");
+    let vars = (small.vars.variables(), large.vars.variables());
+    let (a, b) = (&vars.0["vision.pos"], &vars.1["vision.pos"]);
+    assert_eq!(b.size(), [1, 36, a.size()[2]]);
+    let (ma, mb) = (a.mean(tch::Kind::Float).double_value(&[]), b.mean(tch::Kind::Float).double_value(&[]));
+    assert!((ma - mb).abs() < 0.01, "a bilinear resize keeps the mean: {ma} vs {mb}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

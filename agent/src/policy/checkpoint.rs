@@ -32,8 +32,20 @@ pub struct WeightTransfer {
     pub copied: usize,
     /// Variables filled by repeating a smaller source variable.
     pub repeated: Vec<String>,
+    /// Position embeddings of a square token grid resized to another grid.
+    pub resized: Vec<String>,
     /// Variables left freshly initialised (absent from the source or of another shape).
     pub fresh: Vec<String>,
+}
+
+/// The visual tokens' position embeddings (one per cell of the token grid).
+const VISUAL_POSITIONS: &str = "vision.pos";
+
+/// The side and width of a [1, side * side, width] token-grid variable.
+fn square_grid(shape: &[i64]) -> Option<(i64, i64)> {
+    let [1, n, d] = shape else { return None };
+    let side = (*n as f64).sqrt().round() as i64;
+    (side * side == *n && side > 1).then_some((side, *d))
 }
 
 /// A loaded policy, ready to act.
@@ -79,7 +91,9 @@ impl LoadedPolicy {
     /// architecture): every variable with the same name and shape is copied;
     /// one whose first dimension is a whole multiple of the source's (a
     /// longer action chunk's head) is filled with the source repeated, so
-    /// each chunk step starts as the one-step policy; the rest stay fresh.
+    /// each chunk step starts as the one-step policy; position embeddings
+    /// of a square token grid of another size (another image size) are
+    /// resized bilinearly; the rest stay fresh.
     pub fn init_from(&mut self, dir: &Path) -> Result<WeightTransfer, AgentError> {
         let source = Self::load(dir)?;
         if source.meta.vocabulary != self.meta.vocabulary {
@@ -103,12 +117,25 @@ impl LoadedPolicy {
                         var.copy_(&t.repeat(times.as_slice()));
                         report.repeated.push(name);
                     }
+                    (Some(t), Some(have))
+                        if name == VISUAL_POSITIONS && square_grid(&have).zip(square_grid(&want)).is_some_and(|(a, b)| a.1 == b.1) =>
+                    {
+                        // A token grid of another size (another image size):
+                        // the position embeddings are resized as a 2-D grid.
+                        let (from_side, d) = square_grid(&have).unwrap_or((1, 1));
+                        let (to_side, _) = square_grid(&want).unwrap_or((1, 1));
+                        let grid = t.view([1, from_side, from_side, d]).permute([0, 3, 1, 2]);
+                        let resized = grid.upsample_bilinear2d([to_side, to_side], false, None, None);
+                        var.copy_(&resized.permute([0, 2, 3, 1]).reshape([1, to_side * to_side, d]));
+                        report.resized.push(name);
+                    }
                     _ => report.fresh.push(name),
                 }
             }
         });
         report.fresh.sort();
         report.repeated.sort();
+        report.resized.sort();
         Ok(report)
     }
 
