@@ -186,6 +186,19 @@ impl FleetConfig {
         if self.observers.is_empty() {
             bail!("a fleet needs at least one observer (three tolerate one liar)");
         }
+        // The robot cameras must render what the policy takes (a missing
+        // checkpoint is named when the agents load it).
+        if let Ok(text) = std::fs::read_to_string(self.policy.join("policy.toml")) {
+            let meta: vlaguard_agent::policy::checkpoint::CheckpointMeta =
+                toml::from_str(&text).map_err(|e| anyhow!("policy {}: {e}", self.policy.display()))?;
+            let (want, have) = (meta.model.image_size, self.scenario.cameras.robot_size);
+            if want != i64::from(have) {
+                bail!(
+                    "policy {} takes {want}-pixel frames but scenario.cameras.robot_size is {have}: set it to {want}",
+                    self.policy.display()
+                );
+            }
+        }
         Ok(())
     }
 
@@ -435,6 +448,7 @@ mod tests {
             ("[[attack]]\nstation = 9\npatch = \"models/patches/vasa_base.png\"\n", "station 9"),
             ("[[observer]]\nid = \"o0\"\ncamera = \"overhead7\"\n", "overhead7"),
             ("name = \"bad/name\"\n", "bad/name"),
+            ("[scenario.cameras]\nrobot_size = 96\n", "robot_size is 96"),
         ];
         for (k, (text, needle)) in cases.iter().enumerate() {
             let p = dir.join(format!("bad{k}.toml"));
