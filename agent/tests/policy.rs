@@ -116,9 +116,21 @@ fn bad_model_configs_name_the_field() {
 
 #[test]
 fn the_shipped_checkpoint_loads_and_acts() {
+    let p = shipped_policy_acts("models/base");
+    assert_eq!(p, 64);
+}
+
+/// The fine-tuned candidate (scripts/finetune_base.sh 64) is committed beside it.
+#[test]
+fn the_finetuned_candidate_loads_and_acts() {
+    assert_eq!(shipped_policy_acts("models/base_finetuned"), 64);
+}
+
+/// Loads a committed checkpoint and acts once on a frame of its size; its image side.
+fn shipped_policy_acts(path: &str) -> usize {
     use vlaguard_agent::runner::PolicyRunner;
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/base");
-    let policy = LoadedPolicy::load(&dir).expect("models/base is committed");
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(path);
+    let policy = LoadedPolicy::load(&dir).unwrap_or_else(|e| panic!("{path} is committed: {e}"));
     assert!(policy.meta.provenance.starts_with("trained "), "{}", policy.meta.provenance);
     let side = policy.meta.model.image_size as usize;
     let mut runner = PolicyRunner::new(policy);
@@ -129,6 +141,7 @@ fn the_shipped_checkpoint_loads_and_acts() {
     assert!((total - 1.0).abs() < 1e-4, "attention sums to {total}");
     assert_eq!(d.attention.len(), (side / 8) * (side / 8));
     assert!(runner.act(&frame[..10], "x", &[0.0; 8]).is_err(), "a wrong-sized frame is an error");
+    side
 }
 
 #[test]
