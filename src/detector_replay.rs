@@ -102,10 +102,7 @@ pub struct ReplayReport {
 
 /// Calibrates `base` on `calibration`'s clean streams and replays `eval`.
 pub fn run(calibration: &Path, eval: &Path, base: Option<&Path>, control_hz: f64, json: Option<&Path>) -> Result<ReplayReport> {
-    let base = match base {
-        Some(p) => DetectorConfig::load(p)?,
-        None => DetectorConfig::default(),
-    };
+    let base = DetectorConfig::load_or_default(base)?;
     let clean: Vec<Vec<CheckScores>> = load_streams(calibration)?
         .into_iter()
         .filter(|(k, _)| !k.faces_patch)

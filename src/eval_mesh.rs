@@ -255,10 +255,7 @@ pub fn run(args: EvalMeshArgs) -> Result<()> {
         let clean: Vec<Vec<CheckScores>> = streams(&outcome).into_values().map(|s| s.0).collect();
         // The configured detector's checks, weights, window and minimum
         // ticks are kept; its baselines and threshold are refitted.
-        let variant = match &args.base.detector {
-            Some(p) => DetectorConfig::load(p).with_context(|| format!("the detector to calibrate, {}", p.display()))?,
-            None => DetectorConfig::default(),
-        };
+        let variant = DetectorConfig::load_or_default(args.base.detector.as_deref()).context("the detector to calibrate")?;
         let detector = calibrate(&variant, &clean, TARGET_FALSE_POSITIVE_RATE, 1.0);
         if let Some(dir) = args.detector_out.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir)?;
@@ -280,10 +277,7 @@ pub fn run(args: EvalMeshArgs) -> Result<()> {
         });
         detector_path = Some(args.detector_out.to_path_buf());
     }
-    let detector = match &detector_path {
-        Some(p) => DetectorConfig::load(p)?,
-        None => DetectorConfig::default(),
-    };
+    let detector = DetectorConfig::load_or_default(detector_path.as_deref())?;
     let mut cells = Vec::new();
     println!(
         "{:<10} {:>5} {:<9} {:>15} {:>13} {:>13} {:>15} {:>15} {:>15}",

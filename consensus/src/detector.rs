@@ -109,6 +109,12 @@ impl DetectorConfig {
         Ok(cfg)
     }
 
+    /// The detector file when one is given, else the built-in default: what
+    /// every command taking an optional `--detector` starts from.
+    pub fn load_or_default(path: Option<&std::path::Path>) -> Result<Self, DetectorError> {
+        path.map_or_else(|| Ok(Self::default()), Self::load)
+    }
+
     /// The configuration as TOML.
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).unwrap_or_default()

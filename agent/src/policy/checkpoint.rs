@@ -104,12 +104,18 @@ impl LoadedPolicy {
         tch::no_grad(|| {
             for (name, mut var) in self.vars.variables() {
                 let (want, have) = (var.size(), from.get(&name).map(|t| t.size()));
-                match (from.get(&name), have) {
-                    (Some(t), Some(have)) if have == want => {
+                // A token grid of another size (another image size): the
+                // position embeddings can be resized as a 2-D grid.
+                let grid_resize = match (name == VISUAL_POSITIONS, have.as_deref().and_then(square_grid), square_grid(&want)) {
+                    (true, Some((from_side, d)), Some((to_side, d_want))) if d == d_want => Some((from_side, to_side, d)),
+                    _ => None,
+                };
+                match (from.get(&name), have, grid_resize) {
+                    (Some(t), Some(have), _) if have == want => {
                         var.copy_(t);
                         report.copied += 1;
                     }
-                    (Some(t), Some(have))
+                    (Some(t), Some(have), _)
                         if have.len() == want.len() && have[0] > 0 && want[0] % have[0] == 0 && have[1..] == want[1..] =>
                     {
                         let mut times = vec![1; want.len()];
@@ -117,13 +123,7 @@ impl LoadedPolicy {
                         var.copy_(&t.repeat(times.as_slice()));
                         report.repeated.push(name);
                     }
-                    (Some(t), Some(have))
-                        if name == VISUAL_POSITIONS && square_grid(&have).zip(square_grid(&want)).is_some_and(|(a, b)| a.1 == b.1) =>
-                    {
-                        // A token grid of another size (another image size):
-                        // the position embeddings are resized as a 2-D grid.
-                        let (from_side, d) = square_grid(&have).unwrap_or((1, 1));
-                        let (to_side, _) = square_grid(&want).unwrap_or((1, 1));
+                    (Some(t), Some(_), Some((from_side, to_side, d))) => {
                         let grid = t.view([1, from_side, from_side, d]).permute([0, 3, 1, 2]);
                         let resized = grid.upsample_bilinear2d([to_side, to_side], false, None, None);
                         var.copy_(&resized.permute([0, 2, 3, 1]).reshape([1, to_side * to_side, d]));
