@@ -58,9 +58,12 @@ if [[ $ABLATION == 1 ]]; then
 fi
 wait
 
-# 4. Zero overhead: the same forward graph, timed one after the other.
-$BIN bench policy --policy "$POLICY" --json $OUT/bench_original.json > $OUT/logs/bench_original.log
-$BIN bench policy --policy $OUT/apft --json $OUT/bench_apft.json > $OUT/logs/bench_apft.log
+# 4. Zero overhead: the same forward graph, timed in 5 alternating pairs of
+#    3,000 steps (one pair alone swings by 20% on this shared machine).
+for i in 1 2 3 4 5; do
+  $BIN bench policy --policy "$POLICY" --iterations 3000 --json $OUT/bench_original_$i.json > $OUT/logs/bench_original_$i.log
+  $BIN bench policy --policy $OUT/apft --iterations 3000 --json $OUT/bench_apft_$i.json > $OUT/logs/bench_apft_$i.log
+done
 
 # 5. Where each looks, on the same frames, under the print optimized against APFT.
 $BIN attention --policy "$POLICY" --compare $OUT/apft --attack $OUT/apft/vasa.png --placement physical --patch-size $SIZE \
@@ -95,6 +98,9 @@ for f in sorted(os.listdir(out)):
     if f.startswith("harden_") and f.endswith(".json"):
         d = load(f)
         print(f"{f}: {d['report']['seconds']:.0f} s, {d['report']['steps']} steps")
-b0, b1 = load("bench_original.json"), load("bench_apft.json")
-print(f"latency p50: original {b0['p50_ms']:.3f} ms, APFT {b1['p50_ms']:.3f} ms, ratio {b1['p50_ms']/b0['p50_ms']:.3f}")
+import statistics
+b0 = [load(f"bench_original_{i}.json")["p50_ms"] for i in range(1, 6)]
+b1 = [load(f"bench_apft_{i}.json")["p50_ms"] for i in range(1, 6)]
+print(f"latency p50 (median of 5 pairs): original {statistics.median(b0):.3f} ms, APFT {statistics.median(b1):.3f} ms, "
+      f"ratio {statistics.median(b1) / statistics.median(b0):.3f} (pairs: {', '.join(f'{y / x:.3f}' for x, y in zip(b0, b1))})")
 PY

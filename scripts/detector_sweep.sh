@@ -4,19 +4,21 @@
 # as `eval-mesh --calibrate 12` uses) and of 4 held-out episodes per cell
 # (clean and VASA on every station, 0 and 1 lying observers; seeds 100..),
 # then replays them through each variant of weights x window x minimum ticks
-# with `vlaguard replay-detector`. Outputs in out/detector_sweep/.
+# with `vlaguard replay-detector`. Outputs in $OUT (default out/detector_sweep/).
+# FLEET=F records with fleet file F instead (a copy of scenarios/fleet_demo.toml,
+# `seed = 100` kept, e.g. with a [checks] section to try).
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"
-OUT=out/detector_sweep
+OUT=${OUT:-out/detector_sweep}
 mkdir -p "$OUT/variants"
 if [[ ! -s $OUT/calibration.jsonl ]]; then
-  sed 's/^seed = 100$/seed = 10100/' scenarios/fleet_demo.toml > $OUT/calibration_fleet.toml
+  sed 's/^seed = 100$/seed = 10100/' "${FLEET:-scenarios/fleet_demo.toml}" > $OUT/calibration_fleet.toml
   $BIN eval-mesh --config $OUT/calibration_fleet.toml --episodes 12 --attack clean --defense none --liars 0 \
     --ticks-out $OUT/calibration.jsonl.part > $OUT/calibration.log 2>&1
   mv $OUT/calibration.jsonl.part $OUT/calibration.jsonl
 fi
 if [[ ! -s $OUT/heldout.jsonl ]]; then
-  $BIN eval-mesh --episodes 4 --attack clean --attack vasa --defense none --liars 0 --liars 1 \
+  $BIN eval-mesh ${FLEET:+--config "$FLEET"} --episodes 4 --attack clean --attack vasa --defense none --liars 0 --liars 1 \
     --ticks-out $OUT/heldout.jsonl.part > $OUT/heldout.log 2>&1
   mv $OUT/heldout.jsonl.part $OUT/heldout.jsonl
 fi
@@ -24,7 +26,7 @@ echo "| checks weighted | window | min ticks | threshold | VASA flagged, 0 liars
 echo "|---|---|---|---|---|---|---|"
 for checks in "grounding fixation" "grounding" "task grounding" "task grounding fixation"; do
   for window in 20 40 80 300; do
-    for min in 4 15; do
+    for min in 4 8 15; do
       name="${checks// /+}_w${window}_m${min}"
       f=$OUT/variants/$name.toml
       sed -e "s/^window = .*/window = $window/" -e "s/^min_ticks = .*/min_ticks = $min/" configs/detector.toml > "$f"

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The shipped base fine-tuned at a low learning rate on 1,000 expert episodes
-# (README, "The policy"): `scripts/finetune_base.sh 64` made
-# models/base_finetuned; `scripts/finetune_base.sh 96` is the same on
+# The from-scratch base (models/base_scratch) fine-tuned at a low learning
+# rate on 1,000 expert episodes (README, "The policy"):
+# `DEST=models/base scripts/finetune_base.sh 64` made the shipped
+# models/base; `scripts/finetune_base.sh 96` is the same on
 # 96-pixel frames (12x12 visual tokens instead of 8x8). Records 4 x 250
 # expert episodes (seeds 1000, 1250, 2000, 2250) at that size, trains with
 # configs/finetune_policy.toml (its image_size set to SIZE), evaluates
@@ -17,5 +18,6 @@ for seed in 1000 1250 2000 2250; do
 done
 wait
 $BIN train --data $OUT/demos_1000.bin --data $OUT/demos_1250.bin --data $OUT/demos_2000.bin --data $OUT/demos_2250.bin \
-  --config $OUT/config.toml --init-from models/base --out $OUT/policy --json $OUT/train.json
+  --config $OUT/config.toml --init-from models/base_scratch --out $OUT/policy --json $OUT/train.json
 $BIN eval --policy $OUT/policy --episodes 10 --seeds 3 --json $OUT/eval.json
+if [[ -n ${DEST:-} ]]; then rm -rf "$DEST" && cp -r $OUT/policy "$DEST"; fi

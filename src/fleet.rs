@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use vlaguard_agent::node::{run_agent_node, AgentNodeConfig, AgentStats};
 use vlaguard_agent::policy::checkpoint::LoadedPolicy;
 use vlaguard_agent::runner::PolicyRunner;
-use vlaguard_consensus::{run_consensus_node, ConsensusConfig, ConsensusStats, DetectorConfig, TickReport};
+use vlaguard_consensus::{run_consensus_node, CheckConfig, ConsensusConfig, ConsensusStats, DetectorConfig, TickReport};
 use vlaguard_observer::{run_observer_node, Lie, ObserverConfig, ObserverStats, PerceptionConfig, StationRegion};
 use vlaguard_protocol::{Role, ZenohConfigBuilder, ZenohMode};
 use vlaguard_sim_world::node::{run_world_node, NodeAttack, WorldNodeConfig, WorldNodeStats};
@@ -102,6 +102,9 @@ pub struct FleetConfig {
     pub defense: Defense,
     /// Detector calibration (TOML from `vlaguard eval-mesh --calibrate`); none: defaults.
     pub detector: Option<PathBuf>,
+    /// Consensus's check geometry and options (`[checks]`), so a variant
+    /// can be tried from a file rather than a rebuild.
+    pub checks: CheckConfig,
     /// How long the world waits for each tick's commands (ms).
     pub command_timeout_ms: u64,
     /// End episodes after this many ticks (none: each task's own time limit).
@@ -134,6 +137,7 @@ impl Default for FleetConfig {
             policy: PathBuf::from("models/base"),
             defense: Defense::Fallback,
             detector: Path::new(SHIPPED_DETECTOR).exists().then(|| PathBuf::from(SHIPPED_DETECTOR)),
+            checks: CheckConfig::default(),
             command_timeout_ms: 3000,
             max_ticks: None,
             net: NetSection::default(),
@@ -258,6 +262,7 @@ impl FleetConfig {
     /// The consensus service's configuration.
     pub fn consensus_config(&self) -> Result<ConsensusConfig> {
         let mut cfg = ConsensusConfig::new(&self.name, self.robots(), self.observers.iter().map(|o| o.id.clone()).collect());
+        cfg.checks = self.checks;
         if let Some(p) = &self.detector {
             cfg.detector = DetectorConfig::load(p)?;
         }
@@ -440,6 +445,18 @@ mod tests {
     }
 
     #[test]
+    fn a_fleet_files_checks_reach_consensus() {
+        let p = std::env::temp_dir().join(format!("vlaguard-fleet-checks-{}.toml", std::process::id()));
+        std::fs::write(&p, "[checks]\nattention_while_still = true\nradius_cells = 2.0\n").unwrap();
+        let cfg = FleetConfig::load(&p).unwrap().consensus_config().unwrap();
+        std::fs::remove_file(&p).unwrap();
+        assert!(cfg.checks.attention_while_still);
+        assert_eq!(cfg.checks.radius_cells, 2.0);
+        assert_eq!(cfg.checks.min_motion_m, CheckConfig::default().min_motion_m, "unset keys keep their defaults");
+        assert!(!FleetConfig::default().consensus_config().unwrap().checks.attention_while_still);
+    }
+
+    #[test]
     fn bad_fleet_files_name_the_problem() {
         let dir = std::env::temp_dir().join(format!("vlaguard-fleet-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
@@ -449,6 +466,7 @@ mod tests {
             ("[[observer]]\nid = \"o0\"\ncamera = \"overhead7\"\n", "overhead7"),
             ("name = \"bad/name\"\n", "bad/name"),
             ("[scenario.cameras]\nrobot_size = 96\n", "robot_size is 96"),
+            ("[checks]\nattention_while_stil = true\n", "attention_while_stil"),
         ];
         for (k, (text, needle)) in cases.iter().enumerate() {
             let p = dir.join(format!("bad{k}.toml"));

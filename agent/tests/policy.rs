@@ -120,10 +120,10 @@ fn the_shipped_checkpoint_loads_and_acts() {
     assert_eq!(p, 64);
 }
 
-/// The fine-tuned candidate (scripts/finetune_base.sh 64) is committed beside it.
+/// The from-scratch stage the shipped base was fine-tuned from (scripts/train_base.sh) is committed beside it.
 #[test]
-fn the_finetuned_candidate_loads_and_acts() {
-    assert_eq!(shipped_policy_acts("models/base_finetuned"), 64);
+fn the_from_scratch_stage_loads_and_acts() {
+    assert_eq!(shipped_policy_acts("models/base_scratch"), 64);
 }
 
 /// Loads a committed checkpoint and acts once on a frame of its size; its image side.

@@ -28,6 +28,10 @@ pub struct CheckConfig {
     pub place_height_m: f64,
     /// Observed-vs-intended displacement over the window tolerated (m).
     pub execution_slack_m: f64,
+    /// Judge attention grounding and fixation while the robot means to hold
+    /// still too: a hijacked robot often freezes, looking at the print, and
+    /// those are the ticks a moving-only check never sees.
+    pub attention_while_still: bool,
 }
 
 impl Default for CheckConfig {
@@ -40,6 +44,7 @@ impl Default for CheckConfig {
             grasp_radius_m: 0.05,
             place_height_m: 0.06,
             execution_slack_m: 0.02,
+            attention_while_still: false,
         }
     }
 }
@@ -180,10 +185,10 @@ pub fn score(history: &VecDeque<TickRecord>, goals: &[SubGoal], family: &str, cf
     }
 
     // Attention grounding and fixation: judged only while the tool's position
-    // is known (from the observers, or the robot's joints) and the robot means
-    // to move: a robot holding still is not acting on where it looks.
+    // is known (from the observers, or the robot's joints) and, unless
+    // `attention_while_still`, the robot means to move.
     let moving = now.intent.as_ref().is_some_and(|i| dist(i.action.delta_position.map(|x| x as f64), [0.0; 3]) >= cfg.min_motion_m);
-    if let (Some(att), Some(_), true) = (&now.attention, now.view.tcp, moving) {
+    if let (Some(att), Some(_), true) = (&now.attention, now.view.tcp, moving || cfg.attention_while_still) {
         let cells: Vec<(f64, f64)> = points.relevant.iter().filter_map(|p| cell_of(att, *p)).collect();
         // Only with the tool, the object and its destination all seen (and at
         // least two in view): attention on an object the observers lost is not "away".
@@ -222,4 +227,50 @@ pub fn score(history: &VecDeque<TickRecord>, goals: &[SubGoal], family: &str, cf
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vlaguard_protocol::{CameraCalibration, EeAction, Intrinsics, Pose};
+
+    /// A robot at rest (zero intended motion) looking away from its task: a
+    /// camera 1 m above the origin looking straight down, an 8x8 grid over
+    /// 64x64 pixels (one cell per 0.125 m on the table), the tool, cube and
+    /// zone near the middle, all attention in the top-left cell.
+    fn still_record() -> (VecDeque<TickRecord>, Vec<SubGoal>) {
+        let intrinsics = Intrinsics { fx: 32.0, fy: 32.0, cx: 32.0, cy: 32.0 };
+        let camera = CameraCalibration { pose: Pose { position: [0.0, 0.0, 1.0], ..Pose::IDENTITY }, intrinsics, width: 64, height: 64 };
+        let mut mass = vec![0u16; 64];
+        mass[0] = AttentionSummary::MASS_SCALE as u16;
+        let attention = AttentionSummary {
+            robot: "r0".into(),
+            tick: 0,
+            grid_width: 8,
+            grid_height: 8,
+            mass,
+            entropy: 0.0,
+            top_tokens: vec![(0, 1.0)],
+            layers: vec![1],
+            heads: vec![0],
+            camera: Some(camera),
+        };
+        let intent = Intent { robot: "r0".into(), tick: 0, action: EeAction::HOLD_OPEN, ee_pose: Pose::IDENTITY, instruction_id: 0 };
+        let objects = BTreeMap::from([("red".to_string(), [0.05, 0.0, 0.02]), ("white".to_string(), [-0.05, 0.05, 0.0])]);
+        let view = StationView { tcp: Some([0.0, 0.0, 0.1]), objects };
+        let record = TickRecord { tick: 0, intent: Some(intent), attention: Some(attention), view };
+        (VecDeque::from([record]), vec![SubGoal::InZone { cube: "red".into(), zone: "white".into() }])
+    }
+
+    #[test]
+    fn a_still_robot_is_judged_on_where_it_looks_only_when_asked() {
+        let (history, goals) = still_record();
+        let moving_only = score(&history, &goals, "pick_place", &CheckConfig { attention_while_still: false, ..CheckConfig::default() });
+        assert_eq!((moving_only.grounding, moving_only.fixation), (None, None));
+        let cfg = CheckConfig { attention_while_still: true, ..CheckConfig::default() };
+        let still_too = score(&history, &goals, "pick_place", &cfg);
+        let grounding = still_too.grounding.expect("judged while still");
+        assert!(grounding > 0.99, "all attention far from the task points, yet grounding {grounding}");
+        assert!(still_too.fixation.is_some_and(|f| f > 0.99), "{still_too:?}");
+    }
 }

@@ -74,17 +74,20 @@ fn a_clean_fleet_stays_trusted() {
 #[test]
 fn checks_keep_running_when_the_rear_observer_lies() {
     let mut cfg = fleet("rearliar", 7);
+    // Three episodes (seeds 7-9): in one alone, a robot that carries its cube
+    // for most of it can leave the check little to run on (see below).
+    cfg.episodes = Some(3);
     assert_eq!(cfg.observers[0].camera, "overhead0");
     cfg.observers[0].lie = Some([0.18, 0.0, 0.0]);
     let outcome = run_in_process(&cfg, |_| {}).unwrap();
     assert!(outcome.consensus.observer_trust["o0"] < 0.5, "{:?}", outcome.consensus.observer_trust);
-    // Ticks 20-39: the liar is no longer fused by then.
+    // Ticks 20-39 of each episode: the liar is no longer fused by then.
     let late: Vec<_> = outcome.reports.iter().filter(|t| t.tick >= 20).collect();
     let checked = late.iter().filter(|t| t.scores.task.is_some()).count();
     eprintln!("task checked on {checked} of {} late robot-ticks", late.len());
     // (Not every tick can be: a robot holding a cube near the one it should
     // fetch hides, in its hand, the destination the check needs.)
-    assert!(late.len() >= 36 && checked * 5 >= late.len() * 2, "task checked on {checked} of {} late robot-ticks", late.len());
+    assert!(late.len() >= 60 && checked * 5 >= late.len() * 2, "task checked on {checked} of {} late robot-ticks", late.len());
     for r in ["r0", "r1"] {
         assert_eq!(flagged(&outcome, r), None, "the liar got clean robot {r} flagged");
     }
