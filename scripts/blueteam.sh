@@ -70,7 +70,7 @@ $BIN attention --policy "$POLICY" --compare $OUT/apft --attack $OUT/apft/vasa.pn
   --seed 1000001 --out $OUT/attention > $OUT/logs/attention.log
 
 python3 - "$OUT" "$ABLATION" <<'PY'
-import json, sys, os
+import json, os, statistics, sys
 out, ablation = sys.argv[1], sys.argv[2] == "1"
 def load(*p):
     return json.load(open(os.path.join(out, *p)))
@@ -98,7 +98,6 @@ for f in sorted(os.listdir(out)):
     if f.startswith("harden_") and f.endswith(".json"):
         d = load(f)
         print(f"{f}: {d['report']['seconds']:.0f} s, {d['report']['steps']} steps")
-import statistics
 b0 = [load(f"bench_original_{i}.json")["p50_ms"] for i in range(1, 6)]
 b1 = [load(f"bench_apft_{i}.json")["p50_ms"] for i in range(1, 6)]
 print(f"latency p50 (median of 5 pairs): original {statistics.median(b0):.3f} ms, APFT {statistics.median(b1):.3f} ms, "

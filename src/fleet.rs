@@ -11,7 +11,7 @@ use std::time::Duration;
 use anyhow::{anyhow, bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use vlaguard_agent::node::{run_agent_node, AgentNodeConfig, AgentStats};
-use vlaguard_agent::policy::checkpoint::LoadedPolicy;
+use vlaguard_agent::policy::checkpoint::{CheckpointMeta, LoadedPolicy};
 use vlaguard_agent::runner::PolicyRunner;
 use vlaguard_consensus::{run_consensus_node, CheckConfig, ConsensusConfig, ConsensusStats, DetectorConfig, TickReport};
 use vlaguard_observer::{run_observer_node, Lie, ObserverConfig, ObserverStats, PerceptionConfig, StationRegion};
@@ -192,9 +192,8 @@ impl FleetConfig {
         }
         // The robot cameras must render what the policy takes (a missing
         // checkpoint is named when the agents load it).
-        if let Ok(text) = std::fs::read_to_string(self.policy.join("policy.toml")) {
-            let meta: vlaguard_agent::policy::checkpoint::CheckpointMeta =
-                toml::from_str(&text).map_err(|e| anyhow!("policy {}: {e}", self.policy.display()))?;
+        if CheckpointMeta::file(&self.policy).is_file() {
+            let meta = CheckpointMeta::load(&self.policy).with_context(|| format!("policy {}", self.policy.display()))?;
             let (want, have) = (meta.model.image_size, self.scenario.cameras.robot_size);
             if want != i64::from(have) {
                 bail!(

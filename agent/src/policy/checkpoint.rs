@@ -25,6 +25,22 @@ pub struct CheckpointMeta {
     pub provenance: String,
 }
 
+impl CheckpointMeta {
+    /// Where a checkpoint folder keeps it.
+    pub fn file(dir: &Path) -> std::path::PathBuf {
+        dir.join(META)
+    }
+
+    /// Reads a checkpoint folder's sizes and vocabulary without its weights
+    /// (a fleet file checks its cameras against them before any node starts).
+    pub fn load(dir: &Path) -> Result<Self, AgentError> {
+        let meta_path = Self::file(dir);
+        let text = std::fs::read_to_string(&meta_path)
+            .map_err(|e| AgentError::Checkpoint(format!("reading {}: {e}", meta_path.display())))?;
+        toml::from_str(&text).map_err(|e| AgentError::Checkpoint(format!("{}: {e}", meta_path.display())))
+    }
+}
+
 /// What [`LoadedPolicy::init_from`] carried over.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct WeightTransfer {
@@ -73,11 +89,7 @@ impl LoadedPolicy {
 
     /// Loads a checkpoint folder.
     pub fn load(dir: &Path) -> Result<Self, AgentError> {
-        let meta_path = dir.join(META);
-        let text = std::fs::read_to_string(&meta_path)
-            .map_err(|e| AgentError::Checkpoint(format!("reading {}: {e}", meta_path.display())))?;
-        let meta: CheckpointMeta =
-            toml::from_str(&text).map_err(|e| AgentError::Checkpoint(format!("{}: {e}", meta_path.display())))?;
+        let meta = CheckpointMeta::load(dir)?;
         let mut p = Self::fresh(meta.model.clone(), meta.vocabulary.clone(), 0)?;
         p.meta = meta;
         let weights = dir.join(WEIGHTS);
