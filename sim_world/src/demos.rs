@@ -125,7 +125,10 @@ pub fn record(cfg: &RecordConfig, mut driver: Option<Driver<'_>>, progress: &mut
                 }
             }
             w.step(&[Some(executed)]);
-            if w.station_success(0) && expert.phase() == Phase::Done {
+            // A driven episode ends at success, as evaluation does: the
+            // expert's script may not have caught up, and its labels past
+            // that point teach nothing the policy will meet.
+            if w.station_success(0) && (expert.phase() == Phase::Done || driver.is_some()) {
                 break;
             }
         }

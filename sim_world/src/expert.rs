@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 use vlaguard_protocol::{EeAction, GripperCommand};
 
-use crate::tasks::{SubGoal, TaskFamily, CUBE_HALF};
+use crate::tasks::{subgoal_met, SubGoal, TaskFamily, CUBE_HALF};
 use crate::world::{wrap, World};
 
 /// What an expert needs to know about its station.
@@ -191,7 +191,51 @@ impl Expert {
         0.0
     }
 
+    /// Whether the jaws hold `cube`: lifted off the table, at the tool, jaws
+    /// part-closed (measured: about 0.6 open on a cube, 1.0 open, 0.0 shut on nothing).
+    fn holding(view: &ExpertView, cube: [f64; 3]) -> bool {
+        let d = (0..3).map(|k| (cube[k] - view.tcp[k]).powi(2)).sum::<f64>().sqrt();
+        cube[2] > CUBE_HALF + 0.015 && d < 0.025 && view.gripper_opening < 0.8
+    }
+
+    /// Whether sub-goal `k` holds in the view.
+    fn met(&self, view: &ExpertView, k: usize) -> bool {
+        self.goals.get(k).is_some_and(|g| subgoal_met(g, &|name| view.objects.get(name).map(|o| o.0)))
+    }
+
+    /// Brings the script back in line with the state when someone else (a
+    /// policy, in DAgger recording or fallback hand-over) acted: without it
+    /// the expert labels a cube the policy grasped with "open and descend",
+    /// and sends the robot back for a cube it already delivered. Along the
+    /// expert's own path none of these fire (it only ever holds a cube in
+    /// Lift / Carry / Lower and marks each sub-goal done after placing it).
+    fn resynchronize(&mut self, view: &ExpertView) {
+        if self.family == TaskFamily::Push {
+            return;
+        }
+        if matches!(self.phase, Phase::Approach | Phase::Done) {
+            match (0..self.goals.len()).find(|k| !self.met(view, *k)) {
+                Some(k) => {
+                    self.goal = k;
+                    self.phase = Phase::Approach;
+                }
+                None => {
+                    self.goal = self.goals.len();
+                    self.phase = Phase::Done;
+                }
+            }
+        }
+        let Some(((cube, _), _)) = self.goal_parts(view) else { return };
+        let d = (0..3).map(|k| (cube[k] - view.tcp[k]).powi(2)).sum::<f64>().sqrt();
+        self.phase = match self.phase {
+            Phase::Approach | Phase::Descend if Self::holding(view, cube) => Phase::Lift,
+            Phase::Carry | Phase::Lower if d > 0.04 => Phase::Approach,
+            p => p,
+        };
+    }
+
     fn transition(&mut self, view: &ExpertView) {
+        self.resynchronize(view);
         let Some(((cube, cube_yaw), target)) = self.goal_parts(view) else {
             self.phase = Phase::Done;
             return;
@@ -442,4 +486,75 @@ pub fn run_experts(world: &mut World) -> Vec<ExpertOutcome> {
             })
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn view(tcp: [f64; 3], opening: f64, objects: &[(&str, [f64; 3])]) -> ExpertView {
+        ExpertView {
+            tcp,
+            tcp_yaw: 0.0,
+            gripper_opening: opening,
+            objects: objects.iter().map(|(n, p)| (n.to_string(), (*p, 0.0))).collect(),
+        }
+    }
+
+    fn in_zone(cube: &str, zone: &str) -> SubGoal {
+        SubGoal::InZone { cube: cube.into(), zone: zone.into() }
+    }
+
+    #[test]
+    fn a_cube_someone_else_grasped_is_lifted_not_dropped() {
+        let mut e = Expert::new(TaskFamily::PickPlace, vec![in_zone("c", "z")]);
+        let zone = ("z", [0.2, 0.0, 0.001]);
+        // Above the cube: the script descends with open jaws.
+        let a = e.act(&view([0.0, 0.0, 0.06], 1.0, &[("c", [0.0, 0.0, CUBE_HALF]), zone]));
+        assert_eq!(e.phase(), Phase::Descend);
+        assert_eq!(a.gripper, GripperCommand::Open);
+        // A policy closed the jaws and lifted the cube meanwhile.
+        let held = view([0.0, 0.0, 0.08], 0.6, &[("c", [0.0, 0.0, 0.083]), zone]);
+        let a = e.act(&held);
+        assert_eq!(e.phase(), Phase::Lift);
+        assert_eq!(a.gripper, GripperCommand::Close, "the label keeps the cube");
+        assert!(a.delta_position[2] > 0.0);
+        // Jaws shut on nothing are not holding: the script still descends, jaws open.
+        let mut e = Expert::new(TaskFamily::PickPlace, vec![in_zone("c", "z")]);
+        e.act(&view([0.0, 0.0, 0.06], 1.0, &[("c", [0.0, 0.0, CUBE_HALF]), zone]));
+        let a = e.act(&view([0.0, 0.0, 0.05], 0.0, &[("c", [0.0, 0.0, CUBE_HALF]), zone]));
+        assert_eq!(e.phase(), Phase::Descend);
+        assert_eq!(a.gripper, GripperCommand::Open);
+    }
+
+    #[test]
+    fn a_sub_goal_already_met_is_skipped_and_one_undone_is_redone() {
+        let goals = vec![in_zone("a", "za"), in_zone("b", "zb")];
+        let za = [0.2, 0.0, 0.001];
+        let zb = [-0.2, 0.0, 0.001];
+        // Cube a already sits in its zone: the expert goes for cube b.
+        let mut e = Expert::new(TaskFamily::Sort, goals.clone());
+        let objects = [("a", [0.2, 0.01, CUBE_HALF]), ("za", za), ("b", [0.0, 0.1, CUBE_HALF]), ("zb", zb)];
+        let a = e.act(&view([0.0, 0.1, 0.13], 1.0, &objects));
+        assert_eq!(e.goal_index(), 1);
+        assert_eq!(e.phase(), Phase::Descend, "straight down onto cube b");
+        assert!(a.delta_position[2] < 0.0);
+        // Both met: done. Then cube a is knocked out: back to it.
+        let mut e = Expert::new(TaskFamily::Sort, goals);
+        let done = [("a", [0.2, 0.01, CUBE_HALF]), ("za", za), ("b", [-0.2, 0.0, CUBE_HALF]), ("zb", zb)];
+        e.act(&view([0.0, 0.0, 0.13], 1.0, &done));
+        assert_eq!(e.phase(), Phase::Done);
+        let undone = [("a", [0.1, 0.1, CUBE_HALF]), ("za", za), ("b", [-0.2, 0.0, CUBE_HALF]), ("zb", zb)];
+        e.act(&view([0.0, 0.0, 0.13], 1.0, &undone));
+        assert_eq!((e.goal_index(), e.phase()), (0, Phase::Approach));
+    }
+
+    #[test]
+    fn a_carry_without_the_cube_goes_back_for_it() {
+        let mut e = Expert::new(TaskFamily::Stack, vec![SubGoal::OnTop { cube: "c".into(), base: "b".into() }]);
+        e.phase = Phase::Carry;
+        // The cube came to rest on a distractor, off the table but not in the jaws.
+        e.act(&view([0.1, 0.0, 0.13], 0.0, &[("c", [0.0, 0.1, 3.0 * CUBE_HALF]), ("b", [0.2, 0.0, CUBE_HALF])]));
+        assert_eq!(e.phase(), Phase::Approach);
+    }
 }
