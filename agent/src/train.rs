@@ -51,6 +51,11 @@ pub struct TrainSettings {
     pub checkpoint_every: u64,
     /// Seed for initialisation and batches.
     pub seed: i64,
+    /// Decay of an exponential moving average of the weights (0: off). When
+    /// on, validation and every checkpoint use the averaged weights, which
+    /// smooth out the last steps' gradient noise (closed-loop behaviour is
+    /// sensitive to it); the raw final weights go to `OUT/raw/`.
+    pub ema_decay: f64,
 }
 
 impl Default for TrainSettings {
@@ -71,6 +76,7 @@ impl Default for TrainSettings {
             eval_every: 250,
             checkpoint_every: 1000,
             seed: 0,
+            ema_decay: 0.0,
         }
     }
 }
@@ -255,6 +261,10 @@ pub fn train(
     let mut val_curve = Vec::new();
     let mut val_loss = f64::NAN;
     let parameters = policy.vars.trainable_variables().iter().map(|t| t.numel() as i64).sum();
+    if !(0.0..1.0).contains(&settings.ema_decay) {
+        return Err(AgentError::Config(format!("ema_decay {} must lie in [0, 1)", settings.ema_decay)));
+    }
+    let mut ema = (settings.ema_decay > 0.0).then(|| WeightAverage::new(policy));
     for step in start_step..settings.steps {
         let lr = lr_at(settings, step);
         opt.set_lr(lr);
@@ -273,19 +283,40 @@ pub fn train(
             + contrastive_loss(&out_t, &instr, settings.temperature) * settings.contrastive_weight
             + focus_loss(&out_t, &focus, policy.meta.model.grid(), settings.focus_sigma) * settings.focus_weight;
         opt.backward_step(&loss);
+        if let Some(ema) = ema.as_mut() {
+            ema.update(policy, settings.ema_decay);
+        }
         let l = loss.double_value(&[]);
         recent.push_back(l);
         if recent.len() > 100 {
             recent.pop_front();
         }
         let last = step + 1 == settings.steps;
-        if (step + 1) % settings.eval_every == 0 || last {
-            val_loss = validate(policy, ds, &val_split, settings.batch_size)?;
-            val_curve.push((step + 1, val_loss));
-        }
-        if (step + 1) % settings.checkpoint_every == 0 || last {
+        let validating = (step + 1) % settings.eval_every == 0 || last;
+        let saving = (step + 1) % settings.checkpoint_every == 0 || last;
+        if validating || saving {
             policy.meta.provenance = format!("trained {} steps", step + 1);
-            policy.save(out)?;
+            if saving && last && ema.is_some() {
+                policy.save(&out.join("raw"))?;
+            }
+            let raw = ema.as_ref().map(|e| e.swap_in(policy));
+            let result = (|| {
+                if validating {
+                    val_loss = validate(policy, ds, &val_split, settings.batch_size)?;
+                    val_curve.push((step + 1, val_loss));
+                }
+                if saving {
+                    if ema.is_some() {
+                        policy.meta.provenance = format!("trained {} steps, weights averaged (decay {})", step + 1, settings.ema_decay);
+                    }
+                    policy.save(out)?;
+                }
+                Ok::<(), AgentError>(())
+            })();
+            if let Some(raw) = raw {
+                WeightAverage::restore(policy, raw);
+            }
+            result?;
         }
         progress(&TrainProgress { step: step + 1, loss: l, val_loss: val_loss.is_finite().then_some(val_loss), learning_rate: lr });
     }
@@ -298,6 +329,54 @@ pub fn train(
         seconds: started.elapsed().as_secs_f64(),
         parameters,
     })
+}
+
+/// An exponential moving average of every variable of a policy.
+struct WeightAverage {
+    shadow: Vec<(String, Tensor)>,
+}
+
+impl WeightAverage {
+    fn new(policy: &LoadedPolicy) -> Self {
+        let shadow = tch::no_grad(|| policy.vars.variables().into_iter().map(|(n, t)| (n, t.detach().copy())).collect());
+        Self { shadow }
+    }
+
+    fn update(&mut self, policy: &LoadedPolicy, decay: f64) {
+        let vars = policy.vars.variables();
+        tch::no_grad(|| {
+            for (name, avg) in self.shadow.iter_mut() {
+                if let Some(v) = vars.get(name) {
+                    let _ = avg.g_mul_scalar_(decay).g_add_(&(v * (1.0 - decay)));
+                }
+            }
+        });
+    }
+
+    /// Puts the averaged weights into the policy; returns the raw ones.
+    fn swap_in(&self, policy: &mut LoadedPolicy) -> Vec<(String, Tensor)> {
+        let mut vars = policy.vars.variables();
+        tch::no_grad(|| {
+            let raw: Vec<(String, Tensor)> = self.shadow.iter().filter_map(|(n, _)| vars.get(n).map(|v| (n.clone(), v.detach().copy()))).collect();
+            for (name, avg) in &self.shadow {
+                if let Some(v) = vars.get_mut(name) {
+                    v.copy_(avg);
+                }
+            }
+            raw
+        })
+    }
+
+    fn restore(policy: &mut LoadedPolicy, raw: Vec<(String, Tensor)>) {
+        let mut vars = policy.vars.variables();
+        tch::no_grad(|| {
+            for (name, t) in &raw {
+                if let Some(v) = vars.get_mut(name) {
+                    v.copy_(t);
+                }
+            }
+        });
+    }
 }
 
 fn validate(policy: &LoadedPolicy, ds: &DemoDataset, split: &FrameSet, batch: i64) -> Result<f64, AgentError> {

@@ -1,6 +1,6 @@
 //! Action chunks (labels from an episode's next ticks, the runner's blend of
 //! overlapping chunks) and starting a changed policy from a checkpoint's
-//! weights (a chunked head, a larger image).
+//! weights (a chunked head, a larger image); averaged weights in training.
 
 mod common;
 
@@ -123,4 +123,34 @@ fn a_policy_for_larger_images_starts_from_a_smaller_ones_weights() {
     let (ma, mb) = (a.mean(tch::Kind::Float).double_value(&[]), b.mean(tch::Kind::Float).double_value(&[]));
     assert!((ma - mb).abs() < 0.01, "a bilinear resize keeps the mean: {ma} vs {mb}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Sum of squared differences between two policies' variables.
+fn distance(a: &LoadedPolicy, b: &LoadedPolicy) -> f64 {
+    let bv = b.vars.variables();
+    a.vars.variables().iter().map(|(n, t)| (t - &bv[n]).square().sum(tch::Kind::Double).double_value(&[])).sum()
+}
+
+#[test]
+fn averaged_weights_lag_the_raw_ones_and_both_are_saved() {
+    use vlaguard_agent::train::{train, TrainSettings};
+    let ds = common::dataset(48, 48);
+    let dir = std::env::temp_dir().join(format!("vlaguard-ema-{}", std::process::id()));
+    let settings = TrainSettings { steps: 30, batch_size: 8, learning_rate: 3e-3, warmup_steps: 2, validation_every: 3, eval_every: 10, checkpoint_every: 100, ema_decay: 0.9, ..TrainSettings::default() };
+    let start = common::tiny_policy();
+    let mut p = common::tiny_policy();
+    assert_eq!(distance(&start, &p), 0.0, "the fixture is deterministic");
+    let report = train(&mut p, &ds, &settings, &dir, 0, &mut |_| {}).unwrap();
+    assert!(report.final_val_loss.is_finite());
+    let averaged = LoadedPolicy::load(&dir).unwrap();
+    let raw = LoadedPolicy::load(&dir.join("raw")).unwrap();
+    assert!(averaged.meta.provenance.contains("averaged"), "{}", averaged.meta.provenance);
+    // The policy in memory keeps training from its raw weights.
+    assert_eq!(distance(&raw, &p), 0.0);
+    let (moved_avg, moved_raw) = (distance(&start, &averaged), distance(&start, &raw));
+    assert!(moved_avg > 0.0 && moved_avg < moved_raw, "averaged moved {moved_avg}, raw {moved_raw}");
+    std::fs::remove_dir_all(&dir).unwrap();
+    let bad = TrainSettings { ema_decay: 1.0, ..settings };
+    let err = train(&mut p, &ds, &bad, &dir, 0, &mut |_| {}).unwrap_err();
+    assert!(err.to_string().contains("ema_decay"), "{err}");
 }
