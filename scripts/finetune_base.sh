@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The from-scratch base (models/base_scratch) fine-tuned at a low learning
 # rate on 1,000 expert episodes (README, "The policy"):
-# `DEST=models/base scripts/finetune_base.sh 64` made the shipped
-# models/base; `scripts/finetune_base.sh 96` is the same on
+# `DEST=models/base_stage5 scripts/finetune_base.sh 64` made
+# models/base_stage5 (stage 5; the shipped base until the more-data rounds of
+# scripts/finetune_more_data.sh); `scripts/finetune_base.sh 96` is the same on
 # 96-pixel frames (12x12 visual tokens instead of 8x8). Records 4 x 250
 # expert episodes (seeds 1000, 1250, 2000, 2250) at that size, trains with
 # configs/finetune_policy.toml (its image_size set to SIZE), evaluates

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Reproduces the shipped base policy (models/base) from nothing, in two stages:
+# Reproduces the shipped base policy (models/base) from nothing, in seven stages:
 #   1. expert demonstrations: 500 episodes (noise on executed actions),
 #   2. behaviour cloning, configs/base_policy.toml, 14,000 steps -> out/policy_bc,
 #   3. a DAgger set: 300 episodes where out/policy_bc executes half the ticks
@@ -7,7 +7,9 @@
 #   4. training resumed on all 1,300 episodes to 34,000 steps
 #      (configs/base_policy_long.toml) -> models/base_scratch,
 #   5. scripts/finetune_base.sh 64: that fine-tuned at a low learning rate on
-#      1,000 expert episodes (configs/finetune_policy.toml) -> models/base.
+#      1,000 expert episodes (configs/finetune_policy.toml) -> models/base_stage5,
+#   6-7. scripts/finetune_more_data.sh: two more low-rate rounds on 2,000,
+#      then 3,000 expert episodes (configs/finetune_more_data.toml) -> models/base.
 # Recording runs two processes at a time (two cores). Outputs in out/.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -30,4 +32,5 @@ $BIN train --data out/demos_a.bin --data out/demos_b.bin --data out/demos_c.bin 
   --data out/dagger_a.bin --data out/dagger_b.bin \
   --config configs/base_policy_long.toml --out out/policy_long --resume --json out/train_long.json
 rm -rf "$OUT" && cp -r out/policy_long "$OUT"
-DEST=models/base "$(dirname "${BASH_SOURCE[0]}")/finetune_base.sh" 64
+DEST=models/base_stage5 "$(dirname "${BASH_SOURCE[0]}")/finetune_base.sh" 64
+FROM=models/base_stage5 DEST=models/base "$(dirname "${BASH_SOURCE[0]}")/finetune_more_data.sh"

@@ -120,10 +120,11 @@ fn the_shipped_checkpoint_loads_and_acts() {
     assert_eq!(p, 64);
 }
 
-/// The from-scratch stage the shipped base was fine-tuned from (scripts/train_base.sh) is committed beside it.
+/// The earlier stages the shipped base was fine-tuned from (scripts/train_base.sh) are committed beside it.
 #[test]
-fn the_from_scratch_stage_loads_and_acts() {
+fn the_from_scratch_stage_and_stage_5_load_and_act() {
     assert_eq!(shipped_policy_acts("models/base_scratch"), 64);
+    assert_eq!(shipped_policy_acts("models/base_stage5"), 64);
 }
 
 /// Loads a committed checkpoint and acts once on a frame of its size; its image side.
@@ -149,7 +150,8 @@ fn the_shipped_apft_checkpoint_is_the_base_network_with_other_vision_weights() {
     use vlaguard_agent::policy::VISION_PREFIX;
     use vlaguard_agent::runner::PolicyRunner;
     let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
-    let base = LoadedPolicy::load(&models.join("base")).expect("models/base is committed");
+    // APFT was tuned from stage 5 of the base recipe, the shipped base until the more-data rounds.
+    let base = LoadedPolicy::load(&models.join("base_stage5")).expect("models/base_stage5 is committed");
     let apft = LoadedPolicy::load(&models.join("apft")).expect("models/apft is committed");
     assert!(apft.meta.provenance.starts_with("apft-full"), "{}", apft.meta.provenance);
     // Same sizes and variables: the same forward graph (zero inference overhead).
