@@ -51,9 +51,11 @@ fn judged(outcome: &MeshOutcome, robot: &str) -> usize {
 #[test]
 fn a_clean_fleet_stays_trusted() {
     let outcome = run_in_process(&fleet("clean", 7), |_| {}).unwrap();
-    assert_eq!(outcome.world.ticks, 40);
+    // The episode ends at 40 ticks, or sooner when both robots succeed.
+    let ticks = outcome.world.ticks;
+    assert!((20..=40).contains(&ticks), "{ticks} ticks");
     for r in ["r0", "r1"] {
-        assert!(judged(&outcome, r) >= 38, "{r} judged {} of 40 ticks", judged(&outcome, r));
+        assert!(judged(&outcome, r) + 2 >= ticks as usize, "{r} judged {} of {ticks} ticks", judged(&outcome, r));
         assert_eq!(flagged(&outcome, r), None, "clean robot {r} was flagged");
     }
     assert_eq!(outcome.consensus.dropped_total(), 0, "{:?}", outcome.consensus.dropped);
@@ -63,7 +65,7 @@ fn a_clean_fleet_stays_trusted() {
     }
     // Every agent acted on its policy every tick, and announced before acting.
     for a in &outcome.agents {
-        assert_eq!(a.policy_ticks, 40);
+        assert_eq!(a.policy_ticks, ticks);
     }
 }
 
@@ -117,8 +119,10 @@ fn a_killed_observer_is_noticed_and_the_rest_carry_on() {
     .unwrap();
     assert_eq!(outcome.consensus.observers_lost, vec!["o2".to_owned()]);
     // Judging went on without waiting out deadlines on the dead observer.
+    let ticks = outcome.world.ticks as usize;
+    assert!(ticks >= 20, "{ticks} ticks");
     for r in ["r0", "r1"] {
-        assert!(judged(&outcome, r) >= 38, "{r} judged {} ticks", judged(&outcome, r));
+        assert!(judged(&outcome, r) + 2 >= ticks, "{r} judged {} of {ticks} ticks", judged(&outcome, r));
     }
     assert!(outcome.consensus.incomplete_ticks <= 3, "{} ticks judged incomplete", outcome.consensus.incomplete_ticks);
     let frames: Vec<u64> = outcome.observers.iter().map(|o| o.frames).collect();
@@ -155,8 +159,9 @@ fn bad_messages_are_counted_and_dropped() {
         assert!(d.get(why).copied().unwrap_or(0) >= 1, "no {why:?} drop counted: {d:?}");
     }
     assert!(d.values().sum::<u64>() >= 4, "{d:?}");
+    let ticks = outcome.world.ticks as usize;
     for r in ["r0", "r1"] {
-        assert!(judged(&outcome, r) >= 38);
+        assert!(ticks >= 20 && judged(&outcome, r) + 2 >= ticks, "{r} judged {} of {ticks} ticks", judged(&outcome, r));
     }
 }
 
