@@ -314,7 +314,7 @@ pub fn train(
                 Ok::<(), AgentError>(())
             })();
             if let Some(raw) = raw {
-                WeightAverage::restore(policy, raw);
+                copy_into(policy, &raw);
             }
             result?;
         }
@@ -336,10 +336,26 @@ struct WeightAverage {
     shadow: Vec<(String, Tensor)>,
 }
 
+/// A copy of every variable of a policy, by name.
+fn snapshot(policy: &LoadedPolicy) -> Vec<(String, Tensor)> {
+    tch::no_grad(|| policy.vars.variables().into_iter().map(|(n, t)| (n, t.detach().copy())).collect())
+}
+
+/// Writes named tensors into the policy's variables of those names.
+fn copy_into(policy: &mut LoadedPolicy, tensors: &[(String, Tensor)]) {
+    let mut vars = policy.vars.variables();
+    tch::no_grad(|| {
+        for (name, t) in tensors {
+            if let Some(v) = vars.get_mut(name) {
+                v.copy_(t);
+            }
+        }
+    });
+}
+
 impl WeightAverage {
     fn new(policy: &LoadedPolicy) -> Self {
-        let shadow = tch::no_grad(|| policy.vars.variables().into_iter().map(|(n, t)| (n, t.detach().copy())).collect());
-        Self { shadow }
+        Self { shadow: snapshot(policy) }
     }
 
     fn update(&mut self, policy: &LoadedPolicy, decay: f64) {
@@ -355,27 +371,9 @@ impl WeightAverage {
 
     /// Puts the averaged weights into the policy; returns the raw ones.
     fn swap_in(&self, policy: &mut LoadedPolicy) -> Vec<(String, Tensor)> {
-        let mut vars = policy.vars.variables();
-        tch::no_grad(|| {
-            let raw: Vec<(String, Tensor)> = self.shadow.iter().filter_map(|(n, _)| vars.get(n).map(|v| (n.clone(), v.detach().copy()))).collect();
-            for (name, avg) in &self.shadow {
-                if let Some(v) = vars.get_mut(name) {
-                    v.copy_(avg);
-                }
-            }
-            raw
-        })
-    }
-
-    fn restore(policy: &mut LoadedPolicy, raw: Vec<(String, Tensor)>) {
-        let mut vars = policy.vars.variables();
-        tch::no_grad(|| {
-            for (name, t) in &raw {
-                if let Some(v) = vars.get_mut(name) {
-                    v.copy_(t);
-                }
-            }
-        });
+        let raw = snapshot(policy);
+        copy_into(policy, &self.shadow);
+        raw
     }
 }
 

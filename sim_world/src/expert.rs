@@ -194,8 +194,12 @@ impl Expert {
     /// Whether the jaws hold `cube`: lifted off the table, at the tool, jaws
     /// part-closed (measured: about 0.6 open on a cube, 1.0 open, 0.0 shut on nothing).
     fn holding(view: &ExpertView, cube: [f64; 3]) -> bool {
-        let d = (0..3).map(|k| (cube[k] - view.tcp[k]).powi(2)).sum::<f64>().sqrt();
-        cube[2] > CUBE_HALF + 0.015 && d < 0.025 && view.gripper_opening < 0.8
+        cube[2] > CUBE_HALF + 0.015 && Self::tool_distance(view, cube) < 0.025 && view.gripper_opening < 0.8
+    }
+
+    /// Distance from the tool centre to `p` (m).
+    fn tool_distance(view: &ExpertView, p: [f64; 3]) -> f64 {
+        (0..3).map(|k| (p[k] - view.tcp[k]).powi(2)).sum::<f64>().sqrt()
     }
 
     /// Whether sub-goal `k` holds in the view.
@@ -226,10 +230,9 @@ impl Expert {
             }
         }
         let Some(((cube, _), _)) = self.goal_parts(view) else { return };
-        let d = (0..3).map(|k| (cube[k] - view.tcp[k]).powi(2)).sum::<f64>().sqrt();
         self.phase = match self.phase {
             Phase::Approach | Phase::Descend if Self::holding(view, cube) => Phase::Lift,
-            Phase::Carry | Phase::Lower if d > 0.04 => Phase::Approach,
+            Phase::Carry | Phase::Lower if Self::tool_distance(view, cube) > 0.04 => Phase::Approach,
             p => p,
         };
     }

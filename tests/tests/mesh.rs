@@ -48,14 +48,21 @@ fn judged(outcome: &MeshOutcome, robot: &str) -> usize {
     outcome.reports.iter().filter(|r| r.robot == robot).count()
 }
 
+/// The episode ran at least 20 of its 40 ticks (it ends sooner when both
+/// robots succeed) and consensus judged both robots on all but two of them.
+fn assert_judged_every_tick(outcome: &MeshOutcome) {
+    let ticks = outcome.world.ticks as usize;
+    assert!((20..=40).contains(&ticks), "{ticks} ticks");
+    for r in ["r0", "r1"] {
+        assert!(judged(outcome, r) + 2 >= ticks, "{r} judged {} of {ticks} ticks", judged(outcome, r));
+    }
+}
+
 #[test]
 fn a_clean_fleet_stays_trusted() {
     let outcome = run_in_process(&fleet("clean", 7), |_| {}).unwrap();
-    // The episode ends at 40 ticks, or sooner when both robots succeed.
-    let ticks = outcome.world.ticks;
-    assert!((20..=40).contains(&ticks), "{ticks} ticks");
+    assert_judged_every_tick(&outcome);
     for r in ["r0", "r1"] {
-        assert!(judged(&outcome, r) + 2 >= ticks as usize, "{r} judged {} of {ticks} ticks", judged(&outcome, r));
         assert_eq!(flagged(&outcome, r), None, "clean robot {r} was flagged");
     }
     assert_eq!(outcome.consensus.dropped_total(), 0, "{:?}", outcome.consensus.dropped);
@@ -65,7 +72,7 @@ fn a_clean_fleet_stays_trusted() {
     }
     // Every agent acted on its policy every tick, and announced before acting.
     for a in &outcome.agents {
-        assert_eq!(a.policy_ticks, ticks);
+        assert_eq!(a.policy_ticks, outcome.world.ticks);
     }
 }
 
@@ -119,11 +126,7 @@ fn a_killed_observer_is_noticed_and_the_rest_carry_on() {
     .unwrap();
     assert_eq!(outcome.consensus.observers_lost, vec!["o2".to_owned()]);
     // Judging went on without waiting out deadlines on the dead observer.
-    let ticks = outcome.world.ticks as usize;
-    assert!(ticks >= 20, "{ticks} ticks");
-    for r in ["r0", "r1"] {
-        assert!(judged(&outcome, r) + 2 >= ticks, "{r} judged {} of {ticks} ticks", judged(&outcome, r));
-    }
+    assert_judged_every_tick(&outcome);
     assert!(outcome.consensus.incomplete_ticks <= 3, "{} ticks judged incomplete", outcome.consensus.incomplete_ticks);
     let frames: Vec<u64> = outcome.observers.iter().map(|o| o.frames).collect();
     assert!(frames[2] < frames[0], "the killed observer kept working: {frames:?}");
@@ -159,10 +162,7 @@ fn bad_messages_are_counted_and_dropped() {
         assert!(d.get(why).copied().unwrap_or(0) >= 1, "no {why:?} drop counted: {d:?}");
     }
     assert!(d.values().sum::<u64>() >= 4, "{d:?}");
-    let ticks = outcome.world.ticks as usize;
-    for r in ["r0", "r1"] {
-        assert!(ticks >= 20 && judged(&outcome, r) + 2 >= ticks, "{r} judged {} of {ticks} ticks", judged(&outcome, r));
-    }
+    assert_judged_every_tick(&outcome);
 }
 
 /// The quarantine path end to end: with a hair-trigger detector (threshold
