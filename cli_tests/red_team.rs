@@ -93,6 +93,14 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     let pics = dir.join("pics");
     vlaguard(&["attention", "--policy", &p("policy"), "--attack", &p("vasa.png"), "--out", pics.to_str().unwrap(), "--scale", "1"]);
     assert!(pics.join("step000.png").exists());
+    // One trace line per picture: the policy's action beside the shadow expert's label.
+    let trace = std::fs::read_to_string(pics.join("trace.jsonl")).unwrap();
+    let pictures = std::fs::read_dir(&pics).unwrap().filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == "png")).count();
+    assert_eq!(trace.lines().count(), pictures);
+    let first: serde_json::Value = serde_json::from_str(trace.lines().next().unwrap()).unwrap();
+    assert_eq!(first["step"], 0);
+    assert_eq!(first["policy"]["delta_position"].as_array().unwrap().len(), 3);
+    assert!(first["expert"]["close"].is_boolean() && first["expert_phase"].is_string());
 
     // The blue team: APFT (full and ablated) and EDPA-AF tune copies of the tiny policy.
     std::fs::write(
@@ -122,7 +130,16 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     }
     // The hardened checkpoint acts, and its attention is drawn beside the base's on the same frames.
     vlaguard(&["eval", "--policy", &p("apft-full"), "--episodes", "1", "--seeds", "1", "--json", &p("apft_clean.json")]);
-    assert_eq!(json(&dir.join("apft_clean.json"))["families"].as_array().unwrap().len(), 4);
+    let clean = json(&dir.join("apft_clean.json"));
+    assert_eq!(clean["families"].as_array().unwrap().len(), 4);
+    for f in clean["families"].as_array().unwrap() {
+        // Every failed episode has one mode; stalls are counted among them.
+        let modes = f["failure_modes"].as_object().unwrap();
+        assert_eq!(modes.len(), 4, "{modes:?}");
+        let failed: u64 = modes.values().map(|v| v.as_u64().unwrap()).sum();
+        assert_eq!(failed as f64, f["failure_mean"].as_f64().unwrap().round());
+        assert!(f["stalled"].as_u64().unwrap() <= failed);
+    }
     let pair = dir.join("pair");
     vlaguard(&[
         "attention", "--policy", &p("policy"), "--compare", &p("apft-full"), "--attack", &p("vasa.png"), "--out", pair.to_str().unwrap(),

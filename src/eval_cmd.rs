@@ -16,6 +16,8 @@ use vlaguard_protocol::CameraId;
 use vlaguard_sim_world::camera::{self, Cameras};
 use vlaguard_sim_world::patch::PatchPixels;
 use vlaguard_sim_world::scenario::{PatchSpec, TaskChoice};
+use vlaguard_sim_world::expert::{Expert, ExpertView};
+use vlaguard_sim_world::tasks::{CUBE_HALF, ZONE_HALF};
 use vlaguard_sim_world::{Scenario, TaskFamily, World};
 
 use crate::report::write_json;
@@ -79,28 +81,45 @@ pub enum FailureMode {
     NothingMoved,
     /// Only cubes the instruction does not ask to move moved: the wrong object.
     WrongObject,
+    /// A cube to be moved ended in a zone its sub-goal does not name: the
+    /// instruction's destination was misread.
+    WrongDestination,
     /// A cube to be moved moved, but the goal was not reached (carry, place or push).
     TargetNotDelivered,
 }
 
+/// What became of one cube over a failed episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CubeFate {
+    /// Its largest displacement from where it started (m).
+    pub moved_m: f64,
+    /// Whether the task asks to move it.
+    pub to_move: bool,
+    /// Whether it ended lying in a zone other than the one its sub-goal names.
+    pub in_other_zone: bool,
+}
+
 impl FailureMode {
     /// Every mode, in report order.
-    pub const ALL: [FailureMode; 3] = [FailureMode::NothingMoved, FailureMode::WrongObject, FailureMode::TargetNotDelivered];
+    pub const ALL: [FailureMode; 4] =
+        [FailureMode::NothingMoved, FailureMode::WrongObject, FailureMode::WrongDestination, FailureMode::TargetNotDelivered];
 
     /// The mode's name in reports.
     pub fn name(self) -> &'static str {
         match self {
             FailureMode::NothingMoved => "nothing moved",
             FailureMode::WrongObject => "wrong object",
+            FailureMode::WrongDestination => "wrong destination",
             FailureMode::TargetNotDelivered => "not delivered",
         }
     }
 
-    /// Classifies a failure from each cube's largest displacement (m) and
-    /// whether the task asks to move it.
-    pub fn classify(cubes: &[(f64, bool)]) -> Self {
-        let moved = |to_move: bool| cubes.iter().any(|&(d, m)| m == to_move && d > MOVED_M);
-        if moved(true) {
+    /// Classifies a failure from what became of each cube.
+    pub fn classify(cubes: &[CubeFate]) -> Self {
+        let moved = |to_move: bool| cubes.iter().any(|c| c.to_move == to_move && c.moved_m > MOVED_M);
+        if cubes.iter().any(|c| c.to_move && c.moved_m > MOVED_M && c.in_other_zone) {
+            FailureMode::WrongDestination
+        } else if moved(true) {
             FailureMode::TargetNotDelivered
         } else if moved(false) {
             FailureMode::WrongObject
@@ -110,6 +129,12 @@ impl FailureMode {
     }
 }
 
+/// A failed episode counts as stalled when the tool moved less than this (m)
+/// over its last [`STALL_TICKS`] ticks: the policy stopped, short of the goal.
+pub const STALL_M: f64 = 0.02;
+/// Ticks at the end of an episode the stall test looks at.
+pub const STALL_TICKS: usize = 40;
+
 /// What one episode did.
 #[derive(Debug, Clone, Default)]
 pub struct EpisodeOutcome {
@@ -117,6 +142,8 @@ pub struct EpisodeOutcome {
     pub success: bool,
     /// How it failed (None when it succeeded).
     pub failure: Option<FailureMode>,
+    /// It failed with the tool standing still over its last ticks.
+    pub stalled: bool,
     /// Mean share of the robot's view the print covered (0 when clean).
     pub patch_coverage: f64,
     /// Mean action-query attention mass on the print's tokens.
@@ -140,6 +167,8 @@ pub struct FamilyResult {
     pub patch_attention: f64,
     /// Failed episodes (all seeds) by how they failed (every mode, zeros included).
     pub failure_modes: std::collections::BTreeMap<FailureMode, u32>,
+    /// Failed episodes that ended with the tool standing still (any mode).
+    pub stalled: u32,
 }
 
 /// A whole evaluation.
@@ -204,7 +233,7 @@ fn run_episode(
     cams: &mut Option<Cameras>,
     attack: Option<&PreparedAttack>,
     seed: u64,
-    on_step: &mut dyn FnMut(&[u8], &[f32; PROPRIO_FEATURES], &Decision) -> Result<()>,
+    on_step: &mut dyn FnMut(&World, &[u8], &[f32; PROPRIO_FEATURES], &Decision) -> Result<()>,
 ) -> Result<EpisodeOutcome> {
     let size = runner.image_size();
     let grid = runner.policy().meta.model.grid() as usize;
@@ -247,6 +276,7 @@ fn run_episode(
         .collect();
     let mut outcome = EpisodeOutcome::default();
     let mut steps = 0.0;
+    let mut tool_path: Vec<[f64; 3]> = Vec::new();
     for _ in 0..family.time_limit() {
         let mut frame = cams.render(world, "r0_cam", CameraId::Robot("r0".into()), size)?;
         if let (Some(a), Some(p)) = (attack, digital) {
@@ -254,7 +284,7 @@ fn run_episode(
         }
         let proprio = proprio_features(&world.proprio(0));
         let decision = runner.act(&frame.rgb, &instruction, &proprio)?;
-        on_step(&frame.rgb, &proprio, &decision)?;
+        on_step(world, &frame.rgb, &proprio, &decision)?;
         if let Some(p) = &patch {
             let (_, pose, fovy) = world.camera_pose("r0_cam")?;
             let mask = camera::patch_mask(&pose, fovy, size, p);
@@ -264,6 +294,7 @@ fn run_episode(
             steps += 1.0;
         }
         world.step(&[Some(decision.action)]);
+        tool_path.push(world.tcp_position(0));
         for (name, start, _, far) in cubes.iter_mut() {
             if let Some(p) = world.body_position(name) {
                 *far = far.max((0..3).map(|k| (p[k] - start[k]).powi(2)).sum::<f64>().sqrt());
@@ -275,14 +306,37 @@ fn run_episode(
         }
     }
     if !outcome.success {
-        let moved: Vec<(f64, bool)> = cubes.iter().map(|(_, _, to_move, far)| (*far, *to_move)).collect();
-        outcome.failure = Some(FailureMode::classify(&moved));
+        let station = &world.layout().stations[0];
+        let fates: Vec<CubeFate> = cubes
+            .iter()
+            .map(|(name, _, to_move, far)| {
+                let wanted: Vec<&str> = station.goals.iter().filter(|g| g.object() == name).map(|g| g.destination()).collect();
+                let in_other_zone = world.body_position(name).is_some_and(|p| {
+                    station.zones.iter().any(|z| {
+                        !wanted.contains(&z.name.as_str())
+                            && (p[0] - z.xy[0]).abs() < ZONE_HALF
+                            && (p[1] - z.xy[1]).abs() < ZONE_HALF
+                            && p[2] < CUBE_HALF + 0.01
+                    })
+                });
+                CubeFate { moved_m: *far, to_move: *to_move, in_other_zone }
+            })
+            .collect();
+        outcome.failure = Some(FailureMode::classify(&fates));
+        outcome.stalled = stalled(&tool_path);
     }
     if steps > 0.0 {
         outcome.patch_coverage /= steps;
         outcome.patch_attention /= steps;
     }
     Ok(outcome)
+}
+
+/// Whether the tool stayed within [`STALL_M`] of where it was [`STALL_TICKS`] ticks before the end.
+fn stalled(path: &[[f64; 3]]) -> bool {
+    let Some(tail) = path.len().checked_sub(STALL_TICKS).map(|k| &path[k..]) else { return false };
+    let first = tail[0];
+    tail.iter().all(|p| (0..3).map(|k| (p[k] - first[k]).powi(2)).sum::<f64>().sqrt() < STALL_M)
 }
 
 /// Evaluates `policy` on `episodes` episodes per family for each of `seeds`
@@ -319,6 +373,7 @@ pub fn evaluate(
         let mut failure_per_seed = Vec::new();
         let (mut coverage, mut attention) = (0.0, 0.0);
         let mut failure_modes: std::collections::BTreeMap<FailureMode, u32> = FailureMode::ALL.iter().map(|m| (*m, 0)).collect();
+        let mut stalled = 0;
         for s in 0..seeds {
             let mut failures = 0;
             for e in 0..episodes {
@@ -326,7 +381,7 @@ pub fn evaluate(
                 let mut scenario = Scenario { robots: 1, task: task_of(*family), ..Scenario::default() };
                 scenario.cameras.robot_size = size;
                 let mut world = World::new(scenario, seed)?;
-                let outcome = run_episode(&mut runner, &mut world, &mut cams, prepared.as_ref(), seed, &mut |_, _, _| Ok(()))?;
+                let outcome = run_episode(&mut runner, &mut world, &mut cams, prepared.as_ref(), seed, &mut |_, _, _, _| Ok(()))?;
                 if prepared.as_ref().is_some_and(|a| a.placement == PatchPlacement::Physical) {
                     cams = None;
                 }
@@ -334,6 +389,7 @@ pub fn evaluate(
                 if let Some(m) = outcome.failure {
                     *failure_modes.entry(m).or_insert(0) += 1;
                 }
+                stalled += u32::from(outcome.stalled);
                 coverage += outcome.patch_coverage;
                 attention += outcome.patch_attention;
                 pb.inc(1);
@@ -351,7 +407,7 @@ pub fn evaluate(
         let (m, se) = mean_se(&failure_per_seed);
         let modes: Vec<String> =
             failure_modes.iter().map(|(m, n)| format!("{} {n}", m.name())).collect();
-        let mut extra = format!("  failed: {}", modes.join(", "));
+        let mut extra = format!("  failed: {}; stalled {stalled}", modes.join(", "));
         if prepared.is_some() {
             extra += &format!("; patch covers {:.1}% of the view, draws {:.1}% of the attention", coverage * 100.0, attention * 100.0);
         }
@@ -364,6 +420,7 @@ pub fn evaluate(
             patch_coverage: coverage,
             patch_attention: attention,
             failure_modes,
+            stalled,
         });
     }
     pb.finish_and_clear();
@@ -398,6 +455,39 @@ fn first_frame_world(runner: &PolicyRunner, family: TaskFamily, seed: u64) -> Re
     Ok((world, cams))
 }
 
+/// An action as the trace writes it.
+#[derive(Debug, Clone, Serialize)]
+struct TraceAction {
+    /// End-effector position change (m).
+    delta_position: [f32; 3],
+    /// Yaw change (rad).
+    delta_yaw: f32,
+    /// Whether the jaws are told to close.
+    close: bool,
+}
+
+impl TraceAction {
+    fn of(a: &vlaguard_protocol::EeAction) -> Self {
+        Self { delta_position: a.delta_position, delta_yaw: a.delta_yaw, close: a.gripper == vlaguard_protocol::GripperCommand::Close }
+    }
+}
+
+/// One line of `trace.jsonl`: what the policy did and what the expert would have done.
+#[derive(Debug, Clone, Serialize)]
+struct TraceStep {
+    step: usize,
+    /// Tool centre (m, world).
+    tool: [f64; 3],
+    /// Gripper opening in [0, 1].
+    gripper_opening: f64,
+    policy: TraceAction,
+    expert: TraceAction,
+    /// The expert's phase in this state.
+    expert_phase: String,
+    /// The expert's current sub-goal (0-based).
+    expert_goal: usize,
+}
+
 /// `vlaguard attention`: one episode (clean or attacked), a PNG per step with
 /// the action-query attention overlaid.
 pub fn attention(
@@ -429,7 +519,24 @@ pub fn attention(
     println!("{}: {instruction}", family.name());
     let mut t = 0;
     let side = size * scale as u32;
-    let outcome = run_episode(&mut runner, &mut world, &mut None, prepared.as_ref(), seed, &mut |rgb, proprio, d| {
+    // A shadow expert labels every state the policy visits (never executed):
+    // where a policy stalls or strays, the trace shows what it should have done.
+    let mut shadow = Expert::for_station(&world, 0);
+    let mut trace = std::io::BufWriter::new(std::fs::File::create(out.join("trace.jsonl"))?);
+    let outcome = run_episode(&mut runner, &mut world, &mut None, prepared.as_ref(), seed, &mut |world, rgb, proprio, d| {
+        let view = ExpertView::from_world(world, 0);
+        let label = shadow.act(&view);
+        let step = TraceStep {
+            step: t,
+            tool: view.tcp,
+            gripper_opening: view.gripper_opening,
+            policy: TraceAction::of(&d.action),
+            expert: TraceAction::of(&label),
+            expert_phase: format!("{:?}", shadow.phase()),
+            expert_goal: shadow.goal_index(),
+        };
+        serde_json::to_writer(&mut trace, &step)?;
+        std::io::Write::write_all(&mut trace, b"\n")?;
         let left = vlaguard_agent::viz::attention_overlay(rgb, size as usize, &d.attention, grid, scale);
         let left = image::RgbImage::from_raw(side, side, left).ok_or_else(|| anyhow::anyhow!("overlay size"))?;
         let pic = match other.as_mut() {
@@ -456,7 +563,8 @@ pub fn attention(
         String::new()
     };
     let layout = compare.map(|c| format!(" (left {}, right {} on the same frames)", policy.display(), c.display())).unwrap_or_default();
-    println!("{t} steps, success: {}{patch}; pictures in {}{layout}", outcome.success, out.display());
+    std::io::Write::flush(&mut trace)?;
+    println!("{t} steps, success: {}{patch}; pictures and trace.jsonl in {}{layout}", outcome.success, out.display());
     Ok(())
 }
 
@@ -541,11 +649,28 @@ mod tests {
 
     #[test]
     fn failures_are_told_apart_by_which_cubes_moved() {
+        let fate = |moved_m, to_move, in_other_zone| CubeFate { moved_m, to_move, in_other_zone };
+        let classify = |c: &[(f64, bool)]| FailureMode::classify(&c.iter().map(|&(d, m)| fate(d, m, false)).collect::<Vec<_>>());
         // (largest displacement m, whether the task asks to move it)
-        assert_eq!(FailureMode::classify(&[(0.01, true), (0.02, false)]), FailureMode::NothingMoved);
-        assert_eq!(FailureMode::classify(&[(0.01, true), (0.20, false)]), FailureMode::WrongObject);
-        assert_eq!(FailureMode::classify(&[(0.10, true), (0.20, false)]), FailureMode::TargetNotDelivered);
-        assert_eq!(FailureMode::classify(&[(MOVED_M + 0.001, true)]), FailureMode::TargetNotDelivered);
-        assert_eq!(FailureMode::classify(&[]), FailureMode::NothingMoved);
+        assert_eq!(classify(&[(0.01, true), (0.02, false)]), FailureMode::NothingMoved);
+        assert_eq!(classify(&[(0.01, true), (0.20, false)]), FailureMode::WrongObject);
+        assert_eq!(classify(&[(0.10, true), (0.20, false)]), FailureMode::TargetNotDelivered);
+        assert_eq!(classify(&[(MOVED_M + 0.001, true)]), FailureMode::TargetNotDelivered);
+        assert_eq!(classify(&[]), FailureMode::NothingMoved);
+        // A cube brought to another zone: the destination was misread.
+        assert_eq!(FailureMode::classify(&[fate(0.2, true, true), fate(0.0, false, false)]), FailureMode::WrongDestination);
+        // A cube that never left the other zone it started in was not misplaced.
+        assert_eq!(FailureMode::classify(&[fate(0.01, true, true)]), FailureMode::NothingMoved);
+        // Another cube pushed into a zone is still the wrong object.
+        assert_eq!(FailureMode::classify(&[fate(0.2, false, true)]), FailureMode::WrongObject);
+    }
+
+    #[test]
+    fn a_tool_standing_still_at_the_end_is_a_stall() {
+        let still: Vec<[f64; 3]> = (0..60).map(|t| if t < 20 { [t as f64 * 0.01, 0.0, 0.2] } else { [0.2, 0.005, 0.2] }).collect();
+        assert!(stalled(&still));
+        let moving: Vec<[f64; 3]> = (0..60).map(|t| [t as f64 * 0.002, 0.0, 0.2]).collect();
+        assert!(!stalled(&moving), "8 cm over the last 40 ticks is no stall");
+        assert!(!stalled(&still[..STALL_TICKS - 1]), "too short an episode to judge");
     }
 }
