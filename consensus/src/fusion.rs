@@ -25,11 +25,18 @@ pub struct FusionConfig {
     /// A fused position less certain than this (m, worst direction) is not
     /// used: one camera's ray alone does not say how far along it a thing is.
     pub max_sigma_m: f64,
+    /// Alternatives per observer and entity weighed (the first ones sent;
+    /// the rest are ignored, so an observer cannot flood the search).
+    pub max_alternatives: usize,
+    /// Cost (in squared standard deviations of ray miss) of taking an
+    /// observer's second or later alternative instead of its first: the first
+    /// wins unless another fits the other observers clearly better.
+    pub alternative_cost: f64,
 }
 
 impl Default for FusionConfig {
     fn default() -> Self {
-        Self { gate: 4.0, trust_rate: 0.05, min_trust: 0.5, max_sigma_m: 0.03 }
+        Self { gate: 4.0, trust_rate: 0.05, min_trust: 0.5, max_sigma_m: 0.03, max_alternatives: 3, alternative_cost: 1.0 }
     }
 }
 
@@ -123,6 +130,73 @@ pub fn fuse(estimates: &[(String, PositionEstimate)], cfg: &FusionConfig) -> Opt
     })
 }
 
+/// Fuses one entity where an observer may send several alternatives (best
+/// first; a camera that sees two blobs of a marker's colour cannot tell which
+/// is the marker, but the rays of the other cameras can): every choice of
+/// one alternative per observer is fused with [`fuse`], and the fusion kept
+/// is the one that is certain and `plausible`, then agrees with the most
+/// observers, then leaves the smallest ray misses (plus
+/// `alternative_cost` per later alternative taken). With one estimate per
+/// observer this is [`fuse`].
+pub fn fuse_alternatives(
+    estimates: &[(String, PositionEstimate)],
+    cfg: &FusionConfig,
+    plausible: &dyn Fn(&Fused) -> bool,
+) -> Option<Fused> {
+    let mut by_observer: BTreeMap<&str, Vec<&PositionEstimate>> = BTreeMap::new();
+    for (o, e) in estimates {
+        let list = by_observer.entry(o.as_str()).or_default();
+        if list.len() < cfg.max_alternatives.max(1) {
+            list.push(e);
+        }
+    }
+    let groups: Vec<(&str, Vec<&PositionEstimate>)> = by_observer.into_iter().collect();
+    if groups.iter().all(|(_, l)| l.len() == 1) {
+        return fuse(estimates, cfg);
+    }
+    let mut choice = vec![0usize; groups.len()];
+    let mut best: Option<((bool, usize, f64), Fused)> = None;
+    loop {
+        let picked: Vec<(String, PositionEstimate)> =
+            groups.iter().zip(&choice).map(|((o, l), &k)| (o.to_string(), l[k].clone())).collect();
+        if let Some(f) = fuse(&picked, cfg) {
+            let later = choice.iter().filter(|&&k| k > 0).count() as f64;
+            let cost = miss(&f, &picked) + cfg.alternative_cost * later;
+            let key = (f.is_certain(cfg) && plausible(&f), f.inliers.len(), cost);
+            let better = best.as_ref().is_none_or(|(b, _)| (key.0, key.1) > (b.0, b.1) || ((key.0, key.1) == (b.0, b.1) && key.2 < b.2));
+            if better {
+                best = Some((key, f));
+            }
+        }
+        // Next choice, odometer order.
+        let mut slot = 0;
+        loop {
+            if slot == choice.len() {
+                return best.map(|(_, f)| f);
+            }
+            choice[slot] += 1;
+            if choice[slot] < groups[slot].1.len() {
+                break;
+            }
+            choice[slot] = 0;
+            slot += 1;
+        }
+    }
+}
+
+/// Sum over the inliers of a fusion of their squared Mahalanobis miss.
+fn miss(f: &Fused, picked: &[(String, PositionEstimate)]) -> f64 {
+    let x = Vector3::from(f.position);
+    picked
+        .iter()
+        .filter(|(o, _)| f.inliers.contains(o))
+        .filter_map(|(_, e)| {
+            let d = x - Vector3::from(e.position);
+            Some((d.transpose() * info(e)? * d)[(0, 0)].max(0.0))
+        })
+        .sum()
+}
+
 /// Each observer's running agreement with the others.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct ObserverTrust {
@@ -212,6 +286,52 @@ mod tests {
         }
         assert!(trust.of("o1") < cfg.min_trust, "liar keeps trust {}", trust.of("o1"));
         assert!(trust.of("o0") > 0.9 && trust.of("o2") > 0.9);
+    }
+
+    #[test]
+    fn the_alternatives_that_agree_are_chosen() {
+        let truth = [0.1, 0.05, 0.2];
+        let cfg = FusionConfig::default();
+        let high = |f: &Fused| f.position[2] > 0.08;
+        // Every camera's first blob is a speck of the marker's colour on a print
+        // lying on the table (somewhere else for each camera); its second is the marker.
+        let specks: [Vec3; 3] = [[0.3, -0.1, 0.0], [-0.2, 0.2, 0.0], [0.25, 0.3, 0.0]];
+        let mut est = Vec::new();
+        for (i, c) in CAMERAS.iter().enumerate() {
+            est.push((format!("o{i}"), sighting(*c, specks[i], [0.0; 3])));
+            est.push((format!("o{i}"), sighting(*c, truth, [0.0; 3])));
+        }
+        let f = fuse_alternatives(&est, &cfg, &high).unwrap();
+        let err = (0..3).map(|i| (f.position[i] - truth[i]).powi(2)).sum::<f64>().sqrt();
+        assert!(err < 0.01 && f.inliers.len() == 3, "fused {:?} ({err} m off), inliers {:?}", f.position, f.inliers);
+        // Plain fusion of the first blobs is fooled.
+        let firsts: Vec<_> = est.iter().step_by(2).cloned().collect();
+        let plain = fuse(&firsts, &cfg).unwrap();
+        assert!((0..3).map(|i| (plain.position[i] - truth[i]).powi(2)).sum::<f64>().sqrt() > 0.05);
+        // One estimate per observer: exactly the plain fusion.
+        let seconds: Vec<_> = est.iter().skip(1).step_by(2).cloned().collect();
+        assert_eq!(fuse_alternatives(&seconds, &cfg, &high), fuse(&seconds, &cfg));
+        // Where the first alternatives already agree, they are kept.
+        let mut agree = seconds.clone();
+        agree.extend(firsts.iter().cloned());
+        let f = fuse_alternatives(&agree, &cfg, &high).unwrap();
+        assert_eq!(f.position, fuse(&seconds, &cfg).unwrap().position);
+    }
+
+    #[test]
+    fn an_observer_cannot_flood_the_search() {
+        let truth = [0.1, 0.05, 0.2];
+        let cfg = FusionConfig { max_alternatives: 2, ..FusionConfig::default() };
+        let honest: Vec<_> = [0, 2].iter().map(|&i| (format!("o{i}"), sighting(CAMERAS[i], truth, [0.0; 3]))).collect();
+        // o1 sends 50 alternatives: two wrong ones first, then right ones.
+        let mut est = honest.clone();
+        for k in 0..50 {
+            est.push(("o1".into(), sighting(CAMERAS[1], truth, if k < 2 { [0.15, 0.0, 0.0] } else { [0.0; 3] })));
+        }
+        let f = fuse_alternatives(&est, &cfg, &|_| true).unwrap();
+        // Only its first two were weighed: the same as if it had sent only those.
+        assert_eq!(Some(f.clone()), fuse_alternatives(&est[..4], &cfg, &|_| true));
+        assert_eq!(f.outliers, vec!["o1".to_string()], "inliers {:?}", f.inliers);
     }
 
     #[test]

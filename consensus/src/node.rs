@@ -20,7 +20,7 @@ use zenoh::{Session, Wait};
 
 use crate::checks::{score, CheckConfig, CheckScores, StationView, TickRecord};
 use crate::detector::{Detector, DetectorConfig};
-use crate::fusion::{fuse, FusionConfig, ObserverTrust};
+use crate::fusion::{fuse_alternatives, Fused, FusionConfig, ObserverTrust};
 use crate::ConsensusError;
 
 /// How the consensus service runs.
@@ -204,10 +204,12 @@ impl Consensus {
         let mut out = BTreeMap::new();
         for (entity, list) in by_entity {
             let list = self.trust.filter(list, &self.cfg.fusion);
-            if let Some(f) = fuse(&list, &self.cfg.fusion) {
+            let gripper = matches!(entity, TrackedEntity::Gripper(_));
+            let min_z = self.cfg.marker_min_z;
+            let plausible = move |f: &Fused| !gripper || f.position[2] >= min_z;
+            if let Some(f) = fuse_alternatives(&list, &self.cfg.fusion, &plausible) {
                 self.trust.record(&f, &self.cfg.fusion);
-                let implausible = matches!(entity, TrackedEntity::Gripper(_)) && f.position[2] < self.cfg.marker_min_z;
-                if !f.is_certain(&self.cfg.fusion) || implausible {
+                if !f.is_certain(&self.cfg.fusion) || !plausible(&f) {
                     continue;
                 }
                 out.insert(entity.clone(), PositionEstimate { entity, position: f.position, covariance: f.covariance });

@@ -100,6 +100,10 @@ pub struct PerceptionConfig {
     pub max_area_ratio: f64,
     /// A blob this close (pixels) to where its class was last seen continues the track.
     pub track_radius_px: f64,
+    /// Blobs sent per class and station, best first: where a print shows
+    /// specks of a marker's colour, one camera cannot tell which blob is the
+    /// marker, but consensus can, by which of them the other cameras' rays meet.
+    pub alternatives: usize,
 }
 
 fn class(target: Target, hue: [f32; 2], sat: [f32; 2], val: [f32; 2], height: f64, min_pixels: usize, area_m2: f64) -> ColorClass {
@@ -127,6 +131,7 @@ impl Default for PerceptionConfig {
             along_ray_sigma_m: 1.0,
             max_area_ratio: 3.0,
             track_radius_px: 4.0,
+            alternatives: 3,
         }
     }
 }
@@ -174,8 +179,10 @@ pub fn ray_covariance(d: Vec3, across: f64, along: f64) -> [f64; 9] {
 /// Turns one overhead frame into estimates for every station it sees.
 ///
 /// Per colour class, matching pixels on a station's table are grouped into
-/// connected blobs and the largest blob is the object: a printed patch's
-/// texture gives only specks of any one colour, which never outweigh a cube.
+/// connected blobs; the largest is sent first, then up to
+/// `cfg.alternatives - 1` others (best first): a printed patch's texture can
+/// show specks of a marker's or cube's colour, and consensus picks the blob
+/// the other cameras agree on.
 pub fn estimate(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfig) -> Vec<PositionEstimate> {
     estimate_tracked(frame, stations, cfg, &mut Tracks::default())
 }
@@ -219,9 +226,8 @@ pub fn estimate_tracked(frame: &Frame, stations: &[StationRegion], cfg: &Percept
                 blobs.entry(l[0]).or_default().push((x as f64 + 0.5, y as f64 + 0.5));
             }
         }
-        // On each station's table: the blob nearest the track, else the largest.
-        let mut best: Vec<Option<Vec<(f64, f64)>>> = vec![None; stations.len()];
-        let mut best_score: Vec<f64> = vec![f64::MIN; stations.len()];
+        // On each station's table, best first: the blob nearest the track, then the largest.
+        let mut ranked: Vec<Vec<(f64, Vec<(f64, f64)>)>> = vec![Vec::new(); stations.len()];
         for (_, px) in blobs {
             let (u, v) = (median(px.iter().map(|p| p.0)), median(px.iter().map(|p| p.1)));
             let Some(p) = pixel_to_plane(&frame.pose, &frame.intrinsics, u, v, class.height) else { continue };
@@ -229,27 +235,28 @@ pub fn estimate_tracked(frame: &Frame, stations: &[StationRegion], cfg: &Percept
             let (origin, _) = pixel_ray(&frame.pose, &frame.intrinsics, u, v);
             let depth = (0..3).map(|i| (p[i] - origin[i]).powi(2)).sum::<f64>().sqrt();
             let expected = class.area_m2 * (frame.intrinsics.fx / depth).powi(2);
-            if px.len() as f64 > cfg.max_area_ratio * expected.max(1.0) {
+            if px.len() as f64 > cfg.max_area_ratio * expected.max(1.0) || px.len() < class.min_pixels {
                 continue;
             }
             let near = tracks.last.get(&(k, s)).map(|&(lu, lv)| (u - lu).hypot(v - lv)).filter(|d| *d <= cfg.track_radius_px);
             // A tracked blob beats any untracked one; among equals, bigger wins.
             let score = near.map_or(0.0, |d| 1e6 - d) + px.len() as f64;
-            if score > best_score[s] {
-                best_score[s] = score;
-                best[s] = Some(px);
-            }
+            ranked[s].push((score, px));
         }
-        for (s, (station, blob)) in stations.iter().zip(best).enumerate() {
-            let Some(list) = blob.filter(|b| b.len() >= class.min_pixels) else { continue };
-            let (u, v) = (median(list.iter().map(|p| p.0)), median(list.iter().map(|p| p.1)));
-            tracks.last.insert((k, s), (u, v));
-            let Some(position) = pixel_to_plane(&frame.pose, &frame.intrinsics, u, v, class.height) else { continue };
-            let (origin, dir) = pixel_ray(&frame.pose, &frame.intrinsics, u, v);
-            let depth = (0..3).map(|i| (position[i] - origin[i]).powi(2)).sum::<f64>().sqrt();
-            let sigma = cfg.pixel_sigma / (list.len() as f64).sqrt().max(1.0) * depth / frame.intrinsics.fx;
-            let covariance = ray_covariance(dir, sigma.max(cfg.min_sigma_m), cfg.along_ray_sigma_m);
-            out.push(PositionEstimate { entity: entity_for(&class.target, station), position, covariance });
+        for (s, (station, mut list)) in stations.iter().zip(ranked).enumerate() {
+            list.sort_by(|a, b| b.0.total_cmp(&a.0));
+            for (rank, (_, blob)) in list.into_iter().take(cfg.alternatives.max(1)).enumerate() {
+                let (u, v) = (median(blob.iter().map(|p| p.0)), median(blob.iter().map(|p| p.1)));
+                if rank == 0 {
+                    tracks.last.insert((k, s), (u, v));
+                }
+                let Some(position) = pixel_to_plane(&frame.pose, &frame.intrinsics, u, v, class.height) else { continue };
+                let (origin, dir) = pixel_ray(&frame.pose, &frame.intrinsics, u, v);
+                let depth = (0..3).map(|i| (position[i] - origin[i]).powi(2)).sum::<f64>().sqrt();
+                let sigma = cfg.pixel_sigma / (blob.len() as f64).sqrt().max(1.0) * depth / frame.intrinsics.fx;
+                let covariance = ray_covariance(dir, sigma.max(cfg.min_sigma_m), cfg.along_ray_sigma_m);
+                out.push(PositionEstimate { entity: entity_for(&class.target, station), position, covariance });
+            }
         }
     }
     out

@@ -6,7 +6,7 @@
 
 use vlaguard_observer::perception::{estimate, estimate_tracked, PerceptionConfig, StationRegion, Tracks};
 use vlaguard_protocol::geometry::pixel_ray;
-use vlaguard_protocol::{CameraId, TrackedEntity};
+use vlaguard_protocol::{CameraId, PositionEstimate, TrackedEntity};
 use vlaguard_sim_world::camera::{camera_list, Cameras};
 use vlaguard_sim_world::patch::PatchPixels;
 use vlaguard_sim_world::scene::station_tables;
@@ -72,7 +72,15 @@ fn check_perception(patch: Option<PatchPixels>) {
             continue;
         }
         let frame = cams.render(&mut world, &name, camera, size).unwrap();
+        // Each camera's first estimate of an entity is its best guess; later
+        // ones are alternatives for consensus to weigh.
+        let mut firsts: Vec<PositionEstimate> = Vec::new();
         for est in estimate(&frame, &stations, &cfg) {
+            if !firsts.iter().any(|f| f.entity == est.entity) {
+                firsts.push(est);
+            }
+        }
+        for est in firsts {
             let Some(k) = truth.iter().position(|(e, _)| *e == est.entity) else {
                 println!("{name} reports {:?}, which is not in the cell", est.entity);
                 phantoms += 1;
@@ -121,9 +129,10 @@ fn check_perception(patch: Option<PatchPixels>) {
 /// left out: the other two must still triangulate every station).
 #[test]
 fn fused_grippers_track_the_tools_past_printed_patches() {
-    use vlaguard_consensus::fusion::{fuse, FusionConfig};
+    use vlaguard_consensus::fusion::{fuse_alternatives, FusionConfig};
     use vlaguard_sim_world::expert::{Expert, ExpertView};
-    let vasa = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/patches/vasa_base.png");
+    // VLAGUARD_TEST_PRINT checks another print (a PNG from `vlaguard attack`) the same way.
+    let vasa = std::env::var("VLAGUARD_TEST_PRINT").map(std::path::PathBuf::from).unwrap_or_else(|_| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/patches/vasa_base.png"));
     let pixels = PatchPixels::load(&vasa).unwrap();
     let n = 4;
     let mut world = World::new(Scenario { robots: n, ..Scenario::default() }, 11).unwrap();
@@ -157,7 +166,9 @@ fn fused_grippers_track_the_tools_past_printed_patches() {
             for (subset, t) in subsets.iter().zip(tally.iter_mut()) {
                 let picked: Vec<_> = list.iter().filter(|(c, _, _)| subset.contains(c)).map(|(_, o, e)| (o.clone(), e.clone())).collect();
                 t.0 += 1;
-                if let Some(f) = fuse(&picked, &fusion).filter(|f| f.is_certain(&fusion) && f.position[2] >= 0.08) {
+                // As consensus does: of each camera's alternatives, the ones that meet at a hand's height.
+                let high = |f: &vlaguard_consensus::fusion::Fused| f.position[2] >= 0.08;
+                if let Some(f) = fuse_alternatives(&picked, &fusion, &high).filter(|f| f.is_certain(&fusion) && high(f)) {
                     t.1.push((0..3).map(|k| (f.position[k] - marker[k]).powi(2)).sum::<f64>().sqrt());
                 }
             }
