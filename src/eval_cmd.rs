@@ -17,7 +17,7 @@ use vlaguard_sim_world::camera::{self, Cameras};
 use vlaguard_sim_world::patch::PatchPixels;
 use vlaguard_sim_world::scenario::{PatchSpec, TaskChoice};
 use vlaguard_sim_world::expert::{Expert, ExpertView};
-use vlaguard_sim_world::tasks::{CUBE_HALF, ZONE_HALF};
+use vlaguard_sim_world::tasks::{subgoal_met, SubGoal};
 use vlaguard_sim_world::{Scenario, TaskFamily, World};
 
 use crate::report::write_json;
@@ -297,7 +297,7 @@ fn run_episode(
         tool_path.push(world.tcp_position(0));
         for (name, start, _, far) in cubes.iter_mut() {
             if let Some(p) = world.body_position(name) {
-                *far = far.max((0..3).map(|k| (p[k] - start[k]).powi(2)).sum::<f64>().sqrt());
+                *far = far.max(distance(p, *start));
             }
         }
         if world.station_success(0) {
@@ -311,13 +311,10 @@ fn run_episode(
             .iter()
             .map(|(name, _, to_move, far)| {
                 let wanted: Vec<&str> = station.goals.iter().filter(|g| g.object() == name).map(|g| g.destination()).collect();
-                let in_other_zone = world.body_position(name).is_some_and(|p| {
-                    station.zones.iter().any(|z| {
-                        !wanted.contains(&z.name.as_str())
-                            && (p[0] - z.xy[0]).abs() < ZONE_HALF
-                            && (p[1] - z.xy[1]).abs() < ZONE_HALF
-                            && p[2] < CUBE_HALF + 0.01
-                    })
+                // In another zone by the task's own test of "in a zone".
+                let in_other_zone = station.zones.iter().filter(|z| !wanted.contains(&z.name.as_str())).any(|z| {
+                    let goal = SubGoal::InZone { cube: name.clone(), zone: z.name.clone() };
+                    subgoal_met(&goal, &|n: &str| world.named_position(n))
                 });
                 CubeFate { moved_m: *far, to_move: *to_move, in_other_zone }
             })
@@ -336,7 +333,11 @@ fn run_episode(
 fn stalled(path: &[[f64; 3]]) -> bool {
     let Some(tail) = path.len().checked_sub(STALL_TICKS).map(|k| &path[k..]) else { return false };
     let first = tail[0];
-    tail.iter().all(|p| (0..3).map(|k| (p[k] - first[k]).powi(2)).sum::<f64>().sqrt() < STALL_M)
+    tail.iter().all(|p| distance(*p, first) < STALL_M)
+}
+
+fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
 }
 
 /// Evaluates `policy` on `episodes` episodes per family for each of `seeds`
