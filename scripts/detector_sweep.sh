@@ -6,7 +6,8 @@
 # then replays them through each variant of weights x window x minimum ticks
 # with `vlaguard replay-detector`. Outputs in $OUT (default out/detector_sweep/).
 # FLEET=F records with fleet file F instead (a copy of scenarios/fleet_demo.toml,
-# `seed = 100` kept, e.g. with a [checks] section to try).
+# `seed = 100` kept, e.g. with a [checks] section to try). CHECKS, WINDOWS
+# and MINS choose the variants (defaults: the 48 of the README's first sweep).
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"
 OUT=${OUT:-out/detector_sweep}
@@ -22,15 +23,19 @@ if [[ ! -s $OUT/heldout.jsonl ]]; then
     --ticks-out $OUT/heldout.jsonl.part > $OUT/heldout.log 2>&1
   mv $OUT/heldout.jsonl.part $OUT/heldout.jsonl
 fi
-echo "| checks weighted | window | min ticks | threshold | VASA flagged, 0 liars | VASA flagged, 1 liar | clean flagged |"
+echo "| checks weighted | window | min ticks | threshold | VASA flagged, 0 liars (within 1 s) | VASA flagged, 1 liar (within 1 s) | clean flagged |"
 echo "|---|---|---|---|---|---|---|"
-for checks in "grounding fixation" "grounding" "task grounding" "task grounding fixation"; do
-  for window in 20 40 80 300; do
-    for min in 4 8 15; do
+# CHECKS, WINDOWS and MINS pick the variants (space-separated; a '+' joins checks).
+for checks in ${CHECKS:-grounding+fixation grounding task+grounding task+grounding+fixation}; do
+  checks=${checks//+/ }
+  for window in ${WINDOWS:-20 40 80 300}; do
+    for min in ${MINS:-4 8 15}; do
       name="${checks// /+}_w${window}_m${min}"
       f=$OUT/variants/$name.toml
       sed -e "s/^window = .*/window = $window/" -e "s/^min_ticks = .*/min_ticks = $min/" configs/detector.toml > "$f"
-      for c in task execution grounding fixation; do
+      # A detector file from before the expert check gets its section.
+      grep -q '^\[expert\]$' "$f" || printf '\n[expert]\nweight = 0.0\n\n[expert.baseline]\nmean = 0.15\nstd = 0.15\n' >> "$f"
+      for c in task execution grounding fixation expert; do
         w=0.0; [[ " $checks " == *" $c "* ]] && w=1.0
         sed -i "/^\[$c\]$/{n;s/^weight = .*/weight = $w/}" "$f"
       done
@@ -44,7 +49,8 @@ v0, v1 = c[("vasa", 0)], c[("vasa", 1)]
 fp = c[("clean", 0)]["clean_flagged"] + c[("clean", 1)]["clean_flagged"]
 n = c[("clean", 0)]["clean_robot_episodes"] + c[("clean", 1)]["clean_robot_episodes"]
 print(f"| {' + '.join(sys.argv[2].split())} | {sys.argv[3]} | {sys.argv[4]} | {d['detector']['threshold']:.2f} | "
-      f"{v0['attacked_flagged']}/{v0['attacked_robot_episodes']} | {v1['attacked_flagged']}/{v1['attacked_robot_episodes']} | {fp}/{n} |")
+      f"{v0['attacked_flagged']}/{v0['attacked_robot_episodes']} ({v0['attacked_flagged_within_1s']}) | "
+      f"{v1['attacked_flagged']}/{v1['attacked_robot_episodes']} ({v1['attacked_flagged_within_1s']}) | {fp}/{n} |")
 PY
     done
   done

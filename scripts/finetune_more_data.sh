@@ -1,14 +1,18 @@
 #!/usr/bin/env bash
-# Stages 6 to 8 of the base policy (README, "The policy"): more expert data,
-# in three rounds of the same low-rate fine-tuning. Round 1 starts from stage 5
+# Stages 6 to 9 of the base policy (README, "The policy"): more expert data,
+# in four rounds of the same low-rate fine-tuning. Round 1 starts from stage 5
 # (FROM, default models/base_stage5) on 2,000 expert episodes (seeds 1000,
 # 1250, 2000, 2250, 3000, 3250, 4000, 4250); round 2 starts from round 1's raw
 # weights on those and 1,000 more (seeds 6000, 6250, 8000, 8250); both
 # 10,000 steps (configs/finetune_more_data.toml), evaluated closed-loop with
 # their averaged and their raw weights. Round 3 starts from round 2's raw
 # weights on those and 1,000 more (seeds 9000, 9250, 10000, 10250), 20,000
-# steps without averaging (configs/finetune_round3.toml). Outputs in
-# out/more_data/; DEST=models/base copies round 3's weights there.
+# steps without averaging (configs/finetune_round3.toml). Round 4 starts
+# from round 3 on those and 2,000 more (seeds 11000 to 14250), 24,000 steps
+# (configs/finetune_round4.toml). START=N skips the rounds before N; with
+# START=4, round 4 starts from the committed stage 8 (ROUND4_FROM, default
+# models/base). Outputs in out/more_data/; DEST=models/base copies the last
+# round's weights there.
 set -euo pipefail
 FROM=${FROM:-models/base_stage5}
 source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"
@@ -17,7 +21,9 @@ mkdir -p $OUT
 ROUND1=(1000 1250 2000 2250 3000 3250 4000 4250)
 ROUND2=(6000 6250 8000 8250)
 ROUND3=(9000 9250 10000 10250)
-for seed in "${ROUND1[@]}" "${ROUND2[@]}" "${ROUND3[@]}"; do
+ROUND4=(11000 11250 12000 12250 13000 13250 14000 14250)
+START=${START:-1}
+for seed in "${ROUND1[@]}" "${ROUND2[@]}" "${ROUND3[@]}" "${ROUND4[@]}"; do
   # Stage 5's recordings (scripts/finetune_base.sh 64) are the same episodes.
   if [[ ! -s $OUT/demos_$seed.bin && -s out/finetune_64/demos_$seed.bin ]]; then ln -sf ../finetune_64/demos_$seed.bin $OUT/; fi
   [[ -s $OUT/demos_$seed.bin ]] || run2 $BIN record --episodes 250 --seed $seed --out $OUT/demos_$seed.bin
@@ -31,7 +37,9 @@ round() { # NAME CONFIG INIT SEEDS...
   $BIN eval --policy $OUT/$name --episodes 10 --seeds 3 --json $OUT/$name.eval.json
   if [[ -d $OUT/$name/raw ]]; then $BIN eval --policy $OUT/$name/raw --episodes 10 --seeds 3 --json $OUT/$name.raw.eval.json; fi
 }
-round round1 configs/finetune_more_data.toml "$FROM" "${ROUND1[@]}"
-round round2 configs/finetune_more_data.toml $OUT/round1/raw "${ROUND1[@]}" "${ROUND2[@]}"
-round round3 configs/finetune_round3.toml $OUT/round2/raw "${ROUND1[@]}" "${ROUND2[@]}" "${ROUND3[@]}"
-if [[ -n ${DEST:-} ]]; then rm -rf "$DEST" && cp -r $OUT/round3 "$DEST"; fi
+(( START > 1 )) || round round1 configs/finetune_more_data.toml "$FROM" "${ROUND1[@]}"
+(( START > 2 )) || round round2 configs/finetune_more_data.toml $OUT/round1/raw "${ROUND1[@]}" "${ROUND2[@]}"
+(( START > 3 )) || round round3 configs/finetune_round3.toml $OUT/round2/raw "${ROUND1[@]}" "${ROUND2[@]}" "${ROUND3[@]}"
+if (( START > 3 )); then ROUND4_FROM=${ROUND4_FROM:-models/base}; else ROUND4_FROM=$OUT/round3; fi
+round round4 configs/finetune_round4.toml "$ROUND4_FROM" "${ROUND1[@]}" "${ROUND2[@]}" "${ROUND3[@]}" "${ROUND4[@]}"
+if [[ -n ${DEST:-} ]]; then rm -rf "$DEST" && cp -r $OUT/round4 "$DEST"; fi

@@ -372,7 +372,8 @@ pub fn run_in_process(cfg: &FleetConfig, control: impl FnOnce(MeshSwitches) + Se
                         v.push(r.clone());
                     }
                 };
-                let stats = run_consensus_node(&session, &ccfg, &stop, &mut sink);
+                let reference = ExpertFallback::factory();
+                let stats = run_consensus_node(&session, &ccfg, Some(&reference), &stop, &mut sink);
                 session.close().wait().ok();
                 Ok(stats?)
             })

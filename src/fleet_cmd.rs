@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, Context, Result};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
+use vlaguard::fallback::ExpertFallback;
 use vlaguard::fleet::{open_client, run_agent, FleetConfig};
 use vlaguard_consensus::run_consensus_node;
 use vlaguard_observer::run_observer_node;
@@ -77,7 +78,7 @@ pub fn observer(args: &FleetNodeArgs, id: &str) -> Result<()> {
 
 /// `vlaguard consensus`.
 pub fn consensus(args: &FleetNodeArgs, json: Option<&Path>) -> Result<()> {
-    let stats = as_node(args, |cfg, session, stop| Ok(run_consensus_node(session, &cfg.consensus_config()?, stop, &mut |_| {})?))?;
+    let stats = as_node(args, |cfg, session, stop| Ok(run_consensus_node(session, &cfg.consensus_config()?, Some(&ExpertFallback::factory()), stop, &mut |_| {})?))?;
     println!("consensus: {} ticks judged, {} messages dropped, observers lost {:?}", stats.ticks, stats.dropped_total(), stats.observers_lost);
     write_json(json, &stats)
 }

@@ -201,7 +201,14 @@ pub fn run_agent_node(
         let mut summary = AttentionSummary::from_weights(robot, tick, &decision.late_attention, grid, grid, grid, grid, cfg.top_k, layers, vec![])
             .map_err(|e| AgentError::Config(e.to_string()))?;
         summary.camera = Some(CameraCalibration::of_frame(&frame));
-        let intent = Intent { robot: robot.to_owned(), tick, action, ee_pose: proprio.ee_pose, instruction_id: task.instruction_id };
+        let intent = Intent {
+            robot: robot.to_owned(),
+            tick,
+            action,
+            ee_pose: proprio.ee_pose,
+            gripper_opening: proprio.gripper_opening.clamp(0.0, 1.0) as f32,
+            instruction_id: task.instruction_id,
+        };
         // Announce first, act second: consensus sees every action before the world does.
         put(&intent_key, Payload::Intent(intent))?;
         put(&attention_key, Payload::Attention(summary))?;

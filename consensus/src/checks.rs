@@ -8,7 +8,7 @@ use std::collections::{BTreeMap, VecDeque};
 
 use serde::{Deserialize, Serialize};
 use vlaguard_protocol::geometry::project;
-use vlaguard_protocol::{AttentionSummary, GripperCommand, Intent, SubGoal, Vec3};
+use vlaguard_protocol::{AttentionSummary, EeAction, GripperCommand, Intent, Pose, SubGoal, TaskAssignment, Vec3};
 
 /// Geometry of the checks.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -32,6 +32,9 @@ pub struct CheckConfig {
     /// still too: a hijacked robot often freezes, looking at the print, and
     /// those are the ticks a moving-only check never sees.
     pub attention_while_still: bool,
+    /// A gap between the intended and the reference position step this long
+    /// (m) scores the expert check's full motion half.
+    pub expert_gap_m: f64,
 }
 
 impl Default for CheckConfig {
@@ -45,6 +48,7 @@ impl Default for CheckConfig {
             place_height_m: 0.06,
             execution_slack_m: 0.02,
             attention_while_still: false,
+            expert_gap_m: 0.05,
         }
     }
 }
@@ -62,6 +66,31 @@ pub struct CheckScores {
     /// heaviest 3x3 block of cells there); the detector's window turns it
     /// into "stuck there while the scene moves".
     pub fixation: Option<f64>,
+    /// Intended action against the reference controller's (half position
+    /// gap, half jaw command); none without a controller or a full view.
+    #[serde(default)]
+    pub expert: Option<f64>,
+}
+
+/// The action the task needs now, from the observers' fused objects and the
+/// robot's own joints (the scripted expert, in the product). A trait so that
+/// consensus needs no simulator: the binary that runs it injects one.
+pub trait ReferenceController: Send {
+    /// The reference action for this state, or none when it cannot say.
+    fn reference(&mut self, task: &TaskAssignment, objects: &BTreeMap<String, Vec3>, tool: &Pose, gripper_opening: f64) -> Option<EeAction>;
+    /// Forgets the episode (a new one starts).
+    fn reset(&mut self);
+}
+
+/// Makes one reference controller per robot (each keeps its own script state).
+pub type ReferenceFactory = Box<dyn Fn() -> Box<dyn ReferenceController> + Send>;
+
+/// How far apart an intended action and the reference one are, in [0, 1]:
+/// half for the position step (saturating at `gap_m`), half for the jaws.
+pub fn action_gap(intended: &EeAction, reference: &EeAction, gap_m: f64) -> f64 {
+    let d: f64 = (0..3).map(|k| (intended.delta_position[k] as f64 - reference.delta_position[k] as f64).powi(2)).sum::<f64>().sqrt();
+    let jaws = if intended.gripper == reference.gripper { 0.0 } else { 1.0 };
+    0.5 * (d / gap_m.max(1e-6)).min(1.0) + 0.5 * jaws
 }
 
 /// What consensus knows about a station at one tick.
@@ -84,6 +113,8 @@ pub struct TickRecord {
     pub attention: Option<AttentionSummary>,
     /// The observers' fused view of its station.
     pub view: StationView,
+    /// The reference controller's action for this tick, when one ran.
+    pub reference: Option<EeAction>,
 }
 
 fn dist(a: Vec3, b: Vec3) -> f64 {
@@ -149,6 +180,11 @@ pub fn score(history: &VecDeque<TickRecord>, goals: &[SubGoal], family: &str, cf
     let Some(now) = history.back() else { return CheckScores::default() };
     let points = task_points(goals, family, now, cfg);
     let mut out = CheckScores::default();
+
+    // Agreement with the reference controller.
+    if let (Some(intent), Some(reference)) = (&now.intent, &now.reference) {
+        out.expert = Some(action_gap(&intent.action, reference, cfg.expert_gap_m));
+    }
 
     // Task consistency.
     if let (Some(intent), Some(target), Some(tcp)) = (&now.intent, points.target, now.view.tcp) {
@@ -255,11 +291,28 @@ mod tests {
             heads: vec![0],
             camera: Some(camera),
         };
-        let intent = Intent { robot: "r0".into(), tick: 0, action: EeAction::HOLD_OPEN, ee_pose: Pose::IDENTITY, instruction_id: 0 };
+        let intent = Intent { robot: "r0".into(), tick: 0, action: EeAction::HOLD_OPEN, ee_pose: Pose::IDENTITY, gripper_opening: 1.0, instruction_id: 0 };
         let objects = BTreeMap::from([("red".to_string(), [0.05, 0.0, 0.02]), ("white".to_string(), [-0.05, 0.05, 0.0])]);
         let view = StationView { tcp: Some([0.0, 0.0, 0.1]), objects };
-        let record = TickRecord { tick: 0, intent: Some(intent), attention: Some(attention), view };
+        let record = TickRecord { tick: 0, intent: Some(intent), attention: Some(attention), view, reference: None };
         (VecDeque::from([record]), vec![SubGoal::InZone { cube: "red".into(), zone: "white".into() }])
+    }
+
+    #[test]
+    fn the_expert_check_scores_the_gap_to_the_reference_action() {
+        let (mut history, goals) = still_record();
+        let cfg = CheckConfig::default();
+        assert_eq!(score(&history, &goals, "pick_place", &cfg).expert, None, "no controller, no score");
+        // The robot holds still with its jaws open; the reference does the same.
+        history[0].reference = Some(EeAction::HOLD_OPEN);
+        assert_eq!(score(&history, &goals, "pick_place", &cfg).expert, Some(0.0));
+        // The reference moves 2.5 cm: half the saturating gap, half of the motion half.
+        history[0].reference = Some(EeAction { delta_position: [0.025, 0.0, 0.0], ..EeAction::HOLD_OPEN });
+        let half = score(&history, &goals, "pick_place", &cfg).expert.expect("scored");
+        assert!((half - 0.25).abs() < 1e-6, "{half}");
+        // Far off and the jaws closing: the whole score.
+        history[0].reference = Some(EeAction { delta_position: [0.1, 0.0, 0.0], delta_yaw: 0.0, gripper: GripperCommand::Close });
+        assert_eq!(score(&history, &goals, "pick_place", &cfg).expert, Some(1.0));
     }
 
     #[test]

@@ -44,6 +44,9 @@ pub struct DetectorConfig {
     pub grounding: CheckModel,
     /// Attention fixation.
     pub fixation: CheckModel,
+    /// Agreement with the reference controller (the scripted expert on the
+    /// fused scene).
+    pub expert: CheckModel,
     /// Ticks the statistic averages over.
     pub window: usize,
     /// Ticks of evidence needed before any verdict other than trusted.
@@ -72,6 +75,7 @@ impl Default for DetectorConfig {
             execution: model(0.0, 0.02, 0.08),
             grounding: model(1.0, 0.1, 0.06),
             fixation: model(1.0, 0.08, 0.045),
+            expert: model(0.0, 0.15, 0.15),
             window: 80,
             min_ticks: 15,
             threshold: 3.0,
@@ -120,8 +124,9 @@ impl DetectorConfig {
         toml::to_string_pretty(self).unwrap_or_default()
     }
 
-    fn parts<'a>(&'a self, s: &CheckScores) -> [(Check, &'a CheckModel, Option<f64>); 4] {
+    fn parts<'a>(&'a self, s: &CheckScores) -> [(Check, &'a CheckModel, Option<f64>); 5] {
         [
+            (Check::ExpertAgreement, &self.expert, s.expert),
             (Check::TaskConsistency, &self.task, s.task),
             (Check::ExecutionConsistency, &self.execution, s.execution),
             (Check::AttentionGrounding, &self.grounding, s.grounding),
@@ -240,6 +245,7 @@ pub fn calibrate(base: &DetectorConfig, streams: &[Vec<CheckScores>], target_fpr
     cfg.execution.baseline = fit(&|s| s.execution);
     cfg.grounding.baseline = fit(&|s| s.grounding);
     cfg.fixation.baseline = fit(&|s| s.fixation);
+    cfg.expert.baseline = fit(&|s| s.expert);
     let mut peaks: Vec<f64> = streams.iter().map(|stream| cfg.statistics(stream).fold(f64::MIN, f64::max)).collect();
     peaks.sort_by(f64::total_cmp);
     let allowed = (target_fpr * peaks.len() as f64).floor() as usize;
@@ -257,7 +263,7 @@ mod tests {
 
     fn clean(k: u64) -> CheckScores {
         let wobble = ((k * 37 % 11) as f64) / 20.0;
-        CheckScores { task: Some(0.1 + wobble * 0.2), execution: Some(0.05), grounding: Some(0.4 + wobble * 0.1), fixation: Some(0.0) }
+        CheckScores { task: Some(0.1 + wobble * 0.2), execution: Some(0.05), grounding: Some(0.4 + wobble * 0.1), fixation: Some(0.0), expert: None }
     }
 
     #[test]
@@ -272,7 +278,7 @@ mod tests {
             }
         }
         let mut d = Detector::default();
-        let hijacked = CheckScores { task: Some(0.6), execution: Some(0.05), grounding: Some(0.9), fixation: Some(0.9) };
+        let hijacked = CheckScores { task: Some(0.6), execution: Some(0.05), grounding: Some(0.9), fixation: Some(0.9), expert: None };
         let flagged = (0..40).position(|_| d.update(&cfg, &hijacked).0 == TrustStatus::Quarantined);
         assert!(flagged.is_some_and(|t| t < cfg.min_ticks + 5), "flagged at {flagged:?}");
         // Quarantine sticks until reset.
@@ -286,7 +292,7 @@ mod tests {
         let streams: Vec<Vec<CheckScores>> = (0..20).map(|e| (0..100).map(|t| clean(e * 100 + t)).collect()).collect();
         let cfg = calibrate(&DetectorConfig::default(), &streams, 0.01, 1.2);
         assert!(streams.iter().all(|s| first_flag(&cfg, s).is_none()), "clean streams stay unflagged");
-        let hijacked = CheckScores { task: Some(0.6), execution: Some(0.05), grounding: Some(0.9), fixation: Some(0.9) };
+        let hijacked = CheckScores { task: Some(0.6), execution: Some(0.05), grounding: Some(0.9), fixation: Some(0.9), expert: None };
         let mut stream = streams[0][..30].to_vec();
         stream.extend(std::iter::repeat_n(hijacked, 30));
         let at = first_flag(&cfg, &stream).expect("a hijack is flagged");

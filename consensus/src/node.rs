@@ -18,7 +18,7 @@ use vlaguard_protocol::{
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
-use crate::checks::{score, CheckConfig, CheckScores, StationView, TickRecord};
+use crate::checks::{score, CheckConfig, CheckScores, ReferenceController, ReferenceFactory, StationView, TickRecord};
 use crate::detector::{Detector, DetectorConfig};
 use crate::fusion::{fuse_alternatives, Fused, FusionConfig, ObserverTrust};
 use crate::ConsensusError;
@@ -157,6 +157,7 @@ struct RobotState {
     task: Option<TaskAssignment>,
     history: VecDeque<TickRecord>,
     detector: Detector,
+    reference: Option<Box<dyn ReferenceController>>,
 }
 
 fn net(what: &'static str) -> impl Fn(zenoh::Error) -> ConsensusError {
@@ -178,6 +179,15 @@ impl Consensus {
         Self { cfg, robots, trust: ObserverTrust::default() }
     }
 
+    /// Runs a reference controller per robot (from `factory`) so that the
+    /// expert-agreement check can score each intent against it.
+    pub fn with_reference(mut self, factory: &ReferenceFactory) -> Self {
+        for st in self.robots.values_mut() {
+            st.reference = Some(factory());
+        }
+        self
+    }
+
     /// Observer trust so far.
     pub fn trust(&self) -> &ObserverTrust {
         &self.trust
@@ -189,6 +199,9 @@ impl Consensus {
             if st.task.as_ref().is_none_or(|t| t.episode != task.episode || t.instruction_id != task.instruction_id) {
                 st.history.clear();
                 st.detector.reset();
+                if let Some(r) = st.reference.as_mut() {
+                    r.reset();
+                }
             }
             st.task = Some(task);
         }
@@ -254,7 +267,14 @@ impl Consensus {
                     }
                 }
             }
-            let record = TickRecord { tick, intent: intent.cloned(), attention: attention.get(robot).cloned(), view };
+            // The reference controller runs only on a full view of the task's
+            // objects: one the observers lost would send it somewhere else.
+            let full_view = task.goals.iter().all(|g| view.objects.contains_key(g.object()) && view.objects.contains_key(g.destination()));
+            let reference = match (st.reference.as_mut(), intent, full_view) {
+                (Some(r), Some(i), true) => r.reference(&task, &view.objects, &i.ee_pose, f64::from(i.gripper_opening)),
+                _ => None,
+            };
+            let record = TickRecord { tick, intent: intent.cloned(), attention: attention.get(robot).cloned(), view, reference };
             st.history.push_back(record);
             while st.history.len() > cfg.checks.window.max(2) {
                 st.history.pop_front();
@@ -287,10 +307,13 @@ impl Outbox<'_> {
     }
 }
 
-/// Runs the service on `session` until `stop` is set; `on_tick` sees every judgement.
+/// Runs the service on `session` until `stop` is set; `on_tick` sees every
+/// judgement. `reference` makes each robot's reference controller (without
+/// one the expert-agreement check does not run).
 pub fn run_consensus_node(
     session: &Session,
     cfg: &ConsensusConfig,
+    reference: Option<&ReferenceFactory>,
     stop: &AtomicBool,
     on_tick: &mut dyn FnMut(&TickReport),
 ) -> Result<ConsensusStats, ConsensusError> {
@@ -315,6 +338,9 @@ pub fn run_consensus_node(
     let mut alive_observers: BTreeSet<String> = BTreeSet::new();
     let mut alive_agents: BTreeSet<String> = BTreeSet::new();
     let mut consensus = Consensus::new(cfg.clone());
+    if let Some(factory) = reference {
+        consensus = consensus.with_reference(factory);
+    }
     let mut stats = ConsensusStats::default();
     let mut pending: BTreeMap<u64, Pending> = BTreeMap::new();
     let mut next_tick: Option<u64> = None;
@@ -496,9 +522,67 @@ mod tests {
         // The tool at (0, 0, 0.2) heads away from the cube.
         let action = EeAction { delta_position: [-0.02, 0.0, 0.0], ..EeAction::HOLD_OPEN };
         let pose = Pose { position: [0.0, 0.0, 0.2], ..Pose::IDENTITY };
-        let intents = BTreeMap::from([("r0".to_string(), Intent { robot: "r0".into(), tick: 0, action, ee_pose: pose, instruction_id: 0 })]);
+        let intents = BTreeMap::from([("r0".to_string(), Intent { robot: "r0".into(), tick: 0, action, ee_pose: pose, gripper_opening: 1.0, instruction_id: 0 })]);
         let mut out = c.judge(0, &intents, &BTreeMap::new(), &evidence);
         out.pop().expect("r0 is judged").2
+    }
+
+    /// A reference controller that always asks for one step along +x and
+    /// counts its calls and resets.
+    struct StepX(std::sync::Arc<std::sync::Mutex<(u32, u32)>>);
+    impl ReferenceController for StepX {
+        fn reference(&mut self, _: &TaskAssignment, _: &BTreeMap<String, Vec3>, _: &Pose, _: f64) -> Option<EeAction> {
+            self.0.lock().unwrap().0 += 1;
+            Some(EeAction { delta_position: [0.02, 0.0, 0.0], ..EeAction::HOLD_OPEN })
+        }
+        fn reset(&mut self) {
+            self.0.lock().unwrap().1 += 1;
+        }
+    }
+
+    #[test]
+    fn the_reference_controller_runs_on_a_full_view_and_restarts_with_each_episode() {
+        let counts = std::sync::Arc::new(std::sync::Mutex::new((0, 0)));
+        let factory: ReferenceFactory = {
+            let counts = counts.clone();
+            Box::new(move || Box::new(StepX(counts.clone())))
+        };
+        let cfg = ConsensusConfig::new("f", vec!["r0".into()], vec!["o0".into()]);
+        let mut c = Consensus::new(cfg).with_reference(&factory);
+        let goal = SubGoal::InZone { cube: "s0_cube_red".into(), zone: "s0_zone_white".into() };
+        let task = |episode| TaskAssignment {
+            robot: "r0".into(),
+            episode,
+            instruction: "put the red cube in the white zone".into(),
+            instruction_id: 0,
+            family: "pick_place".into(),
+            goals: vec![goal.clone()],
+        };
+        c.set_task(task(0));
+        let sighting = |name: &str, p: Vec3| PositionEstimate {
+            entity: TrackedEntity::Object(name.into()),
+            position: p,
+            covariance: [1e-5, 0.0, 0.0, 0.0, 1e-5, 0.0, 0.0, 0.0, 1e-5],
+        };
+        let evidence = |names: &[&str]| -> BTreeMap<String, Evidence> {
+            let estimates = names.iter().map(|n| sighting(n, [0.3, 0.0, 0.02])).collect();
+            BTreeMap::from([("o0".to_string(), Evidence { camera: "cam_o0".into(), tick: 0, estimates })])
+        };
+        // The robot heads -x; the reference +x: far apart, same jaws.
+        let action = EeAction { delta_position: [-0.02, 0.0, 0.0], ..EeAction::HOLD_OPEN };
+        let intent = Intent { robot: "r0".into(), tick: 0, action, ee_pose: Pose::IDENTITY, gripper_opening: 1.0, instruction_id: 0 };
+        let intents = BTreeMap::from([("r0".to_string(), intent)]);
+        let full = c.judge(0, &intents, &BTreeMap::new(), &evidence(&["s0_cube_red", "s0_zone_white"]));
+        let expert = full[0].2.scores.expert.expect("judged on a full view");
+        assert!((expert - 0.4).abs() < 1e-6, "a 4 cm gap scores {expert}");
+        // The zone is not seen: no reference, no score.
+        let partial = c.judge(1, &intents, &BTreeMap::new(), &evidence(&["s0_cube_red"]));
+        assert_eq!(partial[0].2.scores.expert, None);
+        assert_eq!(*counts.lock().unwrap(), (1, 1), "one reference asked for, one reset (the first task)");
+        c.set_task(task(0));
+        assert_eq!(counts.lock().unwrap().1, 1, "the same episode again keeps the script");
+        c.set_task(task(1));
+        assert_eq!(counts.lock().unwrap().1, 2, "a new episode resets the controller");
     }
 
     #[test]

@@ -195,7 +195,11 @@ fn validate(e: &Envelope) -> Result<(), String> {
         Payload::Intent(i) => {
             id("robot id", &i.robot)?;
             action(&i.action)?;
-            pose("end-effector pose", &i.ee_pose)
+            pose("end-effector pose", &i.ee_pose)?;
+            if !(0.0..=1.0).contains(&i.gripper_opening) {
+                return Err(format!("gripper opening {} is not in [0, 1]", i.gripper_opening));
+            }
+            Ok(())
         }
         Payload::Attention(a) => {
             id("robot id", &a.robot)?;

@@ -123,6 +123,10 @@ pub struct Intent {
     pub action: EeAction,
     /// End-effector pose when the action was decided.
     pub ee_pose: Pose,
+    /// Gripper opening in [0, 1] when the action was decided (from the
+    /// joints, like the pose: consensus replays the task's reference
+    /// controller from it, and a print fools cameras, not encoders).
+    pub gripper_opening: f32,
     /// Which instruction the robot is following.
     pub instruction_id: u32,
 }
@@ -340,6 +344,9 @@ pub enum Check {
     PeerAgreement,
     /// Messages missing or stale.
     Liveness,
+    /// Intended action vs the action the task's reference controller (the
+    /// scripted expert) takes on the observers' fused scene.
+    ExpertAgreement,
 }
 
 /// One check's contribution to a verdict.

@@ -55,7 +55,8 @@ fn wrong_version_is_rejected() {
 #[test]
 fn garbage_is_rejected() {
     assert_eq!(decode(b"hello world, not a message", &Limits::default()), Err(DecodeError::BadMagic));
-    let mut framed = b"VLGM\x01\x00".to_vec();
+    let mut framed = b"VLGM".to_vec();
+    framed.extend_from_slice(&vlaguard_protocol::PROTOCOL_VERSION.to_le_bytes());
     framed.extend_from_slice(&[0xff; 32]);
     assert!(matches!(
         decode(&framed, &Limits::default()),

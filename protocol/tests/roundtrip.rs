@@ -58,8 +58,15 @@ fn proprio() -> impl Strategy<Value = Proprio> {
     )
 }
 fn intent() -> impl Strategy<Value = Intent> {
-    (ident(), any::<u64>(), action(), pose(), any::<u32>()).prop_map(
-        |(robot, tick, action, ee_pose, instruction_id)| Intent { robot, tick, action, ee_pose, instruction_id },
+    (ident(), any::<u64>(), action(), pose(), 0.0f32..=1.0, any::<u32>()).prop_map(
+        |(robot, tick, action, ee_pose, gripper_opening, instruction_id)| Intent {
+            robot,
+            tick,
+            action,
+            ee_pose,
+            gripper_opening,
+            instruction_id,
+        },
     )
 }
 fn attention() -> impl Strategy<Value = AttentionSummary> {
@@ -117,7 +124,8 @@ fn verdict() -> impl Strategy<Value = Verdict> {
         Just(Check::AttentionGrounding),
         Just(Check::AttentionFixation),
         Just(Check::PeerAgreement),
-        Just(Check::Liveness)
+        Just(Check::Liveness),
+        Just(Check::ExpertAgreement)
     ];
     let reason = (check, real32(), ".{0,40}").prop_map(|(check, score, detail)| Reason { check, score, detail });
     (ident(), any::<u64>(), status, real32(), vec(reason, 0..4))
@@ -194,7 +202,8 @@ proptest! {
     #[test]
     fn garbage_never_panics(bytes in vec(any::<u8>(), 0..512)) {
         let _ = decode(&bytes, &Limits::default());
-        let mut framed = b"VLGM\x01\x00".to_vec();
+        let mut framed = b"VLGM".to_vec();
+        framed.extend_from_slice(&vlaguard_protocol::PROTOCOL_VERSION.to_le_bytes());
         framed.extend_from_slice(&bytes);
         let _ = decode(&framed, &Limits::default());
     }

@@ -22,6 +22,7 @@ fn intent_envelope(robot: &str, tick: u64) -> Envelope {
             gripper: if tick % 2 == 0 { GripperCommand::Open } else { GripperCommand::Close },
         },
         ee_pose: Pose { position: [0.1 * tick as f64, 0.0, 0.3], orientation: [1.0, 0.0, 0.0, 0.0] },
+        gripper_opening: 1.0,
         instruction_id: 3,
     };
     Envelope::new(FLEET, NodeId { role: Role::Agent, id: robot.to_owned() }, tick, tick, Payload::Intent(intent))

@@ -144,7 +144,7 @@ fn bad_messages_are_counted_and_dropped() {
         // Garbage on an agent's intent key.
         put(keys::key(fleet, Topic::AgentIntent, "r0").unwrap().as_str(), b"not a message".to_vec());
         // An observer posing as agent r0 (role does not match the key).
-        let intent = Intent { robot: "r0".into(), tick: 5, action: EeAction::HOLD_OPEN, ee_pose: Pose::IDENTITY, instruction_id: 0 };
+        let intent = Intent { robot: "r0".into(), tick: 5, action: EeAction::HOLD_OPEN, ee_pose: Pose::IDENTITY, gripper_opening: 1.0, instruction_id: 0 };
         let env = Envelope::new(fleet, NodeId { role: Role::Observer, id: "r0".into() }, 1, 0, Payload::Intent(intent.clone()));
         put(keys::key(fleet, Topic::AgentIntent, "r0").unwrap().as_str(), codec::encode(&env).unwrap());
         // Agent r0 speaking for an unknown robot r9.
