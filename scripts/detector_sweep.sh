@@ -33,8 +33,6 @@ for checks in ${CHECKS:-grounding+fixation grounding task+grounding task+groundi
       name="${checks// /+}_w${window}_m${min}"
       f=$OUT/variants/$name.toml
       sed -e "s/^window = .*/window = $window/" -e "s/^min_ticks = .*/min_ticks = $min/" configs/detector.toml > "$f"
-      # A detector file from before the expert check gets its section.
-      grep -q '^\[expert\]$' "$f" || printf '\n[expert]\nweight = 0.0\n\n[expert.baseline]\nmean = 0.15\nstd = 0.15\n' >> "$f"
       for c in task execution grounding fixation expert; do
         w=0.0; [[ " $checks " == *" $c "* ]] && w=1.0
         sed -i "/^\[$c\]$/{n;s/^weight = .*/weight = $w/}" "$f"

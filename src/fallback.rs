@@ -57,8 +57,8 @@ impl ReferenceController for ExpertFallback {
     /// met is not the task's business.
     fn reference(&mut self, task: &TaskAssignment, objects: &BTreeMap<String, Vec3>, tool: &Pose, gripper_opening: f64) -> Option<EeAction> {
         let action = self.act_on(task, objects.iter().map(|(n, p)| (n, *p)), tool, gripper_opening)?;
-        let done = self.expert.as_ref().is_none_or(|e| e.phase() == Phase::Done);
-        (!done).then_some(action)
+        let working = self.expert.as_ref().is_some_and(|e| e.phase() != Phase::Done);
+        working.then_some(action)
     }
 
     fn reset(&mut self) {

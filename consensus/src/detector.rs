@@ -126,11 +126,11 @@ impl DetectorConfig {
 
     fn parts<'a>(&'a self, s: &CheckScores) -> [(Check, &'a CheckModel, Option<f64>); 5] {
         [
-            (Check::ExpertAgreement, &self.expert, s.expert),
             (Check::TaskConsistency, &self.task, s.task),
             (Check::ExecutionConsistency, &self.execution, s.execution),
             (Check::AttentionGrounding, &self.grounding, s.grounding),
             (Check::AttentionFixation, &self.fixation, s.fixation),
+            (Check::ExpertAgreement, &self.expert, s.expert),
         ]
     }
 
