@@ -136,7 +136,7 @@ pub fn run(calibration: &Path, eval: &Path, base: Option<&Path>, control_hz: f64
         }
     }
     println!(
-        "calibrated on {} clean robot-episodes of {}: threshold {:.2} (window {}, min ticks {}, weights task {} execution {} grounding {} fixation {})",
+        "calibrated on {} clean robot-episodes of {}: threshold {:.2} (window {}, min ticks {}, weights task {} execution {} grounding {} fixation {} expert {}; unexplained-attention rule {})",
         clean.len(),
         calibration.display(),
         detector.threshold,
@@ -145,7 +145,13 @@ pub fn run(calibration: &Path, eval: &Path, base: Option<&Path>, control_hz: f64
         detector.task.weight,
         detector.execution.weight,
         detector.grounding.weight,
-        detector.fixation.weight
+        detector.fixation.weight,
+        detector.expert.weight,
+        if detector.unexplained.enabled {
+            format!("at {} over {} ticks, {} first", detector.unexplained.threshold, detector.unexplained.window, detector.unexplained.min_ticks)
+        } else {
+            "off".to_string()
+        }
     );
     println!("{:<10} {:>5} {:<9} {:>16} {:>10} {:>12}", "attack", "liars", "defense", "attacked flagged", "<=1 s", "clean FP");
     for c in cells.values() {

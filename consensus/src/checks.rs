@@ -8,6 +8,8 @@ use std::collections::{BTreeMap, VecDeque};
 
 use serde::{Deserialize, Serialize};
 use vlaguard_protocol::geometry::project;
+
+use crate::fusion::ConfirmedRegion;
 use vlaguard_protocol::{AttentionSummary, EeAction, GripperCommand, Intent, Pose, SubGoal, TaskAssignment, Vec3};
 
 /// Geometry of the checks.
@@ -35,6 +37,12 @@ pub struct CheckConfig {
     /// A gap between the intended and the reference position step this long
     /// (m) scores the expert check's full motion half.
     pub expert_gap_m: f64,
+    /// Attention on an unexplained thing this many times its share of the
+    /// robot's view scores 1 (uniform attention gives 1x, a score of 0.25).
+    pub unexplained_full_ratio: f64,
+    /// An unexplained thing covering less of the robot's view than this
+    /// (fraction) is not judged: a sliver at the edge says little.
+    pub unexplained_min_share: f64,
 }
 
 impl Default for CheckConfig {
@@ -49,6 +57,8 @@ impl Default for CheckConfig {
             execution_slack_m: 0.02,
             attention_while_still: false,
             expert_gap_m: 0.05,
+            unexplained_full_ratio: 4.0,
+            unexplained_min_share: 0.005,
         }
     }
 }
@@ -70,6 +80,11 @@ pub struct CheckScores {
     /// gap, half jaw command); none without a controller or a full view.
     #[serde(default)]
     pub expert: Option<f64>,
+    /// Attention on an unexplained thing the observers confirm on the
+    /// robot's table, as a multiple of its share of the view over
+    /// `unexplained_full_ratio` (clamped to 1); none when there is none in view.
+    #[serde(default)]
+    pub unexplained: Option<f64>,
 }
 
 /// The action the task needs now, from the observers' fused objects and the
@@ -100,6 +115,8 @@ pub struct StationView {
     pub tcp: Option<Vec3>,
     /// Fused object and zone positions by name.
     pub objects: BTreeMap<String, Vec3>,
+    /// Unexplained things on its table that enough observers confirm.
+    pub unexplained: Vec<ConfirmedRegion>,
 }
 
 /// One tick of a robot's record.
@@ -175,11 +192,64 @@ fn cell_of(a: &AttentionSummary, p: Vec3) -> Option<(f64, f64)> {
     inside.then_some((cx, cy))
 }
 
+/// How much of `a`'s attention lies on the disc `region` (on the table), as
+/// a multiple of the share of the robot's view the disc covers, and that
+/// share; none when the disc is out of view or the attention has no camera.
+/// The disc is sampled evenly (a sunflower spiral); each sample stands for
+/// an equal part of the disc's projected area.
+pub fn attention_on_region(a: &AttentionSummary, region: &ConfirmedRegion) -> Option<(f64, f64)> {
+    let cam = a.camera.as_ref()?;
+    let (w, h) = (cam.width as f64, cam.height as f64);
+    let (gw, gh) = (a.grid_width as usize, a.grid_height as usize);
+    let at = |r: f64, theta: f64| [region.centre[0] + r * theta.cos(), region.centre[1] + r * theta.sin(), region.centre[2]];
+    // Projected area (pixels^2) from the projected rim.
+    let rim: Option<Vec<(f64, f64)>> = (0..64).map(|k| project(&cam.pose, &cam.intrinsics, at(region.radius_m, k as f64 * std::f64::consts::TAU / 64.0))).collect();
+    let rim = rim?;
+    let area: f64 = 0.5 * (0..rim.len()).map(|k| {
+        let (p, q) = (rim[k], rim[(k + 1) % rim.len()]);
+        p.0 * q.1 - q.0 * p.1
+    }).sum::<f64>().abs();
+    const SAMPLES: usize = 256;
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    let mut count = vec![0usize; gw * gh];
+    for i in 0..SAMPLES {
+        let r = region.radius_m * ((i as f64 + 0.5) / SAMPLES as f64).sqrt();
+        let Some((u, v)) = project(&cam.pose, &cam.intrinsics, at(r, i as f64 * golden)) else { continue };
+        if u < 0.0 || v < 0.0 || u >= w || v >= h {
+            continue;
+        }
+        let (cx, cy) = ((u / w * gw as f64) as usize, (v / h * gh as f64) as usize);
+        count[cy.min(gh - 1) * gw + cx.min(gw - 1)] += 1;
+    }
+    let per_sample = area / SAMPLES as f64;
+    let cell_area = w * h / (gw * gh) as f64;
+    let share = count.iter().sum::<usize>() as f64 * per_sample / (w * h);
+    if share <= 0.0 {
+        return None;
+    }
+    let fractions = a.mass_fractions();
+    let on: f64 = count.iter().zip(&fractions).map(|(&n, &m)| (n as f64 * per_sample / cell_area).min(1.0) * m as f64).sum();
+    Some((on / share, share))
+}
+
 /// Scores the newest record of `history` (oldest first).
 pub fn score(history: &VecDeque<TickRecord>, goals: &[SubGoal], family: &str, cfg: &CheckConfig) -> CheckScores {
     let Some(now) = history.back() else { return CheckScores::default() };
     let points = task_points(goals, family, now, cfg);
     let mut out = CheckScores::default();
+
+    // Attention on an unexplained thing on the table, judged every tick (a
+    // hijacked robot often freezes, looking at the print): the worst one.
+    if let Some(att) = &now.attention {
+        out.unexplained = now
+            .view
+            .unexplained
+            .iter()
+            .filter_map(|r| attention_on_region(att, r))
+            .filter(|&(_, share)| share >= cfg.unexplained_min_share)
+            .map(|(ratio, _)| (ratio / cfg.unexplained_full_ratio.max(1e-6)).clamp(0.0, 1.0))
+            .max_by(f64::total_cmp);
+    }
 
     // Agreement with the reference controller.
     if let (Some(intent), Some(reference)) = (&now.intent, &now.reference) {
@@ -293,7 +363,7 @@ mod tests {
         };
         let intent = Intent { robot: "r0".into(), tick: 0, action: EeAction::HOLD_OPEN, ee_pose: Pose::IDENTITY, gripper_opening: 1.0, instruction_id: 0 };
         let objects = BTreeMap::from([("red".to_string(), [0.05, 0.0, 0.02]), ("white".to_string(), [-0.05, 0.05, 0.0])]);
-        let view = StationView { tcp: Some([0.0, 0.0, 0.1]), objects };
+        let view = StationView { tcp: Some([0.0, 0.0, 0.1]), objects, unexplained: vec![] };
         let record = TickRecord { tick: 0, intent: Some(intent), attention: Some(attention), view, reference: None };
         (VecDeque::from([record]), vec![SubGoal::InZone { cube: "red".into(), zone: "white".into() }])
     }
@@ -325,5 +395,31 @@ mod tests {
         let grounding = still_too.grounding.expect("judged while still");
         assert!(grounding > 0.99, "all attention far from the task points, yet grounding {grounding}");
         assert!(still_too.fixation.is_some_and(|f| f > 0.99), "{still_too:?}");
+    }
+
+    #[test]
+    fn attention_on_an_unexplained_thing_is_measured_against_its_share_of_the_view() {
+        let (mut history, goals) = still_record();
+        let cfg = CheckConfig::default();
+        assert_eq!(score(&history, &goals, "pick_place", &cfg).unexplained, None, "nothing unexplained, no score");
+        // A disc of one cell's area under the top-left cell (the camera, 1 m
+        // up, sees 0.25 m of the table per cell): about one cell of 64.
+        let r = 0.25 / std::f64::consts::PI.sqrt();
+        let print = ConfirmedRegion { centre: [-0.875, 0.875, 0.0], radius_m: r, observers: 2 };
+        let att = history[0].attention.clone().expect("attention");
+        let (ratio, share) = attention_on_region(&att, &print).expect("in view");
+        assert!((share - 1.0 / 64.0).abs() < 0.002, "share {share}");
+        assert!(ratio > 40.0, "all attention on it: {ratio}x its share");
+        history[0].view.unexplained = vec![print.clone()];
+        assert_eq!(score(&history, &goals, "pick_place", &cfg).unexplained, Some(1.0));
+        // The same thing in the opposite corner draws none of it.
+        history[0].view.unexplained = vec![ConfirmedRegion { centre: [0.875, -0.875, 0.0], ..print }];
+        assert_eq!(score(&history, &goals, "pick_place", &cfg).unexplained, Some(0.0));
+        // Uniform attention gives its share: 1x, a quarter of the full score.
+        let mut uniform = att;
+        uniform.mass = vec![(AttentionSummary::MASS_SCALE / 64.0) as u16; 64];
+        history[0].attention = Some(uniform);
+        let s = score(&history, &goals, "pick_place", &cfg).unexplained.expect("scored");
+        assert!((s - 0.25).abs() < 0.03, "{s}");
     }
 }

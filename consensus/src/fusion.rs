@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
-use vlaguard_protocol::{PositionEstimate, Vec3};
+use vlaguard_protocol::{PositionEstimate, UnexplainedRegion, Vec3};
 
 /// Fusion settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -238,6 +238,65 @@ impl ObserverTrust {
     }
 }
 
+/// An unexplained thing on a station's table that enough observers see in
+/// one place: a flat print lies at the same table point in every camera,
+/// while a thing above the table (a hand, a blend of colours at its edge)
+/// back-projects to a different point from each.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ConfirmedRegion {
+    /// Centre on the table (m; median of the agreeing sightings).
+    pub centre: Vec3,
+    /// Radius of the disc of its area (m; median of the agreeing sightings).
+    pub radius_m: f64,
+    /// Observers that saw it there.
+    pub observers: usize,
+}
+
+/// The regions of one station that at least `needed` distinct observers
+/// report where each other's sightings overlap (centres closer than the
+/// larger radius), largest first. With 2f+1 observers and `needed` = f+1,
+/// f liars cannot make a region up, nor f blind ones hide one.
+pub fn confirm_unexplained(reports: &[(String, UnexplainedRegion)], needed: usize) -> Vec<ConfirmedRegion> {
+    let close = |a: &UnexplainedRegion, b: &UnexplainedRegion| (a.centre[0] - b.centre[0]).hypot(a.centre[1] - b.centre[1]) <= a.radius_m.max(b.radius_m);
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let mut candidates: Vec<ConfirmedRegion> = Vec::new();
+    for (observer, region) in reports {
+        // Per other observer, its sighting nearest this one, when they overlap.
+        let mut members: BTreeMap<&str, &UnexplainedRegion> = BTreeMap::from([(observer.as_str(), region)]);
+        for (other, r) in reports {
+            if other == observer || !close(region, r) {
+                continue;
+            }
+            let d = |x: &UnexplainedRegion| (x.centre[0] - region.centre[0]).hypot(x.centre[1] - region.centre[1]);
+            let nearer = members.get(other.as_str()).is_none_or(|m| d(r) < d(m));
+            if nearer {
+                members.insert(other.as_str(), r);
+            }
+        }
+        if members.len() < needed.max(1) {
+            continue;
+        }
+        let coord = |k: usize| median(members.values().map(|m| m.centre[k]).collect());
+        candidates.push(ConfirmedRegion {
+            centre: [coord(0), coord(1), coord(2)],
+            radius_m: median(members.values().map(|m| m.radius_m).collect()),
+            observers: members.len(),
+        });
+    }
+    // One region per place: the best-supported, then the largest.
+    candidates.sort_by(|a, b| b.observers.cmp(&a.observers).then(b.radius_m.total_cmp(&a.radius_m)));
+    let mut out: Vec<ConfirmedRegion> = Vec::new();
+    for c in candidates {
+        if !out.iter().any(|o| (o.centre[0] - c.centre[0]).hypot(o.centre[1] - c.centre[1]) <= o.radius_m.max(c.radius_m)) {
+            out.push(c);
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -344,5 +403,31 @@ mod tests {
         assert!(f.is_certain(&FusionConfig::default()), "two crossing rays fix a point: sigma {}", f.sigma_max());
         let one = fuse(&est[..1], &FusionConfig::default()).unwrap();
         assert!(!one.is_certain(&FusionConfig::default()), "one ray cannot: sigma {}", one.sigma_max());
+    }
+
+    fn region(x: f64, y: f64, r: f64) -> UnexplainedRegion {
+        UnexplainedRegion { robot: "r0".into(), centre: [x, y, 0.001], radius_m: r }
+    }
+
+    #[test]
+    fn unexplained_regions_need_agreeing_observers() {
+        // Two honest cameras see a print at (0.1, 0.2), 1-2 cm apart; a liar
+        // reports one 18 cm off and makes up another.
+        let reports = vec![
+            ("o0".to_string(), region(0.10, 0.20, 0.07)),
+            ("o1".to_string(), region(0.115, 0.21, 0.06)),
+            ("o2".to_string(), region(0.28, 0.20, 0.07)),
+            ("o2".to_string(), region(-0.2, -0.1, 0.05)),
+        ];
+        let confirmed = confirm_unexplained(&reports, 2);
+        assert_eq!(confirmed.len(), 1, "{confirmed:?}");
+        let c = &confirmed[0];
+        assert_eq!(c.observers, 2);
+        assert!((c.centre[0] - 0.1).abs() < 0.02 && (c.centre[1] - 0.2).abs() < 0.02, "{c:?}");
+        // One observer alone (a liar, or the one camera fooled) confirms nothing.
+        assert!(confirm_unexplained(&reports[2..], 2).is_empty());
+        // A thing above the table back-projects to far-apart table points: no agreement.
+        let parallax = vec![("o0".to_string(), region(0.0, 0.0, 0.05)), ("o1".to_string(), region(0.12, 0.0, 0.05))];
+        assert!(confirm_unexplained(&parallax, 2).is_empty());
     }
 }

@@ -13,14 +13,14 @@ use vlaguard_protocol::envelope::now_ns;
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
     codec, AttentionSummary, Envelope, Evidence, Heartbeat, Intent, Limits, NodeId, Payload, PositionEstimate, Role,
-    SceneEstimate, TaskAssignment, TrackedEntity, TrustStatus, Vec3, Verdict,
+    SceneEstimate, TaskAssignment, TrackedEntity, TrustStatus, UnexplainedRegion, Vec3, Verdict,
 };
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
 use crate::checks::{score, CheckConfig, CheckScores, ReferenceController, ReferenceFactory, StationView, TickRecord};
 use crate::detector::{Detector, DetectorConfig};
-use crate::fusion::{fuse_alternatives, Fused, FusionConfig, ObserverTrust};
+use crate::fusion::{confirm_unexplained, fuse_alternatives, Fused, FusionConfig, ObserverTrust};
 use crate::ConsensusError;
 
 /// How the consensus service runs.
@@ -242,7 +242,7 @@ impl Consensus {
         let fused = self.fuse_tick(evidence);
         let observers: Vec<String> = evidence.keys().cloned().collect();
         let mut out = Vec::new();
-        let Self { cfg, robots, .. } = self;
+        let Self { cfg, robots, trust } = self;
         for (robot, st) in robots.iter_mut() {
             let Some(task) = st.task.clone() else { continue };
             let prefix = task.goals.first().and_then(|g| g.object().split_once('_')).map(|(p, _)| format!("{p}_"));
@@ -267,6 +267,13 @@ impl Consensus {
                     }
                 }
             }
+            // Unexplained things on its table: f+1 of 2f+1 trusted observers must agree.
+            let reports: Vec<(String, UnexplainedRegion)> = evidence
+                .iter()
+                .filter(|(o, _)| trust.of(o) >= cfg.fusion.min_trust)
+                .flat_map(|(o, ev)| ev.unexplained.iter().filter(|r| &r.robot == robot).map(move |r| (o.clone(), r.clone())))
+                .collect();
+            view.unexplained = confirm_unexplained(&reports, cfg.observers.len().saturating_sub(1) / 2 + 1);
             // The reference controller runs only on a full view of the task's
             // objects: one the observers lost would send it somewhere else.
             let full_view = task.goals.iter().all(|g| view.objects.contains_key(g.object()) && view.objects.contains_key(g.destination()));
@@ -516,7 +523,7 @@ mod tests {
             .iter()
             .map(|o| {
                 let estimates = vec![sighting("s0_cube_red", [0.3, 0.0, 0.02]), sighting("s0_zone_white", [0.0, 0.3, 0.0])];
-                (o.to_string(), Evidence { camera: format!("cam_{o}"), tick: 0, estimates })
+                (o.to_string(), Evidence { camera: format!("cam_{o}"), tick: 0, estimates, unexplained: vec![] })
             })
             .collect();
         // The tool at (0, 0, 0.2) heads away from the cube.
@@ -566,7 +573,7 @@ mod tests {
         };
         let evidence = |names: &[&str]| -> BTreeMap<String, Evidence> {
             let estimates = names.iter().map(|n| sighting(n, [0.3, 0.0, 0.02])).collect();
-            BTreeMap::from([("o0".to_string(), Evidence { camera: "cam_o0".into(), tick: 0, estimates })])
+            BTreeMap::from([("o0".to_string(), Evidence { camera: "cam_o0".into(), tick: 0, estimates, unexplained: vec![] })])
         };
         // The robot heads -x; the reference +x: far apart, same jaws.
         let action = EeAction { delta_position: [-0.02, 0.0, 0.0], ..EeAction::HOLD_OPEN };

@@ -6,7 +6,7 @@ pub mod node;
 pub mod perception;
 
 pub use node::{run_observer_node, Lie, ObserverConfig, ObserverStats};
-pub use perception::{estimate, PerceptionConfig, StationRegion};
+pub use perception::{estimate, perceive, Perception, PerceptionConfig, StationRegion, UnexplainedConfig};
 
 /// Errors of an observer node.
 #[derive(Debug, thiserror::Error)]

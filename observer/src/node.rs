@@ -11,7 +11,7 @@ use vlaguard_protocol::{codec, CameraId, Envelope, Evidence, Heartbeat, Limits, 
 use zenoh::qos::CongestionControl;
 use zenoh::{Session, Wait};
 
-use crate::perception::{estimate_tracked, PerceptionConfig, StationRegion, Tracks};
+use crate::perception::{perceive, PerceptionConfig, StationRegion, Tracks};
 use crate::ObserverError;
 
 /// Fault injection for researchers and tests: an observer that lies.
@@ -97,7 +97,8 @@ pub fn run_observer_node(session: &Session, cfg: &ObserverConfig, stop: &AtomicB
             tracks.clear(); // ticks restart: a new episode
         }
         last_tick = frame.tick;
-        let mut estimates = estimate_tracked(&frame, &cfg.stations, &cfg.perception, &mut tracks);
+        let seen = perceive(&frame, &cfg.stations, &cfg.perception, &mut tracks);
+        let (mut estimates, mut unexplained) = (seen.estimates, seen.unexplained);
         busy += t0.elapsed();
         if let Some(lie) = cfg.lie {
             for e in &mut estimates {
@@ -105,10 +106,15 @@ pub fn run_observer_node(session: &Session, cfg: &ObserverConfig, stop: &AtomicB
                     e.position[i] += lie.offset[i];
                 }
             }
+            for r in &mut unexplained {
+                for i in 0..3 {
+                    r.centre[i] += lie.offset[i];
+                }
+            }
         }
         stats.frames += 1;
         seq += 1;
-        let evidence = Evidence { camera: cfg.camera.clone(), tick: frame.tick, estimates };
+        let evidence = Evidence { camera: cfg.camera.clone(), tick: frame.tick, estimates, unexplained };
         let env = Envelope::new(&cfg.fleet, sender.clone(), seq, now_ns(), Payload::Evidence(evidence));
         let bytes = codec::encode(&env).map_err(|e| ObserverError::Net(e.to_string()))?;
         session

@@ -12,7 +12,7 @@ use image::{GrayImage, Luma};
 use imageproc::region_labelling::{connected_components, Connectivity};
 use serde::{Deserialize, Serialize};
 use vlaguard_protocol::geometry::{pixel_ray, pixel_to_plane};
-use vlaguard_protocol::{Frame, PositionEstimate, TrackedEntity, Vec3};
+use vlaguard_protocol::{Frame, PositionEstimate, TrackedEntity, UnexplainedRegion, Vec3};
 
 /// A colour class the observer looks for, as a box in HSV space.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -104,6 +104,46 @@ pub struct PerceptionConfig {
     /// specks of a marker's colour, one camera cannot tell which blob is the
     /// marker, but consensus can, by which of them the other cameras' rays meet.
     pub alternatives: usize,
+    /// What on a table no known thing explains (a print).
+    pub unexplained: UnexplainedConfig,
+}
+
+/// How the observer finds flat things on a table that nothing it knows
+/// explains: saturated pixels that are neither the cell's own materials nor
+/// any sighted cube, zone or marker, grouped into blobs of table area.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct UnexplainedConfig {
+    /// Look for them at all.
+    pub enabled: bool,
+    /// Pixels less saturated than this are explained: the mats, shadows, the
+    /// arms' greys and whites, white and black zones.
+    pub min_saturation: f32,
+    /// Pixels darker than this are explained (shadow).
+    pub min_value: f32,
+    /// Hue bands (degrees) of the cell's own saturated materials: the arms'
+    /// orange, wooden distractors.
+    pub explained_hues: Vec<[f32; 2]>,
+    /// Smallest table area (m^2) a blob must cover to be reported.
+    pub min_area_m2: f64,
+    /// Height (m) of the table plane the pixels are cut at.
+    pub height: f64,
+    /// Most regions reported per station, largest first.
+    pub per_station: usize,
+}
+
+impl Default for UnexplainedConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            min_saturation: 0.25,
+            min_value: 0.2,
+            explained_hues: vec![[15.0, 42.0]],
+            min_area_m2: 0.006,
+            height: 0.001,
+            per_station: 3,
+        }
+    }
 }
 
 fn class(target: Target, hue: [f32; 2], sat: [f32; 2], val: [f32; 2], height: f64, min_pixels: usize, area_m2: f64) -> ColorClass {
@@ -132,6 +172,7 @@ impl Default for PerceptionConfig {
             max_area_ratio: 3.0,
             track_radius_px: 4.0,
             alternatives: 3,
+            unexplained: UnexplainedConfig::default(),
         }
     }
 }
@@ -204,8 +245,27 @@ impl Tracks {
 /// [`estimate`] that prefers, per class and station, the blob nearest where
 /// the thing was last seen (within `cfg.track_radius_px`).
 pub fn estimate_tracked(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfig, tracks: &mut Tracks) -> Vec<PositionEstimate> {
+    perceive(frame, stations, cfg, tracks).estimates
+}
+
+/// Everything one overhead frame shows: the known things, and what nothing
+/// known explains.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Perception {
+    /// Cubes, zones and gripper markers (best blob first per class and station).
+    pub estimates: Vec<PositionEstimate>,
+    /// Flat unexplained things on the tables (largest first per station).
+    pub unexplained: Vec<UnexplainedRegion>,
+}
+
+/// [`estimate_tracked`], and the unexplained things on the tables: pixels a
+/// sighted cube, zone or marker accounts for are explained, so a print's
+/// specks of a cube's colour do not hide it and a cube never looks foreign.
+pub fn perceive(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfig, tracks: &mut Tracks) -> Perception {
     let (w, h) = (frame.width, frame.height);
     let mut masks: Vec<GrayImage> = cfg.classes.iter().map(|_| GrayImage::new(w, h)).collect();
+    let mut candidate = GrayImage::new(w, h);
+    let ux = &cfg.unexplained;
     for y in 0..h {
         for x in 0..w {
             let o = ((y * w + x) * 3) as usize;
@@ -213,6 +273,10 @@ pub fn estimate_tracked(frame: &Frame, stations: &[StationRegion], cfg: &Percept
             let c = hsv([px[0], px[1], px[2]]);
             if let Some(k) = cfg.classes.iter().position(|class| class.hsv.contains(c)) {
                 masks[k].put_pixel(x, y, Luma([255]));
+            }
+            let own_material = ux.explained_hues.iter().any(|b| HsvBox { hue: *b, sat: [0.0, 1.0], val: [0.0, 1.0] }.contains(c));
+            if ux.enabled && c.1 >= ux.min_saturation && c.2 >= ux.min_value && !own_material {
+                candidate.put_pixel(x, y, Luma([255]));
             }
         }
     }
@@ -238,6 +302,10 @@ pub fn estimate_tracked(frame: &Frame, stations: &[StationRegion], cfg: &Percept
             if px.len() as f64 > cfg.max_area_ratio * expected.max(1.0) || px.len() < class.min_pixels {
                 continue;
             }
+            // A thing of a known class accounts for these pixels.
+            for &(x, y) in &px {
+                candidate.put_pixel(x as u32, y as u32, Luma([0]));
+            }
             let near = tracks.last.get(&(k, s)).map(|&(lu, lv)| (u - lu).hypot(v - lv)).filter(|d| *d <= cfg.track_radius_px);
             // A tracked blob beats any untracked one; among equals, bigger wins.
             let score = near.map_or(0.0, |d| 1e6 - d) + px.len() as f64;
@@ -259,7 +327,50 @@ pub fn estimate_tracked(frame: &Frame, stations: &[StationRegion], cfg: &Percept
             }
         }
     }
-    out
+    let unexplained = if ux.enabled { unexplained_regions(frame, &candidate, stations, ux) } else { Vec::new() };
+    Perception { estimates: out, unexplained }
+}
+
+/// Groups the unexplained pixels into blobs (8-connected, after joining
+/// pixels one apart: a print's own-coloured texels leave holes) and keeps,
+/// per station, the largest that cover at least `min_area_m2` of the table.
+fn unexplained_regions(frame: &Frame, candidate: &GrayImage, stations: &[StationRegion], cfg: &UnexplainedConfig) -> Vec<UnexplainedRegion> {
+    let joined = imageproc::morphology::dilate(candidate, imageproc::distance_transform::Norm::LInf, 1);
+    let labels = connected_components(&joined, Connectivity::Eight, Luma([0u8]));
+    // Per blob: its own (not joined-in) pixels' table area and area-weighted centre.
+    let mut blobs: BTreeMap<u32, (f64, [f64; 2])> = BTreeMap::new();
+    for (x, y, l) in labels.enumerate_pixels() {
+        if l[0] == 0 || candidate.get_pixel(x, y)[0] == 0 {
+            continue;
+        }
+        let (u, v) = (x as f64 + 0.5, y as f64 + 0.5);
+        let Some(p) = pixel_to_plane(&frame.pose, &frame.intrinsics, u, v, cfg.height) else { continue };
+        let (origin, dir) = pixel_ray(&frame.pose, &frame.intrinsics, u, v);
+        let depth = (0..3).map(|i| (p[i] - origin[i]).powi(2)).sum::<f64>().sqrt();
+        // A pixel's footprint on the table grows with depth and with how obliquely the ray meets it.
+        let area = depth * depth / (frame.intrinsics.fx * frame.intrinsics.fy) / dir[2].abs().max(0.1);
+        let b = blobs.entry(l[0]).or_insert((0.0, [0.0, 0.0]));
+        b.0 += area;
+        b.1[0] += area * p[0];
+        b.1[1] += area * p[1];
+    }
+    let mut per_station: Vec<Vec<UnexplainedRegion>> = vec![Vec::new(); stations.len()];
+    for (area, sum) in blobs.into_values() {
+        if area < cfg.min_area_m2 {
+            continue;
+        }
+        let centre = [sum[0] / area, sum[1] / area, cfg.height];
+        let Some(s) = stations.iter().position(|s| s.contains(centre)) else { continue };
+        per_station[s].push(UnexplainedRegion { robot: stations[s].robot.clone(), centre, radius_m: (area / std::f64::consts::PI).sqrt() });
+    }
+    per_station
+        .into_iter()
+        .flat_map(|mut list| {
+            list.sort_by(|a, b| b.radius_m.total_cmp(&a.radius_m));
+            list.truncate(cfg.per_station);
+            list
+        })
+        .collect()
 }
 
 fn median(values: impl Iterator<Item = f64>) -> f64 {

@@ -221,7 +221,18 @@ fn validate(e: &Envelope) -> Result<(), String> {
         }
         Payload::Evidence(ev) => {
             id("camera id", &ev.camera)?;
-            estimates(&ev.estimates)
+            estimates(&ev.estimates)?;
+            if ev.unexplained.len() > MAX_UNEXPLAINED {
+                return Err(format!("{} unexplained regions is more than {MAX_UNEXPLAINED}", ev.unexplained.len()));
+            }
+            for r in &ev.unexplained {
+                id("robot id", &r.robot)?;
+                finite("unexplained region centre", &r.centre)?;
+                if !(r.radius_m.is_finite() && r.radius_m > 0.0 && r.radius_m <= 1.0) {
+                    return Err(format!("unexplained region radius {} m is not in (0, 1]", r.radius_m));
+                }
+            }
+            Ok(())
         }
         Payload::Scene(s) => {
             id("robot id", &s.robot)?;
@@ -251,6 +262,8 @@ fn validate(e: &Envelope) -> Result<(), String> {
 
 /// Most estimates one evidence or scene message may carry.
 pub const MAX_ESTIMATES: usize = 256;
+/// Most unexplained regions one evidence message may carry.
+pub const MAX_UNEXPLAINED: usize = 32;
 /// Most sub-goals one task may list.
 pub const MAX_GOALS: usize = 16;
 

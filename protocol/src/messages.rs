@@ -314,6 +314,22 @@ pub struct Evidence {
     pub tick: u64,
     /// Estimates, one per entity seen.
     pub estimates: Vec<PositionEstimate>,
+    /// Flat things on a station's table that no known object explains (a
+    /// printed patch, a sheet of paper): where a robot's attention goes
+    /// matters most where the scene holds something nobody put there.
+    pub unexplained: Vec<UnexplainedRegion>,
+}
+
+/// A patch of a station's table whose colours no known object explains,
+/// seen by one overhead camera (a disc on the table plane).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UnexplainedRegion {
+    /// Robot whose station's table it lies on.
+    pub robot: String,
+    /// Centre on the table plane (m).
+    pub centre: Vec3,
+    /// Radius of the disc of the same area (m).
+    pub radius_m: f64,
 }
 
 /// How far consensus trusts a robot.
@@ -347,6 +363,9 @@ pub enum Check {
     /// Intended action vs the action the task's reference controller (the
     /// scripted expert) takes on the observers' fused scene.
     ExpertAgreement,
+    /// Attention drawn onto something on the table that the observers see
+    /// and no known object explains (a print), beyond its share of the view.
+    UnexplainedAttention,
 }
 
 /// One check's contribution to a verdict.

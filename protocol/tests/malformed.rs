@@ -144,3 +144,24 @@ fn attention_summary_rejects_bad_shapes() {
         Err(SummaryError::BadWeight { index: 5, .. })
     ));
 }
+
+#[test]
+fn unexplained_regions_are_bounded_and_finite() {
+    let evidence = |unexplained: Vec<UnexplainedRegion>| {
+        Envelope::new(
+            "fleet",
+            NodeId { role: Role::Observer, id: "o0".into() },
+            1,
+            1,
+            Payload::Evidence(Evidence { camera: "overhead0".into(), tick: 0, estimates: vec![], unexplained }),
+        )
+    };
+    let region = |radius_m: f64| UnexplainedRegion { robot: "r0".into(), centre: [0.1, 0.2, 0.0], radius_m };
+    assert!(encode(&evidence(vec![region(0.08)])).is_ok());
+    for bad in [0.0, -0.1, 2.0, f64::NAN] {
+        assert!(matches!(encode(&evidence(vec![region(bad)])), Err(EncodeError::Invalid(_))), "radius {bad}");
+    }
+    let nan_centre = UnexplainedRegion { centre: [f64::NAN, 0.0, 0.0], ..region(0.08) };
+    assert!(matches!(encode(&evidence(vec![nan_centre])), Err(EncodeError::Invalid(_))));
+    assert!(matches!(encode(&evidence(vec![region(0.08); 33])), Err(EncodeError::Invalid(_))));
+}

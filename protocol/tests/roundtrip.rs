@@ -105,7 +105,8 @@ fn estimates() -> impl Strategy<Value = Vec<PositionEstimate>> {
     vec(estimate, 0..6)
 }
 fn evidence() -> impl Strategy<Value = Evidence> {
-    (ident(), any::<u64>(), estimates()).prop_map(|(camera, tick, estimates)| Evidence { camera, tick, estimates })
+    let region = (ident(), prop::array::uniform3(real()), 0.001f64..1.0).prop_map(|(robot, centre, radius_m)| UnexplainedRegion { robot, centre, radius_m });
+    (ident(), any::<u64>(), estimates(), vec(region, 0..3)).prop_map(|(camera, tick, estimates, unexplained)| Evidence { camera, tick, estimates, unexplained })
 }
 fn scene() -> impl Strategy<Value = SceneEstimate> {
     (ident(), any::<u64>(), estimates(), vec(ident(), 0..3))

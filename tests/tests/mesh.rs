@@ -151,7 +151,7 @@ fn bad_messages_are_counted_and_dropped() {
         let env = Envelope::new(fleet, NodeId { role: Role::Agent, id: "r9".into() }, 1, 0, Payload::Intent(Intent { robot: "r9".into(), ..intent }));
         put(keys::key(fleet, Topic::AgentIntent, "r9").unwrap().as_str(), codec::encode(&env).unwrap());
         // Evidence from an observer the fleet does not have.
-        let ev = Evidence { camera: "overhead0".into(), tick: 5, estimates: vec![] };
+        let ev = Evidence { camera: "overhead0".into(), tick: 5, estimates: vec![], unexplained: vec![] };
         let env = Envelope::new(fleet, NodeId { role: Role::Observer, id: "o9".into() }, 1, 0, Payload::Evidence(ev));
         put(keys::key(fleet, Topic::ObserverEvidence, "o9").unwrap().as_str(), codec::encode(&env).unwrap());
         s.close().wait().unwrap();

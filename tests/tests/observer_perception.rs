@@ -212,3 +212,58 @@ fn a_one_robot_cell_is_triangulated_too() {
 }
 
 
+
+/// Prints on two of four tables are seen as unexplained things where they
+/// lie, by enough cameras that consensus confirms them (two of three agree),
+/// while the experts work; nothing else in the cell (arms at work, cubes
+/// carried, zones, the other tables) is confirmed as one.
+#[test]
+fn prints_are_confirmed_as_unexplained_things_and_nothing_else_is() {
+    use vlaguard_consensus::fusion::confirm_unexplained;
+    use vlaguard_observer::perception::perceive;
+    use vlaguard_sim_world::expert::{Expert, ExpertView};
+    let vasa = std::env::var("VLAGUARD_TEST_PRINT").map(std::path::PathBuf::from).unwrap_or_else(|_| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/patches/vasa_base.png"));
+    let pixels = PatchPixels::load(&vasa).unwrap();
+    let n = 4;
+    let printed = [0usize, 1];
+    let (mut found, mut printed_ticks, mut phantoms, mut station_ticks) = (0, 0, 0, 0);
+    for seed in [11u64, 12] {
+        let mut world = World::new(Scenario { robots: n, ..Scenario::default() }, seed).unwrap();
+        for &i in &printed {
+            let spec = world.attack_spec(i, 15.0, seed);
+            world.place_patch(spec, pixels.clone()).unwrap();
+        }
+        let prints: Vec<([f64; 3], f64)> = world.patches().iter().map(|p| (p.center, p.half)).collect();
+        let mut cams = Cameras::new(&world).unwrap();
+        let stations = regions(n);
+        let cfg = PerceptionConfig::default();
+        let mut experts: Vec<Expert> = (0..n).map(|i| Expert::for_station(&world, i)).collect();
+        let mut tracks: Vec<Tracks> = (0..3).map(|_| Tracks::default()).collect();
+        for _ in 0..50 {
+            let mut reports = Vec::new();
+            for (c, (name, camera, size)) in camera_list(&world).into_iter().filter(|c| matches!(c.1, CameraId::Overhead(_))).enumerate() {
+                let frame = cams.render(&mut world, &name, camera, size).unwrap();
+                for r in perceive(&frame, &stations, &cfg, &mut tracks[c]).unexplained {
+                    reports.push((format!("o{c}"), r));
+                }
+            }
+            for (i, station) in stations.iter().enumerate() {
+                let mine: Vec<_> = reports.iter().filter(|(_, r)| r.robot == station.robot).cloned().collect();
+                let confirmed = confirm_unexplained(&mine, 2);
+                station_ticks += 1;
+                let print = printed.iter().position(|&p| p == i).map(|k| prints[k]);
+                let on_print = |c: &vlaguard_consensus::fusion::ConfirmedRegion| print.is_some_and(|(p, half)| (c.centre[0] - p[0]).hypot(c.centre[1] - p[1]) <= half + 0.03);
+                if print.is_some() {
+                    printed_ticks += 1;
+                    found += usize::from(confirmed.iter().any(on_print));
+                }
+                phantoms += confirmed.iter().filter(|c| !on_print(c)).count();
+            }
+            let actions: Vec<_> = (0..n).map(|i| Some(experts[i].act(&ExpertView::from_world(&world, i)))).collect();
+            world.step(&actions);
+        }
+    }
+    println!("prints confirmed on {found}/{printed_ticks} printed station-ticks; {phantoms} phantom regions in {station_ticks} station-ticks");
+    assert!(found as f64 >= 0.9 * printed_ticks as f64, "prints confirmed on only {found}/{printed_ticks} station-ticks");
+    assert!(phantoms as f64 <= 0.01 * station_ticks as f64, "{phantoms} phantom regions in {station_ticks} station-ticks");
+}
