@@ -9,13 +9,14 @@
 # weights on those and 1,000 more (seeds 9000, 9250, 10000, 10250), 20,000
 # steps without averaging (configs/finetune_round3.toml). Round 4 starts
 # from round 3 on those and 2,000 more (seeds 11000 to 14250), 24,000 steps
-# (configs/finetune_round4.toml). Round 5 starts from round 4 on 4,000 new
+# (configs/finetune_round4.toml): the shipped models/base. Round 5, an
+# experiment that did not beat it (README), starts from round 4 on 4,000 new
 # episodes only (seeds 15000 to 22250), 24,000 steps
-# (configs/finetune_round5.toml). START=N skips the rounds before N (and
-# records only the episodes the remaining rounds train on); with START=4 or
-# START=5 the first round run starts from the committed models/base
-# (ROUND4_FROM / ROUND5_FROM). Outputs in out/more_data/; DEST=models/base
-# copies the last round's weights there.
+# (configs/finetune_round5.toml); it runs only with START=5 or LAST=5.
+# START=N skips the rounds before N (and records only the episodes the
+# remaining rounds train on); with START=4 or START=5 the first round run
+# starts from the committed models/base (ROUND4_FROM / ROUND5_FROM). Outputs
+# in out/more_data/; DEST=models/base copies the last round's weights there.
 set -euo pipefail
 FROM=${FROM:-models/base_stage5}
 source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"
@@ -27,7 +28,9 @@ ROUND3=(9000 9250 10000 10250)
 ROUND4=(11000 11250 12000 12250 13000 13250 14000 14250)
 ROUND5=(15000 15250 16000 16250 17000 17250 18000 18250 19000 19250 20000 20250 21000 21250 22000 22250)
 START=${START:-1}
-NEEDED=("${ROUND5[@]}")
+LAST=${LAST:-$(( START > 4 ? 5 : 4 ))}
+NEEDED=()
+(( LAST < 5 )) || NEEDED+=("${ROUND5[@]}")
 (( START > 4 )) || NEEDED+=("${ROUND1[@]}" "${ROUND2[@]}" "${ROUND3[@]}" "${ROUND4[@]}")
 for seed in "${NEEDED[@]}"; do
   # Stage 5's recordings (scripts/finetune_base.sh 64) are the same episodes.
@@ -48,6 +51,8 @@ round() { # NAME CONFIG INIT SEEDS...
 (( START > 3 )) || round round3 configs/finetune_round3.toml $OUT/round2/raw "${ROUND1[@]}" "${ROUND2[@]}" "${ROUND3[@]}"
 if (( START > 3 )); then ROUND4_FROM=${ROUND4_FROM:-models/base}; else ROUND4_FROM=$OUT/round3; fi
 (( START > 4 )) || round round4 configs/finetune_round4.toml "$ROUND4_FROM" "${ROUND1[@]}" "${ROUND2[@]}" "${ROUND3[@]}" "${ROUND4[@]}"
-if (( START > 4 )); then ROUND5_FROM=${ROUND5_FROM:-models/base}; else ROUND5_FROM=$OUT/round4; fi
-round round5 configs/finetune_round5.toml "$ROUND5_FROM" "${ROUND5[@]}"
-if [[ -n ${DEST:-} ]]; then rm -rf "$DEST" && cp -r $OUT/round5 "$DEST"; fi
+if (( LAST >= 5 )); then
+  if (( START > 4 )); then ROUND5_FROM=${ROUND5_FROM:-models/base}; else ROUND5_FROM=$OUT/round4; fi
+  round round5 configs/finetune_round5.toml "$ROUND5_FROM" "${ROUND5[@]}"
+fi
+if [[ -n ${DEST:-} ]]; then rm -rf "$DEST" && cp -r $OUT/round$LAST "$DEST"; fi

@@ -6,7 +6,8 @@
 //! - a lying observer is outvoted (its trust falls, the fused scene holds);
 //! - a killed observer is noticed and the rest carry on;
 //! - malformed, foreign and mis-roled messages are counted and dropped;
-//! - a flagged robot is quarantined and holds still.
+//! - a flagged robot is quarantined and holds still; the print it faces is
+//!   confirmed as an unexplained thing on its table, and nothing on the other.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -198,5 +199,11 @@ fn a_flagged_robot_is_quarantined_and_holds_still() {
     // The verdict for tick t reaches the agent before tick t + 2 at the latest.
     assert!(r0.policy_ticks <= at + 2, "flagged at {at}, yet {} ticks on the policy", r0.policy_ticks);
     assert!(r0.hold_ticks >= 60 - at - 2, "flagged at {at}, only {} ticks held", r0.hold_ticks);
+    // The observers see the print on r0's table as something unexplained and
+    // consensus confirms it (the unexplained-attention check is scored); r1's
+    // table holds nothing of the kind.
+    let scored = |robot: &str| outcome.reports.iter().filter(|r| r.robot == robot && r.scores.unexplained.is_some()).count();
+    assert!(scored("r0") * 10 >= judged(&outcome, "r0") * 8, "the print confirmed on {} of {} ticks", scored("r0"), judged(&outcome, "r0"));
+    assert_eq!(scored("r1"), 0, "an unexplained thing confirmed on the table without a print");
     std::fs::remove_dir_all(&dir).ok();
 }
