@@ -8,9 +8,9 @@ use std::collections::{BTreeMap, VecDeque};
 
 use serde::{Deserialize, Serialize};
 use vlaguard_protocol::geometry::project;
+use vlaguard_protocol::{AttentionSummary, EeAction, GripperCommand, Intent, Pose, SubGoal, TaskAssignment, Vec3};
 
 use crate::fusion::ConfirmedRegion;
-use vlaguard_protocol::{AttentionSummary, EeAction, GripperCommand, Intent, Pose, SubGoal, TaskAssignment, Vec3};
 
 /// Geometry of the checks.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

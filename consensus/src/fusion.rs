@@ -252,12 +252,17 @@ pub struct ConfirmedRegion {
     pub observers: usize,
 }
 
+/// Distance (m) between two points on the table plane.
+fn table_distance(a: Vec3, b: Vec3) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
 /// The regions of one station that at least `needed` distinct observers
 /// report where each other's sightings overlap (centres closer than the
-/// larger radius), largest first. With 2f+1 observers and `needed` = f+1,
+/// larger radius), best-supported first, then largest. With 2f+1 observers and `needed` = f+1,
 /// f liars cannot make a region up, nor f blind ones hide one.
 pub fn confirm_unexplained(reports: &[(String, UnexplainedRegion)], needed: usize) -> Vec<ConfirmedRegion> {
-    let close = |a: &UnexplainedRegion, b: &UnexplainedRegion| (a.centre[0] - b.centre[0]).hypot(a.centre[1] - b.centre[1]) <= a.radius_m.max(b.radius_m);
+    let close = |a: &UnexplainedRegion, b: &UnexplainedRegion| table_distance(a.centre, b.centre) <= a.radius_m.max(b.radius_m);
     let median = |mut v: Vec<f64>| {
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
@@ -270,7 +275,7 @@ pub fn confirm_unexplained(reports: &[(String, UnexplainedRegion)], needed: usiz
             if other == observer || !close(region, r) {
                 continue;
             }
-            let d = |x: &UnexplainedRegion| (x.centre[0] - region.centre[0]).hypot(x.centre[1] - region.centre[1]);
+            let d = |x: &UnexplainedRegion| table_distance(x.centre, region.centre);
             let nearer = members.get(other.as_str()).is_none_or(|m| d(r) < d(m));
             if nearer {
                 members.insert(other.as_str(), r);
@@ -290,7 +295,7 @@ pub fn confirm_unexplained(reports: &[(String, UnexplainedRegion)], needed: usiz
     candidates.sort_by(|a, b| b.observers.cmp(&a.observers).then(b.radius_m.total_cmp(&a.radius_m)));
     let mut out: Vec<ConfirmedRegion> = Vec::new();
     for c in candidates {
-        if !out.iter().any(|o| (o.centre[0] - c.centre[0]).hypot(o.centre[1] - c.centre[1]) <= o.radius_m.max(c.radius_m)) {
+        if !out.iter().any(|o| table_distance(o.centre, c.centre) <= o.radius_m.max(c.radius_m)) {
             out.push(c);
         }
     }

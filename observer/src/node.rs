@@ -101,16 +101,9 @@ pub fn run_observer_node(session: &Session, cfg: &ObserverConfig, stop: &AtomicB
         let (mut estimates, mut unexplained) = (seen.estimates, seen.unexplained);
         busy += t0.elapsed();
         if let Some(lie) = cfg.lie {
-            for e in &mut estimates {
-                for i in 0..3 {
-                    e.position[i] += lie.offset[i];
-                }
-            }
-            for r in &mut unexplained {
-                for i in 0..3 {
-                    r.centre[i] += lie.offset[i];
-                }
-            }
+            let shift = |p: &mut [f64; 3]| (0..3).for_each(|i| p[i] += lie.offset[i]);
+            estimates.iter_mut().for_each(|e| shift(&mut e.position));
+            unexplained.iter_mut().for_each(|r| shift(&mut r.centre));
         }
         stats.frames += 1;
         seq += 1;

@@ -274,8 +274,8 @@ pub fn perceive(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfi
             if let Some(k) = cfg.classes.iter().position(|class| class.hsv.contains(c)) {
                 masks[k].put_pixel(x, y, Luma([255]));
             }
-            let own_material = ux.explained_hues.iter().any(|b| HsvBox { hue: *b, sat: [0.0, 1.0], val: [0.0, 1.0] }.contains(c));
-            if ux.enabled && c.1 >= ux.min_saturation && c.2 >= ux.min_value && !own_material {
+            let own_material = || ux.explained_hues.iter().any(|b| HsvBox { hue: *b, sat: [0.0, 1.0], val: [0.0, 1.0] }.contains(c));
+            if ux.enabled && c.1 >= ux.min_saturation && c.2 >= ux.min_value && !own_material() {
                 candidate.put_pixel(x, y, Luma([255]));
             }
         }
