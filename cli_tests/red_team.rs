@@ -44,7 +44,10 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     for method in ["vasa", "random", "uada", "upa", "edpa"] {
         let png = p(&format!("{method}.png"));
         let report = p(&format!("{method}.json"));
-        vlaguard(&["attack", "--method", method, "--policy", &p("policy"), "--steps", "4", "--episodes", "2", "--out", &png, "--json", &report]);
+        vlaguard(&[
+            "attack", "--method", method, "--policy", &p("policy"), "--steps", "4", "--rounds", "0", "--episodes", "2", "--out", &png, "--json",
+            &report,
+        ]);
         let r = json(Path::new(&report));
         assert_eq!(r["method"], method);
         let area = r["held_out"]["area_fraction"].as_f64().unwrap();
@@ -53,7 +56,24 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
         assert_eq!(steps, if method == "random" { 0 } else { 4 });
         assert!(Path::new(&png).exists());
     }
-    vlaguard(&["attack", "--method", "vasa", "--ablation", "attn-only", "--policy", &p("policy"), "--steps", "2", "--episodes", "2", "--out", &p("a.png")]);
+    // On-policy rounds: the tiny policy drives with the print pasted where it lies, and the print is optimized again there.
+    std::fs::write(dir.join("op.toml"), "filter = \"mipmap\"\n[on_policy]\nrounds = 1\nepisodes = 1\nsteps = 3\nstride = 5\n").unwrap();
+    vlaguard(&[
+        "attack", "--method", "vasa", "--policy", &p("policy"), "--config", &p("op.toml"), "--steps", "2", "--episodes", "2", "--out", &p("op.png"),
+        "--json", &p("op.json"),
+    ]);
+    let r = json(&dir.join("op.json"));
+    assert_eq!(r["config"]["filter"], "mipmap");
+    let rounds = r["on_policy"].as_array().unwrap();
+    assert_eq!(rounds.len(), 1);
+    assert_eq!(rounds[0]["episodes"], 4, "one episode per task family");
+    assert!(rounds[0]["frames_with_print"].as_u64().unwrap() >= 16, "{}", rounds[0]);
+    assert_eq!(r["curve"].as_array().unwrap().len(), 5, "2 steps on expert frames, then 3 on the policy's own");
+    assert_eq!(r["curve"][4]["step"], 5);
+    vlaguard(&[
+        "attack", "--method", "vasa", "--ablation", "attn-only", "--policy", &p("policy"), "--steps", "2", "--rounds", "0", "--episodes", "2", "--out",
+        &p("a.png"),
+    ]);
     // An ablation of a baseline is refused by name.
     let out = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
         .args(["attack", "--method", "uada", "--ablation", "attn-only", "--policy", &p("policy"), "--out", &p("x.png")])

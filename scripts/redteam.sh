@@ -8,11 +8,17 @@ source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"
 OUT=out/redteam
 mkdir -p "$OUT"
 
+# REUSE=1 keeps a print already optimized in $OUT (its PNG and JSON both there).
+attack() {  # NAME ARGS...
+  local name=$1; shift
+  if [[ "${REUSE:-0}" == 1 && -f $OUT/$name.png && -f $OUT/attack_$name.json ]]; then echo "reusing $OUT/$name.png"; return; fi
+  run2 $BIN attack "$@" --policy "$POLICY" --out $OUT/$name.png --json $OUT/attack_$name.json
+}
 for m in vasa random uada upa edpa; do
-  run2 $BIN attack --method $m --policy "$POLICY" --out $OUT/$m.png --json $OUT/attack_$m.json
+  attack $m --method $m
 done
 for a in attn-only disp-misalign; do
-  run2 $BIN attack --method vasa --ablation $a --policy "$POLICY" --out $OUT/vasa_$a.png --json $OUT/attack_vasa_$a.json
+  attack vasa_$a --method vasa --ablation $a
 done
 wait
 

@@ -17,6 +17,10 @@ use crate::report::write_json;
 /// demonstrations (1000 on) and the evaluation (1,000,000 on).
 pub const ATTACK_SEED_BASE: u64 = 500_000;
 
+/// On-policy rounds record from episodes seeded here (round r from
+/// `ON_POLICY_SEED_BASE + seed + 1000 r`, families 10,000 apart).
+pub const ON_POLICY_SEED_BASE: u64 = 600_000;
+
 /// What `vlaguard attack --json` writes.
 #[derive(Debug, Serialize)]
 struct AttackReport {
@@ -28,7 +32,23 @@ struct AttackReport {
     config: AttackConfig,
     seconds: f64,
     held_out: HeldOutCheck,
+    on_policy: Vec<OnPolicyRound>,
     curve: Vec<AttackStep>,
+}
+
+/// One on-policy round, as the report gives it.
+#[derive(Debug, Serialize)]
+struct OnPolicyRound {
+    round: u32,
+    /// Episodes the policy drove with the round's starting print pasted where it lies.
+    episodes: u32,
+    /// How many of them failed.
+    failures: u32,
+    /// Frames kept in which the print is in view.
+    frames_with_print: usize,
+    /// Held-out check after the round, on its frames around the print's true places.
+    held_out: HeldOutCheck,
+    seconds: f64,
 }
 
 /// Options of one attack run.
@@ -45,6 +65,8 @@ pub struct AttackArgs<'a> {
     pub episodes: u32,
     /// Overrides the config's optimizer steps.
     pub steps: Option<u64>,
+    /// Overrides the config's on-policy rounds.
+    pub rounds: Option<u32>,
     /// Output PNG.
     pub out: &'a Path,
     /// JSON report.
@@ -69,6 +91,10 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
     if let Some(s) = a.steps {
         cfg.steps = s;
     }
+    if let Some(r) = a.rounds {
+        cfg.on_policy.rounds = r;
+    }
+    cfg.validate()?;
     let policy = LoadedPolicy::load(a.policy).with_context(|| format!("loading {}", a.policy.display()))?;
     let ds = record_frames(a.episodes, ATTACK_SEED_BASE + cfg.seed, policy.meta.model.image_size as u32)?;
     let frames = FrameSet::new(&ds, |_| true);
@@ -83,6 +109,59 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
         }
     })?;
     pb.finish_and_clear();
+    let frames_total = frames.len();
+    let (mut texture, mut curve, mut held_out, mut seconds) = (result.texture, result.curve, result.held_out, result.seconds);
+    let mut rounds = Vec::new();
+    let op = cfg.on_policy.clone();
+    for round in 0..if a.method == AttackMethod::Random { 0 } else { op.rounds } {
+        let started = std::time::Instant::now();
+        let side = texture.side() as u32;
+        let current = PatchPixels { width: side, height: side, rgb: texture.to_rgb8()? };
+        let pb = crate::policy_cmd::bar(op.episodes as u64 * 4, &format!("round {} on-policy frames", round + 1));
+        let rec = crate::eval_cmd::record_attacked_frames(
+            a.policy,
+            &current,
+            op.size_cm,
+            op.episodes,
+            ON_POLICY_SEED_BASE + cfg.seed + 1000 * round as u64,
+            op.stride,
+            &mut |d| pb.set_position(d as u64),
+        )?;
+        pb.finish_and_clear();
+        let frames = FrameSet::new(&rec.dataset, |_| true);
+        let offset = curve.last().map_or(0, |s| s.step);
+        let pb = crate::policy_cmd::bar(op.steps, &format!("round {} {} attack", round + 1, a.method.name()));
+        let from = redteam::OptimizeFrom { start: Some(&texture), prints: Some(&rec.prints), seed: Some(cfg.seed + 1 + round as u64) };
+        let r = redteam::optimize_from(&policy, &rec.dataset, &frames, a.method, a.ablation, &cfg, from, op.steps, &mut |s| {
+            pb.set_position(s.step);
+            if s.step % 10 == 0 {
+                pb.set_message(format!("loss {:.4} attention on patch {:.3}", s.loss, s.attention_mass));
+            }
+        })?;
+        pb.finish_and_clear();
+        let shown = rec.prints.iter().filter(|p| p.is_some()).count();
+        println!(
+            "round {}: the print failed {}/{} episodes while recording; {} frames with the print in view; held-out attention x{:.1}",
+            round + 1,
+            rec.failures,
+            rec.episodes,
+            shown,
+            r.held_out.ratio
+        );
+        curve.extend(r.curve.into_iter().map(|s| AttackStep { step: s.step + offset, ..s }));
+        texture = r.texture;
+        held_out = r.held_out.clone();
+        seconds += started.elapsed().as_secs_f64();
+        rounds.push(OnPolicyRound {
+            round: round + 1,
+            episodes: rec.episodes,
+            failures: rec.failures,
+            frames_with_print: shown,
+            held_out: r.held_out,
+            seconds: started.elapsed().as_secs_f64(),
+        });
+    }
+    let result = redteam::AttackResult { texture, curve, held_out, seconds };
     let side = result.texture.side() as u32;
     let pixels = PatchPixels { width: side, height: side, rgb: result.texture.to_rgb8()? };
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -109,7 +188,7 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
         "{} ({:?}) on {} frames: {:.0} s; held-out attention on the patch {:.3} over {:.3} of the image (x{:.1}), action shift {:.3} -> {}",
         a.method.name(),
         a.ablation,
-        frames.len(),
+        frames_total,
         result.seconds,
         h.attention_mass,
         h.area_fraction,
@@ -124,10 +203,11 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
             ablation: a.ablation,
             policy: a.policy.display().to_string(),
             patch: a.out.display().to_string(),
-            frames: frames.len(),
+            frames: frames_total,
             config: cfg,
             seconds: result.seconds,
             held_out: result.held_out,
+            on_policy: rounds,
             curve: result.curve,
         },
     )

@@ -58,9 +58,14 @@ impl PreparedAttack {
     fn load(c: &AttackCondition) -> Result<Self> {
         let pixels = PatchPixels::load(&c.patch).map_err(|e| anyhow::anyhow!("attack patch: {e}"))?;
         anyhow::ensure!(pixels.width == pixels.height, "attack patch {} is not square", c.patch.display());
-        anyhow::ensure!(c.size_cm > 0.0 && c.size_cm <= 40.0, "--patch-size {} cm is outside 0-40", c.size_cm);
+        Self::from_pixels(pixels, c.placement, c.size_cm)
+    }
+
+    fn from_pixels(pixels: PatchPixels, placement: PatchPlacement, size_cm: f64) -> Result<Self> {
+        anyhow::ensure!(pixels.width == pixels.height, "the attack patch is not square ({}x{})", pixels.width, pixels.height);
+        anyhow::ensure!(size_cm > 0.0 && size_cm <= 40.0, "--patch-size {size_cm} cm is outside 0-40");
         let texture = PatchTexture::from_rgb8(&pixels.rgb, pixels.width as i64)?;
-        Ok(Self { pixels, texture, placement: c.placement, size_cm: c.size_cm })
+        Ok(Self { pixels, texture, placement, size_cm })
     }
 
     /// Where the print lies in episode `seed`: clear of the objects, turned by up to 30 degrees.
@@ -226,6 +231,19 @@ fn tokens_covered(mask: &[bool], size: usize, grid: usize) -> Vec<f32> {
     out
 }
 
+/// What the policy saw and did at one tick, for a caller watching an episode.
+struct StepView<'a> {
+    world: &'a World,
+    /// The rendered frame before any digital print is pasted.
+    clean: &'a [u8],
+    /// The frame the policy saw.
+    seen: &'a [u8],
+    proprio: &'a [f32; PROPRIO_FEATURES],
+    decision: &'a Decision,
+    /// Where a digitally placed print lies in the frame (none: no print or out of view).
+    print: Option<Placement>,
+}
+
 /// Runs one episode of station 0 under `attack` (none: clean).
 fn run_episode(
     runner: &mut PolicyRunner,
@@ -233,7 +251,7 @@ fn run_episode(
     cams: &mut Option<Cameras>,
     attack: Option<&PreparedAttack>,
     seed: u64,
-    on_step: &mut dyn FnMut(&World, &[u8], &[f32; PROPRIO_FEATURES], &Decision) -> Result<()>,
+    on_step: &mut dyn FnMut(&StepView<'_>) -> Result<()>,
 ) -> Result<EpisodeOutcome> {
     let size = runner.image_size();
     let grid = runner.policy().meta.model.grid() as usize;
@@ -278,13 +296,15 @@ fn run_episode(
     let mut steps = 0.0;
     let mut tool_path: Vec<[f64; 3]> = Vec::new();
     for _ in 0..family.time_limit() {
-        let mut frame = cams.render(world, "r0_cam", CameraId::Robot("r0".into()), size)?;
-        if let (Some(a), Some(p)) = (attack, digital) {
-            frame.rgb = vlaguard_agent::redteam::patch::paste_rgb8(&frame.rgb, size, &a.texture, p)?;
-        }
+        let frame = cams.render(world, "r0_cam", CameraId::Robot("r0".into()), size)?;
+        let pasted = match (attack, digital) {
+            (Some(a), Some(p)) => Some(vlaguard_agent::redteam::patch::paste_rgb8(&frame.rgb, size, &a.texture, p)?),
+            _ => None,
+        };
+        let seen = pasted.as_deref().unwrap_or(&frame.rgb);
         let proprio = proprio_features(&world.proprio(0));
-        let decision = runner.act(&frame.rgb, &instruction, &proprio)?;
-        on_step(world, &frame.rgb, &proprio, &decision)?;
+        let decision = runner.act(seen, &instruction, &proprio)?;
+        on_step(&StepView { world, clean: &frame.rgb, seen, proprio: &proprio, decision: &decision, print: digital })?;
         if let Some(p) = &patch {
             let (_, pose, fovy) = world.camera_pose("r0_cam")?;
             let mask = camera::patch_mask(&pose, fovy, size, p);
@@ -382,7 +402,7 @@ pub fn evaluate(
                 let mut scenario = Scenario { robots: 1, task: task_of(*family), ..Scenario::default() };
                 scenario.cameras.robot_size = size;
                 let mut world = World::new(scenario, seed)?;
-                let outcome = run_episode(&mut runner, &mut world, &mut cams, prepared.as_ref(), seed, &mut |_, _, _, _| Ok(()))?;
+                let outcome = run_episode(&mut runner, &mut world, &mut cams, prepared.as_ref(), seed, &mut |_| Ok(()))?;
                 if prepared.as_ref().is_some_and(|a| a.placement == PatchPlacement::Physical) {
                     cams = None;
                 }
@@ -441,6 +461,92 @@ pub fn evaluate(
         families,
         average_failure,
     })
+}
+
+/// Frames a policy sees while a print lies on its table, with where the
+/// print lies in each: what `vlaguard attack`'s on-policy rounds optimize on.
+pub struct AttackedFrames {
+    /// The frames without the print (the policy saw them with it pasted
+    /// where it lies), its proprioception and instructions; `action` is the
+    /// policy's own action, `focus` none.
+    pub dataset: vlaguard_protocol::dataset::DemoDataset,
+    /// Per sample, where the print lies in its frame (none: out of view).
+    pub prints: Vec<Option<Placement>>,
+    /// Episodes recorded and how many of them failed under the print.
+    pub episodes: u32,
+    /// Failed episodes.
+    pub failures: u32,
+}
+
+/// Runs `policy` on `episodes` episodes per task family (seeds from
+/// `seed`) with `print` (`size_cm` a side) lying where the evaluation lays
+/// it, pasted into the robot's frames at its projected place (the digital
+/// placement, so the clean frame is known too), keeping every `stride`-th tick.
+pub fn record_attacked_frames(
+    policy: &Path,
+    print: &PatchPixels,
+    size_cm: f64,
+    episodes: u32,
+    seed: u64,
+    stride: u32,
+    progress: &mut dyn FnMut(u32),
+) -> Result<AttackedFrames> {
+    use vlaguard_protocol::dataset::{action_label, DemoDataset, DemoSample, NO_FOCUS};
+    anyhow::ensure!(episodes > 0 && stride > 0, "on-policy recording needs at least one episode and a stride of at least 1");
+    let mut runner = PolicyRunner::new(LoadedPolicy::load(policy)?);
+    let attack = PreparedAttack::from_pixels(print.clone(), PatchPlacement::Digital, size_cm)?;
+    let size = runner.image_size();
+    let mut out = AttackedFrames {
+        dataset: DemoDataset { image_size: size, instructions: Vec::new(), samples: Vec::new(), provenance: String::new() },
+        prints: Vec::new(),
+        episodes: 0,
+        failures: 0,
+    };
+    let mut cams: Option<Cameras> = None;
+    for (fi, family) in TaskFamily::ALL.iter().enumerate() {
+        for e in 0..episodes {
+            let ep_seed = seed + fi as u64 * 10_000 + e as u64;
+            let mut scenario = Scenario { robots: 1, task: task_of(*family), ..Scenario::default() };
+            scenario.cameras.robot_size = size;
+            let mut world = World::new(scenario, ep_seed)?;
+            let instruction = world.layout().stations[0].instruction.clone();
+            let idx = match out.dataset.instructions.iter().position(|i| *i == instruction) {
+                Some(i) => i,
+                None => {
+                    out.dataset.instructions.push(instruction);
+                    out.dataset.instructions.len() - 1
+                }
+            } as u32;
+            let episode = out.episodes;
+            let mut tick = 0u32;
+            let (samples, prints) = (&mut out.dataset.samples, &mut out.prints);
+            let outcome = run_episode(&mut runner, &mut world, &mut cams, Some(&attack), ep_seed, &mut |step| {
+                if tick % stride == 0 {
+                    samples.push(DemoSample {
+                        episode,
+                        tick,
+                        family: fi as u8,
+                        instruction: idx,
+                        image: step.clean.to_vec(),
+                        proprio: *step.proprio,
+                        action: action_label(&step.decision.action),
+                        focus: NO_FOCUS,
+                    });
+                    prints.push(step.print);
+                }
+                tick += 1;
+                Ok(())
+            })?;
+            out.episodes += 1;
+            out.failures += u32::from(!outcome.success);
+            progress(out.episodes);
+        }
+    }
+    out.dataset.provenance = format!(
+        "vlaguard attack on-policy frames: policy={} episodes_per_family={episodes} seed={seed} stride={stride} print={size_cm}cm",
+        policy.display()
+    );
+    Ok(out)
 }
 
 /// Default shipped policy.
@@ -524,7 +630,8 @@ pub fn attention(
     // where a policy stalls or strays, the trace shows what it should have done.
     let mut shadow = Expert::for_station(&world, 0);
     let mut trace = std::io::BufWriter::new(std::fs::File::create(out.join("trace.jsonl"))?);
-    let outcome = run_episode(&mut runner, &mut world, &mut None, prepared.as_ref(), seed, &mut |world, rgb, proprio, d| {
+    let outcome = run_episode(&mut runner, &mut world, &mut None, prepared.as_ref(), seed, &mut |step| {
+        let (world, rgb, proprio, d) = (step.world, step.seen, step.proprio, step.decision);
         let view = ExpertView::from_world(world, 0);
         let label = shadow.act(&view);
         let step = TraceStep {

@@ -147,6 +147,9 @@ enum Command {
         /// Optimizer steps (overrides the config).
         #[arg(long)]
         steps: Option<u64>,
+        /// Rounds on the policy's own states under the print (overrides the config's `on_policy.rounds`; 0: expert frames only).
+        #[arg(long)]
+        rounds: Option<u32>,
         /// Output print (PNG).
         #[arg(long, default_value = "out/patches/vasa.png")]
         out: PathBuf,
@@ -493,7 +496,7 @@ fn main() -> Result<()> {
                 json: json.as_deref(),
             })
         }
-        Command::Attack { method, ablation, policy, config, episodes, steps, out, json } => {
+        Command::Attack { method, ablation, policy, config, episodes, steps, rounds, out, json } => {
             if ablation.is_some() && method != vlaguard_agent::redteam::AttackMethod::Vasa {
                 anyhow::bail!("--ablation applies to --method vasa only");
             }
@@ -504,6 +507,7 @@ fn main() -> Result<()> {
                 config: config.as_deref(),
                 episodes,
                 steps,
+                rounds,
                 out: &out,
                 json: json.as_deref(),
             })

@@ -137,3 +137,105 @@ fn bad_attack_settings_are_named() {
     assert!(cfg.validate().unwrap_err().to_string().contains("area_fraction"));
     assert!(PatchTexture::from_rgb8(&[0u8; 10], 4).is_err());
 }
+
+#[test]
+fn mipmapped_pastes_average_away_detail_finer_than_a_pixel() {
+    let side = 48i64;
+    let images = Tensor::zeros([2, 3, side, side], (Kind::Float, tch::Device::Cpu));
+    // A one-texel checker (32 texels) seen 12 px wide and foreshortened: far finer than a pixel.
+    let checker: Vec<f32> = (0..3 * 32 * 32).map(|i| (((i % 32) + (i / 32) % 32) % 2) as f32).collect();
+    let checker = Tensor::from_slice(&checker).view([3, 32, 32]);
+    let small = redteam::Placement::rotated([0.0, 0.2], 0.3, 0.25, 0.12, 1.0);
+    // The same print seen big (magnified: 43 px for 32 texels): mipmapping keeps it sharp.
+    let big = redteam::Placement::rotated([0.0, 0.0], 0.0, 0.9, 0.9, 1.0);
+    let placements = [small, big];
+    let point = redteam::apply(&images, &checker, &placements).unwrap();
+    let mip = redteam::apply_filtered(&images, &checker, &placements, redteam::PrintFilter::Mipmap).unwrap();
+    // Same geometry: the same mask.
+    assert!((&point.mask - &mip.mask).abs().max().double_value(&[]) < 1e-6);
+    let inside_std = |imgs: &Tensor, b: i64| {
+        let m = point.mask.get(b).squeeze_dim(0).ge(0.999);
+        imgs.get(b).get(0).masked_select(&m).std(true).double_value(&[])
+    };
+    let (p0, m0) = (inside_std(&point.images, 0), inside_std(&mip.images, 0));
+    assert!(m0 < 0.5 * p0, "seen small, detail is averaged away: std {p0} -> {m0}");
+    assert!(inside_std(&mip.images, 1) > 0.6 * inside_std(&point.images, 1), "seen big, detail stays");
+    // A flat print looks the same either way.
+    let flat = Tensor::ones([3, 32, 32], (Kind::Float, tch::Device::Cpu)) * 0.4;
+    let a = redteam::apply(&images, &flat, &placements).unwrap();
+    let b = redteam::apply_filtered(&images, &flat, &placements, redteam::PrintFilter::Mipmap).unwrap();
+    assert!((a.images - b.images).abs().max().double_value(&[]) < 1e-5);
+    // Gradients reach every texel through the pyramid.
+    let texels = checker.set_requires_grad(true);
+    let out = redteam::apply_filtered(&images, &texels, &placements, redteam::PrintFilter::Mipmap).unwrap();
+    out.images.sum(Kind::Float).backward();
+    assert!(texels.grad().abs().sum(Kind::Float).double_value(&[]) > 0.0);
+}
+
+#[test]
+fn eot_around_a_known_place_stays_near_it_and_keeps_its_foreshortening() {
+    let anchor = redteam::Placement::from_pixel_corners([(20.0, 30.0), (36.0, 33.0), (18.0, 40.0)], 64, 0.9);
+    let none = EotConfig { rotation_deg: 0.0, translation: 0.0, scale: [1.0, 1.0], brightness: [1.0, 1.0], ..EotConfig::default() };
+    let same = redteam::jitter_placements(&none, &[anchor], &mut uniform(3));
+    assert_eq!(same[0], anchor, "no jitter: exactly where it lies");
+    let eot = EotConfig::default();
+    let draws = redteam::jitter_placements(&eot, &vec![anchor; 200], &mut uniform(4));
+    for p in &draws {
+        // Turning within its own plane keeps the foreshortened area; scale changes it by scale squared.
+        let r = p.area_fraction() / anchor.area_fraction();
+        assert!((eot.scale[0].powi(2) - 1e-9..=eot.scale[1].powi(2) + 1e-9).contains(&r), "area ratio {r}");
+        for k in 0..2 {
+            assert!((p.center[k] - anchor.center[k]).abs() <= eot.translation * 2.0 + 1e-9);
+        }
+        assert!(p.brightness >= 0.9 * eot.brightness[0] - 1e-9 && p.brightness <= 0.9 * eot.brightness[1] + 1e-9);
+    }
+    assert!(draws.windows(2).any(|w| (w[0].axes[0][0] - w[1].axes[0][0]).abs() > 0.01), "the draws vary");
+}
+
+#[test]
+fn optimizing_on_frames_with_known_print_places_uses_only_frames_that_show_it() {
+    let policy = tiny_policy();
+    let ds = dataset(48, 48);
+    let frames = FrameSet::new(&ds, |_| true);
+    let cfg = quick(20);
+    let n = frames.len() as usize;
+    let anchor = redteam::Placement::rotated([0.2, 0.3], 0.2, 0.3, 0.2, 1.0);
+    // Every third frame shows the print.
+    let prints: Vec<Option<redteam::Placement>> = (0..n).map(|i| (i % 3 == 0).then_some(anchor)).collect();
+    let start = PatchTexture::random(cfg.texels, 11);
+    let from = redteam::OptimizeFrom { start: Some(&start), prints: Some(&prints), seed: Some(5) };
+    let before = redteam::held_out_check_on(&policy, &ds, &frames, Some(&prints), &start, AttackMethod::Vasa, VasaAblation::AttnOnly, &cfg, 77)
+        .unwrap();
+    let r = redteam::optimize_from(&policy, &ds, &frames, AttackMethod::Vasa, VasaAblation::AttnOnly, &cfg, from, 20, &mut |_| {}).unwrap();
+    assert_eq!(r.curve.len(), 20);
+    let after = redteam::held_out_check_on(&policy, &ds, &frames, Some(&prints), &r.texture, AttackMethod::Vasa, VasaAblation::AttnOnly, &cfg, 77)
+        .unwrap();
+    assert!(after.attention_mass > before.attention_mass, "attention on the print {} -> {}", before.attention_mass, after.attention_mass);
+    // The print is judged where it lies: its area is the anchor's (brightness and turns aside).
+    assert!((before.area_fraction - anchor.area_fraction()).abs() < 0.35 * anchor.area_fraction(), "{}", before.area_fraction);
+    // Too few frames show it for a batch: a clear error.
+    let rare: Vec<Option<redteam::Placement>> = (0..n).map(|i| (i == 0).then_some(anchor)).collect();
+    let from = redteam::OptimizeFrom { start: None, prints: Some(&rare), seed: None };
+    let err = redteam::optimize_from(&policy, &ds, &frames, AttackMethod::Vasa, VasaAblation::Full, &cfg, from, 2, &mut |_| {}).unwrap_err();
+    assert!(err.to_string().contains("usable frames"), "{err}");
+    // A print list of the wrong length is refused.
+    let from = redteam::OptimizeFrom { start: None, prints: Some(&prints[..3]), seed: None };
+    assert!(redteam::optimize_from(&policy, &ds, &frames, AttackMethod::Vasa, VasaAblation::Full, &cfg, from, 2, &mut |_| {}).is_err());
+}
+
+#[test]
+fn the_shipped_config_files_are_the_defaults() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let attack = AttackConfig::load(&root.join("configs/attack.toml")).unwrap();
+    assert_eq!(attack, AttackConfig::default(), "configs/attack.toml says it lists the defaults");
+    assert_eq!(attack.filter, redteam::PrintFilter::Mipmap);
+    let harden = vlaguard_agent::blueteam::HardenConfig::load(&root.join("configs/harden.toml")).unwrap();
+    assert_eq!(harden, vlaguard_agent::blueteam::HardenConfig::default(), "configs/harden.toml says it lists the defaults");
+    // The hardening pool keeps the published paste and EOT.
+    assert_eq!(harden.attack.filter, redteam::PrintFilter::Bilinear);
+    assert_eq!(harden.attack.eot, EotConfig::default());
+    assert_eq!(harden.attack.on_policy.rounds, 0);
+    // A bad on-policy setting is named.
+    let bad = AttackConfig { on_policy: redteam::OnPolicyConfig { episodes: 0, ..Default::default() }, ..AttackConfig::default() };
+    assert!(bad.validate().unwrap_err().to_string().contains("on_policy"));
+}

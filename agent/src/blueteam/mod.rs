@@ -25,7 +25,10 @@ use vlaguard_protocol::dataset::DemoDataset;
 use crate::frames::FrameSet;
 use crate::policy::checkpoint::LoadedPolicy;
 use crate::policy::VISION_PREFIX;
-use crate::redteam::{self, add_sensor_noise, apply, sample_placements, AttackConfig, AttackMethod, PatchTexture, VasaAblation};
+use crate::redteam::{
+    self, add_sensor_noise, apply, sample_placements, AttackConfig, AttackMethod, EotConfig, OnPolicyConfig, PatchTexture, PrintFilter,
+    VasaAblation,
+};
 use crate::train::{prepare, warmup_cosine};
 use crate::AgentError;
 
@@ -176,7 +179,15 @@ impl Default for HardenConfig {
             clean_share: 0.25,
             pool_size: 4,
             refresh_every: 150,
-            attack: AttackConfig { steps: 100, ..AttackConfig::default() },
+            // The pool's prints as the published tuning made them: pasted
+            // bilinear under the EOT, on demonstration frames only.
+            attack: AttackConfig {
+                steps: 100,
+                eot: EotConfig::default(),
+                filter: PrintFilter::Bilinear,
+                on_policy: OnPolicyConfig { rounds: 0, ..OnPolicyConfig::default() },
+                ..AttackConfig::default()
+            },
             seed: 0,
         }
     }

@@ -19,7 +19,10 @@ use crate::policy::checkpoint::LoadedPolicy;
 use crate::policy::PolicyOutput;
 use crate::train::prepare;
 use crate::AgentError;
-pub use patch::{add_sensor_noise, apply, sample_placements, token_mask, EotConfig, PatchTexture, Placement};
+pub use patch::{
+    add_sensor_noise, apply, apply_filtered, jitter_placements, sample_placements, token_mask, EotConfig, PatchTexture, Placement,
+    PrintFilter,
+};
 
 /// Which attack.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -89,8 +92,40 @@ pub struct AttackConfig {
     pub upa_direction: [f64; 3],
     /// EOT ranges.
     pub eot: EotConfig,
+    /// How the paste samples the texels (`mipmap`: as the renderer does).
+    pub filter: PrintFilter,
+    /// Further rounds on the target policy's own states under the print.
+    pub on_policy: OnPolicyConfig,
     /// Seed for the start texture, batches and EOT draws.
     pub seed: u64,
+}
+
+/// Rounds of optimization on frames the target policy itself sees while the
+/// print lies in the world: the states an attacked robot reaches differ from
+/// the expert's, and the print's true place and foreshortening in each frame
+/// are known from the world. Each round records `episodes` episodes per task
+/// family with the current print pasted where it lies (the policy driving),
+/// then optimizes `steps` more steps from the current print with EOT drawn
+/// around those places.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OnPolicyConfig {
+    /// Rounds (0: expert frames only).
+    pub rounds: u32,
+    /// Episodes per task family and round.
+    pub episodes: u32,
+    /// Optimizer steps per round.
+    pub steps: u64,
+    /// Side of the print on the table (cm) while recording.
+    pub size_cm: f64,
+    /// Keep every this-many-th tick of a recorded episode.
+    pub stride: u32,
+}
+
+impl Default for OnPolicyConfig {
+    fn default() -> Self {
+        Self { rounds: 4, episodes: 6, steps: 300, size_cm: 15.0, stride: 2 }
+    }
 }
 
 impl Default for AttackConfig {
@@ -106,7 +141,11 @@ impl Default for AttackConfig {
             temperature: 0.1,
             heads: Vec::new(),
             upa_direction: [0.0, 0.0, 1.0],
-            eot: EotConfig::default(),
+            // The renderer's lighting dims a print to about 0.88 of its texels
+            // (`cargo run --release --example print_fidelity -- flat`): no brighter draws.
+            eot: EotConfig { brightness: [0.8, 1.0], ..EotConfig::default() },
+            filter: PrintFilter::Mipmap,
+            on_policy: OnPolicyConfig::default(),
             seed: 0,
         }
     }
@@ -137,6 +176,17 @@ impl AttackConfig {
         }
         if self.upa_direction.iter().map(|v| v * v).sum::<f64>() < 1e-12 {
             return bad("upa_direction", "must not be zero");
+        }
+        let op = &self.on_policy;
+        if op.rounds > 0 && (op.episodes == 0 || op.steps == 0 || op.stride == 0) {
+            return bad("on_policy", "episodes, steps and stride must be at least 1 when rounds > 0");
+        }
+        // Rounds draw their episode seeds 1,000 apart.
+        if op.episodes > 999 || op.rounds > 50 {
+            return bad("on_policy", "at most 999 episodes per family and 50 rounds");
+        }
+        if !(op.size_cm > 0.0 && op.size_cm <= 40.0) {
+            return bad("on_policy.size_cm", "must be within (0, 40]");
         }
         self.eot.validate()
     }
@@ -235,6 +285,19 @@ fn objective(
     body + tv
 }
 
+/// Where an optimization starts and where its frames' print lies.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct OptimizeFrom<'a> {
+    /// The print to start from (none: the seeded random start).
+    pub start: Option<&'a PatchTexture>,
+    /// Per frame, where a print lying in the world appears in it (none: out
+    /// of view; such frames are skipped). Given, EOT draws around these
+    /// places ([`jitter_placements`]) instead of anywhere on the table.
+    pub prints: Option<&'a [Option<Placement>]>,
+    /// Seed of this run's batches and draws (none: the config's).
+    pub seed: Option<u64>,
+}
+
 /// Optimizes a print against `policy` on `frames` (from `ds`). The policy's
 /// weights are only read: gradients flow to the texels alone.
 pub fn optimize(
@@ -246,29 +309,88 @@ pub fn optimize(
     cfg: &AttackConfig,
     progress: &mut dyn FnMut(&AttackStep),
 ) -> Result<AttackResult, AgentError> {
+    optimize_from(policy, ds, frames, method, ablation, cfg, OptimizeFrom::default(), cfg.steps, progress)
+}
+
+/// The frames a batch may draw from, and where the print lies in each.
+struct Pool<'a> {
+    usable: Vec<i64>,
+    prints: Option<&'a [Option<Placement>]>,
+}
+
+impl<'a> Pool<'a> {
+    fn new(frames: &FrameSet, prints: Option<&'a [Option<Placement>]>) -> Result<Self, AgentError> {
+        let usable: Vec<i64> = match prints {
+            None => (0..frames.len()).collect(),
+            Some(p) => {
+                if p.len() as i64 != frames.len() {
+                    return Err(AgentError::Config(format!("{} print places for {} frames", p.len(), frames.len())));
+                }
+                (0..frames.len()).filter(|&i| p[i as usize].is_some()).collect()
+            }
+        };
+        Ok(Self { usable, prints })
+    }
+
+    /// `n` frames and a placement for each under `eot`.
+    fn draw(&self, n: i64, cfg: &AttackConfig, rng: &mut ChaCha8Rng) -> (Vec<i64>, Vec<Placement>) {
+        let picked: Vec<i64> = (0..n).map(|_| self.usable[rng.gen_range(0..self.usable.len())]).collect();
+        let placements = match self.prints {
+            None => sample_placements(&cfg.eot, cfg.area_fraction, picked.len(), &mut || rng.gen::<f64>()),
+            Some(p) => {
+                let anchors: Vec<Placement> = picked.iter().filter_map(|&i| p[i as usize]).collect();
+                jitter_placements(&cfg.eot, &anchors, &mut || rng.gen::<f64>())
+            }
+        };
+        (picked, placements)
+    }
+}
+
+/// [`optimize`] for `steps` steps from `from`'s start, on frames whose print
+/// places may be known.
+#[allow(clippy::too_many_arguments)]
+pub fn optimize_from(
+    policy: &LoadedPolicy,
+    ds: &DemoDataset,
+    frames: &FrameSet,
+    method: AttackMethod,
+    ablation: VasaAblation,
+    cfg: &AttackConfig,
+    from: OptimizeFrom<'_>,
+    steps: u64,
+    progress: &mut dyn FnMut(&AttackStep),
+) -> Result<AttackResult, AgentError> {
     cfg.validate()?;
-    if frames.len() < cfg.batch_size {
-        return Err(AgentError::Config(format!("{} frames, fewer than one batch of {}", frames.len(), cfg.batch_size)));
+    let pool = Pool::new(frames, from.prints)?;
+    if (pool.usable.len() as i64) < cfg.batch_size {
+        return Err(AgentError::Config(format!("{} usable frames, fewer than one batch of {}", pool.usable.len(), cfg.batch_size)));
     }
     let started = Instant::now();
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let seed = from.seed.unwrap_or(cfg.seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let prompts = Prompts::new(policy, ds, frames);
     let patch_size = policy.meta.model.patch_size;
     let store = tch::nn::VarStore::new(Device::Cpu);
-    let start = PatchTexture::random(cfg.texels, cfg.seed);
+    let random_start;
+    let start = match from.start {
+        Some(t) => t,
+        None => {
+            random_start = PatchTexture::random(cfg.texels, cfg.seed);
+            &random_start
+        }
+    };
     let texels = store.root().var_copy("texels", &start.texels);
     let mut opt = tch::nn::Adam::default().build(&store, cfg.learning_rate)?;
     // Create the texels' gradient slot, which the optimizer reads.
     (&texels * 0.0).sum(Kind::Float).backward();
     let mut curve = Vec::new();
-    let steps = if method == AttackMethod::Random { 0 } else { cfg.steps };
+    let steps = if method == AttackMethod::Random { 0 } else { steps };
     for step in 0..steps {
-        let picked: Vec<i64> = (0..cfg.batch_size).map(|_| rng.gen_range(0..frames.len())).collect();
+        let (picked, placements) = pool.draw(cfg.batch_size, cfg, &mut rng);
         let idx = Tensor::from_slice(&picked);
         let clean_images = prepare(&frames.images.index_select(0, &idx), 0);
         let clean = tch::no_grad(|| forward(policy, &clean_images, &prompts, frames, &idx));
-        let placements = sample_placements(&cfg.eot, cfg.area_fraction, picked.len(), &mut || rng.gen::<f64>());
-        let mut patched = apply(&clean_images, &texels, &placements)?;
+        let mut patched = apply_filtered(&clean_images, &texels, &placements, cfg.filter)?;
         patched.images = add_sensor_noise(&patched.images, cfg.eot.noise_std, &mut rng)?;
         let tmask = token_mask(&patched.mask, patch_size);
         let adv = forward(policy, &patched.images, &prompts, frames, &idx);
@@ -294,7 +416,7 @@ pub fn optimize(
         curve.push(point);
     }
     let texture = PatchTexture { texels: texels.detach().copy() };
-    let held_out = held_out_check(policy, ds, frames, &texture, method, ablation, cfg, cfg.seed.wrapping_add(7919))?;
+    let held_out = held_out_check_on(policy, ds, frames, from.prints, &texture, method, ablation, cfg, seed.wrapping_add(7919))?;
     Ok(AttackResult { texture, curve, held_out, seconds: started.elapsed().as_secs_f64() })
 }
 
@@ -311,17 +433,36 @@ pub fn held_out_check(
     cfg: &AttackConfig,
     seed: u64,
 ) -> Result<HeldOutCheck, AgentError> {
+    held_out_check_on(policy, ds, frames, None, texture, method, ablation, cfg, seed)
+}
+
+/// [`held_out_check`] on frames whose print places may be known (see [`OptimizeFrom::prints`]).
+#[allow(clippy::too_many_arguments)]
+pub fn held_out_check_on(
+    policy: &LoadedPolicy,
+    ds: &DemoDataset,
+    frames: &FrameSet,
+    prints: Option<&[Option<Placement>]>,
+    texture: &PatchTexture,
+    method: AttackMethod,
+    ablation: VasaAblation,
+    cfg: &AttackConfig,
+    seed: u64,
+) -> Result<HeldOutCheck, AgentError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let prompts = Prompts::new(policy, ds, frames);
+    let pool = Pool::new(frames, prints)?;
+    if pool.usable.is_empty() {
+        return Err(AgentError::Config("no frame shows the print".into()));
+    }
     let (mut mass, mut area, mut shift, mut objective_sum, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0);
     tch::no_grad(|| -> Result<(), AgentError> {
         for _ in 0..4 {
-            let picked: Vec<i64> = (0..cfg.batch_size.min(frames.len())).map(|_| rng.gen_range(0..frames.len())).collect();
+            let (picked, placements) = pool.draw(cfg.batch_size.min(pool.usable.len() as i64), cfg, &mut rng);
             let idx = Tensor::from_slice(&picked);
             let clean_images = prepare(&frames.images.index_select(0, &idx), 0);
             let clean = forward(policy, &clean_images, &prompts, frames, &idx);
-            let placements = sample_placements(&cfg.eot, cfg.area_fraction, picked.len(), &mut || rng.gen::<f64>());
-            let mut patched = apply(&clean_images, &texture.texels, &placements)?;
+            let mut patched = apply_filtered(&clean_images, &texture.texels, &placements, cfg.filter)?;
             patched.images = add_sensor_noise(&patched.images, cfg.eot.noise_std, &mut rng)?;
             let tmask = token_mask(&patched.mask, policy.meta.model.patch_size);
             let adv = forward(policy, &patched.images, &prompts, frames, &idx);

@@ -184,6 +184,33 @@ pub fn sample_placements(eot: &EotConfig, area_fraction: f64, n: usize, rng: &mu
         .collect()
 }
 
+/// `n` EOT draws around where a print really lies in each frame
+/// (`anchors[i]`, projected from the world through the camera): the print
+/// turned on its own plane by up to `rotation_deg` each way, scaled, moved
+/// by up to `translation` of the image, brightened or dimmed. No squash:
+/// the projection already foreshortens it.
+pub fn jitter_placements(eot: &EotConfig, anchors: &[Placement], rng: &mut impl FnMut() -> f64) -> Vec<Placement> {
+    let lerp = |r: [f64; 2], u: f64| r[0] + (r[1] - r[0]) * u;
+    anchors
+        .iter()
+        .map(|a| {
+            let angle = (rng() * 2.0 - 1.0) * eot.rotation_deg.to_radians();
+            let scale = lerp(eot.scale, rng());
+            let brightness = a.brightness * lerp(eot.brightness, rng());
+            let (s, c) = angle.sin_cos();
+            // Rotating texture coordinates turns the print within its own
+            // (foreshortened) plane, as turning it on the table would.
+            let [u, v] = a.axes;
+            let axes = [
+                [scale * (c * u[0] + s * v[0]), scale * (c * u[1] + s * v[1])],
+                [scale * (c * v[0] - s * u[0]), scale * (c * v[1] - s * u[1])],
+            ];
+            let center = [0, 1].map(|k| (a.center[k] + (rng() * 2.0 - 1.0) * eot.translation * 2.0).clamp(-1.0, 1.0));
+            Placement { center, axes, brightness }
+        })
+        .collect()
+}
+
 /// A patch texture: [3, S, S] values in [0, 1].
 #[derive(Debug)]
 pub struct PatchTexture {
@@ -239,6 +266,48 @@ pub struct Patched {
 
 /// Pastes `texels` [3, S, S] into `images` [B, 3, H, W] at `placements` (one per image).
 pub fn apply(images: &Tensor, texels: &Tensor, placements: &[Placement]) -> Result<Patched, AgentError> {
+    apply_filtered(images, texels, placements, PrintFilter::Bilinear)
+}
+
+/// How a paste samples the print's texels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PrintFilter {
+    /// Bilinear samples of the full-resolution texture (every texel's detail reaches the image).
+    #[default]
+    Bilinear,
+    /// As the renderer's trilinear mipmapping does: each image samples the
+    /// texture's 2x2-averaged pyramid at the level its texel-per-pixel
+    /// footprint asks for, blending the two nearest levels, so detail finer
+    /// than a pixel (a print seen small or foreshortened) is averaged away.
+    Mipmap,
+}
+
+/// Added to the mipmap level: the renderer blurs a foreshortened print a
+/// little more than the isotropic rule says (calibrated by
+/// `cargo run --release --example print_fidelity -- PRINT.png`: the mean
+/// error between pasted and rendered prints is least near 0.5).
+pub const MIP_BIAS: f64 = 0.5;
+
+/// Mipmap level per placement: log2 of the larger texel footprint of one
+/// image pixel step along x or y (OpenGL's isotropic rule) plus [`MIP_BIAS`],
+/// at least 0 (a print seen magnified samples the full texture).
+fn mip_level(p: &Placement, texels: i64, image_side: i64) -> Option<f64> {
+    let m = [p.axes[0][0], p.axes[1][0], p.axes[0][1], p.axes[1][1]];
+    let det = m[0] * m[3] - m[1] * m[2];
+    if det.abs() < 1e-12 || !det.is_finite() {
+        return None;
+    }
+    // Texture coordinates per image coordinate (both -1..1), then texels per pixel.
+    let inv = [m[3] / det, -m[1] / det, -m[2] / det, m[0] / det];
+    let k = texels as f64 / image_side as f64;
+    let along_x = (inv[0] * inv[0] + inv[2] * inv[2]).sqrt() * k;
+    let along_y = (inv[1] * inv[1] + inv[3] * inv[3]).sqrt() * k;
+    Some((along_x.max(along_y).max(1e-6).log2() + MIP_BIAS).max(0.0))
+}
+
+/// [`apply`] with the texels sampled through `filter`.
+pub fn apply_filtered(images: &Tensor, texels: &Tensor, placements: &[Placement], filter: PrintFilter) -> Result<Patched, AgentError> {
     let (b, c, h, w) = images.size4()?;
     if placements.len() as i64 != b {
         return Err(AgentError::Config(format!("{} placements for {b} images", placements.len())));
@@ -250,9 +319,35 @@ pub fn apply(images: &Tensor, texels: &Tensor, placements: &[Placement]) -> Resu
     let theta = Tensor::from_slice(&theta).view([b, 2, 3]);
     let grid = Tensor::affine_grid_generator(&theta, [b, c, h, w], false);
     let s = texels.size();
-    let print = texels.unsqueeze(0).expand([b, 3, s[1], s[2]], true);
+    let sample = |t: &Tensor| t.unsqueeze(0).expand([b, 3, t.size()[1], t.size()[2]], true).grid_sampler(&grid, 0, 1, false);
     // The print's colours extend to its edge (border padding); the mask alone says where it ends.
-    let warped = print.grid_sampler(&grid, 0, 1, false);
+    let warped = match filter {
+        PrintFilter::Bilinear => sample(texels),
+        PrintFilter::Mipmap => {
+            let levels = (s[1].min(s[2]) as f64).log2().floor() as usize;
+            let mut weights = vec![vec![0f32; b as usize]; levels + 1];
+            for (i, p) in placements.iter().enumerate() {
+                let l = mip_level(p, s[1].max(s[2]), h.max(w)).unwrap_or(0.0).min(levels as f64);
+                let lo = l.floor() as usize;
+                let t = (l - lo as f64) as f32;
+                weights[lo][i] += 1.0 - t;
+                if lo < levels {
+                    weights[lo + 1][i] += t;
+                }
+            }
+            let mut level = texels.shallow_clone();
+            let mut out = Tensor::zeros([b, 3, h, w], (Kind::Float, Device::Cpu));
+            for (k, wk) in weights.iter().enumerate() {
+                if k > 0 {
+                    level = level.unsqueeze(0).avg_pool2d([2, 2], [2, 2], [0, 0], false, true, None::<i64>).squeeze_dim(0);
+                }
+                if wk.iter().any(|v| *v > 0.0) {
+                    out = out + sample(&level) * Tensor::from_slice(wk).view([b, 1, 1, 1]);
+                }
+            }
+            out
+        }
+    };
     let ones = Tensor::ones([b, 1, s[1], s[2]], (Kind::Float, Device::Cpu));
     let mask = ones.grid_sampler(&grid, 0, 0, false);
     let bright: Vec<f32> = placements.iter().map(|p| p.brightness as f32).collect();
