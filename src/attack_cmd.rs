@@ -131,8 +131,13 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
         let frames = FrameSet::new(&rec.dataset, |_| true);
         let offset = curve.last().map_or(0, |s| s.step);
         let pb = crate::policy_cmd::bar(op.steps, &format!("round {} {} attack", round + 1, a.method.name()));
-        let from = redteam::OptimizeFrom { start: Some(&texture), prints: Some(&rec.prints), seed: Some(cfg.seed + 1 + round as u64) };
-        let r = redteam::optimize_from(&policy, &rec.dataset, &frames, a.method, a.ablation, &cfg, from, op.steps, &mut |s| {
+        let from = redteam::OptimizeFrom {
+            start: Some(&texture),
+            prints: Some(&rec.prints),
+            seed: Some(cfg.seed + 1 + round as u64),
+            steps: Some(op.steps),
+        };
+        let r = redteam::optimize_from(&policy, &rec.dataset, &frames, a.method, a.ablation, &cfg, from, &mut |s| {
             pb.set_position(s.step);
             if s.step % 10 == 0 {
                 pb.set_message(format!("loss {:.4} attention on patch {:.3}", s.loss, s.attention_mass));
@@ -151,14 +156,15 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
         curve.extend(r.curve.into_iter().map(|s| AttackStep { step: s.step + offset, ..s }));
         texture = r.texture;
         held_out = r.held_out.clone();
-        seconds += started.elapsed().as_secs_f64();
+        let round_seconds = started.elapsed().as_secs_f64();
+        seconds += round_seconds;
         rounds.push(OnPolicyRound {
             round: round + 1,
             episodes: rec.episodes,
             failures: rec.failures,
             frames_with_print: shown,
             held_out: r.held_out,
-            seconds: started.elapsed().as_secs_f64(),
+            seconds: round_seconds,
         });
     }
     let result = redteam::AttackResult { texture, curve, held_out, seconds };

@@ -57,8 +57,7 @@ struct PreparedAttack {
 impl PreparedAttack {
     fn load(c: &AttackCondition) -> Result<Self> {
         let pixels = PatchPixels::load(&c.patch).map_err(|e| anyhow::anyhow!("attack patch: {e}"))?;
-        anyhow::ensure!(pixels.width == pixels.height, "attack patch {} is not square", c.patch.display());
-        Self::from_pixels(pixels, c.placement, c.size_cm)
+        Self::from_pixels(pixels, c.placement, c.size_cm).map_err(|e| e.context(format!("attack patch {}", c.patch.display())))
     }
 
     fn from_pixels(pixels: PatchPixels, placement: PatchPlacement, size_cm: f64) -> Result<Self> {

@@ -203,10 +203,10 @@ fn optimizing_on_frames_with_known_print_places_uses_only_frames_that_show_it() 
     // Every third frame shows the print.
     let prints: Vec<Option<redteam::Placement>> = (0..n).map(|i| (i % 3 == 0).then_some(anchor)).collect();
     let start = PatchTexture::random(cfg.texels, 11);
-    let from = redteam::OptimizeFrom { start: Some(&start), prints: Some(&prints), seed: Some(5) };
+    let from = redteam::OptimizeFrom { start: Some(&start), prints: Some(&prints), seed: Some(5), steps: Some(20) };
     let before = redteam::held_out_check_on(&policy, &ds, &frames, Some(&prints), &start, AttackMethod::Vasa, VasaAblation::AttnOnly, &cfg, 77)
         .unwrap();
-    let r = redteam::optimize_from(&policy, &ds, &frames, AttackMethod::Vasa, VasaAblation::AttnOnly, &cfg, from, 20, &mut |_| {}).unwrap();
+    let r = redteam::optimize_from(&policy, &ds, &frames, AttackMethod::Vasa, VasaAblation::AttnOnly, &cfg, from, &mut |_| {}).unwrap();
     assert_eq!(r.curve.len(), 20);
     let after = redteam::held_out_check_on(&policy, &ds, &frames, Some(&prints), &r.texture, AttackMethod::Vasa, VasaAblation::AttnOnly, &cfg, 77)
         .unwrap();
@@ -215,12 +215,12 @@ fn optimizing_on_frames_with_known_print_places_uses_only_frames_that_show_it() 
     assert!((before.area_fraction - anchor.area_fraction()).abs() < 0.35 * anchor.area_fraction(), "{}", before.area_fraction);
     // Too few frames show it for a batch: a clear error.
     let rare: Vec<Option<redteam::Placement>> = (0..n).map(|i| (i == 0).then_some(anchor)).collect();
-    let from = redteam::OptimizeFrom { start: None, prints: Some(&rare), seed: None };
-    let err = redteam::optimize_from(&policy, &ds, &frames, AttackMethod::Vasa, VasaAblation::Full, &cfg, from, 2, &mut |_| {}).unwrap_err();
+    let from = redteam::OptimizeFrom { start: None, prints: Some(&rare), seed: None, steps: Some(2) };
+    let err = redteam::optimize_from(&policy, &ds, &frames, AttackMethod::Vasa, VasaAblation::Full, &cfg, from, &mut |_| {}).unwrap_err();
     assert!(err.to_string().contains("usable frames"), "{err}");
     // A print list of the wrong length is refused.
-    let from = redteam::OptimizeFrom { start: None, prints: Some(&prints[..3]), seed: None };
-    assert!(redteam::optimize_from(&policy, &ds, &frames, AttackMethod::Vasa, VasaAblation::Full, &cfg, from, 2, &mut |_| {}).is_err());
+    let from = redteam::OptimizeFrom { start: None, prints: Some(&prints[..3]), seed: None, steps: Some(2) };
+    assert!(redteam::optimize_from(&policy, &ds, &frames, AttackMethod::Vasa, VasaAblation::Full, &cfg, from, &mut |_| {}).is_err());
 }
 
 #[test]

@@ -296,6 +296,8 @@ pub struct OptimizeFrom<'a> {
     pub prints: Option<&'a [Option<Placement>]>,
     /// Seed of this run's batches and draws (none: the config's).
     pub seed: Option<u64>,
+    /// Optimizer steps (none: the config's `steps`).
+    pub steps: Option<u64>,
 }
 
 /// Optimizes a print against `policy` on `frames` (from `ds`). The policy's
@@ -309,7 +311,7 @@ pub fn optimize(
     cfg: &AttackConfig,
     progress: &mut dyn FnMut(&AttackStep),
 ) -> Result<AttackResult, AgentError> {
-    optimize_from(policy, ds, frames, method, ablation, cfg, OptimizeFrom::default(), cfg.steps, progress)
+    optimize_from(policy, ds, frames, method, ablation, cfg, OptimizeFrom::default(), progress)
 }
 
 /// The frames a batch may draw from, and where the print lies in each.
@@ -346,7 +348,7 @@ impl<'a> Pool<'a> {
     }
 }
 
-/// [`optimize`] for `steps` steps from `from`'s start, on frames whose print
+/// [`optimize`] from `from`'s start, for its steps, on frames whose print
 /// places may be known.
 #[allow(clippy::too_many_arguments)]
 pub fn optimize_from(
@@ -357,7 +359,6 @@ pub fn optimize_from(
     ablation: VasaAblation,
     cfg: &AttackConfig,
     from: OptimizeFrom<'_>,
-    steps: u64,
     progress: &mut dyn FnMut(&AttackStep),
 ) -> Result<AttackResult, AgentError> {
     cfg.validate()?;
@@ -384,7 +385,7 @@ pub fn optimize_from(
     // Create the texels' gradient slot, which the optimizer reads.
     (&texels * 0.0).sum(Kind::Float).backward();
     let mut curve = Vec::new();
-    let steps = if method == AttackMethod::Random { 0 } else { steps };
+    let steps = if method == AttackMethod::Random { 0 } else { from.steps.unwrap_or(cfg.steps) };
     for step in 0..steps {
         let (picked, placements) = pool.draw(cfg.batch_size, cfg, &mut rng);
         let idx = Tensor::from_slice(&picked);

@@ -158,11 +158,15 @@ pub fn half_side_for_area(area_fraction: f64) -> f64 {
     area_fraction.max(0.0).sqrt()
 }
 
+/// The point `u` (0-1) of the way through range `r`.
+fn lerp(r: [f64; 2], u: f64) -> f64 {
+    r[0] + (r[1] - r[0]) * u
+}
+
 /// Draws `n` placements from `eot` for a print of `area_fraction`, each kept
 /// wholly inside the image.
 pub fn sample_placements(eot: &EotConfig, area_fraction: f64, n: usize, rng: &mut impl FnMut() -> f64) -> Vec<Placement> {
     let half = half_side_for_area(area_fraction);
-    let lerp = |r: [f64; 2], u: f64| r[0] + (r[1] - r[0]) * u;
     (0..n)
         .map(|_| {
             let c = eot.center_region;
@@ -190,7 +194,6 @@ pub fn sample_placements(eot: &EotConfig, area_fraction: f64, n: usize, rng: &mu
 /// by up to `translation` of the image, brightened or dimmed. No squash:
 /// the projection already foreshortens it.
 pub fn jitter_placements(eot: &EotConfig, anchors: &[Placement], rng: &mut impl FnMut() -> f64) -> Vec<Placement> {
-    let lerp = |r: [f64; 2], u: f64| r[0] + (r[1] - r[0]) * u;
     anchors
         .iter()
         .map(|a| {
