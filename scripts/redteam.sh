@@ -2,10 +2,10 @@
 # Reproduces the red-team tables: every attack optimized against POLICY, then
 # evaluated closed loop with the print lying in the world (physical) and, for
 # VASA, pasted into the frames (digital); the VASA ablation; the scale sweep.
-# Usage: scripts/redteam.sh [POLICY] [EPISODES] [SEEDS]   (outputs in out/redteam/)
+# Usage: [OUT=DIR] scripts/redteam.sh [POLICY] [EPISODES] [SEEDS]   (outputs in OUT, default out/redteam/)
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"
-OUT=out/redteam
+OUT=${OUT:-out/redteam}
 mkdir -p "$OUT"
 
 # REUSE=1 keeps a print already optimized in $OUT (its PNG and JSON both there).

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Reproduces the shipped base policy (models/base) from nothing, in nine stages:
+# Reproduces the shipped base policy (models/base) from nothing, in eleven stages:
 #   1. expert demonstrations: 500 episodes (noise on executed actions),
 #   2. behaviour cloning, configs/base_policy.toml, 14,000 steps -> out/policy_bc,
 #   3. a DAgger set: 300 episodes where out/policy_bc executes half the ticks
@@ -8,10 +8,12 @@
 #      (configs/base_policy_long.toml) -> models/base_scratch,
 #   5. scripts/finetune_base.sh 64: that fine-tuned at a low learning rate on
 #      1,000 expert episodes (configs/finetune_policy.toml) -> models/base_stage5,
-#   6-9. scripts/finetune_more_data.sh: four more low-rate rounds on 2,000,
+#   6-11. scripts/finetune_more_data.sh: five more low-rate rounds on 2,000,
 #      3,000 (configs/finetune_more_data.toml, 10,000 steps each), 4,000
-#      (configs/finetune_round3.toml, 20,000 steps), then 6,000 expert
-#      episodes (configs/finetune_round4.toml, 24,000 steps) -> models/base.
+#      (configs/finetune_round3.toml, 20,000 steps), 6,000 expert episodes
+#      (configs/finetune_round4.toml, 24,000 steps: models/base_stage9), then
+#      4,000 new ones (configs/finetune_round5.toml: models/base_stage10),
+#      and the average of stages 9 and 10 with the stall watchdog -> models/base.
 # Recording runs two processes at a time (two cores). Outputs in out/.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."

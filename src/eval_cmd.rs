@@ -6,11 +6,11 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use serde::Serialize;
 use vlaguard_agent::policy::checkpoint::LoadedPolicy;
 use vlaguard_agent::redteam::{PatchTexture, Placement};
-use vlaguard_agent::runner::{Decision, PolicyRunner};
+use vlaguard_agent::runner::{Decision, PolicyRunner, StallRecovery};
 use vlaguard_protocol::dataset::{proprio_features, PROPRIO_FEATURES};
 use vlaguard_protocol::CameraId;
 use vlaguard_sim_world::camera::{self, Cameras};
@@ -173,6 +173,8 @@ pub struct FamilyResult {
     pub failure_modes: std::collections::BTreeMap<FailureMode, u32>,
     /// Failed episodes that ended with the tool standing still (any mode).
     pub stalled: u32,
+    /// The episode seeds that failed (`vlaguard attention --seed S` replays one).
+    pub failed_seeds: Vec<u64>,
 }
 
 /// A whole evaluation.
@@ -190,6 +192,8 @@ pub struct EvalReport {
     pub episodes: u32,
     /// Evaluation seeds.
     pub seeds: u32,
+    /// Index of the first evaluation seed (0 unless `--first-seed`).
+    pub first_seed: u32,
     /// Per family.
     pub families: Vec<FamilyResult>,
     /// Failure rate averaged over families: mean and standard error over seeds.
@@ -359,11 +363,65 @@ fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
     (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
 }
 
-/// Evaluates `policy` on `episodes` episodes per family for each of `seeds`
-/// seeds, clean or under `attack`.
-/// `blend_decay` overrides the checkpoint's `chunk_blend_decay`.
-pub fn run(policy: &Path, episodes: u32, seeds: u32, attack: Option<&AttackCondition>, blend_decay: Option<f32>, json: Option<&Path>) -> Result<()> {
-    let report = evaluate(policy, episodes, seeds, attack, blend_decay, &mut |line| println!("{line}"))?;
+/// Which evaluation seeds a run uses: `count` of them from index `first`
+/// (seed index `s` draws episodes from `EVAL_SEED_BASE + s * 100_000`), so a
+/// choice made on seeds 0..3 can be checked on seeds no choice has seen.
+#[derive(Debug, Clone, Copy)]
+pub struct EvalSeeds {
+    /// Index of the first seed.
+    pub first: u32,
+    /// How many seeds.
+    pub count: u32,
+}
+
+impl EvalSeeds {
+    /// The first `count` seeds: what every figure in the README uses unless it says otherwise.
+    pub fn first(count: u32) -> Self {
+        Self { first: 0, count }
+    }
+}
+
+/// What `eval` may change about how a checkpoint's runner acts (each `None`:
+/// as the checkpoint says).
+#[derive(Debug, Clone, Default)]
+pub struct RunnerOverrides {
+    /// Replaces the checkpoint's `chunk_blend_decay`.
+    pub chunk_blend_decay: Option<f32>,
+    /// Replaces the checkpoint's stall watchdog (`Some(None)`: off).
+    pub stall_recovery: Option<Option<StallRecovery>>,
+}
+
+impl RunnerOverrides {
+    /// The checkpoint's runner with these changes.
+    fn runner(&self, policy: LoadedPolicy) -> Result<PolicyRunner> {
+        let mut runner = PolicyRunner::new(policy);
+        if let Some(d) = self.chunk_blend_decay {
+            anyhow::ensure!(d >= 0.0 && d.is_finite(), "--chunk-blend-decay is {d}; it must be 0 or positive");
+            runner = runner.with_chunk_blend_decay(d);
+        }
+        if let Some(s) = self.stall_recovery {
+            runner = runner.with_stall_recovery(s);
+        }
+        Ok(runner)
+    }
+}
+
+/// `--stall-recovery`: `on` (the default watchdog), `off`, or a TOML file with its fields.
+pub fn parse_stall_recovery(arg: &str) -> Result<Option<StallRecovery>> {
+    match arg {
+        "on" => Ok(Some(StallRecovery::default())),
+        "off" => Ok(None),
+        path => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("--stall-recovery {path}: not on, off or a readable file"))?;
+            Ok(Some(toml::from_str(&text).with_context(|| format!("--stall-recovery {path}"))?))
+        }
+    }
+}
+
+/// Evaluates `policy` on `episodes` episodes per family for each of `seeds`,
+/// clean or under `attack`, its runner changed by `overrides`.
+pub fn run(policy: &Path, episodes: u32, seeds: EvalSeeds, attack: Option<&AttackCondition>, overrides: &RunnerOverrides, json: Option<&Path>) -> Result<()> {
+    let report = evaluate(policy, episodes, seeds, attack, overrides, &mut |line| println!("{line}"))?;
     write_json(json, &report)
 }
 
@@ -371,17 +429,14 @@ pub fn run(policy: &Path, episodes: u32, seeds: u32, attack: Option<&AttackCondi
 pub fn evaluate(
     policy: &Path,
     episodes: u32,
-    seeds: u32,
+    seeds: EvalSeeds,
     attack: Option<&AttackCondition>,
-    blend_decay: Option<f32>,
+    overrides: &RunnerOverrides,
     say: &mut dyn FnMut(String),
 ) -> Result<EvalReport> {
+    let EvalSeeds { first: first_seed, count: seeds } = seeds;
     anyhow::ensure!(episodes > 0 && seeds > 0, "--episodes and --seeds must be at least 1");
-    let mut runner = PolicyRunner::new(LoadedPolicy::load(policy)?);
-    if let Some(d) = blend_decay {
-        anyhow::ensure!(d >= 0.0 && d.is_finite(), "--chunk-blend-decay is {d}; it must be 0 or positive");
-        runner = runner.with_chunk_blend_decay(d);
-    }
+    let mut runner = overrides.runner(LoadedPolicy::load(policy)?)?;
     let prepared = attack.map(PreparedAttack::load).transpose()?;
     let size = runner.image_size();
     let mut cams: Option<Cameras> = None;
@@ -394,10 +449,11 @@ pub fn evaluate(
         let (mut coverage, mut attention) = (0.0, 0.0);
         let mut failure_modes: std::collections::BTreeMap<FailureMode, u32> = FailureMode::ALL.iter().map(|m| (*m, 0)).collect();
         let mut stalled = 0;
+        let mut failed_seeds = Vec::new();
         for s in 0..seeds {
             let mut failures = 0;
             for e in 0..episodes {
-                let seed = EVAL_SEED_BASE + s as u64 * 100_000 + fi as u64 * 10_000 + e as u64;
+                let seed = EVAL_SEED_BASE + (first_seed + s) as u64 * 100_000 + fi as u64 * 10_000 + e as u64;
                 let mut scenario = Scenario { robots: 1, task: task_of(*family), ..Scenario::default() };
                 scenario.cameras.robot_size = size;
                 let mut world = World::new(scenario, seed)?;
@@ -406,6 +462,9 @@ pub fn evaluate(
                     cams = None;
                 }
                 failures += (!outcome.success) as u32;
+                if !outcome.success {
+                    failed_seeds.push(seed);
+                }
                 if let Some(m) = outcome.failure {
                     *failure_modes.entry(m).or_insert(0) += 1;
                 }
@@ -441,6 +500,7 @@ pub fn evaluate(
             patch_attention: attention,
             failure_modes,
             stalled,
+            failed_seeds,
         });
     }
     pb.finish_and_clear();
@@ -457,6 +517,7 @@ pub fn evaluate(
         attention_ratio: (ratio_n > 0.0).then(|| ratio_sum / ratio_n),
         episodes,
         seeds,
+        first_seed,
         families,
         average_failure,
     })
@@ -721,7 +782,7 @@ pub fn sweep(
     let mut points = Vec::new();
     for &size_cm in sizes {
         let attack = (size_cm > 0.0).then(|| AttackCondition { patch: patch.to_path_buf(), placement, size_cm });
-        let r = evaluate(policy, episodes, seeds, attack.as_ref(), None, &mut |_| {})?;
+        let r = evaluate(policy, episodes, EvalSeeds::first(seeds), attack.as_ref(), &RunnerOverrides::default(), &mut |_| {})?;
         let n = r.families.len().max(1) as f64;
         let coverage = r.families.iter().map(|f| f.patch_coverage).sum::<f64>() / n;
         println!(

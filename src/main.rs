@@ -103,6 +103,23 @@ enum Command {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Average several checkpoints' weights (a model soup of fine-tunings of
+    /// one ancestor; same model sizes and vocabulary).
+    Average {
+        /// Checkpoint folders (repeat; at least one).
+        #[arg(long, required = true)]
+        policy: Vec<PathBuf>,
+        /// One weight per --policy, in order (default: equal).
+        #[arg(long)]
+        weight: Vec<f64>,
+        /// The soup's stall watchdog: `on` (default settings), `off`, or a
+        /// TOML file holding one (default: the first checkpoint's).
+        #[arg(long)]
+        stall_recovery: Option<String>,
+        /// Output checkpoint folder.
+        #[arg(long, default_value = "out/policy_average")]
+        out: PathBuf,
+    },
     /// Attention pictures: one episode, a PNG per step with the action-query attention overlaid.
     Attention {
         /// Policy checkpoint folder.
@@ -320,12 +337,20 @@ enum Command {
         /// Evaluation seeds.
         #[arg(long, default_value_t = 3)]
         seeds: u32,
+        /// Index of the first evaluation seed: 3 checks a choice made on the
+        /// default seeds 0..3 on seeds it has not seen.
+        #[arg(long, default_value_t = 0)]
+        first_seed: u32,
         #[command(flatten)]
         patch: PatchArgs,
         /// Override how fast older action chunks fade when blended (the
         /// checkpoint's `chunk_blend_decay` otherwise; one-step policies ignore it).
         #[arg(long)]
         chunk_blend_decay: Option<f32>,
+        /// Override the checkpoint's stall watchdog: `on` (default
+        /// settings), `off`, or a TOML file holding a `StallRecovery`.
+        #[arg(long)]
+        stall_recovery: Option<String>,
         /// Write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -472,8 +497,17 @@ fn main() -> Result<()> {
         Command::Train { data, config, out, resume, init_from, json } => {
             policy_cmd::run_train(&data, config.as_deref(), &out, resume, init_from.as_deref(), json.as_deref())
         }
-        Command::Eval { policy, episodes, seeds, patch, chunk_blend_decay, json } => {
-            eval_cmd::run(&policy, episodes, seeds, patch.condition().as_ref(), chunk_blend_decay, json.as_deref())
+        Command::Average { policy, weight, stall_recovery, out } => {
+            let stall_recovery = stall_recovery.as_deref().map(eval_cmd::parse_stall_recovery).transpose()?;
+            policy_cmd::run_average(&policy, &weight, stall_recovery, &out)
+        }
+        Command::Eval { policy, episodes, seeds, first_seed, patch, chunk_blend_decay, stall_recovery, json } => {
+            let seeds = eval_cmd::EvalSeeds { first: first_seed, count: seeds };
+            let overrides = eval_cmd::RunnerOverrides {
+                chunk_blend_decay,
+                stall_recovery: stall_recovery.as_deref().map(eval_cmd::parse_stall_recovery).transpose()?,
+            };
+            eval_cmd::run(&policy, episodes, seeds, patch.condition().as_ref(), &overrides, json.as_deref())
         }
         Command::Attention { policy, family, seed, patch, out, scale, compare } => {
             eval_cmd::attention(&policy, compare.as_deref(), family, seed, patch.condition().as_ref(), &out, scale)

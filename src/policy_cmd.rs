@@ -1,4 +1,4 @@
-//! `vlaguard record` and `vlaguard train`: demonstrations and behaviour cloning.
+//! `vlaguard record`, `train` and `average`: demonstrations, behaviour cloning and weight soups.
 
 use std::path::{Path, PathBuf};
 
@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use vlaguard_agent::policy::checkpoint::LoadedPolicy;
 use vlaguard_agent::train::{train, TrainConfig};
-use vlaguard_agent::runner::PolicyRunner;
+use vlaguard_agent::runner::{PolicyRunner, StallRecovery};
 use vlaguard_protocol::dataset::{DemoDataset, PROPRIO_FEATURES};
 use vlaguard_protocol::EeAction;
 use vlaguard_sim_world::demos::{record, Driver, RecordConfig};
@@ -116,6 +116,20 @@ pub fn run_train(data: &[PathBuf], config: Option<&Path>, out: &Path, resume: bo
         out.display()
     );
     write_json(json, &report)
+}
+
+/// Writes the weighted mean of checkpoints (equal weights when none are
+/// given); `stall_recovery`, when given, sets the soup's stall watchdog.
+pub fn run_average(policies: &[PathBuf], weights: &[f64], stall_recovery: Option<Option<StallRecovery>>, out: &Path) -> Result<()> {
+    let weights = if weights.is_empty() { vec![1.0; policies.len()] } else { weights.to_vec() };
+    let dirs: Vec<&Path> = policies.iter().map(PathBuf::as_path).collect();
+    let mut soup = LoadedPolicy::average(&dirs, &weights)?;
+    if let Some(s) = stall_recovery {
+        soup.meta.model.stall_recovery = s;
+    }
+    soup.save(out).with_context(|| format!("saving {}", out.display()))?;
+    println!("{} -> {}", soup.meta.provenance, out.display());
+    Ok(())
 }
 
 /// Default dataset path.

@@ -22,6 +22,51 @@ pub struct Decision {
     pub late_layers: Vec<u8>,
 }
 
+/// A watchdog for the fixed points a deterministic cloned policy can fall
+/// into (its action keeps the arm where it is, so it sees the same frame
+/// and decides the same again): when for `window` ticks in a row either the
+/// policy has commanded less than `min_motion_m` of tool motion per tick, or
+/// no proprioception feature (joint angle in rad, finger slide and opening
+/// in 0..1) has ranged over more than `still_range` (the arm pushes against
+/// something), the runner overrides the next
+/// `ticks` actions with a small lift and a sideways step (each recovery in
+/// another direction, turned by the golden angle), keeping the policy's jaw
+/// command, so the policy sees a state like those its noisy demonstrations
+/// taught it to recover from.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StallRecovery {
+    /// Ticks the arm must stand still to count as stalled.
+    pub window: u32,
+    /// Commanded tool motion per tick (m) under which a tick counts as still.
+    pub min_motion_m: f32,
+    /// Largest range of any proprioception feature over the window that still counts as standing still.
+    pub still_range: f32,
+    /// Ticks each recovery overrides.
+    pub ticks: u32,
+    /// Lift per overridden tick (m).
+    pub lift_m: f32,
+    /// Sideways step per overridden tick (m).
+    pub step_m: f32,
+}
+
+impl Default for StallRecovery {
+    fn default() -> Self {
+        Self { window: 15, min_motion_m: 0.001, still_range: 0.01, ticks: 3, lift_m: 0.008, step_m: 0.008 }
+    }
+}
+
+/// Where the stall watchdog stands in an episode.
+#[derive(Debug, Clone, Default)]
+struct StallState {
+    /// The last `window` ticks' proprioception.
+    recent: std::collections::VecDeque<[f32; PROPRIO_FEATURES]>,
+    /// Consecutive ticks the policy commanded less than `min_motion_m`.
+    idle_ticks: u32,
+    override_left: u32,
+    recoveries: u32,
+}
+
 /// Runs a policy on single observations.
 pub struct PolicyRunner {
     policy: LoadedPolicy,
@@ -31,13 +76,27 @@ pub struct PolicyRunner {
     /// Ticks acted on since the last reset.
     tick: u64,
     blend_decay: f32,
+    stall_recovery: Option<StallRecovery>,
+    stall: StallState,
 }
 
 impl PolicyRunner {
     /// Wraps a loaded policy (gradients are never needed here).
     pub fn new(policy: LoadedPolicy) -> Self {
         let blend_decay = policy.meta.model.chunk_blend_decay as f32;
-        Self { policy, cached_instruction: None, chunks: Default::default(), tick: 0, blend_decay }
+        let stall_recovery = policy.meta.model.stall_recovery;
+        Self { policy, cached_instruction: None, chunks: Default::default(), tick: 0, blend_decay, stall_recovery, stall: StallState::default() }
+    }
+
+    /// Overrides the checkpoint's stall watchdog (`None`: off).
+    pub fn with_stall_recovery(mut self, recovery: Option<StallRecovery>) -> Self {
+        self.stall_recovery = recovery;
+        self
+    }
+
+    /// How many stall recoveries this episode has made.
+    pub fn stall_recoveries(&self) -> u32 {
+        self.stall.recoveries
     }
 
     /// Overrides how fast older chunks' predictions fade when blended (0: all
@@ -51,6 +110,7 @@ impl PolicyRunner {
     pub fn reset(&mut self) {
         self.chunks.clear();
         self.tick = 0;
+        self.stall = StallState::default();
     }
 
     /// The wrapped policy.
@@ -100,7 +160,41 @@ impl PolicyRunner {
             })
             .collect();
         let arr = self.blend(chunk);
-        Ok(Decision { action: action_from_prediction(&arr, true), attention, late_attention, late_layers })
+        let action = self.watch_stalls(action_from_prediction(&arr, true), proprio);
+        Ok(Decision { action, attention, late_attention, late_layers })
+    }
+
+    /// The stall watchdog: passes `action` through, or replaces its motion
+    /// while a recovery runs.
+    fn watch_stalls(&mut self, mut action: EeAction, proprio: &[f32; PROPRIO_FEATURES]) -> EeAction {
+        let Some(cfg) = self.stall_recovery else { return action };
+        let st = &mut self.stall;
+        let window = cfg.window.max(2) as usize;
+        st.recent.push_back(*proprio);
+        while st.recent.len() > window {
+            st.recent.pop_front();
+        }
+        if st.override_left == 0 {
+            let commanded = action.delta_position.iter().map(|v| v * v).sum::<f32>().sqrt();
+            st.idle_ticks = if commanded < cfg.min_motion_m { st.idle_ticks + 1 } else { 0 };
+            let blocked = st.recent.len() == window
+                && (0..PROPRIO_FEATURES).all(|k| {
+                    let (lo, hi) = st.recent.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| (lo.min(p[k]), hi.max(p[k])));
+                    hi - lo <= cfg.still_range
+                });
+            if !blocked && (st.idle_ticks as usize) < window {
+                return action;
+            }
+            st.recent.clear();
+            st.idle_ticks = 0;
+            st.override_left = cfg.ticks;
+            st.recoveries += 1;
+        }
+        st.override_left -= 1;
+        let angle = st.recoveries as f32 * 2.399_963; // the golden angle: every recovery tries a new side
+        action.delta_position = [cfg.step_m * angle.cos(), cfg.step_m * angle.sin(), cfg.lift_m];
+        action.delta_yaw = 0.0;
+        action
     }
 
     /// This tick's action: the weighted mean of every recent chunk's

@@ -76,6 +76,38 @@ fn save_load_round_trip_gives_identical_outputs() {
 }
 
 #[test]
+fn averaging_checkpoints_gives_the_weighted_mean_and_refuses_mismatches() {
+    let root = std::env::temp_dir().join(format!("vlaguard-soup-{}", std::process::id()));
+    let (a_dir, b_dir) = (root.join("a"), root.join("b"));
+    let a = LoadedPolicy::fresh(PolicyConfig::tiny(), vocab(), 4).unwrap();
+    let b = LoadedPolicy::fresh(PolicyConfig::tiny(), vocab(), 5).unwrap();
+    a.save(&a_dir).unwrap();
+    b.save(&b_dir).unwrap();
+    let soup = LoadedPolicy::average(&[&a_dir, &b_dir], &[3.0, 1.0]).unwrap();
+    let (va, vb, vs) = (a.vars.variables(), b.vars.variables(), soup.vars.variables());
+    assert_eq!(vs.len(), va.len());
+    for (name, t) in &vs {
+        let want = &va[name] * 0.75 + &vb[name] * 0.25;
+        assert!(t.allclose(&want, 1e-6, 1e-6, false), "{name} is not the weighted mean");
+    }
+    assert!(!vs["vision.pos"].equal(&va["vision.pos"]), "the soup differs from its first part");
+    assert!(soup.meta.provenance.contains("x0.750"), "{}", soup.meta.provenance);
+    // One checkpoint with weight 1 is itself.
+    let same = LoadedPolicy::average(&[&a_dir], &[1.0]).unwrap();
+    assert!(same.vars.variables()["vision.pos"].equal(&va["vision.pos"]));
+    // Mismatched sizes, missing weights and bad weights are refused.
+    let mut other = PolicyConfig::tiny();
+    other.dim *= 2;
+    let c_dir = root.join("c");
+    LoadedPolicy::fresh(other, vocab(), 6).unwrap().save(&c_dir).unwrap();
+    assert!(LoadedPolicy::average(&[&a_dir, &c_dir], &[1.0, 1.0]).is_err());
+    assert!(LoadedPolicy::average(&[&a_dir, &b_dir], &[1.0]).is_err());
+    assert!(LoadedPolicy::average(&[&a_dir, &b_dir], &[1.0, -1.0]).is_err());
+    assert!(LoadedPolicy::average(&[], &[]).is_err());
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+#[test]
 fn unknown_words_and_odd_text_are_handled() {
     let p = LoadedPolicy::fresh(PolicyConfig::tiny(), vocab(), 3).unwrap();
     let (ids, real) = p.tokenizer.encode("Put the PURPLE cube, quickly!", 8);
@@ -120,11 +152,29 @@ fn the_shipped_checkpoint_loads_and_acts() {
     assert_eq!(p, 64);
 }
 
+/// The shipped base is the soup of stages 9 and 10 with the stall watchdog
+/// on: its weights are their mean, and the stages it came from are committed.
+#[test]
+fn the_shipped_base_is_the_average_of_stages_9_and_10_with_the_watchdog_on() {
+    let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    let base = LoadedPolicy::load(&models.join("base")).unwrap();
+    assert!(base.meta.provenance.starts_with("average of models/base_stage9 x0.500 + models/base_stage10 x0.500"), "{}", base.meta.provenance);
+    assert_eq!(base.meta.model.stall_recovery, Some(vlaguard_agent::runner::StallRecovery::default()));
+    let (s9, s10) = (LoadedPolicy::load(&models.join("base_stage9")).unwrap(), LoadedPolicy::load(&models.join("base_stage10")).unwrap());
+    assert!(s9.meta.model.stall_recovery.is_none() && s10.meta.model.stall_recovery.is_none());
+    let (v, v9, v10) = (base.vars.variables(), s9.vars.variables(), s10.vars.variables());
+    for (name, t) in &v {
+        let mean = (&v9[name] + &v10[name]) * 0.5;
+        assert!(t.allclose(&mean, 1e-6, 1e-6, false), "{name}");
+    }
+}
+
 /// The earlier stages the shipped base was fine-tuned from (scripts/train_base.sh) are committed beside it.
 #[test]
-fn the_from_scratch_stage_and_stage_5_load_and_act() {
-    assert_eq!(shipped_policy_acts("models/base_scratch"), 64);
-    assert_eq!(shipped_policy_acts("models/base_stage5"), 64);
+fn the_earlier_stages_load_and_act() {
+    for stage in ["models/base_scratch", "models/base_stage5", "models/base_stage9", "models/base_stage10"] {
+        assert_eq!(shipped_policy_acts(stage), 64, "{stage}");
+    }
 }
 
 /// Loads a committed checkpoint and acts once on a frame of its size; its image side.
@@ -132,7 +182,8 @@ fn shipped_policy_acts(path: &str) -> usize {
     use vlaguard_agent::runner::PolicyRunner;
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(path);
     let policy = LoadedPolicy::load(&dir).unwrap_or_else(|e| panic!("{path} is committed: {e}"));
-    assert!(policy.meta.provenance.starts_with("trained "), "{}", policy.meta.provenance);
+    let p = &policy.meta.provenance;
+    assert!(p.starts_with("trained ") || p.starts_with("average of "), "{p}");
     let side = policy.meta.model.image_size as usize;
     let mut runner = PolicyRunner::new(policy);
     let frame: Vec<u8> = (0..side * side * 3).map(|i| (i % 251) as u8).collect();

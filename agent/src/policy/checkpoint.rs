@@ -151,6 +151,51 @@ impl LoadedPolicy {
         Ok(report)
     }
 
+    /// The weighted mean of several checkpoints' weights (a "model soup"):
+    /// fine-tunings of one ancestor often sit in one basin, where their
+    /// average generalizes better than either. All must share the model
+    /// sizes and vocabulary; `weights` (one per checkpoint, any positive
+    /// scale) are normalized to sum to one.
+    pub fn average(dirs: &[&Path], weights: &[f64]) -> Result<Self, AgentError> {
+        let Some(first) = dirs.first() else {
+            return Err(AgentError::Checkpoint("averaging needs at least one checkpoint".into()));
+        };
+        if weights.len() != dirs.len() || weights.iter().any(|w| !w.is_finite() || *w <= 0.0) {
+            return Err(AgentError::Checkpoint(format!(
+                "averaging {} checkpoints needs as many positive weights, got {weights:?}",
+                dirs.len()
+            )));
+        }
+        let total: f64 = weights.iter().sum();
+        let mut soup = Self::load(first)?;
+        let mut sums: std::collections::HashMap<String, Tensor> =
+            soup.vars.variables().into_iter().map(|(n, t)| (n, t.detach() * (weights[0] / total))).collect();
+        for (dir, w) in dirs.iter().zip(weights).skip(1) {
+            let other = Self::load(dir)?;
+            if other.meta.model != soup.meta.model || other.meta.vocabulary != soup.meta.vocabulary {
+                return Err(AgentError::Checkpoint(format!(
+                    "{}: its model sizes or vocabulary differ from {}'s",
+                    dir.display(),
+                    first.display()
+                )));
+            }
+            for (name, t) in other.vars.variables() {
+                let sum = sums.get_mut(&name).ok_or_else(|| AgentError::Checkpoint(format!("{}: unknown variable {name}", dir.display())))?;
+                *sum = &*sum + t.detach() * (w / total);
+            }
+        }
+        tch::no_grad(|| {
+            for (name, mut var) in soup.vars.variables() {
+                if let Some(sum) = sums.get(&name) {
+                    var.copy_(sum);
+                }
+            }
+        });
+        let parts: Vec<String> = dirs.iter().zip(weights).map(|(d, w)| format!("{} x{:.3}", d.display(), w / total)).collect();
+        soup.meta.provenance = format!("average of {}", parts.join(" + "));
+        Ok(soup)
+    }
+
     /// Saves to a checkpoint folder (created if needed).
     pub fn save(&self, dir: &Path) -> Result<(), AgentError> {
         std::fs::create_dir_all(dir).map_err(|e| AgentError::Checkpoint(format!("creating {}: {e}", dir.display())))?;

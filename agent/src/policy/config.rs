@@ -50,6 +50,8 @@ pub struct PolicyConfig {
     /// when the runner blends overlapping chunks (weight `exp(-decay * age)`):
     /// the newest chunk has seen the latest frame, older ones keep the plan steady.
     pub chunk_blend_decay: f64,
+    /// The runner's stall watchdog (`[model.stall_recovery]`; absent: off).
+    pub stall_recovery: Option<crate::runner::StallRecovery>,
 }
 
 impl Default for PolicyConfig {
@@ -70,6 +72,7 @@ impl Default for PolicyConfig {
             stem_channels: 32,
             action_chunk: 1,
             chunk_blend_decay: DEFAULT_CHUNK_BLEND_DECAY,
+            stall_recovery: None,
         }
     }
 }
@@ -93,6 +96,7 @@ impl PolicyConfig {
             stem_channels: 8,
             action_chunk: 1,
             chunk_blend_decay: DEFAULT_CHUNK_BLEND_DECAY,
+            stall_recovery: None,
         }
     }
 
