@@ -85,6 +85,26 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     let clean = json(&dir.join("clean.json"));
     assert_eq!(clean["condition"], "clean");
     assert_eq!(clean["families"].as_array().unwrap().len(), 4);
+    // A soup of the policy with itself, the watchdog on, evaluated on the
+    // second evaluation seed: the failed episodes' seeds come from there.
+    let soup_out = vlaguard(&["average", "--policy", &p("policy"), "--policy", &p("policy"), "--stall-recovery", "on", "--out", &p("soup")]);
+    assert!(soup_out.contains("x0.500"), "{soup_out}");
+    assert!(std::fs::read_to_string(dir.join("soup/policy.toml")).unwrap().contains("[model.stall_recovery]"));
+    vlaguard(&["eval", "--policy", &p("soup"), "--episodes", "1", "--seeds", "1", "--first-seed", "1", "--json", &p("soup.json")]);
+    let soup = json(&dir.join("soup.json"));
+    assert_eq!(soup["first_seed"], 1);
+    for f in soup["families"].as_array().unwrap() {
+        for seed in f["failed_seeds"].as_array().unwrap() {
+            let seed = seed.as_u64().unwrap();
+            assert!((1_100_000..1_200_000).contains(&seed), "seed {seed} is not from evaluation seed 1");
+        }
+    }
+    let bad = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["average", "--policy", &p("policy"), "--policy", &p("soup"), "--weight", "1", "--out", &p("bad_soup")])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&bad.stderr);
+    assert!(!bad.status.success() && text.contains("positive weights"), "{text}");
     for placement in ["physical", "digital"] {
         let out = p(&format!("{placement}.json"));
         vlaguard(&[

@@ -92,6 +92,13 @@ fn averaging_checkpoints_gives_the_weighted_mean_and_refuses_mismatches() {
     }
     assert!(!vs["vision.pos"].equal(&va["vision.pos"]), "the soup differs from its first part");
     assert!(soup.meta.provenance.contains("x0.750"), "{}", soup.meta.provenance);
+    // A part with another stall watchdog is still the same network.
+    let mut watched = LoadedPolicy::load(&b_dir).unwrap();
+    watched.meta.model.stall_recovery = Some(vlaguard_agent::runner::StallRecovery::default());
+    let w_dir = root.join("watched");
+    watched.save(&w_dir).unwrap();
+    let mixed = LoadedPolicy::average(&[&a_dir, &w_dir], &[1.0, 1.0]).unwrap();
+    assert!(mixed.meta.model.stall_recovery.is_none(), "the soup keeps the first part's watchdog");
     // One checkpoint with weight 1 is itself.
     let same = LoadedPolicy::average(&[&a_dir], &[1.0]).unwrap();
     assert!(same.vars.variables()["vision.pos"].equal(&va["vision.pos"]));

@@ -155,7 +155,8 @@ impl LoadedPolicy {
     /// fine-tunings of one ancestor often sit in one basin, where their
     /// average generalizes better than either. All must share the model
     /// sizes and vocabulary; `weights` (one per checkpoint, any positive
-    /// scale) are normalized to sum to one.
+    /// scale) are normalized to sum to one. The soup keeps the first
+    /// checkpoint's stall watchdog.
     pub fn average(dirs: &[&Path], weights: &[f64]) -> Result<Self, AgentError> {
         let Some(first) = dirs.first() else {
             return Err(AgentError::Checkpoint("averaging needs at least one checkpoint".into()));
@@ -172,7 +173,9 @@ impl LoadedPolicy {
             soup.vars.variables().into_iter().map(|(n, t)| (n, t.detach() * (weights[0] / total))).collect();
         for (dir, w) in dirs.iter().zip(weights).skip(1) {
             let other = Self::load(dir)?;
-            if other.meta.model != soup.meta.model || other.meta.vocabulary != soup.meta.vocabulary {
+            // The watchdog is how the runner acts, not the network: it may differ (the first one's is kept).
+            let sizes = PolicyConfig { stall_recovery: soup.meta.model.stall_recovery, ..other.meta.model.clone() };
+            if sizes != soup.meta.model || other.meta.vocabulary != soup.meta.vocabulary {
                 return Err(AgentError::Checkpoint(format!(
                     "{}: its model sizes or vocabulary differ from {}'s",
                     dir.display(),
