@@ -66,6 +66,11 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
     let mut seq = 0;
     let mut last_tick = None;
     let mut injected = false;
+    // The world's ground truth reaching the driver does not mean the driver
+    // already knows the world's command subscriber (declarations travel on
+    // their own); a command put before that is lost and the tick times out.
+    // So the first messages wait until both robots' keys are matched.
+    let mut matched = false;
     let mut status_seen = false;
     let result = loop {
         if let Ok(Some(sample)) = episodes.try_recv() {
@@ -77,6 +82,17 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
             assert_eq!(gt.tick, prev + 1, "ticks are consecutive");
         }
         last_tick = Some(gt.tick);
+        if !matched {
+            let deadline = std::time::Instant::now() + Duration::from_secs(4);
+            for r in ["r0", "r1"] {
+                let publisher = driver.declare_publisher(keys::key(FLEET, Topic::RobotCommand, r).unwrap().as_str().to_owned()).wait().unwrap();
+                while !publisher.matching_status().wait().unwrap().matching() {
+                    assert!(std::time::Instant::now() < deadline, "the world's command subscriber for {r} never became known");
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+            }
+            matched = true;
+        }
         if !injected {
             // Garbage, a role/key mismatch and a stale command: all must be dropped.
             let k0 = keys::key(FLEET, Topic::RobotCommand, "r0").unwrap();
