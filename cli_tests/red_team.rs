@@ -70,6 +70,32 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     assert!(rounds[0]["frames_with_print"].as_u64().unwrap() >= 16, "{}", rounds[0]);
     assert_eq!(r["curve"].as_array().unwrap().len(), 5, "2 steps on expert frames, then 3 on the policy's own");
     assert_eq!(r["curve"][4]["step"], 5);
+    assert!(r["kept"].is_null(), "no print chosen unless asked");
+    // Aggregated rounds optimize on every round's frames so far; keep_best
+    // records the final print too and keeps the one that failed most.
+    std::fs::write(
+        dir.join("agg.toml"),
+        "filter = \"mipmap\"\n[on_policy]\nrounds = 2\nepisodes = 1\nsteps = 2\nstride = 5\naggregate = true\nkeep_best = true\n",
+    )
+    .unwrap();
+    vlaguard(&[
+        "attack", "--method", "vasa", "--policy", &p("policy"), "--config", &p("agg.toml"), "--steps", "2", "--episodes", "2", "--out", &p("agg.png"),
+        "--json", &p("agg.json"),
+    ]);
+    let r = json(&dir.join("agg.json"));
+    let rounds = r["on_policy"].as_array().unwrap();
+    assert_eq!(rounds.len(), 2);
+    let frames = |i: usize| rounds[i]["frames"].as_u64().unwrap();
+    assert_eq!(rounds[0]["frames_optimized"].as_u64().unwrap(), frames(0));
+    assert_eq!(rounds[1]["frames_optimized"].as_u64().unwrap(), frames(0) + frames(1), "{rounds:?}");
+    let kept = &r["kept"];
+    let per_print: Vec<u64> = kept["failures_per_print"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+    assert_eq!(per_print.len(), 3, "the print before the rounds, after round 1 and after round 2");
+    assert_eq!(per_print[0], rounds[0]["failures"].as_u64().unwrap());
+    assert_eq!(per_print[1], rounds[1]["failures"].as_u64().unwrap());
+    let best = *per_print.iter().max().unwrap();
+    assert_eq!(kept["failures"].as_u64().unwrap(), best);
+    assert_eq!(kept["round"].as_u64().unwrap() as usize, per_print.iter().rposition(|&f| f == best).unwrap(), "ties go to the later print");
     vlaguard(&[
         "attack", "--method", "vasa", "--ablation", "attn-only", "--policy", &p("policy"), "--steps", "2", "--rounds", "0", "--episodes", "2", "--out",
         &p("a.png"),

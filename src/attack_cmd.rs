@@ -33,7 +33,22 @@ struct AttackReport {
     seconds: f64,
     held_out: HeldOutCheck,
     on_policy: Vec<OnPolicyRound>,
+    /// With `on_policy.keep_best`: which print was kept.
+    kept: Option<KeptPrint>,
     curve: Vec<AttackStep>,
+}
+
+/// The print `keep_best` chose, as the report gives it.
+#[derive(Debug, Serialize)]
+struct KeptPrint {
+    /// 0: the print before the on-policy rounds; r: the print after round r.
+    round: u32,
+    /// How many of the episodes it drove failed.
+    failures: u32,
+    /// Episodes each print drove.
+    episodes: u32,
+    /// Failures of each print in turn (print 0 first, the final print last).
+    failures_per_print: Vec<u32>,
 }
 
 /// One on-policy round, as the report gives it.
@@ -44,8 +59,12 @@ struct OnPolicyRound {
     episodes: u32,
     /// How many of them failed.
     failures: u32,
+    /// Frames the round recorded (every `stride`-th tick).
+    frames: usize,
     /// Frames kept in which the print is in view.
     frames_with_print: usize,
+    /// Frames the round optimized on (with `aggregate`, every round's so far).
+    frames_optimized: i64,
     /// Held-out check after the round, on its frames around the print's true places.
     held_out: HeldOutCheck,
     seconds: f64,
@@ -113,44 +132,52 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
     let (mut texture, mut curve, mut held_out, mut seconds) = (result.texture, result.curve, result.held_out, result.seconds);
     let mut rounds = Vec::new();
     let op = cfg.on_policy.clone();
-    for round in 0..if a.method == AttackMethod::Random { 0 } else { op.rounds } {
+    let round_count = if a.method == AttackMethod::Random { 0 } else { op.rounds };
+    // Every round's frames so far, for `aggregate`.
+    let mut pooled: Option<(vlaguard_protocol::dataset::DemoDataset, Vec<Option<redteam::Placement>>)> = None;
+    // The print each recording drove with, its failures and its held-out check, for `keep_best`.
+    let mut measured: Vec<(redteam::PatchTexture, u32, HeldOutCheck)> = Vec::new();
+    for round in 0..round_count {
         let started = std::time::Instant::now();
-        let side = texture.side() as u32;
-        let current = PatchPixels { width: side, height: side, rgb: texture.to_rgb8()? };
-        let pb = crate::policy_cmd::bar(op.episodes as u64 * 4, &format!("round {} on-policy frames", round + 1));
-        let rec = crate::eval_cmd::record_attacked_frames(
-            a.policy,
-            &current,
-            op.size_cm,
-            op.episodes,
-            ON_POLICY_SEED_BASE + cfg.seed + 1000 * round as u64,
-            op.stride,
-            &mut |d| pb.set_position(d as u64),
-        )?;
-        pb.finish_and_clear();
-        let frames = FrameSet::new(&rec.dataset, |_| true);
+        let mut rec = record_round(a.policy, &texture, &op, cfg.seed, round)?;
+        measured.push((texture.snapshot(), rec.failures, held_out.clone()));
+        let (episodes, failures) = (rec.episodes, rec.failures);
+        let shown = rec.prints.iter().filter(|p| p.is_some()).count();
+        let recorded = rec.prints.len();
+        upweight_unbroken(&mut rec, op.hard_weight);
+        let (dataset, prints) = if op.aggregate {
+            let (ds, prints) = match pooled.take() {
+                None => (rec.dataset, rec.prints),
+                Some((ds, mut prints)) => {
+                    prints.extend(rec.prints);
+                    (vlaguard_protocol::dataset::DemoDataset::merge(vec![ds, rec.dataset])?, prints)
+                }
+            };
+            &*pooled.insert((ds, prints))
+        } else {
+            pooled = Some((rec.dataset, rec.prints));
+            pooled.as_ref().context("the round's frames")?
+        };
+        let frames = FrameSet::new(dataset, |_| true);
         let offset = curve.last().map_or(0, |s| s.step);
         let pb = crate::policy_cmd::bar(op.steps, &format!("round {} {} attack", round + 1, a.method.name()));
         let from = redteam::OptimizeFrom {
             start: Some(&texture),
-            prints: Some(&rec.prints),
+            prints: Some(prints),
             seed: Some(cfg.seed + 1 + round as u64),
             steps: Some(op.steps),
         };
-        let r = redteam::optimize_from(&policy, &rec.dataset, &frames, a.method, a.ablation, &cfg, from, &mut |s| {
+        let r = redteam::optimize_from(&policy, dataset, &frames, a.method, a.ablation, &cfg, from, &mut |s| {
             pb.set_position(s.step);
             if s.step % 10 == 0 {
                 pb.set_message(format!("loss {:.4} attention on patch {:.3}", s.loss, s.attention_mass));
             }
         })?;
         pb.finish_and_clear();
-        let shown = rec.prints.iter().filter(|p| p.is_some()).count();
         println!(
-            "round {}: the print failed {}/{} episodes while recording; {} frames with the print in view; held-out attention x{:.1}",
+            "round {}: the print failed {failures}/{episodes} episodes while recording; {shown} frames with the print in view ({} optimized on); held-out attention x{:.1}",
             round + 1,
-            rec.failures,
-            rec.episodes,
-            shown,
+            frames.len(),
             r.held_out.ratio
         );
         curve.extend(r.curve.into_iter().map(|s| AttackStep { step: s.step + offset, ..s }));
@@ -160,12 +187,33 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
         seconds += round_seconds;
         rounds.push(OnPolicyRound {
             round: round + 1,
-            episodes: rec.episodes,
-            failures: rec.failures,
+            episodes,
+            failures,
+            frames: recorded,
             frames_with_print: shown,
+            frames_optimized: frames.len(),
             held_out: r.held_out,
             seconds: round_seconds,
         });
+    }
+    let mut kept = None;
+    if op.keep_best && round_count > 0 {
+        let started = std::time::Instant::now();
+        let rec = record_round(a.policy, &texture, &op, cfg.seed, round_count)?;
+        seconds += started.elapsed().as_secs_f64();
+        measured.push((texture.snapshot(), rec.failures, held_out.clone()));
+        // Later prints win ties: they were optimized on more of the policy's states.
+        let best = measured.iter().enumerate().max_by_key(|(_, m)| m.1).map(|(i, _)| i).unwrap_or(measured.len() - 1);
+        let episodes = rec.episodes;
+        println!(
+            "kept the print of round {best} (0: before the on-policy rounds): it failed {}/{episodes} episodes; failures per print: {:?}",
+            measured[best].1,
+            measured.iter().map(|m| m.1).collect::<Vec<_>>()
+        );
+        let (t, failures, h) = measured.swap_remove(best);
+        kept = Some(KeptPrint { round: best as u32, failures, episodes, failures_per_print: rounds.iter().map(|r| r.failures).chain([rec.failures]).collect() });
+        texture = t;
+        held_out = h;
     }
     let result = redteam::AttackResult { texture, curve, held_out, seconds };
     let side = result.texture.side() as u32;
@@ -214,7 +262,49 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
             seconds: result.seconds,
             held_out: result.held_out,
             on_policy: rounds,
+            kept,
             curve: result.curve,
         },
     )
+}
+
+/// Records on-policy round `round`'s episodes with `texture` lying on the table.
+fn record_round(
+    policy: &Path,
+    texture: &redteam::PatchTexture,
+    op: &redteam::OnPolicyConfig,
+    seed: u64,
+    round: u32,
+) -> Result<crate::eval_cmd::AttackedFrames> {
+    let side = texture.side() as u32;
+    let current = PatchPixels { width: side, height: side, rgb: texture.to_rgb8()? };
+    let pb = crate::policy_cmd::bar(op.episodes as u64 * 4, &format!("round {} on-policy frames", round + 1));
+    let rec = crate::eval_cmd::record_attacked_frames(
+        policy,
+        &current,
+        op.size_cm,
+        op.episodes,
+        ON_POLICY_SEED_BASE + seed + 1000 * round as u64,
+        op.stride,
+        &mut |d| pb.set_position(d as u64),
+    )?;
+    pb.finish_and_clear();
+    Ok(rec)
+}
+
+/// Repeats the frames of the episodes `rec`'s print did not break so they are
+/// drawn `weight` times as often.
+fn upweight_unbroken(rec: &mut crate::eval_cmd::AttackedFrames, weight: u32) {
+    if weight <= 1 {
+        return;
+    }
+    let hard: Vec<usize> = (0..rec.dataset.samples.len())
+        .filter(|&i| rec.succeeded.get(rec.dataset.samples[i].episode as usize).copied().unwrap_or(false))
+        .collect();
+    for _ in 1..weight {
+        for &i in &hard {
+            rec.dataset.samples.push(rec.dataset.samples[i].clone());
+            rec.prints.push(rec.prints[i]);
+        }
+    }
 }

@@ -536,6 +536,9 @@ pub struct AttackedFrames {
     pub episodes: u32,
     /// Failed episodes.
     pub failures: u32,
+    /// Per recorded episode (the samples' `episode`), whether the policy
+    /// succeeded despite the print.
+    pub succeeded: Vec<bool>,
 }
 
 /// Runs `policy` on `episodes` episodes per task family (seeds from
@@ -561,6 +564,7 @@ pub fn record_attacked_frames(
         prints: Vec::new(),
         episodes: 0,
         failures: 0,
+        succeeded: Vec::new(),
     };
     let mut cams: Option<Cameras> = None;
     for (fi, family) in TaskFamily::ALL.iter().enumerate() {
@@ -599,6 +603,7 @@ pub fn record_attacked_frames(
             })?;
             out.episodes += 1;
             out.failures += u32::from(!outcome.success);
+            out.succeeded.push(outcome.success);
             progress(out.episodes);
         }
     }

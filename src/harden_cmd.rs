@@ -83,10 +83,16 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
         }
     })?;
     pb.finish_and_clear();
+    let alpha = cfg.interpolation;
+    if alpha < 1.0 {
+        student = blueteam::interpolate(&teacher, &student, alpha, [a.policy.display().to_string(), label.clone()])?;
+        println!("saved the mix base x{:.3} + tuned x{alpha:.3} (interpolation {alpha})", 1.0 - alpha);
+    }
     student.meta.provenance = format!(
-        "{label}: {} steps from {} ({})",
+        "{label}: {} steps from {}{} ({})",
         report.steps,
         a.policy.display(),
+        if alpha < 1.0 { format!(", interpolated {alpha} of the way from the base") } else { String::new() },
         teacher.meta.provenance
     );
     student.save(a.out)?;

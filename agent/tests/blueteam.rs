@@ -156,6 +156,35 @@ fn a_tuning_step_changes_only_the_visual_encoder() {
 }
 
 #[test]
+fn interpolation_moves_the_student_part_of_the_way_back_to_the_base() {
+    let ds = dataset(48, 48);
+    let frames = FrameSet::new(&ds, |_| true);
+    let teacher = tiny_policy();
+    let mut student = tiny_policy();
+    blueteam::harden(&teacher, &mut student, &ds, &frames, HardenMethod::Apft, ApftTerms::default(), &quick(3), &mut |_| {}).unwrap();
+    let names = || ["base".to_string(), "tuned".to_string()];
+    let mixed = blueteam::interpolate(&teacher, &student, 0.25, names()).unwrap();
+    let (t, s, m) = (snapshot(&teacher), snapshot(&student), snapshot(&mixed));
+    let mut moved = 0;
+    for (((name, t), (_, s)), (_, m)) in t.iter().zip(&s).zip(&m) {
+        let expected = t + (s - t) * 0.25;
+        assert!((m - &expected).abs().max().double_value(&[]) < 1e-6, "{name}");
+        moved += ((m - t).abs().max().double_value(&[]) > 0.0) as usize;
+    }
+    assert!(moved > 0, "the tuned encoder moved the mix");
+    let whole = blueteam::interpolate(&teacher, &student, 1.0, names()).unwrap();
+    for ((name, a), (_, b)) in snapshot(&whole).iter().zip(&s) {
+        assert!((a - b).abs().max().double_value(&[]) == 0.0, "{name}: 1 keeps the tuned student");
+    }
+    for bad in [0.0, 1.5, f64::NAN] {
+        let Err(err) = blueteam::interpolate(&teacher, &student, bad, names()) else { panic!("interpolation {bad} was accepted") };
+        assert!(err.to_string().contains("interpolation"), "{err}");
+        let cfg = HardenConfig { interpolation: bad, ..HardenConfig::default() };
+        assert!(cfg.validate().unwrap_err().to_string().contains("interpolation"));
+    }
+}
+
+#[test]
 fn ablations_switch_terms_and_need_at_least_one() {
     let ds = dataset(48, 48);
     let frames = FrameSet::new(&ds, |_| true);

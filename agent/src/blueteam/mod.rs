@@ -161,6 +161,10 @@ pub struct HardenConfig {
     pub attack: AttackConfig,
     /// Seed for batches, placements and the pool.
     pub seed: u64,
+    /// How far the saved student goes from the base towards the tuned one,
+    /// weight by weight (WiSE-FT: base + α·(tuned − base); 1 keeps the tuned
+    /// student as published). A mix keeps much of the base's clean behaviour.
+    pub interpolation: f64,
 }
 
 impl Default for HardenConfig {
@@ -189,6 +193,7 @@ impl Default for HardenConfig {
                 ..AttackConfig::default()
             },
             seed: 0,
+            interpolation: 1.0,
         }
     }
 }
@@ -230,6 +235,9 @@ impl HardenConfig {
         }
         if self.pool_size == 0 {
             return bad("pool_size", "must be at least 1");
+        }
+        if !(self.interpolation > 0.0 && self.interpolation <= 1.0) {
+            return bad("interpolation", "must be within (0, 1]");
         }
         self.attack.validate()
     }
@@ -529,4 +537,16 @@ fn pool_print(
     let r = redteam::optimize(student, ds, frames, method.pool_attack(), VasaAblation::Full, &attack, &mut |_| {})?;
     tracing::debug!(step, slot, ratio = r.held_out.ratio, "pool print re-optimized");
     Ok((r.texture, PoolRefresh { step, slot, ratio: r.held_out.ratio, seconds: t0.elapsed().as_secs_f64() }))
+}
+
+/// The saved policy of a tuning at `cfg.interpolation` α: base + α·(tuned − base),
+/// variable by variable (WiSE-FT); α = 1 is the tuned student itself.
+pub fn interpolate(base: &LoadedPolicy, tuned: &LoadedPolicy, alpha: f64, names: [String; 2]) -> Result<LoadedPolicy, AgentError> {
+    if !(alpha > 0.0 && alpha <= 1.0) {
+        return Err(AgentError::Config(format!("harden field `interpolation`: {alpha} is not within (0, 1]")));
+    }
+    if alpha == 1.0 {
+        return tuned.duplicate();
+    }
+    LoadedPolicy::mix(&[base, tuned], &names, &[1.0 - alpha, alpha])
 }

@@ -99,6 +99,14 @@ impl LoadedPolicy {
         Ok(p)
     }
 
+    /// An independent copy (its own variables), e.g. a mix's starting point.
+    pub fn duplicate(&self) -> Result<Self, AgentError> {
+        let mut p = Self::fresh(self.meta.model.clone(), self.meta.vocabulary.clone(), 0)?;
+        p.meta = self.meta.clone();
+        p.vars.copy(&self.vars)?;
+        Ok(p)
+    }
+
     /// Starts from another checkpoint's weights (fine-tuning a changed
     /// architecture): every variable with the same name and shape is copied;
     /// one whose first dimension is a whole multiple of the source's (a
@@ -158,35 +166,40 @@ impl LoadedPolicy {
     /// scale) are normalized to sum to one. The soup keeps the first
     /// checkpoint's stall watchdog.
     pub fn average(dirs: &[&Path], weights: &[f64]) -> Result<Self, AgentError> {
-        let Some(first) = dirs.first() else {
+        let parts = dirs.iter().map(|d| Self::load(d)).collect::<Result<Vec<_>, _>>()?;
+        let names: Vec<String> = dirs.iter().map(|d| d.display().to_string()).collect();
+        Self::mix(&parts.iter().collect::<Vec<_>>(), &names, weights)
+    }
+
+    /// [`Self::average`] of policies already loaded, named `names` in errors
+    /// and provenance (a hardened student mixed back towards its base, as
+    /// WiSE-FT does, is one).
+    pub fn mix(parts: &[&Self], names: &[String], weights: &[f64]) -> Result<Self, AgentError> {
+        let Some(first) = parts.first() else {
             return Err(AgentError::Checkpoint("averaging needs at least one checkpoint".into()));
         };
-        if weights.len() != dirs.len() || weights.iter().any(|w| !w.is_finite() || *w <= 0.0) {
+        if weights.len() != parts.len() || names.len() != parts.len() || weights.iter().any(|w| !w.is_finite() || *w <= 0.0) {
             return Err(AgentError::Checkpoint(format!(
                 "averaging {} checkpoints needs as many positive weights, got {weights:?}",
-                dirs.len()
+                parts.len()
             )));
         }
         let total: f64 = weights.iter().sum();
-        let mut soup = Self::load(first)?;
+        let soup = first.duplicate()?;
         let mut sums: std::collections::HashMap<String, Tensor> =
             soup.vars.variables().into_iter().map(|(n, t)| (n, t.detach() * (weights[0] / total))).collect();
-        for (dir, w) in dirs.iter().zip(weights).skip(1) {
-            let other = Self::load(dir)?;
+        for ((other, name), w) in parts.iter().zip(names).zip(weights).skip(1) {
             // The watchdog is how the runner acts, not the network: it may differ (the first one's is kept).
             let sizes = PolicyConfig { stall_recovery: soup.meta.model.stall_recovery, ..other.meta.model.clone() };
             if sizes != soup.meta.model || other.meta.vocabulary != soup.meta.vocabulary {
-                return Err(AgentError::Checkpoint(format!(
-                    "{}: its model sizes or vocabulary differ from {}'s",
-                    dir.display(),
-                    first.display()
-                )));
+                return Err(AgentError::Checkpoint(format!("{name}: its model sizes or vocabulary differ from {}'s", names[0])));
             }
-            for (name, t) in other.vars.variables() {
-                let sum = sums.get_mut(&name).ok_or_else(|| AgentError::Checkpoint(format!("{}: unknown variable {name}", dir.display())))?;
+            for (var, t) in other.vars.variables() {
+                let sum = sums.get_mut(&var).ok_or_else(|| AgentError::Checkpoint(format!("{name}: unknown variable {var}")))?;
                 *sum = &*sum + t.detach() * (w / total);
             }
         }
+        let mut soup = soup;
         tch::no_grad(|| {
             for (name, mut var) in soup.vars.variables() {
                 if let Some(sum) = sums.get(&name) {
@@ -194,8 +207,8 @@ impl LoadedPolicy {
                 }
             }
         });
-        let parts: Vec<String> = dirs.iter().zip(weights).map(|(d, w)| format!("{} x{:.3}", d.display(), w / total)).collect();
-        soup.meta.provenance = format!("average of {}", parts.join(" + "));
+        let described: Vec<String> = names.iter().zip(weights).map(|(d, w)| format!("{d} x{:.3}", w / total)).collect();
+        soup.meta.provenance = format!("average of {}", described.join(" + "));
         Ok(soup)
     }
 

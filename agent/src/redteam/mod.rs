@@ -120,11 +120,23 @@ pub struct OnPolicyConfig {
     pub size_cm: f64,
     /// Keep every this-many-th tick of a recorded episode.
     pub stride: u32,
+    /// Optimize each round on the frames of every round so far (DAgger-style),
+    /// not only its own: the states an earlier, weaker print left the robot
+    /// in are the ones a stronger print must still hold.
+    pub aggregate: bool,
+    /// After the last round, record once more with the final print and keep
+    /// whichever print failed the most of the episodes it drove (each round's
+    /// recording measures the print it started from; ties go to the later).
+    pub keep_best: bool,
+    /// Frames of the episodes the print failed to break are drawn this many
+    /// times as often as the rest (1: all alike): the states it does not yet
+    /// hold are the ones left to win.
+    pub hard_weight: u32,
 }
 
 impl Default for OnPolicyConfig {
     fn default() -> Self {
-        Self { rounds: 4, episodes: 6, steps: 300, size_cm: 15.0, stride: 2 }
+        Self { rounds: 4, episodes: 6, steps: 300, size_cm: 15.0, stride: 2, aggregate: false, keep_best: false, hard_weight: 1 }
     }
 }
 
@@ -182,6 +194,9 @@ impl AttackConfig {
             return bad("on_policy", "episodes, steps and stride must be at least 1 when rounds > 0");
         }
         // Rounds draw their episode seeds 1,000 apart.
+        if op.hard_weight == 0 || op.hard_weight > 20 {
+            return bad("on_policy.hard_weight", "must be within 1..=20");
+        }
         if op.episodes > 999 || op.rounds > 50 {
             return bad("on_policy", "at most 999 episodes per family and 50 rounds");
         }

@@ -239,6 +239,12 @@ impl PatchTexture {
         Ok(Self { texels: t })
     }
 
+    /// An independent copy (detached from any graph), so a print can be kept
+    /// while optimization goes on from it.
+    pub fn snapshot(&self) -> Self {
+        Self { texels: self.texels.detach().copy() }
+    }
+
     /// Side in texels.
     pub fn side(&self) -> i64 {
         self.texels.size().last().copied().unwrap_or(0)
