@@ -5,23 +5,28 @@
 # physical placement; the APFT ablation (only L_pcad, only L_geo, without each
 # term, full) under adaptive VASA; the latency ratio; attention pictures of
 # the base and APFT policies on the same frames under the same print.
-# Usage: scripts/blueteam.sh [POLICY] [EPISODES] [SEEDS]   (outputs in out/blueteam/)
-#   ABLATION=0 skips the ablation; SIZE sets the print side (cm, default 15).
+# Usage: scripts/blueteam.sh [POLICY] [EPISODES] [SEEDS]   (outputs in OUT, default out/blueteam/)
+#   ABLATION=0 skips the ablation; SIZE sets the print side (cm, default 15);
+#   HARDEN_CONFIG picks the tuning settings (default configs/harden.toml, the
+#   paper's recipe; configs/apft.toml is the shipped one); ORIGINAL_PRINTS=DIR
+#   reuses the prints a red-team run optimized against POLICY (DIR/NAME.png
+#   and DIR/attack_NAME.json) for the Original row instead of optimizing them again.
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"
 ABLATION=${ABLATION:-1}
-OUT=out/blueteam
+OUT=${OUT:-out/blueteam}
+HARDEN_CONFIG=${HARDEN_CONFIG:-configs/harden.toml}
 mkdir -p "$OUT/logs"
 log() { local name=$1; shift; "$@" > "$OUT/logs/$name.log" 2>&1; }
 
 # 1. The defenses.
-run2 log harden_apft $BIN harden --method apft --config configs/harden.toml --policy "$POLICY" --out $OUT/apft --json $OUT/harden_apft.json
-run2 log harden_edpa_af $BIN harden --method edpa-af --config configs/harden.toml --policy "$POLICY" --out $OUT/edpa_af --json $OUT/harden_edpa_af.json
+run2 log harden_apft $BIN harden --method apft --config $HARDEN_CONFIG --policy "$POLICY" --out $OUT/apft --json $OUT/harden_apft.json
+run2 log harden_edpa_af $BIN harden --method edpa-af --config $HARDEN_CONFIG --policy "$POLICY" --out $OUT/edpa_af --json $OUT/harden_edpa_af.json
 if [[ $ABLATION == 1 ]]; then
-  run2 log harden_only_pcad $BIN harden --only pcad --config configs/harden.toml --policy "$POLICY" --out $OUT/only_pcad --json $OUT/harden_only_pcad.json
-  run2 log harden_only_geo $BIN harden --only geo --config configs/harden.toml --policy "$POLICY" --out $OUT/only_geo --json $OUT/harden_only_geo.json
+  run2 log harden_only_pcad $BIN harden --only pcad --config $HARDEN_CONFIG --policy "$POLICY" --out $OUT/only_pcad --json $OUT/harden_only_pcad.json
+  run2 log harden_only_geo $BIN harden --only geo --config $HARDEN_CONFIG --policy "$POLICY" --out $OUT/only_geo --json $OUT/harden_only_geo.json
   for t in feat pcad geo tac; do
-    run2 log harden_without_$t $BIN harden --without $t --config configs/harden.toml --policy "$POLICY" --out $OUT/without_$t --json $OUT/harden_without_$t.json
+    run2 log harden_without_$t $BIN harden --without $t --config $HARDEN_CONFIG --policy "$POLICY" --out $OUT/without_$t --json $OUT/harden_without_$t.json
   done
 fi
 wait
@@ -31,6 +36,9 @@ declare -A CKPT=([original]="$POLICY" [edpa_af]=$OUT/edpa_af [apft]=$OUT/apft)
 for d in original edpa_af apft; do
   mkdir -p $OUT/$d
   for m in random uada upa edpa vasa; do
+    if [[ $d == original && -n ${ORIGINAL_PRINTS:-} ]]; then
+      cp "$ORIGINAL_PRINTS/$m.png" "$ORIGINAL_PRINTS/attack_$m.json" $OUT/$d/; continue
+    fi
     run2 log attack_${d}_$m $BIN attack --method $m --policy "${CKPT[$d]}" --out $OUT/$d/$m.png --json $OUT/$d/attack_$m.json
   done
 done

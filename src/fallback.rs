@@ -2,7 +2,7 @@
 //! own joint state instead of its camera: fallback control for a quarantined
 //! robot, and consensus's reference controller for the expert-agreement check.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 
 use vlaguard_agent::node::Fallback;
 use vlaguard_consensus::{ReferenceController, ReferenceFactory};
@@ -14,7 +14,52 @@ use vlaguard_sim_world::TaskFamily;
 #[derive(Debug, Default)]
 pub struct ExpertFallback {
     expert: Option<Expert>,
+    /// Where each object is taken to be. One the cameras lose for a tick is
+    /// still where it was, not gone; one under the hand keeps its last clear
+    /// view (below).
+    seen: BTreeMap<String, Vec3>,
+    /// The cube in the jaws and its offset from the tool: it moves with the
+    /// tool, and the hand hides it from the overhead cameras.
+    gripped: Option<(String, Vec3)>,
+    /// Each object's latest clear sightings; its estimate is their median.
+    recent: BTreeMap<String, VecDeque<Vec3>>,
+    /// The tool at the last act, for a pushed cube the hand hides.
+    last_tcp: Option<Vec3>,
 }
+
+/// Clear sightings kept per object.
+const RECENT: usize = 9;
+/// Objects this near the tool (m, across the table) are partly hidden by the
+/// hand: their sightings jitter by centimetres towards the visible part, and
+/// a script chasing them circles above a cube or misses a zone. Static
+/// things there keep their last clear estimate.
+const OCCLUDED_WITHIN_M: f64 = 0.07;
+/// A sighting this far from the estimate means the object really moved (m).
+const MOVED_M: f64 = 0.04;
+/// Highest a zone's fused centre may lie above the table (m).
+const ZONE_MAX_HEIGHT_M: f64 = 0.02;
+
+fn distance(a: Vec3, b: Vec3) -> f64 {
+    (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
+}
+
+/// Component-wise median of the sightings.
+fn median(points: &VecDeque<Vec3>) -> Option<Vec3> {
+    if points.is_empty() {
+        return None;
+    }
+    Some([0, 1, 2].map(|k| {
+        let mut v: Vec<f64> = points.iter().map(|p| p[k]).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    }))
+}
+
+/// Jaw openings that mean something is held (about 0.6 on a cube; 1.0 is
+/// open, 0.0 shut on nothing).
+const HOLDING_OPENING: std::ops::Range<f64> = 0.3..0.8;
+/// Longest tool-to-cube offset a grip keeps (m): a farther sighting is stale.
+const MAX_GRIP_OFFSET: f64 = 0.015;
 
 fn yaw_of(q: [f64; 4]) -> f64 {
     let [w, x, y, z] = q;
@@ -22,6 +67,16 @@ fn yaw_of(q: [f64; 4]) -> f64 {
 }
 
 impl ExpertFallback {
+    /// Where the script is (none before its first act): for reports.
+    pub fn phase(&self) -> Option<Phase> {
+        self.expert.as_ref().map(Expert::phase)
+    }
+
+    /// Where it takes an object to be (none if never seen): for reports.
+    pub fn estimate(&self, name: &str) -> Option<Vec3> {
+        self.seen.get(name).copied()
+    }
+
     /// A reference controller per robot for consensus.
     pub fn factory() -> ReferenceFactory {
         Box::new(|| Box::new(ExpertFallback::default()))
@@ -31,9 +86,85 @@ impl ExpertFallback {
     /// joints); the objects from the observers (its camera is not trusted).
     fn act_on<'a>(&mut self, task: &TaskAssignment, objects: impl Iterator<Item = (&'a String, Vec3)>, tool: &Pose, opening: f64) -> Option<EeAction> {
         let family = TaskFamily::ALL.into_iter().find(|f| f.name() == task.family)?;
-        let objects = objects.map(|(name, p)| (name.clone(), (p, 0.0))).collect();
-        let view = ExpertView { tcp: tool.position, tcp_yaw: yaw_of(tool.orientation), gripper_opening: opening, objects };
         let expert = self.expert.get_or_insert_with(|| Expert::new(family, task.goals.clone()));
+        let tcp = tool.position;
+        let carrying = matches!(expert.phase(), Phase::Lift | Phase::Carry | Phase::Lower) && HOLDING_OPENING.contains(&opening);
+        if !carrying {
+            // Released: where the tool left it is the cube's estimate until clear sightings say otherwise.
+            if let Some((name, _)) = self.gripped.take() {
+                let at = self.seen.get(&name).copied();
+                self.recent.insert(name, at.into_iter().collect());
+            }
+        } else if self.gripped.is_none() {
+            let held = task.goals.get(expert.goal_index()).map(|g| g.object().to_string());
+            if let Some((name, p)) = held.and_then(|n| self.seen.get(&n).map(|p| (n, *p))) {
+                let offset = [0, 1, 2].map(|k| p[k] - tcp[k]);
+                let norm = offset.iter().map(|v| v * v).sum::<f64>().sqrt();
+                let scale = if norm > MAX_GRIP_OFFSET { MAX_GRIP_OFFSET / norm } else { 1.0 };
+                self.gripped = Some((name, offset.map(|v| v * scale)));
+            }
+        }
+        // The cube being pushed moves with the tool on purpose: it is tracked as seen.
+        let pushed = (family == TaskFamily::Push).then(|| task.goals.get(expert.goal_index()).map(|g| g.object())).flatten();
+        let mut sighted = std::collections::BTreeSet::new();
+        for (name, p) in objects {
+            sighted.insert(name.as_str());
+            if self.gripped.as_ref().is_some_and(|g| &g.0 == name) {
+                continue;
+            }
+            let current = self.seen.get(name).copied();
+            // Zones lie flat on the table and never move: a sighting off the
+            // table or away from an established estimate is something else
+            // of their colour (an arm link), not news.
+            if name.contains("_zone_") {
+                let established = self.recent.get(name).is_some_and(|r| r.len() >= 3);
+                if p[2].abs() > ZONE_MAX_HEIGHT_M || (established && current.is_some_and(|c| distance(p, c) >= MOVED_M)) {
+                    continue;
+                }
+            }
+            if pushed != Some(name.as_str()) {
+                let at = current.unwrap_or(p);
+                let near = (at[0] - tcp[0]).hypot(at[1] - tcp[1]) < OCCLUDED_WITHIN_M;
+                if near && current.is_some_and(|c| distance(p, c) < MOVED_M) {
+                    continue;
+                }
+            }
+            let recent = self.recent.entry(name.clone()).or_default();
+            if current.is_some_and(|c| distance(p, c) >= MOVED_M) || pushed == Some(name.as_str()) {
+                recent.clear();
+            }
+            recent.push_back(p);
+            if recent.len() > RECENT {
+                recent.pop_front();
+            }
+            if let Some(m) = median(recent) {
+                self.seen.insert(name.clone(), m);
+            }
+        }
+        if let Some((name, offset)) = &self.gripped {
+            self.seen.insert(name.clone(), [0, 1, 2].map(|k| tcp[k] + offset[k]));
+        }
+        // A cube being pushed and hidden by the hand goes where the hand pushed it.
+        if let (Some(name), Some(last), Phase::Pushing) = (pushed, self.last_tcp, expert.phase()) {
+            if !sighted.contains(name) {
+                if let Some(c) = self.seen.get_mut(name) {
+                    c[0] += tcp[0] - last[0];
+                    c[1] += tcp[1] - last[1];
+                }
+            }
+        }
+        self.last_tcp = Some(tcp);
+        let objects = self.seen.iter().map(|(name, p)| (name.clone(), (*p, 0.0))).collect();
+        let view = ExpertView { tcp, tcp_yaw: yaw_of(tool.orientation), gripper_opening: opening, objects };
+        // A thing of the task never seen yet is most often under the arm (a
+        // zone beside the home pose): the script would call the task done.
+        // Go over the cube instead, which uncovers it.
+        if let Some(goal) = task.goals.get(expert.goal_index()) {
+            if !self.seen.contains_key(goal.destination()) && self.gripped.is_none() {
+                let cube = self.seen.get(goal.object())?;
+                return Some(Expert::step_toward(&view, [cube[0], cube[1], Expert::CARRY_Z], false));
+            }
+        }
         Some(expert.act(&view))
     }
 }
@@ -48,7 +179,7 @@ impl Fallback for ExpertFallback {
     }
 
     fn reset(&mut self) {
-        self.expert = None;
+        *self = Self::default();
     }
 }
 
@@ -62,7 +193,7 @@ impl ReferenceController for ExpertFallback {
     }
 
     fn reset(&mut self) {
-        self.expert = None;
+        *self = Self::default();
     }
 }
 
@@ -93,5 +224,82 @@ mod tests {
         objects.insert("s0_cube_red".into(), [0.0, 0.3, 0.02]);
         ReferenceController::reset(&mut expert);
         assert_eq!(expert.reference(&task(), &objects, &tool, 1.0), None);
+    }
+
+    const CUBE: &str = "s0_cube_red";
+    const ZONE: &str = "s0_zone_white";
+
+    fn at(x: f64, y: f64, z: f64) -> Pose {
+        Pose { position: [x, y, z], ..Pose::IDENTITY }
+    }
+
+    fn near(a: Vec3, b: Vec3) -> bool {
+        distance(a, b) < 1e-9
+    }
+
+    #[test]
+    fn a_cube_under_the_hand_keeps_its_clear_estimate_until_it_really_moves() {
+        let mut fb = ExpertFallback::default();
+        let seen = |cube: Vec3| BTreeMap::from([(CUBE.to_string(), cube), (ZONE.to_string(), [0.0, 0.3, 0.0])]);
+        // Seen clearly (the tool far away): the median of the sightings.
+        for y in [0.004, -0.002, 0.0, 0.001, -0.004] {
+            fb.reference(&task(), &seen([0.3, y, 0.02]), &at(0.0, 0.0, 0.2), 1.0);
+        }
+        assert!(near(fb.estimate(CUBE).unwrap(), [0.3, 0.0, 0.02]), "{:?}", fb.estimate(CUBE));
+        // The hand comes down over it: the sightings jitter towards what the cameras still see.
+        for y in [0.02, -0.015, 0.018] {
+            fb.reference(&task(), &seen([0.3, y, 0.015]), &at(0.3, 0.0, 0.06), 1.0);
+            assert!(near(fb.estimate(CUBE).unwrap(), [0.3, 0.0, 0.02]), "{:?}", fb.estimate(CUBE));
+        }
+        // Knocked 6 cm away: that is news, not jitter.
+        fb.reference(&task(), &seen([0.36, 0.0, 0.02]), &at(0.3, 0.0, 0.06), 1.0);
+        assert!(near(fb.estimate(CUBE).unwrap(), [0.36, 0.0, 0.02]), "{:?}", fb.estimate(CUBE));
+        // Lost for a tick: still where it was.
+        fb.reference(&task(), &BTreeMap::from([(ZONE.to_string(), [0.0, 0.3, 0.0])]), &at(0.0, 0.0, 0.2), 1.0);
+        assert!(near(fb.estimate(CUBE).unwrap(), [0.36, 0.0, 0.02]));
+    }
+
+    #[test]
+    fn a_gripped_cube_moves_with_the_tool_whatever_the_cameras_say() {
+        let mut fb = ExpertFallback::default();
+        let zone = (ZONE.to_string(), [0.0, 0.3, 0.0]);
+        // Lifted in the jaws (part-closed): the script takes it as held.
+        let lifted = BTreeMap::from([(CUBE.to_string(), [0.3, 0.0, 0.06]), zone.clone()]);
+        fb.reference(&task(), &lifted, &at(0.3, 0.0, 0.065), 0.6);
+        assert_eq!(fb.phase(), Some(Phase::Lift));
+        fb.reference(&task(), &lifted, &at(0.3, 0.0, 0.065), 0.6);
+        // Carried off; the cameras still report it where it was (the hand hides it).
+        fb.reference(&task(), &lifted, &at(0.2, 0.1, 0.13), 0.6);
+        let e = fb.estimate(CUBE).unwrap();
+        assert!(distance(e, [0.2, 0.1, 0.125]) < 1e-9, "{e:?}");
+        // Jaws shut on nothing (it slipped): the cameras are believed again.
+        fb.reference(&task(), &BTreeMap::from([(CUBE.to_string(), [0.25, 0.05, 0.02]), zone]), &at(0.2, 0.1, 0.13), 0.0);
+        assert!(near(fb.estimate(CUBE).unwrap(), [0.25, 0.05, 0.02]), "{:?}", fb.estimate(CUBE));
+    }
+
+    #[test]
+    fn a_zone_ignores_sightings_off_the_table_and_jumps() {
+        let mut fb = ExpertFallback::default();
+        let scene = |zone: Vec3| BTreeMap::from([(CUBE.to_string(), [0.3, 0.0, 0.02]), (ZONE.to_string(), zone)]);
+        for x in [0.001, -0.001, 0.0] {
+            fb.reference(&task(), &scene([x, 0.3, 0.0]), &at(0.0, 0.0, 0.2), 1.0);
+        }
+        fb.reference(&task(), &scene([0.05, 0.25, 0.08]), &at(0.0, 0.0, 0.2), 1.0); // an arm link of its colour
+        fb.reference(&task(), &scene([0.1, 0.3, 0.0]), &at(0.0, 0.0, 0.2), 1.0); // 10 cm off: not a zone moving
+        assert!(near(fb.estimate(ZONE).unwrap(), [0.0, 0.3, 0.0]), "{:?}", fb.estimate(ZONE));
+        // Cubes do move: the same jump moves the cube.
+        fb.reference(&task(), &BTreeMap::from([(CUBE.to_string(), [0.4, 0.0, 0.02])]), &at(0.0, 0.0, 0.2), 1.0);
+        assert!(near(fb.estimate(CUBE).unwrap(), [0.4, 0.0, 0.02]));
+    }
+
+    #[test]
+    fn a_destination_never_seen_sends_the_arm_over_the_cube_not_home() {
+        let mut fb = ExpertFallback::default();
+        let only_cube = BTreeMap::from([(CUBE.to_string(), [0.3, 0.0, 0.02])]);
+        let step = fb.reference(&task(), &only_cube, &at(0.0, 0.0, 0.2), 1.0).expect("still a task to do");
+        assert!(step.delta_position[0] > 0.01 && step.delta_position[1].abs() < 1e-6, "over the cube along +x: {step:?}");
+        assert!(step.delta_position[2] < 0.0, "down to carrying height: {step:?}");
+        assert_eq!(step.gripper, vlaguard_protocol::GripperCommand::Open);
+        assert_ne!(fb.phase(), Some(Phase::Done));
     }
 }

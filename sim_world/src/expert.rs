@@ -131,6 +131,16 @@ impl Expert {
         self.goal
     }
 
+    /// One tick of the script's own motion towards `target` at carrying
+    /// height's pace, jaws as `close` says (for a caller that must move the
+    /// arm before the script can run, e.g. to uncover what it hides).
+    pub fn step_toward(view: &ExpertView, target: [f64; 3], close: bool) -> EeAction {
+        Self::toward(view, target, None, close)
+    }
+
+    /// Height the script carries things at (m).
+    pub const CARRY_Z: f64 = CARRY_Z;
+
     fn toward(view: &ExpertView, target: [f64; 3], yaw: Option<f64>, close: bool) -> EeAction {
         let mut d = [0f32; 3];
         for a in 0..3 {
