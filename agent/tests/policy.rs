@@ -208,23 +208,26 @@ fn the_shipped_apft_checkpoint_is_the_base_network_with_other_vision_weights() {
     use vlaguard_agent::policy::VISION_PREFIX;
     use vlaguard_agent::runner::PolicyRunner;
     let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
-    // APFT was tuned from stage 5 of the base recipe, the shipped base until the more-data rounds.
-    let base = LoadedPolicy::load(&models.join("base_stage5")).expect("models/base_stage5 is committed");
+    // APFT is tuned from the shipped base (`configs/apft.toml`).
+    let base = LoadedPolicy::load(&models.join("base")).expect("models/base is committed");
     let apft = LoadedPolicy::load(&models.join("apft")).expect("models/apft is committed");
     assert!(apft.meta.provenance.starts_with("apft-full"), "{}", apft.meta.provenance);
     // Same sizes and variables: the same forward graph (zero inference overhead).
     assert_eq!(base.meta.model, apft.meta.model);
     let (b, a) = (base.vars.variables(), apft.vars.variables());
     assert_eq!(b.len(), a.len());
+    // The shipped APFT is a WiSE-FT mix (0.7 base + 0.3 tuned, weight by
+    // weight): a frozen variable comes back as 0.7 x + 0.3 x, the same up to
+    // float rounding; the tuned encoder moves far more than that.
     let mut vision_changed = 0;
     for (name, tb) in &b {
         let ta = a.get(name).unwrap_or_else(|| panic!("{name} missing from models/apft"));
         assert_eq!(tb.size(), ta.size(), "{name}");
-        let same = tb.equal(ta);
+        let gap = (tb - ta).abs().max().double_value(&[]);
         if name.starts_with(&format!("{VISION_PREFIX}.")) {
-            vision_changed += !same as usize;
+            vision_changed += (gap > 1e-4) as usize;
         } else {
-            assert!(same, "{name} is outside the visual encoder and differs from the base");
+            assert!(gap < 1e-6, "{name} is outside the visual encoder and differs from the base by {gap}");
         }
     }
     assert!(vision_changed > 0, "the visual encoder was tuned");
