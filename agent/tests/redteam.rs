@@ -235,6 +235,13 @@ fn the_shipped_config_files_are_the_defaults() {
     assert_eq!(harden.attack.filter, redteam::PrintFilter::Bilinear);
     assert_eq!(harden.attack.eot, EotConfig::default());
     assert_eq!(harden.attack.on_policy.rounds, 0);
+    // The shipped APFT recipe differs from the defaults in the five fields it says.
+    let apft = vlaguard_agent::blueteam::HardenConfig::load(&root.join("configs/apft.toml")).unwrap();
+    apft.validate().unwrap();
+    let mut expected = vlaguard_agent::blueteam::HardenConfig { steps: 3000, action_weight: 1.0, interpolation: 0.3, ..harden.clone() };
+    expected.attack.filter = redteam::PrintFilter::Mipmap;
+    expected.attack.eot.brightness = [0.8, 1.0];
+    assert_eq!(apft, expected);
     // A bad on-policy setting is named.
     let bad = AttackConfig { on_policy: redteam::OnPolicyConfig { episodes: 0, ..Default::default() }, ..AttackConfig::default() };
     assert!(bad.validate().unwrap_err().to_string().contains("on_policy"));
