@@ -334,9 +334,25 @@ pub struct MeshSwitches {
     pub router: String,
     /// Per observer id.
     pub observers: Vec<(String, Arc<AtomicBool>)>,
+    /// Robot-ticks consensus has judged so far.
+    pub judged: Arc<std::sync::atomic::AtomicU64>,
 }
 
 impl MeshSwitches {
+    /// Waits until consensus has judged `n` robot-ticks (the mesh is up and
+    /// running), or `timeout`; says which. A test that kills a node before
+    /// every node has announced itself tests start-up, not the fault.
+    pub fn wait_until_judged(&self, n: u64, timeout: Duration) -> bool {
+        let deadline = std::time::Instant::now() + timeout;
+        while self.judged.load(Ordering::Relaxed) < n {
+            if std::time::Instant::now() >= deadline {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        true
+    }
+
     /// Stops observer `id` (its session closes; its liveliness ends).
     pub fn kill_observer(&self, id: &str) {
         for (o, s) in &self.observers {
@@ -364,10 +380,11 @@ pub fn run_in_process(cfg: &FleetConfig, control: impl FnOnce(MeshSwitches) + Se
     let mut switches = MeshSwitches { router: locator.clone(), ..MeshSwitches::default() };
     std::thread::scope(|scope| -> Result<MeshOutcome> {
         let consensus = {
-            let (session, stop, reports) = (open_client(cfg, &locator)?, stop.clone(), reports.clone());
+            let (session, stop, reports, judged) = (open_client(cfg, &locator)?, stop.clone(), reports.clone(), switches.judged.clone());
             let ccfg = cfg.consensus_config()?;
             scope.spawn(move || -> Result<ConsensusStats> {
                 let mut sink = |r: &TickReport| {
+                    judged.fetch_add(1, Ordering::Relaxed);
                     if let Ok(mut v) = reports.lock() {
                         v.push(r.clone());
                     }

@@ -121,7 +121,10 @@ fn a_lying_observer_is_outvoted() {
 #[test]
 fn a_killed_observer_is_noticed_and_the_rest_carry_on() {
     let outcome = run_in_process(&fleet("killed", 7), |mesh| {
-        std::thread::sleep(Duration::from_millis(800));
+        // Early in the episode, but once every node is up (a slow start-up
+        // on a loaded machine must not race the kill).
+        assert!(mesh.wait_until_judged(1, Duration::from_secs(120)), "the mesh never started judging");
+        std::thread::sleep(Duration::from_millis(300));
         mesh.kill_observer("o2");
     })
     .unwrap();
