@@ -99,7 +99,7 @@ impl ExpertFallback {
             let held = task.goals.get(expert.goal_index()).map(|g| g.object().to_string());
             if let Some((name, p)) = held.and_then(|n| self.seen.get(&n).map(|p| (n, *p))) {
                 let offset = [0, 1, 2].map(|k| p[k] - tcp[k]);
-                let norm = offset.iter().map(|v| v * v).sum::<f64>().sqrt();
+                let norm = distance(p, tcp);
                 let scale = if norm > MAX_GRIP_OFFSET { MAX_GRIP_OFFSET / norm } else { 1.0 };
                 self.gripped = Some((name, offset.map(|v| v * scale)));
             }

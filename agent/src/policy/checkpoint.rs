@@ -185,7 +185,7 @@ impl LoadedPolicy {
             )));
         }
         let total: f64 = weights.iter().sum();
-        let soup = first.duplicate()?;
+        let mut soup = first.duplicate()?;
         let mut sums: std::collections::HashMap<String, Tensor> =
             soup.vars.variables().into_iter().map(|(n, t)| (n, t.detach() * (weights[0] / total))).collect();
         for ((other, name), w) in parts.iter().zip(names).zip(weights).skip(1) {
@@ -199,7 +199,6 @@ impl LoadedPolicy {
                 *sum = &*sum + t.detach() * (w / total);
             }
         }
-        let mut soup = soup;
         tch::no_grad(|| {
             for (name, mut var) in soup.vars.variables() {
                 if let Some(sum) = sums.get(&name) {
