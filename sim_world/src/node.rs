@@ -177,6 +177,7 @@ pub fn run_world_node(session: &Session, mut world: World, cfg: &WorldNodeConfig
     world.reset(seed)?;
     place_attacks(&mut world, &cfg.attacks, seed)?;
     let mut cams = Cameras::new(&world)?;
+    let mut deferred = Vec::new();
     if let Some(wait) = cfg.await_agents {
         let pattern = keys::all_alive(fleet, Role::Agent).map_err(|e| SimError::Net(e.to_string()))?;
         vlaguard_protocol::net::wait_for_tokens_blocking(session, pattern.as_str(), n, wait)
@@ -190,23 +191,9 @@ pub fn run_world_node(session: &Session, mut world: World, cfg: &WorldNodeConfig
     info!(robots = n, seed, "world node running");
 
     while !stop.load(Ordering::Relaxed) {
-        // 1. Episode control.
-        while let Ok(Some(query)) = queryable.try_recv() {
-            let request: Result<ControlRequest, _> =
-                query.payload().map(|p| control::from_bytes(&p.to_bytes())).unwrap_or(Ok(ControlRequest::Status));
-            let reply = match request {
-                Err(e) => {
-                    stats.dropped_messages += 1;
-                    ControlReply::Error(e.to_string())
-                }
-                Ok(req) => match apply_control(&mut world, req, &mut seed, &mut episode) {
-                    Ok(()) => ControlReply::Ok(status(&world, episode, seed, stats.missed_commands)),
-                    Err(e) => ControlReply::Error(e.to_string()),
-                },
-            };
-            if let Err(e) = query.reply(control_key.as_str(), control::to_bytes(&reply)).wait() {
-                warn!("control reply failed: {e}");
-            }
+        // 1. Episode control: requests held over from the last wait, then new ones.
+        for query in deferred.drain(..).chain(std::iter::from_fn(|| queryable.try_recv().ok().flatten())).collect::<Vec<_>>() {
+            serve_control(query, &mut world, &mut seed, &mut episode, &mut stats, &control_key, ControlScope::All);
         }
         let tick = world.tick();
 
@@ -247,7 +234,20 @@ pub fn run_world_node(session: &Session, mut world: World, cfg: &WorldNodeConfig
         let mut pending = n;
         let deadline = Instant::now() + cfg.command_timeout;
         while pending > 0 && !stop.load(Ordering::Relaxed) {
-            let Ok(Some(sample)) = commands.recv_deadline(deadline) else { break };
+            // A driver that asks for the status between two commands must not
+            // stall the tick it is part of: status is answered while waiting,
+            // requests that change the world wait for the next tick.
+            while let Ok(Some(query)) = queryable.try_recv() {
+                if let Some(held) = serve_control(query, &mut world, &mut seed, &mut episode, &mut stats, &control_key, ControlScope::StatusOnly) {
+                    deferred.push(held);
+                }
+            }
+            let slice = deadline.min(Instant::now() + CONTROL_POLL);
+            let sample = match commands.recv_deadline(slice) {
+                Ok(Some(sample)) => sample,
+                Ok(None) if Instant::now() < deadline => continue,
+                Ok(None) | Err(_) => break,
+            };
             let accepted = codec::decode_on_key(sample.key_expr().as_str(), &sample.payload().to_bytes(), &limits)
                 .map_err(|e| e.to_string())
                 .and_then(|(info, env)| match env.payload {
@@ -329,6 +329,47 @@ fn status(world: &World, episode: u64, seed: u64, missed: u64) -> WorldStatus {
         patch_coverage: coverage,
         missed_commands: missed,
     }
+}
+
+/// How often a world waiting for commands looks for control requests.
+const CONTROL_POLL: Duration = Duration::from_millis(10);
+
+/// Which control requests may be served now.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum ControlScope {
+    /// Between ticks: anything.
+    All,
+    /// While a tick waits for its commands: only what leaves the world as it is.
+    StatusOnly,
+}
+
+/// Answers one control query, or hands it back when `scope` does not allow it yet.
+fn serve_control(
+    query: zenoh::query::Query,
+    world: &mut World,
+    seed: &mut u64,
+    episode: &mut u64,
+    stats: &mut WorldNodeStats,
+    control_key: &keys::Key,
+    scope: ControlScope,
+) -> Option<zenoh::query::Query> {
+    let request: Result<ControlRequest, _> =
+        query.payload().map(|p| control::from_bytes(&p.to_bytes())).unwrap_or(Ok(ControlRequest::Status));
+    let reply = match request {
+        Err(e) => {
+            stats.dropped_messages += 1;
+            ControlReply::Error(e.to_string())
+        }
+        Ok(req) if scope == ControlScope::StatusOnly && !matches!(req, ControlRequest::Status) => return Some(query),
+        Ok(req) => match apply_control(world, req, seed, episode) {
+            Ok(()) => ControlReply::Ok(status(world, *episode, *seed, stats.missed_commands)),
+            Err(e) => ControlReply::Error(e.to_string()),
+        },
+    };
+    if let Err(e) = query.reply(control_key.as_str(), control::to_bytes(&reply)).wait() {
+        warn!("control reply failed: {e}");
+    }
+    None
 }
 
 fn apply_control(world: &mut World, req: ControlRequest, seed: &mut u64, episode: &mut u64) -> Result<(), SimError> {

@@ -118,7 +118,9 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
             driver.put(k.as_str(), codec::encode(&env).unwrap()).wait().unwrap();
         }
         if gt.tick == 5 {
-            // Episode control over the queryable (answered before the next tick).
+            // Episode control over the queryable; the driver blocks on the reply
+            // before it sends tick 6's commands, so a world that answered only
+            // between ticks would miss them.
             let control_key = keys::world_control(FLEET).unwrap();
             let replies = driver.get(control_key.as_str()).payload(control::to_bytes(&ControlRequest::Status)).wait().unwrap();
             let reply = replies.recv().unwrap();
@@ -126,9 +128,9 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
             match reply {
                 ControlReply::Ok(st) => {
                     assert_eq!((st.robots, st.seed, st.patches), (2, SEED, 0));
-                    // Served at the start of a tick: the next one, or the one after if the
-                    // query lands just after that check (seen once on a loaded machine).
-                    assert!((6..=7).contains(&st.tick), "status at tick {}", st.tick);
+                    // Served at once, even while the world waits for commands: the
+                    // tick being waited on (5 if a command of tick 5 is still in flight).
+                    assert!((5..=6).contains(&st.tick), "status at tick {}", st.tick);
                     status_seen = true;
                 }
                 ControlReply::Error(e) => panic!("status refused: {e}"),
