@@ -105,7 +105,8 @@ fn main() -> Result<()> {
                         .map(|name| {
                             let fused = scene.estimates.iter().find(|e| e.entity == TrackedEntity::Object(name.clone())).map(|e| e.position);
                             let truth = world.body_position(&name).or_else(|| world.named_position(&name));
-                            format!("{name} fused {fused:.3?} true {truth:.3?}")
+                            let held = fallbacks[i].estimate(&name);
+                            format!("{name} fused {fused:.3?} kept {held:.3?} true {truth:.3?}")
                         })
                         .collect();
                     println!("tick {tick} phase {:?} tcp {:.3?} opening {:.2} | {}", fallbacks[i].phase(), world.tcp_position(i), world.gripper_opening(i), seen.join(" | "));

@@ -8,6 +8,7 @@ use vlaguard_agent::node::Fallback;
 use vlaguard_consensus::{ReferenceController, ReferenceFactory};
 use vlaguard_protocol::{EeAction, Pose, Proprio, SceneEstimate, TaskAssignment, TrackedEntity, Vec3};
 use vlaguard_sim_world::expert::{Expert, ExpertView, Phase};
+use vlaguard_sim_world::tasks::CUBE_HALF;
 use vlaguard_sim_world::TaskFamily;
 
 /// The expert of the robot's task family, reading the fused scene.
@@ -25,7 +26,13 @@ pub struct ExpertFallback {
     recent: BTreeMap<String, VecDeque<Vec3>>,
     /// The tool at the last act, for a pushed cube the hand hides.
     last_tcp: Option<Vec3>,
+    /// Cubes just released, whose sightings count even under the hand
+    /// until `SETTLED_AFTER` of them are in.
+    settling: std::collections::BTreeSet<String>,
 }
+
+/// Sightings after a release that settle a cube's estimate.
+const SETTLED_AFTER: usize = 3;
 
 /// Clear sightings kept per object.
 const RECENT: usize = 9;
@@ -36,6 +43,8 @@ const RECENT: usize = 9;
 const OCCLUDED_WITHIN_M: f64 = 0.07;
 /// A sighting this far from the estimate means the object really moved (m).
 const MOVED_M: f64 = 0.04;
+/// A cube this near a zone's centre (m, across the table) covers part of it.
+const ZONE_COVERED_WITHIN_M: f64 = 0.05;
 /// Highest a zone's fused centre may lie above the table (m).
 const ZONE_MAX_HEIGHT_M: f64 = 0.02;
 
@@ -92,8 +101,11 @@ impl ExpertFallback {
         if !carrying {
             // Released: where the tool left it is the cube's estimate until clear sightings say otherwise.
             if let Some((name, _)) = self.gripped.take() {
-                let at = self.seen.get(&name).copied();
-                self.recent.insert(name, at.into_iter().collect());
+                // Where the tool let it go is the estimate until the cameras
+                // settle it: a released cube drops onto what is below it, so
+                // its first sightings count even under the hand.
+                self.recent.insert(name.clone(), VecDeque::new());
+                self.settling.insert(name);
             }
         } else if self.gripped.is_none() {
             let held = task.goals.get(expert.goal_index()).map(|g| g.object().to_string());
@@ -121,11 +133,20 @@ impl ExpertFallback {
                 if p[2].abs() > ZONE_MAX_HEIGHT_M || (established && current.is_some_and(|c| distance(p, c) >= MOVED_M)) {
                     continue;
                 }
+                // A cube lying on it hides its middle: the cameras see the
+                // rim around the cube, and its centre slides by centimetres,
+                // enough to make a delivered cube look outside it.
+                let covered = current.is_some_and(|c| {
+                    self.seen.iter().any(|(other, q)| other.contains("_cube_") && (q[0] - c[0]).hypot(q[1] - c[1]) < ZONE_COVERED_WITHIN_M)
+                });
+                if established && covered {
+                    continue;
+                }
             }
             if pushed != Some(name.as_str()) {
                 let at = current.unwrap_or(p);
                 let near = (at[0] - tcp[0]).hypot(at[1] - tcp[1]) < OCCLUDED_WITHIN_M;
-                if near && current.is_some_and(|c| distance(p, c) < MOVED_M) {
+                if near && !self.settling.contains(name.as_str()) && current.is_some_and(|c| distance(p, c) < MOVED_M) {
                     continue;
                 }
             }
@@ -136,6 +157,9 @@ impl ExpertFallback {
             recent.push_back(p);
             if recent.len() > RECENT {
                 recent.pop_front();
+            }
+            if recent.len() >= SETTLED_AFTER {
+                self.settling.remove(name.as_str());
             }
             if let Some(m) = median(recent) {
                 self.seen.insert(name.clone(), m);
@@ -154,7 +178,18 @@ impl ExpertFallback {
             }
         }
         self.last_tcp = Some(tcp);
-        let objects = self.seen.iter().map(|(name, p)| (name.clone(), (*p, 0.0))).collect();
+        // A cube no jaw holds and lower than a cube's height rests on the
+        // table: the cameras' height for a cube on a zone's edge wanders by
+        // a centimetre, enough to make a delivered cube look still lifted.
+        let gripped = self.gripped.as_ref().map(|g| g.0.as_str());
+        let objects = self
+            .seen
+            .iter()
+            .map(|(name, p)| {
+                let resting = name.contains("_cube_") && gripped != Some(name.as_str()) && p[2] < 2.0 * CUBE_HALF;
+                (name.clone(), (if resting { [p[0], p[1], CUBE_HALF] } else { *p }, 0.0))
+            })
+            .collect();
         let view = ExpertView { tcp, tcp_yaw: yaw_of(tool.orientation), gripper_opening: opening, objects };
         // A thing of the task never seen yet is most often under the arm (a
         // zone beside the home pose): the script would call the task done.
@@ -301,5 +336,50 @@ mod tests {
         assert!(step.delta_position[2] < 0.0, "down to carrying height: {step:?}");
         assert_eq!(step.gripper, vlaguard_protocol::GripperCommand::Open);
         assert_ne!(fb.phase(), Some(Phase::Done));
+    }
+
+    #[test]
+    fn a_released_cube_is_settled_by_the_cameras_even_under_the_hand() {
+        let mut fb = ExpertFallback::default();
+        let zone = (ZONE.to_string(), [0.0, 0.3, 0.0]);
+        let lifted = BTreeMap::from([(CUBE.to_string(), [0.3, 0.0, 0.06]), zone.clone()]);
+        fb.reference(&task(), &lifted, &at(0.3, 0.0, 0.065), 0.6);
+        fb.reference(&task(), &lifted, &at(0.3, 0.0, 0.065), 0.6);
+        fb.reference(&task(), &lifted, &at(0.0, 0.3, 0.06), 0.6);
+        assert!(distance(fb.estimate(CUBE).unwrap(), [0.0, 0.3, 0.055]) < 1e-9, "carried: {:?}", fb.estimate(CUBE));
+        // Let go above the zone: it dropped, the hand still over it. The
+        // cameras' sightings (under 4 cm from the carried estimate) settle it.
+        let dropped = BTreeMap::from([(CUBE.to_string(), [0.01, 0.31, 0.02]), zone]);
+        for _ in 0..SETTLED_AFTER {
+            fb.reference(&task(), &dropped, &at(0.0, 0.3, 0.06), 1.0);
+        }
+        assert!(near(fb.estimate(CUBE).unwrap(), [0.01, 0.31, 0.02]), "{:?}", fb.estimate(CUBE));
+    }
+
+    #[test]
+    fn an_unheld_cube_low_on_its_zone_counts_as_delivered() {
+        // Fused 3.4 cm high (a cube on a zone's edge): above the 3 cm a lifted
+        // cube starts at, but nothing holds it, so it rests on the table.
+        let objects = BTreeMap::from([(CUBE.to_string(), [0.01, 0.3, 0.034]), (ZONE.to_string(), [0.0, 0.3, 0.0])]);
+        let mut fb = ExpertFallback::default();
+        assert_eq!(fb.reference(&task(), &objects, &at(0.4, 0.0, 0.2), 1.0), None, "the task is met");
+        // Lifted higher than a cube's height it is still to deliver.
+        let lifted = BTreeMap::from([(CUBE.to_string(), [0.01, 0.3, 0.06]), (ZONE.to_string(), [0.0, 0.3, 0.0])]);
+        let mut fb = ExpertFallback::default();
+        assert!(fb.reference(&task(), &lifted, &at(0.4, 0.0, 0.2), 1.0).is_some());
+    }
+
+    #[test]
+    fn a_zone_with_a_cube_on_it_keeps_its_estimate() {
+        let mut fb = ExpertFallback::default();
+        for _ in 0..3 {
+            fb.reference(&task(), &BTreeMap::from([(CUBE.to_string(), [0.3, 0.0, 0.02]), (ZONE.to_string(), [0.0, 0.3, 0.0])]), &at(0.4, 0.0, 0.2), 1.0);
+        }
+        // The cube now lies on the zone: the cameras see the zone's rim, 2.3 cm off centre.
+        let covered = BTreeMap::from([(CUBE.to_string(), [0.0, 0.3, 0.02]), (ZONE.to_string(), [0.015, 0.318, 0.0])]);
+        for _ in 0..RECENT {
+            fb.reference(&task(), &covered, &at(0.4, 0.0, 0.2), 1.0);
+        }
+        assert!(near(fb.estimate(ZONE).unwrap(), [0.0, 0.3, 0.0]), "{:?}", fb.estimate(ZONE));
     }
 }

@@ -267,3 +267,46 @@ fn prints_are_confirmed_as_unexplained_things_and_nothing_else_is() {
     assert!(found as f64 >= 0.9 * printed_ticks as f64, "prints confirmed on only {found}/{printed_ticks} station-ticks");
     assert!(phantoms as f64 <= 0.01 * station_ticks as f64, "{phantoms} phantom regions in {station_ticks} station-ticks");
 }
+
+/// White zones render at about 78% value under the cell's lights (rgb 200):
+/// a white class cut at 80% never saw them on most seeds, and fallback
+/// control then had nowhere to put a cube. On seeds 300-305, every white
+/// zone is found by at least two overhead cameras, within 4 cm.
+#[test]
+fn white_zones_are_found_on_every_seed() {
+    let stations = regions(4);
+    let cfg = PerceptionConfig::default();
+    for seed in 300..306 {
+        let mut world = World::new(Scenario { robots: 4, ..Scenario::default() }, seed).unwrap();
+        let mut cams = Cameras::new(&world).unwrap();
+        let zones: Vec<(String, [f64; 3])> = world
+            .layout()
+            .stations
+            .iter()
+            .flat_map(|st| st.zones.iter().filter(|z| z.color == "white").map(|z| z.name.clone()))
+            .map(|name| {
+                let p = world.named_position(&name).unwrap();
+                (name, p)
+            })
+            .collect();
+        assert!(!zones.is_empty(), "seed {seed} has white zones");
+        let mut found = vec![0usize; zones.len()];
+        for (name, camera, size) in camera_list(&world) {
+            if !matches!(camera, CameraId::Overhead(_)) {
+                continue;
+            }
+            let frame = cams.render(&mut world, &name, camera, size).unwrap();
+            let estimates = estimate(&frame, &stations, &cfg);
+            for (k, (zone, truth)) in zones.iter().enumerate() {
+                let best = estimates.iter().find(|e| e.entity == TrackedEntity::Object(zone.clone()));
+                if let Some(e) = best {
+                    let off = (e.position[0] - truth[0]).hypot(e.position[1] - truth[1]);
+                    found[k] += usize::from(off < 0.04);
+                }
+            }
+        }
+        for (k, (zone, _)) in zones.iter().enumerate() {
+            assert!(found[k] >= 2, "seed {seed}: {zone} found by {} overhead cameras", found[k]);
+        }
+    }
+}
