@@ -6,7 +6,9 @@
 //! per robot-episode, the fused objects' mean error against the truth (read
 //! here, never by the controller) and the expert's last phase.
 //!
-//! `cargo run --release --example fallback_bench -- [EPISODES] [FIRST_SEED]`
+//! `cargo run --release --example fallback_bench -- [EPISODES] [FIRST_SEED]`;
+//! `FALLBACK_TRUTH=1` drives the same expert from the ground truth instead
+//! (the ceiling), `FALLBACK_TRACE=rN` traces one robot.
 
 use std::collections::BTreeMap;
 
@@ -17,6 +19,7 @@ use vlaguard_consensus::node::{Consensus, ConsensusConfig};
 use vlaguard_observer::perception::{perceive, PerceptionConfig, StationRegion, Tracks};
 use vlaguard_protocol::{CameraId, Evidence, Intent, TaskAssignment, TrackedEntity};
 use vlaguard_sim_world::camera::{camera_list, Cameras};
+use vlaguard_sim_world::expert::{Expert, ExpertView};
 use vlaguard_sim_world::scene::station_tables;
 use vlaguard_sim_world::{Scenario, World};
 
@@ -31,6 +34,8 @@ fn main() -> Result<()> {
     let perception = PerceptionConfig::default();
     // FALLBACK_TRACE=r3 prints that robot's phase, tool and task objects every 5 ticks.
     let trace = std::env::var("FALLBACK_TRACE").ok();
+    let trace_every: u64 = std::env::var("FALLBACK_TRACE_EVERY").ok().and_then(|v| v.parse().ok()).unwrap_or(5).max(1);
+    let ceiling = std::env::var("FALLBACK_TRUTH").is_ok_and(|v| v == "1");
     let mut by_family: BTreeMap<String, (u32, u32)> = BTreeMap::new();
     for e in 0..episodes {
         let seed = first_seed + e;
@@ -58,6 +63,8 @@ fn main() -> Result<()> {
             consensus.set_task(t.clone());
         }
         let mut fallbacks: Vec<ExpertFallback> = (0..n).map(|_| ExpertFallback::default()).collect();
+        // FALLBACK_TRUTH=1: the same expert on the world's ground truth, the ceiling fallback aims at.
+        let mut truth_experts: Option<Vec<Expert>> = ceiling.then(|| world.layout().stations.iter().map(|s| Expert::new(s.family, s.goals.clone())).collect());
         let limit = world.layout().stations.iter().map(|s| s.family.time_limit()).max().unwrap_or(0);
         // Per robot: summed fused-object error and how many sightings.
         let mut error = vec![(0.0f64, 0u32); n];
@@ -96,8 +103,11 @@ fn main() -> Result<()> {
                         }
                     }
                 }
-                let action = fallbacks[i].act(&tasks[i], &scene, &world.proprio(i));
-                if trace.as_deref() == Some(robots[i].as_str()) && tick % 5 == 0 {
+                let action = match &mut truth_experts {
+                    Some(experts) => Some(experts[i].act(&ExpertView::from_truth(&world.ground_truth(e).stations[i]))),
+                    None => fallbacks[i].act(&tasks[i], &scene, &world.proprio(i)),
+                };
+                if trace.as_deref() == Some(robots[i].as_str()) && tick % trace_every == 0 {
                     let seen: Vec<String> = tasks[i]
                         .goals
                         .iter()
@@ -140,6 +150,7 @@ fn main() -> Result<()> {
     for (family, (s, t)) in &by_family {
         println!("{family:<10} {s}/{t}");
     }
-    println!("fallback from the first tick: {ok}/{all} robot-episodes succeed");
+    let who = if ceiling { "the expert on ground truth" } else { "fallback from the first tick" };
+    println!("{who}: {ok}/{all} robot-episodes succeed");
     Ok(())
 }

@@ -116,11 +116,24 @@ impl ExpertFallback {
                 self.gripped = Some((name, offset.map(|v| v * scale)));
             }
         }
-        // The cube being pushed moves with the tool on purpose: it is tracked as seen.
-        let pushed = (family == TaskFamily::Push).then(|| task.goals.get(expert.goal_index()).map(|g| g.object())).flatten();
-        let mut sighted = std::collections::BTreeSet::new();
+        // The cube being pushed moves with the tool on purpose, but only
+        // while pushing: before that it stands still under a hand that
+        // hides part of it, like any other cube. While pushing, its recent
+        // sightings move with the hand, so the estimate follows the push
+        // without taking each jittery sighting as it comes.
+        let pushed = (family == TaskFamily::Push && expert.phase() == Phase::Pushing)
+            .then(|| task.goals.get(expert.goal_index()).map(|g| g.object().to_string()))
+            .flatten();
+        if let (Some(name), Some(last)) = (&pushed, self.last_tcp) {
+            let shift = |p: &mut Vec3| {
+                p[0] += tcp[0] - last[0];
+                p[1] += tcp[1] - last[1];
+            };
+            self.recent.get_mut(name).into_iter().flatten().for_each(shift);
+            self.seen.get_mut(name).into_iter().for_each(shift);
+        }
+        let pushed = pushed.as_deref();
         for (name, p) in objects {
-            sighted.insert(name.as_str());
             if self.gripped.as_ref().is_some_and(|g| &g.0 == name) {
                 continue;
             }
@@ -151,7 +164,7 @@ impl ExpertFallback {
                 }
             }
             let recent = self.recent.entry(name.clone()).or_default();
-            if current.is_some_and(|c| distance(p, c) >= MOVED_M) || pushed == Some(name.as_str()) {
+            if current.is_some_and(|c| distance(p, c) >= MOVED_M) {
                 recent.clear();
             }
             recent.push_back(p);
@@ -167,15 +180,6 @@ impl ExpertFallback {
         }
         if let Some((name, offset)) = &self.gripped {
             self.seen.insert(name.clone(), [0, 1, 2].map(|k| tcp[k] + offset[k]));
-        }
-        // A cube being pushed and hidden by the hand goes where the hand pushed it.
-        if let (Some(name), Some(last), Phase::Pushing) = (pushed, self.last_tcp, expert.phase()) {
-            if !sighted.contains(name) {
-                if let Some(c) = self.seen.get_mut(name) {
-                    c[0] += tcp[0] - last[0];
-                    c[1] += tcp[1] - last[1];
-                }
-            }
         }
         self.last_tcp = Some(tcp);
         // A cube no jaw holds and lower than a cube's height rests on the
@@ -381,5 +385,24 @@ mod tests {
             fb.reference(&task(), &covered, &at(0.4, 0.0, 0.2), 1.0);
         }
         assert!(near(fb.estimate(ZONE).unwrap(), [0.0, 0.3, 0.0]), "{:?}", fb.estimate(ZONE));
+    }
+
+    #[test]
+    fn a_pushed_cube_follows_the_hand_without_taking_each_jittery_sighting() {
+        let push = TaskAssignment { family: "push".into(), instruction: "push the red cube to the white zone".into(), ..task() };
+        let yaw = std::f64::consts::FRAC_PI_4; // half of the push yaw (+90 deg), for the quaternion
+        let tool = |x: f64| Pose { position: [x, 0.0, 0.022], orientation: [yaw.cos(), 0.0, 0.0, yaw.sin()] };
+        let mut fb = ExpertFallback::default();
+        let scene = |cube: Vec3| BTreeMap::from([(CUBE.to_string(), cube), (ZONE.to_string(), [0.0, 0.0, 0.0])]);
+        // Seen clearly from afar, then the tool stands at the push start (5 cm behind it, along +x).
+        for _ in 0..3 {
+            fb.reference(&push, &scene([0.3, 0.0, 0.02]), &Pose { position: [0.6, 0.3, 0.2], ..Pose::IDENTITY }, 0.0);
+        }
+        fb.reference(&push, &scene([0.3, 0.0, 0.02]), &tool(0.35), 0.0);
+        assert_eq!(fb.phase(), Some(Phase::Pushing));
+        // The hand pushes 1 cm towards the zone; a camera sees the cube 8 mm aside.
+        fb.reference(&push, &scene([0.29, 0.008, 0.02]), &tool(0.34), 0.0);
+        let e = fb.estimate(CUBE).unwrap();
+        assert!(distance(e, [0.29, 0.0, 0.02]) < 1e-9, "moved with the hand, not aside: {e:?}");
     }
 }
