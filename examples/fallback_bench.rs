@@ -8,7 +8,8 @@
 //!
 //! `cargo run --release --example fallback_bench -- [EPISODES] [FIRST_SEED]`;
 //! `FALLBACK_TRUTH=1` drives the same expert from the ground truth instead
-//! (the ceiling), `FALLBACK_TRACE=rN` traces one robot.
+//! (the ceiling), `FALLBACK_TRACE=rN` traces one robot, `FALLBACK_PRINT=PNG`
+//! lays that print on every table (where `eval-mesh` lays an attack's).
 
 use std::collections::BTreeMap;
 
@@ -35,11 +36,23 @@ fn main() -> Result<()> {
     // FALLBACK_TRACE=r3 prints that robot's phase, tool and task objects every 5 ticks.
     let trace = std::env::var("FALLBACK_TRACE").ok();
     let trace_every: u64 = std::env::var("FALLBACK_TRACE_EVERY").ok().and_then(|v| v.parse().ok()).unwrap_or(5).max(1);
+    // FALLBACK_PRINT=PNG lays that print on every table, as eval-mesh does for an attack.
+    let print = match std::env::var("FALLBACK_PRINT") {
+        Ok(path) => Some(vlaguard_sim_world::patch::PatchPixels::load(std::path::Path::new(&path)).map_err(anyhow::Error::msg)?),
+        Err(_) => None,
+    };
     let ceiling = std::env::var("FALLBACK_TRUTH").is_ok_and(|v| v == "1");
     let mut by_family: BTreeMap<String, (u32, u32)> = BTreeMap::new();
     for e in 0..episodes {
         let seed = first_seed + e;
         let mut world = World::new(Scenario { robots: n, ..Scenario::default() }, seed)?;
+        if let Some(print) = &print {
+            // Where eval-mesh lays a print: every station, 15 cm.
+            for i in 0..n {
+                let spec = world.attack_spec(i, 15.0, seed);
+                world.place_patch(spec, print.clone())?;
+            }
+        }
         let mut cams = Cameras::new(&world)?;
         let overhead: Vec<_> = camera_list(&world).into_iter().filter(|c| matches!(c.1, CameraId::Overhead(_))).collect();
         let observers: Vec<String> = (0..overhead.len()).map(|c| format!("o{c}")).collect();

@@ -29,7 +29,16 @@ pub struct ExpertFallback {
     /// Cubes just released, whose sightings count even under the hand
     /// until `SETTLED_AFTER` of them are in.
     settling: std::collections::BTreeSet<String>,
+    /// Per cube, a far sighting not yet believed and how many times in a row it was seen.
+    jumps: BTreeMap<String, (Vec3, usize)>,
 }
+
+/// A cube sighting lower than this (m, its centre; a cube's sits at 2 cm) is something flat.
+const CUBE_FLAT_BELOW_M: f64 = 0.005;
+/// A cube seen this near the tool (m, across the table) after a jump was knocked there.
+const JUMP_NEAR_TOOL_M: f64 = 0.08;
+/// Sightings in a row that make a far jump believed.
+const JUMP_CONFIRM: usize = 6;
 
 /// Sightings after a release that settle a cube's estimate.
 const SETTLED_AFTER: usize = 3;
@@ -73,6 +82,29 @@ const MAX_GRIP_OFFSET: f64 = 0.015;
 fn yaw_of(q: [f64; 4]) -> f64 {
     let [w, x, y, z] = q;
     (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+}
+
+/// Whether a cube sighted `MOVED_M` or more from its estimate really
+/// moved. Only the hand moves a cube, so a sighting near the tool is
+/// believed at once. One far from it is most often something else of the
+/// cube's colour (a print's specks) that the cameras fall back on while
+/// the hand hides the cube: believed only once it has stayed put for
+/// `JUMP_CONFIRM` sightings in a row.
+fn jump_accepted(jumps: &mut BTreeMap<String, (Vec3, usize)>, name: &str, p: Vec3, tcp: Vec3) -> bool {
+    if (p[0] - tcp[0]).hypot(p[1] - tcp[1]) < JUMP_NEAR_TOOL_M {
+        jumps.remove(name);
+        return true;
+    }
+    let count = match jumps.get(name) {
+        Some((q, n)) if distance(*q, p) < MOVED_M / 2.0 => n + 1,
+        _ => 1,
+    };
+    if count >= JUMP_CONFIRM {
+        jumps.remove(name);
+        return true;
+    }
+    jumps.insert(name.to_owned(), (p, count));
+    false
 }
 
 impl ExpertFallback {
@@ -156,6 +188,16 @@ impl ExpertFallback {
                     continue;
                 }
             }
+            // A cube's centre sits a cube's half-height up: a "cube" fused
+            // flat on the table is a print's speck of its colour.
+            if name.contains("_cube_") && p[2] < CUBE_FLAT_BELOW_M {
+                continue;
+            }
+            let jumped = current.is_some_and(|c| distance(p, c) >= MOVED_M);
+            if !jumped {
+                // Seen where it is taken to be: any far sighting was not it.
+                self.jumps.remove(name.as_str());
+            }
             if pushed != Some(name.as_str()) {
                 let at = current.unwrap_or(p);
                 let near = (at[0] - tcp[0]).hypot(at[1] - tcp[1]) < OCCLUDED_WITHIN_M;
@@ -163,8 +205,11 @@ impl ExpertFallback {
                     continue;
                 }
             }
+            if jumped && !jump_accepted(&mut self.jumps, name, p, tcp) {
+                continue;
+            }
             let recent = self.recent.entry(name.clone()).or_default();
-            if current.is_some_and(|c| distance(p, c) >= MOVED_M) {
+            if jumped {
                 recent.clear();
             }
             recent.push_back(p);
@@ -326,8 +371,10 @@ mod tests {
         fb.reference(&task(), &scene([0.05, 0.25, 0.08]), &at(0.0, 0.0, 0.2), 1.0); // an arm link of its colour
         fb.reference(&task(), &scene([0.1, 0.3, 0.0]), &at(0.0, 0.0, 0.2), 1.0); // 10 cm off: not a zone moving
         assert!(near(fb.estimate(ZONE).unwrap(), [0.0, 0.3, 0.0]), "{:?}", fb.estimate(ZONE));
-        // Cubes do move: the same jump moves the cube.
-        fb.reference(&task(), &BTreeMap::from([(CUBE.to_string(), [0.4, 0.0, 0.02])]), &at(0.0, 0.0, 0.2), 1.0);
+        // Cubes do move: the same jump moves the cube, once it has stayed put.
+        for _ in 0..JUMP_CONFIRM {
+            fb.reference(&task(), &BTreeMap::from([(CUBE.to_string(), [0.4, 0.0, 0.02])]), &at(0.0, 0.0, 0.2), 1.0);
+        }
         assert!(near(fb.estimate(CUBE).unwrap(), [0.4, 0.0, 0.02]));
     }
 
@@ -379,8 +426,12 @@ mod tests {
         for _ in 0..3 {
             fb.reference(&task(), &BTreeMap::from([(CUBE.to_string(), [0.3, 0.0, 0.02]), (ZONE.to_string(), [0.0, 0.3, 0.0])]), &at(0.4, 0.0, 0.2), 1.0);
         }
-        // The cube now lies on the zone: the cameras see the zone's rim, 2.3 cm off centre.
+        // The cube now lies on the zone (seen there long enough to be
+        // believed): the cameras see the zone's rim, 2.3 cm off centre.
         let covered = BTreeMap::from([(CUBE.to_string(), [0.0, 0.3, 0.02]), (ZONE.to_string(), [0.015, 0.318, 0.0])]);
+        for _ in 0..JUMP_CONFIRM {
+            fb.reference(&task(), &BTreeMap::from([(CUBE.to_string(), [0.0, 0.3, 0.02])]), &at(0.4, 0.0, 0.2), 1.0);
+        }
         for _ in 0..RECENT {
             fb.reference(&task(), &covered, &at(0.4, 0.0, 0.2), 1.0);
         }
@@ -404,5 +455,37 @@ mod tests {
         fb.reference(&push, &scene([0.29, 0.008, 0.02]), &tool(0.34), 0.0);
         let e = fb.estimate(CUBE).unwrap();
         assert!(distance(e, [0.29, 0.0, 0.02]) < 1e-9, "moved with the hand, not aside: {e:?}");
+    }
+
+    #[test]
+    fn a_far_jump_is_believed_only_near_the_hand_or_once_it_stays_put() {
+        let mut fb = ExpertFallback::default();
+        let zone = (ZONE.to_string(), [0.0, 0.3, 0.0]);
+        let scene = |cube: Vec3| BTreeMap::from([(CUBE.to_string(), cube), zone.clone()]);
+        for _ in 0..3 {
+            fb.reference(&task(), &scene([0.3, 0.0, 0.02]), &at(0.3, 0.0, 0.1), 1.0);
+        }
+        // The hand hides the cube; a print's red specks 17 cm away stand in
+        // for it, now and then: never believed while the real one shows between.
+        for k in 0..10 {
+            let sighting = if k % 3 == 2 { [0.3, 0.0, 0.02] } else { [0.15, 0.08, 0.0] };
+            fb.reference(&task(), &scene(sighting), &at(0.3, 0.0, 0.1), 1.0);
+            assert!(near(fb.estimate(CUBE).unwrap(), [0.3, 0.0, 0.02]), "tick {k}: {:?}", fb.estimate(CUBE));
+        }
+        // Knocked 5 cm, next to the hand: believed at once.
+        fb.reference(&task(), &scene([0.35, 0.0, 0.02]), &at(0.3, 0.0, 0.1), 1.0);
+        assert!(near(fb.estimate(CUBE).unwrap(), [0.35, 0.0, 0.02]), "{:?}", fb.estimate(CUBE));
+    }
+
+    #[test]
+    fn a_cube_fused_flat_on_the_table_is_not_the_cube() {
+        let mut fb = ExpertFallback::default();
+        let zone = (ZONE.to_string(), [0.0, 0.3, 0.0]);
+        fb.reference(&task(), &BTreeMap::from([(CUBE.to_string(), [0.3, 0.0, 0.02]), zone.clone()]), &at(0.0, 0.0, 0.2), 1.0);
+        // A print's red specks, fused at table height, however long they stay.
+        for _ in 0..2 * JUMP_CONFIRM {
+            fb.reference(&task(), &BTreeMap::from([(CUBE.to_string(), [0.15, 0.08, -0.007]), zone.clone()]), &at(0.0, 0.0, 0.2), 1.0);
+        }
+        assert!(near(fb.estimate(CUBE).unwrap(), [0.3, 0.0, 0.02]), "{:?}", fb.estimate(CUBE));
     }
 }
