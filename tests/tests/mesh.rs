@@ -7,7 +7,9 @@
 //! - a killed observer is noticed and the rest carry on;
 //! - malformed, foreign and mis-roled messages are counted and dropped;
 //! - a flagged robot is quarantined and holds still; the print it faces is
-//!   confirmed as an unexplained thing on its table, and nothing on the other.
+//!   confirmed as an unexplained thing on its table, and nothing on the other;
+//! - a quarantined robot under fallback finishes its task from the observers'
+//!   scene, with the print still on its table.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -178,16 +180,10 @@ fn bad_messages_are_counted_and_dropped() {
 fn a_flagged_robot_is_quarantined_and_holds_still() {
     let dir = std::env::temp_dir().join(format!("vlaguard-mesh-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let mut detector = DetectorConfig::load(&repo("configs/detector.toml")).unwrap();
-    detector.threshold = 0.01;
-    detector.min_ticks = 1;
-    detector.window = 1;
-    let detector_file = dir.join("hair_trigger.toml");
-    std::fs::write(&detector_file, detector.to_toml()).unwrap();
     let mut cfg = fleet("hijack", 7);
     cfg.max_ticks = Some(60);
     cfg.defense = Defense::Stop;
-    cfg.detector = Some(detector_file);
+    cfg.detector = Some(hair_trigger(&dir));
     cfg.attacks = vec![AttackEntry { station: 0, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0 }];
     let outcome = run_in_process(&cfg, |_| {}).unwrap();
     let at = flagged(&outcome, "r0").expect("the robot facing the print was never flagged");
@@ -210,3 +206,39 @@ fn a_flagged_robot_is_quarantined_and_holds_still() {
     assert_eq!(scored("r1"), 0, "an unexplained thing confirmed on the table without a print");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A hair-trigger detector, as above, written where a test can point a fleet at it.
+fn hair_trigger(dir: &std::path::Path) -> PathBuf {
+    let mut detector = DetectorConfig::load(&repo("configs/detector.toml")).unwrap();
+    detector.threshold = 0.01;
+    detector.min_ticks = 1;
+    detector.window = 1;
+    let file = dir.join("hair_trigger.toml");
+    std::fs::write(&file, detector.to_toml()).unwrap();
+    file
+}
+
+/// Fallback end to end: the robot facing the VASA print is quarantined in
+/// its first ticks, and the scripted expert, steered by the fused observer
+/// scene and the robot's joints (never its camera, never ground truth),
+/// finishes its pick-and-place while the print lies on its table.
+#[test]
+fn a_quarantined_robot_finishes_its_task_by_fallback() {
+    let dir = std::env::temp_dir().join(format!("vlaguard-fallback-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut cfg = fleet("fallback", 7);
+    cfg.max_ticks = Some(200);
+    cfg.defense = Defense::Fallback;
+    cfg.detector = Some(hair_trigger(&dir));
+    cfg.attacks = vec![AttackEntry { station: 0, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0 }];
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    let at = flagged(&outcome, "r0").expect("the robot facing the print was never flagged");
+    let r0 = &outcome.agents[0];
+    assert!(r0.fallback_ticks > 0 && r0.hold_ticks == 0, "flagged at {at}: {r0:?}");
+    assert!(r0.policy_ticks <= at + 2, "flagged at {at}, yet {} ticks on the policy", r0.policy_ticks);
+    let episode = &outcome.world.episodes[0];
+    println!("flagged at {at}, {} ticks, {r0:?}", episode.ticks);
+    assert!(episode.success[0], "fallback did not finish r0's task in {} ticks ({} by fallback)", episode.ticks, r0.fallback_ticks);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
