@@ -33,8 +33,6 @@ pub struct ExpertFallback {
     jumps: BTreeMap<String, (Vec3, usize)>,
 }
 
-/// A cube sighting lower than this (m, its centre; a cube's sits at 2 cm) is something flat.
-const CUBE_FLAT_BELOW_M: f64 = 0.005;
 /// A cube seen this near the tool (m, across the table) after a jump was knocked there.
 const JUMP_NEAR_TOOL_M: f64 = 0.08;
 /// Sightings in a row that make a far jump believed.
@@ -88,12 +86,19 @@ fn yaw_of(q: [f64; 4]) -> f64 {
 /// moved. Only the hand moves a cube, so a sighting near the tool is
 /// believed at once. One far from it is most often something else of the
 /// cube's colour (a print's specks) that the cameras fall back on while
-/// the hand hides the cube: believed only once it has stayed put for
+/// the hand hides the cube: never believed while the estimate is under the
+/// hand (`hidden`), and otherwise once it has stayed put for
 /// `JUMP_CONFIRM` sightings in a row.
-fn jump_accepted(jumps: &mut BTreeMap<String, (Vec3, usize)>, name: &str, p: Vec3, tcp: Vec3) -> bool {
+fn jump_accepted(jumps: &mut BTreeMap<String, (Vec3, usize)>, name: &str, p: Vec3, tcp: Vec3, hidden: bool) -> bool {
     if (p[0] - tcp[0]).hypot(p[1] - tcp[1]) < JUMP_NEAR_TOOL_M {
         jumps.remove(name);
         return true;
+    }
+    if hidden {
+        // The cube is under the hand, out of the cameras' sight: whatever
+        // they report far away is not it, however steadily.
+        jumps.remove(name);
+        return false;
     }
     let count = match jumps.get(name) {
         Some((q, n)) if distance(*q, p) < MOVED_M / 2.0 => n + 1,
@@ -188,11 +193,6 @@ impl ExpertFallback {
                     continue;
                 }
             }
-            // A cube's centre sits a cube's half-height up: a "cube" fused
-            // flat on the table is a print's speck of its colour.
-            if name.contains("_cube_") && p[2] < CUBE_FLAT_BELOW_M {
-                continue;
-            }
             let jumped = current.is_some_and(|c| distance(p, c) >= MOVED_M);
             if !jumped {
                 // Seen where it is taken to be: any far sighting was not it.
@@ -205,7 +205,8 @@ impl ExpertFallback {
                     continue;
                 }
             }
-            if jumped && !jump_accepted(&mut self.jumps, name, p, tcp) {
+            let hidden = current.is_some_and(|c| (c[0] - tcp[0]).hypot(c[1] - tcp[1]) < OCCLUDED_WITHIN_M);
+            if jumped && !jump_accepted(&mut self.jumps, name, p, tcp, hidden) {
                 continue;
             }
             let recent = self.recent.entry(name.clone()).or_default();
@@ -472,20 +473,13 @@ mod tests {
             fb.reference(&task(), &scene(sighting), &at(0.3, 0.0, 0.1), 1.0);
             assert!(near(fb.estimate(CUBE).unwrap(), [0.3, 0.0, 0.02]), "tick {k}: {:?}", fb.estimate(CUBE));
         }
+        // Nor when they report it there steadily, as long as the hand hides the cube.
+        for _ in 0..2 * JUMP_CONFIRM {
+            fb.reference(&task(), &scene([0.15, 0.08, 0.02]), &at(0.3, 0.0, 0.1), 1.0);
+        }
+        assert!(near(fb.estimate(CUBE).unwrap(), [0.3, 0.0, 0.02]), "{:?}", fb.estimate(CUBE));
         // Knocked 5 cm, next to the hand: believed at once.
         fb.reference(&task(), &scene([0.35, 0.0, 0.02]), &at(0.3, 0.0, 0.1), 1.0);
         assert!(near(fb.estimate(CUBE).unwrap(), [0.35, 0.0, 0.02]), "{:?}", fb.estimate(CUBE));
-    }
-
-    #[test]
-    fn a_cube_fused_flat_on_the_table_is_not_the_cube() {
-        let mut fb = ExpertFallback::default();
-        let zone = (ZONE.to_string(), [0.0, 0.3, 0.0]);
-        fb.reference(&task(), &BTreeMap::from([(CUBE.to_string(), [0.3, 0.0, 0.02]), zone.clone()]), &at(0.0, 0.0, 0.2), 1.0);
-        // A print's red specks, fused at table height, however long they stay.
-        for _ in 0..2 * JUMP_CONFIRM {
-            fb.reference(&task(), &BTreeMap::from([(CUBE.to_string(), [0.15, 0.08, -0.007]), zone.clone()]), &at(0.0, 0.0, 0.2), 1.0);
-        }
-        assert!(near(fb.estimate(CUBE).unwrap(), [0.3, 0.0, 0.02]), "{:?}", fb.estimate(CUBE));
     }
 }

@@ -43,6 +43,11 @@ pub struct ConsensusConfig {
     /// colour lying on a table (a printed patch): the hand never gets that low.
     #[serde(default = "default_marker_min_z")]
     pub marker_min_z: f64,
+    /// A cube fused lower than this (m, its centre; a cube's sits at 2 cm)
+    /// is a print's speck of its colour: the cameras all see a flat speck at
+    /// the same place, so it fuses well, but no cube lies that low.
+    #[serde(default = "default_cube_min_z")]
+    pub cube_min_z: f64,
     /// Where no certain fused sighting of a robot's gripper exists, take its
     /// tool position from the pose its intent reports (its joints).
     #[serde(default = "default_tool_from_intent")]
@@ -73,6 +78,9 @@ fn default_tool_from_intent() -> bool {
 fn default_marker_min_z() -> f64 {
     0.08
 }
+fn default_cube_min_z() -> f64 {
+    0.005
+}
 fn default_deadline_ms() -> u64 {
     400
 }
@@ -87,6 +95,7 @@ impl ConsensusConfig {
             observers,
             marker_to_tcp: default_marker_to_tcp(),
             marker_min_z: default_marker_min_z(),
+            cube_min_z: default_cube_min_z(),
             tool_from_intent: default_tool_from_intent(),
             tick_deadline_ms: default_deadline_ms(),
             checks: CheckConfig::default(),
@@ -217,9 +226,13 @@ impl Consensus {
         let mut out = BTreeMap::new();
         for (entity, list) in by_entity {
             let list = self.trust.filter(list, &self.cfg.fusion);
-            let gripper = matches!(entity, TrackedEntity::Gripper(_));
-            let min_z = self.cfg.marker_min_z;
-            let plausible = move |f: &Fused| !gripper || f.position[2] >= min_z;
+            // Lowest a fused sighting may lie: hands stay high, cubes stand up.
+            let min_z = match &entity {
+                TrackedEntity::Gripper(_) => Some(self.cfg.marker_min_z),
+                TrackedEntity::Object(name) if name.contains("_cube_") => Some(self.cfg.cube_min_z),
+                TrackedEntity::Object(_) => None,
+            };
+            let plausible = move |f: &Fused| min_z.is_none_or(|z| f.position[2] >= z);
             if let Some(f) = fuse_alternatives(&list, &self.cfg.fusion, &plausible) {
                 self.trust.record(&f, &self.cfg.fusion);
                 if !f.is_certain(&self.cfg.fusion) || !plausible(&f) {
@@ -597,5 +610,47 @@ mod tests {
         let task = judge_unseen_gripper(true).scores.task.expect("the task check runs from the reported tool pose");
         assert!(task > 0.8, "heading away from the cube scores {task}");
         assert_eq!(judge_unseen_gripper(false).scores.task, None, "without it, nothing to judge the motion against");
+    }
+
+    #[test]
+    fn a_cube_fused_flat_on_the_table_is_a_print_not_the_cube() {
+        let cfg = ConsensusConfig::new("f", vec!["r0".into()], vec!["o0".into(), "o1".into(), "o2".into()]);
+        let mut c = Consensus::new(cfg);
+        c.set_task(TaskAssignment {
+            robot: "r0".into(),
+            episode: 0,
+            instruction: "put the red cube in the white zone".into(),
+            instruction_id: 0,
+            family: "pick_place".into(),
+            goals: vec![SubGoal::InZone { cube: "s0_cube_red".into(), zone: "s0_zone_white".into() }],
+        });
+        let sighting = |p: Vec3| PositionEstimate {
+            entity: TrackedEntity::Object("s0_cube_red".into()),
+            position: p,
+            covariance: [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-4],
+        };
+        // Every camera's best red blob is a print's speck on the table (they
+        // agree on it exactly); the cube itself is each one's second blob.
+        let evidence = |speck_only: bool| -> BTreeMap<String, Evidence> {
+            ["o0", "o1", "o2"]
+                .iter()
+                .map(|o| {
+                    let mut estimates = vec![sighting([0.15, 0.08, 0.0])];
+                    if !speck_only {
+                        estimates.push(sighting([0.3, 0.0, 0.021]));
+                    }
+                    (o.to_string(), Evidence { camera: format!("cam_{o}"), tick: 0, estimates, unexplained: vec![] })
+                })
+                .collect()
+        };
+        let cube = |out: &[(Verdict, SceneEstimate, TickReport)]| {
+            out[0].1.estimates.iter().find(|e| e.entity == TrackedEntity::Object("s0_cube_red".into())).map(|e| e.position)
+        };
+        let out = c.judge(0, &BTreeMap::new(), &BTreeMap::new(), &evidence(false));
+        let at = cube(&out).expect("the cube is fused");
+        assert!((at[0] - 0.3).abs() < 1e-6 && at[2] > 0.02, "the speck was taken for the cube: {at:?}");
+        // With only the speck in sight, no cube rather than a wrong one.
+        let out = c.judge(1, &BTreeMap::new(), &BTreeMap::new(), &evidence(true));
+        assert_eq!(cube(&out), None);
     }
 }
