@@ -163,8 +163,10 @@ impl Default for PerceptionConfig {
                 class(cube("blue"), [205.0, 245.0], [0.5, 1.0], [0.25, 1.0], 0.02, 2, 0.0024),
                 class(cube("yellow"), [45.0, 65.0], [0.6, 1.0], [0.4, 1.0], 0.02, 2, 0.0024),
                 class(zone("pink"), [300.0, 350.0], [0.25, 0.7], [0.5, 1.0], 0.0, 2, 0.01),
-                // White mats render at about 0.78 value (rgb 200) under the cell's lights.
-                class(zone("white"), [0.0, 360.0], [0.0, 0.08], [0.7, 1.0], 0.0, 3, 0.01),
+                // White mats render neutral (r = g = b) at 0.78 value (rgb 200) or brighter
+                // under the cell's lights; the arms' white links are tinted blue (saturation
+                // about 0.02) and at most 0.75.
+                class(zone("white"), [0.0, 360.0], [0.0, 0.012], [0.75, 1.0], 0.0, 3, 0.01),
                 class(zone("black"), [0.0, 360.0], [0.0, 1.0], [0.0, 0.1], 0.0, 5, 0.01),
             ],
             pixel_sigma: 0.7,
