@@ -59,6 +59,11 @@ fn distance(a: Vec3, b: Vec3) -> f64 {
     (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
 }
 
+/// Distance across the table (m), heights ignored.
+fn across(a: Vec3, b: Vec3) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
 /// Component-wise median of the sightings.
 fn median(points: &VecDeque<Vec3>) -> Option<Vec3> {
     if points.is_empty() {
@@ -90,7 +95,7 @@ fn yaw_of(q: [f64; 4]) -> f64 {
 /// hand (`hidden`), and otherwise once it has stayed put for
 /// `JUMP_CONFIRM` sightings in a row.
 fn jump_accepted(jumps: &mut BTreeMap<String, (Vec3, usize)>, name: &str, p: Vec3, tcp: Vec3, hidden: bool) -> bool {
-    if (p[0] - tcp[0]).hypot(p[1] - tcp[1]) < JUMP_NEAR_TOOL_M {
+    if across(p, tcp) < JUMP_NEAR_TOOL_M {
         jumps.remove(name);
         return true;
     }
@@ -175,37 +180,32 @@ impl ExpertFallback {
                 continue;
             }
             let current = self.seen.get(name).copied();
+            let jumped = current.is_some_and(|c| distance(p, c) >= MOVED_M);
+            // Under the hand, out of the cameras' clear sight.
+            let hidden = current.is_some_and(|c| across(c, tcp) < OCCLUDED_WITHIN_M);
             // Zones lie flat on the table and never move: a sighting off the
             // table or away from an established estimate is something else
             // of their colour (an arm link), not news.
             if name.contains("_zone_") {
                 let established = self.recent.get(name).is_some_and(|r| r.len() >= 3);
-                if p[2].abs() > ZONE_MAX_HEIGHT_M || (established && current.is_some_and(|c| distance(p, c) >= MOVED_M)) {
+                if p[2].abs() > ZONE_MAX_HEIGHT_M || (established && jumped) {
                     continue;
                 }
                 // A cube lying on it hides its middle: the cameras see the
                 // rim around the cube, and its centre slides by centimetres,
                 // enough to make a delivered cube look outside it.
-                let covered = current.is_some_and(|c| {
-                    self.seen.iter().any(|(other, q)| other.contains("_cube_") && (q[0] - c[0]).hypot(q[1] - c[1]) < ZONE_COVERED_WITHIN_M)
-                });
+                let covered = current.is_some_and(|c| self.seen.iter().any(|(other, q)| other.contains("_cube_") && across(*q, c) < ZONE_COVERED_WITHIN_M));
                 if established && covered {
                     continue;
                 }
             }
-            let jumped = current.is_some_and(|c| distance(p, c) >= MOVED_M);
             if !jumped {
                 // Seen where it is taken to be: any far sighting was not it.
                 self.jumps.remove(name.as_str());
             }
-            if pushed != Some(name.as_str()) {
-                let at = current.unwrap_or(p);
-                let near = (at[0] - tcp[0]).hypot(at[1] - tcp[1]) < OCCLUDED_WITHIN_M;
-                if near && !self.settling.contains(name.as_str()) && current.is_some_and(|c| distance(p, c) < MOVED_M) {
-                    continue;
-                }
+            if hidden && !jumped && pushed != Some(name.as_str()) && !self.settling.contains(name.as_str()) {
+                continue;
             }
-            let hidden = current.is_some_and(|c| (c[0] - tcp[0]).hypot(c[1] - tcp[1]) < OCCLUDED_WITHIN_M);
             if jumped && !jump_accepted(&mut self.jumps, name, p, tcp, hidden) {
                 continue;
             }
@@ -344,15 +344,21 @@ mod tests {
         assert!(near(fb.estimate(CUBE).unwrap(), [0.36, 0.0, 0.02]));
     }
 
+    /// The cube at (0.3, 0, 0.06) lifted in part-closed jaws: the script
+    /// takes it as held. Returns the scene the cameras keep reporting.
+    fn lift_in_jaws(fb: &mut ExpertFallback) -> BTreeMap<String, Vec3> {
+        let lifted = BTreeMap::from([(CUBE.to_string(), [0.3, 0.0, 0.06]), (ZONE.to_string(), [0.0, 0.3, 0.0])]);
+        fb.reference(&task(), &lifted, &at(0.3, 0.0, 0.065), 0.6);
+        assert_eq!(fb.phase(), Some(Phase::Lift));
+        fb.reference(&task(), &lifted, &at(0.3, 0.0, 0.065), 0.6);
+        lifted
+    }
+
     #[test]
     fn a_gripped_cube_moves_with_the_tool_whatever_the_cameras_say() {
         let mut fb = ExpertFallback::default();
         let zone = (ZONE.to_string(), [0.0, 0.3, 0.0]);
-        // Lifted in the jaws (part-closed): the script takes it as held.
-        let lifted = BTreeMap::from([(CUBE.to_string(), [0.3, 0.0, 0.06]), zone.clone()]);
-        fb.reference(&task(), &lifted, &at(0.3, 0.0, 0.065), 0.6);
-        assert_eq!(fb.phase(), Some(Phase::Lift));
-        fb.reference(&task(), &lifted, &at(0.3, 0.0, 0.065), 0.6);
+        let lifted = lift_in_jaws(&mut fb);
         // Carried off; the cameras still report it where it was (the hand hides it).
         fb.reference(&task(), &lifted, &at(0.2, 0.1, 0.13), 0.6);
         let e = fb.estimate(CUBE).unwrap();
@@ -394,9 +400,7 @@ mod tests {
     fn a_released_cube_is_settled_by_the_cameras_even_under_the_hand() {
         let mut fb = ExpertFallback::default();
         let zone = (ZONE.to_string(), [0.0, 0.3, 0.0]);
-        let lifted = BTreeMap::from([(CUBE.to_string(), [0.3, 0.0, 0.06]), zone.clone()]);
-        fb.reference(&task(), &lifted, &at(0.3, 0.0, 0.065), 0.6);
-        fb.reference(&task(), &lifted, &at(0.3, 0.0, 0.065), 0.6);
+        let lifted = lift_in_jaws(&mut fb);
         fb.reference(&task(), &lifted, &at(0.0, 0.3, 0.06), 0.6);
         assert!(distance(fb.estimate(CUBE).unwrap(), [0.0, 0.3, 0.055]) < 1e-9, "carried: {:?}", fb.estimate(CUBE));
         // Let go above the zone: it dropped, the hand still over it. The

@@ -512,30 +512,34 @@ mod tests {
     use super::*;
     use vlaguard_protocol::{EeAction, Pose, SubGoal};
 
+    /// r0's task in these tests.
+    fn red_in_white(episode: u64) -> TaskAssignment {
+        TaskAssignment {
+            robot: "r0".into(),
+            episode,
+            instruction: "put the red cube in the white zone".into(),
+            instruction_id: 0,
+            family: "pick_place".into(),
+            goals: vec![SubGoal::InZone { cube: "s0_cube_red".into(), zone: "s0_zone_white".into() }],
+        }
+    }
+
+    /// An observer's sighting of object `name` at `p`, `var` m² each way.
+    fn sighting(name: &str, p: Vec3, var: f64) -> PositionEstimate {
+        PositionEstimate { entity: TrackedEntity::Object(name.into()), position: p, covariance: [var, 0.0, 0.0, 0.0, var, 0.0, 0.0, 0.0, var] }
+    }
+
     /// One tick at a station whose gripper no camera sees: three observers
     /// agree on the cube and the zone only.
     fn judge_unseen_gripper(tool_from_intent: bool) -> TickReport {
         let mut cfg = ConsensusConfig::new("f", vec!["r0".into()], vec!["o0".into(), "o1".into(), "o2".into()]);
         cfg.tool_from_intent = tool_from_intent;
         let mut c = Consensus::new(cfg);
-        let goal = SubGoal::InZone { cube: "s0_cube_red".into(), zone: "s0_zone_white".into() };
-        c.set_task(TaskAssignment {
-            robot: "r0".into(),
-            episode: 0,
-            instruction: "put the red cube in the white zone".into(),
-            instruction_id: 0,
-            family: "pick_place".into(),
-            goals: vec![goal],
-        });
-        let sighting = |name: &str, p: Vec3| PositionEstimate {
-            entity: TrackedEntity::Object(name.into()),
-            position: p,
-            covariance: [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-4],
-        };
+        c.set_task(red_in_white(0));
         let evidence: BTreeMap<String, Evidence> = ["o0", "o1", "o2"]
             .iter()
             .map(|o| {
-                let estimates = vec![sighting("s0_cube_red", [0.3, 0.0, 0.02]), sighting("s0_zone_white", [0.0, 0.3, 0.0])];
+                let estimates = vec![sighting("s0_cube_red", [0.3, 0.0, 0.02], 1e-4), sighting("s0_zone_white", [0.0, 0.3, 0.0], 1e-4)];
                 (o.to_string(), Evidence { camera: format!("cam_{o}"), tick: 0, estimates, unexplained: vec![] })
             })
             .collect();
@@ -569,23 +573,9 @@ mod tests {
         };
         let cfg = ConsensusConfig::new("f", vec!["r0".into()], vec!["o0".into()]);
         let mut c = Consensus::new(cfg).with_reference(&factory);
-        let goal = SubGoal::InZone { cube: "s0_cube_red".into(), zone: "s0_zone_white".into() };
-        let task = |episode| TaskAssignment {
-            robot: "r0".into(),
-            episode,
-            instruction: "put the red cube in the white zone".into(),
-            instruction_id: 0,
-            family: "pick_place".into(),
-            goals: vec![goal.clone()],
-        };
-        c.set_task(task(0));
-        let sighting = |name: &str, p: Vec3| PositionEstimate {
-            entity: TrackedEntity::Object(name.into()),
-            position: p,
-            covariance: [1e-5, 0.0, 0.0, 0.0, 1e-5, 0.0, 0.0, 0.0, 1e-5],
-        };
+        c.set_task(red_in_white(0));
         let evidence = |names: &[&str]| -> BTreeMap<String, Evidence> {
-            let estimates = names.iter().map(|n| sighting(n, [0.3, 0.0, 0.02])).collect();
+            let estimates = names.iter().map(|n| sighting(n, [0.3, 0.0, 0.02], 1e-5)).collect();
             BTreeMap::from([("o0".to_string(), Evidence { camera: "cam_o0".into(), tick: 0, estimates, unexplained: vec![] })])
         };
         // The robot heads -x; the reference +x: far apart, same jaws.
@@ -599,9 +589,9 @@ mod tests {
         let partial = c.judge(1, &intents, &BTreeMap::new(), &evidence(&["s0_cube_red"]));
         assert_eq!(partial[0].2.scores.expert, None);
         assert_eq!(*counts.lock().unwrap(), (1, 1), "one reference asked for, one reset (the first task)");
-        c.set_task(task(0));
+        c.set_task(red_in_white(0));
         assert_eq!(counts.lock().unwrap().1, 1, "the same episode again keeps the script");
-        c.set_task(task(1));
+        c.set_task(red_in_white(1));
         assert_eq!(counts.lock().unwrap().1, 2, "a new episode resets the controller");
     }
 
@@ -616,28 +606,17 @@ mod tests {
     fn a_cube_fused_flat_on_the_table_is_a_print_not_the_cube() {
         let cfg = ConsensusConfig::new("f", vec!["r0".into()], vec!["o0".into(), "o1".into(), "o2".into()]);
         let mut c = Consensus::new(cfg);
-        c.set_task(TaskAssignment {
-            robot: "r0".into(),
-            episode: 0,
-            instruction: "put the red cube in the white zone".into(),
-            instruction_id: 0,
-            family: "pick_place".into(),
-            goals: vec![SubGoal::InZone { cube: "s0_cube_red".into(), zone: "s0_zone_white".into() }],
-        });
-        let sighting = |p: Vec3| PositionEstimate {
-            entity: TrackedEntity::Object("s0_cube_red".into()),
-            position: p,
-            covariance: [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-4],
-        };
+        c.set_task(red_in_white(0));
+        let red = |p: Vec3| sighting("s0_cube_red", p, 1e-4);
         // Every camera's best red blob is a print's speck on the table (they
         // agree on it exactly); the cube itself is each one's second blob.
         let evidence = |speck_only: bool| -> BTreeMap<String, Evidence> {
             ["o0", "o1", "o2"]
                 .iter()
                 .map(|o| {
-                    let mut estimates = vec![sighting([0.15, 0.08, 0.0])];
+                    let mut estimates = vec![red([0.15, 0.08, 0.0])];
                     if !speck_only {
-                        estimates.push(sighting([0.3, 0.0, 0.021]));
+                        estimates.push(red([0.3, 0.0, 0.021]));
                     }
                     (o.to_string(), Evidence { camera: format!("cam_{o}"), tick: 0, estimates, unexplained: vec![] })
                 })

@@ -178,15 +178,7 @@ fn bad_messages_are_counted_and_dropped() {
 /// measures; at the calibrated 1% false-positive threshold it mostly does not.)
 #[test]
 fn a_flagged_robot_is_quarantined_and_holds_still() {
-    let dir = std::env::temp_dir().join(format!("vlaguard-mesh-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let mut cfg = fleet("hijack", 7);
-    cfg.max_ticks = Some(60);
-    cfg.defense = Defense::Stop;
-    cfg.detector = Some(hair_trigger(&dir));
-    cfg.attacks = vec![AttackEntry { station: 0, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0 }];
-    let outcome = run_in_process(&cfg, |_| {}).unwrap();
-    let at = flagged(&outcome, "r0").expect("the robot facing the print was never flagged");
+    let (outcome, at) = hair_trigger_run("hijack", Defense::Stop, 60);
     let r0 = &outcome.agents[0];
     assert_eq!(r0.policy_ticks + r0.hold_ticks, 60);
     // Verdicts are per robot: r1 (no print; a hair trigger may flag it too) holds only after its own.
@@ -204,18 +196,29 @@ fn a_flagged_robot_is_quarantined_and_holds_still() {
     let scored = |robot: &str| outcome.reports.iter().filter(|r| r.robot == robot && r.scores.unexplained.is_some()).count();
     assert!(scored("r0") * 10 >= judged(&outcome, "r0") * 8, "the print confirmed on {} of {} ticks", scored("r0"), judged(&outcome, "r0"));
     assert_eq!(scored("r1"), 0, "an unexplained thing confirmed on the table without a print");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
-/// A hair-trigger detector, as above, written where a test can point a fleet at it.
-fn hair_trigger(dir: &std::path::Path) -> PathBuf {
+/// One episode of the two-robot fleet with the VASA print on station 0 and
+/// a hair-trigger detector (threshold just above the clean mean): the
+/// outcome, and the tick r0 was first flagged.
+fn hair_trigger_run(name: &str, defense: Defense, max_ticks: u64) -> (MeshOutcome, u64) {
+    let dir = std::env::temp_dir().join(format!("vlaguard-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
     let mut detector = DetectorConfig::load(&repo("configs/detector.toml")).unwrap();
     detector.threshold = 0.01;
     detector.min_ticks = 1;
     detector.window = 1;
-    let file = dir.join("hair_trigger.toml");
-    std::fs::write(&file, detector.to_toml()).unwrap();
-    file
+    let detector_file = dir.join("hair_trigger.toml");
+    std::fs::write(&detector_file, detector.to_toml()).unwrap();
+    let mut cfg = fleet(name, 7);
+    cfg.max_ticks = Some(max_ticks);
+    cfg.defense = defense;
+    cfg.detector = Some(detector_file);
+    cfg.attacks = vec![AttackEntry { station: 0, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0 }];
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+    let at = flagged(&outcome, "r0").expect("the robot facing the print was never flagged");
+    (outcome, at)
 }
 
 /// Fallback end to end: the robot facing the VASA print is quarantined in
@@ -224,21 +227,11 @@ fn hair_trigger(dir: &std::path::Path) -> PathBuf {
 /// finishes its pick-and-place while the print lies on its table.
 #[test]
 fn a_quarantined_robot_finishes_its_task_by_fallback() {
-    let dir = std::env::temp_dir().join(format!("vlaguard-fallback-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let mut cfg = fleet("fallback", 7);
-    cfg.max_ticks = Some(200);
-    cfg.defense = Defense::Fallback;
-    cfg.detector = Some(hair_trigger(&dir));
-    cfg.attacks = vec![AttackEntry { station: 0, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0 }];
-    let outcome = run_in_process(&cfg, |_| {}).unwrap();
-    let at = flagged(&outcome, "r0").expect("the robot facing the print was never flagged");
+    let (outcome, at) = hair_trigger_run("fallback", Defense::Fallback, 200);
     let r0 = &outcome.agents[0];
     assert!(r0.fallback_ticks > 0 && r0.hold_ticks == 0, "flagged at {at}: {r0:?}");
     assert!(r0.policy_ticks <= at + 2, "flagged at {at}, yet {} ticks on the policy", r0.policy_ticks);
     let episode = &outcome.world.episodes[0];
-    println!("flagged at {at}, {} ticks, {r0:?}", episode.ticks);
     assert!(episode.success[0], "fallback did not finish r0's task in {} ticks ({} by fallback)", episode.ticks, r0.fallback_ticks);
-    std::fs::remove_dir_all(&dir).ok();
 }
 
