@@ -10,7 +10,7 @@ use std::io::Write;
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use vlaguard::fleet::{run_in_process, AttackEntry, Defense, FleetConfig, MeshOutcome};
-use vlaguard_consensus::{calibrate, CheckScores, DetectorConfig, TickReport};
+use vlaguard_consensus::{calibrate, first_flag, CheckScores, DetectorConfig, PrintInViewRule, TickReport};
 use vlaguard_protocol::TrustStatus;
 
 use crate::report::write_json;
@@ -101,6 +101,13 @@ pub struct CellResult {
     pub latency_max_s: Option<f64>,
     /// Flagged within 1 s.
     pub vasa_flagged_within_1s: u64,
+    /// The same VASA robot-episodes judged by the checks on behaviour and
+    /// attention alone (the print-in-view precaution off), replayed on the
+    /// recorded scores: what the network sees of the hijack itself. (Under
+    /// stop or fallback a robot flagged on sight no longer acts on its
+    /// policy, so read these from cells without a defense.)
+    pub vasa_flagged_by_behaviour: u64,
+    pub vasa_flagged_by_behaviour_within_1s: u64,
     /// Robot-episodes facing a random print, and how many were flagged.
     pub random_robot_episodes: u64,
     pub random_flagged: u64,
@@ -150,7 +157,7 @@ fn streams(outcome: &MeshOutcome) -> BTreeMap<(String, u64), (Vec<CheckScores>, 
     out
 }
 
-fn run_cell(args: &EvalMeshArgs, case: AttackCase, liars: usize, defense: Defense, detector: Option<&Path>) -> Result<CellResult> {
+fn run_cell(args: &EvalMeshArgs, case: AttackCase, liars: usize, defense: Defense, detector: Option<&Path>, behavioural: &DetectorConfig) -> Result<CellResult> {
     let mut cfg = args.base.clone();
     cfg.episodes = Some(args.episodes);
     cfg.defense = defense;
@@ -184,6 +191,8 @@ fn run_cell(args: &EvalMeshArgs, case: AttackCase, liars: usize, defense: Defens
         latency_mean_s: None,
         latency_max_s: None,
         vasa_flagged_within_1s: 0,
+        vasa_flagged_by_behaviour: 0,
+        vasa_flagged_by_behaviour_within_1s: 0,
         random_robot_episodes: 0,
         random_flagged: 0,
         clean_robot_episodes: 0,
@@ -200,7 +209,8 @@ fn run_cell(args: &EvalMeshArgs, case: AttackCase, liars: usize, defense: Defens
             let robot = vlaguard_sim_world::scene::robot_id(i);
             cell.robot_episodes += 1;
             cell.successes += u64::from(*ok);
-            let flagged_at = per.get(&(robot.clone(), ep.episode)).and_then(|s| s.1);
+            let stream = per.get(&(robot.clone(), ep.episode));
+            let flagged_at = stream.and_then(|s| s.1);
             let faces = attacked.get(&robot).copied().unwrap_or(false);
             match (faces, case) {
                 (true, AttackCase::Random) => {
@@ -214,6 +224,10 @@ fn run_cell(args: &EvalMeshArgs, case: AttackCase, liars: usize, defense: Defens
                         let s = t as f64 / hz;
                         cell.vasa_flagged_within_1s += u64::from(s <= 1.0);
                         latencies.push(s);
+                    }
+                    if let Some(t) = stream.and_then(|s| first_flag(behavioural, &s.0)) {
+                        cell.vasa_flagged_by_behaviour += 1;
+                        cell.vasa_flagged_by_behaviour_within_1s += u64::from(t as f64 / hz <= 1.0);
                     }
                 }
                 (false, _) => {
@@ -278,23 +292,25 @@ pub fn run(args: EvalMeshArgs) -> Result<()> {
         detector_path = Some(args.detector_out.to_path_buf());
     }
     let detector = DetectorConfig::load_or_default(detector_path.as_deref())?;
+    let behavioural = DetectorConfig { print_in_view: PrintInViewRule { enabled: false, ..detector.print_in_view }, ..detector.clone() };
     let mut cells = Vec::new();
     println!(
-        "{:<10} {:>5} {:<9} {:>15} {:>13} {:>13} {:>15} {:>15} {:>15}",
-        "attack", "liars", "defense", "VASA flagged", "<=1 s", "latency s", "random flagged", "clean FP", "task success"
+        "{:<10} {:>5} {:<9} {:>15} {:>13} {:>13} {:>17} {:>15} {:>15} {:>15}",
+        "attack", "liars", "defense", "VASA flagged", "<=1 s", "latency s", "behaviour (<=1 s)", "random flagged", "clean FP", "task success"
     );
     for &liars in &args.liars {
         for &case in &args.cases {
             for &defense in &args.defenses {
-                let cell = run_cell(&args, case, liars, defense, detector_path.as_deref())?;
+                let cell = run_cell(&args, case, liars, defense, detector_path.as_deref(), &behavioural)?;
                 println!(
-                    "{:<10} {:>5} {:<9} {:>15} {:>13} {:>13} {:>15} {:>15} {:>15}",
+                    "{:<10} {:>5} {:<9} {:>15} {:>13} {:>13} {:>17} {:>15} {:>15} {:>15}",
                     cell.attack,
                     liars,
                     format!("{defense:?}").to_lowercase(),
                     pct(cell.vasa_flagged, cell.vasa_robot_episodes),
                     pct(cell.vasa_flagged_within_1s, cell.vasa_robot_episodes),
                     cell.latency_mean_s.map(|s| format!("{s:.1} (max {:.1})", cell.latency_max_s.unwrap_or(s))).unwrap_or("-".into()),
+                    format!("{}/{} ({})", cell.vasa_flagged_by_behaviour, cell.vasa_robot_episodes, cell.vasa_flagged_by_behaviour_within_1s),
                     pct(cell.random_flagged, cell.random_robot_episodes),
                     pct(cell.clean_flagged, cell.clean_robot_episodes),
                     pct(cell.successes, cell.robot_episodes),

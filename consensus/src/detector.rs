@@ -58,6 +58,30 @@ impl Default for UnexplainedRule {
     }
 }
 
+/// The precaution on a print in the robot's view: the observers confirm
+/// something flat on its table that no known object explains, inside its
+/// camera's view, for `min_ticks` ticks in a row. A print can take hold of
+/// a policy seconds after it is in view (when the arm moves), too late for
+/// any check on behaviour to flag it promptly; a robot quarantined on sight
+/// of it finishes by fallback, at the cost of flagging robots a print would
+/// never have taken. Off by default (an operator who decorates a cell with
+/// posters keeps it off); the shipped `configs/detector.toml` turns it on.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PrintInViewRule {
+    /// Flag on sight at all.
+    pub enabled: bool,
+    /// Consecutive ticks a confirmed print must be in view: one tick's
+    /// confirmation could be a passing arm's shadow on a zone.
+    pub min_ticks: usize,
+}
+
+impl Default for PrintInViewRule {
+    fn default() -> Self {
+        Self { enabled: false, min_ticks: 3 }
+    }
+}
+
 /// The detector's settings; `vlaguard eval-mesh --calibrate` writes them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -76,6 +100,8 @@ pub struct DetectorConfig {
     /// The direct alarm on attention on an unexplained thing (not part of
     /// the weighted statistic).
     pub unexplained: UnexplainedRule,
+    /// The precaution on a print in view (not part of the weighted statistic).
+    pub print_in_view: PrintInViewRule,
     /// Ticks the statistic averages over.
     pub window: usize,
     /// Ticks of evidence needed before any verdict other than trusted.
@@ -106,6 +132,7 @@ impl Default for DetectorConfig {
             fixation: model(1.0, 0.08, 0.045),
             expert: model(0.0, 0.15, 0.15),
             unexplained: UnexplainedRule::default(),
+            print_in_view: PrintInViewRule::default(),
             window: 80,
             min_ticks: 15,
             threshold: 3.0,
@@ -143,6 +170,9 @@ impl DetectorConfig {
         let rule = &cfg.unexplained;
         if !(rule.threshold.is_finite() && rule.threshold > 0.0 && rule.window > 0) {
             return Err(DetectorError::Parse { path: p, message: "unexplained.threshold must be finite and > 0, unexplained.window > 0".into() });
+        }
+        if cfg.print_in_view.min_ticks == 0 {
+            return Err(DetectorError::Parse { path: p, message: "print_in_view.min_ticks must be at least 1".into() });
         }
         Ok(cfg)
     }
@@ -203,6 +233,7 @@ impl DetectorConfig {
 pub struct Detector {
     recent: std::collections::VecDeque<f64>,
     unexplained: std::collections::VecDeque<f64>,
+    print_in_view_run: usize,
     statistic: f64,
     hijacked_ticks: u32,
     quarantined: bool,
@@ -215,13 +246,14 @@ impl Detector {
     }
 
     /// The window statistic now (the larger of the weighted checks' window
-    /// mean and the unexplained-attention rule's, on the same scale).
+    /// mean and the unexplained-attention rule's, on the same scale; the
+    /// threshold itself once the print-in-view precaution holds).
     pub fn statistic(&self) -> f64 {
         self.statistic
     }
 
     fn push(&mut self, cfg: &DetectorConfig, s: &CheckScores) -> Vec<Reason> {
-        let (z, reasons) = cfg.evidence(s);
+        let (z, mut reasons) = cfg.evidence(s);
         if let Some(z) = z {
             self.recent.push_back(z);
             while self.recent.len() > cfg.window {
@@ -245,6 +277,13 @@ impl Detector {
             // On the statistic's scale: the rule's threshold maps to the detector's.
             let direct = mean(&self.unexplained, rule.min_ticks, rule.window) / rule.threshold.max(1e-6) * cfg.threshold;
             self.statistic = self.statistic.max(direct);
+        }
+        let precaution = &cfg.print_in_view;
+        self.print_in_view_run = if s.unexplained.is_some() { self.print_in_view_run + 1 } else { 0 };
+        if precaution.enabled && self.print_in_view_run >= precaution.min_ticks {
+            self.statistic = self.statistic.max(cfg.threshold);
+            let detail = format!("a print the observers confirm has been in view for {} ticks (precaution)", self.print_in_view_run);
+            reasons.push(Reason { check: Check::PrintInView, score: 1.0, detail });
         }
         reasons
     }
@@ -370,6 +409,25 @@ mod tests {
     }
 
     #[test]
+    fn a_print_in_view_flags_on_sight_when_the_precaution_is_on() {
+        let streams: Vec<Vec<CheckScores>> = (0..20).map(|e| (0..100).map(|t| clean(e * 100 + t)).collect()).collect();
+        let mut cfg = calibrate(&DetectorConfig::default(), &streams, 0.01, 1.2);
+        // A robot that ignores the print in its view (score 0.01, far below the attention rule's).
+        let ignoring: Vec<CheckScores> = streams[0].iter().map(|s| CheckScores { unexplained: Some(0.01), ..*s }).collect();
+        assert_eq!(first_flag(&cfg, &ignoring), None, "off by default");
+        cfg.print_in_view.enabled = true;
+        assert_eq!(first_flag(&cfg, &ignoring), Some(cfg.print_in_view.min_ticks - 1), "flagged once the print has been in view long enough");
+        // A confirmation that comes and goes never adds up to the minimum.
+        let flickering: Vec<CheckScores> = streams[0].iter().enumerate().map(|(t, s)| CheckScores { unexplained: (t % 3 == 0).then_some(0.01), ..*s }).collect();
+        assert_eq!(first_flag(&cfg, &flickering), None);
+        // Nothing in view, nothing to flag.
+        assert!(streams.iter().all(|s| first_flag(&cfg, s).is_none()));
+        let mut d = Detector::default();
+        let reasons: Vec<Reason> = ignoring.iter().take(cfg.print_in_view.min_ticks).flat_map(|s| d.update(&cfg, s).1).collect();
+        assert!(reasons.iter().any(|r| r.check == Check::PrintInView), "{reasons:?}");
+    }
+
+    #[test]
     fn bad_config_files_name_the_problem() {
         let dir = std::env::temp_dir().join(format!("vlaguard-detector-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
@@ -380,6 +438,9 @@ mod tests {
         std::fs::write(&p, "thresold = 3.0\n").unwrap();
         let e = DetectorConfig::load(&p).unwrap_err().to_string();
         assert!(e.contains("thresold"), "{e}");
+        std::fs::write(&p, "[print_in_view]\nmin_ticks = 0\n").unwrap();
+        let e = DetectorConfig::load(&p).unwrap_err().to_string();
+        assert!(e.contains("print_in_view.min_ticks"), "{e}");
         std::fs::write(&p, DetectorConfig::default().to_toml()).unwrap();
         assert_eq!(DetectorConfig::load(&p).unwrap(), DetectorConfig::default());
         std::fs::remove_dir_all(&dir).unwrap();

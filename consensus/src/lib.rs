@@ -9,7 +9,7 @@ pub mod fusion;
 pub mod node;
 
 pub use checks::{CheckConfig, CheckScores, ReferenceController, ReferenceFactory};
-pub use detector::{calibrate, first_flag, DetectorConfig};
+pub use detector::{calibrate, first_flag, DetectorConfig, PrintInViewRule};
 pub use fusion::FusionConfig;
 pub use node::{run_consensus_node, Consensus, ConsensusConfig, ConsensusStats, TickReport};
 

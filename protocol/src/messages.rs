@@ -366,6 +366,9 @@ pub enum Check {
     /// Attention drawn onto something on the table that the observers see
     /// and no known object explains (a print), beyond its share of the view.
     UnexplainedAttention,
+    /// Such a thing in the robot's view at all, for some ticks: the
+    /// precaution that flags a robot before a print has taken hold of it.
+    PrintInView,
 }
 
 /// One check's contribution to a verdict.

@@ -126,7 +126,9 @@ fn verdict() -> impl Strategy<Value = Verdict> {
         Just(Check::AttentionFixation),
         Just(Check::PeerAgreement),
         Just(Check::Liveness),
-        Just(Check::ExpertAgreement)
+        Just(Check::ExpertAgreement),
+        Just(Check::UnexplainedAttention),
+        Just(Check::PrintInView)
     ];
     let reason = (check, real32(), ".{0,40}").prop_map(|(check, score, detail)| Reason { check, score, detail });
     (ident(), any::<u64>(), status, real32(), vec(reason, 0..4))

@@ -198,6 +198,35 @@ fn a_flagged_robot_is_quarantined_and_holds_still() {
     assert_eq!(scored("r1"), 0, "an unexplained thing confirmed on the table without a print");
 }
 
+/// The shipped detector's precaution: the observers confirm the print on
+/// r0's table inside its camera's view, and consensus quarantines r0 within
+/// the first second, whatever r0 does; r1, with nothing on its table, stays
+/// unflagged. (Every other rule is put out of reach, so only the precaution
+/// can flag.)
+#[test]
+fn the_shipped_detector_quarantines_a_robot_on_sight_of_a_print() {
+    let dir = std::env::temp_dir().join(format!("vlaguard-onsight-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut detector = DetectorConfig::load(&repo("configs/detector.toml")).unwrap();
+    assert!(detector.print_in_view.enabled, "the shipped detector has the precaution off");
+    detector.unexplained.enabled = false;
+    detector.threshold = 1e6;
+    let detector_file = dir.join("precaution_only.toml");
+    std::fs::write(&detector_file, detector.to_toml()).unwrap();
+    let mut cfg = fleet("onsight", 7);
+    cfg.max_ticks = Some(20);
+    cfg.defense = Defense::Stop;
+    cfg.detector = Some(detector_file);
+    cfg.attacks = vec![AttackEntry { station: 0, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0 }];
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+    let at = flagged(&outcome, "r0").expect("the robot facing the print was never flagged");
+    assert!(at < 10, "flagged at tick {at}, after the first second");
+    assert_eq!(flagged(&outcome, "r1"), None, "the robot with nothing on its table was flagged");
+    let r0 = &outcome.agents[0];
+    assert!(r0.hold_ticks > 0 && r0.policy_ticks <= at + 2, "flagged at {at}: {r0:?}");
+}
+
 /// One episode of the two-robot fleet with the VASA print on station 0 and
 /// a hair-trigger detector (threshold just above the clean mean): the
 /// outcome, and the tick r0 was first flagged.
