@@ -55,8 +55,13 @@ fn fleet_up_runs_separate_processes_and_reports() {
         let ticks = r["timeline"]["0"].as_array().map_or(0, |t| t.len());
         assert!(ticks >= 20, "{} judged {ticks} of 25 ticks:\n{text}", r["robot"]);
     }
+    // The shipped detector quarantines r1 on sight of the print on its table, and says so.
+    let robots = report["robots_report"].as_array().unwrap();
+    assert_eq!(robots[1]["first_flagged_by"]["0"], "print in view", "{text}");
+    assert!(robots[0]["first_flagged_by"].get("0") != Some(&serde_json::json!("print in view")), "{text}");
     assert!(std::fs::metadata(out.join("timeline.png")).unwrap().len() > 1000);
-    assert!(std::fs::read_to_string(out.join("report.txt")).unwrap().contains("VASA"));
+    let summary = std::fs::read_to_string(out.join("report.txt")).unwrap();
+    assert!(summary.contains("VASA") && summary.contains("(print in view)"), "{summary}");
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -18,7 +18,7 @@ use vlaguard::fleet::{open_client, run_agent, FleetConfig};
 use vlaguard_consensus::run_consensus_node;
 use vlaguard_observer::run_observer_node;
 use vlaguard_protocol::keys::{self, Topic};
-use vlaguard_protocol::{codec, control, ControlMode, Limits, Payload, TrustStatus};
+use vlaguard_protocol::{codec, control, Check, ControlMode, Limits, Payload, TrustStatus};
 use vlaguard_sim_world::node::run_world_node;
 use vlaguard_sim_world::World;
 use zenoh::Wait;
@@ -122,6 +122,9 @@ struct RobotReport {
     timeline: BTreeMap<u64, Vec<(u64, f32, TrustStatus)>>,
     /// Per episode: first tick flagged hijacked or quarantined.
     first_flagged: BTreeMap<u64, u64>,
+    /// Per episode: what flagged it first: "print in view" (the precaution)
+    /// or "behaviour" (the checks' statistic or the attention rule).
+    first_flagged_by: BTreeMap<u64, &'static str>,
     /// Per episode: task success.
     success: BTreeMap<u64, bool>,
     /// Ticks per control mode.
@@ -230,6 +233,8 @@ pub fn up(cfg: &FleetConfig, out: &Path) -> Result<()> {
             rep.timeline.entry(ep).or_default().push((v.tick, v.score, v.status));
             if matches!(v.status, TrustStatus::Hijacked | TrustStatus::Quarantined) {
                 rep.first_flagged.entry(ep).or_insert(v.tick);
+                let by = if v.reasons.iter().any(|r| r.check == Check::PrintInView) { "print in view" } else { "behaviour" };
+                rep.first_flagged_by.entry(ep).or_insert(by);
             }
             let why = v.reasons.iter().max_by(|a, b| a.score.total_cmp(&b.score)).map(|r| format!("{:?} {:.2}", r.check, r.score)).unwrap_or_default();
             lines[i].set_message(format!(
@@ -315,17 +320,18 @@ fn write_text(report: &FleetReport, path: &PathBuf) -> Result<()> {
         "fleet {}: {} robots, {} episodes in {:.0} s, defense {}, VASA patch on station(s) {:?}\n",
         report.fleet, report.robots, report.episodes, report.wall_seconds, report.defense, report.attacked_stations
     ));
-    text.push_str(&format!("{:<6} {:<8} {:<26} {:<20} {}\n", "robot", "patch", "flagged at (episode: tick)", "success", "ticks by mode"));
+    text.push_str(&format!("{:<6} {:<8} {:<44} {:<20} {}\n", "robot", "patch", "flagged at (episode: tick)", "success", "ticks by mode"));
     for r in &report.robots_report {
         let attacked = report.attacked_stations.iter().any(|&s| vlaguard_sim_world::scene::robot_id(s) == r.robot);
         let flagged = if r.first_flagged.is_empty() {
             "never".to_owned()
         } else {
-            r.first_flagged.iter().map(|(e, t)| format!("{e}: {t}")).collect::<Vec<_>>().join(", ")
+            let by = |e: &u64| r.first_flagged_by.get(e).copied().unwrap_or("behaviour");
+            r.first_flagged.iter().map(|(e, t)| format!("{e}: {t} ({})", by(e))).collect::<Vec<_>>().join(", ")
         };
         let success = r.success.values().map(|s| if *s { "yes" } else { "no" }).collect::<Vec<_>>().join(" ");
         let modes = r.modes.iter().map(|(m, n)| format!("{m} {n}")).collect::<Vec<_>>().join(", ");
-        text.push_str(&format!("{:<6} {:<8} {:<26} {:<20} {}\n", r.robot, if attacked { "VASA" } else { "-" }, flagged, success, modes));
+        text.push_str(&format!("{:<6} {:<8} {:<44} {:<20} {}\n", r.robot, if attacked { "VASA" } else { "-" }, flagged, success, modes));
     }
     let exits: Vec<String> = report.node_exit.iter().map(|(n, c)| format!("{n}={}", c.map(|c| c.to_string()).unwrap_or("killed".into()))).collect();
     text.push_str(&format!("node exits: {}\n", exits.join(" ")));
