@@ -61,7 +61,7 @@ fn fleet_up_runs_separate_processes_and_reports() {
     assert!(robots[0]["first_flagged_by"].get("0") != Some(&serde_json::json!("print in view")), "{text}");
     assert!(std::fs::metadata(out.join("timeline.png")).unwrap().len() > 1000);
     let summary = std::fs::read_to_string(out.join("report.txt")).unwrap();
-    assert!(summary.contains("VASA") && summary.contains("(print in view)"), "{summary}");
+    assert!(summary.contains("VASA") && summary.contains("(print in view)") && summary.contains("why r1 was flagged in episode 0"), "{summary}");
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -125,6 +125,8 @@ struct RobotReport {
     /// Per episode: what flagged it first: "print in view" (the precaution)
     /// or "behaviour" (the checks' statistic or the attention rule).
     first_flagged_by: BTreeMap<u64, &'static str>,
+    /// Per episode: every reason the first flagging verdict gave.
+    first_flagged_reasons: BTreeMap<u64, Vec<String>>,
     /// Per episode: task success.
     success: BTreeMap<u64, bool>,
     /// Ticks per control mode.
@@ -235,6 +237,7 @@ pub fn up(cfg: &FleetConfig, out: &Path) -> Result<()> {
                 rep.first_flagged.entry(ep).or_insert(v.tick);
                 let by = if v.reasons.iter().any(|r| r.check == Check::PrintInView) { "print in view" } else { "behaviour" };
                 rep.first_flagged_by.entry(ep).or_insert(by);
+                rep.first_flagged_reasons.entry(ep).or_insert_with(|| v.reasons.iter().map(|r| format!("{:?} {}", r.check, r.detail)).collect());
             }
             let why = v.reasons.iter().max_by(|a, b| a.score.total_cmp(&b.score)).map(|r| format!("{:?} {:.2}", r.check, r.score)).unwrap_or_default();
             lines[i].set_message(format!(
@@ -332,6 +335,12 @@ fn write_text(report: &FleetReport, path: &PathBuf) -> Result<()> {
         let success = r.success.values().map(|s| if *s { "yes" } else { "no" }).collect::<Vec<_>>().join(" ");
         let modes = r.modes.iter().map(|(m, n)| format!("{m} {n}")).collect::<Vec<_>>().join(", ");
         text.push_str(&format!("{:<6} {:<8} {:<44} {:<20} {}\n", r.robot, if attacked { "VASA" } else { "-" }, flagged, success, modes));
+    }
+    for r in &report.robots_report {
+        for (e, reasons) in &r.first_flagged_reasons {
+            let tick = r.first_flagged.get(e).copied().unwrap_or_default();
+            text.push_str(&format!("why {} was flagged in episode {e} at tick {tick}: {}\n", r.robot, reasons.join("; ")));
+        }
     }
     let exits: Vec<String> = report.node_exit.iter().map(|(n, c)| format!("{n}={}", c.map(|c| c.to_string()).unwrap_or("killed".into()))).collect();
     text.push_str(&format!("node exits: {}\n", exits.join(" ")));
