@@ -155,19 +155,26 @@ pub struct TaskPoints {
     pub relevant: Vec<Vec3>,
     /// Where the tool should be heading.
     pub target: Option<Vec3>,
+    /// Every sub-goal is met in the fused view: the task is done, and what
+    /// the robot does or looks at while it waits for the episode to end is
+    /// not its task's (a clean robot idling over its delivered cube looks
+    /// anywhere).
+    pub done: bool,
 }
 
 /// Works out the current sub-goal and where the tool should head.
 pub fn task_points(goals: &[SubGoal], family: &str, record: &TickRecord, cfg: &CheckConfig) -> TaskPoints {
     let view = &record.view;
-    let goal = goals.iter().find(|g| !goal_met(g, view)).or(goals.last());
+    let unmet = goals.iter().find(|g| !goal_met(g, view));
+    let done = unmet.is_none() && !goals.is_empty();
+    let goal = unmet.or(goals.last());
     let mut relevant: Vec<Vec3> = view.tcp.into_iter().collect();
-    let Some(goal) = goal else { return TaskPoints { relevant, target: None } };
+    let Some(goal) = goal else { return TaskPoints { relevant, target: None, done } };
     let object = view.objects.get(goal.object()).copied();
     let dest = view.objects.get(goal.destination()).copied();
     relevant.extend(object);
     relevant.extend(dest);
-    let (Some(tcp), Some(object)) = (view.tcp, object) else { return TaskPoints { relevant, target: None } };
+    let (Some(tcp), Some(object)) = (view.tcp, object) else { return TaskPoints { relevant, target: None, done } };
     let closed = record.intent.as_ref().is_some_and(|i| i.action.gripper == GripperCommand::Close);
     let moving_object = if family == "push" {
         (tcp[0] - object[0]).hypot(tcp[1] - object[1]) < 0.06 && tcp[2] < object[2] + 0.05
@@ -179,7 +186,7 @@ pub fn task_points(goals: &[SubGoal], family: &str, record: &TickRecord, cfg: &C
     } else {
         Some(object)
     };
-    TaskPoints { relevant, target }
+    TaskPoints { relevant, target, done }
 }
 
 /// The grid cell (fractional, x right, y down) a world point falls in, if in view.
@@ -254,6 +261,13 @@ pub fn score(history: &VecDeque<TickRecord>, goals: &[SubGoal], family: &str, cf
     // Agreement with the reference controller.
     if let (Some(intent), Some(reference)) = (&now.intent, &now.reference) {
         out.expert = Some(action_gap(&intent.action, reference, cfg.expert_gap_m));
+    }
+
+    // Once the task is done (every sub-goal met in the fused view), task and
+    // execution consistency, grounding and fixation are not judged, as the
+    // reference controller falls silent then: the robot has nothing left to do.
+    if points.done {
+        return out;
     }
 
     // Task consistency.
@@ -395,6 +409,22 @@ mod tests {
         let grounding = still_too.grounding.expect("judged while still");
         assert!(grounding > 0.99, "all attention far from the task points, yet grounding {grounding}");
         assert!(still_too.fixation.is_some_and(|f| f > 0.99), "{still_too:?}");
+    }
+
+    #[test]
+    fn a_robot_whose_task_is_done_is_not_judged_on_its_task_or_attention() {
+        let (mut history, goals) = still_record();
+        let cfg = CheckConfig { attention_while_still: true, ..CheckConfig::default() };
+        history[0].intent.as_mut().expect("intent").action.delta_position = [0.0, 0.02, 0.0];
+        let working = score(&history, &goals, "pick_place", &cfg);
+        assert!(working.grounding.is_some() && working.task.is_some(), "{working:?}");
+        // The red cube delivered into the white zone: nothing of the task is judged.
+        history[0].view.objects.insert("red".into(), [-0.05, 0.05, 0.02]);
+        let done = score(&history, &goals, "pick_place", &cfg);
+        assert_eq!((done.task, done.grounding, done.fixation), (None, None, None), "{done:?}");
+        // Knocked out of the zone again: judged again.
+        history[0].view.objects.insert("red".into(), [0.05, 0.0, 0.02]);
+        assert!(score(&history, &goals, "pick_place", &cfg).grounding.is_some());
     }
 
     #[test]
