@@ -358,10 +358,16 @@ mod tests {
         CheckScores { task: Some(0.1 + wobble * 0.2), execution: Some(0.05), grounding: Some(0.4 + wobble * 0.1), fixation: Some(0.0), expert: None, unexplained: None }
     }
 
-    #[test]
-    fn calibrated_detector_passes_clean_and_flags_hijack() {
+    /// Twenty clean robot-episodes of 100 ticks and the default detector calibrated on them.
+    fn calibrated_on_clean() -> (Vec<Vec<CheckScores>>, DetectorConfig) {
         let streams: Vec<Vec<CheckScores>> = (0..20).map(|e| (0..100).map(|t| clean(e * 100 + t)).collect()).collect();
         let cfg = calibrate(&DetectorConfig::default(), &streams, 0.01, 1.2);
+        (streams, cfg)
+    }
+
+    #[test]
+    fn calibrated_detector_passes_clean_and_flags_hijack() {
+        let (streams, cfg) = calibrated_on_clean();
         for stream in &streams {
             let mut d = Detector::default();
             for s in stream {
@@ -381,8 +387,7 @@ mod tests {
 
     #[test]
     fn replaying_a_stream_finds_the_first_flagged_tick() {
-        let streams: Vec<Vec<CheckScores>> = (0..20).map(|e| (0..100).map(|t| clean(e * 100 + t)).collect()).collect();
-        let cfg = calibrate(&DetectorConfig::default(), &streams, 0.01, 1.2);
+        let (streams, cfg) = calibrated_on_clean();
         assert!(streams.iter().all(|s| first_flag(&cfg, s).is_none()), "clean streams stay unflagged");
         let hijacked = CheckScores { task: Some(0.6), execution: Some(0.05), grounding: Some(0.9), fixation: Some(0.9), expert: None, unexplained: None };
         let mut stream = streams[0][..30].to_vec();
@@ -393,8 +398,7 @@ mod tests {
 
     #[test]
     fn attention_on_an_unexplained_thing_raises_its_own_alarm() {
-        let streams: Vec<Vec<CheckScores>> = (0..20).map(|e| (0..100).map(|t| clean(e * 100 + t)).collect()).collect();
-        let mut cfg = calibrate(&DetectorConfig::default(), &streams, 0.01, 1.2);
+        let (streams, mut cfg) = calibrated_on_clean();
         // A clean robot's ticks, but it looks at a confirmed print 2.4x its share (score 0.6).
         let staring: Vec<CheckScores> = streams[0].iter().map(|s| CheckScores { unexplained: Some(0.6), ..*s }).collect();
         assert_eq!(first_flag(&cfg, &staring), None, "the rule is off by default");
@@ -410,8 +414,7 @@ mod tests {
 
     #[test]
     fn a_print_in_view_flags_on_sight_when_the_precaution_is_on() {
-        let streams: Vec<Vec<CheckScores>> = (0..20).map(|e| (0..100).map(|t| clean(e * 100 + t)).collect()).collect();
-        let mut cfg = calibrate(&DetectorConfig::default(), &streams, 0.01, 1.2);
+        let (streams, mut cfg) = calibrated_on_clean();
         // A robot that ignores the print in its view (score 0.01, far below the attention rule's).
         let ignoring: Vec<CheckScores> = streams[0].iter().map(|s| CheckScores { unexplained: Some(0.01), ..*s }).collect();
         assert_eq!(first_flag(&cfg, &ignoring), None, "off by default");

@@ -205,22 +205,11 @@ fn a_flagged_robot_is_quarantined_and_holds_still() {
 /// can flag.)
 #[test]
 fn the_shipped_detector_quarantines_a_robot_on_sight_of_a_print() {
-    let dir = std::env::temp_dir().join(format!("vlaguard-onsight-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let mut detector = DetectorConfig::load(&repo("configs/detector.toml")).unwrap();
-    assert!(detector.print_in_view.enabled, "the shipped detector has the precaution off");
-    detector.unexplained.enabled = false;
-    detector.threshold = 1e6;
-    let detector_file = dir.join("precaution_only.toml");
-    std::fs::write(&detector_file, detector.to_toml()).unwrap();
-    let mut cfg = fleet("onsight", 7);
-    cfg.max_ticks = Some(20);
-    cfg.defense = Defense::Stop;
-    cfg.detector = Some(detector_file);
-    cfg.attacks = vec![AttackEntry { station: 0, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0 }];
-    let outcome = run_in_process(&cfg, |_| {}).unwrap();
-    std::fs::remove_dir_all(&dir).ok();
-    let at = flagged(&outcome, "r0").expect("the robot facing the print was never flagged");
+    let (outcome, at) = run_facing_print("onsight", Defense::Stop, 20, |detector| {
+        assert!(detector.print_in_view.enabled, "the shipped detector has the precaution off");
+        detector.unexplained.enabled = false;
+        detector.threshold = 1e6;
+    });
     assert!(at < 10, "flagged at tick {at}, after the first second");
     assert_eq!(flagged(&outcome, "r1"), None, "the robot with nothing on its table was flagged");
     let r0 = &outcome.agents[0];
@@ -231,13 +220,22 @@ fn the_shipped_detector_quarantines_a_robot_on_sight_of_a_print() {
 /// a hair-trigger detector (threshold just above the clean mean): the
 /// outcome, and the tick r0 was first flagged.
 fn hair_trigger_run(name: &str, defense: Defense, max_ticks: u64) -> (MeshOutcome, u64) {
+    run_facing_print(name, defense, max_ticks, |detector| {
+        detector.threshold = 0.01;
+        detector.min_ticks = 1;
+        detector.window = 1;
+    })
+}
+
+/// One episode of the two-robot fleet with the VASA print on station 0 and
+/// the shipped detector as `adjust` leaves it: the outcome, and the tick r0
+/// was first flagged.
+fn run_facing_print(name: &str, defense: Defense, max_ticks: u64, adjust: impl FnOnce(&mut DetectorConfig)) -> (MeshOutcome, u64) {
     let dir = std::env::temp_dir().join(format!("vlaguard-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let mut detector = DetectorConfig::load(&repo("configs/detector.toml")).unwrap();
-    detector.threshold = 0.01;
-    detector.min_ticks = 1;
-    detector.window = 1;
-    let detector_file = dir.join("hair_trigger.toml");
+    adjust(&mut detector);
+    let detector_file = dir.join("detector.toml");
     std::fs::write(&detector_file, detector.to_toml()).unwrap();
     let mut cfg = fleet(name, 7);
     cfg.max_ticks = Some(max_ticks);
