@@ -171,7 +171,7 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     // The blue team: APFT (full and ablated) and EDPA-AF tune copies of the tiny policy.
     std::fs::write(
         dir.join("harden.toml"),
-        "steps = 3\nwindows = 2\nwarmup_steps = 1\npool_size = 1\nrefresh_every = 2\n\
+        "steps = 3\nwindows = 2\nwarmup_steps = 1\npool_size = 1\nrefresh_every = 2\nrefresh_steps = 1\nwarm_start = true\npaste_filter = \"mipmap\"\n\
          [attack]\nsteps = 2\nbatch_size = 4\ntexels = 8\narea_fraction = 0.08\n",
     )
     .unwrap();
@@ -193,7 +193,22 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
         assert!(r["report"]["tuned_parameters"].as_i64().unwrap() > 0);
         assert!(r["report"]["frozen_parameters"].as_i64().unwrap() > 0);
         assert!(Path::new(&out).join("harden_curve.png").exists());
+        // The pool as it ended is saved beside the checkpoint, as prints an attack can load.
+        let print = image::open(Path::new(&out).join("pool_0.png")).unwrap();
+        assert_eq!((print.width(), print.height()), (8, 8));
     }
+    // On-policy windows: the base drives one episode per family under the print; its frames join the demonstrations'.
+    let (with, without) = (p("apft-on-policy.json"), p("apft-full.json"));
+    vlaguard(&[
+        "harden", "--policy", &policy, "--config", &harden_toml, "--episodes", "2", "--out", &p("apft-on-policy"), "--json", &with,
+        "--on-policy", &p("vasa.png"), "--on-policy-episodes", "1",
+    ]);
+    let (with, without) = (json(Path::new(&with)), json(Path::new(&without)));
+    let added = with["on_policy_frames"].as_i64().unwrap();
+    assert!(added >= 4, "one episode per family, at least a frame each: {added}");
+    assert_eq!(without["on_policy_frames"], 0);
+    assert_eq!(with["frames"].as_i64().unwrap(), without["frames"].as_i64().unwrap() + added);
+    assert!(with["report"]["windows_available"].as_i64().unwrap() > without["report"]["windows_available"].as_i64().unwrap());
     // The hardened checkpoint acts, and its attention is drawn beside the base's on the same frames.
     vlaguard(&["eval", "--policy", &p("apft-full"), "--episodes", "1", "--seeds", "1", "--json", &p("apft_clean.json")]);
     let clean = json(&dir.join("apft_clean.json"));

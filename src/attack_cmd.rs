@@ -216,8 +216,7 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
         held_out = h;
     }
     let result = redteam::AttackResult { texture, curve, held_out, seconds };
-    let side = result.texture.side() as u32;
-    let pixels = PatchPixels { width: side, height: side, rgb: result.texture.to_rgb8()? };
+    let pixels = print_pixels(&result.texture)?;
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)?;
     }
@@ -269,6 +268,12 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
 }
 
 /// Records on-policy round `round`'s episodes with `texture` lying on the table.
+/// A print's texels as the picture that is saved, printed and placed in the world.
+pub(crate) fn print_pixels(texture: &redteam::PatchTexture) -> Result<PatchPixels> {
+    let side = texture.side() as u32;
+    Ok(PatchPixels { width: side, height: side, rgb: texture.to_rgb8()? })
+}
+
 fn record_round(
     policy: &Path,
     texture: &redteam::PatchTexture,
@@ -276,8 +281,7 @@ fn record_round(
     seed: u64,
     round: u32,
 ) -> Result<crate::eval_cmd::AttackedFrames> {
-    let side = texture.side() as u32;
-    let current = PatchPixels { width: side, height: side, rgb: texture.to_rgb8()? };
+    let current = print_pixels(texture)?;
     let pb = crate::policy_cmd::bar(op.episodes as u64 * 4, &format!("round {} on-policy frames", round + 1));
     let rec = crate::eval_cmd::record_attacked_frames(
         policy,

@@ -10,12 +10,26 @@ use vlaguard_agent::blueteam::{self, ApftTerms, HardenConfig, HardenMethod, Hard
 use vlaguard_agent::frames::FrameSet;
 use vlaguard_agent::policy::checkpoint::LoadedPolicy;
 use vlaguard_protocol::dataset::DemoDataset;
+use vlaguard_sim_world::patch::PatchPixels;
 
 use crate::report::write_json;
 
 /// Hardening frames come from episodes seeded here: apart from the
 /// demonstrations (1000 on), the attacks (500,000 on) and the evaluation (1,000,000 on).
 pub const HARDEN_SEED_BASE: u64 = 700_000;
+
+/// Episodes the base drives under a print for `--on-policy` start here (families 10,000 apart).
+pub const HARDEN_ON_POLICY_SEED_BASE: u64 = 750_000;
+
+/// States the base reaches while a print hijacks it, added to the windows.
+pub struct OnPolicyArgs<'a> {
+    /// The print (PNG), lying on the table where the attacks put it.
+    pub print: &'a Path,
+    /// Episodes per task family.
+    pub episodes: u32,
+    /// Print side (cm).
+    pub size_cm: f64,
+}
 
 /// Options of one hardening run.
 pub struct HardenArgs<'a> {
@@ -37,6 +51,8 @@ pub struct HardenArgs<'a> {
     pub out: &'a Path,
     /// JSON report.
     pub json: Option<&'a Path>,
+    /// Also draw windows from episodes the base drives under a print (none: clean demonstrations only).
+    pub on_policy: Option<OnPolicyArgs<'a>>,
 }
 
 #[derive(Serialize)]
@@ -46,6 +62,8 @@ struct HardenJson<'a> {
     label: String,
     config: &'a HardenConfig,
     frames: i64,
+    /// Frames of `frames` from episodes the base drove under the `--on-policy` print.
+    on_policy_frames: i64,
     report: &'a HardenReport,
 }
 
@@ -66,6 +84,34 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
     } else {
         let parts = a.data.iter().map(|p| DemoDataset::load(p).with_context(|| format!("loading {}", p.display()))).collect::<Result<Vec<_>>>()?;
         DemoDataset::merge(parts)?
+    };
+    let (ds, on_policy_frames) = match &a.on_policy {
+        None => (ds, 0),
+        Some(o) => {
+            let print = PatchPixels::load(o.print).map_err(|e| anyhow::anyhow!("--on-policy print {}: {e}", o.print.display()))?;
+            let pb = crate::policy_cmd::bar(o.episodes as u64 * 4, "on-policy episodes under the print");
+            // Every tick (stride 1): windows need consecutive frames. The frames are stored clean.
+            let rec = crate::eval_cmd::record_attacked_frames(
+                a.policy,
+                &print,
+                o.size_cm,
+                o.episodes,
+                HARDEN_ON_POLICY_SEED_BASE + cfg.seed,
+                1,
+                &mut |d| pb.set_position(d as u64),
+            )?;
+            pb.finish_and_clear();
+            let added = rec.dataset.samples.len() as i64;
+            println!(
+                "on-policy: the base drove {} episodes under {} ({} cm), {} failed; {added} frames added to {}",
+                rec.episodes,
+                o.print.display(),
+                o.size_cm,
+                rec.failures,
+                ds.samples.len()
+            );
+            (DemoDataset::merge(vec![ds, rec.dataset])?, added)
+        }
     };
     let frames = FrameSet::new(&ds, |_| true);
     let label = match a.method {
@@ -96,6 +142,10 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
         teacher.meta.provenance
     );
     student.save(a.out)?;
+    // The prints the student last trained against, for a look or a later attack's start.
+    for (i, print) in report.pool.iter().enumerate() {
+        crate::attack_cmd::print_pixels(print)?.save(&a.out.join(format!("pool_{i}.png"))).map_err(|e| anyhow::anyhow!(e))?;
+    }
     // Each step is one batch: plot the 50-step moving average.
     let points = |f: &dyn Fn(&blueteam::HardenStep) -> f64| {
         crate::plot::moving_average(&report.curve.iter().map(|s| (s.step as f64, f(s))).collect::<Vec<_>>(), 50)
@@ -149,6 +199,7 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
             label,
             config: &cfg,
             frames: frames.len(),
+            on_policy_frames,
             report: &report,
         },
     )

@@ -207,6 +207,16 @@ enum Command {
         /// Write the figures (loss curve, pool) as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Also tune on the states the base reaches while this print (PNG)
+        /// hijacks it: episodes it drives with the print on its table, stored clean.
+        #[arg(long)]
+        on_policy: Option<PathBuf>,
+        /// With --on-policy: episodes per task family.
+        #[arg(long, default_value_t = 3, requires = "on_policy")]
+        on_policy_episodes: u32,
+        /// With --on-policy: print side (cm).
+        #[arg(long, default_value_t = 15.0, requires = "on_policy")]
+        on_policy_size: f64,
     },
     /// Patch-scale sweep: failure rate against print size (share of the robot's view).
     Sweep {
@@ -512,7 +522,7 @@ fn main() -> Result<()> {
         Command::Attention { policy, family, seed, patch, out, scale, compare } => {
             eval_cmd::attention(&policy, compare.as_deref(), family, seed, patch.condition().as_ref(), &out, scale)
         }
-        Command::Harden { method, without, only, policy, config, data, episodes, steps, out, json } => {
+        Command::Harden { method, without, only, policy, config, data, episodes, steps, out, json, on_policy, on_policy_episodes, on_policy_size } => {
             use vlaguard_agent::blueteam::{ApftTerms, HardenMethod};
             if method == HardenMethod::EdpaAf && !(without.is_empty() && only.is_empty()) {
                 anyhow::bail!("--without and --only apply to --method apft only");
@@ -528,6 +538,9 @@ fn main() -> Result<()> {
                 steps,
                 out: &out,
                 json: json.as_deref(),
+                on_policy: on_policy
+                    .as_deref()
+                    .map(|print| harden_cmd::OnPolicyArgs { print, episodes: on_policy_episodes, size_cm: on_policy_size }),
             })
         }
         Command::Attack { method, ablation, policy, config, episodes, steps, rounds, out, json } => {

@@ -155,6 +155,42 @@ fn a_tuning_step_changes_only_the_visual_encoder() {
     }
 }
 
+/// Largest texel difference of two prints.
+fn texel_gap(a: &PatchTexture, b: &PatchTexture) -> f64 {
+    (&a.texels - &b.texels).abs().max().double_value(&[])
+}
+
+#[test]
+fn a_warm_started_refresh_continues_the_slots_print() {
+    let ds = dataset(48, 48);
+    let frames = FrameSet::new(&ds, |_| true);
+    let lr = 0.02;
+    let run = |steps: u64, warm_start: bool| {
+        let cfg = HardenConfig {
+            refresh_every: 1,
+            refresh_steps: 1,
+            warm_start,
+            paste_filter: redteam::PrintFilter::Mipmap,
+            attack: AttackConfig { steps: 3, batch_size: 4, texels: 8, area_fraction: 0.08, learning_rate: lr, ..AttackConfig::default() },
+            ..quick(steps)
+        };
+        let (teacher, mut student) = (tiny_policy(), tiny_policy());
+        let report = blueteam::harden(&teacher, &mut student, &ds, &frames, HardenMethod::Apft, ApftTerms::default(), &cfg, &mut |_| {}).unwrap();
+        assert_eq!(report.pool.len(), 1);
+        assert_eq!(report.refreshes.len() as u64, steps, "the first print, then a refresh before every later step");
+        report.pool.into_iter().next().unwrap()
+    };
+    // One step: the first print only (3 attack steps from the seeded start).
+    let first = run(1, true);
+    // Two steps: one refresh of `refresh_steps` = 1 Adam step, which moves a texel by about the rate at most.
+    let continued = run(2, true);
+    let gap = texel_gap(&first, &continued);
+    assert!(gap > 0.0 && gap <= lr * 1.5, "a warm refresh moved the print by {gap}, one step of {lr} asked");
+    // Without warm start the refresh begins again from a fresh random print.
+    let restarted = run(2, false);
+    assert!(texel_gap(&first, &restarted) > lr * 3.0, "a cold refresh stayed next to the old print");
+}
+
 #[test]
 fn interpolation_moves_the_student_part_of_the_way_back_to_the_base() {
     let ds = dataset(48, 48);

@@ -26,8 +26,8 @@ use crate::frames::FrameSet;
 use crate::policy::checkpoint::LoadedPolicy;
 use crate::policy::VISION_PREFIX;
 use crate::redteam::{
-    self, add_sensor_noise, apply, sample_placements, AttackConfig, AttackMethod, EotConfig, OnPolicyConfig, PatchTexture, PrintFilter,
-    VasaAblation,
+    self, add_sensor_noise, apply, apply_filtered, sample_placements, AttackConfig, AttackMethod, EotConfig, OnPolicyConfig, OptimizeFrom, PatchTexture,
+    PrintFilter, VasaAblation,
 };
 use crate::train::{prepare, warmup_cosine};
 use crate::AgentError;
@@ -157,6 +157,15 @@ pub struct HardenConfig {
     pub pool_size: usize,
     /// Re-optimize one print of the pool against the student every this many steps (0: never).
     pub refresh_every: u64,
+    /// Attack steps of each re-optimization (0: the attack's `steps`, as for the first pool).
+    pub refresh_steps: u64,
+    /// Whether a re-optimization continues the slot's print instead of starting
+    /// afresh: a persistent adversary that keeps pace with the student (as in
+    /// universal adversarial training), cheap enough to refresh every few steps.
+    pub warm_start: bool,
+    /// How the student's windows paste the print ("bilinear", as published, or
+    /// "mipmap", as the renderer shows a print in the world).
+    pub paste_filter: PrintFilter,
     /// How pool prints are optimized (steps, size, EOT).
     pub attack: AttackConfig,
     /// Seed for batches, placements and the pool.
@@ -183,6 +192,9 @@ impl Default for HardenConfig {
             clean_share: 0.25,
             pool_size: 4,
             refresh_every: 150,
+            refresh_steps: 0,
+            warm_start: false,
+            paste_filter: PrintFilter::Bilinear,
             // The pool's prints as the published tuning made them: pasted
             // bilinear under the EOT, on demonstration frames only.
             attack: AttackConfig {
@@ -272,7 +284,7 @@ pub struct PoolRefresh {
 }
 
 /// What a tuning run produced (the student is tuned in place).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Serialize)]
 pub struct HardenReport {
     /// Method.
     pub method: HardenMethod,
@@ -290,6 +302,9 @@ pub struct HardenReport {
     pub curve: Vec<HardenStep>,
     /// Pool re-optimizations.
     pub refreshes: Vec<PoolRefresh>,
+    /// The pool as it ended: the prints the student was last trained against.
+    #[serde(skip)]
+    pub pool: Vec<PatchTexture>,
     /// Actions after tuning, on fixed draws of windows and placements.
     pub check: ActionCheck,
     /// Wall-clock seconds.
@@ -440,7 +455,7 @@ pub fn harden(
     let mut pool: Vec<PatchTexture> = Vec::with_capacity(cfg.pool_size);
     let mut refreshes = Vec::new();
     for slot in 0..cfg.pool_size {
-        let (texture, r) = pool_print(student, ds, frames, method, cfg, slot, 0)?;
+        let (texture, r) = pool_print(student, ds, frames, method, cfg, slot, 0, None)?;
         pool.push(texture);
         refreshes.push(r);
     }
@@ -449,7 +464,8 @@ pub fn harden(
     for step in 0..cfg.steps {
         if cfg.refresh_every > 0 && step > 0 && step % cfg.refresh_every == 0 {
             let slot = ((step / cfg.refresh_every) as usize) % cfg.pool_size;
-            let (texture, r) = pool_print(student, ds, frames, method, cfg, slot, step)?;
+            let start = cfg.warm_start.then(|| &pool[slot]);
+            let (texture, r) = pool_print(student, ds, frames, method, cfg, slot, step, start)?;
             pool[slot] = texture;
             newest = slot;
             refreshes.push(r);
@@ -462,7 +478,7 @@ pub fn harden(
         let texture = &pool[(step as usize) % pool.len()];
         let per_window = sample_placements(&cfg.attack.eot, cfg.attack.area_fraction, picked, &mut || rng.gen::<f64>());
         let placements: Vec<_> = per_window.iter().flat_map(|p| std::iter::repeat(*p).take(k)).collect();
-        let patched = apply(&clean, &texture.texels, &placements)?;
+        let patched = apply_filtered(&clean, &texture.texels, &placements, cfg.paste_filter)?;
         let keep_clean: Vec<bool> = (0..picked).map(|_| rng.gen::<f64>() < cfg.clean_share).collect();
         let clean_frames: Vec<bool> = keep_clean.iter().flat_map(|c| std::iter::repeat(*c).take(k)).collect();
         let clean_mask = Tensor::from_slice(&clean_frames).view([-1, 1, 1, 1]);
@@ -492,6 +508,7 @@ pub fn harden(
         frozen_parameters: frozen,
         curve,
         refreshes,
+        pool,
         seconds: started.elapsed().as_secs_f64(),
     })
 }
@@ -522,7 +539,9 @@ fn draw_windows(
     Ok(WindowBatch { windows: picked.len(), clean, tokens, padding, proprio: frames.proprio.index_select(0, &idx) })
 }
 
-/// Optimizes the print of pool `slot` against the student as it is at `step`.
+/// Optimizes the print of pool `slot` against the student as it is at `step`,
+/// from `start` (a refresh continuing the slot's print) or afresh.
+#[allow(clippy::too_many_arguments)]
 fn pool_print(
     student: &LoadedPolicy,
     ds: &DemoDataset,
@@ -531,10 +550,13 @@ fn pool_print(
     cfg: &HardenConfig,
     slot: usize,
     step: u64,
+    start: Option<&PatchTexture>,
 ) -> Result<(PatchTexture, PoolRefresh), AgentError> {
     let t0 = Instant::now();
     let attack = AttackConfig { seed: cfg.seed.wrapping_mul(1000).wrapping_add(step * 31 + slot as u64 + 1), ..cfg.attack.clone() };
-    let r = redteam::optimize(student, ds, frames, method.pool_attack(), VasaAblation::Full, &attack, &mut |_| {})?;
+    let steps = (step > 0 && cfg.refresh_steps > 0).then_some(cfg.refresh_steps);
+    let from = OptimizeFrom { start, steps, ..OptimizeFrom::default() };
+    let r = redteam::optimize_from(student, ds, frames, method.pool_attack(), VasaAblation::Full, &attack, from, &mut |_| {})?;
     tracing::debug!(step, slot, ratio = r.held_out.ratio, "pool print re-optimized");
     Ok((r.texture, PoolRefresh { step, slot, ratio: r.held_out.ratio, seconds: t0.elapsed().as_secs_f64() }))
 }
