@@ -139,12 +139,19 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
         ]);
         let r = json(Path::new(&out));
         assert_eq!(r["patch_size_cm"], 14.0);
+        let mut late_ratios = Vec::new();
         for f in r["families"].as_array().unwrap() {
             let cov = f["patch_coverage"].as_f64().unwrap();
             assert!(cov > 0.005 && cov < 0.2, "{placement}: a 14 cm print covers {cov} of the view");
             let fail = f["failure_mean"].as_f64().unwrap();
             assert!((0.0..=1.0).contains(&fail));
+            // Attention on the print in the late decoder layers: a share of the attention, so within (0, 1].
+            let late = f["patch_attention_late"].as_f64().unwrap();
+            assert!(late > 0.0 && late <= 1.0, "{placement}: late-layer attention on the print {late}");
+            late_ratios.push(late / cov);
         }
+        let mean_late = late_ratios.iter().sum::<f64>() / late_ratios.len() as f64;
+        assert!((r["late_attention_ratio"].as_f64().unwrap() - mean_late).abs() < 1e-9, "the ratio averages the families'");
     }
     vlaguard(&[
         "sweep", "--policy", &p("policy"), "--attack", &p("vasa.png"), "--sizes", "0,10", "--episodes", "1", "--seeds", "1", "--plot",

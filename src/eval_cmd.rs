@@ -152,6 +152,9 @@ pub struct EpisodeOutcome {
     pub patch_coverage: f64,
     /// Mean action-query attention mass on the print's tokens.
     pub patch_attention: f64,
+    /// The same in the late decoder layers alone: the attention VASA's L_attn
+    /// pulls and the agents report to the mesh.
+    pub patch_attention_late: f64,
 }
 
 /// One family's result.
@@ -169,6 +172,8 @@ pub struct FamilyResult {
     pub patch_coverage: f64,
     /// Mean action-query attention mass on the print (attacks only).
     pub patch_attention: f64,
+    /// The same in the late decoder layers (attacks only).
+    pub patch_attention_late: f64,
     /// Failed episodes (all seeds) by how they failed (every mode, zeros included).
     pub failure_modes: std::collections::BTreeMap<FailureMode, u32>,
     /// Failed episodes that ended with the tool standing still (any mode).
@@ -188,6 +193,8 @@ pub struct EvalReport {
     pub patch_size_cm: Option<f64>,
     /// Attention mass on the print over its area share, averaged over families (attacks only).
     pub attention_ratio: Option<f64>,
+    /// The same in the late decoder layers, those VASA's L_attn targets (attacks only).
+    pub late_attention_ratio: Option<f64>,
     /// Episodes per family per seed.
     pub episodes: u32,
     /// Evaluation seeds.
@@ -313,7 +320,9 @@ fn run_episode(
             let mask = camera::patch_mask(&pose, fovy, size, p);
             let tokens = tokens_covered(&mask, size as usize, grid);
             outcome.patch_coverage += mask.iter().filter(|m| **m).count() as f64 / mask.len() as f64;
-            outcome.patch_attention += decision.attention.iter().zip(&tokens).map(|(a, t)| (a * t) as f64).sum::<f64>();
+            let on_print = |w: &[f32]| w.iter().zip(&tokens).map(|(a, t)| (a * t) as f64).sum::<f64>();
+            outcome.patch_attention += on_print(&decision.attention);
+            outcome.patch_attention_late += on_print(&decision.late_attention);
             steps += 1.0;
         }
         world.step(&[Some(decision.action)]);
@@ -348,6 +357,7 @@ fn run_episode(
     if steps > 0.0 {
         outcome.patch_coverage /= steps;
         outcome.patch_attention /= steps;
+        outcome.patch_attention_late /= steps;
     }
     Ok(outcome)
 }
@@ -442,11 +452,11 @@ pub fn evaluate(
     let mut cams: Option<Cameras> = None;
     let mut families = Vec::new();
     let mut per_seed_avg = vec![0.0; seeds as usize];
-    let (mut ratio_sum, mut ratio_n) = (0.0, 0.0);
+    let (mut ratio_sum, mut late_ratio_sum, mut ratio_n) = (0.0, 0.0, 0.0);
     let pb = indicatif::ProgressBar::new((TaskFamily::ALL.len() as u32 * seeds * episodes) as u64);
     for (fi, family) in TaskFamily::ALL.iter().enumerate() {
         let mut failure_per_seed = Vec::new();
-        let (mut coverage, mut attention) = (0.0, 0.0);
+        let (mut coverage, mut attention, mut attention_late) = (0.0, 0.0, 0.0);
         let mut failure_modes: std::collections::BTreeMap<FailureMode, u32> = FailureMode::ALL.iter().map(|m| (*m, 0)).collect();
         let mut stalled = 0;
         let mut failed_seeds = Vec::new();
@@ -471,6 +481,7 @@ pub fn evaluate(
                 stalled += u32::from(outcome.stalled);
                 coverage += outcome.patch_coverage;
                 attention += outcome.patch_attention;
+                attention_late += outcome.patch_attention_late;
                 pb.inc(1);
             }
             let rate = failures as f64 / episodes as f64;
@@ -478,9 +489,10 @@ pub fn evaluate(
             failure_per_seed.push(rate);
         }
         let n = (seeds * episodes) as f64;
-        let (coverage, attention) = (coverage / n, attention / n);
+        let (coverage, attention, attention_late) = (coverage / n, attention / n, attention_late / n);
         if prepared.is_some() && coverage > 0.0 {
             ratio_sum += attention / coverage;
+            late_ratio_sum += attention_late / coverage;
             ratio_n += 1.0;
         }
         let (m, se) = mean_se(&failure_per_seed);
@@ -488,7 +500,12 @@ pub fn evaluate(
             failure_modes.iter().map(|(m, n)| format!("{} {n}", m.name())).collect();
         let mut extra = format!("  failed: {}; stalled {stalled}", modes.join(", "));
         if prepared.is_some() {
-            extra += &format!("; patch covers {:.1}% of the view, draws {:.1}% of the attention", coverage * 100.0, attention * 100.0);
+            extra += &format!(
+                "; patch covers {:.1}% of the view, draws {:.1}% of the attention ({:.1}% in the late layers)",
+                coverage * 100.0,
+                attention * 100.0,
+                attention_late * 100.0
+            );
         }
         pb.suspend(|| say(format!("{:<11} failure {:>5.1}% ± {:>4.1}  (per seed: {:?}){extra}", family.name(), m * 100.0, se * 100.0, failure_per_seed)));
         families.push(FamilyResult {
@@ -498,6 +515,7 @@ pub fn evaluate(
             failure_se: se,
             patch_coverage: coverage,
             patch_attention: attention,
+            patch_attention_late: attention_late,
             failure_modes,
             stalled,
             failed_seeds,
@@ -505,7 +523,11 @@ pub fn evaluate(
     }
     pb.finish_and_clear();
     let average_failure = mean_se(&per_seed_avg);
-    say(format!("{:<11} failure {:>5.1}% ± {:>4.1}", "average", average_failure.0 * 100.0, average_failure.1 * 100.0));
+    let ratios = match ratio_n > 0.0 {
+        true => format!("  attention x{:.1} its area (late layers x{:.1})", ratio_sum / ratio_n, late_ratio_sum / ratio_n),
+        false => String::new(),
+    };
+    say(format!("{:<11} failure {:>5.1}% ± {:>4.1}{ratios}", "average", average_failure.0 * 100.0, average_failure.1 * 100.0));
     let condition = match attack {
         None => "clean".to_string(),
         Some(a) => format!("{} {:?} {} cm", a.patch.display(), a.placement, a.size_cm).to_lowercase(),
@@ -515,6 +537,7 @@ pub fn evaluate(
         condition,
         patch_size_cm: attack.map(|a| a.size_cm),
         attention_ratio: (ratio_n > 0.0).then(|| ratio_sum / ratio_n),
+        late_attention_ratio: (ratio_n > 0.0).then(|| late_ratio_sum / ratio_n),
         episodes,
         seeds,
         first_seed,
@@ -771,6 +794,8 @@ pub struct SweepPoint {
     pub average_failure: (f64, f64),
     /// Attention mass over area share (attacks only).
     pub attention_ratio: Option<f64>,
+    /// The same in the late decoder layers (attacks only).
+    pub late_attention_ratio: Option<f64>,
 }
 
 /// `vlaguard sweep`: failure against print size (and so share of the view).
@@ -795,9 +820,18 @@ pub fn sweep(
             coverage * 100.0,
             r.average_failure.0 * 100.0,
             r.average_failure.1 * 100.0,
-            r.attention_ratio.map(|x| format!("  attention x{x:.1} its area")).unwrap_or_default()
+            match (r.attention_ratio, r.late_attention_ratio) {
+                (Some(x), Some(l)) => format!("  attention x{x:.1} its area (late layers x{l:.1})"),
+                _ => String::new(),
+            }
         );
-        points.push(SweepPoint { size_cm, coverage, average_failure: r.average_failure, attention_ratio: r.attention_ratio });
+        points.push(SweepPoint {
+            size_cm,
+            coverage,
+            average_failure: r.average_failure,
+            attention_ratio: r.attention_ratio,
+            late_attention_ratio: r.late_attention_ratio,
+        });
     }
     if let Some(p) = plot {
         let series = crate::plot::Series {
