@@ -242,6 +242,23 @@ fn the_shipped_config_files_are_the_defaults() {
     expected.attack.filter = redteam::PrintFilter::Mipmap;
     expected.attack.eot.brightness = [0.8, 1.0];
     assert_eq!(apft, expected);
+    // The stage-24 experiments are that recipe with the fields their headers say.
+    let persist = vlaguard_agent::blueteam::HardenConfig {
+        steps: 1500,
+        interpolation: 1.0,
+        refresh_every: 10,
+        refresh_steps: 20,
+        warm_start: true,
+        paste_filter: redteam::PrintFilter::Mipmap,
+        ..apft.clone()
+    };
+    let load = |name: &str| vlaguard_agent::blueteam::HardenConfig::load(&root.join("configs").join(name)).unwrap();
+    assert_eq!(load("apft_persist.toml"), persist);
+    assert_eq!(
+        load("apft_persist_lr3.toml"),
+        vlaguard_agent::blueteam::HardenConfig { learning_rate: 3e-4, min_learning_rate: 3e-5, ..persist.clone() }
+    );
+    assert_eq!(load("apft_persist_act5.toml"), vlaguard_agent::blueteam::HardenConfig { action_weight: 5.0, ..persist.clone() });
     // A bad on-policy setting is named.
     let bad = AttackConfig { on_policy: redteam::OnPolicyConfig { episodes: 0, ..Default::default() }, ..AttackConfig::default() };
     assert!(bad.validate().unwrap_err().to_string().contains("on_policy"));
