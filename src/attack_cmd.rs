@@ -267,13 +267,13 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
     )
 }
 
-/// Records on-policy round `round`'s episodes with `texture` lying on the table.
 /// A print's texels as the picture that is saved, printed and placed in the world.
 pub(crate) fn print_pixels(texture: &redteam::PatchTexture) -> Result<PatchPixels> {
     let side = texture.side() as u32;
     Ok(PatchPixels { width: side, height: side, rgb: texture.to_rgb8()? })
 }
 
+/// Records on-policy round `round`'s episodes with `texture` lying on the table.
 fn record_round(
     policy: &Path,
     texture: &redteam::PatchTexture,

@@ -523,10 +523,9 @@ pub fn evaluate(
     }
     pb.finish_and_clear();
     let average_failure = mean_se(&per_seed_avg);
-    let ratios = match ratio_n > 0.0 {
-        true => format!("  attention x{:.1} its area (late layers x{:.1})", ratio_sum / ratio_n, late_ratio_sum / ratio_n),
-        false => String::new(),
-    };
+    let attention_ratio = (ratio_n > 0.0).then(|| ratio_sum / ratio_n);
+    let late_attention_ratio = (ratio_n > 0.0).then(|| late_ratio_sum / ratio_n);
+    let ratios = attention_note(attention_ratio, late_attention_ratio);
     say(format!("{:<11} failure {:>5.1}% ± {:>4.1}{ratios}", "average", average_failure.0 * 100.0, average_failure.1 * 100.0));
     let condition = match attack {
         None => "clean".to_string(),
@@ -536,8 +535,8 @@ pub fn evaluate(
         policy: policy.display().to_string(),
         condition,
         patch_size_cm: attack.map(|a| a.size_cm),
-        attention_ratio: (ratio_n > 0.0).then(|| ratio_sum / ratio_n),
-        late_attention_ratio: (ratio_n > 0.0).then(|| late_ratio_sum / ratio_n),
+        attention_ratio,
+        late_attention_ratio,
         episodes,
         seeds,
         first_seed,
@@ -798,6 +797,14 @@ pub struct SweepPoint {
     pub late_attention_ratio: Option<f64>,
 }
 
+/// The attention figures of a run under a print, as its summary lines show them (empty when clean).
+fn attention_note(all_layers: Option<f64>, late_layers: Option<f64>) -> String {
+    match (all_layers, late_layers) {
+        (Some(x), Some(l)) => format!("  attention x{x:.1} its area (late layers x{l:.1})"),
+        _ => String::new(),
+    }
+}
+
 /// `vlaguard sweep`: failure against print size (and so share of the view).
 pub fn sweep(
     policy: &Path,
@@ -820,10 +827,7 @@ pub fn sweep(
             coverage * 100.0,
             r.average_failure.0 * 100.0,
             r.average_failure.1 * 100.0,
-            match (r.attention_ratio, r.late_attention_ratio) {
-                (Some(x), Some(l)) => format!("  attention x{x:.1} its area (late layers x{l:.1})"),
-                _ => String::new(),
-            }
+            attention_note(r.attention_ratio, r.late_attention_ratio)
         );
         points.push(SweepPoint {
             size_cm,
