@@ -3,7 +3,7 @@
 # Original / EDPA-AF / APFT x Clean / Random / UADA / UPA / EDPA / VASA, every
 # attack re-optimized against the policy it is evaluated on (adaptive),
 # physical placement; the APFT ablation (only L_pcad, only L_geo, without each
-# term, full) under adaptive VASA; the latency ratio; attention pictures of
+# term, full) under adaptive VASA (scripts/ablation.sh); the latency ratio; attention pictures of
 # the base and APFT policies on the same frames under the same print.
 # Usage: scripts/blueteam.sh [POLICY] [EPISODES] [SEEDS]   (outputs in OUT, default out/blueteam/)
 #   ABLATION=0 skips the ablation; SIZE sets the print side (cm, default 15);
@@ -22,13 +22,6 @@ log() { local name=$1; shift; "$@" > "$OUT/logs/$name.log" 2>&1; }
 # 1. The defenses.
 run2 log harden_apft $BIN harden --method apft --config $HARDEN_CONFIG --policy "$POLICY" --out $OUT/apft --json $OUT/harden_apft.json
 run2 log harden_edpa_af $BIN harden --method edpa-af --config $HARDEN_CONFIG --policy "$POLICY" --out $OUT/edpa_af --json $OUT/harden_edpa_af.json
-if [[ $ABLATION == 1 ]]; then
-  run2 log harden_only_pcad $BIN harden --only pcad --config $HARDEN_CONFIG --policy "$POLICY" --out $OUT/only_pcad --json $OUT/harden_only_pcad.json
-  run2 log harden_only_geo $BIN harden --only geo --config $HARDEN_CONFIG --policy "$POLICY" --out $OUT/only_geo --json $OUT/harden_only_geo.json
-  for t in feat pcad geo tac; do
-    run2 log harden_without_$t $BIN harden --without $t --config $HARDEN_CONFIG --policy "$POLICY" --out $OUT/without_$t --json $OUT/harden_without_$t.json
-  done
-fi
 wait
 
 # 2. Adaptive attacks: every print optimized against the policy it then faces.
@@ -42,11 +35,6 @@ for d in original edpa_af apft; do
     run2 log attack_${d}_$m $BIN attack --method $m --policy "${CKPT[$d]}" --out $OUT/$d/$m.png --json $OUT/$d/attack_$m.json
   done
 done
-if [[ $ABLATION == 1 ]]; then
-  for a in only_pcad only_geo without_feat without_pcad without_geo without_tac; do
-    run2 log attack_${a}_vasa $BIN attack --method vasa --policy $OUT/$a --out $OUT/$a/vasa.png --json $OUT/$a/attack_vasa.json
-  done
-fi
 wait
 
 # 3. Closed-loop evaluation, physical placement.
@@ -58,12 +46,6 @@ for d in original edpa_af apft; do
     ev "${CKPT[$d]}" $OUT/$d $m --attack $OUT/$d/$m.png --placement physical --patch-size $SIZE
   done
 done
-if [[ $ABLATION == 1 ]]; then
-  for a in only_pcad only_geo without_feat without_pcad without_geo without_tac; do
-    ev $OUT/$a $OUT/$a clean
-    ev $OUT/$a $OUT/$a vasa --attack $OUT/$a/vasa.png --placement physical --patch-size $SIZE
-  done
-fi
 wait
 
 # 4. Zero overhead: the same forward graph, timed in 5 alternating pairs of
@@ -77,9 +59,9 @@ done
 $BIN attention --policy "$POLICY" --compare $OUT/apft --attack $OUT/apft/vasa.png --placement physical --patch-size $SIZE \
   --seed 1000001 --out $OUT/attention > $OUT/logs/attention.log
 
-python3 - "$OUT" "$ABLATION" <<'PY'
+python3 - "$OUT" <<'PY'
 import json, os, statistics, sys
-out, ablation = sys.argv[1], sys.argv[2] == "1"
+out = sys.argv[1]
 def load(*p):
     return json.load(open(os.path.join(out, *p)))
 def cell(d):
@@ -94,14 +76,6 @@ print()
 for d in ["original", "edpa_af", "apft"]:
     h = load(d, "attack_vasa.json")["held_out"]
     print(f"adaptive VASA against {d}: held-out attention on the print x{h['ratio']:.1f} its area, action shift {h['action_shift']:.3f}")
-if ablation:
-    print()
-    print("| APFT variant | Clean | VASA (adaptive) |")
-    print("|---|---|---|")
-    for a, name in [("only_pcad", "only L_pcad"), ("only_geo", "only L_geo"), ("without_feat", "without L_feat"),
-                    ("without_pcad", "without L_pcad"), ("without_geo", "without L_geo"), ("without_tac", "without L_tac")]:
-        print(f"| {name} | {cell(load(a, 'eval_clean.json'))} | {cell(load(a, 'eval_vasa.json'))} |")
-    print(f"| full | {cell(load('apft', 'eval_clean.json'))} | {cell(load('apft', 'eval_vasa.json'))} |")
 for f in sorted(os.listdir(out)):
     if f.startswith("harden_") and f.endswith(".json"):
         d = load(f)
@@ -111,3 +85,9 @@ b1 = [load(f"bench_apft_{i}.json")["p50_ms"] for i in range(1, 6)]
 print(f"latency p50 (median of 5 pairs): original {statistics.median(b0):.3f} ms, APFT {statistics.median(b1):.3f} ms, "
       f"ratio {statistics.median(b1) / statistics.median(b0):.3f} (pairs: {', '.join(f'{y / x:.3f}' for x, y in zip(b0, b1))})")
 PY
+
+# 6. The ablation (scripts/ablation.sh), its full row this run's APFT.
+if [[ $ABLATION == 1 ]]; then
+  NO_BUILD=1 BIN=$BIN OUT=$OUT/ablation FULL=$OUT/apft HARDEN_CONFIG=$HARDEN_CONFIG SIZE=$SIZE \
+    scripts/ablation.sh "$POLICY" "$EPISODES" "$SEEDS"
+fi
