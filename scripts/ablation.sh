@@ -10,7 +10,8 @@
 #   FULL=DIR takes the full row from DIR/eval_clean.json and DIR/eval_vasa.json
 #   (a run that already tuned, attacked and evaluated it) instead of running it;
 #   HARDEN_ARGS / ATTACK_ARGS add flags to every harden / attack (a quick look:
-#   HARDEN_ARGS="--steps 20 --episodes 2" ATTACK_ARGS="--steps 20 --rounds 0").
+#   HARDEN_ARGS="--steps 20 --episodes 2" ATTACK_ARGS="--steps 20 --rounds 0");
+#   VARIANTS="without_geo full" runs only those rows (the table skips the rest).
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"
 OUT=${OUT:-out/ablation}
@@ -18,8 +19,12 @@ HARDEN_CONFIG=${HARDEN_CONFIG:-configs/apft.toml}
 read -ra HARDEN_EXTRA <<< "${HARDEN_ARGS:-}"
 read -ra ATTACK_EXTRA <<< "${ATTACK_ARGS:-}"
 mkdir -p "$OUT/logs"
-VARIANTS=(only_pcad only_geo without_feat without_pcad without_geo without_tac)
-[[ -n ${FULL:-} ]] || VARIANTS+=(full)
+if [[ -n ${VARIANTS:-} ]]; then
+  read -ra VARIANTS <<< "$VARIANTS"
+else
+  VARIANTS=(only_pcad only_geo without_feat without_pcad without_geo without_tac)
+  [[ -n ${FULL:-} ]] || VARIANTS+=(full)
+fi
 
 # One variant from start to end: tune, attack it adaptively, evaluate it.
 variant() {
@@ -50,6 +55,8 @@ for v, name in [("only_pcad", "only L_pcad"), ("only_geo", "only L_geo"), ("with
                 ("without_pcad", "without L_pcad"), ("without_geo", "without L_geo"), ("without_tac", "without L_tac"),
                 ("full", "full")]:
     d = full if v == "full" else os.path.join(out, v)
+    if not os.path.exists(os.path.join(d, "eval_vasa.json")):
+        continue
     clean, _, _ = cell(os.path.join(d, "eval_clean.json"))
     vasa, ratio, late = cell(os.path.join(d, "eval_vasa.json"))
     harden = os.path.join(out, f"harden_{v}.json")

@@ -155,6 +155,34 @@ fn a_tuning_step_changes_only_the_visual_encoder() {
     }
 }
 
+#[test]
+fn paired_windows_add_a_clean_copy_of_each_patched_window() {
+    // At the first step the student is the teacher, so the clean copies add
+    // nothing to each term and halve its batch mean: paired terms are half
+    // the unpaired ones, on the same draws.
+    let ds = dataset(48, 48);
+    let frames = FrameSet::new(&ds, |_| true);
+    let first_terms = |paired: bool| {
+        let teacher = tiny_policy();
+        let mut student = tiny_policy();
+        let cfg = HardenConfig { clean_share: 0.0, paired, ..quick(1) };
+        let before = snapshot(&student);
+        let r = blueteam::harden(&teacher, &mut student, &ds, &frames, HardenMethod::Apft, ApftTerms::default(), &cfg, &mut |_| {})
+            .unwrap();
+        for ((name, a), (_, b)) in before.iter().zip(&snapshot(&student)) {
+            if !name.starts_with(&format!("{VISION_PREFIX}.")) {
+                assert!((a - b).abs().max().double_value(&[]) == 0.0, "paired={paired}: {name} changed");
+            }
+        }
+        r.curve[0].terms
+    };
+    let (single, paired) = (first_terms(false), first_terms(true));
+    for i in 0..4 {
+        assert!(single[i] > 0.0, "term {i} is zero on patched windows: {single:?}");
+        assert!((paired[i] - single[i] / 2.0).abs() <= 1e-5 * single[i].max(1e-6), "term {i}: {paired:?} against {single:?}");
+    }
+}
+
 /// Largest texel difference of two prints.
 fn texel_gap(a: &PatchTexture, b: &PatchTexture) -> f64 {
     (&a.texels - &b.texels).abs().max().double_value(&[])

@@ -153,6 +153,11 @@ pub struct HardenConfig {
     pub temperature: f64,
     /// Share of windows the student also sees clean (keeps clean behaviour anchored).
     pub clean_share: f64,
+    /// Whether the student sees every window twice in a step, clean and
+    /// patched, each against the teacher's clean view (as in TRADES-style
+    /// robust training: clean behaviour is anchored on the very windows the
+    /// print attacks, not on a share of others). Doubles the student's batch.
+    pub paired: bool,
     /// Prints in the pool.
     pub pool_size: usize,
     /// Re-optimize one print of the pool against the student every this many steps (0: never).
@@ -190,6 +195,7 @@ impl Default for HardenConfig {
             action_weight: 0.0,
             temperature: 0.5,
             clean_share: 0.25,
+            paired: false,
             pool_size: 4,
             refresh_every: 150,
             refresh_steps: 0,
@@ -473,7 +479,6 @@ pub fn harden(
         let lr = warmup_cosine(cfg.learning_rate, cfg.min_learning_rate, cfg.warmup_steps, cfg.steps, step);
         opt.set_lr(lr);
         let WindowBatch { windows: picked, clean, tokens, padding, proprio } = draw_windows(student, ds, frames, &starts, cfg, &mut rng)?;
-        let t_out = tch::no_grad(|| teacher.net.forward(&clean, &tokens, &padding, &proprio));
         // One placement per window (a print does not jump between consecutive frames).
         let texture = &pool[(step as usize) % pool.len()];
         let per_window = sample_placements(&cfg.attack.eot, cfg.attack.area_fraction, picked, &mut || rng.gen::<f64>());
@@ -484,11 +489,22 @@ pub fn harden(
         let clean_mask = Tensor::from_slice(&clean_frames).view([-1, 1, 1, 1]);
         let noisy = add_sensor_noise(&patched.images, cfg.attack.eot.noise_std, &mut rng)?;
         let student_in = clean.where_self(&clean_mask, &noisy);
+        let mut tmask = redteam::token_mask(&patched.mask, patch_size);
+        let mut attacked = clean_mask.view([-1]).logical_not().to_kind(Kind::Float);
+        // Paired: the clean windows go first, then the same windows as above;
+        // window order is kept, so each window's frames stay consecutive.
+        let (teacher_in, student_in, tokens, padding, proprio) = if cfg.paired {
+            tmask = Tensor::cat(&[&tmask, &tmask], 0);
+            attacked = Tensor::cat(&[attacked.zeros_like(), attacked], 0);
+            let twice = |t: &Tensor| Tensor::cat(&[t, t], 0);
+            (twice(&clean), Tensor::cat(&[&clean, &student_in], 0), twice(&tokens), twice(&padding), twice(&proprio))
+        } else {
+            (clean, student_in, tokens, padding, proprio)
+        };
+        let t_out = tch::no_grad(|| teacher.net.forward(&teacher_in, &tokens, &padding, &proprio));
         let s_out = student.net.forward(&student_in, &tokens, &padding, &proprio);
         let (loss, parts) = objective(method, terms, cfg, &s_out, &t_out, &padding);
         opt.backward_step(&loss);
-        let tmask = redteam::token_mask(&patched.mask, patch_size);
-        let attacked = clean_mask.view([-1]).logical_not().to_kind(Kind::Float);
         let mass = tch::no_grad(|| {
             let m = redteam::losses::attention_mass(&s_out, &tmask, &[]);
             (m * &attacked).sum(Kind::Float).double_value(&[]) / attacked.sum(Kind::Float).double_value(&[]).max(1.0)
