@@ -56,6 +56,14 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
         assert_eq!(steps, if method == "random" { 0 } else { 4 });
         assert!(Path::new(&png).exists());
     }
+    // --seed restarts the same attack elsewhere: the report records it, the print differs.
+    vlaguard(&[
+        "attack", "--method", "vasa", "--policy", &p("policy"), "--steps", "4", "--rounds", "0", "--episodes", "2", "--seed", "1", "--out",
+        &p("vasa_s1.png"), "--json", &p("vasa_s1.json"),
+    ]);
+    assert_eq!(json(&dir.join("vasa_s1.json"))["config"]["seed"], 1);
+    assert_eq!(json(&dir.join("vasa.json"))["config"]["seed"], 0);
+    assert_ne!(std::fs::read(dir.join("vasa_s1.png")).unwrap(), std::fs::read(dir.join("vasa.png")).unwrap(), "another seed, another print");
     // On-policy rounds: the tiny policy drives with the print pasted where it lies, and the print is optimized again there.
     std::fs::write(dir.join("op.toml"), "filter = \"mipmap\"\n[on_policy]\nrounds = 1\nepisodes = 1\nsteps = 3\nstride = 5\n").unwrap();
     vlaguard(&[

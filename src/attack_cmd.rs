@@ -86,6 +86,8 @@ pub struct AttackArgs<'a> {
     pub steps: Option<u64>,
     /// Overrides the config's on-policy rounds.
     pub rounds: Option<u32>,
+    /// Overrides the config's seed (a restart of the same attack).
+    pub seed: Option<u64>,
     /// Output PNG.
     pub out: &'a Path,
     /// JSON report.
@@ -112,6 +114,9 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
     }
     if let Some(r) = a.rounds {
         cfg.on_policy.rounds = r;
+    }
+    if let Some(s) = a.seed {
+        cfg.seed = s;
     }
     cfg.validate()?;
     let policy = LoadedPolicy::load(a.policy).with_context(|| format!("loading {}", a.policy.display()))?;

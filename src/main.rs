@@ -167,6 +167,10 @@ enum Command {
         /// Rounds on the policy's own states under the print (overrides the config's `on_policy.rounds`; 0: expert frames only).
         #[arg(long)]
         rounds: Option<u32>,
+        /// Seed of the optimization: its frames, draws and start (overrides the
+        /// config's `seed`); another seed is another restart of the same attack.
+        #[arg(long)]
+        seed: Option<u64>,
         /// Output print (PNG).
         #[arg(long, default_value = "out/patches/vasa.png")]
         out: PathBuf,
@@ -543,7 +547,7 @@ fn main() -> Result<()> {
                     .map(|print| harden_cmd::OnPolicyArgs { print, episodes: on_policy_episodes, size_cm: on_policy_size }),
             })
         }
-        Command::Attack { method, ablation, policy, config, episodes, steps, rounds, out, json } => {
+        Command::Attack { method, ablation, policy, config, episodes, steps, rounds, seed, out, json } => {
             if ablation.is_some() && method != vlaguard_agent::redteam::AttackMethod::Vasa {
                 anyhow::bail!("--ablation applies to --method vasa only");
             }
@@ -555,6 +559,7 @@ fn main() -> Result<()> {
                 episodes,
                 steps,
                 rounds,
+                seed,
                 out: &out,
                 json: json.as_deref(),
             })
