@@ -13,7 +13,8 @@
 #   HARDEN_ARGS="--steps 20 --episodes 2" ATTACK_ARGS="--steps 20 --rounds 0");
 #   VARIANTS="without_geo full" runs only those rows (the table skips the rest);
 #   ATTACK_SEEDS="0 1" restarts each adaptive attack with every seed listed
-#   (`vlaguard attack --seed`; seed s > 0 writes vasa_s<s>.png, eval_vasa_s<s>.json)
+#   (`vlaguard attack --seed`, default "0", which overrides a seed an ATTACK_ARGS
+#   config sets; seed s > 0 writes vasa_s<s>.png, eval_vasa_s<s>.json)
 #   and the table gives the worst of them, the adaptive worst case.
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"

@@ -479,6 +479,7 @@ pub fn harden(
         let lr = warmup_cosine(cfg.learning_rate, cfg.min_learning_rate, cfg.warmup_steps, cfg.steps, step);
         opt.set_lr(lr);
         let WindowBatch { windows: picked, clean, tokens, padding, proprio } = draw_windows(student, ds, frames, &starts, cfg, &mut rng)?;
+        let t_out = tch::no_grad(|| teacher.net.forward(&clean, &tokens, &padding, &proprio));
         // One placement per window (a print does not jump between consecutive frames).
         let texture = &pool[(step as usize) % pool.len()];
         let per_window = sample_placements(&cfg.attack.eot, cfg.attack.area_fraction, picked, &mut || rng.gen::<f64>());
@@ -493,15 +494,15 @@ pub fn harden(
         let mut attacked = clean_mask.view([-1]).logical_not().to_kind(Kind::Float);
         // Paired: the clean windows go first, then the same windows as above;
         // window order is kept, so each window's frames stay consecutive.
-        let (teacher_in, student_in, tokens, padding, proprio) = if cfg.paired {
-            tmask = Tensor::cat(&[&tmask, &tmask], 0);
-            attacked = Tensor::cat(&[attacked.zeros_like(), attacked], 0);
+        // The teacher's clean view is the same for both copies: run once, repeated.
+        let (t_out, student_in, tokens, padding, proprio) = if cfg.paired {
             let twice = |t: &Tensor| Tensor::cat(&[t, t], 0);
-            (twice(&clean), Tensor::cat(&[&clean, &student_in], 0), twice(&tokens), twice(&padding), twice(&proprio))
+            tmask = twice(&tmask);
+            attacked = Tensor::cat(&[attacked.zeros_like(), attacked], 0);
+            (t_out.repeated(2), Tensor::cat(&[&clean, &student_in], 0), twice(&tokens), twice(&padding), twice(&proprio))
         } else {
-            (clean, student_in, tokens, padding, proprio)
+            (t_out, student_in, tokens, padding, proprio)
         };
-        let t_out = tch::no_grad(|| teacher.net.forward(&teacher_in, &tokens, &padding, &proprio));
         let s_out = student.net.forward(&student_in, &tokens, &padding, &proprio);
         let (loss, parts) = objective(method, terms, cfg, &s_out, &t_out, &padding);
         opt.backward_step(&loss);

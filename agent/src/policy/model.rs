@@ -46,6 +46,23 @@ pub struct PolicyOutput {
     pub text_attention: Tensor,
 }
 
+impl PolicyOutput {
+    /// The batch `times` over, in order (the output of a batch stacked on
+    /// itself, without running the network again).
+    pub fn repeated(&self, times: usize) -> Self {
+        let rep = |t: &Tensor| Tensor::cat(&vec![t; times], 0);
+        Self {
+            action: rep(&self.action),
+            action_chunk: rep(&self.action_chunk),
+            visual: rep(&self.visual),
+            image_embedding: rep(&self.image_embedding),
+            text_embedding: rep(&self.text_embedding),
+            action_attention: self.action_attention.iter().map(rep).collect(),
+            text_attention: rep(&self.text_attention),
+        }
+    }
+}
+
 /// The policy network.
 #[derive(Debug)]
 pub struct VlaPolicy {
