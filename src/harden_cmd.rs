@@ -182,11 +182,15 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
         )
     };
     println!(
-        "{label}: {} steps on {} windows in {:.0} s ({} visual-encoder parameters tuned, {} frozen); {tail}; {} pool prints -> {}",
+        "{label}: {} steps on {} windows in {:.0} s ({} parameters tuned ({}), {} frozen); {tail}; {} pool prints -> {}",
         report.steps,
         report.windows_available,
         report.seconds,
         report.tuned_parameters,
+        match cfg.tune {
+            blueteam::TunedPart::Vision => "the visual encoder",
+            blueteam::TunedPart::All => "every part",
+        },
         report.frozen_parameters,
         report.refreshes.len(),
         a.out.display(),

@@ -6,7 +6,7 @@ mod common;
 
 use common::{dataset, tiny_policy};
 use tch::{Kind, Tensor};
-use vlaguard_agent::blueteam::{self, losses, windows, ApftTerm, ApftTerms, HardenConfig, HardenMethod};
+use vlaguard_agent::blueteam::{self, losses, windows, ApftTerm, ApftTerms, HardenConfig, HardenMethod, TunedPart};
 use vlaguard_agent::frames::FrameSet;
 use vlaguard_agent::policy::checkpoint::LoadedPolicy;
 use vlaguard_agent::policy::{PolicyOutput, VISION_PREFIX};
@@ -153,6 +153,30 @@ fn a_tuning_step_changes_only_the_visual_encoder() {
             assert!((a - b).abs().max().double_value(&[]) == 0.0, "{method:?}: the teacher's {name} changed");
         }
     }
+}
+
+#[test]
+fn tuning_all_parts_moves_the_decoder_too() {
+    // The diagnostic `tune = "all"`: parameters outside the visual encoder
+    // change as well, and the report counts every parameter as tuned.
+    let ds = dataset(48, 48);
+    let frames = FrameSet::new(&ds, |_| true);
+    let teacher = tiny_policy();
+    let mut student = tiny_policy();
+    let before = snapshot(&student);
+    let cfg = HardenConfig { tune: TunedPart::All, ..quick(3) };
+    let report = blueteam::harden(&teacher, &mut student, &ds, &frames, HardenMethod::Apft, ApftTerms::default(), &cfg, &mut |_| {})
+        .unwrap();
+    let mut outside_changed = 0;
+    let mut total = 0;
+    for ((name, a), (_, b)) in before.iter().zip(&snapshot(&student)) {
+        total += a.numel() as i64;
+        if !name.starts_with(&format!("{VISION_PREFIX}.")) && (a - b).abs().max().double_value(&[]) > 0.0 {
+            outside_changed += 1;
+        }
+    }
+    assert!(outside_changed > 0, "nothing outside the visual encoder changed");
+    assert_eq!((report.tuned_parameters, report.frozen_parameters), (total, 0));
 }
 
 #[test]

@@ -60,6 +60,21 @@ impl HardenMethod {
     }
 }
 
+/// Which of the student's parameters a tuning moves.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TunedPart {
+    /// Only the visual encoder (the APFT and EDPA-AF): the rest stays
+    /// the base's, so hardening cannot change what the policy does with
+    /// clean features.
+    #[default]
+    Vision,
+    /// Every parameter, language encoder, fusion, decoder and heads too: a
+    /// diagnostic of whether freezing them is what limits robustness (the
+    /// forward graph is still the base's).
+    All,
+}
+
 /// One of APFT's four losses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -179,6 +194,8 @@ pub struct HardenConfig {
     /// weight by weight (WiSE-FT: base + α·(tuned − base); 1 keeps the tuned
     /// student as published). A mix keeps much of the base's clean behaviour.
     pub interpolation: f64,
+    /// Which parameters the tuning moves ("vision", as published, or "all").
+    pub tune: TunedPart,
 }
 
 impl Default for HardenConfig {
@@ -212,6 +229,7 @@ impl Default for HardenConfig {
             },
             seed: 0,
             interpolation: 1.0,
+            tune: TunedPart::Vision,
         }
     }
 }
@@ -370,13 +388,16 @@ fn action_check(
     Ok(ActionCheck { clean_drift: clean_drift / n, teacher_patched_shift: teacher_shift / n, student_patched_shift: student_shift / n })
 }
 
-/// Makes only the visual encoder of `policy` trainable; returns (tuned, frozen) parameter counts.
-pub fn freeze_all_but_vision(policy: &LoadedPolicy) -> (i64, i64) {
+/// Makes only `part` of `policy` trainable; returns (tuned, frozen) parameter counts.
+pub fn freeze_all_but(policy: &LoadedPolicy, part: TunedPart) -> (i64, i64) {
     let (mut tuned, mut frozen) = (0, 0);
     for (name, t) in policy.vars.variables() {
-        let vision = name.starts_with(VISION_PREFIX) && name[VISION_PREFIX.len()..].starts_with('.');
-        let _ = t.set_requires_grad(vision);
-        if vision {
+        let trainable = match part {
+            TunedPart::Vision => name.starts_with(VISION_PREFIX) && name[VISION_PREFIX.len()..].starts_with('.'),
+            TunedPart::All => true,
+        };
+        let _ = t.set_requires_grad(trainable);
+        if trainable {
             tuned += t.numel() as i64;
         } else {
             frozen += t.numel() as i64;
@@ -454,7 +475,7 @@ pub fn harden(
     teacher.vars.variables().values().for_each(|t| {
         let _ = t.set_requires_grad(false);
     });
-    let (tuned, frozen) = freeze_all_but_vision(student);
+    let (tuned, frozen) = freeze_all_but(student, cfg.tune);
     let mut opt = tch::nn::AdamW::default().wd(cfg.weight_decay).build(&student.vars, cfg.learning_rate)?;
     let patch_size = student.meta.model.patch_size;
     // The pool starts with prints optimized against the untouched student.
