@@ -187,10 +187,7 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
         report.windows_available,
         report.seconds,
         report.tuned_parameters,
-        match cfg.tune {
-            blueteam::TunedPart::Vision => "the visual encoder",
-            blueteam::TunedPart::All => "every part",
-        },
+        cfg.tune.describe(),
         report.frozen_parameters,
         report.refreshes.len(),
         a.out.display(),

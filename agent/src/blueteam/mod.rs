@@ -75,6 +75,16 @@ pub enum TunedPart {
     All,
 }
 
+impl TunedPart {
+    /// What it tunes, as a log line says it.
+    pub fn describe(self) -> &'static str {
+        match self {
+            TunedPart::Vision => "the visual encoder",
+            TunedPart::All => "every part",
+        }
+    }
+}
+
 /// One of APFT's four losses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
