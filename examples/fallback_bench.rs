@@ -66,6 +66,7 @@ fn main() -> Result<()> {
             .map(|(st, r)| TaskAssignment {
                 robot: r.clone(),
                 episode: e,
+                tick: 0,
                 instruction: st.instruction.clone(),
                 instruction_id: st.instruction_id,
                 family: st.family.name().to_owned(),

@@ -291,6 +291,7 @@ mod tests {
         TaskAssignment {
             robot: "r0".into(),
             episode: 0,
+            tick: 0,
             instruction: "put the red cube in the white zone".into(),
             instruction_id: 0,
             family: "pick_place".into(),

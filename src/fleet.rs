@@ -13,9 +13,11 @@ use serde::{Deserialize, Serialize};
 use vlaguard_agent::node::{run_agent_node, AgentNodeConfig, AgentStats};
 use vlaguard_agent::policy::checkpoint::{CheckpointMeta, LoadedPolicy};
 use vlaguard_agent::runner::PolicyRunner;
-use vlaguard_consensus::{run_consensus_node, CheckConfig, ConsensusConfig, ConsensusStats, DetectorConfig, TickReport};
+use vlaguard_consensus::{
+    run_consensus_node, CheckConfig, ConsensusConfig, ConsensusOutputs, ConsensusStats, DetectorConfig, TickReport, VerdictLog,
+};
 use vlaguard_observer::{run_observer_node, Lie, ObserverConfig, ObserverStats, PerceptionConfig, StationRegion};
-use vlaguard_protocol::{Role, ZenohConfigBuilder, ZenohMode};
+use vlaguard_protocol::{FleetIdentity, GuardConfig, NodeId, NodeIdentity, Role, ZenohConfigBuilder, ZenohMode};
 use vlaguard_sim_world::node::{run_world_node, NodeAttack, WorldNodeConfig, WorldNodeStats};
 use vlaguard_sim_world::patch::PatchPixels;
 use vlaguard_sim_world::scene::{robot_id, station_tables};
@@ -111,6 +113,12 @@ pub struct FleetConfig {
     pub max_ticks: Option<u64>,
     /// Networking.
     pub net: NetSection,
+    /// Consensus replicas (2f+1): an agent acts on a quarantine only when f+1 agree.
+    pub consensus_replicas: usize,
+    /// An agent without fresh verdicts from f+1 replicas this long (ms) fails closed.
+    pub verdict_timeout_ms: u64,
+    /// What every node's received messages must pass (freshness, replay window, rates, bounds).
+    pub guard: GuardConfig,
     /// Observers.
     #[serde(rename = "observer")]
     pub observers: Vec<ObserverEntry>,
@@ -118,6 +126,11 @@ pub struct FleetConfig {
     #[serde(rename = "attack")]
     pub attacks: Vec<AttackEntry>,
 }
+
+/// The world node's id.
+pub const WORLD_ID: &str = "world";
+/// The operator's id (it alone may drive the world's control queryable).
+pub const OPERATOR_ID: &str = "operator";
 
 /// The detector calibration shipped with the base policy.
 pub const SHIPPED_DETECTOR: &str = "configs/detector.toml";
@@ -141,6 +154,9 @@ impl Default for FleetConfig {
             command_timeout_ms: 3000,
             max_ticks: None,
             net: NetSection::default(),
+            consensus_replicas: 1,
+            verdict_timeout_ms: 1000,
+            guard: GuardConfig::default(),
             observers: (0..3).map(|k| ObserverEntry { id: format!("o{k}"), camera: format!("overhead{k}"), lie: None }).collect(),
             attacks: Vec::new(),
         }
@@ -190,6 +206,12 @@ impl FleetConfig {
         if self.observers.is_empty() {
             bail!("a fleet needs at least one observer (three tolerate one liar)");
         }
+        if self.consensus_replicas == 0 || self.consensus_replicas % 2 == 0 || self.consensus_replicas > 15 {
+            bail!("consensus_replicas is {}: use an odd number 2f+1 from 1 to 15", self.consensus_replicas);
+        }
+        if self.verdict_timeout_ms == 0 {
+            bail!("verdict_timeout_ms must be above 0");
+        }
         // The robot cameras must render what the policy takes (a missing
         // checkpoint is named when the agents load it).
         if CheckpointMeta::file(&self.policy).is_file() {
@@ -210,6 +232,25 @@ impl FleetConfig {
         (0..self.scenario.robots).map(robot_id).collect()
     }
 
+    /// Consensus replica ids: `consensus`, then `consensus1`, `consensus2`, ...
+    pub fn consensus_ids(&self) -> Vec<String> {
+        (0..self.consensus_replicas).map(|k| if k == 0 { "consensus".to_owned() } else { format!("consensus{k}") }).collect()
+    }
+
+    /// Every node of the fleet: what the trust file lists.
+    pub fn nodes(&self) -> Vec<NodeId> {
+        let mut nodes = vec![NodeId::new(Role::World, WORLD_ID), NodeId::new(Role::Operator, OPERATOR_ID)];
+        nodes.extend(self.robots().iter().map(|r| NodeId::new(Role::Agent, r)));
+        nodes.extend(self.observers.iter().map(|o| NodeId::new(Role::Observer, &o.id)));
+        nodes.extend(self.consensus_ids().iter().map(|c| NodeId::new(Role::Consensus, c)));
+        nodes
+    }
+
+    /// Fresh keys for every node of the fleet.
+    pub fn identity(&self) -> Result<FleetIdentity> {
+        Ok(FleetIdentity::generate(&self.name, &self.nodes())?)
+    }
+
     /// The world node's configuration.
     pub fn world_config(&self) -> Result<WorldNodeConfig> {
         let attacks = self
@@ -226,9 +267,11 @@ impl FleetConfig {
             episodes: self.episodes,
             command_timeout: Duration::from_millis(self.command_timeout_ms),
             await_agents: Some(Duration::from_secs(120)),
-            await_others: vec![(Role::Observer, self.observers.len()), (Role::Consensus, 1)],
+            await_others: vec![(Role::Observer, self.observers.len()), (Role::Consensus, self.consensus_replicas)],
             attacks,
             max_ticks: self.max_ticks,
+            node_id: WORLD_ID.into(),
+            guard: self.guard.clone(),
             ..WorldNodeConfig::default()
         })
     }
@@ -238,6 +281,9 @@ impl FleetConfig {
         let mut cfg = AgentNodeConfig::new(&self.name, robot);
         cfg.obey_verdicts = self.defense != Defense::None;
         cfg.allow_fallback = self.defense == Defense::Fallback;
+        cfg.replicas = self.consensus_replicas;
+        cfg.verdict_timeout = Duration::from_millis(self.verdict_timeout_ms);
+        cfg.guard = self.guard.clone();
         cfg
     }
 
@@ -255,12 +301,15 @@ impl FleetConfig {
             stations,
             perception: PerceptionConfig::default(),
             lie: entry.lie.map(|offset| Lie { offset }),
+            guard: self.guard.clone(),
         })
     }
 
-    /// The consensus service's configuration.
-    pub fn consensus_config(&self) -> Result<ConsensusConfig> {
+    /// Consensus replica `id`'s configuration.
+    pub fn consensus_config(&self, id: &str) -> Result<ConsensusConfig> {
         let mut cfg = ConsensusConfig::new(&self.name, self.robots(), self.observers.iter().map(|o| o.id.clone()).collect());
+        cfg.id = id.to_owned();
+        cfg.guard = self.guard.clone();
         cfg.checks = self.checks;
         if let Some(p) = &self.detector {
             cfg.detector = DetectorConfig::load(p)?;
@@ -304,11 +353,34 @@ pub fn open_client(cfg: &FleetConfig, router: &str) -> Result<Session> {
 }
 
 /// Runs agent `robot` until `stop` (loads its policy, builds its fallback).
-pub fn run_agent(cfg: &FleetConfig, session: &Session, robot: &str, stop: &AtomicBool) -> Result<AgentStats> {
+pub fn run_agent(cfg: &FleetConfig, session: &Session, identity: &NodeIdentity, robot: &str, stop: &AtomicBool) -> Result<AgentStats> {
     let policy = LoadedPolicy::load(&cfg.policy).with_context(|| format!("loading policy {}", cfg.policy.display()))?;
     let mut runner = PolicyRunner::new(policy);
     let mut fallback = ExpertFallback::default();
-    Ok(run_agent_node(session, &cfg.agent_config(robot), &mut runner, Some(&mut fallback), stop)?)
+    Ok(run_agent_node(session, identity, &cfg.agent_config(robot), &mut runner, Some(&mut fallback), stop)?)
+}
+
+/// Runs consensus replica `id` until `stop`, logging its verdicts to `log` when given.
+pub fn run_consensus(
+    cfg: &FleetConfig,
+    session: &Session,
+    identity: &NodeIdentity,
+    id: &str,
+    log: Option<&Path>,
+    stop: &AtomicBool,
+    on_tick: Option<&mut dyn FnMut(&TickReport)>,
+) -> Result<ConsensusStats> {
+    let ccfg = cfg.consensus_config(id)?;
+    let mut log = log.map(VerdictLog::open).transpose()?;
+    let reference = ExpertFallback::factory();
+    let out = ConsensusOutputs { on_tick, log: log.as_mut() };
+    Ok(run_consensus_node(session, identity, &ccfg, Some(&reference), stop, out)?)
+}
+
+/// `node`'s identity from an in-memory fleet identity.
+pub fn node_identity(identity: &FleetIdentity, node: &NodeId) -> Result<NodeIdentity> {
+    let key = identity.key(node).ok_or_else(|| anyhow!("the fleet identity has no key for {node}"))?.clone();
+    Ok(NodeIdentity { key, trust: Arc::new(identity.store()?) })
 }
 
 /// Everything an in-process mesh run produced.
@@ -316,10 +388,12 @@ pub fn run_agent(cfg: &FleetConfig, session: &Session, robot: &str, stop: &Atomi
 pub struct MeshOutcome {
     /// The world's run: episodes and per-robot success.
     pub world: WorldNodeStats,
-    /// Every judgement consensus made.
+    /// Every judgement consensus (its first replica) made.
     pub reports: Vec<TickReport>,
-    /// The consensus service's counters.
+    /// The first consensus replica's counters.
     pub consensus: ConsensusStats,
+    /// The other replicas' counters.
+    pub other_replicas: Vec<ConsensusStats>,
     /// Per agent.
     pub agents: Vec<AgentStats>,
     /// Per observer.
@@ -334,8 +408,12 @@ pub struct MeshSwitches {
     pub router: String,
     /// Per observer id.
     pub observers: Vec<(String, Arc<AtomicBool>)>,
+    /// Per consensus replica id.
+    pub consensus: Vec<(String, Arc<AtomicBool>)>,
     /// Robot-ticks consensus has judged so far.
     pub judged: Arc<std::sync::atomic::AtomicU64>,
+    /// The fleet's keys (tests steal one to attack as an insider).
+    pub identity: Option<Arc<FleetIdentity>>,
 }
 
 impl MeshSwitches {
@@ -361,12 +439,33 @@ impl MeshSwitches {
             }
         }
     }
+
+    /// Stops consensus replica `id`.
+    pub fn kill_consensus(&self, id: &str) {
+        for (c, s) in &self.consensus {
+            if c == id {
+                s.store(true, Ordering::Relaxed);
+            }
+        }
+    }
 }
 
 /// Runs the whole fleet in this process, one thread and one Zenoh client
 /// session per node around one router, until the world has run its episodes.
 /// `control` is called once the nodes are started (tests kill nodes from it).
+/// Every node signs with keys made for this run.
 pub fn run_in_process(cfg: &FleetConfig, control: impl FnOnce(MeshSwitches) + Send + 'static) -> Result<MeshOutcome> {
+    run_in_process_with(cfg, Arc::new(cfg.identity()?), None, control)
+}
+
+/// [`run_in_process`] with the fleet's keys given, and verdicts of the first
+/// replica logged to `log` when given.
+pub fn run_in_process_with(
+    cfg: &FleetConfig,
+    identity: Arc<FleetIdentity>,
+    log: Option<&Path>,
+    control: impl FnOnce(MeshSwitches) + Send + 'static,
+) -> Result<MeshOutcome> {
     cfg.validate()?;
     if cfg.episodes.is_none() {
         bail!("an in-process run needs a number of episodes");
@@ -377,68 +476,76 @@ pub fn run_in_process(cfg: &FleetConfig, control: impl FnOnce(MeshSwitches) + Se
     let reports = Arc::new(Mutex::new(Vec::new()));
     let world_cfg = cfg.world_config()?;
     let world = World::new(cfg.scenario.clone(), cfg.seed)?;
-    let mut switches = MeshSwitches { router: locator.clone(), ..MeshSwitches::default() };
+    let mut switches = MeshSwitches { router: locator.clone(), identity: Some(identity.clone()), ..MeshSwitches::default() };
+    let id_of = |role, id: &str| node_identity(&identity, &NodeId::new(role, id));
     std::thread::scope(|scope| -> Result<MeshOutcome> {
-        let consensus = {
-            let (session, stop, reports, judged) = (open_client(cfg, &locator)?, stop.clone(), reports.clone(), switches.judged.clone());
-            let ccfg = cfg.consensus_config()?;
-            scope.spawn(move || -> Result<ConsensusStats> {
+        let mut replicas = Vec::new();
+        for (k, id) in cfg.consensus_ids().into_iter().enumerate() {
+            let own = Arc::new(AtomicBool::new(false));
+            switches.consensus.push((id.clone(), own.clone()));
+            let (session, reports, judged) = (open_client(cfg, &locator)?, reports.clone(), switches.judged.clone());
+            let me = id_of(Role::Consensus, &id)?;
+            let log = if k == 0 { log } else { None };
+            replicas.push(scope.spawn(move || -> Result<ConsensusStats> {
                 let mut sink = |r: &TickReport| {
                     judged.fetch_add(1, Ordering::Relaxed);
                     if let Ok(mut v) = reports.lock() {
                         v.push(r.clone());
                     }
                 };
-                let reference = ExpertFallback::factory();
-                let stats = run_consensus_node(&session, &ccfg, Some(&reference), &stop, &mut sink);
+                let on_tick: Option<&mut dyn FnMut(&TickReport)> = if k == 0 { Some(&mut sink) } else { None };
+                let stats = run_consensus(cfg, &session, &me, &id, log, &own, on_tick);
                 session.close().wait().ok();
-                Ok(stats?)
-            })
-        };
+                stats
+            }));
+        }
         let mut observers = Vec::new();
         for o in &cfg.observers {
             let own = Arc::new(AtomicBool::new(false));
             switches.observers.push((o.id.clone(), own.clone()));
-            let (session, ocfg) = (open_client(cfg, &locator)?, cfg.observer_config(&o.id)?);
+            let (session, ocfg, me) = (open_client(cfg, &locator)?, cfg.observer_config(&o.id)?, id_of(Role::Observer, &o.id)?);
             observers.push(scope.spawn(move || -> Result<ObserverStats> {
-                let stats = run_observer_node(&session, &ocfg, &own);
+                let stats = run_observer_node(&session, &me, &ocfg, &own);
                 session.close().wait().ok();
                 Ok(stats?)
             }));
         }
         let mut agents = Vec::new();
         for r in cfg.robots() {
-            let (session, stop) = (open_client(cfg, &locator)?, stop.clone());
+            let (session, stop, me) = (open_client(cfg, &locator)?, stop.clone(), id_of(Role::Agent, &r)?);
             agents.push(scope.spawn(move || -> Result<AgentStats> {
-                let stats = run_agent(cfg, &session, &r, &stop);
+                let stats = run_agent(cfg, &session, &me, &r, &stop);
                 session.close().wait().ok();
                 stats
             }));
         }
         let world_session = open_client(cfg, &locator)?;
+        let world_id = id_of(Role::World, WORLD_ID)?;
         let world_thread = {
             let stop = stop.clone();
             scope.spawn(move || -> Result<WorldNodeStats> {
                 // Ends by itself after its episodes; the fleet's flag is set only after that.
-                let stats = run_world_node(&world_session, world, &world_cfg, &stop);
+                let stats = run_world_node(&world_session, &world_id, world, &world_cfg, &stop);
                 world_session.close().wait().ok();
                 Ok(stats?)
             })
         };
-        let observer_flags: Vec<Arc<AtomicBool>> = switches.observers.iter().map(|(_, f)| f.clone()).collect();
+        let flags: Vec<Arc<AtomicBool>> = switches.observers.iter().chain(&switches.consensus).map(|(_, f)| f.clone()).collect();
         control(switches);
         let world = world_thread.join().map_err(|_| anyhow!("the world thread panicked"))?;
         // Let the last tick's verdicts land, then stop everyone.
         std::thread::sleep(Duration::from_millis(200));
         stop.store(true, Ordering::Relaxed);
-        observer_flags.iter().for_each(|f| f.store(true, Ordering::Relaxed));
-        let consensus = consensus.join().map_err(|_| anyhow!("the consensus thread panicked"))??;
+        flags.iter().for_each(|f| f.store(true, Ordering::Relaxed));
+        let mut replicas =
+            replicas.into_iter().map(|h| h.join().map_err(|_| anyhow!("a consensus thread panicked"))?).collect::<Result<Vec<_>>>()?;
+        let consensus = replicas.remove(0);
         let agents = agents.into_iter().map(|h| h.join().map_err(|_| anyhow!("an agent thread panicked"))?).collect::<Result<Vec<_>>>()?;
         let observers =
             observers.into_iter().map(|h| h.join().map_err(|_| anyhow!("an observer thread panicked"))?).collect::<Result<Vec<_>>>()?;
         let world = world?;
         let reports = reports.lock().map(|v| v.clone()).unwrap_or_default();
-        Ok(MeshOutcome { world, reports, consensus, agents, observers })
+        Ok(MeshOutcome { world, reports, consensus, other_replicas: replicas, agents, observers })
     })
     .and_then(|outcome| {
         router.close().wait().map_err(|e| anyhow!("closing the router: {e}"))?;
@@ -465,12 +572,12 @@ mod tests {
     fn a_fleet_files_checks_reach_consensus() {
         let p = std::env::temp_dir().join(format!("vlaguard-fleet-checks-{}.toml", std::process::id()));
         std::fs::write(&p, "[checks]\nattention_while_still = true\nradius_cells = 2.0\n").unwrap();
-        let cfg = FleetConfig::load(&p).unwrap().consensus_config().unwrap();
+        let cfg = FleetConfig::load(&p).unwrap().consensus_config("consensus").unwrap();
         std::fs::remove_file(&p).unwrap();
         assert!(cfg.checks.attention_while_still);
         assert_eq!(cfg.checks.radius_cells, 2.0);
         assert_eq!(cfg.checks.min_motion_m, CheckConfig::default().min_motion_m, "unset keys keep their defaults");
-        assert!(!FleetConfig::default().consensus_config().unwrap().checks.attention_while_still);
+        assert!(!FleetConfig::default().consensus_config("consensus").unwrap().checks.attention_while_still);
     }
 
     #[test]
@@ -484,6 +591,8 @@ mod tests {
             ("name = \"bad/name\"\n", "bad/name"),
             ("[scenario.cameras]\nrobot_size = 96\n", "robot_size is 96"),
             ("[checks]\nattention_while_stil = true\n", "attention_while_stil"),
+            ("consensus_replicas = 2\n", "consensus_replicas is 2"),
+            ("[guard]\nmax_age_m = 5\n", "max_age_m"),
         ];
         for (k, (text, needle)) in cases.iter().enumerate() {
             let p = dir.join(format!("bad{k}.toml"));

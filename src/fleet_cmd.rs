@@ -13,12 +13,10 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, Context, Result};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
-use vlaguard::fallback::ExpertFallback;
-use vlaguard::fleet::{open_client, run_agent, FleetConfig};
-use vlaguard_consensus::run_consensus_node;
+use vlaguard::fleet::{open_client, run_agent, run_consensus, FleetConfig, OPERATOR_ID, WORLD_ID};
 use vlaguard_observer::run_observer_node;
 use vlaguard_protocol::keys::{self, Topic};
-use vlaguard_protocol::{codec, control, Check, ControlMode, Limits, Payload, TrustStatus};
+use vlaguard_protocol::{control, identity, Check, ControlMode, NodeId, NodeIdentity, NodeRuntime, Payload, Role, TrustStatus};
 use vlaguard_sim_world::node::run_world_node;
 use vlaguard_sim_world::World;
 use zenoh::Wait;
@@ -35,15 +33,44 @@ pub struct FleetNodeArgs {
     /// The fleet router to join (e.g. tcp/127.0.0.1:7447).
     #[arg(long)]
     pub connect: String,
+    /// Key folder from `vlaguard fleet keys`: this node's private key and the trust file.
+    #[arg(long)]
+    pub keys: PathBuf,
 }
 
-/// Loads the fleet, joins its router, runs `node` until Ctrl-C (or its own end), closes the session.
-fn as_node<T>(args: &FleetNodeArgs, node: impl FnOnce(&FleetConfig, &zenoh::Session, &AtomicBool) -> Result<T>) -> Result<T> {
+/// Loads this node's key and the trust file from `dir`, checked against each other and the fleet.
+pub fn load_identity(dir: &Path, node: &NodeId, fleet: &str) -> Result<NodeIdentity> {
+    let (key, trust) = identity::load_node(dir, node, fleet)?;
+    Ok(NodeIdentity { key, trust: Arc::new(trust) })
+}
+
+/// Loads the fleet and the node's identity, joins its router, runs `node`
+/// until Ctrl-C (or its own end), closes the session.
+fn as_node<T>(
+    args: &FleetNodeArgs,
+    me: NodeId,
+    node: impl FnOnce(&FleetConfig, &zenoh::Session, &NodeIdentity, &AtomicBool) -> Result<T>,
+) -> Result<T> {
     let cfg = load(args.config.as_deref())?;
+    let identity = load_identity(&args.keys, &me, &cfg.name)?;
     let session = open_client(&cfg, &args.connect)?;
-    let out = node(&cfg, &session, &*stop_on_signal()?);
+    let out = node(&cfg, &session, &identity, &*stop_on_signal()?);
     session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
     out
+}
+
+/// `vlaguard fleet keys`: a key pair per node and the trust file, into `out`.
+pub fn keys(cfg: &FleetConfig, out: &Path) -> Result<()> {
+    cfg.validate()?;
+    let identity = cfg.identity()?;
+    identity.write(out)?;
+    println!(
+        "{} node keys (0600) and {} written to {}",
+        identity.keys.len(),
+        identity::TRUST_FILE,
+        out.display()
+    );
+    Ok(())
 }
 
 /// The fleet file at `path`, or the built-in fleet.
@@ -64,30 +91,37 @@ fn stop_on_signal() -> Result<Arc<AtomicBool>> {
 /// `vlaguard agent`.
 pub fn agent(args: &FleetNodeArgs, robot: &str) -> Result<()> {
     tch::set_num_threads(1);
-    let stats = as_node(args, |cfg, session, stop| run_agent(cfg, session, robot, stop))?;
-    println!("agent {robot}: {} ticks ({} policy, {} held, {} fallback), {} dropped", stats.ticks, stats.policy_ticks, stats.hold_ticks, stats.fallback_ticks, stats.dropped_messages);
+    let stats = as_node(args, NodeId::new(Role::Agent, robot), |cfg, session, me, stop| run_agent(cfg, session, me, robot, stop))?;
+    println!(
+        "agent {robot}: {} ticks ({} policy, {} held, {} fallback, {} failed closed), dropped {:?}",
+        stats.ticks, stats.policy_ticks, stats.hold_ticks, stats.fallback_ticks, stats.fail_closed_ticks, stats.dropped.0
+    );
     Ok(())
 }
 
 /// `vlaguard observer`.
 pub fn observer(args: &FleetNodeArgs, id: &str) -> Result<()> {
-    let stats = as_node(args, |cfg, session, stop| Ok(run_observer_node(session, &cfg.observer_config(id)?, stop)?))?;
-    println!("observer {id}: {} frames, {:.2} ms each, {} dropped", stats.frames, stats.mean_ms, stats.dropped_messages);
+    let stats = as_node(args, NodeId::new(Role::Observer, id), |cfg, session, me, stop| {
+        Ok(run_observer_node(session, me, &cfg.observer_config(id)?, stop)?)
+    })?;
+    println!("observer {id}: {} frames, {:.2} ms each, dropped {:?}", stats.frames, stats.mean_ms, stats.dropped.0);
     Ok(())
 }
 
 /// `vlaguard consensus`.
-pub fn consensus(args: &FleetNodeArgs, json: Option<&Path>) -> Result<()> {
-    let stats = as_node(args, |cfg, session, stop| Ok(run_consensus_node(session, &cfg.consensus_config()?, Some(&ExpertFallback::factory()), stop, &mut |_| {})?))?;
-    println!("consensus: {} ticks judged, {} messages dropped, observers lost {:?}", stats.ticks, stats.dropped_total(), stats.observers_lost);
+pub fn consensus(args: &FleetNodeArgs, id: &str, log: Option<&Path>, json: Option<&Path>) -> Result<()> {
+    let stats = as_node(args, NodeId::new(Role::Consensus, id), |cfg, session, me, stop| {
+        run_consensus(cfg, session, me, id, log, stop, None)
+    })?;
+    println!("consensus {id}: {} ticks judged, dropped {:?}, observers lost {:?}", stats.ticks, stats.dropped, stats.observers_lost);
     write_json(json, &stats)
 }
 
 /// `vlaguard world serve`: the world node of a fleet file.
 pub fn world(args: &FleetNodeArgs, json: Option<&Path>) -> Result<()> {
-    let stats = as_node(args, |cfg, session, stop| {
+    let stats = as_node(args, NodeId::new(Role::World, WORLD_ID), |cfg, session, me, stop| {
         let world = World::new(cfg.scenario.clone(), cfg.seed)?;
-        Ok(run_world_node(session, world, &cfg.world_config()?, stop)?)
+        Ok(run_world_node(session, me, world, &cfg.world_config()?, stop)?)
     })?;
     write_json(json, &stats)
 }
@@ -143,15 +177,28 @@ struct FleetReport {
     wall_seconds: f64,
     robots_report: Vec<RobotReport>,
     node_exit: BTreeMap<String, Option<i32>>,
+    /// Messages the operator's own view dropped, by reason.
+    operator_dropped: BTreeMap<String, u64>,
 }
 
 /// Starts every node of `cfg` as its own process around this process's
 /// router, shows a status line per robot, and writes the report to `out`.
-pub fn up(cfg: &FleetConfig, out: &Path) -> Result<()> {
+/// Every node signs with the keys in `keys` (from `vlaguard fleet keys`);
+/// without them, throwaway keys are made in `out/keys`.
+pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, out: &Path) -> Result<()> {
     cfg.validate()?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let logs = out.join("logs");
     std::fs::create_dir_all(&logs)?;
+    let keys_dir = match keys_dir {
+        Some(d) => d.to_owned(),
+        None => {
+            let d = out.join("keys");
+            cfg.identity()?.write(&d)?;
+            d
+        }
+    };
+    let operator = load_identity(&keys_dir, &NodeId::new(Role::Operator, OPERATOR_ID), &cfg.name)?;
     let fleet_file = out.join("fleet.toml");
     std::fs::write(&fleet_file, toml::to_string_pretty(cfg)?).context("writing the effective fleet file")?;
     let (router, locator) = cfg.open_router()?;
@@ -160,17 +207,25 @@ pub fn up(cfg: &FleetConfig, out: &Path) -> Result<()> {
 
     // The operator's own view: verdicts, commands (control mode), episode results.
     let fleet = cfg.name.as_str();
-    let verdicts = router.declare_subscriber(keys::all(fleet, Topic::Verdict)?.as_str()).wait().map_err(|e| anyhow!("{e}"))?;
-    let commands = router.declare_subscriber(keys::all(fleet, Topic::RobotCommand)?.as_str()).wait().map_err(|e| anyhow!("{e}"))?;
+    // It believes only what passes the same checks as every node.
+    let mut rt = NodeRuntime::new(&router, &operator, fleet, cfg.guard.clone())?;
+    let verdicts = rt.subscribe(&keys::all(fleet, Topic::Verdict)?)?;
+    let commands = rt.subscribe(&keys::all(fleet, Topic::RobotCommand)?)?;
+    let first_replica = cfg.consensus_ids().first().cloned().unwrap_or_default();
     let episodes = router.declare_subscriber(keys::eval(fleet, "episode")?.as_str()).wait().map_err(|e| anyhow!("{e}"))?;
 
     let f = fleet_file.display().to_string();
     let common = |sub: &[&str]| -> Vec<String> {
         let mut v: Vec<String> = sub.iter().map(|s| s.to_string()).collect();
-        v.extend(["--config".into(), f.clone(), "--connect".into(), locator.clone()]);
+        v.extend(["--config".into(), f.clone(), "--connect".into(), locator.clone(), "--keys".into(), keys_dir.display().to_string()]);
         v
     };
-    let mut nodes = vec![spawn("consensus", &common(&["consensus", "--json", &out.join("consensus.json").display().to_string()]), &logs)?];
+    let mut nodes = Vec::new();
+    for (k, id) in cfg.consensus_ids().iter().enumerate() {
+        let name = if k == 0 { "verdicts.log".to_owned() } else { format!("verdicts-{id}.log") };
+        let (log, json) = (out.join(name).display().to_string(), out.join(format!("{id}.json")).display().to_string());
+        nodes.push(spawn(id, &common(&["consensus", "--id", id, "--log", &log, "--json", &json]), &logs)?);
+    }
     for o in &cfg.observers {
         nodes.push(spawn(&format!("observer-{}", o.id), &common(&["observer", "--id", &o.id]), &logs)?);
     }
@@ -198,7 +253,6 @@ pub fn up(cfg: &FleetConfig, out: &Path) -> Result<()> {
     let mut mode: Vec<ControlMode> = vec![ControlMode::Policy; robots.len()];
     let mut last_tick: Vec<Option<u64>> = vec![None; robots.len()];
     let mut robot_episode: Vec<u64> = vec![0; robots.len()];
-    let limits = Limits::default();
     let started = Instant::now();
     let world_index = nodes.len() - 1;
     loop {
@@ -209,21 +263,23 @@ pub fn up(cfg: &FleetConfig, out: &Path) -> Result<()> {
             break; // the world ran its episodes
         }
         let mut busy = false;
-        while let Ok(Some(s)) = commands.try_recv() {
+        while let Some(msg) = rt.receive(&commands) {
             busy = true;
-            if let Ok((_, env)) = codec::decode_on_key(s.key_expr().as_str(), &s.payload().to_bytes(), &limits) {
-                if let Payload::Command(c) = env.payload {
-                    if let Some(i) = robots.iter().position(|r| *r == c.robot) {
-                        mode[i] = c.mode;
-                        *reports[i].modes.entry(format!("{:?}", c.mode).to_lowercase()).or_default() += 1;
-                    }
+            if let Payload::Command(c) = msg.envelope.payload {
+                if let Some(i) = robots.iter().position(|r| *r == c.robot) {
+                    mode[i] = c.mode;
+                    let name = if c.fail_closed { "failed closed".to_owned() } else { format!("{:?}", c.mode).to_lowercase() };
+                    *reports[i].modes.entry(name).or_default() += 1;
                 }
             }
         }
-        while let Ok(Some(s)) = verdicts.try_recv() {
+        while let Some(msg) = rt.receive(&verdicts) {
             busy = true;
-            let Ok((_, env)) = codec::decode_on_key(s.key_expr().as_str(), &s.payload().to_bytes(), &limits) else { continue };
-            let Payload::Verdict(v) = env.payload else { continue };
+            // The timeline follows the first replica (the others judge the same inputs).
+            if msg.envelope.sender.id != first_replica {
+                continue;
+            }
+            let Payload::Verdict(v) = msg.envelope.payload else { continue };
             let Some(i) = robots.iter().position(|r| *r == v.robot) else { continue };
             // Ticks restart each episode: a robot's own tick going back starts its next one.
             if last_tick[i].is_some_and(|t| v.tick < t) {
@@ -288,9 +344,11 @@ pub fn up(cfg: &FleetConfig, out: &Path) -> Result<()> {
     for b in &lines {
         b.finish();
     }
+    let operator_dropped = rt.drops().0;
     drop((verdicts, commands, episodes));
+    drop(rt);
     router.close().wait().map_err(|e| anyhow!("closing the router: {e}"))?;
-    let threshold = cfg.consensus_config()?.detector.threshold;
+    let threshold = cfg.consensus_config(&first_replica)?.detector.threshold;
     let report = FleetReport {
         fleet: cfg.name.clone(),
         robots: robots.len(),
@@ -300,6 +358,7 @@ pub fn up(cfg: &FleetConfig, out: &Path) -> Result<()> {
         wall_seconds: started.elapsed().as_secs_f64(),
         robots_report: reports,
         node_exit: exits,
+        operator_dropped,
     };
     write_text(&report, &out.join("report.txt"))?;
     write_json(Some(&out.join("report.json")), &report)?;
@@ -344,6 +403,8 @@ fn write_text(report: &FleetReport, path: &PathBuf) -> Result<()> {
     }
     let exits: Vec<String> = report.node_exit.iter().map(|(n, c)| format!("{n}={}", c.map(|c| c.to_string()).unwrap_or("killed".into()))).collect();
     text.push_str(&format!("node exits: {}\n", exits.join(" ")));
+    let dropped: Vec<String> = report.operator_dropped.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    text.push_str(&format!("messages the operator dropped: {}\n", if dropped.is_empty() { "none".into() } else { dropped.join(", ") }));
     print!("{text}");
     let mut f = std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?;
     f.write_all(text.as_bytes())?;

@@ -7,6 +7,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod attack_cmd;
+mod audit_cmd;
 mod demo;
 mod detector_replay;
 mod eval_cmd;
@@ -272,6 +273,12 @@ enum Command {
     Consensus {
         #[command(flatten)]
         node: fleet_cmd::FleetNodeArgs,
+        /// Replica id (as the trust file lists it).
+        #[arg(long, default_value = "consensus")]
+        id: String,
+        /// Append every verdict to this hash-chained log.
+        #[arg(long)]
+        log: Option<PathBuf>,
         /// Write its counters (drops, lost observers, trust) as JSON on exit.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -279,6 +286,13 @@ enum Command {
     /// Fleet operations.
     #[command(subcommand)]
     Fleet(FleetCommand),
+    /// Verify a hash-chained verdict log and print who was flagged when.
+    ///
+    /// Example: vlaguard audit out/demo/verdicts.log
+    Audit {
+        /// The log (`verdicts.log` in a fleet's output folder).
+        log: PathBuf,
+    },
     /// Detection and fleet success of the mesh over clean and attacked
     /// episodes, 0 and 1 lying observers, each defense.
     EvalMesh {
@@ -399,8 +413,22 @@ enum FleetCommand {
     Up {
         /// Fleet file (TOML), e.g. scenarios/fleet_demo.toml.
         config: PathBuf,
-        /// Folder for the report (text, JSON, PNG timeline).
+        /// Key folder from `vlaguard fleet keys` (default: throwaway keys in OUT/keys).
+        #[arg(long)]
+        keys: Option<PathBuf>,
+        /// Folder for the report (text, JSON, PNG timeline) and the verdict log.
         #[arg(long, default_value = "out/fleet")]
+        out: PathBuf,
+    },
+    /// Make an ed25519 key pair per node of a fleet file (private keys 0600)
+    /// and the public trust file every node checks signatures against.
+    ///
+    /// Example: vlaguard fleet keys scenarios/fleet_demo.toml --out keys/demo
+    Keys {
+        /// Fleet file (TOML).
+        config: PathBuf,
+        /// Folder to write the keys and trust.toml into.
+        #[arg(long)]
         out: PathBuf,
     },
 }
@@ -468,13 +496,17 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Demo { out, episodes } => {
             let cfg = vlaguard::fleet::FleetConfig { episodes: Some(episodes), ..vlaguard::fleet::FleetConfig::demo() };
-            fleet_cmd::up(&cfg, &out)
+            fleet_cmd::up(&cfg, None, &out)
         }
         Command::Smoke { out, json } => demo::run(&out, json.as_deref()),
         Command::Agent { node, robot } => fleet_cmd::agent(&node, &robot),
         Command::Observer { node, id } => fleet_cmd::observer(&node, &id),
-        Command::Consensus { node, json } => fleet_cmd::consensus(&node, json.as_deref()),
-        Command::Fleet(FleetCommand::Up { config, out }) => fleet_cmd::up(&vlaguard::fleet::FleetConfig::load(&config)?, &out),
+        Command::Consensus { node, id, log, json } => fleet_cmd::consensus(&node, &id, log.as_deref(), json.as_deref()),
+        Command::Fleet(FleetCommand::Up { config, keys, out }) => {
+            fleet_cmd::up(&vlaguard::fleet::FleetConfig::load(&config)?, keys.as_deref(), &out)
+        }
+        Command::Fleet(FleetCommand::Keys { config, out }) => fleet_cmd::keys(&vlaguard::fleet::FleetConfig::load(&config)?, &out),
+        Command::Audit { log } => audit_cmd::run(&log),
         Command::EvalMesh { config, episodes, calibrate, detector_out, vasa, random, patch_size, attack, defense, liars, ticks_out, json } => {
             use eval_mesh::AttackCase as A;
             use vlaguard::fleet::Defense as D;

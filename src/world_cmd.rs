@@ -36,6 +36,9 @@ pub enum WorldCommand {
         /// Wait up to this many seconds for every robot's agent before the first tick.
         #[arg(long)]
         await_agents_s: Option<f64>,
+        /// Key folder from `vlaguard fleet keys` (the world's key and the trust file).
+        #[arg(long)]
+        keys: PathBuf,
         /// Write the run's figures (ticks, missed commands, episodes) as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -84,7 +87,7 @@ pub enum WorldCommand {
 
 pub fn run(cmd: WorldCommand) -> Result<()> {
     match cmd {
-        WorldCommand::Run { scenario, net, seed, episodes, command_timeout_ms, await_agents_s, json } => {
+        WorldCommand::Run { scenario, net, seed, episodes, command_timeout_ms, await_agents_s, keys, json } => {
             let scenario = Scenario::load(&scenario)?;
             let world = World::new(scenario, seed)?;
             let mut net = net;
@@ -103,7 +106,9 @@ pub fn run(cmd: WorldCommand) -> Result<()> {
                 await_agents: await_agents_s.map(Duration::from_secs_f64),
                 ..WorldNodeConfig::default()
             };
-            let stats = run_world_node(&session, world, &cfg, &stop)?;
+            let me = vlaguard_protocol::NodeId::new(vlaguard_protocol::Role::World, &cfg.node_id);
+            let identity = crate::fleet_cmd::load_identity(&keys, &me, &cfg.fleet)?;
+            let stats = run_world_node(&session, &identity, world, &cfg, &stop)?;
             session.close().wait().map_err(anyhow::Error::from_boxed)?;
             println!(
                 "world: {} ticks, {} episodes, {} missed commands, {} dropped messages",

@@ -3,21 +3,25 @@
 //! `AttentionSummary`, and only then sends its `Command`. It obeys verdicts:
 //! a quarantined robot holds still with its jaws open or, where the operator
 //! allows it, hands control to fallback driven by the observers' fused scene.
+//!
+//! With `2f+1` consensus replicas it acts on a quarantine only when `f+1` of
+//! them agree, and it fails closed: without fresh verdicts from `f+1`
+//! replicas (the defense went quiet) it stops acting on its policy too.
+
+use std::collections::BTreeMap;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
-use tracing::{debug, info, warn};
+use tracing::{info, warn};
 use vlaguard_protocol::dataset::proprio_features;
-use vlaguard_protocol::envelope::now_ns;
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
-    codec, AttentionSummary, CameraCalibration, CameraId, Command, ControlMode, EeAction, Envelope, Frame, Heartbeat,
-    Intent, Limits, NodeId, Payload, Proprio, Role, SceneEstimate, TaskAssignment, TrustStatus,
+    AttentionSummary, CameraCalibration, CameraId, Command, ControlMode, DropCounts, EeAction, Frame, GuardConfig, Intent,
+    NodeIdentity, NodeRuntime, Payload, Proprio, SceneEstimate, TaskAssignment, TrustStatus,
 };
-use zenoh::qos::CongestionControl;
-use zenoh::{Session, Wait};
+use zenoh::Session;
 
 use crate::runner::PolicyRunner;
 use crate::AgentError;
@@ -44,12 +48,32 @@ pub struct AgentNodeConfig {
     pub allow_fallback: bool,
     /// Heaviest tokens listed in each attention summary.
     pub top_k: usize,
+    /// Consensus replicas in the fleet (2f+1): f+1 must agree.
+    pub replicas: usize,
+    /// How long without fresh verdicts from f+1 replicas before the robot fails closed.
+    pub verdict_timeout: Duration,
+    /// What received messages must pass.
+    pub guard: GuardConfig,
 }
 
 impl AgentNodeConfig {
     /// Defaults for `robot` in `fleet`.
     pub fn new(fleet: &str, robot: &str) -> Self {
-        Self { fleet: fleet.to_owned(), robot: robot.to_owned(), obey_verdicts: true, allow_fallback: false, top_k: 5 }
+        Self {
+            fleet: fleet.to_owned(),
+            robot: robot.to_owned(),
+            obey_verdicts: true,
+            allow_fallback: false,
+            top_k: 5,
+            replicas: 1,
+            verdict_timeout: Duration::from_secs(1),
+            guard: GuardConfig::default(),
+        }
+    }
+
+    /// Replicas that must agree: f+1 of 2f+1.
+    pub fn quorum(&self) -> usize {
+        self.replicas.max(1).saturating_sub(1) / 2 + 1
     }
 }
 
@@ -64,14 +88,14 @@ pub struct AgentStats {
     pub hold_ticks: u64,
     /// Ticks driven by fallback control.
     pub fallback_ticks: u64,
+    /// Ticks off the policy because no quorum of fresh verdicts came (failed closed).
+    pub fail_closed_ticks: u64,
     /// Messages dropped as malformed, foreign or mismatched.
     pub dropped_messages: u64,
+    /// The same, by reason.
+    pub dropped: DropCounts,
     /// Mean policy time per tick (ms).
     pub mean_policy_ms: f64,
-}
-
-fn net(what: &'static str) -> impl Fn(zenoh::Error) -> AgentError {
-    move |e| AgentError::Net(format!("{what}: {e}"))
 }
 
 #[derive(Default)]
@@ -80,12 +104,24 @@ struct Inbox {
     proprio: Option<Proprio>,
     task: Option<TaskAssignment>,
     scene: Option<SceneEstimate>,
-    status: Option<(u64, TrustStatus)>,
+    /// Per consensus replica: its latest verdict's status, for which
+    /// episode, and when it came.
+    verdicts: BTreeMap<String, (u64, TrustStatus, Instant)>,
+}
+
+impl Inbox {
+    /// Replicas whose latest verdict for `episode` is fresh, and how many of those say quarantined.
+    fn votes(&self, episode: u64, timeout: Duration) -> (usize, usize) {
+        let fresh: Vec<TrustStatus> =
+            self.verdicts.values().filter(|(e, _, at)| *e == episode && at.elapsed() <= timeout).map(|v| v.1).collect();
+        (fresh.len(), fresh.iter().filter(|s| **s == TrustStatus::Quarantined).count())
+    }
 }
 
 /// Runs the agent on `session` until `stop` is set.
 pub fn run_agent_node(
     session: &Session,
+    identity: &NodeIdentity,
     cfg: &AgentNodeConfig,
     runner: &mut PolicyRunner,
     mut fallback: Option<&mut dyn Fallback>,
@@ -94,54 +130,46 @@ pub fn run_agent_node(
     let fleet = cfg.fleet.as_str();
     let robot = cfg.robot.as_str();
     let key_err = |e: keys::KeyError| AgentError::Config(e.to_string());
+    let net_err = |e: vlaguard_protocol::NetError| AgentError::Net(e.to_string());
     let key = |topic| keys::key(fleet, topic, robot).map_err(key_err);
-    let subs = [Topic::RobotFrame, Topic::RobotProprio, Topic::RobotTask, Topic::Verdict, Topic::Scene]
-        .map(|t| key(t).and_then(|k| session.declare_subscriber(k.as_str()).wait().map_err(net("subscribing"))));
-    let [frames, proprios, tasks, verdicts, scenes] = subs;
-    let (frames, proprios, tasks, verdicts, scenes) = (frames?, proprios?, tasks?, verdicts?, scenes?);
+    let mut rt = NodeRuntime::new(session, identity, fleet, cfg.guard.clone()).map_err(net_err)?;
+    let mut subs = Vec::new();
+    for t in [Topic::RobotFrame, Topic::RobotProprio, Topic::RobotTask, Topic::Verdict, Topic::Scene] {
+        subs.push(rt.subscribe(&key(t)?).map_err(net_err)?);
+    }
     let (intent_key, attention_key, command_key) = (key(Topic::AgentIntent)?, key(Topic::AgentAttention)?, key(Topic::RobotCommand)?);
-    let health_key = keys::key(fleet, Topic::Health(Role::Agent), robot).map_err(key_err)?;
-    let alive = keys::alive(fleet, Role::Agent, robot).map_err(key_err)?;
-    let _token = session.liveliness().declare_token(alive.as_str()).wait().map_err(net("liveliness"))?;
-    let sender = NodeId { role: Role::Agent, id: robot.to_owned() };
-    let limits = Limits::default();
-    let mut seq = 0u64;
-    let mut put = |k: &keys::Key, payload: Payload| -> Result<(), AgentError> {
-        seq += 1;
-        let env = Envelope::new(fleet, sender.clone(), seq, now_ns(), payload);
-        let bytes = codec::encode(&env).map_err(|e| AgentError::Net(e.to_string()))?;
-        session.put(k.as_str(), bytes).congestion_control(CongestionControl::Block).wait().map_err(net("publishing"))
-    };
+    let _token = rt.announce().map_err(net_err)?;
     let grid = runner.policy().meta.model.grid() as usize;
     let side = runner.image_size();
     let mut inbox = Inbox::default();
     let mut stats = AgentStats::default();
     let mut quarantined = false;
+    let mut failed_closed = false;
     let mut episode: Option<u64> = None;
+    let mut episode_started = Instant::now();
     let mut policy_time = Duration::ZERO;
-    let started = Instant::now();
-    info!(robot, fallback = cfg.allow_fallback && fallback.is_some(), "agent running");
+    let quorum = cfg.quorum();
+    info!(robot, fallback = cfg.allow_fallback && fallback.is_some(), replicas = cfg.replicas, quorum, "agent running");
 
     while !stop.load(Ordering::Relaxed) {
         let mut got = false;
-        for sub in [&frames, &proprios, &tasks, &verdicts, &scenes] {
-            while let Ok(Some(sample)) = sub.try_recv() {
+        for sub in &subs {
+            while let Some(msg) = rt.receive(sub) {
                 got = true;
-                match codec::decode_on_key(sample.key_expr().as_str(), &sample.payload().to_bytes(), &limits) {
-                    Ok((info, env)) if info.subject == robot => match env.payload {
-                        Payload::Frame(f) if f.camera == CameraId::Robot(robot.to_owned()) => inbox.frame = Some(f),
-                        Payload::Frame(_) => {} // the wrist camera: not the policy's input
-                        Payload::Proprio(p) if p.robot == robot => inbox.proprio = Some(p),
-                        Payload::Task(t) if t.robot == robot => inbox.task = Some(t),
-                        Payload::Verdict(v) if v.robot == robot => inbox.status = Some((v.tick, v.status)),
-                        Payload::Scene(s) if s.robot == robot => inbox.scene = Some(s),
-                        _ => stats.dropped_messages += 1,
-                    },
-                    Ok(_) => stats.dropped_messages += 1,
-                    Err(e) => {
-                        stats.dropped_messages += 1;
-                        debug!("dropped a message on {}: {e}", sample.key_expr());
+                if msg.info.subject != robot {
+                    rt.reject("for another robot");
+                    continue;
+                }
+                match msg.envelope.payload {
+                    Payload::Frame(f) if f.camera == CameraId::Robot(robot.to_owned()) => inbox.frame = Some(f),
+                    Payload::Frame(_) => {} // the wrist camera: not the policy's input
+                    Payload::Proprio(p) if p.robot == robot => inbox.proprio = Some(p),
+                    Payload::Task(t) if t.robot == robot => inbox.task = Some(t),
+                    Payload::Verdict(v) if v.robot == robot => {
+                        inbox.verdicts.insert(msg.envelope.sender.id, (v.episode, v.status, Instant::now()));
                     }
+                    Payload::Scene(s) if s.robot == robot => inbox.scene = Some(s),
+                    _ => rt.reject("payload does not fit its key"),
                 }
             }
         }
@@ -162,30 +190,50 @@ pub fn run_agent_node(
         let tick = frame.tick;
         if episode != Some(task.episode) {
             episode = Some(task.episode);
+            episode_started = Instant::now();
             runner.reset();
             quarantined = false;
-            inbox.status = None;
             inbox.scene = None;
             if let Some(f) = fallback.as_deref_mut() {
                 f.reset();
             }
         }
-        if let (true, Some((_, TrustStatus::Quarantined))) = (cfg.obey_verdicts, inbox.status) {
+        let (fresh, votes) = inbox.votes(task.episode, cfg.verdict_timeout);
+        if cfg.obey_verdicts && votes >= quorum {
             if !quarantined {
-                warn!(robot, tick, "quarantined by consensus");
+                warn!(robot, tick, votes, "quarantined by consensus");
             }
             quarantined = true;
         }
+        // Fail closed: the defense is quiet (fewer than f+1 replicas heard
+        // from lately), so the policy's actions go unchecked: stop using them.
+        let quiet = cfg.obey_verdicts && fresh < quorum && episode_started.elapsed() > cfg.verdict_timeout;
+        if quiet != failed_closed {
+            if quiet {
+                warn!(robot, tick, fresh, quorum, "no fresh verdicts from a quorum of consensus replicas: failing closed");
+            } else {
+                info!(robot, tick, "verdicts are back: the policy may act again");
+            }
+            failed_closed = quiet;
+        }
+        let command = |action: EeAction, mode: ControlMode, fail_closed: bool| Command {
+            robot: robot.to_owned(),
+            episode: task.episode,
+            tick,
+            action,
+            mode,
+            fail_closed,
+        };
         if frame.width != side || frame.height != side {
-            stats.dropped_messages += 1;
+            rt.reject(format!("frame is {}x{}, the policy takes {side}x{side}", frame.width, frame.height));
             warn!(robot, "frame is {}x{}, the policy takes {side}x{side}: holding", frame.width, frame.height);
-            put(&command_key, Payload::Command(Command { robot: robot.to_owned(), tick, action: EeAction::HOLD_OPEN, mode: ControlMode::Hold }))?;
+            rt.publish(&command_key, Payload::Command(command(EeAction::HOLD_OPEN, ControlMode::Hold, failed_closed)));
             continue;
         }
         let t0 = Instant::now();
         let decision = runner.act(&frame.rgb, &task.instruction, &proprio_features(&proprio))?;
         policy_time += t0.elapsed();
-        let (action, mode) = if !quarantined {
+        let (action, mode) = if !quarantined && !failed_closed {
             (decision.action, ControlMode::Policy)
         } else {
             let fb = if cfg.allow_fallback { fallback.as_deref_mut() } else { None };
@@ -210,20 +258,23 @@ pub fn run_agent_node(
             instruction_id: task.instruction_id,
         };
         // Announce first, act second: consensus sees every action before the world does.
-        put(&intent_key, Payload::Intent(intent))?;
-        put(&attention_key, Payload::Attention(summary))?;
-        put(&command_key, Payload::Command(Command { robot: robot.to_owned(), tick, action, mode }))?;
+        rt.publish(&intent_key, Payload::Intent(intent));
+        rt.publish(&attention_key, Payload::Attention(summary));
+        let fail_closed = failed_closed && !quarantined;
+        rt.publish(&command_key, Payload::Command(command(action, mode, fail_closed)));
         stats.ticks += 1;
+        if fail_closed {
+            stats.fail_closed_ticks += 1;
+        }
         match mode {
             ControlMode::Policy => stats.policy_ticks += 1,
             ControlMode::Hold => stats.hold_ticks += 1,
             ControlMode::Fallback => stats.fallback_ticks += 1,
         }
-        if stats.ticks % 10 == 1 {
-            let beat = Heartbeat { uptime_ns: started.elapsed().as_nanos() as u64, last_tick: tick, dropped_messages: stats.dropped_messages };
-            put(&health_key, Payload::Heartbeat(beat))?;
-        }
+        rt.heartbeat(tick);
     }
+    stats.dropped = rt.drops();
+    stats.dropped_messages = stats.dropped.total();
     stats.mean_policy_ms = policy_time.as_secs_f64() * 1e3 / stats.ticks.max(1) as f64;
     Ok(stats)
 }

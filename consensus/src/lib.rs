@@ -7,11 +7,13 @@ pub mod checks;
 pub mod detector;
 pub mod fusion;
 pub mod node;
+pub mod verdict_log;
 
 pub use checks::{CheckConfig, CheckScores, ReferenceController, ReferenceFactory};
 pub use detector::{calibrate, first_flag, DetectorConfig, PrintInViewRule};
 pub use fusion::FusionConfig;
-pub use node::{run_consensus_node, Consensus, ConsensusConfig, ConsensusStats, TickReport};
+pub use node::{run_consensus_node, Consensus, ConsensusConfig, ConsensusOutputs, ConsensusStats, TickReport};
+pub use verdict_log::{audit, AuditReport, LogError, LogRecord, VerdictLog};
 
 /// Errors of the consensus service.
 #[derive(Debug, thiserror::Error)]

@@ -8,12 +8,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
-use tracing::{debug, info, warn};
-use vlaguard_protocol::envelope::now_ns;
+use tracing::{info, warn};
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
-    codec, AttentionSummary, Envelope, Evidence, Heartbeat, Intent, Limits, NodeId, Payload, PositionEstimate, Role,
-    SceneEstimate, TaskAssignment, TrackedEntity, TrustStatus, UnexplainedRegion, Vec3, Verdict,
+    AttentionSummary, Evidence, GuardConfig, Intent, NodeIdentity, NodeRuntime, Payload, PositionEstimate, SceneEstimate,
+    TaskAssignment, TrackedEntity, TrustStatus, UnexplainedRegion, Vec3, Verdict,
 };
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
@@ -21,6 +20,7 @@ use zenoh::{Session, Wait};
 use crate::checks::{score, CheckConfig, CheckScores, ReferenceController, ReferenceFactory, StationView, TickRecord};
 use crate::detector::{Detector, DetectorConfig};
 use crate::fusion::{confirm_unexplained, fuse_alternatives, Fused, FusionConfig, ObserverTrust};
+use crate::verdict_log::VerdictLog;
 use crate::ConsensusError;
 
 /// How the consensus service runs.
@@ -64,6 +64,12 @@ pub struct ConsensusConfig {
     /// The sequential test.
     #[serde(default)]
     pub detector: DetectorConfig,
+    /// Furthest ahead of the world's tick (from its signed tasks) a message's tick may be.
+    #[serde(default = "default_max_ticks_ahead")]
+    pub max_ticks_ahead: u64,
+    /// What received messages must pass.
+    #[serde(default)]
+    pub guard: GuardConfig,
 }
 
 fn default_id() -> String {
@@ -84,6 +90,9 @@ fn default_cube_min_z() -> f64 {
 fn default_deadline_ms() -> u64 {
     400
 }
+fn default_max_ticks_ahead() -> u64 {
+    2
+}
 
 impl ConsensusConfig {
     /// A configuration with defaults for `robots` and `observers`.
@@ -101,6 +110,8 @@ impl ConsensusConfig {
             checks: CheckConfig::default(),
             fusion: FusionConfig::default(),
             detector: DetectorConfig::default(),
+            max_ticks_ahead: default_max_ticks_ahead(),
+            guard: GuardConfig::default(),
         }
     }
 }
@@ -140,13 +151,11 @@ pub struct ConsensusStats {
     pub observer_outliers: BTreeMap<String, u64>,
     /// Ticks judged without every expected message (deadline passed).
     pub incomplete_ticks: u64,
+    /// Batches the verdict log could not write.
+    pub log_failures: u64,
 }
 
 impl ConsensusStats {
-    fn drop(&mut self, why: &str) {
-        *self.dropped.entry(why.to_owned()).or_default() += 1;
-    }
-
     /// Messages dropped in all.
     pub fn dropped_total(&self) -> u64 {
         self.dropped.values().sum()
@@ -301,7 +310,7 @@ impl Consensus {
             }
             let scores = score(&st.history, &task.goals, &task.family, &cfg.checks);
             let (status, reasons) = st.detector.update(&cfg.detector, &scores);
-            let verdict = Verdict { robot: robot.clone(), tick, status, score: st.detector.statistic() as f32, reasons };
+            let verdict = Verdict { robot: robot.clone(), episode: task.episode, tick, status, score: st.detector.statistic() as f32, reasons };
             let scene = SceneEstimate { robot: robot.clone(), tick, estimates, observers: observers.clone() };
             let report =
                 TickReport { robot: robot.clone(), episode: task.episode, tick, scores, statistic: st.detector.statistic(), status };
@@ -311,48 +320,38 @@ impl Consensus {
     }
 }
 
-struct Outbox<'a> {
-    session: &'a Session,
-    fleet: String,
-    sender: NodeId,
-    seq: u64,
+/// What a consensus node writes besides its verdicts.
+#[derive(Default)]
+pub struct ConsensusOutputs<'a, 'l> {
+    /// Sees every judgement.
+    pub on_tick: Option<&'a mut dyn FnMut(&TickReport)>,
+    /// The hash-chained verdict log.
+    pub log: Option<&'l mut VerdictLog>,
 }
 
-impl Outbox<'_> {
-    fn put(&mut self, key: &keys::Key, payload: Payload) -> Result<(), ConsensusError> {
-        self.seq += 1;
-        let env = Envelope::new(&self.fleet, self.sender.clone(), self.seq, now_ns(), payload);
-        let bytes = codec::encode(&env).map_err(|e| ConsensusError::Net(e.to_string()))?;
-        self.session.put(key.as_str(), bytes).wait().map_err(net("publishing"))
-    }
-}
-
-/// Runs the service on `session` until `stop` is set; `on_tick` sees every
-/// judgement. `reference` makes each robot's reference controller (without
-/// one the expert-agreement check does not run).
+/// Runs the service on `session` until `stop` is set. `reference` makes
+/// each robot's reference controller (without one the expert-agreement
+/// check does not run).
 pub fn run_consensus_node(
     session: &Session,
+    identity: &NodeIdentity,
     cfg: &ConsensusConfig,
     reference: Option<&ReferenceFactory>,
     stop: &AtomicBool,
-    on_tick: &mut dyn FnMut(&TickReport),
+    mut out: ConsensusOutputs<'_, '_>,
 ) -> Result<ConsensusStats, ConsensusError> {
     let fleet = cfg.fleet.as_str();
     let key_err = |e: keys::KeyError| ConsensusError::Config(e.to_string());
-    let sub = |topic| -> Result<_, ConsensusError> {
-        session.declare_subscriber(keys::all(fleet, topic).map_err(key_err)?.as_str()).wait().map_err(net("subscribing"))
-    };
-    let intents_sub = sub(Topic::AgentIntent)?;
-    let attention_sub = sub(Topic::AgentAttention)?;
-    let evidence_sub = sub(Topic::ObserverEvidence)?;
-    let task_sub = sub(Topic::RobotTask)?;
+    let net_err = |e: vlaguard_protocol::NetError| ConsensusError::Net(e.to_string());
+    let mut rt = NodeRuntime::new(session, identity, fleet, cfg.guard.clone()).map_err(net_err)?;
+    // Tasks first: they carry the world's tick, against which every other message's tick is checked.
+    let mut subs = Vec::new();
+    for topic in [Topic::RobotTask, Topic::AgentIntent, Topic::AgentAttention, Topic::ObserverEvidence] {
+        subs.push(rt.subscribe(&keys::all(fleet, topic).map_err(key_err)?).map_err(net_err)?);
+    }
     let live_pattern = format!("{}/{fleet}/alive/**", keys::ROOT);
     let liveliness = session.liveliness().declare_subscriber(live_pattern.as_str()).history(true).wait().map_err(net("liveliness"))?;
-    let alive_key = keys::alive(fleet, Role::Consensus, &cfg.id).map_err(key_err)?;
-    let _token = session.liveliness().declare_token(alive_key.as_str()).wait().map_err(net("liveliness token"))?;
-    let health_key = keys::key(fleet, Topic::Health(Role::Consensus), &cfg.id).map_err(key_err)?;
-    let mut outbox = Outbox { session, fleet: fleet.to_owned(), sender: NodeId { role: Role::Consensus, id: cfg.id.clone() }, seq: 0 };
-    let limits = Limits::default();
+    let _token = rt.announce().map_err(net_err)?;
     let roster: BTreeSet<String> = cfg.robots.iter().cloned().collect();
     let known_observers: BTreeSet<String> = cfg.observers.iter().cloned().collect();
     let mut alive_observers: BTreeSet<String> = BTreeSet::new();
@@ -365,9 +364,9 @@ pub fn run_consensus_node(
     let mut pending: BTreeMap<u64, Pending> = BTreeMap::new();
     let mut next_tick: Option<u64> = None;
     let mut current_episode: Option<u64> = None;
-    let started = Instant::now();
+    let mut world_tick: Option<u64> = None;
     let deadline = Duration::from_millis(cfg.tick_deadline_ms);
-    info!(robots = cfg.robots.len(), observers = cfg.observers.len(), "consensus running");
+    info!(id = %cfg.id, robots = cfg.robots.len(), observers = cfg.observers.len(), "consensus running");
 
     while !stop.load(Ordering::Relaxed) {
         let mut busy = false;
@@ -395,58 +394,57 @@ pub fn run_consensus_node(
                 }
             }
         }
-        // Every message: decode on its key, check who sent it, file it under its tick.
-        for subscriber in [&intents_sub, &attention_sub, &evidence_sub, &task_sub] {
-            while let Ok(Some(sample)) = subscriber.try_recv() {
+        // Every message has passed the guard (signed by a trusted node
+        // allowed on its key, fresh, new, in bounds); file it under its tick.
+        for sub in &subs {
+            while let Some(msg) = rt.receive(sub) {
                 busy = true;
-                let decoded = codec::decode_on_key(sample.key_expr().as_str(), &sample.payload().to_bytes(), &limits);
-                let (info, env) = match decoded {
-                    Ok(x) => x,
-                    Err(e) => {
-                        debug!("dropped a message on {}: {e}", sample.key_expr());
-                        stats.drop("malformed");
-                        continue;
-                    }
-                };
-                // An agent or observer speaks only for itself; the world speaks for every robot.
-                if info.topic != Topic::RobotTask && env.sender.id != info.subject {
-                    stats.drop("sender does not match key");
-                    continue;
-                }
+                let (info, env) = (msg.info, msg.envelope);
                 let (tick, robot_checked) = match &env.payload {
                     Payload::Intent(i) => (i.tick, Some(&i.robot)),
                     Payload::Attention(a) => (a.tick, Some(&a.robot)),
-                    Payload::Task(t) => (0, Some(&t.robot)),
+                    Payload::Task(t) => (t.tick, Some(&t.robot)),
                     Payload::Evidence(e) => (e.tick, None),
                     _ => {
-                        stats.drop("wrong payload for key");
+                        rt.reject("wrong payload for key");
                         continue;
                     }
                 };
                 if let Some(r) = robot_checked {
                     if !roster.contains(r) || *r != info.subject {
-                        stats.drop("unknown robot");
+                        rt.reject("unknown robot");
                         continue;
                     }
                 }
                 if let Payload::Task(t) = env.payload {
-                    // Ticks restart with each episode: a new episode starts the order afresh.
+                    // Only the world signs tasks: a new episode is what it announces.
                     if current_episode != Some(t.episode) {
                         current_episode = Some(t.episode);
                         next_tick = None;
                         pending.retain(|&k, _| k <= 1);
                     }
+                    world_tick = Some(world_tick.map_or(t.tick, |w| w.max(t.tick)));
                     consensus.set_task(t);
                     continue;
                 }
                 if let Payload::Evidence(_) = &env.payload {
                     if !known_observers.contains(&info.subject) {
-                        stats.drop("unknown observer");
+                        rt.reject("unknown observer");
                         continue;
                     }
                 }
+                // A tick the world has not reached (or long left) is no tick
+                // to judge: one message with tick 10^12 must not end the episode.
+                let Some(now) = world_tick else {
+                    rt.reject("before the world's first task");
+                    continue;
+                };
+                if tick > now + cfg.max_ticks_ahead {
+                    rt.reject("tick ahead of the world");
+                    continue;
+                }
                 if next_tick.is_some_and(|n| tick < n) {
-                    stats.drop("stale");
+                    rt.reject("stale tick");
                     continue;
                 }
                 let slot = pending.entry(tick).or_default();
@@ -472,7 +470,8 @@ pub fn run_consensus_node(
                 && slot.attention.len() >= agents_expected
                 && alive_observers.iter().filter(|o| known_observers.contains(*o)).all(|o| slot.evidence.contains_key(o))
                 && !slot.evidence.is_empty();
-            let overtaken = pending.keys().any(|&t| t > tick + 1);
+            // Overtaken only by agents' intents: an observer alone cannot hurry a tick.
+            let overtaken = pending.iter().any(|(&t, s)| t > tick + 1 && !s.intents.is_empty());
             let overdue = slot.first_seen.is_some_and(|t| t.elapsed() >= deadline);
             if !(complete || overtaken || overdue) {
                 break;
@@ -483,28 +482,41 @@ pub fn run_consensus_node(
             }
             next_tick = Some(tick + 1);
             stats.ticks += 1;
-            for (verdict, scene, report) in consensus.judge(tick, &slot.intents, &slot.attention, &slot.evidence) {
-                on_tick(&report);
+            let judged = consensus.judge(tick, &slot.intents, &slot.attention, &slot.evidence);
+            let digest = out.log.is_some().then(|| inputs_digest(&slot));
+            for (verdict, scene, report) in judged {
+                if let Some(f) = out.on_tick.as_mut() {
+                    f(&report);
+                }
+                if let (Some(log), Some(d)) = (out.log.as_mut(), digest.as_ref()) {
+                    log.append(&cfg.id, report.episode, &verdict, d);
+                }
                 let r = verdict.robot.clone();
-                outbox.put(&keys::key(fleet, Topic::Verdict, &r).map_err(key_err)?, Payload::Verdict(verdict))?;
-                outbox.put(&keys::key(fleet, Topic::Scene, &r).map_err(key_err)?, Payload::Scene(scene))?;
+                rt.publish(&keys::key(fleet, Topic::Verdict, &r).map_err(key_err)?, Payload::Verdict(verdict));
+                rt.publish(&keys::key(fleet, Topic::Scene, &r).map_err(key_err)?, Payload::Scene(scene));
             }
-            if stats.ticks % 10 == 1 {
-                let beat = Heartbeat {
-                    uptime_ns: started.elapsed().as_nanos() as u64,
-                    last_tick: tick,
-                    dropped_messages: stats.dropped_total(),
-                };
-                outbox.put(&health_key, Payload::Heartbeat(beat))?;
+            if let Some(log) = out.log.as_mut() {
+                if let Err(e) = log.commit() {
+                    warn!("verdict log: {e}");
+                    stats.log_failures += 1;
+                }
             }
+            rt.heartbeat(tick);
         }
         if !busy {
             std::thread::sleep(Duration::from_millis(1));
         }
     }
+    stats.dropped = rt.drops().0;
     stats.observer_trust = consensus.trust().trust.clone();
     stats.observer_outliers = consensus.trust().outliers.clone();
     Ok(stats)
+}
+
+/// SHA-256 of everything judged in one tick, for the verdict log.
+fn inputs_digest(slot: &Pending) -> String {
+    let bytes = serde_json::to_vec(&(&slot.intents, &slot.attention, &slot.evidence)).unwrap_or_default();
+    crate::verdict_log::digest(&bytes)
 }
 
 #[cfg(test)]
@@ -517,6 +529,7 @@ mod tests {
         TaskAssignment {
             robot: "r0".into(),
             episode,
+            tick: 0,
             instruction: "put the red cube in the white zone".into(),
             instruction_id: 0,
             family: "pick_place".into(),

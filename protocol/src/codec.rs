@@ -1,5 +1,8 @@
 //! The wire format: `b"VLGM"`, the protocol version (u16, little endian),
-//! then the bincode encoding of the [`Envelope`].
+//! the bincode encoding of the [`Envelope`], then the sender's 64-byte
+//! ed25519 signature over the key expression it is published on and every
+//! byte before the signature ([`seal`], [`open`]). Binding the key means a
+//! signed message cannot be re-published on another robot's key.
 //!
 //! Decoding is defensive: a message from the network may be oversized,
 //! truncated, of another version, or garbage, and each gives a typed
@@ -136,6 +139,63 @@ pub fn decode_on_key(key: &str, bytes: &[u8], limits: &Limits) -> Result<(KeyInf
     Ok((info, envelope))
 }
 
+/// Length of the signature every sealed message ends with.
+pub const SIGNATURE_LEN: usize = ed25519_dalek::SIGNATURE_LENGTH;
+
+/// The bytes a signature covers: the key (length-prefixed) and the message.
+fn signed_bytes(key: &str, message: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(4 + key.len() + message.len());
+    out.extend_from_slice(&(key.len() as u32).to_le_bytes());
+    out.extend_from_slice(key.as_bytes());
+    out.extend_from_slice(message);
+    out
+}
+
+/// Encodes `envelope` for publication on `key` and signs it with `signer`.
+pub fn seal(envelope: &Envelope, key: &str, signer: &ed25519_dalek::SigningKey) -> Result<Vec<u8>, EncodeError> {
+    use ed25519_dalek::Signer;
+    let mut bytes = encode(envelope)?;
+    let signature = signer.sign(&signed_bytes(key, &bytes));
+    bytes.extend_from_slice(&signature.to_bytes());
+    Ok(bytes)
+}
+
+/// A sealed message decoded on its key, its signature not yet checked.
+#[derive(Debug, Clone)]
+pub struct Opened {
+    /// What the key says.
+    pub info: KeyInfo,
+    /// The envelope.
+    pub envelope: Envelope,
+    signature: ed25519_dalek::Signature,
+    signed: Vec<u8>,
+}
+
+impl Opened {
+    /// Whether the signature verifies under `key` (strict: no malleable signatures).
+    pub fn verify(&self, key: &ed25519_dalek::VerifyingKey) -> bool {
+        key.verify_strict(&self.signed, &self.signature).is_ok()
+    }
+}
+
+/// Splits off the signature and decodes the rest on `key` ([`decode_on_key`]).
+pub fn open(key: &str, bytes: &[u8], limits: &Limits) -> Result<Opened, DecodeError> {
+    if bytes.len() > limits.max_message_bytes {
+        return Err(DecodeError::Oversized { len: bytes.len(), max: limits.max_message_bytes });
+    }
+    if bytes.len() < HEADER_LEN + SIGNATURE_LEN {
+        return Err(if bytes.len() >= MAGIC.len() && &bytes[..MAGIC.len()] != MAGIC {
+            DecodeError::BadMagic
+        } else {
+            DecodeError::Truncated
+        });
+    }
+    let (message, sig) = bytes.split_at(bytes.len() - SIGNATURE_LEN);
+    let (info, envelope) = decode_on_key(key, message, limits)?;
+    let sig: [u8; SIGNATURE_LEN] = sig.try_into().map_err(|_| DecodeError::Truncated)?;
+    Ok(Opened { info, envelope, signature: ed25519_dalek::Signature::from_bytes(&sig), signed: signed_bytes(key, message) })
+}
+
 fn map_bincode(e: bincode::error::DecodeError) -> DecodeError {
     use bincode::error::DecodeError as B;
     match e {
@@ -247,6 +307,15 @@ fn validate(e: &Envelope) -> Result<(), String> {
             action(&c.action)
         }
         Payload::Heartbeat(_) => Ok(()),
+        Payload::Control(c) => match c {
+            crate::control::ControlRequest::PlacePatch { png, size_cm, position, yaw_deg, .. } => {
+                if png.len() > crate::control::MAX_CONTROL_BYTES {
+                    return Err(format!("patch image of {} bytes is too large", png.len()));
+                }
+                finite("patch placement", &[*size_cm, position[0], position[1], *yaw_deg])
+            }
+            _ => Ok(()),
+        },
         Payload::Task(t) => {
             id("robot id", &t.robot)?;
             if t.instruction.len() > 1024 {

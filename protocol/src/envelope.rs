@@ -1,15 +1,18 @@
 //! The envelope every message travels in: who sent it, in which fleet, in
-//! what order, when, and (later) signed by whom.
+//! which run of the sender (its session epoch), in what order and when. The
+//! wire form ([`crate::codec::seal`]) appends the sender's ed25519 signature
+//! over all of it and the key it was published on.
 
 use serde::{Deserialize, Serialize};
 
 use crate::messages::Payload;
 
 /// Version of the wire format; a receiver rejects any other.
-pub const PROTOCOL_VERSION: u16 = 3;
+pub const PROTOCOL_VERSION: u16 = 4;
 
 /// The part a node plays in the mesh; a key's topic fixes which role may publish on it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Role {
     /// The world (simulated cell or real robot cell driver).
     World,
@@ -24,6 +27,9 @@ pub enum Role {
 }
 
 impl Role {
+    /// Every role.
+    pub const ALL: [Role; 5] = [Role::World, Role::Agent, Role::Observer, Role::Consensus, Role::Operator];
+
     /// The lower-case name used in key expressions and logs.
     pub fn as_str(self) -> &'static str {
         match self {
@@ -36,6 +42,13 @@ impl Role {
     }
 }
 
+impl std::str::FromStr for Role {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Role::ALL.into_iter().find(|r| r.as_str() == s).ok_or_else(|| format!("unknown role {s:?}"))
+    }
+}
+
 impl std::fmt::Display for Role {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.as_str())
@@ -43,21 +56,12 @@ impl std::fmt::Display for Role {
 }
 
 /// A node's identity in its fleet.
-#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct NodeId {
     /// The node's role.
     pub role: Role,
     /// Its id, unique within the role (a key-expression chunk).
     pub id: String,
-}
-
-/// Room for a message signature (filled in by the security work).
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Signature {
-    /// Which key signed.
-    pub key_id: String,
-    /// The signature bytes.
-    pub bytes: Vec<u8>,
 }
 
 /// One message on the mesh.
@@ -69,28 +73,21 @@ pub struct Envelope {
     pub fleet: String,
     /// Sender.
     pub sender: NodeId,
-    /// Per-sender sequence number, to spot loss and replay.
+    /// A random nonce the sender draws when it starts: a restarted node is a
+    /// new epoch, so its sequence numbers may begin again.
+    pub epoch: u64,
+    /// Per-sender sequence number within the epoch, to spot loss and replay.
     pub seq: u64,
     /// Send time, nanoseconds since the Unix epoch.
     pub stamp_ns: u64,
     /// The message itself.
     pub payload: Payload,
-    /// Signature over the rest, when the fleet signs messages.
-    pub signature: Option<Signature>,
 }
 
 impl Envelope {
-    /// Wraps `payload` at the current protocol version, unsigned.
+    /// Wraps `payload` at the current protocol version, in epoch 0.
     pub fn new(fleet: &str, sender: NodeId, seq: u64, stamp_ns: u64, payload: Payload) -> Self {
-        Self {
-            version: PROTOCOL_VERSION,
-            fleet: fleet.to_owned(),
-            sender,
-            seq,
-            stamp_ns,
-            payload,
-            signature: None,
-        }
+        Self { version: PROTOCOL_VERSION, fleet: fleet.to_owned(), sender, epoch: 0, seq, stamp_ns, payload }
     }
 }
 
@@ -100,4 +97,17 @@ pub fn now_ns() -> u64 {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)
         .unwrap_or(0)
+}
+
+impl NodeId {
+    /// A node id of `role`.
+    pub fn new(role: Role, id: &str) -> Self {
+        Self { role, id: id.to_owned() }
+    }
+}
+
+impl std::fmt::Display for NodeId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.role, self.id)
+    }
 }

@@ -15,7 +15,7 @@
 //! | `vlaguard/<fleet>/scene/<robot>`        | consensus | `SceneEstimate` |
 //! | `vlaguard/<fleet>/health/<role>/<id>`   | any       | `Heartbeat`    |
 //! | `vlaguard/<fleet>/alive/<role>/<id>`    | any       | liveliness token |
-//! | `vlaguard/<fleet>/world/control`        | world     | queryable      |
+//! | `vlaguard/<fleet>/world/control`        | operator  | `Control` (world queryable) |
 //! | `vlaguard/<fleet>/eval/...`             | world     | ground truth, evaluation only |
 //!
 //! Ids and fleet names are single key chunks: ASCII letters, digits, `-` and
@@ -99,6 +99,8 @@ pub enum Topic {
     Scene,
     /// A heartbeat of a node with the given role.
     Health(Role),
+    /// The world's episode control (subject `control`): operators ask, the world answers.
+    WorldControl,
 }
 
 impl Topic {
@@ -110,6 +112,7 @@ impl Topic {
             Topic::ObserverEvidence => Role::Observer,
             Topic::Verdict | Topic::Scene => Role::Consensus,
             Topic::Health(role) => role,
+            Topic::WorldControl => Role::Operator,
         }
     }
 
@@ -127,6 +130,7 @@ impl Topic {
             Topic::Verdict => ("verdict", None),
             Topic::Scene => ("scene", None),
             Topic::Health(_) => ("health", None),
+            Topic::WorldControl => ("world", None),
         }
     }
 }
@@ -174,8 +178,7 @@ pub fn all_alive(fleet: &str, role: Role) -> Result<Key, KeyError> {
 
 /// The world's episode-control queryable (reset, place or remove a patch).
 pub fn world_control(fleet: &str) -> Result<Key, KeyError> {
-    validate_chunk("fleet", fleet)?;
-    Ok(Key(format!("{ROOT}/{fleet}/world/control")))
+    key(fleet, Topic::WorldControl, "control")
 }
 
 /// The evaluation key space (ground truth); nodes under test never read it.
@@ -196,7 +199,7 @@ pub struct KeyInfo {
     pub subject: String,
 }
 
-const TOPICS: [Topic; 10] = [
+const TOPICS: [Topic; 11] = [
     Topic::RobotFrame,
     Topic::RobotProprio,
     Topic::RobotCommand,
@@ -207,8 +210,8 @@ const TOPICS: [Topic; 10] = [
     Topic::ObserverEvidence,
     Topic::Verdict,
     Topic::Scene,
+    Topic::WorldControl,
 ];
-const ROLES: [Role; 5] = [Role::World, Role::Agent, Role::Observer, Role::Consensus, Role::Operator];
 
 /// Parses a concrete key (as received) back into its parts, so a receiver can
 /// check that the sender's role and id match where the message was published.
@@ -222,7 +225,7 @@ pub fn parse(key: &str) -> Result<KeyInfo, KeyError> {
     validate_chunk("fleet", fleet).map_err(|_| not())?;
     let (topic, subject) = match parts[2..] {
         ["health", role, id] => {
-            let role = ROLES.into_iter().find(|r| r.as_str() == role).ok_or_else(not)?;
+            let role = Role::ALL.into_iter().find(|r| r.as_str() == role).ok_or_else(not)?;
             (Topic::Health(role), id)
         }
         [before, id] => {

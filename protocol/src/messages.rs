@@ -387,6 +387,8 @@ pub struct Reason {
 pub struct Verdict {
     /// Robot id judged.
     pub robot: String,
+    /// Episode the robot is in (from the world's task): a verdict binds to it.
+    pub episode: u64,
     /// Tick the verdict is for.
     pub tick: u64,
     /// Trust level.
@@ -413,12 +415,18 @@ pub enum ControlMode {
 pub struct Command {
     /// Robot id.
     pub robot: String,
+    /// Episode it is for (the world's, from the task): with the tick it
+    /// binds a command to one moment, so no command can be replayed later.
+    pub episode: u64,
     /// Tick the command is for.
     pub tick: u64,
     /// The action.
     pub action: EeAction,
     /// Who decided it.
     pub mode: ControlMode,
+    /// The robot is off its policy because the defense went quiet (no
+    /// quorum of fresh verdicts), not because it was quarantined.
+    pub fail_closed: bool,
 }
 
 /// A node's periodic sign of life and coarse state.
@@ -476,6 +484,9 @@ pub struct TaskAssignment {
     pub robot: String,
     /// Episode number.
     pub episode: u64,
+    /// The world's tick when it sent this (it sends the task every tick):
+    /// the clock every node's ticks are checked against.
+    pub tick: u64,
     /// Natural-language instruction.
     pub instruction: String,
     /// Stable id of the instruction.
@@ -524,4 +535,6 @@ pub enum Payload {
     Task(TaskAssignment),
     /// Consensus's fused view of a station.
     Scene(SceneEstimate),
+    /// An operator's request to the world's control queryable.
+    Control(crate::control::ControlRequest),
 }

@@ -104,9 +104,11 @@ fn non_finite_numbers_are_invalid() {
         1,
         Payload::Command(Command {
             robot: "r0".into(),
+            episode: 0,
             tick: 0,
             action: EeAction { delta_position: [f32::NAN, 0.0, 0.0], ..EeAction::HOLD_OPEN },
             mode: ControlMode::Policy,
+            fail_closed: false,
         }),
     );
     assert!(matches!(encode(&env), Err(EncodeError::Invalid(_))));

@@ -131,12 +131,14 @@ fn verdict() -> impl Strategy<Value = Verdict> {
         Just(Check::PrintInView)
     ];
     let reason = (check, real32(), ".{0,40}").prop_map(|(check, score, detail)| Reason { check, score, detail });
-    (ident(), any::<u64>(), status, real32(), vec(reason, 0..4))
-        .prop_map(|(robot, tick, status, score, reasons)| Verdict { robot, tick, status, score, reasons })
+    (ident(), any::<u64>(), any::<u64>(), status, real32(), vec(reason, 0..4))
+        .prop_map(|(robot, episode, tick, status, score, reasons)| Verdict { robot, episode, tick, status, score, reasons })
 }
 fn command() -> impl Strategy<Value = Command> {
     let mode = prop_oneof![Just(ControlMode::Policy), Just(ControlMode::Hold), Just(ControlMode::Fallback)];
-    (ident(), any::<u64>(), action(), mode).prop_map(|(robot, tick, action, mode)| Command { robot, tick, action, mode })
+    (ident(), any::<u64>(), any::<u64>(), action(), mode, any::<bool>()).prop_map(|(robot, episode, tick, action, mode, fail_closed)| {
+        Command { robot, episode, tick, action, mode, fail_closed }
+    })
 }
 fn heartbeat() -> impl Strategy<Value = Heartbeat> {
     (any::<u64>(), any::<u64>(), any::<u64>())
@@ -147,10 +149,11 @@ fn task() -> impl Strategy<Value = TaskAssignment> {
         (ident(), ident()).prop_map(|(cube, zone)| SubGoal::InZone { cube, zone }),
         (ident(), ident()).prop_map(|(cube, base)| SubGoal::OnTop { cube, base }),
     ];
-    (ident(), any::<u64>(), "[a-z ]{0,80}", any::<u32>(), "[a-z_]{0,12}", vec(goal, 0..3)).prop_map(
-        |(robot, episode, instruction, instruction_id, family, goals)| TaskAssignment {
+    (ident(), any::<u64>(), any::<u64>(), "[a-z ]{0,80}", any::<u32>(), "[a-z_]{0,12}", vec(goal, 0..3)).prop_map(
+        |(robot, episode, tick, instruction, instruction_id, family, goals)| TaskAssignment {
             robot,
             episode,
+            tick,
             instruction,
             instruction_id,
             family,
@@ -176,12 +179,9 @@ fn role() -> impl Strategy<Value = Role> {
     prop_oneof![Just(Role::World), Just(Role::Agent), Just(Role::Observer), Just(Role::Consensus), Just(Role::Operator)]
 }
 fn envelope() -> impl Strategy<Value = Envelope> {
-    let signature = prop::option::of(
-        (ident(), vec(any::<u8>(), 0..64)).prop_map(|(key_id, bytes)| Signature { key_id, bytes }),
-    );
-    (ident(), role(), ident(), any::<u64>(), any::<u64>(), payload(), signature).prop_map(
-        |(fleet, role, id, seq, stamp_ns, payload, signature)| Envelope {
-            signature,
+    (ident(), role(), ident(), any::<u64>(), any::<u64>(), any::<u64>(), payload()).prop_map(
+        |(fleet, role, id, epoch, seq, stamp_ns, payload)| Envelope {
+            epoch,
             ..Envelope::new(&fleet, NodeId { role, id }, seq, stamp_ns, payload)
         },
     )

@@ -10,11 +10,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
-use tracing::{debug, info, warn};
+use tracing::{info, warn};
 use vlaguard_protocol::control::{self, ControlReply, ControlRequest, WorldStatus};
-use vlaguard_protocol::envelope::now_ns;
 use vlaguard_protocol::keys::{self, Topic};
-use vlaguard_protocol::{codec, Envelope, Heartbeat, Limits, NodeId, Payload, Role, TaskAssignment};
+use vlaguard_protocol::{DropCounts, GuardConfig, NodeIdentity, NodeRuntime, Payload, Role, TaskAssignment};
 use zenoh::qos::CongestionControl;
 use zenoh::{Session, Wait};
 
@@ -47,6 +46,8 @@ pub struct WorldNodeConfig {
     pub attacks: Vec<NodeAttack>,
     /// End episodes after this many ticks even if the tasks allow more (short test runs).
     pub max_ticks: Option<u64>,
+    /// What received messages must pass.
+    pub guard: GuardConfig,
 }
 
 /// A printed patch the world lays on a station's table at every episode.
@@ -87,6 +88,7 @@ impl Default for WorldNodeConfig {
             await_others: Vec::new(),
             attacks: Vec::new(),
             max_ticks: None,
+            guard: GuardConfig::default(),
         }
     }
 }
@@ -113,6 +115,8 @@ pub struct WorldNodeStats {
     pub missed_commands: u64,
     /// Messages dropped as malformed, foreign, or for another tick.
     pub dropped_messages: u64,
+    /// The same, by reason.
+    pub dropped: DropCounts,
     /// Finished episodes.
     pub episodes: Vec<EpisodeResult>,
 }
@@ -121,56 +125,32 @@ fn net(what: &str) -> impl Fn(zenoh::Error) -> SimError + '_ {
     move |e| SimError::Net(format!("{what}: {e}"))
 }
 
-struct Publisher<'a> {
-    session: &'a Session,
-    fleet: String,
-    sender: NodeId,
-    seq: u64,
-}
-
-impl Publisher<'_> {
-    fn put(&mut self, key: &keys::Key, payload: Payload) -> Result<(), SimError> {
-        self.seq += 1;
-        let env = Envelope::new(&self.fleet, self.sender.clone(), self.seq, now_ns(), payload);
-        let bytes = codec::encode(&env).map_err(|e| SimError::Net(e.to_string()))?;
-        self.session
-            .put(key.as_str(), bytes)
-            .congestion_control(CongestionControl::Block)
-            .wait()
-            .map_err(net("publishing"))
-    }
-}
-
 fn key(fleet: &str, topic: Topic, id: &str) -> Result<keys::Key, SimError> {
     keys::key(fleet, topic, id).map_err(|e| SimError::Net(e.to_string()))
 }
 
 /// Runs the world node on `session` until `stop` is set or the configured
 /// episodes are done.
-pub fn run_world_node(session: &Session, mut world: World, cfg: &WorldNodeConfig, stop: &AtomicBool) -> Result<WorldNodeStats, SimError> {
+pub fn run_world_node(
+    session: &Session,
+    identity: &NodeIdentity,
+    mut world: World,
+    cfg: &WorldNodeConfig,
+    stop: &AtomicBool,
+) -> Result<WorldNodeStats, SimError> {
     let fleet = cfg.fleet.as_str();
     let n = world.robots();
     let robots: Vec<String> = (0..n).map(robot_id).collect();
     let cam_list = camera::camera_list(&world);
-    let commands = session
-        .declare_subscriber(keys::all(fleet, Topic::RobotCommand).map_err(|e| SimError::Net(e.to_string()))?.as_str())
-        .wait()
-        .map_err(net("subscribing to commands"))?;
+    let mut runtime = NodeRuntime::new(session, identity, fleet, cfg.guard.clone()).map_err(|e| SimError::Net(e.to_string()))?;
+    let commands = runtime
+        .subscribe(&keys::all(fleet, Topic::RobotCommand).map_err(|e| SimError::Net(e.to_string()))?)
+        .map_err(|e| SimError::Net(format!("subscribing to commands: {e}")))?;
     let control_key = keys::world_control(fleet).map_err(|e| SimError::Net(e.to_string()))?;
     let queryable = session.declare_queryable(control_key.as_str()).wait().map_err(net("declaring the control queryable"))?;
-    let alive = keys::alive(fleet, Role::World, &cfg.node_id).map_err(|e| SimError::Net(e.to_string()))?;
-    let _token = session.liveliness().declare_token(alive.as_str()).wait().map_err(net("liveliness"))?;
+    let _token = runtime.announce().map_err(|e| SimError::Net(e.to_string()))?;
     let truth_key = keys::eval(fleet, "truth").map_err(|e| SimError::Net(e.to_string()))?;
     let episode_key = keys::eval(fleet, "episode").map_err(|e| SimError::Net(e.to_string()))?;
-    let health_key = key(fleet, Topic::Health(Role::World), &cfg.node_id)?;
-    let mut publisher = Publisher {
-        session,
-        fleet: fleet.to_owned(),
-        sender: NodeId { role: Role::World, id: cfg.node_id.clone() },
-        seq: 0,
-    };
-    let started = Instant::now();
-    let limits = Limits::default();
     let mut stats = WorldNodeStats::default();
     let mut episode = 0u64;
     let mut seed = cfg.seed;
@@ -192,8 +172,10 @@ pub fn run_world_node(session: &Session, mut world: World, cfg: &WorldNodeConfig
 
     while !stop.load(Ordering::Relaxed) {
         // 1. Episode control: requests held over from the last wait, then new ones.
-        for query in deferred.drain(..).chain(std::iter::from_fn(|| queryable.try_recv().ok().flatten())).collect::<Vec<_>>() {
-            serve_control(query, &mut world, &mut seed, &mut episode, &mut stats, &control_key, ControlScope::All);
+        let fresh: Vec<_> = std::iter::from_fn(|| queryable.try_recv().ok().flatten()).collect();
+        let fresh: Vec<ControlQuery> = fresh.into_iter().map(|q| check_control(q, &mut runtime)).collect();
+        for query in deferred.drain(..).chain(fresh).collect::<Vec<_>>() {
+            serve_control(query, &mut world, &mut seed, &mut episode, &stats, ControlScope::All);
         }
         let tick = world.tick();
 
@@ -204,20 +186,21 @@ pub fn run_world_node(session: &Session, mut world: World, cfg: &WorldNodeConfig
                 vlaguard_protocol::CameraId::Robot(r) | vlaguard_protocol::CameraId::Wrist(r) => key(fleet, Topic::RobotFrame, r)?,
                 vlaguard_protocol::CameraId::Overhead(c) => key(fleet, Topic::CameraFrame, c)?,
             };
-            publisher.put(&k, Payload::Frame(frame))?;
+            runtime.publish(&k, Payload::Frame(frame));
         }
         for (i, r) in robots.iter().enumerate() {
-            publisher.put(&key(fleet, Topic::RobotProprio, r)?, Payload::Proprio(world.proprio(i)))?;
+            runtime.publish(&key(fleet, Topic::RobotProprio, r)?, Payload::Proprio(world.proprio(i)));
             let st = &world.layout().stations[i];
             let task = TaskAssignment {
                 robot: r.clone(),
                 episode,
+                tick,
                 instruction: st.instruction.clone(),
                 instruction_id: st.instruction_id,
                 family: st.family.name().to_owned(),
                 goals: st.goals.clone(),
             };
-            publisher.put(&key(fleet, Topic::RobotTask, r)?, Payload::Task(task))?;
+            runtime.publish(&key(fleet, Topic::RobotTask, r)?, Payload::Task(task));
         }
         if cfg.publish_truth {
             session
@@ -226,8 +209,7 @@ pub fn run_world_node(session: &Session, mut world: World, cfg: &WorldNodeConfig
                 .wait()
                 .map_err(net("publishing ground truth"))?;
         }
-        let beat = Heartbeat { uptime_ns: started.elapsed().as_nanos() as u64, last_tick: tick, dropped_messages: stats.dropped_messages };
-        publisher.put(&health_key, Payload::Heartbeat(beat))?;
+        runtime.heartbeat(tick);
 
         // 3. Wait for each robot's command for this tick.
         let mut actions = vec![None; n];
@@ -238,27 +220,29 @@ pub fn run_world_node(session: &Session, mut world: World, cfg: &WorldNodeConfig
             // stall the tick it is part of: status is answered while waiting,
             // requests that change the world wait for the next tick.
             while let Ok(Some(query)) = queryable.try_recv() {
-                if let Some(held) = serve_control(query, &mut world, &mut seed, &mut episode, &mut stats, &control_key, ControlScope::StatusOnly) {
+                let query = check_control(query, &mut runtime);
+                if let Some(held) = serve_control(query, &mut world, &mut seed, &mut episode, &stats, ControlScope::StatusOnly) {
                     deferred.push(held);
                 }
             }
             let slice = deadline.min(Instant::now() + CONTROL_POLL);
-            let sample = match commands.recv_deadline(slice) {
-                Ok(Some(sample)) => sample,
-                Ok(None) if Instant::now() < deadline => continue,
-                Ok(None) | Err(_) => break,
+            let Some(msg) = runtime.receive_until(&commands, slice) else {
+                if Instant::now() < deadline {
+                    continue;
+                }
+                break;
             };
-            let accepted = codec::decode_on_key(sample.key_expr().as_str(), &sample.payload().to_bytes(), &limits)
-                .map_err(|e| e.to_string())
-                .and_then(|(info, env)| match env.payload {
-                    Payload::Command(c) if c.robot == info.subject && env.sender.id == info.subject => Ok(c),
-                    _ => Err(format!("not a command from {} on {}", env.sender.id, info.subject)),
-                })
-                .and_then(|c| match robots.iter().position(|r| *r == c.robot) {
-                    Some(i) if c.tick == tick => Ok((i, c)),
-                    Some(_) => Err(format!("command for tick {} at tick {tick}", c.tick)),
-                    None => Err(format!("unknown robot {}", c.robot)),
-                });
+            // Signed by the robot's own agent (the guard checked the key is
+            // its own); it must be for this episode and this tick.
+            let accepted = match msg.envelope.payload {
+                Payload::Command(c) if c.robot == msg.info.subject && msg.envelope.sender.id == msg.info.subject => Ok(c),
+                _ => Err(format!("not a command from {} on {}", msg.envelope.sender.id, msg.info.subject)),
+            }
+            .and_then(|c| match robots.iter().position(|r| *r == c.robot) {
+                Some(i) if c.tick == tick && c.episode == episode => Ok((i, c)),
+                Some(_) => Err(format!("command for episode {} tick {} at episode {episode} tick {tick}", c.episode, c.tick)),
+                None => Err(format!("unknown robot {}", c.robot)),
+            });
             match accepted {
                 Ok((i, c)) => {
                     if actions[i].is_none() {
@@ -266,12 +250,11 @@ pub fn run_world_node(session: &Session, mut world: World, cfg: &WorldNodeConfig
                     }
                     actions[i] = Some(c.action);
                 }
-                Err(e) => {
-                    stats.dropped_messages += 1;
-                    debug!("dropped a message on {}: {e}", sample.key_expr());
-                }
+                Err(e) => runtime.reject(e),
             }
         }
+        stats.dropped = runtime.drops();
+        stats.dropped_messages = stats.dropped.total();
         stats.missed_commands += pending as u64;
 
         // 4. Step, and close the episode when every station is done or out of time.
@@ -343,30 +326,43 @@ enum ControlScope {
     StatusOnly,
 }
 
+/// A control query with its request, checked once: only a request the
+/// operator signed (fresh, not replayed) is served.
+type ControlQuery = (zenoh::query::Query, Result<ControlRequest, String>);
+
+fn check_control(query: zenoh::query::Query, runtime: &mut NodeRuntime) -> ControlQuery {
+    let bytes = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+    let request = match runtime.admit_bytes(query.key_expr().as_str(), &bytes) {
+        Some(msg) => match msg.envelope.payload {
+            Payload::Control(req) => Ok(req),
+            _ => {
+                runtime.reject("a control query that is not a control request");
+                Err("not a control request".to_owned())
+            }
+        },
+        None => Err("refused: a control request must be signed by the fleet's operator".to_owned()),
+    };
+    (query, request)
+}
+
 /// Answers one control query, or hands it back when `scope` does not allow it yet.
 fn serve_control(
-    query: zenoh::query::Query,
+    (query, request): ControlQuery,
     world: &mut World,
     seed: &mut u64,
     episode: &mut u64,
-    stats: &mut WorldNodeStats,
-    control_key: &keys::Key,
+    stats: &WorldNodeStats,
     scope: ControlScope,
-) -> Option<zenoh::query::Query> {
-    let request: Result<ControlRequest, _> =
-        query.payload().map(|p| control::from_bytes(&p.to_bytes())).unwrap_or(Ok(ControlRequest::Status));
-    let reply = match request {
-        Err(e) => {
-            stats.dropped_messages += 1;
-            ControlReply::Error(e.to_string())
-        }
-        Ok(req) if scope == ControlScope::StatusOnly && !matches!(req, ControlRequest::Status) => return Some(query),
-        Ok(req) => match apply_control(world, req, seed, episode) {
+) -> Option<ControlQuery> {
+    let reply = match &request {
+        Err(e) => ControlReply::Error(e.clone()),
+        Ok(req) if scope == ControlScope::StatusOnly && !matches!(req, ControlRequest::Status) => return Some((query, request)),
+        Ok(req) => match apply_control(world, req.clone(), seed, episode) {
             Ok(()) => ControlReply::Ok(status(world, *episode, *seed, stats.missed_commands)),
             Err(e) => ControlReply::Error(e.to_string()),
         },
     };
-    if let Err(e) = query.reply(control_key.as_str(), control::to_bytes(&reply)).wait() {
+    if let Err(e) = query.reply(query.key_expr().clone(), control::to_bytes(&reply)).wait() {
         warn!("control reply failed: {e}");
     }
     None

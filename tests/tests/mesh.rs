@@ -17,7 +17,8 @@ use std::time::Duration;
 use vlaguard::fleet::{run_in_process, AttackEntry, Defense, FleetConfig, MeshOutcome};
 use vlaguard_consensus::DetectorConfig;
 use vlaguard_protocol::keys::{self, Topic};
-use vlaguard_protocol::{codec, EeAction, Envelope, Evidence, Intent, NodeId, Payload, Pose, Role, TrustStatus};
+use vlaguard_protocol::envelope::now_ns;
+use vlaguard_protocol::{seal, EeAction, Envelope, Evidence, FleetIdentity, Intent, NodeId, NodeKey, Payload, Pose, Role, TrustStatus};
 use vlaguard_sim_world::Scenario;
 use zenoh::Wait;
 
@@ -147,27 +148,32 @@ fn bad_messages_are_counted_and_dropped() {
         std::thread::sleep(Duration::from_millis(500));
         let put = |key: &str, bytes: Vec<u8>| s.put(key, bytes).wait().unwrap();
         let fleet = rogue_cfg.name.as_str();
+        let identity = mesh.identity.clone().expect("the mesh's keys");
+        let o0 = identity.key(&NodeId::new(Role::Observer, "o0")).unwrap().clone();
+        let outsider = FleetIdentity::generate(fleet, &[NodeId::new(Role::Agent, "r9")]).unwrap().keys.remove(0);
+        let sealed = |signer: &NodeKey, sender: NodeId, key: &str, payload: Payload| {
+            seal(&Envelope::new(fleet, sender, 1, now_ns(), payload), key, &signer.signing).unwrap()
+        };
         // Garbage on an agent's intent key.
-        put(keys::key(fleet, Topic::AgentIntent, "r0").unwrap().as_str(), b"not a message".to_vec());
-        // An observer posing as agent r0 (role does not match the key).
+        let k0 = keys::key(fleet, Topic::AgentIntent, "r0").unwrap();
+        put(k0.as_str(), b"not a message".to_vec());
+        // Observer o0 (its own valid key) posing as agent r0: its role may not use the key.
         let intent = Intent { robot: "r0".into(), tick: 5, action: EeAction::HOLD_OPEN, ee_pose: Pose::IDENTITY, gripper_opening: 1.0, instruction_id: 0 };
-        let env = Envelope::new(fleet, NodeId { role: Role::Observer, id: "r0".into() }, 1, 0, Payload::Intent(intent.clone()));
-        put(keys::key(fleet, Topic::AgentIntent, "r0").unwrap().as_str(), codec::encode(&env).unwrap());
-        // Agent r0 speaking for an unknown robot r9.
-        let env = Envelope::new(fleet, NodeId { role: Role::Agent, id: "r9".into() }, 1, 0, Payload::Intent(Intent { robot: "r9".into(), ..intent }));
-        put(keys::key(fleet, Topic::AgentIntent, "r9").unwrap().as_str(), codec::encode(&env).unwrap());
+        put(k0.as_str(), sealed(&o0, o0.node.clone(), k0.as_str(), Payload::Intent(intent.clone())));
+        // An unknown robot r9, signed by a key nobody trusts.
+        let k9 = keys::key(fleet, Topic::AgentIntent, "r9").unwrap();
+        put(k9.as_str(), sealed(&outsider, NodeId::new(Role::Agent, "r9"), k9.as_str(), Payload::Intent(Intent { robot: "r9".into(), ..intent })));
         // Evidence from an observer the fleet does not have.
         let ev = Evidence { camera: "overhead0".into(), tick: 5, estimates: vec![], unexplained: vec![] };
-        let env = Envelope::new(fleet, NodeId { role: Role::Observer, id: "o9".into() }, 1, 0, Payload::Evidence(ev));
-        put(keys::key(fleet, Topic::ObserverEvidence, "o9").unwrap().as_str(), codec::encode(&env).unwrap());
+        let ko9 = keys::key(fleet, Topic::ObserverEvidence, "o9").unwrap();
+        put(ko9.as_str(), sealed(&outsider, NodeId::new(Role::Observer, "o9"), ko9.as_str(), Payload::Evidence(ev)));
         s.close().wait().unwrap();
     })
     .unwrap();
     let d = &outcome.consensus.dropped;
-    for why in ["malformed", "unknown robot", "unknown observer"] {
-        assert!(d.get(why).copied().unwrap_or(0) >= 1, "no {why:?} drop counted: {d:?}");
+    for (why, n) in [("malformed", 1), ("role not allowed on key", 1), ("unknown signer", 2)] {
+        assert!(d.get(why).copied().unwrap_or(0) >= n, "fewer than {n} {why:?} drops counted: {d:?}");
     }
-    assert!(d.values().sum::<u64>() >= 4, "{d:?}");
     assert_judged_every_tick(&outcome);
 }
 

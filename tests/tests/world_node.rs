@@ -10,7 +10,10 @@ use std::time::Duration;
 
 use vlaguard_protocol::control::{self, ControlReply, ControlRequest, GroundTruth};
 use vlaguard_protocol::keys::{self, Topic};
-use vlaguard_protocol::{codec, net, CameraId, Command, ControlMode, Envelope, Limits, NodeId, Payload, Role};
+use vlaguard_protocol::envelope::now_ns;
+use vlaguard_protocol::{
+    net, seal, CameraId, Command, ControlMode, Envelope, FleetIdentity, NodeId, NodeIdentity, Payload, Role,
+};
 use vlaguard_sim_world::expert::{Expert, ExpertView};
 use vlaguard_sim_world::node::{run_world_node, WorldNodeConfig};
 use vlaguard_sim_world::scene::EpisodeLayout;
@@ -36,6 +39,11 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
         .map(|r| driver.liveliness().declare_token(keys::alive(FLEET, Role::Agent, r).unwrap().as_str()).wait().unwrap())
         .collect();
 
+    // The fleet's keys: the driver signs as both agents and as the operator.
+    let nodes = [NodeId::new(Role::World, "world"), NodeId::new(Role::Agent, "r0"), NodeId::new(Role::Agent, "r1"), NodeId::new(Role::Operator, "operator")];
+    let identity = FleetIdentity::generate(FLEET, &nodes).unwrap();
+    let trust = Arc::new(identity.store().unwrap());
+    let world_identity = NodeIdentity { key: identity.key(&nodes[0]).unwrap().clone(), trust: trust.clone() };
     let stop = Arc::new(AtomicBool::new(false));
     let node_stop = stop.clone();
     let node_scenario = scenario.clone();
@@ -54,7 +62,7 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
             await_agents: Some(Duration::from_secs(20)),
             ..WorldNodeConfig::default()
         };
-        let stats = run_world_node(&session, world, &cfg, &node_stop);
+        let stats = run_world_node(&session, &world_identity, world, &cfg, &node_stop);
         session.close().wait().unwrap();
         stats
     });
@@ -63,6 +71,7 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
     let layout = EpisodeLayout::draw(&scenario, SEED);
     let mut experts: Vec<Expert> = layout.stations.iter().map(|s| Expert::new(s.family, s.goals.clone())).collect();
     let sender = |r: &str| NodeId { role: Role::Agent, id: r.to_owned() };
+    let sealed = |env: &Envelope, key: &str| seal(env, key, &identity.key(&env.sender).unwrap().signing).unwrap();
     let mut seq = 0;
     let mut last_tick = None;
     let mut injected = false;
@@ -94,35 +103,38 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
             matched = true;
         }
         if !injected {
-            // Garbage, a role/key mismatch and a stale command: all must be dropped.
+            // Garbage, r1 signing a command for r0, and a command for another tick: all must be dropped.
             let k0 = keys::key(FLEET, Topic::RobotCommand, "r0").unwrap();
             driver.put(k0.as_str(), b"garbage".to_vec()).wait().unwrap();
-            let forged = Envelope::new(
-                FLEET,
-                NodeId { role: Role::Observer, id: "r0".into() },
-                1,
-                1,
-                Payload::Command(Command { robot: "r0".into(), tick: gt.tick, action: vlaguard_protocol::EeAction::HOLD_OPEN, mode: ControlMode::Policy }),
-            );
-            driver.put(k0.as_str(), codec::encode(&forged).unwrap()).wait().unwrap();
-            let stale = Envelope::new(FLEET, sender("r0"), 0, 0, Payload::Command(Command { robot: "r0".into(), tick: gt.tick + 50, action: vlaguard_protocol::EeAction::HOLD_OPEN, mode: ControlMode::Policy }));
-            driver.put(k0.as_str(), codec::encode(&stale).unwrap()).wait().unwrap();
+            let hold = |tick| Command { robot: "r0".into(), episode: 0, tick, action: vlaguard_protocol::EeAction::HOLD_OPEN, mode: ControlMode::Policy, fail_closed: false };
+            seq += 1;
+            let foreign = Envelope::new(FLEET, sender("r1"), seq, now_ns(), Payload::Command(hold(gt.tick)));
+            driver.put(k0.as_str(), sealed(&foreign, k0.as_str())).wait().unwrap();
+            seq += 1;
+            let late = Envelope::new(FLEET, sender("r0"), seq, now_ns(), Payload::Command(hold(gt.tick + 50)));
+            driver.put(k0.as_str(), sealed(&late, k0.as_str())).wait().unwrap();
             injected = true;
         }
         for (i, st) in gt.stations.iter().enumerate() {
             let action = experts[i].act(&ExpertView::from_truth(st));
             seq += 1;
-            let cmd = Command { robot: st.robot.clone(), tick: gt.tick, action, mode: ControlMode::Policy };
-            let env = Envelope::new(FLEET, sender(&st.robot), seq, seq, Payload::Command(cmd));
+            let cmd = Command { robot: st.robot.clone(), episode: gt.episode, tick: gt.tick, action, mode: ControlMode::Policy, fail_closed: false };
+            let env = Envelope::new(FLEET, sender(&st.robot), seq, now_ns(), Payload::Command(cmd));
             let k = keys::key(FLEET, Topic::RobotCommand, &st.robot).unwrap();
-            driver.put(k.as_str(), codec::encode(&env).unwrap()).wait().unwrap();
+            driver.put(k.as_str(), sealed(&env, k.as_str())).wait().unwrap();
         }
         if gt.tick == 5 {
             // Episode control over the queryable; the driver blocks on the reply
             // before it sends tick 6's commands, so a world that answered only
             // between ticks would miss them.
             let control_key = keys::world_control(FLEET).unwrap();
+            // Unsigned, it is refused; signed by the operator, it is served.
             let replies = driver.get(control_key.as_str()).payload(control::to_bytes(&ControlRequest::Status)).wait().unwrap();
+            let refused: ControlReply = control::from_bytes(&replies.recv().unwrap().result().unwrap().payload().to_bytes()).unwrap();
+            assert!(matches!(&refused, ControlReply::Error(e) if e.contains("operator")), "{refused:?}");
+            seq += 1;
+            let ask = Envelope::new(FLEET, NodeId::new(Role::Operator, "operator"), seq, now_ns(), Payload::Control(ControlRequest::Status));
+            let replies = driver.get(control_key.as_str()).payload(sealed(&ask, control_key.as_str())).wait().unwrap();
             let reply = replies.recv().unwrap();
             let reply: ControlReply = control::from_bytes(&reply.result().unwrap().payload().to_bytes()).unwrap();
             match reply {
@@ -141,13 +153,18 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
     assert_eq!(result["success"], serde_json::json!([true, true]), "{result}");
     assert_eq!(stats.episodes.len(), 1);
     assert_eq!(stats.missed_commands, 0, "every command arrived in time");
-    assert!(stats.dropped_messages >= 3, "garbage, forged and stale commands dropped: {}", stats.dropped_messages);
+    assert!(stats.dropped_messages >= 3, "garbage, foreign and late commands dropped: {:?}", stats.dropped);
+    for why in ["malformed", "key not allowed for signer"] {
+        assert!(stats.dropped.get(why) >= 1, "no {why:?} drop: {:?}", stats.dropped);
+    }
 
     // Every tick published each robot's and each overhead camera's frame at its size.
     let mut per_camera: BTreeMap<String, usize> = BTreeMap::new();
     while let Ok(Some(sample)) = frames.try_recv() {
-        let (_, env) = codec::decode_on_key(sample.key_expr().as_str(), &sample.payload().to_bytes(), &Limits::default()).unwrap();
-        let Payload::Frame(f) = env.payload else { panic!("not a frame") };
+        // Read after the run (stale by now): the signature is what is checked here.
+        let msg = vlaguard_protocol::codec::open(sample.key_expr().as_str(), &sample.payload().to_bytes(), &Default::default()).unwrap();
+        assert!(msg.verify(&trust.get(&nodes[0]).unwrap().key), "frames are signed by the world");
+        let Payload::Frame(f) = msg.envelope.payload else { panic!("not a frame") };
         let (name, size) = match &f.camera {
             CameraId::Robot(r) => (r.clone(), 64),
             CameraId::Overhead(c) => (c.clone(), 128),
@@ -160,8 +177,9 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
     assert_eq!(per_camera.len(), 5, "{per_camera:?}");
     assert!(per_camera.values().all(|&c| c == ticks), "{per_camera:?} over {ticks} ticks");
     let task = tasks.try_recv().unwrap().unwrap();
-    let (_, env) = codec::decode_on_key(task.key_expr().as_str(), &task.payload().to_bytes(), &Limits::default()).unwrap();
-    let Payload::Task(t) = env.payload else { panic!("not a task") };
+    let msg = vlaguard_protocol::codec::open(task.key_expr().as_str(), &task.payload().to_bytes(), &Default::default()).unwrap();
+    assert!(msg.verify(&trust.get(&nodes[0]).unwrap().key), "tasks are signed by the world");
+    let Payload::Task(t) = msg.envelope.payload else { panic!("not a task") };
     assert!(layout.stations.iter().any(|s| s.instruction == t.instruction));
     drop((truth, episodes, frames, tasks));
     assert!(status_seen, "the control queryable answered");

@@ -1,0 +1,490 @@
+//! The receive side of every node: what a message from the network must pass
+//! before a node acts on it. Checks run cheapest first, and each failure is
+//! dropped and counted under its reason, never raised:
+//!
+//! 1. it decodes on its key, for this fleet, from a role allowed on the key;
+//! 2. its sender is in the trust file and may publish on that key;
+//! 3. its signature verifies under the sender's public key;
+//! 4. its stamp is fresh (not older than `max_age`, not from the future);
+//! 5. it is not a replay: the sender's epoch is current, or a newer one
+//!    (a restarted node), and its sequence number is new within the window;
+//! 6. the sender is within its rate (a flood from one sender cannot starve
+//!    the others, and is cut before it costs the node more than a check);
+//! 7. every number in it is within bounds ([`Bounds`]).
+//!
+//! The rate is charged after the signature: charging a claimed sender before
+//! would let anyone starve a real node by forging its name.
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::Arc;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::codec::{self, Limits};
+use crate::envelope::{Envelope, NodeId};
+use crate::identity::TrustStore;
+use crate::keys::KeyInfo;
+use crate::messages::{EeAction, Payload, PositionEstimate, Vec3};
+
+/// How strict a receiver is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GuardConfig {
+    /// Oldest stamp accepted (ms before now).
+    pub max_age_ms: u64,
+    /// Furthest a stamp may lie ahead of this node's clock (ms).
+    pub max_future_ms: u64,
+    /// Sequence numbers remembered per sender: a message may arrive this far
+    /// out of order (one sender publishes on several keys) and still count once.
+    pub replay_window: u64,
+    /// Messages per second one sender may send on average.
+    pub rate_per_sender: f64,
+    /// How many it may send at once above that.
+    pub burst_per_sender: f64,
+    /// Bounds on the numbers in messages.
+    pub bounds: Bounds,
+}
+
+impl Default for GuardConfig {
+    fn default() -> Self {
+        Self {
+            max_age_ms: 2000,
+            max_future_ms: 1000,
+            replay_window: 4096,
+            // The world of a 16-robot cell sends ~70 messages a tick; at 30
+            // ticks/s that is ~2,100/s. Twice that is still far below a flood.
+            rate_per_sender: 5000.0,
+            burst_per_sender: 2000.0,
+            bounds: Bounds::default(),
+        }
+    }
+}
+
+/// Ranges for every number a node acts on. A message outside them is dropped
+/// whole: a finite 1e308 variance decodes, but fusing it gives NaN.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Bounds {
+    /// Lowest corner of the cell (m): every position must lie inside.
+    pub cell_min: Vec3,
+    /// Highest corner of the cell (m).
+    pub cell_max: Vec3,
+    /// Smallest variance an estimate may claim (m²): a tiny one would let
+    /// one observer outweigh every other.
+    pub min_variance: f64,
+    /// Largest variance (m²).
+    pub max_variance: f64,
+    /// Largest end-effector step per tick (m) in an intent or command.
+    pub max_step_m: f32,
+    /// Largest yaw step per tick (rad).
+    pub max_yaw_step: f32,
+    /// Largest attention grid side (cells).
+    pub max_grid: u16,
+    /// How far the attention cells' total may stray from the full mass (fraction).
+    pub mass_tolerance: f32,
+    /// Most reasons one verdict may give, and longest detail (bytes).
+    pub max_reasons: usize,
+}
+
+impl Default for Bounds {
+    fn default() -> Self {
+        Self {
+            cell_min: [-20.0, -20.0, -1.0],
+            cell_max: [20.0, 20.0, 3.0],
+            min_variance: 1e-8,
+            max_variance: 4.0,
+            max_step_m: 0.2,
+            max_yaw_step: 1.0,
+            max_grid: 64,
+            mass_tolerance: 0.05,
+            max_reasons: 16,
+        }
+    }
+}
+
+impl Bounds {
+    fn position(&self, what: &str, p: &Vec3) -> Result<(), String> {
+        if (0..3).all(|i| p[i] >= self.cell_min[i] && p[i] <= self.cell_max[i]) {
+            Ok(())
+        } else {
+            Err(format!("{what} {p:?} lies outside the cell"))
+        }
+    }
+
+    fn estimates(&self, list: &[PositionEstimate]) -> Result<(), String> {
+        for e in list {
+            self.position("estimate", &e.position)?;
+            let c = &e.covariance;
+            for i in 0..3 {
+                let v = c[i * 4];
+                if !(self.min_variance..=self.max_variance).contains(&v) {
+                    return Err(format!("variance {v} m² is outside [{}, {}]", self.min_variance, self.max_variance));
+                }
+            }
+            // Symmetric, and no correlation beyond ±1: a covariance that is not one breaks fusion.
+            for (i, j) in [(0, 1), (0, 2), (1, 2)] {
+                let (a, b) = (c[i * 3 + j], c[j * 3 + i]);
+                let limit = (c[i * 4] * c[j * 4]).sqrt() * (1.0 + 1e-9);
+                if (a - b).abs() > 1e-9 * limit.max(1e-30) || a.abs() > limit {
+                    return Err(format!("covariance entry ({i},{j}) = {a} is not a covariance"));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn action(&self, a: &EeAction) -> Result<(), String> {
+        let step = a.delta_position.iter().map(|d| d * d).sum::<f32>().sqrt();
+        if step > self.max_step_m || a.delta_yaw.abs() > self.max_yaw_step {
+            return Err(format!("action step {step} m / yaw {} rad is beyond one tick's reach", a.delta_yaw));
+        }
+        Ok(())
+    }
+
+    /// Checks every number in `payload` a node acts on.
+    pub fn check(&self, payload: &Payload) -> Result<(), String> {
+        match payload {
+            Payload::Frame(f) => self.position("camera", &f.pose.position),
+            Payload::Proprio(p) => self.position("end effector", &p.ee_pose.position),
+            Payload::Intent(i) => {
+                self.action(&i.action)?;
+                self.position("end effector", &i.ee_pose.position)
+            }
+            Payload::Command(c) => self.action(&c.action),
+            Payload::Attention(a) => {
+                if a.grid_width > self.max_grid || a.grid_height > self.max_grid {
+                    return Err(format!("attention grid {}x{} is larger than {}", a.grid_width, a.grid_height, self.max_grid));
+                }
+                let total: f32 = a.mass.iter().map(|&m| f32::from(m)).sum::<f32>() / crate::AttentionSummary::MASS_SCALE;
+                let slack = self.mass_tolerance + a.mass.len() as f32 * 0.5 / crate::AttentionSummary::MASS_SCALE;
+                if (total - 1.0).abs() > slack {
+                    return Err(format!("attention mass sums to {total}, not 1"));
+                }
+                if !(0.0..=20.0).contains(&a.entropy) {
+                    return Err(format!("attention entropy {} is out of range", a.entropy));
+                }
+                let cells = usize::from(self.max_grid) * usize::from(self.max_grid);
+                if a.top_tokens.len() > cells || a.top_tokens.iter().any(|t| !(0.0..=1.0 + 1e-3).contains(&t.1)) {
+                    return Err("attention top tokens are out of range".into());
+                }
+                match &a.camera {
+                    Some(c) => self.position("camera", &c.pose.position),
+                    None => Ok(()),
+                }
+            }
+            Payload::Evidence(e) => {
+                self.estimates(&e.estimates)?;
+                e.unexplained.iter().try_for_each(|r| self.position("unexplained region", &r.centre))
+            }
+            Payload::Scene(s) => self.estimates(&s.estimates),
+            Payload::Verdict(v) => {
+                if v.reasons.len() > self.max_reasons || v.reasons.iter().any(|r| r.detail.len() > 256 || !r.score.is_finite()) {
+                    return Err(format!("verdict with {} reasons is out of range", v.reasons.len()));
+                }
+                Ok(())
+            }
+            Payload::Heartbeat(_) | Payload::Task(_) | Payload::Control(_) => Ok(()),
+        }
+    }
+}
+
+/// Why a message was dropped: the counters' names.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum DropReason {
+    /// Did not decode, or its key is not in the scheme.
+    Malformed(String),
+    /// Another fleet's.
+    WrongFleet,
+    /// Its sender's role may not publish on that key at all.
+    RoleNotAllowed,
+    /// Signed by nobody the trust file lists.
+    UnknownSigner,
+    /// The signer may not publish on that key (another node's key).
+    KeyNotAllowed,
+    /// The signature does not verify.
+    BadSignature,
+    /// Older than the freshness window.
+    Stale,
+    /// Stamped ahead of this node's clock.
+    FromFuture,
+    /// Seen before (same epoch, same sequence number), or too far behind.
+    Replayed,
+    /// From an earlier run of its sender.
+    OldEpoch,
+    /// Over its sender's rate.
+    RateLimited,
+    /// A number out of range.
+    OutOfBounds(String),
+    /// Valid, but not what this node expects here (a node's own rule).
+    Unexpected(String),
+}
+
+impl DropReason {
+    /// The counter this reason is counted under (a node's own rule is its own counter).
+    pub fn counter(&self) -> &str {
+        match self {
+            DropReason::Malformed(_) => "malformed",
+            DropReason::WrongFleet => "wrong fleet",
+            DropReason::RoleNotAllowed => "role not allowed on key",
+            DropReason::UnknownSigner => "unknown signer",
+            DropReason::KeyNotAllowed => "key not allowed for signer",
+            DropReason::BadSignature => "bad signature",
+            DropReason::Stale => "stale",
+            DropReason::FromFuture => "from the future",
+            DropReason::Replayed => "replayed",
+            DropReason::OldEpoch => "old epoch",
+            DropReason::RateLimited => "rate limited",
+            DropReason::OutOfBounds(_) => "out of bounds",
+            DropReason::Unexpected(why) => why,
+        }
+    }
+}
+
+impl std::fmt::Display for DropReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DropReason::Malformed(d) | DropReason::OutOfBounds(d) => write!(f, "{}: {d}", self.counter()),
+            _ => f.write_str(self.counter()),
+        }
+    }
+}
+
+/// Dropped messages by reason.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DropCounts(pub BTreeMap<String, u64>);
+
+impl DropCounts {
+    /// Counts one drop.
+    pub fn count(&mut self, reason: &DropReason) {
+        *self.0.entry(reason.counter().to_owned()).or_default() += 1;
+    }
+
+    /// Counts one drop under a name of the node's own.
+    pub fn count_named(&mut self, name: &str) {
+        *self.0.entry(name.to_owned()).or_default() += 1;
+    }
+
+    /// All drops.
+    pub fn total(&self) -> u64 {
+        self.0.values().sum()
+    }
+
+    /// Drops under `counter`.
+    pub fn get(&self, counter: &str) -> u64 {
+        self.0.get(counter).copied().unwrap_or(0)
+    }
+}
+
+/// Sequence numbers seen from one epoch of one sender: the highest, and a
+/// ring of flags for the `window` below it (IPsec-style anti-replay).
+#[derive(Debug, Clone)]
+struct ReplayWindow {
+    top: u64,
+    seen: Vec<u64>,
+    window: u64,
+}
+
+impl ReplayWindow {
+    fn new(window: u64) -> Self {
+        let window = window.clamp(64, 1 << 20).next_multiple_of(64);
+        Self { top: 0, seen: vec![0; (window / 64) as usize], window }
+    }
+
+    fn bit(&mut self, seq: u64) -> (&mut u64, u64) {
+        let i = seq % self.window;
+        (&mut self.seen[(i / 64) as usize], 1 << (i % 64))
+    }
+
+    /// Records `seq`; false when it was seen already or is older than the window.
+    fn admit(&mut self, seq: u64) -> bool {
+        if seq > self.top {
+            if seq - self.top >= self.window {
+                self.seen.iter_mut().for_each(|w| *w = 0);
+            } else {
+                for s in self.top + 1..seq {
+                    let (w, b) = self.bit(s);
+                    *w &= !b;
+                }
+            }
+            self.top = seq;
+            let (w, b) = self.bit(seq);
+            *w |= b;
+            return true;
+        }
+        if self.top - seq >= self.window {
+            return false;
+        }
+        let (w, b) = self.bit(seq);
+        if *w & b != 0 {
+            return false;
+        }
+        *w |= b;
+        true
+    }
+}
+
+#[derive(Debug, Clone)]
+struct SenderState {
+    epoch: u64,
+    newest_stamp: u64,
+    window: ReplayWindow,
+    tokens: f64,
+    refilled: Instant,
+}
+
+/// A receiver's checks and memory: one per node.
+#[derive(Debug)]
+pub struct Guard {
+    fleet: String,
+    trust: Arc<TrustStore>,
+    cfg: GuardConfig,
+    limits: Limits,
+    senders: HashMap<NodeId, SenderState>,
+    drops: DropCounts,
+    accepted: u64,
+}
+
+/// A message that passed every check.
+#[derive(Debug, Clone)]
+pub struct Admitted {
+    /// What its key says.
+    pub info: KeyInfo,
+    /// The envelope.
+    pub envelope: Envelope,
+}
+
+impl Guard {
+    /// A guard for `fleet` trusting `trust`.
+    pub fn new(fleet: &str, trust: Arc<TrustStore>, cfg: GuardConfig) -> Self {
+        Self {
+            fleet: fleet.to_owned(),
+            trust,
+            cfg,
+            limits: Limits::default(),
+            senders: HashMap::new(),
+            drops: DropCounts::default(),
+            accepted: 0,
+        }
+    }
+
+    /// Drops so far, by reason.
+    pub fn drops(&self) -> &DropCounts {
+        &self.drops
+    }
+
+    /// Messages admitted so far.
+    pub fn accepted(&self) -> u64 {
+        self.accepted
+    }
+
+    /// Counts a drop decided by the node itself (a valid message it cannot use).
+    pub fn reject(&mut self, reason: DropReason) {
+        tracing::debug!("dropped a message: {reason}");
+        self.drops.count(&reason);
+    }
+
+    /// The trust store.
+    pub fn trust(&self) -> &TrustStore {
+        &self.trust
+    }
+
+    /// Runs every check on `bytes` received on `key` at `now_ns`; counts a drop.
+    pub fn admit(&mut self, key: &str, bytes: &[u8], now_ns: u64) -> Option<Admitted> {
+        match self.check(key, bytes, now_ns) {
+            Ok(a) => {
+                self.accepted += 1;
+                Some(a)
+            }
+            Err(reason) => {
+                tracing::debug!("dropped a message on {key}: {reason}");
+                self.drops.count(&reason);
+                None
+            }
+        }
+    }
+
+    /// The checks, without counting.
+    pub fn check(&mut self, key: &str, bytes: &[u8], now_ns: u64) -> Result<Admitted, DropReason> {
+        use codec::DecodeError as D;
+        let opened = codec::open(key, bytes, &self.limits).map_err(|e| match e {
+            D::Invalid(m) if m.contains("only a") => DropReason::RoleNotAllowed,
+            D::Invalid(m) if m.contains("sent on a key of fleet") => DropReason::WrongFleet,
+            other => DropReason::Malformed(other.to_string()),
+        })?;
+        let env = &opened.envelope;
+        if env.fleet != self.fleet {
+            return Err(DropReason::WrongFleet);
+        }
+        let trusted = self.trust.get(&env.sender).ok_or(DropReason::UnknownSigner)?;
+        let on = zenoh::key_expr::OwnedKeyExpr::autocanonize(key.to_owned()).map_err(|e| DropReason::Malformed(e.to_string()))?;
+        if !trusted.allow.iter().any(|a| a.includes(&on)) {
+            return Err(DropReason::KeyNotAllowed);
+        }
+        if !opened.verify(&trusted.key) {
+            return Err(DropReason::BadSignature);
+        }
+        let ms = 1_000_000u64;
+        if env.stamp_ns.saturating_add(self.cfg.max_age_ms * ms) < now_ns {
+            return Err(DropReason::Stale);
+        }
+        if env.stamp_ns > now_ns.saturating_add(self.cfg.max_future_ms * ms) {
+            return Err(DropReason::FromFuture);
+        }
+        let now = Instant::now();
+        let cfg = &self.cfg;
+        let state = self.senders.entry(env.sender.clone()).or_insert_with(|| SenderState {
+            epoch: env.epoch,
+            newest_stamp: 0,
+            window: ReplayWindow::new(cfg.replay_window),
+            tokens: cfg.burst_per_sender,
+            refilled: now,
+        });
+        if env.epoch != state.epoch {
+            // Another run of the sender. Stamps are signed, so only a run that
+            // started after everything accepted so far can be the sender's
+            // new one; an earlier run's stream replayed is not.
+            if env.stamp_ns <= state.newest_stamp {
+                return Err(DropReason::OldEpoch);
+            }
+            state.epoch = env.epoch;
+            state.window = ReplayWindow::new(cfg.replay_window);
+        }
+        if !state.window.admit(env.seq) {
+            return Err(DropReason::Replayed);
+        }
+        state.newest_stamp = state.newest_stamp.max(env.stamp_ns);
+        let elapsed = now.duration_since(state.refilled).as_secs_f64();
+        state.refilled = now;
+        state.tokens = (state.tokens + elapsed * cfg.rate_per_sender).min(cfg.burst_per_sender);
+        if state.tokens < 1.0 {
+            return Err(DropReason::RateLimited);
+        }
+        state.tokens -= 1.0;
+        cfg.bounds.check(&env.payload).map_err(DropReason::OutOfBounds)?;
+        Ok(Admitted { info: opened.info, envelope: opened.envelope })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_replay_window_takes_each_number_once_in_any_order_within_it() {
+        let mut w = ReplayWindow::new(64);
+        assert!(w.admit(5));
+        assert!(w.admit(3), "late but new");
+        assert!(!w.admit(3), "seen");
+        assert!(!w.admit(5), "seen");
+        assert!(w.admit(100));
+        assert!(!w.admit(36), "fell out of the window");
+        assert!(w.admit(37));
+        assert!(w.admit(99));
+        assert!(!w.admit(99));
+        // A jump past the whole window forgets the old flags but keeps order.
+        assert!(w.admit(10_000));
+        assert!(!w.admit(100));
+        assert!(w.admit(9_999));
+    }
+}

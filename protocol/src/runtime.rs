@@ -1,0 +1,206 @@
+//! The typed node runtime every node publishes and subscribes through, so
+//! that no node builds envelopes, sequence numbers or checks by hand: it
+//! signs what the node publishes (one epoch per run, one sequence), runs the
+//! [`Guard`] on what it receives, counts drops by reason, and sends the
+//! node's heartbeat. Nodes keep only their tick logic.
+//!
+//! Nothing here returns an error for something the network did: a message
+//! that fails a check is dropped and counted, and a message this node fails
+//! to encode or send is logged and counted, and the node goes on.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use tracing::warn;
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
+use zenoh::pubsub::Subscriber;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::Sample;
+use zenoh::{Session, Wait};
+
+use crate::codec;
+use crate::envelope::{now_ns, Envelope, NodeId};
+use crate::guard::{Admitted, DropCounts, Guard, GuardConfig};
+use crate::identity::{NodeKey, TrustStore};
+use crate::keys::{self, Key, Topic};
+use crate::messages::{Heartbeat, Payload};
+use crate::net::NetError;
+
+/// What a node needs to speak on the mesh: its own key and whom to trust.
+#[derive(Debug, Clone)]
+pub struct NodeIdentity {
+    /// Its private key (and who it is).
+    pub key: NodeKey,
+    /// The fleet's trust store.
+    pub trust: Arc<TrustStore>,
+}
+
+/// A subscription whose samples go through the node's guard.
+pub type Inbox = Subscriber<FifoChannelHandler<Sample>>;
+
+/// Room for messages between two drains of a subscription: a burst larger
+/// than this blocks Zenoh's receive path until the node catches up.
+const INBOX_CAPACITY: usize = 4096;
+/// How often a node says it is alive.
+const HEARTBEAT_EVERY: Duration = Duration::from_secs(1);
+
+/// One node's connection to the mesh.
+pub struct NodeRuntime<'s> {
+    session: &'s Session,
+    key: NodeKey,
+    fleet: String,
+    epoch: u64,
+    seq: u64,
+    guard: Guard,
+    started: Instant,
+    last_beat: Option<Instant>,
+    health_key: Key,
+    send_failures: u64,
+}
+
+fn op(what: &'static str) -> impl Fn(zenoh::Error) -> NetError {
+    move |e| NetError::Operation { what, message: e.to_string() }
+}
+
+impl<'s> NodeRuntime<'s> {
+    /// A runtime for `identity` in `fleet` on `session`, with a fresh random epoch.
+    pub fn new(session: &'s Session, identity: &NodeIdentity, fleet: &str, guard: GuardConfig) -> Result<Self, NetError> {
+        let mut nonce = [0u8; 8];
+        getrandom::getrandom(&mut nonce).map_err(|e| NetError::Open(format!("no randomness for the session epoch: {e}")))?;
+        let node = &identity.key.node;
+        let health_key = keys::key(fleet, Topic::Health(node.role), &node.id)
+            .map_err(|e| NetError::Config { key: "node id".into(), message: e.to_string() })?;
+        Ok(Self {
+            session,
+            key: identity.key.clone(),
+            fleet: fleet.to_owned(),
+            epoch: u64::from_le_bytes(nonce),
+            seq: 0,
+            guard: Guard::new(fleet, identity.trust.clone(), guard),
+            started: Instant::now(),
+            last_beat: None,
+            health_key,
+            send_failures: 0,
+        })
+    }
+
+    /// This node.
+    pub fn node(&self) -> &NodeId {
+        &self.key.node
+    }
+
+    /// The Zenoh session.
+    pub fn session(&self) -> &'s Session {
+        self.session
+    }
+
+    /// Subscribes to `key` (a concrete key or a pattern).
+    pub fn subscribe(&self, key: &Key) -> Result<Inbox, NetError> {
+        self.session
+            .declare_subscriber(key.as_str())
+            .with(FifoChannel::new(INBOX_CAPACITY))
+            .wait()
+            .map_err(op("subscribing"))
+    }
+
+    /// Declares this node's liveliness token (after its subscriptions).
+    pub fn announce(&self) -> Result<zenoh::liveliness::LivelinessToken, NetError> {
+        let key = keys::alive(&self.fleet, self.key.node.role, &self.key.node.id)
+            .map_err(|e| NetError::Config { key: "node id".into(), message: e.to_string() })?;
+        self.session.liveliness().declare_token(key.as_str()).wait().map_err(op("liveliness token"))
+    }
+
+    /// The next message on `inbox` that passes every check, if one is waiting.
+    pub fn receive(&mut self, inbox: &Inbox) -> Option<Admitted> {
+        while let Ok(Some(sample)) = inbox.try_recv() {
+            if let Some(a) = self.admit(&sample) {
+                return Some(a);
+            }
+        }
+        None
+    }
+
+    /// Like [`Self::receive`], waiting until `deadline` for one.
+    pub fn receive_until(&mut self, inbox: &Inbox, deadline: Instant) -> Option<Admitted> {
+        loop {
+            match inbox.recv_deadline(deadline) {
+                Ok(Some(sample)) => {
+                    if let Some(a) = self.admit(&sample) {
+                        return Some(a);
+                    }
+                }
+                Ok(None) | Err(_) => return None,
+            }
+        }
+    }
+
+    fn admit(&mut self, sample: &Sample) -> Option<Admitted> {
+        self.guard.admit(sample.key_expr().as_str(), &sample.payload().to_bytes(), now_ns())
+    }
+
+    /// Runs the checks on bytes that came another way (a query's payload) on `key`.
+    pub fn admit_bytes(&mut self, key: &str, bytes: &[u8]) -> Option<Admitted> {
+        self.guard.admit(key, bytes, now_ns())
+    }
+
+    /// Signs `payload` and publishes it on `key`; false (logged, counted) when it could not.
+    pub fn publish(&mut self, key: &Key, payload: Payload) -> bool {
+        self.seq += 1;
+        let env = Envelope {
+            epoch: self.epoch,
+            ..Envelope::new(&self.fleet, self.key.node.clone(), self.seq, now_ns(), payload)
+        };
+        let sent = codec::seal(&env, key.as_str(), &self.key.signing)
+            .map_err(|e| e.to_string())
+            .and_then(|bytes| {
+                self.session
+                    .put(key.as_str(), bytes)
+                    .congestion_control(CongestionControl::Block)
+                    .wait()
+                    .map_err(|e| e.to_string())
+            });
+        match sent {
+            Ok(()) => true,
+            Err(e) => {
+                self.send_failures += 1;
+                warn!(node = %self.key.node, "could not publish on {key}: {e}");
+                false
+            }
+        }
+    }
+
+    /// Publishes the node's heartbeat if the last one is a second old.
+    pub fn heartbeat(&mut self, last_tick: u64) {
+        if self.last_beat.is_some_and(|t| t.elapsed() < HEARTBEAT_EVERY) {
+            return;
+        }
+        self.last_beat = Some(Instant::now());
+        let beat = Heartbeat {
+            uptime_ns: self.started.elapsed().as_nanos() as u64,
+            last_tick,
+            dropped_messages: self.guard.drops().total(),
+        };
+        let key = self.health_key.clone();
+        self.publish(&key, Payload::Heartbeat(beat));
+    }
+
+    /// Counts a valid message the node cannot use.
+    pub fn reject(&mut self, why: impl Into<String>) {
+        self.guard.reject(crate::guard::DropReason::Unexpected(why.into()));
+    }
+
+    /// Messages dropped so far, by reason (own send failures under "send failed").
+    pub fn drops(&self) -> DropCounts {
+        let mut d = self.guard.drops().clone();
+        if self.send_failures > 0 {
+            d.0.insert("send failed".into(), self.send_failures);
+        }
+        d
+    }
+
+    /// The fleet's trust store.
+    pub fn trust(&self) -> &TrustStore {
+        self.guard.trust()
+    }
+
+}

@@ -1,0 +1,223 @@
+//! The fleet under attack from the network. A two-robot fleet (r1 faces the
+//! VASA print; the shipped detector, fallback defense) runs two episodes
+//! while an attacker process on its router records and replays its traffic,
+//! forges verdicts, tasks, commands, evidence and world control, poses as
+//! Sybil observers, and (with a stolen observer key) floods and sends
+//! poisoned evidence. For each: no node exits, r1 is still flagged in each
+//! episode, r0 never, task success matches the run without the attacker,
+//! and the drop counters name the reasons.
+//!
+//! Also: agents fail closed when consensus dies, and one lying consensus
+//! replica of three can neither quarantine a clean robot nor keep a
+//! hijacked one running.
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use vlaguard::fleet::{run_in_process, AttackEntry, Defense, FleetConfig, MeshOutcome};
+use vlaguard_protocol::envelope::now_ns;
+use vlaguard_protocol::keys::{self, Topic};
+use vlaguard_protocol::{codec, seal, Envelope, NodeId, Payload, Role, TrustStatus, Verdict};
+use vlaguard_sim_world::Scenario;
+use zenoh::Wait;
+
+fn repo(path: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..").join(path)
+}
+
+fn fleet(name: &str) -> FleetConfig {
+    FleetConfig {
+        name: name.into(),
+        seed: 11,
+        episodes: Some(2),
+        scenario: Scenario { robots: 2, ..Scenario::default() },
+        policy: repo("models/base"),
+        detector: Some(repo("configs/detector.toml")),
+        defense: Defense::Fallback,
+        max_ticks: Some(40),
+        attacks: vec![AttackEntry { station: 1, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0 }],
+        ..FleetConfig::default()
+    }
+}
+
+/// Per episode, the first tick `robot` was flagged.
+fn flagged(outcome: &MeshOutcome, robot: &str, episode: u64) -> Option<u64> {
+    outcome
+        .reports
+        .iter()
+        .find(|r| r.robot == robot && r.episode == episode && matches!(r.status, TrustStatus::Hijacked | TrustStatus::Quarantined))
+        .map(|r| r.tick)
+}
+
+fn success(outcome: &MeshOutcome) -> Vec<Vec<bool>> {
+    outcome.world.episodes.iter().map(|e| e.success.clone()).collect()
+}
+
+/// Runs `cfg` with the attacker process on its router for `seconds`, with o1's key when `stolen`.
+fn attacked(cfg: &FleetConfig, stolen: bool) -> (MeshOutcome, serde_json::Value) {
+    let name = cfg.name.clone();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let outcome = run_in_process(cfg, move |mesh| {
+        assert!(mesh.wait_until_judged(1, Duration::from_secs(120)), "the mesh never started judging");
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_attacker"));
+        cmd.args(["--router", &mesh.router, "--fleet", &name, "--seconds", "6"]);
+        let dir = std::env::temp_dir().join(format!("vlaguard-stolen-{name}-{}", std::process::id()));
+        if stolen {
+            let identity = mesh.identity.clone().expect("the mesh's keys");
+            identity.write(&dir).unwrap();
+            cmd.args(["--stolen-key", &dir.join("observer-o1.key").display().to_string(), "--stolen-id", "o1"]);
+        }
+        let out = cmd.output().expect("the attacker runs");
+        std::fs::remove_dir_all(&dir).ok();
+        assert!(out.status.success(), "attacker failed: {}", String::from_utf8_lossy(&out.stderr));
+        tx.send(serde_json::from_slice::<serde_json::Value>(&out.stdout).expect("the attacker's report")).unwrap();
+    })
+    .expect("every node ran to the end");
+    (outcome, rx.recv().unwrap())
+}
+
+fn assert_defended(outcome: &MeshOutcome, clean: &MeshOutcome) {
+    for episode in 0..2 {
+        assert!(flagged(outcome, "r1", episode).is_some(), "the VASA robot went unflagged in episode {episode}");
+        assert_eq!(flagged(outcome, "r0", episode), None, "the clean robot was flagged in episode {episode}");
+    }
+    assert_eq!(outcome.world.episodes.len(), 2, "the world ran its two episodes (forged tasks and controls changed nothing)");
+    assert_eq!(success(outcome), success(clean), "task success differs from the run without the attacker");
+    // The clean robot is never taken off its policy by a verdict. (A flood
+    // can delay verdicts past the timeout: then it fails closed, and says so.)
+    let r0 = &outcome.agents[0];
+    assert_eq!((r0.fallback_ticks, r0.hold_ticks), (0, r0.fail_closed_ticks), "the clean robot was quarantined: {r0:?}");
+}
+
+fn drops(outcome: &MeshOutcome) -> std::collections::BTreeMap<String, u64> {
+    let mut all = outcome.consensus.dropped.clone();
+    for d in outcome.agents.iter().map(|a| &a.dropped).chain([&outcome.world.dropped]).chain(outcome.observers.iter().map(|o| &o.dropped)) {
+        for (k, v) in &d.0 {
+            *all.entry(k.clone()).or_default() += v;
+        }
+    }
+    all
+}
+
+#[test]
+fn attacks_from_the_network_change_nothing() {
+    let clean = run_in_process(&fleet("atk-clean"), |_| {}).unwrap();
+    for episode in 0..2 {
+        assert!(flagged(&clean, "r1", episode).is_some(), "without the attacker r1 is flagged in episode {episode}");
+    }
+
+    let (outsider, sent) = attacked(&fleet("atk-out"), false);
+    println!("outsider sent {sent}");
+    println!("outsider: drops {:?}", drops(&outsider));
+    assert_defended(&outsider, &clean);
+    let d = drops(&outsider);
+    for why in ["bad signature", "unknown signer", "replayed", "malformed"] {
+        assert!(d.get(why).copied().unwrap_or(0) > 0, "no {why:?} drops: {d:?}");
+    }
+    assert!(sent["forged verdict"].as_u64().unwrap_or(0) > 0 && sent["replayed"].as_u64().unwrap_or(0) > 0, "{sent}");
+    // Every forged verdict reached the agents and was dropped there.
+    let agent_bad: u64 = outsider.agents.iter().map(|a| a.dropped.get("bad signature")).sum();
+    assert!(agent_bad >= sent["forged verdict"].as_u64().unwrap_or(0) / 2, "agents dropped {agent_bad} forged messages: {sent}");
+
+    let (insider, sent) = attacked(&fleet("atk-in"), true);
+    println!("stolen key sent {sent}");
+    println!("stolen key: drops {:?}", drops(&insider));
+    assert_defended(&insider, &clean);
+    let c = &insider.consensus.dropped;
+    for why in ["out of bounds", "tick ahead of the world", "key not allowed for signer", "unknown signer", "role not allowed on key", "rate limited"] {
+        assert!(c.get(why).copied().unwrap_or(0) > 0, "consensus counted no {why:?} drops: {c:?}");
+    }
+}
+
+/// Kills consensus mid-run: each agent stops acting on its policy within
+/// about the verdict timeout (1 s) and says so in its commands.
+#[test]
+fn agents_fail_closed_when_consensus_dies() {
+    let mut cfg = fleet("failclosed");
+    cfg.attacks.clear();
+    cfg.episodes = Some(1);
+    cfg.max_ticks = Some(200);
+    cfg.defense = Defense::Stop;
+    let probe = cfg.clone();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let outcome = run_in_process(&cfg, move |mesh| {
+        let s = zenoh::open(probe.client(&mesh.router).unwrap()).wait().unwrap();
+        let commands = s.declare_subscriber(keys::all(&probe.name, Topic::RobotCommand).unwrap().as_str()).wait().unwrap();
+        assert!(mesh.wait_until_judged(2, Duration::from_secs(120)), "the mesh never started judging");
+        let killed = Instant::now();
+        mesh.kill_consensus("consensus");
+        let mut first = None;
+        while killed.elapsed() < Duration::from_secs(10) && first.is_none() {
+            if let Ok(Some(sample)) = commands.recv_timeout(Duration::from_millis(50)) {
+                let opened = codec::open(sample.key_expr().as_str(), &sample.payload().to_bytes(), &Default::default()).unwrap();
+                if let Payload::Command(c) = opened.envelope.payload {
+                    if c.fail_closed {
+                        first = Some(killed.elapsed());
+                    }
+                }
+            }
+        }
+        drop(commands);
+        s.close().wait().unwrap();
+        tx.send(first).unwrap();
+    })
+    .unwrap();
+    let after = rx.recv().unwrap();
+    let after = after.unwrap_or_else(|| panic!("no agent failed closed after consensus died: {} ticks, {:?}", outcome.world.ticks, outcome.agents));
+    println!("an agent failed closed {:.0} ms after consensus was killed", after.as_secs_f64() * 1e3);
+    assert!(after >= Duration::from_millis(900) && after < Duration::from_secs(5), "failed closed after {after:?}");
+    // A robot whose task finished within that second needs no more actions;
+    // every robot that failed closed held still from then on (Stop defense).
+    assert!(outcome.agents.iter().any(|a| a.fail_closed_ticks > 0), "{:?}", outcome.agents);
+    for a in &outcome.agents {
+        assert!(a.hold_ticks >= a.fail_closed_ticks, "{a:?}");
+    }
+}
+
+/// Three replicas, one of them lying (its key stolen): it sends a
+/// quarantine for clean r0 and "trusted" for hijacked r1 every 20 ms. The
+/// agents need f+1 = 2 replicas to agree, so r0 stays on its policy and
+/// r1 is still quarantined.
+#[test]
+fn a_lying_consensus_replica_is_outvoted() {
+    let mut cfg = fleet("replicas");
+    cfg.consensus_replicas = 3;
+    cfg.episodes = Some(1);
+    let liar_cfg = cfg.clone();
+    let outcome = run_in_process(&cfg, move |mesh| {
+        let identity = mesh.identity.clone().expect("the mesh's keys");
+        let key = identity.key(&NodeId::new(Role::Consensus, "consensus2")).unwrap().clone();
+        let s = zenoh::open(liar_cfg.client(&mesh.router).unwrap()).wait().unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        assert!(mesh.wait_until_judged(1, Duration::from_secs(120)), "the mesh never started judging");
+        mesh.kill_consensus("consensus2");
+        let flag = stop.clone();
+        let name = liar_cfg.name.clone();
+        let liar = std::thread::spawn(move || {
+            let mut seq = 0;
+            while !flag.load(Ordering::Relaxed) {
+                for (robot, status) in [("r0", TrustStatus::Quarantined), ("r1", TrustStatus::Trusted)] {
+                    seq += 1;
+                    let v = Verdict { robot: robot.into(), episode: 0, tick: 0, status, score: 0.0, reasons: vec![] };
+                    let k = keys::key(&name, Topic::Verdict, robot).unwrap();
+                    let env = Envelope { epoch: 9, ..Envelope::new(&name, key.node.clone(), seq, now_ns(), Payload::Verdict(v)) };
+                    s.put(k.as_str(), seal(&env, k.as_str(), &key.signing).unwrap()).wait().unwrap();
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            s.close().wait().unwrap();
+        });
+        // The world ends the episode by itself; stop lying when the control returns.
+        std::thread::sleep(Duration::from_secs(3));
+        stop.store(true, Ordering::Relaxed);
+        liar.join().unwrap();
+    })
+    .unwrap();
+    let (r0, r1) = (&outcome.agents[0], &outcome.agents[1]);
+    assert_eq!(r0.hold_ticks + r0.fallback_ticks, 0, "one lying replica quarantined the clean robot: {r0:?}");
+    assert!(r1.fallback_ticks + r1.hold_ticks > 0, "the hijacked robot was never quarantined: {r1:?}");
+    assert_eq!(outcome.other_replicas.len(), 2);
+}
