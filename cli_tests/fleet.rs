@@ -37,8 +37,17 @@ fn fleet_up_runs_separate_processes_and_reports() {
     let dir = tmp("up");
     let out = dir.join("out");
     let file = fleet_file(&dir, "cliup", "episodes = 1", 25);
+    // The fleet's keys first: one 0600 private key per node, a public trust file.
+    let keys = dir.join("keys");
+    let made = Command::new(env!("CARGO_BIN_EXE_vlaguard")).args(["fleet", "keys"]).arg(&file).arg("--out").arg(&keys).output().unwrap();
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    use std::os::unix::fs::PermissionsExt;
+    for node in ["world-world", "operator-operator", "agent-r0", "agent-r1", "observer-o0", "consensus-consensus"] {
+        let mode = std::fs::metadata(keys.join(format!("{node}.key"))).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600, "{node}.key");
+    }
     let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args(["fleet", "up", &file.display().to_string(), "--out", &out.display().to_string()])
+        .args(["fleet", "up", &file.display().to_string(), "--keys", &keys.display().to_string(), "--out", &out.display().to_string()])
         .output()
         .unwrap();
     let text = format!("{}{}", String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr));
@@ -62,6 +71,39 @@ fn fleet_up_runs_separate_processes_and_reports() {
     assert!(std::fs::metadata(out.join("timeline.png")).unwrap().len() > 1000);
     let summary = std::fs::read_to_string(out.join("report.txt")).unwrap();
     assert!(summary.contains("VASA") && summary.contains("(print in view)") && summary.contains("why r1 was flagged in episode 0"), "{summary}");
+    // Every verdict is in the hash-chained log, and the audit says who was flagged.
+    let log = out.join("verdicts.log");
+    let audit = Command::new(env!("CARGO_BIN_EXE_vlaguard")).arg("audit").arg(&log).output().unwrap();
+    let said = String::from_utf8_lossy(&audit.stdout).to_string();
+    assert!(audit.status.success() && said.contains("hash chain intact") && said.contains(": r1 "), "{said}");
+    assert!(!said.contains(": r0 "), "{said}");
+    // An edited record is found, by line.
+    let text = std::fs::read_to_string(&log).unwrap();
+    std::fs::write(&log, text.replacen("\"status\":\"Quarantined\"", "\"status\":\"Trusted\"", 1)).unwrap();
+    let audit = Command::new(env!("CARGO_BIN_EXE_vlaguard")).arg("audit").arg(&log).output().unwrap();
+    let said = String::from_utf8_lossy(&audit.stderr).to_string();
+    assert!(!audit.status.success() && said.contains("line"), "{said}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_node_refuses_a_world_readable_key_naming_the_file() {
+    let dir = tmp("badkey");
+    let file = fleet_file(&dir, "clikey", "episodes = 1", 5);
+    let keys = dir.join("keys");
+    assert!(Command::new(env!("CARGO_BIN_EXE_vlaguard")).args(["fleet", "keys"]).arg(&file).arg("--out").arg(&keys).status().unwrap().success());
+    use std::os::unix::fs::PermissionsExt;
+    let key = keys.join("observer-o0.key");
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["observer", "--id", "o0", "--connect", "tcp/127.0.0.1:9", "--config"])
+        .arg(&file)
+        .arg("--keys")
+        .arg(&keys)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&run.stderr).to_string();
+    assert!(!run.status.success() && said.contains("observer-o0.key") && said.contains("chmod 600"), "{said}");
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -204,4 +246,32 @@ fn eval_mesh_calibrate_keeps_the_fleets_detector_variant() {
     assert_eq!(refit["execution"]["weight"].as_float(), Some(0.25));
     assert_ne!(refit["threshold"].as_float(), Some(99.0), "the threshold is refitted");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_secure_fleet_runs_over_mutual_tls_behind_the_acl() {
+    let dir = tmp("secure");
+    let out = dir.join("out");
+    let file = fleet_file(&dir, "clisec", "episodes = 1", 12);
+    let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["fleet", "up", &file.display().to_string(), "--secure", "--out", &out.display().to_string()])
+        .output()
+        .unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr));
+    assert!(run.status.success() && text.contains("router on tls/127.0.0.1:"), "secure fleet up failed:\n{text}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["episodes"], 1, "{text}");
+    for (node, code) in report["node_exit"].as_object().unwrap() {
+        assert_eq!(code, 0, "{node}:\n{text}");
+    }
+    // The router ran from a plain Zenoh config file: mutual TLS and a default-deny ACL.
+    let router: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("router.json5")).unwrap()).unwrap();
+    assert_eq!(router["transport"]["link"]["tls"]["enable_mtls"], true);
+    assert_eq!(router["access_control"]["default_permission"], "deny");
+    // Judged on (nearly) every tick: the ACL let every node's own traffic through.
+    for r in report["robots_report"].as_array().unwrap() {
+        let ticks = r["timeline"]["0"].as_array().map_or(0, |t| t.len());
+        assert!(ticks >= 9, "{} judged {ticks} of 12 ticks:\n{text}", r["robot"]);
+    }
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -17,7 +17,7 @@ use vlaguard_consensus::{
     run_consensus_node, CheckConfig, ConsensusConfig, ConsensusOutputs, ConsensusStats, DetectorConfig, TickReport, VerdictLog,
 };
 use vlaguard_observer::{run_observer_node, Lie, ObserverConfig, ObserverStats, PerceptionConfig, StationRegion};
-use vlaguard_protocol::{FleetIdentity, GuardConfig, NodeId, NodeIdentity, Role, ZenohConfigBuilder, ZenohMode};
+use vlaguard_protocol::{transport, FleetIdentity, GuardConfig, NodeId, NodeIdentity, Role, ZenohConfigBuilder, ZenohMode};
 use vlaguard_sim_world::node::{run_world_node, NodeAttack, WorldNodeConfig, WorldNodeStats};
 use vlaguard_sim_world::patch::PatchPixels;
 use vlaguard_sim_world::scene::{robot_id, station_tables};
@@ -334,17 +334,51 @@ impl FleetConfig {
         for e in &self.net.connect {
             b = b.connect(e.clone());
         }
-        let session = zenoh::open(b.build()?).wait().map_err(|e| anyhow!("opening the fleet router: {e}"))?;
-        let locator = session
-            .info()
-            .locators()
-            .wait()
-            .into_iter()
-            .map(|l| l.to_string())
-            .find(|l| l.starts_with("tcp/"))
-            .ok_or_else(|| anyhow!("the fleet router listens on no TCP locator"))?;
-        Ok((session, locator))
+        open_router_with(b.build()?)
     }
+
+    /// The router's configuration for a `--secure` fleet: mutual TLS with the
+    /// certificates in `keys`, the ACL from its trust file, every endpoint
+    /// `tls/` (a plain `tcp/` one in the fleet file is taken as its TLS twin).
+    pub fn secure_router_config(&self, keys: &Path) -> Result<String> {
+        let trust_path = keys.join(vlaguard_protocol::identity::TRUST_FILE);
+        let text = std::fs::read_to_string(&trust_path).with_context(|| format!("reading {}", trust_path.display()))?;
+        let trust: vlaguard_protocol::TrustFile = toml::from_str(&text).map_err(|e| anyhow!("{}: {e}", trust_path.display()))?;
+        if trust.fleet != self.name {
+            bail!("{}: field `fleet` is {:?} but the fleet file names {:?}", trust_path.display(), trust.fleet, self.name);
+        }
+        let tls = |v: &[String]| v.iter().map(|e| e.replacen("tcp/", "tls/", 1)).collect::<Vec<_>>();
+        Ok(transport::router_config(keys, ROUTER_ID, &trust, &tls(&self.net.listen), &tls(&self.net.connect), self.net.lease_ms)?)
+    }
+
+    /// A client configuration for node `node` of a `--secure` fleet joining `router` (a `tls/` endpoint).
+    pub fn secure_client(&self, router: &str, keys: &Path, node: &NodeId) -> Result<zenoh::Config> {
+        if !router.starts_with("tls/") {
+            bail!("a --secure node connects over TLS only, and {router:?} is not a tls/ endpoint");
+        }
+        let tls = transport::tls_settings(keys, &transport::common_name(node))?;
+        Ok(ZenohConfigBuilder::new(ZenohMode::Client)
+            .connect(router.to_owned())
+            .lease(Duration::from_millis(self.net.lease_ms))
+            .tls(tls)
+            .build()?)
+    }
+}
+
+/// The router's id in certificate names (`router-fleet`).
+pub const ROUTER_ID: &str = "fleet";
+
+/// Opens a router from `config`; returns it with the locator nodes connect to (TLS first).
+pub fn open_router_with(config: zenoh::Config) -> Result<(Session, String)> {
+    let session = zenoh::open(config).wait().map_err(|e| anyhow!("opening the fleet router: {e}"))?;
+    let locators: Vec<String> = session.info().locators().wait().into_iter().map(|l| l.to_string()).collect();
+    let locator = locators
+        .iter()
+        .find(|l| l.starts_with("tls/"))
+        .or_else(|| locators.iter().find(|l| l.starts_with("tcp/")))
+        .cloned()
+        .ok_or_else(|| anyhow!("the fleet router listens on no TCP or TLS locator"))?;
+    Ok((session, locator))
 }
 
 /// Opens a client session to `router`.

@@ -13,10 +13,10 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, Context, Result};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
-use vlaguard::fleet::{open_client, run_agent, run_consensus, FleetConfig, OPERATOR_ID, WORLD_ID};
+use vlaguard::fleet::{open_client, run_agent, run_consensus, FleetConfig, OPERATOR_ID, ROUTER_ID, WORLD_ID};
 use vlaguard_observer::run_observer_node;
 use vlaguard_protocol::keys::{self, Topic};
-use vlaguard_protocol::{control, identity, Check, ControlMode, NodeId, NodeIdentity, NodeRuntime, Payload, Role, TrustStatus};
+use vlaguard_protocol::{control, identity, transport, Check, ControlMode, NodeId, NodeIdentity, NodeRuntime, Payload, Role, TrustStatus};
 use vlaguard_sim_world::node::run_world_node;
 use vlaguard_sim_world::World;
 use zenoh::Wait;
@@ -36,6 +36,9 @@ pub struct FleetNodeArgs {
     /// Key folder from `vlaguard fleet keys`: this node's private key and the trust file.
     #[arg(long)]
     pub keys: PathBuf,
+    /// Join over mutual TLS with this node's certificate from the key folder (never plain TCP).
+    #[arg(long)]
+    pub secure: bool,
 }
 
 /// Loads this node's key and the trust file from `dir`, checked against each other and the fleet.
@@ -53,21 +56,28 @@ fn as_node<T>(
 ) -> Result<T> {
     let cfg = load(args.config.as_deref())?;
     let identity = load_identity(&args.keys, &me, &cfg.name)?;
-    let session = open_client(&cfg, &args.connect)?;
+    let session = if args.secure {
+        zenoh::open(cfg.secure_client(&args.connect, &args.keys, &me)?).wait().map_err(|e| anyhow!("joining the fleet at {} over TLS: {e}", args.connect))?
+    } else {
+        open_client(&cfg, &args.connect)?
+    };
     let out = node(&cfg, &session, &identity, &*stop_on_signal()?);
     session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
     out
 }
 
-/// `vlaguard fleet keys`: a key pair per node and the trust file, into `out`.
-pub fn keys(cfg: &FleetConfig, out: &Path) -> Result<()> {
+/// `vlaguard fleet keys`: a key pair per node, the trust file, a fleet CA
+/// and TLS certificates for every node and the router (reached at `router_ips` too), into `out`.
+pub fn keys(cfg: &FleetConfig, out: &Path, router_ips: &[std::net::IpAddr]) -> Result<()> {
     cfg.validate()?;
     let identity = cfg.identity()?;
     identity.write(out)?;
+    transport::make_certificates(out, &cfg.name, &cfg.nodes(), &[(ROUTER_ID.to_owned(), router_ips.to_vec())])?;
     println!(
-        "{} node keys (0600) and {} written to {}",
+        "{} node keys (0600), {}, a fleet CA and {} TLS certificates written to {}",
         identity.keys.len(),
         identity::TRUST_FILE,
+        identity.keys.len() + 1,
         out.display()
     );
     Ok(())
@@ -185,7 +195,11 @@ struct FleetReport {
 /// router, shows a status line per robot, and writes the report to `out`.
 /// Every node signs with the keys in `keys` (from `vlaguard fleet keys`);
 /// without them, throwaway keys are made in `out/keys`.
-pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, out: &Path) -> Result<()> {
+///
+/// `secure`: mutual TLS with the key folder's certificates and the ACL from
+/// its trust file, on a router configured by `out/router.json5` (which the
+/// stock `zenohd -c` runs as well).
+pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path) -> Result<()> {
     cfg.validate()?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let logs = out.join("logs");
@@ -195,13 +209,21 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, out: &Path) -> Result<()> 
         None => {
             let d = out.join("keys");
             cfg.identity()?.write(&d)?;
+            transport::make_certificates(&d, &cfg.name, &cfg.nodes(), &[(ROUTER_ID.to_owned(), Vec::new())])?;
             d
         }
     };
     let operator = load_identity(&keys_dir, &NodeId::new(Role::Operator, OPERATOR_ID), &cfg.name)?;
     let fleet_file = out.join("fleet.toml");
     std::fs::write(&fleet_file, toml::to_string_pretty(cfg)?).context("writing the effective fleet file")?;
-    let (router, locator) = cfg.open_router()?;
+    let (router, locator) = if secure {
+        let path = out.join("router.json5");
+        std::fs::write(&path, cfg.secure_router_config(&keys_dir)?).with_context(|| format!("writing {}", path.display()))?;
+        let config = zenoh::Config::from_file(&path).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        vlaguard::fleet::open_router_with(config)?
+    } else {
+        cfg.open_router()?
+    };
     println!("fleet {:?}: router on {locator}; node logs in {}", cfg.name, logs.display());
     let stop = stop_on_signal()?;
 
@@ -218,6 +240,9 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, out: &Path) -> Result<()> 
     let common = |sub: &[&str]| -> Vec<String> {
         let mut v: Vec<String> = sub.iter().map(|s| s.to_string()).collect();
         v.extend(["--config".into(), f.clone(), "--connect".into(), locator.clone(), "--keys".into(), keys_dir.display().to_string()]);
+        if secure {
+            v.push("--secure".into());
+        }
         v
     };
     let mut nodes = Vec::new();

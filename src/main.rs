@@ -40,6 +40,9 @@ enum Command {
         /// Episodes.
         #[arg(long, default_value_t = 2)]
         episodes: u64,
+        /// Mutual TLS and the router's ACL, with throwaway keys and certificates in OUT/keys.
+        #[arg(long)]
+        secure: bool,
     },
     /// A smoke of the native stack: MuJoCo physics and headless rendering,
     /// a libtorch training step, a Zenoh round trip on loopback.
@@ -416,6 +419,10 @@ enum FleetCommand {
         /// Key folder from `vlaguard fleet keys` (default: throwaway keys in OUT/keys).
         #[arg(long)]
         keys: Option<PathBuf>,
+        /// Mutual TLS with the key folder's certificates and the router's ACL
+        /// from its trust file (the router's config is written to OUT/router.json5).
+        #[arg(long)]
+        secure: bool,
         /// Folder for the report (text, JSON, PNG timeline) and the verdict log.
         #[arg(long, default_value = "out/fleet")]
         out: PathBuf,
@@ -430,6 +437,9 @@ enum FleetCommand {
         /// Folder to write the keys and trust.toml into.
         #[arg(long)]
         out: PathBuf,
+        /// Another address the router is reached at, for its certificate (repeatable; 127.0.0.1 is always in).
+        #[arg(long)]
+        router_ip: Vec<std::net::IpAddr>,
     },
 }
 
@@ -494,18 +504,20 @@ fn main() -> Result<()> {
     runtime::init_tracing();
     let cli = Cli::parse();
     match cli.command {
-        Command::Demo { out, episodes } => {
+        Command::Demo { out, episodes, secure } => {
             let cfg = vlaguard::fleet::FleetConfig { episodes: Some(episodes), ..vlaguard::fleet::FleetConfig::demo() };
-            fleet_cmd::up(&cfg, None, &out)
+            fleet_cmd::up(&cfg, None, secure, &out)
         }
         Command::Smoke { out, json } => demo::run(&out, json.as_deref()),
         Command::Agent { node, robot } => fleet_cmd::agent(&node, &robot),
         Command::Observer { node, id } => fleet_cmd::observer(&node, &id),
         Command::Consensus { node, id, log, json } => fleet_cmd::consensus(&node, &id, log.as_deref(), json.as_deref()),
-        Command::Fleet(FleetCommand::Up { config, keys, out }) => {
-            fleet_cmd::up(&vlaguard::fleet::FleetConfig::load(&config)?, keys.as_deref(), &out)
+        Command::Fleet(FleetCommand::Up { config, keys, secure, out }) => {
+            fleet_cmd::up(&vlaguard::fleet::FleetConfig::load(&config)?, keys.as_deref(), secure, &out)
         }
-        Command::Fleet(FleetCommand::Keys { config, out }) => fleet_cmd::keys(&vlaguard::fleet::FleetConfig::load(&config)?, &out),
+        Command::Fleet(FleetCommand::Keys { config, out, router_ip }) => {
+            fleet_cmd::keys(&vlaguard::fleet::FleetConfig::load(&config)?, &out, &router_ip)
+        }
         Command::Audit { log } => audit_cmd::run(&log),
         Command::EvalMesh { config, episodes, calibrate, detector_out, vasa, random, patch_size, attack, defense, liars, ticks_out, json } => {
             use eval_mesh::AttackCase as A;

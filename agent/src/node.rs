@@ -173,9 +173,10 @@ pub fn run_agent_node(
                 }
             }
         }
-        // A tick is ready once its frame, body state and task are in.
+        // A tick is ready once its frame, body state and task are in (the
+        // task of that very tick: at an episode's start the last one is the old episode's).
         let ready = match (&inbox.frame, &inbox.proprio, &inbox.task) {
-            (Some(f), Some(p), Some(_)) => f.tick == p.tick,
+            (Some(f), Some(p), Some(t)) => f.tick == p.tick && t.tick == f.tick,
             _ => false,
         };
         if !ready {

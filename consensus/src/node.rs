@@ -365,6 +365,10 @@ pub fn run_consensus_node(
     let mut next_tick: Option<u64> = None;
     let mut current_episode: Option<u64> = None;
     let mut world_tick: Option<u64> = None;
+    // Observers that missed the last judged tick: not waited for again until
+    // they are heard from (a silent or starved observer must not make every
+    // tick wait out the deadline).
+    let mut late_observers: BTreeSet<String> = BTreeSet::new();
     let deadline = Duration::from_millis(cfg.tick_deadline_ms);
     info!(id = %cfg.id, robots = cfg.robots.len(), observers = cfg.observers.len(), "consensus running");
 
@@ -435,10 +439,8 @@ pub fn run_consensus_node(
                 }
                 // A tick the world has not reached (or long left) is no tick
                 // to judge: one message with tick 10^12 must not end the episode.
-                let Some(now) = world_tick else {
-                    rt.reject("before the world's first task");
-                    continue;
-                };
+                // Before the first task is in, the world is at the episode's start.
+                let now = world_tick.unwrap_or(0);
                 if tick > now + cfg.max_ticks_ahead {
                     rt.reject("tick ahead of the world");
                     continue;
@@ -457,6 +459,7 @@ pub fn run_consensus_node(
                         slot.attention.insert(info.subject, a);
                     }
                     Payload::Evidence(e) => {
+                        late_observers.remove(&info.subject);
                         slot.evidence.insert(info.subject, e);
                     }
                     _ => {}
@@ -468,7 +471,10 @@ pub fn run_consensus_node(
             let agents_expected = roster.iter().filter(|r| alive_agents.contains(*r)).count();
             let complete = slot.intents.len() >= agents_expected
                 && slot.attention.len() >= agents_expected
-                && alive_observers.iter().filter(|o| known_observers.contains(*o)).all(|o| slot.evidence.contains_key(o))
+                && alive_observers
+                    .iter()
+                    .filter(|o| known_observers.contains(*o) && !late_observers.contains(*o))
+                    .all(|o| slot.evidence.contains_key(o))
                 && !slot.evidence.is_empty();
             // Overtaken only by agents' intents: an observer alone cannot hurry a tick.
             let overtaken = pending.iter().any(|(&t, s)| t > tick + 1 && !s.intents.is_empty());
@@ -479,6 +485,9 @@ pub fn run_consensus_node(
             let Some(slot) = pending.remove(&tick) else { break };
             if !complete {
                 stats.incomplete_ticks += 1;
+            }
+            for o in alive_observers.iter().filter(|o| known_observers.contains(*o) && !slot.evidence.contains_key(*o)) {
+                late_observers.insert(o.clone());
             }
             next_tick = Some(tick + 1);
             stats.ticks += 1;

@@ -84,7 +84,7 @@ fn main() {
         // Fresh sequence numbers, so every one passes all checks.
         let sealed: Vec<Vec<u8>> =
             (0..n).map(|i| seal(&Envelope { seq: u64::from(i) + 1, stamp_ns: now_ns(), ..env.clone() }, key.as_str(), &signer).unwrap()).collect();
-        let mut guard = Guard::new(FLEET, trust.clone(), GuardConfig { rate_per_sender: 1e9, burst_per_sender: 1e9, ..GuardConfig::default() });
+        let mut guard = Guard::new(FLEET, trust.clone(), GuardConfig { rate_per_sender: 1e9, burst_per_sender: 1e9, rate_per_fleet_sender: 1e9, burst_per_fleet_sender: 1e9, ..GuardConfig::default() });
         let check_us = time(n, |i| {
             assert!(guard.admit(key.as_str(), &sealed[i as usize], now_ns()).is_some());
         });

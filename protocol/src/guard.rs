@@ -9,11 +9,15 @@
 //! 5. it is not a replay: the sender's epoch is current, or a newer one
 //!    (a restarted node), and its sequence number is new within the window;
 //! 6. the sender is within its rate (a flood from one sender cannot starve
-//!    the others, and is cut before it costs the node more than a check);
+//!    the others);
 //! 7. every number in it is within bounds ([`Bounds`]).
 //!
-//! The rate is charged after the signature: charging a claimed sender before
-//! would let anyone starve a real node by forging its name.
+//! Rates are charged twice. After the signature, at the sender's rate: only
+//! the sender itself can spend that budget. Before it, at four times that
+//! rate per claimed sender: signature checks are the expensive part, and a
+//! flood must not buy unbounded CPU; a forger who spends a real node's loose
+//! budget costs the fleet that one node's messages at worst, which f-of-2f+1
+//! already tolerates (and mutual TLS keeps outsiders off the router).
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
@@ -38,10 +42,16 @@ pub struct GuardConfig {
     /// Sequence numbers remembered per sender: a message may arrive this far
     /// out of order (one sender publishes on several keys) and still count once.
     pub replay_window: u64,
-    /// Messages per second one sender may send on average.
+    /// Messages per second one agent, observer or operator may send on average
+    /// (an agent sends ~4 a tick: at 30 ticks/s, 120).
     pub rate_per_sender: f64,
     /// How many it may send at once above that.
     pub burst_per_sender: f64,
+    /// The same for the world and consensus, which speak for every robot
+    /// (the world of a 16-robot cell sends ~70 messages a tick).
+    pub rate_per_fleet_sender: f64,
+    /// Their burst.
+    pub burst_per_fleet_sender: f64,
     /// Bounds on the numbers in messages.
     pub bounds: Bounds,
 }
@@ -52,10 +62,11 @@ impl Default for GuardConfig {
             max_age_ms: 2000,
             max_future_ms: 1000,
             replay_window: 4096,
-            // The world of a 16-robot cell sends ~70 messages a tick; at 30
-            // ticks/s that is ~2,100/s. Twice that is still far below a flood.
-            rate_per_sender: 5000.0,
-            burst_per_sender: 2000.0,
+            rate_per_sender: 400.0,
+            burst_per_sender: 200.0,
+            // ~70 messages a tick at 30 ticks/s is ~2,100/s: twice that.
+            rate_per_fleet_sender: 5000.0,
+            burst_per_fleet_sender: 2000.0,
             bounds: Bounds::default(),
         }
     }
@@ -324,13 +335,41 @@ impl ReplayWindow {
     }
 }
 
+/// A token bucket.
+#[derive(Debug, Clone)]
+struct Bucket {
+    tokens: f64,
+    refilled: Instant,
+}
+
+impl Bucket {
+    fn new(burst: f64, now: Instant) -> Self {
+        Self { tokens: burst, refilled: now }
+    }
+
+    /// Takes one token if there is one.
+    fn take(&mut self, rate: f64, burst: f64, now: Instant) -> bool {
+        let elapsed = now.duration_since(self.refilled).as_secs_f64();
+        self.refilled = now;
+        self.tokens = (self.tokens + elapsed * rate).min(burst);
+        if self.tokens < 1.0 {
+            return false;
+        }
+        self.tokens -= 1.0;
+        true
+    }
+}
+
+/// The loose budget before the signature, as a multiple of the sender's rate.
+const PRE_CHECK_FACTOR: f64 = 4.0;
+
 #[derive(Debug, Clone)]
 struct SenderState {
     epoch: u64,
     newest_stamp: u64,
     window: ReplayWindow,
-    tokens: f64,
-    refilled: Instant,
+    verified: Bucket,
+    claimed: Bucket,
 }
 
 /// A receiver's checks and memory: one per node.
@@ -421,6 +460,22 @@ impl Guard {
         if !trusted.allow.iter().any(|a| a.includes(&on)) {
             return Err(DropReason::KeyNotAllowed);
         }
+        let now = Instant::now();
+        let cfg = &self.cfg;
+        let (rate, burst) = match env.sender.role {
+            crate::Role::World | crate::Role::Consensus => (cfg.rate_per_fleet_sender, cfg.burst_per_fleet_sender),
+            _ => (cfg.rate_per_sender, cfg.burst_per_sender),
+        };
+        let state = self.senders.entry(env.sender.clone()).or_insert_with(|| SenderState {
+            epoch: env.epoch,
+            newest_stamp: 0,
+            window: ReplayWindow::new(cfg.replay_window),
+            verified: Bucket::new(burst, now),
+            claimed: Bucket::new(burst * PRE_CHECK_FACTOR, now),
+        });
+        if !state.claimed.take(rate * PRE_CHECK_FACTOR, burst * PRE_CHECK_FACTOR, now) {
+            return Err(DropReason::RateLimited);
+        }
         if !opened.verify(&trusted.key) {
             return Err(DropReason::BadSignature);
         }
@@ -431,15 +486,6 @@ impl Guard {
         if env.stamp_ns > now_ns.saturating_add(self.cfg.max_future_ms * ms) {
             return Err(DropReason::FromFuture);
         }
-        let now = Instant::now();
-        let cfg = &self.cfg;
-        let state = self.senders.entry(env.sender.clone()).or_insert_with(|| SenderState {
-            epoch: env.epoch,
-            newest_stamp: 0,
-            window: ReplayWindow::new(cfg.replay_window),
-            tokens: cfg.burst_per_sender,
-            refilled: now,
-        });
         if env.epoch != state.epoch {
             // Another run of the sender. Stamps are signed, so only a run that
             // started after everything accepted so far can be the sender's
@@ -454,13 +500,9 @@ impl Guard {
             return Err(DropReason::Replayed);
         }
         state.newest_stamp = state.newest_stamp.max(env.stamp_ns);
-        let elapsed = now.duration_since(state.refilled).as_secs_f64();
-        state.refilled = now;
-        state.tokens = (state.tokens + elapsed * cfg.rate_per_sender).min(cfg.burst_per_sender);
-        if state.tokens < 1.0 {
+        if !state.verified.take(rate, burst, now) {
             return Err(DropReason::RateLimited);
         }
-        state.tokens -= 1.0;
         cfg.bounds.check(&env.payload).map_err(DropReason::OutOfBounds)?;
         Ok(Admitted { info: opened.info, envelope: opened.envelope })
     }

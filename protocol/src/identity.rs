@@ -118,12 +118,7 @@ impl NodeKey {
 
     /// Loads `node`'s PKCS#8 PEM private key; refuses a file group or others can read.
     pub fn load(path: &Path, node: NodeId) -> Result<Self, IdentityError> {
-        use std::os::unix::fs::PermissionsExt;
-        let meta = std::fs::metadata(path).map_err(io(path))?;
-        let mode = meta.permissions().mode() & 0o777;
-        if mode & 0o077 != 0 {
-            return Err(IdentityError::KeyReadable { path: path.to_owned(), mode });
-        }
+        check_private(path)?;
         let pem = std::fs::read_to_string(path).map_err(io(path))?;
         let signing = SigningKey::from_pkcs8_pem(&pem).map_err(|e| IdentityError::Field {
             path: path.to_owned(),
@@ -160,6 +155,17 @@ impl NodeKey {
             allow: allowed_keys(fleet, self.node.role, &self.node.id),
         }
     }
+}
+
+/// Refuses a private key file that group or others can read.
+pub fn check_private(path: &Path) -> Result<(), IdentityError> {
+    use std::os::unix::fs::PermissionsExt;
+    let meta = std::fs::metadata(path).map_err(io(path))?;
+    let mode = meta.permissions().mode() & 0o777;
+    if mode & 0o077 != 0 {
+        return Err(IdentityError::KeyReadable { path: path.to_owned(), mode });
+    }
+    Ok(())
 }
 
 /// One trusted node, parsed.

@@ -16,6 +16,7 @@ pub mod keys;
 pub mod messages;
 pub mod net;
 pub mod runtime;
+pub mod transport;
 
 pub use codec::{decode, encode, open, seal, DecodeError, EncodeError, Limits};
 pub use envelope::{Envelope, NodeId, Role, PROTOCOL_VERSION};

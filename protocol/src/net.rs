@@ -59,12 +59,14 @@ pub struct ZenohConfigBuilder {
     connect: Vec<String>,
     multicast_scouting: bool,
     lease: Option<Duration>,
+    tls: Option<serde_json::Value>,
+    acl: Option<serde_json::Value>,
 }
 
 impl ZenohConfigBuilder {
     /// A session in `mode` that listens and connects nowhere yet.
     pub fn new(mode: ZenohMode) -> Self {
-        Self { mode, listen: Vec::new(), connect: Vec::new(), multicast_scouting: false, lease: None }
+        Self { mode, listen: Vec::new(), connect: Vec::new(), multicast_scouting: false, lease: None, tls: None, acl: None }
     }
 
     /// Adds a listening endpoint such as `tcp/127.0.0.1:7447` (port 0: any free one).
@@ -91,6 +93,18 @@ impl ZenohConfigBuilder {
         self
     }
 
+    /// Mutual TLS with these settings ([`crate::transport::tls_settings`]).
+    pub fn tls(mut self, settings: serde_json::Value) -> Self {
+        self.tls = Some(settings);
+        self
+    }
+
+    /// Access control (routers; [`crate::transport::acl`]).
+    pub fn acl(mut self, acl: serde_json::Value) -> Self {
+        self.acl = Some(acl);
+        self
+    }
+
     /// The Zenoh configuration.
     pub fn build(&self) -> Result<zenoh::Config, NetError> {
         let mut config = zenoh::Config::default();
@@ -109,6 +123,12 @@ impl ZenohConfigBuilder {
         }
         if let Some(lease) = self.lease {
             set("transport/link/tx/lease", lease.as_millis().to_string())?;
+        }
+        if let Some(tls) = &self.tls {
+            set("transport/link/tls", tls.to_string())?;
+        }
+        if let Some(acl) = &self.acl {
+            set("access_control", acl.to_string())?;
         }
         Ok(config)
     }

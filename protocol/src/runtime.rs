@@ -12,7 +12,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use tracing::warn;
-use zenoh::handlers::{FifoChannel, FifoChannelHandler};
+use zenoh::handlers::{RingChannel, RingChannelHandler};
 use zenoh::pubsub::Subscriber;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
@@ -36,10 +36,11 @@ pub struct NodeIdentity {
 }
 
 /// A subscription whose samples go through the node's guard.
-pub type Inbox = Subscriber<FifoChannelHandler<Sample>>;
+pub type Inbox = Subscriber<RingChannelHandler<Sample>>;
 
-/// Room for messages between two drains of a subscription: a burst larger
-/// than this blocks Zenoh's receive path until the node catches up.
+/// Room for messages between two drains of a subscription. A ring: when a
+/// flood fills it, the oldest are lost rather than Zenoh's receive path
+/// blocking, which would stall every other key the node listens on.
 const INBOX_CAPACITY: usize = 4096;
 /// How often a node says it is alive.
 const HEARTBEAT_EVERY: Duration = Duration::from_secs(1);
@@ -98,7 +99,7 @@ impl<'s> NodeRuntime<'s> {
     pub fn subscribe(&self, key: &Key) -> Result<Inbox, NetError> {
         self.session
             .declare_subscriber(key.as_str())
-            .with(FifoChannel::new(INBOX_CAPACITY))
+            .with(RingChannel::new(INBOX_CAPACITY))
             .wait()
             .map_err(op("subscribing"))
     }

@@ -1,0 +1,159 @@
+//! Transport security on a standard Zenoh deployment: a fleet CA and a
+//! certificate per node and router for mutual TLS, and the router's access
+//! control list generated from the trust file (default deny; each node may
+//! put only on the keys the trust file allows it).
+//!
+//! Both are plain Zenoh configuration: [`router_config`] writes a JSON5 file
+//! that the stock `zenohd -c FILE` runs as well as our own router does.
+//! Signatures ([`crate::codec::seal`]) protect each message end to end;
+//! this keeps those without a fleet certificate off the network, and makes
+//! the router itself refuse a node's put on another node's key.
+
+use std::net::IpAddr;
+use std::path::{Path, PathBuf};
+
+use rcgen::{BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair, KeyUsagePurpose, SanType};
+use serde_json::json;
+
+use crate::envelope::NodeId;
+use crate::identity::{IdentityError, TrustFile};
+use crate::keys::ROOT;
+
+/// The fleet CA's certificate in a key folder.
+pub const CA_CERT: &str = "ca.crt";
+/// The fleet CA's private key (0600; keep it offline in a real fleet).
+pub const CA_KEY: &str = "ca.key";
+
+/// A certificate's common name for `node`: what the ACL's subjects match.
+pub fn common_name(node: &NodeId) -> String {
+    format!("{}-{}", node.role, node.id)
+}
+
+/// The certificate and TLS key files of `name` (a node's common name, or `router-<id>`).
+pub fn cert_files(dir: &Path, name: &str) -> (PathBuf, PathBuf) {
+    (dir.join(format!("{name}.crt")), dir.join(format!("{name}.tls.key")))
+}
+
+fn io(path: &Path) -> impl Fn(std::io::Error) -> IdentityError + '_ {
+    move |e| IdentityError::Io { path: path.to_owned(), message: e.to_string() }
+}
+
+fn pki(path: &Path) -> impl Fn(rcgen::Error) -> IdentityError + '_ {
+    move |e| IdentityError::Io { path: path.to_owned(), message: format!("making certificates: {e}") }
+}
+
+fn write_secret(path: &Path, text: &str) -> Result<(), IdentityError> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let mut f = std::fs::OpenOptions::new().write(true).create(true).truncate(true).mode(0o600).open(path).map_err(io(path))?;
+    f.write_all(text.as_bytes()).map_err(io(path))
+}
+
+/// Makes a fleet CA in `dir` and signs a certificate for every node and for
+/// each router in `routers` (name, addresses it is reached at).
+pub fn make_certificates(dir: &Path, fleet: &str, nodes: &[NodeId], routers: &[(String, Vec<IpAddr>)]) -> Result<(), IdentityError> {
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let mut ca = CertificateParams::new(Vec::<String>::new()).map_err(pki(dir))?;
+    ca.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
+    ca.distinguished_name.push(DnType::CommonName, format!("VLAGuard fleet {fleet} CA"));
+    ca.distinguished_name.push(DnType::OrganizationName, format!("vlaguard-{fleet}"));
+    ca.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign, KeyUsagePurpose::DigitalSignature];
+    let ca_key = KeyPair::generate().map_err(pki(dir))?;
+    let ca_cert = ca.self_signed(&ca_key).map_err(pki(dir))?;
+    std::fs::write(dir.join(CA_CERT), ca_cert.pem()).map_err(io(dir))?;
+    write_secret(&dir.join(CA_KEY), &ca_key.serialize_pem())?;
+    let issuer = Issuer::new(ca, ca_key);
+    let mut leaves: Vec<(String, Vec<IpAddr>)> = nodes.iter().map(|n| (common_name(n), Vec::new())).collect();
+    leaves.extend(routers.iter().map(|(name, ips)| (format!("router-{name}"), ips.clone())));
+    for (name, ips) in leaves {
+        let mut p = CertificateParams::new(vec!["localhost".to_owned()]).map_err(pki(dir))?;
+        p.subject_alt_names.push(SanType::IpAddress(IpAddr::from([127, 0, 0, 1])));
+        p.subject_alt_names.extend(ips.into_iter().map(SanType::IpAddress));
+        p.distinguished_name.push(DnType::CommonName, name.clone());
+        p.distinguished_name.push(DnType::OrganizationName, format!("vlaguard-{fleet}"));
+        p.is_ca = IsCa::ExplicitNoCa;
+        p.use_authority_key_identifier_extension = true;
+        p.key_usages = vec![KeyUsagePurpose::DigitalSignature];
+        p.extended_key_usages = vec![ExtendedKeyUsagePurpose::ServerAuth, ExtendedKeyUsagePurpose::ClientAuth];
+        let key = KeyPair::generate().map_err(pki(dir))?;
+        let cert = p.signed_by(&key, &issuer).map_err(pki(dir))?;
+        let (cert_file, key_file) = cert_files(dir, &name);
+        std::fs::write(&cert_file, cert.pem()).map_err(io(&cert_file))?;
+        write_secret(&key_file, &key.serialize_pem())?;
+    }
+    Ok(())
+}
+
+/// The router's access control, from the trust file: default deny; every
+/// fleet member may subscribe and be delivered to; each may put (and hold
+/// a liveliness token) only on the keys the trust file allows it; the
+/// world alone answers the control queryable, the operator alone asks it.
+pub fn acl(trust: &TrustFile) -> serde_json::Value {
+    let all = format!("{ROOT}/{}/**", trust.fleet);
+    let control = format!("{ROOT}/{}/world/control", trust.fleet);
+    let cns: Vec<String> = trust.nodes.iter().map(|n| format!("{}-{}", n.role, n.id)).collect();
+    let mut rules = vec![
+        json!({"id": "listen", "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+               "flows": ["ingress", "egress"], "permission": "allow", "key_exprs": [all]}),
+        json!({"id": "deliver", "messages": ["put", "delete", "declare_subscriber", "declare_queryable", "liveliness_token", "query", "reply"],
+               "flows": ["egress"], "permission": "allow", "key_exprs": [all]}),
+    ];
+    let mut policies = vec![json!({"rules": ["listen", "deliver"], "subjects": cns})];
+    for (n, cn) in trust.nodes.iter().zip(&cns) {
+        let id = format!("publish-{cn}");
+        rules.push(json!({"id": id, "messages": ["put", "liveliness_token"], "flows": ["ingress"], "permission": "allow", "key_exprs": n.allow}));
+        let mut own = vec![id];
+        match n.role {
+            crate::Role::World => {
+                rules.push(json!({"id": "answer-control", "messages": ["declare_queryable", "reply"], "flows": ["ingress"], "permission": "allow", "key_exprs": [control]}));
+                own.push("answer-control".into());
+            }
+            crate::Role::Operator => {
+                rules.push(json!({"id": format!("ask-control-{cn}"), "messages": ["query"], "flows": ["ingress"], "permission": "allow", "key_exprs": [control]}));
+                own.push(format!("ask-control-{cn}"));
+            }
+            _ => {}
+        }
+        policies.push(json!({"rules": own, "subjects": [cn]}));
+    }
+    let subjects: Vec<serde_json::Value> = cns.iter().map(|cn| json!({"id": cn, "cert_common_names": [cn]})).collect();
+    json!({"enabled": true, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies})
+}
+
+/// TLS settings for a session in `dir`'s fleet: mutual TLS with `name`'s
+/// certificate, verifying peers against the fleet CA.
+pub fn tls_settings(dir: &Path, name: &str) -> Result<serde_json::Value, IdentityError> {
+    let ca = dir.join(CA_CERT);
+    let (cert, key) = cert_files(dir, name);
+    for f in [&ca, &cert, &key] {
+        if !f.is_file() {
+            return Err(IdentityError::Io { path: f.clone(), message: "missing (make it with `vlaguard fleet keys`)".into() });
+        }
+    }
+    crate::identity::check_private(&key)?;
+    let s = |p: &Path| p.display().to_string();
+    Ok(json!({
+        "root_ca_certificate": s(&ca),
+        "listen_certificate": s(&cert),
+        "listen_private_key": s(&key),
+        "connect_certificate": s(&cert),
+        "connect_private_key": s(&key),
+        "enable_mtls": true,
+        "verify_name_on_connect": true,
+    }))
+}
+
+/// A whole Zenoh router configuration (JSON5, for `zenohd -c`): listens on
+/// `listen` (tls/ endpoints), connects to `connect`, mutual TLS with router
+/// `name`'s certificate, the ACL from the trust file, multicast scouting off.
+pub fn router_config(dir: &Path, name: &str, trust: &TrustFile, listen: &[String], connect: &[String], lease_ms: u64) -> Result<String, IdentityError> {
+    let config = json!({
+        "mode": "router",
+        "listen": {"endpoints": listen},
+        "connect": {"endpoints": connect},
+        "scouting": {"multicast": {"enabled": false}, "delay": 0},
+        "transport": {"link": {"tls": tls_settings(dir, &format!("router-{name}"))?, "tx": {"lease": lease_ms}}},
+        "access_control": acl(trust),
+    });
+    serde_json::to_string_pretty(&config).map_err(|e| IdentityError::Io { path: dir.to_owned(), message: e.to_string() })
+}

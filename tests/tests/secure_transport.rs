@@ -1,0 +1,96 @@
+//! The `--secure` transport through Zenoh itself, not our checks: the
+//! fleet's router (configured by the same file `zenohd -c` takes) accepts
+//! only clients with a certificate from the fleet's CA, and its ACL drops a
+//! valid node's put on another node's key while delivering its own.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use vlaguard::fleet::{open_router_with, FleetConfig};
+use vlaguard_protocol::keys::{self, Topic};
+use vlaguard_protocol::{transport, NodeId, Role, ZenohConfigBuilder, ZenohMode};
+use vlaguard_sim_world::Scenario;
+use zenoh::Wait;
+
+fn keys_for(cfg: &FleetConfig, tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("vlaguard-tls-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    cfg.identity().unwrap().write(&dir).unwrap();
+    transport::make_certificates(&dir, &cfg.name, &cfg.nodes(), &[("fleet".into(), vec![])]).unwrap();
+    dir
+}
+
+fn fleet(name: &str) -> FleetConfig {
+    FleetConfig { name: name.into(), scenario: Scenario { robots: 2, ..Scenario::default() }, ..FleetConfig::default() }
+}
+
+fn router(cfg: &FleetConfig, keys: &Path) -> (zenoh::Session, String) {
+    let path = keys.join("router.json5");
+    std::fs::write(&path, cfg.secure_router_config(keys).unwrap()).unwrap();
+    open_router_with(zenoh::Config::from_file(&path).unwrap()).unwrap()
+}
+
+#[test]
+fn only_fleet_certificates_connect() {
+    let cfg = fleet("tlsonly");
+    let keys = keys_for(&cfg, "only");
+    let (router, locator) = router(&cfg, &keys);
+    assert!(locator.starts_with("tls/127.0.0.1:"), "{locator}");
+    // A node of the fleet, with its certificate.
+    let o0 = NodeId::new(Role::Observer, "o0");
+    let member = zenoh::open(cfg.secure_client(&locator, &keys, &o0).unwrap()).wait();
+    assert!(member.is_ok(), "a fleet member could not connect: {:?}", member.err());
+    // TLS without a client certificate: mutual TLS refuses it.
+    let no_cert = serde_json::json!({"root_ca_certificate": keys.join(transport::CA_CERT).display().to_string()});
+    let anonymous = ZenohConfigBuilder::new(ZenohMode::Client).connect(locator.clone()).tls(no_cert).build().unwrap();
+    assert!(zenoh::open(anonymous).wait().is_err(), "a client without a certificate connected");
+    // A certificate from another fleet's CA.
+    let other = fleet("tlsother");
+    let other_keys = keys_for(&other, "other");
+    let mut foreign = other.clone();
+    foreign.name = cfg.name.clone();
+    let stranger = zenoh::open(foreign.secure_client(&locator, &other_keys, &o0).unwrap()).wait();
+    assert!(stranger.is_err(), "a certificate of another fleet's CA connected");
+    // Plain TCP to the TLS port.
+    let plain = ZenohConfigBuilder::new(ZenohMode::Client).connect(locator.replacen("tls/", "tcp/", 1)).build().unwrap();
+    assert!(zenoh::open(plain).wait().is_err(), "a plain TCP client connected");
+    // And a --secure node refuses a plain endpoint itself.
+    assert!(cfg.secure_client("tcp/127.0.0.1:7447", &keys, &o0).is_err());
+    member.unwrap().close().wait().unwrap();
+    router.close().wait().unwrap();
+    std::fs::remove_dir_all(&keys).ok();
+    std::fs::remove_dir_all(&other_keys).ok();
+}
+
+#[test]
+fn the_router_acl_refuses_a_put_on_another_nodes_key() {
+    let cfg = fleet("tlsacl");
+    let keys = keys_for(&cfg, "acl");
+    let (router, locator) = router(&cfg, &keys);
+    let open = |role, id: &str| zenoh::open(cfg.secure_client(&locator, &keys, &NodeId::new(role, id)).unwrap()).wait().unwrap();
+    let consensus = open(Role::Consensus, "consensus");
+    let o1 = open(Role::Observer, "o1");
+    let evidence = consensus.declare_subscriber(keys::all(&cfg.name, Topic::ObserverEvidence).unwrap().as_str()).wait().unwrap();
+    let verdicts = consensus.declare_subscriber(keys::all(&cfg.name, Topic::Verdict).unwrap().as_str()).wait().unwrap();
+    std::thread::sleep(Duration::from_millis(500)); // declarations reach the router
+    let own = keys::key(&cfg.name, Topic::ObserverEvidence, "o1").unwrap();
+    let others = keys::key(&cfg.name, Topic::ObserverEvidence, "o0").unwrap();
+    let verdict = keys::key(&cfg.name, Topic::Verdict, "r0").unwrap();
+    for k in 0..5u8 {
+        o1.put(own.as_str(), vec![k]).wait().unwrap();
+        o1.put(others.as_str(), vec![100 + k]).wait().unwrap();
+        o1.put(verdict.as_str(), vec![200 + k]).wait().unwrap();
+    }
+    let mut got = Vec::new();
+    while let Ok(Some(s)) = evidence.recv_timeout(Duration::from_millis(1000)) {
+        got.push((s.key_expr().as_str().to_owned(), s.payload().to_bytes()[0]));
+    }
+    assert_eq!(got.iter().filter(|(k, _)| k == own.as_str()).count(), 5, "o1's own evidence was not delivered: {got:?}");
+    assert!(got.iter().all(|(k, _)| k == own.as_str()), "the router delivered o1's put on o0's key: {got:?}");
+    assert!(verdicts.recv_timeout(Duration::from_millis(300)).unwrap().is_none(), "the router delivered an observer's verdict");
+    drop((evidence, verdicts));
+    o1.close().wait().unwrap();
+    consensus.close().wait().unwrap();
+    router.close().wait().unwrap();
+    std::fs::remove_dir_all(&keys).ok();
+}
