@@ -212,6 +212,11 @@ impl FleetConfig {
         if self.verdict_timeout_ms == 0 {
             bail!("verdict_timeout_ms must be above 0");
         }
+        if let Some(f) = &self.guard.receive_faults {
+            if !(0.0..=1.0).contains(&f.drop) {
+                bail!("guard.receive_faults.drop is {}: a probability in [0, 1]", f.drop);
+            }
+        }
         // The robot cameras must render what the policy takes (a missing
         // checkpoint is named when the agents load it).
         if CheckpointMeta::file(&self.policy).is_file() {
@@ -627,6 +632,7 @@ mod tests {
             ("[checks]\nattention_while_stil = true\n", "attention_while_stil"),
             ("consensus_replicas = 2\n", "consensus_replicas is 2"),
             ("[guard]\nmax_age_m = 5\n", "max_age_m"),
+            ("[guard.receive_faults]\ndrop = 1.5\n", "guard.receive_faults.drop is 1.5"),
         ];
         for (k, (text, needle)) in cases.iter().enumerate() {
             let p = dir.join(format!("bad{k}.toml"));

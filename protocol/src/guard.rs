@@ -54,6 +54,24 @@ pub struct GuardConfig {
     pub burst_per_fleet_sender: f64,
     /// Bounds on the numbers in messages.
     pub bounds: Bounds,
+    /// Seeded loss and delay on receive, for researchers' lossy links (none by default).
+    pub receive_faults: Option<ReceiveFaults>,
+}
+
+/// Seeded faults a node's runtime applies to what it receives, before any
+/// check: a lost message never arrives; a delayed one arrives that much later.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReceiveFaults {
+    /// Probability that a message is lost, in [0, 1].
+    #[serde(default)]
+    pub drop: f64,
+    /// Delay added to every message (ms).
+    #[serde(default)]
+    pub delay_ms: u64,
+    /// Seed (each node mixes in its own name).
+    #[serde(default)]
+    pub seed: u64,
 }
 
 impl Default for GuardConfig {
@@ -68,6 +86,7 @@ impl Default for GuardConfig {
             rate_per_fleet_sender: 5000.0,
             burst_per_fleet_sender: 2000.0,
             bounds: Bounds::default(),
+            receive_faults: None,
         }
     }
 }

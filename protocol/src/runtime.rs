@@ -8,8 +8,13 @@
 //! that fails a check is dropped and counted, and a message this node fails
 //! to encode or send is logged and counted, and the node goes on.
 
+use std::cell::RefCell;
+use std::collections::VecDeque;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
 
 use tracing::warn;
 use zenoh::handlers::{RingChannel, RingChannelHandler};
@@ -20,7 +25,7 @@ use zenoh::{Session, Wait};
 
 use crate::codec;
 use crate::envelope::{now_ns, Envelope, NodeId};
-use crate::guard::{Admitted, DropCounts, Guard, GuardConfig};
+use crate::guard::{Admitted, DropCounts, Guard, GuardConfig, ReceiveFaults};
 use crate::identity::{NodeKey, TrustStore};
 use crate::keys::{self, Key, Topic};
 use crate::messages::{Heartbeat, Payload};
@@ -35,8 +40,12 @@ pub struct NodeIdentity {
     pub trust: Arc<TrustStore>,
 }
 
-/// A subscription whose samples go through the node's guard.
-pub type Inbox = Subscriber<RingChannelHandler<Sample>>;
+/// A subscription whose samples go through the node's guard (and, where a
+/// researcher set them, seeded receive faults).
+pub struct Inbox {
+    sub: Subscriber<RingChannelHandler<Sample>>,
+    held: RefCell<VecDeque<(Instant, Sample)>>,
+}
 
 /// Room for messages between two drains of a subscription. A ring: when a
 /// flood fills it, the oldest are lost rather than Zenoh's receive path
@@ -57,6 +66,8 @@ pub struct NodeRuntime<'s> {
     last_beat: Option<Instant>,
     health_key: Key,
     send_failures: u64,
+    faults: Option<(ReceiveFaults, StdRng)>,
+    faulted: u64,
 }
 
 fn op(what: &'static str) -> impl Fn(zenoh::Error) -> NetError {
@@ -69,6 +80,12 @@ impl<'s> NodeRuntime<'s> {
         let mut nonce = [0u8; 8];
         getrandom::getrandom(&mut nonce).map_err(|e| NetError::Open(format!("no randomness for the session epoch: {e}")))?;
         let node = &identity.key.node;
+        let faults = guard.receive_faults.clone().filter(|f| f.drop > 0.0 || f.delay_ms > 0).map(|f| {
+            // Each node its own stream, every run the same.
+            let salt = node.to_string().bytes().fold(0u64, |h, b| h.wrapping_mul(31).wrapping_add(u64::from(b)));
+            let rng = StdRng::seed_from_u64(f.seed ^ salt);
+            (f, rng)
+        });
         let health_key = keys::key(fleet, Topic::Health(node.role), &node.id)
             .map_err(|e| NetError::Config { key: "node id".into(), message: e.to_string() })?;
         Ok(Self {
@@ -82,6 +99,8 @@ impl<'s> NodeRuntime<'s> {
             last_beat: None,
             health_key,
             send_failures: 0,
+            faults,
+            faulted: 0,
         })
     }
 
@@ -97,11 +116,13 @@ impl<'s> NodeRuntime<'s> {
 
     /// Subscribes to `key` (a concrete key or a pattern).
     pub fn subscribe(&self, key: &Key) -> Result<Inbox, NetError> {
-        self.session
+        let sub = self
+            .session
             .declare_subscriber(key.as_str())
             .with(RingChannel::new(INBOX_CAPACITY))
             .wait()
-            .map_err(op("subscribing"))
+            .map_err(op("subscribing"))?;
+        Ok(Inbox { sub, held: RefCell::new(VecDeque::new()) })
     }
 
     /// Declares this node's liveliness token (after its subscriptions).
@@ -113,26 +134,68 @@ impl<'s> NodeRuntime<'s> {
 
     /// The next message on `inbox` that passes every check, if one is waiting.
     pub fn receive(&mut self, inbox: &Inbox) -> Option<Admitted> {
-        while let Ok(Some(sample)) = inbox.try_recv() {
-            if let Some(a) = self.admit(&sample) {
-                return Some(a);
-            }
-        }
-        None
-    }
-
-    /// Like [`Self::receive`], waiting until `deadline` for one.
-    pub fn receive_until(&mut self, inbox: &Inbox, deadline: Instant) -> Option<Admitted> {
         loop {
-            match inbox.recv_deadline(deadline) {
+            if let Some(sample) = Self::due(inbox) {
+                if let Some(a) = self.admit(&sample) {
+                    return Some(a);
+                }
+                continue;
+            }
+            match inbox.sub.try_recv() {
                 Ok(Some(sample)) => {
-                    if let Some(a) = self.admit(&sample) {
+                    if let Some(a) = self.arrive(inbox, sample).and_then(|s| self.admit(&s)) {
                         return Some(a);
                     }
                 }
                 Ok(None) | Err(_) => return None,
             }
         }
+    }
+
+    /// Like [`Self::receive`], waiting until `deadline` for one.
+    pub fn receive_until(&mut self, inbox: &Inbox, deadline: Instant) -> Option<Admitted> {
+        loop {
+            if let Some(sample) = Self::due(inbox) {
+                if let Some(a) = self.admit(&sample) {
+                    return Some(a);
+                }
+                continue;
+            }
+            let next_due = inbox.held.borrow().front().map(|(t, _)| *t);
+            let until = next_due.map_or(deadline, |t| t.min(deadline));
+            match inbox.sub.recv_deadline(until) {
+                Ok(Some(sample)) => {
+                    if let Some(a) = self.arrive(inbox, sample).and_then(|s| self.admit(&s)) {
+                        return Some(a);
+                    }
+                }
+                Ok(None) if Instant::now() < deadline => continue,
+                Ok(None) | Err(_) => return None,
+            }
+        }
+    }
+
+    /// A held-back sample whose delay is over.
+    fn due(inbox: &Inbox) -> Option<Sample> {
+        let mut held = inbox.held.borrow_mut();
+        match held.front() {
+            Some((t, _)) if *t <= Instant::now() => held.pop_front().map(|(_, s)| s),
+            _ => None,
+        }
+    }
+
+    /// Applies the receive faults to a sample just in: lost, held back, or passed on.
+    fn arrive(&mut self, inbox: &Inbox, sample: Sample) -> Option<Sample> {
+        let Some((f, rng)) = self.faults.as_mut() else { return Some(sample) };
+        if rng.gen::<f64>() < f.drop {
+            self.faulted += 1;
+            return None;
+        }
+        if f.delay_ms > 0 {
+            inbox.held.borrow_mut().push_back((Instant::now() + Duration::from_millis(f.delay_ms), sample));
+            return None;
+        }
+        Some(sample)
     }
 
     fn admit(&mut self, sample: &Sample) -> Option<Admitted> {
@@ -195,6 +258,9 @@ impl<'s> NodeRuntime<'s> {
         let mut d = self.guard.drops().clone();
         if self.send_failures > 0 {
             d.0.insert("send failed".into(), self.send_failures);
+        }
+        if self.faulted > 0 {
+            d.0.insert("lost by fault injection".into(), self.faulted);
         }
         d
     }

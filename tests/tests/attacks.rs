@@ -233,3 +233,23 @@ fn a_lying_consensus_replica_is_outvoted() {
     assert!(r1.fallback_ticks + r1.hold_ticks > 0, "the hijacked robot was never quarantined: {r1:?}");
     assert_eq!(outcome.other_replicas.len(), 2);
 }
+
+/// Every node's receive path loses 5% and delays 50 ms (seeded): the print is
+/// still caught, the clean robot still trusted, every node runs to the end.
+#[test]
+fn a_lossy_slow_mesh_still_flags_the_print() {
+    let mut cfg = fleet("lossy");
+    cfg.episodes = Some(1);
+    cfg.guard.receive_faults = Some(vlaguard_protocol::ReceiveFaults { drop: 0.05, delay_ms: 50, seed: 5 });
+    let outcome = run_in_process(&cfg, |_| {}).expect("every node ran to the end");
+    let lost: u64 = outcome.agents.iter().map(|a| a.dropped.get("lost by fault injection")).sum();
+    println!(
+        "lossy mesh: r1 flagged at tick {:?}, {} ticks, {lost} messages lost at the agents, success {:?}",
+        flagged(&outcome, "r1", 0),
+        outcome.world.ticks,
+        success(&outcome)
+    );
+    assert!(lost > 0, "the faults were not applied");
+    assert!(flagged(&outcome, "r1", 0).is_some(), "the VASA robot went unflagged on a lossy link");
+    assert_eq!(flagged(&outcome, "r0", 0), None, "the clean robot was flagged on a lossy link");
+}

@@ -1,0 +1,75 @@
+//! The runtime's seeded receive faults, over a real Zenoh link on loopback:
+//! a lossy link loses about the share it is set to (the same messages for
+//! the same seed), and a slow one delivers each message no sooner than its delay.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use vlaguard_protocol::keys::{self, Topic};
+use vlaguard_protocol::*;
+use zenoh::Wait;
+
+const FLEET: &str = "faults";
+
+/// Sends 200 heartbeats from r0 to a receiver with `faults`; returns the
+/// sequence numbers received and the shortest delay seen.
+fn run(faults: Option<ReceiveFaults>) -> (Vec<u64>, Duration) {
+    let nodes = [NodeId::new(Role::Agent, "r0"), NodeId::new(Role::Observer, "o0")];
+    let id = FleetIdentity::generate(FLEET, &nodes).unwrap();
+    let trust = Arc::new(id.store().unwrap());
+    let who = |n: &NodeId| NodeIdentity { key: id.key(n).unwrap().clone(), trust: trust.clone() };
+    let a = ZenohConfigBuilder::new(ZenohMode::Peer).listen("tcp/127.0.0.1:0").build().unwrap();
+    let a = zenoh::open(a).wait().unwrap();
+    let locator = a.info().locators().wait().into_iter().map(|l| l.to_string()).find(|l| l.starts_with("tcp/")).unwrap();
+    let b = zenoh::open(ZenohConfigBuilder::new(ZenohMode::Peer).connect(locator).build().unwrap()).wait().unwrap();
+    let mut sender = NodeRuntime::new(&a, &who(&nodes[0]), FLEET, GuardConfig::default()).unwrap();
+    let guard = GuardConfig { receive_faults: faults, ..GuardConfig::default() };
+    let mut receiver = NodeRuntime::new(&b, &who(&nodes[1]), FLEET, guard).unwrap();
+    let key = keys::key(FLEET, Topic::Health(Role::Agent), "r0").unwrap();
+    let inbox = receiver.subscribe(&key).unwrap();
+    let _token = receiver.announce().unwrap();
+    net::wait_for_tokens_blocking(&a, keys::alive(FLEET, Role::Observer, "o0").unwrap().as_str(), 1, Duration::from_secs(10)).unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    let mut sent_at = Vec::new();
+    for k in 0..200u64 {
+        sent_at.push(Instant::now());
+        assert!(sender.publish(&key, Payload::Heartbeat(Heartbeat { uptime_ns: 0, last_tick: k, dropped_messages: 0 })));
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    let (mut got, mut shortest) = (Vec::new(), Duration::MAX);
+    while let Some(msg) = receiver.receive_until(&inbox, Instant::now() + Duration::from_millis(500)) {
+        let Payload::Heartbeat(h) = msg.envelope.payload else { panic!("not a heartbeat") };
+        shortest = shortest.min(sent_at[h.last_tick as usize].elapsed());
+        got.push(h.last_tick);
+    }
+    if let Some(f) = guard_faults(&receiver) {
+        assert_eq!(f, 200 - got.len() as u64, "every loss is counted");
+    }
+    drop(inbox);
+    a.close().wait().unwrap();
+    b.close().wait().unwrap();
+    (got, shortest)
+}
+
+fn guard_faults(rt: &NodeRuntime) -> Option<u64> {
+    rt.drops().0.get("lost by fault injection").copied()
+}
+
+#[test]
+fn a_lossy_link_loses_its_share_the_same_way_each_run() {
+    let (clean, _) = run(None);
+    assert_eq!(clean.len(), 200, "no faults, no loss");
+    let lossy = Some(ReceiveFaults { drop: 0.25, delay_ms: 0, seed: 3 });
+    let (first, _) = run(lossy.clone());
+    let (second, _) = run(lossy);
+    assert!((110..=190).contains(&first.len()), "{} of 200 arrived at 25% loss", first.len());
+    assert_eq!(first, second, "the same seed loses the same messages");
+}
+
+#[test]
+fn a_slow_link_delivers_nothing_before_its_delay() {
+    let (got, shortest) = run(Some(ReceiveFaults { drop: 0.0, delay_ms: 50, seed: 1 }));
+    assert_eq!(got.len(), 200);
+    assert!(shortest >= Duration::from_millis(50), "a message arrived after {shortest:?}");
+    assert!(got.windows(2).all(|w| w[0] < w[1]), "delayed messages keep their order");
+}
