@@ -244,8 +244,7 @@ mod tests {
             Err(LogError::Broken { line, .. }) => assert_eq!(line, 1),
             other => panic!("{other:?}"),
         }
-        // Dropping a record (with its hash recomputed) breaks the next one's prev.
-        write(&temp("edited2"), 0);
+        // Dropping a record breaks the next one's prev.
         let lines: Vec<&str> = text.lines().collect();
         std::fs::write(&p, format!("{}\n{}\n", lines[0], lines[2])).unwrap();
         match audit(&p) {
