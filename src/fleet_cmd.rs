@@ -66,6 +66,24 @@ fn as_node<T>(
     out
 }
 
+/// `vlaguard fleet router`: one router of a --secure fleet, until Ctrl-C.
+pub fn router(cfg: &FleetConfig, keys: &Path, config_out: Option<&Path>) -> Result<()> {
+    cfg.validate()?;
+    let text = cfg.secure_router_config(keys)?;
+    if let Some(p) = config_out {
+        std::fs::write(p, &text).with_context(|| format!("writing {}", p.display()))?;
+    }
+    let config = zenoh::Config::from_json5(&text).map_err(|e| anyhow!("the router configuration: {e}"))?;
+    let (router, locator) = vlaguard::fleet::open_router_with(config)?;
+    println!("router of fleet {:?} on {locator}", cfg.name);
+    let stop = stop_on_signal()?;
+    while !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    router.close().wait().map_err(|e| anyhow!("closing the router: {e}"))?;
+    Ok(())
+}
+
 /// `vlaguard fleet keys`: a key pair per node, the trust file, a fleet CA
 /// and TLS certificates for every node and the router (reached at `router_ips` too), into `out`.
 pub fn keys(cfg: &FleetConfig, out: &Path, router_ips: &[std::net::IpAddr]) -> Result<()> {

@@ -427,6 +427,26 @@ enum FleetCommand {
         #[arg(long, default_value = "out/fleet")]
         out: PathBuf,
     },
+    /// Run one router of a --secure fleet (mutual TLS, the ACL from the key
+    /// folder's trust file) until Ctrl-C: one per host of a fleet across hosts.
+    ///
+    /// Example: vlaguard fleet router fleet.toml --keys keys/ --listen tls/10.77.0.2:7447 --connect tls/10.77.0.1:7447
+    Router {
+        /// Fleet file (TOML).
+        config: PathBuf,
+        /// Key folder from `vlaguard fleet keys` (its router certificate must name this host's address).
+        #[arg(long)]
+        keys: PathBuf,
+        /// Where to listen (repeatable; default: the fleet file's `net.listen`, as TLS).
+        #[arg(long)]
+        listen: Vec<String>,
+        /// Other routers to join (repeatable; default: the fleet file's `net.connect`).
+        #[arg(long)]
+        connect: Vec<String>,
+        /// Also write the router's Zenoh configuration here (for `zenohd -c`).
+        #[arg(long)]
+        config_out: Option<PathBuf>,
+    },
     /// Make an ed25519 key pair per node of a fleet file (private keys 0600)
     /// and the public trust file every node checks signatures against.
     ///
@@ -514,6 +534,16 @@ fn main() -> Result<()> {
         Command::Consensus { node, id, log, json } => fleet_cmd::consensus(&node, &id, log.as_deref(), json.as_deref()),
         Command::Fleet(FleetCommand::Up { config, keys, secure, out }) => {
             fleet_cmd::up(&vlaguard::fleet::FleetConfig::load(&config)?, keys.as_deref(), secure, &out)
+        }
+        Command::Fleet(FleetCommand::Router { config, keys, listen, connect, config_out }) => {
+            let mut cfg = vlaguard::fleet::FleetConfig::load(&config)?;
+            if !listen.is_empty() {
+                cfg.net.listen = listen;
+            }
+            if !connect.is_empty() {
+                cfg.net.connect = connect;
+            }
+            fleet_cmd::router(&cfg, &keys, config_out.as_deref())
         }
         Command::Fleet(FleetCommand::Keys { config, out, router_ip }) => {
             fleet_cmd::keys(&vlaguard::fleet::FleetConfig::load(&config)?, &out, &router_ip)

@@ -88,7 +88,9 @@ pub fn make_certificates(dir: &Path, fleet: &str, nodes: &[NodeId], routers: &[(
 /// fleet member may subscribe and be delivered to; each may put (and hold
 /// a liveliness token) only on the keys the trust file allows it; the
 /// world alone answers the control queryable, the operator alone asks it.
-pub fn acl(trust: &TrustFile) -> serde_json::Value {
+/// Routers of the fleet (certificates `router-<name>`, for `routers`) pass
+/// everything on: each has filtered what its own clients put.
+pub fn acl(trust: &TrustFile, routers: &[String]) -> serde_json::Value {
     let all = format!("{ROOT}/{}/**", trust.fleet);
     let control = format!("{ROOT}/{}/world/control", trust.fleet);
     let cns: Vec<String> = trust.nodes.iter().map(|n| format!("{}-{}", n.role, n.id)).collect();
@@ -116,7 +118,15 @@ pub fn acl(trust: &TrustFile) -> serde_json::Value {
         }
         policies.push(json!({"rules": own, "subjects": [cn]}));
     }
-    let subjects: Vec<serde_json::Value> = cns.iter().map(|cn| json!({"id": cn, "cert_common_names": [cn]})).collect();
+    let router_cns: Vec<String> = routers.iter().map(|r| format!("router-{r}")).collect();
+    if !router_cns.is_empty() {
+        rules.push(json!({"id": "route", "messages": ["put", "delete", "declare_subscriber", "declare_queryable", "query", "reply",
+                          "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"],
+                          "flows": ["ingress", "egress"], "permission": "allow", "key_exprs": [all]}));
+        policies.push(json!({"rules": ["route"], "subjects": router_cns}));
+    }
+    let subjects: Vec<serde_json::Value> =
+        cns.iter().chain(&router_cns).map(|cn| json!({"id": cn, "cert_common_names": [cn]})).collect();
     json!({"enabled": true, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies})
 }
 
@@ -153,7 +163,7 @@ pub fn router_config(dir: &Path, name: &str, trust: &TrustFile, listen: &[String
         "connect": {"endpoints": connect},
         "scouting": {"multicast": {"enabled": false}, "delay": 0},
         "transport": {"link": {"tls": tls_settings(dir, &format!("router-{name}"))?, "tx": {"lease": lease_ms}}},
-        "access_control": acl(trust),
+        "access_control": acl(trust, &[name.to_owned()]),
     });
     serde_json::to_string_pretty(&config).map_err(|e| IdentityError::Io { path: dir.to_owned(), message: e.to_string() })
 }
