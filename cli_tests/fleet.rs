@@ -275,3 +275,64 @@ fn a_secure_fleet_runs_over_mutual_tls_behind_the_acl() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The operator's report counts a robot as flagged only when f+1 replicas
+/// agree, as the agents do: a third replica whose key was stolen sends
+/// `Quarantined` for the clean robot r0 all episode long from outside the
+/// fleet's processes; its verdicts pass every check (they show in the
+/// report under that replica) and are outvoted, while the printed robot r1
+/// is flagged by the honest two.
+#[test]
+fn the_operators_report_outvotes_a_lying_replica() {
+    use std::io::{BufRead, BufReader};
+    use vlaguard_protocol::envelope::now_ns;
+    use vlaguard_protocol::keys::{self, Topic};
+    use vlaguard_protocol::{identity, seal, Envelope, NodeId, Payload, Role, TrustStatus, Verdict, ZenohConfigBuilder, ZenohMode};
+    use zenoh::Wait;
+
+    let dir = tmp("liar");
+    let (keys_dir, out) = (dir.join("keys"), dir.join("out"));
+    let name = "cliliar";
+    let file = fleet_file(&dir, name, "episodes = 1\nconsensus_replicas = 3", 20);
+    let bin = env!("CARGO_BIN_EXE_vlaguard");
+    let made = Command::new(bin).args(["fleet", "keys", &file.display().to_string(), "--out", &keys_dir.display().to_string()]).output().unwrap();
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    let mut up = Command::new(bin)
+        .args(["fleet", "up", &file.display().to_string(), "--keys", &keys_dir.display().to_string(), "--out", &out.display().to_string()])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(up.stdout.take().unwrap()).lines();
+    let first = lines.next().unwrap().unwrap();
+    let locator = first.split("router on ").nth(1).and_then(|r| r.split(';').next()).unwrap_or_else(|| panic!("{first}")).to_owned();
+    let rest = std::thread::spawn(move || lines.map_while(Result::ok).collect::<Vec<_>>().join("\n"));
+
+    let liar = NodeId::new(Role::Consensus, "consensus2");
+    let (stolen, _) = identity::load_node(&keys_dir, &liar, name).unwrap();
+    let session = zenoh::open(ZenohConfigBuilder::new(ZenohMode::Client).connect(locator).build().unwrap()).wait().unwrap();
+    let key = keys::key(name, Topic::Verdict, "r0").unwrap();
+    let mut seq = 0;
+    while up.try_wait().unwrap().is_none() {
+        seq += 1;
+        let lie = Verdict { robot: "r0".into(), episode: 0, tick: seq, status: TrustStatus::Quarantined, score: 99.0, reasons: vec![] };
+        let env = Envelope { epoch: 7, ..Envelope::new(name, liar.clone(), seq, now_ns(), Payload::Verdict(lie)) };
+        session.put(key.as_str(), seal(&env, key.as_str(), &stolen.signing).unwrap()).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    session.close().wait().unwrap();
+    let status = up.wait().unwrap();
+    let text = rest.join().unwrap();
+    assert!(status.success(), "fleet up failed:\n{first}\n{text}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let robot = |id: &str| report["robots_report"].as_array().unwrap().iter().find(|r| r["robot"] == id).unwrap().clone();
+    let (r0, r1) = (robot("r0"), robot("r1"));
+    assert!(r0["flagging_verdicts"]["consensus2"].as_u64().unwrap_or(0) >= 5, "the lies did not reach the operator: {r0}\n{text}");
+    assert!(r0["flagging_verdicts"]["consensus"].is_null() && r0["flagging_verdicts"]["consensus1"].is_null(), "{r0}");
+    assert_eq!(r0["first_flagged"], serde_json::json!({}), "one lying replica flagged the clean robot in the report:\n{text}");
+    assert!(r0["modes"]["hold"].is_null(), "the clean robot was held: {r0}");
+    assert!(r1["first_flagged"]["0"].is_u64(), "the printed robot was not flagged by the honest replicas:\n{text}");
+    for (node, code) in report["node_exit"].as_object().unwrap() {
+        assert_eq!(code, 0, "{node}:\n{text}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

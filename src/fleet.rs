@@ -361,7 +361,7 @@ impl FleetConfig {
         if !router.starts_with("tls/") {
             bail!("a --secure node connects over TLS only, and {router:?} is not a tls/ endpoint");
         }
-        let tls = transport::tls_settings(keys, &transport::common_name(node))?;
+        let tls = transport::tls_settings(keys, &transport::common_name(node), &self.name)?;
         Ok(ZenohConfigBuilder::new(ZenohMode::Client)
             .connect(router.to_owned())
             .lease(Duration::from_millis(self.net.lease_ms))

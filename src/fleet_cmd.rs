@@ -16,7 +16,7 @@ use serde::Serialize;
 use vlaguard::fleet::{open_client, run_agent, run_consensus, FleetConfig, OPERATOR_ID, ROUTER_ID, WORLD_ID};
 use vlaguard_observer::run_observer_node;
 use vlaguard_protocol::keys::{self, Topic};
-use vlaguard_protocol::{control, identity, transport, Check, ControlMode, NodeId, NodeIdentity, NodeRuntime, Payload, Role, TrustStatus};
+use vlaguard_protocol::{identity, transport, Check, ControlMode, NodeId, NodeIdentity, NodeRuntime, Payload, ReplicaVotes, Role, TrustStatus};
 use vlaguard_sim_world::node::run_world_node;
 use vlaguard_sim_world::World;
 use zenoh::Wait;
@@ -193,6 +193,9 @@ struct RobotReport {
     success: BTreeMap<u64, bool>,
     /// Ticks per control mode.
     modes: BTreeMap<String, u64>,
+    /// Per consensus replica: how many of its verdicts flagged the robot
+    /// (a replica that disagrees with the others shows here, outvoted).
+    flagging_verdicts: BTreeMap<String, u64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -252,7 +255,7 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path) 
     let verdicts = rt.subscribe(&keys::all(fleet, Topic::Verdict)?)?;
     let commands = rt.subscribe(&keys::all(fleet, Topic::RobotCommand)?)?;
     let first_replica = cfg.consensus_ids().first().cloned().unwrap_or_default();
-    let episodes = router.declare_subscriber(keys::eval(fleet, "episode")?.as_str()).wait().map_err(|e| anyhow!("{e}"))?;
+    let episodes = rt.subscribe(&keys::eval(fleet, "episode")?)?;
 
     let f = fleet_file.display().to_string();
     let common = |sub: &[&str]| -> Vec<String> {
@@ -294,8 +297,10 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path) 
     let mut reports: Vec<RobotReport> = robots.iter().map(|r| RobotReport { robot: r.clone(), ..Default::default() }).collect();
     let mut episode = 0u64;
     let mut mode: Vec<ControlMode> = vec![ControlMode::Policy; robots.len()];
-    let mut last_tick: Vec<Option<u64>> = vec![None; robots.len()];
-    let mut robot_episode: Vec<u64> = vec![0; robots.len()];
+    // A robot is flagged in the report when f+1 replicas' latest verdicts say so,
+    // as its agent counts them; the timeline shows the first replica's scores.
+    let quorum = vlaguard_protocol::quorum(cfg.consensus_replicas);
+    let mut votes: Vec<ReplicaVotes<()>> = vec![ReplicaVotes::default(); robots.len()];
     let started = Instant::now();
     let world_index = nodes.len() - 1;
     loop {
@@ -318,26 +323,26 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path) 
         }
         while let Some(msg) = rt.receive(&verdicts) {
             busy = true;
-            // The timeline follows the first replica (the others judge the same inputs).
-            if msg.envelope.sender.id != first_replica {
-                continue;
-            }
+            let replica = msg.envelope.sender.id;
             let Payload::Verdict(v) = msg.envelope.payload else { continue };
             let Some(i) = robots.iter().position(|r| *r == v.robot) else { continue };
-            // Ticks restart each episode: a robot's own tick going back starts its next one.
-            if last_tick[i].is_some_and(|t| v.tick < t) {
-                robot_episode[i] += 1;
-            }
-            last_tick[i] = Some(v.tick);
-            let ep = robot_episode[i];
+            let ep = v.episode;
             let rep = &mut reports[i];
-            rep.timeline.entry(ep).or_default().push((v.tick, v.score, v.status));
+            votes[i].record(&replica, ep, v.status, ());
             if matches!(v.status, TrustStatus::Hijacked | TrustStatus::Quarantined) {
-                rep.first_flagged.entry(ep).or_insert(v.tick);
-                let by = if v.reasons.iter().any(|r| r.check == Check::PrintInView) { "print in view" } else { "behaviour" };
-                rep.first_flagged_by.entry(ep).or_insert(by);
-                rep.first_flagged_reasons.entry(ep).or_insert_with(|| v.reasons.iter().map(|r| format!("{:?} {}", r.check, r.detail)).collect());
+                *rep.flagging_verdicts.entry(replica.clone()).or_default() += 1;
             }
+            let (_, flagged) = votes[i].count(ep, &[TrustStatus::Hijacked, TrustStatus::Quarantined], |_| true);
+            if flagged >= quorum && !rep.first_flagged.contains_key(&ep) {
+                rep.first_flagged.insert(ep, v.tick);
+                let by = if v.reasons.iter().any(|r| r.check == Check::PrintInView) { "print in view" } else { "behaviour" };
+                rep.first_flagged_by.insert(ep, by);
+                rep.first_flagged_reasons.insert(ep, v.reasons.iter().map(|r| format!("{:?} {}", r.check, r.detail)).collect());
+            }
+            if replica != first_replica {
+                continue;
+            }
+            rep.timeline.entry(ep).or_default().push((v.tick, v.score, v.status));
             let why = v.reasons.iter().max_by(|a, b| a.score.total_cmp(&b.score)).map(|r| format!("{:?} {:.2}", r.check, r.score)).unwrap_or_default();
             lines[i].set_message(format!(
                 "episode {ep} tick {:>3}  {:<11} score {:>6.1}  [{}]  {why}",
@@ -347,19 +352,17 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path) 
                 format!("{:?}", mode[i]).to_lowercase()
             ));
         }
-        while let Ok(Some(s)) = episodes.try_recv() {
+        while let Some(msg) = rt.receive(&episodes) {
             busy = true;
-            if let Ok(v) = control::from_bytes::<serde_json::Value>(&s.payload().to_bytes()) {
-                if let Some(list) = v.get("success").and_then(|x| x.as_array()) {
-                    for (i, ok) in list.iter().enumerate() {
-                        if let Some(rep) = reports.get_mut(i) {
-                            rep.success.insert(episode, ok.as_bool().unwrap_or(false));
-                        }
-                    }
-                }
-                let _ = bars.println(format!("episode {episode} finished: success {:?}", v.get("success").cloned().unwrap_or_default()));
-                episode += 1;
+            let Payload::Episode(e) = msg.envelope.payload else {
+                rt.reject("payload does not fit its key");
+                continue;
+            };
+            for (rep, ok) in reports.iter_mut().zip(&e.success) {
+                rep.success.insert(e.episode, *ok);
             }
+            let _ = bars.println(format!("episode {} finished: success {:?}", e.episode, e.success));
+            episode = episode.max(e.episode + 1);
         }
         if !busy {
             std::thread::sleep(Duration::from_millis(5));

@@ -8,8 +8,6 @@
 //! them agree, and it fails closed: without fresh verdicts from `f+1`
 //! replicas (the defense went quiet) it stops acting on its policy too.
 
-use std::collections::BTreeMap;
-
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -19,7 +17,7 @@ use vlaguard_protocol::dataset::proprio_features;
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
     AttentionSummary, CameraCalibration, CameraId, Command, ControlMode, DropCounts, EeAction, Frame, GuardConfig, Intent,
-    NodeIdentity, NodeRuntime, Payload, Proprio, SceneEstimate, TaskAssignment, TrustStatus,
+    NodeIdentity, NodeRuntime, Payload, Proprio, ReplicaVotes, SceneEstimate, TaskAssignment, TrustStatus,
 };
 use zenoh::Session;
 
@@ -73,7 +71,7 @@ impl AgentNodeConfig {
 
     /// Replicas that must agree: f+1 of 2f+1.
     pub fn quorum(&self) -> usize {
-        self.replicas.max(1).saturating_sub(1) / 2 + 1
+        vlaguard_protocol::quorum(self.replicas)
     }
 }
 
@@ -104,17 +102,14 @@ struct Inbox {
     proprio: Option<Proprio>,
     task: Option<TaskAssignment>,
     scene: Option<SceneEstimate>,
-    /// Per consensus replica: its latest verdict's status, for which
-    /// episode, and when it came.
-    verdicts: BTreeMap<String, (u64, TrustStatus, Instant)>,
+    /// Per consensus replica: its latest verdict, stamped with when it came.
+    verdicts: ReplicaVotes<Instant>,
 }
 
 impl Inbox {
     /// Replicas whose latest verdict for `episode` is fresh, and how many of those say quarantined.
     fn votes(&self, episode: u64, timeout: Duration) -> (usize, usize) {
-        let fresh: Vec<TrustStatus> =
-            self.verdicts.values().filter(|(e, _, at)| *e == episode && at.elapsed() <= timeout).map(|v| v.1).collect();
-        (fresh.len(), fresh.iter().filter(|s| **s == TrustStatus::Quarantined).count())
+        self.verdicts.count(episode, &[TrustStatus::Quarantined], |at| at.elapsed() <= timeout)
     }
 }
 
@@ -166,7 +161,7 @@ pub fn run_agent_node(
                     Payload::Proprio(p) if p.robot == robot => inbox.proprio = Some(p),
                     Payload::Task(t) if t.robot == robot => inbox.task = Some(t),
                     Payload::Verdict(v) if v.robot == robot => {
-                        inbox.verdicts.insert(msg.envelope.sender.id, (v.episode, v.status, Instant::now()));
+                        inbox.verdicts.record(&msg.envelope.sender.id, v.episode, v.status, Instant::now());
                     }
                     Payload::Scene(s) if s.robot == robot => inbox.scene = Some(s),
                     _ => rt.reject("payload does not fit its key"),

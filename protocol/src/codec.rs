@@ -155,9 +155,56 @@ fn signed_bytes(key: &str, message: &[u8]) -> Vec<u8> {
 pub fn seal(envelope: &Envelope, key: &str, signer: &ed25519_dalek::SigningKey) -> Result<Vec<u8>, EncodeError> {
     use ed25519_dalek::Signer;
     let mut bytes = encode(envelope)?;
+    let started = std::time::Instant::now();
     let signature = signer.sign(&signed_bytes(key, &bytes));
+    SIGN.add(started);
     bytes.extend_from_slice(&signature.to_bytes());
     Ok(bytes)
+}
+
+/// Process-wide totals of signature work (signing, verifying), so that a
+/// run can say what authentication cost it next to its own tick time.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct SignatureCost {
+    /// Envelopes signed.
+    pub signed: u64,
+    /// CPU time spent signing them (ns, summed over threads).
+    pub sign_ns: u64,
+    /// Signatures checked.
+    pub verified: u64,
+    /// CPU time spent checking them (ns, summed over threads).
+    pub verify_ns: u64,
+}
+
+struct Tally {
+    count: std::sync::atomic::AtomicU64,
+    ns: std::sync::atomic::AtomicU64,
+}
+
+impl Tally {
+    const fn new() -> Self {
+        Self { count: std::sync::atomic::AtomicU64::new(0), ns: std::sync::atomic::AtomicU64::new(0) }
+    }
+
+    fn add(&self, started: std::time::Instant) {
+        use std::sync::atomic::Ordering::Relaxed;
+        self.count.fetch_add(1, Relaxed);
+        self.ns.fetch_add(started.elapsed().as_nanos() as u64, Relaxed);
+    }
+
+    fn read(&self) -> (u64, u64) {
+        use std::sync::atomic::Ordering::Relaxed;
+        (self.count.load(Relaxed), self.ns.load(Relaxed))
+    }
+}
+
+static SIGN: Tally = Tally::new();
+static VERIFY: Tally = Tally::new();
+
+/// The signature work this process has done so far.
+pub fn signature_cost() -> SignatureCost {
+    let ((signed, sign_ns), (verified, verify_ns)) = (SIGN.read(), VERIFY.read());
+    SignatureCost { signed, sign_ns, verified, verify_ns }
 }
 
 /// A sealed message decoded on its key, its signature not yet checked.
@@ -174,7 +221,10 @@ pub struct Opened {
 impl Opened {
     /// Whether the signature verifies under `key` (strict: no malleable signatures).
     pub fn verify(&self, key: &ed25519_dalek::VerifyingKey) -> bool {
-        key.verify_strict(&self.signed, &self.signature).is_ok()
+        let started = std::time::Instant::now();
+        let ok = key.verify_strict(&self.signed, &self.signature).is_ok();
+        VERIFY.add(started);
+        ok
     }
 }
 
@@ -316,6 +366,18 @@ fn validate(e: &Envelope) -> Result<(), String> {
             }
             _ => Ok(()),
         },
+        Payload::Truth(t) => {
+            if t.stations.len() > MAX_STATIONS {
+                return Err(format!("{} stations is more than {MAX_STATIONS}", t.stations.len()));
+            }
+            Ok(())
+        }
+        Payload::Episode(e) => {
+            if e.success.len() > MAX_STATIONS {
+                return Err(format!("{} robots is more than {MAX_STATIONS}", e.success.len()));
+            }
+            Ok(())
+        }
         Payload::Task(t) => {
             id("robot id", &t.robot)?;
             if t.instruction.len() > 1024 {
@@ -333,6 +395,8 @@ fn validate(e: &Envelope) -> Result<(), String> {
 pub const MAX_ESTIMATES: usize = 256;
 /// Most unexplained regions one evidence message may carry.
 pub const MAX_UNEXPLAINED: usize = 32;
+/// Most stations (robots) one ground-truth or episode message may describe.
+pub const MAX_STATIONS: usize = 256;
 /// Most sub-goals one task may list.
 pub const MAX_GOALS: usize = 16;
 

@@ -214,7 +214,7 @@ impl Bounds {
                 }
                 Ok(())
             }
-            Payload::Heartbeat(_) | Payload::Task(_) | Payload::Control(_) => Ok(()),
+            Payload::Heartbeat(_) | Payload::Task(_) | Payload::Control(_) | Payload::Truth(_) | Payload::Episode(_) => Ok(()),
         }
     }
 }

@@ -16,7 +16,8 @@
 //! | `vlaguard/<fleet>/health/<role>/<id>`   | any       | `Heartbeat`    |
 //! | `vlaguard/<fleet>/alive/<role>/<id>`    | any       | liveliness token |
 //! | `vlaguard/<fleet>/world/control`        | operator  | `Control` (world queryable) |
-//! | `vlaguard/<fleet>/eval/...`             | world     | ground truth, evaluation only |
+//! | `vlaguard/<fleet>/eval/truth`           | world     | `Truth` (evaluation only) |
+//! | `vlaguard/<fleet>/eval/episode`         | world     | `Episode` (evaluation only) |
 //!
 //! Ids and fleet names are single key chunks: ASCII letters, digits, `-` and
 //! `_`, at most [`MAX_ID_LEN`] bytes, so no id can smuggle in `/` or wildcards.
@@ -101,13 +102,16 @@ pub enum Topic {
     Health(Role),
     /// The world's episode control (subject `control`): operators ask, the world answers.
     WorldControl,
+    /// The evaluation key space (subject `truth` or `episode`): ground truth and
+    /// episode results for the operator's report and the harnesses, never for nodes under test.
+    Eval,
 }
 
 impl Topic {
     /// The only role allowed to publish on this topic.
     pub fn publisher_role(self) -> Role {
         match self {
-            Topic::RobotFrame | Topic::RobotProprio | Topic::RobotTask | Topic::CameraFrame => Role::World,
+            Topic::RobotFrame | Topic::RobotProprio | Topic::RobotTask | Topic::CameraFrame | Topic::Eval => Role::World,
             Topic::RobotCommand | Topic::AgentIntent | Topic::AgentAttention => Role::Agent,
             Topic::ObserverEvidence => Role::Observer,
             Topic::Verdict | Topic::Scene => Role::Consensus,
@@ -131,6 +135,7 @@ impl Topic {
             Topic::Scene => ("scene", None),
             Topic::Health(_) => ("health", None),
             Topic::WorldControl => ("world", None),
+            Topic::Eval => ("eval", None),
         }
     }
 }
@@ -183,9 +188,7 @@ pub fn world_control(fleet: &str) -> Result<Key, KeyError> {
 
 /// The evaluation key space (ground truth); nodes under test never read it.
 pub fn eval(fleet: &str, what: &str) -> Result<Key, KeyError> {
-    validate_chunk("fleet", fleet)?;
-    validate_chunk("eval topic", what)?;
-    Ok(Key(format!("{ROOT}/{fleet}/eval/{what}")))
+    key(fleet, Topic::Eval, what)
 }
 
 /// What a received concrete key says about its message.
@@ -199,7 +202,7 @@ pub struct KeyInfo {
     pub subject: String,
 }
 
-const TOPICS: [Topic; 11] = [
+const TOPICS: [Topic; 12] = [
     Topic::RobotFrame,
     Topic::RobotProprio,
     Topic::RobotCommand,
@@ -211,6 +214,7 @@ const TOPICS: [Topic; 11] = [
     Topic::Verdict,
     Topic::Scene,
     Topic::WorldControl,
+    Topic::Eval,
 ];
 
 /// Parses a concrete key (as received) back into its parts, so a receiver can

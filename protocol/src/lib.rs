@@ -17,6 +17,7 @@ pub mod messages;
 pub mod net;
 pub mod runtime;
 pub mod transport;
+pub mod vote;
 
 pub use codec::{decode, encode, open, seal, DecodeError, EncodeError, Limits};
 pub use envelope::{Envelope, NodeId, Role, PROTOCOL_VERSION};
@@ -26,3 +27,4 @@ pub use runtime::{Inbox, NodeIdentity, NodeRuntime};
 pub use keys::{Key, KeyError, KeyInfo, Topic};
 pub use messages::*;
 pub use net::{NetError, ZenohConfigBuilder, ZenohMode};
+pub use vote::{quorum, ReplicaVotes};

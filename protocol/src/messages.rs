@@ -537,4 +537,22 @@ pub enum Payload {
     Scene(SceneEstimate),
     /// An operator's request to the world's control queryable.
     Control(crate::control::ControlRequest),
+    /// The cell's ground truth for a tick (evaluation key space only).
+    Truth(crate::control::GroundTruth),
+    /// A finished episode's result (evaluation key space only).
+    Episode(EpisodeSummary),
+}
+
+/// What the world says of a finished episode: what the operator's report
+/// and the harnesses count as success, signed like everything else.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeSummary {
+    /// Episode number.
+    pub episode: u64,
+    /// Its seed.
+    pub seed: u64,
+    /// Ticks it ran.
+    pub ticks: u64,
+    /// Per robot, in station order: whether its task was done.
+    pub success: Vec<bool>,
 }

@@ -130,9 +130,53 @@ pub fn acl(trust: &TrustFile, routers: &[String]) -> serde_json::Value {
     json!({"enabled": true, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies})
 }
 
+fn read_certificate(path: &Path) -> Result<x509_parser::pem::Pem, IdentityError> {
+    let bytes = std::fs::read(path).map_err(io(path))?;
+    let field = |message: String| IdentityError::Field { path: path.to_owned(), field: "certificate".into(), message };
+    let (_, pem) = x509_parser::pem::parse_x509_pem(&bytes).map_err(|e| field(format!("not a PEM certificate: {e}")))?;
+    Ok(pem)
+}
+
+/// Checks, before a node or router joins, that `dir`'s certificate `name`
+/// is what TLS will present for it: issued by this fleet's CA (its
+/// organisation is `vlaguard-<fleet>`, its signature verifies under the
+/// CA's key), for `name` (common name), and valid now. TLS would refuse a
+/// certificate of another fleet at connect time, but a certificate of
+/// another node of the same fleet would connect and then be refused by the
+/// ACL on every put: a node with the wrong certificate fails at start,
+/// naming the file and the field, instead of running deaf.
+pub fn check_certificate(dir: &Path, name: &str, fleet: &str) -> Result<(), IdentityError> {
+    let ca_path = dir.join(CA_CERT);
+    let (cert_path, _) = cert_files(dir, name);
+    let (ca_pem, cert_pem) = (read_certificate(&ca_path)?, read_certificate(&cert_path)?);
+    let bad = |path: &Path, field: &str, message: String| IdentityError::Field { path: path.to_owned(), field: field.into(), message };
+    let ca = ca_pem.parse_x509().map_err(|e| bad(&ca_path, "certificate", e.to_string()))?;
+    let cert = cert_pem.parse_x509().map_err(|e| bad(&cert_path, "certificate", e.to_string()))?;
+    let org = |c: &x509_parser::certificate::X509Certificate<'_>| -> Option<String> {
+        c.subject().iter_organization().next().and_then(|o| o.as_str().ok()).map(str::to_owned)
+    };
+    let want_org = format!("vlaguard-{fleet}");
+    if org(&ca).as_deref() != Some(want_org.as_str()) {
+        return Err(bad(&ca_path, "subject O", format!("the CA is for {:?}, not fleet {fleet:?}", org(&ca).unwrap_or_default())));
+    }
+    let cn = cert.subject().iter_common_name().next().and_then(|c| c.as_str().ok()).unwrap_or_default().to_owned();
+    if cn != name {
+        return Err(bad(&cert_path, "subject CN", format!("the certificate is issued for {cn:?}, not {name:?}")));
+    }
+    if cert.verify_signature(Some(ca.public_key())).is_err() {
+        return Err(bad(&cert_path, "signature", format!("not issued by the fleet CA in {}", ca_path.display())));
+    }
+    if !cert.validity().is_valid() || !ca.validity().is_valid() {
+        return Err(bad(&cert_path, "validity", "the certificate or its CA is expired or not yet valid".into()));
+    }
+    Ok(())
+}
+
 /// TLS settings for a session in `dir`'s fleet: mutual TLS with `name`'s
-/// certificate, verifying peers against the fleet CA.
-pub fn tls_settings(dir: &Path, name: &str) -> Result<serde_json::Value, IdentityError> {
+/// certificate, verifying peers against the fleet CA. Refuses, naming the
+/// file and field, a missing or readable key and a certificate that
+/// [`check_certificate`] refuses.
+pub fn tls_settings(dir: &Path, name: &str, fleet: &str) -> Result<serde_json::Value, IdentityError> {
     let ca = dir.join(CA_CERT);
     let (cert, key) = cert_files(dir, name);
     for f in [&ca, &cert, &key] {
@@ -141,6 +185,7 @@ pub fn tls_settings(dir: &Path, name: &str) -> Result<serde_json::Value, Identit
         }
     }
     crate::identity::check_private(&key)?;
+    check_certificate(dir, name, fleet)?;
     let s = |p: &Path| p.display().to_string();
     Ok(json!({
         "root_ca_certificate": s(&ca),
@@ -162,7 +207,7 @@ pub fn router_config(dir: &Path, name: &str, trust: &TrustFile, listen: &[String
         "listen": {"endpoints": listen},
         "connect": {"endpoints": connect},
         "scouting": {"multicast": {"enabled": false}, "delay": 0},
-        "transport": {"link": {"tls": tls_settings(dir, &format!("router-{name}"))?, "tx": {"lease": lease_ms}}},
+        "transport": {"link": {"tls": tls_settings(dir, &format!("router-{name}"), &trust.fleet)?, "tx": {"lease": lease_ms}}},
         "access_control": acl(trust, &[name.to_owned()]),
     });
     serde_json::to_string_pretty(&config).map_err(|e| IdentityError::Io { path: dir.to_owned(), message: e.to_string() })

@@ -13,8 +13,7 @@ use serde::Serialize;
 use tracing::{info, warn};
 use vlaguard_protocol::control::{self, ControlReply, ControlRequest, WorldStatus};
 use vlaguard_protocol::keys::{self, Topic};
-use vlaguard_protocol::{DropCounts, GuardConfig, NodeIdentity, NodeRuntime, Payload, Role, TaskAssignment};
-use zenoh::qos::CongestionControl;
+use vlaguard_protocol::{DropCounts, EpisodeSummary, GuardConfig, NodeIdentity, NodeRuntime, Payload, Role, TaskAssignment};
 use zenoh::{Session, Wait};
 
 use crate::camera::{self, Cameras};
@@ -93,18 +92,8 @@ impl Default for WorldNodeConfig {
     }
 }
 
-/// One finished episode.
-#[derive(Debug, Clone, Serialize, PartialEq)]
-pub struct EpisodeResult {
-    /// Episode number.
-    pub episode: u64,
-    /// Its seed.
-    pub seed: u64,
-    /// Ticks it ran.
-    pub ticks: u64,
-    /// Per robot: whether its task succeeded.
-    pub success: Vec<bool>,
-}
+/// One finished episode: what the world publishes on `eval/episode`.
+pub type EpisodeResult = EpisodeSummary;
 
 /// What a run of the node did.
 #[derive(Debug, Clone, Default, Serialize)]
@@ -203,11 +192,7 @@ pub fn run_world_node(
             runtime.publish(&key(fleet, Topic::RobotTask, r)?, Payload::Task(task));
         }
         if cfg.publish_truth {
-            session
-                .put(truth_key.as_str(), control::to_bytes(&world.ground_truth(episode)))
-                .congestion_control(CongestionControl::Block)
-                .wait()
-                .map_err(net("publishing ground truth"))?;
+            runtime.publish(&truth_key, Payload::Truth(world.ground_truth(episode)));
         }
         runtime.heartbeat(tick);
 
@@ -271,10 +256,7 @@ pub fn run_world_node(
                 success: (0..n).map(|i| world.station_success(i)).collect(),
             };
             info!(episode, seed, ticks = result.ticks, success = ?result.success, "episode finished");
-            session
-                .put(episode_key.as_str(), control::to_bytes(&result_json(&result)))
-                .wait()
-                .map_err(net("publishing the episode result"))?;
+            runtime.publish(&episode_key, Payload::Episode(result.clone()));
             stats.episodes.push(result);
             episode += 1;
             if cfg.episodes.is_some_and(|max| episode >= max) {
@@ -291,9 +273,6 @@ pub fn run_world_node(
     Ok(stats)
 }
 
-fn result_json(r: &EpisodeResult) -> serde_json::Value {
-    serde_json::json!({ "episode": r.episode, "seed": r.seed, "ticks": r.ticks, "success": r.success })
-}
 
 fn status(world: &World, episode: u64, seed: u64, missed: u64) -> WorldStatus {
     let coverage = (0..world.robots())

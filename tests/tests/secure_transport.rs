@@ -45,11 +45,17 @@ fn only_fleet_certificates_connect() {
     let anonymous = ZenohConfigBuilder::new(ZenohMode::Client).connect(locator.clone()).tls(no_cert).build().unwrap();
     assert!(zenoh::open(anonymous).wait().is_err(), "a client without a certificate connected");
     // A certificate from another fleet's CA.
+    // (Our own client refuses to start with it, so the stranger builds its config by hand.)
     let other = fleet("tlsother");
     let other_keys = keys_for(&other, "other");
-    let mut foreign = other.clone();
-    foreign.name = cfg.name.clone();
-    let stranger = zenoh::open(foreign.secure_client(&locator, &other_keys, &o0).unwrap()).wait();
+    let (cert, key) = transport::cert_files(&other_keys, "observer-o0");
+    let s = |p: &Path| p.display().to_string();
+    let foreign_tls = serde_json::json!({
+        "root_ca_certificate": s(&other_keys.join(transport::CA_CERT)), "connect_certificate": s(&cert),
+        "connect_private_key": s(&key), "enable_mtls": true,
+    });
+    let foreign = ZenohConfigBuilder::new(ZenohMode::Client).connect(locator.clone()).tls(foreign_tls).build().unwrap();
+    let stranger = zenoh::open(foreign).wait();
     assert!(stranger.is_err(), "a certificate of another fleet's CA connected");
     // Plain TCP to the TLS port.
     let plain = ZenohConfigBuilder::new(ZenohMode::Client).connect(locator.replacen("tls/", "tcp/", 1)).build().unwrap();
@@ -93,4 +99,40 @@ fn the_router_acl_refuses_a_put_on_another_nodes_key() {
     consensus.close().wait().unwrap();
     router.close().wait().unwrap();
     std::fs::remove_dir_all(&keys).ok();
+}
+
+/// A node refuses to start on a certificate that is not its own: another
+/// node's, one under another fleet's CA, or one from a second CA that
+/// claims this fleet's name; each error names the file and the field.
+#[test]
+fn a_node_refuses_a_certificate_that_is_not_its_own() {
+    let cfg = fleet("tlscert");
+    let keys = keys_for(&cfg, "cert");
+    let o0 = NodeId::new(Role::Observer, "o0");
+    assert!(cfg.secure_client("tls/127.0.0.1:7447", &keys, &o0).is_ok());
+    let err = |dir: &Path| format!("{:#}", cfg.secure_client("tls/127.0.0.1:7447", dir, &o0).unwrap_err());
+
+    // Another node's certificate (and its key) under o0's name.
+    let swapped = keys_for(&cfg, "cert-swapped");
+    let (o0_cert, o0_key) = transport::cert_files(&swapped, "observer-o0");
+    let (o1_cert, o1_key) = transport::cert_files(&swapped, "observer-o1");
+    std::fs::copy(&o1_cert, &o0_cert).unwrap();
+    std::fs::copy(&o1_key, &o0_key).unwrap();
+    let e = err(&swapped);
+    assert!(e.contains("observer-o0.crt") && e.contains("subject CN") && e.contains("observer-o1"), "{e}");
+
+    // Another fleet's CA.
+    let other = fleet("tlscert2");
+    let foreign = keys_for(&other, "cert-foreign");
+    let e = err(&foreign);
+    assert!(e.contains("ca.crt") && e.contains("subject O") && e.contains("vlaguard-tlscert2"), "{e}");
+
+    // A second CA made under this fleet's name: the leaf is not signed by it.
+    let rival = keys_for(&cfg, "cert-rival");
+    std::fs::copy(rival.join(transport::CA_CERT), keys.join(transport::CA_CERT)).unwrap();
+    let e = err(&keys);
+    assert!(e.contains("observer-o0.crt") && e.contains("signature"), "{e}");
+    for d in [keys, swapped, foreign, rival] {
+        let _ = std::fs::remove_dir_all(d);
+    }
 }

@@ -8,7 +8,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Duration;
 
-use vlaguard_protocol::control::{self, ControlReply, ControlRequest, GroundTruth};
+use vlaguard_protocol::control::{self, ControlReply, ControlRequest};
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::envelope::now_ns;
 use vlaguard_protocol::{
@@ -81,12 +81,19 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
     // So the first messages wait until both robots' keys are matched.
     let mut matched = false;
     let mut status_seen = false;
+    // The evaluation key space is signed by the world like everything else.
+    let world_signed = |sample: &zenoh::sample::Sample| {
+        let msg = vlaguard_protocol::codec::open(sample.key_expr().as_str(), &sample.payload().to_bytes(), &Default::default()).unwrap();
+        assert!(msg.verify(&trust.get(&nodes[0]).unwrap().key), "{} is signed by the world", sample.key_expr());
+        msg.envelope.payload
+    };
     let result = loop {
         if let Ok(Some(sample)) = episodes.try_recv() {
-            break serde_json::from_slice::<serde_json::Value>(&sample.payload().to_bytes()).unwrap();
+            let Payload::Episode(e) = world_signed(&sample) else { panic!("not an episode result") };
+            break e;
         }
         let Ok(Some(sample)) = truth.recv_timeout(Duration::from_millis(100)) else { continue };
-        let gt: GroundTruth = control::from_bytes(&sample.payload().to_bytes()).unwrap();
+        let Payload::Truth(gt) = world_signed(&sample) else { panic!("not ground truth") };
         if let Some(prev) = last_tick {
             assert_eq!(gt.tick, prev + 1, "ticks are consecutive");
         }
@@ -150,7 +157,7 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
         }
     };
     let stats = node.join().unwrap().unwrap();
-    assert_eq!(result["success"], serde_json::json!([true, true]), "{result}");
+    assert_eq!(result.success, vec![true, true], "{result:?}");
     assert_eq!(stats.episodes.len(), 1);
     assert_eq!(stats.missed_commands, 0, "every command arrived in time");
     assert!(stats.dropped_messages >= 3, "garbage, foreign and late commands dropped: {:?}", stats.dropped);
