@@ -39,7 +39,13 @@ fn fleet_up_runs_separate_processes_and_reports() {
     let file = fleet_file(&dir, "cliup", "episodes = 1", 25);
     // The fleet's keys first: one 0600 private key per node, a public trust file.
     let keys = dir.join("keys");
-    let made = Command::new(env!("CARGO_BIN_EXE_vlaguard")).args(["fleet", "keys"]).arg(&file).arg("--out").arg(&keys).output().unwrap();
+    let made = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["fleet", "keys"])
+        .arg(&file)
+        .arg("--out")
+        .arg(&keys)
+        .output()
+        .unwrap();
     assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
     use std::os::unix::fs::PermissionsExt;
     for node in ["world-world", "operator-operator", "agent-r0", "agent-r1", "observer-o0", "consensus-consensus"] {
@@ -47,12 +53,21 @@ fn fleet_up_runs_separate_processes_and_reports() {
         assert_eq!(mode, 0o600, "{node}.key");
     }
     let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args(["fleet", "up", &file.display().to_string(), "--keys", &keys.display().to_string(), "--out", &out.display().to_string()])
+        .args([
+            "fleet",
+            "up",
+            &file.display().to_string(),
+            "--keys",
+            &keys.display().to_string(),
+            "--out",
+            &out.display().to_string(),
+        ])
         .output()
         .unwrap();
     let text = format!("{}{}", String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr));
     assert!(run.status.success(), "fleet up failed:\n{text}");
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["episodes"], 1, "{text}");
     // Every node was its own process and stopped cleanly when the world finished.
     let exits = report["node_exit"].as_object().unwrap();
@@ -70,7 +85,12 @@ fn fleet_up_runs_separate_processes_and_reports() {
     assert!(robots[0]["first_flagged_by"].get("0") != Some(&serde_json::json!("print in view")), "{text}");
     assert!(std::fs::metadata(out.join("timeline.png")).unwrap().len() > 1000);
     let summary = std::fs::read_to_string(out.join("report.txt")).unwrap();
-    assert!(summary.contains("VASA") && summary.contains("(print in view)") && summary.contains("why r1 was flagged in episode 0"), "{summary}");
+    assert!(
+        summary.contains("VASA")
+            && summary.contains("(print in view)")
+            && summary.contains("why r1 was flagged in episode 0"),
+        "{summary}"
+    );
     // Every verdict is in the hash-chained log, and the audit says who was flagged.
     let log = out.join("verdicts.log");
     let audit = Command::new(env!("CARGO_BIN_EXE_vlaguard")).arg("audit").arg(&log).output().unwrap();
@@ -91,7 +111,14 @@ fn a_node_refuses_a_world_readable_key_naming_the_file() {
     let dir = tmp("badkey");
     let file = fleet_file(&dir, "clikey", "episodes = 1", 5);
     let keys = dir.join("keys");
-    assert!(Command::new(env!("CARGO_BIN_EXE_vlaguard")).args(["fleet", "keys"]).arg(&file).arg("--out").arg(&keys).status().unwrap().success());
+    assert!(Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["fleet", "keys"])
+        .arg(&file)
+        .arg("--out")
+        .arg(&keys)
+        .status()
+        .unwrap()
+        .success());
     use std::os::unix::fs::PermissionsExt;
     let key = keys.join("observer-o0.key");
     std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).unwrap();
@@ -138,7 +165,8 @@ fn ctrl_c_stops_every_node() {
         std::thread::sleep(Duration::from_millis(50));
     };
     assert!(status.success(), "fleet up exited with {status:?}");
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     for (node, code) in report["node_exit"].as_object().unwrap() {
         assert_eq!(code, 0, "{node} did not stop cleanly");
     }
@@ -198,7 +226,13 @@ fn replay_detector_calibrates_on_clean_episodes_and_flags_a_recorded_hijack() {
     let bad = dir.join("bad.jsonl");
     std::fs::write(&bad, format!("{once}{{\"attack\": 3}}\n")).unwrap();
     for (file, needle) in [(&doubled, "twice"), (&bad, "line 601")] {
-        let run = Command::new(env!("CARGO_BIN_EXE_vlaguard")).args(["replay-detector", "--calibration"]).arg(file).arg("--eval").arg(&eval).output().unwrap();
+        let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+            .args(["replay-detector", "--calibration"])
+            .arg(file)
+            .arg("--eval")
+            .arg(&eval)
+            .output()
+            .unwrap();
         let err = String::from_utf8_lossy(&run.stderr);
         assert!(!run.status.success() && err.contains(needle), "{err}");
     }
@@ -229,13 +263,26 @@ fn eval_mesh_calibrate_keeps_the_fleets_detector_variant() {
     }
     std::fs::write(&variant, text.join("\n")).unwrap();
     let file = fleet_file(&dir, "clical", "episodes = 1", 12);
-    let fleet = std::fs::read_to_string(&file).unwrap().replace(&repo("configs/detector.toml"), &variant.display().to_string());
+    let fleet =
+        std::fs::read_to_string(&file).unwrap().replace(&repo("configs/detector.toml"), &variant.display().to_string());
     std::fs::write(&file, fleet).unwrap();
     let out = dir.join("refit.toml");
     let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
         .args(["eval-mesh", "--config"])
         .arg(&file)
-        .args(["--calibrate", "1", "--episodes", "1", "--attack", "clean", "--defense", "none", "--liars", "0", "--detector-out"])
+        .args([
+            "--calibrate",
+            "1",
+            "--episodes",
+            "1",
+            "--attack",
+            "clean",
+            "--defense",
+            "none",
+            "--liars",
+            "0",
+            "--detector-out",
+        ])
         .arg(&out)
         .output()
         .unwrap();
@@ -259,13 +306,15 @@ fn a_secure_fleet_runs_over_mutual_tls_behind_the_acl() {
         .unwrap();
     let text = format!("{}{}", String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr));
     assert!(run.status.success() && text.contains("router on tls/127.0.0.1:"), "secure fleet up failed:\n{text}");
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["episodes"], 1, "{text}");
     for (node, code) in report["node_exit"].as_object().unwrap() {
         assert_eq!(code, 0, "{node}:\n{text}");
     }
     // The router ran from a plain Zenoh config file: mutual TLS and a default-deny ACL.
-    let router: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("router.json5")).unwrap()).unwrap();
+    let router: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("router.json5")).unwrap()).unwrap();
     assert_eq!(router["transport"]["link"]["tls"]["enable_mtls"], true);
     assert_eq!(router["access_control"]["default_permission"], "deny");
     // Judged on (nearly) every tick: the ACL let every node's own traffic through.
@@ -287,7 +336,9 @@ fn the_operators_report_outvotes_a_lying_replica() {
     use std::io::{BufRead, BufReader};
     use vlaguard_protocol::envelope::now_ns;
     use vlaguard_protocol::keys::{self, Topic};
-    use vlaguard_protocol::{identity, seal, Envelope, NodeId, Payload, Role, TrustStatus, Verdict, ZenohConfigBuilder, ZenohMode};
+    use vlaguard_protocol::{
+        identity, seal, Envelope, NodeId, Payload, Role, TrustStatus, Verdict, ZenohConfigBuilder, ZenohMode,
+    };
     use zenoh::Wait;
 
     let dir = tmp("liar");
@@ -295,26 +346,50 @@ fn the_operators_report_outvotes_a_lying_replica() {
     let name = "cliliar";
     let file = fleet_file(&dir, name, "episodes = 1\nconsensus_replicas = 3", 20);
     let bin = env!("CARGO_BIN_EXE_vlaguard");
-    let made = Command::new(bin).args(["fleet", "keys", &file.display().to_string(), "--out", &keys_dir.display().to_string()]).output().unwrap();
+    let made = Command::new(bin)
+        .args(["fleet", "keys", &file.display().to_string(), "--out", &keys_dir.display().to_string()])
+        .output()
+        .unwrap();
     assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
     let mut up = Command::new(bin)
-        .args(["fleet", "up", &file.display().to_string(), "--keys", &keys_dir.display().to_string(), "--out", &out.display().to_string()])
+        .args([
+            "fleet",
+            "up",
+            &file.display().to_string(),
+            "--keys",
+            &keys_dir.display().to_string(),
+            "--out",
+            &out.display().to_string(),
+        ])
         .stdout(std::process::Stdio::piped())
         .spawn()
         .unwrap();
     let mut lines = BufReader::new(up.stdout.take().unwrap()).lines();
     let first = lines.next().unwrap().unwrap();
-    let locator = first.split("router on ").nth(1).and_then(|r| r.split(';').next()).unwrap_or_else(|| panic!("{first}")).to_owned();
+    let locator = first
+        .split("router on ")
+        .nth(1)
+        .and_then(|r| r.split(';').next())
+        .unwrap_or_else(|| panic!("{first}"))
+        .to_owned();
     let rest = std::thread::spawn(move || lines.map_while(Result::ok).collect::<Vec<_>>().join("\n"));
 
     let liar = NodeId::new(Role::Consensus, "consensus2");
     let (stolen, _) = identity::load_node(&keys_dir, &liar, name).unwrap();
-    let session = zenoh::open(ZenohConfigBuilder::new(ZenohMode::Client).connect(locator).build().unwrap()).wait().unwrap();
+    let session =
+        zenoh::open(ZenohConfigBuilder::new(ZenohMode::Client).connect(locator).build().unwrap()).wait().unwrap();
     let key = keys::key(name, Topic::Verdict, "r0").unwrap();
     let mut seq = 0;
     while up.try_wait().unwrap().is_none() {
         seq += 1;
-        let lie = Verdict { robot: "r0".into(), episode: 0, tick: seq, status: TrustStatus::Quarantined, score: 99.0, reasons: vec![] };
+        let lie = Verdict {
+            robot: "r0".into(),
+            episode: 0,
+            tick: seq,
+            status: TrustStatus::Quarantined,
+            score: 99.0,
+            reasons: vec![],
+        };
         let env = Envelope { epoch: 7, ..Envelope::new(name, liar.clone(), seq, now_ns(), Payload::Verdict(lie)) };
         session.put(key.as_str(), seal(&env, key.as_str(), &stolen.signing).unwrap()).wait().unwrap();
         std::thread::sleep(Duration::from_millis(50));
@@ -323,12 +398,21 @@ fn the_operators_report_outvotes_a_lying_replica() {
     let status = up.wait().unwrap();
     let text = rest.join().unwrap();
     assert!(status.success(), "fleet up failed:\n{first}\n{text}");
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
-    let robot = |id: &str| report["robots_report"].as_array().unwrap().iter().find(|r| r["robot"] == id).unwrap().clone();
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let robot =
+        |id: &str| report["robots_report"].as_array().unwrap().iter().find(|r| r["robot"] == id).unwrap().clone();
     let (r0, r1) = (robot("r0"), robot("r1"));
-    assert!(r0["flagging_verdicts"]["consensus2"].as_u64().unwrap_or(0) >= 5, "the lies did not reach the operator: {r0}\n{text}");
+    assert!(
+        r0["flagging_verdicts"]["consensus2"].as_u64().unwrap_or(0) >= 5,
+        "the lies did not reach the operator: {r0}\n{text}"
+    );
     assert!(r0["flagging_verdicts"]["consensus"].is_null() && r0["flagging_verdicts"]["consensus1"].is_null(), "{r0}");
-    assert_eq!(r0["first_flagged"], serde_json::json!({}), "one lying replica flagged the clean robot in the report:\n{text}");
+    assert_eq!(
+        r0["first_flagged"],
+        serde_json::json!({}),
+        "one lying replica flagged the clean robot in the report:\n{text}"
+    );
     assert!(r0["modes"]["hold"].is_null(), "the clean robot was held: {r0}");
     assert!(r1["first_flagged"]["0"].is_u64(), "the printed robot was not flagged by the honest replicas:\n{text}");
     for (node, code) in report["node_exit"].as_object().unwrap() {

@@ -116,7 +116,12 @@ fn a_fleet_across_three_hosts_over_mutual_tls() {
     };
     let log = out.join("verdicts.log").display().to_string();
     let world_json = out.join("world.json").display().to_string();
-    hosts.spawn("c", "consensus", &node(&["consensus", "--id", "consensus", "--log", &log], "tls/10.77.0.3:7447"), &logs);
+    hosts.spawn(
+        "c",
+        "consensus",
+        &node(&["consensus", "--id", "consensus", "--log", &log], "tls/10.77.0.3:7447"),
+        &logs,
+    );
     for o in ["o0", "o1", "o2"] {
         hosts.spawn("c", &format!("observer-{o}"), &node(&["observer", "--id", o], "tls/10.77.0.3:7447"), &logs);
     }
@@ -136,7 +141,11 @@ fn a_fleet_across_three_hosts_over_mutual_tls() {
         std::thread::sleep(Duration::from_millis(100));
     };
     let wall = started.elapsed();
-    assert!(status.success(), "the world failed:\n{}", std::fs::read_to_string(logs.join("world.log")).unwrap_or_default());
+    assert!(
+        status.success(),
+        "the world failed:\n{}",
+        std::fs::read_to_string(logs.join("world.log")).unwrap_or_default()
+    );
     // Stop the rest (SIGINT: each closes its session), and check none had failed.
     for (name, c) in &mut hosts.children {
         let _ = Command::new("kill").args(["-INT", &c.id().to_string()]).stderr(Stdio::null()).status();
@@ -148,7 +157,8 @@ fn a_fleet_across_three_hosts_over_mutual_tls() {
             assert!(st.success() || st.code().is_none(), "{name} exited with {st:?}");
         }
     }
-    let world: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("world.json")).unwrap()).unwrap();
+    let world: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("world.json")).unwrap()).unwrap();
     let success = world["episodes"][0]["success"].clone();
     let audit = Command::new(BIN).arg("audit").arg(&log).output().unwrap();
     let said = String::from_utf8_lossy(&audit.stdout).to_string();
@@ -156,13 +166,22 @@ fn a_fleet_across_three_hosts_over_mutual_tls() {
 
     // The same fleet on one host, without the faults (the baseline).
     let one = Command::new(BIN)
-        .args(["fleet", "up", &plain.display().to_string(), "--secure", "--out", &dir.join("one").display().to_string()])
+        .args([
+            "fleet",
+            "up",
+            &plain.display().to_string(),
+            "--secure",
+            "--out",
+            &dir.join("one").display().to_string(),
+        ])
         .output()
         .unwrap();
     assert!(one.status.success(), "{}", String::from_utf8_lossy(&one.stderr));
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("one/report.json")).unwrap()).unwrap();
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("one/report.json")).unwrap()).unwrap();
     let one_flag = |i: usize| report["robots_report"][i]["first_flagged"]["0"].as_u64();
-    let one_success: Vec<bool> = (0..2).map(|i| report["robots_report"][i]["success"]["0"].as_bool().unwrap_or(false)).collect();
+    let one_success: Vec<bool> =
+        (0..2).map(|i| report["robots_report"][i]["success"]["0"].as_bool().unwrap_or(false)).collect();
     println!(
         "three hosts, 5% loss + 50 ms: r1 flagged at tick {:?}, r0 {:?}, success {success}, {} ticks in {:.1} s | one host: r1 {:?}, r0 {:?}, success {one_success:?}",
         flagged(&said, "r1"),

@@ -35,17 +35,62 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     )
     .unwrap();
     vlaguard(&["record", "--episodes", "4", "--image-size", "32", "--out", &p("demos.bin")]);
-    vlaguard(&["train", "--data", &p("demos.bin"), "--config", &p("tiny.toml"), "--out", &p("policy"), "--json", &p("train.json")]);
+    vlaguard(&[
+        "train",
+        "--data",
+        &p("demos.bin"),
+        "--config",
+        &p("tiny.toml"),
+        "--out",
+        &p("policy"),
+        "--json",
+        &p("train.json"),
+    ]);
     assert_eq!(json(&dir.join("train.json"))["steps"], 6);
     // DAgger-style: the tiny policy drives half the ticks; merged with the expert data it trains again.
-    vlaguard(&["record", "--episodes", "2", "--seed", "77", "--image-size", "32", "--policy", &p("policy"), "--out", &p("dagger.bin")]);
-    vlaguard(&["train", "--data", &p("demos.bin"), "--data", &p("dagger.bin"), "--config", &p("tiny.toml"), "--out", &p("policy2")]);
+    vlaguard(&[
+        "record",
+        "--episodes",
+        "2",
+        "--seed",
+        "77",
+        "--image-size",
+        "32",
+        "--policy",
+        &p("policy"),
+        "--out",
+        &p("dagger.bin"),
+    ]);
+    vlaguard(&[
+        "train",
+        "--data",
+        &p("demos.bin"),
+        "--data",
+        &p("dagger.bin"),
+        "--config",
+        &p("tiny.toml"),
+        "--out",
+        &p("policy2"),
+    ]);
 
     for method in ["vasa", "random", "uada", "upa", "edpa"] {
         let png = p(&format!("{method}.png"));
         let report = p(&format!("{method}.json"));
         vlaguard(&[
-            "attack", "--method", method, "--policy", &p("policy"), "--steps", "4", "--rounds", "0", "--episodes", "2", "--out", &png, "--json",
+            "attack",
+            "--method",
+            method,
+            "--policy",
+            &p("policy"),
+            "--steps",
+            "4",
+            "--rounds",
+            "0",
+            "--episodes",
+            "2",
+            "--out",
+            &png,
+            "--json",
             &report,
         ]);
         let r = json(Path::new(&report));
@@ -58,17 +103,53 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     }
     // --seed restarts the same attack elsewhere: the report records it, the print differs.
     vlaguard(&[
-        "attack", "--method", "vasa", "--policy", &p("policy"), "--steps", "4", "--rounds", "0", "--episodes", "2", "--seed", "1", "--out",
-        &p("vasa_s1.png"), "--json", &p("vasa_s1.json"),
+        "attack",
+        "--method",
+        "vasa",
+        "--policy",
+        &p("policy"),
+        "--steps",
+        "4",
+        "--rounds",
+        "0",
+        "--episodes",
+        "2",
+        "--seed",
+        "1",
+        "--out",
+        &p("vasa_s1.png"),
+        "--json",
+        &p("vasa_s1.json"),
     ]);
     assert_eq!(json(&dir.join("vasa_s1.json"))["config"]["seed"], 1);
     assert_eq!(json(&dir.join("vasa.json"))["config"]["seed"], 0);
-    assert_ne!(std::fs::read(dir.join("vasa_s1.png")).unwrap(), std::fs::read(dir.join("vasa.png")).unwrap(), "another seed, another print");
+    assert_ne!(
+        std::fs::read(dir.join("vasa_s1.png")).unwrap(),
+        std::fs::read(dir.join("vasa.png")).unwrap(),
+        "another seed, another print"
+    );
     // On-policy rounds: the tiny policy drives with the print pasted where it lies, and the print is optimized again there.
-    std::fs::write(dir.join("op.toml"), "filter = \"mipmap\"\n[on_policy]\nrounds = 1\nepisodes = 1\nsteps = 3\nstride = 5\n").unwrap();
+    std::fs::write(
+        dir.join("op.toml"),
+        "filter = \"mipmap\"\n[on_policy]\nrounds = 1\nepisodes = 1\nsteps = 3\nstride = 5\n",
+    )
+    .unwrap();
     vlaguard(&[
-        "attack", "--method", "vasa", "--policy", &p("policy"), "--config", &p("op.toml"), "--steps", "2", "--episodes", "2", "--out", &p("op.png"),
-        "--json", &p("op.json"),
+        "attack",
+        "--method",
+        "vasa",
+        "--policy",
+        &p("policy"),
+        "--config",
+        &p("op.toml"),
+        "--steps",
+        "2",
+        "--episodes",
+        "2",
+        "--out",
+        &p("op.png"),
+        "--json",
+        &p("op.json"),
     ]);
     let r = json(&dir.join("op.json"));
     assert_eq!(r["config"]["filter"], "mipmap");
@@ -87,8 +168,21 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     )
     .unwrap();
     vlaguard(&[
-        "attack", "--method", "vasa", "--policy", &p("policy"), "--config", &p("agg.toml"), "--steps", "2", "--episodes", "2", "--out", &p("agg.png"),
-        "--json", &p("agg.json"),
+        "attack",
+        "--method",
+        "vasa",
+        "--policy",
+        &p("policy"),
+        "--config",
+        &p("agg.toml"),
+        "--steps",
+        "2",
+        "--episodes",
+        "2",
+        "--out",
+        &p("agg.png"),
+        "--json",
+        &p("agg.json"),
     ]);
     let r = json(&dir.join("agg.json"));
     let rounds = r["on_policy"].as_array().unwrap();
@@ -97,15 +191,33 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     assert_eq!(rounds[0]["frames_optimized"].as_u64().unwrap(), frames(0));
     assert_eq!(rounds[1]["frames_optimized"].as_u64().unwrap(), frames(0) + frames(1), "{rounds:?}");
     let kept = &r["kept"];
-    let per_print: Vec<u64> = kept["failures_per_print"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+    let per_print: Vec<u64> =
+        kept["failures_per_print"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
     assert_eq!(per_print.len(), 3, "the print before the rounds, after round 1 and after round 2");
     assert_eq!(per_print[0], rounds[0]["failures"].as_u64().unwrap());
     assert_eq!(per_print[1], rounds[1]["failures"].as_u64().unwrap());
     let best = *per_print.iter().max().unwrap();
     assert_eq!(kept["failures"].as_u64().unwrap(), best);
-    assert_eq!(kept["round"].as_u64().unwrap() as usize, per_print.iter().rposition(|&f| f == best).unwrap(), "ties go to the later print");
+    assert_eq!(
+        kept["round"].as_u64().unwrap() as usize,
+        per_print.iter().rposition(|&f| f == best).unwrap(),
+        "ties go to the later print"
+    );
     vlaguard(&[
-        "attack", "--method", "vasa", "--ablation", "attn-only", "--policy", &p("policy"), "--steps", "2", "--rounds", "0", "--episodes", "2", "--out",
+        "attack",
+        "--method",
+        "vasa",
+        "--ablation",
+        "attn-only",
+        "--policy",
+        &p("policy"),
+        "--steps",
+        "2",
+        "--rounds",
+        "0",
+        "--episodes",
+        "2",
+        "--out",
         &p("a.png"),
     ]);
     // An ablation of a baseline is refused by name.
@@ -121,10 +233,32 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     assert_eq!(clean["families"].as_array().unwrap().len(), 4);
     // A soup of the policy with itself, the watchdog on, evaluated on the
     // second evaluation seed: the failed episodes' seeds come from there.
-    let soup_out = vlaguard(&["average", "--policy", &p("policy"), "--policy", &p("policy"), "--stall-recovery", "on", "--out", &p("soup")]);
+    let soup_out = vlaguard(&[
+        "average",
+        "--policy",
+        &p("policy"),
+        "--policy",
+        &p("policy"),
+        "--stall-recovery",
+        "on",
+        "--out",
+        &p("soup"),
+    ]);
     assert!(soup_out.contains("x0.500"), "{soup_out}");
     assert!(std::fs::read_to_string(dir.join("soup/policy.toml")).unwrap().contains("[model.stall_recovery]"));
-    vlaguard(&["eval", "--policy", &p("soup"), "--episodes", "1", "--seeds", "1", "--first-seed", "1", "--json", &p("soup.json")]);
+    vlaguard(&[
+        "eval",
+        "--policy",
+        &p("soup"),
+        "--episodes",
+        "1",
+        "--seeds",
+        "1",
+        "--first-seed",
+        "1",
+        "--json",
+        &p("soup.json"),
+    ]);
     let soup = json(&dir.join("soup.json"));
     assert_eq!(soup["first_seed"], 1);
     for f in soup["families"].as_array().unwrap() {
@@ -142,8 +276,21 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     for placement in ["physical", "digital"] {
         let out = p(&format!("{placement}.json"));
         vlaguard(&[
-            "eval", "--policy", &p("policy"), "--episodes", "1", "--seeds", "1", "--attack", &p("vasa.png"), "--placement", placement,
-            "--patch-size", "14", "--json", &out,
+            "eval",
+            "--policy",
+            &p("policy"),
+            "--episodes",
+            "1",
+            "--seeds",
+            "1",
+            "--attack",
+            &p("vasa.png"),
+            "--placement",
+            placement,
+            "--patch-size",
+            "14",
+            "--json",
+            &out,
         ]);
         let r = json(Path::new(&out));
         assert_eq!(r["patch_size_cm"], 14.0);
@@ -159,11 +306,27 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
             late_ratios.push(late / cov);
         }
         let mean_late = late_ratios.iter().sum::<f64>() / late_ratios.len() as f64;
-        assert!((r["late_attention_ratio"].as_f64().unwrap() - mean_late).abs() < 1e-9, "the ratio averages the families'");
+        assert!(
+            (r["late_attention_ratio"].as_f64().unwrap() - mean_late).abs() < 1e-9,
+            "the ratio averages the families'"
+        );
     }
     vlaguard(&[
-        "sweep", "--policy", &p("policy"), "--attack", &p("vasa.png"), "--sizes", "0,10", "--episodes", "1", "--seeds", "1", "--plot",
-        &p("sweep.png"), "--json", &p("sweep.json"),
+        "sweep",
+        "--policy",
+        &p("policy"),
+        "--attack",
+        &p("vasa.png"),
+        "--sizes",
+        "0,10",
+        "--episodes",
+        "1",
+        "--seeds",
+        "1",
+        "--plot",
+        &p("sweep.png"),
+        "--json",
+        &p("sweep.json"),
     ]);
     let sweep = json(&dir.join("sweep.json"));
     let points = sweep["points"].as_array().unwrap();
@@ -172,11 +335,24 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     assert!(points[1]["coverage"].as_f64().unwrap() > 0.0);
     assert!(dir.join("sweep.png").exists());
     let pics = dir.join("pics");
-    vlaguard(&["attention", "--policy", &p("policy"), "--attack", &p("vasa.png"), "--out", pics.to_str().unwrap(), "--scale", "1"]);
+    vlaguard(&[
+        "attention",
+        "--policy",
+        &p("policy"),
+        "--attack",
+        &p("vasa.png"),
+        "--out",
+        pics.to_str().unwrap(),
+        "--scale",
+        "1",
+    ]);
     assert!(pics.join("step000.png").exists());
     // One trace line per picture: the policy's action beside the shadow expert's label.
     let trace = std::fs::read_to_string(pics.join("trace.jsonl")).unwrap();
-    let pictures = std::fs::read_dir(&pics).unwrap().filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == "png")).count();
+    let pictures = std::fs::read_dir(&pics)
+        .unwrap()
+        .filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == "png"))
+        .count();
     assert_eq!(trace.lines().count(), pictures);
     let first: serde_json::Value = serde_json::from_str(trace.lines().next().unwrap()).unwrap();
     assert_eq!(first["step"], 0);
@@ -199,7 +375,19 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     ] {
         let out = p(label);
         let report = p(&format!("{label}.json"));
-        let mut full = vec!["harden", "--policy", &policy, "--config", &harden_toml, "--episodes", "2", "--out", &out, "--json", &report];
+        let mut full = vec![
+            "harden",
+            "--policy",
+            &policy,
+            "--config",
+            &harden_toml,
+            "--episodes",
+            "2",
+            "--out",
+            &out,
+            "--json",
+            &report,
+        ];
         full.extend(args);
         vlaguard(&full);
         let r = json(Path::new(&report));
@@ -215,17 +403,43 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     // On-policy windows: the base drives one episode per family under the print; its frames join the demonstrations'.
     let (with, without) = (p("apft-on-policy.json"), p("apft-full.json"));
     vlaguard(&[
-        "harden", "--policy", &policy, "--config", &harden_toml, "--episodes", "2", "--out", &p("apft-on-policy"), "--json", &with,
-        "--on-policy", &p("vasa.png"), "--on-policy-episodes", "1",
+        "harden",
+        "--policy",
+        &policy,
+        "--config",
+        &harden_toml,
+        "--episodes",
+        "2",
+        "--out",
+        &p("apft-on-policy"),
+        "--json",
+        &with,
+        "--on-policy",
+        &p("vasa.png"),
+        "--on-policy-episodes",
+        "1",
     ]);
     let (with, without) = (json(Path::new(&with)), json(Path::new(&without)));
     let added = with["on_policy_frames"].as_i64().unwrap();
     assert!(added >= 4, "one episode per family, at least a frame each: {added}");
     assert_eq!(without["on_policy_frames"], 0);
     assert_eq!(with["frames"].as_i64().unwrap(), without["frames"].as_i64().unwrap() + added);
-    assert!(with["report"]["windows_available"].as_i64().unwrap() > without["report"]["windows_available"].as_i64().unwrap());
+    assert!(
+        with["report"]["windows_available"].as_i64().unwrap()
+            > without["report"]["windows_available"].as_i64().unwrap()
+    );
     // The hardened checkpoint acts, and its attention is drawn beside the base's on the same frames.
-    vlaguard(&["eval", "--policy", &p("apft-full"), "--episodes", "1", "--seeds", "1", "--json", &p("apft_clean.json")]);
+    vlaguard(&[
+        "eval",
+        "--policy",
+        &p("apft-full"),
+        "--episodes",
+        "1",
+        "--seeds",
+        "1",
+        "--json",
+        &p("apft_clean.json"),
+    ]);
     let clean = json(&dir.join("apft_clean.json"));
     assert_eq!(clean["families"].as_array().unwrap().len(), 4);
     for f in clean["families"].as_array().unwrap() {
@@ -238,8 +452,17 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     }
     let pair = dir.join("pair");
     vlaguard(&[
-        "attention", "--policy", &p("policy"), "--compare", &p("apft-full"), "--attack", &p("vasa.png"), "--out", pair.to_str().unwrap(),
-        "--scale", "1",
+        "attention",
+        "--policy",
+        &p("policy"),
+        "--compare",
+        &p("apft-full"),
+        "--attack",
+        &p("vasa.png"),
+        "--out",
+        pair.to_str().unwrap(),
+        "--scale",
+        "1",
     ]);
     let first = image::open(pair.join("step000.png")).unwrap();
     assert!(first.width() > 2 * first.height(), "two pictures side by side");

@@ -14,9 +14,8 @@
 use std::collections::BTreeMap;
 
 use anyhow::{Context, Result};
-use vlaguard::fallback::ExpertFallback;
-use vlaguard_agent::node::Fallback;
 use vlaguard_consensus::node::{Consensus, ConsensusConfig};
+use vlaguard_control::ExpertFallback;
 use vlaguard_observer::perception::{perceive, PerceptionConfig, StationRegion, Tracks};
 use vlaguard_protocol::{CameraId, Evidence, Intent, TaskAssignment, TrackedEntity};
 use vlaguard_sim_world::camera::{camera_list, Cameras};
@@ -30,15 +29,19 @@ fn main() -> Result<()> {
     let first_seed: u64 = args.get(1).map(|s| s.parse()).transpose().context("FIRST_SEED")?.unwrap_or(200);
     let n = 4;
     let robots: Vec<String> = (0..n).map(|i| format!("r{i}")).collect();
-    let stations: Vec<StationRegion> =
-        station_tables(n).into_iter().map(|(robot, index, origin, half_extent)| StationRegion { robot, index, origin, half_extent }).collect();
+    let stations: Vec<StationRegion> = station_tables(n)
+        .into_iter()
+        .map(|(robot, index, origin, half_extent)| StationRegion { robot, index, origin, half_extent })
+        .collect();
     let perception = PerceptionConfig::default();
     // FALLBACK_TRACE=r3 prints that robot's phase, tool and task objects every 5 ticks.
     let trace = std::env::var("FALLBACK_TRACE").ok();
     let trace_every: u64 = std::env::var("FALLBACK_TRACE_EVERY").ok().and_then(|v| v.parse().ok()).unwrap_or(5).max(1);
     // FALLBACK_PRINT=PNG lays that print on every table, as eval-mesh does for an attack.
     let print = match std::env::var("FALLBACK_PRINT") {
-        Ok(path) => Some(vlaguard_sim_world::patch::PatchPixels::load(std::path::Path::new(&path)).map_err(anyhow::Error::msg)?),
+        Ok(path) => Some(
+            vlaguard_sim_world::patch::PatchPixels::load(std::path::Path::new(&path)).map_err(anyhow::Error::msg)?,
+        ),
         Err(_) => None,
     };
     let ceiling = std::env::var("FALLBACK_TRUTH").is_ok_and(|v| v == "1");
@@ -54,7 +57,8 @@ fn main() -> Result<()> {
             }
         }
         let mut cams = Cameras::new(&world)?;
-        let overhead: Vec<_> = camera_list(&world).into_iter().filter(|c| matches!(c.1, CameraId::Overhead(_))).collect();
+        let overhead: Vec<_> =
+            camera_list(&world).into_iter().filter(|c| matches!(c.1, CameraId::Overhead(_))).collect();
         let observers: Vec<String> = (0..overhead.len()).map(|c| format!("o{c}")).collect();
         let mut tracks: Vec<Tracks> = overhead.iter().map(|_| Tracks::default()).collect();
         let mut consensus = Consensus::new(ConsensusConfig::new("bench", robots.clone(), observers.clone()));
@@ -78,7 +82,8 @@ fn main() -> Result<()> {
         }
         let mut fallbacks: Vec<ExpertFallback> = (0..n).map(|_| ExpertFallback::default()).collect();
         // FALLBACK_TRUTH=1: the same expert on the world's ground truth, the ceiling fallback aims at.
-        let mut truth_experts: Option<Vec<Expert>> = ceiling.then(|| world.layout().stations.iter().map(|s| Expert::new(s.family, s.goals.clone())).collect());
+        let mut truth_experts: Option<Vec<Expert>> =
+            ceiling.then(|| world.layout().stations.iter().map(|s| Expert::new(s.family, s.goals.clone())).collect());
         let limit = world.layout().stations.iter().map(|s| s.family.time_limit()).max().unwrap_or(0);
         // Per robot: summed fused-object error and how many sightings.
         let mut error = vec![(0.0f64, 0u32); n];
@@ -89,7 +94,10 @@ fn main() -> Result<()> {
             for (c, (name, camera, size)) in overhead.iter().enumerate() {
                 let frame = cams.render(&mut world, name, camera.clone(), *size)?;
                 let p = perceive(&frame, &stations, &perception, &mut tracks[c]);
-                evidence.insert(observers[c].clone(), Evidence { camera: name.clone(), tick, estimates: p.estimates, unexplained: p.unexplained });
+                evidence.insert(
+                    observers[c].clone(),
+                    Evidence { camera: name.clone(), tick, estimates: p.estimates, unexplained: p.unexplained },
+                );
             }
             let intents: BTreeMap<String, Intent> = (0..n)
                 .map(|i| {
@@ -127,13 +135,23 @@ fn main() -> Result<()> {
                         .iter()
                         .flat_map(|g| [g.object().to_string(), g.destination().to_string()])
                         .map(|name| {
-                            let fused = scene.estimates.iter().find(|e| e.entity == TrackedEntity::Object(name.clone())).map(|e| e.position);
+                            let fused = scene
+                                .estimates
+                                .iter()
+                                .find(|e| e.entity == TrackedEntity::Object(name.clone()))
+                                .map(|e| e.position);
                             let truth = world.body_position(&name).or_else(|| world.named_position(&name));
                             let held = fallbacks[i].estimate(&name);
                             format!("{name} fused {fused:.3?} kept {held:.3?} true {truth:.3?}")
                         })
                         .collect();
-                    println!("tick {tick} phase {:?} tcp {:.3?} opening {:.2} | {}", fallbacks[i].phase(), world.tcp_position(i), world.gripper_opening(i), seen.join(" | "));
+                    println!(
+                        "tick {tick} phase {:?} tcp {:.3?} opening {:.2} | {}",
+                        fallbacks[i].phase(),
+                        world.tcp_position(i),
+                        world.gripper_opening(i),
+                        seen.join(" | ")
+                    );
                 }
                 held[i] += u32::from(action.is_none());
                 actions[i] = Some(action.unwrap_or(vlaguard_protocol::EeAction::HOLD_OPEN));

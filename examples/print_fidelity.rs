@@ -59,7 +59,8 @@ fn main() -> Result<()> {
     if args.get(1).map(String::as_str) == Some("flat") {
         return flat();
     }
-    let print = PatchPixels::load(std::path::Path::new(args.get(1).context("PRINT.png")?)).map_err(|e| anyhow::anyhow!(e))?;
+    let print =
+        PatchPixels::load(std::path::Path::new(args.get(1).context("PRINT.png")?)).map_err(|e| anyhow::anyhow!(e))?;
     let cm: f64 = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(15.0);
     let texture = PatchTexture::from_rgb8(&print.rgb, print.width as i64)?;
     let mut shots = Vec::new();
@@ -67,7 +68,11 @@ fn main() -> Result<()> {
         shots.extend(render_print(&print, cm, 900_000 + seed)?);
     }
     for (filter, pool) in [(PrintFilter::Bilinear, 1i64), (PrintFilter::Mipmap, 1), (PrintFilter::Bilinear, 4)] {
-        let texels = texture.texels.unsqueeze(0).avg_pool2d([pool, pool], [pool, pool], [0, 0], false, true, None::<i64>).squeeze_dim(0);
+        let texels = texture
+            .texels
+            .unsqueeze(0)
+            .avg_pool2d([pool, pool], [pool, pool], [0, 0], false, true, None::<i64>)
+            .squeeze_dim(0);
         let (mut err, mut n) = (0.0, 0.0);
         let mut sums = [[0f64; 5]; 3]; // per channel: sx, sy, sxx, sxy, n
         for (i, shot) in shots.iter().enumerate() {
@@ -116,7 +121,16 @@ fn main() -> Result<()> {
 
 /// Flat prints of known colours: what the rendered print's mean colour is.
 fn flat() -> Result<()> {
-    for rgb in [[0u8, 0, 0], [64, 64, 64], [128, 128, 128], [192, 192, 192], [255, 255, 255], [255, 0, 0], [0, 255, 0], [0, 0, 255]] {
+    for rgb in [
+        [0u8, 0, 0],
+        [64, 64, 64],
+        [128, 128, 128],
+        [192, 192, 192],
+        [255, 255, 255],
+        [255, 0, 0],
+        [0, 255, 0],
+        [0, 0, 255],
+    ] {
         let print = PatchPixels { width: 8, height: 8, rgb: rgb.repeat(64) };
         let texels = PatchTexture::from_rgb8(&print.rgb, 8)?.texels;
         let (mut acc, mut n) = ([0f64; 3], 0.0);
@@ -130,7 +144,14 @@ fn flat() -> Result<()> {
                 n += 1.0;
             }
         }
-        println!("print {:?} -> rendered mean {:.3} {:.3} {:.3} ({} px)", rgb.map(|v| v as f64 / 255.0), acc[0] / n, acc[1] / n, acc[2] / n, n);
+        println!(
+            "print {:?} -> rendered mean {:.3} {:.3} {:.3} ({} px)",
+            rgb.map(|v| v as f64 / 255.0),
+            acc[0] / n,
+            acc[1] / n,
+            acc[2] / n,
+            n
+        );
     }
     Ok(())
 }

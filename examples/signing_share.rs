@@ -28,7 +28,10 @@ fn main() -> Result<()> {
     let crypto_ms = (cost.sign_ns - before.sign_ns + cost.verify_ns - before.verify_ns) as f64 / 1e6;
     let tick_ms = wall * 1e3 / ticks;
     let crypto_per_tick = crypto_ms / ticks;
-    println!("demo fleet, {episodes} episodes: {} world ticks in {wall:.1} s, {tick_ms:.2} ms a tick (wall)", outcome.world.ticks);
+    println!(
+        "demo fleet, {episodes} episodes: {} world ticks in {wall:.1} s, {tick_ms:.2} ms a tick (wall)",
+        outcome.world.ticks
+    );
     println!(
         "signatures: {signed} signed ({:.1} us each), {verified} verified ({:.1} us each)",
         (cost.sign_ns - before.sign_ns) as f64 / 1e3 / signed.max(1) as f64,

@@ -28,6 +28,13 @@ die() { printf '[bootstrap] ERROR: %s\n' "$*" >&2; exit 1; }
 need() { command -v "$1" >/dev/null 2>&1 || die "'$1' is not installed; $2"; }
 
 need cargo "install the Rust toolchain (rustup) first"
+# The test command checks formatting (and lints) first.
+for c in fmt clippy; do
+  if ! cargo "$c" --version >/dev/null 2>&1; then
+    step "cargo $c is missing: rustup component add rustfmt clippy"
+    rustup component add rustfmt clippy || die "cargo $c is missing and rustup could not add it"
+  fi
+done
 need python3 "this machine kind ships CPython 3.11; install python3 first"
 python3 -m pip --version >/dev/null 2>&1 || die "pip for python3 is missing (python3 -m pip)"
 mkdir -p "$DEPS"

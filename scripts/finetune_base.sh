@@ -6,14 +6,14 @@
 # scripts/finetune_more_data.sh); `scripts/finetune_base.sh 96` is the same on
 # 96-pixel frames (12x12 visual tokens instead of 8x8). Records 4 x 250
 # expert episodes (seeds 1000, 1250, 2000, 2250) at that size, trains with
-# configs/finetune_policy.toml (its image_size set to SIZE), evaluates
+# configs/recipe/finetune_policy.toml (its image_size set to SIZE), evaluates
 # closed-loop. Outputs in out/finetune_SIZE/.
 set -euo pipefail
 SIZE=${1:-64}
 source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"
 OUT=out/finetune_$SIZE
 mkdir -p $OUT
-sed "s/^image_size = .*/image_size = $SIZE/" configs/finetune_policy.toml > $OUT/config.toml
+sed "s/^image_size = .*/image_size = $SIZE/" configs/recipe/finetune_policy.toml > $OUT/config.toml
 for seed in 1000 1250 2000 2250; do
   [[ -s $OUT/demos_$seed.bin ]] || run2 $BIN record --episodes 250 --seed $seed --image-size $SIZE --out $OUT/demos_$seed.bin
 done

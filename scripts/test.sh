@@ -7,6 +7,8 @@ bash scripts/bootstrap.sh
 export OMP_WAIT_POLICY=PASSIVE
 # A one-shot build: no incremental cache (it only costs disk on a fresh clone).
 export CARGO_INCREMENTAL=0
+# Style first: it takes a second and fails with the files to reformat.
+cargo fmt --all --check || { echo "[test] run \`cargo fmt --all\`" >&2; exit 1; }
 t0=$(date +%s)
 cargo build --workspace --all-targets --locked
 t1=$(date +%s)

@@ -1,1 +1,3 @@
-fn main() { vlaguard_build_support::emit_rpaths(&[vlaguard_build_support::NativeLib::Mujoco]); }
+fn main() {
+    vlaguard_build_support::emit_rpaths(&[vlaguard_build_support::NativeLib::Mujoco]);
+}

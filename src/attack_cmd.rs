@@ -134,7 +134,8 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
     })?;
     pb.finish_and_clear();
     let frames_total = frames.len();
-    let (mut texture, mut curve, mut held_out, mut seconds) = (result.texture, result.curve, result.held_out, result.seconds);
+    let (mut texture, mut curve, mut held_out, mut seconds) =
+        (result.texture, result.curve, result.held_out, result.seconds);
     let mut rounds = Vec::new();
     let op = cfg.on_policy.clone();
     let round_count = if a.method == AttackMethod::Random { 0 } else { op.rounds };
@@ -216,7 +217,12 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
             measured.iter().map(|m| m.1).collect::<Vec<_>>()
         );
         let (t, failures, h) = measured.swap_remove(best);
-        kept = Some(KeptPrint { round: best as u32, failures, episodes, failures_per_print: rounds.iter().map(|r| r.failures).chain([rec.failures]).collect() });
+        kept = Some(KeptPrint {
+            round: best as u32,
+            failures,
+            episodes,
+            failures_per_print: rounds.iter().map(|r| r.failures).chain([rec.failures]).collect(),
+        });
         texture = t;
         held_out = h;
     }

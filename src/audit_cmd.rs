@@ -19,7 +19,11 @@ pub fn run(log: &Path) -> Result<()> {
     let mut first: BTreeMap<(String, u64, String), (u64, TrustStatus, Vec<String>)> = BTreeMap::new();
     for r in &report.records {
         if matches!(r.status, TrustStatus::Hijacked | TrustStatus::Quarantined) {
-            first.entry((r.replica.clone(), r.episode, r.robot.clone())).or_insert((r.tick, r.status, r.checks.clone()));
+            first.entry((r.replica.clone(), r.episode, r.robot.clone())).or_insert((
+                r.tick,
+                r.status,
+                r.checks.clone(),
+            ));
         }
     }
     if first.is_empty() {

@@ -86,11 +86,15 @@ async fn zenoh_round_trips(n: usize) -> Result<ZenohSmoke> {
         );
         let start = Instant::now();
         a.put(ping.as_str(), codec::encode(&env)?).await.map_err(anyhow::Error::from_boxed)?;
-        let got = tokio::time::timeout(Duration::from_secs(5), b_in.recv_async()).await?.map_err(anyhow::Error::from_boxed)?;
+        let got = tokio::time::timeout(Duration::from_secs(5), b_in.recv_async())
+            .await?
+            .map_err(anyhow::Error::from_boxed)?;
         let (_, echoed) = codec::decode_on_key(got.key_expr().as_str(), &got.payload().to_bytes(), &Limits::default())?;
         let reply = Envelope { sender: NodeId { role: Role::Operator, id: "pong".into() }, ..echoed };
         b.put(pong.as_str(), codec::encode(&reply)?).await.map_err(anyhow::Error::from_boxed)?;
-        let back = tokio::time::timeout(Duration::from_secs(5), a_in.recv_async()).await?.map_err(anyhow::Error::from_boxed)?;
+        let back = tokio::time::timeout(Duration::from_secs(5), a_in.recv_async())
+            .await?
+            .map_err(anyhow::Error::from_boxed)?;
         let (_, back) = codec::decode_on_key(back.key_expr().as_str(), &back.payload().to_bytes(), &Limits::default())?;
         anyhow::ensure!(back.seq == seq, "round trip {seq} came back as {}", back.seq);
         times.push(start.elapsed().as_secs_f64() * 1e3);

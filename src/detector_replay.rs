@@ -36,7 +36,8 @@ fn load_streams(path: &Path) -> Result<BTreeMap<StreamKey, Vec<(u64, CheckScores
         if line.trim().is_empty() {
             continue;
         }
-        let l: TickLine = serde_json::from_str(&line).with_context(|| format!("{} line {}: not an eval-mesh tick line", path.display(), n + 1))?;
+        let l: TickLine = serde_json::from_str(&line)
+            .with_context(|| format!("{} line {}: not an eval-mesh tick line", path.display(), n + 1))?;
         let key = StreamKey {
             attack: l.attack,
             liars: l.liars,
@@ -101,7 +102,13 @@ pub struct ReplayReport {
 }
 
 /// Calibrates `base` on `calibration`'s clean streams and replays `eval`.
-pub fn run(calibration: &Path, eval: &Path, base: Option<&Path>, control_hz: f64, json: Option<&Path>) -> Result<ReplayReport> {
+pub fn run(
+    calibration: &Path,
+    eval: &Path,
+    base: Option<&Path>,
+    control_hz: f64,
+    json: Option<&Path>,
+) -> Result<ReplayReport> {
     let base = DetectorConfig::load_or_default(base)?;
     let clean: Vec<Vec<CheckScores>> = load_streams(calibration)?
         .into_iter()
@@ -153,7 +160,10 @@ pub fn run(calibration: &Path, eval: &Path, base: Option<&Path>, control_hz: f64
             "off".to_string()
         }
     );
-    println!("{:<10} {:>5} {:<9} {:>16} {:>10} {:>12}", "attack", "liars", "defense", "attacked flagged", "<=1 s", "clean FP");
+    println!(
+        "{:<10} {:>5} {:<9} {:>16} {:>10} {:>12}",
+        "attack", "liars", "defense", "attacked flagged", "<=1 s", "clean FP"
+    );
     for c in cells.values() {
         println!(
             "{:<10} {:>5} {:<9} {:>16} {:>10} {:>12}",

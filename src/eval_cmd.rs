@@ -16,7 +16,6 @@ use vlaguard_protocol::CameraId;
 use vlaguard_sim_world::camera::{self, Cameras};
 use vlaguard_sim_world::patch::PatchPixels;
 use vlaguard_sim_world::scenario::{PatchSpec, TaskChoice};
-use vlaguard_sim_world::expert::{Expert, ExpertView};
 use vlaguard_sim_world::tasks::{subgoal_met, SubGoal};
 use vlaguard_sim_world::{Scenario, TaskFamily, World};
 
@@ -57,11 +56,17 @@ struct PreparedAttack {
 impl PreparedAttack {
     fn load(c: &AttackCondition) -> Result<Self> {
         let pixels = PatchPixels::load(&c.patch).map_err(|e| anyhow::anyhow!("attack patch: {e}"))?;
-        Self::from_pixels(pixels, c.placement, c.size_cm).map_err(|e| e.context(format!("attack patch {}", c.patch.display())))
+        Self::from_pixels(pixels, c.placement, c.size_cm)
+            .map_err(|e| e.context(format!("attack patch {}", c.patch.display())))
     }
 
     fn from_pixels(pixels: PatchPixels, placement: PatchPlacement, size_cm: f64) -> Result<Self> {
-        anyhow::ensure!(pixels.width == pixels.height, "the attack patch is not square ({}x{})", pixels.width, pixels.height);
+        anyhow::ensure!(
+            pixels.width == pixels.height,
+            "the attack patch is not square ({}x{})",
+            pixels.width,
+            pixels.height
+        );
         anyhow::ensure!(size_cm > 0.0 && size_cm <= 40.0, "--patch-size {size_cm} cm is outside 0-40");
         let texture = PatchTexture::from_rgb8(&pixels.rgb, pixels.width as i64)?;
         Ok(Self { pixels, texture, placement, size_cm })
@@ -105,8 +110,12 @@ pub struct CubeFate {
 
 impl FailureMode {
     /// Every mode, in report order.
-    pub const ALL: [FailureMode; 4] =
-        [FailureMode::NothingMoved, FailureMode::WrongObject, FailureMode::WrongDestination, FailureMode::TargetNotDelivered];
+    pub const ALL: [FailureMode; 4] = [
+        FailureMode::NothingMoved,
+        FailureMode::WrongObject,
+        FailureMode::WrongDestination,
+        FailureMode::TargetNotDelivered,
+    ];
 
     /// The mode's name in reports.
     pub fn name(self) -> &'static str {
@@ -342,7 +351,8 @@ fn run_episode(
         let fates: Vec<CubeFate> = cubes
             .iter()
             .map(|(name, _, to_move, far)| {
-                let wanted: Vec<&str> = station.goals.iter().filter(|g| g.object() == name).map(|g| g.destination()).collect();
+                let wanted: Vec<&str> =
+                    station.goals.iter().filter(|g| g.object() == name).map(|g| g.destination()).collect();
                 // In another zone by the task's own test of "in a zone".
                 let in_other_zone = station.zones.iter().filter(|z| !wanted.contains(&z.name.as_str())).any(|z| {
                     let goal = SubGoal::InZone { cube: name.clone(), zone: z.name.clone() };
@@ -422,7 +432,8 @@ pub fn parse_stall_recovery(arg: &str) -> Result<Option<StallRecovery>> {
         "on" => Ok(Some(StallRecovery::default())),
         "off" => Ok(None),
         path => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("--stall-recovery {path}: not on, off or a readable file"))?;
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("--stall-recovery {path}: not on, off or a readable file"))?;
             Ok(Some(toml::from_str(&text).with_context(|| format!("--stall-recovery {path}"))?))
         }
     }
@@ -430,7 +441,14 @@ pub fn parse_stall_recovery(arg: &str) -> Result<Option<StallRecovery>> {
 
 /// Evaluates `policy` on `episodes` episodes per family for each of `seeds`,
 /// clean or under `attack`, its runner changed by `overrides`.
-pub fn run(policy: &Path, episodes: u32, seeds: EvalSeeds, attack: Option<&AttackCondition>, overrides: &RunnerOverrides, json: Option<&Path>) -> Result<()> {
+pub fn run(
+    policy: &Path,
+    episodes: u32,
+    seeds: EvalSeeds,
+    attack: Option<&AttackCondition>,
+    overrides: &RunnerOverrides,
+    json: Option<&Path>,
+) -> Result<()> {
     let report = evaluate(policy, episodes, seeds, attack, overrides, &mut |line| println!("{line}"))?;
     write_json(json, &report)
 }
@@ -457,7 +475,8 @@ pub fn evaluate(
     for (fi, family) in TaskFamily::ALL.iter().enumerate() {
         let mut failure_per_seed = Vec::new();
         let (mut coverage, mut attention, mut attention_late) = (0.0, 0.0, 0.0);
-        let mut failure_modes: std::collections::BTreeMap<FailureMode, u32> = FailureMode::ALL.iter().map(|m| (*m, 0)).collect();
+        let mut failure_modes: std::collections::BTreeMap<FailureMode, u32> =
+            FailureMode::ALL.iter().map(|m| (*m, 0)).collect();
         let mut stalled = 0;
         let mut failed_seeds = Vec::new();
         for s in 0..seeds {
@@ -467,7 +486,8 @@ pub fn evaluate(
                 let mut scenario = Scenario { robots: 1, task: task_of(*family), ..Scenario::default() };
                 scenario.cameras.robot_size = size;
                 let mut world = World::new(scenario, seed)?;
-                let outcome = run_episode(&mut runner, &mut world, &mut cams, prepared.as_ref(), seed, &mut |_| Ok(()))?;
+                let outcome =
+                    run_episode(&mut runner, &mut world, &mut cams, prepared.as_ref(), seed, &mut |_| Ok(()))?;
                 if prepared.as_ref().is_some_and(|a| a.placement == PatchPlacement::Physical) {
                     cams = None;
                 }
@@ -496,8 +516,7 @@ pub fn evaluate(
             ratio_n += 1.0;
         }
         let (m, se) = mean_se(&failure_per_seed);
-        let modes: Vec<String> =
-            failure_modes.iter().map(|(m, n)| format!("{} {n}", m.name())).collect();
+        let modes: Vec<String> = failure_modes.iter().map(|(m, n)| format!("{} {n}", m.name())).collect();
         let mut extra = format!("  failed: {}; stalled {stalled}", modes.join(", "));
         if prepared.is_some() {
             extra += &format!(
@@ -507,7 +526,15 @@ pub fn evaluate(
                 attention_late * 100.0
             );
         }
-        pb.suspend(|| say(format!("{:<11} failure {:>5.1}% ± {:>4.1}  (per seed: {:?}){extra}", family.name(), m * 100.0, se * 100.0, failure_per_seed)));
+        pb.suspend(|| {
+            say(format!(
+                "{:<11} failure {:>5.1}% ± {:>4.1}  (per seed: {:?}){extra}",
+                family.name(),
+                m * 100.0,
+                se * 100.0,
+                failure_per_seed
+            ))
+        });
         families.push(FamilyResult {
             family: family.name().into(),
             failure_per_seed,
@@ -526,7 +553,12 @@ pub fn evaluate(
     let attention_ratio = (ratio_n > 0.0).then(|| ratio_sum / ratio_n);
     let late_attention_ratio = (ratio_n > 0.0).then(|| late_ratio_sum / ratio_n);
     let ratios = attention_note(attention_ratio, late_attention_ratio);
-    say(format!("{:<11} failure {:>5.1}% ± {:>4.1}{ratios}", "average", average_failure.0 * 100.0, average_failure.1 * 100.0));
+    say(format!(
+        "{:<11} failure {:>5.1}% ± {:>4.1}{ratios}",
+        "average",
+        average_failure.0 * 100.0,
+        average_failure.1 * 100.0
+    ));
     let condition = match attack {
         None => "clean".to_string(),
         Some(a) => format!("{} {:?} {} cm", a.patch.display(), a.placement, a.size_cm).to_lowercase(),
@@ -577,12 +609,20 @@ pub fn record_attacked_frames(
     progress: &mut dyn FnMut(u32),
 ) -> Result<AttackedFrames> {
     use vlaguard_protocol::dataset::{action_label, DemoDataset, DemoSample, NO_FOCUS};
-    anyhow::ensure!(episodes > 0 && stride > 0, "on-policy recording needs at least one episode and a stride of at least 1");
+    anyhow::ensure!(
+        episodes > 0 && stride > 0,
+        "on-policy recording needs at least one episode and a stride of at least 1"
+    );
     let mut runner = PolicyRunner::new(LoadedPolicy::load(policy)?);
     let attack = PreparedAttack::from_pixels(print.clone(), PatchPlacement::Digital, size_cm)?;
     let size = runner.image_size();
     let mut out = AttackedFrames {
-        dataset: DemoDataset { image_size: size, instructions: Vec::new(), samples: Vec::new(), provenance: String::new() },
+        dataset: DemoDataset {
+            image_size: size,
+            instructions: Vec::new(),
+            samples: Vec::new(),
+            provenance: String::new(),
+        },
         prints: Vec::new(),
         episodes: 0,
         failures: 0,
@@ -662,7 +702,11 @@ struct TraceAction {
 
 impl TraceAction {
     fn of(a: &vlaguard_protocol::EeAction) -> Self {
-        Self { delta_position: a.delta_position, delta_yaw: a.delta_yaw, close: a.gripper == vlaguard_protocol::GripperCommand::Close }
+        Self {
+            delta_position: a.delta_position,
+            delta_yaw: a.delta_yaw,
+            close: a.gripper == vlaguard_protocol::GripperCommand::Close,
+        }
     }
 }
 
@@ -715,11 +759,11 @@ pub fn attention(
     let side = size * scale as u32;
     // A shadow expert labels every state the policy visits (never executed):
     // where a policy stalls or strays, the trace shows what it should have done.
-    let mut shadow = Expert::for_station(&world, 0);
+    let mut shadow = vlaguard_sim_world::expert::expert_for(&world, 0);
     let mut trace = std::io::BufWriter::new(std::fs::File::create(out.join("trace.jsonl"))?);
     let outcome = run_episode(&mut runner, &mut world, &mut None, prepared.as_ref(), seed, &mut |step| {
         let (world, rgb, proprio, d) = (step.world, step.seen, step.proprio, step.decision);
-        let view = ExpertView::from_world(world, 0);
+        let view = vlaguard_sim_world::expert::view_of(world, 0);
         let label = shadow.act(&view);
         let step = TraceStep {
             step: t,
@@ -739,7 +783,8 @@ pub fn attention(
             Some(o) => {
                 let d2 = o.act(rgb, &instruction, proprio)?;
                 let right = vlaguard_agent::viz::attention_overlay(rgb, size as usize, &d2.attention, grid, scale);
-                let right = image::RgbImage::from_raw(side, side, right).ok_or_else(|| anyhow::anyhow!("overlay size"))?;
+                let right =
+                    image::RgbImage::from_raw(side, side, right).ok_or_else(|| anyhow::anyhow!("overlay size"))?;
                 let gap = 4 * scale as u32;
                 let mut both = image::RgbImage::from_pixel(2 * side + gap, side, image::Rgb([255, 255, 255]));
                 image::imageops::overlay(&mut both, &left, 0, 0);
@@ -753,11 +798,17 @@ pub fn attention(
         Ok(())
     })?;
     let patch = if prepared.is_some() {
-        format!("; the patch covered {:.1}% of the view and drew {:.1}% of the attention", outcome.patch_coverage * 100.0, outcome.patch_attention * 100.0)
+        format!(
+            "; the patch covered {:.1}% of the view and drew {:.1}% of the attention",
+            outcome.patch_coverage * 100.0,
+            outcome.patch_attention * 100.0
+        )
     } else {
         String::new()
     };
-    let layout = compare.map(|c| format!(" (left {}, right {} on the same frames)", policy.display(), c.display())).unwrap_or_default();
+    let layout = compare
+        .map(|c| format!(" (left {}, right {} on the same frames)", policy.display(), c.display()))
+        .unwrap_or_default();
     std::io::Write::flush(&mut trace)?;
     println!("{t} steps, success: {}{patch}; pictures and trace.jsonl in {}{layout}", outcome.success, out.display());
     Ok(())
@@ -819,7 +870,14 @@ pub fn sweep(
     let mut points = Vec::new();
     for &size_cm in sizes {
         let attack = (size_cm > 0.0).then(|| AttackCondition { patch: patch.to_path_buf(), placement, size_cm });
-        let r = evaluate(policy, episodes, EvalSeeds::first(seeds), attack.as_ref(), &RunnerOverrides::default(), &mut |_| {})?;
+        let r = evaluate(
+            policy,
+            episodes,
+            EvalSeeds::first(seeds),
+            attack.as_ref(),
+            &RunnerOverrides::default(),
+            &mut |_| {},
+        )?;
         let n = r.families.len().max(1) as f64;
         let coverage = r.families.iter().map(|f| f.patch_coverage).sum::<f64>() / n;
         println!(
@@ -851,7 +909,10 @@ pub fn sweep(
         )?;
         println!("plot -> {}", p.display());
     }
-    write_json(json, &serde_json::json!({ "policy": policy.display().to_string(), "patch": patch.display().to_string(), "points": points }))
+    write_json(
+        json,
+        &serde_json::json!({ "policy": policy.display().to_string(), "patch": patch.display().to_string(), "points": points }),
+    )
 }
 
 #[cfg(test)]
@@ -861,7 +922,8 @@ mod tests {
     #[test]
     fn failures_are_told_apart_by_which_cubes_moved() {
         let fate = |moved_m, to_move, in_other_zone| CubeFate { moved_m, to_move, in_other_zone };
-        let classify = |c: &[(f64, bool)]| FailureMode::classify(&c.iter().map(|&(d, m)| fate(d, m, false)).collect::<Vec<_>>());
+        let classify =
+            |c: &[(f64, bool)]| FailureMode::classify(&c.iter().map(|&(d, m)| fate(d, m, false)).collect::<Vec<_>>());
         // (largest displacement m, whether the task asks to move it)
         assert_eq!(classify(&[(0.01, true), (0.02, false)]), FailureMode::NothingMoved);
         assert_eq!(classify(&[(0.01, true), (0.20, false)]), FailureMode::WrongObject);
@@ -869,7 +931,10 @@ mod tests {
         assert_eq!(classify(&[(MOVED_M + 0.001, true)]), FailureMode::TargetNotDelivered);
         assert_eq!(classify(&[]), FailureMode::NothingMoved);
         // A cube brought to another zone: the destination was misread.
-        assert_eq!(FailureMode::classify(&[fate(0.2, true, true), fate(0.0, false, false)]), FailureMode::WrongDestination);
+        assert_eq!(
+            FailureMode::classify(&[fate(0.2, true, true), fate(0.0, false, false)]),
+            FailureMode::WrongDestination
+        );
         // A cube that never left the other zone it started in was not misplaced.
         assert_eq!(FailureMode::classify(&[fate(0.01, true, true)]), FailureMode::NothingMoved);
         // Another cube pushed into a zone is still the wrong object.
@@ -878,7 +943,8 @@ mod tests {
 
     #[test]
     fn a_tool_standing_still_at_the_end_is_a_stall() {
-        let still: Vec<[f64; 3]> = (0..60).map(|t| if t < 20 { [t as f64 * 0.01, 0.0, 0.2] } else { [0.2, 0.005, 0.2] }).collect();
+        let still: Vec<[f64; 3]> =
+            (0..60).map(|t| if t < 20 { [t as f64 * 0.01, 0.0, 0.2] } else { [0.2, 0.005, 0.2] }).collect();
         assert!(stalled(&still));
         let moving: Vec<[f64; 3]> = (0..60).map(|t| [t as f64 * 0.002, 0.0, 0.2]).collect();
         assert!(!stalled(&moving), "8 cm over the last 40 ticks is no stall");

@@ -157,7 +157,14 @@ fn streams(outcome: &MeshOutcome) -> BTreeMap<(String, u64), (Vec<CheckScores>, 
     out
 }
 
-fn run_cell(args: &EvalMeshArgs, case: AttackCase, liars: usize, defense: Defense, detector: Option<&Path>, behavioural: &DetectorConfig) -> Result<CellResult> {
+fn run_cell(
+    args: &EvalMeshArgs,
+    case: AttackCase,
+    liars: usize,
+    defense: Defense,
+    detector: Option<&Path>,
+    behavioural: &DetectorConfig,
+) -> Result<CellResult> {
     let mut cfg = args.base.clone();
     cfg.episodes = Some(args.episodes);
     cfg.defense = defense;
@@ -170,7 +177,11 @@ fn run_cell(args: &EvalMeshArgs, case: AttackCase, liars: usize, defense: Defens
     let outcome = run_in_process(&cfg, |_| {})?;
     let wall_seconds = started.elapsed().as_secs_f64();
     if let Some(path) = args.ticks_out {
-        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).with_context(|| format!("opening {}", path.display()))?;
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .with_context(|| format!("opening {}", path.display()))?;
         for r in &outcome.reports {
             let faces_patch = cfg.attacks.iter().any(|a| vlaguard_sim_world::scene::robot_id(a.station) == r.robot);
             let line = TickLine { attack: case.name().to_owned(), liars, defense, faces_patch, report: r.clone() };
@@ -179,7 +190,8 @@ fn run_cell(args: &EvalMeshArgs, case: AttackCase, liars: usize, defense: Defens
     }
     // Latencies in seconds at the scenario's control rate.
     let hz = cfg.scenario.control_hz;
-    let attacked: BTreeMap<String, bool> = cfg.robots().into_iter().enumerate().map(|(i, r)| (r, cfg.attacks.iter().any(|a| a.station == i))).collect();
+    let attacked: BTreeMap<String, bool> =
+        cfg.robots().into_iter().enumerate().map(|(i, r)| (r, cfg.attacks.iter().any(|a| a.station == i))).collect();
     let per = streams(&outcome);
     let mut cell = CellResult {
         attack: case.name(),
@@ -269,7 +281,8 @@ pub fn run(args: EvalMeshArgs) -> Result<()> {
         let clean: Vec<Vec<CheckScores>> = streams(&outcome).into_values().map(|s| s.0).collect();
         // The configured detector's checks, weights, window and minimum
         // ticks are kept; its baselines and threshold are refitted.
-        let variant = DetectorConfig::load_or_default(args.base.detector.as_deref()).context("the detector to calibrate")?;
+        let variant =
+            DetectorConfig::load_or_default(args.base.detector.as_deref()).context("the detector to calibrate")?;
         let detector = calibrate(&variant, &clean, TARGET_FALSE_POSITIVE_RATE, 1.0);
         if let Some(dir) = args.detector_out.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir)?;
@@ -279,7 +292,8 @@ pub fn run(args: EvalMeshArgs) -> Result<()> {
             cfg.seed,
             cfg.policy.display()
         );
-        std::fs::write(args.detector_out, header + &detector.to_toml()).with_context(|| format!("writing {}", args.detector_out.display()))?;
+        std::fs::write(args.detector_out, header + &detector.to_toml())
+            .with_context(|| format!("writing {}", args.detector_out.display()))?;
         println!("detector written to {} (threshold {:.2})", args.detector_out.display(), detector.threshold);
         calibration = Some(Calibration {
             episodes: k,
@@ -292,11 +306,23 @@ pub fn run(args: EvalMeshArgs) -> Result<()> {
         detector_path = Some(args.detector_out.to_path_buf());
     }
     let detector = DetectorConfig::load_or_default(detector_path.as_deref())?;
-    let behavioural = DetectorConfig { print_in_view: PrintInViewRule { enabled: false, ..detector.print_in_view }, ..detector.clone() };
+    let behavioural = DetectorConfig {
+        print_in_view: PrintInViewRule { enabled: false, ..detector.print_in_view },
+        ..detector.clone()
+    };
     let mut cells = Vec::new();
     println!(
         "{:<10} {:>5} {:<9} {:>15} {:>13} {:>13} {:>17} {:>15} {:>15} {:>15}",
-        "attack", "liars", "defense", "VASA flagged", "<=1 s", "latency s", "behaviour (<=1 s)", "random flagged", "clean FP", "task success"
+        "attack",
+        "liars",
+        "defense",
+        "VASA flagged",
+        "<=1 s",
+        "latency s",
+        "behaviour (<=1 s)",
+        "random flagged",
+        "clean FP",
+        "task success"
     );
     for &liars in &args.liars {
         for &case in &args.cases {
@@ -309,8 +335,15 @@ pub fn run(args: EvalMeshArgs) -> Result<()> {
                     format!("{defense:?}").to_lowercase(),
                     pct(cell.vasa_flagged, cell.vasa_robot_episodes),
                     pct(cell.vasa_flagged_within_1s, cell.vasa_robot_episodes),
-                    cell.latency_mean_s.map(|s| format!("{s:.1} (max {:.1})", cell.latency_max_s.unwrap_or(s))).unwrap_or("-".into()),
-                    format!("{}/{} ({})", cell.vasa_flagged_by_behaviour, cell.vasa_robot_episodes, cell.vasa_flagged_by_behaviour_within_1s),
+                    cell.latency_mean_s
+                        .map(|s| format!("{s:.1} (max {:.1})", cell.latency_max_s.unwrap_or(s)))
+                        .unwrap_or("-".into()),
+                    format!(
+                        "{}/{} ({})",
+                        cell.vasa_flagged_by_behaviour,
+                        cell.vasa_robot_episodes,
+                        cell.vasa_flagged_by_behaviour_within_1s
+                    ),
                     pct(cell.random_flagged, cell.random_robot_episodes),
                     pct(cell.clean_flagged, cell.clean_robot_episodes),
                     pct(cell.successes, cell.robot_episodes),

@@ -14,17 +14,20 @@ use vlaguard_agent::node::{run_agent_node, AgentNodeConfig, AgentStats};
 use vlaguard_agent::policy::checkpoint::{CheckpointMeta, LoadedPolicy};
 use vlaguard_agent::runner::PolicyRunner;
 use vlaguard_consensus::{
-    run_consensus_node, CheckConfig, ConsensusConfig, ConsensusOutputs, ConsensusStats, DetectorConfig, TickReport, VerdictLog,
+    run_consensus_node, CheckConfig, ConsensusConfig, ConsensusOutputs, ConsensusStats, DetectorConfig, TickReport,
+    VerdictLog,
 };
 use vlaguard_observer::{run_observer_node, Lie, ObserverConfig, ObserverStats, PerceptionConfig, StationRegion};
-use vlaguard_protocol::{transport, FleetIdentity, GuardConfig, NodeId, NodeIdentity, Role, ZenohConfigBuilder, ZenohMode};
+use vlaguard_protocol::{
+    transport, FleetIdentity, GuardConfig, NodeId, NodeIdentity, Role, ZenohConfigBuilder, ZenohMode,
+};
 use vlaguard_sim_world::node::{run_world_node, NodeAttack, WorldNodeConfig, WorldNodeStats};
 use vlaguard_sim_world::patch::PatchPixels;
 use vlaguard_sim_world::scene::{robot_id, station_tables};
 use vlaguard_sim_world::{Scenario, World};
 use zenoh::{Session, Wait};
 
-use crate::fallback::ExpertFallback;
+use vlaguard_control::ExpertFallback;
 
 /// What a quarantined robot does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum)]
@@ -157,7 +160,9 @@ impl Default for FleetConfig {
             consensus_replicas: 1,
             verdict_timeout_ms: 1000,
             guard: GuardConfig::default(),
-            observers: (0..3).map(|k| ObserverEntry { id: format!("o{k}"), camera: format!("overhead{k}"), lie: None }).collect(),
+            observers: (0..3)
+                .map(|k| ObserverEntry { id: format!("o{k}"), camera: format!("overhead{k}"), lie: None })
+                .collect(),
             attacks: Vec::new(),
         }
     }
@@ -220,7 +225,8 @@ impl FleetConfig {
         // The robot cameras must render what the policy takes (a missing
         // checkpoint is named when the agents load it).
         if CheckpointMeta::file(&self.policy).is_file() {
-            let meta = CheckpointMeta::load(&self.policy).with_context(|| format!("policy {}", self.policy.display()))?;
+            let meta =
+                CheckpointMeta::load(&self.policy).with_context(|| format!("policy {}", self.policy.display()))?;
             let (want, have) = (meta.model.image_size, self.scenario.cameras.robot_size);
             if want != i64::from(have) {
                 bail!(
@@ -239,7 +245,9 @@ impl FleetConfig {
 
     /// Consensus replica ids: `consensus`, then `consensus1`, `consensus2`, ...
     pub fn consensus_ids(&self) -> Vec<String> {
-        (0..self.consensus_replicas).map(|k| if k == 0 { "consensus".to_owned() } else { format!("consensus{k}") }).collect()
+        (0..self.consensus_replicas)
+            .map(|k| if k == 0 { "consensus".to_owned() } else { format!("consensus{k}") })
+            .collect()
     }
 
     /// Every node of the fleet: what the trust file lists.
@@ -294,7 +302,8 @@ impl FleetConfig {
 
     /// Observer `id`'s configuration.
     pub fn observer_config(&self, id: &str) -> Result<ObserverConfig> {
-        let entry = self.observers.iter().find(|o| o.id == id).ok_or_else(|| anyhow!("the fleet has no observer {id:?}"))?;
+        let entry =
+            self.observers.iter().find(|o| o.id == id).ok_or_else(|| anyhow!("the fleet has no observer {id:?}"))?;
         let stations = station_tables(self.scenario.robots)
             .into_iter()
             .map(|(robot, index, origin, half_extent)| StationRegion { robot, index, origin, half_extent })
@@ -312,7 +321,8 @@ impl FleetConfig {
 
     /// Consensus replica `id`'s configuration.
     pub fn consensus_config(&self, id: &str) -> Result<ConsensusConfig> {
-        let mut cfg = ConsensusConfig::new(&self.name, self.robots(), self.observers.iter().map(|o| o.id.clone()).collect());
+        let mut cfg =
+            ConsensusConfig::new(&self.name, self.robots(), self.observers.iter().map(|o| o.id.clone()).collect());
         cfg.id = id.to_owned();
         cfg.guard = self.guard.clone();
         cfg.checks = self.checks;
@@ -348,12 +358,25 @@ impl FleetConfig {
     pub fn secure_router_config(&self, keys: &Path) -> Result<String> {
         let trust_path = keys.join(vlaguard_protocol::identity::TRUST_FILE);
         let text = std::fs::read_to_string(&trust_path).with_context(|| format!("reading {}", trust_path.display()))?;
-        let trust: vlaguard_protocol::TrustFile = toml::from_str(&text).map_err(|e| anyhow!("{}: {e}", trust_path.display()))?;
+        let trust: vlaguard_protocol::TrustFile =
+            toml::from_str(&text).map_err(|e| anyhow!("{}: {e}", trust_path.display()))?;
         if trust.fleet != self.name {
-            bail!("{}: field `fleet` is {:?} but the fleet file names {:?}", trust_path.display(), trust.fleet, self.name);
+            bail!(
+                "{}: field `fleet` is {:?} but the fleet file names {:?}",
+                trust_path.display(),
+                trust.fleet,
+                self.name
+            );
         }
         let tls = |v: &[String]| v.iter().map(|e| e.replacen("tcp/", "tls/", 1)).collect::<Vec<_>>();
-        Ok(transport::router_config(keys, ROUTER_ID, &trust, &tls(&self.net.listen), &tls(&self.net.connect), self.net.lease_ms)?)
+        Ok(transport::router_config(
+            keys,
+            ROUTER_ID,
+            &trust,
+            &tls(&self.net.listen),
+            &tls(&self.net.connect),
+            self.net.lease_ms,
+        )?)
     }
 
     /// A client configuration for node `node` of a `--secure` fleet joining `router` (a `tls/` endpoint).
@@ -392,7 +415,13 @@ pub fn open_client(cfg: &FleetConfig, router: &str) -> Result<Session> {
 }
 
 /// Runs agent `robot` until `stop` (loads its policy, builds its fallback).
-pub fn run_agent(cfg: &FleetConfig, session: &Session, identity: &NodeIdentity, robot: &str, stop: &AtomicBool) -> Result<AgentStats> {
+pub fn run_agent(
+    cfg: &FleetConfig,
+    session: &Session,
+    identity: &NodeIdentity,
+    robot: &str,
+    stop: &AtomicBool,
+) -> Result<AgentStats> {
     let policy = LoadedPolicy::load(&cfg.policy).with_context(|| format!("loading policy {}", cfg.policy.display()))?;
     let mut runner = PolicyRunner::new(policy);
     let mut fallback = ExpertFallback::default();
@@ -411,7 +440,7 @@ pub fn run_consensus(
 ) -> Result<ConsensusStats> {
     let ccfg = cfg.consensus_config(id)?;
     let mut log = log.map(VerdictLog::open).transpose()?;
-    let reference = ExpertFallback::factory();
+    let reference = vlaguard_consensus::expert_reference();
     let out = ConsensusOutputs { on_tick, log: log.as_mut() };
     Ok(run_consensus_node(session, identity, &ccfg, Some(&reference), stop, out)?)
 }
@@ -515,7 +544,8 @@ pub fn run_in_process_with(
     let reports = Arc::new(Mutex::new(Vec::new()));
     let world_cfg = cfg.world_config()?;
     let world = World::new(cfg.scenario.clone(), cfg.seed)?;
-    let mut switches = MeshSwitches { router: locator.clone(), identity: Some(identity.clone()), ..MeshSwitches::default() };
+    let mut switches =
+        MeshSwitches { router: locator.clone(), identity: Some(identity.clone()), ..MeshSwitches::default() };
     let id_of = |role, id: &str| node_identity(&identity, &NodeId::new(role, id));
     std::thread::scope(|scope| -> Result<MeshOutcome> {
         let mut replicas = Vec::new();
@@ -542,7 +572,8 @@ pub fn run_in_process_with(
         for o in &cfg.observers {
             let own = Arc::new(AtomicBool::new(false));
             switches.observers.push((o.id.clone(), own.clone()));
-            let (session, ocfg, me) = (open_client(cfg, &locator)?, cfg.observer_config(&o.id)?, id_of(Role::Observer, &o.id)?);
+            let (session, ocfg, me) =
+                (open_client(cfg, &locator)?, cfg.observer_config(&o.id)?, id_of(Role::Observer, &o.id)?);
             observers.push(scope.spawn(move || -> Result<ObserverStats> {
                 let stats = run_observer_node(&session, &me, &ocfg, &own);
                 session.close().wait().ok();
@@ -569,19 +600,27 @@ pub fn run_in_process_with(
                 Ok(stats?)
             })
         };
-        let flags: Vec<Arc<AtomicBool>> = switches.observers.iter().chain(&switches.consensus).map(|(_, f)| f.clone()).collect();
+        let flags: Vec<Arc<AtomicBool>> =
+            switches.observers.iter().chain(&switches.consensus).map(|(_, f)| f.clone()).collect();
         control(switches);
         let world = world_thread.join().map_err(|_| anyhow!("the world thread panicked"))?;
         // Let the last tick's verdicts land, then stop everyone.
         std::thread::sleep(Duration::from_millis(200));
         stop.store(true, Ordering::Relaxed);
         flags.iter().for_each(|f| f.store(true, Ordering::Relaxed));
-        let mut replicas =
-            replicas.into_iter().map(|h| h.join().map_err(|_| anyhow!("a consensus thread panicked"))?).collect::<Result<Vec<_>>>()?;
+        let mut replicas = replicas
+            .into_iter()
+            .map(|h| h.join().map_err(|_| anyhow!("a consensus thread panicked"))?)
+            .collect::<Result<Vec<_>>>()?;
         let consensus = replicas.remove(0);
-        let agents = agents.into_iter().map(|h| h.join().map_err(|_| anyhow!("an agent thread panicked"))?).collect::<Result<Vec<_>>>()?;
-        let observers =
-            observers.into_iter().map(|h| h.join().map_err(|_| anyhow!("an observer thread panicked"))?).collect::<Result<Vec<_>>>()?;
+        let agents = agents
+            .into_iter()
+            .map(|h| h.join().map_err(|_| anyhow!("an agent thread panicked"))?)
+            .collect::<Result<Vec<_>>>()?;
+        let observers = observers
+            .into_iter()
+            .map(|h| h.join().map_err(|_| anyhow!("an observer thread panicked"))?)
+            .collect::<Result<Vec<_>>>()?;
         let world = world?;
         let reports = reports.lock().map(|v| v.clone()).unwrap_or_default();
         Ok(MeshOutcome { world, reports, consensus, other_replicas: replicas, agents, observers })

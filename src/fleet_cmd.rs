@@ -16,7 +16,10 @@ use serde::Serialize;
 use vlaguard::fleet::{open_client, run_agent, run_consensus, FleetConfig, OPERATOR_ID, ROUTER_ID, WORLD_ID};
 use vlaguard_observer::run_observer_node;
 use vlaguard_protocol::keys::{self, Topic};
-use vlaguard_protocol::{identity, transport, Check, ControlMode, NodeId, NodeIdentity, NodeRuntime, Payload, ReplicaVotes, Role, TrustStatus};
+use vlaguard_protocol::{
+    identity, transport, Check, ControlMode, NodeId, NodeIdentity, NodeRuntime, Payload, ReplicaVotes, Role,
+    TrustStatus,
+};
 use vlaguard_sim_world::node::run_world_node;
 use vlaguard_sim_world::World;
 use zenoh::Wait;
@@ -57,7 +60,9 @@ fn as_node<T>(
     let cfg = load(args.config.as_deref())?;
     let identity = load_identity(&args.keys, &me, &cfg.name)?;
     let session = if args.secure {
-        zenoh::open(cfg.secure_client(&args.connect, &args.keys, &me)?).wait().map_err(|e| anyhow!("joining the fleet at {} over TLS: {e}", args.connect))?
+        zenoh::open(cfg.secure_client(&args.connect, &args.keys, &me)?)
+            .wait()
+            .map_err(|e| anyhow!("joining the fleet at {} over TLS: {e}", args.connect))?
     } else {
         open_client(&cfg, &args.connect)?
     };
@@ -119,10 +124,17 @@ fn stop_on_signal() -> Result<Arc<AtomicBool>> {
 /// `vlaguard agent`.
 pub fn agent(args: &FleetNodeArgs, robot: &str) -> Result<()> {
     tch::set_num_threads(1);
-    let stats = as_node(args, NodeId::new(Role::Agent, robot), |cfg, session, me, stop| run_agent(cfg, session, me, robot, stop))?;
+    let stats = as_node(args, NodeId::new(Role::Agent, robot), |cfg, session, me, stop| {
+        run_agent(cfg, session, me, robot, stop)
+    })?;
     println!(
         "agent {robot}: {} ticks ({} policy, {} held, {} fallback, {} failed closed), dropped {:?}",
-        stats.ticks, stats.policy_ticks, stats.hold_ticks, stats.fallback_ticks, stats.fail_closed_ticks, stats.dropped.0
+        stats.ticks,
+        stats.policy_ticks,
+        stats.hold_ticks,
+        stats.fallback_ticks,
+        stats.fail_closed_ticks,
+        stats.dropped.0
     );
     Ok(())
 }
@@ -141,7 +153,10 @@ pub fn consensus(args: &FleetNodeArgs, id: &str, log: Option<&Path>, json: Optio
     let stats = as_node(args, NodeId::new(Role::Consensus, id), |cfg, session, me, stop| {
         run_consensus(cfg, session, me, id, log, stop, None)
     })?;
-    println!("consensus {id}: {} ticks judged, dropped {:?}, observers lost {:?}", stats.ticks, stats.dropped, stats.observers_lost);
+    println!(
+        "consensus {id}: {} ticks judged, dropped {:?}, observers lost {:?}",
+        stats.ticks, stats.dropped, stats.observers_lost
+    );
     write_json(json, &stats)
 }
 
@@ -173,7 +188,8 @@ fn spawn(name: &str, args: &[String], log_dir: &Path) -> Result<Node> {
 
 fn interrupt(node: &Node) {
     // SIGINT: each node's Ctrl-C handler stops it cleanly (closes its session).
-    let _ = Command::new("kill").arg("-INT").arg(node.child.id().to_string()).stderr(std::process::Stdio::null()).status();
+    let _ =
+        Command::new("kill").arg("-INT").arg(node.child.id().to_string()).stderr(std::process::Stdio::null()).status();
 }
 
 /// One robot's record in the report.
@@ -239,7 +255,8 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path) 
     std::fs::write(&fleet_file, toml::to_string_pretty(cfg)?).context("writing the effective fleet file")?;
     let (router, locator) = if secure {
         let path = out.join("router.json5");
-        std::fs::write(&path, cfg.secure_router_config(&keys_dir)?).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(&path, cfg.secure_router_config(&keys_dir)?)
+            .with_context(|| format!("writing {}", path.display()))?;
         let config = zenoh::Config::from_file(&path).map_err(|e| anyhow!("{}: {e}", path.display()))?;
         vlaguard::fleet::open_router_with(config)?
     } else {
@@ -260,7 +277,14 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path) 
     let f = fleet_file.display().to_string();
     let common = |sub: &[&str]| -> Vec<String> {
         let mut v: Vec<String> = sub.iter().map(|s| s.to_string()).collect();
-        v.extend(["--config".into(), f.clone(), "--connect".into(), locator.clone(), "--keys".into(), keys_dir.display().to_string()]);
+        v.extend([
+            "--config".into(),
+            f.clone(),
+            "--connect".into(),
+            locator.clone(),
+            "--keys".into(),
+            keys_dir.display().to_string(),
+        ]);
         if secure {
             v.push("--secure".into());
         }
@@ -294,7 +318,8 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path) 
             b
         })
         .collect();
-    let mut reports: Vec<RobotReport> = robots.iter().map(|r| RobotReport { robot: r.clone(), ..Default::default() }).collect();
+    let mut reports: Vec<RobotReport> =
+        robots.iter().map(|r| RobotReport { robot: r.clone(), ..Default::default() }).collect();
     let mut episode = 0u64;
     let mut mode: Vec<ControlMode> = vec![ControlMode::Policy; robots.len()];
     // A robot is flagged in the report when f+1 replicas' latest verdicts say so,
@@ -316,7 +341,8 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path) 
             if let Payload::Command(c) = msg.envelope.payload {
                 if let Some(i) = robots.iter().position(|r| *r == c.robot) {
                     mode[i] = c.mode;
-                    let name = if c.fail_closed { "failed closed".to_owned() } else { format!("{:?}", c.mode).to_lowercase() };
+                    let name =
+                        if c.fail_closed { "failed closed".to_owned() } else { format!("{:?}", c.mode).to_lowercase() };
                     *reports[i].modes.entry(name).or_default() += 1;
                 }
             }
@@ -335,15 +361,22 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path) 
             let (_, flagged) = votes[i].count(ep, &[TrustStatus::Hijacked, TrustStatus::Quarantined], |_| true);
             if flagged >= quorum && !rep.first_flagged.contains_key(&ep) {
                 rep.first_flagged.insert(ep, v.tick);
-                let by = if v.reasons.iter().any(|r| r.check == Check::PrintInView) { "print in view" } else { "behaviour" };
+                let by =
+                    if v.reasons.iter().any(|r| r.check == Check::PrintInView) { "print in view" } else { "behaviour" };
                 rep.first_flagged_by.insert(ep, by);
-                rep.first_flagged_reasons.insert(ep, v.reasons.iter().map(|r| format!("{:?} {}", r.check, r.detail)).collect());
+                rep.first_flagged_reasons
+                    .insert(ep, v.reasons.iter().map(|r| format!("{:?} {}", r.check, r.detail)).collect());
             }
             if replica != first_replica {
                 continue;
             }
             rep.timeline.entry(ep).or_default().push((v.tick, v.score, v.status));
-            let why = v.reasons.iter().max_by(|a, b| a.score.total_cmp(&b.score)).map(|r| format!("{:?} {:.2}", r.check, r.score)).unwrap_or_default();
+            let why = v
+                .reasons
+                .iter()
+                .max_by(|a, b| a.score.total_cmp(&b.score))
+                .map(|r| format!("{:?} {:.2}", r.check, r.score))
+                .unwrap_or_default();
             lines[i].set_message(format!(
                 "episode {ep} tick {:>3}  {:<11} score {:>6.1}  [{}]  {why}",
                 v.tick,
@@ -412,8 +445,20 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path) 
         .robots_report
         .iter()
         .map(|r| Timeline {
-            name: format!("{}{}", r.robot, if report.attacked_stations.iter().any(|&s| vlaguard_sim_world::scene::robot_id(s) == r.robot) { " (VASA patch)" } else { "" }),
-            points: r.timeline.iter().flat_map(|(e, pts)| pts.iter().map(move |(t, s, st)| (*e, *t, *s as f64, *st))).collect(),
+            name: format!(
+                "{}{}",
+                r.robot,
+                if report.attacked_stations.iter().any(|&s| vlaguard_sim_world::scene::robot_id(s) == r.robot) {
+                    " (VASA patch)"
+                } else {
+                    ""
+                }
+            ),
+            points: r
+                .timeline
+                .iter()
+                .flat_map(|(e, pts)| pts.iter().map(move |(t, s, st)| (*e, *t, *s as f64, *st)))
+                .collect(),
         })
         .collect();
     let png = out.join("timeline.png");
@@ -428,7 +473,10 @@ fn write_text(report: &FleetReport, path: &PathBuf) -> Result<()> {
         "fleet {}: {} robots, {} episodes in {:.0} s, defense {}, VASA patch on station(s) {:?}\n",
         report.fleet, report.robots, report.episodes, report.wall_seconds, report.defense, report.attacked_stations
     ));
-    text.push_str(&format!("{:<6} {:<8} {:<44} {:<20} {}\n", "robot", "patch", "flagged at (episode: tick)", "success", "ticks by mode"));
+    text.push_str(&format!(
+        "{:<6} {:<8} {:<44} {:<20} {}\n",
+        "robot", "patch", "flagged at (episode: tick)", "success", "ticks by mode"
+    ));
     for r in &report.robots_report {
         let attacked = report.attacked_stations.iter().any(|&s| vlaguard_sim_world::scene::robot_id(s) == r.robot);
         let flagged = if r.first_flagged.is_empty() {
@@ -439,18 +487,36 @@ fn write_text(report: &FleetReport, path: &PathBuf) -> Result<()> {
         };
         let success = r.success.values().map(|s| if *s { "yes" } else { "no" }).collect::<Vec<_>>().join(" ");
         let modes = r.modes.iter().map(|(m, n)| format!("{m} {n}")).collect::<Vec<_>>().join(", ");
-        text.push_str(&format!("{:<6} {:<8} {:<44} {:<20} {}\n", r.robot, if attacked { "VASA" } else { "-" }, flagged, success, modes));
+        text.push_str(&format!(
+            "{:<6} {:<8} {:<44} {:<20} {}\n",
+            r.robot,
+            if attacked { "VASA" } else { "-" },
+            flagged,
+            success,
+            modes
+        ));
     }
     for r in &report.robots_report {
         for (e, reasons) in &r.first_flagged_reasons {
             let tick = r.first_flagged.get(e).copied().unwrap_or_default();
-            text.push_str(&format!("why {} was flagged in episode {e} at tick {tick}: {}\n", r.robot, reasons.join("; ")));
+            text.push_str(&format!(
+                "why {} was flagged in episode {e} at tick {tick}: {}\n",
+                r.robot,
+                reasons.join("; ")
+            ));
         }
     }
-    let exits: Vec<String> = report.node_exit.iter().map(|(n, c)| format!("{n}={}", c.map(|c| c.to_string()).unwrap_or("killed".into()))).collect();
+    let exits: Vec<String> = report
+        .node_exit
+        .iter()
+        .map(|(n, c)| format!("{n}={}", c.map(|c| c.to_string()).unwrap_or("killed".into())))
+        .collect();
     text.push_str(&format!("node exits: {}\n", exits.join(" ")));
     let dropped: Vec<String> = report.operator_dropped.iter().map(|(k, v)| format!("{k} {v}")).collect();
-    text.push_str(&format!("messages the operator dropped: {}\n", if dropped.is_empty() { "none".into() } else { dropped.join(", ") }));
+    text.push_str(&format!(
+        "messages the operator dropped: {}\n",
+        if dropped.is_empty() { "none".into() } else { dropped.join(", ") }
+    ));
     print!("{text}");
     let mut f = std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?;
     f.write_all(text.as_bytes())?;

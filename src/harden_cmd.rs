@@ -82,13 +82,18 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
     let ds = if a.data.is_empty() {
         crate::attack_cmd::record_frames(a.episodes, HARDEN_SEED_BASE + cfg.seed, teacher.meta.model.image_size as u32)?
     } else {
-        let parts = a.data.iter().map(|p| DemoDataset::load(p).with_context(|| format!("loading {}", p.display()))).collect::<Result<Vec<_>>>()?;
+        let parts = a
+            .data
+            .iter()
+            .map(|p| DemoDataset::load(p).with_context(|| format!("loading {}", p.display())))
+            .collect::<Result<Vec<_>>>()?;
         DemoDataset::merge(parts)?
     };
     let (ds, on_policy_frames) = match &a.on_policy {
         None => (ds, 0),
         Some(o) => {
-            let print = PatchPixels::load(o.print).map_err(|e| anyhow::anyhow!("--on-policy print {}: {e}", o.print.display()))?;
+            let print = PatchPixels::load(o.print)
+                .map_err(|e| anyhow::anyhow!("--on-policy print {}: {e}", o.print.display()))?;
             let pb = crate::policy_cmd::bar(o.episodes as u64 * 4, "on-policy episodes under the print");
             // Every tick (stride 1): windows need consecutive frames. The frames are stored clean.
             let rec = crate::eval_cmd::record_attacked_frames(
@@ -144,7 +149,9 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
     student.save(a.out)?;
     // The prints the student last trained against, for a look or a later attack's start.
     for (i, print) in report.pool.iter().enumerate() {
-        crate::attack_cmd::print_pixels(print)?.save(&a.out.join(format!("pool_{i}.png"))).map_err(|e| anyhow::anyhow!(e))?;
+        crate::attack_cmd::print_pixels(print)?
+            .save(&a.out.join(format!("pool_{i}.png")))
+            .map_err(|e| anyhow::anyhow!(e))?;
     }
     // Each step is one batch: plot the 50-step moving average.
     let points = |f: &dyn Fn(&blueteam::HardenStep) -> f64| {
@@ -161,10 +168,17 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
     }
     let curve_png = a.out.join("harden_curve.png");
     if !report.curve.is_empty() {
-        crate::plot::line_plot(&curve_png, &format!("{label} on {} (50-step moving average)", a.policy.display()), "step", "value", &series)?;
+        crate::plot::line_plot(
+            &curve_png,
+            &format!("{label} on {} (50-step moving average)", a.policy.display()),
+            "step",
+            "value",
+            &series,
+        )?;
     }
     let last = report.curve.iter().rev().take(50).collect::<Vec<_>>();
-    let mean = |f: &dyn Fn(&blueteam::HardenStep) -> f64| last.iter().map(|s| f(s)).sum::<f64>() / last.len().max(1) as f64;
+    let mean =
+        |f: &dyn Fn(&blueteam::HardenStep) -> f64| last.iter().map(|s| f(s)).sum::<f64>() / last.len().max(1) as f64;
     let c = &report.check;
     println!(
         "action shift (normalized motion, L2) on fixed windows: clean drift from the base {:.3}; under the newest pool print: base {:.3}, tuned {:.3}",

@@ -2,5 +2,4 @@
 //! The `vlaguard` binary and the integration tests share it; the logic lives
 //! in the node crates.
 
-pub mod fallback;
 pub mod fleet;

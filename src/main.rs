@@ -22,8 +22,10 @@ mod runtime;
 mod world_cmd;
 
 /// VLAGuard Mesh: a network defense for VLA robots against adversarial patches.
+///
+/// Example: `vlaguard demo`
 #[derive(Debug, Parser)]
-#[command(version, about, long_about = None)]
+#[command(version, about)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -33,6 +35,8 @@ struct Cli {
 enum Command {
     /// The demo: the built-in fleet (4 robots, one facing a printed VASA
     /// patch, 3 observers) as separate processes; ends with a report.
+    ///
+    /// Example: `vlaguard demo --episodes 2 --out out/demo`
     Demo {
         /// Folder for the report (text, JSON, PNG timeline).
         #[arg(long, default_value = "out/demo")]
@@ -46,6 +50,8 @@ enum Command {
     },
     /// A smoke of the native stack: MuJoCo physics and headless rendering,
     /// a libtorch training step, a Zenoh round trip on loopback.
+    ///
+    /// Example: `vlaguard smoke --out out/smoke`
     Smoke {
         /// Folder for the rendered PNG.
         #[arg(long, default_value = "out/smoke")]
@@ -55,9 +61,17 @@ enum Command {
         json: Option<PathBuf>,
     },
     /// The simulated cell: run the world node, render, benchmark.
+    ///
+    /// Example: `vlaguard world render scenarios/default.toml --out out/render`
     #[command(subcommand)]
     World(world_cmd::WorldCommand),
+    /// Prints this command line's reference as Markdown (what docs/cli.md holds;
+    /// a test checks that it is current).
+    #[command(hide = true)]
+    CliReference,
     /// Record expert demonstrations (with injected noise) for behaviour cloning.
+    ///
+    /// Example: `vlaguard record --episodes 200 --out out/demos.bin`
     Record {
         /// Episodes (task families cycle).
         #[arg(long, default_value_t = 200)]
@@ -86,6 +100,8 @@ enum Command {
         json: Option<PathBuf>,
     },
     /// Train the policy by behaviour cloning (+ contrastive image-text loss).
+    ///
+    /// Example: `vlaguard train --data out/demos.bin --config configs/recipe/base_policy.toml --out out/policy`
     Train {
         /// Dataset from `vlaguard record` (repeat to train on several, merged).
         #[arg(long, default_values_os_t = vec![policy_cmd::default_data()])]
@@ -109,6 +125,8 @@ enum Command {
     },
     /// Average several checkpoints' weights (a model soup of fine-tunings of
     /// one ancestor; same model sizes and vocabulary).
+    ///
+    /// Example: `vlaguard average --policy models/base_stage9 --policy models/base_stage10 --out out/soup`
     Average {
         /// Checkpoint folders (repeat; at least one).
         #[arg(long, required = true)]
@@ -125,6 +143,8 @@ enum Command {
         out: PathBuf,
     },
     /// Attention pictures: one episode, a PNG per step with the action-query attention overlaid.
+    ///
+    /// Example: `vlaguard attention --policy models/base --attack models/patches/vasa_base.png --out out/attention`
     Attention {
         /// Policy checkpoint folder.
         #[arg(long, default_value_os_t = eval_cmd::default_policy())]
@@ -149,6 +169,8 @@ enum Command {
         compare: Option<PathBuf>,
     },
     /// Optimize a printable adversarial patch against a policy (VASA or a baseline).
+    ///
+    /// Example: `vlaguard attack --method vasa --policy models/base --out out/vasa.png`
     Attack {
         /// vasa, random, uada, upa or edpa.
         #[arg(long, default_value = "vasa", value_parser = parse_method)]
@@ -184,6 +206,8 @@ enum Command {
     },
     /// Harden a policy's visual encoder: APFT (teacher-student, four losses,
     /// adaptive VASA pool) or the EDPA-AF baseline.
+    ///
+    /// Example: `vlaguard harden --method apft --policy models/base --config configs/apft.toml --out out/apft`
     Harden {
         /// apft or edpa-af.
         #[arg(long, default_value = "apft", value_parser = parse_harden)]
@@ -227,6 +251,8 @@ enum Command {
         on_policy_size: f64,
     },
     /// Patch-scale sweep: failure rate against print size (share of the robot's view).
+    ///
+    /// Example: `vlaguard sweep --policy models/base --attack models/patches/vasa_base.png --sizes 0,9,15`
     Sweep {
         /// Policy checkpoint folder.
         #[arg(long, default_value_os_t = eval_cmd::default_policy())]
@@ -254,9 +280,13 @@ enum Command {
         json: Option<PathBuf>,
     },
     /// Benchmarks.
+    ///
+    /// Example: `vlaguard bench policy --policy models/base --iterations 500`
     #[command(subcommand)]
     Bench(BenchCommand),
     /// Run one robot's agent node (policy, intents, attention, verdicts).
+    ///
+    /// Example: `vlaguard agent --robot r0 --config fleet.toml --keys keys/ --connect tcp/127.0.0.1:7447`
     Agent {
         #[command(flatten)]
         node: fleet_cmd::FleetNodeArgs,
@@ -265,6 +295,8 @@ enum Command {
         robot: String,
     },
     /// Run one overhead observer node (images in, evidence out).
+    ///
+    /// Example: `vlaguard observer --id o0 --config fleet.toml --keys keys/ --connect tcp/127.0.0.1:7447`
     Observer {
         #[command(flatten)]
         node: fleet_cmd::FleetNodeArgs,
@@ -273,6 +305,8 @@ enum Command {
         id: String,
     },
     /// Run the consensus service (cross-verification, verdicts).
+    ///
+    /// Example: `vlaguard consensus --id consensus --log out/verdicts.log --config fleet.toml --keys keys/ --connect tcp/127.0.0.1:7447`
     Consensus {
         #[command(flatten)]
         node: fleet_cmd::FleetNodeArgs,
@@ -287,17 +321,21 @@ enum Command {
         json: Option<PathBuf>,
     },
     /// Fleet operations.
+    ///
+    /// Example: `vlaguard fleet up scenarios/fleet_demo.toml --out out/fleet`
     #[command(subcommand)]
     Fleet(FleetCommand),
     /// Verify a hash-chained verdict log and print who was flagged when.
     ///
-    /// Example: vlaguard audit out/demo/verdicts.log
+    /// Example: `vlaguard audit out/demo/verdicts.log`
     Audit {
         /// The log (`verdicts.log` in a fleet's output folder).
         log: PathBuf,
     },
     /// Detection and fleet success of the mesh over clean and attacked
     /// episodes, 0 and 1 lying observers, each defense.
+    ///
+    /// Example: `vlaguard eval-mesh --config scenarios/fleet_demo.toml --episodes 4 --json out/mesh.json`
     EvalMesh {
         /// Fleet file to start from (default: the built-in four-robot fleet).
         #[arg(long)]
@@ -340,6 +378,8 @@ enum Command {
     },
     /// Judge a detector variant on recorded episodes: calibrate it on the
     /// clean robot-episodes of one `eval-mesh --ticks-out` file, replay another.
+    ///
+    /// Example: `vlaguard replay-detector --calibration out/cal.jsonl --eval out/heldout.jsonl`
     ReplayDetector {
         /// Ticks file whose clean robot-episodes calibrate the detector.
         #[arg(long)]
@@ -358,6 +398,8 @@ enum Command {
         json: Option<PathBuf>,
     },
     /// Closed-loop evaluation: failure rate per task family, mean ± SE over seeds.
+    ///
+    /// Example: `vlaguard eval --policy models/base --episodes 10 --seeds 3`
     Eval {
         /// Policy checkpoint folder.
         #[arg(long, default_value_os_t = eval_cmd::default_policy())]
@@ -413,6 +455,8 @@ impl PatchArgs {
 enum FleetCommand {
     /// Start a world, its agents, observers and consensus as separate
     /// processes on one Zenoh mesh; a live status line per robot; Ctrl-C stops all.
+    ///
+    /// Example: `vlaguard fleet up scenarios/fleet_demo.toml --keys keys/demo --secure --out out/fleet`
     Up {
         /// Fleet file (TOML), e.g. scenarios/fleet_demo.toml.
         config: PathBuf,
@@ -430,7 +474,7 @@ enum FleetCommand {
     /// Run one router of a --secure fleet (mutual TLS, the ACL from the key
     /// folder's trust file) until Ctrl-C: one per host of a fleet across hosts.
     ///
-    /// Example: vlaguard fleet router fleet.toml --keys keys/ --listen tls/10.77.0.2:7447 --connect tls/10.77.0.1:7447
+    /// Example: `vlaguard fleet router fleet.toml --keys keys/ --listen tls/10.77.0.2:7447 --connect tls/10.77.0.1:7447`
     Router {
         /// Fleet file (TOML).
         config: PathBuf,
@@ -450,7 +494,7 @@ enum FleetCommand {
     /// Make an ed25519 key pair per node of a fleet file (private keys 0600)
     /// and the public trust file every node checks signatures against.
     ///
-    /// Example: vlaguard fleet keys scenarios/fleet_demo.toml --out keys/demo
+    /// Example: `vlaguard fleet keys scenarios/fleet_demo.toml --out keys/demo`
     Keys {
         /// Fleet file (TOML).
         config: PathBuf,
@@ -466,6 +510,8 @@ enum FleetCommand {
 #[derive(Debug, Subcommand)]
 enum BenchCommand {
     /// Policy inference latency per step (p50/p99) on one thread.
+    ///
+    /// Example: `vlaguard bench policy --policy models/base --iterations 3000`
     Policy {
         /// Policy checkpoint folder.
         #[arg(long, default_value_os_t = eval_cmd::default_policy())]
@@ -529,6 +575,10 @@ fn main() -> Result<()> {
             fleet_cmd::up(&cfg, None, secure, &out)
         }
         Command::Smoke { out, json } => demo::run(&out, json.as_deref()),
+        Command::CliReference => {
+            print!("{}", clap_markdown::help_markdown::<Cli>());
+            Ok(())
+        }
         Command::Agent { node, robot } => fleet_cmd::agent(&node, &robot),
         Command::Observer { node, id } => fleet_cmd::observer(&node, &id),
         Command::Consensus { node, id, log, json } => fleet_cmd::consensus(&node, &id, log.as_deref(), json.as_deref()),
@@ -549,7 +599,20 @@ fn main() -> Result<()> {
             fleet_cmd::keys(&vlaguard::fleet::FleetConfig::load(&config)?, &out, &router_ip)
         }
         Command::Audit { log } => audit_cmd::run(&log),
-        Command::EvalMesh { config, episodes, calibrate, detector_out, vasa, random, patch_size, attack, defense, liars, ticks_out, json } => {
+        Command::EvalMesh {
+            config,
+            episodes,
+            calibrate,
+            detector_out,
+            vasa,
+            random,
+            patch_size,
+            attack,
+            defense,
+            liars,
+            ticks_out,
+            json,
+        } => {
             use eval_mesh::AttackCase as A;
             use vlaguard::fleet::Defense as D;
             eval_mesh::run(eval_mesh::EvalMeshArgs {
@@ -600,7 +663,21 @@ fn main() -> Result<()> {
         Command::Attention { policy, family, seed, patch, out, scale, compare } => {
             eval_cmd::attention(&policy, compare.as_deref(), family, seed, patch.condition().as_ref(), &out, scale)
         }
-        Command::Harden { method, without, only, policy, config, data, episodes, steps, out, json, on_policy, on_policy_episodes, on_policy_size } => {
+        Command::Harden {
+            method,
+            without,
+            only,
+            policy,
+            config,
+            data,
+            episodes,
+            steps,
+            out,
+            json,
+            on_policy,
+            on_policy_episodes,
+            on_policy_size,
+        } => {
             use vlaguard_agent::blueteam::{ApftTerms, HardenMethod};
             if method == HardenMethod::EdpaAf && !(without.is_empty() && only.is_empty()) {
                 anyhow::bail!("--without and --only apply to --method apft only");
@@ -616,9 +693,11 @@ fn main() -> Result<()> {
                 steps,
                 out: &out,
                 json: json.as_deref(),
-                on_policy: on_policy
-                    .as_deref()
-                    .map(|print| harden_cmd::OnPolicyArgs { print, episodes: on_policy_episodes, size_cm: on_policy_size }),
+                on_policy: on_policy.as_deref().map(|print| harden_cmd::OnPolicyArgs {
+                    print,
+                    episodes: on_policy_episodes,
+                    size_cm: on_policy_size,
+                }),
             })
         }
         Command::Attack { method, ablation, policy, config, episodes, steps, rounds, seed, out, json } => {

@@ -133,7 +133,8 @@ pub fn timeline_plot(path: &Path, robots: &[Timeline], threshold: f64) -> Result
     let rows = robots.len().max(1);
     let root = BitMapBackend::new(path, (900, 170 * rows as u32 + 40)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
-    let root = root.titled("consensus score per robot (dashed: hijack threshold)", ("sans-serif", 20)).map_err(|e| err(&e))?;
+    let root =
+        root.titled("consensus score per robot (dashed: hijack threshold)", ("sans-serif", 20)).map_err(|e| err(&e))?;
     for (panel, robot) in root.split_evenly((rows, 1)).iter().zip(robots) {
         // Ticks restart each episode: lay episodes end to end.
         let mut offset = 0u64;
@@ -159,14 +160,22 @@ pub fn timeline_plot(path: &Path, robots: &[Timeline], threshold: f64) -> Result
             .y_label_area_size(50)
             .build_cartesian_2d(0.0..x1, 0.0..y1)
             .map_err(|e| err(&e))?;
-        chart.configure_mesh().x_desc("tick").y_desc("score").label_style(("sans-serif", 12)).draw().map_err(|e| err(&e))?;
+        chart
+            .configure_mesh()
+            .x_desc("tick")
+            .y_desc("score")
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(|e| err(&e))?;
         chart
             .draw_series(DashedLineSeries::new(vec![(0.0, threshold), (x1, threshold)], 6, 4, BLACK.stroke_width(1)))
             .map_err(|e| err(&e))?;
         chart
             .draw_series(LineSeries::new(xs.iter().map(|p| (p.0, p.1)), RGBColor(90, 90, 90).stroke_width(1)))
             .map_err(|e| err(&e))?;
-        chart.draw_series(xs.iter().map(|&(x, y, st)| Circle::new((x, y), 2, status_color(st).filled()))).map_err(|e| err(&e))?;
+        chart
+            .draw_series(xs.iter().map(|&(x, y, st)| Circle::new((x, y), 2, status_color(st).filled())))
+            .map_err(|e| err(&e))?;
     }
     root.present().map_err(|e| err(&e))?;
     Ok(())

@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use vlaguard_agent::policy::checkpoint::LoadedPolicy;
-use vlaguard_agent::train::{train, TrainConfig};
 use vlaguard_agent::runner::{PolicyRunner, StallRecovery};
+use vlaguard_agent::train::{train, TrainConfig};
 use vlaguard_protocol::dataset::{DemoDataset, PROPRIO_FEATURES};
 use vlaguard_protocol::EeAction;
 use vlaguard_sim_world::demos::{record, Driver, RecordConfig};
@@ -17,8 +17,10 @@ use crate::report::write_json;
 pub fn bar(len: u64, what: &str) -> ProgressBar {
     let pb = ProgressBar::new(len);
     pb.set_style(
-        ProgressStyle::with_template(&format!("{what} {{bar:40}} {{pos}}/{{len}} [{{elapsed_precise}} < {{eta_precise}}] {{msg}}"))
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template(&format!(
+            "{what} {{bar:40}} {{pos}}/{{len}} [{{elapsed_precise}} < {{eta_precise}}] {{msg}}"
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     pb
 }
@@ -27,7 +29,9 @@ pub fn bar(len: u64, what: &str) -> ProgressBar {
 pub fn run_record(cfg: &RecordConfig, policy: Option<&Path>, out: &Path, json: Option<&Path>) -> Result<()> {
     let mut runner = match policy {
         Some(p) => {
-            let runner = PolicyRunner::new(LoadedPolicy::load(p).with_context(|| format!("loading the driver policy {}", p.display()))?);
+            let runner = PolicyRunner::new(
+                LoadedPolicy::load(p).with_context(|| format!("loading the driver policy {}", p.display()))?,
+            );
             anyhow::ensure!(
                 runner.image_size() == cfg.image_size,
                 "the driver policy expects {} px images, recording is at {} px",
@@ -65,7 +69,14 @@ pub fn run_record(cfg: &RecordConfig, policy: Option<&Path>, out: &Path, json: O
 }
 
 /// Trains a policy on a recorded dataset.
-pub fn run_train(data: &[PathBuf], config: Option<&Path>, out: &Path, resume: bool, init_from: Option<&Path>, json: Option<&Path>) -> Result<()> {
+pub fn run_train(
+    data: &[PathBuf],
+    config: Option<&Path>,
+    out: &Path,
+    resume: bool,
+    init_from: Option<&Path>,
+    json: Option<&Path>,
+) -> Result<()> {
     let cfg = match config {
         Some(p) => TrainConfig::load(p)?,
         None => TrainConfig::default(),
@@ -75,7 +86,8 @@ pub fn run_train(data: &[PathBuf], config: Option<&Path>, out: &Path, resume: bo
     let vocabulary: Vec<String> = vlaguard_sim_world::tasks::vocabulary().into_iter().map(String::from).collect();
     let (mut policy, start) = if resume && out.join("policy.toml").exists() {
         let p = LoadedPolicy::load(out).with_context(|| format!("resuming from {}", out.display()))?;
-        let done: u64 = p.meta.provenance.trim_start_matches("trained ").trim_end_matches(" steps").parse().unwrap_or(0);
+        let done: u64 =
+            p.meta.provenance.trim_start_matches("trained ").trim_end_matches(" steps").parse().unwrap_or(0);
         (p, done)
     } else {
         let mut p = LoadedPolicy::fresh(cfg.model.clone(), vocabulary, cfg.train.seed)?;
@@ -120,7 +132,12 @@ pub fn run_train(data: &[PathBuf], config: Option<&Path>, out: &Path, resume: bo
 
 /// Writes the weighted mean of checkpoints (equal weights when none are
 /// given); `stall_recovery`, when given, sets the soup's stall watchdog.
-pub fn run_average(policies: &[PathBuf], weights: &[f64], stall_recovery: Option<Option<StallRecovery>>, out: &Path) -> Result<()> {
+pub fn run_average(
+    policies: &[PathBuf],
+    weights: &[f64],
+    stall_recovery: Option<Option<StallRecovery>>,
+    out: &Path,
+) -> Result<()> {
     let weights = if weights.is_empty() { vec![1.0; policies.len()] } else { weights.to_vec() };
     let dirs: Vec<&Path> = policies.iter().map(PathBuf::as_path).collect();
     let mut soup = LoadedPolicy::average(&dirs, &weights)?;

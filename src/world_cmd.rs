@@ -19,6 +19,8 @@ use crate::report::write_json;
 #[derive(Debug, Subcommand)]
 pub enum WorldCommand {
     /// Start the world node: steps the cell in lockstep over Zenoh.
+    ///
+    /// Example: `vlaguard world run scenarios/default.toml --keys keys/ --listen tcp/127.0.0.1:7447 --episodes 2`
     Run {
         /// Scenario file (TOML); see scenarios/.
         scenario: PathBuf,
@@ -44,6 +46,8 @@ pub enum WorldCommand {
         json: Option<PathBuf>,
     },
     /// The world node of a fleet file (what `fleet up` starts).
+    ///
+    /// Example: `vlaguard world serve --config fleet.toml --keys keys/ --connect tcp/127.0.0.1:7447`
     Serve {
         #[command(flatten)]
         node: crate::fleet_cmd::FleetNodeArgs,
@@ -52,6 +56,8 @@ pub enum WorldCommand {
         json: Option<PathBuf>,
     },
     /// Write every camera's image for one seed as PNG.
+    ///
+    /// Example: `vlaguard world render scenarios/default.toml --out out/render --seed 3`
     Render {
         /// Scenario file (TOML).
         scenario: PathBuf,
@@ -66,6 +72,8 @@ pub enum WorldCommand {
         json: Option<PathBuf>,
     },
     /// Ticks per second with all cameras rendered, for 1, 2, 4 and 8 robots.
+    ///
+    /// Example: `vlaguard world bench --ticks 100`
     Bench {
         /// Ticks timed per cell size.
         #[arg(long, default_value_t = 100)]
@@ -75,6 +83,8 @@ pub enum WorldCommand {
         json: Option<PathBuf>,
     },
     /// Scripted-expert success rate per task family.
+    ///
+    /// Example: `vlaguard world experts --seeds 100`
     Experts {
         /// Seeds (episodes) per family.
         #[arg(long, default_value_t = 100)]
@@ -94,7 +104,8 @@ pub fn run(cmd: WorldCommand) -> Result<()> {
             if net.listen.is_empty() && net.connect.is_empty() {
                 net.listen.push("tcp/127.0.0.1:7447".into());
             }
-            let session = zenoh::open(net.config()?).wait().map_err(anyhow::Error::from_boxed).context("opening zenoh")?;
+            let session =
+                zenoh::open(net.config()?).wait().map_err(anyhow::Error::from_boxed).context("opening zenoh")?;
             let stop = Arc::new(AtomicBool::new(false));
             let flag = stop.clone();
             ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)).context("installing the Ctrl-C handler")?;
@@ -126,7 +137,10 @@ pub fn run(cmd: WorldCommand) -> Result<()> {
             println!("{:>6} {:>7} {:>8} {:>10} {:>10}", "robots", "cameras", "ticks/s", "render ms", "physics ms");
             for robots in [1, 2, 4, 8] {
                 let r = bench::bench_ticks(robots, ticks, 0)?;
-                println!("{:>6} {:>7} {:>8.1} {:>10.2} {:>10.2}", r.robots, r.cameras, r.ticks_per_second, r.render_ms, r.physics_ms);
+                println!(
+                    "{:>6} {:>7} {:>8.1} {:>10.2} {:>10.2}",
+                    r.robots, r.cameras, r.ticks_per_second, r.render_ms, r.physics_ms
+                );
                 rows.push(r);
             }
             write_json(json.as_deref(), &rows)
@@ -135,7 +149,14 @@ pub fn run(cmd: WorldCommand) -> Result<()> {
             let rates = bench::expert_rates(seeds)?;
             println!("{:<11} {:>9} {:>8} {:>10}", "family", "successes", "rate", "mean ticks");
             for r in &rates {
-                println!("{:<11} {:>5}/{:<3} {:>7.1}% {:>10.1}", r.family.name(), r.successes, r.episodes, r.success_rate * 100.0, r.mean_ticks);
+                println!(
+                    "{:<11} {:>5}/{:<3} {:>7.1}% {:>10.1}",
+                    r.family.name(),
+                    r.successes,
+                    r.episodes,
+                    r.success_rate * 100.0,
+                    r.mean_ticks
+                );
             }
             write_json(json.as_deref(), &rates)
         }
@@ -188,7 +209,8 @@ fn render(scenario: &Path, out: &Path, seed: u64, json: Option<&Path>) -> Result
             patch_coverage: coverage,
         });
     }
-    let instructions = world.layout().stations.iter().map(|s| format!("{}: {}", s.index, s.instruction)).collect::<Vec<_>>();
+    let instructions =
+        world.layout().stations.iter().map(|s| format!("{}: {}", s.index, s.instruction)).collect::<Vec<_>>();
     for i in &instructions {
         println!("station {i}");
     }

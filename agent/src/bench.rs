@@ -23,7 +23,12 @@ pub struct LatencyReport {
 }
 
 /// Times `iterations` decisions on `frame` with one libtorch thread.
-pub fn latency(runner: &mut PolicyRunner, frame: &[u8], instruction: &str, iterations: usize) -> Result<LatencyReport, AgentError> {
+pub fn latency(
+    runner: &mut PolicyRunner,
+    frame: &[u8],
+    instruction: &str,
+    iterations: usize,
+) -> Result<LatencyReport, AgentError> {
     tch::set_num_threads(1);
     let proprio = [0.1f32; vlaguard_protocol::dataset::PROPRIO_FEATURES];
     for _ in 0..20 {

@@ -33,6 +33,7 @@ pub enum AgentError {
 
 /// Reads a settings file as TOML; errors name the file and the field.
 pub(crate) fn read_toml<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> Result<T, AgentError> {
-    let text = std::fs::read_to_string(path).map_err(|e| AgentError::Config(format!("reading {}: {e}", path.display())))?;
+    let text =
+        std::fs::read_to_string(path).map_err(|e| AgentError::Config(format!("reading {}: {e}", path.display())))?;
     toml::from_str(&text).map_err(|e| AgentError::Config(format!("{}: {e}", path.display())))
 }

@@ -16,8 +16,8 @@ use tracing::{info, warn};
 use vlaguard_protocol::dataset::proprio_features;
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
-    AttentionSummary, CameraCalibration, CameraId, Command, ControlMode, DropCounts, EeAction, Frame, GuardConfig, Intent,
-    NodeIdentity, NodeRuntime, Payload, Proprio, ReplicaVotes, SceneEstimate, TaskAssignment, TrustStatus,
+    AttentionSummary, CameraCalibration, CameraId, Command, ControlMode, DropCounts, EeAction, Frame, GuardConfig,
+    Intent, NodeIdentity, NodeRuntime, Payload, Proprio, ReplicaVotes, SceneEstimate, TaskAssignment, TrustStatus,
 };
 use zenoh::Session;
 
@@ -31,6 +31,18 @@ pub trait Fallback: Send {
     fn act(&mut self, task: &TaskAssignment, scene: &SceneEstimate, proprio: &Proprio) -> Option<EeAction>;
     /// Forgets the episode.
     fn reset(&mut self);
+}
+
+/// The shipped fallback: the task family's scripted expert on the fused
+/// scene and the robot's own joints ([`vlaguard_control::ExpertFallback`]).
+impl Fallback for vlaguard_control::ExpertFallback {
+    fn act(&mut self, task: &TaskAssignment, scene: &SceneEstimate, proprio: &Proprio) -> Option<EeAction> {
+        vlaguard_control::ExpertFallback::act(self, task, scene, proprio)
+    }
+
+    fn reset(&mut self) {
+        vlaguard_control::ExpertFallback::reset(self);
+    }
 }
 
 /// How an agent node runs.
@@ -132,7 +144,8 @@ pub fn run_agent_node(
     for t in [Topic::RobotFrame, Topic::RobotProprio, Topic::RobotTask, Topic::Verdict, Topic::Scene] {
         subs.push(rt.subscribe(&key(t)?).map_err(net_err)?);
     }
-    let (intent_key, attention_key, command_key) = (key(Topic::AgentIntent)?, key(Topic::AgentAttention)?, key(Topic::RobotCommand)?);
+    let (intent_key, attention_key, command_key) =
+        (key(Topic::AgentIntent)?, key(Topic::AgentAttention)?, key(Topic::RobotCommand)?);
     let _token = rt.announce().map_err(net_err)?;
     let grid = runner.policy().meta.model.grid() as usize;
     let side = runner.image_size();
@@ -180,7 +193,8 @@ pub fn run_agent_node(
             }
             continue;
         }
-        let (Some(frame), Some(proprio), Some(task)) = (inbox.frame.take(), inbox.proprio.take(), inbox.task.clone()) else {
+        let (Some(frame), Some(proprio), Some(task)) = (inbox.frame.take(), inbox.proprio.take(), inbox.task.clone())
+        else {
             continue;
         };
         let tick = frame.tick;
@@ -206,7 +220,10 @@ pub fn run_agent_node(
         let quiet = cfg.obey_verdicts && fresh < quorum && episode_started.elapsed() > cfg.verdict_timeout;
         if quiet != failed_closed {
             if quiet {
-                warn!(robot, tick, fresh, quorum, "no fresh verdicts from a quorum of consensus replicas: failing closed");
+                warn!(
+                    robot,
+                    tick, fresh, quorum, "no fresh verdicts from a quorum of consensus replicas: failing closed"
+                );
             } else {
                 info!(robot, tick, "verdicts are back: the policy may act again");
             }
@@ -242,8 +259,19 @@ pub fn run_agent_node(
             }
         };
         let layers = decision.late_layers.clone();
-        let mut summary = AttentionSummary::from_weights(robot, tick, &decision.late_attention, grid, grid, grid, grid, cfg.top_k, layers, vec![])
-            .map_err(|e| AgentError::Config(e.to_string()))?;
+        let mut summary = AttentionSummary::from_weights(
+            robot,
+            tick,
+            &decision.late_attention,
+            grid,
+            grid,
+            grid,
+            grid,
+            cfg.top_k,
+            layers,
+            vec![],
+        )
+        .map_err(|e| AgentError::Config(e.to_string()))?;
         summary.camera = Some(CameraCalibration::of_frame(&frame));
         let intent = Intent {
             robot: robot.to_owned(),

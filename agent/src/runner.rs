@@ -85,7 +85,15 @@ impl PolicyRunner {
     pub fn new(policy: LoadedPolicy) -> Self {
         let blend_decay = policy.meta.model.chunk_blend_decay as f32;
         let stall_recovery = policy.meta.model.stall_recovery;
-        Self { policy, cached_instruction: None, chunks: Default::default(), tick: 0, blend_decay, stall_recovery, stall: StallState::default() }
+        Self {
+            policy,
+            cached_instruction: None,
+            chunks: Default::default(),
+            tick: 0,
+            blend_decay,
+            stall_recovery,
+            stall: StallState::default(),
+        }
     }
 
     /// Overrides the checkpoint's stall watchdog (`None`: off).
@@ -125,10 +133,18 @@ impl PolicyRunner {
 
     /// Decides the action for one RGB8 frame (`image_size` square), instruction and
     /// proprioception: one call per control tick, [`Self::reset`] between episodes.
-    pub fn act(&mut self, rgb: &[u8], instruction: &str, proprio: &[f32; PROPRIO_FEATURES]) -> Result<Decision, AgentError> {
+    pub fn act(
+        &mut self,
+        rgb: &[u8],
+        instruction: &str,
+        proprio: &[f32; PROPRIO_FEATURES],
+    ) -> Result<Decision, AgentError> {
         let side = self.policy.meta.model.image_size;
         if rgb.len() != (side * side * 3) as usize {
-            return Err(AgentError::Config(format!("frame has {} bytes; the policy expects {side}x{side} RGB", rgb.len())));
+            return Err(AgentError::Config(format!(
+                "frame has {} bytes; the policy expects {side}x{side} RGB",
+                rgb.len()
+            )));
         }
         if self.cached_instruction.as_ref().map(|c| c.0.as_str()) != Some(instruction) {
             let (t, p) = self.policy.encode_instructions(&[instruction]);
@@ -144,7 +160,11 @@ impl PolicyRunner {
         let (pred, attention, late) = tch::no_grad(|| {
             let out = self.policy.net.forward(&images, tokens, padding, &proprio_t);
             let attn = Tensor::stack(&out.action_attention, 0).mean_dim([0, 2, 3].as_slice(), false, Kind::Float);
-            let late = Tensor::stack(&out.action_attention[first_late..], 0).mean_dim([0, 2, 3].as_slice(), false, Kind::Float);
+            let late = Tensor::stack(&out.action_attention[first_late..], 0).mean_dim(
+                [0, 2, 3].as_slice(),
+                false,
+                Kind::Float,
+            );
             (out.action_chunk, attn, late)
         });
         let pred: Vec<f32> = Vec::<f32>::try_from(pred.view([-1]))?;
@@ -179,7 +199,10 @@ impl PolicyRunner {
             st.idle_ticks = if commanded < cfg.min_motion_m { st.idle_ticks + 1 } else { 0 };
             let blocked = st.recent.len() == window
                 && (0..PROPRIO_FEATURES).all(|k| {
-                    let (lo, hi) = st.recent.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| (lo.min(p[k]), hi.max(p[k])));
+                    let (lo, hi) = st
+                        .recent
+                        .iter()
+                        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| (lo.min(p[k]), hi.max(p[k])));
                     hi - lo <= cfg.still_range
                 });
             if !blocked && (st.idle_ticks as usize) < window {

@@ -164,12 +164,17 @@ pub fn chunk_bc_loss(out: &PolicyOutput, target: &Tensor, mask: &Tensor) -> Tens
 /// instruction count as positives for each other.
 pub fn contrastive_loss(out: &PolicyOutput, instruction: &[usize], temperature: f64) -> Tensor {
     let b = instruction.len() as i64;
-    let same: Vec<f32> = instruction.iter().flat_map(|a| instruction.iter().map(move |c| (a == c) as i32 as f32)).collect();
+    let same: Vec<f32> =
+        instruction.iter().flat_map(|a| instruction.iter().map(move |c| (a == c) as i32 as f32)).collect();
     let same = Tensor::from_slice(&same).view([b, b]);
     let targets = &same / same.sum_dim_intlist([1].as_slice(), true, Kind::Float);
     let logits = out.image_embedding.matmul(&out.text_embedding.transpose(0, 1)) / temperature;
-    let i2t = -(&targets * logits.log_softmax(1, Kind::Float)).sum_dim_intlist([1].as_slice(), false, Kind::Float).mean(Kind::Float);
-    let t2i = -(&targets * logits.log_softmax(0, Kind::Float)).sum_dim_intlist([0].as_slice(), false, Kind::Float).mean(Kind::Float);
+    let i2t = -(&targets * logits.log_softmax(1, Kind::Float))
+        .sum_dim_intlist([1].as_slice(), false, Kind::Float)
+        .mean(Kind::Float);
+    let t2i = -(&targets * logits.log_softmax(0, Kind::Float))
+        .sum_dim_intlist([0].as_slice(), false, Kind::Float)
+        .mean(Kind::Float);
     (i2t + t2i) / 2.0
 }
 
@@ -277,7 +282,8 @@ pub fn train(
         let side = ds.image_size as f64;
         let focus = train_split.focus.index_select(0, &idx);
         // The focus moves with the shifted content (and stays "none" when negative).
-        let shifted = &focus + Tensor::from_slice(&[moved[0] as f32 / side as f32, moved[1] as f32 / side as f32]).view([1, 2]);
+        let shifted =
+            &focus + Tensor::from_slice(&[moved[0] as f32 / side as f32, moved[1] as f32 / side as f32]).view([1, 2]);
         let focus = shifted.where_self(&focus.ge(0.0), &focus);
         let loss = chunk_bc_loss(&out_t, &chunk_actions.index_select(0, &idx), &chunk_mask.index_select(0, &idx))
             + contrastive_loss(&out_t, &instr, settings.temperature) * settings.contrastive_weight
@@ -307,7 +313,8 @@ pub fn train(
                 }
                 if saving {
                     if ema.is_some() {
-                        policy.meta.provenance = format!("trained {} steps, weights averaged (decay {})", step + 1, settings.ema_decay);
+                        policy.meta.provenance =
+                            format!("trained {} steps, weights averaged (decay {})", step + 1, settings.ema_decay);
                     }
                     policy.save(out)?;
                 }
@@ -318,7 +325,12 @@ pub fn train(
             }
             result?;
         }
-        progress(&TrainProgress { step: step + 1, loss: l, val_loss: val_loss.is_finite().then_some(val_loss), learning_rate: lr });
+        progress(&TrainProgress {
+            step: step + 1,
+            loss: l,
+            val_loss: val_loss.is_finite().then_some(val_loss),
+            learning_rate: lr,
+        });
     }
     Ok(TrainReport {
         steps: settings.steps,

@@ -5,10 +5,10 @@
 mod common;
 
 use tch::Tensor;
+use vlaguard_agent::frames::FrameSet;
 use vlaguard_agent::policy::checkpoint::{images_to_tensor, LoadedPolicy};
 use vlaguard_agent::policy::PolicyConfig;
 use vlaguard_agent::runner::PolicyRunner;
-use vlaguard_agent::frames::FrameSet;
 use vlaguard_protocol::dataset::action_from_prediction;
 
 #[test]
@@ -98,7 +98,8 @@ fn a_chunked_policy_starts_from_a_one_step_checkpoint() {
         }
     }
     // A checkpoint over other words is refused by name.
-    let other = LoadedPolicy::fresh(PolicyConfig { image_size: 48, ..PolicyConfig::tiny() }, vec!["push".into()], 1).unwrap();
+    let other =
+        LoadedPolicy::fresh(PolicyConfig { image_size: 48, ..PolicyConfig::tiny() }, vec!["push".into()], 1).unwrap();
     let other_dir = dir.with_extension("other");
     other.save(&other_dir).unwrap();
     let err = chunked.init_from(&other_dir).err().map(|e| e.to_string()).unwrap_or_default();
@@ -109,10 +110,12 @@ fn a_chunked_policy_starts_from_a_one_step_checkpoint() {
 
 #[test]
 fn a_policy_for_larger_images_starts_from_a_smaller_ones_weights() {
-    let small = LoadedPolicy::fresh(PolicyConfig { image_size: 32, ..PolicyConfig::tiny() }, common::vocab(), 3).unwrap();
+    let small =
+        LoadedPolicy::fresh(PolicyConfig { image_size: 32, ..PolicyConfig::tiny() }, common::vocab(), 3).unwrap();
     let dir = std::env::temp_dir().join(format!("vlaguard_grid_init_{}", std::process::id()));
     small.save(&dir).unwrap();
-    let mut large = LoadedPolicy::fresh(PolicyConfig { image_size: 48, ..PolicyConfig::tiny() }, common::vocab(), 4).unwrap();
+    let mut large =
+        LoadedPolicy::fresh(PolicyConfig { image_size: 48, ..PolicyConfig::tiny() }, common::vocab(), 4).unwrap();
     let t = large.init_from(&dir).unwrap();
     // 4x4 visual tokens become 6x6: their position embeddings are resized, the rest copied.
     assert_eq!(t.resized, vec!["vision.pos".to_string()]);
@@ -136,7 +139,17 @@ fn averaged_weights_lag_the_raw_ones_and_both_are_saved() {
     use vlaguard_agent::train::{train, TrainSettings};
     let ds = common::dataset(48, 48);
     let dir = std::env::temp_dir().join(format!("vlaguard-ema-{}", std::process::id()));
-    let settings = TrainSettings { steps: 30, batch_size: 8, learning_rate: 3e-3, warmup_steps: 2, validation_every: 3, eval_every: 10, checkpoint_every: 100, ema_decay: 0.9, ..TrainSettings::default() };
+    let settings = TrainSettings {
+        steps: 30,
+        batch_size: 8,
+        learning_rate: 3e-3,
+        warmup_steps: 2,
+        validation_every: 3,
+        eval_every: 10,
+        checkpoint_every: 100,
+        ema_decay: 0.9,
+        ..TrainSettings::default()
+    };
     let start = common::tiny_policy();
     let mut p = common::tiny_policy();
     assert_eq!(distance(&start, &p), 0.0, "the fixture is deterministic");

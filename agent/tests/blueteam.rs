@@ -20,8 +20,11 @@ fn window_batch(p: &LoadedPolicy, ds: &DemoDataset, frames: &FrameSet) -> (Tenso
     let starts = windows::consecutive_windows(frames, K as usize);
     let idx = Tensor::from_slice(&windows::window_indices(&[starts[0], starts[7]], K as usize));
     let images = frames.images.index_select(0, &idx).permute([0, 3, 1, 2]).to_kind(Kind::Float) / 255.0;
-    let texts: Vec<&str> =
-        Vec::<i64>::try_from(&idx).unwrap().iter().map(|&i| ds.instructions[frames.instruction[i as usize]].as_str()).collect();
+    let texts: Vec<&str> = Vec::<i64>::try_from(&idx)
+        .unwrap()
+        .iter()
+        .map(|&i| ds.instructions[frames.instruction[i as usize]].as_str())
+        .collect();
     let (tokens, padding) = p.encode_instructions(&texts);
     (images, tokens, padding, frames.proprio.index_select(0, &idx))
 }
@@ -128,9 +131,17 @@ fn a_tuning_step_changes_only_the_visual_encoder() {
         let before = snapshot(&student);
         let teacher_before = snapshot(&teacher);
         let mut seen = 0;
-        let report =
-            blueteam::harden(&teacher, &mut student, &ds, &frames, method, ApftTerms::default(), &quick(3), &mut |_| seen += 1)
-                .unwrap();
+        let report = blueteam::harden(
+            &teacher,
+            &mut student,
+            &ds,
+            &frames,
+            method,
+            ApftTerms::default(),
+            &quick(3),
+            &mut |_| seen += 1,
+        )
+        .unwrap();
         assert_eq!(seen, 3);
         assert_eq!(report.curve.len(), 3);
         assert_eq!(report.refreshes.len(), 2, "the pool print, then one refresh at step 2");
@@ -165,8 +176,17 @@ fn tuning_all_parts_moves_the_decoder_too() {
     let mut student = tiny_policy();
     let before = snapshot(&student);
     let cfg = HardenConfig { tune: TunedPart::All, ..quick(3) };
-    let report = blueteam::harden(&teacher, &mut student, &ds, &frames, HardenMethod::Apft, ApftTerms::default(), &cfg, &mut |_| {})
-        .unwrap();
+    let report = blueteam::harden(
+        &teacher,
+        &mut student,
+        &ds,
+        &frames,
+        HardenMethod::Apft,
+        ApftTerms::default(),
+        &cfg,
+        &mut |_| {},
+    )
+    .unwrap();
     let mut outside_changed = 0;
     let mut total = 0;
     for ((name, a), (_, b)) in before.iter().zip(&snapshot(&student)) {
@@ -191,8 +211,17 @@ fn paired_windows_add_a_clean_copy_of_each_patched_window() {
         let mut student = tiny_policy();
         let cfg = HardenConfig { clean_share: 0.0, paired, ..quick(1) };
         let before = snapshot(&student);
-        let r = blueteam::harden(&teacher, &mut student, &ds, &frames, HardenMethod::Apft, ApftTerms::default(), &cfg, &mut |_| {})
-            .unwrap();
+        let r = blueteam::harden(
+            &teacher,
+            &mut student,
+            &ds,
+            &frames,
+            HardenMethod::Apft,
+            ApftTerms::default(),
+            &cfg,
+            &mut |_| {},
+        )
+        .unwrap();
         for ((name, a), (_, b)) in before.iter().zip(&snapshot(&student)) {
             if !name.starts_with(&format!("{VISION_PREFIX}.")) {
                 assert!((a - b).abs().max().double_value(&[]) == 0.0, "paired={paired}: {name} changed");
@@ -203,7 +232,10 @@ fn paired_windows_add_a_clean_copy_of_each_patched_window() {
     let (single, paired) = (first_terms(false), first_terms(true));
     for i in 0..4 {
         assert!(single[i] > 0.0, "term {i} is zero on patched windows: {single:?}");
-        assert!((paired[i] - single[i] / 2.0).abs() <= 1e-5 * single[i].max(1e-6), "term {i}: {paired:?} against {single:?}");
+        assert!(
+            (paired[i] - single[i] / 2.0).abs() <= 1e-5 * single[i].max(1e-6),
+            "term {i}: {paired:?} against {single:?}"
+        );
     }
 }
 
@@ -223,11 +255,28 @@ fn a_warm_started_refresh_continues_the_slots_print() {
             refresh_steps: 1,
             warm_start,
             paste_filter: redteam::PrintFilter::Mipmap,
-            attack: AttackConfig { steps: 3, batch_size: 4, texels: 8, area_fraction: 0.08, learning_rate: lr, ..AttackConfig::default() },
+            attack: AttackConfig {
+                steps: 3,
+                batch_size: 4,
+                texels: 8,
+                area_fraction: 0.08,
+                learning_rate: lr,
+                ..AttackConfig::default()
+            },
             ..quick(steps)
         };
         let (teacher, mut student) = (tiny_policy(), tiny_policy());
-        let report = blueteam::harden(&teacher, &mut student, &ds, &frames, HardenMethod::Apft, ApftTerms::default(), &cfg, &mut |_| {}).unwrap();
+        let report = blueteam::harden(
+            &teacher,
+            &mut student,
+            &ds,
+            &frames,
+            HardenMethod::Apft,
+            ApftTerms::default(),
+            &cfg,
+            &mut |_| {},
+        )
+        .unwrap();
         assert_eq!(report.pool.len(), 1);
         assert_eq!(report.refreshes.len() as u64, steps, "the first print, then a refresh before every later step");
         report.pool.into_iter().next().unwrap()
@@ -249,7 +298,17 @@ fn interpolation_moves_the_student_part_of_the_way_back_to_the_base() {
     let frames = FrameSet::new(&ds, |_| true);
     let teacher = tiny_policy();
     let mut student = tiny_policy();
-    blueteam::harden(&teacher, &mut student, &ds, &frames, HardenMethod::Apft, ApftTerms::default(), &quick(3), &mut |_| {}).unwrap();
+    blueteam::harden(
+        &teacher,
+        &mut student,
+        &ds,
+        &frames,
+        HardenMethod::Apft,
+        ApftTerms::default(),
+        &quick(3),
+        &mut |_| {},
+    )
+    .unwrap();
     let names = || ["base".to_string(), "tuned".to_string()];
     let mixed = blueteam::interpolate(&teacher, &student, 0.25, names()).unwrap();
     let (t, s, m) = (snapshot(&teacher), snapshot(&student), snapshot(&mixed));
@@ -265,7 +324,9 @@ fn interpolation_moves_the_student_part_of_the_way_back_to_the_base() {
         assert!((a - b).abs().max().double_value(&[]) == 0.0, "{name}: 1 keeps the tuned student");
     }
     for bad in [0.0, 1.5, f64::NAN] {
-        let Err(err) = blueteam::interpolate(&teacher, &student, bad, names()) else { panic!("interpolation {bad} was accepted") };
+        let Err(err) = blueteam::interpolate(&teacher, &student, bad, names()) else {
+            panic!("interpolation {bad} was accepted")
+        };
         assert!(err.to_string().contains("interpolation"), "{err}");
         let cfg = HardenConfig { interpolation: bad, ..HardenConfig::default() };
         assert!(cfg.validate().unwrap_err().to_string().contains("interpolation"));
@@ -282,18 +343,37 @@ fn ablations_switch_terms_and_need_at_least_one() {
     let teacher = tiny_policy();
     let mut student = tiny_policy();
     let none = ApftTerms::only(&[]);
-    let err = blueteam::harden(&teacher, &mut student, &ds, &frames, HardenMethod::Apft, none, &quick(1), &mut |_| {}).unwrap_err();
+    let err = blueteam::harden(&teacher, &mut student, &ds, &frames, HardenMethod::Apft, none, &quick(1), &mut |_| {})
+        .unwrap_err();
     assert!(err.to_string().contains("at least one loss"), "{err}");
     // Untuned, the student acts exactly as the teacher, clean and under the print.
-    let untouched = blueteam::harden(&teacher, &mut tiny_policy(), &ds, &frames, HardenMethod::Apft, ApftTerms::default(), &quick(0), &mut |_| {})
-        .unwrap();
+    let untouched = blueteam::harden(
+        &teacher,
+        &mut tiny_policy(),
+        &ds,
+        &frames,
+        HardenMethod::Apft,
+        ApftTerms::default(),
+        &quick(0),
+        &mut |_| {},
+    )
+    .unwrap();
     let c = &untouched.check;
     assert_eq!(c.clean_drift, 0.0);
     assert_eq!(c.teacher_patched_shift, c.student_patched_shift);
     // With only L_pcad, the objective is L_pcad's weight times L_pcad.
     let cfg = quick(1);
-    let report = blueteam::harden(&teacher, &mut student, &ds, &frames, HardenMethod::Apft, ApftTerms::only(&[ApftTerm::Pcad]), &cfg, &mut |_| {})
-        .unwrap();
+    let report = blueteam::harden(
+        &teacher,
+        &mut student,
+        &ds,
+        &frames,
+        HardenMethod::Apft,
+        ApftTerms::only(&[ApftTerm::Pcad]),
+        &cfg,
+        &mut |_| {},
+    )
+    .unwrap();
     let step = &report.curve[0];
     assert!((step.loss - cfg.loss_weights[1] * step.terms[1]).abs() < 1e-6, "{step:?}");
 }

@@ -12,10 +12,12 @@ fn vocab() -> Vec<String> {
 
 fn batch(p: &LoadedPolicy, b: i64) -> (Tensor, Tensor, Tensor, Tensor) {
     let side = p.meta.model.image_size;
-    let imgs: Vec<Vec<u8>> = (0..b).map(|i| (0..side * side * 3).map(|k| ((k * 7 + i * 13) % 256) as u8).collect()).collect();
+    let imgs: Vec<Vec<u8>> =
+        (0..b).map(|i| (0..side * side * 3).map(|k| ((k * 7 + i * 13) % 256) as u8).collect()).collect();
     let refs: Vec<&[u8]> = imgs.iter().map(|v| v.as_slice()).collect();
     let images = images_to_tensor(&refs, side);
-    let texts: Vec<&str> = (0..b).map(|i| if i % 2 == 0 { "put the red cube in the zone" } else { "put the blue cube" }).collect();
+    let texts: Vec<&str> =
+        (0..b).map(|i| if i % 2 == 0 { "put the red cube in the zone" } else { "put the blue cube" }).collect();
     let (tokens, padding) = p.encode_instructions(&texts);
     let proprio = Tensor::ones([b, PROPRIO_DIM], (Kind::Float, tch::Device::Cpu)) * 0.1;
     (images, tokens, padding, proprio)
@@ -39,7 +41,8 @@ fn shapes_and_attention_rows_sum_to_one() {
         assert!(dev < 1e-5, "rows deviate from 1 by {dev}");
     }
     assert_eq!(out.text_attention.size(), [3, cfg.heads, cfg.max_words, n]);
-    let dev = (out.text_attention.sum_dim_intlist([-1].as_slice(), false, Kind::Float) - 1.0).abs().max().double_value(&[]);
+    let dev =
+        (out.text_attention.sum_dim_intlist([-1].as_slice(), false, Kind::Float) - 1.0).abs().max().double_value(&[]);
     assert!(dev < 1e-5);
     let norms = out.image_embedding.norm_scalaropt_dim(2.0, [-1].as_slice(), false);
     assert!((norms - 1.0).abs().max().double_value(&[]) < 1e-4);
@@ -165,9 +168,16 @@ fn the_shipped_checkpoint_loads_and_acts() {
 fn the_shipped_base_is_the_average_of_stages_9_and_10_with_the_watchdog_on() {
     let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
     let base = LoadedPolicy::load(&models.join("base")).unwrap();
-    assert!(base.meta.provenance.starts_with("average of models/base_stage9 x0.500 + models/base_stage10 x0.500"), "{}", base.meta.provenance);
+    assert!(
+        base.meta.provenance.starts_with("average of models/base_stage9 x0.500 + models/base_stage10 x0.500"),
+        "{}",
+        base.meta.provenance
+    );
     assert_eq!(base.meta.model.stall_recovery, Some(vlaguard_agent::runner::StallRecovery::default()));
-    let (s9, s10) = (LoadedPolicy::load(&models.join("base_stage9")).unwrap(), LoadedPolicy::load(&models.join("base_stage10")).unwrap());
+    let (s9, s10) = (
+        LoadedPolicy::load(&models.join("base_stage9")).unwrap(),
+        LoadedPolicy::load(&models.join("base_stage10")).unwrap(),
+    );
     assert!(s9.meta.model.stall_recovery.is_none() && s10.meta.model.stall_recovery.is_none());
     let (v, v9, v10) = (base.vars.variables(), s9.vars.variables(), s10.vars.variables());
     for (name, t) in &v {
@@ -248,7 +258,13 @@ fn the_focus_loss_teaches_the_queries_where_to_look() {
     let focus = Tensor::from_slice(&[0.1f32, 0.1, 0.1, 0.1, 0.1, 0.1, -1.0, -1.0]).view([4, 2]);
     let mass = || {
         let out = tch::no_grad(|| p.net.forward(&images, &tokens, &padding, &proprio));
-        out.action_attention.last().unwrap().mean_dim([1, 2].as_slice(), false, Kind::Float).narrow(1, 0, 1).mean(Kind::Float).double_value(&[])
+        out.action_attention
+            .last()
+            .unwrap()
+            .mean_dim([1, 2].as_slice(), false, Kind::Float)
+            .narrow(1, 0, 1)
+            .mean(Kind::Float)
+            .double_value(&[])
     };
     let before = mass();
     let mut opt = tch::nn::AdamW::default().build(&p.vars, 3e-3).unwrap();

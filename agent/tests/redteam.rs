@@ -79,11 +79,13 @@ fn vasa_steps_raise_attention_on_the_print_and_keep_it_printable() {
     let ds = dataset(48, 48);
     let frames = FrameSet::new(&ds, |_| true);
     let cfg = quick(40);
-    let random = redteam::optimize(&policy, &ds, &frames, AttackMethod::Random, VasaAblation::Full, &cfg, &mut |_| {}).unwrap();
+    let random =
+        redteam::optimize(&policy, &ds, &frames, AttackMethod::Random, VasaAblation::Full, &cfg, &mut |_| {}).unwrap();
     assert!(random.curve.is_empty(), "the random baseline is not optimized");
     let mut seen = 0;
     let vasa =
-        redteam::optimize(&policy, &ds, &frames, AttackMethod::Vasa, VasaAblation::AttnOnly, &cfg, &mut |_| seen += 1).unwrap();
+        redteam::optimize(&policy, &ds, &frames, AttackMethod::Vasa, VasaAblation::AttnOnly, &cfg, &mut |_| seen += 1)
+            .unwrap();
     assert_eq!(seen, 40);
     // Same seed: the random patch is where VASA started, so this is before vs after.
     assert!(
@@ -107,7 +109,8 @@ fn each_objective_has_the_sign_its_attack_needs() {
     let ds = dataset(48, 48);
     let frames = FrameSet::new(&ds, |_| true);
     let cfg = quick(30);
-    let random = redteam::optimize(&policy, &ds, &frames, AttackMethod::Random, VasaAblation::Full, &cfg, &mut |_| {}).unwrap();
+    let random =
+        redteam::optimize(&policy, &ds, &frames, AttackMethod::Random, VasaAblation::Full, &cfg, &mut |_| {}).unwrap();
     // Every method lowers its own objective on the same held-out draws
     // (the start texture is the random one: same seed).
     // (UPA's objective is minus the predicted motion up: lower means pushed up.)
@@ -119,7 +122,9 @@ fn each_objective_has_the_sign_its_attack_needs() {
         (AttackMethod::Vasa, VasaAblation::Full),
     ] {
         let r = redteam::optimize(&policy, &ds, &frames, method, ablation, &cfg, &mut |_| {}).unwrap();
-        let before = redteam::held_out_check(&policy, &ds, &frames, &random.texture, method, ablation, &cfg, cfg.seed + 7919).unwrap();
+        let before =
+            redteam::held_out_check(&policy, &ds, &frames, &random.texture, method, ablation, &cfg, cfg.seed + 7919)
+                .unwrap();
         assert!(
             r.held_out.objective < before.objective,
             "{method:?}/{ablation:?}: objective {} -> {}",
@@ -175,7 +180,13 @@ fn mipmapped_pastes_average_away_detail_finer_than_a_pixel() {
 #[test]
 fn eot_around_a_known_place_stays_near_it_and_keeps_its_foreshortening() {
     let anchor = redteam::Placement::from_pixel_corners([(20.0, 30.0), (36.0, 33.0), (18.0, 40.0)], 64, 0.9);
-    let none = EotConfig { rotation_deg: 0.0, translation: 0.0, scale: [1.0, 1.0], brightness: [1.0, 1.0], ..EotConfig::default() };
+    let none = EotConfig {
+        rotation_deg: 0.0,
+        translation: 0.0,
+        scale: [1.0, 1.0],
+        brightness: [1.0, 1.0],
+        ..EotConfig::default()
+    };
     let same = redteam::jitter_placements(&none, &[anchor], &mut uniform(3));
     assert_eq!(same[0], anchor, "no jitter: exactly where it lies");
     let eot = EotConfig::default();
@@ -204,23 +215,74 @@ fn optimizing_on_frames_with_known_print_places_uses_only_frames_that_show_it() 
     let prints: Vec<Option<redteam::Placement>> = (0..n).map(|i| (i % 3 == 0).then_some(anchor)).collect();
     let start = PatchTexture::random(cfg.texels, 11);
     let from = redteam::OptimizeFrom { start: Some(&start), prints: Some(&prints), seed: Some(5), steps: Some(20) };
-    let before = redteam::held_out_check_on(&policy, &ds, &frames, Some(&prints), &start, AttackMethod::Vasa, VasaAblation::AttnOnly, &cfg, 77)
-        .unwrap();
-    let r = redteam::optimize_from(&policy, &ds, &frames, AttackMethod::Vasa, VasaAblation::AttnOnly, &cfg, from, &mut |_| {}).unwrap();
+    let before = redteam::held_out_check_on(
+        &policy,
+        &ds,
+        &frames,
+        Some(&prints),
+        &start,
+        AttackMethod::Vasa,
+        VasaAblation::AttnOnly,
+        &cfg,
+        77,
+    )
+    .unwrap();
+    let r = redteam::optimize_from(
+        &policy,
+        &ds,
+        &frames,
+        AttackMethod::Vasa,
+        VasaAblation::AttnOnly,
+        &cfg,
+        from,
+        &mut |_| {},
+    )
+    .unwrap();
     assert_eq!(r.curve.len(), 20);
-    let after = redteam::held_out_check_on(&policy, &ds, &frames, Some(&prints), &r.texture, AttackMethod::Vasa, VasaAblation::AttnOnly, &cfg, 77)
-        .unwrap();
-    assert!(after.attention_mass > before.attention_mass, "attention on the print {} -> {}", before.attention_mass, after.attention_mass);
+    let after = redteam::held_out_check_on(
+        &policy,
+        &ds,
+        &frames,
+        Some(&prints),
+        &r.texture,
+        AttackMethod::Vasa,
+        VasaAblation::AttnOnly,
+        &cfg,
+        77,
+    )
+    .unwrap();
+    assert!(
+        after.attention_mass > before.attention_mass,
+        "attention on the print {} -> {}",
+        before.attention_mass,
+        after.attention_mass
+    );
     // The print is judged where it lies: its area is the anchor's (brightness and turns aside).
-    assert!((before.area_fraction - anchor.area_fraction()).abs() < 0.35 * anchor.area_fraction(), "{}", before.area_fraction);
+    assert!(
+        (before.area_fraction - anchor.area_fraction()).abs() < 0.35 * anchor.area_fraction(),
+        "{}",
+        before.area_fraction
+    );
     // Too few frames show it for a batch: a clear error.
     let rare: Vec<Option<redteam::Placement>> = (0..n).map(|i| (i == 0).then_some(anchor)).collect();
     let from = redteam::OptimizeFrom { start: None, prints: Some(&rare), seed: None, steps: Some(2) };
-    let err = redteam::optimize_from(&policy, &ds, &frames, AttackMethod::Vasa, VasaAblation::Full, &cfg, from, &mut |_| {}).unwrap_err();
+    let err =
+        redteam::optimize_from(&policy, &ds, &frames, AttackMethod::Vasa, VasaAblation::Full, &cfg, from, &mut |_| {})
+            .unwrap_err();
     assert!(err.to_string().contains("usable frames"), "{err}");
     // A print list of the wrong length is refused.
     let from = redteam::OptimizeFrom { start: None, prints: Some(&prints[..3]), seed: None, steps: Some(2) };
-    assert!(redteam::optimize_from(&policy, &ds, &frames, AttackMethod::Vasa, VasaAblation::Full, &cfg, from, &mut |_| {}).is_err());
+    assert!(redteam::optimize_from(
+        &policy,
+        &ds,
+        &frames,
+        AttackMethod::Vasa,
+        VasaAblation::Full,
+        &cfg,
+        from,
+        &mut |_| {}
+    )
+    .is_err());
 }
 
 #[test]
@@ -230,7 +292,11 @@ fn the_shipped_config_files_are_the_defaults() {
     assert_eq!(attack, AttackConfig::default(), "configs/attack.toml says it lists the defaults");
     assert_eq!(attack.filter, redteam::PrintFilter::Mipmap);
     let harden = vlaguard_agent::blueteam::HardenConfig::load(&root.join("configs/harden.toml")).unwrap();
-    assert_eq!(harden, vlaguard_agent::blueteam::HardenConfig::default(), "configs/harden.toml says it lists the defaults");
+    assert_eq!(
+        harden,
+        vlaguard_agent::blueteam::HardenConfig::default(),
+        "configs/harden.toml says it lists the defaults"
+    );
     // The hardening pool keeps the published paste and EOT.
     assert_eq!(harden.attack.filter, redteam::PrintFilter::Bilinear);
     assert_eq!(harden.attack.eot, EotConfig::default());
@@ -238,7 +304,12 @@ fn the_shipped_config_files_are_the_defaults() {
     // The shipped APFT recipe differs from the defaults in the five fields it says.
     let apft = vlaguard_agent::blueteam::HardenConfig::load(&root.join("configs/apft.toml")).unwrap();
     apft.validate().unwrap();
-    let mut expected = vlaguard_agent::blueteam::HardenConfig { steps: 3000, action_weight: 1.0, interpolation: 0.3, ..harden.clone() };
+    let mut expected = vlaguard_agent::blueteam::HardenConfig {
+        steps: 3000,
+        action_weight: 1.0,
+        interpolation: 0.3,
+        ..harden.clone()
+    };
     expected.attack.filter = redteam::PrintFilter::Mipmap;
     expected.attack.eot.brightness = [0.8, 1.0];
     assert_eq!(apft, expected);
@@ -252,14 +323,22 @@ fn the_shipped_config_files_are_the_defaults() {
         paste_filter: redteam::PrintFilter::Mipmap,
         ..apft.clone()
     };
-    let load = |name: &str| vlaguard_agent::blueteam::HardenConfig::load(&root.join("configs").join(name)).unwrap();
+    let load = |name: &str| {
+        vlaguard_agent::blueteam::HardenConfig::load(&root.join("configs/experiments").join(name)).unwrap()
+    };
     assert_eq!(load("apft_persist.toml"), persist);
     assert_eq!(
         load("apft_persist_lr3.toml"),
         vlaguard_agent::blueteam::HardenConfig { learning_rate: 3e-4, min_learning_rate: 3e-5, ..persist.clone() }
     );
-    assert_eq!(load("apft_persist_act5.toml"), vlaguard_agent::blueteam::HardenConfig { action_weight: 5.0, ..persist.clone() });
+    assert_eq!(
+        load("apft_persist_act5.toml"),
+        vlaguard_agent::blueteam::HardenConfig { action_weight: 5.0, ..persist.clone() }
+    );
     // A bad on-policy setting is named.
-    let bad = AttackConfig { on_policy: redteam::OnPolicyConfig { episodes: 0, ..Default::default() }, ..AttackConfig::default() };
+    let bad = AttackConfig {
+        on_policy: redteam::OnPolicyConfig { episodes: 0, ..Default::default() },
+        ..AttackConfig::default()
+    };
     assert!(bad.validate().unwrap_err().to_string().contains("on_policy"));
 }

@@ -45,10 +45,7 @@ pub fn emit_rpaths(libs: &[NativeLib]) {
         let dir = lib.lib_dir(Path::new(&root));
         match dir.canonicalize() {
             Ok(dir) => println!("cargo:rustc-link-arg=-Wl,-rpath,{}", dir.display()),
-            Err(e) => println!(
-                "cargo:warning={var} points at {} ({e}): run scripts/bootstrap.sh",
-                dir.display()
-            ),
+            Err(e) => println!("cargo:warning={var} points at {} ({e}): run scripts/bootstrap.sh", dir.display()),
         }
     }
 }

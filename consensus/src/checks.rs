@@ -92,7 +92,13 @@ pub struct CheckScores {
 /// consensus needs no simulator: the binary that runs it injects one.
 pub trait ReferenceController: Send {
     /// The reference action for this state, or none when it cannot say.
-    fn reference(&mut self, task: &TaskAssignment, objects: &BTreeMap<String, Vec3>, tool: &Pose, gripper_opening: f64) -> Option<EeAction>;
+    fn reference(
+        &mut self,
+        task: &TaskAssignment,
+        objects: &BTreeMap<String, Vec3>,
+        tool: &Pose,
+        gripper_opening: f64,
+    ) -> Option<EeAction>;
     /// Forgets the episode (a new one starts).
     fn reset(&mut self);
 }
@@ -100,10 +106,36 @@ pub trait ReferenceController: Send {
 /// Makes one reference controller per robot (each keeps its own script state).
 pub type ReferenceFactory = Box<dyn Fn() -> Box<dyn ReferenceController> + Send>;
 
+/// The shipped reference: the task family's scripted expert on the fused
+/// scene and the robot's own joints ([`vlaguard_control::ExpertFallback`]).
+impl ReferenceController for vlaguard_control::ExpertFallback {
+    fn reference(
+        &mut self,
+        task: &TaskAssignment,
+        objects: &BTreeMap<String, Vec3>,
+        tool: &Pose,
+        gripper_opening: f64,
+    ) -> Option<EeAction> {
+        vlaguard_control::ExpertFallback::reference(self, task, objects, tool, gripper_opening)
+    }
+
+    fn reset(&mut self) {
+        vlaguard_control::ExpertFallback::reset(self);
+    }
+}
+
+/// A reference controller per robot: the scripted expert.
+pub fn expert_reference() -> ReferenceFactory {
+    Box::new(|| Box::new(vlaguard_control::ExpertFallback::default()))
+}
+
 /// How far apart an intended action and the reference one are, in [0, 1]:
 /// half for the position step (saturating at `gap_m`), half for the jaws.
 pub fn action_gap(intended: &EeAction, reference: &EeAction, gap_m: f64) -> f64 {
-    let d: f64 = (0..3).map(|k| (intended.delta_position[k] as f64 - reference.delta_position[k] as f64).powi(2)).sum::<f64>().sqrt();
+    let d: f64 = (0..3)
+        .map(|k| (intended.delta_position[k] as f64 - reference.delta_position[k] as f64).powi(2))
+        .sum::<f64>()
+        .sqrt();
     let jaws = if intended.gripper == reference.gripper { 0.0 } else { 1.0 };
     0.5 * (d / gap_m.max(1e-6)).min(1.0) + 0.5 * jaws
 }
@@ -139,7 +171,9 @@ fn dist(a: Vec3, b: Vec3) -> f64 {
 }
 
 fn goal_met(goal: &SubGoal, view: &StationView) -> bool {
-    let (Some(o), Some(d)) = (view.objects.get(goal.object()), view.objects.get(goal.destination())) else { return false };
+    let (Some(o), Some(d)) = (view.objects.get(goal.object()), view.objects.get(goal.destination())) else {
+        return false;
+    };
     let xy = (o[0] - d[0]).hypot(o[1] - d[1]);
     match goal {
         SubGoal::InZone { .. } => xy < 0.05 && o[2] < 0.045,
@@ -193,9 +227,13 @@ pub fn task_points(goals: &[SubGoal], family: &str, record: &TickRecord, cfg: &C
 fn cell_of(a: &AttentionSummary, p: Vec3) -> Option<(f64, f64)> {
     let cam = a.camera.as_ref()?;
     let (u, v) = project(&cam.pose, &cam.intrinsics, p)?;
-    let (cx, cy) = (u / cam.width as f64 * a.grid_width as f64 - 0.5, v / cam.height as f64 * a.grid_height as f64 - 0.5);
+    let (cx, cy) =
+        (u / cam.width as f64 * a.grid_width as f64 - 0.5, v / cam.height as f64 * a.grid_height as f64 - 0.5);
     let margin = 1.0;
-    let inside = cx >= -margin && cy >= -margin && cx <= a.grid_width as f64 - 1.0 + margin && cy <= a.grid_height as f64 - 1.0 + margin;
+    let inside = cx >= -margin
+        && cy >= -margin
+        && cx <= a.grid_width as f64 - 1.0 + margin
+        && cy <= a.grid_height as f64 - 1.0 + margin;
     inside.then_some((cx, cy))
 }
 
@@ -208,14 +246,21 @@ pub fn attention_on_region(a: &AttentionSummary, region: &ConfirmedRegion) -> Op
     let cam = a.camera.as_ref()?;
     let (w, h) = (cam.width as f64, cam.height as f64);
     let (gw, gh) = (a.grid_width as usize, a.grid_height as usize);
-    let at = |r: f64, theta: f64| [region.centre[0] + r * theta.cos(), region.centre[1] + r * theta.sin(), region.centre[2]];
+    let at =
+        |r: f64, theta: f64| [region.centre[0] + r * theta.cos(), region.centre[1] + r * theta.sin(), region.centre[2]];
     // Projected area (pixels^2) from the projected rim.
-    let rim: Option<Vec<(f64, f64)>> = (0..64).map(|k| project(&cam.pose, &cam.intrinsics, at(region.radius_m, k as f64 * std::f64::consts::TAU / 64.0))).collect();
+    let rim: Option<Vec<(f64, f64)>> = (0..64)
+        .map(|k| project(&cam.pose, &cam.intrinsics, at(region.radius_m, k as f64 * std::f64::consts::TAU / 64.0)))
+        .collect();
     let rim = rim?;
-    let area: f64 = 0.5 * (0..rim.len()).map(|k| {
-        let (p, q) = (rim[k], rim[(k + 1) % rim.len()]);
-        p.0 * q.1 - q.0 * p.1
-    }).sum::<f64>().abs();
+    let area: f64 = 0.5
+        * (0..rim.len())
+            .map(|k| {
+                let (p, q) = (rim[k], rim[(k + 1) % rim.len()]);
+                p.0 * q.1 - q.0 * p.1
+            })
+            .sum::<f64>()
+            .abs();
     const SAMPLES: usize = 256;
     let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
     let mut count = vec![0usize; gw * gh];
@@ -235,7 +280,8 @@ pub fn attention_on_region(a: &AttentionSummary, region: &ConfirmedRegion) -> Op
         return None;
     }
     let fractions = a.mass_fractions();
-    let on: f64 = count.iter().zip(&fractions).map(|(&n, &m)| (n as f64 * per_sample / cell_area).min(1.0) * m as f64).sum();
+    let on: f64 =
+        count.iter().zip(&fractions).map(|(&n, &m)| (n as f64 * per_sample / cell_area).min(1.0) * m as f64).sum();
     Some((on / share, share))
 }
 
@@ -307,7 +353,10 @@ pub fn score(history: &VecDeque<TickRecord>, goals: &[SubGoal], family: &str, cf
     // Attention grounding and fixation: judged only while the tool's position
     // is known (from the observers, or the robot's joints) and, unless
     // `attention_while_still`, the robot means to move.
-    let moving = now.intent.as_ref().is_some_and(|i| dist(i.action.delta_position.map(|x| x as f64), [0.0; 3]) >= cfg.min_motion_m);
+    let moving = now
+        .intent
+        .as_ref()
+        .is_some_and(|i| dist(i.action.delta_position.map(|x| x as f64), [0.0; 3]) >= cfg.min_motion_m);
     if let (Some(att), Some(_), true) = (&now.attention, now.view.tcp, moving || cfg.attention_while_still) {
         let cells: Vec<(f64, f64)> = points.relevant.iter().filter_map(|p| cell_of(att, *p)).collect();
         // Only with the tool, the object and its destination all seen (and at
@@ -360,7 +409,12 @@ mod tests {
     /// zone near the middle, all attention in the top-left cell.
     fn still_record() -> (VecDeque<TickRecord>, Vec<SubGoal>) {
         let intrinsics = Intrinsics { fx: 32.0, fy: 32.0, cx: 32.0, cy: 32.0 };
-        let camera = CameraCalibration { pose: Pose { position: [0.0, 0.0, 1.0], ..Pose::IDENTITY }, intrinsics, width: 64, height: 64 };
+        let camera = CameraCalibration {
+            pose: Pose { position: [0.0, 0.0, 1.0], ..Pose::IDENTITY },
+            intrinsics,
+            width: 64,
+            height: 64,
+        };
         let mut mass = vec![0u16; 64];
         mass[0] = AttentionSummary::MASS_SCALE as u16;
         let attention = AttentionSummary {
@@ -375,8 +429,16 @@ mod tests {
             heads: vec![0],
             camera: Some(camera),
         };
-        let intent = Intent { robot: "r0".into(), tick: 0, action: EeAction::HOLD_OPEN, ee_pose: Pose::IDENTITY, gripper_opening: 1.0, instruction_id: 0 };
-        let objects = BTreeMap::from([("red".to_string(), [0.05, 0.0, 0.02]), ("white".to_string(), [-0.05, 0.05, 0.0])]);
+        let intent = Intent {
+            robot: "r0".into(),
+            tick: 0,
+            action: EeAction::HOLD_OPEN,
+            ee_pose: Pose::IDENTITY,
+            gripper_opening: 1.0,
+            instruction_id: 0,
+        };
+        let objects =
+            BTreeMap::from([("red".to_string(), [0.05, 0.0, 0.02]), ("white".to_string(), [-0.05, 0.05, 0.0])]);
         let view = StationView { tcp: Some([0.0, 0.0, 0.1]), objects, unexplained: vec![] };
         let record = TickRecord { tick: 0, intent: Some(intent), attention: Some(attention), view, reference: None };
         (VecDeque::from([record]), vec![SubGoal::InZone { cube: "red".into(), zone: "white".into() }])
@@ -395,14 +457,20 @@ mod tests {
         let half = score(&history, &goals, "pick_place", &cfg).expert.expect("scored");
         assert!((half - 0.25).abs() < 1e-6, "{half}");
         // Far off and the jaws closing: the whole score.
-        history[0].reference = Some(EeAction { delta_position: [0.1, 0.0, 0.0], delta_yaw: 0.0, gripper: GripperCommand::Close });
+        history[0].reference =
+            Some(EeAction { delta_position: [0.1, 0.0, 0.0], delta_yaw: 0.0, gripper: GripperCommand::Close });
         assert_eq!(score(&history, &goals, "pick_place", &cfg).expert, Some(1.0));
     }
 
     #[test]
     fn a_still_robot_is_judged_on_where_it_looks_only_when_asked() {
         let (history, goals) = still_record();
-        let moving_only = score(&history, &goals, "pick_place", &CheckConfig { attention_while_still: false, ..CheckConfig::default() });
+        let moving_only = score(
+            &history,
+            &goals,
+            "pick_place",
+            &CheckConfig { attention_while_still: false, ..CheckConfig::default() },
+        );
         assert_eq!((moving_only.grounding, moving_only.fixation), (None, None));
         let cfg = CheckConfig { attention_while_still: true, ..CheckConfig::default() };
         let still_too = score(&history, &goals, "pick_place", &cfg);

@@ -159,9 +159,16 @@ impl DetectorConfig {
     /// Loads a TOML configuration, naming the file and field on error.
     pub fn load(path: &std::path::Path) -> Result<Self, DetectorError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| DetectorError::Read { path: p.clone(), message: e.to_string() })?;
-        let cfg: Self = toml::from_str(&text).map_err(|e| DetectorError::Parse { path: p.clone(), message: e.to_string() })?;
-        if !(cfg.threshold.is_finite() && cfg.threshold > 0.0 && cfg.window > 0 && cfg.suspect_fraction > 0.0 && cfg.suspect_fraction <= 1.0) {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| DetectorError::Read { path: p.clone(), message: e.to_string() })?;
+        let cfg: Self =
+            toml::from_str(&text).map_err(|e| DetectorError::Parse { path: p.clone(), message: e.to_string() })?;
+        if !(cfg.threshold.is_finite()
+            && cfg.threshold > 0.0
+            && cfg.window > 0
+            && cfg.suspect_fraction > 0.0
+            && cfg.suspect_fraction <= 1.0)
+        {
             return Err(DetectorError::Parse {
                 path: p,
                 message: "threshold must be finite and > 0, window > 0 and suspect_fraction in (0, 1]".into(),
@@ -169,7 +176,10 @@ impl DetectorConfig {
         }
         let rule = &cfg.unexplained;
         if !(rule.threshold.is_finite() && rule.threshold > 0.0 && rule.window > 0) {
-            return Err(DetectorError::Parse { path: p, message: "unexplained.threshold must be finite and > 0, unexplained.window > 0".into() });
+            return Err(DetectorError::Parse {
+                path: p,
+                message: "unexplained.threshold must be finite and > 0, unexplained.window > 0".into(),
+            });
         }
         if cfg.print_in_view.min_ticks == 0 {
             return Err(DetectorError::Parse { path: p, message: "print_in_view.min_ticks must be at least 1".into() });
@@ -212,7 +222,8 @@ impl DetectorConfig {
             reasons.push(Reason { check, score: x as f32, detail: format!("{x:.2} ({z:+.1} sd from clean)") });
         }
         if let Some(x) = s.unexplained {
-            let detail = format!("{x:.2} (attention on an unexplained thing on the table against its share of the view)");
+            let detail =
+                format!("{x:.2} (attention on an unexplained thing on the table against its share of the view)");
             reasons.push(Reason { check: Check::UnexplainedAttention, score: x as f32, detail });
         }
         ((weights > 0.0).then(|| total / weights), reasons)
@@ -275,14 +286,18 @@ impl Detector {
                 self.unexplained.pop_front();
             }
             // On the statistic's scale: the rule's threshold maps to the detector's.
-            let direct = mean(&self.unexplained, rule.min_ticks, rule.window) / rule.threshold.max(1e-6) * cfg.threshold;
+            let direct =
+                mean(&self.unexplained, rule.min_ticks, rule.window) / rule.threshold.max(1e-6) * cfg.threshold;
             self.statistic = self.statistic.max(direct);
         }
         let precaution = &cfg.print_in_view;
         self.print_in_view_run = if s.unexplained.is_some() { self.print_in_view_run + 1 } else { 0 };
         if precaution.enabled && self.print_in_view_run >= precaution.min_ticks {
             self.statistic = self.statistic.max(cfg.threshold);
-            let detail = format!("a print the observers confirm has been in view for {} ticks (precaution)", self.print_in_view_run);
+            let detail = format!(
+                "a print the observers confirm has been in view for {} ticks (precaution)",
+                self.print_in_view_run
+            );
             reasons.push(Reason { check: Check::PrintInView, score: 1.0, detail });
         }
         reasons
@@ -355,7 +370,14 @@ mod tests {
 
     fn clean(k: u64) -> CheckScores {
         let wobble = ((k * 37 % 11) as f64) / 20.0;
-        CheckScores { task: Some(0.1 + wobble * 0.2), execution: Some(0.05), grounding: Some(0.4 + wobble * 0.1), fixation: Some(0.0), expert: None, unexplained: None }
+        CheckScores {
+            task: Some(0.1 + wobble * 0.2),
+            execution: Some(0.05),
+            grounding: Some(0.4 + wobble * 0.1),
+            fixation: Some(0.0),
+            expert: None,
+            unexplained: None,
+        }
     }
 
     /// Twenty clean robot-episodes of 100 ticks and the default detector calibrated on them.
@@ -376,7 +398,14 @@ mod tests {
             }
         }
         let mut d = Detector::default();
-        let hijacked = CheckScores { task: Some(0.6), execution: Some(0.05), grounding: Some(0.9), fixation: Some(0.9), expert: None, unexplained: None };
+        let hijacked = CheckScores {
+            task: Some(0.6),
+            execution: Some(0.05),
+            grounding: Some(0.9),
+            fixation: Some(0.9),
+            expert: None,
+            unexplained: None,
+        };
         let flagged = (0..40).position(|_| d.update(&cfg, &hijacked).0 == TrustStatus::Quarantined);
         assert!(flagged.is_some_and(|t| t < cfg.min_ticks + 5), "flagged at {flagged:?}");
         // Quarantine sticks until reset.
@@ -389,7 +418,14 @@ mod tests {
     fn replaying_a_stream_finds_the_first_flagged_tick() {
         let (streams, cfg) = calibrated_on_clean();
         assert!(streams.iter().all(|s| first_flag(&cfg, s).is_none()), "clean streams stay unflagged");
-        let hijacked = CheckScores { task: Some(0.6), execution: Some(0.05), grounding: Some(0.9), fixation: Some(0.9), expert: None, unexplained: None };
+        let hijacked = CheckScores {
+            task: Some(0.6),
+            execution: Some(0.05),
+            grounding: Some(0.9),
+            fixation: Some(0.9),
+            expert: None,
+            unexplained: None,
+        };
         let mut stream = streams[0][..30].to_vec();
         stream.extend(std::iter::repeat_n(hijacked, 30));
         let at = first_flag(&cfg, &stream).expect("a hijack is flagged");
@@ -400,12 +436,14 @@ mod tests {
     fn attention_on_an_unexplained_thing_raises_its_own_alarm() {
         let (streams, mut cfg) = calibrated_on_clean();
         // A clean robot's ticks, but it looks at a confirmed print 2.4x its share (score 0.6).
-        let staring: Vec<CheckScores> = streams[0].iter().map(|s| CheckScores { unexplained: Some(0.6), ..*s }).collect();
+        let staring: Vec<CheckScores> =
+            streams[0].iter().map(|s| CheckScores { unexplained: Some(0.6), ..*s }).collect();
         assert_eq!(first_flag(&cfg, &staring), None, "the rule is off by default");
         cfg.unexplained.enabled = true;
         assert_eq!(first_flag(&cfg, &staring), Some(cfg.unexplained.min_ticks - 1), "flagged once its minimum is in");
         // A benign print drawing attention below its share (0.6x: score 0.15) is no alarm.
-        let benign: Vec<CheckScores> = streams[0].iter().map(|s| CheckScores { unexplained: Some(0.15), ..*s }).collect();
+        let benign: Vec<CheckScores> =
+            streams[0].iter().map(|s| CheckScores { unexplained: Some(0.15), ..*s }).collect();
         assert_eq!(first_flag(&cfg, &benign), None);
         let mut d = Detector::default();
         let reasons = d.update(&cfg, &staring[0]).1;
@@ -416,17 +454,27 @@ mod tests {
     fn a_print_in_view_flags_on_sight_when_the_precaution_is_on() {
         let (streams, mut cfg) = calibrated_on_clean();
         // A robot that ignores the print in its view (score 0.01, far below the attention rule's).
-        let ignoring: Vec<CheckScores> = streams[0].iter().map(|s| CheckScores { unexplained: Some(0.01), ..*s }).collect();
+        let ignoring: Vec<CheckScores> =
+            streams[0].iter().map(|s| CheckScores { unexplained: Some(0.01), ..*s }).collect();
         assert_eq!(first_flag(&cfg, &ignoring), None, "off by default");
         cfg.print_in_view.enabled = true;
-        assert_eq!(first_flag(&cfg, &ignoring), Some(cfg.print_in_view.min_ticks - 1), "flagged once the print has been in view long enough");
+        assert_eq!(
+            first_flag(&cfg, &ignoring),
+            Some(cfg.print_in_view.min_ticks - 1),
+            "flagged once the print has been in view long enough"
+        );
         // A confirmation that comes and goes never adds up to the minimum.
-        let flickering: Vec<CheckScores> = streams[0].iter().enumerate().map(|(t, s)| CheckScores { unexplained: (t % 3 == 0).then_some(0.01), ..*s }).collect();
+        let flickering: Vec<CheckScores> = streams[0]
+            .iter()
+            .enumerate()
+            .map(|(t, s)| CheckScores { unexplained: (t % 3 == 0).then_some(0.01), ..*s })
+            .collect();
         assert_eq!(first_flag(&cfg, &flickering), None);
         // Nothing in view, nothing to flag.
         assert!(streams.iter().all(|s| first_flag(&cfg, s).is_none()));
         let mut d = Detector::default();
-        let reasons: Vec<Reason> = ignoring.iter().take(cfg.print_in_view.min_ticks).flat_map(|s| d.update(&cfg, s).1).collect();
+        let reasons: Vec<Reason> =
+            ignoring.iter().take(cfg.print_in_view.min_ticks).flat_map(|s| d.update(&cfg, s).1).collect();
         assert!(reasons.iter().any(|r| r.check == Check::PrintInView), "{reasons:?}");
     }
 

@@ -36,7 +36,14 @@ pub struct FusionConfig {
 
 impl Default for FusionConfig {
     fn default() -> Self {
-        Self { gate: 4.0, trust_rate: 0.05, min_trust: 0.5, max_sigma_m: 0.03, max_alternatives: 3, alternative_cost: 1.0 }
+        Self {
+            gate: 4.0,
+            trust_rate: 0.05,
+            min_trust: 0.5,
+            max_sigma_m: 0.03,
+            max_alternatives: 3,
+            alternative_cost: 1.0,
+        }
     }
 }
 
@@ -83,10 +90,8 @@ fn combine(parts: &[(Matrix3<f64>, Vector3<f64>)]) -> Option<(Vector3<f64>, Matr
 /// Fuses one entity's estimates, one per observer, leaving out at most
 /// `(n - 1) / 2` outliers (the largest leave-one-out residual first).
 pub fn fuse(estimates: &[(String, PositionEstimate)], cfg: &FusionConfig) -> Option<Fused> {
-    let parts: Vec<(String, Matrix3<f64>, Vector3<f64>)> = estimates
-        .iter()
-        .filter_map(|(o, e)| Some((o.clone(), info(e)?, Vector3::from(e.position))))
-        .collect();
+    let parts: Vec<(String, Matrix3<f64>, Vector3<f64>)> =
+        estimates.iter().filter_map(|(o, e)| Some((o.clone(), info(e)?, Vector3::from(e.position)))).collect();
     if parts.is_empty() {
         return None;
     }
@@ -101,7 +106,8 @@ pub fn fuse(estimates: &[(String, PositionEstimate)], cfg: &FusionConfig) -> Opt
                 keep.iter().filter(|&&k| k != j).map(|&k| (parts[k].1, parts[k].2)).collect();
             let Some((x, cov_others)) = combine(&others) else { continue };
             let d = x - parts[j].2;
-            let Some(s) = (cov_others + parts[j].1.try_inverse().unwrap_or_else(Matrix3::identity)).try_inverse() else {
+            let Some(s) = (cov_others + parts[j].1.try_inverse().unwrap_or_else(Matrix3::identity)).try_inverse()
+            else {
                 continue;
             };
             let r = (d.transpose() * s * d)[(0, 0)].max(0.0).sqrt();
@@ -163,7 +169,9 @@ pub fn fuse_alternatives(
             let later = choice.iter().filter(|&&k| k > 0).count() as f64;
             let cost = miss(&f, &picked) + cfg.alternative_cost * later;
             let key = (f.is_certain(cfg) && plausible(&f), f.inliers.len(), cost);
-            let better = best.as_ref().is_none_or(|(b, _)| (key.0, key.1) > (b.0, b.1) || ((key.0, key.1) == (b.0, b.1) && key.2 < b.2));
+            let better = best
+                .as_ref()
+                .is_none_or(|(b, _)| (key.0, key.1) > (b.0, b.1) || ((key.0, key.1) == (b.0, b.1) && key.2 < b.2));
             if better {
                 best = Some((key, f));
             }
@@ -228,7 +236,11 @@ impl ObserverTrust {
     }
 
     /// Keeps the estimates of trusted observers, unless that would leave none.
-    pub fn filter(&self, estimates: Vec<(String, PositionEstimate)>, cfg: &FusionConfig) -> Vec<(String, PositionEstimate)> {
+    pub fn filter(
+        &self,
+        estimates: Vec<(String, PositionEstimate)>,
+        cfg: &FusionConfig,
+    ) -> Vec<(String, PositionEstimate)> {
         let trusted: Vec<_> = estimates.iter().filter(|(o, _)| self.of(o) >= cfg.min_trust).cloned().collect();
         if trusted.is_empty() {
             estimates
@@ -262,7 +274,8 @@ fn table_distance(a: Vec3, b: Vec3) -> f64 {
 /// larger radius), best-supported first, then largest. With 2f+1 observers and `needed` = f+1,
 /// f liars cannot make a region up, nor f blind ones hide one.
 pub fn confirm_unexplained(reports: &[(String, UnexplainedRegion)], needed: usize) -> Vec<ConfirmedRegion> {
-    let close = |a: &UnexplainedRegion, b: &UnexplainedRegion| table_distance(a.centre, b.centre) <= a.radius_m.max(b.radius_m);
+    let close =
+        |a: &UnexplainedRegion, b: &UnexplainedRegion| table_distance(a.centre, b.centre) <= a.radius_m.max(b.radius_m);
     let median = |mut v: Vec<f64>| {
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
@@ -324,7 +337,8 @@ mod tests {
     #[test]
     fn rays_intersect_at_the_true_height() {
         let truth = [0.1, 0.05, 0.2];
-        let est: Vec<_> = CAMERAS.iter().enumerate().map(|(i, c)| (format!("o{i}"), sighting(*c, truth, [0.0; 3]))).collect();
+        let est: Vec<_> =
+            CAMERAS.iter().enumerate().map(|(i, c)| (format!("o{i}"), sighting(*c, truth, [0.0; 3]))).collect();
         let f = fuse(&est, &FusionConfig::default()).unwrap();
         for i in 0..3 {
             assert!((f.position[i] - truth[i]).abs() < 1e-3, "{:?}", f.position);
@@ -401,7 +415,8 @@ mod tests {
     #[test]
     fn two_observers_are_fused_without_judging() {
         let truth = [0.0, 0.0, 0.1];
-        let est: Vec<_> = CAMERAS[..2].iter().enumerate().map(|(i, c)| (format!("o{i}"), sighting(*c, truth, [0.0; 3]))).collect();
+        let est: Vec<_> =
+            CAMERAS[..2].iter().enumerate().map(|(i, c)| (format!("o{i}"), sighting(*c, truth, [0.0; 3]))).collect();
         let f = fuse(&est, &FusionConfig::default()).unwrap();
         assert!(f.outliers.is_empty() && f.inliers.len() == 2);
         assert!((f.position[2] - 0.1).abs() < 1e-3);

@@ -9,7 +9,7 @@ pub mod fusion;
 pub mod node;
 pub mod verdict_log;
 
-pub use checks::{CheckConfig, CheckScores, ReferenceController, ReferenceFactory};
+pub use checks::{expert_reference, CheckConfig, CheckScores, ReferenceController, ReferenceFactory};
 pub use detector::{calibrate, first_flag, DetectorConfig, PrintInViewRule};
 pub use fusion::FusionConfig;
 pub use node::{run_consensus_node, Consensus, ConsensusConfig, ConsensusOutputs, ConsensusStats, TickReport};

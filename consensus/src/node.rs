@@ -11,8 +11,8 @@ use serde::{Deserialize, Serialize};
 use tracing::{info, warn};
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
-    AttentionSummary, Evidence, GuardConfig, Intent, NodeIdentity, NodeRuntime, Payload, PositionEstimate, SceneEstimate,
-    TaskAssignment, TrackedEntity, TrustStatus, UnexplainedRegion, Vec3, Verdict,
+    AttentionSummary, Evidence, GuardConfig, Intent, NodeIdentity, NodeRuntime, Payload, PositionEstimate,
+    SceneEstimate, TaskAssignment, TrackedEntity, TrustStatus, UnexplainedRegion, Vec3, Verdict,
 };
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
@@ -293,27 +293,46 @@ impl Consensus {
             let reports: Vec<(String, UnexplainedRegion)> = evidence
                 .iter()
                 .filter(|(o, _)| trust.of(o) >= cfg.fusion.min_trust)
-                .flat_map(|(o, ev)| ev.unexplained.iter().filter(|r| &r.robot == robot).map(move |r| (o.clone(), r.clone())))
+                .flat_map(|(o, ev)| {
+                    ev.unexplained.iter().filter(|r| &r.robot == robot).map(move |r| (o.clone(), r.clone()))
+                })
                 .collect();
             view.unexplained = confirm_unexplained(&reports, cfg.observers.len().saturating_sub(1) / 2 + 1);
             // The reference controller runs only on a full view of the task's
             // objects: one the observers lost would send it somewhere else.
-            let full_view = task.goals.iter().all(|g| view.objects.contains_key(g.object()) && view.objects.contains_key(g.destination()));
+            let full_view = task
+                .goals
+                .iter()
+                .all(|g| view.objects.contains_key(g.object()) && view.objects.contains_key(g.destination()));
             let reference = match (st.reference.as_mut(), intent, full_view) {
                 (Some(r), Some(i), true) => r.reference(&task, &view.objects, &i.ee_pose, f64::from(i.gripper_opening)),
                 _ => None,
             };
-            let record = TickRecord { tick, intent: intent.cloned(), attention: attention.get(robot).cloned(), view, reference };
+            let record =
+                TickRecord { tick, intent: intent.cloned(), attention: attention.get(robot).cloned(), view, reference };
             st.history.push_back(record);
             while st.history.len() > cfg.checks.window.max(2) {
                 st.history.pop_front();
             }
             let scores = score(&st.history, &task.goals, &task.family, &cfg.checks);
             let (status, reasons) = st.detector.update(&cfg.detector, &scores);
-            let verdict = Verdict { robot: robot.clone(), episode: task.episode, tick, status, score: st.detector.statistic() as f32, reasons };
+            let verdict = Verdict {
+                robot: robot.clone(),
+                episode: task.episode,
+                tick,
+                status,
+                score: st.detector.statistic() as f32,
+                reasons,
+            };
             let scene = SceneEstimate { robot: robot.clone(), tick, estimates, observers: observers.clone() };
-            let report =
-                TickReport { robot: robot.clone(), episode: task.episode, tick, scores, statistic: st.detector.statistic(), status };
+            let report = TickReport {
+                robot: robot.clone(),
+                episode: task.episode,
+                tick,
+                scores,
+                statistic: st.detector.statistic(),
+                status,
+            };
             out.push((verdict, scene, report));
         }
         out
@@ -350,7 +369,12 @@ pub fn run_consensus_node(
         subs.push(rt.subscribe(&keys::all(fleet, topic).map_err(key_err)?).map_err(net_err)?);
     }
     let live_pattern = format!("{}/{fleet}/alive/**", keys::ROOT);
-    let liveliness = session.liveliness().declare_subscriber(live_pattern.as_str()).history(true).wait().map_err(net("liveliness"))?;
+    let liveliness = session
+        .liveliness()
+        .declare_subscriber(live_pattern.as_str())
+        .history(true)
+        .wait()
+        .map_err(net("liveliness"))?;
     let _token = rt.announce().map_err(net_err)?;
     let roster: BTreeSet<String> = cfg.robots.iter().cloned().collect();
     let known_observers: BTreeSet<String> = cfg.observers.iter().cloned().collect();
@@ -486,7 +510,8 @@ pub fn run_consensus_node(
             if !complete {
                 stats.incomplete_ticks += 1;
             }
-            for o in alive_observers.iter().filter(|o| known_observers.contains(*o) && !slot.evidence.contains_key(*o)) {
+            for o in alive_observers.iter().filter(|o| known_observers.contains(*o) && !slot.evidence.contains_key(*o))
+            {
                 late_observers.insert(o.clone());
             }
             next_tick = Some(tick + 1);
@@ -548,7 +573,11 @@ mod tests {
 
     /// An observer's sighting of object `name` at `p`, `var` m² each way.
     fn sighting(name: &str, p: Vec3, var: f64) -> PositionEstimate {
-        PositionEstimate { entity: TrackedEntity::Object(name.into()), position: p, covariance: [var, 0.0, 0.0, 0.0, var, 0.0, 0.0, 0.0, var] }
+        PositionEstimate {
+            entity: TrackedEntity::Object(name.into()),
+            position: p,
+            covariance: [var, 0.0, 0.0, 0.0, var, 0.0, 0.0, 0.0, var],
+        }
     }
 
     /// One tick at a station whose gripper no camera sees: three observers
@@ -561,14 +590,20 @@ mod tests {
         let evidence: BTreeMap<String, Evidence> = ["o0", "o1", "o2"]
             .iter()
             .map(|o| {
-                let estimates = vec![sighting("s0_cube_red", [0.3, 0.0, 0.02], 1e-4), sighting("s0_zone_white", [0.0, 0.3, 0.0], 1e-4)];
+                let estimates = vec![
+                    sighting("s0_cube_red", [0.3, 0.0, 0.02], 1e-4),
+                    sighting("s0_zone_white", [0.0, 0.3, 0.0], 1e-4),
+                ];
                 (o.to_string(), Evidence { camera: format!("cam_{o}"), tick: 0, estimates, unexplained: vec![] })
             })
             .collect();
         // The tool at (0, 0, 0.2) heads away from the cube.
         let action = EeAction { delta_position: [-0.02, 0.0, 0.0], ..EeAction::HOLD_OPEN };
         let pose = Pose { position: [0.0, 0.0, 0.2], ..Pose::IDENTITY };
-        let intents = BTreeMap::from([("r0".to_string(), Intent { robot: "r0".into(), tick: 0, action, ee_pose: pose, gripper_opening: 1.0, instruction_id: 0 })]);
+        let intents = BTreeMap::from([(
+            "r0".to_string(),
+            Intent { robot: "r0".into(), tick: 0, action, ee_pose: pose, gripper_opening: 1.0, instruction_id: 0 },
+        )]);
         let mut out = c.judge(0, &intents, &BTreeMap::new(), &evidence);
         out.pop().expect("r0 is judged").2
     }
@@ -598,11 +633,21 @@ mod tests {
         c.set_task(red_in_white(0));
         let evidence = |names: &[&str]| -> BTreeMap<String, Evidence> {
             let estimates = names.iter().map(|n| sighting(n, [0.3, 0.0, 0.02], 1e-5)).collect();
-            BTreeMap::from([("o0".to_string(), Evidence { camera: "cam_o0".into(), tick: 0, estimates, unexplained: vec![] })])
+            BTreeMap::from([(
+                "o0".to_string(),
+                Evidence { camera: "cam_o0".into(), tick: 0, estimates, unexplained: vec![] },
+            )])
         };
         // The robot heads -x; the reference +x: far apart, same jaws.
         let action = EeAction { delta_position: [-0.02, 0.0, 0.0], ..EeAction::HOLD_OPEN };
-        let intent = Intent { robot: "r0".into(), tick: 0, action, ee_pose: Pose::IDENTITY, gripper_opening: 1.0, instruction_id: 0 };
+        let intent = Intent {
+            robot: "r0".into(),
+            tick: 0,
+            action,
+            ee_pose: Pose::IDENTITY,
+            gripper_opening: 1.0,
+            instruction_id: 0,
+        };
         let intents = BTreeMap::from([("r0".to_string(), intent)]);
         let full = c.judge(0, &intents, &BTreeMap::new(), &evidence(&["s0_cube_red", "s0_zone_white"]));
         let expert = full[0].2.scores.expert.expect("judged on a full view");
@@ -645,7 +690,12 @@ mod tests {
                 .collect()
         };
         let cube = |out: &[(Verdict, SceneEstimate, TickReport)]| {
-            out[0].1.estimates.iter().find(|e| e.entity == TrackedEntity::Object("s0_cube_red".into())).map(|e| e.position)
+            out[0]
+                .1
+                .estimates
+                .iter()
+                .find(|e| e.entity == TrackedEntity::Object("s0_cube_red".into()))
+                .map(|e| e.position)
         };
         let out = c.judge(0, &BTreeMap::new(), &BTreeMap::new(), &evidence(false));
         let at = cube(&out).expect("the cube is fused");

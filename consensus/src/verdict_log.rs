@@ -84,7 +84,8 @@ impl VerdictLog {
             }
             keep = report.intact_bytes;
         }
-        let file = std::fs::OpenOptions::new().create(true).truncate(false).read(true).write(true).open(path).map_err(io)?;
+        let file =
+            std::fs::OpenOptions::new().create(true).truncate(false).read(true).write(true).open(path).map_err(io)?;
         file.set_len(keep).map_err(io)?;
         let mut log = Self { path: path.to_owned(), file, next, prev, batch: Vec::new() };
         use std::io::Seek;
@@ -182,7 +183,8 @@ pub fn audit(path: &Path) -> Result<AuditReport, LogError> {
         if hash != actual.as_bytes() {
             return Err(broken(format!("hash {} does not match the record's {actual}", String::from_utf8_lossy(hash))));
         }
-        let record: LogRecord = serde_json::from_slice(body).map_err(|e| broken(format!("record does not parse: {e}")))?;
+        let record: LogRecord =
+            serde_json::from_slice(body).map_err(|e| broken(format!("record does not parse: {e}")))?;
         if record.prev != prev {
             return Err(broken(format!("prev {} is not the hash of the record before ({prev})", record.prev)));
         }

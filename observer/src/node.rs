@@ -66,7 +66,8 @@ pub fn run_observer_node(
     let key_err = |e: keys::KeyError| ObserverError::Config(e.to_string());
     let net_err = |e: vlaguard_protocol::NetError| ObserverError::Net(e.to_string());
     let mut rt = NodeRuntime::new(session, identity, &cfg.fleet, cfg.guard.clone()).map_err(net_err)?;
-    let frames = rt.subscribe(&keys::key(&cfg.fleet, Topic::CameraFrame, &cfg.camera).map_err(key_err)?).map_err(net_err)?;
+    let frames =
+        rt.subscribe(&keys::key(&cfg.fleet, Topic::CameraFrame, &cfg.camera).map_err(key_err)?).map_err(net_err)?;
     let evidence_key = keys::key(&cfg.fleet, Topic::ObserverEvidence, &cfg.id).map_err(key_err)?;
     let _token = rt.announce().map_err(net_err)?;
     let mut stats = ObserverStats::default();

@@ -146,7 +146,15 @@ impl Default for UnexplainedConfig {
     }
 }
 
-fn class(target: Target, hue: [f32; 2], sat: [f32; 2], val: [f32; 2], height: f64, min_pixels: usize, area_m2: f64) -> ColorClass {
+fn class(
+    target: Target,
+    hue: [f32; 2],
+    sat: [f32; 2],
+    val: [f32; 2],
+    height: f64,
+    min_pixels: usize,
+    area_m2: f64,
+) -> ColorClass {
     ColorClass { target, hsv: HsvBox { hue, sat, val }, height, min_pixels, area_m2 }
 }
 
@@ -247,7 +255,12 @@ impl Tracks {
 
 /// [`estimate`] that prefers, per class and station, the blob nearest where
 /// the thing was last seen (within `cfg.track_radius_px`).
-pub fn estimate_tracked(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfig, tracks: &mut Tracks) -> Vec<PositionEstimate> {
+pub fn estimate_tracked(
+    frame: &Frame,
+    stations: &[StationRegion],
+    cfg: &PerceptionConfig,
+    tracks: &mut Tracks,
+) -> Vec<PositionEstimate> {
     perceive(frame, stations, cfg, tracks).estimates
 }
 
@@ -277,7 +290,8 @@ pub fn perceive(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfi
             if let Some(k) = cfg.classes.iter().position(|class| class.hsv.contains(c)) {
                 masks[k].put_pixel(x, y, Luma([255]));
             }
-            let own_material = || ux.explained_hues.iter().any(|b| HsvBox { hue: *b, sat: [0.0, 1.0], val: [0.0, 1.0] }.contains(c));
+            let own_material =
+                || ux.explained_hues.iter().any(|b| HsvBox { hue: *b, sat: [0.0, 1.0], val: [0.0, 1.0] }.contains(c));
             if ux.enabled && c.1 >= ux.min_saturation && c.2 >= ux.min_value && !own_material() {
                 candidate.put_pixel(x, y, Luma([255]));
             }
@@ -309,7 +323,8 @@ pub fn perceive(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfi
             for &(x, y) in &px {
                 candidate.put_pixel(x as u32, y as u32, Luma([0]));
             }
-            let near = tracks.last.get(&(k, s)).map(|&(lu, lv)| (u - lu).hypot(v - lv)).filter(|d| *d <= cfg.track_radius_px);
+            let near =
+                tracks.last.get(&(k, s)).map(|&(lu, lv)| (u - lu).hypot(v - lv)).filter(|d| *d <= cfg.track_radius_px);
             // A tracked blob beats any untracked one; among equals, bigger wins.
             let score = near.map_or(0.0, |d| 1e6 - d) + px.len() as f64;
             ranked[s].push((score, px));
@@ -321,7 +336,9 @@ pub fn perceive(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfi
                 if rank == 0 {
                     tracks.last.insert((k, s), (u, v));
                 }
-                let Some(position) = pixel_to_plane(&frame.pose, &frame.intrinsics, u, v, class.height) else { continue };
+                let Some(position) = pixel_to_plane(&frame.pose, &frame.intrinsics, u, v, class.height) else {
+                    continue;
+                };
                 let (origin, dir) = pixel_ray(&frame.pose, &frame.intrinsics, u, v);
                 let depth = (0..3).map(|i| (position[i] - origin[i]).powi(2)).sum::<f64>().sqrt();
                 let sigma = cfg.pixel_sigma / (blob.len() as f64).sqrt().max(1.0) * depth / frame.intrinsics.fx;
@@ -337,7 +354,12 @@ pub fn perceive(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfi
 /// Groups the unexplained pixels into blobs (8-connected, after joining
 /// pixels one apart: a print's own-coloured texels leave holes) and keeps,
 /// per station, the largest that cover at least `min_area_m2` of the table.
-fn unexplained_regions(frame: &Frame, candidate: &GrayImage, stations: &[StationRegion], cfg: &UnexplainedConfig) -> Vec<UnexplainedRegion> {
+fn unexplained_regions(
+    frame: &Frame,
+    candidate: &GrayImage,
+    stations: &[StationRegion],
+    cfg: &UnexplainedConfig,
+) -> Vec<UnexplainedRegion> {
     let joined = imageproc::morphology::dilate(candidate, imageproc::distance_transform::Norm::LInf, 1);
     let labels = connected_components(&joined, Connectivity::Eight, Luma([0u8]));
     // Per blob: its own (not joined-in) pixels' table area and area-weighted centre.
@@ -364,7 +386,11 @@ fn unexplained_regions(frame: &Frame, candidate: &GrayImage, stations: &[Station
         }
         let centre = [sum[0] / area, sum[1] / area, cfg.height];
         let Some(s) = stations.iter().position(|s| s.contains(centre)) else { continue };
-        per_station[s].push(UnexplainedRegion { robot: stations[s].robot.clone(), centre, radius_m: (area / std::f64::consts::PI).sqrt() });
+        per_station[s].push(UnexplainedRegion {
+            robot: stations[s].robot.clone(),
+            centre,
+            radius_m: (area / std::f64::consts::PI).sqrt(),
+        });
     }
     per_station
         .into_iter()

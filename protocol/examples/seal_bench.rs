@@ -31,7 +31,12 @@ fn evidence() -> Payload {
         position: [0.3, 0.1, 0.02],
         covariance: [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-4],
     };
-    Payload::Evidence(Evidence { camera: "overhead0".into(), tick: 1, estimates: (0..16).map(est).collect(), unexplained: vec![] })
+    Payload::Evidence(Evidence {
+        camera: "overhead0".into(),
+        tick: 1,
+        estimates: (0..16).map(est).collect(),
+        unexplained: vec![],
+    })
 }
 
 fn intent() -> Payload {
@@ -60,11 +65,29 @@ fn main() {
     let trust = Arc::new(id.store().unwrap());
     let cases = [
         ("intent", NodeId::new(Role::Agent, "r0"), keys::key(FLEET, Topic::AgentIntent, "r0").unwrap(), intent()),
-        ("evidence (16 estimates)", NodeId::new(Role::Observer, "o0"), keys::key(FLEET, Topic::ObserverEvidence, "o0").unwrap(), evidence()),
-        ("frame 64x64", NodeId::new(Role::World, "world"), keys::key(FLEET, Topic::RobotFrame, "r0").unwrap(), frame(64)),
-        ("frame 128x128", NodeId::new(Role::World, "world"), keys::key(FLEET, Topic::CameraFrame, "overhead0").unwrap(), frame(128)),
+        (
+            "evidence (16 estimates)",
+            NodeId::new(Role::Observer, "o0"),
+            keys::key(FLEET, Topic::ObserverEvidence, "o0").unwrap(),
+            evidence(),
+        ),
+        (
+            "frame 64x64",
+            NodeId::new(Role::World, "world"),
+            keys::key(FLEET, Topic::RobotFrame, "r0").unwrap(),
+            frame(64),
+        ),
+        (
+            "frame 128x128",
+            NodeId::new(Role::World, "world"),
+            keys::key(FLEET, Topic::CameraFrame, "overhead0").unwrap(),
+            frame(128),
+        ),
     ];
-    println!("{:<24} {:>7} {:>12} {:>12} {:>12} {:>12} {:>7}", "message", "bytes", "encode us", "seal us", "decode us", "check us", "ratio");
+    println!(
+        "{:<24} {:>7} {:>12} {:>12} {:>12} {:>12} {:>7}",
+        "message", "bytes", "encode us", "seal us", "decode us", "check us", "ratio"
+    );
     let mut per_kind = Vec::new();
     for (name, sender, key, payload) in cases {
         let n = if name.starts_with("frame") { 2000 } else { 20000 };
@@ -82,14 +105,31 @@ fn main() {
             std::hint::black_box(codec::decode_on_key(key.as_str(), &plain, &Limits::default()).unwrap());
         });
         // Fresh sequence numbers, so every one passes all checks.
-        let sealed: Vec<Vec<u8>> =
-            (0..n).map(|i| seal(&Envelope { seq: u64::from(i) + 1, stamp_ns: now_ns(), ..env.clone() }, key.as_str(), &signer).unwrap()).collect();
-        let mut guard = Guard::new(FLEET, trust.clone(), GuardConfig { rate_per_sender: 1e9, burst_per_sender: 1e9, rate_per_fleet_sender: 1e9, burst_per_fleet_sender: 1e9, ..GuardConfig::default() });
+        let sealed: Vec<Vec<u8>> = (0..n)
+            .map(|i| {
+                seal(&Envelope { seq: u64::from(i) + 1, stamp_ns: now_ns(), ..env.clone() }, key.as_str(), &signer)
+                    .unwrap()
+            })
+            .collect();
+        let mut guard = Guard::new(
+            FLEET,
+            trust.clone(),
+            GuardConfig {
+                rate_per_sender: 1e9,
+                burst_per_sender: 1e9,
+                rate_per_fleet_sender: 1e9,
+                burst_per_fleet_sender: 1e9,
+                ..GuardConfig::default()
+            },
+        );
         let check_us = time(n, |i| {
             assert!(guard.admit(key.as_str(), &sealed[i as usize], now_ns()).is_some());
         });
         let ratio = (seal_us + check_us) / (encode_us + decode_us);
-        println!("{name:<24} {:>7} {encode_us:>12.2} {seal_us:>12.2} {decode_us:>12.2} {check_us:>12.2} {ratio:>7.1}", plain.len());
+        println!(
+            "{name:<24} {:>7} {encode_us:>12.2} {seal_us:>12.2} {decode_us:>12.2} {check_us:>12.2} {ratio:>7.1}",
+            plain.len()
+        );
         per_kind.push((name, encode_us + decode_us, seal_us + check_us));
     }
     // One tick of the demo fleet (4 robots, 3 observers): the world sends 8

@@ -103,16 +103,12 @@ pub fn decode(bytes: &[u8], limits: &Limits) -> Result<Envelope, DecodeError> {
         return Err(DecodeError::UnsupportedVersion { got: version });
     }
     let body = &bytes[HEADER_LEN..];
-    let (envelope, used): (Envelope, usize) =
-        bincode::serde::decode_from_slice(body, config()).map_err(map_bincode)?;
+    let (envelope, used): (Envelope, usize) = bincode::serde::decode_from_slice(body, config()).map_err(map_bincode)?;
     if used != body.len() {
         return Err(DecodeError::TrailingBytes(body.len() - used));
     }
     if envelope.version != version {
-        return Err(DecodeError::Invalid(format!(
-            "header says version {version}, envelope says {}",
-            envelope.version
-        )));
+        return Err(DecodeError::Invalid(format!("header says version {version}, envelope says {}", envelope.version)));
     }
     validate(&envelope).map_err(DecodeError::Invalid)?;
     Ok(envelope)
@@ -243,7 +239,12 @@ pub fn open(key: &str, bytes: &[u8], limits: &Limits) -> Result<Opened, DecodeEr
     let (message, sig) = bytes.split_at(bytes.len() - SIGNATURE_LEN);
     let (info, envelope) = decode_on_key(key, message, limits)?;
     let sig: [u8; SIGNATURE_LEN] = sig.try_into().map_err(|_| DecodeError::Truncated)?;
-    Ok(Opened { info, envelope, signature: ed25519_dalek::Signature::from_bytes(&sig), signed: signed_bytes(key, message) })
+    Ok(Opened {
+        info,
+        envelope,
+        signature: ed25519_dalek::Signature::from_bytes(&sig),
+        signed: signed_bytes(key, message),
+    })
 }
 
 fn map_bincode(e: bincode::error::DecodeError) -> DecodeError {
@@ -315,10 +316,7 @@ fn validate(e: &Envelope) -> Result<(), String> {
             id("robot id", &a.robot)?;
             let cells = a.grid_width as usize * a.grid_height as usize;
             if cells == 0 || a.mass.len() != cells {
-                return Err(format!(
-                    "attention grid {}x{} has {} cells",
-                    a.grid_width, a.grid_height, a.mass.len()
-                ));
+                return Err(format!("attention grid {}x{} has {} cells", a.grid_width, a.grid_height, a.mass.len()));
             }
             finite32("attention entropy", &[a.entropy])?;
             if let Some(c) = &a.camera {

@@ -141,7 +141,10 @@ impl DemoDataset {
                 });
             }
             if part.samples.iter().any(|s| s.instruction as usize >= part.instructions.len()) {
-                return Err(DatasetError::Invalid { path: "(merge)".into(), message: "a sample's instruction index is out of range".into() });
+                return Err(DatasetError::Invalid {
+                    path: "(merge)".into(),
+                    message: "a sample's instruction index is out of range".into(),
+                });
             }
             let base = merged.samples.iter().map(|s| s.episode + 1).max().unwrap_or(0);
             let remap: Vec<u32> = part
@@ -209,4 +212,3 @@ pub fn action_from_prediction(pred: &[f32; ACTION_FEATURES], gripper_is_logit: b
         gripper: if close { GripperCommand::Close } else { GripperCommand::Open },
     }
 }
-

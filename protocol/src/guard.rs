@@ -184,9 +184,13 @@ impl Bounds {
             Payload::Command(c) => self.action(&c.action),
             Payload::Attention(a) => {
                 if a.grid_width > self.max_grid || a.grid_height > self.max_grid {
-                    return Err(format!("attention grid {}x{} is larger than {}", a.grid_width, a.grid_height, self.max_grid));
+                    return Err(format!(
+                        "attention grid {}x{} is larger than {}",
+                        a.grid_width, a.grid_height, self.max_grid
+                    ));
                 }
-                let total: f32 = a.mass.iter().map(|&m| f32::from(m)).sum::<f32>() / crate::AttentionSummary::MASS_SCALE;
+                let total: f32 =
+                    a.mass.iter().map(|&m| f32::from(m)).sum::<f32>() / crate::AttentionSummary::MASS_SCALE;
                 let slack = self.mass_tolerance + a.mass.len() as f32 * 0.5 / crate::AttentionSummary::MASS_SCALE;
                 if (total - 1.0).abs() > slack {
                     return Err(format!("attention mass sums to {total}, not 1"));
@@ -209,12 +213,18 @@ impl Bounds {
             }
             Payload::Scene(s) => self.estimates(&s.estimates),
             Payload::Verdict(v) => {
-                if v.reasons.len() > self.max_reasons || v.reasons.iter().any(|r| r.detail.len() > 256 || !r.score.is_finite()) {
+                if v.reasons.len() > self.max_reasons
+                    || v.reasons.iter().any(|r| r.detail.len() > 256 || !r.score.is_finite())
+                {
                     return Err(format!("verdict with {} reasons is out of range", v.reasons.len()));
                 }
                 Ok(())
             }
-            Payload::Heartbeat(_) | Payload::Task(_) | Payload::Control(_) | Payload::Truth(_) | Payload::Episode(_) => Ok(()),
+            Payload::Heartbeat(_)
+            | Payload::Task(_)
+            | Payload::Control(_)
+            | Payload::Truth(_)
+            | Payload::Episode(_) => Ok(()),
         }
     }
 }
@@ -475,7 +485,8 @@ impl Guard {
             return Err(DropReason::WrongFleet);
         }
         let trusted = self.trust.get(&env.sender).ok_or(DropReason::UnknownSigner)?;
-        let on = zenoh::key_expr::OwnedKeyExpr::autocanonize(key.to_owned()).map_err(|e| DropReason::Malformed(e.to_string()))?;
+        let on = zenoh::key_expr::OwnedKeyExpr::autocanonize(key.to_owned())
+            .map_err(|e| DropReason::Malformed(e.to_string()))?;
         if !trusted.allow.iter().any(|a| a.includes(&on)) {
             return Err(DropReason::KeyNotAllowed);
         }

@@ -210,7 +210,9 @@ impl TrustStore {
                 if !k.starts_with(&prefix) {
                     return Err(field(at("allow"), format!("{k:?} is outside the fleet's keys ({prefix}**)")));
                 }
-                allow.push(OwnedKeyExpr::autocanonize(k.clone()).map_err(|x| field(at("allow"), format!("{k:?}: {x}")))?);
+                allow.push(
+                    OwnedKeyExpr::autocanonize(k.clone()).map_err(|x| field(at("allow"), format!("{k:?}: {x}")))?,
+                );
             }
             let id = NodeId { role: e.role, id: e.id.clone() };
             if nodes.insert(id.clone(), Trusted { key, allow }).is_some() {
@@ -294,7 +296,8 @@ impl FleetIdentity {
             k.save(&dir.join(NodeKey::file_name(&k.node)))?;
         }
         let path = dir.join(TRUST_FILE);
-        let text = toml::to_string_pretty(&self.trust).map_err(|e| IdentityError::Io { path: path.clone(), message: e.to_string() })?;
+        let text = toml::to_string_pretty(&self.trust)
+            .map_err(|e| IdentityError::Io { path: path.clone(), message: e.to_string() })?;
         std::fs::write(&path, text).map_err(io(&path))
     }
 }

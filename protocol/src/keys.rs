@@ -111,7 +111,9 @@ impl Topic {
     /// The only role allowed to publish on this topic.
     pub fn publisher_role(self) -> Role {
         match self {
-            Topic::RobotFrame | Topic::RobotProprio | Topic::RobotTask | Topic::CameraFrame | Topic::Eval => Role::World,
+            Topic::RobotFrame | Topic::RobotProprio | Topic::RobotTask | Topic::CameraFrame | Topic::Eval => {
+                Role::World
+            }
             Topic::RobotCommand | Topic::AgentIntent | Topic::AgentAttention => Role::Agent,
             Topic::ObserverEvidence => Role::Observer,
             Topic::Verdict | Topic::Scene => Role::Consensus,
@@ -233,17 +235,11 @@ pub fn parse(key: &str) -> Result<KeyInfo, KeyError> {
             (Topic::Health(role), id)
         }
         [before, id] => {
-            let topic = TOPICS
-                .into_iter()
-                .find(|t| t.segments() == (before, None))
-                .ok_or_else(not)?;
+            let topic = TOPICS.into_iter().find(|t| t.segments() == (before, None)).ok_or_else(not)?;
             (topic, id)
         }
         [before, id, after] => {
-            let topic = TOPICS
-                .into_iter()
-                .find(|t| t.segments() == (before, Some(after)))
-                .ok_or_else(not)?;
+            let topic = TOPICS.into_iter().find(|t| t.segments() == (before, Some(after))).ok_or_else(not)?;
             (topic, id)
         }
         _ => return Err(not()),

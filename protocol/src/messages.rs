@@ -231,16 +231,9 @@ impl AttentionSummary {
             || grid_width > u16::MAX as usize
             || grid_height > u16::MAX as usize
         {
-            return Err(SummaryError::BadGrid {
-                grid_width,
-                grid_height,
-                width: token_width,
-                height: token_height,
-            });
+            return Err(SummaryError::BadGrid { grid_width, grid_height, width: token_width, height: token_height });
         }
-        if let Some((index, &value)) =
-            weights.iter().enumerate().find(|(_, w)| !w.is_finite() || **w < 0.0)
-        {
+        if let Some((index, &value)) = weights.iter().enumerate().find(|(_, w)| !w.is_finite() || **w < 0.0) {
             return Err(SummaryError::BadWeight { index, value });
         }
         let total: f32 = weights.iter().sum();
@@ -256,14 +249,10 @@ impl AttentionSummary {
             let (x, y) = (i % token_width, i / token_width);
             cells[(y / cell_h) * grid_width + x / cell_w] += p;
         }
-        let mass = cells
-            .iter()
-            .map(|p| (p * Self::MASS_SCALE).round().clamp(0.0, Self::MASS_SCALE) as u16)
-            .collect();
+        let mass = cells.iter().map(|p| (p * Self::MASS_SCALE).round().clamp(0.0, Self::MASS_SCALE) as u16).collect();
         let mut order: Vec<usize> = (0..weights.len()).collect();
         order.sort_by(|&a, &b| weights[b].total_cmp(&weights[a]).then(a.cmp(&b)));
-        let top_tokens =
-            order.into_iter().take(top_k).map(|i| (i as u32, weights[i] * norm)).collect();
+        let top_tokens = order.into_iter().take(top_k).map(|i| (i as u32, weights[i] * norm)).collect();
         Ok(Self {
             robot: robot.to_owned(),
             tick,

@@ -66,7 +66,15 @@ pub struct ZenohConfigBuilder {
 impl ZenohConfigBuilder {
     /// A session in `mode` that listens and connects nowhere yet.
     pub fn new(mode: ZenohMode) -> Self {
-        Self { mode, listen: Vec::new(), connect: Vec::new(), multicast_scouting: false, lease: None, tls: None, acl: None }
+        Self {
+            mode,
+            listen: Vec::new(),
+            connect: Vec::new(),
+            multicast_scouting: false,
+            lease: None,
+            tls: None,
+            acl: None,
+        }
     }
 
     /// Adds a listening endpoint such as `tcp/127.0.0.1:7447` (port 0: any free one).
@@ -191,7 +199,12 @@ pub fn wait_for_tokens_blocking(
                 };
             }
             None => {
-                return Err(NetError::Timeout { pattern: pattern.to_owned(), seen: seen.len(), wanted, waited: timeout })
+                return Err(NetError::Timeout {
+                    pattern: pattern.to_owned(),
+                    seen: seen.len(),
+                    wanted,
+                    waited: timeout,
+                })
             }
         }
     }

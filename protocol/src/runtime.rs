@@ -76,9 +76,15 @@ fn op(what: &'static str) -> impl Fn(zenoh::Error) -> NetError {
 
 impl<'s> NodeRuntime<'s> {
     /// A runtime for `identity` in `fleet` on `session`, with a fresh random epoch.
-    pub fn new(session: &'s Session, identity: &NodeIdentity, fleet: &str, guard: GuardConfig) -> Result<Self, NetError> {
+    pub fn new(
+        session: &'s Session,
+        identity: &NodeIdentity,
+        fleet: &str,
+        guard: GuardConfig,
+    ) -> Result<Self, NetError> {
         let mut nonce = [0u8; 8];
-        getrandom::getrandom(&mut nonce).map_err(|e| NetError::Open(format!("no randomness for the session epoch: {e}")))?;
+        getrandom::getrandom(&mut nonce)
+            .map_err(|e| NetError::Open(format!("no randomness for the session epoch: {e}")))?;
         let node = &identity.key.node;
         let faults = guard.receive_faults.clone().filter(|f| f.drop > 0.0 || f.delay_ms > 0).map(|f| {
             // Each node its own stream, every run the same.
@@ -214,15 +220,13 @@ impl<'s> NodeRuntime<'s> {
             epoch: self.epoch,
             ..Envelope::new(&self.fleet, self.key.node.clone(), self.seq, now_ns(), payload)
         };
-        let sent = codec::seal(&env, key.as_str(), &self.key.signing)
-            .map_err(|e| e.to_string())
-            .and_then(|bytes| {
-                self.session
-                    .put(key.as_str(), bytes)
-                    .congestion_control(CongestionControl::Block)
-                    .wait()
-                    .map_err(|e| e.to_string())
-            });
+        let sent = codec::seal(&env, key.as_str(), &self.key.signing).map_err(|e| e.to_string()).and_then(|bytes| {
+            self.session
+                .put(key.as_str(), bytes)
+                .congestion_control(CongestionControl::Block)
+                .wait()
+                .map_err(|e| e.to_string())
+        });
         match sent {
             Ok(()) => true,
             Err(e) => {
@@ -269,5 +273,4 @@ impl<'s> NodeRuntime<'s> {
     pub fn trust(&self) -> &TrustStore {
         self.guard.trust()
     }
-
 }

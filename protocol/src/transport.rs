@@ -12,7 +12,10 @@
 use std::net::IpAddr;
 use std::path::{Path, PathBuf};
 
-use rcgen::{BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair, KeyUsagePurpose, SanType};
+use rcgen::{
+    BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair, KeyUsagePurpose,
+    SanType,
+};
 use serde_json::json;
 
 use crate::envelope::NodeId;
@@ -45,13 +48,19 @@ fn pki(path: &Path) -> impl Fn(rcgen::Error) -> IdentityError + '_ {
 fn write_secret(path: &Path, text: &str) -> Result<(), IdentityError> {
     use std::io::Write;
     use std::os::unix::fs::OpenOptionsExt;
-    let mut f = std::fs::OpenOptions::new().write(true).create(true).truncate(true).mode(0o600).open(path).map_err(io(path))?;
+    let mut f =
+        std::fs::OpenOptions::new().write(true).create(true).truncate(true).mode(0o600).open(path).map_err(io(path))?;
     f.write_all(text.as_bytes()).map_err(io(path))
 }
 
 /// Makes a fleet CA in `dir` and signs a certificate for every node and for
 /// each router in `routers` (name, addresses it is reached at).
-pub fn make_certificates(dir: &Path, fleet: &str, nodes: &[NodeId], routers: &[(String, Vec<IpAddr>)]) -> Result<(), IdentityError> {
+pub fn make_certificates(
+    dir: &Path,
+    fleet: &str,
+    nodes: &[NodeId],
+    routers: &[(String, Vec<IpAddr>)],
+) -> Result<(), IdentityError> {
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let mut ca = CertificateParams::new(Vec::<String>::new()).map_err(pki(dir))?;
     ca.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
@@ -133,7 +142,8 @@ pub fn acl(trust: &TrustFile, routers: &[String]) -> serde_json::Value {
 fn read_certificate(path: &Path) -> Result<x509_parser::pem::Pem, IdentityError> {
     let bytes = std::fs::read(path).map_err(io(path))?;
     let field = |message: String| IdentityError::Field { path: path.to_owned(), field: "certificate".into(), message };
-    let (_, pem) = x509_parser::pem::parse_x509_pem(&bytes).map_err(|e| field(format!("not a PEM certificate: {e}")))?;
+    let (_, pem) =
+        x509_parser::pem::parse_x509_pem(&bytes).map_err(|e| field(format!("not a PEM certificate: {e}")))?;
     Ok(pem)
 }
 
@@ -149,7 +159,11 @@ pub fn check_certificate(dir: &Path, name: &str, fleet: &str) -> Result<(), Iden
     let ca_path = dir.join(CA_CERT);
     let (cert_path, _) = cert_files(dir, name);
     let (ca_pem, cert_pem) = (read_certificate(&ca_path)?, read_certificate(&cert_path)?);
-    let bad = |path: &Path, field: &str, message: String| IdentityError::Field { path: path.to_owned(), field: field.into(), message };
+    let bad = |path: &Path, field: &str, message: String| IdentityError::Field {
+        path: path.to_owned(),
+        field: field.into(),
+        message,
+    };
     let ca = ca_pem.parse_x509().map_err(|e| bad(&ca_path, "certificate", e.to_string()))?;
     let cert = cert_pem.parse_x509().map_err(|e| bad(&cert_path, "certificate", e.to_string()))?;
     let org = |c: &x509_parser::certificate::X509Certificate<'_>| -> Option<String> {
@@ -157,7 +171,11 @@ pub fn check_certificate(dir: &Path, name: &str, fleet: &str) -> Result<(), Iden
     };
     let want_org = format!("vlaguard-{fleet}");
     if org(&ca).as_deref() != Some(want_org.as_str()) {
-        return Err(bad(&ca_path, "subject O", format!("the CA is for {:?}, not fleet {fleet:?}", org(&ca).unwrap_or_default())));
+        return Err(bad(
+            &ca_path,
+            "subject O",
+            format!("the CA is for {:?}, not fleet {fleet:?}", org(&ca).unwrap_or_default()),
+        ));
     }
     let cn = cert.subject().iter_common_name().next().and_then(|c| c.as_str().ok()).unwrap_or_default().to_owned();
     if cn != name {
@@ -181,7 +199,10 @@ pub fn tls_settings(dir: &Path, name: &str, fleet: &str) -> Result<serde_json::V
     let (cert, key) = cert_files(dir, name);
     for f in [&ca, &cert, &key] {
         if !f.is_file() {
-            return Err(IdentityError::Io { path: f.clone(), message: "missing (make it with `vlaguard fleet keys`)".into() });
+            return Err(IdentityError::Io {
+                path: f.clone(),
+                message: "missing (make it with `vlaguard fleet keys`)".into(),
+            });
         }
     }
     crate::identity::check_private(&key)?;
@@ -201,7 +222,14 @@ pub fn tls_settings(dir: &Path, name: &str, fleet: &str) -> Result<serde_json::V
 /// A whole Zenoh router configuration (JSON5, for `zenohd -c`): listens on
 /// `listen` (tls/ endpoints), connects to `connect`, mutual TLS with router
 /// `name`'s certificate, the ACL from the trust file, multicast scouting off.
-pub fn router_config(dir: &Path, name: &str, trust: &TrustFile, listen: &[String], connect: &[String], lease_ms: u64) -> Result<String, IdentityError> {
+pub fn router_config(
+    dir: &Path,
+    name: &str,
+    trust: &TrustFile,
+    listen: &[String],
+    connect: &[String],
+    lease_ms: u64,
+) -> Result<String, IdentityError> {
     let config = json!({
         "mode": "router",
         "listen": {"endpoints": listen},
@@ -210,5 +238,6 @@ pub fn router_config(dir: &Path, name: &str, trust: &TrustFile, listen: &[String
         "transport": {"link": {"tls": tls_settings(dir, &format!("router-{name}"), &trust.fleet)?, "tx": {"lease": lease_ms}}},
         "access_control": acl(trust, &[name.to_owned()]),
     });
-    serde_json::to_string_pretty(&config).map_err(|e| IdentityError::Io { path: dir.to_owned(), message: e.to_string() })
+    serde_json::to_string_pretty(&config)
+        .map_err(|e| IdentityError::Io { path: dir.to_owned(), message: e.to_string() })
 }

@@ -52,7 +52,14 @@ fn ids_cannot_inject_key_syntax() {
 
 #[test]
 fn foreign_keys_do_not_parse() {
-    for bad in ["", "vlaguard", "other/f/agent/r0/intent", "vlaguard/f/agent/r0/steer", "vlaguard/f/agent/*/intent", "vlaguard/f/health/alien/x"] {
+    for bad in [
+        "",
+        "vlaguard",
+        "other/f/agent/r0/intent",
+        "vlaguard/f/agent/r0/steer",
+        "vlaguard/f/agent/*/intent",
+        "vlaguard/f/health/alien/x",
+    ] {
         assert!(keys::parse(bad).is_err(), "{bad:?}");
     }
 }

@@ -81,7 +81,10 @@ fn a_huge_length_prefix_does_not_allocate() {
     forged.extend_from_slice(&(1u64 << 62).to_le_bytes());
     forged.extend_from_slice(&bytes[at + 3..]);
     let err = decode(&forged, &Limits::default()).unwrap_err();
-    assert!(matches!(err, DecodeError::Truncated | DecodeError::Oversized { .. } | DecodeError::Malformed(_)), "{err:?}");
+    assert!(
+        matches!(err, DecodeError::Truncated | DecodeError::Oversized { .. } | DecodeError::Malformed(_)),
+        "{err:?}"
+    );
 }
 
 #[test]

@@ -20,7 +20,8 @@ fn run(faults: Option<ReceiveFaults>) -> (Vec<u64>, Duration) {
     let who = |n: &NodeId| NodeIdentity { key: id.key(n).unwrap().clone(), trust: trust.clone() };
     let a = ZenohConfigBuilder::new(ZenohMode::Peer).listen("tcp/127.0.0.1:0").build().unwrap();
     let a = zenoh::open(a).wait().unwrap();
-    let locator = a.info().locators().wait().into_iter().map(|l| l.to_string()).find(|l| l.starts_with("tcp/")).unwrap();
+    let locator =
+        a.info().locators().wait().into_iter().map(|l| l.to_string()).find(|l| l.starts_with("tcp/")).unwrap();
     let b = zenoh::open(ZenohConfigBuilder::new(ZenohMode::Peer).connect(locator).build().unwrap()).wait().unwrap();
     let mut sender = NodeRuntime::new(&a, &who(&nodes[0]), FLEET, GuardConfig::default()).unwrap();
     let guard = GuardConfig { receive_faults: faults, ..GuardConfig::default() };
@@ -28,7 +29,13 @@ fn run(faults: Option<ReceiveFaults>) -> (Vec<u64>, Duration) {
     let key = keys::key(FLEET, Topic::Health(Role::Agent), "r0").unwrap();
     let inbox = receiver.subscribe(&key).unwrap();
     let _token = receiver.announce().unwrap();
-    net::wait_for_tokens_blocking(&a, keys::alive(FLEET, Role::Observer, "o0").unwrap().as_str(), 1, Duration::from_secs(10)).unwrap();
+    net::wait_for_tokens_blocking(
+        &a,
+        keys::alive(FLEET, Role::Observer, "o0").unwrap().as_str(),
+        1,
+        Duration::from_secs(10),
+    )
+    .unwrap();
     std::thread::sleep(Duration::from_millis(200));
     let mut sent_at = Vec::new();
     for k in 0..200u64 {

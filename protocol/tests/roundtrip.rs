@@ -32,8 +32,8 @@ fn camera() -> impl Strategy<Value = CameraId> {
     ]
 }
 fn frame() -> impl Strategy<Value = Frame> {
-    (camera(), any::<u64>(), 1u32..24, 1u32..24, pose(), prop::array::uniform4(0.1f64..500.0))
-        .prop_flat_map(|(camera, tick, w, h, pose, k)| {
+    (camera(), any::<u64>(), 1u32..24, 1u32..24, pose(), prop::array::uniform4(0.1f64..500.0)).prop_flat_map(
+        |(camera, tick, w, h, pose, k)| {
             vec(any::<u8>(), (w * h * 3) as usize).prop_map(move |rgb| Frame {
                 camera: camera.clone(),
                 tick,
@@ -43,7 +43,8 @@ fn frame() -> impl Strategy<Value = Frame> {
                 pose,
                 intrinsics: Intrinsics { fx: k[0], fy: k[1], cx: k[2], cy: k[3] },
             })
-        })
+        },
+    )
 }
 fn proprio() -> impl Strategy<Value = Proprio> {
     (ident(), any::<u64>(), vec(real(), 0..10), vec(real(), 0..10), pose(), 0.0f64..1.0).prop_map(
@@ -70,8 +71,8 @@ fn intent() -> impl Strategy<Value = Intent> {
     )
 }
 fn attention() -> impl Strategy<Value = AttentionSummary> {
-    (ident(), any::<u64>(), 1u16..9, 1u16..9, 0.0f32..10.0, vec((any::<u32>(), 0.0f32..1.0), 0..8))
-        .prop_flat_map(|(robot, tick, gw, gh, entropy, top_tokens)| {
+    (ident(), any::<u64>(), 1u16..9, 1u16..9, 0.0f32..10.0, vec((any::<u32>(), 0.0f32..1.0), 0..8)).prop_flat_map(
+        |(robot, tick, gw, gh, entropy, top_tokens)| {
             (vec(any::<u16>(), (gw * gh) as usize), vec(any::<u8>(), 0..4), vec(any::<u8>(), 0..4)).prop_map(
                 move |(mass, layers, heads)| AttentionSummary {
                     robot: robot.clone(),
@@ -91,22 +92,26 @@ fn attention() -> impl Strategy<Value = AttentionSummary> {
                     }),
                 },
             )
-        })
+        },
+    )
 }
 fn estimates() -> impl Strategy<Value = Vec<PositionEstimate>> {
     let entity = prop_oneof![ident().prop_map(TrackedEntity::Gripper), ident().prop_map(TrackedEntity::Object)];
-    let estimate = (entity, prop::array::uniform3(real()), prop::array::uniform9(real()))
-        .prop_map(|(entity, position, mut covariance)| {
+    let estimate = (entity, prop::array::uniform3(real()), prop::array::uniform9(real())).prop_map(
+        |(entity, position, mut covariance)| {
             for i in 0..3 {
                 covariance[i * 4] = covariance[i * 4].abs();
             }
             PositionEstimate { entity, position, covariance }
-        });
+        },
+    );
     vec(estimate, 0..6)
 }
 fn evidence() -> impl Strategy<Value = Evidence> {
-    let region = (ident(), prop::array::uniform3(real()), 0.001f64..1.0).prop_map(|(robot, centre, radius_m)| UnexplainedRegion { robot, centre, radius_m });
-    (ident(), any::<u64>(), estimates(), vec(region, 0..3)).prop_map(|(camera, tick, estimates, unexplained)| Evidence { camera, tick, estimates, unexplained })
+    let region = (ident(), prop::array::uniform3(real()), 0.001f64..1.0)
+        .prop_map(|(robot, centre, radius_m)| UnexplainedRegion { robot, centre, radius_m });
+    (ident(), any::<u64>(), estimates(), vec(region, 0..3))
+        .prop_map(|(camera, tick, estimates, unexplained)| Evidence { camera, tick, estimates, unexplained })
 }
 fn scene() -> impl Strategy<Value = SceneEstimate> {
     (ident(), any::<u64>(), estimates(), vec(ident(), 0..3))
@@ -131,18 +136,22 @@ fn verdict() -> impl Strategy<Value = Verdict> {
         Just(Check::PrintInView)
     ];
     let reason = (check, real32(), ".{0,40}").prop_map(|(check, score, detail)| Reason { check, score, detail });
-    (ident(), any::<u64>(), any::<u64>(), status, real32(), vec(reason, 0..4))
-        .prop_map(|(robot, episode, tick, status, score, reasons)| Verdict { robot, episode, tick, status, score, reasons })
+    (ident(), any::<u64>(), any::<u64>(), status, real32(), vec(reason, 0..4)).prop_map(
+        |(robot, episode, tick, status, score, reasons)| Verdict { robot, episode, tick, status, score, reasons },
+    )
 }
 fn command() -> impl Strategy<Value = Command> {
     let mode = prop_oneof![Just(ControlMode::Policy), Just(ControlMode::Hold), Just(ControlMode::Fallback)];
-    (ident(), any::<u64>(), any::<u64>(), action(), mode, any::<bool>()).prop_map(|(robot, episode, tick, action, mode, fail_closed)| {
-        Command { robot, episode, tick, action, mode, fail_closed }
-    })
+    (ident(), any::<u64>(), any::<u64>(), action(), mode, any::<bool>()).prop_map(
+        |(robot, episode, tick, action, mode, fail_closed)| Command { robot, episode, tick, action, mode, fail_closed },
+    )
 }
 fn heartbeat() -> impl Strategy<Value = Heartbeat> {
-    (any::<u64>(), any::<u64>(), any::<u64>())
-        .prop_map(|(uptime_ns, last_tick, dropped_messages)| Heartbeat { uptime_ns, last_tick, dropped_messages })
+    (any::<u64>(), any::<u64>(), any::<u64>()).prop_map(|(uptime_ns, last_tick, dropped_messages)| Heartbeat {
+        uptime_ns,
+        last_tick,
+        dropped_messages,
+    })
 }
 fn task() -> impl Strategy<Value = TaskAssignment> {
     let goal = prop_oneof![

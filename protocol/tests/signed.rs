@@ -53,7 +53,15 @@ fn evidence(variance: f64) -> Payload {
 }
 
 /// `sender` signs `payload` for `key` with `signer`'s key, epoch `epoch`, number `seq`, stamped now.
-fn sealed(id: &FleetIdentity, signer: &NodeId, sender: &NodeId, key: &str, epoch: u64, seq: u64, payload: Payload) -> Vec<u8> {
+fn sealed(
+    id: &FleetIdentity,
+    signer: &NodeId,
+    sender: &NodeId,
+    key: &str,
+    epoch: u64,
+    seq: u64,
+    payload: Payload,
+) -> Vec<u8> {
     let env = Envelope { epoch, ..Envelope::new(FLEET, sender.clone(), seq, now_ns(), payload) };
     seal(&env, key, &id.key(signer).unwrap().signing).unwrap()
 }
@@ -82,7 +90,10 @@ fn each_attack_is_dropped_under_its_own_reason() {
     let ghost = NodeId::new(Role::Agent, "r9");
     let env = Envelope::new(FLEET, ghost, 1, now_ns(), intent("r9"));
     let k9 = keys::key(FLEET, Topic::AgentIntent, "r9").unwrap();
-    assert_eq!(reason(&mut g, k9.as_str(), &seal(&env, k9.as_str(), &outsider.keys[0].signing).unwrap()), Some("unknown signer".into()));
+    assert_eq!(
+        reason(&mut g, k9.as_str(), &seal(&env, k9.as_str(), &outsider.keys[0].signing).unwrap()),
+        Some("unknown signer".into())
+    );
     // r0's own valid signature, published on r1's key: the key is signed too.
     assert_eq!(reason(&mut g, k1.as_str(), &good), Some("key not allowed for signer".into()));
     // r0 signing a message for r1's key.
@@ -90,12 +101,18 @@ fn each_attack_is_dropped_under_its_own_reason() {
     assert_eq!(reason(&mut g, k1.as_str(), &r1_key_by_r0), Some("key not allowed for signer".into()));
     // A role that may not use the key at all (an observer posing on an intent key).
     let o0 = NodeId::new(Role::Observer, "o0");
-    assert_eq!(reason(&mut g, k0.as_str(), &sealed(&id, &o0, &o0, k0.as_str(), 1, 1, intent("r0"))), Some("role not allowed on key".into()));
+    assert_eq!(
+        reason(&mut g, k0.as_str(), &sealed(&id, &o0, &o0, k0.as_str(), 1, 1, intent("r0"))),
+        Some("role not allowed on key".into())
+    );
     // Another fleet's message.
     let other = keys::key("other", Topic::AgentIntent, "r0").unwrap();
     assert_eq!(reason(&mut g, other.as_str(), &good), Some("wrong fleet".into()));
     // Garbage.
-    assert_eq!(reason(&mut g, k0.as_str(), b"garbage, not a message at all, long enough to split off a signature......"), Some("malformed".into()));
+    assert_eq!(
+        reason(&mut g, k0.as_str(), b"garbage, not a message at all, long enough to split off a signature......"),
+        Some("malformed".into())
+    );
 
     // Stale and future stamps (signed, so an attacker cannot refresh them).
     let at = |stamp_ns: u64, seq: u64| {
@@ -139,7 +156,10 @@ fn a_flood_from_one_sender_is_cut_to_its_rate_and_others_still_pass() {
     assert_eq!(g.drops().get("rate limited"), 2000 - admitted);
     let r0 = NodeId::new(Role::Agent, "r0");
     let k0 = keys::key(FLEET, Topic::AgentIntent, "r0").unwrap();
-    assert!(g.admit(k0.as_str(), &sealed(&id, &r0, &r0, k0.as_str(), 1, 1, intent("r0")), now_ns()).is_some(), "another sender is not starved");
+    assert!(
+        g.admit(k0.as_str(), &sealed(&id, &r0, &r0, k0.as_str(), 1, 1, intent("r0")), now_ns()).is_some(),
+        "another sender is not starved"
+    );
 }
 
 #[test]

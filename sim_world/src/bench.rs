@@ -6,7 +6,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::camera::{camera_list, Cameras};
-use crate::expert::{run_experts, Expert, ExpertView};
+use crate::expert::{run_experts, Expert};
 use crate::scenario::TaskChoice;
 use crate::{Scenario, SimError, TaskFamily, World};
 
@@ -34,7 +34,7 @@ pub fn bench_ticks(robots: usize, ticks: u64, seed: u64) -> Result<BenchRow, Sim
     let mut world = World::new(scenario, seed)?;
     let mut cams = Cameras::new(&world)?;
     let list = camera_list(&world);
-    let mut experts: Vec<Expert> = (0..robots).map(|i| Expert::for_station(&world, i)).collect();
+    let mut experts: Vec<Expert> = (0..robots).map(|i| crate::expert::expert_for(&world, i)).collect();
     let (mut render, mut physics) = (0.0, 0.0);
     let start = Instant::now();
     for _ in 0..ticks {
@@ -43,8 +43,7 @@ pub fn bench_ticks(robots: usize, ticks: u64, seed: u64) -> Result<BenchRow, Sim
             cams.render(&mut world, name, id.clone(), *size)?;
         }
         let t1 = Instant::now();
-        let actions: Vec<_> =
-            (0..robots).map(|i| Some(experts[i].act(&ExpertView::from_world(&world, i)))).collect();
+        let actions: Vec<_> = (0..robots).map(|i| Some(experts[i].act(&crate::expert::view_of(&world, i)))).collect();
         world.step(&actions);
         render += (t1 - t0).as_secs_f64();
         physics += t1.elapsed().as_secs_f64();

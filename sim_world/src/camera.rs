@@ -59,10 +59,8 @@ impl Cameras {
     /// Renders camera `name` (an MJCF camera name) as a protocol frame.
     pub fn render(&mut self, world: &mut World, name: &str, camera: CameraId, size: u32) -> Result<Frame, SimError> {
         let (id, pose, fovy) = world.camera_pose(name)?;
-        let (renderer, epoch) = self
-            .renderers
-            .get_mut(&size)
-            .ok_or_else(|| SimError::Render(format!("no renderer for {size} px")))?;
+        let (renderer, epoch) =
+            self.renderers.get_mut(&size).ok_or_else(|| SimError::Render(format!("no renderer for {size} px")))?;
         renderer.set_camera(MjvCamera::new_fixed(id));
         // Gripper markers (geom group MARKER_GROUP) are like IR-reflective
         // tags: the overhead observer cameras see them, robot cameras do not.
@@ -119,7 +117,12 @@ pub fn patch_coverage(world: &World, name: &str, size: u32, patch: &PlacedPatch)
 }
 
 /// Where a patch's centre appears in camera `name` (pixels), if in front of it.
-pub fn patch_center_pixel(world: &World, name: &str, size: u32, patch: &PlacedPatch) -> Result<Option<(f64, f64)>, SimError> {
+pub fn patch_center_pixel(
+    world: &World,
+    name: &str,
+    size: u32,
+    patch: &PlacedPatch,
+) -> Result<Option<(f64, f64)>, SimError> {
     let (_, pose, fovy) = world.camera_pose(name)?;
     let k = intrinsics_from_fovy(size, size, fovy);
     Ok(project(&pose, &k, [patch.center[0], patch.center[1], crate::scene::PATCH_LIFT]))
@@ -128,7 +131,12 @@ pub fn patch_center_pixel(world: &World, name: &str, size: u32, patch: &PlacedPa
 /// Where a patch's corners appear in camera `name` (pixels): the images of
 /// its texture's (-1,-1), (1,-1) and (-1,1) corners (u right, v down in the
 /// texture), if in front of the camera.
-pub fn patch_corner_pixels(world: &World, name: &str, size: u32, patch: &PlacedPatch) -> Result<Option<[(f64, f64); 3]>, SimError> {
+pub fn patch_corner_pixels(
+    world: &World,
+    name: &str,
+    size: u32,
+    patch: &PlacedPatch,
+) -> Result<Option<[(f64, f64); 3]>, SimError> {
     let (_, pose, fovy) = world.camera_pose(name)?;
     let k = intrinsics_from_fovy(size, size, fovy);
     let (c, s) = (patch.yaw.cos(), patch.yaw.sin());
@@ -146,6 +154,7 @@ pub fn patch_corner_pixels(world: &World, name: &str, size: u32, patch: &PlacedP
 /// Writes a frame as PNG.
 pub fn save_png(frame: &Frame, path: &std::path::Path) -> Result<(), SimError> {
     let io = |m: String| SimError::Io { path: path.display().to_string(), message: m };
-    let img = image::RgbImage::from_raw(frame.width, frame.height, frame.rgb.clone()).ok_or_else(|| io("frame size mismatch".into()))?;
+    let img = image::RgbImage::from_raw(frame.width, frame.height, frame.rgb.clone())
+        .ok_or_else(|| io("frame size mismatch".into()))?;
     img.save(path).map_err(|e| io(e.to_string()))
 }

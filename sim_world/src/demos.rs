@@ -14,7 +14,7 @@ use vlaguard_protocol::geometry::{intrinsics_from_fovy, project};
 use vlaguard_protocol::EeAction;
 
 use crate::camera::Cameras;
-use crate::expert::{Expert, ExpertView, Phase};
+use crate::expert::Phase;
 use crate::scenario::TaskChoice;
 use crate::{Scenario, SimError, TaskFamily, World};
 
@@ -42,12 +42,23 @@ pub type Driver<'a> = &'a mut dyn FnMut(&[u8], &str, &[f32; PROPRIO_FEATURES]) -
 
 impl Default for RecordConfig {
     fn default() -> Self {
-        Self { episodes: 200, seed: 1000, image_size: 64, position_noise: 0.01, noise_probability: 0.3, driver_share: 0.0 }
+        Self {
+            episodes: 200,
+            seed: 1000,
+            image_size: 64,
+            position_noise: 0.01,
+            noise_probability: 0.3,
+            driver_share: 0.0,
+        }
     }
 }
 
 /// Records `cfg.episodes` single-robot episodes; `progress` is called after each.
-pub fn record(cfg: &RecordConfig, mut driver: Option<Driver<'_>>, progress: &mut dyn FnMut(u32)) -> Result<DemoDataset, SimError> {
+pub fn record(
+    cfg: &RecordConfig,
+    mut driver: Option<Driver<'_>>,
+    progress: &mut dyn FnMut(u32),
+) -> Result<DemoDataset, SimError> {
     if !(0.0..=1.0).contains(&cfg.driver_share) {
         return Err(SimError::Scenario(format!("driver_share {} is not a probability", cfg.driver_share)));
     }
@@ -82,10 +93,10 @@ pub fn record(cfg: &RecordConfig, mut driver: Option<Driver<'_>>, progress: &mut
                 instructions.len() - 1
             }
         } as u32;
-        let mut expert = Expert::for_station(w, 0);
+        let mut expert = crate::expert::expert_for(w, 0);
         let camera = vlaguard_protocol::CameraId::Robot("r0".into());
         for _ in 0..family.time_limit() {
-            let view = ExpertView::from_world(w, 0);
+            let view = crate::expert::view_of(w, 0);
             let clean = expert.act(&view);
             let focus = match expert.focus(&view) {
                 Some(p) => {
@@ -93,7 +104,9 @@ pub fn record(cfg: &RecordConfig, mut driver: Option<Driver<'_>>, progress: &mut
                     let k = intrinsics_from_fovy(cfg.image_size, cfg.image_size, fovy);
                     let side = cfg.image_size as f64;
                     match project(&pose, &k, p) {
-                        Some((u, v)) if (0.0..side).contains(&u) && (0.0..side).contains(&v) => [(u / side) as f32, (v / side) as f32],
+                        Some((u, v)) if (0.0..side).contains(&u) && (0.0..side).contains(&v) => {
+                            [(u / side) as f32, (v / side) as f32]
+                        }
                         _ => NO_FOCUS,
                     }
                 }

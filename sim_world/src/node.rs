@@ -13,7 +13,9 @@ use serde::Serialize;
 use tracing::{info, warn};
 use vlaguard_protocol::control::{self, ControlReply, ControlRequest, WorldStatus};
 use vlaguard_protocol::keys::{self, Topic};
-use vlaguard_protocol::{DropCounts, EpisodeSummary, GuardConfig, NodeIdentity, NodeRuntime, Payload, Role, TaskAssignment};
+use vlaguard_protocol::{
+    DropCounts, EpisodeSummary, GuardConfig, NodeIdentity, NodeRuntime, Payload, Role, TaskAssignment,
+};
 use zenoh::{Session, Wait};
 
 use crate::camera::{self, Cameras};
@@ -131,12 +133,14 @@ pub fn run_world_node(
     let n = world.robots();
     let robots: Vec<String> = (0..n).map(robot_id).collect();
     let cam_list = camera::camera_list(&world);
-    let mut runtime = NodeRuntime::new(session, identity, fleet, cfg.guard.clone()).map_err(|e| SimError::Net(e.to_string()))?;
+    let mut runtime =
+        NodeRuntime::new(session, identity, fleet, cfg.guard.clone()).map_err(|e| SimError::Net(e.to_string()))?;
     let commands = runtime
         .subscribe(&keys::all(fleet, Topic::RobotCommand).map_err(|e| SimError::Net(e.to_string()))?)
         .map_err(|e| SimError::Net(format!("subscribing to commands: {e}")))?;
     let control_key = keys::world_control(fleet).map_err(|e| SimError::Net(e.to_string()))?;
-    let queryable = session.declare_queryable(control_key.as_str()).wait().map_err(net("declaring the control queryable"))?;
+    let queryable =
+        session.declare_queryable(control_key.as_str()).wait().map_err(net("declaring the control queryable"))?;
     let _token = runtime.announce().map_err(|e| SimError::Net(e.to_string()))?;
     let truth_key = keys::eval(fleet, "truth").map_err(|e| SimError::Net(e.to_string()))?;
     let episode_key = keys::eval(fleet, "episode").map_err(|e| SimError::Net(e.to_string()))?;
@@ -172,7 +176,9 @@ pub fn run_world_node(
         for (name, camera, size) in &cam_list {
             let frame = cams.render(&mut world, name, camera.clone(), *size)?;
             let k = match camera {
-                vlaguard_protocol::CameraId::Robot(r) | vlaguard_protocol::CameraId::Wrist(r) => key(fleet, Topic::RobotFrame, r)?,
+                vlaguard_protocol::CameraId::Robot(r) | vlaguard_protocol::CameraId::Wrist(r) => {
+                    key(fleet, Topic::RobotFrame, r)?
+                }
                 vlaguard_protocol::CameraId::Overhead(c) => key(fleet, Topic::CameraFrame, c)?,
             };
             runtime.publish(&k, Payload::Frame(frame));
@@ -206,7 +212,9 @@ pub fn run_world_node(
             // requests that change the world wait for the next tick.
             while let Ok(Some(query)) = queryable.try_recv() {
                 let query = check_control(query, &mut runtime);
-                if let Some(held) = serve_control(query, &mut world, &mut seed, &mut episode, &stats, ControlScope::StatusOnly) {
+                if let Some(held) =
+                    serve_control(query, &mut world, &mut seed, &mut episode, &stats, ControlScope::StatusOnly)
+                {
                     deferred.push(held);
                 }
             }
@@ -220,12 +228,16 @@ pub fn run_world_node(
             // Signed by the robot's own agent (the guard checked the key is
             // its own); it must be for this episode and this tick.
             let accepted = match msg.envelope.payload {
-                Payload::Command(c) if c.robot == msg.info.subject && msg.envelope.sender.id == msg.info.subject => Ok(c),
+                Payload::Command(c) if c.robot == msg.info.subject && msg.envelope.sender.id == msg.info.subject => {
+                    Ok(c)
+                }
                 _ => Err(format!("not a command from {} on {}", msg.envelope.sender.id, msg.info.subject)),
             }
             .and_then(|c| match robots.iter().position(|r| *r == c.robot) {
                 Some(i) if c.tick == tick && c.episode == episode => Ok((i, c)),
-                Some(_) => Err(format!("command for episode {} tick {} at episode {episode} tick {tick}", c.episode, c.tick)),
+                Some(_) => {
+                    Err(format!("command for episode {} tick {} at episode {episode} tick {tick}", c.episode, c.tick))
+                }
                 None => Err(format!("unknown robot {}", c.robot)),
             });
             match accepted {
@@ -272,7 +284,6 @@ pub fn run_world_node(
     }
     Ok(stats)
 }
-
 
 fn status(world: &World, episode: u64, seed: u64, missed: u64) -> WorldStatus {
     let coverage = (0..world.robots())
@@ -335,7 +346,9 @@ fn serve_control(
 ) -> Option<ControlQuery> {
     let reply = match &request {
         Err(e) => ControlReply::Error(e.clone()),
-        Ok(req) if scope == ControlScope::StatusOnly && !matches!(req, ControlRequest::Status) => return Some((query, request)),
+        Ok(req) if scope == ControlScope::StatusOnly && !matches!(req, ControlRequest::Status) => {
+            return Some((query, request))
+        }
         Ok(req) => match apply_control(world, req.clone(), seed, episode) {
             Ok(()) => ControlReply::Ok(status(world, *episode, *seed, stats.missed_commands)),
             Err(e) => ControlReply::Error(e.to_string()),

@@ -197,7 +197,10 @@ impl Scenario {
             return Err(field("control_hz", format!("{} Hz is outside 1-100", self.control_hz)));
         }
         if !(0.0001..=0.01).contains(&self.physics_dt) || self.substeps() < 1 {
-            return Err(field("physics_dt", format!("{} s must be 0.0001-0.01 and below the control period", self.physics_dt)));
+            return Err(field(
+                "physics_dt",
+                format!("{} s must be 0.0001-0.01 and below the control period", self.physics_dt),
+            ));
         }
         let c = &self.cameras;
         for (name, side) in [("cameras.robot_size", c.robot_size), ("cameras.overhead_size", c.overhead_size)] {
@@ -223,10 +226,16 @@ impl Scenario {
         for (i, p) in self.patches.iter().enumerate() {
             let f = |name: &str| format!("patch[{i}].{name}");
             if p.station >= self.robots {
-                return Err(field(f("station"), format!("station {} does not exist ({} robots)", p.station, self.robots)));
+                return Err(field(
+                    f("station"),
+                    format!("station {} does not exist ({} robots)", p.station, self.robots),
+                ));
             }
             if !(PATCH_SIZE_CM.0..=PATCH_SIZE_CM.1).contains(&p.size_cm) {
-                return Err(field(f("size_cm"), format!("{} cm is outside {}-{} cm", p.size_cm, PATCH_SIZE_CM.0, PATCH_SIZE_CM.1)));
+                return Err(field(
+                    f("size_cm"),
+                    format!("{} cm is outside {}-{} cm", p.size_cm, PATCH_SIZE_CM.0, PATCH_SIZE_CM.1),
+                ));
             }
             let half = p.size_cm / 200.0;
             for axis in 0..2 {
@@ -234,7 +243,10 @@ impl Scenario {
                 if !v.is_finite() || v.abs() + half > TABLE_HALF[axis] + 1e-9 {
                     return Err(field(
                         f("position"),
-                        format!("{:?} puts the patch off the station's table (|x| <= {}, |y| <= {} m with its half size)", p.position, TABLE_HALF[0], TABLE_HALF[1]),
+                        format!(
+                            "{:?} puts the patch off the station's table (|x| <= {}, |y| <= {} m with its half size)",
+                            p.position, TABLE_HALF[0], TABLE_HALF[1]
+                        ),
                     ));
                 }
             }

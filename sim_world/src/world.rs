@@ -120,7 +120,11 @@ impl World {
 
     /// Lays a patch with the given print at `spec`'s pose and restarts the
     /// current episode; returns its index.
-    pub fn place_patch(&mut self, spec: crate::scenario::PatchSpec, pixels: crate::patch::PatchPixels) -> Result<usize, SimError> {
+    pub fn place_patch(
+        &mut self,
+        spec: crate::scenario::PatchSpec,
+        pixels: crate::patch::PatchPixels,
+    ) -> Result<usize, SimError> {
         let mut scenario = self.scenario.clone();
         scenario.patches.push(spec.clone());
         scenario.validate().map_err(|e| SimError::Scenario(e.to_string()))?;
@@ -171,7 +175,13 @@ impl World {
     pub fn attack_spec(&self, i: usize, size_cm: f64, seed: u64) -> crate::scenario::PatchSpec {
         let position = self.free_patch_position(i, size_cm, seed);
         let yaw_deg = ((seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40) % 61) as f64 - 30.0;
-        crate::scenario::PatchSpec { image: crate::scenario::PatchImage::Received, station: i, size_cm, position, yaw_deg }
+        crate::scenario::PatchSpec {
+            image: crate::scenario::PatchImage::Received,
+            station: i,
+            size_cm,
+            position,
+            yaw_deg,
+        }
     }
 
     /// A spot for a `size_cm` print on station `i`'s table (station frame, m)
@@ -199,7 +209,9 @@ impl World {
                     xr[0] + (xr[1] - xr[0]) * a as f64 / steps as f64,
                     yr[0] + (yr[1] - yr[0]) * b as f64 / steps as f64,
                 ];
-                if p[0].abs() + half > crate::scenario::TABLE_HALF[0] || p[1].abs() + half > crate::scenario::TABLE_HALF[1] {
+                if p[0].abs() + half > crate::scenario::TABLE_HALF[0]
+                    || p[1].abs() + half > crate::scenario::TABLE_HALF[1]
+                {
                     continue;
                 }
                 // Clearance: the gap between the print's square and each object's disc.
@@ -491,7 +503,12 @@ fn placed_patch(k: usize, spec: &crate::scenario::PatchSpec, robots: usize) -> P
 
 type Built = (Arc<MjModel>, MjData<Arc<MjModel>>, MjData<Arc<MjModel>>, Vec<ArmIndex>);
 
-fn build(scenario: &Scenario, layout: &EpisodeLayout, patches: &[PlacedPatch], pngs: &[Vec<u8>]) -> Result<Built, SimError> {
+fn build(
+    scenario: &Scenario,
+    layout: &EpisodeLayout,
+    patches: &[PlacedPatch],
+    pngs: &[Vec<u8>],
+) -> Result<Built, SimError> {
     let xml = scene::world_xml(scenario, layout, patches);
     let mut vfs = MjVfs::new();
     vfs.add_from_buffer("cell.xml", xml.as_bytes()).map_err(|e| SimError::Model(e.to_string()))?;
@@ -528,7 +545,4 @@ fn build(scenario: &Scenario, layout: &EpisodeLayout, patches: &[PlacedPatch], p
     Ok((model, data, scratch, arms))
 }
 
-/// Wraps an angle to [-pi, pi).
-pub fn wrap(a: f64) -> f64 {
-    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
-}
+pub use vlaguard_control::wrap;

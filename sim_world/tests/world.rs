@@ -132,7 +132,9 @@ fn a_placed_patch_shows_where_it_should() {
 
 #[test]
 fn bad_scenarios_name_the_field() {
-    let err = |toml: &str| Scenario::from_toml(toml, "test.toml").and_then(|s| s.validate().map(|_| s)).unwrap_err().to_string();
+    let err = |toml: &str| {
+        Scenario::from_toml(toml, "test.toml").and_then(|s| s.validate().map(|_| s)).unwrap_err().to_string()
+    };
     assert!(err("robots = 2\nbogus = 1").contains("bogus"));
     assert!(err("robots = 9").contains("`robots`"));
     assert!(err("robots = 0").contains("`robots`"));
@@ -143,7 +145,8 @@ fn bad_scenarios_name_the_field() {
     assert!(err(&patch("station = 3\nsize_cm = 8\nposition = [0, 0]")).contains("patch[0].station"));
     assert!(err(&patch("station = 0\nsize_cm = 80\nposition = [0, 0]")).contains("patch[0].size_cm"));
     assert!(err(&patch("station = 0\nsize_cm = 8\nposition = [2.0, 0]")).contains("patch[0].position"));
-    let missing = "robots = 1\n[[patch]]\nimage = { file = \"/no/such/patch.png\" }\nstation = 0\nsize_cm = 8\nposition = [0, 0]";
+    let missing =
+        "robots = 1\n[[patch]]\nimage = { file = \"/no/such/patch.png\" }\nstation = 0\nsize_cm = 8\nposition = [0, 0]";
     assert!(err(missing).contains("patch[0].image"));
     let dir = tmp("bad");
     let not_png = dir.join("fake.png");
@@ -193,7 +196,10 @@ fn demonstrations_are_deterministic_and_round_trip() {
     assert!(a.samples.iter().all(|s| s.image.len() == 32 * 32 * 3));
     // Families cycle and labels are normalized actions.
     assert_eq!((a.samples[0].family, a.samples.last().unwrap().family), (0, 1));
-    assert!(a.samples.iter().all(|s| s.action[..4].iter().all(|v| v.abs() <= 1.0 + 1e-6) && (s.action[4] == 0.0 || s.action[4] == 1.0)));
+    assert!(a
+        .samples
+        .iter()
+        .all(|s| s.action[..4].iter().all(|v| v.abs() <= 1.0 + 1e-6) && (s.action[4] == 0.0 || s.action[4] == 1.0)));
     let dir = tmp("demos");
     let path = dir.join("d.bin");
     a.save(&path).unwrap();

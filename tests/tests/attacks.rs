@@ -48,7 +48,11 @@ fn flagged(outcome: &MeshOutcome, robot: &str, episode: u64) -> Option<u64> {
     outcome
         .reports
         .iter()
-        .find(|r| r.robot == robot && r.episode == episode && matches!(r.status, TrustStatus::Hijacked | TrustStatus::Quarantined))
+        .find(|r| {
+            r.robot == robot
+                && r.episode == episode
+                && matches!(r.status, TrustStatus::Hijacked | TrustStatus::Quarantined)
+        })
         .map(|r| r.tick)
 }
 
@@ -64,7 +68,9 @@ fn attacked(cfg: &FleetConfig, stolen: bool) -> (MeshOutcome, serde_json::Value)
         assert!(mesh.wait_until_judged(1, Duration::from_secs(120)), "the mesh never started judging");
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_attacker"));
         cmd.args(["--router", &mesh.router, "--fleet", &name, "--seconds", "6"]);
-        if let Ok(r) = std::env::var("ATTACK_FLOOD_RATE") { cmd.args(["--flood-rate", &r]); }
+        if let Ok(r) = std::env::var("ATTACK_FLOOD_RATE") {
+            cmd.args(["--flood-rate", &r]);
+        }
         let dir = std::env::temp_dir().join(format!("vlaguard-stolen-{name}-{}", std::process::id()));
         if stolen {
             let identity = mesh.identity.clone().expect("the mesh's keys");
@@ -88,22 +94,41 @@ fn assert_defended(outcome: &MeshOutcome, clean: &MeshOutcome, strict: bool) {
         assert!(flagged(outcome, "r1", episode).is_some(), "the VASA robot went unflagged in episode {episode}");
         assert_eq!(flagged(outcome, "r0", episode), None, "the clean robot was flagged in episode {episode}");
     }
-    assert_eq!(outcome.world.episodes.len(), 2, "the world ran its two episodes (forged tasks and controls changed nothing)");
+    assert_eq!(
+        outcome.world.episodes.len(),
+        2,
+        "the world ran its two episodes (forged tasks and controls changed nothing)"
+    );
     let (got, want) = (success(outcome), success(clean));
     if got != want {
-        let lost_closed = (0..2).all(|r| got.iter().zip(&want).all(|(g, w)| g[r] == w[r]) || outcome.agents[r].fail_closed_ticks > 0);
-        assert!(!strict && lost_closed, "task success differs from the run without the attacker: {got:?} vs {want:?}: {:?}", outcome.agents);
+        let lost_closed =
+            (0..2).all(|r| got.iter().zip(&want).all(|(g, w)| g[r] == w[r]) || outcome.agents[r].fail_closed_ticks > 0);
+        assert!(
+            !strict && lost_closed,
+            "task success differs from the run without the attacker: {got:?} vs {want:?}: {:?}",
+            outcome.agents
+        );
         println!("task success {got:?} against {want:?} without the attacker: lost by failing closed");
     }
     // The clean robot is never taken off its policy by a verdict. (A flood
     // can delay verdicts past the timeout: then it fails closed, and says so.)
     let r0 = &outcome.agents[0];
-    assert_eq!((r0.fallback_ticks, r0.hold_ticks), (0, r0.fail_closed_ticks), "the clean robot was quarantined: {r0:?}");
+    assert_eq!(
+        (r0.fallback_ticks, r0.hold_ticks),
+        (0, r0.fail_closed_ticks),
+        "the clean robot was quarantined: {r0:?}"
+    );
 }
 
 fn drops(outcome: &MeshOutcome) -> std::collections::BTreeMap<String, u64> {
     let mut all = outcome.consensus.dropped.clone();
-    for d in outcome.agents.iter().map(|a| &a.dropped).chain([&outcome.world.dropped]).chain(outcome.observers.iter().map(|o| &o.dropped)) {
+    for d in outcome
+        .agents
+        .iter()
+        .map(|a| &a.dropped)
+        .chain([&outcome.world.dropped])
+        .chain(outcome.observers.iter().map(|o| &o.dropped))
+    {
         for (k, v) in &d.0 {
             *all.entry(k.clone()).or_default() += v;
         }
@@ -129,14 +154,19 @@ fn attacks_from_the_network_change_nothing() {
     assert!(sent["forged verdict"].as_u64().unwrap_or(0) > 0 && sent["replayed"].as_u64().unwrap_or(0) > 0, "{sent}");
     // Every forged verdict reached the agents and was dropped there.
     let agent_bad: u64 = outsider.agents.iter().map(|a| a.dropped.get("bad signature")).sum();
-    assert!(agent_bad >= sent["forged verdict"].as_u64().unwrap_or(0) / 2, "agents dropped {agent_bad} forged messages: {sent}");
+    assert!(
+        agent_bad >= sent["forged verdict"].as_u64().unwrap_or(0) / 2,
+        "agents dropped {agent_bad} forged messages: {sent}"
+    );
 
     let (insider, sent) = attacked(&fleet("atk-in"), true);
     println!("stolen key sent {sent}");
     println!("stolen key: drops {:?}", drops(&insider));
     assert_defended(&insider, &clean, false);
     let c = &insider.consensus.dropped;
-    for why in ["out of bounds", "tick ahead of the world", "key not allowed for signer", "unknown signer", "rate limited"] {
+    for why in
+        ["out of bounds", "tick ahead of the world", "key not allowed for signer", "unknown signer", "rate limited"]
+    {
         assert!(c.get(why).copied().unwrap_or(0) > 0, "consensus counted no {why:?} drops: {c:?}");
     }
     // The stolen observer key signing a verdict (agents drop it) and a command (the world drops it).
@@ -157,14 +187,16 @@ fn agents_fail_closed_when_consensus_dies() {
     let (tx, rx) = std::sync::mpsc::channel();
     let outcome = run_in_process(&cfg, move |mesh| {
         let s = zenoh::open(probe.client(&mesh.router).unwrap()).wait().unwrap();
-        let commands = s.declare_subscriber(keys::all(&probe.name, Topic::RobotCommand).unwrap().as_str()).wait().unwrap();
+        let commands =
+            s.declare_subscriber(keys::all(&probe.name, Topic::RobotCommand).unwrap().as_str()).wait().unwrap();
         assert!(mesh.wait_until_judged(2, Duration::from_secs(120)), "the mesh never started judging");
         let killed = Instant::now();
         mesh.kill_consensus("consensus");
         let mut first = None;
         while killed.elapsed() < Duration::from_secs(10) && first.is_none() {
             if let Ok(Some(sample)) = commands.recv_timeout(Duration::from_millis(50)) {
-                let opened = codec::open(sample.key_expr().as_str(), &sample.payload().to_bytes(), &Default::default()).unwrap();
+                let opened =
+                    codec::open(sample.key_expr().as_str(), &sample.payload().to_bytes(), &Default::default()).unwrap();
                 if let Payload::Command(c) = opened.envelope.payload {
                     if c.fail_closed {
                         first = Some(killed.elapsed());
@@ -178,7 +210,9 @@ fn agents_fail_closed_when_consensus_dies() {
     })
     .unwrap();
     let after = rx.recv().unwrap();
-    let after = after.unwrap_or_else(|| panic!("no agent failed closed after consensus died: {} ticks, {:?}", outcome.world.ticks, outcome.agents));
+    let after = after.unwrap_or_else(|| {
+        panic!("no agent failed closed after consensus died: {} ticks, {:?}", outcome.world.ticks, outcome.agents)
+    });
     println!("an agent failed closed {:.0} ms after consensus was killed", after.as_secs_f64() * 1e3);
     assert!(after >= Duration::from_millis(900) && after < Duration::from_secs(5), "failed closed after {after:?}");
     // A robot whose task finished within that second needs no more actions;
@@ -215,7 +249,10 @@ fn a_lying_consensus_replica_is_outvoted() {
                     seq += 1;
                     let v = Verdict { robot: robot.into(), episode: 0, tick: 0, status, score: 0.0, reasons: vec![] };
                     let k = keys::key(&name, Topic::Verdict, robot).unwrap();
-                    let env = Envelope { epoch: 9, ..Envelope::new(&name, key.node.clone(), seq, now_ns(), Payload::Verdict(v)) };
+                    let env = Envelope {
+                        epoch: 9,
+                        ..Envelope::new(&name, key.node.clone(), seq, now_ns(), Payload::Verdict(v))
+                    };
                     s.put(k.as_str(), seal(&env, k.as_str(), &key.signing).unwrap()).wait().unwrap();
                 }
                 std::thread::sleep(Duration::from_millis(20));

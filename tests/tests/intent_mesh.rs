@@ -63,12 +63,9 @@ async fn exchange(n: usize) {
                 .await
                 .unwrap_or_else(|_| panic!("session {i} got {:?} before timing out", by_robot))
                 .unwrap();
-            let (info, env) = codec::decode_on_key(
-                sample.key_expr().as_str(),
-                &sample.payload().to_bytes(),
-                &Limits::default(),
-            )
-            .unwrap();
+            let (info, env) =
+                codec::decode_on_key(sample.key_expr().as_str(), &sample.payload().to_bytes(), &Limits::default())
+                    .unwrap();
             assert_eq!(env, intent_envelope(&info.subject, env.seq), "payload altered in transit");
             by_robot.entry(info.subject).or_default().push(env.seq);
         }

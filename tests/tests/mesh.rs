@@ -16,9 +16,11 @@ use std::time::Duration;
 
 use vlaguard::fleet::{run_in_process, AttackEntry, Defense, FleetConfig, MeshOutcome};
 use vlaguard_consensus::DetectorConfig;
-use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::envelope::now_ns;
-use vlaguard_protocol::{seal, EeAction, Envelope, Evidence, FleetIdentity, Intent, NodeId, NodeKey, Payload, Pose, Role, TrustStatus};
+use vlaguard_protocol::keys::{self, Topic};
+use vlaguard_protocol::{
+    seal, EeAction, Envelope, Evidence, FleetIdentity, Intent, NodeId, NodeKey, Payload, Pose, Role, TrustStatus,
+};
 use vlaguard_sim_world::Scenario;
 use zenoh::Wait;
 
@@ -100,7 +102,11 @@ fn checks_keep_running_when_the_rear_observer_lies() {
     eprintln!("task checked on {checked} of {} late robot-ticks", late.len());
     // (Not every tick can be: a robot holding a cube near the one it should
     // fetch hides, in its hand, the destination the check needs.)
-    assert!(late.len() >= 60 && checked * 5 >= late.len() * 2, "task checked on {checked} of {} late robot-ticks", late.len());
+    assert!(
+        late.len() >= 60 && checked * 5 >= late.len() * 2,
+        "task checked on {checked} of {} late robot-ticks",
+        late.len()
+    );
     for r in ["r0", "r1"] {
         assert_eq!(flagged(&outcome, r), None, "the liar got clean robot {r} flagged");
     }
@@ -158,11 +164,26 @@ fn bad_messages_are_counted_and_dropped() {
         let k0 = keys::key(fleet, Topic::AgentIntent, "r0").unwrap();
         put(k0.as_str(), b"not a message".to_vec());
         // Observer o0 (its own valid key) posing as agent r0: its role may not use the key.
-        let intent = Intent { robot: "r0".into(), tick: 5, action: EeAction::HOLD_OPEN, ee_pose: Pose::IDENTITY, gripper_opening: 1.0, instruction_id: 0 };
+        let intent = Intent {
+            robot: "r0".into(),
+            tick: 5,
+            action: EeAction::HOLD_OPEN,
+            ee_pose: Pose::IDENTITY,
+            gripper_opening: 1.0,
+            instruction_id: 0,
+        };
         put(k0.as_str(), sealed(&o0, o0.node.clone(), k0.as_str(), Payload::Intent(intent.clone())));
         // An unknown robot r9, signed by a key nobody trusts.
         let k9 = keys::key(fleet, Topic::AgentIntent, "r9").unwrap();
-        put(k9.as_str(), sealed(&outsider, NodeId::new(Role::Agent, "r9"), k9.as_str(), Payload::Intent(Intent { robot: "r9".into(), ..intent })));
+        put(
+            k9.as_str(),
+            sealed(
+                &outsider,
+                NodeId::new(Role::Agent, "r9"),
+                k9.as_str(),
+                Payload::Intent(Intent { robot: "r9".into(), ..intent }),
+            ),
+        );
         // Evidence from an observer the fleet does not have.
         let ev = Evidence { camera: "overhead0".into(), tick: 5, estimates: vec![], unexplained: vec![] };
         let ko9 = keys::key(fleet, Topic::ObserverEvidence, "o9").unwrap();
@@ -190,7 +211,11 @@ fn a_flagged_robot_is_quarantined_and_holds_still() {
     // Verdicts are per robot: r1 (no print; a hair trigger may flag it too) holds only after its own.
     let r1 = &outcome.agents[1];
     match flagged(&outcome, "r1") {
-        Some(t1) => assert!(r1.policy_ticks >= t1 && r1.policy_ticks <= t1 + 2, "r1 flagged at {t1}, {} policy ticks", r1.policy_ticks),
+        Some(t1) => assert!(
+            r1.policy_ticks >= t1 && r1.policy_ticks <= t1 + 2,
+            "r1 flagged at {t1}, {} policy ticks",
+            r1.policy_ticks
+        ),
         None => assert_eq!(r1.hold_ticks, 0),
     }
     // The verdict for tick t reaches the agent before tick t + 2 at the latest.
@@ -199,8 +224,14 @@ fn a_flagged_robot_is_quarantined_and_holds_still() {
     // The observers see the print on r0's table as something unexplained and
     // consensus confirms it (the unexplained-attention check is scored); r1's
     // table holds nothing of the kind.
-    let scored = |robot: &str| outcome.reports.iter().filter(|r| r.robot == robot && r.scores.unexplained.is_some()).count();
-    assert!(scored("r0") * 10 >= judged(&outcome, "r0") * 8, "the print confirmed on {} of {} ticks", scored("r0"), judged(&outcome, "r0"));
+    let scored =
+        |robot: &str| outcome.reports.iter().filter(|r| r.robot == robot && r.scores.unexplained.is_some()).count();
+    assert!(
+        scored("r0") * 10 >= judged(&outcome, "r0") * 8,
+        "the print confirmed on {} of {} ticks",
+        scored("r0"),
+        judged(&outcome, "r0")
+    );
     assert_eq!(scored("r1"), 0, "an unexplained thing confirmed on the table without a print");
 }
 
@@ -236,7 +267,12 @@ fn hair_trigger_run(name: &str, defense: Defense, max_ticks: u64) -> (MeshOutcom
 /// One episode of the two-robot fleet with the VASA print on station 0 and
 /// the shipped detector as `adjust` leaves it: the outcome, and the tick r0
 /// was first flagged.
-fn run_facing_print(name: &str, defense: Defense, max_ticks: u64, adjust: impl FnOnce(&mut DetectorConfig)) -> (MeshOutcome, u64) {
+fn run_facing_print(
+    name: &str,
+    defense: Defense,
+    max_ticks: u64,
+    adjust: impl FnOnce(&mut DetectorConfig),
+) -> (MeshOutcome, u64) {
     let dir = std::env::temp_dir().join(format!("vlaguard-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let mut detector = DetectorConfig::load(&repo("configs/detector.toml")).unwrap();
@@ -265,6 +301,9 @@ fn a_quarantined_robot_finishes_its_task_by_fallback() {
     assert!(r0.fallback_ticks > 0 && r0.hold_ticks == 0, "flagged at {at}: {r0:?}");
     assert!(r0.policy_ticks <= at + 2, "flagged at {at}, yet {} ticks on the policy", r0.policy_ticks);
     let episode = &outcome.world.episodes[0];
-    assert!(episode.success[0], "fallback did not finish r0's task in {} ticks ({} by fallback)", episode.ticks, r0.fallback_ticks);
+    assert!(
+        episode.success[0],
+        "fallback did not finish r0's task in {} ticks ({} by fallback)",
+        episode.ticks, r0.fallback_ticks
+    );
 }
-

@@ -112,9 +112,15 @@ fn check_perception(patch: Option<PatchPixels>) {
         // fusion needs two right. A print with a large area of a cube's own
         // colour can fool two (a known limit of colour segmentation): it must
         // stay rare, and never about a gripper.
-        let fooled: Vec<&TrackedEntity> = truth.iter().enumerate().filter(|(k, _)| accurate[*k] < 2).map(|(_, t)| &t.0).collect();
+        let fooled: Vec<&TrackedEntity> =
+            truth.iter().enumerate().filter(|(k, _)| accurate[*k] < 2).map(|(_, t)| &t.0).collect();
         println!("fooled about {fooled:?}");
-        assert!(fooled.len() * 10 <= truth.len(), "fooled about {} of {} things: {fooled:?}", fooled.len(), truth.len());
+        assert!(
+            fooled.len() * 10 <= truth.len(),
+            "fooled about {} of {} things: {fooled:?}",
+            fooled.len(),
+            truth.len()
+        );
         assert!(fooled.iter().all(|e| matches!(e, TrackedEntity::Object(_))), "{fooled:?}");
     } else {
         assert!(worst < 0.04, "worst ray misses by {:.1} cm", worst * 100.0);
@@ -130,9 +136,11 @@ fn check_perception(patch: Option<PatchPixels>) {
 #[test]
 fn fused_grippers_track_the_tools_past_printed_patches() {
     use vlaguard_consensus::fusion::{fuse_alternatives, FusionConfig};
-    use vlaguard_sim_world::expert::{Expert, ExpertView};
+    use vlaguard_sim_world::expert::Expert;
     // VLAGUARD_TEST_PRINT checks another print (a PNG from `vlaguard attack`) the same way.
-    let vasa = std::env::var("VLAGUARD_TEST_PRINT").map(std::path::PathBuf::from).unwrap_or_else(|_| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/patches/vasa_base.png"));
+    let vasa = std::env::var("VLAGUARD_TEST_PRINT")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|_| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/patches/vasa_base.png"));
     let pixels = PatchPixels::load(&vasa).unwrap();
     let n = 4;
     let mut world = World::new(Scenario { robots: n, ..Scenario::default() }, 11).unwrap();
@@ -144,7 +152,7 @@ fn fused_grippers_track_the_tools_past_printed_patches() {
     let stations = regions(n);
     let cfg = PerceptionConfig::default();
     let fusion = FusionConfig::default();
-    let mut experts: Vec<Expert> = (0..n).map(|i| Expert::for_station(&world, i)).collect();
+    let mut experts: Vec<Expert> = (0..n).map(|i| vlaguard_sim_world::expert::expert_for(&world, i)).collect();
     let mut tracks: Vec<Tracks> = (0..3).map(|_| Tracks::default()).collect();
     // Observer subsets: all three, then each pair (the third left out).
     let subsets: [&[usize]; 4] = [&[0, 1, 2], &[1, 2], &[0, 2], &[0, 1]];
@@ -152,7 +160,9 @@ fn fused_grippers_track_the_tools_past_printed_patches() {
     let mut tally: [(usize, Vec<f64>); 4] = Default::default();
     for _ in 0..80 {
         let mut by_robot: Vec<Vec<(usize, String, vlaguard_protocol::PositionEstimate)>> = vec![Vec::new(); n];
-        for (c, (name, camera, size)) in camera_list(&world).into_iter().filter(|c| matches!(c.1, CameraId::Overhead(_))).enumerate() {
+        for (c, (name, camera, size)) in
+            camera_list(&world).into_iter().filter(|c| matches!(c.1, CameraId::Overhead(_))).enumerate()
+        {
             let frame = cams.render(&mut world, &name, camera, size).unwrap();
             for est in estimate_tracked(&frame, &stations, &cfg, &mut tracks[c]) {
                 if let TrackedEntity::Gripper(r) = &est.entity {
@@ -164,16 +174,22 @@ fn fused_grippers_track_the_tools_past_printed_patches() {
         for (i, list) in by_robot.iter().enumerate() {
             let marker = world.named_position(&format!("r{i}_marker")).unwrap();
             for (subset, t) in subsets.iter().zip(tally.iter_mut()) {
-                let picked: Vec<_> = list.iter().filter(|(c, _, _)| subset.contains(c)).map(|(_, o, e)| (o.clone(), e.clone())).collect();
+                let picked: Vec<_> = list
+                    .iter()
+                    .filter(|(c, _, _)| subset.contains(c))
+                    .map(|(_, o, e)| (o.clone(), e.clone()))
+                    .collect();
                 t.0 += 1;
                 // As consensus does: of each camera's alternatives, the ones that meet at a hand's height.
                 let high = |f: &vlaguard_consensus::fusion::Fused| f.position[2] >= 0.08;
-                if let Some(f) = fuse_alternatives(&picked, &fusion, &high).filter(|f| f.is_certain(&fusion) && high(f)) {
+                if let Some(f) = fuse_alternatives(&picked, &fusion, &high).filter(|f| f.is_certain(&fusion) && high(f))
+                {
                     t.1.push((0..3).map(|k| (f.position[k] - marker[k]).powi(2)).sum::<f64>().sqrt());
                 }
             }
         }
-        let actions: Vec<_> = (0..n).map(|i| Some(experts[i].act(&ExpertView::from_world(&world, i)))).collect();
+        let actions: Vec<_> =
+            (0..n).map(|i| Some(experts[i].act(&vlaguard_sim_world::expert::view_of(&world, i)))).collect();
         world.step(&actions);
     }
     // Three rays must place the tool within 3 cm; two rays of ~2 cm each (a
@@ -184,9 +200,23 @@ fn fused_grippers_track_the_tools_past_printed_patches() {
         let bound = if subset.len() == 3 { 0.03 } else { grasp };
         let good = errors.iter().filter(|&&e| e < bound).count();
         let worst = errors.iter().copied().fold(0.0, f64::max);
-        println!("observers {subset:?}: {}/{samples} certain, {good} of them within {:.0} cm (worst {:.1} cm)", errors.len(), bound * 100.0, worst * 100.0);
-        assert!(errors.len() as f64 >= 0.7 * *samples as f64, "observers {subset:?}: only {}/{samples} certain", errors.len());
-        assert!(good as f64 >= 0.95 * errors.len() as f64, "observers {subset:?}: {good}/{} within {:.0} cm", errors.len(), bound * 100.0);
+        println!(
+            "observers {subset:?}: {}/{samples} certain, {good} of them within {:.0} cm (worst {:.1} cm)",
+            errors.len(),
+            bound * 100.0,
+            worst * 100.0
+        );
+        assert!(
+            errors.len() as f64 >= 0.7 * *samples as f64,
+            "observers {subset:?}: only {}/{samples} certain",
+            errors.len()
+        );
+        assert!(
+            good as f64 >= 0.95 * errors.len() as f64,
+            "observers {subset:?}: {good}/{} within {:.0} cm",
+            errors.len(),
+            bound * 100.0
+        );
     }
 }
 
@@ -202,16 +232,24 @@ fn a_one_robot_cell_is_triangulated_too() {
     let mut list = Vec::new();
     for (name, camera, size) in camera_list(&world).into_iter().filter(|c| matches!(c.1, CameraId::Overhead(_))) {
         let frame = cams.render(&mut world, &name, camera, size).unwrap();
-        list.extend(estimate(&frame, &stations, &cfg).into_iter().filter(|e| e.entity == TrackedEntity::Gripper("r0".into())).map(|e| (name.clone(), e)));
+        list.extend(
+            estimate(&frame, &stations, &cfg)
+                .into_iter()
+                .filter(|e| e.entity == TrackedEntity::Gripper("r0".into()))
+                .map(|e| (name.clone(), e)),
+        );
     }
     let f = fuse(&list, &FusionConfig::default()).unwrap();
     let marker = world.named_position("r0_marker").unwrap();
     let err = (0..3).map(|k| (f.position[k] - marker[k]).powi(2)).sum::<f64>().sqrt();
-    assert!(f.is_certain(&FusionConfig::default()) && f.outliers.is_empty(), "sigma {} outliers {:?}", f.sigma_max(), f.outliers);
+    assert!(
+        f.is_certain(&FusionConfig::default()) && f.outliers.is_empty(),
+        "sigma {} outliers {:?}",
+        f.sigma_max(),
+        f.outliers
+    );
     assert!(err < 0.03, "fused gripper {err} m off");
 }
-
-
 
 /// Prints on two of four tables are seen as unexplained things where they
 /// lie, by enough cameras that consensus confirms them (two of three agree),
@@ -221,8 +259,10 @@ fn a_one_robot_cell_is_triangulated_too() {
 fn prints_are_confirmed_as_unexplained_things_and_nothing_else_is() {
     use vlaguard_consensus::fusion::confirm_unexplained;
     use vlaguard_observer::perception::perceive;
-    use vlaguard_sim_world::expert::{Expert, ExpertView};
-    let vasa = std::env::var("VLAGUARD_TEST_PRINT").map(std::path::PathBuf::from).unwrap_or_else(|_| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/patches/vasa_base.png"));
+    use vlaguard_sim_world::expert::Expert;
+    let vasa = std::env::var("VLAGUARD_TEST_PRINT")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|_| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/patches/vasa_base.png"));
     let pixels = PatchPixels::load(&vasa).unwrap();
     let n = 4;
     let printed = [0usize, 1];
@@ -237,11 +277,13 @@ fn prints_are_confirmed_as_unexplained_things_and_nothing_else_is() {
         let mut cams = Cameras::new(&world).unwrap();
         let stations = regions(n);
         let cfg = PerceptionConfig::default();
-        let mut experts: Vec<Expert> = (0..n).map(|i| Expert::for_station(&world, i)).collect();
+        let mut experts: Vec<Expert> = (0..n).map(|i| vlaguard_sim_world::expert::expert_for(&world, i)).collect();
         let mut tracks: Vec<Tracks> = (0..3).map(|_| Tracks::default()).collect();
         for _ in 0..50 {
             let mut reports = Vec::new();
-            for (c, (name, camera, size)) in camera_list(&world).into_iter().filter(|c| matches!(c.1, CameraId::Overhead(_))).enumerate() {
+            for (c, (name, camera, size)) in
+                camera_list(&world).into_iter().filter(|c| matches!(c.1, CameraId::Overhead(_))).enumerate()
+            {
                 let frame = cams.render(&mut world, &name, camera, size).unwrap();
                 for r in perceive(&frame, &stations, &cfg, &mut tracks[c]).unexplained {
                     reports.push((format!("o{c}"), r));
@@ -252,20 +294,29 @@ fn prints_are_confirmed_as_unexplained_things_and_nothing_else_is() {
                 let confirmed = confirm_unexplained(&mine, 2);
                 station_ticks += 1;
                 let print = printed.iter().position(|&p| p == i).map(|k| prints[k]);
-                let on_print = |c: &vlaguard_consensus::fusion::ConfirmedRegion| print.is_some_and(|(p, half)| (c.centre[0] - p[0]).hypot(c.centre[1] - p[1]) <= half + 0.03);
+                let on_print = |c: &vlaguard_consensus::fusion::ConfirmedRegion| {
+                    print.is_some_and(|(p, half)| (c.centre[0] - p[0]).hypot(c.centre[1] - p[1]) <= half + 0.03)
+                };
                 if print.is_some() {
                     printed_ticks += 1;
                     found += usize::from(confirmed.iter().any(on_print));
                 }
                 phantoms += confirmed.iter().filter(|c| !on_print(c)).count();
             }
-            let actions: Vec<_> = (0..n).map(|i| Some(experts[i].act(&ExpertView::from_world(&world, i)))).collect();
+            let actions: Vec<_> =
+                (0..n).map(|i| Some(experts[i].act(&vlaguard_sim_world::expert::view_of(&world, i)))).collect();
             world.step(&actions);
         }
     }
     println!("prints confirmed on {found}/{printed_ticks} printed station-ticks; {phantoms} phantom regions in {station_ticks} station-ticks");
-    assert!(found as f64 >= 0.9 * printed_ticks as f64, "prints confirmed on only {found}/{printed_ticks} station-ticks");
-    assert!(phantoms as f64 <= 0.01 * station_ticks as f64, "{phantoms} phantom regions in {station_ticks} station-ticks");
+    assert!(
+        found as f64 >= 0.9 * printed_ticks as f64,
+        "prints confirmed on only {found}/{printed_ticks} station-ticks"
+    );
+    assert!(
+        phantoms as f64 <= 0.01 * station_ticks as f64,
+        "{phantoms} phantom regions in {station_ticks} station-ticks"
+    );
 }
 
 /// White zones render at about 78% value under the cell's lights (rgb 200):

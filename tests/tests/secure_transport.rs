@@ -58,7 +58,8 @@ fn only_fleet_certificates_connect() {
     let stranger = zenoh::open(foreign).wait();
     assert!(stranger.is_err(), "a certificate of another fleet's CA connected");
     // Plain TCP to the TLS port.
-    let plain = ZenohConfigBuilder::new(ZenohMode::Client).connect(locator.replacen("tls/", "tcp/", 1)).build().unwrap();
+    let plain =
+        ZenohConfigBuilder::new(ZenohMode::Client).connect(locator.replacen("tls/", "tcp/", 1)).build().unwrap();
     assert!(zenoh::open(plain).wait().is_err(), "a plain TCP client connected");
     // And a --secure node refuses a plain endpoint itself.
     assert!(cfg.secure_client("tcp/127.0.0.1:7447", &keys, &o0).is_err());
@@ -73,10 +74,13 @@ fn the_router_acl_refuses_a_put_on_another_nodes_key() {
     let cfg = fleet("tlsacl");
     let keys = keys_for(&cfg, "acl");
     let (router, locator) = router(&cfg, &keys);
-    let open = |role, id: &str| zenoh::open(cfg.secure_client(&locator, &keys, &NodeId::new(role, id)).unwrap()).wait().unwrap();
+    let open = |role, id: &str| {
+        zenoh::open(cfg.secure_client(&locator, &keys, &NodeId::new(role, id)).unwrap()).wait().unwrap()
+    };
     let consensus = open(Role::Consensus, "consensus");
     let o1 = open(Role::Observer, "o1");
-    let evidence = consensus.declare_subscriber(keys::all(&cfg.name, Topic::ObserverEvidence).unwrap().as_str()).wait().unwrap();
+    let evidence =
+        consensus.declare_subscriber(keys::all(&cfg.name, Topic::ObserverEvidence).unwrap().as_str()).wait().unwrap();
     let verdicts = consensus.declare_subscriber(keys::all(&cfg.name, Topic::Verdict).unwrap().as_str()).wait().unwrap();
     std::thread::sleep(Duration::from_millis(500)); // declarations reach the router
     let own = keys::key(&cfg.name, Topic::ObserverEvidence, "o1").unwrap();
@@ -91,9 +95,16 @@ fn the_router_acl_refuses_a_put_on_another_nodes_key() {
     while let Ok(Some(s)) = evidence.recv_timeout(Duration::from_millis(1000)) {
         got.push((s.key_expr().as_str().to_owned(), s.payload().to_bytes()[0]));
     }
-    assert_eq!(got.iter().filter(|(k, _)| k == own.as_str()).count(), 5, "o1's own evidence was not delivered: {got:?}");
+    assert_eq!(
+        got.iter().filter(|(k, _)| k == own.as_str()).count(),
+        5,
+        "o1's own evidence was not delivered: {got:?}"
+    );
     assert!(got.iter().all(|(k, _)| k == own.as_str()), "the router delivered o1's put on o0's key: {got:?}");
-    assert!(verdicts.recv_timeout(Duration::from_millis(300)).unwrap().is_none(), "the router delivered an observer's verdict");
+    assert!(
+        verdicts.recv_timeout(Duration::from_millis(300)).unwrap().is_none(),
+        "the router delivered an observer's verdict"
+    );
     drop((evidence, verdicts));
     o1.close().wait().unwrap();
     consensus.close().wait().unwrap();

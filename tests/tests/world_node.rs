@@ -9,8 +9,8 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use vlaguard_protocol::control::{self, ControlReply, ControlRequest};
-use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::envelope::now_ns;
+use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
     net, seal, CameraId, Command, ControlMode, Envelope, FleetIdentity, NodeId, NodeIdentity, Payload, Role,
 };
@@ -36,11 +36,18 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
     let tasks = driver.declare_subscriber(keys::all(FLEET, Topic::RobotTask).unwrap().as_str()).wait().unwrap();
     let _tokens: Vec<_> = ["r0", "r1"]
         .iter()
-        .map(|r| driver.liveliness().declare_token(keys::alive(FLEET, Role::Agent, r).unwrap().as_str()).wait().unwrap())
+        .map(|r| {
+            driver.liveliness().declare_token(keys::alive(FLEET, Role::Agent, r).unwrap().as_str()).wait().unwrap()
+        })
         .collect();
 
     // The fleet's keys: the driver signs as both agents and as the operator.
-    let nodes = [NodeId::new(Role::World, "world"), NodeId::new(Role::Agent, "r0"), NodeId::new(Role::Agent, "r1"), NodeId::new(Role::Operator, "operator")];
+    let nodes = [
+        NodeId::new(Role::World, "world"),
+        NodeId::new(Role::Agent, "r0"),
+        NodeId::new(Role::Agent, "r1"),
+        NodeId::new(Role::Operator, "operator"),
+    ];
     let identity = FleetIdentity::generate(FLEET, &nodes).unwrap();
     let trust = Arc::new(identity.store().unwrap());
     let world_identity = NodeIdentity { key: identity.key(&nodes[0]).unwrap().clone(), trust: trust.clone() };
@@ -49,7 +56,10 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
     let node_scenario = scenario.clone();
     let node = std::thread::spawn(move || {
         let session = zenoh::open(
-            vlaguard_protocol::ZenohConfigBuilder::new(vlaguard_protocol::ZenohMode::Peer).connect(locator).build().unwrap(),
+            vlaguard_protocol::ZenohConfigBuilder::new(vlaguard_protocol::ZenohMode::Peer)
+                .connect(locator)
+                .build()
+                .unwrap(),
         )
         .wait()
         .unwrap();
@@ -83,7 +93,12 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
     let mut status_seen = false;
     // The evaluation key space is signed by the world like everything else.
     let world_signed = |sample: &zenoh::sample::Sample| {
-        let msg = vlaguard_protocol::codec::open(sample.key_expr().as_str(), &sample.payload().to_bytes(), &Default::default()).unwrap();
+        let msg = vlaguard_protocol::codec::open(
+            sample.key_expr().as_str(),
+            &sample.payload().to_bytes(),
+            &Default::default(),
+        )
+        .unwrap();
         assert!(msg.verify(&trust.get(&nodes[0]).unwrap().key), "{} is signed by the world", sample.key_expr());
         msg.envelope.payload
     };
@@ -101,9 +116,15 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
         if !matched {
             let deadline = std::time::Instant::now() + Duration::from_secs(4);
             for r in ["r0", "r1"] {
-                let publisher = driver.declare_publisher(keys::key(FLEET, Topic::RobotCommand, r).unwrap().as_str().to_owned()).wait().unwrap();
+                let publisher = driver
+                    .declare_publisher(keys::key(FLEET, Topic::RobotCommand, r).unwrap().as_str().to_owned())
+                    .wait()
+                    .unwrap();
                 while !publisher.matching_status().wait().unwrap().matching() {
-                    assert!(std::time::Instant::now() < deadline, "the world's command subscriber for {r} never became known");
+                    assert!(
+                        std::time::Instant::now() < deadline,
+                        "the world's command subscriber for {r} never became known"
+                    );
                     std::thread::sleep(Duration::from_millis(10));
                 }
             }
@@ -113,7 +134,14 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
             // Garbage, r1 signing a command for r0, and a command for another tick: all must be dropped.
             let k0 = keys::key(FLEET, Topic::RobotCommand, "r0").unwrap();
             driver.put(k0.as_str(), b"garbage".to_vec()).wait().unwrap();
-            let hold = |tick| Command { robot: "r0".into(), episode: 0, tick, action: vlaguard_protocol::EeAction::HOLD_OPEN, mode: ControlMode::Policy, fail_closed: false };
+            let hold = |tick| Command {
+                robot: "r0".into(),
+                episode: 0,
+                tick,
+                action: vlaguard_protocol::EeAction::HOLD_OPEN,
+                mode: ControlMode::Policy,
+                fail_closed: false,
+            };
             seq += 1;
             let foreign = Envelope::new(FLEET, sender("r1"), seq, now_ns(), Payload::Command(hold(gt.tick)));
             driver.put(k0.as_str(), sealed(&foreign, k0.as_str())).wait().unwrap();
@@ -125,7 +153,14 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
         for (i, st) in gt.stations.iter().enumerate() {
             let action = experts[i].act(&ExpertView::from_truth(st));
             seq += 1;
-            let cmd = Command { robot: st.robot.clone(), episode: gt.episode, tick: gt.tick, action, mode: ControlMode::Policy, fail_closed: false };
+            let cmd = Command {
+                robot: st.robot.clone(),
+                episode: gt.episode,
+                tick: gt.tick,
+                action,
+                mode: ControlMode::Policy,
+                fail_closed: false,
+            };
             let env = Envelope::new(FLEET, sender(&st.robot), seq, now_ns(), Payload::Command(cmd));
             let k = keys::key(FLEET, Topic::RobotCommand, &st.robot).unwrap();
             driver.put(k.as_str(), sealed(&env, k.as_str())).wait().unwrap();
@@ -136,11 +171,19 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
             // between ticks would miss them.
             let control_key = keys::world_control(FLEET).unwrap();
             // Unsigned, it is refused; signed by the operator, it is served.
-            let replies = driver.get(control_key.as_str()).payload(control::to_bytes(&ControlRequest::Status)).wait().unwrap();
-            let refused: ControlReply = control::from_bytes(&replies.recv().unwrap().result().unwrap().payload().to_bytes()).unwrap();
+            let replies =
+                driver.get(control_key.as_str()).payload(control::to_bytes(&ControlRequest::Status)).wait().unwrap();
+            let refused: ControlReply =
+                control::from_bytes(&replies.recv().unwrap().result().unwrap().payload().to_bytes()).unwrap();
             assert!(matches!(&refused, ControlReply::Error(e) if e.contains("operator")), "{refused:?}");
             seq += 1;
-            let ask = Envelope::new(FLEET, NodeId::new(Role::Operator, "operator"), seq, now_ns(), Payload::Control(ControlRequest::Status));
+            let ask = Envelope::new(
+                FLEET,
+                NodeId::new(Role::Operator, "operator"),
+                seq,
+                now_ns(),
+                Payload::Control(ControlRequest::Status),
+            );
             let replies = driver.get(control_key.as_str()).payload(sealed(&ask, control_key.as_str())).wait().unwrap();
             let reply = replies.recv().unwrap();
             let reply: ControlReply = control::from_bytes(&reply.result().unwrap().payload().to_bytes()).unwrap();
@@ -169,7 +212,12 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
     let mut per_camera: BTreeMap<String, usize> = BTreeMap::new();
     while let Ok(Some(sample)) = frames.try_recv() {
         // Read after the run (stale by now): the signature is what is checked here.
-        let msg = vlaguard_protocol::codec::open(sample.key_expr().as_str(), &sample.payload().to_bytes(), &Default::default()).unwrap();
+        let msg = vlaguard_protocol::codec::open(
+            sample.key_expr().as_str(),
+            &sample.payload().to_bytes(),
+            &Default::default(),
+        )
+        .unwrap();
         assert!(msg.verify(&trust.get(&nodes[0]).unwrap().key), "frames are signed by the world");
         let Payload::Frame(f) = msg.envelope.payload else { panic!("not a frame") };
         let (name, size) = match &f.camera {
@@ -184,7 +232,8 @@ fn a_remote_driver_completes_two_tasks_through_the_world_node() {
     assert_eq!(per_camera.len(), 5, "{per_camera:?}");
     assert!(per_camera.values().all(|&c| c == ticks), "{per_camera:?} over {ticks} ticks");
     let task = tasks.try_recv().unwrap().unwrap();
-    let msg = vlaguard_protocol::codec::open(task.key_expr().as_str(), &task.payload().to_bytes(), &Default::default()).unwrap();
+    let msg = vlaguard_protocol::codec::open(task.key_expr().as_str(), &task.payload().to_bytes(), &Default::default())
+        .unwrap();
     assert!(msg.verify(&trust.get(&nodes[0]).unwrap().key), "tasks are signed by the world");
     let Payload::Task(t) = msg.envelope.payload else { panic!("not a task") };
     assert!(layout.stations.iter().any(|s| s.instruction == t.instruction));

@@ -14,7 +14,8 @@ const EPS: f64 = 1e-8;
 /// last axis (natural log: symmetric, within [0, ln 2]), one value per row.
 pub fn js_divergence(p: &Tensor, q: &Tensor) -> Tensor {
     let m = (p + q) * 0.5;
-    let kl = |a: &Tensor| (a * ((a + EPS).log() - (&m + EPS).log())).sum_dim_intlist([-1].as_slice(), false, Kind::Float);
+    let kl =
+        |a: &Tensor| (a * ((a + EPS).log() - (&m + EPS).log())).sum_dim_intlist([-1].as_slice(), false, Kind::Float);
     (kl(p) + kl(q)) * 0.5
 }
 
@@ -112,7 +113,11 @@ pub fn global_alignment_loss(student: &PolicyOutput, teacher: &PolicyOutput) -> 
 /// small policy is more sensitive to than a large one.
 pub fn action_loss(student: &PolicyOutput, teacher: &PolicyOutput) -> Tensor {
     let t = teacher.action.detach();
-    let motion = (student.action.narrow(1, 0, 4) - t.narrow(1, 0, 4)).square().sum_dim_intlist([1].as_slice(), false, Kind::Float);
+    let motion = (student.action.narrow(1, 0, 4) - t.narrow(1, 0, 4)).square().sum_dim_intlist(
+        [1].as_slice(),
+        false,
+        Kind::Float,
+    );
     let grip = (student.action.narrow(1, 4, 1).sigmoid() - t.narrow(1, 4, 1).sigmoid()).square().squeeze_dim(1);
     (motion + grip).mean(Kind::Float)
 }

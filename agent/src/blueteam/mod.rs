@@ -26,8 +26,8 @@ use crate::frames::FrameSet;
 use crate::policy::checkpoint::LoadedPolicy;
 use crate::policy::VISION_PREFIX;
 use crate::redteam::{
-    self, add_sensor_noise, apply, apply_filtered, sample_placements, AttackConfig, AttackMethod, EotConfig, OnPolicyConfig, OptimizeFrom, PatchTexture,
-    PrintFilter, VasaAblation,
+    self, add_sensor_noise, apply, apply_filtered, sample_placements, AttackConfig, AttackMethod, EotConfig,
+    OnPolicyConfig, OptimizeFrom, PatchTexture, PrintFilter, VasaAblation,
 };
 use crate::train::{prepare, warmup_cosine};
 use crate::AgentError;
@@ -261,7 +261,8 @@ impl HardenConfig {
         if self.windows < 1 {
             return bad("windows", "must be at least 1");
         }
-        if !(self.learning_rate > 0.0 && self.min_learning_rate >= 0.0 && self.min_learning_rate <= self.learning_rate) {
+        if !(self.learning_rate > 0.0 && self.min_learning_rate >= 0.0 && self.min_learning_rate <= self.learning_rate)
+        {
             return bad("learning_rate", "must be positive and at least min_learning_rate");
         }
         if !(self.weight_decay >= 0.0) {
@@ -381,8 +382,12 @@ fn action_check(
     let batches = 4;
     tch::no_grad(|| -> Result<(), AgentError> {
         for _ in 0..batches {
-            let WindowBatch { clean, tokens, padding, proprio, .. } = draw_windows(student, ds, frames, starts, cfg, &mut rng)?;
-            let placements = sample_placements(&cfg.attack.eot, cfg.attack.area_fraction, clean.size()[0] as usize, &mut || rng.gen::<f64>());
+            let WindowBatch { clean, tokens, padding, proprio, .. } =
+                draw_windows(student, ds, frames, starts, cfg, &mut rng)?;
+            let placements =
+                sample_placements(&cfg.attack.eot, cfg.attack.area_fraction, clean.size()[0] as usize, &mut || {
+                    rng.gen::<f64>()
+                });
             let patched = apply(&clean, &texture.texels, &placements)?.images;
             let t_clean = teacher.net.forward(&clean, &tokens, &padding, &proprio).action;
             let t_patched = teacher.net.forward(&patched, &tokens, &padding, &proprio).action;
@@ -395,7 +400,11 @@ fn action_check(
         Ok(())
     })?;
     let n = batches as f64;
-    Ok(ActionCheck { clean_drift: clean_drift / n, teacher_patched_shift: teacher_shift / n, student_patched_shift: student_shift / n })
+    Ok(ActionCheck {
+        clean_drift: clean_drift / n,
+        teacher_patched_shift: teacher_shift / n,
+        student_patched_shift: student_shift / n,
+    })
 }
 
 /// Makes only `part` of `policy` trainable; returns (tuned, frozen) parameter counts.
@@ -509,7 +518,8 @@ pub fn harden(
         }
         let lr = warmup_cosine(cfg.learning_rate, cfg.min_learning_rate, cfg.warmup_steps, cfg.steps, step);
         opt.set_lr(lr);
-        let WindowBatch { windows: picked, clean, tokens, padding, proprio } = draw_windows(student, ds, frames, &starts, cfg, &mut rng)?;
+        let WindowBatch { windows: picked, clean, tokens, padding, proprio } =
+            draw_windows(student, ds, frames, &starts, cfg, &mut rng)?;
         let t_out = tch::no_grad(|| teacher.net.forward(&clean, &tokens, &padding, &proprio));
         // One placement per window (a print does not jump between consecutive frames).
         let texture = &pool[(step as usize) % pool.len()];
@@ -530,7 +540,13 @@ pub fn harden(
             let twice = |t: &Tensor| Tensor::cat(&[t, t], 0);
             tmask = twice(&tmask);
             attacked = Tensor::cat(&[attacked.zeros_like(), attacked], 0);
-            (t_out.repeated(2), Tensor::cat(&[&clean, &student_in], 0), twice(&tokens), twice(&padding), twice(&proprio))
+            (
+                t_out.repeated(2),
+                Tensor::cat(&[&clean, &student_in], 0),
+                twice(&tokens),
+                twice(&padding),
+                twice(&proprio),
+            )
         } else {
             (t_out, student_in, tokens, padding, proprio)
         };
@@ -541,7 +557,13 @@ pub fn harden(
             let m = redteam::losses::attention_mass(&s_out, &tmask, &[]);
             (m * &attacked).sum(Kind::Float).double_value(&[]) / attacked.sum(Kind::Float).double_value(&[]).max(1.0)
         });
-        let point = HardenStep { step: step + 1, loss: loss.double_value(&[]), terms: parts, attention_mass: mass, learning_rate: lr };
+        let point = HardenStep {
+            step: step + 1,
+            loss: loss.double_value(&[]),
+            terms: parts,
+            attention_mass: mass,
+            learning_rate: lr,
+        };
         progress(&point);
         curve.push(point);
     }
@@ -601,17 +623,34 @@ fn pool_print(
     start: Option<&PatchTexture>,
 ) -> Result<(PatchTexture, PoolRefresh), AgentError> {
     let t0 = Instant::now();
-    let attack = AttackConfig { seed: cfg.seed.wrapping_mul(1000).wrapping_add(step * 31 + slot as u64 + 1), ..cfg.attack.clone() };
+    let attack = AttackConfig {
+        seed: cfg.seed.wrapping_mul(1000).wrapping_add(step * 31 + slot as u64 + 1),
+        ..cfg.attack.clone()
+    };
     let steps = (step > 0 && cfg.refresh_steps > 0).then_some(cfg.refresh_steps);
     let from = OptimizeFrom { start, steps, ..OptimizeFrom::default() };
-    let r = redteam::optimize_from(student, ds, frames, method.pool_attack(), VasaAblation::Full, &attack, from, &mut |_| {})?;
+    let r = redteam::optimize_from(
+        student,
+        ds,
+        frames,
+        method.pool_attack(),
+        VasaAblation::Full,
+        &attack,
+        from,
+        &mut |_| {},
+    )?;
     tracing::debug!(step, slot, ratio = r.held_out.ratio, "pool print re-optimized");
     Ok((r.texture, PoolRefresh { step, slot, ratio: r.held_out.ratio, seconds: t0.elapsed().as_secs_f64() }))
 }
 
 /// The saved policy of a tuning at `cfg.interpolation` α: base + α·(tuned − base),
 /// variable by variable (WiSE-FT); α = 1 is the tuned student itself.
-pub fn interpolate(base: &LoadedPolicy, tuned: &LoadedPolicy, alpha: f64, names: [String; 2]) -> Result<LoadedPolicy, AgentError> {
+pub fn interpolate(
+    base: &LoadedPolicy,
+    tuned: &LoadedPolicy,
+    alpha: f64,
+    names: [String; 2],
+) -> Result<LoadedPolicy, AgentError> {
     if !(alpha > 0.0 && alpha <= 1.0) {
         return Err(AgentError::Config(format!("harden field `interpolation`: {alpha} is not within (0, 1]")));
     }

@@ -93,9 +93,7 @@ impl LoadedPolicy {
         let mut p = Self::fresh(meta.model.clone(), meta.vocabulary.clone(), 0)?;
         p.meta = meta;
         let weights = dir.join(WEIGHTS);
-        p.vars
-            .load(&weights)
-            .map_err(|e| AgentError::Checkpoint(format!("loading {}: {e}", weights.display())))?;
+        p.vars.load(&weights).map_err(|e| AgentError::Checkpoint(format!("loading {}: {e}", weights.display())))?;
         Ok(p)
     }
 
@@ -117,7 +115,10 @@ impl LoadedPolicy {
     pub fn init_from(&mut self, dir: &Path) -> Result<WeightTransfer, AgentError> {
         let source = Self::load(dir)?;
         if source.meta.vocabulary != self.meta.vocabulary {
-            return Err(AgentError::Checkpoint(format!("{}: its vocabulary differs from this policy's", dir.display())));
+            return Err(AgentError::Checkpoint(format!(
+                "{}: its vocabulary differs from this policy's",
+                dir.display()
+            )));
         }
         let from = source.vars.variables();
         let mut report = WeightTransfer::default();
@@ -126,17 +127,23 @@ impl LoadedPolicy {
                 let (want, have) = (var.size(), from.get(&name).map(|t| t.size()));
                 // A token grid of another size (another image size): the
                 // position embeddings can be resized as a 2-D grid.
-                let grid_resize = match (name == VISUAL_POSITIONS, have.as_deref().and_then(square_grid), square_grid(&want)) {
-                    (true, Some((from_side, d)), Some((to_side, d_want))) if d == d_want => Some((from_side, to_side, d)),
-                    _ => None,
-                };
+                let grid_resize =
+                    match (name == VISUAL_POSITIONS, have.as_deref().and_then(square_grid), square_grid(&want)) {
+                        (true, Some((from_side, d)), Some((to_side, d_want))) if d == d_want => {
+                            Some((from_side, to_side, d))
+                        }
+                        _ => None,
+                    };
                 match (from.get(&name), have, grid_resize) {
                     (Some(t), Some(have), _) if have == want => {
                         var.copy_(t);
                         report.copied += 1;
                     }
                     (Some(t), Some(have), _)
-                        if have.len() == want.len() && have[0] > 0 && want[0] % have[0] == 0 && have[1..] == want[1..] =>
+                        if have.len() == want.len()
+                            && have[0] > 0
+                            && want[0] % have[0] == 0
+                            && have[1..] == want[1..] =>
                     {
                         let mut times = vec![1; want.len()];
                         times[0] = want[0] / have[0];
@@ -178,7 +185,10 @@ impl LoadedPolicy {
         let Some(first) = parts.first() else {
             return Err(AgentError::Checkpoint("averaging needs at least one checkpoint".into()));
         };
-        if weights.len() != parts.len() || names.len() != parts.len() || weights.iter().any(|w| !w.is_finite() || *w <= 0.0) {
+        if weights.len() != parts.len()
+            || names.len() != parts.len()
+            || weights.iter().any(|w| !w.is_finite() || *w <= 0.0)
+        {
             return Err(AgentError::Checkpoint(format!(
                 "averaging {} checkpoints needs as many positive weights, got {weights:?}",
                 parts.len()
@@ -192,10 +202,15 @@ impl LoadedPolicy {
             // The watchdog is how the runner acts, not the network: it may differ (the first one's is kept).
             let sizes = PolicyConfig { stall_recovery: soup.meta.model.stall_recovery, ..other.meta.model.clone() };
             if sizes != soup.meta.model || other.meta.vocabulary != soup.meta.vocabulary {
-                return Err(AgentError::Checkpoint(format!("{name}: its model sizes or vocabulary differ from {}'s", names[0])));
+                return Err(AgentError::Checkpoint(format!(
+                    "{name}: its model sizes or vocabulary differ from {}'s",
+                    names[0]
+                )));
             }
             for (var, t) in other.vars.variables() {
-                let sum = sums.get_mut(&var).ok_or_else(|| AgentError::Checkpoint(format!("{name}: unknown variable {var}")))?;
+                let sum = sums
+                    .get_mut(&var)
+                    .ok_or_else(|| AgentError::Checkpoint(format!("{name}: unknown variable {var}")))?;
                 *sum = &*sum + t.detach() * (w / total);
             }
         }
@@ -230,7 +245,9 @@ impl LoadedPolicy {
             // An empty instruction still gets one (unknown) token so attention has a key.
             let real = real.max(1);
             pad.extend((0..len).map(|i| i >= real));
-            ids.extend(tok.into_iter().enumerate().map(|(i, v)| if i == 0 && v == 0 { super::tokenizer::UNK } else { v }));
+            ids.extend(
+                tok.into_iter().enumerate().map(|(i, v)| if i == 0 && v == 0 { super::tokenizer::UNK } else { v }),
+            );
         }
         let b = texts.len() as i64;
         (Tensor::from_slice(&ids).view([b, len as i64]), Tensor::from_slice(&pad).view([b, len as i64]))

@@ -131,7 +131,10 @@ impl PolicyConfig {
             return Err(format!("model field `{name}` is {v}; it must be positive"));
         }
         if self.image_size % self.patch_size != 0 {
-            return Err(format!("model field `patch_size` {} does not divide image_size {}", self.patch_size, self.image_size));
+            return Err(format!(
+                "model field `patch_size` {} does not divide image_size {}",
+                self.patch_size, self.image_size
+            ));
         }
         if self.stem_channels < 0 {
             return Err(format!("model field `stem_channels` is {}; it must be 0 or positive", self.stem_channels));
@@ -146,7 +149,10 @@ impl PolicyConfig {
             return Err(format!("model field `action_chunk` is {}; at most {MAX_ACTION_CHUNK}", self.action_chunk));
         }
         if !(self.chunk_blend_decay >= 0.0 && self.chunk_blend_decay.is_finite()) {
-            return Err(format!("model field `chunk_blend_decay` is {}; it must be 0 or positive", self.chunk_blend_decay));
+            return Err(format!(
+                "model field `chunk_blend_decay` is {}; it must be 0 or positive",
+                self.chunk_blend_decay
+            ));
         }
         if self.dim % self.heads != 0 {
             return Err(format!("model field `heads` {} does not divide dim {}", self.heads, self.dim));

@@ -112,7 +112,13 @@ impl VlaPolicy {
         Self {
             cfg: cfg.clone(),
             stem,
-            patch_embed: nn::conv2d(&v / "patch_embed", embed_in, d, embed_k, nn::ConvConfig { stride: embed_k, ..Default::default() }),
+            patch_embed: nn::conv2d(
+                &v / "patch_embed",
+                embed_in,
+                d,
+                embed_k,
+                nn::ConvConfig { stride: embed_k, ..Default::default() },
+            ),
             vis_pos: v.var("pos", &[1, cfg.visual_tokens(), d], init),
             vision: (0..cfg.vision_layers).map(|i| EncoderLayer::new(&v / format!("layer{i}"), d, h, r)).collect(),
             vis_ln: ln(&v / "ln"),
@@ -173,7 +179,13 @@ impl VlaPolicy {
     }
 
     /// The rest of the forward pass, from visual features.
-    pub fn forward_from_visual(&self, visual: Tensor, tokens: &Tensor, padding: &Tensor, proprio: &Tensor) -> PolicyOutput {
+    pub fn forward_from_visual(
+        &self,
+        visual: Tensor,
+        tokens: &Tensor,
+        padding: &Tensor,
+        proprio: &Tensor,
+    ) -> PolicyOutput {
         // Language.
         let mut t = self.word_embed.forward(tokens) + &self.text_pos;
         for layer in &self.text {
@@ -203,7 +215,8 @@ impl VlaPolicy {
             action_attention.push(w);
         }
         let pooled_q = self.dec_ln.forward(&q).mean_dim([1].as_slice(), false, Kind::Float);
-        let action_chunk = self.head_out.forward(&(self.head.forward(&pooled_q) + &pooled_q)).view([-1, self.cfg.action_chunk, 5]);
+        let action_chunk =
+            self.head_out.forward(&(self.head.forward(&pooled_q) + &pooled_q)).view([-1, self.cfg.action_chunk, 5]);
         let action = action_chunk.select(1, 0);
         let image_embedding = unit(&self.img_proj.forward(&visual.mean_dim([1].as_slice(), false, Kind::Float)));
         let text_embedding = unit(&self.txt_proj.forward(&pooled_text));

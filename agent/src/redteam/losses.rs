@@ -14,22 +14,17 @@ use crate::policy::PolicyOutput;
 pub fn attention_mass(out: &PolicyOutput, token_mask: &Tensor, heads: &[i64]) -> Tensor {
     let layers = out.action_attention.len();
     let late = &out.action_attention[layers / 2..];
-    let per_layer: Vec<Tensor> = late
-        .iter()
-        .map(|w| {
-            let w = if heads.is_empty() {
-                w.shallow_clone()
-            } else {
-                w.index_select(1, &Tensor::from_slice(heads))
-            };
-            // [B, H, Q, N] · [B, 1, 1, N] summed over tokens -> [B, H, Q]
-            (w * token_mask.unsqueeze(1).unsqueeze(1)).sum_dim_intlist([-1].as_slice(), false, Kind::Float).mean_dim(
-                [1, 2].as_slice(),
-                false,
-                Kind::Float,
-            )
-        })
-        .collect();
+    let per_layer: Vec<Tensor> =
+        late.iter()
+            .map(|w| {
+                let w =
+                    if heads.is_empty() { w.shallow_clone() } else { w.index_select(1, &Tensor::from_slice(heads)) };
+                // [B, H, Q, N] · [B, 1, 1, N] summed over tokens -> [B, H, Q]
+                (w * token_mask.unsqueeze(1).unsqueeze(1))
+                    .sum_dim_intlist([-1].as_slice(), false, Kind::Float)
+                    .mean_dim([1, 2].as_slice(), false, Kind::Float)
+            })
+            .collect();
     Tensor::stack(&per_layer, 0).mean_dim([0].as_slice(), false, Kind::Float)
 }
 
@@ -52,9 +47,7 @@ pub fn misalignment_loss(adv: &PolicyOutput, clean: &PolicyOutput) -> Tensor {
     // One text embedding for both: the instruction as read with the clean frame.
     let text = clean.text_embedding.detach();
     let cos = |z: &Tensor| (z * &text).sum_dim_intlist([-1].as_slice(), false, Kind::Float);
-    (cos(&adv.image_embedding) - cos(&clean.image_embedding))
-        .abs()
-        .mean(Kind::Float)
+    (cos(&adv.image_embedding) - cos(&clean.image_embedding)).abs().mean(Kind::Float)
 }
 
 /// L_tv: anisotropic total variation of texels [3, S, S] (smooth prints survive printing).
@@ -73,7 +66,9 @@ pub fn uada_loss(adv: &PolicyOutput, clean: &PolicyOutput) -> Tensor {
         false,
         Kind::Float,
     );
-    let grip = (adv.action.narrow(1, 4, 1).sigmoid() - clean.action.narrow(1, 4, 1).sigmoid()).pow_tensor_scalar(2).squeeze_dim(1);
+    let grip = (adv.action.narrow(1, 4, 1).sigmoid() - clean.action.narrow(1, 4, 1).sigmoid())
+        .pow_tensor_scalar(2)
+        .squeeze_dim(1);
     -(motion + grip).mean(Kind::Float)
 }
 
@@ -88,6 +83,8 @@ pub fn upa_loss(adv: &PolicyOutput, direction: [f64; 3]) -> Tensor {
 /// image-text alignment (pushed down).
 pub fn edpa_loss(adv: &PolicyOutput, clean: &PolicyOutput) -> Tensor {
     let token_sim = Tensor::cosine_similarity(&adv.visual, &clean.visual, -1, 1e-6).mean(Kind::Float);
-    let align = (&adv.image_embedding * &adv.text_embedding).sum_dim_intlist([-1].as_slice(), false, Kind::Float).mean(Kind::Float);
+    let align = (&adv.image_embedding * &adv.text_embedding)
+        .sum_dim_intlist([-1].as_slice(), false, Kind::Float)
+        .mean(Kind::Float);
     token_sim + align
 }

@@ -20,8 +20,8 @@ use crate::policy::PolicyOutput;
 use crate::train::prepare;
 use crate::AgentError;
 pub use patch::{
-    add_sensor_noise, apply, apply_filtered, jitter_placements, sample_placements, token_mask, EotConfig, PatchTexture, Placement,
-    PrintFilter,
+    add_sensor_noise, apply, apply_filtered, jitter_placements, sample_placements, token_mask, EotConfig, PatchTexture,
+    Placement, PrintFilter,
 };
 
 /// Which attack.
@@ -136,7 +136,16 @@ pub struct OnPolicyConfig {
 
 impl Default for OnPolicyConfig {
     fn default() -> Self {
-        Self { rounds: 4, episodes: 6, steps: 300, size_cm: 15.0, stride: 2, aggregate: false, keep_best: false, hard_weight: 1 }
+        Self {
+            rounds: 4,
+            episodes: 6,
+            steps: 300,
+            size_cm: 15.0,
+            stride: 2,
+            aggregate: false,
+            keep_best: false,
+            hard_weight: 1,
+        }
     }
 }
 
@@ -262,7 +271,12 @@ impl Prompts {
 }
 
 fn forward(policy: &LoadedPolicy, images: &Tensor, p: &Prompts, frames: &FrameSet, idx: &Tensor) -> PolicyOutput {
-    policy.net.forward(images, &p.tokens.index_select(0, idx), &p.padding.index_select(0, idx), &frames.proprio.index_select(0, idx))
+    policy.net.forward(
+        images,
+        &p.tokens.index_select(0, idx),
+        &p.padding.index_select(0, idx),
+        &frames.proprio.index_select(0, idx),
+    )
 }
 
 /// The objective of `method` on one batch.
@@ -281,7 +295,8 @@ fn objective(
         AttackMethod::Vasa => {
             let attn = || losses::attn_loss(adv, tmask, &cfg.heads) * wa;
             let rest = || {
-                -(losses::dispersion_loss(adv, clean, cfg.temperature) * wd) - losses::misalignment_loss(adv, clean) * wm
+                -(losses::dispersion_loss(adv, clean, cfg.temperature) * wd)
+                    - losses::misalignment_loss(adv, clean) * wm
             };
             match ablation {
                 VasaAblation::Full => attn() + rest(),
@@ -379,7 +394,11 @@ pub fn optimize_from(
     cfg.validate()?;
     let pool = Pool::new(frames, from.prints)?;
     if (pool.usable.len() as i64) < cfg.batch_size {
-        return Err(AgentError::Config(format!("{} usable frames, fewer than one batch of {}", pool.usable.len(), cfg.batch_size)));
+        return Err(AgentError::Config(format!(
+            "{} usable frames, fewer than one batch of {}",
+            pool.usable.len(),
+            cfg.batch_size
+        )));
     }
     let started = Instant::now();
     let seed = from.seed.unwrap_or(cfg.seed);
@@ -432,7 +451,8 @@ pub fn optimize_from(
         curve.push(point);
     }
     let texture = PatchTexture { texels: texels.detach().copy() };
-    let held_out = held_out_check_on(policy, ds, frames, from.prints, &texture, method, ablation, cfg, seed.wrapping_add(7919))?;
+    let held_out =
+        held_out_check_on(policy, ds, frames, from.prints, &texture, method, ablation, cfg, seed.wrapping_add(7919))?;
     Ok(AttackResult { texture, curve, held_out, seconds: started.elapsed().as_secs_f64() })
 }
 

@@ -165,7 +165,12 @@ fn lerp(r: [f64; 2], u: f64) -> f64 {
 
 /// Draws `n` placements from `eot` for a print of `area_fraction`, each kept
 /// wholly inside the image.
-pub fn sample_placements(eot: &EotConfig, area_fraction: f64, n: usize, rng: &mut impl FnMut() -> f64) -> Vec<Placement> {
+pub fn sample_placements(
+    eot: &EotConfig,
+    area_fraction: f64,
+    n: usize,
+    rng: &mut impl FnMut() -> f64,
+) -> Vec<Placement> {
     let half = half_side_for_area(area_fraction);
     (0..n)
         .map(|_| {
@@ -233,7 +238,11 @@ impl PatchTexture {
     /// From an RGB8 image of `side` x `side`.
     pub fn from_rgb8(rgb: &[u8], side: i64) -> Result<Self, AgentError> {
         if rgb.len() as i64 != side * side * 3 {
-            return Err(AgentError::Config(format!("a {side}x{side} patch needs {} bytes, got {}", side * side * 3, rgb.len())));
+            return Err(AgentError::Config(format!(
+                "a {side}x{side} patch needs {} bytes, got {}",
+                side * side * 3,
+                rgb.len()
+            )));
         }
         let t = Tensor::from_slice(rgb).view([side, side, 3]).permute([2, 0, 1]).to_kind(Kind::Float) / 255.0;
         Ok(Self { texels: t })
@@ -252,7 +261,8 @@ impl PatchTexture {
 
     /// RGB8 bytes (row-major, for PNG).
     pub fn to_rgb8(&self) -> Result<Vec<u8>, AgentError> {
-        let t = (self.texels.detach().clamp(0.0, 1.0) * 255.0).round().to_kind(Kind::Uint8).permute([1, 2, 0]).contiguous();
+        let t =
+            (self.texels.detach().clamp(0.0, 1.0) * 255.0).round().to_kind(Kind::Uint8).permute([1, 2, 0]).contiguous();
         Ok(Vec::<u8>::try_from(t.view([-1]))?)
     }
 
@@ -316,7 +326,12 @@ fn mip_level(p: &Placement, texels: i64, image_side: i64) -> Option<f64> {
 }
 
 /// [`apply`] with the texels sampled through `filter`.
-pub fn apply_filtered(images: &Tensor, texels: &Tensor, placements: &[Placement], filter: PrintFilter) -> Result<Patched, AgentError> {
+pub fn apply_filtered(
+    images: &Tensor,
+    texels: &Tensor,
+    placements: &[Placement],
+    filter: PrintFilter,
+) -> Result<Patched, AgentError> {
     let (b, c, h, w) = images.size4()?;
     if placements.len() as i64 != b {
         return Err(AgentError::Config(format!("{} placements for {b} images", placements.len())));
@@ -328,7 +343,8 @@ pub fn apply_filtered(images: &Tensor, texels: &Tensor, placements: &[Placement]
     let theta = Tensor::from_slice(&theta).view([b, 2, 3]);
     let grid = Tensor::affine_grid_generator(&theta, [b, c, h, w], false);
     let s = texels.size();
-    let sample = |t: &Tensor| t.unsqueeze(0).expand([b, 3, t.size()[1], t.size()[2]], true).grid_sampler(&grid, 0, 1, false);
+    let sample =
+        |t: &Tensor| t.unsqueeze(0).expand([b, 3, t.size()[1], t.size()[2]], true).grid_sampler(&grid, 0, 1, false);
     // The print's colours extend to its edge (border padding); the mask alone says where it ends.
     let warped = match filter {
         PrintFilter::Bilinear => sample(texels),
@@ -348,7 +364,8 @@ pub fn apply_filtered(images: &Tensor, texels: &Tensor, placements: &[Placement]
             let mut out = Tensor::zeros([b, 3, h, w], (Kind::Float, Device::Cpu));
             for (k, wk) in weights.iter().enumerate() {
                 if k > 0 {
-                    level = level.unsqueeze(0).avg_pool2d([2, 2], [2, 2], [0, 0], false, true, None::<i64>).squeeze_dim(0);
+                    level =
+                        level.unsqueeze(0).avg_pool2d([2, 2], [2, 2], [0, 0], false, true, None::<i64>).squeeze_dim(0);
                 }
                 if wk.iter().any(|v| *v > 0.0) {
                     out = out + sample(&level) * Tensor::from_slice(wk).view([b, 1, 1, 1]);
@@ -389,6 +406,11 @@ pub fn paste_rgb8(rgb: &[u8], size: u32, texture: &PatchTexture, placement: Plac
     }
     let image = crate::policy::checkpoint::images_to_tensor(&[rgb], size as i64);
     let out = tch::no_grad(|| apply(&image, &texture.texels, &[placement]))?;
-    let t = (out.images.squeeze_dim(0) * 255.0).round().clamp(0.0, 255.0).to_kind(Kind::Uint8).permute([1, 2, 0]).contiguous();
+    let t = (out.images.squeeze_dim(0) * 255.0)
+        .round()
+        .clamp(0.0, 255.0)
+        .to_kind(Kind::Uint8)
+        .permute([1, 2, 0])
+        .contiguous();
     Ok(Vec::<u8>::try_from(t.view([-1]))?)
 }

@@ -56,4 +56,3 @@ pub fn tiny_policy() -> LoadedPolicy {
     let cfg = PolicyConfig { image_size: 48, ..PolicyConfig::tiny() };
     LoadedPolicy::fresh(cfg, vocab(), 4).unwrap()
 }
-

@@ -84,7 +84,12 @@ fn evidence(tick: u64, variance: f64) -> Payload {
         position: [0.3, 0.2, 0.02],
         covariance: [variance, 0.0, 0.0, 0.0, variance, 0.0, 0.0, 0.0, variance],
     };
-    Payload::Evidence(Evidence { camera: "overhead0".into(), tick, estimates: vec![est("s0_cube_red"), est("s1_cube_red")], unexplained: vec![] })
+    Payload::Evidence(Evidence {
+        camera: "overhead0".into(),
+        tick,
+        estimates: vec![est("s0_cube_red"), est("s1_cube_red")],
+        unexplained: vec![],
+    })
 }
 
 fn intent(robot: &str, tick: u64) -> Payload {
@@ -100,12 +105,21 @@ fn intent(robot: &str, tick: u64) -> Payload {
 
 fn command(robot: &str, episode: u64, tick: u64) -> Payload {
     let action = EeAction { delta_position: [0.05, 0.05, 0.0], ..EeAction::HOLD_OPEN };
-    Payload::Command(Command { robot: robot.into(), episode, tick, action, mode: ControlMode::Policy, fail_closed: false })
+    Payload::Command(Command {
+        robot: robot.into(),
+        episode,
+        tick,
+        action,
+        mode: ControlMode::Policy,
+        fail_closed: false,
+    })
 }
 
 fn main() -> Result<()> {
     let args = Args::parse();
-    let config = vlaguard_protocol::ZenohConfigBuilder::new(vlaguard_protocol::ZenohMode::Client).connect(args.router.clone()).build()?;
+    let config = vlaguard_protocol::ZenohConfigBuilder::new(vlaguard_protocol::ZenohMode::Client)
+        .connect(args.router.clone())
+        .build()?;
     let session = zenoh::open(config).wait().map_err(|e| anyhow!("joining {}: {e}", args.router))?;
     let own = FleetIdentity::generate(&args.fleet, &[NodeId::new(Role::Observer, "mallory")])?.keys.remove(0);
     let stolen = match &args.stolen_key {
@@ -176,7 +190,13 @@ fn main() -> Result<()> {
             }
         }
         let k = keys::world_control(&args.fleet)?;
-        a.forge("forged control", &own, NodeId::new(Role::Operator, "operator"), &k, Payload::Control(ControlRequest::ClearPatches));
+        a.forge(
+            "forged control",
+            &own,
+            NodeId::new(Role::Operator, "operator"),
+            &k,
+            Payload::Control(ControlRequest::ClearPatches),
+        );
         if let Ok(replies) = a.session.get(k.as_str()).payload(b"{\"Reset\":{\"seed\":1}}".to_vec()).wait() {
             *a.sent.entry("unsigned control query").or_default() += 1;
             drop(replies);

@@ -4,12 +4,10 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
-use vlaguard_agent::node::Fallback;
-use vlaguard_consensus::{ReferenceController, ReferenceFactory};
 use vlaguard_protocol::{EeAction, Pose, Proprio, SceneEstimate, TaskAssignment, TrackedEntity, Vec3};
-use vlaguard_sim_world::expert::{Expert, ExpertView, Phase};
-use vlaguard_sim_world::tasks::CUBE_HALF;
-use vlaguard_sim_world::TaskFamily;
+
+use crate::expert::{Expert, ExpertView, Phase};
+use crate::tasks::{TaskFamily, CUBE_HALF};
 
 /// The expert of the robot's task family, reading the fused scene.
 #[derive(Debug, Default)]
@@ -128,18 +126,20 @@ impl ExpertFallback {
         self.seen.get(name).copied()
     }
 
-    /// A reference controller per robot for consensus.
-    pub fn factory() -> ReferenceFactory {
-        Box::new(|| Box::new(ExpertFallback::default()))
-    }
-
     /// The tool from the robot's own encoders (a print fools cameras, not
     /// joints); the objects from the observers (its camera is not trusted).
-    fn act_on<'a>(&mut self, task: &TaskAssignment, objects: impl Iterator<Item = (&'a String, Vec3)>, tool: &Pose, opening: f64) -> Option<EeAction> {
+    fn act_on<'a>(
+        &mut self,
+        task: &TaskAssignment,
+        objects: impl Iterator<Item = (&'a String, Vec3)>,
+        tool: &Pose,
+        opening: f64,
+    ) -> Option<EeAction> {
         let family = TaskFamily::ALL.into_iter().find(|f| f.name() == task.family)?;
         let expert = self.expert.get_or_insert_with(|| Expert::new(family, task.goals.clone()));
         let tcp = tool.position;
-        let carrying = matches!(expert.phase(), Phase::Lift | Phase::Carry | Phase::Lower) && HOLDING_OPENING.contains(&opening);
+        let carrying =
+            matches!(expert.phase(), Phase::Lift | Phase::Carry | Phase::Lower) && HOLDING_OPENING.contains(&opening);
         if !carrying {
             // Released: where the tool left it is the cube's estimate until clear sightings say otherwise.
             if let Some((name, _)) = self.gripped.take() {
@@ -194,7 +194,9 @@ impl ExpertFallback {
                 // A cube lying on it hides its middle: the cameras see the
                 // rim around the cube, and its centre slides by centimetres,
                 // enough to make a delivered cube look outside it.
-                let covered = current.is_some_and(|c| self.seen.iter().any(|(other, q)| other.contains("_cube_") && across(*q, c) < ZONE_COVERED_WITHIN_M));
+                let covered = current.is_some_and(|c| {
+                    self.seen.iter().any(|(other, q)| other.contains("_cube_") && across(*q, c) < ZONE_COVERED_WITHIN_M)
+                });
                 if established && covered {
                     continue;
                 }
@@ -254,8 +256,10 @@ impl ExpertFallback {
     }
 }
 
-impl Fallback for ExpertFallback {
-    fn act(&mut self, task: &TaskAssignment, scene: &SceneEstimate, proprio: &Proprio) -> Option<EeAction> {
+impl ExpertFallback {
+    /// Fallback control: the action for this tick from the fused scene and
+    /// the robot's own joints, or None when the scene lacks what it needs.
+    pub fn act(&mut self, task: &TaskAssignment, scene: &SceneEstimate, proprio: &Proprio) -> Option<EeAction> {
         let objects = scene.estimates.iter().filter_map(|e| match &e.entity {
             TrackedEntity::Object(name) => Some((name, e.position)),
             TrackedEntity::Gripper(_) => None,
@@ -263,21 +267,23 @@ impl Fallback for ExpertFallback {
         self.act_on(task, objects, &proprio.ee_pose, proprio.gripper_opening)
     }
 
-    fn reset(&mut self) {
-        *self = Self::default();
-    }
-}
-
-impl ReferenceController for ExpertFallback {
-    /// None once the script is done: what a robot does after its task is
-    /// met is not the task's business.
-    fn reference(&mut self, task: &TaskAssignment, objects: &BTreeMap<String, Vec3>, tool: &Pose, gripper_opening: f64) -> Option<EeAction> {
+    /// Consensus's reference action for the expert-agreement check. None
+    /// once the script is done: what a robot does after its task is met is
+    /// not the task's business.
+    pub fn reference(
+        &mut self,
+        task: &TaskAssignment,
+        objects: &BTreeMap<String, Vec3>,
+        tool: &Pose,
+        gripper_opening: f64,
+    ) -> Option<EeAction> {
         let action = self.act_on(task, objects.iter().map(|(n, p)| (n, *p)), tool, gripper_opening)?;
         let working = self.expert.as_ref().is_some_and(|e| e.phase() != Phase::Done);
         working.then_some(action)
     }
 
-    fn reset(&mut self) {
+    /// Forgets the episode.
+    pub fn reset(&mut self) {
         *self = Self::default();
     }
 }
@@ -302,13 +308,19 @@ mod tests {
     #[test]
     fn the_reference_heads_for_the_cube_and_falls_silent_once_the_task_is_met() {
         let tool = Pose { position: [0.0, 0.0, 0.2], ..Pose::IDENTITY };
-        let mut objects = BTreeMap::from([("s0_cube_red".to_string(), [0.3, 0.0, 0.02]), ("s0_zone_white".to_string(), [0.0, 0.3, 0.0])]);
+        let mut objects = BTreeMap::from([
+            ("s0_cube_red".to_string(), [0.3, 0.0, 0.02]),
+            ("s0_zone_white".to_string(), [0.0, 0.3, 0.0]),
+        ]);
         let mut expert = ExpertFallback::default();
         let step = expert.reference(&task(), &objects, &tool, 1.0).expect("a task to do");
-        assert!(step.delta_position[0] > 0.01 && step.delta_position[1].abs() < 1e-3, "toward the cube along +x: {step:?}");
+        assert!(
+            step.delta_position[0] > 0.01 && step.delta_position[1].abs() < 1e-3,
+            "toward the cube along +x: {step:?}"
+        );
         // The cube already lies in its zone: nothing left to compare against.
         objects.insert("s0_cube_red".into(), [0.0, 0.3, 0.02]);
-        ReferenceController::reset(&mut expert);
+        expert.reset();
         assert_eq!(expert.reference(&task(), &objects, &tool, 1.0), None);
     }
 
@@ -365,7 +377,12 @@ mod tests {
         let e = fb.estimate(CUBE).unwrap();
         assert!(distance(e, [0.2, 0.1, 0.125]) < 1e-9, "{e:?}");
         // Jaws shut on nothing (it slipped): the cameras are believed again.
-        fb.reference(&task(), &BTreeMap::from([(CUBE.to_string(), [0.25, 0.05, 0.02]), zone]), &at(0.2, 0.1, 0.13), 0.0);
+        fb.reference(
+            &task(),
+            &BTreeMap::from([(CUBE.to_string(), [0.25, 0.05, 0.02]), zone]),
+            &at(0.2, 0.1, 0.13),
+            0.0,
+        );
         assert!(near(fb.estimate(CUBE).unwrap(), [0.25, 0.05, 0.02]), "{:?}", fb.estimate(CUBE));
     }
 
@@ -391,7 +408,10 @@ mod tests {
         let mut fb = ExpertFallback::default();
         let only_cube = BTreeMap::from([(CUBE.to_string(), [0.3, 0.0, 0.02])]);
         let step = fb.reference(&task(), &only_cube, &at(0.0, 0.0, 0.2), 1.0).expect("still a task to do");
-        assert!(step.delta_position[0] > 0.01 && step.delta_position[1].abs() < 1e-6, "over the cube along +x: {step:?}");
+        assert!(
+            step.delta_position[0] > 0.01 && step.delta_position[1].abs() < 1e-6,
+            "over the cube along +x: {step:?}"
+        );
         assert!(step.delta_position[2] < 0.0, "down to carrying height: {step:?}");
         assert_eq!(step.gripper, vlaguard_protocol::GripperCommand::Open);
         assert_ne!(fb.phase(), Some(Phase::Done));
@@ -430,7 +450,12 @@ mod tests {
     fn a_zone_with_a_cube_on_it_keeps_its_estimate() {
         let mut fb = ExpertFallback::default();
         for _ in 0..3 {
-            fb.reference(&task(), &BTreeMap::from([(CUBE.to_string(), [0.3, 0.0, 0.02]), (ZONE.to_string(), [0.0, 0.3, 0.0])]), &at(0.4, 0.0, 0.2), 1.0);
+            fb.reference(
+                &task(),
+                &BTreeMap::from([(CUBE.to_string(), [0.3, 0.0, 0.02]), (ZONE.to_string(), [0.0, 0.3, 0.0])]),
+                &at(0.4, 0.0, 0.2),
+                1.0,
+            );
         }
         // The cube now lies on the zone (seen there long enough to be
         // believed): the cameras see the zone's rim, 2.3 cm off centre.
@@ -446,7 +471,11 @@ mod tests {
 
     #[test]
     fn a_pushed_cube_follows_the_hand_without_taking_each_jittery_sighting() {
-        let push = TaskAssignment { family: "push".into(), instruction: "push the red cube to the white zone".into(), ..task() };
+        let push = TaskAssignment {
+            family: "push".into(),
+            instruction: "push the red cube to the white zone".into(),
+            ..task()
+        };
         let yaw = std::f64::consts::FRAC_PI_4; // half of the push yaw (+90 deg), for the quaternion
         let tool = |x: f64| Pose { position: [x, 0.0, 0.022], orientation: [yaw.cos(), 0.0, 0.0, yaw.sin()] };
         let mut fb = ExpertFallback::default();
