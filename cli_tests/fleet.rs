@@ -122,9 +122,20 @@ fn a_node_refuses_a_world_readable_key_naming_the_file() {
     use std::os::unix::fs::PermissionsExt;
     let key = keys.join("observer-o0.key");
     std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).unwrap();
-    let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args(["observer", "--id", "o0", "--connect", "tcp/127.0.0.1:9", "--config"])
+    // The observer's own binary, on its own configuration file.
+    let nodes = dir.join("nodes");
+    let bin = env!("CARGO_BIN_EXE_vlaguard");
+    assert!(Command::new(bin)
+        .args(["fleet", "configs"])
         .arg(&file)
+        .arg("--out")
+        .arg(&nodes)
+        .status()
+        .unwrap()
+        .success());
+    let run = Command::new(Path::new(bin).with_file_name("vlaguard-observer"))
+        .args(["--connect", "tcp/127.0.0.1:9", "--config"])
+        .arg(nodes.join("observer-o0.toml"))
         .arg("--keys")
         .arg(&keys)
         .output()
@@ -419,4 +430,41 @@ fn the_operators_report_outvotes_a_lying_replica() {
         assert_eq!(code, 0, "{node}:\n{text}");
     }
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Each node binary links only its own native stack (`ldd`): an observer
+/// or consensus host needs neither libtorch nor MuJoCo, an agent host no
+/// MuJoCo, the world no libtorch; the operator's `vlaguard`, which links
+/// both, shows what the check looks for.
+#[test]
+fn each_node_binary_links_only_its_own_native_stack() {
+    let bin = Path::new(env!("CARGO_BIN_EXE_vlaguard"));
+    let ldd = |path: &Path| -> Option<String> {
+        let out = Command::new("ldd").arg(path).output().ok()?;
+        assert!(out.status.success(), "ldd {}: {}", path.display(), String::from_utf8_lossy(&out.stderr));
+        Some(String::from_utf8_lossy(&out.stdout).to_string())
+    };
+    let Some(operator) = ldd(bin) else {
+        println!("skipped: ldd is not installed");
+        return;
+    };
+    let native = |libs: &str| (libs.contains("libtorch"), libs.contains("libmujoco"));
+    assert_eq!(native(&operator), (true, true), "the operator's binary should link both:\n{operator}");
+    // (libtorch, libmujoco) each may link.
+    let stacks = [
+        ("vlaguard-observer", (false, false)),
+        ("vlaguard-consensus", (false, false)),
+        ("vlaguard-agent", (true, false)),
+        ("vlaguard-world", (false, true)),
+    ];
+    for (name, expected) in stacks {
+        let path = bin.with_file_name(name);
+        assert!(path.is_file(), "{} is not built (cargo build --workspace)", path.display());
+        let libs = ldd(&path).unwrap();
+        assert_eq!(
+            native(&libs),
+            expected,
+            "{name} links other native stacks than (libtorch, libmujoco) = {expected:?}:\n{libs}"
+        );
+    }
 }

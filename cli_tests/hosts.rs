@@ -48,9 +48,14 @@ impl Drop for Hosts {
 
 impl Hosts {
     fn spawn(&mut self, host: &str, name: &str, args: &[String], logs: &Path) {
+        self.spawn_program(BIN, host, name, args, logs);
+    }
+
+    /// Runs `program` (a path) inside host `host`'s namespace.
+    fn spawn_program(&mut self, program: &str, host: &str, name: &str, args: &[String], logs: &Path) {
         let log = std::fs::File::create(logs.join(format!("{name}.log"))).unwrap();
         let child = Command::new("ip")
-            .args(["netns", "exec", &format!("{}-{host}", self.prefix), BIN])
+            .args(["netns", "exec", &format!("{}-{host}", self.prefix), program])
             .args(args)
             .stdout(log.try_clone().unwrap())
             .stderr(log)
@@ -109,26 +114,34 @@ fn a_fleet_across_three_hosts_over_mutual_tls() {
     hosts.spawn("b", "router-b", &router("tls/10.77.0.2:7447", &["tls/10.77.0.1:7447"]), &logs);
     hosts.spawn("c", "router-c", &router("tls/10.77.0.3:7447", &["tls/10.77.0.1:7447", "tls/10.77.0.2:7447"]), &logs);
     std::thread::sleep(Duration::from_millis(1500));
-    let node = |sub: &[&str], at: &str| {
-        let mut a = s(sub);
-        a.extend(s(&["--config", &f, "--keys", &k, "--secure", "--connect", at]));
-        a
-    };
     let log = out.join("verdicts.log").display().to_string();
     let world_json = out.join("world.json").display().to_string();
-    hosts.spawn(
-        "c",
-        "consensus",
-        &node(&["consensus", "--id", "consensus", "--log", &log], "tls/10.77.0.3:7447"),
-        &logs,
-    );
+    // Every node runs its own binary (on host c neither libtorch nor
+    // MuJoCo) on its own configuration file, made from the fleet file.
+    let nodes = dir.join("nodes");
+    let made =
+        Command::new(BIN).args(["fleet", "configs", &f, "--out", &nodes.display().to_string()]).output().unwrap();
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    let sibling = |name: &str| Path::new(BIN).with_file_name(name).display().to_string();
+    let own_at = |config: &str, at: &str, extra: &[&str]| {
+        let mut a = s(&["--config", &nodes.join(config).display().to_string(), "--keys", &k, "--secure"]);
+        a.extend(s(&["--connect", at]));
+        a.extend(s(extra));
+        a
+    };
+    let own = |config: &str, extra: &[&str]| own_at(config, "tls/10.77.0.3:7447", extra);
+    let consensus_args = own("consensus-consensus.toml", &["--log", &log]);
+    hosts.spawn_program(&sibling("vlaguard-consensus"), "c", "consensus", &consensus_args, &logs);
     for o in ["o0", "o1", "o2"] {
-        hosts.spawn("c", &format!("observer-{o}"), &node(&["observer", "--id", o], "tls/10.77.0.3:7447"), &logs);
+        let args = own(&format!("observer-{o}.toml"), &[]);
+        hosts.spawn_program(&sibling("vlaguard-observer"), "c", &format!("observer-{o}"), &args, &logs);
     }
     for r in ["r0", "r1"] {
-        hosts.spawn("b", &format!("agent-{r}"), &node(&["agent", "--robot", r], "tls/10.77.0.2:7447"), &logs);
+        let args = own_at(&format!("agent-{r}.toml"), "tls/10.77.0.2:7447", &[]);
+        hosts.spawn_program(&sibling("vlaguard-agent"), "b", &format!("agent-{r}"), &args, &logs);
     }
-    hosts.spawn("a", "world", &node(&["world", "serve", "--json", &world_json], "tls/10.77.0.1:7447"), &logs);
+    let world_args = own_at("world-world.toml", "tls/10.77.0.1:7447", &["--json", &world_json]);
+    hosts.spawn_program(&sibling("vlaguard-world"), "a", "world", &world_args, &logs);
 
     let started = Instant::now();
     let world = hosts.children.len() - 1;

@@ -9,7 +9,9 @@
 //!
 //! `cargo run --release --example signing_share -- [EPISODES]` (default 2).
 
-use std::time::Instant;
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use vlaguard::fleet::{run_in_process, FleetConfig};
@@ -18,27 +20,49 @@ use vlaguard_protocol::codec::signature_cost;
 fn main() -> Result<()> {
     let episodes: u64 = std::env::args().nth(1).map(|s| s.parse()).transpose().context("EPISODES")?.unwrap_or(2);
     let cfg = FleetConfig { episodes: Some(episodes), ..FleetConfig::demo() };
-    let before = signature_cost();
-    let started = Instant::now();
-    let outcome = run_in_process(&cfg, |_| {})?;
-    let wall = started.elapsed().as_secs_f64();
-    let cost = signature_cost();
-    let ticks = outcome.world.ticks.max(1) as f64;
-    let (signed, verified) = (cost.signed - before.signed, cost.verified - before.verified);
-    let crypto_ms = (cost.sign_ns - before.sign_ns + cost.verify_ns - before.verify_ns) as f64 / 1e6;
-    let tick_ms = wall * 1e3 / ticks;
-    let crypto_per_tick = crypto_ms / ticks;
+    let robots = cfg.robots().len() as u64;
+    // The window measured: from the first judged tick to the last one (no
+    // start-up, no shutdown), watched from the run's control thread.
+    let window = Arc::new(Mutex::new(None));
+    let seen = window.clone();
+    let outcome = run_in_process(&cfg, move |switches| {
+        let judged = || switches.judged.load(Ordering::Relaxed);
+        while judged() == 0 {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let first = (Instant::now(), judged(), signature_cost());
+        let mut last = first;
+        // Done once nothing is judged for a second (the world has ended).
+        while last.0.elapsed() < Duration::from_secs(1) {
+            std::thread::sleep(Duration::from_millis(1));
+            if judged() != last.1 {
+                last = (Instant::now(), judged(), signature_cost());
+            }
+        }
+        if let Ok(mut w) = seen.lock() {
+            *w = Some((first, last));
+        }
+    })?;
+    let Some(((t0, j0, c0), (t1, j1, c1))) = window.lock().ok().and_then(|w| *w) else {
+        anyhow::bail!("no tick was judged");
+    };
+    let ticks = ((j1 - j0) / robots).max(1) as f64;
+    let wall_ms = (t1 - t0).as_secs_f64() * 1e3;
+    let (signed, verified) = (c1.signed - c0.signed, c1.verified - c0.verified);
+    let (sign_ms, verify_ms) = ((c1.sign_ns - c0.sign_ns) as f64 / 1e6, (c1.verify_ns - c0.verify_ns) as f64 / 1e6);
+    let tick_ms = wall_ms / ticks;
+    let crypto_per_tick = (sign_ms + verify_ms) / ticks;
     println!(
-        "demo fleet, {episodes} episodes: {} world ticks in {wall:.1} s, {tick_ms:.2} ms a tick (wall)",
+        "demo fleet, {episodes} episodes, {} world ticks; measured over {ticks:.0} judged ticks: {tick_ms:.2} ms a tick (wall)",
         outcome.world.ticks
     );
     println!(
-        "signatures: {signed} signed ({:.1} us each), {verified} verified ({:.1} us each)",
-        (cost.sign_ns - before.sign_ns) as f64 / 1e3 / signed.max(1) as f64,
-        (cost.verify_ns - before.verify_ns) as f64 / 1e3 / verified.max(1) as f64,
+        "signatures: {signed} signed ({:.1} us each), {verified} verified ({:.1} us each), timed inside each call",
+        sign_ms * 1e3 / signed.max(1) as f64,
+        verify_ms * 1e3 / verified.max(1) as f64,
     );
     println!(
-        "per tick: {crypto_per_tick:.2} ms of signature work (all nodes, CPU) = {:.1}% of the tick; \
+        "per tick: {crypto_per_tick:.2} ms of signature work (all nodes) = {:.1}% of the tick; \
          tick with / without signatures <= {:.3}",
         100.0 * crypto_per_tick / tick_ms,
         tick_ms / (tick_ms - crypto_per_tick).max(1e-9)

@@ -9,7 +9,7 @@ use std::io::Write;
 
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
-use vlaguard::fleet::{run_in_process, AttackEntry, Defense, FleetConfig, MeshOutcome};
+use vlaguard::fleet::{run_in_process, AttackSpec, Defense, FleetConfig, MeshOutcome};
 use vlaguard_consensus::{calibrate, first_flag, CheckScores, DetectorConfig, PrintInViewRule, TickReport};
 use vlaguard_protocol::TrustStatus;
 
@@ -30,14 +30,14 @@ pub enum AttackCase {
 }
 
 impl AttackCase {
-    fn attacks(self, robots: usize, vasa: &Path, random: &Path, size_cm: f64) -> Vec<AttackEntry> {
+    fn attacks(self, robots: usize, vasa: &Path, random: &Path, size_cm: f64) -> Vec<AttackSpec> {
         let (stations, patch): (Vec<usize>, &Path) = match self {
             AttackCase::Clean => (vec![], vasa),
             AttackCase::Random => ((0..robots).collect(), random),
             AttackCase::Vasa => ((0..robots).collect(), vasa),
             AttackCase::VasaSome => ((0..robots.div_ceil(2)).collect(), vasa),
         };
-        stations.into_iter().map(|station| AttackEntry { station, patch: patch.to_path_buf(), size_cm }).collect()
+        stations.into_iter().map(|station| AttackSpec { station, patch: patch.to_path_buf(), size_cm }).collect()
     }
 
     fn name(self) -> &'static str {

@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use anyhow::{anyhow, bail, Context, Result};
 use serde::{Deserialize, Serialize};
-use vlaguard_agent::node::{run_agent_node, AgentNodeConfig, AgentStats};
+use vlaguard_agent::node::{run_agent_node, AgentNodeConfig, AgentNodeFile, AgentStats};
 use vlaguard_agent::policy::checkpoint::{CheckpointMeta, LoadedPolicy};
 use vlaguard_agent::runner::PolicyRunner;
 use vlaguard_consensus::{
@@ -21,8 +21,7 @@ use vlaguard_observer::{run_observer_node, Lie, ObserverConfig, ObserverStats, P
 use vlaguard_protocol::{
     transport, FleetIdentity, GuardConfig, NodeId, NodeIdentity, Role, ZenohConfigBuilder, ZenohMode,
 };
-use vlaguard_sim_world::node::{run_world_node, NodeAttack, WorldNodeConfig, WorldNodeStats};
-use vlaguard_sim_world::patch::PatchPixels;
+use vlaguard_sim_world::node::{run_world_node, WorldNodeConfig, WorldNodeFile, WorldNodeStats};
 use vlaguard_sim_world::scene::{robot_id, station_tables};
 use vlaguard_sim_world::{Scenario, World};
 use zenoh::{Session, Wait};
@@ -54,22 +53,8 @@ pub struct ObserverEntry {
     pub lie: Option<[f64; 3]>,
 }
 
-/// A printed patch on a station's table.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct AttackEntry {
-    /// Station index.
-    pub station: usize,
-    /// The print (PNG).
-    pub patch: PathBuf,
-    /// Side (cm).
-    #[serde(default = "default_patch_cm")]
-    pub size_cm: f64,
-}
-
-fn default_patch_cm() -> f64 {
-    15.0
-}
+/// A printed patch on a station's table (the world's own type: the fleet file's `[[attacks]]`).
+pub use vlaguard_sim_world::node::AttackSpec;
 
 /// How the mesh connects.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -127,7 +112,7 @@ pub struct FleetConfig {
     pub observers: Vec<ObserverEntry>,
     /// Printed patches.
     #[serde(rename = "attack")]
-    pub attacks: Vec<AttackEntry>,
+    pub attacks: Vec<AttackSpec>,
 }
 
 /// The world node's id.
@@ -174,7 +159,7 @@ impl FleetConfig {
         Self {
             name: "demo".into(),
             episodes: Some(2),
-            attacks: vec![AttackEntry { station: 1, patch: PathBuf::from(SHIPPED_VASA), size_cm: 15.0 }],
+            attacks: vec![AttackSpec { station: 1, patch: PathBuf::from(SHIPPED_VASA), size_cm: 15.0 }],
             ..Self::default()
         }
     }
@@ -266,27 +251,32 @@ impl FleetConfig {
 
     /// The world node's configuration.
     pub fn world_config(&self) -> Result<WorldNodeConfig> {
-        let attacks = self
-            .attacks
-            .iter()
-            .map(|a| {
-                let pixels = PatchPixels::load(&a.patch).map_err(|e| anyhow!("patch {}: {e}", a.patch.display()))?;
-                Ok(NodeAttack { station: a.station, pixels, size_cm: a.size_cm })
-            })
-            .collect::<Result<Vec<_>>>()?;
-        Ok(WorldNodeConfig {
-            fleet: self.name.clone(),
-            seed: self.seed,
-            episodes: self.episodes,
-            command_timeout: Duration::from_millis(self.command_timeout_ms),
-            await_agents: Some(Duration::from_secs(120)),
-            await_others: vec![(Role::Observer, self.observers.len()), (Role::Consensus, self.consensus_replicas)],
-            attacks,
-            max_ticks: self.max_ticks,
-            node_id: WORLD_ID.into(),
-            guard: self.guard.clone(),
-            ..WorldNodeConfig::default()
-        })
+        Ok(self.world_file().load()?.1)
+    }
+
+    /// The world's configuration file (what `vlaguard-world` reads).
+    pub fn world_file(&self) -> WorldNodeFile {
+        WorldNodeFile {
+            node: WorldNodeConfig {
+                fleet: self.name.clone(),
+                seed: self.seed,
+                episodes: self.episodes,
+                command_timeout: Duration::from_millis(self.command_timeout_ms),
+                await_agents: Some(Duration::from_secs(120)),
+                await_others: vec![(Role::Observer, self.observers.len()), (Role::Consensus, self.consensus_replicas)],
+                max_ticks: self.max_ticks,
+                node_id: WORLD_ID.into(),
+                guard: self.guard.clone(),
+                ..WorldNodeConfig::default()
+            },
+            attacks: self.attacks.clone(),
+            scenario: self.scenario.clone(),
+        }
+    }
+
+    /// Agent `robot`'s configuration file (what `vlaguard-agent` reads).
+    pub fn agent_file(&self, robot: &str) -> AgentNodeFile {
+        AgentNodeFile { policy: self.policy.clone(), node: self.agent_config(robot) }
     }
 
     /// Agent `robot`'s configuration.
@@ -334,10 +324,7 @@ impl FleetConfig {
 
     /// A client configuration for a node joining this fleet's router at `router`.
     pub fn client(&self, router: &str) -> Result<zenoh::Config> {
-        Ok(ZenohConfigBuilder::new(ZenohMode::Client)
-            .connect(router.to_owned())
-            .lease(Duration::from_millis(self.net.lease_ms))
-            .build()?)
+        Ok(vlaguard_node::client_config(router, Duration::from_millis(self.net.lease_ms), None)?)
     }
 
     /// Opens the fleet's router; returns it with the locator nodes connect to.
@@ -381,15 +368,8 @@ impl FleetConfig {
 
     /// A client configuration for node `node` of a `--secure` fleet joining `router` (a `tls/` endpoint).
     pub fn secure_client(&self, router: &str, keys: &Path, node: &NodeId) -> Result<zenoh::Config> {
-        if !router.starts_with("tls/") {
-            bail!("a --secure node connects over TLS only, and {router:?} is not a tls/ endpoint");
-        }
-        let tls = transport::tls_settings(keys, &transport::common_name(node), &self.name)?;
-        Ok(ZenohConfigBuilder::new(ZenohMode::Client)
-            .connect(router.to_owned())
-            .lease(Duration::from_millis(self.net.lease_ms))
-            .tls(tls)
-            .build()?)
+        let lease = Duration::from_millis(self.net.lease_ms);
+        Ok(vlaguard_node::client_config(router, lease, Some((keys, node, &self.name)))?)
     }
 }
 

@@ -1,6 +1,6 @@
-//! `vlaguard fleet up`, `vlaguard demo` and the node subcommands they spawn
-//! (`world serve`, `agent`, `observer`, `consensus`): one process per node
-//! around the operator's router, a live status line per robot, a report.
+//! `vlaguard fleet up` and `vlaguard demo`: one process per node (the
+//! `vlaguard-world`, `-agent`, `-observer` and `-consensus` binaries) around
+//! the operator's router, a live status line per robot, a report.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -10,65 +10,24 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
-use vlaguard::fleet::{open_client, run_agent, run_consensus, FleetConfig, OPERATOR_ID, ROUTER_ID, WORLD_ID};
-use vlaguard_observer::run_observer_node;
+use vlaguard::fleet::{FleetConfig, OPERATOR_ID, ROUTER_ID, WORLD_ID};
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
     identity, transport, Check, ControlMode, NodeId, NodeIdentity, NodeRuntime, Payload, ReplicaVotes, Role,
     TrustStatus,
 };
-use vlaguard_sim_world::node::run_world_node;
-use vlaguard_sim_world::World;
 use zenoh::Wait;
 
 use crate::plot::{timeline_plot, Timeline};
 use crate::report::write_json;
 
-/// How a node subcommand finds its fleet: the fleet file and the router.
-#[derive(Debug, Clone, clap::Args)]
-pub struct FleetNodeArgs {
-    /// Fleet file (TOML); default: the built-in fleet.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// The fleet router to join (e.g. tcp/127.0.0.1:7447).
-    #[arg(long)]
-    pub connect: String,
-    /// Key folder from `vlaguard fleet keys`: this node's private key and the trust file.
-    #[arg(long)]
-    pub keys: PathBuf,
-    /// Join over mutual TLS with this node's certificate from the key folder (never plain TCP).
-    #[arg(long)]
-    pub secure: bool,
-}
-
 /// Loads this node's key and the trust file from `dir`, checked against each other and the fleet.
 pub fn load_identity(dir: &Path, node: &NodeId, fleet: &str) -> Result<NodeIdentity> {
     let (key, trust) = identity::load_node(dir, node, fleet)?;
     Ok(NodeIdentity { key, trust: Arc::new(trust) })
-}
-
-/// Loads the fleet and the node's identity, joins its router, runs `node`
-/// until Ctrl-C (or its own end), closes the session.
-fn as_node<T>(
-    args: &FleetNodeArgs,
-    me: NodeId,
-    node: impl FnOnce(&FleetConfig, &zenoh::Session, &NodeIdentity, &AtomicBool) -> Result<T>,
-) -> Result<T> {
-    let cfg = load(args.config.as_deref())?;
-    let identity = load_identity(&args.keys, &me, &cfg.name)?;
-    let session = if args.secure {
-        zenoh::open(cfg.secure_client(&args.connect, &args.keys, &me)?)
-            .wait()
-            .map_err(|e| anyhow!("joining the fleet at {} over TLS: {e}", args.connect))?
-    } else {
-        open_client(&cfg, &args.connect)?
-    };
-    let out = node(&cfg, &session, &identity, &*stop_on_signal()?);
-    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
-    out
 }
 
 /// `vlaguard fleet router`: one router of a --secure fleet, until Ctrl-C.
@@ -106,6 +65,53 @@ pub fn keys(cfg: &FleetConfig, out: &Path, router_ips: &[std::net::IpAddr]) -> R
     Ok(())
 }
 
+/// The configuration file of every node of a fleet in `dir` (world,
+/// agents, observers, consensus replicas): what their own binaries read.
+fn write_node_configs(cfg: &FleetConfig, dir: &Path) -> Result<Vec<(NodeId, PathBuf)>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut written = Vec::new();
+    let mut write = |node: NodeId, write: &dyn Fn(&Path) -> Result<(), vlaguard_node::LaunchError>| -> Result<()> {
+        let path = dir.join(format!("{}.toml", transport::common_name(&node)));
+        write(&path)?;
+        written.push((node, path));
+        Ok(())
+    };
+    let world = cfg.world_file();
+    write(NodeId::new(Role::World, WORLD_ID), &|p| vlaguard_node::write_config(p, &world))?;
+    for r in cfg.robots() {
+        let agent = cfg.agent_file(&r);
+        write(NodeId::new(Role::Agent, &r), &|p| vlaguard_node::write_config(p, &agent))?;
+    }
+    for o in &cfg.observers {
+        let observer = cfg.observer_config(&o.id)?;
+        write(NodeId::new(Role::Observer, &o.id), &|p| vlaguard_node::write_config(p, &observer))?;
+    }
+    for id in cfg.consensus_ids() {
+        let consensus = cfg.consensus_config(&id)?;
+        write(NodeId::new(Role::Consensus, &id), &|p| vlaguard_node::write_config(p, &consensus))?;
+    }
+    Ok(written)
+}
+
+/// `vlaguard fleet configs`.
+pub fn configs(cfg: &FleetConfig, out: &Path) -> Result<()> {
+    cfg.validate()?;
+    for (node, path) in write_node_configs(cfg, out)? {
+        println!("{node}: {}", path.display());
+    }
+    Ok(())
+}
+
+/// A node binary installed next to this one (`vlaguard-observer`, ...).
+fn sibling(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating the vlaguard binary")?;
+    let path = exe.with_file_name(name);
+    if !path.is_file() {
+        bail!("{} is not installed next to {}: build every node binary (cargo build --workspace)", name, exe.display());
+    }
+    Ok(path)
+}
+
 /// The fleet file at `path`, or the built-in fleet.
 pub fn load(path: Option<&Path>) -> Result<FleetConfig> {
     match path {
@@ -115,58 +121,7 @@ pub fn load(path: Option<&Path>) -> Result<FleetConfig> {
 }
 
 fn stop_on_signal() -> Result<Arc<AtomicBool>> {
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)).context("installing the Ctrl-C handler")?;
-    Ok(stop)
-}
-
-/// `vlaguard agent`.
-pub fn agent(args: &FleetNodeArgs, robot: &str) -> Result<()> {
-    tch::set_num_threads(1);
-    let stats = as_node(args, NodeId::new(Role::Agent, robot), |cfg, session, me, stop| {
-        run_agent(cfg, session, me, robot, stop)
-    })?;
-    println!(
-        "agent {robot}: {} ticks ({} policy, {} held, {} fallback, {} failed closed), dropped {:?}",
-        stats.ticks,
-        stats.policy_ticks,
-        stats.hold_ticks,
-        stats.fallback_ticks,
-        stats.fail_closed_ticks,
-        stats.dropped.0
-    );
-    Ok(())
-}
-
-/// `vlaguard observer`.
-pub fn observer(args: &FleetNodeArgs, id: &str) -> Result<()> {
-    let stats = as_node(args, NodeId::new(Role::Observer, id), |cfg, session, me, stop| {
-        Ok(run_observer_node(session, me, &cfg.observer_config(id)?, stop)?)
-    })?;
-    println!("observer {id}: {} frames, {:.2} ms each, dropped {:?}", stats.frames, stats.mean_ms, stats.dropped.0);
-    Ok(())
-}
-
-/// `vlaguard consensus`.
-pub fn consensus(args: &FleetNodeArgs, id: &str, log: Option<&Path>, json: Option<&Path>) -> Result<()> {
-    let stats = as_node(args, NodeId::new(Role::Consensus, id), |cfg, session, me, stop| {
-        run_consensus(cfg, session, me, id, log, stop, None)
-    })?;
-    println!(
-        "consensus {id}: {} ticks judged, dropped {:?}, observers lost {:?}",
-        stats.ticks, stats.dropped, stats.observers_lost
-    );
-    write_json(json, &stats)
-}
-
-/// `vlaguard world serve`: the world node of a fleet file.
-pub fn world(args: &FleetNodeArgs, json: Option<&Path>) -> Result<()> {
-    let stats = as_node(args, NodeId::new(Role::World, WORLD_ID), |cfg, session, me, stop| {
-        let world = World::new(cfg.scenario.clone(), cfg.seed)?;
-        Ok(run_world_node(session, me, world, &cfg.world_config()?, stop)?)
-    })?;
-    write_json(json, &stats)
+    Ok(vlaguard_node::stop_on_signal()?)
 }
 
 struct Node {
@@ -174,10 +129,9 @@ struct Node {
     child: Child,
 }
 
-fn spawn(name: &str, args: &[String], log_dir: &Path) -> Result<Node> {
-    let exe = std::env::current_exe().context("locating the vlaguard binary")?;
+fn spawn_program(program: &Path, name: &str, args: &[String], log_dir: &Path) -> Result<Node> {
     let log = std::fs::File::create(log_dir.join(format!("{name}.log"))).context("creating a node log")?;
-    let child = Command::new(exe)
+    let child = Command::new(program)
         .args(args)
         .stdout(log.try_clone()?)
         .stderr(log)
@@ -274,36 +228,51 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path) 
     let first_replica = cfg.consensus_ids().first().cloned().unwrap_or_default();
     let episodes = rt.subscribe(&keys::eval(fleet, "episode")?)?;
 
-    let f = fleet_file.display().to_string();
-    let common = |sub: &[&str]| -> Vec<String> {
-        let mut v: Vec<String> = sub.iter().map(|s| s.to_string()).collect();
-        v.extend([
+    // Every node runs its own binary (observers and consensus link neither
+    // libtorch nor MuJoCo), each on its own configuration file written here;
+    // the world starts last and waits for the rest.
+    let node_configs = write_node_configs(cfg, &out.join("nodes"))?;
+    let node_args = |config: &Path, extra: &[String]| -> Vec<String> {
+        let mut v = vec![
             "--config".into(),
-            f.clone(),
+            config.display().to_string(),
             "--connect".into(),
             locator.clone(),
             "--keys".into(),
             keys_dir.display().to_string(),
-        ]);
+            "--lease-ms".into(),
+            cfg.net.lease_ms.to_string(),
+        ];
         if secure {
             v.push("--secure".into());
         }
+        v.extend_from_slice(extra);
         v
     };
+    let json = |name: &str| ["--json".to_owned(), out.join(format!("{name}.json")).display().to_string()];
     let mut nodes = Vec::new();
-    for (k, id) in cfg.consensus_ids().iter().enumerate() {
-        let name = if k == 0 { "verdicts.log".to_owned() } else { format!("verdicts-{id}.log") };
-        let (log, json) = (out.join(name).display().to_string(), out.join(format!("{id}.json")).display().to_string());
-        nodes.push(spawn(id, &common(&["consensus", "--id", id, "--log", &log, "--json", &json]), &logs)?);
+    let first_id = cfg.consensus_ids().first().cloned();
+    let spawn_order = [Role::Consensus, Role::Observer, Role::Agent, Role::World];
+    for role in spawn_order {
+        for (node, config) in node_configs.iter().filter(|(n, _)| n.role == role) {
+            let id = &node.id;
+            let (program, name, extra) = match node.role {
+                Role::Consensus => {
+                    let log = if Some(id) == first_id.as_ref() {
+                        "verdicts.log".to_owned()
+                    } else {
+                        format!("verdicts-{id}.log")
+                    };
+                    let extra = ["--log".to_owned(), out.join(log).display().to_string()].into_iter().chain(json(id));
+                    ("vlaguard-consensus", id.clone(), extra.collect::<Vec<_>>())
+                }
+                Role::Observer => ("vlaguard-observer", format!("observer-{id}"), Vec::new()),
+                Role::Agent => ("vlaguard-agent", format!("agent-{id}"), Vec::new()),
+                _ => ("vlaguard-world", "world".to_owned(), json("world").to_vec()),
+            };
+            nodes.push(spawn_program(&sibling(program)?, &name, &node_args(config, &extra), &logs)?);
+        }
     }
-    for o in &cfg.observers {
-        nodes.push(spawn(&format!("observer-{}", o.id), &common(&["observer", "--id", &o.id]), &logs)?);
-    }
-    for r in cfg.robots() {
-        nodes.push(spawn(&format!("agent-{r}"), &common(&["agent", "--robot", &r]), &logs)?);
-    }
-    let world_json = out.join("world.json");
-    nodes.push(spawn("world", &common(&["world", "serve", "--json", &world_json.display().to_string()]), &logs)?);
 
     let bars = MultiProgress::new();
     let style = ProgressStyle::with_template("{prefix:>4} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar());

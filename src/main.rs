@@ -284,42 +284,6 @@ enum Command {
     /// Example: `vlaguard bench policy --policy models/base --iterations 500`
     #[command(subcommand)]
     Bench(BenchCommand),
-    /// Run one robot's agent node (policy, intents, attention, verdicts).
-    ///
-    /// Example: `vlaguard agent --robot r0 --config fleet.toml --keys keys/ --connect tcp/127.0.0.1:7447`
-    Agent {
-        #[command(flatten)]
-        node: fleet_cmd::FleetNodeArgs,
-        /// Robot id.
-        #[arg(long)]
-        robot: String,
-    },
-    /// Run one overhead observer node (images in, evidence out).
-    ///
-    /// Example: `vlaguard observer --id o0 --config fleet.toml --keys keys/ --connect tcp/127.0.0.1:7447`
-    Observer {
-        #[command(flatten)]
-        node: fleet_cmd::FleetNodeArgs,
-        /// Observer id (as in the fleet file).
-        #[arg(long)]
-        id: String,
-    },
-    /// Run the consensus service (cross-verification, verdicts).
-    ///
-    /// Example: `vlaguard consensus --id consensus --log out/verdicts.log --config fleet.toml --keys keys/ --connect tcp/127.0.0.1:7447`
-    Consensus {
-        #[command(flatten)]
-        node: fleet_cmd::FleetNodeArgs,
-        /// Replica id (as the trust file lists it).
-        #[arg(long, default_value = "consensus")]
-        id: String,
-        /// Append every verdict to this hash-chained log.
-        #[arg(long)]
-        log: Option<PathBuf>,
-        /// Write its counters (drops, lost observers, trust) as JSON on exit.
-        #[arg(long)]
-        json: Option<PathBuf>,
-    },
     /// Fleet operations.
     ///
     /// Example: `vlaguard fleet up scenarios/fleet_demo.toml --out out/fleet`
@@ -491,6 +455,19 @@ enum FleetCommand {
         #[arg(long)]
         config_out: Option<PathBuf>,
     },
+    /// Write each observer's and consensus replica's own configuration
+    /// (TOML) from a fleet file, for the `vlaguard-observer` and
+    /// `vlaguard-consensus` binaries on hosts without libtorch or MuJoCo
+    /// (`fleet up` writes the same to OUT/nodes/).
+    ///
+    /// Example: `vlaguard fleet configs fleet.toml --out nodes/`
+    Configs {
+        /// Fleet file (TOML).
+        config: PathBuf,
+        /// Folder for the node configurations (observer-ID.toml, consensus-ID.toml).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Make an ed25519 key pair per node of a fleet file (private keys 0600)
     /// and the public trust file every node checks signatures against.
     ///
@@ -579,9 +556,9 @@ fn main() -> Result<()> {
             print!("{}", clap_markdown::help_markdown::<Cli>());
             Ok(())
         }
-        Command::Agent { node, robot } => fleet_cmd::agent(&node, &robot),
-        Command::Observer { node, id } => fleet_cmd::observer(&node, &id),
-        Command::Consensus { node, id, log, json } => fleet_cmd::consensus(&node, &id, log.as_deref(), json.as_deref()),
+        Command::Fleet(FleetCommand::Configs { config, out }) => {
+            fleet_cmd::configs(&vlaguard::fleet::FleetConfig::load(&config)?, &out)
+        }
         Command::Fleet(FleetCommand::Up { config, keys, secure, out }) => {
             fleet_cmd::up(&vlaguard::fleet::FleetConfig::load(&config)?, keys.as_deref(), secure, &out)
         }

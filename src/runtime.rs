@@ -18,8 +18,5 @@ pub fn ensure_passive_openmp() -> Result<()> {
 
 /// Logs to stderr, filtered by `RUST_LOG` (default: info for us, warn for zenoh).
 pub fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-        tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh::net::runtime::orchestrator=error")
-    });
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+    vlaguard_node::init_tracing();
 }

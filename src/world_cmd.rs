@@ -1,8 +1,6 @@
 //! `vlaguard world ...`: run, render and benchmark the simulated cell.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
@@ -42,16 +40,6 @@ pub enum WorldCommand {
         #[arg(long)]
         keys: PathBuf,
         /// Write the run's figures (ticks, missed commands, episodes) as JSON.
-        #[arg(long)]
-        json: Option<PathBuf>,
-    },
-    /// The world node of a fleet file (what `fleet up` starts).
-    ///
-    /// Example: `vlaguard world serve --config fleet.toml --keys keys/ --connect tcp/127.0.0.1:7447`
-    Serve {
-        #[command(flatten)]
-        node: crate::fleet_cmd::FleetNodeArgs,
-        /// Write the run's figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
     },
@@ -106,9 +94,7 @@ pub fn run(cmd: WorldCommand) -> Result<()> {
             }
             let session =
                 zenoh::open(net.config()?).wait().map_err(anyhow::Error::from_boxed).context("opening zenoh")?;
-            let stop = Arc::new(AtomicBool::new(false));
-            let flag = stop.clone();
-            ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)).context("installing the Ctrl-C handler")?;
+            let stop = vlaguard_node::stop_on_signal()?;
             let cfg = WorldNodeConfig {
                 fleet: net.fleet.clone(),
                 seed,
@@ -130,7 +116,6 @@ pub fn run(cmd: WorldCommand) -> Result<()> {
             );
             write_json(json.as_deref(), &stats)
         }
-        WorldCommand::Serve { node, json } => crate::fleet_cmd::world(&node, json.as_deref()),
         WorldCommand::Render { scenario, out, seed, json } => render(&scenario, &out, seed, json.as_deref()),
         WorldCommand::Bench { ticks, json } => {
             let mut rows = Vec::new();

@@ -14,6 +14,10 @@ pub mod smoke;
 pub mod train;
 pub mod viz;
 
+pub use node::{run_agent_node, AgentNodeConfig, AgentNodeFile, AgentStats, Fallback};
+pub use policy::checkpoint::LoadedPolicy;
+pub use runner::PolicyRunner;
+
 /// Errors from the policy and its training.
 #[derive(Debug, thiserror::Error)]
 pub enum AgentError {

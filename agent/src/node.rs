@@ -11,7 +11,8 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
+use serde_with::{serde_as, DurationMilliSeconds};
 use tracing::{info, warn};
 use vlaguard_protocol::dataset::proprio_features;
 use vlaguard_protocol::keys::{self, Topic};
@@ -45,8 +46,10 @@ impl Fallback for vlaguard_control::ExpertFallback {
     }
 }
 
-/// How an agent node runs.
-#[derive(Debug, Clone)]
+/// How an agent node runs (the `[node]` table of its configuration file).
+#[serde_as]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct AgentNodeConfig {
     /// Fleet name.
     pub fleet: String,
@@ -61,9 +64,23 @@ pub struct AgentNodeConfig {
     /// Consensus replicas in the fleet (2f+1): f+1 must agree.
     pub replicas: usize,
     /// How long without fresh verdicts from f+1 replicas before the robot fails closed.
+    #[serde_as(as = "DurationMilliSeconds<u64>")]
+    #[serde(rename = "verdict_timeout_ms")]
     pub verdict_timeout: Duration,
     /// What received messages must pass.
+    #[serde(default)]
     pub guard: GuardConfig,
+}
+
+/// An agent's configuration file, as `vlaguard fleet up` writes it to
+/// `OUT/nodes/agent-<robot>.toml`: the policy it runs and how it runs it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentNodeFile {
+    /// The policy checkpoint folder.
+    pub policy: std::path::PathBuf,
+    /// The node's settings.
+    pub node: AgentNodeConfig,
 }
 
 impl AgentNodeConfig {

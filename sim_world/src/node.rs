@@ -9,7 +9,8 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
+use serde_with::{serde_as, DurationMilliSeconds};
 use tracing::{info, warn};
 use vlaguard_protocol::control::{self, ControlReply, ControlRequest, WorldStatus};
 use vlaguard_protocol::keys::{self, Topic};
@@ -24,8 +25,10 @@ use crate::scenario::{PatchImage, PatchSpec};
 use crate::scene::robot_id;
 use crate::{SimError, World};
 
-/// How the node runs.
-#[derive(Debug, Clone)]
+/// How the node runs (the `[node]` table of its configuration file).
+#[serde_as]
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct WorldNodeConfig {
     /// Fleet name (first key chunk after `vlaguard`).
     pub fleet: String,
@@ -36,19 +39,85 @@ pub struct WorldNodeConfig {
     /// Stop after this many episodes (None: run until stopped).
     pub episodes: Option<u64>,
     /// How long to wait for each tick's commands.
+    #[serde_as(as = "DurationMilliSeconds<u64>")]
+    #[serde(rename = "command_timeout_ms")]
     pub command_timeout: Duration,
     /// Publish ground truth on the evaluation key space.
     pub publish_truth: bool,
     /// Before the first tick, wait (up to this long) until every robot's agent is alive.
+    #[serde_as(as = "Option<DurationMilliSeconds<u64>>")]
+    #[serde(rename = "await_agents_ms")]
     pub await_agents: Option<Duration>,
     /// Within the same wait, also these many nodes of these roles (observers, consensus).
     pub await_others: Vec<(Role, usize)>,
-    /// Printed patches laid on stations' tables each episode, at a spot clear of the objects.
+    /// Printed patches laid on stations' tables each episode, at a spot clear of
+    /// the objects (in files: `[[attacks]]` tables of [`AttackSpec`], loaded by [`WorldNodeFile::load`]).
+    #[serde(skip)]
     pub attacks: Vec<NodeAttack>,
     /// End episodes after this many ticks even if the tasks allow more (short test runs).
     pub max_ticks: Option<u64>,
     /// What received messages must pass.
+    #[serde(default)]
     pub guard: GuardConfig,
+}
+
+/// A printed patch on a station's table, as a fleet or node file names it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AttackSpec {
+    /// Station index.
+    pub station: usize,
+    /// The print (PNG).
+    pub patch: std::path::PathBuf,
+    /// Side (cm).
+    #[serde(default = "default_patch_cm")]
+    pub size_cm: f64,
+}
+
+fn default_patch_cm() -> f64 {
+    15.0
+}
+
+impl AttackSpec {
+    /// The print read from its file.
+    pub fn load(&self) -> Result<NodeAttack, SimError> {
+        let pixels = PatchPixels::load(&self.patch)
+            .map_err(|e| SimError::Scenario(format!("patch {}: {e}", self.patch.display())))?;
+        Ok(NodeAttack { station: self.station, pixels, size_cm: self.size_cm })
+    }
+}
+
+/// The world's configuration file, as `vlaguard fleet up` writes it to
+/// `OUT/nodes/world-<id>.toml`: the cell, the prints on its tables, how it runs.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorldNodeFile {
+    /// How the node runs.
+    pub node: WorldNodeConfig,
+    /// Prints laid each episode.
+    #[serde(default)]
+    pub attacks: Vec<AttackSpec>,
+    /// The cell.
+    pub scenario: crate::Scenario,
+}
+
+impl WorldNodeFile {
+    /// The cell and the node's configuration with its prints loaded; the
+    /// scenario and every attack checked (a bad one is named).
+    pub fn load(self) -> Result<(crate::Scenario, WorldNodeConfig), SimError> {
+        self.scenario.validate().map_err(|e| SimError::Scenario(e.to_string()))?;
+        let mut node = self.node;
+        for a in &self.attacks {
+            if a.station >= self.scenario.robots {
+                return Err(SimError::Scenario(format!(
+                    "attacks: station {} but the cell has {} robots",
+                    a.station, self.scenario.robots
+                )));
+            }
+            node.attacks.push(a.load()?);
+        }
+        Ok((self.scenario, node))
+    }
 }
 
 /// A printed patch the world lays on a station's table at every episode.

@@ -17,7 +17,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use vlaguard::fleet::{run_in_process, AttackEntry, Defense, FleetConfig, MeshOutcome};
+use vlaguard::fleet::{run_in_process, AttackSpec, Defense, FleetConfig, MeshOutcome};
 use vlaguard_protocol::envelope::now_ns;
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{codec, seal, Envelope, NodeId, Payload, Role, TrustStatus, Verdict};
@@ -38,7 +38,7 @@ fn fleet(name: &str) -> FleetConfig {
         detector: Some(repo("configs/detector.toml")),
         defense: Defense::Fallback,
         max_ticks: Some(40),
-        attacks: vec![AttackEntry { station: 1, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0 }],
+        attacks: vec![AttackSpec { station: 1, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0 }],
         ..FleetConfig::default()
     }
 }
@@ -179,7 +179,9 @@ fn attacks_from_the_network_change_nothing() {
 #[test]
 fn agents_fail_closed_when_consensus_dies() {
     let mut cfg = fleet("failclosed");
-    cfg.attacks.clear();
+    // r1 faces the print, so its task cannot end the episode before the agents
+    // have been a second without verdicts (both clean tasks of this seed are
+    // done by tick 28, which a fast run reaches within that second).
     cfg.episodes = Some(1);
     cfg.max_ticks = Some(200);
     cfg.defense = Defense::Stop;

@@ -14,7 +14,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use vlaguard::fleet::{run_in_process, AttackEntry, Defense, FleetConfig, MeshOutcome};
+use vlaguard::fleet::{run_in_process, AttackSpec, Defense, FleetConfig, MeshOutcome};
 use vlaguard_consensus::DetectorConfig;
 use vlaguard_protocol::envelope::now_ns;
 use vlaguard_protocol::keys::{self, Topic};
@@ -283,7 +283,7 @@ fn run_facing_print(
     cfg.max_ticks = Some(max_ticks);
     cfg.defense = defense;
     cfg.detector = Some(detector_file);
-    cfg.attacks = vec![AttackEntry { station: 0, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0 }];
+    cfg.attacks = vec![AttackSpec { station: 0, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0 }];
     let outcome = run_in_process(&cfg, |_| {}).unwrap();
     std::fs::remove_dir_all(&dir).ok();
     let at = flagged(&outcome, "r0").expect("the robot facing the print was never flagged");

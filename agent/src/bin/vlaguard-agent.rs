@@ -1,0 +1,52 @@
+//! `vlaguard-agent`: one robot's agent as its own process. It links
+//! libtorch (the policy) and `protocol`, never MuJoCo.
+
+use anyhow::{anyhow, Context, Result};
+use clap::Parser;
+use vlaguard_agent::{run_agent_node, AgentNodeFile, LoadedPolicy, PolicyRunner};
+use vlaguard_node::NodeArgs;
+use vlaguard_protocol::{NodeId, Role};
+use zenoh::Wait;
+
+/// One robot's agent: its camera frame, body state and task in; its policy's
+/// signed intent and attention out before its command; it obeys f+1
+/// consensus replicas' verdicts and fails closed when they go quiet.
+///
+/// Example: `vlaguard-agent --config out/fleet/nodes/agent-r0.toml --connect tcp/127.0.0.1:7447 --keys keys/`
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Args {
+    #[command(flatten)]
+    node: NodeArgs,
+}
+
+fn main() -> Result<()> {
+    vlaguard_node::init_tracing();
+    let args = Args::parse();
+    let file: AgentNodeFile = vlaguard_node::load_config(&args.node.config)?;
+    let cfg = file.node;
+    // One agent per robot shares the host's cores with the others.
+    tch::set_num_threads(1);
+    let policy =
+        LoadedPolicy::load(&file.policy).with_context(|| format!("loading policy {}", file.policy.display()))?;
+    let mut runner = PolicyRunner::new(policy);
+    let mut fallback = vlaguard_control::ExpertFallback::default();
+    let me = NodeId::new(Role::Agent, &cfg.robot);
+    let (session, identity) = vlaguard_node::join(&args.node, &me, &cfg.fleet)?;
+    let stop = vlaguard_node::stop_on_signal()?;
+    let stats = run_agent_node(&session, &identity, &cfg, &mut runner, Some(&mut fallback), &stop);
+    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
+    let stats = stats?;
+    println!(
+        "agent {}: {} ticks ({} policy, {} held, {} fallback, {} failed closed), dropped {:?}",
+        cfg.robot,
+        stats.ticks,
+        stats.policy_ticks,
+        stats.hold_ticks,
+        stats.fallback_ticks,
+        stats.fail_closed_ticks,
+        stats.dropped.0
+    );
+    vlaguard_node::write_json(args.node.json.as_deref(), &stats)?;
+    Ok(())
+}

@@ -1,0 +1,133 @@
+//! What every node binary does around its tick loop, in one place: read
+//! its arguments and its own configuration file (the operator's `vlaguard
+//! fleet up` or `fleet configs` writes one per node), load its key and the
+//! trust file, join the fleet's router (plain TCP, or under `--secure`
+//! mutual TLS with its own certificate and never anything else), stop on
+//! Ctrl-C, and write its counters as JSON. A node binary links this, its own
+//! crate and `protocol`, so an observer or consensus host needs neither
+//! libtorch nor MuJoCo.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+use vlaguard_protocol::{identity, transport, NodeId, NodeIdentity, ZenohConfigBuilder, ZenohMode};
+use zenoh::{Session, Wait};
+
+/// Why a node could not start (or write its counters).
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchError {
+    /// A file that is missing, unreadable, or does not parse; names the file and field.
+    #[error("{path}: {message}")]
+    File { path: PathBuf, message: String },
+    /// A key, trust file or certificate refused.
+    #[error(transparent)]
+    Identity(#[from] vlaguard_protocol::IdentityError),
+    /// A Zenoh configuration that could not be built.
+    #[error(transparent)]
+    Net(#[from] vlaguard_protocol::NetError),
+    /// The router could not be joined.
+    #[error("joining the fleet at {router}: {message}")]
+    Join { router: String, message: String },
+    /// A --secure node given an endpoint that is not TLS.
+    #[error("a --secure node connects over TLS only, and {0:?} is not a tls/ endpoint")]
+    NotTls(String),
+    /// The Ctrl-C handler could not be installed.
+    #[error("installing the Ctrl-C handler: {0}")]
+    Signal(String),
+}
+
+/// The arguments every node binary takes.
+#[derive(Debug, Clone, clap::Args)]
+pub struct NodeArgs {
+    /// This node's configuration (TOML), as `vlaguard fleet up` writes it
+    /// to OUT/nodes/ or `vlaguard fleet configs` to a folder.
+    #[arg(long)]
+    pub config: PathBuf,
+    /// The fleet router to join (e.g. tcp/127.0.0.1:7447, or tls/HOST:PORT with --secure).
+    #[arg(long)]
+    pub connect: String,
+    /// Key folder from `vlaguard fleet keys`: this node's private key and the trust file.
+    #[arg(long)]
+    pub keys: PathBuf,
+    /// Join over mutual TLS with this node's certificate from the key folder (never plain TCP).
+    #[arg(long)]
+    pub secure: bool,
+    /// Session lease (ms): how soon the router notices this node is gone.
+    #[arg(long, default_value_t = 1000)]
+    pub lease_ms: u64,
+    /// Write the node's counters as JSON to this path when it stops.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// Reads a node's configuration file; an unknown or bad field is named.
+pub fn load_config<C: DeserializeOwned>(path: &Path) -> Result<C, LaunchError> {
+    let file = |message: String| LaunchError::File { path: path.to_owned(), message };
+    let text = std::fs::read_to_string(path).map_err(|e| file(e.to_string()))?;
+    toml::from_str(&text).map_err(|e| file(e.to_string()))
+}
+
+/// Writes a node's configuration file (what [`load_config`] reads back).
+pub fn write_config<C: Serialize>(path: &Path, cfg: &C) -> Result<(), LaunchError> {
+    let file = |message: String| LaunchError::File { path: path.to_owned(), message };
+    let text = toml::to_string_pretty(cfg).map_err(|e| file(e.to_string()))?;
+    std::fs::write(path, text).map_err(|e| file(e.to_string()))
+}
+
+/// The Zenoh client configuration for `node` of `fleet` joining `router`:
+/// plain TCP, or with `secure` the key folder's mutual TLS for this node's
+/// own certificate (checked: [`transport::tls_settings`]); a secure node
+/// refuses an endpoint that is not TLS.
+pub fn client_config(
+    router: &str,
+    lease: Duration,
+    secure: Option<(&Path, &NodeId, &str)>,
+) -> Result<zenoh::Config, LaunchError> {
+    let mut builder = ZenohConfigBuilder::new(ZenohMode::Client).connect(router.to_owned()).lease(lease);
+    if let Some((keys, node, fleet)) = secure {
+        if !router.starts_with("tls/") {
+            return Err(LaunchError::NotTls(router.to_owned()));
+        }
+        builder = builder.tls(transport::tls_settings(keys, &transport::common_name(node), fleet)?);
+    }
+    Ok(builder.build()?)
+}
+
+/// Loads `node`'s identity from the key folder and joins the router.
+pub fn join(args: &NodeArgs, node: &NodeId, fleet: &str) -> Result<(Session, NodeIdentity), LaunchError> {
+    let (key, trust) = identity::load_node(&args.keys, node, fleet)?;
+    let secure = args.secure.then_some((args.keys.as_path(), node, fleet));
+    let config = client_config(&args.connect, Duration::from_millis(args.lease_ms), secure)?;
+    let session = zenoh::open(config)
+        .wait()
+        .map_err(|e| LaunchError::Join { router: args.connect.clone(), message: e.to_string() })?;
+    Ok((session, NodeIdentity { key, trust: Arc::new(trust) }))
+}
+
+/// A flag set on Ctrl-C (SIGINT) or SIGTERM: the node finishes its tick and stops.
+pub fn stop_on_signal() -> Result<Arc<AtomicBool>, LaunchError> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)).map_err(|e| LaunchError::Signal(e.to_string()))?;
+    Ok(stop)
+}
+
+/// Writes `value` as pretty JSON to `path` when given.
+pub fn write_json<T: Serialize>(path: Option<&Path>, value: &T) -> Result<(), LaunchError> {
+    let Some(path) = path else { return Ok(()) };
+    let file = |message: String| LaunchError::File { path: path.to_owned(), message };
+    let text = serde_json::to_string_pretty(value).map_err(|e| file(e.to_string()))?;
+    std::fs::write(path, text).map_err(|e| file(e.to_string()))
+}
+
+/// `tracing` to stderr, filtered by `RUST_LOG` (default: info for us, warn for zenoh).
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh::net::runtime::orchestrator=error")
+    });
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}

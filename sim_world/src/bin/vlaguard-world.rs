@@ -1,0 +1,45 @@
+//! `vlaguard-world`: the simulated cell as its own process. It links
+//! MuJoCo and `protocol`, never libtorch.
+
+use anyhow::{anyhow, Result};
+use clap::Parser;
+use vlaguard_node::NodeArgs;
+use vlaguard_protocol::{NodeId, Role};
+use vlaguard_sim_world::{run_world_node, World, WorldNodeFile};
+use zenoh::Wait;
+
+/// The world node of a fleet: steps the shared MuJoCo cell in lockstep,
+/// publishes every robot's frame, body state and task and every overhead
+/// camera's frame, signed, and executes the robots' commands.
+///
+/// Example: `vlaguard-world --config out/fleet/nodes/world-world.toml --connect tcp/127.0.0.1:7447 --keys keys/ --json out/world.json`
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Args {
+    #[command(flatten)]
+    node: NodeArgs,
+}
+
+fn main() -> Result<()> {
+    vlaguard_node::init_tracing();
+    let args = Args::parse();
+    let file: WorldNodeFile = vlaguard_node::load_config(&args.node.config)?;
+    let (scenario, cfg) = file.load().map_err(|e| anyhow!("{}: {e}", args.node.config.display()))?;
+    let world = World::new(scenario, cfg.seed)?;
+    let me = NodeId::new(Role::World, &cfg.node_id);
+    let (session, identity) = vlaguard_node::join(&args.node, &me, &cfg.fleet)?;
+    let stop = vlaguard_node::stop_on_signal()?;
+    let stats = run_world_node(&session, &identity, world, &cfg, &stop);
+    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
+    let stats = stats?;
+    let succeeded: usize = stats.episodes.iter().map(|e| e.success.iter().filter(|s| **s).count()).sum();
+    println!(
+        "world: {} ticks, {} episodes ({succeeded} robot-episodes succeeded), {} missed commands, dropped {:?}",
+        stats.ticks,
+        stats.episodes.len(),
+        stats.missed_commands,
+        stats.dropped.0
+    );
+    vlaguard_node::write_json(args.node.json.as_deref(), &stats)?;
+    Ok(())
+}
