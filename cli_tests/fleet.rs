@@ -145,18 +145,25 @@ fn a_node_refuses_a_world_readable_key_naming_the_file() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// `fleet up --detach` returns once every node runs; `fleet status` and
+/// `fleet logs` show them; `fleet down` interrupts `fleet up` as Ctrl-C
+/// (SIGINT) does, which stops every node cleanly and writes the report.
 #[test]
-fn ctrl_c_stops_every_node() {
+fn a_detached_fleet_shows_its_status_and_logs_and_comes_down_cleanly() {
     let dir = tmp("int");
     let out = dir.join("out");
     let file = fleet_file(&dir, "cliint", "", 300);
-    let mut child = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args(["fleet", "up", &file.display().to_string(), "--out", &out.display().to_string()])
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    // Let the mesh come up and tick, then interrupt the operator's command.
+    let vlaguard = |args: &[&str]| {
+        let run = Command::new(env!("CARGO_BIN_EXE_vlaguard")).args(args).output().unwrap();
+        (
+            run.status.success(),
+            format!("{}{}", String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr)),
+        )
+    };
+    let o = out.display().to_string();
+    let (ok, text) = vlaguard(&["fleet", "up", &file.display().to_string(), "--out", &o, "--detach"]);
+    assert!(ok && text.contains("running in the background"), "{text}");
+    // Let the mesh come up and tick.
     let world_log = out.join("logs").join("world.log");
     let started = Instant::now();
     while started.elapsed() < Duration::from_secs(60) {
@@ -166,19 +173,23 @@ fn ctrl_c_stops_every_node() {
         std::thread::sleep(Duration::from_millis(100));
     }
     std::thread::sleep(Duration::from_secs(2));
-    Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        assert!(Instant::now() < deadline, "fleet up did not stop on SIGINT");
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    assert!(status.success(), "fleet up exited with {status:?}");
+    let (ok, text) = vlaguard(&["fleet", "status", &o]);
+    assert!(ok, "{text}");
+    assert!(text.contains(": running (fleet up") && text.contains("7 of 7 nodes running"), "{text}");
+    let (ok, text) = vlaguard(&["fleet", "logs", &o, "world", "--lines", "5"]);
+    assert!(ok && text.contains("==> world") && text.contains("world node running"), "{text}");
+    let (ok, text) = vlaguard(&["fleet", "logs", &o, "no-such-node"]);
+    assert!(!ok && text.contains("has no node \"no-such-node\"") && text.contains("agent-r0"), "{text}");
+
+    let (ok, text) = vlaguard(&["fleet", "down", &o]);
+    assert!(ok && text.contains("is down") && !text.contains("killed"), "{text}");
+    let (ok, text) = vlaguard(&["fleet", "status", &o]);
+    assert!(ok && text.contains(": stopped") && text.contains("0 of 7 nodes running"), "{text}");
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
-    for (node, code) in report["node_exit"].as_object().unwrap() {
+    let exits = report["node_exit"].as_object().unwrap();
+    assert_eq!(exits.len(), 7, "{exits:?}");
+    for (node, code) in exits {
         assert_eq!(code, 0, "{node} did not stop cleanly");
     }
     std::fs::remove_dir_all(&dir).ok();

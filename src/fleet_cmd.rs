@@ -126,6 +126,8 @@ fn stop_on_signal() -> Result<Arc<AtomicBool>> {
 
 struct Node {
     name: String,
+    /// The binary's file name.
+    program: String,
     child: Child,
 }
 
@@ -137,7 +139,8 @@ fn spawn_program(program: &Path, name: &str, args: &[String], log_dir: &Path) ->
         .stderr(log)
         .spawn()
         .with_context(|| format!("starting {name}"))?;
-    Ok(Node { name: name.to_owned(), child })
+    let program = program.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    Ok(Node { name: name.to_owned(), program, child })
 }
 
 fn interrupt(node: &Node) {
@@ -182,6 +185,70 @@ struct FleetReport {
     operator_dropped: BTreeMap<String, u64>,
 }
 
+/// The fleet's envelope stream being recorded (`--record`).
+struct Recording {
+    path: PathBuf,
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<Result<(u64, vlaguard_record::RecordSummary)>>,
+}
+
+/// Starts recording every envelope of `cfg`'s fleet seen on `session` into
+/// `path`, with the trust file and each replica's configuration for replay.
+fn start_recording(session: &zenoh::Session, cfg: &FleetConfig, keys_dir: &Path, path: &Path) -> Result<Recording> {
+    let trust_path = keys_dir.join(identity::TRUST_FILE);
+    let trust = std::fs::read(&trust_path).with_context(|| format!("reading {}", trust_path.display()))?;
+    let consensus = cfg
+        .consensus_ids()
+        .into_iter()
+        .map(|id| Ok((id.clone(), toml::to_string_pretty(&cfg.consensus_config(&id)?)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let mut recorder = vlaguard_record::Recorder::create(path, &cfg.name, &trust, &consensus)?;
+    let tap = vlaguard_record::Tap::declare(session, &cfg.name)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let thread = std::thread::spawn(move || {
+        let lost = tap.run(&mut recorder, &flag);
+        Ok((lost, recorder.finish()?))
+    });
+    Ok(Recording { path: path.to_owned(), stop, thread })
+}
+
+impl Recording {
+    /// Stops, closes the file, and says what it holds.
+    fn finish(self) -> Result<()> {
+        self.stop.store(true, Ordering::Relaxed);
+        let (lost, summary) = self.thread.join().map_err(|_| anyhow!("the recorder thread panicked"))??;
+        println!(
+            "recorded {} envelopes on {} keys ({:.1} MB) to {}{}",
+            summary.messages,
+            summary.channels,
+            summary.bytes as f64 / 1e6,
+            self.path.display(),
+            if lost > 0 { format!("; {lost} could not be written") } else { String::new() }
+        );
+        Ok(())
+    }
+}
+
+/// `vlaguard fleet record`: joins the fleet's router as the operator and
+/// records every envelope into `path` until Ctrl-C.
+pub fn record(cfg: &FleetConfig, connect: &str, keys_dir: &Path, secure: bool, path: &Path) -> Result<()> {
+    cfg.validate()?;
+    let me = NodeId::new(Role::Operator, OPERATOR_ID);
+    load_identity(keys_dir, &me, &cfg.name)?;
+    let client = if secure { cfg.secure_client(connect, keys_dir, &me)? } else { cfg.client(connect)? };
+    let session = zenoh::open(client).wait().map_err(|e| anyhow!("joining the fleet at {connect}: {e}"))?;
+    let recording = start_recording(&session, cfg, keys_dir, path)?;
+    println!("recording fleet {:?} from {connect} to {}; Ctrl-C stops", cfg.name, path.display());
+    let stop = stop_on_signal()?;
+    while !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    recording.finish()?;
+    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
+    Ok(())
+}
+
 /// Starts every node of `cfg` as its own process around this process's
 /// router, shows a status line per robot, and writes the report to `out`.
 /// Every node signs with the keys in `keys` (from `vlaguard fleet keys`);
@@ -190,7 +257,7 @@ struct FleetReport {
 /// `secure`: mutual TLS with the key folder's certificates and the ACL from
 /// its trust file, on a router configured by `out/router.json5` (which the
 /// stock `zenohd -c` runs as well).
-pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path) -> Result<()> {
+pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path, record: Option<&Path>) -> Result<()> {
     cfg.validate()?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let logs = out.join("logs");
@@ -227,6 +294,7 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path) 
     let commands = rt.subscribe(&keys::all(fleet, Topic::RobotCommand)?)?;
     let first_replica = cfg.consensus_ids().first().cloned().unwrap_or_default();
     let episodes = rt.subscribe(&keys::eval(fleet, "episode")?)?;
+    let recording = record.map(|path| start_recording(&router, cfg, &keys_dir, path)).transpose()?;
 
     // Every node runs its own binary (observers and consensus link neither
     // libtorch nor MuJoCo), each on its own configuration file written here;
@@ -273,6 +341,25 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path) 
             nodes.push(spawn_program(&sibling(program)?, &name, &node_args(config, &extra), &logs)?);
         }
     }
+    // What `fleet status|logs|down` read.
+    let entry = |name: &str, pid: u32, program: &str, log: PathBuf| crate::fleet_ops::ProcessEntry {
+        name: name.to_owned(),
+        pid,
+        program: program.to_owned(),
+        log,
+    };
+    let exe = std::env::current_exe().context("locating the vlaguard binary")?;
+    let exe_name = exe.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "vlaguard".into());
+    crate::fleet_ops::FleetState {
+        fleet: cfg.name.clone(),
+        router: locator.clone(),
+        supervisor: entry("fleet-up", std::process::id(), &exe_name, out.join("fleet-up.log")),
+        nodes: nodes
+            .iter()
+            .map(|n| entry(&n.name, n.child.id(), &n.program, logs.join(format!("{}.log", n.name))))
+            .collect(),
+    }
+    .write(out)?;
 
     let bars = MultiProgress::new();
     let style = ProgressStyle::with_template("{prefix:>4} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar());
@@ -391,6 +478,9 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path) 
     }
     for b in &lines {
         b.finish();
+    }
+    if let Some(r) = recording {
+        r.finish()?;
     }
     let operator_dropped = rt.drops().0;
     drop((verdicts, commands, episodes));

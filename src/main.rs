@@ -13,10 +13,12 @@ mod detector_replay;
 mod eval_cmd;
 mod eval_mesh;
 mod fleet_cmd;
+mod fleet_ops;
 mod harden_cmd;
 mod net_args;
 mod plot;
 mod policy_cmd;
+mod replay_cmd;
 mod report;
 mod runtime;
 mod world_cmd;
@@ -47,6 +49,29 @@ enum Command {
         /// Mutual TLS and the router's ACL, with throwaway keys and certificates in OUT/keys.
         #[arg(long)]
         secure: bool,
+        /// Record every envelope the nodes exchange into this MCAP file (for `vlaguard replay`).
+        #[arg(long)]
+        record: Option<PathBuf>,
+    },
+    /// Re-drive consensus offline from a recording (`--record`, `fleet
+    /// record`): every envelope checked again, each replica's judgements fed
+    /// to a fresh judge; fails unless every verdict is reproduced exactly.
+    ///
+    /// Example: `vlaguard replay out/demo/run.mcap --json out/demo/replay.json`
+    Replay {
+        /// The MCAP recording.
+        recording: PathBuf,
+        /// Replay only this consensus replica (default: every one recorded).
+        #[arg(long)]
+        replica: Option<String>,
+        /// Judge with this consensus configuration (TOML, as `fleet configs`
+        /// writes it) instead of the recorded one; verdicts then may differ
+        /// and are reported, not refused.
+        #[arg(long)]
+        consensus: Option<PathBuf>,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
     },
     /// A smoke of the native stack: MuJoCo physics and headless rendering,
     /// a libtorch training step, a Zenoh round trip on loopback.
@@ -434,6 +459,67 @@ enum FleetCommand {
         /// Folder for the report (text, JSON, PNG timeline) and the verdict log.
         #[arg(long, default_value = "out/fleet")]
         out: PathBuf,
+        /// Record every envelope the nodes exchange into this MCAP file (for `vlaguard replay`).
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Run in the background and return once every node has started;
+        /// then `fleet status|logs|down OUT`.
+        #[arg(long)]
+        detach: bool,
+    },
+    /// Each process of a fleet that `fleet up --out OUT` started: running or
+    /// stopped, and its log's last line; the report once it has finished.
+    ///
+    /// Example: `vlaguard fleet status out/fleet`
+    Status {
+        /// The fleet's folder (`fleet up --out`).
+        #[arg(default_value = "out/fleet")]
+        out: PathBuf,
+    },
+    /// The last lines of each node's log (or one node's).
+    ///
+    /// Example: `vlaguard fleet logs out/fleet consensus --lines 50`
+    Logs {
+        /// The fleet's folder (`fleet up --out`).
+        out: PathBuf,
+        /// One node (`world`, `agent-r0`, `observer-o0`, `consensus`, `fleet-up`).
+        node: Option<String>,
+        /// Lines per log.
+        #[arg(long, default_value_t = 20)]
+        lines: usize,
+    },
+    /// Stop a fleet that `fleet up --out OUT` started: it stops every node
+    /// and writes its report (as Ctrl-C does); stragglers are killed.
+    ///
+    /// Example: `vlaguard fleet down out/fleet`
+    Down {
+        /// The fleet's folder (`fleet up --out`).
+        #[arg(default_value = "out/fleet")]
+        out: PathBuf,
+        /// Seconds to wait before killing what is still running.
+        #[arg(long, default_value_t = 20.0)]
+        timeout_s: f64,
+    },
+    /// Join a running fleet's router as the operator and record every
+    /// envelope into an MCAP file (one channel per key, a schema per
+    /// message type) until Ctrl-C.
+    ///
+    /// Example: `vlaguard fleet record fleet.toml --connect tcp/127.0.0.1:7447 --keys keys/ --out run.mcap`
+    Record {
+        /// Fleet file (TOML).
+        config: PathBuf,
+        /// The fleet router to join.
+        #[arg(long)]
+        connect: String,
+        /// Key folder from `vlaguard fleet keys` (the operator's key and the trust file).
+        #[arg(long)]
+        keys: PathBuf,
+        /// Join over mutual TLS with the operator's certificate.
+        #[arg(long)]
+        secure: bool,
+        /// The MCAP file to write.
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Run one router of a --secure fleet (mutual TLS, the ACL from the key
     /// folder's trust file) until Ctrl-C: one per host of a fleet across hosts.
@@ -547,9 +633,12 @@ fn main() -> Result<()> {
     runtime::init_tracing();
     let cli = Cli::parse();
     match cli.command {
-        Command::Demo { out, episodes, secure } => {
+        Command::Demo { out, episodes, secure, record } => {
             let cfg = vlaguard::fleet::FleetConfig { episodes: Some(episodes), ..vlaguard::fleet::FleetConfig::demo() };
-            fleet_cmd::up(&cfg, None, secure, &out)
+            fleet_cmd::up(&cfg, None, secure, &out, record.as_deref())
+        }
+        Command::Replay { recording, replica, consensus, json } => {
+            replay_cmd::run(&recording, replica.as_deref(), consensus.as_deref(), json.as_deref())
         }
         Command::Smoke { out, json } => demo::run(&out, json.as_deref()),
         Command::CliReference => {
@@ -559,8 +648,35 @@ fn main() -> Result<()> {
         Command::Fleet(FleetCommand::Configs { config, out }) => {
             fleet_cmd::configs(&vlaguard::fleet::FleetConfig::load(&config)?, &out)
         }
-        Command::Fleet(FleetCommand::Up { config, keys, secure, out }) => {
-            fleet_cmd::up(&vlaguard::fleet::FleetConfig::load(&config)?, keys.as_deref(), secure, &out)
+        Command::Fleet(FleetCommand::Up { config, keys, secure, out, record, detach }) => {
+            let cfg = vlaguard::fleet::FleetConfig::load(&config)?;
+            if detach {
+                cfg.validate()?;
+                let mut args: Vec<String> = vec!["fleet".into(), "up".into(), config.display().to_string()];
+                args.extend(["--out".into(), out.display().to_string()]);
+                if let Some(k) = &keys {
+                    args.extend(["--keys".into(), k.display().to_string()]);
+                }
+                if secure {
+                    args.push("--secure".into());
+                }
+                if let Some(r) = &record {
+                    args.extend(["--record".into(), r.display().to_string()]);
+                }
+                return fleet_ops::detach(&args, &out, std::time::Duration::from_secs(120));
+            }
+            fleet_cmd::up(&cfg, keys.as_deref(), secure, &out, record.as_deref())
+        }
+        Command::Fleet(FleetCommand::Status { out }) => fleet_ops::status(&out),
+        Command::Fleet(FleetCommand::Logs { out, node, lines }) => fleet_ops::logs(&out, node.as_deref(), lines),
+        Command::Fleet(FleetCommand::Down { out, timeout_s }) => {
+            if !(timeout_s.is_finite() && (0.0..=3600.0).contains(&timeout_s)) {
+                anyhow::bail!("--timeout-s {timeout_s} is not a number of seconds in 0-3600");
+            }
+            fleet_ops::down(&out, std::time::Duration::from_secs_f64(timeout_s))
+        }
+        Command::Fleet(FleetCommand::Record { config, connect, keys, secure, out }) => {
+            fleet_cmd::record(&vlaguard::fleet::FleetConfig::load(&config)?, &connect, &keys, secure, &out)
         }
         Command::Fleet(FleetCommand::Router { config, keys, listen, connect, config_out }) => {
             let mut cfg = vlaguard::fleet::FleetConfig::load(&config)?;

@@ -7,12 +7,14 @@ pub mod checks;
 pub mod detector;
 pub mod fusion;
 pub mod node;
+pub mod replay;
 pub mod verdict_log;
 
 pub use checks::{expert_reference, CheckConfig, CheckScores, ReferenceController, ReferenceFactory};
 pub use detector::{calibrate, first_flag, DetectorConfig, PrintInViewRule};
 pub use fusion::FusionConfig;
 pub use node::{run_consensus_node, Consensus, ConsensusConfig, ConsensusOutputs, ConsensusStats, TickReport};
+pub use replay::{replay, RecordedEnvelope, ReplayReport, ReplicaReplay};
 pub use verdict_log::{audit, AuditReport, LogError, LogRecord, VerdictLog};
 
 /// Errors of the consensus service.

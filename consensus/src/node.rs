@@ -11,8 +11,8 @@ use serde::{Deserialize, Serialize};
 use tracing::{info, warn};
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
-    AttentionSummary, Evidence, GuardConfig, Intent, NodeIdentity, NodeRuntime, Payload, PositionEstimate,
-    SceneEstimate, TaskAssignment, TrackedEntity, TrustStatus, UnexplainedRegion, Vec3, Verdict,
+    AttentionSummary, Evidence, GuardConfig, InputRef, Intent, Judgement, NodeIdentity, NodeRuntime, Payload,
+    PositionEstimate, SceneEstimate, TaskAssignment, TrackedEntity, TrustStatus, UnexplainedRegion, Vec3, Verdict,
 };
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
@@ -168,6 +168,8 @@ struct Pending {
     intents: BTreeMap<String, Intent>,
     attention: BTreeMap<String, AttentionSummary>,
     evidence: BTreeMap<String, Evidence>,
+    /// Every message filed here, in arrival order (the judgement's inputs).
+    refs: Vec<InputRef>,
 }
 
 #[derive(Default)]
@@ -393,6 +395,9 @@ pub fn run_consensus_node(
     // they are heard from (a silent or starved observer must not make every
     // tick wait out the deadline).
     let mut late_observers: BTreeSet<String> = BTreeSet::new();
+    // Tasks taken in since the last judgement: the next one names them.
+    let mut tasks_taken: Vec<InputRef> = Vec::new();
+    let judged_key = keys::key(fleet, Topic::Judgement, &cfg.id).map_err(key_err)?;
     let deadline = Duration::from_millis(cfg.tick_deadline_ms);
     info!(id = %cfg.id, robots = cfg.robots.len(), observers = cfg.observers.len(), "consensus running");
 
@@ -428,6 +433,7 @@ pub fn run_consensus_node(
             while let Some(msg) = rt.receive(sub) {
                 busy = true;
                 let (info, env) = (msg.info, msg.envelope);
+                let input = InputRef { sender: env.sender.clone(), epoch: env.epoch, seq: env.seq };
                 let (tick, robot_checked) = match &env.payload {
                     Payload::Intent(i) => (i.tick, Some(&i.robot)),
                     Payload::Attention(a) => (a.tick, Some(&a.robot)),
@@ -453,6 +459,7 @@ pub fn run_consensus_node(
                     }
                     world_tick = Some(world_tick.map_or(t.tick, |w| w.max(t.tick)));
                     consensus.set_task(t);
+                    tasks_taken.push(input);
                     continue;
                 }
                 if let Payload::Evidence(_) = &env.payload {
@@ -475,6 +482,7 @@ pub fn run_consensus_node(
                 }
                 let slot = pending.entry(tick).or_default();
                 slot.first_seen.get_or_insert_with(Instant::now);
+                slot.refs.push(input);
                 match env.payload {
                     Payload::Intent(i) => {
                         slot.intents.insert(info.subject, i);
@@ -518,6 +526,8 @@ pub fn run_consensus_node(
             stats.ticks += 1;
             let judged = consensus.judge(tick, &slot.intents, &slot.attention, &slot.evidence);
             let digest = out.log.is_some().then(|| inputs_digest(&slot));
+            let judgement = Judgement { tick, tasks: std::mem::take(&mut tasks_taken), inputs: slot.refs };
+            rt.publish(&judged_key, Payload::Judgement(judgement));
             for (verdict, scene, report) in judged {
                 if let Some(f) = out.on_tick.as_mut() {
                     f(&report);

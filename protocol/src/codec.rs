@@ -370,6 +370,13 @@ fn validate(e: &Envelope) -> Result<(), String> {
             }
             Ok(())
         }
+        Payload::Judgement(j) => {
+            if j.tasks.len() + j.inputs.len() > MAX_JUDGEMENT_INPUTS {
+                let n = j.tasks.len() + j.inputs.len();
+                return Err(format!("a judgement of {n} inputs is more than {MAX_JUDGEMENT_INPUTS}"));
+            }
+            Ok(())
+        }
         Payload::Episode(e) => {
             if e.success.len() > MAX_STATIONS {
                 return Err(format!("{} robots is more than {MAX_STATIONS}", e.success.len()));
@@ -397,6 +404,8 @@ pub const MAX_UNEXPLAINED: usize = 32;
 pub const MAX_STATIONS: usize = 256;
 /// Most sub-goals one task may list.
 pub const MAX_GOALS: usize = 16;
+/// Most messages one judgement may name (a tick of 256 robots and 256 observers, and their tasks).
+pub const MAX_JUDGEMENT_INPUTS: usize = 4 * MAX_STATIONS;
 
 fn estimates(list: &[crate::messages::PositionEstimate]) -> Result<(), String> {
     if list.len() > MAX_ESTIMATES {

@@ -224,7 +224,8 @@ impl Bounds {
             | Payload::Task(_)
             | Payload::Control(_)
             | Payload::Truth(_)
-            | Payload::Episode(_) => Ok(()),
+            | Payload::Episode(_)
+            | Payload::Judgement(_) => Ok(()),
         }
     }
 }

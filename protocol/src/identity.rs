@@ -82,7 +82,10 @@ pub fn allowed_keys(fleet: &str, role: Role, id: &str) -> Vec<String> {
                 .map(|k| format!("{base}/{k}")),
         ),
         Role::Observer => allow.push(format!("{base}/observer/{id}/evidence")),
-        Role::Consensus => allow.extend(["verdict/*", "scene/*"].map(|k| format!("{base}/{k}"))),
+        Role::Consensus => {
+            allow.extend(["verdict/*", "scene/*"].map(|k| format!("{base}/{k}")));
+            allow.push(format!("{base}/judged/{id}"));
+        }
         Role::Operator => allow.push(format!("{base}/world/control")),
     }
     allow

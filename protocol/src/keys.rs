@@ -98,6 +98,8 @@ pub enum Topic {
     Verdict,
     /// Consensus's fused view of a robot's station.
     Scene,
+    /// What a consensus replica judged a tick on (subject: the replica's id).
+    Judgement,
     /// A heartbeat of a node with the given role.
     Health(Role),
     /// The world's episode control (subject `control`): operators ask, the world answers.
@@ -116,7 +118,7 @@ impl Topic {
             }
             Topic::RobotCommand | Topic::AgentIntent | Topic::AgentAttention => Role::Agent,
             Topic::ObserverEvidence => Role::Observer,
-            Topic::Verdict | Topic::Scene => Role::Consensus,
+            Topic::Verdict | Topic::Scene | Topic::Judgement => Role::Consensus,
             Topic::Health(role) => role,
             Topic::WorldControl => Role::Operator,
         }
@@ -135,6 +137,7 @@ impl Topic {
             Topic::ObserverEvidence => ("observer", Some("evidence")),
             Topic::Verdict => ("verdict", None),
             Topic::Scene => ("scene", None),
+            Topic::Judgement => ("judged", None),
             Topic::Health(_) => ("health", None),
             Topic::WorldControl => ("world", None),
             Topic::Eval => ("eval", None),
@@ -204,7 +207,7 @@ pub struct KeyInfo {
     pub subject: String,
 }
 
-const TOPICS: [Topic; 12] = [
+const TOPICS: [Topic; 13] = [
     Topic::RobotFrame,
     Topic::RobotProprio,
     Topic::RobotCommand,
@@ -215,6 +218,7 @@ const TOPICS: [Topic; 12] = [
     Topic::ObserverEvidence,
     Topic::Verdict,
     Topic::Scene,
+    Topic::Judgement,
     Topic::WorldControl,
     Topic::Eval,
 ];

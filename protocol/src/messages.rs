@@ -530,6 +530,34 @@ pub enum Payload {
     Truth(crate::control::GroundTruth),
     /// A finished episode's result (evaluation key space only).
     Episode(EpisodeSummary),
+    /// What a consensus replica judged one tick on.
+    Judgement(Judgement),
+}
+
+/// The messages a consensus replica judged one tick on, named by sender,
+/// epoch and sequence number, in the order it took them in: with a
+/// recording of the envelope stream, `vlaguard replay` feeds the same
+/// inputs to the same judge and gets the same verdicts, however the
+/// messages' timing fell live.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Judgement {
+    /// Tick judged.
+    pub tick: u64,
+    /// Tasks taken in since the replica's previous judgement, in order.
+    pub tasks: Vec<InputRef>,
+    /// The tick's intents, attention summaries and evidence, in arrival order.
+    pub inputs: Vec<InputRef>,
+}
+
+/// One message, by who sent it and its place in the sender's stream.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct InputRef {
+    /// Sender.
+    pub sender: crate::NodeId,
+    /// The sender's session epoch.
+    pub epoch: u64,
+    /// The sender's sequence number.
+    pub seq: u64,
 }
 
 /// What the world says of a finished episode: what the operator's report

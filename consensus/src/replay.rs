@@ -1,0 +1,222 @@
+//! Deterministic replay: a recording of the envelope stream re-drives a
+//! consensus replica's judge offline, without the world, the policies or
+//! the network, and must give the verdicts the replica published live.
+//!
+//! Live, which messages a tick is judged on depends on timing (a late
+//! observer is left out at the deadline). The replica therefore publishes,
+//! signed, a [`Judgement`] per tick naming every message it judged on and
+//! every task it took in since its previous judgement. Replay checks each
+//! recorded envelope as a node would (signature, signer, key, bounds, replay
+//! window; freshness against the time it was recorded), then feeds each
+//! judgement's messages, in the recorded order, to a fresh [`Consensus`]
+//! and compares every verdict with the one recorded. A different
+//! configuration (another detector) replays the same inputs: that is how a
+//! detector sweep uses recordings.
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::Arc;
+
+use serde::Serialize;
+use vlaguard_protocol::keys::Topic;
+use vlaguard_protocol::{
+    AttentionSummary, DropCounts, Evidence, Guard, GuardConfig, InputRef, Intent, Judgement, Payload, Role, TrustStore,
+    Verdict,
+};
+
+use crate::checks::ReferenceFactory;
+use crate::node::{Consensus, ConsensusConfig, TickReport};
+
+/// One envelope as the recorder saw it.
+#[derive(Debug, Clone)]
+pub struct RecordedEnvelope {
+    /// The key expression it was published on.
+    pub key: String,
+    /// When the recorder received it (ns since the Unix epoch).
+    pub log_time_ns: u64,
+    /// The sealed bytes, as on the wire.
+    pub bytes: Vec<u8>,
+}
+
+/// A verdict replay did not reproduce.
+#[derive(Debug, Clone, Serialize)]
+pub struct Mismatch {
+    /// Robot, episode and tick.
+    pub robot: String,
+    /// Episode.
+    pub episode: u64,
+    /// Tick.
+    pub tick: u64,
+    /// What the replica published live (None: nothing recorded for that tick).
+    pub recorded: Option<Verdict>,
+    /// What replay judged.
+    pub replayed: Verdict,
+}
+
+/// What replaying one replica gave.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ReplicaReplay {
+    /// The replica's id.
+    pub replica: String,
+    /// Judgements replayed.
+    pub judgements: u64,
+    /// Verdicts judged in replay.
+    pub verdicts: u64,
+    /// Of those, equal to the recorded verdict in every field.
+    pub matched: u64,
+    /// Judgements naming a message the recording lacks (lost before the
+    /// recorder, or dropped by its checks): replay judged without it.
+    pub missing_inputs: u64,
+    /// The first verdicts that differ (at most 20).
+    pub mismatches: Vec<Mismatch>,
+    /// Every judgement's report, in order (what a sweep scores).
+    #[serde(skip)]
+    pub reports: Vec<TickReport>,
+}
+
+impl ReplicaReplay {
+    /// Whether every verdict was reproduced and nothing was missing.
+    pub fn exact(&self) -> bool {
+        self.verdicts > 0 && self.matched == self.verdicts && self.missing_inputs == 0
+    }
+}
+
+/// Everything a replay gave.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ReplayReport {
+    /// Envelopes in the recording.
+    pub envelopes: u64,
+    /// Those that passed the checks.
+    pub accepted: u64,
+    /// Those that did not, by reason.
+    pub dropped: DropCounts,
+    /// Per replica replayed.
+    pub replicas: Vec<ReplicaReplay>,
+}
+
+/// A rate no recording reaches (messages a second).
+const UNLIMITED: f64 = 1e15;
+
+/// How replay checks envelopes: as live, but with no rate limits (a
+/// recording is read far faster than it was sent) and freshness measured
+/// against the time each envelope was recorded.
+fn replay_guard(live: &GuardConfig) -> GuardConfig {
+    GuardConfig {
+        rate_per_sender: UNLIMITED,
+        burst_per_sender: UNLIMITED,
+        rate_per_fleet_sender: UNLIMITED,
+        burst_per_fleet_sender: UNLIMITED,
+        ..live.clone()
+    }
+}
+
+/// Replays every consensus replica whose judgements are in `recording`
+/// (or only `only`), each with `configs[replica]`; a replica without a
+/// configuration there is refused, naming it.
+pub fn replay(
+    recording: &[RecordedEnvelope],
+    fleet: &str,
+    trust: Arc<TrustStore>,
+    configs: &BTreeMap<String, ConsensusConfig>,
+    reference: Option<&ReferenceFactory>,
+    only: Option<&str>,
+) -> Result<ReplayReport, crate::ConsensusError> {
+    let guard_cfg = configs.values().next().map(|c| replay_guard(&c.guard)).unwrap_or_default();
+    let mut guard = Guard::new(fleet, trust, guard_cfg);
+    let mut report = ReplayReport { envelopes: recording.len() as u64, ..Default::default() };
+    let mut messages: HashMap<InputRef, (String, Payload)> = HashMap::new();
+    // Per replica, in the order it published them.
+    let mut judgements: BTreeMap<String, Vec<Judgement>> = BTreeMap::new();
+    let mut verdicts: BTreeMap<String, HashMap<(String, u64, u64), Verdict>> = BTreeMap::new();
+    for rec in recording {
+        let Some(admitted) = guard.admit(&rec.key, &rec.bytes, rec.log_time_ns) else { continue };
+        let (info, env) = (admitted.info, admitted.envelope);
+        let sender = env.sender.clone();
+        match (info.topic, env.payload) {
+            (Topic::Judgement, Payload::Judgement(j))
+                if sender.role == Role::Consensus && info.subject == sender.id =>
+            {
+                judgements.entry(sender.id).or_default().push(j);
+            }
+            (Topic::Verdict, Payload::Verdict(v)) if sender.role == Role::Consensus => {
+                verdicts.entry(sender.id).or_default().insert((v.robot.clone(), v.episode, v.tick), v);
+            }
+            (_, payload) => {
+                messages.insert(InputRef { sender, epoch: env.epoch, seq: env.seq }, (info.subject, payload));
+            }
+        }
+    }
+    report.accepted = guard.accepted();
+    report.dropped = guard.drops().clone();
+    for (replica, list) in &judgements {
+        if only.is_some_and(|o| o != replica) {
+            continue;
+        }
+        let cfg = configs.get(replica).ok_or_else(|| {
+            crate::ConsensusError::Config(format!("no configuration for consensus replica {replica:?}"))
+        })?;
+        let recorded = verdicts.get(replica).cloned().unwrap_or_default();
+        report.replicas.push(replay_replica(replica, list, &messages, &recorded, cfg, reference));
+    }
+    Ok(report)
+}
+
+fn replay_replica(
+    replica: &str,
+    judgements: &[Judgement],
+    messages: &HashMap<InputRef, (String, Payload)>,
+    recorded: &HashMap<(String, u64, u64), Verdict>,
+    cfg: &ConsensusConfig,
+    reference: Option<&ReferenceFactory>,
+) -> ReplicaReplay {
+    let mut consensus = Consensus::new(cfg.clone());
+    if let Some(f) = reference {
+        consensus = consensus.with_reference(f);
+    }
+    let mut out = ReplicaReplay { replica: replica.to_owned(), ..Default::default() };
+    for j in judgements {
+        out.judgements += 1;
+        let mut missing = false;
+        for t in &j.tasks {
+            match messages.get(t) {
+                Some((_, Payload::Task(task))) => consensus.set_task(task.clone()),
+                _ => missing = true,
+            }
+        }
+        let mut intents: BTreeMap<String, Intent> = BTreeMap::new();
+        let mut attention: BTreeMap<String, AttentionSummary> = BTreeMap::new();
+        let mut evidence: BTreeMap<String, Evidence> = BTreeMap::new();
+        // Filed by the key's subject, as the live node files them.
+        for r in &j.inputs {
+            match messages.get(r) {
+                Some((subject, Payload::Intent(i))) => {
+                    intents.insert(subject.clone(), i.clone());
+                }
+                Some((subject, Payload::Attention(a))) => {
+                    attention.insert(subject.clone(), a.clone());
+                }
+                Some((subject, Payload::Evidence(e))) => {
+                    evidence.insert(subject.clone(), e.clone());
+                }
+                _ => missing = true,
+            }
+        }
+        out.missing_inputs += u64::from(missing);
+        for (verdict, _, tick_report) in consensus.judge(j.tick, &intents, &attention, &evidence) {
+            out.verdicts += 1;
+            let live = recorded.get(&(verdict.robot.clone(), verdict.episode, verdict.tick));
+            if live == Some(&verdict) {
+                out.matched += 1;
+            } else if out.mismatches.len() < 20 {
+                out.mismatches.push(Mismatch {
+                    robot: verdict.robot.clone(),
+                    episode: verdict.episode,
+                    tick: verdict.tick,
+                    recorded: live.cloned(),
+                    replayed: verdict,
+                });
+            }
+            out.reports.push(tick_report);
+        }
+    }
+    out
+}

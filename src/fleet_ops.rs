@@ -1,0 +1,215 @@
+//! `vlaguard fleet status|logs|down` on a fleet that `fleet up` started
+//! (in the foreground or with `--detach`): `fleet up` writes
+//! `OUT/fleet.state.json` naming its own process and every node's, with its
+//! log; these commands read it. A process is taken for the one named only
+//! while its command line still names the program, so a reused PID is not
+//! mistaken for a node.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context, Result};
+use serde::{Deserialize, Serialize};
+
+/// Where `fleet up` keeps the state of a running fleet.
+pub const STATE_FILE: &str = "fleet.state.json";
+
+/// One process of a fleet.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ProcessEntry {
+    /// Node name (`world`, `agent-r0`, ...; `fleet up` for the supervisor).
+    pub name: String,
+    /// Process id.
+    pub pid: u32,
+    /// The program's file name, to tell it from a process that reused the id.
+    pub program: String,
+    /// Its log.
+    pub log: PathBuf,
+}
+
+/// What `fleet up` writes once every node is started.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct FleetState {
+    /// Fleet name.
+    pub fleet: String,
+    /// The router nodes joined.
+    pub router: String,
+    /// The `fleet up` process: it stops the nodes and writes the report.
+    pub supervisor: ProcessEntry,
+    /// Every node.
+    pub nodes: Vec<ProcessEntry>,
+}
+
+impl FleetState {
+    /// Writes the state into `out`.
+    pub fn write(&self, out: &Path) -> Result<()> {
+        let path = out.join(STATE_FILE);
+        std::fs::write(&path, serde_json::to_string_pretty(self)?)
+            .with_context(|| format!("writing {}", path.display()))
+    }
+
+    /// Reads the state of the fleet started into `out`.
+    pub fn read(out: &Path) -> Result<Self> {
+        let path = out.join(STATE_FILE);
+        let text = std::fs::read_to_string(&path).with_context(|| {
+            format!("reading {} (was a fleet started with `fleet up --out {}`?)", path.display(), out.display())
+        })?;
+        serde_json::from_str(&text).map_err(|e| anyhow!("{}: {e}", path.display()))
+    }
+}
+
+/// Whether `p` is still running (and is still the program it was).
+pub fn running(p: &ProcessEntry) -> bool {
+    let Ok(cmdline) = std::fs::read(format!("/proc/{}/cmdline", p.pid)) else { return false };
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{}/stat", p.pid)) else { return false };
+    // A zombie has exited; its parent has not collected it yet.
+    let zombie = stat.rsplit_once(')').is_some_and(|(_, rest)| rest.trim_start().starts_with('Z'));
+    !zombie && String::from_utf8_lossy(&cmdline).contains(&p.program)
+}
+
+fn signal(pid: u32, sig: &str) {
+    let _ = Command::new("kill").arg(sig).arg(pid.to_string()).stderr(std::process::Stdio::null()).status();
+}
+
+fn last_line(log: &Path) -> String {
+    let text = std::fs::read_to_string(log).unwrap_or_default();
+    let line = text.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("");
+    let line: String = line.chars().filter(|c| !c.is_control()).collect();
+    if line.chars().count() > 100 {
+        format!("{}...", line.chars().take(100).collect::<String>())
+    } else {
+        line
+    }
+}
+
+/// `vlaguard fleet status OUT`.
+pub fn status(out: &Path) -> Result<()> {
+    let state = FleetState::read(out)?;
+    let up = running(&state.supervisor);
+    println!(
+        "fleet {:?} on {}: {} (fleet up, pid {})",
+        state.fleet,
+        state.router,
+        if up { "running" } else { "stopped" },
+        state.supervisor.pid
+    );
+    let alive = state.nodes.iter().filter(|n| running(n)).count();
+    println!("{alive} of {} nodes running", state.nodes.len());
+    for n in &state.nodes {
+        let st = if running(n) { "running" } else { "stopped" };
+        println!("{:<14} pid {:>7}  {:<8} {}", n.name, n.pid, st, last_line(&n.log));
+    }
+    let report = out.join("report.txt");
+    if !up && report.is_file() {
+        println!("report: {}", report.display());
+    }
+    Ok(())
+}
+
+/// `vlaguard fleet logs OUT [NODE]`: the last `lines` lines of each node's log (or one node's).
+pub fn logs(out: &Path, node: Option<&str>, lines: usize) -> Result<()> {
+    let state = FleetState::read(out)?;
+    let mut all = state.nodes.clone();
+    all.push(state.supervisor.clone());
+    let chosen: Vec<&ProcessEntry> = match node {
+        Some(name) => {
+            let n = all.iter().find(|n| n.name == name).ok_or_else(|| {
+                let names: Vec<&str> = all.iter().map(|n| n.name.as_str()).collect();
+                anyhow!("fleet {:?} has no node {name:?}; it has {}", state.fleet, names.join(", "))
+            })?;
+            vec![n]
+        }
+        None => all.iter().collect(),
+    };
+    for n in chosen {
+        let text = std::fs::read_to_string(&n.log).unwrap_or_default();
+        let tail: Vec<&str> = text.lines().collect();
+        let from = tail.len().saturating_sub(lines);
+        println!("==> {} ({}) <==", n.name, n.log.display());
+        for l in &tail[from..] {
+            println!("{l}");
+        }
+    }
+    Ok(())
+}
+
+/// `vlaguard fleet down OUT`: asks `fleet up` to stop every node and write
+/// its report (SIGINT, as Ctrl-C does); nodes it left behind are stopped
+/// directly; anything still running after `timeout` is killed.
+pub fn down(out: &Path, timeout: Duration) -> Result<()> {
+    let state = FleetState::read(out)?;
+    let deadline = Instant::now() + timeout;
+    let wait = |procs: &[&ProcessEntry]| {
+        while procs.iter().any(|p| running(p)) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    if running(&state.supervisor) {
+        signal(state.supervisor.pid, "-INT");
+        wait(&[&state.supervisor]);
+    }
+    let left: Vec<&ProcessEntry> = state.nodes.iter().filter(|n| running(n)).collect();
+    for n in &left {
+        signal(n.pid, "-INT");
+    }
+    wait(&left);
+    let mut killed = Vec::new();
+    for p in state.nodes.iter().chain([&state.supervisor]) {
+        if running(p) {
+            signal(p.pid, "-KILL");
+            killed.push(p.name.clone());
+        }
+    }
+    if killed.is_empty() {
+        println!("fleet {:?} is down", state.fleet);
+    } else {
+        println!("fleet {:?} is down; killed after {:?}: {}", state.fleet, timeout, killed.join(", "));
+    }
+    let report = out.join("report.txt");
+    if report.is_file() {
+        println!("report: {}", report.display());
+    }
+    Ok(())
+}
+
+/// `fleet up --detach`: runs `fleet up` with `args` as a background process
+/// (its own process group, so the terminal's Ctrl-C does not reach it;
+/// output to OUT/fleet-up.log), waits until it has started every node, and
+/// returns.
+pub fn detach(args: &[String], out: &Path, timeout: Duration) -> Result<()> {
+    use std::os::unix::process::CommandExt;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let state = out.join(STATE_FILE);
+    let _ = std::fs::remove_file(&state);
+    let log_path = out.join("fleet-up.log");
+    let log = std::fs::File::create(&log_path).with_context(|| format!("creating {}", log_path.display()))?;
+    let exe = std::env::current_exe().context("locating the vlaguard binary")?;
+    let mut child = Command::new(exe)
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .process_group(0)
+        .spawn()
+        .context("starting fleet up in the background")?;
+    let deadline = Instant::now() + timeout;
+    while !state.is_file() {
+        if let Some(st) = child.try_wait()? {
+            bail!(
+                "fleet up exited ({st}) before it started its nodes:\n{}",
+                std::fs::read_to_string(&log_path).unwrap_or_default()
+            );
+        }
+        if Instant::now() >= deadline {
+            bail!("fleet up did not start its nodes within {timeout:?}; see {}", log_path.display());
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    println!(
+        "fleet up running in the background (pid {}); `vlaguard fleet status {out}`, `fleet logs {out}`, `fleet down {out}`",
+        child.id(),
+        out = out.display()
+    );
+    Ok(())
+}
