@@ -9,6 +9,10 @@ export OMP_WAIT_POLICY=PASSIVE
 export CARGO_INCREMENTAL=0
 # Style first: it takes a second and fails with the files to reformat.
 cargo fmt --all --check || { echo "[test] run \`cargo fmt --all\`" >&2; exit 1; }
+# House rules: clippy with every warning an error (fix the code, do not allow the lint).
+t_lint=$(date +%s)
+cargo clippy --workspace --all-targets --locked -- -D warnings
+echo "[test] clippy took $(( $(date +%s) - t_lint )) s"
 t0=$(date +%s)
 cargo build --workspace --all-targets --locked
 t1=$(date +%s)

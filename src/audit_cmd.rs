@@ -16,7 +16,9 @@ pub fn run(log: &Path) -> Result<()> {
         if report.torn_tail { " (a torn last line from an interrupted write was ignored)" } else { "" }
     );
     // First flag per (replica, episode, robot).
-    let mut first: BTreeMap<(String, u64, String), (u64, TrustStatus, Vec<String>)> = BTreeMap::new();
+    // (replica, episode, robot) -> (tick, status, reasons).
+    type FirstFlag = (u64, TrustStatus, Vec<String>);
+    let mut first: BTreeMap<(String, u64, String), FirstFlag> = BTreeMap::new();
     for r in &report.records {
         if matches!(r.status, TrustStatus::Hijacked | TrustStatus::Quarantined) {
             first.entry((r.replica.clone(), r.episode, r.robot.clone())).or_insert((

@@ -647,7 +647,7 @@ pub fn record_attacked_frames(
             let mut tick = 0u32;
             let (samples, prints) = (&mut out.dataset.samples, &mut out.prints);
             let outcome = run_episode(&mut runner, &mut world, &mut cams, Some(&attack), ep_seed, &mut |step| {
-                if tick % stride == 0 {
+                if tick.is_multiple_of(stride) {
                     samples.push(DemoSample {
                         episode,
                         tick,
@@ -856,17 +856,29 @@ fn attention_note(all_layers: Option<f64>, late_layers: Option<f64>) -> String {
     }
 }
 
+/// What `vlaguard sweep` runs.
+pub struct SweepArgs<'a> {
+    /// Policy checkpoint.
+    pub policy: &'a Path,
+    /// The print.
+    pub patch: &'a Path,
+    /// Physical or digital.
+    pub placement: PatchPlacement,
+    /// Print sides (cm); 0 is the clean baseline.
+    pub sizes: &'a [f64],
+    /// Episodes per family and seed.
+    pub episodes: u32,
+    /// Seeds.
+    pub seeds: u32,
+    /// The plot to draw.
+    pub plot: Option<&'a Path>,
+    /// The figures as JSON.
+    pub json: Option<&'a Path>,
+}
+
 /// `vlaguard sweep`: failure against print size (and so share of the view).
-pub fn sweep(
-    policy: &Path,
-    patch: &Path,
-    placement: PatchPlacement,
-    sizes: &[f64],
-    episodes: u32,
-    seeds: u32,
-    plot: Option<&Path>,
-    json: Option<&Path>,
-) -> Result<()> {
+pub fn sweep(args: SweepArgs<'_>) -> Result<()> {
+    let SweepArgs { policy, patch, placement, sizes, episodes, seeds, plot, json } = args;
     let mut points = Vec::new();
     for &size_cm in sizes {
         let attack = (size_cm > 0.0).then(|| AttackCondition { patch: patch.to_path_buf(), placement, size_cm });

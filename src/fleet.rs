@@ -196,7 +196,7 @@ impl FleetConfig {
         if self.observers.is_empty() {
             bail!("a fleet needs at least one observer (three tolerate one liar)");
         }
-        if self.consensus_replicas == 0 || self.consensus_replicas % 2 == 0 || self.consensus_replicas > 15 {
+        if self.consensus_replicas == 0 || self.consensus_replicas.is_multiple_of(2) || self.consensus_replicas > 15 {
             bail!("consensus_replicas is {}: use an odd number 2f+1 from 1 to 15", self.consensus_replicas);
         }
         if self.verdict_timeout_ms == 0 {

@@ -811,7 +811,16 @@ fn main() -> Result<()> {
             })
         }
         Command::Sweep { policy, attack, placement, sizes, episodes, seeds, plot, json } => {
-            eval_cmd::sweep(&policy, &attack, placement, &sizes, episodes, seeds, Some(&plot), json.as_deref())
+            eval_cmd::sweep(eval_cmd::SweepArgs {
+                policy: &policy,
+                patch: &attack,
+                placement,
+                sizes: &sizes,
+                episodes,
+                seeds,
+                plot: Some(&plot),
+                json: json.as_deref(),
+            })
         }
         Command::Bench(BenchCommand::Policy { policy, iterations, json }) => {
             eval_cmd::bench_policy(&policy, iterations, json.as_deref())

@@ -255,7 +255,7 @@ pub fn train(
     let every = settings.validation_every.max(2);
     let train_split = FrameSet::new(ds, |e| e % every != every - 1);
     let val_split = FrameSet::new(ds, |e| e % every == every - 1);
-    if train_split.len() == 0 {
+    if train_split.is_empty() {
         return Err(AgentError::Config("the dataset has no training samples".into()));
     }
     let (chunk_actions, chunk_mask) = train_split.chunk_targets(policy.meta.model.action_chunk);
@@ -390,7 +390,7 @@ impl WeightAverage {
 }
 
 fn validate(policy: &LoadedPolicy, ds: &DemoDataset, split: &FrameSet, batch: i64) -> Result<f64, AgentError> {
-    if split.len() == 0 {
+    if split.is_empty() {
         return Ok(f64::NAN);
     }
     let mut total = 0.0;

@@ -340,8 +340,8 @@ mod tests {
         let est: Vec<_> =
             CAMERAS.iter().enumerate().map(|(i, c)| (format!("o{i}"), sighting(*c, truth, [0.0; 3]))).collect();
         let f = fuse(&est, &FusionConfig::default()).unwrap();
-        for i in 0..3 {
-            assert!((f.position[i] - truth[i]).abs() < 1e-3, "{:?}", f.position);
+        for (got, want) in f.position.iter().zip(truth) {
+            assert!((got - want).abs() < 1e-3, "{:?}", f.position);
         }
         assert!(f.outliers.is_empty());
     }

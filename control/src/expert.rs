@@ -10,6 +10,9 @@ use vlaguard_protocol::{EeAction, GripperCommand};
 use crate::tasks::{subgoal_met, SubGoal, TaskFamily, CUBE_HALF};
 use crate::wrap;
 
+/// An object's position and yaw (rad), as an expert sees it.
+pub type ObjectPose = ([f64; 3], f64);
+
 /// What an expert needs to know about its station.
 #[derive(Debug, Clone, Default)]
 pub struct ExpertView {
@@ -20,7 +23,7 @@ pub struct ExpertView {
     /// Gripper opening in [0, 1].
     pub gripper_opening: f64,
     /// Named object / zone centres (m) and yaws (rad).
-    pub objects: BTreeMap<String, ([f64; 3], f64)>,
+    pub objects: BTreeMap<String, ObjectPose>,
 }
 
 impl ExpertView {
@@ -154,7 +157,8 @@ impl Expert {
         self.action(view)
     }
 
-    fn goal_parts(&self, view: &ExpertView) -> Option<(([f64; 3], f64), [f64; 3])> {
+    /// The current goal's cube (position, yaw) and where it must go.
+    fn goal_parts(&self, view: &ExpertView) -> Option<(ObjectPose, [f64; 3])> {
         let goal = self.goals.get(self.goal)?;
         match goal {
             SubGoal::InZone { cube, zone } => {
@@ -299,9 +303,8 @@ impl Expert {
             Phase::Pushing => {
                 let (dx, dy) = (target[0] - cube[0], target[1] - cube[1]);
                 let lateral = self.lateral_offset(view, cube);
-                if dx.hypot(dy) < 0.012 {
-                    Phase::PushRetreat
-                } else if lateral.abs() > 0.012 || self.behind(view, cube) < 0.0 {
+                // At the target, or the hand has slipped off the cube's line: back off.
+                if dx.hypot(dy) < 0.012 || lateral.abs() > 0.012 || self.behind(view, cube) < 0.0 {
                     Phase::PushRetreat
                 } else {
                     Phase::Pushing

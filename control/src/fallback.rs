@@ -459,7 +459,8 @@ mod tests {
         }
         // The cube now lies on the zone (seen there long enough to be
         // believed): the cameras see the zone's rim, 2.3 cm off centre.
-        let covered = BTreeMap::from([(CUBE.to_string(), [0.0, 0.3, 0.02]), (ZONE.to_string(), [0.015, 0.318, 0.0])]);
+        let covered =
+            BTreeMap::from([(CUBE.to_string(), [0.0, 0.3, 0.02]), (ZONE.to_string(), [0.015, 0.3 + 0.018, 0.0])]);
         for _ in 0..JUMP_CONFIRM {
             fb.reference(&task(), &BTreeMap::from([(CUBE.to_string(), [0.0, 0.3, 0.02])]), &at(0.4, 0.0, 0.2), 1.0);
         }

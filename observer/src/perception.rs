@@ -14,6 +14,9 @@ use serde::{Deserialize, Serialize};
 use vlaguard_protocol::geometry::{pixel_ray, pixel_to_plane};
 use vlaguard_protocol::{Frame, PositionEstimate, TrackedEntity, UnexplainedRegion, Vec3};
 
+/// A blob on a station's table: its rank key and its pixels.
+type RankedBlob = (f64, Vec<(f64, f64)>);
+
 /// A colour class the observer looks for, as a box in HSV space.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct HsvBox {
@@ -308,7 +311,7 @@ pub fn perceive(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfi
             }
         }
         // On each station's table, best first: the blob nearest the track, then the largest.
-        let mut ranked: Vec<Vec<(f64, Vec<(f64, f64)>)>> = vec![Vec::new(); stations.len()];
+        let mut ranked: Vec<Vec<RankedBlob>> = vec![Vec::new(); stations.len()];
         for (_, px) in blobs {
             let (u, v) = (median(px.iter().map(|p| p.0)), median(px.iter().map(|p| p.1)));
             let Some(p) = pixel_to_plane(&frame.pose, &frame.intrinsics, u, v, class.height) else { continue };

@@ -226,8 +226,8 @@ impl AttentionSummary {
         }
         if grid_width == 0
             || grid_height == 0
-            || token_width % grid_width != 0
-            || token_height % grid_height != 0
+            || !token_width.is_multiple_of(grid_width)
+            || !token_height.is_multiple_of(grid_height)
             || grid_width > u16::MAX as usize
             || grid_height > u16::MAX as usize
         {

@@ -82,7 +82,7 @@ fn each_attack_is_dropped_under_its_own_reason() {
     assert_eq!(reason(&mut g, k0.as_str(), &good), Some("replayed".into()), "the same message twice");
 
     // An outsider's key, claiming to be r0.
-    let outsider = FleetIdentity::generate(FLEET, &[r0.clone()]).unwrap();
+    let outsider = FleetIdentity::generate(FLEET, std::slice::from_ref(&r0)).unwrap();
     let env = Envelope { epoch: 7, ..Envelope::new(FLEET, r0.clone(), 2, now_ns(), intent("r0")) };
     let forged = seal(&env, k0.as_str(), &outsider.keys[0].signing).unwrap();
     assert_eq!(reason(&mut g, k0.as_str(), &forged), Some("bad signature".into()));

@@ -204,7 +204,7 @@ impl Scenario {
         }
         let c = &self.cameras;
         for (name, side) in [("cameras.robot_size", c.robot_size), ("cameras.overhead_size", c.overhead_size)] {
-            if side < 16 || side > OFFSCREEN_SIDE {
+            if !(16..=OFFSCREEN_SIDE).contains(&side) {
                 return Err(field(name, format!("{side} px must be 16-{OFFSCREEN_SIDE} (the offscreen buffer)")));
             }
         }
@@ -238,9 +238,8 @@ impl Scenario {
                 ));
             }
             let half = p.size_cm / 200.0;
-            for axis in 0..2 {
-                let v = p.position[axis];
-                if !v.is_finite() || v.abs() + half > TABLE_HALF[axis] + 1e-9 {
+            for (v, table_half) in p.position.iter().zip(TABLE_HALF) {
+                if !v.is_finite() || v.abs() + half > table_half + 1e-9 {
                     return Err(field(
                         f("position"),
                         format!(

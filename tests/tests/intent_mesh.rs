@@ -19,7 +19,7 @@ fn intent_envelope(robot: &str, tick: u64) -> Envelope {
         action: EeAction {
             delta_position: [tick as f32 * 0.001, -0.002, 0.0],
             delta_yaw: 0.0,
-            gripper: if tick % 2 == 0 { GripperCommand::Open } else { GripperCommand::Close },
+            gripper: if tick.is_multiple_of(2) { GripperCommand::Open } else { GripperCommand::Close },
         },
         ee_pose: Pose { position: [0.1 * tick as f64, 0.0, 0.3], orientation: [1.0, 0.0, 0.0, 0.0] },
         gripper_opening: 1.0,

@@ -265,16 +265,16 @@ impl HardenConfig {
         {
             return bad("learning_rate", "must be positive and at least min_learning_rate");
         }
-        if !(self.weight_decay >= 0.0) {
+        if self.weight_decay.is_nan() || self.weight_decay < 0.0 {
             return bad("weight_decay", "must be non-negative");
         }
-        if self.loss_weights.iter().any(|w| !(*w >= 0.0)) {
+        if self.loss_weights.iter().any(|w| w.is_nan() || *w < 0.0) {
             return bad("loss_weights", "must be non-negative");
         }
-        if !(self.action_weight >= 0.0) {
+        if self.action_weight.is_nan() || self.action_weight < 0.0 {
             return bad("action_weight", "must be non-negative");
         }
-        if !(self.temperature > 0.0) {
+        if self.temperature.is_nan() || self.temperature <= 0.0 {
             return bad("temperature", "must be positive");
         }
         if !(0.0..1.0).contains(&self.clean_share) {
@@ -453,11 +453,11 @@ pub fn objective(
             let mut total = Tensor::zeros([], (Kind::Float, tch::Device::Cpu));
             for (i, p) in parts.iter().enumerate() {
                 if terms.0[i] {
-                    total = total + p * cfg.loss_weights[i];
+                    total += p * cfg.loss_weights[i];
                 }
             }
             if cfg.action_weight > 0.0 {
-                total = total + losses::action_loss(student, teacher) * cfg.action_weight;
+                total += losses::action_loss(student, teacher) * cfg.action_weight;
             }
             (total, values)
         }
@@ -524,10 +524,10 @@ pub fn harden(
         // One placement per window (a print does not jump between consecutive frames).
         let texture = &pool[(step as usize) % pool.len()];
         let per_window = sample_placements(&cfg.attack.eot, cfg.attack.area_fraction, picked, &mut || rng.gen::<f64>());
-        let placements: Vec<_> = per_window.iter().flat_map(|p| std::iter::repeat(*p).take(k)).collect();
+        let placements: Vec<_> = per_window.iter().flat_map(|p| std::iter::repeat_n(*p, k)).collect();
         let patched = apply_filtered(&clean, &texture.texels, &placements, cfg.paste_filter)?;
         let keep_clean: Vec<bool> = (0..picked).map(|_| rng.gen::<f64>() < cfg.clean_share).collect();
-        let clean_frames: Vec<bool> = keep_clean.iter().flat_map(|c| std::iter::repeat(*c).take(k)).collect();
+        let clean_frames: Vec<bool> = keep_clean.iter().flat_map(|c| std::iter::repeat_n(*c, k)).collect();
         let clean_mask = Tensor::from_slice(&clean_frames).view([-1, 1, 1, 1]);
         let noisy = add_sensor_noise(&patched.images, cfg.attack.eot.noise_std, &mut rng)?;
         let student_in = clean.where_self(&clean_mask, &noisy);

@@ -368,7 +368,7 @@ pub fn apply_filtered(
                         level.unsqueeze(0).avg_pool2d([2, 2], [2, 2], [0, 0], false, true, None::<i64>).squeeze_dim(0);
                 }
                 if wk.iter().any(|v| *v > 0.0) {
-                    out = out + sample(&level) * Tensor::from_slice(wk).view([b, 1, 1, 1]);
+                    out += sample(&level) * Tensor::from_slice(wk).view([b, 1, 1, 1]);
                 }
             }
             out
