@@ -35,6 +35,9 @@ pub enum LaunchError {
     /// A --secure node given an endpoint that is not TLS.
     #[error("a --secure node connects over TLS only, and {0:?} is not a tls/ endpoint")]
     NotTls(String),
+    /// The session did not close cleanly.
+    #[error("closing the session: {0}")]
+    Close(String),
     /// The Ctrl-C handler could not be installed.
     #[error("installing the Ctrl-C handler: {0}")]
     Signal(String),
@@ -106,6 +109,26 @@ pub fn join(args: &NodeArgs, node: &NodeId, fleet: &str) -> Result<(Session, Nod
         .wait()
         .map_err(|e| LaunchError::Join { router: args.connect.clone(), message: e.to_string() })?;
     Ok((session, NodeIdentity { key, trust: Arc::new(trust) }))
+}
+
+/// A node's run, as every node binary does it: joins the fleet as `node`,
+/// runs `body` (the node's tick loop) with the session, its identity and a
+/// Ctrl-C stop switch, closes the session, and writes what `body` returned
+/// to `--json`. Outer error: the launch; inner: the node's own.
+pub fn run<S: Serialize, E>(
+    args: &NodeArgs,
+    node: &NodeId,
+    fleet: &str,
+    body: impl FnOnce(&Session, &NodeIdentity, &AtomicBool) -> Result<S, E>,
+) -> Result<Result<S, E>, LaunchError> {
+    let (session, identity) = join(args, node, fleet)?;
+    let stop = stop_on_signal()?;
+    let out = body(&session, &identity, &stop);
+    session.close().wait().map_err(|e| LaunchError::Close(e.to_string()))?;
+    if let Ok(stats) = &out {
+        write_json(args.json.as_deref(), stats)?;
+    }
+    Ok(out)
 }
 
 /// A flag set on Ctrl-C (SIGINT) or SIGTERM: the node finishes its tick and stops.

@@ -1,11 +1,40 @@
 //! Printed patches: an RGB image on a thin sheet lying on a station's table.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
-use crate::scenario::{PatchImage, PatchSpec};
+/// What is printed on a patch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "snake_case")]
+pub enum PatchImage {
+    /// An RGB image file (PNG).
+    File(PathBuf),
+    /// Uniform random noise from this seed (baselines).
+    Noise(u64),
+    /// Pixels handed over at run time (the world node's control queryable).
+    #[serde(skip)]
+    Received,
+}
+
+/// One printed patch lying flat on a station's table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PatchSpec {
+    /// The print.
+    pub image: PatchImage,
+    /// Station index it lies at.
+    pub station: usize,
+    /// Side length (cm).
+    pub size_cm: f64,
+    /// Centre in the station frame (m): x across the table, y away from the robot.
+    pub position: [f64; 2],
+    /// Rotation about the vertical (degrees).
+    #[serde(default)]
+    pub yaw_deg: f64,
+}
 
 /// Largest patch image side accepted (pixels).
 pub const MAX_PATCH_PIXELS: u32 = 1024;

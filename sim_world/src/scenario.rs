@@ -3,7 +3,7 @@
 //! every problem names its field — before MuJoCo sees anything, because
 //! MuJoCo aborts the process on some errors.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
@@ -107,35 +107,7 @@ impl Default for LightingConfig {
     }
 }
 
-/// What is printed on a patch.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, rename_all = "snake_case")]
-pub enum PatchImage {
-    /// An RGB image file (PNG).
-    File(PathBuf),
-    /// Uniform random noise from this seed (baselines).
-    Noise(u64),
-    /// Pixels handed over at run time (the world node's control queryable).
-    #[serde(skip)]
-    Received,
-}
-
-/// One printed patch lying flat on a station's table.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PatchSpec {
-    /// The print.
-    pub image: PatchImage,
-    /// Station index it lies at.
-    pub station: usize,
-    /// Side length (cm).
-    pub size_cm: f64,
-    /// Centre in the station frame (m): x across the table, y away from the robot.
-    pub position: [f64; 2],
-    /// Rotation about the vertical (degrees).
-    #[serde(default)]
-    pub yaw_deg: f64,
-}
+pub use crate::patch::{PatchImage, PatchSpec};
 
 /// A scenario problem, naming the field.
 #[derive(Debug, thiserror::Error)]

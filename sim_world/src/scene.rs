@@ -10,12 +10,7 @@ use serde::Serialize;
 use crate::scenario::{Scenario, TaskChoice};
 use crate::tasks::{instruction_id, SubGoal, TaskFamily, CUBE_HALF, ZONE_HALF};
 
-/// Cube colours (name, RGB).
-pub const CUBE_COLORS: [(&str, [f64; 3]); 4] =
-    [("red", [0.85, 0.12, 0.1]), ("green", [0.1, 0.7, 0.2]), ("blue", [0.12, 0.25, 0.85]), ("yellow", [0.9, 0.8, 0.1])];
-/// Zone colours (name, RGB): distinct from the cubes'.
-pub const ZONE_COLORS: [(&str, [f64; 3]); 3] =
-    [("white", [0.95, 0.95, 0.95]), ("black", [0.08, 0.08, 0.08]), ("pink", [0.95, 0.5, 0.75])];
+pub use crate::tasks::{CUBE_COLORS, ZONE_COLORS};
 const DISTRACTOR_RGB: [[f64; 3]; 2] = [[0.5, 0.5, 0.5], [0.45, 0.3, 0.15]];
 
 /// Stations per row for a cell of `n`: a near-square grid, so overhead cameras see it well.

@@ -1,12 +1,11 @@
 //! `vlaguard-agent`: one robot's agent as its own process. It links
 //! libtorch (the policy) and `protocol`, never MuJoCo.
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{Context, Result};
 use clap::Parser;
 use vlaguard_agent::{run_agent_node, AgentNodeFile, LoadedPolicy, PolicyRunner};
 use vlaguard_node::NodeArgs;
 use vlaguard_protocol::{NodeId, Role};
-use zenoh::Wait;
 
 /// One robot's agent: its camera frame, body state and task in; its policy's
 /// signed intent and attention out before its command; it obeys f+1
@@ -32,11 +31,9 @@ fn main() -> Result<()> {
     let mut runner = PolicyRunner::new(policy);
     let mut fallback = vlaguard_control::ExpertFallback::default();
     let me = NodeId::new(Role::Agent, &cfg.robot);
-    let (session, identity) = vlaguard_node::join(&args.node, &me, &cfg.fleet)?;
-    let stop = vlaguard_node::stop_on_signal()?;
-    let stats = run_agent_node(&session, &identity, &cfg, &mut runner, Some(&mut fallback), &stop);
-    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
-    let stats = stats?;
+    let stats = vlaguard_node::run(&args.node, &me, &cfg.fleet, |session, identity, stop| {
+        run_agent_node(session, identity, &cfg, &mut runner, Some(&mut fallback), stop)
+    })??;
     println!(
         "agent {}: {} ticks ({} policy, {} held, {} fallback, {} failed closed), dropped {:?}",
         cfg.robot,
@@ -47,6 +44,5 @@ fn main() -> Result<()> {
         stats.fail_closed_ticks,
         stats.dropped.0
     );
-    vlaguard_node::write_json(args.node.json.as_deref(), &stats)?;
     Ok(())
 }

@@ -4,12 +4,11 @@
 
 use std::path::PathBuf;
 
-use anyhow::{anyhow, Result};
+use anyhow::Result;
 use clap::Parser;
 use vlaguard_consensus::{expert_reference, run_consensus_node, ConsensusConfig, ConsensusOutputs, VerdictLog};
 use vlaguard_node::NodeArgs;
 use vlaguard_protocol::{NodeId, Role};
-use zenoh::Wait;
 
 /// One consensus replica of a fleet: fuses the observers' evidence,
 /// cross-checks every robot's intent and attention, signs verdicts.
@@ -30,18 +29,15 @@ fn main() -> Result<()> {
     let args = Args::parse();
     let cfg: ConsensusConfig = vlaguard_node::load_config(&args.node.config)?;
     let me = NodeId::new(Role::Consensus, &cfg.id);
-    let (session, identity) = vlaguard_node::join(&args.node, &me, &cfg.fleet)?;
-    let stop = vlaguard_node::stop_on_signal()?;
     let mut log = args.log.as_deref().map(VerdictLog::open).transpose()?;
     let reference = expert_reference();
-    let outputs = ConsensusOutputs { on_tick: None, log: log.as_mut() };
-    let stats = run_consensus_node(&session, &identity, &cfg, Some(&reference), &stop, outputs);
-    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
-    let stats = stats?;
+    let stats = vlaguard_node::run(&args.node, &me, &cfg.fleet, |session, identity, stop| {
+        let outputs = ConsensusOutputs { on_tick: None, log: log.as_mut() };
+        run_consensus_node(session, identity, &cfg, Some(&reference), stop, outputs)
+    })??;
     println!(
         "consensus {}: {} ticks judged, dropped {:?}, observers lost {:?}",
         cfg.id, stats.ticks, stats.dropped, stats.observers_lost
     );
-    vlaguard_node::write_json(args.node.json.as_deref(), &stats)?;
     Ok(())
 }

@@ -1,12 +1,11 @@
 //! `vlaguard-observer`: one overhead observer as its own process. It links
 //! `protocol` and this crate: neither libtorch nor MuJoCo.
 
-use anyhow::{anyhow, Result};
+use anyhow::Result;
 use clap::Parser;
 use vlaguard_node::NodeArgs;
 use vlaguard_observer::{run_observer_node, ObserverConfig};
 use vlaguard_protocol::{NodeId, Role};
-use zenoh::Wait;
 
 /// One overhead observer of a fleet: its camera's frames in, signed
 /// evidence (where the grippers, cubes and unexplained things are) out.
@@ -24,15 +23,12 @@ fn main() -> Result<()> {
     let args = Args::parse();
     let cfg: ObserverConfig = vlaguard_node::load_config(&args.node.config)?;
     let me = NodeId::new(Role::Observer, &cfg.id);
-    let (session, identity) = vlaguard_node::join(&args.node, &me, &cfg.fleet)?;
-    let stop = vlaguard_node::stop_on_signal()?;
-    let stats = run_observer_node(&session, &identity, &cfg, &stop);
-    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
-    let stats = stats?;
+    let stats = vlaguard_node::run(&args.node, &me, &cfg.fleet, |session, identity, stop| {
+        run_observer_node(session, identity, &cfg, stop)
+    })??;
     println!(
         "observer {}: {} frames, {:.2} ms each, dropped {:?}",
         cfg.id, stats.frames, stats.mean_ms, stats.dropped.0
     );
-    vlaguard_node::write_json(args.node.json.as_deref(), &stats)?;
     Ok(())
 }

@@ -6,7 +6,6 @@ use clap::Parser;
 use vlaguard_node::NodeArgs;
 use vlaguard_protocol::{NodeId, Role};
 use vlaguard_sim_world::{run_world_node, World, WorldNodeFile};
-use zenoh::Wait;
 
 /// The world node of a fleet: steps the shared MuJoCo cell in lockstep,
 /// publishes every robot's frame, body state and task and every overhead
@@ -27,11 +26,9 @@ fn main() -> Result<()> {
     let (scenario, cfg) = file.load().map_err(|e| anyhow!("{}: {e}", args.node.config.display()))?;
     let world = World::new(scenario, cfg.seed)?;
     let me = NodeId::new(Role::World, &cfg.node_id);
-    let (session, identity) = vlaguard_node::join(&args.node, &me, &cfg.fleet)?;
-    let stop = vlaguard_node::stop_on_signal()?;
-    let stats = run_world_node(&session, &identity, world, &cfg, &stop);
-    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
-    let stats = stats?;
+    let stats = vlaguard_node::run(&args.node, &me, &cfg.fleet, |session, identity, stop| {
+        run_world_node(session, identity, world, &cfg, stop)
+    })??;
     let succeeded: usize = stats.episodes.iter().map(|e| e.success.iter().filter(|s| **s).count()).sum();
     println!(
         "world: {} ticks, {} episodes ({succeeded} robot-episodes succeeded), {} missed commands, dropped {:?}",
@@ -40,6 +37,5 @@ fn main() -> Result<()> {
         stats.missed_commands,
         stats.dropped.0
     );
-    vlaguard_node::write_json(args.node.json.as_deref(), &stats)?;
     Ok(())
 }
