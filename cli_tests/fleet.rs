@@ -471,6 +471,9 @@ fn each_node_binary_links_only_its_own_native_stack() {
     for (name, expected) in stacks {
         let path = bin.with_file_name(name);
         assert!(path.is_file(), "{} is not built (cargo build --workspace)", path.display());
+        let help = Command::new(&path).arg("--help").output().unwrap();
+        let help = String::from_utf8_lossy(&help.stdout).to_string();
+        assert!(help.contains(&format!("Example: `{name} --config")), "{name} --help has no example:\n{help}");
         let libs = ldd(&path).unwrap();
         assert_eq!(
             native(&libs),

@@ -67,6 +67,21 @@ pub struct NodeArgs {
     pub json: Option<PathBuf>,
 }
 
+/// How a node binary starts: tracing on, its arguments parsed ([`NodeArgs`];
+/// `about` is its `--help` text, `name` its binary's name), its
+/// configuration file read. A bad argument prints clap's message and exits 2.
+pub fn start<C: DeserializeOwned>(name: &'static str, about: &'static str) -> Result<(NodeArgs, C), LaunchError> {
+    use clap::{Args, FromArgMatches};
+    init_tracing();
+    // After the arguments: their struct's own doc would otherwise be the about text.
+    let command = NodeArgs::augment_args(clap::Command::new(name).version(env!("CARGO_PKG_VERSION")))
+        .about(about)
+        .long_about(about);
+    let args = NodeArgs::from_arg_matches(&command.get_matches()).unwrap_or_else(|e| e.exit());
+    let config = load_config(&args.config)?;
+    Ok((args, config))
+}
+
 /// Reads a node's configuration file; an unknown or bad field is named.
 pub fn load_config<C: DeserializeOwned>(path: &Path) -> Result<C, LaunchError> {
     let file = |message: String| LaunchError::File { path: path.to_owned(), message };

@@ -2,31 +2,19 @@
 //! MuJoCo and `protocol`, never libtorch.
 
 use anyhow::{anyhow, Result};
-use clap::Parser;
 use vlaguard_node::NodeArgs;
 use vlaguard_protocol::{NodeId, Role};
 use vlaguard_sim_world::{run_world_node, World, WorldNodeFile};
 
-/// The world node of a fleet: steps the shared MuJoCo cell in lockstep,
-/// publishes every robot's frame, body state and task and every overhead
-/// camera's frame, signed, and executes the robots' commands.
-///
-/// Example: `vlaguard-world --config out/fleet/nodes/world-world.toml --connect tcp/127.0.0.1:7447 --keys keys/ --json out/world.json`
-#[derive(Debug, Parser)]
-#[command(version, about)]
-struct Args {
-    #[command(flatten)]
-    node: NodeArgs,
-}
+/// What `--help` says.
+const ABOUT: &str = "The world node of a fleet: steps the shared MuJoCo cell in lockstep, publishes every robot's frame, body state and task and every overhead camera's frame, signed, and executes the robots' commands.\n\nExample: `vlaguard-world --config out/fleet/nodes/world-world.toml --connect tcp/127.0.0.1:7447 --keys keys/ --json out/world.json`";
 
 fn main() -> Result<()> {
-    vlaguard_node::init_tracing();
-    let args = Args::parse();
-    let file: WorldNodeFile = vlaguard_node::load_config(&args.node.config)?;
-    let (scenario, cfg) = file.load().map_err(|e| anyhow!("{}: {e}", args.node.config.display()))?;
+    let (args, file): (NodeArgs, WorldNodeFile) = vlaguard_node::start(env!("CARGO_BIN_NAME"), ABOUT)?;
+    let (scenario, cfg) = file.load().map_err(|e| anyhow!("{}: {e}", args.config.display()))?;
     let world = World::new(scenario, cfg.seed)?;
     let me = NodeId::new(Role::World, &cfg.node_id);
-    let stats = vlaguard_node::run(&args.node, &me, &cfg.fleet, |session, identity, stop| {
+    let stats = vlaguard_node::run(&args, &me, &cfg.fleet, |session, identity, stop| {
         run_world_node(session, identity, world, &cfg, stop)
     })??;
     let succeeded: usize = stats.episodes.iter().map(|e| e.success.iter().filter(|s| **s).count()).sum();
