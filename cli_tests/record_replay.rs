@@ -1,7 +1,8 @@
 //! Record and replay of the envelope stream: `fleet up --record` taps every
 //! envelope off the router into an MCAP file, and `vlaguard replay` re-drives
 //! each consensus replica offline (no world, no policy, no network) and
-//! reproduces every verdict it published live, field for field. Another
+//! reproduces every verdict it published live, field for field; a recording
+//! torn at its end replays up to the tear. Another
 //! detector configuration on the same recording gives other verdicts, which
 //! shows the comparison can fail.
 
@@ -79,6 +80,20 @@ fn a_recorded_fleet_replays_to_the_same_verdicts() {
     }
     // The recording shows r1 flagged: replay is not vacuous.
     assert!(text.contains("identical"), "{text}");
+
+    // A recorder killed mid-run leaves a file without its summary: replay
+    // reads it up to the tear, and every verdict it still holds matches.
+    let bytes = std::fs::read(&mcap).unwrap();
+    let torn = dir.join("torn.mcap");
+    std::fs::write(&torn, &bytes[..bytes.len() * 7 / 10]).unwrap();
+    let torn_json = dir.join("torn.json");
+    let (ok, text) = run(&["replay", &torn.display().to_string(), "--json", &torn_json.display().to_string()]);
+    assert!(ok && text.contains("the recording is torn"), "replaying a torn recording failed:\n{text}");
+    for r in json(&torn_json)["replicas"].as_array().unwrap() {
+        let (matched, verdicts) = (r["matched"].as_u64().unwrap(), r["verdicts"].as_u64().unwrap());
+        assert!(matched > 0 && matched + r["unrecorded"].as_u64().unwrap() == verdicts, "{r}");
+        assert!(r["mismatches"].as_array().unwrap().is_empty(), "{r}");
+    }
 
     // The same recording judged by a detector that flags at once gives other
     // verdicts, and replay reports them.

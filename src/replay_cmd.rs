@@ -51,11 +51,14 @@ pub fn run(recording: &Path, replica: Option<&str>, consensus: Option<&Path>, js
             replica.map_or(String::new(), |r| format!(" for replica {r:?}"))
         );
     }
+    if rec.torn {
+        println!("the recording is torn (its writer did not finish): replayed up to the tear");
+    }
     let mut exact = true;
     for r in &report.replicas {
         println!(
-            "replica {}: {} judgements, {} verdicts, {} identical to the recorded ones, {} judgements missing an input",
-            r.replica, r.judgements, r.verdicts, r.matched, r.missing_inputs
+            "replica {}: {} judgements, {} verdicts, {} identical to the recorded ones, {} not recorded, {} judgements missing an input",
+            r.replica, r.judgements, r.verdicts, r.matched, r.unrecorded, r.missing_inputs
         );
         for m in r.mismatches.iter().take(5) {
             println!(
@@ -63,12 +66,13 @@ pub fn run(recording: &Path, replica: Option<&str>, consensus: Option<&Path>, js
                 m.robot,
                 m.episode,
                 m.tick,
-                m.recorded.as_ref().map(|v| (v.status, v.score)),
+                (m.recorded.status, m.recorded.score),
                 m.replayed.status,
                 m.replayed.score
             );
         }
-        exact &= r.exact();
+        // A torn recording lost its last verdicts; every one it holds must match.
+        exact &= if rec.torn { r.exact_as_far_as_recorded() } else { r.exact() };
     }
     write_json(json, &report)?;
     if !exact && !overridden {

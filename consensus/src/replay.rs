@@ -46,8 +46,8 @@ pub struct Mismatch {
     pub episode: u64,
     /// Tick.
     pub tick: u64,
-    /// What the replica published live (None: nothing recorded for that tick).
-    pub recorded: Option<Verdict>,
+    /// What the replica published live.
+    pub recorded: Verdict,
     /// What replay judged.
     pub replayed: Verdict,
 }
@@ -63,6 +63,9 @@ pub struct ReplicaReplay {
     pub verdicts: u64,
     /// Of those, equal to the recorded verdict in every field.
     pub matched: u64,
+    /// Of those, with no verdict in the recording to compare with (a
+    /// recording torn at its end loses the last verdicts).
+    pub unrecorded: u64,
     /// Judgements naming a message the recording lacks (lost before the
     /// recorder, or dropped by its checks): replay judged without it.
     pub missing_inputs: u64,
@@ -77,6 +80,12 @@ impl ReplicaReplay {
     /// Whether every verdict was reproduced and nothing was missing.
     pub fn exact(&self) -> bool {
         self.verdicts > 0 && self.matched == self.verdicts && self.missing_inputs == 0
+    }
+
+    /// Whether every verdict the recording holds was reproduced and none
+    /// differs (what a torn recording can show).
+    pub fn exact_as_far_as_recorded(&self) -> bool {
+        self.matched > 0 && self.matched + self.unrecorded == self.verdicts && self.missing_inputs == 0
     }
 }
 
@@ -204,16 +213,20 @@ fn replay_replica(
         for (verdict, _, tick_report) in consensus.judge(j.tick, &intents, &attention, &evidence) {
             out.verdicts += 1;
             let live = recorded.get(&(verdict.robot.clone(), verdict.episode, verdict.tick));
-            if live == Some(&verdict) {
-                out.matched += 1;
-            } else if out.mismatches.len() < 20 {
-                out.mismatches.push(Mismatch {
-                    robot: verdict.robot.clone(),
-                    episode: verdict.episode,
-                    tick: verdict.tick,
-                    recorded: live.cloned(),
-                    replayed: verdict,
-                });
+            match live {
+                Some(l) if *l == verdict => out.matched += 1,
+                None => out.unrecorded += 1,
+                Some(l) => {
+                    if out.mismatches.len() < 20 {
+                        out.mismatches.push(Mismatch {
+                            robot: verdict.robot.clone(),
+                            episode: verdict.episode,
+                            tick: verdict.tick,
+                            recorded: l.clone(),
+                            replayed: verdict,
+                        });
+                    }
+                }
             }
             out.reports.push(tick_report);
         }

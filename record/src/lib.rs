@@ -212,53 +212,89 @@ pub struct Recording {
     pub consensus: BTreeMap<String, String>,
     /// Every envelope, in the order they were received.
     pub messages: Vec<RecordedMessage>,
+    /// The file ends mid-way (its writer was killed before it finished):
+    /// everything up to the tear was read, the rest is lost.
+    pub torn: bool,
 }
 
-/// Reads the recording at `path`.
+impl Recording {
+    fn take_metadata(&mut self, name: &str, entries: &BTreeMap<String, String>) -> Result<(), String> {
+        if name == FLEET_METADATA {
+            self.fleet = entries.get("fleet").cloned().unwrap_or_default();
+            let version = entries.get("protocol").cloned().unwrap_or_default();
+            if version != PROTOCOL_VERSION.to_string() {
+                return Err(format!(
+                    "recorded with protocol version {version:?}, this build speaks {PROTOCOL_VERSION}"
+                ));
+            }
+        } else if let Some(id) = name.strip_prefix(CONSENSUS_METADATA) {
+            let toml = entries.get("toml").cloned().ok_or_else(|| format!("{name}: no `toml`"))?;
+            self.consensus.insert(id.to_owned(), toml);
+        }
+        Ok(())
+    }
+
+    fn take_trust(&mut self, data: &[u8]) -> Result<(), String> {
+        self.trust_toml =
+            String::from_utf8(data.to_vec()).map_err(|_| format!("attachment {TRUST_ATTACHMENT} is not UTF-8"))?;
+        Ok(())
+    }
+}
+
+/// Reads the recording at `path`. A file whose writer was killed before
+/// it finished (no summary) is read up to where it was torn ([`Recording::torn`]).
 pub fn read(path: &Path) -> Result<Recording, RecordError> {
+    use mcap::read::Options;
+    use mcap::records::Record;
     let bytes = std::fs::read(path).map_err(|e| RecordError::Io { path: path.to_owned(), message: e.to_string() })?;
     let err = mcap_err(path);
     let missing = |message: String| RecordError::Missing { path: path.to_owned(), message };
     let mut rec = Recording::default();
-    let summary = mcap::Summary::read(&bytes)
-        .map_err(&err)?
-        .ok_or_else(|| missing("no summary section (the recorder did not finish)".into()))?;
-    for index in &summary.metadata_indexes {
-        let meta = mcap::read::metadata(&bytes, index).map_err(&err)?;
-        if meta.name == FLEET_METADATA {
-            rec.fleet = meta.metadata.get("fleet").cloned().unwrap_or_default();
-            let version = meta.metadata.get("protocol").cloned().unwrap_or_default();
-            if version != PROTOCOL_VERSION.to_string() {
-                return Err(missing(format!(
-                    "recorded with protocol version {version:?}, this build speaks {PROTOCOL_VERSION}"
-                )));
+    match mcap::Summary::read(&bytes).ok().flatten() {
+        Some(summary) => {
+            for index in &summary.metadata_indexes {
+                let meta = mcap::read::metadata(&bytes, index).map_err(&err)?;
+                rec.take_metadata(&meta.name, &meta.metadata).map_err(missing)?;
             }
-        } else if let Some(id) = meta.name.strip_prefix(CONSENSUS_METADATA) {
-            let toml =
-                meta.metadata.get("toml").cloned().ok_or_else(|| missing(format!("{}: no `toml`", meta.name)))?;
-            rec.consensus.insert(id.to_owned(), toml);
+            for index in summary.attachment_indexes.iter().filter(|i| i.name == TRUST_ATTACHMENT) {
+                let a = mcap::read::attachment(&bytes, index).map_err(&err)?;
+                rec.take_trust(&a.data).map_err(missing)?;
+            }
+        }
+        None => {
+            // No summary: scan the records the writer did get out, up to the tear.
+            rec.torn = true;
+            for record in
+                mcap::read::LinearReader::new_with_options(&bytes, Options::IgnoreEndMagic.into()).map_err(&err)?
+            {
+                match record {
+                    Ok(Record::Metadata(m)) => rec.take_metadata(&m.name, &m.metadata).map_err(missing)?,
+                    Ok(Record::Attachment { header, data, .. }) if header.name == TRUST_ATTACHMENT => {
+                        rec.take_trust(&data).map_err(missing)?
+                    }
+                    Ok(_) => {}
+                    Err(_) => break,
+                }
+            }
         }
     }
     if rec.fleet.is_empty() {
         return Err(missing(format!("no `{FLEET_METADATA}` metadata naming the fleet")));
     }
-    for index in &summary.attachment_indexes {
-        if index.name == TRUST_ATTACHMENT {
-            let a = mcap::read::attachment(&bytes, index).map_err(&err)?;
-            rec.trust_toml = String::from_utf8(a.data.into_owned())
-                .map_err(|_| missing(format!("attachment {TRUST_ATTACHMENT} is not UTF-8")))?;
-        }
-    }
     if rec.trust_toml.is_empty() {
         return Err(missing(format!("no {TRUST_ATTACHMENT} attachment")));
     }
-    for message in mcap::MessageStream::new(&bytes).map_err(&err)? {
-        let m = message.map_err(&err)?;
-        rec.messages.push(RecordedMessage {
-            key: m.channel.topic.clone(),
-            log_time_ns: m.log_time,
-            bytes: m.data.into_owned(),
-        });
+    let options = if rec.torn { Options::IgnoreEndMagic.into() } else { Default::default() };
+    for message in mcap::MessageStream::new_with_options(&bytes, options).map_err(&err)? {
+        match message {
+            Ok(m) => rec.messages.push(RecordedMessage {
+                key: m.channel.topic.clone(),
+                log_time_ns: m.log_time,
+                bytes: m.data.into_owned(),
+            }),
+            Err(_) if rec.torn => break,
+            Err(e) => return Err(err(e)),
+        }
     }
     // Chunks keep log-time order within themselves; the stream is the receive order.
     rec.messages.sort_by_key(|m| m.log_time_ns);
