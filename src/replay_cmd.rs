@@ -5,7 +5,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::{anyhow, bail, Context, Result};
-use vlaguard_consensus::{expert_reference, replay, ConsensusConfig, RecordedEnvelope};
+use vlaguard_consensus::{expert_reference, replay, ConsensusConfig};
 use vlaguard_protocol::{TrustFile, TrustStore};
 
 use crate::report::write_json;
@@ -28,13 +28,8 @@ pub fn run(recording: &Path, replica: Option<&str>, consensus: Option<&Path>, js
             *cfg = ConsensusConfig { id: id.clone(), ..own.clone() };
         }
     }
-    let messages: Vec<RecordedEnvelope> = rec
-        .messages
-        .into_iter()
-        .map(|m| RecordedEnvelope { key: m.key, log_time_ns: m.log_time_ns, bytes: m.bytes })
-        .collect();
     let reference = expert_reference();
-    let report = replay(&messages, &rec.fleet, Arc::new(trust), &configs, Some(&reference), replica)
+    let report = replay(&rec.messages, &rec.fleet, Arc::new(trust), &configs, Some(&reference), replica)
         .with_context(|| format!("replaying {}", recording.display()))?;
     println!(
         "{}: fleet {:?}, {} envelopes, {} accepted, dropped {:?}",

@@ -14,7 +14,7 @@ pub use checks::{expert_reference, CheckConfig, CheckScores, ReferenceController
 pub use detector::{calibrate, first_flag, DetectorConfig, PrintInViewRule};
 pub use fusion::FusionConfig;
 pub use node::{run_consensus_node, Consensus, ConsensusConfig, ConsensusOutputs, ConsensusStats, TickReport};
-pub use replay::{replay, RecordedEnvelope, ReplayReport, ReplicaReplay};
+pub use replay::{replay, ReplayReport, ReplicaReplay};
 pub use verdict_log::{audit, AuditReport, LogError, LogRecord, VerdictLog};
 
 /// Errors of the consensus service.

@@ -19,23 +19,12 @@ use std::sync::Arc;
 use serde::Serialize;
 use vlaguard_protocol::keys::Topic;
 use vlaguard_protocol::{
-    AttentionSummary, DropCounts, Evidence, Guard, GuardConfig, InputRef, Intent, Judgement, Payload, Role, TrustStore,
-    Verdict,
+    AttentionSummary, DropCounts, Evidence, Guard, GuardConfig, InputRef, Intent, Judgement, Payload, RecordedEnvelope,
+    Role, TrustStore, Verdict,
 };
 
 use crate::checks::ReferenceFactory;
 use crate::node::{Consensus, ConsensusConfig, TickReport};
-
-/// One envelope as the recorder saw it.
-#[derive(Debug, Clone)]
-pub struct RecordedEnvelope {
-    /// The key expression it was published on.
-    pub key: String,
-    /// When the recorder received it (ns since the Unix epoch).
-    pub log_time_ns: u64,
-    /// The sealed bytes, as on the wire.
-    pub bytes: Vec<u8>,
-}
 
 /// A verdict replay did not reproduce.
 #[derive(Debug, Clone, Serialize)]

@@ -108,3 +108,15 @@ impl std::fmt::Display for NodeId {
         write!(f, "{}/{}", self.role, self.id)
     }
 }
+
+/// One sealed envelope as a recorder received it (`record` writes these,
+/// `consensus::replay` reads them).
+#[derive(Debug, Clone)]
+pub struct RecordedEnvelope {
+    /// The key expression it was published on.
+    pub key: String,
+    /// When the recorder received it (ns since the Unix epoch).
+    pub log_time_ns: u64,
+    /// The sealed bytes, as on the wire.
+    pub bytes: Vec<u8>,
+}

@@ -19,7 +19,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use vlaguard_protocol::keys::{self, Topic};
-use vlaguard_protocol::PROTOCOL_VERSION;
+use vlaguard_protocol::{RecordedEnvelope, PROTOCOL_VERSION};
 
 /// The MCAP message encoding of every channel.
 pub const MESSAGE_ENCODING: &str = "vlaguard-sealed";
@@ -190,17 +190,6 @@ fn mcap_err(path: &Path) -> impl Fn(mcap::McapError) -> RecordError + '_ {
     move |e| RecordError::Mcap { path: path.to_owned(), message: e.to_string() }
 }
 
-/// One recorded envelope.
-#[derive(Debug, Clone)]
-pub struct RecordedMessage {
-    /// The key expression it was published on.
-    pub key: String,
-    /// When the recorder received it (ns since the Unix epoch).
-    pub log_time_ns: u64,
-    /// The sealed bytes.
-    pub bytes: Vec<u8>,
-}
-
 /// A recording read back.
 #[derive(Debug, Clone, Default)]
 pub struct Recording {
@@ -211,7 +200,7 @@ pub struct Recording {
     /// Each consensus replica's configuration (TOML), by id.
     pub consensus: BTreeMap<String, String>,
     /// Every envelope, in the order they were received.
-    pub messages: Vec<RecordedMessage>,
+    pub messages: Vec<RecordedEnvelope>,
     /// The file ends mid-way (its writer was killed before it finished):
     /// everything up to the tear was read, the rest is lost.
     pub torn: bool,
@@ -287,7 +276,7 @@ pub fn read(path: &Path) -> Result<Recording, RecordError> {
     let options = if rec.torn { Options::IgnoreEndMagic.into() } else { Default::default() };
     for message in mcap::MessageStream::new_with_options(&bytes, options).map_err(&err)? {
         match message {
-            Ok(m) => rec.messages.push(RecordedMessage {
+            Ok(m) => rec.messages.push(RecordedEnvelope {
                 key: m.channel.topic.clone(),
                 log_time_ns: m.log_time,
                 bytes: m.data.into_owned(),
