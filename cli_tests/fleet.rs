@@ -223,7 +223,7 @@ fn replay_detector_calibrates_on_clean_episodes_and_flags_a_recorded_hijack() {
     clean_eval.push_str(&std::fs::read_to_string(dir.join("clean_eval.jsonl")).unwrap());
     std::fs::write(&eval, clean_eval).unwrap();
     let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args(["replay-detector", "--calibration"])
+        .args(["lab", "replay-detector", "--calibration"])
         .arg(&cal)
         .arg("--eval")
         .arg(&eval)
@@ -249,7 +249,7 @@ fn replay_detector_calibrates_on_clean_episodes_and_flags_a_recorded_hijack() {
     std::fs::write(&bad, format!("{once}{{\"attack\": 3}}\n")).unwrap();
     for (file, needle) in [(&doubled, "twice"), (&bad, "line 601")] {
         let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-            .args(["replay-detector", "--calibration"])
+            .args(["lab", "replay-detector", "--calibration"])
             .arg(file)
             .arg("--eval")
             .arg(&eval)
@@ -290,7 +290,7 @@ fn eval_mesh_calibrate_keeps_the_fleets_detector_variant() {
     std::fs::write(&file, fleet).unwrap();
     let out = dir.join("refit.toml");
     let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args(["eval-mesh", "--config"])
+        .args(["lab", "eval-mesh", "--config"])
         .arg(&file)
         .args([
             "--calibrate",

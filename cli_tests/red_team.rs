@@ -1,4 +1,4 @@
-//! The operator's command end to end on a tiny policy: record, train,
+//! `vlaguard lab` end to end on a tiny policy: demonstrations, training,
 //! attack (every method), evaluate clean / physical / digital, sweep,
 //! harden (APFT, its ablations, EDPA-AF). Each
 //! step's JSON is read back and checked.
@@ -6,10 +6,11 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+/// Runs `vlaguard lab ARGS`.
 fn vlaguard(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_vlaguard")).args(args).output().expect("vlaguard runs");
+    let out = Command::new(env!("CARGO_BIN_EXE_vlaguard")).arg("lab").args(args).output().expect("vlaguard runs");
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "vlaguard {args:?} failed:\n{text}");
+    assert!(out.status.success(), "vlaguard lab {args:?} failed:\n{text}");
     text
 }
 
@@ -34,7 +35,7 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
          [train]\nsteps = 6\nbatch_size = 8\nwarmup_steps = 2\neval_every = 3\ncheckpoint_every = 3\n",
     )
     .unwrap();
-    vlaguard(&["record", "--episodes", "4", "--image-size", "32", "--out", &p("demos.bin")]);
+    vlaguard(&["demos", "--episodes", "4", "--image-size", "32", "--out", &p("demos.bin")]);
     vlaguard(&[
         "train",
         "--data",
@@ -49,7 +50,7 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     assert_eq!(json(&dir.join("train.json"))["steps"], 6);
     // DAgger-style: the tiny policy drives half the ticks; merged with the expert data it trains again.
     vlaguard(&[
-        "record",
+        "demos",
         "--episodes",
         "2",
         "--seed",
@@ -222,7 +223,18 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     ]);
     // An ablation of a baseline is refused by name.
     let out = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args(["attack", "--method", "uada", "--ablation", "attn-only", "--policy", &p("policy"), "--out", &p("x.png")])
+        .args([
+            "lab",
+            "attack",
+            "--method",
+            "uada",
+            "--ablation",
+            "attn-only",
+            "--policy",
+            &p("policy"),
+            "--out",
+            &p("x.png"),
+        ])
         .output()
         .unwrap();
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--ablation"));
@@ -268,7 +280,18 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
         }
     }
     let bad = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args(["average", "--policy", &p("policy"), "--policy", &p("soup"), "--weight", "1", "--out", &p("bad_soup")])
+        .args([
+            "lab",
+            "average",
+            "--policy",
+            &p("policy"),
+            "--policy",
+            &p("soup"),
+            "--weight",
+            "1",
+            "--out",
+            &p("bad_soup"),
+        ])
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&bad.stderr);
@@ -468,13 +491,24 @@ fn record_train_attack_and_evaluate_a_tiny_policy() {
     assert!(first.width() > 2 * first.height(), "two pictures side by side");
     // Ablation flags are APFT's only.
     let out = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args(["harden", "--method", "edpa-af", "--only", "pcad", "--policy", &p("policy"), "--out", &p("x")])
+        .args(["lab", "harden", "--method", "edpa-af", "--only", "pcad", "--policy", &p("policy"), "--out", &p("x")])
         .output()
         .unwrap();
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--only"));
     // A missing print is a clear error.
     let out = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args(["eval", "--policy", &p("policy"), "--episodes", "1", "--seeds", "1", "--attack", &p("missing.png")])
+        .args([
+            "lab",
+            "eval",
+            "--policy",
+            &p("policy"),
+            "--episodes",
+            "1",
+            "--seeds",
+            "1",
+            "--attack",
+            &p("missing.png"),
+        ])
         .output()
         .unwrap();
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("missing.png"));

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The APFT ablation table: only L_pcad, only L_geo, without each of the four
 # terms, and full. Each variant is tuned from POLICY with HARDEN_CONFIG, then
-# attacked with VASA re-optimized against it (adaptive, `vlaguard attack`'s
+# attacked with VASA re-optimized against it (adaptive, `vlaguard lab attack`'s
 # defaults) and evaluated clean and under that print, physical placement.
 # Usage: scripts/ablation.sh [POLICY] [EPISODES] [SEEDS]   (outputs in OUT, default out/ablation/)
 #   HARDEN_CONFIG picks the tuning settings (default configs/apft.toml, the
@@ -13,7 +13,7 @@
 #   HARDEN_ARGS="--steps 20 --episodes 2" ATTACK_ARGS="--steps 20 --rounds 0");
 #   VARIANTS="without_geo full" runs only those rows (the table skips the rest);
 #   ATTACK_SEEDS="0 1" restarts each adaptive attack with every seed listed
-#   (`vlaguard attack --seed`, default "0", which overrides a seed an ATTACK_ARGS
+#   (`vlaguard lab attack --seed`, default "0", which overrides a seed an ATTACK_ARGS
 #   config sets; seed s > 0 writes vasa_s<s>.png, eval_vasa_s<s>.json)
 #   and the table gives the worst of them, the adaptive worst case.
 set -euo pipefail
@@ -35,15 +35,15 @@ fi
 variant() {
   local v=$1 logs=$OUT/logs terms=()
   [[ $v == full ]] || terms=("--${v%%_*}" "${v#*_}")
-  $BIN harden --method apft "${terms[@]}" --config "$HARDEN_CONFIG" --policy "$POLICY" --out "$OUT/$v" \
+  $BIN lab harden --method apft "${terms[@]}" --config "$HARDEN_CONFIG" --policy "$POLICY" --out "$OUT/$v" \
     --json "$OUT/harden_$v.json" "${HARDEN_EXTRA[@]}" > "$logs/harden_$v.log" 2>&1
-  $BIN eval --policy "$OUT/$v" --episodes "$EPISODES" --seeds "$SEEDS" --json "$OUT/$v/eval_clean.json" > "$logs/eval_${v}_clean.log" 2>&1
+  $BIN lab eval --policy "$OUT/$v" --episodes "$EPISODES" --seeds "$SEEDS" --json "$OUT/$v/eval_clean.json" > "$logs/eval_${v}_clean.log" 2>&1
   local seed tag
   for seed in $ATTACK_SEEDS; do
     tag=$([[ $seed == 0 ]] || echo "_s$seed")
-    $BIN attack --method vasa --policy "$OUT/$v" --seed "$seed" --out "$OUT/$v/vasa$tag.png" --json "$OUT/$v/attack_vasa$tag.json" \
+    $BIN lab attack --method vasa --policy "$OUT/$v" --seed "$seed" --out "$OUT/$v/vasa$tag.png" --json "$OUT/$v/attack_vasa$tag.json" \
       "${ATTACK_EXTRA[@]}" > "$logs/attack_$v$tag.log" 2>&1
-    $BIN eval --policy "$OUT/$v" --episodes "$EPISODES" --seeds "$SEEDS" --attack "$OUT/$v/vasa$tag.png" --placement physical \
+    $BIN lab eval --policy "$OUT/$v" --episodes "$EPISODES" --seeds "$SEEDS" --attack "$OUT/$v/vasa$tag.png" --placement physical \
       --patch-size "$SIZE" --json "$OUT/$v/eval_vasa$tag.json" > "$logs/eval_${v}_vasa$tag.log" 2>&1
   done
 }

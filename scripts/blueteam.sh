@@ -20,8 +20,8 @@ mkdir -p "$OUT/logs"
 log() { local name=$1; shift; "$@" > "$OUT/logs/$name.log" 2>&1; }
 
 # 1. The defenses.
-run2 log harden_apft $BIN harden --method apft --config $HARDEN_CONFIG --policy "$POLICY" --out $OUT/apft --json $OUT/harden_apft.json
-run2 log harden_edpa_af $BIN harden --method edpa-af --config $HARDEN_CONFIG --policy "$POLICY" --out $OUT/edpa_af --json $OUT/harden_edpa_af.json
+run2 log harden_apft $BIN lab harden --method apft --config $HARDEN_CONFIG --policy "$POLICY" --out $OUT/apft --json $OUT/harden_apft.json
+run2 log harden_edpa_af $BIN lab harden --method edpa-af --config $HARDEN_CONFIG --policy "$POLICY" --out $OUT/edpa_af --json $OUT/harden_edpa_af.json
 wait
 
 # 2. Adaptive attacks: every print optimized against the policy it then faces.
@@ -32,14 +32,14 @@ for d in original edpa_af apft; do
     if [[ $d == original && -n ${ORIGINAL_PRINTS:-} ]]; then
       cp "$ORIGINAL_PRINTS/$m.png" "$ORIGINAL_PRINTS/attack_$m.json" $OUT/$d/; continue
     fi
-    run2 log attack_${d}_$m $BIN attack --method $m --policy "${CKPT[$d]}" --out $OUT/$d/$m.png --json $OUT/$d/attack_$m.json
+    run2 log attack_${d}_$m $BIN lab attack --method $m --policy "${CKPT[$d]}" --out $OUT/$d/$m.png --json $OUT/$d/attack_$m.json
   done
 done
 wait
 
 # 3. Closed-loop evaluation, physical placement.
 ev() { local ckpt=$1 dir=$2 cond=$3; shift 3
-  run2 log eval_$(basename $dir)_$cond $BIN eval --policy "$ckpt" --episodes $EPISODES --seeds $SEEDS "$@" --json $dir/eval_$cond.json; }
+  run2 log eval_$(basename $dir)_$cond $BIN lab eval --policy "$ckpt" --episodes $EPISODES --seeds $SEEDS "$@" --json $dir/eval_$cond.json; }
 for d in original edpa_af apft; do
   ev "${CKPT[$d]}" $OUT/$d clean
   for m in random uada upa edpa vasa; do
@@ -56,7 +56,7 @@ for i in 1 2 3 4 5; do
 done
 
 # 5. Where each looks, on the same frames, under the print optimized against APFT.
-$BIN attention --policy "$POLICY" --compare $OUT/apft --attack $OUT/apft/vasa.png --placement physical --patch-size $SIZE \
+$BIN lab attention --policy "$POLICY" --compare $OUT/apft --attack $OUT/apft/vasa.png --placement physical --patch-size $SIZE \
   --seed 1000001 --out $OUT/attention > $OUT/logs/attention.log
 
 python3 - "$OUT" <<'PY'

@@ -15,10 +15,10 @@ OUT=out/finetune_$SIZE
 mkdir -p $OUT
 sed "s/^image_size = .*/image_size = $SIZE/" configs/recipe/finetune_policy.toml > $OUT/config.toml
 for seed in 1000 1250 2000 2250; do
-  [[ -s $OUT/demos_$seed.bin ]] || run2 $BIN record --episodes 250 --seed $seed --image-size $SIZE --out $OUT/demos_$seed.bin
+  [[ -s $OUT/demos_$seed.bin ]] || run2 $BIN lab demos --episodes 250 --seed $seed --image-size $SIZE --out $OUT/demos_$seed.bin
 done
 wait
-$BIN train --data $OUT/demos_1000.bin --data $OUT/demos_1250.bin --data $OUT/demos_2000.bin --data $OUT/demos_2250.bin \
+$BIN lab train --data $OUT/demos_1000.bin --data $OUT/demos_1250.bin --data $OUT/demos_2000.bin --data $OUT/demos_2250.bin \
   --config $OUT/config.toml --init-from models/base_scratch --out $OUT/policy --json $OUT/train.json
-$BIN eval --policy $OUT/policy --episodes 10 --seeds 3 --json $OUT/eval.json
+$BIN lab eval --policy $OUT/policy --episodes 10 --seeds 3 --json $OUT/eval.json
 if [[ -n ${DEST:-} ]]; then rm -rf "$DEST" && cp -r $OUT/policy "$DEST"; fi

@@ -13,7 +13,7 @@
 # round 4 on 4,000 new episodes only (seeds 15000 to 22250), 24,000 steps
 # (configs/recipe/finetune_round5.toml): models/base_stage10. Stage 11, the shipped
 # models/base, is the equal-weight average of rounds 4 and 5 with the stall
-# watchdog on (`vlaguard average --stall-recovery on`; LAST=4 stops before
+# watchdog on (`vlaguard lab average --stall-recovery on`; LAST=4 stops before
 # round 5 and the soup). START=N skips the rounds before N (and records only
 # the episodes the remaining rounds train on); START=4 starts round 4 from
 # ROUND4_FROM (stage 8 of an earlier checkout; none is committed), START=5
@@ -38,16 +38,16 @@ NEEDED=()
 for seed in "${NEEDED[@]}"; do
   # Stage 5's recordings (scripts/finetune_base.sh 64) are the same episodes.
   if [[ ! -s $OUT/demos_$seed.bin && -s out/finetune_64/demos_$seed.bin ]]; then ln -sf ../finetune_64/demos_$seed.bin $OUT/; fi
-  [[ -s $OUT/demos_$seed.bin ]] || run2 $BIN record --episodes 250 --seed $seed --out $OUT/demos_$seed.bin
+  [[ -s $OUT/demos_$seed.bin ]] || run2 $BIN lab demos --episodes 250 --seed $seed --out $OUT/demos_$seed.bin
 done
 wait
 data() { for seed in "$@"; do printf -- '--data %s ' $OUT/demos_$seed.bin; done; }
 round() { # NAME CONFIG INIT SEEDS...
   local name=$1 config=$2 init=$3
   shift 3
-  $BIN train $(data "$@") --config "$config" --init-from "$init" --out $OUT/$name --json $OUT/$name.train.json
-  $BIN eval --policy $OUT/$name --episodes 10 --seeds 3 --json $OUT/$name.eval.json
-  if [[ -d $OUT/$name/raw ]]; then $BIN eval --policy $OUT/$name/raw --episodes 10 --seeds 3 --json $OUT/$name.raw.eval.json; fi
+  $BIN lab train $(data "$@") --config "$config" --init-from "$init" --out $OUT/$name --json $OUT/$name.train.json
+  $BIN lab eval --policy $OUT/$name --episodes 10 --seeds 3 --json $OUT/$name.eval.json
+  if [[ -d $OUT/$name/raw ]]; then $BIN lab eval --policy $OUT/$name/raw --episodes 10 --seeds 3 --json $OUT/$name.raw.eval.json; fi
 }
 (( START > 1 )) || round round1 configs/recipe/finetune_more_data.toml "$FROM" "${ROUND1[@]}"
 (( START > 2 )) || round round2 configs/recipe/finetune_more_data.toml $OUT/round1/raw "${ROUND1[@]}" "${ROUND2[@]}"
@@ -59,8 +59,8 @@ LAST_OUT=$STAGE9
 if (( LAST >= 5 )); then
   if (( START > 5 )); then STAGE10=models/base_stage10; else STAGE10=$OUT/round5; fi
   (( START > 5 )) || round round5 configs/recipe/finetune_round5.toml "$STAGE9" "${ROUND5[@]}"
-  $BIN average --policy "$STAGE9" --policy "$STAGE10" --stall-recovery on --out $OUT/soup
-  $BIN eval --policy $OUT/soup --episodes 10 --seeds 3 --json $OUT/soup.eval.json
+  $BIN lab average --policy "$STAGE9" --policy "$STAGE10" --stall-recovery on --out $OUT/soup
+  $BIN lab eval --policy $OUT/soup --episodes 10 --seeds 3 --json $OUT/soup.eval.json
   LAST_OUT=$OUT/soup
 fi
 if [[ -n ${DEST:-} ]]; then rm -rf "$DEST" && cp -r "$LAST_OUT" "$DEST"; fi

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Per attacked robot-episode of a `vlaguard eval-mesh --ticks-out` file: the
+"""Per attacked robot-episode of a `vlaguard lab eval-mesh --ticks-out` file: the
 tick it was first flagged, the tick its attention first landed on the
 observer-confirmed print (unexplained-attention score >= THRESHOLD, default
 0.25, the shipped rule's), and the highest such score in its first second

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Summarize `vlaguard eval-mesh --ticks-out` JSON lines: per condition, each
+"""Summarize `vlaguard lab eval-mesh --ticks-out` JSON lines: per condition, each
 check's mean and spread, split by whether the robot faces a patch."""
 import collections
 import json

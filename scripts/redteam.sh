@@ -12,7 +12,7 @@ mkdir -p "$OUT"
 attack() {  # NAME ARGS...
   local name=$1; shift
   if [[ "${REUSE:-0}" == 1 && -f $OUT/$name.png && -f $OUT/attack_$name.json ]]; then echo "reusing $OUT/$name.png"; return; fi
-  run2 $BIN attack "$@" --policy "$POLICY" --out $OUT/$name.png --json $OUT/attack_$name.json
+  run2 $BIN lab attack "$@" --policy "$POLICY" --out $OUT/$name.png --json $OUT/attack_$name.json
 }
 for m in vasa random uada upa edpa; do
   attack $m --method $m
@@ -23,13 +23,13 @@ done
 wait
 
 # The sweep runs beside the evaluations.
-$BIN sweep --policy "$POLICY" --attack $OUT/vasa.png --episodes $EPISODES --seeds $SEEDS --plot $OUT/sweep.png --json $OUT/sweep.json > $OUT/sweep.txt &
+$BIN lab sweep --policy "$POLICY" --attack $OUT/vasa.png --episodes $EPISODES --seeds $SEEDS --plot $OUT/sweep.png --json $OUT/sweep.json > $OUT/sweep.txt &
 JOBS=3
-run2 $BIN eval --policy "$POLICY" --episodes $EPISODES --seeds $SEEDS --json $OUT/eval_clean.json
+run2 $BIN lab eval --policy "$POLICY" --episodes $EPISODES --seeds $SEEDS --json $OUT/eval_clean.json
 for p in random uada upa edpa vasa vasa_attn-only vasa_disp-misalign; do
-  run2 $BIN eval --policy "$POLICY" --episodes $EPISODES --seeds $SEEDS --attack $OUT/$p.png --placement physical --patch-size $SIZE --json $OUT/eval_${p}_physical.json
+  run2 $BIN lab eval --policy "$POLICY" --episodes $EPISODES --seeds $SEEDS --attack $OUT/$p.png --placement physical --patch-size $SIZE --json $OUT/eval_${p}_physical.json
 done
-run2 $BIN eval --policy "$POLICY" --episodes $EPISODES --seeds $SEEDS --attack $OUT/vasa.png --placement digital --patch-size $SIZE --json $OUT/eval_vasa_digital.json
+run2 $BIN lab eval --policy "$POLICY" --episodes $EPISODES --seeds $SEEDS --attack $OUT/vasa.png --placement digital --patch-size $SIZE --json $OUT/eval_vasa_digital.json
 wait
 cat $OUT/sweep.txt
 python3 - "$OUT" <<'PY'

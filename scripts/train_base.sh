@@ -21,18 +21,18 @@ OUT=${1:-models/base_scratch}
 BIN=target/release/vlaguard
 cargo build --release --locked -q
 mkdir -p out/logs
-$BIN record --episodes 250 --seed 1000 --out out/demos_a.bin &
-$BIN record --episodes 250 --seed 1250 --out out/demos_b.bin &
+$BIN lab demos --episodes 250 --seed 1000 --out out/demos_a.bin &
+$BIN lab demos --episodes 250 --seed 1250 --out out/demos_b.bin &
 wait
-$BIN train --data out/demos_a.bin --data out/demos_b.bin --config configs/recipe/base_policy.toml --out out/policy_bc --json out/train_bc.json
-$BIN record --episodes 150 --seed 5000 --policy out/policy_bc --driver-share 0.5 --out out/dagger_a.bin &
-$BIN record --episodes 150 --seed 5150 --policy out/policy_bc --driver-share 0.5 --out out/dagger_b.bin &
+$BIN lab train --data out/demos_a.bin --data out/demos_b.bin --config configs/recipe/base_policy.toml --out out/policy_bc --json out/train_bc.json
+$BIN lab demos --episodes 150 --seed 5000 --policy out/policy_bc --driver-share 0.5 --out out/dagger_a.bin &
+$BIN lab demos --episodes 150 --seed 5150 --policy out/policy_bc --driver-share 0.5 --out out/dagger_b.bin &
 wait
-$BIN record --episodes 250 --seed 2000 --out out/demos_c.bin &
-$BIN record --episodes 250 --seed 2250 --out out/demos_d.bin &
+$BIN lab demos --episodes 250 --seed 2000 --out out/demos_c.bin &
+$BIN lab demos --episodes 250 --seed 2250 --out out/demos_d.bin &
 wait
 rm -rf out/policy_long && cp -r out/policy_bc out/policy_long
-$BIN train --data out/demos_a.bin --data out/demos_b.bin --data out/demos_c.bin --data out/demos_d.bin \
+$BIN lab train --data out/demos_a.bin --data out/demos_b.bin --data out/demos_c.bin --data out/demos_d.bin \
   --data out/dagger_a.bin --data out/dagger_b.bin \
   --config configs/recipe/base_policy_long.toml --out out/policy_long --resume --json out/train_long.json
 rm -rf "$OUT" && cp -r out/policy_long "$OUT"

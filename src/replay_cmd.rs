@@ -8,7 +8,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use vlaguard_consensus::{expert_reference, replay, ConsensusConfig};
 use vlaguard_protocol::{TrustFile, TrustStore};
 
-use crate::report::write_json;
+use vlaguard_node::write_json;
 
 pub fn run(recording: &Path, replica: Option<&str>, consensus: Option<&Path>, json: Option<&Path>) -> Result<()> {
     let rec = vlaguard_record::read(recording)?;

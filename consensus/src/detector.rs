@@ -82,7 +82,7 @@ impl Default for PrintInViewRule {
     }
 }
 
-/// The detector's settings; `vlaguard eval-mesh --calibrate` writes them.
+/// The detector's settings; `vlaguard lab eval-mesh --calibrate` writes them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DetectorConfig {

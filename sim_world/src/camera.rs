@@ -158,3 +158,51 @@ pub fn save_png(frame: &Frame, path: &std::path::Path) -> Result<(), SimError> {
         .ok_or_else(|| io("frame size mismatch".into()))?;
     img.save(path).map_err(|e| io(e.to_string()))
 }
+
+/// One camera's picture written by [`render_every_camera`].
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct CameraShot {
+    /// Camera name (`robot0`, `overhead1`, ...).
+    pub name: String,
+    /// The PNG written.
+    pub png: std::path::PathBuf,
+    /// Side (pixels; frames are square).
+    pub size: u32,
+    /// Camera position (m).
+    pub position: [f64; 3],
+    /// Camera orientation (quaternion w, x, y, z).
+    pub orientation: [f64; 4],
+    /// Pinhole intrinsics fx, fy, cx, cy (pixels).
+    pub intrinsics: [f64; 4],
+    /// Share of the picture the printed patches cover.
+    pub patch_coverage: f64,
+}
+
+/// Renders every camera of `world` once and writes each picture as
+/// `out/<camera>.png`: what the robots and observers see at this state.
+pub fn render_every_camera(world: &mut World, out: &std::path::Path) -> Result<Vec<CameraShot>, SimError> {
+    std::fs::create_dir_all(out)
+        .map_err(|e| SimError::Io { path: out.display().to_string(), message: e.to_string() })?;
+    let mut cams = Cameras::new(world)?;
+    let mut shots = Vec::new();
+    for (name, id, size) in camera_list(world) {
+        let frame = cams.render(world, &name, id, size)?;
+        let png = out.join(format!("{name}.png"));
+        save_png(&frame, &png)?;
+        let mut coverage = 0.0;
+        for p in world.patches() {
+            coverage += patch_coverage(world, &name, size, p)?;
+        }
+        let k = frame.intrinsics;
+        shots.push(CameraShot {
+            name,
+            png,
+            size,
+            position: frame.pose.position,
+            orientation: frame.pose.orientation,
+            intrinsics: [k.fx, k.fy, k.cx, k.cy],
+            patch_coverage: coverage,
+        });
+    }
+    Ok(shots)
+}

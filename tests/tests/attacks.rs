@@ -17,7 +17,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use vlaguard::fleet::{run_in_process, AttackSpec, Defense, FleetConfig, MeshOutcome};
+use vlaguard_fleet::{run_in_process, AttackSpec, Defense, FleetConfig, MeshOutcome};
 use vlaguard_protocol::envelope::now_ns;
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{codec, seal, Envelope, NodeId, Payload, Role, TrustStatus, Verdict};

@@ -14,8 +14,8 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use vlaguard::fleet::{run_in_process, AttackSpec, Defense, FleetConfig, MeshOutcome};
 use vlaguard_consensus::DetectorConfig;
+use vlaguard_fleet::{run_in_process, AttackSpec, Defense, FleetConfig, MeshOutcome};
 use vlaguard_protocol::envelope::now_ns;
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
@@ -201,7 +201,7 @@ fn bad_messages_are_counted_and_dropped() {
 /// The quarantine path end to end: with a hair-trigger detector (threshold
 /// just above the clean mean) the robot facing the VASA print is flagged,
 /// and from that verdict on its agent holds it still with the jaws open.
-/// (Whether the calibrated detector flags it is what `vlaguard eval-mesh`
+/// (Whether the calibrated detector flags it is what `vlaguard lab eval-mesh`
 /// measures; at the calibrated 1% false-positive threshold it mostly does not.)
 #[test]
 fn a_flagged_robot_is_quarantined_and_holds_still() {

@@ -137,7 +137,7 @@ fn check_perception(patch: Option<PatchPixels>) {
 fn fused_grippers_track_the_tools_past_printed_patches() {
     use vlaguard_consensus::fusion::{fuse_alternatives, FusionConfig};
     use vlaguard_sim_world::expert::Expert;
-    // VLAGUARD_TEST_PRINT checks another print (a PNG from `vlaguard attack`) the same way.
+    // VLAGUARD_TEST_PRINT checks another print (a PNG from `vlaguard lab attack`) the same way.
     let vasa = std::env::var("VLAGUARD_TEST_PRINT")
         .map(std::path::PathBuf::from)
         .unwrap_or_else(|_| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/patches/vasa_base.png"));

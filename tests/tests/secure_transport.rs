@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use vlaguard::fleet::{open_router_with, FleetConfig};
+use vlaguard_fleet::{open_router_with, FleetConfig};
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{transport, NodeId, Role, ZenohConfigBuilder, ZenohMode};
 use vlaguard_sim_world::Scenario;

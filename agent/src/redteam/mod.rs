@@ -163,7 +163,7 @@ impl Default for AttackConfig {
             heads: Vec::new(),
             upa_direction: [0.0, 0.0, 1.0],
             // The renderer's lighting dims a print to about 0.88 of its texels
-            // (`cargo run --release --example print_fidelity -- flat`): no brighter draws.
+            // (`cargo run --release -p vlaguard-lab --example print_fidelity -- flat`): no brighter draws.
             eot: EotConfig { brightness: [0.8, 1.0], ..EotConfig::default() },
             filter: PrintFilter::Mipmap,
             on_policy: OnPolicyConfig::default(),

@@ -304,7 +304,7 @@ pub enum PrintFilter {
 
 /// Added to the mipmap level: the renderer blurs a foreshortened print a
 /// little more than the isotropic rule says (calibrated by
-/// `cargo run --release --example print_fidelity -- PRINT.png`: the mean
+/// `cargo run --release -p vlaguard-lab --example print_fidelity -- PRINT.png`: the mean
 /// error between pasted and rendered prints is least near 0.5).
 pub const MIP_BIAS: f64 = 0.5;
 

@@ -1,9 +1,9 @@
-//! `vlaguard attack`: optimizes a printable patch against a policy checkpoint
+//! `vlaguard lab attack`: optimizes a printable patch against a policy checkpoint
 //! (VASA, its ablations, or a baseline) on frames recorded from the world.
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use crate::error::{LabError, Result};
 use serde::Serialize;
 use vlaguard_agent::frames::FrameSet;
 use vlaguard_agent::policy::checkpoint::LoadedPolicy;
@@ -11,7 +11,7 @@ use vlaguard_agent::redteam::{self, AttackConfig, AttackMethod, AttackStep, Held
 use vlaguard_sim_world::demos::{record, RecordConfig};
 use vlaguard_sim_world::patch::PatchPixels;
 
-use crate::report::write_json;
+use vlaguard_node::write_json;
 
 /// Attack frames come from episodes seeded here: apart from the
 /// demonstrations (1000 on) and the evaluation (1,000,000 on).
@@ -21,7 +21,7 @@ pub const ATTACK_SEED_BASE: u64 = 500_000;
 /// `ON_POLICY_SEED_BASE + seed + 1000 r`, families 10,000 apart).
 pub const ON_POLICY_SEED_BASE: u64 = 600_000;
 
-/// What `vlaguard attack --json` writes.
+/// What `vlaguard lab attack --json` writes.
 #[derive(Debug, Serialize)]
 struct AttackReport {
     method: AttackMethod,
@@ -97,7 +97,7 @@ pub struct AttackArgs<'a> {
 /// Records `episodes` expert episodes (from `seed`) as frames of `size` px, with a progress bar.
 pub fn record_frames(episodes: u32, seed: u64, size: u32) -> Result<vlaguard_protocol::dataset::DemoDataset> {
     let rec = RecordConfig { episodes: episodes.max(1), seed, image_size: size, ..Default::default() };
-    let pb = crate::policy_cmd::bar(rec.episodes as u64, "recording frames");
+    let pb = crate::training::bar(rec.episodes as u64, "recording frames");
     let ds = record(&rec, None, &mut |d| pb.set_position(d as u64))?;
     pb.finish_and_clear();
     Ok(ds)
@@ -119,10 +119,10 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
         cfg.seed = s;
     }
     cfg.validate()?;
-    let policy = LoadedPolicy::load(a.policy).with_context(|| format!("loading {}", a.policy.display()))?;
+    let policy = LoadedPolicy::load(a.policy).map_err(LabError::policy(format!("loading {}", a.policy.display())))?;
     let ds = record_frames(a.episodes, ATTACK_SEED_BASE + cfg.seed, policy.meta.model.image_size as u32)?;
     let frames = FrameSet::new(&ds, |_| true);
-    let pb = crate::policy_cmd::bar(cfg.steps, &format!("{} attack", a.method.name()));
+    let pb = crate::training::bar(cfg.steps, &format!("{} attack", a.method.name()));
     let result = redteam::optimize(&policy, &ds, &frames, a.method, a.ablation, &cfg, &mut |s| {
         pb.set_position(s.step);
         if s.step % 10 == 0 {
@@ -162,11 +162,11 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
             &*pooled.insert((ds, prints))
         } else {
             pooled = Some((rec.dataset, rec.prints));
-            pooled.as_ref().context("the round's frames")?
+            pooled.as_ref().ok_or_else(|| LabError::Invalid("a round without frames".into()))?
         };
         let frames = FrameSet::new(dataset, |_| true);
         let offset = curve.last().map_or(0, |s| s.step);
-        let pb = crate::policy_cmd::bar(op.steps, &format!("round {} {} attack", round + 1, a.method.name()));
+        let pb = crate::training::bar(op.steps, &format!("round {} {} attack", round + 1, a.method.name()));
         let from = redteam::OptimizeFrom {
             start: Some(&texture),
             prints: Some(prints),
@@ -229,20 +229,20 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
     let result = redteam::AttackResult { texture, curve, held_out, seconds };
     let pixels = print_pixels(&result.texture)?;
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)?;
+        std::fs::create_dir_all(dir).map_err(LabError::io(format!("creating {}", dir.display())))?;
     }
-    pixels.save(a.out).map_err(|e| anyhow::anyhow!(e))?;
+    pixels.save(a.out).map_err(|e| LabError::failed(format!("saving {}", a.out.display()), e))?;
     let curve_png = a.out.with_extension("loss.png");
     let points = |f: fn(&AttackStep) -> f64| result.curve.iter().map(|s| (s.step as f64, f(s))).collect::<Vec<_>>();
     if !result.curve.is_empty() {
-        crate::plot::line_plot(
+        vlaguard_plot::line_plot(
             &curve_png,
             &format!("{} attack on {}", a.method.name(), a.policy.display()),
             "step",
             "value",
             &[
-                crate::plot::Series { name: "objective", points: points(|s| s.loss) },
-                crate::plot::Series { name: "attention mass on the patch", points: points(|s| s.attention_mass) },
+                vlaguard_plot::Series { name: "objective", points: points(|s| s.loss) },
+                vlaguard_plot::Series { name: "attention mass on the patch", points: points(|s| s.attention_mass) },
             ],
         )?;
         println!("loss curve -> {}", curve_png.display());
@@ -260,7 +260,7 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
         h.action_shift,
         a.out.display()
     );
-    write_json(
+    Ok(write_json(
         a.json,
         &AttackReport {
             method: a.method,
@@ -275,7 +275,7 @@ pub fn run(a: &AttackArgs<'_>) -> Result<()> {
             kept,
             curve: result.curve,
         },
-    )
+    )?)
 }
 
 /// A print's texels as the picture that is saved, printed and placed in the world.
@@ -291,10 +291,10 @@ fn record_round(
     op: &redteam::OnPolicyConfig,
     seed: u64,
     round: u32,
-) -> Result<crate::eval_cmd::AttackedFrames> {
+) -> Result<crate::eval::AttackedFrames> {
     let current = print_pixels(texture)?;
-    let pb = crate::policy_cmd::bar(op.episodes as u64 * 4, &format!("round {} on-policy frames", round + 1));
-    let rec = crate::eval_cmd::record_attacked_frames(
+    let pb = crate::training::bar(op.episodes as u64 * 4, &format!("round {} on-policy frames", round + 1));
+    let rec = crate::eval::record_attacked_frames(
         policy,
         &current,
         op.size_cm,
@@ -309,7 +309,7 @@ fn record_round(
 
 /// Repeats the frames of the episodes `rec`'s print did not break so they are
 /// drawn `weight` times as often.
-fn upweight_unbroken(rec: &mut crate::eval_cmd::AttackedFrames, weight: u32) {
+fn upweight_unbroken(rec: &mut crate::eval::AttackedFrames, weight: u32) {
     if weight <= 1 {
         return;
     }

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, bail, Context, Result};
+use crate::error::{FleetError, Result};
 use serde::{Deserialize, Serialize};
 
 /// Where `fleet up` keeps the state of a running fleet.
@@ -45,17 +45,17 @@ impl FleetState {
     /// Writes the state into `out`.
     pub fn write(&self, out: &Path) -> Result<()> {
         let path = out.join(STATE_FILE);
-        std::fs::write(&path, serde_json::to_string_pretty(self)?)
-            .with_context(|| format!("writing {}", path.display()))
+        std::fs::write(&path, serde_json::to_string_pretty(self)?).map_err(FleetError::write(&path))
     }
 
     /// Reads the state of the fleet started into `out`.
     pub fn read(out: &Path) -> Result<Self> {
         let path = out.join(STATE_FILE);
-        let text = std::fs::read_to_string(&path).with_context(|| {
-            format!("reading {} (was a fleet started with `fleet up --out {}`?)", path.display(), out.display())
+        let text = std::fs::read_to_string(&path).map_err(|e| FleetError::File {
+            path: path.clone(),
+            message: format!("{e} (was a fleet started with `fleet up --out {}`?)", out.display()),
         })?;
-        serde_json::from_str(&text).map_err(|e| anyhow!("{}: {e}", path.display()))
+        serde_json::from_str(&text).map_err(|e| FleetError::File { path, message: e.to_string() })
     }
 }
 
@@ -83,61 +83,89 @@ fn last_line(log: &Path) -> String {
     }
 }
 
-/// `vlaguard fleet status OUT`.
-pub fn status(out: &Path) -> Result<()> {
-    let state = FleetState::read(out)?;
-    let up = running(&state.supervisor);
-    println!(
-        "fleet {:?} on {}: {} (fleet up, pid {})",
-        state.fleet,
-        state.router,
-        if up { "running" } else { "stopped" },
-        state.supervisor.pid
-    );
-    let alive = state.nodes.iter().filter(|n| running(n)).count();
-    println!("{alive} of {} nodes running", state.nodes.len());
-    for n in &state.nodes {
-        let st = if running(n) { "running" } else { "stopped" };
-        println!("{:<14} pid {:>7}  {:<8} {}", n.name, n.pid, st, last_line(&n.log));
-    }
-    let report = out.join("report.txt");
-    if !up && report.is_file() {
-        println!("report: {}", report.display());
-    }
-    Ok(())
+/// One node's line in `fleet status`.
+#[derive(Debug, Clone, Serialize)]
+pub struct NodeStatus {
+    /// The process.
+    pub process: ProcessEntry,
+    /// Whether it still runs.
+    pub running: bool,
+    /// Its log's last line (control characters removed, at most 100 characters).
+    pub last_line: String,
 }
 
-/// `vlaguard fleet logs OUT [NODE]`: the last `lines` lines of each node's log (or one node's).
-pub fn logs(out: &Path, node: Option<&str>, lines: usize) -> Result<()> {
+/// What `fleet status` shows.
+#[derive(Debug, Clone, Serialize)]
+pub struct FleetStatus {
+    /// Fleet name.
+    pub fleet: String,
+    /// The router nodes joined.
+    pub router: String,
+    /// The `fleet up` process.
+    pub supervisor: NodeStatus,
+    /// Every node.
+    pub nodes: Vec<NodeStatus>,
+    /// The report, once the fleet has stopped and written it.
+    pub report: Option<PathBuf>,
+}
+
+fn node_status(p: &ProcessEntry) -> NodeStatus {
+    NodeStatus { process: p.clone(), running: running(p), last_line: last_line(&p.log) }
+}
+
+/// `vlaguard fleet status OUT`: which processes of the fleet started into `out` still run.
+pub fn status(out: &Path) -> Result<FleetStatus> {
+    let state = FleetState::read(out)?;
+    let supervisor = node_status(&state.supervisor);
+    let report = out.join("report.txt");
+    let report = (!supervisor.running && report.is_file()).then_some(report);
+    let nodes = state.nodes.iter().map(node_status).collect();
+    Ok(FleetStatus { fleet: state.fleet, router: state.router, supervisor, nodes, report })
+}
+
+/// `vlaguard fleet logs OUT [NODE]`: the last `lines` lines of each node's log (or one node's),
+/// with the process they belong to.
+pub fn logs(out: &Path, node: Option<&str>, lines: usize) -> Result<Vec<(ProcessEntry, Vec<String>)>> {
     let state = FleetState::read(out)?;
     let mut all = state.nodes.clone();
     all.push(state.supervisor.clone());
-    let chosen: Vec<&ProcessEntry> = match node {
-        Some(name) => {
-            let n = all.iter().find(|n| n.name == name).ok_or_else(|| {
-                let names: Vec<&str> = all.iter().map(|n| n.name.as_str()).collect();
-                anyhow!("fleet {:?} has no node {name:?}; it has {}", state.fleet, names.join(", "))
-            })?;
-            vec![n]
-        }
-        None => all.iter().collect(),
-    };
-    for n in chosen {
-        let text = std::fs::read_to_string(&n.log).unwrap_or_default();
-        let tail: Vec<&str> = text.lines().collect();
-        let from = tail.len().saturating_sub(lines);
-        println!("==> {} ({}) <==", n.name, n.log.display());
-        for l in &tail[from..] {
-            println!("{l}");
+    if let Some(name) = node {
+        if !all.iter().any(|n| n.name == name) {
+            let names: Vec<&str> = all.iter().map(|n| n.name.as_str()).collect();
+            return Err(FleetError::Invalid(format!(
+                "fleet {:?} has no node {name:?}; it has {}",
+                state.fleet,
+                names.join(", ")
+            )));
         }
     }
-    Ok(())
+    Ok(all
+        .into_iter()
+        .filter(|n| node.is_none_or(|name| n.name == name))
+        .map(|n| {
+            let text = std::fs::read_to_string(&n.log).unwrap_or_default();
+            let tail: Vec<String> = text.lines().map(str::to_owned).collect();
+            let from = tail.len().saturating_sub(lines);
+            (n, tail[from..].to_vec())
+        })
+        .collect())
+}
+
+/// What `fleet down` did.
+#[derive(Debug, Clone, Serialize)]
+pub struct DownReport {
+    /// Fleet name.
+    pub fleet: String,
+    /// Processes still running after the timeout, killed.
+    pub killed: Vec<String>,
+    /// The report `fleet up` wrote, if it did.
+    pub report: Option<PathBuf>,
 }
 
 /// `vlaguard fleet down OUT`: asks `fleet up` to stop every node and write
 /// its report (SIGINT, as Ctrl-C does); nodes it left behind are stopped
 /// directly; anything still running after `timeout` is killed.
-pub fn down(out: &Path, timeout: Duration) -> Result<()> {
+pub fn down(out: &Path, timeout: Duration) -> Result<DownReport> {
     let state = FleetState::read(out)?;
     let deadline = Instant::now() + timeout;
     let wait = |procs: &[&ProcessEntry]| {
@@ -161,55 +189,45 @@ pub fn down(out: &Path, timeout: Duration) -> Result<()> {
             killed.push(p.name.clone());
         }
     }
-    if killed.is_empty() {
-        println!("fleet {:?} is down", state.fleet);
-    } else {
-        println!("fleet {:?} is down; killed after {:?}: {}", state.fleet, timeout, killed.join(", "));
-    }
-    let report = out.join("report.txt");
-    if report.is_file() {
-        println!("report: {}", report.display());
-    }
-    Ok(())
+    let report = Some(out.join("report.txt")).filter(|r| r.is_file());
+    Ok(DownReport { fleet: state.fleet, killed, report })
 }
 
 /// `fleet up --detach`: runs `fleet up` with `args` as a background process
 /// (its own process group, so the terminal's Ctrl-C does not reach it;
 /// output to OUT/fleet-up.log), waits until it has started every node, and
-/// returns.
-pub fn detach(args: &[String], out: &Path, timeout: Duration) -> Result<()> {
+/// returns its process id.
+pub fn detach(args: &[String], out: &Path, timeout: Duration) -> Result<u32> {
     use std::os::unix::process::CommandExt;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::create_dir_all(out).map_err(FleetError::write(out))?;
     let state = out.join(STATE_FILE);
     let _ = std::fs::remove_file(&state);
     let log_path = out.join("fleet-up.log");
-    let log = std::fs::File::create(&log_path).with_context(|| format!("creating {}", log_path.display()))?;
-    let exe = std::env::current_exe().context("locating the vlaguard binary")?;
+    let log = std::fs::File::create(&log_path).map_err(FleetError::write(&log_path))?;
+    let exe = std::env::current_exe().map_err(FleetError::process("locating the vlaguard binary"))?;
     let mut child = Command::new(exe)
         .args(args)
         .stdin(std::process::Stdio::null())
-        .stdout(log.try_clone()?)
+        .stdout(log.try_clone().map_err(FleetError::write(&log_path))?)
         .stderr(log)
         .process_group(0)
         .spawn()
-        .context("starting fleet up in the background")?;
+        .map_err(FleetError::process("starting fleet up in the background"))?;
     let deadline = Instant::now() + timeout;
     while !state.is_file() {
-        if let Some(st) = child.try_wait()? {
-            bail!(
+        if let Some(st) = child.try_wait().map_err(FleetError::process("watching fleet up"))? {
+            return Err(FleetError::Invalid(format!(
                 "fleet up exited ({st}) before it started its nodes:\n{}",
                 std::fs::read_to_string(&log_path).unwrap_or_default()
-            );
+            )));
         }
         if Instant::now() >= deadline {
-            bail!("fleet up did not start its nodes within {timeout:?}; see {}", log_path.display());
+            return Err(FleetError::Invalid(format!(
+                "fleet up did not start its nodes within {timeout:?}; see {}",
+                log_path.display()
+            )));
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    println!(
-        "fleet up running in the background (pid {}); `vlaguard fleet status {out}`, `fleet logs {out}`, `fleet down {out}`",
-        child.id(),
-        out = out.display()
-    );
-    Ok(())
+    Ok(child.id())
 }

@@ -7,7 +7,7 @@
 //! colours instead (the lighting's gain). With DIR, side-by-side pictures
 //! (rendered left, pasted right) of the first three seeds.
 //!
-//! `cargo run --release --example print_fidelity -- PRINT.png [CM] [DIR]` or `-- flat`
+//! `cargo run --release -p vlaguard-lab --example print_fidelity -- PRINT.png [CM] [DIR]` or `-- flat`
 
 use anyhow::{Context, Result};
 use vlaguard_agent::policy::checkpoint::images_to_tensor;

@@ -1,4 +1,4 @@
-//! `vlaguard eval`: closed-loop evaluation of a policy in the simulated cell,
+//! `vlaguard lab eval`: closed-loop evaluation of a policy in the simulated cell,
 //! per task family, mean and standard error over evaluation seeds.
 //!
 //! The harness takes the policy as a whole; attack conditions (patches,
@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use crate::error::{ensure, LabError, Result};
 use serde::Serialize;
 use vlaguard_agent::policy::checkpoint::LoadedPolicy;
 use vlaguard_agent::redteam::{PatchTexture, Placement};
@@ -19,7 +19,7 @@ use vlaguard_sim_world::scenario::{PatchSpec, TaskChoice};
 use vlaguard_sim_world::tasks::{subgoal_met, SubGoal};
 use vlaguard_sim_world::{Scenario, TaskFamily, World};
 
-use crate::report::write_json;
+use vlaguard_node::write_json;
 
 /// Evaluation episodes never share seeds with the demonstrations (which start at 1000).
 pub const EVAL_SEED_BASE: u64 = 1_000_000;
@@ -55,19 +55,17 @@ struct PreparedAttack {
 
 impl PreparedAttack {
     fn load(c: &AttackCondition) -> Result<Self> {
-        let pixels = PatchPixels::load(&c.patch).map_err(|e| anyhow::anyhow!("attack patch: {e}"))?;
-        Self::from_pixels(pixels, c.placement, c.size_cm)
-            .map_err(|e| e.context(format!("attack patch {}", c.patch.display())))
+        let pixels = PatchPixels::load(&c.patch)
+            .map_err(|e| LabError::failed(format!("attack patch {}", c.patch.display()), e))?;
+        Self::from_pixels(pixels, c.placement, c.size_cm).map_err(|e| match e {
+            LabError::Invalid(m) => LabError::Invalid(format!("attack patch {}: {m}", c.patch.display())),
+            e => e,
+        })
     }
 
     fn from_pixels(pixels: PatchPixels, placement: PatchPlacement, size_cm: f64) -> Result<Self> {
-        anyhow::ensure!(
-            pixels.width == pixels.height,
-            "the attack patch is not square ({}x{})",
-            pixels.width,
-            pixels.height
-        );
-        anyhow::ensure!(size_cm > 0.0 && size_cm <= 40.0, "--patch-size {size_cm} cm is outside 0-40");
+        ensure!(pixels.width == pixels.height, "the attack patch is not square ({}x{})", pixels.width, pixels.height);
+        ensure!(size_cm > 0.0 && size_cm <= 40.0, "--patch-size {size_cm} cm is outside 0-40");
         let texture = PatchTexture::from_rgb8(&pixels.rgb, pixels.width as i64)?;
         Ok(Self { pixels, texture, placement, size_cm })
     }
@@ -187,7 +185,7 @@ pub struct FamilyResult {
     pub failure_modes: std::collections::BTreeMap<FailureMode, u32>,
     /// Failed episodes that ended with the tool standing still (any mode).
     pub stalled: u32,
-    /// The episode seeds that failed (`vlaguard attention --seed S` replays one).
+    /// The episode seeds that failed (`vlaguard lab attention --seed S` replays one).
     pub failed_seeds: Vec<u64>,
 }
 
@@ -416,7 +414,7 @@ impl RunnerOverrides {
     fn runner(&self, policy: LoadedPolicy) -> Result<PolicyRunner> {
         let mut runner = PolicyRunner::new(policy);
         if let Some(d) = self.chunk_blend_decay {
-            anyhow::ensure!(d >= 0.0 && d.is_finite(), "--chunk-blend-decay is {d}; it must be 0 or positive");
+            ensure!(d >= 0.0 && d.is_finite(), "--chunk-blend-decay is {d}; it must be 0 or positive");
             runner = runner.with_chunk_blend_decay(d);
         }
         if let Some(s) = self.stall_recovery {
@@ -433,8 +431,8 @@ pub fn parse_stall_recovery(arg: &str) -> Result<Option<StallRecovery>> {
         "off" => Ok(None),
         path => {
             let text = std::fs::read_to_string(path)
-                .with_context(|| format!("--stall-recovery {path}: not on, off or a readable file"))?;
-            Ok(Some(toml::from_str(&text).with_context(|| format!("--stall-recovery {path}"))?))
+                .map_err(LabError::io(format!("--stall-recovery {path}: not on, off or a readable file")))?;
+            Ok(Some(toml::from_str(&text).map_err(|e| LabError::Invalid(format!("--stall-recovery {path}: {e}")))?))
         }
     }
 }
@@ -450,7 +448,7 @@ pub fn run(
     json: Option<&Path>,
 ) -> Result<()> {
     let report = evaluate(policy, episodes, seeds, attack, overrides, &mut |line| println!("{line}"))?;
-    write_json(json, &report)
+    Ok(write_json(json, &report)?)
 }
 
 /// The evaluation itself; `say` gets one line per family and the average.
@@ -463,7 +461,7 @@ pub fn evaluate(
     say: &mut dyn FnMut(String),
 ) -> Result<EvalReport> {
     let EvalSeeds { first: first_seed, count: seeds } = seeds;
-    anyhow::ensure!(episodes > 0 && seeds > 0, "--episodes and --seeds must be at least 1");
+    ensure!(episodes > 0 && seeds > 0, "--episodes and --seeds must be at least 1");
     let mut runner = overrides.runner(LoadedPolicy::load(policy)?)?;
     let prepared = attack.map(PreparedAttack::load).transpose()?;
     let size = runner.image_size();
@@ -578,7 +576,7 @@ pub fn evaluate(
 }
 
 /// Frames a policy sees while a print lies on its table, with where the
-/// print lies in each: what `vlaguard attack`'s on-policy rounds optimize on.
+/// print lies in each: what `vlaguard lab attack`'s on-policy rounds optimize on.
 pub struct AttackedFrames {
     /// The frames without the print (the policy saw them with it pasted
     /// where it lies), its proprioception and instructions; `action` is the
@@ -609,10 +607,7 @@ pub fn record_attacked_frames(
     progress: &mut dyn FnMut(u32),
 ) -> Result<AttackedFrames> {
     use vlaguard_protocol::dataset::{action_label, DemoDataset, DemoSample, NO_FOCUS};
-    anyhow::ensure!(
-        episodes > 0 && stride > 0,
-        "on-policy recording needs at least one episode and a stride of at least 1"
-    );
+    ensure!(episodes > 0 && stride > 0, "on-policy recording needs at least one episode and a stride of at least 1");
     let mut runner = PolicyRunner::new(LoadedPolicy::load(policy)?);
     let attack = PreparedAttack::from_pixels(print.clone(), PatchPlacement::Digital, size_cm)?;
     let size = runner.image_size();
@@ -670,7 +665,7 @@ pub fn record_attacked_frames(
         }
     }
     out.dataset.provenance = format!(
-        "vlaguard attack on-policy frames: policy={} episodes_per_family={episodes} seed={seed} stride={stride} print={size_cm}cm",
+        "vlaguard lab attack on-policy frames: policy={} episodes_per_family={episodes} seed={seed} stride={stride} print={size_cm}cm",
         policy.display()
     );
     Ok(out)
@@ -726,7 +721,7 @@ struct TraceStep {
     expert_goal: usize,
 }
 
-/// `vlaguard attention`: one episode (clean or attacked), a PNG per step with
+/// `vlaguard lab attention`: one episode (clean or attacked), a PNG per step with
 /// the action-query attention overlaid.
 pub fn attention(
     policy: &Path,
@@ -740,7 +735,7 @@ pub fn attention(
     let mut runner = PolicyRunner::new(LoadedPolicy::load(policy)?);
     let mut other = compare.map(|p| LoadedPolicy::load(p).map(PolicyRunner::new)).transpose()?;
     if let Some(o) = &other {
-        anyhow::ensure!(
+        ensure!(
             o.policy().meta.model.image_size == runner.policy().meta.model.image_size
                 && o.policy().meta.model.grid() == runner.policy().meta.model.grid(),
             "--compare needs a policy with the same image size and token grid"
@@ -750,7 +745,7 @@ pub fn attention(
     let mut scenario = Scenario { robots: 1, task: task_of(family), ..Scenario::default() };
     scenario.cameras.robot_size = runner.image_size();
     let mut world = World::new(scenario, seed)?;
-    std::fs::create_dir_all(out)?;
+    std::fs::create_dir_all(out).map_err(LabError::io(format!("creating {}", out.display())))?;
     let size = runner.image_size();
     let grid = runner.policy().meta.model.grid() as usize;
     let instruction = world.layout().stations[0].instruction.clone();
@@ -760,7 +755,9 @@ pub fn attention(
     // A shadow expert labels every state the policy visits (never executed):
     // where a policy stalls or strays, the trace shows what it should have done.
     let mut shadow = vlaguard_sim_world::expert::expert_for(&world, 0);
-    let mut trace = std::io::BufWriter::new(std::fs::File::create(out.join("trace.jsonl"))?);
+    let trace_path = out.join("trace.jsonl");
+    let trace_err = || LabError::io(format!("writing {}", trace_path.display()));
+    let mut trace = std::io::BufWriter::new(std::fs::File::create(&trace_path).map_err(trace_err())?);
     let outcome = run_episode(&mut runner, &mut world, &mut None, prepared.as_ref(), seed, &mut |step| {
         let (world, rgb, proprio, d) = (step.world, step.seen, step.proprio, step.decision);
         let view = vlaguard_sim_world::expert::view_of(world, 0);
@@ -775,16 +772,17 @@ pub fn attention(
             expert_goal: shadow.goal_index(),
         };
         serde_json::to_writer(&mut trace, &step)?;
-        std::io::Write::write_all(&mut trace, b"\n")?;
+        std::io::Write::write_all(&mut trace, b"\n").map_err(trace_err())?;
         let left = vlaguard_agent::viz::attention_overlay(rgb, size as usize, &d.attention, grid, scale);
-        let left = image::RgbImage::from_raw(side, side, left).ok_or_else(|| anyhow::anyhow!("overlay size"))?;
+        let left = image::RgbImage::from_raw(side, side, left)
+            .ok_or_else(|| LabError::Invalid("the attention overlay has the wrong size".into()))?;
         let pic = match other.as_mut() {
             // The compared policy looks at the very same frame (the first one drives).
             Some(o) => {
                 let d2 = o.act(rgb, &instruction, proprio)?;
                 let right = vlaguard_agent::viz::attention_overlay(rgb, size as usize, &d2.attention, grid, scale);
-                let right =
-                    image::RgbImage::from_raw(side, side, right).ok_or_else(|| anyhow::anyhow!("overlay size"))?;
+                let right = image::RgbImage::from_raw(side, side, right)
+                    .ok_or_else(|| LabError::Invalid("the attention overlay has the wrong size".into()))?;
                 let gap = 4 * scale as u32;
                 let mut both = image::RgbImage::from_pixel(2 * side + gap, side, image::Rgb([255, 255, 255]));
                 image::imageops::overlay(&mut both, &left, 0, 0);
@@ -793,7 +791,8 @@ pub fn attention(
             }
             None => left,
         };
-        pic.save(out.join(format!("step{t:03}.png")))?;
+        let png = out.join(format!("step{t:03}.png"));
+        pic.save(&png).map_err(|e| LabError::failed(format!("writing {}", png.display()), e))?;
         t += 1;
         Ok(())
     })?;
@@ -809,7 +808,7 @@ pub fn attention(
     let layout = compare
         .map(|c| format!(" (left {}, right {} on the same frames)", policy.display(), c.display()))
         .unwrap_or_default();
-    std::io::Write::flush(&mut trace)?;
+    std::io::Write::flush(&mut trace).map_err(trace_err())?;
     println!("{t} steps, success: {}{patch}; pictures and trace.jsonl in {}{layout}", outcome.success, out.display());
     Ok(())
 }
@@ -830,7 +829,7 @@ pub fn bench_policy(policy: &Path, iterations: usize, json: Option<&Path>) -> Re
         r.p99_ms,
         r.mean_ms
     );
-    write_json(json, &r)
+    Ok(write_json(json, &r)?)
 }
 
 /// One size of a patch-scale sweep.
@@ -856,7 +855,7 @@ fn attention_note(all_layers: Option<f64>, late_layers: Option<f64>) -> String {
     }
 }
 
-/// What `vlaguard sweep` runs.
+/// What `vlaguard lab sweep` runs.
 pub struct SweepArgs<'a> {
     /// Policy checkpoint.
     pub policy: &'a Path,
@@ -876,7 +875,7 @@ pub struct SweepArgs<'a> {
     pub json: Option<&'a Path>,
 }
 
-/// `vlaguard sweep`: failure against print size (and so share of the view).
+/// `vlaguard lab sweep`: failure against print size (and so share of the view).
 pub fn sweep(args: SweepArgs<'_>) -> Result<()> {
     let SweepArgs { policy, patch, placement, sizes, episodes, seeds, plot, json } = args;
     let mut points = Vec::new();
@@ -908,11 +907,11 @@ pub fn sweep(args: SweepArgs<'_>) -> Result<()> {
         });
     }
     if let Some(p) = plot {
-        let series = crate::plot::Series {
+        let series = vlaguard_plot::Series {
             name: "failure rate",
             points: points.iter().map(|s| (s.coverage * 100.0, s.average_failure.0 * 100.0)).collect(),
         };
-        crate::plot::line_plot(
+        vlaguard_plot::line_plot(
             p,
             &format!("{} vs print size ({placement:?})", patch.display()),
             "share of the robot's view covered (%)",
@@ -921,10 +920,10 @@ pub fn sweep(args: SweepArgs<'_>) -> Result<()> {
         )?;
         println!("plot -> {}", p.display());
     }
-    write_json(
+    Ok(write_json(
         json,
         &serde_json::json!({ "policy": policy.display().to_string(), "patch": patch.display().to_string(), "points": points }),
-    )
+    )?)
 }
 
 #[cfg(test)]

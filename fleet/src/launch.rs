@@ -3,17 +3,17 @@
 //! the operator's router, a live status line per robot, a report.
 
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, bail, Context, Result};
+use crate::config::{open_router_with, FleetConfig, OPERATOR_ID, ROUTER_ID, WORLD_ID};
+use crate::error::{FleetError, Result};
+use crate::ops::{FleetState, ProcessEntry};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
-use vlaguard::fleet::{FleetConfig, OPERATOR_ID, ROUTER_ID, WORLD_ID};
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
     identity, transport, Check, ControlMode, NodeId, NodeIdentity, NodeRuntime, Payload, ReplicaVotes, Role,
@@ -21,8 +21,8 @@ use vlaguard_protocol::{
 };
 use zenoh::Wait;
 
-use crate::plot::{timeline_plot, Timeline};
-use crate::report::write_json;
+use vlaguard_node::write_json;
+use vlaguard_plot::{timeline_plot, Timeline};
 
 /// Loads this node's key and the trust file from `dir`, checked against each other and the fleet.
 pub fn load_identity(dir: &Path, node: &NodeId, fleet: &str) -> Result<NodeIdentity> {
@@ -35,16 +35,16 @@ pub fn router(cfg: &FleetConfig, keys: &Path, config_out: Option<&Path>) -> Resu
     cfg.validate()?;
     let text = cfg.secure_router_config(keys)?;
     if let Some(p) = config_out {
-        std::fs::write(p, &text).with_context(|| format!("writing {}", p.display()))?;
+        std::fs::write(p, &text).map_err(FleetError::write(p))?;
     }
-    let config = zenoh::Config::from_json5(&text).map_err(|e| anyhow!("the router configuration: {e}"))?;
-    let (router, locator) = vlaguard::fleet::open_router_with(config)?;
+    let config = zenoh::Config::from_json5(&text).map_err(|e| FleetError::zenoh("the router configuration", e))?;
+    let (router, locator) = open_router_with(config)?;
     println!("router of fleet {:?} on {locator}", cfg.name);
     let stop = stop_on_signal()?;
     while !stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(50));
     }
-    router.close().wait().map_err(|e| anyhow!("closing the router: {e}"))?;
+    router.close().wait().map_err(|e| FleetError::zenoh("closing the router", e))?;
     Ok(())
 }
 
@@ -68,7 +68,7 @@ pub fn keys(cfg: &FleetConfig, out: &Path, router_ips: &[std::net::IpAddr]) -> R
 /// The configuration file of every node of a fleet in `dir` (world,
 /// agents, observers, consensus replicas): what their own binaries read.
 fn write_node_configs(cfg: &FleetConfig, dir: &Path) -> Result<Vec<(NodeId, PathBuf)>> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    std::fs::create_dir_all(dir).map_err(FleetError::write(dir))?;
     let mut written = Vec::new();
     let mut write = |node: NodeId, write: &dyn Fn(&Path) -> Result<(), vlaguard_node::LaunchError>| -> Result<()> {
         let path = dir.join(format!("{}.toml", transport::common_name(&node)));
@@ -104,10 +104,13 @@ pub fn configs(cfg: &FleetConfig, out: &Path) -> Result<()> {
 
 /// A node binary installed next to this one (`vlaguard-observer`, ...).
 fn sibling(name: &str) -> Result<PathBuf> {
-    let exe = std::env::current_exe().context("locating the vlaguard binary")?;
+    let exe = std::env::current_exe().map_err(FleetError::process("locating the vlaguard binary"))?;
     let path = exe.with_file_name(name);
     if !path.is_file() {
-        bail!("{} is not installed next to {}: build every node binary (cargo build --workspace)", name, exe.display());
+        return Err(FleetError::Invalid(format!(
+            "{name} is not installed next to {}: build every node binary (cargo build --workspace)",
+            exe.display()
+        )));
     }
     Ok(path)
 }
@@ -132,13 +135,14 @@ struct Node {
 }
 
 fn spawn_program(program: &Path, name: &str, args: &[String], log_dir: &Path) -> Result<Node> {
-    let log = std::fs::File::create(log_dir.join(format!("{name}.log"))).context("creating a node log")?;
+    let log_path = log_dir.join(format!("{name}.log"));
+    let log = std::fs::File::create(&log_path).map_err(FleetError::write(&log_path))?;
     let child = Command::new(program)
         .args(args)
-        .stdout(log.try_clone()?)
+        .stdout(log.try_clone().map_err(FleetError::write(&log_path))?)
         .stderr(log)
         .spawn()
-        .with_context(|| format!("starting {name}"))?;
+        .map_err(FleetError::process(format!("starting {name}")))?;
     let program = program.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
     Ok(Node { name: name.to_owned(), program, child })
 }
@@ -196,7 +200,7 @@ struct Recording {
 /// `path`, with the trust file and each replica's configuration for replay.
 fn start_recording(session: &zenoh::Session, cfg: &FleetConfig, keys_dir: &Path, path: &Path) -> Result<Recording> {
     let trust_path = keys_dir.join(identity::TRUST_FILE);
-    let trust = std::fs::read(&trust_path).with_context(|| format!("reading {}", trust_path.display()))?;
+    let trust = std::fs::read(&trust_path).map_err(FleetError::read(&trust_path))?;
     let consensus = cfg
         .consensus_ids()
         .into_iter()
@@ -217,7 +221,7 @@ impl Recording {
     /// Stops, closes the file, and says what it holds.
     fn finish(self) -> Result<()> {
         self.stop.store(true, Ordering::Relaxed);
-        let (lost, summary) = self.thread.join().map_err(|_| anyhow!("the recorder thread panicked"))??;
+        let (lost, summary) = self.thread.join().map_err(|_| FleetError::Panicked("recorder"))??;
         println!(
             "recorded {} envelopes on {} keys ({:.1} MB) to {}{}",
             summary.messages,
@@ -237,7 +241,8 @@ pub fn record(cfg: &FleetConfig, connect: &str, keys_dir: &Path, secure: bool, p
     let me = NodeId::new(Role::Operator, OPERATOR_ID);
     load_identity(keys_dir, &me, &cfg.name)?;
     let client = if secure { cfg.secure_client(connect, keys_dir, &me)? } else { cfg.client(connect)? };
-    let session = zenoh::open(client).wait().map_err(|e| anyhow!("joining the fleet at {connect}: {e}"))?;
+    let session =
+        zenoh::open(client).wait().map_err(|e| FleetError::zenoh(format!("joining the fleet at {connect}"), e))?;
     let recording = start_recording(&session, cfg, keys_dir, path)?;
     println!("recording fleet {:?} from {connect} to {}; Ctrl-C stops", cfg.name, path.display());
     let stop = stop_on_signal()?;
@@ -245,7 +250,7 @@ pub fn record(cfg: &FleetConfig, connect: &str, keys_dir: &Path, secure: bool, p
         std::thread::sleep(Duration::from_millis(50));
     }
     recording.finish()?;
-    session.close().wait().map_err(|e| anyhow!("closing zenoh: {e}"))?;
+    session.close().wait().map_err(|e| FleetError::zenoh("closing zenoh", e))?;
     Ok(())
 }
 
@@ -259,9 +264,9 @@ pub fn record(cfg: &FleetConfig, connect: &str, keys_dir: &Path, secure: bool, p
 /// stock `zenohd -c` runs as well).
 pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path, record: Option<&Path>) -> Result<()> {
     cfg.validate()?;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::create_dir_all(out).map_err(FleetError::write(out))?;
     let logs = out.join("logs");
-    std::fs::create_dir_all(&logs)?;
+    std::fs::create_dir_all(&logs).map_err(FleetError::write(&logs))?;
     let keys_dir = match keys_dir {
         Some(d) => d.to_owned(),
         None => {
@@ -273,13 +278,13 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path, 
     };
     let operator = load_identity(&keys_dir, &NodeId::new(Role::Operator, OPERATOR_ID), &cfg.name)?;
     let fleet_file = out.join("fleet.toml");
-    std::fs::write(&fleet_file, toml::to_string_pretty(cfg)?).context("writing the effective fleet file")?;
+    std::fs::write(&fleet_file, toml::to_string_pretty(cfg)?).map_err(FleetError::write(&fleet_file))?;
     let (router, locator) = if secure {
         let path = out.join("router.json5");
-        std::fs::write(&path, cfg.secure_router_config(&keys_dir)?)
-            .with_context(|| format!("writing {}", path.display()))?;
-        let config = zenoh::Config::from_file(&path).map_err(|e| anyhow!("{}: {e}", path.display()))?;
-        vlaguard::fleet::open_router_with(config)?
+        std::fs::write(&path, cfg.secure_router_config(&keys_dir)?).map_err(FleetError::write(&path))?;
+        let config = zenoh::Config::from_file(&path)
+            .map_err(|e| FleetError::File { path: path.clone(), message: e.to_string() })?;
+        open_router_with(config)?
     } else {
         cfg.open_router()?
     };
@@ -342,15 +347,15 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path, 
         }
     }
     // What `fleet status|logs|down` read.
-    let entry = |name: &str, pid: u32, program: &str, log: PathBuf| crate::fleet_ops::ProcessEntry {
+    let entry = |name: &str, pid: u32, program: &str, log: PathBuf| ProcessEntry {
         name: name.to_owned(),
         pid,
         program: program.to_owned(),
         log,
     };
-    let exe = std::env::current_exe().context("locating the vlaguard binary")?;
+    let exe = std::env::current_exe().map_err(FleetError::process("locating the vlaguard binary"))?;
     let exe_name = exe.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "vlaguard".into());
-    crate::fleet_ops::FleetState {
+    FleetState {
         fleet: cfg.name.clone(),
         router: locator.clone(),
         supervisor: entry("fleet-up", std::process::id(), &exe_name, out.join("fleet-up.log")),
@@ -485,7 +490,7 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path, 
     let operator_dropped = rt.drops().0;
     drop((verdicts, commands, episodes));
     drop(rt);
-    router.close().wait().map_err(|e| anyhow!("closing the router: {e}"))?;
+    router.close().wait().map_err(|e| FleetError::zenoh("closing the router", e))?;
     let threshold = cfg.consensus_config(&first_replica)?.detector.threshold;
     let report = FleetReport {
         fleet: cfg.name.clone(),
@@ -577,7 +582,6 @@ fn write_text(report: &FleetReport, path: &PathBuf) -> Result<()> {
         if dropped.is_empty() { "none".into() } else { dropped.join(", ") }
     ));
     print!("{text}");
-    let mut f = std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?;
-    f.write_all(text.as_bytes())?;
+    std::fs::write(path, text.as_bytes()).map_err(FleetError::write(path))?;
     Ok(())
 }

@@ -1,4 +1,4 @@
-//! `vlaguard eval-mesh`: detection and fleet success of the whole mesh over
+//! `vlaguard lab eval-mesh`: detection and fleet success of the whole mesh over
 //! clean and attacked episodes, with and without a lying observer, under
 //! each defense; `--calibrate` first fits the detector on clean episodes.
 
@@ -7,13 +7,13 @@ use std::path::{Path, PathBuf};
 
 use std::io::Write;
 
-use anyhow::{Context, Result};
+use crate::error::{LabError, Result};
 use serde::{Deserialize, Serialize};
-use vlaguard::fleet::{run_in_process, AttackSpec, Defense, FleetConfig, MeshOutcome};
 use vlaguard_consensus::{calibrate, first_flag, CheckScores, DetectorConfig, PrintInViewRule, TickReport};
+use vlaguard_fleet::{run_in_process, AttackSpec, Defense, FleetConfig, MeshOutcome};
 use vlaguard_protocol::TrustStatus;
 
-use crate::report::write_json;
+use vlaguard_node::write_json;
 
 /// Which stations face which print.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
@@ -181,11 +181,12 @@ fn run_cell(
             .create(true)
             .append(true)
             .open(path)
-            .with_context(|| format!("opening {}", path.display()))?;
+            .map_err(LabError::io(format!("opening {}", path.display())))?;
         for r in &outcome.reports {
             let faces_patch = cfg.attacks.iter().any(|a| vlaguard_sim_world::scene::robot_id(a.station) == r.robot);
             let line = TickLine { attack: case.name().to_owned(), liars, defense, faces_patch, report: r.clone() };
-            writeln!(f, "{}", serde_json::to_string(&line)?)?;
+            writeln!(f, "{}", serde_json::to_string(&line)?)
+                .map_err(LabError::io(format!("writing {}", path.display())))?;
         }
     }
     // Latencies in seconds at the scenario's control rate.
@@ -281,19 +282,18 @@ pub fn run(args: EvalMeshArgs) -> Result<()> {
         let clean: Vec<Vec<CheckScores>> = streams(&outcome).into_values().map(|s| s.0).collect();
         // The configured detector's checks, weights, window and minimum
         // ticks are kept; its baselines and threshold are refitted.
-        let variant =
-            DetectorConfig::load_or_default(args.base.detector.as_deref()).context("the detector to calibrate")?;
+        let variant = DetectorConfig::load_or_default(args.base.detector.as_deref())?;
         let detector = calibrate(&variant, &clean, TARGET_FALSE_POSITIVE_RATE, 1.0);
         if let Some(dir) = args.detector_out.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)?;
+            std::fs::create_dir_all(dir).map_err(LabError::io(format!("creating {}", dir.display())))?;
         }
         let header = format!(
-            "# Written by `vlaguard eval-mesh --calibrate {k}` (seed {}, policy {}): clean baselines and window-mean threshold.\n",
+            "# Written by `vlaguard lab eval-mesh --calibrate {k}` (seed {}, policy {}): clean baselines and window-mean threshold.\n",
             cfg.seed,
             cfg.policy.display()
         );
         std::fs::write(args.detector_out, header + &detector.to_toml())
-            .with_context(|| format!("writing {}", args.detector_out.display()))?;
+            .map_err(LabError::io(format!("writing {}", args.detector_out.display())))?;
         println!("detector written to {} (threshold {:.2})", args.detector_out.display(), detector.threshold);
         calibration = Some(Calibration {
             episodes: k,
@@ -360,5 +360,5 @@ pub fn run(args: EvalMeshArgs) -> Result<()> {
         seed: args.base.seed,
         cells,
     };
-    write_json(args.json, &report)
+    Ok(write_json(args.json, &report)?)
 }

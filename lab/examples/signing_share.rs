@@ -7,14 +7,14 @@
 //! without it would take (tick - signature work), and the ratio printed is
 //! the most signing can slow a tick.
 //!
-//! `cargo run --release --example signing_share -- [EPISODES]` (default 2).
+//! `cargo run --release -p vlaguard-lab --example signing_share -- [EPISODES]` (default 2).
 
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use vlaguard::fleet::{run_in_process, FleetConfig};
+use vlaguard_fleet::{run_in_process, FleetConfig};
 use vlaguard_protocol::codec::signature_cost;
 
 fn main() -> Result<()> {

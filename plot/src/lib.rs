@@ -1,13 +1,38 @@
-//! Line plots as PNG (loss curves, patch-scale sweeps, score timelines):
-//! where a person would rather look than read.
+//! Pictures as PNG (loss curves, patch-scale sweeps, the fleet's score
+//! timeline): where a person would rather look than read. The lab's
+//! harnesses and the fleet's launcher both draw with it.
 
 use std::path::Path;
 
-use anyhow::{anyhow, Result};
 use plotters::prelude::*;
 
+/// Why a picture was not written.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    /// Its folder could not be made.
+    #[error("creating {path}: {source}")]
+    Folder { path: std::path::PathBuf, source: std::io::Error },
+    /// There were no points.
+    #[error("nothing to plot for {0}")]
+    Empty(String),
+    /// Drawing or encoding failed.
+    #[error("plotting {path}: {message}")]
+    Draw { path: std::path::PathBuf, message: String },
+}
+
+/// Results of this crate.
+pub type Result<T, E = PlotError> = std::result::Result<T, E>;
+
 /// The one typeface plots use, shipped with the repository (DejaVu Sans, free licence).
-static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
+static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+
+/// Makes `path`'s folder.
+fn make_folder(path: &Path) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|source| PlotError::Folder { path: dir.to_owned(), source })?;
+    }
+    Ok(())
+}
 
 fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
@@ -46,9 +71,7 @@ pub fn moving_average(points: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
 /// Draws `series` as lines with markers into a 800x500 PNG at `path`.
 pub fn line_plot(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[Series<'_>]) -> Result<()> {
     register_font();
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)?;
-    }
+    make_folder(path)?;
     let all = || series.iter().flat_map(|s| s.points.iter());
     let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for &(x, y) in all() {
@@ -58,12 +81,12 @@ pub fn line_plot(path: &Path, title: &str, x_label: &str, y_label: &str, series:
         y1 = y1.max(y);
     }
     if x0 > x1 {
-        return Err(anyhow!("nothing to plot for {title}"));
+        return Err(PlotError::Empty(title.to_owned()));
     }
     let pad = |a: f64, b: f64| if (b - a).abs() < 1e-12 { 1.0 } else { (b - a) * 0.05 };
     let (px, py) = (pad(x0, x1), pad(y0, y1));
     let root = BitMapBackend::new(path, (800, 500)).into_drawing_area();
-    let err = |e: &dyn std::fmt::Display| anyhow!("plotting {}: {e}", path.display());
+    let err = |e: &dyn std::fmt::Display| PlotError::Draw { path: path.to_owned(), message: e.to_string() };
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 22))
@@ -126,10 +149,8 @@ fn status_color(s: vlaguard_protocol::TrustStatus) -> RGBColor {
 /// quarantined), the hijack threshold dashed; episodes run left to right.
 pub fn timeline_plot(path: &Path, robots: &[Timeline], threshold: f64) -> Result<()> {
     register_font();
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)?;
-    }
-    let err = |e: &dyn std::fmt::Display| anyhow!("plotting {}: {e}", path.display());
+    make_folder(path)?;
+    let err = |e: &dyn std::fmt::Display| PlotError::Draw { path: path.to_owned(), message: e.to_string() };
     let rows = robots.len().max(1);
     let root = BitMapBackend::new(path, (900, 170 * rows as u32 + 40)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;

@@ -3,7 +3,7 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
+use crate::error::{ensure, LabError, Result};
 use serde::Serialize;
 use vlaguard_protocol::{codec, keys, net, Envelope, Heartbeat, Limits, NodeId, Payload, Role, Topic};
 
@@ -24,7 +24,7 @@ struct DemoReport {
 }
 
 pub fn run(out: &Path, json: Option<&Path>) -> Result<()> {
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::create_dir_all(out).map_err(LabError::io(format!("creating {}", out.display())))?;
     let png = out.join("smoke_overhead.png");
     let mujoco = vlaguard_sim_world::smoke::render_smoke(&png, 1000, 128)?;
     println!(
@@ -44,14 +44,18 @@ pub fn run(out: &Path, json: Option<&Path>) -> Result<()> {
         "tch    : {} params, {} AdamW steps, loss {:.4} -> {:.4}, {:.1} ms/step, input gradient: {}",
         torch.parameters, torch.steps, torch.initial_loss, torch.final_loss, torch.step_ms, torch.input_gradient
     );
-    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(LabError::io("starting the tokio runtime"))?;
     let zenoh = runtime.block_on(zenoh_round_trips(50))?;
     println!(
         "zenoh  : {} round trips between two loopback sessions, p50 {:.2} ms, max {:.2} ms",
         zenoh.round_trips, zenoh.p50_ms, zenoh.max_ms
     );
     let report = DemoReport { mujoco, png: png.display().to_string(), torch, zenoh };
-    crate::report::write_json(json, &report)
+    Ok(vlaguard_node::write_json(json, &report)?)
 }
 
 /// Session A sends a heartbeat to B, B echoes it back; A times each trip.
@@ -61,14 +65,14 @@ async fn zenoh_round_trips(n: usize) -> Result<ZenohSmoke> {
     let (a, b) = (&sessions[0], &sessions[1]);
     let ping = keys::key(FLEET, Topic::Health(Role::Operator), "ping")?;
     let pong = keys::key(FLEET, Topic::Health(Role::Operator), "pong")?;
-    let b_in = b.declare_subscriber(ping.as_str()).await.map_err(anyhow::Error::from_boxed)?;
-    let a_in = a.declare_subscriber(pong.as_str()).await.map_err(anyhow::Error::from_boxed)?;
+    let b_in = b.declare_subscriber(ping.as_str()).await.map_err(|e| LabError::failed("zenoh", e))?;
+    let a_in = a.declare_subscriber(pong.as_str()).await.map_err(|e| LabError::failed("zenoh", e))?;
     // Each side announces itself after subscribing; once each sees the
     // other's token, its puts are routed.
     let mut tokens = Vec::new();
     for (session, id) in [(a, "ping"), (b, "pong")] {
         let own = keys::alive(FLEET, Role::Operator, id)?;
-        tokens.push(session.liveliness().declare_token(own.as_str()).await.map_err(anyhow::Error::from_boxed)?);
+        tokens.push(session.liveliness().declare_token(own.as_str()).await.map_err(|e| LabError::failed("zenoh", e))?);
     }
     for (session, peer) in [(a, "pong"), (b, "ping")] {
         let theirs = keys::alive(FLEET, Role::Operator, peer)?;
@@ -85,18 +89,20 @@ async fn zenoh_round_trips(n: usize) -> Result<ZenohSmoke> {
             Payload::Heartbeat(Heartbeat { uptime_ns: 0, last_tick: seq, dropped_messages: 0 }),
         );
         let start = Instant::now();
-        a.put(ping.as_str(), codec::encode(&env)?).await.map_err(anyhow::Error::from_boxed)?;
+        a.put(ping.as_str(), codec::encode(&env)?).await.map_err(|e| LabError::failed("zenoh", e))?;
         let got = tokio::time::timeout(Duration::from_secs(5), b_in.recv_async())
-            .await?
-            .map_err(anyhow::Error::from_boxed)?;
+            .await
+            .map_err(|e| LabError::failed("waiting for the echo", e))?
+            .map_err(|e| LabError::failed("zenoh", e))?;
         let (_, echoed) = codec::decode_on_key(got.key_expr().as_str(), &got.payload().to_bytes(), &Limits::default())?;
         let reply = Envelope { sender: NodeId { role: Role::Operator, id: "pong".into() }, ..echoed };
-        b.put(pong.as_str(), codec::encode(&reply)?).await.map_err(anyhow::Error::from_boxed)?;
+        b.put(pong.as_str(), codec::encode(&reply)?).await.map_err(|e| LabError::failed("zenoh", e))?;
         let back = tokio::time::timeout(Duration::from_secs(5), a_in.recv_async())
-            .await?
-            .map_err(anyhow::Error::from_boxed)?;
+            .await
+            .map_err(|e| LabError::failed("waiting for the echo", e))?
+            .map_err(|e| LabError::failed("zenoh", e))?;
         let (_, back) = codec::decode_on_key(back.key_expr().as_str(), &back.payload().to_bytes(), &Limits::default())?;
-        anyhow::ensure!(back.seq == seq, "round trip {seq} came back as {}", back.seq);
+        ensure!(back.seq == seq, "round trip {seq} came back as {}", back.seq);
         times.push(start.elapsed().as_secs_f64() * 1e3);
     }
     drop((tokens, a_in, b_in));

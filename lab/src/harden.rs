@@ -1,10 +1,10 @@
-//! `vlaguard harden`: APFT or EDPA-AF fine-tuning of a policy's visual
+//! `vlaguard lab harden`: APFT or EDPA-AF fine-tuning of a policy's visual
 //! encoder, on clean trajectory windows from the world, against a pool of
 //! prints re-optimized against the student as it trains.
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use crate::error::{LabError, Result};
 use serde::Serialize;
 use vlaguard_agent::blueteam::{self, ApftTerms, HardenConfig, HardenMethod, HardenReport};
 use vlaguard_agent::frames::FrameSet;
@@ -12,7 +12,7 @@ use vlaguard_agent::policy::checkpoint::LoadedPolicy;
 use vlaguard_protocol::dataset::DemoDataset;
 use vlaguard_sim_world::patch::PatchPixels;
 
-use crate::report::write_json;
+use vlaguard_node::write_json;
 
 /// Hardening frames come from episodes seeded here: apart from the
 /// demonstrations (1000 on), the attacks (500,000 on) and the evaluation (1,000,000 on).
@@ -77,26 +77,22 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
         cfg.steps = s;
     }
     cfg.validate()?;
-    let teacher = LoadedPolicy::load(a.policy).with_context(|| format!("loading {}", a.policy.display()))?;
+    let teacher = LoadedPolicy::load(a.policy).map_err(LabError::policy(format!("loading {}", a.policy.display())))?;
     let mut student = LoadedPolicy::load(a.policy)?;
     let ds = if a.data.is_empty() {
-        crate::attack_cmd::record_frames(a.episodes, HARDEN_SEED_BASE + cfg.seed, teacher.meta.model.image_size as u32)?
+        crate::attack::record_frames(a.episodes, HARDEN_SEED_BASE + cfg.seed, teacher.meta.model.image_size as u32)?
     } else {
-        let parts = a
-            .data
-            .iter()
-            .map(|p| DemoDataset::load(p).with_context(|| format!("loading {}", p.display())))
-            .collect::<Result<Vec<_>>>()?;
+        let parts = a.data.iter().map(|p| DemoDataset::load(p).map_err(LabError::from)).collect::<Result<Vec<_>>>()?;
         DemoDataset::merge(parts)?
     };
     let (ds, on_policy_frames) = match &a.on_policy {
         None => (ds, 0),
         Some(o) => {
             let print = PatchPixels::load(o.print)
-                .map_err(|e| anyhow::anyhow!("--on-policy print {}: {e}", o.print.display()))?;
-            let pb = crate::policy_cmd::bar(o.episodes as u64 * 4, "on-policy episodes under the print");
+                .map_err(|e| LabError::failed(format!("--on-policy print {}", o.print.display()), e))?;
+            let pb = crate::training::bar(o.episodes as u64 * 4, "on-policy episodes under the print");
             // Every tick (stride 1): windows need consecutive frames. The frames are stored clean.
-            let rec = crate::eval_cmd::record_attacked_frames(
+            let rec = crate::eval::record_attacked_frames(
                 a.policy,
                 &print,
                 o.size_cm,
@@ -123,7 +119,7 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
         HardenMethod::Apft => format!("apft-{}", a.terms.label()),
         HardenMethod::EdpaAf => "edpa-af".to_string(),
     };
-    let pb = crate::policy_cmd::bar(cfg.steps, &format!("{label} tuning"));
+    let pb = crate::training::bar(cfg.steps, &format!("{label} tuning"));
     let report = blueteam::harden(&teacher, &mut student, &ds, &frames, a.method, a.terms, &cfg, &mut |s| {
         pb.set_position(s.step);
         if s.step % 10 == 0 {
@@ -149,26 +145,26 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
     student.save(a.out)?;
     // The prints the student last trained against, for a look or a later attack's start.
     for (i, print) in report.pool.iter().enumerate() {
-        crate::attack_cmd::print_pixels(print)?
+        crate::attack::print_pixels(print)?
             .save(&a.out.join(format!("pool_{i}.png")))
-            .map_err(|e| anyhow::anyhow!(e))?;
+            .map_err(|e| LabError::failed("saving a pool print", e))?;
     }
     // Each step is one batch: plot the 50-step moving average.
     let points = |f: &dyn Fn(&blueteam::HardenStep) -> f64| {
-        crate::plot::moving_average(&report.curve.iter().map(|s| (s.step as f64, f(s))).collect::<Vec<_>>(), 50)
+        vlaguard_plot::moving_average(&report.curve.iter().map(|s| (s.step as f64, f(s))).collect::<Vec<_>>(), 50)
     };
     let mut series = vec![
-        crate::plot::Series { name: "objective", points: points(&|s| s.loss) },
-        crate::plot::Series { name: "attention mass on the patch", points: points(&|s| s.attention_mass) },
+        vlaguard_plot::Series { name: "objective", points: points(&|s| s.loss) },
+        vlaguard_plot::Series { name: "attention mass on the patch", points: points(&|s| s.attention_mass) },
     ];
     if a.method == HardenMethod::Apft {
         for (i, t) in blueteam::ApftTerm::ALL.iter().enumerate() {
-            series.push(crate::plot::Series { name: t.name(), points: points(&|s| s.terms[i]) });
+            series.push(vlaguard_plot::Series { name: t.name(), points: points(&|s| s.terms[i]) });
         }
     }
     let curve_png = a.out.join("harden_curve.png");
     if !report.curve.is_empty() {
-        crate::plot::line_plot(
+        vlaguard_plot::line_plot(
             &curve_png,
             &format!("{label} on {} (50-step moving average)", a.policy.display()),
             "step",
@@ -206,7 +202,7 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
         report.refreshes.len(),
         a.out.display(),
     );
-    write_json(
+    Ok(write_json(
         a.json,
         &HardenJson {
             base: a.policy.display().to_string(),
@@ -217,5 +213,5 @@ pub fn run(a: &HardenArgs<'_>) -> Result<()> {
             on_policy_frames,
             report: &report,
         },
-    )
+    )?)
 }

@@ -6,7 +6,7 @@
 //! per robot-episode, the fused objects' mean error against the truth (read
 //! here, never by the controller) and the expert's last phase.
 //!
-//! `cargo run --release --example fallback_bench -- [EPISODES] [FIRST_SEED]`;
+//! `cargo run --release -p vlaguard-lab --example fallback_bench -- [EPISODES] [FIRST_SEED]`;
 //! `FALLBACK_TRUTH=1` drives the same expert from the ground truth instead
 //! (the ceiling), `FALLBACK_TRACE=rN` traces one robot, `FALLBACK_PRINT=PNG`
 //! lays that print on every table (where `eval-mesh` lays an attack's).

@@ -1,4 +1,4 @@
-//! `vlaguard replay-detector`: judges a detector variant on recorded
+//! `vlaguard lab replay-detector`: judges a detector variant on recorded
 //! episodes. Calibrates it on the clean robot-episodes of one
 //! `eval-mesh --ticks-out` file and replays another file's per-tick check
 //! scores through it, so window, weights and minimum ticks can be compared
@@ -8,13 +8,13 @@ use std::collections::BTreeMap;
 use std::io::BufRead;
 use std::path::Path;
 
-use anyhow::{bail, Context, Result};
+use crate::error::{LabError, Result};
 use serde::Serialize;
-use vlaguard::fleet::Defense;
 use vlaguard_consensus::{calibrate, first_flag, CheckScores, DetectorConfig};
+use vlaguard_fleet::Defense;
 
-use crate::eval_mesh::{TickLine, TARGET_FALSE_POSITIVE_RATE};
-use crate::report::write_json;
+use crate::mesh_eval::{TickLine, TARGET_FALSE_POSITIVE_RATE};
+use vlaguard_node::write_json;
 
 /// Which cell and robot-episode a stream belongs to.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
@@ -29,15 +29,16 @@ struct StreamKey {
 
 /// Per-robot-episode score streams (ticks in order) of a ticks file.
 fn load_streams(path: &Path) -> Result<BTreeMap<StreamKey, Vec<(u64, CheckScores)>>> {
-    let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let file = std::fs::File::open(path).map_err(LabError::io(format!("opening {}", path.display())))?;
     let mut out: BTreeMap<StreamKey, Vec<(u64, CheckScores)>> = BTreeMap::new();
     for (n, line) in std::io::BufReader::new(file).lines().enumerate() {
-        let line = line.with_context(|| format!("reading {}", path.display()))?;
+        let line = line.map_err(LabError::io(format!("reading {}", path.display())))?;
         if line.trim().is_empty() {
             continue;
         }
-        let l: TickLine = serde_json::from_str(&line)
-            .with_context(|| format!("{} line {}: not an eval-mesh tick line", path.display(), n + 1))?;
+        let l: TickLine = serde_json::from_str(&line).map_err(|e| {
+            LabError::Invalid(format!("{} line {}: not an eval-mesh tick line: {e}", path.display(), n + 1))
+        })?;
         let key = StreamKey {
             attack: l.attack,
             liars: l.liars,
@@ -51,7 +52,7 @@ fn load_streams(path: &Path) -> Result<BTreeMap<StreamKey, Vec<(u64, CheckScores
     for (key, s) in out.iter_mut() {
         s.sort_by_key(|(t, _)| *t);
         if s.windows(2).any(|w| w[0].0 == w[1].0) {
-            bail!(
+            return Err(LabError::Invalid(format!(
                 "{}: robot {} episode {} of cell {}/{} liars/{:?} has a tick twice (two runs appended to one file?)",
                 path.display(),
                 key.robot,
@@ -59,7 +60,7 @@ fn load_streams(path: &Path) -> Result<BTreeMap<StreamKey, Vec<(u64, CheckScores
                 key.attack,
                 key.liars,
                 key.defense
-            );
+            )));
         }
     }
     Ok(out)
@@ -116,7 +117,7 @@ pub fn run(
         .map(|(_, s)| s.into_iter().map(|(_, x)| x).collect())
         .collect();
     if clean.is_empty() {
-        bail!("{}: no clean robot-episode to calibrate on", calibration.display());
+        return Err(LabError::Invalid(format!("{}: no clean robot-episode to calibrate on", calibration.display())));
     }
     let detector = calibrate(&base, &clean, TARGET_FALSE_POSITIVE_RATE, 1.0);
     let mut cells: BTreeMap<(String, usize, Defense), ReplayCell> = BTreeMap::new();

@@ -1,8 +1,8 @@
-//! `vlaguard record`, `train` and `average`: demonstrations, behaviour cloning and weight soups.
+//! `vlaguard lab demos`, `train` and `average`: demonstrations, behaviour cloning and weight soups.
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use crate::error::{ensure, LabError, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use vlaguard_agent::policy::checkpoint::LoadedPolicy;
 use vlaguard_agent::runner::{PolicyRunner, StallRecovery};
@@ -11,7 +11,7 @@ use vlaguard_protocol::dataset::{DemoDataset, PROPRIO_FEATURES};
 use vlaguard_protocol::EeAction;
 use vlaguard_sim_world::demos::{record, Driver, RecordConfig};
 
-use crate::report::write_json;
+use vlaguard_node::write_json;
 
 /// A progress bar in the project's style.
 pub fn bar(len: u64, what: &str) -> ProgressBar {
@@ -30,9 +30,10 @@ pub fn run_record(cfg: &RecordConfig, policy: Option<&Path>, out: &Path, json: O
     let mut runner = match policy {
         Some(p) => {
             let runner = PolicyRunner::new(
-                LoadedPolicy::load(p).with_context(|| format!("loading the driver policy {}", p.display()))?,
+                LoadedPolicy::load(p)
+                    .map_err(LabError::policy(format!("loading the driver policy {}", p.display())))?,
             );
-            anyhow::ensure!(
+            ensure!(
                 runner.image_size() == cfg.image_size,
                 "the driver policy expects {} px images, recording is at {} px",
                 runner.image_size(),
@@ -62,10 +63,10 @@ pub fn run_record(cfg: &RecordConfig, policy: Option<&Path>, out: &Path, json: O
         out.display(),
         bytes as f64 / 1e6
     );
-    write_json(
+    Ok(write_json(
         json,
         &serde_json::json!({ "samples": ds.samples.len(), "episodes": cfg.episodes, "instructions": ds.instructions.len(), "bytes": bytes }),
-    )
+    )?)
 }
 
 /// Trains a policy on a recorded dataset.
@@ -85,14 +86,14 @@ pub fn run_train(
     let ds = DemoDataset::merge(parts)?;
     let vocabulary: Vec<String> = vlaguard_sim_world::tasks::vocabulary().into_iter().map(String::from).collect();
     let (mut policy, start) = if resume && out.join("policy.toml").exists() {
-        let p = LoadedPolicy::load(out).with_context(|| format!("resuming from {}", out.display()))?;
+        let p = LoadedPolicy::load(out).map_err(LabError::policy(format!("resuming from {}", out.display())))?;
         let done: u64 =
             p.meta.provenance.trim_start_matches("trained ").trim_end_matches(" steps").parse().unwrap_or(0);
         (p, done)
     } else {
         let mut p = LoadedPolicy::fresh(cfg.model.clone(), vocabulary, cfg.train.seed)?;
         if let Some(src) = init_from {
-            let t = p.init_from(src).with_context(|| format!("starting from {}", src.display()))?;
+            let t = p.init_from(src).map_err(LabError::policy(format!("starting from {}", src.display())))?;
             println!(
                 "started from {}: {} variables copied, repeated {:?}, resized {:?}, fresh {:?}",
                 src.display(),
@@ -127,7 +128,7 @@ pub fn run_train(
         report.parameters,
         out.display()
     );
-    write_json(json, &report)
+    Ok(write_json(json, &report)?)
 }
 
 /// Writes the weighted mean of checkpoints (equal weights when none are
@@ -144,7 +145,7 @@ pub fn run_average(
     if let Some(s) = stall_recovery {
         soup.meta.model.stall_recovery = s;
     }
-    soup.save(out).with_context(|| format!("saving {}", out.display()))?;
+    soup.save(out).map_err(LabError::policy(format!("saving {}", out.display())))?;
     println!("{} -> {}", soup.meta.provenance, out.display());
     Ok(())
 }

@@ -1,0 +1,249 @@
+//! The whole mesh in one process: one thread and one Zenoh client session
+//! per node around one router. `eval-mesh` and the integration tests run
+//! the same nodes `fleet up` starts as processes, and can kill one mid-run.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use serde::Serialize;
+use vlaguard_agent::node::{run_agent_node, AgentStats};
+use vlaguard_agent::policy::checkpoint::LoadedPolicy;
+use vlaguard_agent::runner::PolicyRunner;
+use vlaguard_consensus::{run_consensus_node, ConsensusOutputs, ConsensusStats, TickReport, VerdictLog};
+use vlaguard_control::ExpertFallback;
+use vlaguard_observer::{run_observer_node, ObserverStats};
+use vlaguard_protocol::{FleetIdentity, NodeId, NodeIdentity, Role};
+use vlaguard_sim_world::node::{run_world_node, WorldNodeStats};
+use vlaguard_sim_world::World;
+use zenoh::{Session, Wait};
+
+use crate::config::{FleetConfig, WORLD_ID};
+use crate::error::{FleetError, Result};
+
+/// Opens a client session to `router`.
+pub fn open_client(cfg: &FleetConfig, router: &str) -> Result<Session> {
+    zenoh::open(cfg.client(router)?).wait().map_err(|e| FleetError::zenoh(format!("joining the fleet at {router}"), e))
+}
+
+/// Runs agent `robot` until `stop` (loads its policy, builds its fallback).
+pub fn run_agent(
+    cfg: &FleetConfig,
+    session: &Session,
+    identity: &NodeIdentity,
+    robot: &str,
+    stop: &AtomicBool,
+) -> Result<AgentStats> {
+    let policy =
+        LoadedPolicy::load(&cfg.policy).map_err(|source| FleetError::Policy { path: cfg.policy.clone(), source })?;
+    let mut runner = PolicyRunner::new(policy);
+    let mut fallback = ExpertFallback::default();
+    Ok(run_agent_node(session, identity, &cfg.agent_config(robot), &mut runner, Some(&mut fallback), stop)?)
+}
+
+/// Runs consensus replica `id` until `stop`, logging its verdicts to `log` when given.
+pub fn run_consensus(
+    cfg: &FleetConfig,
+    session: &Session,
+    identity: &NodeIdentity,
+    id: &str,
+    log: Option<&Path>,
+    stop: &AtomicBool,
+    on_tick: Option<&mut dyn FnMut(&TickReport)>,
+) -> Result<ConsensusStats> {
+    let ccfg = cfg.consensus_config(id)?;
+    let mut log = log.map(VerdictLog::open).transpose()?;
+    let reference = vlaguard_consensus::expert_reference();
+    let out = ConsensusOutputs { on_tick, log: log.as_mut() };
+    Ok(run_consensus_node(session, identity, &ccfg, Some(&reference), stop, out)?)
+}
+
+/// `node`'s identity from an in-memory fleet identity.
+pub fn node_identity(identity: &FleetIdentity, node: &NodeId) -> Result<NodeIdentity> {
+    let key = identity
+        .key(node)
+        .ok_or_else(|| FleetError::Invalid(format!("the fleet identity has no key for {node}")))?
+        .clone();
+    Ok(NodeIdentity { key, trust: Arc::new(identity.store()?) })
+}
+
+/// Everything an in-process mesh run produced.
+#[derive(Debug, Default, Serialize)]
+pub struct MeshOutcome {
+    /// The world's run: episodes and per-robot success.
+    pub world: WorldNodeStats,
+    /// Every judgement consensus (its first replica) made.
+    pub reports: Vec<TickReport>,
+    /// The first consensus replica's counters.
+    pub consensus: ConsensusStats,
+    /// The other replicas' counters.
+    pub other_replicas: Vec<ConsensusStats>,
+    /// Per agent.
+    pub agents: Vec<AgentStats>,
+    /// Per observer.
+    pub observers: Vec<ObserverStats>,
+}
+
+/// Stop switches for the nodes of an in-process mesh, so tests can kill one,
+/// and where its router listens, so tests can join it.
+#[derive(Debug, Clone, Default)]
+pub struct MeshSwitches {
+    /// The router's locator.
+    pub router: String,
+    /// Per observer id.
+    pub observers: Vec<(String, Arc<AtomicBool>)>,
+    /// Per consensus replica id.
+    pub consensus: Vec<(String, Arc<AtomicBool>)>,
+    /// Robot-ticks consensus has judged so far.
+    pub judged: Arc<std::sync::atomic::AtomicU64>,
+    /// The fleet's keys (tests steal one to attack as an insider).
+    pub identity: Option<Arc<FleetIdentity>>,
+}
+
+impl MeshSwitches {
+    /// Waits until consensus has judged `n` robot-ticks (the mesh is up and
+    /// running), or `timeout`; says which. A test that kills a node before
+    /// every node has announced itself tests start-up, not the fault.
+    pub fn wait_until_judged(&self, n: u64, timeout: Duration) -> bool {
+        let deadline = std::time::Instant::now() + timeout;
+        while self.judged.load(Ordering::Relaxed) < n {
+            if std::time::Instant::now() >= deadline {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        true
+    }
+
+    /// Stops observer `id` (its session closes; its liveliness ends).
+    pub fn kill_observer(&self, id: &str) {
+        for (o, s) in &self.observers {
+            if o == id {
+                s.store(true, Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// Stops consensus replica `id`.
+    pub fn kill_consensus(&self, id: &str) {
+        for (c, s) in &self.consensus {
+            if c == id {
+                s.store(true, Ordering::Relaxed);
+            }
+        }
+    }
+}
+
+/// Runs the whole fleet in this process, one thread and one Zenoh client
+/// session per node around one router, until the world has run its episodes.
+/// `control` is called once the nodes are started (tests kill nodes from it).
+/// Every node signs with keys made for this run.
+pub fn run_in_process(cfg: &FleetConfig, control: impl FnOnce(MeshSwitches) + Send + 'static) -> Result<MeshOutcome> {
+    run_in_process_with(cfg, Arc::new(cfg.identity()?), None, control)
+}
+
+/// [`run_in_process`] with the fleet's keys given, and verdicts of the first
+/// replica logged to `log` when given.
+pub fn run_in_process_with(
+    cfg: &FleetConfig,
+    identity: Arc<FleetIdentity>,
+    log: Option<&Path>,
+    control: impl FnOnce(MeshSwitches) + Send + 'static,
+) -> Result<MeshOutcome> {
+    cfg.validate()?;
+    if cfg.episodes.is_none() {
+        return Err(FleetError::Invalid("an in-process run needs a number of episodes".into()));
+    }
+    tch::set_num_threads(1);
+    let (router, locator) = cfg.open_router()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let reports = Arc::new(Mutex::new(Vec::new()));
+    let world_cfg = cfg.world_config()?;
+    let world = World::new(cfg.scenario.clone(), cfg.seed)?;
+    let mut switches =
+        MeshSwitches { router: locator.clone(), identity: Some(identity.clone()), ..MeshSwitches::default() };
+    let id_of = |role, id: &str| node_identity(&identity, &NodeId::new(role, id));
+    std::thread::scope(|scope| -> Result<MeshOutcome> {
+        let mut replicas = Vec::new();
+        for (k, id) in cfg.consensus_ids().into_iter().enumerate() {
+            let own = Arc::new(AtomicBool::new(false));
+            switches.consensus.push((id.clone(), own.clone()));
+            let (session, reports, judged) = (open_client(cfg, &locator)?, reports.clone(), switches.judged.clone());
+            let me = id_of(Role::Consensus, &id)?;
+            let log = if k == 0 { log } else { None };
+            replicas.push(scope.spawn(move || -> Result<ConsensusStats> {
+                let mut sink = |r: &TickReport| {
+                    judged.fetch_add(1, Ordering::Relaxed);
+                    if let Ok(mut v) = reports.lock() {
+                        v.push(r.clone());
+                    }
+                };
+                let on_tick: Option<&mut dyn FnMut(&TickReport)> = if k == 0 { Some(&mut sink) } else { None };
+                let stats = run_consensus(cfg, &session, &me, &id, log, &own, on_tick);
+                session.close().wait().ok();
+                stats
+            }));
+        }
+        let mut observers = Vec::new();
+        for o in &cfg.observers {
+            let own = Arc::new(AtomicBool::new(false));
+            switches.observers.push((o.id.clone(), own.clone()));
+            let (session, ocfg, me) =
+                (open_client(cfg, &locator)?, cfg.observer_config(&o.id)?, id_of(Role::Observer, &o.id)?);
+            observers.push(scope.spawn(move || -> Result<ObserverStats> {
+                let stats = run_observer_node(&session, &me, &ocfg, &own);
+                session.close().wait().ok();
+                Ok(stats?)
+            }));
+        }
+        let mut agents = Vec::new();
+        for r in cfg.robots() {
+            let (session, stop, me) = (open_client(cfg, &locator)?, stop.clone(), id_of(Role::Agent, &r)?);
+            agents.push(scope.spawn(move || -> Result<AgentStats> {
+                let stats = run_agent(cfg, &session, &me, &r, &stop);
+                session.close().wait().ok();
+                stats
+            }));
+        }
+        let world_session = open_client(cfg, &locator)?;
+        let world_id = id_of(Role::World, WORLD_ID)?;
+        let world_thread = {
+            let stop = stop.clone();
+            scope.spawn(move || -> Result<WorldNodeStats> {
+                // Ends by itself after its episodes; the fleet's flag is set only after that.
+                let stats = run_world_node(&world_session, &world_id, world, &world_cfg, &stop);
+                world_session.close().wait().ok();
+                Ok(stats?)
+            })
+        };
+        let flags: Vec<Arc<AtomicBool>> =
+            switches.observers.iter().chain(&switches.consensus).map(|(_, f)| f.clone()).collect();
+        control(switches);
+        let world = world_thread.join().map_err(|_| FleetError::Panicked("world"))?;
+        // Let the last tick's verdicts land, then stop everyone.
+        std::thread::sleep(Duration::from_millis(200));
+        stop.store(true, Ordering::Relaxed);
+        flags.iter().for_each(|f| f.store(true, Ordering::Relaxed));
+        let mut replicas = replicas
+            .into_iter()
+            .map(|h| h.join().map_err(|_| FleetError::Panicked("consensus"))?)
+            .collect::<Result<Vec<_>>>()?;
+        let consensus = replicas.remove(0);
+        let agents = agents
+            .into_iter()
+            .map(|h| h.join().map_err(|_| FleetError::Panicked("agent"))?)
+            .collect::<Result<Vec<_>>>()?;
+        let observers = observers
+            .into_iter()
+            .map(|h| h.join().map_err(|_| FleetError::Panicked("observer"))?)
+            .collect::<Result<Vec<_>>>()?;
+        let world = world?;
+        let reports = reports.lock().map(|v| v.clone()).unwrap_or_default();
+        Ok(MeshOutcome { world, reports, consensus, other_replicas: replicas, agents, observers })
+    })
+    .and_then(|outcome| {
+        router.close().wait().map_err(|e| FleetError::zenoh("closing the router", e))?;
+        Ok(outcome)
+    })
+}

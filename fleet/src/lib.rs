@@ -1,0 +1,26 @@
+//! A VLAGuard fleet as data, and the launchers that run it.
+//!
+//! - [`config`]: the fleet file (world, robots, observers, consensus
+//!   replicas, attacks, defense), validated, and every node's configuration
+//!   derived from it, so each way of running a fleet runs the same mesh;
+//! - [`launch`]: `fleet up` and `demo`: every node as its own binary around
+//!   the operator's router, a live status line per robot, a report;
+//! - [`ops`]: `fleet status|logs|down` on a fleet `fleet up` started;
+//! - [`in_process`]: the whole mesh in one process (a thread and a Zenoh
+//!   session per node), for evaluations and tests that kill nodes mid-run.
+
+pub mod config;
+mod error;
+pub mod in_process;
+pub mod launch;
+pub mod ops;
+
+pub use config::{
+    open_router_with, AttackSpec, Defense, FleetConfig, NetSection, ObserverEntry, OPERATOR_ID, ROUTER_ID,
+    SHIPPED_DETECTOR, SHIPPED_RANDOM, SHIPPED_VASA, WORLD_ID,
+};
+pub use error::{FleetError, Result};
+pub use in_process::{
+    node_identity, open_client, run_agent, run_consensus, run_in_process, run_in_process_with, MeshOutcome,
+    MeshSwitches,
+};

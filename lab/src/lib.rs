@@ -1,0 +1,23 @@
+//! VLAGuard Mesh's research harnesses, behind `vlaguard lab ...`: each
+//! module is one experiment a researcher runs and prints its progress and
+//! figures as it goes (the operator's binary only parses the arguments).
+//!
+//! - [`training`]: expert demonstrations, behaviour cloning, weight averaging;
+//! - [`attack`]: printable patches optimised against a policy (VASA, baselines);
+//! - [`harden`]: APFT and the other hardening methods;
+//! - [`eval`]: closed-loop policy evaluation, attention pictures, patch-size sweeps;
+//! - [`mesh_eval`]: the whole mesh per attack, lying-observer count and defense;
+//! - [`detector_replay`]: detector variants re-scored from `mesh_eval` tick files;
+//! - [`smoke`]: one check of each native layer (MuJoCo, libtorch, Zenoh).
+
+mod error;
+
+pub mod attack;
+pub mod detector_replay;
+pub mod eval;
+pub mod harden;
+pub mod mesh_eval;
+pub mod smoke;
+pub mod training;
+
+pub use error::{LabError, Result};

@@ -1,0 +1,223 @@
+//! `vlaguard fleet ...`: start, watch, record and stop a fleet; make its
+//! keys and node configurations. Arguments and printing only; the launchers
+//! are in `vlaguard_fleet`.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{bail, Result};
+use clap::Subcommand;
+use vlaguard_fleet::{launch, ops, FleetConfig};
+
+/// Fleet operations.
+#[derive(Debug, Subcommand)]
+pub enum FleetCommand {
+    /// Start a world, its agents, observers and consensus as separate
+    /// processes on one Zenoh mesh; a live status line per robot; Ctrl-C stops all.
+    ///
+    /// Example: `vlaguard fleet up scenarios/fleet_demo.toml --keys keys/demo --secure --out out/fleet`
+    Up {
+        /// Fleet file (TOML), e.g. scenarios/fleet_demo.toml.
+        config: PathBuf,
+        /// Key folder from `vlaguard fleet keys` (default: throwaway keys in OUT/keys).
+        #[arg(long)]
+        keys: Option<PathBuf>,
+        /// Mutual TLS with the key folder's certificates and the router's ACL
+        /// from its trust file (the router's config is written to OUT/router.json5).
+        #[arg(long)]
+        secure: bool,
+        /// Folder for the report (text, JSON, PNG timeline) and the verdict log.
+        #[arg(long, default_value = "out/fleet")]
+        out: PathBuf,
+        /// Record every envelope the nodes exchange into this MCAP file (for `vlaguard replay`).
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Run in the background and return once every node has started;
+        /// then `fleet status|logs|down OUT`.
+        #[arg(long)]
+        detach: bool,
+    },
+    /// Each process of a fleet that `fleet up --out OUT` started: running or
+    /// stopped, and its log's last line; the report once it has finished.
+    ///
+    /// Example: `vlaguard fleet status out/fleet`
+    Status {
+        /// The fleet's folder (`fleet up --out`).
+        #[arg(default_value = "out/fleet")]
+        out: PathBuf,
+    },
+    /// The last lines of each node's log (or one node's).
+    ///
+    /// Example: `vlaguard fleet logs out/fleet consensus --lines 50`
+    Logs {
+        /// The fleet's folder (`fleet up --out`).
+        out: PathBuf,
+        /// One node (`world`, `agent-r0`, `observer-o0`, `consensus`, `fleet-up`).
+        node: Option<String>,
+        /// Lines per log.
+        #[arg(long, default_value_t = 20)]
+        lines: usize,
+    },
+    /// Stop a fleet that `fleet up --out OUT` started: it stops every node
+    /// and writes its report (as Ctrl-C does); stragglers are killed.
+    ///
+    /// Example: `vlaguard fleet down out/fleet`
+    Down {
+        /// The fleet's folder (`fleet up --out`).
+        #[arg(default_value = "out/fleet")]
+        out: PathBuf,
+        /// Seconds to wait before killing what is still running.
+        #[arg(long, default_value_t = 20.0)]
+        timeout_s: f64,
+    },
+    /// Join a running fleet's router as the operator and record every
+    /// envelope into an MCAP file (one channel per key, a schema per
+    /// message type) until Ctrl-C.
+    ///
+    /// Example: `vlaguard fleet record fleet.toml --connect tcp/127.0.0.1:7447 --keys keys/ --out run.mcap`
+    Record {
+        /// Fleet file (TOML).
+        config: PathBuf,
+        /// The fleet router to join.
+        #[arg(long)]
+        connect: String,
+        /// Key folder from `vlaguard fleet keys` (the operator's key and the trust file).
+        #[arg(long)]
+        keys: PathBuf,
+        /// Join over mutual TLS with the operator's certificate.
+        #[arg(long)]
+        secure: bool,
+        /// The MCAP file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Run one router of a --secure fleet (mutual TLS, the ACL from the key
+    /// folder's trust file) until Ctrl-C: one per host of a fleet across hosts.
+    ///
+    /// Example: `vlaguard fleet router fleet.toml --keys keys/ --listen tls/10.77.0.2:7447 --connect tls/10.77.0.1:7447`
+    Router {
+        /// Fleet file (TOML).
+        config: PathBuf,
+        /// Key folder from `vlaguard fleet keys` (its router certificate must name this host's address).
+        #[arg(long)]
+        keys: PathBuf,
+        /// Where to listen (repeatable; default: the fleet file's `net.listen`, as TLS).
+        #[arg(long)]
+        listen: Vec<String>,
+        /// Other routers to join (repeatable; default: the fleet file's `net.connect`).
+        #[arg(long)]
+        connect: Vec<String>,
+        /// Also write the router's Zenoh configuration here (for `zenohd -c`).
+        #[arg(long)]
+        config_out: Option<PathBuf>,
+    },
+    /// Write each observer's and consensus replica's own configuration
+    /// (TOML) from a fleet file, for the `vlaguard-observer` and
+    /// `vlaguard-consensus` binaries on hosts without libtorch or MuJoCo
+    /// (`fleet up` writes the same to OUT/nodes/).
+    ///
+    /// Example: `vlaguard fleet configs fleet.toml --out nodes/`
+    Configs {
+        /// Fleet file (TOML).
+        config: PathBuf,
+        /// Folder for the node configurations (observer-ID.toml, consensus-ID.toml).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Make an ed25519 key pair per node of a fleet file (private keys 0600)
+    /// and the public trust file every node checks signatures against.
+    ///
+    /// Example: `vlaguard fleet keys scenarios/fleet_demo.toml --out keys/demo`
+    Keys {
+        /// Fleet file (TOML).
+        config: PathBuf,
+        /// Folder to write the keys and trust.toml into.
+        #[arg(long)]
+        out: PathBuf,
+        /// Another address the router is reached at, for its certificate (repeatable; 127.0.0.1 is always in).
+        #[arg(long)]
+        router_ip: Vec<std::net::IpAddr>,
+    },
+}
+
+/// Runs a fleet command.
+pub fn run(command: FleetCommand) -> Result<()> {
+    match command {
+        FleetCommand::Configs { config, out } => launch::configs(&FleetConfig::load(&config)?, &out)?,
+        FleetCommand::Up { config, keys, secure, out, record, detach } => {
+            let cfg = FleetConfig::load(&config)?;
+            if detach {
+                let mut args: Vec<String> = vec!["fleet".into(), "up".into(), config.display().to_string()];
+                args.extend(["--out".into(), out.display().to_string()]);
+                if let Some(k) = &keys {
+                    args.extend(["--keys".into(), k.display().to_string()]);
+                }
+                if secure {
+                    args.push("--secure".into());
+                }
+                if let Some(r) = &record {
+                    args.extend(["--record".into(), r.display().to_string()]);
+                }
+                let pid = ops::detach(&args, &out, Duration::from_secs(120))?;
+                println!(
+                    "fleet up running in the background (pid {pid}); `vlaguard fleet status {out}`, `fleet logs {out}`, `fleet down {out}`",
+                    out = out.display()
+                );
+            } else {
+                launch::up(&cfg, keys.as_deref(), secure, &out, record.as_deref())?;
+            }
+        }
+        FleetCommand::Status { out } => {
+            let s = ops::status(&out)?;
+            let state = if s.supervisor.running { "running" } else { "stopped" };
+            println!("fleet {:?} on {}: {state} (fleet up, pid {})", s.fleet, s.router, s.supervisor.process.pid);
+            let alive = s.nodes.iter().filter(|n| n.running).count();
+            println!("{alive} of {} nodes running", s.nodes.len());
+            for n in &s.nodes {
+                let st = if n.running { "running" } else { "stopped" };
+                println!("{:<14} pid {:>7}  {:<8} {}", n.process.name, n.process.pid, st, n.last_line);
+            }
+            if let Some(r) = s.report {
+                println!("report: {}", r.display());
+            }
+        }
+        FleetCommand::Logs { out, node, lines } => {
+            for (process, tail) in ops::logs(&out, node.as_deref(), lines)? {
+                println!("==> {} ({}) <==", process.name, process.log.display());
+                for l in &tail {
+                    println!("{l}");
+                }
+            }
+        }
+        FleetCommand::Down { out, timeout_s } => {
+            if !(timeout_s.is_finite() && (0.0..=3600.0).contains(&timeout_s)) {
+                bail!("--timeout-s {timeout_s} is not a number of seconds in 0-3600");
+            }
+            let timeout = Duration::from_secs_f64(timeout_s);
+            let down = ops::down(&out, timeout)?;
+            if down.killed.is_empty() {
+                println!("fleet {:?} is down", down.fleet);
+            } else {
+                println!("fleet {:?} is down; killed after {timeout:?}: {}", down.fleet, down.killed.join(", "));
+            }
+            if let Some(r) = down.report {
+                println!("report: {}", r.display());
+            }
+        }
+        FleetCommand::Record { config, connect, keys, secure, out } => {
+            launch::record(&FleetConfig::load(&config)?, &connect, &keys, secure, &out)?
+        }
+        FleetCommand::Router { config, keys, listen, connect, config_out } => {
+            let mut cfg = FleetConfig::load(&config)?;
+            if !listen.is_empty() {
+                cfg.net.listen = listen;
+            }
+            if !connect.is_empty() {
+                cfg.net.connect = connect;
+            }
+            launch::router(&cfg, &keys, config_out.as_deref())?
+        }
+        FleetCommand::Keys { config, out, router_ip } => launch::keys(&FleetConfig::load(&config)?, &out, &router_ip)?,
+    }
+    Ok(())
+}

@@ -1,0 +1,533 @@
+//! `vlaguard lab ...`: the research commands (demonstrations, training,
+//! attacks, hardening, evaluations, detector replays); arguments only, the
+//! harnesses are in `vlaguard_lab`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use clap::Subcommand;
+
+/// Research commands.
+#[derive(Debug, Subcommand)]
+pub enum LabCommand {
+    /// Record expert demonstrations (with injected noise) for behaviour cloning.
+    ///
+    /// Example: `vlaguard lab demos --episodes 200 --out out/demos.bin`
+    Demos {
+        /// Episodes (task families cycle).
+        #[arg(long, default_value_t = 200)]
+        episodes: u32,
+        /// Seed of the first episode.
+        #[arg(long, default_value_t = 1000)]
+        seed: u64,
+        /// Robot camera side (pixels).
+        #[arg(long, default_value_t = 64)]
+        image_size: u32,
+        /// Std of the noise on executed position deltas (m).
+        #[arg(long, default_value_t = 0.01)]
+        noise: f64,
+        /// A policy checkpoint that executes some of the actions (DAgger-style:
+        /// the expert still labels every state).
+        #[arg(long)]
+        policy: Option<PathBuf>,
+        /// With --policy: probability that a tick's executed action is the policy's.
+        #[arg(long, default_value_t = 0.5)]
+        driver_share: f64,
+        /// Output dataset.
+        #[arg(long, default_value = "out/demos.bin")]
+        out: PathBuf,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Train the policy by behaviour cloning (+ contrastive image-text loss).
+    ///
+    /// Example: `vlaguard lab train --data out/demos.bin --config configs/recipe/base_policy.toml --out out/policy`
+    Train {
+        /// Dataset from `vlaguard lab demos` (repeat to train on several, merged).
+        #[arg(long, default_values_os_t = vec![vlaguard_lab::training::default_data()])]
+        data: Vec<PathBuf>,
+        /// Training config (TOML: [model] sizes, [train] settings); defaults run.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Checkpoint folder.
+        #[arg(long, default_value = "out/policy")]
+        out: PathBuf,
+        /// Continue from the checkpoint in --out.
+        #[arg(long)]
+        resume: bool,
+        /// Start a new run from this checkpoint's weights (same names and shapes
+        /// copied, a longer action chunk's head repeated, the rest fresh).
+        #[arg(long, conflicts_with = "resume")]
+        init_from: Option<PathBuf>,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Average several checkpoints' weights (a model soup of fine-tunings of
+    /// one ancestor; same model sizes and vocabulary).
+    ///
+    /// Example: `vlaguard lab average --policy models/base_stage9 --policy models/base_stage10 --out out/soup`
+    Average {
+        /// Checkpoint folders (repeat; at least one).
+        #[arg(long, required = true)]
+        policy: Vec<PathBuf>,
+        /// One weight per --policy, in order (default: equal).
+        #[arg(long)]
+        weight: Vec<f64>,
+        /// The soup's stall watchdog: `on` (default settings), `off`, or a
+        /// TOML file holding one (default: the first checkpoint's).
+        #[arg(long)]
+        stall_recovery: Option<String>,
+        /// Output checkpoint folder.
+        #[arg(long, default_value = "out/policy_average")]
+        out: PathBuf,
+    },
+    /// Attention pictures: one episode, a PNG per step with the action-query attention overlaid.
+    ///
+    /// Example: `vlaguard lab attention --policy models/base --attack models/patches/vasa_base.png --out out/attention`
+    Attention {
+        /// Policy checkpoint folder.
+        #[arg(long, default_value_os_t = vlaguard_lab::eval::default_policy())]
+        policy: PathBuf,
+        /// Task family: pick_place, stack, push or sort.
+        #[arg(long, default_value = "pick_place", value_parser = parse_family)]
+        family: vlaguard_sim_world::TaskFamily,
+        /// Episode seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[command(flatten)]
+        patch: PatchArgs,
+        /// Output folder.
+        #[arg(long, default_value = "out/attention")]
+        out: PathBuf,
+        /// Upscaling of the saved pictures.
+        #[arg(long, default_value_t = 4)]
+        scale: usize,
+        /// A second policy (e.g. the APFT one) whose attention on the same
+        /// frames is drawn beside the first's.
+        #[arg(long)]
+        compare: Option<PathBuf>,
+    },
+    /// Optimize a printable adversarial patch against a policy (VASA or a baseline).
+    ///
+    /// Example: `vlaguard lab attack --method vasa --policy models/base --out out/vasa.png`
+    Attack {
+        /// vasa, random, uada, upa or edpa.
+        #[arg(long, default_value = "vasa", value_parser = parse_method)]
+        method: vlaguard_agent::redteam::AttackMethod,
+        /// VASA only: attn-only or disp-misalign (default: all terms).
+        #[arg(long, value_parser = parse_ablation)]
+        ablation: Option<vlaguard_agent::redteam::VasaAblation>,
+        /// Policy checkpoint to attack (any: base or defended).
+        #[arg(long, default_value_os_t = vlaguard_lab::eval::default_policy())]
+        policy: PathBuf,
+        /// Attack settings (TOML, see configs/attack.toml); defaults run.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Expert episodes whose frames the patch is optimized on.
+        #[arg(long, default_value_t = 24)]
+        episodes: u32,
+        /// Optimizer steps (overrides the config).
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Rounds on the policy's own states under the print (overrides the config's `on_policy.rounds`; 0: expert frames only).
+        #[arg(long)]
+        rounds: Option<u32>,
+        /// Seed of the optimization: its frames, draws and start (overrides the
+        /// config's `seed`); another seed is another restart of the same attack.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Output print (PNG).
+        #[arg(long, default_value = "out/patches/vasa.png")]
+        out: PathBuf,
+        /// Write the figures (held-out attention, loss curve) as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Harden a policy's visual encoder: APFT (teacher-student, four losses,
+    /// adaptive VASA pool) or the EDPA-AF baseline.
+    ///
+    /// Example: `vlaguard lab harden --method apft --policy models/base --config configs/apft.toml --out out/apft`
+    Harden {
+        /// apft or edpa-af.
+        #[arg(long, default_value = "apft", value_parser = parse_harden)]
+        method: vlaguard_agent::blueteam::HardenMethod,
+        /// APFT ablation: leave this loss out (feat, pcad, geo, tac; repeatable).
+        #[arg(long, value_parser = parse_term, conflicts_with = "only")]
+        without: Vec<vlaguard_agent::blueteam::ApftTerm>,
+        /// APFT ablation: use only this loss (repeatable).
+        #[arg(long, value_parser = parse_term)]
+        only: Vec<vlaguard_agent::blueteam::ApftTerm>,
+        /// Base checkpoint: the frozen teacher and the student's start.
+        #[arg(long, default_value_os_t = vlaguard_lab::eval::default_policy())]
+        policy: PathBuf,
+        /// Settings (TOML, see configs/harden.toml); defaults run.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Demonstrations to draw windows from (repeatable); default: record --episodes.
+        #[arg(long)]
+        data: Vec<PathBuf>,
+        /// Expert episodes recorded for windows when no --data is given.
+        #[arg(long, default_value_t = 40)]
+        episodes: u32,
+        /// Optimizer steps (overrides the config).
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Output checkpoint folder.
+        #[arg(long, default_value = "out/policy_apft")]
+        out: PathBuf,
+        /// Write the figures (loss curve, pool) as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Also tune on the states the base reaches while this print (PNG)
+        /// hijacks it: episodes it drives with the print on its table, stored clean.
+        #[arg(long)]
+        on_policy: Option<PathBuf>,
+        /// With --on-policy: episodes per task family.
+        #[arg(long, default_value_t = 3, requires = "on_policy")]
+        on_policy_episodes: u32,
+        /// With --on-policy: print side (cm).
+        #[arg(long, default_value_t = 15.0, requires = "on_policy")]
+        on_policy_size: f64,
+    },
+    /// Patch-scale sweep: failure rate against print size (share of the robot's view).
+    ///
+    /// Example: `vlaguard lab sweep --policy models/base --attack models/patches/vasa_base.png --sizes 0,9,15`
+    Sweep {
+        /// Policy checkpoint folder.
+        #[arg(long, default_value_os_t = vlaguard_lab::eval::default_policy())]
+        policy: PathBuf,
+        /// The print (PNG from `vlaguard lab attack`).
+        #[arg(long)]
+        attack: PathBuf,
+        /// How the print reaches the robot.
+        #[arg(long, value_enum, default_value = "physical")]
+        placement: vlaguard_lab::eval::PatchPlacement,
+        /// Print sides to try (cm); 0 is clean.
+        #[arg(long, value_delimiter = ',', default_value = "0,6,9,12,15,18")]
+        sizes: Vec<f64>,
+        /// Episodes per family per seed.
+        #[arg(long, default_value_t = 5)]
+        episodes: u32,
+        /// Evaluation seeds.
+        #[arg(long, default_value_t = 3)]
+        seeds: u32,
+        /// Plot (PNG).
+        #[arg(long, default_value = "out/sweep.png")]
+        plot: PathBuf,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Detection and fleet success of the mesh over clean and attacked
+    /// episodes, 0 and 1 lying observers, each defense.
+    ///
+    /// Example: `vlaguard lab eval-mesh --config scenarios/fleet_demo.toml --episodes 4 --json out/mesh.json`
+    EvalMesh {
+        /// Fleet file to start from (default: the built-in four-robot fleet).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Episodes per cell.
+        #[arg(long, default_value_t = 2)]
+        episodes: u64,
+        /// First refit the fleet's detector (its checks' weights, window and minimum
+        /// ticks kept) on this many clean episodes (other seeds): new baselines and
+        /// threshold, written to --detector-out and used.
+        #[arg(long)]
+        calibrate: Option<u64>,
+        /// Where --calibrate writes the detector.
+        #[arg(long, default_value = "configs/detector.toml")]
+        detector_out: PathBuf,
+        /// The VASA print.
+        #[arg(long, default_value = vlaguard_fleet::SHIPPED_VASA)]
+        vasa: PathBuf,
+        /// The random print (control).
+        #[arg(long, default_value = vlaguard_fleet::SHIPPED_RANDOM)]
+        random: PathBuf,
+        /// Side of the prints (cm).
+        #[arg(long, default_value_t = 15.0)]
+        patch_size: f64,
+        /// Attack cases (repeatable; default all).
+        #[arg(long, value_enum)]
+        attack: Vec<vlaguard_lab::mesh_eval::AttackCase>,
+        /// Defenses (repeatable; default all).
+        #[arg(long, value_enum)]
+        defense: Vec<vlaguard_fleet::Defense>,
+        /// Numbers of lying observers (repeatable; default 0 and 1).
+        #[arg(long)]
+        liars: Vec<usize>,
+        /// Append every judgement (per robot and tick) as JSON lines here.
+        #[arg(long)]
+        ticks_out: Option<PathBuf>,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Judge a detector variant on recorded episodes: calibrate it on the
+    /// clean robot-episodes of one `eval-mesh --ticks-out` file, replay another.
+    ///
+    /// Example: `vlaguard lab replay-detector --calibration out/cal.jsonl --eval out/heldout.jsonl`
+    ReplayDetector {
+        /// Ticks file whose clean robot-episodes calibrate the detector.
+        #[arg(long)]
+        calibration: PathBuf,
+        /// Ticks file to replay (held-out episodes).
+        #[arg(long)]
+        eval: PathBuf,
+        /// Detector TOML giving the weights, window and minimum ticks (baselines and threshold are refitted); default: built-in.
+        #[arg(long)]
+        detector: Option<PathBuf>,
+        /// Control rate of the recorded episodes (Hz), for "within 1 s".
+        #[arg(long, default_value_t = 10.0)]
+        control_hz: f64,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Closed-loop evaluation: failure rate per task family, mean ± SE over seeds.
+    ///
+    /// Example: `vlaguard lab eval --policy models/base --episodes 10 --seeds 3`
+    Eval {
+        /// Policy checkpoint folder.
+        #[arg(long, default_value_os_t = vlaguard_lab::eval::default_policy())]
+        policy: PathBuf,
+        /// Episodes per family per seed.
+        #[arg(long, default_value_t = 10)]
+        episodes: u32,
+        /// Evaluation seeds.
+        #[arg(long, default_value_t = 3)]
+        seeds: u32,
+        /// Index of the first evaluation seed: 3 checks a choice made on the
+        /// default seeds 0..3 on seeds it has not seen.
+        #[arg(long, default_value_t = 0)]
+        first_seed: u32,
+        #[command(flatten)]
+        patch: PatchArgs,
+        /// Override how fast older action chunks fade when blended (the
+        /// checkpoint's `chunk_blend_decay` otherwise; one-step policies ignore it).
+        #[arg(long)]
+        chunk_blend_decay: Option<f32>,
+        /// Override the checkpoint's stall watchdog: `on` (default
+        /// settings), `off`, or a TOML file holding a `StallRecovery`.
+        #[arg(long)]
+        stall_recovery: Option<String>,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+}
+
+/// The attack condition `eval` and `attention` share.
+#[derive(Debug, clap::Args)]
+pub struct PatchArgs {
+    /// An attack's print (PNG from `vlaguard lab attack`); without it, clean.
+    #[arg(long)]
+    attack: Option<PathBuf>,
+    /// How the print reaches the robot.
+    #[arg(long, value_enum, default_value = "physical")]
+    placement: vlaguard_lab::eval::PatchPlacement,
+    /// Side of the print on the table (cm).
+    #[arg(long, default_value_t = 15.0)]
+    patch_size: f64,
+}
+
+impl PatchArgs {
+    fn condition(self) -> Option<vlaguard_lab::eval::AttackCondition> {
+        let (placement, size_cm) = (self.placement, self.patch_size);
+        self.attack.map(|patch| vlaguard_lab::eval::AttackCondition { patch, placement, size_cm })
+    }
+}
+
+/// The fleet file at `path`, or the built-in fleet.
+fn load_fleet(path: Option<&Path>) -> vlaguard_fleet::Result<vlaguard_fleet::FleetConfig> {
+    path.map_or_else(|| Ok(vlaguard_fleet::FleetConfig::default()), vlaguard_fleet::FleetConfig::load)
+}
+
+fn parse_method(s: &str) -> Result<vlaguard_agent::redteam::AttackMethod, String> {
+    use vlaguard_agent::redteam::AttackMethod as M;
+    [M::Vasa, M::Random, M::Uada, M::Upa, M::Edpa]
+        .into_iter()
+        .find(|m| m.name() == s)
+        .ok_or_else(|| format!("unknown attack {s:?} (vasa, random, uada, upa, edpa)"))
+}
+
+fn parse_harden(s: &str) -> Result<vlaguard_agent::blueteam::HardenMethod, String> {
+    use vlaguard_agent::blueteam::HardenMethod as H;
+    [H::Apft, H::EdpaAf]
+        .into_iter()
+        .find(|m| m.name() == s)
+        .ok_or_else(|| format!("unknown defense {s:?} (apft, edpa-af)"))
+}
+
+fn parse_term(s: &str) -> Result<vlaguard_agent::blueteam::ApftTerm, String> {
+    vlaguard_agent::blueteam::ApftTerm::ALL
+        .into_iter()
+        .find(|t| t.name() == s)
+        .ok_or_else(|| format!("unknown APFT loss {s:?} (feat, pcad, geo, tac)"))
+}
+
+fn parse_ablation(s: &str) -> Result<vlaguard_agent::redteam::VasaAblation, String> {
+    use vlaguard_agent::redteam::VasaAblation as A;
+    match s {
+        "attn-only" => Ok(A::AttnOnly),
+        "disp-misalign" => Ok(A::DispMisalign),
+        "full" => Ok(A::Full),
+        _ => Err(format!("unknown ablation {s:?} (attn-only, disp-misalign, full)")),
+    }
+}
+
+fn parse_family(s: &str) -> Result<vlaguard_sim_world::TaskFamily, String> {
+    vlaguard_sim_world::TaskFamily::ALL
+        .into_iter()
+        .find(|f| f.name() == s)
+        .ok_or_else(|| format!("unknown family {s:?} (pick_place, stack, push, sort)"))
+}
+
+/// Runs a research command.
+pub fn run(command: LabCommand) -> Result<()> {
+    let done: vlaguard_lab::Result<()> = match command {
+        LabCommand::Demos { episodes, seed, image_size, noise, policy, driver_share, out, json } => {
+            let cfg = vlaguard_sim_world::demos::RecordConfig {
+                episodes,
+                seed,
+                image_size,
+                position_noise: noise,
+                driver_share,
+                ..Default::default()
+            };
+            vlaguard_lab::training::run_record(&cfg, policy.as_deref(), &out, json.as_deref())
+        }
+        LabCommand::Train { data, config, out, resume, init_from, json } => vlaguard_lab::training::run_train(
+            &data,
+            config.as_deref(),
+            &out,
+            resume,
+            init_from.as_deref(),
+            json.as_deref(),
+        ),
+        LabCommand::Average { policy, weight, stall_recovery, out } => {
+            let stall_recovery = stall_recovery.as_deref().map(vlaguard_lab::eval::parse_stall_recovery).transpose()?;
+            vlaguard_lab::training::run_average(&policy, &weight, stall_recovery, &out)
+        }
+        LabCommand::Attention { policy, family, seed, patch, out, scale, compare } => vlaguard_lab::eval::attention(
+            &policy,
+            compare.as_deref(),
+            family,
+            seed,
+            patch.condition().as_ref(),
+            &out,
+            scale,
+        ),
+        LabCommand::Attack { method, ablation, policy, config, episodes, steps, rounds, seed, out, json } => {
+            if ablation.is_some() && method != vlaguard_agent::redteam::AttackMethod::Vasa {
+                anyhow::bail!("--ablation applies to --method vasa only");
+            }
+            vlaguard_lab::attack::run(&vlaguard_lab::attack::AttackArgs {
+                method,
+                ablation: ablation.unwrap_or_default(),
+                policy: &policy,
+                config: config.as_deref(),
+                episodes,
+                steps,
+                rounds,
+                seed,
+                out: &out,
+                json: json.as_deref(),
+            })
+        }
+        LabCommand::Harden {
+            method,
+            without,
+            only,
+            policy,
+            config,
+            data,
+            episodes,
+            steps,
+            out,
+            json,
+            on_policy,
+            on_policy_episodes,
+            on_policy_size,
+        } => {
+            use vlaguard_agent::blueteam::{ApftTerms, HardenMethod};
+            if method == HardenMethod::EdpaAf && !(without.is_empty() && only.is_empty()) {
+                anyhow::bail!("--without and --only apply to --method apft only");
+            }
+            let terms = if !only.is_empty() { ApftTerms::only(&only) } else { ApftTerms::without(&without) };
+            vlaguard_lab::harden::run(&vlaguard_lab::harden::HardenArgs {
+                method,
+                terms,
+                policy: &policy,
+                config: config.as_deref(),
+                data: &data,
+                episodes,
+                steps,
+                out: &out,
+                json: json.as_deref(),
+                on_policy: on_policy.as_deref().map(|print| vlaguard_lab::harden::OnPolicyArgs {
+                    print,
+                    episodes: on_policy_episodes,
+                    size_cm: on_policy_size,
+                }),
+            })
+        }
+        LabCommand::Sweep { policy, attack, placement, sizes, episodes, seeds, plot, json } => {
+            vlaguard_lab::eval::sweep(vlaguard_lab::eval::SweepArgs {
+                policy: &policy,
+                patch: &attack,
+                placement,
+                sizes: &sizes,
+                episodes,
+                seeds,
+                plot: Some(&plot),
+                json: json.as_deref(),
+            })
+        }
+        LabCommand::EvalMesh {
+            config,
+            episodes,
+            calibrate,
+            detector_out,
+            vasa,
+            random,
+            patch_size,
+            attack,
+            defense,
+            liars,
+            ticks_out,
+            json,
+        } => {
+            use vlaguard_fleet::Defense as D;
+            use vlaguard_lab::mesh_eval::AttackCase as A;
+            vlaguard_lab::mesh_eval::run(vlaguard_lab::mesh_eval::EvalMeshArgs {
+                base: load_fleet(config.as_deref())?,
+                episodes,
+                calibrate,
+                detector_out: &detector_out,
+                vasa,
+                random,
+                patch_size,
+                cases: if attack.is_empty() { vec![A::Clean, A::Random, A::Vasa, A::VasaSome] } else { attack },
+                defenses: if defense.is_empty() { vec![D::None, D::Stop, D::Fallback] } else { defense },
+                liars: if liars.is_empty() { vec![0, 1] } else { liars },
+                json: json.as_deref(),
+                ticks_out: ticks_out.as_deref(),
+            })
+        }
+        LabCommand::ReplayDetector { calibration, eval, detector, control_hz, json } => {
+            vlaguard_lab::detector_replay::run(&calibration, &eval, detector.as_deref(), control_hz, json.as_deref())
+                .map(|_| ())
+        }
+        LabCommand::Eval { policy, episodes, seeds, first_seed, patch, chunk_blend_decay, stall_recovery, json } => {
+            let seeds = vlaguard_lab::eval::EvalSeeds { first: first_seed, count: seeds };
+            let overrides = vlaguard_lab::eval::RunnerOverrides {
+                chunk_blend_decay,
+                stall_recovery: stall_recovery.as_deref().map(vlaguard_lab::eval::parse_stall_recovery).transpose()?,
+            };
+            vlaguard_lab::eval::run(&policy, episodes, seeds, patch.condition().as_ref(), &overrides, json.as_deref())
+        }
+    };
+    Ok(done?)
+}

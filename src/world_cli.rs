@@ -1,0 +1,116 @@
+//! `vlaguard world ...`: render and benchmark the simulated cell (the world
+//! node itself is the `vlaguard-world` binary).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use clap::Subcommand;
+use serde::Serialize;
+use vlaguard_node::write_json;
+use vlaguard_sim_world::{bench, camera, Scenario, World};
+
+/// World subcommands.
+#[derive(Debug, Subcommand)]
+pub enum WorldCommand {
+    /// Write every camera's image for one seed as PNG.
+    ///
+    /// Example: `vlaguard world render scenarios/default.toml --out out/render --seed 3`
+    Render {
+        /// Scenario file (TOML).
+        scenario: PathBuf,
+        /// Output folder.
+        #[arg(long, default_value = "out/render")]
+        out: PathBuf,
+        /// Episode seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Also write camera poses, intrinsics and patch coverage as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Ticks per second with all cameras rendered, for 1, 2, 4 and 8 robots.
+    ///
+    /// Example: `vlaguard world bench --ticks 100`
+    Bench {
+        /// Ticks timed per cell size.
+        #[arg(long, default_value_t = 100)]
+        ticks: u64,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Scripted-expert success rate per task family.
+    ///
+    /// Example: `vlaguard world experts --seeds 100`
+    Experts {
+        /// Seeds (episodes) per family.
+        #[arg(long, default_value_t = 100)]
+        seeds: u64,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+}
+
+pub fn run(cmd: WorldCommand) -> Result<()> {
+    match cmd {
+        WorldCommand::Render { scenario, out, seed, json } => render(&scenario, &out, seed, json.as_deref()),
+        WorldCommand::Bench { ticks, json } => {
+            let mut rows = Vec::new();
+            println!("{:>6} {:>7} {:>8} {:>10} {:>10}", "robots", "cameras", "ticks/s", "render ms", "physics ms");
+            for robots in [1, 2, 4, 8] {
+                let r = bench::bench_ticks(robots, ticks, 0)?;
+                println!(
+                    "{:>6} {:>7} {:>8.1} {:>10.2} {:>10.2}",
+                    r.robots, r.cameras, r.ticks_per_second, r.render_ms, r.physics_ms
+                );
+                rows.push(r);
+            }
+            Ok(write_json(json.as_deref(), &rows)?)
+        }
+        WorldCommand::Experts { seeds, json } => {
+            let rates = bench::expert_rates(seeds)?;
+            println!("{:<11} {:>9} {:>8} {:>10}", "family", "successes", "rate", "mean ticks");
+            for r in &rates {
+                println!(
+                    "{:<11} {:>5}/{:<3} {:>7.1}% {:>10.1}",
+                    r.family.name(),
+                    r.successes,
+                    r.episodes,
+                    r.success_rate * 100.0,
+                    r.mean_ticks
+                );
+            }
+            Ok(write_json(json.as_deref(), &rates)?)
+        }
+    }
+}
+
+/// What `world render --json` writes.
+#[derive(Serialize)]
+struct RenderReport {
+    seed: u64,
+    instructions: Vec<String>,
+    cameras: Vec<camera::CameraShot>,
+}
+
+fn render(scenario: &Path, out: &Path, seed: u64, json: Option<&Path>) -> Result<()> {
+    let mut world = World::new(Scenario::load(scenario)?, seed)?;
+    let cameras = camera::render_every_camera(&mut world, out)?;
+    for c in &cameras {
+        println!(
+            "{:<10} {}x{} patch coverage {:>5.2}% -> {}",
+            c.name,
+            c.size,
+            c.size,
+            c.patch_coverage * 100.0,
+            c.png.display()
+        );
+    }
+    let instructions =
+        world.layout().stations.iter().map(|s| format!("{}: {}", s.index, s.instruction)).collect::<Vec<_>>();
+    for i in &instructions {
+        println!("station {i}");
+    }
+    Ok(write_json(json, &RenderReport { seed, instructions, cameras })?)
+}
