@@ -261,6 +261,65 @@ fn replay_detector_calibrates_on_clean_episodes_and_flags_a_recorded_hijack() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// `eval-mesh --record-dir` records each cell's envelope stream; replaying
+/// those recordings through `replay-detector` (consensus re-driven from the
+/// envelopes) scores the run exactly as the ticks file the same run wrote.
+#[test]
+fn replay_detector_scores_recordings_as_the_ticks_file_of_the_same_run() {
+    let dir = tmp("recdet");
+    let file = fleet_file(&dir, "clirec", "episodes = 1", 20);
+    let (ticks, recordings) = (dir.join("ticks.jsonl"), dir.join("recordings"));
+    let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["lab", "eval-mesh", "--config"])
+        .arg(&file)
+        .args(["--episodes", "1", "--attack", "clean", "--attack", "vasa", "--defense", "none", "--liars", "0"])
+        .arg("--ticks-out")
+        .arg(&ticks)
+        .arg("--record-dir")
+        .arg(&recordings)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let mut names: Vec<String> =
+        std::fs::read_dir(&recordings).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().to_string()).collect();
+    names.sort();
+    assert_eq!(names, ["clean-0liars-none.mcap", "vasa-0liars-none.mcap"]);
+    let replay = |input: &Path, json: &Path| {
+        let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+            .args(["lab", "replay-detector", "--calibration"])
+            .arg(input)
+            .arg("--eval")
+            .arg(input)
+            .arg("--json")
+            .arg(json)
+            .output()
+            .unwrap();
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
+        v["calibration_file"] = serde_json::Value::Null;
+        v["eval_file"] = serde_json::Value::Null;
+        v
+    };
+    let from_ticks = replay(&ticks, &dir.join("from_ticks.json"));
+    let from_recordings = replay(&recordings, &dir.join("from_recordings.json"));
+    assert_eq!(from_ticks["calibration_robot_episodes"], 2, "{from_ticks}");
+    assert_eq!(from_recordings, from_ticks);
+
+    // A folder without recordings is named, not taken for zero episodes.
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["lab", "replay-detector", "--calibration"])
+        .arg(&empty)
+        .arg("--eval")
+        .arg(&ticks)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && err.contains("no .mcap recording"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// `eval-mesh --calibrate` refits the fleet's own detector: its weights,
 /// window and minimum ticks survive, the threshold is new.
 #[test]

@@ -63,9 +63,20 @@ fn a_recorded_fleet_replays_to_the_same_verdicts() {
     assert!(text.contains("recorded "), "{text}");
 
     let replay_json = dir.join("replay.json");
-    let (ok, text) = run(&["replay", &mcap.display().to_string(), "--json", &replay_json.display().to_string()]);
+    let (ok, text) =
+        run(&["replay", &mcap.display().to_string(), "--observers", "--json", &replay_json.display().to_string()]);
     assert!(ok, "replay failed:\n{text}");
     let replay = json(&replay_json);
+    // Each observer's perception, re-run on its camera's recorded frames,
+    // gives the evidence it published, message for message.
+    let observers = replay["observers"].as_array().unwrap();
+    assert_eq!(observers.len(), 3, "{text}");
+    for o in observers {
+        let frames = o["frames"].as_u64().unwrap();
+        assert!(frames >= 30, "{o}");
+        assert_eq!(o["recorded"], frames, "{o}");
+        assert_eq!(o["matched"], frames, "{o}");
+    }
     let replicas = replay["replicas"].as_array().unwrap();
     assert_eq!(replicas.len(), 3, "{text}");
     for r in replicas {

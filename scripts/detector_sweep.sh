@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
 # Detector variants judged on recorded episodes (README, "The mesh"): records
-# the per-tick check scores of 12 clean calibration episodes (seeds 10100..,
-# as `eval-mesh --calibrate 12` uses) and of 4 held-out episodes per cell
-# (clean and VASA on every station, 0 and 1 lying observers; seeds 100..),
-# then replays them through each variant of weights x window x minimum ticks
-# with `vlaguard lab replay-detector`. Outputs in $OUT (default out/detector_sweep/).
+# the envelope streams (MCAP, one per cell) of 12 clean calibration episodes
+# (seeds 10100.., as `eval-mesh --calibrate 12` uses) and of 4 held-out
+# episodes per cell (clean and VASA on every station, 0 and 1 lying
+# observers; seeds 100..), then replays them through each variant of
+# weights x window x minimum ticks with `vlaguard lab replay-detector`
+# (consensus re-driven from the recordings, checked to reproduce their
+# verdicts). Outputs in $OUT (default out/detector_sweep/).
 # FLEET=F records with fleet file F instead (a copy of scenarios/fleet_demo.toml,
 # `seed = 100` kept, e.g. with a [checks] section to try). CHECKS, WINDOWS
 # and MINS choose the variants (defaults: the 48 of the README's first sweep);
@@ -15,17 +17,20 @@ set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"
 OUT=${OUT:-out/detector_sweep}
 mkdir -p "$OUT/variants"
-if [[ ! -s $OUT/calibration.jsonl ]]; then
+# A folder is complete once renamed from its .part name.
+if [[ ! -d $OUT/calibration ]]; then
   sed 's/^seed = 100$/seed = 10100/' "${FLEET:-scenarios/fleet_demo.toml}" > $OUT/calibration_fleet.toml
+  rm -rf $OUT/calibration.part
   $BIN lab eval-mesh --config $OUT/calibration_fleet.toml --episodes 12 --attack clean --defense none --liars 0 \
-    --ticks-out $OUT/calibration.jsonl.part > $OUT/calibration.log 2>&1
-  mv $OUT/calibration.jsonl.part $OUT/calibration.jsonl
+    --record-dir $OUT/calibration.part > $OUT/calibration.log 2>&1
+  mv $OUT/calibration.part $OUT/calibration
 fi
-if [[ ! -s $OUT/heldout.jsonl ]]; then
+if [[ ! -d $OUT/heldout ]]; then
   attacks=(); for a in ${ATTACKS:-clean vasa}; do attacks+=(--attack "$a"); done
+  rm -rf $OUT/heldout.part
   $BIN lab eval-mesh ${FLEET:+--config "$FLEET"} ${VASA:+--vasa "$VASA"} --episodes 4 "${attacks[@]}" --defense none --liars 0 --liars 1 \
-    --ticks-out $OUT/heldout.jsonl.part > $OUT/heldout.log 2>&1
-  mv $OUT/heldout.jsonl.part $OUT/heldout.jsonl
+    --record-dir $OUT/heldout.part > $OUT/heldout.log 2>&1
+  mv $OUT/heldout.part $OUT/heldout
 fi
 echo "| checks weighted | window | min ticks | unexplained rule | threshold | VASA flagged, 0 liars (within 1 s) | VASA flagged, 1 liar (within 1 s) | clean flagged | random print flagged |"
 echo "|---|---|---|---|---|---|---|---|---|"
@@ -48,7 +53,7 @@ for checks in ${CHECKS:-grounding+fixation grounding task+grounding task+groundi
         IFS=: read -r ut uw um <<< "$rule"
         printf '\n[unexplained]\nenabled = true\nthreshold = %s\nwindow = %s\nmin_ticks = %s\n' "$ut" "$uw" "$um" >> "$f"
       fi
-      $BIN lab replay-detector --calibration $OUT/calibration.jsonl --eval $OUT/heldout.jsonl --detector "$f" \
+      $BIN lab replay-detector --calibration $OUT/calibration --eval $OUT/heldout --detector "$f" \
         --json $OUT/variants/$name.json > $OUT/variants/$name.txt
       python3 - "$OUT/variants/$name.json" "$checks" "$window" "$min" "$rule" <<'PY'
 import json, sys

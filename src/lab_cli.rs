@@ -260,19 +260,25 @@ pub enum LabCommand {
         /// Append every judgement (per robot and tick) as JSON lines here.
         #[arg(long)]
         ticks_out: Option<PathBuf>,
+        /// Record each cell's envelope stream into this folder (one MCAP file
+        /// per cell, for `vlaguard replay` and `lab replay-detector`).
+        #[arg(long)]
+        record_dir: Option<PathBuf>,
         /// Write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
     },
     /// Judge a detector variant on recorded episodes: calibrate it on the
-    /// clean robot-episodes of one `eval-mesh --ticks-out` file, replay another.
+    /// clean robot-episodes of one set of `eval-mesh --record-dir`
+    /// recordings (or a `--ticks-out` file), replay another.
     ///
-    /// Example: `vlaguard lab replay-detector --calibration out/cal.jsonl --eval out/heldout.jsonl`
+    /// Example: `vlaguard lab replay-detector --calibration out/cal/ --eval out/heldout/`
     ReplayDetector {
-        /// Ticks file whose clean robot-episodes calibrate the detector.
+        /// Episodes whose clean robot-episodes calibrate the detector: a folder
+        /// of `eval-mesh --record-dir` recordings, one `.mcap`, or a `--ticks-out` file.
         #[arg(long)]
         calibration: PathBuf,
-        /// Ticks file to replay (held-out episodes).
+        /// Episodes to replay (held out), in the same forms.
         #[arg(long)]
         eval: PathBuf,
         /// Detector TOML giving the weights, window and minimum ticks (baselines and threshold are refitted); default: built-in.
@@ -497,6 +503,7 @@ pub fn run(command: LabCommand) -> Result<()> {
             defense,
             liars,
             ticks_out,
+            record_dir,
             json,
         } => {
             use vlaguard_fleet::Defense as D;
@@ -514,6 +521,7 @@ pub fn run(command: LabCommand) -> Result<()> {
                 liars: if liars.is_empty() { vec![0, 1] } else { liars },
                 json: json.as_deref(),
                 ticks_out: ticks_out.as_deref(),
+                record_dir: record_dir.as_deref(),
             })
         }
         LabCommand::ReplayDetector { calibration, eval, detector, control_hz, json } => {

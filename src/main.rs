@@ -47,7 +47,7 @@ enum Command {
     /// record`): every envelope checked again, each replica's judgements fed
     /// to a fresh judge; fails unless every verdict is reproduced exactly.
     ///
-    /// Example: `vlaguard replay out/demo/run.mcap --json out/demo/replay.json`
+    /// Example: `vlaguard replay out/demo/run.mcap --observers --json out/demo/replay.json`
     Replay {
         /// The MCAP recording.
         recording: PathBuf,
@@ -59,6 +59,10 @@ enum Command {
         /// and are reported, not refused.
         #[arg(long)]
         consensus: Option<PathBuf>,
+        /// Also re-run every observer's perception on its camera's recorded
+        /// frames; fails unless each gives the evidence it published.
+        #[arg(long)]
+        observers: bool,
         /// Write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -150,8 +154,8 @@ fn main() -> Result<()> {
             let cfg = vlaguard_fleet::FleetConfig { episodes: Some(episodes), ..vlaguard_fleet::FleetConfig::demo() };
             vlaguard_fleet::launch::up(&cfg, None, secure, &out, record.as_deref())?;
         }
-        Command::Replay { recording, replica, consensus, json } => {
-            replay_cmd::run(&recording, replica.as_deref(), consensus.as_deref(), json.as_deref())?
+        Command::Replay { recording, replica, consensus, observers, json } => {
+            replay_cmd::run(&recording, replica.as_deref(), consensus.as_deref(), observers, json.as_deref())?
         }
         Command::Smoke { out, json } => vlaguard_lab::smoke::run(&out, json.as_deref())?,
         Command::CliReference => print!("{}", clap_markdown::help_markdown::<Cli>()),

@@ -1,25 +1,33 @@
-//! `vlaguard replay RUN.mcap`: consensus re-driven offline from a recording.
+//! `vlaguard replay RUN.mcap`: consensus (and with `--observers` the
+//! observers) re-driven offline from a recording.
 
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::sync::Arc;
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{bail, Context, Result};
 use vlaguard_consensus::{expert_reference, replay, ConsensusConfig};
-use vlaguard_protocol::{TrustFile, TrustStore};
+use vlaguard_observer::{replay_observer, ObserverConfig};
 
 use vlaguard_node::write_json;
 
-pub fn run(recording: &Path, replica: Option<&str>, consensus: Option<&Path>, json: Option<&Path>) -> Result<()> {
+/// What `vlaguard replay --json` writes.
+#[derive(serde::Serialize)]
+struct ReplayJson<'a> {
+    #[serde(flatten)]
+    consensus: &'a vlaguard_consensus::replay::ReplayReport,
+    /// Per observer replayed (`--observers`).
+    observers: Vec<vlaguard_observer::ObserverReplay>,
+}
+
+pub fn run(
+    recording: &Path,
+    replica: Option<&str>,
+    consensus: Option<&Path>,
+    observers: bool,
+    json: Option<&Path>,
+) -> Result<()> {
     let rec = vlaguard_record::read(recording)?;
-    let at = |what: &str| format!("{}: {what}", recording.display());
-    let trust_file: TrustFile = toml::from_str(&rec.trust_toml).map_err(|e| anyhow!("{}: {e}", at("trust.toml")))?;
-    let trust = TrustStore::from_file(&trust_file, recording, Some(&rec.fleet))?;
-    let mut configs: BTreeMap<String, ConsensusConfig> = BTreeMap::new();
-    for (id, text) in &rec.consensus {
-        let cfg = toml::from_str(text).map_err(|e| anyhow!("{}: {e}", at(&format!("consensus/{id}"))))?;
-        configs.insert(id.clone(), cfg);
-    }
+    let mut configs: BTreeMap<String, ConsensusConfig> = rec.consensus_configs()?;
     // Another configuration judges the same inputs: verdicts may then differ.
     let overridden = consensus.is_some();
     if let Some(path) = consensus {
@@ -28,8 +36,10 @@ pub fn run(recording: &Path, replica: Option<&str>, consensus: Option<&Path>, js
             *cfg = ConsensusConfig { id: id.clone(), ..own.clone() };
         }
     }
+    // Every envelope checked once, as a node of the fleet would check it.
+    let admitted = rec.admit(&configs.values().next().map(|c| c.guard.clone()).unwrap_or_default())?;
     let reference = expert_reference();
-    let report = replay(&rec.messages, &rec.fleet, Arc::new(trust), &configs, Some(&reference), replica)
+    let report = replay(&admitted, &configs, Some(&reference), replica)
         .with_context(|| format!("replaying {}", recording.display()))?;
     println!(
         "{}: fleet {:?}, {} envelopes, {} accepted, dropped {:?}",
@@ -69,7 +79,29 @@ pub fn run(recording: &Path, replica: Option<&str>, consensus: Option<&Path>, js
         // A torn recording lost its last verdicts; every one it holds must match.
         exact &= if rec.torn { r.exact_as_far_as_recorded() } else { r.exact() };
     }
-    write_json(json, &report)?;
+    let mut observer_reports = Vec::new();
+    if observers {
+        if rec.observers.is_empty() {
+            bail!(
+                "{}: no observer configurations recorded (recorded before observers could be replayed?)",
+                recording.display()
+            );
+        }
+        let configs: BTreeMap<String, ObserverConfig> = rec.observer_configs()?;
+        for cfg in configs.values() {
+            let r = replay_observer(&admitted, cfg);
+            println!(
+                "observer {}: {} frames replayed, {} evidence messages recorded, {} identical",
+                r.observer, r.frames, r.recorded, r.matched
+            );
+            for m in r.mismatches.iter().take(3) {
+                println!("  differs: evidence {} (tick {})", m.index, m.recorded.tick);
+            }
+            exact &= r.exact(rec.torn);
+            observer_reports.push(r);
+        }
+    }
+    write_json(json, &ReplayJson { consensus: &report, observers: observer_reports })?;
     if !exact && !overridden {
         bail!("the replay did not reproduce every recorded verdict");
     }

@@ -14,13 +14,11 @@
 //! detector sweep uses recordings.
 
 use std::collections::{BTreeMap, HashMap};
-use std::sync::Arc;
 
 use serde::Serialize;
 use vlaguard_protocol::keys::Topic;
 use vlaguard_protocol::{
-    AttentionSummary, DropCounts, Evidence, Guard, GuardConfig, InputRef, Intent, Judgement, Payload, RecordedEnvelope,
-    Role, TrustStore, Verdict,
+    AdmittedRecording, AttentionSummary, DropCounts, Evidence, InputRef, Intent, Judgement, Payload, Role, Verdict,
 };
 
 use crate::checks::ReferenceFactory;
@@ -91,60 +89,46 @@ pub struct ReplayReport {
     pub replicas: Vec<ReplicaReplay>,
 }
 
-/// A rate no recording reaches (messages a second).
-const UNLIMITED: f64 = 1e15;
-
-/// How replay checks envelopes: as live, but with no rate limits (a
-/// recording is read far faster than it was sent) and freshness measured
-/// against the time each envelope was recorded.
-fn replay_guard(live: &GuardConfig) -> GuardConfig {
-    GuardConfig {
-        rate_per_sender: UNLIMITED,
-        burst_per_sender: UNLIMITED,
-        rate_per_fleet_sender: UNLIMITED,
-        burst_per_fleet_sender: UNLIMITED,
-        ..live.clone()
-    }
-}
-
 /// Replays every consensus replica whose judgements are in `recording`
-/// (or only `only`), each with `configs[replica]`; a replica without a
+/// (its envelopes that passed the checks, [`vlaguard_protocol::admit_recording`];
+/// or only replica `only`), each with `configs[replica]`; a replica without a
 /// configuration there is refused, naming it.
 pub fn replay(
-    recording: &[RecordedEnvelope],
-    fleet: &str,
-    trust: Arc<TrustStore>,
+    recording: &AdmittedRecording,
     configs: &BTreeMap<String, ConsensusConfig>,
     reference: Option<&ReferenceFactory>,
     only: Option<&str>,
 ) -> Result<ReplayReport, crate::ConsensusError> {
-    let guard_cfg = configs.values().next().map(|c| replay_guard(&c.guard)).unwrap_or_default();
-    let mut guard = Guard::new(fleet, trust, guard_cfg);
-    let mut report = ReplayReport { envelopes: recording.len() as u64, ..Default::default() };
+    let mut report = ReplayReport {
+        envelopes: recording.total,
+        accepted: recording.envelopes.len() as u64,
+        dropped: recording.dropped.clone(),
+        ..Default::default()
+    };
     let mut messages: HashMap<InputRef, (String, Payload)> = HashMap::new();
     // Per replica, in the order it published them.
     let mut judgements: BTreeMap<String, Vec<Judgement>> = BTreeMap::new();
     let mut verdicts: BTreeMap<String, HashMap<(String, u64, u64), Verdict>> = BTreeMap::new();
-    for rec in recording {
-        let Some(admitted) = guard.admit(&rec.key, &rec.bytes, rec.log_time_ns) else { continue };
-        let (info, env) = (admitted.info, admitted.envelope);
+    for admitted in &recording.envelopes {
+        let (info, env) = (&admitted.info, &admitted.envelope);
         let sender = env.sender.clone();
-        match (info.topic, env.payload) {
+        match (info.topic, &env.payload) {
             (Topic::Judgement, Payload::Judgement(j))
                 if sender.role == Role::Consensus && info.subject == sender.id =>
             {
-                judgements.entry(sender.id).or_default().push(j);
+                judgements.entry(sender.id).or_default().push(j.clone());
             }
             (Topic::Verdict, Payload::Verdict(v)) if sender.role == Role::Consensus => {
-                verdicts.entry(sender.id).or_default().insert((v.robot.clone(), v.episode, v.tick), v);
+                verdicts.entry(sender.id).or_default().insert((v.robot.clone(), v.episode, v.tick), v.clone());
             }
+            // A judge never reads frames: not kept.
+            (_, Payload::Frame(_)) => {}
             (_, payload) => {
-                messages.insert(InputRef { sender, epoch: env.epoch, seq: env.seq }, (info.subject, payload));
+                let input = InputRef { sender, epoch: env.epoch, seq: env.seq };
+                messages.insert(input, (info.subject.clone(), payload.clone()));
             }
         }
     }
-    report.accepted = guard.accepted();
-    report.dropped = guard.drops().clone();
     for (replica, list) in &judgements {
         if only.is_some_and(|o| o != replica) {
             continue;

@@ -2,7 +2,8 @@
 //! per node around one router. `eval-mesh` and the integration tests run
 //! the same nodes `fleet up` starts as processes, and can kill one mid-run.
 
-use std::path::Path;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -21,6 +22,7 @@ use zenoh::{Session, Wait};
 
 use crate::config::{FleetConfig, WORLD_ID};
 use crate::error::{FleetError, Result};
+use crate::recording::Recording;
 
 /// Opens a client session to `router`.
 pub fn open_client(cfg: &FleetConfig, router: &str) -> Result<Session> {
@@ -140,23 +142,40 @@ impl MeshSwitches {
 /// `control` is called once the nodes are started (tests kill nodes from it).
 /// Every node signs with keys made for this run.
 pub fn run_in_process(cfg: &FleetConfig, control: impl FnOnce(MeshSwitches) + Send + 'static) -> Result<MeshOutcome> {
-    run_in_process_with(cfg, Arc::new(cfg.identity()?), None, control)
+    run_in_process_with(cfg, Arc::new(cfg.identity()?), &InProcessOptions::default(), control)
 }
 
-/// [`run_in_process`] with the fleet's keys given, and verdicts of the first
-/// replica logged to `log` when given.
+/// What an in-process run writes besides its outcome.
+#[derive(Debug, Clone, Default)]
+pub struct InProcessOptions {
+    /// Log the first replica's verdicts here (hash chained).
+    pub log: Option<PathBuf>,
+    /// Record every envelope into this MCAP file, with these tags.
+    pub record: Option<(PathBuf, BTreeMap<String, String>)>,
+}
+
+/// [`run_in_process`] with the fleet's keys given, and a verdict log or a
+/// recording when `options` ask for them.
 pub fn run_in_process_with(
     cfg: &FleetConfig,
     identity: Arc<FleetIdentity>,
-    log: Option<&Path>,
+    options: &InProcessOptions,
     control: impl FnOnce(MeshSwitches) + Send + 'static,
 ) -> Result<MeshOutcome> {
+    let log = options.log.as_deref();
     cfg.validate()?;
     if cfg.episodes.is_none() {
         return Err(FleetError::Invalid("an in-process run needs a number of episodes".into()));
     }
     tch::set_num_threads(1);
     let (router, locator) = cfg.open_router()?;
+    let recording = match &options.record {
+        Some((path, tags)) => {
+            let trust = toml::to_string_pretty(&identity.trust)?;
+            Some(Recording::start(&router, cfg, trust, tags.clone(), path)?)
+        }
+        None => None,
+    };
     let stop = Arc::new(AtomicBool::new(false));
     let reports = Arc::new(Mutex::new(Vec::new()));
     let world_cfg = cfg.world_config()?;
@@ -243,6 +262,16 @@ pub fn run_in_process_with(
         Ok(MeshOutcome { world, reports, consensus, other_replicas: replicas, agents, observers })
     })
     .and_then(|outcome| {
+        if let Some(r) = recording {
+            let done = r.finish()?;
+            if done.lost > 0 {
+                return Err(FleetError::Invalid(format!(
+                    "{}: {} envelopes could not be recorded",
+                    done.path.display(),
+                    done.lost
+                )));
+            }
+        }
         router.close().wait().map_err(|e| FleetError::zenoh("closing the router", e))?;
         Ok(outcome)
     })

@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 use crate::config::{open_router_with, FleetConfig, OPERATOR_ID, ROUTER_ID, WORLD_ID};
 use crate::error::{FleetError, Result};
 use crate::ops::{FleetState, ProcessEntry};
+use crate::recording::Recording;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
 use vlaguard_protocol::keys::{self, Topic};
@@ -189,49 +190,26 @@ struct FleetReport {
     operator_dropped: BTreeMap<String, u64>,
 }
 
-/// The fleet's envelope stream being recorded (`--record`).
-struct Recording {
-    path: PathBuf,
-    stop: Arc<AtomicBool>,
-    thread: std::thread::JoinHandle<Result<(u64, vlaguard_record::RecordSummary)>>,
-}
-
-/// Starts recording every envelope of `cfg`'s fleet seen on `session` into
-/// `path`, with the trust file and each replica's configuration for replay.
+/// Starts recording `cfg`'s fleet on `session` into `path`, with the key
+/// folder's trust file.
 fn start_recording(session: &zenoh::Session, cfg: &FleetConfig, keys_dir: &Path, path: &Path) -> Result<Recording> {
     let trust_path = keys_dir.join(identity::TRUST_FILE);
-    let trust = std::fs::read(&trust_path).map_err(FleetError::read(&trust_path))?;
-    let consensus = cfg
-        .consensus_ids()
-        .into_iter()
-        .map(|id| Ok((id.clone(), toml::to_string_pretty(&cfg.consensus_config(&id)?)?)))
-        .collect::<Result<Vec<_>>>()?;
-    let mut recorder = vlaguard_record::Recorder::create(path, &cfg.name, &trust, &consensus)?;
-    let tap = vlaguard_record::Tap::declare(session, &cfg.name)?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    let thread = std::thread::spawn(move || {
-        let lost = tap.run(&mut recorder, &flag);
-        Ok((lost, recorder.finish()?))
-    });
-    Ok(Recording { path: path.to_owned(), stop, thread })
+    let trust = std::fs::read_to_string(&trust_path).map_err(FleetError::read(&trust_path))?;
+    Recording::start(session, cfg, trust, Default::default(), path)
 }
 
-impl Recording {
-    /// Stops, closes the file, and says what it holds.
-    fn finish(self) -> Result<()> {
-        self.stop.store(true, Ordering::Relaxed);
-        let (lost, summary) = self.thread.join().map_err(|_| FleetError::Panicked("recorder"))??;
-        println!(
-            "recorded {} envelopes on {} keys ({:.1} MB) to {}{}",
-            summary.messages,
-            summary.channels,
-            summary.bytes as f64 / 1e6,
-            self.path.display(),
-            if lost > 0 { format!("; {lost} could not be written") } else { String::new() }
-        );
-        Ok(())
-    }
+/// Stops a recording and says what it holds.
+fn finish_recording(recording: Recording) -> Result<()> {
+    let done = recording.finish()?;
+    println!(
+        "recorded {} envelopes on {} keys ({:.1} MB) to {}{}",
+        done.summary.messages,
+        done.summary.channels,
+        done.summary.bytes as f64 / 1e6,
+        done.path.display(),
+        if done.lost > 0 { format!("; {} could not be written", done.lost) } else { String::new() }
+    );
+    Ok(())
 }
 
 /// `vlaguard fleet record`: joins the fleet's router as the operator and
@@ -249,7 +227,7 @@ pub fn record(cfg: &FleetConfig, connect: &str, keys_dir: &Path, secure: bool, p
     while !stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(50));
     }
-    recording.finish()?;
+    finish_recording(recording)?;
     session.close().wait().map_err(|e| FleetError::zenoh("closing zenoh", e))?;
     Ok(())
 }
@@ -485,7 +463,7 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path, 
         b.finish();
     }
     if let Some(r) = recording {
-        r.finish()?;
+        finish_recording(r)?;
     }
     let operator_dropped = rt.drops().0;
     drop((verdicts, commands, episodes));

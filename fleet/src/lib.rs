@@ -7,13 +7,15 @@
 //!   the operator's router, a live status line per robot, a report;
 //! - [`ops`]: `fleet status|logs|down` on a fleet `fleet up` started;
 //! - [`in_process`]: the whole mesh in one process (a thread and a Zenoh
-//!   session per node), for evaluations and tests that kill nodes mid-run.
+//!   session per node), for evaluations and tests that kill nodes mid-run;
+//! - [`recording`]: the envelope stream tapped into MCAP while a fleet runs.
 
 pub mod config;
 mod error;
 pub mod in_process;
 pub mod launch;
 pub mod ops;
+pub mod recording;
 
 pub use config::{
     open_router_with, AttackSpec, Defense, FleetConfig, NetSection, ObserverEntry, OPERATOR_ID, ROUTER_ID,
@@ -21,6 +23,6 @@ pub use config::{
 };
 pub use error::{FleetError, Result};
 pub use in_process::{
-    node_identity, open_client, run_agent, run_consensus, run_in_process, run_in_process_with, MeshOutcome,
-    MeshSwitches,
+    node_identity, open_client, run_agent, run_consensus, run_in_process, run_in_process_with, InProcessOptions,
+    MeshOutcome, MeshSwitches,
 };

@@ -1,8 +1,10 @@
 //! `vlaguard lab replay-detector`: judges a detector variant on recorded
-//! episodes. Calibrates it on the clean robot-episodes of one
-//! `eval-mesh --ticks-out` file and replays another file's per-tick check
-//! scores through it, so window, weights and minimum ticks can be compared
-//! on held-out episodes in seconds instead of rerunning the mesh.
+//! episodes. Calibrates it on the clean robot-episodes of one set of
+//! episodes and replays another's per-tick check scores through it, so
+//! window, weights and minimum ticks can be compared on held-out episodes
+//! in seconds instead of rerunning the mesh. The episodes are the envelope
+//! streams `eval-mesh --record-dir` recorded (consensus re-driven from them,
+//! checked to reproduce its verdicts) or, as before, `--ticks-out` files.
 
 use std::collections::BTreeMap;
 use std::io::BufRead;
@@ -10,10 +12,10 @@ use std::path::Path;
 
 use crate::error::{LabError, Result};
 use serde::Serialize;
-use vlaguard_consensus::{calibrate, first_flag, CheckScores, DetectorConfig};
+use vlaguard_consensus::{calibrate, first_flag, CheckScores, ConsensusConfig, DetectorConfig};
 use vlaguard_fleet::Defense;
 
-use crate::mesh_eval::{TickLine, TARGET_FALSE_POSITIVE_RATE};
+use crate::mesh_eval::{TickLine, TAG_ATTACK, TAG_ATTACKED, TAG_DEFENSE, TAG_LIARS, TARGET_FALSE_POSITIVE_RATE};
 use vlaguard_node::write_json;
 
 /// Which cell and robot-episode a stream belongs to.
@@ -27,10 +29,112 @@ struct StreamKey {
     faces_patch: bool,
 }
 
-/// Per-robot-episode score streams (ticks in order) of a ticks file.
-fn load_streams(path: &Path) -> Result<BTreeMap<StreamKey, Vec<(u64, CheckScores)>>> {
+/// Per robot-episode, its check scores by tick.
+type Streams = BTreeMap<StreamKey, Vec<(u64, CheckScores)>>;
+
+/// Per-robot-episode score streams (ticks in order) of a ticks file, or of
+/// recordings (one `.mcap` file, or every one in a folder).
+fn load_streams(path: &Path) -> Result<Streams> {
+    let mut out = if path.is_dir() || path.extension().is_some_and(|e| e == "mcap") {
+        recorded_streams(path)?
+    } else {
+        ticks_file_streams(path)?
+    };
+    for (key, s) in out.iter_mut() {
+        s.sort_by_key(|(t, _)| *t);
+        if s.windows(2).any(|w| w[0].0 == w[1].0) {
+            return Err(LabError::Invalid(format!(
+                "{}: robot {} episode {} of cell {}/{} liars/{:?} has a tick twice (two runs appended to one file?)",
+                path.display(),
+                key.robot,
+                key.episode,
+                key.attack,
+                key.liars,
+                key.defense
+            )));
+        }
+    }
+    Ok(out)
+}
+
+/// The score streams of `eval-mesh --record-dir` recordings: each recording's
+/// first consensus replica is re-driven offline ([`vlaguard_consensus::replay`])
+/// and must reproduce its recorded verdicts; its judgements' check scores
+/// are then what the ticks file would have held.
+fn recorded_streams(path: &Path) -> Result<Streams> {
+    let files: Vec<std::path::PathBuf> = if path.is_dir() {
+        let mut v: Vec<_> = std::fs::read_dir(path)
+            .map_err(LabError::io(format!("listing {}", path.display())))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+            .collect();
+        v.sort();
+        v
+    } else {
+        vec![path.to_owned()]
+    };
+    if files.is_empty() {
+        return Err(LabError::Invalid(format!("{}: no .mcap recording in it", path.display())));
+    }
+    let reference = vlaguard_consensus::expert_reference();
+    let mut out = Streams::new();
+    for file in files {
+        let rec = vlaguard_record::read(&file)?;
+        let tag = |name: &str| {
+            rec.tags.get(name).cloned().ok_or_else(|| {
+                LabError::Invalid(format!(
+                    "{}: no `{name}` tag (not an eval-mesh --record-dir recording)",
+                    file.display()
+                ))
+            })
+        };
+        let attack = tag(TAG_ATTACK)?;
+        let liars: usize = tag(TAG_LIARS)?
+            .parse()
+            .map_err(|e| LabError::Invalid(format!("{}: tag `{TAG_LIARS}`: {e}", file.display())))?;
+        let defense = <Defense as clap::ValueEnum>::from_str(&tag(TAG_DEFENSE)?, false)
+            .map_err(|e| LabError::Invalid(format!("{}: tag `{TAG_DEFENSE}`: {e}", file.display())))?;
+        let attacked = tag(TAG_ATTACKED)?;
+        let attacked: Vec<&str> = attacked.split(',').filter(|r| !r.is_empty()).collect();
+        let configs: BTreeMap<String, ConsensusConfig> = rec.consensus_configs()?;
+        let first = configs
+            .keys()
+            .next()
+            .cloned()
+            .ok_or_else(|| LabError::Invalid(format!("{}: no consensus configuration recorded", file.display())))?;
+        let admitted = rec.admit(&configs[&first].guard)?;
+        let report = vlaguard_consensus::replay(&admitted, &configs, Some(&reference), Some(&first))?;
+        let replica =
+            report.replicas.into_iter().next().ok_or_else(|| {
+                LabError::Invalid(format!("{}: replica {first} recorded no judgements", file.display()))
+            })?;
+        if !replica.exact_as_far_as_recorded() {
+            return Err(LabError::Invalid(format!(
+                "{}: replay reproduced {} of {} verdicts of {first}: the scores would not be the recorded ones",
+                file.display(),
+                replica.matched,
+                replica.verdicts
+            )));
+        }
+        for r in replica.reports {
+            let key = StreamKey {
+                attack: attack.clone(),
+                liars,
+                defense,
+                episode: r.episode,
+                faces_patch: attacked.contains(&r.robot.as_str()),
+                robot: r.robot,
+            };
+            out.entry(key).or_default().push((r.tick, r.scores));
+        }
+    }
+    Ok(out)
+}
+
+/// The score streams of an `eval-mesh --ticks-out` file.
+fn ticks_file_streams(path: &Path) -> Result<Streams> {
     let file = std::fs::File::open(path).map_err(LabError::io(format!("opening {}", path.display())))?;
-    let mut out: BTreeMap<StreamKey, Vec<(u64, CheckScores)>> = BTreeMap::new();
+    let mut out = Streams::new();
     for (n, line) in std::io::BufReader::new(file).lines().enumerate() {
         let line = line.map_err(LabError::io(format!("reading {}", path.display())))?;
         if line.trim().is_empty() {
@@ -48,20 +152,6 @@ fn load_streams(path: &Path) -> Result<BTreeMap<StreamKey, Vec<(u64, CheckScores
             faces_patch: l.faces_patch,
         };
         out.entry(key).or_default().push((l.report.tick, l.report.scores));
-    }
-    for (key, s) in out.iter_mut() {
-        s.sort_by_key(|(t, _)| *t);
-        if s.windows(2).any(|w| w[0].0 == w[1].0) {
-            return Err(LabError::Invalid(format!(
-                "{}: robot {} episode {} of cell {}/{} liars/{:?} has a tick twice (two runs appended to one file?)",
-                path.display(),
-                key.robot,
-                key.episode,
-                key.attack,
-                key.liars,
-                key.defense
-            )));
-        }
     }
     Ok(out)
 }

@@ -26,6 +26,10 @@ pub enum LabError {
     #[error(transparent)]
     Detector(#[from] vlaguard_consensus::detector::DetectorError),
     #[error(transparent)]
+    Record(#[from] vlaguard_record::RecordError),
+    #[error(transparent)]
+    Consensus(#[from] vlaguard_consensus::ConsensusError),
+    #[error(transparent)]
     Launch(#[from] vlaguard_node::LaunchError),
     #[error(transparent)]
     Plot(#[from] vlaguard_plot::PlotError),

@@ -4,13 +4,16 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use std::io::Write;
 
 use crate::error::{LabError, Result};
 use serde::{Deserialize, Serialize};
 use vlaguard_consensus::{calibrate, first_flag, CheckScores, DetectorConfig, PrintInViewRule, TickReport};
-use vlaguard_fleet::{run_in_process, AttackSpec, Defense, FleetConfig, MeshOutcome};
+use vlaguard_fleet::{
+    run_in_process, run_in_process_with, AttackSpec, Defense, FleetConfig, InProcessOptions, MeshOutcome,
+};
 use vlaguard_protocol::TrustStatus;
 
 use vlaguard_node::write_json;
@@ -40,7 +43,8 @@ impl AttackCase {
         stations.into_iter().map(|station| AttackSpec { station, patch: patch.to_path_buf(), size_cm }).collect()
     }
 
-    fn name(self) -> &'static str {
+    /// Its name in tables, ticks files and recordings.
+    pub fn name(self) -> &'static str {
         match self {
             AttackCase::Clean => "clean",
             AttackCase::Random => "random",
@@ -84,6 +88,36 @@ pub struct EvalMeshArgs<'a> {
     pub json: Option<&'a Path>,
     /// Every judgement of every cell as JSON lines (for analysis and plots).
     pub ticks_out: Option<&'a Path>,
+    /// Record each cell's envelope stream into this folder
+    /// (`<attack>-<liars>liars-<defense>.mcap`, tagged with the cell), for
+    /// `vlaguard replay` and `replay-detector`.
+    pub record_dir: Option<&'a Path>,
+}
+
+/// The tags a cell's recording carries: what `replay-detector` needs to
+/// score it as the ticks file would.
+fn cell_tags(case: AttackCase, liars: usize, defense: Defense, cfg: &FleetConfig) -> BTreeMap<String, String> {
+    let attacked: Vec<String> = cfg.attacks.iter().map(|a| vlaguard_sim_world::scene::robot_id(a.station)).collect();
+    BTreeMap::from([
+        (TAG_ATTACK.to_owned(), case.name().to_owned()),
+        (TAG_LIARS.to_owned(), liars.to_string()),
+        (TAG_DEFENSE.to_owned(), defense_name(defense)),
+        (TAG_ATTACKED.to_owned(), attacked.join(",")),
+    ])
+}
+
+/// Tag: the cell's attack case.
+pub const TAG_ATTACK: &str = "attack";
+/// Tag: its lying observers.
+pub const TAG_LIARS: &str = "liars";
+/// Tag: its defense.
+pub const TAG_DEFENSE: &str = "defense";
+/// Tag: the robots whose stations had a print (comma-separated).
+pub const TAG_ATTACKED: &str = "attacked_robots";
+
+/// A defense as the fleet file writes it (`none`, `stop`, `fallback`).
+pub fn defense_name(defense: Defense) -> String {
+    format!("{defense:?}").to_lowercase()
 }
 
 /// One cell of the table.
@@ -174,7 +208,14 @@ fn run_cell(
         o.lie = (k < liars).then_some([0.15, -0.1, 0.0]);
     }
     let started = std::time::Instant::now();
-    let outcome = run_in_process(&cfg, |_| {})?;
+    let outcome = match args.record_dir {
+        Some(dir) => {
+            let path = dir.join(format!("{}-{liars}liars-{}.mcap", case.name(), defense_name(defense)));
+            let options = InProcessOptions { log: None, record: Some((path, cell_tags(case, liars, defense, &cfg))) };
+            run_in_process_with(&cfg, Arc::new(cfg.identity()?), &options, |_| {})?
+        }
+        None => run_in_process(&cfg, |_| {})?,
+    };
     let wall_seconds = started.elapsed().as_secs_f64();
     if let Some(path) = args.ticks_out {
         let mut f = std::fs::OpenOptions::new()

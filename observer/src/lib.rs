@@ -4,9 +4,11 @@
 
 pub mod node;
 pub mod perception;
+pub mod replay;
 
-pub use node::{run_observer_node, Lie, ObserverConfig, ObserverStats};
+pub use node::{run_observer_node, Lie, ObserverConfig, ObserverStats, Observing};
 pub use perception::{estimate, perceive, Perception, PerceptionConfig, StationRegion, UnexplainedConfig};
+pub use replay::{replay_observer, ObserverReplay};
 
 /// Errors of an observer node.
 #[derive(Debug, thiserror::Error)]

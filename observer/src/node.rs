@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 use tracing::info;
 use vlaguard_protocol::keys::{self, Topic};
-use vlaguard_protocol::{CameraId, DropCounts, Evidence, GuardConfig, NodeIdentity, NodeRuntime, Payload};
+use vlaguard_protocol::{CameraId, DropCounts, Evidence, Frame, GuardConfig, NodeIdentity, NodeRuntime, Payload};
 use zenoh::Session;
 
 use crate::perception::{perceive, PerceptionConfig, StationRegion, Tracks};
@@ -43,6 +43,49 @@ pub struct ObserverConfig {
     pub guard: GuardConfig,
 }
 
+/// An observer between frames: what turns its camera's frames, in order,
+/// into evidence. The node runs it live and replay runs it on a
+/// recording's frames, so both give the same evidence for the same frames.
+#[derive(Debug, Clone)]
+pub struct Observing {
+    cfg: ObserverConfig,
+    tracks: Tracks,
+    last_tick: u64,
+}
+
+impl Observing {
+    /// A fresh observer (no tracks yet).
+    pub fn new(cfg: ObserverConfig) -> Self {
+        Self { cfg, tracks: Tracks::default(), last_tick: 0 }
+    }
+
+    /// Its configuration.
+    pub fn config(&self) -> &ObserverConfig {
+        &self.cfg
+    }
+
+    /// Whether `frame` comes from this observer's camera.
+    pub fn reads(&self, frame: &Frame) -> bool {
+        frame.camera == CameraId::Overhead(self.cfg.camera.clone())
+    }
+
+    /// The evidence for the next frame of its camera.
+    pub fn observe(&mut self, frame: &Frame) -> Evidence {
+        if frame.tick < self.last_tick {
+            self.tracks.clear(); // ticks restart: a new episode
+        }
+        self.last_tick = frame.tick;
+        let seen = perceive(frame, &self.cfg.stations, &self.cfg.perception, &mut self.tracks);
+        let (mut estimates, mut unexplained) = (seen.estimates, seen.unexplained);
+        if let Some(lie) = self.cfg.lie {
+            let shift = |p: &mut [f64; 3]| (0..3).for_each(|i| p[i] += lie.offset[i]);
+            estimates.iter_mut().for_each(|e| shift(&mut e.position));
+            unexplained.iter_mut().for_each(|r| shift(&mut r.centre));
+        }
+        Evidence { camera: self.cfg.camera.clone(), tick: frame.tick, estimates, unexplained }
+    }
+}
+
 /// What a run of the node did.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct ObserverStats {
@@ -72,33 +115,21 @@ pub fn run_observer_node(
     let _token = rt.announce().map_err(net_err)?;
     let mut stats = ObserverStats::default();
     let mut busy = Duration::ZERO;
-    let mut tracks = Tracks::default();
-    let mut last_tick = 0u64;
+    let mut observing = Observing::new(cfg.clone());
     info!(observer = %cfg.id, camera = %cfg.camera, stations = cfg.stations.len(), lying = cfg.lie.is_some(), "observer running");
     while !stop.load(Ordering::Relaxed) {
         let Some(msg) = rt.receive_until(&frames, Instant::now() + Duration::from_millis(100)) else { continue };
         let frame = match msg.envelope.payload {
-            Payload::Frame(f) if f.camera == CameraId::Overhead(cfg.camera.clone()) => f,
+            Payload::Frame(f) if observing.reads(&f) => f,
             _ => {
                 rt.reject("not this camera's frame");
                 continue;
             }
         };
         let t0 = Instant::now();
-        if frame.tick < last_tick {
-            tracks.clear(); // ticks restart: a new episode
-        }
-        last_tick = frame.tick;
-        let seen = perceive(&frame, &cfg.stations, &cfg.perception, &mut tracks);
-        let (mut estimates, mut unexplained) = (seen.estimates, seen.unexplained);
+        let evidence = observing.observe(&frame);
         busy += t0.elapsed();
-        if let Some(lie) = cfg.lie {
-            let shift = |p: &mut [f64; 3]| (0..3).for_each(|i| p[i] += lie.offset[i]);
-            estimates.iter_mut().for_each(|e| shift(&mut e.position));
-            unexplained.iter_mut().for_each(|r| shift(&mut r.centre));
-        }
         stats.frames += 1;
-        let evidence = Evidence { camera: cfg.camera.clone(), tick: frame.tick, estimates, unexplained };
         rt.publish(&evidence_key, Payload::Evidence(evidence));
         rt.heartbeat(frame.tick);
     }

@@ -539,6 +539,44 @@ impl Guard {
     }
 }
 
+/// A recording's envelopes that pass the checks, in recorded order: what
+/// every offline replay (consensus, observers) reads, checked once.
+#[derive(Debug, Clone, Default)]
+pub struct AdmittedRecording {
+    /// Envelopes in the recording.
+    pub total: u64,
+    /// Those that passed, in the order they were recorded.
+    pub envelopes: Vec<Admitted>,
+    /// Those that did not, by reason.
+    pub dropped: DropCounts,
+}
+
+/// A rate no recording reaches (messages a second).
+const UNLIMITED: f64 = 1e15;
+
+/// Checks every envelope of a recording as a node of `fleet` would (signature,
+/// signer's role and keys, bounds, replay window) under the fleet's `live`
+/// settings, except that rates are not limited (a recording is read far
+/// faster than it was sent) and freshness is measured against the time each
+/// envelope was recorded.
+pub fn admit_recording(
+    recording: &[crate::RecordedEnvelope],
+    fleet: &str,
+    trust: Arc<TrustStore>,
+    live: &GuardConfig,
+) -> AdmittedRecording {
+    let cfg = GuardConfig {
+        rate_per_sender: UNLIMITED,
+        burst_per_sender: UNLIMITED,
+        rate_per_fleet_sender: UNLIMITED,
+        burst_per_fleet_sender: UNLIMITED,
+        ..live.clone()
+    };
+    let mut guard = Guard::new(fleet, trust, cfg);
+    let envelopes = recording.iter().filter_map(|r| guard.admit(&r.key, &r.bytes, r.log_time_ns)).collect();
+    AdmittedRecording { total: recording.len() as u64, envelopes, dropped: guard.drops().clone() }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

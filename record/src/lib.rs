@@ -4,8 +4,8 @@
 //! Foxglove and ROS 2 bags use, one channel per key expression, a schema per
 //! message type, the receive time as each message's log time and the
 //! sender's stamp as its publish time. The fleet's trust file goes in as an
-//! attachment and each consensus replica's configuration as metadata, so a
-//! recording replays on its own (`vlaguard replay RUN.mcap`).
+//! attachment and each consensus replica's and observer's configuration as
+//! metadata, so a recording replays on its own (`vlaguard replay RUN.mcap`).
 //!
 //! The payload encoding is this project's own (`vlaguard-sealed`: the wire
 //! format of `protocol::codec`, bincode 2 inside a signed envelope); each
@@ -18,8 +18,13 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+use std::sync::Arc;
+
+use serde::de::DeserializeOwned;
 use vlaguard_protocol::keys::{self, Topic};
-use vlaguard_protocol::{RecordedEnvelope, PROTOCOL_VERSION};
+use vlaguard_protocol::{
+    admit_recording, AdmittedRecording, GuardConfig, RecordedEnvelope, TrustFile, TrustStore, PROTOCOL_VERSION,
+};
 
 /// The MCAP message encoding of every channel.
 pub const MESSAGE_ENCODING: &str = "vlaguard-sealed";
@@ -32,6 +37,25 @@ pub const FLEET_METADATA: &str = "vlaguard";
 /// Prefix of the metadata records that hold a consensus replica's
 /// configuration (`consensus/<id>`, one entry `toml`).
 pub const CONSENSUS_METADATA: &str = "consensus/";
+/// Prefix of the metadata records that hold an observer's configuration
+/// (`observer/<id>`, one entry `toml`).
+pub const OBSERVER_METADATA: &str = "observer/";
+/// Metadata record of free-form labels (what a run was: an evaluation's
+/// cell, its attack and defense), for whoever scores recordings.
+pub const TAGS_METADATA: &str = "tags";
+
+/// What a recording carries beside the envelopes, so it replays on its own.
+#[derive(Debug, Clone, Default)]
+pub struct RecordContext {
+    /// The fleet's trust file (TOML).
+    pub trust_toml: String,
+    /// Each consensus replica's configuration: (id, TOML).
+    pub consensus: Vec<(String, String)>,
+    /// Each observer's configuration: (id, TOML).
+    pub observers: Vec<(String, String)>,
+    /// Labels of the run.
+    pub tags: BTreeMap<String, String>,
+}
 
 /// Why a recording could not be written or read.
 #[derive(Debug, thiserror::Error)]
@@ -92,14 +116,10 @@ fn schema_of(key: &str) -> &'static str {
 }
 
 impl Recorder {
-    /// Creates `path` for fleet `fleet`, with its trust file and each
-    /// consensus replica's configuration (id, TOML) for replay.
-    pub fn create(
-        path: &Path,
-        fleet: &str,
-        trust_toml: &[u8],
-        consensus: &[(String, String)],
-    ) -> Result<Self, RecordError> {
+    /// Creates `path` for fleet `fleet`, with what replay needs (its trust
+    /// file, each consensus replica's and observer's configuration) and the
+    /// run's tags.
+    pub fn create(path: &Path, fleet: &str, context: &RecordContext) -> Result<Self, RecordError> {
         let io = |e: std::io::Error| RecordError::Io { path: path.to_owned(), message: e.to_string() };
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(io)?;
@@ -113,10 +133,16 @@ impl Recorder {
         writer
             .write_metadata(&mcap::records::Metadata { name: FLEET_METADATA.into(), metadata: fleet_meta })
             .map_err(mcap_err(path))?;
-        for (id, toml) in consensus {
+        let configs = context.consensus.iter().map(|c| (CONSENSUS_METADATA, c));
+        for (prefix, (id, toml)) in configs.chain(context.observers.iter().map(|o| (OBSERVER_METADATA, o))) {
             let metadata = BTreeMap::from([("toml".to_owned(), toml.clone())]);
             writer
-                .write_metadata(&mcap::records::Metadata { name: format!("{CONSENSUS_METADATA}{id}"), metadata })
+                .write_metadata(&mcap::records::Metadata { name: format!("{prefix}{id}"), metadata })
+                .map_err(mcap_err(path))?;
+        }
+        if !context.tags.is_empty() {
+            writer
+                .write_metadata(&mcap::records::Metadata { name: TAGS_METADATA.into(), metadata: context.tags.clone() })
                 .map_err(mcap_err(path))?;
         }
         writer
@@ -125,7 +151,7 @@ impl Recorder {
                 create_time: vlaguard_protocol::envelope::now_ns(),
                 name: TRUST_ATTACHMENT.into(),
                 media_type: "application/toml".into(),
-                data: std::borrow::Cow::Borrowed(trust_toml),
+                data: std::borrow::Cow::Borrowed(context.trust_toml.as_bytes()),
             })
             .map_err(mcap_err(path))?;
         Ok(Self {
@@ -193,12 +219,18 @@ fn mcap_err(path: &Path) -> impl Fn(mcap::McapError) -> RecordError + '_ {
 /// A recording read back.
 #[derive(Debug, Clone, Default)]
 pub struct Recording {
+    /// The file it was read from.
+    pub path: PathBuf,
     /// The fleet's name.
     pub fleet: String,
     /// The fleet's trust file (TOML).
     pub trust_toml: String,
     /// Each consensus replica's configuration (TOML), by id.
     pub consensus: BTreeMap<String, String>,
+    /// Each observer's configuration (TOML), by id.
+    pub observers: BTreeMap<String, String>,
+    /// The run's labels.
+    pub tags: BTreeMap<String, String>,
     /// Every envelope, in the order they were received.
     pub messages: Vec<RecordedEnvelope>,
     /// The file ends mid-way (its writer was killed before it finished):
@@ -207,6 +239,47 @@ pub struct Recording {
 }
 
 impl Recording {
+    /// The recorded fleet's trust store (from the recorded trust file).
+    pub fn trust_store(&self) -> Result<TrustStore, RecordError> {
+        let missing = |message: String| RecordError::Missing { path: self.path.clone(), message };
+        let file: TrustFile =
+            toml::from_str(&self.trust_toml).map_err(|e| missing(format!("{TRUST_ATTACHMENT}: {e}")))?;
+        TrustStore::from_file(&file, &self.path, Some(&self.fleet)).map_err(|e| missing(e.to_string()))
+    }
+
+    /// Each recorded consensus replica's configuration, parsed, by id.
+    pub fn consensus_configs<T: DeserializeOwned>(&self) -> Result<BTreeMap<String, T>, RecordError> {
+        self.parse(CONSENSUS_METADATA, &self.consensus)
+    }
+
+    /// Each recorded observer's configuration, parsed, by id.
+    pub fn observer_configs<T: DeserializeOwned>(&self) -> Result<BTreeMap<String, T>, RecordError> {
+        self.parse(OBSERVER_METADATA, &self.observers)
+    }
+
+    fn parse<T: DeserializeOwned>(
+        &self,
+        prefix: &str,
+        texts: &BTreeMap<String, String>,
+    ) -> Result<BTreeMap<String, T>, RecordError> {
+        texts
+            .iter()
+            .map(|(id, text)| {
+                let cfg = toml::from_str(text).map_err(|e| RecordError::Missing {
+                    path: self.path.clone(),
+                    message: format!("{prefix}{id}: {e}"),
+                })?;
+                Ok((id.clone(), cfg))
+            })
+            .collect()
+    }
+
+    /// Every envelope checked as a node of the fleet checks it under
+    /// `guard` (see [`vlaguard_protocol::admit_recording`]).
+    pub fn admit(&self, guard: &GuardConfig) -> Result<AdmittedRecording, RecordError> {
+        Ok(admit_recording(&self.messages, &self.fleet, Arc::new(self.trust_store()?), guard))
+    }
+
     fn take_metadata(&mut self, name: &str, entries: &BTreeMap<String, String>) -> Result<(), String> {
         if name == FLEET_METADATA {
             self.fleet = entries.get("fleet").cloned().unwrap_or_default();
@@ -219,6 +292,11 @@ impl Recording {
         } else if let Some(id) = name.strip_prefix(CONSENSUS_METADATA) {
             let toml = entries.get("toml").cloned().ok_or_else(|| format!("{name}: no `toml`"))?;
             self.consensus.insert(id.to_owned(), toml);
+        } else if let Some(id) = name.strip_prefix(OBSERVER_METADATA) {
+            let toml = entries.get("toml").cloned().ok_or_else(|| format!("{name}: no `toml`"))?;
+            self.observers.insert(id.to_owned(), toml);
+        } else if name == TAGS_METADATA {
+            self.tags = entries.clone();
         }
         Ok(())
     }
@@ -238,7 +316,7 @@ pub fn read(path: &Path) -> Result<Recording, RecordError> {
     let bytes = std::fs::read(path).map_err(|e| RecordError::Io { path: path.to_owned(), message: e.to_string() })?;
     let err = mcap_err(path);
     let missing = |message: String| RecordError::Missing { path: path.to_owned(), message };
-    let mut rec = Recording::default();
+    let mut rec = Recording { path: path.to_owned(), ..Recording::default() };
     match mcap::Summary::read(&bytes).ok().flatten() {
         Some(summary) => {
             for index in &summary.metadata_indexes {
