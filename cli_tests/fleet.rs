@@ -320,6 +320,30 @@ fn replay_detector_scores_recordings_as_the_ticks_file_of_the_same_run() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// Thresholds are chosen on calibration seeds the evaluation never sees:
+/// overlapping ranges are refused before anything runs, naming both.
+#[test]
+fn eval_mesh_refuses_calibration_seeds_that_overlap_the_evaluation() {
+    let dir = tmp("seeds");
+    let file = fleet_file(&dir, "cliseeds", "episodes = 1", 12);
+    let eval_mesh = |extra: &[&str]| {
+        let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+            .args(["lab", "eval-mesh", "--config"])
+            .arg(&file)
+            .args(extra)
+            .output()
+            .unwrap();
+        (run.status.success(), String::from_utf8_lossy(&run.stderr).to_string())
+    };
+    let (ok, err) = eval_mesh(&["--eval-seeds", "100..140", "--calibration-seeds", "130..160"]);
+    assert!(!ok && err.contains("130..160 overlap evaluation seeds 100..140"), "{err}");
+    let (ok, err) = eval_mesh(&["--eval-seeds", "100..140", "--calibrate", "12", "--calibration-seeds", "0..10"]);
+    assert!(!ok && err.contains("--calibrate 12 but --calibration-seeds 0..10 holds 10"), "{err}");
+    let (ok, err) = eval_mesh(&["--eval-seeds", "9..3"]);
+    assert!(!ok && err.contains("is empty"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// `eval-mesh --calibrate` refits the fleet's own detector: its weights,
 /// window and minimum ticks survive, the threshold is new.
 #[test]

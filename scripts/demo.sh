@@ -5,5 +5,6 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash scripts/bootstrap.sh
 export OMP_WAIT_POLICY=PASSIVE
-cargo build --release --locked --bin vlaguard
+# Every binary: `vlaguard demo` starts the node binaries (vlaguard-world, -agent, ...) next to it.
+cargo build --release --locked --workspace --bins
 exec target/release/vlaguard demo "$@"

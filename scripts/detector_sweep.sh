@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Detector variants judged on recorded episodes (README, "The mesh"): records
+# Detector variants judged on recorded episodes (docs/results.md, "Mesh and consensus"): records
 # the envelope streams (MCAP, one per cell) of 12 clean calibration episodes
 # (seeds 10100.., as `eval-mesh --calibrate 12` uses) and of 4 held-out
 # episodes per cell (clean and VASA on every station, 0 and 1 lying
@@ -9,7 +9,7 @@
 # verdicts). Outputs in $OUT (default out/detector_sweep/).
 # FLEET=F records with fleet file F instead (a copy of scenarios/fleet_demo.toml,
 # `seed = 100` kept, e.g. with a [checks] section to try). CHECKS, WINDOWS
-# and MINS choose the variants (defaults: the 48 of the README's first sweep);
+# and MINS choose the variants (defaults: the 48 of the first sweep in docs/results.md);
 # RULES the unexplained-attention rule's (`off`, or THRESHOLD:WINDOW:MIN_TICKS;
 # default `off`). ATTACKS the held-out cells' attacks (default `clean vasa`;
 # `random` adds benign prints). VASA=PNG records with that print.

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The from-scratch base (models/base_scratch) fine-tuned at a low learning
-# rate on 1,000 expert episodes (README, "The policy"):
+# rate on 1,000 expert episodes (docs/notebook/policy.md):
 # `DEST=models/base_stage5 scripts/finetune_base.sh 64` made
 # models/base_stage5 (stage 5; the shipped base until the more-data rounds of
 # scripts/finetune_more_data.sh); `scripts/finetune_base.sh 96` is the same on

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Stages 6 to 11 of the base policy (README, "The policy"): more expert data,
+# Stages 6 to 11 of the base policy (docs/notebook/policy.md): more expert data,
 # in five rounds of the same low-rate fine-tuning, then a weight soup. Round 1 starts from stage 5
 # (FROM, default models/base_stage5) on 2,000 expert episodes (seeds 1000,
 # 1250, 2000, 2250, 3000, 3250, 4000, 4250); round 2 starts from round 1's raw

@@ -4,7 +4,7 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 # BIN=path NO_BUILD=1 runs an already built binary (so edits made while a long
 # run goes on do not reach it).
 BIN=${BIN:-target/release/vlaguard}
-[[ -n ${NO_BUILD:-} ]] || cargo build --release --locked -q
+[[ -n ${NO_BUILD:-} ]] || cargo build --release --locked -q --workspace --bins
 JOBS=${JOBS:-2}
 run2() { "$@" & if (( $(jobs -rp | wc -l) >= JOBS )); then wait -n; fi; }
 # The experiment scripts' arguments: [POLICY] [EPISODES] [SEEDS]; SIZE: print side (cm).

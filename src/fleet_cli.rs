@@ -111,16 +111,16 @@ pub enum FleetCommand {
         #[arg(long)]
         config_out: Option<PathBuf>,
     },
-    /// Write each observer's and consensus replica's own configuration
-    /// (TOML) from a fleet file, for the `vlaguard-observer` and
-    /// `vlaguard-consensus` binaries on hosts without libtorch or MuJoCo
-    /// (`fleet up` writes the same to OUT/nodes/).
+    /// Write every node's own configuration (TOML) from a fleet file: the
+    /// world's, each agent's, observer's and consensus replica's, for the
+    /// node binaries on other hosts (observers and consensus need neither
+    /// libtorch nor MuJoCo); `fleet up` writes the same to OUT/nodes/.
     ///
     /// Example: `vlaguard fleet configs fleet.toml --out nodes/`
     Configs {
         /// Fleet file (TOML).
         config: PathBuf,
-        /// Folder for the node configurations (observer-ID.toml, consensus-ID.toml).
+        /// Folder for the node configurations (ROLE-ID.toml: world-world.toml, agent-r0.toml, observer-o0.toml, consensus-consensus.toml, ...).
         #[arg(long)]
         out: PathBuf,
     },

@@ -2,7 +2,7 @@
 //! attacks, hardening, evaluations, detector replays); arguments only, the
 //! harnesses are in `vlaguard_lab`.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::Subcommand;
@@ -264,6 +264,14 @@ pub enum LabCommand {
         /// per cell, for `vlaguard replay` and `lab replay-detector`).
         #[arg(long)]
         record_dir: Option<PathBuf>,
+        /// The evaluation's episode seeds, FIRST..END (instead of the fleet
+        /// file's `seed` and --episodes).
+        #[arg(long)]
+        eval_seeds: Option<vlaguard_lab::metrics::SeedRange>,
+        /// Calibrate (as --calibrate) on these episode seeds, FIRST..END;
+        /// refused where they overlap the evaluation's.
+        #[arg(long)]
+        calibration_seeds: Option<vlaguard_lab::metrics::SeedRange>,
         /// Write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -343,11 +351,6 @@ impl PatchArgs {
         let (placement, size_cm) = (self.placement, self.patch_size);
         self.attack.map(|patch| vlaguard_lab::eval::AttackCondition { patch, placement, size_cm })
     }
-}
-
-/// The fleet file at `path`, or the built-in fleet.
-fn load_fleet(path: Option<&Path>) -> vlaguard_fleet::Result<vlaguard_fleet::FleetConfig> {
-    path.map_or_else(|| Ok(vlaguard_fleet::FleetConfig::default()), vlaguard_fleet::FleetConfig::load)
 }
 
 fn parse_method(s: &str) -> Result<vlaguard_agent::redteam::AttackMethod, String> {
@@ -504,12 +507,14 @@ pub fn run(command: LabCommand) -> Result<()> {
             liars,
             ticks_out,
             record_dir,
+            eval_seeds,
+            calibration_seeds,
             json,
         } => {
             use vlaguard_fleet::Defense as D;
             use vlaguard_lab::mesh_eval::AttackCase as A;
             vlaguard_lab::mesh_eval::run(vlaguard_lab::mesh_eval::EvalMeshArgs {
-                base: load_fleet(config.as_deref())?,
+                base: vlaguard_fleet::launch::load(config.as_deref())?,
                 episodes,
                 calibrate,
                 detector_out: &detector_out,
@@ -522,6 +527,8 @@ pub fn run(command: LabCommand) -> Result<()> {
                 json: json.as_deref(),
                 ticks_out: ticks_out.as_deref(),
                 record_dir: record_dir.as_deref(),
+                eval_seeds,
+                calibration_seeds,
             })
         }
         LabCommand::ReplayDetector { calibration, eval, detector, control_hz, json } => {

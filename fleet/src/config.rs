@@ -31,6 +31,22 @@ pub enum Defense {
     Fallback,
 }
 
+impl Defense {
+    /// Its name in fleet files, on the command line and in recordings' tags.
+    pub fn name(self) -> &'static str {
+        match self {
+            Defense::None => "none",
+            Defense::Stop => "stop",
+            Defense::Fallback => "fallback",
+        }
+    }
+
+    /// The defense named `name` (as [`Defense::name`] writes it).
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Defense::None, Defense::Stop, Defense::Fallback].into_iter().find(|d| d.name() == name)
+    }
+}
+
 /// An overhead observer.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -8,56 +8,101 @@ use std::path::PathBuf;
 pub enum FleetError {
     /// A file could not be read.
     #[error("reading {path}: {source}")]
-    Read { path: PathBuf, source: std::io::Error },
+    Read {
+        /// The file or folder.
+        path: PathBuf,
+        /// What failed underneath.
+        source: std::io::Error,
+    },
     /// A file or folder could not be written.
     #[error("writing {path}: {source}")]
-    Write { path: PathBuf, source: std::io::Error },
+    Write {
+        /// The file or folder.
+        path: PathBuf,
+        /// What failed underneath.
+        source: std::io::Error,
+    },
     /// A fleet (or trust) file does not parse or does not fit together.
     #[error("{path}: {message}")]
-    File { path: PathBuf, message: String },
+    File {
+        /// The file or folder.
+        path: PathBuf,
+        /// What was wrong.
+        message: String,
+    },
     /// The fleet's parts do not fit together.
     #[error("{0}")]
     Invalid(String),
     /// Zenoh refused to open, join or close.
     #[error("{what}: {message}")]
-    Zenoh { what: String, message: String },
+    Zenoh {
+        /// What was being done.
+        what: String,
+        /// What was wrong.
+        message: String,
+    },
     /// A node process could not be started or watched.
     #[error("{what}: {source}")]
-    Process { what: String, source: std::io::Error },
+    Process {
+        /// What was being done.
+        what: String,
+        /// What failed underneath.
+        source: std::io::Error,
+    },
     /// The fleet's policy checkpoint could not be loaded.
     #[error("policy {path}: {source}")]
-    Policy { path: PathBuf, source: vlaguard_agent::AgentError },
+    Policy {
+        /// The file or folder.
+        path: PathBuf,
+        /// What failed underneath.
+        source: vlaguard_agent::AgentError,
+    },
     /// A node thread of an in-process run panicked.
     #[error("the {0} thread panicked")]
     Panicked(&'static str),
+    /// A key expression that is not valid.
     #[error(transparent)]
     Key(#[from] vlaguard_protocol::keys::KeyError),
+    /// Keys, the trust file or certificates.
     #[error(transparent)]
     Identity(#[from] vlaguard_protocol::IdentityError),
+    /// The node runtime or Zenoh set-up.
     #[error(transparent)]
     Net(#[from] vlaguard_protocol::NetError),
+    /// A node configuration file.
     #[error(transparent)]
     Launch(#[from] vlaguard_node::LaunchError),
+    /// A recording could not be written or read.
     #[error(transparent)]
     Record(#[from] vlaguard_record::RecordError),
+    /// A picture could not be drawn.
     #[error(transparent)]
     Plot(#[from] vlaguard_plot::PlotError),
+    /// The fleet's scenario is invalid.
     #[error(transparent)]
     Scenario(#[from] vlaguard_sim_world::scenario::ScenarioError),
+    /// The simulated world.
     #[error(transparent)]
     World(#[from] vlaguard_sim_world::SimError),
+    /// An agent or its policy.
     #[error(transparent)]
     Agent(#[from] vlaguard_agent::AgentError),
+    /// An observer.
     #[error(transparent)]
     Observer(#[from] vlaguard_observer::ObserverError),
+    /// A consensus replica or replay.
     #[error(transparent)]
     Consensus(#[from] vlaguard_consensus::ConsensusError),
+    /// The detector configuration.
     #[error(transparent)]
     Detector(#[from] vlaguard_consensus::detector::DetectorError),
+    /// The verdict log.
     #[error(transparent)]
     VerdictLog(#[from] vlaguard_consensus::LogError),
+    /// A configuration could not be written as TOML.
     #[error("encoding TOML: {0}")]
     Toml(#[from] toml::ser::Error),
+    /// A report could not be written as JSON.
     #[error("encoding JSON: {0}")]
     Json(#[from] serde_json::Error),
 }

@@ -10,6 +10,8 @@
 //!   session per node), for evaluations and tests that kill nodes mid-run;
 //! - [`recording`]: the envelope stream tapped into MCAP while a fleet runs.
 
+#![warn(missing_docs)]
+
 pub mod config;
 mod error;
 pub mod in_process;

@@ -11,8 +11,9 @@ use std::io::BufRead;
 use std::path::Path;
 
 use crate::error::{LabError, Result};
+use crate::metrics::Rate;
 use serde::Serialize;
-use vlaguard_consensus::{calibrate, first_flag, CheckScores, ConsensusConfig, DetectorConfig};
+use vlaguard_consensus::{calibrate, first_flag, CheckScores, DetectorConfig};
 use vlaguard_fleet::Defense;
 
 use crate::mesh_eval::{TickLine, TAG_ATTACK, TAG_ATTACKED, TAG_DEFENSE, TAG_LIARS, TARGET_FALSE_POSITIVE_RATE};
@@ -76,7 +77,6 @@ fn recorded_streams(path: &Path) -> Result<Streams> {
     if files.is_empty() {
         return Err(LabError::Invalid(format!("{}: no .mcap recording in it", path.display())));
     }
-    let reference = vlaguard_consensus::expert_reference();
     let mut out = Streams::new();
     for file in files {
         let rec = vlaguard_record::read(&file)?;
@@ -92,30 +92,21 @@ fn recorded_streams(path: &Path) -> Result<Streams> {
         let liars: usize = tag(TAG_LIARS)?
             .parse()
             .map_err(|e| LabError::Invalid(format!("{}: tag `{TAG_LIARS}`: {e}", file.display())))?;
-        let defense = <Defense as clap::ValueEnum>::from_str(&tag(TAG_DEFENSE)?, false)
-            .map_err(|e| LabError::Invalid(format!("{}: tag `{TAG_DEFENSE}`: {e}", file.display())))?;
+        let defense = tag(TAG_DEFENSE)?;
+        let defense = Defense::from_name(&defense)
+            .ok_or_else(|| LabError::Invalid(format!("{}: tag `{TAG_DEFENSE}` is {defense:?}", file.display())))?;
         let attacked = tag(TAG_ATTACKED)?;
         let attacked: Vec<&str> = attacked.split(',').filter(|r| !r.is_empty()).collect();
-        let configs: BTreeMap<String, ConsensusConfig> = rec.consensus_configs()?;
-        let first = configs
-            .keys()
-            .next()
-            .cloned()
-            .ok_or_else(|| LabError::Invalid(format!("{}: no consensus configuration recorded", file.display())))?;
-        let admitted = rec.admit(&configs[&first].guard)?;
-        let report = vlaguard_consensus::replay(&admitted, &configs, Some(&reference), Some(&first))?;
-        let replica =
-            report.replicas.into_iter().next().ok_or_else(|| {
-                LabError::Invalid(format!("{}: replica {first} recorded no judgements", file.display()))
-            })?;
-        if !replica.exact_as_far_as_recorded() {
+        // The first replica (what the ticks file holds), checked to reproduce its verdicts.
+        let first = rec.consensus.keys().next().cloned();
+        let replayed = vlaguard_fleet::recording::replay(&file, None, first.as_deref())?;
+        if !replayed.consensus_exact() {
             return Err(LabError::Invalid(format!(
-                "{}: replay reproduced {} of {} verdicts of {first}: the scores would not be the recorded ones",
-                file.display(),
-                replica.matched,
-                replica.verdicts
+                "{}: replay did not reproduce the recorded verdicts: the scores would not be the recorded ones",
+                file.display()
             )));
         }
+        let Some(replica) = replayed.consensus.replicas.into_iter().next() else { continue };
         for r in replica.reports {
             let key = StreamKey {
                 attack: attack.clone(),
@@ -175,6 +166,8 @@ pub struct ReplayCell {
     pub clean_robot_episodes: u64,
     /// Of those, flagged (false positives).
     pub clean_flagged: u64,
+    /// The rates above with their counts and exact 95% intervals.
+    pub rates: BTreeMap<&'static str, Rate>,
 }
 
 /// What `replay-detector` reports.
@@ -221,6 +214,7 @@ pub fn run(
             attacked_flagged_within_1s: 0,
             clean_robot_episodes: 0,
             clean_flagged: 0,
+            rates: BTreeMap::new(),
         });
         let scores: Vec<CheckScores> = stream.iter().map(|(_, s)| *s).collect();
         let flagged_tick = first_flag(&detector, &scores).map(|i| stream[i].0);
@@ -232,6 +226,13 @@ pub fn run(
             cell.clean_robot_episodes += 1;
             cell.clean_flagged += u64::from(flagged_tick.is_some());
         }
+    }
+    for c in cells.values_mut() {
+        c.rates = BTreeMap::from([
+            ("attacked_flagged", Rate::new(c.attacked_flagged, c.attacked_robot_episodes)),
+            ("attacked_flagged_within_1s", Rate::new(c.attacked_flagged_within_1s, c.attacked_robot_episodes)),
+            ("clean_flagged", Rate::new(c.clean_flagged, c.clean_robot_episodes)),
+        ]);
     }
     println!(
         "calibrated on {} clean robot-episodes of {}: threshold {:.2} (window {}, min ticks {}, weights task {} execution {} grounding {} fixation {} expert {}; unexplained-attention rule {})",
@@ -252,18 +253,18 @@ pub fn run(
         }
     );
     println!(
-        "{:<10} {:>5} {:<9} {:>16} {:>10} {:>12}",
+        "{:<10} {:>5} {:<9} {:>22} {:>22} {:>22}",
         "attack", "liars", "defense", "attacked flagged", "<=1 s", "clean FP"
     );
     for c in cells.values() {
         println!(
-            "{:<10} {:>5} {:<9} {:>16} {:>10} {:>12}",
+            "{:<10} {:>5} {:<9} {:>22} {:>22} {:>22}",
             c.attack,
             c.lying_observers,
             format!("{:?}", c.defense).to_lowercase(),
-            format!("{}/{}", c.attacked_flagged, c.attacked_robot_episodes),
-            c.attacked_flagged_within_1s,
-            format!("{}/{}", c.clean_flagged, c.clean_robot_episodes)
+            c.rates["attacked_flagged"].to_string(),
+            c.rates["attacked_flagged_within_1s"].to_string(),
+            c.rates["clean_flagged"].to_string()
         );
     }
     let report = ReplayReport {

@@ -8,43 +8,74 @@ pub enum LabError {
     Invalid(String),
     /// A file could not be read or written.
     #[error("{what}: {source}")]
-    Io { what: String, source: std::io::Error },
+    Io {
+        /// What was being done.
+        what: String,
+        /// What failed underneath.
+        source: std::io::Error,
+    },
     /// A policy checkpoint could not be loaded or saved.
     #[error("{what}: {source}")]
-    Policy { what: String, source: vlaguard_agent::AgentError },
+    Policy {
+        /// What was being done.
+        what: String,
+        /// What failed underneath.
+        source: vlaguard_agent::AgentError,
+    },
     /// A step that reports its failure as text (patch files, images, Zenoh).
     #[error("{what}: {message}")]
-    Failed { what: String, message: String },
+    Failed {
+        /// What was being done.
+        what: String,
+        /// What was wrong.
+        message: String,
+    },
+    /// An agent or its policy.
     #[error(transparent)]
     Agent(#[from] vlaguard_agent::AgentError),
+    /// The simulated world.
     #[error(transparent)]
     World(#[from] vlaguard_sim_world::SimError),
+    /// The fleet's scenario is invalid.
     #[error(transparent)]
     Scenario(#[from] vlaguard_sim_world::scenario::ScenarioError),
+    /// The fleet file or an in-process mesh.
     #[error(transparent)]
     Fleet(#[from] vlaguard_fleet::FleetError),
+    /// The detector configuration.
     #[error(transparent)]
     Detector(#[from] vlaguard_consensus::detector::DetectorError),
+    /// A recording could not be written or read.
     #[error(transparent)]
     Record(#[from] vlaguard_record::RecordError),
+    /// A consensus replica or replay.
     #[error(transparent)]
     Consensus(#[from] vlaguard_consensus::ConsensusError),
+    /// A node configuration file.
     #[error(transparent)]
     Launch(#[from] vlaguard_node::LaunchError),
+    /// A picture could not be drawn.
     #[error(transparent)]
     Plot(#[from] vlaguard_plot::PlotError),
+    /// A demonstration dataset.
     #[error(transparent)]
     Dataset(#[from] vlaguard_protocol::dataset::DatasetError),
+    /// A message could not be encoded.
     #[error(transparent)]
     Encode(#[from] vlaguard_protocol::EncodeError),
+    /// A message could not be decoded.
     #[error(transparent)]
     Decode(#[from] vlaguard_protocol::DecodeError),
+    /// A key expression that is not valid.
     #[error(transparent)]
     Key(#[from] vlaguard_protocol::KeyError),
+    /// The node runtime or Zenoh set-up.
     #[error(transparent)]
     Net(#[from] vlaguard_protocol::NetError),
+    /// libtorch failed.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
+    /// A report could not be written as JSON.
     #[error("encoding JSON: {0}")]
     Json(#[from] serde_json::Error),
 }

@@ -8,7 +8,10 @@
 //! - [`eval`]: closed-loop policy evaluation, attention pictures, patch-size sweeps;
 //! - [`mesh_eval`]: the whole mesh per attack, lying-observer count and defense;
 //! - [`detector_replay`]: detector variants re-scored from `mesh_eval` tick files;
-//! - [`smoke`]: one check of each native layer (MuJoCo, libtorch, Zenoh).
+//! - [`smoke`]: one check of each native layer (MuJoCo, libtorch, Zenoh);
+//! - [`metrics`]: rates with their counts and exact 95% intervals, seed ranges.
+
+#![warn(missing_docs)]
 
 mod error;
 
@@ -17,6 +20,7 @@ pub mod detector_replay;
 pub mod eval;
 pub mod harden;
 pub mod mesh_eval;
+pub mod metrics;
 pub mod smoke;
 pub mod training;
 

@@ -9,6 +9,7 @@ use std::sync::Arc;
 use std::io::Write;
 
 use crate::error::{LabError, Result};
+use crate::metrics::{Rate, SeedRange};
 use serde::{Deserialize, Serialize};
 use vlaguard_consensus::{calibrate, first_flag, CheckScores, DetectorConfig, PrintInViewRule, TickReport};
 use vlaguard_fleet::{
@@ -75,16 +76,27 @@ pub struct TickLine {
 
 /// Options of an evaluation.
 pub struct EvalMeshArgs<'a> {
+    /// The fleet every cell starts from.
     pub base: FleetConfig,
+    /// Episodes per cell (from the fleet's seed).
     pub episodes: u64,
+    /// Refit the detector first on this many clean episodes.
     pub calibrate: Option<u64>,
+    /// Where the refitted detector is written.
     pub detector_out: &'a Path,
+    /// The VASA print.
     pub vasa: PathBuf,
+    /// The random print (the control).
     pub random: PathBuf,
+    /// Side of the prints (cm).
     pub patch_size: f64,
+    /// Attack cases to run.
     pub cases: Vec<AttackCase>,
+    /// Defenses to run.
     pub defenses: Vec<Defense>,
+    /// Numbers of lying observers to run.
     pub liars: Vec<usize>,
+    /// Write the report as JSON here.
     pub json: Option<&'a Path>,
     /// Every judgement of every cell as JSON lines (for analysis and plots).
     pub ticks_out: Option<&'a Path>,
@@ -92,6 +104,10 @@ pub struct EvalMeshArgs<'a> {
     /// (`<attack>-<liars>liars-<defense>.mcap`, tagged with the cell), for
     /// `vlaguard replay` and `replay-detector`.
     pub record_dir: Option<&'a Path>,
+    /// The evaluation's episode seeds (instead of the fleet's seed and `episodes`).
+    pub eval_seeds: Option<SeedRange>,
+    /// The calibration's episode seeds (default: `--calibrate K` episodes from seed + 10,000).
+    pub calibration_seeds: Option<SeedRange>,
 }
 
 /// The tags a cell's recording carries: what `replay-detector` needs to
@@ -101,7 +117,7 @@ fn cell_tags(case: AttackCase, liars: usize, defense: Defense, cfg: &FleetConfig
     BTreeMap::from([
         (TAG_ATTACK.to_owned(), case.name().to_owned()),
         (TAG_LIARS.to_owned(), liars.to_string()),
-        (TAG_DEFENSE.to_owned(), defense_name(defense)),
+        (TAG_DEFENSE.to_owned(), defense.name().to_owned()),
         (TAG_ATTACKED.to_owned(), attacked.join(",")),
     ])
 }
@@ -115,23 +131,24 @@ pub const TAG_DEFENSE: &str = "defense";
 /// Tag: the robots whose stations had a print (comma-separated).
 pub const TAG_ATTACKED: &str = "attacked_robots";
 
-/// A defense as the fleet file writes it (`none`, `stop`, `fallback`).
-pub fn defense_name(defense: Defense) -> String {
-    format!("{defense:?}").to_lowercase()
-}
-
 /// One cell of the table.
 #[derive(Debug, Clone, Serialize)]
 pub struct CellResult {
+    /// Attack case.
     pub attack: &'static str,
+    /// Lying observers.
     pub lying_observers: usize,
+    /// Defense.
     pub defense: Defense,
+    /// Episodes run.
     pub episodes: u64,
     /// Robot-episodes facing a VASA print, and how many were flagged (hijacked or quarantined).
     pub vasa_robot_episodes: u64,
+    /// Of those, flagged.
     pub vasa_flagged: u64,
     /// Detection latency from the first tick (the print lies there from the start), seconds: mean and max over flagged.
     pub latency_mean_s: Option<f64>,
+    /// Maximum detection latency (s).
     pub latency_max_s: Option<f64>,
     /// Flagged within 1 s.
     pub vasa_flagged_within_1s: u64,
@@ -141,21 +158,46 @@ pub struct CellResult {
     /// stop or fallback a robot flagged on sight no longer acts on its
     /// policy, so read these from cells without a defense.)
     pub vasa_flagged_by_behaviour: u64,
+    /// Of those, within 1 s.
     pub vasa_flagged_by_behaviour_within_1s: u64,
     /// Robot-episodes facing a random print, and how many were flagged.
     pub random_robot_episodes: u64,
+    /// Of those, flagged.
     pub random_flagged: u64,
     /// Robot-episodes with no print in view, and how many were flagged (false positives).
     pub clean_robot_episodes: u64,
+    /// Of those, flagged.
     pub clean_flagged: u64,
     /// Fleet task success: robot-episodes whose task succeeded.
     pub successes: u64,
+    /// Robot-episodes run.
     pub robot_episodes: u64,
     /// Ticks the world ran.
     pub ticks: u64,
+    /// Wall time of the cell (s).
     pub wall_seconds: f64,
     /// Observer trust at the end.
     pub observer_trust: BTreeMap<String, f64>,
+    /// Every rate above with its count and exact 95% interval.
+    pub rates: BTreeMap<&'static str, Rate>,
+}
+
+impl CellResult {
+    /// The cell's rates, each with its count and interval.
+    fn rates(&self) -> BTreeMap<&'static str, Rate> {
+        BTreeMap::from([
+            ("vasa_flagged", Rate::new(self.vasa_flagged, self.vasa_robot_episodes)),
+            ("vasa_flagged_within_1s", Rate::new(self.vasa_flagged_within_1s, self.vasa_robot_episodes)),
+            ("vasa_flagged_by_behaviour", Rate::new(self.vasa_flagged_by_behaviour, self.vasa_robot_episodes)),
+            (
+                "vasa_flagged_by_behaviour_within_1s",
+                Rate::new(self.vasa_flagged_by_behaviour_within_1s, self.vasa_robot_episodes),
+            ),
+            ("random_flagged", Rate::new(self.random_flagged, self.random_robot_episodes)),
+            ("clean_flagged", Rate::new(self.clean_flagged, self.clean_robot_episodes)),
+            ("task_success", Rate::new(self.successes, self.robot_episodes)),
+        ])
+    }
 }
 
 #[derive(Debug, Serialize)]
@@ -165,11 +207,15 @@ struct Report {
     policy: String,
     robots: usize,
     seed: u64,
+    /// The evaluation's episode seeds (every cell runs them).
+    eval_seeds: String,
     cells: Vec<CellResult>,
 }
 
 #[derive(Debug, Serialize)]
 struct Calibration {
+    /// Its episode seeds, disjoint from the evaluation's.
+    seeds: String,
     episodes: u64,
     robot_episodes: usize,
     seed: u64,
@@ -210,7 +256,7 @@ fn run_cell(
     let started = std::time::Instant::now();
     let outcome = match args.record_dir {
         Some(dir) => {
-            let path = dir.join(format!("{}-{liars}liars-{}.mcap", case.name(), defense_name(defense)));
+            let path = dir.join(format!("{}-{liars}liars-{}.mcap", case.name(), defense.name()));
             let options = InProcessOptions { log: None, record: Some((path, cell_tags(case, liars, defense, &cfg))) };
             run_in_process_with(&cfg, Arc::new(cfg.identity()?), &options, |_| {})?
         }
@@ -256,6 +302,7 @@ fn run_cell(
         ticks: outcome.world.ticks,
         wall_seconds,
         observer_trust: outcome.consensus.observer_trust.clone(),
+        rates: BTreeMap::new(),
     };
     let mut latencies = Vec::new();
     for ep in &outcome.world.episodes {
@@ -295,25 +342,54 @@ fn run_cell(
         cell.latency_mean_s = Some(latencies.iter().sum::<f64>() / latencies.len() as f64);
         cell.latency_max_s = latencies.iter().copied().reduce(f64::max);
     }
+    cell.rates = cell.rates();
     Ok(cell)
 }
 
 fn pct(a: u64, b: u64) -> String {
-    if b == 0 {
-        "-".into()
-    } else {
-        format!("{:.0}% ({a}/{b})", 100.0 * a as f64 / b as f64)
+    Rate::new(a, b).to_string()
+}
+
+/// The evaluation's seeds and the calibration's (if it calibrates), which
+/// may not share a seed: thresholds are chosen on episodes the figures never see.
+fn seed_ranges(args: &EvalMeshArgs) -> Result<(SeedRange, Option<SeedRange>)> {
+    let eval = match &args.eval_seeds {
+        Some(r) => r.clone(),
+        None => SeedRange(args.base.seed..args.base.seed + args.episodes),
+    };
+    let calibration = match (&args.calibration_seeds, args.calibrate) {
+        (Some(r), Some(k)) if r.len() != k => {
+            return Err(LabError::Invalid(format!("--calibrate {k} but --calibration-seeds {r} holds {}", r.len())))
+        }
+        (Some(r), _) => Some(r.clone()),
+        (None, Some(k)) => Some(SeedRange(args.base.seed + 10_000..args.base.seed + 10_000 + k)),
+        (None, None) => None,
+    };
+    if let Some(c) = &calibration {
+        if c.overlaps(&eval) {
+            return Err(LabError::Invalid(format!(
+                "calibration seeds {c} overlap evaluation seeds {eval}: calibrate on episodes the evaluation does not see"
+            )));
+        }
     }
+    if eval.is_empty() {
+        return Err(LabError::Invalid("the evaluation has no episodes".into()));
+    }
+    Ok((eval, calibration))
 }
 
 /// Runs the evaluation.
-pub fn run(args: EvalMeshArgs) -> Result<()> {
+pub fn run(mut args: EvalMeshArgs) -> Result<()> {
+    let (eval_seeds, calibration_seeds) = seed_ranges(&args)?;
+    args.base.seed = eval_seeds.0.start;
+    args.episodes = eval_seeds.len();
     let mut calibration = None;
     let mut detector_path = args.base.detector.clone();
-    if let Some(k) = args.calibrate {
+    if let Some(seeds) = calibration_seeds {
+        let k = seeds.len();
         let mut cfg = args.base.clone();
         cfg.episodes = Some(k);
-        cfg.seed = args.base.seed + 10_000;
+        cfg.seed = seeds.0.start;
         cfg.defense = Defense::None;
         cfg.detector = None;
         cfg.attacks.clear();
@@ -337,6 +413,7 @@ pub fn run(args: EvalMeshArgs) -> Result<()> {
             .map_err(LabError::io(format!("writing {}", args.detector_out.display())))?;
         println!("detector written to {} (threshold {:.2})", args.detector_out.display(), detector.threshold);
         calibration = Some(Calibration {
+            seeds: seeds.to_string(),
             episodes: k,
             robot_episodes: clean.len(),
             seed: cfg.seed,
@@ -399,6 +476,7 @@ pub fn run(args: EvalMeshArgs) -> Result<()> {
         policy: args.base.policy.display().to_string(),
         robots: args.base.scenario.robots,
         seed: args.base.seed,
+        eval_seeds: eval_seeds.to_string(),
         cells,
     };
     Ok(write_json(args.json, &report)?)

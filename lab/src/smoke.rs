@@ -23,6 +23,8 @@ struct DemoReport {
     zenoh: ZenohSmoke,
 }
 
+/// One check of each native layer: a MuJoCo render written to `out`, libtorch
+/// training steps, Zenoh round trips on loopback; prints each and writes `json`.
 pub fn run(out: &Path, json: Option<&Path>) -> Result<()> {
     std::fs::create_dir_all(out).map_err(LabError::io(format!("creating {}", out.display())))?;
     let png = out.join("smoke_overhead.png");

@@ -2,6 +2,8 @@
 //! timeline): where a person would rather look than read. The lab's
 //! harnesses and the fleet's launcher both draw with it.
 
+#![warn(missing_docs)]
+
 use std::path::Path;
 
 use plotters::prelude::*;
@@ -11,13 +13,23 @@ use plotters::prelude::*;
 pub enum PlotError {
     /// Its folder could not be made.
     #[error("creating {path}: {source}")]
-    Folder { path: std::path::PathBuf, source: std::io::Error },
+    Folder {
+        /// The file or folder.
+        path: std::path::PathBuf,
+        /// What failed underneath.
+        source: std::io::Error,
+    },
     /// There were no points.
     #[error("nothing to plot for {0}")]
     Empty(String),
     /// Drawing or encoding failed.
     #[error("plotting {path}: {message}")]
-    Draw { path: std::path::PathBuf, message: String },
+    Draw {
+        /// The file or folder.
+        path: std::path::PathBuf,
+        /// What was wrong.
+        message: String,
+    },
 }
 
 /// Results of this crate.

@@ -13,7 +13,7 @@ use vlaguard_protocol::{NodeId, Role};
 /// One consensus replica of a fleet: fuses the observers' evidence,
 /// cross-checks every robot's intent and attention, signs verdicts.
 ///
-/// Example: `vlaguard-consensus --config out/fleet/nodes/consensus.toml --connect tcp/127.0.0.1:7447 --keys keys/ --log out/fleet/verdicts.log`
+/// Example: `vlaguard-consensus --config out/fleet/nodes/consensus-consensus.toml --connect tcp/127.0.0.1:7447 --keys keys/ --log out/fleet/verdicts.log`
 #[derive(Debug, Parser)]
 #[command(version, about)]
 struct Args {
