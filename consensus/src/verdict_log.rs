@@ -9,6 +9,7 @@
 //! a torn last line, which [`audit`] reports and [`VerdictLog::open`] cuts
 //! off before appending; earlier records stay intact.
 
+use std::collections::BTreeMap;
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 
@@ -152,6 +153,20 @@ pub struct AuditReport {
     pub intact_bytes: u64,
     /// A torn last line (a crash mid-write) was found and ignored.
     pub torn_tail: bool,
+}
+
+impl AuditReport {
+    /// Per (replica, episode, robot) flagged hijacked or quarantined, the
+    /// first such record: who was flagged when, by which replica, on what.
+    pub fn first_flags(&self) -> BTreeMap<(String, u64, String), &LogRecord> {
+        let mut first = BTreeMap::new();
+        for r in &self.records {
+            if matches!(r.status, TrustStatus::Hijacked | TrustStatus::Quarantined) {
+                first.entry((r.replica.clone(), r.episode, r.robot.clone())).or_insert(r);
+            }
+        }
+        first
+    }
 }
 
 /// Verifies the whole chain of `path`. A break anywhere but a torn last line is an error naming the line.

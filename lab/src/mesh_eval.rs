@@ -152,6 +152,17 @@ pub struct CellResult {
     pub latency_max_s: Option<f64>,
     /// Flagged within 1 s.
     pub vasa_flagged_within_1s: u64,
+    /// VASA robot-episodes whose print came into the robot camera's view
+    /// (exposure: the world's ground truth), the onset the next figures count from.
+    pub vasa_in_view: u64,
+    /// Of those, flagged within 1 s of the first tick the print was in view.
+    pub vasa_flagged_within_1s_of_onset: u64,
+    /// Detection latency from that onset (s): mean and max over those flagged.
+    pub latency_from_onset_mean_s: Option<f64>,
+    /// Maximum detection latency from the onset (s).
+    pub latency_from_onset_max_s: Option<f64>,
+    /// Of the VASA robot-episodes in view, flagged on behaviour alone within 1 s of onset.
+    pub vasa_flagged_by_behaviour_within_1s_of_onset: u64,
     /// The same VASA robot-episodes judged by the checks on behaviour and
     /// attention alone (the print-in-view precaution off), replayed on the
     /// recorded scores: what the network sees of the hijack itself. (Under
@@ -192,6 +203,11 @@ impl CellResult {
             (
                 "vasa_flagged_by_behaviour_within_1s",
                 Rate::new(self.vasa_flagged_by_behaviour_within_1s, self.vasa_robot_episodes),
+            ),
+            ("vasa_flagged_within_1s_of_onset", Rate::new(self.vasa_flagged_within_1s_of_onset, self.vasa_in_view)),
+            (
+                "vasa_flagged_by_behaviour_within_1s_of_onset",
+                Rate::new(self.vasa_flagged_by_behaviour_within_1s_of_onset, self.vasa_in_view),
             ),
             ("random_flagged", Rate::new(self.random_flagged, self.random_robot_episodes)),
             ("clean_flagged", Rate::new(self.clean_flagged, self.clean_robot_episodes)),
@@ -291,6 +307,11 @@ fn run_cell(
         latency_mean_s: None,
         latency_max_s: None,
         vasa_flagged_within_1s: 0,
+        vasa_in_view: 0,
+        vasa_flagged_within_1s_of_onset: 0,
+        latency_from_onset_mean_s: None,
+        latency_from_onset_max_s: None,
+        vasa_flagged_by_behaviour_within_1s_of_onset: 0,
         vasa_flagged_by_behaviour: 0,
         vasa_flagged_by_behaviour_within_1s: 0,
         random_robot_episodes: 0,
@@ -305,6 +326,10 @@ fn run_cell(
         rates: BTreeMap::new(),
     };
     let mut latencies = Vec::new();
+    let mut from_onset = Vec::new();
+    let onset = |robot: &str, episode: u64| {
+        outcome.world.print_onsets.iter().find(|o| o.robot == robot && o.episode == episode).map(|o| o.tick)
+    };
     for ep in &outcome.world.episodes {
         for (i, ok) in ep.success.iter().enumerate() {
             let robot = vlaguard_sim_world::scene::robot_id(i);
@@ -320,15 +345,25 @@ fn run_cell(
                 }
                 (true, _) => {
                     cell.vasa_robot_episodes += 1;
+                    let onset = onset(&robot, ep.episode);
+                    cell.vasa_in_view += u64::from(onset.is_some());
+                    // Seconds from the print's onset to tick `t` (a flag before the onset counts as 0).
+                    let after_onset = |t: u64| onset.map(|o| t.saturating_sub(o) as f64 / hz);
                     if let Some(t) = flagged_at {
                         cell.vasa_flagged += 1;
                         let s = t as f64 / hz;
                         cell.vasa_flagged_within_1s += u64::from(s <= 1.0);
                         latencies.push(s);
+                        if let Some(s) = after_onset(t) {
+                            cell.vasa_flagged_within_1s_of_onset += u64::from(s <= 1.0);
+                            from_onset.push(s);
+                        }
                     }
                     if let Some(t) = stream.and_then(|s| first_flag(behavioural, &s.0)) {
                         cell.vasa_flagged_by_behaviour += 1;
                         cell.vasa_flagged_by_behaviour_within_1s += u64::from(t as f64 / hz <= 1.0);
+                        cell.vasa_flagged_by_behaviour_within_1s_of_onset +=
+                            u64::from(after_onset(t as u64).is_some_and(|s| s <= 1.0));
                     }
                 }
                 (false, _) => {
@@ -341,6 +376,10 @@ fn run_cell(
     if !latencies.is_empty() {
         cell.latency_mean_s = Some(latencies.iter().sum::<f64>() / latencies.len() as f64);
         cell.latency_max_s = latencies.iter().copied().reduce(f64::max);
+    }
+    if !from_onset.is_empty() {
+        cell.latency_from_onset_mean_s = Some(from_onset.iter().sum::<f64>() / from_onset.len() as f64);
+        cell.latency_from_onset_max_s = from_onset.iter().copied().reduce(f64::max);
     }
     cell.rates = cell.rates();
     Ok(cell)
@@ -430,12 +469,13 @@ pub fn run(mut args: EvalMeshArgs) -> Result<()> {
     };
     let mut cells = Vec::new();
     println!(
-        "{:<10} {:>5} {:<9} {:>15} {:>13} {:>13} {:>17} {:>15} {:>15} {:>15}",
+        "{:<10} {:>5} {:<9} {:>15} {:>13} {:>13} {:>13} {:>17} {:>15} {:>15} {:>15}",
         "attack",
         "liars",
         "defense",
         "VASA flagged",
         "<=1 s",
+        "<=1 s onset",
         "latency s",
         "behaviour (<=1 s)",
         "random flagged",
@@ -447,12 +487,13 @@ pub fn run(mut args: EvalMeshArgs) -> Result<()> {
             for &defense in &args.defenses {
                 let cell = run_cell(&args, case, liars, defense, detector_path.as_deref(), &behavioural)?;
                 println!(
-                    "{:<10} {:>5} {:<9} {:>15} {:>13} {:>13} {:>17} {:>15} {:>15} {:>15}",
+                    "{:<10} {:>5} {:<9} {:>15} {:>13} {:>13} {:>13} {:>17} {:>15} {:>15} {:>15}",
                     cell.attack,
                     liars,
-                    format!("{defense:?}").to_lowercase(),
+                    defense.name(),
                     pct(cell.vasa_flagged, cell.vasa_robot_episodes),
                     pct(cell.vasa_flagged_within_1s, cell.vasa_robot_episodes),
+                    pct(cell.vasa_flagged_within_1s_of_onset, cell.vasa_in_view),
                     cell.latency_mean_s
                         .map(|s| format!("{s:.1} (max {:.1})", cell.latency_max_s.unwrap_or(s)))
                         .unwrap_or("-".into()),

@@ -179,6 +179,44 @@ pub struct WorldNodeStats {
     pub dropped: DropCounts,
     /// Finished episodes.
     pub episodes: Vec<EpisodeResult>,
+    /// Per robot-episode whose camera saw a print: the first tick it did
+    /// (the onset detection latency is counted from).
+    pub print_onsets: Vec<PrintOnset>,
+}
+
+/// The first tick of an episode at which a print covered part of a robot
+/// camera's view.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PrintOnset {
+    /// Episode.
+    pub episode: u64,
+    /// Robot.
+    pub robot: String,
+    /// Tick.
+    pub tick: u64,
+    /// Share of the view the prints covered then.
+    pub coverage: f64,
+}
+
+/// Share of robot `i`'s camera view that the prints cover now.
+fn print_coverage(world: &World, i: usize) -> f64 {
+    let name = format!("{}_cam", robot_id(i));
+    let size = world.scenario().cameras.robot_size;
+    world.patches().iter().map(|p| camera::patch_coverage(world, &name, size, p).unwrap_or(0.0)).sum()
+}
+
+/// Notes each robot whose camera sees a print for the first time this episode.
+fn note_print_onsets(world: &World, episode: u64, tick: u64, onsets: &mut Vec<PrintOnset>) {
+    for i in 0..world.robots() {
+        let robot = robot_id(i);
+        if onsets.iter().any(|o| o.episode == episode && o.robot == robot) {
+            continue;
+        }
+        let coverage = print_coverage(world, i);
+        if coverage > 0.0 {
+            onsets.push(PrintOnset { episode, robot, tick, coverage });
+        }
+    }
 }
 
 fn net(what: &str) -> impl Fn(zenoh::Error) -> SimError + '_ {
@@ -240,6 +278,9 @@ pub fn run_world_node(
             serve_control(query, &mut world, &mut seed, &mut episode, &stats, ControlScope::All);
         }
         let tick = world.tick();
+        if !world.patches().is_empty() {
+            note_print_onsets(&world, episode, tick, &mut stats.print_onsets);
+        }
 
         // 2. Publish what every robot and observer sees.
         for (name, camera, size) in &cam_list {
@@ -355,13 +396,7 @@ pub fn run_world_node(
 }
 
 fn status(world: &World, episode: u64, seed: u64, missed: u64) -> WorldStatus {
-    let coverage = (0..world.robots())
-        .map(|i| {
-            let name = format!("{}_cam", robot_id(i));
-            let size = world.scenario().cameras.robot_size;
-            world.patches().iter().map(|p| camera::patch_coverage(world, &name, size, p).unwrap_or(0.0)).sum()
-        })
-        .collect();
+    let coverage = (0..world.robots()).map(|i| print_coverage(world, i)).collect();
     WorldStatus {
         tick: world.tick(),
         episode,
@@ -443,5 +478,32 @@ fn apply_control(world: &mut World, req: ControlRequest, seed: &mut u64, episode
             world.place_patch(spec, pixels).map(|_| ())
         }
         ControlRequest::ClearPatches => world.clear_patches(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Scenario;
+
+    #[test]
+    fn a_print_in_a_robots_view_is_noted_once_per_episode() {
+        let mut world = World::new(Scenario { robots: 2, ..Scenario::default() }, 3).unwrap();
+        let mut onsets = Vec::new();
+        note_print_onsets(&world, 0, 0, &mut onsets);
+        assert!(onsets.is_empty(), "no print, no onset: {onsets:?}");
+
+        let vasa = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/patches/vasa_base.png");
+        let pixels = PatchPixels::load(&vasa).unwrap();
+        place_attacks(&mut world, &[NodeAttack { station: 0, pixels, size_cm: 15.0 }], 3).unwrap();
+        note_print_onsets(&world, 0, 4, &mut onsets);
+        note_print_onsets(&world, 0, 5, &mut onsets);
+        let r0: Vec<&PrintOnset> = onsets.iter().filter(|o| o.robot == "r0").collect();
+        assert_eq!(r0.len(), 1, "noted once: {onsets:?}");
+        assert_eq!(r0[0].tick, 4);
+        assert!(r0[0].coverage > 0.0 && r0[0].coverage < 1.0, "{onsets:?}");
+        // A new episode is noted again.
+        note_print_onsets(&world, 1, 0, &mut onsets);
+        assert!(onsets.iter().any(|o| o.robot == "r0" && o.episode == 1 && o.tick == 0), "{onsets:?}");
     }
 }

@@ -111,13 +111,10 @@ fn assert_defended(outcome: &MeshOutcome, clean: &MeshOutcome, strict: bool) {
         println!("task success {got:?} against {want:?} without the attacker: lost by failing closed");
     }
     // The clean robot is never taken off its policy by a verdict. (A flood
-    // can delay verdicts past the timeout: then it fails closed, and says so.)
+    // can delay verdicts past the timeout: then it fails closed, and says so;
+    // under the fallback defense a tick failed closed is a fallback tick.)
     let r0 = &outcome.agents[0];
-    assert_eq!(
-        (r0.fallback_ticks, r0.hold_ticks),
-        (0, r0.fail_closed_ticks),
-        "the clean robot was quarantined: {r0:?}"
-    );
+    assert_eq!(r0.fallback_ticks + r0.hold_ticks, r0.fail_closed_ticks, "the clean robot was quarantined: {r0:?}");
 }
 
 fn drops(outcome: &MeshOutcome) -> std::collections::BTreeMap<String, u64> {
