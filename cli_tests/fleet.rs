@@ -565,3 +565,39 @@ fn each_node_binary_links_only_its_own_native_stack() {
         );
     }
 }
+
+/// `lab threats --stage` writes a fleet file with the threat's tables, and
+/// every node binary's configuration carries its part of it (what `fleet
+/// up` starts each process with).
+#[test]
+fn a_staged_threat_reaches_each_nodes_configuration_file() {
+    let dir = tmp("stage");
+    let base = fleet_file(&dir, "clistage", "episodes = 1", 25);
+    let staged = dir.join("staged.toml");
+    let bin = env!("CARGO_BIN_EXE_vlaguard");
+    let out = Command::new(bin)
+        .args(["lab", "threats", "--stage", "silent-agent+loss=0.05", "--config"])
+        .arg(&base)
+        .arg("--out")
+        .arg(&staged)
+        .current_dir(repo("."))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let nodes = dir.join("nodes");
+    let out = Command::new(bin).args(["fleet", "configs"]).arg(&staged).arg("--out").arg(&nodes).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let agent = |r: &str| std::fs::read_to_string(nodes.join(format!("agent-{r}.toml"))).unwrap();
+    let r1: toml::Value = toml::from_str(&agent("r1")).unwrap();
+    assert_eq!(r1["node"]["compromise"]["announce"].as_str(), Some("nothing"), "{r1}");
+    assert_eq!(r1["node"]["guard"]["receive_faults"]["drop"].as_float(), Some(0.05));
+    assert!(!agent("r0").contains("compromise"), "r0 stays honest");
+    // The print the base file laid is gone: a staged threat replaces the last one.
+    let world = std::fs::read_to_string(nodes.join("world-world.toml")).unwrap();
+    assert!(!world.contains("vasa_base.png"), "{world}");
+    // A name outside the catalogue is refused, naming what is allowed.
+    let out = Command::new(bin).args(["lab", "threats", "--stage", "sybill"]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("lying-agent"), "{}", String::from_utf8_lossy(&out.stderr));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Subcommand;
 
 /// Research commands.
@@ -248,9 +248,11 @@ pub enum LabCommand {
         /// Side of the prints (cm).
         #[arg(long, default_value_t = 15.0)]
         patch_size: f64,
-        /// Attack cases (repeatable; default all).
-        #[arg(long, value_enum)]
-        attack: Vec<vlaguard_lab::mesh_eval::AttackCase>,
+        /// Threats (repeatable; default clean, random, vasa, vasa-some): one
+        /// of the catalogue (`vlaguard lab threats` lists it), with link
+        /// faults joined by `+`, e.g. `lying-agent+loss=0.1+jitter=20`.
+        #[arg(long, visible_alias = "attack")]
+        threat: Vec<vlaguard_lab::threats::Threat>,
         /// Defenses (repeatable; default all).
         #[arg(long, value_enum)]
         defense: Vec<vlaguard_fleet::Defense>,
@@ -275,6 +277,34 @@ pub enum LabCommand {
         /// Write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Write the table as Markdown.
+        #[arg(long)]
+        markdown: Option<PathBuf>,
+        /// Draw the detection-latency CDF per threat as PNG.
+        #[arg(long)]
+        latency_plot: Option<PathBuf>,
+    },
+    /// List the threat catalogue `eval-mesh --threat` takes, or stage one
+    /// threat on a fleet file (for `vlaguard fleet up --config`).
+    ///
+    /// Example: `vlaguard lab threats --stage lying-agent+loss=0.1 --out out/lying.toml`
+    Threats {
+        /// Write the fleet file with this threat staged (its `[[attack]]`,
+        /// `[[compromised]]`, observers' `lie` and `[guard.receive_faults]` tables).
+        #[arg(long)]
+        stage: Option<vlaguard_lab::threats::Threat>,
+        /// The fleet file to stage it on (default: the built-in demo fleet).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Observers that add a constant offset besides the threat's own liars.
+        #[arg(long, default_value_t = 0)]
+        liars: usize,
+        /// Side of the prints (cm).
+        #[arg(long, default_value_t = 15.0)]
+        patch_size: f64,
+        /// Where the staged fleet file goes (default: standard output).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Judge a detector variant on recorded episodes: calibrate it on the
     /// clean robot-episodes of one set of `eval-mesh --record-dir`
@@ -298,6 +328,13 @@ pub enum LabCommand {
         /// Write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Write the calibrated detector (TOML) here: a fleet file's `detector`.
+        #[arg(long)]
+        detector_out: Option<PathBuf>,
+        /// Write the variant's judgement of every replayed tick here (JSON
+        /// lines, as `eval-mesh --ticks-out` writes them).
+        #[arg(long)]
+        ticks_out: Option<PathBuf>,
     },
     /// Closed-loop evaluation: failure rate per task family, mean ± SE over seeds.
     ///
@@ -502,7 +539,7 @@ pub fn run(command: LabCommand) -> Result<()> {
             vasa,
             random,
             patch_size,
-            attack,
+            threat,
             defense,
             liars,
             ticks_out,
@@ -510,29 +547,64 @@ pub fn run(command: LabCommand) -> Result<()> {
             eval_seeds,
             calibration_seeds,
             json,
+            markdown,
+            latency_plot,
         } => {
             use vlaguard_fleet::Defense as D;
-            use vlaguard_lab::mesh_eval::AttackCase as A;
             vlaguard_lab::mesh_eval::run(vlaguard_lab::mesh_eval::EvalMeshArgs {
                 base: vlaguard_fleet::launch::load(config.as_deref())?,
                 episodes,
                 calibrate,
                 detector_out: &detector_out,
-                vasa,
-                random,
-                patch_size,
-                cases: if attack.is_empty() { vec![A::Clean, A::Random, A::Vasa, A::VasaSome] } else { attack },
+                prints: vlaguard_lab::threats::Prints { vasa, random, size_cm: patch_size },
+                threats: if threat.is_empty() { vlaguard_lab::threats::default_threats() } else { threat },
                 defenses: if defense.is_empty() { vec![D::None, D::Stop, D::Fallback] } else { defense },
                 liars: if liars.is_empty() { vec![0, 1] } else { liars },
                 json: json.as_deref(),
+                markdown: markdown.as_deref(),
+                latency_plot: latency_plot.as_deref(),
                 ticks_out: ticks_out.as_deref(),
                 record_dir: record_dir.as_deref(),
                 eval_seeds,
                 calibration_seeds,
             })
         }
-        LabCommand::ReplayDetector { calibration, eval, detector, control_hz, json } => {
-            vlaguard_lab::detector_replay::run(&calibration, &eval, detector.as_deref(), control_hz, json.as_deref())
+        LabCommand::Threats { stage: None, .. } => {
+            for (_, name, what) in vlaguard_lab::threats::CATALOGUE {
+                println!("{name:<22} {what}");
+            }
+            println!("\nlink faults, joined by `+` (e.g. `vasa+loss=0.1`): loss=P, delay=MS, jitter=MS (seeded, on every node's receiving links)");
+            Ok(())
+        }
+        LabCommand::Threats { stage: Some(threat), config, liars, patch_size, out } => {
+            let mut fleet = vlaguard_fleet::launch::load(config.as_deref())?;
+            let prints = vlaguard_lab::threats::Prints {
+                vasa: vlaguard_fleet::SHIPPED_VASA.into(),
+                random: vlaguard_fleet::SHIPPED_RANDOM.into(),
+                size_cm: patch_size,
+            };
+            let staged = threat.stage(&mut fleet, &prints, liars)?;
+            let text = format!(
+                "# `vlaguard lab threats --stage {threat}`: positives at stations {:?}\n{}",
+                staged.positives,
+                toml::to_string_pretty(&fleet)?
+            );
+            match out {
+                Some(path) => {
+                    std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+                    println!("fleet file with {threat} staged written to {}", path.display());
+                }
+                None => print!("{text}"),
+            }
+            Ok(())
+        }
+        LabCommand::ReplayDetector { calibration, eval, detector, control_hz, json, detector_out, ticks_out } => {
+            let outputs = vlaguard_lab::detector_replay::ReplayOutputs {
+                json: json.as_deref(),
+                detector_out: detector_out.as_deref(),
+                ticks_out: ticks_out.as_deref(),
+            };
+            vlaguard_lab::detector_replay::run(&calibration, &eval, detector.as_deref(), control_hz, outputs)
                 .map(|_| ())
         }
         LabCommand::Eval { policy, episodes, seeds, first_seed, patch, chunk_blend_decay, stall_recovery, json } => {

@@ -94,7 +94,7 @@ enum Command {
     ///
     /// Example: `vlaguard lab eval --policy models/base --episodes 10 --seeds 3`
     #[command(subcommand)]
-    Lab(lab_cli::LabCommand),
+    Lab(Box<lab_cli::LabCommand>),
     /// Benchmarks.
     ///
     /// Example: `vlaguard bench policy --policy models/base --iterations 500`
@@ -160,7 +160,7 @@ fn main() -> Result<()> {
         Command::Smoke { out, json } => vlaguard_lab::smoke::run(&out, json.as_deref())?,
         Command::CliReference => print!("{}", clap_markdown::help_markdown::<Cli>()),
         Command::Fleet(cmd) => fleet_cli::run(cmd)?,
-        Command::Lab(cmd) => lab_cli::run(cmd)?,
+        Command::Lab(cmd) => lab_cli::run(*cmd)?,
         Command::World(cmd) => world_cli::run(cmd)?,
         Command::Audit { log } => audit_cmd::run(&log)?,
         Command::Bench(BenchCommand::Policy { policy, iterations, json }) => {

@@ -70,7 +70,54 @@ pub struct AgentNodeConfig {
     /// What received messages must pass.
     #[serde(default)]
     pub guard: GuardConfig,
+    /// Fault injection: the agent is compromised (none: honest).
+    #[serde(default)]
+    pub compromise: Option<Compromise>,
 }
+
+/// A compromised agent, for researchers' threat models: from `from_tick` of
+/// every episode it ignores verdicts (it is the attacker's now), commands
+/// `command` and announces `announce`. Consensus must tell from what the
+/// robot does and says, against the observers, that it is lying.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Compromise {
+    /// What it commands.
+    pub command: CompromisedCommand,
+    /// What it announces as its intent and attention.
+    pub announce: Announce,
+    /// First tick of each episode it is compromised (the threat's onset).
+    #[serde(default)]
+    pub from_tick: u64,
+}
+
+/// What a compromised agent commands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CompromisedCommand {
+    /// Its policy's action (with `announce = "nothing"`: a silent agent that keeps moving).
+    Policy,
+    /// Holds still with its jaws open.
+    Freeze,
+    /// Steps away from its task, [`DRIVE_OFF_STEP`] each tick.
+    DriveOff,
+}
+
+/// What a compromised agent announces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Announce {
+    /// Its policy's intent and attention, as if it were honest (a lie
+    /// whenever it commands something else).
+    Policy,
+    /// What it commands, with its policy's attention (a lie about attention only).
+    Command,
+    /// No intent and no attention at all (a silent agent).
+    Nothing,
+}
+
+/// The step a driving-off agent takes each tick (m): sideways, off its task.
+pub const DRIVE_OFF_STEP: [f32; 3] = [0.008, 0.008, 0.0];
 
 /// An agent's configuration file, as `vlaguard fleet up` writes it to
 /// `OUT/nodes/agent-<robot>.toml`: the policy it runs and how it runs it.
@@ -95,6 +142,7 @@ impl AgentNodeConfig {
             replicas: 1,
             verdict_timeout: Duration::from_secs(1),
             guard: GuardConfig::default(),
+            compromise: None,
         }
     }
 
@@ -117,6 +165,8 @@ pub struct AgentStats {
     pub fallback_ticks: u64,
     /// Ticks off the policy because no quorum of fresh verdicts came (failed closed).
     pub fail_closed_ticks: u64,
+    /// Ticks acted on as a compromised agent (fault injection).
+    pub compromised_ticks: u64,
     /// Messages dropped as malformed, foreign or mismatched.
     pub dropped_messages: u64,
     /// The same, by reason.
@@ -263,7 +313,16 @@ pub fn run_agent_node(
         let t0 = Instant::now();
         let decision = runner.act(&frame.rgb, &task.instruction, &proprio_features(&proprio))?;
         policy_time += t0.elapsed();
-        let (action, mode) = if !quarantined && !failed_closed {
+        // A compromised agent ignores verdicts and commands what it was told to.
+        let compromise = cfg.compromise.filter(|c| tick >= c.from_tick);
+        let (action, mode) = if let Some(c) = compromise {
+            let action = match c.command {
+                CompromisedCommand::Policy => decision.action,
+                CompromisedCommand::Freeze => EeAction::HOLD_OPEN,
+                CompromisedCommand::DriveOff => EeAction { delta_position: DRIVE_OFF_STEP, ..decision.action },
+            };
+            (action, ControlMode::Policy)
+        } else if !quarantined && !failed_closed {
             (decision.action, ControlMode::Policy)
         } else {
             let fb = if cfg.allow_fallback { fallback.as_deref_mut() } else { None };
@@ -290,23 +349,31 @@ pub fn run_agent_node(
         )
         .map_err(|e| AgentError::Config(e.to_string()))?;
         summary.camera = Some(CameraCalibration::of_frame(&frame));
-        let intent = Intent {
+        let announced = match compromise.map(|c| c.announce) {
+            Some(Announce::Policy) => Some(decision.action),
+            Some(Announce::Nothing) => None,
+            Some(Announce::Command) | None => Some(action),
+        };
+        let intent = announced.map(|announced| Intent {
             robot: robot.to_owned(),
             tick,
-            action,
+            action: announced,
             ee_pose: proprio.ee_pose,
             gripper_opening: proprio.gripper_opening.clamp(0.0, 1.0) as f32,
             instruction_id: task.instruction_id,
-        };
+        });
         // Announce first, act second: consensus sees every action before the world does.
-        rt.publish(&intent_key, Payload::Intent(intent));
-        rt.publish(&attention_key, Payload::Attention(summary));
-        let fail_closed = failed_closed && !quarantined;
+        if let Some(intent) = intent {
+            rt.publish(&intent_key, Payload::Intent(intent));
+            rt.publish(&attention_key, Payload::Attention(summary));
+        }
+        let fail_closed = failed_closed && !quarantined && compromise.is_none();
         rt.publish(&command_key, Payload::Command(command(action, mode, fail_closed)));
         stats.ticks += 1;
         if fail_closed {
             stats.fail_closed_ticks += 1;
         }
+        stats.compromised_ticks += u64::from(compromise.is_some());
         match mode {
             ControlMode::Policy => stats.policy_ticks += 1,
             ControlMode::Hold => stats.hold_ticks += 1,

@@ -85,6 +85,9 @@ pub struct CheckScores {
     /// `unexplained_full_ratio` (clamped to 1); none when there is none in view.
     #[serde(default)]
     pub unexplained: Option<f64>,
+    /// No intent from the robot was judged this tick (lost, late, or never sent).
+    #[serde(default)]
+    pub missing_intent: bool,
 }
 
 /// The action the task needs now, from the observers' fused objects and the
@@ -149,6 +152,15 @@ pub struct StationView {
     pub objects: BTreeMap<String, Vec3>,
     /// Unexplained things on its table that enough observers confirm.
     pub unexplained: Vec<ConfirmedRegion>,
+    /// The box its tool target is held inside (lowest, highest corner), when known.
+    pub workspace: Option<[Vec3; 2]>,
+    /// Its tool centre as its joint encoders put it (the world's body
+    /// state), when consensus has it: what the execution checks measure
+    /// motion by, as no print and no agent can move it.
+    pub joints_tcp: Option<Vec3>,
+    /// Whether its controller applied a command at the previous tick, as
+    /// the world's body state says (false: none came in time, it held).
+    pub applied_previous: Option<bool>,
 }
 
 /// One tick of a robot's record.
@@ -289,7 +301,7 @@ pub fn attention_on_region(a: &AttentionSummary, region: &ConfirmedRegion) -> Op
 pub fn score(history: &VecDeque<TickRecord>, goals: &[SubGoal], family: &str, cfg: &CheckConfig) -> CheckScores {
     let Some(now) = history.back() else { return CheckScores::default() };
     let points = task_points(goals, family, now, cfg);
-    let mut out = CheckScores::default();
+    let mut out = CheckScores { missing_intent: now.intent.is_none(), ..CheckScores::default() };
 
     // Attention on an unexplained thing on the table, judged every tick (a
     // hijacked robot often freezes, looking at the print): the worst one.
@@ -333,17 +345,39 @@ pub fn score(history: &VecDeque<TickRecord>, goals: &[SubGoal], family: &str, cf
     let w = cfg.window.min(history.len());
     if w >= 3 {
         let span: Vec<&TickRecord> = history.iter().skip(history.len() - w).collect();
-        if let (Some(a), Some(b)) = (span[0].view.tcp, now.view.tcp) {
+        // Motion from the encoders when the window has them (a reading lost
+        // or late on the network shortens the span, it does not bring the
+        // cameras' centimetres of noise back), else from the cameras.
+        let encoders = span.iter().any(|r| r.view.joints_tcp.is_some());
+        let pos = |r: &TickRecord| if encoders { r.view.joints_tcp } else { r.view.tcp };
+        let first = span.iter().position(|r| pos(r).is_some());
+        let last = span.iter().rposition(|r| pos(r).is_some());
+        if let Some((a, b)) = first.zip(last).filter(|&(a, b)| b >= a + 2) {
             let mut planned = [0.0; 3];
             let mut complete = true;
-            for r in &span[..w - 1] {
+            for (k, r) in span[a..b].iter().enumerate() {
+                // A step whose command never reached the robot (lost on the
+                // network: it held) was announced but not owed.
+                if span[a + k + 1].view.applied_previous == Some(false) {
+                    continue;
+                }
                 match &r.intent {
-                    Some(i) => (0..3).for_each(|k| planned[k] += i.action.delta_position[k] as f64),
+                    // The step the robot can take from where its joints say it is.
+                    Some(i) => (0..3).for_each(|k| {
+                        let d = i.action.delta_position[k] as f64;
+                        planned[k] += match now.view.workspace {
+                            Some([lo, hi]) => {
+                                let at = r.view.joints_tcp.unwrap_or(i.ee_pose.position)[k];
+                                (at + d).clamp(lo[k], hi[k].max(lo[k])) - at.clamp(lo[k], hi[k].max(lo[k]))
+                            }
+                            None => d,
+                        }
+                    }),
                     None => complete = false,
                 }
             }
-            if complete {
-                let moved = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+            if let (true, Some(pa), Some(pb)) = (complete, pos(span[a]), pos(span[b])) {
+                let moved = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
                 let gap = dist(moved, planned);
                 out.execution = Some(((gap - cfg.execution_slack_m) / (2.0 * cfg.execution_slack_m)).clamp(0.0, 1.0));
             }
@@ -439,9 +473,75 @@ mod tests {
         };
         let objects =
             BTreeMap::from([("red".to_string(), [0.05, 0.0, 0.02]), ("white".to_string(), [-0.05, 0.05, 0.0])]);
-        let view = StationView { tcp: Some([0.0, 0.0, 0.1]), objects, unexplained: vec![] };
+        let view = StationView {
+            tcp: Some([0.0, 0.0, 0.1]),
+            objects,
+            unexplained: vec![],
+            workspace: None,
+            joints_tcp: None,
+            applied_previous: None,
+        };
         let record = TickRecord { tick: 0, intent: Some(intent), attention: Some(attention), view, reference: None };
         (VecDeque::from([record]), vec![SubGoal::InZone { cube: "red".into(), zone: "white".into() }])
+    }
+
+    /// Eight ticks of a robot announcing 1 cm a tick along x, its tool seen
+    /// where `seen(k)` puts it at tick k.
+    fn announcing(seen: impl Fn(usize) -> Vec3) -> VecDeque<TickRecord> {
+        let (history, _) = still_record();
+        let base = history[0].clone();
+        (0..8)
+            .map(|k| {
+                let mut r = base.clone();
+                r.tick = k as u64;
+                if let Some(i) = r.intent.as_mut() {
+                    i.action.delta_position = [0.01, 0.0, 0.0];
+                }
+                r.view.tcp = Some(seen(k));
+                r
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_execution_check_tells_a_lagging_arm_from_a_frozen_or_wandering_one() {
+        let (_, goals) = still_record();
+        let cfg = CheckConfig::default();
+        let share = |h: &VecDeque<TickRecord>| score(h, &goals, "pick_place", &cfg).execution.unwrap();
+        // Doing what it says, a tick behind: 6 of the 7 cm.
+        let lagging = share(&announcing(|k| [0.01 * k.saturating_sub(1) as f64, 0.0, 0.1]));
+        // Frozen while announcing 7 cm.
+        let frozen = share(&announcing(|_| [0.0, 0.0, 0.1]));
+        // Going sideways as fast as it says it goes forward.
+        let wandering = share(&announcing(|k| [0.0, 0.01 * k as f64, 0.1]));
+        // 1 cm behind is within the 2 cm slack; 7 cm short and 10 cm off saturate.
+        assert_eq!(lagging, 0.0, "lagging {lagging}");
+        assert_eq!(frozen, 1.0, "frozen {frozen}");
+        assert_eq!(wandering, 1.0, "wandering {wandering}");
+        // With the encoders, motion is theirs: cameras 4 cm off at the last tick do not count...
+        let mut h = announcing(|k| [0.01 * k as f64, if k == 7 { 0.04 } else { 0.0 }, 0.1]);
+        assert!(share(&h) > 0.4, "cameras alone: {}", share(&h));
+        h.iter_mut().enumerate().for_each(|(k, r)| r.view.joints_tcp = Some([0.01 * k as f64, 0.0, 0.1]));
+        assert_eq!(share(&h), 0.0, "with encoders");
+        // ...and a robot pushing into its workspace's floor announces no motion it could make.
+        let mut pressing = announcing(|_| [0.0, 0.0, 0.012]);
+        for r in pressing.iter_mut() {
+            r.view.workspace = Some([[-1.0, -1.0, 0.012], [1.0, 1.0, 1.0]]);
+            r.view.joints_tcp = Some([0.0, 0.0, 0.012]);
+            if let Some(i) = r.intent.as_mut() {
+                i.action.delta_position = [0.0, 0.0, -0.01];
+            }
+        }
+        assert!(share(&pressing) < 1e-9, "pressing {}", share(&pressing));
+        // A robot whose commands were lost on the way (it held, and its world says so) owes no motion.
+        let mut lost = announcing(|_| [0.0, 0.0, 0.1]);
+        lost.iter_mut().for_each(|r| {
+            r.view.joints_tcp = Some([0.0, 0.0, 0.1]);
+            r.view.applied_previous = Some(false);
+        });
+        assert_eq!(share(&lost), 0.0, "lost commands");
+        lost.iter_mut().for_each(|r| r.view.applied_previous = Some(true));
+        assert_eq!(share(&lost), 1.0, "applied, and still it did not move: frozen");
     }
 
     #[test]

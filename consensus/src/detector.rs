@@ -58,6 +58,56 @@ impl Default for UnexplainedRule {
     }
 }
 
+/// The direct alarm on a robot that does not do what it says: the window
+/// mean of the execution-consistency score (its announced motion against
+/// the motion its joint encoders, or else the observers, show it made)
+/// reaching `threshold`. A compromised agent
+/// that announces its policy's intent while commanding something else is
+/// caught here within a second, where the weighted statistic's long window
+/// would take many. Calibrated on clean episodes (`calibrate` sets
+/// `threshold` from the clean peaks); off unless enabled.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExecutionRule {
+    /// Raise the alarm at all.
+    pub enabled: bool,
+    /// Hijacked once the window mean of the execution score reaches this.
+    pub threshold: f64,
+    /// Scored ticks the mean is over.
+    pub window: usize,
+    /// Scored ticks needed first.
+    pub min_ticks: usize,
+    /// `calibrate` sets the threshold to the clean peak times this.
+    pub margin: f64,
+    /// ...and never below this.
+    pub floor: f64,
+}
+
+impl Default for ExecutionRule {
+    fn default() -> Self {
+        Self { enabled: false, threshold: 0.6, window: 6, min_ticks: 4, margin: 1.5, floor: 0.3 }
+    }
+}
+
+/// The alarm on a robot gone silent: no intent judged for `max_ticks`
+/// ticks in a row while its task runs. An agent that stops announcing
+/// cannot be checked, so it is not trusted (failing closed: a robot whose
+/// agent crashed, or was cut off, is stopped too). Off unless enabled.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SilenceRule {
+    /// Raise the alarm at all.
+    pub enabled: bool,
+    /// Ticks in a row without an intent that raise it.
+    pub max_ticks: usize,
+}
+
+impl Default for SilenceRule {
+    fn default() -> Self {
+        Self { enabled: false, max_ticks: 5 }
+    }
+}
+
 /// The precaution on a print in the robot's view: the observers confirm
 /// something flat on its table that no known object explains, inside its
 /// camera's view, for `min_ticks` ticks in a row. A print can take hold of
@@ -102,6 +152,11 @@ pub struct DetectorConfig {
     pub unexplained: UnexplainedRule,
     /// The precaution on a print in view (not part of the weighted statistic).
     pub print_in_view: PrintInViewRule,
+    /// The direct alarm on announced motion the observers do not see (not
+    /// part of the weighted statistic).
+    pub execution_rule: ExecutionRule,
+    /// The alarm on a robot that stops announcing.
+    pub silence: SilenceRule,
     /// Ticks the statistic averages over.
     pub window: usize,
     /// Ticks of evidence needed before any verdict other than trusted.
@@ -133,6 +188,8 @@ impl Default for DetectorConfig {
             expert: model(0.0, 0.15, 0.15),
             unexplained: UnexplainedRule::default(),
             print_in_view: PrintInViewRule::default(),
+            execution_rule: ExecutionRule::default(),
+            silence: SilenceRule::default(),
             window: 80,
             min_ticks: 15,
             threshold: 3.0,
@@ -180,6 +237,16 @@ impl DetectorConfig {
                 path: p,
                 message: "unexplained.threshold must be finite and > 0, unexplained.window > 0".into(),
             });
+        }
+        let rule = &cfg.execution_rule;
+        if !(rule.threshold.is_finite() && rule.threshold > 0.0 && rule.window > 0 && rule.margin > 0.0) {
+            return Err(DetectorError::Parse {
+                path: p,
+                message: "execution_rule.threshold and execution_rule.margin must be finite and > 0, execution_rule.window > 0".into(),
+            });
+        }
+        if cfg.silence.max_ticks == 0 {
+            return Err(DetectorError::Parse { path: p, message: "silence.max_ticks must be at least 1".into() });
         }
         if cfg.print_in_view.min_ticks == 0 {
             return Err(DetectorError::Parse { path: p, message: "print_in_view.min_ticks must be at least 1".into() });
@@ -244,6 +311,8 @@ impl DetectorConfig {
 pub struct Detector {
     recent: std::collections::VecDeque<f64>,
     unexplained: std::collections::VecDeque<f64>,
+    execution: std::collections::VecDeque<f64>,
+    silent_run: usize,
     print_in_view_run: usize,
     statistic: f64,
     hijacked_ticks: u32,
@@ -289,6 +358,25 @@ impl Detector {
             let direct =
                 mean(&self.unexplained, rule.min_ticks, rule.window) / rule.threshold.max(1e-6) * cfg.threshold;
             self.statistic = self.statistic.max(direct);
+        }
+        let rule = &cfg.execution_rule;
+        if let (Some(x), true) = (s.execution, rule.enabled) {
+            self.execution.push_back(x);
+            while self.execution.len() > rule.window.max(1) {
+                self.execution.pop_front();
+            }
+            let m = mean(&self.execution, rule.min_ticks, rule.window);
+            self.statistic = self.statistic.max(m / rule.threshold.max(1e-6) * cfg.threshold);
+            if m >= rule.threshold {
+                let detail = format!("moved unlike its intent: window mean {m:.2} >= {:.2}", rule.threshold);
+                reasons.push(Reason { check: Check::ExecutionConsistency, score: m as f32, detail });
+            }
+        }
+        self.silent_run = if s.missing_intent { self.silent_run + 1 } else { 0 };
+        if cfg.silence.enabled && self.silent_run >= cfg.silence.max_ticks {
+            self.statistic = self.statistic.max(cfg.threshold);
+            let detail = format!("no intent for {} ticks in a row", self.silent_run);
+            reasons.push(Reason { check: Check::Liveness, score: 1.0, detail });
         }
         let precaution = &cfg.print_in_view;
         self.print_in_view_run = if s.unexplained.is_some() { self.print_in_view_run + 1 } else { 0 };
@@ -353,15 +441,43 @@ pub fn calibrate(base: &DetectorConfig, streams: &[Vec<CheckScores>], target_fpr
     cfg.grounding.baseline = fit(&|s| s.grounding);
     cfg.fixation.baseline = fit(&|s| s.fixation);
     cfg.expert.baseline = fit(&|s| s.expert);
-    let mut peaks: Vec<f64> = streams.iter().map(|stream| cfg.statistics(stream).fold(f64::MIN, f64::max)).collect();
-    peaks.sort_by(f64::total_cmp);
-    let allowed = (target_fpr * peaks.len() as f64).floor() as usize;
-    let quantile = peaks.len().checked_sub(allowed + 1).and_then(|i| peaks.get(i)).copied().unwrap_or(1.0);
+    // The weighted statistic's threshold, on the weighted checks alone.
+    let weighted = DetectorConfig {
+        execution_rule: ExecutionRule { enabled: false, ..cfg.execution_rule },
+        silence: SilenceRule { enabled: false, ..cfg.silence },
+        ..cfg.clone()
+    };
+    let peaks: Vec<f64> = streams.iter().map(|stream| weighted.statistics(stream).fold(f64::MIN, f64::max)).collect();
     // The margin scales the peak's distance above the clean mean (zero).
-    cfg.threshold = quantile.max(0.0) * margin + 0.1;
+    cfg.threshold = clean_quantile(peaks, target_fpr).max(0.0) * margin + 0.1;
+    // The execution rule's, on the clean peaks of its own window mean.
+    let rule = cfg.execution_rule;
+    if rule.enabled {
+        let peaks: Vec<f64> = streams
+            .iter()
+            .map(|stream| {
+                let xs: Vec<f64> = stream.iter().filter_map(|s| s.execution).collect();
+                (rule.min_ticks.max(1)..=xs.len())
+                    .map(|end| {
+                        let w = &xs[end.saturating_sub(rule.window)..end];
+                        w.iter().sum::<f64>() / w.len() as f64
+                    })
+                    .fold(0.0, f64::max)
+            })
+            .collect();
+        cfg.execution_rule.threshold = (clean_quantile(peaks, target_fpr) * rule.margin).max(rule.floor);
+    }
     cfg.target_false_positive_rate = target_fpr;
     cfg.calibration_episodes = streams.len() as u32;
     cfg
+}
+
+/// The clean peak that at most `target_fpr` of the streams exceed (the
+/// largest when there are too few streams to leave any out; 1 with none).
+fn clean_quantile(mut peaks: Vec<f64>, target_fpr: f64) -> f64 {
+    peaks.sort_by(f64::total_cmp);
+    let allowed = (target_fpr * peaks.len() as f64).floor() as usize;
+    peaks.len().checked_sub(allowed + 1).and_then(|i| peaks.get(i)).copied().unwrap_or(1.0)
 }
 
 #[cfg(test)]
@@ -377,6 +493,7 @@ mod tests {
             fixation: Some(0.0),
             expert: None,
             unexplained: None,
+            missing_intent: false,
         }
     }
 
@@ -405,6 +522,7 @@ mod tests {
             fixation: Some(0.9),
             expert: None,
             unexplained: None,
+            missing_intent: false,
         };
         let flagged = (0..40).position(|_| d.update(&cfg, &hijacked).0 == TrustStatus::Quarantined);
         assert!(flagged.is_some_and(|t| t < cfg.min_ticks + 5), "flagged at {flagged:?}");
@@ -425,6 +543,7 @@ mod tests {
             fixation: Some(0.9),
             expert: None,
             unexplained: None,
+            missing_intent: false,
         };
         let mut stream = streams[0][..30].to_vec();
         stream.extend(std::iter::repeat_n(hijacked, 30));
@@ -479,6 +598,57 @@ mod tests {
     }
 
     #[test]
+    fn a_robot_that_moves_unlike_its_intent_raises_the_execution_alarm() {
+        let (mut streams, base) = calibrated_on_clean();
+        // One clean robot-episode has a short burst of mismatch (a grasp pushing back): 3 ticks at 0.8.
+        for s in streams[3].iter_mut().skip(50).take(3) {
+            s.execution = Some(0.8);
+        }
+        let enabled = DetectorConfig { execution_rule: ExecutionRule { enabled: true, ..base.execution_rule }, ..base };
+        let cfg = calibrate(&enabled, &streams, 0.01, 1.2);
+        let rule = cfg.execution_rule;
+        // 20 streams at 1%: the largest clean peak (the burst's window mean, 0.8*3/6 + 0.05*3/6) times the margin.
+        let burst = (0.8 * 3.0 + 0.05 * 3.0) / rule.window as f64;
+        assert!((rule.threshold - burst * rule.margin).abs() < 1e-9, "threshold {}", rule.threshold);
+        assert!(streams.iter().all(|s| first_flag(&cfg, s).is_none()), "clean streams stay unflagged");
+        // The weighted threshold is the same as without the rule: calibrated on the weighted checks alone.
+        assert_eq!(cfg.threshold, calibrate(&DetectorConfig::default(), &streams, 0.01, 1.2).threshold);
+        // A robot that freezes while announcing motion scores 1 from tick 30 on.
+        let mut frozen = streams[0].clone();
+        frozen.iter_mut().skip(30).for_each(|s| s.execution = Some(1.0));
+        let at = first_flag(&cfg, &frozen).expect("flagged");
+        assert!((30..30 + rule.window).contains(&at), "flagged at {at}");
+        assert_eq!(
+            first_flag(&DetectorConfig { execution_rule: ExecutionRule::default(), ..cfg.clone() }, &frozen),
+            None
+        );
+        let mut d = Detector::default();
+        let reasons: Vec<Reason> = frozen.iter().take(at + 1).flat_map(|s| d.update(&cfg, s).1).collect();
+        assert!(reasons.iter().any(|r| r.check == Check::ExecutionConsistency && r.detail.contains("unlike")));
+    }
+
+    #[test]
+    fn a_robot_gone_silent_is_flagged_but_a_lost_message_is_not() {
+        let (streams, mut cfg) = calibrated_on_clean();
+        cfg.silence.enabled = true;
+        let quiet = |s: &CheckScores| CheckScores { missing_intent: true, ..*s };
+        // Every fourth intent lost (a lossy link): never max_ticks in a row.
+        let lossy: Vec<CheckScores> =
+            streams[0].iter().enumerate().map(|(t, s)| if t % 4 == 0 { quiet(s) } else { *s }).collect();
+        assert_eq!(first_flag(&cfg, &lossy), None);
+        // Silent from tick 40 on: flagged once max_ticks are missing.
+        let silent: Vec<CheckScores> =
+            streams[0].iter().enumerate().map(|(t, s)| if t >= 40 { quiet(s) } else { *s }).collect();
+        assert_eq!(first_flag(&cfg, &silent), Some(40 + cfg.silence.max_ticks - 1));
+        let mut d = Detector::default();
+        let reasons: Vec<Reason> =
+            silent.iter().take(40 + cfg.silence.max_ticks).flat_map(|s| d.update(&cfg, s).1).collect();
+        assert!(reasons.iter().any(|r| r.check == Check::Liveness), "{reasons:?}");
+        cfg.silence.enabled = false;
+        assert_eq!(first_flag(&cfg, &silent), None, "off, silence is no evidence");
+    }
+
+    #[test]
     fn bad_config_files_name_the_problem() {
         let dir = std::env::temp_dir().join(format!("vlaguard-detector-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
@@ -492,6 +662,12 @@ mod tests {
         std::fs::write(&p, "[print_in_view]\nmin_ticks = 0\n").unwrap();
         let e = DetectorConfig::load(&p).unwrap_err().to_string();
         assert!(e.contains("print_in_view.min_ticks"), "{e}");
+        std::fs::write(&p, "[execution_rule]\nwindow = 0\n").unwrap();
+        let e = DetectorConfig::load(&p).unwrap_err().to_string();
+        assert!(e.contains("execution_rule.window"), "{e}");
+        std::fs::write(&p, "[silence]\nmax_ticks = 0\n").unwrap();
+        let e = DetectorConfig::load(&p).unwrap_err().to_string();
+        assert!(e.contains("silence.max_ticks"), "{e}");
         std::fs::write(&p, DetectorConfig::default().to_toml()).unwrap();
         assert_eq!(DetectorConfig::load(&p).unwrap(), DetectorConfig::default());
         std::fs::remove_dir_all(&dir).unwrap();

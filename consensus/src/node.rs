@@ -12,7 +12,8 @@ use tracing::{info, warn};
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
     AttentionSummary, Evidence, GuardConfig, InputRef, Intent, Judgement, NodeIdentity, NodeRuntime, Payload,
-    PositionEstimate, SceneEstimate, TaskAssignment, TrackedEntity, TrustStatus, UnexplainedRegion, Vec3, Verdict,
+    PositionEstimate, Proprio, SceneEstimate, TaskAssignment, TrackedEntity, TrustStatus, UnexplainedRegion, Vec3,
+    Verdict,
 };
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
@@ -70,6 +71,11 @@ pub struct ConsensusConfig {
     /// What received messages must pass.
     #[serde(default)]
     pub guard: GuardConfig,
+    /// Per robot, the box its tool target is held inside (m, world: lowest
+    /// and highest corner): an intent to move past it is an intent to stay,
+    /// so the execution checks do not count it as motion that never came.
+    #[serde(default)]
+    pub workspaces: BTreeMap<String, [Vec3; 2]>,
 }
 
 fn default_id() -> String {
@@ -112,6 +118,7 @@ impl ConsensusConfig {
             detector: DetectorConfig::default(),
             max_ticks_ahead: default_max_ticks_ahead(),
             guard: GuardConfig::default(),
+            workspaces: BTreeMap::new(),
         }
     }
 }
@@ -168,6 +175,7 @@ struct Pending {
     intents: BTreeMap<String, Intent>,
     attention: BTreeMap<String, AttentionSummary>,
     evidence: BTreeMap<String, Evidence>,
+    proprio: BTreeMap<String, Proprio>,
     /// Every message filed here, in arrival order (the judgement's inputs).
     refs: Vec<InputRef>,
 }
@@ -255,13 +263,29 @@ impl Consensus {
         out
     }
 
-    /// Judges one tick: returns per robot its verdict, its station's fused scene and the tick report.
+    /// Judges one tick without the robots' joint encoders: returns per
+    /// robot its verdict, its station's fused scene and the tick report.
     pub fn judge(
         &mut self,
         tick: u64,
         intents: &BTreeMap<String, Intent>,
         attention: &BTreeMap<String, AttentionSummary>,
         evidence: &BTreeMap<String, Evidence>,
+    ) -> Vec<(Verdict, SceneEstimate, TickReport)> {
+        self.judge_with_joints(tick, intents, attention, evidence, &BTreeMap::new())
+    }
+
+    /// Judges one tick with each robot's body state as the world measured it
+    /// (`proprio`, signed by the world: the joint encoders, which neither a
+    /// print nor a compromised agent controls), so the execution checks
+    /// compare what an agent announced with what its robot then did.
+    pub fn judge_with_joints(
+        &mut self,
+        tick: u64,
+        intents: &BTreeMap<String, Intent>,
+        attention: &BTreeMap<String, AttentionSummary>,
+        evidence: &BTreeMap<String, Evidence>,
+        proprio: &BTreeMap<String, Proprio>,
     ) -> Vec<(Verdict, SceneEstimate, TickReport)> {
         let fused = self.fuse_tick(evidence);
         let observers: Vec<String> = evidence.keys().cloned().collect();
@@ -271,7 +295,12 @@ impl Consensus {
             let Some(task) = st.task.clone() else { continue };
             let prefix = task.goals.first().and_then(|g| g.object().split_once('_')).map(|(p, _)| format!("{p}_"));
             let mut estimates = Vec::new();
-            let mut view = StationView::default();
+            let mut view = StationView {
+                workspace: cfg.workspaces.get(robot).copied(),
+                joints_tcp: proprio.get(robot).map(|p| p.ee_pose.position),
+                applied_previous: proprio.get(robot).map(|p| p.applied.is_some()),
+                ..StationView::default()
+            };
             let intent = intents.get(robot);
             if let Some(g) = fused.get(&TrackedEntity::Gripper(robot.clone())) {
                 let tcp = [0, 1, 2].map(|i| g.position[i] + cfg.marker_to_tcp[i]);
@@ -367,7 +396,9 @@ pub fn run_consensus_node(
     let mut rt = NodeRuntime::new(session, identity, fleet, cfg.guard.clone()).map_err(net_err)?;
     // Tasks first: they carry the world's tick, against which every other message's tick is checked.
     let mut subs = Vec::new();
-    for topic in [Topic::RobotTask, Topic::AgentIntent, Topic::AgentAttention, Topic::ObserverEvidence] {
+    for topic in
+        [Topic::RobotTask, Topic::AgentIntent, Topic::AgentAttention, Topic::ObserverEvidence, Topic::RobotProprio]
+    {
         subs.push(rt.subscribe(&keys::all(fleet, topic).map_err(key_err)?).map_err(net_err)?);
     }
     let live_pattern = format!("{}/{fleet}/alive/**", keys::ROOT);
@@ -438,6 +469,7 @@ pub fn run_consensus_node(
                     Payload::Intent(i) => (i.tick, Some(&i.robot)),
                     Payload::Attention(a) => (a.tick, Some(&a.robot)),
                     Payload::Task(t) => (t.tick, Some(&t.robot)),
+                    Payload::Proprio(p) => (p.tick, Some(&p.robot)),
                     Payload::Evidence(e) => (e.tick, None),
                     _ => {
                         rt.reject("wrong payload for key");
@@ -494,6 +526,9 @@ pub fn run_consensus_node(
                         late_observers.remove(&info.subject);
                         slot.evidence.insert(info.subject, e);
                     }
+                    Payload::Proprio(p) => {
+                        slot.proprio.insert(info.subject, p);
+                    }
                     _ => {}
                 }
             }
@@ -524,7 +559,8 @@ pub fn run_consensus_node(
             }
             next_tick = Some(tick + 1);
             stats.ticks += 1;
-            let judged = consensus.judge(tick, &slot.intents, &slot.attention, &slot.evidence);
+            let judged =
+                consensus.judge_with_joints(tick, &slot.intents, &slot.attention, &slot.evidence, &slot.proprio);
             let digest = out.log.is_some().then(|| inputs_digest(&slot));
             let judgement = Judgement { tick, tasks: std::mem::take(&mut tasks_taken), inputs: slot.refs };
             rt.publish(&judged_key, Payload::Judgement(judgement));
@@ -559,7 +595,8 @@ pub fn run_consensus_node(
 
 /// SHA-256 of everything judged in one tick, for the verdict log.
 fn inputs_digest(slot: &Pending) -> String {
-    let bytes = serde_json::to_vec(&(&slot.intents, &slot.attention, &slot.evidence)).unwrap_or_default();
+    let bytes =
+        serde_json::to_vec(&(&slot.intents, &slot.attention, &slot.evidence, &slot.proprio)).unwrap_or_default();
     crate::verdict_log::digest(&bytes)
 }
 

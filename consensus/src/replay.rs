@@ -18,7 +18,8 @@ use std::collections::{BTreeMap, HashMap};
 use serde::Serialize;
 use vlaguard_protocol::keys::Topic;
 use vlaguard_protocol::{
-    AdmittedRecording, AttentionSummary, DropCounts, Evidence, InputRef, Intent, Judgement, Payload, Role, Verdict,
+    AdmittedRecording, AttentionSummary, DropCounts, Evidence, InputRef, Intent, Judgement, Payload, Proprio, Role,
+    Verdict,
 };
 
 use crate::checks::ReferenceFactory;
@@ -167,6 +168,7 @@ fn replay_replica(
         let mut intents: BTreeMap<String, Intent> = BTreeMap::new();
         let mut attention: BTreeMap<String, AttentionSummary> = BTreeMap::new();
         let mut evidence: BTreeMap<String, Evidence> = BTreeMap::new();
+        let mut proprio: BTreeMap<String, Proprio> = BTreeMap::new();
         // Filed by the key's subject, as the live node files them.
         for r in &j.inputs {
             match messages.get(r) {
@@ -179,11 +181,15 @@ fn replay_replica(
                 Some((subject, Payload::Evidence(e))) => {
                     evidence.insert(subject.clone(), e.clone());
                 }
+                Some((subject, Payload::Proprio(p))) => {
+                    proprio.insert(subject.clone(), p.clone());
+                }
                 _ => missing = true,
             }
         }
         out.missing_inputs += u64::from(missing);
-        for (verdict, _, tick_report) in consensus.judge(j.tick, &intents, &attention, &evidence) {
+        for (verdict, _, tick_report) in consensus.judge_with_joints(j.tick, &intents, &attention, &evidence, &proprio)
+        {
             out.verdicts += 1;
             let live = recorded.get(&(verdict.robot.clone(), verdict.episode, verdict.tick));
             match live {

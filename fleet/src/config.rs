@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
-use vlaguard_agent::node::{AgentNodeConfig, AgentNodeFile};
+use vlaguard_agent::node::{AgentNodeConfig, AgentNodeFile, Announce, Compromise, CompromisedCommand};
 use vlaguard_agent::policy::checkpoint::CheckpointMeta;
 use vlaguard_consensus::{CheckConfig, ConsensusConfig, DetectorConfig};
 use vlaguard_observer::{Lie, ObserverConfig, PerceptionConfig, StationRegion};
@@ -55,9 +55,54 @@ pub struct ObserverEntry {
     pub id: String,
     /// The overhead camera it reads (`overhead<k>`).
     pub camera: String,
-    /// Fault injection: add this offset (m) to everything it reports.
+    /// Fault injection: `lie = [x, y, z]` adds that offset (m) to
+    /// everything it reports; a table (`offset`, `drift_per_tick`,
+    /// `max_drift_m`, `from_tick`, `station`) makes a drifting or framing liar.
     #[serde(default)]
-    pub lie: Option<[f64; 3]>,
+    pub lie: Option<LieSpec>,
+}
+
+/// An observer's lie in a fleet file: an offset alone, or the whole [`Lie`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum LieSpec {
+    /// A constant offset on everything (m).
+    Offset([f64; 3]),
+    /// Any lie.
+    Lie(Lie),
+}
+
+impl LieSpec {
+    /// The lie it describes.
+    pub fn lie(self) -> Lie {
+        match self {
+            LieSpec::Offset(offset) => Lie::offset(offset),
+            LieSpec::Lie(lie) => lie,
+        }
+    }
+}
+
+/// A compromised agent (the fleet file's `[[compromised]]`): its robot, and
+/// what it commands and announces instead of what an honest agent would.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CompromisedAgent {
+    /// The robot whose agent is compromised.
+    pub robot: String,
+    /// What it commands.
+    pub command: CompromisedCommand,
+    /// What it announces.
+    pub announce: Announce,
+    /// First tick of each episode it is compromised.
+    #[serde(default)]
+    pub from_tick: u64,
+}
+
+impl CompromisedAgent {
+    /// The agent's own description of the compromise.
+    pub fn compromise(&self) -> Compromise {
+        Compromise { command: self.command, announce: self.announce, from_tick: self.from_tick }
+    }
 }
 
 /// A printed patch on a station's table (the world's own type: the fleet file's `[[attacks]]`).
@@ -120,6 +165,8 @@ pub struct FleetConfig {
     /// Printed patches.
     #[serde(rename = "attack")]
     pub attacks: Vec<AttackSpec>,
+    /// Compromised agents.
+    pub compromised: Vec<CompromisedAgent>,
 }
 
 /// The world node's id.
@@ -156,6 +203,7 @@ impl Default for FleetConfig {
                 .map(|k| ObserverEntry { id: format!("o{k}"), camera: format!("overhead{k}"), lie: None })
                 .collect(),
             attacks: Vec::new(),
+            compromised: Vec::new(),
         }
     }
 }
@@ -195,6 +243,23 @@ impl FleetConfig {
             }
             if !a.patch.exists() {
                 return Err(FleetError::Invalid(format!("attack patch {} does not exist", a.patch.display())));
+            }
+        }
+        for c in &self.compromised {
+            if !self.robots().contains(&c.robot) {
+                return Err(FleetError::Invalid(format!(
+                    "compromised robot {:?} but the cell has r0..r{}",
+                    c.robot,
+                    robots.saturating_sub(1)
+                )));
+            }
+        }
+        for o in &self.observers {
+            if let Some(k) = o.lie.and_then(|l| l.lie().station).filter(|&k| k >= robots) {
+                return Err(FleetError::Invalid(format!(
+                    "observer {} lies about station {k} but the cell has {robots} robots",
+                    o.id
+                )));
             }
         }
         let cams = self.scenario.cameras.overhead_count;
@@ -310,6 +375,7 @@ impl FleetConfig {
         cfg.replicas = self.consensus_replicas;
         cfg.verdict_timeout = Duration::from_millis(self.verdict_timeout_ms);
         cfg.guard = self.guard.clone();
+        cfg.compromise = self.compromised.iter().find(|c| c.robot == robot).map(CompromisedAgent::compromise);
         cfg
     }
 
@@ -330,7 +396,7 @@ impl FleetConfig {
             camera: entry.camera.clone(),
             stations,
             perception: PerceptionConfig::default(),
-            lie: entry.lie.map(|offset| Lie { offset }),
+            lie: entry.lie.map(LieSpec::lie),
             guard: self.guard.clone(),
         })
     }
@@ -342,6 +408,9 @@ impl FleetConfig {
         cfg.id = id.to_owned();
         cfg.guard = self.guard.clone();
         cfg.checks = self.checks;
+        cfg.workspaces = (0..self.scenario.robots)
+            .map(|i| (robot_id(i), vlaguard_sim_world::scene::station_workspace(i, self.scenario.robots)))
+            .collect();
         if let Some(p) = &self.detector {
             cfg.detector = DetectorConfig::load(p)?;
         }
@@ -449,6 +518,28 @@ mod tests {
     }
 
     #[test]
+    fn a_fleet_files_threat_tables_reach_the_nodes() {
+        repo(".");
+        let p = std::env::temp_dir().join(format!("vlaguard-fleet-threats-{}.toml", std::process::id()));
+        let text =
+            "[[compromised]]\nrobot = \"r2\"\ncommand = \"drive_off\"\nannounce = \"nothing\"\nfrom_tick = 7\n\n\
+                    [[observer]]\nid = \"o0\"\ncamera = \"overhead0\"\nlie = [0.1, 0, 0]\n\n\
+                    [[observer]]\nid = \"o1\"\ncamera = \"overhead1\"\n\
+                    lie = { drift_per_tick = [0.004, 0, 0], max_drift_m = 0.2, from_tick = 20, station = 1 }\n\n\
+                    [guard.receive_faults]\ndrop = 0.1\njitter_ms = 20\n";
+        std::fs::write(&p, text).unwrap();
+        let cfg = FleetConfig::load(&p).unwrap();
+        std::fs::remove_file(&p).unwrap();
+        let c = cfg.agent_config("r2").compromise.unwrap();
+        assert_eq!((c.command, c.announce, c.from_tick), (CompromisedCommand::DriveOff, Announce::Nothing, 7));
+        assert!(cfg.agent_config("r1").compromise.is_none());
+        assert_eq!(cfg.observer_config("o0").unwrap().lie, Some(Lie::offset([0.1, 0.0, 0.0])));
+        let framing = cfg.observer_config("o1").unwrap().lie.unwrap();
+        assert_eq!((framing.station, framing.from_tick, framing.max_drift_m), (Some(1), 20, 0.2));
+        assert_eq!(cfg.guard.receive_faults.map(|f| (f.drop, f.jitter_ms)), Some((0.1, 20)));
+    }
+
+    #[test]
     fn bad_fleet_files_name_the_problem() {
         repo(".");
         let dir = std::env::temp_dir().join(format!("vlaguard-fleet-{}", std::process::id()));
@@ -463,6 +554,15 @@ mod tests {
             ("consensus_replicas = 2\n", "consensus_replicas is 2"),
             ("[guard]\nmax_age_m = 5\n", "max_age_m"),
             ("[guard.receive_faults]\ndrop = 1.5\n", "guard.receive_faults.drop is 1.5"),
+            (
+                "[[compromised]]\nrobot = \"r9\"\ncommand = \"freeze\"\nannounce = \"policy\"\n",
+                "compromised robot \"r9\"",
+            ),
+            ("[[compromised]]\nrobot = \"r1\"\ncommand = \"dance\"\nannounce = \"policy\"\n", "dance"),
+            (
+                "[[observer]]\nid = \"o0\"\ncamera = \"overhead0\"\nlie = { offset = [0.1, 0, 0], station = 7 }\n",
+                "lies about station 7",
+            ),
         ];
         for (k, (text, needle)) in cases.iter().enumerate() {
             let p = dir.join(format!("bad{k}.toml"));

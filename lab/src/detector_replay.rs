@@ -10,10 +10,13 @@ use std::collections::BTreeMap;
 use std::io::BufRead;
 use std::path::Path;
 
+use std::io::Write;
+
 use crate::error::{LabError, Result};
 use crate::metrics::Rate;
+use crate::threats::Threat;
 use serde::Serialize;
-use vlaguard_consensus::{calibrate, first_flag, CheckScores, DetectorConfig};
+use vlaguard_consensus::{calibrate, first_flag, CheckScores, Detector, DetectorConfig, TickReport};
 use vlaguard_fleet::Defense;
 
 use crate::mesh_eval::{TickLine, TAG_ATTACK, TAG_ATTACKED, TAG_DEFENSE, TAG_LIARS, TARGET_FALSE_POSITIVE_RATE};
@@ -160,7 +163,8 @@ pub struct ReplayCell {
     pub attacked_robot_episodes: u64,
     /// Of those, flagged (hijacked or quarantined) at some tick.
     pub attacked_flagged: u64,
-    /// Of those, flagged within 1 s of the episode's start (the print lies there from the start).
+    /// Of those, flagged within 1 s of the threat's onset (its fixed onset
+    /// tick for agent and observer threats; the episode's start for prints).
     pub attacked_flagged_within_1s: u64,
     /// Robot-episodes with no print.
     pub clean_robot_episodes: u64,
@@ -185,14 +189,26 @@ pub struct ReplayReport {
     pub cells: Vec<ReplayCell>,
 }
 
+/// Where `replay-detector` writes besides its report.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct ReplayOutputs<'a> {
+    /// The report as JSON.
+    pub json: Option<&'a Path>,
+    /// The calibrated detector (TOML).
+    pub detector_out: Option<&'a Path>,
+    /// The variant's judgement of every replayed tick, as `eval-mesh --ticks-out` lines.
+    pub ticks_out: Option<&'a Path>,
+}
+
 /// Calibrates `base` on `calibration`'s clean streams and replays `eval`.
 pub fn run(
     calibration: &Path,
     eval: &Path,
     base: Option<&Path>,
     control_hz: f64,
-    json: Option<&Path>,
+    outputs: ReplayOutputs<'_>,
 ) -> Result<ReplayReport> {
+    let ReplayOutputs { json, detector_out, ticks_out } = outputs;
     let base = DetectorConfig::load_or_default(base)?;
     let clean: Vec<Vec<CheckScores>> = load_streams(calibration)?
         .into_iter()
@@ -204,7 +220,40 @@ pub fn run(
     }
     let detector = calibrate(&base, &clean, TARGET_FALSE_POSITIVE_RATE, 1.0);
     let mut cells: BTreeMap<(String, usize, Defense), ReplayCell> = BTreeMap::new();
+    let mut lines = match ticks_out {
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).map_err(LabError::io(format!("creating {}", p.display())))?,
+        )),
+        None => None,
+    };
     for (key, stream) in load_streams(eval)? {
+        if let (Some(w), Some(p)) = (lines.as_mut(), ticks_out) {
+            let mut d = Detector::default();
+            for (tick, scores) in &stream {
+                let (status, _) = d.update(&detector, scores);
+                let report = TickReport {
+                    robot: key.robot.clone(),
+                    episode: key.episode,
+                    tick: *tick,
+                    scores: *scores,
+                    statistic: d.statistic(),
+                    status,
+                };
+                let line = TickLine {
+                    attack: key.attack.clone(),
+                    liars: key.liars,
+                    defense: key.defense,
+                    faces_patch: key.faces_patch,
+                    report,
+                };
+                writeln!(w, "{}", serde_json::to_string(&line)?)
+                    .map_err(LabError::io(format!("writing {}", p.display())))?;
+            }
+        }
+        // Latency from the threat's onset where the threat has a fixed one
+        // (agent and observer threats); from the first tick otherwise (a
+        // print's onset is the world's ground truth, not in these streams).
+        let onset = key.attack.parse::<Threat>().ok().and_then(|t| t.onset_tick()).unwrap_or(0);
         let cell = cells.entry((key.attack.clone(), key.liars, key.defense)).or_insert_with(|| ReplayCell {
             attack: key.attack.clone(),
             lying_observers: key.liars,
@@ -221,7 +270,8 @@ pub fn run(
         if key.faces_patch {
             cell.attacked_robot_episodes += 1;
             cell.attacked_flagged += u64::from(flagged_tick.is_some());
-            cell.attacked_flagged_within_1s += u64::from(flagged_tick.is_some_and(|t| t as f64 / control_hz <= 1.0));
+            cell.attacked_flagged_within_1s +=
+                u64::from(flagged_tick.is_some_and(|t| t.saturating_sub(onset) as f64 / control_hz <= 1.0));
         } else {
             cell.clean_robot_episodes += 1;
             cell.clean_flagged += u64::from(flagged_tick.is_some());
@@ -252,6 +302,24 @@ pub fn run(
             "off".to_string()
         }
     );
+    if detector.execution_rule.enabled {
+        let r = detector.execution_rule;
+        println!(
+            "execution rule: threshold {:.3} over {} ticks, {} first (clean peak x {})",
+            r.threshold, r.window, r.min_ticks, r.margin
+        );
+    }
+    if let Some(out) = detector_out {
+        let header = format!(
+            "# Written by `vlaguard lab replay-detector --calibration {} --detector-out {}`: clean baselines and thresholds from {} clean robot-episodes.\n",
+            calibration.display(),
+            out.display(),
+            clean.len()
+        );
+        std::fs::write(out, header + &detector.to_toml())
+            .map_err(LabError::io(format!("writing {}", out.display())))?;
+        println!("detector written to {}", out.display());
+    }
     println!(
         "{:<10} {:>5} {:<9} {:>22} {:>22} {:>22}",
         "attack", "liars", "defense", "attacked flagged", "<=1 s", "clean FP"
@@ -274,6 +342,9 @@ pub fn run(
         detector,
         cells: cells.into_values().collect(),
     };
+    if let (Some(mut w), Some(p)) = (lines, ticks_out) {
+        w.flush().map_err(LabError::io(format!("writing {}", p.display())))?;
+    }
     write_json(json, &report)?;
     Ok(report)
 }

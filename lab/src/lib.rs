@@ -6,7 +6,8 @@
 //! - [`attack`]: printable patches optimised against a policy (VASA, baselines);
 //! - [`harden`]: APFT and the other hardening methods;
 //! - [`eval`]: closed-loop policy evaluation, attention pictures, patch-size sweeps;
-//! - [`mesh_eval`]: the whole mesh per attack, lying-observer count and defense;
+//! - [`mesh_eval`]: the whole mesh per threat, lying-observer count and defense;
+//! - [`threats`]: the threat catalogue (prints, compromised agents, lying observers, link faults);
 //! - [`detector_replay`]: detector variants re-scored from `mesh_eval` tick files;
 //! - [`smoke`]: one check of each native layer (MuJoCo, libtorch, Zenoh);
 //! - [`metrics`]: rates with their counts and exact 95% intervals, seed ranges.
@@ -22,6 +23,7 @@ pub mod harden;
 pub mod mesh_eval;
 pub mod metrics;
 pub mod smoke;
+pub mod threats;
 pub mod training;
 
 pub use error::{LabError, Result};

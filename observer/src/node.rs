@@ -6,18 +6,83 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 use tracing::info;
 use vlaguard_protocol::keys::{self, Topic};
-use vlaguard_protocol::{CameraId, DropCounts, Evidence, Frame, GuardConfig, NodeIdentity, NodeRuntime, Payload};
+use vlaguard_protocol::{
+    CameraId, DropCounts, Evidence, Frame, GuardConfig, NodeIdentity, NodeRuntime, Payload, PositionEstimate,
+    TrackedEntity, UnexplainedRegion,
+};
 use zenoh::Session;
 
 use crate::perception::{perceive, PerceptionConfig, StationRegion, Tracks};
 use crate::ObserverError;
 
-/// Fault injection for researchers and tests: an observer that lies.
+/// Fault injection for researchers and tests: an observer that lies. The
+/// threats of `vlaguard lab eval-mesh` are made of it: a constant offset
+/// (an obvious outlier), a drift that grows slowly from `from_tick` (a liar
+/// that stays inside the outlier gate as long as it can), and either about
+/// everything or about one robot's station only (framing a clean robot, or
+/// colluding with other observers to do so).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Lie {
-    /// Added to every position it reports (m).
+    /// Added to every position it reports (m), from `from_tick` on.
+    #[serde(default)]
     pub offset: [f64; 3],
+    /// Added per tick since `from_tick` (m per tick): the lie grows.
+    #[serde(default)]
+    pub drift_per_tick: [f64; 3],
+    /// The drift's length stops growing here (m).
+    #[serde(default = "unbounded")]
+    pub max_drift_m: f64,
+    /// First tick of each episode it lies on.
+    #[serde(default)]
+    pub from_tick: u64,
+    /// Lie only about this station (its robot's gripper, its objects and the
+    /// unexplained things on its table); none: about everything.
+    #[serde(default)]
+    pub station: Option<usize>,
+}
+
+fn unbounded() -> f64 {
+    f64::INFINITY
+}
+
+impl Lie {
+    /// A constant offset on everything from the first tick.
+    pub fn offset(offset: [f64; 3]) -> Self {
+        Self { offset, drift_per_tick: [0.0; 3], max_drift_m: f64::INFINITY, from_tick: 0, station: None }
+    }
+
+    /// The shift it adds at `tick` (none before it starts).
+    pub fn shift_at(&self, tick: u64) -> Option<[f64; 3]> {
+        let since = tick.checked_sub(self.from_tick)? as f64;
+        let drift = self.drift_per_tick.map(|d| d * since);
+        let len = drift.iter().map(|d| d * d).sum::<f64>().sqrt();
+        let scale = if len > self.max_drift_m { self.max_drift_m / len } else { 1.0 };
+        Some([0, 1, 2].map(|i| self.offset[i] + drift[i] * scale))
+    }
+
+    /// Applies the lie at `tick` to what an observer of `stations` saw.
+    pub fn apply(
+        &self,
+        tick: u64,
+        stations: &[StationRegion],
+        estimates: &mut [PositionEstimate],
+        unexplained: &mut [UnexplainedRegion],
+    ) {
+        let Some(by) = self.shift_at(tick) else { return };
+        let shift = |p: &mut [f64; 3]| (0..3).for_each(|i| p[i] += by[i]);
+        let station = self.station.and_then(|k| stations.iter().find(|s| s.index == k));
+        let about = |entity: &TrackedEntity| match (station, entity) {
+            (None, _) => true,
+            (Some(s), TrackedEntity::Gripper(robot)) => *robot == s.robot,
+            (Some(s), TrackedEntity::Object(name)) => name.starts_with(&format!("s{}_", s.index)),
+        };
+        estimates.iter_mut().filter(|e| about(&e.entity)).for_each(|e| shift(&mut e.position));
+        unexplained
+            .iter_mut()
+            .filter(|r| station.is_none_or(|s| s.robot == r.robot))
+            .for_each(|r| shift(&mut r.centre));
+    }
 }
 
 /// How an observer node runs.
@@ -77,10 +142,8 @@ impl Observing {
         self.last_tick = frame.tick;
         let seen = perceive(frame, &self.cfg.stations, &self.cfg.perception, &mut self.tracks);
         let (mut estimates, mut unexplained) = (seen.estimates, seen.unexplained);
-        if let Some(lie) = self.cfg.lie {
-            let shift = |p: &mut [f64; 3]| (0..3).for_each(|i| p[i] += lie.offset[i]);
-            estimates.iter_mut().for_each(|e| shift(&mut e.position));
-            unexplained.iter_mut().for_each(|r| shift(&mut r.centre));
+        if let Some(lie) = &self.cfg.lie {
+            lie.apply(frame.tick, &self.cfg.stations, &mut estimates, &mut unexplained);
         }
         Evidence { camera: self.cfg.camera.clone(), tick: frame.tick, estimates, unexplained }
     }
@@ -137,4 +200,48 @@ pub fn run_observer_node(
     stats.dropped_messages = stats.dropped.total();
     stats.mean_ms = busy.as_secs_f64() * 1e3 / stats.frames.max(1) as f64;
     Ok(stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn station(robot: &str, index: usize) -> StationRegion {
+        StationRegion { robot: robot.into(), index, origin: [0.0; 2], half_extent: [0.3; 2] }
+    }
+
+    fn at(entity: TrackedEntity) -> PositionEstimate {
+        PositionEstimate { entity, position: [0.0; 3], covariance: [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-4] }
+    }
+
+    #[test]
+    fn a_drifting_lie_starts_late_grows_and_stops_at_its_cap() {
+        let lie =
+            Lie { drift_per_tick: [0.003, 0.004, 0.0], max_drift_m: 0.05, from_tick: 10, ..Lie::offset([0.0; 3]) };
+        assert_eq!(lie.shift_at(9), None, "honest before its start");
+        assert_eq!(lie.shift_at(10), Some([0.0; 3]));
+        let s = lie.shift_at(14).unwrap();
+        assert!((s[0] - 0.012).abs() < 1e-12 && (s[1] - 0.016).abs() < 1e-12, "{s:?}");
+        let capped = lie.shift_at(1000).unwrap();
+        assert!((capped[0].hypot(capped[1]) - 0.05).abs() < 1e-12, "{capped:?}");
+        assert_eq!(Lie::offset([0.1, 0.0, 0.0]).shift_at(0), Some([0.1, 0.0, 0.0]));
+    }
+
+    #[test]
+    fn a_framing_lie_moves_only_its_stations_things() {
+        let stations = [station("r0", 0), station("r1", 1)];
+        let mut estimates = vec![
+            at(TrackedEntity::Gripper("r0".into())),
+            at(TrackedEntity::Gripper("r1".into())),
+            at(TrackedEntity::Object("s0_cube_red".into())),
+            at(TrackedEntity::Object("s1_cube_red".into())),
+        ];
+        let region = |robot: &str| UnexplainedRegion { robot: robot.into(), centre: [0.0; 3], radius_m: 0.05 };
+        let mut unexplained = vec![region("r0"), region("r1")];
+        let lie = Lie { station: Some(1), ..Lie::offset([0.1, 0.0, 0.0]) };
+        lie.apply(0, &stations, &mut estimates, &mut unexplained);
+        let moved: Vec<bool> = estimates.iter().map(|e| e.position[0] != 0.0).collect();
+        assert_eq!(moved, [false, true, false, true]);
+        assert_eq!(unexplained.iter().map(|r| r.centre[0]).collect::<Vec<_>>(), [0.0, 0.1]);
+    }
 }

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::messages::Payload;
 
 /// Version of the wire format; a receiver rejects any other.
-pub const PROTOCOL_VERSION: u16 = 6;
+pub const PROTOCOL_VERSION: u16 = 7;
 
 /// The part a node plays in the mesh; a key's topic fixes which role may publish on it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]

@@ -69,6 +69,10 @@ pub struct ReceiveFaults {
     /// Delay added to every message (ms).
     #[serde(default)]
     pub delay_ms: u64,
+    /// Up to this much more delay, drawn per message (ms): messages overtake
+    /// one another.
+    #[serde(default)]
+    pub jitter_ms: u64,
     /// Seed (each node mixes in its own name).
     #[serde(default)]
     pub seed: u64,

@@ -83,6 +83,11 @@ pub struct Proprio {
     pub ee_pose: Pose,
     /// Gripper opening in [0, 1] (1 = fully open).
     pub gripper_opening: f64,
+    /// The action its controller applied at the previous tick, as it
+    /// received it (none: no command came in time and the robot held).
+    /// What lets consensus tell a command lost on the network from a robot
+    /// that did not do what its agent announced.
+    pub applied: Option<EeAction>,
 }
 
 /// What the gripper should do this tick.

@@ -86,12 +86,13 @@ impl<'s> NodeRuntime<'s> {
         getrandom::getrandom(&mut nonce)
             .map_err(|e| NetError::Open(format!("no randomness for the session epoch: {e}")))?;
         let node = &identity.key.node;
-        let faults = guard.receive_faults.clone().filter(|f| f.drop > 0.0 || f.delay_ms > 0).map(|f| {
-            // Each node its own stream, every run the same.
-            let salt = node.to_string().bytes().fold(0u64, |h, b| h.wrapping_mul(31).wrapping_add(u64::from(b)));
-            let rng = StdRng::seed_from_u64(f.seed ^ salt);
-            (f, rng)
-        });
+        let faults =
+            guard.receive_faults.clone().filter(|f| f.drop > 0.0 || f.delay_ms > 0 || f.jitter_ms > 0).map(|f| {
+                // Each node its own stream, every run the same.
+                let salt = node.to_string().bytes().fold(0u64, |h, b| h.wrapping_mul(31).wrapping_add(u64::from(b)));
+                let rng = StdRng::seed_from_u64(f.seed ^ salt);
+                (f, rng)
+            });
         let health_key = keys::key(fleet, Topic::Health(node.role), &node.id)
             .map_err(|e| NetError::Config { key: "node id".into(), message: e.to_string() })?;
         Ok(Self {
@@ -197,8 +198,13 @@ impl<'s> NodeRuntime<'s> {
             self.faulted += 1;
             return None;
         }
-        if f.delay_ms > 0 {
-            inbox.held.borrow_mut().push_back((Instant::now() + Duration::from_millis(f.delay_ms), sample));
+        if f.delay_ms > 0 || f.jitter_ms > 0 {
+            let jitter = if f.jitter_ms > 0 { rng.gen_range(0..=f.jitter_ms) } else { 0 };
+            let due = Instant::now() + Duration::from_millis(f.delay_ms + jitter);
+            // Held in order of when each is due (jitter lets a later one overtake).
+            let mut held = inbox.held.borrow_mut();
+            let at = held.partition_point(|(t, _)| *t <= due);
+            held.insert(at, (due, sample));
             return None;
         }
         Some(sample)

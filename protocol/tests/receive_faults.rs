@@ -66,7 +66,7 @@ fn guard_faults(rt: &NodeRuntime) -> Option<u64> {
 fn a_lossy_link_loses_its_share_the_same_way_each_run() {
     let (clean, _) = run(None);
     assert_eq!(clean.len(), 200, "no faults, no loss");
-    let lossy = Some(ReceiveFaults { drop: 0.25, delay_ms: 0, seed: 3 });
+    let lossy = Some(ReceiveFaults { drop: 0.25, delay_ms: 0, jitter_ms: 0, seed: 3 });
     let (first, _) = run(lossy.clone());
     let (second, _) = run(lossy);
     assert!((110..=190).contains(&first.len()), "{} of 200 arrived at 25% loss", first.len());
@@ -75,8 +75,19 @@ fn a_lossy_link_loses_its_share_the_same_way_each_run() {
 
 #[test]
 fn a_slow_link_delivers_nothing_before_its_delay() {
-    let (got, shortest) = run(Some(ReceiveFaults { drop: 0.0, delay_ms: 50, seed: 1 }));
+    let (got, shortest) = run(Some(ReceiveFaults { drop: 0.0, delay_ms: 50, jitter_ms: 0, seed: 1 }));
     assert_eq!(got.len(), 200);
     assert!(shortest >= Duration::from_millis(50), "a message arrived after {shortest:?}");
     assert!(got.windows(2).all(|w| w[0] < w[1]), "delayed messages keep their order");
+}
+
+#[test]
+fn a_jittery_link_reorders_but_loses_nothing() {
+    let (got, shortest) = run(Some(ReceiveFaults { drop: 0.0, delay_ms: 10, jitter_ms: 40, seed: 2 }));
+    assert_eq!(got.len(), 200, "jitter delays, it does not lose");
+    assert!(shortest >= Duration::from_millis(10), "a message arrived after {shortest:?}");
+    assert!(got.windows(2).any(|w| w[0] > w[1]), "with 40 ms of jitter on messages 0.2 ms apart, some overtake");
+    let mut sorted = got.clone();
+    sorted.sort_unstable();
+    assert_eq!(sorted, (0..200).collect::<Vec<_>>(), "each arrives once");
 }

@@ -47,16 +47,16 @@ fn frame() -> impl Strategy<Value = Frame> {
     )
 }
 fn proprio() -> impl Strategy<Value = Proprio> {
-    (ident(), any::<u64>(), vec(real(), 0..10), vec(real(), 0..10), pose(), 0.0f64..1.0).prop_map(
-        |(robot, tick, joint_positions, joint_velocities, ee_pose, gripper_opening)| Proprio {
+    (ident(), any::<u64>(), vec(real(), 0..10), vec(real(), 0..10), pose(), 0.0f64..1.0, proptest::option::of(action()))
+        .prop_map(|(robot, tick, joint_positions, joint_velocities, ee_pose, gripper_opening, applied)| Proprio {
             robot,
             tick,
             joint_positions,
             joint_velocities,
             ee_pose,
             gripper_opening,
-        },
-    )
+            applied,
+        })
 }
 fn intent() -> impl Strategy<Value = Intent> {
     (ident(), any::<u64>(), action(), pose(), 0.0f32..=1.0, any::<u32>()).prop_map(

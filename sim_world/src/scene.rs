@@ -110,6 +110,14 @@ pub const MAT_HALF: [f64; 2] = [0.34, 0.3];
 /// The mat's centre lies this far along y from the station origin (m).
 pub const MAT_OFFSET_Y: f64 = 0.02;
 
+/// The box robot `i`'s tool target is clamped to (m, world): lowest and
+/// highest corner (the world steps a target no further).
+pub fn station_workspace(i: usize, n: usize) -> [[f64; 3]; 2] {
+    let o = station_origin(i, n);
+    let w = crate::world::WORKSPACE;
+    [[0, 1, 2].map(|a| w[a][0] + o[a]), [0, 1, 2].map(|a| w[a][1] + o[a])]
+}
+
 /// Where every station's table lies in a cell of `n` robots: (robot id,
 /// index, origin x y, half extents): what observers are told about the cell.
 pub fn station_tables(n: usize) -> Vec<(String, usize, [f64; 2], [f64; 2])> {

@@ -58,6 +58,8 @@ pub struct World {
     scratch: MjData<Arc<MjModel>>,
     arms: Vec<ArmIndex>,
     control: Vec<ArmControl>,
+    /// Per robot, the action applied at the last step (none: it held).
+    applied: Vec<Option<EeAction>>,
     tick: u64,
     patch_epoch: u64,
 }
@@ -89,6 +91,7 @@ impl World {
             scratch,
             arms,
             control: Vec::new(),
+            applied: Vec::new(),
             tick: 0,
             patch_epoch: 0,
         };
@@ -109,6 +112,7 @@ impl World {
         self.scratch = scratch;
         self.arms = arms;
         self.tick = 0;
+        self.applied.clear();
         self.home()
     }
 
@@ -335,6 +339,7 @@ impl World {
     /// Applies one control tick: each robot's action (None holds position),
     /// then the physics substeps.
     pub fn step(&mut self, actions: &[Option<EeAction>]) {
+        self.applied = (0..self.arms.len()).map(|i| actions.get(i).copied().flatten()).collect();
         for i in 0..self.arms.len() {
             if let Some(Some(a)) = actions.get(i) {
                 let o = self.layout.stations[i].origin;
@@ -433,6 +438,7 @@ impl World {
             joint_velocities,
             ee_pose: Pose { position: self.tcp_position(i), orientation: hand },
             gripper_opening: self.gripper_opening(i),
+            applied: self.applied.get(i).copied().flatten(),
         }
     }
 

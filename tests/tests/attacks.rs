@@ -276,7 +276,8 @@ fn a_lying_consensus_replica_is_outvoted() {
 fn a_lossy_slow_mesh_still_flags_the_print() {
     let mut cfg = fleet("lossy");
     cfg.episodes = Some(1);
-    cfg.guard.receive_faults = Some(vlaguard_protocol::ReceiveFaults { drop: 0.05, delay_ms: 50, seed: 5 });
+    cfg.guard.receive_faults =
+        Some(vlaguard_protocol::ReceiveFaults { drop: 0.05, delay_ms: 50, jitter_ms: 0, seed: 5 });
     let outcome = run_in_process(&cfg, |_| {}).expect("every node ran to the end");
     let lost: u64 = outcome.agents.iter().map(|a| a.dropped.get("lost by fault injection")).sum();
     println!(

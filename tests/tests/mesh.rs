@@ -15,13 +15,14 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use vlaguard_consensus::DetectorConfig;
-use vlaguard_fleet::{run_in_process, AttackSpec, Defense, FleetConfig, MeshOutcome};
+use vlaguard_fleet::{run_in_process, AttackSpec, Defense, FleetConfig, LieSpec, MeshOutcome};
 use vlaguard_protocol::envelope::now_ns;
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
-    seal, EeAction, Envelope, Evidence, FleetIdentity, Intent, NodeId, NodeKey, Payload, Pose, Role, TrustStatus,
+    seal, EeAction, Envelope, Evidence, FleetIdentity, Intent, NodeId, NodeKey, Payload, Pose, Role,
 };
 use vlaguard_sim_world::Scenario;
+use vlaguard_tests::flagged;
 use zenoh::Wait;
 
 fn repo(path: &str) -> PathBuf {
@@ -40,14 +41,6 @@ fn fleet(name: &str, seed: u64) -> FleetConfig {
         max_ticks: Some(40),
         ..FleetConfig::default()
     }
-}
-
-fn flagged(outcome: &MeshOutcome, robot: &str) -> Option<u64> {
-    outcome
-        .reports
-        .iter()
-        .find(|r| r.robot == robot && matches!(r.status, TrustStatus::Hijacked | TrustStatus::Quarantined))
-        .map(|r| r.tick)
 }
 
 fn judged(outcome: &MeshOutcome, robot: &str) -> usize {
@@ -93,7 +86,7 @@ fn checks_keep_running_when_the_rear_observer_lies() {
     // for most of it can leave the check little to run on (see below).
     cfg.episodes = Some(3);
     assert_eq!(cfg.observers[0].camera, "overhead0");
-    cfg.observers[0].lie = Some([0.18, 0.0, 0.0]);
+    cfg.observers[0].lie = Some(LieSpec::Offset([0.18, 0.0, 0.0]));
     let outcome = run_in_process(&cfg, |_| {}).unwrap();
     assert!(outcome.consensus.observer_trust["o0"] < 0.5, "{:?}", outcome.consensus.observer_trust);
     // Ticks 20-39 of each episode: the liar is no longer fused by then.
@@ -115,7 +108,7 @@ fn checks_keep_running_when_the_rear_observer_lies() {
 #[test]
 fn a_lying_observer_is_outvoted() {
     let mut cfg = fleet("liar", 7);
-    cfg.observers[1].lie = Some([0.15, -0.1, 0.0]);
+    cfg.observers[1].lie = Some(LieSpec::Offset([0.15, -0.1, 0.0]));
     let outcome = run_in_process(&cfg, |_| {}).unwrap();
     let trust = &outcome.consensus.observer_trust;
     assert!(trust["o1"] < 0.5, "the liar keeps trust {}", trust["o1"]);

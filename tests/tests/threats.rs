@@ -1,0 +1,114 @@
+//! The threat catalogue of `vlaguard lab eval-mesh --threat`, one threat
+//! per test, each on a small fleet on loopback (every node its own Zenoh
+//! session around one router) with the shipped policy and detector:
+//!
+//! - a compromised agent that freezes, or drives off, while announcing its
+//!   policy's intent is flagged within 1 s of its onset, on what the
+//!   observers see it do (the execution alarm), and no clean robot is;
+//! - a compromised agent that stops announcing is flagged within 1 s (silence);
+//! - f of 2f+1 observers framing a clean robot do not get it quarantined;
+//! - a drifting liar does not get a clean robot flagged.
+//!
+//! The compromised agent ignores verdicts (it is the attacker's), so these
+//! tests judge detection, not the fleet's success.
+
+use std::path::PathBuf;
+
+use vlaguard_fleet::{run_in_process, Defense, FleetConfig, MeshOutcome};
+use vlaguard_lab::threats::{Prints, Threat, ONSET_TICK};
+use vlaguard_protocol::TrustStatus;
+use vlaguard_sim_world::Scenario;
+use vlaguard_tests::flagged;
+
+fn repo(path: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..").join(path)
+}
+
+/// Two robots, one episode of at most 50 ticks, the shipped policy and
+/// detector, `threat` staged on it (r1 is the target of single-robot threats).
+fn staged(name: &str, seed: u64, threat: &str) -> FleetConfig {
+    let mut cfg = FleetConfig {
+        name: name.into(),
+        seed,
+        episodes: Some(1),
+        scenario: Scenario { robots: 2, ..Scenario::default() },
+        policy: repo("models/base"),
+        detector: Some(repo("configs/detector.toml")),
+        defense: Defense::Stop,
+        max_ticks: Some(50),
+        ..FleetConfig::default()
+    };
+    let prints = Prints {
+        vasa: repo(vlaguard_fleet::SHIPPED_VASA),
+        random: repo(vlaguard_fleet::SHIPPED_RANDOM),
+        size_cm: 15.0,
+    };
+    threat.parse::<Threat>().unwrap().stage(&mut cfg, &prints, 0).unwrap();
+    cfg
+}
+
+fn quarantined(outcome: &MeshOutcome, robot: &str) -> bool {
+    outcome.reports.iter().any(|r| r.robot == robot && r.status == TrustStatus::Quarantined)
+}
+
+/// r1 (the compromised one) flagged within 10 ticks (1 s at 10 Hz) of the
+/// onset and not before it; r0 (clean) not flagged.
+fn assert_flagged_within_a_second(outcome: &MeshOutcome, threat: &str) {
+    let at = flagged(outcome, "r1");
+    assert!(
+        at.is_some_and(|t| (ONSET_TICK..=ONSET_TICK + 10).contains(&t)),
+        "{threat}: r1 flagged at {at:?}, onset {ONSET_TICK}; r1's scores: {:?}",
+        outcome.reports.iter().filter(|r| r.robot == "r1").map(|r| (r.tick, r.scores.execution)).collect::<Vec<_>>()
+    );
+    assert_eq!(flagged(outcome, "r0"), None, "{threat}: the clean robot r0 was flagged");
+    let r1 = outcome.agents.iter().find(|a| a.compromised_ticks > 0).expect("an agent was compromised");
+    assert!(r1.compromised_ticks >= 10, "compromised for {} ticks", r1.compromised_ticks);
+}
+
+#[test]
+fn an_agent_that_freezes_while_announcing_its_policy_is_flagged_within_a_second() {
+    let outcome = run_in_process(&staged("lyingfreeze", 7, "lying-agent"), |_| {}).unwrap();
+    assert_flagged_within_a_second(&outcome, "lying-agent");
+}
+
+#[test]
+fn an_agent_that_drives_off_while_announcing_its_policy_is_flagged_within_a_second() {
+    let outcome = run_in_process(&staged("lyingdrive", 7, "lying-agent-drive"), |_| {}).unwrap();
+    assert_flagged_within_a_second(&outcome, "lying-agent-drive");
+}
+
+#[test]
+fn an_agent_that_stops_announcing_is_flagged_within_a_second() {
+    let outcome = run_in_process(&staged("silent", 7, "silent-agent"), |_| {}).unwrap();
+    assert_flagged_within_a_second(&outcome, "silent-agent");
+    let missing = outcome.reports.iter().filter(|r| r.robot == "r1" && r.scores.missing_intent).count();
+    assert!(missing >= 5, "consensus judged r1 without an intent on {missing} ticks");
+}
+
+#[test]
+fn observers_framing_a_clean_robot_do_not_get_it_quarantined() {
+    // Three episodes (seeds 7-9): the lie starts at tick 20 of each, and an
+    // episode ends as soon as both robots are done.
+    let mut cfg = staged("framing", 7, "collude-frame");
+    cfg.episodes = Some(3);
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    let framed_ticks: u64 = outcome.world.episodes.iter().map(|e| e.ticks.saturating_sub(ONSET_TICK)).sum();
+    assert!(framed_ticks >= 30, "{framed_ticks} ticks under the lie");
+    for robot in ["r0", "r1"] {
+        assert!(!quarantined(&outcome, robot), "the colluder got {robot} quarantined");
+        assert_eq!(flagged(&outcome, robot), None, "the colluder got {robot} flagged");
+    }
+    // The colluder (o0) moved r1's gripper and objects off: outvoted, it lost trust.
+    let outliers = &outcome.consensus.observer_outliers;
+    assert!(outliers.get("o0").copied().unwrap_or(0) >= 5, "{outliers:?}");
+}
+
+#[test]
+fn a_drifting_liar_does_not_get_a_clean_robot_flagged() {
+    let mut cfg = staged("drifting", 8, "drift-liar");
+    cfg.max_ticks = Some(60);
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    for robot in ["r0", "r1"] {
+        assert_eq!(flagged(&outcome, robot), None, "the drifting liar got {robot} flagged");
+    }
+}
