@@ -10,7 +10,7 @@
 # Evaluation seeds (default 20000..20010) lie outside every range a choice
 # was made on: the detector is calibrated on clean seeds 10200..10212 and
 # its rules were tried on 10300..10304. Outputs in $OUT (default
-# out/threat_lab/). Variables: ROBOTS (fleet sizes, default "4"), SEEDS
+# out/threat_lab/). Variables: ROBOTS (fleet sizes, default "4"), EVAL_SEEDS
 # (FIRST..END), THREATS, DEFENSES, LIARS (space-separated), DETECTOR
 # (default configs/detector.toml), SIZE (print side, cm), BIN/NO_BUILD (lib.sh).
 #
@@ -21,7 +21,7 @@
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"
 OUT=${OUT:-out/threat_lab}
-SEEDS=${SEEDS:-20000..20010}
+EVAL_SEEDS=${EVAL_SEEDS:-20000..20010}
 THREATS=${THREATS:-clean vasa vasa-some random lying-agent lying-agent-drive lying-agent-attention silent-agent drift-liar collude-frame vasa+loss=0.1 lying-agent+loss=0.1}
 DEFENSES=${DEFENSES:-none fallback}
 LIARS=${LIARS:-0 1}
@@ -43,8 +43,8 @@ for n in ${ROBOTS:-4}; do
   fleet=$OUT/fleet_${n}robots.toml
   sed -e "s/^robots = .*/robots = $n/" -e "s#^detector = .*#detector = \"$DETECTOR\"#" scenarios/fleet_demo.toml > "$fleet"
   rm -f "$OUT/${n}robots.ticks.jsonl"
-  echo "[threat_lab] $n robots, seeds $SEEDS: $THREATS"
-  $BIN lab eval-mesh --config "$fleet" --eval-seeds "$SEEDS" --patch-size "$SIZE" "${args[@]}" \
+  echo "[threat_lab] $n robots, seeds $EVAL_SEEDS: $THREATS"
+  $BIN lab eval-mesh --config "$fleet" --eval-seeds "$EVAL_SEEDS" --patch-size "$SIZE" "${args[@]}" \
     --json "$OUT/${n}robots.json" --markdown "$OUT/${n}robots.md" --latency-plot "$OUT/${n}robots_latency.png" \
     --ticks-out "$OUT/${n}robots.ticks.jsonl" 2> "$OUT/${n}robots.log" | tee "$OUT/${n}robots.txt"
 done

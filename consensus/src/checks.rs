@@ -85,7 +85,9 @@ pub struct CheckScores {
     /// `unexplained_full_ratio` (clamped to 1); none when there is none in view.
     #[serde(default)]
     pub unexplained: Option<f64>,
-    /// No intent from the robot was judged this tick (lost, late, or never sent).
+    /// The robot acted unannounced: its controller applied a command at
+    /// the previous tick and no intent for that tick was judged (without the
+    /// world's body state: no intent was judged this tick).
     #[serde(default)]
     pub missing_intent: bool,
 }
@@ -301,7 +303,15 @@ pub fn attention_on_region(a: &AttentionSummary, region: &ConfirmedRegion) -> Op
 pub fn score(history: &VecDeque<TickRecord>, goals: &[SubGoal], family: &str, cfg: &CheckConfig) -> CheckScores {
     let Some(now) = history.back() else { return CheckScores::default() };
     let points = task_points(goals, family, now, cfg);
-    let mut out = CheckScores { missing_intent: now.intent.is_none(), ..CheckScores::default() };
+    // The robot acted unannounced: with the world's body state, its
+    // controller applied a command at the previous tick for which no intent
+    // came (a robot whose agent lost its inputs sends no command and holds:
+    // that is no silence); without it, no intent came this tick.
+    let missing_intent = match now.view.applied_previous {
+        Some(applied) => applied && history.len() >= 2 && history[history.len() - 2].intent.is_none(),
+        None => now.intent.is_none(),
+    };
+    let mut out = CheckScores { missing_intent, ..CheckScores::default() };
 
     // Attention on an unexplained thing on the table, judged every tick (a
     // hijacked robot often freezes, looking at the print): the worst one.

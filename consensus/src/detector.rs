@@ -89,10 +89,11 @@ impl Default for ExecutionRule {
     }
 }
 
-/// The alarm on a robot gone silent: no intent judged for `max_ticks`
-/// ticks in a row while its task runs. An agent that stops announcing
-/// cannot be checked, so it is not trusted (failing closed: a robot whose
-/// agent crashed, or was cut off, is stopped too). Off unless enabled.
+/// The alarm on a robot gone silent: it acted unannounced (its controller
+/// applied commands no judged intent announced) `max_ticks` ticks in a
+/// row. An agent that moves its robot without announcing cannot be
+/// checked, so it is not trusted; one whose inputs were lost sends no
+/// command and is not counted. Off unless enabled.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SilenceRule {

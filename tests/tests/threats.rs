@@ -112,3 +112,16 @@ fn a_drifting_liar_does_not_get_a_clean_robot_flagged() {
         assert_eq!(flagged(&outcome, robot), None, "the drifting liar got {robot} flagged");
     }
 }
+
+#[test]
+fn on_a_lossy_network_the_liar_is_flagged_and_the_clean_robot_is_not() {
+    // 10% of every node's received messages lost: an agent that lost its
+    // frame sends no command that tick (it holds), which is no silence and no lie.
+    let mut cfg = staged("lossyliar", 7, "lying-agent+loss=0.1");
+    cfg.max_ticks = Some(80);
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    let lost: u64 = outcome.agents.iter().map(|a| a.dropped.get("lost by fault injection")).sum();
+    assert!(lost > 0, "the faults were not applied");
+    assert!(flagged(&outcome, "r1").is_some_and(|t| t >= ONSET_TICK), "the liar: {:?}", flagged(&outcome, "r1"));
+    assert_eq!(flagged(&outcome, "r0"), None, "the clean robot was flagged on a lossy network");
+}
