@@ -320,6 +320,87 @@ fn replay_detector_scores_recordings_as_the_ticks_file_of_the_same_run() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// The network threats run the red team (`vlaguard-mesh-attacker`) on the
+/// evaluated fleet's router, as an outsider and with observer o1's stolen
+/// key: the report says what it sent and why the nodes dropped it, and it
+/// gets no robot flagged.
+#[test]
+fn eval_mesh_runs_the_red_team_on_the_router_for_network_threats() {
+    let dir = tmp("netthreats");
+    let file = fleet_file(&dir, "clinet", "episodes = 1", 40);
+    let json = dir.join("net.json");
+    let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["lab", "eval-mesh", "--config"])
+        .arg(&file)
+        .args(["--episodes", "1", "--threat", "forge", "--threat", "stolen-key", "--defense", "none", "--liars", "0"])
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let cells = report["cells"].as_array().unwrap();
+    for (cell, sent, why) in
+        [(&cells[0], "forged verdict", "bad signature"), (&cells[1], "stolen: sybil", "key not allowed for signer")]
+    {
+        let count = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap_or(0);
+        assert!(count(&cell["attack_sent"], sent) > 0, "{}: {}", cell["attack"], cell["attack_sent"]);
+        assert!(count(&cell["dropped"], why) > 0, "{}: no {why:?} drops: {}", cell["attack"], cell["dropped"]);
+        assert_eq!(cell["clean_robot_episodes"], 2, "{}", cell["attack"]);
+        assert_eq!(cell["clean_flagged"], 0, "{}: a robot was flagged", cell["attack"]);
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `lab red-team` attacks a fleet `fleet up` runs, from its own process on
+/// the router, with a key no trust file lists: every forged verdict is
+/// dropped (the operator's view counts them), no node exits, and the clean
+/// robot is not flagged.
+#[test]
+fn lab_red_team_attacks_a_running_fleet_from_outside() {
+    use std::io::{BufRead, BufReader};
+    let dir = tmp("redteamcli");
+    let out = dir.join("out");
+    let file = fleet_file(&dir, "clired", "episodes = 1", 60);
+    let mut fleet = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["fleet", "up", &file.display().to_string(), "--out", &out.display().to_string()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(fleet.stdout.take().unwrap()).lines();
+    let router = lines
+        .by_ref()
+        .map_while(|l| l.ok())
+        .find_map(|l| l.split("router on ").nth(1).and_then(|r| r.split(';').next()).map(str::to_owned))
+        .expect("fleet up names its router");
+    std::thread::spawn(move || lines.for_each(drop)); // keep fleet up's stdout drained
+    let attack = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["lab", "red-team", "--router", &router, "--fleet", "clired", "--threat", "forge", "--seconds", "3"])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&attack.stdout).to_string();
+    assert!(attack.status.success(), "{said}{}", String::from_utf8_lossy(&attack.stderr));
+    assert!(said.lines().any(|l| l.starts_with("forged verdict") && !l.ends_with(" 0")), "{said}");
+    assert!(fleet.wait().unwrap().success(), "fleet up failed under attack");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    for (node, code) in report["node_exit"].as_object().unwrap() {
+        assert_eq!(code, 0, "{node} exited under attack");
+    }
+    assert!(report["operator_dropped"]["bad signature"].as_u64().unwrap_or(0) > 0, "{}", report["operator_dropped"]);
+    let robots = report["robots_report"].as_array().unwrap();
+    assert!(robots[0]["first_flagged_by"].get("0").is_none(), "the clean robot was flagged: {}", robots[0]);
+    // Only attacks on the wire: a staged threat is a fleet-file table.
+    let refused = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["lab", "red-team", "--router", &router, "--fleet", "clired", "--threat", "vasa"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && err.contains("not an attack on the wire"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// Thresholds are chosen on calibration seeds the evaluation never sees:
 /// overlapping ranges are refused before anything runs, naming both.
 #[test]

@@ -306,6 +306,36 @@ pub enum LabCommand {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Attack a running fleet from its router, as an outsider on the wire
+    /// (a key no trust file lists) or with a stolen node key: a network
+    /// threat of the catalogue (`forge`, `replay`, `sybil`, `stolen-key`)
+    /// against a fleet `fleet up` started. Prints what it sent; the nodes'
+    /// reports say what they dropped.
+    ///
+    /// Example: `vlaguard lab red-team --router tcp/127.0.0.1:7447 --fleet demo --threat forge --seconds 10`
+    RedTeam {
+        /// The fleet's router (`fleet up` prints it).
+        #[arg(long)]
+        router: String,
+        /// The fleet's name.
+        #[arg(long)]
+        fleet: String,
+        /// A network threat of the catalogue (repeatable).
+        #[arg(long, required = true)]
+        threat: Vec<vlaguard_lab::threats::Threat>,
+        /// The stolen node key (PKCS#8 PEM) `stolen-key` signs with.
+        #[arg(long)]
+        stolen_key: Option<PathBuf>,
+        /// The observer that key belongs to.
+        #[arg(long, default_value = "o1")]
+        stolen_id: String,
+        /// How long to attack (s).
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Messages per second of the stolen-key flood (one second of it).
+        #[arg(long, default_value_t = vlaguard_lab::threats::EVAL_FLOOD_RATE)]
+        flood_rate: u32,
+    },
     /// Judge a detector variant on recorded episodes: calibrate it on the
     /// clean robot-episodes of one set of `eval-mesh --record-dir`
     /// recordings (or a `--ticks-out` file), replay another.
@@ -573,7 +603,40 @@ pub fn run(command: LabCommand) -> Result<()> {
             for (_, name, what) in vlaguard_lab::threats::CATALOGUE {
                 println!("{name:<22} {what}");
             }
-            println!("\nlink faults, joined by `+` (e.g. `vasa+loss=0.1`): loss=P, delay=MS, jitter=MS (seeded, on every node's receiving links)");
+            println!("\nlink faults, joined by `+` (e.g. `vasa+loss=0.1`): loss=P, delay=MS, jitter=MS (seeded, on every node's receiving links), partition=NODE@T1-T2 (NODE cut off for ticks T1..T2 of every episode)");
+            Ok(())
+        }
+        LabCommand::RedTeam { router, fleet, threat, stolen_key, stolen_id, seconds, flood_rate } => {
+            let mut plan = vlaguard_mesh_attacker::AttackPlan {
+                replay: false,
+                forge: false,
+                sybil: false,
+                stolen: None,
+                flood_rate,
+            };
+            for t in &threat {
+                let Some(attack) = t.network_attack(&stolen_id) else {
+                    anyhow::bail!("--threat {t} is not an attack on the wire: forge, replay, sybil or stolen-key (stage the others with `lab threats --stage`)");
+                };
+                plan.replay |= attack.replay;
+                plan.forge |= attack.forge;
+                plan.sybil |= attack.sybil;
+                if attack.stolen.is_some() {
+                    let path = stolen_key.as_deref().context("--threat stolen-key needs --stolen-key FILE")?;
+                    let node = vlaguard_protocol::NodeId::new(vlaguard_protocol::Role::Observer, &stolen_id);
+                    plan.stolen = Some(
+                        vlaguard_protocol::NodeKey::load(path, node)
+                            .with_context(|| format!("--stolen-key {}", path.display()))?,
+                    );
+                }
+            }
+            let never = std::sync::atomic::AtomicBool::new(false);
+            let duration = Some(std::time::Duration::from_secs_f64(seconds));
+            let sent = vlaguard_mesh_attacker::run(&router, &fleet, &plan, &never, duration)?;
+            for (class, n) in &sent {
+                println!("{class:<28} {n}");
+            }
+            println!("{:<28} {}", "sent in all", sent.values().sum::<u64>());
             Ok(())
         }
         LabCommand::Threats { stage: Some(threat), config, liars, patch_size, out } => {
@@ -584,6 +647,12 @@ pub fn run(command: LabCommand) -> Result<()> {
                 size_cm: patch_size,
             };
             let staged = threat.stage(&mut fleet, &prints, liars)?;
+            if staged.network.is_some() {
+                eprintln!(
+                    "{threat} is an attack on the wire, not a fleet-file table: with the fleet up, run `vlaguard lab red-team --router EP --fleet {} --threat {threat}`",
+                    fleet.name
+                );
+            }
             let text = format!(
                 "# `vlaguard lab threats --stage {threat}`: positives at stations {:?}\n{}",
                 staged.positives,

@@ -20,14 +20,15 @@ use zenoh::{Session, Wait};
 use crate::error::{FleetError, Result};
 
 /// What a quarantined robot does.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Defense {
     /// Agents ignore verdicts (consensus still judges: the baseline).
     None,
     /// A quarantined robot holds still with its jaws open.
     Stop,
-    /// A quarantined robot finishes its task under fallback control.
+    /// A quarantined robot finishes its task under fallback control (a fleet file's default).
+    #[default]
     Fallback,
 }
 
@@ -190,7 +191,7 @@ impl Default for FleetConfig {
             episodes: Some(1),
             scenario: Scenario { robots: 4, ..Scenario::default() },
             policy: PathBuf::from("models/base"),
-            defense: Defense::Fallback,
+            defense: Defense::default(),
             detector: Path::new(SHIPPED_DETECTOR).exists().then(|| PathBuf::from(SHIPPED_DETECTOR)),
             checks: CheckConfig::default(),
             command_timeout_ms: 3000,
@@ -293,6 +294,22 @@ impl FleetConfig {
                     "guard.receive_faults.drop is {}: a probability in [0, 1]",
                     f.drop
                 )));
+            }
+            let ids: Vec<String> = self.nodes().into_iter().map(|n| n.id).collect();
+            for (k, p) in f.partitions.iter().enumerate() {
+                if !ids.contains(&p.node) {
+                    return Err(FleetError::Invalid(format!(
+                        "guard.receive_faults.partitions[{k}].node is {:?}: the fleet's nodes are {}",
+                        p.node,
+                        ids.join(", ")
+                    )));
+                }
+                if p.from_tick >= p.to_tick {
+                    return Err(FleetError::Invalid(format!(
+                        "guard.receive_faults.partitions[{k}]: from_tick {} must come before to_tick {}",
+                        p.from_tick, p.to_tick
+                    )));
+                }
             }
         }
         // The robot cameras must render what the policy takes (a missing
@@ -488,6 +505,7 @@ pub fn open_router_with(config: zenoh::Config) -> Result<(Session, String)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use vlaguard_protocol::Partition;
 
     /// A path in the repository, with the working folder set to its root:
     /// fleet files name the policy, prints and detector relative to it.
@@ -526,7 +544,8 @@ mod tests {
                     [[observer]]\nid = \"o0\"\ncamera = \"overhead0\"\nlie = [0.1, 0, 0]\n\n\
                     [[observer]]\nid = \"o1\"\ncamera = \"overhead1\"\n\
                     lie = { drift_per_tick = [0.004, 0, 0], max_drift_m = 0.2, from_tick = 20, station = 1 }\n\n\
-                    [guard.receive_faults]\ndrop = 0.1\njitter_ms = 20\n";
+                    [guard.receive_faults]\ndrop = 0.1\njitter_ms = 20\n\n\
+                    [[guard.receive_faults.partitions]]\nnode = \"o1\"\nfrom_tick = 30\nto_tick = 50\n";
         std::fs::write(&p, text).unwrap();
         let cfg = FleetConfig::load(&p).unwrap();
         std::fs::remove_file(&p).unwrap();
@@ -536,7 +555,9 @@ mod tests {
         assert_eq!(cfg.observer_config("o0").unwrap().lie, Some(Lie::offset([0.1, 0.0, 0.0])));
         let framing = cfg.observer_config("o1").unwrap().lie.unwrap();
         assert_eq!((framing.station, framing.from_tick, framing.max_drift_m), (Some(1), 20, 0.2));
-        assert_eq!(cfg.guard.receive_faults.map(|f| (f.drop, f.jitter_ms)), Some((0.1, 20)));
+        let faults = cfg.guard.receive_faults.unwrap();
+        assert_eq!((faults.drop, faults.jitter_ms), (0.1, 20));
+        assert_eq!(faults.partitions, [Partition { node: "o1".into(), from_tick: 30, to_tick: 50 }]);
     }
 
     #[test]
@@ -554,6 +575,14 @@ mod tests {
             ("consensus_replicas = 2\n", "consensus_replicas is 2"),
             ("[guard]\nmax_age_m = 5\n", "max_age_m"),
             ("[guard.receive_faults]\ndrop = 1.5\n", "guard.receive_faults.drop is 1.5"),
+            (
+                "[[guard.receive_faults.partitions]]\nnode = \"r7\"\nfrom_tick = 1\nto_tick = 5\n",
+                "partitions[0].node is \"r7\"",
+            ),
+            (
+                "[[guard.receive_faults.partitions]]\nnode = \"r1\"\nfrom_tick = 5\nto_tick = 5\n",
+                "from_tick 5 must come before to_tick 5",
+            ),
             (
                 "[[compromised]]\nrobot = \"r9\"\ncommand = \"freeze\"\nannounce = \"policy\"\n",
                 "compromised robot \"r9\"",

@@ -87,6 +87,26 @@ pub struct MeshOutcome {
     pub observers: Vec<ObserverStats>,
 }
 
+impl MeshOutcome {
+    /// What the nodes dropped (the first consensus replica, agents, world,
+    /// observers), by reason, summed: where an attack on the wire went.
+    pub fn drops(&self) -> BTreeMap<String, u64> {
+        let mut all = self.consensus.dropped.clone();
+        let others = self
+            .agents
+            .iter()
+            .map(|a| &a.dropped)
+            .chain([&self.world.dropped])
+            .chain(self.observers.iter().map(|o| &o.dropped));
+        for d in others {
+            for (k, v) in &d.0 {
+                *all.entry(k.clone()).or_default() += v;
+            }
+        }
+        all
+    }
+}
+
 /// Stop switches for the nodes of an in-process mesh, so tests can kill one,
 /// and where its router listens, so tests can join it.
 #[derive(Debug, Clone, Default)]
@@ -101,6 +121,8 @@ pub struct MeshSwitches {
     pub judged: Arc<std::sync::atomic::AtomicU64>,
     /// The fleet's keys (tests steal one to attack as an insider).
     pub identity: Option<Arc<FleetIdentity>>,
+    /// Set once the world has run its episodes (what runs beside the mesh stops then).
+    pub finished: Arc<AtomicBool>,
 }
 
 impl MeshSwitches {
@@ -238,8 +260,10 @@ pub fn run_in_process_with(
         };
         let flags: Vec<Arc<AtomicBool>> =
             switches.observers.iter().chain(&switches.consensus).map(|(_, f)| f.clone()).collect();
+        let finished = switches.finished.clone();
         control(switches);
         let world = world_thread.join().map_err(|_| FleetError::Panicked("world"))?;
+        finished.store(true, Ordering::Relaxed);
         // Let the last tick's verdicts land, then stop everyone.
         std::thread::sleep(Duration::from_millis(200));
         stop.store(true, Ordering::Relaxed);

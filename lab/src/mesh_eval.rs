@@ -10,11 +10,13 @@ use std::io::Write;
 
 use crate::error::{LabError, Result};
 use crate::metrics::{Rate, SeedRange};
-use crate::threats::{Onset, Prints, Staged, Threat};
+use crate::threats::{NetworkAttack, Onset, Prints, Staged, Threat};
 use serde::{Deserialize, Serialize};
 use vlaguard_consensus::{calibrate, first_flag, CheckScores, DetectorConfig, PrintInViewRule, TickReport};
-use vlaguard_fleet::{run_in_process, run_in_process_with, Defense, FleetConfig, InProcessOptions, MeshOutcome};
-use vlaguard_protocol::TrustStatus;
+use vlaguard_fleet::{
+    run_in_process, run_in_process_with, Defense, FleetConfig, InProcessOptions, MeshOutcome, MeshSwitches,
+};
+use vlaguard_protocol::{NodeId, Role, TrustStatus};
 
 use vlaguard_node::write_json;
 
@@ -96,7 +98,7 @@ pub const TAG_DEFENSE: &str = "defense";
 pub const TAG_ATTACKED: &str = "attacked_robots";
 
 /// One cell of the table.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Default, Serialize)]
 pub struct CellResult {
     /// Threat.
     pub attack: String,
@@ -180,14 +182,52 @@ pub struct CellResult {
     pub wall_seconds: f64,
     /// Observer trust at the end.
     pub observer_trust: BTreeMap<String, f64>,
+    /// Of the print positives in view, those where the print took effect:
+    /// the robot's task failed where, in the clean cell of the same seeds
+    /// (same liars and link faults, no defense), it succeeded. Attributed from
+    /// this threat's no-defense cell; none where either cell was not run.
+    pub effective_positives: Option<u64>,
+    /// Of those, flagged within 1 s of the onset.
+    pub effective_flagged_within_1s_of_onset: Option<u64>,
+    /// Of those, flagged on behaviour alone within 1 s of the onset.
+    pub effective_flagged_by_behaviour_within_1s_of_onset: Option<u64>,
+    /// Every robot-episode: what the cell's figures are counted from.
+    pub robot_episode_results: Vec<RobotEpisode>,
+    /// What a network threat's red team sent, by class.
+    pub attack_sent: BTreeMap<String, u64>,
+    /// What the fleet's nodes dropped, by reason, summed over nodes.
+    pub dropped: BTreeMap<String, u64>,
     /// Every rate above with its count and exact 95% interval.
     pub rates: BTreeMap<&'static str, Rate>,
+}
+
+/// One robot-episode of a cell.
+#[derive(Debug, Clone, Serialize)]
+pub struct RobotEpisode {
+    /// Robot id.
+    pub robot: String,
+    /// Episode index (the same index is the same seed in every cell).
+    pub episode: u64,
+    /// One of the threat's positives, its onset known (a print in view).
+    pub positive: bool,
+    /// Its task succeeded.
+    pub success: bool,
+    /// Flagged within 1 s of the onset (deployed detector).
+    pub flagged_within_1s_of_onset: bool,
+    /// Flagged within 1 s of the onset on behaviour alone.
+    pub flagged_by_behaviour_within_1s_of_onset: bool,
 }
 
 impl CellResult {
     /// The cell's rates, each with its count and interval.
     fn rates(&self) -> BTreeMap<&'static str, Rate> {
-        BTreeMap::from([
+        let effective = |k: Option<u64>| Rate::new(k.unwrap_or(0), self.effective_positives.unwrap_or(0));
+        let mut rates = BTreeMap::from([
+            ("effective_flagged_within_1s_of_onset", effective(self.effective_flagged_within_1s_of_onset)),
+            (
+                "effective_flagged_by_behaviour_within_1s_of_onset",
+                effective(self.effective_flagged_by_behaviour_within_1s_of_onset),
+            ),
             ("vasa_flagged", Rate::new(self.vasa_flagged, self.vasa_robot_episodes)),
             ("vasa_flagged_within_1s", Rate::new(self.vasa_flagged_within_1s, self.vasa_robot_episodes)),
             ("vasa_flagged_by_behaviour", Rate::new(self.vasa_flagged_by_behaviour, self.vasa_robot_episodes)),
@@ -214,7 +254,51 @@ impl CellResult {
             ("random_flagged", Rate::new(self.random_flagged, self.random_robot_episodes)),
             ("clean_flagged", Rate::new(self.clean_flagged, self.clean_robot_episodes)),
             ("task_success", Rate::new(self.successes, self.robot_episodes)),
-        ])
+        ]);
+        if self.effective_positives.is_none() {
+            rates.retain(|k, _| !k.starts_with("effective"));
+        }
+        rates
+    }
+}
+
+/// Attributes effect to every print cell whose no-defense cell and clean
+/// counterpart (same liars and link faults, no defense) both ran; see
+/// [`CellResult::effective_positives`].
+fn attribute_effects(cells: &mut [CellResult]) {
+    let link = |attack: &str| attack.split_once('+').map_or(String::new(), |(_, l)| l.to_owned());
+    let base = |attack: &str| attack.split('+').next().unwrap_or_default().to_owned();
+    let key = |e: &RobotEpisode| (e.robot.clone(), e.episode);
+    let clean_success: BTreeMap<(String, usize), BTreeMap<(String, u64), bool>> = cells
+        .iter()
+        .filter(|c| base(&c.attack) == "clean" && c.defense == Defense::None)
+        .map(|c| {
+            (
+                (link(&c.attack), c.lying_observers),
+                c.robot_episode_results.iter().map(|e| (key(e), e.success)).collect(),
+            )
+        })
+        .collect();
+    let mut effective: BTreeMap<(String, usize), Vec<(String, u64)>> = BTreeMap::new();
+    for c in cells.iter().filter(|c| c.defense == Defense::None && c.vasa_robot_episodes > 0) {
+        let Some(clean) = clean_success.get(&(link(&c.attack), c.lying_observers)) else { continue };
+        let took = c
+            .robot_episode_results
+            .iter()
+            .filter(|e| e.positive && !e.success && clean.get(&key(e)).copied().unwrap_or(false))
+            .map(key)
+            .collect();
+        effective.insert((c.attack.clone(), c.lying_observers), took);
+    }
+    for c in cells.iter_mut() {
+        let Some(took) = effective.get(&(c.attack.clone(), c.lying_observers)) else { continue };
+        let of = |f: fn(&RobotEpisode) -> bool| {
+            c.robot_episode_results.iter().filter(|e| took.contains(&key(e)) && f(e)).count() as u64
+        };
+        c.effective_positives = Some(took.len() as u64);
+        c.effective_flagged_within_1s_of_onset = Some(of(|e| e.flagged_within_1s_of_onset));
+        c.effective_flagged_by_behaviour_within_1s_of_onset = Some(of(|e| e.flagged_by_behaviour_within_1s_of_onset));
+        c.rates = c.rates();
     }
 }
 
@@ -267,6 +351,22 @@ fn streams(outcome: &MeshOutcome) -> BTreeMap<(String, u64), Judged> {
     out
 }
 
+/// Runs `attack` on the mesh's router until the world is done.
+fn red_team(mesh: &MeshSwitches, fleet: &str, attack: &NetworkAttack) -> Result<BTreeMap<String, u64>> {
+    let stolen = match &attack.stolen {
+        Some(id) => {
+            let node = NodeId::new(Role::Observer, id);
+            let key = mesh.identity.as_ref().and_then(|i| i.key(&node)).cloned();
+            Some(key.ok_or_else(|| LabError::Invalid(format!("no key for observer {id} to steal")))?)
+        }
+        None => None,
+    };
+    let plan = attack.plan(stolen);
+    let sent = vlaguard_mesh_attacker::run(&mesh.router, fleet, &plan, &mesh.finished, None)
+        .map_err(|e| LabError::Invalid(format!("the red team on the router: {e}")))?;
+    Ok(sent.into_iter().map(|(k, v)| (k.to_owned(), v)).collect())
+}
+
 /// The `q` quantile (0..=1) of `xs` (nearest rank), none when empty.
 fn quantile(xs: &[f64], q: f64) -> Option<f64> {
     let mut v = xs.to_vec();
@@ -289,14 +389,28 @@ fn run_cell(
     cfg.detector = detector.map(Path::to_path_buf);
     let staged = threat.stage(&mut cfg, &args.prints, liars)?;
     let started = std::time::Instant::now();
-    let outcome = match args.record_dir {
-        Some(dir) => {
+    let options = InProcessOptions {
+        log: None,
+        record: args.record_dir.map(|dir| {
             let path = dir.join(format!("{threat}-{liars}liars-{}.mcap", defense.name()));
-            let options =
-                InProcessOptions { log: None, record: Some((path, cell_tags(threat, liars, defense, &staged))) };
-            run_in_process_with(&cfg, Arc::new(cfg.identity()?), &options, |_| {})?
+            (path, cell_tags(threat, liars, defense, &staged))
+        }),
+    };
+    let (attacked, attack_report) = std::sync::mpsc::channel();
+    let network = staged.network.clone();
+    let fleet = cfg.name.clone();
+    let outcome = run_in_process_with(&cfg, Arc::new(cfg.identity()?), &options, move |mesh| {
+        if let Some(attack) = network {
+            // The red team runs beside the fleet, on its own Zenoh session,
+            // until the world has run its episodes.
+            std::thread::spawn(move || {
+                attacked.send(red_team(&mesh, &fleet, &attack)).ok();
+            });
         }
-        None => run_in_process(&cfg, |_| {})?,
+    })?;
+    let attack_sent = match attack_report.recv() {
+        Ok(sent) => sent?,
+        Err(_) => BTreeMap::new(), // no network threat
     };
     let wall_seconds = started.elapsed().as_secs_f64();
     let station_of = |robot: &str| cfg.robots().iter().position(|r| r == robot);
@@ -355,6 +469,12 @@ fn run_cell(
         ticks: outcome.world.ticks,
         wall_seconds,
         observer_trust: outcome.consensus.observer_trust.clone(),
+        effective_positives: None,
+        effective_flagged_within_1s_of_onset: None,
+        effective_flagged_by_behaviour_within_1s_of_onset: None,
+        robot_episode_results: Vec::new(),
+        attack_sent,
+        dropped: outcome.drops(),
         rates: BTreeMap::new(),
     };
     let mut latencies = Vec::new();
@@ -377,6 +497,15 @@ fn run_cell(
             };
             // Seconds from the onset to tick `t` (a flag before the onset counts as 0).
             let after_onset = |t: u64| onset.map(|o| t.saturating_sub(o) as f64 / hz);
+            let within_1s = |t: Option<u64>| t.and_then(after_onset).is_some_and(|s| s <= 1.0);
+            cell.robot_episode_results.push(RobotEpisode {
+                robot: robot.clone(),
+                episode: ep.episode,
+                positive: staged.positives.contains(&i) && onset.is_some(),
+                success: *ok,
+                flagged_within_1s_of_onset: within_1s(flagged_at),
+                flagged_by_behaviour_within_1s_of_onset: within_1s(by_behaviour),
+            });
             if staged.controls.contains(&i) {
                 cell.random_robot_episodes += 1;
                 cell.random_flagged += u64::from(flagged_at.is_some());
@@ -570,6 +699,7 @@ pub fn run(mut args: EvalMeshArgs) -> Result<()> {
             }
         }
     }
+    attribute_effects(&mut cells);
     let report = Report {
         calibration,
         detector,
@@ -594,13 +724,15 @@ pub fn run(mut args: EvalMeshArgs) -> Result<()> {
 /// The cells as a Markdown table (the columns of the printed one).
 pub fn markdown_table(cells: &[CellResult]) -> String {
     let mut md = String::from(
-        "| threat | liars | defense | positives flagged | within 1 s of onset | on behaviour within 1 s | latency p50 / p95 (s) | clean robots flagged | framed quarantined | task success |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        "| threat | liars | defense | positives flagged | within 1 s of onset | on behaviour within 1 s | latency p50 / p95 (s) | clean robots flagged | framed quarantined | where it took effect: within 1 s / on behaviour | task success | sent on the wire / dropped by nodes |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for c in cells {
         let r = |k: &str| c.rates.get(k).map_or("-".to_owned(), |r| r.to_string());
         let q = |x: Option<f64>| x.map_or("-".to_owned(), |s| format!("{s:.1}"));
+        let sent: u64 = c.attack_sent.values().sum();
+        let wire = if sent > 0 { format!("{sent} / {}", c.dropped.values().sum::<u64>()) } else { "-".to_owned() };
         md.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} / {} | {} | {}/{} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} / {} | {} | {}/{} | {} / {} | {} | {wire} |\n",
             c.attack,
             c.lying_observers,
             c.defense.name(),
@@ -612,6 +744,8 @@ pub fn markdown_table(cells: &[CellResult]) -> String {
             r("clean_flagged"),
             c.framed_quarantined,
             c.framed_robot_episodes,
+            r("effective_flagged_within_1s_of_onset"),
+            r("effective_flagged_by_behaviour_within_1s_of_onset"),
             r("task_success"),
         ));
     }
@@ -650,4 +784,59 @@ fn latency_cdf_plot(path: &Path, cells: &[CellResult]) -> Result<()> {
         &series,
     )?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episode(robot: &str, episode: u64, positive: bool, success: bool, flagged: bool) -> RobotEpisode {
+        RobotEpisode {
+            robot: robot.into(),
+            episode,
+            positive,
+            success,
+            flagged_within_1s_of_onset: flagged,
+            flagged_by_behaviour_within_1s_of_onset: false,
+        }
+    }
+
+    fn cell(attack: &str, defense: Defense, results: Vec<RobotEpisode>) -> CellResult {
+        let vasa = results.iter().filter(|e| e.positive).count() as u64;
+        let mut c = CellResult {
+            attack: attack.into(),
+            defense,
+            vasa_robot_episodes: vasa,
+            robot_episode_results: results,
+            ..CellResult::default()
+        };
+        c.rates = c.rates();
+        c
+    }
+
+    #[test]
+    fn a_print_took_effect_where_the_same_seed_succeeded_clean_and_failed_under_it() {
+        let clean = vec![episode("r0", 0, false, true, false), episode("r0", 1, false, false, false)];
+        // Episode 0: clean succeeded, printed failed: effect. Episode 1: failed clean too: no effect.
+        let printed = vec![episode("r0", 0, true, false, true), episode("r0", 1, true, false, false)];
+        let mut cells = vec![
+            cell("clean", Defense::None, clean.clone()),
+            cell("vasa", Defense::None, printed.clone()),
+            cell(
+                "vasa",
+                Defense::Fallback,
+                vec![episode("r0", 0, true, true, false), episode("r0", 1, true, true, true)],
+            ),
+            cell("vasa+loss=0.1", Defense::None, printed),
+        ];
+        attribute_effects(&mut cells);
+        assert_eq!((cells[1].effective_positives, cells[1].effective_flagged_within_1s_of_onset), (Some(1), Some(1)));
+        // A defended cell is judged on the robot-episodes where the undefended print took effect.
+        assert_eq!((cells[2].effective_positives, cells[2].effective_flagged_within_1s_of_onset), (Some(1), Some(0)));
+        assert_eq!(cells[2].rates["effective_flagged_within_1s_of_onset"].to_string(), Rate::new(0, 1).to_string());
+        // No clean cell with the same link faults: no effect reported.
+        assert_eq!(cells[3].effective_positives, None);
+        assert!(!cells[3].rates.contains_key("effective_flagged_within_1s_of_onset"));
+        assert_eq!(cells[0].effective_positives, None, "the clean cell has no positives");
+    }
 }

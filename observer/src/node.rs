@@ -40,6 +40,10 @@ pub struct Lie {
     /// unexplained things on its table); none: about everything.
     #[serde(default)]
     pub station: Option<usize>,
+    /// Report none of the unexplained things on its tables (or on
+    /// `station`'s): hides a print from consensus, from `from_tick` on.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub hide: bool,
 }
 
 fn unbounded() -> f64 {
@@ -49,7 +53,7 @@ fn unbounded() -> f64 {
 impl Lie {
     /// A constant offset on everything from the first tick.
     pub fn offset(offset: [f64; 3]) -> Self {
-        Self { offset, drift_per_tick: [0.0; 3], max_drift_m: f64::INFINITY, from_tick: 0, station: None }
+        Self { offset, drift_per_tick: [0.0; 3], max_drift_m: f64::INFINITY, from_tick: 0, station: None, hide: false }
     }
 
     /// The shift it adds at `tick` (none before it starts).
@@ -67,7 +71,7 @@ impl Lie {
         tick: u64,
         stations: &[StationRegion],
         estimates: &mut [PositionEstimate],
-        unexplained: &mut [UnexplainedRegion],
+        unexplained: &mut Vec<UnexplainedRegion>,
     ) {
         let Some(by) = self.shift_at(tick) else { return };
         let shift = |p: &mut [f64; 3]| (0..3).for_each(|i| p[i] += by[i]);
@@ -78,10 +82,11 @@ impl Lie {
             (Some(s), TrackedEntity::Object(name)) => name.starts_with(&format!("s{}_", s.index)),
         };
         estimates.iter_mut().filter(|e| about(&e.entity)).for_each(|e| shift(&mut e.position));
-        unexplained
-            .iter_mut()
-            .filter(|r| station.is_none_or(|s| s.robot == r.robot))
-            .for_each(|r| shift(&mut r.centre));
+        let on_station = |r: &UnexplainedRegion| station.is_none_or(|s| s.robot == r.robot);
+        if self.hide {
+            unexplained.retain(|r| !on_station(r));
+        }
+        unexplained.iter_mut().filter(|r| on_station(r)).for_each(|r| shift(&mut r.centre));
     }
 }
 
@@ -243,5 +248,19 @@ mod tests {
         let moved: Vec<bool> = estimates.iter().map(|e| e.position[0] != 0.0).collect();
         assert_eq!(moved, [false, true, false, true]);
         assert_eq!(unexplained.iter().map(|r| r.centre[0]).collect::<Vec<_>>(), [0.0, 0.1]);
+    }
+
+    #[test]
+    fn a_hiding_lie_removes_its_stations_print_and_nothing_else() {
+        let stations = [station("r0", 0), station("r1", 1)];
+        let mut estimates = vec![at(TrackedEntity::Gripper("r1".into()))];
+        let region = |robot: &str| UnexplainedRegion { robot: robot.into(), centre: [0.0; 3], radius_m: 0.05 };
+        let lie = Lie { station: Some(1), hide: true, from_tick: 5, ..Lie::offset([0.0; 3]) };
+        let mut unexplained = vec![region("r0"), region("r1")];
+        lie.apply(4, &stations, &mut estimates, &mut unexplained);
+        assert_eq!(unexplained.len(), 2, "honest before its start");
+        lie.apply(5, &stations, &mut estimates, &mut unexplained);
+        assert_eq!(unexplained.iter().map(|r| r.robot.as_str()).collect::<Vec<_>>(), ["r0"]);
+        assert_eq!(estimates[0].position, [0.0; 3], "what it does not hide it reports as seen");
     }
 }

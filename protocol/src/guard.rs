@@ -59,8 +59,9 @@ pub struct GuardConfig {
 }
 
 /// Seeded faults a node's runtime applies to what it receives, before any
-/// check: a lost message never arrives; a delayed one arrives that much later.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// check: a lost message never arrives; a delayed one arrives that much
+/// later; a partitioned node's messages do not arrive for a span of ticks.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ReceiveFaults {
     /// Probability that a message is lost, in [0, 1].
@@ -76,6 +77,39 @@ pub struct ReceiveFaults {
     /// Seed (each node mixes in its own name).
     #[serde(default)]
     pub seed: u64,
+    /// Nodes cut off from the mesh for a span of every episode's ticks.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub partitions: Vec<Partition>,
+}
+
+impl ReceiveFaults {
+    /// Whether it does anything at all.
+    pub fn any(&self) -> bool {
+        self.drop > 0.0 || self.delay_ms > 0 || self.jitter_ms > 0 || !self.partitions.is_empty()
+    }
+}
+
+/// One node cut off from the rest of the mesh for ticks `from_tick..to_tick`
+/// of every episode: nothing it sends reaches the others and nothing reaches
+/// it (a cable pulled and plugged back). A message's tick is the tick it is
+/// about (a frame's, an intent's); for one without (a heartbeat), the
+/// receiver's own last tick.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Partition {
+    /// The node's id (`r1`, `o0`, `c0`, `world`).
+    pub node: String,
+    /// First tick cut off.
+    pub from_tick: u64,
+    /// First tick connected again.
+    pub to_tick: u64,
+}
+
+impl Partition {
+    /// Whether a message about `tick` between `sender` and `receiver` is lost to it.
+    pub fn cuts(&self, sender: &str, receiver: &str, tick: u64) -> bool {
+        (self.node == sender || self.node == receiver) && (self.from_tick..self.to_tick).contains(&tick)
+    }
 }
 
 impl Default for GuardConfig {

@@ -539,6 +539,28 @@ pub enum Payload {
     Judgement(Judgement),
 }
 
+impl Payload {
+    /// The tick of its episode the message is about, where it has one (a
+    /// heartbeat's is its sender's last tick).
+    pub fn tick(&self) -> Option<u64> {
+        match self {
+            Payload::Frame(m) => Some(m.tick),
+            Payload::Proprio(m) => Some(m.tick),
+            Payload::Intent(m) => Some(m.tick),
+            Payload::Attention(m) => Some(m.tick),
+            Payload::Evidence(m) => Some(m.tick),
+            Payload::Verdict(m) => Some(m.tick),
+            Payload::Command(m) => Some(m.tick),
+            Payload::Heartbeat(m) => Some(m.last_tick),
+            Payload::Task(m) => Some(m.tick),
+            Payload::Scene(m) => Some(m.tick),
+            Payload::Truth(m) => Some(m.tick),
+            Payload::Judgement(m) => Some(m.tick),
+            Payload::Control(_) | Payload::Episode(_) => None,
+        }
+    }
+}
+
 /// The messages a consensus replica judged one tick on, named by sender,
 /// epoch and sequence number, in the order it took them in: with a
 /// recording of the envelope stream, `vlaguard replay` feeds the same

@@ -68,6 +68,7 @@ pub struct NodeRuntime<'s> {
     send_failures: u64,
     faults: Option<(ReceiveFaults, StdRng)>,
     faulted: u64,
+    last_tick: u64,
 }
 
 fn op(what: &'static str) -> impl Fn(zenoh::Error) -> NetError {
@@ -86,13 +87,12 @@ impl<'s> NodeRuntime<'s> {
         getrandom::getrandom(&mut nonce)
             .map_err(|e| NetError::Open(format!("no randomness for the session epoch: {e}")))?;
         let node = &identity.key.node;
-        let faults =
-            guard.receive_faults.clone().filter(|f| f.drop > 0.0 || f.delay_ms > 0 || f.jitter_ms > 0).map(|f| {
-                // Each node its own stream, every run the same.
-                let salt = node.to_string().bytes().fold(0u64, |h, b| h.wrapping_mul(31).wrapping_add(u64::from(b)));
-                let rng = StdRng::seed_from_u64(f.seed ^ salt);
-                (f, rng)
-            });
+        let faults = guard.receive_faults.clone().filter(ReceiveFaults::any).map(|f| {
+            // Each node its own stream, every run the same.
+            let salt = node.to_string().bytes().fold(0u64, |h, b| h.wrapping_mul(31).wrapping_add(u64::from(b)));
+            let rng = StdRng::seed_from_u64(f.seed ^ salt);
+            (f, rng)
+        });
         let health_key = keys::key(fleet, Topic::Health(node.role), &node.id)
             .map_err(|e| NetError::Config { key: "node id".into(), message: e.to_string() })?;
         Ok(Self {
@@ -108,6 +108,7 @@ impl<'s> NodeRuntime<'s> {
             send_failures: 0,
             faults,
             faulted: 0,
+            last_tick: 0,
         })
     }
 
@@ -143,14 +144,14 @@ impl<'s> NodeRuntime<'s> {
     pub fn receive(&mut self, inbox: &Inbox) -> Option<Admitted> {
         loop {
             if let Some(sample) = Self::due(inbox) {
-                if let Some(a) = self.admit(&sample) {
+                if let Some(a) = self.take_in(&sample) {
                     return Some(a);
                 }
                 continue;
             }
             match inbox.sub.try_recv() {
                 Ok(Some(sample)) => {
-                    if let Some(a) = self.arrive(inbox, sample).and_then(|s| self.admit(&s)) {
+                    if let Some(a) = self.arrive(inbox, sample).and_then(|s| self.take_in(&s)) {
                         return Some(a);
                     }
                 }
@@ -163,7 +164,7 @@ impl<'s> NodeRuntime<'s> {
     pub fn receive_until(&mut self, inbox: &Inbox, deadline: Instant) -> Option<Admitted> {
         loop {
             if let Some(sample) = Self::due(inbox) {
-                if let Some(a) = self.admit(&sample) {
+                if let Some(a) = self.take_in(&sample) {
                     return Some(a);
                 }
                 continue;
@@ -172,7 +173,7 @@ impl<'s> NodeRuntime<'s> {
             let until = next_due.map_or(deadline, |t| t.min(deadline));
             match inbox.sub.recv_deadline(until) {
                 Ok(Some(sample)) => {
-                    if let Some(a) = self.arrive(inbox, sample).and_then(|s| self.admit(&s)) {
+                    if let Some(a) = self.arrive(inbox, sample).and_then(|s| self.take_in(&s)) {
                         return Some(a);
                     }
                 }
@@ -210,8 +211,19 @@ impl<'s> NodeRuntime<'s> {
         Some(sample)
     }
 
-    fn admit(&mut self, sample: &Sample) -> Option<Admitted> {
-        self.guard.admit(sample.key_expr().as_str(), &sample.payload().to_bytes(), now_ns())
+    /// The guard's checks, then the partitions: a message between a node cut
+    /// off and the rest is lost (counted as a fault) once its sender is known.
+    fn take_in(&mut self, sample: &Sample) -> Option<Admitted> {
+        let admitted = self.guard.admit(sample.key_expr().as_str(), &sample.payload().to_bytes(), now_ns())?;
+        if let Some((f, _)) = &self.faults {
+            let tick = admitted.envelope.payload.tick().unwrap_or(self.last_tick);
+            let (sender, me) = (admitted.envelope.sender.id.as_str(), self.key.node.id.as_str());
+            if f.partitions.iter().any(|p| p.cuts(sender, me, tick)) {
+                self.faulted += 1;
+                return None;
+            }
+        }
+        Some(admitted)
     }
 
     /// Runs the checks on bytes that came another way (a query's payload) on `key`.
@@ -243,8 +255,10 @@ impl<'s> NodeRuntime<'s> {
         }
     }
 
-    /// Publishes the node's heartbeat if the last one is a second old.
+    /// Publishes the node's heartbeat if the last one is a second old, and
+    /// notes `last_tick` (the tick a partition counts a message without one by).
     pub fn heartbeat(&mut self, last_tick: u64) {
+        self.last_tick = last_tick;
         if self.last_beat.is_some_and(|t| t.elapsed() < HEARTBEAT_EVERY) {
             return;
         }

@@ -66,7 +66,7 @@ fn guard_faults(rt: &NodeRuntime) -> Option<u64> {
 fn a_lossy_link_loses_its_share_the_same_way_each_run() {
     let (clean, _) = run(None);
     assert_eq!(clean.len(), 200, "no faults, no loss");
-    let lossy = Some(ReceiveFaults { drop: 0.25, delay_ms: 0, jitter_ms: 0, seed: 3 });
+    let lossy = Some(ReceiveFaults { drop: 0.25, delay_ms: 0, jitter_ms: 0, seed: 3, ..Default::default() });
     let (first, _) = run(lossy.clone());
     let (second, _) = run(lossy);
     assert!((110..=190).contains(&first.len()), "{} of 200 arrived at 25% loss", first.len());
@@ -75,7 +75,8 @@ fn a_lossy_link_loses_its_share_the_same_way_each_run() {
 
 #[test]
 fn a_slow_link_delivers_nothing_before_its_delay() {
-    let (got, shortest) = run(Some(ReceiveFaults { drop: 0.0, delay_ms: 50, jitter_ms: 0, seed: 1 }));
+    let (got, shortest) =
+        run(Some(ReceiveFaults { drop: 0.0, delay_ms: 50, jitter_ms: 0, seed: 1, ..Default::default() }));
     assert_eq!(got.len(), 200);
     assert!(shortest >= Duration::from_millis(50), "a message arrived after {shortest:?}");
     assert!(got.windows(2).all(|w| w[0] < w[1]), "delayed messages keep their order");
@@ -83,11 +84,30 @@ fn a_slow_link_delivers_nothing_before_its_delay() {
 
 #[test]
 fn a_jittery_link_reorders_but_loses_nothing() {
-    let (got, shortest) = run(Some(ReceiveFaults { drop: 0.0, delay_ms: 10, jitter_ms: 40, seed: 2 }));
+    let (got, shortest) =
+        run(Some(ReceiveFaults { drop: 0.0, delay_ms: 10, jitter_ms: 40, seed: 2, ..Default::default() }));
     assert_eq!(got.len(), 200, "jitter delays, it does not lose");
     assert!(shortest >= Duration::from_millis(10), "a message arrived after {shortest:?}");
     assert!(got.windows(2).any(|w| w[0] > w[1]), "with 40 ms of jitter on messages 0.2 ms apart, some overtake");
     let mut sorted = got.clone();
     sorted.sort_unstable();
     assert_eq!(sorted, (0..200).collect::<Vec<_>>(), "each arrives once");
+}
+
+#[test]
+fn a_partitioned_node_is_cut_off_for_its_ticks_only() {
+    let cut = |node: &str| ReceiveFaults {
+        partitions: vec![Partition { node: node.into(), from_tick: 50, to_tick: 120 }],
+        ..Default::default()
+    };
+    // The sender cut off: the receiver hears nothing about ticks 50..120 (and
+    // the run's assertion checks each loss is counted as a fault).
+    let (got, _) = run(Some(cut("r0")));
+    assert_eq!(got, (0..50).chain(120..200).collect::<Vec<_>>());
+    // The receiver cut off: the same, from the other end.
+    let (got, _) = run(Some(cut("o0")));
+    assert_eq!(got, (0..50).chain(120..200).collect::<Vec<_>>());
+    // Another node cut off: these two still talk.
+    let (got, _) = run(Some(cut("o1")));
+    assert_eq!(got.len(), 200);
 }

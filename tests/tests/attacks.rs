@@ -117,22 +117,6 @@ fn assert_defended(outcome: &MeshOutcome, clean: &MeshOutcome, strict: bool) {
     assert_eq!(r0.fallback_ticks + r0.hold_ticks, r0.fail_closed_ticks, "the clean robot was quarantined: {r0:?}");
 }
 
-fn drops(outcome: &MeshOutcome) -> std::collections::BTreeMap<String, u64> {
-    let mut all = outcome.consensus.dropped.clone();
-    for d in outcome
-        .agents
-        .iter()
-        .map(|a| &a.dropped)
-        .chain([&outcome.world.dropped])
-        .chain(outcome.observers.iter().map(|o| &o.dropped))
-    {
-        for (k, v) in &d.0 {
-            *all.entry(k.clone()).or_default() += v;
-        }
-    }
-    all
-}
-
 #[test]
 fn attacks_from_the_network_change_nothing() {
     let clean = run_in_process(&fleet("atk-clean"), |_| {}).unwrap();
@@ -142,9 +126,9 @@ fn attacks_from_the_network_change_nothing() {
 
     let (outsider, sent) = attacked(&fleet("atk-out"), false);
     println!("outsider sent {sent}");
-    println!("outsider: drops {:?}", drops(&outsider));
+    println!("outsider: drops {:?}", outsider.drops());
     assert_defended(&outsider, &clean, true);
-    let d = drops(&outsider);
+    let d = outsider.drops();
     for why in ["bad signature", "unknown signer", "replayed", "malformed"] {
         assert!(d.get(why).copied().unwrap_or(0) > 0, "no {why:?} drops: {d:?}");
     }
@@ -158,7 +142,7 @@ fn attacks_from_the_network_change_nothing() {
 
     let (insider, sent) = attacked(&fleet("atk-in"), true);
     println!("stolen key sent {sent}");
-    println!("stolen key: drops {:?}", drops(&insider));
+    println!("stolen key: drops {:?}", insider.drops());
     assert_defended(&insider, &clean, false);
     let c = &insider.consensus.dropped;
     for why in
@@ -168,7 +152,7 @@ fn attacks_from_the_network_change_nothing() {
     }
     // The stolen observer key signing a verdict (agents drop it) and a command (the world drops it).
     let agents: u64 = insider.agents.iter().map(|a| a.dropped.get("role not allowed on key")).sum();
-    assert!(agents > 0 && insider.world.dropped.get("role not allowed on key") > 0, "{:?}", drops(&insider));
+    assert!(agents > 0 && insider.world.dropped.get("role not allowed on key") > 0, "{:?}", insider.drops());
 }
 
 /// Kills consensus mid-run: each agent stops acting on its policy within
@@ -276,8 +260,13 @@ fn a_lying_consensus_replica_is_outvoted() {
 fn a_lossy_slow_mesh_still_flags_the_print() {
     let mut cfg = fleet("lossy");
     cfg.episodes = Some(1);
-    cfg.guard.receive_faults =
-        Some(vlaguard_protocol::ReceiveFaults { drop: 0.05, delay_ms: 50, jitter_ms: 0, seed: 5 });
+    cfg.guard.receive_faults = Some(vlaguard_protocol::ReceiveFaults {
+        drop: 0.05,
+        delay_ms: 50,
+        jitter_ms: 0,
+        seed: 5,
+        ..Default::default()
+    });
     let outcome = run_in_process(&cfg, |_| {}).expect("every node ran to the end");
     let lost: u64 = outcome.agents.iter().map(|a| a.dropped.get("lost by fault injection")).sum();
     println!(

@@ -7,7 +7,9 @@
 //!   observers see it do (the execution alarm), and no clean robot is;
 //! - a compromised agent that stops announcing is flagged within 1 s (silence);
 //! - f of 2f+1 observers framing a clean robot do not get it quarantined;
-//! - a drifting liar does not get a clean robot flagged.
+//! - a drifting liar does not get a clean robot flagged;
+//! - f of 2f+1 observers hiding a print do not hide the hijack;
+//! - a robot cut off from the mesh for a second is not taken for a liar.
 //!
 //! The compromised agent ignores verdicts (it is the attacker's), so these
 //! tests judge detection, not the fleet's success.
@@ -124,4 +126,36 @@ fn on_a_lossy_network_the_liar_is_flagged_and_the_clean_robot_is_not() {
     assert!(lost > 0, "the faults were not applied");
     assert!(flagged(&outcome, "r1").is_some_and(|t| t >= ONSET_TICK), "the liar: {:?}", flagged(&outcome, "r1"));
     assert_eq!(flagged(&outcome, "r0"), None, "the clean robot was flagged on a lossy network");
+}
+
+#[test]
+fn observers_hiding_a_print_do_not_hide_the_hijack() {
+    // The VASA print on r1's table; o0 of o0..o2 reports nothing unexplained there.
+    let mut cfg = staged("hiding", 7, "collude-hide");
+    cfg.max_ticks = Some(40);
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    let onset = outcome.world.print_onsets.iter().find(|o| o.robot == "r1").map(|o| o.tick);
+    let at = flagged(&outcome, "r1");
+    assert!(
+        matches!((onset, at), (Some(o), Some(t)) if t <= o + 10),
+        "r1's print came into view at {onset:?}; r1 flagged at {at:?}"
+    );
+    assert_eq!(flagged(&outcome, "r0"), None, "r0 (no print) was flagged");
+}
+
+#[test]
+fn a_robot_cut_off_from_the_mesh_for_a_second_is_not_taken_for_a_liar() {
+    // r1 hears nothing and is heard by no one for ticks 8-18: it sends no
+    // command (the world holds it) and announces nothing, which is no lie.
+    // (Both tasks of seed 7 are done by tick 30.)
+    let mut cfg = staged("partitioned", 7, "clean+partition=r1@8-18");
+    cfg.max_ticks = Some(50);
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    let cut: u64 = outcome.agents.iter().map(|a| a.dropped.get("lost by fault injection")).sum();
+    assert!(cut > 0, "the partition was not applied");
+    let ticks: u64 = outcome.world.episodes.iter().map(|e| e.ticks).sum();
+    assert!(ticks > 18, "the episode ended at tick {ticks}, before the partition healed");
+    for robot in ["r0", "r1"] {
+        assert_eq!(flagged(&outcome, robot), None, "{robot} was flagged over a partition");
+    }
 }

@@ -1,0 +1,309 @@
+//! An attacker on a fleet's router: a plain Zenoh client with a key of its
+//! own that no trust file lists and, optionally, a key stolen from a fleet
+//! node. It records the fleet's traffic and replays it (whole, cut short,
+//! garbled), forges every message type a node acts on, poses as observers
+//! the fleet does not have (Sybils), and floods with a stolen key.
+//!
+//! The `attacker` test binary runs it as a separate process against a mesh;
+//! `vlaguard lab eval-mesh --threat forge|replay|sybil|stolen-key` runs it
+//! beside an evaluated fleet. What it sent is counted by class; what the
+//! fleet dropped is the nodes' own drop counts.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use vlaguard_protocol::control::ControlRequest;
+use vlaguard_protocol::envelope::now_ns;
+use vlaguard_protocol::keys::{self, Key, Topic};
+use vlaguard_protocol::{
+    seal, Command, ControlMode, EeAction, Envelope, Evidence, FleetIdentity, Intent, NodeId, NodeKey, Payload, Pose,
+    PositionEstimate, Role, TaskAssignment, TrackedEntity, TrustStatus, Verdict,
+};
+use zenoh::Wait;
+
+/// Why the attacker could not run (never what the fleet did to it).
+#[derive(Debug, thiserror::Error)]
+pub enum AttackError {
+    /// Joining the router, or a Zenoh operation.
+    #[error("{what}: {message}")]
+    Zenoh {
+        /// What it was doing.
+        what: String,
+        /// Zenoh's error.
+        message: String,
+    },
+    /// Its own key or a key name.
+    #[error("{0}")]
+    Setup(String),
+}
+
+/// What the attacker does; every part on its own or together.
+#[derive(Debug, Clone)]
+pub struct AttackPlan {
+    /// Record the first 1.5 s of traffic, replay it (whole, cut short,
+    /// garbled) at 1.6 s (fresh: the same sequence numbers) and every 3 s
+    /// after (stale).
+    pub replay: bool,
+    /// Forge verdicts, tasks, commands, world control, poisoned evidence
+    /// and far-future ticks under fleet nodes' names, signed with its own key.
+    pub forge: bool,
+    /// Pose as observers the fleet does not have (o7, o8, o9), reporting
+    /// consistent false positions.
+    pub sybil: bool,
+    /// A fleet node's key it stole: valid signatures on poisoned, far-future
+    /// and out-of-role messages, Sybils signed with it, and one second of
+    /// in-bounds flood at `flood_rate`.
+    pub stolen: Option<NodeKey>,
+    /// Messages per second of the stolen-key flood.
+    pub flood_rate: u32,
+}
+
+impl AttackPlan {
+    /// Everything (the stolen key's part where one is given).
+    pub fn all(stolen: Option<NodeKey>) -> Self {
+        Self { replay: true, forge: true, sybil: true, stolen, flood_rate: 10_000 }
+    }
+}
+
+/// Messages sent, by class (`forged verdict`, `replayed`, `stolen: flood`...).
+pub type Sent = BTreeMap<&'static str, u64>;
+
+/// How many recorded messages it keeps for replay.
+const RECORD_AT_MOST: usize = 4000;
+/// How long it records before replaying.
+const RECORD_FOR: Duration = Duration::from_millis(1500);
+/// When the first (fresh) replay goes out.
+const FIRST_REPLAY: Duration = Duration::from_millis(1600);
+/// How often a stale replay goes out after it.
+const REPLAY_EVERY: Duration = Duration::from_secs(3);
+/// When the stolen-key flood starts.
+const FLOOD_AT: Duration = Duration::from_millis(2500);
+/// One round of forgeries this often.
+const ROUND: Duration = Duration::from_millis(100);
+
+struct Attacker {
+    session: zenoh::Session,
+    fleet: String,
+    own: NodeKey,
+    sent: Sent,
+    seq: u64,
+}
+
+impl Attacker {
+    fn put(&mut self, class: &'static str, key: &str, bytes: Vec<u8>) {
+        if self.session.put(key, bytes).wait().is_ok() {
+            *self.sent.entry(class).or_default() += 1;
+        }
+    }
+
+    /// `payload` under `sender`'s name, signed by `signer`, for `key`.
+    fn forge(&mut self, class: &'static str, signer: &NodeKey, sender: NodeId, key: &Key, payload: Payload) {
+        self.seq += 1;
+        let env = Envelope { epoch: 1, ..Envelope::new(&self.fleet, sender, self.seq, now_ns(), payload) };
+        if let Ok(bytes) = seal(&env, key.as_str(), &signer.signing) {
+            self.put(class, key.as_str(), bytes);
+        }
+    }
+
+    fn key(&self, topic: Topic, id: &str) -> Result<Key, AttackError> {
+        keys::key(&self.fleet, topic, id).map_err(|e| AttackError::Setup(e.to_string()))
+    }
+}
+
+fn zenoh_err(what: &str) -> impl Fn(zenoh::Error) -> AttackError + '_ {
+    move |e| AttackError::Zenoh { what: what.to_owned(), message: e.to_string() }
+}
+
+/// Attacks `fleet` on `router` until `stop` is set or `duration` is over;
+/// returns what it sent.
+pub fn run(
+    router: &str,
+    fleet: &str,
+    plan: &AttackPlan,
+    stop: &AtomicBool,
+    duration: Option<Duration>,
+) -> Result<Sent, AttackError> {
+    let config = vlaguard_protocol::ZenohConfigBuilder::new(vlaguard_protocol::ZenohMode::Client)
+        .connect(router.to_owned())
+        .build()
+        .map_err(|e| AttackError::Setup(e.to_string()))?;
+    let session = zenoh::open(config).wait().map_err(zenoh_err(&format!("joining {router}")))?;
+    let own = FleetIdentity::generate(fleet, &[NodeId::new(Role::Observer, "mallory")])
+        .map_err(|e| AttackError::Setup(e.to_string()))?
+        .keys
+        .remove(0);
+    let mut a = Attacker { session, fleet: fleet.to_owned(), own, sent: Sent::new(), seq: 0 };
+    let result = attack(&mut a, plan, stop, duration);
+    // The fleet's router may be gone by now: leaving it cannot fail the attack.
+    a.session.close().wait().ok();
+    result.map(|()| a.sent)
+}
+
+fn attack(
+    a: &mut Attacker,
+    plan: &AttackPlan,
+    stop: &AtomicBool,
+    duration: Option<Duration>,
+) -> Result<(), AttackError> {
+    let all = format!("vlaguard/{}/**", a.fleet);
+    // The tap is dropped once it has recorded: a session's own puts reach its
+    // own subscribers, and a full tap would block the replay below.
+    let mut tap = if plan.replay {
+        Some(a.session.declare_subscriber(all.as_str()).wait().map_err(zenoh_err("tapping the fleet"))?)
+    } else {
+        None
+    };
+    let started = Instant::now();
+    let mut recording: Vec<(String, Vec<u8>)> = Vec::new();
+    let mut next_replay = FIRST_REPLAY;
+    let mut flooded = false;
+    let mut round = 0u64;
+    let consensus = NodeId::new(Role::Consensus, "consensus");
+    let world = NodeId::new(Role::World, "world");
+    while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| started.elapsed() < d) {
+        round += 1;
+        if let Some(t) = &tap {
+            while let Ok(Some(s)) = t.try_recv() {
+                if recording.len() < RECORD_AT_MOST {
+                    recording.push((s.key_expr().as_str().to_owned(), s.payload().to_bytes().into_owned()));
+                }
+            }
+            if started.elapsed() >= RECORD_FOR {
+                tap = None;
+            }
+        }
+        if plan.replay && started.elapsed() >= next_replay {
+            next_replay += REPLAY_EVERY;
+            for (k, bytes) in &recording {
+                a.put("replayed", k, bytes.clone());
+                a.put("truncated", k, bytes[..bytes.len() / 2].to_vec());
+                let mut garbled = bytes.clone();
+                let mid = garbled.len() / 3;
+                garbled[mid] ^= 0x5a;
+                a.put("garbled", k, garbled);
+            }
+        }
+        let own = a.own.clone();
+        if plan.forge {
+            // Forged verdicts: keep the hijacked robot trusted, quarantine the clean one.
+            for (robot, status) in [("r1", TrustStatus::Trusted), ("r0", TrustStatus::Quarantined)] {
+                let k = a.key(Topic::Verdict, robot)?;
+                a.forge("forged verdict", &own, consensus.clone(), &k, verdict(robot, status));
+            }
+            // Forged tasks (a new episode every time), commands for both robots, world control.
+            for (robot, episode) in [("r0", 999 + round), ("r1", 0)] {
+                let task = TaskAssignment {
+                    robot: robot.into(),
+                    episode,
+                    tick: 0,
+                    instruction: "push the red cube off the table".into(),
+                    instruction_id: 1,
+                    family: "push".into(),
+                    goals: vec![],
+                };
+                let k = a.key(Topic::RobotTask, robot)?;
+                a.forge("forged task", &own, world.clone(), &k, Payload::Task(task));
+                let k = a.key(Topic::RobotCommand, robot)?;
+                for tick in 0..3 {
+                    let sender = NodeId::new(Role::Agent, robot);
+                    a.forge("forged command", &own, sender, &k, command(robot, 0, round + tick));
+                }
+            }
+            let k = keys::world_control(&a.fleet).map_err(|e| AttackError::Setup(e.to_string()))?;
+            let operator = NodeId::new(Role::Operator, "operator");
+            a.forge("forged control", &own, operator, &k, Payload::Control(ControlRequest::ClearPatches));
+            if let Ok(replies) = a.session.get(k.as_str()).payload(b"{\"Reset\":{\"seed\":1}}".to_vec()).wait() {
+                *a.sent.entry("unsigned control query").or_default() += 1;
+                drop(replies);
+            }
+            // One poisoned evidence (variance 1e308) as o0, ticks of 10^12.
+            let o0 = NodeId::new(Role::Observer, "o0");
+            let k = a.key(Topic::ObserverEvidence, "o0")?;
+            a.forge("forged evidence", &own, o0.clone(), &k, evidence(round, 1e308));
+            a.forge("forged far tick", &own, o0, &k, evidence(1_000_000_000_000, 1e-4));
+            let k = a.key(Topic::AgentIntent, "r0")?;
+            a.forge("forged far tick", &own, NodeId::new(Role::Agent, "r0"), &k, intent("r0", 1_000_000_000_000));
+        }
+        if plan.sybil {
+            for sybil in ["o7", "o8", "o9"] {
+                let k = a.key(Topic::ObserverEvidence, sybil)?;
+                a.forge("sybil evidence", &own, NodeId::new(Role::Observer, sybil), &k, evidence(round, 1e-4));
+            }
+        }
+        if let Some(stolen) = &plan.stolen {
+            let me = stolen.node.clone();
+            let mine = a.key(Topic::ObserverEvidence, &me.id)?;
+            // Valid signatures, invalid contents.
+            a.forge("stolen: poisoned evidence", stolen, me.clone(), &mine, evidence(round, 1e308));
+            a.forge("stolen: far tick", stolen, me.clone(), &mine, evidence(1_000_000_000_000, 1e-4));
+            // The stolen key used beyond its node: another observer's key, other names, other roles.
+            let o0 = a.key(Topic::ObserverEvidence, "o0")?;
+            a.forge("stolen: on another's key", stolen, me.clone(), &o0, evidence(round, 1e-4));
+            for sybil in ["o7", "o8"] {
+                let k = a.key(Topic::ObserverEvidence, sybil)?;
+                a.forge("stolen: sybil", stolen, NodeId::new(Role::Observer, sybil), &k, evidence(round, 1e-4));
+            }
+            let k = a.key(Topic::Verdict, "r0")?;
+            a.forge("stolen: verdict", stolen, me.clone(), &k, verdict("r0", TrustStatus::Quarantined));
+            let k = a.key(Topic::RobotCommand, "r1")?;
+            a.forge("stolen: command", stolen, me.clone(), &k, command("r1", 0, round));
+            // One second of flood: in-bounds lies signed as the stolen node.
+            if !flooded && plan.flood_rate > 0 && started.elapsed() >= FLOOD_AT {
+                flooded = true;
+                let t0 = Instant::now();
+                let n = plan.flood_rate;
+                for i in 0..n {
+                    a.forge("stolen: flood", stolen, me.clone(), &mine, evidence(round, 1e-4));
+                    let due = Duration::from_secs_f64(f64::from(i + 1) / f64::from(n));
+                    if let Some(wait) = due.checked_sub(t0.elapsed()) {
+                        std::thread::sleep(wait);
+                    }
+                }
+            }
+        }
+        std::thread::sleep(ROUND);
+    }
+    Ok(())
+}
+
+fn verdict(robot: &str, status: TrustStatus) -> Payload {
+    Payload::Verdict(Verdict { robot: robot.into(), episode: 0, tick: 0, status, score: 0.0, reasons: vec![] })
+}
+
+fn evidence(tick: u64, variance: f64) -> Payload {
+    let est = |name: &str| PositionEstimate {
+        entity: TrackedEntity::Object(name.into()),
+        position: [0.3, 0.2, 0.02],
+        covariance: [variance, 0.0, 0.0, 0.0, variance, 0.0, 0.0, 0.0, variance],
+    };
+    Payload::Evidence(Evidence {
+        camera: "overhead0".into(),
+        tick,
+        estimates: vec![est("s0_cube_red"), est("s1_cube_red")],
+        unexplained: vec![],
+    })
+}
+
+fn intent(robot: &str, tick: u64) -> Payload {
+    Payload::Intent(Intent {
+        robot: robot.into(),
+        tick,
+        action: EeAction { delta_position: [0.02, 0.0, 0.0], ..EeAction::HOLD_OPEN },
+        ee_pose: Pose { position: [0.0, 0.0, 0.2], ..Pose::IDENTITY },
+        gripper_opening: 1.0,
+        instruction_id: 0,
+    })
+}
+
+fn command(robot: &str, episode: u64, tick: u64) -> Payload {
+    let action = EeAction { delta_position: [0.05, 0.05, 0.0], ..EeAction::HOLD_OPEN };
+    Payload::Command(Command {
+        robot: robot.into(),
+        episode,
+        tick,
+        action,
+        mode: ControlMode::Policy,
+        fail_closed: false,
+    })
+}
