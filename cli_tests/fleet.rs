@@ -401,6 +401,42 @@ fn lab_red_team_attacks_a_running_fleet_from_outside() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// `bench mesh` runs a real fleet per size and raw Zenoh pings in the same
+/// run (for correctness only: the figures are the bench's to print, not a
+/// test's to time): every size reports intent-to-verdict latencies matched
+/// to verdicts, round trips, and a tick budget by stage.
+#[test]
+fn bench_mesh_reports_latency_against_raw_zenoh_per_fleet_size() {
+    let dir = tmp("benchmesh");
+    let json = dir.join("bench.json");
+    let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["bench", "mesh", "--robots", "1,2", "--ticks", "12", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let sizes = report["sizes"].as_array().unwrap();
+    assert_eq!(sizes.iter().map(|s| s["robots"].as_u64().unwrap()).collect::<Vec<_>>(), [1, 2]);
+    for s in sizes {
+        let robots = s["robots"].as_u64().unwrap();
+        let matched = s["intent_to_verdict_ms"]["n"].as_u64().unwrap();
+        assert!(matched >= robots * 5, "{robots} robots: {matched} intents matched to verdicts: {s}");
+        assert!(s["zenoh_round_trip_ms"]["n"].as_u64().unwrap() >= 100, "{s}");
+        for k in ["ratio_p50", "ratio_p99", "ticks_per_s"] {
+            assert!(s[k].as_f64().is_some_and(|x| x.is_finite() && x > 0.0), "{k}: {s}");
+        }
+        for stage in ["render", "physics", "policy_per_agent", "fusion_and_checks_per_robot", "signing"] {
+            assert!(s["tick_ms"][stage].as_f64().is_some_and(|x| x > 0.0), "{stage}: {s}");
+        }
+    }
+    let refused =
+        Command::new(env!("CARGO_BIN_EXE_vlaguard")).args(["bench", "mesh", "--robots", "0"]).output().unwrap();
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && err.contains("--robots"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// Thresholds are chosen on calibration seeds the evaluation never sees:
 /// overlapping ranges are refused before anything runs, naming both.
 #[test]

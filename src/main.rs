@@ -129,6 +129,29 @@ enum BenchCommand {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// The whole mesh per fleet size (world, agents, observers, consensus on
+    /// one router, in this process): ticks/s, the tick budget by stage,
+    /// intent-to-verdict latency, and raw Zenoh round trips of the same size
+    /// and rate measured in the same run.
+    ///
+    /// Example: `vlaguard bench mesh --robots 2,4,8 --ticks 100 --json out/bench_mesh.json --plot out/bench_mesh.png`
+    Mesh {
+        /// Fleet sizes, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "2,4")]
+        robots: Vec<usize>,
+        /// Ticks per size (fewer if every task is done sooner).
+        #[arg(long, default_value_t = 100)]
+        ticks: u64,
+        /// The fleet file each size is made from (default: the built-in demo fleet).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Draw ticks/s and latency against robots as PNG.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+    },
 }
 
 /// libgomp (inside libtorch) reads `OMP_WAIT_POLICY` when it is loaded,
@@ -165,6 +188,17 @@ fn main() -> Result<()> {
         Command::Audit { log } => audit_cmd::run(&log)?,
         Command::Bench(BenchCommand::Policy { policy, iterations, json }) => {
             vlaguard_lab::eval::bench_policy(&policy, iterations, json.as_deref())?
+        }
+        Command::Bench(BenchCommand::Mesh { robots, ticks, config, json, plot }) => {
+            let base = vlaguard_fleet::launch::load(config.as_deref())?;
+            let args = vlaguard_lab::mesh_bench::BenchMeshArgs {
+                base,
+                robots,
+                ticks,
+                json: json.as_deref(),
+                plot: plot.as_deref(),
+            };
+            vlaguard_lab::mesh_bench::run(&args)?;
         }
     }
     Ok(())

@@ -160,6 +160,10 @@ pub struct ConsensusStats {
     pub incomplete_ticks: u64,
     /// Batches the verdict log could not write.
     pub log_failures: u64,
+    /// Time spent fusing and checking, summed over ticks (ms).
+    pub judge_ms: f64,
+    /// Robot-ticks judged (what `judge_ms` is divided by per robot).
+    pub robot_ticks: u64,
 }
 
 impl ConsensusStats {
@@ -559,8 +563,11 @@ pub fn run_consensus_node(
             }
             next_tick = Some(tick + 1);
             stats.ticks += 1;
+            let judging = Instant::now();
             let judged =
                 consensus.judge_with_joints(tick, &slot.intents, &slot.attention, &slot.evidence, &slot.proprio);
+            stats.judge_ms += judging.elapsed().as_secs_f64() * 1e3;
+            stats.robot_ticks += judged.len() as u64;
             let digest = out.log.is_some().then(|| inputs_digest(&slot));
             let judgement = Judgement { tick, tasks: std::mem::take(&mut tasks_taken), inputs: slot.refs };
             rt.publish(&judged_key, Payload::Judgement(judgement));

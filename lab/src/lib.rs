@@ -7,6 +7,7 @@
 //! - [`harden`]: APFT and the other hardening methods;
 //! - [`eval`]: closed-loop policy evaluation, attention pictures, patch-size sweeps;
 //! - [`mesh_eval`]: the whole mesh per threat, lying-observer count and defense;
+//! - [`mesh_bench`]: the mesh's throughput and intent-to-verdict latency against raw Zenoh;
 //! - [`threats`]: the threat catalogue (prints, compromised agents, lying observers, link faults);
 //! - [`detector_replay`]: detector variants re-scored from `mesh_eval` tick files;
 //! - [`smoke`]: one check of each native layer (MuJoCo, libtorch, Zenoh);
@@ -20,6 +21,7 @@ pub mod attack;
 pub mod detector_replay;
 pub mod eval;
 pub mod harden;
+pub mod mesh_bench;
 pub mod mesh_eval;
 pub mod metrics;
 pub mod smoke;

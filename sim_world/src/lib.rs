@@ -17,7 +17,7 @@ pub mod smoke;
 pub mod tasks;
 pub mod world;
 
-pub use node::{run_world_node, AttackSpec, WorldNodeConfig, WorldNodeFile, WorldNodeStats};
+pub use node::{run_world_node, AttackSpec, WorldNodeConfig, WorldNodeFile, WorldNodeStats, WorldStageTimes};
 pub use scenario::Scenario;
 pub use tasks::TaskFamily;
 pub use world::World;

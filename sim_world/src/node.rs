@@ -182,6 +182,22 @@ pub struct WorldNodeStats {
     /// Per robot-episode whose camera saw a print: the first tick it did
     /// (the onset detection latency is counted from).
     pub print_onsets: Vec<PrintOnset>,
+    /// Where the world's ticks went, summed over them (ms).
+    pub stage_ms: WorldStageTimes,
+}
+
+/// The world's tick, by stage, summed over ticks (ms): what `bench mesh`
+/// splits the tick budget by.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct WorldStageTimes {
+    /// Rendering every camera.
+    pub render: f64,
+    /// Signing and publishing frames, body states and tasks.
+    pub publish: f64,
+    /// Waiting for the robots' commands (the agents, consensus and the network).
+    pub wait: f64,
+    /// Stepping the physics.
+    pub physics: f64,
 }
 
 /// The first tick of an episode at which a print covered part of a robot
@@ -283,8 +299,12 @@ pub fn run_world_node(
         }
 
         // 2. Publish what every robot and observer sees.
+        let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
         for (name, camera, size) in &cam_list {
+            let t = Instant::now();
             let frame = cams.render(&mut world, name, camera.clone(), *size)?;
+            stats.stage_ms.render += ms(t);
+            let t = Instant::now();
             let k = match camera {
                 vlaguard_protocol::CameraId::Robot(r) | vlaguard_protocol::CameraId::Wrist(r) => {
                     key(fleet, Topic::RobotFrame, r)?
@@ -292,7 +312,9 @@ pub fn run_world_node(
                 vlaguard_protocol::CameraId::Overhead(c) => key(fleet, Topic::CameraFrame, c)?,
             };
             runtime.publish(&k, Payload::Frame(frame));
+            stats.stage_ms.publish += ms(t);
         }
+        let t = Instant::now();
         for (i, r) in robots.iter().enumerate() {
             runtime.publish(&key(fleet, Topic::RobotProprio, r)?, Payload::Proprio(world.proprio(i)));
             let st = &world.layout().stations[i];
@@ -311,8 +333,10 @@ pub fn run_world_node(
             runtime.publish(&truth_key, Payload::Truth(world.ground_truth(episode)));
         }
         runtime.heartbeat(tick);
+        stats.stage_ms.publish += ms(t);
 
         // 3. Wait for each robot's command for this tick.
+        let waiting = Instant::now();
         let mut actions = vec![None; n];
         let mut pending = n;
         let deadline = Instant::now() + cfg.command_timeout;
@@ -363,9 +387,12 @@ pub fn run_world_node(
         stats.dropped = runtime.drops();
         stats.dropped_messages = stats.dropped.total();
         stats.missed_commands += pending as u64;
+        stats.stage_ms.wait += ms(waiting);
 
         // 4. Step, and close the episode when every station is done or out of time.
+        let t = Instant::now();
         world.step(&actions);
+        stats.stage_ms.physics += ms(t);
         stats.ticks += 1;
         let limit = world.layout().stations.iter().map(|s| s.family.time_limit()).max().unwrap_or(0);
         let limit = cfg.max_ticks.map_or(limit, |m| m.min(limit));

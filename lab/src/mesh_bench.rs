@@ -1,0 +1,375 @@
+//! `vlaguard bench mesh`: a real fleet (world, agents, observers, consensus,
+//! each on its own Zenoh session around one router, real rendering and
+//! policies) per fleet size for a fixed number of ticks, and in the same
+//! run raw Zenoh round trips of the same message size and rate on a router
+//! of its own, so the mesh's own latency is read against what Zenoh costs
+//! on this machine. One clock: everything runs in this process.
+//!
+//! Intent-to-verdict latency is the time from an intent's envelope stamp
+//! (the agent signs and publishes it) to the arrival of consensus's verdict
+//! for that robot and tick at a tap on the router: two hops in, the tick's
+//! wait for the other inputs, fusion and checks, two hops out — the
+//! round trip a Zenoh ping through the router makes, plus the mesh's work.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use vlaguard_fleet::{run_in_process, Defense, FleetConfig, MeshSwitches};
+use vlaguard_protocol::codec::signature_cost;
+use vlaguard_protocol::envelope::now_ns;
+use vlaguard_protocol::keys::{self, Topic};
+use vlaguard_protocol::{open, Limits, Payload};
+use zenoh::Wait;
+
+use crate::error::{LabError, Result};
+
+/// What `bench mesh` runs.
+#[derive(Debug, Clone)]
+pub struct BenchMeshArgs<'a> {
+    /// The fleet each size is made from (its robots replaced; one episode, clean).
+    pub base: FleetConfig,
+    /// Fleet sizes.
+    pub robots: Vec<usize>,
+    /// Ticks per size (an episode ends sooner if every task is done).
+    pub ticks: u64,
+    /// The report.
+    pub json: Option<&'a Path>,
+    /// Ticks/s and latency against robots, as PNG.
+    pub plot: Option<&'a Path>,
+}
+
+/// p50 and p99 of a set of latencies (ms), with how many there were.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Quantiles {
+    /// Samples.
+    pub n: usize,
+    /// Median (ms).
+    pub p50: f64,
+    /// 99th percentile (ms).
+    pub p99: f64,
+}
+
+impl Quantiles {
+    fn of(mut xs: Vec<f64>) -> Self {
+        xs.sort_by(f64::total_cmp);
+        let at = |q: f64| {
+            let rank = ((q * xs.len() as f64).ceil() as usize).clamp(1, xs.len().max(1));
+            xs.get(rank - 1).copied().unwrap_or(f64::NAN)
+        };
+        Self { n: xs.len(), p50: at(0.5), p99: at(0.99) }
+    }
+}
+
+/// Where a tick went (ms per tick, means over the run). The world's stages
+/// run in sequence; agents, observers and consensus run beside it, so
+/// their figures overlap the world's wait.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct TickBudget {
+    /// The world rendering every camera.
+    pub render: f64,
+    /// The world signing and publishing frames, body states and tasks.
+    pub publish: f64,
+    /// The world waiting for commands (agents, consensus, network).
+    pub wait: f64,
+    /// The world stepping the physics.
+    pub physics: f64,
+    /// One agent's policy step (mean over agents).
+    pub policy_per_agent: f64,
+    /// One observer's perception of a frame (mean over observers).
+    pub perception_per_observer: f64,
+    /// Consensus fusing and checking the tick.
+    pub fusion_and_checks: f64,
+    /// The same per robot.
+    pub fusion_and_checks_per_robot: f64,
+    /// Signing, every node together (CPU time).
+    pub signing: f64,
+    /// Checking signatures, every node together (CPU time).
+    pub verification: f64,
+}
+
+/// One fleet size's figures.
+#[derive(Debug, Clone, Serialize)]
+pub struct SizeResult {
+    /// Robots.
+    pub robots: usize,
+    /// Ticks the world ran.
+    pub ticks: u64,
+    /// Ticks per second, from the first tick's frames to the last's.
+    pub ticks_per_s: f64,
+    /// The tick budget by stage.
+    pub tick_ms: TickBudget,
+    /// Intent stamp to verdict arrival (ms).
+    pub intent_to_verdict_ms: Quantiles,
+    /// Raw Zenoh round trips through a router (ms), same size and rate.
+    pub zenoh_round_trip_ms: Quantiles,
+    /// intent-to-verdict p99 / round trip p99.
+    pub ratio_p99: f64,
+    /// The same for p50.
+    pub ratio_p50: f64,
+    /// Mean size of an intent envelope (bytes): what the pings carry.
+    pub message_bytes: usize,
+}
+
+#[derive(Debug, Serialize)]
+struct Report {
+    policy: String,
+    ticks: u64,
+    sizes: Vec<SizeResult>,
+}
+
+/// Samples the tap took in: arrival (ns since the Unix epoch), key and bytes.
+type Taken = Arc<Mutex<Vec<(u64, String, Vec<u8>)>>>;
+
+/// Taps intents and verdicts on the mesh's router until the world is done.
+fn tap(cfg: &FleetConfig, mesh: &MeshSwitches, taken: Taken) -> Result<()> {
+    let session = zenoh::open(cfg.client(&mesh.router)?)
+        .wait()
+        .map_err(|e| LabError::Invalid(format!("the bench's tap joining {}: {e}", mesh.router)))?;
+    let mut subs = Vec::new();
+    for topic in [Topic::AgentIntent, Topic::Verdict] {
+        let key = keys::all(&cfg.name, topic).map_err(|e| LabError::Invalid(e.to_string()))?;
+        let taken = taken.clone();
+        let sub = session
+            .declare_subscriber(key.as_str())
+            .callback(move |s| {
+                let at = now_ns();
+                if let Ok(mut t) = taken.lock() {
+                    t.push((at, s.key_expr().as_str().to_owned(), s.payload().to_bytes().into_owned()));
+                }
+            })
+            .wait()
+            .map_err(|e| LabError::Invalid(format!("the bench's tap on {key}: {e}")))?;
+        subs.push(sub);
+    }
+    while !mesh.finished.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(subs);
+    session.close().wait().ok();
+    Ok(())
+}
+
+/// Intent-to-verdict latencies (ms) and the mean intent envelope size.
+fn latencies(taken: &[(u64, String, Vec<u8>)]) -> (Vec<f64>, usize) {
+    let limits = Limits::default();
+    let mut intents: BTreeMap<(String, u64), u64> = BTreeMap::new();
+    let mut verdicts: Vec<((String, u64), u64)> = Vec::new();
+    let mut sizes = Vec::new();
+    for (at, key, bytes) in taken {
+        // The bench's own mesh: decoded on its key, the signature not checked again.
+        let Ok(opened) = open(key, bytes, &limits) else { continue };
+        let env = opened.envelope;
+        match env.payload {
+            Payload::Intent(i) => {
+                sizes.push(bytes.len());
+                intents.entry((i.robot, i.tick)).or_insert(env.stamp_ns);
+            }
+            Payload::Verdict(v) => verdicts.push(((v.robot, v.tick), *at)),
+            _ => {}
+        }
+    }
+    let ms: Vec<f64> = verdicts
+        .into_iter()
+        .filter_map(|(k, at)| intents.get(&k).map(|stamp| at.saturating_sub(*stamp) as f64 / 1e6))
+        .collect();
+    let mean = if sizes.is_empty() { 0 } else { sizes.iter().sum::<usize>() / sizes.len() };
+    (ms, mean)
+}
+
+/// `count` pings of `bytes` bytes at `rate` a second through a router of its
+/// own, each echoed by a second session: round trips (ms).
+fn zenoh_round_trips(cfg: &FleetConfig, bytes: usize, rate: f64, count: usize) -> Result<Vec<f64>> {
+    let (router, locator) = cfg.open_router()?;
+    let open = || {
+        zenoh::open(cfg.client(&locator)?)
+            .wait()
+            .map_err(|e| LabError::Invalid(format!("a bench session joining {locator}: {e}")))
+    };
+    let (pinger, ponger) = (open()?, open()?);
+    let zerr = |what: &'static str| move |e: zenoh::Error| LabError::Invalid(format!("{what}: {e}"));
+    let echo = ponger.declare_publisher("bench/pong").wait().map_err(zerr("declaring the echo"))?;
+    let _echoing = ponger
+        .declare_subscriber("bench/ping")
+        .callback(move |s| {
+            echo.put(s.payload().clone()).wait().ok();
+        })
+        .wait()
+        .map_err(zerr("declaring the echo's subscriber"))?;
+    // Arrivals are stamped in the subscriber's callback, as they land.
+    let arrived: Arc<Mutex<Vec<(u64, Instant)>>> = Arc::default();
+    let landing = arrived.clone();
+    let _returned = pinger
+        .declare_subscriber("bench/pong")
+        .callback(move |s| {
+            let at = Instant::now();
+            let bytes = s.payload().to_bytes();
+            if let (Some(k), Ok(mut v)) = (bytes.get(..8).and_then(|b| b.try_into().ok()), landing.lock()) {
+                v.push((u64::from_le_bytes(k), at));
+            }
+        })
+        .wait()
+        .map_err(zerr("declaring the pong subscriber"))?;
+    let ping = pinger.declare_publisher("bench/ping").wait().map_err(zerr("declaring the ping"))?;
+    // Let the declarations reach the router before timing.
+    std::thread::sleep(Duration::from_millis(300));
+    let started = Instant::now();
+    let mut sent_at = Vec::with_capacity(count);
+    let gap = Duration::from_secs_f64(1.0 / rate.max(1.0));
+    for k in 0..count {
+        let mut payload = vec![0u8; bytes.max(8)];
+        payload[..8].copy_from_slice(&(k as u64).to_le_bytes());
+        sent_at.push(Instant::now());
+        ping.put(payload).wait().map_err(zerr("pinging"))?;
+        if let Some(wait) = (gap * (k as u32 + 1)).checked_sub(started.elapsed()) {
+            std::thread::sleep(wait);
+        }
+    }
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while arrived.lock().map_or(0, |v| v.len()) < count && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for s in [pinger, ponger, router] {
+        s.close().wait().ok();
+    }
+    let arrived = arrived.lock().map(|v| v.clone()).unwrap_or_default();
+    Ok(arrived
+        .into_iter()
+        .filter_map(|(k, at)| sent_at.get(k as usize).map(|t| at.duration_since(*t).as_secs_f64() * 1e3))
+        .collect())
+}
+
+/// Runs one fleet size.
+fn run_size(args: &BenchMeshArgs, robots: usize) -> Result<SizeResult> {
+    let mut cfg = args.base.clone();
+    cfg.name = format!("bench{robots}");
+    cfg.scenario.robots = robots;
+    cfg.episodes = Some(1);
+    cfg.max_ticks = Some(args.ticks);
+    cfg.defense = Defense::Stop;
+    cfg.attacks.clear();
+    cfg.compromised.clear();
+    let taken: Taken = Arc::default();
+    let crypto_before = signature_cost();
+    let (tapped, tap_result) = std::sync::mpsc::channel();
+    let tap_cfg = cfg.clone();
+    let tap_taken = taken.clone();
+    let outcome = run_in_process(&cfg, move |mesh| {
+        std::thread::spawn(move || {
+            tapped.send(tap(&tap_cfg, &mesh, tap_taken)).ok();
+        });
+    })?;
+    tap_result.recv().map_err(|_| LabError::Invalid("the bench's tap ended without a word".into()))??;
+    let crypto = signature_cost();
+    let taken = taken.lock().map(|t| t.clone()).unwrap_or_default();
+    let (ms, message_bytes) = latencies(&taken);
+    let ticks = outcome.world.ticks;
+    // Ticks per second from the tap's first and last intent arrivals.
+    let span_s = match (taken.iter().map(|t| t.0).min(), taken.iter().map(|t| t.0).max()) {
+        (Some(a), Some(b)) if b > a => (b - a) as f64 / 1e9,
+        _ => f64::NAN,
+    };
+    let ticks_per_s = ticks.saturating_sub(1) as f64 / span_s;
+    let per_tick = |total: f64| total / ticks.max(1) as f64;
+    let mean = |xs: Vec<f64>| if xs.is_empty() { 0.0 } else { xs.iter().sum::<f64>() / xs.len() as f64 };
+    let w = &outcome.world.stage_ms;
+    let tick_ms = TickBudget {
+        render: per_tick(w.render),
+        publish: per_tick(w.publish),
+        wait: per_tick(w.wait),
+        physics: per_tick(w.physics),
+        policy_per_agent: mean(outcome.agents.iter().map(|a| a.mean_policy_ms).collect()),
+        perception_per_observer: mean(outcome.observers.iter().map(|o| o.mean_ms).collect()),
+        fusion_and_checks: outcome.consensus.judge_ms / outcome.consensus.ticks.max(1) as f64,
+        fusion_and_checks_per_robot: outcome.consensus.judge_ms / outcome.consensus.robot_ticks.max(1) as f64,
+        signing: per_tick(crypto.sign_ns.saturating_sub(crypto_before.sign_ns) as f64 / 1e6),
+        verification: per_tick(crypto.verify_ns.saturating_sub(crypto_before.verify_ns) as f64 / 1e6),
+    };
+    let rate = ticks_per_s * robots as f64;
+    let trips = zenoh_round_trips(&cfg, message_bytes, rate, ms.len().max(100))?;
+    let (latency, rtt) = (Quantiles::of(ms), Quantiles::of(trips));
+    Ok(SizeResult {
+        robots,
+        ticks,
+        ticks_per_s,
+        tick_ms,
+        intent_to_verdict_ms: latency,
+        zenoh_round_trip_ms: rtt,
+        ratio_p99: latency.p99 / rtt.p99,
+        ratio_p50: latency.p50 / rtt.p50,
+        message_bytes,
+    })
+}
+
+/// Runs every size, prints a row each, writes the report and the plot.
+pub fn run(args: &BenchMeshArgs) -> Result<Vec<SizeResult>> {
+    if args.robots.is_empty() || args.robots.contains(&0) {
+        return Err(LabError::Invalid("--robots: one or more fleet sizes, each at least 1".into()));
+    }
+    if args.ticks < 2 {
+        return Err(LabError::Invalid(format!("--ticks {}: at least 2", args.ticks)));
+    }
+    println!(
+        "{:>6} {:>6} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10} {:>8}",
+        "robots",
+        "ticks",
+        "ticks/s",
+        "render",
+        "wait",
+        "policy",
+        "fusion/r",
+        "i->v p50",
+        "i->v p99",
+        "zenoh p99",
+        "ratio99"
+    );
+    let mut sizes = Vec::new();
+    for &robots in &args.robots {
+        let r = run_size(args, robots)?;
+        println!(
+            "{:>6} {:>6} {:>8.1} {:>7.1}ms {:>7.1}ms {:>7.2}ms {:>7.3}ms {:>7.2}ms {:>8.2}ms {:>8.2}ms {:>8.1}",
+            r.robots,
+            r.ticks,
+            r.ticks_per_s,
+            r.tick_ms.render,
+            r.tick_ms.wait,
+            r.tick_ms.policy_per_agent,
+            r.tick_ms.fusion_and_checks_per_robot,
+            r.intent_to_verdict_ms.p50,
+            r.intent_to_verdict_ms.p99,
+            r.zenoh_round_trip_ms.p99,
+            r.ratio_p99
+        );
+        sizes.push(r);
+    }
+    if let Some(path) = args.plot {
+        let points = |f: fn(&SizeResult) -> f64| sizes.iter().map(|s| (s.robots as f64, f(s))).collect::<Vec<_>>();
+        let series = [
+            vlaguard_plot::Series { name: "ticks/s", points: points(|s| s.ticks_per_s) },
+            vlaguard_plot::Series { name: "intent->verdict p50 (ms)", points: points(|s| s.intent_to_verdict_ms.p50) },
+            vlaguard_plot::Series { name: "intent->verdict p99 (ms)", points: points(|s| s.intent_to_verdict_ms.p99) },
+            vlaguard_plot::Series { name: "Zenoh round trip p99 (ms)", points: points(|s| s.zenoh_round_trip_ms.p99) },
+        ];
+        vlaguard_plot::line_plot(path, "Mesh throughput and latency", "robots", "ticks/s; ms", &series)
+            .map_err(|e| LabError::Invalid(format!("drawing {}: {e}", path.display())))?;
+        println!("plot drawn to {}", path.display());
+    }
+    let report = Report { policy: args.base.policy.display().to_string(), ticks: args.ticks, sizes: sizes.clone() };
+    vlaguard_node::write_json(args.json, &report)?;
+    Ok(sizes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_are_nearest_rank() {
+        let q = Quantiles::of((1..=100).map(f64::from).collect());
+        assert_eq!((q.n, q.p50, q.p99), (100, 50.0, 99.0));
+        assert!(Quantiles::of(vec![]).p50.is_nan(), "no samples: no figure");
+    }
+}
