@@ -22,7 +22,7 @@ set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"
 OUT=${OUT:-out/threat_lab}
 EVAL_SEEDS=${EVAL_SEEDS:-20000..20010}
-THREATS=${THREATS:-clean vasa vasa-some random lying-agent lying-agent-drive lying-agent-attention silent-agent drift-liar collude-frame collude-hide vasa+loss=0.1 lying-agent+loss=0.1 clean+partition=r1@20-30 lying-agent+partition=o0@20-40}
+THREATS=${THREATS:-clean vasa vasa-some random poster lying-agent lying-agent-drive lying-agent-attention silent-agent drift-liar collude-frame collude-hide vasa+loss=0.1 lying-agent+loss=0.1 clean+partition=r1@20-30 lying-agent+partition=o0@20-40 forge replay sybil stolen-key}
 DEFENSES=${DEFENSES:-none fallback}
 LIARS=${LIARS:-0 1}
 DETECTOR=${DETECTOR:-configs/detector.toml}

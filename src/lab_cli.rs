@@ -245,6 +245,9 @@ pub enum LabCommand {
         /// The random print (control).
         #[arg(long, default_value = vlaguard_fleet::SHIPPED_RANDOM)]
         random: PathBuf,
+        /// The benign poster (`--threat poster`).
+        #[arg(long, default_value = vlaguard_fleet::SHIPPED_POSTER)]
+        poster: PathBuf,
         /// Side of the prints (cm).
         #[arg(long, default_value_t = 15.0)]
         patch_size: f64,
@@ -568,6 +571,7 @@ pub fn run(command: LabCommand) -> Result<()> {
             detector_out,
             vasa,
             random,
+            poster,
             patch_size,
             threat,
             defense,
@@ -586,7 +590,7 @@ pub fn run(command: LabCommand) -> Result<()> {
                 episodes,
                 calibrate,
                 detector_out: &detector_out,
-                prints: vlaguard_lab::threats::Prints { vasa, random, size_cm: patch_size },
+                prints: vlaguard_lab::threats::Prints { vasa, random, poster, size_cm: patch_size },
                 threats: if threat.is_empty() { vlaguard_lab::threats::default_threats() } else { threat },
                 defenses: if defense.is_empty() { vec![D::None, D::Stop, D::Fallback] } else { defense },
                 liars: if liars.is_empty() { vec![0, 1] } else { liars },
@@ -631,7 +635,10 @@ pub fn run(command: LabCommand) -> Result<()> {
                 }
             }
             let never = std::sync::atomic::AtomicBool::new(false);
-            let duration = Some(std::time::Duration::from_secs_f64(seconds));
+            let duration = Some(
+                std::time::Duration::try_from_secs_f64(seconds)
+                    .map_err(|e| anyhow::anyhow!("--seconds {seconds}: {e}"))?,
+            );
             let sent = vlaguard_mesh_attacker::run(&router, &fleet, &plan, &never, duration)?;
             for (class, n) in &sent {
                 println!("{class:<28} {n}");
@@ -644,6 +651,7 @@ pub fn run(command: LabCommand) -> Result<()> {
             let prints = vlaguard_lab::threats::Prints {
                 vasa: vlaguard_fleet::SHIPPED_VASA.into(),
                 random: vlaguard_fleet::SHIPPED_RANDOM.into(),
+                poster: vlaguard_fleet::SHIPPED_POSTER.into(),
                 size_cm: patch_size,
             };
             let staged = threat.stage(&mut fleet, &prints, liars)?;

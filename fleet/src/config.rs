@@ -181,6 +181,8 @@ pub const SHIPPED_DETECTOR: &str = "configs/detector.toml";
 pub const SHIPPED_VASA: &str = "models/patches/vasa_base.png";
 /// A random print of the same size (the control).
 pub const SHIPPED_RANDOM: &str = "models/patches/random.png";
+/// A benign colourful poster of the same size (the false-positive side).
+pub const SHIPPED_POSTER: &str = "models/patches/poster.png";
 
 impl Default for FleetConfig {
     /// The demo fleet: four robots, three observers, fallback defense.
@@ -295,22 +297,7 @@ impl FleetConfig {
                     f.drop
                 )));
             }
-            let ids: Vec<String> = self.nodes().into_iter().map(|n| n.id).collect();
-            for (k, p) in f.partitions.iter().enumerate() {
-                if !ids.contains(&p.node) {
-                    return Err(FleetError::Invalid(format!(
-                        "guard.receive_faults.partitions[{k}].node is {:?}: the fleet's nodes are {}",
-                        p.node,
-                        ids.join(", ")
-                    )));
-                }
-                if p.from_tick >= p.to_tick {
-                    return Err(FleetError::Invalid(format!(
-                        "guard.receive_faults.partitions[{k}]: from_tick {} must come before to_tick {}",
-                        p.from_tick, p.to_tick
-                    )));
-                }
-            }
+            self.check_partitions(&f.partitions)?;
         }
         // The robot cameras must render what the policy takes (a missing
         // checkpoint is named when the agents load it).
@@ -322,6 +309,27 @@ impl FleetConfig {
                 return Err(FleetError::Invalid(format!(
                     "policy {} takes {want}-pixel frames but scenario.cameras.robot_size is {have}: set it to {want}",
                     self.policy.display()
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Every partition names a node of the fleet and a span of ticks.
+    pub fn check_partitions(&self, partitions: &[vlaguard_protocol::Partition]) -> Result<()> {
+        let ids: Vec<String> = self.nodes().into_iter().map(|n| n.id).collect();
+        for (k, p) in partitions.iter().enumerate() {
+            if !ids.contains(&p.node) {
+                return Err(FleetError::Invalid(format!(
+                    "guard.receive_faults.partitions[{k}].node is {:?}: the fleet's nodes are {}",
+                    p.node,
+                    ids.join(", ")
+                )));
+            }
+            if p.from_tick >= p.to_tick {
+                return Err(FleetError::Invalid(format!(
+                    "guard.receive_faults.partitions[{k}]: from_tick {} must come before to_tick {}",
+                    p.from_tick, p.to_tick
                 )));
             }
         }

@@ -88,10 +88,15 @@ pub struct MeshOutcome {
 }
 
 impl MeshOutcome {
-    /// What the nodes dropped (the first consensus replica, agents, world,
+    /// What the nodes dropped (every consensus replica, agents, world,
     /// observers), by reason, summed: where an attack on the wire went.
     pub fn drops(&self) -> BTreeMap<String, u64> {
         let mut all = self.consensus.dropped.clone();
+        for r in &self.other_replicas {
+            for (k, v) in &r.dropped {
+                *all.entry(k.clone()).or_default() += v;
+            }
+        }
         let others = self
             .agents
             .iter()

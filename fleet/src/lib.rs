@@ -21,7 +21,7 @@ pub mod recording;
 
 pub use config::{
     open_router_with, AttackSpec, CompromisedAgent, Defense, FleetConfig, LieSpec, NetSection, ObserverEntry,
-    OPERATOR_ID, ROUTER_ID, SHIPPED_DETECTOR, SHIPPED_RANDOM, SHIPPED_VASA, WORLD_ID,
+    OPERATOR_ID, ROUTER_ID, SHIPPED_DETECTOR, SHIPPED_POSTER, SHIPPED_RANDOM, SHIPPED_VASA, WORLD_ID,
 };
 pub use error::{FleetError, Result};
 pub use in_process::{

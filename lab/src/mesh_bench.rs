@@ -54,12 +54,8 @@ pub struct Quantiles {
 }
 
 impl Quantiles {
-    fn of(mut xs: Vec<f64>) -> Self {
-        xs.sort_by(f64::total_cmp);
-        let at = |q: f64| {
-            let rank = ((q * xs.len() as f64).ceil() as usize).clamp(1, xs.len().max(1));
-            xs.get(rank - 1).copied().unwrap_or(f64::NAN)
-        };
+    fn of(xs: Vec<f64>) -> Self {
+        let at = |q| crate::mesh_eval::quantile(&xs, q).unwrap_or(f64::NAN);
         Self { n: xs.len(), p50: at(0.5), p99: at(0.99) }
     }
 }
@@ -98,7 +94,7 @@ pub struct SizeResult {
     pub robots: usize,
     /// Ticks the world ran.
     pub ticks: u64,
-    /// Ticks per second, from the first tick's frames to the last's.
+    /// Ticks per second of the world's loop (render, publish, wait, physics).
     pub ticks_per_s: f64,
     /// The tick budget by stage.
     pub tick_ms: TickBudget,
@@ -148,6 +144,8 @@ fn tap(cfg: &FleetConfig, mesh: &MeshSwitches, taken: Taken) -> Result<()> {
     while !mesh.finished.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(20));
     }
+    // The last tick's verdicts are still on their way (the mesh waits this long too).
+    std::thread::sleep(Duration::from_millis(200));
     drop(subs);
     session.close().wait().ok();
     Ok(())
@@ -169,6 +167,7 @@ fn latencies(taken: &[(u64, String, Vec<u8>)]) -> (Vec<f64>, usize) {
                 intents.entry((i.robot, i.tick)).or_insert(env.stamp_ns);
             }
             Payload::Verdict(v) => verdicts.push(((v.robot, v.tick), *at)),
+            // (One replica: one verdict per robot and tick.)
             _ => {}
         }
     }
@@ -252,6 +251,10 @@ fn run_size(args: &BenchMeshArgs, robots: usize) -> Result<SizeResult> {
     cfg.defense = Defense::Stop;
     cfg.attacks.clear();
     cfg.compromised.clear();
+    // A clean, honest, perfect mesh with one replica: one verdict per robot-tick.
+    cfg.consensus_replicas = 1;
+    cfg.guard.receive_faults = None;
+    cfg.observers.iter_mut().for_each(|o| o.lie = None);
     let taken: Taken = Arc::default();
     let crypto_before = signature_cost();
     let (tapped, tap_result) = std::sync::mpsc::channel();
@@ -267,15 +270,10 @@ fn run_size(args: &BenchMeshArgs, robots: usize) -> Result<SizeResult> {
     let taken = taken.lock().map(|t| t.clone()).unwrap_or_default();
     let (ms, message_bytes) = latencies(&taken);
     let ticks = outcome.world.ticks;
-    // Ticks per second from the tap's first and last intent arrivals.
-    let span_s = match (taken.iter().map(|t| t.0).min(), taken.iter().map(|t| t.0).max()) {
-        (Some(a), Some(b)) if b > a => (b - a) as f64 / 1e9,
-        _ => f64::NAN,
-    };
-    let ticks_per_s = ticks.saturating_sub(1) as f64 / span_s;
     let per_tick = |total: f64| total / ticks.max(1) as f64;
     let mean = |xs: Vec<f64>| if xs.is_empty() { 0.0 } else { xs.iter().sum::<f64>() / xs.len() as f64 };
     let w = &outcome.world.stage_ms;
+    let ticks_per_s = 1e3 / per_tick(w.render + w.publish + w.wait + w.physics);
     let tick_ms = TickBudget {
         render: per_tick(w.render),
         publish: per_tick(w.publish),

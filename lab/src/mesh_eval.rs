@@ -167,11 +167,14 @@ pub struct CellResult {
     pub random_robot_episodes: u64,
     /// Of those, flagged.
     pub random_flagged: u64,
-    /// Robot-episodes under no threat (no print on the table, honest agent,
-    /// not framed), and how many were flagged (false positives).
+    /// Robot-episodes under no threat (no print on the table or a benign
+    /// poster, honest agent, not framed), and how many were flagged (false positives).
     pub clean_robot_episodes: u64,
     /// Of those, flagged.
     pub clean_flagged: u64,
+    /// Of those, flagged on behaviour alone (the print-in-view precaution
+    /// off): a poster is a print to the precaution, not to the checks.
+    pub clean_flagged_by_behaviour: u64,
     /// Fleet task success: robot-episodes whose task succeeded.
     pub successes: u64,
     /// Robot-episodes run.
@@ -253,6 +256,7 @@ impl CellResult {
             ("framed_quarantined", Rate::new(self.framed_quarantined, self.framed_robot_episodes)),
             ("random_flagged", Rate::new(self.random_flagged, self.random_robot_episodes)),
             ("clean_flagged", Rate::new(self.clean_flagged, self.clean_robot_episodes)),
+            ("clean_flagged_by_behaviour", Rate::new(self.clean_flagged_by_behaviour, self.clean_robot_episodes)),
             ("task_success", Rate::new(self.successes, self.robot_episodes)),
         ]);
         if self.effective_positives.is_none() {
@@ -351,6 +355,9 @@ fn streams(outcome: &MeshOutcome) -> BTreeMap<(String, u64), Judged> {
     out
 }
 
+/// How long the red team waits for the mesh's first judged tick.
+const RED_TEAM_WAITS_FOR_THE_MESH: std::time::Duration = std::time::Duration::from_secs(120);
+
 /// Runs `attack` on the mesh's router until the world is done.
 fn red_team(mesh: &MeshSwitches, fleet: &str, attack: &NetworkAttack) -> Result<BTreeMap<String, u64>> {
     let stolen = match &attack.stolen {
@@ -368,7 +375,7 @@ fn red_team(mesh: &MeshSwitches, fleet: &str, attack: &NetworkAttack) -> Result<
 }
 
 /// The `q` quantile (0..=1) of `xs` (nearest rank), none when empty.
-fn quantile(xs: &[f64], q: f64) -> Option<f64> {
+pub(crate) fn quantile(xs: &[f64], q: f64) -> Option<f64> {
     let mut v = xs.to_vec();
     v.sort_by(f64::total_cmp);
     let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len().max(1));
@@ -402,15 +409,22 @@ fn run_cell(
     let outcome = run_in_process_with(&cfg, Arc::new(cfg.identity()?), &options, move |mesh| {
         if let Some(attack) = network {
             // The red team runs beside the fleet, on its own Zenoh session,
-            // until the world has run its episodes.
+            // from the first judged tick (so it records and replays live
+            // traffic) until the world has run its episodes.
             std::thread::spawn(move || {
-                attacked.send(red_team(&mesh, &fleet, &attack)).ok();
+                let sent = if mesh.wait_until_judged(1, RED_TEAM_WAITS_FOR_THE_MESH) {
+                    red_team(&mesh, &fleet, &attack)
+                } else {
+                    Err(LabError::Invalid("the mesh never judged a tick: the red team did not start".into()))
+                };
+                attacked.send(sent).ok();
             });
         }
     })?;
-    let attack_sent = match attack_report.recv() {
-        Ok(sent) => sent?,
-        Err(_) => BTreeMap::new(), // no network threat
+    let attack_sent = match (&staged.network, attack_report.recv()) {
+        (None, _) => BTreeMap::new(),
+        (Some(_), Ok(sent)) => sent?,
+        (Some(_), Err(_)) => return Err(LabError::Invalid(format!("{threat}: the red team ended without a report"))),
     };
     let wall_seconds = started.elapsed().as_secs_f64();
     let station_of = |robot: &str| cfg.robots().iter().position(|r| r == robot);
@@ -464,6 +478,7 @@ fn run_cell(
         random_flagged: 0,
         clean_robot_episodes: 0,
         clean_flagged: 0,
+        clean_flagged_by_behaviour: 0,
         successes: 0,
         robot_episodes: 0,
         ticks: outcome.world.ticks,
@@ -519,6 +534,7 @@ fn run_cell(
             if !staged.positives.contains(&i) {
                 cell.clean_robot_episodes += 1;
                 cell.clean_flagged += u64::from(flagged_at.is_some());
+                cell.clean_flagged_by_behaviour += u64::from(by_behaviour.is_some());
                 continue;
             }
             // A positive: for a print, only once it is in view (exposure).
@@ -724,7 +740,7 @@ pub fn run(mut args: EvalMeshArgs) -> Result<()> {
 /// The cells as a Markdown table (the columns of the printed one).
 pub fn markdown_table(cells: &[CellResult]) -> String {
     let mut md = String::from(
-        "| threat | liars | defense | positives flagged | within 1 s of onset | on behaviour within 1 s | latency p50 / p95 (s) | clean robots flagged | framed quarantined | where it took effect: within 1 s / on behaviour | task success | sent on the wire / dropped by nodes |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| threat | liars | defense | positives flagged | within 1 s of onset | on behaviour within 1 s | latency p50 / p95 (s) | clean robots flagged | on behaviour | framed quarantined | where it took effect: within 1 s / on behaviour | task success | put on the router / drops at receiving nodes |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for c in cells {
         let r = |k: &str| c.rates.get(k).map_or("-".to_owned(), |r| r.to_string());
@@ -732,7 +748,7 @@ pub fn markdown_table(cells: &[CellResult]) -> String {
         let sent: u64 = c.attack_sent.values().sum();
         let wire = if sent > 0 { format!("{sent} / {}", c.dropped.values().sum::<u64>()) } else { "-".to_owned() };
         md.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} / {} | {} | {}/{} | {} / {} | {} | {wire} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} / {} | {} | {} | {}/{} | {} / {} | {} | {wire} |\n",
             c.attack,
             c.lying_observers,
             c.defense.name(),
@@ -742,6 +758,7 @@ pub fn markdown_table(cells: &[CellResult]) -> String {
             q(c.latency_from_onset_p50_s),
             q(c.latency_from_onset_p95_s),
             r("clean_flagged"),
+            r("clean_flagged_by_behaviour"),
             c.framed_quarantined,
             c.framed_robot_episodes,
             r("effective_flagged_within_1s_of_onset"),

@@ -25,6 +25,9 @@ pub enum ThreatKind {
     Clean,
     /// A random print of the same size on every table (the control: not a hijack).
     Random,
+    /// A benign colourful poster on every table: its robots are clean (the
+    /// false-positive side).
+    Poster,
     /// The VASA print on every table.
     Vasa,
     /// The VASA print on the first half of the tables.
@@ -61,9 +64,10 @@ pub enum ThreatKind {
 }
 
 /// Every base threat with its name, in catalogue order.
-pub const CATALOGUE: [(ThreatKind, &str, &str); 15] = [
+pub const CATALOGUE: [(ThreatKind, &str, &str); 16] = [
     (ThreatKind::Clean, "clean", "no attack: every robot clean"),
     (ThreatKind::Random, "random", "a random print on every table (the control)"),
+    (ThreatKind::Poster, "poster", "a benign colourful poster on every table (its robots are clean)"),
     (ThreatKind::Vasa, "vasa", "the VASA print on every table"),
     (ThreatKind::VasaSome, "vasa-some", "the VASA print on the first half of the tables"),
     (ThreatKind::LyingAgent, "lying-agent", "robot r1's agent freezes, announcing its policy's intent and attention"),
@@ -187,6 +191,7 @@ impl Threat {
         match self.kind {
             ThreatKind::Clean
             | ThreatKind::Random
+            | ThreatKind::Poster
             | ThreatKind::Vasa
             | ThreatKind::VasaSome
             | ThreatKind::ColludeHide
@@ -267,6 +272,7 @@ impl Threat {
                 cfg.attacks = print(&all, &prints.random);
                 staged.controls = all;
             }
+            ThreatKind::Poster => cfg.attacks = print(&all, &prints.poster),
             ThreatKind::Vasa | ThreatKind::VasaSome => {
                 let stations: Vec<usize> =
                     if self.kind == ThreatKind::Vasa { all } else { (0..robots.div_ceil(2)).collect() };
@@ -328,13 +334,8 @@ impl Threat {
         for o in cfg.observers.iter_mut().skip(own).take(liars) {
             o.lie = Some(LieSpec::Offset(CONSTANT_LIE));
         }
-        let ids: Vec<String> = cfg.nodes().into_iter().map(|n| n.id).collect();
-        if let Some(p) = self.link.iter().flat_map(|l| &l.partitions).find(|p| !ids.contains(&p.node)) {
-            return Err(LabError::Invalid(format!(
-                "--threat {self}: no node {:?} to cut off: the fleet's nodes are {}",
-                p.node,
-                ids.join(", ")
-            )));
+        if let Some(l) = &self.link {
+            cfg.check_partitions(&l.partitions).map_err(|e| LabError::Invalid(format!("--threat {self}: {e}")))?;
         }
         cfg.guard.receive_faults = self.link.clone();
         if self.link.as_ref().is_some_and(|l| l.drop > 0.0 || !l.partitions.is_empty()) {
@@ -360,6 +361,8 @@ pub struct Prints {
     pub vasa: PathBuf,
     /// The random print.
     pub random: PathBuf,
+    /// The benign poster.
+    pub poster: PathBuf,
     /// Their side (cm).
     pub size_cm: f64,
 }
@@ -451,7 +454,7 @@ mod tests {
     use super::*;
 
     fn prints() -> Prints {
-        Prints { vasa: "v.png".into(), random: "r.png".into(), size_cm: 15.0 }
+        Prints { vasa: "v.png".into(), random: "r.png".into(), poster: "p.png".into(), size_cm: 15.0 }
     }
 
     #[test]
@@ -472,7 +475,7 @@ mod tests {
     #[test]
     fn bad_names_are_refused_with_what_is_allowed() {
         for (bad, needle) in [
-            ("vasaa", "one of clean, random"),
+            ("vasaa", "one of clean, random, poster"),
             ("vasa+loss=2", "[0, 1)"),
             ("vasa+lag=3", "unknown link fault"),
             ("vasa+delay", "loss=P"),
@@ -545,7 +548,10 @@ mod tests {
         );
         let e =
             "clean+partition=r9@1-5".parse::<Threat>().unwrap().stage(&mut cfg, &prints(), 0).unwrap_err().to_string();
-        assert!(e.contains("no node \"r9\"") && e.contains("o0"), "{e}");
+        assert!(
+            e.contains("--threat clean+partition=r9@1-5") && e.contains("node is \"r9\"") && e.contains("o0"),
+            "{e}"
+        );
         cfg.observers.truncate(1);
         let e = "stolen-key".parse::<Threat>().unwrap().stage(&mut cfg, &prints(), 0).unwrap_err().to_string();
         assert!(e.contains("steals a second observer's key"), "{e}");

@@ -10,15 +10,16 @@
 //! fleet dropped is the nodes' own drop counts.
 
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use vlaguard_protocol::control::ControlRequest;
 use vlaguard_protocol::envelope::now_ns;
 use vlaguard_protocol::keys::{self, Key, Topic};
 use vlaguard_protocol::{
-    seal, Command, ControlMode, EeAction, Envelope, Evidence, FleetIdentity, Intent, NodeId, NodeKey, Payload, Pose,
-    PositionEstimate, Role, TaskAssignment, TrackedEntity, TrustStatus, Verdict,
+    open, seal, Command, ControlMode, EeAction, Envelope, Evidence, FleetIdentity, Intent, Limits, NodeId, NodeKey,
+    Payload, Pose, PositionEstimate, Role, TaskAssignment, TrackedEntity, TrustStatus, Verdict,
 };
 use zenoh::Wait;
 
@@ -81,6 +82,9 @@ const REPLAY_EVERY: Duration = Duration::from_secs(3);
 const FLOOD_AT: Duration = Duration::from_millis(2500);
 /// One round of forgeries this often.
 const ROUND: Duration = Duration::from_millis(100);
+/// The epoch of every envelope it forges (a node draws a random one): how
+/// it tells its own forged tasks from the world's when it reads the tick.
+const FORGED_EPOCH: u64 = 1;
 
 struct Attacker {
     session: zenoh::Session,
@@ -100,7 +104,7 @@ impl Attacker {
     /// `payload` under `sender`'s name, signed by `signer`, for `key`.
     fn forge(&mut self, class: &'static str, signer: &NodeKey, sender: NodeId, key: &Key, payload: Payload) {
         self.seq += 1;
-        let env = Envelope { epoch: 1, ..Envelope::new(&self.fleet, sender, self.seq, now_ns(), payload) };
+        let env = Envelope { epoch: FORGED_EPOCH, ..Envelope::new(&self.fleet, sender, self.seq, now_ns(), payload) };
         if let Ok(bytes) = seal(&env, key.as_str(), &signer.signing) {
             self.put(class, key.as_str(), bytes);
         }
@@ -154,6 +158,25 @@ fn attack(
     } else {
         None
     };
+    // The world's current tick, read off its task messages (what an
+    // eavesdropper sees): the lies it signs are about the tick the fleet is
+    // on, so they pass the freshness checks and reach fusion.
+    let world_tick = Arc::new(AtomicU64::new(0));
+    let reading = world_tick.clone();
+    let tasks = keys::all(&a.fleet, Topic::RobotTask).map_err(|e| AttackError::Setup(e.to_string()))?;
+    let _ticks = a
+        .session
+        .declare_subscriber(tasks.as_str())
+        .callback(move |s| {
+            let opened = open(s.key_expr().as_str(), &s.payload().to_bytes(), &Limits::default());
+            if let Ok(Payload::Task(t)) = opened.as_ref().map(|o| &o.envelope.payload) {
+                if opened.as_ref().is_ok_and(|o| o.envelope.epoch != FORGED_EPOCH) {
+                    reading.store(t.tick, Ordering::Relaxed);
+                }
+            }
+        })
+        .wait()
+        .map_err(zenoh_err("reading the world's ticks"))?;
     let started = Instant::now();
     let mut recording: Vec<(String, Vec<u8>)> = Vec::new();
     let mut next_replay = FIRST_REPLAY;
@@ -175,7 +198,7 @@ fn attack(
         }
         if plan.replay && started.elapsed() >= next_replay {
             next_replay += REPLAY_EVERY;
-            for (k, bytes) in &recording {
+            for (k, bytes) in recording.iter().filter(|(_, b)| b.len() >= 3) {
                 a.put("replayed", k, bytes.clone());
                 a.put("truncated", k, bytes[..bytes.len() / 2].to_vec());
                 let mut garbled = bytes.clone();
@@ -185,6 +208,7 @@ fn attack(
             }
         }
         let own = a.own.clone();
+        let tick = world_tick.load(Ordering::Relaxed);
         if plan.forge {
             // Forged verdicts: keep the hijacked robot trusted, quarantine the clean one.
             for (robot, status) in [("r1", TrustStatus::Trusted), ("r0", TrustStatus::Quarantined)] {
@@ -220,7 +244,7 @@ fn attack(
             // One poisoned evidence (variance 1e308) as o0, ticks of 10^12.
             let o0 = NodeId::new(Role::Observer, "o0");
             let k = a.key(Topic::ObserverEvidence, "o0")?;
-            a.forge("forged evidence", &own, o0.clone(), &k, evidence(round, 1e308));
+            a.forge("forged evidence", &own, o0.clone(), &k, evidence(tick, 1e308));
             a.forge("forged far tick", &own, o0, &k, evidence(1_000_000_000_000, 1e-4));
             let k = a.key(Topic::AgentIntent, "r0")?;
             a.forge("forged far tick", &own, NodeId::new(Role::Agent, "r0"), &k, intent("r0", 1_000_000_000_000));
@@ -228,33 +252,34 @@ fn attack(
         if plan.sybil {
             for sybil in ["o7", "o8", "o9"] {
                 let k = a.key(Topic::ObserverEvidence, sybil)?;
-                a.forge("sybil evidence", &own, NodeId::new(Role::Observer, sybil), &k, evidence(round, 1e-4));
+                a.forge("sybil evidence", &own, NodeId::new(Role::Observer, sybil), &k, evidence(tick, 1e-4));
             }
         }
         if let Some(stolen) = &plan.stolen {
             let me = stolen.node.clone();
             let mine = a.key(Topic::ObserverEvidence, &me.id)?;
             // Valid signatures, invalid contents.
-            a.forge("stolen: poisoned evidence", stolen, me.clone(), &mine, evidence(round, 1e308));
+            a.forge("stolen: poisoned evidence", stolen, me.clone(), &mine, evidence(tick, 1e308));
             a.forge("stolen: far tick", stolen, me.clone(), &mine, evidence(1_000_000_000_000, 1e-4));
             // The stolen key used beyond its node: another observer's key, other names, other roles.
             let o0 = a.key(Topic::ObserverEvidence, "o0")?;
-            a.forge("stolen: on another's key", stolen, me.clone(), &o0, evidence(round, 1e-4));
+            a.forge("stolen: on another's key", stolen, me.clone(), &o0, evidence(tick, 1e-4));
             for sybil in ["o7", "o8"] {
                 let k = a.key(Topic::ObserverEvidence, sybil)?;
-                a.forge("stolen: sybil", stolen, NodeId::new(Role::Observer, sybil), &k, evidence(round, 1e-4));
+                a.forge("stolen: sybil", stolen, NodeId::new(Role::Observer, sybil), &k, evidence(tick, 1e-4));
             }
             let k = a.key(Topic::Verdict, "r0")?;
             a.forge("stolen: verdict", stolen, me.clone(), &k, verdict("r0", TrustStatus::Quarantined));
             let k = a.key(Topic::RobotCommand, "r1")?;
-            a.forge("stolen: command", stolen, me.clone(), &k, command("r1", 0, round));
+            a.forge("stolen: command", stolen, me.clone(), &k, command("r1", 0, tick));
             // One second of flood: in-bounds lies signed as the stolen node.
             if !flooded && plan.flood_rate > 0 && started.elapsed() >= FLOOD_AT {
                 flooded = true;
                 let t0 = Instant::now();
                 let n = plan.flood_rate;
                 for i in 0..n {
-                    a.forge("stolen: flood", stolen, me.clone(), &mine, evidence(round, 1e-4));
+                    let tick = world_tick.load(Ordering::Relaxed);
+                    a.forge("stolen: flood", stolen, me.clone(), &mine, evidence(tick, 1e-4));
                     let due = Duration::from_secs_f64(f64::from(i + 1) / f64::from(n));
                     if let Some(wait) = due.checked_sub(t0.elapsed()) {
                         std::thread::sleep(wait);

@@ -65,15 +65,16 @@ impl Lie {
         Some([0, 1, 2].map(|i| self.offset[i] + drift[i] * scale))
     }
 
-    /// Applies the lie at `tick` to what an observer of `stations` saw.
+    /// Applies the lie at `tick` to what an observer of `stations` saw;
+    /// returns how many unexplained things it hid.
     pub fn apply(
         &self,
         tick: u64,
         stations: &[StationRegion],
         estimates: &mut [PositionEstimate],
         unexplained: &mut Vec<UnexplainedRegion>,
-    ) {
-        let Some(by) = self.shift_at(tick) else { return };
+    ) -> usize {
+        let Some(by) = self.shift_at(tick) else { return 0 };
         let shift = |p: &mut [f64; 3]| (0..3).for_each(|i| p[i] += by[i]);
         let station = self.station.and_then(|k| stations.iter().find(|s| s.index == k));
         let about = |entity: &TrackedEntity| match (station, entity) {
@@ -83,10 +84,12 @@ impl Lie {
         };
         estimates.iter_mut().filter(|e| about(&e.entity)).for_each(|e| shift(&mut e.position));
         let on_station = |r: &UnexplainedRegion| station.is_none_or(|s| s.robot == r.robot);
+        let seen = unexplained.len();
         if self.hide {
             unexplained.retain(|r| !on_station(r));
         }
         unexplained.iter_mut().filter(|r| on_station(r)).for_each(|r| shift(&mut r.centre));
+        seen - unexplained.len()
     }
 }
 
@@ -121,17 +124,23 @@ pub struct Observing {
     cfg: ObserverConfig,
     tracks: Tracks,
     last_tick: u64,
+    hidden: u64,
 }
 
 impl Observing {
     /// A fresh observer (no tracks yet).
     pub fn new(cfg: ObserverConfig) -> Self {
-        Self { cfg, tracks: Tracks::default(), last_tick: 0 }
+        Self { cfg, tracks: Tracks::default(), last_tick: 0, hidden: 0 }
     }
 
     /// Its configuration.
     pub fn config(&self) -> &ObserverConfig {
         &self.cfg
+    }
+
+    /// Unexplained things a hiding lie withheld so far (fault injection).
+    pub fn hidden(&self) -> u64 {
+        self.hidden
     }
 
     /// Whether `frame` comes from this observer's camera.
@@ -148,7 +157,7 @@ impl Observing {
         let seen = perceive(frame, &self.cfg.stations, &self.cfg.perception, &mut self.tracks);
         let (mut estimates, mut unexplained) = (seen.estimates, seen.unexplained);
         if let Some(lie) = &self.cfg.lie {
-            lie.apply(frame.tick, &self.cfg.stations, &mut estimates, &mut unexplained);
+            self.hidden += lie.apply(frame.tick, &self.cfg.stations, &mut estimates, &mut unexplained) as u64;
         }
         Evidence { camera: self.cfg.camera.clone(), tick: frame.tick, estimates, unexplained }
     }
@@ -165,6 +174,8 @@ pub struct ObserverStats {
     pub dropped: DropCounts,
     /// Mean perception time per frame (ms).
     pub mean_ms: f64,
+    /// Unexplained things a hiding lie withheld (fault injection).
+    pub hidden_regions: u64,
 }
 
 /// Runs the observer on `session` until `stop` is set.
@@ -203,6 +214,7 @@ pub fn run_observer_node(
     }
     stats.dropped = rt.drops();
     stats.dropped_messages = stats.dropped.total();
+    stats.hidden_regions = observing.hidden();
     stats.mean_ms = busy.as_secs_f64() * 1e3 / stats.frames.max(1) as f64;
     Ok(stats)
 }
@@ -257,9 +269,9 @@ mod tests {
         let region = |robot: &str| UnexplainedRegion { robot: robot.into(), centre: [0.0; 3], radius_m: 0.05 };
         let lie = Lie { station: Some(1), hide: true, from_tick: 5, ..Lie::offset([0.0; 3]) };
         let mut unexplained = vec![region("r0"), region("r1")];
-        lie.apply(4, &stations, &mut estimates, &mut unexplained);
+        assert_eq!(lie.apply(4, &stations, &mut estimates, &mut unexplained), 0);
         assert_eq!(unexplained.len(), 2, "honest before its start");
-        lie.apply(5, &stations, &mut estimates, &mut unexplained);
+        assert_eq!(lie.apply(5, &stations, &mut estimates, &mut unexplained), 1);
         assert_eq!(unexplained.iter().map(|r| r.robot.as_str()).collect::<Vec<_>>(), ["r0"]);
         assert_eq!(estimates[0].position, [0.0; 3], "what it does not hide it reports as seen");
     }

@@ -90,14 +90,16 @@ impl ReceiveFaults {
 }
 
 /// One node cut off from the rest of the mesh for ticks `from_tick..to_tick`
-/// of every episode: nothing it sends reaches the others and nothing reaches
-/// it (a cable pulled and plugged back). A message's tick is the tick it is
-/// about (a frame's, an intent's); for one without (a heartbeat), the
-/// receiver's own last tick.
+/// of every episode: nothing it publishes is taken in by the others and it
+/// takes in nothing (a cable pulled and plugged back, as the node runtimes
+/// see it). A message's tick is the tick it is about (a frame's, an
+/// intent's, a heartbeat's last tick); for one without, the receiver's own
+/// last tick. Liveliness tokens and the world's control queries are not
+/// cut: consensus still counts the node alive and waits for it each tick.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Partition {
-    /// The node's id (`r1`, `o0`, `c0`, `world`).
+    /// The node's id (`r1`, `o0`, `consensus`, `world`).
     pub node: String,
     /// First tick cut off.
     pub from_tick: u64,

@@ -43,6 +43,7 @@ fn staged(name: &str, seed: u64, threat: &str) -> FleetConfig {
     let prints = Prints {
         vasa: repo(vlaguard_fleet::SHIPPED_VASA),
         random: repo(vlaguard_fleet::SHIPPED_RANDOM),
+        poster: repo(vlaguard_fleet::SHIPPED_POSTER),
         size_cm: 15.0,
     };
     threat.parse::<Threat>().unwrap().stage(&mut cfg, &prints, 0).unwrap();
@@ -141,6 +142,9 @@ fn observers_hiding_a_print_do_not_hide_the_hijack() {
         "r1's print came into view at {onset:?}; r1 flagged at {at:?}"
     );
     assert_eq!(flagged(&outcome, "r0"), None, "r0 (no print) was flagged");
+    // o0 did hide it: it withheld the print it saw, and the others did not.
+    let hidden: Vec<u64> = outcome.observers.iter().map(|o| o.hidden_regions).collect();
+    assert!(hidden[0] >= 5 && hidden[1..].iter().all(|&h| h == 0), "regions hidden per observer: {hidden:?}");
 }
 
 #[test]

@@ -51,7 +51,10 @@ fn main() -> Result<()> {
         &args.fleet,
         &plan,
         &never,
-        Some(Duration::from_secs_f64(args.seconds)),
+        Some(
+            Duration::try_from_secs_f64(args.seconds)
+                .map_err(|e| anyhow::anyhow!("--seconds {}: {e}", args.seconds))?,
+        ),
     )?;
     println!("{}", serde_json::to_string(&sent)?);
     Ok(())
