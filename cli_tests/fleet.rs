@@ -26,6 +26,22 @@ fn fleet_file(dir: &Path, name: &str, episodes: &str, max_ticks: u64) -> PathBuf
     path
 }
 
+/// Equal JSON, numbers within 1e-12 relative (a sum's order changes its last bits).
+fn same_up_to_rounding(a: &serde_json::Value, b: &serde_json::Value) -> bool {
+    use serde_json::Value as V;
+    match (a, b) {
+        (V::Number(x), V::Number(y)) => {
+            let (x, y) = (x.as_f64().unwrap_or(f64::NAN), y.as_f64().unwrap_or(f64::NAN));
+            x == y || (x - y).abs() <= 1e-12 * x.abs().max(y.abs())
+        }
+        (V::Array(x), V::Array(y)) => x.len() == y.len() && x.iter().zip(y).all(|(x, y)| same_up_to_rounding(x, y)),
+        (V::Object(x), V::Object(y)) => {
+            x.len() == y.len() && x.iter().all(|(k, v)| y.get(k).is_some_and(|w| same_up_to_rounding(v, w)))
+        }
+        _ => a == b,
+    }
+}
+
 fn tmp(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("vlaguard-fleet-{tag}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -303,7 +319,8 @@ fn replay_detector_scores_recordings_as_the_ticks_file_of_the_same_run() {
     let from_ticks = replay(&ticks, &dir.join("from_ticks.json"));
     let from_recordings = replay(&recordings, &dir.join("from_recordings.json"));
     assert_eq!(from_ticks["calibration_robot_episodes"], 2, "{from_ticks}");
-    assert_eq!(from_recordings, from_ticks);
+    // The same scores, summed in another order, may differ in the last bit.
+    assert!(same_up_to_rounding(&from_recordings, &from_ticks), "{from_recordings}\n{from_ticks}");
 
     // A folder without recordings is named, not taken for zero episodes.
     let empty = dir.join("empty");
@@ -335,6 +352,9 @@ fn eval_mesh_runs_the_red_team_on_the_router_for_network_threats() {
         .args(["--episodes", "1", "--threat", "forge", "--threat", "stolen-key", "--defense", "none", "--liars", "0"])
         .arg("--json")
         .arg(&json)
+        // No threat here has positives: nothing to draw, and the report is still written.
+        .arg("--latency-plot")
+        .arg(dir.join("latency.png"))
         .output()
         .unwrap();
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
@@ -434,6 +454,15 @@ fn bench_mesh_reports_latency_against_raw_zenoh_per_fleet_size() {
         Command::new(env!("CARGO_BIN_EXE_vlaguard")).args(["bench", "mesh", "--robots", "0"]).output().unwrap();
     let err = String::from_utf8_lossy(&refused.stderr);
     assert!(!refused.status.success() && err.contains("--robots"), "{err}");
+    // A size one cell cannot hold is refused before any size runs.
+    let refused = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["bench", "mesh", "--robots", "2,16", "--json"])
+        .arg(dir.join("never.json"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && err.contains("--robots 16") && err.contains("1 to 8"), "{err}");
+    assert!(!dir.join("never.json").exists());
     std::fs::remove_dir_all(&dir).ok();
 }
 

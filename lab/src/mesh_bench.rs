@@ -310,6 +310,11 @@ pub fn run(args: &BenchMeshArgs) -> Result<Vec<SizeResult>> {
     if args.ticks < 2 {
         return Err(LabError::Invalid(format!("--ticks {}: at least 2", args.ticks)));
     }
+    // Every size is checked before the first runs (one cell holds at most 8 robots).
+    for &robots in &args.robots {
+        let scenario = vlaguard_sim_world::Scenario { robots, ..args.base.scenario.clone() };
+        scenario.validate().map_err(|e| LabError::Invalid(format!("--robots {robots}: {e}")))?;
+    }
     println!(
         "{:>6} {:>6} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10} {:>8}",
         "robots",

@@ -730,11 +730,17 @@ pub fn run(mut args: EvalMeshArgs) -> Result<()> {
         std::fs::write(path, md).map_err(LabError::io(format!("writing {}", path.display())))?;
         println!("table written to {}", path.display());
     }
+    // The report first: it holds every figure, the pictures only some.
+    write_json(args.json, &report)?;
     if let Some(path) = args.latency_plot {
-        latency_cdf_plot(path, &report.cells)?;
-        println!("latency CDF drawn to {}", path.display());
+        if report.cells.iter().any(|c| c.threat_robot_episodes > 0) {
+            latency_cdf_plot(path, &report.cells)?;
+            println!("latency CDF drawn to {}", path.display());
+        } else {
+            println!("no threat with positives: no latency CDF to draw ({} not written)", path.display());
+        }
     }
-    Ok(write_json(args.json, &report)?)
+    Ok(())
 }
 
 /// The cells as a Markdown table (the columns of the printed one).
