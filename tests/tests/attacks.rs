@@ -47,7 +47,7 @@ fn fleet(name: &str) -> FleetConfig {
 /// under that run's flood and replays on this 2-core machine (with the
 /// other tests' meshes beside it), consensus judged some ticks before the
 /// clean robot's intent came in, and the silence alarm (5 such ticks in a
-/// row) quarantined it in about half the runs. That is an open finding
+/// row) quarantined it in 4 of 6 runs. That is an open finding
 /// (docs/results.md, "Threat lab"), not something this test hides: every
 /// other check of the detector stays on.
 fn without_silence_alarm(name: &str) -> PathBuf {
