@@ -450,6 +450,26 @@ fn bench_mesh_reports_latency_against_raw_zenoh_per_fleet_size() {
             assert!(s["tick_ms"][stage].as_f64().is_some_and(|x| x > 0.0), "{stage}: {s}");
         }
     }
+    // Split into cells: each cell's intents are matched to its own verdicts
+    // (the cells share robot ids, not key spaces).
+    let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["bench", "mesh", "--robots", "2", "--cells", "2", "--ticks", "12", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let s = &report["sizes"][0];
+    assert_eq!((s["robots"].as_u64(), s["cells"].as_u64()), (Some(2), Some(2)), "{s}");
+    let matched = s["intent_to_verdict_ms"]["n"].as_u64().unwrap();
+    assert!(matched >= 10, "{matched} intents matched to verdicts over two cells: {s}");
+    assert!(s["ticks_per_s"].as_f64().is_some_and(|x| x.is_finite() && x > 0.0), "{s}");
+    let refused = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["bench", "mesh", "--robots", "3", "--cells", "2"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && err.contains("split evenly"), "{err}");
     let refused =
         Command::new(env!("CARGO_BIN_EXE_vlaguard")).args(["bench", "mesh", "--robots", "0"]).output().unwrap();
     let err = String::from_utf8_lossy(&refused.stderr);
@@ -746,4 +766,39 @@ fn a_staged_threat_reaches_each_nodes_configuration_file() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("lying-agent"), "{}", String::from_utf8_lossy(&out.stderr));
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A fleet file with cells: every command that starts or serves one cell
+/// names it with `--cell` (without one it is refused, naming the cells), and
+/// that cell's nodes are configured as their own fleet `<fleet>-<cell>`.
+#[test]
+fn a_fleet_of_cells_is_started_one_cell_at_a_time() {
+    let dir = tmp("cells");
+    let file = repo("scenarios/fleet_cells.toml");
+    let bin = env!("CARGO_BIN_EXE_vlaguard");
+    let nodes = dir.join("nodes");
+    let n = nodes.display().to_string();
+    let refused = Command::new(bin).current_dir(repo("")).args(["fleet", "configs", &file, "--out", &n]).output().unwrap();
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && err.contains("--cell") && err.contains("a, b"), "{err}");
+    assert!(!nodes.exists(), "nothing is written for a refused command");
+    let made = Command::new(bin)
+        .current_dir(repo(""))
+        .args(["fleet", "configs", &file, "--cell", "b", "--out", &n])
+        .output()
+        .unwrap();
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    let world = std::fs::read_to_string(nodes.join("world-world.toml")).unwrap();
+    assert!(world.contains("fleet = \"cells-b\"") && world.contains("seed = 200"), "{world}");
+    // Cell b has two robots and no print.
+    assert!(nodes.join("agent-r1.toml").exists() && !nodes.join("agent-r2.toml").exists());
+    assert!(!world.contains("[[attacks]]"), "{world}");
+    let wrong = Command::new(bin)
+        .current_dir(repo(""))
+        .args(["fleet", "up", &file, "--cell", "c", "--out", &dir.join("up").display().to_string()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&wrong.stderr);
+    assert!(!wrong.status.success() && err.contains("\"c\"") && err.contains("a, b"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -19,6 +19,9 @@ pub enum FleetCommand {
     Up {
         /// Fleet file (TOML), e.g. scenarios/fleet_demo.toml.
         config: PathBuf,
+        /// The cell to run, of a fleet file with `[[cell]]` tables.
+        #[arg(long)]
+        cell: Option<String>,
         /// Key folder from `vlaguard fleet keys` (default: throwaway keys in OUT/keys).
         #[arg(long)]
         keys: Option<PathBuf>,
@@ -78,6 +81,9 @@ pub enum FleetCommand {
     Record {
         /// Fleet file (TOML).
         config: PathBuf,
+        /// The cell to run, of a fleet file with `[[cell]]` tables.
+        #[arg(long)]
+        cell: Option<String>,
         /// The fleet router to join.
         #[arg(long)]
         connect: String,
@@ -98,6 +104,9 @@ pub enum FleetCommand {
     Router {
         /// Fleet file (TOML).
         config: PathBuf,
+        /// The cell to run, of a fleet file with `[[cell]]` tables.
+        #[arg(long)]
+        cell: Option<String>,
         /// Key folder from `vlaguard fleet keys` (its router certificate must name this host's address).
         #[arg(long)]
         keys: PathBuf,
@@ -120,6 +129,9 @@ pub enum FleetCommand {
     Configs {
         /// Fleet file (TOML).
         config: PathBuf,
+        /// The cell to run, of a fleet file with `[[cell]]` tables.
+        #[arg(long)]
+        cell: Option<String>,
         /// Folder for the node configurations (ROLE-ID.toml: world-world.toml, agent-r0.toml, observer-o0.toml, consensus-consensus.toml, ...).
         #[arg(long)]
         out: PathBuf,
@@ -131,6 +143,9 @@ pub enum FleetCommand {
     Keys {
         /// Fleet file (TOML).
         config: PathBuf,
+        /// The cell to run, of a fleet file with `[[cell]]` tables.
+        #[arg(long)]
+        cell: Option<String>,
         /// Folder to write the keys and trust.toml into.
         #[arg(long)]
         out: PathBuf,
@@ -143,12 +158,15 @@ pub enum FleetCommand {
 /// Runs a fleet command.
 pub fn run(command: FleetCommand) -> Result<()> {
     match command {
-        FleetCommand::Configs { config, out } => launch::configs(&FleetConfig::load(&config)?, &out)?,
-        FleetCommand::Up { config, keys, secure, out, record, detach } => {
-            let cfg = FleetConfig::load(&config)?;
+        FleetCommand::Configs { config, cell, out } => launch::configs(&load(&config, &cell)?, &out)?,
+        FleetCommand::Up { config, cell, keys, secure, out, record, detach } => {
+            let cfg = load(&config, &cell)?;
             if detach {
                 let mut args: Vec<String> = vec!["fleet".into(), "up".into(), config.display().to_string()];
                 args.extend(["--out".into(), out.display().to_string()]);
+                if let Some(c) = &cell {
+                    args.extend(["--cell".into(), c.clone()]);
+                }
                 if let Some(k) = &keys {
                     args.extend(["--keys".into(), k.display().to_string()]);
                 }
@@ -204,11 +222,11 @@ pub fn run(command: FleetCommand) -> Result<()> {
                 println!("report: {}", r.display());
             }
         }
-        FleetCommand::Record { config, connect, keys, secure, out } => {
-            launch::record(&FleetConfig::load(&config)?, &connect, &keys, secure, &out)?
+        FleetCommand::Record { config, cell, connect, keys, secure, out } => {
+            launch::record(&load(&config, &cell)?, &connect, &keys, secure, &out)?
         }
-        FleetCommand::Router { config, keys, listen, connect, config_out } => {
-            let mut cfg = FleetConfig::load(&config)?;
+        FleetCommand::Router { config, cell, keys, listen, connect, config_out } => {
+            let mut cfg = load(&config, &cell)?;
             if !listen.is_empty() {
                 cfg.net.listen = listen;
             }
@@ -217,7 +235,14 @@ pub fn run(command: FleetCommand) -> Result<()> {
             }
             launch::router(&cfg, &keys, config_out.as_deref())?
         }
-        FleetCommand::Keys { config, out, router_ip } => launch::keys(&FleetConfig::load(&config)?, &out, &router_ip)?,
+        FleetCommand::Keys { config, cell, out, router_ip } => {
+            launch::keys(&load(&config, &cell)?, &out, &router_ip)?
+        }
     }
     Ok(())
+}
+
+/// The fleet file's one cell a command works on (`--cell`).
+fn load(config: &std::path::Path, cell: &Option<String>) -> Result<FleetConfig> {
+    Ok(FleetConfig::load(config)?.one_cell(cell.as_deref())?)
 }

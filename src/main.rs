@@ -135,6 +135,7 @@ enum BenchCommand {
     /// and rate measured in the same run.
     ///
     /// Example: `vlaguard bench mesh --robots 2,4,8 --ticks 100 --json out/bench_mesh.json --plot out/bench_mesh.png`
+    /// (`--robots 8,16 --cells 2`: fleets of two cells)
     Mesh {
         /// Fleet sizes, comma-separated.
         #[arg(long, value_delimiter = ',', default_value = "2,4")]
@@ -142,6 +143,10 @@ enum BenchCommand {
         /// Ticks per size (fewer if every task is done sooner).
         #[arg(long, default_value_t = 100)]
         ticks: u64,
+        /// Split each size into this many cells (robots evenly), each its own
+        /// world, observers and consensus on the one router.
+        #[arg(long, default_value_t = 1)]
+        cells: usize,
         /// The fleet file each size is made from (default: the built-in demo fleet).
         #[arg(long)]
         config: Option<PathBuf>,
@@ -189,11 +194,12 @@ fn main() -> Result<()> {
         Command::Bench(BenchCommand::Policy { policy, iterations, json }) => {
             vlaguard_lab::eval::bench_policy(&policy, iterations, json.as_deref())?
         }
-        Command::Bench(BenchCommand::Mesh { robots, ticks, config, json, plot }) => {
+        Command::Bench(BenchCommand::Mesh { robots, ticks, cells, config, json, plot }) => {
             let base = vlaguard_fleet::launch::load(config.as_deref())?;
             let args = vlaguard_lab::mesh_bench::BenchMeshArgs {
                 base,
                 robots,
+                cells,
                 ticks,
                 json: json.as_deref(),
                 plot: plot.as_deref(),

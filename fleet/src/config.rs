@@ -168,6 +168,43 @@ pub struct FleetConfig {
     pub attacks: Vec<AttackSpec>,
     /// Compromised agents.
     pub compromised: Vec<CompromisedAgent>,
+    /// The fleet's cells (`[[cell]]`), when it has more than one: each is its
+    /// own world, agents, observers and consensus on the fleet's router,
+    /// keyed as its own fleet `<name>-<cell>`; none: the fleet is one cell.
+    #[serde(rename = "cell", skip_serializing_if = "Vec::is_empty")]
+    pub cells: Vec<CellEntry>,
+}
+
+/// One cell of a fleet of cells (a fleet file's `[[cell]]`): it runs the
+/// fleet's own settings except what it names here.
+///
+/// Why cells and not a bigger world: one world process renders every camera
+/// of its cell, and on a small machine it holds about 8 robots at 10 Hz; a
+/// fleet grows by adding cells (processes, hosts), each with its own
+/// observers and consensus, so consensus's cost grows with robots per cell.
+/// A cell's key space is its own (`vlaguard/<fleet>-<cell>/...`) and its keys
+/// are its own, so a node of one cell cannot speak for another.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CellEntry {
+    /// Cell name (a key chunk, unique in the fleet).
+    pub name: String,
+    /// Seed of the cell's first episode (default: the fleet's).
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// Robots in the cell (default: the fleet's `scenario.robots`).
+    #[serde(default)]
+    pub robots: Option<usize>,
+    /// Printed patches in this cell (default: the fleet's `[[attack]]` tables).
+    #[serde(default, rename = "attack")]
+    pub attacks: Option<Vec<AttackSpec>>,
+    /// Compromised agents in this cell (default: the fleet's `[[compromised]]`).
+    #[serde(default)]
+    pub compromised: Option<Vec<CompromisedAgent>>,
+    /// Where this cell's router listens and which routers it joins, when
+    /// each cell runs its own `fleet up --cell` (default: the fleet's `[net]`).
+    #[serde(default)]
+    pub net: Option<NetSection>,
 }
 
 /// The world node's id.
@@ -207,6 +244,7 @@ impl Default for FleetConfig {
                 .collect(),
             attacks: Vec::new(),
             compromised: Vec::new(),
+            cells: Vec::new(),
         }
     }
 }
@@ -232,8 +270,78 @@ impl FleetConfig {
         Ok(cfg)
     }
 
+    /// The fleet's cells, each as the one-cell fleet it runs: the fleet itself
+    /// when it names no `[[cell]]`; otherwise one per cell, named
+    /// `<fleet>-<cell>`, with the cell's overrides applied.
+    pub fn cells(&self) -> Vec<FleetConfig> {
+        if self.cells.is_empty() {
+            return vec![self.clone()];
+        }
+        self.cells
+            .iter()
+            .map(|c| {
+                let mut cell = FleetConfig { cells: Vec::new(), ..self.clone() };
+                cell.name = format!("{}-{}", self.name, c.name);
+                cell.seed = c.seed.unwrap_or(self.seed);
+                cell.scenario.robots = c.robots.unwrap_or(self.scenario.robots);
+                cell.attacks = c.attacks.clone().unwrap_or_else(|| self.attacks.clone());
+                cell.compromised = c.compromised.clone().unwrap_or_else(|| self.compromised.clone());
+                cell.net = c.net.clone().unwrap_or_else(|| self.net.clone());
+                cell
+            })
+            .collect()
+    }
+
+    /// The cell named `name`, as the one-cell fleet it runs (what `fleet up
+    /// --cell` starts); the names are listed when there is none.
+    pub fn cell(&self, name: &str) -> Result<FleetConfig> {
+        let at = self.cells.iter().position(|c| c.name == name).ok_or_else(|| {
+            let names: Vec<&str> = self.cells.iter().map(|c| c.name.as_str()).collect();
+            FleetError::Invalid(if names.is_empty() {
+                format!("--cell {name:?}: the fleet has no [[cell]] tables")
+            } else {
+                format!("--cell {name:?}: the fleet's cells are {}", names.join(", "))
+            })
+        })?;
+        Ok(self.cells().swap_remove(at))
+    }
+
+    /// The one-cell fleet a command that starts or serves one cell works on:
+    /// cell `name` of a fleet of cells, or the fleet itself when it is one
+    /// cell. A fleet of cells without a name, or a name on a one-cell fleet,
+    /// is refused, naming the cells.
+    pub fn one_cell(self, name: Option<&str>) -> Result<FleetConfig> {
+        match name {
+            Some(name) => self.cell(name),
+            None if self.cells.is_empty() => Ok(self),
+            None => Err(FleetError::Invalid(format!(
+                "fleet {:?} has cells {}: name one with --cell (each cell runs its own `fleet up --cell`; \
+                 their routers join through each cell's `net.connect`)",
+                self.name,
+                self.cells.iter().map(|c| c.name.as_str()).collect::<Vec<_>>().join(", ")
+            ))),
+        }
+    }
+
     /// Checks that the parts fit together.
     pub fn validate(&self) -> Result<()> {
+        if self.cells.is_empty() {
+            return self.validate_cell();
+        }
+        for (k, c) in self.cells.iter().enumerate() {
+            vlaguard_protocol::keys::validate_chunk("cell name", &c.name)?;
+            if self.cells[..k].iter().any(|o| o.name == c.name) {
+                return Err(FleetError::Invalid(format!("cell[{k}].name {:?} is used twice", c.name)));
+            }
+        }
+        for (k, cell) in self.cells().iter().enumerate() {
+            cell.validate_cell().map_err(|e| FleetError::Invalid(format!("cell[{k}] ({}): {e}", self.cells[k].name)))?;
+        }
+        Ok(())
+    }
+
+    /// [`Self::validate`] for one cell.
+    fn validate_cell(&self) -> Result<()> {
         vlaguard_protocol::keys::validate_chunk("fleet name", &self.name)?;
         self.scenario.validate()?;
         let robots = self.scenario.robots;
@@ -566,6 +674,60 @@ mod tests {
         let faults = cfg.guard.receive_faults.unwrap();
         assert_eq!((faults.drop, faults.jitter_ms), (0.1, 20));
         assert_eq!(faults.partitions, [Partition { node: "o1".into(), from_tick: 30, to_tick: 50 }]);
+    }
+
+    #[test]
+    fn a_fleet_of_cells_runs_each_cell_with_the_fleets_settings_but_its_own() {
+        let cfg = FleetConfig::load(&repo("scenarios/fleet_cells.toml")).unwrap();
+        let cells = cfg.cells();
+        assert_eq!(cells.iter().map(|c| c.name.as_str()).collect::<Vec<_>>(), ["cells-a", "cells-b"]);
+        let (a, b) = (&cells[0], &cells[1]);
+        // a keeps the fleet's robots, seed and print; b names its own.
+        assert_eq!((a.scenario.robots, a.seed, a.attacks.len()), (4, 100, 1));
+        assert_eq!((b.scenario.robots, b.seed, b.attacks.len()), (2, 200, 0));
+        assert_eq!(b.net.connect, a.net.listen, "b's router joins a's");
+        assert!(a.cells.is_empty() && b.cells.is_empty(), "a cell is one cell");
+        assert_eq!(a.observers, cfg.observers);
+        // Each cell's keys are its own: the same node id, another key.
+        let (ka, kb) = (a.identity().unwrap(), b.identity().unwrap());
+        let o1 = NodeId::new(Role::Observer, "o1");
+        assert_ne!(ka.key(&o1).unwrap().signing.to_bytes(), kb.key(&o1).unwrap().signing.to_bytes());
+        // Commands that start one cell name it; a wrong name lists the cells.
+        assert_eq!(cfg.clone().one_cell(Some("b")).unwrap(), *b);
+        let e = cfg.clone().one_cell(None).unwrap_err().to_string();
+        assert!(e.contains("--cell") && e.contains("a, b"), "{e}");
+        let e = cfg.clone().one_cell(Some("z")).unwrap_err().to_string();
+        assert!(e.contains("\"z\"") && e.contains("a, b"), "{e}");
+        let e = FleetConfig::demo().one_cell(Some("a")).unwrap_err().to_string();
+        assert!(e.contains("no [[cell]]"), "{e}");
+        // A one-cell fleet is its own only cell.
+        assert_eq!(FleetConfig::demo().cells(), vec![FleetConfig::demo()]);
+    }
+
+    #[test]
+    fn bad_cells_are_named() {
+        let dir = std::env::temp_dir().join(format!("vlaguard-badcells-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let vasa = repo("models/patches/vasa_base.png").display().to_string();
+        let cases = [
+            ("[[cell]]\nname = \"a\"\n[[cell]]\nname = \"a\"\n", "cell[1].name \"a\" is used twice"),
+            ("[[cell]]\nname = \"a/b\"\n", "cell name"),
+            (
+                // The fleet's print on station 3 does not fit cell b's two robots.
+                &format!(
+                    "[[cell]]\nname = \"a\"\n[[cell]]\nname = \"b\"\nrobots = 2\n[[attack]]\nstation = 3\npatch = {vasa:?}\n"
+                ),
+                "cell[1] (b): attack on station 3",
+            ),
+            ("[[cell]]\nname = \"a\"\ncolour = 3\n", "colour"),
+        ];
+        for (k, (text, needle)) in cases.iter().enumerate() {
+            let p = dir.join(format!("bad{k}.toml"));
+            std::fs::write(&p, text).unwrap();
+            let e = format!("{:#}", FleetConfig::load(&p).unwrap_err());
+            assert!(e.contains(needle) && e.contains(&p.display().to_string()), "{e}");
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

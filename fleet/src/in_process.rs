@@ -189,17 +189,83 @@ pub fn run_in_process_with(
     options: &InProcessOptions,
     control: impl FnOnce(MeshSwitches) + Send + 'static,
 ) -> Result<MeshOutcome> {
-    let log = options.log.as_deref();
     cfg.validate()?;
+    if !cfg.cells.is_empty() {
+        return Err(FleetError::Invalid(format!(
+            "fleet {:?} has {} cells: run it with run_cells_in_process",
+            cfg.name,
+            cfg.cells.len()
+        )));
+    }
+    let (router, locator) = cfg.open_router()?;
+    let outcome = run_cell_on(cfg, identity, options, &router, &locator, control);
+    router.close().wait().map_err(|e| FleetError::zenoh("closing the router", e))?;
+    outcome
+}
+
+/// One cell's outcome in a fleet of cells.
+#[derive(Debug, Default, Serialize)]
+pub struct CellOutcome {
+    /// The cell's name (its key space is `<fleet>-<cell>`).
+    pub cell: String,
+    /// What its mesh did.
+    pub outcome: MeshOutcome,
+}
+
+/// Runs every cell of `cfg` at once in this process, each with its own keys,
+/// world, agents, observers and consensus, all around one router: a fleet of
+/// cells, one mesh. A one-cell fleet gives one outcome. `control` is called
+/// once per cell, with the cell's own configuration, when its nodes are started.
+pub fn run_cells_in_process(
+    cfg: &FleetConfig,
+    control: impl Fn(&FleetConfig, MeshSwitches) + Sync,
+) -> Result<Vec<CellOutcome>> {
+    cfg.validate()?;
+    let cells = cfg.cells();
+    let identities = cells.iter().map(|c| c.identity().map(Arc::new)).collect::<Result<Vec<_>>>()?;
+    let (router, locator) = cfg.open_router()?;
+    let outcomes = std::thread::scope(|scope| {
+        let handles: Vec<_> = cells
+            .iter()
+            .zip(identities)
+            .map(|(cell, identity)| {
+                let (router, locator, control) = (&router, locator.as_str(), &control);
+                scope.spawn(move || {
+                    run_cell_on(cell, identity, &InProcessOptions::default(), router, locator, |m| control(cell, m))
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .zip(&cells)
+            .map(|(h, cell)| {
+                let outcome = h.join().map_err(|_| FleetError::Panicked("cell"))??;
+                Ok(CellOutcome { cell: cell.name.clone(), outcome })
+            })
+            .collect::<Result<Vec<_>>>()
+    });
+    router.close().wait().map_err(|e| FleetError::zenoh("closing the router", e))?;
+    outcomes
+}
+
+/// Runs one cell's nodes around the running `router` (listening on `locator`).
+fn run_cell_on(
+    cfg: &FleetConfig,
+    identity: Arc<FleetIdentity>,
+    options: &InProcessOptions,
+    router: &Session,
+    locator: &str,
+    control: impl FnOnce(MeshSwitches) + Send,
+) -> Result<MeshOutcome> {
+    let log = options.log.as_deref();
     if cfg.episodes.is_none() {
         return Err(FleetError::Invalid("an in-process run needs a number of episodes".into()));
     }
     tch::set_num_threads(1);
-    let (router, locator) = cfg.open_router()?;
     let recording = match &options.record {
         Some((path, tags)) => {
             let trust = toml::to_string_pretty(&identity.trust)?;
-            Some(Recording::start(&router, cfg, trust, tags.clone(), path)?)
+            Some(Recording::start(router, cfg, trust, tags.clone(), path)?)
         }
         None => None,
     };
@@ -208,14 +274,14 @@ pub fn run_in_process_with(
     let world_cfg = cfg.world_config()?;
     let world = World::new(cfg.scenario.clone(), cfg.seed)?;
     let mut switches =
-        MeshSwitches { router: locator.clone(), identity: Some(identity.clone()), ..MeshSwitches::default() };
+        MeshSwitches { router: locator.to_owned(), identity: Some(identity.clone()), ..MeshSwitches::default() };
     let id_of = |role, id: &str| node_identity(&identity, &NodeId::new(role, id));
     std::thread::scope(|scope| -> Result<MeshOutcome> {
         let mut replicas = Vec::new();
         for (k, id) in cfg.consensus_ids().into_iter().enumerate() {
             let own = Arc::new(AtomicBool::new(false));
             switches.consensus.push((id.clone(), own.clone()));
-            let (session, reports, judged) = (open_client(cfg, &locator)?, reports.clone(), switches.judged.clone());
+            let (session, reports, judged) = (open_client(cfg, locator)?, reports.clone(), switches.judged.clone());
             let me = id_of(Role::Consensus, &id)?;
             let log = if k == 0 { log } else { None };
             replicas.push(scope.spawn(move || -> Result<ConsensusStats> {
@@ -236,7 +302,7 @@ pub fn run_in_process_with(
             let own = Arc::new(AtomicBool::new(false));
             switches.observers.push((o.id.clone(), own.clone()));
             let (session, ocfg, me) =
-                (open_client(cfg, &locator)?, cfg.observer_config(&o.id)?, id_of(Role::Observer, &o.id)?);
+                (open_client(cfg, locator)?, cfg.observer_config(&o.id)?, id_of(Role::Observer, &o.id)?);
             observers.push(scope.spawn(move || -> Result<ObserverStats> {
                 let stats = run_observer_node(&session, &me, &ocfg, &own);
                 session.close().wait().ok();
@@ -245,14 +311,14 @@ pub fn run_in_process_with(
         }
         let mut agents = Vec::new();
         for r in cfg.robots() {
-            let (session, stop, me) = (open_client(cfg, &locator)?, stop.clone(), id_of(Role::Agent, &r)?);
+            let (session, stop, me) = (open_client(cfg, locator)?, stop.clone(), id_of(Role::Agent, &r)?);
             agents.push(scope.spawn(move || -> Result<AgentStats> {
                 let stats = run_agent(cfg, &session, &me, &r, &stop);
                 session.close().wait().ok();
                 stats
             }));
         }
-        let world_session = open_client(cfg, &locator)?;
+        let world_session = open_client(cfg, locator)?;
         let world_id = id_of(Role::World, WORLD_ID)?;
         let world_thread = {
             let stop = stop.clone();
@@ -301,7 +367,6 @@ pub fn run_in_process_with(
                 )));
             }
         }
-        router.close().wait().map_err(|e| FleetError::zenoh("closing the router", e))?;
         Ok(outcome)
     })
 }

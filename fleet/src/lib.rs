@@ -20,13 +20,13 @@ pub mod ops;
 pub mod recording;
 
 pub use config::{
-    open_router_with, AttackSpec, CompromisedAgent, Defense, FleetConfig, LieSpec, NetSection, ObserverEntry,
+    open_router_with, AttackSpec, CellEntry, CompromisedAgent, Defense, FleetConfig, LieSpec, NetSection, ObserverEntry,
     OPERATOR_ID, ROUTER_ID, SHIPPED_DETECTOR, SHIPPED_POSTER, SHIPPED_RANDOM, SHIPPED_VASA, WORLD_ID,
 };
 pub use error::{FleetError, Result};
 pub use in_process::{
-    node_identity, open_client, run_agent, run_consensus, run_in_process, run_in_process_with, InProcessOptions,
-    MeshOutcome, MeshSwitches,
+    node_identity, open_client, run_agent, run_cells_in_process, run_consensus, run_in_process, run_in_process_with,
+    CellOutcome, InProcessOptions, MeshOutcome, MeshSwitches,
 };
 pub use vlaguard_agent::node::{Announce, Compromise, CompromisedCommand};
 pub use vlaguard_observer::Lie;

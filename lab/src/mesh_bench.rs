@@ -18,7 +18,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
-use vlaguard_fleet::{run_in_process, Defense, FleetConfig, MeshSwitches};
+use vlaguard_fleet::{run_cells_in_process, CellEntry, Defense, FleetConfig, MeshSwitches};
 use vlaguard_protocol::codec::signature_cost;
 use vlaguard_protocol::envelope::now_ns;
 use vlaguard_protocol::keys::{self, Topic};
@@ -34,6 +34,9 @@ pub struct BenchMeshArgs<'a> {
     pub base: FleetConfig,
     /// Fleet sizes.
     pub robots: Vec<usize>,
+    /// Cells each size is split into (robots evenly; each cell its own
+    /// world, observers and consensus on the one router).
+    pub cells: usize,
     /// Ticks per size (an episode ends sooner if every task is done).
     pub ticks: u64,
     /// The report.
@@ -77,7 +80,7 @@ pub struct TickBudget {
     pub policy_per_agent: f64,
     /// One observer's perception of a frame (mean over observers).
     pub perception_per_observer: f64,
-    /// Consensus fusing and checking the tick.
+    /// Consensus fusing and checking the tick (mean over cells).
     pub fusion_and_checks: f64,
     /// The same per robot.
     pub fusion_and_checks_per_robot: f64,
@@ -92,11 +95,14 @@ pub struct TickBudget {
 pub struct SizeResult {
     /// Robots.
     pub robots: usize,
-    /// Ticks the world ran.
+    /// Cells they were split into.
+    pub cells: usize,
+    /// Ticks each cell's world ran (mean over cells).
     pub ticks: u64,
-    /// Ticks per second of the world's loop (render, publish, wait, physics).
+    /// Ticks per second of the slowest cell's world loop (render, publish,
+    /// wait, physics): the rate the fleet holds.
     pub ticks_per_s: f64,
-    /// The tick budget by stage.
+    /// The tick budget by stage (means over cells).
     pub tick_ms: TickBudget,
     /// Intent stamp to verdict arrival (ms).
     pub intent_to_verdict_ms: Quantiles,
@@ -114,6 +120,7 @@ pub struct SizeResult {
 struct Report {
     policy: String,
     ticks: u64,
+    cells: usize,
     sizes: Vec<SizeResult>,
 }
 
@@ -154,19 +161,21 @@ fn tap(cfg: &FleetConfig, mesh: &MeshSwitches, taken: Taken) -> Result<()> {
 /// Intent-to-verdict latencies (ms) and the mean intent envelope size.
 fn latencies(taken: &[(u64, String, Vec<u8>)]) -> (Vec<f64>, usize) {
     let limits = Limits::default();
-    let mut intents: BTreeMap<(String, u64), u64> = BTreeMap::new();
-    let mut verdicts: Vec<((String, u64), u64)> = Vec::new();
+    // Keyed by cell (a key's fleet chunk), robot and tick: cells share robot ids.
+    let mut intents: BTreeMap<(String, String, u64), u64> = BTreeMap::new();
+    let mut verdicts: Vec<((String, String, u64), u64)> = Vec::new();
     let mut sizes = Vec::new();
     for (at, key, bytes) in taken {
         // The bench's own mesh: decoded on its key, the signature not checked again.
         let Ok(opened) = open(key, bytes, &limits) else { continue };
         let env = opened.envelope;
+        let cell = key.split('/').nth(1).unwrap_or_default().to_owned();
         match env.payload {
             Payload::Intent(i) => {
                 sizes.push(bytes.len());
-                intents.entry((i.robot, i.tick)).or_insert(env.stamp_ns);
+                intents.entry((cell, i.robot, i.tick)).or_insert(env.stamp_ns);
             }
-            Payload::Verdict(v) => verdicts.push(((v.robot, v.tick), *at)),
+            Payload::Verdict(v) => verdicts.push(((cell, v.robot, v.tick), *at)),
             // (One replica: one verdict per robot and tick.)
             _ => {}
         }
@@ -241,7 +250,7 @@ fn zenoh_round_trips(cfg: &FleetConfig, bytes: usize, rate: f64, count: usize) -
         .collect())
 }
 
-/// Runs one fleet size.
+/// Runs one fleet size, split into `args.cells` cells.
 fn run_size(args: &BenchMeshArgs, robots: usize) -> Result<SizeResult> {
     let mut cfg = args.base.clone();
     cfg.name = format!("bench{robots}");
@@ -255,34 +264,64 @@ fn run_size(args: &BenchMeshArgs, robots: usize) -> Result<SizeResult> {
     cfg.consensus_replicas = 1;
     cfg.guard.receive_faults = None;
     cfg.observers.iter_mut().for_each(|o| o.lie = None);
+    cfg.cells = if args.cells > 1 {
+        (0..args.cells)
+            .map(|k| CellEntry {
+                name: format!("c{k}"),
+                seed: Some(cfg.seed + k as u64),
+                robots: Some(robots / args.cells),
+                attacks: None,
+                compromised: None,
+                net: None,
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
     let taken: Taken = Arc::default();
     let crypto_before = signature_cost();
-    let (tapped, tap_result) = std::sync::mpsc::channel();
-    let tap_cfg = cfg.clone();
-    let tap_taken = taken.clone();
-    let outcome = run_in_process(&cfg, move |mesh| {
+    let (tapped, tap_results) = std::sync::mpsc::channel();
+    let outcomes = run_cells_in_process(&cfg, |cell, mesh| {
+        let (cell, taken, tapped) = (cell.clone(), taken.clone(), tapped.clone());
         std::thread::spawn(move || {
-            tapped.send(tap(&tap_cfg, &mesh, tap_taken)).ok();
+            tapped.send(tap(&cell, &mesh, taken)).ok();
         });
     })?;
-    tap_result.recv().map_err(|_| LabError::Invalid("the bench's tap ended without a word".into()))??;
+    drop(tapped);
+    for _ in &outcomes {
+        tap_results.recv().map_err(|_| LabError::Invalid("the bench's tap ended without a word".into()))??;
+    }
     let crypto = signature_cost();
     let taken = taken.lock().map(|t| t.clone()).unwrap_or_default();
     let (ms, message_bytes) = latencies(&taken);
-    let ticks = outcome.world.ticks;
-    let per_tick = |total: f64| total / ticks.max(1) as f64;
     let mean = |xs: Vec<f64>| if xs.is_empty() { 0.0 } else { xs.iter().sum::<f64>() / xs.len() as f64 };
-    let w = &outcome.world.stage_ms;
-    let ticks_per_s = 1e3 / per_tick(w.render + w.publish + w.wait + w.physics);
+    let worlds: Vec<_> = outcomes.iter().map(|c| &c.outcome.world).collect();
+    let ticks = (worlds.iter().map(|w| w.ticks).sum::<u64>() as f64 / worlds.len().max(1) as f64).round() as u64;
+    // Per cell: its stage, per tick of its own world; then the mean over cells.
+    let per_cell = |f: fn(&vlaguard_sim_world::node::WorldStageTimes) -> f64| {
+        mean(worlds.iter().map(|w| f(&w.stage_ms) / w.ticks.max(1) as f64).collect())
+    };
+    let ticks_per_s = worlds
+        .iter()
+        .map(|w| {
+            let s = &w.stage_ms;
+            1e3 * w.ticks.max(1) as f64 / (s.render + s.publish + s.wait + s.physics)
+        })
+        .fold(f64::INFINITY, f64::min);
+    let consensus: Vec<_> = outcomes.iter().map(|c| &c.outcome.consensus).collect();
+    let judge_ms: f64 = consensus.iter().map(|c| c.judge_ms).sum();
+    let agents = outcomes.iter().flat_map(|c| &c.outcome.agents);
+    let observers = outcomes.iter().flat_map(|c| &c.outcome.observers);
+    let per_tick = |total: f64| total / ticks.max(1) as f64;
     let tick_ms = TickBudget {
-        render: per_tick(w.render),
-        publish: per_tick(w.publish),
-        wait: per_tick(w.wait),
-        physics: per_tick(w.physics),
-        policy_per_agent: mean(outcome.agents.iter().map(|a| a.mean_policy_ms).collect()),
-        perception_per_observer: mean(outcome.observers.iter().map(|o| o.mean_ms).collect()),
-        fusion_and_checks: outcome.consensus.judge_ms / outcome.consensus.ticks.max(1) as f64,
-        fusion_and_checks_per_robot: outcome.consensus.judge_ms / outcome.consensus.robot_ticks.max(1) as f64,
+        render: per_cell(|s| s.render),
+        publish: per_cell(|s| s.publish),
+        wait: per_cell(|s| s.wait),
+        physics: per_cell(|s| s.physics),
+        policy_per_agent: mean(agents.map(|a| a.mean_policy_ms).collect()),
+        perception_per_observer: mean(observers.map(|o| o.mean_ms).collect()),
+        fusion_and_checks: mean(consensus.iter().map(|c| c.judge_ms / c.ticks.max(1) as f64).collect()),
+        fusion_and_checks_per_robot: judge_ms / consensus.iter().map(|c| c.robot_ticks).sum::<u64>().max(1) as f64,
         signing: per_tick(crypto.sign_ns.saturating_sub(crypto_before.sign_ns) as f64 / 1e6),
         verification: per_tick(crypto.verify_ns.saturating_sub(crypto_before.verify_ns) as f64 / 1e6),
     };
@@ -291,6 +330,7 @@ fn run_size(args: &BenchMeshArgs, robots: usize) -> Result<SizeResult> {
     let (latency, rtt) = (Quantiles::of(ms), Quantiles::of(trips));
     Ok(SizeResult {
         robots,
+        cells: outcomes.len(),
         ticks,
         ticks_per_s,
         tick_ms,
@@ -310,14 +350,27 @@ pub fn run(args: &BenchMeshArgs) -> Result<Vec<SizeResult>> {
     if args.ticks < 2 {
         return Err(LabError::Invalid(format!("--ticks {}: at least 2", args.ticks)));
     }
+    if args.cells == 0 {
+        return Err(LabError::Invalid("--cells 0: at least 1".into()));
+    }
     // Every size is checked before the first runs (one cell holds at most 8 robots).
     for &robots in &args.robots {
-        let scenario = vlaguard_sim_world::Scenario { robots, ..args.base.scenario.clone() };
-        scenario.validate().map_err(|e| LabError::Invalid(format!("--robots {robots}: {e}")))?;
+        if robots % args.cells != 0 {
+            return Err(LabError::Invalid(format!(
+                "--robots {robots} --cells {}: the robots must split evenly into the cells",
+                args.cells
+            )));
+        }
+        let per_cell = robots / args.cells;
+        let scenario = vlaguard_sim_world::Scenario { robots: per_cell, ..args.base.scenario.clone() };
+        scenario.validate().map_err(|e| {
+            LabError::Invalid(format!("--robots {robots} --cells {}: {per_cell} robots a cell: {e}", args.cells))
+        })?;
     }
     println!(
-        "{:>6} {:>6} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10} {:>8}",
+        "{:>6} {:>5} {:>6} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10} {:>8}",
         "robots",
+        "cells",
         "ticks",
         "ticks/s",
         "render",
@@ -333,8 +386,9 @@ pub fn run(args: &BenchMeshArgs) -> Result<Vec<SizeResult>> {
     for &robots in &args.robots {
         let r = run_size(args, robots)?;
         println!(
-            "{:>6} {:>6} {:>8.1} {:>7.1}ms {:>7.1}ms {:>7.2}ms {:>7.3}ms {:>7.2}ms {:>8.2}ms {:>8.2}ms {:>8.1}",
+            "{:>6} {:>5} {:>6} {:>8.1} {:>7.1}ms {:>7.1}ms {:>7.2}ms {:>7.3}ms {:>7.2}ms {:>8.2}ms {:>8.2}ms {:>8.1}",
             r.robots,
+            r.cells,
             r.ticks,
             r.ticks_per_s,
             r.tick_ms.render,
@@ -360,7 +414,12 @@ pub fn run(args: &BenchMeshArgs) -> Result<Vec<SizeResult>> {
             .map_err(|e| LabError::Invalid(format!("drawing {}: {e}", path.display())))?;
         println!("plot drawn to {}", path.display());
     }
-    let report = Report { policy: args.base.policy.display().to_string(), ticks: args.ticks, sizes: sizes.clone() };
+    let report = Report {
+        policy: args.base.policy.display().to_string(),
+        ticks: args.ticks,
+        cells: args.cells,
+        sizes: sizes.clone(),
+    };
     vlaguard_node::write_json(args.json, &report)?;
     Ok(sizes)
 }
