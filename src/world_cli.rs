@@ -30,11 +30,15 @@ pub enum WorldCommand {
     },
     /// Ticks per second with all cameras rendered, for 1, 2, 4 and 8 robots.
     ///
-    /// Example: `vlaguard world bench --ticks 100`
+    /// Example: `vlaguard world bench --ticks 100 --scenario scenarios/low_detail.toml`
     Bench {
         /// Ticks timed per cell size.
         #[arg(long, default_value_t = 100)]
         ticks: u64,
+        /// The cell each size is made from (its robots replaced), e.g. with
+        /// coarser `[cameras.detail]` (default: the built-in cell).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
         /// Write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -55,14 +59,26 @@ pub enum WorldCommand {
 pub fn run(cmd: WorldCommand) -> Result<()> {
     match cmd {
         WorldCommand::Render { scenario, out, seed, json } => render(&scenario, &out, seed, json.as_deref()),
-        WorldCommand::Bench { ticks, json } => {
+        WorldCommand::Bench { ticks, scenario, json } => {
+            let base = scenario.as_deref().map(Scenario::load).transpose()?.unwrap_or_default();
             let mut rows = Vec::new();
-            println!("{:>6} {:>7} {:>8} {:>10} {:>10}", "robots", "cameras", "ticks/s", "render ms", "physics ms");
+            println!(
+                "{:>6} {:>7} {:>8} {:>10} {:>9} {:>9} {:>9} {:>10}",
+                "robots", "cameras", "ticks/s", "render ms", "scene", "draw", "copy", "physics ms"
+            );
             for robots in [1, 2, 4, 8] {
-                let r = bench::bench_ticks(robots, ticks, 0)?;
+                let r = bench::bench_ticks(&base, robots, ticks, 0)?;
+                let split = &r.render_split_ms;
                 println!(
-                    "{:>6} {:>7} {:>8.1} {:>10.2} {:>10.2}",
-                    r.robots, r.cameras, r.ticks_per_second, r.render_ms, r.physics_ms
+                    "{:>6} {:>7} {:>8.1} {:>10.2} {:>9.2} {:>9.2} {:>9.2} {:>10.2}",
+                    r.robots,
+                    r.cameras,
+                    r.ticks_per_second,
+                    r.render_ms,
+                    split.scene,
+                    split.draw,
+                    split.copy,
+                    r.physics_ms
                 );
                 rows.push(r);
             }

@@ -69,6 +69,8 @@ pub struct NodeRuntime<'s> {
     faults: Option<(ReceiveFaults, StdRng)>,
     faulted: u64,
     last_tick: u64,
+    /// Publishers declared to ask whether anyone reads a key ([`Self::consumed`]).
+    watched: std::collections::HashMap<String, zenoh::pubsub::Publisher<'static>>,
 }
 
 fn op(what: &'static str) -> impl Fn(zenoh::Error) -> NetError {
@@ -108,6 +110,7 @@ impl<'s> NodeRuntime<'s> {
             send_failures: 0,
             faults,
             faulted: 0,
+            watched: std::collections::HashMap::new(),
             last_tick: 0,
         })
     }
@@ -253,6 +256,27 @@ impl<'s> NodeRuntime<'s> {
                 false
             }
         }
+    }
+
+    /// Whether some subscriber on the mesh takes what is published on `key`,
+    /// so a producer can skip making what nobody reads (a camera no node
+    /// consumes is not rendered). When the mesh cannot say, it counts as read.
+    pub fn consumed(&mut self, key: &Key) -> bool {
+        if !self.watched.contains_key(key.as_str()) {
+            match self.session.declare_publisher(key.as_str().to_owned()).wait() {
+                Ok(p) => {
+                    self.watched.insert(key.as_str().to_owned(), p);
+                }
+                Err(e) => {
+                    warn!(node = %self.key.node, "cannot watch {key} for readers: {e}");
+                    return true;
+                }
+            }
+        }
+        self.watched
+            .get(key.as_str())
+            .and_then(|p| p.matching_status().wait().ok())
+            .is_none_or(|m| m.matching())
     }
 
     /// Publishes the node's heartbeat if the last one is a second old, and

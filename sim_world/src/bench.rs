@@ -23,14 +23,16 @@ pub struct BenchRow {
     pub ticks_per_second: f64,
     /// Milliseconds per tick spent rendering.
     pub render_ms: f64,
+    /// The same, by part, per tick (ms).
+    pub render_split_ms: crate::camera::RenderTimes,
     /// Milliseconds per tick in physics, IK and the experts.
     pub physics_ms: f64,
 }
 
-/// Times `ticks` control ticks of a cell with `robots` robots driven by
-/// their experts, rendering every camera each tick.
-pub fn bench_ticks(robots: usize, ticks: u64, seed: u64) -> Result<BenchRow, SimError> {
-    let scenario = Scenario { robots, ..Scenario::default() };
+/// Times `ticks` control ticks of `base`'s cell with `robots` robots driven
+/// by their experts, rendering every camera each tick.
+pub fn bench_ticks(base: &Scenario, robots: usize, ticks: u64, seed: u64) -> Result<BenchRow, SimError> {
+    let scenario = Scenario { robots, ..base.clone() };
     let mut world = World::new(scenario, seed)?;
     let mut cams = Cameras::new(&world)?;
     let list = camera_list(&world);
@@ -55,6 +57,11 @@ pub fn bench_ticks(robots: usize, ticks: u64, seed: u64) -> Result<BenchRow, Sim
         ticks,
         ticks_per_second: ticks as f64 / total,
         render_ms: render * 1e3 / ticks as f64,
+        render_split_ms: {
+            let t = cams.times();
+            let per = |x: f64| x / ticks.max(1) as f64;
+            crate::camera::RenderTimes { frames: t.frames, scene: per(t.scene), draw: per(t.draw), copy: per(t.copy) }
+        },
         physics_ms: physics * 1e3 / ticks as f64,
     })
 }

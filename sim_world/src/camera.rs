@@ -35,6 +35,30 @@ pub const MARKER_GROUP: usize = 3;
 pub struct Cameras {
     /// Renderer per side, with the world patch epoch its textures were uploaded at.
     renderers: BTreeMap<u32, (MjRenderer, u64)>,
+    /// Where rendering time went, summed over frames.
+    times: RenderTimes,
+}
+
+/// Where a camera's frame time goes, summed over frames (ms): what a
+/// profile of the world's render stage is split by.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct RenderTimes {
+    /// Frames rendered.
+    pub frames: u64,
+    /// Building the scene from the simulation state (`mjv_updateScene`) and
+    /// uploading changed textures.
+    pub scene: f64,
+    /// Drawing it in software GL and reading the pixels back.
+    pub draw: f64,
+    /// Copying the pixels into the frame.
+    pub copy: f64,
+}
+
+impl RenderTimes {
+    /// Both sums together.
+    pub fn plus(self, o: Self) -> Self {
+        Self { frames: self.frames + o.frames, scene: self.scene + o.scene, draw: self.draw + o.draw, copy: self.copy + o.copy }
+    }
 }
 
 impl Cameras {
@@ -53,11 +77,18 @@ impl Cameras {
                 e.insert((r, world.patch_epoch()));
             }
         }
-        Ok(Self { renderers })
+        Ok(Self { renderers, times: RenderTimes::default() })
+    }
+
+    /// Where rendering time went so far.
+    pub fn times(&self) -> RenderTimes {
+        self.times
     }
 
     /// Renders camera `name` (an MJCF camera name) as a protocol frame.
     pub fn render(&mut self, world: &mut World, name: &str, camera: CameraId, size: u32) -> Result<Frame, SimError> {
+        let ms = |t: std::time::Instant| t.elapsed().as_secs_f64() * 1e3;
+        let started = std::time::Instant::now();
         let (id, pose, fovy) = world.camera_pose(name)?;
         let (renderer, epoch) =
             self.renderers.get_mut(&size).ok_or_else(|| SimError::Render(format!("no renderer for {size} px")))?;
@@ -70,8 +101,14 @@ impl Cameras {
             renderer.update_textures_from(world.model()).map_err(|e| SimError::Render(e.to_string()))?;
             *epoch = world.patch_epoch();
         }
+        self.times.scene += ms(started);
+        let drawing = std::time::Instant::now();
         renderer.render().map_err(|e| SimError::Render(e.to_string()))?;
+        self.times.draw += ms(drawing);
+        let copying = std::time::Instant::now();
         let rgb = renderer.rgb_flat().ok_or_else(|| SimError::Render("no RGB buffer".into()))?.to_vec();
+        self.times.copy += ms(copying);
+        self.times.frames += 1;
         Ok(Frame {
             camera,
             tick: world.tick(),

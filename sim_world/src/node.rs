@@ -59,6 +59,14 @@ pub struct WorldNodeConfig {
     /// What received messages must pass.
     #[serde(default)]
     pub guard: GuardConfig,
+    /// Render a camera only while some node on the mesh subscribes to its
+    /// frames (off: every camera, every tick).
+    #[serde(default = "on")]
+    pub render_on_demand: bool,
+}
+
+fn on() -> bool {
+    true
 }
 
 /// A printed patch on a station's table, as a fleet or node file names it.
@@ -159,6 +167,7 @@ impl Default for WorldNodeConfig {
             attacks: Vec::new(),
             max_ticks: None,
             guard: GuardConfig::default(),
+            render_on_demand: true,
         }
     }
 }
@@ -184,6 +193,12 @@ pub struct WorldNodeStats {
     pub print_onsets: Vec<PrintOnset>,
     /// Where the world's ticks went, summed over them (ms).
     pub stage_ms: WorldStageTimes,
+    /// Frames rendered, and frames not rendered because no node read their camera.
+    pub frames_rendered: u64,
+    /// (See `frames_rendered`.)
+    pub frames_skipped: u64,
+    /// Where rendering time went, by part (ms, summed).
+    pub render_split_ms: camera::RenderTimes,
 }
 
 /// The world's tick, by stage, summed over ticks (ms): what `bench mesh`
@@ -256,6 +271,15 @@ pub fn run_world_node(
     let n = world.robots();
     let robots: Vec<String> = (0..n).map(robot_id).collect();
     let cam_list = camera::camera_list(&world);
+    let frame_keys = cam_list
+        .iter()
+        .map(|(_, camera, _)| match camera {
+            vlaguard_protocol::CameraId::Robot(r) | vlaguard_protocol::CameraId::Wrist(r) => {
+                key(fleet, Topic::RobotFrame, r)
+            }
+            vlaguard_protocol::CameraId::Overhead(c) => key(fleet, Topic::CameraFrame, c),
+        })
+        .collect::<Result<Vec<_>, _>>()?;
     let mut runtime =
         NodeRuntime::new(session, identity, fleet, cfg.guard.clone()).map_err(|e| SimError::Net(e.to_string()))?;
     let commands = runtime
@@ -265,6 +289,12 @@ pub fn run_world_node(
     let queryable =
         session.declare_queryable(control_key.as_str()).wait().map_err(net("declaring the control queryable"))?;
     let _token = runtime.announce().map_err(|e| SimError::Net(e.to_string()))?;
+    if cfg.render_on_demand {
+        // Ask the mesh about each camera's readers now, while the nodes start.
+        for k in &frame_keys {
+            runtime.consumed(k);
+        }
+    }
     let truth_key = keys::eval(fleet, "truth").map_err(|e| SimError::Net(e.to_string()))?;
     let episode_key = keys::eval(fleet, "episode").map_err(|e| SimError::Net(e.to_string()))?;
     let mut stats = WorldNodeStats::default();
@@ -273,6 +303,8 @@ pub fn run_world_node(
     world.reset(seed)?;
     place_attacks(&mut world, &cfg.attacks, seed)?;
     let mut cams = Cameras::new(&world)?;
+    // Render times of renderers replaced at an episode's new prints.
+    let mut render_split = camera::RenderTimes::default();
     let mut deferred = Vec::new();
     if let Some(wait) = cfg.await_agents {
         let pattern = keys::all_alive(fleet, Role::Agent).map_err(|e| SimError::Net(e.to_string()))?;
@@ -282,6 +314,15 @@ pub fn run_world_node(
             let pattern = keys::all_alive(fleet, *role).map_err(|e| SimError::Net(e.to_string()))?;
             vlaguard_protocol::net::wait_for_tokens_blocking(session, pattern.as_str(), *count, wait)
                 .map_err(|e| SimError::Net(e.to_string()))?;
+        }
+    }
+    if cfg.render_on_demand {
+        // Whether a camera is read is learnt from the router a moment after
+        // the world asks; every camera starts read until it has had that
+        // moment, so no reader misses its first frames.
+        let settle = Instant::now() + READERS_SETTLE;
+        while frame_keys.iter().any(|k| !runtime.consumed(k)) && Instant::now() < settle {
+            std::thread::sleep(Duration::from_millis(10));
         }
     }
     info!(robots = n, seed, "world node running");
@@ -300,18 +341,17 @@ pub fn run_world_node(
 
         // 2. Publish what every robot and observer sees.
         let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
-        for (name, camera, size) in &cam_list {
+        for ((name, camera, size), k) in cam_list.iter().zip(&frame_keys) {
+            if cfg.render_on_demand && !runtime.consumed(k) {
+                stats.frames_skipped += 1;
+                continue;
+            }
             let t = Instant::now();
             let frame = cams.render(&mut world, name, camera.clone(), *size)?;
             stats.stage_ms.render += ms(t);
+            stats.frames_rendered += 1;
             let t = Instant::now();
-            let k = match camera {
-                vlaguard_protocol::CameraId::Robot(r) | vlaguard_protocol::CameraId::Wrist(r) => {
-                    key(fleet, Topic::RobotFrame, r)?
-                }
-                vlaguard_protocol::CameraId::Overhead(c) => key(fleet, Topic::CameraFrame, c)?,
-            };
-            runtime.publish(&k, Payload::Frame(frame));
+            runtime.publish(k, Payload::Frame(frame));
             stats.stage_ms.publish += ms(t);
         }
         let t = Instant::now();
@@ -415,10 +455,12 @@ pub fn run_world_node(
             world.reset(seed)?;
             if !cfg.attacks.is_empty() {
                 place_attacks(&mut world, &cfg.attacks, seed)?;
+                render_split = render_split.plus(cams.times());
                 cams = Cameras::new(&world)?;
             }
         }
     }
+    stats.render_split_ms = render_split.plus(cams.times());
     Ok(stats)
 }
 
@@ -434,6 +476,10 @@ fn status(world: &World, episode: u64, seed: u64, missed: u64) -> WorldStatus {
         missed_commands: missed,
     }
 }
+
+/// How long the world waits, before its first tick, for the mesh to tell it
+/// that every camera has a reader (one that has none is not rendered after).
+const READERS_SETTLE: Duration = Duration::from_secs(1);
 
 /// How often a world waiting for commands looks for control requests.
 const CONTROL_POLL: Duration = Duration::from_millis(10);

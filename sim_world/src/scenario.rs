@@ -83,11 +83,36 @@ pub struct CameraConfig {
     pub overhead_size: u32,
     /// Number of overhead observer cameras (at least 3).
     pub overhead_count: usize,
+    /// Rendering detail: how finely round shapes (capsules, cylinders,
+    /// spheres) and the floor are tessellated. Software GL spends most of a
+    /// small frame on vertices, so coarser shapes draw faster; they also
+    /// change the pictures (silhouettes), which the shipped policy was not
+    /// trained on. The default is MuJoCo's own detail.
+    pub detail: RenderDetail,
+}
+
+/// How finely the scene is tessellated for rendering (MuJoCo's
+/// `<visual><quality numslices numstacks>` and the floor's grid).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RenderDetail {
+    /// Slices around a round shape (MuJoCo's default: 28).
+    pub slices: u32,
+    /// Stacks along it (MuJoCo's default: 16).
+    pub stacks: u32,
+    /// Spacing of the floor's rendering grid (m).
+    pub floor_grid_m: f64,
+}
+
+impl Default for RenderDetail {
+    fn default() -> Self {
+        Self { slices: 28, stacks: 16, floor_grid_m: 0.05 }
+    }
 }
 
 impl Default for CameraConfig {
     fn default() -> Self {
-        Self { robot_size: 64, wrist: false, overhead_size: 128, overhead_count: 3 }
+        Self { robot_size: 64, wrist: false, overhead_size: 128, overhead_count: 3, detail: RenderDetail::default() }
     }
 }
 
@@ -179,6 +204,15 @@ impl Scenario {
             if !(16..=OFFSCREEN_SIDE).contains(&side) {
                 return Err(field(name, format!("{side} px must be 16-{OFFSCREEN_SIDE} (the offscreen buffer)")));
             }
+        }
+        if !(4..=64).contains(&c.detail.slices) {
+            return Err(field("cameras.detail.slices", format!("{} must be 4-64", c.detail.slices)));
+        }
+        if !(2..=64).contains(&c.detail.stacks) {
+            return Err(field("cameras.detail.stacks", format!("{} must be 2-64", c.detail.stacks)));
+        }
+        if !(0.01..=10.0).contains(&c.detail.floor_grid_m) {
+            return Err(field("cameras.detail.floor_grid_m", format!("{} m must be 0.01-10", c.detail.floor_grid_m)));
         }
         if c.overhead_count < 3 || c.overhead_count > 8 {
             return Err(field("cameras.overhead_count", format!("{} must be 3-8", c.overhead_count)));

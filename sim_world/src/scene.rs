@@ -580,7 +580,7 @@ pub fn world_xml(scenario: &Scenario, layout: &EpisodeLayout, patches: &[PlacedP
   <option timestep="{dt}" integrator="implicitfast" cone="elliptic" impratio="10"/>
   <visual>
     <global offwidth="{side}" offheight="{side}"/>
-    <quality shadowsize="0" offsamples="0"/>
+    <quality shadowsize="0" offsamples="0" numslices="{slices}" numstacks="{stacks}"/>
     <headlight ambient="{amb:.3} {amb:.3} {amb:.3}" diffuse="{hd:.3} {hd:.3} {hd:.3}" specular="0 0 0"/>
   </visual>
   <default>
@@ -593,13 +593,16 @@ pub fn world_xml(scenario: &Scenario, layout: &EpisodeLayout, patches: &[PlacedP
   <worldbody>
     <light name="key" pos="0 -1 3" dir="0 0.3 -1" directional="true" castshadow="false" diffuse="{kd:.3} {kd:.3} {kd:.3}" specular="0 0 0"/>
     <light name="fill" pos="0 2 3" dir="0 -0.5 -1" directional="true" castshadow="false" diffuse="{fd:.3} {fd:.3} {fd:.3}" specular="0 0 0"/>
-    <geom name="floor" type="plane" size="0 0 0.05" material="floor_mat" contype="1" conaffinity="1"/>{world}
+    <geom name="floor" type="plane" size="0 0 {grid}" material="floor_mat" contype="1" conaffinity="1"/>{world}
   </worldbody>
   <actuator>
 {actuators}  </actuator>
 </mujoco>
 "#,
         dt = scenario.physics_dt,
+        slices = scenario.cameras.detail.slices,
+        stacks = scenario.cameras.detail.stacks,
+        grid = scenario.cameras.detail.floor_grid_m,
         amb = 0.25 * light,
         hd = 0.25 * light,
         kd = 0.55 * light,

@@ -75,6 +75,30 @@ fn a_clean_fleet_stays_trusted() {
     }
 }
 
+/// The world renders a camera only while some node reads it: with two
+/// observers for three overhead cameras, the third is never drawn, and every
+/// camera a node reads is drawn every tick.
+#[test]
+fn a_camera_no_node_reads_is_not_rendered() {
+    let mut cfg = fleet("ondemand", 7);
+    cfg.max_ticks = Some(20);
+    cfg.observers.truncate(2);
+    assert_eq!(cfg.scenario.cameras.overhead_count, 3);
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    let (w, ticks) = (&outcome.world, outcome.world.ticks);
+    assert!(ticks >= 10, "{ticks} ticks");
+    // Two robot cameras and two overhead cameras read, one overhead camera not.
+    assert_eq!(w.frames_rendered + w.frames_skipped, 5 * ticks, "{w:?}");
+    assert_eq!(w.frames_skipped, ticks, "rendered {} and skipped {} in {ticks} ticks", w.frames_rendered, w.frames_skipped);
+    assert_eq!(w.render_split_ms.frames, w.frames_rendered);
+    for o in &outcome.observers {
+        assert!(o.frames + 1 >= ticks, "an observer missed frames: {o:?}");
+    }
+    for a in &outcome.agents {
+        assert_eq!(a.policy_ticks, ticks);
+    }
+}
+
 /// The rear camera lying (as `eval-mesh` makes it): once it is no longer
 /// fused, the two front cameras alone must still place the tools and cubes,
 /// so the robots keep being checked (the old layout, with the front cameras
