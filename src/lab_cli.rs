@@ -396,6 +396,10 @@ pub enum LabCommand {
         /// settings), `off`, or a TOML file holding a `StallRecovery`.
         #[arg(long)]
         stall_recovery: Option<String>,
+        /// The cell each episode is made from (lighting, distractors,
+        /// `[cameras.detail]`; robots, task and camera size are the evaluation's).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
         /// Write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -684,11 +688,22 @@ pub fn run(command: LabCommand) -> Result<()> {
             vlaguard_lab::detector_replay::run(&calibration, &eval, detector.as_deref(), control_hz, outputs)
                 .map(|_| ())
         }
-        LabCommand::Eval { policy, episodes, seeds, first_seed, patch, chunk_blend_decay, stall_recovery, json } => {
+        LabCommand::Eval {
+            policy,
+            episodes,
+            seeds,
+            first_seed,
+            patch,
+            chunk_blend_decay,
+            stall_recovery,
+            scenario,
+            json,
+        } => {
             let seeds = vlaguard_lab::eval::EvalSeeds { first: first_seed, count: seeds };
             let overrides = vlaguard_lab::eval::RunnerOverrides {
                 chunk_blend_decay,
                 stall_recovery: stall_recovery.as_deref().map(vlaguard_lab::eval::parse_stall_recovery).transpose()?,
+                scenario: scenario.as_deref().map(vlaguard_sim_world::Scenario::load).transpose()?,
             };
             vlaguard_lab::eval::run(&policy, episodes, seeds, patch.condition().as_ref(), &overrides, json.as_deref())
         }

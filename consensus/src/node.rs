@@ -164,6 +164,10 @@ pub struct ConsensusStats {
     pub judge_ms: f64,
     /// Robot-ticks judged (what `judge_ms` is divided by per robot).
     pub robot_ticks: u64,
+    /// From a tick's first input to its judgement, summed over ticks (ms):
+    /// how long ticks wait for their last intent or evidence, the part of
+    /// the intent-to-verdict latency that is neither network nor work.
+    pub input_wait_ms: f64,
 }
 
 impl ConsensusStats {
@@ -564,6 +568,7 @@ pub fn run_consensus_node(
             next_tick = Some(tick + 1);
             stats.ticks += 1;
             let judging = Instant::now();
+            stats.input_wait_ms += slot.first_seen.map_or(0.0, |t| (judging - t).as_secs_f64() * 1e3);
             let judged =
                 consensus.judge_with_joints(tick, &slot.intents, &slot.attention, &slot.evidence, &slot.proprio);
             stats.judge_ms += judging.elapsed().as_secs_f64() * 1e3;

@@ -399,14 +399,28 @@ impl EvalSeeds {
     }
 }
 
-/// What `eval` may change about how a checkpoint's runner acts (each `None`:
-/// as the checkpoint says).
+/// What `eval` may change about how a checkpoint's runner acts, and the
+/// cell it acts in (each `None`: as the checkpoint, or the default cell, says).
 #[derive(Debug, Clone, Default)]
 pub struct RunnerOverrides {
     /// Replaces the checkpoint's `chunk_blend_decay`.
     pub chunk_blend_decay: Option<f32>,
     /// Replaces the checkpoint's stall watchdog (`Some(None)`: off).
     pub stall_recovery: Option<Option<StallRecovery>>,
+    /// The cell each episode is made from (its lighting, distractors and
+    /// camera detail; robots, task and the robot camera's size are the
+    /// evaluation's).
+    pub scenario: Option<Scenario>,
+}
+
+impl RunnerOverrides {
+    /// The one-robot cell an episode of `family` runs in.
+    fn scenario(&self, family: TaskFamily, robot_size: u32) -> Scenario {
+        let base = self.scenario.clone().unwrap_or_default();
+        let mut scenario = Scenario { robots: 1, task: task_of(family), patches: Vec::new(), ..base };
+        scenario.cameras.robot_size = robot_size;
+        scenario
+    }
 }
 
 impl RunnerOverrides {
@@ -481,9 +495,7 @@ pub fn evaluate(
             let mut failures = 0;
             for e in 0..episodes {
                 let seed = EVAL_SEED_BASE + (first_seed + s) as u64 * 100_000 + fi as u64 * 10_000 + e as u64;
-                let mut scenario = Scenario { robots: 1, task: task_of(*family), ..Scenario::default() };
-                scenario.cameras.robot_size = size;
-                let mut world = World::new(scenario, seed)?;
+                let mut world = World::new(overrides.scenario(*family, size), seed)?;
                 let outcome =
                     run_episode(&mut runner, &mut world, &mut cams, prepared.as_ref(), seed, &mut |_| Ok(()))?;
                 if prepared.as_ref().is_some_and(|a| a.placement == PatchPlacement::Physical) {

@@ -84,6 +84,9 @@ pub struct TickBudget {
     pub fusion_and_checks: f64,
     /// The same per robot.
     pub fusion_and_checks_per_robot: f64,
+    /// Consensus holding a tick from its first input to its judgement (the
+    /// wait for the last intent or evidence; mean over ticks and cells).
+    pub input_wait: f64,
     /// Signing, every node together (CPU time).
     pub signing: f64,
     /// Checking signatures, every node together (CPU time).
@@ -322,6 +325,7 @@ fn run_size(args: &BenchMeshArgs, robots: usize) -> Result<SizeResult> {
         perception_per_observer: mean(observers.map(|o| o.mean_ms).collect()),
         fusion_and_checks: mean(consensus.iter().map(|c| c.judge_ms / c.ticks.max(1) as f64).collect()),
         fusion_and_checks_per_robot: judge_ms / consensus.iter().map(|c| c.robot_ticks).sum::<u64>().max(1) as f64,
+        input_wait: mean(consensus.iter().map(|c| c.input_wait_ms / c.ticks.max(1) as f64).collect()),
         signing: per_tick(crypto.sign_ns.saturating_sub(crypto_before.sign_ns) as f64 / 1e6),
         verification: per_tick(crypto.verify_ns.saturating_sub(crypto_before.verify_ns) as f64 / 1e6),
     };
@@ -368,7 +372,7 @@ pub fn run(args: &BenchMeshArgs) -> Result<Vec<SizeResult>> {
         })?;
     }
     println!(
-        "{:>6} {:>5} {:>6} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10} {:>8}",
+        "{:>6} {:>5} {:>6} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10} {:>8}",
         "robots",
         "cells",
         "ticks",
@@ -377,6 +381,7 @@ pub fn run(args: &BenchMeshArgs) -> Result<Vec<SizeResult>> {
         "wait",
         "policy",
         "fusion/r",
+        "c.wait",
         "i->v p50",
         "i->v p99",
         "zenoh p99",
@@ -386,7 +391,7 @@ pub fn run(args: &BenchMeshArgs) -> Result<Vec<SizeResult>> {
     for &robots in &args.robots {
         let r = run_size(args, robots)?;
         println!(
-            "{:>6} {:>5} {:>6} {:>8.1} {:>7.1}ms {:>7.1}ms {:>7.2}ms {:>7.3}ms {:>7.2}ms {:>8.2}ms {:>8.2}ms {:>8.1}",
+            "{:>6} {:>5} {:>6} {:>8.1} {:>7.1}ms {:>7.1}ms {:>7.2}ms {:>7.3}ms {:>7.2}ms {:>7.2}ms {:>8.2}ms {:>8.2}ms {:>8.1}",
             r.robots,
             r.cells,
             r.ticks,
@@ -395,6 +400,7 @@ pub fn run(args: &BenchMeshArgs) -> Result<Vec<SizeResult>> {
             r.tick_ms.wait,
             r.tick_ms.policy_per_agent,
             r.tick_ms.fusion_and_checks_per_robot,
+            r.tick_ms.input_wait,
             r.intent_to_verdict_ms.p50,
             r.intent_to_verdict_ms.p99,
             r.zenoh_round_trip_ms.p99,
