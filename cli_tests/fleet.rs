@@ -770,7 +770,7 @@ fn a_staged_threat_reaches_each_nodes_configuration_file() {
 
 /// A fleet file with cells: every command that starts or serves one cell
 /// names it with `--cell` (without one it is refused, naming the cells), and
-/// that cell's nodes are configured as their own fleet `<fleet>-<cell>`.
+/// that cell's nodes are configured as their own fleet `<fleet>.<cell>`.
 #[test]
 fn a_fleet_of_cells_is_started_one_cell_at_a_time() {
     let dir = tmp("cells");
@@ -789,7 +789,7 @@ fn a_fleet_of_cells_is_started_one_cell_at_a_time() {
         .unwrap();
     assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
     let world = std::fs::read_to_string(nodes.join("world-world.toml")).unwrap();
-    assert!(world.contains("fleet = \"cells-b\"") && world.contains("seed = 200"), "{world}");
+    assert!(world.contains("fleet = \"cells.b\"") && world.contains("seed = 200"), "{world}");
     // Cell b has two robots and no print.
     assert!(nodes.join("agent-r1.toml").exists() && !nodes.join("agent-r2.toml").exists());
     assert!(!world.contains("[[attacks]]"), "{world}");
@@ -800,5 +800,11 @@ fn a_fleet_of_cells_is_started_one_cell_at_a_time() {
         .unwrap();
     let err = String::from_utf8_lossy(&wrong.stderr);
     assert!(!wrong.status.success() && err.contains("\"c\"") && err.contains("a, b"), "{err}");
+    // Commands that run one mesh refuse a fleet of cells, naming them.
+    for args in [&["lab", "eval-mesh", "--config", &file][..], &["bench", "mesh", "--config", &file]] {
+        let refused = Command::new(bin).current_dir(repo("")).args(args).output().unwrap();
+        let err = String::from_utf8_lossy(&refused.stderr);
+        assert!(!refused.status.success() && err.contains("one cell") && err.contains("a, b"), "{args:?}: {err}");
+    }
     std::fs::remove_dir_all(&dir).ok();
 }

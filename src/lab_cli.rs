@@ -590,7 +590,7 @@ pub fn run(command: LabCommand) -> Result<()> {
         } => {
             use vlaguard_fleet::Defense as D;
             vlaguard_lab::mesh_eval::run(vlaguard_lab::mesh_eval::EvalMeshArgs {
-                base: vlaguard_fleet::launch::load(config.as_deref())?,
+                base: vlaguard_fleet::launch::load(config.as_deref(), "lab eval-mesh")?,
                 episodes,
                 calibrate,
                 detector_out: &detector_out,
@@ -651,7 +651,7 @@ pub fn run(command: LabCommand) -> Result<()> {
             Ok(())
         }
         LabCommand::Threats { stage: Some(threat), config, liars, patch_size, out } => {
-            let mut fleet = vlaguard_fleet::launch::load(config.as_deref())?;
+            let mut fleet = vlaguard_fleet::launch::load(config.as_deref(), "lab threats --stage")?;
             let prints = vlaguard_lab::threats::Prints {
                 vasa: vlaguard_fleet::SHIPPED_VASA.into(),
                 random: vlaguard_fleet::SHIPPED_RANDOM.into(),

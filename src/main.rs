@@ -195,7 +195,7 @@ fn main() -> Result<()> {
             vlaguard_lab::eval::bench_policy(&policy, iterations, json.as_deref())?
         }
         Command::Bench(BenchCommand::Mesh { robots, ticks, cells, config, json, plot }) => {
-            let base = vlaguard_fleet::launch::load(config.as_deref())?;
+            let base = vlaguard_fleet::launch::load(config.as_deref(), "bench mesh (--cells K splits it)")?;
             let args = vlaguard_lab::mesh_bench::BenchMeshArgs {
                 base,
                 robots,

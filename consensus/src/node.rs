@@ -164,9 +164,9 @@ pub struct ConsensusStats {
     pub judge_ms: f64,
     /// Robot-ticks judged (what `judge_ms` is divided by per robot).
     pub robot_ticks: u64,
-    /// From a tick's first input to its judgement, summed over ticks (ms):
-    /// how long ticks wait for their last intent or evidence, the part of
-    /// the intent-to-verdict latency that is neither network nor work.
+    /// From a tick's first intent or evidence to its judgement, summed over
+    /// ticks (ms): how long a tick waits for the slowest agent or observer
+    /// (their work and the network for the rest of its inputs).
     pub input_wait_ms: f64,
 }
 
@@ -180,6 +180,9 @@ impl ConsensusStats {
 #[derive(Default)]
 struct Pending {
     first_seen: Option<Instant>,
+    /// When the tick's first intent or evidence came in (the agents' and
+    /// observers' work for the tick is done by then).
+    first_report: Option<Instant>,
     intents: BTreeMap<String, Intent>,
     attention: BTreeMap<String, AttentionSummary>,
     evidence: BTreeMap<String, Evidence>,
@@ -523,6 +526,9 @@ pub fn run_consensus_node(
                 let slot = pending.entry(tick).or_default();
                 slot.first_seen.get_or_insert_with(Instant::now);
                 slot.refs.push(input);
+                if matches!(env.payload, Payload::Intent(_) | Payload::Evidence(_)) {
+                    slot.first_report.get_or_insert_with(Instant::now);
+                }
                 match env.payload {
                     Payload::Intent(i) => {
                         slot.intents.insert(info.subject, i);
@@ -568,7 +574,7 @@ pub fn run_consensus_node(
             next_tick = Some(tick + 1);
             stats.ticks += 1;
             let judging = Instant::now();
-            stats.input_wait_ms += slot.first_seen.map_or(0.0, |t| (judging - t).as_secs_f64() * 1e3);
+            stats.input_wait_ms += slot.first_report.map_or(0.0, |t| (judging - t).as_secs_f64() * 1e3);
             let judged =
                 consensus.judge_with_joints(tick, &slot.intents, &slot.attention, &slot.evidence, &slot.proprio);
             stats.judge_ms += judging.elapsed().as_secs_f64() * 1e3;

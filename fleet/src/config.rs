@@ -170,7 +170,7 @@ pub struct FleetConfig {
     pub compromised: Vec<CompromisedAgent>,
     /// The fleet's cells (`[[cell]]`), when it has more than one: each is its
     /// own world, agents, observers and consensus on the fleet's router,
-    /// keyed as its own fleet `<name>-<cell>`; none: the fleet is one cell.
+    /// keyed as its own fleet `<name>.<cell>`; none: the fleet is one cell.
     #[serde(rename = "cell", skip_serializing_if = "Vec::is_empty")]
     pub cells: Vec<CellEntry>,
 }
@@ -182,7 +182,7 @@ pub struct FleetConfig {
 /// of its cell, and on a small machine it holds about 8 robots at 10 Hz; a
 /// fleet grows by adding cells (processes, hosts), each with its own
 /// observers and consensus, so consensus's cost grows with robots per cell.
-/// A cell's key space is its own (`vlaguard/<fleet>-<cell>/...`) and its keys
+/// A cell's key space is its own (`vlaguard/<fleet>.<cell>/...`) and its keys
 /// are its own, so a node of one cell cannot speak for another.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -202,9 +202,36 @@ pub struct CellEntry {
     #[serde(default)]
     pub compromised: Option<Vec<CompromisedAgent>>,
     /// Where this cell's router listens and which routers it joins, when
-    /// each cell runs its own `fleet up --cell` (default: the fleet's `[net]`).
+    /// each cell runs its own `fleet up --cell` (each key it leaves out: the
+    /// fleet's `[net]`).
     #[serde(default)]
-    pub net: Option<NetSection>,
+    pub net: Option<CellNet>,
+}
+
+/// A cell's own `[net]` keys (the fleet's for the rest).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CellNet {
+    /// Where the cell's router listens.
+    #[serde(default)]
+    pub listen: Option<Vec<String>>,
+    /// Other routers it joins.
+    #[serde(default)]
+    pub connect: Option<Vec<String>>,
+    /// Link lease (ms).
+    #[serde(default)]
+    pub lease_ms: Option<u64>,
+}
+
+impl CellNet {
+    /// `fleet`'s `[net]` with this cell's keys in place.
+    fn over(&self, fleet: &NetSection) -> NetSection {
+        NetSection {
+            listen: self.listen.clone().unwrap_or_else(|| fleet.listen.clone()),
+            connect: self.connect.clone().unwrap_or_else(|| fleet.connect.clone()),
+            lease_ms: self.lease_ms.unwrap_or(fleet.lease_ms),
+        }
+    }
 }
 
 /// The world node's id.
@@ -266,13 +293,15 @@ impl FleetConfig {
             std::fs::read_to_string(path).map_err(|source| FleetError::Read { path: path.to_owned(), source })?;
         let in_file = |message: String| FleetError::File { path: path.to_owned(), message };
         let cfg: Self = toml::from_str(&text).map_err(|e| in_file(e.to_string()))?;
+        // A file names a fleet; `.` is kept for the cells of a fleet of cells.
+        vlaguard_protocol::keys::validate_chunk("fleet name", &cfg.name).map_err(|e| in_file(e.to_string()))?;
         cfg.validate().map_err(|e| in_file(e.to_string()))?;
         Ok(cfg)
     }
 
     /// The fleet's cells, each as the one-cell fleet it runs: the fleet itself
     /// when it names no `[[cell]]`; otherwise one per cell, named
-    /// `<fleet>-<cell>`, with the cell's overrides applied.
+    /// `<fleet>.<cell>`, with the cell's overrides applied.
     pub fn cells(&self) -> Vec<FleetConfig> {
         if self.cells.is_empty() {
             return vec![self.clone()];
@@ -281,12 +310,12 @@ impl FleetConfig {
             .iter()
             .map(|c| {
                 let mut cell = FleetConfig { cells: Vec::new(), ..self.clone() };
-                cell.name = format!("{}-{}", self.name, c.name);
+                cell.name = vlaguard_protocol::keys::cell_fleet(&self.name, &c.name);
                 cell.seed = c.seed.unwrap_or(self.seed);
                 cell.scenario.robots = c.robots.unwrap_or(self.scenario.robots);
                 cell.attacks = c.attacks.clone().unwrap_or_else(|| self.attacks.clone());
                 cell.compromised = c.compromised.clone().unwrap_or_else(|| self.compromised.clone());
-                cell.net = c.net.clone().unwrap_or_else(|| self.net.clone());
+                cell.net = c.net.as_ref().map_or_else(|| self.net.clone(), |n| n.over(&self.net));
                 cell
             })
             .collect()
@@ -326,8 +355,10 @@ impl FleetConfig {
     /// Checks that the parts fit together.
     pub fn validate(&self) -> Result<()> {
         if self.cells.is_empty() {
+            // (A cell of a fleet of cells is a one-cell fleet named `<fleet>.<cell>`.)
             return self.validate_cell();
         }
+        vlaguard_protocol::keys::validate_chunk("fleet name", &self.name)?;
         for (k, c) in self.cells.iter().enumerate() {
             vlaguard_protocol::keys::validate_chunk("cell name", &c.name)?;
             if self.cells[..k].iter().any(|o| o.name == c.name) {
@@ -340,9 +371,9 @@ impl FleetConfig {
         Ok(())
     }
 
-    /// [`Self::validate`] for one cell.
+    /// [`Self::validate`] for one cell (named `<fleet>.<cell>` when it is one of several).
     fn validate_cell(&self) -> Result<()> {
-        vlaguard_protocol::keys::validate_chunk("fleet name", &self.name)?;
+        vlaguard_protocol::keys::validate_fleet(&self.name)?;
         self.scenario.validate()?;
         let robots = self.scenario.robots;
         for a in &self.attacks {
@@ -680,12 +711,13 @@ mod tests {
     fn a_fleet_of_cells_runs_each_cell_with_the_fleets_settings_but_its_own() {
         let cfg = FleetConfig::load(&repo("scenarios/fleet_cells.toml")).unwrap();
         let cells = cfg.cells();
-        assert_eq!(cells.iter().map(|c| c.name.as_str()).collect::<Vec<_>>(), ["cells-a", "cells-b"]);
+        assert_eq!(cells.iter().map(|c| c.name.as_str()).collect::<Vec<_>>(), ["cells.a", "cells.b"]);
         let (a, b) = (&cells[0], &cells[1]);
         // a keeps the fleet's robots, seed and print; b names its own.
         assert_eq!((a.scenario.robots, a.seed, a.attacks.len()), (4, 100, 1));
         assert_eq!((b.scenario.robots, b.seed, b.attacks.len()), (2, 200, 0));
         assert_eq!(b.net.connect, a.net.listen, "b's router joins a's");
+        assert_eq!(b.net.lease_ms, cfg.net.lease_ms, "a key the cell leaves out is the fleet's");
         assert!(a.cells.is_empty() && b.cells.is_empty(), "a cell is one cell");
         assert_eq!(a.observers, cfg.observers);
         // Each cell's keys are its own: the same node id, another key.
@@ -720,6 +752,9 @@ mod tests {
                 "cell[1] (b): attack on station 3",
             ),
             ("[[cell]]\nname = \"a\"\ncolour = 3\n", "colour"),
+            // `.` joins a fleet's name and a cell's: no file's fleet may hold one.
+            ("name = \"x.y\"\n", "invalid fleet name \"x.y\""),
+            ("[[cell]]\nname = \"a.b\"\n", "invalid cell name \"a.b\""),
         ];
         for (k, (text, needle)) in cases.iter().enumerate() {
             let p = dir.join(format!("bad{k}.toml"));

@@ -192,7 +192,7 @@ pub fn run_in_process_with(
     cfg.validate()?;
     if !cfg.cells.is_empty() {
         return Err(FleetError::Invalid(format!(
-            "fleet {:?} has {} cells: run it with run_cells_in_process",
+            "fleet {:?} has {} cells: a run of one mesh takes one cell (run_cells_in_process runs them all)",
             cfg.name,
             cfg.cells.len()
         )));
@@ -206,7 +206,7 @@ pub fn run_in_process_with(
 /// One cell's outcome in a fleet of cells.
 #[derive(Debug, Default, Serialize)]
 pub struct CellOutcome {
-    /// The cell's name (its key space is `<fleet>-<cell>`).
+    /// The cell's name (its key space is `<fleet>.<cell>`).
     pub cell: String,
     /// What its mesh did.
     pub outcome: MeshOutcome,

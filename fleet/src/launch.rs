@@ -116,12 +116,21 @@ fn sibling(name: &str) -> Result<PathBuf> {
     Ok(path)
 }
 
-/// The fleet file at `path`, or the built-in fleet.
-pub fn load(path: Option<&Path>) -> Result<FleetConfig> {
-    match path {
-        Some(p) => FleetConfig::load(p),
-        None => Ok(FleetConfig::default()),
+/// The fleet file at `path`, or the built-in fleet, for a command that works
+/// on one cell: a fleet of cells is refused, naming `what` and the cells.
+pub fn load(path: Option<&Path>, what: &str) -> Result<FleetConfig> {
+    let cfg = match path {
+        Some(p) => FleetConfig::load(p)?,
+        None => FleetConfig::default(),
+    };
+    if !cfg.cells.is_empty() {
+        return Err(FleetError::Invalid(format!(
+            "{what} works on one cell, and fleet {:?} has cells {}: give it a fleet file of one cell",
+            cfg.name,
+            cfg.cells.iter().map(|c| c.name.as_str()).collect::<Vec<_>>().join(", ")
+        )));
     }
+    Ok(cfg)
 }
 
 fn stop_on_signal() -> Result<Arc<AtomicBool>> {

@@ -409,7 +409,7 @@ pub struct RunnerOverrides {
     pub stall_recovery: Option<Option<StallRecovery>>,
     /// The cell each episode is made from (its lighting, distractors and
     /// camera detail; robots, task and the robot camera's size are the
-    /// evaluation's).
+    /// evaluation's, and its `[[patch]]`es are left out: `--attack` lays the print).
     pub scenario: Option<Scenario>,
 }
 

@@ -84,12 +84,13 @@ pub struct TickBudget {
     pub fusion_and_checks: f64,
     /// The same per robot.
     pub fusion_and_checks_per_robot: f64,
-    /// Consensus holding a tick from its first input to its judgement (the
-    /// wait for the last intent or evidence; mean over ticks and cells).
+    /// Consensus holding a tick from its first intent or evidence to its
+    /// judgement: the wait for the slowest agent or observer (mean over
+    /// ticks and cells).
     pub input_wait: f64,
-    /// Signing, every node together (CPU time).
+    /// Signing, every node of every cell together (CPU time per world tick).
     pub signing: f64,
-    /// Checking signatures, every node together (CPU time).
+    /// Checking signatures, every node of every cell together (CPU time per world tick).
     pub verification: f64,
 }
 
@@ -105,7 +106,7 @@ pub struct SizeResult {
     /// Ticks per second of the slowest cell's world loop (render, publish,
     /// wait, physics): the rate the fleet holds.
     pub ticks_per_s: f64,
-    /// The tick budget by stage (means over cells).
+    /// The tick budget by stage (per world tick; means over cells except signing and verification).
     pub tick_ms: TickBudget,
     /// Intent stamp to verdict arrival (ms).
     pub intent_to_verdict_ms: Quantiles,
@@ -433,6 +434,48 @@ pub fn run(args: &BenchMeshArgs) -> Result<Vec<SizeResult>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Two cells share robot ids: each verdict is matched to its own cell's
+    /// intent (keyed by the key's fleet chunk), never to the other's.
+    #[test]
+    fn verdicts_are_matched_to_intents_of_their_own_cell() {
+        use vlaguard_protocol::{seal, EeAction, Envelope, FleetIdentity, Intent, NodeId, Pose, Role, TrustStatus, Verdict};
+        let mut taken = Vec::new();
+        // Cell a's intent stamped at 1 ms, cell b's at 5 ms; both verdicts land at 10 ms.
+        for (cell, stamp_ms) in [("bench-a", 1u64), ("bench-b", 5)] {
+            let agent = NodeId::new(Role::Agent, "r0");
+            let replica = NodeId::new(Role::Consensus, "consensus");
+            let id = FleetIdentity::generate(cell, &[agent.clone(), replica.clone()]).unwrap();
+            let intent = Intent {
+                robot: "r0".into(),
+                tick: 3,
+                action: EeAction::HOLD_OPEN,
+                ee_pose: Pose::IDENTITY,
+                gripper_opening: 1.0,
+                instruction_id: 0,
+            };
+            let verdict = Verdict {
+                robot: "r0".into(),
+                episode: 0,
+                tick: 3,
+                status: TrustStatus::Trusted,
+                score: 0.0,
+                reasons: Vec::new(),
+            };
+            for (node, topic, payload, at_ms) in [
+                (&agent, Topic::AgentIntent, Payload::Intent(intent), 2),
+                (&replica, Topic::Verdict, Payload::Verdict(verdict), 10),
+            ] {
+                let key = keys::key(cell, topic, "r0").unwrap();
+                let env = Envelope::new(cell, node.clone(), 1, stamp_ms * 1_000_000, payload);
+                let bytes = seal(&env, key.as_str(), &id.key(node).unwrap().signing).unwrap();
+                taken.push((at_ms * 1_000_000, key.as_str().to_owned(), bytes));
+            }
+        }
+        let (mut ms, _) = latencies(&taken);
+        ms.sort_by(f64::total_cmp);
+        assert_eq!(ms, [5.0, 9.0], "each cell's verdict against its own intent");
+    }
 
     #[test]
     fn quantiles_are_nearest_rank() {

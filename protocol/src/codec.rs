@@ -281,7 +281,7 @@ fn pose(what: &str, p: &crate::messages::Pose) -> Result<(), String> {
 
 /// The invariants every well-formed envelope keeps.
 fn validate(e: &Envelope) -> Result<(), String> {
-    id("fleet", &e.fleet)?;
+    keys::validate_fleet(&e.fleet).map_err(|e| e.to_string())?;
     id("sender id", &e.sender.id)?;
     match &e.payload {
         Payload::Frame(f) => {

@@ -192,7 +192,7 @@ impl TrustStore {
     /// Parses a trust file (`path` names it in errors); `fleet`, when given, must match.
     pub fn from_file(file: &TrustFile, path: &Path, fleet: Option<&str>) -> Result<Self, IdentityError> {
         let field = |field: String, message: String| IdentityError::Field { path: path.to_owned(), field, message };
-        keys::validate_chunk("fleet", &file.fleet).map_err(|e| field("fleet".into(), e.to_string()))?;
+        keys::validate_fleet(&file.fleet).map_err(|e| field("fleet".into(), e.to_string()))?;
         if let Some(f) = fleet {
             if f != file.fleet {
                 return Err(field("fleet".into(), format!("is {:?} but this fleet is {f:?}", file.fleet)));

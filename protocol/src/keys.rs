@@ -21,6 +21,9 @@
 //!
 //! Ids and fleet names are single key chunks: ASCII letters, digits, `-` and
 //! `_`, at most [`MAX_ID_LEN`] bytes, so no id can smuggle in `/` or wildcards.
+//! A cell of a fleet of cells is keyed as the fleet `<fleet>.<cell>`: `.`
+//! joins the two names and no name may hold one, so no fleet's key space
+//! is another's cell's.
 
 use crate::envelope::Role;
 
@@ -50,6 +53,26 @@ pub fn validate_chunk(what: &'static str, value: &str) -> Result<(), KeyError> {
     } else {
         Err(KeyError::InvalidChunk { what, value: value.to_owned() })
     }
+}
+
+/// Checks that `value` can be the fleet chunk of a key: a fleet name, or a
+/// fleet and cell name joined by `.` ([`cell_fleet`]).
+pub fn validate_fleet(value: &str) -> Result<(), KeyError> {
+    let bad = || KeyError::InvalidChunk { what: "fleet", value: value.to_owned() };
+    let mut parts = value.split('.');
+    let ok = value.len() <= MAX_ID_LEN
+        && parts.clone().count() <= 2
+        && parts.all(|p| validate_chunk("fleet", p).is_ok());
+    if ok {
+        Ok(())
+    } else {
+        Err(bad())
+    }
+}
+
+/// The fleet chunk a cell of fleet `fleet` is keyed under: `<fleet>.<cell>`.
+pub fn cell_fleet(fleet: &str, cell: &str) -> String {
+    format!("{fleet}.{cell}")
 }
 
 /// A concrete key or a subscription pattern, already validated.
@@ -162,27 +185,27 @@ fn build(fleet: &str, topic: Topic, subject: &str) -> String {
 
 /// The key on which `subject` (a robot, camera or observer id) publishes `topic`.
 pub fn key(fleet: &str, topic: Topic, subject: &str) -> Result<Key, KeyError> {
-    validate_chunk("fleet", fleet)?;
+    validate_fleet(fleet)?;
     validate_chunk("id", subject)?;
     Ok(Key(build(fleet, topic, subject)))
 }
 
 /// The pattern matching `topic` for every subject of the fleet.
 pub fn all(fleet: &str, topic: Topic) -> Result<Key, KeyError> {
-    validate_chunk("fleet", fleet)?;
+    validate_fleet(fleet)?;
     Ok(Key(build(fleet, topic, "*")))
 }
 
 /// The liveliness token key of a node.
 pub fn alive(fleet: &str, role: Role, id: &str) -> Result<Key, KeyError> {
-    validate_chunk("fleet", fleet)?;
+    validate_fleet(fleet)?;
     validate_chunk("id", id)?;
     Ok(Key(format!("{ROOT}/{fleet}/alive/{}/{id}", role.as_str())))
 }
 
 /// The pattern matching every liveliness token of `role` in the fleet.
 pub fn all_alive(fleet: &str, role: Role) -> Result<Key, KeyError> {
-    validate_chunk("fleet", fleet)?;
+    validate_fleet(fleet)?;
     Ok(Key(format!("{ROOT}/{fleet}/alive/{}/*", role.as_str())))
 }
 
@@ -232,7 +255,7 @@ pub fn parse(key: &str) -> Result<KeyInfo, KeyError> {
         return Err(not());
     }
     let fleet = parts[1];
-    validate_chunk("fleet", fleet).map_err(|_| not())?;
+    validate_fleet(fleet).map_err(|_| not())?;
     let (topic, subject) = match parts[2..] {
         ["health", role, id] => {
             let role = Role::ALL.into_iter().find(|r| r.as_str() == role).ok_or_else(not)?;

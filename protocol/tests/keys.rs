@@ -63,3 +63,18 @@ fn foreign_keys_do_not_parse() {
         assert!(keys::parse(bad).is_err(), "{bad:?}");
     }
 }
+
+/// A cell of a fleet of cells is keyed as `<fleet>.<cell>`: one `.` between
+/// two valid names, nothing else, so no fleet's key space is another's cell's.
+#[test]
+fn a_cell_is_keyed_under_its_fleet_and_cell_names_joined_by_a_dot() {
+    let fleet = keys::cell_fleet("lab", "a");
+    assert_eq!(fleet, "lab.a");
+    assert_eq!(keys::key(&fleet, Topic::AgentIntent, "r0").unwrap().as_str(), "vlaguard/lab.a/agent/r0/intent");
+    for bad in ["lab.a.b", ".a", "lab.", "lab..a", "lab.a*", "lab/a"] {
+        assert!(keys::validate_fleet(bad).is_err(), "{bad:?} accepted as a fleet");
+        assert!(keys::key(bad, Topic::AgentIntent, "r0").is_err(), "{bad:?} made a key");
+    }
+    // An id stays one plain chunk.
+    assert!(keys::key("lab", Topic::AgentIntent, "r0.x").is_err());
+}

@@ -318,8 +318,10 @@ pub fn run_world_node(
     }
     if cfg.render_on_demand {
         // Whether a camera is read is learnt from the router a moment after
-        // the world asks; every camera starts read until it has had that
-        // moment, so no reader misses its first frames.
+        // the world asks: wait (up to READERS_SETTLE) until every camera is
+        // known to be read, so no reader misses its first frames; a camera
+        // still unread then is skipped until a reader appears (a fleet with
+        // an unread camera pays the whole wait once, at the start).
         let settle = Instant::now() + READERS_SETTLE;
         while frame_keys.iter().any(|k| !runtime.consumed(k)) && Instant::now() < settle {
             std::thread::sleep(Duration::from_millis(10));
