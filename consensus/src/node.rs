@@ -165,8 +165,8 @@ pub struct ConsensusStats {
     /// Robot-ticks judged (what `judge_ms` is divided by per robot).
     pub robot_ticks: u64,
     /// From a tick's first intent or evidence to its judgement, summed over
-    /// ticks (ms): how long a tick waits for the slowest agent or observer
-    /// (their work and the network for the rest of its inputs).
+    /// the ticks judged complete (ms): how long a tick waits for the slowest
+    /// agent or observer (their work and the network for the rest of its inputs).
     pub input_wait_ms: f64,
 }
 
@@ -574,7 +574,11 @@ pub fn run_consensus_node(
             next_tick = Some(tick + 1);
             stats.ticks += 1;
             let judging = Instant::now();
-            stats.input_wait_ms += slot.first_report.map_or(0.0, |t| (judging - t).as_secs_f64() * 1e3);
+            // Ticks judged overdue are counted apart (`incomplete_ticks`): one
+            // tick that waited out the deadline would hide every other's wait.
+            if complete {
+                stats.input_wait_ms += slot.first_report.map_or(0.0, |t| (judging - t).as_secs_f64() * 1e3);
+            }
             let judged =
                 consensus.judge_with_joints(tick, &slot.intents, &slot.attention, &slot.evidence, &slot.proprio);
             stats.judge_ms += judging.elapsed().as_secs_f64() * 1e3;
