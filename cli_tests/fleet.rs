@@ -808,3 +808,45 @@ fn a_fleet_of_cells_is_started_one_cell_at_a_time() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `fleet up` on a fleet of cells starts every cell as its own `fleet up
+/// --cell` (own router, nodes and report), and ends when all have run.
+#[test]
+fn fleet_up_starts_every_cell_of_a_fleet_of_cells() {
+    let dir = tmp("upcells");
+    let out = dir.join("out");
+    let file = dir.join("cells.toml");
+    let text = format!(
+        "name = \"upcells\"\nseed = 3\nepisodes = 1\nmax_ticks = 12\npolicy = \"{}\"\ndetector = \"{}\"\ndefense = \"stop\"\n\
+         [scenario]\nrobots = 2\n\
+         [[observer]]\nid = \"o0\"\ncamera = \"overhead0\"\n[[observer]]\nid = \"o1\"\ncamera = \"overhead1\"\n\
+         [[observer]]\nid = \"o2\"\ncamera = \"overhead2\"\n\
+         [[cell]]\nname = \"a\"\n[[cell]]\nname = \"b\"\nrobots = 1\nseed = 9\n",
+        repo("models/base"),
+        repo("configs/detector.toml"),
+    );
+    std::fs::write(&file, text).unwrap();
+    let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["fleet", "up", &file.display().to_string(), "--out", &out.display().to_string()])
+        .output()
+        .unwrap();
+    let said = format!("{}{}", String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr));
+    assert!(run.status.success(), "fleet up failed:\n{said}");
+    for (cell, robots) in [("a", 2), ("b", 1)] {
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join(cell).join("report.json")).unwrap()).unwrap();
+        assert_eq!(report["fleet"], format!("upcells.{cell}"), "{said}");
+        assert_eq!((report["robots"].as_u64(), report["episodes"].as_u64()), (Some(robots), Some(1)), "{report}");
+        for (node, code) in report["node_exit"].as_object().unwrap() {
+            assert_eq!(code, 0, "cell {cell}: {node} exited with {code}");
+        }
+    }
+    // --detach starts one cell at a time.
+    let refused = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["fleet", "up", &file.display().to_string(), "--detach", "--out", &dir.join("d").display().to_string()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && err.contains("--cell"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}

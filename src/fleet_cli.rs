@@ -14,6 +14,8 @@ use vlaguard_fleet::{launch, ops, FleetConfig};
 pub enum FleetCommand {
     /// Start a world, its agents, observers and consensus as separate
     /// processes on one Zenoh mesh; a live status line per robot; Ctrl-C stops all.
+    /// A fleet of cells starts every cell (each its own `fleet up --cell`,
+    /// its report in OUT/CELL), or the one `--cell` names.
     ///
     /// Example: `vlaguard fleet up scenarios/fleet_demo.toml --keys keys/demo --secure --out out/fleet`
     Up {
@@ -160,7 +162,18 @@ pub fn run(command: FleetCommand) -> Result<()> {
     match command {
         FleetCommand::Configs { config, cell, out } => launch::configs(&load(&config, &cell)?, &out)?,
         FleetCommand::Up { config, cell, keys, secure, out, record, detach } => {
-            let cfg = load(&config, &cell)?;
+            let whole = FleetConfig::load(&config)?;
+            if cell.is_none() && !whole.cells.is_empty() {
+                if detach || record.is_some() {
+                    bail!(
+                        "fleet {:?} has cells: --detach and --record work on one cell (`--cell NAME`)",
+                        whole.name
+                    );
+                }
+                launch::up_cells(&whole, &config, keys.as_deref(), secure, &out)?;
+                return Ok(());
+            }
+            let cfg = whole.one_cell(cell.as_deref())?;
             if detach {
                 let mut args: Vec<String> = vec!["fleet".into(), "up".into(), config.display().to_string()];
                 args.extend(["--out".into(), out.display().to_string()]);

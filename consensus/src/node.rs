@@ -164,11 +164,16 @@ pub struct ConsensusStats {
     pub judge_ms: f64,
     /// Robot-ticks judged (what `judge_ms` is divided by per robot).
     pub robot_ticks: u64,
-    /// From a tick's first intent or evidence to its judgement, summed over
-    /// the ticks judged complete (ms): how long a tick waits for the slowest
-    /// agent or observer (their work and the network for the rest of its inputs).
-    pub input_wait_ms: f64,
+    /// From a tick's first intent or evidence to its judgement (ms), for
+    /// the last [`INPUT_WAITS_KEPT`] ticks judged complete: how long a tick
+    /// waits for the slowest agent or observer (their work and the network
+    /// for the rest of its inputs). Ticks judged overdue are counted apart
+    /// (`incomplete_ticks`).
+    pub input_waits_ms: std::collections::VecDeque<f32>,
 }
+
+/// How many of the latest ticks' input waits [`ConsensusStats`] keeps.
+pub const INPUT_WAITS_KEPT: usize = 4096;
 
 impl ConsensusStats {
     /// Messages dropped in all.
@@ -574,10 +579,11 @@ pub fn run_consensus_node(
             next_tick = Some(tick + 1);
             stats.ticks += 1;
             let judging = Instant::now();
-            // Ticks judged overdue are counted apart (`incomplete_ticks`): one
-            // tick that waited out the deadline would hide every other's wait.
-            if complete {
-                stats.input_wait_ms += slot.first_report.map_or(0.0, |t| (judging - t).as_secs_f64() * 1e3);
+            if let (true, Some(first)) = (complete, slot.first_report) {
+                if stats.input_waits_ms.len() == INPUT_WAITS_KEPT {
+                    stats.input_waits_ms.pop_front();
+                }
+                stats.input_waits_ms.push_back(((judging - first).as_secs_f64() * 1e3) as f32);
             }
             let judged =
                 consensus.judge_with_joints(tick, &slot.intents, &slot.attention, &slot.evidence, &slot.proprio);

@@ -133,6 +133,67 @@ pub fn load(path: Option<&Path>, what: &str) -> Result<FleetConfig> {
     Ok(cfg)
 }
 
+/// Starts every cell of a fleet of cells, each as its own `vlaguard fleet up
+/// FILE --cell NAME --out OUT/NAME` (its own router, nodes, report; a cell's
+/// `net.connect` joins its router to another's), and waits for all of them;
+/// Ctrl-C stops every cell as it stops one. `keys`: a folder with one key
+/// folder per cell (`KEYS/NAME`, from `fleet keys FILE --cell NAME`).
+pub fn up_cells(cfg: &FleetConfig, file: &Path, keys: Option<&Path>, secure: bool, out: &Path) -> Result<()> {
+    cfg.validate()?;
+    std::fs::create_dir_all(out).map_err(FleetError::write(out))?;
+    let exe = std::env::current_exe().map_err(FleetError::process("locating the vlaguard binary"))?;
+    let stop = stop_on_signal()?;
+    let mut cells = Vec::new();
+    for cell in &cfg.cells {
+        let dir = out.join(&cell.name);
+        std::fs::create_dir_all(&dir).map_err(FleetError::write(&dir))?;
+        let mut args = vec!["fleet".to_owned(), "up".into(), file.display().to_string()];
+        args.extend(["--cell".into(), cell.name.clone(), "--out".into(), dir.display().to_string()]);
+        if let Some(k) = keys {
+            args.extend(["--keys".into(), k.join(&cell.name).display().to_string()]);
+        }
+        if secure {
+            args.push("--secure".into());
+        }
+        let node = spawn_program(&exe, &format!("cell-{}", cell.name), &args, out)?;
+        println!(
+            "cell {}: fleet up running (pid {}); its log {}, its report in {}",
+            cell.name,
+            node.child.id(),
+            out.join(format!("{}.log", node.name)).display(),
+            dir.display()
+        );
+        cells.push(node);
+    }
+    let mut exits: BTreeMap<String, Option<i32>> = BTreeMap::new();
+    let mut interrupted = false;
+    while exits.len() < cells.len() {
+        if stop.load(Ordering::Relaxed) && !interrupted {
+            interrupted = true;
+            cells.iter().filter(|c| !exits.contains_key(&c.name)).for_each(interrupt);
+        }
+        for c in cells.iter_mut() {
+            if exits.contains_key(&c.name) {
+                continue;
+            }
+            if let Ok(Some(status)) = c.child.try_wait() {
+                println!("{} finished ({status})", c.name);
+                exits.insert(c.name.clone(), status.code());
+            }
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let failed: Vec<&String> = exits.iter().filter(|(_, code)| **code != Some(0)).map(|(n, _)| n).collect();
+    if !failed.is_empty() {
+        return Err(FleetError::Invalid(format!(
+            "{} did not finish cleanly: see their logs in {}",
+            failed.iter().map(|n| n.as_str()).collect::<Vec<_>>().join(", "),
+            out.display()
+        )));
+    }
+    Ok(())
+}
+
 fn stop_on_signal() -> Result<Arc<AtomicBool>> {
     Ok(vlaguard_node::stop_on_signal()?)
 }

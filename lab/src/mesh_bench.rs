@@ -85,8 +85,8 @@ pub struct TickBudget {
     /// The same per robot.
     pub fusion_and_checks_per_robot: f64,
     /// Consensus holding a tick from its first intent or evidence to its
-    /// judgement: the wait for the slowest agent or observer (mean over the
-    /// ticks judged complete, and cells).
+    /// judgement: the wait for the slowest agent or observer (median over
+    /// the ticks judged complete, every cell's together).
     pub input_wait: f64,
     /// Signing, every node of every cell together (CPU time per world tick).
     pub signing: f64,
@@ -326,9 +326,8 @@ fn run_size(args: &BenchMeshArgs, robots: usize) -> Result<SizeResult> {
         perception_per_observer: mean(observers.map(|o| o.mean_ms).collect()),
         fusion_and_checks: mean(consensus.iter().map(|c| c.judge_ms / c.ticks.max(1) as f64).collect()),
         fusion_and_checks_per_robot: judge_ms / consensus.iter().map(|c| c.robot_ticks).sum::<u64>().max(1) as f64,
-        input_wait: mean(
-            consensus.iter().map(|c| c.input_wait_ms / c.ticks.saturating_sub(c.incomplete_ticks).max(1) as f64).collect(),
-        ),
+        input_wait: Quantiles::of(consensus.iter().flat_map(|c| c.input_waits_ms.iter().map(|&w| f64::from(w))).collect())
+            .p50,
         signing: per_tick(crypto.sign_ns.saturating_sub(crypto_before.sign_ns) as f64 / 1e6),
         verification: per_tick(crypto.verify_ns.saturating_sub(crypto_before.verify_ns) as f64 / 1e6),
     };
