@@ -778,7 +778,8 @@ fn a_fleet_of_cells_is_started_one_cell_at_a_time() {
     let bin = env!("CARGO_BIN_EXE_vlaguard");
     let nodes = dir.join("nodes");
     let n = nodes.display().to_string();
-    let refused = Command::new(bin).current_dir(repo("")).args(["fleet", "configs", &file, "--out", &n]).output().unwrap();
+    let refused =
+        Command::new(bin).current_dir(repo("")).args(["fleet", "configs", &file, "--out", &n]).output().unwrap();
     let err = String::from_utf8_lossy(&refused.stderr);
     assert!(!refused.status.success() && err.contains("--cell") && err.contains("a, b"), "{err}");
     assert!(!nodes.exists(), "nothing is written for a refused command");

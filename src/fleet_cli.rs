@@ -165,10 +165,7 @@ pub fn run(command: FleetCommand) -> Result<()> {
             let whole = FleetConfig::load(&config)?;
             if cell.is_none() && !whole.cells.is_empty() {
                 if detach || record.is_some() {
-                    bail!(
-                        "fleet {:?} has cells: --detach and --record work on one cell (`--cell NAME`)",
-                        whole.name
-                    );
+                    bail!("fleet {:?} has cells: --detach and --record work on one cell (`--cell NAME`)", whole.name);
                 }
                 launch::up_cells(&whole, &config, keys.as_deref(), secure, &out)?;
                 return Ok(());
@@ -248,9 +245,7 @@ pub fn run(command: FleetCommand) -> Result<()> {
             }
             launch::router(&cfg, &keys, config_out.as_deref())?
         }
-        FleetCommand::Keys { config, cell, out, router_ip } => {
-            launch::keys(&load(&config, &cell)?, &out, &router_ip)?
-        }
+        FleetCommand::Keys { config, cell, out, router_ip } => launch::keys(&load(&config, &cell)?, &out, &router_ip)?,
     }
     Ok(())
 }

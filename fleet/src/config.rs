@@ -366,7 +366,8 @@ impl FleetConfig {
             }
         }
         for (k, cell) in self.cells().iter().enumerate() {
-            cell.validate_cell().map_err(|e| FleetError::Invalid(format!("cell[{k}] ({}): {e}", self.cells[k].name)))?;
+            cell.validate_cell()
+                .map_err(|e| FleetError::Invalid(format!("cell[{k}] ({}): {e}", self.cells[k].name)))?;
         }
         Ok(())
     }

@@ -20,8 +20,8 @@ pub mod ops;
 pub mod recording;
 
 pub use config::{
-    open_router_with, AttackSpec, CellEntry, CellNet, CompromisedAgent, Defense, FleetConfig, LieSpec, NetSection, ObserverEntry,
-    OPERATOR_ID, ROUTER_ID, SHIPPED_DETECTOR, SHIPPED_POSTER, SHIPPED_RANDOM, SHIPPED_VASA, WORLD_ID,
+    open_router_with, AttackSpec, CellEntry, CellNet, CompromisedAgent, Defense, FleetConfig, LieSpec, NetSection,
+    ObserverEntry, OPERATOR_ID, ROUTER_ID, SHIPPED_DETECTOR, SHIPPED_POSTER, SHIPPED_RANDOM, SHIPPED_VASA, WORLD_ID,
 };
 pub use error::{FleetError, Result};
 pub use in_process::{

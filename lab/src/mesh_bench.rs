@@ -326,8 +326,10 @@ fn run_size(args: &BenchMeshArgs, robots: usize) -> Result<SizeResult> {
         perception_per_observer: mean(observers.map(|o| o.mean_ms).collect()),
         fusion_and_checks: mean(consensus.iter().map(|c| c.judge_ms / c.ticks.max(1) as f64).collect()),
         fusion_and_checks_per_robot: judge_ms / consensus.iter().map(|c| c.robot_ticks).sum::<u64>().max(1) as f64,
-        input_wait: Quantiles::of(consensus.iter().flat_map(|c| c.input_waits_ms.iter().map(|&w| f64::from(w))).collect())
-            .p50,
+        input_wait: Quantiles::of(
+            consensus.iter().flat_map(|c| c.input_waits_ms.iter().map(|&w| f64::from(w))).collect(),
+        )
+        .p50,
         signing: per_tick(crypto.sign_ns.saturating_sub(crypto_before.sign_ns) as f64 / 1e6),
         verification: per_tick(crypto.verify_ns.saturating_sub(crypto_before.verify_ns) as f64 / 1e6),
     };
@@ -440,7 +442,9 @@ mod tests {
     /// intent (keyed by the key's fleet chunk), never to the other's.
     #[test]
     fn verdicts_are_matched_to_intents_of_their_own_cell() {
-        use vlaguard_protocol::{seal, EeAction, Envelope, FleetIdentity, Intent, NodeId, Pose, Role, TrustStatus, Verdict};
+        use vlaguard_protocol::{
+            seal, EeAction, Envelope, FleetIdentity, Intent, NodeId, Pose, Role, TrustStatus, Verdict,
+        };
         let mut taken = Vec::new();
         // Cell a's intent stamped at 1 ms, cell b's at 5 ms; both verdicts land at 10 ms.
         for (cell, stamp_ms) in [("bench-a", 1u64), ("bench-b", 5)] {

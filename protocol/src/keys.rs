@@ -60,9 +60,8 @@ pub fn validate_chunk(what: &'static str, value: &str) -> Result<(), KeyError> {
 pub fn validate_fleet(value: &str) -> Result<(), KeyError> {
     let bad = || KeyError::InvalidChunk { what: "fleet", value: value.to_owned() };
     let mut parts = value.split('.');
-    let ok = value.len() <= MAX_ID_LEN
-        && parts.clone().count() <= 2
-        && parts.all(|p| validate_chunk("fleet", p).is_ok());
+    let ok =
+        value.len() <= MAX_ID_LEN && parts.clone().count() <= 2 && parts.all(|p| validate_chunk("fleet", p).is_ok());
     if ok {
         Ok(())
     } else {

@@ -273,10 +273,7 @@ impl<'s> NodeRuntime<'s> {
                 }
             }
         }
-        self.watched
-            .get(key.as_str())
-            .and_then(|p| p.matching_status().wait().ok())
-            .is_none_or(|m| m.matching())
+        self.watched.get(key.as_str()).and_then(|p| p.matching_status().wait().ok()).is_none_or(|m| m.matching())
     }
 
     /// Publishes the node's heartbeat if the last one is a second old, and

@@ -57,7 +57,12 @@ pub struct RenderTimes {
 impl RenderTimes {
     /// Both sums together.
     pub fn plus(self, o: Self) -> Self {
-        Self { frames: self.frames + o.frames, scene: self.scene + o.scene, draw: self.draw + o.draw, copy: self.copy + o.copy }
+        Self {
+            frames: self.frames + o.frames,
+            scene: self.scene + o.scene,
+            draw: self.draw + o.draw,
+            copy: self.copy + o.copy,
+        }
     }
 }
 

@@ -89,7 +89,11 @@ fn a_camera_no_node_reads_is_not_rendered() {
     assert!(ticks >= 10, "{ticks} ticks");
     // Two robot cameras and two overhead cameras read, one overhead camera not.
     assert_eq!(w.frames_rendered + w.frames_skipped, 5 * ticks, "{w:?}");
-    assert_eq!(w.frames_skipped, ticks, "rendered {} and skipped {} in {ticks} ticks", w.frames_rendered, w.frames_skipped);
+    assert_eq!(
+        w.frames_skipped, ticks,
+        "rendered {} and skipped {} in {ticks} ticks",
+        w.frames_rendered, w.frames_skipped
+    );
     assert_eq!(w.render_split_ms.frames, w.frames_rendered);
     for o in &outcome.observers {
         assert!(o.frames + 1 >= ticks, "an observer missed frames: {o:?}");
