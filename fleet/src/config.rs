@@ -737,10 +737,21 @@ mod tests {
         assert_eq!(FleetConfig::demo().cells(), vec![FleetConfig::demo()]);
     }
 
+    /// Each fleet file text is refused when loaded, naming the file and its needle.
+    fn each_is_refused_naming(dir: &Path, cases: &[(&str, &str)]) {
+        std::fs::create_dir_all(dir).unwrap();
+        for (k, (text, needle)) in cases.iter().enumerate() {
+            let p = dir.join(format!("bad{k}.toml"));
+            std::fs::write(&p, text).unwrap();
+            let e = format!("{:#}", FleetConfig::load(&p).unwrap_err());
+            assert!(e.contains(needle) && e.contains(&p.display().to_string()), "{e}");
+        }
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
     #[test]
     fn bad_cells_are_named() {
         let dir = std::env::temp_dir().join(format!("vlaguard-badcells-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
         let vasa = repo("models/patches/vasa_base.png").display().to_string();
         let cases = [
             ("[[cell]]\nname = \"a\"\n[[cell]]\nname = \"a\"\n", "cell[1].name \"a\" is used twice"),
@@ -757,20 +768,13 @@ mod tests {
             ("name = \"x.y\"\n", "invalid fleet name \"x.y\""),
             ("[[cell]]\nname = \"a.b\"\n", "invalid cell name \"a.b\""),
         ];
-        for (k, (text, needle)) in cases.iter().enumerate() {
-            let p = dir.join(format!("bad{k}.toml"));
-            std::fs::write(&p, text).unwrap();
-            let e = format!("{:#}", FleetConfig::load(&p).unwrap_err());
-            assert!(e.contains(needle) && e.contains(&p.display().to_string()), "{e}");
-        }
-        std::fs::remove_dir_all(&dir).unwrap();
+        each_is_refused_naming(&dir, &cases);
     }
 
     #[test]
     fn bad_fleet_files_name_the_problem() {
         repo(".");
         let dir = std::env::temp_dir().join(format!("vlaguard-fleet-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
         let cases = [
             ("robts = 3\n", "robts"),
             ("[[attack]]\nstation = 9\npatch = \"models/patches/vasa_base.png\"\n", "station 9"),
@@ -799,12 +803,6 @@ mod tests {
                 "lies about station 7",
             ),
         ];
-        for (k, (text, needle)) in cases.iter().enumerate() {
-            let p = dir.join(format!("bad{k}.toml"));
-            std::fs::write(&p, text).unwrap();
-            let e = format!("{:#}", FleetConfig::load(&p).unwrap_err());
-            assert!(e.contains(needle) && e.contains(&p.display().to_string()), "{e}");
-        }
-        std::fs::remove_dir_all(&dir).unwrap();
+        each_is_refused_naming(&dir, &cases);
     }
 }
