@@ -842,6 +842,13 @@ fn fleet_up_starts_every_cell_of_a_fleet_of_cells() {
             assert_eq!(code, 0, "cell {cell}: {node} exited with {code}");
         }
     }
+    // `fleet status OUT` names the cells' own folders.
+    let status = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["fleet", "status", &out.display().to_string()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&status.stderr);
+    assert!(!status.status.success() && err.contains("fleet of cells") && err.contains(&cell_dir(&out, "b")), "{err}");
     // --detach starts one cell at a time.
     let refused = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
         .args(["fleet", "up", &file.display().to_string(), "--detach", "--out", &dir.join("d").display().to_string()])
@@ -850,4 +857,8 @@ fn fleet_up_starts_every_cell_of_a_fleet_of_cells() {
     let err = String::from_utf8_lossy(&refused.stderr);
     assert!(!refused.status.success() && err.contains("--cell"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
+}
+
+fn cell_dir(out: &Path, cell: &str) -> String {
+    out.join(cell).display().to_string()
 }

@@ -248,6 +248,15 @@ pub fn run_cells_in_process(
     outcomes
 }
 
+/// Sets every switch it holds when dropped.
+struct StopOnExit(Vec<Arc<AtomicBool>>);
+
+impl Drop for StopOnExit {
+    fn drop(&mut self) {
+        self.0.iter().for_each(|f| f.store(true, Ordering::Relaxed));
+    }
+}
+
 /// Runs one cell's nodes around the running `router` (listening on `locator`).
 fn run_cell_on(
     cfg: &FleetConfig,
@@ -277,9 +286,13 @@ fn run_cell_on(
         MeshSwitches { router: locator.to_owned(), identity: Some(identity.clone()), ..MeshSwitches::default() };
     let id_of = |role, id: &str| node_identity(&identity, &NodeId::new(role, id));
     std::thread::scope(|scope| -> Result<MeshOutcome> {
+        // Dropped when this closure returns, before the scope waits for the
+        // nodes: a run that fails half-way stops the nodes it started.
+        let mut started = StopOnExit(vec![stop.clone(), switches.finished.clone()]);
         let mut replicas = Vec::new();
         for (k, id) in cfg.consensus_ids().into_iter().enumerate() {
             let own = Arc::new(AtomicBool::new(false));
+            started.0.push(own.clone());
             switches.consensus.push((id.clone(), own.clone()));
             let (session, reports, judged) = (open_client(cfg, locator)?, reports.clone(), switches.judged.clone());
             let me = id_of(Role::Consensus, &id)?;
@@ -300,6 +313,7 @@ fn run_cell_on(
         let mut observers = Vec::new();
         for o in &cfg.observers {
             let own = Arc::new(AtomicBool::new(false));
+            started.0.push(own.clone());
             switches.observers.push((o.id.clone(), own.clone()));
             let (session, ocfg, me) =
                 (open_client(cfg, locator)?, cfg.observer_config(&o.id)?, id_of(Role::Observer, &o.id)?);

@@ -51,9 +51,22 @@ impl FleetState {
     /// Reads the state of the fleet started into `out`.
     pub fn read(out: &Path) -> Result<Self> {
         let path = out.join(STATE_FILE);
-        let text = std::fs::read_to_string(&path).map_err(|e| FleetError::File {
-            path: path.clone(),
-            message: format!("{e} (was a fleet started with `fleet up --out {}`?)", out.display()),
+        let text = std::fs::read_to_string(&path).map_err(|e| {
+            // A fleet of cells keeps one folder per cell.
+            let mut cells: Vec<String> = std::fs::read_dir(out)
+                .into_iter()
+                .flatten()
+                .flatten()
+                .filter(|d| d.path().join(STATE_FILE).is_file())
+                .map(|d| d.path().display().to_string())
+                .collect();
+            cells.sort();
+            let message = if cells.is_empty() {
+                format!("{e} (was a fleet started with `fleet up --out {}`?)", out.display())
+            } else {
+                format!("{e}: {} holds a fleet of cells; name one: {}", out.display(), cells.join(", "))
+            };
+            FleetError::File { path: path.clone(), message }
         })?;
         serde_json::from_str(&text).map_err(|e| FleetError::File { path, message: e.to_string() })
     }

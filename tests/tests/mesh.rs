@@ -15,7 +15,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use vlaguard_consensus::DetectorConfig;
-use vlaguard_fleet::{run_in_process, AttackSpec, Defense, FleetConfig, LieSpec, MeshOutcome};
+use vlaguard_fleet::{run_in_process, run_in_process_with, AttackSpec, Defense, FleetConfig, LieSpec, MeshOutcome};
 use vlaguard_protocol::envelope::now_ns;
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
@@ -73,6 +73,24 @@ fn a_clean_fleet_stays_trusted() {
     for a in &outcome.agents {
         assert_eq!(a.policy_ticks, outcome.world.ticks);
     }
+}
+
+/// A run that cannot start every node (here: no key for observer o0, found
+/// after the consensus replica is running) returns the error, and the nodes
+/// it had started stop, rather than the run waiting on them for ever.
+#[test]
+fn a_run_that_fails_half_way_stops_the_nodes_it_started() {
+    let cfg = fleet("halfway", 7);
+    let nodes: Vec<NodeId> = cfg.nodes().into_iter().filter(|n| n.id != "o0").collect();
+    let identity = std::sync::Arc::new(FleetIdentity::generate(&cfg.name, &nodes).unwrap());
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let got = run_in_process_with(&cfg, identity, &Default::default(), |_| {});
+        tx.send(got.map(|_| ()).map_err(|e| e.to_string())).ok();
+    });
+    let got = rx.recv_timeout(Duration::from_secs(60)).expect("the run did not return within 60 s");
+    let err = got.expect_err("a run without o0's key ran");
+    assert!(err.contains("o0"), "{err}");
 }
 
 /// The world renders a camera only while some node reads it: with two
