@@ -438,6 +438,9 @@ fn bench_mesh_reports_latency_against_raw_zenoh_per_fleet_size() {
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let sizes = report["sizes"].as_array().unwrap();
     assert_eq!(sizes.iter().map(|s| s["robots"].as_u64().unwrap()).collect::<Vec<_>>(), [1, 2]);
+    // The most robots that held the control rate, from the sizes' own rates.
+    let held = sizes.iter().filter(|s| s["ticks_per_s"].as_f64().unwrap() >= 10.0).map(|s| s["robots"].as_u64());
+    assert_eq!(report["holds_at_control_rate"].as_u64(), held.max().flatten(), "{report}");
     for s in sizes {
         let robots = s["robots"].as_u64().unwrap();
         let matched = s["intent_to_verdict_ms"]["n"].as_u64().unwrap();

@@ -125,7 +125,16 @@ struct Report {
     policy: String,
     ticks: u64,
     cells: usize,
+    /// The control rate the fleet is meant to hold (ticks/s).
+    control_hz: f64,
+    /// The most robots of the sizes run that held it (none: no size did).
+    holds_at_control_rate: Option<usize>,
     sizes: Vec<SizeResult>,
+}
+
+/// The most robots among `sizes` whose fleet held `hz` ticks a second.
+fn most_robots_holding(sizes: &[SizeResult], hz: f64) -> Option<usize> {
+    sizes.iter().filter(|s| s.ticks_per_s >= hz).map(|s| s.robots).max()
 }
 
 /// Samples the tap took in: arrival (ns since the Unix epoch), key and bytes.
@@ -424,10 +433,18 @@ pub fn run(args: &BenchMeshArgs) -> Result<Vec<SizeResult>> {
             .map_err(|e| LabError::Invalid(format!("drawing {}: {e}", path.display())))?;
         println!("plot drawn to {}", path.display());
     }
+    let hz = args.base.scenario.control_hz;
+    let holds = most_robots_holding(&sizes, hz);
+    match holds {
+        Some(n) => println!("holds {hz} ticks/s with up to {n} robots of the sizes run"),
+        None => println!("no size run held {hz} ticks/s"),
+    }
     let report = Report {
         policy: args.base.policy.display().to_string(),
         ticks: args.ticks,
         cells: args.cells,
+        control_hz: hz,
+        holds_at_control_rate: holds,
         sizes: sizes.clone(),
     };
     vlaguard_node::write_json(args.json, &report)?;
@@ -480,6 +497,25 @@ mod tests {
         let (mut ms, _) = latencies(&taken);
         ms.sort_by(f64::total_cmp);
         assert_eq!(ms, [5.0, 9.0], "each cell's verdict against its own intent");
+    }
+
+    #[test]
+    fn the_most_robots_holding_the_rate_is_the_largest_size_at_or_above_it() {
+        let size = |robots, ticks_per_s| SizeResult {
+            robots,
+            cells: 1,
+            ticks: 10,
+            ticks_per_s,
+            tick_ms: TickBudget::default(),
+            intent_to_verdict_ms: Quantiles::default(),
+            zenoh_round_trip_ms: Quantiles::default(),
+            ratio_p99: 1.0,
+            ratio_p50: 1.0,
+            message_bytes: 0,
+        };
+        let sizes = [size(2, 24.0), size(4, 10.0), size(8, 7.7)];
+        assert_eq!(most_robots_holding(&sizes, 10.0), Some(4));
+        assert_eq!(most_robots_holding(&sizes, 30.0), None);
     }
 
     #[test]
