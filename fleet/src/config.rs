@@ -306,33 +306,37 @@ impl FleetConfig {
         if self.cells.is_empty() {
             return vec![self.clone()];
         }
-        self.cells
-            .iter()
-            .map(|c| {
-                let mut cell = FleetConfig { cells: Vec::new(), ..self.clone() };
-                cell.name = vlaguard_protocol::keys::cell_fleet(&self.name, &c.name);
-                cell.seed = c.seed.unwrap_or(self.seed);
-                cell.scenario.robots = c.robots.unwrap_or(self.scenario.robots);
-                cell.attacks = c.attacks.clone().unwrap_or_else(|| self.attacks.clone());
-                cell.compromised = c.compromised.clone().unwrap_or_else(|| self.compromised.clone());
-                cell.net = c.net.as_ref().map_or_else(|| self.net.clone(), |n| n.over(&self.net));
-                cell
-            })
-            .collect()
+        self.cells.iter().map(|c| self.expand(c)).collect()
+    }
+
+    /// Cell `c` of this fleet, as the one-cell fleet it runs.
+    fn expand(&self, c: &CellEntry) -> FleetConfig {
+        let mut cell = FleetConfig { cells: Vec::new(), ..self.clone() };
+        cell.name = vlaguard_protocol::keys::cell_fleet(&self.name, &c.name);
+        cell.seed = c.seed.unwrap_or(self.seed);
+        cell.scenario.robots = c.robots.unwrap_or(self.scenario.robots);
+        cell.attacks = c.attacks.clone().unwrap_or_else(|| self.attacks.clone());
+        cell.compromised = c.compromised.clone().unwrap_or_else(|| self.compromised.clone());
+        cell.net = c.net.as_ref().map_or_else(|| self.net.clone(), |n| n.over(&self.net));
+        cell
+    }
+
+    /// The names of the fleet's cells, joined by commas (what refusals list).
+    pub fn cell_names(&self) -> String {
+        self.cells.iter().map(|c| c.name.as_str()).collect::<Vec<_>>().join(", ")
     }
 
     /// The cell named `name`, as the one-cell fleet it runs (what `fleet up
     /// --cell` starts); the names are listed when there is none.
     pub fn cell(&self, name: &str) -> Result<FleetConfig> {
-        let at = self.cells.iter().position(|c| c.name == name).ok_or_else(|| {
-            let names: Vec<&str> = self.cells.iter().map(|c| c.name.as_str()).collect();
-            FleetError::Invalid(if names.is_empty() {
+        let c = self.cells.iter().find(|c| c.name == name).ok_or_else(|| {
+            FleetError::Invalid(if self.cells.is_empty() {
                 format!("--cell {name:?}: the fleet has no [[cell]] tables")
             } else {
-                format!("--cell {name:?}: the fleet's cells are {}", names.join(", "))
+                format!("--cell {name:?}: the fleet's cells are {}", self.cell_names())
             })
         })?;
-        Ok(self.cells().swap_remove(at))
+        Ok(self.expand(c))
     }
 
     /// The one-cell fleet a command that starts or serves one cell works on:
@@ -347,7 +351,7 @@ impl FleetConfig {
                 "fleet {:?} has cells {}: name one with --cell (each cell runs its own `fleet up --cell`; \
                  their routers join through each cell's `net.connect`)",
                 self.name,
-                self.cells.iter().map(|c| c.name.as_str()).collect::<Vec<_>>().join(", ")
+                self.cell_names()
             ))),
         }
     }

@@ -286,8 +286,9 @@ fn run_cell_on(
         MeshSwitches { router: locator.to_owned(), identity: Some(identity.clone()), ..MeshSwitches::default() };
     let id_of = |role, id: &str| node_identity(&identity, &NodeId::new(role, id));
     std::thread::scope(|scope| -> Result<MeshOutcome> {
-        // Dropped when this closure returns, before the scope waits for the
-        // nodes: a run that fails half-way stops the nodes it started.
+        // Every node's stop switch: dropped once the world is done, or when
+        // this closure returns early, before the scope waits for the nodes
+        // (a run that fails half-way stops the nodes it started).
         let mut started = StopOnExit(vec![stop.clone(), switches.finished.clone()]);
         let mut replicas = Vec::new();
         for (k, id) in cfg.consensus_ids().into_iter().enumerate() {
@@ -343,16 +344,13 @@ fn run_cell_on(
                 Ok(stats?)
             })
         };
-        let flags: Vec<Arc<AtomicBool>> =
-            switches.observers.iter().chain(&switches.consensus).map(|(_, f)| f.clone()).collect();
         let finished = switches.finished.clone();
         control(switches);
         let world = world_thread.join().map_err(|_| FleetError::Panicked("world"))?;
         finished.store(true, Ordering::Relaxed);
         // Let the last tick's verdicts land, then stop everyone.
         std::thread::sleep(Duration::from_millis(200));
-        stop.store(true, Ordering::Relaxed);
-        flags.iter().for_each(|f| f.store(true, Ordering::Relaxed));
+        drop(started);
         let mut replicas = replicas
             .into_iter()
             .map(|h| h.join().map_err(|_| FleetError::Panicked("consensus"))?)

@@ -127,7 +127,7 @@ pub fn load(path: Option<&Path>, what: &str) -> Result<FleetConfig> {
         return Err(FleetError::Invalid(format!(
             "{what} works on one cell, and fleet {:?} has cells {}: give it a fleet file of one cell",
             cfg.name,
-            cfg.cells.iter().map(|c| c.name.as_str()).collect::<Vec<_>>().join(", ")
+            cfg.cell_names()
         )));
     }
     Ok(cfg)

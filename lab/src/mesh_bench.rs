@@ -174,7 +174,7 @@ fn tap(cfg: &FleetConfig, mesh: &MeshSwitches, taken: Taken) -> Result<()> {
 /// Intent-to-verdict latencies (ms) and the mean intent envelope size.
 fn latencies(taken: &[(u64, String, Vec<u8>)]) -> (Vec<f64>, usize) {
     let limits = Limits::default();
-    // Keyed by cell (a key's fleet chunk), robot and tick: cells share robot ids.
+    // Keyed by cell (the envelope's fleet), robot and tick: cells share robot ids.
     let mut intents: BTreeMap<(String, String, u64), u64> = BTreeMap::new();
     let mut verdicts: Vec<((String, String, u64), u64)> = Vec::new();
     let mut sizes = Vec::new();
@@ -182,7 +182,7 @@ fn latencies(taken: &[(u64, String, Vec<u8>)]) -> (Vec<f64>, usize) {
         // The bench's own mesh: decoded on its key, the signature not checked again.
         let Ok(opened) = open(key, bytes, &limits) else { continue };
         let env = opened.envelope;
-        let cell = key.split('/').nth(1).unwrap_or_default().to_owned();
+        let cell = env.fleet;
         match env.payload {
             Payload::Intent(i) => {
                 sizes.push(bytes.len());

@@ -54,18 +54,6 @@ pub struct RenderTimes {
     pub copy: f64,
 }
 
-impl RenderTimes {
-    /// Both sums together.
-    pub fn plus(self, o: Self) -> Self {
-        Self {
-            frames: self.frames + o.frames,
-            scene: self.scene + o.scene,
-            draw: self.draw + o.draw,
-            copy: self.copy + o.copy,
-        }
-    }
-}
-
 impl Cameras {
     /// Creates the renderers a world's cameras need.
     pub fn new(world: &World) -> Result<Self, SimError> {
@@ -83,6 +71,15 @@ impl Cameras {
             }
         }
         Ok(Self { renderers, times: RenderTimes::default() })
+    }
+
+    /// New renderers for `world`'s model (its prints changed), keeping the
+    /// render times so far.
+    pub fn renew(&mut self, world: &World) -> Result<(), SimError> {
+        let times = self.times;
+        *self = Self::new(world)?;
+        self.times = times;
+        Ok(())
     }
 
     /// Where rendering time went so far.

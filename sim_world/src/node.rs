@@ -303,8 +303,6 @@ pub fn run_world_node(
     world.reset(seed)?;
     place_attacks(&mut world, &cfg.attacks, seed)?;
     let mut cams = Cameras::new(&world)?;
-    // Render times of renderers replaced at an episode's new prints.
-    let mut render_split = camera::RenderTimes::default();
     let mut deferred = Vec::new();
     if let Some(wait) = cfg.await_agents {
         let pattern = keys::all_alive(fleet, Role::Agent).map_err(|e| SimError::Net(e.to_string()))?;
@@ -457,12 +455,11 @@ pub fn run_world_node(
             world.reset(seed)?;
             if !cfg.attacks.is_empty() {
                 place_attacks(&mut world, &cfg.attacks, seed)?;
-                render_split = render_split.plus(cams.times());
-                cams = Cameras::new(&world)?;
+                cams.renew(&world)?;
             }
         }
     }
-    stats.render_split_ms = render_split.plus(cams.times());
+    stats.render_split_ms = cams.times();
     Ok(stats)
 }
 
