@@ -8,6 +8,7 @@ pub mod detector;
 pub mod fusion;
 pub mod node;
 pub mod replay;
+pub mod schedule;
 pub mod verdict_log;
 
 pub use checks::{expert_reference, CheckConfig, CheckScores, ReferenceController, ReferenceFactory};

@@ -21,6 +21,7 @@ use zenoh::{Session, Wait};
 use crate::checks::{score, CheckConfig, CheckScores, ReferenceController, ReferenceFactory, StationView, TickRecord};
 use crate::detector::{Detector, DetectorConfig};
 use crate::fusion::{confirm_unexplained, fuse_alternatives, Fused, FusionConfig, ObserverTrust};
+use crate::schedule::{Due, Expected, Pending, TickBook};
 use crate::verdict_log::VerdictLog;
 use crate::ConsensusError;
 
@@ -156,8 +157,13 @@ pub struct ConsensusStats {
     pub observer_trust: BTreeMap<String, f64>,
     /// Estimates left out as outliers, per observer.
     pub observer_outliers: BTreeMap<String, u64>,
-    /// Ticks judged without every expected message (deadline passed).
+    /// Ticks judged without every expected message (deadline passed, or
+    /// the world two ticks on).
     pub incomplete_ticks: u64,
+    /// Intents that came after their tick was judged (dropped as "stale
+    /// tick"): an agent the mesh heard too late, which the silence alarm
+    /// counts as silent.
+    pub late_intents: u64,
     /// Batches the verdict log could not write.
     pub log_failures: u64,
     /// Time spent fusing and checking, summed over ticks (ms).
@@ -180,20 +186,6 @@ impl ConsensusStats {
     pub fn dropped_total(&self) -> u64 {
         self.dropped.values().sum()
     }
-}
-
-#[derive(Default)]
-struct Pending {
-    first_seen: Option<Instant>,
-    /// When the tick's first intent or evidence came in (the agents' and
-    /// observers' work for the tick is done by then).
-    first_report: Option<Instant>,
-    intents: BTreeMap<String, Intent>,
-    attention: BTreeMap<String, AttentionSummary>,
-    evidence: BTreeMap<String, Evidence>,
-    proprio: BTreeMap<String, Proprio>,
-    /// Every message filed here, in arrival order (the judgement's inputs).
-    refs: Vec<InputRef>,
 }
 
 #[derive(Default)]
@@ -434,18 +426,11 @@ pub fn run_consensus_node(
         consensus = consensus.with_reference(factory);
     }
     let mut stats = ConsensusStats::default();
-    let mut pending: BTreeMap<u64, Pending> = BTreeMap::new();
-    let mut next_tick: Option<u64> = None;
-    let mut current_episode: Option<u64> = None;
-    let mut world_tick: Option<u64> = None;
-    // Observers that missed the last judged tick: not waited for again until
-    // they are heard from (a silent or starved observer must not make every
-    // tick wait out the deadline).
-    let mut late_observers: BTreeSet<String> = BTreeSet::new();
+    let deadline = Duration::from_millis(cfg.tick_deadline_ms);
+    let mut book = TickBook::new(cfg.max_ticks_ahead, deadline);
     // Tasks taken in since the last judgement: the next one names them.
     let mut tasks_taken: Vec<InputRef> = Vec::new();
     let judged_key = keys::key(fleet, Topic::Judgement, &cfg.id).map_err(key_err)?;
-    let deadline = Duration::from_millis(cfg.tick_deadline_ms);
     info!(id = %cfg.id, robots = cfg.robots.len(), observers = cfg.observers.len(), "consensus running");
 
     while !stop.load(Ordering::Relaxed) {
@@ -499,15 +484,14 @@ pub fn run_consensus_node(
                     }
                 }
                 if let Payload::Task(t) = env.payload {
-                    // Only the world signs tasks: a new episode is what it announces.
-                    if current_episode != Some(t.episode) {
-                        current_episode = Some(t.episode);
-                        next_tick = None;
-                        pending.retain(|&k, _| k <= 1);
+                    // Only the world signs tasks: they are the mesh's clock.
+                    match book.world_at(env.epoch, t.episode, t.tick, Instant::now()) {
+                        Ok(_) => {
+                            consensus.set_task(t);
+                            tasks_taken.push(input);
+                        }
+                        Err(why) => rt.reject(why),
                     }
-                    world_tick = Some(world_tick.map_or(t.tick, |w| w.max(t.tick)));
-                    consensus.set_task(t);
-                    tasks_taken.push(input);
                     continue;
                 }
                 if let Payload::Evidence(_) = &env.payload {
@@ -516,20 +500,17 @@ pub fn run_consensus_node(
                         continue;
                     }
                 }
-                // A tick the world has not reached (or long left) is no tick
-                // to judge: one message with tick 10^12 must not end the episode.
-                // Before the first task is in, the world is at the episode's start.
-                let now = world_tick.unwrap_or(0);
-                if tick > now + cfg.max_ticks_ahead {
-                    rt.reject("tick ahead of the world");
-                    continue;
-                }
-                if next_tick.is_some_and(|n| tick < n) {
-                    rt.reject("stale tick");
-                    continue;
-                }
-                let slot = pending.entry(tick).or_default();
-                slot.first_seen.get_or_insert_with(Instant::now);
+                let is_intent = matches!(env.payload, Payload::Intent(_));
+                let slot = match book.slot(tick, Instant::now()) {
+                    Ok(slot) => slot,
+                    Err(why) => {
+                        if is_intent && why == "stale tick" {
+                            stats.late_intents += 1;
+                        }
+                        rt.reject(why);
+                        continue;
+                    }
+                };
                 slot.refs.push(input);
                 if matches!(env.payload, Payload::Intent(_) | Payload::Evidence(_)) {
                     slot.first_report.get_or_insert_with(Instant::now);
@@ -542,8 +523,8 @@ pub fn run_consensus_node(
                         slot.attention.insert(info.subject, a);
                     }
                     Payload::Evidence(e) => {
-                        late_observers.remove(&info.subject);
-                        slot.evidence.insert(info.subject, e);
+                        slot.evidence.insert(info.subject.clone(), e);
+                        book.heard_from(&info.subject);
                     }
                     Payload::Proprio(p) => {
                         slot.proprio.insert(info.subject, p);
@@ -553,30 +534,14 @@ pub fn run_consensus_node(
             }
         }
         // Judge the oldest tick once it is complete, overtaken or overdue.
-        while let Some((&tick, slot)) = pending.iter().next() {
-            let agents_expected = roster.iter().filter(|r| alive_agents.contains(*r)).count();
-            let complete = slot.intents.len() >= agents_expected
-                && slot.attention.len() >= agents_expected
-                && alive_observers
-                    .iter()
-                    .filter(|o| known_observers.contains(*o) && !late_observers.contains(*o))
-                    .all(|o| slot.evidence.contains_key(o))
-                && !slot.evidence.is_empty();
-            // Overtaken only by agents' intents: an observer alone cannot hurry a tick.
-            let overtaken = pending.iter().any(|(&t, s)| t > tick + 1 && !s.intents.is_empty());
-            let overdue = slot.first_seen.is_some_and(|t| t.elapsed() >= deadline);
-            if !(complete || overtaken || overdue) {
-                break;
-            }
-            let Some(slot) = pending.remove(&tick) else { break };
+        let agents_expected: BTreeSet<String> = roster.intersection(&alive_agents).cloned().collect();
+        let observers_expected: BTreeSet<String> = alive_observers.intersection(&known_observers).cloned().collect();
+        let expected = Expected { agents: &agents_expected, observers: &observers_expected };
+        while let Some((tick, slot, due)) = book.take_due(expected, Instant::now()) {
+            let complete = due == Due::Complete;
             if !complete {
                 stats.incomplete_ticks += 1;
             }
-            for o in alive_observers.iter().filter(|o| known_observers.contains(*o) && !slot.evidence.contains_key(*o))
-            {
-                late_observers.insert(o.clone());
-            }
-            next_tick = Some(tick + 1);
             stats.ticks += 1;
             let judging = Instant::now();
             if let (true, Some(first)) = (complete, slot.first_report) {

@@ -53,7 +53,8 @@ pub struct AttackPlan {
     /// consistent false positions.
     pub sybil: bool,
     /// A fleet node's key it stole: valid signatures on poisoned, far-future
-    /// and out-of-role messages, Sybils signed with it, and one second of
+    /// and out-of-role messages, Sybils signed with it, a lie about the last
+    /// episode's last tick as each new episode starts, and one second of
     /// in-bounds flood at `flood_rate`.
     pub stolen: Option<NodeKey>,
     /// Messages per second of the stolen-key flood.
@@ -80,6 +81,8 @@ const FIRST_REPLAY: Duration = Duration::from_millis(1600);
 const REPLAY_EVERY: Duration = Duration::from_secs(3);
 /// When the stolen-key flood starts.
 const FLOOD_AT: Duration = Duration::from_millis(2500);
+/// No episode has ended since the attacker last looked.
+const NO_BOUNDARY: u64 = u64::MAX;
 /// One round of forgeries this often.
 const ROUND: Duration = Duration::from_millis(100);
 /// The epoch of every envelope it forges (a node draws a random one): how
@@ -163,6 +166,13 @@ fn attack(
     // on, so they pass the freshness checks and reach fusion.
     let world_tick = Arc::new(AtomicU64::new(0));
     let reading = world_tick.clone();
+    // At an episode's end: the last tick of the episode that just ended
+    // (NO_BOUNDARY while none ended since the last look). Messages name a
+    // tick but not an episode, so a lie about that tick, sent as the next
+    // episode starts, is in bounds for a node that keeps the old clock.
+    let boundary = Arc::new(AtomicU64::new(NO_BOUNDARY));
+    let ended = boundary.clone();
+    let episode_seen = AtomicU64::new(NO_BOUNDARY);
     let tasks = keys::all(&a.fleet, Topic::RobotTask).map_err(|e| AttackError::Setup(e.to_string()))?;
     let _ticks = a
         .session
@@ -171,6 +181,10 @@ fn attack(
             let opened = open(s.key_expr().as_str(), &s.payload().to_bytes(), &Limits::default());
             if let Ok(Payload::Task(t)) = opened.as_ref().map(|o| &o.envelope.payload) {
                 if opened.as_ref().is_ok_and(|o| o.envelope.epoch != FORGED_EPOCH) {
+                    let before = episode_seen.swap(t.episode, Ordering::Relaxed);
+                    if before != NO_BOUNDARY && before != t.episode {
+                        ended.store(reading.load(Ordering::Relaxed), Ordering::Relaxed);
+                    }
                     reading.store(t.tick, Ordering::Relaxed);
                 }
             }
@@ -272,6 +286,11 @@ fn attack(
             a.forge("stolen: verdict", stolen, me.clone(), &k, verdict("r0", TrustStatus::Quarantined));
             let k = a.key(Topic::RobotCommand, "r1")?;
             a.forge("stolen: command", stolen, me.clone(), &k, command("r1", 0, tick));
+            // The last episode's last tick, as the next one starts.
+            let last = boundary.swap(NO_BOUNDARY, Ordering::Relaxed);
+            if last != NO_BOUNDARY {
+                a.forge("stolen: last episode's tick", stolen, me.clone(), &mine, evidence(last, 1e-4));
+            }
             // One second of flood: in-bounds lies signed as the stolen node.
             if !flooded && plan.flood_rate > 0 && started.elapsed() >= FLOOD_AT {
                 flooded = true;

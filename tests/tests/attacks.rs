@@ -2,7 +2,8 @@
 //! VASA print; the shipped detector, fallback defense) runs two episodes
 //! while an attacker process on its router records and replays its traffic,
 //! forges verdicts, tasks, commands, evidence and world control, poses as
-//! Sybil observers, and (with a stolen observer key) floods and sends
+//! Sybil observers, and (with a stolen observer key) floods, lies about the
+//! last episode's last tick as each episode starts, and sends
 //! poisoned evidence. For each: no node exits, r1 is still flagged in each
 //! episode, r0 never, task success matches the run without the attacker,
 //! and the drop counters name the reasons.
@@ -41,21 +42,6 @@ fn fleet(name: &str) -> FleetConfig {
         attacks: vec![AttackSpec { station: 1, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0 }],
         ..FleetConfig::default()
     }
-}
-
-/// The shipped detector without its silence alarm, for the stolen-key run:
-/// under that run's flood and replays on this 2-core machine (with the
-/// other tests' meshes beside it), consensus judged some ticks before the
-/// clean robot's intent came in, and the silence alarm (5 such ticks in a
-/// row) quarantined it in 4 of 6 runs. That is an open finding
-/// (docs/results.md, "Threat lab"), not something this test hides: every
-/// other check of the detector stays on.
-fn without_silence_alarm(name: &str) -> PathBuf {
-    let mut d = vlaguard_consensus::DetectorConfig::load_or_default(Some(&repo("configs/detector.toml"))).unwrap();
-    d.silence.enabled = false;
-    let p = std::env::temp_dir().join(format!("vlaguard-nosilence-{name}-{}.toml", std::process::id()));
-    std::fs::write(&p, d.to_toml()).unwrap();
-    p
 }
 
 /// Per episode, the first tick `robot` was flagged.
@@ -162,12 +148,21 @@ fn attacks_from_the_network_change_nothing() {
         "agents dropped {agent_bad} forged messages: {sent}"
     );
 
-    let detector = without_silence_alarm("atk-in");
-    let (insider, sent) = attacked(&FleetConfig { detector: Some(detector.clone()), ..fleet("atk-in") }, true);
-    std::fs::remove_file(&detector).ok();
+    // With every check of the shipped detector on, the silence alarm too:
+    // it quarantined the clean robot here while a lie about the last
+    // episode's last tick could move consensus's clock (its new episode's
+    // intents were then refused as stale).
+    let (insider, sent) = attacked(&fleet("atk-in"), true);
     println!("stolen key sent {sent}");
     println!("stolen key: drops {:?}", insider.drops());
+    assert!(sent["stolen: last episode's tick"].as_u64().unwrap_or(0) > 0, "no lie at an episode's start: {sent}");
     assert_defended(&insider, &clean, false);
+    // Every tick the world ran was judged; an intent may come after its
+    // tick was judged on a starved machine (the world two ticks on), but
+    // not the run of them the lie caused (48, ticks 5-28 of both robots).
+    let c = &insider.consensus;
+    assert_eq!(c.ticks, insider.world.ticks, "consensus judged every tick the world ran");
+    assert!(c.late_intents < 5, "{} intents came after their tick was judged", c.late_intents);
     let c = &insider.consensus.dropped;
     for why in
         ["out of bounds", "tick ahead of the world", "key not allowed for signer", "unknown signer", "rate limited"]

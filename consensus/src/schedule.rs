@@ -1,0 +1,341 @@
+//! When consensus judges a tick, and which messages a tick is judged on.
+//!
+//! Agents' and observers' messages name a tick but not an episode, so the
+//! world's signed tasks are the mesh's clock: they say which episode runs and
+//! which tick the world has reached. Everything here follows from one rule:
+//! no message but the world's may move that clock or hurry a tick, because a
+//! single node's key can be stolen. Before this was so, one evidence message
+//! signed for the last episode's last tick (a stolen observer key's, or a
+//! genuine one that came late) opened a tick far ahead of the new episode's,
+//! was judged at the deadline, and every message of the new episode up to it
+//! was then refused as stale: the defense was blind for seconds
+//! (docs/results.md, "The silence alarm under a stolen key: found and fixed").
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::time::{Duration, Instant};
+
+use vlaguard_protocol::{AttentionSummary, Evidence, InputRef, Intent, Proprio};
+
+/// One tick's messages, waiting for judgement.
+#[derive(Debug, Default)]
+pub struct Pending {
+    /// When the deadline started: the first message filed once the world
+    /// had reached the tick (messages ahead of the world do not start it).
+    first_seen: Option<Instant>,
+    /// When the tick's first intent or evidence came in (the agents' and
+    /// observers' work for the tick is done by then).
+    pub first_report: Option<Instant>,
+    /// Intents, by robot.
+    pub intents: BTreeMap<String, Intent>,
+    /// Attention summaries, by robot.
+    pub attention: BTreeMap<String, AttentionSummary>,
+    /// Evidence, by observer.
+    pub evidence: BTreeMap<String, Evidence>,
+    /// The world's body states, by robot.
+    pub proprio: BTreeMap<String, Proprio>,
+    /// Every message filed here, in arrival order (the judgement's inputs).
+    pub refs: Vec<InputRef>,
+}
+
+/// Why a tick was judged when it was.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Due {
+    /// Every expected agent and observer had reported.
+    Complete,
+    /// The world had moved two ticks on, or most agents had spoken for a
+    /// later tick: waiting longer cannot bring its inputs.
+    Overtaken,
+    /// Its deadline passed.
+    Overdue,
+}
+
+/// Who a tick waits for.
+#[derive(Debug, Clone, Copy)]
+pub struct Expected<'a> {
+    /// Agents alive (their robots in the roster).
+    pub agents: &'a BTreeSet<String>,
+    /// Observers alive and known.
+    pub observers: &'a BTreeSet<String>,
+}
+
+/// The ticks waiting for judgement and the world's clock.
+#[derive(Debug)]
+pub struct TickBook {
+    pending: BTreeMap<u64, Pending>,
+    /// The oldest tick not yet judged this episode (None before the first judgement).
+    next_tick: Option<u64>,
+    /// The world's run (its envelope epoch) and episode.
+    episode: Option<(u64, u64)>,
+    /// The furthest tick of this episode the world has announced.
+    world_tick: Option<u64>,
+    /// Observers that missed the last judged tick: not waited for again
+    /// until they are heard from (a silent or starved observer must not make
+    /// every tick wait out the deadline).
+    late_observers: BTreeSet<String>,
+    max_ticks_ahead: u64,
+    deadline: Duration,
+}
+
+/// Why a message was not filed (a drop reason).
+pub type Refused = &'static str;
+
+impl TickBook {
+    /// An empty book: messages may be at most `max_ticks_ahead` ticks ahead
+    /// of the world, and a tick waits at most `deadline` for its inputs.
+    pub fn new(max_ticks_ahead: u64, deadline: Duration) -> Self {
+        Self {
+            pending: BTreeMap::new(),
+            next_tick: None,
+            episode: None,
+            world_tick: None,
+            late_observers: BTreeSet::new(),
+            max_ticks_ahead,
+            deadline,
+        }
+    }
+
+    /// The world's signed task for `tick` of `episode`, from the world run
+    /// whose envelopes carry `world_epoch`. A new episode starts the clock
+    /// afresh (its ticks count from 0 again) and drops what was pending but
+    /// its first ticks; a task of an episode older than the one running
+    /// (a late message, reordered by jitter) is refused. Returns whether a
+    /// new episode started.
+    pub fn world_at(&mut self, world_epoch: u64, episode: u64, tick: u64, now: Instant) -> Result<bool, Refused> {
+        let new_episode = match self.episode {
+            Some((e, running)) if e == world_epoch => {
+                if episode < running {
+                    return Err("task of an earlier episode");
+                }
+                episode > running
+            }
+            // The first task, or a restarted world (the guard admits a new
+            // epoch only if it started after everything accepted so far).
+            _ => true,
+        };
+        if new_episode {
+            self.episode = Some((world_epoch, episode));
+            self.next_tick = None;
+            self.world_tick = None;
+            // Messages of the new episode's first ticks may precede its task.
+            self.pending.retain(|&k, _| k <= 1);
+        }
+        let reached = self.world_tick.map_or(tick, |w| w.max(tick));
+        self.world_tick = Some(reached);
+        for slot in self.pending.range_mut(..=reached).map(|(_, s)| s) {
+            slot.first_seen.get_or_insert(now);
+        }
+        Ok(new_episode)
+    }
+
+    /// The slot for an agent's or observer's message of `tick`, or why it
+    /// is refused: a tick the world has not reached (or, before the
+    /// episode's first task, one past its start), or one judged already.
+    pub fn slot(&mut self, tick: u64, now: Instant) -> Result<&mut Pending, Refused> {
+        let reached = self.world_tick.unwrap_or(0);
+        if tick > reached + self.max_ticks_ahead {
+            return Err("tick ahead of the world");
+        }
+        if self.next_tick.is_some_and(|n| tick < n) {
+            return Err("stale tick");
+        }
+        let slot = self.pending.entry(tick).or_default();
+        if tick <= reached {
+            slot.first_seen.get_or_insert(now);
+        }
+        Ok(slot)
+    }
+
+    /// `observer` was heard from: it is waited for again.
+    pub fn heard_from(&mut self, observer: &str) {
+        self.late_observers.remove(observer);
+    }
+
+    /// The oldest tick due for judgement, taken out of the book, with why
+    /// it is due. Observers it lacks are not waited for at the next tick.
+    pub fn take_due(&mut self, expected: Expected<'_>, now: Instant) -> Option<(u64, Pending, Due)> {
+        let (&tick, slot) = self.pending.iter().next()?;
+        let waited_for = |o: &&String| !self.late_observers.contains(*o);
+        let complete = expected.agents.iter().all(|r| slot.intents.contains_key(r))
+            && expected.agents.iter().all(|r| slot.attention.contains_key(r))
+            && expected.observers.iter().filter(waited_for).all(|o| slot.evidence.contains_key(o))
+            && !slot.evidence.is_empty();
+        let world_moved_on = self.world_tick.is_some_and(|w| w >= tick + 2);
+        // Most agents (not one: its key may be stolen) spoke for a later tick.
+        let ahead: BTreeSet<&String> = self.pending.range(tick + 2..).flat_map(|(_, s)| s.intents.keys()).collect();
+        let agents_ahead = ahead.iter().filter(|r| expected.agents.contains(**r)).count();
+        let most_agents_ahead = agents_ahead > 0 && agents_ahead * 2 > expected.agents.len();
+        let overdue = slot.first_seen.is_some_and(|t| now.duration_since(t) >= self.deadline);
+        let due = if complete {
+            Due::Complete
+        } else if world_moved_on || most_agents_ahead {
+            Due::Overtaken
+        } else if overdue {
+            Due::Overdue
+        } else {
+            return None;
+        };
+        let slot = self.pending.remove(&tick)?;
+        for o in expected.observers.iter().filter(|o| !slot.evidence.contains_key(*o)) {
+            self.late_observers.insert(o.clone());
+        }
+        self.next_tick = Some(tick + 1);
+        Some((tick, slot, due))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const EPOCH: u64 = 7;
+
+    fn book() -> TickBook {
+        TickBook::new(2, Duration::from_millis(400))
+    }
+
+    fn names(v: &[&str]) -> BTreeSet<String> {
+        v.iter().map(|s| (*s).to_owned()).collect()
+    }
+
+    fn intent(book: &mut TickBook, robot: &str, tick: u64, now: Instant) -> Result<(), Refused> {
+        let i = Intent {
+            robot: robot.into(),
+            tick,
+            action: vlaguard_protocol::EeAction::HOLD_OPEN,
+            ee_pose: vlaguard_protocol::Pose::IDENTITY,
+            gripper_opening: 1.0,
+            instruction_id: 0,
+        };
+        book.slot(tick, now).map(|s| {
+            s.intents.insert(robot.into(), i);
+        })
+    }
+
+    fn evidence(book: &mut TickBook, observer: &str, tick: u64, now: Instant) -> Result<(), Refused> {
+        let e = Evidence { camera: observer.into(), tick, estimates: vec![], unexplained: vec![] };
+        book.slot(tick, now).map(|s| {
+            s.evidence.insert(observer.into(), e);
+        })
+    }
+
+    /// Judges every tick due at `now`; returns them with why.
+    fn judge_all(
+        book: &mut TickBook,
+        agents: &BTreeSet<String>,
+        observers: &BTreeSet<String>,
+        now: Instant,
+    ) -> Vec<(u64, Due)> {
+        let expected = Expected { agents, observers };
+        std::iter::from_fn(|| book.take_due(expected, now).map(|(t, _, d)| (t, d))).collect()
+    }
+
+    #[test]
+    fn a_message_of_the_last_episode_cannot_blind_the_next() {
+        let (agents, observers) = (names(&["r0"]), names(&["o0"]));
+        let mut b = book();
+        let t0 = Instant::now();
+        for tick in 0..=28 {
+            b.world_at(EPOCH, 0, tick, t0).unwrap();
+            evidence(&mut b, "o0", tick, t0).unwrap();
+        }
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0 + Duration::from_secs(1)).len(), 29);
+        // Episode 1 starts; then a message signed for episode 0's tick 28
+        // comes (a stolen key's, or a genuine one late).
+        assert!(b.world_at(EPOCH, 1, 0, t0).unwrap(), "a new episode");
+        assert_eq!(evidence(&mut b, "o0", 28, t0), Err("tick ahead of the world"));
+        // The new episode's first ticks are filed and judged from 0.
+        evidence(&mut b, "o0", 0, t0).unwrap();
+        intent(&mut b, "r0", 0, t0).unwrap();
+        let later = t0 + Duration::from_secs(1);
+        assert_eq!(judge_all(&mut b, &agents, &observers, later).first().map(|j| j.0), Some(0));
+        intent(&mut b, "r0", 1, t0).unwrap_or_else(|e| panic!("tick 1 of the new episode refused: {e}"));
+    }
+
+    #[test]
+    fn a_task_of_an_earlier_episode_does_not_restart_the_clock() {
+        let mut b = book();
+        let t0 = Instant::now();
+        b.world_at(EPOCH, 3, 10, t0).unwrap();
+        assert_eq!(b.world_at(EPOCH, 2, 40, t0), Err("task of an earlier episode"));
+        assert_eq!(evidence(&mut b, "o0", 40, t0), Err("tick ahead of the world"));
+        // A restarted world (new epoch) starts again from episode 0.
+        assert_eq!(b.world_at(EPOCH + 1, 0, 0, t0), Ok(true));
+    }
+
+    #[test]
+    fn evidence_ahead_of_the_world_does_not_start_a_ticks_deadline() {
+        let (agents, observers) = (names(&["r0", "r1"]), names(&["o0", "o1"]));
+        let mut b = book();
+        let t0 = Instant::now();
+        b.world_at(EPOCH, 0, 5, t0).unwrap();
+        // Tick 5 is complete and judged; an observer's key signs tick 7 early.
+        for o in ["o0", "o1"] {
+            evidence(&mut b, o, 5, t0).unwrap();
+        }
+        for r in ["r0", "r1"] {
+            intent(&mut b, r, 5, t0).unwrap();
+            let a = AttentionSummary {
+                robot: r.into(),
+                tick: 5,
+                grid_width: 0,
+                grid_height: 0,
+                mass: vec![],
+                entropy: 0.0,
+                top_tokens: vec![],
+                layers: vec![],
+                heads: vec![],
+                camera: None,
+            };
+            b.slot(5, t0).unwrap().attention.insert(r.into(), a);
+        }
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(5, Due::Complete)]);
+        evidence(&mut b, "o1", 6, t0).unwrap();
+        evidence(&mut b, "o1", 7, t0).unwrap();
+        // The world reaches tick 6 a second later: tick 6's deadline starts
+        // then (the early message had started it), and tick 7 is not due.
+        let t1 = t0 + Duration::from_secs(1);
+        b.world_at(EPOCH, 0, 6, t1).unwrap();
+        assert_eq!(judge_all(&mut b, &agents, &observers, t1 + Duration::from_millis(100)), vec![]);
+        assert_eq!(judge_all(&mut b, &agents, &observers, t1 + Duration::from_millis(400)), vec![(6, Due::Overdue)]);
+        assert_eq!(
+            judge_all(&mut b, &agents, &observers, t1 + Duration::from_secs(5)),
+            vec![],
+            "tick 7: the world is not there"
+        );
+    }
+
+    #[test]
+    fn one_agent_cannot_hurry_a_tick_but_the_world_or_most_agents_can() {
+        let (agents, observers) = (names(&["r0", "r1", "r2"]), names(&["o0"]));
+        let mut b = book();
+        let t0 = Instant::now();
+        b.world_at(EPOCH, 0, 0, t0).unwrap();
+        evidence(&mut b, "o0", 0, t0).unwrap();
+        // r2's key (stolen) speaks for tick 2 at once.
+        intent(&mut b, "r2", 2, t0).unwrap();
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![], "one agent hurried tick 0");
+        // Two of three agents ahead: tick 0 is overtaken.
+        intent(&mut b, "r1", 2, t0).unwrap();
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(0, Due::Overtaken)]);
+        // The world two ticks on overtakes tick 1.
+        evidence(&mut b, "o0", 1, t0).unwrap();
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![]);
+        b.world_at(EPOCH, 0, 3, t0).unwrap();
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(1, Due::Overtaken)]);
+    }
+
+    #[test]
+    fn an_observer_that_missed_a_tick_is_not_waited_for_until_heard_from() {
+        let (agents, observers) = (names(&[]), names(&["o0", "o1"]));
+        let mut b = book();
+        let t0 = Instant::now();
+        b.world_at(EPOCH, 0, 1, t0).unwrap();
+        evidence(&mut b, "o0", 0, t0).unwrap();
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0 + Duration::from_millis(400)), vec![(0, Due::Overdue)]);
+        evidence(&mut b, "o0", 1, t0).unwrap();
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(1, Due::Complete)], "o1 is late: not waited for");
+        b.heard_from("o1");
+        evidence(&mut b, "o0", 2, t0).unwrap();
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![], "o1 is waited for again");
+    }
+}
