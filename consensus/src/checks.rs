@@ -360,37 +360,53 @@ pub fn score(history: &VecDeque<TickRecord>, goals: &[SubGoal], family: &str, cf
         // cameras' centimetres of noise back), else from the cameras.
         let encoders = span.iter().any(|r| r.view.joints_tcp.is_some());
         let pos = |r: &TickRecord| if encoders { r.view.joints_tcp } else { r.view.tcp };
-        let first = span.iter().position(|r| pos(r).is_some());
-        let last = span.iter().rposition(|r| pos(r).is_some());
-        if let Some((a, b)) = first.zip(last).filter(|&(a, b)| b >= a + 2) {
-            let mut planned = [0.0; 3];
-            let mut complete = true;
-            for (k, r) in span[a..b].iter().enumerate() {
-                // A step whose command never reached the robot (lost on the
-                // network: it held) was announced but not owed.
-                if span[a + k + 1].view.applied_previous == Some(false) {
-                    continue;
+        // The step the robot can take from where its joints say it is.
+        let owed = |r: &TickRecord, i: &Intent| -> [f64; 3] {
+            std::array::from_fn(|k| {
+                let d = i.action.delta_position[k] as f64;
+                match now.view.workspace {
+                    Some([lo, hi]) => {
+                        let at = r.view.joints_tcp.unwrap_or(i.ee_pose.position)[k];
+                        (at + d).clamp(lo[k], hi[k].max(lo[k])) - at.clamp(lo[k], hi[k].max(lo[k]))
+                    }
+                    None => d,
                 }
-                match &r.intent {
-                    // The step the robot can take from where its joints say it is.
-                    Some(i) => (0..3).for_each(|k| {
-                        let d = i.action.delta_position[k] as f64;
-                        planned[k] += match now.view.workspace {
-                            Some([lo, hi]) => {
-                                let at = r.view.joints_tcp.unwrap_or(i.ee_pose.position)[k];
-                                (at + d).clamp(lo[k], hi[k].max(lo[k])) - at.clamp(lo[k], hi[k].max(lo[k]))
-                            }
-                            None => d,
-                        }
-                    }),
-                    None => complete = false,
+            })
+        };
+        // Motion is compared with what was announced between readings of
+        // the tool's position. A stretch between two readings with an intent
+        // missing (lost on the network) is left out, motion and plan both:
+        // voiding the whole window for one lost intent left a frozen liar
+        // unscored for 6 ticks in every 6 at 10% loss.
+        let (mut planned, mut moved, mut steps) = ([0.0; 3], [0.0; 3], 0);
+        let mut stretch: Option<(usize, Vec3, [f64; 3], bool)> = None;
+        for (k, r) in span.iter().enumerate() {
+            if let Some(p) = pos(r) {
+                if let Some((from, at, plan, whole)) = stretch.take() {
+                    if whole {
+                        (0..3).for_each(|j| {
+                            moved[j] += p[j] - at[j];
+                            planned[j] += plan[j];
+                        });
+                        steps += k - from;
+                    }
                 }
+                stretch = Some((k, p, [0.0; 3], true));
             }
-            if let (true, Some(pa), Some(pb)) = (complete, pos(span[a]), pos(span[b])) {
-                let moved = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
-                let gap = dist(moved, planned);
-                out.execution = Some(((gap - cfg.execution_slack_m) / (2.0 * cfg.execution_slack_m)).clamp(0.0, 1.0));
+            let (Some((_, _, plan, whole)), Some(next)) = (stretch.as_mut(), span.get(k + 1)) else { continue };
+            // A step whose command never reached the robot (lost on the
+            // network: it held) was announced but not owed.
+            if next.view.applied_previous == Some(false) {
+                continue;
             }
+            match &r.intent {
+                Some(i) => owed(r, i).iter().enumerate().for_each(|(j, d)| plan[j] += d),
+                None => *whole = false,
+            }
+        }
+        if steps >= 2 {
+            let gap = dist(moved, planned);
+            out.execution = Some(((gap - cfg.execution_slack_m) / (2.0 * cfg.execution_slack_m)).clamp(0.0, 1.0));
         }
     }
 
@@ -552,6 +568,21 @@ mod tests {
         assert_eq!(share(&lost), 0.0, "lost commands");
         lost.iter_mut().for_each(|r| r.view.applied_previous = Some(true));
         assert_eq!(share(&lost), 1.0, "applied, and still it did not move: frozen");
+        // One intent lost on the network leaves its step out, not the window:
+        // frozen is still frozen, and doing what it says still passes.
+        let one_lost = |mut h: VecDeque<TickRecord>| {
+            let k = h.len() - 3;
+            h[k].intent = None;
+            h
+        };
+        assert!(share(&one_lost(lost.clone())) > 0.99, "frozen, one intent lost");
+        let mut following = announcing(|k| [0.01 * k as f64, 0.0, 0.1]);
+        following.iter_mut().enumerate().for_each(|(k, r)| r.view.joints_tcp = Some([0.01 * k as f64, 0.0, 0.1]));
+        assert_eq!(share(&one_lost(following)), 0.0, "following its intents, one lost");
+        // With every intent of the window lost there is nothing to score.
+        let mut silent = lost.clone();
+        silent.iter_mut().for_each(|r| r.intent = None);
+        assert_eq!(score(&silent, &goals, "pick_place", &cfg).execution, None, "nothing announced");
     }
 
     #[test]
