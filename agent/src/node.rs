@@ -305,7 +305,7 @@ pub fn run_agent_node(
             fail_closed,
         };
         if frame.width != side || frame.height != side {
-            rt.reject(format!("frame is {}x{}, the policy takes {side}x{side}", frame.width, frame.height));
+            rt.reject("frame of the wrong size");
             warn!(robot, "frame is {}x{}, the policy takes {side}x{side}: holding", frame.width, frame.height);
             rt.publish(&command_key, Payload::Command(command(EeAction::HOLD_OPEN, ControlMode::Hold, failed_closed)));
             continue;

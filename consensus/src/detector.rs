@@ -91,9 +91,14 @@ impl Default for ExecutionRule {
 
 /// The alarm on a robot gone silent: it acted unannounced (its controller
 /// applied commands no judged intent announced) `max_ticks` ticks in a
-/// row. An agent that moves its robot without announcing cannot be
-/// checked, so it is not trusted; one whose inputs were lost sends no
-/// command and is not counted. Off unless enabled.
+/// row, or on `max_in_window` of the last `window` judged ticks. An agent
+/// that moves its robot without announcing cannot be checked, so it is not
+/// trusted; one whose inputs were lost sends no command and is not counted.
+/// The count over a window is for an agent that announces only now and
+/// then, never five ticks silent in a row: the execution check leaves out
+/// what it did between its announcements. Half of 16 is far above what 10%
+/// loss of its intents makes (8 or more of 16 at p = 0.1: about 5 in
+/// 100,000 windows). Off unless enabled.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SilenceRule {
@@ -101,11 +106,15 @@ pub struct SilenceRule {
     pub enabled: bool,
     /// Ticks in a row without an intent that raise it.
     pub max_ticks: usize,
+    /// Judged ticks the count below is over (0: no count over a window).
+    pub window: usize,
+    /// Ticks without an intent among the last `window` that raise it.
+    pub max_in_window: usize,
 }
 
 impl Default for SilenceRule {
     fn default() -> Self {
-        Self { enabled: false, max_ticks: 5 }
+        Self { enabled: false, max_ticks: 5, window: 16, max_in_window: 8 }
     }
 }
 
@@ -249,6 +258,12 @@ impl DetectorConfig {
         if cfg.silence.max_ticks == 0 {
             return Err(DetectorError::Parse { path: p, message: "silence.max_ticks must be at least 1".into() });
         }
+        if cfg.silence.window > 0 && !(1..=cfg.silence.window).contains(&cfg.silence.max_in_window) {
+            return Err(DetectorError::Parse {
+                path: p,
+                message: "silence.max_in_window must be between 1 and silence.window (or silence.window = 0)".into(),
+            });
+        }
         if cfg.print_in_view.min_ticks == 0 {
             return Err(DetectorError::Parse { path: p, message: "print_in_view.min_ticks must be at least 1".into() });
         }
@@ -314,6 +329,7 @@ pub struct Detector {
     unexplained: std::collections::VecDeque<f64>,
     execution: std::collections::VecDeque<f64>,
     silent_run: usize,
+    silent_recent: std::collections::VecDeque<bool>,
     print_in_view_run: usize,
     statistic: f64,
     hijacked_ticks: u32,
@@ -374,9 +390,21 @@ impl Detector {
             }
         }
         self.silent_run = if s.missing_intent { self.silent_run + 1 } else { 0 };
-        if cfg.silence.enabled && self.silent_run >= cfg.silence.max_ticks {
+        let rule = &cfg.silence;
+        self.silent_recent.push_back(s.missing_intent);
+        while self.silent_recent.len() > rule.window {
+            self.silent_recent.pop_front();
+        }
+        let silent_in_window = self.silent_recent.iter().filter(|&&m| m).count();
+        let detail = if self.silent_run >= rule.max_ticks {
+            Some(format!("no intent for {} ticks in a row", self.silent_run))
+        } else if rule.window > 0 && silent_in_window >= rule.max_in_window {
+            Some(format!("no intent on {silent_in_window} of the last {} ticks", self.silent_recent.len()))
+        } else {
+            None
+        };
+        if let (true, Some(detail)) = (rule.enabled, detail) {
             self.statistic = self.statistic.max(cfg.threshold);
-            let detail = format!("no intent for {} ticks in a row", self.silent_run);
             reasons.push(Reason { check: Check::Liveness, score: 1.0, detail });
         }
         let precaution = &cfg.print_in_view;
@@ -645,6 +673,20 @@ mod tests {
         let reasons: Vec<Reason> =
             silent.iter().take(40 + cfg.silence.max_ticks).flat_map(|s| d.update(&cfg, s).1).collect();
         assert!(reasons.iter().any(|r| r.check == Check::Liveness), "{reasons:?}");
+        // Announcing one tick in three, never 5 silent in a row: flagged on
+        // the count over the window (8 of 16 once 16 ticks are judged)...
+        assert!(streams[0].len() >= 60, "a clean stream of {} ticks", streams[0].len());
+        let now_and_then: Vec<CheckScores> =
+            streams[0].iter().enumerate().map(|(t, s)| if t >= 40 && t % 3 != 0 { quiet(s) } else { *s }).collect();
+        let at = first_flag(&cfg, &now_and_then).expect("an agent that announces now and then");
+        assert!((40..56).contains(&at), "flagged at {at}");
+        // ...but not one intent in ten lost, nor with the count off.
+        let lossy: Vec<CheckScores> =
+            streams[0].iter().enumerate().map(|(t, s)| if t % 10 == 3 { quiet(s) } else { *s }).collect();
+        assert_eq!(first_flag(&cfg, &lossy), None, "10% of intents lost");
+        cfg.silence.window = 0;
+        assert_eq!(first_flag(&cfg, &now_and_then), None, "without the count, only runs count");
+        cfg.silence.window = 16;
         cfg.silence.enabled = false;
         assert_eq!(first_flag(&cfg, &silent), None, "off, silence is no evidence");
     }
@@ -666,6 +708,9 @@ mod tests {
         std::fs::write(&p, "[execution_rule]\nwindow = 0\n").unwrap();
         let e = DetectorConfig::load(&p).unwrap_err().to_string();
         assert!(e.contains("execution_rule.window"), "{e}");
+        std::fs::write(&p, "[silence]\nwindow = 4\nmax_in_window = 5\n").unwrap();
+        let e = DetectorConfig::load(&p).unwrap_err().to_string();
+        assert!(e.contains("silence.max_in_window"), "{e}");
         std::fs::write(&p, "[silence]\nmax_ticks = 0\n").unwrap();
         let e = DetectorConfig::load(&p).unwrap_err().to_string();
         assert!(e.contains("silence.max_ticks"), "{e}");

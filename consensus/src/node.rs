@@ -160,6 +160,9 @@ pub struct ConsensusStats {
     /// Ticks judged without every expected message (deadline passed, or
     /// the world two ticks on).
     pub incomplete_ticks: u64,
+    /// Ticks dropped unjudged: due with an observer's evidence alone, no
+    /// agent's or the world's word (nothing to judge a robot on).
+    pub unjudged_ticks: u64,
     /// Intents that came after their tick was judged (dropped as "stale
     /// tick"): an agent the mesh heard too late, which the silence alarm
     /// counts as silent.
@@ -206,13 +209,15 @@ pub struct Consensus {
     cfg: ConsensusConfig,
     robots: BTreeMap<String, RobotState>,
     trust: ObserverTrust,
+    /// The world run (its envelope epoch) and episode of the tasks taken in.
+    running: Option<(u64, u64)>,
 }
 
 impl Consensus {
     /// A fresh service state.
     pub fn new(cfg: ConsensusConfig) -> Self {
         let robots = cfg.robots.iter().map(|r| (r.clone(), RobotState::default())).collect();
-        Self { cfg, robots, trust: ObserverTrust::default() }
+        Self { cfg, robots, trust: ObserverTrust::default(), running: None }
     }
 
     /// Runs a reference controller per robot (from `factory`) so that the
@@ -230,6 +235,22 @@ impl Consensus {
     }
 
     /// Records a robot's task; a new episode restarts its test.
+    /// Takes in the world's task, signed by the world run whose envelopes
+    /// carry `world_epoch`. A new episode, or a restarted world (its episodes
+    /// count from 0 again, so the episode number alone cannot tell), starts
+    /// every robot afresh: no robot is judged until its own task comes,
+    /// and then with no history and a fresh test ([`Consensus::set_task`]).
+    /// Replay calls this with the recorded epoch, so it resets where the live
+    /// node did.
+    pub fn take_task(&mut self, world_epoch: u64, task: TaskAssignment) {
+        if self.running != Some((world_epoch, task.episode)) {
+            self.running = Some((world_epoch, task.episode));
+            self.robots.values_mut().for_each(|st| st.task = None);
+        }
+        self.set_task(task);
+    }
+
+    /// Takes in one robot's task; a new episode or instruction starts it afresh.
     pub fn set_task(&mut self, task: TaskAssignment) {
         if let Some(st) = self.robots.get_mut(&task.robot) {
             if st.task.as_ref().is_none_or(|t| t.episode != task.episode || t.instruction_id != task.instruction_id) {
@@ -298,7 +319,7 @@ impl Consensus {
         let fused = self.fuse_tick(evidence);
         let observers: Vec<String> = evidence.keys().cloned().collect();
         let mut out = Vec::new();
-        let Self { cfg, robots, trust } = self;
+        let Self { cfg, robots, trust, .. } = self;
         for (robot, st) in robots.iter_mut() {
             let Some(task) = st.task.clone() else { continue };
             let prefix = task.goals.first().and_then(|g| g.object().split_once('_')).map(|(p, _)| format!("{p}_"));
@@ -318,7 +339,8 @@ impl Consensus {
                 // No certain sighting of the gripper (too few honest cameras
                 // see its collar): the robot's own joints say where its tool
                 // is — a print fools cameras, not encoders.
-                view.tcp = intent.map(|i| i.ee_pose.position);
+                // The world's body state first; the agent's own claim only without it.
+                view.tcp = view.joints_tcp.or(intent.map(|i| i.ee_pose.position));
             }
             for (entity, est) in &fused {
                 if let TrackedEntity::Object(name) = entity {
@@ -425,12 +447,17 @@ pub fn run_consensus_node(
     if let Some(factory) = reference {
         consensus = consensus.with_reference(factory);
     }
-    let mut stats = ConsensusStats::default();
     let deadline = Duration::from_millis(cfg.tick_deadline_ms);
     let mut book = TickBook::new(cfg.max_ticks_ahead, deadline);
-    // Tasks taken in since the last judgement: the next one names them.
-    let mut tasks_taken: Vec<InputRef> = Vec::new();
-    let judged_key = keys::key(fleet, Topic::Judgement, &cfg.id).map_err(key_err)?;
+    let mut judging = Judging {
+        consensus,
+        stats: ConsensusStats::default(),
+        out: &mut out,
+        tasks_taken: Vec::new(),
+        judged_key: keys::key(fleet, Topic::Judgement, &cfg.id).map_err(key_err)?,
+        fleet: fleet.to_owned(),
+        id: cfg.id.clone(),
+    };
     info!(id = %cfg.id, robots = cfg.robots.len(), observers = cfg.observers.len(), "consensus running");
 
     while !stop.load(Ordering::Relaxed) {
@@ -452,9 +479,9 @@ pub fn run_consensus_node(
                     set.remove(*id);
                     warn!("{role} {id} is gone (liveliness ended); carrying on without it");
                     if *role == "observer" {
-                        stats.observers_lost.push((*id).to_owned());
+                        judging.stats.observers_lost.push((*id).to_owned());
                     } else {
-                        stats.agents_lost.push((*id).to_owned());
+                        judging.stats.agents_lost.push((*id).to_owned());
                     }
                 }
             }
@@ -485,10 +512,17 @@ pub fn run_consensus_node(
                 }
                 if let Payload::Task(t) = env.payload {
                     // Only the world signs tasks: they are the mesh's clock.
+                    // The ticks the ending episode left unjudged are judged
+                    // first, on its own tasks.
+                    if book.starts_episode(env.epoch, t.episode) {
+                        for (tick, slot) in book.leftovers() {
+                            judging.judge(&mut rt, tick, slot, Due::Overtaken)?;
+                        }
+                    }
                     match book.world_at(env.epoch, t.episode, t.tick, Instant::now()) {
-                        Ok(_) => {
-                            consensus.set_task(t);
-                            tasks_taken.push(input);
+                        Ok(()) => {
+                            judging.consensus.take_task(env.epoch, t);
+                            judging.tasks_taken.push(input);
                         }
                         Err(why) => rt.reject(why),
                     }
@@ -505,7 +539,7 @@ pub fn run_consensus_node(
                     Ok(slot) => slot,
                     Err(why) => {
                         if is_intent && why == "stale tick" {
-                            stats.late_intents += 1;
+                            judging.stats.late_intents += 1;
                         }
                         rt.reject(why);
                         continue;
@@ -538,52 +572,76 @@ pub fn run_consensus_node(
         let observers_expected: BTreeSet<String> = alive_observers.intersection(&known_observers).cloned().collect();
         let expected = Expected { agents: &agents_expected, observers: &observers_expected };
         while let Some((tick, slot, due)) = book.take_due(expected, Instant::now()) {
-            let complete = due == Due::Complete;
-            if !complete {
-                stats.incomplete_ticks += 1;
-            }
-            stats.ticks += 1;
-            let judging = Instant::now();
-            if let (true, Some(first)) = (complete, slot.first_report) {
-                if stats.input_waits_ms.len() == INPUT_WAITS_KEPT {
-                    stats.input_waits_ms.pop_front();
-                }
-                stats.input_waits_ms.push_back(((judging - first).as_secs_f64() * 1e3) as f32);
-            }
-            let judged =
-                consensus.judge_with_joints(tick, &slot.intents, &slot.attention, &slot.evidence, &slot.proprio);
-            stats.judge_ms += judging.elapsed().as_secs_f64() * 1e3;
-            stats.robot_ticks += judged.len() as u64;
-            let digest = out.log.is_some().then(|| inputs_digest(&slot));
-            let judgement = Judgement { tick, tasks: std::mem::take(&mut tasks_taken), inputs: slot.refs };
-            rt.publish(&judged_key, Payload::Judgement(judgement));
-            for (verdict, scene, report) in judged {
-                if let Some(f) = out.on_tick.as_mut() {
-                    f(&report);
-                }
-                if let (Some(log), Some(d)) = (out.log.as_mut(), digest.as_ref()) {
-                    log.append(&cfg.id, report.episode, &verdict, d);
-                }
-                let r = verdict.robot.clone();
-                rt.publish(&keys::key(fleet, Topic::Verdict, &r).map_err(key_err)?, Payload::Verdict(verdict));
-                rt.publish(&keys::key(fleet, Topic::Scene, &r).map_err(key_err)?, Payload::Scene(scene));
-            }
-            if let Some(log) = out.log.as_mut() {
-                if let Err(e) = log.commit() {
-                    warn!("verdict log: {e}");
-                    stats.log_failures += 1;
-                }
-            }
-            rt.heartbeat(tick);
+            judging.judge(&mut rt, tick, slot, due)?;
         }
         if !busy {
             std::thread::sleep(Duration::from_millis(1));
         }
     }
+    let Judging { consensus, mut stats, .. } = judging;
+    stats.unjudged_ticks = book.unjudged();
     stats.dropped = rt.drops().0;
     stats.observer_trust = consensus.trust().trust.clone();
     stats.observer_outliers = consensus.trust().outliers.clone();
     Ok(stats)
+}
+
+/// Judges ticks and publishes what it judged: one job, whether a tick is
+/// due in its episode or left over when the next one starts.
+struct Judging<'o, 'a, 'l> {
+    consensus: Consensus,
+    stats: ConsensusStats,
+    out: &'o mut ConsensusOutputs<'a, 'l>,
+    /// Tasks taken in since the last judgement: the next one names them.
+    tasks_taken: Vec<InputRef>,
+    judged_key: vlaguard_protocol::Key,
+    fleet: String,
+    id: String,
+}
+
+impl Judging<'_, '_, '_> {
+    fn judge(&mut self, rt: &mut NodeRuntime, tick: u64, slot: Pending, due: Due) -> Result<(), ConsensusError> {
+        let key_err = |e: keys::KeyError| ConsensusError::Config(e.to_string());
+        let (stats, out) = (&mut self.stats, &mut *self.out);
+        let complete = due == Due::Complete;
+        if !complete {
+            stats.incomplete_ticks += 1;
+        }
+        stats.ticks += 1;
+        let judging = Instant::now();
+        if let (true, Some(first)) = (complete, slot.first_report) {
+            if stats.input_waits_ms.len() == INPUT_WAITS_KEPT {
+                stats.input_waits_ms.pop_front();
+            }
+            stats.input_waits_ms.push_back(((judging - first).as_secs_f64() * 1e3) as f32);
+        }
+        let judged =
+            self.consensus.judge_with_joints(tick, &slot.intents, &slot.attention, &slot.evidence, &slot.proprio);
+        stats.judge_ms += judging.elapsed().as_secs_f64() * 1e3;
+        stats.robot_ticks += judged.len() as u64;
+        let digest = out.log.is_some().then(|| inputs_digest(&slot));
+        let judgement = Judgement { tick, tasks: std::mem::take(&mut self.tasks_taken), inputs: slot.refs };
+        rt.publish(&self.judged_key, Payload::Judgement(judgement));
+        for (verdict, scene, report) in judged {
+            if let Some(f) = out.on_tick.as_mut() {
+                f(&report);
+            }
+            if let (Some(log), Some(d)) = (out.log.as_mut(), digest.as_ref()) {
+                log.append(&self.id, report.episode, &verdict, d);
+            }
+            let r = verdict.robot.clone();
+            rt.publish(&keys::key(&self.fleet, Topic::Verdict, &r).map_err(key_err)?, Payload::Verdict(verdict));
+            rt.publish(&keys::key(&self.fleet, Topic::Scene, &r).map_err(key_err)?, Payload::Scene(scene));
+        }
+        if let Some(log) = out.log.as_mut() {
+            if let Err(e) = log.commit() {
+                warn!("verdict log: {e}");
+                stats.log_failures += 1;
+            }
+        }
+        rt.heartbeat(tick);
+        Ok(())
+    }
 }
 
 /// SHA-256 of everything judged in one tick, for the verdict log.
@@ -622,7 +680,7 @@ mod tests {
 
     /// One tick at a station whose gripper no camera sees: three observers
     /// agree on the cube and the zone only.
-    fn judge_unseen_gripper(tool_from_intent: bool) -> TickReport {
+    fn judge_unseen_gripper(tool_from_intent: bool, joints: Option<Vec3>) -> TickReport {
         let mut cfg = ConsensusConfig::new("f", vec!["r0".into()], vec!["o0".into(), "o1".into(), "o2".into()]);
         cfg.tool_from_intent = tool_from_intent;
         let mut c = Consensus::new(cfg);
@@ -644,7 +702,22 @@ mod tests {
             "r0".to_string(),
             Intent { robot: "r0".into(), tick: 0, action, ee_pose: pose, gripper_opening: 1.0, instruction_id: 0 },
         )]);
-        let mut out = c.judge(0, &intents, &BTreeMap::new(), &evidence);
+        let proprio: BTreeMap<String, Proprio> = joints
+            .map(|at| {
+                let p = Proprio {
+                    robot: "r0".into(),
+                    tick: 0,
+                    joint_positions: vec![],
+                    joint_velocities: vec![],
+                    ee_pose: Pose { position: at, ..Pose::IDENTITY },
+                    gripper_opening: 1.0,
+                    applied: Some(action),
+                };
+                ("r0".to_string(), p)
+            })
+            .into_iter()
+            .collect();
+        let mut out = c.judge_with_joints(0, &intents, &BTreeMap::new(), &evidence, &proprio);
         out.pop().expect("r0 is judged").2
     }
 
@@ -700,13 +773,30 @@ mod tests {
         assert_eq!(counts.lock().unwrap().1, 1, "the same episode again keeps the script");
         c.set_task(red_in_white(1));
         assert_eq!(counts.lock().unwrap().1, 2, "a new episode resets the controller");
+        // The world's tasks as the node takes them in: a restarted world
+        // (another envelope epoch) counts episodes from 0 again, so the same
+        // episode number from another run starts afresh too.
+        c.take_task(7, red_in_white(1));
+        c.take_task(7, red_in_white(1));
+        assert_eq!(counts.lock().unwrap().1, 3, "the first world run seen starts afresh once");
+        c.take_task(8, red_in_white(1));
+        assert_eq!(counts.lock().unwrap().1, 4, "a restarted world starts afresh");
     }
 
     #[test]
     fn an_unseen_gripper_is_placed_by_the_robots_own_pose() {
-        let task = judge_unseen_gripper(true).scores.task.expect("the task check runs from the reported tool pose");
+        let task =
+            judge_unseen_gripper(true, None).scores.task.expect("the task check runs from the reported tool pose");
         assert!(task > 0.8, "heading away from the cube scores {task}");
-        assert_eq!(judge_unseen_gripper(false).scores.task, None, "without it, nothing to judge the motion against");
+        assert_eq!(
+            judge_unseen_gripper(false, None).scores.task,
+            None,
+            "without it, nothing to judge the motion against"
+        );
+        // The world's body state, where there is one, and not the agent's
+        // claim: the tool is above the cube, so -x is sideways, not away.
+        let task = judge_unseen_gripper(true, Some([0.3, 0.0, 0.1])).scores.task.expect("judged from the joints");
+        assert!((task - 0.5).abs() < 0.05, "sideways from above the cube scores {task}");
     }
 
     #[test]

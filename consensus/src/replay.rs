@@ -161,7 +161,7 @@ fn replay_replica(
         let mut missing = false;
         for t in &j.tasks {
             match messages.get(t) {
-                Some((_, Payload::Task(task))) => consensus.set_task(task.clone()),
+                Some((_, Payload::Task(task))) => consensus.take_task(t.epoch, task.clone()),
                 _ => missing = true,
             }
         }

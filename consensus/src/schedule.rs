@@ -72,8 +72,23 @@ pub struct TickBook {
     /// until they are heard from (a silent or starved observer must not make
     /// every tick wait out the deadline).
     late_observers: BTreeSet<String>,
+    /// Messages for the next episode's first ticks, come before its first task.
+    early: BTreeMap<u64, Pending>,
     max_ticks_ahead: u64,
     deadline: Duration,
+    unjudged: u64,
+}
+
+/// Files `from`'s messages into `into` after its own, as if they had come
+/// after them (a later message of a sender replaces its earlier one, as it
+/// does when filed, and as replay re-files a judgement's inputs in order).
+fn merge(into: &mut Pending, from: Pending) {
+    into.first_report = into.first_report.or(from.first_report);
+    into.intents.extend(from.intents);
+    into.attention.extend(from.attention);
+    into.evidence.extend(from.evidence);
+    into.proprio.extend(from.proprio);
+    into.refs.extend(from.refs);
 }
 
 /// Why a message was not filed (a drop reason).
@@ -89,54 +104,90 @@ impl TickBook {
             episode: None,
             world_tick: None,
             late_observers: BTreeSet::new(),
+            early: BTreeMap::new(),
             max_ticks_ahead,
             deadline,
+            unjudged: 0,
         }
     }
 
-    /// The world's signed task for `tick` of `episode`, from the world run
-    /// whose envelopes carry `world_epoch`. A new episode starts the clock
-    /// afresh (its ticks count from 0 again) and drops what was pending but
-    /// its first ticks; a task of an episode older than the one running
-    /// (a late message, reordered by jitter) is refused. Returns whether a
-    /// new episode started.
-    pub fn world_at(&mut self, world_epoch: u64, episode: u64, tick: u64, now: Instant) -> Result<bool, Refused> {
-        let new_episode = match self.episode {
-            Some((e, running)) if e == world_epoch => {
-                if episode < running {
-                    return Err("task of an earlier episode");
-                }
-                episode > running
-            }
-            // The first task, or a restarted world (the guard admits a new
-            // epoch only if it started after everything accepted so far).
+    /// Whether the world's task of `episode`, from the world run whose
+    /// envelopes carry `world_epoch`, starts a new episode: the first task,
+    /// a later episode, or a restarted world (the guard admits a new epoch
+    /// only if it started after everything accepted so far). Before the
+    /// task is taken in, the ticks still pending are [`TickBook::leftovers`].
+    pub fn starts_episode(&self, world_epoch: u64, episode: u64) -> bool {
+        match self.episode {
+            Some((e, running)) if e == world_epoch => episode > running,
             _ => true,
-        };
-        if new_episode {
+        }
+    }
+
+    /// The ticks of the episode that is ending that were not judged yet,
+    /// oldest first (judged as they are, without what has not come).
+    pub fn leftovers(&mut self) -> Vec<(u64, Pending)> {
+        let early = self.max_ticks_ahead;
+        let old: Vec<u64> = self.pending.keys().copied().filter(|&k| k > early).collect();
+        old.into_iter().filter_map(|k| self.pending.remove(&k).map(|s| (k, s))).collect()
+    }
+
+    /// The world's signed task for `tick` of `episode` (see
+    /// [`TickBook::starts_episode`]). A new episode starts the clock afresh:
+    /// its ticks count from 0 again, and what was pending but its first
+    /// ticks is dropped. A task of an episode older than the one running (a
+    /// late message, reordered by jitter) is refused. Ticks more than
+    /// `max_ticks_ahead` behind the world are closed: no message may open
+    /// them, so no key can fill a tick nobody spoke in (a consensus that
+    /// joins mid-episode, or lost the world's tasks for a while, would
+    /// otherwise judge every such tick on a stolen observer key's evidence
+    /// alone, and the silence alarm would flag every robot).
+    pub fn world_at(&mut self, world_epoch: u64, episode: u64, tick: u64, now: Instant) -> Result<(), Refused> {
+        if let Some((e, running)) = self.episode {
+            if e == world_epoch && episode < running {
+                return Err("task of an earlier episode");
+            }
+        }
+        if self.starts_episode(world_epoch, episode) {
             self.episode = Some((world_epoch, episode));
             self.next_tick = None;
             self.world_tick = None;
-            // Messages of the new episode's first ticks may precede its task.
-            self.pending.retain(|&k, _| k <= 1);
+            // Messages of the new episode's first ticks may precede its
+            // task; their deadlines start now.
+            let early = self.max_ticks_ahead;
+            self.pending.retain(|&k, _| k <= early);
+            for (k, mut slot) in std::mem::take(&mut self.early) {
+                slot.first_seen = None;
+                let into = self.pending.entry(k).or_default();
+                merge(into, slot);
+            }
         }
         let reached = self.world_tick.map_or(tick, |w| w.max(tick));
         self.world_tick = Some(reached);
+        let closed = reached.saturating_sub(self.max_ticks_ahead);
+        self.next_tick = Some(self.next_tick.map_or(closed, |n| n.max(closed)));
         for slot in self.pending.range_mut(..=reached).map(|(_, s)| s) {
             slot.first_seen.get_or_insert(now);
         }
-        Ok(new_episode)
+        Ok(())
     }
 
     /// The slot for an agent's or observer's message of `tick`, or why it
     /// is refused: a tick the world has not reached (or, before the
-    /// episode's first task, one past its start), or one judged already.
+    /// episode's first task, one past its start), or one closed already.
+    /// A message for one of the first ticks of an episode, while the
+    /// running one is well past them, is the next episode's, come before
+    /// its first task (delay and jitter reorder them): it is held for it.
     pub fn slot(&mut self, tick: u64, now: Instant) -> Result<&mut Pending, Refused> {
         let reached = self.world_tick.unwrap_or(0);
         if tick > reached + self.max_ticks_ahead {
             return Err("tick ahead of the world");
         }
         if self.next_tick.is_some_and(|n| tick < n) {
-            return Err("stale tick");
+            let next_episode = tick <= self.max_ticks_ahead && reached > 3 * self.max_ticks_ahead;
+            if !next_episode {
+                return Err("stale tick");
+            }
+            return Ok(self.early.entry(tick).or_default());
         }
         let slot = self.pending.entry(tick).or_default();
         if tick <= reached {
@@ -151,41 +202,57 @@ impl TickBook {
     }
 
     /// The oldest tick due for judgement, taken out of the book, with why
-    /// it is due. Observers it lacks are not waited for at the next tick.
+    /// it is due. Observers it lacks are not waited for at the next tick. A
+    /// tick due without a word from any agent or from the world (evidence
+    /// alone) is dropped unjudged ([`TickBook::unjudged`]): there is no
+    /// robot's word or state to judge, and judging it would count every
+    /// robot silent.
     pub fn take_due(&mut self, expected: Expected<'_>, now: Instant) -> Option<(u64, Pending, Due)> {
-        let (&tick, slot) = self.pending.iter().next()?;
-        let waited_for = |o: &&String| !self.late_observers.contains(*o);
-        let complete = expected.agents.iter().all(|r| slot.intents.contains_key(r))
-            && expected.agents.iter().all(|r| slot.attention.contains_key(r))
-            && expected.observers.iter().filter(waited_for).all(|o| slot.evidence.contains_key(o))
-            && !slot.evidence.is_empty();
-        let world_moved_on = self.world_tick.is_some_and(|w| w >= tick + 2);
-        // Most agents (not one: its key may be stolen) spoke for a later tick.
-        let ahead: BTreeSet<&String> = self.pending.range(tick + 2..).flat_map(|(_, s)| s.intents.keys()).collect();
-        let agents_ahead = ahead.iter().filter(|r| expected.agents.contains(**r)).count();
-        let most_agents_ahead = agents_ahead > 0 && agents_ahead * 2 > expected.agents.len();
-        let overdue = slot.first_seen.is_some_and(|t| now.duration_since(t) >= self.deadline);
-        let due = if complete {
-            Due::Complete
-        } else if world_moved_on || most_agents_ahead {
-            Due::Overtaken
-        } else if overdue {
-            Due::Overdue
-        } else {
-            return None;
-        };
-        let slot = self.pending.remove(&tick)?;
-        for o in expected.observers.iter().filter(|o| !slot.evidence.contains_key(*o)) {
-            self.late_observers.insert(o.clone());
+        loop {
+            let (&tick, slot) = self.pending.iter().next()?;
+            let waited_for = |o: &&String| !self.late_observers.contains(*o);
+            let complete = expected.agents.iter().all(|r| slot.intents.contains_key(r))
+                && expected.agents.iter().all(|r| slot.attention.contains_key(r))
+                && expected.observers.iter().filter(waited_for).all(|o| slot.evidence.contains_key(o))
+                && !slot.evidence.is_empty();
+            let world_moved_on = self.world_tick.is_some_and(|w| w >= tick + 2);
+            // Most agents, and more than one (a key may be stolen), spoke for a later tick.
+            let ahead: BTreeSet<&String> = self.pending.range(tick + 2..).flat_map(|(_, s)| s.intents.keys()).collect();
+            let agents_ahead = ahead.iter().filter(|r| expected.agents.contains(**r)).count();
+            let most_agents_ahead = agents_ahead >= 2 && agents_ahead * 2 > expected.agents.len();
+            let overdue = slot.first_seen.is_some_and(|t| now.duration_since(t) >= self.deadline);
+            let due = if complete {
+                Due::Complete
+            } else if world_moved_on || most_agents_ahead {
+                Due::Overtaken
+            } else if overdue {
+                Due::Overdue
+            } else {
+                return None;
+            };
+            let slot = self.pending.remove(&tick)?;
+            self.next_tick = Some(self.next_tick.map_or(tick + 1, |n| n.max(tick + 1)));
+            if due != Due::Complete && slot.intents.is_empty() && slot.proprio.is_empty() {
+                self.unjudged += 1;
+                continue;
+            }
+            for o in expected.observers.iter().filter(|o| !slot.evidence.contains_key(*o)) {
+                self.late_observers.insert(o.clone());
+            }
+            return Some((tick, slot, due));
         }
-        self.next_tick = Some(tick + 1);
-        Some((tick, slot, due))
+    }
+
+    /// Ticks dropped unjudged: due with evidence alone.
+    pub fn unjudged(&self) -> u64 {
+        self.unjudged
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use vlaguard_protocol::Proprio;
 
     const EPOCH: u64 = 7;
 
@@ -218,6 +285,20 @@ mod tests {
         })
     }
 
+    /// The world's body state of `robot` at `tick` (what makes a tick one to judge).
+    fn body(book: &mut TickBook, robot: &str, tick: u64, now: Instant) {
+        let p = Proprio {
+            robot: robot.into(),
+            tick,
+            joint_positions: vec![],
+            joint_velocities: vec![],
+            ee_pose: vlaguard_protocol::Pose::IDENTITY,
+            gripper_opening: 1.0,
+            applied: None,
+        };
+        book.slot(tick, now).unwrap().proprio.insert(robot.into(), p);
+    }
+
     /// Judges every tick due at `now`; returns them with why.
     fn judge_all(
         book: &mut TickBook,
@@ -237,11 +318,13 @@ mod tests {
         for tick in 0..=28 {
             b.world_at(EPOCH, 0, tick, t0).unwrap();
             evidence(&mut b, "o0", tick, t0).unwrap();
+            body(&mut b, "r0", tick, t0);
         }
         assert_eq!(judge_all(&mut b, &agents, &observers, t0 + Duration::from_secs(1)).len(), 29);
         // Episode 1 starts; then a message signed for episode 0's tick 28
         // comes (a stolen key's, or a genuine one late).
-        assert!(b.world_at(EPOCH, 1, 0, t0).unwrap(), "a new episode");
+        assert!(b.starts_episode(EPOCH, 1), "a new episode");
+        b.world_at(EPOCH, 1, 0, t0).unwrap();
         assert_eq!(evidence(&mut b, "o0", 28, t0), Err("tick ahead of the world"));
         // The new episode's first ticks are filed and judged from 0.
         evidence(&mut b, "o0", 0, t0).unwrap();
@@ -259,7 +342,8 @@ mod tests {
         assert_eq!(b.world_at(EPOCH, 2, 40, t0), Err("task of an earlier episode"));
         assert_eq!(evidence(&mut b, "o0", 40, t0), Err("tick ahead of the world"));
         // A restarted world (new epoch) starts again from episode 0.
-        assert_eq!(b.world_at(EPOCH + 1, 0, 0, t0), Ok(true));
+        assert!(b.starts_episode(EPOCH + 1, 0));
+        assert_eq!(b.world_at(EPOCH + 1, 0, 0, t0), Ok(()));
     }
 
     #[test]
@@ -291,6 +375,7 @@ mod tests {
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(5, Due::Complete)]);
         evidence(&mut b, "o1", 6, t0).unwrap();
         evidence(&mut b, "o1", 7, t0).unwrap();
+        body(&mut b, "r0", 6, t0);
         // The world reaches tick 6 a second later: tick 6's deadline starts
         // then (the early message had started it), and tick 7 is not due.
         let t1 = t0 + Duration::from_secs(1);
@@ -311,6 +396,7 @@ mod tests {
         let t0 = Instant::now();
         b.world_at(EPOCH, 0, 0, t0).unwrap();
         evidence(&mut b, "o0", 0, t0).unwrap();
+        body(&mut b, "r0", 0, t0);
         // r2's key (stolen) speaks for tick 2 at once.
         intent(&mut b, "r2", 2, t0).unwrap();
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![], "one agent hurried tick 0");
@@ -319,6 +405,7 @@ mod tests {
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(0, Due::Overtaken)]);
         // The world two ticks on overtakes tick 1.
         evidence(&mut b, "o0", 1, t0).unwrap();
+        body(&mut b, "r0", 1, t0);
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![]);
         b.world_at(EPOCH, 0, 3, t0).unwrap();
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(1, Due::Overtaken)]);
@@ -331,11 +418,63 @@ mod tests {
         let t0 = Instant::now();
         b.world_at(EPOCH, 0, 1, t0).unwrap();
         evidence(&mut b, "o0", 0, t0).unwrap();
+        body(&mut b, "r0", 0, t0);
         assert_eq!(judge_all(&mut b, &agents, &observers, t0 + Duration::from_millis(400)), vec![(0, Due::Overdue)]);
         evidence(&mut b, "o0", 1, t0).unwrap();
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(1, Due::Complete)], "o1 is late: not waited for");
         b.heard_from("o1");
         evidence(&mut b, "o0", 2, t0).unwrap();
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![], "o1 is waited for again");
+    }
+
+    #[test]
+    fn ticks_nobody_spoke_in_cannot_be_filled_by_one_key() {
+        let (agents, observers) = (names(&["r0", "r1"]), names(&["o0"]));
+        let mut b = book();
+        let t0 = Instant::now();
+        // Consensus joins at the world's tick 50: ticks far behind are closed.
+        b.world_at(EPOCH, 0, 50, t0).unwrap();
+        assert_eq!(evidence(&mut b, "o0", 10, t0), Err("stale tick"));
+        assert_eq!(evidence(&mut b, "o0", 47, t0), Err("stale tick"));
+        // Within the bound, evidence alone (no agent's, no world's word) is
+        // dropped unjudged when due, not judged as every robot gone silent.
+        evidence(&mut b, "o0", 48, t0).unwrap();
+        intent(&mut b, "r0", 49, t0).unwrap();
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0 + Duration::from_secs(1)), vec![(49, Due::Overdue)]);
+        assert_eq!(b.unjudged(), 1);
+        // The world's tasks lost for a while: the ticks it skipped stay closed.
+        b.world_at(EPOCH, 0, 60, t0).unwrap();
+        assert_eq!(evidence(&mut b, "o0", 55, t0), Err("stale tick"));
+    }
+
+    #[test]
+    fn one_agent_alone_cannot_hurry_a_tick() {
+        let (agents, observers) = (names(&["r0"]), names(&["o0"]));
+        let mut b = book();
+        let t0 = Instant::now();
+        b.world_at(EPOCH, 0, 0, t0).unwrap();
+        evidence(&mut b, "o0", 0, t0).unwrap();
+        intent(&mut b, "r0", 2, t0).unwrap();
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![], "the only agent hurried tick 0");
+    }
+
+    #[test]
+    fn an_ending_episode_leaves_its_last_ticks_to_be_judged_and_the_next_ones_first_wait_for_it() {
+        let mut b = book();
+        let t0 = Instant::now();
+        b.world_at(EPOCH, 0, 40, t0).unwrap();
+        evidence(&mut b, "o0", 39, t0).unwrap();
+        evidence(&mut b, "o0", 40, t0).unwrap();
+        // The next episode's tick-0 intent comes before its task (jitter).
+        intent(&mut b, "r0", 0, t0).unwrap_or_else(|e| panic!("held for the next episode: {e}"));
+        assert!(b.starts_episode(EPOCH, 1));
+        let left: Vec<u64> = b.leftovers().into_iter().map(|(t, _)| t).collect();
+        assert_eq!(left, vec![39, 40]);
+        b.world_at(EPOCH, 1, 0, t0).unwrap();
+        let (agents, observers) = (names(&["r0"]), names(&[]));
+        let expected = Expected { agents: &agents, observers: &observers };
+        let (tick, slot, _) = b.take_due(expected, t0 + Duration::from_secs(1)).expect("tick 0 is due");
+        assert_eq!(tick, 0);
+        assert!(slot.intents.contains_key("r0"), "the early intent is filed under the new episode's tick 0");
     }
 }

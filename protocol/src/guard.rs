@@ -338,12 +338,21 @@ pub struct DropCounts(pub BTreeMap<String, u64>);
 impl DropCounts {
     /// Counts one drop.
     pub fn count(&mut self, reason: &DropReason) {
-        *self.0.entry(reason.counter().to_owned()).or_default() += 1;
+        self.count_named(reason.counter());
     }
 
-    /// Counts one drop under a name of the node's own.
+    /// Counts one drop under a name of the node's own. Past
+    /// [`MAX_DROP_REASONS`] names, new ones count as "other": a reason
+    /// that carried what a message said would otherwise grow the map
+    /// with every message.
     pub fn count_named(&mut self, name: &str) {
-        *self.0.entry(name.to_owned()).or_default() += 1;
+        if let Some(n) = self.0.get_mut(name) {
+            *n += 1;
+        } else if self.0.len() < MAX_DROP_REASONS {
+            self.0.insert(name.to_owned(), 1);
+        } else {
+            *self.0.entry(OTHER_REASONS.to_owned()).or_default() += 1;
+        }
     }
 
     /// All drops.
@@ -356,6 +365,11 @@ impl DropCounts {
         self.0.get(counter).copied().unwrap_or(0)
     }
 }
+
+/// Most distinct drop reasons a node counts apart.
+pub const MAX_DROP_REASONS: usize = 64;
+/// Where drops past [`MAX_DROP_REASONS`] distinct reasons are counted.
+pub const OTHER_REASONS: &str = "other";
 
 /// Sequence numbers seen from one epoch of one sender: the highest, and a
 /// ring of flags for the `window` below it (IPsec-style anti-replay).
@@ -620,6 +634,19 @@ pub fn admit_recording(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn drop_reasons_that_vary_with_the_message_cannot_grow_the_counts_for_ever() {
+        let mut d = DropCounts::default();
+        for tick in 0..1000 {
+            d.count_named(&format!("command for tick {tick}"));
+        }
+        d.count_named("command for tick 3");
+        assert_eq!(d.0.len(), MAX_DROP_REASONS + 1, "{} reasons kept", d.0.len());
+        assert_eq!(d.total(), 1001);
+        assert_eq!(d.0[OTHER_REASONS], 1000 - MAX_DROP_REASONS as u64);
+        assert_eq!(d.0["command for tick 3"], 2, "a reason already counted keeps its own count");
+    }
 
     #[test]
     fn the_replay_window_takes_each_number_once_in_any_order_within_it() {

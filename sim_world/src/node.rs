@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 use serde_with::{serde_as, DurationMilliSeconds};
-use tracing::{info, warn};
+use tracing::{debug, info, warn};
 use vlaguard_protocol::control::{self, ControlReply, ControlRequest, WorldStatus};
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
@@ -405,14 +405,16 @@ pub fn run_world_node(
                 Payload::Command(c) if c.robot == msg.info.subject && msg.envelope.sender.id == msg.info.subject => {
                     Ok(c)
                 }
-                _ => Err(format!("not a command from {} on {}", msg.envelope.sender.id, msg.info.subject)),
+                _ => Err("not a command from the robot's own agent"),
             }
             .and_then(|c| match robots.iter().position(|r| *r == c.robot) {
                 Some(i) if c.tick == tick && c.episode == episode => Ok((i, c)),
                 Some(_) => {
-                    Err(format!("command for episode {} tick {} at episode {episode} tick {tick}", c.episode, c.tick))
+                    // The reason counted is fixed (a count per tick would grow for ever); the detail is logged.
+                    debug!(robot = %c.robot, c.episode, c.tick, episode, tick, "command for another tick");
+                    Err("command for another tick")
                 }
-                None => Err(format!("unknown robot {}", c.robot)),
+                None => Err("command for an unknown robot"),
             });
             match accepted {
                 Ok((i, c)) => {

@@ -121,9 +121,9 @@ fn on_a_lossy_network_the_liar_is_flagged_and_the_clean_robot_is_not() {
     // 10% of every node's received messages lost: an agent that lost its
     // frame sends no command that tick (it holds), which is no silence and no lie.
     // The liar drives off while announcing its policy's intent. A freezing
-    // liar under this loss, with the other threat tests beside it, went
-    // unflagged in one fresh-clone CI run and in 2 of 3 runs of 120 ticks
-    // (cause not examined: an open finding, docs/results.md "Threat lab").
+    // liar under this loss is missed where the policy it announces has
+    // stalled (about 1.5 mm a tick, under the execution check's slack):
+    // docs/results.md, "The freezing liar under loss".
     let mut cfg = staged("lossyliar", 7, "lying-agent-drive+loss=0.1");
     cfg.max_ticks = Some(80);
     let outcome = run_in_process(&cfg, |_| {}).unwrap();
