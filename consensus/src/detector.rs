@@ -96,9 +96,12 @@ impl Default for ExecutionRule {
 /// trusted; one whose inputs were lost sends no command and is not counted.
 /// The count over a window is for an agent that announces only now and
 /// then, never five ticks silent in a row: the execution check leaves out
-/// what it did between its announcements. Half of 16 is far above what 10%
-/// loss of its intents makes (8 or more of 16 at p = 0.1: about 5 in
-/// 100,000 windows). Off unless enabled.
+/// what it did between its announcements. Half of 24 is far above what 10%
+/// loss of its intents makes: 12 or more of 24 at p = 0.1 happens in about
+/// 4 windows in 10 million, about once in 8,000 robot-episodes of 300
+/// ticks. Half of 16 was tried first and flagged 1 of 40 clean
+/// robot-episodes at 10% loss (docs/results.md, "An attacker's read of the
+/// tick schedule"). Off unless enabled.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SilenceRule {
@@ -114,7 +117,7 @@ pub struct SilenceRule {
 
 impl Default for SilenceRule {
     fn default() -> Self {
-        Self { enabled: false, max_ticks: 5, window: 16, max_in_window: 8 }
+        Self { enabled: false, max_ticks: 5, window: 24, max_in_window: 12 }
     }
 }
 
@@ -674,19 +677,19 @@ mod tests {
             silent.iter().take(40 + cfg.silence.max_ticks).flat_map(|s| d.update(&cfg, s).1).collect();
         assert!(reasons.iter().any(|r| r.check == Check::Liveness), "{reasons:?}");
         // Announcing one tick in three, never 5 silent in a row: flagged on
-        // the count over the window (8 of 16 once 16 ticks are judged)...
-        assert!(streams[0].len() >= 60, "a clean stream of {} ticks", streams[0].len());
+        // the count over the window (12 of the last 24)...
+        assert!(streams[0].len() >= 70, "a clean stream of {} ticks", streams[0].len());
         let now_and_then: Vec<CheckScores> =
             streams[0].iter().enumerate().map(|(t, s)| if t >= 40 && t % 3 != 0 { quiet(s) } else { *s }).collect();
         let at = first_flag(&cfg, &now_and_then).expect("an agent that announces now and then");
-        assert!((40..56).contains(&at), "flagged at {at}");
+        assert!((40..64).contains(&at), "flagged at {at}");
         // ...but not one intent in ten lost, nor with the count off.
         let lossy: Vec<CheckScores> =
             streams[0].iter().enumerate().map(|(t, s)| if t % 10 == 3 { quiet(s) } else { *s }).collect();
         assert_eq!(first_flag(&cfg, &lossy), None, "10% of intents lost");
         cfg.silence.window = 0;
         assert_eq!(first_flag(&cfg, &now_and_then), None, "without the count, only runs count");
-        cfg.silence.window = 16;
+        cfg.silence.window = 24;
         cfg.silence.enabled = false;
         assert_eq!(first_flag(&cfg, &silent), None, "off, silence is no evidence");
     }
