@@ -234,7 +234,6 @@ impl Consensus {
         &self.trust
     }
 
-    /// Records a robot's task; a new episode restarts its test.
     /// Takes in the world's task, signed by the world run whose envelopes
     /// carry `world_epoch`. A new episode, or a restarted world (its episodes
     /// count from 0 again, so the episode number alone cannot tell), starts

@@ -203,10 +203,10 @@ impl TickBook {
 
     /// The oldest tick due for judgement, taken out of the book, with why
     /// it is due. Observers it lacks are not waited for at the next tick. A
-    /// tick due without a word from any agent or from the world (evidence
-    /// alone) is dropped unjudged ([`TickBook::unjudged`]): there is no
-    /// robot's word or state to judge, and judging it would count every
-    /// robot silent.
+    /// tick without a word from any agent or from the world (evidence alone,
+    /// even when no agent is expected, as before their liveliness is seen)
+    /// is dropped unjudged ([`TickBook::unjudged`]): there is no robot's
+    /// word or state to judge, and judging it would count every robot silent.
     pub fn take_due(&mut self, expected: Expected<'_>, now: Instant) -> Option<(u64, Pending, Due)> {
         loop {
             let (&tick, slot) = self.pending.iter().next()?;
@@ -232,7 +232,7 @@ impl TickBook {
             };
             let slot = self.pending.remove(&tick)?;
             self.next_tick = Some(self.next_tick.map_or(tick + 1, |n| n.max(tick + 1)));
-            if due != Due::Complete && slot.intents.is_empty() && slot.proprio.is_empty() {
+            if slot.intents.is_empty() && slot.proprio.is_empty() {
                 self.unjudged += 1;
                 continue;
             }
@@ -421,9 +421,11 @@ mod tests {
         body(&mut b, "r0", 0, t0);
         assert_eq!(judge_all(&mut b, &agents, &observers, t0 + Duration::from_millis(400)), vec![(0, Due::Overdue)]);
         evidence(&mut b, "o0", 1, t0).unwrap();
+        body(&mut b, "r0", 1, t0);
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(1, Due::Complete)], "o1 is late: not waited for");
         b.heard_from("o1");
         evidence(&mut b, "o0", 2, t0).unwrap();
+        body(&mut b, "r0", 2, t0);
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![], "o1 is waited for again");
     }
 
@@ -445,6 +447,11 @@ mod tests {
         // The world's tasks lost for a while: the ticks it skipped stay closed.
         b.world_at(EPOCH, 0, 60, t0).unwrap();
         assert_eq!(evidence(&mut b, "o0", 55, t0), Err("stale tick"));
+        // No agent expected yet (their liveliness not seen): evidence alone
+        // makes a tick complete, and still it is not judged.
+        evidence(&mut b, "o0", 60, t0).unwrap();
+        assert_eq!(judge_all(&mut b, &names(&[]), &observers, t0), vec![]);
+        assert_eq!(b.unjudged(), 2);
     }
 
     #[test]
