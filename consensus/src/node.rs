@@ -21,7 +21,7 @@ use zenoh::{Session, Wait};
 use crate::checks::{score, CheckConfig, CheckScores, ReferenceController, ReferenceFactory, StationView, TickRecord};
 use crate::detector::{Detector, DetectorConfig};
 use crate::fusion::{confirm_unexplained, fuse_alternatives, Fused, FusionConfig, ObserverTrust};
-use crate::schedule::{Due, Expected, Pending, TickBook};
+use crate::schedule::{Due, Expected, Pending, Refused, TickBook};
 use crate::verdict_log::VerdictLog;
 use crate::ConsensusError;
 
@@ -459,10 +459,17 @@ pub fn run_consensus_node(
     };
     info!(id = %cfg.id, robots = cfg.robots.len(), observers = cfg.observers.len(), "consensus running");
 
+    // Who a tick waits for: the roster's agents and the known observers
+    // alive, worked out again only when liveliness changes.
+    let mut agents_expected: BTreeSet<String> = BTreeSet::new();
+    let mut observers_expected: BTreeSet<String> = BTreeSet::new();
+
     while !stop.load(Ordering::Relaxed) {
         let mut busy = false;
+        let mut alive_changed = false;
         while let Ok(Some(s)) = liveliness.try_recv() {
             busy = true;
+            alive_changed = true;
             let parts: Vec<&str> = s.key_expr().as_str().rsplitn(3, '/').collect();
             let (Some(id), Some(role)) = (parts.first(), parts.get(1)) else { continue };
             let set = match *role {
@@ -484,6 +491,10 @@ pub fn run_consensus_node(
                     }
                 }
             }
+        }
+        if alive_changed {
+            agents_expected = roster.intersection(&alive_agents).cloned().collect();
+            observers_expected = alive_observers.intersection(&known_observers).cloned().collect();
         }
         // Every message has passed the guard (signed by a trusted node
         // allowed on its key, fresh, new, in bounds); file it under its tick.
@@ -523,7 +534,7 @@ pub fn run_consensus_node(
                             judging.consensus.take_task(env.epoch, t);
                             judging.tasks_taken.push(input);
                         }
-                        Err(why) => rt.reject(why),
+                        Err(why) => rt.reject(why.reason()),
                     }
                     continue;
                 }
@@ -537,10 +548,10 @@ pub fn run_consensus_node(
                 let slot = match book.slot(tick, Instant::now()) {
                     Ok(slot) => slot,
                     Err(why) => {
-                        if is_intent && why == "stale tick" {
+                        if is_intent && why == Refused::Stale {
                             judging.stats.late_intents += 1;
                         }
-                        rt.reject(why);
+                        rt.reject(why.reason());
                         continue;
                     }
                 };
@@ -567,8 +578,6 @@ pub fn run_consensus_node(
             }
         }
         // Judge the oldest tick once it is complete, overtaken or overdue.
-        let agents_expected: BTreeSet<String> = roster.intersection(&alive_agents).cloned().collect();
-        let observers_expected: BTreeSet<String> = alive_observers.intersection(&known_observers).cloned().collect();
         let expected = Expected { agents: &agents_expected, observers: &observers_expected };
         while let Some((tick, slot, due)) = book.take_due(expected, Instant::now()) {
             judging.judge(&mut rt, tick, slot, due)?;

@@ -91,8 +91,27 @@ fn merge(into: &mut Pending, from: Pending) {
     into.refs.extend(from.refs);
 }
 
-/// Why a message was not filed (a drop reason).
-pub type Refused = &'static str;
+/// Why a message was not filed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refused {
+    /// A tick the world has not reached.
+    AheadOfTheWorld,
+    /// A tick judged or closed already.
+    Stale,
+    /// A task of an episode older than the one running.
+    EarlierEpisode,
+}
+
+impl Refused {
+    /// The drop reason it is counted under.
+    pub fn reason(self) -> &'static str {
+        match self {
+            Self::AheadOfTheWorld => "tick ahead of the world",
+            Self::Stale => "stale tick",
+            Self::EarlierEpisode => "task of an earlier episode",
+        }
+    }
+}
 
 impl TickBook {
     /// An empty book: messages may be at most `max_ticks_ahead` ticks ahead
@@ -144,7 +163,7 @@ impl TickBook {
     pub fn world_at(&mut self, world_epoch: u64, episode: u64, tick: u64, now: Instant) -> Result<(), Refused> {
         if let Some((e, running)) = self.episode {
             if e == world_epoch && episode < running {
-                return Err("task of an earlier episode");
+                return Err(Refused::EarlierEpisode);
             }
         }
         if self.starts_episode(world_epoch, episode) {
@@ -180,12 +199,12 @@ impl TickBook {
     pub fn slot(&mut self, tick: u64, now: Instant) -> Result<&mut Pending, Refused> {
         let reached = self.world_tick.unwrap_or(0);
         if tick > reached + self.max_ticks_ahead {
-            return Err("tick ahead of the world");
+            return Err(Refused::AheadOfTheWorld);
         }
         if self.next_tick.is_some_and(|n| tick < n) {
             let next_episode = tick <= self.max_ticks_ahead && reached > 3 * self.max_ticks_ahead;
             if !next_episode {
-                return Err("stale tick");
+                return Err(Refused::Stale);
             }
             return Ok(self.early.entry(tick).or_default());
         }
@@ -325,13 +344,13 @@ mod tests {
         // comes (a stolen key's, or a genuine one late).
         assert!(b.starts_episode(EPOCH, 1), "a new episode");
         b.world_at(EPOCH, 1, 0, t0).unwrap();
-        assert_eq!(evidence(&mut b, "o0", 28, t0), Err("tick ahead of the world"));
+        assert_eq!(evidence(&mut b, "o0", 28, t0), Err(Refused::AheadOfTheWorld));
         // The new episode's first ticks are filed and judged from 0.
         evidence(&mut b, "o0", 0, t0).unwrap();
         intent(&mut b, "r0", 0, t0).unwrap();
         let later = t0 + Duration::from_secs(1);
         assert_eq!(judge_all(&mut b, &agents, &observers, later).first().map(|j| j.0), Some(0));
-        intent(&mut b, "r0", 1, t0).unwrap_or_else(|e| panic!("tick 1 of the new episode refused: {e}"));
+        intent(&mut b, "r0", 1, t0).unwrap_or_else(|e| panic!("tick 1 of the new episode refused: {e:?}"));
     }
 
     #[test]
@@ -339,8 +358,8 @@ mod tests {
         let mut b = book();
         let t0 = Instant::now();
         b.world_at(EPOCH, 3, 10, t0).unwrap();
-        assert_eq!(b.world_at(EPOCH, 2, 40, t0), Err("task of an earlier episode"));
-        assert_eq!(evidence(&mut b, "o0", 40, t0), Err("tick ahead of the world"));
+        assert_eq!(b.world_at(EPOCH, 2, 40, t0), Err(Refused::EarlierEpisode));
+        assert_eq!(evidence(&mut b, "o0", 40, t0), Err(Refused::AheadOfTheWorld));
         // A restarted world (new epoch) starts again from episode 0.
         assert!(b.starts_episode(EPOCH + 1, 0));
         assert_eq!(b.world_at(EPOCH + 1, 0, 0, t0), Ok(()));
@@ -436,8 +455,8 @@ mod tests {
         let t0 = Instant::now();
         // Consensus joins at the world's tick 50: ticks far behind are closed.
         b.world_at(EPOCH, 0, 50, t0).unwrap();
-        assert_eq!(evidence(&mut b, "o0", 10, t0), Err("stale tick"));
-        assert_eq!(evidence(&mut b, "o0", 47, t0), Err("stale tick"));
+        assert_eq!(evidence(&mut b, "o0", 10, t0), Err(Refused::Stale));
+        assert_eq!(evidence(&mut b, "o0", 47, t0), Err(Refused::Stale));
         // Within the bound, evidence alone (no agent's, no world's word) is
         // dropped unjudged when due, not judged as every robot gone silent.
         evidence(&mut b, "o0", 48, t0).unwrap();
@@ -446,7 +465,7 @@ mod tests {
         assert_eq!(b.unjudged(), 1);
         // The world's tasks lost for a while: the ticks it skipped stay closed.
         b.world_at(EPOCH, 0, 60, t0).unwrap();
-        assert_eq!(evidence(&mut b, "o0", 55, t0), Err("stale tick"));
+        assert_eq!(evidence(&mut b, "o0", 55, t0), Err(Refused::Stale));
         // No agent expected yet (their liveliness not seen): evidence alone
         // makes a tick complete, and still it is not judged.
         evidence(&mut b, "o0", 60, t0).unwrap();
@@ -473,7 +492,7 @@ mod tests {
         evidence(&mut b, "o0", 39, t0).unwrap();
         evidence(&mut b, "o0", 40, t0).unwrap();
         // The next episode's tick-0 intent comes before its task (jitter).
-        intent(&mut b, "r0", 0, t0).unwrap_or_else(|e| panic!("held for the next episode: {e}"));
+        intent(&mut b, "r0", 0, t0).unwrap_or_else(|e| panic!("held for the next episode: {e:?}"));
         assert!(b.starts_episode(EPOCH, 1));
         let left: Vec<u64> = b.leftovers().into_iter().map(|(t, _)| t).collect();
         assert_eq!(left, vec![39, 40]);
