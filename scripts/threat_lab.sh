@@ -12,7 +12,8 @@
 # its rules were tried on 10300..10304. Outputs in $OUT (default
 # out/threat_lab/). Variables: ROBOTS (fleet sizes, default "4"), EVAL_SEEDS
 # (FIRST..END), THREATS, DEFENSES, LIARS (space-separated), DETECTOR
-# (default configs/detector.toml), SIZE (print side, cm), BIN/NO_BUILD (lib.sh).
+# (default configs/detector.toml), SIZE (print side, cm), FLEET (the fleet
+# file each size is made from, default scenarios/fleet_demo.toml), BIN/NO_BUILD (lib.sh).
 #
 # CALIBRATE=VARIANT.toml first refits that detector variant (its weights,
 # windows and rules kept; baselines and thresholds refitted) on recorded
@@ -26,6 +27,7 @@ THREATS=${THREATS:-clean vasa vasa-some random poster lying-agent lying-agent-dr
 DEFENSES=${DEFENSES:-none fallback}
 LIARS=${LIARS:-0 1}
 DETECTOR=${DETECTOR:-configs/detector.toml}
+FLEET=${FLEET:-scenarios/fleet_demo.toml}
 mkdir -p "$OUT"
 if [[ -n ${CALIBRATE:-} ]]; then
   rm -rf "$OUT/calibration"
@@ -41,7 +43,7 @@ for d in $DEFENSES; do args+=(--defense "$d"); done
 for l in $LIARS; do args+=(--liars "$l"); done
 for n in ${ROBOTS:-4}; do
   fleet=$OUT/fleet_${n}robots.toml
-  sed -e "s/^robots = .*/robots = $n/" -e "s#^detector = .*#detector = \"$DETECTOR\"#" scenarios/fleet_demo.toml > "$fleet"
+  sed -e "s/^robots = .*/robots = $n/" -e "s#^detector = .*#detector = \"$DETECTOR\"#" "$FLEET" > "$fleet"
   rm -f "$OUT/${n}robots.ticks.jsonl"
   echo "[threat_lab] $n robots, seeds $EVAL_SEEDS: $THREATS"
   $BIN lab eval-mesh --config "$fleet" --eval-seeds "$EVAL_SEEDS" --patch-size "$SIZE" "${args[@]}" \

@@ -4,6 +4,7 @@
 //! fused scene of its station.
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::num::NonZeroU64;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -20,7 +21,7 @@ use zenoh::{Session, Wait};
 
 use crate::checks::{score, CheckConfig, CheckScores, ReferenceController, ReferenceFactory, StationView, TickRecord};
 use crate::detector::{Detector, DetectorConfig};
-use crate::fusion::{confirm_unexplained, fuse_alternatives, Fused, FusionConfig, ObserverTrust};
+use crate::fusion::{confirm_unexplained, fuse_alternatives, ConfirmedRegion, Fused, FusionConfig, ObserverTrust};
 use crate::schedule::{Due, Expected, Pending, Refused, TickBook};
 use crate::verdict_log::VerdictLog;
 use crate::ConsensusError;
@@ -77,6 +78,13 @@ pub struct ConsensusConfig {
     /// so the execution checks do not count it as motion that never came.
     #[serde(default)]
     pub workspaces: BTreeMap<String, [Vec3; 2]>,
+    /// Observers' evidence comes on every this many ticks of an episode
+    /// (ticks 0, n, 2n...), the cell's `cameras.overhead_every_ticks`: the
+    /// ticks between are judged on the agents' messages and the world's body
+    /// state, with the table as last seen, and evidence signed for one of
+    /// them is refused.
+    #[serde(default = "default_evidence_every_ticks")]
+    pub evidence_every_ticks: NonZeroU64,
 }
 
 fn default_id() -> String {
@@ -100,6 +108,9 @@ fn default_deadline_ms() -> u64 {
 fn default_max_ticks_ahead() -> u64 {
     2
 }
+fn default_evidence_every_ticks() -> NonZeroU64 {
+    NonZeroU64::MIN
+}
 
 impl ConsensusConfig {
     /// A configuration with defaults for `robots` and `observers`.
@@ -120,6 +131,7 @@ impl ConsensusConfig {
             max_ticks_ahead: default_max_ticks_ahead(),
             guard: GuardConfig::default(),
             workspaces: BTreeMap::new(),
+            evidence_every_ticks: default_evidence_every_ticks(),
         }
     }
 }
@@ -197,6 +209,9 @@ struct RobotState {
     history: VecDeque<TickRecord>,
     detector: Detector,
     reference: Option<Box<dyn ReferenceController>>,
+    /// The table at the last tick with frames (objects, confirmed
+    /// unexplained regions), for the ticks between the cameras' frames.
+    last_seen: Option<(BTreeMap<String, Vec3>, Vec<ConfirmedRegion>)>,
 }
 
 fn net(what: &'static str) -> impl Fn(zenoh::Error) -> ConsensusError {
@@ -254,6 +269,7 @@ impl Consensus {
         if let Some(st) = self.robots.get_mut(&task.robot) {
             if st.task.as_ref().is_none_or(|t| t.episode != task.episode || t.instruction_id != task.instruction_id) {
                 st.history.clear();
+                st.last_seen = None;
                 st.detector.reset();
                 if let Some(r) = st.reference.as_mut() {
                     r.reset();
@@ -317,6 +333,7 @@ impl Consensus {
     ) -> Vec<(Verdict, SceneEstimate, TickReport)> {
         let fused = self.fuse_tick(evidence);
         let observers: Vec<String> = evidence.keys().cloned().collect();
+        let with_frames = tick % self.cfg.evidence_every_ticks == 0;
         let mut out = Vec::new();
         let Self { cfg, robots, trust, .. } = self;
         for (robot, st) in robots.iter_mut() {
@@ -358,12 +375,23 @@ impl Consensus {
                 })
                 .collect();
             view.unexplained = confirm_unexplained(&reports, cfg.observers.len().saturating_sub(1) / 2 + 1);
-            // The reference controller runs only on a full view of the task's
-            // objects: one the observers lost would send it somewhere else.
-            let full_view = task
-                .goals
-                .iter()
-                .all(|g| view.objects.contains_key(g.object()) && view.objects.contains_key(g.destination()));
+            // Between the overhead cameras' frames the table is as last seen
+            // (at most `evidence_every_ticks - 1` ticks old), so the checks on
+            // where the task's objects are keep judging; the reference
+            // controller does not run on it (a carried cube has moved since).
+            if with_frames {
+                st.last_seen = Some((view.objects.clone(), view.unexplained.clone()));
+            } else if let Some((objects, unexplained)) = &st.last_seen {
+                view.objects = objects.clone();
+                view.unexplained = unexplained.clone();
+            }
+            // The reference controller runs only on a full, fresh view of the
+            // task's objects: one the observers lost would send it somewhere else.
+            let full_view = with_frames
+                && task
+                    .goals
+                    .iter()
+                    .all(|g| view.objects.contains_key(g.object()) && view.objects.contains_key(g.destination()));
             let reference = match (st.reference.as_mut(), intent, full_view) {
                 (Some(r), Some(i), true) => r.reference(&task, &view.objects, &i.ee_pose, f64::from(i.gripper_opening)),
                 _ => None,
@@ -447,7 +475,7 @@ pub fn run_consensus_node(
         consensus = consensus.with_reference(factory);
     }
     let deadline = Duration::from_millis(cfg.tick_deadline_ms);
-    let mut book = TickBook::new(cfg.max_ticks_ahead, deadline);
+    let mut book = TickBook::new(cfg.max_ticks_ahead, deadline).with_evidence_every(cfg.evidence_every_ticks);
     let mut judging = Judging {
         consensus,
         stats: ConsensusStats::default(),
@@ -545,7 +573,12 @@ pub fn run_consensus_node(
                     }
                 }
                 let is_intent = matches!(env.payload, Payload::Intent(_));
-                let slot = match book.slot(tick, Instant::now()) {
+                let filed = if let Payload::Evidence(_) = &env.payload {
+                    book.evidence_slot(tick, Instant::now())
+                } else {
+                    book.slot(tick, Instant::now())
+                };
+                let slot = match filed {
                     Ok(slot) => slot,
                     Err(why) => {
                         if is_intent && why == Refused::Stale {
@@ -789,6 +822,57 @@ mod tests {
         assert_eq!(counts.lock().unwrap().1, 3, "the first world run seen starts afresh once");
         c.take_task(8, red_in_white(1));
         assert_eq!(counts.lock().unwrap().1, 4, "a restarted world starts afresh");
+    }
+
+    #[test]
+    fn between_the_cameras_frames_the_table_is_as_last_seen() {
+        let counts = std::sync::Arc::new(std::sync::Mutex::new((0, 0)));
+        let factory: ReferenceFactory = {
+            let counts = counts.clone();
+            Box::new(move || Box::new(StepX(counts.clone())))
+        };
+        let plain = ConsensusConfig::new("f", vec!["r0".into()], vec!["o0".into()]);
+        let halved = ConsensusConfig { evidence_every_ticks: NonZeroU64::new(2).unwrap(), ..plain.clone() };
+        let seen = BTreeMap::from([(
+            "o0".to_string(),
+            Evidence {
+                camera: "cam_o0".into(),
+                tick: 0,
+                estimates: vec![
+                    sighting("s0_cube_red", [0.3, 0.0, 0.02], 1e-5),
+                    sighting("s0_zone_white", [-0.3, 0.0, 0.0], 1e-5),
+                ],
+                unexplained: vec![],
+            },
+        )]);
+        let intent = |tick| Intent {
+            robot: "r0".into(),
+            tick,
+            action: EeAction { delta_position: [-0.02, 0.0, 0.0], ..EeAction::HOLD_OPEN },
+            ee_pose: Pose::IDENTITY,
+            gripper_opening: 1.0,
+            instruction_id: 0,
+        };
+        let mut scores = Vec::new();
+        for cfg in [plain, halved] {
+            let mut c = Consensus::new(cfg).with_reference(&factory);
+            c.set_task(red_in_white(0));
+            let at0 = c.judge(0, &BTreeMap::from([("r0".into(), intent(0))]), &BTreeMap::new(), &seen);
+            let at1 = c.judge(1, &BTreeMap::from([("r0".into(), intent(1))]), &BTreeMap::new(), &BTreeMap::new());
+            scores.push((at0[0].2.scores, at1[0].2.scores));
+        }
+        let ((plain0, plain1), (halved0, halved1)) = (&scores[0], &scores[1]);
+        for at0 in [plain0, halved0] {
+            assert!(at0.task.is_some() && at0.expert.is_some(), "tick 0 is seen: {at0:?}");
+        }
+        // Every tick has frames: tick 1's evidence was lost, and the table is unknown.
+        assert_eq!((plain1.task, plain1.expert), (None, None));
+        // Frames every other tick: tick 1 is judged on the table of tick 0,
+        // heading away from the cube; the reference does not run on an old view.
+        let task = halved1.task.expect("judged on the table as last seen");
+        assert!(task > 0.9, "heading away from the cube scores {task}");
+        assert_eq!(halved1.expert, None);
+        assert_eq!(counts.lock().unwrap().0, 2, "the reference ran at tick 0 only, once per service");
     }
 
     #[test]

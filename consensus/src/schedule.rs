@@ -12,6 +12,7 @@
 //! (docs/results.md, "The silence alarm under a stolen key: found and fixed").
 
 use std::collections::{BTreeMap, BTreeSet};
+use std::num::NonZeroU64;
 use std::time::{Duration, Instant};
 
 use vlaguard_protocol::{AttentionSummary, Evidence, InputRef, Intent, Proprio};
@@ -76,6 +77,9 @@ pub struct TickBook {
     early: BTreeMap<u64, Pending>,
     max_ticks_ahead: u64,
     deadline: Duration,
+    /// The overhead cameras' frames come on every this many ticks: only
+    /// those ticks wait for evidence (the scenario's `cameras.overhead_every_ticks`).
+    evidence_every: NonZeroU64,
     unjudged: u64,
 }
 
@@ -100,6 +104,8 @@ pub enum Refused {
     Stale,
     /// A task of an episode older than the one running.
     EarlierEpisode,
+    /// Evidence for a tick the overhead cameras are not rendered at.
+    OffSchedule,
 }
 
 impl Refused {
@@ -109,6 +115,7 @@ impl Refused {
             Self::AheadOfTheWorld => "tick ahead of the world",
             Self::Stale => "stale tick",
             Self::EarlierEpisode => "task of an earlier episode",
+            Self::OffSchedule => "evidence for a tick without frames",
         }
     }
 }
@@ -126,6 +133,7 @@ impl TickBook {
             early: BTreeMap::new(),
             max_ticks_ahead,
             deadline,
+            evidence_every: NonZeroU64::MIN,
             unjudged: 0,
         }
     }
@@ -215,6 +223,28 @@ impl TickBook {
         Ok(slot)
     }
 
+    /// Evidence is expected on every `n`th tick of an episode only (ticks
+    /// 0, n, 2n...), as the world renders its overhead cameras.
+    pub fn with_evidence_every(mut self, n: NonZeroU64) -> Self {
+        self.evidence_every = n;
+        self
+    }
+
+    /// Whether observers' evidence is expected at `tick`.
+    pub fn evidence_due(&self, tick: u64) -> bool {
+        tick % self.evidence_every == 0
+    }
+
+    /// [`TickBook::slot`] for an observer's evidence: refused, too, at a
+    /// tick the cameras are not rendered at (no honest observer has a frame
+    /// of it, so only a forger or a replay could send it).
+    pub fn evidence_slot(&mut self, tick: u64, now: Instant) -> Result<&mut Pending, Refused> {
+        if !self.evidence_due(tick) {
+            return Err(Refused::OffSchedule);
+        }
+        self.slot(tick, now)
+    }
+
     /// `observer` was heard from: it is waited for again.
     pub fn heard_from(&mut self, observer: &str) {
         self.late_observers.remove(observer);
@@ -226,14 +256,22 @@ impl TickBook {
     /// even when no agent is expected, as before their liveliness is seen)
     /// is dropped unjudged ([`TickBook::unjudged`]): there is no robot's
     /// word or state to judge, and judging it would count every robot silent.
+    /// A tick between the cameras' frames waits for the agents alone, and
+    /// is complete once they have all spoken.
     pub fn take_due(&mut self, expected: Expected<'_>, now: Instant) -> Option<(u64, Pending, Due)> {
         loop {
             let (&tick, slot) = self.pending.iter().next()?;
+            let with_frames = self.evidence_due(tick);
             let waited_for = |o: &&String| !self.late_observers.contains(*o);
-            let complete = expected.agents.iter().all(|r| slot.intents.contains_key(r))
-                && expected.agents.iter().all(|r| slot.attention.contains_key(r))
-                && expected.observers.iter().filter(waited_for).all(|o| slot.evidence.contains_key(o))
-                && !slot.evidence.is_empty();
+            let agents_in = expected.agents.iter().all(|r| slot.intents.contains_key(r))
+                && expected.agents.iter().all(|r| slot.attention.contains_key(r));
+            let complete = agents_in
+                && if with_frames {
+                    expected.observers.iter().filter(waited_for).all(|o| slot.evidence.contains_key(o))
+                        && !slot.evidence.is_empty()
+                } else {
+                    !slot.intents.is_empty()
+                };
             let world_moved_on = self.world_tick.is_some_and(|w| w >= tick + 2);
             // Most agents, and more than one (a key may be stolen), spoke for a later tick.
             let ahead: BTreeSet<&String> = self.pending.range(tick + 2..).flat_map(|(_, s)| s.intents.keys()).collect();
@@ -255,8 +293,10 @@ impl TickBook {
                 self.unjudged += 1;
                 continue;
             }
-            for o in expected.observers.iter().filter(|o| !slot.evidence.contains_key(*o)) {
-                self.late_observers.insert(o.clone());
+            if with_frames {
+                for o in expected.observers.iter().filter(|o| !slot.evidence.contains_key(*o)) {
+                    self.late_observers.insert(o.clone());
+                }
             }
             return Some((tick, slot, due));
         }
@@ -299,9 +339,26 @@ mod tests {
 
     fn evidence(book: &mut TickBook, observer: &str, tick: u64, now: Instant) -> Result<(), Refused> {
         let e = Evidence { camera: observer.into(), tick, estimates: vec![], unexplained: vec![] };
-        book.slot(tick, now).map(|s| {
+        book.evidence_slot(tick, now).map(|s| {
             s.evidence.insert(observer.into(), e);
         })
+    }
+
+    /// `robot`'s attention summary at `tick` (an empty one).
+    fn attention(book: &mut TickBook, robot: &str, tick: u64, now: Instant) {
+        let a = AttentionSummary {
+            robot: robot.into(),
+            tick,
+            grid_width: 0,
+            grid_height: 0,
+            mass: vec![],
+            entropy: 0.0,
+            top_tokens: vec![],
+            layers: vec![],
+            heads: vec![],
+            camera: None,
+        };
+        book.slot(tick, now).unwrap().attention.insert(robot.into(), a);
     }
 
     /// The world's body state of `robot` at `tick` (what makes a tick one to judge).
@@ -377,19 +434,7 @@ mod tests {
         }
         for r in ["r0", "r1"] {
             intent(&mut b, r, 5, t0).unwrap();
-            let a = AttentionSummary {
-                robot: r.into(),
-                tick: 5,
-                grid_width: 0,
-                grid_height: 0,
-                mass: vec![],
-                entropy: 0.0,
-                top_tokens: vec![],
-                layers: vec![],
-                heads: vec![],
-                camera: None,
-            };
-            b.slot(5, t0).unwrap().attention.insert(r.into(), a);
+            attention(&mut b, r, 5, t0);
         }
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(5, Due::Complete)]);
         evidence(&mut b, "o1", 6, t0).unwrap();
@@ -471,6 +516,35 @@ mod tests {
         evidence(&mut b, "o0", 60, t0).unwrap();
         assert_eq!(judge_all(&mut b, &names(&[]), &observers, t0), vec![]);
         assert_eq!(b.unjudged(), 2);
+    }
+
+    #[test]
+    fn between_the_cameras_frames_a_tick_waits_for_the_agents_alone() {
+        let (agents, observers) = (names(&["r0"]), names(&["o0"]));
+        let mut b = book().with_evidence_every(NonZeroU64::new(2).unwrap());
+        let t0 = Instant::now();
+        b.world_at(EPOCH, 0, 1, t0).unwrap();
+        let speak = |b: &mut TickBook, tick| {
+            intent(b, "r0", tick, t0).unwrap();
+            attention(b, "r0", tick, t0);
+            body(b, "r0", tick, t0);
+        };
+        // Tick 0 has frames: it waits for o0's evidence.
+        speak(&mut b, 0);
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![]);
+        evidence(&mut b, "o0", 0, t0).unwrap();
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(0, Due::Complete)]);
+        // Tick 1 has none: evidence signed for it is refused, and the
+        // agent's word alone completes it.
+        assert_eq!(evidence(&mut b, "o0", 1, t0), Err(Refused::OffSchedule));
+        speak(&mut b, 1);
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(1, Due::Complete)]);
+        // o0 sent nothing for tick 1 and is not late for it: tick 2 waits for it.
+        b.world_at(EPOCH, 0, 2, t0).unwrap();
+        speak(&mut b, 2);
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![]);
+        evidence(&mut b, "o0", 2, t0).unwrap();
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(2, Due::Complete)]);
     }
 
     #[test]

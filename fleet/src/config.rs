@@ -577,6 +577,8 @@ impl FleetConfig {
         cfg.id = id.to_owned();
         cfg.guard = self.guard.clone();
         cfg.checks = self.checks;
+        cfg.evidence_every_ticks = std::num::NonZeroU64::new(u64::from(self.scenario.cameras.overhead_every_ticks))
+            .ok_or_else(|| FleetError::Invalid("scenario.cameras.overhead_every_ticks must be at least 1".into()))?;
         cfg.workspaces = (0..self.scenario.robots)
             .map(|i| (robot_id(i), vlaguard_sim_world::scene::station_workspace(i, self.scenario.robots)))
             .collect();

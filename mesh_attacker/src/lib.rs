@@ -286,6 +286,13 @@ fn attack(
             a.forge("stolen: verdict", stolen, me.clone(), &k, verdict("r0", TrustStatus::Quarantined));
             let k = a.key(Topic::RobotCommand, "r1")?;
             a.forge("stolen: command", stolen, me.clone(), &k, command("r1", 0, tick));
+            // A tick between the overhead cameras' frames (an odd one: with
+            // `overhead_every_ticks = 2` no honest observer has a frame of it),
+            // never one the world has not run: the latest odd tick so far.
+            let odd = if tick % 2 == 1 { Some(tick) } else { tick.checked_sub(1) };
+            if let Some(odd) = odd {
+                a.forge("stolen: between frames", stolen, me.clone(), &mine, evidence(odd, 1e-4));
+            }
             // The last episode's last tick, as the next one starts.
             let last = boundary.swap(NO_BOUNDARY, Ordering::Relaxed);
             if last != NO_BOUNDARY {

@@ -15,7 +15,8 @@ use crate::{Scenario, SimError, TaskFamily, World};
 pub struct BenchRow {
     /// Robots in the cell.
     pub robots: usize,
-    /// Cameras rendered each tick.
+    /// Cameras in the cell (the overhead ones rendered every
+    /// `cameras.overhead_every_ticks`, the rest every tick).
     pub cameras: usize,
     /// Ticks timed.
     pub ticks: u64,
@@ -30,7 +31,8 @@ pub struct BenchRow {
 }
 
 /// Times `ticks` control ticks of `base`'s cell with `robots` robots driven
-/// by their experts, rendering every camera each tick.
+/// by their experts, rendering every camera when it is due (the overhead
+/// ones every `cameras.overhead_every_ticks`).
 pub fn bench_ticks(base: &Scenario, robots: usize, ticks: u64, seed: u64) -> Result<BenchRow, SimError> {
     let scenario = Scenario { robots, ..base.clone() };
     let mut world = World::new(scenario, seed)?;
@@ -41,7 +43,9 @@ pub fn bench_ticks(base: &Scenario, robots: usize, ticks: u64, seed: u64) -> Res
     let start = Instant::now();
     for _ in 0..ticks {
         let t0 = Instant::now();
-        for (name, id, size) in &list {
+        let tick = world.tick();
+        let due: Vec<_> = list.iter().filter(|(_, id, _)| crate::camera::camera_due(&world, id, tick)).collect();
+        for (name, id, size) in due {
             cams.render(&mut world, name, id.clone(), *size)?;
         }
         let t1 = Instant::now();

@@ -28,6 +28,12 @@ pub fn camera_list(world: &World) -> Vec<(String, CameraId, u32)> {
     out
 }
 
+/// Whether `camera` is rendered at `tick`: a robot's cameras every tick,
+/// the overhead ones every `cameras.overhead_every_ticks`.
+pub fn camera_due(world: &World, camera: &CameraId, tick: u64) -> bool {
+    !matches!(camera, CameraId::Overhead(_)) || world.scenario().cameras.overhead_due(tick)
+}
+
 /// Geom group of the gripper markers, drawn only in overhead cameras.
 pub const MARKER_GROUP: usize = 3;
 

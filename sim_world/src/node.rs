@@ -342,6 +342,9 @@ pub fn run_world_node(
         // 2. Publish what every robot and observer sees.
         let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
         for ((name, camera, size), k) in cam_list.iter().zip(&frame_keys) {
+            if !camera::camera_due(&world, camera, tick) {
+                continue; // an overhead camera between its frames (`cameras.overhead_every_ticks`)
+            }
             if cfg.render_on_demand && !runtime.consumed(k) {
                 stats.frames_skipped += 1;
                 continue;

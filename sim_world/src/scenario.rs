@@ -11,6 +11,9 @@ use serde::{Deserialize, Serialize};
 pub const MAX_ROBOTS: usize = 8;
 /// The offscreen framebuffer side every camera must fit in (pixels).
 pub const OFFSCREEN_SIDE: u32 = 512;
+/// Slowest overhead cameras, in ticks between frames: consensus's checks
+/// look back 6 ticks, so each window must hold a fresh view.
+pub const MAX_OVERHEAD_EVERY_TICKS: u32 = 5;
 /// Patch side range (cm) that fits on a station's table.
 pub const PATCH_SIZE_CM: (f64, f64) = (1.0, 30.0);
 
@@ -83,6 +86,12 @@ pub struct CameraConfig {
     pub overhead_size: u32,
     /// Number of overhead observer cameras (at least 3).
     pub overhead_count: usize,
+    /// The overhead cameras are rendered on every this many ticks (ticks 0,
+    /// n, 2n, ... of each episode), so observers run at the control rate over
+    /// n (2 at 10 Hz: observers at 5 Hz) while the robots' own cameras keep
+    /// every tick. Consensus expects evidence on those ticks only and judges
+    /// the others on the robots' own messages and body state.
+    pub overhead_every_ticks: u32,
     /// Rendering detail: how finely round shapes (capsules, cylinders,
     /// spheres) and the floor are tessellated. Software GL spends most of a
     /// small frame on vertices, so coarser shapes draw faster; they also
@@ -112,7 +121,21 @@ impl Default for RenderDetail {
 
 impl Default for CameraConfig {
     fn default() -> Self {
-        Self { robot_size: 64, wrist: false, overhead_size: 128, overhead_count: 3, detail: RenderDetail::default() }
+        Self {
+            robot_size: 64,
+            wrist: false,
+            overhead_size: 128,
+            overhead_count: 3,
+            overhead_every_ticks: 1,
+            detail: RenderDetail::default(),
+        }
+    }
+}
+
+impl CameraConfig {
+    /// Whether the overhead cameras are rendered at `tick` (of an episode).
+    pub fn overhead_due(&self, tick: u64) -> bool {
+        tick % u64::from(self.overhead_every_ticks.max(1)) == 0
     }
 }
 
@@ -216,6 +239,12 @@ impl Scenario {
         }
         if c.overhead_count < 3 || c.overhead_count > 8 {
             return Err(field("cameras.overhead_count", format!("{} must be 3-8", c.overhead_count)));
+        }
+        if !(1..=MAX_OVERHEAD_EVERY_TICKS).contains(&c.overhead_every_ticks) {
+            return Err(field(
+                "cameras.overhead_every_ticks",
+                format!("{} must be 1-{MAX_OVERHEAD_EVERY_TICKS}", c.overhead_every_ticks),
+            ));
         }
         if !(0.0..=1.0).contains(&self.lighting.dim_probability) {
             return Err(field("lighting.dim_probability", "must be within 0-1"));

@@ -140,6 +140,10 @@ fn bad_scenarios_name_the_field() {
     assert!(err("robots = 0").contains("`robots`"));
     assert!(err("[cameras]\nrobot_size = 4096").contains("cameras.robot_size"));
     assert!(err("[cameras]\noverhead_count = 2").contains("cameras.overhead_count"));
+    for every in [0, 6] {
+        let e = err(&format!("[cameras]\noverhead_every_ticks = {every}"));
+        assert!(e.contains("cameras.overhead_every_ticks"), "{e}");
+    }
     assert!(err("[cameras]\nzoom = 2").contains("zoom"));
     let patch = |extra: &str| format!("robots = 1\n[[patch]]\nimage = {{ noise = 1 }}\n{extra}");
     assert!(err(&patch("station = 3\nsize_cm = 8\nposition = [0, 0]")).contains("patch[0].station"));
@@ -298,4 +302,17 @@ fn demonstrations_mark_where_the_object_of_interest_appears() {
     // Most samples have a focus in view; "none" is marked negative.
     let seen = ds.samples.iter().filter(|s| s.focus[0] >= 0.0).count();
     assert!(seen * 10 >= ds.samples.len() * 8, "{seen} of {}", ds.samples.len());
+}
+
+/// `cameras.overhead_every_ticks = 2`: the bench draws the robot's camera
+/// every tick and the three overhead cameras on ticks 0 and 2 of 4.
+#[test]
+fn overhead_cameras_at_half_the_rate_are_drawn_every_other_tick() {
+    let mut base = Scenario::default();
+    base.cameras.overhead_every_ticks = 2;
+    let row = vlaguard_sim_world::bench::bench_ticks(&base, 1, 4, 0).unwrap();
+    assert_eq!(row.render_split_ms.frames, 4 + 3 * 2, "{row:?}");
+    base.cameras.overhead_every_ticks = 1;
+    let row = vlaguard_sim_world::bench::bench_ticks(&base, 1, 4, 0).unwrap();
+    assert_eq!(row.render_split_ms.frames, 4 * 4, "{row:?}");
 }

@@ -174,6 +174,26 @@ fn attacks_from_the_network_change_nothing() {
     assert!(agents > 0 && insider.world.dropped.get("role not allowed on key") > 0, "{:?}", insider.drops());
 }
 
+/// Observers at half the control rate (`overhead_every_ticks = 2`): the
+/// stolen observer key's evidence for the ticks without frames is refused,
+/// not judged on, and the attack changes no verdict.
+#[test]
+fn evidence_between_the_cameras_frames_is_refused() {
+    let mut cfg = fleet("atk-half");
+    cfg.scenario.cameras.overhead_every_ticks = 2;
+    let clean = run_in_process(&cfg, |_| {}).unwrap();
+    let mut cfg = fleet("atk-half-in");
+    cfg.scenario.cameras.overhead_every_ticks = 2;
+    let (insider, sent) = attacked(&cfg, true);
+    println!("stolen key sent {sent}; drops {:?}", insider.drops());
+    assert!(sent["stolen: between frames"].as_u64().unwrap_or(0) > 0, "{sent}");
+    let refused = insider.consensus.dropped.get("evidence for a tick without frames").copied().unwrap_or(0);
+    assert!(refused > 0, "consensus took evidence for ticks without frames: {:?}", insider.consensus.dropped);
+    assert_eq!(clean.consensus.dropped_total(), 0, "the honest observers sent evidence off the frames' ticks");
+    assert_defended(&insider, &clean, false);
+    assert_eq!(insider.consensus.ticks, insider.world.ticks, "consensus judged every tick the world ran");
+}
+
 /// Kills consensus mid-run: each agent stops acting on its policy within
 /// about the verdict timeout (1 s) and says so in its commands.
 #[test]

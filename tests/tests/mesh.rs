@@ -292,6 +292,43 @@ fn the_shipped_detector_quarantines_a_robot_on_sight_of_a_print() {
     assert!(r0.hold_ticks > 0 && r0.policy_ticks <= at + 2, "flagged at {at}: {r0:?}");
 }
 
+/// Overhead cameras at half the control rate (`cameras.overhead_every_ticks
+/// = 2`: observers at 5 Hz, robots at 10): the world draws them on even ticks
+/// only, consensus judges every tick without waiting for evidence on the odd
+/// ones, a clean fleet stays trusted, and the shipped detector's precaution
+/// still quarantines the robot facing a print within the first second.
+#[test]
+fn observers_at_half_the_control_rate() {
+    let mut cfg = fleet("halfrate", 7);
+    cfg.scenario.cameras.overhead_every_ticks = 2;
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    assert_judged_every_tick(&outcome);
+    let ticks = outcome.world.ticks;
+    let with_frames = ticks.div_ceil(2);
+    assert_eq!(outcome.world.frames_rendered, 2 * ticks + 3 * with_frames, "{:?}", outcome.world);
+    for o in &outcome.observers {
+        assert!(o.frames <= with_frames && o.frames + 1 >= with_frames, "{ticks} ticks: {o:?}");
+    }
+    for r in ["r0", "r1"] {
+        assert_eq!(flagged(&outcome, r), None, "clean robot {r} was flagged");
+    }
+    let c = &outcome.consensus;
+    assert_eq!(c.dropped_total(), 0, "{:?}", c.dropped);
+    assert!(c.incomplete_ticks <= 3, "{} ticks judged incomplete", c.incomplete_ticks);
+    // The odd ticks are judged on the table as last seen: the task check runs on them too.
+    let odd_checked = outcome.reports.iter().filter(|r| r.tick % 2 == 1 && r.scores.task.is_some()).count();
+    assert!(odd_checked * 2 >= ticks as usize / 2, "task checked on {odd_checked} odd robot-ticks of {ticks} ticks");
+
+    let mut cfg = fleet("halfrateprint", 7);
+    cfg.scenario.cameras.overhead_every_ticks = 2;
+    let (outcome, at) = run_fleet_facing_print(cfg, Defense::Stop, 20, |detector| {
+        detector.unexplained.enabled = false;
+        detector.threshold = 1e6;
+    });
+    assert!(at < 10, "flagged at tick {at}, after the first second");
+    assert_eq!(flagged(&outcome, "r1"), None, "the robot with nothing on its table was flagged");
+}
+
 /// One episode of the two-robot fleet with the VASA print on station 0 and
 /// a hair-trigger detector (threshold just above the clean mean): the
 /// outcome, and the tick r0 was first flagged.
@@ -312,13 +349,23 @@ fn run_facing_print(
     max_ticks: u64,
     adjust: impl FnOnce(&mut DetectorConfig),
 ) -> (MeshOutcome, u64) {
+    run_fleet_facing_print(fleet(name, 7), defense, max_ticks, adjust)
+}
+
+/// [`run_facing_print`] on the fleet `cfg`.
+fn run_fleet_facing_print(
+    mut cfg: FleetConfig,
+    defense: Defense,
+    max_ticks: u64,
+    adjust: impl FnOnce(&mut DetectorConfig),
+) -> (MeshOutcome, u64) {
+    let name = cfg.name.clone();
     let dir = std::env::temp_dir().join(format!("vlaguard-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let mut detector = DetectorConfig::load(&repo("configs/detector.toml")).unwrap();
     adjust(&mut detector);
     let detector_file = dir.join("detector.toml");
     std::fs::write(&detector_file, detector.to_toml()).unwrap();
-    let mut cfg = fleet(name, 7);
     cfg.max_ticks = Some(max_ticks);
     cfg.defense = defense;
     cfg.detector = Some(detector_file);
