@@ -232,7 +232,7 @@ impl TickBook {
 
     /// Whether observers' evidence is expected at `tick`.
     pub fn evidence_due(&self, tick: u64) -> bool {
-        tick % self.evidence_every == 0
+        tick.is_multiple_of(self.evidence_every.get())
     }
 
     /// [`TickBook::slot`] for an observer's evidence: refused, too, at a

@@ -135,7 +135,7 @@ impl Default for CameraConfig {
 impl CameraConfig {
     /// Whether the overhead cameras are rendered at `tick` (of an episode).
     pub fn overhead_due(&self, tick: u64) -> bool {
-        tick % u64::from(self.overhead_every_ticks.max(1)) == 0
+        tick.is_multiple_of(u64::from(self.overhead_every_ticks.max(1)))
     }
 }
 
