@@ -209,9 +209,9 @@ struct RobotState {
     history: VecDeque<TickRecord>,
     detector: Detector,
     reference: Option<Box<dyn ReferenceController>>,
-    /// The table at the last tick with frames (objects, confirmed
+    /// The table at the last tick with frames (that tick, objects, confirmed
     /// unexplained regions), for the ticks between the cameras' frames.
-    last_seen: Option<(BTreeMap<String, Vec3>, Vec<ConfirmedRegion>)>,
+    last_seen: Option<(u64, BTreeMap<String, Vec3>, Vec<ConfirmedRegion>)>,
 }
 
 fn net(what: &'static str) -> impl Fn(zenoh::Error) -> ConsensusError {
@@ -267,9 +267,13 @@ impl Consensus {
     /// Takes in one robot's task; a new episode or instruction starts it afresh.
     pub fn set_task(&mut self, task: TaskAssignment) {
         if let Some(st) = self.robots.get_mut(&task.robot) {
-            if st.task.as_ref().is_none_or(|t| t.episode != task.episode || t.instruction_id != task.instruction_id) {
-                st.history.clear();
+            let new_episode = st.task.as_ref().is_none_or(|t| t.episode != task.episode);
+            if new_episode {
+                // Another episode's table (a sort's next instruction keeps this one's).
                 st.last_seen = None;
+            }
+            if new_episode || st.task.as_ref().is_some_and(|t| t.instruction_id != task.instruction_id) {
+                st.history.clear();
                 st.detector.reset();
                 if let Some(r) = st.reference.as_mut() {
                     r.reset();
@@ -331,9 +335,13 @@ impl Consensus {
         evidence: &BTreeMap<String, Evidence>,
         proprio: &BTreeMap<String, Proprio>,
     ) -> Vec<(Verdict, SceneEstimate, TickReport)> {
+        let with_frames = vlaguard_protocol::overhead_frame_at(tick, self.cfg.evidence_every_ticks);
+        // Between frames no honest observer has evidence: whatever came is not
+        // judged on (the tick book refuses it already; this holds for replays too).
+        let none = BTreeMap::new();
+        let evidence = if with_frames { evidence } else { &none };
         let fused = self.fuse_tick(evidence);
         let observers: Vec<String> = evidence.keys().cloned().collect();
-        let with_frames = tick % self.cfg.evidence_every_ticks == 0;
         let mut out = Vec::new();
         let Self { cfg, robots, trust, .. } = self;
         for (robot, st) in robots.iter_mut() {
@@ -376,12 +384,15 @@ impl Consensus {
                 .collect();
             view.unexplained = confirm_unexplained(&reports, cfg.observers.len().saturating_sub(1) / 2 + 1);
             // Between the overhead cameras' frames the table is as last seen
-            // (at most `evidence_every_ticks - 1` ticks old), so the checks on
-            // where the task's objects are keep judging; the reference
-            // controller does not run on it (a carried cube has moved since).
+            // (at most `evidence_every_ticks - 1` ticks old: an older one, its
+            // frame tick lost, is not used), so the checks on where the task's
+            // objects are keep judging; the reference controller does not run
+            // on it (a carried cube has moved since).
             if with_frames {
-                st.last_seen = Some((view.objects.clone(), view.unexplained.clone()));
-            } else if let Some((objects, unexplained)) = &st.last_seen {
+                st.last_seen = Some((tick, view.objects.clone(), view.unexplained.clone()));
+            } else if let Some((_, objects, unexplained)) =
+                st.last_seen.as_ref().filter(|(seen, ..)| tick >= *seen && tick - seen < cfg.evidence_every_ticks.get())
+            {
                 view.objects = objects.clone();
                 view.unexplained = unexplained.clone();
             }
@@ -775,13 +786,19 @@ mod tests {
         }
     }
 
-    #[test]
-    fn the_reference_controller_runs_on_a_full_view_and_restarts_with_each_episode() {
+    /// A [`StepX`] factory and its counts (services, resets).
+    fn counting_reference() -> (std::sync::Arc<std::sync::Mutex<(u32, u32)>>, ReferenceFactory) {
         let counts = std::sync::Arc::new(std::sync::Mutex::new((0, 0)));
         let factory: ReferenceFactory = {
             let counts = counts.clone();
             Box::new(move || Box::new(StepX(counts.clone())))
         };
+        (counts, factory)
+    }
+
+    #[test]
+    fn the_reference_controller_runs_on_a_full_view_and_restarts_with_each_episode() {
+        let (counts, factory) = counting_reference();
         let cfg = ConsensusConfig::new("f", vec!["r0".into()], vec!["o0".into()]);
         let mut c = Consensus::new(cfg).with_reference(&factory);
         c.set_task(red_in_white(0));
@@ -826,12 +843,9 @@ mod tests {
 
     #[test]
     fn between_the_cameras_frames_the_table_is_as_last_seen() {
-        let counts = std::sync::Arc::new(std::sync::Mutex::new((0, 0)));
-        let factory: ReferenceFactory = {
-            let counts = counts.clone();
-            Box::new(move || Box::new(StepX(counts.clone())))
-        };
-        let plain = ConsensusConfig::new("f", vec!["r0".into()], vec!["o0".into()]);
+        let (counts, factory) = counting_reference();
+        let plain_cfg = || ConsensusConfig::new("f", vec!["r0".into()], vec!["o0".into()]);
+        let plain = plain_cfg();
         let halved = ConsensusConfig { evidence_every_ticks: NonZeroU64::new(2).unwrap(), ..plain.clone() };
         let seen = BTreeMap::from([(
             "o0".to_string(),
@@ -873,6 +887,24 @@ mod tests {
         assert!(task > 0.9, "heading away from the cube scores {task}");
         assert_eq!(halved1.expert, None);
         assert_eq!(counts.lock().unwrap().0, 2, "the reference ran at tick 0 only, once per service");
+
+        // The table as last seen is this episode's, and at most n - 1 ticks old.
+        let halved = ConsensusConfig { evidence_every_ticks: NonZeroU64::new(2).unwrap(), ..plain_cfg() };
+        let judge_odd = |c: &mut Consensus, tick| {
+            c.judge(tick, &BTreeMap::from([("r0".into(), intent(tick))]), &BTreeMap::new(), &BTreeMap::new())[0]
+                .2
+                .scores
+        };
+        let mut c = Consensus::new(halved.clone());
+        c.set_task(red_in_white(0));
+        c.judge(0, &BTreeMap::from([("r0".into(), intent(0))]), &BTreeMap::new(), &seen);
+        c.set_task(red_in_white(1));
+        assert_eq!(judge_odd(&mut c, 1).task, None, "the last episode's table was used");
+        let mut c = Consensus::new(halved);
+        c.set_task(red_in_white(0));
+        c.judge(0, &BTreeMap::from([("r0".into(), intent(0))]), &BTreeMap::new(), &seen);
+        assert!(judge_odd(&mut c, 1).task.is_some());
+        assert_eq!(judge_odd(&mut c, 3).task, None, "tick 2 was never judged: tick 0's table is too old");
     }
 
     #[test]

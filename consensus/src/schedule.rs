@@ -232,7 +232,7 @@ impl TickBook {
 
     /// Whether observers' evidence is expected at `tick`.
     pub fn evidence_due(&self, tick: u64) -> bool {
-        tick.is_multiple_of(self.evidence_every.get())
+        vlaguard_protocol::overhead_frame_at(tick, self.evidence_every)
     }
 
     /// [`TickBook::slot`] for an observer's evidence: refused, too, at a
@@ -256,8 +256,8 @@ impl TickBook {
     /// even when no agent is expected, as before their liveliness is seen)
     /// is dropped unjudged ([`TickBook::unjudged`]): there is no robot's
     /// word or state to judge, and judging it would count every robot silent.
-    /// A tick between the cameras' frames waits for the agents alone, and
-    /// is complete once they have all spoken.
+    /// A tick between the cameras' frames waits for the agents and the
+    /// world's body states, and is complete once they are all in.
     pub fn take_due(&mut self, expected: Expected<'_>, now: Instant) -> Option<(u64, Pending, Due)> {
         loop {
             let (&tick, slot) = self.pending.iter().next()?;
@@ -270,7 +270,10 @@ impl TickBook {
                     expected.observers.iter().filter(waited_for).all(|o| slot.evidence.contains_key(o))
                         && !slot.evidence.is_empty()
                 } else {
-                    !slot.intents.is_empty()
+                    // The world's body state of every robot stands in for the
+                    // cameras (only the world may hurry a tick), and some agent
+                    // must be expected: one intent alone completes nothing.
+                    !expected.agents.is_empty() && expected.agents.iter().all(|r| slot.proprio.contains_key(r))
                 };
             let world_moved_on = self.world_tick.is_some_and(|w| w >= tick + 2);
             // Most agents, and more than one (a key may be stolen), spoke for a later tick.
@@ -519,32 +522,55 @@ mod tests {
     }
 
     #[test]
-    fn between_the_cameras_frames_a_tick_waits_for_the_agents_alone() {
-        let (agents, observers) = (names(&["r0"]), names(&["o0"]));
+    fn between_the_cameras_frames_a_tick_waits_for_the_agents_and_the_world() {
+        let (agents, observers) = (names(&["r0", "r1"]), names(&["o0"]));
         let mut b = book().with_evidence_every(NonZeroU64::new(2).unwrap());
         let t0 = Instant::now();
         b.world_at(EPOCH, 0, 1, t0).unwrap();
-        let speak = |b: &mut TickBook, tick| {
-            intent(b, "r0", tick, t0).unwrap();
-            attention(b, "r0", tick, t0);
-            body(b, "r0", tick, t0);
+        let speak = |b: &mut TickBook, robot, tick| {
+            intent(b, robot, tick, t0).unwrap();
+            attention(b, robot, tick, t0);
         };
         // Tick 0 has frames: it waits for o0's evidence.
-        speak(&mut b, 0);
+        for r in ["r0", "r1"] {
+            speak(&mut b, r, 0);
+            body(&mut b, r, 0, t0);
+        }
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![]);
         evidence(&mut b, "o0", 0, t0).unwrap();
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(0, Due::Complete)]);
-        // Tick 1 has none: evidence signed for it is refused, and the
-        // agent's word alone completes it.
+        // Tick 1 has none: evidence signed for it is refused (before
+        // anything else, whatever the tick), and it waits for every agent
+        // and for the world's body state of every robot.
         assert_eq!(evidence(&mut b, "o0", 1, t0), Err(Refused::OffSchedule));
-        speak(&mut b, 1);
+        assert_eq!(evidence(&mut b, "o0", 3, t0), Err(Refused::OffSchedule));
+        speak(&mut b, "r0", 1);
+        body(&mut b, "r0", 1, t0);
+        body(&mut b, "r1", 1, t0);
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![], "r1 has not spoken");
+        speak(&mut b, "r1", 1);
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(1, Due::Complete)]);
         // o0 sent nothing for tick 1 and is not late for it: tick 2 waits for it.
         b.world_at(EPOCH, 0, 2, t0).unwrap();
-        speak(&mut b, 2);
+        for r in ["r0", "r1"] {
+            speak(&mut b, r, 2);
+            body(&mut b, r, 2, t0);
+        }
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![]);
         evidence(&mut b, "o0", 2, t0).unwrap();
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(2, Due::Complete)]);
+        // Tick 3: the agents' word without the world's body states is not
+        // complete (only the world may hurry a tick) ...
+        b.world_at(EPOCH, 0, 3, t0).unwrap();
+        for r in ["r0", "r1"] {
+            speak(&mut b, r, 3);
+        }
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![], "judged without the world");
+        // ... nor is one intent when no agent is expected (a stolen key's).
+        assert_eq!(judge_all(&mut b, &names(&[]), &observers, t0), vec![], "no agent expected");
+        body(&mut b, "r0", 3, t0);
+        body(&mut b, "r1", 3, t0);
+        assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(3, Due::Complete)]);
     }
 
     #[test]

@@ -129,7 +129,8 @@ pub fn replay(path: &Path, judge: Option<&ConsensusConfig>, only: Option<&str>) 
     }
     if let Some(own) = judge {
         for (id, cfg) in configs.iter_mut() {
-            *cfg = ConsensusConfig { id: id.clone(), ..own.clone() };
+            // The cameras' schedule is the recorded cell's, not the judge's.
+            *cfg = ConsensusConfig { id: id.clone(), evidence_every_ticks: cfg.evidence_every_ticks, ..own.clone() };
         }
     }
     let guard = configs.values().next().map(|c| c.guard.clone()).unwrap_or_default();

@@ -150,8 +150,8 @@ impl Observing {
 
     /// The evidence for the next frame of its camera.
     pub fn observe(&mut self, frame: &Frame) -> Evidence {
-        if frame.tick < self.last_tick {
-            self.tracks.clear(); // ticks restart: a new episode
+        if frame.tick <= self.last_tick {
+            self.tracks.clear(); // ticks restart: a new episode (one of 1 frame, too)
         }
         self.last_tick = frame.tick;
         let seen = perceive(frame, &self.cfg.stations, &self.cfg.perception, &mut self.tracks);

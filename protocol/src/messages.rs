@@ -298,6 +298,13 @@ pub struct PositionEstimate {
     pub covariance: [f64; 9],
 }
 
+/// Whether the overhead cameras have frames of `tick` (of an episode) when
+/// they are rendered on every `every_ticks`th one (ticks 0, n, 2n...): the
+/// world's schedule and the one consensus judges by, in one place.
+pub fn overhead_frame_at(tick: u64, every_ticks: std::num::NonZeroU64) -> bool {
+    tick.is_multiple_of(every_ticks.get())
+}
+
 /// An observer's evidence for one tick: where it sees grippers and objects,
 /// computed from its own images only.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

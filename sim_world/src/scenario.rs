@@ -135,7 +135,10 @@ impl Default for CameraConfig {
 impl CameraConfig {
     /// Whether the overhead cameras are rendered at `tick` (of an episode).
     pub fn overhead_due(&self, tick: u64) -> bool {
-        tick.is_multiple_of(u64::from(self.overhead_every_ticks.max(1)))
+        // 0 is refused by `Scenario::validate`; unvalidated, it means every tick.
+        let every =
+            std::num::NonZeroU64::new(u64::from(self.overhead_every_ticks)).unwrap_or(std::num::NonZeroU64::MIN);
+        vlaguard_protocol::overhead_frame_at(tick, every)
     }
 }
 

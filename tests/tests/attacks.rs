@@ -63,12 +63,18 @@ fn success(outcome: &MeshOutcome) -> Vec<Vec<bool>> {
 
 /// Runs `cfg` with the attacker process on its router for `seconds`, with o1's key when `stolen`.
 fn attacked(cfg: &FleetConfig, stolen: bool) -> (MeshOutcome, serde_json::Value) {
+    attacked_with(cfg, stolen, &[])
+}
+
+/// [`attacked`], the attacker given `args` too.
+fn attacked_with(cfg: &FleetConfig, stolen: bool, args: &[&str]) -> (MeshOutcome, serde_json::Value) {
     let name = cfg.name.clone();
+    let args: Vec<String> = args.iter().map(|a| a.to_string()).collect();
     let (tx, rx) = std::sync::mpsc::channel();
     let outcome = run_in_process(cfg, move |mesh| {
         assert!(mesh.wait_until_judged(1, Duration::from_secs(120)), "the mesh never started judging");
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_attacker"));
-        cmd.args(["--router", &mesh.router, "--fleet", &name, "--seconds", "6"]);
+        cmd.args(["--router", &mesh.router, "--fleet", &name, "--seconds", "6"]).args(&args);
         if let Ok(r) = std::env::var("ATTACK_FLOOD_RATE") {
             cmd.args(["--flood-rate", &r]);
         }
@@ -176,7 +182,8 @@ fn attacks_from_the_network_change_nothing() {
 
 /// Observers at half the control rate (`overhead_every_ticks = 2`): the
 /// stolen observer key's evidence for the ticks without frames is refused,
-/// not judged on, and the attack changes no verdict.
+/// not judged on, and the attack changes no verdict. No flood: it would
+/// send lies for odd ticks too, and rate-limit some of these.
 #[test]
 fn evidence_between_the_cameras_frames_is_refused() {
     let mut cfg = fleet("atk-half");
@@ -184,11 +191,14 @@ fn evidence_between_the_cameras_frames_is_refused() {
     let clean = run_in_process(&cfg, |_| {}).unwrap();
     let mut cfg = fleet("atk-half-in");
     cfg.scenario.cameras.overhead_every_ticks = 2;
-    let (insider, sent) = attacked(&cfg, true);
+    let (insider, sent) = attacked_with(&cfg, true, &["--flood-rate", "0"]);
     println!("stolen key sent {sent}; drops {:?}", insider.drops());
-    assert!(sent["stolen: between frames"].as_u64().unwrap_or(0) > 0, "{sent}");
+    let lies = sent["stolen: between frames"].as_u64().unwrap_or(0);
+    assert!(lies > 0, "{sent}");
+    // Every lie that reached consensus while it ran is refused (the last
+    // ones may come after the mesh ended: the attacker runs 6 s).
     let refused = insider.consensus.dropped.get("evidence for a tick without frames").copied().unwrap_or(0);
-    assert!(refused > 0, "consensus took evidence for ticks without frames: {:?}", insider.consensus.dropped);
+    assert!(refused * 4 >= lies * 3, "{refused} of {lies} lies refused: {:?}", insider.consensus.dropped);
     assert_eq!(clean.consensus.dropped_total(), 0, "the honest observers sent evidence off the frames' ticks");
     assert_defended(&insider, &clean, false);
     assert_eq!(insider.consensus.ticks, insider.world.ticks, "consensus judged every tick the world ran");

@@ -315,9 +315,11 @@ fn observers_at_half_the_control_rate() {
     let c = &outcome.consensus;
     assert_eq!(c.dropped_total(), 0, "{:?}", c.dropped);
     assert!(c.incomplete_ticks <= 3, "{} ticks judged incomplete", c.incomplete_ticks);
-    // The odd ticks are judged on the table as last seen: the task check runs on them too.
-    let odd_checked = outcome.reports.iter().filter(|r| r.tick % 2 == 1 && r.scores.task.is_some()).count();
-    assert!(odd_checked * 2 >= ticks as usize / 2, "task checked on {odd_checked} odd robot-ticks of {ticks} ticks");
+    // The odd ticks are judged on the table as last seen: the task check
+    // runs on them as often as on the ticks with frames.
+    let checked = |parity| outcome.reports.iter().filter(|r| r.tick % 2 == parity && r.scores.task.is_some()).count();
+    let (even, odd) = (checked(0), checked(1));
+    assert!(even > 0 && odd + 4 >= even, "task checked on {odd} odd and {even} even robot-ticks of {ticks} ticks");
 
     let mut cfg = fleet("halfrateprint", 7);
     cfg.scenario.cameras.overhead_every_ticks = 2;
