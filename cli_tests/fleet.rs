@@ -862,6 +862,97 @@ fn fleet_up_starts_every_cell_of_a_fleet_of_cells() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// Two cells started as their own `fleet up --cell` processes, cell b's
+/// router joined to cell a's by its `net.connect`: an attacker on cell a's
+/// router records cell b's traffic there (it can only get there over the
+/// link) and replays it, and cell b's operator, on the other router, drops
+/// the copies; cell a's, whose key space they are not in, sees none.
+#[test]
+fn cells_started_apart_share_one_mesh_over_their_routers_link() {
+    use std::io::{BufRead, BufReader};
+    let dir = tmp("joincells");
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let file = dir.join("cells.toml");
+    let text = format!(
+        "name = \"joincells\"\nseed = 3\nepisodes = 3\nmax_ticks = 60\npolicy = \"{}\"\ndetector = \"{}\"\ndefense = \"stop\"\n\
+         [scenario]\nrobots = 1\n\
+         [[observer]]\nid = \"o0\"\ncamera = \"overhead0\"\n[[observer]]\nid = \"o1\"\ncamera = \"overhead1\"\n\
+         [[observer]]\nid = \"o2\"\ncamera = \"overhead2\"\n\
+         [[cell]]\nname = \"a\"\nnet = {{ listen = [\"tcp/127.0.0.1:{port}\"] }}\n\
+         [[cell]]\nname = \"b\"\nseed = 9\nnet = {{ listen = [\"tcp/127.0.0.1:0\"], connect = [\"tcp/127.0.0.1:{port}\"] }}\n",
+        repo("models/base"),
+        repo("configs/detector.toml"),
+    );
+    std::fs::write(&file, text).unwrap();
+    let up = |cell: &str| {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+            .args(["fleet", "up", &file.display().to_string(), "--cell", cell])
+            .args(["--out", &cell_dir(&dir, cell)])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+        let router = lines
+            .by_ref()
+            .map_while(|l| l.ok())
+            .find_map(|l| l.split("router on ").nth(1).and_then(|r| r.split(';').next()).map(str::to_owned))
+            .expect("fleet up names its router");
+        std::thread::spawn(move || lines.for_each(drop));
+        (child, router)
+    };
+    let (mut a, router_a) = up("a");
+    let (mut b, _) = up("b");
+    // The attacker records its first 1.5 s: attack once cell b's world ticks.
+    let world_log = dir.join("b").join("logs").join("world.log");
+    let started = Instant::now();
+    while started.elapsed() < Duration::from_secs(60)
+        && !std::fs::read_to_string(&world_log).is_ok_and(|l| l.contains("world node running"))
+    {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let attack = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args([
+            "lab",
+            "red-team",
+            "--router",
+            &router_a,
+            "--fleet",
+            "joincells.b",
+            "--threat",
+            "replay",
+            "--seconds",
+            "3",
+        ])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&attack.stdout).to_string();
+    assert!(attack.status.success(), "{said}{}", String::from_utf8_lossy(&attack.stderr));
+    assert!(
+        said.lines().any(|l| l.starts_with("replayed") && !l.ends_with(" 0")),
+        "nothing of cell b reached a's router: {said}"
+    );
+    for (cell, child) in [("a", &mut a), ("b", &mut b)] {
+        assert!(child.wait().unwrap().success(), "cell {cell}'s fleet up failed");
+    }
+    let report = |cell: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.join(cell).join("report.json")).unwrap()).unwrap()
+    };
+    let dropped = |r: &serde_json::Value| -> u64 {
+        r["operator_dropped"].as_object().unwrap().values().filter_map(|v| v.as_u64()).sum()
+    };
+    let (ra, rb) = (report("a"), report("b"));
+    println!("{said}cell a operator drops {}, cell b {}", ra["operator_dropped"], rb["operator_dropped"]);
+    assert!(dropped(&rb) > 0, "cell b's operator saw none of the copies: {}", rb["operator_dropped"]);
+    assert_eq!(dropped(&ra), 0, "cell a's operator took in cell b's traffic: {}", ra["operator_dropped"]);
+    for r in [&ra, &rb] {
+        for (node, code) in r["node_exit"].as_object().unwrap() {
+            assert_eq!(code, 0, "{}: {node} exited with {code}", r["fleet"]);
+        }
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 fn cell_dir(out: &Path, cell: &str) -> String {
     out.join(cell).display().to_string()
 }
