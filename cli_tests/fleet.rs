@@ -378,23 +378,11 @@ fn eval_mesh_runs_the_red_team_on_the_router_for_network_threats() {
 /// robot is not flagged.
 #[test]
 fn lab_red_team_attacks_a_running_fleet_from_outside() {
-    use std::io::{BufRead, BufReader};
     let dir = tmp("redteamcli");
     let out = dir.join("out");
     let file = fleet_file(&dir, "clired", "episodes = 1", 60);
-    let mut fleet = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args(["fleet", "up", &file.display().to_string(), "--out", &out.display().to_string()])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(fleet.stdout.take().unwrap()).lines();
-    let router = lines
-        .by_ref()
-        .map_while(|l| l.ok())
-        .find_map(|l| l.split("router on ").nth(1).and_then(|r| r.split(';').next()).map(str::to_owned))
-        .expect("fleet up names its router");
-    std::thread::spawn(move || lines.for_each(drop)); // keep fleet up's stdout drained
+    let (mut fleet, router) =
+        fleet_up_in_background(&[&file.display().to_string(), "--out", &out.display().to_string()]);
     let attack = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
         .args(["lab", "red-team", "--router", &router, "--fleet", "clired", "--threat", "forge", "--seconds", "3"])
         .output()
@@ -869,7 +857,6 @@ fn fleet_up_starts_every_cell_of_a_fleet_of_cells() {
 /// the copies; cell a's, whose key space they are not in, sees none.
 #[test]
 fn cells_started_apart_share_one_mesh_over_their_routers_link() {
-    use std::io::{BufRead, BufReader};
     let dir = tmp("joincells");
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let file = dir.join("cells.toml");
@@ -885,21 +872,7 @@ fn cells_started_apart_share_one_mesh_over_their_routers_link() {
     );
     std::fs::write(&file, text).unwrap();
     let up = |cell: &str| {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-            .args(["fleet", "up", &file.display().to_string(), "--cell", cell])
-            .args(["--out", &cell_dir(&dir, cell)])
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .unwrap();
-        let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-        let router = lines
-            .by_ref()
-            .map_while(|l| l.ok())
-            .find_map(|l| l.split("router on ").nth(1).and_then(|r| r.split(';').next()).map(str::to_owned))
-            .expect("fleet up names its router");
-        std::thread::spawn(move || lines.for_each(drop));
-        (child, router)
+        fleet_up_in_background(&[&file.display().to_string(), "--cell", cell, "--out", &cell_dir(&dir, cell)])
     };
     let (mut a, router_a) = up("a");
     let (mut b, _) = up("b");
@@ -951,6 +924,27 @@ fn cells_started_apart_share_one_mesh_over_their_routers_link() {
         }
     }
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// `vlaguard fleet up ARGS` started in the background, and the router it
+/// names (its stdout kept drained).
+fn fleet_up_in_background(args: &[&str]) -> (std::process::Child, String) {
+    use std::io::{BufRead, BufReader};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["fleet", "up"])
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let router = lines
+        .by_ref()
+        .map_while(|l| l.ok())
+        .find_map(|l| l.split("router on ").nth(1).and_then(|r| r.split(';').next()).map(str::to_owned))
+        .expect("fleet up names its router");
+    std::thread::spawn(move || lines.for_each(drop));
+    (child, router)
 }
 
 fn cell_dir(out: &Path, cell: &str) -> String {

@@ -531,11 +531,14 @@ mod tests {
             intent(b, robot, tick, t0).unwrap();
             attention(b, robot, tick, t0);
         };
+        let everyone = |b: &mut TickBook, tick| {
+            for r in ["r0", "r1"] {
+                speak(b, r, tick);
+                body(b, r, tick, t0);
+            }
+        };
         // Tick 0 has frames: it waits for o0's evidence.
-        for r in ["r0", "r1"] {
-            speak(&mut b, r, 0);
-            body(&mut b, r, 0, t0);
-        }
+        everyone(&mut b, 0);
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![]);
         evidence(&mut b, "o0", 0, t0).unwrap();
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(0, Due::Complete)]);
@@ -552,10 +555,7 @@ mod tests {
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(1, Due::Complete)]);
         // o0 sent nothing for tick 1 and is not late for it: tick 2 waits for it.
         b.world_at(EPOCH, 0, 2, t0).unwrap();
-        for r in ["r0", "r1"] {
-            speak(&mut b, r, 2);
-            body(&mut b, r, 2, t0);
-        }
+        everyone(&mut b, 2);
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![]);
         evidence(&mut b, "o0", 2, t0).unwrap();
         assert_eq!(judge_all(&mut b, &agents, &observers, t0), vec![(2, Due::Complete)]);
