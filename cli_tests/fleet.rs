@@ -807,17 +807,8 @@ fn a_fleet_of_cells_is_started_one_cell_at_a_time() {
 fn fleet_up_starts_every_cell_of_a_fleet_of_cells() {
     let dir = tmp("upcells");
     let out = dir.join("out");
-    let file = dir.join("cells.toml");
-    let text = format!(
-        "name = \"upcells\"\nseed = 3\nepisodes = 1\nmax_ticks = 12\npolicy = \"{}\"\ndetector = \"{}\"\ndefense = \"stop\"\n\
-         [scenario]\nrobots = 2\n\
-         [[observer]]\nid = \"o0\"\ncamera = \"overhead0\"\n[[observer]]\nid = \"o1\"\ncamera = \"overhead1\"\n\
-         [[observer]]\nid = \"o2\"\ncamera = \"overhead2\"\n\
-         [[cell]]\nname = \"a\"\n[[cell]]\nname = \"b\"\nrobots = 1\nseed = 9\n",
-        repo("models/base"),
-        repo("configs/detector.toml"),
-    );
-    std::fs::write(&file, text).unwrap();
+    let file =
+        cells_file(&dir, "upcells", 1, 12, 2, "[[cell]]\nname = \"a\"\n[[cell]]\nname = \"b\"\nrobots = 1\nseed = 9\n");
     let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
         .args(["fleet", "up", &file.display().to_string(), "--out", &out.display().to_string()])
         .output()
@@ -859,18 +850,11 @@ fn fleet_up_starts_every_cell_of_a_fleet_of_cells() {
 fn cells_started_apart_share_one_mesh_over_their_routers_link() {
     let dir = tmp("joincells");
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let file = dir.join("cells.toml");
-    let text = format!(
-        "name = \"joincells\"\nseed = 3\nepisodes = 3\nmax_ticks = 60\npolicy = \"{}\"\ndetector = \"{}\"\ndefense = \"stop\"\n\
-         [scenario]\nrobots = 1\n\
-         [[observer]]\nid = \"o0\"\ncamera = \"overhead0\"\n[[observer]]\nid = \"o1\"\ncamera = \"overhead1\"\n\
-         [[observer]]\nid = \"o2\"\ncamera = \"overhead2\"\n\
-         [[cell]]\nname = \"a\"\nnet = {{ listen = [\"tcp/127.0.0.1:{port}\"] }}\n\
-         [[cell]]\nname = \"b\"\nseed = 9\nnet = {{ listen = [\"tcp/127.0.0.1:0\"], connect = [\"tcp/127.0.0.1:{port}\"] }}\n",
-        repo("models/base"),
-        repo("configs/detector.toml"),
+    let cells = format!(
+        "[[cell]]\nname = \"a\"\nnet = {{ listen = [\"tcp/127.0.0.1:{port}\"] }}\n\
+         [[cell]]\nname = \"b\"\nseed = 9\nnet = {{ listen = [\"tcp/127.0.0.1:0\"], connect = [\"tcp/127.0.0.1:{port}\"] }}\n"
     );
-    std::fs::write(&file, text).unwrap();
+    let file = cells_file(&dir, "joincells", 3, 60, 1, &cells);
     let up = |cell: &str| {
         fleet_up_in_background(&[&file.display().to_string(), "--cell", cell, "--out", &cell_dir(&dir, cell)])
     };
@@ -924,6 +908,22 @@ fn cells_started_apart_share_one_mesh_over_their_routers_link() {
         }
     }
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A fleet file `name` of `robots` robots a cell, three observers and the
+/// `[[cell]]` tables `cells`, at `dir/cells.toml`.
+fn cells_file(dir: &Path, name: &str, episodes: u32, max_ticks: u64, robots: u32, cells: &str) -> PathBuf {
+    let path = dir.join("cells.toml");
+    let text = format!(
+        "name = \"{name}\"\nseed = 3\nepisodes = {episodes}\nmax_ticks = {max_ticks}\npolicy = \"{}\"\ndetector = \"{}\"\n\
+         defense = \"stop\"\n[scenario]\nrobots = {robots}\n\
+         [[observer]]\nid = \"o0\"\ncamera = \"overhead0\"\n[[observer]]\nid = \"o1\"\ncamera = \"overhead1\"\n\
+         [[observer]]\nid = \"o2\"\ncamera = \"overhead2\"\n{cells}",
+        repo("models/base"),
+        repo("configs/detector.toml"),
+    );
+    std::fs::write(&path, text).unwrap();
+    path
 }
 
 /// `vlaguard fleet up ARGS` started in the background, and the router it
