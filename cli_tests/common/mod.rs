@@ -1,0 +1,37 @@
+//! Helpers of the `vlaguard` binary's end-to-end tests.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// `p` in this repository.
+pub fn repo(p: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(p).display().to_string()
+}
+
+/// A fresh folder for the test `tag` of this process.
+pub fn tmp(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("vlaguard-fleet-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// `vlaguard fleet up ARGS` started in the background, and the router it
+/// names (its stdout kept drained).
+pub fn fleet_up_in_background(args: &[&str]) -> (std::process::Child, String) {
+    use std::io::{BufRead, BufReader};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["fleet", "up"])
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let router = lines
+        .by_ref()
+        .map_while(|l| l.ok())
+        .find_map(|l| l.split("router on ").nth(1).and_then(|r| r.split(';').next()).map(str::to_owned))
+        .expect("fleet up names its router");
+    std::thread::spawn(move || lines.for_each(drop));
+    (child, router)
+}
