@@ -5,11 +5,10 @@
 //! run beside no other binary's fleets.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{fleet_up_in_background, repo, tmp};
+use common::{fleet_up_in_background, repo, tmp, vlaguard};
 
 /// A fleet file with cells: every command that starts or serves one cell
 /// names it with `--cell` (without one it is refused, naming the cells), and
@@ -18,37 +17,24 @@ use common::{fleet_up_in_background, repo, tmp};
 fn a_fleet_of_cells_is_started_one_cell_at_a_time() {
     let dir = tmp("cells");
     let file = repo("scenarios/fleet_cells.toml");
-    let bin = env!("CARGO_BIN_EXE_vlaguard");
     let nodes = dir.join("nodes");
     let n = nodes.display().to_string();
-    let refused =
-        Command::new(bin).current_dir(repo("")).args(["fleet", "configs", &file, "--out", &n]).output().unwrap();
-    let err = String::from_utf8_lossy(&refused.stderr);
-    assert!(!refused.status.success() && err.contains("--cell") && err.contains("a, b"), "{err}");
+    let (ok, err) = vlaguard(&["fleet", "configs", &file, "--out", &n]);
+    assert!(!ok && err.contains("--cell") && err.contains("a, b"), "{err}");
     assert!(!nodes.exists(), "nothing is written for a refused command");
-    let made = Command::new(bin)
-        .current_dir(repo(""))
-        .args(["fleet", "configs", &file, "--cell", "b", "--out", &n])
-        .output()
-        .unwrap();
-    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    let (ok, said) = vlaguard(&["fleet", "configs", &file, "--cell", "b", "--out", &n]);
+    assert!(ok, "{said}");
     let world = std::fs::read_to_string(nodes.join("world-world.toml")).unwrap();
     assert!(world.contains("fleet = \"cells.b\"") && world.contains("seed = 200"), "{world}");
     // Cell b has two robots and no print.
     assert!(nodes.join("agent-r1.toml").exists() && !nodes.join("agent-r2.toml").exists());
     assert!(!world.contains("[[attacks]]"), "{world}");
-    let wrong = Command::new(bin)
-        .current_dir(repo(""))
-        .args(["fleet", "up", &file, "--cell", "c", "--out", &dir.join("up").display().to_string()])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&wrong.stderr);
-    assert!(!wrong.status.success() && err.contains("\"c\"") && err.contains("a, b"), "{err}");
+    let (ok, err) = vlaguard(&["fleet", "up", &file, "--cell", "c", "--out", &dir.join("up").display().to_string()]);
+    assert!(!ok && err.contains("\"c\"") && err.contains("a, b"), "{err}");
     // Commands that run one mesh refuse a fleet of cells, naming them.
     for args in [&["lab", "eval-mesh", "--config", &file][..], &["bench", "mesh", "--config", &file]] {
-        let refused = Command::new(bin).current_dir(repo("")).args(args).output().unwrap();
-        let err = String::from_utf8_lossy(&refused.stderr);
-        assert!(!refused.status.success() && err.contains("one cell") && err.contains("a, b"), "{args:?}: {err}");
+        let (ok, err) = vlaguard(args);
+        assert!(!ok && err.contains("one cell") && err.contains("a, b"), "{args:?}: {err}");
     }
     std::fs::remove_dir_all(&dir).ok();
 }
@@ -61,12 +47,8 @@ fn fleet_up_starts_every_cell_of_a_fleet_of_cells() {
     let out = dir.join("out");
     let file =
         cells_file(&dir, "upcells", 1, 12, 2, "[[cell]]\nname = \"a\"\n[[cell]]\nname = \"b\"\nrobots = 1\nseed = 9\n");
-    let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args(["fleet", "up", &file.display().to_string(), "--out", &out.display().to_string()])
-        .output()
-        .unwrap();
-    let said = format!("{}{}", String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr));
-    assert!(run.status.success(), "fleet up failed:\n{said}");
+    let (ok, said) = vlaguard(&["fleet", "up", &file.display().to_string(), "--out", &out.display().to_string()]);
+    assert!(ok, "fleet up failed:\n{said}");
     for (cell, robots) in [("a", 2), ("b", 1)] {
         let report: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(out.join(cell).join("report.json")).unwrap()).unwrap();
@@ -77,19 +59,18 @@ fn fleet_up_starts_every_cell_of_a_fleet_of_cells() {
         }
     }
     // `fleet status OUT` names the cells' own folders.
-    let status = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args(["fleet", "status", &out.display().to_string()])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&status.stderr);
-    assert!(!status.status.success() && err.contains("fleet of cells") && err.contains(&cell_dir(&out, "b")), "{err}");
+    let (ok, err) = vlaguard(&["fleet", "status", &out.display().to_string()]);
+    assert!(!ok && err.contains("fleet of cells") && err.contains(&cell_dir(&out, "b")), "{err}");
     // --detach starts one cell at a time.
-    let refused = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args(["fleet", "up", &file.display().to_string(), "--detach", "--out", &dir.join("d").display().to_string()])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&refused.stderr);
-    assert!(!refused.status.success() && err.contains("--cell"), "{err}");
+    let (ok, err) = vlaguard(&[
+        "fleet",
+        "up",
+        &file.display().to_string(),
+        "--detach",
+        "--out",
+        &dir.join("d").display().to_string(),
+    ]);
+    assert!(!ok && err.contains("--cell"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -120,23 +101,9 @@ fn cells_started_apart_share_one_mesh_over_their_routers_link() {
     {
         std::thread::sleep(Duration::from_millis(100));
     }
-    let attack = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args([
-            "lab",
-            "red-team",
-            "--router",
-            &router_a,
-            "--fleet",
-            "joincells.b",
-            "--threat",
-            "replay",
-            "--seconds",
-            "3",
-        ])
-        .output()
-        .unwrap();
-    let said = String::from_utf8_lossy(&attack.stdout).to_string();
-    assert!(attack.status.success(), "{said}{}", String::from_utf8_lossy(&attack.stderr));
+    let red_team = ["lab", "red-team", "--router", &router_a, "--fleet", "joincells.b", "--threat", "replay"];
+    let (ok, said) = vlaguard(&[&red_team[..], &["--seconds", "3"]].concat());
+    assert!(ok, "{said}");
     assert!(
         said.lines().any(|l| l.starts_with("replayed") && !l.ends_with(" 0")),
         "nothing of cell b reached a's router: {said}"

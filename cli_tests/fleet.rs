@@ -7,7 +7,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{fleet_up_in_background, repo, tmp};
+use common::{fleet_up_in_background, repo, tmp, vlaguard};
 
 fn fleet_file(dir: &Path, name: &str, episodes: &str, max_ticks: u64) -> PathBuf {
     let path = dir.join(format!("{name}.toml"));
@@ -162,13 +162,6 @@ fn a_detached_fleet_shows_its_status_and_logs_and_comes_down_cleanly() {
     let dir = tmp("int");
     let out = dir.join("out");
     let file = fleet_file(&dir, "cliint", "", 300);
-    let vlaguard = |args: &[&str]| {
-        let run = Command::new(env!("CARGO_BIN_EXE_vlaguard")).args(args).output().unwrap();
-        (
-            run.status.success(),
-            format!("{}{}", String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr)),
-        )
-    };
     let o = out.display().to_string();
     let (ok, text) = vlaguard(&["fleet", "up", &file.display().to_string(), "--out", &o, "--detach"]);
     assert!(ok && text.contains("running in the background"), "{text}");

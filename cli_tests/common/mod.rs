@@ -8,6 +8,13 @@ pub fn repo(p: &str) -> String {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(p).display().to_string()
 }
 
+/// Runs `vlaguard ARGS` from this repository's root: whether it succeeded,
+/// and what it printed (stdout, then stderr).
+pub fn vlaguard(args: &[&str]) -> (bool, String) {
+    let run = Command::new(env!("CARGO_BIN_EXE_vlaguard")).current_dir(repo("")).args(args).output().unwrap();
+    (run.status.success(), format!("{}{}", String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr)))
+}
+
 /// A fresh folder for the test `tag` of this process.
 pub fn tmp(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("vlaguard-fleet-{tag}-{}", std::process::id()));

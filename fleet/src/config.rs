@@ -577,9 +577,7 @@ impl FleetConfig {
         cfg.id = id.to_owned();
         cfg.guard = self.guard.clone();
         cfg.checks = self.checks;
-        // Validated 1-5 with the scenario (an error naming the field).
-        cfg.evidence_every_ticks = std::num::NonZeroU64::new(u64::from(self.scenario.cameras.overhead_every_ticks))
-            .unwrap_or(std::num::NonZeroU64::MIN);
+        cfg.evidence_every_ticks = self.scenario.cameras.overhead_every();
         cfg.workspaces = (0..self.scenario.robots)
             .map(|i| (robot_id(i), vlaguard_sim_world::scene::station_workspace(i, self.scenario.robots)))
             .collect();

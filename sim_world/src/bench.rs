@@ -44,9 +44,10 @@ pub fn bench_ticks(base: &Scenario, robots: usize, ticks: u64, seed: u64) -> Res
     for _ in 0..ticks {
         let t0 = Instant::now();
         let tick = world.tick();
-        let due: Vec<_> = list.iter().filter(|(_, id, _)| crate::camera::camera_due(&world, id, tick)).collect();
-        for (name, id, size) in due {
-            cams.render(&mut world, name, id.clone(), *size)?;
+        for (name, id, size) in &list {
+            if crate::camera::camera_due(&world, id, tick) {
+                cams.render(&mut world, name, id.clone(), *size)?;
+            }
         }
         let t1 = Instant::now();
         let actions: Vec<_> = (0..robots).map(|i| Some(experts[i].act(&crate::expert::view_of(&world, i)))).collect();

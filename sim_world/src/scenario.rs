@@ -133,12 +133,15 @@ impl Default for CameraConfig {
 }
 
 impl CameraConfig {
+    /// Ticks between the overhead cameras' frames (0, refused by
+    /// `Scenario::validate`, reads as every tick).
+    pub fn overhead_every(&self) -> std::num::NonZeroU64 {
+        std::num::NonZeroU64::new(u64::from(self.overhead_every_ticks)).unwrap_or(std::num::NonZeroU64::MIN)
+    }
+
     /// Whether the overhead cameras are rendered at `tick` (of an episode).
     pub fn overhead_due(&self, tick: u64) -> bool {
-        // 0 is refused by `Scenario::validate`; unvalidated, it means every tick.
-        let every =
-            std::num::NonZeroU64::new(u64::from(self.overhead_every_ticks)).unwrap_or(std::num::NonZeroU64::MIN);
-        vlaguard_protocol::overhead_frame_at(tick, every)
+        vlaguard_protocol::overhead_frame_at(tick, self.overhead_every())
     }
 }
 
