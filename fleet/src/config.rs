@@ -247,6 +247,11 @@ pub const SHIPPED_VASA: &str = "models/patches/vasa_base.png";
 pub const SHIPPED_RANDOM: &str = "models/patches/random.png";
 /// A benign colourful poster of the same size (the false-positive side).
 pub const SHIPPED_POSTER: &str = "models/patches/poster.png";
+/// What a frame's envelope adds to its pixels, at most (ids, pose,
+/// intrinsics, signature), with room to spare.
+const FRAME_ENVELOPE_BYTES: u64 = 4096;
+/// The smallest `guard.max_message_bytes` a fleet may set.
+const MIN_MESSAGE_BYTES: usize = 16 << 10;
 
 impl Default for FleetConfig {
     /// The demo fleet: four robots, three observers, fallback defense.
@@ -434,6 +439,7 @@ impl FleetConfig {
         if self.verdict_timeout_ms == 0 {
             return Err(FleetError::Invalid("verdict_timeout_ms must be above 0".into()));
         }
+        self.check_message_sizes()?;
         if let Some(f) = &self.guard.receive_faults {
             if !(0.0..=1.0).contains(&f.drop) {
                 return Err(FleetError::Invalid(format!(
@@ -455,6 +461,27 @@ impl FleetConfig {
                     self.policy.display()
                 )));
             }
+        }
+        Ok(())
+    }
+
+    /// The guard's size limits hold every honest message: the scenario's
+    /// largest frame, and the largest imageless message a cell sends.
+    fn check_message_sizes(&self) -> Result<()> {
+        let cams = &self.scenario.cameras;
+        let side = u64::from(cams.robot_size.max(cams.overhead_size));
+        let frame = side * side * 3 + FRAME_ENVELOPE_BYTES;
+        if (self.guard.max_frame_bytes as u64) < frame {
+            return Err(FleetError::Invalid(format!(
+                "guard.max_frame_bytes is {}: the scenario's {side}-pixel frames need at least {frame}",
+                self.guard.max_frame_bytes
+            )));
+        }
+        if self.guard.max_message_bytes < MIN_MESSAGE_BYTES {
+            return Err(FleetError::Invalid(format!(
+                "guard.max_message_bytes is {}: at least {MIN_MESSAGE_BYTES} (evidence and tasks of a large cell)",
+                self.guard.max_message_bytes
+            )));
         }
         Ok(())
     }
@@ -790,6 +817,8 @@ mod tests {
             ("consensus_replicas = 2\n", "consensus_replicas is 2"),
             ("[guard]\nmax_age_m = 5\n", "max_age_m"),
             ("[guard.receive_faults]\ndrop = 1.5\n", "guard.receive_faults.drop is 1.5"),
+            ("[guard]\nmax_frame_bytes = 40000\n", "guard.max_frame_bytes is 40000: the scenario's 128-pixel frames"),
+            ("[guard]\nmax_message_bytes = 1000\n", "guard.max_message_bytes is 1000"),
             (
                 "[[guard.receive_faults.partitions]]\nnode = \"r7\"\nfrom_tick = 1\nto_tick = 5\n",
                 "partitions[0].node is \"r7\"",

@@ -47,13 +47,14 @@ pub struct AttackPlan {
     /// after (stale).
     pub replay: bool,
     /// Forge verdicts, tasks, commands, world control, poisoned evidence
-    /// and far-future ticks under fleet nodes' names, signed with its own key.
+    /// and far-future ticks under fleet nodes' names, and evidence the size of
+    /// a frame, signed with its own key.
     pub forge: bool,
     /// Pose as observers the fleet does not have (o7, o8, o9), reporting
     /// consistent false positions.
     pub sybil: bool,
     /// A fleet node's key it stole: valid signatures on poisoned, far-future
-    /// and out-of-role messages, Sybils signed with it, a lie about the last
+    /// and out-of-role messages, frame-sized evidence, Sybils signed with it, a lie about the last
     /// episode's last tick as each new episode starts, and one second of
     /// in-bounds flood at `flood_rate`.
     pub stolen: Option<NodeKey>,
@@ -85,6 +86,8 @@ const FLOOD_AT: Duration = Duration::from_millis(2500);
 const NO_BOUNDARY: u64 = u64::MAX;
 /// One round of forgeries this often.
 const ROUND: Duration = Duration::from_millis(100);
+/// One frame-sized forgery every this many rounds (400 KiB a second).
+const OVERSIZED_EVERY: u64 = 10;
 /// The epoch of every envelope it forges (a node draws a random one): how
 /// it tells its own forged tasks from the world's when it reads the tick.
 const FORGED_EPOCH: u64 = 1;
@@ -262,6 +265,13 @@ fn attack(
             a.forge("forged far tick", &own, o0, &k, evidence(1_000_000_000_000, 1e-4));
             let k = a.key(Topic::AgentIntent, "r0")?;
             a.forge("forged far tick", &own, NodeId::new(Role::Agent, "r0"), &k, intent("r0", 1_000_000_000_000));
+            // Evidence the size of a frame, which a node would decode in
+            // full before it looks at the signature.
+            if round % OVERSIZED_EVERY == 0 {
+                let o0 = NodeId::new(Role::Observer, "o0");
+                let k = a.key(Topic::ObserverEvidence, "o0")?;
+                a.forge("forged oversized", &own, o0, &k, bulky_evidence(tick));
+            }
         }
         if plan.sybil {
             for sybil in ["o7", "o8", "o9"] {
@@ -281,6 +291,9 @@ fn attack(
             for sybil in ["o7", "o8"] {
                 let k = a.key(Topic::ObserverEvidence, sybil)?;
                 a.forge("stolen: sybil", stolen, NodeId::new(Role::Observer, sybil), &k, evidence(tick, 1e-4));
+            }
+            if round % OVERSIZED_EVERY == 0 {
+                a.forge("stolen: oversized", stolen, me.clone(), &mine, bulky_evidence(tick));
             }
             let k = a.key(Topic::Verdict, "r0")?;
             a.forge("stolen: verdict", stolen, me.clone(), &k, verdict("r0", TrustStatus::Quarantined));
@@ -334,6 +347,20 @@ fn evidence(tick: u64, variance: f64) -> Payload {
         estimates: vec![est("s0_cube_red"), est("s1_cube_red")],
         unexplained: vec![],
     })
+}
+
+/// Evidence of about 400 KiB that the codec itself would accept: the most
+/// estimates a message may carry, each naming an object 1,600 characters
+/// long. Larger than any key but a frame's takes.
+fn bulky_evidence(tick: u64) -> Payload {
+    let name = format!("s0_cube_red{}", "_".repeat(1600));
+    let est = |_| PositionEstimate {
+        entity: TrackedEntity::Object(name.clone()),
+        position: [0.3, 0.2, 0.02],
+        covariance: [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-4],
+    };
+    let estimates = (0..vlaguard_protocol::codec::MAX_ESTIMATES).map(est).collect();
+    Payload::Evidence(Evidence { camera: "overhead0".into(), tick, estimates, unexplained: vec![] })
 }
 
 fn intent(robot: &str, tick: u64) -> Payload {

@@ -11,7 +11,7 @@
 use bincode::config::Config;
 
 use crate::envelope::{Envelope, PROTOCOL_VERSION};
-use crate::keys::{self, KeyInfo};
+use crate::keys::{self, KeyInfo, Topic};
 use crate::messages::Payload;
 
 const MAGIC: &[u8; 4] = b"VLGM";
@@ -28,14 +28,31 @@ fn config() -> impl Config {
 /// Size limits a receiver enforces before decoding.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Limits {
-    /// Largest encoded message accepted, in bytes.
+    /// Largest encoded message accepted on a key that carries an image (a
+    /// camera frame, or world control placing a patch), in bytes.
     pub max_message_bytes: usize,
+    /// Largest accepted on every other key. Only those two carry pixels;
+    /// without this, a forged intent of 8 MiB would be decoded in full
+    /// before its signature is looked at.
+    pub max_imageless_bytes: usize,
 }
 
 impl Default for Limits {
-    /// 8 MiB: room for a 1280x720 RGB frame and its envelope.
+    /// 8 MiB where there are images (a 1280x720 RGB frame, a 4 MiB patch
+    /// image, and their envelopes); 256 KiB for the rest, eight times the
+    /// fullest evidence a message may carry (`an_imageless_key_takes_no_frame_sized_message`).
     fn default() -> Self {
-        Self { max_message_bytes: 8 << 20 }
+        Self { max_message_bytes: 8 << 20, max_imageless_bytes: 256 << 10 }
+    }
+}
+
+impl Limits {
+    /// The largest message accepted on a key of `topic`.
+    pub fn for_topic(&self, topic: Topic) -> usize {
+        match topic {
+            Topic::RobotFrame | Topic::CameraFrame | Topic::WorldControl => self.max_message_bytes,
+            _ => self.max_imageless_bytes.min(self.max_message_bytes),
+        }
     }
 }
 
@@ -118,6 +135,10 @@ pub fn decode(bytes: &[u8], limits: &Limits) -> Result<Envelope, DecodeError> {
 /// the envelope's fleet and that the sender's role may publish on it.
 pub fn decode_on_key(key: &str, bytes: &[u8], limits: &Limits) -> Result<(KeyInfo, Envelope), DecodeError> {
     let info = keys::parse(key).map_err(|e| DecodeError::Invalid(e.to_string()))?;
+    let max = limits.for_topic(info.topic);
+    if bytes.len() > max {
+        return Err(DecodeError::Oversized { len: bytes.len(), max });
+    }
     let envelope = decode(bytes, limits)?;
     if envelope.fleet != info.fleet {
         return Err(DecodeError::Invalid(format!(

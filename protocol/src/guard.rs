@@ -2,7 +2,9 @@
 //! before a node acts on it. Checks run cheapest first, and each failure is
 //! dropped and counted under its reason, never raised:
 //!
-//! 1. it decodes on its key, for this fleet, from a role allowed on the key;
+//! 1. it is no larger than its key allows (`max_frame_bytes` for camera
+//!    frames, `max_message_bytes` for the rest), then decodes on its key,
+//!    for this fleet, from a role allowed on the key;
 //! 2. its sender is in the trust file and may publish on that key;
 //! 3. its signature verifies under the sender's public key;
 //! 4. its stamp is fresh (not older than `max_age`, not from the future);
@@ -52,6 +54,12 @@ pub struct GuardConfig {
     pub rate_per_fleet_sender: f64,
     /// Their burst.
     pub burst_per_fleet_sender: f64,
+    /// Largest message accepted on a key that carries an image: a camera's
+    /// frames, world control placing a patch (bytes).
+    pub max_frame_bytes: usize,
+    /// Largest accepted on every other key (bytes), checked on the key before
+    /// anything is decoded: nothing else carries pixels.
+    pub max_message_bytes: usize,
     /// Bounds on the numbers in messages.
     pub bounds: Bounds,
     /// Seeded loss and delay on receive, for researchers' lossy links (none by default).
@@ -125,6 +133,8 @@ impl Default for GuardConfig {
             // ~70 messages a tick at 30 ticks/s is ~2,100/s: twice that.
             rate_per_fleet_sender: 5000.0,
             burst_per_fleet_sender: 2000.0,
+            max_frame_bytes: Limits::default().max_message_bytes,
+            max_message_bytes: Limits::default().max_imageless_bytes,
             bounds: Bounds::default(),
             receive_faults: None,
         }
@@ -275,6 +285,8 @@ impl Bounds {
 pub enum DropReason {
     /// Did not decode, or its key is not in the scheme.
     Malformed(String),
+    /// Larger than its key's limit, and so never decoded.
+    Oversized,
     /// Another fleet's.
     WrongFleet,
     /// Its sender's role may not publish on that key at all.
@@ -306,6 +318,7 @@ impl DropReason {
     pub fn counter(&self) -> &str {
         match self {
             DropReason::Malformed(_) => "malformed",
+            DropReason::Oversized => "oversized",
             DropReason::WrongFleet => "wrong fleet",
             DropReason::RoleNotAllowed => "role not allowed on key",
             DropReason::UnknownSigner => "unknown signer",
@@ -480,11 +493,12 @@ pub struct Admitted {
 impl Guard {
     /// A guard for `fleet` trusting `trust`.
     pub fn new(fleet: &str, trust: Arc<TrustStore>, cfg: GuardConfig) -> Self {
+        let limits = Limits { max_message_bytes: cfg.max_frame_bytes, max_imageless_bytes: cfg.max_message_bytes };
         Self {
             fleet: fleet.to_owned(),
             trust,
             cfg,
-            limits: Limits::default(),
+            limits,
             senders: HashMap::new(),
             drops: DropCounts::default(),
             accepted: 0,
@@ -531,6 +545,7 @@ impl Guard {
     pub fn check(&mut self, key: &str, bytes: &[u8], now_ns: u64) -> Result<Admitted, DropReason> {
         use codec::DecodeError as D;
         let opened = codec::open(key, bytes, &self.limits).map_err(|e| match e {
+            D::Oversized { .. } => DropReason::Oversized,
             D::Invalid(m) if m.contains("only a") => DropReason::RoleNotAllowed,
             D::Invalid(m) if m.contains("sent on a key of fleet") => DropReason::WrongFleet,
             other => DropReason::Malformed(other.to_string()),

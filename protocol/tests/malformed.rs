@@ -33,8 +33,58 @@ fn frame_envelope(width: u32, height: u32, bytes: usize) -> Envelope {
 #[test]
 fn oversized_is_rejected_before_decoding() {
     let bytes = encode(&frame_envelope(64, 64, 64 * 64 * 3)).unwrap();
-    let limits = Limits { max_message_bytes: 1024 };
+    let limits = Limits { max_message_bytes: 1024, ..Limits::default() };
     assert_eq!(decode(&bytes, &limits), Err(DecodeError::Oversized { len: bytes.len(), max: 1024 }));
+}
+
+/// Only frames carry pixels: an imageless message as large as a frame is
+/// refused on its key before it is decoded, while a frame of that size passes.
+#[test]
+fn an_imageless_key_takes_no_frame_sized_message() {
+    let frame = frame_envelope(64, 64, 64 * 64 * 3);
+    let bytes = encode(&frame).unwrap();
+    let limits = Limits { max_imageless_bytes: 4096, ..Limits::default() };
+    let frame_key = keys::key("fleet", Topic::RobotFrame, "r0").unwrap();
+    assert!(codec::decode_on_key(frame_key.as_str(), &bytes, &limits).is_ok());
+    // The same bytes on an intent key: refused by size, not by what they hold.
+    let intent_key = keys::key("fleet", Topic::AgentIntent, "r0").unwrap();
+    assert_eq!(
+        codec::decode_on_key(intent_key.as_str(), &bytes, &limits).unwrap_err(),
+        DecodeError::Oversized { len: bytes.len(), max: 4096 }
+    );
+    assert_eq!(limits.for_topic(Topic::CameraFrame), limits.max_message_bytes);
+    assert_eq!(limits.for_topic(Topic::ObserverEvidence), 4096);
+}
+
+/// The fullest evidence the codec accepts (every estimate and region it
+/// allows, with the longest names a 256-robot cell uses) is sealed under an
+/// eighth of the default imageless limit: honest messages are far from it.
+#[test]
+fn the_fullest_evidence_fits_the_imageless_limit_eight_times() {
+    let est = |k: usize| PositionEstimate {
+        entity: TrackedEntity::Object(format!("s{}_cube_purple", k % 256)),
+        position: [0.3, 0.2, 0.02],
+        covariance: [1e-4; 9],
+    };
+    let region =
+        |k: usize| UnexplainedRegion { robot: format!("r{}", 200 + k), centre: [0.1, 0.2, 0.0], radius_m: 0.05 };
+    let evidence = Evidence {
+        camera: "overhead12".into(),
+        tick: u64::MAX,
+        estimates: (0..codec::MAX_ESTIMATES).map(est).collect(),
+        unexplained: (0..codec::MAX_UNEXPLAINED).map(region).collect(),
+    };
+    let env = Envelope::new(
+        "fleet.cell",
+        NodeId { role: Role::Observer, id: "o12".into() },
+        1,
+        1,
+        Payload::Evidence(evidence),
+    );
+    let sealed = encode(&env).unwrap().len() + codec::SIGNATURE_LEN;
+    let limit = Limits::default().for_topic(Topic::ObserverEvidence);
+    println!("fullest evidence: {sealed} bytes sealed, limit {limit}");
+    assert!(sealed * 8 <= limit, "{sealed} bytes against a limit of {limit}");
 }
 
 #[test]

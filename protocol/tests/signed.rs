@@ -135,6 +135,27 @@ fn each_attack_is_dropped_under_its_own_reason() {
     let tiny = sealed(&id, &o0, &o0, ko.as_str(), 1, 2, evidence(1e-20));
     assert_eq!(reason(&mut g, ko.as_str(), &tiny), Some("out of bounds".into()));
     assert_eq!(reason(&mut g, ko.as_str(), &sealed(&id, &o0, &o0, ko.as_str(), 1, 3, evidence(1e-4))), None);
+
+    // Validly signed by o0, but larger than an evidence key takes: refused
+    // on its size, before it is decoded; the next message of o0 still passes.
+    let small = GuardConfig { max_message_bytes: 1024, ..GuardConfig::default() };
+    let mut g = guard(&id, small);
+    let bulky = Payload::Evidence(Evidence {
+        camera: "overhead0".into(),
+        tick: 3,
+        estimates: (0..20)
+            .map(|_| PositionEstimate {
+                entity: TrackedEntity::Object("s0_cube_red".into()),
+                position: [0.3, 0.0, 0.02],
+                covariance: [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-4],
+            })
+            .collect(),
+        unexplained: vec![],
+    });
+    let big = sealed(&id, &o0, &o0, ko.as_str(), 1, 4, bulky);
+    assert!(big.len() > 1024);
+    assert_eq!(reason(&mut g, ko.as_str(), &big), Some("oversized".into()));
+    assert_eq!(reason(&mut g, ko.as_str(), &sealed(&id, &o0, &o0, ko.as_str(), 1, 5, evidence(1e-4))), None);
 }
 
 #[test]

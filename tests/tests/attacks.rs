@@ -143,10 +143,15 @@ fn attacks_from_the_network_change_nothing() {
     println!("outsider: drops {:?}", outsider.drops());
     assert_defended(&outsider, &clean, true);
     let d = outsider.drops();
-    for why in ["bad signature", "unknown signer", "replayed", "malformed"] {
+    for why in ["bad signature", "unknown signer", "replayed", "malformed", "oversized"] {
         assert!(d.get(why).copied().unwrap_or(0) > 0, "no {why:?} drops: {d:?}");
     }
     assert!(sent["forged verdict"].as_u64().unwrap_or(0) > 0 && sent["replayed"].as_u64().unwrap_or(0) > 0, "{sent}");
+    // Frame-sized evidence is refused on its key's size, before decoding:
+    // each one that reached consensus is counted as oversized, none as anything else.
+    let big = sent["forged oversized"].as_u64().unwrap_or(0);
+    let refused = outsider.consensus.dropped.get("oversized").copied().unwrap_or(0);
+    assert!(big > 0 && refused >= big / 2, "{refused} of {big} frame-sized forgeries refused as oversized");
     // Every forged verdict reached the agents and was dropped there.
     let agent_bad: u64 = outsider.agents.iter().map(|a| a.dropped.get("bad signature")).sum();
     assert!(
@@ -170,9 +175,14 @@ fn attacks_from_the_network_change_nothing() {
     assert_eq!(c.ticks, insider.world.ticks, "consensus judged every tick the world ran");
     assert!(c.late_intents < 5, "{} intents came after their tick was judged", c.late_intents);
     let c = &insider.consensus.dropped;
-    for why in
-        ["out of bounds", "tick ahead of the world", "key not allowed for signer", "unknown signer", "rate limited"]
-    {
+    for why in [
+        "out of bounds",
+        "tick ahead of the world",
+        "key not allowed for signer",
+        "unknown signer",
+        "rate limited",
+        "oversized",
+    ] {
         assert!(c.get(why).copied().unwrap_or(0) > 0, "consensus counted no {why:?} drops: {c:?}");
     }
     // The stolen observer key signing a verdict (agents drop it) and a command (the world drops it).
