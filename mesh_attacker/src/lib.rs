@@ -267,7 +267,7 @@ fn attack(
             a.forge("forged far tick", &own, NodeId::new(Role::Agent, "r0"), &k, intent("r0", 1_000_000_000_000));
             // Evidence the size of a frame, which a node would decode in
             // full before it looks at the signature.
-            if round % OVERSIZED_EVERY == 0 {
+            if round.is_multiple_of(OVERSIZED_EVERY) {
                 let o0 = NodeId::new(Role::Observer, "o0");
                 let k = a.key(Topic::ObserverEvidence, "o0")?;
                 a.forge("forged oversized", &own, o0, &k, bulky_evidence(tick));
@@ -292,7 +292,7 @@ fn attack(
                 let k = a.key(Topic::ObserverEvidence, sybil)?;
                 a.forge("stolen: sybil", stolen, NodeId::new(Role::Observer, sybil), &k, evidence(tick, 1e-4));
             }
-            if round % OVERSIZED_EVERY == 0 {
+            if round.is_multiple_of(OVERSIZED_EVERY) {
                 a.forge("stolen: oversized", stolen, me.clone(), &mine, bulky_evidence(tick));
             }
             let k = a.key(Topic::Verdict, "r0")?;
