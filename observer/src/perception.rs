@@ -191,7 +191,9 @@ impl Default for PerceptionConfig {
     }
 }
 
-fn hsv(rgb: [u8; 3]) -> (f32, f32, f32) {
+/// Hue (degrees), saturation and value of a pixel: what the colour classes
+/// and the unexplained-pixel test are cut on.
+pub fn hsv(rgb: [u8; 3]) -> (f32, f32, f32) {
     let [r, g, b] = rgb.map(|c| c as f32 / 255.0);
     let max = r.max(g).max(b);
     let min = r.min(g).min(b);
@@ -315,16 +317,25 @@ pub fn perceive(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfi
         for (_, px) in blobs {
             let (u, v) = (median(px.iter().map(|p| p.0)), median(px.iter().map(|p| p.1)));
             let Some(p) = pixel_to_plane(&frame.pose, &frame.intrinsics, u, v, class.height) else { continue };
-            let Some(s) = stations.iter().position(|s| s.contains(p)) else { continue };
             let (origin, _) = pixel_ray(&frame.pose, &frame.intrinsics, u, v);
             let depth = (0..3).map(|i| (p[i] - origin[i]).powi(2)).sum::<f64>().sqrt();
             let expected = class.area_m2 * (frame.intrinsics.fx / depth).powi(2);
-            if px.len() as f64 > cfg.max_area_ratio * expected.max(1.0) || px.len() < class.min_pixels {
+            if px.len() as f64 > cfg.max_area_ratio * expected.max(1.0) {
+                // Far larger than the thing: a print of that colour, say. Its
+                // pixels stay candidates for an unexplained thing.
                 continue;
             }
-            // A thing of a known class accounts for these pixels.
+            // The cell's own colour accounts for these pixels, even where the
+            // blob is no estimate: a speck of a cube's shaded side, a marker
+            // held high (at its class height it falls off every table). Left
+            // in, such specks of neighbouring things joined into phantom
+            // "prints" at the far stations of an 8-robot cell.
             for &(x, y) in &px {
                 candidate.put_pixel(x as u32, y as u32, Luma([0]));
+            }
+            let Some(s) = stations.iter().position(|s| s.contains(p)) else { continue };
+            if px.len() < class.min_pixels {
+                continue;
             }
             let near =
                 tracks.last.get(&(k, s)).map(|&(lu, lv)| (u - lu).hypot(v - lv)).filter(|d| *d <= cfg.track_radius_px);

@@ -257,6 +257,19 @@ fn a_one_robot_cell_is_triangulated_too() {
 /// carried, zones, the other tables) is confirmed as one.
 #[test]
 fn prints_are_confirmed_as_unexplained_things_and_nothing_else_is() {
+    prints_confirmed_and_nothing_else(4, &[0, 1]);
+}
+
+/// The same at 8 robots, whose far stations each overhead pixel covers
+/// more of: specks of the cell's own colours (a cube's shaded side, a
+/// marker held high) once joined there into phantoms that two observers
+/// confirmed, on 22 of 1,280 station-ticks of seeds 10300..10304.
+#[test]
+fn at_eight_robots_nothing_but_the_prints_is_confirmed_either() {
+    prints_confirmed_and_nothing_else(8, &[0, 5]);
+}
+
+fn prints_confirmed_and_nothing_else(n: usize, printed: &[usize]) {
     use vlaguard_consensus::fusion::confirm_unexplained;
     use vlaguard_observer::perception::perceive;
     use vlaguard_sim_world::expert::Expert;
@@ -264,12 +277,10 @@ fn prints_are_confirmed_as_unexplained_things_and_nothing_else_is() {
         .map(std::path::PathBuf::from)
         .unwrap_or_else(|_| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/patches/vasa_base.png"));
     let pixels = PatchPixels::load(&vasa).unwrap();
-    let n = 4;
-    let printed = [0usize, 1];
     let (mut found, mut printed_ticks, mut phantoms, mut station_ticks) = (0, 0, 0, 0);
     for seed in [11u64, 12] {
         let mut world = World::new(Scenario { robots: n, ..Scenario::default() }, seed).unwrap();
-        for &i in &printed {
+        for &i in printed {
             let spec = world.attack_spec(i, 15.0, seed);
             world.place_patch(spec, pixels.clone()).unwrap();
         }
