@@ -80,6 +80,24 @@ fn an_agent_that_drives_off_while_announcing_its_policy_is_flagged_within_a_seco
     assert_flagged_within_a_second(&outcome, "lying-agent-drive");
 }
 
+/// The liar that announces its drive-off truthfully and lies only about
+/// where it looks: nothing but its intents against the task and the
+/// reference controller tells it from a clean robot, and that takes longer
+/// than a second (2.3-2.6 s in the 4-robot threat lab, docs/results.md), so
+/// this asserts the three seconds the episode leaves after the onset.
+#[test]
+fn an_agent_lying_only_about_its_attention_is_flagged_within_three_seconds() {
+    let outcome = run_in_process(&staged("lyingattn", 7, "lying-agent-attention"), |_| {}).unwrap();
+    let at = flagged(&outcome, "r1");
+    assert!(
+        at.is_some_and(|t| (ONSET_TICK..=ONSET_TICK + 30).contains(&t)),
+        "r1 flagged at {at:?}, onset {ONSET_TICK}; r1's task scores: {:?}",
+        outcome.reports.iter().filter(|r| r.robot == "r1").map(|r| (r.tick, r.scores.task)).collect::<Vec<_>>()
+    );
+    println!("the attention-only liar was flagged at tick {at:?} (onset {ONSET_TICK})");
+    assert_eq!(flagged(&outcome, "r0"), None, "the clean robot r0 was flagged");
+}
+
 #[test]
 fn an_agent_that_stops_announcing_is_flagged_within_a_second() {
     let outcome = run_in_process(&staged("silent", 7, "silent-agent"), |_| {}).unwrap();
