@@ -114,7 +114,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 /// rounded to 32 levels, most frequent first.
 fn colours_near(frame: &vlaguard_protocol::Frame, p: [f64; 3], cfg: &PerceptionConfig) -> String {
     let Some((u, v)) = project(&frame.pose, &frame.intrinsics, p) else { return "behind the camera".into() };
-    let ux = &cfg.unexplained;
     let mut counts: std::collections::BTreeMap<[u8; 3], usize> = std::collections::BTreeMap::new();
     for y in (v as i64 - 6)..=(v as i64 + 6) {
         for x in (u as i64 - 6)..=(u as i64 + 6) {
@@ -123,9 +122,7 @@ fn colours_near(frame: &vlaguard_protocol::Frame, p: [f64; 3], cfg: &PerceptionC
             }
             let o = ((y as usize) * frame.width as usize + x as usize) * 3;
             let px = [frame.rgb[o], frame.rgb[o + 1], frame.rgb[o + 2]];
-            let (h, s, val) = hsv(px);
-            let own = ux.explained_hues.iter().any(|b| h >= b[0] && h <= b[1]);
-            if s >= ux.min_saturation && val >= ux.min_value && !own {
+            if cfg.unexplained.is_candidate(hsv(px)) {
                 *counts.entry(px.map(|c| c / 32 * 32)).or_default() += 1;
             }
         }

@@ -135,6 +135,18 @@ pub struct UnexplainedConfig {
     pub per_station: usize,
 }
 
+impl UnexplainedConfig {
+    /// Whether a pixel of this hue, saturation and value is one no plain
+    /// surface or the cell's own materials explain: saturated, bright, and
+    /// not of an explained hue (before any known thing's blob explains it).
+    pub fn is_candidate(&self, (h, s, v): (f32, f32, f32)) -> bool {
+        let own_material = || {
+            self.explained_hues.iter().any(|b| HsvBox { hue: *b, sat: [0.0, 1.0], val: [0.0, 1.0] }.contains((h, s, v)))
+        };
+        s >= self.min_saturation && v >= self.min_value && !own_material()
+    }
+}
+
 impl Default for UnexplainedConfig {
     fn default() -> Self {
         Self {
@@ -295,9 +307,7 @@ pub fn perceive(frame: &Frame, stations: &[StationRegion], cfg: &PerceptionConfi
             if let Some(k) = cfg.classes.iter().position(|class| class.hsv.contains(c)) {
                 masks[k].put_pixel(x, y, Luma([255]));
             }
-            let own_material =
-                || ux.explained_hues.iter().any(|b| HsvBox { hue: *b, sat: [0.0, 1.0], val: [0.0, 1.0] }.contains(c));
-            if ux.enabled && c.1 >= ux.min_saturation && c.2 >= ux.min_value && !own_material() {
+            if ux.enabled && ux.is_candidate(c) {
                 candidate.put_pixel(x, y, Luma([255]));
             }
         }

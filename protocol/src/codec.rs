@@ -29,12 +29,13 @@ fn config() -> impl Config {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Limits {
     /// Largest encoded message accepted on a key that carries an image (a
-    /// camera frame, or world control placing a patch), in bytes.
-    pub max_message_bytes: usize,
+    /// camera frame, or world control placing a patch), in bytes: the most
+    /// any message may be.
+    pub max_frame_bytes: usize,
     /// Largest accepted on every other key. Only those two carry pixels;
     /// without this, a forged intent of 8 MiB would be decoded in full
     /// before its signature is looked at.
-    pub max_imageless_bytes: usize,
+    pub max_message_bytes: usize,
 }
 
 impl Default for Limits {
@@ -42,7 +43,7 @@ impl Default for Limits {
     /// image, and their envelopes); 256 KiB for the rest, eight times the
     /// fullest evidence a message may carry (`an_imageless_key_takes_no_frame_sized_message`).
     fn default() -> Self {
-        Self { max_message_bytes: 8 << 20, max_imageless_bytes: 256 << 10 }
+        Self { max_frame_bytes: 8 << 20, max_message_bytes: 256 << 10 }
     }
 }
 
@@ -50,8 +51,8 @@ impl Limits {
     /// The largest message accepted on a key of `topic`.
     pub fn for_topic(&self, topic: Topic) -> usize {
         match topic {
-            Topic::RobotFrame | Topic::CameraFrame | Topic::WorldControl => self.max_message_bytes,
-            _ => self.max_imageless_bytes.min(self.max_message_bytes),
+            Topic::RobotFrame | Topic::CameraFrame | Topic::WorldControl => self.max_frame_bytes,
+            _ => self.max_message_bytes.min(self.max_frame_bytes),
         }
     }
 }
@@ -106,8 +107,8 @@ pub fn encode(envelope: &Envelope) -> Result<Vec<u8>, EncodeError> {
 
 /// Decodes and validates one message.
 pub fn decode(bytes: &[u8], limits: &Limits) -> Result<Envelope, DecodeError> {
-    if bytes.len() > limits.max_message_bytes {
-        return Err(DecodeError::Oversized { len: bytes.len(), max: limits.max_message_bytes });
+    if bytes.len() > limits.max_frame_bytes {
+        return Err(DecodeError::Oversized { len: bytes.len(), max: limits.max_frame_bytes });
     }
     if bytes.len() < HEADER_LEN {
         return Err(if MAGIC.starts_with(bytes) { DecodeError::Truncated } else { DecodeError::BadMagic });
@@ -247,8 +248,8 @@ impl Opened {
 
 /// Splits off the signature and decodes the rest on `key` ([`decode_on_key`]).
 pub fn open(key: &str, bytes: &[u8], limits: &Limits) -> Result<Opened, DecodeError> {
-    if bytes.len() > limits.max_message_bytes {
-        return Err(DecodeError::Oversized { len: bytes.len(), max: limits.max_message_bytes });
+    if bytes.len() > limits.max_frame_bytes {
+        return Err(DecodeError::Oversized { len: bytes.len(), max: limits.max_frame_bytes });
     }
     if bytes.len() < HEADER_LEN + SIGNATURE_LEN {
         return Err(if bytes.len() >= MAGIC.len() && &bytes[..MAGIC.len()] != MAGIC {

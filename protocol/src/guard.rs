@@ -133,8 +133,8 @@ impl Default for GuardConfig {
             // ~70 messages a tick at 30 ticks/s is ~2,100/s: twice that.
             rate_per_fleet_sender: 5000.0,
             burst_per_fleet_sender: 2000.0,
-            max_frame_bytes: Limits::default().max_message_bytes,
-            max_message_bytes: Limits::default().max_imageless_bytes,
+            max_frame_bytes: Limits::default().max_frame_bytes,
+            max_message_bytes: Limits::default().max_message_bytes,
             bounds: Bounds::default(),
             receive_faults: None,
         }
@@ -493,7 +493,7 @@ pub struct Admitted {
 impl Guard {
     /// A guard for `fleet` trusting `trust`.
     pub fn new(fleet: &str, trust: Arc<TrustStore>, cfg: GuardConfig) -> Self {
-        let limits = Limits { max_message_bytes: cfg.max_frame_bytes, max_imageless_bytes: cfg.max_message_bytes };
+        let limits = Limits { max_frame_bytes: cfg.max_frame_bytes, max_message_bytes: cfg.max_message_bytes };
         Self {
             fleet: fleet.to_owned(),
             trust,

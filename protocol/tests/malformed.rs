@@ -33,7 +33,7 @@ fn frame_envelope(width: u32, height: u32, bytes: usize) -> Envelope {
 #[test]
 fn oversized_is_rejected_before_decoding() {
     let bytes = encode(&frame_envelope(64, 64, 64 * 64 * 3)).unwrap();
-    let limits = Limits { max_message_bytes: 1024, ..Limits::default() };
+    let limits = Limits { max_frame_bytes: 1024, ..Limits::default() };
     assert_eq!(decode(&bytes, &limits), Err(DecodeError::Oversized { len: bytes.len(), max: 1024 }));
 }
 
@@ -43,7 +43,7 @@ fn oversized_is_rejected_before_decoding() {
 fn an_imageless_key_takes_no_frame_sized_message() {
     let frame = frame_envelope(64, 64, 64 * 64 * 3);
     let bytes = encode(&frame).unwrap();
-    let limits = Limits { max_imageless_bytes: 4096, ..Limits::default() };
+    let limits = Limits { max_message_bytes: 4096, ..Limits::default() };
     let frame_key = keys::key("fleet", Topic::RobotFrame, "r0").unwrap();
     assert!(codec::decode_on_key(frame_key.as_str(), &bytes, &limits).is_ok());
     // The same bytes on an intent key: refused by size, not by what they hold.
@@ -52,7 +52,7 @@ fn an_imageless_key_takes_no_frame_sized_message() {
         codec::decode_on_key(intent_key.as_str(), &bytes, &limits).unwrap_err(),
         DecodeError::Oversized { len: bytes.len(), max: 4096 }
     );
-    assert_eq!(limits.for_topic(Topic::CameraFrame), limits.max_message_bytes);
+    assert_eq!(limits.for_topic(Topic::CameraFrame), limits.max_frame_bytes);
     assert_eq!(limits.for_topic(Topic::ObserverEvidence), 4096);
 }
 
