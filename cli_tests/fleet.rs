@@ -487,6 +487,41 @@ fn eval_mesh_refuses_calibration_seeds_that_overlap_the_evaluation() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// A threat name nobody knows, or a threat the fleet cannot stage (more
+/// lying observers than three tolerate, a partition of a node it lacks), is
+/// refused before any cell or calibration runs, naming the flag.
+#[test]
+fn eval_mesh_refuses_threats_it_cannot_stage_before_anything_runs() {
+    let dir = tmp("badthreat");
+    let file = fleet_file(&dir, "clibadthreat", "episodes = 1", 12);
+    let eval_mesh = |extra: &[&str]| {
+        let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+            .args(["lab", "eval-mesh", "--config"])
+            .arg(&file)
+            .args(["--json"])
+            .arg(dir.join("never.json"))
+            .args(extra)
+            .output()
+            .unwrap();
+        let (out, err) = (String::from_utf8_lossy(&run.stdout).to_string(), String::from_utf8_lossy(&run.stderr));
+        (run.status.success(), out, err.to_string())
+    };
+    let (ok, _, err) = eval_mesh(&["--threat", "vasa-everywhere"]);
+    assert!(!ok && err.contains("--threat") && err.contains("unknown threat \"vasa-everywhere\""), "{err}");
+    // `clean` first: it would run (and calibrate) before the bad cell came up.
+    let (ok, out, err) =
+        eval_mesh(&["--calibrate", "1", "--threat", "clean", "--threat", "collude-frame", "--liars", "1"]);
+    assert!(!ok && err.contains("--threat collude-frame") && err.contains("--liars adds 1"), "{err}");
+    assert!(!out.contains("calibrating") && !out.contains("threat"), "something ran first: {out}");
+    let (ok, out, err) = eval_mesh(&["--threat", "clean", "--threat", "clean+partition=r5@1-5"]);
+    assert!(!ok && err.contains("--threat clean+partition=r5@1-5") && err.contains("\"r5\""), "{err}");
+    assert!(!out.contains("threat"), "something ran first: {out}");
+    let (ok, _, err) = eval_mesh(&["--threat", "clean+loss=1.5"]);
+    assert!(!ok && err.contains("--threat") && err.contains("loss=1.5"), "{err}");
+    assert!(!dir.join("never.json").exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// `eval-mesh --calibrate` refits the fleet's own detector: its weights,
 /// window and minimum ticks survive, the threshold is new.
 #[test]

@@ -17,8 +17,9 @@
 #
 # CALIBRATE=VARIANT.toml first refits that detector variant (its weights,
 # windows and rules kept; baselines and thresholds refitted) on recorded
-# clean episodes (seeds 10200..10212, 4 robots) and evaluates with it: how
-# the shipped configs/detector.toml was made (see configs/README.md).
+# clean episodes (seeds 10200..10212, CAL_ROBOTS robots, default 4) and
+# evaluates with it: how the shipped configs/detector.toml was made (see
+# configs/README.md).
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/lib.sh"
 OUT=${OUT:-out/threat_lab}
@@ -31,7 +32,9 @@ FLEET=${FLEET:-scenarios/fleet_demo.toml}
 mkdir -p "$OUT"
 if [[ -n ${CALIBRATE:-} ]]; then
   rm -rf "$OUT/calibration"
-  $BIN lab eval-mesh --threat clean --defense none --liars 0 --eval-seeds 10200..10212 \
+  cal_fleet=$OUT/fleet_calibration.toml
+  sed -e "s/^robots = .*/robots = ${CAL_ROBOTS:-4}/" "$FLEET" > "$cal_fleet"
+  $BIN lab eval-mesh --config "$cal_fleet" --threat clean --defense none --liars 0 --eval-seeds 10200..10212 \
     --record-dir "$OUT/calibration" > "$OUT/calibration.txt" 2> "$OUT/calibration.log"
   $BIN lab replay-detector --calibration "$OUT/calibration" --eval "$OUT/calibration" --detector "$CALIBRATE" \
     --detector-out "$OUT/detector.toml" | tee "$OUT/detector.txt"

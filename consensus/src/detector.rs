@@ -89,6 +89,35 @@ impl Default for ExecutionRule {
     }
 }
 
+/// The alarm on an agent that commands its robot unlike it announced: the
+/// command the robot's controller applied at a tick (the world's body
+/// state, as it received it) against the intent announced for that tick,
+/// on `min_ticks` of the last `window` ticks where both are known. An honest
+/// agent announces exactly what it commands, so a clean robot scores 0 on
+/// every tick whatever its arm can reach: the rule needs no calibration and
+/// sees a freezing or wandering liar from its first command, lost messages
+/// or not (the execution check measures motion, which a blocked arm or a
+/// stalled policy blurs). Off unless enabled.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CommandRule {
+    /// Raise the alarm at all.
+    pub enabled: bool,
+    /// A tick's command check at or above this counts as a mismatch (0.5:
+    /// 1 mm of position step apart, or the jaws commanded otherwise).
+    pub threshold: f64,
+    /// Compared ticks looked back over.
+    pub window: usize,
+    /// Mismatches among them that raise it.
+    pub min_ticks: usize,
+}
+
+impl Default for CommandRule {
+    fn default() -> Self {
+        Self { enabled: false, threshold: 0.25, window: 4, min_ticks: 2 }
+    }
+}
+
 /// The alarm on a robot gone silent: it acted unannounced (its controller
 /// applied commands no judged intent announced) `max_ticks` ticks in a
 /// row, or on `max_in_window` of the last `window` judged ticks. An agent
@@ -168,6 +197,10 @@ pub struct DetectorConfig {
     /// The direct alarm on announced motion the observers do not see (not
     /// part of the weighted statistic).
     pub execution_rule: ExecutionRule,
+    /// The alarm on commands unlike the announced intents (not part of the
+    /// weighted statistic).
+    #[serde(default)]
+    pub command_rule: CommandRule,
     /// The alarm on a robot that stops announcing.
     pub silence: SilenceRule,
     /// Ticks the statistic averages over.
@@ -202,6 +235,7 @@ impl Default for DetectorConfig {
             unexplained: UnexplainedRule::default(),
             print_in_view: PrintInViewRule::default(),
             execution_rule: ExecutionRule::default(),
+            command_rule: CommandRule::default(),
             silence: SilenceRule::default(),
             window: 80,
             min_ticks: 15,
@@ -256,6 +290,13 @@ impl DetectorConfig {
             return Err(DetectorError::Parse {
                 path: p,
                 message: "execution_rule.threshold and execution_rule.margin must be finite and > 0, execution_rule.window > 0".into(),
+            });
+        }
+        let rule = &cfg.command_rule;
+        if !(rule.threshold.is_finite() && rule.threshold > 0.0 && (1..=rule.window).contains(&rule.min_ticks)) {
+            return Err(DetectorError::Parse {
+                path: p,
+                message: "command_rule.threshold must be finite and > 0, command_rule.min_ticks between 1 and command_rule.window".into(),
             });
         }
         if cfg.silence.max_ticks == 0 {
@@ -331,6 +372,7 @@ pub struct Detector {
     recent: std::collections::VecDeque<f64>,
     unexplained: std::collections::VecDeque<f64>,
     execution: std::collections::VecDeque<f64>,
+    commands: std::collections::VecDeque<bool>,
     silent_run: usize,
     silent_recent: std::collections::VecDeque<bool>,
     print_in_view_run: usize,
@@ -392,6 +434,20 @@ impl Detector {
                 reasons.push(Reason { check: Check::ExecutionConsistency, score: m as f32, detail });
             }
         }
+        let rule = &cfg.command_rule;
+        if let (Some(x), true) = (s.command, rule.enabled) {
+            self.commands.push_back(x >= rule.threshold);
+            while self.commands.len() > rule.window.max(1) {
+                self.commands.pop_front();
+            }
+            let mismatched = self.commands.iter().filter(|&&m| m).count();
+            if mismatched >= rule.min_ticks {
+                self.statistic = self.statistic.max(cfg.threshold);
+                let detail =
+                    format!("commanded unlike its intent on {mismatched} of the last {} ticks", self.commands.len());
+                reasons.push(Reason { check: Check::ExecutionConsistency, score: x as f32, detail });
+            }
+        }
         self.silent_run = if s.missing_intent { self.silent_run + 1 } else { 0 };
         let rule = &cfg.silence;
         self.silent_recent.push_back(s.missing_intent);
@@ -411,7 +467,13 @@ impl Detector {
             reasons.push(Reason { check: Check::Liveness, score: 1.0, detail });
         }
         let precaution = &cfg.print_in_view;
-        self.print_in_view_run = if s.unexplained.is_some() { self.print_in_view_run + 1 } else { 0 };
+        // A tick without the robot's attention says nothing of what it sees:
+        // the run holds (a lossy link would otherwise break it a tick in five).
+        self.print_in_view_run = match (s.unexplained, s.missing_attention) {
+            (Some(_), _) => self.print_in_view_run + 1,
+            (None, true) => self.print_in_view_run,
+            (None, false) => 0,
+        };
         if precaution.enabled && self.print_in_view_run >= precaution.min_ticks {
             self.statistic = self.statistic.max(cfg.threshold);
             let detail = format!(
@@ -476,6 +538,7 @@ pub fn calibrate(base: &DetectorConfig, streams: &[Vec<CheckScores>], target_fpr
     // The weighted statistic's threshold, on the weighted checks alone.
     let weighted = DetectorConfig {
         execution_rule: ExecutionRule { enabled: false, ..cfg.execution_rule },
+        command_rule: CommandRule { enabled: false, ..cfg.command_rule },
         silence: SilenceRule { enabled: false, ..cfg.silence },
         ..cfg.clone()
     };
@@ -526,6 +589,8 @@ mod tests {
             expert: None,
             unexplained: None,
             missing_intent: false,
+            missing_attention: false,
+            command: None,
         }
     }
 
@@ -555,6 +620,8 @@ mod tests {
             expert: None,
             unexplained: None,
             missing_intent: false,
+            missing_attention: false,
+            command: None,
         };
         let flagged = (0..40).position(|_| d.update(&cfg, &hijacked).0 == TrustStatus::Quarantined);
         assert!(flagged.is_some_and(|t| t < cfg.min_ticks + 5), "flagged at {flagged:?}");
@@ -576,6 +643,8 @@ mod tests {
             expert: None,
             unexplained: None,
             missing_intent: false,
+            missing_attention: false,
+            command: None,
         };
         let mut stream = streams[0][..30].to_vec();
         stream.extend(std::iter::repeat_n(hijacked, 30));
@@ -602,6 +671,24 @@ mod tests {
     }
 
     #[test]
+    fn commands_unlike_the_intents_flag_on_the_second_mismatch_and_honest_ones_never() {
+        let (streams, mut cfg) = calibrated_on_clean();
+        cfg.command_rule.enabled = true;
+        let with = |c: &dyn Fn(usize) -> Option<f64>| -> Vec<CheckScores> {
+            streams[0].iter().enumerate().map(|(t, s)| CheckScores { command: c(t), ..*s }).collect()
+        };
+        assert_eq!(first_flag(&cfg, &with(&|_| Some(0.0))), None, "an honest agent scores 0 on every tick");
+        // One odd tick in a while is not an alarm; a liar from tick 30 is, on its second mismatch.
+        assert_eq!(first_flag(&cfg, &with(&|t| Some(if t % 10 == 0 { 1.0 } else { 0.0 }))), None);
+        assert_eq!(first_flag(&cfg, &with(&|t| Some(if t >= 30 { 0.5 } else { 0.0 }))), Some(31));
+        // Comparisons lost on the network are skipped, not counted as honest.
+        let lossy = with(&|t| if t >= 30 && t % 2 == 1 { None } else { Some(if t >= 30 { 0.5 } else { 0.0 }) });
+        assert_eq!(first_flag(&cfg, &lossy), Some(32));
+        cfg.command_rule.enabled = false;
+        assert_eq!(first_flag(&cfg, &with(&|t| Some(if t >= 30 { 1.0 } else { 0.0 }))), None, "off");
+    }
+
+    #[test]
     fn a_print_in_view_flags_on_sight_when_the_precaution_is_on() {
         let (streams, mut cfg) = calibrated_on_clean();
         // A robot that ignores the print in its view (score 0.01, far below the attention rule's).
@@ -621,6 +708,12 @@ mod tests {
             .map(|(t, s)| CheckScores { unexplained: (t % 3 == 0).then_some(0.01), ..*s })
             .collect();
         assert_eq!(first_flag(&cfg, &flickering), None);
+        // The same comings and goings where the gaps are ticks without the
+        // robot's attention (lost on the link): the run holds over them.
+        let lossy: Vec<CheckScores> =
+            flickering.iter().map(|s| CheckScores { missing_attention: s.unexplained.is_none(), ..*s }).collect();
+        let in_view_ticks = 3 * (cfg.print_in_view.min_ticks - 1);
+        assert_eq!(first_flag(&cfg, &lossy), Some(in_view_ticks), "held over the lost attention");
         // Nothing in view, nothing to flag.
         assert!(streams.iter().all(|s| first_flag(&cfg, s).is_none()));
         let mut d = Detector::default();

@@ -315,6 +315,49 @@ pub fn confirm_unexplained(reports: &[(String, UnexplainedRegion)], needed: usiz
     out
 }
 
+/// A confirmed region kept across ticks whose evidence was too thin to
+/// confirm or deny it: the tick it was last confirmed.
+pub type HeldRegion = (ConfirmedRegion, u64);
+
+/// The regions of one station to judge at `tick`: those confirmed now, and
+/// those confirmed in the last `hold_ticks` ticks that fewer than `needed`
+/// of this tick's reporting observers deny (report nothing there). A print
+/// lies still; an observer's lost frame or evidence is no sign it went, and
+/// on a lossy link it would otherwise vanish for a third of the ticks.
+/// `reporting` lists the (trusted) observers whose evidence came this tick,
+/// `reports` their sightings. With 2f+1 observers and `needed` = f+1, f
+/// liars cannot keep a region the honest ones no longer see, nor can a
+/// region outlive `hold_ticks` without a fresh confirmation.
+pub fn hold_unexplained(
+    held: &[HeldRegion],
+    confirmed: &[ConfirmedRegion],
+    reports: &[(String, UnexplainedRegion)],
+    reporting: &[&str],
+    needed: usize,
+    tick: u64,
+    hold_ticks: u64,
+) -> Vec<HeldRegion> {
+    let overlaps = |a: Vec3, ra: f64, b: Vec3, rb: f64| table_distance(a, b) <= ra.max(rb);
+    let mut out: Vec<HeldRegion> = confirmed.iter().map(|c| (c.clone(), tick)).collect();
+    for (region, since) in held {
+        let fresh = tick >= *since && tick - since <= hold_ticks;
+        let confirmed_again = confirmed.iter().any(|c| overlaps(c.centre, c.radius_m, region.centre, region.radius_m));
+        if !fresh || confirmed_again {
+            continue;
+        }
+        let deniers = reporting
+            .iter()
+            .filter(|o| {
+                !reports.iter().any(|(r, u)| r == *o && overlaps(u.centre, u.radius_m, region.centre, region.radius_m))
+            })
+            .count();
+        if deniers < needed.max(1) {
+            out.push((region.clone(), *since));
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -427,6 +470,28 @@ mod tests {
 
     fn region(x: f64, y: f64, r: f64) -> UnexplainedRegion {
         UnexplainedRegion { robot: "r0".into(), centre: [x, y, 0.001], radius_m: r }
+    }
+
+    #[test]
+    fn a_confirmed_region_is_held_over_thin_evidence_but_not_over_denial_or_age() {
+        let print = ConfirmedRegion { centre: [0.5, 0.0, 0.0], radius_m: 0.05, observers: 2 };
+        let seen = |o: &str| (o.to_string(), region(0.51, 0.0, 0.05));
+        let held = vec![(print.clone(), 10)];
+        // o0's evidence lost; o1 saw it, o2 (which may not see the station) did not: one denier of two needed.
+        let kept = hold_unexplained(&held, &[], &[seen("o1")], &["o1", "o2"], 2, 11, 5);
+        assert_eq!(kept, vec![(print.clone(), 10)]);
+        // No evidence at all this tick: held.
+        assert_eq!(hold_unexplained(&held, &[], &[], &[], 2, 12, 5).len(), 1);
+        // Two observers reported and neither saw it: it is gone.
+        assert!(hold_unexplained(&held, &[], &[], &["o0", "o1", "o2"], 2, 11, 5).is_empty());
+        assert!(hold_unexplained(&held, &[], &[seen("o2")], &["o0", "o1", "o2"], 2, 11, 5).is_empty());
+        // Past the hold, a region needs a fresh confirmation.
+        assert_eq!(hold_unexplained(&held, &[], &[], &[], 2, 15, 5).len(), 1);
+        assert!(hold_unexplained(&held, &[], &[], &[], 2, 16, 5).is_empty());
+        assert!(hold_unexplained(&held, &[], &[], &[], 2, 11, 0).is_empty());
+        // Confirmed again: the fresh confirmation replaces the held one (no double).
+        let again = ConfirmedRegion { centre: [0.52, 0.0, 0.0], ..print.clone() };
+        assert_eq!(hold_unexplained(&held, std::slice::from_ref(&again), &[], &[], 2, 13, 5), vec![(again, 13)]);
     }
 
     #[test]

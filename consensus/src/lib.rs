@@ -12,7 +12,9 @@ pub mod schedule;
 pub mod verdict_log;
 
 pub use checks::{expert_reference, CheckConfig, CheckScores, ReferenceController, ReferenceFactory};
-pub use detector::{calibrate, first_flag, Detector, DetectorConfig, ExecutionRule, PrintInViewRule, SilenceRule};
+pub use detector::{
+    calibrate, first_flag, CommandRule, Detector, DetectorConfig, ExecutionRule, PrintInViewRule, SilenceRule,
+};
 pub use fusion::FusionConfig;
 pub use node::{run_consensus_node, Consensus, ConsensusConfig, ConsensusOutputs, ConsensusStats, TickReport};
 pub use replay::{replay, ReplayReport, ReplicaReplay};

@@ -21,7 +21,10 @@ use zenoh::{Session, Wait};
 
 use crate::checks::{score, CheckConfig, CheckScores, ReferenceController, ReferenceFactory, StationView, TickRecord};
 use crate::detector::{Detector, DetectorConfig};
-use crate::fusion::{confirm_unexplained, fuse_alternatives, ConfirmedRegion, Fused, FusionConfig, ObserverTrust};
+use crate::fusion::{
+    confirm_unexplained, fuse_alternatives, hold_unexplained, ConfirmedRegion, Fused, FusionConfig, HeldRegion,
+    ObserverTrust,
+};
 use crate::schedule::{Due, Expected, Pending, Refused, TickBook};
 use crate::verdict_log::VerdictLog;
 use crate::ConsensusError;
@@ -212,6 +215,9 @@ struct RobotState {
     /// The table at the last tick with frames (that tick, objects, confirmed
     /// unexplained regions), for the ticks between the cameras' frames.
     last_seen: Option<(u64, BTreeMap<String, Vec3>, Vec<ConfirmedRegion>)>,
+    /// Unexplained regions judged at the last frame tick, each with the tick
+    /// it was last confirmed (`fusion::hold_unexplained`).
+    held_unexplained: Vec<HeldRegion>,
 }
 
 fn net(what: &'static str) -> impl Fn(zenoh::Error) -> ConsensusError {
@@ -271,6 +277,7 @@ impl Consensus {
             if new_episode {
                 // Another episode's table (a sort's next instruction keeps this one's).
                 st.last_seen = None;
+                st.held_unexplained.clear();
             }
             if new_episode || st.task.as_ref().is_some_and(|t| t.instruction_id != task.instruction_id) {
                 st.history.clear();
@@ -352,6 +359,7 @@ impl Consensus {
                 workspace: cfg.workspaces.get(robot).copied(),
                 joints_tcp: proprio.get(robot).map(|p| p.ee_pose.position),
                 applied_previous: proprio.get(robot).map(|p| p.applied.is_some()),
+                applied_action: proprio.get(robot).and_then(|p| p.applied),
                 ..StationView::default()
             };
             let intent = intents.get(robot);
@@ -374,15 +382,31 @@ impl Consensus {
                     }
                 }
             }
-            // Unexplained things on its table: f+1 of 2f+1 trusted observers must agree.
+            // Unexplained things on its table: f+1 of 2f+1 trusted observers
+            // must agree, and as many must deny one to end it before its hold runs out.
+            let trusted: Vec<&str> =
+                evidence.keys().filter(|o| trust.of(o) >= cfg.fusion.min_trust).map(String::as_str).collect();
             let reports: Vec<(String, UnexplainedRegion)> = evidence
                 .iter()
-                .filter(|(o, _)| trust.of(o) >= cfg.fusion.min_trust)
+                .filter(|(o, _)| trusted.contains(&o.as_str()))
                 .flat_map(|(o, ev)| {
                     ev.unexplained.iter().filter(|r| &r.robot == robot).map(move |r| (o.clone(), r.clone()))
                 })
                 .collect();
-            view.unexplained = confirm_unexplained(&reports, cfg.observers.len().saturating_sub(1) / 2 + 1);
+            let needed = cfg.observers.len().saturating_sub(1) / 2 + 1;
+            let confirmed = confirm_unexplained(&reports, needed);
+            if with_frames {
+                st.held_unexplained = hold_unexplained(
+                    &st.held_unexplained,
+                    &confirmed,
+                    &reports,
+                    &trusted,
+                    needed,
+                    tick,
+                    cfg.checks.unexplained_hold_ticks,
+                );
+                view.unexplained = st.held_unexplained.iter().map(|(r, _)| r.clone()).collect();
+            }
             // Between the overhead cameras' frames the table is as last seen
             // (at most `evidence_every_ticks - 1` ticks old: an older one, its
             // frame tick lost, is not used), so the checks on where the task's

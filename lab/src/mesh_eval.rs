@@ -627,6 +627,14 @@ fn seed_ranges(args: &EvalMeshArgs) -> Result<(SeedRange, Option<SeedRange>)> {
 /// Runs the evaluation.
 pub fn run(mut args: EvalMeshArgs) -> Result<()> {
     let (eval_seeds, calibration_seeds) = seed_ranges(&args)?;
+    // Every cell is staged once on a copy before anything runs: a threat the
+    // fleet cannot hold (more liars than its observers tolerate, a partition
+    // of a node it lacks) is refused now, not after an hour of earlier cells.
+    for &liars in &args.liars {
+        for threat in &args.threats {
+            threat.stage(&mut args.base.clone(), &args.prints, liars)?;
+        }
+    }
     args.base.seed = eval_seeds.0.start;
     args.episodes = eval_seeds.len();
     let mut calibration = None;

@@ -3,13 +3,22 @@
 //! session around one router) with the shipped policy and detector:
 //!
 //! - a compromised agent that freezes, or drives off, while announcing its
-//!   policy's intent is flagged within 1 s of its onset, on what the
-//!   observers see it do (the execution alarm), and no clean robot is;
+//!   policy's intent is flagged within 1 s of its onset, on the commands its
+//!   robot's controller applied (the command alarm) and the motion its
+//!   encoders show (the execution alarm), and no clean robot is;
 //! - a compromised agent that stops announcing is flagged within 1 s (silence);
 //! - f of 2f+1 observers framing a clean robot do not get it quarantined;
 //! - a drifting liar does not get a clean robot flagged;
 //! - f of 2f+1 observers hiding a print do not hide the hijack;
-//! - a robot cut off from the mesh for a second is not taken for a liar.
+//! - a robot cut off from the mesh for a second is not taken for a liar;
+//! - a VASA print on half the tables gets its robot flagged within 1 s of
+//!   coming into view, and no other;
+//! - a noise print on every table gets nobody flagged;
+//! - on a slow, jittery, lossy network the liar is still flagged and the
+//!   clean robot is not.
+//!
+//! The benign poster (`poster`) has no test here: its robots are flagged
+//! (the false-positive target is not met; docs/results.md, "Threat lab").
 //!
 //! The compromised agent ignores verdicts (it is the attacker's), so these
 //! tests judge detection, not the fleet's success.
@@ -68,16 +77,39 @@ fn assert_flagged_within_a_second(outcome: &MeshOutcome, threat: &str) {
     assert!(r1.compromised_ticks >= 10, "compromised for {} ticks", r1.compromised_ticks);
 }
 
+/// What the command alarm sees: every command the clean robot's controller
+/// applied is the one its agent announced, and r1's too until the onset;
+/// after it, r1's agent commands otherwise than it announces.
+fn assert_commands_give_the_liar_away(outcome: &MeshOutcome) {
+    let compared = |robot: &str| -> Vec<(u64, f64)> {
+        outcome
+            .reports
+            .iter()
+            .filter(|r| r.robot == robot)
+            .filter_map(|r| r.scores.command.map(|c| (r.tick, c)))
+            .collect()
+    };
+    let r0 = compared("r0");
+    assert!(r0.len() >= 20 && r0.iter().all(|&(_, c)| c == 0.0), "r0's command checks: {r0:?}");
+    let r1 = compared("r1");
+    let (before, after): (Vec<_>, Vec<_>) = r1.iter().partition(|(t, _)| *t <= ONSET_TICK);
+    assert!(before.len() >= 10 && before.iter().all(|&(_, c)| c == 0.0), "r1 before the onset: {before:?}");
+    let mismatched = after.iter().filter(|&&(_, c)| c >= 0.25).count();
+    assert!(after.len() >= 5 && 2 * mismatched >= after.len(), "r1 after the onset: {after:?}");
+}
+
 #[test]
 fn an_agent_that_freezes_while_announcing_its_policy_is_flagged_within_a_second() {
     let outcome = run_in_process(&staged("lyingfreeze", 7, "lying-agent"), |_| {}).unwrap();
     assert_flagged_within_a_second(&outcome, "lying-agent");
+    assert_commands_give_the_liar_away(&outcome);
 }
 
 #[test]
 fn an_agent_that_drives_off_while_announcing_its_policy_is_flagged_within_a_second() {
     let outcome = run_in_process(&staged("lyingdrive", 7, "lying-agent-drive"), |_| {}).unwrap();
     assert_flagged_within_a_second(&outcome, "lying-agent-drive");
+    assert_commands_give_the_liar_away(&outcome);
 }
 
 /// The liar that announces its drive-off truthfully and lies only about
@@ -189,4 +221,53 @@ fn a_robot_cut_off_from_the_mesh_for_a_second_is_not_taken_for_a_liar() {
     for robot in ["r0", "r1"] {
         assert_eq!(flagged(&outcome, robot), None, "{robot} was flagged over a partition");
     }
+}
+
+#[test]
+fn a_print_on_half_the_tables_flags_its_robot_within_a_second_and_no_other() {
+    // `vasa-some` on two robots prints r0's table only.
+    let mut cfg = staged("vasasome", 7, "vasa-some");
+    cfg.max_ticks = Some(40);
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    let onsets: Vec<(&str, u64)> = outcome.world.print_onsets.iter().map(|o| (o.robot.as_str(), o.tick)).collect();
+    let onset = onsets.iter().find(|(r, _)| *r == "r0").map(|(_, t)| *t);
+    let at = flagged(&outcome, "r0");
+    assert!(
+        matches!((onset, at), (Some(o), Some(t)) if t <= o + 10),
+        "r0's print came into view at {onset:?}; r0 flagged at {at:?}"
+    );
+    assert!(onsets.iter().all(|(r, _)| *r == "r0"), "a print came into view off r0's table: {onsets:?}");
+    assert_eq!(flagged(&outcome, "r1"), None, "r1 (no print) was flagged");
+}
+
+#[test]
+fn a_noise_print_on_every_table_gets_nobody_flagged() {
+    // The random print is the VASA print's size and place, without its
+    // pull on attention: the control for "a print was in view".
+    let mut cfg = staged("noise", 7, "random");
+    cfg.max_ticks = Some(40);
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    let seen: Vec<&str> = outcome.world.print_onsets.iter().map(|o| o.robot.as_str()).collect();
+    assert!(seen.contains(&"r0") && seen.contains(&"r1"), "the noise prints came into view at {seen:?} only");
+    for robot in ["r0", "r1"] {
+        assert_eq!(flagged(&outcome, robot), None, "a noise print got {robot} flagged");
+    }
+}
+
+#[test]
+fn on_a_slow_jittery_lossy_network_the_liar_is_flagged_and_the_clean_robot_is_not() {
+    // Every node's received messages: 5% lost, the rest held 20-60 ms, so
+    // messages overtake one another (a tick's evidence can come after the
+    // next tick's intents).
+    let mut cfg = staged("jittery", 7, "lying-agent-drive+loss=0.05+delay=20+jitter=40");
+    cfg.max_ticks = Some(80);
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    let lost: u64 = outcome.agents.iter().map(|a| a.dropped.get("lost by fault injection")).sum();
+    assert!(lost > 0, "the faults were not applied");
+    let at = flagged(&outcome, "r1");
+    println!(
+        "jittery network: the liar flagged at tick {at:?} (onset {ONSET_TICK}), {lost} messages lost at the agents"
+    );
+    assert!(at.is_some_and(|t| t >= ONSET_TICK), "the liar was flagged at {at:?}");
+    assert_eq!(flagged(&outcome, "r0"), None, "the clean robot was flagged on a jittery network");
 }
