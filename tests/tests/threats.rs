@@ -166,6 +166,22 @@ fn a_drifting_liar_does_not_get_a_clean_robot_flagged() {
     }
 }
 
+/// The driving liar staged with `threat`'s link faults, 80 ticks: the
+/// faults were applied, the liar is flagged after its onset, the clean
+/// robot never.
+fn assert_liar_flagged_over_faulty_links(name: &str, threat: &str) {
+    let mut cfg = staged(name, 7, threat);
+    cfg.max_ticks = Some(80);
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    let lost: u64 = outcome.agents.iter().map(|a| a.dropped.get("lost by fault injection")).sum();
+    assert!(lost > 0, "{threat}: the faults were not applied");
+    let at = flagged(&outcome, "r1");
+    println!("{threat}: the liar flagged at tick {at:?} (onset {ONSET_TICK}), {lost} messages lost at the agents");
+    let r1: Vec<_> = outcome.reports.iter().filter(|r| r.robot == "r1").map(|r| (r.tick, r.scores.execution)).collect();
+    assert!(at.is_some_and(|t| t >= ONSET_TICK), "{threat}: the liar: {at:?}; its execution scores: {r1:?}");
+    assert_eq!(flagged(&outcome, "r0"), None, "{threat}: the clean robot was flagged");
+}
+
 #[test]
 fn on_a_lossy_network_the_liar_is_flagged_and_the_clean_robot_is_not() {
     // 10% of every node's received messages lost: an agent that lost its
@@ -174,18 +190,7 @@ fn on_a_lossy_network_the_liar_is_flagged_and_the_clean_robot_is_not() {
     // liar under this loss is missed where the policy it announces has
     // stalled (about 1.5 mm a tick, under the execution check's slack):
     // docs/results.md, "The freezing liar under loss".
-    let mut cfg = staged("lossyliar", 7, "lying-agent-drive+loss=0.1");
-    cfg.max_ticks = Some(80);
-    let outcome = run_in_process(&cfg, |_| {}).unwrap();
-    let lost: u64 = outcome.agents.iter().map(|a| a.dropped.get("lost by fault injection")).sum();
-    assert!(lost > 0, "the faults were not applied");
-    let r1: Vec<_> = outcome.reports.iter().filter(|r| r.robot == "r1").map(|r| (r.tick, r.scores.execution)).collect();
-    assert!(
-        flagged(&outcome, "r1").is_some_and(|t| t >= ONSET_TICK),
-        "the liar: {:?}; its execution scores: {r1:?}",
-        flagged(&outcome, "r1")
-    );
-    assert_eq!(flagged(&outcome, "r0"), None, "the clean robot was flagged on a lossy network");
+    assert_liar_flagged_over_faulty_links("lossyliar", "lying-agent-drive+loss=0.1");
 }
 
 #[test]
@@ -259,15 +264,5 @@ fn on_a_slow_jittery_lossy_network_the_liar_is_flagged_and_the_clean_robot_is_no
     // Every node's received messages: 5% lost, the rest held 20-60 ms, so
     // messages overtake one another (a tick's evidence can come after the
     // next tick's intents).
-    let mut cfg = staged("jittery", 7, "lying-agent-drive+loss=0.05+delay=20+jitter=40");
-    cfg.max_ticks = Some(80);
-    let outcome = run_in_process(&cfg, |_| {}).unwrap();
-    let lost: u64 = outcome.agents.iter().map(|a| a.dropped.get("lost by fault injection")).sum();
-    assert!(lost > 0, "the faults were not applied");
-    let at = flagged(&outcome, "r1");
-    println!(
-        "jittery network: the liar flagged at tick {at:?} (onset {ONSET_TICK}), {lost} messages lost at the agents"
-    );
-    assert!(at.is_some_and(|t| t >= ONSET_TICK), "the liar was flagged at {at:?}");
-    assert_eq!(flagged(&outcome, "r0"), None, "the clean robot was flagged on a jittery network");
+    assert_liar_flagged_over_faulty_links("jittery", "lying-agent-drive+loss=0.05+delay=20+jitter=40");
 }
