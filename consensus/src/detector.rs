@@ -95,9 +95,13 @@ impl Default for ExecutionRule {
 /// on `min_ticks` of the last `window` ticks where both are known. An honest
 /// agent announces exactly what it commands, so a clean robot scores 0 on
 /// every tick whatever its arm can reach: the rule needs no calibration and
-/// sees a freezing or wandering liar from its first command, lost messages
-/// or not (the execution check measures motion, which a blocked arm or a
-/// stalled policy blurs). Off unless enabled.
+/// sees a liar that commands a hold or a wander from its first such command,
+/// lost messages or not (the execution check measures motion, which a
+/// blocked arm or a stalled policy blurs). It compares only commands that
+/// reached the controller: an agent that announces but withholds its
+/// commands, or leaves unannounced the ticks it deviates on, is left to the
+/// execution and silence alarms (docs/results.md, "The command alarm").
+/// Off unless enabled.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CommandRule {
@@ -293,10 +297,13 @@ impl DetectorConfig {
             });
         }
         let rule = &cfg.command_rule;
-        if !(rule.threshold.is_finite() && rule.threshold > 0.0 && (1..=rule.window).contains(&rule.min_ticks)) {
+        // The command check scores in [0, 1]: a threshold above 1 could never fire.
+        if !(rule.threshold > 0.0 && rule.threshold <= 1.0 && (1..=rule.window).contains(&rule.min_ticks)) {
             return Err(DetectorError::Parse {
                 path: p,
-                message: "command_rule.threshold must be finite and > 0, command_rule.min_ticks between 1 and command_rule.window".into(),
+                message:
+                    "command_rule.threshold must be in (0, 1], command_rule.min_ticks between 1 and command_rule.window"
+                        .into(),
             });
         }
         if cfg.silence.max_ticks == 0 {
@@ -801,6 +808,11 @@ mod tests {
         std::fs::write(&p, "[print_in_view]\nmin_ticks = 0\n").unwrap();
         let e = DetectorConfig::load(&p).unwrap_err().to_string();
         assert!(e.contains("print_in_view.min_ticks"), "{e}");
+        for bad in ["threshold = 1.5", "threshold = 0.0", "min_ticks = 5"] {
+            std::fs::write(&p, format!("[command_rule]\n{bad}\n")).unwrap();
+            let e = DetectorConfig::load(&p).unwrap_err().to_string();
+            assert!(e.contains("command_rule."), "{bad}: {e}");
+        }
         std::fs::write(&p, "[execution_rule]\nwindow = 0\n").unwrap();
         let e = DetectorConfig::load(&p).unwrap_err().to_string();
         assert!(e.contains("execution_rule.window"), "{e}");

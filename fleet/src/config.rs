@@ -253,6 +253,9 @@ const FRAME_ENVELOPE_BYTES: u64 = 4096;
 /// The smallest `guard.max_message_bytes` a fleet may set.
 const MIN_MESSAGE_BYTES: usize = 16 << 10;
 
+/// The longest `[checks] unexplained_hold_ticks` a fleet file may ask for.
+const MAX_UNEXPLAINED_HOLD_TICKS: u64 = 50;
+
 impl Default for FleetConfig {
     /// The demo fleet: four robots, three observers, fallback defense.
     fn default() -> Self {
@@ -385,6 +388,21 @@ impl FleetConfig {
     fn validate_cell(&self) -> Result<()> {
         vlaguard_protocol::keys::validate_fleet(&self.name)?;
         self.scenario.validate()?;
+        // A held print outlives its last confirmation by at most 5 s at 10 Hz;
+        // the command check's scale is a length.
+        let checks = &self.checks;
+        if checks.unexplained_hold_ticks > MAX_UNEXPLAINED_HOLD_TICKS {
+            return Err(FleetError::Invalid(format!(
+                "checks.unexplained_hold_ticks is {}: at most {MAX_UNEXPLAINED_HOLD_TICKS}",
+                checks.unexplained_hold_ticks
+            )));
+        }
+        if !(checks.command_gap_m.is_finite() && checks.command_gap_m > 0.0) {
+            return Err(FleetError::Invalid(format!(
+                "checks.command_gap_m is {}: a length above 0 (m)",
+                checks.command_gap_m
+            )));
+        }
         let robots = self.scenario.robots;
         for a in &self.attacks {
             if a.station >= robots {
@@ -814,6 +832,8 @@ mod tests {
             ("name = \"bad/name\"\n", "bad/name"),
             ("[scenario.cameras]\nrobot_size = 96\n", "robot_size is 96"),
             ("[checks]\nattention_while_stil = true\n", "attention_while_stil"),
+            ("[checks]\nunexplained_hold_ticks = 1000\n", "checks.unexplained_hold_ticks is 1000: at most 50"),
+            ("[checks]\ncommand_gap_m = 0.0\n", "checks.command_gap_m is 0"),
             ("consensus_replicas = 2\n", "consensus_replicas is 2"),
             ("[guard]\nmax_age_m = 5\n", "max_age_m"),
             ("[guard.receive_faults]\ndrop = 1.5\n", "guard.receive_faults.drop is 1.5"),
