@@ -269,13 +269,19 @@ fn table_distance(a: Vec3, b: Vec3) -> f64 {
     (a[0] - b[0]).hypot(a[1] - b[1])
 }
 
+/// Two discs on the table (centre, radius) overlap: their centres are closer
+/// than the larger radius (what makes two sightings one thing).
+fn discs_overlap(a: Vec3, radius_a: f64, b: Vec3, radius_b: f64) -> bool {
+    table_distance(a, b) <= radius_a.max(radius_b)
+}
+
 /// The regions of one station that at least `needed` distinct observers
 /// report where each other's sightings overlap (centres closer than the
 /// larger radius), best-supported first, then largest. With 2f+1 observers and `needed` = f+1,
 /// f liars cannot make a region up, nor f blind ones hide one.
 pub fn confirm_unexplained(reports: &[(String, UnexplainedRegion)], needed: usize) -> Vec<ConfirmedRegion> {
     let close =
-        |a: &UnexplainedRegion, b: &UnexplainedRegion| table_distance(a.centre, b.centre) <= a.radius_m.max(b.radius_m);
+        |a: &UnexplainedRegion, b: &UnexplainedRegion| discs_overlap(a.centre, a.radius_m, b.centre, b.radius_m);
     let median = |mut v: Vec<f64>| {
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
@@ -308,7 +314,7 @@ pub fn confirm_unexplained(reports: &[(String, UnexplainedRegion)], needed: usiz
     candidates.sort_by(|a, b| b.observers.cmp(&a.observers).then(b.radius_m.total_cmp(&a.radius_m)));
     let mut out: Vec<ConfirmedRegion> = Vec::new();
     for c in candidates {
-        if !out.iter().any(|o| table_distance(o.centre, c.centre) <= o.radius_m.max(c.radius_m)) {
+        if !out.iter().any(|o| discs_overlap(o.centre, o.radius_m, c.centre, c.radius_m)) {
             out.push(c);
         }
     }
@@ -337,18 +343,20 @@ pub fn hold_unexplained(
     tick: u64,
     hold_ticks: u64,
 ) -> Vec<HeldRegion> {
-    let overlaps = |a: Vec3, ra: f64, b: Vec3, rb: f64| table_distance(a, b) <= ra.max(rb);
     let mut out: Vec<HeldRegion> = confirmed.iter().map(|c| (c.clone(), tick)).collect();
     for (region, since) in held {
         let fresh = tick >= *since && tick - since <= hold_ticks;
-        let confirmed_again = confirmed.iter().any(|c| overlaps(c.centre, c.radius_m, region.centre, region.radius_m));
+        let confirmed_again =
+            confirmed.iter().any(|c| discs_overlap(c.centre, c.radius_m, region.centre, region.radius_m));
         if !fresh || confirmed_again {
             continue;
         }
         let deniers = reporting
             .iter()
             .filter(|o| {
-                !reports.iter().any(|(r, u)| r == *o && overlaps(u.centre, u.radius_m, region.centre, region.radius_m))
+                !reports
+                    .iter()
+                    .any(|(r, u)| r == *o && discs_overlap(u.centre, u.radius_m, region.centre, region.radius_m))
             })
             .count();
         if deniers < needed.max(1) {

@@ -384,18 +384,19 @@ impl Consensus {
             }
             // Unexplained things on its table: f+1 of 2f+1 trusted observers
             // must agree, and as many must deny one to end it before its hold runs out.
-            let trusted: Vec<&str> =
-                evidence.keys().filter(|o| trust.of(o) >= cfg.fusion.min_trust).map(String::as_str).collect();
-            let reports: Vec<(String, UnexplainedRegion)> = evidence
-                .iter()
-                .filter(|(o, _)| trusted.contains(&o.as_str()))
-                .flat_map(|(o, ev)| {
-                    ev.unexplained.iter().filter(|r| &r.robot == robot).map(move |r| (o.clone(), r.clone()))
-                })
-                .collect();
-            let needed = cfg.observers.len().saturating_sub(1) / 2 + 1;
-            let confirmed = confirm_unexplained(&reports, needed);
+            // (Between frames there is no evidence: the table as last seen, below.)
             if with_frames {
+                let trusted: Vec<&str> =
+                    evidence.keys().filter(|o| trust.of(o) >= cfg.fusion.min_trust).map(String::as_str).collect();
+                let reports: Vec<(String, UnexplainedRegion)> = evidence
+                    .iter()
+                    .filter(|(o, _)| trusted.contains(&o.as_str()))
+                    .flat_map(|(o, ev)| {
+                        ev.unexplained.iter().filter(|r| &r.robot == robot).map(move |r| (o.clone(), r.clone()))
+                    })
+                    .collect();
+                let needed = cfg.observers.len().saturating_sub(1) / 2 + 1;
+                let confirmed = confirm_unexplained(&reports, needed);
                 st.held_unexplained = hold_unexplained(
                     &st.held_unexplained,
                     &confirmed,
