@@ -89,8 +89,20 @@ fn cells_started_apart_share_one_mesh_over_their_routers_link() {
     );
     let file = cells_file(&dir, "joincells", 3, 60, 1, &cells);
     let up = |cell: &str| {
-        fleet_up_in_background(&[&file.display().to_string(), "--cell", cell, "--out", &cell_dir(&dir, cell)])
+        // Plain TCP: cells have a CA each, and the red team must reach the router.
+        fleet_up_in_background(&[
+            &file.display().to_string(),
+            "--cell",
+            cell,
+            "--out",
+            &cell_dir(&dir, cell),
+            "--insecure",
+        ])
     };
+    // Over mutual TLS the link needs one CA for both routers, which cells do not share: refused up front.
+    let (ok, err) =
+        vlaguard(&["fleet", "up", &file.display().to_string(), "--cell", "b", "--out", &cell_dir(&dir, "b")]);
+    assert!(!ok && err.contains("net.connect") && err.contains("--insecure"), "{err}");
     let (mut a, router_a) = up("a");
     let (mut b, _) = up("b");
     // The attacker records its first 1.5 s: attack once cell b's world ticks.
@@ -114,13 +126,24 @@ fn cells_started_apart_share_one_mesh_over_their_routers_link() {
     let report = |cell: &str| -> serde_json::Value {
         serde_json::from_str(&std::fs::read_to_string(dir.join(cell).join("report.json")).unwrap()).unwrap()
     };
-    let dropped = |r: &serde_json::Value| -> u64 {
-        r["operator_dropped"].as_object().unwrap().values().filter_map(|v| v.as_u64()).sum()
+    let dropped =
+        |counts: &serde_json::Value| -> u64 { counts.as_object().unwrap().values().filter_map(|v| v.as_u64()).sum() };
+    // Cell b's nodes and operator, on the far router, drop the copies. (The
+    // operator alone reads only verdicts, commands and episodes: what the
+    // attacker recorded in its first 1.5 s need not hold any, when cell b's
+    // consensus is slow to start on a loaded machine.)
+    let dropped_in_b = |r: &serde_json::Value| {
+        dropped(&r["operator_dropped"]) + r["node_dropped"].as_object().unwrap().values().map(dropped).sum::<u64>()
     };
     let (ra, rb) = (report("a"), report("b"));
-    println!("{said}cell a operator drops {}, cell b {}", ra["operator_dropped"], rb["operator_dropped"]);
-    assert!(dropped(&rb) > 0, "cell b's operator saw none of the copies: {}", rb["operator_dropped"]);
-    assert_eq!(dropped(&ra), 0, "cell a's operator took in cell b's traffic: {}", ra["operator_dropped"]);
+    println!("{said}cell a operator drops {}, cell b nodes {}", ra["operator_dropped"], rb["node_dropped"]);
+    assert!(dropped_in_b(&rb) > 0, "cell b's nodes saw none of the copies: {}", rb["node_dropped"]);
+    assert_eq!(
+        dropped(&ra["operator_dropped"]),
+        0,
+        "cell a's operator took in cell b's traffic: {}",
+        ra["operator_dropped"]
+    );
     for r in [&ra, &rb] {
         for (node, code) in r["node_exit"].as_object().unwrap() {
             assert_eq!(code, 0, "{}: {node} exited with {code}", r["fleet"]);

@@ -142,15 +142,22 @@ fn a_node_refuses_a_world_readable_key_naming_the_file() {
         .status()
         .unwrap()
         .success());
-    let run = Command::new(Path::new(bin).with_file_name("vlaguard-observer"))
-        .args(["--connect", "tcp/127.0.0.1:9", "--config"])
-        .arg(nodes.join("observer-o0.toml"))
-        .arg("--keys")
-        .arg(&keys)
-        .output()
-        .unwrap();
-    let said = String::from_utf8_lossy(&run.stderr).to_string();
-    assert!(!run.status.success() && said.contains("observer-o0.key") && said.contains("chmod 600"), "{said}");
+    let observer = |connect: &str| {
+        let run = Command::new(Path::new(bin).with_file_name("vlaguard-observer"))
+            .args(["--connect", connect, "--config"])
+            .arg(nodes.join("observer-o0.toml"))
+            .arg("--keys")
+            .arg(&keys)
+            .output()
+            .unwrap();
+        (run.status.success(), String::from_utf8_lossy(&run.stderr).to_string())
+    };
+    let (ok, said) = observer("tls/127.0.0.1:9");
+    assert!(!ok && said.contains("observer-o0.key") && said.contains("chmod 600"), "{said}");
+    // With its key fixed, it still refuses plain TCP unless told --insecure.
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let (ok, said) = observer("tcp/127.0.0.1:9");
+    assert!(!ok && said.contains("--insecure") && said.contains("tcp/127.0.0.1:9"), "{said}");
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -163,7 +170,7 @@ fn a_detached_fleet_shows_its_status_and_logs_and_comes_down_cleanly() {
     let out = dir.join("out");
     let file = fleet_file(&dir, "cliint", "", 300);
     let o = out.display().to_string();
-    let (ok, text) = vlaguard(&["fleet", "up", &file.display().to_string(), "--out", &o, "--detach"]);
+    let (ok, text) = vlaguard(&["fleet", "up", &file.display().to_string(), "--out", &o, "--detach", "--insecure"]);
     assert!(ok && text.contains("running in the background"), "{text}");
     // Let the mesh come up and tick.
     let world_log = out.join("logs").join("world.log");
@@ -178,6 +185,7 @@ fn a_detached_fleet_shows_its_status_and_logs_and_comes_down_cleanly() {
     let (ok, text) = vlaguard(&["fleet", "status", &o]);
     assert!(ok, "{text}");
     assert!(text.contains(": running (fleet up") && text.contains("7 of 7 nodes running"), "{text}");
+    assert!(text.contains("WARNING: --insecure") && text.contains("on tcp/"), "the status hides --insecure: {text}");
     let (ok, text) = vlaguard(&["fleet", "logs", &o, "world", "--lines", "5"]);
     assert!(ok && text.contains("==> world") && text.contains("world node running"), "{text}");
     let (ok, text) = vlaguard(&["fleet", "logs", &o, "no-such-node"]);
@@ -367,8 +375,9 @@ fn lab_red_team_attacks_a_running_fleet_from_outside() {
     let dir = tmp("redteamcli");
     let out = dir.join("out");
     let file = fleet_file(&dir, "clired", "episodes = 1", 60);
+    // On plain TCP: a default fleet lets no outsider onto its router at all.
     let (mut fleet, router) =
-        fleet_up_in_background(&[&file.display().to_string(), "--out", &out.display().to_string()]);
+        fleet_up_in_background(&[&file.display().to_string(), "--out", &out.display().to_string(), "--insecure"]);
     let attack = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
         .args(["lab", "red-team", "--router", &router, "--fleet", "clired", "--threat", "forge", "--seconds", "3"])
         .output()
@@ -383,6 +392,15 @@ fn lab_red_team_attacks_a_running_fleet_from_outside() {
         assert_eq!(code, 0, "{node} exited under attack");
     }
     assert!(report["operator_dropped"]["bad signature"].as_u64().unwrap_or(0) > 0, "{}", report["operator_dropped"]);
+    assert_eq!(report["security"], "plain-tcp");
+    let summary = std::fs::read_to_string(out.join("report.txt")).unwrap();
+    assert!(summary.starts_with("WARNING: --insecure"), "the report hides --insecure: {summary}");
+    // Every node's own drops are in the report (the forged verdicts reached the agents).
+    assert!(
+        report["node_dropped"]["agent-r0"]["bad signature"].as_u64().unwrap_or(0) > 0,
+        "{}",
+        report["node_dropped"]
+    );
     let robots = report["robots_report"].as_array().unwrap();
     assert!(robots[0]["first_flagged_by"].get("0").is_none(), "the clean robot was flagged: {}", robots[0]);
     // Only attacks on the wire: a staged threat is a fleet-file table.
@@ -578,17 +596,42 @@ fn eval_mesh_calibrate_keeps_the_fleets_detector_variant() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// With no flag, a fleet runs over mutual TLS behind the router's ACL, with
+/// throwaway keys and certificates; `--secure` with `--insecure` and a key
+/// folder of another fleet are refused, naming the flag and the file.
 #[test]
-fn a_secure_fleet_runs_over_mutual_tls_behind_the_acl() {
+fn a_fleet_runs_over_mutual_tls_behind_the_acl_by_default() {
     let dir = tmp("secure");
     let out = dir.join("out");
     let file = fleet_file(&dir, "clisec", "episodes = 1", 12);
+    let f = file.display().to_string();
+    let (ok, err) = vlaguard(&["fleet", "up", &f, "--secure", "--insecure", "--out", &out.display().to_string()]);
+    assert!(!ok && err.contains("--insecure") && err.contains("--secure"), "{err}");
+    let (ok, err) = vlaguard(&["demo", "--insecure", "--secure"]);
+    assert!(!ok && err.contains("cannot be used with"), "{err}");
+    let other = fleet_file(&dir, "cliother", "episodes = 1", 12);
+    let other_keys = dir.join("other-keys");
+    let (ok, said) =
+        vlaguard(&["fleet", "keys", &other.display().to_string(), "--out", &other_keys.display().to_string()]);
+    assert!(ok, "{said}");
+    let (ok, err) = vlaguard(&[
+        "fleet",
+        "up",
+        &f,
+        "--keys",
+        &other_keys.display().to_string(),
+        "--out",
+        &out.display().to_string(),
+    ]);
+    assert!(!ok && err.contains("trust.toml") && err.contains("cliother"), "another fleet's keys: {err}");
+    assert!(!out.join("report.json").exists(), "nothing ran");
     let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args(["fleet", "up", &file.display().to_string(), "--secure", "--out", &out.display().to_string()])
+        .args(["fleet", "up", &f, "--out", &out.display().to_string()])
         .output()
         .unwrap();
     let text = format!("{}{}", String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr));
     assert!(run.status.success() && text.contains("router on tls/127.0.0.1:"), "secure fleet up failed:\n{text}");
+    assert!(!text.contains("WARNING"), "{text}");
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["episodes"], 1, "{text}");
@@ -600,6 +643,7 @@ fn a_secure_fleet_runs_over_mutual_tls_behind_the_acl() {
         serde_json::from_str(&std::fs::read_to_string(out.join("router.json5")).unwrap()).unwrap();
     assert_eq!(router["transport"]["link"]["tls"]["enable_mtls"], true);
     assert_eq!(router["access_control"]["default_permission"], "deny");
+    assert_eq!(report["security"], "mutual-tls");
     // Judged on (nearly) every tick: the ACL let every node's own traffic through.
     for r in report["robots_report"].as_array().unwrap() {
         let ticks = r["timeline"]["0"].as_array().map_or(0, |t| t.len());
@@ -619,9 +663,7 @@ fn the_operators_report_outvotes_a_lying_replica() {
     use std::io::{BufRead, BufReader};
     use vlaguard_protocol::envelope::now_ns;
     use vlaguard_protocol::keys::{self, Topic};
-    use vlaguard_protocol::{
-        identity, seal, Envelope, NodeId, Payload, Role, TrustStatus, Verdict, ZenohConfigBuilder, ZenohMode,
-    };
+    use vlaguard_protocol::{identity, seal, Envelope, NodeId, Payload, Role, TrustStatus, Verdict};
     use zenoh::Wait;
 
     let dir = tmp("liar");
@@ -659,8 +701,11 @@ fn the_operators_report_outvotes_a_lying_replica() {
 
     let liar = NodeId::new(Role::Consensus, "consensus2");
     let (stolen, _) = identity::load_node(&keys_dir, &liar, name).unwrap();
-    let session =
-        zenoh::open(ZenohConfigBuilder::new(ZenohMode::Client).connect(locator).build().unwrap()).wait().unwrap();
+    // The replica's key and certificate were stolen: it joins the default
+    // fleet's mutual TLS as that replica.
+    let config =
+        vlaguard_node::client_config(&locator, Duration::from_secs(1), Some((&keys_dir, &liar, name))).unwrap();
+    let session = zenoh::open(config).wait().unwrap();
     let key = keys::key(name, Topic::Verdict, "r0").unwrap();
     let mut seq = 0;
     while up.try_wait().unwrap().is_none() {
@@ -778,4 +823,63 @@ fn a_staged_threat_reaches_each_nodes_configuration_file() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("lying-agent"), "{}", String::from_utf8_lossy(&out.stderr));
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A default fleet (mutual TLS, the router's ACL) as an outsider meets it,
+/// from its own process: the keyless world flood cannot even join, over
+/// plain TCP, over TLS without a certificate (the fleet's CA is public), or
+/// with a certificate of another fleet's CA; the fleet runs on untouched.
+#[test]
+fn an_outsider_cannot_join_a_default_fleet() {
+    let dir = tmp("outsider");
+    let out = dir.join("out");
+    let file = fleet_file(&dir, "cliout", "episodes = 1", 40);
+    let other = fleet_file(&dir, "cliforeign", "episodes = 1", 12);
+    let foreign = dir.join("foreign-keys");
+    let (ok, said) =
+        vlaguard(&["fleet", "keys", &other.display().to_string(), "--out", &foreign.display().to_string()]);
+    assert!(ok, "{said}");
+    let (mut fleet, router) =
+        fleet_up_in_background(&[&file.display().to_string(), "--out", &out.display().to_string()]);
+    assert!(router.starts_with("tls/127.0.0.1:"), "{router}");
+    let plain = router.replacen("tls/", "tcp/", 1);
+    let ca = out.join("keys").join("ca.crt").display().to_string();
+    let (cert, key) = (foreign.join("operator-operator.crt"), foreign.join("operator-operator.tls.key"));
+    let (cert, key) = (cert.display().to_string(), key.display().to_string());
+    let flood = ["lab", "red-team", "--fleet", "cliout", "--threat", "world-flood", "--seconds", "2"];
+    for (how, extra) in [
+        ("plain TCP", vec!["--router", plain.as_str()]),
+        ("TLS without a certificate", vec!["--router", router.as_str(), "--tls-ca", ca.as_str()]),
+        (
+            "another fleet's certificate",
+            vec![
+                "--router",
+                router.as_str(),
+                "--tls-ca",
+                ca.as_str(),
+                "--tls-cert",
+                cert.as_str(),
+                "--tls-key",
+                key.as_str(),
+            ],
+        ),
+    ] {
+        let started = Instant::now();
+        let (ok, said) = vlaguard(&[&flood[..], &extra[..]].concat());
+        println!("{how}: refused in {:.1} s", started.elapsed().as_secs_f64());
+        assert!(!ok && said.contains("joining"), "an outsider joined over {how}:\n{said}");
+    }
+    assert!(fleet.wait().unwrap().success(), "fleet up failed");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    for (node, code) in report["node_exit"].as_object().unwrap() {
+        assert_eq!(code, 0, "{node} exited with {code}");
+    }
+    // Nothing of the outsider's reached a node: no signature was ever refused.
+    for (node, checks) in report["signature_checks"].as_object().unwrap() {
+        assert_eq!(checks["failed"], 0, "{node}: {checks}");
+    }
+    let robots = report["robots_report"].as_array().unwrap();
+    assert!(robots[0]["first_flagged"].get("0").is_none(), "the clean robot was flagged: {}", robots[0]);
+    std::fs::remove_dir_all(&dir).ok();
 }

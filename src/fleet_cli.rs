@@ -8,6 +8,7 @@ use std::time::Duration;
 use anyhow::{bail, Result};
 use clap::Subcommand;
 use vlaguard_fleet::{launch, ops, FleetConfig};
+use vlaguard_node::SecurityArgs;
 
 /// Fleet operations.
 #[derive(Debug, Subcommand)]
@@ -17,7 +18,7 @@ pub enum FleetCommand {
     /// A fleet of cells starts every cell (each its own `fleet up --cell`,
     /// its report in OUT/CELL), or the one `--cell` names.
     ///
-    /// Example: `vlaguard fleet up scenarios/fleet_demo.toml --keys keys/demo --secure --out out/fleet`
+    /// Example: `vlaguard fleet up scenarios/fleet_demo.toml --keys keys/demo --out out/fleet`
     Up {
         /// Fleet file (TOML), e.g. scenarios/fleet_demo.toml.
         config: PathBuf,
@@ -27,10 +28,11 @@ pub enum FleetCommand {
         /// Key folder from `vlaguard fleet keys` (default: throwaway keys in OUT/keys).
         #[arg(long)]
         keys: Option<PathBuf>,
-        /// Mutual TLS with the key folder's certificates and the router's ACL
-        /// from its trust file (the router's config is written to OUT/router.json5).
-        #[arg(long)]
-        secure: bool,
+        /// Mutual TLS with the key folder's certificates behind the router's
+        /// ACL from its trust file (the default; the router's config is
+        /// written to OUT/router.json5), or --insecure: plain TCP.
+        #[command(flatten)]
+        security: SecurityArgs,
         /// Folder for the report (text, JSON, PNG timeline) and the verdict log.
         #[arg(long, default_value = "out/fleet")]
         out: PathBuf,
@@ -92,14 +94,14 @@ pub enum FleetCommand {
         /// Key folder from `vlaguard fleet keys` (the operator's key and the trust file).
         #[arg(long)]
         keys: PathBuf,
-        /// Join over mutual TLS with the operator's certificate.
-        #[arg(long)]
-        secure: bool,
+        /// Mutual TLS with the operator's certificate (the default), or --insecure: plain TCP.
+        #[command(flatten)]
+        security: SecurityArgs,
         /// The MCAP file to write.
         #[arg(long)]
         out: PathBuf,
     },
-    /// Run one router of a --secure fleet (mutual TLS, the ACL from the key
+    /// Run one router of a fleet (mutual TLS, the ACL from the key
     /// folder's trust file) until Ctrl-C: one per host of a fleet across hosts.
     ///
     /// Example: `vlaguard fleet router fleet.toml --keys keys/ --listen tls/10.77.0.2:7447 --connect tls/10.77.0.1:7447`
@@ -161,13 +163,14 @@ pub enum FleetCommand {
 pub fn run(command: FleetCommand) -> Result<()> {
     match command {
         FleetCommand::Configs { config, cell, out } => launch::configs(&load(&config, &cell)?, &out)?,
-        FleetCommand::Up { config, cell, keys, secure, out, record, detach } => {
+        FleetCommand::Up { config, cell, keys, security, out, record, detach } => {
+            let security = security.mode();
             let whole = FleetConfig::load(&config)?;
             if cell.is_none() && !whole.cells.is_empty() {
                 if detach || record.is_some() {
                     bail!("fleet {:?} has cells: --detach and --record work on one cell (`--cell NAME`)", whole.name);
                 }
-                launch::up_cells(&whole, &config, keys.as_deref(), secure, &out)?;
+                launch::up_cells(&whole, &config, keys.as_deref(), security, &out)?;
                 return Ok(());
             }
             let cfg = whole.one_cell(cell.as_deref())?;
@@ -180,9 +183,7 @@ pub fn run(command: FleetCommand) -> Result<()> {
                 if let Some(k) = &keys {
                     args.extend(["--keys".into(), k.display().to_string()]);
                 }
-                if secure {
-                    args.push("--secure".into());
-                }
+                args.extend(SecurityArgs::flags(security).iter().map(|f| f.to_string()));
                 if let Some(r) = &record {
                     args.extend(["--record".into(), r.display().to_string()]);
                 }
@@ -192,13 +193,16 @@ pub fn run(command: FleetCommand) -> Result<()> {
                     out = out.display()
                 );
             } else {
-                launch::up(&cfg, keys.as_deref(), secure, &out, record.as_deref())?;
+                launch::up(&cfg, keys.as_deref(), security, &out, record.as_deref())?;
             }
         }
         FleetCommand::Status { out } => {
             let s = ops::status(&out)?;
             let state = if s.supervisor.running { "running" } else { "stopped" };
             println!("fleet {:?} on {}: {state} (fleet up, pid {})", s.fleet, s.router, s.supervisor.process.pid);
+            if !s.security.is_secure() {
+                println!("{}", vlaguard_node::INSECURE_WARNING);
+            }
             let alive = s.nodes.iter().filter(|n| n.running).count();
             println!("{alive} of {} nodes running", s.nodes.len());
             for n in &s.nodes {
@@ -232,8 +236,8 @@ pub fn run(command: FleetCommand) -> Result<()> {
                 println!("report: {}", r.display());
             }
         }
-        FleetCommand::Record { config, cell, connect, keys, secure, out } => {
-            launch::record(&load(&config, &cell)?, &connect, &keys, secure, &out)?
+        FleetCommand::Record { config, cell, connect, keys, security, out } => {
+            launch::record(&load(&config, &cell)?, &connect, &keys, security.mode(), &out)?
         }
         FleetCommand::Router { config, cell, keys, listen, connect, config_out } => {
             let mut cfg = load(&config, &cell)?;

@@ -311,8 +311,9 @@ pub enum LabCommand {
     },
     /// Attack a running fleet from its router, as an outsider on the wire
     /// (a key no trust file lists) or with a stolen node key: a network
-    /// threat of the catalogue (`forge`, `replay`, `sybil`, `stolen-key`)
-    /// against a fleet `fleet up` started. Prints what it sent; the nodes'
+    /// threat of the catalogue (`forge`, `replay`, `sybil`, `stolen-key`,
+    /// `world-flood`, `world-flood-fresh`) against a fleet `fleet up`
+    /// started (`--insecure`: a default fleet's router lets no outsider in). Prints what it sent; the nodes'
     /// reports say what they dropped.
     ///
     /// Example: `vlaguard lab red-team --router tcp/127.0.0.1:7447 --fleet demo --threat forge --seconds 10`
@@ -332,12 +333,26 @@ pub enum LabCommand {
         /// The observer that key belongs to.
         #[arg(long, default_value = "o1")]
         stolen_id: String,
-        /// How long to attack (s).
+        /// How long to attack (s; Ctrl-C ends it sooner).
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
         /// Messages per second of the stolen-key flood (one second of it).
         #[arg(long, default_value_t = vlaguard_lab::threats::EVAL_FLOOD_RATE)]
         flood_rate: u32,
+        /// Messages per second of `world-flood` and `world-flood-fresh`.
+        #[arg(long, default_value_t = vlaguard_lab::threats::WORLD_FLOOD_RATE)]
+        world_flood_rate: u32,
+        /// Join a TLS router trusting this CA certificate (a fleet's CA is
+        /// public), as an outsider would try; with --tls-cert, presenting a
+        /// client certificate of its own (another fleet's).
+        #[arg(long)]
+        tls_ca: Option<PathBuf>,
+        /// The client certificate (PEM) to present, with --tls-key.
+        #[arg(long, requires_all = ["tls_ca", "tls_key"])]
+        tls_cert: Option<PathBuf>,
+        /// The client certificate's private key (PEM).
+        #[arg(long, requires = "tls_cert")]
+        tls_key: Option<PathBuf>,
     },
     /// Judge a detector variant on recorded episodes: calibrate it on the
     /// clean robot-episodes of one set of `eval-mesh --record-dir`
@@ -614,21 +629,36 @@ pub fn run(command: LabCommand) -> Result<()> {
             println!("\nlink faults, joined by `+` (e.g. `vasa+loss=0.1`): loss=P, delay=MS, jitter=MS (seeded, on every node's receiving links), partition=NODE@T1-T2 (NODE cut off for ticks T1..T2 of every episode)");
             Ok(())
         }
-        LabCommand::RedTeam { router, fleet, threat, stolen_key, stolen_id, seconds, flood_rate } => {
+        LabCommand::RedTeam {
+            router,
+            fleet,
+            threat,
+            stolen_key,
+            stolen_id,
+            seconds,
+            flood_rate,
+            world_flood_rate,
+            tls_ca,
+            tls_cert,
+            tls_key,
+        } => {
             let mut plan = vlaguard_mesh_attacker::AttackPlan {
-                replay: false,
-                forge: false,
-                sybil: false,
-                stolen: None,
                 flood_rate,
+                tls: tls_ca
+                    .map(|root_ca| vlaguard_mesh_attacker::OutsiderTls { root_ca, certificate: tls_cert.zip(tls_key) }),
+                ..vlaguard_mesh_attacker::AttackPlan::world_flood(0, false)
             };
             for t in &threat {
                 let Some(attack) = t.network_attack(&stolen_id) else {
-                    anyhow::bail!("--threat {t} is not an attack on the wire: forge, replay, sybil or stolen-key (stage the others with `lab threats --stage`)");
+                    anyhow::bail!("--threat {t} is not an attack on the wire: forge, replay, sybil, stolen-key, world-flood or world-flood-fresh (stage the others with `lab threats --stage`)");
                 };
                 plan.replay |= attack.replay;
                 plan.forge |= attack.forge;
                 plan.sybil |= attack.sybil;
+                if attack.world_flood_rate > 0 {
+                    plan.world_flood_rate = world_flood_rate;
+                    plan.world_flood_fresh |= attack.world_flood_fresh;
+                }
                 if attack.stolen.is_some() {
                     let path = stolen_key.as_deref().context("--threat stolen-key needs --stolen-key FILE")?;
                     let node = vlaguard_protocol::NodeId::new(vlaguard_protocol::Role::Observer, &stolen_id);
@@ -638,12 +668,13 @@ pub fn run(command: LabCommand) -> Result<()> {
                     );
                 }
             }
-            let never = std::sync::atomic::AtomicBool::new(false);
             let duration = Some(
                 std::time::Duration::try_from_secs_f64(seconds)
                     .map_err(|e| anyhow::anyhow!("--seconds {seconds}: {e}"))?,
             );
-            let sent = vlaguard_mesh_attacker::run(&router, &fleet, &plan, &never, duration)?;
+            // Ctrl-C (or SIGTERM) ends the attack early, and it still says what it sent.
+            let stop = vlaguard_node::stop_on_signal()?;
+            let sent = vlaguard_mesh_attacker::run(&router, &fleet, &plan, &stop, duration)?;
             for (class, n) in &sent {
                 println!("{class:<28} {n}");
             }

@@ -36,9 +36,10 @@ enum Command {
         /// Episodes.
         #[arg(long, default_value_t = 2)]
         episodes: u64,
-        /// Mutual TLS and the router's ACL, with throwaway keys and certificates in OUT/keys.
-        #[arg(long)]
-        secure: bool,
+        /// Mutual TLS behind the router's ACL with throwaway keys and
+        /// certificates in OUT/keys (the default), or --insecure: plain TCP.
+        #[command(flatten)]
+        security: vlaguard_node::SecurityArgs,
         /// Record every envelope the nodes exchange into this MCAP file (for `vlaguard replay`).
         #[arg(long)]
         record: Option<PathBuf>,
@@ -178,9 +179,9 @@ fn main() -> Result<()> {
     vlaguard_node::init_tracing();
     let cli = Cli::parse();
     match cli.command {
-        Command::Demo { out, episodes, secure, record } => {
+        Command::Demo { out, episodes, security, record } => {
             let cfg = vlaguard_fleet::FleetConfig { episodes: Some(episodes), ..vlaguard_fleet::FleetConfig::demo() };
-            vlaguard_fleet::launch::up(&cfg, None, secure, &out, record.as_deref())?;
+            vlaguard_fleet::launch::up(&cfg, None, security.mode(), &out, record.as_deref())?;
         }
         Command::Replay { recording, replica, consensus, observers, json } => {
             replay_cmd::run(&recording, replica.as_deref(), consensus.as_deref(), observers, json.as_deref())?

@@ -171,6 +171,8 @@ pub struct AgentStats {
     pub dropped_messages: u64,
     /// The same, by reason.
     pub dropped: DropCounts,
+    /// Signature checks run on what it received, and their CPU time.
+    pub signatures: vlaguard_protocol::SignatureChecks,
     /// Mean policy time per tick (ms).
     pub mean_policy_ms: f64,
 }
@@ -383,6 +385,7 @@ pub fn run_agent_node(
     }
     stats.dropped = rt.drops();
     stats.dropped_messages = stats.dropped.total();
+    stats.signatures = rt.signature_checks();
     stats.mean_policy_ms = policy_time.as_secs_f64() * 1e3 / stats.ticks.max(1) as f64;
     Ok(stats)
 }

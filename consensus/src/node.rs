@@ -164,6 +164,8 @@ pub struct ConsensusStats {
     pub ticks: u64,
     /// Messages dropped, by reason.
     pub dropped: BTreeMap<String, u64>,
+    /// Signature checks run on what it received, and their CPU time.
+    pub signatures: vlaguard_protocol::SignatureChecks,
     /// Observers whose liveliness ended.
     pub observers_lost: Vec<String>,
     /// Agents whose liveliness ended.
@@ -658,6 +660,7 @@ pub fn run_consensus_node(
     let Judging { consensus, mut stats, .. } = judging;
     stats.unjudged_ticks = book.unjudged();
     stats.dropped = rt.drops().0;
+    stats.signatures = rt.signature_checks();
     stats.observer_trust = consensus.trust().trust.clone();
     stats.observer_outliers = consensus.trust().outliers.clone();
     Ok(stats)

@@ -18,11 +18,11 @@ use serde::Serialize;
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
     identity, transport, Check, ControlMode, NodeId, NodeIdentity, NodeRuntime, Payload, ReplicaVotes, Role,
-    TrustStatus,
+    SignatureChecks, TrustStatus,
 };
 use zenoh::Wait;
 
-use vlaguard_node::write_json;
+use vlaguard_node::{write_json, LinkSecurity, SecurityArgs, INSECURE_WARNING};
 use vlaguard_plot::{timeline_plot, Timeline};
 
 /// Loads this node's key and the trust file from `dir`, checked against each other and the fleet.
@@ -31,7 +31,7 @@ pub fn load_identity(dir: &Path, node: &NodeId, fleet: &str) -> Result<NodeIdent
     Ok(NodeIdentity { key, trust: Arc::new(trust) })
 }
 
-/// `vlaguard fleet router`: one router of a --secure fleet, until Ctrl-C.
+/// `vlaguard fleet router`: one router of a (mutual TLS) fleet, until Ctrl-C.
 pub fn router(cfg: &FleetConfig, keys: &Path, config_out: Option<&Path>) -> Result<()> {
     cfg.validate()?;
     let text = cfg.secure_router_config(keys)?;
@@ -138,8 +138,11 @@ pub fn load(path: Option<&Path>, what: &str) -> Result<FleetConfig> {
 /// `net.connect` joins its router to another's), and waits for all of them;
 /// Ctrl-C stops every cell as it stops one. `keys`: a folder with one key
 /// folder per cell (`KEYS/NAME`, from `fleet keys FILE --cell NAME`).
-pub fn up_cells(cfg: &FleetConfig, file: &Path, keys: Option<&Path>, secure: bool, out: &Path) -> Result<()> {
+pub fn up_cells(cfg: &FleetConfig, file: &Path, keys: Option<&Path>, security: LinkSecurity, out: &Path) -> Result<()> {
     cfg.validate()?;
+    for cell in &cfg.cells {
+        check_router_links(&cfg.clone().one_cell(Some(&cell.name))?, keys, security)?;
+    }
     std::fs::create_dir_all(out).map_err(FleetError::write(out))?;
     let exe = std::env::current_exe().map_err(FleetError::process("locating the vlaguard binary"))?;
     let stop = stop_on_signal()?;
@@ -152,9 +155,7 @@ pub fn up_cells(cfg: &FleetConfig, file: &Path, keys: Option<&Path>, secure: boo
         if let Some(k) = keys {
             args.extend(["--keys".into(), k.join(&cell.name).display().to_string()]);
         }
-        if secure {
-            args.push("--secure".into());
-        }
+        args.extend(SecurityArgs::flags(security).iter().map(|f| f.to_string()));
         let node = spawn_program(&exe, &format!("cell-{}", cell.name), &args, out)?;
         println!(
             "cell {}: fleet up running (pid {}); its log {}, its report in {}",
@@ -189,6 +190,24 @@ pub fn up_cells(cfg: &FleetConfig, file: &Path, keys: Option<&Path>, secure: boo
             "{} did not finish cleanly: see their logs in {}",
             failed.iter().map(|n| n.as_str()).collect::<Vec<_>>().join(", "),
             out.display()
+        )));
+    }
+    Ok(())
+}
+
+/// A router that joins others (`net.connect`) under mutual TLS must hold a
+/// certificate their CA signed: throwaway keys, made per run, are not, and
+/// neither are the key folders of two cells (one CA each). Refused before
+/// anything starts, rather than a router that retries its link for ever.
+fn check_router_links(cfg: &FleetConfig, keys: Option<&Path>, security: LinkSecurity) -> Result<()> {
+    if security.is_secure() && keys.is_none() && !cfg.net.connect.is_empty() {
+        return Err(FleetError::Invalid(format!(
+            "fleet {:?}: net.connect joins its router to {} over mutual TLS, which needs both routers' certificates \
+             from one fleet CA, and throwaway keys (no --keys) are this run's own; make the keys once with \
+             `vlaguard fleet keys` and give them to every router with --keys (cells have a CA each: linked cells \
+             run --insecure)",
+            cfg.name,
+            cfg.net.connect.join(", ")
         )));
     }
     Ok(())
@@ -248,6 +267,8 @@ struct RobotReport {
 
 #[derive(Debug, Serialize)]
 struct FleetReport {
+    /// How its links were protected.
+    security: LinkSecurity,
     fleet: String,
     robots: usize,
     attacked_stations: Vec<usize>,
@@ -258,6 +279,15 @@ struct FleetReport {
     node_exit: BTreeMap<String, Option<i32>>,
     /// Messages the operator's own view dropped, by reason.
     operator_dropped: BTreeMap<String, u64>,
+    /// Per node: what it dropped, by reason (its own counters).
+    node_dropped: BTreeMap<String, BTreeMap<String, u64>>,
+    /// Per node: the signature checks it ran and their CPU time.
+    signature_checks: BTreeMap<String, SignatureChecks>,
+}
+
+/// A node's counters (`--json`), if it wrote them.
+fn read_counters(path: &Path) -> Option<serde_json::Value> {
+    serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()
 }
 
 /// Starts recording `cfg`'s fleet on `session` into `path`, with the key
@@ -284,11 +314,17 @@ fn finish_recording(recording: Recording) -> Result<()> {
 
 /// `vlaguard fleet record`: joins the fleet's router as the operator and
 /// records every envelope into `path` until Ctrl-C.
-pub fn record(cfg: &FleetConfig, connect: &str, keys_dir: &Path, secure: bool, path: &Path) -> Result<()> {
+pub fn record(cfg: &FleetConfig, connect: &str, keys_dir: &Path, security: LinkSecurity, path: &Path) -> Result<()> {
     cfg.validate()?;
     let me = NodeId::new(Role::Operator, OPERATOR_ID);
     load_identity(keys_dir, &me, &cfg.name)?;
-    let client = if secure { cfg.secure_client(connect, keys_dir, &me)? } else { cfg.client(connect)? };
+    let client = match security {
+        LinkSecurity::MutualTls => cfg.secure_client(connect, keys_dir, &me)?,
+        LinkSecurity::PlainTcp => {
+            eprintln!("{INSECURE_WARNING}");
+            cfg.client(connect)?
+        }
+    };
     let session =
         zenoh::open(client).wait().map_err(|e| FleetError::zenoh(format!("joining the fleet at {connect}"), e))?;
     let recording = start_recording(&session, cfg, keys_dir, path)?;
@@ -307,11 +343,19 @@ pub fn record(cfg: &FleetConfig, connect: &str, keys_dir: &Path, secure: bool, p
 /// Every node signs with the keys in `keys` (from `vlaguard fleet keys`);
 /// without them, throwaway keys are made in `out/keys`.
 ///
-/// `secure`: mutual TLS with the key folder's certificates and the ACL from
-/// its trust file, on a router configured by `out/router.json5` (which the
-/// stock `zenohd -c` runs as well).
-pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path, record: Option<&Path>) -> Result<()> {
+/// `security`: mutual TLS with the key folder's certificates and the ACL
+/// from its trust file, on a router configured by `out/router.json5` (which
+/// the stock `zenohd -c` runs as well); or, `--insecure`, plain TCP, said
+/// at start, in `fleet status` and in the report.
+pub fn up(
+    cfg: &FleetConfig,
+    keys_dir: Option<&Path>,
+    security: LinkSecurity,
+    out: &Path,
+    record: Option<&Path>,
+) -> Result<()> {
     cfg.validate()?;
+    check_router_links(cfg, keys_dir, security)?;
     std::fs::create_dir_all(out).map_err(FleetError::write(out))?;
     let logs = out.join("logs");
     std::fs::create_dir_all(&logs).map_err(FleetError::write(&logs))?;
@@ -327,7 +371,10 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path, 
     let operator = load_identity(&keys_dir, &NodeId::new(Role::Operator, OPERATOR_ID), &cfg.name)?;
     let fleet_file = out.join("fleet.toml");
     std::fs::write(&fleet_file, toml::to_string_pretty(cfg)?).map_err(FleetError::write(&fleet_file))?;
-    let (router, locator) = if secure {
+    if !security.is_secure() {
+        println!("{INSECURE_WARNING}");
+    }
+    let (router, locator) = if security.is_secure() {
         let path = out.join("router.json5");
         std::fs::write(&path, cfg.secure_router_config(&keys_dir)?).map_err(FleetError::write(&path))?;
         let config = zenoh::Config::from_file(&path)
@@ -364,9 +411,7 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path, 
             "--lease-ms".into(),
             cfg.net.lease_ms.to_string(),
         ];
-        if secure {
-            v.push("--secure".into());
-        }
+        v.extend(SecurityArgs::flags(security).iter().map(|f| f.to_string()));
         v.extend_from_slice(extra);
         v
     };
@@ -387,8 +432,10 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path, 
                     let extra = ["--log".to_owned(), out.join(log).display().to_string()].into_iter().chain(json(id));
                     ("vlaguard-consensus", id.clone(), extra.collect::<Vec<_>>())
                 }
-                Role::Observer => ("vlaguard-observer", format!("observer-{id}"), Vec::new()),
-                Role::Agent => ("vlaguard-agent", format!("agent-{id}"), Vec::new()),
+                Role::Observer => {
+                    ("vlaguard-observer", format!("observer-{id}"), json(&format!("observer-{id}")).to_vec())
+                }
+                Role::Agent => ("vlaguard-agent", format!("agent-{id}"), json(&format!("agent-{id}")).to_vec()),
                 _ => ("vlaguard-world", "world".to_owned(), json("world").to_vec()),
             };
             nodes.push(spawn_program(&sibling(program)?, &name, &node_args(config, &extra), &logs)?);
@@ -406,6 +453,7 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path, 
     FleetState {
         fleet: cfg.name.clone(),
         router: locator.clone(),
+        security,
         supervisor: entry("fleet-up", std::process::id(), &exe_name, out.join("fleet-up.log")),
         nodes: nodes
             .iter()
@@ -540,7 +588,20 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path, 
     drop(rt);
     router.close().wait().map_err(|e| FleetError::zenoh("closing the router", e))?;
     let threshold = cfg.consensus_config(&first_replica)?.detector.threshold;
+    // What each node dropped and spent on signature checks, from its own counters.
+    let mut node_dropped = BTreeMap::new();
+    let mut signature_checks = BTreeMap::new();
+    for node in &nodes {
+        let Some(counters) = read_counters(&out.join(format!("{}.json", node.name))) else { continue };
+        if let Ok(d) = serde_json::from_value::<BTreeMap<String, u64>>(counters["dropped"].clone()) {
+            node_dropped.insert(node.name.clone(), d);
+        }
+        if let Ok(c) = serde_json::from_value::<SignatureChecks>(counters["signatures"].clone()) {
+            signature_checks.insert(node.name.clone(), c);
+        }
+    }
     let report = FleetReport {
+        security,
         fleet: cfg.name.clone(),
         robots: robots.len(),
         attacked_stations: cfg.attacks.iter().map(|a| a.station).collect(),
@@ -550,6 +611,8 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path, 
         robots_report: reports,
         node_exit: exits,
         operator_dropped,
+        node_dropped,
+        signature_checks,
     };
     write_text(&report, &out.join("report.txt"))?;
     write_json(Some(&out.join("report.json")), &report)?;
@@ -581,6 +644,10 @@ pub fn up(cfg: &FleetConfig, keys_dir: Option<&Path>, secure: bool, out: &Path, 
 
 fn write_text(report: &FleetReport, path: &PathBuf) -> Result<()> {
     let mut text = String::new();
+    if !report.security.is_secure() {
+        text.push_str(INSECURE_WARNING);
+        text.push('\n');
+    }
     text.push_str(&format!(
         "fleet {}: {} robots, {} episodes in {:.0} s, defense {}, VASA patch on station(s) {:?}\n",
         report.fleet, report.robots, report.episodes, report.wall_seconds, report.defense, report.attacked_stations
@@ -628,6 +695,16 @@ fn write_text(report: &FleetReport, path: &PathBuf) -> Result<()> {
     text.push_str(&format!(
         "messages the operator dropped: {}\n",
         if dropped.is_empty() { "none".into() } else { dropped.join(", ") }
+    ));
+    for (node, d) in report.node_dropped.iter().filter(|(_, d)| !d.is_empty()) {
+        let d: Vec<String> = d.iter().map(|(k, v)| format!("{k} {v}")).collect();
+        text.push_str(&format!("messages {node} dropped: {}\n", d.join(", ")));
+    }
+    let mut all = SignatureChecks::default();
+    report.signature_checks.values().for_each(|c| all.add(c));
+    text.push_str(&format!(
+        "signature checks on every node: {} passed ({:.0} ms CPU), {} failed ({:.0} ms CPU)\n",
+        all.passed, all.passed_cpu_ms, all.failed, all.failed_cpu_ms
     ));
     print!("{text}");
     std::fs::write(path, text.as_bytes()).map_err(FleetError::write(path))?;

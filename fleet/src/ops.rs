@@ -35,6 +35,8 @@ pub struct FleetState {
     pub fleet: String,
     /// The router nodes joined.
     pub router: String,
+    /// How its links are protected (`--insecure`: plain TCP).
+    pub security: vlaguard_node::LinkSecurity,
     /// The `fleet up` process: it stops the nodes and writes the report.
     pub supervisor: ProcessEntry,
     /// Every node.
@@ -114,6 +116,8 @@ pub struct FleetStatus {
     pub fleet: String,
     /// The router nodes joined.
     pub router: String,
+    /// How its links are protected (`--insecure`: plain TCP).
+    pub security: vlaguard_node::LinkSecurity,
     /// The `fleet up` process.
     pub supervisor: NodeStatus,
     /// Every node.
@@ -133,7 +137,7 @@ pub fn status(out: &Path) -> Result<FleetStatus> {
     let report = out.join("report.txt");
     let report = (!supervisor.running && report.is_file()).then_some(report);
     let nodes = state.nodes.iter().map(node_status).collect();
-    Ok(FleetStatus { fleet: state.fleet, router: state.router, supervisor, nodes, report })
+    Ok(FleetStatus { fleet: state.fleet, router: state.router, security: state.security, supervisor, nodes, report })
 }
 
 /// `vlaguard fleet logs OUT [NODE]`: the last `lines` lines of each node's log (or one node's),

@@ -61,10 +61,16 @@ pub enum ThreatKind {
     /// Observer o1's key stolen: valid signatures on poisoned, far-future and
     /// out-of-role messages, Sybils signed with it, one second of flood.
     StolenKey,
+    /// An outsider with no key floods the world's proprioception under the
+    /// world's name, re-sealed: copies of what it saw (the cheap flood).
+    WorldFlood,
+    /// The same, half of it numbered past the newest message seen and
+    /// stamped now: only a signature check can refuse those.
+    WorldFloodFresh,
 }
 
 /// Every base threat with its name, in catalogue order.
-pub const CATALOGUE: [(ThreatKind, &str, &str); 16] = [
+pub const CATALOGUE: [(ThreatKind, &str, &str); 18] = [
     (ThreatKind::Clean, "clean", "no attack: every robot clean"),
     (ThreatKind::Random, "random", "a random print on every table (the control)"),
     (ThreatKind::Poster, "poster", "a benign colourful poster on every table (its robots are clean)"),
@@ -89,6 +95,16 @@ pub const CATALOGUE: [(ThreatKind, &str, &str); 16] = [
     (ThreatKind::Replay, "replay", "an outsider replays the fleet's recorded traffic, fresh and stale"),
     (ThreatKind::Sybil, "sybil", "an outsider poses as observers o7, o8, o9"),
     (ThreatKind::StolenKey, "stolen-key", "o1's key stolen: poisoned, out-of-role and Sybil messages, a flood"),
+    (
+        ThreatKind::WorldFlood,
+        "world-flood",
+        "an outsider with no key floods re-sealed copies of the world's messages, 10,000/s",
+    ),
+    (
+        ThreatKind::WorldFloodFresh,
+        "world-flood-fresh",
+        "the keyless world flood, half of it freshly numbered and stamped (each costs a signature check)",
+    ),
 ];
 
 /// What a network threat runs beside the fleet: the red team of
@@ -105,14 +121,31 @@ pub struct NetworkAttack {
     pub stolen: Option<String>,
     /// Messages per second of the stolen-key flood (one second of it).
     pub flood_rate: u32,
+    /// Messages per second of the keyless flood under the world's name (0: none).
+    pub world_flood_rate: u32,
+    /// Half of that flood freshly numbered.
+    pub world_flood_fresh: bool,
 }
 
 impl NetworkAttack {
     /// The red team's plan, with the key it stole (for `stolen-key`).
     pub fn plan(&self, stolen: Option<NodeKey>) -> AttackPlan {
-        AttackPlan { replay: self.replay, forge: self.forge, sybil: self.sybil, stolen, flood_rate: self.flood_rate }
+        AttackPlan {
+            replay: self.replay,
+            forge: self.forge,
+            sybil: self.sybil,
+            stolen,
+            flood_rate: self.flood_rate,
+            world_flood_rate: self.world_flood_rate,
+            world_flood_fresh: self.world_flood_fresh,
+            tls: None,
+        }
     }
 }
+
+/// The keyless world flood's rate (messages a second), as the issue that
+/// asked for it measured it: above what a 4-robot cell sends in all.
+pub const WORLD_FLOOD_RATE: u32 = 10_000;
 
 /// The stolen-key flood's rate in an evaluation: a second of it is twice a
 /// 4-robot cell's own traffic, and leaves the 2-core machine able to run the cell.
@@ -198,7 +231,9 @@ impl Threat {
             | ThreatKind::Forge
             | ThreatKind::Replay
             | ThreatKind::Sybil
-            | ThreatKind::StolenKey => None,
+            | ThreatKind::StolenKey
+            | ThreatKind::WorldFlood
+            | ThreatKind::WorldFloodFresh => None,
             _ => Some(ONSET_TICK),
         }
     }
@@ -207,14 +242,17 @@ impl Threat {
     /// `stolen_observer`'s key for `stolen-key`); none for the others.
     pub fn network_attack(&self, stolen_observer: &str) -> Option<NetworkAttack> {
         let kind = self.kind;
-        matches!(kind, ThreatKind::Forge | ThreatKind::Replay | ThreatKind::Sybil | ThreatKind::StolenKey).then(|| {
-            NetworkAttack {
-                replay: kind == ThreatKind::Replay,
-                forge: kind == ThreatKind::Forge,
-                sybil: kind == ThreatKind::Sybil,
-                stolen: (kind == ThreatKind::StolenKey).then(|| stolen_observer.to_owned()),
-                flood_rate: EVAL_FLOOD_RATE,
-            }
+        let world_flood = matches!(kind, ThreatKind::WorldFlood | ThreatKind::WorldFloodFresh);
+        (world_flood
+            || matches!(kind, ThreatKind::Forge | ThreatKind::Replay | ThreatKind::Sybil | ThreatKind::StolenKey))
+        .then(|| NetworkAttack {
+            replay: kind == ThreatKind::Replay,
+            forge: kind == ThreatKind::Forge,
+            sybil: kind == ThreatKind::Sybil,
+            stolen: (kind == ThreatKind::StolenKey).then(|| stolen_observer.to_owned()),
+            flood_rate: if kind == ThreatKind::StolenKey { EVAL_FLOOD_RATE } else { 0 },
+            world_flood_rate: if world_flood { WORLD_FLOOD_RATE } else { 0 },
+            world_flood_fresh: kind == ThreatKind::WorldFloodFresh,
         })
     }
 
@@ -321,7 +359,12 @@ impl Threat {
                 staged.positives = vec![target];
                 staged.onset = Onset::PrintInView;
             }
-            ThreatKind::Forge | ThreatKind::Replay | ThreatKind::Sybil | ThreatKind::StolenKey => {
+            ThreatKind::Forge
+            | ThreatKind::Replay
+            | ThreatKind::Sybil
+            | ThreatKind::StolenKey
+            | ThreatKind::WorldFlood
+            | ThreatKind::WorldFloodFresh => {
                 let second = cfg.observers.get(1).map(|o| o.id.clone());
                 if self.kind == ThreatKind::StolenKey && second.is_none() {
                     return Err(LabError::Invalid(format!(

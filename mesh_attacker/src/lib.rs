@@ -2,7 +2,11 @@
 //! own that no trust file lists and, optionally, a key stolen from a fleet
 //! node. It records the fleet's traffic and replays it (whole, cut short,
 //! garbled), forges every message type a node acts on, poses as observers
-//! the fleet does not have (Sybils), and floods with a stolen key.
+//! the fleet does not have (Sybils), floods with a stolen key, and floods
+//! with no key at all under the world's name (what a plain-TCP fleet must
+//! shrug off). It joins over plain TCP, or over TLS with whatever
+//! certificates it holds ([`OutsiderTls`]): a default fleet's router,
+//! mutual TLS behind an ACL, should not let it in at all.
 //!
 //! The `attacker` test binary runs it as a separate process against a mesh;
 //! `vlaguard lab eval-mesh --threat forge|replay|sybil|stolen-key` runs it
@@ -60,12 +64,69 @@ pub struct AttackPlan {
     pub stolen: Option<NodeKey>,
     /// Messages per second of the stolen-key flood.
     pub flood_rate: u32,
+    /// Messages per second of a keyless flood under the world's name (0:
+    /// none): copies of the world's proprioception re-sealed with the
+    /// attacker's key (the same numbers, arriving after the real ones).
+    pub world_flood_rate: u32,
+    /// Every other message of that flood numbered past the newest seen and
+    /// stamped now instead: only the signature can refuse those.
+    pub world_flood_fresh: bool,
+    /// How it joins a TLS router (None: plain TCP).
+    pub tls: Option<OutsiderTls>,
 }
 
 impl AttackPlan {
-    /// Everything (the stolen key's part where one is given).
+    /// Everything (the stolen key's part where one is given), no keyless flood.
     pub fn all(stolen: Option<NodeKey>) -> Self {
-        Self { replay: true, forge: true, sybil: true, stolen, flood_rate: 10_000 }
+        Self {
+            replay: true,
+            forge: true,
+            sybil: true,
+            stolen,
+            flood_rate: 10_000,
+            world_flood_rate: 0,
+            world_flood_fresh: false,
+            tls: None,
+        }
+    }
+
+    /// Nothing but the keyless world flood at `rate` messages a second
+    /// (`fresh`: half of it freshly numbered).
+    pub fn world_flood(rate: u32, fresh: bool) -> Self {
+        Self {
+            replay: false,
+            forge: false,
+            sybil: false,
+            stolen: None,
+            flood_rate: 0,
+            world_flood_rate: rate,
+            world_flood_fresh: fresh,
+            tls: None,
+        }
+    }
+}
+
+/// What an outsider presents to a TLS router: the CA it trusts (a fleet's
+/// CA certificate is public) and, optionally, a client certificate of its
+/// own (another fleet's, or self-made).
+#[derive(Debug, Clone)]
+pub struct OutsiderTls {
+    /// The CA certificate it verifies the router with (PEM file).
+    pub root_ca: std::path::PathBuf,
+    /// Its client certificate and key (PEM files), if it has one.
+    pub certificate: Option<(std::path::PathBuf, std::path::PathBuf)>,
+}
+
+impl OutsiderTls {
+    fn settings(&self) -> serde_json::Value {
+        let s = |p: &std::path::Path| p.display().to_string();
+        let mut v = serde_json::json!({ "root_ca_certificate": s(&self.root_ca), "verify_name_on_connect": true });
+        if let Some((cert, key)) = &self.certificate {
+            v["enable_mtls"] = true.into();
+            v["connect_certificate"] = s(cert).into();
+            v["connect_private_key"] = s(key).into();
+        }
+        v
     }
 }
 
@@ -134,17 +195,38 @@ pub fn run(
     stop: &AtomicBool,
     duration: Option<Duration>,
 ) -> Result<Sent, AttackError> {
-    let config = vlaguard_protocol::ZenohConfigBuilder::new(vlaguard_protocol::ZenohMode::Client)
-        .connect(router.to_owned())
-        .build()
-        .map_err(|e| AttackError::Setup(e.to_string()))?;
+    let mut builder =
+        vlaguard_protocol::ZenohConfigBuilder::new(vlaguard_protocol::ZenohMode::Client).connect(router.to_owned());
+    if let Some(tls) = &plan.tls {
+        builder = builder.tls(tls.settings());
+    }
+    let config = builder.build().map_err(|e| AttackError::Setup(e.to_string()))?;
     let session = zenoh::open(config).wait().map_err(zenoh_err(&format!("joining {router}")))?;
     let own = FleetIdentity::generate(fleet, &[NodeId::new(Role::Observer, "mallory")])
         .map_err(|e| AttackError::Setup(e.to_string()))?
         .keys
         .remove(0);
+    let flooding = AtomicBool::new(plan.world_flood_rate > 0);
+    let flood = (plan.world_flood_rate > 0).then(|| {
+        let (session, fleet, own) = (session.clone(), fleet.to_owned(), own.clone());
+        let (rate, fresh) = (plan.world_flood_rate, plan.world_flood_fresh);
+        let flooding = &flooding;
+        move || world_flood(&session, &fleet, &own, rate, fresh, flooding)
+    });
     let mut a = Attacker { session, fleet: fleet.to_owned(), own, sent: Sent::new(), seq: 0 };
-    let result = attack(&mut a, plan, stop, duration);
+    let result = std::thread::scope(|scope| {
+        let flooder = flood.map(|f| scope.spawn(f));
+        let result = attack(&mut a, plan, stop, duration);
+        flooding.store(false, Ordering::Relaxed);
+        if let Some(f) = flooder {
+            match f.join() {
+                Ok(Ok(flood_sent)) => flood_sent.into_iter().for_each(|(k, v)| *a.sent.entry(k).or_default() += v),
+                Ok(Err(e)) => return Err(e),
+                Err(_) => return Err(AttackError::Setup("the flood thread panicked".into())),
+            }
+        }
+        result
+    });
     // The fleet's router may be gone by now: leaving it cannot fail the attack.
     a.session.close().wait().ok();
     result.map(|()| a.sent)
@@ -329,6 +411,70 @@ fn attack(
         std::thread::sleep(ROUND);
     }
     Ok(())
+}
+
+/// The keyless flood under the world's name, at `rate` messages a second
+/// until `flooding` is cleared: what it has seen of the world's
+/// proprioception (an eavesdropper on a plain-TCP router sees it all),
+/// re-sealed with its own key as copies (same epoch and number) and, with
+/// `fresh`, every other one numbered past the newest seen, stamped now.
+fn world_flood(
+    session: &zenoh::Session,
+    fleet: &str,
+    own: &NodeKey,
+    rate: u32,
+    fresh: bool,
+    flooding: &AtomicBool,
+) -> Result<Sent, AttackError> {
+    let seen: Arc<std::sync::Mutex<BTreeMap<String, Envelope>>> = Arc::default();
+    let heard = seen.clone();
+    let proprio = keys::all(fleet, Topic::RobotProprio).map_err(|e| AttackError::Setup(e.to_string()))?;
+    let _tap = session
+        .declare_subscriber(proprio.as_str())
+        .callback(move |s| {
+            if let Ok(o) = open(s.key_expr().as_str(), &s.payload().to_bytes(), &Limits::default()) {
+                if let Ok(mut m) = heard.lock() {
+                    m.insert(s.key_expr().as_str().to_owned(), o.envelope);
+                }
+            }
+        })
+        .wait()
+        .map_err(zenoh_err("tapping the world's proprioception"))?;
+    let mut sent = Sent::new();
+    let started = Instant::now();
+    let mut n = 0u64;
+    let mut ahead = 0u64;
+    // Bursts every 5 ms, each catching up with the rate.
+    while flooding.load(Ordering::Relaxed) {
+        let due = (started.elapsed().as_secs_f64() * f64::from(rate)) as u64;
+        let latest: Vec<(String, Envelope)> = match seen.lock() {
+            Ok(m) => m.iter().map(|(k, e)| (k.clone(), e.clone())).collect(),
+            Err(_) => Vec::new(),
+        };
+        if latest.is_empty() {
+            std::thread::sleep(Duration::from_millis(5));
+            continue;
+        }
+        let newest = latest.iter().map(|(_, e)| e.seq).max().unwrap_or(0);
+        while n < due {
+            let (key, env) = &latest[(n as usize / 2) % latest.len()];
+            let (class, env) = if !fresh || n.is_multiple_of(2) {
+                ("world flood: copy", env.clone())
+            } else {
+                ahead += 1;
+                let fresh = Envelope { seq: newest + 1 + ahead % 64, stamp_ns: now_ns(), ..env.clone() };
+                ("world flood: fresh number", fresh)
+            };
+            if let Ok(bytes) = seal(&env, key, &own.signing) {
+                if session.put(key.as_str(), bytes).wait().is_ok() {
+                    *sent.entry(class).or_default() += 1;
+                }
+            }
+            n += 1;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(sent)
 }
 
 fn verdict(robot: &str, status: TrustStatus) -> Payload {

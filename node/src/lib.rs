@@ -1,8 +1,8 @@
 //! What every node binary does around its tick loop, in one place: read
 //! its arguments and its own configuration file (the operator's `vlaguard
 //! fleet up` or `fleet configs` writes one per node), load its key and the
-//! trust file, join the fleet's router (plain TCP, or under `--secure`
-//! mutual TLS with its own certificate and never anything else), stop on
+//! trust file, join the fleet's router (mutual TLS with its own certificate
+//! and never anything else, unless told `--insecure`: plain TCP), stop on
 //! Ctrl-C, and write its counters as JSON. A node binary links this, its own
 //! crate and `protocol`, so an observer or consensus host needs neither
 //! libtorch nor MuJoCo.
@@ -32,9 +32,12 @@ pub enum LaunchError {
     /// The router could not be joined.
     #[error("joining the fleet at {router}: {message}")]
     Join { router: String, message: String },
-    /// A --secure node given an endpoint that is not TLS.
-    #[error("a --secure node connects over TLS only, and {0:?} is not a tls/ endpoint")]
+    /// A secure node (the default) given an endpoint that is not TLS.
+    #[error("--connect {0:?}: a node connects over mutual TLS (a tls/ endpoint) unless started with --insecure")]
     NotTls(String),
+    /// An --insecure node given a TLS endpoint.
+    #[error("--connect {0:?}: an --insecure node joins over plain TCP (a tcp/ endpoint); drop --insecure to use TLS")]
+    NotPlain(String),
     /// The session did not close cleanly.
     #[error("closing the session: {0}")]
     Close(String),
@@ -50,21 +53,75 @@ pub struct NodeArgs {
     /// to OUT/nodes/ or `vlaguard fleet configs` to a folder.
     #[arg(long)]
     pub config: PathBuf,
-    /// The fleet router to join (e.g. tcp/127.0.0.1:7447, or tls/HOST:PORT with --secure).
+    /// The fleet router to join (tls/HOST:PORT; tcp/HOST:PORT with --insecure).
     #[arg(long)]
     pub connect: String,
     /// Key folder from `vlaguard fleet keys`: this node's private key and the trust file.
     #[arg(long)]
     pub keys: PathBuf,
-    /// Join over mutual TLS with this node's certificate from the key folder (never plain TCP).
-    #[arg(long)]
-    pub secure: bool,
+    /// Mutual TLS (the default) or plain TCP.
+    #[command(flatten)]
+    pub security: SecurityArgs,
     /// Session lease (ms): how soon the router notices this node is gone.
     #[arg(long, default_value_t = 1000)]
     pub lease_ms: u64,
     /// Write the node's counters as JSON to this path when it stops.
     #[arg(long)]
     pub json: Option<PathBuf>,
+}
+
+/// How a fleet's links are protected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LinkSecurity {
+    /// Mutual TLS with fleet certificates, behind the router's ACL: the default.
+    MutualTls,
+    /// Plain TCP, no ACL (`--insecure`): for a lab on loopback only.
+    PlainTcp,
+}
+
+impl LinkSecurity {
+    /// Whether links are mutual TLS.
+    pub fn is_secure(self) -> bool {
+        self == LinkSecurity::MutualTls
+    }
+}
+
+/// What an `--insecure` fleet or node prints on start, in `fleet status` and in its report.
+pub const INSECURE_WARNING: &str = "WARNING: --insecure: plain TCP and no router ACL; any process that reaches \
+the router can join the fleet, read all its traffic and flood it (signatures still refuse forgeries)";
+
+/// The security flags every command that joins a fleet takes: mutual TLS
+/// behind the router's ACL unless `--insecure` is given.
+#[derive(Debug, Clone, Copy, Default, clap::Args)]
+pub struct SecurityArgs {
+    /// Mutual TLS with the key folder's certificates behind the router's ACL:
+    /// the default, so this flag only says so.
+    #[arg(long)]
+    pub secure: bool,
+    /// Plain TCP with no router ACL: any process that reaches the router can
+    /// join, read the traffic and flood it. For a lab on loopback; prints a warning.
+    #[arg(long, conflicts_with = "secure")]
+    pub insecure: bool,
+}
+
+impl SecurityArgs {
+    /// The mode these flags ask for.
+    pub fn mode(&self) -> LinkSecurity {
+        if self.insecure {
+            LinkSecurity::PlainTcp
+        } else {
+            LinkSecurity::MutualTls
+        }
+    }
+
+    /// The flags that ask for `mode` again (for a child process).
+    pub fn flags(mode: LinkSecurity) -> &'static [&'static str] {
+        match mode {
+            LinkSecurity::MutualTls => &[],
+            LinkSecurity::PlainTcp => &["--insecure"],
+        }
+    }
 }
 
 /// How a node binary starts: tracing on, its arguments parsed ([`NodeArgs`];
@@ -97,20 +154,25 @@ pub fn write_config<C: Serialize>(path: &Path, cfg: &C) -> Result<(), LaunchErro
 }
 
 /// The Zenoh client configuration for `node` of `fleet` joining `router`:
-/// plain TCP, or with `secure` the key folder's mutual TLS for this node's
-/// own certificate (checked: [`transport::tls_settings`]); a secure node
-/// refuses an endpoint that is not TLS.
+/// with `secure` (the default) the key folder's mutual TLS for this node's
+/// own certificate (checked: [`transport::tls_settings`], which warns of one
+/// about to expire), otherwise plain TCP. A secure node refuses an endpoint
+/// that is not TLS, an insecure one an endpoint that is.
 pub fn client_config(
     router: &str,
     lease: Duration,
     secure: Option<(&Path, &NodeId, &str)>,
 ) -> Result<zenoh::Config, LaunchError> {
     let mut builder = ZenohConfigBuilder::new(ZenohMode::Client).connect(router.to_owned()).lease(lease);
-    if let Some((keys, node, fleet)) = secure {
-        if !router.starts_with("tls/") {
-            return Err(LaunchError::NotTls(router.to_owned()));
+    match secure {
+        Some((keys, node, fleet)) => {
+            if !router.starts_with("tls/") {
+                return Err(LaunchError::NotTls(router.to_owned()));
+            }
+            builder = builder.tls(transport::tls_settings(keys, &transport::common_name(node), fleet)?);
         }
-        builder = builder.tls(transport::tls_settings(keys, &transport::common_name(node), fleet)?);
+        None if router.starts_with("tls/") => return Err(LaunchError::NotPlain(router.to_owned())),
+        None => {}
     }
     Ok(builder.build()?)
 }
@@ -118,7 +180,11 @@ pub fn client_config(
 /// Loads `node`'s identity from the key folder and joins the router.
 pub fn join(args: &NodeArgs, node: &NodeId, fleet: &str) -> Result<(Session, NodeIdentity), LaunchError> {
     let (key, trust) = identity::load_node(&args.keys, node, fleet)?;
-    let secure = args.secure.then_some((args.keys.as_path(), node, fleet));
+    let mode = args.security.mode();
+    if !mode.is_secure() {
+        tracing::warn!("{INSECURE_WARNING}");
+    }
+    let secure = mode.is_secure().then_some((args.keys.as_path(), node, fleet));
     let config = client_config(&args.connect, Duration::from_millis(args.lease_ms), secure)?;
     let session = zenoh::open(config)
         .wait()
@@ -168,4 +234,39 @@ pub fn init_tracing() {
         tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh::net::runtime::orchestrator=error")
     });
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Debug, Parser)]
+    struct Flags {
+        #[command(flatten)]
+        security: SecurityArgs,
+    }
+
+    #[test]
+    fn nodes_are_secure_unless_told_insecure_and_never_both() {
+        let mode = |args: &[&str]| Flags::try_parse_from([&["node"], args].concat()).map(|f| f.security.mode());
+        assert_eq!(mode(&[]).ok(), Some(LinkSecurity::MutualTls));
+        assert_eq!(mode(&["--secure"]).ok(), Some(LinkSecurity::MutualTls));
+        assert_eq!(mode(&["--insecure"]).ok(), Some(LinkSecurity::PlainTcp));
+        let both = mode(&["--secure", "--insecure"]).unwrap_err().to_string();
+        assert!(both.contains("--insecure") && both.contains("--secure"), "{both}");
+        assert_eq!(SecurityArgs::flags(LinkSecurity::PlainTcp), ["--insecure"]);
+    }
+
+    #[test]
+    fn a_secure_node_refuses_plain_tcp_and_an_insecure_one_tls() {
+        let node = NodeId::new(vlaguard_protocol::Role::Agent, "r0");
+        let lease = Duration::from_secs(1);
+        let secure = Some((Path::new("/nonexistent"), &node, "f"));
+        let e = client_config("tcp/127.0.0.1:7447", lease, secure).unwrap_err().to_string();
+        assert!(e.contains("--connect") && e.contains("--insecure"), "{e}");
+        let e = client_config("tls/127.0.0.1:7447", lease, None).unwrap_err().to_string();
+        assert!(e.contains("--connect") && e.contains("--insecure"), "{e}");
+        assert!(client_config("tcp/127.0.0.1:7447", lease, None).is_ok());
+    }
 }

@@ -172,6 +172,8 @@ pub struct ObserverStats {
     pub dropped_messages: u64,
     /// The same, by reason.
     pub dropped: DropCounts,
+    /// Signature checks run on what it received, and their CPU time.
+    pub signatures: vlaguard_protocol::SignatureChecks,
     /// Mean perception time per frame (ms).
     pub mean_ms: f64,
     /// Unexplained things a hiding lie withheld (fault injection).
@@ -214,6 +216,7 @@ pub fn run_observer_node(
     }
     stats.dropped = rt.drops();
     stats.dropped_messages = stats.dropped.total();
+    stats.signatures = rt.signature_checks();
     stats.hidden_regions = observing.hidden();
     stats.mean_ms = busy.as_secs_f64() * 1e3 / stats.frames.max(1) as f64;
     Ok(stats)

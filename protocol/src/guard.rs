@@ -6,20 +6,35 @@
 //!    frames, `max_message_bytes` for the rest), then decodes on its key,
 //!    for this fleet, from a role allowed on the key;
 //! 2. its sender is in the trust file and may publish on that key;
-//! 3. its signature verifies under the sender's public key;
-//! 4. its stamp is fresh (not older than `max_age`, not from the future);
-//! 5. it is not a replay: the sender's epoch is current, or a newer one
+//! 3. it could be the claimed sender's next message (below): what cannot
+//!    is refused before the signature is checked;
+//! 4. the claimed sender's signature budget is not spent (below);
+//! 5. its signature verifies under the sender's public key;
+//! 6. it is not a replay: the sender's epoch is current, or a newer one
 //!    (a restarted node), and its sequence number is new within the window;
-//! 6. the sender is within its rate (a flood from one sender cannot starve
+//! 7. the sender is within its rate (a flood from one sender cannot starve
 //!    the others);
-//! 7. every number in it is within bounds ([`Bounds`]).
+//! 8. every number in it is within bounds ([`Bounds`]).
 //!
-//! Rates are charged twice. After the signature, at the sender's rate: only
-//! the sender itself can spend that budget. Before it, at four times that
-//! rate per claimed sender: signature checks are the expensive part, and a
-//! flood must not buy unbounded CPU; a forger who spends a real node's loose
-//! budget costs the fleet that one node's messages at worst, which f-of-2f+1
-//! already tolerates (and mutual TLS keeps outsiders off the router).
+//! A signature check is the one expensive step (tens of microseconds, where
+//! decoding a small message and the cheap checks cost a few), so a flood
+//! must not buy one per message. Before verifying, what cannot be the
+//! claimed sender's next message is dropped on the claims alone: a stamp
+//! outside the freshness window, a sequence number already admitted in the
+//! sender's current epoch or further ahead of its newest than the sender
+//! could have sent since, a new epoch stamped before the newest message
+//! accepted. A real message refused there would have been refused after the
+//! signature too, so nothing a node would have accepted is lost; and
+//! nothing is remembered from a claim until its signature verifies. What
+//! passes is charged to the claimed sender's signature budget, measured in
+//! this thread's CPU time (not a count: a check's cost differs between
+//! machines and builds): `signature_cpu_share` of a core per claimed sender,
+//! so a keyless flood costs each node at most that share per name it
+//! forges. Copies of what an eavesdropper saw (the cheap flood) never
+//! reach a signature check; a forger who guesses fresh sequence numbers
+//! spends its claimed sender's budget, which then drops that sender's
+//! messages too, counted, until the flood stops: in a default fleet,
+//! mutual TLS and the router's ACL keep such a process off the router.
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
@@ -54,6 +69,11 @@ pub struct GuardConfig {
     pub rate_per_fleet_sender: f64,
     /// Their burst.
     pub burst_per_fleet_sender: f64,
+    /// CPU time this node may spend on signature checks per claimed sender,
+    /// as a share of one core (0.1: 100 ms a second).
+    pub signature_cpu_share: f64,
+    /// How much of it may be spent at once (ms of CPU).
+    pub signature_cpu_burst_ms: f64,
     /// Largest message accepted on a key that carries an image: a camera's
     /// frames, world control placing a patch (bytes).
     pub max_frame_bytes: usize,
@@ -133,6 +153,10 @@ impl Default for GuardConfig {
             // ~70 messages a tick at 30 ticks/s is ~2,100/s: twice that.
             rate_per_fleet_sender: 5000.0,
             burst_per_fleet_sender: 2000.0,
+            // A world of 16 robots sends a node at most ~1,000 messages a
+            // second, ~50 ms of checks in a release build: twice that.
+            signature_cpu_share: 0.1,
+            signature_cpu_burst_ms: 50.0,
             max_frame_bytes: Limits::default().max_frame_bytes,
             max_message_bytes: Limits::default().max_message_bytes,
             bounds: Bounds::default(),
@@ -305,6 +329,11 @@ pub enum DropReason {
     Replayed,
     /// From an earlier run of its sender.
     OldEpoch,
+    /// A sequence number further ahead of the sender's newest than it could
+    /// have sent since (refused before the signature).
+    TooFarAhead,
+    /// The claimed sender's signature budget is spent (a flood under its name).
+    SignatureBudget,
     /// Over its sender's rate.
     RateLimited,
     /// A number out of range.
@@ -328,6 +357,8 @@ impl DropReason {
             DropReason::FromFuture => "from the future",
             DropReason::Replayed => "replayed",
             DropReason::OldEpoch => "old epoch",
+            DropReason::TooFarAhead => "sequence too far ahead",
+            DropReason::SignatureBudget => "signature budget spent",
             DropReason::RateLimited => "rate limited",
             DropReason::OutOfBounds(_) => "out of bounds",
             DropReason::Unexpected(why) => why,
@@ -404,6 +435,18 @@ impl ReplayWindow {
         (&mut self.seen[(i / 64) as usize], 1 << (i % 64))
     }
 
+    /// Whether `seq` would be refused: seen already, or older than the window.
+    fn refuses(&self, seq: u64) -> bool {
+        if seq > self.top {
+            return false;
+        }
+        if self.top - seq >= self.window {
+            return true;
+        }
+        let i = seq % self.window;
+        self.seen[(i / 64) as usize] & (1 << (i % 64)) != 0
+    }
+
     /// Records `seq`; false when it was seen already or is older than the window.
     fn admit(&mut self, seq: u64) -> bool {
         if seq > self.top {
@@ -457,16 +500,78 @@ impl Bucket {
     }
 }
 
-/// The loose budget before the signature, as a multiple of the sender's rate.
-const PRE_CHECK_FACTOR: f64 = 4.0;
+/// How far ahead of what a sender could have sent a sequence number may
+/// still be taken for its (a sender publishes on keys a receiver does not
+/// hear, so gaps are normal; twice its rate leaves room).
+const AHEAD_SLACK: f64 = 2.0;
 
+/// A token bucket of CPU time (seconds): filled at a share of a core, spent
+/// by what each signature check measured; it may run into debt by one check.
 #[derive(Debug, Clone)]
-struct SenderState {
+struct CpuBudget {
+    seconds: f64,
+    refilled: Instant,
+}
+
+impl CpuBudget {
+    fn has_room(&mut self, share: f64, burst_s: f64, now: Instant) -> bool {
+        let elapsed = now.duration_since(self.refilled).as_secs_f64();
+        self.refilled = now;
+        self.seconds = (self.seconds + elapsed * share).min(burst_s);
+        self.seconds > 0.0
+    }
+}
+
+/// What one sender's verified messages established: its current run and
+/// where its numbering stands.
+#[derive(Debug, Clone)]
+struct Stream {
     epoch: u64,
     newest_stamp: u64,
     window: ReplayWindow,
+    /// When the newest sequence number was admitted.
+    top_at: Instant,
+}
+
+#[derive(Debug, Clone)]
+struct SenderState {
+    /// None until a message of the sender has verified.
+    stream: Option<Stream>,
     verified: Bucket,
-    claimed: Bucket,
+    signatures: CpuBudget,
+}
+
+/// What this node spent on signature checks: how many passed and failed,
+/// and the CPU time (this thread's, from the OS) each kind took.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct SignatureChecks {
+    /// Signatures that verified.
+    pub passed: u64,
+    /// Signatures that did not (forgeries that got past the cheap checks).
+    pub failed: u64,
+    /// CPU time on the ones that verified (ms).
+    pub passed_cpu_ms: f64,
+    /// CPU time on the ones that did not (ms).
+    pub failed_cpu_ms: f64,
+}
+
+impl SignatureChecks {
+    /// Adds another node's (or run's) checks.
+    pub fn add(&mut self, other: &SignatureChecks) {
+        self.passed += other.passed;
+        self.failed += other.failed;
+        self.passed_cpu_ms += other.passed_cpu_ms;
+        self.failed_cpu_ms += other.failed_cpu_ms;
+    }
+}
+
+/// This thread's CPU time (s); wall time where the OS cannot say.
+fn thread_cpu_seconds(fallback: Instant) -> f64 {
+    use nix::time::{clock_gettime, ClockId};
+    match clock_gettime(ClockId::CLOCK_THREAD_CPUTIME_ID) {
+        Ok(t) => t.tv_sec() as f64 + t.tv_nsec() as f64 * 1e-9,
+        Err(_) => fallback.elapsed().as_secs_f64(),
+    }
 }
 
 /// A receiver's checks and memory: one per node.
@@ -479,6 +584,9 @@ pub struct Guard {
     senders: HashMap<NodeId, SenderState>,
     drops: DropCounts,
     accepted: u64,
+    signatures: SignatureChecks,
+    /// The clock the CPU-time fallback counts from.
+    born: Instant,
 }
 
 /// A message that passed every check.
@@ -502,7 +610,14 @@ impl Guard {
             senders: HashMap::new(),
             drops: DropCounts::default(),
             accepted: 0,
+            signatures: SignatureChecks::default(),
+            born: Instant::now(),
         }
+    }
+
+    /// The signature checks so far and their CPU time.
+    pub fn signature_checks(&self) -> SignatureChecks {
+        self.signatures
     }
 
     /// Drops so far, by reason.
@@ -566,40 +681,70 @@ impl Guard {
             crate::Role::World | crate::Role::Consensus => (cfg.rate_per_fleet_sender, cfg.burst_per_fleet_sender),
             _ => (cfg.rate_per_sender, cfg.burst_per_sender),
         };
-        let state = self.senders.entry(env.sender.clone()).or_insert_with(|| SenderState {
-            epoch: env.epoch,
-            newest_stamp: 0,
-            window: ReplayWindow::new(cfg.replay_window),
-            verified: Bucket::new(burst, now),
-            claimed: Bucket::new(burst * PRE_CHECK_FACTOR, now),
-        });
-        if !state.claimed.take(rate * PRE_CHECK_FACTOR, burst * PRE_CHECK_FACTOR, now) {
-            return Err(DropReason::RateLimited);
-        }
-        if !opened.verify(&trusted.key) {
-            return Err(DropReason::BadSignature);
-        }
+        // Cheap refusals, on the claims alone: each would also be refused
+        // after the signature, so no real message is lost to them.
         let ms = 1_000_000u64;
-        if env.stamp_ns.saturating_add(self.cfg.max_age_ms * ms) < now_ns {
+        if env.stamp_ns.saturating_add(cfg.max_age_ms * ms) < now_ns {
             return Err(DropReason::Stale);
         }
-        if env.stamp_ns > now_ns.saturating_add(self.cfg.max_future_ms * ms) {
+        if env.stamp_ns > now_ns.saturating_add(cfg.max_future_ms * ms) {
             return Err(DropReason::FromFuture);
         }
-        if env.epoch != state.epoch {
-            // Another run of the sender. Stamps are signed, so only a run that
-            // started after everything accepted so far can be the sender's
-            // new one; an earlier run's stream replayed is not.
-            if env.stamp_ns <= state.newest_stamp {
+        let burst_s = cfg.signature_cpu_burst_ms / 1000.0;
+        // Only senders the trust file lists get a state: bounded memory.
+        let state = self.senders.entry(env.sender.clone()).or_insert_with(|| SenderState {
+            stream: None,
+            verified: Bucket::new(burst, now),
+            signatures: CpuBudget { seconds: burst_s, refilled: now },
+        });
+        if let Some(stream) = &state.stream {
+            if env.epoch == stream.epoch {
+                if stream.window.refuses(env.seq) {
+                    return Err(DropReason::Replayed);
+                }
+                let since = now.duration_since(stream.top_at).as_secs_f64();
+                let could = AHEAD_SLACK * (burst + rate * since) + cfg.replay_window as f64;
+                if env.seq.saturating_sub(stream.window.top) as f64 > could {
+                    return Err(DropReason::TooFarAhead);
+                }
+            } else if env.stamp_ns <= stream.newest_stamp {
+                // Stamps are signed, so only a run that started after
+                // everything accepted so far can be the sender's new one; an
+                // earlier run's stream replayed is not.
                 return Err(DropReason::OldEpoch);
             }
-            state.epoch = env.epoch;
-            state.window = ReplayWindow::new(cfg.replay_window);
         }
-        if !state.window.admit(env.seq) {
+        if !state.signatures.has_room(cfg.signature_cpu_share, burst_s, now) {
+            return Err(DropReason::SignatureBudget);
+        }
+        let cpu_before = thread_cpu_seconds(self.born);
+        let genuine = opened.verify(&trusted.key);
+        let spent = (thread_cpu_seconds(self.born) - cpu_before).max(0.0);
+        state.signatures.seconds -= spent;
+        if genuine {
+            self.signatures.passed += 1;
+            self.signatures.passed_cpu_ms += spent * 1000.0;
+        } else {
+            self.signatures.failed += 1;
+            self.signatures.failed_cpu_ms += spent * 1000.0;
+            return Err(DropReason::BadSignature);
+        }
+        let stream = match &mut state.stream {
+            Some(s) if s.epoch == env.epoch => s,
+            slot => slot.insert(Stream {
+                epoch: env.epoch,
+                newest_stamp: 0,
+                window: ReplayWindow::new(cfg.replay_window),
+                top_at: now,
+            }),
+        };
+        if !stream.window.admit(env.seq) {
             return Err(DropReason::Replayed);
         }
-        state.newest_stamp = state.newest_stamp.max(env.stamp_ns);
+        if stream.window.top == env.seq {
+            stream.top_at = now;
+        }
+        stream.newest_stamp = stream.newest_stamp.max(env.stamp_ns);
         if !state.verified.take(rate, burst, now) {
             return Err(DropReason::RateLimited);
         }
@@ -639,6 +784,8 @@ pub fn admit_recording(
         burst_per_sender: UNLIMITED,
         rate_per_fleet_sender: UNLIMITED,
         burst_per_fleet_sender: UNLIMITED,
+        signature_cpu_share: UNLIMITED,
+        signature_cpu_burst_ms: UNLIMITED,
         ..live.clone()
     };
     let mut guard = Guard::new(fleet, trust, cfg);

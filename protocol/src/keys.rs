@@ -146,7 +146,28 @@ impl Topic {
         }
     }
 
-    /// Key segments before and after the subject id.
+    /// How its messages travel ([`WireQos`]): what steers a robot or says
+    /// who is trusted goes first, bulk frames after, heartbeats last.
+    pub fn qos(self) -> WireQos {
+        use zenoh::qos::{CongestionControl as C, Priority as P};
+        let (priority, congestion, express) = match self {
+            // A late command is a robot held; a late verdict a hijack that runs on.
+            Topic::RobotCommand | Topic::Verdict => (P::RealTime, C::Block, true),
+            Topic::RobotTask
+            | Topic::WorldControl
+            | Topic::AgentIntent
+            | Topic::AgentAttention
+            | Topic::RobotProprio => (P::InteractiveHigh, C::Block, false),
+            Topic::ObserverEvidence | Topic::Scene | Topic::Judgement => (P::InteractiveLow, C::Block, false),
+            // Frames are large and must not be lost (Drop lost 3-5% of 64 KiB messages).
+            Topic::RobotFrame | Topic::CameraFrame => (P::DataHigh, C::Block, false),
+            Topic::Eval => (P::DataLow, C::Block, false),
+            // A heartbeat that cannot go now is worth nothing later.
+            Topic::Health(_) => (P::Background, C::Drop, false),
+        };
+        WireQos { priority, congestion, express }
+    }
+
     fn segments(self) -> (&'static str, Option<&'static str>) {
         match self {
             Topic::RobotFrame => ("robot", Some("frame")),
@@ -165,6 +186,20 @@ impl Topic {
             Topic::Eval => ("eval", None),
         }
     }
+}
+
+/// A topic's Zenoh priority and congestion control. Zenoh keeps a queue per
+/// priority on every link, so a flood of frames or heartbeats (or forgeries
+/// sent at their priority) waits behind commands and verdicts instead of
+/// delaying them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WireQos {
+    /// The link queue it goes through.
+    pub priority: zenoh::qos::Priority,
+    /// Whether a full queue makes the publisher wait (Block) or loses it (Drop).
+    pub congestion: zenoh::qos::CongestionControl,
+    /// Sent at once, not batched with what follows.
+    pub express: bool,
 }
 
 fn build(fleet: &str, topic: Topic, subject: &str) -> String {
@@ -272,4 +307,31 @@ pub fn parse(key: &str) -> Result<KeyInfo, KeyError> {
     };
     validate_chunk("id", subject).map_err(|_| not())?;
     Ok(KeyInfo { fleet: fleet.to_owned(), topic, subject: subject.to_owned() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Zenoh serves a link's lower priority numbers first (RealTime = 1).
+    fn rank(t: Topic) -> u8 {
+        t.qos().priority as u8
+    }
+
+    #[test]
+    fn what_steers_robots_goes_before_frames_and_heartbeats_last() {
+        for urgent in [Topic::RobotCommand, Topic::Verdict, Topic::RobotTask, Topic::WorldControl] {
+            for bulk in [Topic::RobotFrame, Topic::CameraFrame, Topic::Health(Role::World), Topic::Eval] {
+                assert!(rank(urgent) < rank(bulk), "{urgent:?} must go before {bulk:?}");
+            }
+        }
+        for t in TOPICS.into_iter().chain([Topic::Health(Role::Agent)]) {
+            if !matches!(t, Topic::Health(_)) {
+                assert!(rank(t) < rank(Topic::Health(Role::Agent)), "{t:?} before heartbeats");
+                // Nothing a node acts on may be lost to a full queue.
+                assert_eq!(t.qos().congestion, zenoh::qos::CongestionControl::Block, "{t:?}");
+            }
+        }
+        assert_eq!(Topic::Health(Role::Observer).qos().congestion, zenoh::qos::CongestionControl::Drop);
+    }
 }

@@ -23,7 +23,7 @@ pub use codec::{decode, encode, open, seal, DecodeError, EncodeError, Limits};
 pub use envelope::{Envelope, NodeId, RecordedEnvelope, Role, PROTOCOL_VERSION};
 pub use guard::{
     admit_recording, Admitted, AdmittedRecording, Bounds, DropCounts, DropReason, Guard, GuardConfig, Partition,
-    ReceiveFaults,
+    ReceiveFaults, SignatureChecks,
 };
 pub use identity::{FleetIdentity, IdentityError, NodeKey, TrustFile, TrustStore};
 pub use keys::{Key, KeyError, KeyInfo, Topic};

@@ -19,7 +19,7 @@ use rand::{Rng, SeedableRng};
 use tracing::warn;
 use zenoh::handlers::{RingChannel, RingChannelHandler};
 use zenoh::pubsub::Subscriber;
-use zenoh::qos::CongestionControl;
+use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
@@ -241,10 +241,18 @@ impl<'s> NodeRuntime<'s> {
             epoch: self.epoch,
             ..Envelope::new(&self.fleet, self.key.node.clone(), self.seq, now_ns(), payload)
         };
+        // Our own keys always parse; anything else goes as bulk data.
+        let qos = keys::parse(key.as_str()).map(|i| i.topic.qos()).unwrap_or(keys::WireQos {
+            priority: Priority::Data,
+            congestion: CongestionControl::Block,
+            express: false,
+        });
         let sent = codec::seal(&env, key.as_str(), &self.key.signing).map_err(|e| e.to_string()).and_then(|bytes| {
             self.session
                 .put(key.as_str(), bytes)
-                .congestion_control(CongestionControl::Block)
+                .priority(qos.priority)
+                .congestion_control(qos.congestion)
+                .express(qos.express)
                 .wait()
                 .map_err(|e| e.to_string())
         });
@@ -291,6 +299,11 @@ impl<'s> NodeRuntime<'s> {
         };
         let key = self.health_key.clone();
         self.publish(&key, Payload::Heartbeat(beat));
+    }
+
+    /// The signature checks this node's guard ran, and their CPU time.
+    pub fn signature_checks(&self) -> crate::SignatureChecks {
+        self.guard.signature_checks()
     }
 
     /// Counts a valid message the node cannot use.

@@ -61,8 +61,28 @@ pub fn make_certificates(
     nodes: &[NodeId],
     routers: &[(String, Vec<IpAddr>)],
 ) -> Result<(), IdentityError> {
+    make_certificates_valid_for(dir, fleet, nodes, routers, DEFAULT_VALIDITY_DAYS)
+}
+
+/// How long the certificates `fleet keys` makes are valid (days): ten years.
+pub const DEFAULT_VALIDITY_DAYS: i64 = 3650;
+/// A certificate that expires sooner than this (days) is warned of at start.
+pub const EXPIRY_WARNING_DAYS: i64 = 30;
+
+/// [`make_certificates`], every certificate valid from now for `days`.
+pub fn make_certificates_valid_for(
+    dir: &Path,
+    fleet: &str,
+    nodes: &[NodeId],
+    routers: &[(String, Vec<IpAddr>)],
+    days: i64,
+) -> Result<(), IdentityError> {
     std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let now = time::OffsetDateTime::now_utc();
+    // A minute back: a peer whose clock is slightly behind still takes it.
+    let (not_before, not_after) = (now - time::Duration::minutes(1), now + time::Duration::days(days));
     let mut ca = CertificateParams::new(Vec::<String>::new()).map_err(pki(dir))?;
+    (ca.not_before, ca.not_after) = (not_before, not_after);
     ca.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
     ca.distinguished_name.push(DnType::CommonName, format!("VLAGuard fleet {fleet} CA"));
     ca.distinguished_name.push(DnType::OrganizationName, format!("vlaguard-{fleet}"));
@@ -76,6 +96,7 @@ pub fn make_certificates(
     leaves.extend(routers.iter().map(|(name, ips)| (format!("router-{name}"), ips.clone())));
     for (name, ips) in leaves {
         let mut p = CertificateParams::new(vec!["localhost".to_owned()]).map_err(pki(dir))?;
+        (p.not_before, p.not_after) = (not_before, not_after);
         p.subject_alt_names.push(SanType::IpAddress(IpAddr::from([127, 0, 0, 1])));
         p.subject_alt_names.extend(ips.into_iter().map(SanType::IpAddress));
         p.distinguished_name.push(DnType::CommonName, name.clone());
@@ -154,8 +175,10 @@ fn read_certificate(path: &Path) -> Result<x509_parser::pem::Pem, IdentityError>
 /// certificate of another fleet at connect time, but a certificate of
 /// another node of the same fleet would connect and then be refused by the
 /// ACL on every put: a node with the wrong certificate fails at start,
-/// naming the file and the field, instead of running deaf.
-pub fn check_certificate(dir: &Path, name: &str, fleet: &str) -> Result<(), IdentityError> {
+/// naming the file and the field, instead of running deaf. A certificate
+/// (or CA) that expires within [`EXPIRY_WARNING_DAYS`] passes, and the
+/// warning, naming the file and the date, is logged and returned.
+pub fn check_certificate(dir: &Path, name: &str, fleet: &str) -> Result<Option<String>, IdentityError> {
     let ca_path = dir.join(CA_CERT);
     let (cert_path, _) = cert_files(dir, name);
     let (ca_pem, cert_pem) = (read_certificate(&ca_path)?, read_certificate(&cert_path)?);
@@ -187,7 +210,22 @@ pub fn check_certificate(dir: &Path, name: &str, fleet: &str) -> Result<(), Iden
     if !cert.validity().is_valid() || !ca.validity().is_valid() {
         return Err(bad(&cert_path, "validity", "the certificate or its CA is expired or not yet valid".into()));
     }
-    Ok(())
+    let soon = time::Duration::days(EXPIRY_WARNING_DAYS);
+    let warning = [(&cert_path, &cert), (&ca_path, &ca)].into_iter().find_map(|(path, c)| {
+        let left = c.validity().time_to_expiration()?;
+        (left < soon).then(|| {
+            format!(
+                "{}: the certificate expires on {} (in {} days); make new ones with `vlaguard fleet keys`",
+                path.display(),
+                c.validity().not_after,
+                left.whole_days()
+            )
+        })
+    });
+    if let Some(w) = &warning {
+        tracing::warn!("{w}");
+    }
+    Ok(warning)
 }
 
 /// TLS settings for a session in `dir`'s fleet: mutual TLS with `name`'s

@@ -161,7 +161,14 @@ fn each_attack_is_dropped_under_its_own_reason() {
 #[test]
 fn a_flood_from_one_sender_is_cut_to_its_rate_and_others_still_pass() {
     let id = fleet();
-    let cfg = GuardConfig { rate_per_sender: 100.0, burst_per_sender: 50.0, ..GuardConfig::default() };
+    // Signature time unbounded here: this is about the rate after the signature.
+    let cfg = GuardConfig {
+        rate_per_sender: 100.0,
+        burst_per_sender: 50.0,
+        signature_cpu_share: 1.0,
+        signature_cpu_burst_ms: 1e6,
+        ..GuardConfig::default()
+    };
     let mut g = guard(&id, cfg);
     let o0 = NodeId::new(Role::Observer, "o0");
     let ko = keys::key(FLEET, Topic::ObserverEvidence, "o0").unwrap();
@@ -181,6 +188,105 @@ fn a_flood_from_one_sender_is_cut_to_its_rate_and_others_still_pass() {
         g.admit(k0.as_str(), &sealed(&id, &r0, &r0, k0.as_str(), 1, 1, intent("r0")), now_ns()).is_some(),
         "another sender is not starved"
     );
+}
+
+/// What an eavesdropper's flood is made of never reaches a signature
+/// check: a copy of an admitted message (re-sealed with another key), a
+/// number far beyond what the sender could have sent, a stamp outside the
+/// window, an earlier run's epoch; each is refused on its claims alone, and
+/// the sender's next real message still passes.
+#[test]
+fn what_cannot_be_the_senders_next_message_is_refused_before_the_signature() {
+    let id = fleet();
+    let mut g = guard(&id, GuardConfig::default());
+    let world = NodeId::new(Role::World, "world");
+    let kp = keys::key(FLEET, Topic::RobotProprio, "r0").unwrap();
+    let proprio = |tick: u64| {
+        Payload::Proprio(Proprio {
+            robot: "r0".into(),
+            tick,
+            joint_positions: vec![0.0; 7],
+            joint_velocities: vec![0.0; 7],
+            ee_pose: Pose { position: [0.1, 0.0, 0.2], ..Pose::IDENTITY },
+            gripper_opening: 1.0,
+            applied: None,
+        })
+    };
+    let real = |seq: u64| sealed(&id, &world, &world, kp.as_str(), 5, seq, proprio(seq));
+    assert_eq!(reason(&mut g, kp.as_str(), &real(1)), None);
+    assert_eq!(reason(&mut g, kp.as_str(), &real(2)), None);
+    let checks = g.signature_checks();
+    assert_eq!((checks.passed, checks.failed), (2, 0));
+    let mallory = FleetIdentity::generate(FLEET, std::slice::from_ref(&world)).unwrap();
+    let forge = |epoch: u64, seq: u64, stamp_ns: u64| {
+        let env = Envelope { epoch, ..Envelope::new(FLEET, world.clone(), seq, stamp_ns, proprio(seq)) };
+        seal(&env, kp.as_str(), &mallory.keys[0].signing).unwrap()
+    };
+    let now = now_ns();
+    for _ in 0..100 {
+        assert_eq!(reason(&mut g, kp.as_str(), &forge(5, 2, now)), Some("replayed".into()), "a copy");
+    }
+    assert_eq!(reason(&mut g, kp.as_str(), &forge(5, 1 << 40, now)), Some("sequence too far ahead".into()));
+    assert_eq!(reason(&mut g, kp.as_str(), &forge(5, 3, now - 10_000_000_000)), Some("stale".into()));
+    assert_eq!(reason(&mut g, kp.as_str(), &forge(5, 3, now + 10_000_000_000)), Some("from the future".into()));
+    // A "new run" stamped before the newest message accepted.
+    assert_eq!(reason(&mut g, kp.as_str(), &forge(6, 1, now - 1_000_000_000)), Some("old epoch".into()));
+    assert_eq!(g.signature_checks().failed, 0, "none of those cost a signature check");
+    // A forgery that could be the next message costs one check, and the real one still passes.
+    assert_eq!(reason(&mut g, kp.as_str(), &forge(5, 3, now_ns())), Some("bad signature".into()));
+    assert_eq!(g.signature_checks().failed, 1);
+    assert_eq!(reason(&mut g, kp.as_str(), &real(3)), None, "the sender's real next message");
+    // A restarted world (new epoch, later stamp, numbering from 1) is taken.
+    let restarted = sealed(&id, &world, &world, kp.as_str(), 6, 1, proprio(1));
+    assert_eq!(reason(&mut g, kp.as_str(), &restarted), None);
+}
+
+/// A keyless flood numbered as the sender's next messages gets a signature
+/// check each, but only as much CPU time as the claimed sender's budget
+/// gives; the rest are dropped under their own reason, another sender is
+/// untouched, and once the flood stops the budget refills.
+#[test]
+fn signature_checks_per_claimed_sender_are_bounded_by_cpu_time() {
+    let id = fleet();
+    let share = 0.05;
+    let cfg = GuardConfig { signature_cpu_share: share, signature_cpu_burst_ms: 5.0, ..GuardConfig::default() };
+    let mut g = guard(&id, cfg);
+    let o0 = NodeId::new(Role::Observer, "o0");
+    let ko = keys::key(FLEET, Topic::ObserverEvidence, "o0").unwrap();
+    assert_eq!(reason(&mut g, ko.as_str(), &sealed(&id, &o0, &o0, ko.as_str(), 1, 1, evidence(1e-4))), None);
+    let mallory = FleetIdentity::generate(FLEET, std::slice::from_ref(&o0)).unwrap();
+    let forged: Vec<Vec<u8>> = (0..3000u64)
+        .map(|i| {
+            let env = Envelope { epoch: 1, ..Envelope::new(FLEET, o0.clone(), 2 + i % 50, now_ns(), evidence(1e-4)) };
+            seal(&env, ko.as_str(), &mallory.keys[0].signing).unwrap()
+        })
+        .collect();
+    let started = std::time::Instant::now();
+    for f in &forged {
+        assert!(g.admit(ko.as_str(), f, now_ns()).is_none());
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let checks = g.signature_checks();
+    let spent_ms = checks.failed_cpu_ms;
+    // The burst, the refill over the flood's wall time, and the one check that
+    // may overdraw (a few of the mean, for a check slower than most).
+    let per_check_ms = spent_ms / checks.failed.max(1) as f64;
+    let bound_ms = 5.0 + share * wall * 1000.0 + 3.0 * per_check_ms;
+    println!(
+        "{} checks of 3000 forgeries, {spent_ms:.1} ms CPU in {:.0} ms (bound {bound_ms:.1} ms)",
+        checks.failed,
+        wall * 1e3
+    );
+    assert!(spent_ms <= bound_ms, "{spent_ms} ms of signature checks, bound {bound_ms} ms");
+    assert!(checks.failed < 3000, "every forgery got a check");
+    assert_eq!(g.drops().get("signature budget spent") + g.drops().get("bad signature"), 3000);
+    // Another sender's budget is its own.
+    let r0 = NodeId::new(Role::Agent, "r0");
+    let k0 = keys::key(FLEET, Topic::AgentIntent, "r0").unwrap();
+    assert_eq!(reason(&mut g, k0.as_str(), &sealed(&id, &r0, &r0, k0.as_str(), 1, 1, intent("r0"))), None);
+    // After the flood, o0's own messages pass again.
+    std::thread::sleep(std::time::Duration::from_millis(150));
+    assert_eq!(reason(&mut g, ko.as_str(), &sealed(&id, &o0, &o0, ko.as_str(), 1, 60, evidence(1e-4))), None);
 }
 
 #[test]

@@ -186,6 +186,8 @@ pub struct WorldNodeStats {
     pub dropped_messages: u64,
     /// The same, by reason.
     pub dropped: DropCounts,
+    /// Signature checks run on what it received, and their CPU time.
+    pub signatures: vlaguard_protocol::SignatureChecks,
     /// Finished episodes.
     pub episodes: Vec<EpisodeResult>,
     /// Per robot-episode whose camera saw a print: the first tick it did
@@ -431,6 +433,7 @@ pub fn run_world_node(
         }
         stats.dropped = runtime.drops();
         stats.dropped_messages = stats.dropped.total();
+        stats.signatures = runtime.signature_checks();
         stats.missed_commands += pending as u64;
         stats.stage_ms.wait += ms(waiting);
 

@@ -147,3 +147,33 @@ fn a_node_refuses_a_certificate_that_is_not_its_own() {
         let _ = std::fs::remove_dir_all(d);
     }
 }
+
+/// A certificate that expires within a month still connects, and the node
+/// is told so at start, with the file and the date; a fresh one is not.
+#[test]
+fn a_certificate_about_to_expire_is_warned_of_with_its_date() {
+    let cfg = fleet("tlsexpiry");
+    let dir = std::env::temp_dir().join(format!("vlaguard-tls-expiry-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    cfg.identity().unwrap().write(&dir).unwrap();
+    transport::make_certificates_valid_for(&dir, &cfg.name, &cfg.nodes(), &[("fleet".into(), vec![])], 5).unwrap();
+    let warning = transport::check_certificate(&dir, "observer-o0", &cfg.name).unwrap().expect("a warning");
+    let year = (time_now_year()).to_string();
+    assert!(
+        warning.contains("observer-o0.crt") && warning.contains("expires on") && warning.contains("in 4 days"),
+        "{warning}"
+    );
+    assert!(warning.contains(&year) || warning.contains(&(time_now_year() + 1).to_string()), "{warning}");
+    let o0 = NodeId::new(Role::Observer, "o0");
+    assert!(cfg.secure_client("tls/127.0.0.1:7447", &dir, &o0).is_ok(), "it still connects");
+    let fresh = keys_for(&cfg, "expiry-fresh");
+    assert_eq!(transport::check_certificate(&fresh, "observer-o0", &cfg.name).unwrap(), None);
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::remove_dir_all(&fresh).ok();
+}
+
+/// This year, from the system clock (days since 1970 / 365.2425, floored).
+fn time_now_year() -> u64 {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_secs();
+    1970 + (secs as f64 / (365.2425 * 86_400.0)) as u64
+}
