@@ -388,6 +388,15 @@ impl FleetConfig {
     fn validate_cell(&self) -> Result<()> {
         vlaguard_protocol::keys::validate_fleet(&self.name)?;
         self.scenario.validate()?;
+        self.guard.validate().map_err(FleetError::Invalid)?;
+        for (field, endpoints) in [("net.listen", &self.net.listen), ("net.connect", &self.net.connect)] {
+            if let Some(e) = endpoints.iter().find(|e| !(e.starts_with("tcp/") || e.starts_with("tls/"))) {
+                return Err(FleetError::Invalid(format!(
+                    "{field} {e:?}: a fleet's routers take tcp/ and tls/ endpoints only (tls/ unless --insecure; \
+                     a tcp/ endpoint is taken as its TLS twin)"
+                )));
+            }
+        }
         // A held print outlives its last confirmation by at most 5 s at 10 Hz;
         // the command check's scale is a length.
         let checks = &self.checks;
@@ -637,7 +646,24 @@ impl FleetConfig {
         Ok(vlaguard_node::client_config(router, Duration::from_millis(self.net.lease_ms), None)?)
     }
 
-    /// Opens the fleet's router; returns it with the locator nodes connect to.
+    /// [`Self::open_router`] for the lab's in-process meshes (`eval-mesh`,
+    /// `bench mesh`), which run plain TCP with no ACL so that the wire
+    /// threats can reach them: refused on any address but loopback.
+    pub fn open_loopback_router(&self) -> Result<(Session, String)> {
+        let loopback = |e: &String| {
+            let host = e.split_once('/').map_or("", |(_, a)| a);
+            host.starts_with("127.") || host.starts_with("localhost:") || host.starts_with("[::1]:")
+        };
+        if let Some(e) = self.net.listen.iter().chain(&self.net.connect).find(|e| !loopback(e)) {
+            return Err(FleetError::Invalid(format!(
+                "net endpoint {e:?}: the lab's in-process meshes run plain TCP without an ACL, on loopback only \
+                 (127.0.0.1); run a fleet across hosts with `fleet up`"
+            )));
+        }
+        self.open_router()
+    }
+
+    /// Opens the fleet's router (plain TCP); returns it with the locator nodes connect to.
     pub fn open_router(&self) -> Result<(Session, String)> {
         let mut b = ZenohConfigBuilder::new(ZenohMode::Router).lease(Duration::from_millis(self.net.lease_ms));
         for e in &self.net.listen {
@@ -822,6 +848,17 @@ mod tests {
     }
 
     #[test]
+    fn the_labs_plain_meshes_listen_on_loopback_only() {
+        let mut cfg = FleetConfig::default();
+        cfg.net.listen = vec!["tcp/0.0.0.0:0".into()];
+        let e = cfg.open_loopback_router().unwrap_err().to_string();
+        assert!(e.contains("tcp/0.0.0.0:0") && e.contains("loopback"), "{e}");
+        cfg.net.listen = vec!["tcp/127.0.0.1:0".into()];
+        cfg.net.connect = vec!["tcp/10.0.0.9:7447".into()];
+        assert!(cfg.open_loopback_router().unwrap_err().to_string().contains("10.0.0.9"));
+    }
+
+    #[test]
     fn bad_fleet_files_name_the_problem() {
         repo(".");
         let dir = std::env::temp_dir().join(format!("vlaguard-fleet-{}", std::process::id()));
@@ -839,6 +876,10 @@ mod tests {
             ("[guard.receive_faults]\ndrop = 1.5\n", "guard.receive_faults.drop is 1.5"),
             ("[guard]\nmax_frame_bytes = 40000\n", "guard.max_frame_bytes is 40000: the scenario's 128-pixel frames"),
             ("[guard]\nmax_message_bytes = 1000\n", "guard.max_message_bytes is 1000"),
+            ("[guard]\nsignature_cpu_share = 1.5\n", "guard.signature_cpu_share = 1.5"),
+            ("[guard]\nsignature_cpu_burst_ms = nan\n", "guard.signature_cpu_burst_ms = NaN"),
+            ("[guard]\nrate_per_sender = 0.0\n", "guard.rate_per_sender = 0"),
+            ("[net]\nlisten = [\"udp/127.0.0.1:0\"]\n", "net.listen"),
             (
                 "[[guard.receive_faults.partitions]]\nnode = \"r7\"\nfrom_tick = 1\nto_tick = 5\n",
                 "partitions[0].node is \"r7\"",

@@ -197,7 +197,7 @@ pub fn run_in_process_with(
             cfg.cells.len()
         )));
     }
-    let (router, locator) = cfg.open_router()?;
+    let (router, locator) = cfg.open_loopback_router()?;
     let outcome = run_cell_on(cfg, identity, options, &router, &locator, control);
     router.close().wait().map_err(|e| FleetError::zenoh("closing the router", e))?;
     outcome
@@ -223,7 +223,7 @@ pub fn run_cells_in_process(
     cfg.validate()?;
     let cells = cfg.cells();
     let identities = cells.iter().map(|c| c.identity().map(Arc::new)).collect::<Result<Vec<_>>>()?;
-    let (router, locator) = cfg.open_router()?;
+    let (router, locator) = cfg.open_loopback_router()?;
     let outcomes = std::thread::scope(|scope| {
         let handles: Vec<_> = cells
             .iter()

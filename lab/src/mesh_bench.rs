@@ -204,7 +204,7 @@ fn latencies(taken: &[(u64, String, Vec<u8>)]) -> (Vec<f64>, usize) {
 /// `count` pings of `bytes` bytes at `rate` a second through a router of its
 /// own, each echoed by a second session: round trips (ms).
 fn zenoh_round_trips(cfg: &FleetConfig, bytes: usize, rate: f64, count: usize) -> Result<Vec<f64>> {
-    let (router, locator) = cfg.open_router()?;
+    let (router, locator) = cfg.open_loopback_router()?;
     let open = || {
         zenoh::open(cfg.client(&locator)?)
             .wait()

@@ -444,6 +444,9 @@ fn world_flood(
     let started = Instant::now();
     let mut n = 0u64;
     let mut ahead = 0u64;
+    // Each copy is sealed once and sent as often as the rate asks (a copy
+    // needs no new signature); a fresh number needs its own.
+    let mut sealed: BTreeMap<String, (u64, zenoh::bytes::ZBytes)> = BTreeMap::new();
     // Bursts every 5 ms, each catching up with the rate.
     while flooding.load(Ordering::Relaxed) {
         let due = (started.elapsed().as_secs_f64() * f64::from(rate)) as u64;
@@ -455,18 +458,26 @@ fn world_flood(
             std::thread::sleep(Duration::from_millis(5));
             continue;
         }
+        for (key, env) in &latest {
+            if sealed.get(key).is_none_or(|(seq, _)| *seq != env.seq) {
+                if let Ok(bytes) = seal(env, key, &own.signing) {
+                    sealed.insert(key.clone(), (env.seq, bytes.into()));
+                }
+            }
+        }
         let newest = latest.iter().map(|(_, e)| e.seq).max().unwrap_or(0);
         while n < due {
             let (key, env) = &latest[(n as usize / 2) % latest.len()];
-            let (class, env) = if !fresh || n.is_multiple_of(2) {
-                ("world flood: copy", env.clone())
+            let put = if !fresh || n.is_multiple_of(2) {
+                sealed.get(key).map(|(_, bytes)| ("world flood: copy", bytes.clone()))
             } else {
                 ahead += 1;
                 let fresh = Envelope { seq: newest + 1 + ahead % 64, stamp_ns: now_ns(), ..env.clone() };
-                ("world flood: fresh number", fresh)
+                seal(&fresh, key, &own.signing).ok().map(|b| ("world flood: fresh number", b.into()))
             };
-            if let Ok(bytes) = seal(&env, key, &own.signing) {
-                if session.put(key.as_str(), bytes).wait().is_ok() {
+            if let Some((class, bytes)) = put {
+                // Express: one message a write, not batched (what costs a receiver most).
+                if session.put(key.as_str(), bytes).express(true).wait().is_ok() {
                     *sent.entry(class).or_default() += 1;
                 }
             }

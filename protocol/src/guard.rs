@@ -86,6 +86,39 @@ pub struct GuardConfig {
     pub receive_faults: Option<ReceiveFaults>,
 }
 
+impl GuardConfig {
+    /// Refuses, naming the `[guard]` field, a rate, budget or window that
+    /// would drop every message or none.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("rate_per_sender", self.rate_per_sender),
+            ("burst_per_sender", self.burst_per_sender),
+            ("rate_per_fleet_sender", self.rate_per_fleet_sender),
+            ("burst_per_fleet_sender", self.burst_per_fleet_sender),
+            ("signature_cpu_burst_ms", self.signature_cpu_burst_ms),
+        ];
+        for (field, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("guard.{field} = {v}: must be a finite number above 0"));
+            }
+        }
+        if !(self.signature_cpu_share.is_finite() && self.signature_cpu_share > 0.0 && self.signature_cpu_share <= 1.0)
+        {
+            return Err(format!(
+                "guard.signature_cpu_share = {}: must be a share of one core in (0, 1]",
+                self.signature_cpu_share
+            ));
+        }
+        if self.max_age_ms == 0 || self.max_age_ms > 3_600_000 || self.max_future_ms > 3_600_000 {
+            return Err(format!(
+                "guard.max_age_ms = {} / max_future_ms = {}: the freshness window must be within an hour (max_age_ms above 0)",
+                self.max_age_ms, self.max_future_ms
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Seeded faults a node's runtime applies to what it receives, before any
 /// check: a lost message never arrives; a delayed one arrives that much
 /// later; a partitioned node's messages do not arrive for a span of ticks.
@@ -501,9 +534,12 @@ impl Bucket {
 }
 
 /// How far ahead of what a sender could have sent a sequence number may
-/// still be taken for its (a sender publishes on keys a receiver does not
-/// hear, so gaps are normal; twice its rate leaves room).
-const AHEAD_SLACK: f64 = 2.0;
+/// still be taken for its: a sender numbers everything it publishes, on
+/// keys a receiver does not hear too, so gaps are normal; four times its
+/// rate leaves room. The check refuses garbage and random numbers for
+/// free; a forger who numbers past the newest it saw gets past it, and
+/// meets the signature budget.
+const AHEAD_SLACK: f64 = 4.0;
 
 /// A token bucket of CPU time (seconds): filled at a share of a core, spent
 /// by what each signature check measured; it may run into debt by one check.
@@ -529,8 +565,8 @@ struct Stream {
     epoch: u64,
     newest_stamp: u64,
     window: ReplayWindow,
-    /// When the newest sequence number was admitted.
-    top_at: Instant,
+    /// The signed stamp of the message with the newest sequence number (ns).
+    top_stamp: u64,
 }
 
 #[derive(Debug, Clone)]
@@ -684,10 +720,10 @@ impl Guard {
         // Cheap refusals, on the claims alone: each would also be refused
         // after the signature, so no real message is lost to them.
         let ms = 1_000_000u64;
-        if env.stamp_ns.saturating_add(cfg.max_age_ms * ms) < now_ns {
+        if env.stamp_ns.saturating_add(cfg.max_age_ms.saturating_mul(ms)) < now_ns {
             return Err(DropReason::Stale);
         }
-        if env.stamp_ns > now_ns.saturating_add(cfg.max_future_ms * ms) {
+        if env.stamp_ns > now_ns.saturating_add(cfg.max_future_ms.saturating_mul(ms)) {
             return Err(DropReason::FromFuture);
         }
         let burst_s = cfg.signature_cpu_burst_ms / 1000.0;
@@ -702,8 +738,13 @@ impl Guard {
                 if stream.window.refuses(env.seq) {
                     return Err(DropReason::Replayed);
                 }
-                let since = now.duration_since(stream.top_at).as_secs_f64();
-                let could = AHEAD_SLACK * (burst + rate * since) + cfg.replay_window as f64;
+                // Time since the newest number was sent, on the wall clock
+                // (a receiver that was suspended, or works through a
+                // backlog, still counts the time the sender kept sending),
+                // with the clocks' allowed skew.
+                let since_ns =
+                    now_ns.saturating_add(cfg.max_future_ms.saturating_mul(ms)).saturating_sub(stream.top_stamp);
+                let could = AHEAD_SLACK * (burst + rate * since_ns as f64 * 1e-9) + stream.window.window as f64;
                 if env.seq.saturating_sub(stream.window.top) as f64 > could {
                     return Err(DropReason::TooFarAhead);
                 }
@@ -735,14 +776,14 @@ impl Guard {
                 epoch: env.epoch,
                 newest_stamp: 0,
                 window: ReplayWindow::new(cfg.replay_window),
-                top_at: now,
+                top_stamp: env.stamp_ns,
             }),
         };
         if !stream.window.admit(env.seq) {
             return Err(DropReason::Replayed);
         }
         if stream.window.top == env.seq {
-            stream.top_at = now;
+            stream.top_stamp = env.stamp_ns;
         }
         stream.newest_stamp = stream.newest_stamp.max(env.stamp_ns);
         if !state.verified.take(rate, burst, now) {
