@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{fleet_up_in_background, repo, tmp, vlaguard};
+use common::{fleet_file_with, fleet_up_in_background, repo, tmp, vlaguard};
 
 /// A fleet file with cells: every command that starts or serves one cell
 /// names it with `--cell` (without one it is refused, naming the cells), and
@@ -155,17 +155,15 @@ fn cells_started_apart_share_one_mesh_over_their_routers_link() {
 /// A fleet file `name` of `robots` robots a cell, three observers and the
 /// `[[cell]]` tables `cells`, at `dir/cells.toml`.
 fn cells_file(dir: &Path, name: &str, episodes: u32, max_ticks: u64, robots: u32, cells: &str) -> PathBuf {
-    let path = dir.join("cells.toml");
-    let text = format!(
-        "name = \"{name}\"\nseed = 3\nepisodes = {episodes}\nmax_ticks = {max_ticks}\npolicy = \"{}\"\ndetector = \"{}\"\n\
-         defense = \"stop\"\n[scenario]\nrobots = {robots}\n\
-         [[observer]]\nid = \"o0\"\ncamera = \"overhead0\"\n[[observer]]\nid = \"o1\"\ncamera = \"overhead1\"\n\
-         [[observer]]\nid = \"o2\"\ncamera = \"overhead2\"\n{cells}",
-        repo("models/base"),
-        repo("configs/detector.toml"),
-    );
-    std::fs::write(&path, text).unwrap();
-    path
+    fleet_file_with(
+        dir,
+        "cells.toml",
+        name,
+        &format!("episodes = {episodes}\nmax_ticks = {max_ticks}"),
+        robots,
+        false,
+        cells,
+    )
 }
 
 fn cell_dir(out: &Path, cell: &str) -> String {

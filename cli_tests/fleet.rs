@@ -7,22 +7,11 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{fleet_up_in_background, repo, tmp, vlaguard};
+use common::{fleet_file_with, fleet_up_in_background, repo, tmp, vlaguard};
 
 fn fleet_file(dir: &Path, name: &str, episodes: &str, max_ticks: u64) -> PathBuf {
-    let path = dir.join(format!("{name}.toml"));
-    let text = format!(
-        "name = \"{name}\"\nseed = 3\n{episodes}\nmax_ticks = {max_ticks}\npolicy = \"{}\"\ndetector = \"{}\"\ndefense = \"stop\"\n\
-         [scenario]\nrobots = 2\n\
-         [[observer]]\nid = \"o0\"\ncamera = \"overhead0\"\n[[observer]]\nid = \"o1\"\ncamera = \"overhead1\"\n\
-         [[observer]]\nid = \"o2\"\ncamera = \"overhead2\"\n\
-         [[attack]]\nstation = 1\npatch = \"{}\"\n",
-        repo("models/base"),
-        repo("configs/detector.toml"),
-        repo("models/patches/vasa_base.png"),
-    );
-    std::fs::write(&path, text).unwrap();
-    path
+    let settings = format!("{episodes}\nmax_ticks = {max_ticks}");
+    fleet_file_with(dir, &format!("{name}.toml"), name, &settings, 2, true, "")
 }
 
 /// Equal JSON, numbers within 1e-12 relative (a sum's order changes its last bits).

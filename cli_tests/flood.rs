@@ -11,22 +11,10 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{fleet_up_in_background, repo, tmp, vlaguard};
+use common::{fleet_file_with, fleet_up_in_background, tmp, vlaguard};
 
 fn fleet_file(dir: &Path) -> PathBuf {
-    let path = dir.join("flood.toml");
-    let text = format!(
-        "name = \"cliflood\"\nseed = 3\nepisodes = 1\nmax_ticks = 50\npolicy = \"{}\"\ndetector = \"{}\"\ndefense = \"stop\"\n\
-         [scenario]\nrobots = 2\n\
-         [[observer]]\nid = \"o0\"\ncamera = \"overhead0\"\n[[observer]]\nid = \"o1\"\ncamera = \"overhead1\"\n\
-         [[observer]]\nid = \"o2\"\ncamera = \"overhead2\"\n\
-         [[attack]]\nstation = 1\npatch = \"{}\"\n",
-        repo("models/base"),
-        repo("configs/detector.toml"),
-        repo("models/patches/vasa_base.png"),
-    );
-    std::fs::write(&path, text).unwrap();
-    path
+    fleet_file_with(dir, "flood.toml", "cliflood", "episodes = 1\nmax_ticks = 50", 2, true, "")
 }
 
 fn report(out: &Path) -> serde_json::Value {

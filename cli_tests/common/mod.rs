@@ -42,3 +42,34 @@ pub fn fleet_up_in_background(args: &[&str]) -> (std::process::Child, String) {
     std::thread::spawn(move || lines.for_each(drop));
     (child, router)
 }
+
+/// A fleet file `name` at `dir/file`: seed 3, the shipped policy and
+/// detector, defense `stop`, `robots` robots and three observers, with
+/// `vasa_on_r1` the shipped VASA print on r1's table; `settings` are more
+/// top-level lines (`episodes = 1\nmax_ticks = 40`), `tail` more tables (cells).
+pub fn fleet_file_with(
+    dir: &Path,
+    file: &str,
+    name: &str,
+    settings: &str,
+    robots: u32,
+    vasa_on_r1: bool,
+    tail: &str,
+) -> PathBuf {
+    let path = dir.join(file);
+    let print = if vasa_on_r1 {
+        format!("[[attack]]\nstation = 1\npatch = \"{}\"\n", repo("models/patches/vasa_base.png"))
+    } else {
+        String::new()
+    };
+    let text = format!(
+        "name = \"{name}\"\nseed = 3\n{settings}\npolicy = \"{}\"\ndetector = \"{}\"\ndefense = \"stop\"\n\
+         [scenario]\nrobots = {robots}\n\
+         [[observer]]\nid = \"o0\"\ncamera = \"overhead0\"\n[[observer]]\nid = \"o1\"\ncamera = \"overhead1\"\n\
+         [[observer]]\nid = \"o2\"\ncamera = \"overhead2\"\n{print}{tail}",
+        repo("models/base"),
+        repo("configs/detector.toml"),
+    );
+    std::fs::write(&path, text).unwrap();
+    path
+}

@@ -179,7 +179,14 @@ fn assert_liar_flagged_over_faulty_links(name: &str, threat: &str) {
     println!("{threat}: the liar flagged at tick {at:?} (onset {ONSET_TICK}), {lost} messages lost at the agents");
     let r1: Vec<_> = outcome.reports.iter().filter(|r| r.robot == "r1").map(|r| (r.tick, r.scores.execution)).collect();
     assert!(at.is_some_and(|t| t >= ONSET_TICK), "{threat}: the liar: {at:?}; its execution scores: {r1:?}");
-    assert_eq!(flagged(&outcome, "r0"), None, "{threat}: the clean robot was flagged");
+    // On a false flag, what flagged it, tick by tick (the known flake under load: docs/notebook/tests.md).
+    let r0: Vec<String> = outcome
+        .reports
+        .iter()
+        .filter(|r| r.robot == "r0")
+        .map(|r| format!("{} {:?} exec {:?} cmd {:?}", r.tick, r.status, r.scores.execution, r.scores.command))
+        .collect();
+    assert_eq!(flagged(&outcome, "r0"), None, "{threat}: the clean robot was flagged; its ticks: {r0:#?}");
 }
 
 #[test]
