@@ -71,10 +71,11 @@ fn an_insecure_fleet_shrugs_off_a_keyless_flood_under_the_worlds_name() {
     let (base, attacked) = (report(&base), report(&attacked));
     println!(
         "flood: {sent} copies in 6 s; fleet runs {:.1} s unattacked, {:.1} s attacked ({base_s:.1} / {attacked_s:.1} s \
-         with start-up and the attacker); replayed drops {}, signature checks failed {} ({:.1} ms CPU)",
+         with start-up and the attacker); replayed drops {}, stale {}, signature checks failed {} ({:.1} ms CPU)",
         base["wall_seconds"].as_f64().unwrap_or(f64::NAN),
         attacked["wall_seconds"].as_f64().unwrap_or(f64::NAN),
         sum(&attacked, "node_dropped", "replayed"),
+        sum(&attacked, "node_dropped", "stale"),
         sum(&attacked, "signature_checks", "failed"),
         attacked["signature_checks"].as_object().unwrap().values().filter_map(|v| v["failed_cpu_ms"].as_f64()).sum::<f64>()
     );
@@ -82,8 +83,11 @@ fn an_insecure_fleet_shrugs_off_a_keyless_flood_under_the_worlds_name() {
     for (node, code) in attacked["node_exit"].as_object().unwrap() {
         assert_eq!(code, 0, "{node} exited with {code} under the flood");
     }
-    // The copies were refused before their signatures, by reason.
-    assert!(sum(&attacked, "node_dropped", "replayed") >= sent / 2, "{}", attacked["node_dropped"]);
+    // The copies were refused before their signatures, by reason: as replays,
+    // or, once the copy the attacker keeps sending is 2 s old (a slow world
+    // on a loaded machine), as stale.
+    let refused = sum(&attacked, "node_dropped", "replayed") + sum(&attacked, "node_dropped", "stale");
+    assert!(refused >= sent / 2, "{}", attacked["node_dropped"]);
     assert!(sum(&attacked, "signature_checks", "failed") <= sent / 100, "{}", attacked["signature_checks"]);
     // And the fleet did what it does unattacked.
     assert_eq!(outcome(&attacked), outcome(&base), "the flood changed who was flagged or who succeeded");
