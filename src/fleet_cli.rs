@@ -183,7 +183,7 @@ pub fn run(command: FleetCommand) -> Result<()> {
                 if let Some(k) = &keys {
                     args.extend(["--keys".into(), k.display().to_string()]);
                 }
-                args.extend(SecurityArgs::flags(security).iter().map(|f| f.to_string()));
+                args.extend(SecurityArgs::flags(security));
                 if let Some(r) = &record {
                     args.extend(["--record".into(), r.display().to_string()]);
                 }

@@ -646,7 +646,7 @@ pub fn run(command: LabCommand) -> Result<()> {
                 flood_rate,
                 tls: tls_ca
                     .map(|root_ca| vlaguard_mesh_attacker::OutsiderTls { root_ca, certificate: tls_cert.zip(tls_key) }),
-                ..vlaguard_mesh_attacker::AttackPlan::world_flood(0, false)
+                ..vlaguard_mesh_attacker::AttackPlan::nothing()
             };
             for t in &threat {
                 let Some(attack) = t.network_attack(&stolen_id) else {

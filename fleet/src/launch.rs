@@ -155,7 +155,7 @@ pub fn up_cells(cfg: &FleetConfig, file: &Path, keys: Option<&Path>, security: L
         if let Some(k) = keys {
             args.extend(["--keys".into(), k.join(&cell.name).display().to_string()]);
         }
-        args.extend(SecurityArgs::flags(security).iter().map(|f| f.to_string()));
+        args.extend(SecurityArgs::flags(security));
         let node = spawn_program(&exe, &format!("cell-{}", cell.name), &args, out)?;
         println!(
             "cell {}: fleet up running (pid {}); its log {}, its report in {}",
@@ -411,7 +411,7 @@ pub fn up(
             "--lease-ms".into(),
             cfg.net.lease_ms.to_string(),
         ];
-        v.extend(SecurityArgs::flags(security).iter().map(|f| f.to_string()));
+        v.extend(SecurityArgs::flags(security));
         v.extend_from_slice(extra);
         v
     };

@@ -76,33 +76,23 @@ pub struct AttackPlan {
 }
 
 impl AttackPlan {
-    /// Everything (the stolen key's part where one is given), no keyless flood.
-    pub fn all(stolen: Option<NodeKey>) -> Self {
-        Self {
-            replay: true,
-            forge: true,
-            sybil: true,
-            stolen,
-            flood_rate: 10_000,
-            world_flood_rate: 0,
-            world_flood_fresh: false,
-            tls: None,
-        }
-    }
-
-    /// Nothing but the keyless world flood at `rate` messages a second
-    /// (`fresh`: half of it freshly numbered).
-    pub fn world_flood(rate: u32, fresh: bool) -> Self {
+    /// No attack at all: what the others are made from.
+    pub fn nothing() -> Self {
         Self {
             replay: false,
             forge: false,
             sybil: false,
             stolen: None,
             flood_rate: 0,
-            world_flood_rate: rate,
-            world_flood_fresh: fresh,
+            world_flood_rate: 0,
+            world_flood_fresh: false,
             tls: None,
         }
+    }
+
+    /// Everything (the stolen key's part where one is given), no keyless flood.
+    pub fn all(stolen: Option<NodeKey>) -> Self {
+        Self { replay: true, forge: true, sybil: true, stolen, flood_rate: 10_000, ..Self::nothing() }
     }
 }
 

@@ -115,11 +115,11 @@ impl SecurityArgs {
         }
     }
 
-    /// The flags that ask for `mode` again (for a child process).
-    pub fn flags(mode: LinkSecurity) -> &'static [&'static str] {
+    /// The arguments that ask a child process for `mode` again.
+    pub fn flags(mode: LinkSecurity) -> Vec<String> {
         match mode {
-            LinkSecurity::MutualTls => &[],
-            LinkSecurity::PlainTcp => &["--insecure"],
+            LinkSecurity::MutualTls => Vec::new(),
+            LinkSecurity::PlainTcp => vec!["--insecure".to_owned()],
         }
     }
 }

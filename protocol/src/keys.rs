@@ -74,26 +74,42 @@ pub fn cell_fleet(fleet: &str, cell: &str) -> String {
     format!("{fleet}.{cell}")
 }
 
-/// A concrete key or a subscription pattern, already validated.
+/// A concrete key or a subscription pattern, already validated, with the
+/// topic it was built for (none for liveliness tokens).
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
-pub struct Key(String);
+pub struct Key {
+    text: String,
+    topic: Option<Topic>,
+}
 
 impl Key {
     /// The key as Zenoh takes it.
     pub fn as_str(&self) -> &str {
-        &self.0
+        &self.text
+    }
+
+    /// How a message on it travels: its topic's [`Topic::qos`], bulk data for a key without one.
+    pub fn qos(&self) -> WireQos {
+        self.topic.map_or(
+            WireQos {
+                priority: zenoh::qos::Priority::Data,
+                congestion: zenoh::qos::CongestionControl::Block,
+                express: false,
+            },
+            Topic::qos,
+        )
     }
 }
 
 impl std::fmt::Display for Key {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
+        f.write_str(&self.text)
     }
 }
 
 impl From<Key> for String {
     fn from(k: Key) -> String {
-        k.0
+        k.text
     }
 }
 
@@ -221,26 +237,26 @@ fn build(fleet: &str, topic: Topic, subject: &str) -> String {
 pub fn key(fleet: &str, topic: Topic, subject: &str) -> Result<Key, KeyError> {
     validate_fleet(fleet)?;
     validate_chunk("id", subject)?;
-    Ok(Key(build(fleet, topic, subject)))
+    Ok(Key { text: build(fleet, topic, subject), topic: Some(topic) })
 }
 
 /// The pattern matching `topic` for every subject of the fleet.
 pub fn all(fleet: &str, topic: Topic) -> Result<Key, KeyError> {
     validate_fleet(fleet)?;
-    Ok(Key(build(fleet, topic, "*")))
+    Ok(Key { text: build(fleet, topic, "*"), topic: Some(topic) })
 }
 
 /// The liveliness token key of a node.
 pub fn alive(fleet: &str, role: Role, id: &str) -> Result<Key, KeyError> {
     validate_fleet(fleet)?;
     validate_chunk("id", id)?;
-    Ok(Key(format!("{ROOT}/{fleet}/alive/{}/{id}", role.as_str())))
+    Ok(Key { text: format!("{ROOT}/{fleet}/alive/{}/{id}", role.as_str()), topic: None })
 }
 
 /// The pattern matching every liveliness token of `role` in the fleet.
 pub fn all_alive(fleet: &str, role: Role) -> Result<Key, KeyError> {
     validate_fleet(fleet)?;
-    Ok(Key(format!("{ROOT}/{fleet}/alive/{}/*", role.as_str())))
+    Ok(Key { text: format!("{ROOT}/{fleet}/alive/{}/*", role.as_str()), topic: None })
 }
 
 /// The world's episode-control queryable (reset, place or remove a patch).

@@ -19,7 +19,6 @@ use rand::{Rng, SeedableRng};
 use tracing::warn;
 use zenoh::handlers::{RingChannel, RingChannelHandler};
 use zenoh::pubsub::Subscriber;
-use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
@@ -241,12 +240,7 @@ impl<'s> NodeRuntime<'s> {
             epoch: self.epoch,
             ..Envelope::new(&self.fleet, self.key.node.clone(), self.seq, now_ns(), payload)
         };
-        // Our own keys always parse; anything else goes as bulk data.
-        let qos = keys::parse(key.as_str()).map(|i| i.topic.qos()).unwrap_or(keys::WireQos {
-            priority: Priority::Data,
-            congestion: CongestionControl::Block,
-            express: false,
-        });
+        let qos = key.qos();
         let sent = codec::seal(&env, key.as_str(), &self.key.signing).map_err(|e| e.to_string()).and_then(|bytes| {
             self.session
                 .put(key.as_str(), bytes)
