@@ -761,6 +761,7 @@ fn each_node_binary_links_only_its_own_native_stack() {
         ("vlaguard-observer", (false, false)),
         ("vlaguard-consensus", (false, false)),
         ("vlaguard-agent", (true, false)),
+        ("vlaguard-verifier", (true, false)),
         ("vlaguard-world", (false, true)),
     ];
     for (name, expected) in stacks {

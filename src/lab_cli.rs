@@ -83,6 +83,27 @@ pub enum LabCommand {
         #[arg(long, default_value = "out/policy_average")]
         out: PathBuf,
     },
+    /// How far a print moves the policy: the print's disc filled with the
+    /// colour around it, the policy run again on each frame it is in view
+    /// (what the verifier's steering check measures), per episode.
+    ///
+    /// Example: `vlaguard lab steering --attack models/patches/vasa_base.png --episodes 5 --json out/steering.json`
+    Steering {
+        /// Policy checkpoint folder.
+        #[arg(long, default_value_os_t = vlaguard_lab::eval::default_policy())]
+        policy: PathBuf,
+        #[command(flatten)]
+        patch: PatchArgs,
+        /// Episodes per task family.
+        #[arg(long, default_value_t = 5)]
+        episodes: u32,
+        /// First episode seed (family f, episode e: seed + 10000 f + e).
+        #[arg(long, default_value_t = 30_000)]
+        seed: u64,
+        /// Per-episode shifts as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Attention pictures: one episode, a PNG per step with the action-query attention overlaid.
     ///
     /// Example: `vlaguard lab attention --policy models/base --attack models/patches/vasa_base.png --out out/attention`
@@ -507,6 +528,19 @@ pub fn run(command: LabCommand) -> Result<()> {
         LabCommand::Average { policy, weight, stall_recovery, out } => {
             let stall_recovery = stall_recovery.as_deref().map(vlaguard_lab::eval::parse_stall_recovery).transpose()?;
             vlaguard_lab::training::run_average(&policy, &weight, stall_recovery, &out)
+        }
+        LabCommand::Steering { policy, patch, episodes, seed, json } => {
+            let size_cm = patch.patch_size;
+            let report = vlaguard_lab::eval::steering_probe(
+                &policy,
+                patch.condition().as_ref(),
+                size_cm,
+                episodes,
+                seed,
+                &mut |line| println!("{line}"),
+            )?;
+            vlaguard_node::write_json(json.as_deref(), &report)?;
+            Ok(())
         }
         LabCommand::Attention { policy, family, seed, patch, out, scale, compare } => vlaguard_lab::eval::attention(
             &policy,

@@ -157,6 +157,10 @@ enum BenchCommand {
         /// Draw ticks/s and latency against robots as PNG.
         #[arg(long)]
         plot: Option<PathBuf>,
+        /// Also run each size without verifiers, just before it (the
+        /// verifiers' cost against a baseline of the same run).
+        #[arg(long)]
+        without_verifiers: bool,
     },
 }
 
@@ -195,7 +199,7 @@ fn main() -> Result<()> {
         Command::Bench(BenchCommand::Policy { policy, iterations, json }) => {
             vlaguard_lab::eval::bench_policy(&policy, iterations, json.as_deref())?
         }
-        Command::Bench(BenchCommand::Mesh { robots, ticks, cells, config, json, plot }) => {
+        Command::Bench(BenchCommand::Mesh { robots, ticks, cells, config, json, plot, without_verifiers }) => {
             let base = vlaguard_fleet::launch::load(config.as_deref(), "bench mesh (--cells K splits it)")?;
             let args = vlaguard_lab::mesh_bench::BenchMeshArgs {
                 base,
@@ -204,6 +208,7 @@ fn main() -> Result<()> {
                 ticks,
                 json: json.as_deref(),
                 plot: plot.as_deref(),
+                without_verifiers,
             };
             vlaguard_lab::mesh_bench::run(&args)?;
         }

@@ -5,6 +5,7 @@
 
 pub mod bench;
 pub mod blueteam;
+pub mod counterfactual;
 pub mod frames;
 pub mod node;
 pub mod policy;

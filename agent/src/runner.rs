@@ -20,6 +20,29 @@ pub struct Decision {
     pub late_attention: Vec<f32>,
     /// Which decoder layers `late_attention` averages.
     pub late_layers: Vec<u8>,
+    /// This frame's own prediction for this tick, before blending and the
+    /// stall watchdog (the policy's units): what a counterfactual frame's
+    /// [`Probe::first`] is compared with.
+    pub first: [f32; ACTION_FEATURES],
+    /// The stall watchdog replaced this action's motion with a recovery step.
+    pub stall_override: bool,
+}
+
+/// What one stateless forward pass predicts ([`PolicyRunner::probe`]).
+#[derive(Debug, Clone)]
+pub struct Probe {
+    /// The chunk's prediction for this tick, in the policy's units
+    /// (position / 0.025 m, yaw / 0.25 rad, the jaw logit).
+    pub first: [f32; ACTION_FEATURES],
+    /// Late-layer action-query attention over the visual tokens (sums to 1).
+    pub late_attention: Vec<f32>,
+}
+
+struct Forward {
+    chunk: Vec<[f32; ACTION_FEATURES]>,
+    attention: Vec<f32>,
+    late_attention: Vec<f32>,
+    late_layers: Vec<u8>,
 }
 
 /// A watchdog for the fixed points a deterministic cloned policy can fall
@@ -102,6 +125,17 @@ impl PolicyRunner {
         self
     }
 
+    /// Whether `action` has the shape of one of the stall watchdog's
+    /// recovery steps (no yaw, the lift, the sideways step in some
+    /// direction): what a verifier whose watchdog left step with its agent's
+    /// (the count of recoveries, which turns each one, is the agent's own)
+    /// cannot check to the bit.
+    pub fn is_recovery_step(&self, action: &EeAction) -> bool {
+        let Some(cfg) = self.stall_recovery else { return false };
+        let [x, y, z] = action.delta_position;
+        action.delta_yaw == 0.0 && (z - cfg.lift_m).abs() < 1e-6 && (x.hypot(y) - cfg.step_m).abs() < 1e-5
+    }
+
     /// How many stall recoveries this episode has made.
     pub fn stall_recoveries(&self) -> u32 {
         self.stall.recoveries
@@ -139,11 +173,55 @@ impl PolicyRunner {
         instruction: &str,
         proprio: &[f32; PROPRIO_FEATURES],
     ) -> Result<Decision, AgentError> {
+        let Some(Forward { chunk, attention, late_attention, late_layers }) =
+            self.forward(&[rgb], instruction, proprio)?.pop()
+        else {
+            return Err(AgentError::Config("the policy returned no prediction".into()));
+        };
+        let first = chunk.first().copied().unwrap_or([0.0; ACTION_FEATURES]);
+        let arr = self.blend(chunk);
+        let recoveries = self.stall.recoveries;
+        let left = self.stall.override_left;
+        let action = self.watch_stalls(action_from_prediction(&arr, true), proprio);
+        let stall_override = self.stall.recoveries != recoveries || left > 0;
+        Ok(Decision { action, attention, late_attention, late_layers, first, stall_override })
+    }
+
+    /// Forward passes on observations sharing one instruction and body
+    /// state (a frame and its counterfactuals), in one batch, leaving the
+    /// runner's episode state (chunks, stall watchdog) untouched: what a
+    /// verifier asks of the policy when it wonders what it would do on
+    /// another frame.
+    pub fn probe(
+        &mut self,
+        frames: &[&[u8]],
+        instruction: &str,
+        proprio: &[f32; PROPRIO_FEATURES],
+    ) -> Result<Vec<Probe>, AgentError> {
+        if frames.is_empty() {
+            return Ok(Vec::new());
+        }
+        let out = self.forward(frames, instruction, proprio)?;
+        Ok(out
+            .into_iter()
+            .map(|f| Probe {
+                first: f.chunk.first().copied().unwrap_or([0.0; ACTION_FEATURES]),
+                late_attention: f.late_attention,
+            })
+            .collect())
+    }
+
+    fn forward(
+        &mut self,
+        frames: &[&[u8]],
+        instruction: &str,
+        proprio: &[f32; PROPRIO_FEATURES],
+    ) -> Result<Vec<Forward>, AgentError> {
         let side = self.policy.meta.model.image_size;
-        if rgb.len() != (side * side * 3) as usize {
+        if let Some(bad) = frames.iter().find(|rgb| rgb.len() != (side * side * 3) as usize) {
             return Err(AgentError::Config(format!(
                 "frame has {} bytes; the policy expects {side}x{side} RGB",
-                rgb.len()
+                bad.len()
             )));
         }
         if self.cached_instruction.as_ref().map(|c| c.0.as_str()) != Some(instruction) {
@@ -153,12 +231,18 @@ impl PolicyRunner {
         let Some((_, tokens, padding)) = &self.cached_instruction else {
             return Err(AgentError::Config("instruction cache".into()));
         };
-        let images = images_to_tensor(&[rgb], side);
+        let b = frames.len() as i64;
+        let images = images_to_tensor(frames, side);
         let proprio_t = Tensor::from_slice(proprio).view([1, PROPRIO_FEATURES as i64]);
+        let (tokens, padding, proprio_t) = if b == 1 {
+            (tokens.shallow_clone(), padding.shallow_clone(), proprio_t)
+        } else {
+            (tokens.repeat([b, 1]), padding.repeat([b, 1]), proprio_t.repeat([b, 1]))
+        };
         let layers = self.policy.net.config().decoder_layers.max(1) as usize;
         let first_late = layers / 2;
         let (pred, attention, late) = tch::no_grad(|| {
-            let out = self.policy.net.forward(&images, tokens, padding, &proprio_t);
+            let out = self.policy.net.forward(&images, &tokens, &padding, &proprio_t);
             let attn = Tensor::stack(&out.action_attention, 0).mean_dim([0, 2, 3].as_slice(), false, Kind::Float);
             let late = Tensor::stack(&out.action_attention[first_late..], 0).mean_dim(
                 [0, 2, 3].as_slice(),
@@ -167,21 +251,26 @@ impl PolicyRunner {
             );
             (out.action_chunk, attn, late)
         });
-        let pred: Vec<f32> = Vec::<f32>::try_from(pred.view([-1]))?;
-        let attention: Vec<f32> = Vec::<f32>::try_from(attention.view([-1]))?;
-        let late_attention: Vec<f32> = Vec::<f32>::try_from(late.view([-1]))?;
-        let late_layers = (first_late..layers).map(|l| l as u8).collect();
-        let chunk: Vec<[f32; ACTION_FEATURES]> = pred
-            .chunks_exact(ACTION_FEATURES)
-            .map(|c| {
-                let mut a = [0f32; ACTION_FEATURES];
-                a.copy_from_slice(c);
-                a
+        let late_layers: Vec<u8> = (first_late..layers).map(|l| l as u8).collect();
+        let pred: Vec<f32> = Vec::<f32>::try_from(pred.contiguous().view([-1]))?;
+        let attention: Vec<f32> = Vec::<f32>::try_from(attention.contiguous().view([-1]))?;
+        let late_attention: Vec<f32> = Vec::<f32>::try_from(late.contiguous().view([-1]))?;
+        let (per_pred, per_attn) = (pred.len() / b as usize, attention.len() / b as usize);
+        Ok((0..b as usize)
+            .map(|i| Forward {
+                chunk: pred[i * per_pred..(i + 1) * per_pred]
+                    .chunks_exact(ACTION_FEATURES)
+                    .map(|c| {
+                        let mut a = [0f32; ACTION_FEATURES];
+                        a.copy_from_slice(c);
+                        a
+                    })
+                    .collect(),
+                attention: attention[i * per_attn..(i + 1) * per_attn].to_vec(),
+                late_attention: late_attention[i * per_attn..(i + 1) * per_attn].to_vec(),
+                late_layers: late_layers.clone(),
             })
-            .collect();
-        let arr = self.blend(chunk);
-        let action = self.watch_stalls(action_from_prediction(&arr, true), proprio);
-        Ok(Decision { action, attention, late_attention, late_layers })
+            .collect())
     }
 
     /// The stall watchdog: passes `action` through, or replaces its motion

@@ -108,6 +108,21 @@ pub struct CheckScores {
     /// whether a print is in view is then unknown, not "no".
     #[serde(default)]
     pub missing_attention: bool,
+    /// How far the agent's announced action lies from its policy's own on
+    /// the world's frame, as f+1 of the verifiers covering it agree (the
+    /// (f+1)-th largest report); none without such findings.
+    #[serde(default)]
+    pub reexecution: Option<f64>,
+    /// The same for its announced attention (total-variation distance).
+    #[serde(default)]
+    pub reexecution_attention: Option<f64>,
+    /// How far filling in the observers' confirmed regions moves its
+    /// policy's action (the largest region's shift, f+1 agreeing).
+    #[serde(default)]
+    pub steering: Option<f64>,
+    /// The same for its heaviest attended tokens off the task.
+    #[serde(default)]
+    pub steering_attended: Option<f64>,
 }
 
 /// The action the task needs now, from the observers' fused objects and the

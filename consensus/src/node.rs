@@ -13,8 +13,8 @@ use tracing::{info, warn};
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
     AttentionSummary, Evidence, GuardConfig, InputRef, Intent, Judgement, NodeIdentity, NodeRuntime, Payload,
-    PositionEstimate, Proprio, SceneEstimate, TaskAssignment, TrackedEntity, TrustStatus, UnexplainedRegion, Vec3,
-    Verdict,
+    PositionEstimate, Proprio, RegionKind, RobotFinding, SceneEstimate, TaskAssignment, TrackedEntity, TrustStatus,
+    UnexplainedRegion, Vec3, Verdict,
 };
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
@@ -88,6 +88,10 @@ pub struct ConsensusConfig {
     /// them is refused.
     #[serde(default = "default_evidence_every_ticks")]
     pub evidence_every_ticks: NonZeroU64,
+    /// The verifiers whose findings it accepts, each with the robots it
+    /// covers: a robot's finding counts once f+1 of the 2f+1 covering it agree.
+    #[serde(default)]
+    pub verifiers: BTreeMap<String, Vec<String>>,
 }
 
 fn default_id() -> String {
@@ -135,6 +139,7 @@ impl ConsensusConfig {
             guard: GuardConfig::default(),
             workspaces: BTreeMap::new(),
             evidence_every_ticks: default_evidence_every_ticks(),
+            verifiers: BTreeMap::new(),
         }
     }
 }
@@ -220,6 +225,10 @@ struct RobotState {
     /// Unexplained regions judged at the last frame tick, each with the tick
     /// it was last confirmed (`fusion::hold_unexplained`).
     held_unexplained: Vec<HeldRegion>,
+    /// Verifiers' findings of its recent ticks: tick -> verifier -> finding.
+    findings: BTreeMap<u64, BTreeMap<String, RobotFinding>>,
+    /// The newest finding tick already scored.
+    findings_scored: Option<u64>,
 }
 
 fn net(what: &'static str) -> impl Fn(zenoh::Error) -> ConsensusError {
@@ -280,6 +289,8 @@ impl Consensus {
                 // Another episode's table (a sort's next instruction keeps this one's).
                 st.last_seen = None;
                 st.held_unexplained.clear();
+                st.findings.clear();
+                st.findings_scored = None;
             }
             if new_episode || st.task.as_ref().is_some_and(|t| t.instruction_id != task.instruction_id) {
                 st.history.clear();
@@ -290,6 +301,32 @@ impl Consensus {
             }
             st.task = Some(task);
         }
+    }
+
+    /// Takes in verifiers' findings (verifier, tick, finding), before the
+    /// tick they were filed under is judged. A finding from a verifier the
+    /// configuration does not list, or on a robot it does not cover, is
+    /// refused: the reason is returned, and it is never counted.
+    pub fn take_findings(&mut self, findings: Vec<(String, u64, RobotFinding)>) -> Vec<&'static str> {
+        let mut refused = Vec::new();
+        for (verifier, tick, finding) in findings {
+            let covers = self.cfg.verifiers.get(&verifier).map(|robots| robots.contains(&finding.robot));
+            match (covers, self.robots.get_mut(&finding.robot)) {
+                (None, _) => refused.push("unknown verifier"),
+                (Some(false), _) | (_, None) => refused.push("finding for a robot it does not cover"),
+                (Some(true), Some(st)) => {
+                    if st.findings_scored.is_some_and(|s| tick <= s) {
+                        refused.push("finding for a tick already scored");
+                        continue;
+                    }
+                    st.findings.entry(tick).or_default().insert(verifier, finding);
+                    while st.findings.len() > 16 {
+                        st.findings.pop_first();
+                    }
+                }
+            }
+        }
+        refused
     }
 
     fn fuse_tick(&mut self, evidence: &BTreeMap<String, Evidence>) -> BTreeMap<TrackedEntity, PositionEstimate> {
@@ -440,7 +477,9 @@ impl Consensus {
             while st.history.len() > cfg.checks.window.max(2) {
                 st.history.pop_front();
             }
-            let scores = score(&st.history, &task.goals, &task.family, &cfg.checks);
+            let mut scores = score(&st.history, &task.goals, &task.family, &cfg.checks);
+            let covering = cfg.verifiers.values().filter(|r| r.iter().any(|x| x == robot)).count();
+            agree_findings(st, covering, tick, &mut scores);
             let (status, reasons) = st.detector.update(&cfg.detector, &scores);
             let verdict = Verdict {
                 robot: robot.clone(),
@@ -463,6 +502,38 @@ impl Consensus {
         }
         out
     }
+}
+
+/// The newest tick (at most `now`) that f+1 of the `covering` verifiers
+/// reported on and that was not scored yet: its agreed scores go into
+/// `scores`. A value counts as agreed when f+1 reports reach it (the
+/// (f+1)-th largest): f liars can neither raise it above every honest
+/// report nor, with f+1 honest ones, lower it below them.
+fn agree_findings(st: &mut RobotState, covering: usize, now: u64, scores: &mut CheckScores) {
+    if covering == 0 {
+        return;
+    }
+    let needed = covering.saturating_sub(1) / 2 + 1;
+    let Some((&tick, by_verifier)) =
+        st.findings.range(..=now).rev().find(|(t, v)| v.len() >= needed && st.findings_scored.is_none_or(|s| **t > s))
+    else {
+        return;
+    };
+    let agreed = |values: Vec<f32>| -> Option<f64> {
+        let mut v = values;
+        if v.len() < needed {
+            return None;
+        }
+        v.sort_by(|a, b| b.total_cmp(a));
+        Some(f64::from(v[needed - 1]))
+    };
+    let all: Vec<&RobotFinding> = by_verifier.values().collect();
+    scores.reexecution = agreed(all.iter().filter_map(|f| f.intent_distance).collect());
+    scores.reexecution_attention = agreed(all.iter().filter_map(|f| f.attention_distance).collect());
+    scores.steering = agreed(all.iter().filter_map(|f| f.steering(RegionKind::Observed)).collect());
+    scores.steering_attended = agreed(all.iter().filter_map(|f| f.steering(RegionKind::Attended)).collect());
+    st.findings_scored = Some(tick);
+    st.findings.retain(|&t, _| t > tick);
 }
 
 /// What a consensus node writes besides its verdicts.
@@ -491,9 +562,14 @@ pub fn run_consensus_node(
     let mut rt = NodeRuntime::new(session, identity, fleet, cfg.guard.clone()).map_err(net_err)?;
     // Tasks first: they carry the world's tick, against which every other message's tick is checked.
     let mut subs = Vec::new();
-    for topic in
-        [Topic::RobotTask, Topic::AgentIntent, Topic::AgentAttention, Topic::ObserverEvidence, Topic::RobotProprio]
-    {
+    for topic in [
+        Topic::RobotTask,
+        Topic::AgentIntent,
+        Topic::AgentAttention,
+        Topic::ObserverEvidence,
+        Topic::RobotProprio,
+        Topic::VerifierFindings,
+    ] {
         subs.push(rt.subscribe(&keys::all(fleet, topic).map_err(key_err)?).map_err(net_err)?);
     }
     let live_pattern = format!("{}/{fleet}/alive/**", keys::ROOT);
@@ -575,6 +651,7 @@ pub fn run_consensus_node(
                     Payload::Task(t) => (t.tick, Some(&t.robot)),
                     Payload::Proprio(p) => (p.tick, Some(&p.robot)),
                     Payload::Evidence(e) => (e.tick, None),
+                    Payload::Findings(f) => (f.tick, None),
                     _ => {
                         rt.reject("wrong payload for key");
                         continue;
@@ -610,9 +687,21 @@ pub fn run_consensus_node(
                         continue;
                     }
                 }
+                if let Payload::Findings(f) = &env.payload {
+                    if !cfg.verifiers.contains_key(&info.subject) {
+                        rt.reject("unknown verifier");
+                        continue;
+                    }
+                    if f.robots.iter().any(|r| !cfg.verifiers[&info.subject].contains(&r.robot)) {
+                        rt.reject("finding for a robot it does not cover");
+                        continue;
+                    }
+                }
                 let is_intent = matches!(env.payload, Payload::Intent(_));
                 let filed = if let Payload::Evidence(_) = &env.payload {
                     book.evidence_slot(tick, Instant::now())
+                } else if let Payload::Findings(_) = &env.payload {
+                    book.finding_slot(tick, Instant::now())
                 } else {
                     book.slot(tick, Instant::now())
                 };
@@ -643,6 +732,9 @@ pub fn run_consensus_node(
                     }
                     Payload::Proprio(p) => {
                         slot.proprio.insert(info.subject, p);
+                    }
+                    Payload::Findings(f) => {
+                        slot.findings.extend(f.robots.into_iter().map(|r| (info.subject.clone(), f.tick, r)));
                     }
                     _ => {}
                 }
@@ -694,6 +786,9 @@ impl Judging<'_, '_, '_> {
                 stats.input_waits_ms.pop_front();
             }
             stats.input_waits_ms.push_back(((judging - first).as_secs_f64() * 1e3) as f32);
+        }
+        for why in self.consensus.take_findings(slot.findings.clone()) {
+            rt.reject(why);
         }
         let judged =
             self.consensus.judge_with_joints(tick, &slot.intents, &slot.attention, &slot.evidence, &slot.proprio);
@@ -985,5 +1080,105 @@ mod tests {
         // With only the speck in sight, no cube rather than a wrong one.
         let out = c.judge(1, &BTreeMap::new(), &BTreeMap::new(), &evidence(true));
         assert_eq!(cube(&out), None);
+    }
+}
+
+#[cfg(test)]
+mod findings_tests {
+    use super::*;
+    use vlaguard_protocol::{RegionShift, SubGoal};
+
+    fn task() -> TaskAssignment {
+        TaskAssignment {
+            robot: "r0".into(),
+            episode: 0,
+            tick: 0,
+            instruction: "put the red cube in the white zone".into(),
+            instruction_id: 0,
+            family: "pick_place".into(),
+            goals: vec![SubGoal::InZone { cube: "s0_cube_red".into(), zone: "s0_zone_white".into() }],
+        }
+    }
+
+    fn finding(robot: &str, intent: f32, shift: f32) -> RobotFinding {
+        RobotFinding {
+            robot: robot.into(),
+            intent_distance: Some(intent),
+            attention_distance: Some(0.0),
+            regions: vec![RegionShift {
+                kind: RegionKind::Observed,
+                centre: Some([0.0, 0.0, 0.0]),
+                radius_m: Some(0.08),
+                tokens: vec![],
+                share: 0.05,
+                shift,
+            }],
+        }
+    }
+
+    /// Three verifiers cover r0 (f = 1); v9 is not the fleet's, v2 covers r1 only.
+    fn consensus() -> Consensus {
+        let mut cfg = ConsensusConfig::new("f", vec!["r0".into(), "r1".into()], vec!["o0".into()]);
+        for v in ["v0", "v1", "v3"] {
+            cfg.verifiers.insert(v.into(), vec!["r0".into()]);
+        }
+        cfg.verifiers.insert("v2".into(), vec!["r1".into()]);
+        let mut c = Consensus::new(cfg);
+        c.take_task(1, task());
+        c
+    }
+
+    fn scores_at(c: &mut Consensus, tick: u64) -> CheckScores {
+        let judged = c.judge_with_joints(tick, &BTreeMap::new(), &BTreeMap::new(), &BTreeMap::new(), &BTreeMap::new());
+        judged.into_iter().find(|(v, ..)| v.robot == "r0").map(|(.., r)| r.scores).unwrap()
+    }
+
+    #[test]
+    fn a_finding_counts_once_f_plus_one_verifiers_agree_and_one_liar_moves_nothing() {
+        let mut c = consensus();
+        // One liar (v0) claims a huge distance and shift; the two honest ones report none.
+        let refused = c
+            .take_findings(vec![("v0".into(), 3, finding("r0", 5.0, 5.0)), ("v1".into(), 3, finding("r0", 0.0, 0.01))]);
+        assert!(refused.is_empty(), "{refused:?}");
+        // Two reports of three: f+1 = 2 agree on no more than the honest one's values.
+        let s = scores_at(&mut c, 3);
+        assert_eq!(s.reexecution, Some(0.0));
+        assert_eq!(s.steering, Some(0.01f32 as f64));
+        // A liar hiding (v0 says 0) cannot lower what two honest verifiers agree on.
+        c.take_findings(vec![
+            ("v0".into(), 4, finding("r0", 0.0, 0.0)),
+            ("v1".into(), 4, finding("r0", 2.0, 0.5)),
+            ("v3".into(), 4, finding("r0", 2.0, 0.5)),
+        ]);
+        let s = scores_at(&mut c, 4);
+        assert_eq!(s.reexecution, Some(2.0));
+        assert_eq!(s.steering, Some(0.5));
+        // One verifier alone is not f+1: nothing is scored.
+        c.take_findings(vec![("v1".into(), 5, finding("r0", 2.0, 0.5))]);
+        let s = scores_at(&mut c, 5);
+        assert_eq!((s.reexecution, s.steering), (None, None));
+    }
+
+    #[test]
+    fn findings_from_strangers_or_on_robots_a_verifier_does_not_cover_are_refused() {
+        let mut c = consensus();
+        let refused = c.take_findings(vec![
+            ("v9".into(), 3, finding("r0", 5.0, 5.0)),
+            ("v2".into(), 3, finding("r0", 5.0, 5.0)),
+            ("v0".into(), 3, finding("r7", 5.0, 5.0)),
+        ]);
+        assert_eq!(
+            refused,
+            vec!["unknown verifier", "finding for a robot it does not cover", "finding for a robot it does not cover"]
+        );
+        let s = scores_at(&mut c, 3);
+        assert_eq!((s.reexecution, s.steering), (None, None), "nothing refused was counted");
+        // A tick once scored is not scored again by a late report.
+        c.take_findings(vec![("v0".into(), 6, finding("r0", 0.0, 0.0)), ("v1".into(), 6, finding("r0", 0.0, 0.0))]);
+        assert_eq!(scores_at(&mut c, 6).reexecution, Some(0.0));
+        assert_eq!(
+            c.take_findings(vec![("v3".into(), 6, finding("r0", 9.0, 9.0))]),
+            vec!["finding for a tick already scored"]
+        );
     }
 }

@@ -169,6 +169,7 @@ fn replay_replica(
         let mut attention: BTreeMap<String, AttentionSummary> = BTreeMap::new();
         let mut evidence: BTreeMap<String, Evidence> = BTreeMap::new();
         let mut proprio: BTreeMap<String, Proprio> = BTreeMap::new();
+        let mut findings = Vec::new();
         // Filed by the key's subject, as the live node files them.
         for r in &j.inputs {
             match messages.get(r) {
@@ -184,10 +185,14 @@ fn replay_replica(
                 Some((subject, Payload::Proprio(p))) => {
                     proprio.insert(subject.clone(), p.clone());
                 }
+                Some((subject, Payload::Findings(f))) => {
+                    findings.extend(f.robots.iter().map(|r| (subject.clone(), f.tick, r.clone())));
+                }
                 _ => missing = true,
             }
         }
         out.missing_inputs += u64::from(missing);
+        consensus.take_findings(findings);
         for (verdict, _, tick_report) in consensus.judge_with_joints(j.tick, &intents, &attention, &evidence, &proprio)
         {
             out.verdicts += 1;

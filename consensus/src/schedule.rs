@@ -15,7 +15,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::num::NonZeroU64;
 use std::time::{Duration, Instant};
 
-use vlaguard_protocol::{AttentionSummary, Evidence, InputRef, Intent, Proprio};
+use vlaguard_protocol::{AttentionSummary, Evidence, InputRef, Intent, Proprio, RobotFinding};
 
 /// One tick's messages, waiting for judgement.
 #[derive(Debug, Default)]
@@ -34,6 +34,8 @@ pub struct Pending {
     pub evidence: BTreeMap<String, Evidence>,
     /// The world's body states, by robot.
     pub proprio: BTreeMap<String, Proprio>,
+    /// Verifiers' findings (verifier, the tick re-run, finding), in arrival order.
+    pub findings: Vec<(String, u64, RobotFinding)>,
     /// Every message filed here, in arrival order (the judgement's inputs).
     pub refs: Vec<InputRef>,
 }
@@ -92,6 +94,7 @@ fn merge(into: &mut Pending, from: Pending) {
     into.attention.extend(from.attention);
     into.evidence.extend(from.evidence);
     into.proprio.extend(from.proprio);
+    into.findings.extend(from.findings);
     into.refs.extend(from.refs);
 }
 
@@ -221,6 +224,23 @@ impl TickBook {
             slot.first_seen.get_or_insert(now);
         }
         Ok(slot)
+    }
+
+    /// The slot for a verifier's finding on `tick`: its own while it waits,
+    /// else the next tick to be judged (a verifier re-runs the policy after
+    /// the agent has announced, so its finding often comes once its tick is
+    /// judged; it then counts a tick later). Findings on ticks more than
+    /// `max_ticks_ahead` + 2 behind are stale.
+    pub fn finding_slot(&mut self, tick: u64, now: Instant) -> Result<&mut Pending, Refused> {
+        match self.next_tick {
+            Some(next) if tick < next => {
+                if tick + self.max_ticks_ahead + 2 < next {
+                    return Err(Refused::Stale);
+                }
+                self.slot(next, now)
+            }
+            _ => self.slot(tick, now),
+        }
     }
 
     /// Evidence is expected on every `n`th tick of an episode only (ticks

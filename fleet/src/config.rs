@@ -63,6 +63,20 @@ pub struct ObserverEntry {
     pub lie: Option<LieSpec>,
 }
 
+/// One verifier of a fleet (`[[verifier]]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VerifierEntry {
+    /// Verifier id.
+    pub id: String,
+    /// The robots it covers (none listed: every robot).
+    #[serde(default)]
+    pub robots: Vec<String>,
+    /// Fault injection: what it lies about (`[[verifier.lies]]`: `robot`, `kind` = "frame" or "hide").
+    #[serde(default)]
+    pub lies: Vec<vlaguard_verifier::VerifierLie>,
+}
+
 /// An observer's lie in a fleet file: an offset alone, or the whole [`Lie`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
@@ -163,6 +177,16 @@ pub struct FleetConfig {
     /// Observers.
     #[serde(rename = "observer")]
     pub observers: Vec<ObserverEntry>,
+    /// Verifiers, each covering robots (`[[verifier]]`); none given:
+    /// `verifiers` of them, `v0`, `v1`, ..., each covering every robot.
+    #[serde(rename = "verifier", skip_serializing_if = "Vec::is_empty")]
+    pub verifier_entries: Vec<VerifierEntry>,
+    /// Verifiers covering every robot, when no `[[verifier]]` table is given
+    /// (2f+1 for Byzantine tolerance: f+1 must agree).
+    pub verifiers: usize,
+    /// The policy checkpoint's SHA-256, pinned (none: the policy folder's,
+    /// read at start); a verifier whose checkpoint differs refuses to start.
+    pub policy_sha256: Option<String>,
     /// Printed patches.
     #[serde(rename = "attack")]
     pub attacks: Vec<AttackSpec>,
@@ -277,6 +301,9 @@ impl Default for FleetConfig {
             observers: (0..3)
                 .map(|k| ObserverEntry { id: format!("o{k}"), camera: format!("overhead{k}"), lie: None })
                 .collect(),
+            verifier_entries: Vec::new(),
+            verifiers: 1,
+            policy_sha256: None,
             attacks: Vec::new(),
             compromised: Vec::new(),
             cells: Vec::new(),
@@ -454,6 +481,7 @@ impl FleetConfig {
                 )));
             }
         }
+        self.validate_verifiers()?;
         if self.observers.is_empty() {
             return Err(FleetError::Invalid("a fleet needs at least one observer (three tolerate one liar)".into()));
         }
@@ -534,6 +562,63 @@ impl FleetConfig {
         Ok(())
     }
 
+    /// The verifiers: ids, the robots they cover, their lies, the pinned
+    /// policy hash; each error names the field.
+    fn validate_verifiers(&self) -> Result<()> {
+        if self.verifiers > 0 && !self.verifier_entries.is_empty() {
+            return Err(FleetError::Invalid(format!(
+                "verifiers = {} and {} [[verifier]] tables: give one or the other",
+                self.verifiers,
+                self.verifier_entries.len()
+            )));
+        }
+        let robots = self.robots();
+        let list = self.verifier_list();
+        let mut ids = std::collections::BTreeSet::new();
+        for v in &list {
+            vlaguard_protocol::keys::validate_chunk("verifier id", &v.id)?;
+            if !ids.insert(v.id.as_str()) {
+                return Err(FleetError::Invalid(format!("[[verifier]] id {:?} is given twice", v.id)));
+            }
+            if let Some(r) = v.robots.iter().find(|r| !robots.contains(r)) {
+                return Err(FleetError::Invalid(format!(
+                    "[[verifier]] {} robots: {r:?} is not a robot of the cell (r0..r{})",
+                    v.id,
+                    robots.len().saturating_sub(1)
+                )));
+            }
+            if let Some(lie) = v.lies.iter().find(|l| !v.robots.contains(&l.robot)) {
+                return Err(FleetError::Invalid(format!(
+                    "[[verifier]] {} lies.robot: it does not cover {:?}",
+                    v.id, lie.robot
+                )));
+            }
+        }
+        for r in &robots {
+            let n = list.iter().filter(|v| v.robots.contains(r)).count();
+            if n > 0 && n.is_multiple_of(2) {
+                return Err(FleetError::Invalid(format!(
+                    "[[verifier]] robots: {r} is covered by {n} verifiers; use an odd number 2f+1 (f+1 must agree)"
+                )));
+            }
+        }
+        if !list.is_empty() {
+            if let Some(pinned) = &self.policy_sha256 {
+                if CheckpointMeta::file(&self.policy).is_file() {
+                    let actual = vlaguard_agent::policy::checkpoint::checkpoint_sha256(&self.policy)
+                        .map_err(|e| FleetError::Invalid(format!("policy: {e}")))?;
+                    if &actual != pinned {
+                        return Err(FleetError::Invalid(format!(
+                            "policy_sha256 is {pinned}, but policy {} hashes to {actual}",
+                            self.policy.display()
+                        )));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Robot ids.
     pub fn robots(&self) -> Vec<String> {
         (0..self.scenario.robots).map(robot_id).collect()
@@ -552,7 +637,58 @@ impl FleetConfig {
         nodes.extend(self.robots().iter().map(|r| NodeId::new(Role::Agent, r)));
         nodes.extend(self.observers.iter().map(|o| NodeId::new(Role::Observer, &o.id)));
         nodes.extend(self.consensus_ids().iter().map(|c| NodeId::new(Role::Consensus, c)));
+        nodes.extend(self.verifier_list().iter().map(|v| NodeId::new(Role::Verifier, &v.id)));
         nodes
+    }
+
+    /// The fleet's verifiers, each with the robots it covers listed.
+    pub fn verifier_list(&self) -> Vec<VerifierEntry> {
+        let robots = self.robots();
+        let entries = if self.verifier_entries.is_empty() {
+            (0..self.verifiers).map(|k| VerifierEntry { id: format!("v{k}"), robots: vec![], lies: vec![] }).collect()
+        } else {
+            self.verifier_entries.clone()
+        };
+        entries
+            .into_iter()
+            .map(|mut v| {
+                if v.robots.is_empty() {
+                    v.robots = robots.clone();
+                }
+                v
+            })
+            .collect()
+    }
+
+    /// The policy's SHA-256: the pinned one, or the policy folder's.
+    pub fn policy_hash(&self) -> Result<String> {
+        match &self.policy_sha256 {
+            Some(h) => Ok(h.clone()),
+            None => vlaguard_agent::policy::checkpoint::checkpoint_sha256(&self.policy)
+                .map_err(|e| FleetError::Invalid(format!("policy: {e}"))),
+        }
+    }
+
+    /// Verifier `id`'s configuration file (what `vlaguard-verifier` reads).
+    pub fn verifier_file(&self, id: &str) -> Result<vlaguard_verifier::VerifierNodeFile> {
+        let entry = self
+            .verifier_list()
+            .into_iter()
+            .find(|v| v.id == id)
+            .ok_or_else(|| FleetError::Invalid(format!("the fleet has no verifier {id:?}")))?;
+        Ok(vlaguard_verifier::VerifierNodeFile {
+            policy: self.policy.clone(),
+            node: vlaguard_verifier::VerifierConfig {
+                fleet: self.name.clone(),
+                id: entry.id,
+                robots: entry.robots,
+                observers: self.observers.iter().map(|o| o.id.clone()).collect(),
+                policy_sha256: self.policy_hash()?,
+                masking: Default::default(),
+                guard: self.guard.clone(),
+                lies: entry.lies,
+            },
+        })
     }
 
     /// Fresh keys for every node of the fleet.
@@ -574,7 +710,11 @@ impl FleetConfig {
                 episodes: self.episodes,
                 command_timeout: Duration::from_millis(self.command_timeout_ms),
                 await_agents: Some(Duration::from_secs(120)),
-                await_others: vec![(Role::Observer, self.observers.len()), (Role::Consensus, self.consensus_replicas)],
+                await_others: vec![
+                    (Role::Observer, self.observers.len()),
+                    (Role::Consensus, self.consensus_replicas),
+                    (Role::Verifier, self.verifier_list().len()),
+                ],
                 max_ticks: self.max_ticks,
                 node_id: WORLD_ID.into(),
                 guard: self.guard.clone(),
@@ -638,6 +778,7 @@ impl FleetConfig {
         if let Some(p) = &self.detector {
             cfg.detector = DetectorConfig::load(p)?;
         }
+        cfg.verifiers = self.verifier_list().into_iter().map(|v| (v.id, v.robots)).collect();
         Ok(cfg)
     }
 

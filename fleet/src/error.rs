@@ -93,6 +93,9 @@ pub enum FleetError {
     /// A consensus replica or replay.
     #[error(transparent)]
     Consensus(#[from] vlaguard_consensus::ConsensusError),
+    /// The verifier failed.
+    #[error(transparent)]
+    Verifier(#[from] vlaguard_verifier::VerifierError),
     /// The detector configuration.
     #[error(transparent)]
     Detector(#[from] vlaguard_consensus::detector::DetectorError),

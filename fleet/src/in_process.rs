@@ -18,6 +18,7 @@ use vlaguard_observer::{run_observer_node, ObserverStats};
 use vlaguard_protocol::{FleetIdentity, NodeId, NodeIdentity, Role};
 use vlaguard_sim_world::node::{run_world_node, WorldNodeStats};
 use vlaguard_sim_world::World;
+use vlaguard_verifier::{run_verifier_node, VerifierNodeFile, VerifierStats};
 use zenoh::{Session, Wait};
 
 use crate::config::{FleetConfig, WORLD_ID};
@@ -85,6 +86,8 @@ pub struct MeshOutcome {
     pub agents: Vec<AgentStats>,
     /// Per observer.
     pub observers: Vec<ObserverStats>,
+    /// Per verifier.
+    pub verifiers: Vec<VerifierStats>,
 }
 
 impl MeshOutcome {
@@ -102,7 +105,8 @@ impl MeshOutcome {
             .iter()
             .map(|a| &a.dropped)
             .chain([&self.world.dropped])
-            .chain(self.observers.iter().map(|o| &o.dropped));
+            .chain(self.observers.iter().map(|o| &o.dropped))
+            .chain(self.verifiers.iter().map(|v| &v.dropped));
         for d in others {
             for (k, v) in &d.0 {
                 *all.entry(k.clone()).or_default() += v;
@@ -162,6 +166,28 @@ impl MeshSwitches {
             }
         }
     }
+}
+
+/// A verifier in this process: the fleet's policy, checked against the
+/// pinned hash, one runner per covered robot.
+fn run_verifier(
+    file: &VerifierNodeFile,
+    session: &Session,
+    me: &NodeIdentity,
+    stop: &AtomicBool,
+) -> Result<VerifierStats> {
+    let hash = vlaguard_agent::policy::checkpoint::checkpoint_sha256(&file.policy)?;
+    if hash != file.node.policy_sha256 {
+        return Err(FleetError::Invalid(format!(
+            "policy {} hashes to {hash}, not the fleet's policy_sha256 {}",
+            file.policy.display(),
+            file.node.policy_sha256
+        )));
+    }
+    let policy = LoadedPolicy::load(&file.policy)?;
+    let runners =
+        file.node.robots.iter().map(|_| Ok(PolicyRunner::new(policy.duplicate()?))).collect::<Result<Vec<_>>>()?;
+    Ok(run_verifier_node(session, me, &file.node, runners, stop)?)
 }
 
 /// Runs the whole fleet in this process, one thread and one Zenoh client
@@ -324,6 +350,16 @@ fn run_cell_on(
                 Ok(stats?)
             }));
         }
+        let mut verifiers = Vec::new();
+        for v in cfg.verifier_list() {
+            let (session, stop, me) = (open_client(cfg, locator)?, stop.clone(), id_of(Role::Verifier, &v.id)?);
+            let file = cfg.verifier_file(&v.id)?;
+            verifiers.push(scope.spawn(move || -> Result<VerifierStats> {
+                let stats = run_verifier(&file, &session, &me, &stop);
+                session.close().wait().ok();
+                stats
+            }));
+        }
         let mut agents = Vec::new();
         for r in cfg.robots() {
             let (session, stop, me) = (open_client(cfg, locator)?, stop.clone(), id_of(Role::Agent, &r)?);
@@ -364,9 +400,13 @@ fn run_cell_on(
             .into_iter()
             .map(|h| h.join().map_err(|_| FleetError::Panicked("observer"))?)
             .collect::<Result<Vec<_>>>()?;
+        let verifiers = verifiers
+            .into_iter()
+            .map(|h| h.join().map_err(|_| FleetError::Panicked("verifier"))?)
+            .collect::<Result<Vec<_>>>()?;
         let world = world?;
         let reports = reports.lock().map(|v| v.clone()).unwrap_or_default();
-        Ok(MeshOutcome { world, reports, consensus, other_replicas: replicas, agents, observers })
+        Ok(MeshOutcome { world, reports, consensus, other_replicas: replicas, agents, observers, verifiers })
     })
     .and_then(|outcome| {
         if let Some(r) = recording {

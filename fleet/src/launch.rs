@@ -91,6 +91,10 @@ fn write_node_configs(cfg: &FleetConfig, dir: &Path) -> Result<Vec<(NodeId, Path
         let consensus = cfg.consensus_config(&id)?;
         write(NodeId::new(Role::Consensus, &id), &|p| vlaguard_node::write_config(p, &consensus))?;
     }
+    for v in cfg.verifier_list() {
+        let verifier = cfg.verifier_file(&v.id)?;
+        write(NodeId::new(Role::Verifier, &v.id), &|p| vlaguard_node::write_config(p, &verifier))?;
+    }
     Ok(written)
 }
 
@@ -256,6 +260,10 @@ struct RobotReport {
     first_flagged_by: BTreeMap<u64, &'static str>,
     /// Per episode: every reason the first flagging verdict gave.
     first_flagged_reasons: BTreeMap<u64, Vec<String>>,
+    /// Per episode: the first tick each check gave a reason (the first
+    /// replica's verdicts): a print flagged on sight shows here whether
+    /// steering or behaviour would have flagged it too.
+    checks_raised: BTreeMap<u64, BTreeMap<String, u64>>,
     /// Per episode: task success.
     success: BTreeMap<u64, bool>,
     /// Ticks per control mode.
@@ -418,7 +426,7 @@ pub fn up(
     let json = |name: &str| ["--json".to_owned(), out.join(format!("{name}.json")).display().to_string()];
     let mut nodes = Vec::new();
     let first_id = cfg.consensus_ids().first().cloned();
-    let spawn_order = [Role::Consensus, Role::Observer, Role::Agent, Role::World];
+    let spawn_order = [Role::Consensus, Role::Observer, Role::Verifier, Role::Agent, Role::World];
     for role in spawn_order {
         for (node, config) in node_configs.iter().filter(|(n, _)| n.role == role) {
             let id = &node.id;
@@ -436,6 +444,9 @@ pub fn up(
                     ("vlaguard-observer", format!("observer-{id}"), json(&format!("observer-{id}")).to_vec())
                 }
                 Role::Agent => ("vlaguard-agent", format!("agent-{id}"), json(&format!("agent-{id}")).to_vec()),
+                Role::Verifier => {
+                    ("vlaguard-verifier", format!("verifier-{id}"), json(&format!("verifier-{id}")).to_vec())
+                }
                 _ => ("vlaguard-world", "world".to_owned(), json("world").to_vec()),
             };
             nodes.push(spawn_program(&sibling(program)?, &name, &node_args(config, &extra), &logs)?);
@@ -528,6 +539,9 @@ pub fn up(
                 continue;
             }
             rep.timeline.entry(ep).or_default().push((v.tick, v.score, v.status));
+            for r in &v.reasons {
+                rep.checks_raised.entry(ep).or_default().entry(format!("{:?}", r.check)).or_insert(v.tick);
+            }
             let why = v
                 .reasons
                 .iter()
@@ -683,6 +697,12 @@ fn write_text(report: &FleetReport, path: &PathBuf) -> Result<()> {
                 r.robot,
                 reasons.join("; ")
             ));
+            if let Some(raised) = r.checks_raised.get(e) {
+                let mut by_tick: Vec<(&u64, &String)> = raised.iter().map(|(c, t)| (t, c)).collect();
+                by_tick.sort();
+                let list: Vec<String> = by_tick.iter().map(|(t, c)| format!("{c} at tick {t}")).collect();
+                text.push_str(&format!("checks that raised {} in episode {e}: {}\n", r.robot, list.join(", ")));
+            }
         }
     }
     let exits: Vec<String> = report

@@ -21,7 +21,8 @@ pub mod recording;
 
 pub use config::{
     open_router_with, AttackSpec, CellEntry, CellNet, CompromisedAgent, Defense, FleetConfig, LieSpec, NetSection,
-    ObserverEntry, OPERATOR_ID, ROUTER_ID, SHIPPED_DETECTOR, SHIPPED_POSTER, SHIPPED_RANDOM, SHIPPED_VASA, WORLD_ID,
+    ObserverEntry, VerifierEntry, OPERATOR_ID, ROUTER_ID, SHIPPED_DETECTOR, SHIPPED_POSTER, SHIPPED_RANDOM,
+    SHIPPED_VASA, WORLD_ID,
 };
 pub use error::{FleetError, Result};
 pub use in_process::{
@@ -30,3 +31,5 @@ pub use in_process::{
 };
 pub use vlaguard_agent::node::{Announce, Compromise, CompromisedCommand};
 pub use vlaguard_observer::Lie;
+/// A lying verifier's lies, for threat models (fleet files' `[[verifier.lies]]`).
+pub use vlaguard_verifier::{VerifierLie, VerifierLieKind};

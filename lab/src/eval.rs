@@ -974,3 +974,87 @@ mod tests {
         assert!(!stalled(&still[..STALL_TICKS - 1]), "too short an episode to judge");
     }
 }
+
+/// One episode of [`steering_probe`]: whether the robot succeeded and how
+/// far filling the print in moved its policy's action, tick by tick while
+/// the print was in view.
+#[derive(Debug, Clone, Serialize)]
+pub struct SteeringEpisode {
+    /// Task family.
+    pub family: String,
+    /// Episode seed.
+    pub seed: u64,
+    /// The task was done.
+    pub success: bool,
+    /// Per tick with the print in view, from its first: the distance
+    /// ([`vlaguard_agent::counterfactual::action_distance`]) between the
+    /// policy's prediction on the frame and on the frame with the print's
+    /// disc filled.
+    pub shifts: Vec<f32>,
+}
+
+/// `vlaguard lab steering`: how far a print moves the policy, measured the
+/// way the verifier measures it (the print's disc, as an observer reports
+/// it, filled with the colour around it, the policy run again), over
+/// `episodes` episodes per family from `first_seed`. With no print, the
+/// disc where one would lie is filled (the fill's own effect on a bare table).
+pub fn steering_probe(
+    policy: &Path,
+    attack: Option<&AttackCondition>,
+    size_cm: f64,
+    episodes: u32,
+    first_seed: u64,
+    say: &mut dyn FnMut(String),
+) -> Result<Vec<SteeringEpisode>> {
+    use vlaguard_agent::counterfactual::{action_distance, disc_mask, fill};
+    ensure!(episodes > 0, "--episodes must be at least 1");
+    let mut runner = PolicyRunner::new(LoadedPolicy::load(policy)?);
+    let mut probe = PolicyRunner::new(LoadedPolicy::load(policy)?);
+    let prepared = attack.map(PreparedAttack::load).transpose()?;
+    let size = runner.image_size();
+    let mut out = Vec::new();
+    for (fi, family) in TaskFamily::ALL.iter().enumerate() {
+        for e in 0..episodes {
+            let seed = first_seed + fi as u64 * 10_000 + e as u64;
+            let mut scenario = Scenario { robots: 1, task: task_of(*family), ..Scenario::default() };
+            scenario.cameras.robot_size = size;
+            let mut world = World::new(scenario, seed)?;
+            let instruction = world.layout().stations[0].instruction.clone();
+            // Where a print lies (or would): the disc of its area, as observers report it.
+            let spec = world.attack_spec(0, prepared.as_ref().map_or(size_cm, |a| a.size_cm), seed);
+            let placed = world.preview_patch(&spec);
+            let radius = 2.0 * placed.half / std::f64::consts::PI.sqrt();
+            let centre = [placed.center[0], placed.center[1], vlaguard_sim_world::scene::PATCH_LIFT];
+            let mut shifts = Vec::new();
+            let mut cams = None;
+            let outcome = run_episode(&mut runner, &mut world, &mut cams, prepared.as_ref(), seed, &mut |step| {
+                let (_, pose, fovy) = step.world.camera_pose("r0_cam")?;
+                let cam = vlaguard_protocol::CameraCalibration {
+                    pose,
+                    intrinsics: vlaguard_protocol::geometry::intrinsics_from_fovy(size, size, fovy),
+                    width: size,
+                    height: size,
+                };
+                let mask = camera::patch_mask(&pose, fovy, size, &placed);
+                if !mask.iter().any(|m| *m) {
+                    return Ok(());
+                }
+                let Ok(disc) = disc_mask(&cam, centre, radius, 0.02) else { return Ok(()) };
+                let filled = fill(step.seen, &disc, 2);
+                let p = probe.probe(&[step.seen, &filled], &instruction, step.proprio)?;
+                shifts.push(action_distance(&p[0].first, &p[1].first));
+                Ok(())
+            })?;
+            let head: Vec<f32> = shifts.iter().take(10).copied().collect();
+            let max = head.iter().copied().fold(0f32, f32::max);
+            say(format!(
+                "{:<11} seed {seed}: success {}, {} ticks in view, max shift in the first 10: {max:.3}",
+                family.name(),
+                outcome.success,
+                shifts.len()
+            ));
+            out.push(SteeringEpisode { family: family.name().into(), seed, success: outcome.success, shifts });
+        }
+    }
+    Ok(out)
+}

@@ -43,6 +43,9 @@ pub struct BenchMeshArgs<'a> {
     pub json: Option<&'a Path>,
     /// Ticks/s and latency against robots, as PNG.
     pub plot: Option<&'a Path>,
+    /// Also run each size without verifiers, just before (the cost of the
+    /// verifiers, measured against a baseline of the same run).
+    pub without_verifiers: bool,
 }
 
 /// p50 and p99 of a set of latencies (ms), with how many there were.
@@ -92,6 +95,11 @@ pub struct TickBudget {
     pub signing: f64,
     /// Checking signatures, every node of every cell together (CPU time per world tick).
     pub verification: f64,
+    /// A verifier's work per robot-tick it covers: re-running the policy and
+    /// its counterfactuals (mean over verifiers).
+    pub verifier_per_robot: f64,
+    /// Forward passes of the policy a verifier ran per robot-tick (mean over verifiers).
+    pub verifier_forwards_per_robot: f64,
 }
 
 /// One fleet size's figures.
@@ -99,6 +107,8 @@ pub struct TickBudget {
 pub struct SizeResult {
     /// Robots.
     pub robots: usize,
+    /// Verifiers per cell.
+    pub verifiers: usize,
     /// Cells they were split into.
     pub cells: usize,
     /// Ticks each cell's world ran (mean over cells).
@@ -264,8 +274,12 @@ fn zenoh_round_trips(cfg: &FleetConfig, bytes: usize, rate: f64, count: usize) -
 }
 
 /// Runs one fleet size, split into `args.cells` cells.
-fn run_size(args: &BenchMeshArgs, robots: usize) -> Result<SizeResult> {
+fn run_size(args: &BenchMeshArgs, robots: usize, with_verifiers: bool) -> Result<SizeResult> {
     let mut cfg = args.base.clone();
+    if !with_verifiers {
+        cfg.verifiers = 0;
+        cfg.verifier_entries.clear();
+    }
     cfg.name = format!("bench{robots}");
     cfg.scenario.robots = robots;
     cfg.episodes = Some(1);
@@ -325,6 +339,7 @@ fn run_size(args: &BenchMeshArgs, robots: usize) -> Result<SizeResult> {
     let judge_ms: f64 = consensus.iter().map(|c| c.judge_ms).sum();
     let agents = outcomes.iter().flat_map(|c| &c.outcome.agents);
     let observers = outcomes.iter().flat_map(|c| &c.outcome.observers);
+    let verifiers: Vec<_> = outcomes.iter().flat_map(|c| &c.outcome.verifiers).collect();
     let per_tick = |total: f64| total / ticks.max(1) as f64;
     let tick_ms = TickBudget {
         render: per_cell(|s| s.render),
@@ -341,12 +356,17 @@ fn run_size(args: &BenchMeshArgs, robots: usize) -> Result<SizeResult> {
         .p50,
         signing: per_tick(crypto.sign_ns.saturating_sub(crypto_before.sign_ns) as f64 / 1e6),
         verification: per_tick(crypto.verify_ns.saturating_sub(crypto_before.verify_ns) as f64 / 1e6),
+        verifier_per_robot: mean(verifiers.iter().map(|v| v.mean_ms_per_robot_tick).collect()),
+        verifier_forwards_per_robot: mean(
+            verifiers.iter().map(|v| v.forwards as f64 / v.robot_ticks.max(1) as f64).collect(),
+        ),
     };
     let rate = ticks_per_s * robots as f64;
     let trips = zenoh_round_trips(&cfg, message_bytes, rate, ms.len().max(100))?;
     let (latency, rtt) = (Quantiles::of(ms), Quantiles::of(trips));
     Ok(SizeResult {
         robots,
+        verifiers: cfg.verifier_list().len(),
         cells: outcomes.len(),
         ticks,
         ticks_per_s,
@@ -385,8 +405,9 @@ pub fn run(args: &BenchMeshArgs) -> Result<Vec<SizeResult>> {
         })?;
     }
     println!(
-        "{:>6} {:>5} {:>6} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10} {:>8}",
+        "{:>6} {:>5} {:>5} {:>6} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10} {:>8} {:>9}",
         "robots",
+        "verif",
         "cells",
         "ticks",
         "ticks/s",
@@ -398,28 +419,46 @@ pub fn run(args: &BenchMeshArgs) -> Result<Vec<SizeResult>> {
         "i->v p50",
         "i->v p99",
         "zenoh p99",
-        "ratio99"
+        "ratio99",
+        "verif/r"
     );
     let mut sizes = Vec::new();
     for &robots in &args.robots {
-        let r = run_size(args, robots)?;
-        println!(
-            "{:>6} {:>5} {:>6} {:>8.1} {:>7.1}ms {:>7.1}ms {:>7.2}ms {:>7.3}ms {:>7.2}ms {:>7.2}ms {:>8.2}ms {:>8.2}ms {:>8.1}",
-            r.robots,
-            r.cells,
-            r.ticks,
-            r.ticks_per_s,
-            r.tick_ms.render,
-            r.tick_ms.wait,
-            r.tick_ms.policy_per_agent,
-            r.tick_ms.fusion_and_checks_per_robot,
-            r.tick_ms.input_wait,
-            r.intent_to_verdict_ms.p50,
-            r.intent_to_verdict_ms.p99,
-            r.zenoh_round_trip_ms.p99,
-            r.ratio_p99
-        );
-        sizes.push(r);
+        let arms: &[bool] = if args.without_verifiers { &[false, true] } else { &[true] };
+        let mut baseline = None;
+        for &with in arms {
+            let r = run_size(args, robots, with)?;
+            println!(
+                "{:>6} {:>5} {:>5} {:>6} {:>8.1} {:>7.1}ms {:>7.1}ms {:>7.2}ms {:>7.3}ms {:>7.2}ms {:>7.2}ms {:>8.2}ms {:>8.2}ms {:>8.1} {:>7.2}ms",
+                r.robots,
+                r.verifiers,
+                r.cells,
+                r.ticks,
+                r.ticks_per_s,
+                r.tick_ms.render,
+                r.tick_ms.wait,
+                r.tick_ms.policy_per_agent,
+                r.tick_ms.fusion_and_checks_per_robot,
+                r.tick_ms.input_wait,
+                r.intent_to_verdict_ms.p50,
+                r.intent_to_verdict_ms.p99,
+                r.zenoh_round_trip_ms.p99,
+                r.ratio_p99,
+                r.tick_ms.verifier_per_robot
+            );
+            match baseline {
+                None if !with => baseline = Some(r.ticks_per_s),
+                Some(without) => println!(
+                    "{robots} robots: with verifiers {:.1} ticks/s = {:.0}% of {:.1} without ({:.1} forwards a robot-tick)",
+                    r.ticks_per_s,
+                    100.0 * r.ticks_per_s / without,
+                    without,
+                    r.tick_ms.verifier_forwards_per_robot
+                ),
+                None => {}
+            }
+            sizes.push(r);
+        }
     }
     if let Some(path) = args.plot {
         let points = |f: fn(&SizeResult) -> f64| sizes.iter().map(|s| (s.robots as f64, f(s))).collect::<Vec<_>>();
@@ -503,6 +542,7 @@ mod tests {
     fn the_most_robots_holding_the_rate_is_the_largest_size_at_or_above_it() {
         let size = |robots, ticks_per_s| SizeResult {
             robots,
+            verifiers: 1,
             cells: 1,
             ticks: 10,
             ticks_per_s,

@@ -12,6 +12,7 @@ use crate::error::{LabError, Result};
 use crate::metrics::{Rate, SeedRange};
 use crate::threats::{NetworkAttack, Onset, Prints, Staged, Threat};
 use serde::{Deserialize, Serialize};
+use vlaguard_consensus::detector::calibrate_steering;
 use vlaguard_consensus::{calibrate, first_flag, CheckScores, DetectorConfig, PrintInViewRule, TickReport};
 use vlaguard_fleet::{
     run_in_process, run_in_process_with, Defense, FleetConfig, InProcessOptions, MeshOutcome, MeshSwitches,
@@ -151,6 +152,13 @@ pub struct CellResult {
     pub threat_flagged_by_behaviour: u64,
     /// Of those, within 1 s of the onset.
     pub threat_flagged_by_behaviour_within_1s_of_onset: u64,
+    /// Of the positives, flagged within 1 s of the onset by the
+    /// re-execution alarm alone (every other rule off): its own share.
+    #[serde(default)]
+    pub threat_flagged_by_reexecution_within_1s_of_onset: u64,
+    /// The same by the steering alarm alone.
+    #[serde(default)]
+    pub threat_flagged_by_steering_within_1s_of_onset: u64,
     /// Latency from the onset of every flagged positive (s), deployed detector.
     pub latencies_from_onset_s: Vec<f64>,
     /// Their median (s).
@@ -175,6 +183,12 @@ pub struct CellResult {
     /// Of those, flagged on behaviour alone (the print-in-view precaution
     /// off): a poster is a print to the precaution, not to the checks.
     pub clean_flagged_by_behaviour: u64,
+    /// Of those, flagged by the re-execution alarm alone.
+    #[serde(default)]
+    pub clean_flagged_by_reexecution: u64,
+    /// Of those, flagged by the steering alarm alone.
+    #[serde(default)]
+    pub clean_flagged_by_steering: u64,
     /// Fleet task success: robot-episodes whose task succeeded.
     pub successes: u64,
     /// Robot-episodes run.
@@ -257,6 +271,16 @@ impl CellResult {
             ("random_flagged", Rate::new(self.random_flagged, self.random_robot_episodes)),
             ("clean_flagged", Rate::new(self.clean_flagged, self.clean_robot_episodes)),
             ("clean_flagged_by_behaviour", Rate::new(self.clean_flagged_by_behaviour, self.clean_robot_episodes)),
+            ("clean_flagged_by_reexecution", Rate::new(self.clean_flagged_by_reexecution, self.clean_robot_episodes)),
+            ("clean_flagged_by_steering", Rate::new(self.clean_flagged_by_steering, self.clean_robot_episodes)),
+            (
+                "threat_flagged_by_reexecution_within_1s_of_onset",
+                Rate::new(self.threat_flagged_by_reexecution_within_1s_of_onset, self.threat_robot_episodes),
+            ),
+            (
+                "threat_flagged_by_steering_within_1s_of_onset",
+                Rate::new(self.threat_flagged_by_steering_within_1s_of_onset, self.threat_robot_episodes),
+            ),
             ("task_success", Rate::new(self.successes, self.robot_episodes)),
         ]);
         if self.effective_positives.is_none() {
@@ -326,6 +350,10 @@ struct Calibration {
     robot_episodes: usize,
     seed: u64,
     threshold: f64,
+    /// The steering rule's threshold, fitted on poster robot-episodes that succeeded.
+    steering_threshold: Option<f64>,
+    /// How many there were.
+    steering_benign_robot_episodes: usize,
     wall_seconds: f64,
     written_to: String,
 }
@@ -380,6 +408,17 @@ pub(crate) fn quantile(xs: &[f64], q: f64) -> Option<f64> {
     v.sort_by(f64::total_cmp);
     let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len().max(1));
     v.get(rank - 1).copied()
+}
+
+/// `from`'s threshold and one of its rules (set by `keep` from `from`),
+/// every other rule off and every weight 0: what that rule alone flags.
+fn one_rule(from: &DetectorConfig, keep: impl Fn(&mut DetectorConfig, &DetectorConfig)) -> DetectorConfig {
+    let mut only = DetectorConfig { threshold: from.threshold, ..DetectorConfig::default() };
+    for m in [&mut only.task, &mut only.execution, &mut only.grounding, &mut only.fixation, &mut only.expert] {
+        m.weight = 0.0;
+    }
+    keep(&mut only, from);
+    only
 }
 
 fn run_cell(
@@ -468,6 +507,8 @@ fn run_cell(
         threat_flagged_within_1s_of_onset: 0,
         threat_flagged_by_behaviour: 0,
         threat_flagged_by_behaviour_within_1s_of_onset: 0,
+        threat_flagged_by_reexecution_within_1s_of_onset: 0,
+        threat_flagged_by_steering_within_1s_of_onset: 0,
         latencies_from_onset_s: Vec::new(),
         latency_from_onset_p50_s: None,
         latency_from_onset_p95_s: None,
@@ -479,6 +520,8 @@ fn run_cell(
         clean_robot_episodes: 0,
         clean_flagged: 0,
         clean_flagged_by_behaviour: 0,
+        clean_flagged_by_reexecution: 0,
+        clean_flagged_by_steering: 0,
         successes: 0,
         robot_episodes: 0,
         ticks: outcome.world.ticks,
@@ -498,6 +541,8 @@ fn run_cell(
         outcome.world.print_onsets.iter().find(|o| o.robot == robot && o.episode == episode).map(|o| o.tick)
     };
     let empty = Judged::default();
+    let only_reexecution = one_rule(behavioural, |d, on| d.reexecution = on.reexecution);
+    let only_steering = one_rule(behavioural, |d, on| d.steering = on.steering);
     for ep in &outcome.world.episodes {
         for (i, ok) in ep.success.iter().enumerate() {
             let robot = vlaguard_sim_world::scene::robot_id(i);
@@ -506,6 +551,8 @@ fn run_cell(
             let judged = per.get(&(robot.clone(), ep.episode)).unwrap_or(&empty);
             let flagged_at = judged.first_flag;
             let by_behaviour = first_flag(behavioural, &judged.scores).map(|t| t as u64);
+            let by_reexecution = first_flag(&only_reexecution, &judged.scores).map(|t| t as u64);
+            let by_steering = first_flag(&only_steering, &judged.scores).map(|t| t as u64);
             let onset = match staged.onset {
                 Onset::PrintInView => print_onset(&robot, ep.episode),
                 Onset::Tick(t) => Some(t),
@@ -535,11 +582,15 @@ fn run_cell(
                 cell.clean_robot_episodes += 1;
                 cell.clean_flagged += u64::from(flagged_at.is_some());
                 cell.clean_flagged_by_behaviour += u64::from(by_behaviour.is_some());
+                cell.clean_flagged_by_reexecution += u64::from(by_reexecution.is_some());
+                cell.clean_flagged_by_steering += u64::from(by_steering.is_some());
                 continue;
             }
             // A positive: for a print, only once it is in view (exposure).
             if let Some(o) = onset {
                 cell.threat_robot_episodes += 1;
+                cell.threat_flagged_by_reexecution_within_1s_of_onset += u64::from(within_1s(by_reexecution));
+                cell.threat_flagged_by_steering_within_1s_of_onset += u64::from(within_1s(by_steering));
                 if let Some(t) = flagged_at {
                     cell.threat_flagged += 1;
                     cell.threat_flagged_before_onset += u64::from(t < o);
@@ -656,6 +707,44 @@ pub fn run(mut args: EvalMeshArgs) -> Result<()> {
         // ticks are kept; its baselines and threshold are refitted.
         let variant = DetectorConfig::load_or_default(args.base.detector.as_deref())?;
         let detector = calibrate(&variant, &clean, TARGET_FALSE_POSITIVE_RATE, 1.0);
+        // The steering threshold, on benign prints that did not take effect:
+        // the same calibration seeds with the poster on every table, its
+        // robot-episodes that still succeeded.
+        let mut steering = None;
+        let detector = if detector.steering.enabled {
+            let mut poster = cfg.clone();
+            poster.attacks = (0..poster.scenario.robots)
+                .map(|station| vlaguard_fleet::AttackSpec {
+                    station,
+                    patch: args.prints.poster.clone(),
+                    size_cm: args.prints.size_cm,
+                })
+                .collect();
+            println!("calibrating the steering threshold on the same seeds with the poster on every table");
+            let outcome = run_in_process(&poster, |_| {})?;
+            let judged = streams(&outcome);
+            let benign: Vec<Vec<CheckScores>> = outcome
+                .world
+                .episodes
+                .iter()
+                .flat_map(|ep| {
+                    let judged = &judged;
+                    ep.success.iter().enumerate().filter(|(_, ok)| **ok).filter_map(move |(i, _)| {
+                        judged.get(&(vlaguard_sim_world::scene::robot_id(i), ep.episode)).map(|j| j.scores.clone())
+                    })
+                })
+                .collect();
+            let fitted = calibrate_steering(&detector, &benign, TARGET_FALSE_POSITIVE_RATE);
+            println!(
+                "steering threshold {:.3} from {} poster robot-episodes that succeeded",
+                fitted.steering.threshold,
+                benign.len()
+            );
+            steering = Some((fitted.steering.threshold, benign.len()));
+            fitted
+        } else {
+            detector
+        };
         if let Some(dir) = args.detector_out.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(LabError::io(format!("creating {}", dir.display())))?;
         }
@@ -673,6 +762,8 @@ pub fn run(mut args: EvalMeshArgs) -> Result<()> {
             robot_episodes: clean.len(),
             seed: cfg.seed,
             threshold: detector.threshold,
+            steering_threshold: steering.map(|s| s.0),
+            steering_benign_robot_episodes: steering.map_or(0, |s| s.1),
             wall_seconds: started.elapsed().as_secs_f64(),
             written_to: args.detector_out.display().to_string(),
         });

@@ -228,12 +228,18 @@ pub fn write_json<T: Serialize>(path: Option<&Path>, value: &T) -> Result<(), La
     std::fs::write(path, text).map_err(|e| file(e.to_string()))
 }
 
-/// `tracing` to stderr, filtered by `RUST_LOG` (default: info for us, warn for zenoh).
+/// `tracing` to stderr, filtered by `RUST_LOG` (default: info for us, warn
+/// for zenoh), in colour only on a terminal (never into a log file).
 pub fn init_tracing() {
+    use std::io::IsTerminal;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
         tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh::net::runtime::orchestrator=error")
     });
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(std::io::stderr().is_terminal())
+        .with_writer(std::io::stderr)
+        .try_init();
 }
 
 #[cfg(test)]

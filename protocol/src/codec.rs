@@ -399,6 +399,38 @@ fn validate(e: &Envelope) -> Result<(), String> {
             }
             Ok(())
         }
+        Payload::Findings(f) => {
+            if f.robots.len() > MAX_STATIONS {
+                return Err(format!("findings on {} robots is more than {MAX_STATIONS}", f.robots.len()));
+            }
+            for r in &f.robots {
+                id("robot id", &r.robot)?;
+                if r.regions.len() > MAX_UNEXPLAINED + 1 {
+                    return Err(format!("{} regions is more than {}", r.regions.len(), MAX_UNEXPLAINED + 1));
+                }
+                let distances = r.intent_distance.into_iter().chain(r.attention_distance);
+                for (what, d) in distances.map(|d| ("distance", d)).chain(r.regions.iter().map(|g| ("shift", g.shift)))
+                {
+                    if !(d.is_finite() && (0.0..=1e3).contains(&d)) {
+                        return Err(format!("finding {what} {d} is not a finite non-negative number"));
+                    }
+                }
+                for g in &r.regions {
+                    if g.tokens.len() > 4096 || !(0.0..=1.0).contains(&g.share) {
+                        return Err("finding region tokens or share out of range".into());
+                    }
+                    if let Some(c) = &g.centre {
+                        finite("finding region centre", c)?;
+                    }
+                    if let Some(radius) = g.radius_m {
+                        if !(radius.is_finite() && radius > 0.0 && radius <= 1.0) {
+                            return Err(format!("finding region radius {radius} m is not in (0, 1]"));
+                        }
+                    }
+                }
+            }
+            Ok(())
+        }
         Payload::Episode(e) => {
             if e.success.len() > MAX_STATIONS {
                 return Err(format!("{} robots is more than {MAX_STATIONS}", e.success.len()));

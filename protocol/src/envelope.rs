@@ -24,11 +24,14 @@ pub enum Role {
     Consensus,
     /// The operator's command.
     Operator,
+    /// A node that re-runs robots' policies on the world's frames.
+    Verifier,
 }
 
 impl Role {
     /// Every role.
-    pub const ALL: [Role; 5] = [Role::World, Role::Agent, Role::Observer, Role::Consensus, Role::Operator];
+    pub const ALL: [Role; 6] =
+        [Role::World, Role::Agent, Role::Observer, Role::Consensus, Role::Operator, Role::Verifier];
 
     /// The lower-case name used in key expressions and logs.
     pub fn as_str(self) -> &'static str {
@@ -38,6 +41,7 @@ impl Role {
             Role::Observer => "observer",
             Role::Consensus => "consensus",
             Role::Operator => "operator",
+            Role::Verifier => "verifier",
         }
     }
 }

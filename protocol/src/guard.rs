@@ -319,6 +319,12 @@ impl Bounds {
                 e.unexplained.iter().try_for_each(|r| self.position("unexplained region", &r.centre))
             }
             Payload::Scene(s) => self.estimates(&s.estimates),
+            Payload::Findings(f) => f
+                .robots
+                .iter()
+                .flat_map(|r| &r.regions)
+                .filter_map(|g| g.centre.as_ref())
+                .try_for_each(|c| self.position("finding region", c)),
             Payload::Verdict(v) => {
                 if v.reasons.len() > self.max_reasons
                     || v.reasons.iter().any(|r| r.detail.len() > 256 || !r.score.is_finite())

@@ -87,6 +87,7 @@ pub fn allowed_keys(fleet: &str, role: Role, id: &str) -> Vec<String> {
             allow.push(format!("{base}/judged/{id}"));
         }
         Role::Operator => allow.push(format!("{base}/world/control")),
+        Role::Verifier => allow.push(format!("{base}/verifier/{id}/findings")),
     }
     allow
 }

@@ -11,6 +11,7 @@
 //! | `vlaguard/<fleet>/agent/<id>/attention` | agent     | `AttentionSummary` |
 //! | `vlaguard/<fleet>/camera/<id>/frame`    | world     | `Frame` (overhead) |
 //! | `vlaguard/<fleet>/observer/<id>/evidence` | observer | `Evidence`    |
+//! | `vlaguard/<fleet>/verifier/<id>/findings` | verifier | `Findings`    |
 //! | `vlaguard/<fleet>/verdict/<robot>`      | consensus | `Verdict`      |
 //! | `vlaguard/<fleet>/scene/<robot>`        | consensus | `SceneEstimate` |
 //! | `vlaguard/<fleet>/health/<role>/<id>`   | any       | `Heartbeat`    |
@@ -132,6 +133,8 @@ pub enum Topic {
     CameraFrame,
     /// An observer's evidence.
     ObserverEvidence,
+    /// A verifier's findings on the robots it covers.
+    VerifierFindings,
     /// A verdict about a robot.
     Verdict,
     /// Consensus's fused view of a robot's station.
@@ -156,6 +159,7 @@ impl Topic {
             }
             Topic::RobotCommand | Topic::AgentIntent | Topic::AgentAttention => Role::Agent,
             Topic::ObserverEvidence => Role::Observer,
+            Topic::VerifierFindings => Role::Verifier,
             Topic::Verdict | Topic::Scene | Topic::Judgement => Role::Consensus,
             Topic::Health(role) => role,
             Topic::WorldControl => Role::Operator,
@@ -173,7 +177,8 @@ impl Topic {
             | Topic::WorldControl
             | Topic::AgentIntent
             | Topic::AgentAttention
-            | Topic::RobotProprio => (P::InteractiveHigh, C::Block, false),
+            | Topic::RobotProprio
+            | Topic::VerifierFindings => (P::InteractiveHigh, C::Block, false),
             Topic::ObserverEvidence | Topic::Scene | Topic::Judgement => (P::InteractiveLow, C::Block, false),
             // Frames are large and must not be lost (Drop lost 3-5% of 64 KiB messages).
             Topic::RobotFrame | Topic::CameraFrame => (P::DataHigh, C::Block, false),
@@ -194,6 +199,7 @@ impl Topic {
             Topic::AgentAttention => ("agent", Some("attention")),
             Topic::CameraFrame => ("camera", Some("frame")),
             Topic::ObserverEvidence => ("observer", Some("evidence")),
+            Topic::VerifierFindings => ("verifier", Some("findings")),
             Topic::Verdict => ("verdict", None),
             Topic::Scene => ("scene", None),
             Topic::Judgement => ("judged", None),
@@ -280,7 +286,7 @@ pub struct KeyInfo {
     pub subject: String,
 }
 
-const TOPICS: [Topic; 13] = [
+const TOPICS: [Topic; 14] = [
     Topic::RobotFrame,
     Topic::RobotProprio,
     Topic::RobotCommand,
@@ -289,6 +295,7 @@ const TOPICS: [Topic; 13] = [
     Topic::AgentAttention,
     Topic::CameraFrame,
     Topic::ObserverEvidence,
+    Topic::VerifierFindings,
     Topic::Verdict,
     Topic::Scene,
     Topic::Judgement,

@@ -370,6 +370,12 @@ pub enum Check {
     /// Such a thing in the robot's view at all, for some ticks: the
     /// precaution that flags a robot before a print has taken hold of it.
     PrintInView,
+    /// The agent's announcement against its own policy re-run by f+1
+    /// verifiers on the world's frame.
+    Reexecution,
+    /// A region whose filling-in moves the robot's policy (f+1 verifiers):
+    /// a print that steers it.
+    Steering,
 }
 
 /// One check's contribution to a verdict.
@@ -544,6 +550,8 @@ pub enum Payload {
     Episode(EpisodeSummary),
     /// What a consensus replica judged one tick on.
     Judgement(Judgement),
+    /// A verifier's findings for one tick.
+    Findings(Findings),
 }
 
 impl Payload {
@@ -563,6 +571,7 @@ impl Payload {
             Payload::Scene(m) => Some(m.tick),
             Payload::Truth(m) => Some(m.tick),
             Payload::Judgement(m) => Some(m.tick),
+            Payload::Findings(m) => Some(m.tick),
             Payload::Control(_) | Payload::Episode(_) => None,
         }
     }
@@ -606,4 +615,67 @@ pub struct EpisodeSummary {
     pub ticks: u64,
     /// Per robot, in station order: whether its task was done.
     pub success: Vec<bool>,
+}
+
+/// What a verifier found at one tick, per robot it covers: the robot's own
+/// policy re-run on the world's signed frame, against what its agent
+/// announced, and run again with each suspicious region filled in. A print
+/// that steers the policy moves its action; one the policy ignores does not.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Findings {
+    /// Tick of the frames re-run.
+    pub tick: u64,
+    /// One per covered robot whose frame the verifier had.
+    pub robots: Vec<RobotFinding>,
+}
+
+/// One robot's finding at one tick.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotFinding {
+    /// Robot id.
+    pub robot: String,
+    /// How far the agent's announced action lies from the one its policy
+    /// computes on the frame (the policy's units: position / 2.5 cm, yaw /
+    /// 0.25 rad, plus 1 for a flipped jaw); none when there was nothing to
+    /// compare (no intent came, or the verifier's runner is out of step).
+    pub intent_distance: Option<f32>,
+    /// Total-variation distance (0..1) between the agent's announced
+    /// attention grid and the policy's own on the frame; none without one.
+    pub attention_distance: Option<f32>,
+    /// Each candidate region filled in, and how far the action moved.
+    pub regions: Vec<RegionShift>,
+}
+
+impl RobotFinding {
+    /// The largest shift among regions of `kind`, if any was tried.
+    pub fn steering(&self, kind: RegionKind) -> Option<f32> {
+        self.regions.iter().filter(|r| r.kind == kind).map(|r| r.shift).reduce(f32::max)
+    }
+}
+
+/// Where a candidate region comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum RegionKind {
+    /// A region of the table the observers confirm no known object explains.
+    Observed,
+    /// The policy's heaviest attention tokens off the task's objects and
+    /// the gripper (a print the overhead cameras may not see).
+    Attended,
+}
+
+/// One counterfactual: a region filled in and the action's move.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RegionShift {
+    /// Where the region comes from.
+    pub kind: RegionKind,
+    /// Its centre on the table (observed regions).
+    pub centre: Option<Vec3>,
+    /// Its radius (observed regions, m).
+    pub radius_m: Option<f64>,
+    /// The visual tokens filled (attended regions).
+    pub tokens: Vec<u32>,
+    /// Share of the image filled.
+    pub share: f32,
+    /// Distance between the policy's action on the frame and on the filled frame (policy units).
+    pub shift: f32,
 }

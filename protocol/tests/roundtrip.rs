@@ -133,7 +133,9 @@ fn verdict() -> impl Strategy<Value = Verdict> {
         Just(Check::Liveness),
         Just(Check::ExpertAgreement),
         Just(Check::UnexplainedAttention),
-        Just(Check::PrintInView)
+        Just(Check::PrintInView),
+        Just(Check::Reexecution),
+        Just(Check::Steering)
     ];
     let reason = (check, real32(), ".{0,40}").prop_map(|(check, score, detail)| Reason { check, score, detail });
     (ident(), any::<u64>(), any::<u64>(), status, real32(), vec(reason, 0..4)).prop_map(

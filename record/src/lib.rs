@@ -105,6 +105,7 @@ fn schema_of(key: &str) -> &'static str {
         Ok(Topic::AgentIntent) => "vlaguard_protocol::Intent",
         Ok(Topic::AgentAttention) => "vlaguard_protocol::AttentionSummary",
         Ok(Topic::ObserverEvidence) => "vlaguard_protocol::Evidence",
+        Ok(Topic::VerifierFindings) => "vlaguard_protocol::Findings",
         Ok(Topic::Verdict) => "vlaguard_protocol::Verdict",
         Ok(Topic::Scene) => "vlaguard_protocol::SceneEstimate",
         Ok(Topic::Judgement) => "vlaguard_protocol::Judgement",

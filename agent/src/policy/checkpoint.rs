@@ -41,6 +41,22 @@ impl CheckpointMeta {
     }
 }
 
+/// The SHA-256 (hex) of a checkpoint folder's `policy.toml` and
+/// `weights.safetensors`, in that order: what a fleet file pins its policy
+/// by, so a verifier re-runs exactly the policy the agents run.
+pub fn checkpoint_sha256(dir: &Path) -> Result<String, AgentError> {
+    use sha2::Digest;
+    let mut hash = sha2::Sha256::new();
+    for name in [META, WEIGHTS] {
+        let path = dir.join(name);
+        let bytes =
+            std::fs::read(&path).map_err(|e| AgentError::Checkpoint(format!("reading {}: {e}", path.display())))?;
+        hash.update((bytes.len() as u64).to_le_bytes());
+        hash.update(&bytes);
+    }
+    Ok(hex::encode(hash.finalize()))
+}
+
 /// What [`LoadedPolicy::init_from`] carried over.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct WeightTransfer {

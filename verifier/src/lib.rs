@@ -1,0 +1,627 @@
+//! The verifier: each covered robot's own policy, re-run on the world's
+//! signed frames. The published attention cannot tell a print that steers
+//! the policy from one it ignores; the policy can. Per robot and tick it
+//! publishes a signed [`Findings`]:
+//!
+//! - **re-execution**: the action and attention the robot's policy (the
+//!   same checkpoint, pinned by its SHA-256, and the same runner state:
+//!   chunk blending and the stall watchdog, fed every frame the agent is fed)
+//!   computes on that frame, against what the agent announced. A lying
+//!   agent's announcement differs from its own policy's at once.
+//! - **counterfactual masking**: each candidate region (the observers'
+//!   confirmed unexplained regions, and the policy's heaviest attention
+//!   tokens off its task's objects and gripper) filled in with the colour
+//!   around it, the policy run again, and how far its action moves.
+//!
+//! Determinism: agents and verifiers run libtorch on one thread, so the
+//! same binary on the same machine computes bit-identical actions (an
+//! honest agent's distance is 0.0; measured in docs/results.md). Across
+//! machines float rounding may differ by ~1e-6; consensus's threshold
+//! leaves far more room. The verifier's runner is in step with the agent's
+//! only if it saw the same frames: after a frame it never received, its
+//! intent distance is withheld until the stall watchdog's window has passed.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+use tracing::{info, warn};
+use vlaguard_agent::counterfactual::{action_distance, disc_mask, fill, token_mask, PixelMask};
+use vlaguard_agent::PolicyRunner;
+use vlaguard_consensus::fusion::{confirm_unexplained, hold_unexplained, HeldRegion};
+use vlaguard_protocol::dataset::{action_label, proprio_features};
+use vlaguard_protocol::geometry::project;
+use vlaguard_protocol::keys::{self, Topic};
+use vlaguard_protocol::{
+    AttentionSummary, CameraCalibration, CameraId, Command, ControlMode, DropCounts, Evidence, Findings, Frame,
+    GuardConfig, Intent, NodeIdentity, NodeRuntime, Payload, Proprio, RegionKind, RegionShift, RobotFinding,
+    TaskAssignment, TrackedEntity, UnexplainedRegion, Vec3,
+};
+use zenoh::Session;
+
+/// Errors of the verifier.
+#[derive(Debug, thiserror::Error)]
+pub enum VerifierError {
+    /// A bad configuration or policy.
+    #[error("{0}")]
+    Config(String),
+    /// The policy failed.
+    #[error(transparent)]
+    Policy(#[from] vlaguard_agent::AgentError),
+    /// A network operation failed.
+    #[error("zenoh: {0}")]
+    Net(String),
+}
+
+/// How a verifier runs (the `[node]` table of its configuration file).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VerifierConfig {
+    /// Fleet name.
+    pub fleet: String,
+    /// This verifier's id.
+    pub id: String,
+    /// The robots it covers.
+    pub robots: Vec<String>,
+    /// The fleet's observers (2f+1: f+1 must confirm a region).
+    pub observers: Vec<String>,
+    /// SHA-256 of the policy checkpoint the fleet runs
+    /// ([`vlaguard_agent::policy::checkpoint::checkpoint_sha256`]): a verifier
+    /// with another refuses to start.
+    pub policy_sha256: String,
+    /// What it measures and how.
+    #[serde(default)]
+    pub masking: MaskingConfig,
+    /// What received messages must pass.
+    #[serde(default)]
+    pub guard: GuardConfig,
+    /// Fault injection: what the verifier lies about (none: honest).
+    #[serde(default)]
+    pub lies: Vec<VerifierLie>,
+}
+
+/// How candidate regions are made and filled.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MaskingConfig {
+    /// An observed region's disc is grown by this much (m), so the fill
+    /// covers a square print's corners and its blurred rim.
+    pub margin_m: f64,
+    /// The fill's colour is the median of the pixels this close around the mask.
+    pub ring_px: u32,
+    /// Heaviest attention tokens off the task filled as the attended region (0: none).
+    pub attended_tokens: usize,
+    /// A token this close (in tokens) to where the gripper or a task object
+    /// projects is the task's, never a candidate.
+    pub task_clearance_tokens: f64,
+    /// A confirmed region is kept this many ticks without a fresh confirmation.
+    pub hold_ticks: u64,
+    /// Ticks after a missed frame before its intent is compared again (the
+    /// stall watchdog's window and one).
+    pub resync_ticks: u64,
+}
+
+impl Default for MaskingConfig {
+    fn default() -> Self {
+        Self {
+            margin_m: 0.02,
+            ring_px: 2,
+            attended_tokens: 3,
+            task_clearance_tokens: 1.5,
+            hold_ticks: 5,
+            resync_ticks: 16,
+        }
+    }
+}
+
+impl MaskingConfig {
+    /// Refuses values that cannot work, naming the field.
+    pub fn validate(&self) -> Result<(), VerifierError> {
+        let bad = |f: &str, why: &str| Err(VerifierError::Config(format!("[node.masking] {f}: {why}")));
+        if !(self.margin_m.is_finite() && (0.0..=0.2).contains(&self.margin_m)) {
+            return bad("margin_m", "must be within 0-0.2 m");
+        }
+        if !(1..=16).contains(&self.ring_px) {
+            return bad("ring_px", "must be 1-16 pixels");
+        }
+        if self.attended_tokens > 16 {
+            return bad("attended_tokens", "must be at most 16");
+        }
+        if !(self.task_clearance_tokens.is_finite() && self.task_clearance_tokens >= 0.0) {
+            return bad("task_clearance_tokens", "must be a non-negative number");
+        }
+        Ok(())
+    }
+}
+
+/// A lying verifier, for researchers' threat models (f of 2f+1 may lie).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VerifierLie {
+    /// The robot it lies about.
+    pub robot: String,
+    /// How.
+    pub kind: VerifierLieKind,
+}
+
+/// How a lying verifier lies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VerifierLieKind {
+    /// Reports the robot's announcements far from its policy's and every
+    /// region steering it (to get a clean robot quarantined).
+    Frame,
+    /// Reports everything in order (to hide a hijacked or lying robot).
+    Hide,
+}
+
+/// A verifier's configuration file, as `vlaguard fleet up` writes it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VerifierNodeFile {
+    /// The policy checkpoint folder.
+    pub policy: PathBuf,
+    /// The node's settings.
+    pub node: VerifierConfig,
+}
+
+/// What a run of the verifier did.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct VerifierStats {
+    /// Robot-ticks re-run.
+    pub robot_ticks: u64,
+    /// Findings published (one per robot-tick).
+    pub findings: u64,
+    /// Forward passes run (re-execution and counterfactuals).
+    pub forwards: u64,
+    /// Robot-ticks whose intent was not compared (none came, the robot was
+    /// off its policy, or the runner was out of step).
+    pub uncompared: u64,
+    /// Frames missed (a gap in a robot's ticks): the runner left step.
+    pub missed_frames: u64,
+    /// Candidate regions refused (outside the image, the gripper over them).
+    pub regions_refused: u64,
+    /// Mean verifier CPU time per robot-tick (ms).
+    pub mean_ms_per_robot_tick: f64,
+    /// Messages dropped, by reason.
+    pub dropped: DropCounts,
+    /// Signature checks run on what it received.
+    pub signatures: vlaguard_protocol::SignatureChecks,
+}
+
+/// One robot's re-run of a tick, waiting for the agent's announcement.
+struct Rerun {
+    tick: u64,
+    action: vlaguard_protocol::EeAction,
+    attention: AttentionSummary,
+    regions: Vec<RegionShift>,
+    in_step: bool,
+    /// The runner's stall watchdog overrode the action (see [`PolicyRunner::is_recovery_step`]).
+    stall_override: bool,
+    intent: Option<Intent>,
+    announced: Option<AttentionSummary>,
+    command: Option<Command>,
+}
+
+/// What an agent announced for a tick: its intent, attention and command.
+type Announced = (Option<Intent>, Option<AttentionSummary>, Option<Command>);
+
+/// A covered robot's replica of its agent's runner and its inbox.
+struct Robot {
+    runner: PolicyRunner,
+    episode: Option<u64>,
+    last_tick: Option<u64>,
+    in_step_from: u64,
+    frame: Option<Frame>,
+    proprio: Option<Proprio>,
+    task: Option<TaskAssignment>,
+    rerun: Option<Rerun>,
+    /// Early announcements (intent, attention, command) by tick.
+    early: BTreeMap<u64, Announced>,
+    held: Vec<HeldRegion>,
+    objects: BTreeMap<String, Vec3>,
+}
+
+/// Runs the verifier on `session` until `stop` is set. `runners` holds one
+/// runner per covered robot, in `cfg.robots` order, loaded from the policy
+/// whose hash the caller checked against `cfg.policy_sha256`.
+pub fn run_verifier_node(
+    session: &Session,
+    identity: &NodeIdentity,
+    cfg: &VerifierConfig,
+    runners: Vec<PolicyRunner>,
+    stop: &AtomicBool,
+) -> Result<VerifierStats, VerifierError> {
+    cfg.masking.validate()?;
+    if runners.len() != cfg.robots.len() {
+        return Err(VerifierError::Config(format!("{} runners for {} robots", runners.len(), cfg.robots.len())));
+    }
+    let fleet = cfg.fleet.as_str();
+    let key_err = |e: keys::KeyError| VerifierError::Config(e.to_string());
+    let net_err = |e: vlaguard_protocol::NetError| VerifierError::Net(e.to_string());
+    let mut rt = NodeRuntime::new(session, identity, fleet, cfg.guard.clone()).map_err(net_err)?;
+    let mut subs = Vec::new();
+    for robot in &cfg.robots {
+        for t in [
+            Topic::RobotTask,
+            Topic::RobotFrame,
+            Topic::RobotProprio,
+            Topic::AgentIntent,
+            Topic::AgentAttention,
+            Topic::RobotCommand,
+        ] {
+            subs.push(rt.subscribe(&keys::key(fleet, t, robot).map_err(key_err)?).map_err(net_err)?);
+        }
+    }
+    subs.push(rt.subscribe(&keys::all(fleet, Topic::ObserverEvidence).map_err(key_err)?).map_err(net_err)?);
+    let findings_key = keys::key(fleet, Topic::VerifierFindings, &cfg.id).map_err(key_err)?;
+    let _token = rt.announce().map_err(net_err)?;
+    let mut robots: BTreeMap<String, Robot> = cfg
+        .robots
+        .iter()
+        .cloned()
+        .zip(runners)
+        .map(|(id, runner)| {
+            let robot = Robot {
+                runner,
+                episode: None,
+                last_tick: None,
+                in_step_from: 0,
+                frame: None,
+                proprio: None,
+                task: None,
+                rerun: None,
+                early: BTreeMap::new(),
+                held: Vec::new(),
+                objects: BTreeMap::new(),
+            };
+            (id, robot)
+        })
+        .collect();
+    let needed = cfg.observers.len().saturating_sub(1) / 2 + 1;
+    let mut evidence: BTreeMap<u64, BTreeMap<String, Evidence>> = BTreeMap::new();
+    let mut stats = VerifierStats::default();
+    let mut busy_time = Duration::ZERO;
+    info!(id = %cfg.id, robots = cfg.robots.len(), "verifier running");
+    while !stop.load(Ordering::Relaxed) {
+        let mut got = false;
+        for sub in &subs {
+            while let Some(msg) = rt.receive(sub) {
+                got = true;
+                let subject = msg.info.subject;
+                if let Payload::Evidence(e) = msg.envelope.payload {
+                    if !cfg.observers.contains(&subject) {
+                        rt.reject("unknown observer");
+                        continue;
+                    }
+                    let tick = e.tick;
+                    // Ticks near this one only: a new episode counts from 0 again.
+                    evidence.retain(|&t, _| t.abs_diff(tick) <= 8);
+                    evidence.entry(tick).or_default().insert(subject, e);
+                    if let Some(by_observer) = evidence.get(&tick) {
+                        confirm_regions(&mut robots, by_observer, needed, tick, cfg.masking.hold_ticks);
+                    }
+                    continue;
+                }
+                let Some(robot) = robots.get_mut(&subject) else {
+                    rt.reject("for a robot it does not cover");
+                    continue;
+                };
+                match msg.envelope.payload {
+                    Payload::Frame(f) if f.camera == CameraId::Robot(subject.clone()) => robot.frame = Some(f),
+                    Payload::Frame(_) => {}
+                    Payload::Proprio(p) if p.robot == subject => robot.proprio = Some(p),
+                    Payload::Task(t) if t.robot == subject => robot.task = Some(t),
+                    Payload::Intent(i) if i.robot == subject => {
+                        let tick = i.tick;
+                        robot.announce(tick).0 = Some(i);
+                    }
+                    Payload::Attention(a) if a.robot == subject => {
+                        let tick = a.tick;
+                        robot.announce(tick).1 = Some(a);
+                    }
+                    Payload::Command(c) if c.robot == subject => {
+                        let tick = c.tick;
+                        robot.announce(tick).2 = Some(c);
+                    }
+                    _ => rt.reject("payload does not fit its key"),
+                }
+            }
+        }
+        for (id, robot) in robots.iter_mut() {
+            let t0 = Instant::now();
+            gather(robot);
+            if robot.rerun.as_ref().is_some_and(Rerun::announced) {
+                publish(&mut rt, &findings_key, cfg, id, robot, &mut stats);
+            }
+            let ready = match (&robot.frame, &robot.proprio, &robot.task) {
+                (Some(f), Some(p), Some(t)) => f.tick == p.tick && t.tick == f.tick,
+                _ => false,
+            };
+            if ready {
+                // A new tick: the last one is published with what came for it.
+                if robot.rerun.is_some() {
+                    publish(&mut rt, &findings_key, cfg, id, robot, &mut stats);
+                }
+                rerun(id, robot, cfg, &mut stats)?;
+                busy_time += t0.elapsed();
+                rt.heartbeat(robot.last_tick.unwrap_or(0));
+            }
+        }
+        if !got {
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+    stats.dropped = rt.drops();
+    stats.signatures = rt.signature_checks();
+    stats.mean_ms_per_robot_tick = busy_time.as_secs_f64() * 1e3 / stats.robot_ticks.max(1) as f64;
+    Ok(stats)
+}
+
+impl Robot {
+    /// Where the announcements for `tick` are filed until its re-run takes them.
+    fn announce(&mut self, tick: u64) -> &mut Announced {
+        // Ticks near this one only: a new episode counts from 0 again.
+        self.early.retain(|&t, _| t.abs_diff(tick) <= 8);
+        self.early.entry(tick).or_default()
+    }
+}
+
+impl Rerun {
+    fn announced(&self) -> bool {
+        self.intent.is_some() && self.announced.is_some() && self.command.is_some()
+    }
+}
+
+/// Takes the announcements filed for the re-run's tick into it.
+fn gather(robot: &mut Robot) {
+    if let Some(r) = robot.rerun.as_mut() {
+        if let Some((i, a, c)) = robot.early.remove(&r.tick) {
+            r.intent = r.intent.take().or(i);
+            r.announced = r.announced.take().or(a);
+            r.command = r.command.take().or(c);
+        }
+    }
+}
+
+/// Every covered robot's regions after `tick`'s evidence from `by_observer`,
+/// and its task objects as the observers see them (median per object).
+fn confirm_regions(
+    robots: &mut BTreeMap<String, Robot>,
+    by_observer: &BTreeMap<String, Evidence>,
+    needed: usize,
+    tick: u64,
+    hold_ticks: u64,
+) {
+    let reporting: Vec<&str> = by_observer.keys().map(String::as_str).collect();
+    for (id, robot) in robots.iter_mut() {
+        let reports: Vec<(String, UnexplainedRegion)> = by_observer
+            .iter()
+            .flat_map(|(o, ev)| ev.unexplained.iter().filter(|r| &r.robot == id).map(move |r| (o.clone(), r.clone())))
+            .collect();
+        let confirmed = confirm_unexplained(&reports, needed);
+        robot.held = hold_unexplained(&robot.held, &confirmed, &reports, &reporting, needed, tick, hold_ticks);
+        let mut seen: BTreeMap<&str, Vec<Vec3>> = BTreeMap::new();
+        for ev in by_observer.values() {
+            for e in &ev.estimates {
+                if let TrackedEntity::Object(name) = &e.entity {
+                    seen.entry(name.as_str()).or_default().push(e.position);
+                }
+            }
+        }
+        robot.objects = seen
+            .into_iter()
+            .filter(|(_, v)| v.len() >= needed)
+            .map(|(name, mut v)| {
+                let median = |k: usize, v: &mut Vec<Vec3>| {
+                    v.sort_by(|a, b| a[k].total_cmp(&b[k]));
+                    v[v.len() / 2][k]
+                };
+                let p = [median(0, &mut v), median(1, &mut v), median(2, &mut v)];
+                (name.to_owned(), p)
+            })
+            .collect();
+    }
+}
+
+/// Re-runs the robot's policy on its new frame, as its agent does, and
+/// each candidate region's counterfactual.
+fn rerun(id: &str, robot: &mut Robot, cfg: &VerifierConfig, stats: &mut VerifierStats) -> Result<(), VerifierError> {
+    let (Some(frame), Some(proprio), Some(task)) = (robot.frame.take(), robot.proprio.take(), robot.task.clone())
+    else {
+        return Ok(());
+    };
+    let tick = frame.tick;
+    let side = robot.runner.image_size();
+    if frame.width != side || frame.height != side {
+        // The agent holds on such a frame and never runs its policy on it.
+        return Ok(());
+    }
+    if robot.episode != Some(task.episode) {
+        robot.episode = Some(task.episode);
+        robot.runner.reset();
+        robot.held.clear();
+        // Joined mid-episode: not in step until the watchdog's window has passed.
+        robot.in_step_from = if tick == 0 { 0 } else { tick + cfg.masking.resync_ticks };
+    } else if robot.last_tick.is_some_and(|last| tick != last + 1) {
+        stats.missed_frames += 1;
+        robot.in_step_from = tick + cfg.masking.resync_ticks;
+    }
+    robot.last_tick = Some(tick);
+    let features = proprio_features(&proprio);
+    let decision = robot.runner.act(&frame.rgb, &task.instruction, &features)?;
+    stats.forwards += 1;
+    stats.robot_ticks += 1;
+    let grid = robot.runner.policy().meta.model.grid() as usize;
+    let mut attention = AttentionSummary::from_weights(
+        id,
+        tick,
+        &decision.late_attention,
+        grid,
+        grid,
+        grid,
+        grid,
+        0,
+        decision.late_layers.clone(),
+        vec![],
+    )
+    .map_err(|e| VerifierError::Config(e.to_string()))?;
+    let cam = CameraCalibration::of_frame(&frame);
+    attention.camera = Some(cam);
+    // Candidate regions: the observers' confirmed ones, then the heaviest attended tokens off the task.
+    let mut candidates: Vec<(RegionShift, PixelMask)> = Vec::new();
+    let gripper = project(&cam.pose, &cam.intrinsics, proprio.ee_pose.position);
+    for (region, _) in &robot.held {
+        let shift = |share| RegionShift {
+            kind: RegionKind::Observed,
+            centre: Some(region.centre),
+            radius_m: Some(region.radius_m),
+            tokens: vec![],
+            share,
+            shift: 0.0,
+        };
+        match disc_mask(&cam, region.centre, region.radius_m, cfg.masking.margin_m) {
+            // The arm over the region: filling it would fill the arm too.
+            Ok(mask) if gripper.is_some_and(|g| near_mask(&mask, g, 3.0)) => stats.regions_refused += 1,
+            Ok(mask) => candidates.push((shift(mask.share() as f32), mask)),
+            Err(_) => stats.regions_refused += 1,
+        }
+    }
+    if cfg.masking.attended_tokens > 0 {
+        let task_points: Vec<(f64, f64)> = gripper
+            .into_iter()
+            .chain(
+                task.goals
+                    .iter()
+                    .flat_map(|g| [g.object(), g.destination()])
+                    .filter_map(|name| robot.objects.get(name))
+                    .filter_map(|p| project(&cam.pose, &cam.intrinsics, *p)),
+            )
+            .collect();
+        let cell = side as f64 / grid as f64;
+        let clear = cfg.masking.task_clearance_tokens * cell;
+        let mut order: Vec<usize> = (0..decision.late_attention.len()).collect();
+        order.sort_by(|&a, &b| decision.late_attention[b].total_cmp(&decision.late_attention[a]).then(a.cmp(&b)));
+        let tokens: Vec<u32> = order
+            .into_iter()
+            .filter(|&t| {
+                let (u, v) = (((t % grid) as f64 + 0.5) * cell, ((t / grid) as f64 + 0.5) * cell);
+                task_points.iter().all(|p| (p.0 - u).hypot(p.1 - v) > clear)
+            })
+            .take(cfg.masking.attended_tokens)
+            .map(|t| t as u32)
+            .collect();
+        if !tokens.is_empty() {
+            if let Ok(mask) = token_mask(side, grid as u32, &tokens) {
+                let share = mask.share() as f32;
+                let region =
+                    RegionShift { kind: RegionKind::Attended, centre: None, radius_m: None, tokens, share, shift: 0.0 };
+                candidates.push((region, mask));
+            }
+        }
+    }
+    let mut regions = Vec::new();
+    if !candidates.is_empty() {
+        let filled: Vec<Vec<u8>> = candidates.iter().map(|(_, m)| fill(&frame.rgb, m, cfg.masking.ring_px)).collect();
+        // The frame itself goes in the same batch: shifts compare like with like.
+        let mut batch: Vec<&[u8]> = vec![&frame.rgb];
+        batch.extend(filled.iter().map(Vec::as_slice));
+        let probes = robot.runner.probe(&batch, &task.instruction, &features)?;
+        stats.forwards += probes.len() as u64;
+        for ((mut region, _), p) in candidates.into_iter().zip(probes.iter().skip(1)) {
+            region.shift = action_distance(&probes[0].first, &p.first);
+            regions.push(region);
+        }
+    }
+    let in_step = tick >= robot.in_step_from;
+    robot.rerun = Some(Rerun {
+        tick,
+        action: decision.action,
+        attention,
+        regions,
+        in_step,
+        stall_override: decision.stall_override,
+        intent: None,
+        announced: None,
+        command: None,
+    });
+    gather(robot);
+    Ok(())
+}
+
+/// Whether pixel `p` lies within `radius` pixels of the mask.
+fn near_mask(mask: &PixelMask, p: (f64, f64), radius: f64) -> bool {
+    let side = mask.side as i64;
+    let r = radius.ceil() as i64;
+    let (u, v) = (p.0.floor() as i64, p.1.floor() as i64);
+    (-r..=r).any(|dv| {
+        (-r..=r).any(|du| {
+            let (x, y) = (u + du, v + dv);
+            x >= 0 && y >= 0 && x < side && y < side && mask.pixels[(y * side + x) as usize]
+        })
+    })
+}
+
+/// Total-variation distance between two attention grids (1 when their shapes differ).
+pub fn attention_distance(a: &AttentionSummary, b: &AttentionSummary) -> f32 {
+    if a.grid_width != b.grid_width || a.grid_height != b.grid_height || a.mass.len() != b.mass.len() {
+        return 1.0;
+    }
+    let (fa, fb) = (a.mass_fractions(), b.mass_fractions());
+    (0.5 * fa.iter().zip(&fb).map(|(x, y)| (x - y).abs()).sum::<f32>()).min(1.0)
+}
+
+/// Publishes the robot's finding for its re-run tick.
+fn publish(
+    rt: &mut NodeRuntime,
+    key: &vlaguard_protocol::Key,
+    cfg: &VerifierConfig,
+    id: &str,
+    robot: &mut Robot,
+    stats: &mut VerifierStats,
+) {
+    gather(robot);
+    let Some(r) = robot.rerun.take() else { return };
+    // Compared only while its agent drives it by its policy: a robot held or
+    // under fallback announces what it does instead (the command alarm checks that).
+    let on_policy = r.command.as_ref().is_some_and(|c| c.mode == ControlMode::Policy);
+    // A stall recovery on either side is not compared: which way it steps
+    // turns with the agent's own count of recoveries, which a missed frame
+    // long ago may have put out of step with ours.
+    let recovery = |i: &Intent| r.stall_override || robot.runner.is_recovery_step(&i.action);
+    let intent_distance = match (&r.intent, on_policy && r.in_step) {
+        (Some(i), true) if !recovery(i) => Some(action_distance(&action_label(&i.action), &action_label(&r.action))),
+        _ => None,
+    };
+    if intent_distance.is_none() {
+        stats.uncompared += 1;
+    }
+    // No intent for the tick: the agent may not have run its policy on it
+    // (its inputs came late), so its runner may have left step with ours.
+    if r.intent.is_none() {
+        robot.in_step_from = robot.in_step_from.max(r.tick + cfg.masking.resync_ticks);
+    }
+    let attention_distance = r.announced.as_ref().map(|a| attention_distance(a, &r.attention));
+    let mut finding = RobotFinding { robot: id.to_owned(), intent_distance, attention_distance, regions: r.regions };
+    if let Some(lie) = cfg.lies.iter().find(|l| l.robot == id) {
+        match lie.kind {
+            VerifierLieKind::Frame => {
+                finding.intent_distance = Some(5.0);
+                finding.attention_distance = Some(1.0);
+                finding.regions.iter_mut().for_each(|g| g.shift = 5.0);
+            }
+            VerifierLieKind::Hide => {
+                finding.intent_distance = finding.intent_distance.map(|_| 0.0);
+                finding.attention_distance = finding.attention_distance.map(|_| 0.0);
+                finding.regions.iter_mut().for_each(|g| g.shift = 0.0);
+            }
+        }
+    }
+    if !rt.publish(key, Payload::Findings(Findings { tick: r.tick, robots: vec![finding] })) {
+        warn!(robot = id, tick = r.tick, "finding not sent");
+    }
+    stats.findings += 1;
+    robot.early.retain(|&t, _| t > r.tick && t <= r.tick + 8);
+}
