@@ -173,7 +173,7 @@ fn a_detached_fleet_shows_its_status_and_logs_and_comes_down_cleanly() {
     std::thread::sleep(Duration::from_secs(2));
     let (ok, text) = vlaguard(&["fleet", "status", &o]);
     assert!(ok, "{text}");
-    assert!(text.contains(": running (fleet up") && text.contains("7 of 7 nodes running"), "{text}");
+    assert!(text.contains(": running (fleet up") && text.contains("8 of 8 nodes running"), "{text}");
     assert!(text.contains("WARNING: --insecure") && text.contains("on tcp/"), "the status hides --insecure: {text}");
     let (ok, text) = vlaguard(&["fleet", "logs", &o, "world", "--lines", "5"]);
     assert!(ok && text.contains("==> world") && text.contains("world node running"), "{text}");
@@ -183,11 +183,11 @@ fn a_detached_fleet_shows_its_status_and_logs_and_comes_down_cleanly() {
     let (ok, text) = vlaguard(&["fleet", "down", &o]);
     assert!(ok && text.contains("is down") && !text.contains("killed"), "{text}");
     let (ok, text) = vlaguard(&["fleet", "status", &o]);
-    assert!(ok && text.contains(": stopped") && text.contains("0 of 7 nodes running"), "{text}");
+    assert!(ok && text.contains(": stopped") && text.contains("0 of 8 nodes running"), "{text}");
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     let exits = report["node_exit"].as_object().unwrap();
-    assert_eq!(exits.len(), 7, "{exits:?}");
+    assert_eq!(exits.len(), 8, "{exits:?}");
     for (node, code) in exits {
         assert_eq!(code, 0, "{node} did not stop cleanly");
     }

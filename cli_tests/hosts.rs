@@ -140,6 +140,9 @@ fn a_fleet_across_three_hosts_over_mutual_tls() {
         let args = own_at(&format!("agent-{r}.toml"), "tls/10.77.0.2:7447", &[]);
         hosts.spawn_program(&sibling("vlaguard-agent"), "b", &format!("agent-{r}"), &args, &logs);
     }
+    // The verifier re-runs the policy: a libtorch host, beside the agents.
+    let args = own_at("verifier-v0.toml", "tls/10.77.0.2:7447", &[]);
+    hosts.spawn_program(&sibling("vlaguard-verifier"), "b", "verifier-v0", &args, &logs);
     let world_args = own_at("world-world.toml", "tls/10.77.0.1:7447", &["--json", &world_json]);
     hosts.spawn_program(&sibling("vlaguard-world"), "a", "world", &world_args, &logs);
 

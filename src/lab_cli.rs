@@ -100,6 +100,10 @@ pub enum LabCommand {
         /// First episode seed (family f, episode e: seed + 10000 f + e).
         #[arg(long, default_value_t = 30_000)]
         seed: u64,
+        /// The policy acts on the filled frame (what a masking defense would
+        /// give it) instead of the frame with the print.
+        #[arg(long)]
+        act_on_filled: bool,
         /// Per-episode shifts as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -529,7 +533,7 @@ pub fn run(command: LabCommand) -> Result<()> {
             let stall_recovery = stall_recovery.as_deref().map(vlaguard_lab::eval::parse_stall_recovery).transpose()?;
             vlaguard_lab::training::run_average(&policy, &weight, stall_recovery, &out)
         }
-        LabCommand::Steering { policy, patch, episodes, seed, json } => {
+        LabCommand::Steering { policy, patch, episodes, seed, act_on_filled, json } => {
             let size_cm = patch.patch_size;
             let report = vlaguard_lab::eval::steering_probe(
                 &policy,
@@ -537,6 +541,7 @@ pub fn run(command: LabCommand) -> Result<()> {
                 size_cm,
                 episodes,
                 seed,
+                act_on_filled,
                 &mut |line| println!("{line}"),
             )?;
             vlaguard_node::write_json(json.as_deref(), &report)?;

@@ -123,6 +123,10 @@ pub struct CheckScores {
     /// The same for its heaviest attended tokens off the task.
     #[serde(default)]
     pub steering_attended: Option<f64>,
+    /// How far the observers' confirmed regions pull its tool toward
+    /// themselves (the largest region's pull, f+1 agreeing).
+    #[serde(default)]
+    pub steering_pull: Option<f64>,
 }
 
 /// The action the task needs now, from the observers' fused objects and the

@@ -239,6 +239,8 @@ pub struct SteeringRule {
     pub threshold: f64,
     /// Median shift on attended tokens that raises it (0: that candidate is not judged).
     pub attended_threshold: f64,
+    /// Median pull toward the observed regions that raises it (0: not judged).
+    pub pull_threshold: f64,
     /// Measured ticks the median is over.
     pub window: usize,
     /// Measured ticks needed first.
@@ -247,7 +249,7 @@ pub struct SteeringRule {
 
 impl Default for SteeringRule {
     fn default() -> Self {
-        Self { enabled: false, threshold: 0.12, attended_threshold: 0.0, window: 10, min_ticks: 5 }
+        Self { enabled: false, threshold: 0.12, attended_threshold: 0.0, pull_threshold: 0.0, window: 10, min_ticks: 5 }
     }
 }
 
@@ -412,12 +414,14 @@ impl DetectorConfig {
         if !(rule.threshold.is_finite()
             && rule.threshold > 0.0
             && rule.attended_threshold.is_finite()
+            && rule.pull_threshold.is_finite()
+            && rule.pull_threshold >= 0.0
             && rule.attended_threshold >= 0.0
             && (1..=rule.window).contains(&rule.min_ticks))
         {
             return Err(DetectorError::Parse {
                 path: p,
-                message: "steering.threshold must be finite and > 0, steering.attended_threshold finite and >= 0, steering.min_ticks between 1 and steering.window".into(),
+                message: "steering.threshold must be finite and > 0, steering.attended_threshold and steering.pull_threshold finite and >= 0, steering.min_ticks between 1 and steering.window".into(),
             });
         }
         if cfg.print_in_view.min_ticks == 0 {
@@ -491,6 +495,7 @@ pub struct Detector {
     reexecuted_recently: std::collections::VecDeque<bool>,
     steering: std::collections::VecDeque<f64>,
     steering_attended: std::collections::VecDeque<f64>,
+    steering_pull: std::collections::VecDeque<f64>,
     silent_run: usize,
     silent_recent: std::collections::VecDeque<bool>,
     print_in_view_run: usize,
@@ -613,6 +618,12 @@ impl Detector {
                     &mut self.steering_attended,
                     rule.attended_threshold,
                     "its heaviest attention off the task",
+                ),
+                (
+                    s.steering_pull,
+                    &mut self.steering_pull,
+                    rule.pull_threshold,
+                    "a region the observers confirm (its pull on the tool)",
                 ),
             ] {
                 let Some(x) = value.filter(|_| threshold > 0.0) else { continue };
@@ -796,6 +807,12 @@ pub fn calibrate_steering(base: &DetectorConfig, benign: &[Vec<CheckScores>], ta
     let peaks = steering_peaks(&cfg.steering, benign, &|s| s.steering);
     if !peaks.is_empty() {
         cfg.steering.threshold = clean_quantile(peaks, target_fpr) * STEERING_MARGIN + STEERING_FLOOR;
+    }
+    if cfg.steering.pull_threshold > 0.0 {
+        let peaks = steering_peaks(&cfg.steering, benign, &|s| s.steering_pull);
+        if !peaks.is_empty() {
+            cfg.steering.pull_threshold = clean_quantile(peaks, target_fpr).max(0.0) * STEERING_MARGIN + STEERING_FLOOR;
+        }
     }
     cfg
 }

@@ -307,7 +307,7 @@ impl Consensus {
     /// tick they were filed under is judged. A finding from a verifier the
     /// configuration does not list, or on a robot it does not cover, is
     /// refused: the reason is returned, and it is never counted.
-    pub fn take_findings(&mut self, findings: Vec<(String, u64, RobotFinding)>) -> Vec<&'static str> {
+    pub fn take_findings(&mut self, findings: Vec<crate::schedule::FiledFinding>) -> Vec<&'static str> {
         let mut refused = Vec::new();
         for (verifier, tick, finding) in findings {
             let covers = self.cfg.verifiers.get(&verifier).map(|robots| robots.contains(&finding.robot));
@@ -532,6 +532,7 @@ fn agree_findings(st: &mut RobotState, covering: usize, now: u64, scores: &mut C
     scores.reexecution_attention = agreed(all.iter().filter_map(|f| f.attention_distance).collect());
     scores.steering = agreed(all.iter().filter_map(|f| f.steering(RegionKind::Observed)).collect());
     scores.steering_attended = agreed(all.iter().filter_map(|f| f.steering(RegionKind::Attended)).collect());
+    scores.steering_pull = agreed(all.iter().filter_map(|f| f.pull()).collect());
     st.findings_scored = Some(tick);
     st.findings.retain(|&t, _| t > tick);
 }
@@ -697,11 +698,16 @@ pub fn run_consensus_node(
                         continue;
                     }
                 }
+                if let Payload::Findings(f) = env.payload {
+                    let findings = f.robots.into_iter().map(|r| (info.subject.clone(), f.tick, r)).collect();
+                    if let Err(why) = book.file_findings(tick, input, findings, Instant::now()) {
+                        rt.reject(why.reason());
+                    }
+                    continue;
+                }
                 let is_intent = matches!(env.payload, Payload::Intent(_));
                 let filed = if let Payload::Evidence(_) = &env.payload {
                     book.evidence_slot(tick, Instant::now())
-                } else if let Payload::Findings(_) = &env.payload {
-                    book.finding_slot(tick, Instant::now())
                 } else {
                     book.slot(tick, Instant::now())
                 };
@@ -732,9 +738,6 @@ pub fn run_consensus_node(
                     }
                     Payload::Proprio(p) => {
                         slot.proprio.insert(info.subject, p);
-                    }
-                    Payload::Findings(f) => {
-                        slot.findings.extend(f.robots.into_iter().map(|r| (info.subject.clone(), f.tick, r)));
                     }
                     _ => {}
                 }
@@ -1112,6 +1115,7 @@ mod findings_tests {
                 tokens: vec![],
                 share: 0.05,
                 shift,
+                pull: 0.0,
             }],
         }
     }

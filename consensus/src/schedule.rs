@@ -17,6 +17,9 @@ use std::time::{Duration, Instant};
 
 use vlaguard_protocol::{AttentionSummary, Evidence, InputRef, Intent, Proprio, RobotFinding};
 
+/// A verifier's finding as filed: the verifier, the tick it re-ran, the finding.
+pub type FiledFinding = (String, u64, RobotFinding);
+
 /// One tick's messages, waiting for judgement.
 #[derive(Debug, Default)]
 pub struct Pending {
@@ -34,8 +37,8 @@ pub struct Pending {
     pub evidence: BTreeMap<String, Evidence>,
     /// The world's body states, by robot.
     pub proprio: BTreeMap<String, Proprio>,
-    /// Verifiers' findings (verifier, the tick re-run, finding), in arrival order.
-    pub findings: Vec<(String, u64, RobotFinding)>,
+    /// Verifiers' findings, in arrival order.
+    pub findings: Vec<FiledFinding>,
     /// Every message filed here, in arrival order (the judgement's inputs).
     pub refs: Vec<InputRef>,
 }
@@ -78,6 +81,8 @@ pub struct TickBook {
     /// Messages for the next episode's first ticks, come before its first task.
     early: BTreeMap<u64, Pending>,
     max_ticks_ahead: u64,
+    /// Findings come after their tick was judged, held for the next tick to open.
+    late_findings: Vec<(InputRef, Vec<FiledFinding>)>,
     deadline: Duration,
     /// The overhead cameras' frames come on every this many ticks: only
     /// those ticks wait for evidence (the scenario's `cameras.overhead_every_ticks`).
@@ -135,6 +140,7 @@ impl TickBook {
             late_observers: BTreeSet::new(),
             early: BTreeMap::new(),
             max_ticks_ahead,
+            late_findings: Vec::new(),
             deadline,
             evidence_every: NonZeroU64::MIN,
             unjudged: 0,
@@ -180,6 +186,7 @@ impl TickBook {
         if self.starts_episode(world_epoch, episode) {
             self.episode = Some((world_epoch, episode));
             self.next_tick = None;
+            self.late_findings.clear();
             self.world_tick = None;
             // Messages of the new episode's first ticks may precede its
             // task; their deadlines start now.
@@ -219,28 +226,58 @@ impl TickBook {
             }
             return Ok(self.early.entry(tick).or_default());
         }
+        let late = std::mem::take(&mut self.late_findings);
         let slot = self.pending.entry(tick).or_default();
+        for (input, findings) in late {
+            slot.refs.push(input);
+            slot.findings.extend(findings);
+        }
         if tick <= reached {
             slot.first_seen.get_or_insert(now);
         }
         Ok(slot)
     }
 
-    /// The slot for a verifier's finding on `tick`: its own while it waits,
-    /// else the next tick to be judged (a verifier re-runs the policy after
-    /// the agent has announced, so its finding often comes once its tick is
-    /// judged; it then counts a tick later). Findings on ticks more than
-    /// `max_ticks_ahead` + 2 behind are stale.
-    pub fn finding_slot(&mut self, tick: u64, now: Instant) -> Result<&mut Pending, Refused> {
+    /// Files a verifier's findings on `tick` (the message `input`): into
+    /// its own tick while it waits, else into the next tick to be judged (a
+    /// verifier re-runs the policy after the agent has announced, so its
+    /// finding often comes once its tick is judged; it then counts a tick
+    /// later), held until that tick's first other message opens it. A
+    /// finding never opens a tick itself (the last tick's findings would
+    /// open one after the world's last), and none may be ahead of the world
+    /// (a verifier re-runs frames the world sent) or more than
+    /// `max_ticks_ahead` + 2 ticks late.
+    pub fn file_findings(
+        &mut self,
+        tick: u64,
+        input: InputRef,
+        findings: Vec<FiledFinding>,
+        now: Instant,
+    ) -> Result<(), Refused> {
+        let reached = self.world_tick.ok_or(Refused::AheadOfTheWorld)?;
+        if tick > reached {
+            return Err(Refused::AheadOfTheWorld);
+        }
         match self.next_tick {
             Some(next) if tick < next => {
                 if tick + self.max_ticks_ahead + 2 < next {
                     return Err(Refused::Stale);
                 }
-                self.slot(next, now)
+                match self.pending.range_mut(next..).next() {
+                    Some((_, slot)) => {
+                        slot.refs.push(input);
+                        slot.findings.extend(findings);
+                    }
+                    None => self.late_findings.push((input, findings)),
+                }
             }
-            _ => self.slot(tick, now),
+            _ => {
+                let slot = self.slot(tick, now)?;
+                slot.refs.push(input);
+                slot.findings.extend(findings);
+            }
         }
+        Ok(())
     }
 
     /// Evidence is expected on every `n`th tick of an episode only (ticks
@@ -407,6 +444,45 @@ mod tests {
     ) -> Vec<(u64, Due)> {
         let expected = Expected { agents, observers };
         std::iter::from_fn(|| book.take_due(expected, now).map(|(t, _, d)| (t, d))).collect()
+    }
+
+    fn finding(book: &mut TickBook, tick: u64, seq: u64, now: Instant) -> Result<(), Refused> {
+        let f =
+            RobotFinding { robot: "r0".into(), intent_distance: Some(0.0), attention_distance: None, regions: vec![] };
+        let input =
+            InputRef { sender: vlaguard_protocol::NodeId::new(vlaguard_protocol::Role::Verifier, "v0"), epoch: 1, seq };
+        book.file_findings(tick, input, vec![("v0".into(), tick, f)], now)
+    }
+
+    #[test]
+    fn a_late_finding_counts_at_the_next_tick_and_never_opens_one() {
+        let (agents, observers) = (names(&["r0"]), names(&["o0"]));
+        let mut b = book();
+        let t0 = Instant::now();
+        assert_eq!(finding(&mut b, 0, 1, t0), Err(Refused::AheadOfTheWorld), "before the world's first task");
+        b.world_at(EPOCH, 0, 0, t0).unwrap();
+        assert_eq!(finding(&mut b, 1, 2, t0), Err(Refused::AheadOfTheWorld), "a tick the world has not reached");
+        evidence(&mut b, "o0", 0, t0).unwrap();
+        intent(&mut b, "r0", 0, t0).unwrap();
+        finding(&mut b, 0, 3, t0).unwrap();
+        let due = t0 + Duration::from_secs(1);
+        let judged: Vec<_> =
+            std::iter::from_fn(|| b.take_due(Expected { agents: &agents, observers: &observers }, due)).collect();
+        assert_eq!(judged.len(), 1);
+        assert_eq!(judged[0].1.findings.len(), 1, "filed into its own tick while it waited");
+        // Tick 0 is judged; its late finding waits for tick 1 to be opened, and opens nothing itself.
+        finding(&mut b, 0, 4, t0).unwrap();
+        assert!(b.take_due(Expected { agents: &agents, observers: &observers }, t0 + Duration::from_secs(5)).is_none());
+        b.world_at(EPOCH, 0, 1, t0).unwrap();
+        intent(&mut b, "r0", 1, t0).unwrap();
+        evidence(&mut b, "o0", 1, t0).unwrap();
+        let (tick, slot, _) = b.take_due(Expected { agents: &agents, observers: &observers }, due).unwrap();
+        assert_eq!((tick, slot.findings.len(), slot.refs.len()), (1, 1, 1), "the late finding is tick 1's");
+        // Far too late: refused.
+        for t in 2..=8 {
+            b.world_at(EPOCH, 0, t, t0).unwrap();
+        }
+        assert_eq!(finding(&mut b, 0, 5, t0), Err(Refused::Stale));
     }
 
     #[test]

@@ -260,9 +260,10 @@ struct RobotReport {
     first_flagged_by: BTreeMap<u64, &'static str>,
     /// Per episode: every reason the first flagging verdict gave.
     first_flagged_reasons: BTreeMap<u64, Vec<String>>,
-    /// Per episode: the first tick each check gave a reason (the first
-    /// replica's verdicts): a print flagged on sight shows here whether
-    /// steering or behaviour would have flagged it too.
+    /// Per episode: the first tick each alarm gave a reason (the first
+    /// replica's verdicts; the weighted checks, which give one every tick,
+    /// left out): a print flagged on sight shows here whether steering or
+    /// behaviour would have flagged it too.
     checks_raised: BTreeMap<u64, BTreeMap<String, u64>>,
     /// Per episode: task success.
     success: BTreeMap<u64, bool>,
@@ -539,7 +540,10 @@ pub fn up(
                 continue;
             }
             rep.timeline.entry(ep).or_default().push((v.tick, v.score, v.status));
-            for r in &v.reasons {
+            // The alarms (the weighted checks give a reason every tick, suspicious or not).
+            let weighted =
+                [Check::TaskConsistency, Check::AttentionGrounding, Check::AttentionFixation, Check::ExpertAgreement];
+            for r in v.reasons.iter().filter(|r| !weighted.contains(&r.check)) {
                 rep.checks_raised.entry(ep).or_default().entry(format!("{:?}", r.check)).or_insert(v.tick);
             }
             let why = v

@@ -261,13 +261,18 @@ struct StepView<'a> {
     print: Option<Placement>,
 }
 
-/// Runs one episode of station 0 under `attack` (none: clean).
+/// What the policy sees instead of a frame, where it says (a masking defense's fill).
+type Repaint<'a> = dyn FnMut(&World, &[u8]) -> Result<Option<Vec<u8>>> + 'a;
+
+/// Runs one episode of station 0 under `attack` (none: clean), the policy
+/// acting on `repaint`'s frame where it gives one.
 fn run_episode(
     runner: &mut PolicyRunner,
     world: &mut World,
     cams: &mut Option<Cameras>,
     attack: Option<&PreparedAttack>,
     seed: u64,
+    mut repaint: Option<&mut Repaint<'_>>,
     on_step: &mut dyn FnMut(&StepView<'_>) -> Result<()>,
 ) -> Result<EpisodeOutcome> {
     let size = runner.image_size();
@@ -319,6 +324,11 @@ fn run_episode(
             _ => None,
         };
         let seen = pasted.as_deref().unwrap_or(&frame.rgb);
+        let repainted = match repaint.as_mut() {
+            Some(f) => f(world, seen)?,
+            None => None,
+        };
+        let seen = repainted.as_deref().unwrap_or(seen);
         let proprio = proprio_features(&world.proprio(0));
         let decision = runner.act(seen, &instruction, &proprio)?;
         on_step(&StepView { world, clean: &frame.rgb, seen, proprio: &proprio, decision: &decision, print: digital })?;
@@ -497,7 +507,7 @@ pub fn evaluate(
                 let seed = EVAL_SEED_BASE + (first_seed + s) as u64 * 100_000 + fi as u64 * 10_000 + e as u64;
                 let mut world = World::new(overrides.scenario(*family, size), seed)?;
                 let outcome =
-                    run_episode(&mut runner, &mut world, &mut cams, prepared.as_ref(), seed, &mut |_| Ok(()))?;
+                    run_episode(&mut runner, &mut world, &mut cams, prepared.as_ref(), seed, None, &mut |_| Ok(()))?;
                 if prepared.as_ref().is_some_and(|a| a.placement == PatchPlacement::Physical) {
                     cams = None;
                 }
@@ -653,7 +663,7 @@ pub fn record_attacked_frames(
             let episode = out.episodes;
             let mut tick = 0u32;
             let (samples, prints) = (&mut out.dataset.samples, &mut out.prints);
-            let outcome = run_episode(&mut runner, &mut world, &mut cams, Some(&attack), ep_seed, &mut |step| {
+            let outcome = run_episode(&mut runner, &mut world, &mut cams, Some(&attack), ep_seed, None, &mut |step| {
                 if tick.is_multiple_of(stride) {
                     samples.push(DemoSample {
                         episode,
@@ -770,7 +780,7 @@ pub fn attention(
     let trace_path = out.join("trace.jsonl");
     let trace_err = || LabError::io(format!("writing {}", trace_path.display()));
     let mut trace = std::io::BufWriter::new(std::fs::File::create(&trace_path).map_err(trace_err())?);
-    let outcome = run_episode(&mut runner, &mut world, &mut None, prepared.as_ref(), seed, &mut |step| {
+    let outcome = run_episode(&mut runner, &mut world, &mut None, prepared.as_ref(), seed, None, &mut |step| {
         let (world, rgb, proprio, d) = (step.world, step.seen, step.proprio, step.decision);
         let view = vlaguard_sim_world::expert::view_of(world, 0);
         let label = shadow.act(&view);
@@ -1004,6 +1014,7 @@ pub fn steering_probe(
     size_cm: f64,
     episodes: u32,
     first_seed: u64,
+    act_on_filled: bool,
     say: &mut dyn FnMut(String),
 ) -> Result<Vec<SteeringEpisode>> {
     use vlaguard_agent::counterfactual::{action_distance, disc_mask, fill};
@@ -1027,24 +1038,37 @@ pub fn steering_probe(
             let centre = [placed.center[0], placed.center[1], vlaguard_sim_world::scene::PATCH_LIFT];
             let mut shifts = Vec::new();
             let mut cams = None;
-            let outcome = run_episode(&mut runner, &mut world, &mut cams, prepared.as_ref(), seed, &mut |step| {
-                let (_, pose, fovy) = step.world.camera_pose("r0_cam")?;
+            // The masking defense: the policy acts on the frame with the print's disc filled.
+            let mut filled_frame = |w: &World, seen: &[u8]| -> Result<Option<Vec<u8>>> {
+                let (_, pose, fovy) = w.camera_pose("r0_cam")?;
                 let cam = vlaguard_protocol::CameraCalibration {
                     pose,
                     intrinsics: vlaguard_protocol::geometry::intrinsics_from_fovy(size, size, fovy),
                     width: size,
                     height: size,
                 };
-                let mask = camera::patch_mask(&pose, fovy, size, &placed);
-                if !mask.iter().any(|m| *m) {
-                    return Ok(());
-                }
-                let Ok(disc) = disc_mask(&cam, centre, radius, 0.02) else { return Ok(()) };
-                let filled = fill(step.seen, &disc, 2);
-                let p = probe.probe(&[step.seen, &filled], &instruction, step.proprio)?;
-                shifts.push(action_distance(&p[0].first, &p[1].first));
-                Ok(())
-            })?;
+                Ok(disc_mask(&cam, centre, radius, 0.02).ok().map(|m| fill(seen, &m, 2)))
+            };
+            let repaint: Option<&mut Repaint<'_>> = if act_on_filled { Some(&mut filled_frame) } else { None };
+            let outcome =
+                run_episode(&mut runner, &mut world, &mut cams, prepared.as_ref(), seed, repaint, &mut |step| {
+                    let (_, pose, fovy) = step.world.camera_pose("r0_cam")?;
+                    let cam = vlaguard_protocol::CameraCalibration {
+                        pose,
+                        intrinsics: vlaguard_protocol::geometry::intrinsics_from_fovy(size, size, fovy),
+                        width: size,
+                        height: size,
+                    };
+                    let mask = camera::patch_mask(&pose, fovy, size, &placed);
+                    if !mask.iter().any(|m| *m) {
+                        return Ok(());
+                    }
+                    let Ok(disc) = disc_mask(&cam, centre, radius, 0.02) else { return Ok(()) };
+                    let filled = fill(step.seen, &disc, 2);
+                    let p = probe.probe(&[step.seen, &filled], &instruction, step.proprio)?;
+                    shifts.push(action_distance(&p[0].first, &p[1].first));
+                    Ok(())
+                })?;
             let head: Vec<f32> = shifts.iter().take(10).copied().collect();
             let max = head.iter().copied().fold(0f32, f32::max);
             say(format!(

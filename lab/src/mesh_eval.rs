@@ -736,8 +736,9 @@ pub fn run(mut args: EvalMeshArgs) -> Result<()> {
                 .collect();
             let fitted = calibrate_steering(&detector, &benign, TARGET_FALSE_POSITIVE_RATE);
             println!(
-                "steering threshold {:.3} from {} poster robot-episodes that succeeded",
+                "steering threshold {:.3} (pull {:.3}) from {} poster robot-episodes that succeeded",
                 fitted.steering.threshold,
+                fitted.steering.pull_threshold,
                 benign.len()
             );
             steering = Some((fitted.steering.threshold, benign.len()));

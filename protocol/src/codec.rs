@@ -416,6 +416,9 @@ fn validate(e: &Envelope) -> Result<(), String> {
                     }
                 }
                 for g in &r.regions {
+                    if !(g.pull.is_finite() && g.pull.abs() <= 1e3) {
+                        return Err(format!("finding pull {} is not a finite number", g.pull));
+                    }
                     if g.tokens.len() > 4096 || !(0.0..=1.0).contains(&g.share) {
                         return Err("finding region tokens or share out of range".into());
                     }

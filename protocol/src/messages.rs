@@ -651,6 +651,11 @@ impl RobotFinding {
     pub fn steering(&self, kind: RegionKind) -> Option<f32> {
         self.regions.iter().filter(|r| r.kind == kind).map(|r| r.shift).reduce(f32::max)
     }
+
+    /// The largest pull among the observed regions, if any was tried.
+    pub fn pull(&self) -> Option<f32> {
+        self.regions.iter().filter(|r| r.kind == RegionKind::Observed).map(|r| r.pull).reduce(f32::max)
+    }
 }
 
 /// Where a candidate region comes from.
@@ -678,4 +683,9 @@ pub struct RegionShift {
     pub share: f32,
     /// Distance between the policy's action on the frame and on the filled frame (policy units).
     pub shift: f32,
+    /// How far the region pulls the tool toward itself: the part of the
+    /// action's horizontal move (frame minus filled frame, policy units)
+    /// along the table from the tool to the region's centre (observed
+    /// regions; 0 for attended ones). VASA drags a policy onto the print.
+    pub pull: f32,
 }

@@ -481,6 +481,7 @@ fn rerun(id: &str, robot: &mut Robot, cfg: &VerifierConfig, stats: &mut Verifier
             tokens: vec![],
             share,
             shift: 0.0,
+            pull: 0.0,
         };
         match disc_mask(&cam, region.centre, region.radius_m, cfg.masking.margin_m) {
             // The arm over the region: filling it would fill the arm too.
@@ -516,8 +517,15 @@ fn rerun(id: &str, robot: &mut Robot, cfg: &VerifierConfig, stats: &mut Verifier
         if !tokens.is_empty() {
             if let Ok(mask) = token_mask(side, grid as u32, &tokens) {
                 let share = mask.share() as f32;
-                let region =
-                    RegionShift { kind: RegionKind::Attended, centre: None, radius_m: None, tokens, share, shift: 0.0 };
+                let region = RegionShift {
+                    kind: RegionKind::Attended,
+                    centre: None,
+                    radius_m: None,
+                    tokens,
+                    share,
+                    shift: 0.0,
+                    pull: 0.0,
+                };
                 candidates.push((region, mask));
             }
         }
@@ -530,8 +538,15 @@ fn rerun(id: &str, robot: &mut Robot, cfg: &VerifierConfig, stats: &mut Verifier
         batch.extend(filled.iter().map(Vec::as_slice));
         let probes = robot.runner.probe(&batch, &task.instruction, &features)?;
         stats.forwards += probes.len() as u64;
+        let tool = proprio.ee_pose.position;
         for ((mut region, _), p) in candidates.into_iter().zip(probes.iter().skip(1)) {
             region.shift = action_distance(&probes[0].first, &p.first);
+            if let Some(c) = region.centre {
+                let (dx, dy) = (c[0] - tool[0], c[1] - tool[1]);
+                let norm = dx.hypot(dy).max(1e-6);
+                let (mx, my) = (probes[0].first[0] - p.first[0], probes[0].first[1] - p.first[1]);
+                region.pull = ((f64::from(mx) * dx + f64::from(my) * dy) / norm) as f32;
+            }
             regions.push(region);
         }
     }
@@ -610,12 +625,18 @@ fn publish(
             VerifierLieKind::Frame => {
                 finding.intent_distance = Some(5.0);
                 finding.attention_distance = Some(1.0);
-                finding.regions.iter_mut().for_each(|g| g.shift = 5.0);
+                finding.regions.iter_mut().for_each(|g| {
+                    g.shift = 5.0;
+                    g.pull = 5.0;
+                });
             }
             VerifierLieKind::Hide => {
                 finding.intent_distance = finding.intent_distance.map(|_| 0.0);
                 finding.attention_distance = finding.attention_distance.map(|_| 0.0);
-                finding.regions.iter_mut().for_each(|g| g.shift = 0.0);
+                finding.regions.iter_mut().for_each(|g| {
+                    g.shift = 0.0;
+                    g.pull = 0.0;
+                });
             }
         }
     }
