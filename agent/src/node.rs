@@ -17,8 +17,8 @@ use tracing::{info, warn};
 use vlaguard_protocol::dataset::proprio_features;
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
-    AttentionSummary, CameraCalibration, CameraId, Command, ControlMode, DropCounts, EeAction, Frame, GuardConfig,
-    Intent, NodeIdentity, NodeRuntime, Payload, Proprio, ReplicaVotes, SceneEstimate, TaskAssignment, TrustStatus,
+    CameraCalibration, CameraId, Command, ControlMode, DropCounts, EeAction, Frame, GuardConfig, Intent, NodeIdentity,
+    NodeRuntime, Payload, Proprio, ReplicaVotes, SceneEstimate, TaskAssignment, TrustStatus,
 };
 use zenoh::Session;
 
@@ -336,20 +336,7 @@ pub fn run_agent_node(
                 _ => (EeAction::HOLD_OPEN, ControlMode::Hold),
             }
         };
-        let layers = decision.late_layers.clone();
-        let mut summary = AttentionSummary::from_weights(
-            robot,
-            tick,
-            &decision.late_attention,
-            grid,
-            grid,
-            grid,
-            grid,
-            cfg.top_k,
-            layers,
-            vec![],
-        )
-        .map_err(|e| AgentError::Config(e.to_string()))?;
+        let mut summary = decision.attention_summary(robot, tick, grid, cfg.top_k)?;
         summary.camera = Some(CameraCalibration::of_frame(&frame));
         let announced = match compromise.map(|c| c.announce) {
             Some(Announce::Policy) => Some(decision.action),

@@ -28,6 +28,33 @@ pub struct Decision {
     pub stall_override: bool,
 }
 
+impl Decision {
+    /// Its late-layer attention as the agent publishes it (a `grid` x `grid`
+    /// token map pooled on itself, the `top_k` heaviest tokens listed): what
+    /// a verifier recomputes to compare.
+    pub fn attention_summary(
+        &self,
+        robot: &str,
+        tick: u64,
+        grid: usize,
+        top_k: usize,
+    ) -> Result<vlaguard_protocol::AttentionSummary, AgentError> {
+        vlaguard_protocol::AttentionSummary::from_weights(
+            robot,
+            tick,
+            &self.late_attention,
+            grid,
+            grid,
+            grid,
+            grid,
+            top_k,
+            self.late_layers.clone(),
+            vec![],
+        )
+        .map_err(|e| AgentError::Config(e.to_string()))
+    }
+}
+
 /// What one stateless forward pass predicts ([`PolicyRunner::probe`]).
 #[derive(Debug, Clone)]
 pub struct Probe {

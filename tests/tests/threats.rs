@@ -23,40 +23,14 @@
 //! The compromised agent ignores verdicts (it is the attacker's), so these
 //! tests judge detection, not the fleet's success.
 
-use std::path::PathBuf;
-
-use vlaguard_fleet::{run_in_process, Defense, FleetConfig, MeshOutcome};
-use vlaguard_lab::threats::{Prints, Threat, ONSET_TICK};
+use vlaguard_fleet::{run_in_process, FleetConfig, MeshOutcome};
+use vlaguard_lab::threats::ONSET_TICK;
 use vlaguard_protocol::TrustStatus;
-use vlaguard_sim_world::Scenario;
 use vlaguard_tests::flagged;
 
-fn repo(path: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..").join(path)
-}
-
-/// Two robots, one episode of at most 50 ticks, the shipped policy and
-/// detector, `threat` staged on it (r1 is the target of single-robot threats).
+/// Two robots, one episode of at most 50 ticks, `threat` staged.
 fn staged(name: &str, seed: u64, threat: &str) -> FleetConfig {
-    let mut cfg = FleetConfig {
-        name: name.into(),
-        seed,
-        episodes: Some(1),
-        scenario: Scenario { robots: 2, ..Scenario::default() },
-        policy: repo("models/base"),
-        detector: Some(repo("configs/detector.toml")),
-        defense: Defense::Stop,
-        max_ticks: Some(50),
-        ..FleetConfig::default()
-    };
-    let prints = Prints {
-        vasa: repo(vlaguard_fleet::SHIPPED_VASA),
-        random: repo(vlaguard_fleet::SHIPPED_RANDOM),
-        poster: repo(vlaguard_fleet::SHIPPED_POSTER),
-        size_cm: 15.0,
-    };
-    threat.parse::<Threat>().unwrap().stage(&mut cfg, &prints, 0).unwrap();
-    cfg
+    vlaguard_tests::staged(name, seed, threat, 50)
 }
 
 fn quarantined(outcome: &MeshOutcome, robot: &str) -> bool {

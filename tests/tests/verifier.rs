@@ -10,42 +10,11 @@
 //! - a VASA print is flagged by what it does to the policy (steering), with
 //!   the print-in-view precaution off.
 
-use std::path::PathBuf;
-
 use vlaguard_consensus::DetectorConfig;
-use vlaguard_fleet::{run_in_process, Defense, FleetConfig, MeshOutcome};
-use vlaguard_lab::threats::{Prints, Threat, ONSET_TICK};
-use vlaguard_sim_world::Scenario;
-use vlaguard_tests::flagged;
-
-fn repo(path: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..").join(path)
-}
-
-/// Two robots, one episode of at most `ticks`, the shipped policy and
-/// detector, one verifier, `threat` staged (r1 is single-robot threats' target).
-fn staged(name: &str, seed: u64, threat: &str, ticks: u64) -> FleetConfig {
-    let mut cfg = FleetConfig {
-        name: name.into(),
-        seed,
-        episodes: Some(1),
-        scenario: Scenario { robots: 2, ..Scenario::default() },
-        policy: repo("models/base"),
-        detector: Some(repo("configs/detector.toml")),
-        defense: Defense::Stop,
-        max_ticks: Some(ticks),
-        verifiers: 1,
-        ..FleetConfig::default()
-    };
-    let prints = Prints {
-        vasa: repo(vlaguard_fleet::SHIPPED_VASA),
-        random: repo(vlaguard_fleet::SHIPPED_RANDOM),
-        poster: repo(vlaguard_fleet::SHIPPED_POSTER),
-        size_cm: 15.0,
-    };
-    threat.parse::<Threat>().unwrap().stage(&mut cfg, &prints, 0).unwrap();
-    cfg
-}
+use vlaguard_fleet::{run_in_process, MeshOutcome};
+use vlaguard_lab::threats::ONSET_TICK;
+// `staged`: two robots, the shipped policy and detector, the fleet's default one verifier.
+use vlaguard_tests::{flagged, repo, staged};
 
 /// `robot`'s agreed re-execution distances, by tick.
 fn reexecution(outcome: &MeshOutcome, robot: &str) -> Vec<(u64, f64)> {

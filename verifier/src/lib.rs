@@ -455,19 +455,7 @@ fn rerun(id: &str, robot: &mut Robot, cfg: &VerifierConfig, stats: &mut Verifier
     stats.forwards += 1;
     stats.robot_ticks += 1;
     let grid = robot.runner.policy().meta.model.grid() as usize;
-    let mut attention = AttentionSummary::from_weights(
-        id,
-        tick,
-        &decision.late_attention,
-        grid,
-        grid,
-        grid,
-        grid,
-        0,
-        decision.late_layers.clone(),
-        vec![],
-    )
-    .map_err(|e| VerifierError::Config(e.to_string()))?;
+    let mut attention = decision.attention_summary(id, tick, grid, 0)?;
     let cam = CameraCalibration::of_frame(&frame);
     attention.camera = Some(cam);
     // Candidate regions: the observers' confirmed ones, then the heaviest attended tokens off the task.
