@@ -835,7 +835,7 @@ mod tests {
     use vlaguard_protocol::{EeAction, Pose, SubGoal};
 
     /// r0's task in these tests.
-    fn red_in_white(episode: u64) -> TaskAssignment {
+    pub(super) fn red_in_white(episode: u64) -> TaskAssignment {
         TaskAssignment {
             robot: "r0".into(),
             episode,
@@ -1089,19 +1089,7 @@ mod tests {
 #[cfg(test)]
 mod findings_tests {
     use super::*;
-    use vlaguard_protocol::{RegionShift, SubGoal};
-
-    fn task() -> TaskAssignment {
-        TaskAssignment {
-            robot: "r0".into(),
-            episode: 0,
-            tick: 0,
-            instruction: "put the red cube in the white zone".into(),
-            instruction_id: 0,
-            family: "pick_place".into(),
-            goals: vec![SubGoal::InZone { cube: "s0_cube_red".into(), zone: "s0_zone_white".into() }],
-        }
-    }
+    use vlaguard_protocol::RegionShift;
 
     fn finding(robot: &str, intent: f32, shift: f32) -> RobotFinding {
         RobotFinding {
@@ -1128,7 +1116,7 @@ mod findings_tests {
         }
         cfg.verifiers.insert("v2".into(), vec!["r1".into()]);
         let mut c = Consensus::new(cfg);
-        c.take_task(1, task());
+        c.take_task(1, super::tests::red_in_white(0));
         c
     }
 
