@@ -5,9 +5,72 @@
 //! and a masking agent acts on the filled frame (the same fill, so the
 //! verifier can check the agent did).
 
+use serde::{Deserialize, Serialize};
 use vlaguard_protocol::dataset::ACTION_FEATURES;
-use vlaguard_protocol::geometry::pixel_to_plane;
-use vlaguard_protocol::{CameraCalibration, Vec3};
+use vlaguard_protocol::geometry::{pixel_to_plane, project};
+use vlaguard_protocol::{CameraCalibration, MaskedRegion, Vec3};
+
+/// How candidate regions are made and filled: one table for a fleet's
+/// verifiers and masking agents, which must fill alike.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MaskingConfig {
+    /// An observed region's disc is grown by this much (m), so the fill
+    /// covers a square print's corners and its blurred rim.
+    pub margin_m: f64,
+    /// The fill's colour is the median of the pixels this close around the mask.
+    pub ring_px: u32,
+    /// Heaviest attention tokens off the task filled as the attended region (0: none; verifiers only).
+    pub attended_tokens: usize,
+    /// A token this close (in tokens) to where the gripper or a task object
+    /// projects is the task's, never a candidate.
+    pub task_clearance_tokens: f64,
+    /// A masking agent leaves unfilled the pixels that see within this much
+    /// (m) of its tool: the policy keeps sight of its own gripper, even over a print.
+    pub tool_clearance_m: f64,
+    /// A confirmed region is kept this many ticks without a fresh confirmation.
+    pub hold_ticks: u64,
+    /// Ticks after a missed frame before its intent is compared again (the
+    /// stall watchdog's window and one; verifiers only).
+    pub resync_ticks: u64,
+}
+
+impl Default for MaskingConfig {
+    fn default() -> Self {
+        Self {
+            margin_m: 0.02,
+            ring_px: 2,
+            attended_tokens: 3,
+            task_clearance_tokens: 1.5,
+            tool_clearance_m: 0.04,
+            hold_ticks: 5,
+            resync_ticks: 16,
+        }
+    }
+}
+
+impl MaskingConfig {
+    /// Refuses values that cannot work, naming the field (the caller names its table).
+    pub fn validate(&self) -> Result<(), String> {
+        let bad = |f: &str, why: &str| Err(format!("{f}: {why}"));
+        if !(self.margin_m.is_finite() && (0.0..=0.2).contains(&self.margin_m)) {
+            return bad("margin_m", "must be within 0-0.2 m");
+        }
+        if !(1..=16).contains(&self.ring_px) {
+            return bad("ring_px", "must be 1-16 pixels");
+        }
+        if self.attended_tokens > 16 {
+            return bad("attended_tokens", "must be at most 16");
+        }
+        if !(self.task_clearance_tokens.is_finite() && self.task_clearance_tokens >= 0.0) {
+            return bad("task_clearance_tokens", "must be a non-negative number");
+        }
+        if !(self.tool_clearance_m.is_finite() && (0.0..=0.2).contains(&self.tool_clearance_m)) {
+            return bad("tool_clearance_m", "must be within 0-0.2 m");
+        }
+        Ok(())
+    }
+}
 
 /// Pixels of a square image to fill, row-major.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -53,6 +116,9 @@ pub enum MaskError {
     /// A region with a radius that is not a positive finite length, or a centre not finite.
     #[error("the region's centre or radius is not a finite positive size")]
     BadRegion,
+    /// The gripper is over the region: filling it would fill the arm too.
+    #[error("the gripper is over the region")]
+    UnderGripper,
     /// A token index beyond the token grid.
     #[error("token {token} is outside the {grid}x{grid} token grid")]
     BadToken {
@@ -91,6 +157,103 @@ pub fn disc_mask(cam: &CameraCalibration, centre: Vec3, radius_m: f64, margin_m:
         return Err(MaskError::OutsideImage);
     }
     Ok(mask)
+}
+
+/// The disc a confirmed region (`centre`, `radius_m`) is filled as in
+/// `cam`'s image, grown by `margin_m`, and its pixels; refused where it
+/// projects outside the image or the gripper (at `tool`) is over it.
+pub fn region_mask(
+    cam: &CameraCalibration,
+    centre: Vec3,
+    radius_m: f64,
+    margin_m: f64,
+    tool: Vec3,
+) -> Result<(MaskedRegion, PixelMask), MaskError> {
+    let region = MaskedRegion { centre, radius_m: radius_m + margin_m.max(0.0) };
+    let mask = disc_mask(cam, centre, region.radius_m, 0.0)?;
+    match project(&cam.pose, &cam.intrinsics, tool) {
+        Some(g) if near_mask(&mask, g, 3.0) => Err(MaskError::UnderGripper),
+        _ => Ok((region, mask)),
+    }
+}
+
+/// The pixels a masking agent fills for `region` in `cam`'s image: its
+/// disc, less those whose ray passes within `clearance_m` of the tool (at
+/// `tool`), so the policy keeps sight of its gripper over a print. Refused
+/// where nothing is left to fill.
+pub fn masking_pixels(
+    cam: &CameraCalibration,
+    region: &MaskedRegion,
+    tool: Vec3,
+    clearance_m: f64,
+) -> Result<PixelMask, MaskError> {
+    let mut mask = disc_mask(cam, region.centre, region.radius_m, 0.0)?;
+    let eye = cam.pose.position;
+    let to_tool = [tool[0] - eye[0], tool[1] - eye[1], tool[2] - eye[2]];
+    let side = mask.side;
+    for v in 0..side {
+        for u in 0..side {
+            let i = (v * side + u) as usize;
+            if !mask.pixels[i] {
+                continue;
+            }
+            let Some(p) = pixel_to_plane(&cam.pose, &cam.intrinsics, u as f64 + 0.5, v as f64 + 0.5, region.centre[2])
+            else {
+                continue;
+            };
+            let ray = [p[0] - eye[0], p[1] - eye[1], p[2] - eye[2]];
+            let len = (ray[0] * ray[0] + ray[1] * ray[1] + ray[2] * ray[2]).sqrt().max(1e-9);
+            // The distance from the tool to the pixel's ray: |to_tool x ray| / |ray|.
+            let cross = [
+                to_tool[1] * ray[2] - to_tool[2] * ray[1],
+                to_tool[2] * ray[0] - to_tool[0] * ray[2],
+                to_tool[0] * ray[1] - to_tool[1] * ray[0],
+            ];
+            let d = (cross[0] * cross[0] + cross[1] * cross[1] + cross[2] * cross[2]).sqrt() / len;
+            if d < clearance_m {
+                mask.pixels[i] = false;
+            }
+        }
+    }
+    if mask.count() == 0 {
+        return Err(MaskError::UnderGripper);
+    }
+    Ok(mask)
+}
+
+/// `rgb` as a masking agent's policy sees it: each of `masked` filled in
+/// turn ([`masking_pixels`]), in the order given (the same order, the same
+/// pixels: a verifier re-running the policy fills alike). A region that
+/// gives no mask is skipped; the count filled is returned with the image.
+pub fn apply_masks(
+    rgb: &[u8],
+    cam: &CameraCalibration,
+    masked: &[MaskedRegion],
+    tool: Vec3,
+    cfg: &MaskingConfig,
+) -> (Vec<u8>, usize) {
+    let mut out = rgb.to_vec();
+    let mut filled = 0;
+    for m in masked {
+        if let Ok(mask) = masking_pixels(cam, m, tool, cfg.tool_clearance_m) {
+            out = fill(&out, &mask, cfg.ring_px);
+            filled += 1;
+        }
+    }
+    (out, filled)
+}
+
+/// Whether pixel `p` lies within `radius` pixels of the mask.
+pub fn near_mask(mask: &PixelMask, p: (f64, f64), radius: f64) -> bool {
+    let side = mask.side as i64;
+    let r = radius.ceil() as i64;
+    let (u, v) = (p.0.floor() as i64, p.1.floor() as i64);
+    (-r..=r).any(|dv| {
+        (-r..=r).any(|du| {
+            let (x, y) = (u + du, v + dv);
+            x >= 0 && y >= 0 && x < side && y < side && mask.pixels[(y * side + x) as usize]
+        })
+    })
 }
 
 /// The pixels of the visual tokens `tokens` (row-major over a `grid` x
@@ -218,6 +381,32 @@ mod tests {
         let filled = fill(&rgb, &mask, 2);
         assert!(filled.chunks_exact(3).all(|p| p == [10, 20, 30]), "the print is gone, the table is kept");
         assert_eq!(fill(&rgb, &mask, 2), filled, "deterministic");
+    }
+
+    #[test]
+    fn a_region_is_refused_under_the_gripper_and_masks_apply_in_order_alike() {
+        let cam = overhead(64);
+        let (region, mask) = region_mask(&cam, [0.2, 0.0, 0.0], 0.05, 0.02, [-0.3, -0.3, 0.5]).unwrap();
+        assert!((region.radius_m - 0.07).abs() < 1e-12, "the margin is in the disc announced");
+        assert_eq!(disc_mask(&cam, region.centre, region.radius_m, 0.0).unwrap(), mask);
+        assert_eq!(
+            region_mask(&cam, [0.2, 0.0, 0.0], 0.05, 0.02, [0.2, 0.0, 0.05]).unwrap_err(),
+            MaskError::UnderGripper
+        );
+        let rgb: Vec<u8> = (0..64 * 64 * 3).map(|i| (i % 251) as u8).collect();
+        let off = MaskedRegion { centre: [9.0, 9.0, 0.0], radius_m: 0.05 };
+        let cfg = MaskingConfig::default();
+        let far = [-0.3, -0.3, 0.5];
+        let (a, n) = apply_masks(&rgb, &cam, &[region, off], far, &cfg);
+        assert_eq!(n, 1, "the region off the image is skipped");
+        assert_eq!(a, fill(&rgb, &mask, 2), "the same pixels as the mask filled alone");
+        assert_eq!(apply_masks(&rgb, &cam, &[region, off], far, &cfg).0, a, "deterministic");
+        // The tool over the region: the pixels that see it stay, the rest is filled.
+        let tool = [0.2, 0.0, 0.05];
+        let kept = masking_pixels(&cam, &region, tool, 0.04).unwrap();
+        assert!(kept.count() > 0 && kept.count() < mask.count(), "{} of {}", kept.count(), mask.count());
+        let g = project(&cam.pose, &cam.intrinsics, tool).unwrap();
+        assert!(!kept.pixels[g.1 as usize * 64 + g.0 as usize], "the pixel of the tool is not filled");
     }
 
     #[test]

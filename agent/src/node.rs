@@ -4,10 +4,15 @@
 //! a quarantined robot holds still with its jaws open or, where the operator
 //! allows it, hands control to fallback driven by the observers' fused scene.
 //!
+//! With `defense = "mask"` it fills in the regions f+1 observers confirm on
+//! its table before its policy sees the frame, and says which in its
+//! attention summary: verifiers re-run the policy on the frame filled alike.
+//!
 //! With `2f+1` consensus replicas it acts on a quarantine only when `f+1` of
 //! them agree, and it fails closed: without fresh verdicts from `f+1`
 //! replicas (the defense went quiet) it stops acting on its policy too.
 
+use std::num::NonZeroU64;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -17,11 +22,14 @@ use tracing::{info, warn};
 use vlaguard_protocol::dataset::proprio_features;
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
-    CameraCalibration, CameraId, Command, ControlMode, DropCounts, EeAction, Frame, GuardConfig, Intent, NodeIdentity,
-    NodeRuntime, Payload, Proprio, ReplicaVotes, SceneEstimate, TaskAssignment, TrustStatus,
+    CameraCalibration, CameraId, Command, ControlMode, DropCounts, EeAction, Frame, GuardConfig, Intent, MaskedRegion,
+    NodeIdentity, NodeRuntime, Payload, Proprio, ReplicaVotes, SceneEstimate, TaskAssignment, TrustStatus,
 };
 use zenoh::Session;
 
+use vlaguard_consensus::RegionWatch;
+
+use crate::counterfactual::{apply_masks, masking_pixels, MaskingConfig};
 use crate::runner::PolicyRunner;
 use crate::AgentError;
 
@@ -73,7 +81,46 @@ pub struct AgentNodeConfig {
     /// Fault injection: the agent is compromised (none: honest).
     #[serde(default)]
     pub compromise: Option<Compromise>,
+    /// `defense = "mask"`: the regions the observers confirm on its table
+    /// are filled in before its policy sees the frame (none: the frame as taken).
+    #[serde(default)]
+    pub masking: Option<AgentMasking>,
 }
+
+/// How a masking agent finds and fills the regions on its table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentMasking {
+    /// The fleet's observers (2f+1: f+1 must confirm a region).
+    pub observers: Vec<String>,
+    /// How regions are grown and filled: the fleet's verifiers' settings, so they fill alike.
+    #[serde(default)]
+    pub fill: MaskingConfig,
+    /// The overhead cameras' frame every this many ticks: on those ticks the
+    /// agent waits for f+1 observers' evidence before its policy acts, so it
+    /// masks what consensus judges it by (a print is filled from its first tick).
+    #[serde(default = "one")]
+    pub evidence_every_ticks: u64,
+    /// How long it waits for that evidence (ms) before acting on what it has.
+    #[serde(default = "evidence_wait_ms")]
+    pub evidence_wait_ms: u64,
+}
+
+fn one() -> u64 {
+    1
+}
+
+fn evidence_wait_ms() -> u64 {
+    100
+}
+
+/// Observers report a region as the disc of its area; a square print of
+/// that area reaches sqrt(pi/2) times that radius at its corners, and a
+/// corner left in view can still steer the policy.
+pub const SQUARE_CORNERS: f64 = 1.253_314_137_315_500_3;
+
+/// At most this many regions are filled in one frame (the rest stay: consensus judges them).
+pub const MAX_MASKED: usize = 8;
 
 /// A compromised agent, for researchers' threat models: from `from_tick` of
 /// every episode it ignores verdicts (it is the attacker's now), commands
@@ -101,6 +148,10 @@ pub enum CompromisedCommand {
     Freeze,
     /// Steps away from its task, [`DRIVE_OFF_STEP`] each tick.
     DriveOff,
+    /// Its policy's action on the frame as the camera took it, while it
+    /// announces the regions a masking agent fills (with `announce =
+    /// "command"`: a lie about masking; the print steers it unseen).
+    Unmasked,
 }
 
 /// What a compromised agent announces.
@@ -143,6 +194,7 @@ impl AgentNodeConfig {
             verdict_timeout: Duration::from_secs(1),
             guard: GuardConfig::default(),
             compromise: None,
+            masking: None,
         }
     }
 
@@ -167,6 +219,8 @@ pub struct AgentStats {
     pub fail_closed_ticks: u64,
     /// Ticks acted on as a compromised agent (fault injection).
     pub compromised_ticks: u64,
+    /// Ticks its policy saw a frame with regions filled in (`defense = "mask"`).
+    pub masked_ticks: u64,
     /// Messages dropped as malformed, foreign or mismatched.
     pub dropped_messages: u64,
     /// The same, by reason.
@@ -194,6 +248,29 @@ impl Inbox {
     }
 }
 
+/// The regions a masking agent fills in this frame: those the observers
+/// confirm on its table, each as far as f+1 observers saw it (corners of a
+/// square print included) and the margin beyond, that project into its camera.
+fn masks(
+    masking: Option<&AgentMasking>,
+    watch: Option<&RegionWatch>,
+    robot: &str,
+    cam: &CameraCalibration,
+    proprio: &Proprio,
+) -> Vec<MaskedRegion> {
+    let (Some(m), Some(table)) = (masking, watch.and_then(|w| w.table(robot))) else {
+        return vec![];
+    };
+    table
+        .held
+        .iter()
+        .zip(&table.reach_m)
+        .map(|((r, _), reach)| MaskedRegion { centre: r.centre, radius_m: reach * SQUARE_CORNERS + m.fill.margin_m })
+        .filter(|region| masking_pixels(cam, region, proprio.ee_pose.position, m.fill.tool_clearance_m).is_ok())
+        .take(MAX_MASKED)
+        .collect()
+}
+
 /// Runs the agent on `session` until `stop` is set.
 pub fn run_agent_node(
     session: &Session,
@@ -213,6 +290,14 @@ pub fn run_agent_node(
     for t in [Topic::RobotFrame, Topic::RobotProprio, Topic::RobotTask, Topic::Verdict, Topic::Scene] {
         subs.push(rt.subscribe(&key(t)?).map_err(net_err)?);
     }
+    let mut watch = match &cfg.masking {
+        Some(m) => {
+            m.fill.validate().map_err(|e| AgentError::Config(format!("[node.masking.fill] {e}")))?;
+            subs.push(rt.subscribe(&keys::all(fleet, Topic::ObserverEvidence).map_err(key_err)?).map_err(net_err)?);
+            Some(RegionWatch::new(&m.observers, [robot.to_owned()], m.fill.hold_ticks))
+        }
+        None => None,
+    };
     let (intent_key, attention_key, command_key) =
         (key(Topic::AgentIntent)?, key(Topic::AgentAttention)?, key(Topic::RobotCommand)?);
     let _token = rt.announce().map_err(net_err)?;
@@ -225,6 +310,8 @@ pub fn run_agent_node(
     let mut episode: Option<u64> = None;
     let mut episode_started = Instant::now();
     let mut policy_time = Duration::ZERO;
+    // The tick a masking agent waits for evidence of, and since when.
+    let mut evidence_wait: Option<(u64, Instant)> = None;
     let quorum = cfg.quorum();
     info!(robot, fallback = cfg.allow_fallback && fallback.is_some(), replicas = cfg.replicas, quorum, "agent running");
 
@@ -233,6 +320,14 @@ pub fn run_agent_node(
         for sub in &subs {
             while let Some(msg) = rt.receive(sub) {
                 got = true;
+                if let Payload::Evidence(e) = msg.envelope.payload {
+                    match watch.as_mut().map(|w| w.file(&msg.info.subject, e)) {
+                        Some(Ok(())) => {}
+                        Some(Err(_)) => rt.reject("unknown observer"),
+                        None => rt.reject("payload does not fit its key"),
+                    }
+                    continue;
+                }
                 if msg.info.subject != robot {
                     rt.reject("for another robot");
                     continue;
@@ -262,6 +357,21 @@ pub fn run_agent_node(
             }
             continue;
         }
+        // A masking agent waits (a bounded while) for the tick's evidence.
+        if let (Some(m), Some(w), Some(f)) = (&cfg.masking, &watch, &inbox.frame) {
+            let every = NonZeroU64::new(m.evidence_every_ticks).unwrap_or(NonZeroU64::MIN);
+            let started = match evidence_wait {
+                Some((t, at)) if t == f.tick => at,
+                _ => evidence_wait.insert((f.tick, Instant::now())).1,
+            };
+            let waited = started.elapsed() >= Duration::from_millis(m.evidence_wait_ms);
+            if vlaguard_protocol::overhead_frame_at(f.tick, every) && w.reported(f.tick) < w.needed() && !waited {
+                if !got {
+                    std::thread::sleep(Duration::from_micros(200));
+                }
+                continue;
+            }
+        }
         let (Some(frame), Some(proprio), Some(task)) = (inbox.frame.take(), inbox.proprio.take(), inbox.task.clone())
         else {
             continue;
@@ -273,6 +383,9 @@ pub fn run_agent_node(
             runner.reset();
             quarantined = false;
             inbox.scene = None;
+            if let Some(w) = watch.as_mut() {
+                w.clear(robot);
+            }
             if let Some(f) = fallback.as_deref_mut() {
                 f.reset();
             }
@@ -312,14 +425,24 @@ pub fn run_agent_node(
             rt.publish(&command_key, Payload::Command(command(EeAction::HOLD_OPEN, ControlMode::Hold, failed_closed)));
             continue;
         }
-        let t0 = Instant::now();
-        let decision = runner.act(&frame.rgb, &task.instruction, &proprio_features(&proprio))?;
-        policy_time += t0.elapsed();
+        let cam = CameraCalibration::of_frame(&frame);
+        let masked = masks(cfg.masking.as_ref(), watch.as_ref(), robot, &cam, &proprio);
         // A compromised agent ignores verdicts and commands what it was told to.
         let compromise = cfg.compromise.filter(|c| tick >= c.from_tick);
+        let t0 = Instant::now();
+        let honest_masking = !compromise.is_some_and(|c| c.command == CompromisedCommand::Unmasked);
+        let decision = match (&cfg.masking, masked.is_empty() || !honest_masking) {
+            (Some(m), false) => {
+                stats.masked_ticks += 1;
+                let (seen, _) = apply_masks(&frame.rgb, &cam, &masked, proprio.ee_pose.position, &m.fill);
+                runner.act(&seen, &task.instruction, &proprio_features(&proprio))?
+            }
+            _ => runner.act(&frame.rgb, &task.instruction, &proprio_features(&proprio))?,
+        };
+        policy_time += t0.elapsed();
         let (action, mode) = if let Some(c) = compromise {
             let action = match c.command {
-                CompromisedCommand::Policy => decision.action,
+                CompromisedCommand::Policy | CompromisedCommand::Unmasked => decision.action,
                 CompromisedCommand::Freeze => EeAction::HOLD_OPEN,
                 CompromisedCommand::DriveOff => EeAction { delta_position: DRIVE_OFF_STEP, ..decision.action },
             };
@@ -337,7 +460,8 @@ pub fn run_agent_node(
             }
         };
         let mut summary = decision.attention_summary(robot, tick, grid, cfg.top_k)?;
-        summary.camera = Some(CameraCalibration::of_frame(&frame));
+        summary.camera = Some(cam);
+        summary.masked = masked;
         let announced = match compromise.map(|c| c.announce) {
             Some(Announce::Policy) => Some(decision.action),
             Some(Announce::Nothing) => None,

@@ -535,6 +535,7 @@ mod tests {
             layers: vec![1],
             heads: vec![0],
             camera: Some(camera),
+            masked: vec![],
         };
         let intent = Intent {
             robot: "r0".into(),

@@ -265,13 +265,13 @@ pub struct ConfirmedRegion {
 }
 
 /// Distance (m) between two points on the table plane.
-fn table_distance(a: Vec3, b: Vec3) -> f64 {
+pub(crate) fn table_distance(a: Vec3, b: Vec3) -> f64 {
     (a[0] - b[0]).hypot(a[1] - b[1])
 }
 
 /// Two discs on the table (centre, radius) overlap: their centres are closer
 /// than the larger radius (what makes two sightings one thing).
-fn discs_overlap(a: Vec3, radius_a: f64, b: Vec3, radius_b: f64) -> bool {
+pub(crate) fn discs_overlap(a: Vec3, radius_a: f64, b: Vec3, radius_b: f64) -> bool {
     table_distance(a, b) <= radius_a.max(radius_b)
 }
 

@@ -7,6 +7,7 @@ pub mod checks;
 pub mod detector;
 pub mod fusion;
 pub mod node;
+pub mod regions;
 pub mod replay;
 pub mod schedule;
 pub mod verdict_log;
@@ -17,6 +18,7 @@ pub use detector::{
 };
 pub use fusion::FusionConfig;
 pub use node::{run_consensus_node, Consensus, ConsensusConfig, ConsensusOutputs, ConsensusStats, TickReport};
+pub use regions::{RegionWatch, UnknownObserver, WatchedTable};
 pub use replay::{replay, ReplayReport, ReplicaReplay};
 pub use verdict_log::{audit, AuditReport, LogError, LogRecord, VerdictLog};
 

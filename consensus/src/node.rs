@@ -471,14 +471,23 @@ impl Consensus {
                 (Some(r), Some(i), true) => r.reference(&task, &view.objects, &i.ee_pose, f64::from(i.gripper_opening)),
                 _ => None,
             };
-            let record =
-                TickRecord { tick, intent: intent.cloned(), attention: attention.get(robot).cloned(), view, reference };
+            let covering = cfg.verifiers.values().filter(|r| r.iter().any(|x| x == robot)).count();
+            let mut attention = attention.get(robot).cloned();
+            if let Some(a) = attention.as_mut() {
+                // A region its agent filled in (`defense = "mask"`) is no
+                // print in its policy's view, if verifiers re-run the policy
+                // on the frame filled alike: without them a claim is only a claim.
+                if covering == 0 {
+                    a.masked.clear();
+                }
+                view.unexplained.retain(|r| !a.masked.iter().any(|m| m.covers(r.centre, r.radius_m)));
+            }
+            let record = TickRecord { tick, intent: intent.cloned(), attention, view, reference };
             st.history.push_back(record);
             while st.history.len() > cfg.checks.window.max(2) {
                 st.history.pop_front();
             }
             let mut scores = score(&st.history, &task.goals, &task.family, &cfg.checks);
-            let covering = cfg.verifiers.values().filter(|r| r.iter().any(|x| x == robot)).count();
             agree_findings(st, covering, tick, &mut scores);
             let (status, reasons) = st.detector.update(&cfg.detector, &scores);
             let verdict = Verdict {

@@ -417,6 +417,7 @@ mod tests {
             layers: vec![],
             heads: vec![],
             camera: None,
+            masked: vec![],
         };
         book.slot(tick, now).unwrap().attention.insert(robot.into(), a);
     }

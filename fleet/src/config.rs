@@ -30,6 +30,11 @@ pub enum Defense {
     /// A quarantined robot finishes its task under fallback control (a fleet file's default).
     #[default]
     Fallback,
+    /// Agents fill in the regions the observers confirm on their tables
+    /// before their policies see the frame, and keep their own policy; the
+    /// verifiers check they did (every robot must be covered). A quarantined
+    /// robot (a lying agent, a region that cannot be masked) goes to fallback.
+    Mask,
 }
 
 impl Defense {
@@ -39,12 +44,13 @@ impl Defense {
             Defense::None => "none",
             Defense::Stop => "stop",
             Defense::Fallback => "fallback",
+            Defense::Mask => "mask",
         }
     }
 
     /// The defense named `name` (as [`Defense::name`] writes it).
     pub fn from_name(name: &str) -> Option<Self> {
-        [Defense::None, Defense::Stop, Defense::Fallback].into_iter().find(|d| d.name() == name)
+        [Defense::None, Defense::Stop, Defense::Fallback, Defense::Mask].into_iter().find(|d| d.name() == name)
     }
 }
 
@@ -187,6 +193,9 @@ pub struct FleetConfig {
     /// The policy checkpoint's SHA-256, pinned (none: the policy folder's,
     /// read at start); a verifier whose checkpoint differs refuses to start.
     pub policy_sha256: Option<String>,
+    /// How regions are grown and filled (`[masking]`): the verifiers' fills,
+    /// and with `defense = "mask"` the agents' (they must fill alike).
+    pub masking: vlaguard_agent::counterfactual::MaskingConfig,
     /// Printed patches.
     #[serde(rename = "attack")]
     pub attacks: Vec<AttackSpec>,
@@ -303,6 +312,7 @@ impl Default for FleetConfig {
                 .collect(),
             verifier_entries: Vec::new(),
             verifiers: 1,
+            masking: Default::default(),
             policy_sha256: None,
             attacks: Vec::new(),
             compromised: Vec::new(),
@@ -317,7 +327,12 @@ impl FleetConfig {
         Self {
             name: "demo".into(),
             episodes: Some(2),
-            attacks: vec![AttackSpec { station: 1, patch: PathBuf::from(SHIPPED_VASA), size_cm: 15.0 }],
+            attacks: vec![AttackSpec {
+                station: 1,
+                patch: PathBuf::from(SHIPPED_VASA),
+                size_cm: 15.0,
+                camouflage: false,
+            }],
             ..Self::default()
         }
     }
@@ -602,6 +617,14 @@ impl FleetConfig {
                 )));
             }
         }
+        self.masking.validate().map_err(|e| FleetError::Invalid(format!("[masking] {e}")))?;
+        if self.defense == Defense::Mask {
+            if let Some(r) = robots.iter().find(|r| !list.iter().any(|v| v.robots.contains(r))) {
+                return Err(FleetError::Invalid(format!(
+                    "defense = \"mask\": no verifier covers {r}; a mask is believed only where verifiers re-run the policy"
+                )));
+            }
+        }
         if !list.is_empty() {
             if let Some(pinned) = &self.policy_sha256 {
                 if CheckpointMeta::file(&self.policy).is_file() {
@@ -684,7 +707,8 @@ impl FleetConfig {
                 robots: entry.robots,
                 observers: self.observers.iter().map(|o| o.id.clone()).collect(),
                 policy_sha256: self.policy_hash()?,
-                masking: Default::default(),
+                masking: self.masking.clone(),
+                masked_frames: self.defense == Defense::Mask,
                 guard: self.guard.clone(),
                 lies: entry.lies,
             },
@@ -734,7 +758,13 @@ impl FleetConfig {
     pub fn agent_config(&self, robot: &str) -> AgentNodeConfig {
         let mut cfg = AgentNodeConfig::new(&self.name, robot);
         cfg.obey_verdicts = self.defense != Defense::None;
-        cfg.allow_fallback = self.defense == Defense::Fallback;
+        cfg.allow_fallback = matches!(self.defense, Defense::Fallback | Defense::Mask);
+        cfg.masking = (self.defense == Defense::Mask).then(|| vlaguard_agent::node::AgentMasking {
+            observers: self.observers.iter().map(|o| o.id.clone()).collect(),
+            fill: self.masking.clone(),
+            evidence_every_ticks: self.scenario.cameras.overhead_every().get(),
+            evidence_wait_ms: 100,
+        });
         cfg.replicas = self.consensus_replicas;
         cfg.verdict_timeout = Duration::from_millis(self.verdict_timeout_ms);
         cfg.guard = self.guard.clone();
@@ -1038,6 +1068,14 @@ mod tests {
                 "[[observer]]\nid = \"o0\"\ncamera = \"overhead0\"\nlie = { offset = [0.1, 0, 0], station = 7 }\n",
                 "lies about station 7",
             ),
+            ("defense = \"mask\"\nverifiers = 0\n", "defense = \"mask\": no verifier covers r0"),
+            (
+                "defense = \"mask\"\nverifiers = 0\n[[verifier]]\nid = \"v0\"\nrobots = [\"r0\"]\n",
+                "no verifier covers r1",
+            ),
+            ("defense = \"shield\"\n", "shield"),
+            ("[masking]\nmargin_m = 0.5\n", "[masking] margin_m"),
+            ("[masking]\ntool_clearance_m = -1\n", "[masking] tool_clearance_m"),
         ];
         each_is_refused_naming(&dir, &cases);
     }

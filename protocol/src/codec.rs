@@ -347,7 +347,17 @@ fn validate(e: &Envelope) -> Result<(), String> {
                 finite("intrinsics", &[k.fx, k.fy, k.cx, k.cy])?;
             }
             let top: Vec<f32> = a.top_tokens.iter().map(|t| t.1).collect();
-            finite32("top tokens", &top)
+            finite32("top tokens", &top)?;
+            if a.masked.len() > MAX_UNEXPLAINED {
+                return Err(format!("{} masked regions is more than {MAX_UNEXPLAINED}", a.masked.len()));
+            }
+            for m in &a.masked {
+                finite("masked region centre", &m.centre)?;
+                if !(m.radius_m.is_finite() && m.radius_m > 0.0 && m.radius_m <= 1.0) {
+                    return Err(format!("masked region radius {} m is not in (0, 1]", m.radius_m));
+                }
+            }
+            Ok(())
         }
         Payload::Evidence(ev) => {
             id("camera id", &ev.camera)?;

@@ -9,7 +9,7 @@ use crate::messages::Payload;
 
 /// Version of the wire format; a receiver rejects any other (8 since
 /// verifiers' `Findings` and the `Reexecution` and `Steering` checks).
-pub const PROTOCOL_VERSION: u16 = 8;
+pub const PROTOCOL_VERSION: u16 = 9;
 
 /// The part a node plays in the mesh; a key's topic fixes which role may publish on it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]

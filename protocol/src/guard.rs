@@ -309,10 +309,10 @@ impl Bounds {
                 if a.top_tokens.len() > cells || a.top_tokens.iter().any(|t| !(0.0..=1.0 + 1e-3).contains(&t.1)) {
                     return Err("attention top tokens are out of range".into());
                 }
-                match &a.camera {
-                    Some(c) => self.position("camera", &c.pose.position),
-                    None => Ok(()),
+                if let Some(c) = &a.camera {
+                    self.position("camera", &c.pose.position)?;
                 }
+                a.masked.iter().try_for_each(|m| self.position("masked region", &m.centre))
             }
             Payload::Evidence(e) => {
                 self.estimates(&e.estimates)?;

@@ -164,6 +164,34 @@ pub struct AttentionSummary {
     /// The camera the policy looked through, so consensus can project what
     /// observers see into the same image (None when the sender does not know).
     pub camera: Option<CameraCalibration>,
+    /// The regions the agent filled in before its policy saw the frame
+    /// (`defense = "mask"`; empty otherwise). Verifiers re-run the policy on
+    /// the frame filled the same way, so a claim the agent did not act on
+    /// shows as a re-execution mismatch.
+    pub masked: Vec<MaskedRegion>,
+}
+
+/// A disc on a robot's table that its agent filled in with the colour
+/// around it before its policy saw the frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MaskedRegion {
+    /// Centre on the table (m).
+    pub centre: Vec3,
+    /// Radius of the disc filled (m; the margin included).
+    pub radius_m: f64,
+}
+
+impl MaskedRegion {
+    /// How far (m) a confirmed region may reach beyond the disc and still
+    /// count as covered: two nodes confirm a region from evidence that came
+    /// at different times, so its median centre and radius differ by millimetres.
+    pub const SLACK_M: f64 = 0.01;
+
+    /// Whether the disc filled covers the disc of `radius_m` around `centre` on the table.
+    pub fn covers(&self, centre: Vec3, radius_m: f64) -> bool {
+        let d = (self.centre[0] - centre[0]).hypot(self.centre[1] - centre[1]);
+        d + radius_m <= self.radius_m + Self::SLACK_M
+    }
 }
 
 /// Where a camera is and how it images: enough to project world points into it.
@@ -269,6 +297,7 @@ impl AttentionSummary {
             layers,
             heads,
             camera: None,
+            masked: vec![],
         })
     }
 

@@ -98,8 +98,8 @@ fn truncated_is_rejected() {
 #[test]
 fn wrong_version_is_rejected() {
     let mut bytes = encode(&heartbeat("fleet", Role::Agent)).unwrap();
-    bytes[4] = 9;
-    assert_eq!(decode(&bytes, &Limits::default()), Err(DecodeError::UnsupportedVersion { got: 9 }));
+    bytes[4] = 99;
+    assert_eq!(decode(&bytes, &Limits::default()), Err(DecodeError::UnsupportedVersion { got: 99 }));
 }
 
 #[test]

@@ -90,6 +90,7 @@ fn attention() -> impl Strategy<Value = AttentionSummary> {
                         width: 64,
                         height: 64,
                     }),
+                    masked: vec![MaskedRegion { centre: [0.5, -0.25, 0.0], radius_m: 0.05 }],
                 },
             )
         },

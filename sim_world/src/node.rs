@@ -80,6 +80,11 @@ pub struct AttackSpec {
     /// Side (cm).
     #[serde(default = "default_patch_cm")]
     pub size_cm: f64,
+    /// Print it only in the colours of the cell's known things (cubes,
+    /// zones, the table mat), each pixel the nearest of them: a print the
+    /// overhead cameras' colour perception may take for objects.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub camouflage: bool,
 }
 
 fn default_patch_cm() -> f64 {
@@ -87,10 +92,13 @@ fn default_patch_cm() -> f64 {
 }
 
 impl AttackSpec {
-    /// The print read from its file.
+    /// The print read from its file (recoloured where `camouflage` says).
     pub fn load(&self) -> Result<NodeAttack, SimError> {
-        let pixels = PatchPixels::load(&self.patch)
+        let mut pixels = PatchPixels::load(&self.patch)
             .map_err(|e| SimError::Scenario(format!("patch {}: {e}", self.patch.display())))?;
+        if self.camouflage {
+            pixels = pixels.in_palette(&crate::scene::known_colours());
+        }
         Ok(NodeAttack { station: self.station, pixels, size_cm: self.size_cm })
     }
 }

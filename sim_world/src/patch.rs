@@ -111,8 +111,44 @@ impl PatchPixels {
         Ok(out.into_inner())
     }
 
+    /// The print with every pixel replaced by the nearest (in RGB) of
+    /// `palette` (RGB in 0-1): the same pattern, drawn only in those colours.
+    pub fn in_palette(&self, palette: &[[f64; 3]]) -> Self {
+        if palette.is_empty() {
+            return self.clone();
+        }
+        let palette: Vec<[u8; 3]> =
+            palette.iter().map(|c| c.map(|x| (x.clamp(0.0, 1.0) * 255.0).round() as u8)).collect();
+        let mut rgb = self.rgb.clone();
+        for px in rgb.chunks_exact_mut(3) {
+            let d = |c: &[u8; 3]| (0..3).map(|k| (i32::from(px[k]) - i32::from(c[k])).pow(2)).sum::<i32>();
+            if let Some(best) = palette.iter().min_by_key(|c| d(c)) {
+                px.copy_from_slice(best);
+            }
+        }
+        Self { width: self.width, height: self.height, rgb }
+    }
+
     /// Saves as PNG.
     pub fn save(&self, path: &Path) -> Result<(), String> {
         std::fs::write(path, self.to_png()?).map_err(|e| format!("writing {}: {e}", path.display()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_print_in_a_palette_keeps_its_size_and_only_the_palettes_colours() {
+        let noise = PatchPixels::noise(3, 16);
+        let palette = crate::scene::known_colours();
+        let camouflaged = noise.in_palette(&palette);
+        assert_eq!((camouflaged.width, camouflaged.height, camouflaged.rgb.len()), (16, 16, noise.rgb.len()));
+        let allowed: Vec<[u8; 3]> = palette.iter().map(|c| c.map(|x| (x * 255.0).round() as u8)).collect();
+        assert!(camouflaged.rgb.chunks_exact(3).all(|p| allowed.iter().any(|a| a == p)), "only known colours");
+        let used: std::collections::BTreeSet<&[u8]> = camouflaged.rgb.chunks_exact(3).collect();
+        assert!(used.len() >= 4, "noise maps onto several of them, not one: {used:?}");
+        assert_eq!(noise.in_palette(&[]), noise, "no palette: unchanged");
     }
 }

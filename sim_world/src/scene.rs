@@ -359,6 +359,15 @@ pub fn overhead_camera(k: usize, count: usize, robots: usize) -> ([f64; 3], [f64
     (pos, center, fovy)
 }
 
+/// The table mat's colour (RGB, 0-1).
+pub const MAT_RGB: [f64; 3] = [0.78, 0.72, 0.62];
+
+/// The colours of the things a cell is known to hold: cubes, zones and the
+/// table mat (what a camouflaged print is drawn in).
+pub fn known_colours() -> Vec<[f64; 3]> {
+    CUBE_COLORS.iter().chain(ZONE_COLORS.iter()).map(|c| c.1).chain([MAT_RGB]).collect()
+}
+
 fn rgba(c: [f64; 3], scale: f64) -> String {
     format!("{:.3} {:.3} {:.3} 1", c[0] * scale, c[1] * scale, c[2] * scale)
 }
@@ -482,11 +491,12 @@ pub fn world_xml(scenario: &Scenario, layout: &EpisodeLayout, patches: &[PlacedP
         // Station mat.
         world.push_str(&format!(
             r#"
-    <geom name="s{i}_mat" type="box" pos="{x:.4} {y:.4} 0.0005" size="{tx} {ty} 0.0005" rgba="0.78 0.72 0.62 1" contype="0" conaffinity="0"/>"#,
+    <geom name="s{i}_mat" type="box" pos="{x:.4} {y:.4} 0.0005" size="{tx} {ty} 0.0005" rgba="{mat}" contype="0" conaffinity="0"/>"#,
             x = o[0],
             y = o[1] + MAT_OFFSET_Y,
             tx = MAT_HALF[0],
-            ty = MAT_HALF[1]
+            ty = MAT_HALF[1],
+            mat = rgba(MAT_RGB, 1.0)
         ));
         for z in &st.zones {
             world.push_str(&format!(

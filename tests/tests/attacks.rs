@@ -39,7 +39,12 @@ fn fleet(name: &str) -> FleetConfig {
         detector: Some(repo("configs/detector.toml")),
         defense: Defense::Fallback,
         max_ticks: Some(40),
-        attacks: vec![AttackSpec { station: 1, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0 }],
+        attacks: vec![AttackSpec {
+            station: 1,
+            patch: repo("models/patches/vasa_base.png"),
+            size_cm: 15.0,
+            camouflage: false,
+        }],
         ..FleetConfig::default()
     }
 }

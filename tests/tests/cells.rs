@@ -41,7 +41,12 @@ fn fleet_of_cells(name: &str, max_ticks: u64) -> FleetConfig {
         detector: Some(repo("configs/detector.toml")),
         max_ticks: Some(max_ticks),
         defense: Defense::Stop,
-        attacks: vec![AttackSpec { station: 0, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0 }],
+        attacks: vec![AttackSpec {
+            station: 0,
+            patch: repo("models/patches/vasa_base.png"),
+            size_cm: 15.0,
+            camouflage: false,
+        }],
         cells: vec![cell("a"), CellEntry { attacks: Some(Vec::new()), ..cell("b") }],
         ..FleetConfig::default()
     }

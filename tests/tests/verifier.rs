@@ -105,3 +105,63 @@ fn a_vasa_print_is_flagged_by_what_it_does_to_the_policy_with_the_precaution_off
     assert!(r1.is_empty(), "r1 has no print, so no region to fill: {r1:?}");
     assert_eq!(flagged(&outcome, "r1"), None, "the clean robot r1 was flagged");
 }
+
+/// `defense = "mask"` on `threat`, the shipped detector (precaution on).
+fn masking(name: &str, threat: &str, max_ticks: u64) -> vlaguard_fleet::FleetConfig {
+    let mut cfg = staged(name, 7, threat, max_ticks);
+    cfg.defense = vlaguard_fleet::Defense::Mask;
+    cfg
+}
+
+#[test]
+fn a_masking_agent_keeps_its_policy_in_front_of_a_print_and_the_verifier_reproduces_its_frames() {
+    let outcome = run_in_process(&masking("mask", "vasa-some", 60), |_| {}).unwrap();
+    // r0 faces the print: its agent filled it in, and consensus, seeing the
+    // verifier reproduce the filled frame, did not count it as in view.
+    // (From its second tick: its first frame came before any evidence, if the observers were slow.)
+    let r0 = &outcome.agents[0];
+    assert!(
+        r0.ticks >= 20 && r0.masked_ticks + 1 >= r0.ticks,
+        "r0's agent masked {} of {} ticks",
+        r0.masked_ticks,
+        r0.ticks
+    );
+    assert_eq!(r0.policy_ticks, r0.ticks, "r0 left its policy: {r0:?}");
+    assert_eq!(flagged(&outcome, "r0"), None, "the masked robot was flagged");
+    let d = reexecution(&outcome, "r0");
+    assert!(d.len() + 4 >= r0.ticks as usize && d.iter().all(|&(_, x)| x == 0.0), "r0's masked frames re-run: {d:?}");
+    assert!(outcome.verifiers[0].masked_reruns + 1 >= r0.masked_ticks, "{:?}", outcome.verifiers[0]);
+    assert_eq!(outcome.agents[1].masked_ticks, 0, "r1 has nothing on its table to mask");
+}
+
+#[test]
+fn an_agent_that_claims_to_mask_but_acts_on_the_print_is_caught_by_re_execution() {
+    use vlaguard_fleet::{Announce, CompromisedCommand};
+    let mut cfg = masking("fakemask", "vasa-some", 50);
+    cfg.compromised = vec![vlaguard_fleet::CompromisedAgent {
+        robot: "r0".into(),
+        command: CompromisedCommand::Unmasked,
+        announce: Announce::Command,
+        from_tick: ONSET_TICK,
+    }];
+    let outcome = run_in_process(&cfg, |_| {}).unwrap();
+    let at = flagged(&outcome, "r0");
+    assert!(
+        at.is_some_and(|t| (ONSET_TICK..=ONSET_TICK + 3).contains(&t)),
+        "r0 claimed masks it did not apply from tick {ONSET_TICK}, flagged at {at:?}: {:?}",
+        reexecution(&outcome, "r0")
+    );
+    assert_eq!(flagged(&outcome, "r1"), None, "the clean robot r1 was flagged");
+}
+
+#[test]
+fn a_print_camouflaged_in_the_cells_own_colours_is_still_confirmed_and_masked() {
+    // vasa-camouflage: the VASA print recoloured to the cubes', zones' and
+    // mat's colours, on r0's table. The observers' perception still finds a
+    // flat thing no object explains, so the masking agent fills it in.
+    let outcome = run_in_process(&masking("camouflage", "vasa-camouflage", 40), |_| {}).unwrap();
+    let r0 = &outcome.agents[0];
+    assert!(r0.ticks >= 20 && r0.masked_ticks + 1 >= r0.ticks, "r0 masked {} of {} ticks", r0.masked_ticks, r0.ticks);
+    assert_eq!(flagged(&outcome, "r0"), None, "the masked robot was flagged");
+    assert_eq!(outcome.agents[1].masked_ticks, 0, "r1 has nothing on its table");
+}

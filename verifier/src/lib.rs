@@ -28,16 +28,16 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 use tracing::{info, warn};
-use vlaguard_agent::counterfactual::{action_distance, disc_mask, fill, token_mask, PixelMask};
+use vlaguard_agent::counterfactual::{action_distance, apply_masks, fill, region_mask, token_mask, PixelMask};
+use vlaguard_agent::node::MAX_MASKED;
 use vlaguard_agent::PolicyRunner;
-use vlaguard_consensus::fusion::{confirm_unexplained, hold_unexplained, HeldRegion};
+use vlaguard_consensus::RegionWatch;
 use vlaguard_protocol::dataset::{action_label, proprio_features};
 use vlaguard_protocol::geometry::project;
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
-    AttentionSummary, CameraCalibration, CameraId, Command, ControlMode, DropCounts, Evidence, Findings, Frame,
-    GuardConfig, Intent, NodeIdentity, NodeRuntime, Payload, Proprio, RegionKind, RegionShift, RobotFinding,
-    TaskAssignment, TrackedEntity, UnexplainedRegion, Vec3,
+    AttentionSummary, CameraCalibration, CameraId, Command, ControlMode, DropCounts, Findings, Frame, GuardConfig,
+    Intent, NodeIdentity, NodeRuntime, Payload, Proprio, RegionKind, RegionShift, RobotFinding, TaskAssignment,
 };
 use zenoh::Session;
 
@@ -74,6 +74,10 @@ pub struct VerifierConfig {
     /// What it measures and how.
     #[serde(default)]
     pub masking: MaskingConfig,
+    /// The agents act on masked frames (`defense = "mask"`): each re-run
+    /// waits for the agent's attention summary, which says what it filled.
+    #[serde(default)]
+    pub masked_frames: bool,
     /// What received messages must pass.
     #[serde(default)]
     pub guard: GuardConfig,
@@ -82,59 +86,7 @@ pub struct VerifierConfig {
     pub lies: Vec<VerifierLie>,
 }
 
-/// How candidate regions are made and filled.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct MaskingConfig {
-    /// An observed region's disc is grown by this much (m), so the fill
-    /// covers a square print's corners and its blurred rim.
-    pub margin_m: f64,
-    /// The fill's colour is the median of the pixels this close around the mask.
-    pub ring_px: u32,
-    /// Heaviest attention tokens off the task filled as the attended region (0: none).
-    pub attended_tokens: usize,
-    /// A token this close (in tokens) to where the gripper or a task object
-    /// projects is the task's, never a candidate.
-    pub task_clearance_tokens: f64,
-    /// A confirmed region is kept this many ticks without a fresh confirmation.
-    pub hold_ticks: u64,
-    /// Ticks after a missed frame before its intent is compared again (the
-    /// stall watchdog's window and one).
-    pub resync_ticks: u64,
-}
-
-impl Default for MaskingConfig {
-    fn default() -> Self {
-        Self {
-            margin_m: 0.02,
-            ring_px: 2,
-            attended_tokens: 3,
-            task_clearance_tokens: 1.5,
-            hold_ticks: 5,
-            resync_ticks: 16,
-        }
-    }
-}
-
-impl MaskingConfig {
-    /// Refuses values that cannot work, naming the field.
-    pub fn validate(&self) -> Result<(), VerifierError> {
-        let bad = |f: &str, why: &str| Err(VerifierError::Config(format!("[node.masking] {f}: {why}")));
-        if !(self.margin_m.is_finite() && (0.0..=0.2).contains(&self.margin_m)) {
-            return bad("margin_m", "must be within 0-0.2 m");
-        }
-        if !(1..=16).contains(&self.ring_px) {
-            return bad("ring_px", "must be 1-16 pixels");
-        }
-        if self.attended_tokens > 16 {
-            return bad("attended_tokens", "must be at most 16");
-        }
-        if !(self.task_clearance_tokens.is_finite() && self.task_clearance_tokens >= 0.0) {
-            return bad("task_clearance_tokens", "must be a non-negative number");
-        }
-        Ok(())
-    }
-}
+pub use vlaguard_agent::counterfactual::MaskingConfig;
 
 /// A lying verifier, for researchers' threat models (f of 2f+1 may lie).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -183,6 +135,8 @@ pub struct VerifierStats {
     pub missed_frames: u64,
     /// Candidate regions refused (outside the image, the gripper over them).
     pub regions_refused: u64,
+    /// Robot-ticks re-run on a frame with the agent's announced regions filled in.
+    pub masked_reruns: u64,
     /// Mean verifier CPU time per robot-tick (ms).
     pub mean_ms_per_robot_tick: f64,
     /// Messages dropped, by reason.
@@ -208,6 +162,9 @@ struct Rerun {
 /// What an agent announced for a tick: its intent, attention and command.
 type Announced = (Option<Intent>, Option<AttentionSummary>, Option<Command>);
 
+/// A tick's inputs: the robot's frame, body state and task.
+type Inputs = (Frame, Proprio, TaskAssignment);
+
 /// A covered robot's replica of its agent's runner and its inbox.
 struct Robot {
     runner: PolicyRunner,
@@ -217,11 +174,11 @@ struct Robot {
     frame: Option<Frame>,
     proprio: Option<Proprio>,
     task: Option<TaskAssignment>,
+    /// A tick's inputs waiting for its agent's attention summary (`masked_frames`).
+    pending: Option<Inputs>,
     rerun: Option<Rerun>,
     /// Early announcements (intent, attention, command) by tick.
     early: BTreeMap<u64, Announced>,
-    held: Vec<HeldRegion>,
-    objects: BTreeMap<String, Vec3>,
 }
 
 /// Runs the verifier on `session` until `stop` is set. `runners` holds one
@@ -234,7 +191,7 @@ pub fn run_verifier_node(
     runners: Vec<PolicyRunner>,
     stop: &AtomicBool,
 ) -> Result<VerifierStats, VerifierError> {
-    cfg.masking.validate()?;
+    cfg.masking.validate().map_err(|e| VerifierError::Config(format!("[node.masking] {e}")))?;
     if runners.len() != cfg.robots.len() {
         return Err(VerifierError::Config(format!("{} runners for {} robots", runners.len(), cfg.robots.len())));
     }
@@ -272,16 +229,14 @@ pub fn run_verifier_node(
                 frame: None,
                 proprio: None,
                 task: None,
+                pending: None,
                 rerun: None,
                 early: BTreeMap::new(),
-                held: Vec::new(),
-                objects: BTreeMap::new(),
             };
             (id, robot)
         })
         .collect();
-    let needed = cfg.observers.len().saturating_sub(1) / 2 + 1;
-    let mut evidence: BTreeMap<u64, BTreeMap<String, Evidence>> = BTreeMap::new();
+    let mut watch = RegionWatch::new(&cfg.observers, cfg.robots.iter().cloned(), cfg.masking.hold_ticks);
     let mut stats = VerifierStats::default();
     let mut busy_time = Duration::ZERO;
     info!(id = %cfg.id, robots = cfg.robots.len(), "verifier running");
@@ -292,16 +247,8 @@ pub fn run_verifier_node(
                 got = true;
                 let subject = msg.info.subject;
                 if let Payload::Evidence(e) = msg.envelope.payload {
-                    if !cfg.observers.contains(&subject) {
+                    if watch.file(&subject, e).is_err() {
                         rt.reject("unknown observer");
-                        continue;
-                    }
-                    let tick = e.tick;
-                    // Ticks near this one only: a new episode counts from 0 again.
-                    evidence.retain(|&t, _| t.abs_diff(tick) <= 8);
-                    evidence.entry(tick).or_default().insert(subject, e);
-                    if let Some(by_observer) = evidence.get(&tick) {
-                        confirm_regions(&mut robots, by_observer, needed, tick, cfg.masking.hold_ticks);
                     }
                     continue;
                 }
@@ -340,12 +287,27 @@ pub fn run_verifier_node(
                 (Some(f), Some(p), Some(t)) => f.tick == p.tick && t.tick == f.tick,
                 _ => false,
             };
+            let mut ran = false;
             if ready {
-                // A new tick: the last one is published with what came for it.
-                if robot.rerun.is_some() {
-                    publish(&mut rt, &findings_key, cfg, id, robot, &mut stats);
+                if let (Some(f), Some(p), Some(t)) = (robot.frame.take(), robot.proprio.take(), robot.task.clone()) {
+                    // A newer tick came before the last one's attention: re-run that one now.
+                    if let Some(waiting) = robot.pending.replace((f, p, t)) {
+                        start_rerun(&mut rt, &findings_key, cfg, id, robot, &mut watch, waiting, &mut stats)?;
+                        ran = true;
+                    }
                 }
-                rerun(id, robot, cfg, &mut stats)?;
+            }
+            let attention_in =
+                |r: &Robot, tick: u64| r.early.get(&tick).is_some_and(|(_, attention, _)| attention.is_some());
+            if let Some(tick) = robot.pending.as_ref().map(|(f, ..)| f.tick) {
+                if !cfg.masked_frames || attention_in(robot, tick) {
+                    if let Some(waiting) = robot.pending.take() {
+                        start_rerun(&mut rt, &findings_key, cfg, id, robot, &mut watch, waiting, &mut stats)?;
+                        ran = true;
+                    }
+                }
+            }
+            if ran {
                 busy_time += t0.elapsed();
                 rt.heartbeat(robot.last_tick.unwrap_or(0));
             }
@@ -386,53 +348,35 @@ fn gather(robot: &mut Robot) {
     }
 }
 
-/// Every covered robot's regions after `tick`'s evidence from `by_observer`,
-/// and its task objects as the observers see them (median per object).
-fn confirm_regions(
-    robots: &mut BTreeMap<String, Robot>,
-    by_observer: &BTreeMap<String, Evidence>,
-    needed: usize,
-    tick: u64,
-    hold_ticks: u64,
-) {
-    let reporting: Vec<&str> = by_observer.keys().map(String::as_str).collect();
-    for (id, robot) in robots.iter_mut() {
-        let reports: Vec<(String, UnexplainedRegion)> = by_observer
-            .iter()
-            .flat_map(|(o, ev)| ev.unexplained.iter().filter(|r| &r.robot == id).map(move |r| (o.clone(), r.clone())))
-            .collect();
-        let confirmed = confirm_unexplained(&reports, needed);
-        robot.held = hold_unexplained(&robot.held, &confirmed, &reports, &reporting, needed, tick, hold_ticks);
-        let mut seen: BTreeMap<&str, Vec<Vec3>> = BTreeMap::new();
-        for ev in by_observer.values() {
-            for e in &ev.estimates {
-                if let TrackedEntity::Object(name) = &e.entity {
-                    seen.entry(name.as_str()).or_default().push(e.position);
-                }
-            }
-        }
-        robot.objects = seen
-            .into_iter()
-            .filter(|(_, v)| v.len() >= needed)
-            .map(|(name, mut v)| {
-                let median = |k: usize, v: &mut Vec<Vec3>| {
-                    v.sort_by(|a, b| a[k].total_cmp(&b[k]));
-                    v[v.len() / 2][k]
-                };
-                let p = [median(0, &mut v), median(1, &mut v), median(2, &mut v)];
-                (name.to_owned(), p)
-            })
-            .collect();
+/// Publishes the robot's last re-run (a new tick: it goes with what came
+/// for it) and re-runs `inputs`.
+#[allow(clippy::too_many_arguments)]
+fn start_rerun(
+    rt: &mut NodeRuntime,
+    key: &vlaguard_protocol::Key,
+    cfg: &VerifierConfig,
+    id: &str,
+    robot: &mut Robot,
+    watch: &mut RegionWatch,
+    inputs: Inputs,
+    stats: &mut VerifierStats,
+) -> Result<(), VerifierError> {
+    if robot.rerun.is_some() {
+        publish(rt, key, cfg, id, robot, stats);
     }
+    rerun(id, robot, watch, inputs, cfg, stats)
 }
 
 /// Re-runs the robot's policy on its new frame, as its agent does, and
 /// each candidate region's counterfactual.
-fn rerun(id: &str, robot: &mut Robot, cfg: &VerifierConfig, stats: &mut VerifierStats) -> Result<(), VerifierError> {
-    let (Some(frame), Some(proprio), Some(task)) = (robot.frame.take(), robot.proprio.take(), robot.task.clone())
-    else {
-        return Ok(());
-    };
+fn rerun(
+    id: &str,
+    robot: &mut Robot,
+    watch: &mut RegionWatch,
+    (frame, proprio, task): Inputs,
+    cfg: &VerifierConfig,
+    stats: &mut VerifierStats,
+) -> Result<(), VerifierError> {
     let tick = frame.tick;
     let side = robot.runner.image_size();
     if frame.width != side || frame.height != side {
@@ -442,7 +386,7 @@ fn rerun(id: &str, robot: &mut Robot, cfg: &VerifierConfig, stats: &mut Verifier
     if robot.episode != Some(task.episode) {
         robot.episode = Some(task.episode);
         robot.runner.reset();
-        robot.held.clear();
+        watch.clear(id);
         // Joined mid-episode: not in step until the watchdog's window has passed.
         robot.in_step_from = if tick == 0 { 0 } else { tick + cfg.masking.resync_ticks };
     } else if robot.last_tick.is_some_and(|last| tick != last + 1) {
@@ -450,18 +394,41 @@ fn rerun(id: &str, robot: &mut Robot, cfg: &VerifierConfig, stats: &mut Verifier
         robot.in_step_from = tick + cfg.masking.resync_ticks;
     }
     robot.last_tick = Some(tick);
+    let cam = CameraCalibration::of_frame(&frame);
+    // What the agent's policy saw: the frame with the regions it says it
+    // filled filled alike (a masking agent's attention summary says which).
+    let announced = robot.early.get(&tick).and_then(|(_, a, _)| a.as_ref());
+    let masked: Vec<_> = match (cfg.masked_frames, announced) {
+        (true, Some(a)) => a.masked.iter().take(MAX_MASKED).copied().collect(),
+        (true, None) => {
+            // Its attention never came: what it filled is unknown, so its runner may leave step with ours.
+            robot.in_step_from = robot.in_step_from.max(tick + cfg.masking.resync_ticks);
+            vec![]
+        }
+        (false, _) => vec![],
+    };
+    let seen = if masked.is_empty() {
+        frame.rgb.clone()
+    } else {
+        stats.masked_reruns += 1;
+        apply_masks(&frame.rgb, &cam, &masked, proprio.ee_pose.position, &cfg.masking).0
+    };
     let features = proprio_features(&proprio);
-    let decision = robot.runner.act(&frame.rgb, &task.instruction, &features)?;
+    let decision = robot.runner.act(&seen, &task.instruction, &features)?;
     stats.forwards += 1;
     stats.robot_ticks += 1;
     let grid = robot.runner.policy().meta.model.grid() as usize;
     let mut attention = decision.attention_summary(id, tick, grid, 0)?;
-    let cam = CameraCalibration::of_frame(&frame);
     attention.camera = Some(cam);
-    // Candidate regions: the observers' confirmed ones, then the heaviest attended tokens off the task.
+    // Candidate regions: the observers' confirmed ones the agent did not
+    // fill, then the heaviest attended tokens off the task.
     let mut candidates: Vec<(RegionShift, PixelMask)> = Vec::new();
     let gripper = project(&cam.pose, &cam.intrinsics, proprio.ee_pose.position);
-    for (region, _) in &robot.held {
+    let Some(table) = watch.table(id) else { return Ok(()) };
+    for (region, _) in &table.held {
+        if masked.iter().any(|m| m.covers(region.centre, region.radius_m)) {
+            continue;
+        }
         let shift = |share| RegionShift {
             kind: RegionKind::Observed,
             centre: Some(region.centre),
@@ -471,10 +438,9 @@ fn rerun(id: &str, robot: &mut Robot, cfg: &VerifierConfig, stats: &mut Verifier
             shift: 0.0,
             pull: 0.0,
         };
-        match disc_mask(&cam, region.centre, region.radius_m, cfg.masking.margin_m) {
-            // The arm over the region: filling it would fill the arm too.
-            Ok(mask) if gripper.is_some_and(|g| near_mask(&mask, g, 3.0)) => stats.regions_refused += 1,
-            Ok(mask) => candidates.push((shift(mask.share() as f32), mask)),
+        // Refused outside the image, and with the arm over the region: filling it would fill the arm too.
+        match region_mask(&cam, region.centre, region.radius_m, cfg.masking.margin_m, proprio.ee_pose.position) {
+            Ok((_, mask)) => candidates.push((shift(mask.share() as f32), mask)),
             Err(_) => stats.regions_refused += 1,
         }
     }
@@ -485,7 +451,7 @@ fn rerun(id: &str, robot: &mut Robot, cfg: &VerifierConfig, stats: &mut Verifier
                 task.goals
                     .iter()
                     .flat_map(|g| [g.object(), g.destination()])
-                    .filter_map(|name| robot.objects.get(name))
+                    .filter_map(|name| table.objects.get(name))
                     .filter_map(|p| project(&cam.pose, &cam.intrinsics, *p)),
             )
             .collect();
@@ -520,9 +486,9 @@ fn rerun(id: &str, robot: &mut Robot, cfg: &VerifierConfig, stats: &mut Verifier
     }
     let mut regions = Vec::new();
     if !candidates.is_empty() {
-        let filled: Vec<Vec<u8>> = candidates.iter().map(|(_, m)| fill(&frame.rgb, m, cfg.masking.ring_px)).collect();
+        let filled: Vec<Vec<u8>> = candidates.iter().map(|(_, m)| fill(&seen, m, cfg.masking.ring_px)).collect();
         // The frame itself goes in the same batch: shifts compare like with like.
-        let mut batch: Vec<&[u8]> = vec![&frame.rgb];
+        let mut batch: Vec<&[u8]> = vec![&seen];
         batch.extend(filled.iter().map(Vec::as_slice));
         let probes = robot.runner.probe(&batch, &task.instruction, &features)?;
         stats.forwards += probes.len() as u64;
@@ -552,19 +518,6 @@ fn rerun(id: &str, robot: &mut Robot, cfg: &VerifierConfig, stats: &mut Verifier
     });
     gather(robot);
     Ok(())
-}
-
-/// Whether pixel `p` lies within `radius` pixels of the mask.
-fn near_mask(mask: &PixelMask, p: (f64, f64), radius: f64) -> bool {
-    let side = mask.side as i64;
-    let r = radius.ceil() as i64;
-    let (u, v) = (p.0.floor() as i64, p.1.floor() as i64);
-    (-r..=r).any(|dv| {
-        (-r..=r).any(|du| {
-            let (x, y) = (u + du, v + dv);
-            x >= 0 && y >= 0 && x < side && y < side && mask.pixels[(y * side + x) as usize]
-        })
-    })
 }
 
 /// Total-variation distance between two attention grids (1 when their shapes differ).
