@@ -458,6 +458,16 @@ fn bench_mesh_reports_latency_against_raw_zenoh_per_fleet_size() {
         Command::new(env!("CARGO_BIN_EXE_vlaguard")).args(["bench", "mesh", "--robots", "0"]).output().unwrap();
     let err = String::from_utf8_lossy(&refused.stderr);
     assert!(!refused.status.success() && err.contains("--robots"), "{err}");
+    // A mask is believed only where verifiers re-run the policy: no arm without them.
+    let refused = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .args(["bench", "mesh", "--robots", "2", "--without-verifiers", "--defense", "mask"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        !refused.status.success() && err.contains("--without-verifiers") && err.contains("--defense mask"),
+        "{err}"
+    );
     // A size one cell cannot hold is refused before any size runs.
     let refused = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
         .args(["bench", "mesh", "--robots", "2,16", "--json"])

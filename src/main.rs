@@ -161,6 +161,9 @@ enum BenchCommand {
         /// verifiers' cost against a baseline of the same run).
         #[arg(long)]
         without_verifiers: bool,
+        /// The fleet's defense (`mask`: agents wait for the observers' evidence each tick and fill what they confirm).
+        #[arg(long, value_enum, default_value = "stop")]
+        defense: vlaguard_fleet::Defense,
     },
 }
 
@@ -199,7 +202,11 @@ fn main() -> Result<()> {
         Command::Bench(BenchCommand::Policy { policy, iterations, json }) => {
             vlaguard_lab::eval::bench_policy(&policy, iterations, json.as_deref())?
         }
-        Command::Bench(BenchCommand::Mesh { robots, ticks, cells, config, json, plot, without_verifiers }) => {
+        Command::Bench(BenchCommand::Mesh { robots, ticks, cells, config, json, plot, without_verifiers, defense }) => {
+            anyhow::ensure!(
+                !(without_verifiers && defense == vlaguard_fleet::Defense::Mask),
+                "--without-verifiers with --defense mask: a mask is believed only where verifiers re-run the policy"
+            );
             let base = vlaguard_fleet::launch::load(config.as_deref(), "bench mesh (--cells K splits it)")?;
             let args = vlaguard_lab::mesh_bench::BenchMeshArgs {
                 base,
@@ -209,6 +216,7 @@ fn main() -> Result<()> {
                 json: json.as_deref(),
                 plot: plot.as_deref(),
                 without_verifiers,
+                defense,
             };
             vlaguard_lab::mesh_bench::run(&args)?;
         }

@@ -46,6 +46,10 @@ pub struct BenchMeshArgs<'a> {
     /// Also run each size without verifiers, just before (the cost of the
     /// verifiers, measured against a baseline of the same run).
     pub without_verifiers: bool,
+    /// The fleet's defense (`mask` costs the agents a wait for the
+    /// observers' evidence each tick; the others only act on a quarantine,
+    /// which a clean bench never has).
+    pub defense: Defense,
 }
 
 /// p50 and p99 of a set of latencies (ms), with how many there were.
@@ -284,7 +288,7 @@ fn run_size(args: &BenchMeshArgs, robots: usize, with_verifiers: bool) -> Result
     cfg.scenario.robots = robots;
     cfg.episodes = Some(1);
     cfg.max_ticks = Some(args.ticks);
-    cfg.defense = Defense::Stop;
+    cfg.defense = args.defense;
     cfg.attacks.clear();
     cfg.compromised.clear();
     // A clean, honest, perfect mesh with one replica: one verdict per robot-tick.

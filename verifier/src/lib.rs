@@ -13,6 +13,12 @@
 //!   tokens off its task's objects and gripper) filled in with the colour
 //!   around it, the policy run again, and how far its action moves.
 //!
+//! Under `defense = "mask"` (`masked_frames`) the agent acts on its frame
+//! with the confirmed regions filled in and names them in its attention
+//! summary: each re-run waits for that summary and fills the same discs the
+//! same way ([`vlaguard_agent::counterfactual::apply_masks`]), so re-execution
+//! checks the agent did; a masked region is no steering candidate.
+//!
 //! Determinism: agents and verifiers run libtorch on one thread, so the
 //! same binary on the same machine computes bit-identical actions (an
 //! honest agent's distance is 0.0; measured in docs/results.md). Across
