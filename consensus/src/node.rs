@@ -92,6 +92,13 @@ pub struct ConsensusConfig {
     /// covers: a robot's finding counts once f+1 of the 2f+1 covering it agree.
     #[serde(default)]
     pub verifiers: BTreeMap<String, Vec<String>>,
+    /// Ticks a robot's findings wait for the 2f+1 reports that bound them
+    /// from both sides before they are scored on the f+1 that came (with
+    /// f+1 only, f liars among them set the agreed value low: a liar could
+    /// hide a robot whenever an honest verifier is late); a verifier that
+    /// filed nothing for this long is down and not waited for.
+    #[serde(default = "default_findings_wait_ticks")]
+    pub findings_wait_ticks: u64,
 }
 
 fn default_id() -> String {
@@ -114,6 +121,9 @@ fn default_deadline_ms() -> u64 {
 }
 fn default_max_ticks_ahead() -> u64 {
     2
+}
+fn default_findings_wait_ticks() -> u64 {
+    10
 }
 fn default_evidence_every_ticks() -> NonZeroU64 {
     NonZeroU64::MIN
@@ -140,6 +150,7 @@ impl ConsensusConfig {
             workspaces: BTreeMap::new(),
             evidence_every_ticks: default_evidence_every_ticks(),
             verifiers: BTreeMap::new(),
+            findings_wait_ticks: default_findings_wait_ticks(),
         }
     }
 }
@@ -229,6 +240,10 @@ struct RobotState {
     findings: BTreeMap<u64, BTreeMap<String, RobotFinding>>,
     /// The newest finding tick already scored.
     findings_scored: Option<u64>,
+    /// Per covering verifier, the newest tick it filed a finding for (0 at
+    /// an episode's start): one that filed nothing for `findings_wait_ticks`
+    /// is down (or a silent liar) and is not waited for.
+    last_filed: BTreeMap<String, u64>,
 }
 
 fn net(what: &'static str) -> impl Fn(zenoh::Error) -> ConsensusError {
@@ -291,6 +306,7 @@ impl Consensus {
                 st.held_unexplained.clear();
                 st.findings.clear();
                 st.findings_scored = None;
+                st.last_filed.values_mut().for_each(|t| *t = 0);
             }
             if new_episode || st.task.as_ref().is_some_and(|t| t.instruction_id != task.instruction_id) {
                 st.history.clear();
@@ -319,6 +335,8 @@ impl Consensus {
                         refused.push("finding for a tick already scored");
                         continue;
                     }
+                    let newest = st.last_filed.entry(verifier.clone()).or_default();
+                    *newest = (*newest).max(tick);
                     st.findings.entry(tick).or_default().insert(verifier, finding);
                     while st.findings.len() > 16 {
                         st.findings.pop_first();
@@ -471,13 +489,14 @@ impl Consensus {
                 (Some(r), Some(i), true) => r.reference(&task, &view.objects, &i.ee_pose, f64::from(i.gripper_opening)),
                 _ => None,
             };
-            let covering = cfg.verifiers.values().filter(|r| r.iter().any(|x| x == robot)).count();
+            let covering: Vec<&String> =
+                cfg.verifiers.iter().filter(|(_, r)| r.iter().any(|x| x == robot)).map(|(v, _)| v).collect();
             let mut attention = attention.get(robot).cloned();
             if let Some(a) = attention.as_mut() {
                 // A region its agent filled in (`defense = "mask"`) is no
                 // print in its policy's view, if verifiers re-run the policy
                 // on the frame filled alike: without them a claim is only a claim.
-                if covering == 0 {
+                if covering.is_empty() {
                     a.masked.clear();
                 }
                 view.unexplained.retain(|r| !a.masked.iter().any(|m| m.covers(r.centre, r.radius_m)));
@@ -488,7 +507,7 @@ impl Consensus {
                 st.history.pop_front();
             }
             let mut scores = score(&st.history, &task.goals, &task.family, &cfg.checks);
-            agree_findings(st, covering, tick, &mut scores);
+            agree_findings(st, &covering, cfg.findings_wait_ticks, tick, &mut scores);
             let (status, reasons) = st.detector.update(&cfg.detector, &scores);
             let verdict = Verdict {
                 robot: robot.clone(),
@@ -513,19 +532,28 @@ impl Consensus {
     }
 }
 
-/// The newest tick (at most `now`) that f+1 of the `covering` verifiers
-/// reported on and that was not scored yet: its agreed scores go into
-/// `scores`. A value counts as agreed when f+1 reports reach it (the
-/// (f+1)-th largest): f liars can neither raise it above every honest
-/// report nor, with f+1 honest ones, lower it below them.
-fn agree_findings(st: &mut RobotState, covering: usize, now: u64, scores: &mut CheckScores) {
-    if covering == 0 {
+/// The newest tick (at most `now`) whose findings can be scored and that
+/// was not scored yet: its agreed scores go into `scores`. A value counts
+/// as agreed when f+1 reports reach it (the (f+1)-th largest), so f liars
+/// cannot raise it above every honest report. Nor can they lower it below
+/// every honest one once 2f+1 reports are in (f+1 of them honest). So a
+/// tick is scored at once when it has 2f+1; on the f+1 it has only when
+/// every covering verifier missing from it is down (filed nothing for
+/// `wait` ticks) or `wait` ticks have passed: a verifier that is merely
+/// late does not hand the liars the low side, and a liar that goes silent
+/// costs `wait` ticks of latency, not the check.
+fn agree_findings(st: &mut RobotState, covering: &[&String], wait: u64, now: u64, scores: &mut CheckScores) {
+    if covering.is_empty() {
         return;
     }
-    let needed = covering.saturating_sub(1) / 2 + 1;
-    let Some((&tick, by_verifier)) =
-        st.findings.range(..=now).rev().find(|(t, v)| v.len() >= needed && st.findings_scored.is_none_or(|s| **t > s))
-    else {
+    let needed = (covering.len() - 1) / 2 + 1;
+    let bounded = 2 * needed - 1;
+    let live = |v: &String| st.last_filed.get(v).is_some_and(|&t| t + wait >= now);
+    let Some((&tick, by_verifier)) = st.findings.range(..=now).rev().find(|(&t, v)| {
+        let awaited = covering.iter().any(|c| !v.contains_key(*c) && live(c));
+        st.findings_scored.is_none_or(|s| t > s)
+            && (v.len() >= bounded || (v.len() >= needed && (now - t >= wait || !awaited)))
+    }) else {
         return;
     };
     let agreed = |values: Vec<f32>| -> Option<f64> {
@@ -1138,26 +1166,47 @@ mod findings_tests {
     fn a_finding_counts_once_f_plus_one_verifiers_agree_and_one_liar_moves_nothing() {
         let mut c = consensus();
         // One liar (v0) claims a huge distance and shift; the two honest ones report none.
-        let refused = c
-            .take_findings(vec![("v0".into(), 3, finding("r0", 5.0, 5.0)), ("v1".into(), 3, finding("r0", 0.0, 0.01))]);
+        let refused = c.take_findings(vec![
+            ("v0".into(), 3, finding("r0", 5.0, 5.0)),
+            ("v1".into(), 3, finding("r0", 0.0, 0.01)),
+            ("v3".into(), 3, finding("r0", 0.0, 0.01)),
+        ]);
         assert!(refused.is_empty(), "{refused:?}");
-        // Two reports of three: f+1 = 2 agree on no more than the honest one's values.
+        // f+1 = 2 agree on no more than the honest ones' values.
         let s = scores_at(&mut c, 3);
         assert_eq!(s.reexecution, Some(0.0));
         assert_eq!(s.steering, Some(0.01f32 as f64));
-        // A liar hiding (v0 says 0) cannot lower what two honest verifiers agree on.
-        c.take_findings(vec![
-            ("v0".into(), 4, finding("r0", 0.0, 0.0)),
-            ("v1".into(), 4, finding("r0", 2.0, 0.5)),
-            ("v3".into(), 4, finding("r0", 2.0, 0.5)),
-        ]);
+        // The liar hides (v0 says 0) while the honest v3 is late: two reports
+        // of three are f+1, but the low side is the liar's, so the tick waits...
+        c.take_findings(vec![("v0".into(), 4, finding("r0", 0.0, 0.0)), ("v1".into(), 4, finding("r0", 2.0, 0.5))]);
         let s = scores_at(&mut c, 4);
+        assert_eq!((s.reexecution, s.steering), (None, None), "scored on the liar's low side");
+        // ...and is scored on the honest values once v3 comes.
+        c.take_findings(vec![("v3".into(), 4, finding("r0", 2.0, 0.5))]);
+        let s = scores_at(&mut c, 5);
         assert_eq!(s.reexecution, Some(2.0));
         assert_eq!(s.steering, Some(0.5));
-        // One verifier alone is not f+1: nothing is scored.
-        c.take_findings(vec![("v1".into(), 5, finding("r0", 2.0, 0.5))]);
-        let s = scores_at(&mut c, 5);
-        assert_eq!((s.reexecution, s.steering), (None, None));
+        // One verifier alone is not f+1: nothing is scored, however long it waits.
+        c.take_findings(vec![("v1".into(), 6, finding("r0", 2.0, 0.5))]);
+        for tick in 6..=10 {
+            let s = scores_at(&mut c, tick);
+            assert_eq!((s.reexecution, s.steering), (None, None), "tick {tick}");
+        }
+        // A liar that goes silent (v0 last filed tick 4) is waited for until
+        // it has filed nothing for `findings_wait_ticks`: latency, not the check.
+        c.take_findings(vec![("v1".into(), 11, finding("r0", 1.0, 0.5)), ("v3".into(), 11, finding("r0", 1.0, 0.5))]);
+        let down_at = 4 + c.cfg.findings_wait_ticks + 1;
+        for tick in 11..down_at {
+            assert_eq!(scores_at(&mut c, tick).reexecution, None, "tick {tick}: scored while v0 could still come");
+        }
+        assert_eq!(scores_at(&mut c, down_at).reexecution, Some(1.0));
+    }
+
+    #[test]
+    fn a_verifier_that_never_filed_is_not_waited_for() {
+        let mut c = consensus();
+        c.take_findings(vec![("v1".into(), 3, finding("r0", 1.0, 0.5)), ("v3".into(), 3, finding("r0", 1.0, 0.5))]);
+        assert_eq!(scores_at(&mut c, 3).reexecution, Some(1.0));
     }
 
     #[test]
@@ -1176,7 +1225,7 @@ mod findings_tests {
         assert_eq!((s.reexecution, s.steering), (None, None), "nothing refused was counted");
         // A tick once scored is not scored again by a late report.
         c.take_findings(vec![("v0".into(), 6, finding("r0", 0.0, 0.0)), ("v1".into(), 6, finding("r0", 0.0, 0.0))]);
-        assert_eq!(scores_at(&mut c, 6).reexecution, Some(0.0));
+        assert_eq!(scores_at(&mut c, 6).reexecution, Some(0.0), "v3 never filed: not waited for");
         assert_eq!(
             c.take_findings(vec![("v3".into(), 6, finding("r0", 9.0, 9.0))]),
             vec!["finding for a tick already scored"]

@@ -55,9 +55,13 @@ fn one_lying_verifier_of_three_frames_nobody_and_hides_nothing() {
     assert_eq!(flagged(&outcome, "r0"), None, "the lying verifier framed r0: {:?}", reexecution(&outcome, "r0"));
     let r0 = reexecution(&outcome, "r0");
     assert!(r0.len() >= 30 && r0.iter().all(|&(_, d)| d == 0.0), "the liar's 5.0 was outvoted: {r0:?}");
+    // Within 1 s: an honest verifier that falls behind on a loaded machine
+    // delays the agreed finding (consensus waits for it rather than score
+    // the liar's low side), so the flag can come a few ticks later than the
+    // lie, never not at all.
     let at = flagged(&outcome, "r1");
     assert!(
-        at.is_some_and(|t| (ONSET_TICK..=ONSET_TICK + 3).contains(&t)),
+        at.is_some_and(|t| (ONSET_TICK..=ONSET_TICK + 10).contains(&t)),
         "the lying verifier hid r1: flagged at {at:?}; {:?}",
         reexecution(&outcome, "r1")
     );
