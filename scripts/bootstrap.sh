@@ -7,6 +7,10 @@
 #     wheels libtorch_cpu.so needs)            -> .deps/torch-2.13.0/torch
 #   - libmujoco 3.17.0 (PyPI mujoco wheel)     -> .deps/mujoco-3.17.0/lib
 #   - Mesa EGL / llvmpipe (Debian packages)    -> system (apt)
+#   - for the Foxglove view's tests, readers nobody here wrote: the Foxglove
+#     WebSocket protocol's npm client (node, npm: Debian packages where
+#     missing)                                  -> cli_tests/foxglove/node_modules
+#     and the MCAP project's Python reader      -> .deps/py-view
 # and writes .deps/env.sh with the variables the build needs. Every step is
 # skipped when its result is already there. Cargo finds the libraries through
 # .cargo/config.toml (paths relative to the repo); build scripts set rpaths.
@@ -16,6 +20,7 @@ TORCH_VERSION=2.13.0
 CUDA_RUNTIME_SPEC='nvidia-cuda-runtime==13.0.96.*'
 CUDA_CUPTI_SPEC='nvidia-cuda-cupti==13.0.85.*'
 MUJOCO_VERSION=3.17.0
+PY_VIEW_SPECS=(mcap==1.6.0 mcap-protobuf-support==0.6.0 protobuf==7.37.1 lz4==4.4.5 zstandard==0.26.0)
 APT_PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1)
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -89,7 +94,38 @@ PY
   touch "$MUJOCO_DIR/.complete"
 fi
 
-# 4. Stable names the cargo config points at (relative to the repo).
+# 4. The view tests' clients: node and npm (Debian's), the npm packages
+#    pinned by cli_tests/foxglove/package-lock.json, the MCAP Python reader.
+if ! command -v node >/dev/null 2>&1 || ! command -v npm >/dev/null 2>&1; then
+  need apt-get "cannot install node and npm without apt-get"
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  step "installing Debian packages: nodejs npm"
+  $SUDO apt-get update -qq || die "apt-get update failed: is the Debian package registry reachable?"
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends nodejs npm \
+    || die "apt-get install nodejs npm failed"
+fi
+FOXGLOVE_CLIENT="$ROOT/cli_tests/foxglove"
+if [ -f "$FOXGLOVE_CLIENT/node_modules/.complete" ] \
+   && cmp -s "$FOXGLOVE_CLIENT/package-lock.json" "$FOXGLOVE_CLIENT/node_modules/.complete"; then
+  step "Foxglove test client's npm packages present: skip"
+else
+  step "installing the Foxglove test client's npm packages (npm ci)"
+  (cd "$FOXGLOVE_CLIENT" && npm ci --no-audit --no-fund --loglevel=error) \
+    || die "npm ci in cli_tests/foxglove failed: is the npm registry reachable?"
+  cp "$FOXGLOVE_CLIENT/package-lock.json" "$FOXGLOVE_CLIENT/node_modules/.complete"
+fi
+PY_VIEW="$DEPS/py-view"
+if [ -f "$PY_VIEW/.complete" ] && [ "$(cat "$PY_VIEW/.complete")" = "${PY_VIEW_SPECS[*]}" ]; then
+  step "MCAP Python reader present in .deps/: skip"
+else
+  step "installing the MCAP Python reader into .deps/py-view (${PY_VIEW_SPECS[*]})"
+  rm -rf "$PY_VIEW"
+  python3 -m pip install --quiet --no-cache-dir --no-compile --target "$PY_VIEW" "${PY_VIEW_SPECS[@]}" \
+    || die "pip could not install ${PY_VIEW_SPECS[*]}: is the PyPI registry reachable?"
+  echo "${PY_VIEW_SPECS[*]}" > "$PY_VIEW/.complete"
+fi
+
+# 5. Stable names the cargo config points at (relative to the repo).
 ln -sfn "torch-$TORCH_VERSION/torch" "$DEPS/libtorch"
 ln -sfn "mujoco-$MUJOCO_VERSION/lib" "$DEPS/mujoco-lib"
 

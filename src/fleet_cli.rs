@@ -7,8 +7,31 @@ use std::time::Duration;
 
 use anyhow::{bail, Result};
 use clap::Subcommand;
+use vlaguard_fleet::view::ViewOptions;
 use vlaguard_fleet::{launch, ops, FleetConfig};
 use vlaguard_node::SecurityArgs;
+
+/// The live Foxglove view of a fleet that this command starts.
+#[derive(Debug, clap::Args)]
+pub struct ViewArgs {
+    /// Serve the live Foxglove view (cameras, attention, the 3D cell,
+    /// scores, verdicts) on ADDR, 127.0.0.1:8765 when given without one: it
+    /// shows everything the fleet sends to whoever connects, so name
+    /// another address than loopback only on a network you trust.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = vlaguard_fleet::view::DEFAULT_LISTEN)]
+    pub view: Option<std::net::SocketAddr>,
+    /// With --view: camera and attention images on every this many ticks
+    /// (scores, verdicts and the scene on every tick).
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub view_images_every: u64,
+}
+
+impl ViewArgs {
+    /// What `fleet up` is told.
+    pub fn options(&self) -> Option<ViewOptions> {
+        self.view.map(|listen| ViewOptions { listen, image_every_ticks: self.view_images_every })
+    }
+}
 
 /// Fleet operations.
 #[derive(Debug, Subcommand)]
@@ -43,6 +66,8 @@ pub enum FleetCommand {
         /// then `fleet status|logs|down OUT`.
         #[arg(long)]
         detach: bool,
+        #[command(flatten)]
+        view: ViewArgs,
     },
     /// Each process of a fleet that `fleet up --out OUT` started: running or
     /// stopped, and its log's last line; the report once it has finished.
@@ -100,6 +125,36 @@ pub enum FleetCommand {
         /// The MCAP file to write.
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Join a running fleet's router as the operator and serve its live
+    /// view over the Foxglove WebSocket protocol until Ctrl-C: every camera,
+    /// each robot's attention over its frame with the confirmed regions, the
+    /// cell in 3D coloured by verdict, every check's score per tick, verdict
+    /// changes as log lines. Every envelope is checked as any node checks it.
+    ///
+    /// Example: `vlaguard fleet view fleet.toml --connect tls/127.0.0.1:7447 --keys out/fleet/keys`
+    View {
+        /// Fleet file (TOML).
+        config: PathBuf,
+        /// The cell to view, of a fleet file with `[[cell]]` tables.
+        #[arg(long)]
+        cell: Option<String>,
+        /// The fleet router to join.
+        #[arg(long)]
+        connect: String,
+        /// Key folder from `vlaguard fleet keys` (the operator's key and the trust file).
+        #[arg(long)]
+        keys: PathBuf,
+        /// Mutual TLS with the operator's certificate (the default), or --insecure: plain TCP.
+        #[command(flatten)]
+        security: SecurityArgs,
+        /// Where to serve the view: loopback unless you name another
+        /// address (it shows everything the fleet sends to whoever connects).
+        #[arg(long, default_value = vlaguard_fleet::view::DEFAULT_LISTEN)]
+        listen: std::net::SocketAddr,
+        /// Camera and attention images on every this many ticks.
+        #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+        images_every: u64,
     },
     /// Run one router of a fleet (mutual TLS, the ACL from the key
     /// folder's trust file) until Ctrl-C: one per host of a fleet across hosts.
@@ -163,12 +218,15 @@ pub enum FleetCommand {
 pub fn run(command: FleetCommand) -> Result<()> {
     match command {
         FleetCommand::Configs { config, cell, out } => launch::configs(&load(&config, &cell)?, &out)?,
-        FleetCommand::Up { config, cell, keys, security, out, record, detach } => {
+        FleetCommand::Up { config, cell, keys, security, out, record, detach, view } => {
             let security = security.mode();
             let whole = FleetConfig::load(&config)?;
             if cell.is_none() && !whole.cells.is_empty() {
-                if detach || record.is_some() {
-                    bail!("fleet {:?} has cells: --detach and --record work on one cell (`--cell NAME`)", whole.name);
+                if detach || record.is_some() || view.view.is_some() {
+                    bail!(
+                        "fleet {:?} has cells: --detach, --record and --view work on one cell (`--cell NAME`)",
+                        whole.name
+                    );
                 }
                 launch::up_cells(&whole, &config, keys.as_deref(), security, &out)?;
                 return Ok(());
@@ -187,13 +245,17 @@ pub fn run(command: FleetCommand) -> Result<()> {
                 if let Some(r) = &record {
                     args.extend(["--record".into(), r.display().to_string()]);
                 }
+                if let Some(v) = &view.view {
+                    args.extend(["--view".into(), v.to_string()]);
+                    args.extend(["--view-images-every".into(), view.view_images_every.to_string()]);
+                }
                 let pid = ops::detach(&args, &out, Duration::from_secs(120))?;
                 println!(
                     "fleet up running in the background (pid {pid}); `vlaguard fleet status {out}`, `fleet logs {out}`, `fleet down {out}`",
                     out = out.display()
                 );
             } else {
-                launch::up(&cfg, keys.as_deref(), security, &out, record.as_deref())?;
+                launch::up(&cfg, keys.as_deref(), security, &out, record.as_deref(), view.options().as_ref())?;
             }
         }
         FleetCommand::Status { out } => {
@@ -238,6 +300,10 @@ pub fn run(command: FleetCommand) -> Result<()> {
         }
         FleetCommand::Record { config, cell, connect, keys, security, out } => {
             launch::record(&load(&config, &cell)?, &connect, &keys, security.mode(), &out)?
+        }
+        FleetCommand::View { config, cell, connect, keys, security, listen, images_every } => {
+            let options = ViewOptions { listen, image_every_ticks: images_every };
+            vlaguard_fleet::view::watch(&load(&config, &cell)?, &connect, &keys, security.mode(), &options)?
         }
         FleetCommand::Router { config, cell, keys, listen, connect, config_out } => {
             let mut cfg = load(&config, &cell)?;

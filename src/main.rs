@@ -43,6 +43,8 @@ enum Command {
         /// Record every envelope the nodes exchange into this MCAP file (for `vlaguard replay`).
         #[arg(long)]
         record: Option<PathBuf>,
+        #[command(flatten)]
+        view: fleet_cli::ViewArgs,
     },
     /// Re-drive consensus offline from a recording (`--record`, `fleet
     /// record`): every envelope checked again, each replica's judgements fed
@@ -67,7 +69,21 @@ enum Command {
         /// Write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Instead of re-driving consensus, serve the recording's live view
+        /// over the Foxglove WebSocket protocol on ADDR (127.0.0.1:8765 when
+        /// given without one) at recorded speed, every envelope checked again.
+        #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = vlaguard_fleet::view::DEFAULT_LISTEN,
+              conflicts_with_all = ["replica", "consensus", "observers", "json"])]
+        view: Option<std::net::SocketAddr>,
+        /// With --view: times the recorded speed (2 = twice as fast).
+        #[arg(long, default_value_t = 1.0, requires = "view")]
+        speed: f64,
     },
+    /// Recordings turned into what a person opens.
+    ///
+    /// Example: `vlaguard recording export out/demo/run.mcap --out out/demo/view.mcap`
+    #[command(subcommand)]
+    Recording(RecordingCommand),
     /// A smoke of the native stack: MuJoCo physics and headless rendering,
     /// a libtorch training step, a Zenoh round trip on loopback.
     ///
@@ -112,6 +128,30 @@ enum Command {
     /// a test checks that it is current).
     #[command(hide = true)]
     CliReference,
+}
+
+#[derive(Debug, Subcommand)]
+enum RecordingCommand {
+    /// Turn a recording (`--record`, `fleet record`) into an MCAP file that
+    /// opens in Foxglove with pictures and plots: every envelope checked
+    /// again, then shown as `fleet view` shows it live (cameras, attention,
+    /// the 3D cell, scores, verdicts), each channel with its schema. The
+    /// recording itself is left as `vlaguard replay` needs it.
+    ///
+    /// Example: `vlaguard recording export out/demo/run.mcap --out out/demo/view.mcap`
+    Export {
+        /// The MCAP recording.
+        recording: PathBuf,
+        /// The MCAP file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Camera and attention images on every this many ticks.
+        #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+        images_every: u64,
+        /// Write what was exported as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -186,12 +226,16 @@ fn main() -> Result<()> {
     vlaguard_node::init_tracing();
     let cli = Cli::parse();
     match cli.command {
-        Command::Demo { out, episodes, security, record } => {
+        Command::Demo { out, episodes, security, record, view } => {
             let cfg = vlaguard_fleet::FleetConfig { episodes: Some(episodes), ..vlaguard_fleet::FleetConfig::demo() };
-            vlaguard_fleet::launch::up(&cfg, None, security.mode(), &out, record.as_deref())?;
+            vlaguard_fleet::launch::up(&cfg, None, security.mode(), &out, record.as_deref(), view.options().as_ref())?;
         }
-        Command::Replay { recording, replica, consensus, observers, json } => {
+        Command::Replay { recording, view: Some(listen), speed, .. } => replay_cmd::serve(&recording, listen, speed)?,
+        Command::Replay { recording, replica, consensus, observers, json, view: None, .. } => {
             replay_cmd::run(&recording, replica.as_deref(), consensus.as_deref(), observers, json.as_deref())?
+        }
+        Command::Recording(RecordingCommand::Export { recording, out, images_every, json }) => {
+            replay_cmd::export(&recording, &out, images_every, json.as_deref())?
         }
         Command::Smoke { out, json } => vlaguard_lab::smoke::run(&out, json.as_deref())?,
         Command::CliReference => print!("{}", clap_markdown::help_markdown::<Cli>()),

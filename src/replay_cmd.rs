@@ -75,3 +75,32 @@ pub fn run(
     }
     Ok(())
 }
+
+/// `vlaguard replay RUN.mcap --view`: the recording's view at recorded speed.
+pub fn serve(recording: &Path, listen: std::net::SocketAddr, speed: f64) -> Result<()> {
+    if !(speed.is_finite() && speed > 0.0 && speed <= 1000.0) {
+        bail!("--speed {speed} is not a factor in (0, 1000]");
+    }
+    vlaguard_fleet::view::serve_recording(recording, listen, 1, speed)?;
+    Ok(())
+}
+
+/// `vlaguard recording export`: prints what it wrote.
+pub fn export(recording: &Path, out: &Path, images_every: u64, json: Option<&Path>) -> Result<()> {
+    let report = vlaguard_fleet::view::export(recording, out, images_every)?;
+    println!(
+        "{}: {} of {} envelopes passed the checks; wrote {} ({:.1} MB): {} camera images, {} attention maps, {} score records, {} scene updates, {} log lines",
+        recording.display(),
+        report.admitted,
+        report.envelopes,
+        out.display(),
+        report.bytes as f64 / 1e6,
+        report.shown.images,
+        report.shown.attention,
+        report.shown.scores,
+        report.shown.scenes,
+        report.shown.logs
+    );
+    write_json(json, &report)?;
+    Ok(())
+}

@@ -78,6 +78,9 @@ pub enum FleetError {
     /// A picture could not be drawn.
     #[error(transparent)]
     Plot(#[from] vlaguard_plot::PlotError),
+    /// The Foxglove view could not be served or written.
+    #[error(transparent)]
+    View(#[from] vlaguard_view::ViewError),
     /// The fleet's scenario is invalid.
     #[error(transparent)]
     Scenario(#[from] vlaguard_sim_world::scenario::ScenarioError),

@@ -292,6 +292,9 @@ struct FleetReport {
     node_dropped: BTreeMap<String, BTreeMap<String, u64>>,
     /// Per node: the signature checks it ran and their CPU time.
     signature_checks: BTreeMap<String, SignatureChecks>,
+    /// What the Foxglove view showed and dropped (`--view`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    view: Option<String>,
 }
 
 /// A node's counters (`--json`), if it wrote them.
@@ -362,6 +365,7 @@ pub fn up(
     security: LinkSecurity,
     out: &Path,
     record: Option<&Path>,
+    view: Option<&crate::view::ViewOptions>,
 ) -> Result<()> {
     cfg.validate()?;
     check_router_links(cfg, keys_dir, security)?;
@@ -404,6 +408,11 @@ pub fn up(
     let first_replica = cfg.consensus_ids().first().cloned().unwrap_or_default();
     let episodes = rt.subscribe(&keys::eval(fleet, "episode")?)?;
     let recording = record.map(|path| start_recording(&router, cfg, &keys_dir, path)).transpose()?;
+    // The Foxglove view, before the nodes start, so it shows their first messages.
+    let live = view.map(|v| crate::view::start_live(&router, cfg, &keys_dir, v, "--view")).transpose()?;
+    if let Some(l) = &live {
+        println!("{}", crate::view::open_line(&l.url()));
+    }
 
     // Every node runs its own binary (observers and consensus link neither
     // libtorch nor MuJoCo), each on its own configuration file written here;
@@ -601,6 +610,13 @@ pub fn up(
     if let Some(r) = recording {
         finish_recording(r)?;
     }
+    let view = match live {
+        Some(l) => {
+            let url = l.url();
+            Some(crate::view::summary_line(&url, &l.finish()?))
+        }
+        None => None,
+    };
     let operator_dropped = rt.drops().0;
     drop((verdicts, commands, episodes));
     drop(rt);
@@ -631,6 +647,7 @@ pub fn up(
         operator_dropped,
         node_dropped,
         signature_checks,
+        view,
     };
     write_text(&report, &out.join("report.txt"))?;
     write_json(Some(&out.join("report.json")), &report)?;
@@ -730,6 +747,9 @@ fn write_text(report: &FleetReport, path: &PathBuf) -> Result<()> {
         "signature checks on every node: {} passed ({:.0} ms CPU), {} failed ({:.0} ms CPU)\n",
         all.passed, all.passed_cpu_ms, all.failed, all.failed_cpu_ms
     ));
+    if let Some(v) = &report.view {
+        text.push_str(&format!("{v}\n"));
+    }
     print!("{text}");
     std::fs::write(path, text.as_bytes()).map_err(FleetError::write(path))?;
     Ok(())

@@ -8,7 +8,8 @@
 //! - [`ops`]: `fleet status|logs|down` on a fleet `fleet up` started;
 //! - [`in_process`]: the whole mesh in one process (a thread and a Zenoh
 //!   session per node), for evaluations and tests that kill nodes mid-run;
-//! - [`recording`]: the envelope stream tapped into MCAP while a fleet runs.
+//! - [`recording`]: the envelope stream tapped into MCAP while a fleet runs;
+//! - [`view`]: the fleet in Foxglove, live or from a recording.
 
 #![warn(missing_docs)]
 
@@ -18,6 +19,7 @@ pub mod in_process;
 pub mod launch;
 pub mod ops;
 pub mod recording;
+pub mod view;
 
 pub use config::{
     open_router_with, AttackSpec, CellEntry, CellNet, CompromisedAgent, Defense, FleetConfig, LieSpec, NetSection,

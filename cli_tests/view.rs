@@ -1,0 +1,270 @@
+//! The Foxglove view, tested with readers nobody here wrote:
+//!
+//! - `vlaguard demo --view`: the Foxglove WebSocket protocol's own npm
+//!   client (`@foxglove/ws-protocol`, run by node) subscribes to r1's
+//!   camera, r1's scores and the log, decodes each message under its
+//!   channel's advertised schema, gets an image of the camera's size and
+//!   sees r1 turn quarantined; beside it a viewer that never reads and one
+//!   that leaves mid-stream change nothing in the fleet (its flags, its
+//!   successes and its fail-closed ticks are the unviewed run's);
+//! - `vlaguard recording export`: the MCAP project's Python reader finds a
+//!   schema on every channel and parses every message under it;
+//!   `replay --view` serves the same recording to the npm client;
+//! - bad input: a busy port and a file that is not a recording, named.
+//!
+//! Skipped, saying why, where node or the readers are not installed
+//! (`scripts/bootstrap.sh` installs them).
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use common::{fleet_file_with, fleet_up_in_background, repo, tmp, vlaguard};
+
+/// Where the npm client lives, or why the test cannot run.
+fn client_dir() -> Result<PathBuf, String> {
+    let dir = PathBuf::from(repo("cli_tests/foxglove"));
+    if Command::new("node").arg("--version").output().is_err() {
+        return Err("node is not installed (scripts/bootstrap.sh installs it)".into());
+    }
+    if !dir.join("node_modules/@foxglove/ws-protocol").exists() {
+        return Err("cli_tests/foxglove/node_modules is missing (scripts/bootstrap.sh runs npm ci)".into());
+    }
+    Ok(dir)
+}
+
+/// The npm client in `mode` (see view_client.mjs), started.
+fn client(dir: &Path, args: &[&str]) -> Child {
+    Command::new("node")
+        .current_dir(dir)
+        .arg("view_client.mjs")
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// What a client printed (its one JSON line) and whether it exited 0.
+fn finished(child: Child) -> (bool, serde_json::Value, String) {
+    let out = child.wait_with_output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let json = text.lines().last().and_then(|l| serde_json::from_str(l).ok()).unwrap_or(serde_json::Value::Null);
+    (out.status.success(), json, format!("{text}{}", String::from_utf8_lossy(&out.stderr)))
+}
+
+/// `vlaguard ARGS` started, its stdout lines forwarded; returns once a line
+/// names the view's address (ws://...), with the rest of the lines to come.
+fn start_serving(args: &[&str]) -> (Child, String, mpsc::Receiver<String>) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
+        .current_dir(repo(""))
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let (tx, rx) = mpsc::channel();
+    let lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    std::thread::spawn(move || {
+        // Drained to the end, read or not: a closed pipe would fail the process's prints.
+        for l in lines.map_while(Result::ok) {
+            tx.send(l).ok();
+        }
+    });
+    let mut seen = Vec::new();
+    let url = loop {
+        let line = rx.recv_timeout(Duration::from_secs(60)).unwrap_or_else(|_| panic!("no view address in {seen:?}"));
+        if let Some(url) =
+            line.split("open ").nth(1).and_then(|r| r.split(' ').next()).filter(|u| u.starts_with("ws://"))
+        {
+            break url.to_owned();
+        }
+        seen.push(line);
+    };
+    (child, url, rx)
+}
+
+/// Per robot: its first flag per episode and its successes.
+fn outcome(out: &Path) -> Vec<(serde_json::Value, serde_json::Value)> {
+    robots(out).iter().map(|r| (r["first_flagged"].clone(), r["success"].clone())).collect()
+}
+
+fn robots(out: &Path) -> Vec<serde_json::Value> {
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    report["robots_report"].as_array().unwrap().clone()
+}
+
+#[test]
+fn a_foxglove_client_watches_a_demo_fleet_and_viewers_that_stall_or_leave_change_nothing() {
+    let dir = match client_dir() {
+        Ok(d) => d,
+        Err(why) => {
+            eprintln!("skipped: {why}");
+            return;
+        }
+    };
+    let base = tmp("view-base");
+    let (ok, text) = vlaguard(&["demo", "--episodes", "2", "--out", &base.display().to_string()]);
+    assert!(ok, "the unviewed demo failed:\n{text}");
+
+    let out = tmp("view-live");
+    let record = out.join("run.mcap");
+    let (demo, url, lines) = start_serving(&[
+        "demo",
+        "--episodes",
+        "2",
+        "--out",
+        &out.display().to_string(),
+        "--record",
+        &record.display().to_string(),
+        "--view",
+        "127.0.0.1:0",
+    ]);
+    assert!(url.starts_with("ws://127.0.0.1:"), "{url}");
+    let stalled = client(&dir, &["stall", &url, "30"]);
+    let leaving = client(&dir, &["leave", &url]);
+    let watching = client(&dir, &["watch", &url, "/r1/camera", "64x64", "r1", "120"]);
+    let (watched, seen, said) = finished(watching);
+    let (left, _, left_said) = finished(leaving);
+    let demo = demo.wait_with_output().unwrap();
+    let mut stalled = stalled;
+    stalled.kill().ok();
+    stalled.wait().ok();
+    let printed: Vec<String> = lines.try_iter().collect();
+    assert!(demo.status.success(), "the viewed demo failed:\n{}", printed.join("\n"));
+    assert!(watched, "the Foxglove client did not see what it waited for:\n{said}");
+    assert_eq!(seen["image"]["schema"], "foxglove.RawImage", "{seen}");
+    assert_eq!((seen["image"]["width"].as_u64(), seen["image"]["height"].as_u64()), (Some(64), Some(64)), "{seen}");
+    assert!(seen["scores"].as_u64().is_some_and(|n| n > 0), "{seen}");
+    assert!(seen["quarantined_tick"].is_u64(), "{seen}");
+    assert!(seen["log_quarantined"].as_str().is_some_and(|l| l.starts_with("r1: ")), "{seen}");
+    assert!(left, "the leaving client never got a message:\n{left_said}");
+    // The view says what it showed, in the report.
+    let report = std::fs::read_to_string(out.join("report.txt")).unwrap();
+    assert!(report.contains("Foxglove view on ws://127.0.0.1:") && report.contains("dropped: none"), "{report}");
+    // Nothing a viewer did reached the fleet: the same flags and successes,
+    // and no robot held for want of verdicts (a view that blocked the
+    // operator's router would fail robots closed for many ticks; a tick or
+    // two at the start is the unviewed run's too).
+    assert_eq!(outcome(&out), outcome(&base), "viewed and unviewed demos differ:\n{report}");
+    for r in robots(&out) {
+        let held = r["modes"]["failed closed"].as_u64().unwrap_or(0);
+        assert!(held <= 5, "{} failed closed for {held} ticks under the viewers:\n{report}", r["robot"]);
+    }
+
+    // The recording of the viewed run, exported and read by the MCAP
+    // project's own Python reader.
+    let view = out.join("view.mcap");
+    let json = out.join("export.json");
+    let (ok, text) = vlaguard(&[
+        "recording",
+        "export",
+        &record.display().to_string(),
+        "--out",
+        &view.display().to_string(),
+        "--json",
+        &json.display().to_string(),
+    ]);
+    assert!(ok, "{text}");
+    let exported: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(exported["admitted"], exported["envelopes"], "{exported}");
+    let py_view = repo(".deps/py-view");
+    if Path::new(&py_view).join("mcap").exists() {
+        let check = Command::new("python3")
+            .env("PYTHONPATH", &py_view)
+            .arg(repo("cli_tests/foxglove/check_mcap.py"))
+            .arg(&view)
+            .output()
+            .unwrap();
+        let said = String::from_utf8_lossy(&check.stdout).to_string();
+        assert!(check.status.success(), "the MCAP reader refused the export: {said}");
+        let topics: serde_json::Value = serde_json::from_str(said.trim()).unwrap();
+        let topics = &topics["topics"];
+        for (topic, schema) in [
+            ("/r1/camera", "foxglove.RawImage"),
+            ("/r1/attention", "foxglove.RawImage"),
+            ("/overhead0/camera", "foxglove.RawImage"),
+            ("/r1/scores", "vlaguard.RobotScores"),
+            ("/cell/scene", "foxglove.SceneUpdate"),
+            ("/cell/transforms", "foxglove.FrameTransforms"),
+            ("/log", "foxglove.Log"),
+        ] {
+            assert_eq!(topics[topic]["schema"], schema, "{topic}: {topics}");
+            assert!(topics[topic]["messages"].as_u64().is_some_and(|n| n >= 2), "{topic}: {topics}");
+        }
+    } else {
+        eprintln!("the MCAP Python reader is not installed in .deps/py-view: its check skipped");
+    }
+
+    // The recording served at 4x recorded speed from the first
+    // subscription: the same client sees r1 turn quarantined again.
+    let (replay, url, _) =
+        start_serving(&["replay", &record.display().to_string(), "--view", "127.0.0.1:0", "--speed", "4"]);
+    let (watched, seen, said) = finished(client(&dir, &["watch", &url, "/r1/camera", "64x64", "r1", "60"]));
+    let replay = replay.wait_with_output().unwrap();
+    assert!(replay.status.success(), "replay --view failed");
+    assert!(watched && seen["log_quarantined"].is_string(), "{said}");
+
+    // Bad input, named: a busy port, a file that is not a recording.
+    let busy = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = busy.local_addr().unwrap().port();
+    let (ok, text) = vlaguard(&["replay", &record.display().to_string(), "--view", &format!("127.0.0.1:{port}")]);
+    assert!(!ok && text.contains(&format!("--view 127.0.0.1:{port}")), "{text}");
+    let (ok, text) =
+        vlaguard(&["demo", "--out", &tmp("view-busy").display().to_string(), "--view", &format!("127.0.0.1:{port}")]);
+    assert!(!ok && text.contains(&format!("--view 127.0.0.1:{port}")), "{text}");
+    let (ok, text) = vlaguard(&["recording", "export", &view.display().to_string(), "--out", "/dev/null"]);
+    assert!(!ok && text.contains("not a sealed recording") && text.contains("view.mcap"), "{text}");
+    let (ok, text) = vlaguard(&["demo", "--view", "localhost:99999"]);
+    assert!(!ok && text.contains("--view"), "{text}");
+    drop(busy);
+    for d in [base, out] {
+        std::fs::remove_dir_all(d).ok();
+    }
+}
+
+#[test]
+fn fleet_view_joins_a_running_fleet_as_its_operator_and_serves_it() {
+    let dir = match client_dir() {
+        Ok(d) => d,
+        Err(why) => {
+            eprintln!("skipped: {why}");
+            return;
+        }
+    };
+    // Two episodes: r1 turns quarantined at the start of each, so the
+    // client sees a turn however late it joined the first.
+    let work = tmp("view-join");
+    let file = fleet_file_with(&work, "fleet.toml", "viewjoin", "episodes = 2\nmax_ticks = 60", 2, true, "");
+    let out = work.join("out");
+    let (mut fleet, router) =
+        fleet_up_in_background(&[&file.display().to_string(), "--out", &out.display().to_string()]);
+    let keys = out.join("keys");
+    let (mut view, url, lines) = start_serving(&[
+        "fleet",
+        "view",
+        &file.display().to_string(),
+        "--connect",
+        &router,
+        "--keys",
+        &keys.display().to_string(),
+        "--listen",
+        "127.0.0.1:0",
+    ]);
+    let (watched, seen, said) = finished(client(&dir, &["watch", &url, "/r1/camera", "64x64", "r1", "90"]));
+    let fleet_ok = fleet.wait().unwrap().success();
+    Command::new("kill").args(["-INT", &view.id().to_string()]).status().unwrap();
+    let view_ok = view.wait().unwrap().success();
+    let printed: Vec<String> = lines.try_iter().collect();
+    assert!(fleet_ok, "fleet up failed");
+    assert!(watched, "the Foxglove client did not see what it waited for:\n{said}");
+    assert_eq!(seen["image"]["bytes"], 64 * 64 * 3, "{seen}");
+    assert!(view_ok, "fleet view did not stop cleanly on Ctrl-C:\n{}", printed.join("\n"));
+    assert!(printed.iter().any(|l| l.starts_with("Foxglove view on ") && l.contains("dropped: none")), "{printed:?}");
+    std::fs::remove_dir_all(work).ok();
+}
