@@ -9,7 +9,8 @@
 //!   successes and its fail-closed ticks are the unviewed run's);
 //! - `vlaguard recording export`: the MCAP project's Python reader finds a
 //!   schema on every channel and parses every message under it;
-//!   `replay --view` serves the same recording to the npm client;
+//!   `replay --view` serves the same recording to the npm client, and
+//!   `replay --snapshot` draws the panels' content to PNG;
 //! - bad input: a busy port and a file that is not a recording, named.
 //!
 //! Skipped, saying why, where node or the readers are not installed
@@ -200,6 +201,25 @@ fn a_foxglove_client_watches_a_demo_fleet_and_viewers_that_stall_or_leave_change
     } else {
         eprintln!("the MCAP Python reader is not installed in .deps/py-view: its check skipped");
     }
+
+    // A still of the same panels at tick 30, where Foxglove does not run.
+    let still = out.join("still.png");
+    let (ok, text) =
+        vlaguard(&["replay", &record.display().to_string(), "--snapshot", "30", "--out", &still.display().to_string()]);
+    assert!(ok, "{text}");
+    let png = image::open(&still).unwrap().to_rgb8();
+    assert_eq!(png.dimensions(), (1400, 980));
+    let colours: std::collections::HashSet<[u8; 3]> = png.pixels().map(|p| p.0).collect();
+    assert!(colours.len() > 500, "a still of {} colours is no picture of four cameras", colours.len());
+    let (ok, text) = vlaguard(&[
+        "replay",
+        &record.display().to_string(),
+        "--snapshot",
+        "100000",
+        "--out",
+        &still.display().to_string(),
+    ]);
+    assert!(!ok && text.contains("--snapshot 100000") && text.contains("no such tick"), "{text}");
 
     // The recording served at 4x recorded speed from the first
     // subscription: the same client sees r1 turn quarantined again.

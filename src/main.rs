@@ -78,6 +78,22 @@ enum Command {
         /// With --view: times the recorded speed (2 = twice as fast).
         #[arg(long, default_value_t = 1.0, requires = "view")]
         speed: f64,
+        /// Instead of re-driving consensus, draw the view's panels at this
+        /// tick (of `--episode`) to the PNG `--out`: the attention and
+        /// cameras, the cell from above, each robot's statistic, the last
+        /// verdict changes (what Foxglove shows, where it does not run).
+        #[arg(long, value_name = "TICK", requires = "out",
+              conflicts_with_all = ["replica", "consensus", "observers", "json", "view"])]
+        snapshot: Option<u64>,
+        /// With --snapshot: the episode.
+        #[arg(long, default_value_t = 0, requires = "snapshot")]
+        episode: u64,
+        /// With --snapshot: the robot whose attention and camera lead (default: the first flagged then, else the first).
+        #[arg(long, requires = "snapshot")]
+        robot: Option<String>,
+        /// With --snapshot: the PNG to write.
+        #[arg(long, requires = "snapshot")]
+        out: Option<PathBuf>,
     },
     /// Recordings turned into what a person opens.
     ///
@@ -231,6 +247,11 @@ fn main() -> Result<()> {
             vlaguard_fleet::launch::up(&cfg, None, security.mode(), &out, record.as_deref(), view.options().as_ref())?;
         }
         Command::Replay { recording, view: Some(listen), speed, .. } => replay_cmd::serve(&recording, listen, speed)?,
+        Command::Replay { recording, snapshot: Some(tick), episode, robot, out: Some(out), .. } => {
+            let at = vlaguard_fleet::view::StillAt { episode, tick, robot };
+            vlaguard_fleet::view::still(&recording, &at, &out)?;
+            println!("{}: episode {episode} tick {tick} drawn to {}", recording.display(), out.display());
+        }
         Command::Replay { recording, replica, consensus, observers, json, view: None, .. } => {
             replay_cmd::run(&recording, replica.as_deref(), consensus.as_deref(), observers, json.as_deref())?
         }

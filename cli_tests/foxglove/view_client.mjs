@@ -11,6 +11,9 @@
 //       subscribes to every channel and never reads (its socket paused).
 //   node view_client.mjs leave URL
 //       subscribes to every channel and disconnects on the first message.
+//   node view_client.mjs all URL
+//       subscribes to every channel and reads until the server closes
+//       (scripts/view_cost.sh: what a Foxglove app with every panel costs).
 import wsProtocol from "@foxglove/ws-protocol";
 import WebSocket from "ws";
 import protobuf from "protobufjs";
@@ -53,6 +56,16 @@ if (mode === "stall") {
     setTimeout(() => ws._socket.pause(), 200);
   });
   setTimeout(() => report({ mode, stalled_s: seconds }, 0), seconds * 1000);
+} else if (mode === "all") {
+  seen = { mode, messages: 0, bytes: 0 };
+  client.on("advertise", (channels) => {
+    for (const c of channels) client.subscribe(c.id);
+  });
+  client.on("message", ({ data }) => {
+    seen.messages += 1;
+    seen.bytes += data.byteLength;
+  });
+  client.on("close", () => report(seen, 0));
 } else if (mode === "leave") {
   client.on("advertise", (channels) => {
     for (const c of channels) client.subscribe(c.id);

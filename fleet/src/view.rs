@@ -11,6 +11,7 @@ use vlaguard_protocol::{GuardConfig, NodeId, Role};
 use vlaguard_record::Recording;
 pub use vlaguard_view::live::DEFAULT_LISTEN;
 use vlaguard_view::live::{LiveSummary, LiveView};
+pub use vlaguard_view::snapshot::StillAt;
 use vlaguard_view::{TableBox, ViewLayout};
 
 use crate::launch::load_identity;
@@ -195,5 +196,15 @@ pub fn serve_recording(recording: &Path, listen: SocketAddr, image_every_ticks: 
         shown.attention,
         shown.scores
     );
+    Ok(())
+}
+
+/// `vlaguard replay RUN.mcap --snapshot TICK`: the view's panels at one
+/// tick of the recording, drawn to the PNG `out`.
+pub fn still(recording: &Path, at: &StillAt, out: &Path) -> Result<()> {
+    let recording = &read_recording(recording)?;
+    let layout = recorded_layout(recording, 1)?;
+    let admitted = recording.admit(&GuardConfig::default())?;
+    vlaguard_view::snapshot::still(&admitted, layout, at, out)?;
     Ok(())
 }

@@ -8,6 +8,9 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
+mod view;
+pub use view::{view_picture, CellMap, Picture, TableTop, ViewPicture};
+
 /// Why a picture was not written.
 #[derive(Debug, thiserror::Error)]
 pub enum PlotError {

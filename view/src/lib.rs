@@ -16,6 +16,7 @@
 pub mod export;
 pub mod live;
 mod picture;
+pub mod snapshot;
 pub mod topics;
 
 use std::collections::BTreeMap;
@@ -48,6 +49,9 @@ pub enum ViewError {
     /// The mesh refused the view's subscriptions.
     #[error("joining the mesh: {0}")]
     Net(String),
+    /// A still could not be taken or drawn (names the flag).
+    #[error("{0}")]
+    Still(String),
     /// The view's thread panicked.
     #[error("the view's thread panicked")]
     Panicked,
@@ -232,6 +236,8 @@ pub struct FleetView {
     /// Each robot's episode, as its verdicts say: a new one lays its table anew.
     episode: BTreeMap<String, u64>,
     counts: ViewCounts,
+    /// What a still of the view is drawn from, when one is wanted.
+    kept: Option<snapshot::ViewState>,
 }
 
 impl FleetView {
@@ -257,6 +263,7 @@ impl FleetView {
             mode: BTreeMap::new(),
             episode: BTreeMap::new(),
             counts: ViewCounts::default(),
+            kept: None,
         };
         // Every robot's channels exist from the start, so a client can
         // subscribe before the first message.
@@ -266,6 +273,32 @@ impl FleetView {
             view.score_channel(&robot);
         }
         view
+    }
+
+    /// Keeps what a still of the view needs ([`snapshot`]), every image
+    /// drawn whether or not a client subscribes.
+    pub fn keep_state(mut self) -> Self {
+        self.kept = Some(snapshot::ViewState::default());
+        self
+    }
+
+    /// What it kept ([`Self::keep_state`]).
+    pub fn state(&self) -> Option<&snapshot::ViewState> {
+        self.kept.as_ref()
+    }
+
+    /// The regions f+1 observers confirm on `robot`'s table (centre, the
+    /// radius their sightings reach).
+    pub fn confirmed_regions(&self, robot: &str) -> Vec<([f64; 3], f64)> {
+        self.regions
+            .table(robot)
+            .map(|t| t.held.iter().zip(&t.reach_m).map(|((r, _), reach)| (r.centre, *reach)).collect())
+            .unwrap_or_default()
+    }
+
+    /// Each robot's latest verdict.
+    pub fn statuses(&self) -> &BTreeMap<String, TrustStatus> {
+        &self.status
     }
 
     /// What it has shown so far.
@@ -343,6 +376,9 @@ impl FleetView {
             CameraId::Wrist(r) => (topics::wrist(r), format!("{r}_wrist")),
             CameraId::Overhead(o) => (topics::overhead(o), format!("overhead_{o}")),
         };
+        if let Some(k) = self.kept.as_mut() {
+            k.frames.insert(topic.clone(), frame.clone());
+        }
         if !self.image_due(frame.tick) {
             return;
         }
@@ -372,7 +408,7 @@ impl FleetView {
             return;
         }
         let topic = topics::attention(&a.robot);
-        if !self.image_channel(&topic).has_sinks() {
+        if !self.image_channel(&topic).has_sinks() && self.kept.is_none() {
             return;
         }
         let Some(frame) = self.last_frame.get(&a.robot).filter(|f| f.tick == a.tick) else {
@@ -386,13 +422,17 @@ impl FleetView {
             .unwrap_or_default();
         let masked: Vec<([f64; 3], f64)> = a.masked.iter().map(|m| (m.centre, m.radius_m)).collect();
         let rgb = picture::attention_over(frame, a, &regions, &masked);
+        let (width, height) = (frame.width, frame.height);
+        if let Some(k) = self.kept.as_mut() {
+            k.attention.insert(a.robot.clone(), (width, height, rgb.clone()));
+        }
         let image = RawImage {
             timestamp: Some(stamp(time_ns)),
             frame_id: topics::camera_frame_id(&a.robot),
-            width: frame.width,
-            height: frame.height,
+            width,
+            height,
             encoding: "rgb8".into(),
-            step: frame.width * 3,
+            step: width * 3,
             data: rgb.into(),
         };
         self.image_channel(&topic).log_with_time(&image, time_ns);
@@ -402,6 +442,9 @@ impl FleetView {
     fn show_evidence(&mut self, observer: &str, ev: &Evidence, time_ns: u64) {
         if self.regions.file(observer, ev.clone()).is_err() {
             return;
+        }
+        if let Some(k) = self.kept.as_mut() {
+            k.evidence.insert(observer.to_owned(), ev.clone());
         }
         if !self.scene.has_sinks() {
             return;
@@ -457,6 +500,9 @@ impl FleetView {
     }
 
     fn show_scene(&mut self, s: &SceneEstimate, time_ns: u64) {
+        if let Some(k) = self.kept.as_mut() {
+            k.fused.insert(s.robot.clone(), s.clone());
+        }
         if !self.scene.has_sinks() {
             return;
         }
@@ -526,6 +572,11 @@ impl FleetView {
             self.regions.clear(&v.robot);
         }
         let before = self.status.insert(v.robot.clone(), v.status);
+        if let Some(k) = self.kept.as_mut() {
+            let history = k.history.entry(v.robot.clone()).or_default();
+            history.retain(|h| h.0 == v.episode);
+            history.push((v.episode, v.tick, f64::from(v.score), v.status));
+        }
         if before != Some(v.status) {
             let why: Vec<String> = v.reasons.iter().map(|r| format!("{:?} {}", r.check, r.detail)).collect();
             let message = format!(
@@ -593,6 +644,9 @@ impl FleetView {
             file: String::new(),
             line: 0,
         };
+        if let Some(k) = self.kept.as_mut() {
+            k.log.push(line.message.clone());
+        }
         self.log.log_with_time(&line, time_ns);
         self.counts.logs += 1;
     }
