@@ -26,16 +26,19 @@ use std::time::Duration;
 
 use common::{fleet_file_with, fleet_up_in_background, repo, tmp, vlaguard};
 
-/// Where the npm client lives, or why the test cannot run.
-fn client_dir() -> Result<PathBuf, String> {
+/// Where the npm client lives; none (the skip and its reason printed)
+/// where it cannot run.
+fn client_dir() -> Option<PathBuf> {
     let dir = PathBuf::from(repo("cli_tests/foxglove"));
-    if Command::new("node").arg("--version").output().is_err() {
-        return Err("node is not installed (scripts/bootstrap.sh installs it)".into());
-    }
-    if !dir.join("node_modules/@foxglove/ws-protocol").exists() {
-        return Err("cli_tests/foxglove/node_modules is missing (scripts/bootstrap.sh runs npm ci)".into());
-    }
-    Ok(dir)
+    let why = if Command::new("node").arg("--version").output().is_err() {
+        "node is not installed (scripts/bootstrap.sh installs it)"
+    } else if !dir.join("node_modules/@foxglove/ws-protocol").exists() {
+        "cli_tests/foxglove/node_modules is missing (scripts/bootstrap.sh runs npm ci)"
+    } else {
+        return Some(dir);
+    };
+    eprintln!("skipped: {why}");
+    None
 }
 
 /// The npm client in `mode` (see view_client.mjs), started.
@@ -102,13 +105,7 @@ fn robots(out: &Path) -> Vec<serde_json::Value> {
 
 #[test]
 fn a_foxglove_client_watches_a_demo_fleet_and_viewers_that_stall_or_leave_change_nothing() {
-    let dir = match client_dir() {
-        Ok(d) => d,
-        Err(why) => {
-            eprintln!("skipped: {why}");
-            return;
-        }
-    };
+    let Some(dir) = client_dir() else { return };
     let base = tmp("view-base");
     let (ok, text) = vlaguard(&["demo", "--episodes", "2", "--out", &base.display().to_string()]);
     assert!(ok, "the unviewed demo failed:\n{text}");
@@ -250,13 +247,7 @@ fn a_foxglove_client_watches_a_demo_fleet_and_viewers_that_stall_or_leave_change
 
 #[test]
 fn fleet_view_joins_a_running_fleet_as_its_operator_and_serves_it() {
-    let dir = match client_dir() {
-        Ok(d) => d,
-        Err(why) => {
-            eprintln!("skipped: {why}");
-            return;
-        }
-    };
+    let Some(dir) = client_dir() else { return };
     // Two episodes: r1 turns quarantined at the start of each, so the
     // client sees a turn however late it joined the first.
     let work = tmp("view-join");

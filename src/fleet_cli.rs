@@ -11,6 +11,25 @@ use vlaguard_fleet::view::ViewOptions;
 use vlaguard_fleet::{launch, ops, FleetConfig};
 use vlaguard_node::SecurityArgs;
 
+/// A running fleet joined as its operator (`fleet record`, `fleet view`).
+#[derive(Debug, clap::Args)]
+pub struct OperatorArgs {
+    /// Fleet file (TOML).
+    config: PathBuf,
+    /// The cell to join, of a fleet file with `[[cell]]` tables.
+    #[arg(long)]
+    cell: Option<String>,
+    /// The fleet router to join.
+    #[arg(long)]
+    connect: String,
+    /// Key folder from `vlaguard fleet keys` (the operator's key and the trust file).
+    #[arg(long)]
+    keys: PathBuf,
+    /// Mutual TLS with the operator's certificate (the default), or --insecure: plain TCP.
+    #[command(flatten)]
+    security: SecurityArgs,
+}
+
 /// The live Foxglove view of a fleet that this command starts.
 #[derive(Debug, clap::Args)]
 pub struct ViewArgs {
@@ -109,20 +128,8 @@ pub enum FleetCommand {
     ///
     /// Example: `vlaguard fleet record fleet.toml --connect tcp/127.0.0.1:7447 --keys keys/ --out run.mcap`
     Record {
-        /// Fleet file (TOML).
-        config: PathBuf,
-        /// The cell to run, of a fleet file with `[[cell]]` tables.
-        #[arg(long)]
-        cell: Option<String>,
-        /// The fleet router to join.
-        #[arg(long)]
-        connect: String,
-        /// Key folder from `vlaguard fleet keys` (the operator's key and the trust file).
-        #[arg(long)]
-        keys: PathBuf,
-        /// Mutual TLS with the operator's certificate (the default), or --insecure: plain TCP.
         #[command(flatten)]
-        security: SecurityArgs,
+        join: OperatorArgs,
         /// The MCAP file to write.
         #[arg(long)]
         out: PathBuf,
@@ -135,20 +142,8 @@ pub enum FleetCommand {
     ///
     /// Example: `vlaguard fleet view fleet.toml --connect tls/127.0.0.1:7447 --keys out/fleet/keys`
     View {
-        /// Fleet file (TOML).
-        config: PathBuf,
-        /// The cell to view, of a fleet file with `[[cell]]` tables.
-        #[arg(long)]
-        cell: Option<String>,
-        /// The fleet router to join.
-        #[arg(long)]
-        connect: String,
-        /// Key folder from `vlaguard fleet keys` (the operator's key and the trust file).
-        #[arg(long)]
-        keys: PathBuf,
-        /// Mutual TLS with the operator's certificate (the default), or --insecure: plain TCP.
         #[command(flatten)]
-        security: SecurityArgs,
+        join: OperatorArgs,
         /// Where to serve the view: loopback unless you name another
         /// address (it shows everything the fleet sends to whoever connects).
         #[arg(long, default_value = vlaguard_fleet::view::DEFAULT_LISTEN)]
@@ -299,12 +294,13 @@ pub fn run(command: FleetCommand) -> Result<()> {
                 println!("report: {}", r.display());
             }
         }
-        FleetCommand::Record { config, cell, connect, keys, security, out } => {
-            launch::record(&load(&config, &cell)?, &connect, &keys, security.mode(), &out)?
+        FleetCommand::Record { join, out } => {
+            launch::record(&load(&join.config, &join.cell)?, &join.connect, &join.keys, join.security.mode(), &out)?
         }
-        FleetCommand::View { config, cell, connect, keys, security, listen, images_every } => {
+        FleetCommand::View { join, listen, images_every } => {
             let options = ViewOptions { listen, image_every_ticks: images_every };
-            vlaguard_fleet::view::watch(&load(&config, &cell)?, &connect, &keys, security.mode(), &options)?
+            let cfg = load(&join.config, &join.cell)?;
+            vlaguard_fleet::view::watch(&cfg, &join.connect, &join.keys, join.security.mode(), &options)?
         }
         FleetCommand::Router { config, cell, keys, listen, connect, config_out } => {
             let mut cfg = load(&config, &cell)?;

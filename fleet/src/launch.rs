@@ -324,9 +324,14 @@ fn finish_recording(recording: Recording) -> Result<()> {
     Ok(())
 }
 
-/// `vlaguard fleet record`: joins the fleet's router as the operator and
-/// records every envelope into `path` until Ctrl-C.
-pub fn record(cfg: &FleetConfig, connect: &str, keys_dir: &Path, security: LinkSecurity, path: &Path) -> Result<()> {
+/// Joins `cfg`'s running fleet at `connect` as its operator (the key
+/// folder's certificate, or plain TCP with a warning under `--insecure`).
+pub fn join_as_operator(
+    cfg: &FleetConfig,
+    connect: &str,
+    keys_dir: &Path,
+    security: LinkSecurity,
+) -> Result<zenoh::Session> {
     cfg.validate()?;
     let me = NodeId::new(Role::Operator, OPERATOR_ID);
     load_identity(keys_dir, &me, &cfg.name)?;
@@ -337,8 +342,13 @@ pub fn record(cfg: &FleetConfig, connect: &str, keys_dir: &Path, security: LinkS
             cfg.client(connect)?
         }
     };
-    let session =
-        zenoh::open(client).wait().map_err(|e| FleetError::zenoh(format!("joining the fleet at {connect}"), e))?;
+    zenoh::open(client).wait().map_err(|e| FleetError::zenoh(format!("joining the fleet at {connect}"), e))
+}
+
+/// `vlaguard fleet record`: joins the fleet's router as the operator and
+/// records every envelope into `path` until Ctrl-C.
+pub fn record(cfg: &FleetConfig, connect: &str, keys_dir: &Path, security: LinkSecurity, path: &Path) -> Result<()> {
+    let session = join_as_operator(cfg, connect, keys_dir, security)?;
     let recording = start_recording(&session, cfg, keys_dir, path)?;
     println!("recording fleet {:?} from {connect} to {}; Ctrl-C stops", cfg.name, path.display());
     let stop = stop_on_signal()?;

@@ -127,17 +127,7 @@ pub fn watch(
 ) -> Result<()> {
     use std::sync::atomic::Ordering;
     use zenoh::Wait;
-    cfg.validate()?;
-    let me = NodeId::new(Role::Operator, OPERATOR_ID);
-    let client = match security {
-        vlaguard_node::LinkSecurity::MutualTls => cfg.secure_client(connect, keys_dir, &me)?,
-        vlaguard_node::LinkSecurity::PlainTcp => {
-            eprintln!("{}", vlaguard_node::INSECURE_WARNING);
-            cfg.client(connect)?
-        }
-    };
-    let session =
-        zenoh::open(client).wait().map_err(|e| FleetError::zenoh(format!("joining the fleet at {connect}"), e))?;
+    let session = crate::launch::join_as_operator(cfg, connect, keys_dir, security)?;
     let live = start_live(&session, cfg, keys_dir, options, "--listen")?;
     println!("{}", open_line(&live.url()));
     println!("viewing fleet {:?} from {connect}; Ctrl-C stops", cfg.name);

@@ -10,7 +10,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use foxglove::{Context, McapWriter, WebSocketServer};
+use foxglove::{Context, McapWriter};
 use vlaguard_protocol::AdmittedRecording;
 
 use crate::{FleetView, ViewCounts, ViewError, ViewLayout};
@@ -50,12 +50,7 @@ pub fn serve_recorded(
     on_ready: impl FnOnce(SocketAddr),
 ) -> Result<ViewCounts, ViewError> {
     let ctx = Context::new();
-    let server = WebSocketServer::new()
-        .name(format!("vlaguard {} (recorded)", layout.fleet))
-        .bind(listen.ip().to_string(), listen.port())
-        .context(&ctx)
-        .start_blocking()
-        .map_err(|e| ViewError::Listen { flag: flag.into(), addr: listen.to_string(), message: e.to_string() })?;
+    let server = crate::live::websocket_server(&ctx, &format!("vlaguard {} (recorded)", layout.fleet), listen, flag)?;
     on_ready(SocketAddr::new(listen.ip(), server.port()));
     let mut view = FleetView::new(ctx, layout);
     while !view.watched() && !stop.load(Ordering::Relaxed) {

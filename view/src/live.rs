@@ -59,13 +59,7 @@ impl LiveView {
         flag: &str,
     ) -> Result<Self, ViewError> {
         let ctx = Context::new();
-        let server = WebSocketServer::new()
-            .name(format!("vlaguard {}", layout.fleet))
-            .bind(listen.ip().to_string(), listen.port())
-            .context(&ctx)
-            .message_backlog_size(CLIENT_BACKLOG)
-            .start_blocking()
-            .map_err(|e| ViewError::Listen { flag: flag.into(), addr: listen.to_string(), message: e.to_string() })?;
+        let server = websocket_server(&ctx, &format!("vlaguard {}", layout.fleet), listen, flag)?;
         let address = SocketAddr::new(listen.ip(), server.port());
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
@@ -167,6 +161,23 @@ impl Drop for LiveView {
             server.stop().wait_blocking();
         }
     }
+}
+
+/// The Foxglove WebSocket server of `ctx`'s channels on `listen` (`flag`
+/// names where the address came from, for the error).
+pub(crate) fn websocket_server(
+    ctx: &Arc<Context>,
+    name: &str,
+    listen: SocketAddr,
+    flag: &str,
+) -> Result<WebSocketServerHandle, ViewError> {
+    WebSocketServer::new()
+        .name(name)
+        .bind(listen.ip().to_string(), listen.port())
+        .context(ctx)
+        .message_backlog_size(CLIENT_BACKLOG)
+        .start_blocking()
+        .map_err(|e| ViewError::Listen { flag: flag.into(), addr: listen.to_string(), message: e.to_string() })
 }
 
 /// What the view reads: frames, attention, evidence, the fused scene,
