@@ -4,12 +4,14 @@
 //!   client (`@foxglove/ws-protocol`, run by node) subscribes to r1's
 //!   camera, r1's scores and the log, decodes each message under its
 //!   channel's advertised schema, gets an image of the camera's size and
-//!   sees r1 turn quarantined; beside it a viewer that never reads and one
+//!   sees r1 turn quarantined; one reading every channel gets the nodes'
+//!   log lines; beside them a viewer that never reads and one
 //!   that leaves mid-stream change nothing in the fleet (its flags, its
 //!   successes and its fail-closed ticks are the unviewed run's);
 //! - `vlaguard recording export`: the MCAP project's Python reader finds a
 //!   schema on every channel and parses every message under it;
-//!   `replay --view` serves the same recording to the npm client, and
+//!   `replay --view` serves the same recording to the npm client (which
+//!   pauses it and seeks through the protocol's playback control), and
 //!   `replay --snapshot` draws the panels' content to PNG;
 //! - bad input: a busy port and a file that is not a recording, named.
 //!
@@ -126,10 +128,12 @@ fn a_foxglove_client_watches_a_demo_fleet_and_viewers_that_stall_or_leave_change
     assert!(url.starts_with("ws://127.0.0.1:"), "{url}");
     let stalled = client(&dir, &["stall", &url, "30"]);
     let leaving = client(&dir, &["leave", &url]);
+    let reading = client(&dir, &["all", &url]);
     let watching = client(&dir, &["watch", &url, "/r1/camera", "64x64", "r1", "120"]);
     let (watched, seen, said) = finished(watching);
     let (left, _, left_said) = finished(leaving);
     let demo = demo.wait_with_output().unwrap();
+    let (_, read, read_said) = finished(reading);
     let mut stalled = stalled;
     stalled.kill().ok();
     stalled.wait().ok();
@@ -142,6 +146,12 @@ fn a_foxglove_client_watches_a_demo_fleet_and_viewers_that_stall_or_leave_change
     assert!(seen["quarantined_tick"].is_u64(), "{seen}");
     assert!(seen["log_quarantined"].as_str().is_some_and(|l| l.starts_with("r1: ")), "{seen}");
     assert!(left, "the leaving client never got a message:\n{left_said}");
+    // Verdict changes, episode results and the nodes' own log lines (their
+    // exit summaries, written after every client joined) reach the log panel.
+    let names: Vec<&str> = read["log_names"].as_array().into_iter().flatten().filter_map(|n| n.as_str()).collect();
+    for name in ["verdict", "episode", "agent-r0", "world", "consensus"] {
+        assert!(names.contains(&name), "no log line from {name}: {read_said}");
+    }
     // The view says what it showed, in the report.
     let report = std::fs::read_to_string(out.join("report.txt")).unwrap();
     assert!(report.contains("Foxglove view on ws://127.0.0.1:") && report.contains("dropped: none"), "{report}");
@@ -226,6 +236,16 @@ fn a_foxglove_client_watches_a_demo_fleet_and_viewers_that_stall_or_leave_change
     let replay = replay.wait_with_output().unwrap();
     assert!(replay.status.success(), "replay --view failed");
     assert!(watched && seen["log_quarantined"].is_string(), "{said}");
+
+    // The protocol's playback control: paused, nothing comes; a seek to 60%
+    // of the recording brings its messages at once (at recorded speed they
+    // would be seconds away).
+    let (replay, url, _) = start_serving(&["replay", &record.display().to_string(), "--view", "127.0.0.1:0"]);
+    let (sought, seen, said) = finished(client(&dir, &["seek", &url]));
+    let replay = replay.wait_with_output().unwrap();
+    assert!(sought, "pause and seek: {said}");
+    assert_eq!(seen["paused_messages"], 0, "{seen}");
+    assert!(replay.status.success(), "replay --view failed after the seek");
 
     // Bad input, named: a busy port, a file that is not a recording.
     let busy = std::net::TcpListener::bind("127.0.0.1:0").unwrap();

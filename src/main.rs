@@ -69,9 +69,12 @@ enum Command {
         /// Write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
-        /// Instead of re-driving consensus, serve the recording's live view
-        /// over the Foxglove WebSocket protocol on ADDR (127.0.0.1:8765 when
-        /// given without one) at recorded speed, every envelope checked again.
+        /// Instead of re-driving consensus, serve the recording's view over
+        /// the Foxglove WebSocket protocol on ADDR (127.0.0.1:8765 when given
+        /// without one) at recorded speed from the first viewer's
+        /// subscription, every envelope checked again; the viewer may pause,
+        /// change the speed and seek. Ends at the recording's end once no
+        /// viewer is connected.
         #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = vlaguard_fleet::view::DEFAULT_LISTEN,
               conflicts_with_all = ["replica", "consensus", "observers", "json"])]
         view: Option<std::net::SocketAddr>,

@@ -11,9 +11,15 @@
 //       subscribes to every channel and never reads (its socket paused).
 //   node view_client.mjs leave URL
 //       subscribes to every channel and disconnects on the first message.
+//   node view_client.mjs seek URL
+//       against `replay --view`: pauses on the first message and counts
+//       what comes in the next second (after 0.4 s for what was in flight),
+//       then seeks to 60% of the recording and plays: exits 0 once a
+//       message from past that time comes within 2 s, 1 otherwise.
 //   node view_client.mjs all URL
 //       subscribes to every channel and reads until the server closes
-//       (scripts/view_cost.sh: what a Foxglove app with every panel costs).
+//       (scripts/view_cost.sh: what a Foxglove app with every panel costs);
+//       says which names wrote to the log.
 import wsProtocol from "@foxglove/ws-protocol";
 import WebSocket from "ws";
 import protobuf from "protobufjs";
@@ -56,14 +62,76 @@ if (mode === "stall") {
     setTimeout(() => ws._socket.pause(), 200);
   });
   setTimeout(() => report({ mode, stalled_s: seconds }, 0), seconds * 1000);
-} else if (mode === "all") {
-  seen = { mode, messages: 0, bytes: 0 };
+} else if (mode === "seek") {
+  const ns = (t) => BigInt(t.sec) * 1000000000n + BigInt(t.nsec);
+  let range = null;
+  client.on("serverInfo", (info) => {
+    if (info.dataStartTime && info.dataEndTime) range = [ns(info.dataStartTime), ns(info.dataEndTime)];
+  });
+  // The protocol's playback control request (opcode 3), which this client version cannot send itself.
+  const control = (command, seekNs, id) => {
+    const idBytes = Buffer.from(id);
+    const b = Buffer.alloc(1 + 1 + 4 + 1 + 8 + 4 + idBytes.length);
+    let o = b.writeUInt8(3, 0);
+    o = b.writeUInt8(command, o);
+    o = b.writeFloatLE(1.0, o);
+    o = b.writeUInt8(seekNs === null ? 0 : 1, o);
+    o = b.writeBigUInt64LE(seekNs ?? 0n, o);
+    o = b.writeUInt32LE(idBytes.length, o);
+    idBytes.copy(b, o);
+    ws.send(b);
+  };
+  seen = { mode, first: null, paused_messages: null, seek_to: null, after_seek: null, seek_ms: null };
+  let phase = "playing";
+  let pausedCount = 0;
+  let seekAt = 0;
   client.on("advertise", (channels) => {
     for (const c of channels) client.subscribe(c.id);
   });
-  client.on("message", ({ data }) => {
+  client.on("message", ({ timestamp }) => {
+    if (phase === "playing") {
+      phase = "pausing";
+      seen.first = String(timestamp);
+      control(1, null, "pause");
+      setTimeout(() => {
+        phase = "paused";
+        setTimeout(() => {
+          seen.paused_messages = pausedCount;
+          if (!range) report({ ...seen, error: "no data range in the server's info" }, 1);
+          const to = range[0] + ((range[1] - range[0]) * 6n) / 10n;
+          seen.seek_to = String(to);
+          phase = "seeking";
+          seekAt = Date.now();
+          control(0, to, "seek");
+        }, 1000);
+      }, 400);
+    } else if (phase === "paused") {
+      pausedCount += 1;
+    } else if (phase === "seeking" && BigInt(seen.seek_to) <= timestamp) {
+      seen.after_seek = String(timestamp);
+      seen.seek_ms = Date.now() - seekAt;
+      report(seen, seen.paused_messages === 0 && seen.seek_ms < 2000 ? 0 : 1);
+    }
+  });
+  setTimeout(() => report({ ...seen, error: "timed out" }, 1), 30000);
+} else if (mode === "all") {
+  // Counts everything; decodes the log, and reports which names wrote to it.
+  seen = { mode, messages: 0, bytes: 0, log_names: [] };
+  const logs = new Map();
+  client.on("advertise", (channels) => {
+    for (const c of channels) {
+      const id = client.subscribe(c.id);
+      if (c.topic === "/log") logs.set(id, decoder(c));
+    }
+  });
+  client.on("message", ({ subscriptionId, data }) => {
     seen.messages += 1;
     seen.bytes += data.byteLength;
+    const decode = logs.get(subscriptionId);
+    if (decode) {
+      const { name } = decode(data);
+      if (!seen.log_names.includes(name)) seen.log_names.push(name);
+    }
   });
   client.on("close", () => report(seen, 0));
 } else if (mode === "leave") {

@@ -472,6 +472,12 @@ pub fn up(
             nodes.push(spawn_program(&sibling(program)?, &name, &node_args(config, &extra), &logs)?);
         }
     }
+    // Each node's log lines in the view's log panel.
+    let log_stop = Arc::new(AtomicBool::new(false));
+    let log_tail = live.as_ref().map(|l| {
+        let files = nodes.iter().map(|n| (n.name.clone(), logs.join(format!("{}.log", n.name)))).collect();
+        crate::view::forward_node_logs(files, l.node_logs(), log_stop.clone())
+    });
     // What `fleet status|logs|down` read.
     let entry = |name: &str, pid: u32, program: &str, log: PathBuf| ProcessEntry {
         name: name.to_owned(),
@@ -619,6 +625,10 @@ pub fn up(
     }
     if let Some(r) = recording {
         finish_recording(r)?;
+    }
+    log_stop.store(true, Ordering::Relaxed);
+    if let Some(t) = log_tail {
+        t.join().map_err(|_| FleetError::Panicked("log tail"))?;
     }
     let view = match live {
         Some(l) => {

@@ -198,3 +198,44 @@ pub fn still(recording: &Path, at: &StillAt, out: &Path) -> Result<()> {
     vlaguard_view::snapshot::still(&admitted, layout, at, out)?;
     Ok(())
 }
+
+/// Tails each node's log file (name, path) into the live view's log panel,
+/// every 200 ms, until `stop` (and once more then): what is appended, line
+/// by line.
+pub fn forward_node_logs(
+    files: Vec<(String, std::path::PathBuf)>,
+    to: std::sync::mpsc::Sender<vlaguard_view::live::NodeLogLine>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> std::thread::JoinHandle<()> {
+    use std::io::{BufRead, Seek};
+    std::thread::spawn(move || {
+        let mut offsets = vec![0u64; files.len()];
+        loop {
+            // One round more once told to stop: the lines nodes write as they exit.
+            let stopping = stop.load(std::sync::atomic::Ordering::Relaxed);
+            for ((node, path), offset) in files.iter().zip(offsets.iter_mut()) {
+                let Ok(mut f) = std::fs::File::open(path) else { continue };
+                if f.seek(std::io::SeekFrom::Start(*offset)).is_err() {
+                    continue;
+                }
+                let mut reader = std::io::BufReader::new(f);
+                let mut line = String::new();
+                // Whole lines only: a line still being written waits for the next round.
+                while reader.read_line(&mut line).unwrap_or(0) > 0 && line.ends_with('\n') {
+                    *offset += line.len() as u64;
+                    let text = line.trim_end().to_owned();
+                    if !text.is_empty()
+                        && to.send(vlaguard_view::live::NodeLogLine { node: node.clone(), line: text }).is_err()
+                    {
+                        return;
+                    }
+                    line.clear();
+                }
+            }
+            if stopping {
+                return;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(200));
+        }
+    })
+}

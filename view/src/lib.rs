@@ -594,7 +594,7 @@ impl FleetView {
                 TrustStatus::Suspect => foxglove::messages::log::Level::Warning,
                 TrustStatus::Hijacked | TrustStatus::Quarantined => foxglove::messages::log::Level::Error,
             };
-            self.log_line(level, "consensus", message, time_ns);
+            self.log_line(level, "verdict", message, time_ns);
         }
         let Some(channel) = self.score_channel(&v.robot) else { return };
         if !channel.has_sinks() {
@@ -631,10 +631,11 @@ impl FleetView {
             .collect();
         let message =
             format!("episode {} (seed {}) ended after {} ticks: {}", e.episode, e.seed, e.ticks, done.join(", "));
-        self.log_line(foxglove::messages::log::Level::Info, "world", message, time_ns);
+        self.log_line(foxglove::messages::log::Level::Info, "episode", message, time_ns);
     }
 
-    /// A line in the log panel (verdict changes, episodes, drops).
+    /// A line in the log panel: verdict changes (`name` "verdict"), episode
+    /// results ("episode"), the view's drops ("view"), nodes' log lines (the node).
     pub fn log_line(&mut self, level: foxglove::messages::log::Level, name: &str, message: String, time_ns: u64) {
         let line = Log {
             timestamp: Some(stamp(time_ns)),

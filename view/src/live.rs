@@ -24,10 +24,20 @@ const CLIENT_BACKLOG: usize = 1024;
 /// How often the view's own drops, if any changed, go to the log panel.
 const DROPS_EVERY: Duration = Duration::from_secs(2);
 
+/// A line of a node's log, for the log panel.
+#[derive(Debug, Clone)]
+pub struct NodeLogLine {
+    /// The node (`agent-r0`, `world`, ...).
+    pub node: String,
+    /// The line as the node wrote it.
+    pub line: String,
+}
+
 /// A running live view.
 pub struct LiveView {
     address: SocketAddr,
     stop: Arc<AtomicBool>,
+    node_logs: std::sync::mpsc::Sender<NodeLogLine>,
     server: Option<WebSocketServerHandle>,
     thread: Option<JoinHandle<Result<LiveSummary, ViewError>>>,
 }
@@ -59,12 +69,13 @@ impl LiveView {
         flag: &str,
     ) -> Result<Self, ViewError> {
         let ctx = Context::new();
-        let server = websocket_server(&ctx, &format!("vlaguard {}", layout.fleet), listen, flag)?;
+        let server = websocket_server(&ctx, &format!("vlaguard {}", layout.fleet), listen, flag, |s| s)?;
         let address = SocketAddr::new(listen.ip(), server.port());
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
         let fleet = layout.fleet.clone();
         let mut view = FleetView::new(ctx, layout);
+        let (node_logs, log_lines) = std::sync::mpsc::channel::<NodeLogLine>();
         // Subscribed before the thread starts, so nothing sent after `start` is missed.
         let (tx, rx) = std::sync::mpsc::channel();
         let thread = std::thread::Builder::new()
@@ -93,6 +104,10 @@ impl LiveView {
                             admitted += 1;
                             any = true;
                         }
+                    }
+                    for l in log_lines.try_iter() {
+                        any = true;
+                        view.log_line(level_of(&l.line), &l.node, l.line, vlaguard_protocol::envelope::now_ns());
                     }
                     if last_drops.0.elapsed() >= DROPS_EVERY {
                         let drops = rt.drops();
@@ -127,7 +142,13 @@ impl LiveView {
                 return Err(ViewError::Panicked);
             }
         }
-        Ok(Self { address, stop, server: Some(server), thread: Some(thread) })
+        Ok(Self { address, stop, node_logs, server: Some(server), thread: Some(thread) })
+    }
+
+    /// Where to send nodes' log lines for the log panel (`fleet up` tails
+    /// its nodes' log files into it).
+    pub fn node_logs(&self) -> std::sync::mpsc::Sender<NodeLogLine> {
+        self.node_logs.clone()
     }
 
     /// Where it serves (the port the system chose, where `listen` said 0).
@@ -163,21 +184,37 @@ impl Drop for LiveView {
     }
 }
 
-/// The Foxglove WebSocket server of `ctx`'s channels on `listen` (`flag`
-/// names where the address came from, for the error).
+/// A log line's level, from the level `tracing` wrote in it.
+fn level_of(line: &str) -> foxglove::messages::log::Level {
+    use foxglove::messages::log::Level;
+    if line.contains(" ERROR ") || line.starts_with("Error: ") {
+        Level::Error
+    } else if line.contains(" WARN ") {
+        Level::Warning
+    } else {
+        Level::Info
+    }
+}
+
+/// The Foxglove WebSocket server of `ctx`'s channels on `listen`, set up
+/// further by `configure` (`flag` names where the address came from, for the error).
 pub(crate) fn websocket_server(
     ctx: &Arc<Context>,
     name: &str,
     listen: SocketAddr,
     flag: &str,
+    configure: impl FnOnce(WebSocketServer) -> WebSocketServer,
 ) -> Result<WebSocketServerHandle, ViewError> {
-    WebSocketServer::new()
+    let server = WebSocketServer::new()
         .name(name)
         .bind(listen.ip().to_string(), listen.port())
         .context(ctx)
-        .message_backlog_size(CLIENT_BACKLOG)
-        .start_blocking()
-        .map_err(|e| ViewError::Listen { flag: flag.into(), addr: listen.to_string(), message: e.to_string() })
+        .message_backlog_size(CLIENT_BACKLOG);
+    configure(server).start_blocking().map_err(|e| ViewError::Listen {
+        flag: flag.into(),
+        addr: listen.to_string(),
+        message: e.to_string(),
+    })
 }
 
 /// What the view reads: frames, attention, evidence, the fused scene,
