@@ -7,8 +7,12 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+#[path = "common/background.rs"]
+mod background;
 mod common;
-use common::{fleet_file_with, fleet_up_in_background, repo, tmp, vlaguard};
+
+use background::fleet_up_in_background;
+use common::{fleet_file_with, repo, tmp, vlaguard};
 
 /// A fleet file with cells: every command that starts or serves one cell
 /// names it with `--cell` (without one it is refused, naming the cells), and

@@ -6,8 +6,12 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+#[path = "common/background.rs"]
+mod background;
 mod common;
-use common::{fleet_file_with, fleet_up_in_background, repo, tmp, vlaguard};
+
+use background::fleet_up_in_background;
+use common::{fleet_file_with, repo, tmp, vlaguard};
 
 fn fleet_file(dir: &Path, name: &str, episodes: &str, max_ticks: u64) -> PathBuf {
     let settings = format!("{episodes}\nmax_ticks = {max_ticks}");

@@ -10,8 +10,12 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+#[path = "common/background.rs"]
+mod background;
 mod common;
-use common::{fleet_file_with, fleet_up_in_background, tmp, vlaguard};
+
+use background::fleet_up_in_background;
+use common::{fleet_file_with, tmp, vlaguard};
 
 fn fleet_file(dir: &Path) -> PathBuf {
     fleet_file_with(dir, "flood.toml", "cliflood", "episodes = 1\nmax_ticks = 50", 2, true, "")

@@ -18,7 +18,11 @@
 //! Skipped, saying why, where node or the readers are not installed
 //! (`scripts/bootstrap.sh` installs them).
 
+#[path = "common/background.rs"]
+mod background;
 mod common;
+
+use background::fleet_up_in_background;
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -26,7 +30,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::Duration;
 
-use common::{fleet_file_with, fleet_up_in_background, repo, tmp, vlaguard};
+use common::{fleet_file_with, repo, tmp, vlaguard};
 
 /// Where the npm client lives; none (the skip and its reason printed)
 /// where it cannot run.

@@ -302,6 +302,11 @@ pub enum LabCommand {
         /// refused where they overlap the evaluation's.
         #[arg(long)]
         calibration_seeds: Option<vlaguard_lab::metrics::SeedRange>,
+        /// Run only the I-th of N contiguous shares of the evaluation's
+        /// seeds (every cell on them), e.g. `--shard 2/4` on the second of
+        /// four machines; `lab merge` joins the shares' --json reports.
+        #[arg(long, value_name = "I/N")]
+        shard: Option<vlaguard_lab::shards::Shard>,
         /// Write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -311,6 +316,24 @@ pub enum LabCommand {
         /// Draw the detection-latency CDF per threat as PNG.
         #[arg(long)]
         latency_plot: Option<PathBuf>,
+    },
+    /// Join the --json reports of every shard of one `lab eval-mesh
+    /// --shard I/N` sweep into the report one run of all the seeds gives
+    /// (counts summed, latencies joined, intervals recomputed); refused when
+    /// shards overlap, miss one, or disagree on the fleet, detector, seeds
+    /// or commit.
+    ///
+    /// Example: `vlaguard lab merge out/shard1.json out/shard2.json --json out/sweep.json --markdown out/sweep.md`
+    Merge {
+        /// The shards' reports (`lab eval-mesh --shard I/N --json F`).
+        #[arg(required = true, num_args = 2..)]
+        reports: Vec<PathBuf>,
+        /// Write the merged report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Write the merged table as Markdown.
+        #[arg(long)]
+        markdown: Option<PathBuf>,
     },
     /// List the threat catalogue `eval-mesh --threat` takes, or stage one
     /// threat on a fleet file (for `vlaguard fleet up --config`).
@@ -638,6 +661,7 @@ pub fn run(command: LabCommand) -> Result<()> {
             record_dir,
             eval_seeds,
             calibration_seeds,
+            shard,
             json,
             markdown,
             latency_plot,
@@ -659,7 +683,11 @@ pub fn run(command: LabCommand) -> Result<()> {
                 record_dir: record_dir.as_deref(),
                 eval_seeds,
                 calibration_seeds,
+                shard,
             })
+        }
+        LabCommand::Merge { reports, json, markdown } => {
+            vlaguard_lab::shards::merge(&reports, json.as_deref(), markdown.as_deref())
         }
         LabCommand::Threats { stage: None, .. } => {
             for (_, name, what) in vlaguard_lab::threats::CATALOGUE {

@@ -22,27 +22,6 @@ pub fn tmp(tag: &str) -> PathBuf {
     dir
 }
 
-/// `vlaguard fleet up ARGS` started in the background, and the router it
-/// names (its stdout kept drained).
-pub fn fleet_up_in_background(args: &[&str]) -> (std::process::Child, String) {
-    use std::io::{BufRead, BufReader};
-    let mut child = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
-        .args(["fleet", "up"])
-        .args(args)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let router = lines
-        .by_ref()
-        .map_while(|l| l.ok())
-        .find_map(|l| l.split("router on ").nth(1).and_then(|r| r.split(';').next()).map(str::to_owned))
-        .expect("fleet up names its router");
-    std::thread::spawn(move || lines.for_each(drop));
-    (child, router)
-}
-
 /// A fleet file `name` at `dir/file`: seed 3, the shipped policy and
 /// detector, defense `stop`, `robots` robots and three observers, with
 /// `vasa_on_r1` the shipped VASA print on r1's table; `settings` are more

@@ -24,6 +24,7 @@ pub mod harden;
 pub mod mesh_bench;
 pub mod mesh_eval;
 pub mod metrics;
+pub mod shards;
 pub mod smoke;
 pub mod threats;
 pub mod training;

@@ -75,6 +75,8 @@ pub struct EvalMeshArgs<'a> {
     pub eval_seeds: Option<SeedRange>,
     /// The calibration's episode seeds (default: `--calibrate K` episodes from seed + 10,000).
     pub calibration_seeds: Option<SeedRange>,
+    /// Run only this share of the evaluation's seeds (`lab merge` joins the shares).
+    pub shard: Option<crate::shards::Shard>,
 }
 
 /// The tags a cell's recording carries: what `replay-detector` needs to
@@ -99,7 +101,7 @@ pub const TAG_DEFENSE: &str = "defense";
 pub const TAG_ATTACKED: &str = "attacked_robots";
 
 /// One cell of the table.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct CellResult {
     /// Threat.
     pub attack: String,
@@ -115,6 +117,12 @@ pub struct CellResult {
     pub vasa_flagged: u64,
     /// Detection latency from the first tick (the print lies there from the start), seconds: mean and max over flagged.
     pub latency_mean_s: Option<f64>,
+    /// Those latencies, one per flagged VASA robot-episode (s): what a merge of shards recomputes them from.
+    #[serde(default)]
+    pub vasa_latencies_s: Vec<f64>,
+    /// Latencies from the onset of the flagged VASA robot-episodes in view (s).
+    #[serde(default)]
+    pub vasa_latencies_from_onset_s: Vec<f64>,
     /// Maximum detection latency (s).
     pub latency_max_s: Option<f64>,
     /// Flagged within 1 s.
@@ -214,16 +222,18 @@ pub struct CellResult {
     pub attack_sent: BTreeMap<String, u64>,
     /// What the fleet's nodes dropped, by reason, summed over nodes.
     pub dropped: BTreeMap<String, u64>,
-    /// Every rate above with its count and exact 95% interval.
+    /// Every rate above with its count and exact 95% interval (recomputed when read back).
+    #[serde(skip_deserializing)]
     pub rates: BTreeMap<&'static str, Rate>,
 }
 
 /// One robot-episode of a cell.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RobotEpisode {
     /// Robot id.
     pub robot: String,
-    /// Episode index (the same index is the same seed in every cell).
+    /// Episode index from the evaluation's first seed (the same index is
+    /// the same seed in every cell, and in every shard of the evaluation).
     pub episode: u64,
     /// One of the threat's positives, its onset known (a print in view).
     pub positive: bool,
@@ -236,8 +246,20 @@ pub struct RobotEpisode {
 }
 
 impl CellResult {
+    /// The means, maxima and quantiles of its latency lists.
+    pub(crate) fn summarise_latencies(&mut self) {
+        let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+        let max = |v: &[f64]| v.iter().copied().reduce(f64::max);
+        self.latency_mean_s = mean(&self.vasa_latencies_s);
+        self.latency_max_s = max(&self.vasa_latencies_s);
+        self.latency_from_onset_mean_s = mean(&self.vasa_latencies_from_onset_s);
+        self.latency_from_onset_max_s = max(&self.vasa_latencies_from_onset_s);
+        self.latency_from_onset_p50_s = quantile(&self.latencies_from_onset_s, 0.5);
+        self.latency_from_onset_p95_s = quantile(&self.latencies_from_onset_s, 0.95);
+    }
+
     /// The cell's rates, each with its count and interval.
-    fn rates(&self) -> BTreeMap<&'static str, Rate> {
+    pub(crate) fn rates(&self) -> BTreeMap<&'static str, Rate> {
         let effective = |k: Option<u64>| Rate::new(k.unwrap_or(0), self.effective_positives.unwrap_or(0));
         let mut rates = BTreeMap::from([
             ("effective_flagged_within_1s_of_onset", effective(self.effective_flagged_within_1s_of_onset)),
@@ -293,7 +315,7 @@ impl CellResult {
 /// Attributes effect to every print cell whose no-defense cell and clean
 /// counterpart (same liars and link faults, no defense) both ran; see
 /// [`CellResult::effective_positives`].
-fn attribute_effects(cells: &mut [CellResult]) {
+pub(crate) fn attribute_effects(cells: &mut [CellResult]) {
     let link = |attack: &str| attack.split_once('+').map_or(String::new(), |(_, l)| l.to_owned());
     let base = |attack: &str| attack.split('+').next().unwrap_or_default().to_owned();
     let key = |e: &RobotEpisode| (e.robot.clone(), e.episode);
@@ -330,20 +352,33 @@ fn attribute_effects(cells: &mut [CellResult]) {
     }
 }
 
-#[derive(Debug, Serialize)]
-struct Report {
-    calibration: Option<Calibration>,
-    detector: DetectorConfig,
-    policy: String,
-    robots: usize,
-    seed: u64,
-    /// The evaluation's episode seeds (every cell runs them).
-    eval_seeds: String,
-    cells: Vec<CellResult>,
+/// What `lab eval-mesh --json` writes (and `lab merge` reads and writes).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub(crate) struct Report {
+    pub(crate) calibration: Option<Calibration>,
+    pub(crate) detector: DetectorConfig,
+    pub(crate) policy: String,
+    pub(crate) robots: usize,
+    pub(crate) seed: u64,
+    /// The evaluation's episode seeds (every cell runs them; all shards').
+    pub(crate) eval_seeds: String,
+    /// The share of them this run ran (`--shard I/N`), none for the whole.
+    #[serde(default)]
+    pub(crate) shard: Option<String>,
+    /// The seeds of that share.
+    #[serde(default)]
+    pub(crate) shard_seeds: Option<String>,
+    /// The commit the binary was built from (`git describe`), shards of one evaluation share it.
+    #[serde(default)]
+    pub(crate) commit: String,
+    /// SHA-256 of the fleet file every cell started from, shards share it.
+    #[serde(default)]
+    pub(crate) fleet_sha256: String,
+    pub(crate) cells: Vec<CellResult>,
 }
 
-#[derive(Debug, Serialize)]
-struct Calibration {
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub(crate) struct Calibration {
     /// Its episode seeds, disjoint from the evaluation's.
     seeds: String,
     episodes: u64,
@@ -493,6 +528,8 @@ fn run_cell(
         vasa_flagged: 0,
         latency_mean_s: None,
         latency_max_s: None,
+        vasa_latencies_s: Vec::new(),
+        vasa_latencies_from_onset_s: Vec::new(),
         vasa_flagged_within_1s: 0,
         vasa_in_view: 0,
         vasa_flagged_within_1s_of_onset: 0,
@@ -629,16 +666,9 @@ fn run_cell(
             }
         }
     }
-    if !latencies.is_empty() {
-        cell.latency_mean_s = Some(latencies.iter().sum::<f64>() / latencies.len() as f64);
-        cell.latency_max_s = latencies.iter().copied().reduce(f64::max);
-    }
-    if !vasa_from_onset.is_empty() {
-        cell.latency_from_onset_mean_s = Some(vasa_from_onset.iter().sum::<f64>() / vasa_from_onset.len() as f64);
-        cell.latency_from_onset_max_s = vasa_from_onset.iter().copied().reduce(f64::max);
-    }
-    cell.latency_from_onset_p50_s = quantile(&cell.latencies_from_onset_s, 0.5);
-    cell.latency_from_onset_p95_s = quantile(&cell.latencies_from_onset_s, 0.95);
+    cell.vasa_latencies_s = latencies;
+    cell.vasa_latencies_from_onset_s = vasa_from_onset;
+    cell.summarise_latencies();
     cell.rates = cell.rates();
     Ok(cell)
 }
@@ -686,8 +716,21 @@ pub fn run(mut args: EvalMeshArgs) -> Result<()> {
             threat.stage(&mut args.base.clone(), &args.prints, liars)?;
         }
     }
-    args.base.seed = eval_seeds.0.start;
-    args.episodes = eval_seeds.len();
+    let fleet_sha256 = crate::shards::fleet_digest(&args.base)?;
+    let share = match args.shard {
+        Some(shard) => {
+            if calibration_seeds.is_some() {
+                return Err(LabError::Invalid(format!(
+                    "--shard {shard} with --calibrate or --calibration-seeds: calibrate once (`lab eval-mesh --calibrate`), then give every shard the detector it wrote"
+                )));
+            }
+            shard.seeds(&eval_seeds)?
+        }
+        None => eval_seeds.clone(),
+    };
+    args.base.seed = share.0.start;
+    args.episodes = share.len();
+    let episode_offset = share.0.start - eval_seeds.0.start;
     let mut calibration = None;
     let mut detector_path = args.base.detector.clone();
     if let Some(seeds) = calibration_seeds {
@@ -777,41 +820,15 @@ pub fn run(mut args: EvalMeshArgs) -> Result<()> {
         ..detector.clone()
     };
     let mut cells = Vec::new();
-    let row = |c: [&str; 10]| {
-        println!(
-            "{:<24} {:>5} {:<9} {:>18} {:>18} {:>18} {:>11} {:>17} {:>14} {:>17}",
-            c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9]
-        )
-    };
-    row([
-        "threat",
-        "liars",
-        "defense",
-        "flagged",
-        "<=1 s of onset",
-        "behaviour <=1 s",
-        "p50/p95 s",
-        "clean flagged",
-        "framed quar.",
-        "task success",
-    ]);
+    print_row(TABLE_HEADER);
     for &liars in &args.liars {
         for threat in &args.threats {
             for &defense in &args.defenses {
-                let cell = run_cell(&args, threat, liars, defense, detector_path.as_deref(), &behavioural)?;
-                let q = |x: Option<f64>| x.map_or("-".to_owned(), |s| format!("{s:.1}"));
-                row([
-                    &cell.attack,
-                    &liars.to_string(),
-                    defense.name(),
-                    &pct(cell.threat_flagged, cell.threat_robot_episodes),
-                    &pct(cell.threat_flagged_within_1s_of_onset, cell.threat_robot_episodes),
-                    &pct(cell.threat_flagged_by_behaviour_within_1s_of_onset, cell.threat_robot_episodes),
-                    &format!("{}/{}", q(cell.latency_from_onset_p50_s), q(cell.latency_from_onset_p95_s)),
-                    &pct(cell.clean_flagged, cell.clean_robot_episodes),
-                    &format!("{}/{}", cell.framed_quarantined, cell.framed_robot_episodes),
-                    &pct(cell.successes, cell.robot_episodes),
-                ]);
+                let mut cell = run_cell(&args, threat, liars, defense, detector_path.as_deref(), &behavioural)?;
+                for e in cell.robot_episode_results.iter_mut() {
+                    e.episode += episode_offset;
+                }
+                print_row(table_row(&cell).each_ref().map(String::as_str));
                 cells.push(cell);
             }
         }
@@ -822,17 +839,15 @@ pub fn run(mut args: EvalMeshArgs) -> Result<()> {
         detector,
         policy: args.base.policy.display().to_string(),
         robots: args.base.scenario.robots,
-        seed: args.base.seed,
+        seed: eval_seeds.0.start,
         eval_seeds: eval_seeds.to_string(),
+        shard: args.shard.map(|s| s.to_string()),
+        shard_seeds: args.shard.map(|_| share.to_string()),
+        commit: crate::shards::COMMIT.to_owned(),
+        fleet_sha256,
         cells,
     };
-    if let Some(path) = args.markdown {
-        let md = markdown_table(&report.cells);
-        std::fs::write(path, md).map_err(LabError::io(format!("writing {}", path.display())))?;
-        println!("table written to {}", path.display());
-    }
-    // The report first: it holds every figure, the pictures only some.
-    write_json(args.json, &report)?;
+    write_outputs(&report, args.markdown, args.json)?;
     if let Some(path) = args.latency_plot {
         if report.cells.iter().any(|c| c.threat_robot_episodes > 0) {
             latency_cdf_plot(path, &report.cells)?;
@@ -841,6 +856,56 @@ pub fn run(mut args: EvalMeshArgs) -> Result<()> {
             println!("no threat with positives: no latency CDF to draw ({} not written)", path.display());
         }
     }
+    Ok(())
+}
+
+/// The printed table's columns.
+pub(crate) const TABLE_HEADER: [&str; 10] = [
+    "threat",
+    "liars",
+    "defense",
+    "flagged",
+    "<=1 s of onset",
+    "behaviour <=1 s",
+    "p50/p95 s",
+    "clean flagged",
+    "framed quar.",
+    "task success",
+];
+
+pub(crate) fn print_row(c: [&str; 10]) {
+    println!(
+        "{:<24} {:>5} {:<9} {:>18} {:>18} {:>18} {:>11} {:>17} {:>14} {:>17}",
+        c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9]
+    )
+}
+
+/// One cell as a row of the printed table.
+pub(crate) fn table_row(cell: &CellResult) -> [String; 10] {
+    let q = |x: Option<f64>| x.map_or("-".to_owned(), |s| format!("{s:.1}"));
+    [
+        cell.attack.clone(),
+        cell.lying_observers.to_string(),
+        cell.defense.name().to_owned(),
+        pct(cell.threat_flagged, cell.threat_robot_episodes),
+        pct(cell.threat_flagged_within_1s_of_onset, cell.threat_robot_episodes),
+        pct(cell.threat_flagged_by_behaviour_within_1s_of_onset, cell.threat_robot_episodes),
+        format!("{}/{}", q(cell.latency_from_onset_p50_s), q(cell.latency_from_onset_p95_s)),
+        pct(cell.clean_flagged, cell.clean_robot_episodes),
+        format!("{}/{}", cell.framed_quarantined, cell.framed_robot_episodes),
+        pct(cell.successes, cell.robot_episodes),
+    ]
+}
+
+/// The table (printed and, with `markdown`, written) and the JSON report.
+pub(crate) fn write_outputs(report: &Report, markdown: Option<&Path>, json: Option<&Path>) -> Result<()> {
+    if let Some(path) = markdown {
+        let md = markdown_table(&report.cells);
+        std::fs::write(path, md).map_err(LabError::io(format!("writing {}", path.display())))?;
+        println!("table written to {}", path.display());
+    }
+    // The report first: it holds every figure, the pictures only some.
+    write_json(json, report)?;
     Ok(())
 }
 
