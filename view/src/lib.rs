@@ -342,16 +342,27 @@ impl FleetView {
 
     /// Shows one admitted envelope; `time_ns` is when it happened (its
     /// sender's stamp): the log time of every message it gives.
+    /// Messages about a robot the layout does not hold are left out: the
+    /// view's channels and state are per robot of the fleet, so no sender
+    /// can grow them without bound.
     pub fn show(&mut self, admitted: &Admitted) {
         let time_ns = admitted.envelope.stamp_ns;
         let sender = admitted.envelope.sender.clone();
+        let ours = |robot: &str| self.layout.robots.iter().any(|r| r == robot);
         match &admitted.envelope.payload {
-            Payload::Frame(frame) => self.show_frame(frame, time_ns),
-            Payload::Attention(a) => self.show_attention(a, time_ns),
+            Payload::Frame(frame) => {
+                if let CameraId::Robot(r) | CameraId::Wrist(r) = &frame.camera {
+                    if !ours(r) {
+                        return;
+                    }
+                }
+                self.show_frame(frame, time_ns)
+            }
+            Payload::Attention(a) if ours(&a.robot) => self.show_attention(a, time_ns),
             Payload::Evidence(ev) if sender.role == Role::Observer => self.show_evidence(&sender.id, ev, time_ns),
-            Payload::Scene(s) => self.show_scene(s, time_ns),
-            Payload::Verdict(v) => self.show_verdict(v, time_ns),
-            Payload::Command(c) => {
+            Payload::Scene(s) if ours(&s.robot) => self.show_scene(s, time_ns),
+            Payload::Verdict(v) if ours(&v.robot) => self.show_verdict(v, time_ns),
+            Payload::Command(c) if ours(&c.robot) => {
                 self.mode.insert(c.robot.clone(), (c.mode, c.fail_closed));
             }
             Payload::Episode(e) => self.show_episode(e, time_ns),
@@ -650,5 +661,55 @@ impl FleetView {
         }
         self.log.log_with_time(&line, time_ns);
         self.counts.logs += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vlaguard_protocol::{KeyInfo, NodeId, Topic};
+
+    fn layout() -> ViewLayout {
+        ViewLayout {
+            fleet: "f".into(),
+            robots: vec!["r0".into(), "r1".into()],
+            observers: vec!["o0".into()],
+            tables: vec![],
+            threshold: 1.5,
+            image_every_ticks: 1,
+        }
+    }
+
+    fn verdict(robot: &str, tick: u64, status: TrustStatus) -> Admitted {
+        let v = Verdict { robot: robot.into(), episode: 0, tick, status, score: 2.0, reasons: vec![] };
+        Admitted {
+            info: KeyInfo { fleet: "f".into(), topic: Topic::Verdict, subject: robot.into() },
+            envelope: vlaguard_protocol::Envelope::new(
+                "f",
+                NodeId::new(Role::Consensus, "consensus"),
+                tick,
+                1_000 + tick,
+                Payload::Verdict(v),
+            ),
+        }
+    }
+
+    #[test]
+    fn verdicts_change_the_status_and_log_once_and_strangers_grow_nothing() {
+        let mut view = FleetView::new(Context::new(), layout()).keep_state();
+        view.show(&verdict("r1", 0, TrustStatus::Trusted));
+        view.show(&verdict("r1", 1, TrustStatus::Quarantined));
+        view.show(&verdict("r1", 2, TrustStatus::Quarantined));
+        assert_eq!(view.statuses().get("r1"), Some(&TrustStatus::Quarantined));
+        let log = &view.state().unwrap().log;
+        assert_eq!(log.len(), 2, "one line per change: {log:?}");
+        assert!(log[1].starts_with("r1: Trusted -> Quarantined at tick 1"), "{log:?}");
+        // A thousand robots nobody deployed: no channel, no status, no line.
+        for k in 0..1000 {
+            view.show(&verdict(&format!("x{k}"), 3, TrustStatus::Hijacked));
+        }
+        assert_eq!(view.statuses().len(), 1);
+        assert_eq!(view.scores.len(), 2, "score channels are the layout's robots'");
+        assert_eq!(view.state().unwrap().log.len(), 2);
     }
 }
