@@ -437,6 +437,13 @@ fn bench_mesh_reports_latency_against_raw_zenoh_per_fleet_size() {
         for stage in ["render", "physics", "policy_per_agent", "fusion_and_checks_per_robot", "signing"] {
             assert!(s["tick_ms"][stage].as_f64().is_some_and(|x| x > 0.0), "{stage}: {s}");
         }
+        // The OS's CPU account: the world and the agents are seen working
+        // in their own threads, and the fleet cannot run more than its cores.
+        let cpu = &s["cpu"];
+        let group = |g: &str| cpu["by_group_ms"][g].as_f64().unwrap_or(0.0);
+        assert!(group("agents") > 0.0 && group("world (physics, publish)") + group("render (llvmpipe)") > 0.0, "{cpu}");
+        let share = cpu["share_of_limit"].as_f64().unwrap();
+        assert!(cpu["total_ms"].as_f64().unwrap() > 0.0 && share > 0.0 && share <= 1.2, "{cpu}");
     }
     // Split into cells: each cell's intents are matched to its own verdicts
     // (the cells share robot ids, not key spaces).

@@ -324,7 +324,7 @@ fn run_cell_on(
             let (session, reports, judged) = (open_client(cfg, locator)?, reports.clone(), switches.judged.clone());
             let me = id_of(Role::Consensus, &id)?;
             let log = if k == 0 { log } else { None };
-            replicas.push(scope.spawn(move || -> Result<ConsensusStats> {
+            replicas.push(named(scope, format!("consensus-{id}"), move || -> Result<ConsensusStats> {
                 let mut sink = |r: &TickReport| {
                     judged.fetch_add(1, Ordering::Relaxed);
                     if let Ok(mut v) = reports.lock() {
@@ -335,7 +335,7 @@ fn run_cell_on(
                 let stats = run_consensus(cfg, &session, &me, &id, log, &own, on_tick);
                 session.close().wait().ok();
                 stats
-            }));
+            })?);
         }
         let mut observers = Vec::new();
         for o in &cfg.observers {
@@ -344,41 +344,41 @@ fn run_cell_on(
             switches.observers.push((o.id.clone(), own.clone()));
             let (session, ocfg, me) =
                 (open_client(cfg, locator)?, cfg.observer_config(&o.id)?, id_of(Role::Observer, &o.id)?);
-            observers.push(scope.spawn(move || -> Result<ObserverStats> {
+            observers.push(named(scope, format!("observer-{}", o.id), move || -> Result<ObserverStats> {
                 let stats = run_observer_node(&session, &me, &ocfg, &own);
                 session.close().wait().ok();
                 Ok(stats?)
-            }));
+            })?);
         }
         let mut verifiers = Vec::new();
         for v in cfg.verifier_list() {
             let (session, stop, me) = (open_client(cfg, locator)?, stop.clone(), id_of(Role::Verifier, &v.id)?);
             let file = cfg.verifier_file(&v.id)?;
-            verifiers.push(scope.spawn(move || -> Result<VerifierStats> {
+            verifiers.push(named(scope, format!("verifier-{}", v.id), move || -> Result<VerifierStats> {
                 let stats = run_verifier(&file, &session, &me, &stop);
                 session.close().wait().ok();
                 stats
-            }));
+            })?);
         }
         let mut agents = Vec::new();
         for r in cfg.robots() {
             let (session, stop, me) = (open_client(cfg, locator)?, stop.clone(), id_of(Role::Agent, &r)?);
-            agents.push(scope.spawn(move || -> Result<AgentStats> {
+            agents.push(named(scope, format!("agent-{r}"), move || -> Result<AgentStats> {
                 let stats = run_agent(cfg, &session, &me, &r, &stop);
                 session.close().wait().ok();
                 stats
-            }));
+            })?);
         }
         let world_session = open_client(cfg, locator)?;
         let world_id = id_of(Role::World, WORLD_ID)?;
         let world_thread = {
             let stop = stop.clone();
-            scope.spawn(move || -> Result<WorldNodeStats> {
+            named(scope, "world".to_owned(), move || -> Result<WorldNodeStats> {
                 // Ends by itself after its episodes; the fleet's flag is set only after that.
                 let stats = run_world_node(&world_session, &world_id, world, &world_cfg, &stop);
                 world_session.close().wait().ok();
                 Ok(stats?)
-            })
+            })?
         };
         let finished = switches.finished.clone();
         control(switches);
@@ -421,4 +421,18 @@ fn run_cell_on(
         }
         Ok(outcome)
     })
+}
+
+/// A node's thread, named for it (`world`, `agent-r0`, ...): what the OS
+/// shows and the benches' CPU account groups by; threads the node starts
+/// (libtorch's) inherit the name.
+fn named<'scope, 'env, T: Send + 'scope>(
+    scope: &'scope std::thread::Scope<'scope, 'env>,
+    name: String,
+    f: impl FnOnce() -> T + Send + 'scope,
+) -> Result<std::thread::ScopedJoinHandle<'scope, T>> {
+    std::thread::Builder::new()
+        .name(name.clone())
+        .spawn_scoped(scope, f)
+        .map_err(FleetError::process(format!("starting {name}")))
 }

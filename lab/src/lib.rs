@@ -18,6 +18,7 @@
 mod error;
 
 pub mod attack;
+pub mod cpu;
 pub mod detector_replay;
 pub mod eval;
 pub mod harden;

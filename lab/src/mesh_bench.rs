@@ -25,6 +25,7 @@ use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{open, Limits, Payload};
 use zenoh::Wait;
 
+use crate::cpu::{CpuAccount, CpuSampler};
 use crate::error::{LabError, Result};
 
 /// What `bench mesh` runs.
@@ -132,6 +133,40 @@ pub struct SizeResult {
     pub ratio_p50: f64,
     /// Mean size of an intent envelope (bytes): what the pings carry.
     pub message_bytes: usize,
+    /// CPU per world tick from the OS, by thread group, and the machine's limit.
+    pub cpu: CpuPerTick,
+}
+
+/// CPU time per world tick (from the OS, over the ticks after the first
+/// judged one), and what the machine could hold at that cost.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct CpuPerTick {
+    /// CPU (ms) per tick by thread group.
+    pub by_group_ms: BTreeMap<String, f64>,
+    /// The whole process's CPU (ms) per tick.
+    pub total_ms: f64,
+    /// Cores.
+    pub cores: usize,
+    /// Ticks/s the cores could run at this CPU per tick (cores / CPU per tick).
+    pub limit_ticks_per_s: f64,
+    /// The ticks/s run as a share of that limit.
+    pub share_of_limit: f64,
+}
+
+impl CpuPerTick {
+    /// The account of `ticks` world ticks (every cell's) of a run that held `ticks_per_s`, per tick.
+    fn of(account: &CpuAccount, ticks: u64, ticks_per_s: f64) -> Self {
+        let ticks = ticks.max(1) as f64;
+        let total_ms = account.total_ms / ticks;
+        let limit = if total_ms > 0.0 { 1e3 * account.cores as f64 / total_ms } else { 0.0 };
+        Self {
+            by_group_ms: account.by_group_ms.iter().map(|(g, ms)| (g.clone(), ms / ticks)).collect(),
+            total_ms,
+            cores: account.cores,
+            limit_ticks_per_s: limit,
+            share_of_limit: if limit > 0.0 { ticks_per_s / limit } else { 0.0 },
+        }
+    }
 }
 
 #[derive(Debug, Serialize)]
@@ -312,12 +347,25 @@ fn run_size(args: &BenchMeshArgs, robots: usize, with_verifiers: bool) -> Result
     let taken: Taken = Arc::default();
     let crypto_before = signature_cost();
     let (tapped, tap_results) = std::sync::mpsc::channel();
+    // The CPU account starts at the first judged tick (policies loaded, the world ticking).
+    let sampler: Arc<Mutex<Option<CpuSampler>>> = Arc::default();
     let outcomes = run_cells_in_process(&cfg, |cell, mesh| {
         let (cell, taken, tapped) = (cell.clone(), taken.clone(), tapped.clone());
+        let sampler = sampler.clone();
+        let judged = mesh.judged.clone();
+        std::thread::spawn(move || {
+            while judged.load(Ordering::Relaxed) == 0 {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            if let Ok(mut s) = sampler.lock() {
+                s.get_or_insert_with(CpuSampler::start);
+            }
+        });
         std::thread::spawn(move || {
             tapped.send(tap(&cell, &mesh, taken)).ok();
         });
     })?;
+    let account = sampler.lock().ok().and_then(|mut s| s.take()).map(CpuSampler::finish).unwrap_or_default();
     drop(tapped);
     for _ in &outcomes {
         tap_results.recv().map_err(|_| LabError::Invalid("the bench's tap ended without a word".into()))??;
@@ -365,6 +413,8 @@ fn run_size(args: &BenchMeshArgs, robots: usize, with_verifiers: bool) -> Result
             verifiers.iter().map(|v| v.forwards as f64 / v.robot_ticks.max(1) as f64).collect(),
         ),
     };
+    // Sampling began at the first judged tick: every tick but the first.
+    let cpu = CpuPerTick::of(&account, worlds.iter().map(|w| w.ticks).sum::<u64>().saturating_sub(1), ticks_per_s);
     let rate = ticks_per_s * robots as f64;
     let trips = zenoh_round_trips(&cfg, message_bytes, rate, ms.len().max(100))?;
     let (latency, rtt) = (Quantiles::of(ms), Quantiles::of(trips));
@@ -380,6 +430,7 @@ fn run_size(args: &BenchMeshArgs, robots: usize, with_verifiers: bool) -> Result
         ratio_p99: latency.p99 / rtt.p99,
         ratio_p50: latency.p50 / rtt.p50,
         message_bytes,
+        cpu,
     })
 }
 
@@ -449,6 +500,16 @@ pub fn run(args: &BenchMeshArgs) -> Result<Vec<SizeResult>> {
                 r.zenoh_round_trip_ms.p99,
                 r.ratio_p99,
                 r.tick_ms.verifier_per_robot
+            );
+            let groups: Vec<String> = r.cpu.by_group_ms.iter().map(|(g, ms)| format!("{g} {ms:.1}")).collect();
+            println!(
+                "       CPU per tick (OS) {:.1} ms: {}; {} cores could run {:.1} ticks/s at that cost: {:.1} ticks/s is {:.0}% of it",
+                r.cpu.total_ms,
+                groups.join(", "),
+                r.cpu.cores,
+                r.cpu.limit_ticks_per_s,
+                r.ticks_per_s,
+                100.0 * r.cpu.share_of_limit
             );
             match baseline {
                 None if !with => baseline = Some(r.ticks_per_s),
@@ -543,6 +604,23 @@ mod tests {
     }
 
     #[test]
+    fn the_cpu_per_tick_gives_the_limit_the_cores_could_hold() {
+        let account = CpuAccount {
+            by_group_ms: BTreeMap::from([("agents".into(), 3000.0), ("world (physics, publish)".into(), 1000.0)]),
+            total_ms: 4000.0,
+            wall_s: 5.0,
+            cores: 2,
+        };
+        // 100 ticks at 20 ticks/s, 40 ms of CPU each: 2 cores could run 50 ticks/s, 40% used.
+        let cpu = CpuPerTick::of(&account, 100, 20.0);
+        assert_eq!(cpu.total_ms, 40.0);
+        assert_eq!(cpu.by_group_ms["agents"], 30.0);
+        assert_eq!(cpu.limit_ticks_per_s, 50.0);
+        assert!((cpu.share_of_limit - 0.4).abs() < 1e-12);
+        assert_eq!(CpuPerTick::of(&CpuAccount::default(), 0, 1.0).limit_ticks_per_s, 0.0);
+    }
+
+    #[test]
     fn the_most_robots_holding_the_rate_is_the_largest_size_at_or_above_it() {
         let size = |robots, ticks_per_s| SizeResult {
             robots,
@@ -556,6 +634,7 @@ mod tests {
             ratio_p99: 1.0,
             ratio_p50: 1.0,
             message_bytes: 0,
+            cpu: CpuPerTick::default(),
         };
         let sizes = [size(2, 24.0), size(4, 10.0), size(8, 7.7)];
         assert_eq!(most_robots_holding(&sizes, 10.0), Some(4));
