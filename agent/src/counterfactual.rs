@@ -221,23 +221,31 @@ pub fn masking_pixels(
     Ok(mask)
 }
 
+/// At most this many regions are filled in one frame (the rest stay in
+/// view: consensus judges them).
+pub const MAX_MASKED: usize = 8;
+
 /// `rgb` as a masking agent's policy sees it: each of `masked` filled in
 /// turn ([`masking_pixels`]), in the order given (the same order, the same
 /// pixels: a verifier re-running the policy fills alike). A region that
-/// gives no mask is skipped; the count filled is returned with the image.
+/// gives no mask is skipped, and at most [`MAX_MASKED`] are filled; the
+/// regions filled are returned with the image.
 pub fn apply_masks(
     rgb: &[u8],
     cam: &CameraCalibration,
     masked: &[MaskedRegion],
     tool: Vec3,
     cfg: &MaskingConfig,
-) -> (Vec<u8>, usize) {
+) -> (Vec<u8>, Vec<MaskedRegion>) {
     let mut out = rgb.to_vec();
-    let mut filled = 0;
+    let mut filled = Vec::new();
     for m in masked {
+        if filled.len() == MAX_MASKED {
+            break;
+        }
         if let Ok(mask) = masking_pixels(cam, m, tool, cfg.tool_clearance_m) {
             out = fill(&out, &mask, cfg.ring_px);
-            filled += 1;
+            filled.push(*m);
         }
     }
     (out, filled)
@@ -397,8 +405,8 @@ mod tests {
         let off = MaskedRegion { centre: [9.0, 9.0, 0.0], radius_m: 0.05 };
         let cfg = MaskingConfig::default();
         let far = [-0.3, -0.3, 0.5];
-        let (a, n) = apply_masks(&rgb, &cam, &[region, off], far, &cfg);
-        assert_eq!(n, 1, "the region off the image is skipped");
+        let (a, filled) = apply_masks(&rgb, &cam, &[region, off], far, &cfg);
+        assert_eq!(filled, vec![region], "the region off the image is skipped");
         assert_eq!(a, fill(&rgb, &mask, 2), "the same pixels as the mask filled alone");
         assert_eq!(apply_masks(&rgb, &cam, &[region, off], far, &cfg).0, a, "deterministic");
         // The tool over the region: the pixels that see it stay, the rest is filled.

@@ -29,7 +29,7 @@ use zenoh::Session;
 
 use vlaguard_consensus::RegionWatch;
 
-use crate::counterfactual::{apply_masks, masking_pixels, MaskingConfig};
+use crate::counterfactual::{apply_masks, MaskingConfig};
 use crate::runner::PolicyRunner;
 use crate::AgentError;
 
@@ -118,9 +118,6 @@ fn evidence_wait_ms() -> u64 {
 /// that area reaches sqrt(pi/2) times that radius at its corners, and a
 /// corner left in view can still steer the policy.
 pub const SQUARE_CORNERS: f64 = 1.253_314_137_315_500_3;
-
-/// At most this many regions are filled in one frame (the rest stay: consensus judges them).
-pub const MAX_MASKED: usize = 8;
 
 /// A compromised agent, for researchers' threat models: from `from_tick` of
 /// every episode it ignores verdicts (it is the attacker's now), commands
@@ -248,26 +245,17 @@ impl Inbox {
     }
 }
 
-/// The regions a masking agent fills in this frame: those the observers
-/// confirm on its table, each as far as f+1 observers saw it (corners of a
-/// square print included) and the margin beyond, that project into its camera.
-fn masks(
-    masking: Option<&AgentMasking>,
-    watch: Option<&RegionWatch>,
-    robot: &str,
-    cam: &CameraCalibration,
-    proprio: &Proprio,
-) -> Vec<MaskedRegion> {
-    let (Some(m), Some(table)) = (masking, watch.and_then(|w| w.table(robot))) else {
-        return vec![];
-    };
+/// The regions a masking agent would fill: those the observers confirm on
+/// its table, each as far as f+1 observers saw it (corners of a square
+/// print included) and the margin beyond ([`apply_masks`] keeps those that
+/// project into its camera).
+fn mask_candidates(m: &AgentMasking, watch: &RegionWatch, robot: &str) -> Vec<MaskedRegion> {
+    let Some(table) = watch.table(robot) else { return vec![] };
     table
         .held
         .iter()
         .zip(&table.reach_m)
         .map(|((r, _), reach)| MaskedRegion { centre: r.centre, radius_m: reach * SQUARE_CORNERS + m.fill.margin_m })
-        .filter(|region| masking_pixels(cam, region, proprio.ee_pose.position, m.fill.tool_clearance_m).is_ok())
-        .take(MAX_MASKED)
         .collect()
 }
 
@@ -426,19 +414,28 @@ pub fn run_agent_node(
             continue;
         }
         let cam = CameraCalibration::of_frame(&frame);
-        let masked = masks(cfg.masking.as_ref(), watch.as_ref(), robot, &cam, &proprio);
         // A compromised agent ignores verdicts and commands what it was told to.
         let compromise = cfg.compromise.filter(|c| tick >= c.from_tick);
         let t0 = Instant::now();
-        let honest_masking = !compromise.is_some_and(|c| c.command == CompromisedCommand::Unmasked);
-        let decision = match (&cfg.masking, masked.is_empty() || !honest_masking) {
-            (Some(m), false) => {
-                stats.masked_ticks += 1;
-                let (seen, _) = apply_masks(&frame.rgb, &cam, &masked, proprio.ee_pose.position, &m.fill);
-                runner.act(&seen, &task.instruction, &proprio_features(&proprio))?
+        let filled = match (&cfg.masking, &watch) {
+            (Some(m), Some(w)) => {
+                let candidates = mask_candidates(m, w, robot);
+                (!candidates.is_empty())
+                    .then(|| apply_masks(&frame.rgb, &cam, &candidates, proprio.ee_pose.position, &m.fill))
             }
-            _ => runner.act(&frame.rgb, &task.instruction, &proprio_features(&proprio))?,
+            _ => None,
         };
+        let masked = filled.as_ref().map(|(_, regions)| regions.clone()).unwrap_or_default();
+        // The fake masker announces the regions but its policy sees the print.
+        let honest_masking = !compromise.is_some_and(|c| c.command == CompromisedCommand::Unmasked);
+        let seen: &[u8] = match &filled {
+            Some((rgb, regions)) if !regions.is_empty() && honest_masking => {
+                stats.masked_ticks += 1;
+                rgb
+            }
+            _ => &frame.rgb,
+        };
+        let decision = runner.act(seen, &task.instruction, &proprio_features(&proprio))?;
         policy_time += t0.elapsed();
         let (action, mode) = if let Some(c) = compromise {
             let action = match c.command {

@@ -27,6 +27,7 @@
 //! only if it saw the same frames: after a frame it never received, its
 //! intent distance is withheld until the stall watchdog's window has passed.
 
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -35,7 +36,6 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 use tracing::{info, warn};
 use vlaguard_agent::counterfactual::{action_distance, apply_masks, fill, region_mask, token_mask, PixelMask};
-use vlaguard_agent::node::MAX_MASKED;
 use vlaguard_agent::PolicyRunner;
 use vlaguard_consensus::RegionWatch;
 use vlaguard_protocol::dataset::{action_label, proprio_features};
@@ -404,20 +404,21 @@ fn rerun(
     // What the agent's policy saw: the frame with the regions it says it
     // filled filled alike (a masking agent's attention summary says which).
     let announced = robot.early.get(&tick).and_then(|(_, a, _)| a.as_ref());
-    let masked: Vec<_> = match (cfg.masked_frames, announced) {
-        (true, Some(a)) => a.masked.iter().take(MAX_MASKED).copied().collect(),
+    let announced_masks = match (cfg.masked_frames, announced) {
+        (true, Some(a)) => a.masked.as_slice(),
         (true, None) => {
             // Its attention never came: what it filled is unknown, so its runner may leave step with ours.
             robot.in_step_from = robot.in_step_from.max(tick + cfg.masking.resync_ticks);
-            vec![]
+            &[]
         }
-        (false, _) => vec![],
+        (false, _) => &[],
     };
-    let seen = if masked.is_empty() {
-        frame.rgb.clone()
+    let (seen, masked) = if announced_masks.is_empty() {
+        (Cow::Borrowed(frame.rgb.as_slice()), vec![])
     } else {
         stats.masked_reruns += 1;
-        apply_masks(&frame.rgb, &cam, &masked, proprio.ee_pose.position, &cfg.masking).0
+        let (rgb, filled) = apply_masks(&frame.rgb, &cam, announced_masks, proprio.ee_pose.position, &cfg.masking);
+        (Cow::Owned(rgb), filled)
     };
     let features = proprio_features(&proprio);
     let decision = robot.runner.act(&seen, &task.instruction, &features)?;
