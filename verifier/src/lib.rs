@@ -171,6 +171,10 @@ type Announced = (Option<Intent>, Option<AttentionSummary>, Option<Command>);
 /// A tick's inputs: the robot's frame, body state and task.
 type Inputs = (Frame, Proprio, TaskAssignment);
 
+/// Ticks a frame waits for its agent's attention summary before it is
+/// re-run without it (`masked_frames`): 0.3 s at the control rate.
+const MAX_PENDING: usize = 3;
+
 /// A covered robot's replica of its agent's runner and its inbox.
 struct Robot {
     runner: PolicyRunner,
@@ -180,8 +184,11 @@ struct Robot {
     frame: Option<Frame>,
     proprio: Option<Proprio>,
     task: Option<TaskAssignment>,
-    /// A tick's inputs waiting for its agent's attention summary (`masked_frames`).
-    pending: Option<Inputs>,
+    /// Ticks' inputs waiting for their agent's attention summary
+    /// (`masked_frames`), oldest first: the policy's runner steps in tick
+    /// order, and on a loaded machine the next frame can come before this
+    /// tick's attention.
+    pending: std::collections::VecDeque<Inputs>,
     rerun: Option<Rerun>,
     /// Early announcements (intent, attention, command) by tick.
     early: BTreeMap<u64, Announced>,
@@ -235,7 +242,7 @@ pub fn run_verifier_node(
                 frame: None,
                 proprio: None,
                 task: None,
-                pending: None,
+                pending: std::collections::VecDeque::new(),
                 rerun: None,
                 early: BTreeMap::new(),
             };
@@ -296,21 +303,20 @@ pub fn run_verifier_node(
             let mut ran = false;
             if ready {
                 if let (Some(f), Some(p), Some(t)) = (robot.frame.take(), robot.proprio.take(), robot.task.clone()) {
-                    // A newer tick came before the last one's attention: re-run that one now.
-                    if let Some(waiting) = robot.pending.replace((f, p, t)) {
-                        start_rerun(&mut rt, &findings_key, cfg, id, robot, &mut watch, waiting, &mut stats)?;
-                        ran = true;
-                    }
+                    robot.pending.push_back((f, p, t));
                 }
             }
             let attention_in =
                 |r: &Robot, tick: u64| r.early.get(&tick).is_some_and(|(_, attention, _)| attention.is_some());
-            if let Some(tick) = robot.pending.as_ref().map(|(f, ..)| f.tick) {
-                if !cfg.masked_frames || attention_in(robot, tick) {
-                    if let Some(waiting) = robot.pending.take() {
-                        start_rerun(&mut rt, &findings_key, cfg, id, robot, &mut watch, waiting, &mut stats)?;
-                        ran = true;
-                    }
+            // The oldest first, once its attention is in; past MAX_PENDING
+            // ticks of waiting it is re-run without (what it filled unknown).
+            while let Some(tick) = robot.pending.front().map(|(f, ..)| f.tick) {
+                if !(!cfg.masked_frames || attention_in(robot, tick) || robot.pending.len() > MAX_PENDING) {
+                    break;
+                }
+                if let Some(waiting) = robot.pending.pop_front() {
+                    start_rerun(&mut rt, &findings_key, cfg, id, robot, &mut watch, waiting, &mut stats)?;
+                    ran = true;
                 }
             }
             if ran {
