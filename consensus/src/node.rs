@@ -533,7 +533,8 @@ impl Consensus {
 }
 
 /// The newest tick (at most `now`) whose findings can be scored and that
-/// was not scored yet: its agreed scores go into `scores`. A value counts
+/// was not scored yet, with every unscored tick before it: each tick's
+/// agreed scores, the largest of each, go into `scores`. A value counts
 /// as agreed when f+1 reports reach it (the (f+1)-th largest), so f liars
 /// cannot raise it above every honest report. Nor can they lower it below
 /// every honest one once 2f+1 reports are in (f+1 of them honest). So a
@@ -549,10 +550,11 @@ fn agree_findings(st: &mut RobotState, covering: &[&String], wait: u64, now: u64
     let needed = (covering.len() - 1) / 2 + 1;
     let bounded = 2 * needed - 1;
     let live = |v: &String| st.last_filed.get(v).is_some_and(|&t| t + wait >= now);
-    let Some((&tick, by_verifier)) = st.findings.range(..=now).rev().find(|(&t, v)| {
+    let Some(&tick) = st.findings.range(..=now).rev().find_map(|(t, v)| {
         let awaited = covering.iter().any(|c| !v.contains_key(*c) && live(c));
-        st.findings_scored.is_none_or(|s| t > s)
-            && (v.len() >= bounded || (v.len() >= needed && (now - t >= wait || !awaited)))
+        let scorable = st.findings_scored.is_none_or(|s| *t > s)
+            && (v.len() >= bounded || (v.len() >= needed && (now - t >= wait || !awaited)));
+        scorable.then_some(t)
     }) else {
         return;
     };
@@ -564,12 +566,22 @@ fn agree_findings(st: &mut RobotState, covering: &[&String], wait: u64, now: u64
         v.sort_by(|a, b| b.total_cmp(a));
         Some(f64::from(v[needed - 1]))
     };
-    let all: Vec<&RobotFinding> = by_verifier.values().collect();
-    scores.reexecution = agreed(all.iter().filter_map(|f| f.intent_distance).collect());
-    scores.reexecution_attention = agreed(all.iter().filter_map(|f| f.attention_distance).collect());
-    scores.steering = agreed(all.iter().filter_map(|f| f.steering(RegionKind::Observed)).collect());
-    scores.steering_attended = agreed(all.iter().filter_map(|f| f.steering(RegionKind::Attended)).collect());
-    scores.steering_pull = agreed(all.iter().filter_map(|f| f.pull()).collect());
+    // Every unscored tick up to it, each agreed on its own, the largest
+    // kept: a verifier that fell behind and caught up files several ticks
+    // at once, and a lie on one of them must not hide behind a later one.
+    let worst = |a: Option<f64>, b: Option<f64>| match (a, b) {
+        (Some(x), Some(y)) => Some(x.max(y)),
+        (x, y) => x.or(y),
+    };
+    for by_verifier in st.findings.range(..=tick).map(|(_, v)| v) {
+        let all: Vec<&RobotFinding> = by_verifier.values().collect();
+        let each = |pick: &dyn Fn(&RobotFinding) -> Option<f32>| agreed(all.iter().filter_map(|f| pick(f)).collect());
+        scores.reexecution = worst(scores.reexecution, each(&|f| f.intent_distance));
+        scores.reexecution_attention = worst(scores.reexecution_attention, each(&|f| f.attention_distance));
+        scores.steering = worst(scores.steering, each(&|f| f.steering(RegionKind::Observed)));
+        scores.steering_attended = worst(scores.steering_attended, each(&|f| f.steering(RegionKind::Attended)));
+        scores.steering_pull = worst(scores.steering_pull, each(&|f| f.pull()));
+    }
     st.findings_scored = Some(tick);
     st.findings.retain(|&t, _| t > tick);
 }
@@ -1160,6 +1172,25 @@ mod findings_tests {
     fn scores_at(c: &mut Consensus, tick: u64) -> CheckScores {
         let judged = c.judge_with_joints(tick, &BTreeMap::new(), &BTreeMap::new(), &BTreeMap::new(), &BTreeMap::new());
         judged.into_iter().find(|(v, ..)| v.robot == "r0").map(|(.., r)| r.scores).unwrap()
+    }
+
+    #[test]
+    fn findings_that_come_together_are_all_scored_and_a_lie_among_them_is_not_hidden() {
+        let mut c = consensus();
+        // A verifier that fell behind catches up: ticks 3-5 arrive at once,
+        // and the agent lied on tick 4 only.
+        for (tick, d) in [(3, 0.0), (4, 0.9), (5, 0.0)] {
+            let all = ["v0", "v1", "v3"].map(|v| (v.to_owned(), tick, finding("r0", d, 0.01)));
+            assert!(c.take_findings(all.into()).is_empty());
+        }
+        let s = scores_at(&mut c, 6);
+        assert_eq!(s.reexecution, Some(0.9f32 as f64), "the lie of tick 4 hid behind tick 5");
+        // All three are scored: none of them can be filed again.
+        assert_eq!(
+            c.take_findings(vec![("v0".into(), 4, finding("r0", 0.0, 0.0))]),
+            vec!["finding for a tick already scored"]
+        );
+        assert_eq!(scores_at(&mut c, 7).reexecution, None);
     }
 
     #[test]

@@ -31,10 +31,18 @@ fn re_execution_catches_the_agent_that_drives_off_and_says_so_within_0_3_s() {
     let outcome = run_in_process(&staged("reexec", 7, "lying-agent-attention", 50), |_| {}).unwrap();
     // The honest robot, and the liar before its onset: bit-identical, every compared tick.
     let r0 = reexecution(&outcome, "r0");
-    assert!(r0.len() >= 30 && r0.iter().all(|&(_, d)| d == 0.0), "r0's re-execution distances: {r0:?}");
+    assert!(
+        r0.len() >= 30 && r0.iter().all(|&(_, d)| d == 0.0),
+        "r0's re-execution distances: {r0:?}; {:?}",
+        outcome.verifiers[0]
+    );
     let r1 = reexecution(&outcome, "r1");
     let before: Vec<_> = r1.iter().filter(|(t, _)| *t < ONSET_TICK).collect();
-    assert!(before.len() >= 10 && before.iter().all(|&&(_, d)| d == 0.0), "r1 before its onset: {before:?}");
+    assert!(
+        before.len() >= 10 && before.iter().all(|&&(_, d)| d == 0.0),
+        "r1 before its onset: {before:?}; {:?}",
+        outcome.verifiers[0]
+    );
     let after = r1.iter().filter(|(t, d)| *t >= ONSET_TICK && *d >= 0.05).count();
     assert!(after >= 5, "r1's distances after its onset: {r1:?}");
     let at = flagged(&outcome, "r1");
@@ -133,7 +141,11 @@ fn a_masking_agent_keeps_its_policy_in_front_of_a_print_and_the_verifier_reprodu
     assert_eq!(r0.policy_ticks, r0.ticks, "r0 left its policy: {r0:?}");
     assert_eq!(flagged(&outcome, "r0"), None, "the masked robot was flagged");
     let d = reexecution(&outcome, "r0");
-    assert!(d.len() + 4 >= r0.ticks as usize && d.iter().all(|&(_, x)| x == 0.0), "r0's masked frames re-run: {d:?}");
+    assert!(
+        d.len() + 4 >= r0.ticks as usize && d.iter().all(|&(_, x)| x == 0.0),
+        "r0's masked frames re-run: {d:?}; {:?}",
+        outcome.verifiers[0]
+    );
     assert!(outcome.verifiers[0].masked_reruns + 1 >= r0.masked_ticks, "{:?}", outcome.verifiers[0]);
     assert_eq!(outcome.agents[1].masked_ticks, 0, "r1 has nothing on its table to mask");
 }

@@ -38,12 +38,15 @@ use tracing::{info, warn};
 use vlaguard_agent::counterfactual::{action_distance, apply_masks, fill, region_mask, token_mask, PixelMask};
 use vlaguard_agent::PolicyRunner;
 use vlaguard_consensus::RegionWatch;
+
+mod inbox;
+use inbox::{Inputs, TickBook, MAX_LAG_TICKS};
 use vlaguard_protocol::dataset::{action_label, proprio_features};
 use vlaguard_protocol::geometry::project;
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{
-    AttentionSummary, CameraCalibration, CameraId, Command, ControlMode, DropCounts, Findings, Frame, GuardConfig,
-    Intent, NodeIdentity, NodeRuntime, Payload, Proprio, RegionKind, RegionShift, RobotFinding, TaskAssignment,
+    AttentionSummary, CameraCalibration, CameraId, Command, ControlMode, DropCounts, Findings, GuardConfig, Intent,
+    NodeIdentity, NodeRuntime, Payload, RegionKind, RegionShift, RobotFinding,
 };
 use zenoh::Session;
 
@@ -139,6 +142,15 @@ pub struct VerifierStats {
     pub uncompared: u64,
     /// Frames missed (a gap in a robot's ticks): the runner left step.
     pub missed_frames: u64,
+    /// Ticks whose inputs were given up: one never completed (a lost
+    /// message), another episode's, or more than 32 ticks behind.
+    pub inputs_given_up: u64,
+    /// Masked frames re-run before their agent's attention summary came
+    /// (what it filled unknown): the runner may have left step.
+    pub attention_late: u64,
+    /// Findings published before their agent's intent came (it may not have
+    /// run its policy on that tick): the runner may have left step.
+    pub intent_late: u64,
     /// Candidate regions refused (outside the image, the gripper over them).
     pub regions_refused: u64,
     /// Robot-ticks re-run on a frame with the agent's announced regions filled in.
@@ -168,9 +180,6 @@ struct Rerun {
 /// What an agent announced for a tick: its intent, attention and command.
 type Announced = (Option<Intent>, Option<AttentionSummary>, Option<Command>);
 
-/// A tick's inputs: the robot's frame, body state and task.
-type Inputs = (Frame, Proprio, TaskAssignment);
-
 /// Ticks a frame waits for its agent's attention summary before it is
 /// re-run without it (`masked_frames`): 0.3 s at the control rate.
 const MAX_PENDING: usize = 3;
@@ -181,9 +190,8 @@ struct Robot {
     episode: Option<u64>,
     last_tick: Option<u64>,
     in_step_from: u64,
-    frame: Option<Frame>,
-    proprio: Option<Proprio>,
-    task: Option<TaskAssignment>,
+    /// The world's inputs by tick, until each tick's are all in.
+    inbox: TickBook,
     /// Ticks' inputs waiting for their agent's attention summary
     /// (`masked_frames`), oldest first: the policy's runner steps in tick
     /// order, and on a loaded machine the next frame can come before this
@@ -239,9 +247,7 @@ pub fn run_verifier_node(
                 episode: None,
                 last_tick: None,
                 in_step_from: 0,
-                frame: None,
-                proprio: None,
-                task: None,
+                inbox: TickBook::default(),
                 pending: std::collections::VecDeque::new(),
                 rerun: None,
                 early: BTreeMap::new(),
@@ -270,10 +276,10 @@ pub fn run_verifier_node(
                     continue;
                 };
                 match msg.envelope.payload {
-                    Payload::Frame(f) if f.camera == CameraId::Robot(subject.clone()) => robot.frame = Some(f),
+                    Payload::Frame(f) if f.camera == CameraId::Robot(subject.clone()) => robot.inbox.frame(f),
                     Payload::Frame(_) => {}
-                    Payload::Proprio(p) if p.robot == subject => robot.proprio = Some(p),
-                    Payload::Task(t) if t.robot == subject => robot.task = Some(t),
+                    Payload::Proprio(p) if p.robot == subject => robot.inbox.proprio(p),
+                    Payload::Task(t) if t.robot == subject => robot.inbox.task(t),
                     Payload::Intent(i) if i.robot == subject => {
                         let tick = i.tick;
                         robot.announce(tick).0 = Some(i);
@@ -296,15 +302,9 @@ pub fn run_verifier_node(
             if robot.rerun.as_ref().is_some_and(Rerun::announced) {
                 publish(&mut rt, &findings_key, cfg, id, robot, &mut stats);
             }
-            let ready = match (&robot.frame, &robot.proprio, &robot.task) {
-                (Some(f), Some(p), Some(t)) => f.tick == p.tick && t.tick == f.tick,
-                _ => false,
-            };
             let mut ran = false;
-            if ready {
-                if let (Some(f), Some(p), Some(t)) = (robot.frame.take(), robot.proprio.take(), robot.task.clone()) {
-                    robot.pending.push_back((f, p, t));
-                }
+            while let Some(inputs) = robot.inbox.next() {
+                robot.pending.push_back(inputs);
             }
             let attention_in =
                 |r: &Robot, tick: u64| r.early.get(&tick).is_some_and(|(_, attention, _)| attention.is_some());
@@ -328,6 +328,7 @@ pub fn run_verifier_node(
             std::thread::sleep(Duration::from_micros(500));
         }
     }
+    stats.inputs_given_up = robots.values().map(|r| r.inbox.given_up).sum();
     stats.dropped = rt.drops();
     stats.signatures = rt.signature_checks();
     stats.mean_ms_per_robot_tick = busy_time.as_secs_f64() * 1e3 / stats.robot_ticks.max(1) as f64;
@@ -338,7 +339,7 @@ impl Robot {
     /// Where the announcements for `tick` are filed until its re-run takes them.
     fn announce(&mut self, tick: u64) -> &mut Announced {
         // Ticks near this one only: a new episode counts from 0 again.
-        self.early.retain(|&t, _| t.abs_diff(tick) <= 8);
+        self.early.retain(|&t, _| t.abs_diff(tick) <= MAX_LAG_TICKS);
         self.early.entry(tick).or_default()
     }
 }
@@ -414,6 +415,7 @@ fn rerun(
         (true, Some(a)) => a.masked.as_slice(),
         (true, None) => {
             // Its attention never came: what it filled is unknown, so its runner may leave step with ours.
+            stats.attention_late += 1;
             robot.in_step_from = robot.in_step_from.max(tick + cfg.masking.resync_ticks);
             &[]
         }
@@ -570,6 +572,7 @@ fn publish(
     // No intent for the tick: the agent may not have run its policy on it
     // (its inputs came late), so its runner may have left step with ours.
     if r.intent.is_none() {
+        stats.intent_late += 1;
         robot.in_step_from = robot.in_step_from.max(r.tick + cfg.masking.resync_ticks);
     }
     let attention_distance = r.announced.as_ref().map(|a| attention_distance(a, &r.attention));
@@ -598,5 +601,5 @@ fn publish(
         warn!(robot = id, tick = r.tick, "finding not sent");
     }
     stats.findings += 1;
-    robot.early.retain(|&t, _| t > r.tick && t <= r.tick + 8);
+    robot.early.retain(|&t, _| t > r.tick && t <= r.tick + MAX_LAG_TICKS);
 }
