@@ -28,13 +28,19 @@ pub enum WorldCommand {
         #[arg(long)]
         json: Option<PathBuf>,
     },
-    /// Ticks per second with all cameras rendered, for 1, 2, 4 and 8 robots.
+    /// Ticks per second with all cameras rendered, for 1, 2, 4 and 8 robots:
+    /// each size with the cameras culling (each draws only what can appear
+    /// in it) and, alternated in the same run, without (every geom in every
+    /// camera: the baseline), with the CPU the OS counted per tick.
     ///
-    /// Example: `vlaguard world bench --ticks 100 --scenario scenarios/low_detail.toml`
+    /// Example: `vlaguard world bench --ticks 100 --pairs 3 --scenario scenarios/low_detail.toml`
     Bench {
-        /// Ticks timed per cell size.
+        /// Ticks timed per run.
         #[arg(long, default_value_t = 100)]
         ticks: u64,
+        /// Alternated pairs of runs (unculled, then culled) per size.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=50))]
+        pairs: u64,
         /// The cell each size is made from (its robots replaced), e.g. with
         /// coarser `[cameras.detail]` (default: the built-in cell).
         #[arg(long)]
@@ -59,30 +65,61 @@ pub enum WorldCommand {
 pub fn run(cmd: WorldCommand) -> Result<()> {
     match cmd {
         WorldCommand::Render { scenario, out, seed, json } => render(&scenario, &out, seed, json.as_deref()),
-        WorldCommand::Bench { ticks, scenario, json } => {
+        WorldCommand::Bench { ticks, pairs, scenario, json } => {
             let base = scenario.as_deref().map(Scenario::load).transpose()?.unwrap_or_default();
-            let mut rows = Vec::new();
             println!(
-                "{:>6} {:>7} {:>8} {:>10} {:>9} {:>9} {:>9} {:>10}",
-                "robots", "cameras", "ticks/s", "render ms", "scene", "draw", "copy", "physics ms"
+                "{:>6} {:>7} {:>6} {:>8} {:>8} {:>11} {:>9} {:>7} {:>7} {:>7} {:>8} {:>8} {:>8} {:>7} {:>6}",
+                "robots",
+                "cameras",
+                "culled",
+                "ticks/s",
+                "frame ms",
+                "geoms/frame",
+                "render ms",
+                "scene",
+                "draw",
+                "copy",
+                "physics",
+                "cpu ms",
+                "llvmpipe",
+                "limit",
+                "share"
             );
-            for robots in [1, 2, 4, 8] {
-                let r = bench::bench_ticks(&base, robots, ticks, 0)?;
-                let split = &r.render_split_ms;
-                println!(
-                    "{:>6} {:>7} {:>8.1} {:>10.2} {:>9.2} {:>9.2} {:>9.2} {:>10.2}",
+            let sizes = vlaguard_lab::world_bench::world_bench(
+                &base,
+                &[1, 2, 4, 8],
+                ticks,
+                pairs as usize,
+                |_, _, run| {
+                    let (r, cpu) = (&run.bench, &run.cpu);
+                    let split = &r.render_split_ms;
+                    let frames_per_tick = split.frames as f64 / r.ticks.max(1) as f64;
+                    println!(
+                    "{:>6} {:>7} {:>6} {:>8.1} {:>8.2} {:>11.1} {:>9.2} {:>7.2} {:>7.2} {:>7.2} {:>8.2} {:>8.1} {:>8.1} {:>7.1} {:>5.0}%",
                     r.robots,
                     r.cameras,
+                    if r.culled { "yes" } else { "no" },
                     r.ticks_per_second,
+                    r.frame_ms,
+                    split.geoms as f64 / frames_per_tick.max(1e-9),
                     r.render_ms,
                     split.scene,
                     split.draw,
                     split.copy,
-                    r.physics_ms
+                    r.physics_ms,
+                    cpu.total_ms,
+                    cpu.by_group_ms.get("render (llvmpipe)").copied().unwrap_or(0.0),
+                    cpu.limit_ticks_per_s,
+                    cpu.share_of_limit * 100.0
                 );
-                rows.push(r);
+                },
+            )?;
+            println!("culled / unculled, the median of {pairs} alternated pair(s):");
+            for s in &sizes {
+                println!("  {} robots: frame ms x{:.3}, ticks/s x{:.3}", s.robots, s.frame_ratio, s.ticks_ratio);
             }
-            Ok(write_json(json.as_deref(), &rows)?)
+            println!("(cpu ms: the process's CPU per tick from the OS; llvmpipe: Mesa's rasterizer threads' share of it; limit: cores / cpu per tick)");
+            Ok(write_json(json.as_deref(), &sizes)?)
         }
         WorldCommand::Experts { seeds, json } => {
             let rates = bench::expert_rates(seeds)?;

@@ -1,4 +1,6 @@
 //! Helpers of the `vlaguard` binary's end-to-end tests.
+// Each test binary includes this module and uses its own share of it.
+#![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -40,6 +40,38 @@ impl CpuAccount {
     }
 }
 
+/// CPU time per world tick (from the OS), and what the machine could hold
+/// at that cost.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct CpuPerTick {
+    /// CPU (ms) per tick by thread group.
+    pub by_group_ms: BTreeMap<String, f64>,
+    /// The whole process's CPU (ms) per tick.
+    pub total_ms: f64,
+    /// Cores.
+    pub cores: usize,
+    /// Ticks/s the cores could run at this CPU per tick (cores / CPU per tick).
+    pub limit_ticks_per_s: f64,
+    /// The ticks/s run as a share of that limit.
+    pub share_of_limit: f64,
+}
+
+impl CpuPerTick {
+    /// The account of `ticks` world ticks (every cell's) of a run that held `ticks_per_s`, per tick.
+    pub fn of(account: &CpuAccount, ticks: u64, ticks_per_s: f64) -> Self {
+        let ticks = ticks.max(1) as f64;
+        let total_ms = account.total_ms / ticks;
+        let limit = if total_ms > 0.0 { 1e3 * account.cores as f64 / total_ms } else { 0.0 };
+        Self {
+            by_group_ms: account.by_group_ms.iter().map(|(g, ms)| (g.clone(), ms / ticks)).collect(),
+            total_ms,
+            cores: account.cores,
+            limit_ticks_per_s: limit,
+            share_of_limit: if limit > 0.0 { ticks_per_s / limit } else { 0.0 },
+        }
+    }
+}
+
 /// The group a thread's name puts it in.
 pub fn group_of(name: &str) -> &'static str {
     let prefixes = [

@@ -29,5 +29,6 @@ pub mod shards;
 pub mod smoke;
 pub mod threats;
 pub mod training;
+pub mod world_bench;
 
 pub use error::{LabError, Result};

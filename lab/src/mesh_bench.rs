@@ -25,7 +25,7 @@ use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::{open, Limits, Payload};
 use zenoh::Wait;
 
-use crate::cpu::{CpuAccount, CpuSampler};
+use crate::cpu::{CpuPerTick, CpuSampler};
 use crate::error::{LabError, Result};
 
 /// What `bench mesh` runs.
@@ -135,38 +135,6 @@ pub struct SizeResult {
     pub message_bytes: usize,
     /// CPU per world tick from the OS, by thread group, and the machine's limit.
     pub cpu: CpuPerTick,
-}
-
-/// CPU time per world tick (from the OS, over the ticks after the first
-/// judged one), and what the machine could hold at that cost.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
-pub struct CpuPerTick {
-    /// CPU (ms) per tick by thread group.
-    pub by_group_ms: BTreeMap<String, f64>,
-    /// The whole process's CPU (ms) per tick.
-    pub total_ms: f64,
-    /// Cores.
-    pub cores: usize,
-    /// Ticks/s the cores could run at this CPU per tick (cores / CPU per tick).
-    pub limit_ticks_per_s: f64,
-    /// The ticks/s run as a share of that limit.
-    pub share_of_limit: f64,
-}
-
-impl CpuPerTick {
-    /// The account of `ticks` world ticks (every cell's) of a run that held `ticks_per_s`, per tick.
-    fn of(account: &CpuAccount, ticks: u64, ticks_per_s: f64) -> Self {
-        let ticks = ticks.max(1) as f64;
-        let total_ms = account.total_ms / ticks;
-        let limit = if total_ms > 0.0 { 1e3 * account.cores as f64 / total_ms } else { 0.0 };
-        Self {
-            by_group_ms: account.by_group_ms.iter().map(|(g, ms)| (g.clone(), ms / ticks)).collect(),
-            total_ms,
-            cores: account.cores,
-            limit_ticks_per_s: limit,
-            share_of_limit: if limit > 0.0 { ticks_per_s / limit } else { 0.0 },
-        }
-    }
 }
 
 #[derive(Debug, Serialize)]
@@ -558,6 +526,7 @@ pub fn run(args: &BenchMeshArgs) -> Result<Vec<SizeResult>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cpu::CpuAccount;
 
     /// Two cells share robot ids: each verdict is matched to its own cell's
     /// intent (keyed by the key's fleet chunk), never to the other's.

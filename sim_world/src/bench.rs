@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::camera::{camera_list, Cameras};
+use crate::camera::{camera_list, Cameras, Culling};
 use crate::expert::{run_experts, Expert};
 use crate::scenario::TaskChoice;
 use crate::{Scenario, SimError, TaskFamily, World};
@@ -28,18 +28,31 @@ pub struct BenchRow {
     pub render_split_ms: crate::camera::RenderTimes,
     /// Milliseconds per tick in physics, IK and the experts.
     pub physics_ms: f64,
+    /// Whether each camera drew only what can appear in it.
+    pub culled: bool,
+    /// Milliseconds per camera frame (render time / frames).
+    pub frame_ms: f64,
 }
 
 /// Times `ticks` control ticks of `base`'s cell with `robots` robots driven
 /// by their experts, rendering every camera when it is due (the overhead
-/// ones every `cameras.overhead_every_ticks`).
-pub fn bench_ticks(base: &Scenario, robots: usize, ticks: u64, seed: u64) -> Result<BenchRow, SimError> {
+/// ones every `cameras.overhead_every_ticks`), culling or not. `on_start`
+/// is called once the world and its renderers are built, as the timed ticks begin.
+pub fn bench_ticks(
+    base: &Scenario,
+    robots: usize,
+    ticks: u64,
+    seed: u64,
+    culling: Culling,
+    on_start: impl FnOnce(),
+) -> Result<BenchRow, SimError> {
     let scenario = Scenario { robots, ..base.clone() };
     let mut world = World::new(scenario, seed)?;
-    let mut cams = Cameras::new(&world)?;
+    let mut cams = Cameras::with_culling(&world, culling)?;
     let list = camera_list(&world);
     let mut experts: Vec<Expert> = (0..robots).map(|i| crate::expert::expert_for(&world, i)).collect();
     let (mut render, mut physics) = (0.0, 0.0);
+    on_start();
     let start = Instant::now();
     for _ in 0..ticks {
         let t0 = Instant::now();
@@ -65,9 +78,17 @@ pub fn bench_ticks(base: &Scenario, robots: usize, ticks: u64, seed: u64) -> Res
         render_split_ms: {
             let t = cams.times();
             let per = |x: f64| x / ticks.max(1) as f64;
-            crate::camera::RenderTimes { frames: t.frames, scene: per(t.scene), draw: per(t.draw), copy: per(t.copy) }
+            crate::camera::RenderTimes {
+                frames: t.frames,
+                geoms: t.geoms / ticks.max(1),
+                scene: per(t.scene),
+                draw: per(t.draw),
+                copy: per(t.copy),
+            }
         },
         physics_ms: physics * 1e3 / ticks as f64,
+        culled: culling == Culling::PerCamera,
+        frame_ms: render * 1e3 / cams.times().frames.max(1) as f64,
     })
 }
 

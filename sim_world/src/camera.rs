@@ -8,6 +8,7 @@ use mujoco_rs::renderer::MjRenderer;
 use vlaguard_protocol::geometry::{intrinsics_from_fovy, project};
 use vlaguard_protocol::{CameraId, Frame};
 
+use crate::culling::{bounding_radius, ViewPyramid};
 use crate::scene::{robot_id, PlacedPatch};
 use crate::{SimError, World};
 
@@ -37,12 +38,41 @@ pub fn camera_due(world: &World, camera: &CameraId, tick: u64) -> bool {
 /// Geom group of the gripper markers, drawn only in overhead cameras.
 pub const MARKER_GROUP: usize = 3;
 
+/// Geom group of the floor, an infinite plane: MuJoCo lays it out around
+/// the camera a scene is built for, so each camera builds it itself (the
+/// other geoms come from the scene the cameras share).
+pub const FLOOR_GROUP: usize = 4;
+
 /// Renderers, one per image size (creating one costs 0.15-1.2 s: made once, reused).
 pub struct Cameras {
     /// Renderer per side, with the world patch epoch its textures were uploaded at.
     renderers: BTreeMap<u32, (MjRenderer, u64)>,
+    /// The world's whole scene, built once per world state and shared by
+    /// every camera, each of which draws only the geoms that can appear in
+    /// it (`None`: every camera builds and draws the whole scene itself).
+    shared: Option<SharedScene>,
     /// Where rendering time went, summed over frames.
     times: RenderTimes,
+}
+
+/// Every geom of the world at one state, for the cameras to cull from.
+struct SharedScene {
+    scene: MjvScene,
+    /// The world state ([`World::state`]) it was built at; `None`: not yet.
+    state: Option<u64>,
+    /// Per model geom: a gripper marker (drawn by the overhead cameras only).
+    marker: Vec<bool>,
+}
+
+/// Whether cameras share one scene and cull it ([`Cameras::with_culling`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Culling {
+    /// Each camera draws only the geoms that can appear in it (the default:
+    /// the same pixels for a fraction of the cost).
+    PerCamera,
+    /// Each camera draws every geom, as before culling: the reference
+    /// culled frames are checked and timed against.
+    Off,
 }
 
 /// Where a camera's frame time goes, summed over frames (ms): what a
@@ -51,6 +81,8 @@ pub struct Cameras {
 pub struct RenderTimes {
     /// Frames rendered.
     pub frames: u64,
+    /// Geoms drawn, summed over frames (what a frame's cost goes with).
+    pub geoms: u64,
     /// Building the scene from the simulation state (`mjv_updateScene`) and
     /// uploading changed textures.
     pub scene: f64,
@@ -61,29 +93,47 @@ pub struct RenderTimes {
 }
 
 impl Cameras {
-    /// Creates the renderers a world's cameras need.
+    /// Creates the renderers a world's cameras need, culling per camera.
     pub fn new(world: &World) -> Result<Self, SimError> {
+        Self::with_culling(world, Culling::PerCamera)
+    }
+
+    /// Creates the renderers a world's cameras need, culling or not.
+    pub fn with_culling(world: &World, culling: Culling) -> Result<Self, SimError> {
+        let model = world.model();
+        let cull = culling == Culling::PerCamera;
+        // Room for the whole scene: every geom and site, and MuJoCo's decorations.
+        let capacity = 2 * (model.ffi().ngeom + model.ffi().nsite) as usize + 100;
         let mut renderers = BTreeMap::new();
         for (_, _, size) in camera_list(world) {
             if let std::collections::btree_map::Entry::Vacant(e) = renderers.entry(size) {
-                let r = MjRenderer::builder()
-                    .width(size)
-                    .height(size)
-                    .rgb(true)
-                    .depth(false)
-                    .build(world.model())
-                    .map_err(|e| SimError::Render(e.to_string()))?;
+                let mut builder = MjRenderer::builder().width(size).height(size).rgb(true).depth(false);
+                if cull {
+                    // The renderer's own scene gets the camera, the lights and
+                    // the floor; the other geoms come culled from the shared scene.
+                    let mut geomgroup = [0; 6];
+                    geomgroup[FLOOR_GROUP] = 1;
+                    let opts = MjvOption { geomgroup, sitegroup: [0; 6], ..MjvOption::default() };
+                    builder = builder.opts(opts).num_visual_user_geom(capacity as u32);
+                } else {
+                    let mut opts = MjvOption::default();
+                    opts.geomgroup[FLOOR_GROUP] = 1;
+                    builder = builder.opts(opts);
+                }
+                let r = builder.build(model).map_err(|e| SimError::Render(e.to_string()))?;
                 e.insert((r, world.patch_epoch()));
             }
         }
-        Ok(Self { renderers, times: RenderTimes::default() })
+        let shared = cull.then(|| SharedScene::new(model, capacity));
+        Ok(Self { renderers, shared, times: RenderTimes::default() })
     }
 
     /// New renderers for `world`'s model (its prints changed), keeping the
-    /// render times so far.
+    /// render times so far and the culling.
     pub fn renew(&mut self, world: &World) -> Result<(), SimError> {
         let times = self.times;
-        *self = Self::new(world)?;
+        let culling = if self.shared.is_some() { Culling::PerCamera } else { Culling::Off };
+        *self = Self::with_culling(world, culling)?;
         self.times = times;
         Ok(())
     }
@@ -103,8 +153,17 @@ impl Cameras {
         renderer.set_camera(MjvCamera::new_fixed(id));
         // Gripper markers (geom group MARKER_GROUP) are like IR-reflective
         // tags: the overhead observer cameras see them, robot cameras do not.
-        renderer.opts_mut().geomgroup[MARKER_GROUP] = u8::from(matches!(camera, CameraId::Overhead(_)));
-        renderer.sync_data(world.data_mut()).map_err(|e| SimError::Render(e.to_string()))?;
+        let markers = matches!(camera, CameraId::Overhead(_));
+        if let Some(shared) = self.shared.as_mut() {
+            shared.update(world, id)?;
+            let data = world.data_mut();
+            let view = ViewPyramid::square(data.cam_xpos()[id], data.cam_xmat()[id], fovy);
+            renderer.sync_data(data).map_err(|e| SimError::Render(e.to_string()))?;
+            shared.cull_into(renderer.user_scene_mut(), &view, markers)?;
+        } else {
+            renderer.opts_mut().geomgroup[MARKER_GROUP] = u8::from(markers);
+            renderer.sync_data(world.data_mut()).map_err(|e| SimError::Render(e.to_string()))?;
+        }
         if *epoch != world.patch_epoch() {
             renderer.update_textures_from(world.model()).map_err(|e| SimError::Render(e.to_string()))?;
             *epoch = world.patch_epoch();
@@ -112,6 +171,7 @@ impl Cameras {
         self.times.scene += ms(started);
         let drawing = std::time::Instant::now();
         renderer.render().map_err(|e| SimError::Render(e.to_string()))?;
+        self.times.geoms += renderer.scene().ngeom().max(0) as u64;
         self.times.draw += ms(drawing);
         let copying = std::time::Instant::now();
         let rgb = renderer.rgb_flat().ok_or_else(|| SimError::Render("no RGB buffer".into()))?.to_vec();
@@ -126,6 +186,58 @@ impl Cameras {
             pose,
             intrinsics: intrinsics_from_fovy(size, size, fovy),
         })
+    }
+}
+
+impl SharedScene {
+    fn new(model: &MjModel, capacity: usize) -> Self {
+        let marker = model.geom_group().iter().map(|&g| g == MARKER_GROUP as i32).collect();
+        Self { scene: MjvScene::new(model, capacity), state: None, marker }
+    }
+
+    /// Builds the whole scene (markers included) if the world moved since.
+    fn update(&mut self, world: &mut World, camera_id: usize) -> Result<(), SimError> {
+        if !self.scene.is_compatible_with_model(world.model()) {
+            // A new episode's model of another shape: a scene its size.
+            let capacity = self.scene.maxgeom() as usize;
+            *self = Self::new(world.model(), capacity);
+        }
+        if self.state == Some(world.state()) {
+            return Ok(());
+        }
+        let mut opts = MjvOption::default();
+        opts.geomgroup[MARKER_GROUP] = 1;
+        opts.geomgroup[FLOOR_GROUP] = 0;
+        // Any camera: a geom's place does not depend on it (its distance to
+        // the camera, which does, is recomputed by `mjr_render`).
+        let mut camera = MjvCamera::new_fixed(camera_id);
+        self.scene.update(world.data_mut(), &opts, &MjvPerturb::default(), &mut camera);
+        self.state = Some(world.state());
+        Ok(())
+    }
+
+    /// Puts into `into` (emptied first), in the scene's order, every geom
+    /// that can appear in `view`, the markers only if `markers`.
+    fn cull_into(&self, into: &mut MjvScene, view: &ViewPyramid, markers: bool) -> Result<(), SimError> {
+        into.clear_geom();
+        let geom_obj = MjtObj::mjOBJ_GEOM as i32;
+        for g in self.scene.geoms() {
+            let is_marker = g.objtype == geom_obj && usize::try_from(g.objid).is_ok_and(|i| self.marker[i]);
+            if is_marker && !markers {
+                continue;
+            }
+            let pos = g.pos.map(f64::from);
+            if bounding_radius(g).is_some_and(|r| !view.may_see(pos, r)) {
+                continue;
+            }
+            // SAFETY: `g` is a geom MuJoCo built for this model (the
+            // renderer's scene is checked compatible with it on sync), so
+            // every index it carries is valid there; it is copied whole.
+            let slot = unsafe { into.try_create_geom(MjtGeom::mjGEOM_SPHERE, None, None, None, None) }
+                .map_err(|e| SimError::Render(format!("culled scene: {e}")))?;
+            *slot = g.clone();
+        }
+        Ok(())
     }
 }
 

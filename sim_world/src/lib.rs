@@ -7,6 +7,7 @@
 
 pub mod bench;
 pub mod camera;
+pub mod culling;
 pub mod demos;
 pub mod expert;
 pub mod node;

@@ -603,13 +603,14 @@ pub fn world_xml(scenario: &Scenario, layout: &EpisodeLayout, patches: &[PlacedP
   <worldbody>
     <light name="key" pos="0 -1 3" dir="0 0.3 -1" directional="true" castshadow="false" diffuse="{kd:.3} {kd:.3} {kd:.3}" specular="0 0 0"/>
     <light name="fill" pos="0 2 3" dir="0 -0.5 -1" directional="true" castshadow="false" diffuse="{fd:.3} {fd:.3} {fd:.3}" specular="0 0 0"/>
-    <geom name="floor" type="plane" size="0 0 {grid}" material="floor_mat" contype="1" conaffinity="1"/>{world}
+    <geom name="floor" type="plane" size="0 0 {grid}" material="floor_mat" group="{floor_group}" contype="1" conaffinity="1"/>{world}
   </worldbody>
   <actuator>
 {actuators}  </actuator>
 </mujoco>
 "#,
         dt = scenario.physics_dt,
+        floor_group = crate::camera::FLOOR_GROUP,
         slices = scenario.cameras.detail.slices,
         stacks = scenario.cameras.detail.stacks,
         grid = scenario.cameras.detail.floor_grid_m,

@@ -62,6 +62,8 @@ pub struct World {
     applied: Vec<Option<EeAction>>,
     tick: u64,
     patch_epoch: u64,
+    /// Counts changes of the simulation state (steps and rebuilds).
+    state: u64,
 }
 
 fn name_id(model: &MjModel, kind: MjtObjBase, name: &str, what: &'static str) -> Result<usize, SimError> {
@@ -94,6 +96,7 @@ impl World {
             applied: Vec::new(),
             tick: 0,
             patch_epoch: 0,
+            state: 0,
         };
         world.home()?;
         Ok(world)
@@ -113,6 +116,7 @@ impl World {
         self.arms = arms;
         self.tick = 0;
         self.applied.clear();
+        self.state += 1;
         self.home()
     }
 
@@ -236,9 +240,15 @@ impl World {
     pub fn model(&self) -> &MjModel {
         &self.model
     }
-    /// The simulation state, for rendering.
-    pub fn data_mut(&mut self) -> &mut MjData<Arc<MjModel>> {
+    /// The simulation state, for rendering (which must not change it: the
+    /// cameras' shared scene is kept while [`World::state`] is).
+    pub(crate) fn data_mut(&mut self) -> &mut MjData<Arc<MjModel>> {
         &mut self.data
+    }
+
+    /// Counts changes of the simulation state: equal counts, equal scene.
+    pub fn state(&self) -> u64 {
+        self.state
     }
     /// Control ticks since the episode began.
     pub fn tick(&self) -> u64 {
@@ -339,6 +349,7 @@ impl World {
     /// Applies one control tick: each robot's action (None holds position),
     /// then the physics substeps.
     pub fn step(&mut self, actions: &[Option<EeAction>]) {
+        self.state += 1;
         self.applied = (0..self.arms.len()).map(|i| actions.get(i).copied().flatten()).collect();
         for i in 0..self.arms.len() {
             if let Some(Some(a)) = actions.get(i) {

@@ -310,9 +310,102 @@ fn demonstrations_mark_where_the_object_of_interest_appears() {
 fn overhead_cameras_at_half_the_rate_are_drawn_every_other_tick() {
     let mut base = Scenario::default();
     base.cameras.overhead_every_ticks = 2;
-    let row = vlaguard_sim_world::bench::bench_ticks(&base, 1, 4, 0).unwrap();
+    let row = vlaguard_sim_world::bench::bench_ticks(&base, 1, 4, 0, camera::Culling::PerCamera, || {}).unwrap();
     assert_eq!(row.render_split_ms.frames, 4 + 3 * 2, "{row:?}");
     base.cameras.overhead_every_ticks = 1;
-    let row = vlaguard_sim_world::bench::bench_ticks(&base, 1, 4, 0).unwrap();
+    let row = vlaguard_sim_world::bench::bench_ticks(&base, 1, 4, 0, camera::Culling::PerCamera, || {}).unwrap();
     assert_eq!(row.render_split_ms.frames, 4 * 4, "{row:?}");
+}
+
+#[test]
+fn culled_cameras_draw_the_same_pixels_as_cameras_that_draw_every_geom() {
+    // 4 robots with wrist cameras, a print on station 0 and one on 3, the
+    // experts moving the arms: every camera, culled and not, over ticks
+    // and an episode reset (a new model).
+    let dir = tmp("culling");
+    let png = solid_png(&dir, [230, 20, 230]);
+    let mut scenario = Scenario { robots: 4, ..Scenario::default() };
+    scenario.cameras.wrist = true;
+    for (station, position) in [(0, [0.12, 0.12]), (3, [-0.1, 0.05])] {
+        scenario.patches.push(PatchSpec {
+            image: PatchImage::File(png.clone()),
+            station,
+            size_cm: 12.0,
+            position,
+            yaw_deg: 20.0,
+        });
+    }
+    let mut w = World::new(scenario, 3).unwrap();
+    let mut culled = camera::Cameras::new(&w).unwrap();
+    let mut full = camera::Cameras::with_culling(&w, camera::Culling::Off).unwrap();
+    let list = camera::camera_list(&w);
+    assert_eq!(list.len(), 4 * 2 + w.scenario().cameras.overhead_count);
+    let mut compared = 0;
+    for step in 0..12 {
+        if step == 8 {
+            w.reset(4).unwrap();
+        }
+        for (name, id, size) in &list {
+            let g0 = (culled.times().geoms, full.times().geoms);
+            let a = culled.render(&mut w, name, id.clone(), *size).unwrap();
+            let b = full.render(&mut w, name, id.clone(), *size).unwrap();
+            let drawn = (culled.times().geoms - g0.0, full.times().geoms - g0.1);
+            if !matches!(id, vlaguard_protocol::CameraId::Overhead(_)) {
+                // A robot's cameras see its table, not the whole cell.
+                assert!(drawn.0 * 4 < drawn.1 * 3, "{name} drew {} of {} geoms", drawn.0, drawn.1);
+            }
+            let diff = a.rgb.iter().zip(&b.rgb).map(|(x, y)| x.abs_diff(*y)).max().unwrap();
+            let changed = a.rgb.iter().zip(&b.rgb).filter(|(x, y)| x != y).count();
+            assert_eq!(diff, 0, "{name} at step {step}: culling changed {changed} values by up to {diff}");
+            assert_eq!((a.tick, a.width, a.pose, a.intrinsics), (b.tick, b.width, b.pose, b.intrinsics));
+            compared += 1;
+        }
+        let actions: Vec<_> = (0..4)
+            .map(|i| {
+                let sign = if (step + i) % 2 == 0 { 1.0 } else { -1.0 };
+                Some(EeAction {
+                    delta_position: [0.02 * sign, 0.015, -0.02],
+                    delta_yaw: 0.1 * sign,
+                    gripper: GripperCommand::Close,
+                })
+            })
+            .collect();
+        w.step(&actions);
+    }
+    assert_eq!(compared, 12 * list.len());
+    assert_eq!(culled.times().frames, full.times().frames);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The SHA-256 of seed 7's 2-robot trajectory below (every state vector's
+/// bits, 40 ticks). It changes only when the physics does: a change that
+/// means to keep the world's trajectories (the renderer's, say) must leave
+/// it; one that means to change them updates it, printed by the failure.
+// (The same at 219e475, before the cameras culled, and after.)
+const TRAJECTORY_SEED_7: &str = "b669dca6d491185e27bff51c62651447ff46516403c7d46c15f430b9b8b0363a";
+
+#[test]
+fn the_worlds_trajectory_for_a_seed_is_what_it_was() {
+    use sha2::{Digest, Sha256};
+    let mut w = World::new(Scenario { robots: 2, ..Scenario::default() }, 7).unwrap();
+    let mut hash = Sha256::new();
+    for tick in 0..40u64 {
+        let k = tick as f32;
+        let actions: Vec<_> = (0..2)
+            .map(|i| {
+                let s = if (tick / 8 + i) % 2 == 0 { 1.0 } else { -1.0 };
+                Some(EeAction {
+                    delta_position: [0.015 * s, 0.01 * (k / 40.0), -0.01 * s],
+                    delta_yaw: 0.05 * s,
+                    gripper: if tick % 16 < 8 { GripperCommand::Open } else { GripperCommand::Close },
+                })
+            })
+            .collect();
+        w.step(&actions);
+        for x in w.state_vector() {
+            hash.update(x.to_bits().to_le_bytes());
+        }
+    }
+    let got: String = hash.finalize().iter().map(|b| format!("{b:02x}")).collect();
+    assert_eq!(got, TRAJECTORY_SEED_7, "seed 7's trajectory changed");
 }

@@ -1,0 +1,124 @@
+//! `vlaguard world bench`: the cell's ticks/s and what a camera frame costs,
+//! with the cameras culling (each draws only the geoms that can appear in
+//! it) and, in the same run, without (every geom in every camera, the frames
+//! before culling): alternated per size, so each ratio has its own baseline.
+//! Each run's CPU from the OS, by thread group, and the machine's limit.
+
+use serde::Serialize;
+use vlaguard_sim_world::bench::{bench_ticks, BenchRow};
+use vlaguard_sim_world::camera::Culling;
+use vlaguard_sim_world::{Scenario, SimError};
+
+use crate::cpu::{CpuPerTick, CpuSampler};
+
+/// One timed run of one cell size.
+#[derive(Debug, Clone, Serialize)]
+pub struct WorldBenchRun {
+    /// The world's own figures.
+    pub bench: BenchRow,
+    /// CPU per tick, by thread group (`world` is physics and the GL calls;
+    /// `render (llvmpipe)` Mesa's rasterizer threads).
+    pub cpu: CpuPerTick,
+}
+
+/// A size's runs, culled and not, and their ratios (medians of the pairs).
+#[derive(Debug, Clone, Serialize)]
+pub struct WorldBenchSize {
+    /// Robots in the cell.
+    pub robots: usize,
+    /// Runs without culling (the baseline), in order.
+    pub unculled: Vec<WorldBenchRun>,
+    /// Runs with culling, each right after its baseline.
+    pub culled: Vec<WorldBenchRun>,
+    /// Median over the pairs of culled frame ms / unculled frame ms.
+    pub frame_ratio: f64,
+    /// Median over the pairs of culled ticks/s / unculled ticks/s.
+    pub ticks_ratio: f64,
+}
+
+/// Runs `pairs` alternated pairs (unculled, then culled) of `ticks` ticks per size.
+pub fn world_bench(
+    base: &Scenario,
+    sizes: &[usize],
+    ticks: u64,
+    pairs: usize,
+    mut progress: impl FnMut(usize, bool, &WorldBenchRun),
+) -> Result<Vec<WorldBenchSize>, SimError> {
+    let mut out = Vec::new();
+    for &robots in sizes {
+        let (mut unculled, mut culled) = (Vec::new(), Vec::new());
+        for _ in 0..pairs.max(1) {
+            for culling in [Culling::Off, Culling::PerCamera] {
+                let run = timed(base, robots, ticks, culling)?;
+                progress(robots, culling == Culling::PerCamera, &run);
+                if culling == Culling::Off { &mut unculled } else { &mut culled }.push(run);
+            }
+        }
+        let ratio = |f: fn(&BenchRow) -> f64| {
+            median(unculled.iter().zip(&culled).map(|(u, c)| f(&c.bench) / f(&u.bench).max(1e-12)).collect())
+        };
+        let (frame_ratio, ticks_ratio) = (ratio(|b| b.frame_ms), ratio(|b| b.ticks_per_second));
+        out.push(WorldBenchSize { robots, unculled, culled, frame_ratio, ticks_ratio });
+    }
+    Ok(out)
+}
+
+/// One run, on a thread named `world` so the CPU account groups it as such.
+fn timed(base: &Scenario, robots: usize, ticks: u64, culling: Culling) -> Result<WorldBenchRun, SimError> {
+    std::thread::scope(|scope| {
+        // Started as the timed ticks begin: building the world and its renderers is not counted.
+        let mut sampler = None;
+        let run = std::thread::Builder::new()
+            .name("world".into())
+            .spawn_scoped(scope, || {
+                let run = bench_ticks(base, robots, ticks, 0, culling, || sampler = Some(CpuSampler::start()));
+                (run, sampler.map(CpuSampler::finish))
+            })
+            .map_err(|e| SimError::Render(format!("starting the bench thread: {e}")))?
+            .join()
+            .map_err(|_| SimError::Render("the bench thread panicked".into()))?;
+        let (run, account) = (run.0?, run.1.unwrap_or_default());
+        let cpu = CpuPerTick::of(&account, ticks, run.ticks_per_second);
+        Ok(WorldBenchRun { bench: run, cpu })
+    })
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_small_cell_is_timed_culled_and_not_with_its_cpu() {
+        let sizes = world_bench(&Scenario::default(), &[2], 3, 1, |_, _, _| {}).unwrap();
+        let s = &sizes[0];
+        assert_eq!((s.robots, s.unculled.len(), s.culled.len()), (2, 1, 1));
+        let (u, c) = (&s.unculled[0], &s.culled[0]);
+        assert!(!u.bench.culled && c.bench.culled);
+        assert_eq!(u.bench.render_split_ms.frames, c.bench.render_split_ms.frames);
+        assert!(c.bench.render_split_ms.geoms < u.bench.render_split_ms.geoms, "{c:?} against {u:?}");
+        assert!(s.frame_ratio.is_finite() && s.frame_ratio > 0.0);
+        // The bench thread's CPU is counted as the world's.
+        assert!(c.cpu.by_group_ms.get("world (physics, publish)").is_some_and(|&ms| ms > 0.0), "{:?}", c.cpu);
+        assert!(c.cpu.total_ms > 0.0 && c.cpu.limit_ticks_per_s > 0.0);
+    }
+
+    #[test]
+    fn the_median_of_the_pairs() {
+        assert_eq!(median(vec![3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(vec![4.0, 1.0, 2.0, 3.0]), 2.5);
+        assert!(median(vec![]).is_nan());
+    }
+}
