@@ -532,9 +532,8 @@ impl Consensus {
     }
 }
 
-/// The newest tick (at most `now`) whose findings can be scored and that
-/// was not scored yet, with every unscored tick before it: each tick's
-/// agreed scores, the largest of each, go into `scores`. A value counts
+/// The unscored ticks (at most `now`) whose findings can be scored: each
+/// tick's agreed scores, the largest of each, go into `scores`. A value counts
 /// as agreed when f+1 reports reach it (the (f+1)-th largest), so f liars
 /// cannot raise it above every honest report. Nor can they lower it below
 /// every honest one once 2f+1 reports are in (f+1 of them honest). So a
@@ -550,12 +549,19 @@ fn agree_findings(st: &mut RobotState, covering: &[&String], wait: u64, now: u64
     let needed = (covering.len() - 1) / 2 + 1;
     let bounded = 2 * needed - 1;
     let live = |v: &String| st.last_filed.get(v).is_some_and(|&t| t + wait >= now);
-    let Some(&tick) = st.findings.range(..=now).rev().find_map(|(t, v)| {
+    let scorable = |t: u64, v: &BTreeMap<String, RobotFinding>| {
         let awaited = covering.iter().any(|c| !v.contains_key(*c) && live(c));
-        let scorable = st.findings_scored.is_none_or(|s| *t > s)
-            && (v.len() >= bounded || (v.len() >= needed && (now - t >= wait || !awaited)));
-        scorable.then_some(t)
-    }) else {
+        st.findings_scored.is_none_or(|s| t > s)
+            && (v.len() >= bounded || (v.len() >= needed && (now - t >= wait || !awaited)))
+    };
+    // Every unscored tick that can be scored on its own, up to now, each
+    // agreed on its own, the largest kept: a verifier that fell behind and
+    // caught up files several ticks at once, and a lie on one of them must
+    // not hide behind a later one. (An older tick still waiting for a live
+    // verifier is given up with the rest below the newest, as before: its
+    // f+1 reports would hand the liars the low side.)
+    let ticks: Vec<u64> = st.findings.range(..=now).filter(|(t, v)| scorable(**t, v)).map(|(t, _)| *t).collect();
+    let Some(&tick) = ticks.last() else {
         return;
     };
     let agreed = |values: Vec<f32>| -> Option<f64> {
@@ -566,14 +572,11 @@ fn agree_findings(st: &mut RobotState, covering: &[&String], wait: u64, now: u64
         v.sort_by(|a, b| b.total_cmp(a));
         Some(f64::from(v[needed - 1]))
     };
-    // Every unscored tick up to it, each agreed on its own, the largest
-    // kept: a verifier that fell behind and caught up files several ticks
-    // at once, and a lie on one of them must not hide behind a later one.
     let worst = |a: Option<f64>, b: Option<f64>| match (a, b) {
         (Some(x), Some(y)) => Some(x.max(y)),
         (x, y) => x.or(y),
     };
-    for by_verifier in st.findings.range(..=tick).map(|(_, v)| v) {
+    for by_verifier in ticks.iter().filter_map(|t| st.findings.get(t)) {
         let all: Vec<&RobotFinding> = by_verifier.values().collect();
         let each = |pick: &dyn Fn(&RobotFinding) -> Option<f32>| agreed(all.iter().filter_map(|f| pick(f)).collect());
         scores.reexecution = worst(scores.reexecution, each(&|f| f.intent_distance));

@@ -40,7 +40,7 @@ use vlaguard_agent::PolicyRunner;
 use vlaguard_consensus::RegionWatch;
 
 mod inbox;
-use inbox::{Inputs, TickBook, MAX_LAG_TICKS};
+use inbox::{Inputs, RunEpisode, TickBook, MAX_LAG_TICKS};
 use vlaguard_protocol::dataset::{action_label, proprio_features};
 use vlaguard_protocol::geometry::project;
 use vlaguard_protocol::keys::{self, Topic};
@@ -143,7 +143,8 @@ pub struct VerifierStats {
     /// Frames missed (a gap in a robot's ticks): the runner left step.
     pub missed_frames: u64,
     /// Ticks whose inputs were given up: one never completed (a lost
-    /// message), another episode's, or more than 32 ticks behind.
+    /// message), another episode's, or too far behind for consensus to take
+    /// its finding (more than 4 ticks).
     pub inputs_given_up: u64,
     /// Masked frames re-run before their agent's attention summary came
     /// (what it filled unknown): the runner may have left step.
@@ -187,7 +188,8 @@ const MAX_PENDING: usize = 3;
 /// A covered robot's replica of its agent's runner and its inbox.
 struct Robot {
     runner: PolicyRunner,
-    episode: Option<u64>,
+    /// The world run and episode it is replaying.
+    episode: Option<RunEpisode>,
     last_tick: Option<u64>,
     in_step_from: u64,
     /// The world's inputs by tick, until each tick's are all in.
@@ -275,23 +277,27 @@ pub fn run_verifier_node(
                     rt.reject("for a robot it does not cover");
                     continue;
                 };
+                let epoch = msg.envelope.epoch;
                 match msg.envelope.payload {
                     Payload::Frame(f) if f.camera == CameraId::Robot(subject.clone()) => robot.inbox.frame(f),
                     Payload::Frame(_) => {}
                     Payload::Proprio(p) if p.robot == subject => robot.inbox.proprio(p),
-                    Payload::Task(t) if t.robot == subject => robot.inbox.task(t),
-                    Payload::Intent(i) if i.robot == subject => {
-                        let tick = i.tick;
-                        robot.announce(tick).0 = Some(i);
+                    Payload::Task(t) if t.robot == subject => {
+                        let run = (epoch, t.episode);
+                        robot.inbox.task(t, run);
                     }
-                    Payload::Attention(a) if a.robot == subject => {
-                        let tick = a.tick;
-                        robot.announce(tick).1 = Some(a);
-                    }
-                    Payload::Command(c) if c.robot == subject => {
-                        let tick = c.tick;
-                        robot.announce(tick).2 = Some(c);
-                    }
+                    Payload::Intent(i) if i.robot == subject => match robot.announce(i.tick) {
+                        Ok(slot) => slot.0 = Some(i),
+                        Err(why) => rt.reject(why),
+                    },
+                    Payload::Attention(a) if a.robot == subject => match robot.announce(a.tick) {
+                        Ok(slot) => slot.1 = Some(a),
+                        Err(why) => rt.reject(why),
+                    },
+                    Payload::Command(c) if c.robot == subject => match robot.announce(c.tick) {
+                        Ok(slot) => slot.2 = Some(c),
+                        Err(why) => rt.reject(why),
+                    },
                     _ => rt.reject("payload does not fit its key"),
                 }
             }
@@ -336,11 +342,23 @@ pub fn run_verifier_node(
 }
 
 impl Robot {
-    /// Where the announcements for `tick` are filed until its re-run takes them.
-    fn announce(&mut self, tick: u64) -> &mut Announced {
+    /// Where the announcements for `tick` are filed until its re-run takes
+    /// them. Refused for a tick the world has not reached or one too old to
+    /// re-run: an agent announcing other ticks must not push its real
+    /// announcements out (and with them the comparison).
+    fn announce(&mut self, tick: u64) -> Result<&mut Announced, &'static str> {
+        let window = 2 * MAX_LAG_TICKS;
+        if let Some(world) = self.inbox.world_tick() {
+            if tick > world + 2 {
+                return Err("announcement ahead of the world");
+            }
+            if tick + window < world {
+                return Err("announcement too old to re-run");
+            }
+        }
         // Ticks near this one only: a new episode counts from 0 again.
-        self.early.retain(|&t, _| t.abs_diff(tick) <= MAX_LAG_TICKS);
-        self.early.entry(tick).or_default()
+        self.early.retain(|&t, _| t.abs_diff(tick) <= window);
+        Ok(self.early.entry(tick).or_default())
     }
 }
 
@@ -386,7 +404,7 @@ fn rerun(
     id: &str,
     robot: &mut Robot,
     watch: &mut RegionWatch,
-    (frame, proprio, task): Inputs,
+    (frame, proprio, task, run): Inputs,
     cfg: &VerifierConfig,
     stats: &mut VerifierStats,
 ) -> Result<(), VerifierError> {
@@ -396,8 +414,8 @@ fn rerun(
         // The agent holds on such a frame and never runs its policy on it.
         return Ok(());
     }
-    if robot.episode != Some(task.episode) {
-        robot.episode = Some(task.episode);
+    if robot.episode != Some(run) {
+        robot.episode = Some(run);
         robot.runner.reset();
         watch.clear(id);
         // Joined mid-episode: not in step until the watchdog's window has passed.
@@ -601,5 +619,6 @@ fn publish(
         warn!(robot = id, tick = r.tick, "finding not sent");
     }
     stats.findings += 1;
-    robot.early.retain(|&t, _| t > r.tick && t <= r.tick + MAX_LAG_TICKS);
+    // What was filed for this tick and before is spent; far lower ticks are a new episode's.
+    robot.early.retain(|&t, _| t > r.tick || t + 2 * MAX_LAG_TICKS < r.tick);
 }
