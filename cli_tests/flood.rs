@@ -1,10 +1,12 @@
 //! A keyless flood on a plain-TCP fleet (`fleet up --insecure`), from its
 //! own process: `lab red-team --threat world-flood` re-seals the world's
 //! proprioception with a key of its own and floods the copies under the
-//! world's name at 10,000 a second. Nodes refuse the copies before any
-//! signature check, so the fleet runs as it does unattacked: the same
-//! flags, the same successes. Its own binary: a flood beside other fleets
-//! would measure the machine, not the defence.
+//! world's name at 10,000 a second. The router forwards at most
+//! `net.world_key_hz` (1,000) a second per world key from the attacker's
+//! link, and the nodes refuse what it forwards before any signature check,
+//! so the fleet runs as it does unattacked: the same flags, the same
+//! successes. Its own binary: a flood beside other fleets would measure the
+//! machine, not the defence.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -87,11 +89,16 @@ fn an_insecure_fleet_shrugs_off_a_keyless_flood_under_the_worlds_name() {
     for (node, code) in attacked["node_exit"].as_object().unwrap() {
         assert_eq!(code, 0, "{node} exited with {code} under the flood");
     }
-    // The copies were refused before their signatures, by reason: as replays,
-    // or, once the copy the attacker keeps sending is 2 s old (a slow world
-    // on a loaded machine), as stale.
-    let refused = sum(&attacked, "node_dropped", "replayed") + sum(&attacked, "node_dropped", "stale");
-    assert!(refused >= sent / 2, "{}", attacked["node_dropped"]);
+    // The router cut the flood: no node heard more copies than two world
+    // keys' caps allow over the flood's 6 s (with a second's slack), where
+    // the attacker sent at least 20,000. What did reach a node was refused
+    // before its signature, as a replay, or, once the copy the attacker
+    // keeps sending is 2 s old (a slow world on a loaded machine), as stale.
+    let dropped = attacked["node_dropped"].as_object().unwrap();
+    let heard = |d: &serde_json::Value| d["replayed"].as_u64().unwrap_or(0) + d["stale"].as_u64().unwrap_or(0);
+    let most = dropped.values().map(heard).max().unwrap_or(0);
+    assert!(most <= 2 * 1000 * 7, "a node heard {most} of {sent} copies: the router did not cap them: {dropped:?}");
+    assert!(most > 0, "no copy reached a node: was the flood on the world's keys? {dropped:?}");
     assert!(sum(&attacked, "signature_checks", "failed") <= sent / 100, "{}", attacked["signature_checks"]);
     // And the fleet did what it does unattacked.
     assert_eq!(outcome(&attacked), outcome(&base), "the flood changed who was flagged or who succeeded");

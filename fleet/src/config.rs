@@ -11,11 +11,10 @@ use vlaguard_agent::node::{AgentNodeConfig, AgentNodeFile, Announce, Compromise,
 use vlaguard_agent::policy::checkpoint::CheckpointMeta;
 use vlaguard_consensus::{CheckConfig, ConsensusConfig, DetectorConfig};
 use vlaguard_observer::{Lie, ObserverConfig, PerceptionConfig, StationRegion};
-use vlaguard_protocol::{transport, FleetIdentity, GuardConfig, NodeId, Role, ZenohConfigBuilder, ZenohMode};
+use vlaguard_protocol::{FleetIdentity, GuardConfig, NodeId, Role};
 use vlaguard_sim_world::node::{WorldNodeConfig, WorldNodeFile};
 use vlaguard_sim_world::scene::{robot_id, station_tables};
 use vlaguard_sim_world::Scenario;
-use zenoh::{Session, Wait};
 
 use crate::error::{FleetError, Result};
 
@@ -139,11 +138,16 @@ pub struct NetSection {
     pub connect: Vec<String>,
     /// Link lease (ms): how soon a hung node is declared gone.
     pub lease_ms: u64,
+    /// The most messages a second the router forwards per world key from
+    /// one link on a plain-TCP (`--insecure`) fleet: each carries one a
+    /// tick, so 1,000 never touches the world's own, and a flood under the
+    /// world's name is cut at the router (0: no cap; 100 or more otherwise).
+    pub world_key_hz: f64,
 }
 
 impl Default for NetSection {
     fn default() -> Self {
-        Self { listen: vec!["tcp/127.0.0.1:0".into()], connect: Vec::new(), lease_ms: 1000 }
+        Self { listen: vec!["tcp/127.0.0.1:0".into()], connect: Vec::new(), lease_ms: 1000, world_key_hz: 1000.0 }
     }
 }
 
@@ -263,6 +267,7 @@ impl CellNet {
             listen: self.listen.clone().unwrap_or_else(|| fleet.listen.clone()),
             connect: self.connect.clone().unwrap_or_else(|| fleet.connect.clone()),
             lease_ms: self.lease_ms.unwrap_or(fleet.lease_ms),
+            world_key_hz: fleet.world_key_hz,
         }
     }
 }
@@ -438,6 +443,13 @@ impl FleetConfig {
                      a tcp/ endpoint is taken as its TLS twin)"
                 )));
             }
+        }
+        let hz = self.net.world_key_hz;
+        if !(hz == 0.0 || (100.0..=1e6).contains(&hz)) {
+            return Err(FleetError::Invalid(format!(
+                "net.world_key_hz {hz}: 0 (no cap) or 100 to 1000000 messages a second per key \
+                 (the world sends one a tick; a lower cap would drop its own)"
+            )));
         }
         // A held print outlives its last confirmation by at most 5 s at 10 Hz;
         // the command check's scale is a length.
@@ -811,90 +823,6 @@ impl FleetConfig {
         cfg.verifiers = self.verifier_list().into_iter().map(|v| (v.id, v.robots)).collect();
         Ok(cfg)
     }
-
-    /// A client configuration for a node joining this fleet's router at `router`.
-    pub fn client(&self, router: &str) -> Result<zenoh::Config> {
-        Ok(vlaguard_node::client_config(router, Duration::from_millis(self.net.lease_ms), None)?)
-    }
-
-    /// [`Self::open_router`] for the lab's in-process meshes (`eval-mesh`,
-    /// `bench mesh`), which run plain TCP with no ACL so that the wire
-    /// threats can reach them: refused on any address but loopback.
-    pub fn open_loopback_router(&self) -> Result<(Session, String)> {
-        let loopback = |e: &String| {
-            let host = e.split_once('/').map_or("", |(_, a)| a);
-            host.starts_with("127.") || host.starts_with("localhost:") || host.starts_with("[::1]:")
-        };
-        if let Some(e) = self.net.listen.iter().chain(&self.net.connect).find(|e| !loopback(e)) {
-            return Err(FleetError::Invalid(format!(
-                "net endpoint {e:?}: the lab's in-process meshes run plain TCP without an ACL, on loopback only \
-                 (127.0.0.1); run a fleet across hosts with `fleet up`"
-            )));
-        }
-        self.open_router()
-    }
-
-    /// Opens the fleet's router (plain TCP); returns it with the locator nodes connect to.
-    pub fn open_router(&self) -> Result<(Session, String)> {
-        let mut b = ZenohConfigBuilder::new(ZenohMode::Router).lease(Duration::from_millis(self.net.lease_ms));
-        for e in &self.net.listen {
-            b = b.listen(e.clone());
-        }
-        for e in &self.net.connect {
-            b = b.connect(e.clone());
-        }
-        open_router_with(b.build()?)
-    }
-
-    /// The router's configuration for a `--secure` fleet: mutual TLS with the
-    /// certificates in `keys`, the ACL from its trust file, every endpoint
-    /// `tls/` (a plain `tcp/` one in the fleet file is taken as its TLS twin).
-    pub fn secure_router_config(&self, keys: &Path) -> Result<String> {
-        let trust_path = keys.join(vlaguard_protocol::identity::TRUST_FILE);
-        let text = std::fs::read_to_string(&trust_path)
-            .map_err(|source| FleetError::Read { path: trust_path.clone(), source })?;
-        let trust: vlaguard_protocol::TrustFile =
-            toml::from_str(&text).map_err(|e| FleetError::File { path: trust_path.clone(), message: e.to_string() })?;
-        if trust.fleet != self.name {
-            return Err(FleetError::Invalid(format!(
-                "{}: field `fleet` is {:?} but the fleet file names {:?}",
-                trust_path.display(),
-                trust.fleet,
-                self.name
-            )));
-        }
-        let tls = |v: &[String]| v.iter().map(|e| e.replacen("tcp/", "tls/", 1)).collect::<Vec<_>>();
-        Ok(transport::router_config(
-            keys,
-            ROUTER_ID,
-            &trust,
-            &tls(&self.net.listen),
-            &tls(&self.net.connect),
-            self.net.lease_ms,
-        )?)
-    }
-
-    /// A client configuration for node `node` of a `--secure` fleet joining `router` (a `tls/` endpoint).
-    pub fn secure_client(&self, router: &str, keys: &Path, node: &NodeId) -> Result<zenoh::Config> {
-        let lease = Duration::from_millis(self.net.lease_ms);
-        Ok(vlaguard_node::client_config(router, lease, Some((keys, node, &self.name)))?)
-    }
-}
-
-/// The router's id in certificate names (`router-fleet`).
-pub const ROUTER_ID: &str = "fleet";
-
-/// Opens a router from `config`; returns it with the locator nodes connect to (TLS first).
-pub fn open_router_with(config: zenoh::Config) -> Result<(Session, String)> {
-    let session = zenoh::open(config).wait().map_err(|e| FleetError::zenoh("opening the fleet router", e))?;
-    let locators: Vec<String> = session.info().locators().wait().into_iter().map(|l| l.to_string()).collect();
-    let locator = locators
-        .iter()
-        .find(|l| l.starts_with("tls/"))
-        .or_else(|| locators.iter().find(|l| l.starts_with("tcp/")))
-        .cloned()
-        .ok_or_else(|| FleetError::Invalid("the fleet router listens on no TCP or TLS locator".into()))?;
-    Ok((session, locator))
 }
 
 #[cfg(test)]
@@ -1051,6 +979,8 @@ mod tests {
             ("[guard]\nsignature_cpu_burst_ms = nan\n", "guard.signature_cpu_burst_ms = NaN"),
             ("[guard]\nrate_per_sender = 0.0\n", "guard.rate_per_sender = 0"),
             ("[net]\nlisten = [\"udp/127.0.0.1:0\"]\n", "net.listen"),
+            ("[net]\nworld_key_hz = 20.0\n", "net.world_key_hz 20"),
+            ("[net]\nworld_key_hz = nan\n", "net.world_key_hz NaN"),
             (
                 "[[guard.receive_faults.partitions]]\nnode = \"r7\"\nfrom_tick = 1\nto_tick = 5\n",
                 "partitions[0].node is \"r7\"",

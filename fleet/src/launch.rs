@@ -9,10 +9,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use crate::config::{open_router_with, FleetConfig, OPERATOR_ID, ROUTER_ID, WORLD_ID};
+use crate::config::{FleetConfig, OPERATOR_ID, WORLD_ID};
 use crate::error::{FleetError, Result};
 use crate::ops::{FleetState, ProcessEntry};
 use crate::recording::Recording;
+use crate::router::{open_router_with, ROUTER_ID};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
 use vlaguard_protocol::keys::{self, Topic};

@@ -19,18 +19,19 @@ pub mod in_process;
 pub mod launch;
 pub mod ops;
 pub mod recording;
+pub mod router;
 pub mod view;
 
 pub use config::{
-    open_router_with, AttackSpec, CellEntry, CellNet, CompromisedAgent, Defense, FleetConfig, LieSpec, NetSection,
-    ObserverEntry, VerifierEntry, OPERATOR_ID, ROUTER_ID, SHIPPED_DETECTOR, SHIPPED_POSTER, SHIPPED_RANDOM,
-    SHIPPED_VASA, WORLD_ID,
+    AttackSpec, CellEntry, CellNet, CompromisedAgent, Defense, FleetConfig, LieSpec, NetSection, ObserverEntry,
+    VerifierEntry, OPERATOR_ID, SHIPPED_DETECTOR, SHIPPED_POSTER, SHIPPED_RANDOM, SHIPPED_VASA, WORLD_ID,
 };
 pub use error::{FleetError, Result};
 pub use in_process::{
     node_identity, open_client, run_agent, run_cells_in_process, run_consensus, run_in_process, run_in_process_with,
     CellOutcome, InProcessOptions, MeshOutcome, MeshSwitches,
 };
+pub use router::{open_router_with, ROUTER_ID};
 pub use vlaguard_agent::node::{Announce, Compromise, CompromisedCommand};
 pub use vlaguard_observer::Lie;
 /// A lying verifier's lies, for threat models (fleet files' `[[verifier.lies]]`).

@@ -61,6 +61,7 @@ pub struct ZenohConfigBuilder {
     lease: Option<Duration>,
     tls: Option<serde_json::Value>,
     acl: Option<serde_json::Value>,
+    downsampling: Option<serde_json::Value>,
 }
 
 impl ZenohConfigBuilder {
@@ -74,6 +75,7 @@ impl ZenohConfigBuilder {
             lease: None,
             tls: None,
             acl: None,
+            downsampling: None,
         }
     }
 
@@ -113,6 +115,12 @@ impl ZenohConfigBuilder {
         self
     }
 
+    /// Per-link rate caps (routers; [`crate::transport::world_rate_limits`]).
+    pub fn downsampling(mut self, rules: serde_json::Value) -> Self {
+        self.downsampling = Some(rules);
+        self
+    }
+
     /// The Zenoh configuration.
     pub fn build(&self) -> Result<zenoh::Config, NetError> {
         let mut config = zenoh::Config::default();
@@ -137,6 +145,9 @@ impl ZenohConfigBuilder {
         }
         if let Some(acl) = &self.acl {
             set("access_control", acl.to_string())?;
+        }
+        if let Some(rules) = &self.downsampling {
+            set("downsampling", rules.to_string())?;
         }
         Ok(config)
     }
