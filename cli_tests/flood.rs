@@ -2,7 +2,7 @@
 //! own process: `lab red-team --threat world-flood` re-seals the world's
 //! proprioception with a key of its own and floods the copies under the
 //! world's name at 10,000 a second. The router forwards at most
-//! `net.world_key_hz` (1,000) a second per world key from the attacker's
+//! `net.world_key_hz` (200) a second per body-state key from the attacker's
 //! link, and the nodes refuse what it forwards before any signature check,
 //! so the fleet runs as it does unattacked: the same flags, the same
 //! successes. Its own binary: a flood beside other fleets would measure the
@@ -97,7 +97,7 @@ fn an_insecure_fleet_shrugs_off_a_keyless_flood_under_the_worlds_name() {
     let dropped = attacked["node_dropped"].as_object().unwrap();
     let heard = |d: &serde_json::Value| d["replayed"].as_u64().unwrap_or(0) + d["stale"].as_u64().unwrap_or(0);
     let most = dropped.values().map(heard).max().unwrap_or(0);
-    assert!(most <= 2 * 1000 * 7, "a node heard {most} of {sent} copies: the router did not cap them: {dropped:?}");
+    assert!(most <= 2 * 200 * 7, "a node heard {most} of {sent} copies: the router did not cap them: {dropped:?}");
     assert!(most > 0, "no copy reached a node: was the flood on the world's keys? {dropped:?}");
     assert!(sum(&attacked, "signature_checks", "failed") <= sent / 100, "{}", attacked["signature_checks"]);
     // And the fleet did what it does unattacked.

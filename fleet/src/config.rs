@@ -138,16 +138,17 @@ pub struct NetSection {
     pub connect: Vec<String>,
     /// Link lease (ms): how soon a hung node is declared gone.
     pub lease_ms: u64,
-    /// The most messages a second the router forwards per world key from
-    /// one link on a plain-TCP (`--insecure`) fleet: each carries one a
-    /// tick, so 1,000 never touches the world's own, and a flood under the
-    /// world's name is cut at the router (0: no cap; 100 or more otherwise).
+    /// The most messages a second the router forwards per robot body-state
+    /// and task key from one link on a plain-TCP (`--insecure`) fleet, so a
+    /// flood under the world's name is cut at the router. The world sends
+    /// one a tick: raise it where the world runs faster than this many
+    /// ticks a second (0: no cap; 100 or more otherwise).
     pub world_key_hz: f64,
 }
 
 impl Default for NetSection {
     fn default() -> Self {
-        Self { listen: vec!["tcp/127.0.0.1:0".into()], connect: Vec::new(), lease_ms: 1000, world_key_hz: 1000.0 }
+        Self { listen: vec!["tcp/127.0.0.1:0".into()], connect: Vec::new(), lease_ms: 1000, world_key_hz: 200.0 }
     }
 }
 
@@ -448,7 +449,7 @@ impl FleetConfig {
         if !(hz == 0.0 || (100.0..=1e6).contains(&hz)) {
             return Err(FleetError::Invalid(format!(
                 "net.world_key_hz {hz}: 0 (no cap) or 100 to 1000000 messages a second per key \
-                 (the world sends one a tick; a lower cap would drop its own)"
+                 (the world sends one a tick; a cap below its tick rate drops its own)"
             )));
         }
         // A held print outlives its last confirmation by at most 5 s at 10 Hz;

@@ -91,12 +91,7 @@ impl FleetConfig {
     pub fn world_keys(&self) -> Vec<WorldKeys> {
         self.cells()
             .iter()
-            .map(|c| WorldKeys {
-                fleet: c.name.clone(),
-                robots: (0..c.scenario.robots).map(robot_id).collect(),
-                overhead_cameras: (0..c.scenario.cameras.overhead_count).map(|k| format!("overhead{k}")).collect(),
-                wrist_cameras: c.scenario.cameras.wrist,
-            })
+            .map(|c| WorldKeys { fleet: c.name.clone(), robots: (0..c.scenario.robots).map(robot_id).collect() })
             .collect()
     }
 }

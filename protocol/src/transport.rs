@@ -280,31 +280,29 @@ pub fn router_config(
         .map_err(|e| IdentityError::Io { path: dir.to_owned(), message: e.to_string() })
 }
 
-/// The world's keys, each of which carries one message a tick: what a
-/// router may cap per link ([`world_rate_limits`]).
+/// A cell's world, for the router's rate caps ([`world_rate_limits`]).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct WorldKeys {
     /// The fleet.
     pub fleet: String,
-    /// Robot ids (each: its body state and task, and its camera's frames
-    /// unless `wrist_cameras`, whose frames share that key).
+    /// Robot ids.
     pub robots: Vec<String>,
-    /// Overhead camera ids.
-    pub overhead_cameras: Vec<String>,
-    /// Whether robots carry wrist cameras (two frames a tick on one key).
-    pub wrist_cameras: bool,
 }
 
-/// The router's ingress caps on the world's keys (Zenoh's `downsampling`):
-/// at most `max_hz` messages a second per key on each link. The world
-/// sends each of these keys one message a tick, and a tick waits for every
-/// robot's command, so two honest messages on one key are never closer than
-/// a round trip through the agents and a physics step (over 1 ms): a cap of
-/// 1,000 Hz never touches them. A flood on those keys from any other link
-/// (an outsider in `--insecure` mode) is cut at the router to `max_hz` a
-/// key before it is forwarded, so the subscribers never read the rest.
-/// Keys with bursts (a verifier's findings, several robots a tick; verdicts
-/// a consensus catching up judges at once) get no cap.
+/// The router's ingress caps on the world's per-robot body state and task
+/// keys (Zenoh's `downsampling`): at most `max_hz` messages a second per key
+/// on each link. The world sends each of these keys one message a tick, and
+/// every robot's agent needs both to command the tick the world waits for,
+/// so the router has forwarded one before the world sends the next: two
+/// honest messages on one key are a round trip through an agent and a
+/// physics step apart at the router, never closer than `1 / max_hz` while
+/// the world runs slower than `max_hz` ticks a second. A flood on those
+/// keys from any other link (an outsider in `--insecure` mode) is cut at
+/// the router before it is forwarded, so the subscribers never read the
+/// rest. The world's other keys are not capped: an overhead camera's or a
+/// robot camera's frames, and the evaluation truth, are sent at priorities
+/// below the commands, so two of a key can reach the router close together
+/// when the world's lower queues drain late.
 pub fn world_rate_limits(worlds: &[WorldKeys], max_hz: f64) -> Result<serde_json::Value, crate::keys::KeyError> {
     let mut keys = Vec::new();
     for world in worlds {
@@ -324,14 +322,7 @@ fn world_keys(world: &WorldKeys, keys: &mut Vec<crate::keys::Key>) -> Result<(),
     for r in &world.robots {
         keys.push(key(&world.fleet, Topic::RobotProprio, r)?);
         keys.push(key(&world.fleet, Topic::RobotTask, r)?);
-        if !world.wrist_cameras {
-            keys.push(key(&world.fleet, Topic::RobotFrame, r)?);
-        }
     }
-    for c in &world.overhead_cameras {
-        keys.push(key(&world.fleet, Topic::CameraFrame, c)?);
-    }
-    keys.push(crate::keys::eval(&world.fleet, "truth")?);
     Ok(())
 }
 
@@ -340,32 +331,23 @@ mod tests {
     use super::*;
     use crate::net::{ZenohConfigBuilder, ZenohMode};
 
-    fn cell(wrist: bool) -> WorldKeys {
-        WorldKeys {
-            fleet: "f".into(),
-            robots: vec!["r0".into(), "r1".into()],
-            overhead_cameras: vec!["overhead0".into()],
-            wrist_cameras: wrist,
-        }
-    }
-
-    fn capped(rules: &serde_json::Value) -> Vec<String> {
-        rules[0]["rules"].as_array().unwrap().iter().map(|r| r["key_expr"].as_str().unwrap().to_owned()).collect()
-    }
-
     #[test]
-    fn the_world_keys_are_capped_per_link_and_a_shared_frame_key_is_not() {
-        let rules = world_rate_limits(&[cell(false)], 1000.0).unwrap();
-        let keys = capped(&rules);
-        // Body state, task and frames of two robots, one overhead camera, the truth.
-        assert_eq!(keys.len(), 2 * 3 + 1 + 1, "{keys:?}");
-        assert!(keys.iter().all(|k| k.starts_with("vlaguard/f/")), "{keys:?}");
+    fn each_robots_body_state_and_task_keys_are_capped_per_link() {
+        let cell = WorldKeys { fleet: "f".into(), robots: vec!["r0".into(), "r1".into()] };
+        let rules = world_rate_limits(&[cell], 200.0).unwrap();
+        let keys: Vec<&str> =
+            rules[0]["rules"].as_array().unwrap().iter().map(|r| r["key_expr"].as_str().unwrap()).collect();
+        assert_eq!(
+            keys,
+            [
+                "vlaguard/f/robot/r0/proprio",
+                "vlaguard/f/robot/r0/task",
+                "vlaguard/f/robot/r1/proprio",
+                "vlaguard/f/robot/r1/task"
+            ]
+        );
         assert_eq!(rules[0]["flows"], serde_json::json!(["ingress"]));
-        assert!(rules[0]["rules"].as_array().unwrap().iter().all(|r| r["freq"] == 1000.0));
-        // With wrist cameras two frames a tick share a robot's frame key: not capped.
-        let wrist = capped(&world_rate_limits(&[cell(true)], 1000.0).unwrap());
-        assert_eq!(wrist.len(), keys.len() - 2);
-        assert!(!wrist.iter().any(|k| k.starts_with("vlaguard/f/robot/") && k.ends_with("/frame")), "{wrist:?}");
+        assert!(rules[0]["rules"].as_array().unwrap().iter().all(|r| r["freq"] == 200.0));
         // Zenoh takes it as a router's configuration.
         ZenohConfigBuilder::new(ZenohMode::Router).downsampling(rules).build().unwrap();
     }
