@@ -13,8 +13,9 @@ OUT=${OUT:-out/load}
 HOGS=${HOGS:-$(nproc)}
 TESTS=${TESTS:-"vlaguard-tests:mesh vlaguard-tests:threats vlaguard-tests:attacks vlaguard-tests:cells \
 vlaguard-tests:secure_transport vlaguard-tests:intent_mesh vlaguard-tests:world_node \
-vlaguard-tests:observer_perception vlaguard-protocol:receive_faults \
-vlaguard:fleet vlaguard:cells_cli vlaguard:flood vlaguard:record_replay vlaguard:hosts"}
+vlaguard-tests:observer_perception vlaguard-tests:verifier vlaguard-protocol:receive_faults \
+vlaguard:fleet vlaguard:cells_cli vlaguard:flood vlaguard:record_replay vlaguard:hosts vlaguard:red_team \
+vlaguard:sweeps vlaguard:view vlaguard:benches"}
 export OMP_WAIT_POLICY=PASSIVE
 mkdir -p "$OUT"
 hogs=()
