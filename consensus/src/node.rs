@@ -642,7 +642,9 @@ pub fn run_consensus_node(
         consensus = consensus.with_reference(factory);
     }
     let deadline = Duration::from_millis(cfg.tick_deadline_ms);
-    let mut book = TickBook::new(cfg.max_ticks_ahead, deadline).with_evidence_every(cfg.evidence_every_ticks);
+    let mut book = TickBook::new(cfg.max_ticks_ahead, deadline)
+        .with_evidence_every(cfg.evidence_every_ticks)
+        .with_findings_late(cfg.findings_wait_ticks);
     let mut judging = Judging {
         consensus,
         stats: ConsensusStats::default(),

@@ -81,6 +81,8 @@ pub struct TickBook {
     /// Messages for the next episode's first ticks, come before its first task.
     early: BTreeMap<u64, Pending>,
     max_ticks_ahead: u64,
+    /// How many ticks late a finding may come (at least `max_ticks_ahead` + 2).
+    findings_late: u64,
     /// Findings come after their tick was judged, held for the next tick to open.
     late_findings: Vec<(InputRef, Vec<FiledFinding>)>,
     deadline: Duration,
@@ -140,6 +142,7 @@ impl TickBook {
             late_observers: BTreeSet::new(),
             early: BTreeMap::new(),
             max_ticks_ahead,
+            findings_late: max_ticks_ahead + 2,
             late_findings: Vec::new(),
             deadline,
             evidence_every: NonZeroU64::MIN,
@@ -245,8 +248,8 @@ impl TickBook {
     /// later), held until that tick's first other message opens it. A
     /// finding never opens a tick itself (the last tick's findings would
     /// open one after the world's last), and none may be ahead of the world
-    /// (a verifier re-runs frames the world sent) or more than
-    /// `max_ticks_ahead` + 2 ticks late.
+    /// (a verifier re-runs frames the world sent) or later than
+    /// [`Self::with_findings_late`] allows (`max_ticks_ahead` + 2 by default).
     pub fn file_findings(
         &mut self,
         tick: u64,
@@ -260,7 +263,7 @@ impl TickBook {
         }
         match self.next_tick {
             Some(next) if tick < next => {
-                if tick + self.max_ticks_ahead + 2 < next {
+                if tick + self.findings_late < next {
                     return Err(Refused::Stale);
                 }
                 match self.pending.range_mut(next..).next() {
@@ -278,6 +281,16 @@ impl TickBook {
             }
         }
         Ok(())
+    }
+
+    /// Findings may come up to `ticks` late (never less than
+    /// `max_ticks_ahead` + 2): a verifier re-runs every covered robot's
+    /// policy and its counterfactuals, and at a run's start (libtorch warming
+    /// up) or on a loaded machine it falls a few ticks behind; its late
+    /// findings are still scored ([`crate::node`]'s `findings_wait_ticks`).
+    pub fn with_findings_late(mut self, ticks: u64) -> Self {
+        self.findings_late = ticks.max(self.max_ticks_ahead + 2);
+        self
     }
 
     /// Evidence is expected on every `n`th tick of an episode only (ticks
@@ -484,6 +497,12 @@ mod tests {
             b.world_at(EPOCH, 0, t, t0).unwrap();
         }
         assert_eq!(finding(&mut b, 0, 5, t0), Err(Refused::Stale));
+        // A book that takes findings 10 ticks late takes it.
+        let mut b = book().with_findings_late(10);
+        for t in 0..=8 {
+            b.world_at(EPOCH, 0, t, t0).unwrap();
+        }
+        assert_eq!(finding(&mut b, 0, 5, t0), Ok(()));
     }
 
     #[test]

@@ -214,7 +214,12 @@ fn evidence_between_the_cameras_frames_is_refused() {
     // ones may come after the mesh ended: the attacker runs 6 s).
     let refused = insider.consensus.dropped.get("evidence for a tick without frames").copied().unwrap_or(0);
     assert!(refused * 4 >= lies * 3, "{refused} of {lies} lies refused: {:?}", insider.consensus.dropped);
-    assert_eq!(clean.consensus.dropped_total(), 0, "the honest observers sent evidence off the frames' ticks");
+    assert_eq!(
+        clean.consensus.dropped_total(),
+        0,
+        "the honest observers sent evidence off the frames' ticks: {:?}",
+        clean.consensus.dropped
+    );
     assert_defended(&insider, &clean, false);
     assert_eq!(insider.consensus.ticks, insider.world.ticks, "consensus judged every tick the world ran");
 }

@@ -22,11 +22,12 @@ pub(crate) type RunEpisode = (u64, u64);
 pub(crate) type Inputs = (Frame, Proprio, TaskAssignment, RunEpisode);
 
 /// Ticks a verifier may fall behind the world's newest task before the
-/// oldest are given up: consensus refuses findings later than its
-/// `max_ticks_ahead` + 2 (4 by default), so a tick further behind is
-/// re-run for nothing; giving it up costs the replica's step (the resync
-/// window), not a finding.
-pub(crate) const MAX_LAG_TICKS: u64 = 4;
+/// oldest are given up: consensus takes a finding up to its
+/// `findings_wait_ticks` (10 by default) late, one past the world's tick at
+/// most, so 8 leaves it room; a tick further behind would be re-run for a
+/// finding consensus refuses. Giving one up costs the replica's step (the
+/// resync window), not a finding.
+pub(crate) const MAX_LAG_TICKS: u64 = 8;
 
 /// Complete newer ticks after which an incomplete one (a lost message) is
 /// given up rather than waited for.
@@ -109,6 +110,11 @@ impl TickBook {
     /// The world's newest tick, as its tasks tell.
     pub(crate) fn world_tick(&self) -> Option<u64> {
         self.newest_task.map(|(_, t)| t)
+    }
+
+    /// Whether a finding on `tick` of the current run is too late for consensus to take.
+    pub(crate) fn too_late(&self, tick: u64) -> bool {
+        self.world_tick().is_some_and(|newest| tick + MAX_LAG_TICKS < newest)
     }
 
     /// The entry of a frame or body state's tick; none for one too far

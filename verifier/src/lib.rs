@@ -135,6 +135,9 @@ pub struct VerifierStats {
     pub robot_ticks: u64,
     /// Findings published (one per robot-tick).
     pub findings: u64,
+    /// Re-runs whose finding was not sent: the world had moved more than 8
+    /// ticks on, past what consensus takes.
+    pub findings_too_late: u64,
     /// Forward passes run (re-execution and counterfactuals).
     pub forwards: u64,
     /// Robot-ticks whose intent was not compared (none came, the robot was
@@ -144,7 +147,7 @@ pub struct VerifierStats {
     pub missed_frames: u64,
     /// Ticks whose inputs were given up: one never completed (a lost
     /// message), another episode's, or too far behind for consensus to take
-    /// its finding (more than 4 ticks).
+    /// its finding (more than 8 ticks).
     pub inputs_given_up: u64,
     /// Masked frames re-run before their agent's attention summary came
     /// (what it filled unknown): the runner may have left step.
@@ -573,6 +576,12 @@ fn publish(
 ) {
     gather(robot);
     let Some(r) = robot.rerun.take() else { return };
+    if robot.inbox.too_late(r.tick) {
+        // Re-run, but the world has moved on past what consensus takes.
+        stats.findings_too_late += 1;
+        robot.early.retain(|&t, _| t > r.tick || t + 2 * MAX_LAG_TICKS < r.tick);
+        return;
+    }
     // Compared only while its agent drives it by its policy: a robot held or
     // under fallback announces what it does instead (the command alarm checks that).
     let on_policy = r.command.as_ref().is_some_and(|c| c.mode == ControlMode::Policy);
