@@ -10,6 +10,7 @@ use vlaguard_sim_world::camera::Culling;
 use vlaguard_sim_world::{Scenario, SimError};
 
 use crate::cpu::{CpuPerTick, CpuSampler};
+use crate::mesh_eval::quantile;
 
 /// One timed run of one cell size.
 #[derive(Debug, Clone, Serialize)]
@@ -30,7 +31,7 @@ pub struct WorldBenchSize {
     pub unculled: Vec<WorldBenchRun>,
     /// Runs with culling, each right after its baseline.
     pub culled: Vec<WorldBenchRun>,
-    /// Median over the pairs of culled frame ms / unculled frame ms.
+    /// Median (nearest rank) over the pairs of culled frame ms / unculled frame ms.
     pub frame_ratio: f64,
     /// Median over the pairs of culled ticks/s / unculled ticks/s.
     pub ticks_ratio: f64,
@@ -55,7 +56,9 @@ pub fn world_bench(
             }
         }
         let ratio = |f: fn(&BenchRow) -> f64| {
-            median(unculled.iter().zip(&culled).map(|(u, c)| f(&c.bench) / f(&u.bench).max(1e-12)).collect())
+            let pairs: Vec<f64> =
+                unculled.iter().zip(&culled).map(|(u, c)| f(&c.bench) / f(&u.bench).max(1e-12)).collect();
+            quantile(&pairs, 0.5).unwrap_or(f64::NAN)
         };
         let (frame_ratio, ticks_ratio) = (ratio(|b| b.frame_ms), ratio(|b| b.ticks_per_second));
         out.push(WorldBenchSize { robots, unculled, culled, frame_ratio, ticks_ratio });
@@ -83,19 +86,6 @@ fn timed(base: &Scenario, robots: usize, ticks: u64, culling: Culling) -> Result
     })
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -113,12 +103,5 @@ mod tests {
         // The bench thread's CPU is counted as the world's.
         assert!(c.cpu.by_group_ms.get("world (physics, publish)").is_some_and(|&ms| ms > 0.0), "{:?}", c.cpu);
         assert!(c.cpu.total_ms > 0.0 && c.cpu.limit_ticks_per_s > 0.0);
-    }
-
-    #[test]
-    fn the_median_of_the_pairs() {
-        assert_eq!(median(vec![3.0, 1.0, 2.0]), 2.0);
-        assert_eq!(median(vec![4.0, 1.0, 2.0, 3.0]), 2.5);
-        assert!(median(vec![]).is_nan());
     }
 }
