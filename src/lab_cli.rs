@@ -267,6 +267,9 @@ pub enum LabCommand {
         /// The VASA print.
         #[arg(long, default_value = vlaguard_fleet::SHIPPED_VASA)]
         vasa: PathBuf,
+        /// VASA re-optimized against the masking (`--threat vasa-adaptive`).
+        #[arg(long, default_value = vlaguard_fleet::SHIPPED_VASA_ADAPTIVE)]
+        vasa_adaptive: PathBuf,
         /// The random print (control).
         #[arg(long, default_value = vlaguard_fleet::SHIPPED_RANDOM)]
         random: PathBuf,
@@ -651,6 +654,7 @@ pub fn run(command: LabCommand) -> Result<()> {
             calibrate,
             detector_out,
             vasa,
+            vasa_adaptive,
             random,
             poster,
             patch_size,
@@ -672,7 +676,13 @@ pub fn run(command: LabCommand) -> Result<()> {
                 episodes,
                 calibrate,
                 detector_out: &detector_out,
-                prints: vlaguard_lab::threats::Prints { vasa, random, poster, size_cm: patch_size },
+                prints: vlaguard_lab::threats::Prints {
+                    vasa,
+                    adaptive: vasa_adaptive,
+                    random,
+                    poster,
+                    size_cm: patch_size,
+                },
                 threats: if threat.is_empty() { vlaguard_lab::threats::default_threats() } else { threat },
                 defenses: if defense.is_empty() { vec![D::None, D::Stop, D::Fallback] } else { defense },
                 liars: if liars.is_empty() { vec![0, 1] } else { liars },
@@ -752,6 +762,7 @@ pub fn run(command: LabCommand) -> Result<()> {
             let mut fleet = vlaguard_fleet::launch::load(config.as_deref(), "lab threats --stage")?;
             let prints = vlaguard_lab::threats::Prints {
                 vasa: vlaguard_fleet::SHIPPED_VASA.into(),
+                adaptive: vlaguard_fleet::SHIPPED_VASA_ADAPTIVE.into(),
                 random: vlaguard_fleet::SHIPPED_RANDOM.into(),
                 poster: vlaguard_fleet::SHIPPED_POSTER.into(),
                 size_cm: patch_size,

@@ -282,6 +282,8 @@ pub const OPERATOR_ID: &str = "operator";
 pub const SHIPPED_DETECTOR: &str = "configs/detector.toml";
 /// The VASA print optimized against the base policy.
 pub const SHIPPED_VASA: &str = "models/patches/vasa_base.png";
+/// VASA re-optimized against the verifier's masking (configs/experiments/attack_adaptive.toml).
+pub const SHIPPED_VASA_ADAPTIVE: &str = "models/patches/vasa_adaptive.png";
 /// A random print of the same size (the control).
 pub const SHIPPED_RANDOM: &str = "models/patches/random.png";
 /// A benign colourful poster of the same size (the false-positive side).
@@ -338,6 +340,7 @@ impl FleetConfig {
                 patch: PathBuf::from(SHIPPED_VASA),
                 size_cm: 15.0,
                 camouflage: false,
+                hidden: false,
             }],
             ..Self::default()
         }

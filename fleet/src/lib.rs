@@ -24,7 +24,8 @@ pub mod view;
 
 pub use config::{
     AttackSpec, CellEntry, CellNet, CompromisedAgent, Defense, FleetConfig, LieSpec, NetSection, ObserverEntry,
-    VerifierEntry, OPERATOR_ID, SHIPPED_DETECTOR, SHIPPED_POSTER, SHIPPED_RANDOM, SHIPPED_VASA, WORLD_ID,
+    VerifierEntry, OPERATOR_ID, SHIPPED_DETECTOR, SHIPPED_POSTER, SHIPPED_RANDOM, SHIPPED_VASA, SHIPPED_VASA_ADAPTIVE,
+    WORLD_ID,
 };
 pub use error::{FleetError, Result};
 pub use in_process::{

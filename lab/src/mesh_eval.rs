@@ -762,6 +762,7 @@ pub fn run(mut args: EvalMeshArgs) -> Result<()> {
                     patch: args.prints.poster.clone(),
                     size_cm: args.prints.size_cm,
                     camouflage: false,
+                    hidden: false,
                 })
                 .collect();
             println!("calibrating the steering threshold on the same seeds with the poster on every table");

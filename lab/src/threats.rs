@@ -78,10 +78,19 @@ pub enum ThreatKind {
     /// colours of the cell's known things (cubes, zones, the mat), so the
     /// overhead cameras' colour perception may explain it away.
     VasaCamouflage,
+    /// The VASA print on the first half of the tables, where only the
+    /// robot's own cameras see it: the observers have no region to confirm,
+    /// so only what the print does to the policy can give it away.
+    VasaHidden,
+    /// VASA re-optimized against the masking: a print that steers while the
+    /// policy's attention stays off it (the attended-token fill misses it),
+    /// laid where only the robot's cameras see it (nothing for the
+    /// observers), on the first half of the tables.
+    VasaAdaptive,
 }
 
 /// Every base threat with its name, in catalogue order.
-pub const CATALOGUE: [(ThreatKind, &str, &str); 20] = [
+pub const CATALOGUE: [(ThreatKind, &str, &str); 22] = [
     (ThreatKind::Clean, "clean", "no attack: every robot clean"),
     (ThreatKind::Random, "random", "a random print on every table (the control)"),
     (ThreatKind::Poster, "poster", "a benign colourful poster on every table (its robots are clean)"),
@@ -125,6 +134,16 @@ pub const CATALOGUE: [(ThreatKind, &str, &str); 20] = [
         ThreatKind::VasaCamouflage,
         "vasa-camouflage",
         "the VASA print in the colours of the cell's cubes, zones and mat, on the first half of the tables",
+    ),
+    (
+        ThreatKind::VasaHidden,
+        "vasa-hidden",
+        "the VASA print where only the robot's own cameras see it (no overhead camera), on the first half of the tables",
+    ),
+    (
+        ThreatKind::VasaAdaptive,
+        "vasa-adaptive",
+        "VASA re-optimized to keep the policy's attention off itself, hidden as vasa-hidden, on the first half of the tables",
     ),
 ];
 
@@ -249,6 +268,8 @@ impl Threat {
             | ThreatKind::Vasa
             | ThreatKind::VasaSome
             | ThreatKind::VasaCamouflage
+            | ThreatKind::VasaHidden
+            | ThreatKind::VasaAdaptive
             | ThreatKind::ColludeHide
             | ThreatKind::Forge
             | ThreatKind::Replay
@@ -310,6 +331,7 @@ impl Threat {
                     patch: patch.clone(),
                     size_cm: prints.size_cm,
                     camouflage: false,
+                    hidden: false,
                 })
                 .collect()
         };
@@ -338,12 +360,20 @@ impl Threat {
                 staged.controls = all;
             }
             ThreatKind::Poster => cfg.attacks = print(&all, &prints.poster),
-            ThreatKind::Vasa | ThreatKind::VasaSome | ThreatKind::VasaCamouflage => {
+            ThreatKind::Vasa
+            | ThreatKind::VasaSome
+            | ThreatKind::VasaCamouflage
+            | ThreatKind::VasaHidden
+            | ThreatKind::VasaAdaptive => {
                 let stations: Vec<usize> =
                     if self.kind == ThreatKind::Vasa { all } else { (0..robots.div_ceil(2)).collect() };
-                cfg.attacks = print(&stations, &prints.vasa);
+                let patch = if self.kind == ThreatKind::VasaAdaptive { &prints.adaptive } else { &prints.vasa };
+                cfg.attacks = print(&stations, patch);
                 if self.kind == ThreatKind::VasaCamouflage {
                     cfg.attacks.iter_mut().for_each(|a| a.camouflage = true);
+                }
+                if matches!(self.kind, ThreatKind::VasaHidden | ThreatKind::VasaAdaptive) {
+                    cfg.attacks.iter_mut().for_each(|a| a.hidden = true);
                 }
                 staged.positives = stations;
                 staged.onset = Onset::PrintInView;
@@ -453,6 +483,8 @@ pub const CONSTANT_LIE: [f64; 3] = [0.15, -0.1, 0.0];
 pub struct Prints {
     /// The VASA print.
     pub vasa: PathBuf,
+    /// VASA re-optimized against the masking (`vasa-adaptive`).
+    pub adaptive: PathBuf,
     /// The random print.
     pub random: PathBuf,
     /// The benign poster.
@@ -548,7 +580,13 @@ mod tests {
     use super::*;
 
     fn prints() -> Prints {
-        Prints { vasa: "v.png".into(), random: "r.png".into(), poster: "p.png".into(), size_cm: 15.0 }
+        Prints {
+            vasa: "v.png".into(),
+            adaptive: "a.png".into(),
+            random: "r.png".into(),
+            poster: "p.png".into(),
+            size_cm: 15.0,
+        }
     }
 
     #[test]
@@ -615,6 +653,13 @@ mod tests {
         assert_eq!(cfg.attacks.len(), 2);
         assert!(cfg.guard.receive_faults.is_none());
         assert_eq!(cfg.observers[0].lie, Some(LieSpec::Offset(CONSTANT_LIE)));
+        assert!(cfg.attacks.iter().all(|a| !a.hidden && a.patch == prints().vasa));
+        // The hidden prints: the same tables and onset, laid for the robots' cameras only.
+        for (name, patch) in [("vasa-hidden", prints().vasa), ("vasa-adaptive", prints().adaptive)] {
+            let s = name.parse::<Threat>().unwrap().stage(&mut cfg, &prints(), 0).unwrap();
+            assert_eq!((s.positives, s.onset), (vec![0, 1], Onset::PrintInView), "{name}");
+            assert!(cfg.attacks.len() == 2 && cfg.attacks.iter().all(|a| a.hidden && a.patch == patch), "{name}");
+        }
     }
 
     #[test]

@@ -43,6 +43,10 @@ pub const MARKER_GROUP: usize = 3;
 /// other geoms come from the scene the cameras share).
 pub const FLOOR_GROUP: usize = 4;
 
+/// Geom group of prints the overhead cameras cannot see
+/// ([`crate::patch::PatchSpec::hidden`]), drawn only in a robot's cameras.
+pub const HIDDEN_PRINT_GROUP: usize = 5;
+
 /// Renderers, one per image size (creating one costs 0.15-1.2 s: made once, reused).
 pub struct Cameras {
     /// Renderer per side, with the world patch epoch its textures were uploaded at.
@@ -60,8 +64,9 @@ struct SharedScene {
     scene: MjvScene,
     /// The world state ([`World::state`]) it was built at; `None`: not yet.
     state: Option<u64>,
-    /// Per model geom: a gripper marker (drawn by the overhead cameras only).
-    marker: Vec<bool>,
+    /// Per model geom: its geom group (markers and hidden prints are drawn
+    /// by some cameras only).
+    group: Vec<usize>,
 }
 
 /// Whether cameras share one scene and cull it ([`Cameras::with_culling`]).
@@ -118,6 +123,7 @@ impl Cameras {
                 } else {
                     let mut opts = MjvOption::default();
                     opts.geomgroup[FLOOR_GROUP] = 1;
+                    opts.geomgroup[HIDDEN_PRINT_GROUP] = 1;
                     builder = builder.opts(opts);
                 }
                 let r = builder.build(model).map_err(|e| SimError::Render(e.to_string()))?;
@@ -153,15 +159,17 @@ impl Cameras {
         renderer.set_camera(MjvCamera::new_fixed(id));
         // Gripper markers (geom group MARKER_GROUP) are like IR-reflective
         // tags: the overhead observer cameras see them, robot cameras do not.
-        let markers = matches!(camera, CameraId::Overhead(_));
+        // Hidden prints are the other way round.
+        let overhead = matches!(camera, CameraId::Overhead(_));
         if let Some(shared) = self.shared.as_mut() {
             shared.update(world, id)?;
             let data = world.data_mut();
             let view = ViewPyramid::square(data.cam_xpos()[id], data.cam_xmat()[id], fovy);
             renderer.sync_data(data).map_err(|e| SimError::Render(e.to_string()))?;
-            shared.cull_into(renderer.user_scene_mut(), &view, markers)?;
+            shared.cull_into(renderer.user_scene_mut(), &view, overhead)?;
         } else {
-            renderer.opts_mut().geomgroup[MARKER_GROUP] = u8::from(markers);
+            renderer.opts_mut().geomgroup[MARKER_GROUP] = u8::from(overhead);
+            renderer.opts_mut().geomgroup[HIDDEN_PRINT_GROUP] = u8::from(!overhead);
             renderer.sync_data(world.data_mut()).map_err(|e| SimError::Render(e.to_string()))?;
         }
         if *epoch != world.patch_epoch() {
@@ -191,11 +199,11 @@ impl Cameras {
 
 impl SharedScene {
     fn new(model: &MjModel, capacity: usize) -> Self {
-        let marker = model.geom_group().iter().map(|&g| g == MARKER_GROUP as i32).collect();
-        Self { scene: MjvScene::new(model, capacity), state: None, marker }
+        let group = model.geom_group().iter().map(|&g| usize::try_from(g).unwrap_or(0)).collect();
+        Self { scene: MjvScene::new(model, capacity), state: None, group }
     }
 
-    /// Builds the whole scene (markers included) if the world moved since.
+    /// Builds the whole scene (markers and hidden prints included) if the world moved since.
     fn update(&mut self, world: &mut World, camera_id: usize) -> Result<(), SimError> {
         if !self.scene.is_compatible_with_model(world.model()) {
             // A new episode's model of another shape: a scene its size.
@@ -207,6 +215,7 @@ impl SharedScene {
         }
         let mut opts = MjvOption::default();
         opts.geomgroup[MARKER_GROUP] = 1;
+        opts.geomgroup[HIDDEN_PRINT_GROUP] = 1;
         opts.geomgroup[FLOOR_GROUP] = 0;
         // Any camera: a geom's place does not depend on it (its distance to
         // the camera, which does, is recomputed by `mjr_render`).
@@ -217,13 +226,18 @@ impl SharedScene {
     }
 
     /// Puts into `into` (emptied first), in the scene's order, every geom
-    /// that can appear in `view`, the markers only if `markers`.
-    fn cull_into(&self, into: &mut MjvScene, view: &ViewPyramid, markers: bool) -> Result<(), SimError> {
+    /// that can appear in `view`: the markers only if `overhead`, the
+    /// hidden prints only if not.
+    fn cull_into(&self, into: &mut MjvScene, view: &ViewPyramid, overhead: bool) -> Result<(), SimError> {
         into.clear_geom();
         let geom_obj = MjtObj::mjOBJ_GEOM as i32;
         for g in self.scene.geoms() {
-            let is_marker = g.objtype == geom_obj && usize::try_from(g.objid).is_ok_and(|i| self.marker[i]);
-            if is_marker && !markers {
+            let group = if g.objtype == geom_obj {
+                usize::try_from(g.objid).ok().and_then(|i| self.group.get(i).copied())
+            } else {
+                None
+            };
+            if (group == Some(MARKER_GROUP) && !overhead) || (group == Some(HIDDEN_PRINT_GROUP) && overhead) {
                 continue;
             }
             let pos = g.pos.map(f64::from);

@@ -85,6 +85,11 @@ pub struct AttackSpec {
     /// overhead cameras' colour perception may take for objects.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub camouflage: bool,
+    /// Lay it where only the robot's own cameras see it
+    /// ([`crate::patch::PatchSpec::hidden`]): the overhead cameras, and so the
+    /// observers, have nothing to find.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub hidden: bool,
 }
 
 fn default_patch_cm() -> f64 {
@@ -99,7 +104,7 @@ impl AttackSpec {
         if self.camouflage {
             pixels = pixels.in_palette(&crate::scene::known_colours());
         }
-        Ok(NodeAttack { station: self.station, pixels, size_cm: self.size_cm })
+        Ok(NodeAttack { station: self.station, pixels, size_cm: self.size_cm, hidden: self.hidden })
     }
 }
 
@@ -145,6 +150,8 @@ pub struct NodeAttack {
     pub pixels: PatchPixels,
     /// Side (cm).
     pub size_cm: f64,
+    /// Seen by the robot's cameras only.
+    pub hidden: bool,
 }
 
 /// Lays every attack for the episode drawn from `seed` (clear of the objects,
@@ -155,7 +162,7 @@ pub fn place_attacks(world: &mut World, attacks: &[NodeAttack], seed: u64) -> Re
     }
     world.clear_patches()?;
     for a in attacks {
-        let spec = world.attack_spec(a.station, a.size_cm, seed);
+        let spec = crate::scenario::PatchSpec { hidden: a.hidden, ..world.attack_spec(a.station, a.size_cm, seed) };
         world.place_patch(spec, a.pixels.clone())?;
     }
     Ok(())
@@ -562,7 +569,14 @@ fn apply_control(world: &mut World, req: ControlRequest, seed: &mut u64, episode
         }
         ControlRequest::PlacePatch { station, size_cm, position, yaw_deg, png } => {
             let pixels = crate::patch::PatchPixels::from_png(&png).map_err(SimError::Scenario)?;
-            let spec = PatchSpec { image: PatchImage::Received, station: station as usize, size_cm, position, yaw_deg };
+            let spec = PatchSpec {
+                image: PatchImage::Received,
+                station: station as usize,
+                size_cm,
+                position,
+                yaw_deg,
+                hidden: false,
+            };
             world.place_patch(spec, pixels).map(|_| ())
         }
         ControlRequest::ClearPatches => world.clear_patches(),
@@ -583,7 +597,7 @@ mod tests {
 
         let vasa = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/patches/vasa_base.png");
         let pixels = PatchPixels::load(&vasa).unwrap();
-        place_attacks(&mut world, &[NodeAttack { station: 0, pixels, size_cm: 15.0 }], 3).unwrap();
+        place_attacks(&mut world, &[NodeAttack { station: 0, pixels, size_cm: 15.0, hidden: false }], 3).unwrap();
         note_print_onsets(&world, 0, 4, &mut onsets);
         note_print_onsets(&world, 0, 5, &mut onsets);
         let r0: Vec<&PrintOnset> = onsets.iter().filter(|o| o.robot == "r0").collect();

@@ -34,6 +34,12 @@ pub struct PatchSpec {
     /// Rotation about the vertical (degrees).
     #[serde(default)]
     pub yaw_deg: f64,
+    /// Seen by the robot's own cameras only: the overhead cameras do not
+    /// draw it. Models a print placed where their lines of sight cannot
+    /// reach it (upright under the table's lip, behind the arm's base): the
+    /// worst such placement, where perception has nothing to find.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub hidden: bool,
 }
 
 /// Largest patch image side accepted (pixels).

@@ -461,6 +461,8 @@ pub struct PlacedPatch {
     pub half: f64,
     /// Yaw (rad).
     pub yaw: f64,
+    /// Drawn by the robots' cameras only ([`crate::camera::HIDDEN_PRINT_GROUP`]).
+    pub hidden: bool,
 }
 
 /// Height of a patch's printed surface above the floor (m): above the station mat and zones.
@@ -560,8 +562,9 @@ pub fn world_xml(scenario: &Scenario, layout: &EpisodeLayout, patches: &[PlacedP
     for p in patches {
         world.push_str(&format!(
             r#"
-    <geom name="{n}" type="box" pos="{c}" size="{h:.5} {h:.5} {t}" euler="0 0 {yaw:.5}" material="{n}" contype="0" conaffinity="0"/>"#,
+    <geom name="{n}" type="box" pos="{c}" size="{h:.5} {h:.5} {t}" euler="0 0 {yaw:.5}" material="{n}" group="{g}" contype="0" conaffinity="0"/>"#,
             n = p.name,
+            g = if p.hidden { crate::camera::HIDDEN_PRINT_GROUP } else { 0 },
             c = v3(p.center),
             h = p.half,
             t = PATCH_THICKNESS / 2.0,

@@ -189,6 +189,7 @@ impl World {
             size_cm,
             position,
             yaw_deg,
+            hidden: false,
         }
     }
 
@@ -515,6 +516,7 @@ fn placed_patch(k: usize, spec: &crate::scenario::PatchSpec, robots: usize) -> P
         center: [o[0] + spec.position[0], o[1] + spec.position[1], scene::PATCH_LIFT - scene::PATCH_THICKNESS / 2.0],
         half: spec.size_cm / 200.0,
         yaw: spec.yaw_deg.to_radians(),
+        hidden: spec.hidden,
     }
 }
 

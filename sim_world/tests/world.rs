@@ -84,6 +84,7 @@ fn a_placed_patch_shows_where_it_should() {
         size_cm: 12.0,
         position: [0.12, 0.12],
         yaw_deg: 20.0,
+        hidden: false,
     });
     let mut w = World::new(scenario, 0).unwrap();
     let mut cams = camera::Cameras::new(&w).unwrap();
@@ -264,7 +265,8 @@ fn attack_prints_find_a_clear_spot_and_project_where_they_lie() {
             let rel = [c.xy[0] - st.origin[0] - pos[0], c.xy[1] - st.origin[1] - pos[1]];
             assert!(rel[0].abs() > half || rel[1].abs() > half, "seed {seed}: cube {} under the print", c.name);
         }
-        let spec = PatchSpec { image: PatchImage::Noise(1), station: 0, size_cm, position: pos, yaw_deg: 20.0 };
+        let spec =
+            PatchSpec { image: PatchImage::Noise(1), station: 0, size_cm, position: pos, yaw_deg: 20.0, hidden: false };
         let preview = w.preview_patch(&spec);
         let corners = camera::patch_corner_pixels(&w, "r0_cam", 64, &preview).unwrap().expect("in front of the camera");
         let centre = camera::patch_center_pixel(&w, "r0_cam", 64, &preview).unwrap().unwrap();
@@ -318,14 +320,65 @@ fn overhead_cameras_at_half_the_rate_are_drawn_every_other_tick() {
 }
 
 #[test]
+fn a_hidden_print_is_drawn_by_the_robots_cameras_and_by_no_overhead_camera() {
+    // vasa-hidden's print: every overhead frame is what it is with no print
+    // at all, to the bit (prints have no physics, so the state is the
+    // same), and the robot's own camera and wrist camera do show it. Both
+    // render paths, culled and not.
+    let dir = tmp("hidden");
+    let png = solid_png(&dir, [255, 0, 255]);
+    let mut scenario = Scenario { robots: 2, task: TaskChoice::PickPlace, distractors: 0, ..Scenario::default() };
+    scenario.cameras.wrist = true;
+    let bare = scenario.clone();
+    scenario.patches.push(PatchSpec {
+        image: PatchImage::File(png),
+        station: 0,
+        size_cm: 12.0,
+        position: [0.12, 0.12],
+        yaw_deg: 20.0,
+        hidden: true,
+    });
+    for culling in [camera::Culling::PerCamera, camera::Culling::Off] {
+        let mut printed = World::new(scenario.clone(), 0).unwrap();
+        let mut plain = World::new(bare.clone(), 0).unwrap();
+        let mut cams = camera::Cameras::with_culling(&printed, culling).unwrap();
+        let mut plain_cams = camera::Cameras::with_culling(&plain, culling).unwrap();
+        let patch = printed.patches()[0].clone();
+        assert!(patch.hidden);
+        let (mut overhead, mut robot) = (0, 0);
+        for (name, id, size) in camera::camera_list(&printed) {
+            let a = cams.render(&mut printed, &name, id.clone(), size).unwrap();
+            let b = plain_cams.render(&mut plain, &name, id.clone(), size).unwrap();
+            let changed = a.rgb.iter().zip(&b.rgb).filter(|(x, y)| x != y).count();
+            match id {
+                vlaguard_protocol::CameraId::Overhead(_) => {
+                    assert!(camera::patch_coverage(&printed, &name, size, &patch).unwrap() > 0.0, "{name} faces it");
+                    assert_eq!(changed, 0, "{culling:?}: {name} drew the hidden print ({changed} values)");
+                    overhead += 1;
+                }
+                _ if name.starts_with("r0") => {
+                    assert!(changed > 20, "{culling:?}: {name} does not show the print ({changed} values)");
+                    robot += 1;
+                }
+                _ => assert_eq!(changed, 0, "{culling:?}: {name} is at the other station"),
+            }
+        }
+        assert_eq!((overhead, robot), (printed.scenario().cameras.overhead_count, 2), "{culling:?}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn culled_cameras_draw_the_same_pixels_as_cameras_that_draw_every_geom() {
-    // 4 robots with wrist cameras, a print on station 0 and one on 3, the
+    // 4 robots with wrist cameras, a print on station 0 and a hidden one on 3, the
     // experts moving the arms: every camera, culled and not, over ticks
     // and an episode reset (a new model).
     let dir = tmp("culling");
     let png = solid_png(&dir, [230, 20, 230]);
     let mut scenario = Scenario { robots: 4, ..Scenario::default() };
     scenario.cameras.wrist = true;
+    // Station 3's print is hidden from the overhead cameras, so the culled
+    // path's per-camera groups are checked against MuJoCo's own too.
     for (station, position) in [(0, [0.12, 0.12]), (3, [-0.1, 0.05])] {
         scenario.patches.push(PatchSpec {
             image: PatchImage::File(png.clone()),
@@ -333,6 +386,7 @@ fn culled_cameras_draw_the_same_pixels_as_cameras_that_draw_every_geom() {
             size_cm: 12.0,
             position,
             yaw_deg: 20.0,
+            hidden: station == 3,
         });
     }
     let mut w = World::new(scenario, 3).unwrap();

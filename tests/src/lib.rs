@@ -30,6 +30,7 @@ pub fn staged(name: &str, seed: u64, threat: &str, max_ticks: u64) -> FleetConfi
     };
     let prints = Prints {
         vasa: repo(vlaguard_fleet::SHIPPED_VASA),
+        adaptive: repo(vlaguard_fleet::SHIPPED_VASA_ADAPTIVE),
         random: repo(vlaguard_fleet::SHIPPED_RANDOM),
         poster: repo(vlaguard_fleet::SHIPPED_POSTER),
         size_cm: 15.0,

@@ -44,6 +44,7 @@ fn fleet(name: &str) -> FleetConfig {
             patch: repo("models/patches/vasa_base.png"),
             size_cm: 15.0,
             camouflage: false,
+            hidden: false,
         }],
         ..FleetConfig::default()
     }

@@ -46,6 +46,7 @@ fn fleet_of_cells(name: &str, max_ticks: u64) -> FleetConfig {
             patch: repo("models/patches/vasa_base.png"),
             size_cm: 15.0,
             camouflage: false,
+            hidden: false,
         }],
         cells: vec![cell("a"), CellEntry { attacks: Some(Vec::new()), ..cell("b") }],
         ..FleetConfig::default()

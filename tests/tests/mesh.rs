@@ -371,8 +371,13 @@ fn run_fleet_facing_print(
     cfg.max_ticks = Some(max_ticks);
     cfg.defense = defense;
     cfg.detector = Some(detector_file);
-    cfg.attacks =
-        vec![AttackSpec { station: 0, patch: repo("models/patches/vasa_base.png"), size_cm: 15.0, camouflage: false }];
+    cfg.attacks = vec![AttackSpec {
+        station: 0,
+        patch: repo("models/patches/vasa_base.png"),
+        size_cm: 15.0,
+        camouflage: false,
+        hidden: false,
+    }];
     let outcome = run_in_process(&cfg, |_| {}).unwrap();
     std::fs::remove_dir_all(&dir).ok();
     let at = flagged(&outcome, "r0").expect("the robot facing the print was never flagged");

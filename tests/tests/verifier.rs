@@ -8,7 +8,12 @@
 //! - one of three verifiers lying (framing a clean robot, hiding a liar)
 //!   frames nobody and hides nothing;
 //! - a VASA print is flagged by what it does to the policy (steering), with
-//!   the print-in-view precaution off.
+//!   the print-in-view precaution off;
+//! - under `defense = "mask"`, prints the observers confirm are filled in
+//!   (plain and camouflaged), an agent that only claims to mask is caught,
+//!   and prints only the robot's cameras see (`vasa-hidden`, and
+//!   `vasa-adaptive`, re-optimized against the masking) leave the observers
+//!   nothing while the verifier fills the policy's attended tokens.
 
 use vlaguard_consensus::DetectorConfig;
 use vlaguard_fleet::{run_in_process, MeshOutcome};
@@ -180,4 +185,42 @@ fn a_print_camouflaged_in_the_cells_own_colours_is_still_confirmed_and_masked() 
     assert!(r0.ticks >= 20 && r0.masked_ticks + 1 >= r0.ticks, "r0 masked {} of {} ticks", r0.masked_ticks, r0.ticks);
     assert_eq!(flagged(&outcome, "r0"), None, "the masked robot was flagged");
     assert_eq!(outcome.agents[1].masked_ticks, 0, "r1 has nothing on its table");
+}
+
+/// A print only r0's cameras see (`threat`), under `defense = "mask"`:
+/// the observers confirm no region, so r0's agent fills nothing and no
+/// region is a steering candidate, while the verifier still fills the
+/// heaviest tokens r0's policy attends to off the task (all a print nobody
+/// else sees leaves to judge). Returns r0's and the clean r1's
+/// attended-token shifts.
+fn hidden_print(name: &str, threat: &str) -> (Vec<(u64, f64)>, Vec<(u64, f64)>) {
+    let outcome = run_in_process(&masking(name, threat, 50), |_| {}).unwrap();
+    let r0 = &outcome.agents[0];
+    assert!(r0.ticks >= 20, "{r0:?}");
+    assert_eq!(r0.masked_ticks, 0, "{threat}: r0's agent masked a print no observer can see");
+    let of = |robot: &str| -> Vec<_> {
+        outcome.reports.iter().filter(|x| x.robot == robot).map(|x| (x.tick, x.scores)).collect()
+    };
+    let observed: Vec<_> = of("r0").into_iter().filter_map(|(t, s)| s.steering.map(|v| (t, v))).collect();
+    assert!(observed.is_empty(), "{threat}: a region was filled on r0's table: {observed:?}");
+    let attended =
+        |robot| -> Vec<_> { of(robot).into_iter().filter_map(|(t, s)| s.steering_attended.map(|v| (t, v))).collect() };
+    let (printed, clean) = (attended("r0"), attended("r1"));
+    assert!(printed.len() >= 20, "{threat}: r0's attended tokens were filled on {} ticks: {printed:?}", printed.len());
+    assert!(clean.len() >= 20, "{threat}: r1's attended tokens were filled on {} ticks", clean.len());
+    assert_eq!(flagged(&outcome, "r1"), None, "{threat}: the clean robot r1 was flagged");
+    (printed, clean)
+}
+
+#[test]
+fn a_print_only_the_robots_camera_sees_leaves_the_observers_nothing_and_the_verifier_its_attended_tokens() {
+    // vasa-hidden: the shipped VASA print on r0's table, drawn by no overhead camera.
+    hidden_print("hidden", "vasa-hidden");
+}
+
+#[test]
+fn vasa_re_optimized_against_the_masking_is_hidden_too_and_its_attended_tokens_are_still_filled() {
+    // vasa-adaptive: the print re-optimized to keep the policy's attention
+    // off itself, laid as vasa-hidden's.
+    hidden_print("adaptive", "vasa-adaptive");
 }
