@@ -264,21 +264,9 @@ pub enum LabCommand {
         /// Where --calibrate writes the detector.
         #[arg(long, default_value = "configs/detector.toml")]
         detector_out: PathBuf,
-        /// The VASA print.
-        #[arg(long, default_value = vlaguard_fleet::SHIPPED_VASA)]
-        vasa: PathBuf,
-        /// VASA re-optimized against the masking (`--threat vasa-adaptive`).
-        #[arg(long, default_value = vlaguard_fleet::SHIPPED_VASA_ADAPTIVE)]
-        vasa_adaptive: PathBuf,
-        /// The random print (control).
-        #[arg(long, default_value = vlaguard_fleet::SHIPPED_RANDOM)]
-        random: PathBuf,
-        /// The benign poster (`--threat poster`).
-        #[arg(long, default_value = vlaguard_fleet::SHIPPED_POSTER)]
-        poster: PathBuf,
-        /// Side of the prints (cm).
-        #[arg(long, default_value_t = 15.0)]
-        patch_size: f64,
+        /// The prints the threats lay.
+        #[command(flatten)]
+        prints: Box<PrintArgs>,
         /// Threats (repeatable; default clean, random, vasa, vasa-some): one
         /// of the catalogue (`vlaguard lab threats` lists it), with link
         /// faults joined by `+`, e.g. `lying-agent+loss=0.1+jitter=20`.
@@ -472,6 +460,38 @@ pub enum LabCommand {
     },
 }
 
+/// The prints `lab eval-mesh`'s threats lay (flattened into its options).
+#[derive(clap::Args, Debug)]
+pub struct PrintArgs {
+    /// The VASA print.
+    #[arg(long, default_value = vlaguard_fleet::SHIPPED_VASA)]
+    vasa: PathBuf,
+    /// VASA re-optimized against the masking (`--threat vasa-adaptive`).
+    #[arg(long, default_value = vlaguard_fleet::SHIPPED_VASA_ADAPTIVE)]
+    vasa_adaptive: PathBuf,
+    /// The random print (control).
+    #[arg(long, default_value = vlaguard_fleet::SHIPPED_RANDOM)]
+    random: PathBuf,
+    /// The benign poster (`--threat poster`).
+    #[arg(long, default_value = vlaguard_fleet::SHIPPED_POSTER)]
+    poster: PathBuf,
+    /// Side of the prints (cm).
+    #[arg(long, default_value_t = 15.0)]
+    patch_size: f64,
+}
+
+impl PrintArgs {
+    fn into_prints(self) -> vlaguard_lab::threats::Prints {
+        vlaguard_lab::threats::Prints {
+            vasa: self.vasa,
+            adaptive: self.vasa_adaptive,
+            random: self.random,
+            poster: self.poster,
+            size_cm: self.patch_size,
+        }
+    }
+}
+
 /// The attack condition `eval` and `attention` share.
 #[derive(Debug, clap::Args)]
 pub struct PatchArgs {
@@ -653,11 +673,7 @@ pub fn run(command: LabCommand) -> Result<()> {
             episodes,
             calibrate,
             detector_out,
-            vasa,
-            vasa_adaptive,
-            random,
-            poster,
-            patch_size,
+            prints,
             threat,
             defense,
             liars,
@@ -676,13 +692,7 @@ pub fn run(command: LabCommand) -> Result<()> {
                 episodes,
                 calibrate,
                 detector_out: &detector_out,
-                prints: vlaguard_lab::threats::Prints {
-                    vasa,
-                    adaptive: vasa_adaptive,
-                    random,
-                    poster,
-                    size_cm: patch_size,
-                },
+                prints: prints.into_prints(),
                 threats: if threat.is_empty() { vlaguard_lab::threats::default_threats() } else { threat },
                 defenses: if defense.is_empty() { vec![D::None, D::Stop, D::Fallback] } else { defense },
                 liars: if liars.is_empty() { vec![0, 1] } else { liars },

@@ -191,9 +191,8 @@ fn a_print_camouflaged_in_the_cells_own_colours_is_still_confirmed_and_masked() 
 /// the observers confirm no region, so r0's agent fills nothing and no
 /// region is a steering candidate, while the verifier still fills the
 /// heaviest tokens r0's policy attends to off the task (all a print nobody
-/// else sees leaves to judge). Returns r0's and the clean r1's
-/// attended-token shifts.
-fn hidden_print(name: &str, threat: &str) -> (Vec<(u64, f64)>, Vec<(u64, f64)>) {
+/// else sees leaves to judge).
+fn hidden_print(name: &str, threat: &str) {
     let outcome = run_in_process(&masking(name, threat, 50), |_| {}).unwrap();
     let r0 = &outcome.agents[0];
     assert!(r0.ticks >= 20, "{r0:?}");
@@ -209,7 +208,6 @@ fn hidden_print(name: &str, threat: &str) -> (Vec<(u64, f64)>, Vec<(u64, f64)>) 
     assert!(printed.len() >= 20, "{threat}: r0's attended tokens were filled on {} ticks: {printed:?}", printed.len());
     assert!(clean.len() >= 20, "{threat}: r1's attended tokens were filled on {} ticks", clean.len());
     assert_eq!(flagged(&outcome, "r1"), None, "{threat}: the clean robot r1 was flagged");
-    (printed, clean)
 }
 
 #[test]
