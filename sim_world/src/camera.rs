@@ -213,6 +213,10 @@ impl SharedScene {
         if self.state == Some(world.state()) {
             return Ok(());
         }
+        // A model of the same shape may group its geoms otherwise (a print
+        // laid hidden where the last one was not): read the groups afresh.
+        self.group.clear();
+        self.group.extend(world.model().geom_group().iter().map(|&g| usize::try_from(g).unwrap_or(0)));
         let mut opts = MjvOption::default();
         opts.geomgroup[MARKER_GROUP] = 1;
         opts.geomgroup[HIDDEN_PRINT_GROUP] = 1;

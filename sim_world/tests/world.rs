@@ -364,6 +364,19 @@ fn a_hidden_print_is_drawn_by_the_robots_cameras_and_by_no_overhead_camera() {
             }
         }
         assert_eq!((overhead, robot), (printed.scenario().cameras.overhead_count, 2), "{culling:?}");
+        // The same print laid again in plain sight, on the same cameras: a
+        // model of the same shape whose groups changed is drawn as it is now.
+        let mut spec = printed.scenario().patches[0].clone();
+        spec.hidden = false;
+        printed.clear_patches().unwrap();
+        printed.set_patch(spec).unwrap();
+        let name = "overhead0";
+        let id = vlaguard_protocol::CameraId::Overhead(name.into());
+        let size = printed.scenario().cameras.overhead_size;
+        let a = cams.render(&mut printed, name, id.clone(), size).unwrap();
+        let b = plain_cams.render(&mut plain, name, id, size).unwrap();
+        let changed = a.rgb.iter().zip(&b.rgb).filter(|(x, y)| x != y).count();
+        assert!(changed > 20, "{culling:?}: the print laid in plain sight is not drawn ({changed} values)");
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
