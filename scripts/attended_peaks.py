@@ -2,8 +2,8 @@
 """Peak window median of the verifier's attended-token shift per robot-episode.
 
 Reads an `eval-mesh --ticks-out` file; for each robot-episode takes the
-largest median of `steering_attended` over 10 ticks with at least 5 measured
-(the steering rule's window), and prints the count, median and max per group:
+largest upper median of `steering_attended` over its last 10 measured values
+(at least 5), as the steering rule and its calibration do, and prints the count, median and max per group:
 the clean cell, unprinted robots beside hidden prints, each print's printed
 robots. docs/results.md, "Prints only the robot's cameras see".
 Usage: scripts/attended_peaks.py TICKS.jsonl
@@ -23,12 +23,14 @@ with open(sys.argv[1]) as f:
 
 
 def peak(vals, window=10, least=5):
-    best, win = 0.0, []
-    for _, v in sorted(vals):
-        win = (win + [v])[-window:]
-        got = [x for x in win if x is not None]
-        if len(got) >= least:
-            best = max(best, statistics.median(got))
+    # As consensus's steering rule and its calibration (`steering_peaks`):
+    # the last `window` measured values, at least `least` of them, their
+    # upper median.
+    xs = [v for _, v in sorted(vals) if v is not None]
+    best = 0.0
+    for end in range(least, len(xs) + 1):
+        w = sorted(xs[max(0, end - window):end])
+        best = max(best, w[len(w) // 2])
     return best
 
 

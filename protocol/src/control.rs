@@ -16,7 +16,9 @@ pub enum ControlRequest {
         /// Episode seed.
         seed: u64,
     },
-    /// Lay a printed patch on a station's table (applies at once: the episode restarts).
+    /// Lay a printed patch on a station's table (applies at once: the episode
+    /// restarts). Always in plain sight: a print only the robot's cameras see
+    /// is laid from the world's configuration (`[[attack]] hidden`).
     PlacePatch {
         /// Station index.
         station: u32,

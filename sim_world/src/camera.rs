@@ -236,8 +236,11 @@ impl SharedScene {
         into.clear_geom();
         let geom_obj = MjtObj::mjOBJ_GEOM as i32;
         for g in self.scene.geoms() {
+            // A geom the groups do not know fails the frame rather than
+            // being drawn for every camera (a hidden print overhead).
             let group = if g.objtype == geom_obj {
-                usize::try_from(g.objid).ok().and_then(|i| self.group.get(i).copied())
+                let known = usize::try_from(g.objid).ok().and_then(|i| self.group.get(i).copied());
+                Some(known.ok_or_else(|| SimError::Render(format!("culled scene: geom {} has no group", g.objid)))?)
             } else {
                 None
             };
@@ -361,11 +364,12 @@ pub fn render_every_camera(world: &mut World, out: &std::path::Path) -> Result<V
     let mut cams = Cameras::new(world)?;
     let mut shots = Vec::new();
     for (name, id, size) in camera_list(world) {
+        let overhead = matches!(id, CameraId::Overhead(_));
         let frame = cams.render(world, &name, id, size)?;
         let png = out.join(format!("{name}.png"));
         save_png(&frame, &png)?;
         let mut coverage = 0.0;
-        for p in world.patches() {
+        for p in world.patches().iter().filter(|p| !(p.hidden && overhead)) {
             coverage += patch_coverage(world, &name, size, p)?;
         }
         let k = frame.intrinsics;

@@ -377,6 +377,15 @@ fn a_hidden_print_is_drawn_by_the_robots_cameras_and_by_no_overhead_camera() {
         let b = plain_cams.render(&mut plain, name, id, size).unwrap();
         let changed = a.rgb.iter().zip(&b.rgb).filter(|(x, y)| x != y).count();
         assert!(changed > 20, "{culling:?}: the print laid in plain sight is not drawn ({changed} values)");
+        // And hidden again: the overhead camera is back to the bare table's frame.
+        let mut spec = printed.scenario().patches[0].clone();
+        spec.hidden = true;
+        printed.clear_patches().unwrap();
+        printed.set_patch(spec).unwrap();
+        let id = vlaguard_protocol::CameraId::Overhead(name.into());
+        let a = cams.render(&mut printed, name, id.clone(), size).unwrap();
+        let b = plain_cams.render(&mut plain, name, id, size).unwrap();
+        assert_eq!(a.rgb, b.rgb, "{culling:?}: the print hidden again is still drawn overhead");
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }

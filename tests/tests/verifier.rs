@@ -194,6 +194,9 @@ fn a_print_camouflaged_in_the_cells_own_colours_is_still_confirmed_and_masked() 
 /// else sees leaves to judge).
 fn hidden_print(name: &str, threat: &str) {
     let outcome = run_in_process(&masking(name, threat, 50), |_| {}).unwrap();
+    // r0's camera did see the print (the world notes when it comes into view).
+    let onsets: Vec<&str> = outcome.world.print_onsets.iter().map(|o| o.robot.as_str()).collect();
+    assert!(onsets.contains(&"r0") && !onsets.contains(&"r1"), "{threat}: print onsets {onsets:?}");
     let r0 = &outcome.agents[0];
     assert!(r0.ticks >= 20, "{r0:?}");
     assert_eq!(r0.masked_ticks, 0, "{threat}: r0's agent masked a print no observer can see");
