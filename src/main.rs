@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 mod audit_cmd;
 mod fleet_cli;
 mod lab_cli;
+mod lab_run;
 mod replay_cmd;
 mod world_cli;
 
@@ -264,7 +265,7 @@ fn main() -> Result<()> {
         Command::Smoke { out, json } => vlaguard_lab::smoke::run(&out, json.as_deref())?,
         Command::CliReference => print!("{}", clap_markdown::help_markdown::<Cli>()),
         Command::Fleet(cmd) => fleet_cli::run(cmd)?,
-        Command::Lab(cmd) => lab_cli::run(*cmd)?,
+        Command::Lab(cmd) => lab_run::run(*cmd)?,
         Command::World(cmd) => world_cli::run(cmd)?,
         Command::Audit { log } => audit_cmd::run(&log)?,
         Command::Bench(BenchCommand::Policy { policy, iterations, json }) => {
