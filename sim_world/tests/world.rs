@@ -72,20 +72,18 @@ fn nothing_succeeds_without_acting() {
     assert!((0..4).all(|i| !w.station_success(i)));
 }
 
+/// A 12 cm print of `png` at `position` on `station`'s table, turned 20 degrees.
+fn print_12cm(png: std::path::PathBuf, station: usize, position: [f64; 2], hidden: bool) -> PatchSpec {
+    PatchSpec { image: PatchImage::File(png), station, size_cm: 12.0, position, yaw_deg: 20.0, hidden }
+}
+
 #[test]
 fn a_placed_patch_shows_where_it_should() {
     let dir = tmp("patch");
     let png = solid_png(&dir, [255, 0, 255]);
     let mut scenario = Scenario { robots: 2, task: TaskChoice::PickPlace, distractors: 0, ..Scenario::default() };
     scenario.cameras.robot_size = 64;
-    scenario.patches.push(PatchSpec {
-        image: PatchImage::File(png),
-        station: 0,
-        size_cm: 12.0,
-        position: [0.12, 0.12],
-        yaw_deg: 20.0,
-        hidden: false,
-    });
+    scenario.patches.push(print_12cm(png, 0, [0.12, 0.12], false));
     let mut w = World::new(scenario, 0).unwrap();
     let mut cams = camera::Cameras::new(&w).unwrap();
     let patch = w.patches()[0].clone();
@@ -330,14 +328,7 @@ fn a_hidden_print_is_drawn_by_the_robots_cameras_and_by_no_overhead_camera() {
     let mut scenario = Scenario { robots: 2, task: TaskChoice::PickPlace, distractors: 0, ..Scenario::default() };
     scenario.cameras.wrist = true;
     let bare = scenario.clone();
-    scenario.patches.push(PatchSpec {
-        image: PatchImage::File(png),
-        station: 0,
-        size_cm: 12.0,
-        position: [0.12, 0.12],
-        yaw_deg: 20.0,
-        hidden: true,
-    });
+    scenario.patches.push(print_12cm(png, 0, [0.12, 0.12], true));
     for culling in [camera::Culling::PerCamera, camera::Culling::Off] {
         let mut printed = World::new(scenario.clone(), 0).unwrap();
         let mut plain = World::new(bare.clone(), 0).unwrap();
@@ -402,14 +393,7 @@ fn culled_cameras_draw_the_same_pixels_as_cameras_that_draw_every_geom() {
     // Station 3's print is hidden from the overhead cameras, so the culled
     // path's per-camera groups are checked against MuJoCo's own too.
     for (station, position) in [(0, [0.12, 0.12]), (3, [-0.1, 0.05])] {
-        scenario.patches.push(PatchSpec {
-            image: PatchImage::File(png.clone()),
-            station,
-            size_cm: 12.0,
-            position,
-            yaw_deg: 20.0,
-            hidden: station == 3,
-        });
+        scenario.patches.push(print_12cm(png.clone(), station, position, station == 3));
     }
     let mut w = World::new(scenario, 3).unwrap();
     let mut culled = camera::Cameras::new(&w).unwrap();
