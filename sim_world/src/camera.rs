@@ -199,8 +199,8 @@ impl Cameras {
 
 impl SharedScene {
     fn new(model: &MjModel, capacity: usize) -> Self {
-        let group = model.geom_group().iter().map(|&g| usize::try_from(g).unwrap_or(0)).collect();
-        Self { scene: MjvScene::new(model, capacity), state: None, group }
+        // The groups are read with the first state `update` builds.
+        Self { scene: MjvScene::new(model, capacity), state: None, group: Vec::new() }
     }
 
     /// Builds the whole scene (markers and hidden prints included) if the world moved since.
