@@ -30,9 +30,6 @@ pub struct MaskingConfig {
     pub tool_clearance_m: f64,
     /// A confirmed region is kept this many ticks without a fresh confirmation.
     pub hold_ticks: u64,
-    /// Ticks after a missed frame before its intent is compared again (the
-    /// stall watchdog's window and one; verifiers only).
-    pub resync_ticks: u64,
 }
 
 impl Default for MaskingConfig {
@@ -44,7 +41,6 @@ impl Default for MaskingConfig {
             task_clearance_tokens: 1.5,
             tool_clearance_m: 0.04,
             hold_ticks: 5,
-            resync_ticks: 16,
         }
     }
 }

@@ -163,6 +163,15 @@ impl PolicyRunner {
         action.delta_yaw == 0.0 && (z - cfg.lift_m).abs() < 1e-6 && (x.hypot(y) - cfg.step_m).abs() < 1e-5
     }
 
+    /// Ticks after one it did not act on before this runner's action again
+    /// depends on the frames alone: its action blends the chunks of the last
+    /// `action_chunk` ticks (0 with one-step chunks). The stall watchdog's
+    /// state does not count: where it differs, one side takes a recovery
+    /// step, which [`Self::is_recovery_step`] tells and nobody compares.
+    pub fn out_of_step_ticks(&self) -> u64 {
+        u64::try_from(self.policy.meta.model.action_chunk.max(1) - 1).unwrap_or(0)
+    }
+
     /// How many stall recoveries this episode has made.
     pub fn stall_recoveries(&self) -> u32 {
         self.stall.recoveries

@@ -158,8 +158,23 @@ fn assert_liar_flagged_over_faulty_links(name: &str, threat: &str) {
         .reports
         .iter()
         .filter(|r| r.robot == "r0")
-        .map(|r| format!("{} {:?} exec {:?} cmd {:?}", r.tick, r.status, r.scores.execution, r.scores.command))
+        .map(|r| {
+            format!(
+                "{} {:?} exec {:?} cmd {:?} reex {:?} reexatt {:?}",
+                r.tick, r.status, r.scores.execution, r.scores.command, r.scores.reexecution, r.scores.reexecution_attention
+            )
+        })
         .collect();
+    let r0s: Vec<_> = outcome.reports.iter().filter(|r| r.robot == "r0").collect();
+    println!(
+        "DIAG {threat}: r0 reex on {} of {} ticks; exec >= 0.3 on {}",
+        r0s.iter().filter(|r| r.scores.reexecution.is_some()).count(),
+        r0s.len(),
+        r0s.iter().filter(|r| r.scores.execution.is_some_and(|x| x >= 0.3)).count()
+    );
+    for v in &outcome.verifiers {
+        println!("DIAG verifier: {v:?}");
+    }
     assert_eq!(flagged(&outcome, "r0"), None, "{threat}: the clean robot was flagged; its ticks: {r0:#?}");
 }
 

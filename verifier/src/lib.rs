@@ -421,11 +421,11 @@ fn rerun(
         robot.episode = Some(run);
         robot.runner.reset();
         watch.clear(id);
-        // Joined mid-episode: not in step until the watchdog's window has passed.
-        robot.in_step_from = if tick == 0 { 0 } else { tick + cfg.masking.resync_ticks };
+        // Joined mid-episode: in step once the blended chunks are all ours.
+        robot.in_step_from = if tick == 0 { 0 } else { tick + robot.runner.out_of_step_ticks() };
     } else if robot.last_tick.is_some_and(|last| tick != last + 1) {
         stats.missed_frames += 1;
-        robot.in_step_from = tick + cfg.masking.resync_ticks;
+        robot.in_step_from = tick + robot.runner.out_of_step_ticks();
     }
     robot.last_tick = Some(tick);
     let cam = CameraCalibration::of_frame(&frame);
@@ -437,7 +437,7 @@ fn rerun(
         (true, None) => {
             // Its attention never came: what it filled is unknown, so its runner may leave step with ours.
             stats.attention_late += 1;
-            robot.in_step_from = robot.in_step_from.max(tick + cfg.masking.resync_ticks);
+            robot.in_step_from = robot.in_step_from.max(tick + robot.runner.out_of_step_ticks());
             &[]
         }
         (false, _) => &[],
@@ -600,7 +600,7 @@ fn publish(
     // (its inputs came late), so its runner may have left step with ours.
     if r.intent.is_none() {
         stats.intent_late += 1;
-        robot.in_step_from = robot.in_step_from.max(r.tick + cfg.masking.resync_ticks);
+        robot.in_step_from = robot.in_step_from.max(r.tick + robot.runner.out_of_step_ticks());
     }
     let attention_distance = r.announced.as_ref().map(|a| attention_distance(a, &r.attention));
     let mut finding = RobotFinding { robot: id.to_owned(), intent_distance, attention_distance, regions: r.regions };
