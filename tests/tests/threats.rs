@@ -161,20 +161,21 @@ fn assert_liar_flagged_over_faulty_links(name: &str, threat: &str) {
         .map(|r| {
             format!(
                 "{} {:?} exec {:?} cmd {:?} reex {:?} reexatt {:?}",
-                r.tick, r.status, r.scores.execution, r.scores.command, r.scores.reexecution, r.scores.reexecution_attention
+                r.tick,
+                r.status,
+                r.scores.execution,
+                r.scores.command,
+                r.scores.reexecution,
+                r.scores.reexecution_attention
             )
         })
         .collect();
-    let r0s: Vec<_> = outcome.reports.iter().filter(|r| r.robot == "r0").collect();
-    println!(
-        "DIAG {threat}: r0 reex on {} of {} ticks; exec >= 0.3 on {}",
-        r0s.iter().filter(|r| r.scores.reexecution.is_some()).count(),
-        r0s.len(),
-        r0s.iter().filter(|r| r.scores.execution.is_some_and(|x| x >= 0.3)).count()
-    );
-    for v in &outcome.verifiers {
-        println!("DIAG verifier: {v:?}");
-    }
+    // The verifier stays in step over lost frames: a missed tick costs that
+    // tick alone (0 of 80 ticks were compared when each cost a 16-tick
+    // window; 18-39 are now, idle or loaded: docs/notebook/tests.md).
+    let compared = outcome.reports.iter().filter(|r| r.robot == "r0" && r.scores.reexecution.is_some()).count();
+    println!("{threat}: r0 re-executed on {compared} ticks; verifiers: {:?}", outcome.verifiers);
+    assert!(compared >= 8, "{threat}: r0 re-executed on only {compared} ticks; verifiers: {:?}", outcome.verifiers);
     assert_eq!(flagged(&outcome, "r0"), None, "{threat}: the clean robot was flagged; its ticks: {r0:#?}");
 }
 
