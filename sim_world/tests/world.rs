@@ -310,10 +310,10 @@ fn demonstrations_mark_where_the_object_of_interest_appears() {
 fn overhead_cameras_at_half_the_rate_are_drawn_every_other_tick() {
     let mut base = Scenario::default();
     base.cameras.overhead_every_ticks = 2;
-    let row = vlaguard_sim_world::bench::bench_ticks(&base, 1, 4, 0, camera::Culling::PerCamera, || {}).unwrap();
+    let row = vlaguard_sim_world::bench::bench_ticks(&base, 1, 4, 0, camera::Culling::SHIPPED, || {}).unwrap();
     assert_eq!(row.render_split_ms.frames, 4 + 3 * 2, "{row:?}");
     base.cameras.overhead_every_ticks = 1;
-    let row = vlaguard_sim_world::bench::bench_ticks(&base, 1, 4, 0, camera::Culling::PerCamera, || {}).unwrap();
+    let row = vlaguard_sim_world::bench::bench_ticks(&base, 1, 4, 0, camera::Culling::SHIPPED, || {}).unwrap();
     assert_eq!(row.render_split_ms.frames, 4 * 4, "{row:?}");
 }
 
@@ -321,15 +321,15 @@ fn overhead_cameras_at_half_the_rate_are_drawn_every_other_tick() {
 fn a_hidden_print_is_drawn_by_the_robots_cameras_and_by_no_overhead_camera() {
     // vasa-hidden's print: every overhead frame is what it is with no print
     // at all, to the bit (prints have no physics, so the state is the
-    // same), and the robot's own camera and wrist camera do show it. Both
-    // render paths, culled and not.
+    // same), and the robot's own camera and wrist camera do show it. Every
+    // render path: over a still layer, culled, and neither.
     let dir = tmp("hidden");
     let png = solid_png(&dir, [255, 0, 255]);
     let mut scenario = Scenario { robots: 2, task: TaskChoice::PickPlace, distractors: 0, ..Scenario::default() };
     scenario.cameras.wrist = true;
     let bare = scenario.clone();
     scenario.patches.push(print_12cm(png, 0, [0.12, 0.12], true));
-    for culling in [camera::Culling::PerCamera, camera::Culling::Off] {
+    for culling in [camera::Culling::OverStill, camera::Culling::PerCamera, camera::Culling::Off] {
         let mut printed = World::new(scenario.clone(), 0).unwrap();
         let mut plain = World::new(bare.clone(), 0).unwrap();
         let mut cams = camera::Cameras::with_culling(&printed, culling).unwrap();
@@ -384,8 +384,9 @@ fn a_hidden_print_is_drawn_by_the_robots_cameras_and_by_no_overhead_camera() {
 #[test]
 fn culled_cameras_draw_the_same_pixels_as_cameras_that_draw_every_geom() {
     // 4 robots with wrist cameras, a print on station 0 and a hidden one on 3, the
-    // experts moving the arms: every camera, culled and not, over ticks
-    // and an episode reset (a new model).
+    // arms moving: every camera as shipped (culled, the moving geoms drawn
+    // over a still layer) and drawing every geom, over ticks and an episode
+    // reset (a new model).
     let dir = tmp("culling");
     let png = solid_png(&dir, [230, 20, 230]);
     let mut scenario = Scenario { robots: 4, ..Scenario::default() };
@@ -434,6 +435,10 @@ fn culled_cameras_draw_the_same_pixels_as_cameras_that_draw_every_geom() {
     }
     assert_eq!(compared, 12 * list.len());
     assert_eq!(culled.times().frames, full.times().frames);
+    // The fixed cameras (not the wrist ones) drew their still layers once
+    // per model build: at the start and after the reset.
+    let fixed = 4 + w.scenario().cameras.overhead_count as u64;
+    assert_eq!((culled.times().stills, full.times().stills), (2 * fixed, 0));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
