@@ -58,6 +58,10 @@ pub struct Cameras {
     /// Per camera fixed in the world, its picture of the still geoms
     /// ([`Culling::OverStill`]; empty otherwise).
     stills: BTreeMap<String, StillLayer>,
+    /// Per renderer (image side), the camera its last frame was drawn for:
+    /// MuJoCo lays the infinite floor out around the camera its scene was
+    /// last updated for, so a frame's floor depends on the frame before it.
+    last_camera: BTreeMap<u32, usize>,
     culling: Culling,
     /// Where rendering time went, summed over frames.
     times: RenderTimes,
@@ -80,10 +84,22 @@ struct SharedScene {
 /// model build, so a frame draws only the moving geoms over it.
 struct StillLayer {
     /// The world's model build and patch epoch it was drawn at.
-    drawn_at: (u64, u64),
+    drawn_at: StillKey,
     rgb: Vec<u8>,
     /// Distance from the camera per pixel (the far plane where nothing is).
     depth: Vec<f32>,
+}
+
+/// What a still layer holds for: the model build, the prints' textures,
+/// the camera's pose to the bit, and the camera drawn before it on the
+/// same renderer (whose floor layout the scene keeps).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct StillKey {
+    build: u64,
+    patch_epoch: u64,
+    pose_bits: [u64; 12],
+    /// The camera of the frame before on the same renderer.
+    after: Option<usize>,
 }
 
 /// Which geoms of the shared scene a frame draws.
@@ -180,7 +196,14 @@ impl Cameras {
             }
         }
         let shared = cull.then(|| SharedScene::new(model, capacity));
-        Ok(Self { renderers, shared, stills: BTreeMap::new(), culling, times: RenderTimes::default() })
+        Ok(Self {
+            renderers,
+            shared,
+            stills: BTreeMap::new(),
+            last_camera: BTreeMap::new(),
+            culling,
+            times: RenderTimes::default(),
+        })
     }
 
     /// New renderers for `world`'s model (its prints changed), keeping the
@@ -211,16 +234,32 @@ impl Cameras {
         let overhead = matches!(camera, CameraId::Overhead(_));
         let rgb = if let Some(shared) = self.shared.as_mut() {
             shared.update(world, id)?;
-            let view = {
+            let (view, pose_bits) = {
                 let data = world.data_mut();
-                ViewPyramid::square(data.cam_xpos()[id], data.cam_xmat()[id], fovy)
+                let (pos, mat) = (data.cam_xpos()[id], data.cam_xmat()[id]);
+                let mut bits = [0u64; 12];
+                for (b, x) in bits.iter_mut().zip(pos.iter().chain(mat.iter())) {
+                    *b = x.to_bits();
+                }
+                (ViewPyramid::square(pos, mat, fovy), bits)
             };
-            let over_still = self.culling == Culling::OverStill && fixed_view(world.model(), id);
+            // The frame before this one on the same renderer must be a fixed
+            // camera's too, or this frame's floor changes with it.
+            let after = self.last_camera.get(&size).copied();
+            let over_still = self.culling == Culling::OverStill
+                && fixed_view(world.model(), id)
+                && after.is_none_or(|p| fixed_view(world.model(), p));
             if over_still {
-                let drawn_at = (world.build(), world.patch_epoch());
+                let drawn_at = StillKey { build: world.build(), patch_epoch: world.patch_epoch(), pose_bits, after };
                 if self.stills.get(name).is_none_or(|s| s.drawn_at != drawn_at) {
-                    // The floor is drawn by the renderer's own scene (each camera's own).
+                    // The floor is drawn by the renderer's own scene (each
+                    // camera's own), laid out as a frame after `after`'s lays it.
                     renderer.opts_mut().geomgroup[FLOOR_GROUP] = 1;
+                    if let Some(p) = after {
+                        renderer.set_camera(MjvCamera::new_fixed(p));
+                        renderer.sync_data(world.data_mut()).map_err(|e| SimError::Render(e.to_string()))?;
+                        renderer.set_camera(MjvCamera::new_fixed(id));
+                    }
                     draw((renderer, epoch), world, shared, &view, overhead, Layer::Still, &mut self.times)?;
                     let still = StillLayer {
                         drawn_at,
@@ -263,6 +302,7 @@ impl Cameras {
             rgb
         };
         self.times.frames += 1;
+        self.last_camera.insert(size, id);
         Ok(Frame {
             camera,
             tick: world.tick(),
@@ -322,14 +362,15 @@ fn draw(
 }
 
 /// Puts the still layer under a frame of the moving geoms: each pixel is
-/// the nearer surface's (the moving one's where they meet, as MuJoCo, which
-/// draws the world's geoms first, would).
+/// the nearer surface's, the still one's where both lie at the same depth
+/// (a cube flat on a mat): so the frames that draw every geom have it
+/// (checked over whole episodes by `examples/still_layer_check.rs`).
 fn over(rgb: &mut [u8], depth: &[f32], still: &StillLayer) -> Result<(), SimError> {
     if rgb.len() != still.rgb.len() || depth.len() != still.depth.len() || rgb.len() != 3 * depth.len() {
         return Err(SimError::Render("still layer of another size".into()));
     }
     for (i, (&d, &s)) in depth.iter().zip(&still.depth).enumerate() {
-        if d > s {
+        if d >= s {
             rgb[3 * i..3 * i + 3].copy_from_slice(&still.rgb[3 * i..3 * i + 3]);
         }
     }

@@ -381,16 +381,16 @@ fn a_hidden_print_is_drawn_by_the_robots_cameras_and_by_no_overhead_camera() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-#[test]
-fn culled_cameras_draw_the_same_pixels_as_cameras_that_draw_every_geom() {
-    // 4 robots with wrist cameras, a print on station 0 and a hidden one on 3, the
-    // arms moving: every camera as shipped (culled, the moving geoms drawn
-    // over a still layer) and drawing every geom, over ticks and an episode
-    // reset (a new model).
-    let dir = tmp("culling");
+/// 4 robots, a print on station 0 and a hidden one on 3, the arms moving:
+/// every camera as shipped (culled, the moving geoms drawn over a still
+/// layer) and drawing every geom, over ticks and an episode reset (a new
+/// model), max difference 0; returns the still layers drawn and the number
+/// of cameras that can have one.
+fn shipped_cameras_draw_what_every_geom_draws(wrist: bool) -> (u64, u64) {
+    let dir = tmp(if wrist { "culling-wrist" } else { "culling" });
     let png = solid_png(&dir, [230, 20, 230]);
     let mut scenario = Scenario { robots: 4, ..Scenario::default() };
-    scenario.cameras.wrist = true;
+    scenario.cameras.wrist = wrist;
     // Station 3's print is hidden from the overhead cameras, so the culled
     // path's per-camera groups are checked against MuJoCo's own too.
     for (station, position) in [(0, [0.12, 0.12]), (3, [-0.1, 0.05])] {
@@ -400,7 +400,7 @@ fn culled_cameras_draw_the_same_pixels_as_cameras_that_draw_every_geom() {
     let mut culled = camera::Cameras::new(&w).unwrap();
     let mut full = camera::Cameras::with_culling(&w, camera::Culling::Off).unwrap();
     let list = camera::camera_list(&w);
-    assert_eq!(list.len(), 4 * 2 + w.scenario().cameras.overhead_count);
+    assert_eq!(list.len(), 4 * (1 + usize::from(wrist)) + w.scenario().cameras.overhead_count);
     let mut compared = 0;
     for step in 0..12 {
         if step == 8 {
@@ -435,11 +435,27 @@ fn culled_cameras_draw_the_same_pixels_as_cameras_that_draw_every_geom() {
     }
     assert_eq!(compared, 12 * list.len());
     assert_eq!(culled.times().frames, full.times().frames);
-    // The fixed cameras (not the wrist ones) drew their still layers once
-    // per model build: at the start and after the reset.
-    let fixed = 4 + w.scenario().cameras.overhead_count as u64;
-    assert_eq!((culled.times().stills, full.times().stills), (2 * fixed, 0));
+    assert_eq!(full.times().stills, 0);
     std::fs::remove_dir_all(&dir).unwrap();
+    (culled.times().stills, 4 + w.scenario().cameras.overhead_count as u64)
+}
+
+#[test]
+fn culled_cameras_draw_the_same_pixels_as_cameras_that_draw_every_geom() {
+    // Every fixed camera draws its still layer once per model build (at the
+    // start and after the reset), and once more on the second tick for the
+    // first camera of each renderer, whose frame then follows another's.
+    let (stills, fixed) = shipped_cameras_draw_what_every_geom_draws(false);
+    assert_eq!(stills, 2 * fixed + 2, "{stills} still layers for {fixed} fixed cameras");
+}
+
+#[test]
+fn after_a_wrist_cameras_frame_a_fixed_camera_draws_every_geom_itself() {
+    // A robot camera's frame follows a wrist camera's (moving) on the same
+    // renderer, so its floor changes with it: no still layer there; the
+    // overhead cameras still have theirs.
+    let (stills, fixed) = shipped_cameras_draw_what_every_geom_draws(true);
+    assert!(stills > 0 && stills < 2 * fixed, "{stills} still layers for {fixed} fixed cameras");
 }
 
 /// The SHA-256 of seed 7's 2-robot trajectory below (every state vector's
