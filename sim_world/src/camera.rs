@@ -97,6 +97,27 @@ pub struct RenderTimes {
     pub copy: f64,
 }
 
+/// Mesa's software GL on this machine (llvmpipe, Mesa 22.3.6) is not safe
+/// with two threads of one process drawing, each into its own context, at
+/// once: two in-process worlds (the tests' meshes) crashed inside
+/// `swrast_dri` in one world's `mjr_render` while the other read its pixels
+/// back (a SIGSEGV under load, with both backtraces in
+/// docs/notebook/tests.md). So every GL call of this crate holds this lock:
+/// renderers are made, drawn, read and dropped one at a time per process.
+/// A world in its own process, as `fleet up` runs it, never waits on it.
+pub(crate) fn gl_lock() -> std::sync::MutexGuard<'static, ()> {
+    static GL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    GL.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+impl Drop for Cameras {
+    fn drop(&mut self) {
+        // Freeing a renderer's GL context is a GL call too.
+        let _gl = gl_lock();
+        self.renderers.clear();
+    }
+}
+
 impl Cameras {
     /// Creates the renderers a world's cameras need, culling per camera.
     pub fn new(world: &World) -> Result<Self, SimError> {
@@ -105,6 +126,7 @@ impl Cameras {
 
     /// Creates the renderers a world's cameras need, culling or not.
     pub fn with_culling(world: &World, culling: Culling) -> Result<Self, SimError> {
+        let _gl = gl_lock();
         let model = world.model();
         let cull = culling == Culling::PerCamera;
         // Room for the whole scene: every geom and site, and MuJoCo's decorations.
@@ -151,6 +173,7 @@ impl Cameras {
 
     /// Renders camera `name` (an MJCF camera name) as a protocol frame.
     pub fn render(&mut self, world: &mut World, name: &str, camera: CameraId, size: u32) -> Result<Frame, SimError> {
+        let _gl = gl_lock();
         let ms = |t: std::time::Instant| t.elapsed().as_secs_f64() * 1e3;
         let started = std::time::Instant::now();
         let (id, pose, fovy) = world.camera_pose(name)?;

@@ -72,6 +72,8 @@ pub fn render_smoke(png: &Path, steps: usize, image_size: u32) -> Result<RenderS
     let after = data.xpos()[cube][2];
 
     let size = image_size as usize;
+    // Made, drawn and dropped under the process's GL lock (`camera::gl_lock`).
+    let _gl = crate::camera::gl_lock();
     let mut renderer = MjRenderer::builder()
         .width(image_size)
         .height(image_size)
