@@ -11,20 +11,13 @@ PKG=${PKG:?the package, e.g. vlaguard-tests}
 TEST=${TEST:?the test binary, e.g. verifier}
 RUNS=${RUNS:-40}
 OUT=${OUT:-out/crash}
-HOGS=${HOGS:-$(nproc)}
 command -v gdb > /dev/null || { echo "[crash] gdb is missing (apt-get install gdb)"; exit 1; }
 bin=$(cargo test --no-run --locked -q -p "$PKG" --test "$TEST" --message-format=json \
-  | python3 -c 'import json,sys; print([m["executable"] for m in map(json.loads, sys.stdin) if m.get("reason") == "compiler-artifact" and m.get("executable")][-1])')
+  | TEST="$TEST" python3 -c 'import json, os, sys; print(next(m["executable"] for m in map(json.loads, sys.stdin) if m.get("reason") == "compiler-artifact" and m.get("executable") and m["target"]["name"] == os.environ["TEST"] and "test" in m["target"]["kind"]))')
 mkdir -p "$OUT"
 OUT=$(cd "$OUT" && pwd)
 ulimit -c unlimited
-export OMP_WAIT_POLICY=PASSIVE
-hogs=()
-for _ in $(seq 1 "$HOGS"); do
-  bash -c 'while :; do :; done' &
-  hogs+=($!)
-done
-trap 'kill "${hogs[@]}" 2>/dev/null || true' EXIT
+source scripts/hogs.sh
 echo "[crash] $bin, $RUNS runs beside $HOGS busy loops; cores in $OUT"
 for run in $(seq 1 "$RUNS"); do
   t0=$(date +%s)
@@ -44,6 +37,6 @@ for run in $(seq 1 "$RUNS"); do
     fi
     exit 1
   fi
-  rm -f "$OUT/run-$run.log"
+  if [ "$rc" -eq 0 ]; then rm -f "$OUT/run-$run.log"; else echo "[crash] run $run failed without a signal; output kept in $OUT/run-$run.log"; fi
 done
 echo "[crash] no crash in $RUNS runs"

@@ -10,20 +10,13 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 RUNS=${RUNS:-10}
 OUT=${OUT:-out/load}
-HOGS=${HOGS:-$(nproc)}
 TESTS=${TESTS:-"vlaguard-tests:mesh vlaguard-tests:threats vlaguard-tests:attacks vlaguard-tests:cells \
 vlaguard-tests:secure_transport vlaguard-tests:intent_mesh vlaguard-tests:world_node \
 vlaguard-tests:observer_perception vlaguard-tests:verifier vlaguard-protocol:receive_faults \
 vlaguard:fleet vlaguard:cells_cli vlaguard:flood vlaguard:record_replay vlaguard:hosts vlaguard:red_team \
 vlaguard:sweeps vlaguard:view vlaguard:benches"}
-export OMP_WAIT_POLICY=PASSIVE
 mkdir -p "$OUT"
-hogs=()
-for _ in $(seq 1 "$HOGS"); do
-  bash -c 'while :; do :; done' &
-  hogs+=($!)
-done
-trap 'kill "${hogs[@]}" 2>/dev/null || true' EXIT
+source scripts/hogs.sh
 echo "[load] $HOGS CPU hogs: ${hogs[*]}"
 pass=0; fail=0
 for run in $(seq 1 "$RUNS"); do
