@@ -94,11 +94,12 @@ fn bench_mesh_reports_latency_against_raw_zenoh_per_fleet_size() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// `world bench` times every size twice, the cameras culling and, right
-/// before, not (the baseline of the same run), and reports each run's CPU
-/// from the OS; a culled cell of 4 robots or more draws fewer geoms than the baseline.
+/// `world bench` times every size twice, the cameras as shipped and, right
+/// before, not culling (the baseline of the same run), and reports each
+/// run's CPU from the OS; a shipped cell of 4 robots or more draws fewer
+/// geoms than the baseline.
 #[test]
-fn world_bench_times_each_size_culled_against_unculled_with_its_cpu() {
+fn world_bench_times_each_size_as_shipped_against_unculled_with_its_cpu() {
     let dir = tmp("worldbench");
     let json = dir.join("world.json");
     let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
@@ -108,13 +109,17 @@ fn world_bench_times_each_size_culled_against_unculled_with_its_cpu() {
         .unwrap();
     let out = String::from_utf8_lossy(&run.stdout);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    assert!(out.contains("culled / unculled") && out.contains("8 robots: frame ms x"), "{out}");
+    assert!(out.contains("over-still / off") && out.contains("8 robots: frame ms x"), "{out}");
     let sizes: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let sizes = sizes.as_array().unwrap();
     assert_eq!(sizes.iter().map(|s| s["robots"].as_u64().unwrap()).collect::<Vec<_>>(), [1, 2, 4, 8]);
     for s in sizes {
-        let (u, c) = (&s["unculled"][0], &s["culled"][0]);
-        assert_eq!((u["bench"]["culled"].as_bool(), c["bench"]["culled"].as_bool()), (Some(false), Some(true)), "{s}");
+        let (u, c) = (&s["baseline"][0], &s["shipped"][0]);
+        assert_eq!(
+            (u["bench"]["culling"].as_str(), c["bench"]["culling"].as_str()),
+            (Some("off"), Some("over-still")),
+            "{s}"
+        );
         let geoms = |r: &serde_json::Value| r["bench"]["render_split_ms"]["geoms"].as_u64().unwrap();
         // One robot's camera sees its whole cell; from 4 robots on, a robot camera sees a part.
         let robots = s["robots"].as_u64().unwrap();
@@ -129,5 +134,9 @@ fn world_bench_times_each_size_culled_against_unculled_with_its_cpu() {
         Command::new(env!("CARGO_BIN_EXE_vlaguard")).args(["world", "bench", "--pairs", "0"]).output().unwrap();
     let err = String::from_utf8_lossy(&refused.stderr);
     assert!(!refused.status.success() && err.contains("--pairs"), "{err}");
+    let refused =
+        Command::new(env!("CARGO_BIN_EXE_vlaguard")).args(["world", "bench", "--baseline", "none"]).output().unwrap();
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && err.contains("--baseline"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -7,6 +7,7 @@ use anyhow::Result;
 use clap::Subcommand;
 use serde::Serialize;
 use vlaguard_node::write_json;
+use vlaguard_sim_world::camera::Culling;
 use vlaguard_sim_world::{bench, camera, Scenario, World};
 
 /// World subcommands.
@@ -29,18 +30,22 @@ pub enum WorldCommand {
         json: Option<PathBuf>,
     },
     /// Ticks per second with all cameras rendered, for 1, 2, 4 and 8 robots:
-    /// each size with the cameras culling (each draws only what can appear
-    /// in it) and, alternated in the same run, without (every geom in every
-    /// camera: the baseline), with the CPU the OS counted per tick.
+    /// each size with the cameras as shipped (each draws only what can
+    /// appear in it, the moving geoms over a still layer) and, alternated in
+    /// the same run, as the baseline, with the CPU the OS counted per tick.
     ///
     /// Example: `vlaguard world bench --ticks 100 --pairs 3 --scenario scenarios/low_detail.toml`
     Bench {
         /// Ticks timed per run.
         #[arg(long, default_value_t = 100)]
         ticks: u64,
-        /// Alternated pairs of runs (unculled, then culled) per size.
+        /// Alternated pairs of runs (baseline, then shipped) per size.
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=50))]
         pairs: u64,
+        /// The baseline: `off`, every geom in every camera (the frames before
+        /// culling), or `per-camera`, culled but every geom drawn every frame.
+        #[arg(long, default_value = "off", value_parser = ["off", "per-camera"])]
+        baseline: String,
         /// The cell each size is made from (its robots replaced), e.g. with
         /// coarser `[cameras.detail]` (default: the built-in cell).
         #[arg(long)]
@@ -65,13 +70,14 @@ pub enum WorldCommand {
 pub fn run(cmd: WorldCommand) -> Result<()> {
     match cmd {
         WorldCommand::Render { scenario, out, seed, json } => render(&scenario, &out, seed, json.as_deref()),
-        WorldCommand::Bench { ticks, pairs, scenario, json } => {
+        WorldCommand::Bench { ticks, pairs, baseline, scenario, json } => {
             let base = scenario.as_deref().map(Scenario::load).transpose()?.unwrap_or_default();
+            let baseline = if baseline == "per-camera" { Culling::PerCamera } else { Culling::Off };
             println!(
-                "{:>6} {:>7} {:>6} {:>8} {:>8} {:>11} {:>9} {:>7} {:>7} {:>7} {:>8} {:>8} {:>8} {:>7} {:>6}",
+                "{:>6} {:>7} {:>10} {:>8} {:>8} {:>11} {:>9} {:>7} {:>7} {:>7} {:>8} {:>8} {:>8} {:>7} {:>6}",
                 "robots",
                 "cameras",
-                "culled",
+                "culling",
                 "ticks/s",
                 "frame ms",
                 "geoms/frame",
@@ -90,15 +96,16 @@ pub fn run(cmd: WorldCommand) -> Result<()> {
                 &[1, 2, 4, 8],
                 ticks,
                 pairs as usize,
-                |_, _, run| {
+                baseline,
+                |_, run| {
                     let (r, cpu) = (&run.bench, &run.cpu);
                     let split = &r.render_split_ms;
                     let frames_per_tick = split.frames as f64 / r.ticks.max(1) as f64;
                     println!(
-                    "{:>6} {:>7} {:>6} {:>8.1} {:>8.2} {:>11.1} {:>9.2} {:>7.2} {:>7.2} {:>7.2} {:>8.2} {:>8.1} {:>8.1} {:>7.1} {:>5.0}%",
+                    "{:>6} {:>7} {:>10} {:>8.1} {:>8.2} {:>11.1} {:>9.2} {:>7.2} {:>7.2} {:>7.2} {:>8.2} {:>8.1} {:>8.1} {:>7.1} {:>5.0}%",
                     r.robots,
                     r.cameras,
-                    if r.culled { "yes" } else { "no" },
+                    r.culling.name(),
                     r.ticks_per_second,
                     r.frame_ms,
                     split.geoms as f64 / frames_per_tick.max(1e-9),
@@ -114,7 +121,7 @@ pub fn run(cmd: WorldCommand) -> Result<()> {
                 );
                 },
             )?;
-            println!("culled / unculled, the median of {pairs} alternated pair(s):");
+            println!("{} / {}, the median of {pairs} alternated pair(s):", Culling::SHIPPED.name(), baseline.name());
             for s in &sizes {
                 println!("  {} robots: frame ms x{:.3}, ticks/s x{:.3}", s.robots, s.frame_ratio, s.ticks_ratio);
             }

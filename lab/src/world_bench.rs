@@ -1,7 +1,7 @@
 //! `vlaguard world bench`: the cell's ticks/s and what a camera frame costs,
-//! with the cameras culling (each draws only the geoms that can appear in
-//! it) and, in the same run, without (every geom in every camera, the frames
-//! before culling): alternated per size, so each ratio has its own baseline.
+//! with the cameras as shipped ([`Culling::SHIPPED`]) and, in the same run,
+//! as a baseline (by default every geom in every camera, the frames before
+//! culling): alternated per size, so each ratio has its own baseline.
 //! Each run's CPU from the OS, by thread group, and the machine's limit.
 
 use serde::Serialize;
@@ -22,46 +22,47 @@ pub struct WorldBenchRun {
     pub cpu: CpuPerTick,
 }
 
-/// A size's runs, culled and not, and their ratios (medians of the pairs).
+/// A size's runs, shipped and baseline, and their ratios (medians of the pairs).
 #[derive(Debug, Clone, Serialize)]
 pub struct WorldBenchSize {
     /// Robots in the cell.
     pub robots: usize,
-    /// Runs without culling (the baseline), in order.
-    pub unculled: Vec<WorldBenchRun>,
-    /// Runs with culling, each right after its baseline.
-    pub culled: Vec<WorldBenchRun>,
-    /// Median (nearest rank) over the pairs of culled frame ms / unculled frame ms.
+    /// Runs of the baseline, in order.
+    pub baseline: Vec<WorldBenchRun>,
+    /// Runs as shipped, each right after its baseline.
+    pub shipped: Vec<WorldBenchRun>,
+    /// Median (nearest rank) over the pairs of shipped frame ms / baseline frame ms.
     pub frame_ratio: f64,
-    /// Median over the pairs of culled ticks/s / unculled ticks/s.
+    /// Median over the pairs of shipped ticks/s / baseline ticks/s.
     pub ticks_ratio: f64,
 }
 
-/// Runs `pairs` alternated pairs (unculled, then culled) of `ticks` ticks per size.
+/// Runs `pairs` alternated pairs (`baseline`, then shipped) of `ticks` ticks per size.
 pub fn world_bench(
     base: &Scenario,
     sizes: &[usize],
     ticks: u64,
     pairs: usize,
-    mut progress: impl FnMut(usize, bool, &WorldBenchRun),
+    baseline: Culling,
+    mut progress: impl FnMut(usize, &WorldBenchRun),
 ) -> Result<Vec<WorldBenchSize>, SimError> {
     let mut out = Vec::new();
     for &robots in sizes {
-        let (mut unculled, mut culled) = (Vec::new(), Vec::new());
+        let (mut base_runs, mut shipped) = (Vec::new(), Vec::new());
         for _ in 0..pairs.max(1) {
-            for culling in [Culling::Off, Culling::PerCamera] {
+            for (culling, into) in [(baseline, &mut base_runs), (Culling::SHIPPED, &mut shipped)] {
                 let run = timed(base, robots, ticks, culling)?;
-                progress(robots, culling == Culling::PerCamera, &run);
-                if culling == Culling::Off { &mut unculled } else { &mut culled }.push(run);
+                progress(robots, &run);
+                into.push(run);
             }
         }
         let ratio = |f: fn(&BenchRow) -> f64| {
             let pairs: Vec<f64> =
-                unculled.iter().zip(&culled).map(|(u, c)| f(&c.bench) / f(&u.bench).max(1e-12)).collect();
+                base_runs.iter().zip(&shipped).map(|(u, c)| f(&c.bench) / f(&u.bench).max(1e-12)).collect();
             quantile(&pairs, 0.5).unwrap_or(f64::NAN)
         };
         let (frame_ratio, ticks_ratio) = (ratio(|b| b.frame_ms), ratio(|b| b.ticks_per_second));
-        out.push(WorldBenchSize { robots, unculled, culled, frame_ratio, ticks_ratio });
+        out.push(WorldBenchSize { robots, baseline: base_runs, shipped, frame_ratio, ticks_ratio });
     }
     Ok(out)
 }
@@ -92,11 +93,11 @@ mod tests {
 
     #[test]
     fn a_small_cell_is_timed_culled_and_not_with_its_cpu() {
-        let sizes = world_bench(&Scenario::default(), &[2], 3, 1, |_, _, _| {}).unwrap();
+        let sizes = world_bench(&Scenario::default(), &[2], 3, 1, Culling::Off, |_, _| {}).unwrap();
         let s = &sizes[0];
-        assert_eq!((s.robots, s.unculled.len(), s.culled.len()), (2, 1, 1));
-        let (u, c) = (&s.unculled[0], &s.culled[0]);
-        assert!(!u.bench.culled && c.bench.culled);
+        assert_eq!((s.robots, s.baseline.len(), s.shipped.len()), (2, 1, 1));
+        let (u, c) = (&s.baseline[0], &s.shipped[0]);
+        assert_eq!((u.bench.culling, c.bench.culling), (Culling::Off, Culling::SHIPPED));
         assert_eq!(u.bench.render_split_ms.frames, c.bench.render_split_ms.frames);
         assert!(c.bench.render_split_ms.geoms < u.bench.render_split_ms.geoms, "{c:?} against {u:?}");
         assert!(s.frame_ratio.is_finite() && s.frame_ratio > 0.0);

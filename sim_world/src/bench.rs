@@ -28,8 +28,8 @@ pub struct BenchRow {
     pub render_split_ms: crate::camera::RenderTimes,
     /// Milliseconds per tick in physics, IK and the experts.
     pub physics_ms: f64,
-    /// Whether each camera drew only what can appear in it.
-    pub culled: bool,
+    /// How the cameras chose what to draw.
+    pub culling: Culling,
     /// Milliseconds per camera frame (render time / frames).
     pub frame_ms: f64,
 }
@@ -84,10 +84,11 @@ pub fn bench_ticks(
                 scene: per(t.scene),
                 draw: per(t.draw),
                 copy: per(t.copy),
+                stills: t.stills,
             }
         },
         physics_ms: physics * 1e3 / ticks as f64,
-        culled: culling == Culling::PerCamera,
+        culling,
         frame_ms: render * 1e3 / cams.times().frames.max(1) as f64,
     })
 }

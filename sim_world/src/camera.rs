@@ -55,6 +55,14 @@ pub struct Cameras {
     /// every camera, each of which draws only the geoms that can appear in
     /// it (`None`: every camera builds and draws the whole scene itself).
     shared: Option<SharedScene>,
+    /// Per camera fixed in the world, its picture of the still geoms
+    /// ([`Culling::OverStill`]; empty otherwise).
+    stills: BTreeMap<String, StillLayer>,
+    /// Per renderer (image side), the camera its last frame was drawn for:
+    /// MuJoCo lays the infinite floor out around the camera its scene was
+    /// last updated for, so a frame's floor depends on the frame before it.
+    last_camera: BTreeMap<u32, usize>,
+    culling: Culling,
     /// Where rendering time went, summed over frames.
     times: RenderTimes,
 }
@@ -67,17 +75,70 @@ struct SharedScene {
     /// Per model geom: its geom group (markers and hidden prints are drawn
     /// by some cameras only).
     group: Vec<usize>,
+    /// Per model geom: whether its body can move (is not welded to the world).
+    moving: Vec<bool>,
+}
+
+/// What a camera fixed in the world sees of the still geoms (the floor,
+/// mats, zones, arm bases, prints), with each pixel's depth: drawn once per
+/// model build, so a frame draws only the moving geoms over it.
+struct StillLayer {
+    /// The world's model build and patch epoch it was drawn at.
+    drawn_at: StillKey,
+    rgb: Vec<u8>,
+    /// Distance from the camera per pixel (the far plane where nothing is).
+    depth: Vec<f32>,
+}
+
+/// What a still layer holds for: the model build, the prints' textures,
+/// the camera's pose to the bit, and the camera drawn before it on the
+/// same renderer (whose floor layout the scene keeps).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct StillKey {
+    build: u64,
+    patch_epoch: u64,
+    pose_bits: [u64; 12],
+    /// The camera of the frame before on the same renderer.
+    after: Option<usize>,
+}
+
+/// Which geoms of the shared scene a frame draws.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Layer {
+    All,
+    Still,
+    Moving,
 }
 
 /// Whether cameras share one scene and cull it ([`Cameras::with_culling`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Culling {
-    /// Each camera draws only the geoms that can appear in it (the default:
-    /// the same pixels for a fraction of the cost).
+    /// As [`Culling::PerCamera`], and a camera fixed in the world draws the
+    /// still geoms once per model build and, each frame, only the moving
+    /// ones over that picture, nearest surface winning (the default: the
+    /// scene has no shadows, reflections or transparency, so each pixel is
+    /// its nearest surface's, whichever pass drew it).
+    OverStill,
+    /// Each camera draws only the geoms that can appear in it, every frame.
     PerCamera,
     /// Each camera draws every geom, as before culling: the reference
     /// culled frames are checked and timed against.
     Off,
+}
+
+impl Culling {
+    /// What [`Cameras::new`] uses.
+    pub const SHIPPED: Culling = Culling::OverStill;
+
+    /// Its name in tables and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::OverStill => "over-still",
+            Self::PerCamera => "per-camera",
+            Self::Off => "off",
+        }
+    }
 }
 
 /// Where a camera's frame time goes, summed over frames (ms): what a
@@ -93,8 +154,10 @@ pub struct RenderTimes {
     pub scene: f64,
     /// Drawing it in software GL and reading the pixels back.
     pub draw: f64,
-    /// Copying the pixels into the frame.
+    /// Copying the pixels into the frame (and laying it over its still layer).
     pub copy: f64,
+    /// Still layers drawn (one per fixed camera and model build, [`Culling::OverStill`]).
+    pub stills: u64,
 }
 
 /// Mesa's software GL on this machine (llvmpipe, Mesa 22.3.6) is not safe
@@ -119,22 +182,24 @@ impl Drop for Cameras {
 }
 
 impl Cameras {
-    /// Creates the renderers a world's cameras need, culling per camera.
+    /// Creates the renderers a world's cameras need, in the shipped mode.
     pub fn new(world: &World) -> Result<Self, SimError> {
-        Self::with_culling(world, Culling::PerCamera)
+        Self::with_culling(world, Culling::SHIPPED)
     }
 
     /// Creates the renderers a world's cameras need, culling or not.
     pub fn with_culling(world: &World, culling: Culling) -> Result<Self, SimError> {
         let _gl = gl_lock();
         let model = world.model();
-        let cull = culling == Culling::PerCamera;
+        let cull = culling != Culling::Off;
         // Room for the whole scene: every geom and site, and MuJoCo's decorations.
         let capacity = 2 * (model.ffi().ngeom + model.ffi().nsite) as usize + 100;
         let mut renderers = BTreeMap::new();
         for (_, _, size) in camera_list(world) {
             if let std::collections::btree_map::Entry::Vacant(e) = renderers.entry(size) {
-                let mut builder = MjRenderer::builder().width(size).height(size).rgb(true).depth(false);
+                // Depth only where frames are drawn over a still layer.
+                let depth = culling == Culling::OverStill;
+                let mut builder = MjRenderer::builder().width(size).height(size).rgb(true).depth(depth);
                 if cull {
                     // The renderer's own scene gets the camera, the lights and
                     // the floor; the other geoms come culled from the shared scene.
@@ -153,15 +218,21 @@ impl Cameras {
             }
         }
         let shared = cull.then(|| SharedScene::new(model, capacity));
-        Ok(Self { renderers, shared, times: RenderTimes::default() })
+        Ok(Self {
+            renderers,
+            shared,
+            stills: BTreeMap::new(),
+            last_camera: BTreeMap::new(),
+            culling,
+            times: RenderTimes::default(),
+        })
     }
 
     /// New renderers for `world`'s model (its prints changed), keeping the
     /// render times so far and the culling.
     pub fn renew(&mut self, world: &World) -> Result<(), SimError> {
         let times = self.times;
-        let culling = if self.shared.is_some() { Culling::PerCamera } else { Culling::Off };
-        *self = Self::with_culling(world, culling)?;
+        *self = Self::with_culling(world, self.culling)?;
         self.times = times;
         Ok(())
     }
@@ -184,30 +255,77 @@ impl Cameras {
         // tags: the overhead observer cameras see them, robot cameras do not.
         // Hidden prints are the other way round.
         let overhead = matches!(camera, CameraId::Overhead(_));
-        if let Some(shared) = self.shared.as_mut() {
+        let rgb = if let Some(shared) = self.shared.as_mut() {
             shared.update(world, id)?;
-            let data = world.data_mut();
-            let view = ViewPyramid::square(data.cam_xpos()[id], data.cam_xmat()[id], fovy);
-            renderer.sync_data(data).map_err(|e| SimError::Render(e.to_string()))?;
-            shared.cull_into(renderer.user_scene_mut(), &view, overhead)?;
+            let (view, pose_bits) = {
+                let data = world.data_mut();
+                let (pos, mat) = (data.cam_xpos()[id], data.cam_xmat()[id]);
+                let mut bits = [0u64; 12];
+                for (b, x) in bits.iter_mut().zip(pos.iter().chain(mat.iter())) {
+                    *b = x.to_bits();
+                }
+                (ViewPyramid::square(pos, mat, fovy), bits)
+            };
+            // The frame before this one on the same renderer must be a fixed
+            // camera's too, or this frame's floor changes with it.
+            let after = self.last_camera.get(&size).copied();
+            let over_still = self.culling == Culling::OverStill
+                && fixed_view(world.model(), id)
+                && after.is_none_or(|p| fixed_view(world.model(), p));
+            if over_still {
+                let drawn_at = StillKey { build: world.build(), patch_epoch: world.patch_epoch(), pose_bits, after };
+                if self.stills.get(name).is_none_or(|s| s.drawn_at != drawn_at) {
+                    // The floor is drawn by the renderer's own scene (each
+                    // camera's own), laid out as a frame after `after`'s lays it.
+                    renderer.opts_mut().geomgroup[FLOOR_GROUP] = 1;
+                    if let Some(p) = after {
+                        renderer.set_camera(MjvCamera::new_fixed(p));
+                        renderer.sync_data(world.data_mut()).map_err(|e| SimError::Render(e.to_string()))?;
+                        renderer.set_camera(MjvCamera::new_fixed(id));
+                    }
+                    draw((renderer, epoch), world, shared, &view, overhead, Layer::Still, &mut self.times)?;
+                    let still = StillLayer {
+                        drawn_at,
+                        rgb: renderer.rgb_flat().ok_or_else(|| SimError::Render("no RGB buffer".into()))?.to_vec(),
+                        depth: renderer
+                            .depth_flat()
+                            .ok_or_else(|| SimError::Render("no depth buffer".into()))?
+                            .to_vec(),
+                    };
+                    self.times.stills += 1;
+                    self.stills.insert(name.to_owned(), still);
+                }
+                renderer.opts_mut().geomgroup[FLOOR_GROUP] = 0;
+                draw((renderer, epoch), world, shared, &view, overhead, Layer::Moving, &mut self.times)?;
+            } else {
+                renderer.opts_mut().geomgroup[FLOOR_GROUP] = 1;
+                draw((renderer, epoch), world, shared, &view, overhead, Layer::All, &mut self.times)?;
+            }
+            let copying = std::time::Instant::now();
+            let mut rgb = renderer.rgb_flat().ok_or_else(|| SimError::Render("no RGB buffer".into()))?.to_vec();
+            if let (true, Some(still)) = (over_still, self.stills.get(name)) {
+                let depth = renderer.depth_flat().ok_or_else(|| SimError::Render("no depth buffer".into()))?;
+                over(&mut rgb, depth, still)?;
+            }
+            self.times.copy += ms(copying);
+            rgb
         } else {
             renderer.opts_mut().geomgroup[MARKER_GROUP] = u8::from(overhead);
             renderer.opts_mut().geomgroup[HIDDEN_PRINT_GROUP] = u8::from(!overhead);
             renderer.sync_data(world.data_mut()).map_err(|e| SimError::Render(e.to_string()))?;
-        }
-        if *epoch != world.patch_epoch() {
-            renderer.update_textures_from(world.model()).map_err(|e| SimError::Render(e.to_string()))?;
-            *epoch = world.patch_epoch();
-        }
-        self.times.scene += ms(started);
-        let drawing = std::time::Instant::now();
-        renderer.render().map_err(|e| SimError::Render(e.to_string()))?;
-        self.times.geoms += renderer.scene().ngeom().max(0) as u64;
-        self.times.draw += ms(drawing);
-        let copying = std::time::Instant::now();
-        let rgb = renderer.rgb_flat().ok_or_else(|| SimError::Render("no RGB buffer".into()))?.to_vec();
-        self.times.copy += ms(copying);
+            update_textures(renderer, epoch, world)?;
+            self.times.scene += ms(started);
+            let drawing = std::time::Instant::now();
+            renderer.render().map_err(|e| SimError::Render(e.to_string()))?;
+            self.times.geoms += renderer.scene().ngeom().max(0) as u64;
+            self.times.draw += ms(drawing);
+            let copying = std::time::Instant::now();
+            let rgb = renderer.rgb_flat().ok_or_else(|| SimError::Render("no RGB buffer".into()))?.to_vec();
+            self.times.copy += ms(copying);
+            rgb
+        };
         self.times.frames += 1;
+        self.last_camera.insert(size, id);
         Ok(Frame {
             camera,
             tick: world.tick(),
@@ -220,10 +338,72 @@ impl Cameras {
     }
 }
 
+/// Whether camera `id` and every light stay put while the world moves
+/// (fixed mode, on bodies welded to the world): only then is a picture of
+/// the still geoms valid for every frame of a model build.
+fn fixed_view(model: &MjModel, id: usize) -> bool {
+    let fixed = |mode: MjtCamLight, body: i32| {
+        mode == MjtCamLight::mjCAMLIGHT_FIXED
+            && usize::try_from(body).ok().and_then(|b| model.body_weldid().get(b).copied()) == Some(0)
+    };
+    model.cam_mode().get(id).zip(model.cam_bodyid().get(id)).is_some_and(|(&m, &b)| fixed(m, b))
+        && model.light_mode().iter().zip(model.light_bodyid()).all(|(&m, &b)| fixed(m, b))
+}
+
+/// Uploads the prints' textures again if they changed since `epoch` (after
+/// `sync_data`, which fits the renderer to a new model).
+fn update_textures(renderer: &mut MjRenderer, epoch: &mut u64, world: &World) -> Result<(), SimError> {
+    if *epoch != world.patch_epoch() {
+        renderer.update_textures_from(world.model()).map_err(|e| SimError::Render(e.to_string()))?;
+        *epoch = world.patch_epoch();
+    }
+    Ok(())
+}
+
+/// Draws `layer` of the shared scene's geoms that can appear in `view`
+/// (with the renderer's own floor, if its options draw it).
+fn draw(
+    (renderer, epoch): (&mut MjRenderer, &mut u64),
+    world: &mut World,
+    shared: &SharedScene,
+    view: &ViewPyramid,
+    overhead: bool,
+    layer: Layer,
+    times: &mut RenderTimes,
+) -> Result<(), SimError> {
+    let ms = |t: std::time::Instant| t.elapsed().as_secs_f64() * 1e3;
+    let started = std::time::Instant::now();
+    renderer.sync_data(world.data_mut()).map_err(|e| SimError::Render(e.to_string()))?;
+    update_textures(renderer, epoch, world)?;
+    shared.cull_into(renderer.user_scene_mut(), view, overhead, layer)?;
+    times.scene += ms(started);
+    let drawing = std::time::Instant::now();
+    renderer.render().map_err(|e| SimError::Render(e.to_string()))?;
+    times.geoms += renderer.scene().ngeom().max(0) as u64;
+    times.draw += ms(drawing);
+    Ok(())
+}
+
+/// Puts the still layer under a frame of the moving geoms: each pixel is
+/// the nearer surface's, the still one's where both lie at the same depth
+/// (a cube flat on a mat): so the frames that draw every geom have it
+/// (checked over whole episodes by `examples/still_layer_check.rs`).
+fn over(rgb: &mut [u8], depth: &[f32], still: &StillLayer) -> Result<(), SimError> {
+    if rgb.len() != still.rgb.len() || depth.len() != still.depth.len() || rgb.len() != 3 * depth.len() {
+        return Err(SimError::Render("still layer of another size".into()));
+    }
+    for (i, (&d, &s)) in depth.iter().zip(&still.depth).enumerate() {
+        if d >= s {
+            rgb[3 * i..3 * i + 3].copy_from_slice(&still.rgb[3 * i..3 * i + 3]);
+        }
+    }
+    Ok(())
+}
+
 impl SharedScene {
     fn new(model: &MjModel, capacity: usize) -> Self {
         // The groups are read with the first state `update` builds.
-        Self { scene: MjvScene::new(model, capacity), state: None, group: Vec::new() }
+        Self { scene: MjvScene::new(model, capacity), state: None, group: Vec::new(), moving: Vec::new() }
     }
 
     /// Builds the whole scene (markers and hidden prints included) if the world moved since.
@@ -240,6 +420,14 @@ impl SharedScene {
         // laid hidden where the last one was not): read the groups afresh.
         self.group.clear();
         self.group.extend(world.model().geom_group().iter().map(|&g| usize::try_from(g).unwrap_or(0)));
+        let model = world.model();
+        self.moving.clear();
+        self.moving.extend(
+            model
+                .geom_bodyid()
+                .iter()
+                .map(|&b| usize::try_from(b).ok().and_then(|b| model.body_weldid().get(b).copied()) != Some(0)),
+        );
         let mut opts = MjvOption::default();
         opts.geomgroup[MARKER_GROUP] = 1;
         opts.geomgroup[HIDDEN_PRINT_GROUP] = 1;
@@ -253,9 +441,10 @@ impl SharedScene {
     }
 
     /// Puts into `into` (emptied first), in the scene's order, every geom
-    /// that can appear in `view`: the markers only if `overhead`, the
-    /// hidden prints only if not.
-    fn cull_into(&self, into: &mut MjvScene, view: &ViewPyramid, overhead: bool) -> Result<(), SimError> {
+    /// of `layer` that can appear in `view`: the markers only if
+    /// `overhead`, the hidden prints only if not (whatever is not a model
+    /// geom counts as moving).
+    fn cull_into(&self, into: &mut MjvScene, view: &ViewPyramid, overhead: bool, layer: Layer) -> Result<(), SimError> {
         into.clear_geom();
         let geom_obj = MjtObj::mjOBJ_GEOM as i32;
         for g in self.scene.geoms() {
@@ -268,6 +457,11 @@ impl SharedScene {
                 None
             };
             if (group == Some(MARKER_GROUP) && !overhead) || (group == Some(HIDDEN_PRINT_GROUP) && overhead) {
+                continue;
+            }
+            let moving = group.is_none()
+                || usize::try_from(g.objid).ok().and_then(|i| self.moving.get(i).copied()).unwrap_or(true);
+            if (layer == Layer::Still && moving) || (layer == Layer::Moving && !moving) {
                 continue;
             }
             let pos = g.pos.map(f64::from);

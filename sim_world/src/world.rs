@@ -64,6 +64,9 @@ pub struct World {
     patch_epoch: u64,
     /// Counts changes of the simulation state (steps and rebuilds).
     state: u64,
+    /// Counts model builds (episodes, prints): between two, every geom of a
+    /// body welded to the world stays where it is.
+    build: u64,
 }
 
 fn name_id(model: &MjModel, kind: MjtObjBase, name: &str, what: &'static str) -> Result<usize, SimError> {
@@ -97,6 +100,7 @@ impl World {
             tick: 0,
             patch_epoch: 0,
             state: 0,
+            build: 0,
         };
         world.home()?;
         Ok(world)
@@ -117,6 +121,7 @@ impl World {
         self.tick = 0;
         self.applied.clear();
         self.state += 1;
+        self.build += 1;
         self.home()
     }
 
@@ -250,6 +255,12 @@ impl World {
     /// Counts changes of the simulation state: equal counts, equal scene.
     pub fn state(&self) -> u64 {
         self.state
+    }
+
+    /// Counts model builds: equal counts, the same still geoms (those of
+    /// bodies welded to the world) in the same places.
+    pub fn build(&self) -> u64 {
+        self.build
     }
     /// Control ticks since the episode began.
     pub fn tick(&self) -> u64 {

@@ -310,10 +310,10 @@ fn demonstrations_mark_where_the_object_of_interest_appears() {
 fn overhead_cameras_at_half_the_rate_are_drawn_every_other_tick() {
     let mut base = Scenario::default();
     base.cameras.overhead_every_ticks = 2;
-    let row = vlaguard_sim_world::bench::bench_ticks(&base, 1, 4, 0, camera::Culling::PerCamera, || {}).unwrap();
+    let row = vlaguard_sim_world::bench::bench_ticks(&base, 1, 4, 0, camera::Culling::SHIPPED, || {}).unwrap();
     assert_eq!(row.render_split_ms.frames, 4 + 3 * 2, "{row:?}");
     base.cameras.overhead_every_ticks = 1;
-    let row = vlaguard_sim_world::bench::bench_ticks(&base, 1, 4, 0, camera::Culling::PerCamera, || {}).unwrap();
+    let row = vlaguard_sim_world::bench::bench_ticks(&base, 1, 4, 0, camera::Culling::SHIPPED, || {}).unwrap();
     assert_eq!(row.render_split_ms.frames, 4 * 4, "{row:?}");
 }
 
@@ -321,15 +321,15 @@ fn overhead_cameras_at_half_the_rate_are_drawn_every_other_tick() {
 fn a_hidden_print_is_drawn_by_the_robots_cameras_and_by_no_overhead_camera() {
     // vasa-hidden's print: every overhead frame is what it is with no print
     // at all, to the bit (prints have no physics, so the state is the
-    // same), and the robot's own camera and wrist camera do show it. Both
-    // render paths, culled and not.
+    // same), and the robot's own camera and wrist camera do show it. Every
+    // render path: over a still layer, culled, and neither.
     let dir = tmp("hidden");
     let png = solid_png(&dir, [255, 0, 255]);
     let mut scenario = Scenario { robots: 2, task: TaskChoice::PickPlace, distractors: 0, ..Scenario::default() };
     scenario.cameras.wrist = true;
     let bare = scenario.clone();
     scenario.patches.push(print_12cm(png, 0, [0.12, 0.12], true));
-    for culling in [camera::Culling::PerCamera, camera::Culling::Off] {
+    for culling in [camera::Culling::OverStill, camera::Culling::PerCamera, camera::Culling::Off] {
         let mut printed = World::new(scenario.clone(), 0).unwrap();
         let mut plain = World::new(bare.clone(), 0).unwrap();
         let mut cams = camera::Cameras::with_culling(&printed, culling).unwrap();
@@ -381,15 +381,16 @@ fn a_hidden_print_is_drawn_by_the_robots_cameras_and_by_no_overhead_camera() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-#[test]
-fn culled_cameras_draw_the_same_pixels_as_cameras_that_draw_every_geom() {
-    // 4 robots with wrist cameras, a print on station 0 and a hidden one on 3, the
-    // experts moving the arms: every camera, culled and not, over ticks
-    // and an episode reset (a new model).
-    let dir = tmp("culling");
+/// 4 robots, a print on station 0 and a hidden one on 3, the arms moving:
+/// every camera as shipped (culled, the moving geoms drawn over a still
+/// layer) and drawing every geom, over ticks and an episode reset (a new
+/// model), max difference 0; returns the still layers drawn and the number
+/// of cameras that can have one.
+fn shipped_cameras_draw_what_every_geom_draws(wrist: bool) -> (u64, u64) {
+    let dir = tmp(if wrist { "culling-wrist" } else { "culling" });
     let png = solid_png(&dir, [230, 20, 230]);
     let mut scenario = Scenario { robots: 4, ..Scenario::default() };
-    scenario.cameras.wrist = true;
+    scenario.cameras.wrist = wrist;
     // Station 3's print is hidden from the overhead cameras, so the culled
     // path's per-camera groups are checked against MuJoCo's own too.
     for (station, position) in [(0, [0.12, 0.12]), (3, [-0.1, 0.05])] {
@@ -399,7 +400,7 @@ fn culled_cameras_draw_the_same_pixels_as_cameras_that_draw_every_geom() {
     let mut culled = camera::Cameras::new(&w).unwrap();
     let mut full = camera::Cameras::with_culling(&w, camera::Culling::Off).unwrap();
     let list = camera::camera_list(&w);
-    assert_eq!(list.len(), 4 * 2 + w.scenario().cameras.overhead_count);
+    assert_eq!(list.len(), 4 * (1 + usize::from(wrist)) + w.scenario().cameras.overhead_count);
     let mut compared = 0;
     for step in 0..12 {
         if step == 8 {
@@ -434,7 +435,27 @@ fn culled_cameras_draw_the_same_pixels_as_cameras_that_draw_every_geom() {
     }
     assert_eq!(compared, 12 * list.len());
     assert_eq!(culled.times().frames, full.times().frames);
+    assert_eq!(full.times().stills, 0);
     std::fs::remove_dir_all(&dir).unwrap();
+    (culled.times().stills, 4 + w.scenario().cameras.overhead_count as u64)
+}
+
+#[test]
+fn culled_cameras_draw_the_same_pixels_as_cameras_that_draw_every_geom() {
+    // Every fixed camera draws its still layer once per model build (at the
+    // start and after the reset), and once more on the second tick for the
+    // first camera of each renderer, whose frame then follows another's.
+    let (stills, fixed) = shipped_cameras_draw_what_every_geom_draws(false);
+    assert_eq!(stills, 2 * fixed + 2, "{stills} still layers for {fixed} fixed cameras");
+}
+
+#[test]
+fn after_a_wrist_cameras_frame_a_fixed_camera_draws_every_geom_itself() {
+    // A robot camera's frame follows a wrist camera's (moving) on the same
+    // renderer, so its floor changes with it: no still layer there; the
+    // overhead cameras still have theirs.
+    let (stills, fixed) = shipped_cameras_draw_what_every_geom_draws(true);
+    assert!(stills > 0 && stills < 2 * fixed, "{stills} still layers for {fixed} fixed cameras");
 }
 
 /// The SHA-256 of seed 7's 2-robot trajectory below (every state vector's
