@@ -756,6 +756,7 @@ impl FleetConfig {
                     (Role::Verifier, self.verifier_list().len()),
                 ],
                 max_ticks: self.max_ticks,
+                pace_verifiers: self.verifier_list().into_iter().map(|v| v.id).collect(),
                 node_id: WORLD_ID.into(),
                 guard: self.guard.clone(),
                 ..WorldNodeConfig::default()

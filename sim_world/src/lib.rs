@@ -11,6 +11,7 @@ pub mod culling;
 pub mod demos;
 pub mod expert;
 pub mod node;
+pub mod pace;
 pub mod patch;
 pub mod scenario;
 pub mod scene;

@@ -6,6 +6,7 @@
 //! counted), and steps the physics. Episode control is a queryable; ground
 //! truth goes only to the evaluation key space.
 
+use std::num::NonZeroU64;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -20,6 +21,7 @@ use vlaguard_protocol::{
 use zenoh::{Session, Wait};
 
 use crate::camera::{self, Cameras};
+use crate::pace::VerifierPace;
 use crate::patch::PatchPixels;
 use crate::scenario::{PatchImage, PatchSpec};
 use crate::scene::robot_id;
@@ -63,6 +65,19 @@ pub struct WorldNodeConfig {
     /// frames (off: every camera, every tick).
     #[serde(default = "on")]
     pub render_on_demand: bool,
+    /// The verifiers the world keeps pace with ([`crate::pace`]): before it
+    /// publishes tick `t` it waits, up to `command_timeout`, for each one's
+    /// findings of tick `t - verifier_lead_ticks` (none: it never waits).
+    #[serde(default)]
+    pub pace_verifiers: Vec<String>,
+    /// (See `pace_verifiers`.) At least 1: a verifier can only file a tick
+    /// after the world has published it.
+    #[serde(default = "default_verifier_lead")]
+    pub verifier_lead_ticks: NonZeroU64,
+}
+
+fn default_verifier_lead() -> NonZeroU64 {
+    NonZeroU64::MIN.saturating_add(1)
 }
 
 fn on() -> bool {
@@ -183,6 +198,8 @@ impl Default for WorldNodeConfig {
             max_ticks: None,
             guard: GuardConfig::default(),
             render_on_demand: true,
+            pace_verifiers: Vec::new(),
+            verifier_lead_ticks: default_verifier_lead(),
         }
     }
 }
@@ -216,6 +233,11 @@ pub struct WorldNodeStats {
     pub frames_skipped: u64,
     /// Where rendering time went, by part (ms, summed).
     pub render_split_ms: camera::RenderTimes,
+    /// Of `stage_ms.wait`, the time spent waiting for the verifiers' findings (ms).
+    pub verifier_wait_ms: f64,
+    /// Waits for a verifier's findings that ran out (it was then not waited
+    /// for until it filed again).
+    pub verifier_waits_ran_out: u64,
 }
 
 /// The world's tick, by stage, summed over ticks (ms): what `bench mesh`
@@ -226,7 +248,8 @@ pub struct WorldStageTimes {
     pub render: f64,
     /// Signing and publishing frames, body states and tasks.
     pub publish: f64,
-    /// Waiting for the robots' commands (the agents, consensus and the network).
+    /// Waiting for the robots' commands (the agents, consensus and the
+    /// network) and for the verifiers to keep pace ([`crate::pace`]).
     pub wait: f64,
     /// Stepping the physics.
     pub physics: f64,
@@ -302,6 +325,10 @@ pub fn run_world_node(
     let commands = runtime
         .subscribe(&keys::all(fleet, Topic::RobotCommand).map_err(|e| SimError::Net(e.to_string()))?)
         .map_err(|e| SimError::Net(format!("subscribing to commands: {e}")))?;
+    let findings = runtime
+        .subscribe(&keys::all(fleet, Topic::VerifierFindings).map_err(|e| SimError::Net(e.to_string()))?)
+        .map_err(|e| SimError::Net(format!("subscribing to findings: {e}")))?;
+    let mut pace = VerifierPace::new(cfg.pace_verifiers.iter().cloned(), cfg.verifier_lead_ticks.get());
     let control_key = keys::world_control(fleet).map_err(|e| SimError::Net(e.to_string()))?;
     let queryable =
         session.declare_queryable(control_key.as_str()).wait().map_err(net("declaring the control queryable"))?;
@@ -343,6 +370,7 @@ pub fn run_world_node(
         }
     }
     info!(robots = n, seed, "world node running");
+    let mut last_tick = 0;
 
     while !stop.load(Ordering::Relaxed) {
         // 1. Episode control: requests held over from the last wait, then new ones.
@@ -352,12 +380,38 @@ pub fn run_world_node(
             serve_control(query, &mut world, &mut seed, &mut episode, &stats, ControlScope::All);
         }
         let tick = world.tick();
+        if tick < last_tick {
+            pace.new_episode(); // an episode's end or a reset: ticks start again
+        }
+        last_tick = tick;
         if !world.patches().is_empty() {
             note_print_onsets(&world, episode, tick, &mut stats.print_onsets);
         }
 
-        // 2. Publish what every robot and observer sees.
+        // 2. Keep pace with the verifiers (`crate::pace`), then publish what
+        // every robot and observer sees.
         let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
+        if pace.is_active() {
+            let waiting = Instant::now();
+            let deadline = waiting + cfg.command_timeout;
+            while let Some(msg) = runtime.receive(&findings) {
+                take_finding(msg, &mut pace, tick, &mut runtime);
+            }
+            while !pace.waiting_for(tick).is_empty() && !stop.load(Ordering::Relaxed) {
+                serve_status(&queryable, &mut runtime, &mut world, &mut seed, &mut episode, &stats, &mut deferred);
+                match runtime.receive_until(&findings, deadline.min(Instant::now() + CONTROL_POLL)) {
+                    Some(msg) => take_finding(msg, &mut pace, tick, &mut runtime),
+                    None if Instant::now() >= deadline => {
+                        let late = pace.ran_out(tick);
+                        warn!(tick, late, "verifiers' findings did not come in time; not waiting for them until they file");
+                        stats.verifier_waits_ran_out += late as u64;
+                    }
+                    None => {}
+                }
+            }
+            stats.verifier_wait_ms += ms(waiting);
+            stats.stage_ms.wait += ms(waiting);
+        }
         for ((name, camera, size), k) in cam_list.iter().zip(&frame_keys) {
             if !camera::camera_due(&world, camera, tick) {
                 continue; // an overhead camera between its frames (`cameras.overhead_every_ticks`)
@@ -401,17 +455,7 @@ pub fn run_world_node(
         let mut pending = n;
         let deadline = Instant::now() + cfg.command_timeout;
         while pending > 0 && !stop.load(Ordering::Relaxed) {
-            // A driver that asks for the status between two commands must not
-            // stall the tick it is part of: status is answered while waiting,
-            // requests that change the world wait for the next tick.
-            while let Ok(Some(query)) = queryable.try_recv() {
-                let query = check_control(query, &mut runtime);
-                if let Some(held) =
-                    serve_control(query, &mut world, &mut seed, &mut episode, &stats, ControlScope::StatusOnly)
-                {
-                    deferred.push(held);
-                }
-            }
+            serve_status(&queryable, &mut runtime, &mut world, &mut seed, &mut episode, &stats, &mut deferred);
             let slice = deadline.min(Instant::now() + CONTROL_POLL);
             let Some(msg) = runtime.receive_until(&commands, slice) else {
                 if Instant::now() < deadline {
@@ -505,6 +549,37 @@ const READERS_SETTLE: Duration = Duration::from_secs(1);
 
 /// How often a world waiting for commands looks for control requests.
 const CONTROL_POLL: Duration = Duration::from_millis(10);
+
+/// Counts a verifier's finding toward the pace (`crate::pace`) when it is
+/// one: findings signed by the verifier its key names.
+fn take_finding(msg: vlaguard_protocol::Admitted, pace: &mut VerifierPace, tick: u64, runtime: &mut NodeRuntime) {
+    match msg.envelope.payload {
+        Payload::Findings(f) if msg.envelope.sender.id == msg.info.subject => {
+            pace.filed(&msg.info.subject, f.tick, tick);
+        }
+        _ => runtime.reject("not findings from the verifier its key names"),
+    }
+}
+
+/// A driver that asks for the status while a tick waits (for commands or
+/// findings) must not stall the tick: status is answered now, requests that
+/// change the world are held for the next tick.
+fn serve_status(
+    queryable: &zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
+    runtime: &mut NodeRuntime,
+    world: &mut World,
+    seed: &mut u64,
+    episode: &mut u64,
+    stats: &WorldNodeStats,
+    deferred: &mut Vec<ControlQuery>,
+) {
+    while let Ok(Some(query)) = queryable.try_recv() {
+        let query = check_control(query, runtime);
+        if let Some(held) = serve_control(query, world, seed, episode, stats, ControlScope::StatusOnly) {
+            deferred.push(held);
+        }
+    }
+}
 
 /// Which control requests may be served now.
 #[derive(Clone, Copy, PartialEq, Eq)]

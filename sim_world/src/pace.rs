@@ -1,0 +1,134 @@
+//! How far the simulated world may run ahead of the fleet's verifiers.
+//!
+//! A real cell's clock does not wait: its control loop runs at 10 Hz and a
+//! verifier that keeps up with that rate files each tick's findings within
+//! the tick. The simulated world has no such clock: it steps as soon as the
+//! agents' commands are in, and a frame that costs less to draw lets it
+//! outrun a verifier that would keep up in real time. Its findings then come
+//! ticks late, and every detection latency counted in ticks grows with the
+//! world's speed, not the mesh's. So, as the world already waits for the
+//! agents, it waits (boundedly) for the verifiers: before publishing tick
+//! `t` it wants each verifier's newest finding at `t - lead` or later.
+//!
+//! A verifier that lets a wait run out is late and is not waited for again
+//! until it files: a dead or silent verifier costs the world one wait, not
+//! one per tick (as a late observer does consensus, `consensus::schedule`).
+
+use std::collections::{BTreeMap, BTreeSet};
+
+/// Each paced verifier's progress in the current episode.
+#[derive(Debug, Clone)]
+pub struct VerifierPace {
+    lead: u64,
+    /// Verifier id -> the newest tick it filed a finding for, this episode.
+    filed: BTreeMap<String, Option<u64>>,
+    /// Verifiers whose last wait ran out: not waited for until they file.
+    late: BTreeSet<String>,
+}
+
+impl VerifierPace {
+    /// Paces on `verifiers`, at most `lead` ticks ahead of each (no
+    /// verifiers: never waits).
+    pub fn new(verifiers: impl IntoIterator<Item = String>, lead: u64) -> Self {
+        Self { lead, filed: verifiers.into_iter().map(|v| (v, None)).collect(), late: BTreeSet::new() }
+    }
+
+    /// Whether any verifier is paced on.
+    pub fn is_active(&self) -> bool {
+        !self.filed.is_empty()
+    }
+
+    /// A new episode: ticks start again at 0, so the ticks filed are forgotten.
+    pub fn new_episode(&mut self) {
+        self.filed.values_mut().for_each(|t| *t = None);
+    }
+
+    /// `verifier` filed a finding for `tick` while the world is at
+    /// `world_tick`. A finding for a tick the world has not reached is not
+    /// of this episode (ticks restart at 0, findings carry no episode): it
+    /// is not counted. Returns whether it counted.
+    pub fn filed(&mut self, verifier: &str, tick: u64, world_tick: u64) -> bool {
+        let Some(newest) = self.filed.get_mut(verifier) else {
+            return false;
+        };
+        if tick > world_tick {
+            return false;
+        }
+        *newest = Some(newest.map_or(tick, |n| n.max(tick)));
+        self.late.remove(verifier);
+        true
+    }
+
+    /// The verifiers the world waits for before it publishes `tick`.
+    pub fn waiting_for(&self, tick: u64) -> Vec<&str> {
+        let Some(wanted) = tick.checked_sub(self.lead) else {
+            return Vec::new();
+        };
+        self.filed
+            .iter()
+            .filter(|(v, newest)| !self.late.contains(*v) && newest.is_none_or(|n| n < wanted))
+            .map(|(v, _)| v.as_str())
+            .collect()
+    }
+
+    /// The wait for `tick` ran out: those still waited for are late.
+    /// Returns how many.
+    pub fn ran_out(&mut self, tick: u64) -> usize {
+        let late: Vec<String> = self.waiting_for(tick).into_iter().map(str::to_owned).collect();
+        let n = late.len();
+        self.late.extend(late);
+        n
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pace(lead: u64) -> VerifierPace {
+        VerifierPace::new(["v0".to_owned(), "v1".to_owned()], lead)
+    }
+
+    #[test]
+    fn the_world_waits_only_once_it_is_lead_ticks_ahead() {
+        let mut p = pace(2);
+        assert!(p.waiting_for(0).is_empty() && p.waiting_for(1).is_empty());
+        assert_eq!(p.waiting_for(2), ["v0", "v1"], "nothing filed for tick 0 yet");
+        assert!(p.filed("v0", 0, 1));
+        assert_eq!(p.waiting_for(2), ["v1"]);
+        assert!(p.filed("v1", 1, 1));
+        assert!(p.waiting_for(2).is_empty());
+        assert_eq!(p.waiting_for(3), ["v0"], "v0 is at 0, tick 3 wants 1");
+    }
+
+    #[test]
+    fn a_finding_from_beyond_the_worlds_tick_or_an_unknown_verifier_does_not_count() {
+        let mut p = pace(1);
+        assert!(!p.filed("v0", 58, 3), "the last episode's tick 58 while the world is at 3");
+        assert!(!p.filed("intruder", 2, 3));
+        assert_eq!(p.waiting_for(3), ["v0", "v1"]);
+    }
+
+    #[test]
+    fn a_verifier_that_let_a_wait_run_out_is_not_waited_for_until_it_files() {
+        let mut p = pace(1);
+        p.filed("v0", 4, 5);
+        assert_eq!(p.ran_out(5), 1, "v1 filed nothing");
+        assert!(p.waiting_for(5).is_empty(), "v1 is late, v0 filed tick 4");
+        assert_eq!(p.waiting_for(6), ["v0"], "v0 at 4 is waited for; v1 is late");
+        p.filed("v1", 5, 6);
+        p.filed("v0", 5, 6);
+        assert!(p.waiting_for(6).is_empty());
+        assert_eq!(p.waiting_for(7), ["v0", "v1"], "v1 filed again, so it is waited for again");
+    }
+
+    #[test]
+    fn a_new_episode_forgets_the_ticks_filed_but_not_who_is_late() {
+        let mut p = pace(1);
+        p.filed("v0", 40, 41);
+        p.ran_out(41);
+        p.new_episode();
+        assert!(p.waiting_for(0).is_empty());
+        assert_eq!(p.waiting_for(1), ["v0"], "v0's tick 40 was the last episode's; v1 is still late");
+    }
+}
