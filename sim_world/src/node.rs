@@ -71,13 +71,18 @@ pub struct WorldNodeConfig {
     #[serde(default)]
     pub pace_verifiers: Vec<String>,
     /// (See `pace_verifiers`.) At least 1: a verifier can only file a tick
-    /// after the world has published it.
+    /// after the world has published it. Default 1.
     #[serde(default = "default_verifier_lead")]
     pub verifier_lead_ticks: NonZeroU64,
 }
 
 fn default_verifier_lead() -> NonZeroU64 {
-    NonZeroU64::MIN.saturating_add(1)
+    // One: consensus judges tick t once the agents' intents for t are in,
+    // scoring the findings filed by then; a verifier at most one tick
+    // behind adds at most a tick to a detection, as a real cell's verifier
+    // that keeps up with the 10 Hz clock would (two ticks of lead let the
+    // flag of a lie at tick 20 come at tick 24 under load, over the 0.3 s bound).
+    NonZeroU64::MIN
 }
 
 fn on() -> bool {
@@ -403,7 +408,7 @@ pub fn run_world_node(
                     Some(msg) => take_finding(msg, &mut pace, tick, &mut runtime),
                     None if Instant::now() >= deadline => {
                         let late = pace.ran_out(tick);
-                        warn!(tick, late, "verifiers' findings did not come in time; not waiting for them until they file");
+                        warn!(tick, late, "verifiers late: not waited for until they file");
                         stats.verifier_waits_ran_out += late as u64;
                     }
                     None => {}
