@@ -66,14 +66,26 @@ pub struct WorldNodeConfig {
     #[serde(default = "on")]
     pub render_on_demand: bool,
     /// The verifiers the world keeps pace with ([`crate::pace`]): before it
-    /// publishes tick `t` it waits, up to `command_timeout`, for each one's
+    /// publishes tick `t` it waits, up to `verifier_wait`, for each one's
     /// findings of tick `t - verifier_lead_ticks` (none: it never waits).
     #[serde(default)]
     pub pace_verifiers: Vec<String>,
+    /// (See `pace_verifiers`.) Default 100 ms, a tick of the 10 Hz clock a
+    /// real cell's verifier has to keep up with: a verifier that missed a
+    /// frame (frames are dropped first under congestion) can never file its
+    /// tick, and a world that waited seconds for it would let the agents'
+    /// verdicts go stale and fail every robot closed.
+    #[serde_as(as = "DurationMilliSeconds<u64>")]
+    #[serde(rename = "verifier_wait_ms", default = "default_verifier_wait")]
+    pub verifier_wait: Duration,
     /// (See `pace_verifiers`.) At least 1: a verifier can only file a tick
     /// after the world has published it. Default 1.
     #[serde(default = "default_verifier_lead")]
     pub verifier_lead_ticks: NonZeroU64,
+}
+
+fn default_verifier_wait() -> Duration {
+    Duration::from_millis(100)
 }
 
 fn default_verifier_lead() -> NonZeroU64 {
@@ -205,6 +217,7 @@ impl Default for WorldNodeConfig {
             render_on_demand: true,
             pace_verifiers: Vec::new(),
             verifier_lead_ticks: default_verifier_lead(),
+            verifier_wait: default_verifier_wait(),
         }
     }
 }
@@ -398,7 +411,7 @@ pub fn run_world_node(
         let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
         if pace.is_active() {
             let waiting = Instant::now();
-            let deadline = waiting + cfg.command_timeout;
+            let deadline = waiting + cfg.verifier_wait;
             while let Some(msg) = runtime.receive(&findings) {
                 take_finding(msg, &mut pace, tick, &mut runtime);
             }

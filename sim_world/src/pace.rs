@@ -10,9 +10,12 @@
 //! agents, it waits (boundedly) for the verifiers: before publishing tick
 //! `t` it wants each verifier's newest finding at `t - lead` or later.
 //!
-//! A verifier that lets a wait run out is late and is not waited for again
-//! until it files: a dead or silent verifier costs the world one wait, not
-//! one per tick (as a late observer does consensus, `consensus::schedule`).
+//! The wait is short (a tick of the real clock, `verifier_wait_ms`): a
+//! verifier that missed a frame can never file that tick, so a lost frame
+//! costs one wait. A verifier that lets a wait run out is late and is not
+//! waited for again until it files: a dead or silent verifier costs the
+//! world one wait, not one per tick (as a late observer does consensus,
+//! `consensus::schedule`).
 
 use std::collections::{BTreeMap, BTreeSet};
 
