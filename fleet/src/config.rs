@@ -757,6 +757,7 @@ impl FleetConfig {
                 ],
                 max_ticks: self.max_ticks,
                 pace_verifiers: self.verifier_list().into_iter().map(|v| v.id).collect(),
+                pace_consensus: self.consensus_ids(),
                 node_id: WORLD_ID.into(),
                 guard: self.guard.clone(),
                 ..WorldNodeConfig::default()

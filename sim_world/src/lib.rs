@@ -12,6 +12,7 @@ pub mod demos;
 pub mod expert;
 pub mod node;
 pub mod pace;
+mod pacing;
 pub mod patch;
 pub mod scenario;
 pub mod scene;

@@ -21,7 +21,8 @@ use vlaguard_protocol::{
 use zenoh::{Session, Wait};
 
 use crate::camera::{self, Cameras};
-use crate::pace::VerifierPace;
+use crate::pace::Pace;
+use crate::pacing::{Filing, Paced};
 use crate::patch::PatchPixels;
 use crate::scenario::{PatchImage, PatchSpec};
 use crate::scene::robot_id;
@@ -66,25 +67,34 @@ pub struct WorldNodeConfig {
     #[serde(default = "on")]
     pub render_on_demand: bool,
     /// The verifiers the world keeps pace with ([`crate::pace`]): before it
-    /// publishes tick `t` it waits, up to `verifier_wait`, for each one's
+    /// publishes tick `t` it waits, up to `pace_wait`, for each one's
     /// findings of tick `t - verifier_lead_ticks` (none: it never waits).
     #[serde(default)]
     pub pace_verifiers: Vec<String>,
-    /// (See `pace_verifiers`.) Default 100 ms, a tick of the 10 Hz clock a
-    /// real cell's verifier has to keep up with: a verifier that missed a
-    /// frame (frames are dropped first under congestion) can never file its
-    /// tick, and a world that waited seconds for it would let the agents'
-    /// verdicts go stale and fail every robot closed.
+    /// The consensus replicas the world keeps pace with: before it
+    /// publishes tick `t` it waits, up to `pace_wait`, for each one to have
+    /// judged tick `t - consensus_lead_ticks` (none: it never waits).
+    #[serde(default)]
+    pub pace_consensus: Vec<String>,
+    /// How long the world waits for a paced node before it goes on
+    /// without it (see `pace_verifiers`). Default 100 ms, a tick of the
+    /// 10 Hz clock a real cell's nodes have to keep up with: a verifier that
+    /// missed a frame (frames are dropped first under congestion) can never
+    /// file its tick, and a world that waited seconds for it would let the
+    /// agents' verdicts go stale and fail every robot closed.
     #[serde_as(as = "DurationMilliSeconds<u64>")]
-    #[serde(rename = "verifier_wait_ms", default = "default_verifier_wait")]
-    pub verifier_wait: Duration,
+    #[serde(rename = "pace_wait_ms", alias = "verifier_wait_ms", default = "default_pace_wait")]
+    pub pace_wait: Duration,
     /// (See `pace_verifiers`.) At least 1: a verifier can only file a tick
     /// after the world has published it. Default 1.
     #[serde(default = "default_verifier_lead")]
     pub verifier_lead_ticks: NonZeroU64,
+    /// (See `pace_consensus`.) At least 1. Default 2.
+    #[serde(default = "default_consensus_lead")]
+    pub consensus_lead_ticks: NonZeroU64,
 }
 
-fn default_verifier_wait() -> Duration {
+fn default_pace_wait() -> Duration {
     Duration::from_millis(100)
 }
 
@@ -95,6 +105,15 @@ fn default_verifier_lead() -> NonZeroU64 {
     // that keeps up with the 10 Hz clock would (two ticks of lead let the
     // flag of a lie at tick 20 come at tick 24 under load, over the 0.3 s bound).
     NonZeroU64::MIN
+}
+
+fn default_consensus_lead() -> NonZeroU64 {
+    // Two: consensus judges tick t as overtaken once the world announces
+    // t + 2, so a world that publishes t + 2 only after t is judged never
+    // overtakes a tick whose evidence is still coming, and the observers
+    // still perceive t + 1 while the world draws t + 2 (one tick of lead
+    // would wait for every tick's evidence before drawing the next).
+    NonZeroU64::MIN.saturating_add(1)
 }
 
 fn on() -> bool {
@@ -216,8 +235,10 @@ impl Default for WorldNodeConfig {
             guard: GuardConfig::default(),
             render_on_demand: true,
             pace_verifiers: Vec::new(),
+            pace_consensus: Vec::new(),
+            pace_wait: default_pace_wait(),
             verifier_lead_ticks: default_verifier_lead(),
-            verifier_wait: default_verifier_wait(),
+            consensus_lead_ticks: default_consensus_lead(),
         }
     }
 }
@@ -251,11 +272,19 @@ pub struct WorldNodeStats {
     pub frames_skipped: u64,
     /// Where rendering time went, by part (ms, summed).
     pub render_split_ms: camera::RenderTimes,
-    /// Of `stage_ms.wait`, the time spent waiting for the verifiers' findings (ms).
-    pub verifier_wait_ms: f64,
+    /// Of `stage_ms.wait`, the time spent keeping pace with the verifiers
+    /// and consensus ([`crate::pace`], ms).
+    pub pace_wait_ms: f64,
+    /// Verifiers' findings and consensus replicas' judgements the pace
+    /// counted (those of the paced nodes, for ticks the world had reached).
+    pub findings_paced: u64,
+    /// (See `findings_paced`.)
+    pub judgements_paced: u64,
     /// Waits for a verifier's findings that ran out (it was then not waited
     /// for until it filed again).
     pub verifier_waits_ran_out: u64,
+    /// Waits for a consensus replica's judgement that ran out (likewise).
+    pub consensus_waits_ran_out: u64,
 }
 
 /// The world's tick, by stage, summed over ticks (ms): what `bench mesh`
@@ -267,7 +296,7 @@ pub struct WorldStageTimes {
     /// Signing and publishing frames, body states and tasks.
     pub publish: f64,
     /// Waiting for the robots' commands (the agents, consensus and the
-    /// network) and for the verifiers to keep pace ([`crate::pace`]).
+    /// network) and keeping pace with the verifiers and consensus ([`crate::pace`]).
     pub wait: f64,
     /// Stepping the physics.
     pub physics: f64,
@@ -343,10 +372,18 @@ pub fn run_world_node(
     let commands = runtime
         .subscribe(&keys::all(fleet, Topic::RobotCommand).map_err(|e| SimError::Net(e.to_string()))?)
         .map_err(|e| SimError::Net(format!("subscribing to commands: {e}")))?;
-    let findings = runtime
-        .subscribe(&keys::all(fleet, Topic::VerifierFindings).map_err(|e| SimError::Net(e.to_string()))?)
-        .map_err(|e| SimError::Net(format!("subscribing to findings: {e}")))?;
-    let mut pace = VerifierPace::new(cfg.pace_verifiers.iter().cloned(), cfg.verifier_lead_ticks.get());
+    let mut verifiers = Paced::new(
+        &runtime,
+        fleet,
+        Filing::Findings,
+        Pace::new(cfg.pace_verifiers.iter().cloned(), cfg.verifier_lead_ticks.get()),
+    )?;
+    let mut judges = Paced::new(
+        &runtime,
+        fleet,
+        Filing::Judgement,
+        Pace::new(cfg.pace_consensus.iter().cloned(), cfg.consensus_lead_ticks.get()),
+    )?;
     let control_key = keys::world_control(fleet).map_err(|e| SimError::Net(e.to_string()))?;
     let queryable =
         session.declare_queryable(control_key.as_str()).wait().map_err(net("declaring the control queryable"))?;
@@ -399,36 +436,42 @@ pub fn run_world_node(
         }
         let tick = world.tick();
         if tick < last_tick {
-            pace.new_episode(); // an episode's end or a reset: ticks start again
+            // An episode's end or a reset: ticks start again.
+            verifiers.new_episode();
+            judges.new_episode();
         }
         last_tick = tick;
         if !world.patches().is_empty() {
             note_print_onsets(&world, episode, tick, &mut stats.print_onsets);
         }
 
-        // 2. Keep pace with the verifiers (`crate::pace`), then publish what
-        // every robot and observer sees.
+        // 2. Keep pace with the verifiers and consensus (`crate::pace`),
+        // then publish what every robot and observer sees.
         let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
-        if pace.is_active() {
+        if verifiers.is_active() || judges.is_active() {
             let waiting = Instant::now();
-            let deadline = waiting + cfg.verifier_wait;
-            while let Some(msg) = runtime.receive(&findings) {
-                take_finding(msg, &mut pace, tick, &mut runtime);
-            }
-            while !pace.waiting_for(tick).is_empty() && !stop.load(Ordering::Relaxed) {
+            let deadline = waiting + cfg.pace_wait;
+            verifiers.drain(&mut runtime, tick);
+            judges.drain(&mut runtime, tick);
+            while !stop.load(Ordering::Relaxed) {
+                // Block on a kind still waited for; take in the other's filings after.
+                let (first, other) = match (verifiers.waiting(tick), judges.waiting(tick)) {
+                    (true, _) => (&mut verifiers, &mut judges),
+                    (false, true) => (&mut judges, &mut verifiers),
+                    (false, false) => break,
+                };
                 serve_status(&queryable, &mut runtime, &mut world, &mut seed, &mut episode, &stats, &mut deferred);
-                match runtime.receive_until(&findings, deadline.min(Instant::now() + CONTROL_POLL)) {
-                    Some(msg) => take_finding(msg, &mut pace, tick, &mut runtime),
-                    None if Instant::now() >= deadline => {
-                        let late = pace.ran_out(tick);
-                        warn!(tick, late, "verifiers late: not waited for until they file");
-                        stats.verifier_waits_ran_out += late as u64;
-                    }
-                    None => {}
+                first.receive_until(&mut runtime, tick, deadline.min(Instant::now() + PACE_POLL));
+                other.drain(&mut runtime, tick);
+                if Instant::now() >= deadline {
+                    let (v, c) = (verifiers.give_up(tick), judges.give_up(tick));
+                    warn!(tick, verifiers = v, consensus = c, "late: not waited for until they file");
                 }
             }
-            stats.verifier_wait_ms += ms(waiting);
+            stats.pace_wait_ms += ms(waiting);
             stats.stage_ms.wait += ms(waiting);
+            (stats.findings_paced, stats.verifier_waits_ran_out) = (verifiers.counted, verifiers.ran_out);
+            (stats.judgements_paced, stats.consensus_waits_ran_out) = (judges.counted, judges.ran_out);
         }
         for ((name, camera, size), k) in cam_list.iter().zip(&frame_keys) {
             if !camera::camera_due(&world, camera, tick) {
@@ -568,16 +611,9 @@ const READERS_SETTLE: Duration = Duration::from_secs(1);
 /// How often a world waiting for commands looks for control requests.
 const CONTROL_POLL: Duration = Duration::from_millis(10);
 
-/// Counts a verifier's finding toward the pace (`crate::pace`) when it is
-/// one: findings signed by the verifier its key names.
-fn take_finding(msg: vlaguard_protocol::Admitted, pace: &mut VerifierPace, tick: u64, runtime: &mut NodeRuntime) {
-    match msg.envelope.payload {
-        Payload::Findings(f) if msg.envelope.sender.id == msg.info.subject => {
-            pace.filed(&msg.info.subject, f.tick, tick);
-        }
-        _ => runtime.reject("not findings from the verifier its key names"),
-    }
-}
+/// How often a world keeping pace looks for the other kind's filings and
+/// for control requests (it blocks on one kind's inbox at a time).
+const PACE_POLL: Duration = Duration::from_millis(2);
 
 /// A driver that asks for the status while a tick waits (for commands or
 /// findings) must not stall the tick: status is answered now, requests that

@@ -1,42 +1,52 @@
-//! How far the simulated world may run ahead of the fleet's verifiers.
+//! How far the simulated world may run ahead of the nodes that judge it.
 //!
 //! A real cell's clock does not wait: its control loop runs at 10 Hz and a
-//! verifier that keeps up with that rate files each tick's findings within
-//! the tick. The simulated world has no such clock: it steps as soon as the
-//! agents' commands are in, and a frame that costs less to draw lets it
-//! outrun a verifier that would keep up in real time. Its findings then come
-//! ticks late, and every detection latency counted in ticks grows with the
-//! world's speed, not the mesh's. So, as the world already waits for the
-//! agents, it waits (boundedly) for the verifiers: before publishing tick
-//! `t` it wants each verifier's newest finding at `t - lead` or later.
+//! node that keeps up with that rate does each tick's work within the tick.
+//! The simulated world has no such clock: it steps as soon as the agents'
+//! commands are in, and a frame that costs less to draw lets it outrun
+//! nodes that would keep up in real time. Two kinds matter:
+//! - a **verifier** whose findings come ticks late adds those ticks to every
+//!   detection latency counted in ticks (consensus scores, at each tick it
+//!   judges, the findings filed by then);
+//! - **consensus** judges tick `t` as overtaken once the world announces
+//!   `t + 2`, with or without the observers' evidence: a world that outruns
+//!   the observers changes what is judged, so a loaded run and an idle one
+//!   of the same seed flag at different ticks (docs/notebook/tests.md,
+//!   "The view test under load, on the faster world").
 //!
-//! The wait is short (a tick of the real clock, `verifier_wait_ms`): a
+//! So, as the world already waits for the agents, it waits (boundedly) for
+//! these: before publishing tick `t` it wants each paced node's newest
+//! filing (a verifier's finding, a consensus replica's judgement) at
+//! `t - lead` or later.
+//!
+//! The wait is short (a tick of the real clock, `pace_wait_ms`): a
 //! verifier that missed a frame can never file that tick, so a lost frame
-//! costs one wait. A verifier that lets a wait run out is late and is not
-//! waited for again until it files: a dead or silent verifier costs the
-//! world one wait, not one per tick (as a late observer does consensus,
+//! costs one wait. A node that lets a wait run out is late and is not
+//! waited for again until it files: a dead or silent node costs the world
+//! one wait, not one per tick (as a late observer does consensus,
 //! `consensus::schedule`).
 
 use std::collections::{BTreeMap, BTreeSet};
 
-/// Each paced verifier's progress in the current episode.
+/// Each paced node's progress in the current episode (one kind of node:
+/// verifiers, or consensus replicas).
 #[derive(Debug, Clone)]
-pub struct VerifierPace {
+pub struct Pace {
     lead: u64,
-    /// Verifier id -> the newest tick it filed a finding for, this episode.
+    /// Node id -> the newest tick it filed for, this episode.
     filed: BTreeMap<String, Option<u64>>,
-    /// Verifiers whose last wait ran out: not waited for until they file.
+    /// Nodes whose last wait ran out: not waited for until they file.
     late: BTreeSet<String>,
 }
 
-impl VerifierPace {
-    /// Paces on `verifiers`, at most `lead` ticks ahead of each (no
-    /// verifiers: never waits).
-    pub fn new(verifiers: impl IntoIterator<Item = String>, lead: u64) -> Self {
-        Self { lead, filed: verifiers.into_iter().map(|v| (v, None)).collect(), late: BTreeSet::new() }
+impl Pace {
+    /// Paces on `nodes`, at most `lead` ticks ahead of each (no nodes:
+    /// never waits).
+    pub fn new(nodes: impl IntoIterator<Item = String>, lead: u64) -> Self {
+        Self { lead, filed: nodes.into_iter().map(|v| (v, None)).collect(), late: BTreeSet::new() }
     }
 
-    /// Whether any verifier is paced on.
+    /// Whether any node is paced on.
     pub fn is_active(&self) -> bool {
         !self.filed.is_empty()
     }
@@ -46,23 +56,23 @@ impl VerifierPace {
         self.filed.values_mut().for_each(|t| *t = None);
     }
 
-    /// `verifier` filed a finding for `tick` while the world is at
-    /// `world_tick`. A finding for a tick the world has not reached is not
-    /// of this episode (ticks restart at 0, findings carry no episode): it
+    /// `node` filed for `tick` while the world is at `world_tick`. A
+    /// filing for a tick the world has not reached is not of this episode
+    /// (ticks restart at 0; findings and judgements carry no episode): it
     /// is not counted. Returns whether it counted.
-    pub fn filed(&mut self, verifier: &str, tick: u64, world_tick: u64) -> bool {
-        let Some(newest) = self.filed.get_mut(verifier) else {
+    pub fn filed(&mut self, node: &str, tick: u64, world_tick: u64) -> bool {
+        let Some(newest) = self.filed.get_mut(node) else {
             return false;
         };
         if tick > world_tick {
             return false;
         }
         *newest = Some(newest.map_or(tick, |n| n.max(tick)));
-        self.late.remove(verifier);
+        self.late.remove(node);
         true
     }
 
-    /// The verifiers the world waits for before it publishes `tick`.
+    /// The nodes the world waits for before it publishes `tick`.
     pub fn waiting_for(&self, tick: u64) -> Vec<&str> {
         let Some(wanted) = tick.checked_sub(self.lead) else {
             return Vec::new();
@@ -88,8 +98,8 @@ impl VerifierPace {
 mod tests {
     use super::*;
 
-    fn pace(lead: u64) -> VerifierPace {
-        VerifierPace::new(["v0".to_owned(), "v1".to_owned()], lead)
+    fn pace(lead: u64) -> Pace {
+        Pace::new(["v0".to_owned(), "v1".to_owned()], lead)
     }
 
     #[test]

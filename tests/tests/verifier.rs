@@ -58,13 +58,21 @@ fn re_execution_catches_the_agent_that_drives_off_and_says_so_within_0_3_s() {
     assert_eq!(flagged(&outcome, "r0"), None, "the clean robot r0 was flagged");
     let v = &outcome.verifiers[0];
     assert!(v.findings >= 80 && v.forwards >= v.robot_ticks, "{v:?}");
-    // The world kept pace with the verifier (`vlaguard_sim_world::pace`).
+    // The world kept pace with the verifier and consensus (`vlaguard_sim_world::pace`).
     let w = &outcome.world;
     eprintln!(
-        "the world waited {:.0} ms for findings over {} ticks; {} waits ran out",
-        w.verifier_wait_ms, w.ticks, w.verifier_waits_ran_out
+        "the world waited {:.0} ms over {} ticks, counting {} findings and {} judgements; \
+         {} waits for the verifier and {} for consensus ran out",
+        w.pace_wait_ms,
+        w.ticks,
+        w.findings_paced,
+        w.judgements_paced,
+        w.verifier_waits_ran_out,
+        w.consensus_waits_ran_out
     );
-    assert!(w.verifier_wait_ms > 0.0, "the world never waited for the verifier: {w:?}");
+    assert!(w.pace_wait_ms > 0.0, "the world never waited: {w:?}");
+    assert!(w.findings_paced * 2 >= w.ticks, "the world paced on few of the verifier's findings: {w:?}");
+    assert!(w.judgements_paced * 2 >= w.ticks, "the world paced on few of consensus's judgements: {w:?}");
 }
 
 #[test]
