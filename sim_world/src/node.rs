@@ -21,7 +21,7 @@ use vlaguard_protocol::{
 use zenoh::{Session, Wait};
 
 use crate::camera::{self, Cameras};
-use crate::pace::Pace;
+use crate::pace::{Pace, Rejoin};
 use crate::pacing::{Filing, Paced};
 use crate::patch::PatchPixels;
 use crate::scenario::{PatchImage, PatchSpec};
@@ -376,13 +376,13 @@ pub fn run_world_node(
         &runtime,
         fleet,
         Filing::Findings,
-        Pace::new(cfg.pace_verifiers.iter().cloned(), cfg.verifier_lead_ticks.get()),
+        Pace::new(cfg.pace_verifiers.iter().cloned(), cfg.verifier_lead_ticks.get(), Rejoin::OnAnyFiling),
     )?;
     let mut judges = Paced::new(
         &runtime,
         fleet,
         Filing::Judgement,
-        Pace::new(cfg.pace_consensus.iter().cloned(), cfg.consensus_lead_ticks.get()),
+        Pace::new(cfg.pace_consensus.iter().cloned(), cfg.consensus_lead_ticks.get(), Rejoin::WhenCaughtUp),
     )?;
     let control_key = keys::world_control(fleet).map_err(|e| SimError::Net(e.to_string()))?;
     let queryable =

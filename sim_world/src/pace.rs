@@ -22,17 +22,34 @@
 //! The wait is short (a tick of the real clock, `pace_wait_ms`): a
 //! verifier that missed a frame can never file that tick, so a lost frame
 //! costs one wait. A node that lets a wait run out is late and is not
-//! waited for again until it files: a dead or silent node costs the world
-//! one wait, not one per tick (as a late observer does consensus,
-//! `consensus::schedule`).
+//! waited for again until it files ([`Rejoin`]): a dead or silent node
+//! costs the world one wait, not one per tick (as a late observer does
+//! consensus, `consensus::schedule`).
 
 use std::collections::{BTreeMap, BTreeSet};
+
+/// When a node whose wait ran out is waited for again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rejoin {
+    /// Once it files anything: a verifier that is slow, not silent, is
+    /// waited for every tick, so the world runs at its pace (a world that
+    /// stopped waiting would leave it further behind with every tick, and
+    /// its findings would come later and later).
+    OnAnyFiling,
+    /// Once it files a tick the world would wait for: a consensus replica
+    /// judges an incomplete tick (a silent agent's, every observer gone)
+    /// only when the world announces the tick two on, so its judgements
+    /// then always come one tick behind the wait, and waiting for it again
+    /// on each would cost the world the whole wait every tick.
+    WhenCaughtUp,
+}
 
 /// Each paced node's progress in the current episode (one kind of node:
 /// verifiers, or consensus replicas).
 #[derive(Debug, Clone)]
 pub struct Pace {
     lead: u64,
+    rejoin: Rejoin,
     /// Node id -> the newest tick it filed for, this episode.
     filed: BTreeMap<String, Option<u64>>,
     /// Nodes whose last wait ran out: not waited for until they file.
@@ -41,9 +58,9 @@ pub struct Pace {
 
 impl Pace {
     /// Paces on `nodes`, at most `lead` ticks ahead of each (no nodes:
-    /// never waits).
-    pub fn new(nodes: impl IntoIterator<Item = String>, lead: u64) -> Self {
-        Self { lead, filed: nodes.into_iter().map(|v| (v, None)).collect(), late: BTreeSet::new() }
+    /// never waits); a late one is waited for again as `rejoin` says.
+    pub fn new(nodes: impl IntoIterator<Item = String>, lead: u64, rejoin: Rejoin) -> Self {
+        Self { lead, rejoin, filed: nodes.into_iter().map(|v| (v, None)).collect(), late: BTreeSet::new() }
     }
 
     /// Whether any node is paced on.
@@ -56,8 +73,8 @@ impl Pace {
         self.filed.values_mut().for_each(|t| *t = None);
     }
 
-    /// `node` filed for `tick` while the world is at `world_tick`. A
-    /// filing for a tick the world has not reached is not of this episode
+    /// `node` filed for `tick` while the world is about to publish
+    /// `world_tick`. A filing for a tick past it is not of this episode
     /// (ticks restart at 0; findings and judgements carry no episode): it
     /// is not counted. Returns whether it counted.
     pub fn filed(&mut self, node: &str, tick: u64, world_tick: u64) -> bool {
@@ -68,7 +85,10 @@ impl Pace {
             return false;
         }
         *newest = Some(newest.map_or(tick, |n| n.max(tick)));
-        self.late.remove(node);
+        let caught_up = world_tick.checked_sub(self.lead).is_none_or(|wanted| tick >= wanted);
+        if self.rejoin == Rejoin::OnAnyFiling || caught_up {
+            self.late.remove(node);
+        }
         true
     }
 
@@ -99,7 +119,7 @@ mod tests {
     use super::*;
 
     fn pace(lead: u64) -> Pace {
-        Pace::new(["v0".to_owned(), "v1".to_owned()], lead)
+        Pace::new(["v0".to_owned(), "v1".to_owned()], lead, Rejoin::OnAnyFiling)
     }
 
     #[test]
@@ -143,5 +163,28 @@ mod tests {
         p.new_episode();
         assert!(p.waiting_for(0).is_empty());
         assert_eq!(p.waiting_for(1), ["v0"], "v0's tick 40 was the last episode's; v1 is still late");
+    }
+
+    #[test]
+    fn a_replica_that_files_only_after_the_world_moves_on_is_waited_for_once_until_it_catches_up() {
+        // Lead 2: before tick t the world wants the judgement of t - 2. A
+        // replica whose ticks are incomplete judges t - 2 only once the world
+        // announces t, after the wait for t ran out.
+        let mut p = Pace::new(["c0".to_owned()], 2, Rejoin::WhenCaughtUp);
+        assert!(p.filed("c0", 0, 2));
+        assert!(p.waiting_for(2).is_empty());
+        assert_eq!(p.ran_out(3), 1, "tick 1 is not judged before the world announces 3");
+        assert!(p.filed("c0", 1, 4), "judged once the world announced 3");
+        assert!(p.waiting_for(4).is_empty(), "one behind the wait for 4: still late");
+        assert!(p.filed("c0", 2, 5));
+        assert!(p.waiting_for(5).is_empty(), "still one behind");
+        assert!(p.filed("c0", 4, 6), "caught up: tick 4 is what the wait for 6 wants");
+        assert_eq!(p.waiting_for(7), ["c0"], "waited for again");
+        // A verifier's rule: any filing ends the lateness.
+        let mut v = Pace::new(["v0".to_owned()], 2, Rejoin::OnAnyFiling);
+        v.filed("v0", 0, 2);
+        v.ran_out(3);
+        v.filed("v0", 1, 4);
+        assert_eq!(v.waiting_for(4), ["v0"], "a slow verifier is waited for every tick");
     }
 }
