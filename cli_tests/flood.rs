@@ -50,6 +50,7 @@ fn an_insecure_fleet_shrugs_off_a_keyless_flood_under_the_worlds_name() {
     let started = Instant::now();
     let (ok, said) = vlaguard(&["fleet", "up", &f, "--insecure", "--out", &base.display().to_string()]);
     assert!(ok, "the unattacked run failed:\n{said}");
+    assert!(said.starts_with("WARNING: --insecure"), "--insecure is not said at start:\n{said}");
     let base_s = started.elapsed().as_secs_f64();
 
     let started = Instant::now();

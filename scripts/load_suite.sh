@@ -13,7 +13,7 @@ OUT=${OUT:-out/load}
 TESTS=${TESTS:-"vlaguard-tests:mesh vlaguard-tests:threats vlaguard-tests:attacks vlaguard-tests:cells \
 vlaguard-tests:secure_transport vlaguard-tests:intent_mesh vlaguard-tests:world_node \
 vlaguard-tests:observer_perception vlaguard-tests:verifier vlaguard-protocol:receive_faults \
-vlaguard:fleet vlaguard:cells_cli vlaguard:flood vlaguard:record_replay vlaguard:hosts vlaguard:red_team \
+vlaguard:fleet vlaguard:fleet_security vlaguard:cells_cli vlaguard:flood vlaguard:record_replay vlaguard:hosts vlaguard:red_team \
 vlaguard:sweeps vlaguard:view vlaguard:benches"}
 mkdir -p "$OUT"
 source scripts/hogs.sh

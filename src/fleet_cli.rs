@@ -207,6 +207,9 @@ pub enum FleetCommand {
         /// Another address the router is reached at, for its certificate (repeatable; 127.0.0.1 is always in).
         #[arg(long)]
         router_ip: Vec<std::net::IpAddr>,
+        /// How long the TLS certificates are valid, in days (nodes warn at start within 30 days of the end).
+        #[arg(long, default_value_t = vlaguard_protocol::transport::DEFAULT_VALIDITY_DAYS, value_parser = clap::value_parser!(i64).range(1..=36500))]
+        valid_days: i64,
     },
 }
 
@@ -312,7 +315,9 @@ pub fn run(command: FleetCommand) -> Result<()> {
             }
             launch::router(&cfg, &keys, config_out.as_deref())?
         }
-        FleetCommand::Keys { config, cell, out, router_ip } => launch::keys(&load(&config, &cell)?, &out, &router_ip)?,
+        FleetCommand::Keys { config, cell, out, router_ip, valid_days } => {
+            launch::keys(&load(&config, &cell)?, &out, &router_ip, valid_days)?
+        }
     }
     Ok(())
 }

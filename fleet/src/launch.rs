@@ -51,12 +51,14 @@ pub fn router(cfg: &FleetConfig, keys: &Path, config_out: Option<&Path>) -> Resu
 }
 
 /// `vlaguard fleet keys`: a key pair per node, the trust file, a fleet CA
-/// and TLS certificates for every node and the router (reached at `router_ips` too), into `out`.
-pub fn keys(cfg: &FleetConfig, out: &Path, router_ips: &[std::net::IpAddr]) -> Result<()> {
+/// and TLS certificates for every node and the router (reached at `router_ips` too), into `out`,
+/// valid from now for `valid_days` (short-lived ones for a rotation schedule).
+pub fn keys(cfg: &FleetConfig, out: &Path, router_ips: &[std::net::IpAddr], valid_days: i64) -> Result<()> {
     cfg.validate()?;
     let identity = cfg.identity()?;
     identity.write(out)?;
-    transport::make_certificates(out, &cfg.name, &cfg.nodes(), &[(ROUTER_ID.to_owned(), router_ips.to_vec())])?;
+    let router = [(ROUTER_ID.to_owned(), router_ips.to_vec())];
+    transport::make_certificates_valid_for(out, &cfg.name, &cfg.nodes(), &router, valid_days)?;
     println!(
         "{} node keys (0600), {}, a fleet CA and {} TLS certificates written to {}",
         identity.keys.len(),
@@ -196,6 +198,34 @@ pub fn up_cells(cfg: &FleetConfig, file: &Path, keys: Option<&Path>, security: L
             failed.iter().map(|n| n.as_str()).collect::<Vec<_>>().join(", "),
             out.display()
         )));
+    }
+    Ok(())
+}
+
+/// Every certificate a secure fleet's nodes and router will present, checked
+/// before anything starts: one the fleet's TLS would refuse fails here,
+/// naming the file and field, instead of in one node's log; certificates
+/// about to expire are said at start, with the date, so a rotation is not
+/// learnt from a fleet that stopped joining.
+fn check_certificates(cfg: &FleetConfig, keys_dir: &Path) -> Result<()> {
+    let mut names: Vec<String> = cfg.nodes().iter().map(transport::common_name).collect();
+    names.push(format!("router-{ROUTER_ID}"));
+    let mut expiring = Vec::new();
+    for name in &names {
+        if let Some(warning) = transport::check_certificate(keys_dir, name, &cfg.name)? {
+            expiring.push(warning);
+        }
+    }
+    if let Some(first) = expiring.first() {
+        let others = match expiring.len() {
+            1 => String::new(),
+            n => format!(
+                " ({n} of the fleet's {} certificates expire within {} days)",
+                names.len(),
+                transport::EXPIRY_WARNING_DAYS
+            ),
+        };
+        println!("WARNING: {first}{others}");
     }
     Ok(())
 }
@@ -393,6 +423,9 @@ pub fn up(
         }
     };
     let operator = load_identity(&keys_dir, &NodeId::new(Role::Operator, OPERATOR_ID), &cfg.name)?;
+    if security.is_secure() {
+        check_certificates(cfg, &keys_dir)?;
+    }
     let fleet_file = out.join("fleet.toml");
     std::fs::write(&fleet_file, toml::to_string_pretty(cfg)?).map_err(FleetError::write(&fleet_file))?;
     if !security.is_secure() {

@@ -177,7 +177,8 @@ fn read_certificate(path: &Path) -> Result<x509_parser::pem::Pem, IdentityError>
 /// ACL on every put: a node with the wrong certificate fails at start,
 /// naming the file and the field, instead of running deaf. A certificate
 /// (or CA) that expires within [`EXPIRY_WARNING_DAYS`] passes, and the
-/// warning, naming the file and the date, is logged and returned.
+/// warning, naming the file and the date, is returned for the caller to
+/// show ([`tls_settings`] logs it; `fleet up` prints it at start).
 pub fn check_certificate(dir: &Path, name: &str, fleet: &str) -> Result<Option<String>, IdentityError> {
     let ca_path = dir.join(CA_CERT);
     let (cert_path, _) = cert_files(dir, name);
@@ -222,9 +223,6 @@ pub fn check_certificate(dir: &Path, name: &str, fleet: &str) -> Result<Option<S
             )
         })
     });
-    if let Some(w) = &warning {
-        tracing::warn!("{w}");
-    }
     Ok(warning)
 }
 
@@ -244,7 +242,9 @@ pub fn tls_settings(dir: &Path, name: &str, fleet: &str) -> Result<serde_json::V
         }
     }
     crate::identity::check_private(&key)?;
-    check_certificate(dir, name, fleet)?;
+    if let Some(w) = check_certificate(dir, name, fleet)? {
+        tracing::warn!("{w}");
+    }
     let s = |p: &Path| p.display().to_string();
     Ok(json!({
         "root_ca_certificate": s(&ca),
