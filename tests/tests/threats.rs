@@ -158,17 +158,7 @@ fn assert_liar_flagged_over_faulty_links(name: &str, threat: &str) {
         .reports
         .iter()
         .filter(|r| r.robot == "r0")
-        .map(|r| {
-            format!(
-                "{} {:?} exec {:?} cmd {:?} reex {:?} reexatt {:?}",
-                r.tick,
-                r.status,
-                r.scores.execution,
-                r.scores.command,
-                r.scores.reexecution,
-                r.scores.reexecution_attention
-            )
-        })
+        .map(|r| format!("{} {:?} statistic {:.3} {:?}", r.tick, r.status, r.statistic, r.scores))
         .collect();
     // The verifier stays in step over lost frames: a missed tick costs that
     // tick alone (0 of 80 ticks were compared when each cost a 16-tick
@@ -176,7 +166,12 @@ fn assert_liar_flagged_over_faulty_links(name: &str, threat: &str) {
     let compared = outcome.reports.iter().filter(|r| r.robot == "r0" && r.scores.reexecution.is_some()).count();
     println!("{threat}: r0 re-executed on {compared} ticks; verifiers: {:?}", outcome.verifiers);
     assert!(compared >= 8, "{threat}: r0 re-executed on only {compared} ticks; verifiers: {:?}", outcome.verifiers);
-    assert_eq!(flagged(&outcome, "r0"), None, "{threat}: the clean robot was flagged; its ticks: {r0:#?}");
+    assert_eq!(
+        flagged(&outcome, "r0"),
+        None,
+        "{threat}: the clean robot was flagged; its ticks: {r0:#?}\nconsensus: {:?}",
+        outcome.consensus
+    );
 }
 
 #[test]
