@@ -163,7 +163,12 @@ fn a_foxglove_client_watches_a_demo_fleet_and_viewers_that_stall_or_leave_change
     // and no robot held for want of verdicts (a view that blocked the
     // operator's router would fail robots closed for many ticks; a tick or
     // two at the start is the unviewed run's too).
-    assert_eq!(outcome(&out), outcome(&base), "viewed and unviewed demos differ:\n{report}");
+    let base_report = std::fs::read_to_string(base.join("report.txt")).unwrap_or_default();
+    assert_eq!(
+        outcome(&out),
+        outcome(&base),
+        "viewed and unviewed demos differ:\nviewed: {report}\nunviewed: {base_report}"
+    );
     for r in robots(&out) {
         let held = r["modes"]["failed closed"].as_u64().unwrap_or(0);
         assert!(held <= 5, "{} failed closed for {held} ticks under the viewers:\n{report}", r["robot"]);
