@@ -2,7 +2,7 @@
 //! operator's router on loopback; the run ends with a report (text, JSON,
 //! PNG timeline) and every node exits cleanly; Ctrl-C (SIGINT) stops them all.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -11,12 +11,7 @@ mod background;
 mod common;
 
 use background::fleet_up_in_background;
-use common::{fleet_file_with, repo, tmp, vlaguard};
-
-fn fleet_file(dir: &Path, name: &str, episodes: &str, max_ticks: u64) -> PathBuf {
-    let settings = format!("{episodes}\nmax_ticks = {max_ticks}");
-    fleet_file_with(dir, &format!("{name}.toml"), name, &settings, 2, true, "")
-}
+use common::{repo, tmp, two_robot_fleet, vlaguard};
 
 /// Equal JSON, numbers within 1e-12 relative (a sum's order changes its last bits).
 fn same_up_to_rounding(a: &serde_json::Value, b: &serde_json::Value) -> bool {
@@ -38,7 +33,7 @@ fn same_up_to_rounding(a: &serde_json::Value, b: &serde_json::Value) -> bool {
 fn fleet_up_runs_separate_processes_and_reports() {
     let dir = tmp("up");
     let out = dir.join("out");
-    let file = fleet_file(&dir, "cliup", "episodes = 1", 25);
+    let file = two_robot_fleet(&dir, "cliup", "episodes = 1", 25);
     // The fleet's keys first: one 0600 private key per node, a public trust file.
     let keys = dir.join("keys");
     let made = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
@@ -111,7 +106,7 @@ fn fleet_up_runs_separate_processes_and_reports() {
 #[test]
 fn a_node_refuses_a_world_readable_key_naming_the_file() {
     let dir = tmp("badkey");
-    let file = fleet_file(&dir, "clikey", "episodes = 1", 5);
+    let file = two_robot_fleet(&dir, "clikey", "episodes = 1", 5);
     let keys = dir.join("keys");
     assert!(Command::new(env!("CARGO_BIN_EXE_vlaguard"))
         .args(["fleet", "keys"])
@@ -161,7 +156,7 @@ fn a_node_refuses_a_world_readable_key_naming_the_file() {
 fn a_detached_fleet_shows_its_status_and_logs_and_comes_down_cleanly() {
     let dir = tmp("int");
     let out = dir.join("out");
-    let file = fleet_file(&dir, "cliint", "", 300);
+    let file = two_robot_fleet(&dir, "cliint", "", 300);
     let o = out.display().to_string();
     let (ok, text) = vlaguard(&["fleet", "up", &file.display().to_string(), "--out", &o, "--detach", "--insecure"]);
     assert!(ok && text.contains("running in the background"), "{text}");
@@ -270,7 +265,7 @@ fn replay_detector_calibrates_on_clean_episodes_and_flags_a_recorded_hijack() {
 #[test]
 fn replay_detector_scores_recordings_as_the_ticks_file_of_the_same_run() {
     let dir = tmp("recdet");
-    let file = fleet_file(&dir, "clirec", "episodes = 1", 20);
+    let file = two_robot_fleet(&dir, "clirec", "episodes = 1", 20);
     let (ticks, recordings) = (dir.join("ticks.jsonl"), dir.join("recordings"));
     let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
         .args(["lab", "eval-mesh", "--config"])
@@ -331,7 +326,7 @@ fn replay_detector_scores_recordings_as_the_ticks_file_of_the_same_run() {
 #[test]
 fn eval_mesh_runs_the_red_team_on_the_router_for_network_threats() {
     let dir = tmp("netthreats");
-    let file = fleet_file(&dir, "clinet", "episodes = 1", 40);
+    let file = two_robot_fleet(&dir, "clinet", "episodes = 1", 40);
     let json = dir.join("net.json");
     let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
         .args(["lab", "eval-mesh", "--config"])
@@ -367,7 +362,7 @@ fn eval_mesh_runs_the_red_team_on_the_router_for_network_threats() {
 fn lab_red_team_attacks_a_running_fleet_from_outside() {
     let dir = tmp("redteamcli");
     let out = dir.join("out");
-    let file = fleet_file(&dir, "clired", "episodes = 1", 60);
+    let file = two_robot_fleet(&dir, "clired", "episodes = 1", 60);
     // On plain TCP: a default fleet lets no outsider onto its router at all.
     let (mut fleet, router) =
         fleet_up_in_background(&[&file.display().to_string(), "--out", &out.display().to_string(), "--insecure"]);
@@ -411,7 +406,7 @@ fn lab_red_team_attacks_a_running_fleet_from_outside() {
 #[test]
 fn eval_mesh_refuses_calibration_seeds_that_overlap_the_evaluation() {
     let dir = tmp("seeds");
-    let file = fleet_file(&dir, "cliseeds", "episodes = 1", 12);
+    let file = two_robot_fleet(&dir, "cliseeds", "episodes = 1", 12);
     let eval_mesh = |extra: &[&str]| {
         let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
             .args(["lab", "eval-mesh", "--config"])
@@ -436,7 +431,7 @@ fn eval_mesh_refuses_calibration_seeds_that_overlap_the_evaluation() {
 #[test]
 fn eval_mesh_refuses_threats_it_cannot_stage_before_anything_runs() {
     let dir = tmp("badthreat");
-    let file = fleet_file(&dir, "clibadthreat", "episodes = 1", 12);
+    let file = two_robot_fleet(&dir, "clibadthreat", "episodes = 1", 12);
     let eval_mesh = |extra: &[&str]| {
         let run = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
             .args(["lab", "eval-mesh", "--config"])
@@ -488,7 +483,7 @@ fn eval_mesh_calibrate_keeps_the_fleets_detector_variant() {
         text.push(line);
     }
     std::fs::write(&variant, text.join("\n")).unwrap();
-    let file = fleet_file(&dir, "clical", "episodes = 1", 12);
+    let file = two_robot_fleet(&dir, "clical", "episodes = 1", 12);
     let fleet =
         std::fs::read_to_string(&file).unwrap().replace(&repo("configs/detector.toml"), &variant.display().to_string());
     std::fs::write(&file, fleet).unwrap();
@@ -538,7 +533,7 @@ fn the_operators_report_outvotes_a_lying_replica() {
     let dir = tmp("liar");
     let (keys_dir, out) = (dir.join("keys"), dir.join("out"));
     let name = "cliliar";
-    let file = fleet_file(&dir, name, "episodes = 1\nconsensus_replicas = 3", 20);
+    let file = two_robot_fleet(&dir, name, "episodes = 1\nconsensus_replicas = 3", 20);
     let bin = env!("CARGO_BIN_EXE_vlaguard");
     let made = Command::new(bin)
         .args(["fleet", "keys", &file.display().to_string(), "--out", &keys_dir.display().to_string()])
@@ -665,7 +660,7 @@ fn each_node_binary_links_only_its_own_native_stack() {
 #[test]
 fn a_staged_threat_reaches_each_nodes_configuration_file() {
     let dir = tmp("stage");
-    let base = fleet_file(&dir, "clistage", "episodes = 1", 25);
+    let base = two_robot_fleet(&dir, "clistage", "episodes = 1", 25);
     let staged = dir.join("staged.toml");
     let bin = env!("CARGO_BIN_EXE_vlaguard");
     let out = Command::new(bin)

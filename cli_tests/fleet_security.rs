@@ -3,7 +3,6 @@
 //! certificates about to expire that are said at start, and an outsider's
 //! process that cannot join.
 
-use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
@@ -12,12 +11,7 @@ mod background;
 mod common;
 
 use background::fleet_up_in_background;
-use common::{fleet_file_with, tmp, vlaguard};
-
-fn fleet_file(dir: &Path, name: &str, episodes: &str, max_ticks: u64) -> PathBuf {
-    let settings = format!("{episodes}\nmax_ticks = {max_ticks}");
-    fleet_file_with(dir, &format!("{name}.toml"), name, &settings, 2, true, "")
-}
+use common::{tmp, two_robot_fleet, vlaguard};
 
 /// With no flag, a fleet runs over mutual TLS behind the router's ACL, with
 /// throwaway keys and certificates; `--secure` with `--insecure` and a key
@@ -26,13 +20,13 @@ fn fleet_file(dir: &Path, name: &str, episodes: &str, max_ticks: u64) -> PathBuf
 fn a_fleet_runs_over_mutual_tls_behind_the_acl_by_default() {
     let dir = tmp("secure");
     let out = dir.join("out");
-    let file = fleet_file(&dir, "clisec", "episodes = 1", 12);
+    let file = two_robot_fleet(&dir, "clisec", "episodes = 1", 12);
     let f = file.display().to_string();
     let (ok, err) = vlaguard(&["fleet", "up", &f, "--secure", "--insecure", "--out", &out.display().to_string()]);
     assert!(!ok && err.contains("--insecure") && err.contains("--secure"), "{err}");
     let (ok, err) = vlaguard(&["demo", "--insecure", "--secure"]);
     assert!(!ok && err.contains("cannot be used with"), "{err}");
-    let other = fleet_file(&dir, "cliother", "episodes = 1", 12);
+    let other = two_robot_fleet(&dir, "cliother", "episodes = 1", 12);
     let other_keys = dir.join("other-keys");
     let (ok, said) =
         vlaguard(&["fleet", "keys", &other.display().to_string(), "--out", &other_keys.display().to_string()]);
@@ -83,8 +77,8 @@ fn a_fleet_runs_over_mutual_tls_behind_the_acl_by_default() {
 fn an_outsider_cannot_join_a_default_fleet() {
     let dir = tmp("outsider");
     let out = dir.join("out");
-    let file = fleet_file(&dir, "cliout", "episodes = 1", 40);
-    let other = fleet_file(&dir, "cliforeign", "episodes = 1", 12);
+    let file = two_robot_fleet(&dir, "cliout", "episodes = 1", 40);
+    let other = two_robot_fleet(&dir, "cliforeign", "episodes = 1", 12);
     let foreign = dir.join("foreign-keys");
     let (ok, said) =
         vlaguard(&["fleet", "keys", &other.display().to_string(), "--out", &foreign.display().to_string()]);
@@ -141,7 +135,7 @@ fn an_outsider_cannot_join_a_default_fleet() {
 #[test]
 fn certificates_about_to_expire_are_said_at_start_with_their_date() {
     let dir = tmp("expiry");
-    let file = fleet_file(&dir, "cliexpiry", "episodes = 1", 6);
+    let file = two_robot_fleet(&dir, "cliexpiry", "episodes = 1", 6);
     let f = file.display().to_string();
     let keys = dir.join("keys");
     let k = keys.display().to_string();

@@ -54,3 +54,10 @@ pub fn fleet_file_with(
     std::fs::write(&path, text).unwrap();
     path
 }
+
+/// A two-robot fleet file `DIR/NAME.toml` of fleet `name`, its `episodes`
+/// line (may be empty) and `max_ticks`: the fleet CLI tests' own.
+pub fn two_robot_fleet(dir: &Path, name: &str, episodes: &str, max_ticks: u64) -> PathBuf {
+    let settings = format!("{episodes}\nmax_ticks = {max_ticks}");
+    fleet_file_with(dir, &format!("{name}.toml"), name, &settings, 2, true, "")
+}

@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 use crate::config::{FleetConfig, OPERATOR_ID, WORLD_ID};
 use crate::error::{FleetError, Result};
 use crate::ops::{FleetState, ProcessEntry};
+use crate::preflight;
 use crate::recording::Recording;
 use crate::router::{open_router_with, ROUTER_ID};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
@@ -148,7 +149,7 @@ pub fn load(path: Option<&Path>, what: &str) -> Result<FleetConfig> {
 pub fn up_cells(cfg: &FleetConfig, file: &Path, keys: Option<&Path>, security: LinkSecurity, out: &Path) -> Result<()> {
     cfg.validate()?;
     for cell in &cfg.cells {
-        check_router_links(&cfg.clone().one_cell(Some(&cell.name))?, keys, security)?;
+        preflight::check_router_links(&cfg.clone().one_cell(Some(&cell.name))?, keys, security)?;
     }
     std::fs::create_dir_all(out).map_err(FleetError::write(out))?;
     let exe = std::env::current_exe().map_err(FleetError::process("locating the vlaguard binary"))?;
@@ -197,52 +198,6 @@ pub fn up_cells(cfg: &FleetConfig, file: &Path, keys: Option<&Path>, security: L
             "{} did not finish cleanly: see their logs in {}",
             failed.iter().map(|n| n.as_str()).collect::<Vec<_>>().join(", "),
             out.display()
-        )));
-    }
-    Ok(())
-}
-
-/// Every certificate a secure fleet's nodes and router will present, checked
-/// before anything starts: one the fleet's TLS would refuse fails here,
-/// naming the file and field, instead of in one node's log; certificates
-/// about to expire are said at start, with the date, so a rotation is not
-/// learnt from a fleet that stopped joining.
-fn check_certificates(cfg: &FleetConfig, keys_dir: &Path) -> Result<()> {
-    let mut names: Vec<String> = cfg.nodes().iter().map(transport::common_name).collect();
-    names.push(format!("router-{ROUTER_ID}"));
-    let mut expiring = Vec::new();
-    for name in &names {
-        if let Some(warning) = transport::check_certificate(keys_dir, name, &cfg.name)? {
-            expiring.push(warning);
-        }
-    }
-    if let Some(first) = expiring.first() {
-        let others = match expiring.len() {
-            1 => String::new(),
-            n => format!(
-                " ({n} of the fleet's {} certificates expire within {} days)",
-                names.len(),
-                transport::EXPIRY_WARNING_DAYS
-            ),
-        };
-        println!("WARNING: {first}{others}");
-    }
-    Ok(())
-}
-
-/// A router that joins others (`net.connect`) under mutual TLS must hold a
-/// certificate their CA signed: throwaway keys, made per run, are not, and
-/// neither are the key folders of two cells (one CA each). Refused before
-/// anything starts, rather than a router that retries its link for ever.
-fn check_router_links(cfg: &FleetConfig, keys: Option<&Path>, security: LinkSecurity) -> Result<()> {
-    if security.is_secure() && keys.is_none() && !cfg.net.connect.is_empty() {
-        return Err(FleetError::Invalid(format!(
-            "fleet {:?}: net.connect joins its router to {} over mutual TLS, which needs both routers' certificates \
-             from one fleet CA, and throwaway keys (no --keys) are this run's own; make the keys once with \
-             `vlaguard fleet keys` and give them to every router with --keys (cells have a CA each: linked cells \
-             run --insecure)",
-            cfg.name,
-            cfg.net.connect.join(", ")
         )));
     }
     Ok(())
@@ -409,7 +364,7 @@ pub fn up(
     view: Option<&crate::view::ViewOptions>,
 ) -> Result<()> {
     cfg.validate()?;
-    check_router_links(cfg, keys_dir, security)?;
+    preflight::check_router_links(cfg, keys_dir, security)?;
     std::fs::create_dir_all(out).map_err(FleetError::write(out))?;
     let logs = out.join("logs");
     std::fs::create_dir_all(&logs).map_err(FleetError::write(&logs))?;
@@ -424,7 +379,7 @@ pub fn up(
     };
     let operator = load_identity(&keys_dir, &NodeId::new(Role::Operator, OPERATOR_ID), &cfg.name)?;
     if security.is_secure() {
-        check_certificates(cfg, &keys_dir)?;
+        preflight::check_certificates(cfg, &keys_dir)?;
     }
     let fleet_file = out.join("fleet.toml");
     std::fs::write(&fleet_file, toml::to_string_pretty(cfg)?).map_err(FleetError::write(&fleet_file))?;

@@ -18,6 +18,7 @@ mod error;
 pub mod in_process;
 pub mod launch;
 pub mod ops;
+mod preflight;
 pub mod recording;
 pub mod router;
 pub mod view;
