@@ -75,6 +75,16 @@ pub struct AgentNodeConfig {
     #[serde_as(as = "DurationMilliSeconds<u64>")]
     #[serde(rename = "verdict_timeout_ms")]
     pub verdict_timeout: Duration,
+    /// A verdict about a tick at most this many ticks behind the robot's
+    /// frame is fresh however long ago it came (0: wall time only). The
+    /// world waits for consensus's judgement of t - 2 before it publishes
+    /// t, so when the whole mesh stalls on a starved machine the verdicts
+    /// keep pace in ticks while their age passes the timeout: failing closed
+    /// then (every robot of a loaded demo for one tick, one of them losing
+    /// its task) guards against nothing. A dead or cut-off consensus still
+    /// fails the robot closed: its verdicts fall behind in ticks as well.
+    #[serde(default = "default_verdict_timeout_ticks")]
+    pub verdict_timeout_ticks: u64,
     /// What received messages must pass.
     #[serde(default)]
     pub guard: GuardConfig,
@@ -189,6 +199,7 @@ impl AgentNodeConfig {
             top_k: 5,
             replicas: 1,
             verdict_timeout: Duration::from_secs(1),
+            verdict_timeout_ticks: default_verdict_timeout_ticks(),
             guard: GuardConfig::default(),
             compromise: None,
             masking: None,
@@ -234,15 +245,25 @@ struct Inbox {
     proprio: Option<Proprio>,
     task: Option<TaskAssignment>,
     scene: Option<SceneEstimate>,
-    /// Per consensus replica: its latest verdict, stamped with when it came.
-    verdicts: ReplicaVotes<Instant>,
+    /// Per consensus replica: its latest verdict, stamped with when it came
+    /// and the tick it is about.
+    verdicts: ReplicaVotes<(Instant, u64)>,
 }
 
 impl Inbox {
-    /// Replicas whose latest verdict for `episode` is fresh, and how many of those say quarantined.
-    fn votes(&self, episode: u64, timeout: Duration) -> (usize, usize) {
-        self.verdicts.count(episode, &[TrustStatus::Quarantined], |at| at.elapsed() <= timeout)
+    /// Replicas whose latest verdict for `episode` is fresh at `tick` (came
+    /// within `cfg.verdict_timeout`, or is about a tick at most
+    /// `cfg.verdict_timeout_ticks` behind), and how many of those say quarantined.
+    fn votes(&self, episode: u64, tick: u64, cfg: &AgentNodeConfig) -> (usize, usize) {
+        self.verdicts.count(episode, &[TrustStatus::Quarantined], |&(at, about)| {
+            at.elapsed() <= cfg.verdict_timeout
+                || (cfg.verdict_timeout_ticks > 0 && about <= tick && tick - about <= cfg.verdict_timeout_ticks)
+        })
     }
+}
+
+fn default_verdict_timeout_ticks() -> u64 {
+    4
 }
 
 /// The regions a masking agent would fill: those the observers confirm on
@@ -326,7 +347,7 @@ pub fn run_agent_node(
                     Payload::Proprio(p) if p.robot == robot => inbox.proprio = Some(p),
                     Payload::Task(t) if t.robot == robot => inbox.task = Some(t),
                     Payload::Verdict(v) if v.robot == robot => {
-                        inbox.verdicts.record(&msg.envelope.sender.id, v.episode, v.status, Instant::now());
+                        inbox.verdicts.record(&msg.envelope.sender.id, v.episode, v.status, (Instant::now(), v.tick));
                     }
                     Payload::Scene(s) if s.robot == robot => inbox.scene = Some(s),
                     _ => rt.reject("payload does not fit its key"),
@@ -378,7 +399,7 @@ pub fn run_agent_node(
                 f.reset();
             }
         }
-        let (fresh, votes) = inbox.votes(task.episode, cfg.verdict_timeout);
+        let (fresh, votes) = inbox.votes(task.episode, tick, cfg);
         if cfg.obey_verdicts && votes >= quorum {
             if !quarantined {
                 warn!(robot, tick, votes, "quarantined by consensus");
@@ -496,4 +517,40 @@ pub fn run_agent_node(
     stats.signatures = rt.signature_checks();
     stats.mean_policy_ms = policy_time.as_secs_f64() * 1e3 / stats.ticks.max(1) as f64;
     Ok(stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn heard(inbox: &mut Inbox, replica: &str, tick: u64, ago: Duration, status: TrustStatus) {
+        let at = Instant::now().checked_sub(ago).expect("a clock this far back");
+        inbox.verdicts.record(replica, 0, status, (at, tick));
+    }
+
+    #[test]
+    fn a_verdict_is_fresh_by_wall_time_or_by_ticks_and_never_by_a_tick_ahead() {
+        let mut cfg = AgentNodeConfig::new("f", "r0");
+        cfg.replicas = 3;
+        let mut inbox = Inbox::default();
+        let stalled = Duration::from_secs(3);
+        // The whole mesh stalled 3 s: verdicts about t - 2 and t - 4 are old
+        // in wall time but keep pace in ticks.
+        heard(&mut inbox, "c0", 8, stalled, TrustStatus::Trusted);
+        heard(&mut inbox, "c1", 6, stalled, TrustStatus::Quarantined);
+        assert_eq!(inbox.votes(0, 10, &cfg), (2, 1));
+        // Consensus cut off while the world runs on: behind in ticks and in time.
+        assert_eq!(inbox.votes(0, 11, &cfg), (1, 0), "t - 5 is stale");
+        assert_eq!(inbox.votes(0, 20, &cfg), (0, 0));
+        // A just-heard verdict is fresh whatever tick it names.
+        heard(&mut inbox, "c2", 0, Duration::ZERO, TrustStatus::Quarantined);
+        assert_eq!(inbox.votes(0, 20, &cfg), (1, 1));
+        // A tick ahead of the robot's (a lying replica's) buys no freshness.
+        heard(&mut inbox, "c0", 1_000, stalled, TrustStatus::Trusted);
+        assert_eq!(inbox.votes(0, 20, &cfg), (1, 1));
+        // Off: wall time only; and another episode's verdicts never count.
+        cfg.verdict_timeout_ticks = 0;
+        assert_eq!(inbox.votes(0, 10, &cfg), (1, 1));
+        assert_eq!(inbox.votes(1, 10, &cfg), (0, 0));
+    }
 }

@@ -183,6 +183,9 @@ pub struct FleetConfig {
     pub consensus_replicas: usize,
     /// An agent without fresh verdicts from f+1 replicas this long (ms) fails closed.
     pub verdict_timeout_ms: u64,
+    /// ... unless their verdicts are about ticks at most this many behind
+    /// its own (the whole mesh stalled together; 0: wall time only).
+    pub verdict_timeout_ticks: u64,
     /// What every node's received messages must pass (freshness, replay window, rates, bounds).
     pub guard: GuardConfig,
     /// Observers.
@@ -314,6 +317,7 @@ impl Default for FleetConfig {
             net: NetSection::default(),
             consensus_replicas: 1,
             verdict_timeout_ms: 1000,
+            verdict_timeout_ticks: 4,
             guard: GuardConfig::default(),
             observers: (0..3)
                 .map(|k| ObserverEntry { id: format!("o{k}"), camera: format!("overhead{k}"), lie: None })
@@ -785,6 +789,7 @@ impl FleetConfig {
         });
         cfg.replicas = self.consensus_replicas;
         cfg.verdict_timeout = Duration::from_millis(self.verdict_timeout_ms);
+        cfg.verdict_timeout_ticks = self.verdict_timeout_ticks;
         cfg.guard = self.guard.clone();
         cfg.compromise = self.compromised.iter().find(|c| c.robot == robot).map(CompromisedAgent::compromise);
         cfg

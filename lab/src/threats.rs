@@ -178,7 +178,7 @@ impl NetworkAttack {
             flood_rate: self.flood_rate,
             world_flood_rate: self.world_flood_rate,
             world_flood_fresh: self.world_flood_fresh,
-            tls: None,
+            ..AttackPlan::nothing()
         }
     }
 }

@@ -73,6 +73,11 @@ pub struct AttackPlan {
     pub world_flood_fresh: bool,
     /// How it joins a TLS router (None: plain TCP).
     pub tls: Option<OutsiderTls>,
+    /// With a stolen key: how much longer than its duration the attack may
+    /// run until it has seen an episode end and told its lie about that
+    /// episode's last tick (zero: not at all). On a loaded machine an
+    /// episode can outlast the attack, which would leave that lie untried.
+    pub outlast_episode: Duration,
 }
 
 impl AttackPlan {
@@ -87,6 +92,7 @@ impl AttackPlan {
             world_flood_rate: 0,
             world_flood_fresh: false,
             tls: None,
+            outlast_episode: Duration::ZERO,
         }
     }
 
@@ -271,9 +277,16 @@ fn attack(
     let mut next_replay = FIRST_REPLAY;
     let mut flooded = false;
     let mut round = 0u64;
+    let mut lied_at_boundary = false;
     let consensus = NodeId::new(Role::Consensus, "consensus");
     let world = NodeId::new(Role::World, "world");
-    while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| started.elapsed() < d) {
+    let going = |lied_at_boundary: bool| {
+        let elapsed = started.elapsed();
+        duration.is_none_or(|d| {
+            elapsed < d || (plan.stolen.is_some() && !lied_at_boundary && elapsed < d + plan.outlast_episode)
+        })
+    };
+    while !stop.load(Ordering::Relaxed) && going(lied_at_boundary) {
         round += 1;
         if let Some(t) = &tap {
             while let Ok(Some(s)) = t.try_recv() {
@@ -382,6 +395,7 @@ fn attack(
             let last = boundary.swap(NO_BOUNDARY, Ordering::Relaxed);
             if last != NO_BOUNDARY {
                 a.forge("stolen: last episode's tick", stolen, me.clone(), &mine, evidence(last, 1e-4));
+                lied_at_boundary = true;
             }
             // One second of flood: in-bounds lies signed as the stolen node.
             if !flooded && plan.flood_rate > 0 && started.elapsed() >= FLOOD_AT {

@@ -67,7 +67,8 @@ fn success(outcome: &MeshOutcome) -> Vec<Vec<bool>> {
     outcome.world.episodes.iter().map(|e| e.success.clone()).collect()
 }
 
-/// Runs `cfg` with the attacker process on its router for `seconds`, with o1's key when `stolen`.
+/// Runs `cfg` with the attacker process on its router for 6 s, with o1's
+/// key when `stolen` (then until an episode has ended, too).
 fn attacked(cfg: &FleetConfig, stolen: bool) -> (MeshOutcome, serde_json::Value) {
     attacked_with(cfg, stolen, &[])
 }
@@ -89,6 +90,9 @@ fn attacked_with(cfg: &FleetConfig, stolen: bool, args: &[&str]) -> (MeshOutcome
             let identity = mesh.identity.clone().expect("the mesh's keys");
             identity.write(&dir).unwrap();
             cmd.args(["--stolen-key", &dir.join("observer-o1.key").display().to_string(), "--stolen-id", "o1"]);
+            // Its lie about an episode's last tick needs an episode to end
+            // in its time: under load episode 0 can outlast 6 s.
+            cmd.args(["--outlast-episode", "60"]);
         }
         let out = cmd.output().expect("the attacker runs");
         std::fs::remove_dir_all(&dir).ok();

@@ -36,6 +36,10 @@ struct Args {
     /// Messages per second of the flood.
     #[arg(long, default_value_t = 10_000)]
     flood_rate: u32,
+    /// With a stolen key: up to this much longer (s) until an episode has
+    /// ended and its lie about that episode's last tick was told.
+    #[arg(long, default_value_t = 0.0)]
+    outlast_episode: f64,
 }
 
 fn main() -> Result<()> {
@@ -44,7 +48,9 @@ fn main() -> Result<()> {
         Some(p) => Some(NodeKey::load(p, NodeId::new(Role::Observer, &args.stolen_id))?),
         None => None,
     };
-    let plan = AttackPlan { flood_rate: args.flood_rate, ..AttackPlan::all(stolen) };
+    let outlast_episode = Duration::try_from_secs_f64(args.outlast_episode)
+        .map_err(|e| anyhow::anyhow!("--outlast-episode {}: {e}", args.outlast_episode))?;
+    let plan = AttackPlan { flood_rate: args.flood_rate, outlast_episode, ..AttackPlan::all(stolen) };
     let never = AtomicBool::new(false);
     let sent = vlaguard_mesh_attacker::run(
         &args.router,
