@@ -164,10 +164,24 @@ fn a_foxglove_client_watches_a_demo_fleet_and_viewers_that_stall_or_leave_change
     // operator's router would fail robots closed for many ticks; a tick or
     // two at the start is the unviewed run's too).
     let base_report = std::fs::read_to_string(base.join("report.txt")).unwrap_or_default();
+    // On a mismatch, each run's warnings too: where a robot held for want of
+    // a command or a verdict, the world's and agents' logs name the tick.
+    let warnings = |dir: &Path| -> String {
+        let Ok(logs) = std::fs::read_dir(dir.join("logs")) else { return String::new() };
+        let mut lines: Vec<String> = logs
+            .flatten()
+            .filter_map(|e| std::fs::read_to_string(e.path()).ok())
+            .flat_map(|t| t.lines().filter(|l| l.contains(" WARN ")).map(str::to_owned).collect::<Vec<_>>())
+            .collect();
+        lines.sort();
+        lines.join("\n")
+    };
     assert_eq!(
         outcome(&out),
         outcome(&base),
-        "viewed and unviewed demos differ:\nviewed: {report}\nunviewed: {base_report}"
+        "viewed and unviewed demos differ:\nviewed: {report}\n{}\nunviewed: {base_report}\n{}",
+        warnings(&out),
+        warnings(&base)
     );
     for r in robots(&out) {
         let held = r["modes"]["failed closed"].as_u64().unwrap_or(0);

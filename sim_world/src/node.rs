@@ -556,6 +556,14 @@ pub fn run_world_node(
         stats.signatures = runtime.signature_checks();
         stats.missed_commands += pending as u64;
         stats.stage_ms.wait += ms(waiting);
+        // Each robot that holds because its command never came, by name: a
+        // held tick moves the robot off the path its policy would have taken,
+        // and a run that differs from another starts here.
+        for (robot, _) in robots.iter().zip(&actions).filter(|(_, a)| a.is_none()) {
+            if !stop.load(Ordering::Relaxed) {
+                warn!(%robot, episode, tick, waited_ms = ms(waiting) as u64, "no command came in time: the robot holds");
+            }
+        }
 
         // 4. Step, and close the episode when every station is done or out of time.
         let t = Instant::now();
