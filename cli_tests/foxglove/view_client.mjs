@@ -110,7 +110,11 @@ if (mode === "stall") {
     } else if (phase === "seeking" && BigInt(seen.seek_to) <= timestamp) {
       seen.after_seek = String(timestamp);
       seen.seek_ms = Date.now() - seekAt;
-      report(seen, seen.paused_messages === 0 && seen.seek_ms < 2000 ? 0 : 1);
+      // "At once" against recorded speed, not a fixed bound: played on from
+      // the first message, the sought one would be this far away (a loaded
+      // machine took 2.7 s for a seek that saved 16).
+      seen.recorded_ms = Number((BigInt(seen.seek_to) - BigInt(seen.first)) / 1000000n);
+      report(seen, seen.paused_messages === 0 && seen.seek_ms < seen.recorded_ms / 2 ? 0 : 1);
     }
   });
   setTimeout(() => report({ ...seen, error: "timed out" }, 1), 30000);
