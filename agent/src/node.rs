@@ -262,8 +262,12 @@ impl Inbox {
     }
 }
 
+/// The default of [`AgentNodeConfig::verdict_timeout_ticks`]: t - 2 is what
+/// the world waits for, with two ticks to spare.
+pub const DEFAULT_VERDICT_TIMEOUT_TICKS: u64 = 4;
+
 fn default_verdict_timeout_ticks() -> u64 {
-    4
+    DEFAULT_VERDICT_TIMEOUT_TICKS
 }
 
 /// The regions a masking agent would fill: those the observers confirm on

@@ -317,7 +317,7 @@ impl Default for FleetConfig {
             net: NetSection::default(),
             consensus_replicas: 1,
             verdict_timeout_ms: 1000,
-            verdict_timeout_ticks: 4,
+            verdict_timeout_ticks: vlaguard_agent::node::DEFAULT_VERDICT_TIMEOUT_TICKS,
             guard: GuardConfig::default(),
             observers: (0..3)
                 .map(|k| ObserverEntry { id: format!("o{k}"), camera: format!("overhead{k}"), lie: None })
