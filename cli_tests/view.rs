@@ -165,13 +165,19 @@ fn a_foxglove_client_watches_a_demo_fleet_and_viewers_that_stall_or_leave_change
     // two at the start is the unviewed run's too).
     let base_report = std::fs::read_to_string(base.join("report.txt")).unwrap_or_default();
     // On a mismatch, each run's warnings too: where a robot held for want of
-    // a command or a verdict, the world's and agents' logs name the tick.
+    // a command or a verdict, the world's and agents' logs name the tick
+    // (and a node's failed link, which Zenoh tells at debug).
     let warnings = |dir: &Path| -> String {
         let Ok(logs) = std::fs::read_dir(dir.join("logs")) else { return String::new() };
         let mut lines: Vec<String> = logs
             .flatten()
             .filter_map(|e| std::fs::read_to_string(e.path()).ok())
-            .flat_map(|t| t.lines().filter(|l| l.contains(" WARN ")).map(str::to_owned).collect::<Vec<_>>())
+            .flat_map(|t| {
+                t.lines()
+                    .filter(|l| l.contains(" WARN ") || l.contains(" DEBUG "))
+                    .map(str::to_owned)
+                    .collect::<Vec<_>>()
+            })
             .collect();
         lines.sort();
         lines.join("\n")

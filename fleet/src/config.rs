@@ -136,7 +136,8 @@ pub struct NetSection {
     pub listen: Vec<String>,
     /// Other routers to join.
     pub connect: Vec<String>,
-    /// Link lease (ms): how soon a hung node is declared gone.
+    /// Link lease (ms): how soon a hung node is declared gone (one that
+    /// exits is noticed at once: its socket closes).
     pub lease_ms: u64,
     /// The most messages a second the router forwards per robot body-state
     /// and task key from one link on a plain-TCP (`--insecure`) fleet, so a
@@ -148,7 +149,12 @@ pub struct NetSection {
 
 impl Default for NetSection {
     fn default() -> Self {
-        Self { listen: vec!["tcp/127.0.0.1:0".into()], connect: Vec::new(), lease_ms: 1000, world_key_hz: 200.0 }
+        Self {
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            connect: Vec::new(),
+            lease_ms: vlaguard_protocol::net::DEFAULT_LEASE_MS,
+            world_key_hz: 200.0,
+        }
     }
 }
 

@@ -62,8 +62,9 @@ pub struct NodeArgs {
     /// Mutual TLS (the default) or plain TCP.
     #[command(flatten)]
     pub security: SecurityArgs,
-    /// Session lease (ms): how soon the router notices this node is gone.
-    #[arg(long, default_value_t = 1000)]
+    /// Session lease (ms): how soon the router notices this node hung (one
+    /// that exits is noticed at once: its socket closes).
+    #[arg(long, default_value_t = vlaguard_protocol::net::DEFAULT_LEASE_MS)]
     pub lease_ms: u64,
     /// Write the node's counters as JSON to this path when it stops.
     #[arg(long)]
@@ -229,11 +230,15 @@ pub fn write_json<T: Serialize>(path: Option<&Path>, value: &T) -> Result<(), La
 }
 
 /// `tracing` to stderr, filtered by `RUST_LOG` (default: info for us, warn
-/// for zenoh), in colour only on a terminal (never into a log file).
+/// for zenoh, and a link's failure: Zenoh tells it at debug, and a link
+/// closed by its lease or a reset is where lost messages start), in colour
+/// only on a terminal (never into a log file).
 pub fn init_tracing() {
     use std::io::IsTerminal;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-        tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh::net::runtime::orchestrator=error")
+        tracing_subscriber::EnvFilter::new(
+            "info,zenoh=warn,zenoh::net::runtime::orchestrator=error,zenoh_transport::unicast::universal::link=debug",
+        )
     });
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)

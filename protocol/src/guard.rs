@@ -629,7 +629,14 @@ pub struct Guard {
     signatures: SignatureChecks,
     /// The clock the CPU-time fallback counts from.
     born: Instant,
+    /// Stale drops told at `warn` so far (at most [`STALE_TOLD`]).
+    stale_told: u32,
 }
+
+/// How many stale drops a guard describes in its log: a late message says
+/// which hop held it back (its sender, tick and age), and a replay flood
+/// must not fill the log (every drop is counted all the same).
+pub const STALE_TOLD: u32 = 8;
 
 /// A message that passed every check.
 #[derive(Debug, Clone)]
@@ -654,6 +661,7 @@ impl Guard {
             accepted: 0,
             signatures: SignatureChecks::default(),
             born: Instant::now(),
+            stale_told: 0,
         }
     }
 
@@ -692,9 +700,30 @@ impl Guard {
             }
             Err(reason) => {
                 tracing::debug!("dropped a message on {key}: {reason}");
+                if matches!(reason, DropReason::Stale) && self.stale_told < STALE_TOLD {
+                    self.stale_told += 1;
+                    self.tell_stale(key, bytes, now_ns);
+                }
                 self.drops.count(&reason);
                 None
             }
+        }
+    }
+
+    /// Logs what a stale message claims (unverified: staleness is refused
+    /// before the signature): whose, which tick, and how late.
+    fn tell_stale(&self, key: &str, bytes: &[u8], now_ns: u64) {
+        if let Ok(opened) = codec::open(key, bytes, &self.limits) {
+            let env = &opened.envelope;
+            let age_ms = now_ns.saturating_sub(env.stamp_ns) / 1_000_000;
+            tracing::warn!(
+                key,
+                sender = %env.sender.id,
+                tick = ?env.payload.tick(),
+                age_ms,
+                max_age_ms = self.cfg.max_age_ms,
+                "dropped a stale message (its claims, unverified)"
+            );
         }
     }
 

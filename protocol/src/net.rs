@@ -51,6 +51,14 @@ pub enum NetError {
     Timeout { pattern: String, seen: usize, wanted: usize, waited: Duration },
 }
 
+/// The link lease a fleet's nodes and router use (ms). A node that exits is
+/// noticed at once (its socket closes); the lease only finds one that hangs.
+/// It was 1 s, and on a 2-core machine with a busy loop per core a router
+/// once went a second without a word from a running agent: it closed the
+/// link, the agent's messages were lost until it reconnected, and the world
+/// waited out its 3 s command timeout (docs/notebook/tests.md, the view entry).
+pub const DEFAULT_LEASE_MS: u64 = 5000;
+
 /// Builds a [`zenoh::Config`] with explicit endpoints and multicast scouting off by default.
 #[derive(Debug, Clone)]
 pub struct ZenohConfigBuilder {
@@ -98,6 +106,7 @@ impl ZenohConfigBuilder {
     }
 
     /// Sets this node's link lease: how soon a hung node is noticed (Zenoh's default is 10 s).
+    /// See [`DEFAULT_LEASE_MS`] for the fleet's.
     pub fn lease(mut self, lease: Duration) -> Self {
         self.lease = Some(lease);
         self
