@@ -380,12 +380,20 @@ fn run_cell_on(
                 Ok(stats?)
             })?
         };
-        let finished = switches.finished.clone();
+        let (finished, watch) = (switches.finished.clone(), switches.clone());
         control(switches);
         let world = world_thread.join().map_err(|_| FleetError::Panicked("world"))?;
         finished.store(true, Ordering::Relaxed);
-        // Let the last tick's verdicts land, then stop everyone.
-        std::thread::sleep(Duration::from_millis(200));
+        // Let consensus judge the world's last ticks before stopping
+        // everyone: their evidence may still be on the way (a fixed 200 ms
+        // lost the last tick once, loaded, under a flood). Bounded by the
+        // tick deadline after which consensus judges a tick without it,
+        // and a second more, for a consensus that is dead or lost a tick.
+        if let (Ok(w), Some(id)) = (&world, cfg.consensus_ids().first()) {
+            let robot_ticks = w.ticks.saturating_mul(cfg.robots().len() as u64);
+            let deadline = Duration::from_millis(cfg.consensus_config(id)?.tick_deadline_ms);
+            watch.wait_until_judged(robot_ticks, deadline + Duration::from_secs(1));
+        }
         drop(started);
         let mut replicas = replicas
             .into_iter()
