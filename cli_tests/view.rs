@@ -67,14 +67,16 @@ fn finished(child: Child) -> (bool, serde_json::Value, String) {
     (out.status.success(), json, format!("{text}{}", String::from_utf8_lossy(&out.stderr)))
 }
 
-/// `vlaguard ARGS` started, its stdout lines forwarded; returns once a line
-/// names the view's address (ws://...), with the rest of the lines to come.
-fn start_serving(args: &[&str]) -> (Child, String, mpsc::Receiver<String>) {
+/// `vlaguard ARGS` started, its stdout lines forwarded and its log (for a
+/// demo the operator's, whose process is the fleet's router) written to
+/// `log` if given; returns once a line names the view's address (ws://...), with the rest
+/// of the lines to come.
+fn start_serving(args: &[&str], log: Option<&Path>) -> (Child, String, mpsc::Receiver<String>) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_vlaguard"))
         .current_dir(repo(""))
         .args(args)
         .stdout(Stdio::piped())
-        .stderr(Stdio::null())
+        .stderr(log.map_or_else(Stdio::null, |path| std::fs::File::create(path).unwrap().into()))
         .spawn()
         .unwrap();
     let (tx, rx) = mpsc::channel();
@@ -118,17 +120,20 @@ fn a_foxglove_client_watches_a_demo_fleet_and_viewers_that_stall_or_leave_change
 
     let out = tmp("view-live");
     let record = out.join("run.mcap");
-    let (demo, url, lines) = start_serving(&[
-        "demo",
-        "--episodes",
-        "2",
-        "--out",
-        &out.display().to_string(),
-        "--record",
-        &record.display().to_string(),
-        "--view",
-        "127.0.0.1:0",
-    ]);
+    let (demo, url, lines) = start_serving(
+        &[
+            "demo",
+            "--episodes",
+            "2",
+            "--out",
+            &out.display().to_string(),
+            "--record",
+            &record.display().to_string(),
+            "--view",
+            "127.0.0.1:0",
+        ],
+        Some(&out.join("operator.log")),
+    );
     assert!(url.starts_with("ws://127.0.0.1:"), "{url}");
     let stalled = client(&dir, &["stall", &url, "30"]);
     let leaving = client(&dir, &["leave", &url]);
@@ -164,22 +169,27 @@ fn a_foxglove_client_watches_a_demo_fleet_and_viewers_that_stall_or_leave_change
     // operator's router would fail robots closed for many ticks; a tick or
     // two at the start is the unviewed run's too).
     let base_report = std::fs::read_to_string(base.join("report.txt")).unwrap_or_default();
-    // On a mismatch, each run's warnings too: where a robot held for want of
-    // a command or a verdict, the world's and agents' logs name the tick
-    // (and a node's failed link, which Zenoh tells at debug).
+    // On a mismatch, each run's warnings too, each under the name of the
+    // log it came from: where a robot held for want of a command or a
+    // verdict, the world's and agents' logs name the tick; a failed link
+    // (Zenoh tells it at debug) is told by both ends, the router's in the
+    // operator's log (where Zenoh also says why it closed one).
     let warnings = |dir: &Path| -> String {
-        let Ok(logs) = std::fs::read_dir(dir.join("logs")) else { return String::new() };
-        let mut lines: Vec<String> = logs
-            .flatten()
-            .filter_map(|e| std::fs::read_to_string(e.path()).ok())
-            .flat_map(|t| {
-                t.lines()
-                    .filter(|l| l.contains(" WARN ") || l.contains(" DEBUG "))
-                    .map(str::to_owned)
+        let nodes = std::fs::read_dir(dir.join("logs")).into_iter().flatten().flatten().map(|e| e.path());
+        let mut lines: Vec<String> = nodes
+            .chain([dir.join("operator.log")])
+            .filter_map(|path| {
+                Some((path.file_stem()?.to_string_lossy().into_owned(), std::fs::read_to_string(&path).ok()?))
+            })
+            .flat_map(|(name, text)| {
+                text.lines()
+                    .filter(|l| [" ERROR ", " WARN ", " DEBUG "].iter().any(|level| l.contains(level)))
+                    .map(|l| format!("{name}: {l}"))
                     .collect::<Vec<_>>()
             })
             .collect();
-        lines.sort();
+        // In time order: each line starts with its time, after the name.
+        lines.sort_by(|a, b| a.split_once(": ").map(|(_, l)| l).cmp(&b.split_once(": ").map(|(_, l)| l)));
         lines.join("\n")
     };
     assert_eq!(
@@ -260,7 +270,7 @@ fn a_foxglove_client_watches_a_demo_fleet_and_viewers_that_stall_or_leave_change
     // The recording served at 4x recorded speed from the first
     // subscription: the same client sees r1 turn quarantined again.
     let (replay, url, _) =
-        start_serving(&["replay", &record.display().to_string(), "--view", "127.0.0.1:0", "--speed", "4"]);
+        start_serving(&["replay", &record.display().to_string(), "--view", "127.0.0.1:0", "--speed", "4"], None);
     let (watched, seen, said) = finished(client(&dir, &["watch", &url, "/r1/camera", "64x64", "r1", "60"]));
     let replay = replay.wait_with_output().unwrap();
     assert!(replay.status.success(), "replay --view failed");
@@ -269,7 +279,7 @@ fn a_foxglove_client_watches_a_demo_fleet_and_viewers_that_stall_or_leave_change
     // The protocol's playback control: paused, nothing comes; a seek to 60%
     // of the recording brings its messages at once (at recorded speed they
     // would be seconds away).
-    let (replay, url, _) = start_serving(&["replay", &record.display().to_string(), "--view", "127.0.0.1:0"]);
+    let (replay, url, _) = start_serving(&["replay", &record.display().to_string(), "--view", "127.0.0.1:0"], None);
     let (sought, seen, said) = finished(client(&dir, &["seek", &url]));
     let replay = replay.wait_with_output().unwrap();
     assert!(sought, "pause and seek: {said}");
@@ -305,17 +315,20 @@ fn fleet_view_joins_a_running_fleet_as_its_operator_and_serves_it() {
     let (mut fleet, router) =
         fleet_up_in_background(&[&file.display().to_string(), "--out", &out.display().to_string()]);
     let keys = out.join("keys");
-    let (mut view, url, lines) = start_serving(&[
-        "fleet",
-        "view",
-        &file.display().to_string(),
-        "--connect",
-        &router,
-        "--keys",
-        &keys.display().to_string(),
-        "--listen",
-        "127.0.0.1:0",
-    ]);
+    let (mut view, url, lines) = start_serving(
+        &[
+            "fleet",
+            "view",
+            &file.display().to_string(),
+            "--connect",
+            &router,
+            "--keys",
+            &keys.display().to_string(),
+            "--listen",
+            "127.0.0.1:0",
+        ],
+        None,
+    );
     let (watched, seen, said) = finished(client(&dir, &["watch", &url, "/r1/camera", "64x64", "r1", "90"]));
     let fleet_ok = fleet.wait().unwrap().success();
     Command::new("kill").args(["-INT", &view.id().to_string()]).status().unwrap();

@@ -177,3 +177,68 @@ fn time_now_year() -> u64 {
     let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_secs();
     1970 + (secs as f64 / (365.2425 * 86_400.0)) as u64
 }
+
+/// One mutual-TLS link used both ways at once, as a running fleet uses the
+/// world's: frames down to an agent while the agent's commands come back,
+/// each at its topic's own priority and congestion control. Every message
+/// arrives, in order. Upstream's TLS link (zenoh-link-tls 1.10.2,
+/// eclipse-zenoh/zenoh#2557) let a read and a write run at once on one
+/// rustls connection; under such traffic a write failed now and then with
+/// "handshake not complete", Zenoh closed the link, and what was in flight
+/// was lost (a loaded demo lost a whole tick that way; vendor/README.md).
+#[test]
+fn a_tls_link_carries_traffic_both_ways_at_once_and_loses_nothing() {
+    const EACH: u32 = 4000;
+    const SIZE: usize = 32 * 1024;
+    let cfg = fleet("tlsduplex");
+    let keys = keys_for(&cfg, "duplex");
+    let (router, locator) = router(&cfg, &keys);
+    let open = |role, id: &str| {
+        zenoh::open(cfg.secure_client(&locator, &keys, &NodeId::new(role, id)).unwrap()).wait().unwrap()
+    };
+    let (world, agent) = (open(Role::World, "world"), open(Role::Agent, "r0"));
+    let frame = keys::key(&cfg.name, Topic::RobotFrame, "r0").unwrap();
+    let command = keys::key(&cfg.name, Topic::RobotCommand, "r0").unwrap();
+    let frames = agent.declare_subscriber(frame.as_str()).wait().unwrap();
+    let commands = world.declare_subscriber(command.as_str()).wait().unwrap();
+    std::thread::sleep(Duration::from_millis(500)); // declarations reach the router
+    let send = |session: &zenoh::Session, topic: Topic, key: &keys::Key| {
+        let qos = topic.qos();
+        for i in 0..EACH {
+            let mut payload = vec![0u8; SIZE];
+            payload[..4].copy_from_slice(&i.to_le_bytes());
+            let put = session.put(key.as_str(), payload).priority(qos.priority).congestion_control(qos.congestion);
+            put.express(qos.express).wait().unwrap();
+        }
+    };
+    // The numbers received, in order, until all came or none came for 5 s.
+    let receive = |sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>| {
+        let mut got = Vec::new();
+        while got.len() < EACH as usize {
+            let Ok(Some(s)) = sub.recv_timeout(Duration::from_secs(5)) else { break };
+            let bytes = s.payload().to_bytes();
+            got.push(u32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]));
+        }
+        got
+    };
+    let (got_frames, got_commands) = std::thread::scope(|s| {
+        s.spawn(|| send(&world, Topic::RobotFrame, &frame));
+        s.spawn(|| send(&agent, Topic::RobotCommand, &command));
+        let f = s.spawn(|| receive(&frames));
+        let c = s.spawn(|| receive(&commands));
+        (f.join().unwrap(), c.join().unwrap())
+    });
+    let all: Vec<u32> = (0..EACH).collect();
+    for (what, got) in [("frames", &got_frames), ("commands", &got_commands)] {
+        let lost = EACH as usize - got.iter().collect::<std::collections::HashSet<_>>().len();
+        assert!(
+            got == &all,
+            "{lost} of {EACH} {what} of {SIZE} bytes lost (or out of order): the link closed mid-stream"
+        );
+    }
+    drop((frames, commands));
+    world.close().wait().unwrap();
+    agent.close().wait().unwrap();
+    router.close().wait().unwrap();
+    std::fs::remove_dir_all(&keys).ok();
+}
