@@ -388,11 +388,19 @@ fn run_cell_on(
         // everyone: their evidence may still be on the way (a fixed 200 ms
         // lost the last tick once, loaded, under a flood). Bounded by the
         // tick deadline after which consensus judges a tick without it,
-        // and a second more, for a consensus that is dead or lost a tick.
+        // and 3 s more, for a consensus that is dead, lost a tick, or is
+        // starved (1 s more lost the last tick again, loaded, under a
+        // flood); said when it runs out, with how far consensus got.
         if let (Ok(w), Some(id)) = (&world, cfg.consensus_ids().first()) {
             let robot_ticks = w.ticks.saturating_mul(cfg.robots().len() as u64);
             let deadline = Duration::from_millis(cfg.consensus_config(id)?.tick_deadline_ms);
-            watch.wait_until_judged(robot_ticks, deadline + Duration::from_secs(1));
+            if !watch.wait_until_judged(robot_ticks, deadline + Duration::from_secs(3)) {
+                tracing::warn!(
+                    judged = watch.judged.load(Ordering::Relaxed),
+                    robot_ticks,
+                    "the world ended before consensus judged every robot-tick it ran; stopping the mesh anyway"
+                );
+            }
         }
         drop(started);
         let mut replicas = replicas

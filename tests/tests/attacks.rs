@@ -182,7 +182,14 @@ fn attacks_from_the_network_change_nothing() {
     // tick was judged on a starved machine (the world two ticks on), but
     // not the run of them the lie caused (48, ticks 5-28 of both robots).
     let c = &insider.consensus;
-    assert_eq!(c.ticks, insider.world.ticks, "consensus judged every tick the world ran");
+    assert_eq!(
+        c.ticks,
+        insider.world.ticks,
+        "consensus judged every tick the world ran ({} robot-ticks judged, {} of its ticks incomplete, {} late intents)",
+        c.robot_ticks,
+        c.incomplete_ticks,
+        c.late_intents
+    );
     assert!(c.late_intents < 5, "{} intents came after their tick was judged", c.late_intents);
     let c = &insider.consensus.dropped;
     for why in [
