@@ -12,7 +12,7 @@ RUNS=${RUNS:-10}
 OUT=${OUT:-out/load}
 TESTS=${TESTS:-"vlaguard-tests:mesh vlaguard-tests:threats vlaguard-tests:attacks vlaguard-tests:cells \
 vlaguard-tests:secure_transport vlaguard-tests:intent_mesh vlaguard-tests:world_node \
-vlaguard-tests:observer_perception vlaguard-tests:verifier vlaguard-protocol:receive_faults \
+vlaguard-tests:observer_perception vlaguard-tests:verifier vlaguard-protocol:receive_faults vlaguard-protocol:fair_receive \
 vlaguard:fleet vlaguard:fleet_security vlaguard:cells_cli vlaguard:flood vlaguard:record_replay vlaguard:hosts vlaguard:red_team \
 vlaguard:sweeps vlaguard:view vlaguard:benches"}
 mkdir -p "$OUT"

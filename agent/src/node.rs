@@ -331,7 +331,7 @@ pub fn run_agent_node(
     while !stop.load(Ordering::Relaxed) {
         let mut got = false;
         for sub in &subs {
-            while let Some(msg) = rt.receive(sub) {
+            for msg in rt.receive_some(sub) {
                 got = true;
                 if let Payload::Evidence(e) = msg.envelope.payload {
                     match watch.as_mut().map(|w| w.file(&msg.info.subject, e)) {

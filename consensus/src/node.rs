@@ -696,7 +696,7 @@ pub fn run_consensus_node(
         // Every message has passed the guard (signed by a trusted node
         // allowed on its key, fresh, new, in bounds); file it under its tick.
         for sub in &subs {
-            while let Some(msg) = rt.receive(sub) {
+            for msg in rt.receive_some(sub) {
                 busy = true;
                 let (info, env) = (msg.info, msg.envelope);
                 let input = InputRef { sender: env.sender.clone(), epoch: env.epoch, seq: env.seq };

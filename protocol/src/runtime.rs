@@ -50,6 +50,16 @@ pub struct Inbox {
 /// flood fills it, the oldest are lost rather than Zenoh's receive path
 /// blocking, which would stall every other key the node listens on.
 const INBOX_CAPACITY: usize = 4096;
+
+/// Samples a node takes off one subscription, passed or dropped, before it
+/// turns to its next ([`NodeRuntime::receive_some`]): a flood on one key
+/// must not keep a node from the others. Drained to empty, a stolen key's
+/// 10,000 messages a second of evidence held consensus on its evidence
+/// subscription for the whole second on a loaded machine (it took them in
+/// more slowly than they came) while the world's tasks queued; it then took
+/// ten ticks' tasks at once and closed the ticks their intents were for,
+/// unjudged (docs/notebook/tests.md, "The network attack test's unjudged ticks").
+pub const RECEIVE_BATCH: usize = 64;
 /// How often a node says it is alive.
 const HEARTBEAT_EVERY: Duration = Duration::from_secs(1);
 
@@ -142,24 +152,49 @@ impl<'s> NodeRuntime<'s> {
         self.session.liveliness().declare_token(key.as_str()).wait().map_err(op("liveliness token"))
     }
 
-    /// The next message on `inbox` that passes every check, if one is waiting.
+    /// The next message on `inbox` that passes every check, if one is
+    /// waiting (however many are dropped before it: a node with one
+    /// subscription; one with several takes [`Self::receive_some`]).
     pub fn receive(&mut self, inbox: &Inbox) -> Option<Admitted> {
         loop {
-            if let Some(sample) = Self::due(inbox) {
-                if let Some(a) = self.take_in(&sample) {
-                    return Some(a);
-                }
-                continue;
-            }
-            match inbox.sub.try_recv() {
-                Ok(Some(sample)) => {
-                    if let Some(a) = self.arrive(inbox, sample).and_then(|s| self.take_in(&s)) {
-                        return Some(a);
-                    }
-                }
-                Ok(None) | Err(_) => return None,
+            match self.take(inbox) {
+                Some(Some(a)) => return Some(a),
+                Some(None) => continue,
+                None => return None,
             }
         }
+    }
+
+    /// The messages that pass every check among the next [`RECEIVE_BATCH`]
+    /// samples waiting on `inbox`, in arrival order: what a node with
+    /// several subscriptions takes from each in turn.
+    pub fn receive_some(&mut self, inbox: &Inbox) -> Vec<Admitted> {
+        let mut admitted = Vec::new();
+        for _ in 0..RECEIVE_BATCH {
+            match self.take(inbox) {
+                Some(Some(a)) => admitted.push(a),
+                Some(None) => {}
+                None => break,
+            }
+        }
+        admitted
+    }
+
+    /// One sample off `inbox` (one held back whose delay is over first):
+    /// `None` when nothing waits, `Some(None)` when it was dropped (counted)
+    /// or held back by the receive faults.
+    fn take(&mut self, inbox: &Inbox) -> Option<Option<Admitted>> {
+        let sample = match Self::due(inbox) {
+            Some(sample) => sample,
+            None => match inbox.sub.try_recv() {
+                Ok(Some(sample)) => match self.arrive(inbox, sample) {
+                    Some(sample) => sample,
+                    None => return Some(None),
+                },
+                Ok(None) | Err(_) => return None,
+            },
+        };
+        Some(self.take_in(&sample))
     }
 
     /// Like [`Self::receive`], waiting until `deadline` for one.

@@ -63,6 +63,19 @@ fn flagged(outcome: &MeshOutcome, robot: &str, episode: u64) -> Option<u64> {
         .map(|r| r.tick)
 }
 
+/// The ticks of each episode the world ran that consensus never judged.
+fn unjudged(outcome: &MeshOutcome) -> Vec<(u64, Vec<u64>)> {
+    outcome
+        .world
+        .episodes
+        .iter()
+        .map(|e| {
+            let judged = |t: &u64| outcome.reports.iter().any(|r| r.episode == e.episode && r.tick == *t);
+            (e.episode, (0..e.ticks).filter(|t| !judged(t)).collect())
+        })
+        .collect()
+}
+
 fn success(outcome: &MeshOutcome) -> Vec<Vec<bool>> {
     outcome.world.episodes.iter().map(|e| e.success.clone()).collect()
 }
@@ -185,10 +198,14 @@ fn attacks_from_the_network_change_nothing() {
     assert_eq!(
         c.ticks,
         insider.world.ticks,
-        "consensus judged every tick the world ran ({} robot-ticks judged, {} of its ticks incomplete, {} late intents)",
+        "consensus judged every tick the world ran ({} robot-ticks judged, {} of its ticks incomplete, \
+         {} late intents, {} dropped with evidence alone); ticks it never judged, by episode: {:?}; drops {:?}",
         c.robot_ticks,
         c.incomplete_ticks,
-        c.late_intents
+        c.late_intents,
+        c.unjudged_ticks,
+        unjudged(&insider),
+        c.dropped
     );
     assert!(c.late_intents < 5, "{} intents came after their tick was judged", c.late_intents);
     let c = &insider.consensus.dropped;

@@ -267,7 +267,7 @@ pub fn run_verifier_node(
     while !stop.load(Ordering::Relaxed) {
         let mut got = false;
         for sub in &subs {
-            while let Some(msg) = rt.receive(sub) {
+            for msg in rt.receive_some(sub) {
                 got = true;
                 let subject = msg.info.subject;
                 if let Payload::Evidence(e) = msg.envelope.payload {
