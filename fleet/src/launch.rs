@@ -519,7 +519,7 @@ pub fn up(
             break; // the world ran its episodes
         }
         let mut busy = false;
-        while let Some(msg) = rt.receive(&commands) {
+        for msg in rt.receive_some(&commands) {
             busy = true;
             if let Payload::Command(c) = msg.envelope.payload {
                 if let Some(i) = robots.iter().position(|r| *r == c.robot) {
@@ -530,7 +530,7 @@ pub fn up(
                 }
             }
         }
-        while let Some(msg) = rt.receive(&verdicts) {
+        for msg in rt.receive_some(&verdicts) {
             busy = true;
             let replica = msg.envelope.sender.id;
             let Payload::Verdict(v) = msg.envelope.payload else { continue };
@@ -574,7 +574,7 @@ pub fn up(
                 format!("{:?}", mode[i]).to_lowercase()
             ));
         }
-        while let Some(msg) = rt.receive(&episodes) {
+        for msg in rt.receive_some(&episodes) {
             busy = true;
             let Payload::Episode(e) = msg.envelope.payload else {
                 rt.reject("payload does not fit its key");

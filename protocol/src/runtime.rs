@@ -153,8 +153,8 @@ impl<'s> NodeRuntime<'s> {
     }
 
     /// The next message on `inbox` that passes every check, if one is
-    /// waiting (however many are dropped before it: a node with one
-    /// subscription; one with several takes [`Self::receive_some`]).
+    /// waiting, however many are dropped before it (a flood on the key holds
+    /// the caller until it stops: nodes take [`Self::receive_some`]).
     pub fn receive(&mut self, inbox: &Inbox) -> Option<Admitted> {
         loop {
             match self.take(inbox) {

@@ -62,10 +62,12 @@ impl Paced {
         !self.pace.waiting_for(tick).is_empty()
     }
 
-    /// Takes in every filing already come, the world being at `tick`.
+    /// Takes in the filings already come, the world being at `tick`: a
+    /// batch at most ([`NodeRuntime::receive_some`]), so a flood on the
+    /// filings' key cannot hold the world from its agents' commands.
     pub fn drain(&mut self, runtime: &mut NodeRuntime, tick: u64) {
         let Some(inbox) = &self.inbox else { return };
-        while let Some(msg) = runtime.receive(inbox) {
+        for msg in runtime.receive_some(inbox) {
             Self::take(self.filing, &mut self.pace, &mut self.counted, msg, tick, runtime);
         }
     }

@@ -99,7 +99,7 @@ impl LiveView {
                 while !flag.load(Ordering::Relaxed) {
                     let mut any = false;
                     for inbox in &inboxes {
-                        while let Some(a) = rt.receive(inbox) {
+                        for a in rt.receive_some(inbox) {
                             view.show(&a);
                             admitted += 1;
                             any = true;
