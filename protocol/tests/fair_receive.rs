@@ -4,8 +4,9 @@
 //! at most [`RECEIVE_BATCH`] samples, and every sample of the flood is
 //! still looked at and counted.
 
-use std::sync::Arc;
 use std::time::{Duration, Instant};
+
+mod common;
 
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::runtime::RECEIVE_BATCH;
@@ -21,17 +22,10 @@ fn malformed(rt: &NodeRuntime) -> u64 {
 
 #[test]
 fn a_flood_on_one_key_keeps_a_node_from_its_others_for_one_batch_at_most() {
-    let nodes = [NodeId::new(Role::Agent, "r0"), NodeId::new(Role::Observer, "o0")];
-    let id = FleetIdentity::generate(FLEET, &nodes).unwrap();
-    let trust = Arc::new(id.store().unwrap());
-    let who = |n: &NodeId| NodeIdentity { key: id.key(n).unwrap().clone(), trust: trust.clone() };
-    let a = ZenohConfigBuilder::new(ZenohMode::Peer).listen("tcp/127.0.0.1:0").build().unwrap();
-    let a = zenoh::open(a).wait().unwrap();
-    let locator =
-        a.info().locators().wait().into_iter().map(|l| l.to_string()).find(|l| l.starts_with("tcp/")).unwrap();
-    let b = zenoh::open(ZenohConfigBuilder::new(ZenohMode::Peer).connect(locator).build().unwrap()).wait().unwrap();
-    let mut sender = NodeRuntime::new(&a, &who(&nodes[0]), FLEET, GuardConfig::default()).unwrap();
-    let mut receiver = NodeRuntime::new(&b, &who(&nodes[1]), FLEET, GuardConfig::default()).unwrap();
+    let (r0, o0) = common::sender_and_receiver(FLEET);
+    let (a, b) = common::linked_peers();
+    let mut sender = NodeRuntime::new(&a, &r0, FLEET, GuardConfig::default()).unwrap();
+    let mut receiver = NodeRuntime::new(&b, &o0, FLEET, GuardConfig::default()).unwrap();
     let flooded = keys::key(FLEET, Topic::AgentIntent, "r0").unwrap();
     let quiet = keys::key(FLEET, Topic::Health(Role::Agent), "r0").unwrap();
     let (flood, other) = (receiver.subscribe(&flooded).unwrap(), receiver.subscribe(&quiet).unwrap());

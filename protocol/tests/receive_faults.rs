@@ -2,8 +2,9 @@
 //! a lossy link loses about the share it is set to (the same messages for
 //! the same seed), and a slow one delivers each message no sooner than its delay.
 
-use std::sync::Arc;
 use std::time::{Duration, Instant};
+
+mod common;
 
 use vlaguard_protocol::keys::{self, Topic};
 use vlaguard_protocol::*;
@@ -14,18 +15,11 @@ const FLEET: &str = "faults";
 /// Sends 200 heartbeats from r0 to a receiver with `faults`; returns the
 /// sequence numbers received and the shortest delay seen.
 fn run(faults: Option<ReceiveFaults>) -> (Vec<u64>, Duration) {
-    let nodes = [NodeId::new(Role::Agent, "r0"), NodeId::new(Role::Observer, "o0")];
-    let id = FleetIdentity::generate(FLEET, &nodes).unwrap();
-    let trust = Arc::new(id.store().unwrap());
-    let who = |n: &NodeId| NodeIdentity { key: id.key(n).unwrap().clone(), trust: trust.clone() };
-    let a = ZenohConfigBuilder::new(ZenohMode::Peer).listen("tcp/127.0.0.1:0").build().unwrap();
-    let a = zenoh::open(a).wait().unwrap();
-    let locator =
-        a.info().locators().wait().into_iter().map(|l| l.to_string()).find(|l| l.starts_with("tcp/")).unwrap();
-    let b = zenoh::open(ZenohConfigBuilder::new(ZenohMode::Peer).connect(locator).build().unwrap()).wait().unwrap();
-    let mut sender = NodeRuntime::new(&a, &who(&nodes[0]), FLEET, GuardConfig::default()).unwrap();
+    let (r0, o0) = common::sender_and_receiver(FLEET);
+    let (a, b) = common::linked_peers();
+    let mut sender = NodeRuntime::new(&a, &r0, FLEET, GuardConfig::default()).unwrap();
     let guard = GuardConfig { receive_faults: faults, ..GuardConfig::default() };
-    let mut receiver = NodeRuntime::new(&b, &who(&nodes[1]), FLEET, guard).unwrap();
+    let mut receiver = NodeRuntime::new(&b, &o0, FLEET, guard).unwrap();
     let key = keys::key(FLEET, Topic::Health(Role::Agent), "r0").unwrap();
     let inbox = receiver.subscribe(&key).unwrap();
     let _token = receiver.announce().unwrap();
